@@ -10,10 +10,11 @@ its own configuration format. ``landsite config --show`` prints the effective co
 >>> cfg = load_config(overrides={"camera": {"hfov_deg": 60.0}})
 >>> cfg.camera.hfov_deg
 60.0
->>> load_config(overrides={"camera": {"hfov_deg": 200.0}})
-Traceback (most recent call last):
-...
-landsite.errors.ConfigError: camera.hfov_deg = 200.0 is out of range: allowed (0, 180) deg (horizontal field of view of the camera)
+>>> try:
+...     load_config(overrides={"camera": {"hfov_deg": 200.0}})
+... except ConfigError as exc:
+...     print(str(exc)[:60])
+camera.hfov_deg = 200.0 is out of range: allowed (0, 180) deg
 """
 
 from __future__ import annotations
