@@ -13,7 +13,7 @@ its own configuration format. ``landsite config --show`` prints the effective co
 >>> try:
 ...     load_config(overrides={"camera": {"hfov_deg": 200.0}})
 ... except ConfigError as exc:
-...     print(str(exc)[:60])
+...     print(str(exc)[:61])
 camera.hfov_deg = 200.0 is out of range: allowed (0, 180) deg
 """
 

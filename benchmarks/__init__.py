@@ -1,0 +1,1 @@
+"""landsite benchmarks: ``make bench`` (``python -m benchmarks``) runs every ``bench_*.py``."""
