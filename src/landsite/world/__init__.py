@@ -1,0 +1,1 @@
+"""The embedded world: procedural city, ray-cast RGB-D camera, flight, and truth."""
