@@ -1,0 +1,79 @@
+"""The one configuration schema: defaults, TOML overlay, errors naming key, value and range."""
+
+import tomllib
+
+import pytest
+from pydantic import BaseModel
+
+from landsite.config import Config, format_config, load_config, replace
+from landsite.errors import ConfigError
+
+
+def test_defaults_are_valid_and_documented():
+    cfg = load_config()
+    assert cfg.camera.width == 640 and cfg.grid.cell_size == 2.0
+
+    def walk(model):
+        for name, info in type(model).model_fields.items():
+            value = getattr(model, name)
+            if isinstance(value, BaseModel):
+                walk(value)
+            else:
+                assert info.description, f"{type(model).__name__}.{name} has no description"
+                assert info.json_schema_extra and "unit" in info.json_schema_extra, name
+
+    walk(cfg)
+
+
+def test_toml_overlay_keeps_other_defaults(tmp_path):
+    path = tmp_path / "c.toml"
+    path.write_text("[camera]\nhfov_deg = 70.0\n")
+    cfg = load_config(path)
+    assert cfg.camera.hfov_deg == 70.0
+    assert cfg.camera.width == 640
+
+
+def test_unknown_key_is_named(tmp_path):
+    path = tmp_path / "c.toml"
+    path.write_text("[camera]\nhfov = 70.0\n")
+    with pytest.raises(ConfigError, match=r"unknown key 'camera\.hfov'"):
+        load_config(path)
+    path.write_text("[nosuchsection]\nx = 1\n")
+    with pytest.raises(ConfigError, match="unknown key 'nosuchsection'"):
+        load_config(path)
+
+
+def test_out_of_range_names_key_value_and_range():
+    with pytest.raises(ConfigError) as exc:
+        load_config(overrides={"camera": {"width": 8}})
+    msg = str(exc.value)
+    assert "camera.width = 8" in msg and "[16, 8192]" in msg and "px" in msg
+    with pytest.raises(ConfigError, match=r"grid\.cell_size = -1.0 .*\(0, 100\]"):
+        load_config(overrides={"grid": {"cell_size": -1.0}})
+    with pytest.raises(ConfigError, match="camera.width = 'wide'"):
+        load_config(overrides={"camera": {"width": "wide"}})
+
+
+def test_bad_files(tmp_path):
+    with pytest.raises(ConfigError, match="does not exist"):
+        load_config(tmp_path / "missing.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[camera\nwidth = 3")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_config(bad)
+
+
+def test_show_output_is_valid_toml_that_round_trips():
+    cfg = load_config(overrides={"camera": {"hfov_deg": 75.0}})
+    text = format_config(cfg)
+    assert "hfov_deg = 75.0  # deg, (0, 180)" in text
+    assert Config.model_validate(tomllib.loads(text)) == cfg
+
+
+def test_config_is_immutable_and_replace_validates():
+    cfg = load_config()
+    with pytest.raises(ValueError, match="frozen"):
+        cfg.camera.width = 10
+    assert replace(cfg, camera={"width": 320}).camera.width == 320
+    with pytest.raises(ConfigError, match="camera.width"):
+        replace(cfg, camera={"width": 1})
