@@ -22,10 +22,10 @@ from __future__ import annotations
 import math
 import tomllib
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import annotated_types as at
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from landsite.errors import ConfigError
 
@@ -63,6 +63,442 @@ class GridConfig(Section):
     cell_size: float = param(2.0, "m", "edge of one square grid cell", gt=0, le=100)
 
 
+class PriorConfig(Section):
+    """The prior map: per-label Beta(alpha, beta) overriding landsite.prior.default_prior_table()."""
+
+    table: dict[str, tuple[float, float]] = param(
+        {}, "", "label name -> [alpha, beta] (both > 0) overriding the default prior of that label")
+
+    @field_validator("table")
+    @classmethod
+    def _check_table(cls, table: dict[str, tuple[float, float]]) -> dict[str, tuple[float, float]]:
+        from landsite.labels import BY_NAME
+
+        for name, (a, b) in table.items():
+            if name not in BY_NAME:
+                raise ValueError(f"unknown label name {name!r}; known labels: {', '.join(BY_NAME)}")
+            if not all(math.isfinite(v) and v > 0 for v in (a, b)):
+                raise ValueError(f"prior of label {name!r} = [{a!r}, {b!r}]: alpha and beta must be "
+                                 "finite and > 0")
+        return table
+
+
+class TruthConfig(Section):
+    """Ground truth of "safe to land" (landsite.world.truth): flatness and clearance thresholds."""
+
+    flatness: float = param(0.2, "m", "largest height range (max - min) of the surface inside a safe "
+                            "cell or touchdown footprint", ge=0, le=10)
+    clearance: float = param(1.0, "m", "smallest horizontal gap between a safe cell or footprint and a "
+                             "building, tree, construction or tall object", ge=0, le=50)
+    tall_object_height: float = param(2.0, "m", "texels at least this tall need the clearance whatever "
+                                      "their label (lamp posts, phone booths, trucks)", gt=0, le=100)
+
+
+class FlightConfig(Section):
+    """The drone's flight: speed limits, power model, navigation error, collision check."""
+
+    max_horizontal_speed: float = param(10.0, "m/s", "horizontal speed limit", gt=0, le=50)
+    max_vertical_speed: float = param(3.0, "m/s", "climb and descent speed limit", gt=0, le=20)
+    max_yaw_rate_deg: float = param(90.0, "deg/s", "yaw rate limit", gt=0, le=1000)
+    hover_power: float = param(250.0, "W", "electrical power in hover", ge=0, le=1e5)
+    forward_power_linear: float = param(4.0, "W/(m/s)", "extra power per m/s of horizontal speed",
+                                        ge=0, le=1e4)
+    forward_power_cubic: float = param(0.05, "W/(m/s)^3", "extra power per (m/s)^3 of horizontal "
+                                       "speed (parasitic drag)", ge=0, le=1e3)
+    climb_power: float = param(60.0, "W/(m/s)", "extra power per m/s of climb (m g / efficiency); "
+                               "descent recovers nothing", ge=0, le=1e4)
+    drone_radius: float = param(0.5, "m", "horizontal radius of the drone (rotor tips): collision "
+                                "check and touchdown footprint half-size", gt=0, le=10)
+    collision_step: float = param(0.1, "m", "sampling step of the collision check along a segment "
+                                  "(at most half a texel is used)", gt=0, le=10)
+    navigation_noise: bool = param(True, "", "simulate GNSS bias and attitude error (false: the "
+                                   "navigation is exact)")
+    gnss_sigma: float = param(1.0, "m", "stationary standard deviation of the GNSS bias, per "
+                              "horizontal axis", ge=0, le=100)
+    gnss_sigma_vertical: float = param(0.5, "m", "stationary standard deviation of the vertical "
+                                       "position bias", ge=0, le=100)
+    gnss_tau: float = param(300.0, "s", "correlation time of the Gauss-Markov GNSS bias", gt=0, le=1e6)
+    attitude_sigma_deg: float = param(0.3, "deg", "standard deviation of the attitude estimate error "
+                                      "per axis, drawn per capture", ge=0, le=10)
+    capture_time: float = param(0.2, "s", "hover time spent on one capture", ge=0, le=60)
+    start_altitude: float = param(100.0, "m", "altitude of the drone at reset", gt=0, le=1000)
+    start_x: float | None = param(None, "m", "x of the drone at reset (unset: the area centre)")
+    start_y: float | None = param(None, "m", "y of the drone at reset (unset: the area centre)")
+
+
+class MissionConfig(Section):
+    """The multi-resolution mission (landsite.mission): levels, thresholds, site size, budgets, region."""
+
+    levels: list[float] = param(
+        [200.0, 120.0, 70.0, 40.0], "m", "altitudes of the levels, strictly decreasing; the last is the "
+        "confirm level, low enough to resolve the smallest hazard")
+    hazard_size: float = param(1.0, "m", "edge of the smallest hazard the confirm level must resolve",
+                               gt=0, le=100)
+    hazard_pixels: float = param(8.0, "px", "pixels across the smallest hazard at the confirm level",
+                                 gt=0, le=1000)
+    kappa: float = param(0.5, "", "fitness threshold: the belief is about Pr(K > kappa)", gt=0, lt=1)
+    tau_feasible: float = param(0.5, "", "a cell stays feasible while Pr(K > kappa) >= tau_feasible",
+                                gt=0, lt=1)
+    tau_land: float = param(0.6, "", "a site is declared only when its union-bound score "
+                            "1 - sum_i (1 - Pr(K_i > kappa)) reaches tau_land", gt=0, lt=1)
+    clearance_margin: float = param(2.2, "m", "margin around the drone's footprint in a site (at least "
+                                    "2 sigma of the ground-projection error at the confirm level)",
+                                    ge=0, le=100)
+    level_budget_s: list[float] = param(
+        [600.0, 300.0, 300.0, 300.0], "s", "flight-time budget of each level (one per level): the "
+        "ranked cells that do not fit are cut")
+    time_budget_s: float = param(2400.0, "s", "total flight time after which the mission is aborted",
+                                 gt=0, le=1e6)
+    energy_budget_j: float = param(8.0e5, "J", "total energy after which the mission is aborted",
+                                   gt=0, le=1e9)
+    destination_x: float | None = param(None, "m", "x of the destination (unset: the area centre)")
+    destination_y: float | None = param(None, "m", "y of the destination (unset: the area centre)")
+    search_radius: float | None = param(None, "m", "radius of the search region around the destination "
+                                        "(unset: the whole area)", gt=0)
+    widen_factor: float = param(2.0, "", "the search radius is multiplied by this once when no site is "
+                                "found", gt=1, le=100)
+    transit_margin: float = param(10.0, "m", "transits fly this far above the tallest prior obstacle "
+                                  "on the segment", ge=0, le=500)
+    footprint_overlap: float = param(0.2, "", "overlap of neighbouring image footprints, as a fraction "
+                                     "of the footprint", ge=0, lt=0.9)
+    hover_check: bool = param(True, "", "hover over a declared site and check it again before "
+                              "touchdown")
+    max_sites: int = param(5, "", "hover checks of declared sites per search pass before giving up",
+                           ge=1, le=1000)
+    belief: Literal["gbd", "binomial"] = param(
+        "gbd", "", "belief model: gbd (correlated trials across levels, sensing theta) or binomial "
+        "(independent trials, theta = 0)")
+
+    @field_validator("levels")
+    @classmethod
+    def _check_levels(cls, levels: list[float]) -> list[float]:
+        if len(levels) < 2:
+            raise ValueError(f"mission.levels = {levels!r}: at least two levels are needed (a survey "
+                             "level and the confirm level)")
+        if not all(math.isfinite(h) and h > 0 for h in levels):
+            raise ValueError(f"mission.levels = {levels!r}: every altitude must be finite and > 0 m")
+        if any(levels[n + 1] >= levels[n] for n in range(len(levels) - 1)):
+            raise ValueError(f"mission.levels = {levels!r}: altitudes must be strictly decreasing")
+        return levels
+
+    @model_validator(mode="after")
+    def _check_budgets(self) -> MissionConfig:
+        if len(self.level_budget_s) == 1 and len(self.levels) > 1:  # one value for every level
+            object.__setattr__(self, "level_budget_s", self.level_budget_s * len(self.levels))
+        if len(self.level_budget_s) != len(self.levels):
+            raise ValueError(f"mission.level_budget_s = {self.level_budget_s!r} has "
+                             f"{len(self.level_budget_s)} values; it needs one per level "
+                             f"({len(self.levels)}: {self.levels!r})")
+        if not all(math.isfinite(b) and b > 0 for b in self.level_budget_s):
+            raise ValueError(f"mission.level_budget_s = {self.level_budget_s!r}: every budget must be "
+                             "finite and > 0 s")
+        return self
+
+
+def _check_mission_against(cfg: Config) -> None:
+    """Cross-section checks of the mission: confirm-level GSD (camera) and site margin (flight)."""
+    m, cam, fl = cfg.mission, cfg.camera, cfg.flight
+    fx = (cam.width / 2.0) / math.tan(math.radians(cam.hfov_deg) / 2.0)  # as Intrinsics.from_hfov
+    h_max = m.hazard_size / m.hazard_pixels * fx
+    if m.levels[-1] > h_max + 1e-9:
+        raise ValueError(
+            f"mission.levels: the confirm level {m.levels[-1]:g} m is too high to resolve a "
+            f"{m.hazard_size:g} m hazard with {m.hazard_pixels:g} px ({cam.width} px, HFOV "
+            f"{cam.hfov_deg:g} deg): it must be at most {h_max:.4g} m")
+    if fl.navigation_noise:
+        sigma = math.hypot(fl.gnss_sigma, m.levels[-1] * math.tan(math.radians(fl.attitude_sigma_deg)))
+        if m.clearance_margin < 2.0 * sigma - 1e-9:
+            raise ValueError(
+                f"mission.clearance_margin = {m.clearance_margin:g} m is below 2 sigma = "
+                f"{2.0 * sigma:.3g} m of the ground-projection error at the confirm level "
+                f"{m.levels[-1]:g} m (flight.gnss_sigma {fl.gnss_sigma:g} m, attitude "
+                f"{fl.attitude_sigma_deg:g} deg)")
+
+
+def _check_per_level(name: str, value: float | list[float], lo: float, hi: float, lo_open: bool,
+                     hi_open: bool) -> float | list[float]:
+    """A scalar or a non-empty list of numbers, each inside the stated range (for the sensor model)."""
+    values = value if isinstance(value, list) else [value]
+    if not values:
+        raise ValueError(f"{name} must be a number or a non-empty list, one per level")
+    for v in values:
+        ok_lo = v > lo if lo_open else v >= lo
+        ok_hi = v < hi if hi_open else v <= hi
+        if not (math.isfinite(v) and ok_lo and ok_hi):
+            rng = f"{'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
+            raise ValueError(f"{name} value {v!r} is out of range: allowed {rng}")
+    return value
+
+
+class SensingConfig(Section):
+    """Sensor -> trial (paper eqs. 8-9): pixel fitness, level membership, best view, sensor model.
+
+    ``theta``, ``hit`` and ``false_alarm`` are one number for every level, or a list with one entry
+    per level of the mission (checked against the mission's levels by
+    :meth:`level_models`).
+    """
+
+    pixel_threshold: float = param(0.5, "", "a pixel is fit when its fitness p = sum_c w_c P[c] exceeds "
+                                   "this (paper eq. 8)", gt=0, lt=1)
+    rho: float = param(0.99, "", "a cell's trial succeeds when N_p / N_pc exceeds this (paper eq. 9)",
+                       ge=0, lt=1)
+    n_min_fraction: float = param(0.5, "", "a view counts only if its pixel count N_pc reaches this "
+                                  "fraction of the expected (s / GSD)^2", gt=0, le=1)
+    level_tolerance: float = param(3.0, "m", "a frame belongs to level h_n when its altitude is within "
+                                   "this of h_n; frames between levels give no trials", gt=0, le=100)
+    probability_tolerance: float = param(1e-3, "", "class probabilities of a pixel must sum to 1 "
+                                         "within this", gt=0, le=0.1)
+    theta: float | list[float] = param(0.3, "", "GBD dependence t of each level's trial on the "
+                                       "earlier ones, in [0, 1) (0: independent trials)")
+    hit: float | list[float] = param(0.95, "", "hit rate d of each level: Pr(success | fit cell), "
+                                     "in (0, 1]")
+    false_alarm: float | list[float] = param(0.1, "", "false-alarm rate f of each level: Pr(success "
+                                             "| unfit cell), in [0, 1), below the hit rate")
+
+    @field_validator("theta")
+    @classmethod
+    def _check_theta(cls, v: float | list[float]) -> float | list[float]:
+        return _check_per_level("sensing.theta", v, 0.0, 1.0, False, True)
+
+    @field_validator("hit")
+    @classmethod
+    def _check_hit(cls, v: float | list[float]) -> float | list[float]:
+        return _check_per_level("sensing.hit", v, 0.0, 1.0, True, False)
+
+    @field_validator("false_alarm")
+    @classmethod
+    def _check_false_alarm(cls, v: float | list[float]) -> float | list[float]:
+        return _check_per_level("sensing.false_alarm", v, 0.0, 1.0, False, True)
+
+    def level_models(self, n_levels: int) -> list[tuple[float, float, float]]:
+        """(theta, hit, false_alarm) for each of ``n_levels`` levels; scalars are broadcast.
+
+        Raises :class:`ConfigError` when a list does not have one entry per level, or when a level's
+        false-alarm rate is not below its hit rate.
+        """
+        if not isinstance(n_levels, int) or n_levels < 1:
+            raise ConfigError(f"the mission needs at least one level, got {n_levels!r}")
+        cols = []
+        for name in ("theta", "hit", "false_alarm"):
+            v = getattr(self, name)
+            if isinstance(v, list):
+                if len(v) != n_levels:
+                    raise ConfigError(f"sensing.{name} has {len(v)} entries but the mission has "
+                                      f"{n_levels} levels: give one per level or a single number")
+                cols.append([float(x) for x in v])
+            else:
+                cols.append([float(v)] * n_levels)
+        models = list(zip(*cols, strict=True))
+        for n, (_, d, f) in enumerate(models):
+            if not f < d:
+                raise ConfigError(f"level {n}: sensing.false_alarm = {f!r} must be below sensing.hit "
+                                  f"= {d!r}")
+        return models
+
+
+def _check_oracle_list(name: str, v: list[float], info, lo: float, hi: float) -> list[float]:
+    """One value per oracle altitude, each in [lo, hi]."""
+    alts = info.data.get("altitudes")
+    if alts is not None and len(v) != len(alts):
+        raise ValueError(f"{name} has {len(v)} values but oracle.altitudes has {len(alts)}")
+    for x in v:
+        if not (math.isfinite(x) and lo <= x <= hi):
+            raise ValueError(f"{name} value {x!r} is out of range: allowed [{lo:g}, {hi:g}]")
+    return v
+
+
+class OracleConfig(Section):
+    """The oracle segmenter (landsite.segmentation.oracle): how truth is degraded like a real net.
+
+    The per-altitude lists give, at each altitude of ``altitudes``, the net's blur, its confusion
+    within and between class groups and its logit noise; between them the values are interpolated
+    linearly in altitude, and held beyond the ends. Defaults are chosen to reproduce the paper's
+    figure 14 (a phone booth is seen at 20 m and lost at 150 m); the evaluation fits them to BiSeNet.
+    """
+
+    altitudes: list[float] = param([20.0, 50.0, 100.0, 150.0, 200.0], "m",
+                                   "altitudes at which the per-altitude lists are given, increasing")
+    blur_px: list[float] = param([0.8, 0.9, 1.1, 1.4, 1.8], "px",
+                                 "sigma of the net's Gaussian blur of class coverage, per altitude")
+    confusion_within: list[float] = param([0.04, 0.06, 0.1, 0.14, 0.2], "",
+                                          "share of a class's mass given to the other classes of "
+                                          "its group (paved, vegetation, small objects), per altitude")
+    confusion_between: list[float] = param([0.005, 0.01, 0.015, 0.02, 0.04], "",
+                                           "share of a class's mass spread over the classes of other "
+                                           "groups, per altitude")
+    noise: list[float] = param([0.25, 0.3, 0.35, 0.45, 0.7], "",
+                               "standard deviation of the smooth logit noise, per altitude")
+    noise_scale_px: float = param(8.0, "px", "correlation length of the logit noise (about the net's "
+                                  "output stride)", ge=1, le=256)
+    detect_coverage: float = param(0.5, "", "a small object (vehicle, street furniture, person, "
+                                   "construction) is seen where its blurred coverage reaches this; "
+                                   "below, it fades into the surrounding surface", gt=0, lt=1)
+    temperature: float = param(1.0, "", "softmax temperature of the output (> 1: less confident)",
+                               gt=0, le=10)
+
+    @field_validator("altitudes")
+    @classmethod
+    def _check_altitudes(cls, v: list[float]) -> list[float]:
+        if not v or any(not (math.isfinite(a) and a > 0) for a in v):
+            raise ValueError(f"oracle.altitudes must be a non-empty list of altitudes > 0 m, got {v!r}")
+        if any(b <= a for a, b in zip(v, v[1:], strict=False)):
+            raise ValueError(f"oracle.altitudes must be strictly increasing, got {v!r}")
+        return v
+
+    @field_validator("blur_px", "noise")
+    @classmethod
+    def _check_nonneg(cls, v: list[float], info) -> list[float]:
+        return _check_oracle_list(f"oracle.{info.field_name}", v, info, 0.0, 100.0)
+
+    @field_validator("confusion_within", "confusion_between")
+    @classmethod
+    def _check_share(cls, v: list[float], info) -> list[float]:
+        return _check_oracle_list(f"oracle.{info.field_name}", v, info, 0.0, 0.5)
+
+
+class CityConfig(Section):
+    """The procedural city (landsite.world.city): area, street network, land use, objects, staleness."""
+
+    size_m: float = param(1000.0, "m", "edge of the square city area (a whole number of texels)",
+                          gt=0, le=10000)
+    texel_m: float = param(0.25, "m", "edge of one texel of the truth layers (height, label, albedo)",
+                           ge=0.05, le=2.0)
+    block_min_m: float = param(45.0, "m", "smallest edge of a city block, sidewalks included",
+                               ge=15, le=1000)
+    block_max_m: float = param(140.0, "m", "largest edge of a city block; larger ones are split by a "
+                               "street", ge=20, le=5000)
+    building_height_min_m: float = param(5.0, "m", "lowest building (roof level)", ge=2, le=500)
+    building_height_max_m: float = param(80.0, "m", "tallest building (roof level)", ge=3, le=800)
+    park_share: float = param(0.12, "", "share of the block area given to parks (grass, trees, paths, "
+                              "ponds)", ge=0, le=0.8)
+    plaza_share: float = param(0.07, "", "share of the block area given to paved plazas", ge=0, le=0.8)
+    parking_share: float = param(0.06, "", "share of the block area given to parking lots", ge=0,
+                                 le=0.8)
+    construction_share: float = param(0.02, "", "share of the block area under construction and known "
+                                      "to the prior map", ge=0, le=0.8)
+    water_share: float = param(0.025, "", "share of the city area under water (ponds in parks, pools "
+                               "and fountains in plazas), as far as parks and plazas allow", ge=0,
+                               le=0.5)
+    trees_per_ha: float = param(70.0, "1/ha", "trees per hectare of park grass", ge=0, le=1000)
+    phone_booths_per_km2: float = param(70.0, "1/km^2", "phone booths (1 x 1 x 2.5 m) on the "
+                                        "sidewalks per square kilometre", ge=0, le=5000)
+    furniture_per_100m: float = param(3.0, "1/(100 m)", "benches and bins per 100 m of sidewalk",
+                                      ge=0, le=100)
+    lamp_spacing_m: float = param(30.0, "m", "spacing of the lamp posts along a sidewalk", ge=5, le=500)
+    parked_share: float = param(0.6, "", "occupancy of the parking lanes and parking-lot bays", ge=0,
+                                le=1)
+    people_per_1000m2: float = param(2.0, "1/(1000 m^2)", "pedestrians per 1000 m^2 of sidewalk and "
+                                     "plaza; they all walk", ge=0, le=200)
+    driving_per_km: float = param(6.0, "1/km", "moving vehicles per km of street", ge=0, le=200)
+    walk_speed_mps: float = param(1.4, "m/s", "mean walking speed of the pedestrians", gt=0, le=5)
+    drive_speed_min_mps: float = param(5.0, "m/s", "slowest moving vehicle", gt=0, le=60)
+    drive_speed_max_mps: float = param(10.0, "m/s", "fastest moving vehicle", gt=0, le=60)
+    stale_share: float = param(0.03, "", "share of the cells the prior map calls pavement (sidewalk, "
+                               "plaza) that hold a hazard the map does not know (new kiosks, "
+                               "construction, re-used lots), measured on grid.cell_size cells",
+                               ge=0, le=0.5)
+
+    @model_validator(mode="after")
+    def _check_city(self) -> CityConfig:
+        n = self.size_m / self.texel_m
+        if abs(n - round(n)) > 1e-6:
+            raise ValueError(f"city.size_m = {self.size_m:g} m is not a whole number of "
+                             f"city.texel_m = {self.texel_m:g} m texels")
+        if round(n) > 40000:
+            raise ValueError(f"city.size_m / city.texel_m = {round(n)} texels per side is over the "
+                             "40000 allowed")
+        pairs = (("block_min_m", "block_max_m"), ("building_height_min_m", "building_height_max_m"),
+                 ("drive_speed_min_mps", "drive_speed_max_mps"))
+        for lo, hi in pairs:
+            if getattr(self, lo) > getattr(self, hi):
+                raise ValueError(f"city.{lo} = {getattr(self, lo):g} is above city.{hi} = "
+                                 f"{getattr(self, hi):g}")
+        if self.block_max_m < 1.5 * self.block_min_m:
+            raise ValueError(f"city.block_max_m = {self.block_max_m:g} m must be at least 1.5 x "
+                             f"city.block_min_m = {self.block_min_m:g} m, or blocks cannot be split")
+        shares = self.park_share + self.plaza_share + self.parking_share + self.construction_share
+        if shares > 0.9:
+            raise ValueError(f"city.park_share + plaza_share + parking_share + construction_share = "
+                             f"{shares:g} leaves no room for buildings (at most 0.9)")
+        return self
+
+
+class SegmentationConfig(Section):
+    """The BiSeNet segmenter (landsite.segmentation): architecture, training data, training, scoring.
+
+    Training images are square crops of the configured camera (same focal length, a principal point
+    anywhere in the full image), so a pixel covers the same ground at a given altitude in training as
+    in flight.
+    """
+
+    width: float = param(1.0, "", "channel multiplier of the BiSeNet (1.0: about 1.3 M parameters)",
+                         ge=0.05, le=8)
+    threads: int = param(0, "", "torch CPU threads for inference and training (0: torch's default, "
+                         "one per physical core)", ge=0, le=1024)
+    batch_frames: int = param(4, "", "frames per forward pass in segment_batch", ge=1, le=1024)
+    image_size_px: int = param(256, "px", "edge of the square training images", ge=32, le=4096)
+    city_size_m: float = param(400.0, "m", "edge of each generated training city (city.size_m for "
+                               "the data set)", gt=0, le=10000)
+    first_city_seed: int = param(100000, "", "seed of the first training city (keeps the data set's "
+                                 "cities apart from the small seeds missions use)", ge=0)
+    altitude_min_m: float = param(10.0, "m", "lowest camera altitude of the data set", gt=0)
+    altitude_max_m: float = param(250.0, "m", "highest camera altitude of the data set", gt=0)
+    attitude_noise_deg: float = param(2.0, "deg", "standard deviation of the pitch and roll of the "
+                                      "data set's views (yaw is uniform)", ge=0, le=30)
+    clearance_m: float = param(4.0, "m", "least height of a data-set camera above the surface within "
+                               "clearance_m of its position", ge=0, le=100)
+    val_fraction: float = param(0.1, "", "share of the cities held out for validation (at least one)",
+                                gt=0, lt=0.5)
+    test_fraction: float = param(0.1, "", "share of the cities held out for testing (at least one)",
+                                 gt=0, lt=0.5)
+    steps: int = param(3000, "", "training steps (batches) of train-segmenter", ge=1)
+    batch_size: int = param(8, "", "training images per step", ge=1, le=4096)
+    learning_rate: float = param(2e-3, "", "peak AdamW learning rate", gt=0, le=1)
+    weight_decay: float = param(1e-2, "", "AdamW decoupled weight decay (not on norms and biases)",
+                                ge=0, le=1)
+    schedule: Literal["poly", "cosine"] = param("poly", "", "learning-rate decay after the warm-up: "
+                                                "polynomial (power 0.9) or cosine")
+    warmup_steps: int = param(100, "", "linear learning-rate warm-up steps", ge=0)
+    aux_weight: float = param(0.4, "", "weight of each auxiliary head's loss", ge=0, le=10)
+    class_weighting: Literal["median_frequency", "effective_number", "none"] = param(
+        "median_frequency", "", "class-balanced loss weights from the training pixels' class counts")
+    class_weight_power: float = param(0.5, "", "exponent applied to the class weights (0: none, "
+                                      "1: full balancing)", ge=0, le=2)
+    class_weight_max: float = param(10.0, "", "largest class weight relative to the smallest",
+                                    ge=1, le=1000)
+    ohem: bool = param(False, "", "online hard example mining: average the loss over the hard pixels "
+                       "only")
+    ohem_threshold: float = param(0.7, "", "OHEM keeps pixels whose true-class probability is below "
+                                  "this (and at least 1/16 of the pixels)", gt=0, lt=1)
+    scale_min: float = param(0.8, "", "smallest random zoom of the augmentation", gt=0, le=1)
+    scale_max: float = param(1.25, "", "largest random zoom of the augmentation", ge=1, le=4)
+    jitter: float = param(0.2, "", "colour jitter: brightness, contrast and saturation factors in "
+                          "[1 - jitter, 1 + jitter]", ge=0, lt=1)
+    checkpoint_every: int = param(250, "", "steps between training checkpoints", ge=1)
+    eval_every: int = param(250, "", "steps between validation mIoU estimates", ge=1)
+    eval_images: int = param(64, "", "validation images of the in-training mIoU estimate", ge=1)
+    bands_m: list[float] = param([10.0, 40.0, 80.0, 120.0, 160.0, 200.0, 250.0], "m",
+                                 "altitude band edges of the model card's table, increasing")
+    headline_max_altitude_m: float = param(200.0, "m", "highest altitude of the pooled model-card "
+                                           "figures", gt=0)
+    min_band_pixels: int = param(2000, "", "classes with fewer true pixels in a table are marked, "
+                                 "not averaged", ge=1)
+    ece_bins: int = param(15, "", "equal-width bins of the expected calibration error", ge=2, le=1000)
+
+    @model_validator(mode="after")
+    def _check_segmentation(self) -> SegmentationConfig:
+        if self.altitude_min_m >= self.altitude_max_m:
+            raise ValueError(f"segmentation.altitude_min_m = {self.altitude_min_m:g} m must be below "
+                             f"segmentation.altitude_max_m = {self.altitude_max_m:g} m")
+        b = self.bands_m
+        if len(b) < 2 or any(y <= x for x, y in zip(b, b[1:], strict=False)):
+            raise ValueError(f"segmentation.bands_m must be at least two increasing edges, got {b!r}")
+        if self.val_fraction + self.test_fraction >= 0.8:
+            raise ValueError("segmentation.val_fraction + test_fraction must leave at least 20% of "
+                             "the cities for training")
+        return self
+
+
 # --------------------------------------------------------------------------------------------
 # The root
 # --------------------------------------------------------------------------------------------
@@ -73,6 +509,19 @@ class Config(Section):
 
     camera: CameraConfig = CameraConfig()
     grid: GridConfig = GridConfig()
+    prior: PriorConfig = PriorConfig()
+    truth: TruthConfig = TruthConfig()
+    flight: FlightConfig = FlightConfig()
+    mission: MissionConfig = MissionConfig()
+    sensing: SensingConfig = SensingConfig()
+    oracle: OracleConfig = OracleConfig()
+    city: CityConfig = CityConfig()
+    segmentation: SegmentationConfig = SegmentationConfig()
+
+    @model_validator(mode="after")
+    def _check_mission(self) -> Config:
+        _check_mission_against(self)
+        return self
 
 
 # --------------------------------------------------------------------------------------------
@@ -132,6 +581,9 @@ def _config_error(exc: ValidationError) -> ConfigError:
             unit = (info.json_schema_extra or {}).get("unit", "")
             lines.append(f"{key} = {value!r} is out of range: allowed {_range_text(info)}"
                          f"{' ' + unit if unit else ''} ({info.description})")
+        elif err["type"] == "value_error" and "error" in err.get("ctx", {}):
+            msg = str(err["ctx"]["error"])  # a validator's own message, without pydantic's prefix
+            lines.append(msg if not key or msg.startswith(key) else f"{key} = {value!r}: {msg}")
         else:
             where = f"{key} = {value!r}: " if key else ""
             lines.append(f"{where}{err['msg']}")

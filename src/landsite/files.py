@@ -40,3 +40,25 @@ def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> None:
 def write_text_atomic(path: str | os.PathLike, text: str) -> None:
     """Write UTF-8 ``text`` to ``path`` atomically."""
     write_bytes_atomic(path, text.encode("utf-8"))
+
+
+def check_writable_dir(path: str | os.PathLike) -> Path:
+    """Create directory ``path`` if needed and check that a file can be written in it.
+
+    Raises :class:`~landsite.errors.InputError` naming the directory when it cannot be created
+    (e.g. a file is in the way) or written to. Returns the path.
+    """
+    import tempfile
+
+    from landsite.errors import InputError
+
+    path = Path(path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=path):
+            pass
+    except OSError as exc:
+        raise InputError(
+            f"output directory {str(path)!r} cannot be created or written to: {exc.strerror or exc}"
+        ) from None
+    return path

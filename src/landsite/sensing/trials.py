@@ -1,0 +1,318 @@
+"""From one frame's class probabilities to per-cell pixel counts (paper eqs. 8-9).
+
+For every pixel (m, n) of a frame, the landing fitness is p[m, n] = sum_c w_c P[c, m, n] with the
+label table's weights w_c (``landsite.labels.WEIGHTS``; truth never uses them). Each pixel is
+back-projected with its planar depth and the frame's camera-to-world transform
+(``landsite.sensing.camera.back_project_image``) and falls in the grid cell below its world point
+(``landsite.grid.Grid.world_to_flat``); pixels with no valid depth or outside the area are dropped.
+Per touched cell, N_pc counts its pixels and N_p those with p > ``threshold``; a view of a cell
+succeeds when N_p / N_pc > rho.
+
+:func:`count_cells` does all of this in one compiled pass over the frame (it also validates P);
+:func:`pixel_fitness` and :func:`pixel_cells` are the plain NumPy statements of the same two steps.
+
+>>> import numpy as np
+>>> from landsite.grid import Grid
+>>> from landsite.sensing.camera import BodyPose, Frame, Intrinsics, camera_to_world
+>>> k = Intrinsics.from_hfov(64, 48, np.pi / 2)           # fx = 32 px
+>>> pose = BodyPose(20.0, 20.0, 16.0)                      # nadir, 16 m up: GSD 0.5 m
+>>> frame = Frame(np.zeros((48, 64, 3), np.uint8), np.full((48, 64), 16.0, np.float32),
+...               camera_to_world(pose), k, 0.0, 16.0, pose)
+>>> p = np.zeros((12, 48, 64), np.float32); p[3] = 1.0    # all sidewalk (w = 0.8)
+>>> counts = count_cells(frame, p, Grid(0.0, 0.0, 2.0, 20, 20))
+>>> len(counts), int(counts.n_pc.sum()), int(counts.n_pc.max()), view_outcomes(counts, 0.99).all()
+(192, 3072, 16, np.True_)
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from landsite.errors import GeometryError, InputError
+from landsite.grid import Grid
+from landsite.labels import NUM_CLASSES, WEIGHTS
+from landsite.sensing.camera import Frame, back_project_image
+
+
+@dataclass(frozen=True)
+class CellCounts:
+    """Pixel counts of one frame over the cells it touched.
+
+    Attributes
+    ----------
+    cells : (n,) int64
+        Flat cell ids ``i * cols + j``, ascending, each once.
+    n_pc : (n,) int32
+        Pixels that fell in each cell (N_pc).
+    n_p : (n,) int32
+        Of those, pixels with fitness p > threshold (N_p).
+    frame_id : int
+        The frame the counts come from.
+    """
+
+    cells: np.ndarray
+    n_pc: np.ndarray
+    n_p: np.ndarray
+    frame_id: int
+
+    def __len__(self) -> int:
+        return int(self.cells.size)
+
+
+def check_probabilities(p: np.ndarray, frame: Frame, tolerance: float = 1e-3) -> np.ndarray:
+    """Check class probabilities P against a frame; return them as a C-contiguous float32 array.
+
+    Parameters
+    ----------
+    p : (C, H, W) float32
+        Class probabilities per pixel, C = ``landsite.labels.NUM_CLASSES``, (H, W) the frame's.
+    frame : Frame
+    tolerance : float
+        Allowed |sum_c P[c] - 1| per pixel.
+
+    Raises
+    ------
+    InputError
+        Naming the dtype or shape that does not match, or the first pixel (row, column) whose
+        probabilities are not finite, negative, or do not sum to 1.
+    """
+    _check_layout(p, frame)
+    p = np.ascontiguousarray(p)
+    total = p.sum(axis=0, dtype=np.float64)
+    bad = ~(np.abs(total - 1.0) <= tolerance) | (p.min(axis=0) < 0)
+    if bad.any():
+        _raise_bad_pixel(p, bad, tolerance)
+    return p
+
+
+def _check_layout(p: np.ndarray, frame: Frame) -> None:
+    if not isinstance(frame, Frame):
+        raise InputError(f"expected a landsite Frame, got {type(frame).__name__}")
+    if not isinstance(p, np.ndarray):
+        raise InputError(f"class probabilities must be a NumPy array, got {type(p).__name__}")
+    if p.dtype != np.float32:
+        raise InputError(f"class probabilities must be float32, got {p.dtype}")
+    expected = (NUM_CLASSES, *frame.shape)
+    if p.shape != expected:
+        raise InputError(
+            f"class probabilities have shape {p.shape}, expected {expected} "
+            f"({NUM_CLASSES} classes x the frame's {frame.shape[0]} x {frame.shape[1]} pixels; "
+            f"frame {frame.frame_id})"
+        )
+
+
+def _raise_bad_pixel(p: np.ndarray, bad: np.ndarray, tolerance: float) -> None:
+    v, u = (int(k) for k in np.argwhere(bad)[0])
+    col = p[:, v, u].astype(np.float64)
+    n_bad = int(np.count_nonzero(bad))
+    if not np.all(np.isfinite(col)):
+        why = "hold NaN or inf"
+    elif col.min() < 0:
+        why = f"hold a negative value {col.min():.6g}"
+    else:
+        why = f"sum to {col.sum():.6g}, not 1 within {tolerance:g}"
+    raise InputError(f"class probabilities at pixel (row {v}, column {u}) {why}; "
+                     f"{n_bad} pixel(s) are bad")
+
+
+def pixel_fitness(p: np.ndarray, weights: np.ndarray = WEIGHTS) -> np.ndarray:
+    """Per-pixel landing fitness p = sum_c w_c P[c] (paper eq. 8).
+
+    Parameters
+    ----------
+    p : (C, H, W) float array
+        Class probabilities.
+    weights : (C,) float
+        Landing weight of each class (default: the label table's).
+
+    Returns
+    -------
+    (H, W) float64
+    """
+    w = _check_weights(weights)
+    p = np.asarray(p)
+    if p.ndim != 3 or p.shape[0] != w.size:
+        raise InputError(f"class probabilities must be ({w.size}, H, W), got shape {p.shape}")
+    out = np.zeros(p.shape[1:], dtype=np.float64)
+    for c in range(w.size):  # same order and precision as the compiled kernel
+        out += w[c] * p[c].astype(np.float64)
+    return out
+
+
+def pixel_cells(frame: Frame, grid: Grid) -> np.ndarray:
+    """Flat cell id of every pixel of ``frame`` (back-projected with depth and pose), -1 if dropped.
+
+    Returns
+    -------
+    (H, W) int64
+        ``i * cols + j`` of the cell under each pixel's world point; -1 where the depth is NaN or the
+        point is outside the grid.
+    """
+    pts = back_project_image(frame.depth, frame.t_world_camera, frame.intrinsics)
+    with np.errstate(invalid="ignore"):
+        return grid.world_to_flat(pts[..., 0], pts[..., 1])
+
+
+def expected_pixels(frame: Frame, cell_size: float) -> float:
+    """Expected pixels in one cell seen at nadir from the frame's altitude: (s / GSD)^2.
+
+    GSD = altitude / sqrt(fx fy) (m / px), with the altitude of the camera above the ground.
+    """
+    h = frame.altitude
+    if not h > 0:
+        raise GeometryError(f"frame {frame.frame_id} has altitude {h!r} m; it must be > 0 m")
+    k = frame.intrinsics
+    return float(cell_size) ** 2 * k.fx * k.fy / (h * h)
+
+
+def view_outcomes(counts: CellCounts, rho: float) -> np.ndarray:
+    """Outcome of each view: True iff N_p / N_pc > rho (paper eq. 9); (n,) bool."""
+    rho = float(rho)
+    if not 0.0 <= rho < 1.0:
+        raise InputError(f"rho must be in [0, 1), got {rho!r}")
+    return counts.n_p > rho * counts.n_pc
+
+
+def count_cells(frame: Frame, p: np.ndarray, grid: Grid, *, weights: np.ndarray = WEIGHTS,
+                threshold: float = 0.5, tolerance: float = 1e-3) -> CellCounts:
+    """Per-cell pixel counts N_pc and N_p of one frame, validated and compiled.
+
+    Parameters
+    ----------
+    frame : Frame
+        Its depth (planar, m, NaN where nothing was hit) and camera-to-world transform place every
+        pixel on the grid.
+    p : (C, H, W) float32
+        Class probabilities (a segmenter's output) for this frame; each pixel must sum to 1 within
+        ``tolerance`` and be non-negative.
+    grid : Grid
+    weights : (C,) float
+        Landing weights w_c (default: the label table's).
+    threshold : float
+        A pixel is fit when its fitness p exceeds this (paper: 0.5).
+    tolerance : float
+        Allowed |sum_c P[c] - 1|.
+
+    Returns
+    -------
+    CellCounts
+        The touched cells (ascending flat ids) with N_pc and N_p.
+
+    Raises
+    ------
+    InputError
+        If P does not match the frame (dtype, shape) or a pixel's probabilities are invalid.
+    """
+    _check_layout(p, frame)
+    w = _check_weights(weights)
+    if w.size != p.shape[0]:
+        raise InputError(f"{w.size} weights for {p.shape[0]} classes")
+    threshold = float(threshold)
+    tolerance = float(tolerance)
+    if not 0.0 < threshold < 1.0:
+        raise InputError(f"pixel fitness threshold must be in (0, 1), got {threshold!r}")
+    if not tolerance > 0.0:
+        raise InputError(f"probability tolerance must be > 0, got {tolerance!r}")
+    p = np.ascontiguousarray(p)
+    depth = np.ascontiguousarray(frame.depth)
+    k = frame.intrinsics
+    t = frame.t_world_camera
+    n_pc, n_p, bbox, n_bad = _count_kernel(
+        p, depth, w, np.ascontiguousarray(t[:3, :3]), np.ascontiguousarray(t[:3, 3]),
+        k.fx, k.fy, k.cx, k.cy, float(grid.x0), float(grid.y0), float(grid.cell_size),
+        grid.rows, grid.cols, threshold, tolerance)
+    if n_bad:
+        total = p.sum(axis=0, dtype=np.float64)
+        _raise_bad_pixel(p, ~(np.abs(total - 1.0) <= tolerance) | (p.min(axis=0) < 0), tolerance)
+    cells, cpc, cp = _compact(n_pc, n_p, bbox[0], bbox[1], bbox[2], bbox[3], grid.cols)
+    return CellCounts(cells, cpc, cp, int(frame.frame_id))
+
+
+def _check_weights(weights) -> np.ndarray:
+    w = np.asarray(weights, dtype=np.float64)
+    if w.ndim != 1 or not np.all(np.isfinite(w)) or np.any((w < 0) | (w > 1)):
+        raise InputError(f"landing weights must be a 1-d array of values in [0, 1], got {weights!r}")
+    return w
+
+
+@numba.njit(cache=True, nogil=True)
+def _count_kernel(p, depth, w, r, t, fx, fy, cx, cy, x0, y0, s, rows, cols, threshold, tolerance):
+    """One pass: per pixel, validate P and compute fitness; back-project; count into dense arrays.
+
+    Returns dense (rows * cols,) int32 N_pc and N_p, the touched bounding box (i0, i1, j0, j1)
+    (inclusive; empty when i0 > i1), and the number of invalid pixels.
+    """
+    n_classes, height, width = p.shape
+    n_pc = np.zeros(rows * cols, dtype=np.int32)
+    n_p = np.zeros(rows * cols, dtype=np.int32)
+    total = np.empty(width)
+    fit = np.empty(width)
+    lowest = np.empty(width)
+    i0, i1, j0, j1 = rows, -1, cols, -1
+    n_bad = 0
+    for v in range(height):
+        total[:] = 0.0
+        fit[:] = 0.0
+        lowest[:] = np.inf
+        for c in range(n_classes):
+            wc = w[c]
+            for u in range(width):
+                x = np.float64(p[c, v, u])
+                total[u] += x
+                fit[u] += wc * x
+                if x < lowest[u]:
+                    lowest[u] = x
+        yr = (v - cy) / fy
+        for u in range(width):
+            if not (abs(total[u] - 1.0) <= tolerance and lowest[u] >= 0.0):
+                n_bad += 1
+                continue
+            d = np.float64(depth[v, u])
+            if not d > 0.0:  # NaN: nothing was hit
+                continue
+            xc = (u - cx) / fx * d
+            yc = yr * d
+            xw = r[0, 0] * xc + r[0, 1] * yc + r[0, 2] * d + t[0]
+            yw = r[1, 0] * xc + r[1, 1] * yc + r[1, 2] * d + t[1]
+            fj = math.floor((xw - x0) / s)
+            fi = math.floor((yw - y0) / s)
+            if not (fi >= 0.0 and fi < rows and fj >= 0.0 and fj < cols):
+                continue
+            i = int(fi)
+            j = int(fj)
+            cell = i * cols + j
+            n_pc[cell] += 1
+            if fit[u] > threshold:
+                n_p[cell] += 1
+            i0 = min(i0, i)
+            i1 = max(i1, i)
+            j0 = min(j0, j)
+            j1 = max(j1, j)
+    return n_pc, n_p, (i0, i1, j0, j1), n_bad
+
+
+@numba.njit(cache=True, nogil=True)
+def _compact(n_pc, n_p, i0, i1, j0, j1, cols):
+    """Touched cells of the dense counts inside the bounding box, in ascending flat order."""
+    n = 0
+    for i in range(i0, i1 + 1):
+        for j in range(j0, j1 + 1):
+            if n_pc[i * cols + j] > 0:
+                n += 1
+    cells = np.empty(n, dtype=np.int64)
+    cpc = np.empty(n, dtype=np.int32)
+    cp = np.empty(n, dtype=np.int32)
+    m = 0
+    for i in range(i0, i1 + 1):
+        for j in range(j0, j1 + 1):
+            k = i * cols + j
+            if n_pc[k] > 0:
+                cells[m] = k
+                cpc[m] = n_pc[k]
+                cp[m] = n_p[k]
+                m += 1
+    return cells, cpc, cp

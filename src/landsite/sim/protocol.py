@@ -1,0 +1,330 @@
+"""The simulator interface (DESIGN.md, Interfaces) and its conformance check.
+
+Every world landsite flies in — the embedded city, AirSim — is reached only through a
+:class:`Simulator`: ``reset(seed)``, ``fly_to(position, yaw) -> FlightReport``,
+``capture() -> Frame``, ``land(position) -> TouchdownReport`` and ``truth(frame)``. A Frame carries
+what the drone senses and believes (the navigation pose), never truth; ``truth(frame)`` returns the
+per-pixel class coverage of that capture and is for the evaluator and the oracle sensor only.
+
+:func:`check_simulator` is the conformance test of an adapter (in the spirit of Gymnasium's
+``check_env``): it raises :class:`~landsite.errors.SimulatorError` naming the first broken rule.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from dataclasses import dataclass
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from landsite.errors import GeometryError, InputError, SimulatorError
+from landsite.grid import Grid
+from landsite.labels import NUM_CLASSES
+from landsite.sensing.camera import Frame, Intrinsics
+
+
+@dataclass(frozen=True)
+class FlightReport:
+    """What one ``fly_to`` cost, and whether it ended in a collision.
+
+    Attributes
+    ----------
+    time : float, duration of the flight (s)
+    distance : float, length of the path actually flown (m)
+    energy : float, electrical energy spent (J)
+    collision : bool, the flight hit the world (the mission is then over)
+    collision_at : (x, y, z) true point of first contact (m), or None
+    timestamp : float, mission clock at the end of the flight (s)
+    position : (x, y, z) the navigation's position at the end (m)
+    """
+
+    time: float
+    distance: float
+    energy: float
+    collision: bool
+    collision_at: tuple[float, float, float] | None
+    timestamp: float
+    position: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class TouchdownReport:
+    """Where the drone truly touched down after ``land(position)``, and what truth says of it.
+
+    Attributes
+    ----------
+    commanded : (x, y) where landing was asked (m)
+    touchdown : (x, y, z) true touchdown point after the navigation error (m); for a collision on
+        the way, the contact point
+    error : float, horizontal distance between ``commanded`` and the true touchdown (m)
+    time, distance, energy : float, cost of the approach and the descent (s, m, J)
+    timestamp : float, mission clock at touchdown (s)
+    collision : bool, the approach hit the world before the descent began
+    safe : bool or None, truth (``landsite.world.truth``) at the true touchdown footprint when the
+        simulator can judge it, else None. For the evaluator only.
+    failed : tuple of str, the truth tests that failed (empty when safe or unknown)
+    surface_label : int or None, majority true label under the touchdown footprint
+    """
+
+    commanded: tuple[float, float]
+    touchdown: tuple[float, float, float]
+    error: float
+    time: float
+    distance: float
+    energy: float
+    timestamp: float
+    collision: bool
+    safe: bool | None
+    failed: tuple[str, ...] = ()
+    surface_label: int | None = None
+
+
+@runtime_checkable
+class Simulator(Protocol):
+    """The simulator interface every adapter implements.
+
+    Attributes
+    ----------
+    grid : Grid, the belief grid over the area (cell size from the configuration)
+    intrinsics : Intrinsics, of the downward camera
+    time : float, mission clock (s) since the last ``reset``
+    position : (3,) float, the navigation's current position (m)
+    """
+
+    grid: Grid
+    intrinsics: Intrinsics
+
+    @property
+    def time(self) -> float: ...
+
+    @property
+    def position(self) -> np.ndarray: ...
+
+    def reset(self, seed: int) -> None:
+        """Start a new mission: clock 0, drone at its start, randomness from ``seed``."""
+
+    def fly_to(self, position, yaw: float | None = None) -> FlightReport:
+        """Fly straight to ``position`` (3,) m (navigation frame), turning to ``yaw`` rad."""
+
+    def capture(self) -> Frame:
+        """One RGB-D capture at the current pose."""
+
+    def land(self, position) -> TouchdownReport:
+        """Fly to above ``position`` (x, y) m at the current altitude, descend and touch down."""
+
+    def truth(self, frame: Frame) -> np.ndarray:
+        """(C, H, W) float32 true class coverage of the pixels of ``frame``."""
+
+    def prior_map(self) -> Any:
+        """The operator's prior map of the area (``landsite.world.prior_map.PriorMap``)."""
+
+
+# --------------------------------------------------------------------------------------------
+# Conformance check
+# --------------------------------------------------------------------------------------------
+
+_METHODS = ("reset", "fly_to", "capture", "land", "truth", "prior_map")
+
+
+def _fail(msg: str) -> SimulatorError:
+    return SimulatorError(f"simulator conformance: {msg}")
+
+
+def check_frame(frame, intrinsics: Intrinsics) -> None:
+    """Raise :class:`SimulatorError` unless ``frame`` is a well-formed Frame of this camera."""
+    if not isinstance(frame, Frame):
+        raise _fail(f"capture() must return a Frame, got {type(frame).__name__}")
+    if frame.intrinsics != intrinsics:
+        raise _fail(f"frame intrinsics {frame.intrinsics} differ from the simulator's {intrinsics}")
+    h, w = intrinsics.height, intrinsics.width
+    if frame.rgb.shape != (h, w, 3) or frame.rgb.dtype != np.uint8:
+        raise _fail(f"frame rgb is {frame.rgb.dtype} {frame.rgb.shape}, expected uint8 {(h, w, 3)}")
+    if frame.depth.shape != (h, w) or frame.depth.dtype != np.float32:
+        raise _fail(f"frame depth is {frame.depth.dtype} {frame.depth.shape}, expected float32 {(h, w)}")
+    valid = np.isfinite(frame.depth)
+    if not valid.any():
+        raise _fail("frame depth has no valid pixel over the area")
+    if np.any(frame.depth[valid] <= 0):
+        raise _fail("frame depth must be > 0 m where valid")
+    if not math.isclose(frame.altitude, frame.t_world_camera[2, 3], rel_tol=1e-6, abs_tol=1e-6):
+        raise _fail(f"frame altitude {frame.altitude} m differs from the camera centre z "
+                    f"{frame.t_world_camera[2, 3]} m of its transform")
+    med = float(np.median(frame.depth[valid]))
+    if not med < 3.0 * max(frame.altitude, 1.0):
+        raise _fail(f"median depth {med:.1f} m is implausible at altitude {frame.altitude:.1f} m")
+
+
+def check_truth(cov, frame: Frame) -> None:
+    """Raise :class:`SimulatorError` unless ``cov`` is a valid (C, H, W) coverage of ``frame``.
+
+    Coverage fractions lie in [0, 1] and sum to 1 over classes at every pixel whose ray hit the
+    world; where nothing was hit (NaN depth) they sum to 0 or 1.
+    """
+    h, w = frame.shape
+    if not isinstance(cov, np.ndarray) or cov.dtype != np.float32 or cov.shape != (NUM_CLASSES, h, w):
+        got = f"{cov.dtype} {cov.shape}" if isinstance(cov, np.ndarray) else type(cov).__name__
+        raise _fail(f"truth() must return float32 {(NUM_CLASSES, h, w)}, got {got}")
+    if not np.all(np.isfinite(cov)) or cov.min() < -1e-6 or cov.max() > 1.0 + 1e-5:
+        raise _fail("truth coverage fractions must be finite and within [0, 1]")
+    total = cov.sum(axis=0, dtype=np.float64)
+    hit = np.isfinite(frame.depth)
+    if np.any(np.abs(total[hit] - 1.0) > 1e-3):
+        worst = float(np.max(np.abs(total[hit] - 1.0)))
+        raise _fail(f"truth coverage must sum to 1 where the ray hit, off by up to {worst:.3g}")
+    miss = total[~hit]
+    if np.any((np.abs(miss) > 1e-3) & (np.abs(miss - 1.0) > 1e-3)):
+        raise _fail("truth coverage must sum to 0 or 1 where nothing was hit")
+
+
+def _check_flight(rep, t_before: float, p_from: np.ndarray, p_to: np.ndarray, sim) -> None:
+    if not isinstance(rep, FlightReport):
+        raise _fail(f"fly_to() must return a FlightReport, got {type(rep).__name__}")
+    if rep.collision:
+        raise _fail(f"a conformance leg {p_from.tolist()} -> {p_to.tolist()} above the prior's tallest "
+                    f"obstacle collided at {rep.collision_at}")
+    length = float(np.linalg.norm(p_to - p_from))
+    for name in ("time", "distance", "energy", "timestamp"):
+        if not math.isfinite(getattr(rep, name)):
+            raise _fail(f"FlightReport.{name} = {getattr(rep, name)!r} is not finite")
+    if not rep.time > 0 or not rep.energy > 0:
+        raise _fail(f"a {length:.1f} m flight must take time and energy, got time={rep.time}, "
+                    f"energy={rep.energy}")
+    if not 0.5 * length - 1.0 <= rep.distance <= 2.0 * length + 1.0:
+        raise _fail(f"a {length:.1f} m leg reported a path of {rep.distance} m")
+    if abs(rep.timestamp - (t_before + rep.time)) > 1e-3 + 0.01 * rep.time:
+        raise _fail(f"FlightReport.timestamp {rep.timestamp} s != clock before {t_before} s + time "
+                    f"{rep.time} s")
+    if abs(sim.time - rep.timestamp) > 1e-6 + 1e-9 * rep.timestamp:
+        raise _fail(f"simulator clock {sim.time} s differs from the report's timestamp {rep.timestamp} s")
+    if np.linalg.norm(np.asarray(sim.position, dtype=float) - p_to) > 0.5:
+        raise _fail(f"after fly_to({p_to.tolist()}) the navigation position is {sim.position}")
+
+
+def _expect(exc_type, fn, what: str) -> None:
+    try:
+        fn()
+    except exc_type:
+        return
+    except Exception as exc:  # reported as a conformance failure
+        raise _fail(f"{what} raised {type(exc).__name__} ({exc}), expected {exc_type.__name__}") from exc
+    raise _fail(f"{what} did not raise {exc_type.__name__}")
+
+
+def _digest(h, *arrays) -> None:
+    for a in arrays:
+        a = np.ascontiguousarray(np.asarray(a))
+        h.update(str(a.dtype).encode())
+        h.update(str(a.shape).encode())
+        h.update(np.nan_to_num(a, nan=-1.0).tobytes() if a.dtype.kind == "f" else a.tobytes())
+
+
+def _episode(sim, seed: int) -> tuple[str, list[str]]:
+    """One scripted mission; returns its digest and the list of checks done."""
+    done: list[str] = []
+    h = hashlib.sha256()
+    sim.reset(seed)
+    if sim.time != 0:
+        raise _fail(f"reset() must start the clock at 0 s, got {sim.time}")
+    grid, k = sim.grid, sim.intrinsics
+    if not isinstance(grid, Grid):
+        raise _fail(f"sim.grid must be a Grid, got {type(grid).__name__}")
+    if not isinstance(k, Intrinsics):
+        raise _fail(f"sim.intrinsics must be Intrinsics, got {type(k).__name__}")
+    p0 = np.asarray(sim.position, dtype=np.float64)
+    if p0.shape != (3,) or not np.all(np.isfinite(p0)):
+        raise _fail(f"sim.position must be 3 finite numbers, got {sim.position!r}")
+    x_min, y_min, x_max, y_max = grid.bounds
+    if not (x_min <= p0[0] <= x_max and y_min <= p0[1] <= y_max):
+        raise _fail(f"start position {p0.tolist()} lies outside the area {grid.bounds}")
+
+    prior = sim.prior_map()
+    heights = np.asarray(getattr(prior, "heights", np.zeros(grid.shape)))
+    if heights.shape != grid.shape:
+        raise _fail(f"prior map heights have shape {heights.shape}, expected the grid's {grid.shape}")
+    done.append("reset, grid, intrinsics, position, prior map")
+
+    f1 = sim.capture()
+    check_frame(f1, k)
+    cov1 = sim.truth(f1)
+    check_truth(cov1, f1)
+    _digest(h, f1.rgb, f1.depth, f1.t_world_camera, [f1.timestamp], cov1)
+    done.append("capture() frame and truth(frame)")
+
+    # climb above the prior's tallest obstacle, then a short horizontal leg that stays in the area
+    z_safe = max(p0[2] + 5.0, float(heights.max(initial=0.0)) + 10.0)
+    p1 = np.array([p0[0], p0[1], z_safe])
+    t = sim.time
+    rep = sim.fly_to(p1)
+    _check_flight(rep, t, p0, p1, sim)
+    dx = 10.0 if p1[0] + 10.0 <= x_max else -10.0
+    p2 = p1 + np.array([dx, 0.0, 0.0])
+    t = sim.time
+    rep2 = sim.fly_to(p2, 0.5)
+    _check_flight(rep2, t, p1, p2, sim)
+    _digest(h, [rep.time, rep.distance, rep.energy, rep2.time, rep2.distance, rep2.energy])
+    done.append("fly_to() bookkeeping (time, distance, energy, clock, position)")
+
+    f2 = sim.capture()
+    check_frame(f2, k)
+    if not f2.frame_id > f1.frame_id:
+        raise _fail(f"frame ids must increase: {f1.frame_id} then {f2.frame_id}")
+    if not f2.timestamp >= rep2.timestamp:
+        raise _fail(f"frame timestamp {f2.timestamp} s precedes the flight's end {rep2.timestamp} s")
+    cov2 = sim.truth(f2)
+    check_truth(cov2, f2)
+    again = sim.truth(f1)
+    if not np.array_equal(again, cov1):
+        raise _fail("truth(frame) of an earlier frame changed after the drone moved on")
+    _digest(h, f2.rgb, f2.depth, f2.t_world_camera, [f2.timestamp], cov2)
+    done.append("frame ids and timestamps; truth of an earlier frame is stable")
+
+    _expect(InputError, lambda: sim.fly_to([np.nan, p2[1], p2[2]]), "fly_to with NaN")
+    _expect(InputError, lambda: sim.fly_to([p2[0], p2[1]]), "fly_to with 2 components")
+    _expect(GeometryError, lambda: sim.fly_to([p2[0], p2[1], -1.0]), "fly_to below ground")
+    _expect(InputError, lambda: sim.land([p2[0]]), "land with 1 component")
+    done.append("bad inputs raise InputError / GeometryError")
+
+    t = sim.time
+    td = sim.land(p2[:2])
+    if not isinstance(td, TouchdownReport):
+        raise _fail(f"land() must return a TouchdownReport, got {type(td).__name__}")
+    if not np.allclose(td.commanded, p2[:2]):
+        raise _fail(f"TouchdownReport.commanded {td.commanded} != requested {p2[:2].tolist()}")
+    tx, ty, tz = td.touchdown
+    if not all(math.isfinite(v) for v in (tx, ty, tz)) or tz < 0 or tz > p2[2]:
+        raise _fail(f"touchdown point {td.touchdown} is not between the ground and the drone")
+    if abs(math.hypot(tx - p2[0], ty - p2[1]) - td.error) > 1e-6:
+        raise _fail(f"TouchdownReport.error {td.error} m is not the distance from {td.commanded} "
+                    f"to {td.touchdown}")
+    if td.timestamp < t or td.time < 0 or td.energy < 0:
+        raise _fail(f"landing bookkeeping is inconsistent: {td}")
+    if td.safe is not None and not isinstance(td.safe, bool):
+        raise _fail(f"TouchdownReport.safe must be a bool or None, got {td.safe!r}")
+    _digest(h, [tx, ty, tz, td.error, td.time, td.energy])
+    _expect(SimulatorError, lambda: sim.fly_to(p2), "fly_to after landing")
+    _expect(SimulatorError, sim.capture, "capture after landing")
+    done.append("land() report; no flight after landing")
+    return h.hexdigest(), done
+
+
+def check_simulator(sim, seed: int = 0) -> list[str]:
+    """Conformance check of a simulator adapter; returns the list of checks passed.
+
+    Runs a short scripted mission twice from ``reset(seed)`` (two captures, a climb above the
+    prior's tallest obstacle, a short horizontal leg, bad inputs, a landing) and checks frame shapes
+    and dtypes, truth shape and sums, ``fly_to`` bookkeeping, the landing report, and that the two
+    runs are identical (determinism of ``reset(seed)``). Raises
+    :class:`~landsite.errors.SimulatorError` naming the first broken rule.
+    """
+    missing = [m for m in _METHODS if not callable(getattr(sim, m, None))]
+    missing += [a for a in ("grid", "intrinsics", "time", "position") if not hasattr(sim, a)]
+    if missing:
+        raise _fail(f"{type(sim).__name__} lacks {', '.join(missing)}")
+    first, done = _episode(sim, seed)
+    second, _ = _episode(sim, seed)
+    if first != second:
+        raise _fail(f"two missions from reset({seed}) differ: reset(seed) is not deterministic")
+    done.append("reset(seed) is deterministic")
+    return done

@@ -1,0 +1,282 @@
+"""The one definition of "safe to land" (DESIGN.md, Truth and evaluation).
+
+A region of the ground (a grid cell, or the true touchdown footprint of the drone) is **truly safe**
+when
+
+1. every texel in it has a landable label (``landsite.labels.LANDABLE``),
+2. no texel in it is transient (``landsite.labels.TRANSIENT``: vehicle, street furniture, person),
+3. its surface is flat: max - min of the height inside it is at most ``truth.flatness`` (m),
+4. it keeps a horizontal gap of at least ``truth.clearance`` (m) from every *clearance obstacle*: a
+   texel labelled building, tree or construction, or any texel at least ``truth.tall_object_height``
+   (m) tall whatever its label (lamp posts, phone booths, trucks). The gap is the exact distance
+   between the region and the obstacle texel's square, so a clearance of 1 m at 0.25 m texels
+   forbids the four texels next to a wall and allows the fifth.
+
+A site (a k x k block of cells) is safe iff every cell of it is (:func:`block_safe`). Truth reads the
+labels' ``landable`` and ``transient`` flags, never their landing weights, so tuning the weights
+cannot make the evaluation agree with itself. Every evaluation imports this module; nothing else
+defines "safe". The city passed in is the city *as it is now*: transients that moved count where
+they are.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+
+from landsite.config import Config, TruthConfig
+from landsite.errors import InputError
+from landsite.grid import Grid
+from landsite.labels import LANDABLE, NUM_CLASSES, TRANSIENT, label_id
+from landsite.world.city import City
+
+#: Labels that need the clearance whatever their height.
+CLEARANCE_LABELS: tuple[str, ...] = ("building", "tree", "construction")
+
+_CLEARANCE_LUT = np.zeros(NUM_CLASSES, dtype=bool)
+for _name in CLEARANCE_LABELS:
+    _CLEARANCE_LUT[label_id(_name)] = True
+
+#: Relative tolerance (of the texel edge) for region edges that fall on texel edges.
+_EPS = 1e-6
+
+
+def _section(cfg: TruthConfig | Config) -> TruthConfig:
+    if isinstance(cfg, Config):
+        return cfg.truth
+    if isinstance(cfg, TruthConfig):
+        return cfg
+    raise InputError(f"expected a TruthConfig or Config, got {type(cfg).__name__}")
+
+
+def clearance_obstacles(label: np.ndarray, height: np.ndarray, cfg: TruthConfig | Config) -> np.ndarray:
+    """Texels that need the clearance: building, tree, construction, or at least the tall height.
+
+    Parameters
+    ----------
+    label : (rows, cols) uint8 label ids
+    height : (rows, cols) float heights above ground (m)
+
+    Returns
+    -------
+    (rows, cols) bool
+    """
+    t = _section(cfg)
+    return _CLEARANCE_LUT[label] | (np.asarray(height) >= t.tall_object_height)
+
+
+def texel_clear(city: City, cfg: TruthConfig | Config) -> np.ndarray:
+    """(rows, cols) bool on the texel grid: the texel keeps the clearance from every obstacle.
+
+    The gap between the squares of texels (i, j) and (i + n, j + m) is
+    ``t sqrt(max(|n| - 1, 0)^2 + max(|m| - 1, 0)^2)``; it is computed exactly as the Euclidean
+    distance transform of the obstacles dilated by one texel (3 x 3).
+    """
+    t = _section(cfg)
+    obstacles = clearance_obstacles(city.label, city.height, t)
+    if t.clearance <= 0.0 or not obstacles.any():
+        return np.ones(city.grid.shape, dtype=bool)
+    grown = ndimage.binary_dilation(obstacles, structure=np.ones((3, 3), dtype=bool))
+    gap = ndimage.distance_transform_edt(~grown) * city.texel
+    return gap >= t.clearance * (1.0 - _EPS)
+
+
+def _cells_per_texel(city: City, grid: Grid) -> tuple[int, int, int]:
+    """Check that ``grid`` is laid over the texel grid of ``city``; (texels per cell, row0, col0)."""
+    tex = city.texel
+    k = grid.cell_size / tex
+    if abs(k - round(k)) > 1e-6 or round(k) < 1:
+        raise InputError(f"cell size {grid.cell_size} m is not a whole number of {tex} m texels")
+    k = round(k)
+    c0 = (grid.x0 - city.grid.x0) / tex
+    r0 = (grid.y0 - city.grid.y0) / tex
+    if abs(c0 - round(c0)) > 1e-6 or abs(r0 - round(r0)) > 1e-6:
+        raise InputError(f"grid origin ({grid.x0}, {grid.y0}) m is not on a texel corner of the city "
+                         f"(origin ({city.grid.x0}, {city.grid.y0}) m, texel {tex} m)")
+    c0, r0 = round(c0), round(r0)
+    if r0 < 0 or c0 < 0 or r0 + grid.rows * k > city.grid.rows or c0 + grid.cols * k > city.grid.cols:
+        raise InputError(f"grid bounds {grid.bounds} m extend outside the city area {city.grid.bounds} m")
+    return k, r0, c0
+
+
+def _blocks(layer: np.ndarray, grid: Grid, k: int, r0: int, c0: int) -> np.ndarray:
+    """(rows*k, cols*k) texel window -> (rows, cols, k*k) texels of each cell."""
+    win = layer[r0:r0 + grid.rows * k, c0:c0 + grid.cols * k]
+    return win.reshape(grid.rows, k, grid.cols, k).swapaxes(1, 2).reshape(grid.rows, grid.cols, k * k)
+
+
+@dataclass(frozen=True)
+class CellTruth:
+    """Per-cell truth layers on a cell grid, each (rows, cols) bool; ``safe`` is their conjunction."""
+
+    landable: np.ndarray
+    no_transient: np.ndarray
+    flat: np.ndarray
+    clear: np.ndarray
+
+    @property
+    def safe(self) -> np.ndarray:
+        """(rows, cols) bool: every test passed."""
+        return self.landable & self.no_transient & self.flat & self.clear
+
+
+def cell_truth(city: City, grid: Grid, cfg: TruthConfig | Config) -> CellTruth:
+    """Each of the four truth tests for every cell of ``grid`` (see the module docstring).
+
+    ``grid`` must lie inside the city area, its cells a whole number of texels on texel corners.
+    """
+    t = _section(cfg)
+    k, r0, c0 = _cells_per_texel(city, grid)
+    lab = _blocks(city.label, grid, k, r0, c0)
+    hgt = _blocks(city.height, grid, k, r0, c0)
+    landable = LANDABLE[lab].all(axis=2)
+    no_transient = ~TRANSIENT[lab].any(axis=2)
+    flat = (hgt.max(axis=2).astype(np.float64) - hgt.min(axis=2)) <= t.flatness + 1e-6
+    clear = _blocks(texel_clear(city, t), grid, k, r0, c0).all(axis=2)
+    return CellTruth(landable, no_transient, flat, clear)
+
+
+def cell_safe(city: City, grid: Grid, cfg: TruthConfig | Config) -> np.ndarray:
+    """(rows, cols) bool: the cell of ``grid`` is truly safe.
+
+    Parameters
+    ----------
+    city : City
+        The city as it is now (transients where they are).
+    grid : Grid
+        Cell grid inside the city area; cell size a whole number of texels, origin on a texel corner.
+    cfg : TruthConfig or Config
+    """
+    return cell_truth(city, grid, cfg).safe
+
+
+def block_safe(safe: np.ndarray, k: int) -> np.ndarray:
+    """Safety of every k x k block of cells: safe iff every cell of it is.
+
+    Parameters
+    ----------
+    safe : (rows, cols) bool, per-cell truth (:func:`cell_safe`)
+    k : int, block edge in cells, >= 1
+
+    Returns
+    -------
+    (rows - k + 1, cols - k + 1) bool; element (i, j) is the block of cells (i .. i+k-1, j .. j+k-1).
+    Empty along an axis shorter than ``k``.
+
+    >>> block_safe(np.array([[1, 1, 0], [1, 1, 1]], dtype=bool), 2)
+    array([[ True, False]])
+    """
+    s = np.asarray(safe)
+    if s.ndim != 2 or s.dtype != bool:
+        raise InputError(f"safe must be a 2-D bool array, got {s.dtype} of shape {s.shape}")
+    if isinstance(k, bool) or not isinstance(k, int | np.integer) or k < 1:
+        raise InputError(f"block size k must be an integer >= 1, got {k!r}")
+    k = int(k)
+    rows, cols = s.shape
+    if k > rows or k > cols:
+        return np.zeros((max(rows - k + 1, 0), max(cols - k + 1, 0)), dtype=bool)
+    sat = np.zeros((rows + 1, cols + 1), dtype=np.int64)  # summed-area table of unsafe cells
+    sat[1:, 1:] = (~s).astype(np.int64).cumsum(axis=0).cumsum(axis=1)
+    unsafe = sat[k:, k:] - sat[:-k, k:] - sat[k:, :-k] + sat[:-k, :-k]
+    return unsafe == 0
+
+
+@dataclass(frozen=True)
+class FootprintTruth:
+    """Truth of one touchdown footprint: the four tests, the majority label, and ``safe``."""
+
+    landable: bool
+    no_transient: bool
+    flat: bool
+    clear: bool
+    inside: bool
+    majority_label: int
+
+    @property
+    def safe(self) -> bool:
+        """Every test passed and the footprint lies inside the city."""
+        return self.inside and self.landable and self.no_transient and self.flat and self.clear
+
+    @property
+    def failed(self) -> tuple[str, ...]:
+        """Names of the failed tests (empty when safe)."""
+        names = ("inside", "landable", "no_transient", "flat", "clear")
+        return tuple(n for n in names if not getattr(self, n))
+
+
+def footprint_truth(city: City, x: float, y: float, half_size: float,
+                    cfg: TruthConfig | Config) -> FootprintTruth:
+    """Truth of the axis-aligned square touchdown footprint centred at (x, y) m.
+
+    Parameters
+    ----------
+    city : City
+        The city as it is at touchdown.
+    x, y : float
+        Centre of the footprint (m, world frame).
+    half_size : float
+        Half the edge of the footprint square (m), > 0; the drone radius gives a square that
+        bounds its disk. A texel belongs to the footprint when its square overlaps the footprint's
+        interior. A footprint reaching outside the city area is not safe (``inside`` False).
+    cfg : TruthConfig or Config
+    """
+    t = _section(cfg)
+    for name, v in (("x", x), ("y", y), ("half_size", half_size)):
+        if not isinstance(v, int | float | np.floating | np.integer) or not math.isfinite(v):
+            raise InputError(f"footprint {name} must be a finite number, got {v!r}")
+    if half_size <= 0:
+        raise InputError(f"footprint half_size must be > 0 m, got {half_size!r}")
+    g, tex = city.grid, city.texel
+    reach = half_size + t.clearance + tex
+    j0 = max(math.floor((x - reach - g.x0) / tex), 0)
+    j1 = min(math.floor((x + reach - g.x0) / tex) + 1, g.cols)
+    i0 = max(math.floor((y - reach - g.y0) / tex), 0)
+    i1 = min(math.floor((y + reach - g.y0) / tex) + 1, g.rows)
+    x_min, y_min, x_max, y_max = g.bounds
+    eps = _EPS * tex
+    inside = (x - half_size >= x_min - eps and x + half_size <= x_max + eps
+              and y - half_size >= y_min - eps and y + half_size <= y_max + eps)
+    if j0 >= j1 or i0 >= i1:
+        return FootprintTruth(False, False, False, False, False, 0)
+    lab = city.label[i0:i1, j0:j1]
+    hgt = city.height[i0:i1, j0:j1]
+    cx = g.x0 + (np.arange(j0, j1) + 0.5) * tex
+    cy = g.y0 + (np.arange(i0, i1) + 0.5) * tex
+    # gap between each texel's square and the footprint square, per axis (m)
+    gx = np.maximum(np.abs(cx - x) - 0.5 * tex - half_size, 0.0)
+    gy = np.maximum(np.abs(cy - y) - 0.5 * tex - half_size, 0.0)
+    ox = np.abs(cx - x) < 0.5 * tex + half_size - eps
+    oy = np.abs(cy - y) < 0.5 * tex + half_size - eps
+    inner = oy[:, None] & ox[None, :]
+    if not inner.any():
+        return FootprintTruth(False, False, False, False, inside, 0)
+    lab_in = lab[inner]
+    h_in = hgt[inner].astype(np.float64)
+    gap = np.hypot(gy[:, None], gx[None, :])
+    obst = clearance_obstacles(lab, hgt, t)
+    clear = not np.any(obst & (gap < t.clearance * (1.0 - _EPS)))
+    return FootprintTruth(
+        landable=bool(LANDABLE[lab_in].all()),
+        no_transient=not bool(TRANSIENT[lab_in].any()),
+        flat=bool(h_in.max() - h_in.min() <= t.flatness + 1e-6),
+        clear=bool(clear),
+        inside=bool(inside),
+        majority_label=int(np.bincount(lab_in, minlength=NUM_CLASSES).argmax()),
+    )
+
+
+def footprint_safe(city: City, x, y, half_size: float, cfg: TruthConfig | Config) -> np.ndarray | bool:
+    """Is the square touchdown footprint of half-size ``half_size`` (m) centred at (x, y) truly safe?
+
+    ``x`` and ``y`` (m) may be arrays (broadcast together); the result then has their shape.
+    See :func:`footprint_truth` for the footprint and the tests.
+    """
+    xs, ys = np.broadcast_arrays(np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64))
+    out = np.array([footprint_truth(city, float(a), float(b), half_size, cfg).safe
+                    for a, b in zip(xs.ravel(), ys.ravel(), strict=True)], dtype=bool)
+    if xs.ndim == 0:
+        return bool(out[0])
+    return out.reshape(xs.shape)
