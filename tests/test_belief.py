@@ -10,7 +10,7 @@ from __future__ import annotations
 import mpmath as mp
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import Phase, given, settings
 from hypothesis import strategies as st
 from scipy import integrate, special, stats
 
@@ -57,7 +57,8 @@ histories = st.integers(1, 8).flatmap(lambda n: st.tuples(
 ))
 
 
-@settings(max_examples=60, deadline=None)
+# no shrinking: each example costs three 30-digit quadratures, and a failure prints its example anyway
+@settings(max_examples=60, deadline=None, phases=[Phase.explicit, Phase.reuse, Phase.generate])
 @given(a=shape_param, b=shape_param, history=histories, kappa=st.floats(0.01, 0.99))
 def test_posterior_matches_quadrature(a, b, history, kappa):
     outcomes, theta, hit, fa, scalars = history
@@ -115,7 +116,7 @@ def test_independent_perfect_sensor_is_exactly_conjugate(a, b, outcomes, kappa):
 def test_grid_perfect_sensor_is_exactly_conjugate(distinct):
     rng = np.random.default_rng(7)
     grid, a, b = _random_grid(rng, (20, 30), n_max=6, distinct=distinct)
-    assert grid._prior_table_index() is not None if distinct else grid._prior_table_index() is None
+    assert (grid._prior_table_index() is not None) == bool(distinct)  # both exceedance paths
     for _ in range(6):
         cells = np.flatnonzero(rng.random(a.size) < 0.7)
         grid.apply_trials(cells, rng.integers(0, 2, cells.size))
@@ -140,11 +141,12 @@ def _random_grid(rng, shape, n_max, distinct=None):
 
 
 @settings(max_examples=12, deadline=None)
-@given(seed=st.integers(0, 2**32 - 1), distinct=st.sampled_from([4, None]), levels=st.integers(1, 6))
+@given(seed=st.integers(0, 2**32 - 1), distinct=st.sampled_from([2, None]), levels=st.integers(1, 6))
 def test_grid_agrees_with_posterior_cell_by_cell(seed, distinct, levels):
     rng = np.random.default_rng(seed)
-    shape = (12, 14)
+    shape = (16, 16)
     grid, a, b = _random_grid(rng, shape, n_max=6, distinct=distinct)
+    assert (grid._prior_table_index() is not None) == bool(distinct)  # both exceedance paths
     trials = [[] for _ in range(a.size)]  # (outcome, theta, hit, false_alarm) per cell
     for _ in range(levels):
         theta = float(rng.choice([0.0, rng.uniform(0, 0.99)]))
@@ -190,6 +192,7 @@ def per_component_exceedance(grid, kappa):
 def test_grid_exceedance_matches_per_component_betainc(distinct):
     rng = np.random.default_rng(3)
     grid, _, _ = _random_grid(rng, (40, 50), n_max=6, distinct=distinct)
+    assert (grid._prior_table_index() is not None) == bool(distinct)
     for level in range(6):
         cells = np.flatnonzero(rng.random(grid.alpha0.size) < 0.8)
         fa = 0.0 if level == 2 else 0.05  # fa = 0 leaves leading zero weights (m_lo > 0)
@@ -302,6 +305,8 @@ def test_grid_constructor_rejects_bad_input(a, b, n_max, message):
     ((1.0, 1.0, [1, 0]), {"hit": 1.5}, "hit"),
     ((1.0, 1.0, [1, 0]), {"false_alarm": -0.1}, "false_alarm=-0.1"),
     ((1.0, 1.0, [1, 0]), {"theta": [0.1, 0.2, 0.3]}, r"one value per outcome \(2\)"),
+    ((1.0, 1.0, [1, 0]), {"hit": "high"}, "hit must be a float"),
+    ((1.0, 1.0, [1, 1j]), {}, "0/1 numbers"),
 ])
 def test_posterior_rejects_bad_input(args, kwargs, message):
     with pytest.raises(InputError, match=message):
@@ -419,7 +424,8 @@ def _set(key, index, value):
     (lambda d: d.update(kind=np.array("something else")), "'kind'"),
     (lambda d: d.update(version=np.array(99)), "format version"),
     (lambda d: d.update(beta0=np.ones((6, 8))), r"'beta0' has shape \(6, 8\), expected \(6, 7\)"),
-    (lambda d: d.update(weights=np.zeros((6, 7, 4))), r"'weights' has shape \(6, 7, 4\), expected \(6, 7, 5\)"),
+    (lambda d: d.update(weights=np.zeros((6, 7, 4))),
+     r"'weights' has shape \(6, 7, 4\), expected \(6, 7, 5\)"),
     (lambda d: d.update(trials=d["trials"].astype(np.int64)), "'trials' has dtype int64, expected int32"),
     (lambda d: d.update(alpha0=d["alpha0"].astype(np.float32)), "dtype float32"),
     (_set("alpha0", (1, 2), np.nan), r"'alpha0' holds NaN: .*nan.* at index \(1, 2\)"),

@@ -74,6 +74,6 @@ def test_config_is_immutable_and_replace_validates():
     cfg = load_config()
     with pytest.raises(ValueError, match="frozen"):
         cfg.camera.width = 10
-    assert replace(cfg, camera={"width": 320}).camera.width == 320
+    assert replace(cfg, camera={"width": 800}).camera.width == 800
     with pytest.raises(ConfigError, match="camera.width"):
         replace(cfg, camera={"width": 1})

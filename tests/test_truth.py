@@ -20,6 +20,7 @@ from landsite.world.truth import (
     footprint_safe,
     footprint_truth,
     texel_clear,
+    within_gap,
 )
 
 TEX = 0.25  # m per texel
@@ -162,3 +163,29 @@ def test_bad_inputs(cfg):
         load_config(overrides={"truth": {"flatnes": 0.1}})
     with pytest.raises(ConfigError, match="truth.clearance"):
         load_config(overrides={"truth": {"clearance": -1.0}})
+
+
+def test_texel_gap_is_square_to_square(cfg):
+    c = plaza(10.0)
+    paint(c, 5.0, 5.25, 5.0, 5.25, "tree", 8.0)  # one obstacle texel at index (20, 20)
+    clear = texel_clear(c, cfg)  # clearance 1 m = 4 texels of gap
+    row = clear[20, 20:27]
+    np.testing.assert_array_equal(row, [False] * 5 + [True] * 2)  # offsets 0..4 blocked, 5 free
+    assert clear[24, 24] and not clear[23, 24]  # gaps hypot(0.75, 0.75) >= 1 > hypot(0.5, 0.75)
+
+
+@settings(max_examples=60, deadline=None)
+@given(arrays(bool, st.tuples(st.integers(1, 12), st.integers(1, 12))),
+       st.one_of(st.floats(0.0, 6.0, allow_nan=False), st.sampled_from([1.0, 4.0, 5.0, 5.0 + 1e-12])))
+def test_within_gap_matches_brute_force(mask, gap):
+    got = within_gap(mask, gap)
+    ii, jj = np.nonzero(mask)
+    rows, cols = mask.shape
+    want = np.zeros_like(mask)
+    for i in range(rows):
+        for j in range(cols):
+            if len(ii):
+                n = np.maximum(np.abs(ii - i) - 1, 0)
+                m = np.maximum(np.abs(jj - j) - 1, 0)
+                want[i, j] = bool(np.min(np.hypot(n, m)) < gap)
+    np.testing.assert_array_equal(got, want)

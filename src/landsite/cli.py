@@ -130,8 +130,359 @@ def _add_prior(sub) -> None:
     p.set_defaults(func=run)
 
 
+def _add_dataset(sub) -> None:
+    p = sub.add_parser(
+        "dataset",
+        help="render segmentation training data from the simulator (or convert a user's folder)",
+        description="Render --frames views of each of --cities seeded cities (altitudes, positions, "
+                    "yaw and attitude noise drawn as the [segmentation] section says) into compressed "
+                    "shards with a manifest; train / val / test are split by city seed. With "
+                    "--from-folder, convert a folder of images/ and labels/ with a --mapping file "
+                    "instead.",
+    )
+    p.add_argument("--out", type=Path, required=True, help="output directory")
+    p.add_argument("--cities", type=int, help="number of cities (>= 3)")
+    p.add_argument("--frames", type=int, help="views per city")
+    p.add_argument("--size", type=int, help="image edge in pixels (default segmentation.image_size_px)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the views, noise and split")
+    p.add_argument("--first-seed", type=int, help="seed of the first city (default "
+                   "segmentation.first_city_seed)")
+    p.add_argument("--soft", action="store_true", help="also store the class coverage fractions")
+    p.add_argument("--from-folder", type=Path, help="a folder with images/ and labels/ to convert")
+    p.add_argument("--mapping", type=Path, help="label-mapping file (JSON or TOML) for --from-folder")
+    p.add_argument("--config", type=Path, help="TOML file overlaid on the defaults")
+
+    def run(args) -> int:
+        from landsite.config import load_config
+        from landsite.errors import InputError
+        from landsite.segmentation import dataset
+
+        cfg = load_config(args.config)
+        if args.from_folder is not None:
+            if args.mapping is None:
+                raise InputError("--from-folder needs --mapping")
+            m = dataset.write_user_dataset(args.from_folder, args.mapping, args.out, cfg, size=args.size,
+                                           seed=args.seed)
+        else:
+            if args.cities is None or args.frames is None:
+                raise InputError("give --cities and --frames (or --from-folder and --mapping)")
+            from rich.progress import Progress
+
+            with Progress(disable=not sys.stderr.isatty()) as bar:
+                task = bar.add_task("rendering", total=args.cities)
+
+                def tick(done: int, total: int, what: str) -> None:
+                    bar.update(task, completed=done, description=what)
+                    if not sys.stderr.isatty():
+                        print(f"{done}/{total} {what}", flush=True)
+
+                m = dataset.write_dataset(args.out, args.cities, args.frames, cfg, size=args.size,
+                                          seed=args.seed, first_city_seed=args.first_seed,
+                                          soft=args.soft, progress=tick)
+        n = {s: sum(1 for i in m["images"] if i["split"] == s) for s in dataset.SPLITS}
+        print(f"wrote {len(m['images'])} images ({', '.join(f'{k} {v}' for k, v in n.items())}) "
+              f"to {args.out}")
+        return 0
+
+    p.set_defaults(func=run)
+
+
+def _add_train_segmenter(sub) -> None:
+    p = sub.add_parser(
+        "train-segmenter",
+        help="train, calibrate and score the BiSeNet segmenter",
+        description="Train BiSeNet on a data set made by `landsite dataset` (AdamW, class-balanced "
+                    "loss, auxiliary heads, checkpoints), fit its softmax temperature on the "
+                    "validation cities, score it on the test cities, and write the weights with a "
+                    "JSON sidecar (architecture, SHA-256, the model card's figures).",
+    )
+    p.add_argument("--data", type=Path, required=True, help="data set directory")
+    p.add_argument("--out", type=Path, required=True, help="weights file to write (.pt; sidecar .json)")
+    length = p.add_mutually_exclusive_group()
+    length.add_argument("--steps", type=int, help="training steps (default segmentation.steps)")
+    length.add_argument("--epochs", type=float, help="passes over the training split instead of steps")
+    p.add_argument("--width", type=float, help="channel multiplier (default segmentation.width)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the weights, batches and augmentation")
+    p.add_argument("--resume", action="store_true", help="continue from the checkpoint if there is one")
+    p.add_argument("--checkpoint", type=Path, help="checkpoint file (default "
+                   "DATA/checkpoints/<out stem>.ckpt)")
+    p.add_argument("--device", help="torch device, e.g. cpu or cuda (default: the GPU if present)")
+    p.add_argument("--threads", type=int, help="torch CPU threads (default segmentation.threads)")
+    p.add_argument("--card", type=Path, help="also write the model card (Markdown) here")
+    p.add_argument("--stop-at", type=int, help="stop after this step with a checkpoint (continue "
+                   "later with --resume)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar or progress lines")
+    p.add_argument("--config", type=Path, help="TOML file overlaid on the defaults")
+
+    def run(args) -> int:
+        from landsite.config import load_config
+        from landsite.segmentation.train import describe_weights, train
+
+        cfg = load_config(args.config)
+        result = train(args.data, args.out, cfg, steps=args.steps, epochs=args.epochs,
+                       width=args.width, seed=args.seed, resume=args.resume,
+                       checkpoint=args.checkpoint, device=args.device, threads=args.threads,
+                       progress=not args.no_progress, card=args.card, stop_at=args.stop_at)
+        if result.weights is not None:
+            print(describe_weights(result.weights))
+        return 0
+
+    p.set_defaults(func=run)
+
+
+def _add_city(sub) -> None:
+    p = sub.add_parser(
+        "city",
+        help="generate a procedural city and write its rasters, prior map and preview",
+        description="Generate (or load from the cache) the procedural city of a seed and write its "
+                    "truth layers at full texel resolution as north-up GeoTIFF (dsm.tif: surface "
+                    "height in m; labels.tif: label ids), the operator's prior map at cell "
+                    "resolution (prior_labels.tif, prior_heights.tif) and preview.png, a colour "
+                    "label map with a legend.",
+    )
+    p.add_argument("--seed", type=int, required=True, help="city seed (same seed, same city)")
+    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")
+    p.add_argument("--config", type=Path, metavar="FILE",
+                   help="TOML file overlaid on the defaults ([city] sets the size, texel, ...)")
+
+    def run(args) -> int:
+        import numpy as np
+
+        from landsite.config import load_config
+        from landsite.files import check_writable_dir
+        from landsite.labels import LABELS
+        from landsite.prior import write_geotiff
+        from landsite.world.city import load_city
+        from landsite.world.prior_map import operator_prior_map
+
+        cfg = load_config(args.config)
+        out = check_writable_dir(args.out)
+        city = load_city(args.seed, cfg)
+        prior = operator_prior_map(city, cfg)
+        written = [write_geotiff(out / "dsm.tif", city.height, city.grid),
+                   write_geotiff(out / "labels.tif", city.label, city.grid),
+                   write_geotiff(out / "prior_labels.tif", prior.label, prior.grid),
+                   write_geotiff(out / "prior_heights.tif", prior.height, prior.grid)]
+
+        from landsite.report.plots import plot_label_map, save_figure
+
+        fig = plot_label_map(city.label, city.grid)
+        fig.axes[0].set_title(f"City {args.seed}: true labels ({city.texel:g} m texels)")
+        written.append(save_figure(fig, out / "preview.png", dpi=150))
+
+        g = city.grid
+        counts = np.bincount(city.label.ravel(), minlength=len(LABELS))
+        print(f"city {args.seed}: {g.width:g} m x {g.height:g} m, {g.rows} x {g.cols} texels of "
+              f"{g.cell_size:g} m; tallest surface {float(city.height.max()):.1f} m; "
+              f"{len(city.transients) if city.transients is not None else 0} moving transients")
+        for lab in LABELS:
+            if counts[lab.id]:
+                print(f"  {lab.name:<18}{counts[lab.id] / g.size:>7.1%}")
+        print(f"prior map: {prior.grid.rows} x {prior.grid.cols} cells of {prior.grid.cell_size:g} m; "
+              f"{prior.n_stale} of {prior.n_pavement} pavement cells stale ({prior.stale_share:.1%})")
+        print(f"wrote {len(written)} files to {out}: {', '.join(w.name for w in written)}")
+        return 0
+
+    p.set_defaults(func=run)
+
+
+def _add_capture(sub) -> None:
+    p = sub.add_parser(
+        "capture",
+        help="capture one RGB-D frame with its true labels in a procedural city",
+        description="Place the downward camera of the embedded simulator at (x, y, altitude) over "
+                    "the city of a seed and capture one frame. Writes rgb.png, depth.npy (planar "
+                    "depth, m, float32, NaN where rays miss), labels.png (colour-coded), labels.npy "
+                    "(majority true label per pixel, uint8) and frame.json (pose, camera-to-world "
+                    "transform, intrinsics as fx, fy, cx, cy, width, height). The camera is placed "
+                    "exactly; with --navigation-noise the frame's pose is the navigation's belief.",
+    )
+    p.add_argument("--seed", type=int, required=True, help="city seed")
+    p.add_argument("--x", type=float, required=True, help="camera x, east (m, world frame)")
+    p.add_argument("--y", type=float, required=True, help="camera y, north (m, world frame)")
+    p.add_argument("--altitude", type=float, required=True,
+                   help="camera height above the ground z = 0 (m, > 0)")
+    p.add_argument("--yaw", type=float, default=0.0,
+                   help="heading (deg): 0 puts the top of the image east, counter-clockwise")
+    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")
+    p.add_argument("--config", type=Path, metavar="FILE", help="TOML file overlaid on the defaults")
+    p.add_argument("--navigation-noise", action="store_true",
+                   help="apply the [flight] navigation error to the frame's pose (default: exact)")
+
+    def run(args) -> int:
+        import json
+        import math
+
+        import numpy as np
+        from PIL import Image
+
+        from landsite.config import load_config, replace
+        from landsite.errors import GeometryError, InputError
+        from landsite.files import atomic_path, check_writable_dir, write_text_atomic
+        from landsite.labels import BY_ID, colourise
+        from landsite.sim.embedded import EmbeddedSimulator
+        from landsite.world.render import majority_label
+
+        for name in ("x", "y", "altitude", "yaw"):
+            if not math.isfinite(getattr(args, name)):
+                raise InputError(f"--{name} must be finite, got {getattr(args, name)!r}")
+        if args.altitude <= 0:
+            raise GeometryError(f"--altitude {args.altitude:g} m puts the camera at or below the "
+                                "ground; it must be > 0 m")
+        cfg = load_config(args.config)
+        if not args.navigation_noise:
+            cfg = replace(cfg, flight={"navigation_noise": False})
+        out = check_writable_dir(args.out)
+        sim = EmbeddedSimulator(cfg, args.seed)
+        sim.place([args.x, args.y, args.altitude], math.radians(args.yaw))
+        frame = sim.capture()
+        labels = majority_label(sim.truth(frame))
+
+        with atomic_path(out / "rgb.png") as tmp:
+            Image.fromarray(frame.rgb).save(tmp)
+        with atomic_path(out / "depth.npy") as tmp:
+            np.save(tmp, frame.depth)
+        with atomic_path(out / "labels.png") as tmp:
+            Image.fromarray(colourise(labels)).save(tmp)
+        with atomic_path(out / "labels.npy") as tmp:
+            np.save(tmp, labels)
+        meta = {"seed": args.seed,
+                "requested": {"x": args.x, "y": args.y, "altitude": args.altitude,
+                              "yaw_deg": args.yaw},
+                "navigation_noise": bool(args.navigation_noise),
+                **frame.metadata()}
+        write_text_atomic(out / "frame.json", json.dumps(meta, indent=2) + "\n")
+
+        k = frame.intrinsics
+        valid = np.isfinite(frame.depth)
+        counts = np.bincount(labels.ravel(), minlength=len(BY_ID))
+        top = ", ".join(f"{BY_ID[int(i)].name} {counts[i] / labels.size:.0%}"
+                        for i in np.argsort(counts)[::-1][:4] if counts[i])
+        print(f"frame of city {args.seed} at ({args.x:g}, {args.y:g}, {args.altitude:g}) m, yaw "
+              f"{args.yaw:g} deg: {k.width} x {k.height} px, GSD {k.gsd(args.altitude) * 100:.1f} cm/px "
+              f"at nadir; depth {np.nanmin(frame.depth) if valid.any() else float('nan'):.1f}.."
+              f"{np.nanmax(frame.depth) if valid.any() else float('nan'):.1f} m ({valid.mean():.0%} hit)")
+        print(f"labels: {top}")
+        print(f"wrote 5 files to {out}: rgb.png, depth.npy, labels.png, labels.npy, frame.json")
+        return 0
+
+    p.set_defaults(func=run)
+
+
+def _add_fly(sub) -> None:
+    p = sub.add_parser(
+        "fly",
+        help="fly a landing mission over the embedded city (the main job)",
+        description="Fly the multi-resolution descent over the procedural city of a seed: survey "
+                    "the search region from the highest level, keep the still-feasible cells level "
+                    "by level, confirm a k x k site at the lowest level, hover over it to check "
+                    "again, and land. Writes mission.json (outcome, site, truth at the true "
+                    "touchdown, per-level numbers, costs, compute time per stage, the decision "
+                    "log), report.html (self-contained) and descent.gif into --out; the mission "
+                    "state is saved after every frame under --out/state, so an interrupted "
+                    "mission continues with --resume.",
+    )
+    p.add_argument("--seed", type=int, default=0, help="city and mission seed (default 0)")
+    p.add_argument("--config", type=Path, metavar="FILE", help="TOML file overlaid on the defaults")
+    p.add_argument("--sensor", choices=("bisenet", "oracle"), default=None,
+                   help="segmenter: bisenet (the shipped weights) or oracle (truth degraded like a "
+                        "net); default: bisenet when its shipped weights exist, else oracle")
+    p.add_argument("--belief", choices=("gbd", "binomial"), default=None,
+                   help="belief model (default: mission.belief of the configuration, gbd)")
+    p.add_argument("--out", type=Path, default=Path("out/fly"), metavar="DIR",
+                   help="output directory (default out/fly)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the mission saved in --out/state (same seed, sensor, belief, config)")
+
+    def run(args) -> int:
+        import shutil
+
+        from rich.console import Console
+
+        from landsite.config import load_config, replace
+        from landsite.files import check_writable_dir
+        from landsite.mission.reachability import check_reachability
+        from landsite.mission.run import Mission, default_sensor, make_segmenter
+
+        cfg = load_config(args.config)
+        if args.belief:
+            cfg = replace(cfg, mission={"belief": args.belief})
+        out = check_writable_dir(args.out)  # before flying
+        reach = check_reachability(cfg)
+        state_dir = out / "state"
+        if args.resume and not (state_dir / "state.json").exists():
+            from landsite.errors import InputError
+
+            raise InputError(f"--resume: no saved mission in {str(state_dir)!r}")
+        sensor = args.sensor or default_sensor()
+        console = Console(stderr=True)
+        console.print(f"[bold]landsite fly[/]: seed {args.seed}, sensor [bold]{sensor}[/]"
+                      f"{'' if args.sensor else ' (default)'}, belief {cfg.mission.belief}, levels "
+                      f"{', '.join(f'{h:g}' for h in cfg.mission.levels)} m, tau_land "
+                      f"{cfg.mission.tau_land:g} (best reachable site {reach.best.best_site_score:.3f})")
+        if not args.resume and state_dir.exists():
+            shutil.rmtree(state_dir)
+        from landsite.sim.embedded import EmbeddedSimulator
+
+        with console.status("building the city ..."):
+            sim = EmbeddedSimulator(cfg, args.seed)
+            segmenter = make_segmenter(sensor, sim, cfg, args.seed)
+
+        def progress(event: str, info: dict) -> None:
+            if event == "level":
+                if info.get("kind") == "sites":
+                    return
+                console.print(f"[cyan]pass {info.get('pass')} level {info.get('level')}[/] at "
+                              f"{info.get('altitude_m'):g} m ({info.get('kind')}): {info.get('required')} "
+                              f"cells to cover with {info.get('captures')} captures, planned "
+                              f"{info.get('estimated_time_s', 0):.0f} s of {info.get('budget_s', 0):.0f} s"
+                              + (f", {info['budget_cut']} cut by the budget" if info.get("budget_cut")
+                                 else ""))
+            elif event == "frame":
+                console.print(f"  frame {info['frame_id']:>3} {info['purpose']:<11} "
+                              f"({info['x']:7.1f}, {info['y']:7.1f}, {info['altitude']:5.1f}) m, t = "
+                              f"{info['t']:6.1f} s", highlight=False)
+            elif event == "decision":
+                console.print(f"  [yellow]{info['from']} -> {info['to']}[/] ({info['event']}): {info['why']}",
+                              highlight=False)
+
+        mission = Mission(cfg, sim, segmenter, seed=args.seed, sensor=sensor, state_dir=state_dir,
+                          progress=progress)
+        if args.resume:
+            with console.status("replaying the saved mission ..."):
+                mission.resume()
+        try:
+            record = mission.run()
+        except KeyboardInterrupt:
+            console.print(f"[red]interrupted[/]: the mission state is saved in {state_dir}; continue "
+                          f"with: landsite fly --seed {args.seed} --out {out} --resume"
+                          + (f" --config {args.config}" if args.config else "")
+                          + (f" --sensor {sensor}" if args.sensor else "")
+                          + (f" --belief {args.belief}" if args.belief else ""))
+            raise
+        from landsite.report.mission import write_outputs
+
+        with console.status("writing the report ..."):
+            paths = write_outputs(out, mission, sim)
+        site, td, fl = record["site"], record["touchdown"], record["flight"]
+        console.print(f"[bold]outcome: {record['outcome']}[/]"
+                      + (f", site ({site['x']:.1f}, {site['y']:.1f}) m, score {site['score']:.3f}"
+                         if site else "")
+                      + (f", truth at touchdown: {'SAFE' if td['site_safe'] else 'UNSAFE'}"
+                         f" (error {td['error_m']:.2f} m)" if td else ""))
+        stages = ", ".join(f"{k} {v:.1f}" for k, v in record["compute_s"].items() if k != "total")
+        console.print(f"flight {fl['time_s']:.0f} s, {fl['path_length_m']:.0f} m, "
+                      f"{fl['energy_j'] / 1e3:.1f} kJ, {fl['frames']} frames; compute "
+                      f"{record['compute_s']['total']:.1f} s ({stages}); sensor {sensor}")
+        console.print("wrote " + ", ".join(str(v) for v in paths.values()))
+        return 0
+
+    p.set_defaults(func=run)
+
+
 #: Every subcommand, in the order ``--help`` lists them.
-COMMANDS = [_add_config, _add_prior]
+COMMANDS = [_add_config, _add_prior, _add_dataset, _add_train_segmenter, _add_city, _add_capture,
+            _add_fly]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -130,8 +130,8 @@ class MissionConfig(Section):
     """The multi-resolution mission (landsite.mission): levels, thresholds, site size, budgets, region."""
 
     levels: list[float] = param(
-        [200.0, 120.0, 70.0, 40.0], "m", "altitudes of the levels, strictly decreasing; the last is the "
-        "confirm level, low enough to resolve the smallest hazard")
+        [200.0, 150.0, 110.0, 80.0, 55.0, 40.0], "m", "altitudes of the levels, strictly decreasing; "
+        "the last is the confirm level, low enough to resolve the smallest hazard")
     hazard_size: float = param(1.0, "m", "edge of the smallest hazard the confirm level must resolve",
                                gt=0, le=100)
     hazard_pixels: float = param(8.0, "px", "pixels across the smallest hazard at the confirm level",
@@ -139,14 +139,14 @@ class MissionConfig(Section):
     kappa: float = param(0.5, "", "fitness threshold: the belief is about Pr(K > kappa)", gt=0, lt=1)
     tau_feasible: float = param(0.5, "", "a cell stays feasible while Pr(K > kappa) >= tau_feasible",
                                 gt=0, lt=1)
-    tau_land: float = param(0.6, "", "a site is declared only when its union-bound score "
+    tau_land: float = param(0.25, "", "a site is declared only when its union-bound score "
                             "1 - sum_i (1 - Pr(K_i > kappa)) reaches tau_land", gt=0, lt=1)
     clearance_margin: float = param(2.2, "m", "margin around the drone's footprint in a site (at least "
                                     "2 sigma of the ground-projection error at the confirm level)",
                                     ge=0, le=100)
     level_budget_s: list[float] = param(
-        [600.0, 300.0, 300.0, 300.0], "s", "flight-time budget of each level (one per level): the "
-        "ranked cells that do not fit are cut")
+        [600.0, 300.0, 300.0, 300.0, 300.0, 300.0], "s", "flight-time budget of each level (one per "
+        "level, or one value for all): the ranked cells that do not fit are cut")
     time_budget_s: float = param(2400.0, "s", "total flight time after which the mission is aborted",
                                  gt=0, le=1e6)
     energy_budget_j: float = param(8.0e5, "J", "total energy after which the mission is aborted",
@@ -341,7 +341,7 @@ class OracleConfig(Section):
     def _check_altitudes(cls, v: list[float]) -> list[float]:
         if not v or any(not (math.isfinite(a) and a > 0) for a in v):
             raise ValueError(f"oracle.altitudes must be a non-empty list of altitudes > 0 m, got {v!r}")
-        if any(b <= a for a, b in zip(v, v[1:], strict=False)):
+        if any(v[n + 1] <= v[n] for n in range(len(v) - 1)):
             raise ValueError(f"oracle.altitudes must be strictly increasing, got {v!r}")
         return v
 
@@ -361,8 +361,9 @@ class CityConfig(Section):
 
     size_m: float = param(1000.0, "m", "edge of the square city area (a whole number of texels)",
                           gt=0, le=10000)
-    texel_m: float = param(0.25, "m", "edge of one texel of the truth layers (height, label, albedo)",
-                           ge=0.05, le=2.0)
+    texel_m: float = param(0.25, "m", "edge of one texel of the truth layers (height, label, albedo); "
+                           "at most 0.5 m, so that lamp posts and people still cover a texel",
+                           ge=0.05, le=0.5)
     block_min_m: float = param(45.0, "m", "smallest edge of a city block, sidewalks included",
                                ge=15, le=1000)
     block_max_m: float = param(140.0, "m", "largest edge of a city block; larger ones are split by a "
@@ -443,6 +444,10 @@ class SegmentationConfig(Section):
                                  "cities apart from the small seeds missions use)", ge=0)
     altitude_min_m: float = param(10.0, "m", "lowest camera altitude of the data set", gt=0)
     altitude_max_m: float = param(250.0, "m", "highest camera altitude of the data set", gt=0)
+    altitude_sampling: Literal["uniform", "sqrt", "log"] = param(
+        "sqrt", "", "how training cities' altitudes are drawn between altitude_min_m and "
+        "altitude_max_m: uniform in h, in sqrt(h) (more low views, where small objects are "
+        "resolved), or in log(h); validation and test cities are always uniform in h")
     attitude_noise_deg: float = param(2.0, "deg", "standard deviation of the pitch and roll of the "
                                       "data set's views (yaw is uniform)", ge=0, le=30)
     clearance_m: float = param(4.0, "m", "least height of a data-set camera above the surface within "
@@ -491,12 +496,38 @@ class SegmentationConfig(Section):
             raise ValueError(f"segmentation.altitude_min_m = {self.altitude_min_m:g} m must be below "
                              f"segmentation.altitude_max_m = {self.altitude_max_m:g} m")
         b = self.bands_m
-        if len(b) < 2 or any(y <= x for x, y in zip(b, b[1:], strict=False)):
+        if len(b) < 2 or sorted(set(b)) != list(b):
             raise ValueError(f"segmentation.bands_m must be at least two increasing edges, got {b!r}")
         if self.val_fraction + self.test_fraction >= 0.8:
             raise ValueError("segmentation.val_fraction + test_fraction must leave at least 20% of "
                              "the cities for training")
         return self
+
+
+class RenderConfig(Section):
+    """The embedded ray-cast RGB-D camera (landsite.world.render): sun, sampling, optics, noise."""
+
+    supersample: int = param(1, "", "sub-rays per pixel along each image axis (n x n), each "
+                             "box-filtered over its own footprint; 1: one ray, area-integrated by "
+                             "the pixel footprint alone", ge=1, le=4)
+    blur_sigma_px: float = param(0.5, "px", "standard deviation of the Gaussian optical blur (0: none)",
+                                 ge=0, le=10)
+    noise_sigma: float = param(2.0, "DN", "standard deviation of the additive sensor read noise, in "
+                               "8-bit digital numbers", ge=0, le=50)
+    shot_noise: float = param(0.05, "DN", "shot-noise variance per DN of signal (Poisson-like: "
+                              "variance = noise_sigma^2 + shot_noise * signal)", ge=0, le=10)
+    sun_azimuth_deg: float = param(135.0, "deg", "direction of the sun, clockwise from north "
+                                   "(90: east)", ge=0, lt=360)
+    sun_elevation_deg: float = param(50.0, "deg", "elevation of the sun above the horizon", gt=0, le=90)
+    ambient: float = param(0.35, "", "share of a lit flat surface's light that comes from the sky: "
+                           "what a shadowed surface keeps", ge=0, le=1)
+    exposure: float = param(1.0, "", "gain: a lit flat surface of albedo a renders as exposure * a "
+                            "(clipped at 255)", gt=0, le=10)
+    void_level: int = param(0, "DN", "grey level of rays that hit nothing (outside the area, sky)",
+                            ge=0, le=255)
+    max_surface_slope: float = param(2.0, "", "steepest rise over run between neighbouring texels "
+                                     "shaded as a sloped surface; steeper steps are walls", gt=0, le=1e3)
+    threads: int = param(2, "", "numba threads of the ray cast", ge=1, le=256)
 
 
 # --------------------------------------------------------------------------------------------
@@ -517,6 +548,7 @@ class Config(Section):
     oracle: OracleConfig = OracleConfig()
     city: CityConfig = CityConfig()
     segmentation: SegmentationConfig = SegmentationConfig()
+    render: RenderConfig = RenderConfig()
 
     @model_validator(mode="after")
     def _check_mission(self) -> Config:

@@ -28,7 +28,7 @@ def check_shape_params(alpha, beta, *, names: tuple[str, str] = ("alpha", "beta"
         arr = np.asarray(value, dtype=np.float64)
         bad = ~(np.isfinite(arr) & (arr > 0))
         if np.any(bad):
-            first = arr[bad].flat[0] if arr.ndim else arr.item()
+            first = arr[bad].flat[0].item() if arr.ndim else arr.item()
             raise InputError(
                 f"{name} must be finite and > 0; got {first!r} ({int(np.count_nonzero(bad))} bad value(s))"
             )
@@ -53,7 +53,7 @@ def check_kappa(kappa) -> np.ndarray:
     arr = np.asarray(kappa, dtype=np.float64)
     bad = ~((arr > 0) & (arr < 1))
     if np.any(bad):
-        first = arr[bad].flat[0] if arr.ndim else arr.item()
+        first = arr[bad].flat[0].item() if arr.ndim else arr.item()
         raise InputError(f"kappa must lie in the open interval (0, 1); got {first!r}")
     return arr
 

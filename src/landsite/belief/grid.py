@@ -189,7 +189,9 @@ class BeliefGrid:
             bad = ~(np.isfinite(arr) & (arr > 0))
             if np.any(bad):
                 i, j = np.argwhere(bad)[0]
-                raise InputError(f"{name} must be finite and > 0; got {arr[i, j]!r} at cell ({i}, {j})")
+                raise InputError(
+                    f"{name} must be finite and > 0; got {arr[i, j].item()!r} at cell ({i}, {j})"
+                )
         if isinstance(n_max, bool) or not isinstance(n_max, int | np.integer) or n_max < 1:
             raise InputError(f"n_max must be an integer >= 1; got {n_max!r}")
         rows, cols = a0.shape
@@ -269,7 +271,7 @@ class BeliefGrid:
                     raise InputError(f"cell index {name} must be integers; got dtype {arr.dtype}")
                 bad = (arr < 0) | (arr >= size)
                 if np.any(bad):
-                    raise InputError(f"cell index {name} = {arr[bad].flat[0]} is outside [0, {size})")
+                    raise InputError(f"cell index {name} = {arr[bad].flat[0].item()} is outside [0, {size})")
             if i.shape != j.shape or i.ndim != 1:
                 raise InputError(f"cell indices i and j must be 1-D of one length; got {i.shape}, {j.shape}")
             return i.astype(np.int64) * cols + j
@@ -279,7 +281,7 @@ class BeliefGrid:
                              f"(i, j); got dtype {flat.dtype}, shape {flat.shape}")
         bad = (flat < 0) | (flat >= rows * cols)
         if np.any(bad):
-            raise InputError(f"flat cell index {flat[bad][0]} is outside [0, {rows * cols})")
+            raise InputError(f"flat cell index {flat[bad][0].item()} is outside [0, {rows * cols})")
         return flat.astype(np.int64, copy=False)
 
     def apply_trials(self, cells, outcomes, theta: float = 0.0, hit: float = 1.0,
@@ -328,13 +330,16 @@ class BeliefGrid:
     def _prior_table_index(self) -> np.ndarray | None:
         """Distinct-prior index of each cell when tabulating pays off, else None."""
         if self._use_table is None:
-            pairs = np.stack([self._a0.reshape(-1), self._b0.reshape(-1)], axis=1)
-            uniq, inverse = np.unique(pairs, axis=0, return_inverse=True)
-            entries = len(uniq) * (self.n_max + 1) * (self.n_max + 2) // 2
-            self._use_table = entries <= pairs.shape[0] // 4
-            if self._use_table:
-                self._prior_index = inverse.reshape(-1).astype(np.int64)
-                self._uniq = uniq
+            a0, b0 = self._a0.reshape(-1), self._b0.reshape(-1)
+            # a table of U (n_max + 1)(n_max + 2) / 2 betaincs pays off when it is small beside the grid
+            limit = a0.size // (2 * (self.n_max + 1) * (self.n_max + 2))
+            self._use_table = False
+            if len(np.unique(a0)) <= limit and len(np.unique(b0)) <= limit:
+                uniq, inverse = np.unique(a0 + 1j * b0, return_inverse=True)  # exact pairs
+                if len(uniq) <= limit:
+                    self._use_table = True
+                    self._prior_index = inverse.reshape(-1).astype(np.int64)
+                    self._uniq = np.stack([uniq.real, uniq.imag], axis=1)
         return self._prior_index if self._use_table else None
 
     def _table(self, kappa: float) -> np.ndarray:
@@ -513,7 +518,7 @@ def _check_layout(path, arrays: dict[str, np.ndarray]) -> None:
 def _check_values(path, arrays: dict[str, np.ndarray]) -> None:
     def fail(key, mask, what):
         where = tuple(int(v) for v in np.argwhere(mask)[0])
-        raise FileFormatError(f"{path}: {key!r} {what}: {arrays[key][where]!r} at index {where}")
+        raise FileFormatError(f"{path}: {key!r} {what}: {arrays[key][where].item()!r} at index {where}")
 
     for key in ("alpha0", "beta0"):
         arr = arrays[key]
@@ -545,4 +550,4 @@ def _check_values(path, arrays: dict[str, np.ndarray]) -> None:
     off = np.abs(total - 1.0) > 1e-9
     if np.any(off):
         i, j = (int(v) for v in np.argwhere(off)[0])
-        raise FileFormatError(f"{path}: 'weights' of cell ({i}, {j}) sum to {total[i, j]!r}, not 1")
+        raise FileFormatError(f"{path}: 'weights' of cell ({i}, {j}) sum to {total[i, j].item()!r}, not 1")

@@ -57,7 +57,7 @@ class BetaMixture:
             )
         bad = ~(np.isfinite(w) & (w >= 0))
         if np.any(bad):
-            raise InputError(f"mixture weights must be finite and >= 0; got {w[bad][0]!r}")
+            raise InputError(f"mixture weights must be finite and >= 0; got {w[bad][0].item()!r}")
         total = float(w.sum())
         if abs(total - 1.0) > 1e-9:
             raise InputError(f"mixture weights must sum to 1; they sum to {total!r}")
@@ -139,7 +139,10 @@ class BetaMixture:
 
 def _per_trial(value, n: int, name: str) -> np.ndarray:
     """``value`` (a float or one per trial) as a float64 array of length ``n``."""
-    arr = np.asarray(value, dtype=np.float64)
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"{name} must be a float or one float per outcome; got {value!r}") from exc
     if arr.ndim == 0:
         return np.full(n, float(arr))
     if arr.shape != (n,):
@@ -149,30 +152,35 @@ def _per_trial(value, n: int, name: str) -> np.ndarray:
 
 def check_sensor(theta, hit, false_alarm) -> None:
     """Raise unless theta in [0, 1) and 0 <= false_alarm < hit <= 1, elementwise (NaN rejected)."""
-    t, d, f = (np.asarray(v, dtype=np.float64) for v in (theta, hit, false_alarm))
+    try:
+        t, d, f = (np.asarray(v, dtype=np.float64) for v in (theta, hit, false_alarm))
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"theta, hit and false_alarm must be floats; got {theta!r}, {hit!r}, "
+                         f"{false_alarm!r}") from exc
     bad = ~((t >= 0) & (t < 1))
     if np.any(bad):
-        raise InputError(f"theta must lie in [0, 1); got {np.broadcast_to(t, bad.shape)[bad].flat[0]!r}")
+        raise InputError(f"theta must lie in [0, 1); got {t[bad].flat[0].item() if t.ndim else t.item()!r}")
     bad = ~((d > 0) & (d <= 1))
     if np.any(bad):
-        raise InputError(f"hit must lie in (0, 1]; got {np.broadcast_to(d, bad.shape)[bad].flat[0]!r}")
+        raise InputError(f"hit must lie in (0, 1]; got {d[bad].flat[0].item() if d.ndim else d.item()!r}")
     bad = ~((f >= 0) & (f < d))
     if np.any(bad):
         fb, db = np.broadcast_arrays(f, d)
         raise InputError(
-            f"false_alarm must satisfy 0 <= false_alarm < hit; got false_alarm={fb[bad].flat[0]!r}, "
-            f"hit={db[bad].flat[0]!r}"
+            f"false_alarm must satisfy 0 <= false_alarm < hit; got false_alarm={fb[bad].flat[0].item()!r}, "
+            f"hit={db[bad].flat[0].item()!r}"
         )
 
 
 def check_outcomes(outcomes) -> np.ndarray:
     """Return trial outcomes as an int8 array of 0/1, or raise naming the first bad value."""
     arr = np.asarray(outcomes)
-    if arr.dtype == object or not (np.issubdtype(arr.dtype, np.number) or arr.dtype == np.bool_):
+    if not (arr.dtype == np.bool_ or np.issubdtype(arr.dtype, np.integer)
+            or np.issubdtype(arr.dtype, np.floating)):
         raise InputError(f"outcomes must be 0/1 numbers; got dtype {arr.dtype}")
     bad = (arr != 0) & (arr != 1)
     if np.any(bad):
-        raise InputError(f"outcomes must each be 0 or 1; got {arr[bad].flat[0]!r}")
+        raise InputError(f"outcomes must each be 0 or 1; got {arr[bad].flat[0].item()!r}")
     return arr.astype(np.int8)
 
 
@@ -222,7 +230,7 @@ def posterior(alpha: float, beta: float, outcomes: Sequence[int], theta=0.0, hit
         On a bad prior, an outcome other than 0/1, or a sensor parameter out of range.
 
     >>> mix = posterior(2.0, 3.0, [1, 0, 1])
-    >>> mix.weights.tolist(), mix.alphas[2], mix.betas[2]
+    >>> mix.weights.tolist(), float(mix.alphas[2]), float(mix.betas[2])
     ([0.0, 0.0, 1.0, 0.0], 4.0, 4.0)
     """
     a0, b0 = (float(v) for v in check_shape_params(alpha, beta))

@@ -27,13 +27,19 @@ BiSeNetSegmenter` pads to :data:`STRIDE` for exact alignment. Weights are initia
 
 from __future__ import annotations
 
+import hashlib
+import io
+import json
 from dataclasses import asdict, dataclass
+from pathlib import Path
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from landsite.errors import InputError
+from landsite.errors import FileFormatError, InputError
+from landsite.files import write_bytes_atomic, write_text_atomic
 from landsite.labels import NUM_CLASSES
 
 #: Total down-sampling of the context path: pad inputs to a multiple of this.
@@ -45,7 +51,7 @@ MODES = ("train", "eval", "prob")
 
 def _ch(base: int, width: float) -> int:
     """``base`` channels scaled by ``width``, rounded to a multiple of 8 (at least 8)."""
-    return max(8, int(round(base * width / 8.0)) * 8)
+    return max(8, round(base * width / 8.0) * 8)
 
 
 @dataclass(frozen=True)
@@ -373,3 +379,253 @@ def _check_mode(mode: str) -> str:
 def count_parameters(model: nn.Module) -> int:
     """Number of trainable parameters."""
     return sum(p.numel() for p in model.parameters() if p.requires_grad)
+
+
+def fuse_batchnorm(model: BiSeNet) -> BiSeNet:
+    """Fold every BatchNorm into its convolution (in place; inference only): same outputs, less work.
+
+    The model must be in eval mode (the running statistics are what is folded).
+    """
+    if model.training:
+        raise InputError("fold BatchNorm only into a model in eval mode")
+    for m in model.modules():
+        if isinstance(m, ConvBNReLU) and isinstance(m[1], nn.BatchNorm2d):
+            conv, bn = m[0], m[1]
+            scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+            fused = nn.Conv2d(conv.in_channels, conv.out_channels, conv.kernel_size, conv.stride,
+                              conv.padding, groups=conv.groups, bias=True)
+            with torch.no_grad():
+                fused.weight.copy_(conv.weight * scale.view(-1, 1, 1, 1))
+                fused.bias.copy_(bn.bias - bn.running_mean * scale)
+            m[0] = fused
+            m[1] = nn.Identity()
+    return model
+
+
+# --------------------------------------------------------------------------------------------
+# Weights on disk: a state dict and a JSON sidecar with the architecture, SHA-256 and model card
+# --------------------------------------------------------------------------------------------
+
+#: Directory of the shipped weights inside the package.
+WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
+#: The shipped weights (state dict) and their sidecar.
+SHIPPED_WEIGHTS = WEIGHTS_DIR / "bisenet.pt"
+#: Largest weights file allowed (bytes).
+MAX_WEIGHTS_BYTES = 10 * 2**20
+SIDECAR_FORMAT = 1
+
+
+def sidecar_path(weights: str | Path) -> Path:
+    """The JSON sidecar of a weights file: same name, suffix ``.json``."""
+    return Path(weights).with_suffix(".json")
+
+
+def save_weights(model: BiSeNet, path: str | Path, info: dict | None = None) -> dict:
+    """Write ``model``'s state dict to ``path`` and its sidecar (architecture, SHA-256, ``info``).
+
+    Both files are written atomically, the weights first. Returns the sidecar's content. Raises
+    :class:`InputError` when the file would exceed :data:`MAX_WEIGHTS_BYTES`.
+    """
+    path = Path(path)
+    state = {k: v.detach().to("cpu").contiguous() for k, v in model.state_dict().items()}
+    buf = io.BytesIO()
+    torch.save(state, buf)
+    data = buf.getvalue()
+    if len(data) > MAX_WEIGHTS_BYTES:
+        raise InputError(f"weights of {len(data) / 2**20:.1f} MiB exceed the {MAX_WEIGHTS_BYTES / 2**20:g} "
+                         f"MiB allowed; use a smaller width (now {model.spec.width:g})")
+    sidecar = {"format": SIDECAR_FORMAT, "file": path.name, "sha256": hashlib.sha256(data).hexdigest(),
+               "bytes": len(data), "arch": model.spec.as_dict(), "parameters": count_parameters(model),
+               "temperature": float(model.temperature), **(info or {})}
+    write_bytes_atomic(path, data)
+    write_text_atomic(sidecar_path(path), json.dumps(sidecar, indent=1) + "\n")
+    return sidecar
+
+
+def read_sidecar(weights: str | Path) -> dict:
+    """The sidecar of ``weights``; raises :class:`FileFormatError` if missing or malformed."""
+    side = sidecar_path(weights)
+    try:
+        info = json.loads(side.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise FileFormatError(f"weights sidecar {str(side)!r} does not exist (it holds the checksum "
+                              "and architecture; train-segmenter writes it next to the weights)") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise FileFormatError(f"weights sidecar {str(side)!r} is not valid JSON: {exc}") from None
+    if not isinstance(info, dict) or info.get("format") != SIDECAR_FORMAT or \
+            not isinstance(info.get("sha256"), str) or not isinstance(info.get("arch"), dict):
+        raise FileFormatError(f"weights sidecar {str(side)!r} lacks format {SIDECAR_FORMAT}, sha256 or arch")
+    return info
+
+
+def load_weights(path: str | Path) -> tuple[BiSeNet, dict]:
+    """Load a :class:`BiSeNet` from ``path`` after checking its SHA-256 against the sidecar.
+
+    Returns the model (eval mode, ``aux_mode="prob"``) and the sidecar's content. A missing, corrupt,
+    tampered or mismatched file raises :class:`FileFormatError` saying which.
+    """
+    path = Path(path)
+    if not path.is_file():
+        hint = (" (no weights are shipped yet: produce them with `landsite train-segmenter`, see "
+                "docs/segmentation.md)") if path == SHIPPED_WEIGHTS else ""
+        raise FileFormatError(f"weights file {str(path)!r} does not exist{hint}")
+    info = read_sidecar(path)
+    data = path.read_bytes()
+    digest = hashlib.sha256(data).hexdigest()
+    if digest != info["sha256"]:
+        raise FileFormatError(f"weights file {str(path)!r} has SHA-256 {digest[:16]}..., but its sidecar "
+                              f"expects {info['sha256'][:16]}...: the file is corrupt or was tampered with")
+    try:
+        spec = BiSeNetSpec.from_dict(info["arch"])
+    except (InputError, TypeError) as exc:
+        raise FileFormatError(f"weights sidecar of {str(path)!r} has a bad architecture: {exc}") from None
+    try:
+        state = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises many kinds on a bad archive
+        raise FileFormatError(f"weights file {str(path)!r} is not a readable state dict: {exc}") from None
+    if not isinstance(state, dict):
+        raise FileFormatError(f"weights file {str(path)!r} holds a {type(state).__name__}, not a state dict")
+    model = BiSeNet(spec, aux_mode="prob")
+    try:
+        model.load_state_dict(state, strict=True)
+    except RuntimeError as exc:
+        raise FileFormatError(f"weights file {str(path)!r} does not fit its architecture: "
+                              f"{str(exc).splitlines()[0]}") from None
+    return model.eval(), info
+
+
+# --------------------------------------------------------------------------------------------
+# The segmenter: frames in, class probabilities out
+# --------------------------------------------------------------------------------------------
+
+
+def set_threads(threads: int | None) -> int:
+    """Set torch's CPU threads (process-wide) when ``threads`` > 0; return the number in use."""
+    if threads is not None:
+        if not isinstance(threads, int) or isinstance(threads, bool) or threads < 0:
+            raise InputError(f"threads must be an integer >= 0 (0: torch's default), got {threads!r}")
+        if threads > 0:
+            torch.set_num_threads(threads)
+    return torch.get_num_threads()
+
+
+def choose_device(device: str | torch.device | None = None) -> torch.device:
+    """``device``, or the GPU when one is present, else the CPU."""
+    if device is None:
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError):
+        raise InputError(f"unknown torch device {device!r}") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise InputError(f"device {device!r} asked for, but no CUDA GPU is available")
+    return dev
+
+
+def _as_rgb(frame, what: str = "frame") -> np.ndarray:
+    rgb = frame.rgb if hasattr(frame, "rgb") else frame
+    if not isinstance(rgb, np.ndarray):
+        raise InputError(f"{what} must be a Frame or an (H, W, 3) uint8 array, got {type(frame).__name__}")
+    if rgb.ndim != 3 or rgb.shape[2] != 3:
+        raise InputError(f"{what} must be an (H, W, 3) RGB image, got shape {rgb.shape}")
+    if rgb.dtype != np.uint8:
+        raise InputError(f"{what} must be uint8 RGB in [0, 255], got dtype {rgb.dtype}")
+    if rgb.shape[0] == 0 or rgb.shape[1] == 0:
+        raise InputError(f"{what} is empty: shape {rgb.shape}")
+    return rgb
+
+
+class BiSeNetSegmenter:
+    """BiSeNet behind landsite's segmenter interface: ``segment(frame) -> P`` (C, H, W) float32.
+
+    Parameters
+    ----------
+    weights : path, optional
+        Weights file with its ``.json`` sidecar (default: the shipped ones, :data:`SHIPPED_WEIGHTS`).
+        Its SHA-256 is checked before it is read.
+    device : str or torch.device, optional
+        Default: the GPU when present, else the CPU.
+    threads : int, optional
+        torch CPU threads (process-wide); default ``segmentation.threads`` of the defaults (0: torch's
+        own choice, one per physical core).
+    batch_frames : int, optional
+        Frames per forward pass in :meth:`segment_batch` (default ``segmentation.batch_frames``).
+
+    Any image size works: the image is padded (edge replication) to a multiple of :data:`STRIDE` and
+    the probabilities cropped back. P sums to 1 over classes at every pixel (softmax with the fitted
+    temperature, float32 rounding aside).
+    """
+
+    def __init__(self, weights: str | Path | None = None, device=None, threads: int | None = None,
+                 batch_frames: int | None = None) -> None:
+        from landsite.config import load_config
+
+        sc = load_config().segmentation
+        path = SHIPPED_WEIGHTS if weights is None else Path(weights)
+        model, self.info = load_weights(path)
+        self._setup(model, device, sc.threads if threads is None else threads,
+                    sc.batch_frames if batch_frames is None else batch_frames)
+        self.weights = path
+
+    @classmethod
+    def from_model(cls, model: BiSeNet, device=None, threads: int | None = None,
+                   batch_frames: int = 4) -> BiSeNetSegmenter:
+        """A segmenter around an in-memory model (a copy in eval mode; the model itself is untouched)."""
+        seg = cls.__new__(cls)
+        clone = BiSeNet(model.spec, aux_mode="prob")
+        clone.load_state_dict(model.state_dict())
+        seg.info = {"arch": model.spec.as_dict(), "temperature": float(model.temperature)}
+        seg.weights = None
+        seg._setup(clone.eval(), device, threads, batch_frames)
+        return seg
+
+    def _setup(self, model: BiSeNet, device, threads, batch_frames) -> None:
+        if not isinstance(batch_frames, int) or batch_frames < 1:
+            raise InputError(f"batch_frames must be a positive integer, got {batch_frames!r}")
+        self.threads = set_threads(threads)
+        self.device = choose_device(device)
+        self.batch_frames = batch_frames
+        self.model = fuse_batchnorm(model.eval().set_mode("prob")).to(self.device)
+
+    @property
+    def num_classes(self) -> int:
+        """Number of classes C of the output."""
+        return self.model.num_classes
+
+    @property
+    def temperature(self) -> float:
+        """Softmax temperature fitted on validation data."""
+        return float(self.model.temperature)
+
+    def segment(self, frame) -> np.ndarray:
+        """A Frame (or an (H, W, 3) uint8 image) -> class probabilities (C, H, W) float32."""
+        return self.segment_batch([frame])[0]
+
+    def segment_batch(self, frames) -> list[np.ndarray]:
+        """Several Frames or images -> a list of (C, H, W) float32; same-size frames share passes."""
+        rgbs = [_as_rgb(f, f"frame {i}") for i, f in enumerate(frames)]
+        out: list[np.ndarray | None] = [None] * len(rgbs)
+        by_size: dict[tuple[int, int], list[int]] = {}
+        for i, r in enumerate(rgbs):
+            by_size.setdefault(r.shape[:2], []).append(i)
+        for idx in by_size.values():
+            for k in range(0, len(idx), self.batch_frames):
+                chunk = idx[k:k + self.batch_frames]
+                probs = self.predict(np.stack([rgbs[i] for i in chunk]))
+                for i, p in zip(chunk, probs, strict=True):
+                    out[i] = p
+        return out
+
+    def predict(self, rgb: np.ndarray) -> np.ndarray:
+        """(N, H, W, 3) uint8 images -> (N, C, H, W) float32 probabilities, in one forward pass."""
+        rgb = np.asarray(rgb)
+        if rgb.ndim != 4 or rgb.dtype != np.uint8 or rgb.shape[-1] != 3 or 0 in rgb.shape:
+            raise InputError(f"predict takes (N, H, W, 3) uint8 images, got {rgb.dtype} {rgb.shape}")
+        _, h, w, _ = rgb.shape
+        ph, pw = -h % STRIDE, -w % STRIDE
+        with torch.inference_mode():
+            x = torch.from_numpy(np.ascontiguousarray(rgb)).to(self.device).permute(0, 3, 1, 2).float()
+            if ph or pw:
+                x = F.pad(x, (0, pw, 0, ph), mode="replicate")
+            p = self.model(x, mode="prob")[:, :, :h, :w]
+            return p.float().cpu().numpy()

@@ -124,6 +124,7 @@ class SegmentationScores:
         self.band_cm = np.zeros((len(self.bands) - 1, c, c), np.int64)
         self.band_images = np.zeros(len(self.bands) - 1, np.int64)
         self.images = 0
+        self.headline_images = 0
         self.land_hit = self.land_n = 0
         self.furn_hit = self.furn_n = 0
         self.top = np.zeros((3, b))            # count, sum confidence, sum correct
@@ -154,7 +155,8 @@ class SegmentationScores:
         valid = lab != IGNORE
         if np.any(lab[valid] >= NUM_CLASSES) or np.any(lab[valid] < 0):
             bad = lab[valid][(lab[valid] >= NUM_CLASSES) | (lab[valid] < 0)][0]
-            raise InputError(f"labels hold unknown id {int(bad)} (valid 0..{NUM_CLASSES - 1}, {IGNORE} ignored)")
+            raise InputError(f"labels hold unknown id {int(bad)} (valid 0..{NUM_CLASSES - 1}, "
+                             f"{IGNORE} ignored)")
         y = lab[valid].astype(np.int64)
         pv = p[:, valid].astype(np.float64)            # (C, n)
         if y.size == 0:
@@ -179,6 +181,7 @@ class SegmentationScores:
             self.furn_n += int(np.count_nonzero(is_f))
         if not in_headline:
             return
+        self.headline_images += 1
         self.cm += cm
         b = self.ece_bins
         conf = pv[pred, np.arange(y.size)]
@@ -193,10 +196,9 @@ class SegmentationScores:
         kc = np.clip((pv * b).astype(np.int64), 0, b - 1)       # (C, n)
         onehot = np.zeros_like(pv)
         onehot[y, np.arange(y.size)] = 1.0
-        flat = kc + (np.arange(NUM_CLASSES) * b)[:, None]
-        self.cls[0] += np.bincount(flat.ravel(), minlength=NUM_CLASSES * b).reshape(NUM_CLASSES, b)
-        self.cls[1] += np.bincount(flat.ravel(), pv.ravel(), minlength=NUM_CLASSES * b).reshape(NUM_CLASSES, b)
-        self.cls[2] += np.bincount(flat.ravel(), onehot.ravel(), minlength=NUM_CLASSES * b).reshape(NUM_CLASSES, b)
+        flat = (kc + (np.arange(NUM_CLASSES) * b)[:, None]).ravel()
+        for row, w in enumerate((None, pv.ravel(), onehot.ravel())):
+            self.cls[row] += np.bincount(flat, w, minlength=NUM_CLASSES * b).reshape(NUM_CLASSES, b)
         self.nll_sum += float(-np.sum(np.log(np.maximum(pv[y, np.arange(y.size)], 1e-12))))
         self.nll_n += y.size
 
@@ -220,6 +222,7 @@ class SegmentationScores:
         cls_ece = [_ece(*self.cls[:, c]) for c in present]
         return {
             "images": self.images,
+            "headline_images": self.headline_images,
             "pixels": n,
             "headline_altitude_m": list(self.headline),
             "miou": miou,
@@ -276,7 +279,9 @@ def format_scores(scores: dict) -> str:
 
     lo, hi = scores["headline_altitude_m"]
     lines = [
-        f"Pooled over {scores['images']} images ({lo:g}-{hi:g} m), {scores['pixels']} pixels.",
+        f"Pooled over {scores['headline_images']} images ({lo:g}-{hi:g} m), {scores['pixels']} pixels; "
+        f"{scores['landable_pixels']} pixels below {scores['landable_below_m']:g} m, "
+        f"{scores['furniture_pixels']} street-furniture pixels below {scores['furniture_below_m']:g} m.",
         "",
         "| figure | value | target |",
         "|---|---|---|",
@@ -290,14 +295,14 @@ def format_scores(scores: dict) -> str:
     lines += [f"| pixel accuracy | {f(scores.get('pixel_accuracy'))} | |",
               f"| ECE, class-wise mean | {f(scores.get('ece_classwise'))} | |",
               f"| NLL (nats / pixel) | {f(scores.get('nll'))} | |", ""]
-    head = "| class | all | " + " | ".join(f"{b['range_m'][0]:g}-{b['range_m'][1]:g} m" for b in scores["bands"])
-    lines += [f"Per-class IoU by altitude band (— : fewer than {scores['min_pixels']} true pixels, not averaged).",
-              "", head + " |", "|---" * (2 + len(scores["bands"])) + "|"]
+    bands = scores["bands"]
+    head = "| class | all | " + " | ".join(f"{b['range_m'][0]:g}-{b['range_m'][1]:g} m" for b in bands)
+    lines += [f"Per-class IoU by altitude band (— : fewer than {scores['min_pixels']} true pixels, "
+              "not averaged).", "", head + " |", "|---" * (2 + len(bands)) + "|"]
     for name in _NAMES:
         row = [f(scores["iou"][name])] + [f(b["iou"][name]) for b in scores["bands"]]
         lines.append(f"| {name} | " + " | ".join(row) + " |")
-    lines.append("| **mIoU** | " + " | ".join([f(scores["miou"])] + [f(b["miou"]) for b in scores["bands"]])
-                 + " |")
-    lines.append("| images | " + " | ".join([str(scores["images"])] + [str(b["images"]) for b in scores["bands"]])
-                 + " |")
+    lines.append("| **mIoU** | " + " | ".join([f(scores["miou"])] + [f(b["miou"]) for b in bands]) + " |")
+    counts = [str(scores["headline_images"])] + [str(b["images"]) for b in bands]
+    lines.append("| images | " + " | ".join(counts) + " |")
     return "\n".join(lines) + "\n"

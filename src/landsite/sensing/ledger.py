@@ -17,6 +17,7 @@ exactly where the saved one stopped.
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
 from collections.abc import Sequence
@@ -149,7 +150,7 @@ class LevelLedger:
         if not 0.0 <= rho < 1.0:
             raise InputError(f"rho must be in [0, 1), got {rho!r}")
         alts = [m.altitude for m in levels]
-        for a, b in zip(alts, alts[1:], strict=False):
+        for a, b in itertools.pairwise(alts):
             if not b < a:
                 raise InputError(f"level altitudes must be strictly decreasing, got {alts!r}")
             if a - b <= 2.0 * tolerance:
@@ -304,8 +305,10 @@ class LevelLedger:
         g = self.grid
         views = np.flatnonzero(self._best_frame >= 0)
         rec = self._records
-        cat = (lambda k, dt: np.concatenate([getattr(r, k) for r in rec]).astype(dt) if rec
-               else _empty(dt))
+
+        def cat(key: str, dtype) -> np.ndarray:
+            return np.concatenate([getattr(r, key) for r in rec]).astype(dtype) if rec else _empty(dtype)
+
         return {
             "version": np.array(LEDGER_VERSION, dtype=np.int64),
             "grid": np.array([g.x0, g.y0, g.cell_size, g.rows, g.cols], dtype=np.float64),

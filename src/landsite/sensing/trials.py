@@ -152,8 +152,8 @@ def pixel_cells(frame: Frame, grid: Grid) -> np.ndarray:
         ``i * cols + j`` of the cell under each pixel's world point; -1 where the depth is NaN or the
         point is outside the grid.
     """
-    pts = back_project_image(frame.depth, frame.t_world_camera, frame.intrinsics)
-    with np.errstate(invalid="ignore"):
+    with np.errstate(invalid="ignore"):  # inf depth: inf * 0 is NaN, and NaN drops
+        pts = back_project_image(frame.depth, frame.t_world_camera, frame.intrinsics)
         return grid.world_to_flat(pts[..., 0], pts[..., 1])
 
 
@@ -240,11 +240,13 @@ def _check_weights(weights) -> np.ndarray:
 
 
 @numba.njit(cache=True, nogil=True)
-def _count_kernel(p, depth, w, r, t, fx, fy, cx, cy, x0, y0, s, rows, cols, threshold, tolerance):
-    """One pass: per pixel, validate P and compute fitness; back-project; count into dense arrays.
+def _count_kernel(p, depth, w, r, t, fx, fy, cx, cy, x0, y0, s, rows, cols, threshold,
+                  tolerance):  # pragma: no cover - compiled
+    """One pass over the rows: validate P and compute fitness, back-project, count into dense arrays.
 
-    Returns dense (rows * cols,) int32 N_pc and N_p, the touched bounding box (i0, i1, j0, j1)
-    (inclusive; empty when i0 > i1), and the number of invalid pixels.
+    The arithmetic is that of ``back_project_image`` and ``Grid.world_to_flat`` (same operations in
+    the same order, float64). Returns dense (rows * cols,) int32 N_pc and N_p, the touched bounding
+    box (i0, i1, j0, j1) (inclusive; empty when i0 > i1), and the number of invalid pixels.
     """
     n_classes, height, width = p.shape
     n_pc = np.zeros(rows * cols, dtype=np.int32)
@@ -252,51 +254,59 @@ def _count_kernel(p, depth, w, r, t, fx, fy, cx, cy, x0, y0, s, rows, cols, thre
     total = np.empty(width)
     fit = np.empty(width)
     lowest = np.empty(width)
-    i0, i1, j0, j1 = rows, -1, cols, -1
+    cell = np.empty(width, dtype=np.int64)
+    good = np.empty(width, dtype=np.int32)
+    xr = np.empty(width)
+    for u in range(width):
+        xr[u] = (u - cx) / fx
+    fi_lo, fi_hi, fj_lo, fj_hi = np.inf, -np.inf, np.inf, -np.inf
     n_bad = 0
     for v in range(height):
-        total[:] = 0.0
-        fit[:] = 0.0
-        lowest[:] = np.inf
-        for c in range(n_classes):
+        for u in range(width):  # class sums, fitness and smallest probability of each pixel
+            x = np.float64(p[0, v, u])
+            total[u] = x
+            fit[u] = w[0] * x
+            lowest[u] = x
+        for c in range(1, n_classes):
             wc = w[c]
             for u in range(width):
                 x = np.float64(p[c, v, u])
                 total[u] += x
                 fit[u] += wc * x
-                if x < lowest[u]:
-                    lowest[u] = x
+                lowest[u] = min(lowest[u], x)
         yr = (v - cy) / fy
-        for u in range(width):
-            if not (abs(total[u] - 1.0) <= tolerance and lowest[u] >= 0.0):
-                n_bad += 1
-                continue
+        for u in range(width):  # back-projection and cell index, branch-free where possible
+            valid = (abs(total[u] - 1.0) <= tolerance) & (lowest[u] >= 0.0)  # False for NaN
+            n_bad += 0 if valid else 1
             d = np.float64(depth[v, u])
-            if not d > 0.0:  # NaN: nothing was hit
-                continue
-            xc = (u - cx) / fx * d
+            xc = xr[u] * d
             yc = yr * d
             xw = r[0, 0] * xc + r[0, 1] * yc + r[0, 2] * d + t[0]
             yw = r[1, 0] * xc + r[1, 1] * yc + r[1, 2] * d + t[1]
             fj = math.floor((xw - x0) / s)
             fi = math.floor((yw - y0) / s)
-            if not (fi >= 0.0 and fi < rows and fj >= 0.0 and fj < cols):
-                continue
-            i = int(fi)
-            j = int(fj)
-            cell = i * cols + j
-            n_pc[cell] += 1
-            if fit[u] > threshold:
-                n_p[cell] += 1
-            i0 = min(i0, i)
-            i1 = max(i1, i)
-            j0 = min(j0, j)
-            j1 = max(j1, j)
-    return n_pc, n_p, (i0, i1, j0, j1), n_bad
+            ok = valid & (d > 0.0) & (fi >= 0.0) & (fi < rows) & (fj >= 0.0) & (fj < cols)
+            fi = fi if ok else 0.0
+            fj = fj if ok else 0.0
+            cell[u] = np.int64(fi) * cols + np.int64(fj) if ok else -1
+            good[u] = 1 if fit[u] > threshold else 0
+            if ok:
+                fi_lo = min(fi_lo, fi)
+                fi_hi = max(fi_hi, fi)
+                fj_lo = min(fj_lo, fj)
+                fj_hi = max(fj_hi, fj)
+        for u in range(width):
+            k = cell[u]
+            if k >= 0:
+                n_pc[k] += 1
+                n_p[k] += good[u]
+    if fi_hi < 0.0:
+        return n_pc, n_p, (rows, -1, cols, -1), n_bad
+    return n_pc, n_p, (int(fi_lo), int(fi_hi), int(fj_lo), int(fj_hi)), n_bad
 
 
 @numba.njit(cache=True, nogil=True)
-def _compact(n_pc, n_p, i0, i1, j0, j1, cols):
+def _compact(n_pc, n_p, i0, i1, j0, j1, cols):  # pragma: no cover - compiled
     """Touched cells of the dense counts inside the bounding box, in ascending flat order."""
     n = 0
     for i in range(i0, i1 + 1):

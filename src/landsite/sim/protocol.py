@@ -118,7 +118,7 @@ class Simulator(Protocol):
         """(C, H, W) float32 true class coverage of the pixels of ``frame``."""
 
     def prior_map(self) -> Any:
-        """The operator's prior map of the area (``landsite.world.prior_map.PriorMap``)."""
+        """The operator's prior map on ``grid``: ``.grid``, ``.label`` and ``.height`` (rows, cols)."""
 
 
 # --------------------------------------------------------------------------------------------
@@ -240,9 +240,11 @@ def _episode(sim, seed: int) -> tuple[str, list[str]]:
         raise _fail(f"start position {p0.tolist()} lies outside the area {grid.bounds}")
 
     prior = sim.prior_map()
-    heights = np.asarray(getattr(prior, "heights", np.zeros(grid.shape)))
-    if heights.shape != grid.shape:
-        raise _fail(f"prior map heights have shape {heights.shape}, expected the grid's {grid.shape}")
+    if getattr(prior, "grid", None) != grid:
+        raise _fail(f"the prior map's grid {getattr(prior, 'grid', None)} is not the simulator's {grid}")
+    heights = np.asarray(getattr(prior, "height", None), dtype=np.float64)
+    if heights.shape != grid.shape or not np.all(np.isfinite(heights)):
+        raise _fail(f"prior map heights have shape {heights.shape}, expected finite {grid.shape}")
     done.append("reset, grid, intrinsics, position, prior map")
 
     f1 = sim.capture()

@@ -1,19 +1,38 @@
-"""The procedural city: full-resolution truth layers over a texel grid.
+"""The procedural city: full-resolution truth layers over a texel grid, its generation and cache.
 
 A :class:`City` holds, on a texel :class:`~landsite.grid.Grid` (grid order: row 0 at the south
 edge), the surface height (DSM, metres above the flat ground z = 0), the true label id of each
-texel, and its albedo colour. Generation, transients and caching build on this type.
+texel, and its albedo colour. A generated city also carries the operator's label layer (what an
+outdated map shows: no transients, no staleness changes), the boxes of its small objects and of its
+staleness changes, and its moving people and vehicles (:mod:`landsite.world.transients`), stamped
+on the layers at time 0.
+
+:func:`generate_city` builds a city from a seed: a street network of blocks of varied size
+(:mod:`~landsite.world.streets`), their land use (:mod:`~landsite.world.blocks`), what stands along
+the streets (:mod:`~landsite.world.streetscape`), the staleness changes
+(:mod:`~landsite.world.staleness`), textures (:mod:`~landsite.world.materials`) and the movers.
+One seed gives one city: every random draw comes from child streams of ``SeedSequence(seed)``.
+:func:`load_city` caches generated cities on disk (``.npz``, no pickle).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import hashlib
+import json
+import os
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
-from landsite.errors import InputError
+from landsite.errors import ConfigError, FileFormatError, InputError
+from landsite.files import atomic_path
 from landsite.grid import Grid
-from landsite.labels import check_label_array
+from landsite.labels import TRANSIENT, check_label_array
+
+#: Bump when the generator changes in a way the source hash would not show (data files, ...).
+GENERATOR_VERSION = 1
 
 
 @dataclass
@@ -32,6 +51,18 @@ class City:
         Surface colour before lighting.
     seed : int
         Seed the city was generated from (-1 for hand-built worlds).
+    prior_label : (rows, cols) uint8 or None
+        The operator's label per texel: the city before its staleness changes, with the surface
+        beneath every transient. Never a transient label. None for hand-built worlds.
+    objects : (n, 5) int32
+        Small static objects as (kind, r0, r1, c0, c1) texel boxes, half-open; kinds are
+        ``landsite.world.canvas.OBJECT_KINDS`` (phone_booth, bench, bin, lamp_post, kiosk,
+        parked_vehicle, tree).
+    changes : (m, 5) int32
+        Staleness changes (kind, r0, r1, c0, c1), kinds ``landsite.world.canvas.CHANGE_KINDS``:
+        hazards in the truth that the operator's map does not show.
+    transients : Transients or None
+        The moving people and vehicles, stamped on the layers at time ``transients.t``.
     """
 
     grid: Grid
@@ -39,6 +70,10 @@ class City:
     label: np.ndarray
     albedo: np.ndarray
     seed: int = -1
+    prior_label: np.ndarray | None = None
+    objects: np.ndarray = field(default_factory=lambda: np.zeros((0, 5), np.int32))
+    changes: np.ndarray = field(default_factory=lambda: np.zeros((0, 5), np.int32))
+    transients: object | None = None
 
     def __post_init__(self) -> None:
         shape = self.grid.shape
@@ -54,8 +89,319 @@ class City:
         if a.shape != (*shape, 3) or a.dtype != np.uint8:
             raise InputError(f"City.albedo must be uint8 {(*shape, 3)}, got {a.dtype} {a.shape}")
         self.height, self.albedo = h, a
+        if self.prior_label is not None:
+            if np.asarray(self.prior_label).shape != shape:
+                raise InputError(f"City.prior_label must have shape {shape}, got "
+                                 f"{np.asarray(self.prior_label).shape}")
+            self.prior_label = check_label_array(self.prior_label, "City.prior_label")
+            if TRANSIENT[self.prior_label].any():
+                raise InputError("City.prior_label holds transient labels; the operator's map has none")
+        for name in ("objects", "changes"):
+            arr = np.asarray(getattr(self, name))
+            if arr.size == 0:
+                arr = arr.reshape(0, 5)
+            if arr.ndim != 2 or arr.shape[1] != 5 or arr.dtype.kind not in "iu":
+                raise InputError(f"City.{name} must be an (n, 5) integer array, got {arr.dtype} "
+                                 f"{arr.shape}")
+            setattr(self, name, arr.astype(np.int32))
 
     @property
     def texel(self) -> float:
         """Texel edge (m)."""
         return self.grid.cell_size
+
+    def object_boxes(self, kind: str) -> np.ndarray:
+        """(n, 4) int32 texel boxes (r0, r1, c0, c1) of the small objects of one kind."""
+        from landsite.world.canvas import OBJECT_KIND
+
+        if kind not in OBJECT_KIND:
+            raise InputError(f"unknown object kind {kind!r}; known kinds: {', '.join(OBJECT_KIND)}")
+        return self.objects[self.objects[:, 0] == OBJECT_KIND[kind], 1:]
+
+    def box_to_world(self, box) -> tuple[float, float, float, float]:
+        """Texel box (r0, r1, c0, c1) -> world rectangle (x_min, y_min, x_max, y_max), m."""
+        r0, r1, c0, c1 = (int(v) for v in box)
+        g = self.grid
+        return (g.x0 + c0 * g.cell_size, g.y0 + r0 * g.cell_size,
+                g.x0 + c1 * g.cell_size, g.y0 + r1 * g.cell_size)
+
+
+# --------------------------------------------------------------------------------------------
+# Generation
+# --------------------------------------------------------------------------------------------
+
+_STREAMS = ("layout", "roads", "blocks", "vehicles", "furniture", "staleness", "texture", "movers")
+
+
+def _check_seed(seed) -> int:
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or not 0 <= seed < 2**63:
+        raise InputError(f"city seed must be an integer in [0, 2**63), got {seed!r}")
+    return int(seed)
+
+
+def _assign_land_use(rng: np.random.Generator, blocks, c) -> list[str]:
+    """One land use per block so that each use covers about its share of the block area."""
+    areas = np.array([b.area for b in blocks], dtype=np.float64)
+    total = areas.sum()
+    uses = ["buildings"] * len(blocks)
+    order = rng.permutation(len(blocks))
+    for use, share in (("park", c.park_share), ("plaza", c.plaza_share),
+                       ("parking", c.parking_share), ("construction", c.construction_share)):
+        goal, acc = share * total, 0.0
+        for i in order:
+            if acc >= goal:
+                break
+            if uses[i] != "buildings" or (acc > 0 and acc + areas[i] > 1.3 * goal):
+                continue
+            if acc == 0 and areas[i] > 2.0 * goal:  # one block would overshoot by far
+                continue
+            uses[i] = use
+            acc += areas[i]
+    return uses
+
+
+def _stochastic_round(rng: np.random.Generator, x: float) -> int:
+    base = int(np.floor(x))
+    return base + int(rng.random() < x - base)
+
+
+def generate_city(seed: int, cfg=None) -> City:
+    """Generate the city of ``seed`` under ``cfg`` (the defaults if None).
+
+    Parameters
+    ----------
+    seed : int
+        Seed in [0, 2**63): the same seed and configuration give the identical city.
+    cfg : landsite.config.Config, optional
+        Uses the ``city`` section, and ``grid.cell_size`` for the staleness share.
+
+    Returns
+    -------
+    City
+        ``size_m / texel_m`` texels square, origin (0, 0), movers stamped at time 0.
+
+    Examples
+    --------
+    >>> from landsite.config import load_config
+    >>> cfg = load_config(overrides={"city": {"size_m": 60.0}})
+    >>> city = generate_city(4, cfg)
+    >>> city.grid.shape, city.texel
+    ((240, 240), 0.25)
+    >>> bool(np.array_equal(city.albedo, generate_city(4, cfg).albedo))
+    True
+    >>> generate_city(-1, cfg)
+    Traceback (most recent call last):
+    ...
+    landsite.errors.InputError: city seed must be an integer in [0, 2**63), got -1
+    """
+    from landsite.config import load_config
+    from landsite.world import blocks as bl
+    from landsite.world import streets
+    from landsite.world.canvas import Canvas
+    from landsite.world.materials import apply_texture
+    from landsite.world.prior_map import PAVEMENT, cell_factor
+    from landsite.world.staleness import apply_staleness
+    from landsite.world.streetscape import furnish, park_along
+    from landsite.world.transients import spawn
+
+    seed = _check_seed(seed)
+    cfg = load_config() if cfg is None else cfg
+    c = cfg.city
+    t = c.texel_m
+    n = round(c.size_m / t)
+    try:
+        k_cell = cell_factor(t, (n, n), cfg.grid.cell_size)
+    except InputError:
+        raise ConfigError(f"grid.cell_size = {cfg.grid.cell_size:g} m must be a whole number of "
+                          f"city.texel_m = {t:g} m texels and divide city.size_m = {c.size_m:g} m"
+                          ) from None
+    rngs = dict(zip(_STREAMS, (np.random.default_rng(s) for s in
+                               np.random.SeedSequence(seed).spawn(len(_STREAMS))), strict=True))
+    cv = Canvas(n, n, t)
+    lay = rngs["layout"]
+    roads, blocks = streets.street_network(lay, n, n, t, c.block_min_m, c.block_max_m)
+    yellow = lay.random() < 0.5
+    for road in roads:
+        streets.paint_road(cv, rngs["roads"], road, yellow)
+    for block in blocks:
+        streets.paint_sidewalks(cv, rngs["roads"], block)
+    uses = _assign_land_use(lay, blocks, c)
+    cbd = lay.uniform(0.25, 0.75, 2) * n
+    water = [round(c.water_share * n * n)]
+    rb = rngs["blocks"]
+    h_min, h_max = c.building_height_min_m, c.building_height_max_m
+    rank = {"park": 0, "plaza": 1}  # water goes to parks first, then plazas
+    for i in sorted(range(len(blocks)), key=lambda i: rank.get(uses[i], 2)):
+        box = blocks[i].interior
+        if box[1] - box[0] < 4 or box[3] - box[2] < 4:
+            continue
+        centre = np.array([(box[0] + box[1]) / 2, (box[2] + box[3]) / 2])
+        downtown = float(np.exp(-((np.linalg.norm(centre - cbd) / (0.3 * n)) ** 2)))
+        use = uses[i]
+        if use == "park":
+            bl.paint_park(cv, rb, box, c.trees_per_ha, water)
+        elif use == "plaza":
+            bl.paint_plaza(cv, rb, box, water)
+        elif use == "parking":
+            bl.paint_parking(cv, rb, box, c.parked_share)
+        elif use == "construction":
+            bl.paint_construction(cv, rb, box)
+        else:
+            bl.paint_building_block(cv, rb, box, downtown, h_min, h_max, c.parked_share)
+    for road in roads:
+        park_along(cv, rngs["vehicles"], road, c.parked_share)
+    rf = rngs["furniture"]
+    booths = _stochastic_round(rf, c.phone_booths_per_km2 * (c.size_m / 1000.0) ** 2)
+    furnish(cv, rf, blocks, c.lamp_spacing_m, c.furniture_per_100m, booths)
+    apply_staleness(cv, rngs["staleness"], c.stale_share, k_cell)
+    apply_texture(cv.albedo, cv.material, rngs["texture"], t)
+    del cv.material
+    rm = rngs["movers"]
+    pave_m2 = float(np.isin(cv.label, PAVEMENT).sum()) * t * t
+    road_km = sum(r.length for r in roads) * t / 1000.0
+    movers = spawn(rm, cv.label, cv.height, t, roads, int(rm.poisson(c.people_per_1000m2 * pave_m2 / 1e3)),
+                   int(rm.poisson(c.driving_per_km * road_km)), c.walk_speed_mps,
+                   (c.drive_speed_min_mps, c.drive_speed_max_mps), prior=cv.prior)
+    city = City(Grid(0.0, 0.0, t, n, n), cv.height, cv.label, cv.albedo, seed, prior_label=cv.prior,
+                objects=np.asarray(cv.objects, np.int32).reshape(-1, 5),
+                changes=np.asarray(cv.changes, np.int32).reshape(-1, 5), transients=movers)
+    movers.stamp(city, 0.0)
+    return city
+
+
+# --------------------------------------------------------------------------------------------
+# Files and the cache
+# --------------------------------------------------------------------------------------------
+
+_WORLD_SOURCES = ("canvas.py", "materials.py", "streets.py", "blocks.py", "streetscape.py",
+                  "sprites.py", "staleness.py", "transients.py", "prior_map.py", "city.py")
+
+
+def code_version() -> str:
+    """Hash of the generator's source (world modules and the label table) and its version."""
+    import landsite
+
+    h = hashlib.sha256(f"{landsite.__version__}/{GENERATOR_VERSION}".encode())
+    here = Path(__file__).parent
+    for name in _WORLD_SOURCES:
+        h.update((here / name).read_bytes())
+    h.update((here.parent / "labels.py").read_bytes())
+    return h.hexdigest()
+
+
+def config_hash(cfg) -> str:
+    """Hash of the configuration a city depends on (``city`` section and ``grid.cell_size``)."""
+    data = {"city": cfg.city.model_dump(), "cell_size": cfg.grid.cell_size}
+    return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()
+
+
+def city_cache_dir(path: str | os.PathLike | None = None) -> Path:
+    """The city cache directory: ``path``, else ``$LANDSITE_CACHE``, else ``~/.cache/landsite``."""
+    if path is not None:
+        return Path(path)
+    env = os.environ.get("LANDSITE_CACHE")
+    return Path(env) if env else Path.home() / ".cache" / "landsite"
+
+
+def cache_path(seed: int, cfg, directory: str | os.PathLike | None = None) -> Path:
+    """Where the city of ``seed`` under ``cfg`` is cached."""
+    return city_cache_dir(directory) / (f"city-{_check_seed(seed)}-{config_hash(cfg)[:12]}-"
+                                   f"{code_version()[:12]}.npz")
+
+
+def save_city(city: City, path: str | os.PathLike, key: str = "") -> None:
+    """Write ``city`` to ``path`` (.npz, no pickle) atomically; ``key`` is stored for checks.
+
+    The layers are written without the movers, which are re-stamped on reading.
+    """
+    from landsite.world.transients import Transients
+
+    path = Path(path)
+    if path.suffix != ".npz":
+        raise InputError(f"a city file must end in .npz, got {str(path)!r}")
+    movers = city.transients
+    if movers is not None and not isinstance(movers, Transients):
+        raise InputError(f"City.transients must be a Transients, got {type(movers).__name__}")
+    t = movers.t if movers is not None else None
+    if movers is not None and t is not None:
+        movers.clear(city)
+    try:
+        g = city.grid
+        data = {
+            "height": city.height, "label": city.label, "albedo": city.albedo,
+            "grid": np.array([g.x0, g.y0, g.cell_size, g.rows, g.cols], np.float64),
+            "crs": np.array(g.crs or ""), "seed": np.array(city.seed, np.int64),
+            "objects": city.objects, "changes": city.changes, "key": np.array(key),
+        }
+        if city.prior_label is not None:
+            data["prior_label"] = city.prior_label
+        if movers is not None:
+            data["movers_t"] = np.array(np.nan if t is None else t, np.float64)
+            data["movers_texel"] = np.array(movers.texel, np.float64)
+            for name, arr in movers.arrays().items():
+                data[f"movers_{name}"] = arr
+        with atomic_path(path) as tmp:
+            np.savez(tmp, **data)
+    finally:
+        if movers is not None and t is not None:
+            movers.stamp(city, t)
+
+
+def read_city(path: str | os.PathLike, key: str | None = None) -> City:
+    """Read a city written by :func:`save_city`; with ``key``, check it matches the stored one.
+
+    Raises :class:`FileFormatError` if the file is missing, corrupt, or does not match.
+    """
+    from landsite.world.transients import FIELDS, Transients
+
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            files = set(z.files)
+            need = {"height", "label", "albedo", "grid", "crs", "seed", "objects", "changes", "key"}
+            if not need <= files:
+                raise FileFormatError(f"{str(path)!r} is not a landsite city file (missing "
+                                      f"{', '.join(sorted(need - files))})")
+            if key is not None and str(z["key"]) != key:
+                raise FileFormatError(f"{str(path)!r} holds another city or code version")
+            x0, y0, cell, rows, cols = (float(v) for v in z["grid"])
+            grid = Grid(x0, y0, cell, int(rows), int(cols), str(z["crs"]) or None)
+            city = City(grid, z["height"], z["label"], z["albedo"], int(z["seed"]),
+                        prior_label=z["prior_label"] if "prior_label" in files else None,
+                        objects=z["objects"], changes=z["changes"])
+            if "movers_t" in files:
+                arrays = {name: z[f"movers_{name}"] for name in FIELDS}
+                movers = Transients(float(z["movers_texel"]), **arrays)
+                city.transients = movers
+                t = float(z["movers_t"])
+                if np.isfinite(t):
+                    movers.stamp(city, t)
+    except FileNotFoundError:
+        raise FileFormatError(f"city file {str(path)!r} does not exist") from None
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as exc:
+        if isinstance(exc, FileFormatError):
+            raise
+        raise FileFormatError(f"city file {str(path)!r} is unreadable: {exc}") from None
+    return city
+
+
+def load_city(seed: int, cfg=None, cache_dir: str | os.PathLike | None = None) -> City:
+    """The city of ``seed`` under ``cfg``, from the cache if there, else generated and cached.
+
+    The cache key is (seed, configuration hash, code version); files are ``.npz`` under
+    ``cache_dir``, ``$LANDSITE_CACHE`` or ``~/.cache/landsite``, written atomically. An unreadable
+    cache file is regenerated.
+    """
+    from landsite.config import load_config
+
+    cfg = load_config() if cfg is None else cfg
+    path = cache_path(seed, cfg, cache_dir)
+    key = f"{int(seed)}/{config_hash(cfg)}/{code_version()}"
+    if path.exists():
+        try:
+            return read_city(path, key)
+        except FileFormatError:
+            pass
+    city = generate_city(seed, cfg)
+    save_city(city, path, key)
+    return city

@@ -86,10 +86,11 @@ def person(height_m: float, clothes, hair, texel: float) -> Sprite:
     return Sprite(mask, np.where(mask, height, 0).astype(np.float32), PERSON, albedo, mat.CLOTH)
 
 
-def random_person(rng: np.random.Generator, texel: float) -> Sprite:
-    """A pedestrian of random height (1.55-1.9 m) and clothes."""
+def person_colours(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Random (clothes, hair or hat) colours of a pedestrian."""
+    clothes = mat.cloth(rng)
     hair = mat.grey(rng, 15, 90, 15) if rng.random() < 0.85 else mat.cloth(rng)
-    return person(float(rng.uniform(1.55, 1.9)), mat.cloth(rng), hair, texel)
+    return clothes, hair
 
 
 def box(length_m: float, width_m: float, height_m: float, label: int, colour, material: int,

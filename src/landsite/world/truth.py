@@ -68,20 +68,54 @@ def clearance_obstacles(label: np.ndarray, height: np.ndarray, cfg: TruthConfig 
     return _CLEARANCE_LUT[label] | (np.asarray(height) >= t.tall_object_height)
 
 
+def within_gap(mask: np.ndarray, gap: float) -> np.ndarray:
+    """(rows, cols) bool: texels whose square lies less than ``gap`` texels from a True texel's square.
+
+    The gap between the squares of texels (i, j) and (i + n, j + m) is
+    ``sqrt(max(|n| - 1, 0)^2 + max(|m| - 1, 0)^2)`` texels. The dilation by that exact structuring
+    element is done row offset by row offset with 1-D maximum filters (O(rows cols gap)).
+
+    >>> within_gap(np.eye(1, 7, 3, dtype=bool), 2.0).astype(int)
+    array([[0, 1, 1, 1, 1, 1, 0]])
+    """
+    m = np.asarray(mask, dtype=bool)
+    out = np.zeros(m.shape, dtype=bool)
+    if gap <= 0 or not m.any():
+        return out
+    src = m.view(np.uint8)
+    rows_done: dict[int, np.ndarray] = {}
+    for dy in range(-math.ceil(gap), math.ceil(gap) + 1):
+        a = max(abs(dy) - 1, 0)
+        if a >= gap:
+            continue
+        b = math.floor(gap * math.sqrt(1.0 - (a / gap) ** 2))  # largest b with hypot(a, b) < gap
+        while b > 0 and math.hypot(a, b) >= gap:
+            b -= 1
+        while math.hypot(a, b + 1) < gap:
+            b += 1
+        w = b + 1  # |dx| <= w keeps max(|dx| - 1, 0) <= b
+        row = rows_done.get(w)
+        if row is None:
+            row = ndimage.maximum_filter1d(src, size=2 * w + 1, axis=1, mode="constant").view(bool)
+            rows_done[w] = row
+        if dy > 0:
+            out[dy:] |= row[:-dy]
+        elif dy < 0:
+            out[:dy] |= row[-dy:]
+        else:
+            out |= row
+    return out
+
+
 def texel_clear(city: City, cfg: TruthConfig | Config) -> np.ndarray:
     """(rows, cols) bool on the texel grid: the texel keeps the clearance from every obstacle.
 
-    The gap between the squares of texels (i, j) and (i + n, j + m) is
-    ``t sqrt(max(|n| - 1, 0)^2 + max(|m| - 1, 0)^2)``; it is computed exactly as the Euclidean
-    distance transform of the obstacles dilated by one texel (3 x 3).
+    The gap is the exact distance between texel squares (:func:`within_gap`); a gap of exactly the
+    clearance is clear.
     """
     t = _section(cfg)
     obstacles = clearance_obstacles(city.label, city.height, t)
-    if t.clearance <= 0.0 or not obstacles.any():
-        return np.ones(city.grid.shape, dtype=bool)
-    grown = ndimage.binary_dilation(obstacles, structure=np.ones((3, 3), dtype=bool))
-    gap = ndimage.distance_transform_edt(~grown) * city.texel
-    return gap >= t.clearance * (1.0 - _EPS)
+    return ~within_gap(obstacles, t.clearance * (1.0 - _EPS) / city.texel)
 
 
 def _cells_per_texel(city: City, grid: Grid) -> tuple[int, int, int]:

@@ -1,0 +1,1224 @@
+"""The descent planner: an explicit state machine over arrays (DESIGN.md, Decision and descent).
+
+The planner is pure: it sees the grid geometry, the prior DSM (its obstacle map), the per-level trial
+outcomes and the exceedance Pr(K > kappa) of every cell, and it answers with capture points, transits
+and a landing target. It never sees a simulator, a frame or the truth.
+
+The descent
+-----------
+Levels h_1 > ... > h_L; the last is the confirm level. Level 1 covers the search region (the whole
+area, or a disc around the destination). After level n the feasible set L_n holds the cells with a
+trial at every level so far and Pr(K > kappa) >= tau_feasible that lie in at least one k x k block of
+such cells (a lone cell can never become a site). L_n is ranked by exceedance, then by distance to
+the destination, and level n + 1 covers it, best first, with overlapping image footprints until the
+level's flight-time budget is spent; the capture points are ordered into a short path (nearest
+neighbour, then 2-opt). After the confirm level, sites are the k x k blocks whose every cell had a
+successful trial there; a site's score is the union bound 1 - sum_i (1 - e_i) (valid under any
+dependence between cells) and it is declared only when the score reaches tau_land. The drone hovers
+over the best declared site at the confirm altitude, checks it once more, and lands there or moves on
+to the next one. When nothing is left, the search region is widened once, then the outcome is
+``no_site``. Transits fly above the tallest prior obstacle on the segment plus a margin; climbs and
+descents are vertical.
+
+States and events
+-----------------
+``TRANSITIONS`` is the whole state machine: (state, event) -> state. Every move is logged with the
+numbers that caused it, and every cell considered at a stage records why it was kept or dropped
+(:class:`Reason`); :meth:`MissionPlanner.explain` turns that into sentences.
+
+>>> TRANSITIONS[State.CONFIRM, Event.SITE_DECLARED]
+<State.HOVER_CHECK: 'hover_check'>
+>>> sorted(s.value for s in END_STATES)
+['aborted', 'collision', 'landed', 'no_site']
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import ndimage
+
+from landsite.errors import InputError
+from landsite.grid import Grid
+from landsite.sensing.camera import Intrinsics
+
+#: Yaw (rad) of every capture: body x north, so image right is east and image up is north.
+CAPTURE_YAW = math.pi / 2.0
+
+
+class State(enum.Enum):
+    """Mission states; the last four are end states."""
+
+    SURVEY = "survey"            # level 1 over the search region
+    DESCEND = "descend"          # an intermediate level over the previous feasible set
+    CONFIRM = "confirm"          # the confirm level over the previous feasible set
+    HOVER_CHECK = "hover_check"  # hovering over a declared site, looking once more
+    LAND = "land"                # touchdown commanded
+    LANDED = "landed"
+    NO_SITE = "no_site"
+    ABORTED = "aborted"
+    COLLISION = "collision"
+
+
+class Event(enum.Enum):
+    """What can happen to the mission."""
+
+    FEASIBLE = "feasible"                      # a level closed, feasible set not empty; next: intermediate
+    FEASIBLE_LAST = "feasible_last"            # ... and the next level is the confirm level
+    SITE_DECLARED = "site_declared"            # the confirm level gave a site with score >= tau_land
+    SITE_DECLARED_UNCHECKED = "site_declared_unchecked"  # the same, with the hover check turned off
+    CHECK_PASSED = "check_passed"              # every cell of the site passed again
+    CHECK_FAILED = "check_failed"              # a cell failed; another declared site is left
+    WIDEN = "widen"                            # nothing left in this pass; the region is widened once
+    EXHAUSTED = "exhausted"                    # nothing left and the region cannot be widened
+    TOUCHED_DOWN = "touched_down"
+    BUDGET_SPENT = "budget_spent"              # flight time or energy over budget
+    COLLIDED = "collided"                      # the simulator reported a collision
+
+
+END_STATES = frozenset({State.LANDED, State.NO_SITE, State.ABORTED, State.COLLISION})
+ACTIVE_STATES = tuple(s for s in State if s not in END_STATES)
+LEVEL_STATES = frozenset({State.SURVEY, State.DESCEND, State.CONFIRM})
+
+_S, _E = State, Event
+#: The state machine: (state, event) -> next state. Nothing else moves the mission.
+TRANSITIONS: dict[tuple[State, Event], State] = {
+    (_S.SURVEY, _E.FEASIBLE): _S.DESCEND,
+    (_S.SURVEY, _E.FEASIBLE_LAST): _S.CONFIRM,
+    (_S.DESCEND, _E.FEASIBLE): _S.DESCEND,
+    (_S.DESCEND, _E.FEASIBLE_LAST): _S.CONFIRM,
+    (_S.CONFIRM, _E.SITE_DECLARED): _S.HOVER_CHECK,
+    (_S.CONFIRM, _E.SITE_DECLARED_UNCHECKED): _S.LAND,
+    (_S.HOVER_CHECK, _E.CHECK_PASSED): _S.LAND,
+    (_S.HOVER_CHECK, _E.CHECK_FAILED): _S.HOVER_CHECK,
+    (_S.LAND, _E.TOUCHED_DOWN): _S.LANDED,
+    **{(s, _E.WIDEN): _S.SURVEY for s in (_S.SURVEY, _S.DESCEND, _S.CONFIRM, _S.HOVER_CHECK)},
+    **{(s, _E.EXHAUSTED): _S.NO_SITE for s in (_S.SURVEY, _S.DESCEND, _S.CONFIRM, _S.HOVER_CHECK)},
+    **{(s, _E.BUDGET_SPENT): _S.ABORTED for s in ACTIVE_STATES},
+    **{(s, _E.COLLIDED): _S.COLLISION for s in ACTIVE_STATES},
+}
+del _S, _E
+
+
+def transition(state: State, event: Event) -> State:
+    """The state after ``event`` in ``state``; :class:`InputError` if the table has no such move."""
+    try:
+        return TRANSITIONS[state, event]
+    except KeyError:
+        raise InputError(f"event {event.value!r} is not possible in state {state.value!r}") from None
+
+
+class Reason(enum.IntEnum):
+    """Why a cell was kept or dropped at one stage (one level, or the site choice, of one pass)."""
+
+    NONE = 0           # not a candidate at this stage
+    KEPT = 1           # in the feasible set (levels) / confirmed at the confirm level / in a declared site
+    BELOW_TAU = 2      # Pr(K > kappa) < tau_feasible
+    UNOBSERVED = 3     # planned, but no trial at this level: unknown, not "near its prior"
+    NO_BLOCK = 4       # feasible, but in no k x k block of feasible cells
+    BUDGET_CUT = 5     # ranked beyond what the level's flight-time budget covers
+    NO_VIEWPOINT = 6   # no capture point clear of the prior obstacles sees it at this level
+    FAILED_TRIAL = 7   # its trial at the confirm level failed
+    SITE_BELOW_TAU = 8  # confirmed, but every site containing it scores below tau_land
+    FAILED_CHECK = 9   # failed (or was not seen by) the hover check of a declared site
+    LANDED_ON = 10     # part of the site landed on
+
+
+REASON_TEXT = {
+    Reason.NONE: "not a candidate",
+    Reason.KEPT: "kept",
+    Reason.BELOW_TAU: "Pr(K > kappa) below tau_feasible",
+    Reason.UNOBSERVED: "not observed at this level (unknown)",
+    Reason.NO_BLOCK: "in no k x k block of feasible cells",
+    Reason.BUDGET_CUT: "ranked beyond the level's flight-time budget",
+    Reason.NO_VIEWPOINT: "no capture point clear of the prior obstacles",
+    Reason.FAILED_TRIAL: "its trial at the confirm level failed",
+    Reason.SITE_BELOW_TAU: "every site containing it scores below tau_land",
+    Reason.FAILED_CHECK: "failed the hover check",
+    Reason.LANDED_ON: "part of the site landed on",
+}
+
+
+# --------------------------------------------------------------------------------------------
+# Geometry: footprints, clearance, sites, paths, transits (pure functions)
+# --------------------------------------------------------------------------------------------
+
+
+def footprint_size(altitude: float, intrinsics: Intrinsics) -> tuple[float, float]:
+    """Ground footprint (east-west, north-south) in m of a nadir capture at ``altitude`` m.
+
+    With :data:`CAPTURE_YAW` the image width runs east: 2 h tan(HFOV / 2) x 2 h tan(VFOV / 2).
+
+    >>> k = Intrinsics.from_hfov(640, 480, math.radians(90.0))
+    >>> [round(v, 6) for v in footprint_size(40.0, k)]
+    [80.0, 60.0]
+    """
+    if not (math.isfinite(altitude) and altitude > 0):
+        raise InputError(f"altitude must be a finite number > 0 m, got {altitude!r}")
+    return altitude * intrinsics.width / intrinsics.fx, altitude * intrinsics.height / intrinsics.fy
+
+
+def core_half_cells(altitude: float, intrinsics: Intrinsics, cell_size: float, overlap: float
+                    ) -> tuple[int, int]:
+    """Half-size (rows, cols) in cells of the core a capture is planned to cover.
+
+    The core is the footprint shrunk by ``overlap`` (a fraction of the footprint), so neighbouring
+    footprints overlap by at least that much; the core is (2 nr + 1) x (2 nc + 1) whole cells around
+    the cell under the camera.
+
+    >>> core_half_cells(40.0, Intrinsics.from_hfov(640, 480, math.radians(90.0)), 2.0, 0.2)
+    (11, 15)
+    """
+    if not 0.0 <= overlap < 1.0:
+        raise InputError(f"footprint overlap must be in [0, 1), got {overlap!r}")
+    fw, fh = footprint_size(altitude, intrinsics)
+    nc = math.floor(fw * (1.0 - overlap) / (2.0 * cell_size) - 0.5 + 1e-9)
+    nr = math.floor(fh * (1.0 - overlap) / (2.0 * cell_size) - 0.5 + 1e-9)
+    return max(nr, 0), max(nc, 0)
+
+
+def site_cells(drone_radius: float, margin: float, cell_size: float) -> int:
+    """Edge k (cells) of a site: the drone's footprint plus the clearance margin on every side.
+
+    >>> site_cells(0.5, 2.2, 2.0)
+    3
+    """
+    for name, v in (("drone_radius", drone_radius), ("margin", margin), ("cell_size", cell_size)):
+        if not (math.isfinite(v) and v >= 0):
+            raise InputError(f"{name} must be a finite number >= 0 m, got {v!r}")
+    if cell_size <= 0:
+        raise InputError(f"cell_size must be > 0 m, got {cell_size!r}")
+    return max(1, math.ceil((2.0 * drone_radius + 2.0 * margin) / cell_size - 1e-9))
+
+
+def _disc(radius_m: float, cell_size: float) -> np.ndarray:
+    """Cells whose square meets a disc of ``radius_m`` around the centre cell's centre."""
+    n = math.ceil(radius_m / cell_size + 0.5)
+    o = np.arange(-n, n + 1) * cell_size
+    # distance from the centre point to the nearest point of each cell square
+    d = np.maximum(np.abs(o) - cell_size / 2.0, 0.0)
+    return np.hypot(d[:, None], d[None, :]) <= radius_m + 1e-9
+
+
+def clearance_height(obstacle_height: np.ndarray, radius_m: float, cell_size: float) -> np.ndarray:
+    """(rows, cols) tallest prior obstacle (m) within ``radius_m`` of each cell centre (outside: 0)."""
+    return ndimage.maximum_filter(np.asarray(obstacle_height, dtype=np.float64),
+                                  footprint=_disc(radius_m, cell_size), mode="constant", cval=0.0)
+
+
+def safe_viewpoints(obstacle_height: np.ndarray, altitude: float, radius_m: float, margin: float,
+                    cell_size: float) -> np.ndarray:
+    """(rows, cols) bool: cell centres above which the drone can hover at ``altitude`` m.
+
+    Safe where every prior obstacle within ``radius_m`` is at least ``margin`` m below the drone.
+    """
+    return clearance_height(obstacle_height, radius_m, cell_size) <= altitude - margin
+
+
+def _box_sum(mask: np.ndarray, hr: int, hc: int) -> np.ndarray:
+    """(rows, cols) sums of ``mask`` over the (2 hr + 1) x (2 hc + 1) box around each cell."""
+    m = np.asarray(mask, dtype=np.int64)
+    sat = np.zeros((m.shape[0] + 1, m.shape[1] + 1), dtype=np.int64)
+    sat[1:, 1:] = m.cumsum(0).cumsum(1)
+    r = np.arange(m.shape[0])
+    c = np.arange(m.shape[1])
+    r0, r1 = np.clip(r - hr, 0, m.shape[0]), np.clip(r + hr + 1, 0, m.shape[0])
+    c0, c1 = np.clip(c - hc, 0, m.shape[1]), np.clip(c + hc + 1, 0, m.shape[1])
+    return (sat[r1][:, c1] - sat[r0][:, c1] - sat[r1][:, c0] + sat[r0][:, c0])
+
+
+def _box_sum_local(pending: np.ndarray, hr: int, hc: int, r0: int, r1: int, c0: int, c1: int
+                   ) -> np.ndarray:
+    """:func:`_box_sum` for the rows r0:r1 and cols c0:c1 only."""
+    rows, cols = pending.shape
+    a0, a1 = max(r0 - hr, 0), min(r1 + hr, rows)
+    b0, b1 = max(c0 - hc, 0), min(c1 + hc, cols)
+    full = _box_sum(pending[a0:a1, b0:b1], hr, hc)
+    return full[r0 - a0:r1 - a0, c0 - b0:c1 - b0]
+
+
+def feasible_set(exceedance: np.ndarray, candidates: np.ndarray, tau: float, k: int
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Feasible cells among ``candidates`` and why the others were dropped.
+
+    Parameters
+    ----------
+    exceedance : (rows, cols) float
+        Pr(K > kappa) of every cell (NaN where unknown).
+    candidates : (rows, cols) bool
+        Cells eligible at this stage (e.g. the previous feasible set, observed at this level).
+    tau : float
+        tau_feasible.
+    k : int
+        Site edge (cells): a kept cell lies in at least one k x k block of above-tau candidates.
+
+    Returns
+    -------
+    kept : (rows, cols) bool
+    reason : (rows, cols) int8, a :class:`Reason` for every candidate, ``NONE`` elsewhere.
+    """
+    e = np.asarray(exceedance, dtype=np.float64)
+    cand = np.asarray(candidates, dtype=bool)
+    if e.shape != cand.shape:
+        raise InputError(f"exceedance {e.shape} and candidates {cand.shape} differ in shape")
+    with np.errstate(invalid="ignore"):
+        above = cand & (e >= tau)
+    blocks = block_all(above, k)  # (rows - k + 1, cols - k + 1) top-left corners of full blocks
+    in_block = block_cover(blocks, k, above.shape)
+    kept = above & in_block
+    reason = np.zeros(e.shape, dtype=np.int8)
+    reason[cand] = Reason.BELOW_TAU
+    reason[above] = Reason.NO_BLOCK
+    reason[kept] = Reason.KEPT
+    return kept, reason
+
+
+def block_all(mask: np.ndarray, k: int) -> np.ndarray:
+    """(rows - k + 1, cols - k + 1) bool: the k x k block with that south-west cell is all True."""
+    m = np.asarray(mask, dtype=bool)
+    if m.shape[0] < k or m.shape[1] < k:
+        return np.zeros((max(m.shape[0] - k + 1, 0), max(m.shape[1] - k + 1, 0)), dtype=bool)
+    return _window_sum(m.astype(np.int64), k) == k * k
+
+
+def block_cover(blocks: np.ndarray, k: int, shape: tuple[int, int]) -> np.ndarray:
+    """(rows, cols) bool: cells inside at least one of the k x k ``blocks`` (by south-west corner)."""
+    if not blocks.size:
+        return np.zeros(shape, dtype=bool)
+    # cell (i, j) is covered by the corners (i - k + 1 .. i, j - k + 1 .. j)
+    pad = np.zeros((shape[0] + k - 1, shape[1] + k - 1), dtype=np.int64)
+    pad[k - 1:k - 1 + blocks.shape[0], k - 1:k - 1 + blocks.shape[1]] = blocks
+    return _window_sum(pad, k) > 0
+
+
+def _window_sum(a: np.ndarray, k: int) -> np.ndarray:
+    """(rows - k + 1, cols - k + 1) sums of ``a`` over each k x k window (by south-west corner)."""
+    sat = np.zeros((a.shape[0] + 1, a.shape[1] + 1), dtype=a.dtype)
+    sat[1:, 1:] = a.cumsum(0).cumsum(1)
+    return sat[k:, k:] - sat[:-k, k:] - sat[k:, :-k] + sat[:-k, :-k]
+
+
+def site_scores(exceedance: np.ndarray, confirmed: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Union-bound score of every k x k site and whether all its cells are confirmed.
+
+    Parameters
+    ----------
+    exceedance : (rows, cols) float
+        Pr(K > kappa) per cell.
+    confirmed : (rows, cols) bool
+        Cells with a successful trial at the confirm level (and not excluded).
+    k : int
+        Site edge in cells.
+
+    Returns
+    -------
+    score : (rows - k + 1, cols - k + 1) float64
+        1 - sum_i (1 - e_i) over the block with that south-west corner (NaN cells count as e = 0).
+    valid : same shape, bool
+        Every cell of the block is confirmed.
+
+    >>> s, v = site_scores(np.full((3, 3), 0.95), np.ones((3, 3), bool), 2)
+    >>> [round(float(x), 6) for x in s.ravel()]
+    [0.8, 0.8, 0.8, 0.8]
+    """
+    e = np.nan_to_num(np.asarray(exceedance, dtype=np.float64), nan=0.0)
+    if e.shape != np.shape(confirmed):
+        raise InputError(f"exceedance {e.shape} and confirmed {np.shape(confirmed)} differ in shape")
+    if e.shape[0] < k or e.shape[1] < k:
+        z = np.zeros((max(e.shape[0] - k + 1, 0), max(e.shape[1] - k + 1, 0)))
+        return z, z.astype(bool)
+    score = 1.0 - _window_sum(1.0 - e, k)
+    return score, block_all(confirmed, k)
+
+
+def order_path(points: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """Order of ``points`` (n, 2) m for a short open path from ``start`` (2,): nearest neighbour + 2-opt.
+
+    >>> order_path(np.array([[3.0, 0.0], [1.0, 0.0], [2.0, 0.0]]), np.zeros(2)).tolist()
+    [1, 2, 0]
+    """
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    n = len(pts)
+    if n <= 1:
+        return np.arange(n)
+    left = np.ones(n, dtype=bool)
+    order = np.empty(n, dtype=np.int64)
+    cur = np.asarray(start, dtype=np.float64)
+    for m in range(n):
+        d = np.hypot(*(pts - cur).T)
+        d[~left] = np.inf
+        nxt = int(np.argmin(d))
+        order[m], left[nxt], cur = nxt, False, pts[nxt]
+    # 2-opt on the open path start -> p[order[0]] -> ... (the start is fixed, the end is free)
+    route = np.vstack([np.asarray(start, dtype=np.float64)[None], pts[order]])
+    idx = np.concatenate([[-1], order])
+    for _ in range(100):
+        improved = False
+        for i in range(0, n - 1):
+            a, b = route[i], route[i + 1]
+            c, d = route[i + 2:], np.vstack([route[i + 3:], np.full((1, 2), np.nan)])
+            old = np.hypot(*(a - b)) + np.where(np.isnan(d[:, 0]), 0.0, np.hypot(*(c - d).T))
+            new = np.hypot(*(a - c).T) + np.where(np.isnan(d[:, 0]), 0.0, np.hypot(*(b - d).T))
+            gain = old - new
+            j = int(np.argmax(gain))
+            if gain[j] > 1e-9:
+                j += i + 2  # reverse route[i + 1 .. j]
+                route[i + 1:j + 1] = route[i + 1:j + 1][::-1]
+                idx[i + 1:j + 1] = idx[i + 1:j + 1][::-1]
+                improved = True
+        if not improved:
+            break
+    return idx[1:]
+
+
+def path_length(points: np.ndarray, start: np.ndarray) -> float:
+    """Horizontal length (m) of the open path start -> points[0] -> ... -> points[-1]."""
+    route = np.vstack([np.asarray(start, dtype=np.float64).reshape(1, 2),
+                       np.asarray(points, dtype=np.float64).reshape(-1, 2)])
+    return float(np.hypot(*np.diff(route, axis=0).T).sum())
+
+
+def corridor_height(a: np.ndarray, b: np.ndarray, obstacle_height: np.ndarray, grid: Grid,
+                    radius_m: float) -> float:
+    """Tallest prior obstacle (m) within ``radius_m`` of the horizontal segment a -> b (m, (2,) or (3,))."""
+    a = np.asarray(a, dtype=np.float64)[:2]
+    b = np.asarray(b, dtype=np.float64)[:2]
+    s = grid.cell_size
+    reach = radius_m + s * math.sqrt(0.5)  # a cell counts if any part of it is within the radius
+    lo = np.minimum(a, b) - reach
+    hi = np.maximum(a, b) + reach
+    j0 = max(math.floor((lo[0] - grid.x0) / s), 0)
+    j1 = min(math.floor((hi[0] - grid.x0) / s) + 1, grid.cols)
+    i0 = max(math.floor((lo[1] - grid.y0) / s), 0)
+    i1 = min(math.floor((hi[1] - grid.y0) / s) + 1, grid.rows)
+    if i0 >= i1 or j0 >= j1:
+        return 0.0
+    xs = grid.x0 + (np.arange(j0, j1) + 0.5) * s
+    ys = grid.y0 + (np.arange(i0, i1) + 0.5) * s
+    px, py = np.meshgrid(xs, ys)
+    ab = b - a
+    L2 = float(ab @ ab)
+    t = np.zeros_like(px) if L2 == 0 else np.clip(((px - a[0]) * ab[0] + (py - a[1]) * ab[1]) / L2, 0, 1)
+    d = np.hypot(px - (a[0] + t * ab[0]), py - (a[1] + t * ab[1]))
+    near = d <= reach
+    h = np.asarray(obstacle_height)[i0:i1, j0:j1]
+    return float(h[near].max(initial=0.0))
+
+
+def transit(a, b, obstacle_height: np.ndarray, grid: Grid, radius_m: float, margin: float
+            ) -> list[np.ndarray]:
+    """Waypoints (each (3,) m) from ``a`` to ``b``: climb, cruise, descend, all above the prior DSM.
+
+    The horizontal leg flies at max(z_a, z_b, tallest obstacle within ``radius_m`` of the segment +
+    ``margin``); climbs and descents are vertical. The last waypoint is ``b``.
+
+    >>> obst = np.zeros((10, 10)); obst[:, 5] = 60.0  # a wall of towers along x = 10..12 m
+    >>> [w.tolist() for w in transit((1, 9, 40), (19, 9, 40), obst, Grid(0, 0, 2, 10, 10), 1, 10)]
+    [[1.0, 9.0, 70.0], [19.0, 9.0, 70.0], [19.0, 9.0, 40.0]]
+    """
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    if a.shape != (3,) or b.shape != (3,) or not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+        raise InputError(f"transit end points must be finite (x, y, z) in m, got {a} and {b}")
+    if np.hypot(*(b[:2] - a[:2])) < 1e-9:
+        return [b.copy()]
+    z = max(a[2], b[2], corridor_height(a, b, obstacle_height, grid, radius_m) + margin)
+    out = []
+    if z > a[2] + 1e-9:
+        out.append(np.array([a[0], a[1], z]))
+    out.append(np.array([b[0], b[1], z]))
+    if z > b[2] + 1e-9:
+        out.append(b.copy())
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# Coverage of a ranked cell set at one level
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class Coverage:
+    """Capture points for one level and what they leave out.
+
+    Attributes
+    ----------
+    cells : (n, 2) int64
+        Grid cell (i, j) under each capture point, in flying order.
+    points : (n, 2) float64
+        Their (x, y) in m.
+    covered : (rows, cols) bool
+        Cells inside the core of some capture.
+    budget_cut, no_viewpoint : (rows, cols) bool
+        Required cells left out by the budget, or for want of a clear capture point.
+    estimated_time : float
+        Estimated flight time of the level (s): path, the descent to it, and the captures.
+    """
+
+    cells: np.ndarray
+    points: np.ndarray
+    covered: np.ndarray
+    budget_cut: np.ndarray
+    no_viewpoint: np.ndarray
+    estimated_time: float
+
+
+def plan_coverage(order: np.ndarray, required: np.ndarray, grid: Grid, half: tuple[int, int],
+                  safe: np.ndarray, start: np.ndarray, altitude: float, budget_s: float,
+                  speed_h: float, speed_v: float, dwell_s: float) -> Coverage:
+    """Greedy capture points covering ``required`` cells, best ranked first, within a time budget.
+
+    For the best-ranked cell not yet covered, the clear viewpoint (``safe``) whose core holds it and
+    the most still-required cells is chosen (ties: nearest the cell). Each new point's cheapest
+    insertion into the path so far is added to the estimated time; the first cell whose point would
+    exceed ``budget_s`` ends the level: it and every later, uncovered cell are cut.
+
+    Parameters
+    ----------
+    order : (m,) int64
+        Flat indices of the required cells, best first.
+    required : (rows, cols) bool
+    grid : Grid
+    half : (nr, nc)
+        Core half-size in cells (:func:`core_half_cells`).
+    safe : (rows, cols) bool
+        Cells above which a capture at ``altitude`` is clear of obstacles.
+    start : (3,) float
+        Current position (m).
+    altitude, budget_s, speed_h, speed_v, dwell_s : float
+        Level altitude (m), budget (s), horizontal and vertical speeds (m/s), time per capture (s).
+    """
+    req = np.asarray(required, dtype=bool)
+    pending = req.copy()
+    rows, cols = req.shape
+    nr, nc = half
+    start = np.asarray(start, dtype=np.float64)
+    budget_cut = np.zeros_like(req)
+    no_view = np.zeros_like(req)
+    covered = np.zeros_like(req)
+    chosen: list[tuple[int, int]] = []
+    tour = [start[:2].copy()]
+    length = 0.0
+    fixed = abs(float(start[2]) - altitude) / speed_v
+    counts = _box_sum(pending, nr, nc)
+    for flat in np.asarray(order, dtype=np.int64):
+        i, j = divmod(int(flat), cols)
+        if not pending[i, j]:
+            continue
+        r0, r1, c0, c1 = max(i - nr, 0), min(i + nr + 1, rows), max(j - nc, 0), min(j + nc + 1, cols)
+        win = np.where(safe[r0:r1, c0:c1], counts[r0:r1, c0:c1], -1)
+        if win.max() <= 0:
+            no_view[i, j] = True
+            pending[i, j] = False
+            counts[r0:r1, c0:c1] -= 1
+            continue
+        best = win == win.max()
+        ri, ci = np.nonzero(best)
+        d2 = (ri + r0 - i) ** 2 + (ci + c0 - j) ** 2
+        m = int(np.argmin(d2))
+        pi, pj = int(ri[m] + r0), int(ci[m] + c0)
+        p = np.array([grid.x0 + (pj + 0.5) * grid.cell_size, grid.y0 + (pi + 0.5) * grid.cell_size])
+        # cheapest insertion into the open path
+        t = np.asarray(tour)
+        add_end = float(np.hypot(*(t[-1] - p)))
+        if len(t) > 1:
+            seg = np.hypot(*np.diff(t, axis=0).T)
+            ins = np.hypot(*(t[:-1] - p).T) + np.hypot(*(t[1:] - p).T) - seg
+            k = int(np.argmin(ins))
+            inc, pos = (float(ins[k]), k + 1) if ins[k] < add_end else (add_end, len(t))
+        else:
+            inc, pos = add_end, 1
+        est = fixed + (length + inc) / speed_h + (len(chosen) + 1) * dwell_s
+        if est > budget_s:
+            budget_cut = pending.copy()  # this cell and every later one still uncovered
+            break
+        tour.insert(pos, p)
+        length += inc
+        chosen.append((pi, pj))
+        rr0, rr1, cc0, cc1 = max(pi - nr, 0), min(pi + nr + 1, rows), max(pj - nc, 0), min(pj + nc + 1, cols)
+        covered[rr0:rr1, cc0:cc1] = True
+        pending[rr0:rr1, cc0:cc1] = False
+        u0, u1 = max(pi - 2 * nr, 0), min(pi + 2 * nr + 1, rows)
+        v0, v1 = max(pj - 2 * nc, 0), min(pj + 2 * nc + 1, cols)
+        counts[u0:u1, v0:v1] = _box_sum_local(pending, nr, nc, u0, u1, v0, v1)
+    cells = np.array(chosen, dtype=np.int64).reshape(-1, 2)
+    pts = np.column_stack([grid.x0 + (cells[:, 1] + 0.5) * grid.cell_size,
+                           grid.y0 + (cells[:, 0] + 0.5) * grid.cell_size]) if len(cells) else \
+        np.zeros((0, 2))
+    perm = order_path(pts, start[:2])
+    cells, pts = cells[perm], pts[perm]
+    est = fixed + path_length(pts, start[:2]) / speed_h + len(pts) * dwell_s if len(pts) else 0.0
+    return Coverage(cells, pts, covered & req, budget_cut, no_view, float(est))
+
+
+# --------------------------------------------------------------------------------------------
+# The mission planner (state machine)
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PlannerSpec:
+    """Everything the planner needs, as plain numbers and arrays (no simulator, no truth).
+
+    Attributes
+    ----------
+    grid : Grid
+        The belief grid.
+    obstacle_height : (rows, cols) float
+        Prior DSM heights (m): the planner's obstacle map.
+    intrinsics : Intrinsics
+        The camera.
+    levels : tuple of float
+        Altitudes h_1 > ... > h_L (m); the last is the confirm level.
+    kappa, tau_feasible, tau_land : float
+        Fitness threshold, feasibility and landing thresholds.
+    k : int
+        Site edge (cells).
+    level_budget_s : tuple of float
+        Flight-time budget of each level (s).
+    time_budget_s, energy_budget_j : float
+        Totals after which the mission is aborted (s, J).
+    destination : (float, float)
+        (x, y) m.
+    search_radius : float or None
+        Radius of the search region (m) around the destination; None: the whole area.
+    widen_factor : float
+        The radius grows by this once when nothing is found.
+    transit_margin : float
+        Height (m) kept above the tallest prior obstacle on a transit or under a capture.
+    clearance_radius : float
+        Horizontal radius (m) around the drone kept clear of prior obstacles (drone + margin).
+    overlap : float
+        Footprint overlap fraction.
+    speed_h, speed_v, dwell_s : float
+        Horizontal and vertical speeds (m/s) and time per capture (s), for the time estimates.
+    hover_check : bool
+        Hover over a declared site and look again before landing.
+    max_sites : int
+        Hover checks per pass before giving up on the pass.
+    """
+
+    grid: Grid
+    obstacle_height: np.ndarray
+    intrinsics: Intrinsics
+    levels: tuple[float, ...]
+    kappa: float
+    tau_feasible: float
+    tau_land: float
+    k: int
+    level_budget_s: tuple[float, ...]
+    time_budget_s: float
+    energy_budget_j: float
+    destination: tuple[float, float]
+    search_radius: float | None
+    widen_factor: float
+    transit_margin: float
+    clearance_radius: float
+    overlap: float
+    speed_h: float
+    speed_v: float
+    dwell_s: float
+    hover_check: bool = True
+    max_sites: int = 5
+
+    def __post_init__(self) -> None:
+        h = np.asarray(self.obstacle_height, dtype=np.float64)
+        if h.shape != self.grid.shape or not np.all(np.isfinite(h)):
+            raise InputError(f"obstacle_height must be finite with the grid's shape {self.grid.shape}, "
+                             f"got {h.shape}")
+        object.__setattr__(self, "obstacle_height", h)
+        lv = tuple(float(x) for x in self.levels)
+        if len(lv) < 2 or any(lv[n + 1] >= lv[n] for n in range(len(lv) - 1)) or lv[-1] <= 0:
+            raise InputError(f"levels must be at least two strictly decreasing altitudes > 0 m, got {lv}")
+        object.__setattr__(self, "levels", lv)
+        if len(self.level_budget_s) != len(lv):
+            raise InputError(f"level_budget_s needs one value per level ({len(lv)}), got "
+                             f"{self.level_budget_s!r}")
+        for name in ("kappa", "tau_feasible", "tau_land"):
+            if not 0.0 < getattr(self, name) < 1.0:
+                raise InputError(f"{name} must be in (0, 1), got {getattr(self, name)!r}")
+        if not (isinstance(self.k, int) and self.k >= 1):
+            raise InputError(f"site edge k must be a positive integer, got {self.k!r}")
+        if self.search_radius is not None and not self.search_radius > 0:
+            raise InputError(f"search_radius must be > 0 m or None, got {self.search_radius!r}")
+        for name in ("speed_h", "speed_v"):
+            if not getattr(self, name) > 0:
+                raise InputError(f"{name} must be > 0 m/s, got {getattr(self, name)!r}")
+
+    @classmethod
+    def from_config(cls, cfg, grid: Grid, obstacle_height: np.ndarray) -> PlannerSpec:
+        """The spec of a :class:`~landsite.config.Config` over ``grid`` with the prior DSM."""
+        m, fl, cam = cfg.mission, cfg.flight, cfg.camera
+        dest = (grid.x0 + grid.width / 2.0 if m.destination_x is None else m.destination_x,
+                grid.y0 + grid.height / 2.0 if m.destination_y is None else m.destination_y)
+        x_min, y_min, x_max, y_max = grid.bounds
+        if not (x_min <= dest[0] <= x_max and y_min <= dest[1] <= y_max):
+            raise InputError(f"mission destination ({dest[0]:g}, {dest[1]:g}) m is outside the area "
+                             f"[{x_min:g}, {x_max:g}] x [{y_min:g}, {y_max:g}] m")
+        return cls(
+            grid=grid, obstacle_height=obstacle_height,
+            intrinsics=Intrinsics.from_hfov(cam.width, cam.height, math.radians(cam.hfov_deg)),
+            levels=tuple(m.levels), kappa=m.kappa, tau_feasible=m.tau_feasible, tau_land=m.tau_land,
+            k=site_cells(fl.drone_radius, m.clearance_margin, grid.cell_size),
+            level_budget_s=tuple(m.level_budget_s), time_budget_s=m.time_budget_s,
+            energy_budget_j=m.energy_budget_j, destination=dest, search_radius=m.search_radius,
+            widen_factor=m.widen_factor, transit_margin=m.transit_margin,
+            clearance_radius=fl.drone_radius + m.clearance_margin, overlap=m.footprint_overlap,
+            speed_h=fl.max_horizontal_speed, speed_v=fl.max_vertical_speed, dwell_s=fl.capture_time,
+            hover_check=m.hover_check, max_sites=m.max_sites,
+        )
+
+    @property
+    def confirm(self) -> int:
+        """Index of the confirm level."""
+        return len(self.levels) - 1
+
+
+@dataclass(frozen=True)
+class Capture:
+    """One capture point: where (m), at which level (index; -1 for a hover check) and why."""
+
+    x: float
+    y: float
+    z: float
+    level: int
+    purpose: str  # "survey", "descend", "confirm", "hover_check"
+
+    @property
+    def position(self) -> np.ndarray:
+        """(3,) m."""
+        return np.array([self.x, self.y, self.z])
+
+    @property
+    def yaw(self) -> float:
+        """Yaw (rad) of the capture."""
+        return CAPTURE_YAW
+
+    def as_dict(self) -> dict:
+        """Plain JSON-able fields."""
+        return {"x": self.x, "y": self.y, "z": self.z, "level": self.level, "purpose": self.purpose}
+
+
+@dataclass
+class Site:
+    """A k x k block of cells: south-west cell (i0, j0), its centre (m) and union-bound score."""
+
+    i0: int
+    j0: int
+    k: int
+    x: float
+    y: float
+    score: float
+    min_exceedance: float
+
+    def cells(self) -> tuple[np.ndarray, np.ndarray]:
+        """(k * k,) row and column indices of the block."""
+        i, j = np.meshgrid(np.arange(self.i0, self.i0 + self.k), np.arange(self.j0, self.j0 + self.k),
+                           indexing="ij")
+        return i.ravel(), j.ravel()
+
+    def as_dict(self) -> dict:
+        """Plain JSON-able fields."""
+        return {"i0": self.i0, "j0": self.j0, "k": self.k, "x": self.x, "y": self.y,
+                "score": self.score, "min_exceedance": self.min_exceedance}
+
+
+#: Number of candidate sites kept in the queue of one pass.
+SITE_QUEUE = 256
+
+
+@dataclass
+class _Stage:
+    """Bookkeeping of one stage: a level (or the site choice) of one pass."""
+
+    pass_: int
+    level: int          # level index; -1 for the site choice
+    kind: str           # "level" or "sites"
+    record: dict = field(default_factory=dict)
+
+
+class MissionPlanner:
+    """The descent as a state machine over arrays (see the module docstring).
+
+    Drive it with :meth:`start`, then repeatedly take :meth:`next_capture` (fly there along
+    :meth:`transit`, capture, then :meth:`captured`) until it returns None, and report the end of
+    the batch: :meth:`level_closed` (levels), :meth:`hover_checked` (hover check) or
+    :meth:`touched_down` (landing). :meth:`update_totals` and :meth:`collided` may end the mission
+    at any time. :attr:`state` is the current :class:`State`; :attr:`log` the transitions.
+    """
+
+    def __init__(self, spec: PlannerSpec) -> None:
+        self.spec = spec
+        g = spec.grid
+        self.state = State.SURVEY
+        self.started = False
+        self.pass_ = 0
+        self.radius = spec.search_radius
+        self.level = 0
+        self.captures: list[Capture] = []
+        self.cursor = 0
+        self.level_outcome = np.full((len(spec.levels), *g.shape), -1, dtype=np.int8)
+        self.excluded = np.zeros(g.shape, dtype=bool)
+        self.feasible = np.zeros(g.shape, dtype=bool)
+        self.region = np.zeros(g.shape, dtype=bool)
+        self.stages: list[_Stage] = []
+        self.reasons: list[np.ndarray] = []      # per stage (rows, cols) int8
+        self.exceedance: list[np.ndarray] = []   # per stage (rows, cols) float32, NaN where unused
+        self.rank: list[np.ndarray] = []         # per stage (rows, cols) int32, -1 where unranked
+        self.sites: list[Site] = []
+        self.site_log: list[dict] = []
+        self.sites_tried = 0
+        self.site: Site | None = None
+        self.log: list[dict] = []
+        self.time_s = 0.0
+        self.energy_j = 0.0
+        self.distance_m = 0.0
+        cx, cy = g.centres()
+        self._dist = np.hypot(cx - spec.destination[0], cy - spec.destination[1])
+
+    # ---- the state machine --------------------------------------------------------------
+
+    @property
+    def done(self) -> bool:
+        """True in an end state."""
+        return self.state in END_STATES
+
+    def _fire(self, event: Event, why: str, **numbers) -> Event:
+        new = transition(self.state, event)
+        self.log.append({"from": self.state.value, "event": event.value, "to": new.value, "why": why,
+                         "time_s": round(self.time_s, 3), **numbers})
+        self.state = new
+        return event
+
+    # ---- driving -----------------------------------------------------------------------
+
+    def start(self, position) -> None:
+        """Begin the mission at ``position`` (3,) m: plan the survey of the search region."""
+        if self.started:
+            raise InputError("the mission planner was already started")
+        self.started = True
+        self._begin_pass(np.asarray(position, dtype=np.float64))
+
+    def next_capture(self) -> Capture | None:
+        """The next capture of the current batch, or None when the batch is done (or the mission is)."""
+        if self.done or self.cursor >= len(self.captures):
+            return None
+        return self.captures[self.cursor]
+
+    def captured(self) -> None:
+        """The current capture was taken."""
+        if self.next_capture() is None:
+            raise InputError("no capture is pending")
+        self.cursor += 1
+
+    def transit(self, a, b) -> list[np.ndarray]:
+        """Waypoints from ``a`` to ``b`` (each (3,) m) above the prior DSM (:func:`transit`)."""
+        s = self.spec
+        return transit(a, b, s.obstacle_height, s.grid, s.clearance_radius, s.transit_margin)
+
+    def update_totals(self, time_s: float, energy_j: float, distance_m: float) -> bool:
+        """Record the mission's flight time (s), energy (J) and path length (m) so far.
+
+        Returns True, and ends the mission as ``aborted``, when a budget is spent.
+        """
+        self.time_s, self.energy_j, self.distance_m = float(time_s), float(energy_j), float(distance_m)
+        if self.done:
+            return False
+        s = self.spec
+        if self.time_s > s.time_budget_s or self.energy_j > s.energy_budget_j:
+            self._fire(Event.BUDGET_SPENT,
+                       f"flight time {self.time_s:.1f} s of {s.time_budget_s:g} s, energy "
+                       f"{self.energy_j:.0f} J of {s.energy_budget_j:g} J",
+                       time_budget_s=s.time_budget_s, energy_j=self.energy_j,
+                       energy_budget_j=s.energy_budget_j)
+            return True
+        return False
+
+    def collided(self, where=None) -> None:
+        """The simulator reported a collision (at ``where``, (3,) m, if known)."""
+        if not self.done:
+            pos = None if where is None else [float(v) for v in np.asarray(where).ravel()[:3]]
+            self._fire(Event.COLLIDED, "the simulator reported a collision", position=pos)
+
+    # ---- levels ------------------------------------------------------------------------
+
+    def _region_mask(self) -> np.ndarray:
+        if self.radius is None:
+            return np.ones(self.spec.grid.shape, dtype=bool)
+        return self._dist <= self.radius
+
+    def _begin_pass(self, position: np.ndarray) -> None:
+        self.region = self._region_mask()
+        self.feasible = self.region & ~self.excluded
+        self.sites, self.sites_tried, self.site = [], 0, None
+        self._plan_level(0, position)
+
+    def _rank(self, cells: np.ndarray, exceedance: np.ndarray | None) -> np.ndarray:
+        """Flat indices of ``cells`` (bool mask), best first: exceedance desc, then distance."""
+        flat = np.flatnonzero(cells)
+        d = self._dist.ravel()[flat]
+        if exceedance is None:
+            return flat[np.argsort(d, kind="stable")]
+        e = np.nan_to_num(exceedance.ravel()[flat], nan=-1.0)
+        return flat[np.lexsort((d, -e))]
+
+    def _new_stage(self, level: int, kind: str) -> int:
+        g = self.spec.grid
+        self.stages.append(_Stage(self.pass_, level, kind))
+        self.reasons.append(np.zeros(g.shape, dtype=np.int8))
+        self.exceedance.append(np.full(g.shape, np.nan, dtype=np.float32))
+        self.rank.append(np.full(g.shape, -1, dtype=np.int32))
+        return len(self.stages) - 1
+
+    def _plan_level(self, n: int, position: np.ndarray, exceedance: np.ndarray | None = None) -> None:
+        """Plan the captures of level ``n`` over the current feasible set (the region for n = 0)."""
+        s = self.spec
+        self.level = n
+        si = self._new_stage(n, "level")
+        required = self.feasible & (self.level_outcome[n] < 0)
+        order = self._rank(required, exceedance)
+        self.rank[si].ravel()[order] = np.arange(len(order), dtype=np.int32)
+        h = s.levels[n]
+        remaining = max(s.time_budget_s - self.time_s, 0.0)
+        budget = min(s.level_budget_s[n], remaining)
+        cov = plan_coverage(order, required, s.grid, core_half_cells(h, s.intrinsics, s.grid.cell_size,
+                                                                      s.overlap),
+                            safe_viewpoints(s.obstacle_height, h, s.clearance_radius, s.transit_margin,
+                                            s.grid.cell_size),
+                            position, h, budget, s.speed_h, s.speed_v, s.dwell_s)
+        r = self.reasons[si]
+        r[cov.budget_cut] = Reason.BUDGET_CUT
+        r[cov.no_viewpoint] = Reason.NO_VIEWPOINT
+        purpose = "survey" if n == 0 else ("confirm" if n == s.confirm else "descend")
+        self.captures = [Capture(float(x), float(y), h, n, purpose) for x, y in cov.points]
+        self.cursor = 0
+        self.stages[si].record = {
+            "pass": self.pass_ + 1, "level": n + 1, "altitude_m": h, "kind": purpose,
+            "candidates": int(self.feasible.sum()), "required": int(required.sum()),
+            "captures": len(self.captures), "budget_s": budget,
+            "estimated_time_s": round(cov.estimated_time, 3),
+            "budget_cut": int(cov.budget_cut.sum()), "no_viewpoint": int(cov.no_viewpoint.sum()),
+            "search_radius_m": self.radius,
+        }
+        if required.any() and not self.captures and cov.budget_cut.any() and remaining < s.level_budget_s[n]:
+            self._fire(Event.BUDGET_SPENT, f"the remaining flight time {remaining:.1f} s cannot reach "
+                       f"level {n + 1} ({h:g} m)", level=n + 1, remaining_s=remaining)
+
+    def level_closed(self, cells, outcomes, exceedance, position) -> Event:
+        """The current level ended: its trials and the updated exceedance; plan what comes next.
+
+        Parameters
+        ----------
+        cells : (m,) int
+            Flat indices (i * cols + j) of the cells that got a trial at this level.
+        outcomes : (m,) int
+            Their outcomes, 1 success and 0 failure.
+        exceedance : (rows, cols) float
+            Pr(K > kappa) of every cell after the update.
+        position : (3,) float
+            Current position (m).
+
+        Returns
+        -------
+        Event
+            The event fired.
+        """
+        if self.state not in LEVEL_STATES or self.next_capture() is not None:
+            raise InputError(f"level_closed is only valid at the end of a level (state "
+                             f"{self.state.value!r}, {len(self.captures) - self.cursor} captures left)")
+        s, n, g = self.spec, self.level, self.spec.grid
+        cells = np.asarray(cells, dtype=np.int64).ravel()
+        outcomes = np.asarray(outcomes).ravel()
+        if cells.shape != outcomes.shape or (cells.size and (cells.min() < 0 or cells.max() >= g.size)):
+            raise InputError(f"cells ({cells.shape}) must be flat indices in [0, {g.size}) with one "
+                             f"outcome each ({outcomes.shape})")
+        if outcomes.size and not np.all((outcomes == 0) | (outcomes == 1)):
+            raise InputError("outcomes must be 0 or 1")
+        e = np.asarray(exceedance, dtype=np.float64)
+        if e.shape != g.shape:
+            raise InputError(f"exceedance has shape {e.shape}, expected {g.shape}")
+        lo = self.level_outcome[n].ravel()
+        if np.any(lo[cells] >= 0):
+            raise InputError(f"a cell got a second trial at level {n + 1}")
+        lo[cells] = outcomes
+        position = np.asarray(position, dtype=np.float64)
+        si = len(self.stages) - 1
+        rec = self.stages[si].record
+        r = self.reasons[si]
+        self.exceedance[si][self.feasible] = e[self.feasible]
+        observed = self.level_outcome[n] >= 0
+        prev = self.feasible
+        planned = r != Reason.NONE  # budget-cut or no-viewpoint, recorded at planning
+        r[prev & ~observed & ~planned] = Reason.UNOBSERVED
+        rec["trials"] = int(cells.size)
+        rec["successes"] = int(outcomes.sum())
+        if n < s.confirm:
+            kept, why = feasible_set(e, prev & observed, s.tau_feasible, s.k)
+            r[prev & observed] = why[prev & observed]
+            self.feasible = kept
+            rec["kept"] = int(kept.sum())
+            rec["dropped"] = self._counts(r, prev & ~kept)
+            if not kept.any():
+                return self._nothing_left(position, f"no cell is feasible after level {n + 1} "
+                                          f"(tau_feasible {s.tau_feasible:g})")
+            nxt = n + 1
+            ev = Event.FEASIBLE_LAST if nxt == s.confirm else Event.FEASIBLE
+            self._fire(ev, f"{int(kept.sum())} feasible cells after level {n + 1} "
+                       f"({s.levels[n]:g} m); next level {nxt + 1} at {s.levels[nxt]:g} m",
+                       level=n + 1, kept=int(kept.sum()))
+            self._plan_level(nxt, position, e)
+            return Event(self.log[-1]["event"])  # BUDGET_SPENT if the next level cannot be flown
+        # the confirm level
+        ok = prev & observed & (self.level_outcome[n] == 1)
+        r[prev & observed & (self.level_outcome[n] == 0)] = Reason.FAILED_TRIAL
+        r[ok] = Reason.KEPT
+        rec["kept"] = int(ok.sum())
+        rec["dropped"] = self._counts(r, prev & ~ok)
+        self._choose_sites(e)
+        return self._next_site(position)
+
+    @staticmethod
+    def _counts(reason: np.ndarray, mask: np.ndarray) -> dict[str, int]:
+        vals, cnt = np.unique(reason[mask], return_counts=True)
+        return {Reason(int(v)).name.lower(): int(c) for v, c in zip(vals, cnt, strict=True)}
+
+    def _choose_sites(self, e: np.ndarray) -> None:
+        """Score the k x k blocks of confirmed cells; queue those reaching tau_land, best first."""
+        s, g = self.spec, self.spec.grid
+        confirmed = (self.level_outcome[s.confirm] == 1) & ~self.excluded
+        score, valid = site_scores(e, confirmed, s.k)
+        si = self._new_stage(-1, "sites")
+        r = self.reasons[si]
+        self.exceedance[si][confirmed] = e[confirmed]
+        good = valid & (score >= s.tau_land)
+        i0, j0 = np.nonzero(good)
+        cx = g.x0 + (j0 + s.k / 2.0) * g.cell_size
+        cy = g.y0 + (i0 + s.k / 2.0) * g.cell_size
+        d = np.hypot(cx - s.destination[0], cy - s.destination[1])
+        order = np.lexsort((d, -score[i0, j0]))[:SITE_QUEUE]
+        en = np.nan_to_num(e, nan=0.0)
+        self.sites = []
+        for m in order:
+            a, b = int(i0[m]), int(j0[m])
+            self.sites.append(Site(a, b, s.k, float(cx[m]), float(cy[m]), float(score[a, b]),
+                                   float(en[a:a + s.k, b:b + s.k].min())))
+        in_good = block_cover(good, s.k, g.shape)
+        r[confirmed] = Reason.SITE_BELOW_TAU
+        r[confirmed & in_good] = Reason.KEPT
+        best_valid = float(score[valid].max()) if valid.any() else None
+        self.stages[si].record = {
+            "pass": self.pass_ + 1, "level": None, "kind": "sites", "confirmed_cells": int(confirmed.sum()),
+            "blocks_all_confirmed": int(valid.sum()), "sites_reaching_tau_land": int(good.sum()),
+            "best_score": best_valid, "tau_land": s.tau_land, "k": s.k,
+            "top": [site.as_dict() for site in self.sites[:10]],
+        }
+
+    def _next_site(self, position: np.ndarray) -> Event:
+        """Declare the best queued site (or widen / give up)."""
+        s = self.spec
+        while self.sites:
+            site = self.sites.pop(0)
+            if self.excluded[site.i0:site.i0 + site.k, site.j0:site.j0 + site.k].any():
+                continue
+            if self.sites_tried >= s.max_sites:
+                break
+            if site.score < s.tau_land:  # cannot happen: the queue holds only sites >= tau_land
+                raise InputError(f"site score {site.score} below tau_land {s.tau_land}")
+            above = corridor_height((site.x, site.y), (site.x, site.y), s.obstacle_height, s.grid,
+                                    s.clearance_radius)
+            if s.hover_check and above > s.levels[-1] - s.transit_margin:
+                self.site_log.append({"pass": self.pass_ + 1, **site.as_dict(), "declared": False,
+                                      "why": f"no clear hover point: a {above:g} m prior obstacle within "
+                                             f"{s.clearance_radius:g} m"})
+                continue
+            self.sites_tried += 1
+            self.site = site
+            entry = {"pass": self.pass_ + 1, **site.as_dict(), "declared": True,
+                     "why": f"every cell confirmed at {s.levels[-1]:g} m and score {site.score:.4f} >= "
+                            f"tau_land {s.tau_land:g}"}
+            self.site_log.append(entry)
+            if not s.hover_check:
+                ev = Event.SITE_DECLARED_UNCHECKED
+            else:
+                ev = Event.SITE_DECLARED if self.state == State.CONFIRM else Event.CHECK_FAILED
+            what = "hover check next" if s.hover_check else "hover check off"
+            self._fire(ev, f"site at ({site.x:.1f}, {site.y:.1f}) m, score {site.score:.4f} >= "
+                       f"tau_land {s.tau_land:g}; {what}", score=site.score, x=site.x, y=site.y)
+            self.captures = [Capture(site.x, site.y, s.levels[-1], -1, "hover_check")] if s.hover_check \
+                else []
+            self.cursor = 0
+            return ev
+        self.site = None
+        why = ("hover checks exhausted" if self.sites_tried >= s.max_sites
+               else "no site reaches tau_land" if self.sites_tried == 0 else "every declared site failed")
+        return self._nothing_left(position, why)
+
+    def _nothing_left(self, position: np.ndarray, why: str) -> Event:
+        """Widen the search region once, or end as no_site."""
+        s, g = self.spec, self.spec.grid
+        far = float(self._dist.max()) + g.cell_size
+        can = self.pass_ == 0 and self.radius is not None and self.radius < far
+        if can:
+            self.radius = min(self.radius * s.widen_factor, far)
+            self.pass_ += 1
+            self._fire(Event.WIDEN, f"{why}; search radius widened to {self.radius:g} m",
+                       search_radius_m=self.radius)
+            self._begin_pass(position)
+            return Event.WIDEN
+        self.captures, self.cursor = [], 0
+        if self.pass_ > 0:
+            why += "; the search region was already widened once"
+        elif self.radius is None or self.radius >= far:
+            why += "; the search region is already the whole area"
+        self._fire(Event.EXHAUSTED, why)
+        return Event.EXHAUSTED
+
+    # ---- hover check and landing --------------------------------------------------------
+
+    def hover_checked(self, outcomes, position) -> Event:
+        """Result of the hover check: (k, k) outcomes of the site's cells (1 pass, 0 fail, -1 unseen)."""
+        if self.state != State.HOVER_CHECK or self.next_capture() is not None or self.site is None:
+            raise InputError(f"hover_checked is only valid after the hover-check capture (state "
+                             f"{self.state.value!r})")
+        site = self.site
+        o = np.asarray(outcomes).reshape(site.k, site.k)
+        passed = bool(np.all(o == 1))
+        entry = self.site_log[-1]
+        entry["hover_check"] = {"passed": passed, "failed_cells": int((o == 0).sum()),
+                                "unseen_cells": int((o < 0).sum())}
+        if passed:
+            self.captures, self.cursor = [], 0
+            self._fire(Event.CHECK_PASSED, f"hover check: all {site.k * site.k} cells pass again",
+                       x=site.x, y=site.y)
+            return Event.CHECK_PASSED
+        bad = o != 1
+        ii, jj = site.cells()
+        self.excluded[ii[bad.ravel()], jj[bad.ravel()]] = True
+        self.reasons[-1][ii[bad.ravel()], jj[bad.ravel()]] = Reason.FAILED_CHECK
+        entry["why"] += (f"; hover check failed: {int((o == 0).sum())} cells failed, "
+                         f"{int((o < 0).sum())} unseen")
+        return self._next_site(np.asarray(position, dtype=np.float64))
+
+    @property
+    def landing_target(self) -> tuple[float, float] | None:
+        """(x, y) m of the site to land on, in state LAND."""
+        return (self.site.x, self.site.y) if self.state == State.LAND and self.site else None
+
+    def touched_down(self) -> Event:
+        """The drone touched down on the site."""
+        if self.state != State.LAND:
+            raise InputError(f"touched_down is only valid in state 'land', not {self.state.value!r}")
+        site = self.site
+        ii, jj = site.cells()
+        self.reasons[-1][ii, jj] = Reason.LANDED_ON
+        self.site_log[-1]["landed"] = True
+        self._fire(Event.TOUCHED_DOWN, f"touched down at site ({site.x:.1f}, {site.y:.1f}) m, score "
+                   f"{site.score:.4f}", score=site.score)
+        return Event.TOUCHED_DOWN
+
+    # ---- why ---------------------------------------------------------------------------
+
+    def explain(self, i: int, j: int) -> list[str]:
+        """Why cell (i, j) was kept or dropped at each stage it was considered, with the numbers."""
+        g, s = self.spec.grid, self.spec
+        if not (0 <= i < g.rows and 0 <= j < g.cols):
+            raise InputError(f"cell ({i}, {j}) is outside the {g.rows} x {g.cols} grid")
+        out = []
+        for st, r, e, rk in zip(self.stages, self.reasons, self.exceedance, self.rank, strict=True):
+            code = Reason(int(r[i, j]))
+            if code == Reason.NONE and rk[i, j] < 0 and math.isnan(e[i, j]):
+                continue
+            where = (f"pass {st.pass_ + 1}, level {st.level + 1} ({s.levels[st.level]:g} m)"
+                     if st.kind == "level" else f"pass {st.pass_ + 1}, site choice")
+            bits = [REASON_TEXT[code]]
+            if not math.isnan(e[i, j]):
+                bits.append(f"Pr(K > {s.kappa:g}) = {e[i, j]:.4f} (tau_feasible {s.tau_feasible:g})")
+            if rk[i, j] >= 0:
+                bits.append(f"rank {int(rk[i, j]) + 1}")
+            if code == Reason.BUDGET_CUT:
+                bits.append(f"budget {st.record.get('budget_s', float('nan')):g} s")
+            if st.kind == "level" and self.level_outcome[st.level, i, j] >= 0:
+                bits.append(f"trial {'success' if self.level_outcome[st.level, i, j] else 'failure'}")
+            out.append(f"{where}: " + "; ".join(bits))
+        return out
+
+    def decisions(self) -> dict:
+        """The decision log as plain JSON-able data: transitions, stages (counts by reason), sites."""
+        return {"transitions": list(self.log), "stages": [dict(st.record) for st in self.stages],
+                "sites": [dict(x) for x in self.site_log]}
+
+    def stage_arrays(self) -> dict[str, np.ndarray]:
+        """Per-stage reason, exceedance and rank arrays (S, rows, cols), and the level outcomes."""
+        g = self.spec.grid
+        empty = np.zeros((0, *g.shape))
+        return {
+            "reasons": np.stack(self.reasons) if self.reasons else empty.astype(np.int8),
+            "exceedance": np.stack(self.exceedance) if self.exceedance else empty.astype(np.float32),
+            "rank": np.stack(self.rank) if self.rank else empty.astype(np.int32),
+            "level_outcome": self.level_outcome.copy(),
+            "excluded": self.excluded.copy(),
+            "feasible": self.feasible.copy(),
+            "region": self.region.copy(),
+        }
+
+    # ---- resume ------------------------------------------------------------------------
+
+    def state_dict(self) -> tuple[dict, dict[str, np.ndarray]]:
+        """The planner's whole state: JSON-able metadata and arrays (for an atomic save)."""
+        meta = {
+            "state": self.state.value, "started": self.started, "pass": self.pass_,
+            "radius": self.radius, "level": self.level, "cursor": self.cursor,
+            "captures": [c.as_dict() for c in self.captures],
+            "stages": [{"pass": st.pass_, "level": st.level, "kind": st.kind, "record": st.record}
+                       for st in self.stages],
+            "sites": [x.as_dict() for x in self.sites], "site": None if self.site is None
+            else self.site.as_dict(), "site_log": self.site_log, "sites_tried": self.sites_tried,
+            "log": self.log, "time_s": self.time_s, "energy_j": self.energy_j,
+            "distance_m": self.distance_m,
+        }
+        return meta, self.stage_arrays()
+
+    @classmethod
+    def from_state_dict(cls, spec: PlannerSpec, meta: dict, arrays: dict[str, np.ndarray]
+                        ) -> MissionPlanner:
+        """Rebuild a planner saved by :meth:`state_dict` (same spec)."""
+        p = cls(spec)
+        try:
+            p.state = State(meta["state"])
+            p.started = bool(meta["started"])
+            p.pass_ = int(meta["pass"])
+            p.radius = meta["radius"]
+            p.level = int(meta["level"])
+            p.cursor = int(meta["cursor"])
+            p.captures = [Capture(**c) for c in meta["captures"]]
+            p.stages = [_Stage(st["pass"], st["level"], st["kind"], st["record"]) for st in meta["stages"]]
+            p.sites = [Site(**x) for x in meta["sites"]]
+            p.site = None if meta["site"] is None else Site(**meta["site"])
+            p.site_log, p.sites_tried, p.log = meta["site_log"], int(meta["sites_tried"]), meta["log"]
+            p.time_s, p.energy_j, p.distance_m = meta["time_s"], meta["energy_j"], meta["distance_m"]
+            n = len(p.stages)
+            shape = spec.grid.shape
+            for name, dt in (("reasons", np.int8), ("exceedance", np.float32), ("rank", np.int32)):
+                a = np.asarray(arrays[name])
+                if a.shape != (n, *shape) or a.dtype != dt:
+                    raise InputError(f"saved planner array {name!r} has {a.dtype} {a.shape}, expected "
+                                     f"{np.dtype(dt)} {(n, *shape)}")
+                setattr(p, name, list(a.copy()))
+            lo = np.asarray(arrays["level_outcome"])
+            if lo.shape != p.level_outcome.shape or lo.dtype != np.int8:
+                raise InputError(f"saved level outcomes have {lo.dtype} {lo.shape}, expected int8 "
+                                 f"{p.level_outcome.shape}")
+            p.level_outcome = lo.copy()
+            for name in ("excluded", "feasible", "region"):
+                a = np.asarray(arrays[name])
+                if a.shape != shape or a.dtype != bool:
+                    raise InputError(f"saved planner mask {name!r} has {a.dtype} {a.shape}")
+                setattr(p, name, a.copy())
+        except (KeyError, TypeError, ValueError) as exc:
+            if isinstance(exc, InputError):
+                raise
+            raise InputError(f"saved planner state is incomplete or corrupt: {exc!r}") from None
+        return p

@@ -1,0 +1,140 @@
+"""Can the mission's tau_land be reached, and only with evidence? (DESIGN.md, Decision and descent)
+
+A site is a k x k block of cells scored by the union bound 1 - sum_i (1 - e_i), e_i = Pr(K_i > kappa).
+With one trial per cell per level, a cell's exceedance can at best be that of L successes from its
+prior, so the best site any label can give is k x k such cells. :func:`check_reachability` tabulates,
+per label, the prior exceedance and the best exceedance L successes reach (with the configured belief
+model and sensor rates), and the site scores they make; it refuses a tau_land that no label can reach
+(the mission could never land) or one that a prior alone already meets (the observations would not
+matter).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+from landsite.errors import ConfigError
+from landsite.labels import LABELS
+
+
+@dataclass(frozen=True)
+class ReachRow:
+    """One label: prior (alpha, beta), prior and best exceedance, and the site scores they give."""
+
+    label: str
+    alpha: float
+    beta: float
+    prior_exceedance: float
+    best_exceedance: float
+    prior_site_score: float
+    best_site_score: float
+    transient: bool
+
+
+@dataclass(frozen=True)
+class Reachability:
+    """The reachability table of a configuration (see the module docstring)."""
+
+    rows: tuple[ReachRow, ...]
+    kappa: float
+    tau_land: float
+    k: int
+    levels: int
+    belief: str
+
+    @property
+    def best(self) -> ReachRow:
+        """The label whose best site scores highest (transient labels excluded)."""
+        return max((r for r in self.rows if not r.transient), key=lambda r: r.best_site_score)
+
+    @property
+    def prior_best(self) -> ReachRow:
+        """The label whose prior alone gives the highest site score (transient labels excluded)."""
+        return max((r for r in self.rows if not r.transient), key=lambda r: r.prior_site_score)
+
+    def problems(self) -> list[str]:
+        """Why tau_land is refused (empty when it is fine)."""
+        out = []
+        b, p = self.best, self.prior_best
+        if b.best_site_score < self.tau_land:
+            out.append(
+                f"mission.tau_land = {self.tau_land:g} is unreachable: the best site, {self.k} x {self.k} "
+                f"{b.label} cells after {self.levels} successes ({self.belief} belief), scores "
+                f"{b.best_site_score:.4f}; lower tau_land, add levels or loosen the sensor model")
+        if p.prior_site_score >= self.tau_land:
+            out.append(
+                f"mission.tau_land = {self.tau_land:g} is met by a prior alone: {self.k} x {self.k} "
+                f"{p.label} cells score {p.prior_site_score:.4f} before any observation; raise tau_land")
+        return out
+
+    def format(self) -> str:
+        """The table as aligned text, with the verdict."""
+        head = (f"tau_land reachability: kappa {self.kappa:g}, {self.levels} levels, {self.belief} belief, "
+                f"sites of {self.k} x {self.k} cells, tau_land {self.tau_land:g}")
+        lines = [head, f"  {'label':<17} {'alpha':>6} {'beta':>6} {'Pr prior':>9} {'Pr best':>9} "
+                       f"{'site prior':>11} {'site best':>10}"]
+        for r in self.rows:
+            note = "  (transient: never in a prior map)" if r.transient else (
+                "  reaches tau_land" if r.best_site_score >= self.tau_land else "")
+            lines.append(f"  {r.label:<17} {r.alpha:>6g} {r.beta:>6g} {r.prior_exceedance:>9.4f} "
+                         f"{r.best_exceedance:>9.4f} {r.prior_site_score:>11.4f} "
+                         f"{r.best_site_score:>10.4f}{note}")
+        probs = self.problems()
+        lines.append("  verdict: " + ("OK" if not probs else "REFUSED: " + "; ".join(probs)))
+        return "\n".join(lines)
+
+    def as_dict(self) -> dict:
+        """Plain JSON-able data."""
+        return {"kappa": self.kappa, "tau_land": self.tau_land, "k": self.k, "levels": self.levels,
+                "belief": self.belief, "problems": self.problems(),
+                "labels": [r.__dict__.copy() for r in self.rows]}
+
+
+def level_sensor_models(cfg) -> list[tuple[float, float, float]]:
+    """(theta, hit, false_alarm) of each mission level; theta = 0 for the binomial belief."""
+    models = cfg.sensing.level_models(len(cfg.mission.levels))
+    if cfg.mission.belief == "binomial":
+        models = [(0.0, d, f) for _, d, f in models]
+    return models
+
+
+def reachability(cfg, prior_table: Mapping[str, tuple[float, float]]) -> Reachability:
+    """The reachability table of ``cfg`` (a :class:`~landsite.config.Config`) with ``prior_table``."""
+    from landsite.belief import posterior
+    from landsite.mission.planner import site_cells
+
+    m = cfg.mission
+    n = len(m.levels)
+    models = level_sensor_models(cfg)
+    theta = [t for t, _, _ in models]
+    hit = [d for _, d, _ in models]
+    fa = [f for _, _, f in models]
+    k = site_cells(cfg.flight.drone_radius, m.clearance_margin, cfg.grid.cell_size)
+    rows = []
+    for lab in LABELS:
+        if lab.name not in prior_table:
+            raise ConfigError(f"the prior table has no row for label {lab.name!r}")
+        a, b = (float(v) for v in prior_table[lab.name])
+        e0 = float(posterior(a, b, []).exceedance(m.kappa))
+        e_best = float(posterior(a, b, [1] * n, theta, hit, fa).exceedance(m.kappa))
+        rows.append(ReachRow(lab.name, a, b, e0, e_best, 1.0 - k * k * (1.0 - e0),
+                             1.0 - k * k * (1.0 - e_best), bool(lab.transient)))
+    return Reachability(tuple(rows), m.kappa, m.tau_land, k, n, m.belief)
+
+
+def check_reachability(cfg, prior_table: Mapping[str, tuple[float, float]] | None = None) -> Reachability:
+    """The reachability table; :class:`ConfigError` if tau_land is unreachable or met by a prior alone.
+
+    ``prior_table`` defaults to the configuration's (``landsite.prior`` defaults overlaid by
+    ``[prior.table]``).
+    """
+    if prior_table is None:
+        from landsite.prior import prior_table as full_table
+
+        prior_table = full_table(cfg.prior.table)
+    table = reachability(cfg, prior_table)
+    probs = table.problems()
+    if probs:
+        raise ConfigError("; ".join(probs) + "\n" + table.format())
+    return table

@@ -1,0 +1,551 @@
+"""The closed loop: fly, capture, segment, ledger, update, plan — until the mission ends.
+
+:class:`Mission` drives a :class:`~landsite.mission.planner.MissionPlanner` over any
+:class:`~landsite.sim.protocol.Simulator` with any segmenter (BiSeNet or the oracle) and either belief
+model (GBD or Binomial). Mission code sees what the drone senses — Frames, their segmentation, the
+prior map — and never the truth: the only truth read here is the evaluator's verdict on the true
+touchdown footprint (``TouchdownReport.safe``), recorded as ``site_safe`` after the mission ended.
+
+Interrupt and resume
+--------------------
+With a state directory, the whole mission state is saved atomically after every frame and every
+decision: belief grid, level ledger, planner, the per-level exceedance maps, the record so far, and
+the simulator's command log. The simulator is restored by replaying that log from its seed (the
+embedded simulator is deterministic given its seed and commands; the replay checks the clock and
+position against the saved ones), and the segmenters are stateless functions of (seed, frame id), so
+a resumed mission continues exactly where the saved one stopped and ends with the same record,
+timings aside.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import math
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from landsite.belief import BeliefGrid
+from landsite.errors import FileFormatError, InputError, SimulatorError
+from landsite.files import atomic_path, write_text_atomic
+from landsite.mission.planner import (
+    CAPTURE_YAW,
+    LEVEL_STATES,
+    MissionPlanner,
+    PlannerSpec,
+    State,
+)
+from landsite.mission.reachability import check_reachability, level_sensor_models
+from landsite.prior import prior_layers, prior_table
+from landsite.sensing.ledger import LevelLedger, LevelModel
+from landsite.sensing.pipeline import SensingPipeline
+from landsite.sensing.trials import count_cells
+
+#: Version of the saved mission-state layout.
+STATE_VERSION = 1
+#: Compute stages timed for mission.json, in order.
+STAGES = ("render", "segment", "trials", "belief", "plan", "flight", "io")
+#: Edge (px) of the longer side of the thumbnails kept for the descent GIF.
+THUMB_PX = 240
+
+
+def _jsonable(x):
+    """numpy scalars and arrays -> plain Python, recursively (for json.dumps)."""
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    if isinstance(x, np.bool_):
+        return bool(x)
+    if isinstance(x, np.integer):
+        return int(x)
+    if isinstance(x, np.floating | float):
+        v = float(x)
+        return v if math.isfinite(v) else None
+    return x
+
+
+def config_digest(cfg) -> str:
+    """SHA-256 (hex, 16 chars) of the effective configuration."""
+    return hashlib.sha256(json.dumps(_jsonable(cfg.model_dump()), sort_keys=True).encode()).hexdigest()[:16]
+
+
+class Mission:
+    """One mission of the multi-resolution descent over a simulator.
+
+    Parameters
+    ----------
+    cfg : Config
+        The whole configuration (``mission``, ``sensing``, ``flight``, ``camera``, ``grid``, ``prior``).
+    sim : Simulator
+        The world (embedded or AirSim), freshly reset with ``seed``.
+    segmenter : object with ``segment(frame) -> P``
+        BiSeNet or the oracle.
+    seed : int
+        The mission's seed (the simulator was reset with it; replayed on resume).
+    sensor : str
+        Name of the segmenter, for the record ("oracle", "bisenet").
+    state_dir : path, optional
+        Where the mission state is saved after every frame (None: not saved).
+    progress : callable(event, info), optional
+        Called with ("level", ...), ("frame", ...), ("decision", ...), ("end", ...) as the mission goes.
+    sim_factory : callable() -> Simulator, optional
+        Builds a fresh simulator for a resume (replayed from ``seed``); default: reuse ``sim``
+        after ``sim.reset(seed)``.
+    keep_thumbnails : bool
+        Keep a small copy of every captured image for the descent GIF.
+    """
+
+    def __init__(self, cfg, sim, segmenter, *, seed: int, sensor: str = "oracle",
+                 state_dir: str | Path | None = None,
+                 progress: Callable[[str, dict], None] | None = None,
+                 keep_thumbnails: bool = True) -> None:
+        self.cfg, self.sim, self.segmenter = cfg, sim, segmenter
+        self.seed, self.sensor = int(seed), str(sensor)
+        self.state_dir = None if state_dir is None else Path(state_dir)
+        self.progress = progress or (lambda event, info: None)
+        self.keep_thumbnails = keep_thumbnails
+        self.timings = dict.fromkeys(STAGES, 0.0)
+        m = cfg.mission
+        t0 = time.perf_counter()
+        self.table = prior_table(cfg.prior.table)
+        self.reach = check_reachability(cfg, self.table)
+        self.grid = sim.grid
+        prior = sim.prior_map()
+        if prior.grid != self.grid:
+            raise InputError(f"the prior map's grid {prior.grid} is not the simulator's belief grid "
+                             f"{self.grid}")
+        self.prior_label = np.asarray(prior.label)
+        alpha, beta, obstacles = prior_layers(prior.label, prior.height, self.table)
+        self.obstacles = obstacles
+        self.spec = PlannerSpec.from_config(cfg, self.grid, obstacles)
+        self.models = [LevelModel(h, *mod) for h, mod in zip(m.levels, level_sensor_models(cfg),
+                                                             strict=True)]
+        self.belief = BeliefGrid(alpha, beta, n_max=len(m.levels))
+        s = cfg.sensing
+        self.ledger = LevelLedger(self.grid, self.models, tolerance=s.level_tolerance,
+                                  n_min_fraction=s.n_min_fraction, rho=s.rho)
+        self.pipeline = SensingPipeline(segmenter, self.ledger, self.belief, threshold=s.pixel_threshold,
+                                        tolerance=s.probability_tolerance)
+        self.planner = MissionPlanner(self.spec)
+        self.timings["plan"] += time.perf_counter() - t0
+        # the record so far (all JSON-able), and what the report needs
+        self.commands: list[list] = []
+        self.trajectory: list[list[float]] = []      # [t, x, y, z] navigation positions
+        self.frames: list[dict] = []                 # one entry per capture
+        self.stage_frames: dict[int, int] = {}       # stage index -> frames
+        self.level_maps: list[np.ndarray] = []       # exceedance (rows, cols) after each level close
+        self.level_map_info: list[dict] = []
+        self.touchdown: dict | None = None
+        self.error: str | None = None
+        self.thumbs: list[np.ndarray] = []
+        self._gen = 0
+        self._saved: dict[str, str] = {}
+        self._thumbs_saved = 0
+        self._hover_frame = None
+
+    # ---- the loop ----------------------------------------------------------------------
+
+    def run(self) -> dict:
+        """Fly the mission to its end; return the record (see :meth:`record`)."""
+        p = self.planner
+        if not p.started:
+            t0 = time.perf_counter()
+            pos = np.asarray(self.sim.position, dtype=np.float64)
+            self.trajectory.append([float(self.sim.time), *pos.tolist()])
+            p.start(pos)
+            self.timings["plan"] += time.perf_counter() - t0
+            self._announce_level()
+            self._save(full=True)
+        while not p.done:
+            cap = p.next_capture()
+            if cap is None:
+                self._end_of_batch()
+                self._save(full=True)
+                continue
+            if not self._fly(cap.position):
+                self._save(full=True)
+                break
+            self._capture(cap)
+            self._save(full=False)
+        self.progress("end", {"outcome": p.state.value, "site_safe": self.site_safe})
+        return self.record()
+
+    def _fly(self, target: np.ndarray) -> bool:
+        """Fly to ``target`` along the planner's transit; False if the mission ended on the way."""
+        p, sim = self.planner, self.sim
+        for wp in p.transit(np.asarray(sim.position, dtype=np.float64), target):
+            t0 = time.perf_counter()
+            rep = sim.fly_to(wp, CAPTURE_YAW)
+            self.timings["flight"] += time.perf_counter() - t0
+            self.commands.append(["fly", *[float(v) for v in wp], CAPTURE_YAW])
+            self.trajectory.append([float(rep.timestamp), *[float(v) for v in rep.position]])
+            if rep.collision:
+                p.collided(rep.collision_at)
+                self.error = f"collision at {rep.collision_at}"
+                return False
+            t, d, e = self._odometry()
+            if p.update_totals(t, e, d):
+                return False
+        return True
+
+    def _odometry(self) -> tuple[float, float, float]:
+        """(time s, distance m, energy J) of the mission so far."""
+        odo = getattr(self.sim, "odometry", None)
+        if odo is not None:
+            return tuple(float(v) for v in odo)
+        return float(self.sim.time), math.nan, math.nan
+
+    def _capture(self, cap) -> None:
+        p, sim = self.planner, self.sim
+        t0 = time.perf_counter()
+        try:
+            frame = sim.capture()
+        except SimulatorError as exc:
+            self.timings["render"] += time.perf_counter() - t0
+            self.commands.append(["capture"])
+            p.collided(sim.position)
+            self.error = str(exc)
+            return
+        self.timings["render"] += time.perf_counter() - t0
+        self.commands.append(["capture"])
+        stage = len(p.stages) - 1
+        entry = {"frame_id": int(frame.frame_id), "t": float(frame.timestamp), "purpose": cap.purpose,
+                 "level": cap.level + 1 if cap.level >= 0 else None, "pass": p.pass_ + 1,
+                 "x": float(frame.pose.x), "y": float(frame.pose.y), "altitude": float(frame.altitude)}
+        if cap.level >= 0:
+            upd = self.pipeline.process(frame)
+            self.timings["segment"] += upd.timings.get("segment", 0.0)
+            self.timings["trials"] += upd.timings.get("count", 0.0) + upd.timings.get("ledger", 0.0)
+            self.timings["belief"] += upd.timings.get("belief", 0.0)
+            entry["frame_level"] = None if upd.level is None else upd.level + 1
+            entry["views"] = 0 if upd.views is None else int(upd.views.cells.size)
+            self.stage_frames[stage] = self.stage_frames.get(stage, 0) + 1
+        else:
+            self._hover_frame = frame
+            entry["site"] = None if p.site is None else [p.site.i0, p.site.j0, p.site.k]
+        self.frames.append(entry)
+        if self.keep_thumbnails:
+            self.thumbs.append(_thumbnail(frame.rgb))
+        p.captured()
+        t, d, e = self._odometry()
+        p.update_totals(t, e, d)
+        self.progress("frame", {**entry, "state": p.state.value, "frames": len(self.frames)})
+
+    def _end_of_batch(self) -> None:
+        p = self.planner
+        before = p.state
+        if p.state in LEVEL_STATES:
+            t0 = time.perf_counter()
+            level = p.level
+            if self.ledger.open_level is not None:
+                if self.ledger.open_level != level:
+                    raise SimulatorError(f"frames of level {self.ledger.open_level + 1} were taken while "
+                                         f"the planner flew level {level + 1}")
+                trials = self.pipeline.close_level()
+                cells, outcomes = trials.cells, trials.outcomes.astype(np.int8)
+            else:
+                cells, outcomes = np.zeros(0, np.int64), np.zeros(0, np.int8)
+            exc = self.belief.exceedance(self.cfg.mission.kappa)
+            self.timings["belief"] += time.perf_counter() - t0
+            self.level_maps.append(exc.astype(np.float32))
+            self.level_map_info.append({"pass": p.pass_ + 1, "level": level + 1,
+                                        "altitude_m": self.spec.levels[level],
+                                        "trials": int(cells.size), "successes": int(outcomes.sum())})
+            t0 = time.perf_counter()
+            p.level_closed(cells, outcomes, exc, np.asarray(self.sim.position, dtype=np.float64))
+            self.timings["plan"] += time.perf_counter() - t0
+        elif p.state == State.HOVER_CHECK:
+            t0 = time.perf_counter()
+            outcomes = self._hover_outcomes(self._hover_frame)
+            self.timings["trials"] += time.perf_counter() - t0
+            t0 = time.perf_counter()
+            p.hover_checked(outcomes, np.asarray(self.sim.position, dtype=np.float64))
+            self.timings["plan"] += time.perf_counter() - t0
+        elif p.state == State.LAND:
+            self._land()
+        last = p.log[-1] if p.log else None
+        if last is not None:
+            self.progress("decision", {"from": before.value, **last})
+        if p.state in LEVEL_STATES and last is not None and last["to"] in (
+                "survey", "descend", "confirm"):
+            self._announce_level()
+
+    def _announce_level(self) -> None:
+        p = self.planner
+        rec = p.stages[-1].record if p.stages else {}
+        self.progress("level", dict(rec))
+
+    def _hover_outcomes(self, frame) -> np.ndarray:
+        """(k, k) outcomes of the site's cells in the hover frame: 1 pass, 0 fail, -1 not seen."""
+        site, s = self.planner.site, self.cfg.sensing
+        t0 = time.perf_counter()
+        prob = self.segmenter.segment(frame)
+        self.timings["segment"] += time.perf_counter() - t0
+        counts = count_cells(frame, prob, self.grid, threshold=s.pixel_threshold,
+                             tolerance=s.probability_tolerance)
+        ii, jj = site.cells()
+        flat = ii * self.grid.cols + jj
+        pos = np.searchsorted(counts.cells, flat)
+        pos = np.minimum(pos, max(len(counts.cells) - 1, 0))
+        found = (counts.cells[pos] == flat) if len(counts.cells) else np.zeros(flat.shape, bool)
+        n_pc = np.where(found, counts.n_pc[pos] if len(counts.cells) else 0, 0)
+        n_p = np.where(found, counts.n_p[pos] if len(counts.cells) else 0, 0)
+        enough = n_pc >= self.ledger.n_min(frame)
+        out = np.where(enough, (n_p > s.rho * n_pc).astype(np.int8), np.int8(-1))
+        return out.reshape(site.k, site.k)
+
+    def _land(self) -> None:
+        p, sim = self.planner, self.sim
+        x, y = p.landing_target
+        if not self._fly(np.array([x, y, self.spec.levels[-1]])):
+            return
+        t0 = time.perf_counter()
+        rep = sim.land((x, y))
+        self.timings["flight"] += time.perf_counter() - t0
+        self.commands.append(["land", float(x), float(y)])
+        self.trajectory.append([float(rep.timestamp), *[float(v) for v in rep.touchdown]])
+        t, d, e = self._odometry()
+        p.update_totals(t, e, d)
+        if p.done:  # the budget ran out during the descent: the drone is down, but the mission aborted
+            pass
+        elif rep.collision:
+            p.collided(rep.touchdown)
+            self.error = "collision on the landing approach"
+        else:
+            p.touched_down()
+        dest = self.spec.destination
+        # the evaluator: truth at the true touchdown footprint, read only after the decision
+        self.touchdown = {
+            "commanded": [float(v) for v in rep.commanded], "true": [float(v) for v in rep.touchdown],
+            "error_m": float(rep.error), "site_safe": rep.safe, "failed": list(rep.failed),
+            "surface_label": rep.surface_label,
+            "distance_to_destination_m": float(math.hypot(rep.touchdown[0] - dest[0],
+                                                          rep.touchdown[1] - dest[1])),
+        }
+
+    # ---- the record --------------------------------------------------------------------
+
+    @property
+    def site_safe(self) -> bool | None:
+        """Truth at the true touchdown footprint (evaluator), None unless the drone touched down."""
+        return None if self.touchdown is None else self.touchdown["site_safe"]
+
+    def record(self) -> dict:
+        """The mission record (mission.json): outcome, site, truth at touchdown, levels, costs, why."""
+        p = self.planner
+        t, d, e = self._odometry()
+        levels = []
+        for si, st in enumerate(p.stages):
+            if st.kind != "level":
+                continue
+            r = dict(st.record)
+            r["frames"] = self.stage_frames.get(si, 0)
+            levels.append(r)
+        hover_frames = sum(1 for f in self.frames if f["purpose"] == "hover_check")
+        rec = {
+            "outcome": p.state.value,
+            "seed": self.seed,
+            "sensor": self.sensor,
+            "belief": self.cfg.mission.belief,
+            "config_digest": config_digest(self.cfg),
+            "site": None if p.site is None or p.state not in (State.LANDED, State.LAND, State.COLLISION)
+            else {**p.site.as_dict(), "cells": [[int(i), int(j)] for i, j in zip(*p.site.cells(),
+                                                                                 strict=True)]},
+            "site_safe": self.site_safe,
+            "touchdown": self.touchdown,
+            "destination": list(self.spec.destination),
+            "levels": levels,
+            "level_closes": self.level_map_info,
+            "flight": {"time_s": t, "path_length_m": d, "energy_j": e, "frames": len(self.frames),
+                       "hover_check_frames": hover_frames},
+            "compute_s": {**{k: round(v, 4) for k, v in self.timings.items()},
+                          "total": round(sum(self.timings.values()), 4)},
+            "decisions": p.decisions(),
+            "reachability": self.reach.as_dict(),
+            "error": self.error,
+            "frames": self.frames,
+            "trajectory": self.trajectory,
+        }
+        return _jsonable(rec)
+
+    def report_arrays(self) -> dict[str, np.ndarray]:
+        """Arrays for the report: prior labels, obstacles, exceedance after each level, stage arrays."""
+        out = {"prior_label": self.prior_label, "obstacles": self.obstacles.astype(np.float32),
+               "level_maps": (np.stack(self.level_maps) if self.level_maps
+                              else np.zeros((0, *self.grid.shape), np.float32))}
+        out.update({f"planner_{k}": v for k, v in self.planner.stage_arrays().items()})
+        return out
+
+    # ---- saving and resuming -------------------------------------------------------------
+
+    def _save(self, full: bool) -> None:
+        """Save the mission state atomically: arrays first (new generation), then state.json."""
+        if self.state_dir is None:
+            return
+        t0 = time.perf_counter()
+        d = self.state_dir
+        d.mkdir(parents=True, exist_ok=True)
+        self._gen += 1
+        g = self._gen
+        files = dict(self._saved)
+        ledger_name = f"ledger-{g}.npz"
+        with atomic_path(d / ledger_name) as tmp, open(tmp, "wb") as fh:
+            np.savez(fh, **self.ledger.to_arrays())
+        files["ledger"] = ledger_name
+        if full or "belief" not in files:
+            name = f"belief-{g}.npz"
+            self.belief.save(d / name)
+            files["belief"] = name
+            meta, arrays = self.planner.state_dict()
+            name = f"planner-{g}.npz"
+            with atomic_path(d / name) as tmp, open(tmp, "wb") as fh:
+                np.savez(fh, level_maps=(np.stack(self.level_maps) if self.level_maps
+                                         else np.zeros((0, *self.grid.shape), np.float32)), **arrays)
+            files["planner"] = name
+        for n in range(self._thumbs_saved, len(self.thumbs)):  # immutable: each written once
+            with atomic_path(d / f"thumb-{n}.npy") as tmp, open(tmp, "wb") as fh:
+                np.save(fh, self.thumbs[n], allow_pickle=False)
+        self._thumbs_saved = len(self.thumbs)
+        meta, _ = self.planner.state_dict()
+        state = {
+            "version": STATE_VERSION, "generation": g, "seed": self.seed, "sensor": self.sensor,
+            "config_digest": config_digest(self.cfg), "files": files, "planner": meta,
+            "commands": self.commands, "trajectory": self.trajectory, "frames": self.frames,
+            "stage_frames": {str(k): v for k, v in self.stage_frames.items()},
+            "level_map_info": self.level_map_info, "touchdown": self.touchdown, "error": self.error,
+            "timings": self.timings, "odometry": list(self._odometry()), "thumbs": self._thumbs_saved,
+            "hover_frame": None if self._hover_frame is None else int(self._hover_frame.frame_id),
+        }
+        write_text_atomic(d / "state.json", json.dumps(_jsonable(state)))
+        for old in set(self._saved.values()) - set(files.values()):
+            with contextlib.suppress(FileNotFoundError):
+                (d / old).unlink()
+        self._saved = files
+        self.timings["io"] += time.perf_counter() - t0
+
+    def resume(self) -> None:
+        """Restore the state saved in ``state_dir`` and replay the simulator's commands.
+
+        Raises
+        ------
+        FileFormatError
+            No state, a corrupt one, or one saved for another seed, sensor or configuration.
+        SimulatorError
+            The replayed simulator does not arrive where the saved mission was.
+        """
+        d = self.state_dir
+        if d is None:
+            raise InputError("resume needs a state directory")
+        path = d / "state.json"
+        try:
+            state = json.loads(path.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise FileFormatError(f"no saved mission to resume in {str(d)!r} (state.json is missing)") \
+                from None
+        except (OSError, ValueError) as exc:
+            raise FileFormatError(f"mission state {str(path)!r} is unreadable: {exc}") from None
+        if state.get("version") != STATE_VERSION:
+            raise FileFormatError(f"mission state {str(path)!r} has layout version "
+                                  f"{state.get('version')!r}, not {STATE_VERSION}")
+        for key, mine in (("seed", self.seed), ("sensor", self.sensor),
+                          ("config_digest", config_digest(self.cfg))):
+            if state.get(key) != mine:
+                raise FileFormatError(f"the saved mission in {str(d)!r} has {key} {state.get(key)!r}, "
+                                      f"this run has {mine!r}: resume with the same seed, sensor, belief "
+                                      "and configuration")
+        files = state["files"]
+        try:
+            self.belief = BeliefGrid.load(d / files["belief"])
+            self.ledger = LevelLedger.load(d / files["ledger"], grid=self.grid, levels=self.models)
+            with np.load(d / files["planner"], allow_pickle=False) as z:
+                arrays = {k: z[k] for k in z.files}
+            thumbs = [np.load(d / f"thumb-{n}.npy", allow_pickle=False) for n in range(int(state["thumbs"]))]
+        except (KeyError, OSError, ValueError) as exc:
+            raise FileFormatError(f"mission state in {str(d)!r} is incomplete or corrupt: {exc}") from None
+        s = self.cfg.sensing
+        self.pipeline = SensingPipeline(self.segmenter, self.ledger, self.belief,
+                                        threshold=s.pixel_threshold, tolerance=s.probability_tolerance)
+        level_maps = arrays.pop("level_maps")
+        self.planner = MissionPlanner.from_state_dict(self.spec, state["planner"], arrays)
+        self.level_maps = list(level_maps)
+        self.commands = state["commands"]
+        self.trajectory = state["trajectory"]
+        self.frames = state["frames"]
+        self.stage_frames = {int(k): v for k, v in state["stage_frames"].items()}
+        self.level_map_info = state["level_map_info"]
+        self.touchdown, self.error = state["touchdown"], state["error"]
+        self.timings = {k: float(state["timings"].get(k, 0.0)) for k in STAGES}
+        self.thumbs = thumbs
+        self._thumbs_saved = len(thumbs)
+        self._gen = int(state["generation"])
+        self._saved = dict(files)
+        self._replay(state)
+
+    def _replay(self, state: dict) -> None:
+        """Bring the simulator to the saved state by replaying the command log from the seed."""
+        t0 = time.perf_counter()
+        sim = self.sim
+        sim.reset(self.seed)
+        hover_id = state.get("hover_frame")
+        self._hover_frame = None
+        for cmd in self.commands:
+            if cmd[0] == "fly":
+                sim.fly_to(np.array(cmd[1:4]), cmd[4])
+            elif cmd[0] == "capture":
+                try:
+                    frame = sim.capture()
+                except SimulatorError:
+                    continue
+                if hover_id is not None and frame.frame_id == hover_id:
+                    self._hover_frame = frame
+            elif cmd[0] == "land":
+                sim.land((cmd[1], cmd[2]))
+            else:
+                raise FileFormatError(f"unknown command {cmd[0]!r} in the saved mission's log")
+        odo = np.array(self._odometry(), dtype=np.float64)
+        saved = np.array([np.nan if v is None else v for v in state["odometry"]], dtype=np.float64)
+        if not np.allclose(odo, saved, rtol=1e-9, atol=1e-6, equal_nan=True):
+            raise SimulatorError(f"cannot resume: the replayed simulator is at (time, distance, energy) "
+                                 f"{odo.tolist()}, the saved mission at {saved.tolist()}")
+        self.timings["render"] += time.perf_counter() - t0
+
+
+def _thumbnail(rgb: np.ndarray) -> np.ndarray:
+    """A small copy of an image (longer side :data:`THUMB_PX`), nearest-neighbour, uint8."""
+    h, w = rgb.shape[:2]
+    step = max(1, math.ceil(max(h, w) / THUMB_PX))
+    return np.ascontiguousarray(rgb[::step, ::step])
+
+
+# --------------------------------------------------------------------------------------------
+# The main job: a mission on the embedded city
+# --------------------------------------------------------------------------------------------
+
+
+def default_sensor() -> str:
+    """'bisenet' when torch and the shipped BiSeNet weights are there, else 'oracle'."""
+    try:
+        from landsite.segmentation.bisenet import SHIPPED_WEIGHTS, sidecar_path
+    except ImportError:
+        return "oracle"
+    return "bisenet" if SHIPPED_WEIGHTS.exists() and sidecar_path(SHIPPED_WEIGHTS).exists() else "oracle"
+
+
+def make_segmenter(sensor: str, sim, cfg, seed: int):
+    """The segmenter called ``sensor`` ("oracle" or "bisenet") for ``sim``."""
+    if sensor == "oracle":
+        from landsite.segmentation.oracle import OracleSegmenter
+
+        return OracleSegmenter(sim, cfg, seed=seed)
+    if sensor == "bisenet":
+        from landsite.segmentation.bisenet import BiSeNetSegmenter
+
+        return BiSeNetSegmenter()
+    raise InputError(f"unknown sensor {sensor!r}: use 'bisenet' or 'oracle'")

@@ -1,0 +1,325 @@
+"""The mission report: a self-contained HTML page and an animated GIF of the descent.
+
+:func:`mission_figures` draws the figures of one mission (city preview, prior map, exceedance after
+each level, trajectory, the chosen site with a zoomed truth view) from the mission record and arrays;
+:func:`write_report` inlines them as base64 PNG into ``report.html`` with the numbers;
+:func:`write_descent_gif` strings the captured images into ``descent.gif``. Truth (the city) is used
+here for display only, after the mission ended.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from landsite.errors import InputError, require
+
+require("matplotlib", "plot")
+
+from matplotlib.patches import Rectangle  # noqa: E402
+
+from landsite.files import write_bytes_atomic, write_text_atomic  # noqa: E402
+from landsite.grid import Grid  # noqa: E402
+from landsite.labels import BY_ID, COLOURS  # noqa: E402
+from landsite.report.plots import X_LABEL, Y_LABEL, grid_extent, new_figure, plot_label_map  # noqa: E402
+
+#: Colours of the levels in the trajectory plot (cycled).
+LEVEL_COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2")
+
+
+def _png(fig) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=fig.dpi)
+    return buf.getvalue()
+
+
+def _preview(city, max_px: int = 900) -> tuple[np.ndarray, Grid]:
+    """The city's albedo, shaded by height, down-sampled to at most ``max_px`` (display only)."""
+    step = max(1, int(np.ceil(max(city.grid.shape) / max_px)))
+    a = city.albedo[::step, ::step].astype(np.float32)
+    h = city.height[::step, ::step]
+    shade = 0.75 + 0.25 * np.clip(h / max(float(h.max()), 1.0), 0, 1)
+    img = np.clip(a * shade[..., None], 0, 255).astype(np.uint8)
+    g = city.grid
+    return img, Grid(g.x0, g.y0, g.cell_size * step, img.shape[0], img.shape[1], g.crs)
+
+
+def _site_patch(site: dict, cell: float, x0: float, y0: float, **kw) -> Rectangle:
+    return Rectangle((x0 + site["j0"] * cell, y0 + site["i0"] * cell), site["k"] * cell, site["k"] * cell,
+                     fill=False, **kw)
+
+
+def mission_figures(record: dict, arrays: dict, grid: Grid, city=None) -> dict[str, bytes]:
+    """PNG bytes of every figure of the report, by name.
+
+    Parameters
+    ----------
+    record : dict
+        The mission record (mission.json).
+    arrays : dict
+        ``prior_label`` (rows, cols), ``level_maps`` (n, rows, cols) exceedance after each level close,
+        and optionally ``obstacles``.
+    grid : Grid
+        The belief grid.
+    city : City, optional
+        The true world, for the preview and the zoomed truth view (display only).
+    """
+    out: dict[str, bytes] = {}
+    dest = record.get("destination")
+    site = record.get("site")
+    td = record.get("touchdown")
+    kappa = record.get("reachability", {}).get("kappa", 0.5)
+    if city is not None:
+        img, pg = _preview(city)
+        fig = new_figure((6.4, 6.0))
+        ax = fig.add_subplot()
+        ax.imshow(img, origin="lower", extent=grid_extent(pg), interpolation="bilinear")
+        if dest:
+            ax.plot(*dest, marker="*", ms=14, color="gold", mec="k", label="destination")
+            ax.legend(loc="upper right", fontsize="small")
+        ax.set_xlabel(X_LABEL)
+        ax.set_ylabel(Y_LABEL)
+        ax.set_title(f"City (seed {record.get('seed')})")
+        out["city"] = _png(fig)
+    out["prior"] = _png(plot_label_map(arrays["prior_label"], grid))
+    maps = np.asarray(arrays["level_maps"])
+    info = record.get("level_closes", [])
+    if len(maps):
+        n = len(maps)
+        cols = min(n, 3)
+        rows = -(-n // cols)
+        fig = new_figure((4.2 * cols, 3.8 * rows))
+        for m in range(n):
+            ax = fig.add_subplot(rows, cols, m + 1)
+            im = ax.imshow(maps[m], origin="lower", extent=grid_extent(grid), cmap="RdYlGn", vmin=0,
+                           vmax=1, interpolation="nearest")
+            meta = info[m] if m < len(info) else {}
+            ax.set_title(f"pass {meta.get('pass', '?')}, level {meta.get('level', '?')} "
+                         f"({meta.get('altitude_m', 0):g} m): {meta.get('trials', 0)} trials",
+                         fontsize="small")
+            ax.set_xticks([])
+            ax.set_yticks([])
+        fig.colorbar(im, ax=fig.axes, label=f"Pr(K > {kappa:g})", shrink=0.8)
+        out["exceedance"] = _png(fig)
+    # trajectory over the prior map
+    fig = new_figure((7.0, 6.4))
+    ax = fig.add_subplot()
+    ax.imshow(COLOURS[np.asarray(arrays["prior_label"])], origin="lower", extent=grid_extent(grid),
+              interpolation="nearest", alpha=0.55)
+    traj = np.asarray(record.get("trajectory") or np.zeros((0, 4)), dtype=np.float64).reshape(-1, 4)
+    if len(traj):
+        ax.plot(traj[:, 1], traj[:, 2], color="k", lw=0.8, alpha=0.8, label="path")
+    frames = record.get("frames", [])
+    levels = sorted({f["level"] for f in frames if f.get("level")})
+    for lv in levels:
+        pts = np.array([[f["x"], f["y"]] for f in frames if f.get("level") == lv])
+        alt = next(f["altitude"] for f in frames if f.get("level") == lv)
+        ax.scatter(pts[:, 0], pts[:, 1], s=18, color=LEVEL_COLOURS[(lv - 1) % len(LEVEL_COLOURS)],
+                   edgecolor="k", lw=0.3, zorder=3, label=f"level {lv} (~{alt:.0f} m)")
+    hov = np.array([[f["x"], f["y"]] for f in frames if f.get("purpose") == "hover_check"]).reshape(-1, 2)
+    if len(hov):
+        ax.scatter(hov[:, 0], hov[:, 1], s=60, marker="s", facecolor="none", edgecolor="m", lw=1.5,
+                   zorder=4, label="hover check")
+    if dest:
+        ax.plot(*dest, marker="*", ms=14, color="gold", mec="k", zorder=5, label="destination")
+    if site:
+        ax.add_patch(_site_patch(site, grid.cell_size, grid.x0, grid.y0, ec="blue", lw=2))
+    if td:
+        ax.plot(td["true"][0], td["true"][1], marker="v", ms=9, color="lime" if td["site_safe"] else "red",
+                mec="k", zorder=6, label="touchdown")
+    ax.set_xlim(grid.bounds[0], grid.bounds[2])
+    ax.set_ylim(grid.bounds[1], grid.bounds[3])
+    ax.set_aspect("equal")
+    ax.set_xlabel(X_LABEL)
+    ax.set_ylabel(Y_LABEL)
+    ax.set_title(f"Trajectory and captures: {record.get('outcome')}")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small")
+    out["trajectory"] = _png(fig)
+    # the chosen site, zoomed, with truth
+    if site and city is not None:
+        cx, cy = (td["true"][0], td["true"][1]) if td else (site["x"], site["y"])
+        half = max(15.0, site["k"] * grid.cell_size * 2.5)
+        cg = city.grid
+        t = cg.cell_size
+        j0 = max(int((cx - half - cg.x0) / t), 0)
+        j1 = min(int((cx + half - cg.x0) / t) + 1, cg.cols)
+        i0 = max(int((cy - half - cg.y0) / t), 0)
+        i1 = min(int((cy + half - cg.y0) / t) + 1, cg.rows)
+        ext = (cg.x0 + j0 * t, cg.x0 + j1 * t, cg.y0 + i0 * t, cg.y0 + i1 * t)
+        fig = new_figure((10.0, 4.8))
+        ax1 = fig.add_subplot(1, 2, 1)
+        ax1.imshow(city.albedo[i0:i1, j0:j1], origin="lower", extent=ext, interpolation="nearest")
+        ax1.set_title("true surface (albedo)")
+        ax2 = fig.add_subplot(1, 2, 2)
+        lab = city.label[i0:i1, j0:j1]
+        ax2.imshow(COLOURS[lab], origin="lower", extent=ext, interpolation="nearest")
+        ax2.set_title("true labels")
+        for ax in (ax1, ax2):
+            ax.add_patch(_site_patch(site, grid.cell_size, grid.x0, grid.y0, ec="blue", lw=2))
+            if td:
+                r = record.get("drone_radius", 0.5)
+                ax.add_patch(Rectangle((td["true"][0] - r, td["true"][1] - r), 2 * r, 2 * r, fill=False,
+                                       ec="lime" if td["site_safe"] else "red", lw=2))
+                ax.plot(*td["commanded"], marker="+", ms=12, color="k")
+            ax.set_xlabel(X_LABEL)
+            ax.set_ylabel(Y_LABEL)
+        present = np.unique(lab)
+        from matplotlib.patches import Patch
+
+        ax2.legend(handles=[Patch(facecolor=COLOURS[i] / 255, edgecolor="0.2", label=BY_ID[int(i)].name)
+                            for i in present], loc="upper left", bbox_to_anchor=(1.01, 1), fontsize="small")
+        verdict = "none" if not td else ("SAFE" if td["site_safe"] else "UNSAFE " + ", ".join(td["failed"]))
+        fig.suptitle(f"Site: blue = declared block, square = true touchdown footprint; truth: {verdict}")
+        out["site"] = _png(fig)
+    return out
+
+
+def _table(rows: list[tuple[str, object]]) -> str:
+    return "<table>" + "".join(f"<tr><th>{html.escape(str(k))}</th><td>{html.escape(_fmt(v))}</td></tr>"
+                               for k, v in rows) + "</table>"
+
+
+def _fmt(v) -> str:
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    if isinstance(v, list | dict):
+        return json.dumps(v)
+    return str(v)
+
+
+def _grid_table(header: list[str], rows: list[list]) -> str:
+    head = "".join(f"<th>{html.escape(h)}</th>" for h in header)
+    body = "".join("<tr>" + "".join(f"<td>{html.escape(_fmt(c))}</td>" for c in r) + "</tr>" for r in rows)
+    return f"<table><tr>{head}</tr>{body}</table>"
+
+
+def render_html(record: dict, figures: dict[str, bytes]) -> str:
+    """The report page: figures inlined as base64 PNG, and the numbers."""
+    def img(name: str, caption: str) -> str:
+        if name not in figures:
+            return ""
+        b64 = base64.b64encode(figures[name]).decode("ascii")
+        return (f'<figure><img alt="{html.escape(name)}" src="data:image/png;base64,{b64}">'
+                f"<figcaption>{html.escape(caption)}</figcaption></figure>")
+
+    fl, cs = record.get("flight", {}), record.get("compute_s", {})
+    site = record.get("site") or {}
+    td = record.get("touchdown") or {}
+    summary = _table([
+        ("outcome", record.get("outcome")), ("site safe (truth at touchdown)", record.get("site_safe")),
+        ("sensor", record.get("sensor")), ("belief", record.get("belief")), ("seed", record.get("seed")),
+        ("site score (union bound)", site.get("score")), ("site centre (m)", [site.get("x"), site.get("y")]
+                                                           if site else None),
+        ("touchdown error (m)", td.get("error_m")), ("distance to destination (m)",
+                                                     td.get("distance_to_destination_m")),
+        ("flight time (s)", fl.get("time_s")), ("path length (m)", fl.get("path_length_m")),
+        ("energy (J)", fl.get("energy_j")), ("frames", fl.get("frames")),
+        ("error", record.get("error")),
+    ])
+    lv_rows = [[r.get("pass"), r.get("level"), r.get("altitude_m"), r.get("frames"), r.get("required"),
+                r.get("trials"), r.get("kept"), r.get("budget_cut"), r.get("estimated_time_s"),
+                r.get("dropped")] for r in record.get("levels", [])]
+    levels = _grid_table(["pass", "level", "altitude (m)", "frames", "cells to cover", "trials", "kept",
+                          "budget cut", "planned time (s)", "dropped (by reason)"], lv_rows)
+    compute = _grid_table(list(cs), [[cs[k] for k in cs]])
+    trans = _grid_table(["time (s)", "from", "event", "to", "why"],
+                        [[t.get("time_s"), t.get("from"), t.get("event"), t.get("to"), t.get("why")]
+                         for t in record.get("decisions", {}).get("transitions", [])])
+    sites = _grid_table(["pass", "block (i0, j0, k)", "centre (m)", "score", "min Pr", "declared",
+                         "hover check", "why"],
+                        [[s.get("pass"), [s.get("i0"), s.get("j0"), s.get("k")], [s.get("x"), s.get("y")],
+                          s.get("score"), s.get("min_exceedance"), s.get("declared"), s.get("hover_check"),
+                          s.get("why")] for s in record.get("decisions", {}).get("sites", [])])
+    reach = record.get("reachability", {})
+    reach_t = _grid_table(["label", "Pr prior", "Pr best", "site prior", "site best"],
+                          [[r["label"], r["prior_exceedance"], r["best_exceedance"], r["prior_site_score"],
+                            r["best_site_score"]] for r in reach.get("labels", []) if not r.get("transient")])
+    style = ("body{font-family:system-ui,sans-serif;margin:2em;max-width:1100px}"
+             "table{border-collapse:collapse;margin:0.5em 0 1.5em}td,th{border:1px solid #ccc;"
+             "padding:3px 8px;font-size:13px;text-align:left;vertical-align:top}"
+             "figure{margin:1em 0}img{max-width:100%}figcaption{color:#555;font-size:13px}")
+    outcome = html.escape(str(record.get("outcome")))
+    cap_exc = "Pr(K > kappa) of every cell after each level: the feasible set shrinks as the drone descends."
+    cap_traj = "The flight over the prior map: capture points by level, the declared site and the touchdown."
+    reach_h = f"kappa {reach.get('kappa')}, {reach.get('levels')} levels, k = {reach.get('k')}"
+    return f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>landsite mission: {outcome}</title>
+<style>{style}</style></head><body>
+<h1>landsite mission — {outcome}</h1>
+{summary}
+{img('city', 'The city (truth, for display): the destination is the star.')}
+{img('prior', "The operator's prior map at cell resolution: what the planner knows before flying.")}
+<h2>Levels</h2>
+{levels}
+{img('exceedance', cap_exc)}
+{img('trajectory', cap_traj)}
+{img('site', 'The chosen site, zoomed, against the truth.')}
+<h2>Decisions</h2>
+{trans}
+<h3>Sites</h3>
+{sites}
+<h3>tau_land reachability ({reach_h})</h3>
+{reach_t}
+<h2>Compute time per stage (s)</h2>
+{compute}
+</body></html>
+"""
+
+
+def write_report(path: str | os.PathLike, record: dict, arrays: dict, grid: Grid, city=None) -> Path:
+    """Write the self-contained ``report.html`` of a mission atomically; returns the path."""
+    path = Path(path)
+    write_text_atomic(path, render_html(record, mission_figures(record, arrays, grid, city)))
+    return path
+
+
+def write_descent_gif(path: str | os.PathLike, thumbs: list[np.ndarray], captions: list[str],
+                      seconds_per_frame: float = 0.6) -> Path:
+    """An animated GIF of the captured images with a caption bar each; written atomically."""
+    import imageio.v3 as iio
+    from PIL import Image, ImageDraw
+
+    if not thumbs:
+        raise InputError("no captured images to make a GIF of")
+    if len(captions) != len(thumbs):
+        raise InputError(f"{len(captions)} captions for {len(thumbs)} images")
+    h = max(t.shape[0] for t in thumbs)
+    w = max(t.shape[1] for t in thumbs)
+    frames = []
+    for t, cap in zip(thumbs, captions, strict=True):
+        canvas = Image.new("RGB", (w, h + 16), (0, 0, 0))
+        canvas.paste(Image.fromarray(np.asarray(t, dtype=np.uint8)), (0, 16))
+        ImageDraw.Draw(canvas).text((3, 2), cap, fill=(255, 255, 255))
+        frames.append(np.asarray(canvas))
+    buf = io.BytesIO()
+    iio.imwrite(buf, np.stack(frames), extension=".gif", duration=int(seconds_per_frame * 1000), loop=0)
+    write_bytes_atomic(path, buf.getvalue())
+    return Path(path)
+
+
+def write_outputs(out: str | os.PathLike, mission, sim=None) -> dict[str, Path]:
+    """Write ``mission.json``, ``report.html`` and ``descent.gif`` of a finished mission into ``out``.
+
+    ``sim`` (optional) gives the true city for the preview and the zoomed truth view (display only).
+    Returns the paths written, by name.
+    """
+    out = Path(out)
+    record = mission.record()
+    record["drone_radius"] = mission.cfg.flight.drone_radius
+    paths = {"mission": out / "mission.json", "report": out / "report.html"}
+    write_text_atomic(paths["mission"], json.dumps(record, indent=1) + "\n")
+    city = getattr(sim, "city", None)
+    write_report(paths["report"], record, mission.report_arrays(), mission.grid, city)
+    if mission.thumbs:
+        caps = []
+        for f in record["frames"]:
+            what = f"level {f['level']}" if f.get("level") else "hover check"
+            caps.append(f"#{f['frame_id']} {what} {f['altitude']:.0f} m  t={f['t']:.0f} s")
+        paths["gif"] = write_descent_gif(out / "descent.gif", mission.thumbs, caps)
+    return paths

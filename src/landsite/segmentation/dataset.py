@@ -1,0 +1,711 @@
+"""Training data for the segmenter: rendered from the embedded simulator, or read from a user's folder.
+
+A data set is a directory of compressed ``.npz`` shards and a ``manifest.json``:
+
+* ``city-<seed>.npz`` (rendered) or ``user-<k>.npz`` (a user's folder): ``rgb`` (N, S, S, 3) uint8,
+  ``label`` (N, S, S) uint8 (label ids, :data:`~landsite.segmentation.metrics.IGNORE` = 255 counts
+  nowhere), ``altitude`` (N,) float32 m (NaN when unknown) and, with ``soft``, ``coverage``
+  (N, C, S, S) uint8 class coverage fractions x 255;
+* ``manifest.json``: the split of every city (train / val / test, BY CITY SEED, so test cities are
+  unseen), the per-split class pixel counts, the configuration that made the data, and per image its
+  shard, city seed, body pose, camera-to-world transform, intrinsics and altitude.
+
+Rendered images are square crops of the configured camera: the focal length of the full camera and a
+principal point placed anywhere in the full image, so that a pixel covers the same ground at a given
+altitude in training as in flight, and the view angles of the whole image are seen.
+
+:class:`ShardDataset` serves a split as a map-style data set (``len``, ``[i]``, usable by a torch
+``DataLoader``) with seeded augmentation (zoom, flips, 90-degree rotations, colour jitter), and as
+deterministic batches indexed by step (:meth:`ShardDataset.batch`), which makes a resumed training run
+see exactly the batches it would have seen. Nothing here imports torch.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import tomllib
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from landsite.config import Config, load_config, replace
+from landsite.errors import FileFormatError, InputError, SimulatorError
+from landsite.files import atomic_path, write_text_atomic
+from landsite.labels import LABELS, NUM_CLASSES, label_id
+from landsite.segmentation.metrics import IGNORE
+from landsite.sensing.camera import BodyPose, Intrinsics, Mount, camera_to_world
+
+SPLITS = ("train", "val", "test")
+MANIFEST = "manifest.json"
+FORMAT_VERSION = 1
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
+
+
+# --------------------------------------------------------------------------------------------
+# Views: where the camera is
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class View:
+    """One camera placement of the data set.
+
+    Attributes
+    ----------
+    pose : BodyPose
+        Body position (m, ENU) and attitude (rad).
+    intrinsics : Intrinsics
+        Crop intrinsics (S x S pixels, the full camera's focal length, shifted principal point).
+    t_world_camera : (4, 4) float64
+        Camera-to-world transform (nadir mount).
+    """
+
+    pose: BodyPose
+    intrinsics: Intrinsics
+    t_world_camera: np.ndarray
+
+    @property
+    def altitude(self) -> float:
+        """Camera height above the flat ground (m)."""
+        return float(self.t_world_camera[2, 3])
+
+    def as_dict(self) -> dict:
+        """JSON-able pose, transform, intrinsics and altitude."""
+        return {"altitude": self.altitude, "pose": self.pose.as_dict(),
+                "t_world_camera": self.t_world_camera.tolist(), "intrinsics": self.intrinsics.as_dict()}
+
+
+def crop_intrinsics(cfg: Config, size: int, du: float = 0.0, dv: float = 0.0) -> Intrinsics:
+    """Intrinsics of a ``size`` x ``size`` crop of the configured camera, offset (du, dv) px from its centre.
+
+    The crop keeps the full camera's focal length (hence its ground sample distance); its principal
+    point moves by (du, dv), so the crop sees what the full image sees around pixel
+    (cx_full - du, cy_full - dv).
+    """
+    full = Intrinsics.from_hfov(cfg.camera.width, cfg.camera.height, math.radians(cfg.camera.hfov_deg))
+    if not isinstance(size, int) or size < 1:
+        raise InputError(f"crop size must be a positive integer number of pixels, got {size!r}")
+    c = (size - 1) / 2.0
+    return Intrinsics(full.fx, full.fy, c + du, c + dv, size, size)
+
+
+def _max_offsets(cfg: Config, size: int) -> tuple[float, float]:
+    return (max(0.0, (cfg.camera.width - size) / 2.0), max(0.0, (cfg.camera.height - size) / 2.0))
+
+
+def draw_altitude(rng: np.random.Generator, lo: float, hi: float, sampling: str) -> float:
+    """One altitude (m) in [lo, hi], uniform in h, sqrt(h) or log(h) (``sampling``)."""
+    if sampling == "uniform":
+        return float(rng.uniform(lo, hi))
+    if sampling == "sqrt":
+        return float(rng.uniform(math.sqrt(lo), math.sqrt(hi)) ** 2)
+    if sampling == "log":
+        return float(math.exp(rng.uniform(math.log(lo), math.log(hi))))
+    raise InputError(f"altitude sampling must be uniform, sqrt or log, got {sampling!r}")
+
+
+def sample_view(city, rng: np.random.Generator, cfg: Config, size: int, tries: int = 200,
+                sampling: str = "uniform") -> View:
+    """A random view over ``city``: altitude drawn over the configured range (``sampling``, see
+    :func:`draw_altitude`), yaw uniform, pitch and roll small.
+
+    The crop's footprint centre is drawn inside the city (kept away from the edges when the footprint
+    fits), and the camera keeps ``segmentation.clearance_m`` above the surface around it. Raises
+    :class:`SimulatorError` when no such view is found in ``tries`` draws.
+    """
+    from landsite.world.flight import surface_under
+
+    sc = cfg.segmentation
+    grid = city.grid
+    x_lo, y_lo, x_hi, y_hi = grid.bounds
+    mu, mv = _max_offsets(cfg, size)
+    sigma = math.radians(sc.attitude_noise_deg)
+    for _ in range(tries):
+        alt = draw_altitude(rng, sc.altitude_min_m, sc.altitude_max_m, sampling)
+        yaw = float(rng.uniform(0.0, 2.0 * math.pi))
+        pitch, roll = (float(v) for v in np.clip(rng.normal(0.0, sigma, 2), -3 * sigma, 3 * sigma))
+        du, dv = float(rng.uniform(-mu, mu)), float(rng.uniform(-mv, mv))
+        k = crop_intrinsics(cfg, size, du, dv)
+        half = alt * (size / 2.0) / k.fx * math.sqrt(2.0)   # footprint half-diagonal (m), any yaw
+        mx, my = min(half, (x_hi - x_lo) / 2.0), min(half, (y_hi - y_lo) / 2.0)
+        xf, yf = float(rng.uniform(x_lo + mx, x_hi - mx)), float(rng.uniform(y_lo + my, y_hi - my))
+        t0 = camera_to_world(BodyPose(0.0, 0.0, alt, yaw, pitch, roll), Mount())
+        ray = t0[:3, :3] @ np.array([-du / k.fx, -dv / k.fy, 1.0])    # crop-centre ray, world frame
+        s = alt / -ray[2]
+        pose = BodyPose(xf - s * ray[0], yf - s * ray[1], alt, yaw, pitch, roll)
+        t = camera_to_world(pose, Mount())
+        if surface_under(city, t[0, 3], t[1, 3], sc.clearance_m)[0] + sc.clearance_m < t[2, 3]:
+            return View(pose, k, t)
+    raise SimulatorError(f"no view with {sc.clearance_m:g} m clearance found in {tries} draws over "
+                         f"city seed {city.seed} (altitudes {sc.altitude_min_m:g}-{sc.altitude_max_m:g} m)")
+
+
+# --------------------------------------------------------------------------------------------
+# Rendering a data set
+# --------------------------------------------------------------------------------------------
+
+
+def render_views(renderer, views: list[View], rng: np.random.Generator, soft: bool = False) -> dict:
+    """Render ``views``: {'rgb' (N, S, S, 3) uint8, 'label' (N, S, S) uint8, 'altitude' (N,) float32,
+    and with ``soft`` 'coverage' (N, C, S, S) uint8 (fraction x 255)}."""
+    from landsite.world.render import majority_label
+
+    rgbs, labels, covs = [], [], []
+    for v in views:
+        rgb, _depth = renderer.render(v.t_world_camera, v.intrinsics, rng)
+        cov = renderer.coverage(v.t_world_camera, v.intrinsics)
+        rgbs.append(np.asarray(rgb, dtype=np.uint8))
+        labels.append(majority_label(cov))
+        if soft:
+            covs.append(np.round(np.clip(cov, 0.0, 1.0) * 255.0).astype(np.uint8))
+    out = {"rgb": np.stack(rgbs), "label": np.stack(labels),
+           "altitude": np.array([v.altitude for v in views], dtype=np.float32)}
+    if soft:
+        out["coverage"] = np.stack(covs)
+    return out
+
+
+def split_seeds(seeds: list[int], val_fraction: float, test_fraction: float, seed: int) -> dict[int, str]:
+    """Assign each city seed to 'train', 'val' or 'test' (seeded; at least one city in each)."""
+    seeds = [int(s) for s in seeds]
+    if len(set(seeds)) != len(seeds):
+        raise InputError("city seeds must be distinct")
+    if len(seeds) < 3:
+        raise InputError(f"a data set needs at least 3 cities (train, val, test), got {len(seeds)}")
+    n_val = max(1, round(val_fraction * len(seeds)))
+    n_test = max(1, round(test_fraction * len(seeds)))
+    if n_val + n_test >= len(seeds):
+        raise InputError(f"{len(seeds)} cities leave none for training after {n_val} val + {n_test} test")
+    order = np.random.default_rng([int(seed), 0x5E15]).permutation(len(seeds))
+    out = {}
+    for rank, k in enumerate(order):
+        out[seeds[k]] = "test" if rank < n_test else "val" if rank < n_test + n_val else "train"
+    return out
+
+
+def _default_city_factory(seed: int, cfg: Config):
+    from landsite.world.city import generate_city
+
+    return generate_city(seed, cfg)
+
+
+def _default_renderer_factory(city, cfg: Config):
+    from landsite.world.render import Renderer
+
+    return Renderer(city, cfg.render)
+
+
+def _dataset_config(cfg: Config) -> Config:
+    """The configuration the data set's cities are generated with (city.size_m from segmentation)."""
+    return replace(cfg, city={"size_m": cfg.segmentation.city_size_m})
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _save_shard(path: Path, arrays: dict) -> str:
+    with atomic_path(path) as tmp:
+        np.savez_compressed(tmp, **arrays)
+    return _sha256(path)
+
+
+def _class_counts(label: np.ndarray) -> np.ndarray:
+    lab = label[label != IGNORE]
+    return np.bincount(lab.ravel().astype(np.int64), minlength=NUM_CLASSES)[:NUM_CLASSES]
+
+
+def write_dataset(out: str | Path, cities: int, frames: int, cfg: Config | None = None, *,
+                  size: int | None = None, seed: int = 0, first_city_seed: int | None = None,
+                  soft: bool = False, progress: Callable[[int, int, str], None] | None = None,
+                  city_factory=None, renderer_factory=None) -> dict:
+    """Render ``cities`` seeded cities x ``frames`` views into shards under ``out``; return the manifest.
+
+    Parameters
+    ----------
+    out : path
+        Output directory (created). Shards already there with the same request are kept, so an
+        interrupted run resumes.
+    cities, frames : int
+        Number of cities (>= 3: each split gets at least one) and views per city.
+    cfg : Config
+        Configuration (default: the defaults); ``segmentation`` gives the altitudes, city size, splits.
+    size : int
+        Image edge S in pixels (default ``segmentation.image_size_px``).
+    seed : int
+        Seed of the views, the sensor noise and the split.
+    first_city_seed : int
+        City seeds are ``first_city_seed + k`` (default ``segmentation.first_city_seed``).
+    soft : bool
+        Also store the class coverage fractions.
+    progress : callable(done, total, what), optional
+        Called after each city.
+    city_factory, renderer_factory : callable, optional
+        ``(seed, cfg) -> City`` and ``(city, cfg) -> Renderer`` (default: the embedded simulator's).
+    """
+    cfg = load_config() if cfg is None else cfg
+    sc = cfg.segmentation
+    size = sc.image_size_px if size is None else int(size)
+    if not isinstance(cities, int) or not isinstance(frames, int) or frames < 1:
+        raise InputError(f"cities and frames must be positive integers, got {cities!r}, {frames!r}")
+    first = sc.first_city_seed if first_city_seed is None else int(first_city_seed)
+    seeds = [first + k for k in range(cities)]
+    split = split_seeds(seeds, sc.val_fraction, sc.test_fraction, seed)
+    city_cfg = _dataset_config(cfg)
+    make_city = city_factory or _default_city_factory
+    make_renderer = renderer_factory or _default_renderer_factory
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    dump = city_cfg.model_dump(mode="json")
+    views_cfg = {k: dump["segmentation"][k] for k in ("altitude_min_m", "altitude_max_m", "altitude_sampling",
+                                                      "attitude_noise_deg", "clearance_m")}
+    request = {"frames": frames, "size": size, "seed": seed, "soft": soft, "views": views_cfg,
+               **{k: dump[k] for k in ("city", "render", "camera", "grid")}}
+    request_text = json.dumps(request, sort_keys=True)
+    shards, images = [], []
+    counts = {s: np.zeros(NUM_CLASSES, np.int64) for s in SPLITS}
+    for k, city_seed in enumerate(seeds):
+        path = out / f"city-{city_seed}.npz"
+        meta_path = out / f"city-{city_seed}.json"
+        meta = _read_json(meta_path) if meta_path.exists() and path.exists() else None
+        request_id = hashlib.sha256(f"{request_text}/{split[city_seed]}".encode()).hexdigest()[:16]
+        if meta is None or meta.get("request_id") != request_id or meta.get("sha256") != _sha256(path):
+            city = make_city(city_seed, city_cfg)
+            renderer = make_renderer(city, city_cfg)
+            view_rng, noise_rng = (np.random.default_rng(s) for s in
+                                   np.random.SeedSequence([int(seed), int(city_seed)]).spawn(2))
+            sampling = sc.altitude_sampling if split[city_seed] == "train" else "uniform"
+            views = [sample_view(city, view_rng, city_cfg, size, sampling=sampling) for _ in range(frames)]
+            arrays = render_views(renderer, views, noise_rng, soft)
+            meta = {"request_id": request_id, "city_seed": city_seed, "frames": frames,
+                    "class_pixels": _class_counts(arrays["label"]).tolist(),
+                    "views": [v.as_dict() for v in views]}
+            meta["sha256"] = _save_shard(path, arrays)
+            write_text_atomic(meta_path, json.dumps(meta) + "\n")
+        part = split[city_seed]
+        counts[part] += np.asarray(meta["class_pixels"], dtype=np.int64)
+        shards.append({"file": path.name, "split": part, "city_seed": city_seed, "count": frames,
+                       "sha256": meta["sha256"]})
+        for i, v in enumerate(meta["views"]):
+            images.append({"shard": path.name, "index": i, "city_seed": city_seed, "split": part, **v})
+        if progress is not None:
+            progress(k + 1, len(seeds), f"city {city_seed} ({part})")
+    manifest = {
+        "format": FORMAT_VERSION, "kind": "simulator", "image_size": size,
+        "classes": [lab.name for lab in LABELS], "seed": seed, "soft": soft,
+        "cities": [{"seed": s, "split": split[s]} for s in seeds],
+        "class_pixels": {s: counts[s].tolist() for s in SPLITS},
+        "config": city_cfg.model_dump(mode="json"),
+        "shards": shards, "images": images,
+    }
+    write_text_atomic(out / MANIFEST, json.dumps(manifest, indent=1) + "\n")
+    return manifest
+
+
+def _read_json(path: Path):
+    try:
+        return json.loads(Path(path).read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise FileFormatError(f"{str(path)!r} does not exist") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise FileFormatError(f"{str(path)!r} is not valid JSON: {exc}") from None
+
+
+# --------------------------------------------------------------------------------------------
+# Reading a data set
+# --------------------------------------------------------------------------------------------
+
+
+def read_manifest(root: str | Path) -> dict:
+    """The manifest of the data set in ``root``; raises :class:`FileFormatError` if absent or wrong."""
+    root = Path(root)
+    if not root.is_dir():
+        raise FileFormatError(f"data set directory {str(root)!r} does not exist")
+    m = _read_json(root / MANIFEST)
+    if not isinstance(m, dict) or m.get("format") != FORMAT_VERSION:
+        raise FileFormatError(f"{str(root / MANIFEST)!r} is not a landsite data set manifest "
+                              f"(format {FORMAT_VERSION})")
+    if m.get("classes") != [lab.name for lab in LABELS]:
+        raise FileFormatError(f"{str(root / MANIFEST)!r} was made with another label table: "
+                              f"{m.get('classes')!r}")
+    return m
+
+
+@dataclass
+class ImageSet:
+    """The images of one split, in memory.
+
+    Attributes
+    ----------
+    rgb : (N, S, S, 3) uint8
+    label : (N, S, S) uint8, label ids (255 = ignore)
+    altitude : (N,) float64, m (NaN when unknown)
+    city_seed : (N,) int64 (-1 for user data)
+    class_pixels : (C,) int64, true pixel count per class
+    """
+
+    rgb: np.ndarray
+    label: np.ndarray
+    altitude: np.ndarray
+    city_seed: np.ndarray
+    class_pixels: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.rgb)
+
+
+def load_split(root: str | Path, split: str, verify: bool = True) -> ImageSet:
+    """Load every image of ``split`` ('train', 'val' or 'test') of the data set in ``root``."""
+    if split not in SPLITS:
+        raise InputError(f"split must be one of {SPLITS}, got {split!r}")
+    root = Path(root)
+    m = read_manifest(root)
+    rgb, label, alt, city = [], [], [], []
+    for sh in m["shards"]:
+        if sh["split"] != split:
+            continue
+        path = root / sh["file"]
+        if not path.exists():
+            raise FileFormatError(f"shard {str(path)!r} listed in the manifest is missing")
+        if verify and _sha256(path) != sh["sha256"]:
+            raise FileFormatError(f"shard {str(path)!r} does not match its SHA-256 in the manifest")
+        try:
+            with np.load(path) as z:
+                r, lab, a = z["rgb"], z["label"], z["altitude"]
+        except (OSError, ValueError, KeyError) as exc:
+            raise FileFormatError(f"shard {str(path)!r} is not a readable data-set shard: {exc}") from None
+        s = m["image_size"]
+        if r.dtype != np.uint8 or r.shape[1:] != (s, s, 3) or lab.shape != r.shape[:3] or len(a) != len(r):
+            raise FileFormatError(f"shard {str(path)!r} holds arrays of the wrong shape or dtype")
+        rgb.append(r)
+        label.append(lab.astype(np.uint8))
+        alt.append(a.astype(np.float64))
+        city.append(np.full(len(r), sh.get("city_seed", -1), np.int64))
+    if not rgb:
+        raise FileFormatError(f"data set {str(root)!r} has no {split!r} images")
+    lab = np.concatenate(label)
+    return ImageSet(np.concatenate(rgb), lab, np.concatenate(alt), np.concatenate(city),
+                    _class_counts(lab))
+
+
+# --------------------------------------------------------------------------------------------
+# Augmentation and batches
+# --------------------------------------------------------------------------------------------
+
+
+def _resize(img: np.ndarray, size: tuple[int, int], box: tuple[float, float, float, float], nearest: bool):
+    from PIL import Image
+
+    mode = Image.NEAREST if nearest else Image.BILINEAR
+    return np.asarray(Image.fromarray(img).resize(size, resample=mode, box=box))
+
+
+def augment(rgb: np.ndarray, label: np.ndarray, rng: np.random.Generator, cfg: Config) -> tuple:
+    """Seeded augmentation of one (S, S, 3) uint8 image and its (S, S) labels.
+
+    Zoom by a log-uniform factor in [scale_min, scale_max] (zooming out pads with ignored pixels),
+    horizontal / vertical flips, a rotation by a multiple of 90 degrees, and brightness, contrast and
+    saturation jitter. Returns new arrays of the same shapes and dtypes.
+    """
+    sc = cfg.segmentation
+    h, w = label.shape
+    z = float(np.exp(rng.uniform(np.log(sc.scale_min), np.log(sc.scale_max))))
+    if z > 1.0:                      # zoom in: a smaller window, stretched to the full size
+        cw, ch = w / z, h / z
+        x0, y0 = rng.uniform(0, w - cw), rng.uniform(0, h - ch)
+        box = (x0, y0, x0 + cw, y0 + ch)
+        rgb = _resize(rgb, (w, h), box, False)
+        label = _resize(label, (w, h), box, True)
+    elif z < 1.0:                    # zoom out: shrink and paste, the border ignored
+        sw, sh = max(1, round(w * z)), max(1, round(h * z))
+        small = _resize(rgb, (sw, sh), (0, 0, w, h), False)
+        small_l = _resize(label, (sw, sh), (0, 0, w, h), True)
+        ox, oy = int(rng.integers(0, w - sw + 1)), int(rng.integers(0, h - sh + 1))
+        fill = rgb.reshape(-1, 3).mean(axis=0).astype(np.uint8)
+        rgb = np.broadcast_to(fill, (h, w, 3)).copy()
+        label = np.full((h, w), IGNORE, np.uint8)
+        rgb[oy:oy + sh, ox:ox + sw] = small
+        label[oy:oy + sh, ox:ox + sw] = small_l
+    if rng.random() < 0.5:
+        rgb, label = rgb[:, ::-1], label[:, ::-1]
+    if rng.random() < 0.5:
+        rgb, label = rgb[::-1], label[::-1]
+    k = int(rng.integers(0, 4))
+    if k and h == w:
+        rgb, label = np.rot90(rgb, k), np.rot90(label, k)
+    j = sc.jitter
+    if j > 0:
+        b, c, s = rng.uniform(1.0 - j, 1.0 + j, 3)
+        x = rgb.astype(np.float32) * b
+        grey = x.mean(axis=2, keepdims=True)
+        x = grey + (x - grey) * s
+        x = x.mean() + (x - x.mean()) * c
+        rgb = np.clip(x + 0.5, 0, 255).astype(np.uint8)
+    return np.ascontiguousarray(rgb), np.ascontiguousarray(label)
+
+
+class ShardDataset:
+    """A split of a data set with seeded augmentation (map-style: ``len`` and ``[i]``).
+
+    Parameters
+    ----------
+    root : path
+        Data set directory (see the module docstring).
+    split : {'train', 'val', 'test'}
+    cfg : Config, optional
+        Augmentation parameters (``segmentation``); default: the defaults.
+    augmentation : bool
+        Augment (training) or serve the images as stored (evaluation).
+    seed : int
+        Seed of the shuffling and augmentation.
+    images : ImageSet, optional
+        Use these images instead of reading ``root`` (tests, user pipelines).
+    """
+
+    def __init__(self, root: str | Path | None = None, split: str = "train", cfg: Config | None = None,
+                 augmentation: bool = True, seed: int = 0, images: ImageSet | None = None) -> None:
+        if images is None:
+            if root is None:
+                raise InputError("ShardDataset needs a data set directory or an ImageSet")
+            images = load_split(root, split)
+        self.images = images
+        self.cfg = load_config() if cfg is None else cfg
+        self.augmentation = bool(augmentation)
+        self.seed = int(seed)
+        self.epoch = 0
+        self._perm: dict[int, np.ndarray] = {}
+
+    def __len__(self) -> int:
+        return len(self.images)
+
+    def set_epoch(self, epoch: int) -> None:
+        """Change the augmentation stream used by ``[i]`` (as a torch sampler's ``set_epoch``)."""
+        self.epoch = int(epoch)
+
+    def sample(self, index: int, stream: int) -> tuple[np.ndarray, np.ndarray]:
+        """Image ``index`` augmented with the random stream ``stream``: ((S, S, 3) uint8, (S, S) uint8)."""
+        rgb, label = self.images.rgb[index], self.images.label[index]
+        if not self.augmentation:
+            return rgb, label
+        rng = np.random.default_rng([self.seed, int(stream), int(index), 0xA06])
+        return augment(rgb, label, rng, self.cfg)
+
+    def __getitem__(self, index: int) -> tuple[np.ndarray, np.ndarray]:
+        if not -len(self) <= index < len(self):
+            raise IndexError(f"index {index} out of range for {len(self)} images")
+        return self.sample(int(index) % len(self), self.epoch)
+
+    def _epoch_perm(self, epoch: int) -> np.ndarray:
+        if epoch not in self._perm:
+            if len(self._perm) > 4:
+                self._perm.clear()
+            self._perm[epoch] = np.random.default_rng([self.seed, epoch, 0x5A4]).permutation(len(self))
+        return self._perm[epoch]
+
+    def batch_indices(self, step: int, batch_size: int) -> np.ndarray:
+        """Image indices of training step ``step``: consecutive slices of seeded per-epoch permutations."""
+        n = len(self)
+        pos = np.arange(step * batch_size, (step + 1) * batch_size)
+        return np.array([self._epoch_perm(int(p // n))[p % n] for p in pos], dtype=np.int64)
+
+    def batch(self, step: int, batch_size: int) -> tuple[np.ndarray, np.ndarray]:
+        """The batch of training step ``step``: ((B, S, S, 3) uint8, (B, S, S) uint8), same for any resume."""
+        idx = self.batch_indices(step, batch_size)
+        pairs = [self.sample(int(i), step * batch_size + j) for j, i in enumerate(idx)]
+        return np.stack([p[0] for p in pairs]), np.stack([p[1] for p in pairs])
+
+
+# --------------------------------------------------------------------------------------------
+# A user's own data: a folder of images and label masks, and a label mapping
+# --------------------------------------------------------------------------------------------
+
+
+def read_label_mapping(path: str | Path) -> tuple[dict, dict]:
+    """Read a label-mapping file (JSON or TOML) -> ({their value: our id or IGNORE}, {stem: altitude m}).
+
+    The file has a ``labels`` table whose keys are the user's mask values — integer ids (``"7"``) or
+    colours (``"#ff8800"``) — and whose values are landsite label names or ``"ignore"``; and an optional
+    ``altitude_m`` table of image stem -> camera altitude (m). Integer keys and colour keys cannot be
+    mixed. Example (TOML)::
+
+        [labels]
+        0 = "road"
+        1 = "building"
+        255 = "ignore"
+        [altitude_m]
+        img_0001 = 35.0
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise FileFormatError(f"label mapping {str(path)!r} does not exist") from None
+    try:
+        data = tomllib.loads(text) if path.suffix.lower() == ".toml" else json.loads(text)
+    except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
+        raise FileFormatError(f"label mapping {str(path)!r} is not valid "
+                              f"{'TOML' if path.suffix.lower() == '.toml' else 'JSON'}: {exc}") from None
+    if not isinstance(data, dict) or not isinstance(data.get("labels"), dict) or not data["labels"]:
+        raise FileFormatError(f"label mapping {str(path)!r} needs a non-empty 'labels' table")
+    unknown = set(data) - {"labels", "altitude_m"}
+    if unknown:
+        raise FileFormatError(f"label mapping {str(path)!r} has unknown tables {sorted(unknown)}")
+    mapping: dict = {}
+    kinds = set()
+    for key, name in data["labels"].items():
+        k = str(key).strip()
+        if k.startswith("#"):
+            if len(k) != 7:
+                raise FileFormatError(f"colour key {k!r} in {str(path)!r} must look like '#rrggbb'")
+            try:
+                value: int | tuple = tuple(int(k[i:i + 2], 16) for i in (1, 3, 5))
+            except ValueError:
+                raise FileFormatError(f"colour key {k!r} in {str(path)!r} is not hexadecimal") from None
+            kinds.add("colour")
+        else:
+            try:
+                value = int(k)
+            except ValueError:
+                raise FileFormatError(f"mask value {k!r} in {str(path)!r} is neither an integer nor "
+                                      "a '#rrggbb' colour") from None
+            kinds.add("id")
+        if not isinstance(name, str):
+            raise FileFormatError(f"mask value {k!r} in {str(path)!r} maps to {name!r}, not a label name")
+        mapping[value] = IGNORE if name == "ignore" else label_id(name)
+    if len(kinds) > 1:
+        raise FileFormatError(f"label mapping {str(path)!r} mixes integer and colour keys")
+    alts = data.get("altitude_m", {})
+    if not isinstance(alts, dict) or not all(isinstance(v, int | float) and v > 0 for v in alts.values()):
+        raise FileFormatError(f"'altitude_m' in {str(path)!r} must map image stems to altitudes > 0 m")
+    return mapping, {str(k): float(v) for k, v in alts.items()}
+
+
+def _read_image(path: Path) -> np.ndarray:
+    import imageio.v3 as iio
+
+    try:
+        return np.asarray(iio.imread(path))
+    except Exception as exc:  # imageio raises many kinds
+        raise FileFormatError(f"cannot read image {str(path)!r}: {exc}") from None
+
+
+def convert_mask(mask: np.ndarray, mapping: dict, what: str = "mask") -> np.ndarray:
+    """A user's mask (H, W) ids or (H, W, 3) colours -> (H, W) uint8 landsite ids (255 ignored)."""
+    m = np.asarray(mask)
+    colour = isinstance(next(iter(mapping)), tuple)
+    if colour:
+        if m.ndim != 3 or m.shape[2] < 3:
+            raise InputError(f"{what}: the mapping has colour keys but the mask has shape {m.shape}")
+        code = (m[..., 0].astype(np.int64) << 16) | (m[..., 1].astype(np.int64) << 8) | m[..., 2]
+        table = {(r << 16) | (g << 8) | b: v for (r, g, b), v in mapping.items()}
+    else:
+        if m.ndim == 3 and m.shape[2] in (3, 4) and np.all(m[..., :3] == m[..., :1]):
+            m = m[..., 0]
+        if m.ndim != 2 or m.dtype.kind not in "iu":
+            raise InputError(f"{what}: integer masks must be (H, W) integers, got {m.dtype} {m.shape}")
+        code = m.astype(np.int64)
+        table = dict(mapping)
+    values, inverse = np.unique(code, return_inverse=True)
+    missing = [int(v) for v in values if int(v) not in table]
+    if missing:
+        shown = [f"#{v:06x}" for v in missing[:8]] if colour else missing[:8]
+        raise InputError(f"{what} holds values not in the label mapping: {shown}")
+    lut = np.array([table[int(v)] for v in values], dtype=np.uint8)
+    return lut[inverse.reshape(code.shape)]
+
+
+def _tiles(rgb: np.ndarray, label: np.ndarray, size: int, min_valid: float = 0.1) -> Iterable[tuple]:
+    h, w = label.shape
+    for y in range(0, h, size):
+        for x in range(0, w, size):
+            r = np.zeros((size, size, 3), np.uint8)
+            lab = np.full((size, size), IGNORE, np.uint8)
+            ch, cw = min(size, h - y), min(size, w - x)
+            r[:ch, :cw] = rgb[y:y + ch, x:x + cw]
+            lab[:ch, :cw] = label[y:y + ch, x:x + cw]
+            if np.count_nonzero(lab != IGNORE) >= min_valid * size * size:
+                yield r, lab
+
+
+def write_user_dataset(folder: str | Path, mapping_file: str | Path, out: str | Path,
+                       cfg: Config | None = None, *, size: int | None = None, seed: int = 0,
+                       shard_images: int = 256) -> dict:
+    """A user's folder of images and masks -> a data set (shards + manifest) for train-segmenter.
+
+    ``folder`` holds ``images/`` and ``labels/`` with files of the same stem (``images/a.jpg`` and
+    ``labels/a.png``); ``mapping_file`` is read by :func:`read_label_mapping`. Images are cut into
+    ``size`` x ``size`` tiles (the edges padded with ignored pixels) and split into train / val / test
+    BY IMAGE (seeded, fractions from ``segmentation``), so the tiles of one image stay together.
+    """
+    cfg = load_config() if cfg is None else cfg
+    sc = cfg.segmentation
+    size = sc.image_size_px if size is None else int(size)
+    folder, out = Path(folder), Path(out)
+    mapping, alts = read_label_mapping(mapping_file)
+    img_dir, lab_dir = folder / "images", folder / "labels"
+    if not img_dir.is_dir() or not lab_dir.is_dir():
+        raise FileFormatError(f"{str(folder)!r} must hold 'images/' and 'labels/' folders")
+    images = sorted(p for p in img_dir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+    if len(images) < 3:
+        raise InputError(f"{str(img_dir)!r} holds {len(images)} images; at least 3 are needed "
+                         "(train, val, test)")
+    masks = {p.stem: p for p in lab_dir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES}
+    missing = [p.name for p in images if p.stem not in masks]
+    if missing:
+        raise FileFormatError(f"no label mask in {str(lab_dir)!r} for {missing[:5]}")
+    split = split_seeds(list(range(len(images))), sc.val_fraction, sc.test_fraction, seed)
+    out.mkdir(parents=True, exist_ok=True)
+    buf: dict[str, list] = {s: [] for s in SPLITS}
+    shards, entries = [], []
+    counts = {s: np.zeros(NUM_CLASSES, np.int64) for s in SPLITS}
+
+    def flush(part: str) -> None:
+        items = buf[part]
+        if not items:
+            return
+        name = f"user-{part}-{sum(s['split'] == part for s in shards):04d}.npz"
+        arrays = {"rgb": np.stack([t[0] for t in items]), "label": np.stack([t[1] for t in items]),
+                  "altitude": np.array([t[2] for t in items], np.float32)}
+        digest = _save_shard(out / name, arrays)
+        shards.append({"file": name, "split": part, "city_seed": -1, "count": len(items), "sha256": digest})
+        for i, t in enumerate(items):
+            entries.append({"shard": name, "index": i, "city_seed": -1, "split": part, "source": t[3],
+                            "altitude": None if math.isnan(t[2]) else t[2]})
+        counts[part] += sum(_class_counts(t[1]) for t in items)
+        buf[part] = []
+
+    for k, p in enumerate(images):
+        rgb = _read_image(p)
+        if rgb.ndim == 2:
+            rgb = np.repeat(rgb[..., None], 3, axis=2)
+        if rgb.ndim != 3 or rgb.shape[2] not in (3, 4) or rgb.dtype != np.uint8:
+            raise FileFormatError(f"image {str(p)!r} must be 8-bit RGB, got {rgb.dtype} {rgb.shape}")
+        rgb = rgb[..., :3]
+        lab = convert_mask(_read_image(masks[p.stem]), mapping, f"mask {str(masks[p.stem])!r}")
+        if lab.shape != rgb.shape[:2]:
+            raise FileFormatError(f"mask {str(masks[p.stem])!r} is {lab.shape}, image {p.name} is "
+                                  f"{rgb.shape[:2]}")
+        part = split[k]
+        for r, t in _tiles(rgb, lab, size):
+            buf[part].append((r, t, alts.get(p.stem, float("nan")), p.name))
+            if len(buf[part]) >= shard_images:
+                flush(part)
+    for part in SPLITS:
+        flush(part)
+    for part in SPLITS:
+        if not any(s["split"] == part for s in shards):
+            raise InputError(f"no usable {part!r} tiles: the images are too small or mostly ignored")
+    manifest = {"format": FORMAT_VERSION, "kind": "user", "image_size": size,
+                "classes": [lab.name for lab in LABELS], "seed": seed, "soft": False,
+                "source": str(folder), "class_pixels": {s: counts[s].tolist() for s in SPLITS},
+                "shards": shards, "images": entries}
+    write_text_atomic(out / MANIFEST, json.dumps(manifest, indent=1) + "\n")
+    return manifest

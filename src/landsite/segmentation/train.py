@@ -1,0 +1,572 @@
+"""Training, calibration and evaluation of the BiSeNet segmenter (``landsite train-segmenter``).
+
+:func:`train` runs AdamW with a linear warm-up and a polynomial or cosine decay on a class-balanced
+cross-entropy (median-frequency or effective-number weights, optional online hard example mining)
+plus the auxiliary heads' losses. Batches are a pure function of (seed, step) (see
+:meth:`~landsite.segmentation.dataset.ShardDataset.batch`) and weights start from a seeded generator,
+so a run is reproducible and a ``resume`` from a checkpoint continues bit-identically on the same
+machine and thread count. It uses the GPU when present, the CPU otherwise.
+
+After the last step the softmax temperature is fitted on the validation split (minimum NLL) and the
+model is scored on the test split (:class:`~landsite.segmentation.metrics.SegmentationScores`); the
+weights and their sidecar (architecture, SHA-256, temperature, the scores = the model card's figures,
+the training record) are written with :func:`~landsite.segmentation.bisenet.save_weights`.
+
+:func:`check_weights` re-scores a weights file on freshly rendered frames of its own test cities and
+compares with its model card: the suite's quality check of the shipped weights is one call of it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from landsite.config import Config, load_config, replace
+from landsite.errors import ConfigError, FileFormatError, InputError
+from landsite.files import atomic_path, write_text_atomic
+from landsite.labels import NUM_CLASSES
+from landsite.segmentation.bisenet import (
+    BiSeNet,
+    BiSeNetSegmenter,
+    BiSeNetSpec,
+    choose_device,
+    count_parameters,
+    read_sidecar,
+    save_weights,
+    set_threads,
+)
+from landsite.segmentation.dataset import ImageSet, ShardDataset, load_split, read_manifest
+from landsite.segmentation.metrics import IGNORE, SegmentationScores, format_scores, quality_failures
+
+CHECKPOINT_FORMAT = 1
+
+
+# --------------------------------------------------------------------------------------------
+# Loss
+# --------------------------------------------------------------------------------------------
+
+
+def class_weights(counts, method: str = "median_frequency", power: float = 0.5,
+                  max_ratio: float = 10.0) -> np.ndarray:
+    """Class-balancing loss weights (C,) from the training pixels' class counts (C,).
+
+    ``median_frequency``: w_c = median_k(f_k) / f_c (Eigen & Fergus 2015); ``effective_number``:
+    w_c = 1 / E_c with E_c = (1 - beta^n_c) / (1 - beta), beta = 1 - 1 / median(n) (Cui et al. 2019);
+    ``none``: all ones. The weights are raised to ``power``, clipped to ``max_ratio`` x the smallest
+    and scaled to a pixel-weighted mean of 1. Classes without pixels get the largest weight.
+    """
+    n = np.asarray(counts, dtype=np.float64)
+    if n.ndim != 1 or np.any(n < 0) or not np.all(np.isfinite(n)) or n.sum() <= 0:
+        raise InputError(f"class counts must be a non-empty vector of non-negative counts, got {counts!r}")
+    if method not in ("median_frequency", "effective_number", "none"):
+        raise InputError(f"unknown class weighting {method!r}")
+    present = n > 0
+    if method == "none":
+        return np.ones_like(n)
+    if method == "median_frequency":
+        f = n / n.sum()
+        w = np.where(present, np.median(f[present]) / np.where(present, f, 1.0), np.inf)
+    else:
+        beta = 1.0 - 1.0 / max(np.median(n[present]), 2.0)
+        eff = -np.expm1(n * np.log(beta)) / (1.0 - beta)
+        w = np.where(present, 1.0 / np.where(present, eff, 1.0), np.inf)
+    w = np.where(present, w ** power, np.inf)
+    lo = w[present].min()
+    w = np.minimum(w, lo * max_ratio)
+    return w / (np.sum(w * n) / n.sum())
+
+
+class SegmentationLoss(torch.nn.Module):
+    """Class-weighted cross-entropy over pixels, ignoring label 255, with optional OHEM.
+
+    With OHEM only the pixels whose true-class probability is below ``ohem_threshold`` count (and at
+    least 1/16 of the valid pixels, the hardest), as in BiSeNet's reference implementation.
+    """
+
+    def __init__(self, weights: np.ndarray | None = None, ohem: bool = False,
+                 ohem_threshold: float = 0.7) -> None:
+        super().__init__()
+        w = torch.ones(NUM_CLASSES) if weights is None else torch.as_tensor(weights, dtype=torch.float32)
+        self.register_buffer("weights", w)
+        self.ohem = bool(ohem)
+        self.loss_threshold = -math.log(ohem_threshold)
+
+    def forward(self, logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        """logits (N, C, H, W), target (N, H, W) int64 -> scalar loss."""
+        loss = F.cross_entropy(logits, target, reduction="none", ignore_index=IGNORE)
+        valid = target != IGNORE
+        w = self.weights[target.clamp(max=NUM_CLASSES - 1)] * valid
+        if self.ohem:
+            flat, wf = loss[valid], w[valid]
+            if flat.numel() == 0:
+                return logits.sum() * 0.0
+            n_min = max(1, flat.numel() // 16)
+            hard = flat > self.loss_threshold
+            if int(hard.sum()) < n_min:
+                keep = torch.topk(flat, n_min).indices
+                return (flat[keep] * wf[keep]).sum() / wf[keep].sum().clamp(min=1e-12)
+            return (flat[hard] * wf[hard]).sum() / wf[hard].sum().clamp(min=1e-12)
+        return (loss * w).sum() / w.sum().clamp(min=1e-12)
+
+
+def learning_rate(step: int, total: int, base: float, warmup: int, schedule: str) -> float:
+    """Learning rate at ``step`` (0-based) of ``total``: linear warm-up, then 'poly' (0.9) or 'cosine'."""
+    if step < warmup:
+        return base * (step + 1) / warmup
+    t = (step - warmup) / max(1, total - warmup)
+    t = min(max(t, 0.0), 1.0)
+    if schedule == "poly":
+        return base * (1.0 - t) ** 0.9
+    if schedule == "cosine":
+        return base * 0.5 * (1.0 + math.cos(math.pi * t))
+    raise InputError(f"unknown learning-rate schedule {schedule!r} (poly or cosine)")
+
+
+def _param_groups(model: torch.nn.Module, weight_decay: float) -> list[dict]:
+    decay, no_decay = [], []
+    for name, p in model.named_parameters():
+        (no_decay if p.ndim <= 1 or name.endswith(".bias") else decay).append(p)
+    return [{"params": decay, "weight_decay": weight_decay}, {"params": no_decay, "weight_decay": 0.0}]
+
+
+def _to_tensors(rgb: np.ndarray, label: np.ndarray, device) -> tuple[torch.Tensor, torch.Tensor]:
+    x = torch.from_numpy(np.ascontiguousarray(rgb)).permute(0, 3, 1, 2).float().contiguous()
+    y = torch.from_numpy(np.ascontiguousarray(label)).long()
+    return x.to(device), y.to(device)
+
+
+# --------------------------------------------------------------------------------------------
+# Evaluation and calibration
+# --------------------------------------------------------------------------------------------
+
+
+def scores_for(cfg: Config) -> SegmentationScores:
+    """An empty :class:`SegmentationScores` set up from ``cfg.segmentation``."""
+    sc = cfg.segmentation
+    return SegmentationScores(bands=sc.bands_m, headline_altitude=(sc.bands_m[0], sc.headline_max_altitude_m),
+                              min_pixels=sc.min_band_pixels, ece_bins=sc.ece_bins)
+
+
+def evaluate(segmenter: BiSeNetSegmenter, images: ImageSet, cfg: Config | None = None,
+             scores: SegmentationScores | None = None) -> dict:
+    """Score ``segmenter`` on ``images`` (the model card figures, see :mod:`.metrics`)."""
+    cfg = load_config() if cfg is None else cfg
+    scores = scores_for(cfg) if scores is None else scores
+    b = segmenter.batch_frames
+    for k in range(0, len(images), b):
+        p = segmenter.predict(images.rgb[k:k + b])
+        scores.update_batch(p, images.label[k:k + b], images.altitude[k:k + b])
+    return scores.result()
+
+
+def _logits(model: BiSeNet, rgb: np.ndarray, device, batch: int = 8):
+    model.eval()
+    with torch.inference_mode():
+        for k in range(0, len(rgb), batch):
+            x = torch.from_numpy(np.ascontiguousarray(rgb[k:k + batch])).permute(0, 3, 1, 2).float()
+            yield k, model(x.to(device), mode="eval").float().cpu()
+
+
+def fast_miou(model: BiSeNet, images: ImageSet, device, limit: int | None = None) -> float:
+    """mIoU (pooled confusion matrix, classes present only) of ``model`` on the first ``limit`` images."""
+    n = len(images) if limit is None else min(limit, len(images))
+    idx = np.linspace(0, len(images) - 1, n).round().astype(int)
+    cm = np.zeros((NUM_CLASSES, NUM_CLASSES), np.int64)
+    for k, logit in _logits(model, images.rgb[idx], device):
+        pred = logit.argmax(1).numpy()
+        lab = images.label[idx[k:k + len(pred)]]
+        v = lab != IGNORE
+        cm += np.bincount(lab[v].astype(np.int64) * NUM_CLASSES + pred[v],
+                          minlength=NUM_CLASSES ** 2).reshape(NUM_CLASSES, NUM_CLASSES)
+    tp, gt, pr = np.diag(cm), cm.sum(1), cm.sum(0)
+    present = gt > 0
+    return float(np.mean(tp[present] / (gt + pr - tp)[present])) if present.any() else 0.0
+
+
+def fit_temperature(model: BiSeNet, images: ImageSet, device=None, max_pixels: int = 2_000_000,
+                    seed: int = 0) -> float:
+    """Fit the softmax temperature T on ``images`` (minimum mean NLL), store it in the model, return it.
+
+    At most ``max_pixels`` valid pixels (a seeded sample spread over the images) enter the fit.
+    """
+    from scipy.optimize import minimize_scalar
+
+    device = choose_device(device)
+    per_image = max(1, max_pixels // max(1, len(images)))
+    rng = np.random.default_rng([seed, 0x7E])
+    zs, ys = [], []
+    for k, logit in _logits(model, images.rgb, device):
+        for j in range(len(logit)):
+            lab = images.label[k + j].ravel()
+            valid = np.flatnonzero(lab != IGNORE)
+            if valid.size == 0:
+                continue
+            pick = rng.choice(valid, size=min(per_image, valid.size), replace=False)
+            zs.append(logit[j].reshape(NUM_CLASSES, -1)[:, torch.from_numpy(pick)].T)
+            ys.append(torch.from_numpy(lab[pick].astype(np.int64)))
+    if not zs:
+        raise InputError("no valid pixels to fit the temperature on")
+    z = torch.cat(zs).double()
+    y = torch.cat(ys)
+
+    def nll(log_t: float) -> float:
+        return float(F.cross_entropy(z / math.exp(log_t), y))
+
+    res = minimize_scalar(nll, bounds=(math.log(0.05), math.log(20.0)), method="bounded",
+                          options={"xatol": 1e-4})
+    t = float(math.exp(res.x))
+    model.temperature.fill_(t)
+    return t
+
+
+# --------------------------------------------------------------------------------------------
+# Training
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class TrainResult:
+    """What :func:`train` produced."""
+
+    weights: Path | None
+    sidecar: dict
+    model: BiSeNet
+    steps: int
+    seconds: float
+    history: list[dict] = field(default_factory=list)
+
+
+def _manifest_digest(root: Path) -> str:
+    return hashlib.sha256((root / "manifest.json").read_bytes()).hexdigest()
+
+
+class _Progress:
+    """A rich progress bar with loss, learning rate, validation mIoU and images/s (plain lines off a TTY)."""
+
+    def __init__(self, total: int, start: int, enabled: bool, log) -> None:
+        self.log = log
+        self.bar = None
+        self.total = total
+        if enabled and sys.stderr.isatty():
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+            self.bar = Progress(TextColumn("[bold]train"), BarColumn(), MofNCompleteColumn(),
+                                TimeRemainingColumn(), TextColumn("{task.fields[info]}"), transient=False)
+            self.task = self.bar.add_task("train", total=total, completed=start, info="")
+            self.bar.start()
+
+    def update(self, step: int, info: str, line: bool = False) -> None:
+        if self.bar is not None:
+            self.bar.update(self.task, completed=step, info=info)
+        elif line and self.log is not None:
+            self.log(f"step {step}/{self.total}  {info}")
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.stop()
+
+
+def train(data: str | Path, out: str | Path | None, cfg: Config | None = None, *, steps: int | None = None,
+          epochs: float | None = None, width: float | None = None, seed: int = 0, resume: bool = False,
+          checkpoint: str | Path | None = None, device=None, threads: int | None = None,
+          progress: bool = True, card: str | Path | None = None, log=print,
+          stop_at: int | None = None, images: dict[str, ImageSet] | None = None) -> TrainResult:
+    """Train a BiSeNet on the data set in ``data``; calibrate, score and save it to ``out``.
+
+    Parameters
+    ----------
+    data : path
+        Data set directory (``landsite dataset``); ignored when ``images`` is given.
+    out : path or None
+        Weights file to write (its sidecar goes beside it, suffix ``.json``); None: write nothing.
+    cfg : Config
+        ``segmentation`` gives the optimiser, schedule, loss, augmentation and scoring parameters.
+    steps, epochs : optional
+        Training length in steps, or in passes over the training split (default
+        ``segmentation.steps``); give at most one.
+    width : float, optional
+        Channel multiplier (default ``segmentation.width``).
+    seed : int
+        Seed of the initial weights, batch order and augmentation.
+    resume : bool
+        Continue from ``checkpoint`` if it exists (it must come from the same data, seed and settings).
+    checkpoint : path, optional
+        Checkpoint file, written every ``segmentation.checkpoint_every`` steps (default:
+        ``<data>/checkpoints/<out stem>.ckpt``; none when both ``out`` and ``data`` are absent).
+    device, threads :
+        torch device (default: GPU if present) and CPU threads (default ``segmentation.threads``).
+    progress : bool
+        Show a progress bar (on a terminal) or log a line at each validation.
+    card : path, optional
+        Also write the model card (Markdown) there.
+    log : callable or None
+        Where progress lines go.
+    stop_at : int, optional
+        Stop after this step with a checkpoint, without calibrating or saving (continue later with
+        ``resume``): splits a long run into sessions.
+    images : dict, optional
+        {'train', 'val', 'test'} -> :class:`ImageSet`, instead of reading ``data`` (tests).
+    """
+    cfg = load_config() if cfg is None else cfg
+    if width is not None:
+        cfg = replace(cfg, segmentation={"width": width})
+    sc = cfg.segmentation
+    if steps is not None and epochs is not None:
+        raise InputError("give steps or epochs, not both")
+    root = Path(data) if data is not None else None
+    if images is None:
+        if root is None:
+            raise InputError("train needs a data set directory or images")
+        read_manifest(root)
+        images = {s: load_split(root, s) for s in ("train", "val", "test")}
+        data_id = _manifest_digest(root)
+    else:
+        data_id = hashlib.sha256(b"".join(images[s].rgb[:4].tobytes() for s in images)).hexdigest()
+    train_set = ShardDataset(images=images["train"], cfg=cfg, augmentation=True, seed=seed)
+    if epochs is not None:
+        if not epochs > 0:
+            raise InputError(f"epochs must be > 0, got {epochs!r}")
+        steps = max(1, math.ceil(epochs * len(train_set) / sc.batch_size))
+    total = sc.steps if steps is None else int(steps)
+    if total < 1:
+        raise InputError(f"steps must be >= 1, got {total}")
+    if stop_at is not None and not 1 <= stop_at <= total:
+        raise InputError(f"stop_at must be in [1, {total}], got {stop_at!r}")
+    dev = choose_device(device)
+    n_threads = set_threads(sc.threads if threads is None else threads)
+    if dev.type == "cuda":
+        torch.backends.cudnn.benchmark = False
+        torch.backends.cudnn.deterministic = True
+
+    spec = BiSeNetSpec(width=sc.width)
+    model = BiSeNet(spec, aux_mode="train", seed=seed).to(dev)
+    weights = class_weights(images["train"].class_pixels, sc.class_weighting, sc.class_weight_power,
+                            sc.class_weight_max)
+    criterion = SegmentationLoss(weights, sc.ohem, sc.ohem_threshold).to(dev)
+    opt = torch.optim.AdamW(_param_groups(model, sc.weight_decay), lr=sc.learning_rate)
+    settings = {"seed": seed, "steps": total, "data": data_id,
+                "segmentation": sc.model_dump(mode="json", exclude={"threads", "batch_frames",
+                                                                     "checkpoint_every", "eval_every"})}
+    if checkpoint is None and out is not None and root is not None:
+        checkpoint = root / "checkpoints" / f"{Path(out).stem}.ckpt"
+    ckpt = Path(checkpoint) if checkpoint is not None else None
+    start, history = 0, []
+    if resume:
+        if ckpt is None:
+            raise InputError("resume needs a checkpoint path")
+        if ckpt.exists():
+            start, history = _load_checkpoint(ckpt, model, opt, settings)
+            if log:
+                log(f"resumed from {ckpt} at step {start}")
+        elif log:
+            log(f"no checkpoint at {ckpt}; starting afresh")
+    if log:
+        log(f"BiSeNet width {sc.width:g}: {count_parameters(model)} parameters; {len(images['train'])} "
+            f"training images, {total} steps of {sc.batch_size} on {dev} ({n_threads} threads)")
+
+    bar = _Progress(total, start, progress, log)
+    t0 = time.perf_counter()
+    seen = 0
+    loss_avg = None
+    model.train()
+    try:
+        for step in range(start, total):
+            lr = learning_rate(step, total, sc.learning_rate, sc.warmup_steps, sc.schedule)
+            for g in opt.param_groups:
+                g["lr"] = lr
+            x, y = _to_tensors(*train_set.batch(step, sc.batch_size), dev)
+            main, aux16, aux32 = model(x, mode="train")
+            loss = criterion(main, y) + sc.aux_weight * (criterion(aux16, y) + criterion(aux32, y))
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            value = float(loss.detach())
+            if not math.isfinite(value):
+                raise InputError(f"training diverged at step {step}: loss {value}; lower the learning rate")
+            loss_avg = value if loss_avg is None else 0.95 * loss_avg + 0.05 * value
+            seen += len(x)
+            done = step + 1
+            rate = seen / max(time.perf_counter() - t0, 1e-9)
+            record = {"step": done, "loss": value, "lr": lr}
+            evaluate_now = done % sc.eval_every == 0 or done == total
+            if evaluate_now:
+                record["val_miou"] = fast_miou(model, images["val"], dev, sc.eval_images)
+                model.train()
+            history.append(record)
+            last = next((h["val_miou"] for h in reversed(history) if "val_miou" in h), None)
+            bar.update(done, f"loss {loss_avg:.3f}  lr {lr:.2e}  val mIoU "
+                       f"{'-' if last is None else f'{last:.3f}'}  {rate:.1f} img/s", line=evaluate_now)
+            stop = stop_at is not None and done >= stop_at
+            if ckpt is not None and (done % sc.checkpoint_every == 0 or done == total or stop):
+                _save_checkpoint(ckpt, model, opt, done, settings, history)
+            if stop:
+                break
+    finally:
+        bar.close()
+    seconds = time.perf_counter() - t0
+    if stop_at is not None and stop_at < total:
+        if log:
+            log(f"stopped at step {stop_at} of {total}; continue with resume")
+        return TrainResult(None, {}, model, stop_at, seconds, history)
+
+    model.eval()
+    temperature = fit_temperature(model, images["val"], dev, seed=seed)
+    segmenter = BiSeNetSegmenter.from_model(model, device=dev, batch_frames=8)
+    test_scores = evaluate(segmenter, images["test"], cfg)
+    if log:
+        log(f"temperature {temperature:.3f}; test: " + ", ".join(
+            f"{k} {test_scores[k]:.4f}" for k in ("miou", "landable_accuracy", "furniture_recall", "ece",
+                                                  "ece_landable") if test_scores[k] is not None))
+    info = {
+        "metrics": test_scores,
+        "training": {"steps": total, "seed": seed, "batch_size": sc.batch_size, "seconds": seconds,
+                     "images_per_second": seen / max(seconds, 1e-9), "device": str(dev),
+                     "threads": n_threads, "data": str(root) if root else None, "data_sha256": data_id,
+                     "segmentation": settings["segmentation"], "class_weights": weights.tolist(),
+                     "final_val_miou": next((h["val_miou"] for h in reversed(history) if "val_miou" in h),
+                                            None)},
+        "test_city_seeds": _split_seeds(root, "test") if root else [],
+        "val_city_seeds": _split_seeds(root, "val") if root else [],
+        "dataset_config": read_manifest(root).get("config") if root else None,
+    }
+    model.set_mode("prob")
+    sidecar = save_weights(model, out, info) if out is not None else {"metrics": test_scores, **info}
+    if card is not None:
+        write_text_atomic(card, model_card(sidecar))
+    return TrainResult(Path(out) if out is not None else None, sidecar, model, total, seconds, history)
+
+
+def _split_seeds(root: Path, split: str) -> list[int]:
+    return [c["seed"] for c in read_manifest(root).get("cities", []) if c["split"] == split]
+
+
+def _save_checkpoint(path: Path, model: BiSeNet, opt, step: int, settings: dict, history: list) -> None:
+    state = {"format": CHECKPOINT_FORMAT, "step": step, "model": model.state_dict(),
+             "optimizer": opt.state_dict(), "settings": json.dumps(settings, sort_keys=True),
+             "history": json.dumps(history)}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path) as tmp:
+        torch.save(state, tmp)
+
+
+def _load_checkpoint(path: Path, model: BiSeNet, opt, settings: dict) -> tuple[int, list]:
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises many kinds on a bad archive
+        raise FileFormatError(f"checkpoint {str(path)!r} is not readable: {exc}") from None
+    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+        raise FileFormatError(f"{str(path)!r} is not a train-segmenter checkpoint")
+    theirs = json.loads(state["settings"])
+    if theirs != json.loads(json.dumps(settings, sort_keys=True)):
+        diff = sorted(k for k in set(theirs) | set(settings) if theirs.get(k) != settings.get(k))
+        if "segmentation" in diff:
+            a, b = theirs.get("segmentation", {}), settings["segmentation"]
+            diff += [f"segmentation.{k}" for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
+        raise ConfigError(f"checkpoint {str(path)!r} was made with other settings ({', '.join(diff)}); "
+                          "resume only the same run, or delete the checkpoint")
+    model.load_state_dict(state["model"])
+    opt.load_state_dict(state["optimizer"])
+    return int(state["step"]), json.loads(state["history"])
+
+
+# --------------------------------------------------------------------------------------------
+# Model card and the quality check of a weights file
+# --------------------------------------------------------------------------------------------
+
+
+def model_card(sidecar: dict) -> str:
+    """The model card (Markdown) of a weights sidecar: architecture, training, figures, band table."""
+    t = sidecar.get("training", {})
+    arch = sidecar.get("arch", {})
+    lines = ["# BiSeNet segmenter — model card", "",
+             f"* Architecture: BiSeNet (Yu et al. 2018), width {arch.get('width')}, "
+             f"{sidecar.get('parameters')} parameters, {sidecar.get('bytes', 0) / 2**20:.2f} MiB; "
+             f"softmax temperature {sidecar.get('temperature', float('nan')):.3f} (fitted on validation).",
+             f"* Weights: `{sidecar.get('file')}`, SHA-256 `{sidecar.get('sha256')}`.",
+             f"* Training: {t.get('steps')} steps of {t.get('batch_size')} images, seed {t.get('seed')}, "
+             f"{t.get('seconds', 0) / 60:.1f} min on {t.get('device')} ({t.get('threads')} threads, "
+             f"{t.get('images_per_second', 0):.1f} images/s).",
+             f"* Test cities (unseen in training): {sidecar.get('test_city_seeds')}.", "",
+             "## Figures on the test split", ""]
+    lines.append(format_scores(sidecar["metrics"]))
+    return "\n".join(lines)
+
+
+@dataclass
+class QualityReport:
+    """Result of :func:`check_weights`: the scores measured, the card's, and what missed its floor."""
+
+    measured: dict
+    card: dict
+    failures: list[str]
+
+
+def render_check_frames(city_seeds: list[int], frames_per_city: int, cfg: Config, seed: int = 0,
+                        dataset_config: dict | None = None) -> ImageSet:
+    """Render ``frames_per_city`` views of each test city, altitudes spread evenly over the headline range."""
+    from landsite.config import validate_config
+    from landsite.segmentation.dataset import render_views, sample_view
+    from landsite.world.city import load_city
+    from landsite.world.render import Renderer
+
+    sc = cfg.segmentation
+    base = validate_config(dataset_config) if dataset_config else replace(
+        cfg, city={"size_m": sc.city_size_m})
+    rgb, lab, alt, city_ids = [], [], [], []
+    for city_seed in city_seeds:
+        city = load_city(int(city_seed), base)
+        renderer = Renderer(city, base.render)
+        rng = np.random.default_rng([seed, int(city_seed), 0xC4EC])
+        lo, hi = sc.bands_m[0], sc.headline_max_altitude_m
+        views = []
+        for k in range(frames_per_city):  # stratified altitudes: one view per equal slice
+            a = lo + (hi - lo) * (k + 0.5) / frames_per_city
+            one = replace(base, segmentation={"altitude_min_m": max(1e-3, a - 1e-3), "altitude_max_m": a})
+            views.append(sample_view(city, rng, one, sc.image_size_px))
+        arrays = render_views(renderer, views, rng)
+        rgb.append(arrays["rgb"])
+        lab.append(arrays["label"])
+        alt.append(arrays["altitude"].astype(np.float64))
+        city_ids.append(np.full(frames_per_city, city_seed, np.int64))
+    label = np.concatenate(lab)
+    counts = np.bincount(label.ravel().astype(np.int64), minlength=NUM_CLASSES)[:NUM_CLASSES]
+    return ImageSet(np.concatenate(rgb), label, np.concatenate(alt), np.concatenate(city_ids), counts)
+
+
+def check_weights(weights: str | Path | None = None, cities: int = 2, frames_per_city: int = 24,
+                  factor: float = 0.9, cfg: Config | None = None, seed: int = 0) -> QualityReport:
+    """Score a weights file (default: the shipped one) on fresh frames of its test cities.
+
+    Frames are rendered from the first ``cities`` test-city seeds in the sidecar, with altitudes
+    spread evenly over the headline range, and the figures are compared with the model card's by
+    :func:`~landsite.segmentation.metrics.quality_failures` (floors of ``factor`` x the card).
+    """
+    seg = BiSeNetSegmenter(weights)
+    side = seg.info
+    cfg = load_config() if cfg is None else cfg
+    seeds = list(side.get("test_city_seeds") or [])[:cities]
+    if not seeds:
+        raise FileFormatError("the weights' sidecar lists no test cities to check on")
+    images = render_check_frames(seeds, frames_per_city, cfg, seed, side.get("dataset_config"))
+    measured = evaluate(seg, images, cfg)
+    card = side.get("metrics", {})
+    return QualityReport(measured, card, quality_failures(measured, card, factor))
+
+
+def describe_weights(weights: str | Path) -> str:
+    """One paragraph about a weights file: architecture, checksum and headline figures."""
+    info = read_sidecar(weights)
+    m = info.get("metrics", {})
+    figs = ", ".join(f"{k} {m[k]:.3f}" for k in ("miou", "landable_accuracy", "furniture_recall", "ece",
+                                                  "ece_landable") if m.get(k) is not None)
+    return (f"{weights}: BiSeNet width {info['arch'].get('width')}, {info.get('parameters')} parameters, "
+            f"sha256 {info['sha256'][:16]}...; {figs}")

@@ -1,0 +1,322 @@
+"""The embedded simulator: the procedural city, its ray-cast camera, transients and the flight model.
+
+:class:`EmbeddedSimulator` implements :class:`~landsite.sim.protocol.Simulator` with no external
+program. One instance holds one city (``seed``); ``reset(seed)`` starts a mission whose randomness
+(navigation error, sensor noise) comes from its own seed, with the transients back at time 0.
+
+* ``capture()`` hovers ``flight.capture_time`` s, moves the transients to the current time, refreshes
+  the renderer where they moved, renders at the TRUE pose, and returns a Frame that carries the
+  navigation's (noisy) pose and transform only.
+* ``truth(frame)`` recovers the true pose of that capture from a private record (keyed by
+  ``frame_id`` and checked against the frame's transform and timestamp) and returns the renderer's
+  class coverage with the transients where they were at that capture.
+* ``land(position)`` flies to above ``position`` at the current altitude, descends, and judges the
+  true touchdown footprint with :mod:`landsite.world.truth`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+from dataclasses import dataclass
+
+import numpy as np
+
+from landsite.config import Config, load_config
+from landsite.errors import ConfigError, InputError, SimulatorError
+from landsite.grid import Grid
+from landsite.sensing.camera import Frame, Intrinsics, Mount, camera_to_world
+from landsite.sim.protocol import FlightReport, TouchdownReport
+from landsite.world.city import City
+from landsite.world.flight import FlightModel, Leg, surface_under
+from landsite.world.truth import footprint_truth
+
+#: Truth coverages kept for the most recent frames (each is C x H x W float32).
+_TRUTH_CACHE = 2
+
+
+@dataclass(frozen=True)
+class _Capture:
+    """Private record of one capture: what truth needs, and what identifies the frame."""
+
+    t_true: np.ndarray
+    t_nav: np.ndarray
+    timestamp: float
+
+
+def _xy(name: str, value) -> np.ndarray:
+    try:
+        v = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} must be 2 numbers (x, y) in metres, got {value!r}") from None
+    if v.shape != (2,):
+        raise InputError(f"{name} must be 2 numbers (x, y) in metres, got shape {v.shape}: {value!r}")
+    if not np.all(np.isfinite(v)):
+        raise InputError(f"{name} must be finite, got {v.tolist()}")
+    return v
+
+
+def belief_grid(city: City, cfg: Config) -> Grid:
+    """The belief grid over the city area: ``grid.cell_size`` cells from the city's origin.
+
+    Raises :class:`ConfigError` unless a cell is a whole number of texels and the area a whole
+    number of cells.
+    """
+    s, tex = cfg.grid.cell_size, city.texel
+    k = s / tex
+    if abs(k - round(k)) > 1e-6:
+        raise ConfigError(f"grid.cell_size = {s:g} m is not a whole number of {tex:g} m city texels")
+    k = round(k)
+    if city.grid.rows % k or city.grid.cols % k:
+        raise ConfigError(f"the city area {city.grid.width:g} x {city.grid.height:g} m is not a whole "
+                          f"number of grid.cell_size = {s:g} m cells")
+    return Grid(city.grid.x0, city.grid.y0, s, city.grid.rows // k, city.grid.cols // k, city.grid.crs)
+
+
+class EmbeddedSimulator:
+    """The procedural-city simulator (see the module docstring).
+
+    Parameters
+    ----------
+    cfg : Config, optional
+        The whole configuration (defaults if None): ``city``, ``render``, ``camera``, ``grid``,
+        ``flight`` and ``truth`` sections are used.
+    seed : int
+        Seed of the city (``landsite.world.city.load_city``) and of the first mission.
+    city : City, optional
+        A ready world (e.g. a hand-built one) instead of the seeded city.
+    transients : object with ``advance(city, t) -> boxes``, optional
+        Moving objects of ``city`` (positions a function of time alone); default
+        ``city.transients`` (none for a hand-built city).
+
+    Attributes
+    ----------
+    city : City, the true world (for tests and the evaluator; never for mission code)
+    grid : Grid, the belief grid over the area
+    intrinsics : Intrinsics
+    mount : Mount, the nadir camera mount
+    """
+
+    def __init__(self, cfg: Config | None = None, seed: int = 0, *, city: City | None = None,
+                 transients=None) -> None:
+        from landsite.world.render import Renderer
+
+        self.cfg = load_config() if cfg is None else cfg
+        if not isinstance(self.cfg, Config):
+            raise InputError(f"cfg must be a landsite Config, got {type(self.cfg).__name__}")
+        if isinstance(seed, bool) or not isinstance(seed, int | np.integer):
+            raise InputError(f"seed must be an integer, got {seed!r}")
+        self.seed = int(seed)
+        if city is None:
+            from landsite.world.city import load_city
+
+            city = load_city(self.seed, self.cfg)
+        elif not isinstance(city, City):
+            raise InputError(f"city must be a landsite City, got {type(city).__name__}")
+        self.city = city
+        self.transients = city.transients if transients is None else transients
+        self.grid = belief_grid(city, self.cfg)
+        cam = self.cfg.camera
+        self.intrinsics = Intrinsics.from_hfov(cam.width, cam.height, math.radians(cam.hfov_deg))
+        self.mount = Mount()
+        self.renderer = Renderer(city, self.cfg.render)
+        self._world_time = 0.0
+        self._prior = None
+        self._records: dict[int, _Capture] = {}
+        self._truths: OrderedDict[int, np.ndarray] = OrderedDict()
+        self.reset(self.seed)
+
+    # -- state ---------------------------------------------------------------------------------
+
+    @property
+    def time(self) -> float:
+        """Mission clock (s) since the last reset."""
+        return self.flight.time
+
+    @property
+    def position(self) -> np.ndarray:
+        """(3,) the navigation's position (m): where the drone believes it is."""
+        return self.flight.commanded.copy()
+
+    @property
+    def odometry(self) -> tuple[float, float, float]:
+        """(flight time s, path length m, energy J) since the last reset."""
+        return self.flight.time, self.flight.distance, self.flight.energy
+
+    @property
+    def frames(self) -> int:
+        """Number of captures since the last reset."""
+        return self._next_id
+
+    def prior_map(self):
+        """The operator's prior map (``landsite.world.prior_map.PriorMap``) at the belief grid."""
+        if self._prior is None:
+            from landsite.world.prior_map import operator_prior_map
+
+            self._prior = operator_prior_map(self.city, self.cfg)
+        return self._prior
+
+    # -- world time ----------------------------------------------------------------------------
+
+    def _world_at(self, t: float) -> None:
+        """Move the transients to time ``t`` (s) and refresh the renderer where they moved."""
+        if self.transients is None or t == self._world_time:
+            return
+        boxes = self.transients.advance(self.city, t)
+        self.renderer.update(boxes)
+        self._world_time = t
+
+    def _require_flying(self) -> None:
+        if self.flight.crashed:
+            raise SimulatorError("the drone has crashed; reset the simulator")
+        if self.flight.landed:
+            raise SimulatorError("the drone has landed; reset the simulator")
+
+    # -- the protocol --------------------------------------------------------------------------
+
+    def reset(self, seed: int) -> None:
+        """Start a new mission: clock 0, transients at time 0, drone at the configured start.
+
+        The navigation error and the sensor noise are drawn from ``seed`` alone, so two missions
+        from the same seed and the same commands are identical. Raises :class:`GeometryError` if the
+        start (``flight.start_x``, ``start_y``, ``start_altitude``; the area centre by default) is
+        inside an object.
+        """
+        if isinstance(seed, bool) or not isinstance(seed, int | np.integer):
+            raise InputError(f"seed must be an integer, got {seed!r}")
+        nav_ss, render_ss = np.random.SeedSequence(int(seed)).spawn(2)
+        self._render_rng = np.random.default_rng(render_ss)
+        if self.transients is not None:
+            self._world_time = math.nan  # force the transients back to t = 0
+        self._world_at(0.0)
+        fc = self.cfg.flight
+        x_min, y_min, x_max, y_max = self.city.grid.bounds
+        x = 0.5 * (x_min + x_max) if fc.start_x is None else fc.start_x
+        y = 0.5 * (y_min + y_max) if fc.start_y is None else fc.start_y
+        if not (x_min <= x <= x_max and y_min <= y <= y_max):
+            raise ConfigError(f"flight start ({x}, {y}) m lies outside the city area {self.city.grid.bounds}")
+        self.flight = FlightModel(self.city, fc, np.random.default_rng(nav_ss), [x, y, fc.start_altitude])
+        self._next_id = 0
+        self._records.clear()
+        self._truths.clear()
+
+    def _report(self, leg: Leg) -> FlightReport:
+        hit = None if leg.collision_at is None else tuple(float(v) for v in leg.collision_at)
+        return FlightReport(time=leg.duration, distance=leg.distance, energy=leg.energy,
+                            collision=leg.collision, collision_at=hit, timestamp=self.flight.time,
+                            position=tuple(float(v) for v in self.flight.commanded))
+
+    def fly_to(self, position, yaw: float | None = None) -> FlightReport:
+        """Fly straight to ``position`` (3,) m, turning to ``yaw`` rad (None keeps the heading).
+
+        The true path is checked against the true DSM as it is at the start of the flight; a hit is
+        reported (``collision``) and ends the mission. A target at or below the ground raises
+        :class:`GeometryError`.
+        """
+        self._require_flying()
+        self._world_at(self.flight.time)
+        return self._report(self.flight.fly_to(position, yaw))
+
+    def place(self, position, yaw: float = 0.0) -> None:
+        """Put the drone at the TRUE ``position`` (3,) m with ``yaw`` rad, without flying (CLI, figures).
+
+        Raises :class:`GeometryError` for a position below the ground or inside a building or any
+        other object of the DSM.
+        """
+        self._require_flying()
+        self._world_at(self.flight.time)
+        p = np.asarray(position, dtype=np.float64) if np.ndim(position) == 1 else None
+        if p is None or p.shape != (3,) or not np.all(np.isfinite(p)):
+            raise InputError(f"position must be 3 finite numbers (x, y, z) in metres, got {position!r}")
+        if not math.isfinite(yaw):
+            raise InputError(f"yaw must be finite, got {yaw!r}")
+        self.flight.check_free(p, "camera position")
+        self.flight.commanded = p + self.flight.nav.bias
+        self.flight.yaw = float(yaw)
+
+    def capture(self) -> Frame:
+        """Hover ``flight.capture_time`` s, then capture one RGB-D frame at the current pose.
+
+        The image is rendered at the true pose; the Frame carries the navigation's pose and
+        camera-to-world transform, and no truth. Raises :class:`SimulatorError` after a landing or a
+        collision (also one while hovering), :class:`GeometryError` for a camera inside an object.
+        """
+        self._require_flying()
+        leg = self.flight.hover(self.cfg.flight.capture_time)
+        if leg.collision:
+            raise SimulatorError(f"collision while hovering for a capture at {leg.collision_at.tolist()}")
+        t = self.flight.time
+        self._world_at(t)
+        t_true = camera_to_world(self.flight.true_pose(), self.mount)
+        rgb, depth = self.renderer.render(t_true, self.intrinsics, self._render_rng)
+        nav = self.flight.nav_pose()
+        t_nav = camera_to_world(nav, self.mount)
+        frame = Frame(rgb=rgb, depth=depth, t_world_camera=t_nav, intrinsics=self.intrinsics,
+                      timestamp=t, altitude=float(t_nav[2, 3]), pose=nav, mount=self.mount,
+                      frame_id=self._next_id)
+        self._records[self._next_id] = _Capture(t_true, frame.t_world_camera.copy(), t)
+        self._next_id += 1
+        return frame
+
+    def truth(self, frame: Frame) -> np.ndarray:
+        """(C, H, W) float32 true class coverage of the pixels of ``frame`` (evaluator, oracle only).
+
+        Computed at the frame's true pose with the transients where they were at that capture.
+        Raises :class:`SimulatorError` for a frame this simulator did not capture since its last reset.
+        """
+        if not isinstance(frame, Frame):
+            raise InputError(f"truth() needs a Frame, got {type(frame).__name__}")
+        rec = self._records.get(frame.frame_id)
+        if (rec is None or rec.timestamp != frame.timestamp
+                or not np.array_equal(rec.t_nav, frame.t_world_camera)):
+            raise SimulatorError(f"frame {frame.frame_id} was not captured by this simulator since its "
+                                 "last reset")
+        cached = self._truths.get(frame.frame_id)
+        if cached is not None:
+            self._truths.move_to_end(frame.frame_id)
+            return cached.copy()
+        now = self._world_time
+        self._world_at(rec.timestamp)
+        try:
+            cov = self.renderer.coverage(rec.t_true, frame.intrinsics)
+        finally:
+            self._world_at(now)
+        self._truths[frame.frame_id] = cov
+        while len(self._truths) > _TRUTH_CACHE:
+            self._truths.popitem(last=False)
+        return cov.copy()
+
+    def land(self, position) -> TouchdownReport:
+        """Fly to above ``position`` (x, y) m at the current altitude, descend and touch down.
+
+        The touchdown point is where the navigation error puts the drone; the report carries the
+        verdict of :mod:`landsite.world.truth` on the true footprint (a square of half-size
+        ``flight.drone_radius``) with the transients as they are at touchdown.
+        """
+        xy = _xy("land position", position)
+        self._require_flying()
+        self._world_at(self.flight.time)
+        t0, d0, e0 = self.odometry
+        leg = self.flight.fly_to([xy[0], xy[1], self.flight.commanded[2]])
+        if leg.collision:
+            cx, cy, cz = (float(v) for v in leg.collision_at)
+            t1, d1, e1 = self.odometry
+            return TouchdownReport(commanded=(float(xy[0]), float(xy[1])), touchdown=(cx, cy, cz),
+                                   error=math.hypot(cx - xy[0], cy - xy[1]), time=t1 - t0,
+                                   distance=d1 - d0, energy=e1 - e0, timestamp=t1, collision=True,
+                                   safe=False, failed=("collision",), surface_label=None)
+        self._world_at(self.flight.time)
+        down = self.flight.descend()
+        self._world_at(self.flight.time)
+        tx, ty, tz = (float(v) for v in down.end)
+        verdict = footprint_truth(self.city, tx, ty, self.cfg.flight.drone_radius, self.cfg.truth)
+        t1, d1, e1 = self.odometry
+        return TouchdownReport(commanded=(float(xy[0]), float(xy[1])), touchdown=(tx, ty, tz),
+                               error=math.hypot(tx - xy[0], ty - xy[1]), time=t1 - t0, distance=d1 - d0,
+                               energy=e1 - e0, timestamp=t1, collision=False, safe=verdict.safe,
+                               failed=verdict.failed, surface_label=verdict.majority_label)
+
+    def height_under(self, x: float, y: float) -> float:
+        """True surface height (m) under the drone's disk at (x, y) m (tests and tools only)."""
+        return float(surface_under(self.city, x, y, self.cfg.flight.drone_radius)[0])
+

@@ -1,0 +1,135 @@
+"""The prior map as an operator would have it: outdated, coarser, without transients.
+
+:func:`operator_prior_map` reduces a city to cells of the belief grid: the majority label of the
+operator's label layer (``City.prior_label``: the city before its staleness changes, with the
+surface beneath every vehicle, piece of street furniture and person) and the tallest static
+surface of each cell (DSM). The staleness changes themselves (new kiosks, construction, re-used
+lots) are only in the truth; the share of the cells the map calls pavement that hold one is
+reported as ``stale_share``, for evaluation (mission code must not read it).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+
+from landsite.errors import InputError
+from landsite.grid import Grid
+from landsite.labels import NUM_CLASSES, TRANSIENT, label_id
+
+SIDEWALK = label_id("sidewalk")
+PLAZA = label_id("plaza")
+PAVEMENT: tuple[int, ...] = (SIDEWALK, PLAZA)
+
+
+@dataclass(frozen=True)
+class PriorMap:
+    """An operator's map on the cell grid.
+
+    Attributes
+    ----------
+    grid : Grid
+        The cell grid (same origin and extent as the city).
+    label : (rows, cols) uint8
+        Majority label per cell; never a transient label.
+    height : (rows, cols) float32
+        Tallest static surface in each cell (m), transients and staleness changes excluded.
+    stale_share : float
+        Share of the cells ``label`` calls pavement (sidewalk, plaza) that hold a staleness hazard
+        in the truth. Evaluation only.
+    n_pavement, n_stale : int
+        The counts behind ``stale_share``.
+    """
+
+    grid: Grid
+    label: np.ndarray
+    height: np.ndarray
+    stale_share: float
+    n_pavement: int
+    n_stale: int
+
+
+def cell_factor(texel: float, shape: tuple[int, int], cell: float) -> int:
+    """Texels per cell edge; raises :class:`InputError` unless cells tile the texel grid exactly."""
+    if not np.isfinite(cell) or cell <= 0:
+        raise InputError(f"grid cell size must be > 0 m, got {cell!r}")
+    k = cell / texel
+    if abs(k - round(k)) > 1e-6 or round(k) < 1:
+        raise InputError(f"grid cell {cell:g} m is not a whole number of {texel:g} m texels")
+    k = round(k)
+    if shape[0] % k or shape[1] % k:
+        raise InputError(f"a {shape[0]} x {shape[1]} texel city is not a whole number of {cell:g} m "
+                         f"cells ({k} texels)")
+    return k
+
+
+def majority_labels(label: np.ndarray, k: int, exclude: np.ndarray = TRANSIENT) -> np.ndarray:
+    """(rows, cols) texel labels -> (rows/k, cols/k) majority label of the texels not excluded.
+
+    Ties go to the lower id. A cell with only excluded texels takes the label of the nearest
+    cell that has some (all void if none has).
+    """
+    rows, cols = label.shape
+    shape = (rows // k, k, cols // k, k)
+    present = np.bincount(label.ravel(), minlength=NUM_CLASSES)
+    best = np.zeros((rows // k, cols // k), np.int32)
+    out = np.zeros((rows // k, cols // k), np.uint8)
+    for c in range(NUM_CLASSES):
+        if present[c] == 0 or exclude[c]:
+            continue
+        n = (label == c).reshape(shape).sum(axis=(1, 3), dtype=np.int32)
+        better = n > best
+        out[better] = c
+        best = np.maximum(best, n)
+    empty = best == 0
+    if empty.any() and not empty.all():
+        idx = ndimage.distance_transform_edt(empty, return_distances=False, return_indices=True)
+        out = out[idx[0], idx[1]]
+    return out
+
+
+def change_cells(changes: np.ndarray, cell_shape: tuple[int, int], k: int) -> np.ndarray:
+    """(rows, cols) bool: the cells that any change box (kind, r0, r1, c0, c1) touches."""
+    out = np.zeros(cell_shape, bool)
+    for _, r0, r1, c0, c1 in np.asarray(changes, np.int64).reshape(-1, 5):
+        out[r0 // k:(r1 - 1) // k + 1, c0 // k:(c1 - 1) // k + 1] = True
+    return out
+
+
+def operator_prior_map(city, cfg=None, grid_cell: float | None = None) -> PriorMap:
+    """The operator's prior map of ``city`` on cells of ``grid_cell`` metres.
+
+    Parameters
+    ----------
+    city : landsite.world.city.City
+        The city (movers may be stamped on it; they are ignored).
+    cfg : landsite.config.Config, optional
+        Gives the default cell size (``grid.cell_size``).
+    grid_cell : float, optional
+        Cell edge (m), a whole number of texels dividing the city; default ``cfg.grid.cell_size``
+        (2 m without a configuration).
+
+    Returns
+    -------
+    PriorMap
+    """
+    if grid_cell is None:
+        grid_cell = cfg.grid.cell_size if cfg is not None else 2.0
+    g = city.grid
+    k = cell_factor(g.cell_size, g.shape, float(grid_cell))
+    cells = Grid(g.x0, g.y0, float(grid_cell), g.rows // k, g.cols // k, g.crs)
+    labels = city.prior_label if city.prior_label is not None else city.label
+    label = majority_labels(labels, k)
+    hidden = TRANSIENT[city.label]
+    changes = np.asarray(city.changes, np.int64).reshape(-1, 5)
+    for _, r0, r1, c0, c1 in changes:
+        hidden[r0:r1, c0:c1] = True
+    height = np.where(hidden, np.float32(0), city.height)
+    height = height.reshape(cells.rows, k, cells.cols, k).max(axis=(1, 3)).astype(np.float32)
+    pave = np.isin(label, PAVEMENT)
+    stale = change_cells(changes, cells.shape, k) & pave
+    n_pave, n_stale = int(pave.sum()), int(stale.sum())
+    share = n_stale / n_pave if n_pave else 0.0
+    return PriorMap(cells, label, height, share, n_pave, n_stale)

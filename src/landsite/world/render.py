@@ -1,0 +1,680 @@
+"""The embedded RGB-D camera: a pinhole ray cast against the full-resolution 2.5D height field.
+
+Geometry follows :mod:`landsite.sensing.camera` (``docs/conventions.md``): the ray of pixel (u, v)
+is ``R_WC ((u - cx) / fx, (v - cy) / fy, 1)``, so the ray parameter at a hit *is* the planar depth.
+Each texel of the :class:`~landsite.world.city.City` is a vertical column of its height, from the
+ground z = 0 up; a ray hits either the top of a column or one of its walls. Rays that leave the area,
+or climb above the tallest object, hit nothing: NaN depth, the void colour, all-void coverage.
+
+Area-integrated sampling
+    One ray per pixel (or n x n sub-rays, ``render.supersample``) finds the visible surface; the
+    pixel's colour and class coverage are then the *box integral* of the surface layers over the
+    pixel's footprint at the hit, so that an object smaller than a pixel contributes its area share
+    instead of aliasing in and out. On a top face the footprint is the pixel's projection on the
+    horizontal plane of the hit (an axis-aligned box of the same area and aspect); on a wall it is
+    the pixel's cross-section at the hit distance, pushed into the wall's column. Footprints under
+    8 texels are integrated over the texels themselves; larger ones over a pyramid of 2^L-texel
+    cells (L >= 2) holding mean shaded colour (float32) and class fractions (uint8, 1/255). Level 1
+    is left out on purpose: footprints of 2 to 8 texels read at most 81 texels directly, and the
+    pyramid then costs 1/12 of the texel layers (32 MiB for a 4000 x 4000 texel city) instead of a
+    12-class full-resolution coverage stack (768 MiB).
+
+Lighting
+    A static sun, azimuth clockwise from north and elevation above the horizon (``render``
+    config): the cast-shadow layer (a ray marched from every texel towards the sun over the height
+    field) and the Lambert shading of the top faces (normals from the height field; steps steeper
+    than ``render.max_surface_slope`` are walls, not slopes) are computed once per city and
+    refreshed only in the boxes that transients dirtied (:meth:`Renderer.update`). A lit flat
+    surface of albedo a renders as ``exposure * a``; in shadow it keeps the ``ambient`` share.
+    Walls are lit by their own normal, with a shadow ray per wall hit.
+
+Optics and sensor: Gaussian blur (``blur_sigma_px``) and Gaussian read + shot noise drawn from the
+Generator passed in. Depth is exact.
+
+Approximation: within one ray's footprint the surface is taken as flat at the hit's height, so a
+pixel straddling the silhouette of a raised object is assigned by its centre ray; where the object
+stands off the nadir, its far edge loses up to its parallax (height x off-nadir slope) of coverage.
+For a 2.5 m phone booth 0.5 m off the nadir that is about 3 % of its coverage at 20 m and 1 % at
+150 m; supersampling halves it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+
+import numba
+import numpy as np
+from numba import njit, prange
+
+from landsite.config import RenderConfig
+from landsite.errors import GeometryError, InputError
+from landsite.labels import BY_ID, NUM_CLASSES
+from landsite.sensing.camera import Intrinsics, check_transform
+from landsite.world.city import City
+
+#: Edge (texels) of the tiles whose maximum height lets a ray skip empty space.
+TILE = 16
+#: Smallest pyramid level (cells of 2^2 = 4 x 4 texels); smaller footprints read texels directly.
+FIRST_LEVEL = 2
+#: Footprints (texels) from which the pyramid is used instead of the texels.
+PYRAMID_FROM = 8.0
+_ZMAX_MARGIN = 0.01  # m above the tallest object where rays stop
+_SHADOW_LIFT = 1e-3  # m: shadow rays start this far above the surface they leave
+_MISS, _TOP, _WALL_X, _WALL_Y, _INSIDE = 0, 1, 2, 3, 4
+
+
+# ------------------------------------------------------------------------------------------------
+# Compiled kernels (three: keep the first-call compile time of the test suite short)
+# ------------------------------------------------------------------------------------------------
+
+
+@njit(cache=True, fastmath=False)
+def _trace(ox, oy, oz, dx, dy, dz, height, tilemax, tile, zmax):  # pragma: no cover - compiled
+    """First column hit by the ray (ox + t dx, oy + t dy, oz + t dz), t >= 0.
+
+    x, y in texel units (column, row), z in metres. Returns (t, i, j, face) with face one of
+    _MISS, _TOP, _WALL_X (entered through an x = const wall), _WALL_Y, _INSIDE (started inside
+    a column). Two-level traversal: tile x tile tiles whose maximum is below the ray are skipped,
+    the others are walked texel by texel (Amanatides-Woo).
+    """
+    rows, cols = height.shape
+    inf = np.inf
+    t0 = 0.0
+    t1 = inf
+    face = _INSIDE
+    if dx != 0.0:
+        ta = -ox / dx
+        tb = (cols - ox) / dx
+        if ta > tb:
+            ta, tb = tb, ta
+        if ta > t0:
+            t0 = ta
+            face = _WALL_X
+        t1 = min(t1, tb)
+    elif ox < 0.0 or ox >= cols:
+        return -1.0, -1, -1, _MISS
+    if dy != 0.0:
+        ta = -oy / dy
+        tb = (rows - oy) / dy
+        if ta > tb:
+            ta, tb = tb, ta
+        if ta > t0:
+            t0 = ta
+            face = _WALL_Y
+        t1 = min(t1, tb)
+    elif oy < 0.0 or oy >= rows:
+        return -1.0, -1, -1, _MISS
+    if dz != 0.0:
+        ta = -oz / dz
+        tb = (zmax - oz) / dz
+        if ta > tb:
+            ta, tb = tb, ta
+        if ta > t0:
+            t0 = ta
+            face = _TOP
+        t1 = min(t1, tb)
+    elif oz < 0.0 or oz > zmax:
+        return -1.0, -1, -1, _MISS
+    if not t0 < t1:
+        return -1.0, -1, -1, _MISS
+
+    trows, tcols = tilemax.shape
+    sx = 1 if dx > 0.0 else -1
+    sy = 1 if dy > 0.0 else -1
+    tj = min(max(math.floor((ox + t0 * dx) / tile), 0), tcols - 1)
+    ti = min(max(math.floor((oy + t0 * dy) / tile), 0), trows - 1)
+    if dx > 0.0:
+        tnx, dtx = ((tj + 1) * tile - ox) / dx, tile / dx
+    elif dx < 0.0:
+        tnx, dtx = (tj * tile - ox) / dx, -tile / dx
+    else:
+        tnx, dtx = inf, inf
+    if dy > 0.0:
+        tny, dty = ((ti + 1) * tile - oy) / dy, tile / dy
+    elif dy < 0.0:
+        tny, dty = (ti * tile - oy) / dy, -tile / dy
+    else:
+        tny, dty = inf, inf
+    tc = t0
+    while True:
+        tb = min(tnx, tny, t1)
+        zlo = oz + (tb if dz < 0.0 else tc) * dz
+        if zlo <= tilemax[ti, tj] + 1e-9:
+            jlo = tj * tile
+            jhi = min(jlo + tile, cols) - 1
+            ilo = ti * tile
+            ihi = min(ilo + tile, rows) - 1
+            j = min(max(math.floor(ox + tc * dx), jlo), jhi)
+            i = min(max(math.floor(oy + tc * dy), ilo), ihi)
+            if dx > 0.0:
+                fnx, fdx = (j + 1 - ox) / dx, 1.0 / dx
+            elif dx < 0.0:
+                fnx, fdx = (j - ox) / dx, -1.0 / dx
+            else:
+                fnx, fdx = inf, inf
+            if dy > 0.0:
+                fny, fdy = (i + 1 - oy) / dy, 1.0 / dy
+            elif dy < 0.0:
+                fny, fdy = (i - oy) / dy, -1.0 / dy
+            else:
+                fny, fdy = inf, inf
+            tt = tc
+            ff = face
+            while True:
+                tn = min(fnx, fny, tb)
+                h = height[i, j]
+                if oz + (tn if dz < 0.0 else tt) * dz <= h + 1e-9:  # lowest point in the texel
+                    if oz + tt * dz <= h:
+                        return tt, i, j, ff
+                    if dz < 0.0:
+                        return max((h - oz) / dz, tt), i, j, _TOP
+                if tn >= tb:
+                    break
+                if fnx <= fny:
+                    j += sx
+                    tt = fnx
+                    fnx += fdx
+                    ff = _WALL_X
+                    if j < jlo or j > jhi:
+                        break
+                else:
+                    i += sy
+                    tt = fny
+                    fny += fdy
+                    ff = _WALL_Y
+                    if i < ilo or i > ihi:
+                        break
+        if tb >= t1:
+            return -1.0, -1, -1, _MISS
+        if tnx <= tny:
+            tj += sx
+            tc = tnx
+            tnx += dtx
+            face = _WALL_X
+            if tj < 0 or tj >= tcols:
+                return -1.0, -1, -1, _MISS
+        else:
+            ti += sy
+            tc = tny
+            tny += dty
+            face = _WALL_Y
+            if ti < 0 or ti >= trows:
+                return -1.0, -1, -1, _MISS
+
+
+@njit(cache=True, parallel=True, fastmath=False)
+def _shade(height, albedo, tilemax, tile, zmax, r0, r1, c0, c1, sun, ambient, exposure, step_max, texel,
+           shaded, lit):  # pragma: no cover - compiled
+    """Cast shadows and Lambert-shaded top colour of the texels [r0, r1) x [c0, c1), in place."""
+    rows, cols = height.shape
+    lx, ly, lz = sun[0], sun[1], sun[2]
+    for r in prange(r0, r1):
+        for c in range(c0, c1):
+            h = height[r, c]
+            g = 0.0
+            n = 0
+            if c + 1 < cols and abs(height[r, c + 1] - h) <= step_max:
+                g += height[r, c + 1] - h
+                n += 1
+            if c > 0 and abs(h - height[r, c - 1]) <= step_max:
+                g += h - height[r, c - 1]
+                n += 1
+            gx = g / (n * texel) if n > 0 else 0.0
+            g = 0.0
+            n = 0
+            if r + 1 < rows and abs(height[r + 1, c] - h) <= step_max:
+                g += height[r + 1, c] - h
+                n += 1
+            if r > 0 and abs(h - height[r - 1, c]) <= step_max:
+                g += h - height[r - 1, c]
+                n += 1
+            gy = g / (n * texel) if n > 0 else 0.0
+            ndl = (lz - gx * lx - gy * ly) / math.sqrt(gx * gx + gy * gy + 1.0)
+            sunlit = 0
+            if ndl > 0.0:
+                hit = _trace(c + 0.5, r + 0.5, h + _SHADOW_LIFT, lx / texel, ly / texel, lz,
+                             height, tilemax, tile, zmax)
+                sunlit = 1 if hit[3] == _MISS else 0
+            lit[r, c] = sunlit
+            light = exposure * (ambient + (1.0 - ambient) * (ndl / lz) * sunlit)
+            for k in range(3):
+                shaded[r, c, k] = np.uint8(min(255.0, albedo[r, c, k] * light) + 0.5)
+
+
+@njit(cache=True, parallel=True, fastmath=False)
+def _frame(height, label, albedo, shaded, tilemax, tile, zmax, pyr_rgb, pyr_cov, lev_off, lev_rows,
+           lev_cols, n_levels, rot, pos, fx, fy, cx, cy, nss, texel, sun, ambient, exposure, void,
+           do_rgb, do_cov, depth, rgb, cov):  # pragma: no cover - compiled
+    """Ray-cast one image: planar depth, box-integrated colour and/or class coverage per pixel."""
+    hgt, wid = depth.shape
+    ncls = pyr_cov.shape[1]
+    ox, oy, oz = pos[0], pos[1], pos[2]
+    lx, ly, lz = sun[0], sun[1], sun[2]
+    # pixel edge vectors in {W} (m per unit planar depth), for one sub-ray
+    eux, euy, euz = rot[0, 0] / (fx * nss), rot[1, 0] / (fx * nss), rot[2, 0] / (fx * nss)
+    evx, evy, evz = rot[0, 1] / (fy * nss), rot[1, 1] / (fy * nss), rot[2, 1] / (fy * nss)
+    perp = 1.0 / (math.sqrt(fx * fy) * nss * texel)  # texels per metre of depth, across a wall
+    top_level = FIRST_LEVEL + n_levels - 1
+    wmax = 4.0 * 2.0 ** top_level
+    wsub = 1.0 / (nss * nss)
+    for v in prange(hgt):
+        for u in range(wid):
+            a0 = (u - cx) / fx
+            b0 = (v - cy) / fy
+            dx = rot[0, 0] * a0 + rot[0, 1] * b0 + rot[0, 2]
+            dy = rot[1, 0] * a0 + rot[1, 1] * b0 + rot[1, 2]
+            dz = rot[2, 0] * a0 + rot[2, 1] * b0 + rot[2, 2]
+            t, i, j, f = _trace(ox, oy, oz, dx / texel, dy / texel, dz, height, tilemax, tile, zmax)
+            depth[v, u] = t if (_TOP <= f <= _WALL_Y) else np.nan
+            if do_rgb:
+                for k in range(3):
+                    rgb[v, u, k] = 0.0
+            if do_cov:
+                for k in range(ncls):
+                    cov[k, v, u] = 0.0
+            for s in range(nss * nss):
+                if nss > 1:
+                    a = a0 + ((s % nss + 0.5) / nss - 0.5) / fx
+                    b = b0 + ((s // nss + 0.5) / nss - 0.5) / fy
+                    dx = rot[0, 0] * a + rot[0, 1] * b + rot[0, 2]
+                    dy = rot[1, 0] * a + rot[1, 1] * b + rot[1, 2]
+                    dz = rot[2, 0] * a + rot[2, 1] * b + rot[2, 2]
+                    t, i, j, f = _trace(ox, oy, oz, dx / texel, dy / texel, dz, height, tilemax, tile, zmax)
+                if not (_TOP <= f <= _WALL_Y):
+                    if do_rgb:
+                        for k in range(3):
+                            rgb[v, u, k] += wsub * void[k]
+                    if do_cov:
+                        cov[0, v, u] += wsub
+                    continue
+                xc = ox + t * dx / texel
+                yc = oy + t * dy / texel
+                sx_ = 1 if dx > 0.0 else -1
+                sy_ = 1 if dy > 0.0 else -1
+                if f == _TOP:
+                    # footprint on the horizontal plane of the hit: edges t (e - d e_z / d_z)
+                    e1x = t * (eux - dx * euz / dz) / texel
+                    e1y = t * (euy - dy * euz / dz) / texel
+                    e2x = t * (evx - dx * evz / dz) / texel
+                    e2y = t * (evy - dy * evz / dz) / texel
+                    ax = abs(e1x) + abs(e2x)
+                    ay = abs(e1y) + abs(e2y)
+                    area = abs(e1x * e2y - e1y * e2x)
+                    if ax * ay > 1e-30 and area > 1e-30:
+                        k_ = math.sqrt(area / (ax * ay))
+                        hx = 0.5 * min(ax * k_, wmax)
+                        hy = 0.5 * min(ay * k_, wmax)
+                    else:
+                        hx = hy = 1e-6
+                else:
+                    # a wall: a box of the pixel's cross-section at the hit, pushed into the hit
+                    # column by the share q of the pixel the wall fills (its image band, in pixels,
+                    # capped at 1): q -> 0 for a low step seen from above (half roof, half ground),
+                    # q = 1 for a facade seen from the side.
+                    hx = hy = 0.5 * min(t * perp, wmax)
+                    hn = math.sqrt(dx * dx + dy * dy)
+                    q = 1.0
+                    if dz < 0.0:
+                        pi_, pj_ = (i, j - sx_) if f == _WALL_X else (i - sy_, j)
+                        step = height[i, j]
+                        if 0 <= pi_ < height.shape[0] and 0 <= pj_ < height.shape[1]:
+                            step -= height[pi_, pj_]
+                        q = min(1.0, step * hn / -dz / (2.0 * hx * texel))
+                    xc += q * hx * dx / hn
+                    yc += q * hy * dy / hn
+                wm = 2.0 * max(hx, hy)
+                lev = 0
+                if wm >= PYRAMID_FROM:
+                    lev = min(math.floor(math.log2(wm / 2.0)), top_level)
+                scale = 2.0 ** lev
+                bx0 = (xc - hx) / scale
+                bx1 = (xc + hx) / scale
+                by0 = (yc - hy) / scale
+                by1 = (yc + hy) / scale
+                barea = (bx1 - bx0) * (by1 - by0)
+                off = 0
+                if lev == 0:
+                    nr, nc = height.shape
+                else:
+                    nr, nc = lev_rows[lev - FIRST_LEVEL], lev_cols[lev - FIRST_LEVEL]
+                    off = lev_off[lev - FIRST_LEVEL]
+                cr = 0.0
+                cg = 0.0
+                cb = 0.0
+                for ci in range(math.floor(by0), math.floor(by1) + 1):
+                    wy_ = min(by1, ci + 1.0) - max(by0, float(ci))
+                    if wy_ <= 0.0:
+                        continue
+                    for cj in range(math.floor(bx0), math.floor(bx1) + 1):
+                        wx_ = min(bx1, cj + 1.0) - max(bx0, float(cj))
+                        if wx_ <= 0.0:
+                            continue
+                        w = wx_ * wy_ / barea
+                        if ci < 0 or ci >= nr or cj < 0 or cj >= nc:
+                            cr += w * void[0]
+                            cg += w * void[1]
+                            cb += w * void[2]
+                            if do_cov:
+                                cov[0, v, u] += wsub * w
+                        elif lev == 0:
+                            cr += w * shaded[ci, cj, 0]
+                            cg += w * shaded[ci, cj, 1]
+                            cb += w * shaded[ci, cj, 2]
+                            if do_cov:
+                                cov[label[ci, cj], v, u] += wsub * w
+                        else:
+                            idx = off + ci * nc + cj
+                            cr += w * pyr_rgb[idx, 0]
+                            cg += w * pyr_rgb[idx, 1]
+                            cb += w * pyr_rgb[idx, 2]
+                            if do_cov:
+                                for k in range(ncls):
+                                    cov[k, v, u] += wsub * w * (pyr_cov[idx, k] / 255.0)
+                if do_rgb:
+                    if f != _TOP:
+                        # the share q of the pixel that the wall fills shows the lit wall
+                        nx = -1.0 if (f == _WALL_X and dx > 0.0) else (1.0 if f == _WALL_X else 0.0)
+                        ny = -1.0 if (f == _WALL_Y and dy > 0.0) else (1.0 if f == _WALL_Y else 0.0)
+                        ndl = nx * lx + ny * ly
+                        sunlit = 0.0
+                        if ndl > 0.0:
+                            px = ox + t * dx / texel + 1e-4 * nx
+                            py = oy + t * dy / texel + 1e-4 * ny
+                            sh = _trace(px, py, oz + t * dz, lx / texel, ly / texel, lz, height,
+                                        tilemax, tile, zmax)
+                            sunlit = 1.0 if sh[3] == _MISS else 0.0
+                        light = exposure * (ambient + (1.0 - ambient) * (ndl / lz) * sunlit)
+                        cr = (1.0 - q) * cr + q * min(255.0, albedo[i, j, 0] * light)
+                        cg = (1.0 - q) * cg + q * min(255.0, albedo[i, j, 1] * light)
+                        cb = (1.0 - q) * cb + q * min(255.0, albedo[i, j, 2] * light)
+                    rgb[v, u, 0] += wsub * cr
+                    rgb[v, u, 1] += wsub * cg
+                    rgb[v, u, 2] += wsub * cb
+            if do_cov:
+                tot = 0.0
+                for k in range(ncls):
+                    tot += cov[k, v, u]
+                for k in range(ncls):
+                    cov[k, v, u] /= tot
+
+
+# ------------------------------------------------------------------------------------------------
+# Python side
+# ------------------------------------------------------------------------------------------------
+
+
+def sun_direction(cfg: RenderConfig) -> np.ndarray:
+    """(3,) unit vector towards the sun in {W} (ENU) from the azimuth (clockwise from north) and
+    elevation of ``cfg`` (deg).
+
+    >>> np.round(sun_direction(RenderConfig(sun_azimuth_deg=90.0, sun_elevation_deg=0.5)), 3)
+    array([1.   , 0.   , 0.009])
+    """
+    az = math.radians(cfg.sun_azimuth_deg)
+    el = math.radians(cfg.sun_elevation_deg)
+    return np.array([math.sin(az) * math.cos(el), math.cos(az) * math.cos(el), math.sin(el)])
+
+
+def majority_label(coverage: np.ndarray) -> np.ndarray:
+    """(C, H, W) class coverage fractions -> (H, W) uint8 id of the class covering most of each pixel."""
+    cov = np.asarray(coverage)
+    if cov.ndim != 3 or cov.shape[0] != NUM_CLASSES:
+        raise InputError(f"coverage must have shape ({NUM_CLASSES}, H, W), got {cov.shape}")
+    return np.argmax(cov, axis=0).astype(np.uint8)
+
+
+def _tile_max(height: np.ndarray, tile: int, r0: int, r1: int, c0: int, c1: int) -> np.ndarray:
+    """Maximum height of the tile x tile tiles [r0, r1) x [c0, c1) (tile indices)."""
+    rows, cols = height.shape
+    out = np.empty((r1 - r0, c1 - c0), dtype=np.float32)
+    starts = np.arange(c0, c1) * tile
+    for a in range(r0, r1):
+        band = height[a * tile:min((a + 1) * tile, rows), :min(c1 * tile, cols)]
+        out[a - r0] = np.maximum.reduceat(band, starts, axis=1).max(axis=0)
+    return out
+
+
+class Renderer:
+    """Ray-cast RGB-D camera over one :class:`~landsite.world.city.City`.
+
+    The constructor computes the per-city layers once (tile maxima, cast shadows, shaded colour and
+    the area-integration pyramid); :meth:`update` refreshes them where transients moved.
+
+    Parameters
+    ----------
+    city : City
+        The world; its arrays are read, never copied, so an in-place change needs :meth:`update`.
+    cfg : RenderConfig, optional
+        Lighting, sampling, optics and noise (defaults: ``RenderConfig()``).
+
+    Attributes
+    ----------
+    lit : (rows, cols) uint8
+        1 where the top of a texel is in direct sun, 0 where it is self-shadowed or in cast shadow.
+    shaded : (rows, cols, 3) uint8
+        Lit colour of the top face of every texel.
+    """
+
+    def __init__(self, city: City, cfg: RenderConfig | None = None) -> None:
+        if not isinstance(city, City):
+            raise InputError(f"Renderer needs a landsite.world.city.City, got {type(city).__name__}")
+        cfg = RenderConfig() if cfg is None else cfg
+        if not isinstance(cfg, RenderConfig):
+            raise InputError(f"cfg must be a RenderConfig, got {type(cfg).__name__}")
+        self.city = city
+        self.cfg = cfg
+        self.sun = sun_direction(cfg)
+        self._void = np.full(3, float(cfg.void_level))
+        rows, cols = city.grid.shape
+        texel = city.texel
+        self._step_max = cfg.max_surface_slope * texel
+        self._tile = TILE
+        trows, tcols = -(-rows // TILE), -(-cols // TILE)
+        self._tilemax = _tile_max(city.height, TILE, 0, trows, 0, tcols)
+        self._height_seen = city.height.copy()  # what the layers were made from (see update)
+        self._zmax = float(self._tilemax.max()) + _ZMAX_MARGIN
+        # pyramid levels FIRST_LEVEL.. until one cell covers the area
+        shapes, r, c = [], -(-rows // 2**FIRST_LEVEL), -(-cols // 2**FIRST_LEVEL)
+        while True:
+            shapes.append((r, c))
+            if r == 1 and c == 1:
+                break
+            r, c = -(-r // 2), -(-c // 2)
+        sizes = np.array([a * b for a, b in shapes], dtype=np.int64)
+        self._lev_off = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+        self._lev_rows = np.array([a for a, _ in shapes], dtype=np.int64)
+        self._lev_cols = np.array([b for _, b in shapes], dtype=np.int64)
+        self._pyr_rgb = np.zeros((int(sizes.sum()), 3), dtype=np.float32)
+        self._pyr_cov = np.zeros((int(sizes.sum()), NUM_CLASSES), dtype=np.uint8)
+        self._rgb_lv = [self._pyr_rgb[o:o + n].reshape(a, b, 3)
+                        for o, n, (a, b) in zip(self._lev_off, sizes, shapes, strict=True)]
+        self._cov_lv = [self._pyr_cov[o:o + n].reshape(a, b, NUM_CLASSES)
+                        for o, n, (a, b) in zip(self._lev_off, sizes, shapes, strict=True)]
+        self.shaded = np.empty((rows, cols, 3), dtype=np.uint8)
+        self.lit = np.empty((rows, cols), dtype=np.uint8)
+        self._refresh(0, rows, 0, cols)
+
+    # -- per-city layers --------------------------------------------------------------------------
+
+    def _refresh(self, r0: int, r1: int, c0: int, c1: int) -> None:
+        """Re-shade texels [r0, r1) x [c0, c1) and the pyramid cells above them."""
+        city, cfg = self.city, self.cfg
+        _shade(city.height, city.albedo, self._tilemax, self._tile, self._zmax, r0, r1, c0, c1, self.sun,
+               cfg.ambient, cfg.exposure, self._step_max, city.texel, self.shaded, self.lit)
+        f = 2**FIRST_LEVEL
+        i0, i1, j0, j1 = r0 // f, -(-r1 // f), c0 // f, -(-c1 // f)
+        self._level_from_texels(i0, i1, j0, j1)
+        for lv in range(1, len(self._rgb_lv)):
+            i0, i1, j0, j1 = i0 // 2, -(-i1 // 2), j0 // 2, -(-j1 // 2)
+            self._level_from_parent(lv, i0, i1, j0, j1)
+
+    def _level_from_texels(self, i0: int, i1: int, j0: int, j1: int) -> None:
+        """Cells [i0, i1) x [j0, j1) of the first pyramid level from the texels (void beyond)."""
+        f = 2**FIRST_LEVEL
+        rows, cols = self.city.grid.shape
+        lab_all, rgb_all = self.city.label, self.shaded
+        step = max(1, 2**20 // max(1, (j1 - j0) * f * f))  # about 1 M texels per chunk
+        for a in range(i0, i1, step):
+            b = min(i1, a + step)
+            r0, r1, c0, c1 = a * f, b * f, j0 * f, j1 * f
+            lab = np.zeros((r1 - r0, c1 - c0), dtype=np.int64)
+            rgb = np.full((r1 - r0, c1 - c0, 3), self.cfg.void_level, dtype=np.int32)
+            rr, cc = min(r1, rows) - r0, min(c1, cols) - c0
+            lab[:rr, :cc] = lab_all[r0:r0 + rr, c0:c0 + cc]
+            rgb[:rr, :cc] = rgb_all[r0:r0 + rr, c0:c0 + cc]
+            n, m = b - a, j1 - j0
+            sums = rgb.reshape(n, f, m, f, 3).sum(axis=(1, 3))
+            self._rgb_lv[0][a:b, j0:j1] = sums / np.float32(f * f)
+            cell = (np.arange(r1 - r0) // f)[:, None] * m + (np.arange(c1 - c0) // f)[None, :]
+            counts = np.bincount((cell * NUM_CLASSES + lab).ravel(), minlength=n * m * NUM_CLASSES)
+            self._cov_lv[0][a:b, j0:j1] = ((counts * 255 + f * f // 2) // (f * f)).reshape(
+                n, m, NUM_CLASSES)
+
+    def _level_from_parent(self, lv: int, i0: int, i1: int, j0: int, j1: int) -> None:
+        """Cells [i0, i1) x [j0, j1) of pyramid level ``lv`` from level ``lv - 1`` (void beyond)."""
+        src_rgb, src_cov = self._rgb_lv[lv - 1], self._cov_lv[lv - 1]
+        i1 = min(i1, self._rgb_lv[lv].shape[0])
+        j1 = min(j1, self._rgb_lv[lv].shape[1])
+        n, m = i1 - i0, j1 - j0
+        rgb = np.full((2 * n, 2 * m, 3), self.cfg.void_level, dtype=np.float32)
+        cov = np.zeros((2 * n, 2 * m, NUM_CLASSES), dtype=np.int32)
+        cov[..., 0] = 255
+        part_rgb = src_rgb[2 * i0:2 * i1, 2 * j0:2 * j1]
+        rgb[:part_rgb.shape[0], :part_rgb.shape[1]] = part_rgb
+        cov[:part_rgb.shape[0], :part_rgb.shape[1]] = src_cov[2 * i0:2 * i1, 2 * j0:2 * j1]
+        self._rgb_lv[lv][i0:i1, j0:j1] = (rgb[0::2, 0::2] + rgb[0::2, 1::2] + rgb[1::2, 0::2]
+                                          + rgb[1::2, 1::2]) * np.float32(0.25)
+        self._cov_lv[lv][i0:i1, j0:j1] = (cov[0::2, 0::2] + cov[0::2, 1::2] + cov[1::2, 0::2]
+                                          + cov[1::2, 1::2] + 2) // 4
+
+    def update(self, boxes: Iterable[tuple[int, int, int, int]]) -> None:
+        """Refresh the layers after the city's arrays changed inside texel boxes.
+
+        Parameters
+        ----------
+        boxes : iterable of (r0, r1, c0, c1)
+            Half-open texel index ranges (rows, cols) that changed, e.g. from
+            ``Transients.advance``; clipped to the grid. Colour and labels are re-read in the box
+            (and one texel around it, for the normals); where heights changed, the refresh reaches
+            as far downwind as the shadows of the old and new heights can fall. The renderer keeps a
+            copy of the heights it was made from to know what changed.
+        """
+        rows, cols = self.city.grid.shape
+        height = self.city.height
+        tan_el = math.tan(math.radians(self.cfg.sun_elevation_deg))
+        horiz = self.sun[:2] / max(float(np.hypot(*self.sun[:2])), 1e-12)
+        for box in boxes:
+            try:
+                r0, r1, c0, c1 = (int(v) for v in box)
+            except (TypeError, ValueError):
+                raise InputError(f"a dirty box must be (r0, r1, c0, c1) integers, got {box!r}") from None
+            if r0 > r1 or c0 > c1:
+                raise InputError(f"dirty box {box!r} has r0 > r1 or c0 > c1")
+            r0, r1, c0, c1 = max(r0, 0), min(r1, rows), max(c0, 0), min(c1, cols)
+            if r0 >= r1 or c0 >= c1:
+                continue
+            now, before = height[r0:r1, c0:c1], self._height_seen[r0:r1, c0:c1]
+            changed = now != before
+            reach = 0.0  # texels: how far the shadows of what changed can fall
+            if changed.any():
+                top = max(float(now[changed].max()), float(before[changed].max()))
+                reach = top / tan_el / self.city.texel
+                before[...] = now
+                b = self._tile
+                ti0, ti1, tj0, tj1 = r0 // b, -(-r1 // b), c0 // b, -(-c1 // b)
+                self._tilemax[ti0:ti1, tj0:tj1] = _tile_max(height, b, ti0, ti1, tj0, tj1)
+                self._zmax = float(self._tilemax.max()) + _ZMAX_MARGIN
+            # shadows fall away from the sun
+            ex, ey = math.ceil(reach * abs(horiz[0])) + 1, math.ceil(reach * abs(horiz[1])) + 1
+            if horiz[0] > 0:
+                c0 -= ex
+            else:
+                c1 += ex
+            if horiz[1] > 0:
+                r0 -= ey
+            else:
+                r1 += ey
+            self._refresh(max(r0 - 1, 0), min(r1 + 1, rows), max(c0 - 1, 0), min(c1 + 1, cols))
+
+    # -- capture ---------------------------------------------------------------------------------
+
+    def _check_pose(self, t_world_camera, intrinsics) -> np.ndarray:
+        if not isinstance(intrinsics, Intrinsics):
+            raise InputError(f"intrinsics must be an Intrinsics, got {type(intrinsics).__name__}")
+        t = check_transform(t_world_camera)
+        x, y, z = (float(v) for v in t[:3, 3])
+        if z < 0.0:
+            raise GeometryError(f"camera at ({x:.3f}, {y:.3f}, {z:.3f}) m is below the ground z = 0")
+        i, j, inside = self.city.grid.world_to_cell(x, y)
+        if inside:
+            h = float(self.city.height[i, j])
+            if z <= h:
+                name = BY_ID[int(self.city.label[i, j])].name
+                what = (f"on the {name} ground (z = 0)" if h <= 0.0 else
+                        f"inside a {name} column {h:.3f} m tall")
+                raise GeometryError(f"camera at ({x:.3f}, {y:.3f}, {z:.3f}) m is {what} "
+                                    f"(texel {int(i)}, {int(j)}); it must be above the surface")
+        return t
+
+    def _cast(self, t: np.ndarray, k: Intrinsics, do_rgb: bool, do_cov: bool):
+        g = self.city.grid
+        texel = g.cell_size
+        pos = np.array([(t[0, 3] - g.x0) / texel, (t[1, 3] - g.y0) / texel, t[2, 3]])
+        depth = np.empty((k.height, k.width), dtype=np.float32)
+        rgb = np.empty((k.height, k.width, 3) if do_rgb else (1, 1, 3), dtype=np.float32)
+        cov = np.empty((NUM_CLASSES, k.height, k.width) if do_cov else (NUM_CLASSES, 1, 1),
+                       dtype=np.float32)
+        numba.set_num_threads(min(self.cfg.threads, numba.config.NUMBA_NUM_THREADS))
+        city, cfg = self.city, self.cfg
+        _frame(city.height, city.label, city.albedo, self.shaded, self._tilemax, self._tile, self._zmax,
+               self._pyr_rgb, self._pyr_cov, self._lev_off, self._lev_rows, self._lev_cols,
+               len(self._rgb_lv), np.ascontiguousarray(t[:3, :3]), pos, k.fx, k.fy, k.cx, k.cy,
+               cfg.supersample, texel, self.sun, cfg.ambient, cfg.exposure, self._void,
+               do_rgb, do_cov, depth, rgb, cov)
+        return depth, rgb, cov
+
+    def render(self, t_world_camera: np.ndarray, intrinsics: Intrinsics,
+               rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """One capture from the camera-to-world transform ``t_world_camera`` (4 x 4).
+
+        Returns
+        -------
+        rgb : (H, W, 3) uint8
+            Area-integrated, lit, blurred and noisy colour (void colour where rays hit nothing).
+        depth : (H, W) float32
+            Planar depth (m) along the optical axis of each pixel's centre ray; NaN where it hits
+            nothing (outside the area, above the tallest object).
+
+        Raises :class:`~landsite.errors.GeometryError` for a camera below the ground or inside a
+        column of the height field.
+        """
+        if not isinstance(rng, np.random.Generator):
+            raise InputError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+        t = self._check_pose(t_world_camera, intrinsics)
+        depth, rgb, _ = self._cast(t, intrinsics, True, False)
+        cfg = self.cfg
+        if cfg.blur_sigma_px > 0:
+            from scipy.ndimage import gaussian_filter
+
+            rgb = gaussian_filter(rgb, sigma=(cfg.blur_sigma_px, cfg.blur_sigma_px, 0.0),
+                                  mode="nearest")
+        if cfg.noise_sigma > 0 or cfg.shot_noise > 0:
+            sigma = np.sqrt(np.float32(cfg.noise_sigma**2) + np.float32(cfg.shot_noise)
+                            * np.maximum(rgb, 0.0))
+            rgb = rgb + sigma * rng.standard_normal(rgb.shape, dtype=np.float32)
+        return np.clip(np.rint(rgb), 0, 255).astype(np.uint8), depth
+
+    def coverage(self, t_world_camera: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
+        """(C, H, W) float32 share of each pixel covered by each class (C = NUM_CLASSES).
+
+        Same rays and footprints as :meth:`render`; sums to 1 over classes in every pixel, and is
+        all void (class 0) where the rays hit nothing. Truth: for the evaluator and the oracle only.
+        """
+        t = self._check_pose(t_world_camera, intrinsics)
+        return self._cast(t, intrinsics, False, True)[2]
+
+    def depth(self, t_world_camera: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
+        """(H, W) float32 planar depth (m) of :meth:`render`, NaN where rays hit nothing."""
+        t = self._check_pose(t_world_camera, intrinsics)
+        return self._cast(t, intrinsics, False, False)[0]

@@ -1,0 +1,523 @@
+"""BiSeNet segmenter: architecture, training, weights files, data sets, scores (budget ~60 s).
+
+Training runs use a tiny width on small synthetic images (coloured rectangles on a noisy road) and
+one torch thread, so that they stay fast on a shared 2-core machine.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from landsite.config import load_config  # noqa: E402
+from landsite.errors import ConfigError, FileFormatError, InputError  # noqa: E402
+from landsite.grid import Grid  # noqa: E402
+from landsite.labels import LANDABLE, NUM_CLASSES, label_id  # noqa: E402
+from landsite.segmentation import dataset as ds  # noqa: E402
+from landsite.segmentation.bisenet import (  # noqa: E402
+    BiSeNet,
+    BiSeNetSegmenter,
+    BiSeNetSpec,
+    fuse_batchnorm,
+    load_weights,
+    save_weights,
+    sidecar_path,
+)
+from landsite.segmentation.metrics import IGNORE, SegmentationScores, quality_failures  # noqa: E402
+from landsite.segmentation.train import (  # noqa: E402
+    SegmentationLoss,
+    class_weights,
+    learning_rate,
+    train,
+)
+from landsite.world.city import City  # noqa: E402
+
+TINY = BiSeNetSpec(width=0.25)
+_COLOURS = {"road": (90, 90, 95), "building": (150, 80, 60), "grass": (60, 150, 60),
+            "water": (20, 110, 170), "vehicle": (30, 60, 200), "street_furniture": (230, 220, 20)}
+
+
+def synthetic_images(n: int, size: int = 48, seed: int = 0) -> ds.ImageSet:
+    """Coloured rectangles (buildings, grass, water, vehicles, furniture) on a noisy road."""
+    rng = np.random.default_rng(seed)
+    rgb = np.zeros((n, size, size, 3), np.uint8)
+    lab = np.zeros((n, size, size), np.uint8)
+    for k in range(n):
+        m = np.full((size, size), label_id("road"), np.uint8)
+        for name, count, lo, hi in (("building", 2, 8, 20), ("grass", 2, 6, 16), ("water", 1, 5, 12),
+                                    ("vehicle", 3, 3, 5), ("street_furniture", 3, 2, 3)):
+            for _ in range(int(rng.integers(1, count + 1))):
+                h, w = rng.integers(lo, hi + 1, 2)
+                y, x = rng.integers(0, size - h), rng.integers(0, size - w)
+                m[y:y + h, x:x + w] = label_id(name)
+        col = np.zeros((size, size, 3))
+        for name, c in _COLOURS.items():
+            col[m == label_id(name)] = c
+        rgb[k] = np.clip(col + rng.normal(0, 10, col.shape), 0, 255).astype(np.uint8)
+        lab[k] = m
+    counts = np.bincount(lab.ravel(), minlength=NUM_CLASSES)
+    return ds.ImageSet(rgb, lab, np.linspace(15.0, 190.0, n), np.full(n, -1), counts)
+
+
+@pytest.fixture(scope="module")
+def tiny_cfg():
+    return load_config(overrides={"segmentation": {
+        "width": 0.25, "batch_size": 4, "eval_every": 10, "eval_images": 4, "warmup_steps": 3,
+        "learning_rate": 1e-2, "min_band_pixels": 20, "checkpoint_every": 3, "threads": 1}})
+
+
+@pytest.fixture(scope="module")
+def images():
+    return {"train": synthetic_images(12, seed=1), "val": synthetic_images(4, seed=2),
+            "test": synthetic_images(4, seed=3)}
+
+
+@pytest.fixture(scope="module")
+def trained(tiny_cfg, images, tmp_path_factory):
+    out = tmp_path_factory.mktemp("weights") / "tiny.pt"
+    result = train(None, out, tiny_cfg, steps=40, images=images, threads=1, progress=False, log=None)
+    return result, out
+
+
+# ---------------------------------------------------------------------------------------------
+# The network
+# ---------------------------------------------------------------------------------------------
+
+
+def test_output_modes_and_odd_sizes():
+    # GIVEN a tiny net WHEN run in each mode on an odd-sized batch THEN the shapes are at input size
+    model = BiSeNet(TINY).eval()
+    x = torch.rand(2, 3, 37, 53) * 255
+    with torch.inference_mode():
+        main, aux16, aux32 = model(x, mode="train")
+        logits = model(x, mode="eval")
+        prob = model(x, mode="prob")
+    for t in (main, aux16, aux32, logits, prob):
+        assert t.shape == (2, NUM_CLASSES, 37, 53)
+    assert torch.allclose(main, logits)
+    assert torch.allclose(prob.sum(1), torch.ones(2, 37, 53), atol=1e-5)
+    model.temperature.fill_(2.0)  # a higher temperature flattens the posterior
+    with torch.inference_mode():
+        flat = model(x, mode="prob")
+    assert flat.max() < prob.max()
+    assert torch.allclose(flat, torch.softmax(logits / 2.0, 1), atol=1e-6)
+    with pytest.raises(InputError, match="aux_mode"):
+        model(x, mode="test")
+    with pytest.raises(InputError, match=r"\(N, 3, H, W\)"):
+        model(torch.rand(1, 4, 32, 32))
+
+
+def test_init_is_seeded_and_leaves_global_rng_alone():
+    torch.manual_seed(123)
+    before = torch.random.get_rng_state()
+    a, b, c = BiSeNet(TINY, seed=7), BiSeNet(TINY, seed=7), BiSeNet(TINY, seed=8)
+    assert torch.equal(torch.random.get_rng_state(), before)
+    sa, sb, sc = a.state_dict(), b.state_dict(), c.state_dict()
+    assert all(torch.equal(sa[k], sb[k]) for k in sa)
+    assert not all(torch.equal(sa[k], sc[k]) for k in sa)
+
+
+def test_width_scales_parameters_and_spec_round_trips():
+    small, big = BiSeNet(BiSeNetSpec(width=0.5)), BiSeNet(BiSeNetSpec(width=1.0))
+    n_small = sum(p.numel() for p in small.parameters())
+    n_big = sum(p.numel() for p in big.parameters())
+    assert 1.0e6 < n_big < 1.6e6 and n_small < n_big / 2.5
+    spec = BiSeNetSpec(width=0.75)
+    assert BiSeNetSpec.from_dict(json.loads(json.dumps(spec.as_dict()))) == spec
+    with pytest.raises(InputError, match="width"):
+        BiSeNetSpec(width=0.0)
+    with pytest.raises(InputError, match="unknown BiSeNet architecture keys"):
+        BiSeNetSpec.from_dict({"depth": 3})
+
+
+def test_batchnorm_folding_keeps_outputs():
+    model = BiSeNet(TINY, seed=3)
+    gen = torch.Generator().manual_seed(0)
+    for m in model.modules():  # non-trivial running statistics
+        if isinstance(m, torch.nn.BatchNorm2d):
+            m.running_mean.copy_(torch.rand(m.num_features, generator=gen) - 0.5)
+            m.running_var.copy_(torch.rand(m.num_features, generator=gen) + 0.5)
+    model.eval()
+    x = torch.rand(1, 3, 64, 64, generator=gen) * 255
+    with torch.inference_mode():
+        ref = model(x, mode="eval")
+        fused = fuse_batchnorm(model)(x, mode="eval")
+    assert torch.allclose(ref, fused, atol=1e-4)
+    with pytest.raises(InputError, match="eval mode"):
+        fuse_batchnorm(BiSeNet(TINY).train())
+
+
+# ---------------------------------------------------------------------------------------------
+# Training
+# ---------------------------------------------------------------------------------------------
+
+
+def test_tiny_model_training_loss_falls(trained):
+    result, out = trained
+    losses = [h["loss"] for h in result.history]
+    assert len(losses) == 40
+    assert np.mean(losses[-5:]) < 0.8 * np.mean(losses[:5])
+    side = result.sidecar
+    assert 0.05 <= side["temperature"] <= 20.0
+    for key in ("miou", "landable_accuracy", "ece", "ece_landable", "bands"):
+        assert key in side["metrics"]
+    assert side["metrics"]["miou"] > 0.2   # chance level for 6 classes is far lower
+    assert json.loads(sidecar_path(out).read_text())["sha256"] == side["sha256"]
+
+
+def test_resume_continues_bit_identically(tiny_cfg, images, tmp_path):
+    # GIVEN one 6-step run, and another stopped at step 3 and resumed from its checkpoint
+    kw = {"images": images, "threads": 1, "progress": False, "log": None}
+    full = train(None, None, tiny_cfg, steps=6, checkpoint=tmp_path / "a.ckpt", **kw)
+    half = train(None, None, tiny_cfg, steps=6, checkpoint=tmp_path / "b.ckpt", stop_at=3, **kw)
+    assert half.weights is None and half.steps == 3
+    rest = train(None, None, tiny_cfg, steps=6, checkpoint=tmp_path / "b.ckpt", resume=True, **kw)
+    # THEN the weights and the loss history are the same
+    a, b = full.model.state_dict(), rest.model.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert [h["loss"] for h in full.history] == [h["loss"] for h in rest.history]
+    # a checkpoint of other settings is refused
+    with pytest.raises(ConfigError, match="seed"):
+        train(None, None, tiny_cfg, steps=6, checkpoint=tmp_path / "b.ckpt", resume=True, seed=1, **kw)
+
+
+def test_class_weights_known_answers():
+    n = np.array([100.0, 10.0, 1.0])
+    w = class_weights(n, "median_frequency", power=1.0, max_ratio=1000.0)
+    assert np.allclose(w / w[1], [0.1, 1.0, 10.0])
+    assert np.isclose(np.sum(w * n) / n.sum(), 1.0)       # pixel-weighted mean 1
+    clipped = class_weights(n, "median_frequency", power=1.0, max_ratio=10.0)
+    assert np.isclose(clipped.max() / clipped.min(), 10.0)
+    sq = class_weights(n, "median_frequency", power=0.5, max_ratio=1000.0)
+    assert np.allclose(sq / sq[1], [0.1**0.5, 1.0, 10.0**0.5])
+    en = class_weights(n, "effective_number", power=1.0, max_ratio=1000.0)
+    assert en[2] > en[1] > en[0]
+    assert np.all(class_weights(n, "none") == 1.0)
+    with pytest.raises(InputError, match="class weighting"):
+        class_weights(n, "inverse")
+
+
+def test_loss_ignores_pixels_and_ohem_selects_hard_ones():
+    logits = torch.zeros(1, NUM_CLASSES, 2, 2)
+    logits[0, 3] = 10.0                      # confident 'sidewalk' everywhere
+    target = torch.tensor([[[3, 3], [5, IGNORE]]])
+    plain = SegmentationLoss()(logits, target)
+    hard_pixel = torch.nn.functional.cross_entropy(logits[:, :, 1, 0], target[:, 1, 0])
+    easy_pixel = torch.nn.functional.cross_entropy(logits[:, :, 0, 0], target[:, 0, 0])
+    assert torch.isclose(plain, (2 * easy_pixel + hard_pixel) / 3)
+    assert torch.isclose(SegmentationLoss(ohem=True)(logits, target), hard_pixel)
+
+
+def test_learning_rate_schedules():
+    assert learning_rate(0, 100, 1.0, 10, "poly") == pytest.approx(0.1)
+    assert learning_rate(9, 100, 1.0, 10, "poly") == pytest.approx(1.0)
+    assert learning_rate(100, 100, 1.0, 10, "poly") == pytest.approx(0.0)
+    assert learning_rate(55, 100, 1.0, 10, "cosine") == pytest.approx(0.5)
+    with pytest.raises(InputError, match="schedule"):
+        learning_rate(5, 10, 1.0, 0, "step")
+
+
+# ---------------------------------------------------------------------------------------------
+# Weights files and the segmenter
+# ---------------------------------------------------------------------------------------------
+
+
+def test_segmenter_any_size_and_batches(trained):
+    _, out = trained
+    seg = BiSeNetSegmenter(out, threads=1, batch_frames=2)
+    rng = np.random.default_rng(0)
+    shapes = [(37, 53), (32, 32), (37, 53), (1, 1), (37, 53)]
+    frames = [rng.integers(0, 256, (*s, 3), dtype=np.uint8) for s in shapes]
+    probs = seg.segment_batch(frames)
+    for p, s in zip(probs, shapes, strict=True):
+        assert p.dtype == np.float32 and p.shape == (NUM_CLASSES, *s)
+        assert np.allclose(p.sum(0), 1.0, atol=1e-5) and p.min() >= 0.0
+    assert np.allclose(seg.segment(frames[0]), probs[0], atol=1e-6)  # batching changes nothing
+    # a Frame works like its rgb
+    from landsite.sensing.camera import BodyPose, Frame, Intrinsics, camera_to_world
+
+    k = Intrinsics.from_hfov(53, 37, np.pi / 2)
+    pose = BodyPose(0.0, 0.0, 30.0)
+    frame = Frame(frames[0], np.full((37, 53), 30.0, np.float32), camera_to_world(pose), k, 0.0, 30.0, pose)
+    assert np.allclose(seg.segment(frame), probs[0], atol=1e-6)
+    assert seg.temperature == pytest.approx(trained[0].sidecar["temperature"])
+
+
+@pytest.mark.parametrize("bad, match", [
+    (np.zeros((32, 32, 3), np.float32), "uint8"),
+    (np.zeros((32, 32), np.uint8), r"\(H, W, 3\)"),
+    (np.zeros((32, 32, 4), np.uint8), r"\(H, W, 3\)"),
+    (np.zeros((0, 32, 3), np.uint8), "empty"),
+    ([[1, 2, 3]], "Frame or an"),
+])
+def test_segmenter_rejects_bad_images(trained, bad, match):
+    seg = BiSeNetSegmenter(trained[1], threads=1)
+    with pytest.raises(InputError, match=match):
+        seg.segment(bad)
+
+
+def test_weights_file_errors(trained, tmp_path):
+    _, out = trained
+    _, info = load_weights(out)
+    assert info["arch"]["width"] == 0.25
+    # tampered: one byte changed
+    data = bytearray(out.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    bad = tmp_path / "tampered.pt"
+    bad.write_bytes(bytes(data))
+    sidecar_path(bad).write_text(sidecar_path(out).read_text())
+    with pytest.raises(FileFormatError, match="tampered"):
+        BiSeNetSegmenter(bad)
+    # corrupt but with a matching checksum: not a state dict
+    import hashlib
+
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a torch file")
+    side = json.loads(sidecar_path(out).read_text())
+    side["sha256"] = hashlib.sha256(b"not a torch file").hexdigest()
+    sidecar_path(junk).write_text(json.dumps(side))
+    with pytest.raises(FileFormatError, match="not a readable state dict"):
+        load_weights(junk)
+    # weights of another architecture than the sidecar says
+    other = tmp_path / "other.pt"
+    save_weights(BiSeNet(BiSeNetSpec(width=0.5)), other)
+    side = json.loads(sidecar_path(other).read_text())
+    side["arch"]["width"] = 0.25
+    sidecar_path(other).write_text(json.dumps(side))
+    with pytest.raises(FileFormatError, match="does not fit its architecture"):
+        load_weights(other)
+    # no sidecar, no file, bad sidecar
+    lonely = tmp_path / "lonely.pt"
+    lonely.write_bytes(out.read_bytes())
+    with pytest.raises(FileFormatError, match="sidecar"):
+        load_weights(lonely)
+    sidecar_path(lonely).write_text("{not json")
+    with pytest.raises(FileFormatError, match="not valid JSON"):
+        load_weights(lonely)
+    with pytest.raises(FileFormatError, match="does not exist"):
+        load_weights(tmp_path / "missing.pt")
+
+
+def test_weights_load_with_weights_only(trained):
+    state = torch.load(trained[1], weights_only=True)
+    assert "temperature" in state and state["temperature"].ndim == 0
+    assert trained[1].stat().st_size < 10 * 2**20
+
+
+# ---------------------------------------------------------------------------------------------
+# Scores
+# ---------------------------------------------------------------------------------------------
+
+
+def _onehot(lab: np.ndarray, conf: float = 1.0) -> np.ndarray:
+    p = np.full((NUM_CLASSES, *lab.shape), (1.0 - conf) / (NUM_CLASSES - 1), np.float32)
+    np.put_along_axis(p, lab[None].astype(np.int64), conf, axis=0)
+    return p
+
+
+def test_scores_known_answers():
+    road, side, furn = label_id("road"), label_id("sidewalk"), label_id("street_furniture")
+    lab = np.full((10, 10), road, np.uint8)
+    lab[:, 5:] = side
+    lab[0, 0] = IGNORE
+    pred = lab.copy()
+    pred[pred == IGNORE] = road
+    pred[:, 4] = side                        # column 4: road predicted as sidewalk (10 pixels)
+    s = SegmentationScores(min_pixels=5, bands=(10.0, 50.0, 100.0))
+    s.update(_onehot(pred, 0.8), lab, altitude=30.0)
+    r = s.result()
+    # road: 49 true (one ignored), 39 right; sidewalk: 50 true, 60 predicted
+    assert r["iou"]["road"] == pytest.approx(39 / 49)
+    assert r["iou"]["sidewalk"] == pytest.approx(50 / 60)
+    assert r["miou"] == pytest.approx((39 / 49 + 50 / 60) / 2)
+    assert r["pixel_accuracy"] == pytest.approx(89 / 99)
+    # every pixel has confidence 0.8, accuracy 89/99
+    assert r["ece"] == pytest.approx(abs(0.8 - 89 / 99))
+    # road is unlandable, sidewalk landable: the 10 wrong pixels are the only landable errors
+    assert r["landable_accuracy"] == pytest.approx(89 / 99)
+    assert r["bands"][0]["images"] == 1 and r["bands"][1]["images"] == 0
+    assert r["bands"][1]["miou"] is None
+    # a class with too few pixels is marked, not averaged
+    lab2 = lab.copy()
+    lab2[9, 0] = furn
+    s2 = SegmentationScores(min_pixels=5, bands=(10.0, 50.0, 100.0))
+    s2.update(_onehot(np.where(lab2 == IGNORE, road, lab2)), lab2, altitude=30.0)
+    r2 = s2.result()
+    assert r2["iou"]["street_furniture"] is None and "street_furniture" in r2["too_few_pixels"]
+    assert r2["miou"] == pytest.approx(1.0) and r2["furniture_recall"] == pytest.approx(1.0)
+    assert LANDABLE[side] and not LANDABLE[road]
+
+
+def test_quality_failures():
+    good = {"miou": 0.8, "landable_accuracy": 0.97, "furniture_recall": 0.75, "ece": 0.03,
+            "ece_landable": 0.02}
+    assert quality_failures(good) == []
+    worse = dict(good, miou=0.6, ece=0.2)
+    fails = quality_failures(worse, reference=good, factor=0.9)
+    assert len(fails) == 2 and fails[0].startswith("miou") and "ece" in fails[1]
+    assert quality_failures(dict(good, furniture_recall=None))[0].startswith("furniture_recall")
+
+
+# ---------------------------------------------------------------------------------------------
+# Data sets
+# ---------------------------------------------------------------------------------------------
+
+
+def _toy_city(seed: int, cfg=None) -> City:
+    """A 40 m x 40 m hand-built city: road, a sidewalk strip with a booth, a 20 m tower, grass."""
+    grid = Grid.covering(40.0, 40.0, 0.25)
+    label = np.full(grid.shape, label_id("road"), np.uint8)
+    height = np.zeros(grid.shape, np.float32)
+    label[:, 100:120] = label_id("sidewalk")
+    label[20:24, 108:112] = label_id("street_furniture")
+    height[20:24, 108:112] = 2.5
+    label[60:100, 20:60] = label_id("building")
+    height[60:100, 20:60] = 20.0
+    label[120:, 130:] = label_id("grass")
+    rng = np.random.default_rng(seed)
+    albedo = np.clip(rng.normal(120, 20, (*grid.shape, 3)), 0, 255).astype(np.uint8)
+    return City(grid, height, label, albedo, seed)
+
+
+def test_sample_view_geometry():
+    cfg = load_config()
+    city = _toy_city(0)
+    rng = np.random.default_rng(0)
+    from landsite.world.flight import surface_under
+
+    for _ in range(20):
+        v = ds.sample_view(city, rng, cfg, 64)
+        assert 10.0 <= v.altitude <= 250.0
+        x, y, z = v.t_world_camera[:3, 3]
+        assert surface_under(city, x, y, cfg.segmentation.clearance_m)[0] + 4.0 < z
+        k = v.intrinsics
+        assert (k.width, k.height) == (64, 64) and k.fx == pytest.approx(320.0)
+        # the crop's centre ray meets the ground inside the city (when the footprint fits)
+        ray = v.t_world_camera[:3, :3] @ np.array([(31.5 - k.cx) / k.fx, (31.5 - k.cy) / k.fy, 1.0])
+        hit = v.t_world_camera[:3, 3] + ray * (z / -ray[2])
+        assert -1e-6 <= hit[0] <= 40.0 + 1e-6 and -1e-6 <= hit[1] <= 40.0 + 1e-6
+
+
+def test_write_and_read_rendered_dataset(tmp_path):
+    # GIVEN three toy cities WHEN written as a data set THEN splits are by city and shards reload
+    cfg = load_config(overrides={"segmentation": {"altitude_max_m": 60.0}})
+    calls = []
+
+    def factory(seed, c):
+        calls.append(seed)
+        return _toy_city(seed)
+
+    m = ds.write_dataset(tmp_path, 3, 2, cfg, size=32, first_city_seed=500, city_factory=factory, soft=True)
+    assert sorted(c["split"] for c in m["cities"]) == ["test", "train", "val"]
+    assert len(m["images"]) == 6 and {i["city_seed"] for i in m["images"]} == {500, 501, 502}
+    for im in m["images"]:
+        assert im["split"] == next(c["split"] for c in m["cities"] if c["seed"] == im["city_seed"])
+    train_set = ds.load_split(tmp_path, "train")
+    assert train_set.rgb.shape == (2, 32, 32, 3) and train_set.label.dtype == np.uint8
+    assert np.all((train_set.altitude >= 10.0) & (train_set.altitude <= 60.0))
+    with np.load(tmp_path / m["shards"][0]["file"]) as z:
+        cov = z["coverage"]
+        assert cov.shape == (2, NUM_CLASSES, 32, 32)
+        assert np.all(np.abs(cov.sum(1).astype(int) - 255) <= NUM_CLASSES)   # fractions x 255
+        assert np.mean(np.argmax(cov, axis=1) == z["label"]) > 0.99
+    # a second run with the same request reuses the shards
+    m2 = ds.write_dataset(tmp_path, 3, 2, cfg, size=32, first_city_seed=500, city_factory=factory, soft=True)
+    assert len(calls) == 3 and m2["shards"] == m["shards"]
+    # a damaged shard is caught
+    shard = tmp_path / next(s["file"] for s in m["shards"] if s["split"] == "val")
+    shard.write_bytes(shard.read_bytes()[:-10])
+    with pytest.raises(FileFormatError, match="SHA-256"):
+        ds.load_split(tmp_path, "val")
+    with pytest.raises(InputError, match="at least 3 cities"):
+        ds.write_dataset(tmp_path / "x", 2, 1, cfg, city_factory=factory)
+
+
+def test_batches_are_a_function_of_step(tiny_cfg, images):
+    a = ds.ShardDataset(images=images["train"], cfg=tiny_cfg, seed=4)
+    b = ds.ShardDataset(images=images["train"], cfg=tiny_cfg, seed=4)
+    x5, y5 = a.batch(5, 4)
+    a.batch(6, 4)
+    x5b, y5b = b.batch(5, 4)
+    assert np.array_equal(x5, x5b) and np.array_equal(y5, y5b)
+    # one epoch visits every image once
+    idx = np.concatenate([a.batch_indices(s, 4) for s in range(3)])
+    assert sorted(idx.tolist()) == list(range(12))
+    assert not np.array_equal(a.batch(0, 4)[0], ds.ShardDataset(images=images["train"], cfg=tiny_cfg,
+                                                                 seed=5).batch(0, 4)[0])
+
+
+def test_augmentation_keeps_pixels_and_labels_together():
+    # labels encoded in the colour: flips and rotations must move both alike
+    cfg = load_config(overrides={"segmentation": {"scale_min": 1.0, "scale_max": 1.0, "jitter": 0.0}})
+    rng = np.random.default_rng(0)
+    lab = rng.integers(0, NUM_CLASSES, (16, 16)).astype(np.uint8)
+    rgb = np.repeat((lab * 20)[..., None], 3, axis=2).astype(np.uint8)
+    for k in range(8):
+        r, lab2 = ds.augment(rgb, lab, np.random.default_rng(k), cfg)
+        assert np.array_equal(r[..., 0], lab2 * 20)
+    zoom = load_config(overrides={"segmentation": {"scale_min": 0.5, "scale_max": 2.0}})
+    for k in range(8):
+        r, lab2 = ds.augment(rgb, lab, np.random.default_rng(k), zoom)
+        assert r.shape == rgb.shape and r.dtype == np.uint8 and lab2.shape == lab.shape
+        assert set(np.unique(lab2)) <= set(np.unique(lab)) | {IGNORE}
+
+
+def test_user_folder_dataset(tmp_path):
+    from PIL import Image
+
+    (tmp_path / "images").mkdir()
+    (tmp_path / "labels").mkdir()
+    rng = np.random.default_rng(0)
+    for k in range(4):
+        img = rng.integers(0, 256, (40, 70, 3), dtype=np.uint8)
+        Image.fromarray(img).save(tmp_path / "images" / f"a{k}.png")
+        mask = rng.choice([0, 1, 7], (40, 70)).astype(np.uint8)
+        Image.fromarray(mask).save(tmp_path / "labels" / f"a{k}.png")
+    mapping = tmp_path / "map.toml"
+    mapping.write_text('[labels]\n0 = "road"\n1 = "building"\n7 = "ignore"\n[altitude_m]\na0 = 30.0\n')
+    m = ds.write_user_dataset(tmp_path, mapping, tmp_path / "out", size=32)
+    assert {s["split"] for s in m["shards"]} == {"train", "val", "test"}
+    sources = {}
+    for im in m["images"]:
+        sources.setdefault(im["source"], set()).add(im["split"])
+    assert all(len(v) == 1 for v in sources.values())          # one image, one split
+    tr = ds.load_split(tmp_path / "out", "train")
+    assert set(np.unique(tr.label)) <= {label_id("road"), label_id("building"), IGNORE}
+    # colour masks and unmapped values
+    assert ds.convert_mask(np.array([[[255, 0, 0]]], np.uint8), {(255, 0, 0): 1})[0, 0] == 1
+    mapping.write_text('[labels]\n0 = "road"\n1 = "building"\n')
+    with pytest.raises(InputError, match=r"not in the label mapping: \[7\]"):
+        ds.write_user_dataset(tmp_path, mapping, tmp_path / "out2", size=32)
+    mapping.write_text('[labels]\n0 = "roads"\n')
+    with pytest.raises(InputError, match="unknown label name 'roads'"):
+        ds.read_label_mapping(mapping)
+
+
+# ---------------------------------------------------------------------------------------------
+# Import hygiene
+# ---------------------------------------------------------------------------------------------
+
+
+def test_core_modules_import_without_torch():
+    code = (
+        "import sys, importlib, pkgutil\n"
+        "sys.modules['torch'] = None\n"
+        "import landsite.belief, landsite.grid, landsite.sensing, landsite.segmentation\n"
+        "for pkg in (landsite.belief, landsite.sensing):\n"
+        "    for m in pkgutil.iter_modules(pkg.__path__):\n"
+        "        importlib.import_module(pkg.__name__ + '.' + m.name)\n"
+        "import landsite.segmentation.metrics, landsite.segmentation.dataset\n"
+        "try:\n"
+        "    import landsite.segmentation.bisenet\n"
+        "except ImportError:\n"
+        "    print('blocked')\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "blocked"   # the check itself works: torch really was blocked

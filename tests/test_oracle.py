@@ -1,0 +1,257 @@
+"""The oracle segmenter (landsite.segmentation.oracle): truth degraded like a net at altitude."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from landsite.belief import BeliefGrid
+from landsite.config import ConfigError, OracleConfig, load_config
+from landsite.errors import InputError, SimulatorError
+from landsite.grid import Grid
+from landsite.labels import NUM_CLASSES, label_id
+from landsite.segmentation.oracle import GROUPS, OracleSegmenter, confusion_matrix
+from landsite.sensing.camera import BodyPose, Frame, Intrinsics, camera_to_world
+from landsite.sensing.ledger import LevelLedger, LevelModel
+from landsite.sensing.trials import count_cells, pixel_fitness
+from landsite.world.city import City
+from landsite.world.render import Renderer
+
+SIDEWALK, ROAD, FURNITURE = label_id("sidewalk"), label_id("road"), label_id("street_furniture")
+TEXEL = 0.25
+# 640 px over 90 deg has fx = 320 px; a 64 x 64 crop of that camera keeps its GSD (h / 320)
+K64 = Intrinsics(320.0, 320.0, 31.5, 31.5, 64, 64)
+
+
+class RenderedTruth:
+    """The truth source of the embedded simulator: the ray-cast renderer's per-pixel class coverage."""
+
+    def __init__(self, city: City) -> None:
+        self.renderer = Renderer(city)
+
+    def truth(self, frame: Frame) -> np.ndarray:
+        return self.renderer.coverage(frame.t_world_camera, frame.intrinsics)
+
+    def capture(self, x: float, y: float, h: float, frame_id: int, k: Intrinsics = K64) -> Frame:
+        """A nadir frame with the renderer's depth (booth tops are nearer than the ground)."""
+        f = nadir(x, y, h, frame_id, k)
+        depth = self.renderer.depth(f.t_world_camera, k)
+        return nadir(x, y, h, frame_id, k, depth=depth)
+
+
+def nadir(x: float, y: float, h: float, frame_id: int, k: Intrinsics = K64, rgb=None, depth=None) -> Frame:
+    pose = BodyPose(x, y, h)
+    rgb = np.zeros((k.height, k.width, 3), np.uint8) if rgb is None else rgb
+    depth = np.full((k.height, k.width), h, np.float32) if depth is None else depth
+    return Frame(rgb, depth, camera_to_world(pose), k, float(frame_id), h, pose, frame_id=frame_id)
+
+
+def booth_city(n_side: int = 6, spacing: float = 16.0, seed: int = 1):
+    """A sidewalk plaza with n_side^2 phone booths (1 x 1 x 2.5 m, street furniture), each with its
+    centre at a random place inside a chosen 2 m cell, so it covers 1/4 to all of that cell."""
+    size = n_side * spacing + 32.0
+    tg = Grid(0.0, 0.0, TEXEL, int(size / TEXEL), int(size / TEXEL))
+    label = np.full(tg.shape, SIDEWALK, np.uint8)
+    height = np.zeros(tg.shape, np.float32)
+    rng = np.random.default_rng(seed)
+    cells = []
+    for a in range(n_side):
+        for b in range(n_side):
+            ci, cj = int((16.0 + a * spacing) / 2), int((16.0 + b * spacing) / 2)
+            bx, by = cj * 2 + rng.uniform(0.0, 2.0), ci * 2 + rng.uniform(0.0, 2.0)
+            j0, i0 = round((bx - 0.5) / TEXEL), round((by - 0.5) / TEXEL)
+            label[i0:i0 + 4, j0:j0 + 4] = FURNITURE
+            height[i0:i0 + 4, j0:j0 + 4] = 2.5
+            cells.append((ci, cj))
+    city = City(tg, height, label, np.zeros((*tg.shape, 3), np.uint8))
+    return city, Grid(0.0, 0.0, 2.0, int(size / 2), int(size / 2)), cells
+
+
+# ------------------------------------------------------------------------------- figure 14
+
+
+def test_phone_booths_are_seen_at_20_m_and_lost_at_150_m():
+    # GIVEN 36 phone-booth cells (the paper used 31) and one nadir frame over each at each level
+    city, grid, cells = booth_city()
+    world = RenderedTruth(city)
+    oracle = OracleSegmenter(world, seed=7)
+    ledger = LevelLedger(grid, [LevelModel(150.0, 0.0, 0.9, 0.6), LevelModel(20.0, 0.3, 0.95, 0.05)],
+                         tolerance=3.0, n_min_fraction=0.5, rho=0.99)
+    belief = BeliefGrid(np.full(grid.shape, 2.0), np.full(grid.shape, 2.0), n_max=2)
+    fid = 0
+    for h in (150.0, 20.0):
+        for ci, cj in cells:
+            frame = world.capture(cj * 2 + 1.0, ci * 2 + 1.0, h, fid)
+            ledger.add_view(frame, count_cells(frame, oracle.segment(frame), grid))
+            fid += 1
+        ledger.close_level(belief)
+    flat = np.array([ci * grid.cols + cj for ci, cj in cells])
+    passed = {}
+    for level in (0, 1):
+        trials = ledger.trials(level)
+        k = np.searchsorted(trials.cells, flat)
+        assert np.array_equal(trials.cells[k], flat)  # every booth cell got its trial
+        passed[level] = trials.outcomes[k].mean()
+    # THEN at 150 m most booth cells look fit (>= 60 %), at 20 m at least 90 % fail
+    assert passed[0] >= 0.6
+    assert 1.0 - passed[1] >= 0.9
+    assert np.all(belief.trial_counts().reshape(-1)[flat] == 2)
+
+
+def test_clean_sidewalk_passes_and_road_fails_at_every_level():
+    tg = Grid(0.0, 0.0, TEXEL, 400, 400)
+    label = np.full(tg.shape, SIDEWALK, np.uint8)
+    label[:, 200:] = ROAD  # x >= 50 m is road
+    city = City(tg, np.zeros(tg.shape, np.float32), label, np.zeros((*tg.shape, 3), np.uint8))
+    grid = Grid(0.0, 0.0, 2.0, 50, 50)
+    world = RenderedTruth(city)
+    oracle = OracleSegmenter(world, seed=3)
+    k = Intrinsics(320.0, 320.0, 127.5, 127.5, 256, 256)  # 16 m across at 20 m
+    for n, h in enumerate((20.0, 60.0, 120.0, 200.0)):
+        frame = world.capture(50.0, 50.0, h, n, k=k)
+        counts = count_cells(frame, oracle.segment(frame), grid)
+        ok = counts.n_p > 0.99 * counts.n_pc
+        i, j = np.divmod(counts.cells, grid.cols)
+        x = j * 2.0  # west edge of the cell; the road starts at x = 50 m
+        full = (counts.n_pc >= 0.9 * (2.0 * 320.0 / h) ** 2) & (i >= 2) & (i < 48)  # off the city edge
+        side, road = full & (x >= 4.0) & (x <= 44.0), full & (x >= 54.0) & (x < 94.0)
+        assert side.sum() >= 2 and road.sum() >= 2
+        assert ok[side].mean() >= 0.9, h
+        assert not ok[road].any(), h
+
+
+# ------------------------------------------------------------------------------- interface
+
+
+class ConstantTruth:
+    """Truth of one fixed array, whatever the frame (checks P depends on truth, not the Frame)."""
+
+    def __init__(self, cov: np.ndarray) -> None:
+        self.cov = cov
+
+    def truth(self, frame: Frame) -> np.ndarray:
+        return self.cov
+
+
+def _mixed_cov(h: int = 64, w: int = 64, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    lab = rng.integers(0, NUM_CLASSES, (h // 8, w // 8)).repeat(8, 0).repeat(8, 1)
+    return (np.arange(NUM_CLASSES)[:, None, None] == lab[None]).astype(np.float32)
+
+
+def test_output_is_float32_probabilities_and_deterministic_per_seed():
+    oracle = OracleSegmenter(ConstantTruth(_mixed_cov()), seed=11)
+    p = oracle.segment(nadir(0.0, 0.0, 80.0, 4))
+    assert p.dtype == np.float32 and p.shape == (NUM_CLASSES, 64, 64) and p.flags.c_contiguous
+    assert np.all(p >= 0) and np.allclose(p.sum(axis=0), 1.0, atol=1e-5)
+    again = OracleSegmenter(ConstantTruth(_mixed_cov()), seed=11).segment(nadir(0.0, 0.0, 80.0, 4))
+    assert np.array_equal(p, again)
+    other_seed = OracleSegmenter(ConstantTruth(_mixed_cov()), seed=12).segment(nadir(0.0, 0.0, 80.0, 4))
+    other_frame = oracle.segment(nadir(0.0, 0.0, 80.0, 5))
+    assert not np.array_equal(p, other_seed) and not np.array_equal(p, other_frame)
+
+
+def test_it_never_reads_truth_from_the_frame():
+    cov = _mixed_cov()
+    oracle = OracleSegmenter(ConstantTruth(cov), seed=2)
+    clean = oracle.segment(nadir(5.0, 5.0, 60.0, 3))
+    rng = np.random.default_rng(0)
+    garbage = nadir(5.0, 5.0, 60.0, 3, rgb=rng.integers(0, 256, (64, 64, 3), dtype=np.uint8),
+                    depth=rng.uniform(1.0, 500.0, (64, 64)).astype(np.float32))
+    assert np.array_equal(oracle.segment(garbage), clean)
+    assert np.array_equal(cov, _mixed_cov())  # and it leaves its source's array alone
+    assert not any("truth" in name or "label" in name for name in vars(garbage))
+
+
+def test_without_degradation_it_returns_the_confused_coverage():
+    # no blur, noise or confusion: P is the coverage itself (floored at 1e-6, renormalised)
+    flat = dict(blur_px=[0.0], confusion_within=[0.0], confusion_between=[0.0], noise=[0.0])
+    cfg = OracleConfig(altitudes=[50.0], detect_coverage=0.01, **flat)
+    cov = _mixed_cov()
+    p = OracleSegmenter(ConstantTruth(cov), cfg).segment(nadir(0.0, 0.0, 50.0, 0))
+    assert np.allclose(p, cov, atol=2e-5)
+    # confusion only: P = M^T coverage, as confusion_matrix states it
+    cfg = OracleConfig(altitudes=[50.0], detect_coverage=0.01, blur_px=[0.0], noise=[0.0],
+                       confusion_within=[0.2], confusion_between=[0.05])
+    p = OracleSegmenter(ConstantTruth(cov), cfg).segment(nadir(0.0, 0.0, 50.0, 0))
+    m = confusion_matrix(0.2, 0.05)
+    assert np.allclose(p, np.tensordot(m.T, cov, axes=1), atol=2e-5)
+
+
+def test_confusion_matrix_groups():
+    m = confusion_matrix(0.2, 0.06)
+    assert np.allclose(m.sum(axis=1), 1.0)
+    road, side, plaza, grass = (label_id(n) for n in ("road", "sidewalk", "plaza", "grass"))
+    assert m[road, road] == pytest.approx(0.74)
+    assert m[road, side] == pytest.approx(0.1) and m[road, plaza] == pytest.approx(0.1)
+    assert m[road, grass] == pytest.approx(0.06 / 9)
+    water = label_id("water")
+    assert m[water, water] == pytest.approx(0.94)  # alone in its group: keeps the within share
+    from landsite.labels import BY_NAME
+
+    assert sorted(c for g in GROUPS for c in g) == sorted(BY_NAME)  # every label in one group
+    with pytest.raises(InputError, match="confusion"):
+        confusion_matrix(0.6, 0.0)
+
+
+def test_small_objects_fade_into_their_surface():
+    # a 1 m phone booth at 150 m (2 px across) fades into the sidewalk; at 20 m it stays
+    city, _, cells = booth_city(n_side=1)
+    world = RenderedTruth(city)
+    oracle = OracleSegmenter(world, seed=0)
+    ci, cj = cells[0]
+    for h, seen in ((150.0, False), (20.0, True)):
+        frame = world.capture(cj * 2 + 1.0, ci * 2 + 1.0, h, 0)
+        p = oracle.segment(frame)
+        assert bool(p[FURNITURE].max() > 0.5) == seen, h
+        assert bool(pixel_fitness(p).min() < 0.5) == seen, h
+
+
+def test_bad_truth_and_bad_arguments():
+    frame = nadir(0.0, 0.0, 50.0, 0)
+    with pytest.raises(SimulatorError, match="shape"):
+        OracleSegmenter(ConstantTruth(np.zeros((NUM_CLASSES, 10, 10), np.float32))).segment(frame)
+    bad = _mixed_cov()
+    bad[0, 0, 0] = np.nan
+    with pytest.raises(SimulatorError, match="NaN"):
+        OracleSegmenter(ConstantTruth(bad)).segment(frame)
+    empty = OracleSegmenter(ConstantTruth(np.zeros((NUM_CLASSES, 64, 64), np.float32))).segment(frame)
+    assert np.all(empty.argmax(axis=0) == label_id("void"))  # nothing hit: void
+    with pytest.raises(InputError, match="truth"):
+        OracleSegmenter(object())
+    with pytest.raises(InputError, match="seed"):
+        OracleSegmenter(ConstantTruth(bad), seed=-1)
+    with pytest.raises(InputError, match="frame ids"):
+        OracleSegmenter(ConstantTruth(_mixed_cov())).segment(nadir(0.0, 0.0, 50.0, -3))
+
+
+def test_config_lists_are_checked():
+    with pytest.raises(ConfigError, match="oracle.noise has 2 values but oracle.altitudes has 5"):
+        load_config(overrides={"oracle": {"noise": [0.1, 0.2]}})
+    with pytest.raises(ConfigError, match="strictly increasing"):
+        load_config(overrides={"oracle": {"altitudes": [50.0, 20.0, 100.0, 150.0, 200.0]}})
+    with pytest.raises(ConfigError, match="out of range"):
+        load_config(overrides={"oracle": {"confusion_within": [0.1, 0.1, 0.1, 0.1, 0.9]}})
+    oracle = OracleSegmenter(ConstantTruth(_mixed_cov()), load_config())
+    d = oracle.degradation(125.0)
+    c = OracleConfig()
+    assert d["blur_px"] == pytest.approx((c.blur_px[2] + c.blur_px[3]) / 2)
+    assert oracle.degradation(1000.0)["noise"] == c.noise[-1]
+
+
+def test_oracle_imports_without_torch():
+    code = ("import sys, landsite.segmentation.oracle, landsite.segmentation; "
+            "assert 'torch' not in sys.modules, 'torch was imported'")
+    subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_full_camera_frame():
+    # the default 640 x 480 camera: a real-size call works and is a distribution
+    k = Intrinsics.from_hfov(640, 480, math.pi / 2)
+    oracle = OracleSegmenter(ConstantTruth(_mixed_cov(480, 640)), seed=1)
+    p = oracle.segment(nadir(0.0, 0.0, 100.0, 0, k=k))
+    assert p.shape == (NUM_CLASSES, 480, 640) and np.allclose(p.sum(axis=0), 1.0, atol=1e-5)

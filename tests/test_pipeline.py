@@ -1,0 +1,136 @@
+"""Frame -> segmenter -> counts -> ledger -> belief (landsite.sensing.pipeline)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from landsite.belief import BeliefGrid
+from landsite.config import load_config
+from landsite.errors import InputError
+from landsite.grid import Grid
+from landsite.labels import NUM_CLASSES, label_id
+from landsite.segmentation.oracle import OracleSegmenter
+from landsite.sensing.camera import BodyPose, Frame, Intrinsics, back_project_image, camera_to_world
+from landsite.sensing.ledger import LevelLedger
+from landsite.sensing.pipeline import STAGES, FrameUpdate, Segmenter, SensingPipeline
+
+K = Intrinsics.from_hfov(160, 120, math.pi / 2)  # fx = 80 px
+GRID = Grid(0.0, 0.0, 2.0, 100, 100)
+SIDEWALK, FURNITURE = label_id("sidewalk"), label_id("street_furniture")
+HAZARD = (100.0, 101.0, 100.0, 102.0)  # the western half of cell (50, 50)
+CELL = 50 * 100 + 50
+
+
+def nadir(x: float, y: float, h: float, frame_id: int, k: Intrinsics = K) -> Frame:
+    pose = BodyPose(x, y, h)
+    return Frame(np.zeros((k.height, k.width, 3), np.uint8), np.full((k.height, k.width), h, np.float32),
+                 camera_to_world(pose), k, float(frame_id), h, pose, frame_id=frame_id)
+
+
+class WorldSegmenter:
+    """A test segmenter: sidewalk everywhere, street furniture over HAZARD (perfect, one-hot)."""
+
+    def __init__(self) -> None:
+        self.calls = 0
+
+    def segment(self, frame: Frame) -> np.ndarray:
+        self.calls += 1
+        pts = back_project_image(frame.depth, frame.t_world_camera, frame.intrinsics)
+        x0, x1, y0, y1 = HAZARD
+        x, y = pts[..., 0], pts[..., 1]
+        lab = np.where((x >= x0) & (x < x1) & (y >= y0) & (y < y1), FURNITURE, SIDEWALK)
+        return (np.arange(NUM_CLASSES)[:, None, None] == lab[None]).astype(np.float32)
+
+
+def make(levels=(40.0, 10.0), segmenter=None):
+    cfg = load_config().sensing
+    ledger = LevelLedger.from_config(GRID, list(levels), cfg)
+    belief = BeliefGrid(np.full(GRID.shape, 2.0), np.full(GRID.shape, 2.0), n_max=len(levels))
+    seg = segmenter or WorldSegmenter()
+    return SensingPipeline.from_config(seg, ledger, belief, cfg), seg, belief
+
+
+def test_a_descent_gives_one_trial_per_level_and_reports_what_changed():
+    pipe, seg, belief = make()
+    # level 1 (40 m, GSD 0.5 m): two overlapping frames
+    u1 = pipe.process(nadir(101.0, 101.0, 40.0, 0))
+    u2 = pipe.process(nadir(111.0, 101.0, 40.0, 1))
+    assert isinstance(u1, FrameUpdate) and u1.level == 0 and u1.closed is None
+    assert CELL in u1.views.cells and CELL not in u2.views.cells  # frame 1 sees it no better
+    k = np.searchsorted(u1.views.cells, CELL)
+    assert u1.views.n_pc[k] == 16 and u1.views.n_p[k] == 8 and not u1.views.outcomes[k]
+    assert np.array_equal(u1.counts.cells, np.sort(u1.counts.cells)) and u1.frame_id == 0
+    assert set(u1.timings) == set(STAGES) and u1.timings["segment"] > 0
+    # descending through 25 m: no level, not even segmented
+    calls = seg.calls
+    between = pipe.process(nadir(101.0, 101.0, 25.0, 2))
+    assert between.level is None and between.counts is None and between.views is None
+    assert seg.calls == calls and pipe.ledger.open_level == 0
+    # the first frame of level 2 (10 m) closes level 1 and applies its trials
+    u3 = pipe.process(nadir(101.0, 101.0, 10.0, 3))
+    assert u3.closed is not None and u3.closed.level == 0 and u3.level == 1
+    assert belief.trial_counts().reshape(-1)[CELL] == 1
+    assert np.array_equal(np.flatnonzero(belief.trial_counts().reshape(-1)), u3.closed.cells)
+    assert set(u3.closed.frame_ids.tolist()) <= {0, 1}
+    trials = pipe.close_level()
+    assert trials.level == 1 and CELL in trials.cells
+    hist = belief.history.reshape(-1, 2)
+    assert hist[CELL].tolist() == [0, 0]  # the half-covered cell fails at both levels
+    assert hist[CELL + 2].tolist() == [1, 1]  # its clean neighbour succeeds at both
+    assert pipe.timings["belief"] > 0 and pipe.timings["count"] > 0
+
+
+def test_full_size_frame_with_the_oracle():
+    class FlatTruth:
+        def truth(self, frame):
+            cov = np.zeros((NUM_CLASSES, *frame.shape), np.float32)
+            cov[SIDEWALK] = 1.0
+            cov[SIDEWALK, 200:216, 300:316] = 0.0
+            cov[FURNITURE, 200:216, 300:316] = 1.0  # a 16 px object in the image centre
+            return cov
+
+    k = Intrinsics.from_hfov(640, 480, math.pi / 2)
+    pipe, _, belief = make(levels=(100.0, 20.0), segmenter=OracleSegmenter(FlatTruth(), seed=0))
+    up = pipe.process(nadir(101.0, 100.0, 20.0, 0, k=k))
+    assert up.level == 1 and len(up.counts) == 20 * 15  # 40 x 30 m, cell-aligned, 1024 px per cell
+    assert np.all(up.counts.n_pc == 1024)
+    trials = pipe.close_level()
+    assert len(trials) == 20 * 15 and 1 <= np.count_nonzero(~trials.outcomes) <= 4
+    assert belief.trial_counts().sum() == len(trials)
+
+
+def test_bad_segmenter_output_and_bad_wiring():
+    class Float64:
+        def segment(self, frame):
+            return np.full((NUM_CLASSES, *frame.shape), 1.0 / NUM_CLASSES)
+
+    pipe, _, _ = make(segmenter=Float64())
+    with pytest.raises(InputError, match="float32"):
+        pipe.process(nadir(101.0, 101.0, 40.0, 0))
+    assert pipe.ledger.open_level is None  # nothing was recorded
+    _, seg, belief = make()
+    ledger = LevelLedger.from_config(GRID, [40.0, 10.0], load_config().sensing)
+    with pytest.raises(InputError, match="segment"):
+        SensingPipeline(object(), ledger, belief)
+    with pytest.raises(InputError, match="LevelLedger"):
+        SensingPipeline(seg, object(), belief)
+    small = BeliefGrid(np.full((3, 3), 2.0), np.full((3, 3), 2.0), n_max=2)
+    with pytest.raises(InputError, match="shape"):
+        SensingPipeline(seg, ledger, small)
+    with pytest.raises(InputError, match="Frame"):
+        SensingPipeline(seg, ledger, belief).process(np.zeros((4, 4)))
+    assert isinstance(seg, Segmenter)
+
+
+def test_pose_outside_the_grid_and_no_valid_depth():
+    pipe, _, belief = make()
+    far = pipe.process(nadir(-900.0, -900.0, 40.0, 0))
+    assert far.level == 0 and len(far.counts) == 0 and len(far.views.cells) == 0
+    f = nadir(101.0, 101.0, 40.0, 1)
+    blind = Frame(f.rgb, np.full(f.shape, np.nan, np.float32), f.t_world_camera, K, 1.0, 40.0, f.pose,
+                  frame_id=1)
+    assert len(pipe.process(blind).counts) == 0
+    assert len(pipe.close_level()) == 0 and belief.trial_counts().sum() == 0
