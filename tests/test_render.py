@@ -206,6 +206,21 @@ def test_checkerboard_is_resolved_low_and_grey_high():
         assert np.allclose(cov[SIDEWALK], 0.5, atol=0.1)
 
 
+def test_facades_seen_from_the_side_are_building_and_lit_by_their_own_normal(tower):
+    # looking horizontally at the tower's walls from 20 m (Mount roll 90 deg: optical axis forward)
+    sun = tower.sun  # default sun: azimuth 135 deg (south-east), elevation 50 deg
+    for heading, y, normal_y in ((90.0, 30.0, -1.0), (-90.0, 90.0, 1.0)):  # south wall, north wall
+        t = camera_to_world(BodyPose(60.0, y, 6.0, yaw=math.radians(heading)), Mount(roll=math.pi / 2))
+        rgb, depth = tower.render(t, K90, np.random.default_rng(0))
+        cov = tower.coverage(t, K90)
+        assert depth[240, 320] == pytest.approx(20.0, abs=1e-4)
+        assert np.all(cov[BUILDING, 200:280, 280:360] == 1.0)
+        ndl = max(0.0, normal_y * sun[1])
+        light = CLEAN.ambient + (1.0 - CLEAN.ambient) * ndl / sun[2]
+        assert rgb[240, 320, 0] == pytest.approx(90 * light, abs=1.0)
+    assert 0.0 < -sun[1]  # the south wall is the sunlit one, the north wall keeps the ambient share
+
+
 # -- lighting and caches --------------------------------------------------------------------------
 
 

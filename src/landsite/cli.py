@@ -27,12 +27,21 @@ def _add_config(sub) -> None:
 
     def run(args) -> int:
         from landsite.config import format_config, load_config
+        from landsite.errors import ConfigError
+        from landsite.mission.reachability import reachability
+        from landsite.prior import prior_table
 
         cfg = load_config(args.config)
+        reach = reachability(cfg, prior_table(cfg.prior.table))
         if args.show:
             sys.stdout.write(format_config(cfg))
-        else:
-            print(f"configuration OK{f' ({args.config})' if args.config else ' (defaults)'}")
+            sys.stdout.write("\n" + "".join(f"# {line}\n" for line in reach.format().splitlines()))
+        if reach.problems():
+            raise ConfigError("; ".join(reach.problems()))
+        if not args.show:
+            print(f"configuration OK{f' ({args.config})' if args.config else ' (defaults)'}: best "
+                  f"reachable site score {reach.best.best_site_score:.3f} ({reach.best.label}) >= "
+                  f"tau_land {cfg.mission.tau_land:g}")
         return 0
 
     p.set_defaults(func=run)
@@ -415,7 +424,7 @@ def _add_fly(sub) -> None:
 
             raise InputError(f"--resume: no saved mission in {str(state_dir)!r}")
         sensor = args.sensor or default_sensor()
-        console = Console(stderr=True)
+        console = Console(stderr=True, soft_wrap=True)
         console.print(f"[bold]landsite fly[/]: seed {args.seed}, sensor [bold]{sensor}[/]"
                       f"{'' if args.sensor else ' (default)'}, belief {cfg.mission.belief}, levels "
                       f"{', '.join(f'{h:g}' for h in cfg.mission.levels)} m, tau_land "

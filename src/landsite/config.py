@@ -456,7 +456,7 @@ class SegmentationConfig(Section):
                                 gt=0, lt=0.5)
     test_fraction: float = param(0.1, "", "share of the cities held out for testing (at least one)",
                                  gt=0, lt=0.5)
-    steps: int = param(3000, "", "training steps (batches) of train-segmenter", ge=1)
+    steps: int = param(3600, "", "training steps (batches) of train-segmenter", ge=1)
     batch_size: int = param(8, "", "training images per step", ge=1, le=4096)
     learning_rate: float = param(2e-3, "", "peak AdamW learning rate", gt=0, le=1)
     weight_decay: float = param(1e-2, "", "AdamW decoupled weight decay (not on norms and biases)",

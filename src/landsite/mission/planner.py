@@ -120,11 +120,12 @@ class Reason(enum.IntEnum):
     UNOBSERVED = 3     # planned, but no trial at this level: unknown, not "near its prior"
     NO_BLOCK = 4       # feasible, but in no k x k block of feasible cells
     BUDGET_CUT = 5     # ranked beyond what the level's flight-time budget covers
-    NO_VIEWPOINT = 6   # no capture point clear of the prior obstacles sees it at this level
+    NO_VIEWPOINT = 6   # no capture point clear of the prior obstacles sees it at this level (DSM)
     FAILED_TRIAL = 7   # its trial at the confirm level failed
     SITE_BELOW_TAU = 8  # confirmed, but every site containing it scores below tau_land
     FAILED_CHECK = 9   # failed (or was not seen by) the hover check of a declared site
     LANDED_ON = 10     # part of the site landed on
+    PRIOR_TOO_LOW = 11  # not surveyed: even a success at level 1 would leave it below tau_feasible
 
 
 REASON_TEXT = {
@@ -134,11 +135,12 @@ REASON_TEXT = {
     Reason.UNOBSERVED: "not observed at this level (unknown)",
     Reason.NO_BLOCK: "in no k x k block of feasible cells",
     Reason.BUDGET_CUT: "ranked beyond the level's flight-time budget",
-    Reason.NO_VIEWPOINT: "no capture point clear of the prior obstacles",
+    Reason.NO_VIEWPOINT: "no capture point clear of the prior obstacles with a line of sight to it",
     Reason.FAILED_TRIAL: "its trial at the confirm level failed",
     Reason.SITE_BELOW_TAU: "every site containing it scores below tau_land",
     Reason.FAILED_CHECK: "failed the hover check",
     Reason.LANDED_ON: "part of the site landed on",
+    Reason.PRIOR_TOO_LOW: "not surveyed: even a success at level 1 would leave it below tau_feasible",
 }
 
 
@@ -216,6 +218,37 @@ def safe_viewpoints(obstacle_height: np.ndarray, altitude: float, radius_m: floa
     Safe where every prior obstacle within ``radius_m`` is at least ``margin`` m below the drone.
     """
     return clearance_height(obstacle_height, radius_m, cell_size) <= altitude - margin
+
+
+def line_of_sight(p, i: np.ndarray, j: np.ndarray, obstacle_height: np.ndarray, grid: Grid) -> np.ndarray:
+    """Whether the centre of each cell (i, j), at its own prior surface height, is seen from ``p``.
+
+    The ray from ``p`` (3,) m is sampled every half cell; it is blocked where the prior DSM of
+    another cell rises above it. Returns (n,) bool.
+
+    >>> h = np.zeros((1, 10)); h[0, 5] = 50.0  # a tower at x = 10..12 m
+    >>> g = Grid(0, 0, 2, 1, 10)
+    >>> line_of_sight((1.0, 1.0, 20.0), np.zeros(3, int), np.array([2, 7, 9]), h, g).tolist()
+    [True, False, False]
+    """
+    i = np.asarray(i, dtype=np.int64).ravel()
+    j = np.asarray(j, dtype=np.int64).ravel()
+    if i.size == 0:
+        return np.zeros(0, dtype=bool)
+    h = np.asarray(obstacle_height, dtype=np.float64)
+    p = np.asarray(p, dtype=np.float64)
+    s = grid.cell_size
+    tx, ty, tz = grid.x0 + (j + 0.5) * s, grid.y0 + (i + 0.5) * s, h[i, j]
+    dist = np.hypot(tx - p[0], ty - p[1])
+    n = max(2, math.ceil(float(dist.max()) / (0.5 * s)))
+    t = np.arange(1, n)[None, :] / n
+    sx = p[0] + (tx - p[0])[:, None] * t
+    sy = p[1] + (ty - p[1])[:, None] * t
+    sz = p[2] + (tz - p[2])[:, None] * t
+    si, sj, inside = grid.world_to_cell(sx, sy)
+    under = np.where(inside, h[np.maximum(si, 0), np.maximum(sj, 0)], 0.0)
+    own = (si == i[:, None]) & (sj == j[:, None])
+    return ~np.any((under > sz + 1e-6) & ~own, axis=1)
 
 
 def _box_sum(mask: np.ndarray, hr: int, hc: int) -> np.ndarray:
@@ -466,13 +499,21 @@ class Coverage:
     estimated_time: float
 
 
+#: Candidate capture points tried, best first, for a line of sight to a cell before giving up on it.
+VIEWPOINT_TRIES = 24
+
+
 def plan_coverage(order: np.ndarray, required: np.ndarray, grid: Grid, half: tuple[int, int],
                   safe: np.ndarray, start: np.ndarray, altitude: float, budget_s: float,
-                  speed_h: float, speed_v: float, dwell_s: float) -> Coverage:
+                  speed_h: float, speed_v: float, dwell_s: float,
+                  obstacle_height: np.ndarray | None = None) -> Coverage:
     """Greedy capture points covering ``required`` cells, best ranked first, within a time budget.
 
     For the best-ranked cell not yet covered, the clear viewpoint (``safe``) whose core holds it and
-    the most still-required cells is chosen (ties: nearest the cell). Each new point's cheapest
+    the most still-required cells is chosen (ties: nearest the cell); with ``obstacle_height`` (the
+    prior DSM) the point must also have a line of sight to the cell (the next best of
+    :data:`VIEWPOINT_TRIES` candidates is tried otherwise), and it covers only the cells of its core
+    it can see, so cells hidden behind a tower get a view from its other side. Each new point's cheapest
     insertion into the path so far is added to the estimated time; the first cell whose point would
     exceed ``budget_s`` ends the level: it and every later, uncovered cell are cut.
 
@@ -490,6 +531,8 @@ def plan_coverage(order: np.ndarray, required: np.ndarray, grid: Grid, half: tup
         Current position (m).
     altitude, budget_s, speed_h, speed_v, dwell_s : float
         Level altitude (m), budget (s), horizontal and vertical speeds (m/s), time per capture (s).
+    obstacle_height : (rows, cols) float, optional
+        Prior DSM (m) for the line-of-sight test; None: every cell in a core counts as seen.
     """
     req = np.asarray(required, dtype=bool)
     pending = req.copy()
@@ -515,11 +558,24 @@ def plan_coverage(order: np.ndarray, required: np.ndarray, grid: Grid, half: tup
             pending[i, j] = False
             counts[r0:r1, c0:c1] -= 1
             continue
-        best = win == win.max()
-        ri, ci = np.nonzero(best)
+        ri, ci = np.nonzero(win > 0)
         d2 = (ri + r0 - i) ** 2 + (ci + c0 - j) ** 2
-        m = int(np.argmin(d2))
-        pi, pj = int(ri[m] + r0), int(ci[m] + c0)
+        rank = np.lexsort((d2, -win[ri, ci]))[:VIEWPOINT_TRIES if obstacle_height is not None else 1]
+        cand_i, cand_j = ri[rank] + r0, ci[rank] + c0
+        if obstacle_height is not None:
+            sees = np.array([line_of_sight((grid.x0 + (b + 0.5) * grid.cell_size,
+                                            grid.y0 + (a + 0.5) * grid.cell_size, altitude),
+                                           [i], [j], obstacle_height, grid)[0]
+                             for a, b in zip(cand_i, cand_j, strict=True)])
+            if not sees.any():
+                no_view[i, j] = True
+                pending[i, j] = False
+                counts[r0:r1, c0:c1] -= 1
+                continue
+            m = int(np.argmax(sees))
+        else:
+            m = 0
+        pi, pj = int(cand_i[m]), int(cand_j[m])
         p = np.array([grid.x0 + (pj + 0.5) * grid.cell_size, grid.y0 + (pi + 0.5) * grid.cell_size])
         # cheapest insertion into the open path
         t = np.asarray(tour)
@@ -539,8 +595,13 @@ def plan_coverage(order: np.ndarray, required: np.ndarray, grid: Grid, half: tup
         length += inc
         chosen.append((pi, pj))
         rr0, rr1, cc0, cc1 = max(pi - nr, 0), min(pi + nr + 1, rows), max(pj - nc, 0), min(pj + nc + 1, cols)
-        covered[rr0:rr1, cc0:cc1] = True
-        pending[rr0:rr1, cc0:cc1] = False
+        seen = np.ones((rr1 - rr0, cc1 - cc0), dtype=bool)
+        if obstacle_height is not None:
+            wi, wj = np.nonzero(pending[rr0:rr1, cc0:cc1])
+            seen[:] = False
+            seen[wi, wj] = line_of_sight((p[0], p[1], altitude), wi + rr0, wj + cc0, obstacle_height, grid)
+        covered[rr0:rr1, cc0:cc1] |= seen
+        pending[rr0:rr1, cc0:cc1] &= ~seen
         u0, u1 = max(pi - 2 * nr, 0), min(pi + 2 * nr + 1, rows)
         v0, v1 = max(pj - 2 * nc, 0), min(pj + 2 * nc + 1, cols)
         counts[u0:u1, v0:v1] = _box_sum_local(pending, nr, nc, u0, u1, v0, v1)
@@ -599,6 +660,9 @@ class PlannerSpec:
         Hover over a declared site and look again before landing.
     max_sites : int
         Hover checks per pass before giving up on the pass.
+    survey_mask : (rows, cols) bool, optional
+        Cells worth surveying: those a success at level 1 would make feasible (from their prior).
+        None: every cell of the search region.
     """
 
     grid: Grid
@@ -623,6 +687,7 @@ class PlannerSpec:
     dwell_s: float
     hover_check: bool = True
     max_sites: int = 5
+    survey_mask: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         h = np.asarray(self.obstacle_height, dtype=np.float64)
@@ -630,6 +695,11 @@ class PlannerSpec:
             raise InputError(f"obstacle_height must be finite with the grid's shape {self.grid.shape}, "
                              f"got {h.shape}")
         object.__setattr__(self, "obstacle_height", h)
+        if self.survey_mask is not None:
+            sm = np.asarray(self.survey_mask)
+            if sm.shape != self.grid.shape or sm.dtype != bool:
+                raise InputError(f"survey_mask must be bool with the grid's shape {self.grid.shape}, got "
+                                 f"{sm.dtype} {sm.shape}")
         lv = tuple(float(x) for x in self.levels)
         if len(lv) < 2 or any(lv[n + 1] >= lv[n] for n in range(len(lv) - 1)) or lv[-1] <= 0:
             raise InputError(f"levels must be at least two strictly decreasing altitudes > 0 m, got {lv}")
@@ -649,7 +719,8 @@ class PlannerSpec:
                 raise InputError(f"{name} must be > 0 m/s, got {getattr(self, name)!r}")
 
     @classmethod
-    def from_config(cls, cfg, grid: Grid, obstacle_height: np.ndarray) -> PlannerSpec:
+    def from_config(cls, cfg, grid: Grid, obstacle_height: np.ndarray,
+                    survey_mask: np.ndarray | None = None) -> PlannerSpec:
         """The spec of a :class:`~landsite.config.Config` over ``grid`` with the prior DSM."""
         m, fl, cam = cfg.mission, cfg.flight, cfg.camera
         dest = (grid.x0 + grid.width / 2.0 if m.destination_x is None else m.destination_x,
@@ -668,7 +739,7 @@ class PlannerSpec:
             widen_factor=m.widen_factor, transit_margin=m.transit_margin,
             clearance_radius=fl.drone_radius + m.clearance_margin, overlap=m.footprint_overlap,
             speed_h=fl.max_horizontal_speed, speed_v=fl.max_vertical_speed, dwell_s=fl.capture_time,
-            hover_check=m.hover_check, max_sites=m.max_sites,
+            hover_check=m.hover_check, max_sites=m.max_sites, survey_mask=survey_mask,
         )
 
     @property
@@ -879,6 +950,9 @@ class MissionPlanner:
         self.level = n
         si = self._new_stage(n, "level")
         required = self.feasible & (self.level_outcome[n] < 0)
+        if n == 0 and s.survey_mask is not None:
+            self.reasons[si][required & ~s.survey_mask] = Reason.PRIOR_TOO_LOW
+            required &= s.survey_mask
         order = self._rank(required, exceedance)
         self.rank[si].ravel()[order] = np.arange(len(order), dtype=np.int32)
         h = s.levels[n]
@@ -888,7 +962,7 @@ class MissionPlanner:
                                                                       s.overlap),
                             safe_viewpoints(s.obstacle_height, h, s.clearance_radius, s.transit_margin,
                                             s.grid.cell_size),
-                            position, h, budget, s.speed_h, s.speed_v, s.dwell_s)
+                            position, h, budget, s.speed_h, s.speed_v, s.dwell_s, s.obstacle_height)
         r = self.reasons[si]
         r[cov.budget_cut] = Reason.BUDGET_CUT
         r[cov.no_viewpoint] = Reason.NO_VIEWPOINT

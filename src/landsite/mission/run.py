@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from landsite.belief import BeliefGrid
+from landsite.belief import BeliefGrid, posterior
 from landsite.errors import FileFormatError, InputError, SimulatorError
 from landsite.files import atomic_path, write_text_atomic
 from landsite.mission.planner import (
@@ -124,9 +124,11 @@ class Mission:
         self.prior_label = np.asarray(prior.label)
         alpha, beta, obstacles = prior_layers(prior.label, prior.height, self.table)
         self.obstacles = obstacles
-        self.spec = PlannerSpec.from_config(cfg, self.grid, obstacles)
         self.models = [LevelModel(h, *mod) for h, mod in zip(m.levels, level_sensor_models(cfg),
                                                              strict=True)]
+        self.spec = PlannerSpec.from_config(cfg, self.grid, obstacles,
+                                            survey_mask=worth_surveying(alpha, beta, self.models[0], m.kappa,
+                                                                        m.tau_feasible))
         self.belief = BeliefGrid(alpha, beta, n_max=len(m.levels))
         s = cfg.sensing
         self.ledger = LevelLedger(self.grid, self.models, tolerance=s.level_tolerance,
@@ -515,6 +517,16 @@ class Mission:
             raise SimulatorError(f"cannot resume: the replayed simulator is at (time, distance, energy) "
                                  f"{odo.tolist()}, the saved mission at {saved.tolist()}")
         self.timings["render"] += time.perf_counter() - t0
+
+
+def worth_surveying(alpha: np.ndarray, beta: np.ndarray, model: LevelModel, kappa: float,
+                    tau_feasible: float) -> np.ndarray:
+    """(rows, cols) bool: cells whose prior a success at level 1 would lift to tau_feasible or above."""
+    pairs, inverse = np.unique(np.stack([np.ravel(alpha), np.ravel(beta)], axis=1), axis=0,
+                               return_inverse=True)
+    ok = np.array([posterior(a, b, [1], model.theta, model.hit, model.false_alarm).exceedance(kappa)
+                   >= tau_feasible for a, b in pairs])
+    return ok[inverse.ravel()].reshape(np.shape(alpha))
 
 
 def _thumbnail(rgb: np.ndarray) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""The oracle segmenter: truth degraded the way a real net degrades it at altitude (NumPy and numba, no torch).
+"""The oracle segmenter: truth degraded as a real net degrades it at altitude (NumPy, numba; no torch).
 
 A fast stand-in for BiSeNet in large Monte Carlo studies, behind the same ``segment(frame) -> P``
 interface: (C, H, W) float32 class probabilities summing to 1 per pixel. It reads the true class
@@ -12,9 +12,10 @@ interpolated linearly in altitude in between:
 2. **Small objects fade** (``detect_coverage``): an object of the small-object group (vehicle, street
    furniture, person, construction) is seen where its blurred coverage reaches ``detect_coverage``
    (a soft step 0.1 wide); where it does not, its mass moves to the surrounding surface (the pixel's
-   other classes, in proportion; the frame's mean surface where the pixel has none). Since the blurred peak coverage of an object depends on its size
-   relative to the GSD and the blur, a 1 m phone booth is seen at 20 m (16 px across) and lost at
-   150 m (2 px across), as in the paper's figure 14.
+   other classes, in proportion; the frame's mean surface where the pixel has none). Since the
+   blurred peak coverage of an object depends on its size relative to the GSD and the blur, a 1 m
+   phone booth is seen at 20 m (16 px across) and lost at 150 m (2 px across), as in the paper's
+   figure 14.
 3. **Confusion** (``confusion_within``, ``confusion_between``): each class gives that share of its
    mass to the other classes of its group (:data:`GROUPS`: paved, vegetation, small objects) and to
    the classes of the other groups, uniformly.

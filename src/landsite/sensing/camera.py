@@ -240,7 +240,7 @@ def back_project_image(depth: np.ndarray, t_wc: np.ndarray, k: Intrinsics) -> np
     return pc @ t_wc[:3, :3].T + t_wc[:3, 3]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Frame:
     """One RGB-D capture. No truth: labels and class coverage come only from ``simulator.truth``.
 

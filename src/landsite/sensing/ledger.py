@@ -162,9 +162,10 @@ class LevelLedger:
         self.n_min_fraction = n_min_fraction
         self.rho = rho
         self._open: int | None = None
-        self._tried = np.zeros((len(levels), grid.size), dtype=bool)
-        self._best_pc = np.zeros(grid.size, dtype=np.int32)
-        self._best_p = np.zeros(grid.size, dtype=np.int32)
+        # np.full, not np.zeros: the pages are touched now, not on the first frames of the mission
+        self._tried = np.full((len(levels), grid.size), False)
+        self._best_pc = np.full(grid.size, 0, dtype=np.int32)
+        self._best_p = np.full(grid.size, 0, dtype=np.int32)
         self._best_frame = np.full(grid.size, -1, dtype=np.int64)
         self._records: list[LevelTrials] = []
 

@@ -356,8 +356,8 @@ def paint_park(cv: Canvas, rng: np.random.Generator, box: Box, trees_per_ha: flo
     cv.fill(box, GRASS, albedo, mat.GRASS)
     # pond
     if water_budget[0] > 0 and min(hh, ww) > round(20 / t):
-        ph = min(round(hh * rng.uniform(0.3, 0.6)), hh - 2)
-        pw = min(round(ww * rng.uniform(0.3, 0.6)), ww - 2)
+        ph = min(round(hh * rng.uniform(0.35, 0.7)), hh - 2)
+        pw = min(round(ww * rng.uniform(0.35, 0.7)), ww - 2)
         scale = min(1.0, np.sqrt(water_budget[0] / max(1.0, 0.8 * ph * pw)))
         ph, pw = max(4, round(ph * scale)), max(4, round(pw * scale))
         k = round(0.75 / t)

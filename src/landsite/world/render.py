@@ -12,7 +12,8 @@ Area-integrated sampling
     pixel's footprint at the hit, so that an object smaller than a pixel contributes its area share
     instead of aliasing in and out. On a top face the footprint is the pixel's projection on the
     horizontal plane of the hit (an axis-aligned box of the same area and aspect); on a wall it is
-    the pixel's cross-section at the hit distance, pushed into the wall's column. Footprints under
+    the pixel's cross-section at the hit distance, pushed into the wall's column by the share of the
+    pixel that the wall fills (a low step seen from above: half in; a facade: all in). Footprints under
     8 texels are integrated over the texels themselves; larger ones over a pyramid of 2^L-texel
     cells (L >= 2) holding mean shaded colour (float32) and class fractions (uint8, 1/255). Level 1
     is left out on purpose: footprints of 2 to 8 texels read at most 81 texels directly, and the
@@ -31,11 +32,12 @@ Lighting
 Optics and sensor: Gaussian blur (``blur_sigma_px``) and Gaussian read + shot noise drawn from the
 Generator passed in. Depth is exact.
 
-Approximation: within one ray's footprint the surface is taken as flat at the hit's height, so a
-pixel straddling the silhouette of a raised object is assigned by its centre ray; where the object
-stands off the nadir, its far edge loses up to its parallax (height x off-nadir slope) of coverage.
-For a 2.5 m phone booth 0.5 m off the nadir that is about 3 % of its coverage at 20 m and 1 % at
-150 m; supersampling halves it.
+Approximation: within one ray's footprint the surface is taken as flat at the hit's height (no
+parallax inside a pixel), so along the silhouette of a raised object the pixels whose centre ray
+misses it lose the part of it they would see beyond their ground box. Against the exact projected
+area, a 1 x 1 x 2.5 m booth gets 96-99 % of its coverage 0.5 m off the nadir (20-150 m, at most
+1 % change between altitudes 5 m apart), and 88-100 % 3.6 m off it (up to 8 % from one altitude to
+the next near 150 m, where it covers 5 pixels); 2 x 2 supersampling roughly halves the errors.
 """
 
 from __future__ import annotations
@@ -204,13 +206,14 @@ def _trace(ox, oy, oz, dx, dy, dz, height, tilemax, tile, zmax):  # pragma: no c
 
 
 @njit(cache=True, parallel=True, fastmath=False)
-def _shade(height, albedo, tilemax, tile, zmax, r0, r1, c0, c1, sun, ambient, exposure, step_max, texel,
-           shaded, lit):  # pragma: no cover - compiled
-    """Cast shadows and Lambert-shaded top colour of the texels [r0, r1) x [c0, c1), in place."""
+def _shade(height, albedo, tilemax, tile, zmax, segs, sun, ambient, exposure, step_max, texel, shaded,
+           lit):  # pragma: no cover - compiled
+    """Cast shadows and Lambert-shaded top colour of the texel row segments (row, c0, c1), in place."""
     rows, cols = height.shape
     lx, ly, lz = sun[0], sun[1], sun[2]
-    for r in prange(r0, r1):
-        for c in range(c0, c1):
+    for s in prange(segs.shape[0]):
+        r = segs[s, 0]
+        for c in range(segs[s, 1], segs[s, 2]):
             h = height[r, c]
             g = 0.0
             n = 0
@@ -321,8 +324,10 @@ def _frame(height, label, albedo, shaded, tilemax, tile, zmax, pyr_rgb, pyr_cov,
                         if 0 <= pi_ < height.shape[0] and 0 <= pj_ < height.shape[1]:
                             step -= height[pi_, pj_]
                         q = min(1.0, step * hn / -dz / (2.0 * hx * texel))
-                    xc += q * hx * dx / hn
-                    yc += q * hy * dy / hn
+                    if f == _WALL_X:  # push across the wall, into the column
+                        xc += q * hx * sx_
+                    else:
+                        yc += q * hy * sy_
                 wm = 2.0 * max(hx, hy)
                 lev = 0
                 if wm >= PYRAMID_FROM:
@@ -493,21 +498,26 @@ class Renderer:
                         for o, n, (a, b) in zip(self._lev_off, sizes, shapes, strict=True)]
         self.shaded = np.empty((rows, cols, 3), dtype=np.uint8)
         self.lit = np.empty((rows, cols), dtype=np.uint8)
-        self._refresh(0, rows, 0, cols)
+        self._refresh([(0, rows, 0, cols)])
 
     # -- per-city layers --------------------------------------------------------------------------
 
-    def _refresh(self, r0: int, r1: int, c0: int, c1: int) -> None:
-        """Re-shade texels [r0, r1) x [c0, c1) and the pyramid cells above them."""
+    def _refresh(self, regions: list[tuple[int, int, int, int]]) -> None:
+        """Re-shade the texel boxes (r0, r1, c0, c1) in one parallel call, then the pyramid above them."""
         city, cfg = self.city, self.cfg
-        _shade(city.height, city.albedo, self._tilemax, self._tile, self._zmax, r0, r1, c0, c1, self.sun,
+        segs = np.concatenate([np.column_stack([np.arange(r0, r1), np.full(r1 - r0, c0),
+                                                np.full(r1 - r0, c1)]) for r0, r1, c0, c1 in regions])
+        segs = segs.astype(np.int64)
+        _shade(city.height, city.albedo, self._tilemax, self._tile, self._zmax, segs, self.sun,
                cfg.ambient, cfg.exposure, self._step_max, city.texel, self.shaded, self.lit)
         f = 2**FIRST_LEVEL
-        i0, i1, j0, j1 = r0 // f, -(-r1 // f), c0 // f, -(-c1 // f)
-        self._level_from_texels(i0, i1, j0, j1)
+        rects = {(r0 // f, -(-r1 // f), c0 // f, -(-c1 // f)) for r0, r1, c0, c1 in regions}
+        for rect in rects:
+            self._level_from_texels(*rect)
         for lv in range(1, len(self._rgb_lv)):
-            i0, i1, j0, j1 = i0 // 2, -(-i1 // 2), j0 // 2, -(-j1 // 2)
-            self._level_from_parent(lv, i0, i1, j0, j1)
+            rects = {(i0 // 2, -(-i1 // 2), j0 // 2, -(-j1 // 2)) for i0, i1, j0, j1 in rects}
+            for rect in rects:
+                self._level_from_parent(lv, *rect)
 
     def _level_from_texels(self, i0: int, i1: int, j0: int, j1: int) -> None:
         """Cells [i0, i1) x [j0, j1) of the first pyramid level from the texels (void beyond)."""
@@ -564,6 +574,7 @@ class Renderer:
         height = self.city.height
         tan_el = math.tan(math.radians(self.cfg.sun_elevation_deg))
         horiz = self.sun[:2] / max(float(np.hypot(*self.sun[:2])), 1e-12)
+        regions = []
         for box in boxes:
             try:
                 r0, r1, c0, c1 = (int(v) for v in box)
@@ -584,7 +595,6 @@ class Renderer:
                 b = self._tile
                 ti0, ti1, tj0, tj1 = r0 // b, -(-r1 // b), c0 // b, -(-c1 // b)
                 self._tilemax[ti0:ti1, tj0:tj1] = _tile_max(height, b, ti0, ti1, tj0, tj1)
-                self._zmax = float(self._tilemax.max()) + _ZMAX_MARGIN
             # shadows fall away from the sun
             ex, ey = math.ceil(reach * abs(horiz[0])) + 1, math.ceil(reach * abs(horiz[1])) + 1
             if horiz[0] > 0:
@@ -595,7 +605,10 @@ class Renderer:
                 r0 -= ey
             else:
                 r1 += ey
-            self._refresh(max(r0 - 1, 0), min(r1 + 1, rows), max(c0 - 1, 0), min(c1 + 1, cols))
+            regions.append((max(r0 - 1, 0), min(r1 + 1, rows), max(c0 - 1, 0), min(c1 + 1, cols)))
+        if regions:  # heights and tiles of every box first, then one shading pass over them all
+            self._zmax = float(self._tilemax.max()) + _ZMAX_MARGIN
+            self._refresh(regions)
 
     # -- capture ---------------------------------------------------------------------------------
 
