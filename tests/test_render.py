@@ -218,7 +218,7 @@ def test_facades_seen_from_the_side_are_building_and_lit_by_their_own_normal(tow
         ndl = max(0.0, normal_y * sun[1])
         light = CLEAN.ambient + (1.0 - CLEAN.ambient) * ndl / sun[2]
         assert rgb[240, 320, 0] == pytest.approx(90 * light, abs=1.0)
-    assert 0.0 < -sun[1]  # the south wall is the sunlit one, the north wall keeps the ambient share
+    assert sun[1] < 0.0  # the south wall is the sunlit one, the north wall keeps the ambient share
 
 
 # -- lighting and caches --------------------------------------------------------------------------
