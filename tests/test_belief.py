@@ -121,8 +121,11 @@ def test_grid_perfect_sensor_is_exactly_conjugate(distinct):
         cells = np.flatnonzero(rng.random(a.size) < 0.7)
         grid.apply_trials(cells, rng.integers(0, 2, cells.size))
     n, s = grid.trial_counts(), grid.success_counts()
+    assert np.array_equal(grid.weights, (np.arange(grid.n_max + 1) == s[..., None]).astype(float))  # m = S
+    rtol = 0.0 if distinct else 1e-13  # the label-table path tabulates scipy's betainc, the other its own
     for kappa in (0.3, 0.9):
-        assert np.array_equal(grid.exceedance(kappa), special.betainc(b + (n - s), a + s, 1 - kappa))
+        np.testing.assert_allclose(grid.exceedance(kappa), special.betainc(b + (n - s), a + s, 1 - kappa),
+                                   rtol=rtol, atol=0.0)
     assert np.array_equal(grid.mean(), (a + s) / (a + b + n))
 
 
@@ -218,13 +221,15 @@ def test_cache_tracks_updates_and_returns_copies():
     rng = np.random.default_rng(11)
     grid, a, b = _random_grid(rng, (30, 30), n_max=4)
     first = grid.exceedance(0.6)
+    before = first.copy()
     first[:] = -1.0  # the caller's copy, not the cache
+    np.testing.assert_allclose(before, exceedance(a, b, 0.6), rtol=1e-13, atol=0.0)
     cells = np.arange(0, 900, 7)
     grid.apply_trials(cells, rng.integers(0, 2, cells.size), 0.3, 0.9, 0.1)
     after = grid.exceedance(0.6)
     np.testing.assert_allclose(after, per_component_exceedance(grid, 0.6), rtol=1e-12, atol=1e-15)
     untouched = np.setdiff1d(np.arange(900), cells)
-    np.testing.assert_array_equal(after.ravel()[untouched], exceedance(a, b, 0.6).ravel()[untouched])
+    np.testing.assert_array_equal(after.ravel()[untouched], before.ravel()[untouched])
     picked = grid.exceedance(0.6, cells=np.array([7, 8]))
     assert picked.tolist() == after.ravel()[[7, 8]].tolist()
     assert grid.exceedance(0.6, cells=(np.array([0, 1]), np.array([7, 8]))).tolist() == \
@@ -333,6 +338,30 @@ def test_beta_helpers():
         exceedance(np.ones(2), np.ones(3), 0.5)
     with pytest.raises(InputError, match=r"beta must be finite and > 0; got 0\.0"):
         beta_mod.mean(1.0, [1.0, 0.0])
+
+
+def test_compiled_betainc_matches_scipy_on_a_dense_grid():
+    # GIVEN shape parameters across [0.5, 60] and points across (0, 1), both tails included
+    shape = np.geomspace(0.5, 60.0, 13)
+    tails = np.array([1e-300, 1e-120, 1e-40, 1e-12, 1e-5, 1e-2])
+    points = np.concatenate([tails, np.linspace(0.05, 0.95, 19), 1.0 - tails[3:], [1.0 - 2.0**-52]])
+    p, q, x = (v.ravel() for v in np.meshgrid(shape, shape, points, indexing="ij"))
+    # WHEN the compiled kernel evaluates I_x(p, q) point by point
+    got = np.array([beta_mod.betainc(*v, beta_mod.log_beta_front(*v))
+                    for v in zip(p, q, x, 1.0 - x, strict=True)])
+    # THEN it matches scipy on scipy's well-conditioned side (its direct I_x near x = 1 is off by up to
+    # 4e-11 for p = q = 1/2): relative 1e-12 down to 1e-300, absolute 1e-15 below
+    want = special.betainc(p, q, x)
+    want = np.where(want <= 0.5, want, 1.0 - special.betainc(q, p, 1.0 - x))
+    err = np.abs(got - want)
+    bad = np.where(want > 1e-300, err > 1e-12 * want, err > 1e-15)
+    assert not np.any(bad), [(p[k], q[k], x[k], got[k], want[k]) for k in np.flatnonzero(bad)[:5]]
+    assert np.any(want < 1e-300) and np.any(want > 1.0 - 1e-15)  # the tails were reached
+    # large shape parameters: hundreds of steps, with the convergents rescaled on the way
+    for v in [(1e4, 1e4, 0.495), (3e3, 50.0, 0.98), (1e6, 3e5, 0.7692)]:
+        args = (*v, 1.0 - v[2])
+        assert beta_mod.betainc(*args, beta_mod.log_beta_front(*args)) == \
+            pytest.approx(special.betainc(*v), rel=1e-11), v
 
 
 def test_beta_mixture_pdf_and_validation():

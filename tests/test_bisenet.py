@@ -362,6 +362,8 @@ def test_quality_failures():
     fails = quality_failures(worse, reference=good, factor=0.9)
     assert len(fails) == 2 and fails[0].startswith("miou") and "ece" in fails[1]
     assert quality_failures(dict(good, furniture_recall=None))[0].startswith("furniture_recall")
+    assert quality_failures(dict(good, ece=0.06)) != [] and quality_failures(dict(good, ece=0.06),
+                                                                              ece_slack=0.02) == []
 
 
 # ---------------------------------------------------------------------------------------------
@@ -521,3 +523,58 @@ def test_core_modules_import_without_torch():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "blocked"   # the check itself works: torch really was blocked
+
+
+# ---------------------------------------------------------------------------------------------
+# The quality check of a weights file, and the command line
+# ---------------------------------------------------------------------------------------------
+
+
+def test_check_weights_renders_test_cities_and_compares_with_the_card(trained, tmp_path, monkeypatch):
+    from landsite.segmentation.train import check_weights
+
+    monkeypatch.setenv("LANDSITE_CACHE", str(tmp_path / "cache"))
+    _, out = trained
+    copy = tmp_path / "w.pt"
+    copy.write_bytes(out.read_bytes())
+    side = json.loads(sidecar_path(out).read_text())
+    side["test_city_seeds"] = [7]
+    side["dataset_config"] = load_config(overrides={"city": {"size_m": 120.0}}).model_dump(mode="json")
+    side["metrics"] = dict(side["metrics"], miou=1.0, ece=0.0)   # a card no tiny net can match
+    sidecar_path(copy).write_text(json.dumps(side))
+    cfg = load_config(overrides={"segmentation": {"image_size_px": 64, "min_band_pixels": 20}})
+    report = check_weights(copy, cities=1, frames_per_city=4, cfg=cfg)
+    assert report.measured["images"] == 4 and report.measured["pixels"] == 4 * 64 * 64
+    alts = [b["images"] for b in report.measured["bands"]]
+    assert sum(alts) == 4 and alts[-1] == 0                     # spread over 10-200 m only
+    assert any(f.startswith("miou") for f in report.failures)
+    side["test_city_seeds"] = []
+    sidecar_path(copy).write_text(json.dumps(side))
+    with pytest.raises(FileFormatError, match="no test cities"):
+        check_weights(copy, cfg=cfg)
+
+
+def test_command_line_dataset_and_training(tmp_path):
+    from PIL import Image
+
+    from landsite.cli import main
+
+    rng = np.random.default_rng(1)
+    for sub in ("images", "labels"):
+        (tmp_path / "user" / sub).mkdir(parents=True)
+    for k in range(3):
+        Image.fromarray(rng.integers(0, 256, (32, 32, 3), dtype=np.uint8)).save(
+            tmp_path / "user" / "images" / f"i{k}.png")
+        Image.fromarray(rng.choice([0, 1], (32, 32)).astype(np.uint8)).save(
+            tmp_path / "user" / "labels" / f"i{k}.png")
+    (tmp_path / "map.json").write_text(json.dumps({"labels": {"0": "grass", "1": "tree"}}))
+    (tmp_path / "tiny.toml").write_text("[segmentation]\nbatch_size = 2\nthreads = 1\nwarmup_steps = 1\n")
+    assert main(["dataset", "--from-folder", str(tmp_path / "user"), "--mapping", str(tmp_path / "map.json"),
+                 "--out", str(tmp_path / "data"), "--size", "32"]) == 0
+    out = tmp_path / "w" / "net.pt"
+    assert main(["train-segmenter", "--data", str(tmp_path / "data"), "--out", str(out), "--steps", "2",
+                 "--width", "0.25", "--no-progress", "--config", str(tmp_path / "tiny.toml"),
+                 "--card", str(tmp_path / "card.md")]) == 0
+    assert out.exists() and sidecar_path(out).exists() and (tmp_path / "data" / "checkpoints").is_dir()
+    assert "model card" in (tmp_path / "card.md").read_text()
+    assert main(["train-segmenter", "--data", str(tmp_path / "nowhere"), "--out", str(out)]) == 2

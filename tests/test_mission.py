@@ -178,11 +178,16 @@ def test_person_walking_onto_the_site_makes_the_hover_check_move_on():
 
 
 def test_no_landable_cell_gives_no_site():
+    # GIVEN a stale prior: the operator's map shows both plazas, but both are construction sites now
     cfg = _cfg(WORLD_CFG, {"mission": {"search_radius": 30.0}})
-    city = two_plaza_world()
-    city.label[city.label == label_id("plaza")] = label_id("road")
+    w = two_plaza_world()
+    truth = w.label.copy()
+    truth[truth == label_id("plaza")] = label_id("construction")
+    city = City(w.grid, w.height, truth, w.albedo, prior_label=w.label)
     rec, _ = fly(cfg, 0, sim=EmbeddedSimulator(cfg, 0, city=city))
+    # THEN the drone looks, finds nothing, widens the region once, looks again, and gives up
     assert rec["outcome"] == "no_site" and rec["site"] is None and rec["touchdown"] is None
+    assert rec["flight"]["frames"] >= 2
     assert [t["event"] for t in rec["decisions"]["transitions"]][-2:] == ["widen", "exhausted"]
 
 

@@ -32,6 +32,8 @@ from landsite.mission.planner import (
     core_half_cells,
     feasible_set,
     footprint_size,
+    line_of_sight,
+    line_of_sight_reference,
     order_path,
     path_length,
     plan_coverage,
@@ -270,6 +272,24 @@ def test_coverage_ranks_and_caps_by_budget():
     blocked[100:200, 100:200] = False
     nv = plan_coverage(order, feasible, grid, half, blocked, start, 40.0, 1e6, 10.0, 3.0, 0.2)
     assert nv.no_viewpoint[150:160, 150:160].all() and nv.covered[20:30, 20:30].all()
+
+
+def test_line_of_sight_kernel_matches_the_reference():
+    # GIVEN a random skyline WHEN rays from random viewpoints are marched THEN the compiled kernel
+    # agrees with the all-samples NumPy reference (rays are sampled the same way, up to edge ties)
+    rng = np.random.default_rng(5)
+    grid = Grid(0, 0, 2.0, 40, 50)
+    h = np.where(rng.uniform(size=grid.shape) < 0.15, rng.uniform(5, 60, grid.shape), 0.0)
+    i, j = rng.integers(0, 40, 400), rng.integers(0, 50, 400)
+    p = np.column_stack([rng.uniform(0, 100, 400), rng.uniform(0, 80, 400), rng.uniform(20, 120, 400)])
+    fast = line_of_sight(p, i, j, h, grid)
+    ref = np.array([line_of_sight_reference(p[k], [i[k]], [j[k]], h, grid)[0] for k in range(400)])
+    assert (fast == ref).mean() > 0.99 and 0.1 < fast.mean() < 0.95
+    # a tower between viewpoint and cell hides it; nothing hides a cell right under the camera
+    h2 = np.zeros((1, 20))
+    h2[0, 10] = 30.0
+    g2 = Grid(0, 0, 2.0, 1, 20)
+    assert line_of_sight((1.0, 1.0, 20.0), [0, 0], [15, 0], h2, g2).tolist() == [False, True]
 
 
 def test_safe_viewpoints_respect_towers():

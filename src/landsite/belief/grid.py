@@ -8,8 +8,9 @@ K Beta(a, b) = a / (a + b) Beta(a + 1, b)::
 
     w'_m  proportional to  e0 (b0 + N - m) w_m + e1 (a0 + m - 1) w_{m-1}.
 
-The exceedance of the components m = m0..N of one cell needs one ``betainc``: with x = 1 - kappa,
-p_m = b0 + N - m and q_m = a0 + m (so p_m + q_m = a0 + b0 + N for every m),
+The exceedance of the components m = m0..N of one cell needs one regularised incomplete beta (the
+compiled :func:`~landsite.belief.beta.betainc`, at m0) and a recurrence, in one compiled pass over the
+cells: with x = 1 - kappa, p_m = b0 + N - m and q_m = a0 + m (so p_m + q_m = a0 + b0 + N for every m),
 
     I_x(p - 1, q + 1) = I_x(p, q) + T(p, q),   T(p, q) = Gamma(p + q) / (Gamma(p) Gamma(q + 1))
                                                            x^(p - 1) (1 - x)^q,
@@ -30,7 +31,7 @@ import numba
 import numpy as np
 from scipy import special
 
-from landsite.belief.beta import check_kappa
+from landsite.belief.beta import betainc, check_kappa, log_beta_front
 from landsite.belief.mixture import BetaMixture, check_outcomes, check_sensor
 from landsite.errors import FileFormatError, InputError
 from landsite.files import atomic_path
@@ -92,52 +93,40 @@ def _apply_kernel(cells, outcomes, theta, hit, false_alarm, a0, b0, weights, tri
 
 
 @numba.njit(cache=True, nogil=True)
-def _first_component(idx, a0, b0, weights, trials, m_lo, p, q):  # pragma: no cover - compiled
-    """Per cell: the lowest component with weight > 0 and its betainc parameters (p, q)."""
+def _exceed_kernel(idx, a0, b0, weights, trials, kappa, out):  # pragma: no cover - compiled
+    """Per cell sum_m w_m E_m: E_m0 = I_x(p, q) at the lowest component m0 with weight > 0, then upward
+    by the recurrence of the module docstring (x = 1 - kappa)."""
+    x = 1.0 - kappa
+    log_x = math.log1p(-kappa)
+    log_odds = math.log(kappa) - log_x
+    odds = kappa / x
     for k in range(idx.size):
         c = idx[k]
         n = trials[c]
         m = 0
         while m < n and weights[c, m] == 0.0:
             m += 1
-        m_lo[k] = m
-        p[k] = b0[c] + (n - m)
-        q[k] = a0[c] + m
-
-
-@numba.njit(cache=True, nogil=True)
-def _exceed_recurrence(idx, weights, trials, kappa, m_lo, p, q, e_lo, out):  # pragma: no cover
-    """Sum_m w_m E_m from E_{m_lo} = I_x(p, q) upward by the recurrence of the module docstring."""
-    log_x = math.log1p(-kappa)  # x = 1 - kappa
-    log_1mx = math.log(kappa)
-    log_odds = log_1mx - log_x
-    odds = kappa / (1.0 - kappa)
-    for k in range(idx.size):
-        c = idx[k]
-        n = trials[c]
-        m = m_lo[k]
-        e = e_lo[k]
+        p = b0[c] + (n - m)
+        q = a0[c] + m
+        log_front = log_beta_front(p, q, x, kappa)
+        e = betainc(p, q, x, kappa, log_front)
         acc = weights[c, m] * e
-        if m < n:
-            pm = p[k]
-            qm = q[k]
-            log_t = (math.lgamma(pm + qm) - math.lgamma(pm) - math.lgamma(qm + 1.0)
-                     + (pm - 1.0) * log_x + qm * log_1mx)
-            if log_t > -600.0:  # T_m is a normal float: step by its ratio
-                t = math.exp(log_t)
-                for mm in range(m + 1, n + 1):
-                    e += t
-                    acc += weights[c, mm] * e
-                    t *= (pm - 1.0) / (qm + 1.0) * odds
-                    pm -= 1.0
-                    qm += 1.0
-            else:  # T_m underflows: step in log space so later, larger terms are not lost
-                for mm in range(m + 1, n + 1):
-                    e += math.exp(log_t)
-                    acc += weights[c, mm] * e
-                    log_t += math.log((pm - 1.0) / (qm + 1.0)) + log_odds
-                    pm -= 1.0
-                    qm += 1.0
+        log_t = log_front - math.log(q * x)  # T(p, q) = x^p (1 - x)^q / B(p, q) / (q x)
+        if log_t > -600.0:  # T is a normal float: step by its ratio
+            t = math.exp(log_t)
+            for mm in range(m + 1, n + 1):
+                e += t
+                acc += weights[c, mm] * e
+                t *= (p - 1.0) / (q + 1.0) * odds
+                p -= 1.0
+                q += 1.0
+        else:  # T underflows: step in log space so later, larger terms are not lost
+            for mm in range(m + 1, n + 1):
+                e += math.exp(log_t)
+                acc += weights[c, mm] * e
+                log_t += math.log((p - 1.0) / (q + 1.0)) + log_odds
+                p -= 1.0
+                q += 1.0
         out[k] = acc
 
 
@@ -368,12 +357,7 @@ class BeliefGrid:
         if prior_index is not None:
             _exceed_table(idx, weights, trials, prior_index, self._table(kappa), out)
             return out
-        m_lo = np.empty(idx.size, np.int64)
-        p = np.empty(idx.size)
-        q = np.empty(idx.size)
-        _first_component(idx, self._a0.reshape(-1), self._b0.reshape(-1), weights, trials, m_lo, p, q)
-        e_lo = special.betainc(p, q, 1.0 - kappa)
-        _exceed_recurrence(idx, weights, trials, kappa, m_lo, p, q, e_lo, out)
+        _exceed_kernel(idx, self._a0.reshape(-1), self._b0.reshape(-1), weights, trials, kappa, out)
         return out
 
     def exceedance(self, kappa: float, cells=None) -> np.ndarray:

@@ -38,6 +38,7 @@ import enum
 import math
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 from scipy import ndimage
 
@@ -126,6 +127,7 @@ class Reason(enum.IntEnum):
     FAILED_CHECK = 9   # failed (or was not seen by) the hover check of a declared site
     LANDED_ON = 10     # part of the site landed on
     PRIOR_TOO_LOW = 11  # not surveyed: even a success at level 1 would leave it below tau_feasible
+    LOW_GAIN = 12      # only captures that would see fewer than k x k required cells see it
 
 
 REASON_TEXT = {
@@ -141,6 +143,7 @@ REASON_TEXT = {
     Reason.FAILED_CHECK: "failed the hover check",
     Reason.LANDED_ON: "part of the site landed on",
     Reason.PRIOR_TOO_LOW: "not surveyed: even a success at level 1 would leave it below tau_feasible",
+    Reason.LOW_GAIN: "only captures that would see fewer than a site's k x k cells see it",
 }
 
 
@@ -223,8 +226,8 @@ def safe_viewpoints(obstacle_height: np.ndarray, altitude: float, radius_m: floa
 def line_of_sight(p, i: np.ndarray, j: np.ndarray, obstacle_height: np.ndarray, grid: Grid) -> np.ndarray:
     """Whether the centre of each cell (i, j), at its own prior surface height, is seen from ``p``.
 
-    The ray from ``p`` (3,) m is sampled every half cell; it is blocked where the prior DSM of
-    another cell rises above it. Returns (n,) bool.
+    The ray from ``p`` ((3,) m, or (n, 3): one viewpoint per cell) is sampled every half cell; it is
+    blocked where the prior DSM of another cell rises above it. Returns (n,) bool.
 
     >>> h = np.zeros((1, 10)); h[0, 5] = 50.0  # a tower at x = 10..12 m
     >>> g = Grid(0, 0, 2, 1, 10)
@@ -235,20 +238,75 @@ def line_of_sight(p, i: np.ndarray, j: np.ndarray, obstacle_height: np.ndarray, 
     j = np.asarray(j, dtype=np.int64).ravel()
     if i.size == 0:
         return np.zeros(0, dtype=bool)
+    h = np.ascontiguousarray(obstacle_height, dtype=np.float64)
+    p = np.ascontiguousarray(np.broadcast_to(np.asarray(p, dtype=np.float64), (i.size, 3)))
+    out = np.empty(i.size, dtype=np.bool_)
+    _los_kernel(p, i, j, h, float(grid.x0), float(grid.y0), float(grid.cell_size), out)
+    return out
+
+
+def line_of_sight_reference(p, i, j, obstacle_height: np.ndarray, grid: Grid) -> np.ndarray:
+    """:func:`line_of_sight` in plain NumPy (all samples of every ray at once): the test reference."""
+    i = np.asarray(i, dtype=np.int64).ravel()
+    j = np.asarray(j, dtype=np.int64).ravel()
+    if i.size == 0:
+        return np.zeros(0, dtype=bool)
     h = np.asarray(obstacle_height, dtype=np.float64)
-    p = np.asarray(p, dtype=np.float64)
+    p = np.broadcast_to(np.asarray(p, dtype=np.float64), (i.size, 3))
+    px, py, pz = p[:, 0:1], p[:, 1:2], p[:, 2:3]
     s = grid.cell_size
     tx, ty, tz = grid.x0 + (j + 0.5) * s, grid.y0 + (i + 0.5) * s, h[i, j]
-    dist = np.hypot(tx - p[0], ty - p[1])
+    dist = np.hypot(tx - px[:, 0], ty - py[:, 0])
     n = max(2, math.ceil(float(dist.max()) / (0.5 * s)))
     t = np.arange(1, n)[None, :] / n
-    sx = p[0] + (tx - p[0])[:, None] * t
-    sy = p[1] + (ty - p[1])[:, None] * t
-    sz = p[2] + (tz - p[2])[:, None] * t
-    si, sj, inside = grid.world_to_cell(sx, sy)
-    under = np.where(inside, h[np.maximum(si, 0), np.maximum(sj, 0)], 0.0)
+    sx = px + (tx[:, None] - px) * t
+    sy = py + (ty[:, None] - py) * t
+    sz = pz + (tz[:, None] - pz) * t
+    sj = np.floor((sx - grid.x0) / s).astype(np.int64)
+    si = np.floor((sy - grid.y0) / s).astype(np.int64)
+    inside = (si >= 0) & (si < grid.rows) & (sj >= 0) & (sj < grid.cols)
+    under = np.where(inside, h[np.clip(si, 0, grid.rows - 1), np.clip(sj, 0, grid.cols - 1)], 0.0)
     own = (si == i[:, None]) & (sj == j[:, None])
     return ~np.any((under > sz + 1e-6) & ~own, axis=1)
+
+
+@numba.njit(cache=True, nogil=True)
+def _los_kernel(p, ti, tj, h, x0, y0, s, out):  # pragma: no cover - compiled
+    """Per ray: march from the viewpoint to the target cell centre every half cell, stop when blocked.
+
+    The samples are those of :func:`line_of_sight_reference` (n = ceil(max distance / (s / 2)) per
+    batch there; per ray here, which only adds samples, so a ray seen here is seen there too unless
+    a sample falls exactly on an edge).
+    """
+    rows, cols = h.shape
+    for k in range(ti.size):
+        i, j = ti[k], tj[k]
+        tx = x0 + (j + 0.5) * s
+        ty = y0 + (i + 0.5) * s
+        tz = h[i, j]
+        dx, dy, dz = tx - p[k, 0], ty - p[k, 1], tz - p[k, 2]
+        n = max(2, math.ceil(math.sqrt(dx * dx + dy * dy) / (0.5 * s)))
+        seen = True
+        for m in range(1, n):
+            t = m / n
+            si = math.floor((p[k, 1] + dy * t - y0) / s)
+            sj = math.floor((p[k, 0] + dx * t - x0) / s)
+            if si < 0 or si >= rows or sj < 0 or sj >= cols or (si == i and sj == j):
+                continue
+            if h[si, sj] > p[k, 2] + dz * t + 1e-6:
+                seen = False
+                break
+        out[k] = seen
+
+
+def occluders(obstacle_height: np.ndarray, width_cells: int = 2) -> np.ndarray:
+    """Heights (m) that hide the ground from the camera: the prior DSM without thin spikes.
+
+    A grey opening over ``width_cells`` x ``width_cells`` cells keeps buildings and tree crowns and
+    drops what is narrower (a lamp post or phone booth tops its cell's DSM but hides little).
+    """
+    h = np.asarray(obstacle_height, dtype=np.float64)
+    return ndimage.grey_opening(h, size=(width_cells, width_cells), mode="nearest") if width_cells > 1 else h
 
 
 def _box_sum(mask: np.ndarray, hr: int, hc: int) -> np.ndarray:
@@ -485,8 +543,9 @@ class Coverage:
         Their (x, y) in m.
     covered : (rows, cols) bool
         Cells inside the core of some capture.
-    budget_cut, no_viewpoint : (rows, cols) bool
-        Required cells left out by the budget, or for want of a clear capture point.
+    budget_cut, no_viewpoint, low_gain : (rows, cols) bool
+        Required cells left out by the budget, for want of a clear capture point with a line of
+        sight, or because only captures seeing too few required cells would see them.
     estimated_time : float
         Estimated flight time of the level (s): path, the descent to it, and the captures.
     """
@@ -496,24 +555,31 @@ class Coverage:
     covered: np.ndarray
     budget_cut: np.ndarray
     no_viewpoint: np.ndarray
+    low_gain: np.ndarray
     estimated_time: float
 
 
 #: Candidate capture points tried, best first, for a line of sight to a cell before giving up on it.
 VIEWPOINT_TRIES = 24
+#: Share of the footprint left out at its edge when a capture is trusted to see a cell.
+VIEW_EDGE = 0.05
+#: Share of a core's cells a survey capture must newly see to be flown.
+SURVEY_MIN_GAIN = 0.05
 
 
 def plan_coverage(order: np.ndarray, required: np.ndarray, grid: Grid, half: tuple[int, int],
                   safe: np.ndarray, start: np.ndarray, altitude: float, budget_s: float,
                   speed_h: float, speed_v: float, dwell_s: float,
-                  obstacle_height: np.ndarray | None = None) -> Coverage:
+                  obstacle_height: np.ndarray | None = None,
+                  view_half: tuple[int, int] | None = None, min_gain: int = 1) -> Coverage:
     """Greedy capture points covering ``required`` cells, best ranked first, within a time budget.
 
     For the best-ranked cell not yet covered, the clear viewpoint (``safe``) whose core holds it and
     the most still-required cells is chosen (ties: nearest the cell); with ``obstacle_height`` (the
     prior DSM) the point must also have a line of sight to the cell (the next best of
-    :data:`VIEWPOINT_TRIES` candidates is tried otherwise), and it covers only the cells of its core
-    it can see, so cells hidden behind a tower get a view from its other side. Each new point's cheapest
+    :data:`VIEWPOINT_TRIES` candidates is tried otherwise), and it covers only the cells it can see
+    within ``view_half`` (its footprint less a small edge), so cells hidden behind a tower get a view
+    from its other side, or from a neighbouring capture. Each new point's cheapest
     insertion into the path so far is added to the estimated time; the first cell whose point would
     exceed ``budget_s`` ends the level: it and every later, uncovered cell are cut.
 
@@ -532,7 +598,14 @@ def plan_coverage(order: np.ndarray, required: np.ndarray, grid: Grid, half: tup
     altitude, budget_s, speed_h, speed_v, dwell_s : float
         Level altitude (m), budget (s), horizontal and vertical speeds (m/s), time per capture (s).
     obstacle_height : (rows, cols) float, optional
-        Prior DSM (m) for the line-of-sight test; None: every cell in a core counts as seen.
+        Occluding heights (m) for the line-of-sight test (:func:`occluders`); None: every cell in a
+        core counts as seen.
+    view_half : (nr, nc), optional
+        Half-size in cells of the area a capture is trusted to see with ``obstacle_height``
+        (default ``half``).
+    min_gain : int
+        A capture must newly see at least this many required cells (e.g. one site's k x k);
+        the cells only such captures would see are left out (``low_gain``).
     """
     req = np.asarray(required, dtype=bool)
     pending = req.copy()
@@ -541,16 +614,24 @@ def plan_coverage(order: np.ndarray, required: np.ndarray, grid: Grid, half: tup
     start = np.asarray(start, dtype=np.float64)
     budget_cut = np.zeros_like(req)
     no_view = np.zeros_like(req)
+    low_gain = np.zeros_like(req)
     covered = np.zeros_like(req)
     chosen: list[tuple[int, int]] = []
     tour = [start[:2].copy()]
     length = 0.0
     fixed = abs(float(start[2]) - altitude) / speed_v
     counts = _box_sum(pending, nr, nc)
-    for flat in np.asarray(order, dtype=np.int64):
-        i, j = divmod(int(flat), cols)
-        if not pending[i, j]:
+    order = np.asarray(order, dtype=np.int64)
+    flat_pending = pending.reshape(-1)  # a view: follows every update of ``pending``
+    pos = 0
+    while pos < order.size:
+        chunk = order[pos:pos + 4096]
+        hit = np.flatnonzero(flat_pending[chunk])
+        if not hit.size:
+            pos += chunk.size
             continue
+        pos += int(hit[0]) + 1
+        i, j = divmod(int(chunk[hit[0]]), cols)
         r0, r1, c0, c1 = max(i - nr, 0), min(i + nr + 1, rows), max(j - nc, 0), min(j + nc + 1, cols)
         win = np.where(safe[r0:r1, c0:c1], counts[r0:r1, c0:c1], -1)
         if win.max() <= 0:
@@ -560,13 +641,17 @@ def plan_coverage(order: np.ndarray, required: np.ndarray, grid: Grid, half: tup
             continue
         ri, ci = np.nonzero(win > 0)
         d2 = (ri + r0 - i) ** 2 + (ci + c0 - j) ** 2
-        rank = np.lexsort((d2, -win[ri, ci]))[:VIEWPOINT_TRIES if obstacle_height is not None else 1]
+        key = -win[ri, ci].astype(np.int64) * (int(d2.max()) + 1) + d2  # most cells, then nearest
+        tries = min(VIEWPOINT_TRIES if obstacle_height is not None else 1, key.size)
+        top = np.argpartition(key, tries - 1)[:tries] if tries < key.size else np.arange(key.size)
+        rank = top[np.argsort(key[top], kind="stable")]
         cand_i, cand_j = ri[rank] + r0, ci[rank] + c0
         if obstacle_height is not None:
-            sees = np.array([line_of_sight((grid.x0 + (b + 0.5) * grid.cell_size,
-                                            grid.y0 + (a + 0.5) * grid.cell_size, altitude),
-                                           [i], [j], obstacle_height, grid)[0]
-                             for a, b in zip(cand_i, cand_j, strict=True)])
+            views = np.column_stack([grid.x0 + (cand_j + 0.5) * grid.cell_size,
+                                     grid.y0 + (cand_i + 0.5) * grid.cell_size,
+                                     np.full(cand_i.size, float(altitude))])
+            sees = line_of_sight(views, np.full(cand_i.size, i), np.full(cand_i.size, j), obstacle_height,
+                                 grid)
             if not sees.any():
                 no_view[i, j] = True
                 pending[i, j] = False
@@ -577,6 +662,21 @@ def plan_coverage(order: np.ndarray, required: np.ndarray, grid: Grid, half: tup
             m = 0
         pi, pj = int(cand_i[m]), int(cand_j[m])
         p = np.array([grid.x0 + (pj + 0.5) * grid.cell_size, grid.y0 + (pi + 0.5) * grid.cell_size])
+        vr, vc = (nr, nc) if obstacle_height is None or view_half is None else view_half
+        rr0, rr1, cc0, cc1 = max(pi - vr, 0), min(pi + vr + 1, rows), max(pj - vc, 0), min(pj + vc + 1, cols)
+        seen = pending[rr0:rr1, cc0:cc1].copy()
+        if obstacle_height is not None:
+            wi, wj = np.nonzero(seen)
+            seen[wi, wj] = line_of_sight((p[0], p[1], altitude), wi + rr0, wj + cc0, obstacle_height, grid)
+        u0, u1 = max(pi - vr - nr, 0), min(pi + vr + nr + 1, rows)
+        v0, v1 = max(pj - vc - nc, 0), min(pj + vc + nc + 1, cols)
+        if int(seen.sum()) < min_gain:  # not worth a capture: these cells are left unseen
+            low_gain[rr0:rr1, cc0:cc1] |= seen
+            low_gain[i, j] = True
+            pending[rr0:rr1, cc0:cc1] &= ~seen
+            pending[i, j] = False
+            counts[u0:u1, v0:v1] = _box_sum_local(pending, nr, nc, u0, u1, v0, v1)
+            continue
         # cheapest insertion into the open path
         t = np.asarray(tour)
         add_end = float(np.hypot(*(t[-1] - p)))
@@ -594,16 +694,8 @@ def plan_coverage(order: np.ndarray, required: np.ndarray, grid: Grid, half: tup
         tour.insert(pos, p)
         length += inc
         chosen.append((pi, pj))
-        rr0, rr1, cc0, cc1 = max(pi - nr, 0), min(pi + nr + 1, rows), max(pj - nc, 0), min(pj + nc + 1, cols)
-        seen = np.ones((rr1 - rr0, cc1 - cc0), dtype=bool)
-        if obstacle_height is not None:
-            wi, wj = np.nonzero(pending[rr0:rr1, cc0:cc1])
-            seen[:] = False
-            seen[wi, wj] = line_of_sight((p[0], p[1], altitude), wi + rr0, wj + cc0, obstacle_height, grid)
         covered[rr0:rr1, cc0:cc1] |= seen
         pending[rr0:rr1, cc0:cc1] &= ~seen
-        u0, u1 = max(pi - 2 * nr, 0), min(pi + 2 * nr + 1, rows)
-        v0, v1 = max(pj - 2 * nc, 0), min(pj + 2 * nc + 1, cols)
         counts[u0:u1, v0:v1] = _box_sum_local(pending, nr, nc, u0, u1, v0, v1)
     cells = np.array(chosen, dtype=np.int64).reshape(-1, 2)
     pts = np.column_stack([grid.x0 + (cells[:, 1] + 0.5) * grid.cell_size,
@@ -612,7 +704,7 @@ def plan_coverage(order: np.ndarray, required: np.ndarray, grid: Grid, half: tup
     perm = order_path(pts, start[:2])
     cells, pts = cells[perm], pts[perm]
     est = fixed + path_length(pts, start[:2]) / speed_h + len(pts) * dwell_s if len(pts) else 0.0
-    return Coverage(cells, pts, covered & req, budget_cut, no_view, float(est))
+    return Coverage(cells, pts, covered & req, budget_cut, no_view, low_gain & req, float(est))
 
 
 # --------------------------------------------------------------------------------------------
@@ -849,6 +941,7 @@ class MissionPlanner:
         self.distance_m = 0.0
         cx, cy = g.centres()
         self._dist = np.hypot(cx - spec.destination[0], cy - spec.destination[1])
+        self._occluders = occluders(spec.obstacle_height)
 
     # ---- the state machine --------------------------------------------------------------
 
@@ -962,10 +1055,13 @@ class MissionPlanner:
                                                                       s.overlap),
                             safe_viewpoints(s.obstacle_height, h, s.clearance_radius, s.transit_margin,
                                             s.grid.cell_size),
-                            position, h, budget, s.speed_h, s.speed_v, s.dwell_s, s.obstacle_height)
+                            position, h, budget, s.speed_h, s.speed_v, s.dwell_s, self._occluders,
+                            core_half_cells(h, s.intrinsics, s.grid.cell_size, VIEW_EDGE),
+                            self._min_gain(n, h, int(required.sum())))
         r = self.reasons[si]
         r[cov.budget_cut] = Reason.BUDGET_CUT
         r[cov.no_viewpoint] = Reason.NO_VIEWPOINT
+        r[cov.low_gain] = Reason.LOW_GAIN
         purpose = "survey" if n == 0 else ("confirm" if n == s.confirm else "descend")
         self.captures = [Capture(float(x), float(y), h, n, purpose) for x, y in cov.points]
         self.cursor = 0
@@ -975,11 +1071,25 @@ class MissionPlanner:
             "captures": len(self.captures), "budget_s": budget,
             "estimated_time_s": round(cov.estimated_time, 3),
             "budget_cut": int(cov.budget_cut.sum()), "no_viewpoint": int(cov.no_viewpoint.sum()),
+            "low_gain": int(cov.low_gain.sum()),
             "search_radius_m": self.radius,
         }
         if required.any() and not self.captures and cov.budget_cut.any() and remaining < s.level_budget_s[n]:
             self._fire(Event.BUDGET_SPENT, f"the remaining flight time {remaining:.1f} s cannot reach "
                        f"level {n + 1} ({h:g} m)", level=n + 1, remaining_s=remaining)
+
+    def _min_gain(self, n: int, altitude: float, required: int) -> int:
+        """Required cells a capture of level ``n`` must newly see to be flown.
+
+        One site's k x k at the descent levels (every feasible block counts); at the survey also
+        :data:`SURVEY_MIN_GAIN` of a core (or of the ``required`` cells, if fewer), so the survey does
+        not chase every cell hidden in the lee of a building.
+        """
+        s = self.spec
+        if n > 0:
+            return s.k * s.k
+        nr, nc = core_half_cells(altitude, s.intrinsics, s.grid.cell_size, s.overlap)
+        return max(s.k * s.k, math.ceil(SURVEY_MIN_GAIN * min((2 * nr + 1) * (2 * nc + 1), required)))
 
     def level_closed(self, cells, outcomes, exceedance, position) -> Event:
         """The current level ended: its trials and the updated exceedance; plan what comes next.

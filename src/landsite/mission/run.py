@@ -370,12 +370,26 @@ class Mission:
             "compute_s": {**{k: round(v, 4) for k, v in self.timings.items()},
                           "total": round(sum(self.timings.values()), 4)},
             "decisions": p.decisions(),
+            "why": self._why(),
             "reachability": self.reach.as_dict(),
             "error": self.error,
             "frames": self.frames,
             "trajectory": self.trajectory,
         }
         return _jsonable(rec)
+
+    def _why(self) -> dict:
+        """The planner's reasons, stage by stage, for the site's centre cell and the destination's."""
+        g, p = self.grid, self.planner
+        out = {}
+        points = {"destination": self.spec.destination}
+        if p.site is not None:
+            points["site_centre"] = (p.site.x, p.site.y)
+        for name, (x, y) in points.items():
+            i, j, inside = g.world_to_cell(x, y)
+            if bool(inside):
+                out[name] = {"cell": [int(i), int(j)], "stages": p.explain(int(i), int(j))}
+        return out
 
     def report_arrays(self) -> dict[str, np.ndarray]:
         """Arrays for the report: prior labels, obstacles, exceedance after each level, stage arrays."""

@@ -247,17 +247,21 @@ class SegmentationScores:
         }
 
 
-def quality_failures(measured: dict, reference: dict | None = None, factor: float = 0.9) -> list[str]:
+def quality_failures(measured: dict, reference: dict | None = None, factor: float = 0.9,
+                     ece_slack: float = 0.0) -> list[str]:
     """Figures of ``measured`` that miss their floor; ``[]`` when all pass.
 
     With ``reference`` (the model card's figures) the floor of a ">=" metric is ``factor`` x the card's
     figure, and the ceiling of a "<=" metric (ECE) is the card's figure / ``factor`` or the issue's
-    target, whichever is looser (ECE on a few images is biased upwards); without ``reference``, the
-    issue's targets (:data:`QUALITY_TARGETS`) themselves.
+    target, whichever is looser, plus ``ece_slack`` (the ECE of a few images scatters: their errors
+    are correlated within each image); without ``reference``, the issue's targets
+    (:data:`QUALITY_TARGETS`) themselves (plus ``ece_slack`` for the ceilings).
     A figure that could not be measured (``None``) is a failure.
     """
     if not 0.0 < factor <= 1.0:
         raise InputError(f"factor must be in (0, 1], got {factor!r}")
+    if not 0.0 <= ece_slack < 1.0:
+        raise InputError(f"ece_slack must be in [0, 1), got {ece_slack!r}")
     out = []
     for key, (op, target) in QUALITY_TARGETS.items():
         value = measured.get(key)
@@ -265,6 +269,8 @@ def quality_failures(measured: dict, reference: dict | None = None, factor: floa
             bound = factor * reference[key] if op == ">=" else max(reference[key] / factor, target)
         else:
             bound = target
+        if op == "<=":
+            bound += ece_slack
         if value is None:
             out.append(f"{key}: not measured (no pixels)")
         elif (op == ">=" and value < bound) or (op == "<=" and value > bound):

@@ -48,6 +48,10 @@ from landsite.segmentation.dataset import ImageSet, ShardDataset, load_split, re
 from landsite.segmentation.metrics import IGNORE, SegmentationScores, format_scores, quality_failures
 
 CHECKPOINT_FORMAT = 1
+#: The ``segmentation`` keys a checkpoint must agree on to be resumed (what shapes the training).
+TRAINING_KEYS = ("width", "batch_size", "learning_rate", "weight_decay", "schedule", "warmup_steps",
+                 "aux_weight", "class_weighting", "class_weight_power", "class_weight_max", "ohem",
+                 "ohem_threshold", "scale_min", "scale_max", "jitter")
 
 
 # --------------------------------------------------------------------------------------------
@@ -356,17 +360,16 @@ def train(data: str | Path, out: str | Path | None, cfg: Config | None = None, *
     criterion = SegmentationLoss(weights, sc.ohem, sc.ohem_threshold).to(dev)
     opt = torch.optim.AdamW(_param_groups(model, sc.weight_decay), lr=sc.learning_rate)
     settings = {"seed": seed, "steps": total, "data": data_id,
-                "segmentation": sc.model_dump(mode="json", exclude={"threads", "batch_frames",
-                                                                     "checkpoint_every", "eval_every"})}
+                "segmentation": {k: getattr(sc, k) for k in TRAINING_KEYS}}
     if checkpoint is None and out is not None and root is not None:
         checkpoint = root / "checkpoints" / f"{Path(out).stem}.ckpt"
     ckpt = Path(checkpoint) if checkpoint is not None else None
-    start, history = 0, []
+    start, history, elapsed = 0, [], 0.0
     if resume:
         if ckpt is None:
             raise InputError("resume needs a checkpoint path")
         if ckpt.exists():
-            start, history = _load_checkpoint(ckpt, model, opt, settings)
+            start, history, elapsed = _load_checkpoint(ckpt, model, opt, settings)
             if log:
                 log(f"resumed from {ckpt} at step {start}")
         elif log:
@@ -379,6 +382,7 @@ def train(data: str | Path, out: str | Path | None, cfg: Config | None = None, *
     t0 = time.perf_counter()
     seen = 0
     loss_avg = None
+    done = start
     model.train()
     try:
         for step in range(start, total):
@@ -409,16 +413,18 @@ def train(data: str | Path, out: str | Path | None, cfg: Config | None = None, *
                        f"{'-' if last is None else f'{last:.3f}'}  {rate:.1f} img/s", line=evaluate_now)
             stop = stop_at is not None and done >= stop_at
             if ckpt is not None and (done % sc.checkpoint_every == 0 or done == total or stop):
-                _save_checkpoint(ckpt, model, opt, done, settings, history)
+                _save_checkpoint(ckpt, model, opt, done, settings, history,
+                                 elapsed + time.perf_counter() - t0)
             if stop:
                 break
     finally:
         bar.close()
-    seconds = time.perf_counter() - t0
-    if stop_at is not None and stop_at < total:
+    session = time.perf_counter() - t0
+    seconds = elapsed + session
+    if done < total:
         if log:
-            log(f"stopped at step {stop_at} of {total}; continue with resume")
-        return TrainResult(None, {}, model, stop_at, seconds, history)
+            log(f"stopped at step {done} of {total}; continue with resume")
+        return TrainResult(None, {}, model, done, seconds, history)
 
     model.eval()
     temperature = fit_temperature(model, images["val"], dev, seed=seed)
@@ -431,7 +437,7 @@ def train(data: str | Path, out: str | Path | None, cfg: Config | None = None, *
     info = {
         "metrics": test_scores,
         "training": {"steps": total, "seed": seed, "batch_size": sc.batch_size, "seconds": seconds,
-                     "images_per_second": seen / max(seconds, 1e-9), "device": str(dev),
+                     "images_per_second": seen / max(session, 1e-9), "device": str(dev),
                      "threads": n_threads, "data": str(root) if root else None, "data_sha256": data_id,
                      "segmentation": settings["segmentation"], "class_weights": weights.tolist(),
                      "final_val_miou": next((h["val_miou"] for h in reversed(history) if "val_miou" in h),
@@ -451,16 +457,17 @@ def _split_seeds(root: Path, split: str) -> list[int]:
     return [c["seed"] for c in read_manifest(root).get("cities", []) if c["split"] == split]
 
 
-def _save_checkpoint(path: Path, model: BiSeNet, opt, step: int, settings: dict, history: list) -> None:
+def _save_checkpoint(path: Path, model: BiSeNet, opt, step: int, settings: dict, history: list,
+                     elapsed: float) -> None:
     state = {"format": CHECKPOINT_FORMAT, "step": step, "model": model.state_dict(),
              "optimizer": opt.state_dict(), "settings": json.dumps(settings, sort_keys=True),
-             "history": json.dumps(history)}
+             "history": json.dumps(history), "elapsed": float(elapsed)}
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(path) as tmp:
         torch.save(state, tmp)
 
 
-def _load_checkpoint(path: Path, model: BiSeNet, opt, settings: dict) -> tuple[int, list]:
+def _load_checkpoint(path: Path, model: BiSeNet, opt, settings: dict) -> tuple[int, list, float]:
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises many kinds on a bad archive
@@ -477,7 +484,7 @@ def _load_checkpoint(path: Path, model: BiSeNet, opt, settings: dict) -> tuple[i
                           "resume only the same run, or delete the checkpoint")
     model.load_state_dict(state["model"])
     opt.load_state_dict(state["optimizer"])
-    return int(state["step"]), json.loads(state["history"])
+    return int(state["step"]), json.loads(state["history"]), float(state.get("elapsed", 0.0))
 
 
 # --------------------------------------------------------------------------------------------
@@ -545,12 +552,15 @@ def render_check_frames(city_seeds: list[int], frames_per_city: int, cfg: Config
 
 
 def check_weights(weights: str | Path | None = None, cities: int = 2, frames_per_city: int = 24,
-                  factor: float = 0.9, cfg: Config | None = None, seed: int = 0) -> QualityReport:
+                  factor: float = 0.9, ece_slack: float = 0.02, cfg: Config | None = None,
+                  seed: int = 0) -> QualityReport:
     """Score a weights file (default: the shipped one) on fresh frames of its test cities.
 
     Frames are rendered from the first ``cities`` test-city seeds in the sidecar, with altitudes
     spread evenly over the headline range, and the figures are compared with the model card's by
-    :func:`~landsite.segmentation.metrics.quality_failures` (floors of ``factor`` x the card).
+    :func:`~landsite.segmentation.metrics.quality_failures` (floors of ``factor`` x the card; ECE
+    ceilings of the card / ``factor`` or the target, plus ``ece_slack``). About 10 s for the default
+    2 x 24 frames once the two cities are cached.
     """
     seg = BiSeNetSegmenter(weights)
     side = seg.info
@@ -561,7 +571,7 @@ def check_weights(weights: str | Path | None = None, cities: int = 2, frames_per
     images = render_check_frames(seeds, frames_per_city, cfg, seed, side.get("dataset_config"))
     measured = evaluate(seg, images, cfg)
     card = side.get("metrics", {})
-    return QualityReport(measured, card, quality_failures(measured, card, factor))
+    return QualityReport(measured, card, quality_failures(measured, card, factor, ece_slack))
 
 
 def describe_weights(weights: str | Path) -> str:
