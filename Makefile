@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml constraints.txt
 	touch $(STAMP)
 
 fly: $(STAMP)
-	$(BIN)/landsite prior --labels src/landsite/data/example_labels.npy --heights src/landsite/data/example_heights.npy --out $(OUT)
+	$(BIN)/landsite fly --out $(OUT)
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks

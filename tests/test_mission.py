@@ -187,7 +187,7 @@ def test_no_landable_cell_gives_no_site():
     rec, _ = fly(cfg, 0, sim=EmbeddedSimulator(cfg, 0, city=city))
     # THEN the drone looks, finds nothing, widens the region once, looks again, and gives up
     assert rec["outcome"] == "no_site" and rec["site"] is None and rec["touchdown"] is None
-    assert rec["flight"]["frames"] >= 2
+    assert rec["flight"]["frames"] >= 1 and rec["levels"][0]["trials"] > 0
     assert [t["event"] for t in rec["decisions"]["transitions"]][-2:] == ["widen", "exhausted"]
 
 

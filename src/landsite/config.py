@@ -145,7 +145,7 @@ class MissionConfig(Section):
                                     "2 sigma of the ground-projection error at the confirm level)",
                                     ge=0, le=100)
     level_budget_s: list[float] = param(
-        [400.0, 150.0, 150.0, 150.0, 150.0, 150.0], "s", "flight-time budget of each level (one per "
+        [300.0, 100.0, 100.0, 100.0, 100.0, 100.0], "s", "flight-time budget of each level (one per "
         "level, or one value for all): the ranked cells that do not fit are cut")
     time_budget_s: float = param(2400.0, "s", "total flight time after which the mission is aborted",
                                  gt=0, le=1e6)

@@ -95,9 +95,6 @@ class Mission:
         Where the mission state is saved after every frame (None: not saved).
     progress : callable(event, info), optional
         Called with ("level", ...), ("frame", ...), ("decision", ...), ("end", ...) as the mission goes.
-    sim_factory : callable() -> Simulator, optional
-        Builds a fresh simulator for a resume (replayed from ``seed``); default: reuse ``sim``
-        after ``sim.reset(seed)``.
     keep_thumbnails : bool
         Keep a small copy of every captured image for the descent GIF.
     """
@@ -314,13 +311,11 @@ class Mission:
         self.commands.append(["land", float(x), float(y)])
         self.trajectory.append([float(rep.timestamp), *[float(v) for v in rep.touchdown]])
         t, d, e = self._odometry()
-        p.update_totals(t, e, d)
-        if p.done:  # the budget ran out during the descent: the drone is down, but the mission aborted
-            pass
-        elif rep.collision:
+        p.update_totals(t, e, d)  # a budget spent during the descent aborts the mission (drone down)
+        if not p.done and rep.collision:
             p.collided(rep.touchdown)
             self.error = "collision on the landing approach"
-        else:
+        elif not p.done:
             p.touched_down()
         dest = self.spec.destination
         # the evaluator: truth at the true touchdown footprint, read only after the decision

@@ -22,7 +22,7 @@ from landsite.errors import InputError, require
 
 require("matplotlib", "plot")
 
-from matplotlib.patches import Rectangle  # noqa: E402
+from matplotlib.patches import Patch, Rectangle  # noqa: E402
 
 from landsite.files import write_bytes_atomic, write_text_atomic  # noqa: E402
 from landsite.grid import Grid  # noqa: E402
@@ -170,8 +170,6 @@ def mission_figures(record: dict, arrays: dict, grid: Grid, city=None) -> dict[s
             ax.set_xlabel(X_LABEL)
             ax.set_ylabel(Y_LABEL)
         present = np.unique(lab)
-        from matplotlib.patches import Patch
-
         ax2.legend(handles=[Patch(facecolor=COLOURS[i] / 255, edgecolor="0.2", label=BY_ID[int(i)].name)
                             for i in present], loc="upper left", bbox_to_anchor=(1.01, 1), fontsize="small")
         verdict = "none" if not td else ("SAFE" if td["site_safe"] else "UNSAFE " + ", ".join(td["failed"]))
