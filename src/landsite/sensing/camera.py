@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from landsite.errors import GeometryError, InputError
+from landsite.validate import finite_number as _finite
 
 
 def rot_x(a: float) -> np.ndarray:
@@ -48,16 +49,6 @@ def euler_zyx(yaw: float, pitch: float, roll: float) -> np.ndarray:
 
 #: Columns are the camera axes of the nadir mount expressed in the body frame.
 R_BODY_NADIR = np.array([[0.0, -1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
-
-
-def _finite(name: str, value) -> float:
-    try:
-        f = float(value)
-    except (TypeError, ValueError):
-        raise InputError(f"{name} must be a number, got {value!r}") from None
-    if not math.isfinite(f):
-        raise InputError(f"{name} must be finite, got {value!r}")
-    return f
 
 
 @dataclass(frozen=True)

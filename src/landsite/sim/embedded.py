@@ -27,6 +27,7 @@ from landsite.errors import ConfigError, InputError, SimulatorError
 from landsite.grid import Grid
 from landsite.sensing.camera import Frame, Intrinsics, Mount, camera_to_world
 from landsite.sim.protocol import FlightReport, TouchdownReport
+from landsite.validate import finite_vector
 from landsite.world.city import City
 from landsite.world.flight import FlightModel, Leg, surface_under
 from landsite.world.truth import footprint_truth
@@ -42,18 +43,6 @@ class _Capture:
     t_true: np.ndarray
     t_nav: np.ndarray
     timestamp: float
-
-
-def _xy(name: str, value) -> np.ndarray:
-    try:
-        v = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise InputError(f"{name} must be 2 numbers (x, y) in metres, got {value!r}") from None
-    if v.shape != (2,):
-        raise InputError(f"{name} must be 2 numbers (x, y) in metres, got shape {v.shape}: {value!r}")
-    if not np.all(np.isfinite(v)):
-        raise InputError(f"{name} must be finite, got {v.tolist()}")
-    return v
 
 
 def belief_grid(city: City, cfg: Config) -> Grid:
@@ -293,7 +282,7 @@ class EmbeddedSimulator:
         verdict of :mod:`landsite.world.truth` on the true footprint (a square of half-size
         ``flight.drone_radius``) with the transients as they are at touchdown.
         """
-        xy = _xy("land position", position)
+        xy = finite_vector("land position", position, 2)
         self._require_flying()
         self._world_at(self.flight.time)
         t0, d0, e0 = self.odometry

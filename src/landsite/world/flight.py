@@ -30,29 +30,8 @@ import numpy as np
 from landsite.config import FlightConfig
 from landsite.errors import GeometryError, InputError, SimulatorError
 from landsite.sensing.camera import BodyPose
+from landsite.validate import finite_number, finite_vector
 from landsite.world.city import City
-
-
-def _vec3(name: str, value) -> np.ndarray:
-    try:
-        v = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise InputError(f"{name} must be 3 numbers (x, y, z) in metres, got {value!r}") from None
-    if v.shape != (3,):
-        raise InputError(f"{name} must be 3 numbers (x, y, z) in metres, got shape {v.shape}: {value!r}")
-    if not np.all(np.isfinite(v)):
-        raise InputError(f"{name} must be finite, got {v.tolist()}")
-    return v
-
-
-def _finite(name: str, value) -> float:
-    try:
-        f = float(value)
-    except (TypeError, ValueError):
-        raise InputError(f"{name} must be a number, got {value!r}") from None
-    if not math.isfinite(f):
-        raise InputError(f"{name} must be finite, got {value!r}")
-    return f
 
 
 def wrap_angle(a):
@@ -73,7 +52,7 @@ def leg_duration(displacement, dyaw: float, cfg: FlightConfig) -> float:
     >>> leg_duration([30.0, 40.0, 6.0], 0.0, FlightConfig())  # 50 m at 10 m/s vs 6 m at 3 m/s
     5.0
     """
-    d = _vec3("displacement", displacement)
+    d = finite_vector("displacement", displacement, 3)
     th = math.hypot(d[0], d[1]) / cfg.max_horizontal_speed
     tv = abs(d[2]) / cfg.max_vertical_speed
     ty = abs(float(wrap_angle(dyaw))) / math.radians(cfg.max_yaw_rate_deg)
@@ -197,8 +176,8 @@ def first_contact(city: City, p0, p1, radius: float, step: float) -> float | Non
     The path is sampled every ``step`` m (at most half a texel), both ends included; contact is where
     the drone's z is at or below :func:`surface_under` its position.
     """
-    p0 = _vec3("p0", p0)
-    p1 = _vec3("p1", p1)
+    p0 = finite_vector("p0", p0, 3)
+    p1 = finite_vector("p1", p1, 3)
     step = min(step, 0.5 * city.texel)
     top = float(city.height.max(initial=0.0))
     if min(p0[2], p1[2]) > top:
@@ -267,8 +246,8 @@ class FlightModel:
         self.city = city
         self.cfg = cfg
         self.nav = Navigation(cfg, rng)
-        self.commanded = _vec3("start position", start)
-        self.yaw = float(wrap_angle(_finite("start yaw", yaw)))
+        self.commanded = finite_vector("start position", start, 3)
+        self.yaw = float(wrap_angle(finite_number("start yaw", yaw)))
         self.time = 0.0
         self.distance = 0.0
         self.energy = 0.0
@@ -301,7 +280,7 @@ class FlightModel:
 
     def check_free(self, p, what: str) -> None:
         """Raise :class:`GeometryError` if the true point ``p`` (m) is below ground or inside the DSM."""
-        p = _vec3(what, p)
+        p = finite_vector(what, p, 3)
         if p[2] <= 0.0:
             raise GeometryError(f"{what} ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) m is below ground (z <= 0)")
         h = float(surface_under(self.city, p[0], p[1], self.cfg.drone_radius)[0])
@@ -346,10 +325,10 @@ class FlightModel:
         collision (``Leg.collision_at``) and the model is then ``crashed``.
         """
         self._require_flying()
-        target = _vec3("fly_to target", target)
+        target = finite_vector("fly_to target", target, 3)
         if target[2] <= 0.0:
             raise GeometryError(f"fly_to target z = {target[2]!r} m is at or below the ground")
-        yaw = self.yaw if yaw is None else _finite("yaw", yaw)
+        yaw = self.yaw if yaw is None else finite_number("yaw", yaw)
         d = target - self.commanded
         dyaw = float(wrap_angle(yaw - self.yaw))
         duration = leg_duration(d, dyaw, self.cfg)
@@ -360,7 +339,7 @@ class FlightModel:
     def hover(self, dt: float) -> Leg:
         """Hold the commanded pose for ``dt`` s (the true position drifts with the bias)."""
         self._require_flying()
-        dt = _finite("hover time", dt)
+        dt = finite_number("hover time", dt)
         if dt < 0:
             raise InputError(f"hover time must be >= 0 s, got {dt!r}")
         return self._advance(self.commanded.copy(), self.yaw, dt, 0.0, 0.0)
