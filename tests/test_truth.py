@@ -147,7 +147,7 @@ def test_bad_inputs(cfg):
     c = plaza(20.0)
     with pytest.raises(InputError, match="whole number"):
         cell_safe(c, Grid(0.0, 0.0, 0.3, 10, 10), cfg)
-    with pytest.raises(InputError, match="texel corner"):
+    with pytest.raises(InputError, match="cell corner"):
         cell_safe(c, Grid(0.1, 0.0, 2.0, 5, 5), cfg)
     with pytest.raises(InputError, match="outside the city"):
         cell_safe(c, Grid.covering(40.0, 40.0, 2.0), cfg)

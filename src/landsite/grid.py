@@ -134,6 +134,47 @@ class Grid:
         """
         return (self.x0, self.cell_size, 0.0, self.y0 + self.height, 0.0, -self.cell_size)
 
+    def coarsen(self, cell_size: float) -> tuple[Grid, int]:
+        """The grid of ``cell_size`` (m) cells that tiles this grid exactly, and k = fine cells per edge.
+
+        Raises :class:`InputError` unless ``cell_size`` is a whole number k of this grid's cells and
+        the area a whole number of the new cells.
+
+        >>> Grid(0.0, 0.0, 0.25, 800, 800).coarsen(2.0)
+        (Grid(x0=0.0, y0=0.0, cell_size=2.0, rows=100, cols=100, crs=None), 8)
+        """
+        if not isinstance(cell_size, int | float) or not math.isfinite(cell_size) or cell_size <= 0:
+            raise InputError(f"cell size must be a finite number > 0 m, got {cell_size!r}")
+        k = cell_size / self.cell_size
+        if abs(k - round(k)) > 1e-6 or round(k) < 1:
+            raise InputError(f"cell size {cell_size:g} m is not a whole number of {self.cell_size:g} m cells")
+        k = round(k)
+        if self.rows % k or self.cols % k:
+            raise InputError(f"a {self.rows} x {self.cols} grid of {self.cell_size:g} m cells is not a "
+                             f"whole number of {cell_size:g} m cells ({k} x {k} each)")
+        return Grid(self.x0, self.y0, float(cell_size), self.rows // k, self.cols // k, self.crs), k
+
+    def placement_in(self, fine: Grid) -> tuple[int, int, int]:
+        """Lay this grid over a finer one: (k fine cells per edge, fine row and column of cell (0, 0)).
+
+        Raises :class:`InputError` unless the cells are whole numbers of fine cells, the origins
+        align on a fine-cell corner, and this grid lies inside ``fine``.
+        """
+        k = self.cell_size / fine.cell_size
+        if abs(k - round(k)) > 1e-6 or round(k) < 1:
+            raise InputError(f"cell size {self.cell_size:g} m is not a whole number of "
+                             f"{fine.cell_size:g} m cells")
+        k = round(k)
+        c0 = (self.x0 - fine.x0) / fine.cell_size
+        r0 = (self.y0 - fine.y0) / fine.cell_size
+        if abs(c0 - round(c0)) > 1e-6 or abs(r0 - round(r0)) > 1e-6:
+            raise InputError(f"grid origin ({self.x0:g}, {self.y0:g}) m is not on a cell corner of the finer "
+                             f"grid (origin ({fine.x0:g}, {fine.y0:g}) m, cell {fine.cell_size:g} m)")
+        r0, c0 = round(r0), round(c0)
+        if r0 < 0 or c0 < 0 or r0 + self.rows * k > fine.rows or c0 + self.cols * k > fine.cols:
+            raise InputError(f"grid bounds {self.bounds} m extend outside the finer grid's {fine.bounds} m")
+        return k, r0, c0
+
     def check_layer(self, layer: np.ndarray, what: str = "layer") -> np.ndarray:
         """Check that ``layer`` has this grid's (rows, cols) leading shape; return it as an array."""
         arr = np.asarray(layer)

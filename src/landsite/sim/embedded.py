@@ -51,15 +51,11 @@ def belief_grid(city: City, cfg: Config) -> Grid:
     Raises :class:`ConfigError` unless a cell is a whole number of texels and the area a whole
     number of cells.
     """
-    s, tex = cfg.grid.cell_size, city.texel
-    k = s / tex
-    if abs(k - round(k)) > 1e-6:
-        raise ConfigError(f"grid.cell_size = {s:g} m is not a whole number of {tex:g} m city texels")
-    k = round(k)
-    if city.grid.rows % k or city.grid.cols % k:
-        raise ConfigError(f"the city area {city.grid.width:g} x {city.grid.height:g} m is not a whole "
-                          f"number of grid.cell_size = {s:g} m cells")
-    return Grid(city.grid.x0, city.grid.y0, s, city.grid.rows // k, city.grid.cols // k, city.grid.crs)
+    try:
+        return city.grid.coarsen(cfg.grid.cell_size)[0]
+    except InputError as exc:
+        raise ConfigError(f"grid.cell_size = {cfg.grid.cell_size:g} m does not tile the city: "
+                          f"{exc}") from None
 
 
 class EmbeddedSimulator:

@@ -199,7 +199,7 @@ def generate_city(seed: int, cfg=None) -> City:
     from landsite.world import streets
     from landsite.world.canvas import Canvas
     from landsite.world.materials import apply_texture
-    from landsite.world.prior_map import PAVEMENT, cell_factor
+    from landsite.world.prior_map import PAVEMENT
     from landsite.world.staleness import apply_staleness
     from landsite.world.streetscape import furnish, park_along
     from landsite.world.transients import spawn
@@ -210,7 +210,7 @@ def generate_city(seed: int, cfg=None) -> City:
     t = c.texel_m
     n = round(c.size_m / t)
     try:
-        k_cell = cell_factor(t, (n, n), cfg.grid.cell_size)
+        k_cell = Grid(0.0, 0.0, t, n, n).coarsen(cfg.grid.cell_size)[1]
     except InputError:
         raise ConfigError(f"grid.cell_size = {cfg.grid.cell_size:g} m must be a whole number of "
                           f"city.texel_m = {t:g} m texels and divide city.size_m = {c.size_m:g} m"

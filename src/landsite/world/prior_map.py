@@ -15,7 +15,6 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
-from landsite.errors import InputError
 from landsite.grid import Grid
 from landsite.labels import NUM_CLASSES, TRANSIENT, label_id
 
@@ -49,20 +48,6 @@ class PriorMap:
     stale_share: float
     n_pavement: int
     n_stale: int
-
-
-def cell_factor(texel: float, shape: tuple[int, int], cell: float) -> int:
-    """Texels per cell edge; raises :class:`InputError` unless cells tile the texel grid exactly."""
-    if not np.isfinite(cell) or cell <= 0:
-        raise InputError(f"grid cell size must be > 0 m, got {cell!r}")
-    k = cell / texel
-    if abs(k - round(k)) > 1e-6 or round(k) < 1:
-        raise InputError(f"grid cell {cell:g} m is not a whole number of {texel:g} m texels")
-    k = round(k)
-    if shape[0] % k or shape[1] % k:
-        raise InputError(f"a {shape[0]} x {shape[1]} texel city is not a whole number of {cell:g} m "
-                         f"cells ({k} texels)")
-    return k
 
 
 def majority_labels(label: np.ndarray, k: int, exclude: np.ndarray = TRANSIENT) -> np.ndarray:
@@ -118,8 +103,7 @@ def operator_prior_map(city, cfg=None, grid_cell: float | None = None) -> PriorM
     if grid_cell is None:
         grid_cell = cfg.grid.cell_size if cfg is not None else 2.0
     g = city.grid
-    k = cell_factor(g.cell_size, g.shape, float(grid_cell))
-    cells = Grid(g.x0, g.y0, float(grid_cell), g.rows // k, g.cols // k, g.crs)
+    cells, k = g.coarsen(float(grid_cell))
     labels = city.prior_label if city.prior_label is not None else city.label
     label = majority_labels(labels, k)
     hidden = TRANSIENT[city.label]

@@ -118,24 +118,6 @@ def texel_clear(city: City, cfg: TruthConfig | Config) -> np.ndarray:
     return ~within_gap(obstacles, t.clearance * (1.0 - _EPS) / city.texel)
 
 
-def _cells_per_texel(city: City, grid: Grid) -> tuple[int, int, int]:
-    """Check that ``grid`` is laid over the texel grid of ``city``; (texels per cell, row0, col0)."""
-    tex = city.texel
-    k = grid.cell_size / tex
-    if abs(k - round(k)) > 1e-6 or round(k) < 1:
-        raise InputError(f"cell size {grid.cell_size} m is not a whole number of {tex} m texels")
-    k = round(k)
-    c0 = (grid.x0 - city.grid.x0) / tex
-    r0 = (grid.y0 - city.grid.y0) / tex
-    if abs(c0 - round(c0)) > 1e-6 or abs(r0 - round(r0)) > 1e-6:
-        raise InputError(f"grid origin ({grid.x0}, {grid.y0}) m is not on a texel corner of the city "
-                         f"(origin ({city.grid.x0}, {city.grid.y0}) m, texel {tex} m)")
-    c0, r0 = round(c0), round(r0)
-    if r0 < 0 or c0 < 0 or r0 + grid.rows * k > city.grid.rows or c0 + grid.cols * k > city.grid.cols:
-        raise InputError(f"grid bounds {grid.bounds} m extend outside the city area {city.grid.bounds} m")
-    return k, r0, c0
-
-
 def _blocks(layer: np.ndarray, grid: Grid, k: int, r0: int, c0: int) -> np.ndarray:
     """(rows*k, cols*k) texel window -> (rows, cols, k*k) texels of each cell."""
     win = layer[r0:r0 + grid.rows * k, c0:c0 + grid.cols * k]
@@ -163,7 +145,7 @@ def cell_truth(city: City, grid: Grid, cfg: TruthConfig | Config) -> CellTruth:
     ``grid`` must lie inside the city area, its cells a whole number of texels on texel corners.
     """
     t = _section(cfg)
-    k, r0, c0 = _cells_per_texel(city, grid)
+    k, r0, c0 = grid.placement_in(city.grid)
     lab = _blocks(city.label, grid, k, r0, c0)
     hgt = _blocks(city.height, grid, k, r0, c0)
     landable = LANDABLE[lab].all(axis=2)
