@@ -27,7 +27,7 @@ def main(results: Results) -> None:
         load_weights,
     )
     from landsite.segmentation.dataset import ImageSet, ShardDataset
-    from landsite.segmentation.train import SegmentationLoss, _param_groups, _to_tensors
+    from landsite.segmentation.train import SegmentationLoss, param_groups, to_tensors
 
     cfg = load_config()
     sc = cfg.segmentation
@@ -66,11 +66,11 @@ def main(results: Results) -> None:
     data = ShardDataset(images=imgs, cfg=cfg, seed=0)
     net = BiSeNet(BiSeNetSpec(width=sc.width), aux_mode="train", seed=0)
     crit = SegmentationLoss()
-    opt = torch.optim.AdamW(_param_groups(net, sc.weight_decay), lr=1e-3)
+    opt = torch.optim.AdamW(param_groups(net, sc.weight_decay), lr=1e-3)
     step_no = [0]
 
     def step(device="cpu") -> None:
-        xb, yb = _to_tensors(*data.batch(step_no[0], b), device)
+        xb, yb = to_tensors(*data.batch(step_no[0], b), device)
         step_no[0] += 1
         main_, a16, a32 = net(xb, mode="train")
         loss = crit(main_, yb) + 0.4 * (crit(a16, yb) + crit(a32, yb))
@@ -78,7 +78,7 @@ def main(results: Results) -> None:
         loss.backward()
         opt.step()
 
-    xb, _ = _to_tensors(*data.batch(0, b), "cpu")
+    xb, _ = to_tensors(*data.batch(0, b), "cpu")
 
     def forward_only() -> None:
         with torch.inference_mode():
@@ -110,7 +110,7 @@ def main(results: Results) -> None:
         results.add(f"segment 640x480 on {name}", t_g, baseline="CPU 2 threads", baseline_seconds=t_seg,
                     memory_mib=torch.cuda.max_memory_allocated() / 2**20, note=f"{1 / t_g:.0f} fps")
         net.to(dev)
-        opt = torch.optim.AdamW(_param_groups(net, sc.weight_decay), lr=1e-3)
+        opt = torch.optim.AdamW(param_groups(net, sc.weight_decay), lr=1e-3)
 
         def gpu_step() -> None:
             step(dev)

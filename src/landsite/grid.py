@@ -118,8 +118,12 @@ class Grid:
         """Cell indices -> world coordinates (m) of the cell centres; raises on indices outside."""
         i = np.asarray(i)
         j = np.asarray(j)
-        if np.any((i < 0) | (i >= self.rows) | (j < 0) | (j >= self.cols)):
-            raise InputError(f"cell index outside the {self.rows} x {self.cols} grid")
+        i, j = np.broadcast_arrays(i, j)
+        bad = (i < 0) | (i >= self.rows) | (j < 0) | (j >= self.cols)
+        if np.any(bad):
+            k = tuple(np.argwhere(bad)[0])
+            raise InputError(f"cell index ({int(i[k])}, {int(j[k])}) is outside the "
+                             f"{self.rows} x {self.cols} grid")
         return (self.x0 + (j + 0.5) * self.cell_size, self.y0 + (i + 0.5) * self.cell_size)
 
     def centres(self) -> tuple[np.ndarray, np.ndarray]:

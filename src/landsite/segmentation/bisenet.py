@@ -20,9 +20,9 @@ The output is chosen explicitly by ``aux_mode`` (the model's attribute, or the `
   data after training.
 
 Input: (N, 3, H, W) RGB with values in [0, 255] (uint8 or float); the normalisation lives inside the
-model (buffers ``mean`` and ``std``). Any H, W >= 1 works; :class:`~landsite.segmentation.segmenter.
-BiSeNetSegmenter` pads to :data:`STRIDE` for exact alignment. Weights are initialised from an explicit
-:class:`torch.Generator` seeded by ``seed``; constructing a model never touches the global RNG.
+model (buffers ``mean`` and ``std``). Any H, W >= 1 works; :class:`BiSeNetSegmenter` pads to
+:data:`STRIDE` for exact alignment. Weights are initialised from an explicit :class:`torch.Generator`
+seeded by ``seed``; constructing a model never touches the global RNG.
 """
 
 from __future__ import annotations

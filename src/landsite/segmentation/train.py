@@ -135,14 +135,16 @@ def learning_rate(step: int, total: int, base: float, warmup: int, schedule: str
     raise InputError(f"unknown learning-rate schedule {schedule!r} (poly or cosine)")
 
 
-def _param_groups(model: torch.nn.Module, weight_decay: float) -> list[dict]:
+def param_groups(model: torch.nn.Module, weight_decay: float) -> list[dict]:
+    """AdamW parameter groups: weight decay on conv / linear weights, none on biases and norms."""
     decay, no_decay = [], []
     for name, p in model.named_parameters():
         (no_decay if p.ndim <= 1 or name.endswith(".bias") else decay).append(p)
     return [{"params": decay, "weight_decay": weight_decay}, {"params": no_decay, "weight_decay": 0.0}]
 
 
-def _to_tensors(rgb: np.ndarray, label: np.ndarray, device) -> tuple[torch.Tensor, torch.Tensor]:
+def to_tensors(rgb: np.ndarray, label: np.ndarray, device) -> tuple[torch.Tensor, torch.Tensor]:
+    """(N, H, W, 3) uint8 images and (N, H, W) label ids -> channels-last float and long tensors."""
     x = torch.from_numpy(np.ascontiguousarray(rgb)).permute(0, 3, 1, 2).float()
     x = x.contiguous(memory_format=torch.channels_last)  # about 15% faster training on CPU
     y = torch.from_numpy(np.ascontiguousarray(label)).long()
@@ -358,7 +360,7 @@ def train(data: str | Path, out: str | Path | None, cfg: Config | None = None, *
     weights = class_weights(images["train"].class_pixels, sc.class_weighting, sc.class_weight_power,
                             sc.class_weight_max)
     criterion = SegmentationLoss(weights, sc.ohem, sc.ohem_threshold).to(dev)
-    opt = torch.optim.AdamW(_param_groups(model, sc.weight_decay), lr=sc.learning_rate)
+    opt = torch.optim.AdamW(param_groups(model, sc.weight_decay), lr=sc.learning_rate)
     settings = {"seed": seed, "steps": total, "data": data_id,
                 "segmentation": {k: getattr(sc, k) for k in TRAINING_KEYS}}
     if checkpoint is None and out is not None and root is not None:
@@ -389,7 +391,7 @@ def train(data: str | Path, out: str | Path | None, cfg: Config | None = None, *
             lr = learning_rate(step, total, sc.learning_rate, sc.warmup_steps, sc.schedule)
             for g in opt.param_groups:
                 g["lr"] = lr
-            x, y = _to_tensors(*train_set.batch(step, sc.batch_size), dev)
+            x, y = to_tensors(*train_set.batch(step, sc.batch_size), dev)
             main, aux16, aux32 = model(x, mode="train")
             loss = criterion(main, y) + sc.aux_weight * (criterion(aux16, y) + criterion(aux32, y))
             opt.zero_grad(set_to_none=True)

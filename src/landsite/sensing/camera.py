@@ -176,10 +176,14 @@ def check_transform(t_wc: np.ndarray) -> np.ndarray:
     if t.shape != (4, 4):
         raise InputError(f"camera-to-world transform must be 4 x 4, got shape {t.shape}")
     if not np.all(np.isfinite(t)):
-        raise InputError("camera-to-world transform holds NaN or inf")
+        idx = tuple(int(k) for k in np.argwhere(~np.isfinite(t))[0])
+        raise InputError(f"camera-to-world transform holds {t[idx]} at index {idx}")
     r = t[:3, :3]
-    if not np.allclose(r.T @ r, np.eye(3), atol=1e-6) or np.linalg.det(r) < 0:
-        raise InputError("camera-to-world rotation is not a proper rotation matrix")
+    ortho = float(np.abs(r.T @ r - np.eye(3)).max())
+    det = float(np.linalg.det(r))
+    if ortho > 1e-6 or det < 0:
+        raise InputError(f"camera-to-world rotation is not a proper rotation matrix "
+                         f"(max |R^T R - I| = {ortho:.3g}, det = {det:.6g})")
     if not np.allclose(t[3], [0.0, 0.0, 0.0, 1.0]):
         raise InputError(f"camera-to-world last row must be [0, 0, 0, 1], got {t[3].tolist()}")
     return t
@@ -272,8 +276,11 @@ class Frame:
                 f"Frame.depth must be float32 of shape {(k.height, k.width)}, "
                 f"got {depth.dtype} {depth.shape}"
             )
-        if np.any(depth <= 0):
-            raise InputError("Frame.depth must be > 0 m where valid (NaN marks no hit)")
+        bad = depth <= 0
+        if bad.any():
+            r, c = (int(k) for k in np.argwhere(bad)[0])
+            raise InputError(f"Frame.depth must be > 0 m where valid (NaN marks no hit), got "
+                             f"{float(depth[r, c])!r} at row {r}, column {c}")
         object.__setattr__(self, "t_world_camera", check_transform(self.t_world_camera))
         object.__setattr__(self, "timestamp", _finite("Frame.timestamp", self.timestamp))
         object.__setattr__(self, "altitude", _finite("Frame.altitude", self.altitude))
