@@ -530,28 +530,41 @@ def test_core_modules_import_without_torch():
 # ---------------------------------------------------------------------------------------------
 
 
-def test_check_weights_renders_test_cities_and_compares_with_the_card(trained, tmp_path, monkeypatch):
-    from landsite.segmentation.train import check_weights
+def test_check_weights_renders_the_check_set_and_compares_with_the_card(trained, tmp_path, monkeypatch):
+    from landsite.segmentation import train as train_mod
+    from landsite.segmentation.bisenet import BiSeNetSegmenter
 
     monkeypatch.setenv("LANDSITE_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setitem(train_mod.CHECK_SET, "cities", 1)
+    monkeypatch.setitem(train_mod.CHECK_SET, "frames_per_city", 4)
     _, out = trained
     copy = tmp_path / "w.pt"
     copy.write_bytes(out.read_bytes())
     side = json.loads(sidecar_path(out).read_text())
     side["test_city_seeds"] = [7]
     side["dataset_config"] = load_config(overrides={"city": {"size_m": 120.0}}).model_dump(mode="json")
-    side["metrics"] = dict(side["metrics"], miou=1.0, ece=0.0)   # a card no tiny net can match
+    side.pop("check", None)
     sidecar_path(copy).write_text(json.dumps(side))
     cfg = load_config(overrides={"segmentation": {"image_size_px": 64, "min_band_pixels": 20}})
-    report = check_weights(copy, cities=1, frames_per_city=4, cfg=cfg)
-    assert report.measured["images"] == 4 and report.measured["pixels"] == 4 * 64 * 64
-    alts = [b["images"] for b in report.measured["bands"]]
+    with pytest.raises(FileFormatError, match="no check-set figures"):
+        train_mod.check_weights(copy, cfg=cfg)
+    check = train_mod.measure_check_set(BiSeNetSegmenter(copy), side, cfg)
+    assert check["metrics"]["images"] == 4 and check["metrics"]["pixels"] == 4 * 64 * 64
+    alts = [b["images"] for b in check["metrics"]["bands"]]
     assert sum(alts) == 4 and alts[-1] == 0                     # spread over 10-200 m only
-    assert any(f.startswith("miou") for f in report.failures)
+    side["check"] = check
+    sidecar_path(copy).write_text(json.dumps(side))
+    report = train_mod.check_weights(copy, cfg=cfg)              # the same set again: same figures
+    # (a 120 m city has no street furniture: that figure is "not measured", every other one passes)
+    assert all("not measured" in f for f in report.failures), report.failures
+    assert report.measured["miou"] == pytest.approx(check["metrics"]["miou"])
+    side["check"] = dict(check, metrics=dict(check["metrics"], miou=1.0, ece=0.0))  # no tiny net matches
+    sidecar_path(copy).write_text(json.dumps(side))
+    assert any(f.startswith("miou") for f in train_mod.check_weights(copy, cfg=cfg).failures)
     side["test_city_seeds"] = []
     sidecar_path(copy).write_text(json.dumps(side))
     with pytest.raises(FileFormatError, match="no test cities"):
-        check_weights(copy, cfg=cfg)
+        train_mod.measure_check_set(BiSeNetSegmenter(copy), side, cfg)
 
 
 def test_command_line_dataset_and_training(tmp_path):
@@ -578,3 +591,16 @@ def test_command_line_dataset_and_training(tmp_path):
     assert out.exists() and sidecar_path(out).exists() and (tmp_path / "data" / "checkpoints").is_dir()
     assert "model card" in (tmp_path / "card.md").read_text()
     assert main(["train-segmenter", "--data", str(tmp_path / "nowhere"), "--out", str(out)]) == 2
+
+
+def test_shipped_weights_reach_the_model_card_floor():
+    """The shipped model, on fresh frames of two of its unseen test cities, reaches 0.9 x every
+    model-card figure (ECE: at most the card's / 0.9 plus a small-sample slack)."""
+    from landsite.segmentation.bisenet import SHIPPED_WEIGHTS
+    from landsite.segmentation.train import check_weights
+
+    assert SHIPPED_WEIGHTS.exists(), "no shipped weights in the package"
+    report = check_weights()
+    assert report.failures == [], report.failures
+    assert report.measured["miou"] >= 0.9 * report.card["miou"]
+    assert report.card["miou"] > 0.4          # the card's own check-set figure is not a degenerate one

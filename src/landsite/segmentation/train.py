@@ -12,8 +12,9 @@ model is scored on the test split (:class:`~landsite.segmentation.metrics.Segmen
 weights and their sidecar (architecture, SHA-256, temperature, the scores = the model card's figures,
 the training record) are written with :func:`~landsite.segmentation.bisenet.save_weights`.
 
-:func:`check_weights` re-scores a weights file on freshly rendered frames of its own test cities and
-compares with its model card: the suite's quality check of the shipped weights is one call of it.
+:func:`check_weights` re-renders the fixed check set of a weights file's test cities
+(:data:`CHECK_SET`, scored when the weights were made and listed in the model card) and compares: the
+suite's quality check of the shipped weights is one call of it.
 """
 
 from __future__ import annotations
@@ -448,6 +449,8 @@ def train(data: str | Path, out: str | Path | None, cfg: Config | None = None, *
         "val_city_seeds": _split_seeds(root, "val") if root else [],
         "dataset_config": read_manifest(root).get("config") if root else None,
     }
+    if info["test_city_seeds"]:
+        info["check"] = measure_check_set(segmenter, info, cfg)
     model.set_mode("prob")
     sidecar = save_weights(model, out, info) if out is not None else {"metrics": test_scores, **info}
     if card is not None:
@@ -509,7 +512,19 @@ def model_card(sidecar: dict) -> str:
              f"* Test cities (unseen in training): {sidecar.get('test_city_seeds')}.", "",
              "## Figures on the test split", ""]
     lines.append(format_scores(sidecar["metrics"]))
-    return "\n".join(lines)
+    check = sidecar.get("check")
+    if check:
+        m = check["metrics"]
+        lines += ["", "## Suite check set", "",
+                  f"The test suite re-renders a fixed check set ({check['frames_per_city']} views of each "
+                  f"of test cities {check['city_seeds']}, altitudes stratified over the headline range, "
+                  f"seed {check['seed']}) and requires at least 0.9 x these figures (ECE: at most the "
+                  "figure / 0.9, or the target). They were measured on the same set when the weights were "
+                  "made; the set is small, so they scatter around the test-split figures above.", "",
+                  "| figure | check set |", "|---|---|"]
+        lines += [f"| {k} | {m[k]:.4f} |" for k in ("miou", "landable_accuracy", "furniture_recall", "ece",
+                                                       "ece_landable") if m.get(k) is not None]
+    return "\n".join(lines) + "\n"
 
 
 @dataclass
@@ -553,27 +568,41 @@ def render_check_frames(city_seeds: list[int], frames_per_city: int, cfg: Config
     return ImageSet(np.concatenate(rgb), label, np.concatenate(alt), np.concatenate(city_ids), counts)
 
 
-def check_weights(weights: str | Path | None = None, cities: int = 2, frames_per_city: int = 24,
-                  factor: float = 0.9, ece_slack: float = 0.02, cfg: Config | None = None,
-                  seed: int = 0) -> QualityReport:
-    """Score a weights file (default: the shipped one) on fresh frames of its test cities.
+#: The fixed check set of the shipped-weights test: views per test city, number of cities, view seed.
+CHECK_SET = {"cities": 2, "frames_per_city": 24, "seed": 0}
 
-    Frames are rendered from the first ``cities`` test-city seeds in the sidecar, with altitudes
-    spread evenly over the headline range, and the figures are compared with the model card's by
-    :func:`~landsite.segmentation.metrics.quality_failures` (floors of ``factor`` x the card; ECE
-    ceilings of the card / ``factor`` or the target, plus ``ece_slack``). About 10 s for the default
-    2 x 24 frames once the two cities are cached.
+
+def measure_check_set(segmenter, sidecar: dict, cfg: Config | None = None) -> dict:
+    """Score ``segmenter`` on the fixed check set of a sidecar's test cities (:data:`CHECK_SET`).
+
+    Returns the record stored in the sidecar under ``"check"``: the set's definition and its figures.
+    About 10 s once the two cities are cached.
+    """
+    cfg = load_config() if cfg is None else cfg
+    seeds = [int(x) for x in (sidecar.get("test_city_seeds") or [])[:CHECK_SET["cities"]]]
+    if not seeds:
+        raise FileFormatError("the weights' sidecar lists no test cities to check on")
+    images = render_check_frames(seeds, CHECK_SET["frames_per_city"], cfg, CHECK_SET["seed"],
+                                 sidecar.get("dataset_config"))
+    return {"city_seeds": seeds, "frames_per_city": CHECK_SET["frames_per_city"], "seed": CHECK_SET["seed"],
+            "metrics": evaluate(segmenter, images, cfg)}
+
+
+def check_weights(weights: str | Path | None = None, factor: float = 0.9,
+                  cfg: Config | None = None) -> QualityReport:
+    """Re-measure a weights file (default: the shipped one) on its sidecar's check set.
+
+    The figures are compared by :func:`~landsite.segmentation.metrics.quality_failures` with those the
+    model card lists for the same check set (floors of ``factor`` x the card; ECE ceilings of the card /
+    ``factor`` or the target). Catches a changed inference path, renderer, city generator or weights.
     """
     seg = BiSeNetSegmenter(weights)
     side = seg.info
-    cfg = load_config() if cfg is None else cfg
-    seeds = list(side.get("test_city_seeds") or [])[:cities]
-    if not seeds:
-        raise FileFormatError("the weights' sidecar lists no test cities to check on")
-    images = render_check_frames(seeds, frames_per_city, cfg, seed, side.get("dataset_config"))
-    measured = evaluate(seg, images, cfg)
-    card = side.get("metrics", {})
-    return QualityReport(measured, card, quality_failures(measured, card, factor, ece_slack))
+    card = (side.get("check") or {}).get("metrics")
+    if not card:
+        raise FileFormatError("the weights' sidecar has no check-set figures; re-run train-segmenter")
+    measured = measure_check_set(seg, side, cfg)["metrics"]
+    return QualityReport(measured, card, quality_failures(measured, card, factor))
 
 
 def describe_weights(weights: str | Path) -> str:
