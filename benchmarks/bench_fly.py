@@ -2,9 +2,10 @@
 
 Each run is a fresh process (``python -m landsite.cli fly --seed 1 --out DIR``) with its own city
 cache (``$LANDSITE_CACHE``): **cold** generates and caches the city, **warm** loads it. The oracle is
-timed cold and warm, BiSeNet warm when its shipped weights exist. Per stage (render, segment,
-trials, belief, plan, flight, io) the seconds come from ``mission.json``; each stage is also given as
-a share of its run's wall time, and each total against the warm oracle run measured here.
+timed cold and warm, and so is BiSeNet when its shipped weights exist (its cold run starts from an
+empty cache of its own). Per stage (render, segment, trials, belief, plan, flight, io) the seconds
+come from ``mission.json``; each stage is also given as a share of its run's wall time, and each
+total against the warm oracle run measured here.
 Targets (warm): under 30 s with the oracle, under 5 minutes with BiSeNet.
 
 Run: ``python -m benchmarks fly``.
@@ -63,8 +64,13 @@ def main(results: Results) -> None:
         results.add("fly: city generation (cold - warm)", cold - warm, baseline="warm oracle",
                     baseline_seconds=warm)
         if default_sensor() == "bisenet":
-            wall, rec = _fly(tmp / "bisenet-warm", cache, "bisenet")
-            _report(results, "bisenet warm", wall, rec, "bisenet", warm, True)
+            b_cache = tmp / "cache-bisenet"  # empty: the cold run generates the city again
+            b_cold, rec_b_cold = _fly(tmp / "bisenet-cold", b_cache, "bisenet")
+            b_warm, rec_b_warm = _fly(tmp / "bisenet-warm", b_cache, "bisenet")
+            _report(results, "bisenet warm", b_warm, rec_b_warm, "bisenet", warm, True)
+            _report(results, "bisenet cold", b_cold, rec_b_cold, "bisenet", warm, False)
+            results.add("fly bisenet: city generation (cold - warm)", b_cold - b_warm,
+                        baseline="warm bisenet", baseline_seconds=b_warm)
         else:
             print("fly bisenet: skipped (no shipped BiSeNet weights)")
 

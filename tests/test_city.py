@@ -19,7 +19,7 @@ from landsite.grid import Grid
 from landsite.labels import LANDABLE, NUM_CLASSES, TRANSIENT, label_id
 from landsite.world import city as city_mod
 from landsite.world.city import City, generate_city, load_city, read_city, save_city
-from landsite.world.prior_map import PAVEMENT, majority_labels, operator_prior_map
+from landsite.world.prior_map import PAVEMENT, majority_labels, operator_prior_map, stale_statistics
 from landsite.world.transients import KIND_PERSON
 
 BUILDING, ROAD, SIDEWALK, PLAZA = (label_id(n) for n in ("building", "road", "sidewalk", "plaza"))
@@ -164,7 +164,8 @@ def test_prior_map_of_a_hand_built_world():
     pm = operator_prior_map(c, grid_cell=2.0)
     assert pm.label.tolist() == [[ROAD, ROAD], [ROAD, BUILDING]]
     assert pm.height.tolist() == [[0.0, 0.0], [0.0, 12.0]]
-    assert pm.stale_share == 0.0 and pm.n_pavement == 0
+    st = stale_statistics(c, pm)
+    assert st.share == 0.0 and st.n_pavement == 0
     with pytest.raises(InputError, match="0.75 m"):
         operator_prior_map(c, grid_cell=0.75)
     with pytest.raises(InputError, match="whole number"):
@@ -175,8 +176,9 @@ def test_prior_map_of_a_hand_built_world():
 def test_staleness_share_is_what_was_asked(seed, share):
     c = city_of(seed) if share == 0.03 else city_of(seed, stale_share=share)
     pm = operator_prior_map(c, small_cfg())
-    assert pm.n_pavement > 1000
-    assert abs(pm.stale_share - share) <= max(0.004, 0.1 * share)
+    st = stale_statistics(c, pm)
+    assert st.n_pavement > 1000
+    assert abs(st.share - share) <= max(0.004, 0.1 * share)
     # the changes are hazards the map does not know: nothing landable in the truth, pavement before
     for _, r0, r1, c0, c1 in c.changes:
         assert not LANDABLE[c.label[r0:r1, c0:c1]].any()
@@ -192,7 +194,7 @@ def test_staleness_share_is_what_was_asked(seed, share):
 def test_no_staleness_when_none_is_asked():
     c = city_of(7, stale_share=0.0)
     assert len(c.changes) == 0
-    assert operator_prior_map(c, small_cfg(stale_share=0.0)).stale_share == 0.0
+    assert stale_statistics(c, operator_prior_map(c, small_cfg(stale_share=0.0))).share == 0.0
     static = ~TRANSIENT[c.label]
     assert np.array_equal(c.prior_label[static], c.label[static])
 

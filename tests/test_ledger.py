@@ -180,16 +180,45 @@ def test_bad_levels_and_parameters():
         LevelModel(40.0, 1.0, 0.9, 0.1)
 
 
-def test_from_config_broadcasts_and_checks_lengths():
-    cfg = load_config(overrides={"sensing": {"hit": [0.9, 0.95, 0.97]}}).sensing
-    ledger = LevelLedger.from_config(GRID, [100.0, 60.0, 30.0], cfg)
+THREE = {"mission": {"levels": [100.0, 60.0, 30.0], "level_budget_s": [100.0]},
+         "sensing": {"hit": [0.9, 0.95, 0.97]}}
+
+
+def test_from_config_broadcasts_and_honours_the_belief_model():
+    cfg = load_config(overrides=THREE)
+    ledger = LevelLedger.from_config(GRID, cfg)
+    assert [m.altitude for m in ledger.levels] == [100.0, 60.0, 30.0]
     assert [m.hit for m in ledger.levels] == [0.9, 0.95, 0.97]
-    assert {m.theta for m in ledger.levels} == {SensingConfig().theta}
-    assert ledger.tolerance == cfg.level_tolerance and ledger.rho == cfg.rho
-    with pytest.raises(ConfigError, match="sensing.hit has 3 entries but the mission has 2"):
-        LevelLedger.from_config(GRID, [100.0, 60.0], cfg)
-    with pytest.raises(ConfigError, match="out of range"):
-        load_config(overrides={"sensing": {"false_alarm": [0.1, 1.0]}})
+    assert {m.theta for m in ledger.levels} == {SensingConfig().theta} and SensingConfig().theta > 0
+    assert ledger.tolerance == cfg.sensing.level_tolerance and ledger.rho == cfg.sensing.rho
+    # the binomial belief has independent trials: theta is 0 at every level
+    binomial = load_config(overrides={**THREE, "mission": {**THREE["mission"], "belief": "binomial"}})
+    assert [m.theta for m in LevelLedger.from_config(GRID, binomial).levels] == [0.0, 0.0, 0.0]
+    assert [m.hit for m in LevelLedger.from_config(GRID, binomial).levels] == [0.9, 0.95, 0.97]
+
+
+@pytest.mark.parametrize(("overrides", "message"), [
+    ({"sensing": {"hit": [0.9, 0.95]}}, "sensing.hit has 2 entries but the mission has 6 levels"),
+    ({"sensing": {"false_alarm": [0.1, 1.0]}}, "sensing.false_alarm value 1.0 is out of range"),
+    ({"sensing": {"hit": 0.3, "false_alarm": 0.4}}, "sensing.false_alarm = 0.4 must be below sensing.hit"),
+    ({"sensing": {"level_tolerance": 20.0}}, "150 m and 110 m are not more than twice sensing.level_tol"),
+])
+def test_sensor_model_errors_are_caught_when_the_configuration_loads(overrides, message):
+    with pytest.raises(ConfigError, match=message):
+        load_config(overrides=overrides)
+
+
+def test_judge_applies_the_trial_rules_without_recording():
+    led = new_ledger()
+    frame = flat_frame(61.0, 61.0, 32.0, 0)
+    counts = count_cells(frame, probabilities(frame, hazard=(60.0, 61.0, 60.0, 62.0)), GRID)
+    clean = CELL + 2  # x in [64, 66): sidewalk only
+    far = 5 * 60 + 5  # outside the footprint
+    out = led.judge(frame, counts, np.array([[CELL, clean, far]]))
+    assert out.dtype == np.int8 and out.tolist() == [[0, 1, -1]]
+    assert led.open_level is None and not led.tried(1).any()  # nothing recorded
+    with pytest.raises(InputError, match="cell id 3600 of frame 0 is outside the grid"):
+        led.add_view(frame, CellCounts(np.array([3600]), np.array([9], np.int32), np.array([9], np.int32), 0))
 
 
 # ------------------------------------------------------------------------------- persistence

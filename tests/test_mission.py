@@ -1,6 +1,7 @@
 """The closed loop (landsite.mission.run) and `landsite fly`, on small generated and hand-built cities.
 
-Budget: about 1-2 minutes on two free cores (ten 200 m cities with the oracle dominate).
+Budget: about 1-2 minutes on two free cores (ten 200 m cities with the oracle dominate; each
+hand-built 100 m world flies in about 2 s).
 """
 
 from __future__ import annotations
@@ -15,12 +16,17 @@ import pytest
 from landsite.cli import main
 from landsite.config import load_config
 from landsite.errors import ConfigError, FileFormatError
+from landsite.experiments.evaluate import evaluate_touchdown, with_verdict
 from landsite.grid import Grid
 from landsite.labels import label_id
+from landsite.mission.reachability import check_reachability, reachability
 from landsite.mission.run import Mission
+from landsite.prior import prior_table
 from landsite.segmentation.oracle import OracleSegmenter
 from landsite.sim.embedded import EmbeddedSimulator
+from landsite.world.canvas import CHANGE_KIND
 from landsite.world.city import City
+from landsite.world.truth import block_safe, cell_safe
 
 SMALL = {"city": {"size_m": 200.0}}
 NO_NOISE = {"flight": {"navigation_noise": False}}
@@ -35,9 +41,12 @@ def _cfg(*overrides: dict):
 
 
 def fly(cfg, seed: int, sim=None, **kw) -> tuple[dict, Mission]:
+    """Fly a mission with the oracle; the record comes back with the evaluator's verdict in it."""
     sim = EmbeddedSimulator(cfg, seed) if sim is None else sim
     mission = Mission(cfg, sim, OracleSegmenter(sim, cfg, seed=seed), seed=seed, sensor="oracle", **kw)
-    return mission.run(), mission
+    rec = mission.run()
+    assert rec["site_safe"] is None  # the mission itself never knows the truth
+    return with_verdict(rec, evaluate_touchdown(sim, rec)), mission
 
 
 # ---- a hand-built world: two plazas, a tower between them ------------------------------------
@@ -100,6 +109,13 @@ def _strip(record: dict) -> dict:
     return out
 
 
+@pytest.fixture(scope="module")
+def world_ref():
+    """The two-plaza world's mission, flown once for the tests that compare against it."""
+    cfg = _cfg(WORLD_CFG)
+    return fly(cfg, 0, sim=world_sim(cfg))
+
+
 # ---- generated cities --------------------------------------------------------------------------
 
 
@@ -121,24 +137,28 @@ def test_ten_small_cities_land_safely_with_the_oracle():
 def test_navigation_noise_run_lands_safely_within_the_error():
     cfg = _cfg(SMALL)  # navigation noise on (the default)
     assert cfg.flight.navigation_noise
-    rec, _ = fly(cfg, 3)
-    assert rec["outcome"] in ("landed", "no_site")
-    if rec["outcome"] == "landed":
-        td = rec["touchdown"]
-        assert rec["site_safe"] is True
-        assert td["error_m"] < 2.0 * math.hypot(cfg.flight.gnss_sigma, 40 * math.tan(math.radians(0.3))) + 1.0
-        k = rec["site"]["k"]
-        # the true touchdown is inside the declared site: the margin covered the error
-        half = k * cfg.grid.cell_size / 2 - cfg.flight.drone_radius
-        assert abs(td["true"][0] - rec["site"]["x"]) <= half and abs(td["true"][1] - rec["site"]["y"]) <= half
+    rec, _ = fly(cfg, 3)  # a seed that lands (pinned: the test must not pass on a no_site)
+    assert rec["outcome"] == "landed" and rec["site_safe"] is True
+    td = rec["touchdown"]
+    sigma = math.hypot(cfg.flight.gnss_sigma, 40 * math.tan(math.radians(0.3)))
+    assert 0.1 < td["error_m"] < 2.0 * sigma + 1.0
+    k = rec["site"]["k"]
+    # the true touchdown is inside the declared site: the margin covered the error
+    half = k * cfg.grid.cell_size / 2 - cfg.flight.drone_radius
+    assert abs(td["true"][0] - rec["site"]["x"]) <= half and abs(td["true"][1] - rec["site"]["y"]) <= half
+    # the trajectory is the navigation's: it ends where the drone believes it touched down, over the
+    # site; the true touchdown point is recorded apart
+    _, x, y, _ = rec["trajectory"][-1]
+    assert (x, y) == pytest.approx((rec["site"]["x"], rec["site"]["y"]), abs=1e-6)
+    assert math.hypot(x - td["true"][0], y - td["true"][1]) == pytest.approx(td["error_m"])
 
 
 # ---- the hand-built world ----------------------------------------------------------------------
 
 
-def test_tower_between_footprints_is_flown_over_and_a_plaza_is_found():
+def test_tower_between_footprints_is_flown_over_and_a_plaza_is_found(world_ref):
     cfg = _cfg(WORLD_CFG)
-    rec, _ = fly(cfg, 0, sim=world_sim(cfg))
+    rec, _ = world_ref
     assert rec["outcome"] == "landed" and rec["site_safe"] is True
     x0, x1, y0, y1 = PLAZA_A
     assert x0 <= rec["site"]["x"] <= x1 and y0 <= rec["site"]["y"] <= y1  # nearest the destination
@@ -154,9 +174,9 @@ def test_tower_between_footprints_is_flown_over_and_a_plaza_is_found():
     assert any(f["level"] == 6 and f["x"] > TOWER[1] for f in rec["frames"])
 
 
-def test_person_walking_onto_the_site_makes_the_hover_check_move_on():
+def test_person_walking_onto_the_site_makes_the_hover_check_move_on(world_ref):
     cfg = _cfg(WORLD_CFG)
-    ref, m = fly(cfg, 0, sim=world_sim(cfg))
+    ref, m = world_ref
     first = ref["decisions"]["sites"][0]
     hover = next(f for f in ref["frames"] if f["purpose"] == "hover_check")
     last_confirm = max(f["t"] for f in ref["frames"] if f["purpose"] == "confirm")
@@ -198,9 +218,9 @@ def test_budget_abort():
 
 
 @pytest.mark.parametrize("stop_at", [3, 9])
-def test_resume_gives_the_same_record(tmp_path, stop_at):
+def test_resume_gives_the_same_record(tmp_path, stop_at, world_ref):
     cfg = _cfg(WORLD_CFG)
-    ref, _ = fly(cfg, 0, sim=world_sim(cfg), state_dir=tmp_path / "ref")
+    ref, _ = world_ref
 
     def interrupt(event, info):
         if event == "frame" and info["frames"] == stop_at:
@@ -214,7 +234,9 @@ def test_resume_gives_the_same_record(tmp_path, stop_at):
     m.resume()
     assert len(m.frames) == stop_at - 1
     rec = m.run()
+    rec = with_verdict(rec, evaluate_touchdown(sim, rec))
     assert _strip(rec) == _strip(ref)
+    assert np.array_equal(m.planner.obstacle_height, world_ref[1].planner.obstacle_height)
     assert len(m.thumbs) == len(rec["frames"])
     # a resume with another seed or configuration is refused
     other = _cfg(WORLD_CFG, {"mission": {"tau_land": 0.3}})
@@ -259,6 +281,10 @@ def test_cli_fly_writes_the_outputs_and_resumes(tmp_path, capsys):
     ("[mission]\nlevels = [100.0, 200.0, 40.0]\nlevel_budget_s = [300.0]\n", "strictly decreasing"),
     ("[mission]\ntau_land = 0.9\n", "tau_land = 0.9 is unreachable"),
     ("[mission]\nclearance_margin = 0.5\n", "below 2 sigma"),
+    ("[sensing]\ntheta = [0.1, 0.2]\n", "sensing.theta has 2 entries but the mission has 6 levels"),
+    ("[sensing]\nhit = 0.3\nfalse_alarm = 0.4\n", "sensing.false_alarm = 0.4 must be below sensing.hit"),
+    ("[sensing]\nlevel_tolerance = 20.0\n", "not more than twice sensing.level_tolerance"),
+    ("[prior.table]\nsidewalk = [40.0, 1.0]\n", "met by a prior alone"),
 ])
 def test_bad_configuration_is_a_clear_error_before_flying(tmp_path, capsys, toml, message):
     conf = tmp_path / "bad.toml"
@@ -284,3 +310,149 @@ def test_unreachable_tau_land_is_refused_by_the_mission():
     cfg = _cfg(WORLD_CFG, {"mission": {"tau_land": 0.6}})
     with pytest.raises(ConfigError, match="unreachable"):
         Mission(cfg, world_sim(cfg), OracleSegmenter(world_sim(cfg), cfg), seed=0)
+
+
+# ---- the touchdown, the stale crane, the one safe site, wiring -----------------------------------
+
+
+@pytest.mark.parametrize("when", ["during the descent", "after the touchdown"])
+def test_a_touchdown_always_ends_as_landed(world_ref, when):
+    # GIVEN the reference mission: the land command at t_cmd, the touchdown at t_down
+    ref, _ = world_ref
+    t_cmd, t_down = ref["trajectory"][-2][0], ref["trajectory"][-1][0]
+    assert ref["outcome"] == "landed" and t_down - t_cmd > 10.0  # a 40 m descent at 3 m/s
+    budget = t_cmd + 0.5 * (t_down - t_cmd) if when == "during the descent" else t_down + 1.0
+    cfg = _cfg(WORLD_CFG, {"mission": {"time_budget_s": budget}})
+    rec, m = fly(cfg, 0, sim=world_sim(cfg))
+    if when == "during the descent":
+        # THEN the budget is checked before the descent is commanded: aborted in the air, no touchdown
+        assert rec["outcome"] == "aborted" and rec["touchdown"] is None and rec["site"] is None
+        assert rec["site_safe"] is None and not any(c[0] == "land" for c in m.commands)
+        assert "descent" in rec["decisions"]["transitions"][-1]["why"]
+    else:
+        # a touchdown is landed, whatever its descent cost
+        assert rec["outcome"] == "landed" and rec["site_safe"] is True
+    # never an aborted mission with a touchdown
+    assert (rec["outcome"] == "landed") == (rec["touchdown"] is not None)
+
+
+JIB = (49.0, 51.0, 20.0, 80.0)  # x0, x1, y0, y1 (m)
+JIB_H = 45.0
+
+
+def jib_world() -> City:
+    """100 m of road, plazas at the west and east edges, and between them a tower crane's jib, 45 m up
+    (a 2 m strip in a 2.5-D world), that went up after the operator's map was made."""
+    n = round(100.0 / TEX)
+    label = np.full((n, n), label_id("road"), np.uint8)
+    height = np.zeros((n, n), np.float32)
+    albedo = np.full((n, n, 3), 85, np.uint8)
+    for b in ((2.0, 18.0, 40.0, 56.0), (82.0, 98.0, 40.0, 56.0)):
+        label[_box(b)], albedo[_box(b)] = label_id("plaza"), (205, 195, 185)
+    prior = label.copy()
+    s = _box(JIB)
+    label[s], height[s], albedo[s] = label_id("construction"), JIB_H, (220, 180, 40)
+    changes = np.array([[CHANGE_KIND["construction"], s[0].start, s[0].stop, s[1].start, s[1].stop]],
+                       np.int32)
+    return City(Grid(0.0, 0.0, TEX, n, n), height, label, albedo, prior_label=prior, changes=changes)
+
+
+def test_a_stale_crane_is_sensed_and_flown_over(monkeypatch):
+    cfg = _cfg(NO_NOISE)
+    sim = EmbeddedSimulator(cfg, 0, city=jib_world())
+    assert sim.prior_map().height.max() == 0.0  # the operator's map does not know the jib
+    rec, m = fly(cfg, 0, sim=sim)
+    # THEN the depth of the frames raised the obstacle map over the jib, and no leg went through it
+    assert rec["outcome"] == "landed" and rec["site_safe"] is True and rec["error"] is None
+    assert sum(f.get("obstacles_raised", 0) for f in rec["frames"]) > 0
+    jj = slice(round(JIB[0] / 2), round(JIB[1] / 2))
+    assert m.planner.obstacle_height[10:40, jj].min() >= JIB_H - 1.0
+    assert m.spec.obstacle_height[10:40, jj].max() == 0.0  # the prior is as it was
+    traj = np.array(rec["trajectory"])
+    crossings = [(a, b) for a, b in itertools.pairwise(traj)
+                 if min(a[1], b[1]) < JIB[1] and max(a[1], b[1]) > JIB[0]]
+    assert crossings and all(min(a[3], b[3]) >= JIB_H + cfg.mission.transit_margin - 1.0
+                             for a, b in crossings)
+    # and without sensed heights the same mission flies into it at the confirm level
+    from landsite.mission.planner import MissionPlanner
+
+    monkeypatch.setattr(MissionPlanner, "sensed", lambda self, cells, heights: 0)
+    blind, _ = fly(cfg, 0, sim=EmbeddedSimulator(cfg, 0, city=jib_world()))
+    assert blind["outcome"] == "collision"
+
+
+def one_site_world() -> City:
+    """Road, two 30 m buildings, a plaza the operator's map shows but that is a building site now, and
+    an 8 m x 8 m sidewalk whose cell-aligned core holds exactly one safe 3 x 3 site (cells 23-25 x 7-9)."""
+    n = round(100.0 / TEX)
+    label = np.full((n, n), label_id("road"), np.uint8)
+    height = np.zeros((n, n), np.float32)
+    albedo = np.full((n, n, 3), 85, np.uint8)
+    label[_box((13.0, 21.0, 45.0, 53.0))], albedo[_box((13.0, 21.0, 45.0, 53.0))] = label_id("sidewalk"), 190
+    for b in ((2.0, 40.0, 2.0, 30.0), (60.0, 98.0, 2.0, 30.0)):
+        label[_box(b)], height[_box(b)], albedo[_box(b)] = label_id("building"), 30.0, (120, 118, 115)
+    prior = label.copy()
+    decoy = _box((60.0, 90.0, 60.0, 90.0))
+    prior[decoy] = label_id("plaza")
+    label[decoy], albedo[decoy] = label_id("construction"), (150, 120, 90)
+    return City(Grid(0.0, 0.0, TEX, n, n), height, label, albedo, prior_label=prior)
+
+
+def test_a_world_with_exactly_one_safe_site_finds_it_in_the_closed_loop():
+    cfg = _cfg(NO_NOISE)
+    city = one_site_world()
+    sim = EmbeddedSimulator(cfg, 0, city=city)
+    safe_sites = np.argwhere(block_safe(cell_safe(city, sim.grid, cfg), 3))
+    assert safe_sites.tolist() == [[23, 7]]  # truth: one site, and only one
+    rec, _ = fly(cfg, 0, sim=sim)
+    assert rec["outcome"] == "landed" and rec["site_safe"] is True
+    assert (rec["site"]["i0"], rec["site"]["j0"]) == (23, 7)
+    assert rec["decisions"]["stages"][-1]["sites_reaching_tau_land"] == 1
+
+
+def test_the_mission_builds_its_evidence_for_the_belief_model():
+    cfg = _cfg(WORLD_CFG, {"mission": {"belief": "binomial"}})
+    sim = world_sim(cfg)
+    m = Mission(cfg, sim, OracleSegmenter(sim, cfg), seed=0)
+    assert [lv.theta for lv in m.ledger.levels] == [0.0] * 6  # independent trials: theta = 0
+    assert [lv.hit for lv in m.ledger.levels] == [cfg.sensing.hit] * 6
+    assert m.pipeline.ledger is m.ledger and m.pipeline.belief is m.belief
+    gbd = Mission(_cfg(WORLD_CFG), sim, OracleSegmenter(sim, cfg), seed=0)
+    assert {lv.theta for lv in gbd.ledger.levels} == {cfg.sensing.theta}
+
+
+def test_make_segmenter_passes_the_segmentation_configuration(monkeypatch):
+    import landsite.segmentation.bisenet as bisenet
+    from landsite.mission.run import make_segmenter
+
+    got = {}
+
+    class Recorder:
+        def __init__(self, **kw):
+            got.update(kw)
+
+    monkeypatch.setattr(bisenet, "BiSeNetSegmenter", Recorder)
+    cfg = _cfg({"segmentation": {"threads": 3, "batch_frames": 2}})
+    make_segmenter("bisenet", None, cfg, 0)
+    assert got == {"threads": 3, "batch_frames": 2}
+
+
+def test_reachability_table_and_a_tau_land_met_by_a_prior_alone():
+    from scipy import stats
+
+    # the binomial belief with a perfect sensor: L successes give Beta(a + L, b) exactly
+    cfg = _cfg({"mission": {"belief": "binomial"}, "sensing": {"hit": 1.0, "false_alarm": 0.0}})
+    table = prior_table(cfg.prior.table)
+    reach = reachability(cfg, table)
+    row = next(r for r in reach.rows if r.label == "sidewalk")
+    a, b = table["sidewalk"]
+    n, k = len(cfg.mission.levels), reach.k
+    assert row.prior_exceedance == pytest.approx(stats.beta.sf(0.5, a, b), rel=1e-9)
+    assert row.best_exceedance == pytest.approx(stats.beta.sf(0.5, a + n, b), rel=1e-9)
+    assert row.best_site_score == pytest.approx(1 - k * k * stats.beta.cdf(0.5, a + n, b), rel=1e-9)
+    assert reach.best.label in ("sidewalk", "plaza") and not reach.problems()
+    assert "verdict: OK" in reach.format()
+    # a prior that alone reaches tau_land is refused: the observations would not matter
+    easy = _cfg({"prior": {"table": {"sidewalk": [40.0, 1.0]}}})
+    with pytest.raises(ConfigError, match="met by a prior alone: 3 x 3 sidewalk cells score"):
+        check_reachability(easy)

@@ -45,12 +45,15 @@ class WorldSegmenter:
         return (np.arange(NUM_CLASSES)[:, None, None] == lab[None]).astype(np.float32)
 
 
-def make(levels=(40.0, 10.0), segmenter=None):
-    cfg = load_config().sensing
-    ledger = LevelLedger.from_config(GRID, list(levels), cfg)
+def config(levels=(40.0, 10.0), belief: str = "gbd"):
+    return load_config(overrides={"mission": {"levels": list(levels), "level_budget_s": [100.0],
+                                              "belief": belief}})
+
+
+def make(levels=(40.0, 10.0), segmenter=None, belief_model: str = "gbd"):
     belief = BeliefGrid(np.full(GRID.shape, 2.0), np.full(GRID.shape, 2.0), n_max=len(levels))
     seg = segmenter or WorldSegmenter()
-    return SensingPipeline.from_config(seg, ledger, belief, cfg), seg, belief
+    return SensingPipeline.from_config(seg, belief, GRID, config(levels, belief_model)), seg, belief
 
 
 def test_a_descent_gives_one_trial_per_level_and_reports_what_changed():
@@ -112,7 +115,7 @@ def test_bad_segmenter_output_and_bad_wiring():
         pipe.process(nadir(101.0, 101.0, 40.0, 0))
     assert pipe.ledger.open_level is None  # nothing was recorded
     _, seg, belief = make()
-    ledger = LevelLedger.from_config(GRID, [40.0, 10.0], load_config().sensing)
+    ledger = LevelLedger.from_config(GRID, config())
     with pytest.raises(InputError, match="segment"):
         SensingPipeline(object(), ledger, belief)
     with pytest.raises(InputError, match="LevelLedger"):
@@ -134,3 +137,30 @@ def test_pose_outside_the_grid_and_no_valid_depth():
                   frame_id=1)
     assert len(pipe.process(blind).counts) == 0
     assert len(pipe.close_level()) == 0 and belief.trial_counts().sum() == 0
+
+
+def test_from_config_is_the_one_construction_path_and_honours_the_belief_model():
+    gbd, _, _ = make()
+    binomial, _, belief = make(belief_model="binomial")
+    theta = load_config().sensing.theta
+    assert [m.theta for m in gbd.ledger.levels] == [theta, theta] and theta > 0
+    assert [m.theta for m in binomial.ledger.levels] == [0.0, 0.0]
+    assert [m.altitude for m in binomial.ledger.levels] == [40.0, 10.0]
+    # a saved ledger is taken as it is, if it has the configuration's grid and levels
+    again = SensingPipeline.from_config(WorldSegmenter(), belief, GRID, config(belief="binomial"),
+                                        ledger=binomial.ledger)
+    assert again.ledger is binomial.ledger
+    with pytest.raises(InputError, match="not those of the configuration"):
+        SensingPipeline.from_config(WorldSegmenter(), belief, GRID, config(), ledger=binomial.ledger)
+
+
+def test_check_judges_cells_with_the_ledger_rules_and_records_nothing():
+    pipe, seg, belief = make()
+    frame = nadir(101.0, 101.0, 10.0, 0)  # level 2, GSD 0.125 m: 256 px per cell
+    out, upd = pipe.check(frame, np.array([CELL, CELL + 1, 0]))
+    assert out.tolist() == [0, 1, -1] and out.dtype == np.int8  # half hazard; clean; not seen
+    assert upd.views is None and upd.closed is None and seg.calls == 1
+    assert pipe.ledger.open_level is None and belief.trial_counts().sum() == 0
+    # the counts carry the sensed surface height of each cell: the flat ground, z = 0
+    z = upd.counts.surface_z
+    assert np.allclose(z, 0.0, atol=1e-9) and len(z) == len(upd.counts) and pipe.min_points == 3

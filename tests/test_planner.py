@@ -477,3 +477,91 @@ def test_mission_code_cannot_reach_truth():
             "'landsite.segmentation', 'torch', 'matplotlib'))])")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+# ---- sensed obstacles, the descent budget, the summed-area sums -------------------------------
+
+
+def test_sensed_obstacles_raise_the_map_for_transits_and_captures():
+    spec = make_spec()
+    p = MissionPlanner(spec)
+    p.start((100.0, 100.0, 100.0))
+    g = spec.grid
+    # GIVEN a crane the prior does not know: sensed at 50 m in cell (50, 50) (x, y in [100, 102))
+    crane = 50 * g.cols + 50
+    assert p.sensed([crane, crane + 1], [50.0, -0.3]) == 1  # the ground below 0 m changes nothing
+    assert p.sensed([crane], [20.0]) == 0 and p.obstacle_height[50, 50] == 50.0  # max(prior, sensed)
+    assert spec.obstacle_height.max() == 0.0  # the prior stays as it was
+    cells, heights = p.raised_obstacles()
+    assert cells.tolist() == [crane] and heights.tolist() == [50.0]
+    # THEN a transit across it climbs over it with the margin
+    legs = p.transit((80.0, 101.0, 40.0), (120.0, 101.0, 40.0))
+    assert [w[2] for w in legs] == [60.0, 60.0, 40.0]
+    # and a planned capture point next to it is skipped, not flown into
+    cap = p.next_capture()
+    i, j, _ = g.world_to_cell(cap.x, cap.y)
+    assert p.sensed([int(i) * g.cols + int(j)], [cap.z - 5.0]) == 1
+    nxt = p.next_capture()
+    assert nxt is not cap and p.stages[-1].record["skipped_unsafe"] == 1
+    # a restored planner gets the same map back from raised_obstacles()
+    meta, arrays = p.state_dict()
+    q = MissionPlanner.from_state_dict(spec, meta, arrays)
+    q.sensed(*p.raised_obstacles())
+    assert np.array_equal(q.obstacle_height, p.obstacle_height) and q.next_capture() == nxt
+    with pytest.raises(InputError, match="sensed height nan m of cell 7"):
+        p.sensed([7], [np.nan])
+    with pytest.raises(InputError, match="cell index 10000 is not a flat index"):
+        p.sensed([10000], [1.0])
+    # with a tolerance, the ground lifted a little by the navigation's errors raises nothing
+    r = MissionPlanner(make_spec(sensed_tolerance=3.0))
+    assert r.sensed([7, 8], [2.9, 3.1]) == 1 and r.raised_obstacles()[0].tolist() == [8]
+
+
+def test_the_descent_is_commanded_only_when_the_budgets_cover_it():
+    spec = make_spec()
+    fit = one_block_world()
+    d = Driver(spec, fit)
+    p = d.run(MissionPlanner(spec), stop=lambda q: q.state is State.LAND)
+    t = p.time_s
+    assert p.descent_fits(t, 200.0 * t, 0.0, 40.0) and p.state is State.LAND
+    # 40 m at 3 m/s is 13.3 s: a budget that ends during the descent aborts before it, in the air
+    tight = make_spec(time_budget_s=t + 10.0)
+    q = Driver(tight, fit).run(MissionPlanner(tight), stop=lambda q: q.state is State.LAND)
+    assert not q.descent_fits(t, 200.0 * t, 0.0, 40.0)
+    assert q.state is State.ABORTED and q.log[-1]["descent_s"] == pytest.approx(40.0 / 3.0)
+    # once touched down, a spent budget changes nothing: the mission landed
+    p.touched_down()
+    assert not p.update_totals(1e9, 1e12, 0.0) and p.state is State.LANDED
+    with pytest.raises(InputError, match="only valid in state 'land'"):
+        p.descent_fits(t, 0.0, 0.0, 40.0)
+
+
+def test_level_closed_errors_name_the_bad_value():
+    p = MissionPlanner(make_spec())
+    p.start((100.0, 100.0, 100.0))
+    while p.next_capture() is not None:
+        p.captured()
+    e = np.zeros((100, 100))
+    with pytest.raises(InputError, match=r"outcomes must be 0 or 1, got 2 for cell \(0, 5\)"):
+        p.level_closed([3, 5], [1, 2], e, (0, 0, 0))
+    with pytest.raises(InputError, match=r"cell \(1, 2\) \(flat 102\) got a second trial at level 1"):
+        p.level_closed([102, 102], [1, 1], e, (0, 0, 0))
+    with pytest.raises(InputError, match="cell index -4 is not a flat index"):
+        p.level_closed([-4], [1], e, (0, 0, 0))
+
+
+@settings(max_examples=20, deadline=None)
+@given(rows=st.integers(1, 9), cols=st.integers(1, 9), hr=st.integers(0, 4), hc=st.integers(0, 4),
+       seed=st.integers(0, 1000))
+def test_box_and_window_sums_match_brute_force(rows, cols, hr, hc, seed):
+    from landsite.mission.planner import _box_sum, _window_sum
+
+    m = np.random.default_rng(seed).random((rows, cols)) < 0.5
+    box = _box_sum(m, hr, hc)
+    want = np.array([[m[max(i - hr, 0):i + hr + 1, max(j - hc, 0):j + hc + 1].sum() for j in range(cols)]
+                     for i in range(rows)])
+    assert np.array_equal(box, want)
+    k = min(rows, cols, hr + 1)
+    win = _window_sum(m.astype(np.int64), k)
+    assert np.array_equal(win, [[m[i:i + k, j:j + k].sum() for j in range(cols - k + 1)]
+                                for i in range(rows - k + 1)])

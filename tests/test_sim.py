@@ -18,6 +18,7 @@ from landsite.sensing.camera import camera_to_world
 from landsite.sim import FlightReport, Simulator, TouchdownReport, check_simulator
 from landsite.sim.embedded import EmbeddedSimulator
 from landsite.world.city import City, generate_city
+from landsite.world.prior_map import stale_statistics
 
 SMALL = {"city": {"size_m": 200.0}}
 
@@ -65,7 +66,8 @@ def test_check_simulator_on_a_hand_built_world(cfg):
     sim = EmbeddedSimulator(cfg, 0, city=tower_world())
     assert isinstance(sim, Simulator)
     done = check_simulator(sim, seed=4)
-    assert done[-1] == "reset(seed) is deterministic" and len(done) == 7
+    assert done[-1] == "reset(seed) is deterministic" and len(done) == 8
+    assert "touchdown_truth() verdict on the touchdown footprint only" in done
 
 
 def test_check_simulator_on_a_seeded_city(small_cfg, small_city):
@@ -74,6 +76,11 @@ def test_check_simulator_on_a_seeded_city(small_cfg, small_city):
     check_simulator(sim, seed=1)
     prior = sim.prior_map()
     assert prior.grid == sim.grid == Grid(0.0, 0.0, 2.0, 100, 100)
+    # the map the mission gets says nothing about staleness; the evaluator asks the city
+    assert not {"stale_share", "n_stale", "n_pavement"} & set(vars(prior))
+    stats = stale_statistics(small_city, prior)
+    assert 0 < stats.n_stale < stats.n_pavement and stats.share == stats.n_stale / stats.n_pavement
+    assert abs(stats.share - small_cfg.city.stale_share) <= 0.02
 
 
 def test_check_simulator_catches_a_broken_adapter(cfg):
@@ -91,6 +98,16 @@ def test_check_simulator_catches_a_broken_adapter(cfg):
 
     with pytest.raises(SimulatorError, match="not deterministic"):
         check_simulator(Forgetful(cfg, 0, city=tower_world()))
+
+    class Oracle(EmbeddedSimulator):
+        def touchdown_truth(self, touchdown):  # judges any point: a general truth oracle
+            from landsite.world.truth import footprint_truth
+
+            x, y = (touchdown.touchdown if isinstance(touchdown, TouchdownReport) else touchdown)[:2]
+            return footprint_truth(self.city, x, y, 0.5, self.cfg.truth)
+
+    with pytest.raises(SimulatorError, match="not the touchdown"):
+        check_simulator(Oracle(cfg, 0, city=tower_world()))
 
 
 def test_frames_carry_the_navigation_pose_and_the_image_the_true_one(cfg):
@@ -168,8 +185,9 @@ def test_noisy_landings_land_within_the_stated_error(cfg):
         sim.reset(seed)
         td = sim.land([20.0, 75.0])
         assert isinstance(td, TouchdownReport) and not td.collision
-        assert td.touchdown[2] == 0.0 and td.safe and td.failed == ()
-        assert td.surface_label == label_id("plaza")
+        verdict = sim.touchdown_truth(td)
+        assert td.touchdown[2] == 0.0 and verdict.safe and verdict.failed == ()
+        assert verdict.majority_label == label_id("plaza")
         errors.append(td.error)
     errors = np.array(errors)
     assert errors.max() < 4.0 * sigma and errors.mean() > 0.1 * sigma
@@ -178,16 +196,40 @@ def test_noisy_landings_land_within_the_stated_error(cfg):
 def test_landing_verdicts_next_to_and_on_the_tower(exact):
     sim = EmbeddedSimulator(exact, 0, city=tower_world())
     near = sim.land([39.0, 45.0])  # 0.5 m gap to the wall < 1 m clearance
-    assert near.error == 0.0 and not near.safe and near.failed == ("clear",)
+    v = sim.touchdown_truth(near)
+    assert near.error == 0.0 and not v.safe and v.failed == ("clear",)
     sim.reset(0)
     roof = sim.land([45.0, 45.0])
     assert roof.touchdown == pytest.approx((45.0, 45.0, 30.0))
-    assert not roof.safe and "landable" in roof.failed and roof.surface_label == label_id("building")
+    v = sim.touchdown_truth(roof.touchdown)
+    assert not v.safe and "landable" in v.failed and v.majority_label == label_id("building")
     assert roof.time == pytest.approx(math.hypot(5.0, 5.0) / 10.0 + (100.0 - 30.0) / 3.0)
     sim.reset(0)
-    assert sim.land([30.0, 45.0]).safe
+    assert sim.touchdown_truth(sim.land([30.0, 45.0])).safe
     with pytest.raises(SimulatorError, match="landed"):
         sim.land([30.0, 45.0])
+
+
+def test_the_touchdown_report_holds_no_verdict_and_touchdown_truth_only_judges_the_touchdown(exact):
+    import dataclasses
+
+    assert {f.name for f in dataclasses.fields(TouchdownReport)} == {
+        "commanded", "touchdown", "error", "time", "distance", "energy", "timestamp", "collision"}
+    sim = EmbeddedSimulator(exact, 0, city=tower_world())
+    with pytest.raises(SimulatorError, match="has not landed"):
+        sim.touchdown_truth((20.0, 20.0, 0.0))
+    td = sim.land([20.0, 20.0])
+    with pytest.raises(SimulatorError, match="not the touchdown point"):
+        sim.touchdown_truth((45.0, 45.0, 30.0))
+    assert sim.touchdown_truth(td).safe
+    sim.reset(0)
+    with pytest.raises(SimulatorError, match="has not landed"):
+        sim.touchdown_truth(td)  # the reset forgot it
+    sim.fly_to([20.0, 45.0, 20.0])
+    hit = sim.land([70.0, 45.0])  # the approach runs into the tower
+    assert hit.collision
+    with pytest.raises(SimulatorError, match="collided"):
+        sim.touchdown_truth(hit)
 
 
 def test_a_pose_outside_the_area_gives_nan_depth(exact):

@@ -27,6 +27,9 @@ from landsite.sensing.trials import (
     expected_pixels,
     pixel_cells,
     pixel_fitness,
+    pixel_heights,
+    sensed_heights,
+    trial_outcome,
     view_outcomes,
 )
 
@@ -54,15 +57,30 @@ def uniform(frame: Frame, label: int = SIDEWALK) -> np.ndarray:
     return one_hot(np.full(frame.shape, label))
 
 
-def reference_counts(frame: Frame, p: np.ndarray, grid: Grid) -> CellCounts:
-    """The plain NumPy statement: back_project_image + world_to_flat + np.bincount."""
+def reference_counts(frame: Frame, p: np.ndarray, grid: Grid, min_points: int = 1) -> CellCounts:
+    """The plain NumPy statement: back_project_image + world_to_flat + np.bincount, and per cell the
+    ``min_points``-th highest point (np.maximum.at for 1; a sort by cell and height otherwise)."""
     ids = pixel_cells(frame, grid).ravel()
     fit = pixel_fitness(p).ravel() > 0.5
     ok = ids >= 0
     n_pc = np.bincount(ids[ok], minlength=grid.size)
     n_p = np.bincount(ids[ok], weights=fit[ok], minlength=grid.size).astype(np.int64)
+    hc, hz = (a.ravel() for a in pixel_heights(frame, grid))
+    hc, hz = hc[hc >= 0], hz[hc >= 0]
+    n_z = np.bincount(hc, minlength=grid.size)
+    z = np.full(grid.size, -np.inf)
+    if min_points == 1:
+        np.maximum.at(z, hc, hz)
+    else:
+        order = np.lexsort((-hz, hc))
+        c, h = hc[order], hz[order]
+        first = np.searchsorted(c, c)  # index of each point's cell's first (highest) point
+        pick = np.arange(c.size) - first == min_points - 1
+        z[c[pick]] = h[pick]
+    z = np.where(n_z >= min_points, z, np.nan)
     cells = np.flatnonzero(n_pc)
-    return CellCounts(cells, n_pc[cells], n_p[cells], frame.frame_id)
+    return CellCounts(cells, n_pc[cells], n_p[cells], frame.frame_id, z[cells].astype(np.float32),
+                      n_z[cells].astype(np.int32))
 
 
 # ------------------------------------------------------------------------------- geometry
@@ -98,19 +116,87 @@ def test_cell_counts_at_20_m_are_exact_when_pixels_tile_the_cell():
 @settings(max_examples=25, deadline=None)
 @given(x=st.floats(-20.0, 120.0), y=st.floats(-20.0, 120.0), h=st.floats(5.0, 80.0),
        yaw=st.floats(-math.pi, math.pi), pitch=st.floats(-0.4, 0.4), roll=st.floats(-0.4, 0.4),
-       seed=st.integers(0, 2**16))
-def test_compiled_counts_equal_the_numpy_reference(x, y, h, yaw, pitch, roll, seed):
+       seed=st.integers(0, 2**16), rank=st.integers(1, 4))
+def test_compiled_counts_equal_the_numpy_reference(x, y, h, yaw, pitch, roll, seed, rank):
     # GIVEN any pose (tilted, partly or wholly outside the grid) and random class probabilities
     k = Intrinsics.from_hfov(64, 48, math.radians(70.0))
-    frame = flat_frame(BodyPose(x, y, h, yaw, pitch, roll), k)
+    flat = flat_frame(BodyPose(x, y, h, yaw, pitch, roll), k)
     rng = np.random.default_rng(seed)
+    # ... over a bumpy world: each pixel's surface a random share of the way up to the camera
+    depth = (flat.depth * rng.uniform(0.6, 1.0, flat.shape)).astype(np.float32)
+    frame = Frame(flat.rgb, depth, flat.t_world_camera, k, 0.0, h, flat.pose)
     p = rng.random((NUM_CLASSES, 48, 64), dtype=np.float32) ** 4
     p /= p.sum(axis=0)
     grid = Grid(0.0, 0.0, 2.0, 50, 50)
-    got, want = count_cells(frame, p, grid), reference_counts(frame, p, grid)
+    got, want = count_cells(frame, p, grid, min_points=rank), reference_counts(frame, p, grid, rank)
     assert np.array_equal(got.cells, want.cells)
     assert np.array_equal(got.n_pc, want.n_pc)
     assert np.array_equal(got.n_p, want.n_p)
+    np.testing.assert_allclose(got.surface_z, want.surface_z, rtol=0, atol=1e-4)
+    assert np.array_equal(got.n_surface, want.n_surface)
+
+
+def test_sensed_heights_are_the_highest_point_of_each_cell():
+    # GIVEN a nadir frame at 50 m over flat ground with a 30 m roof under part of the image
+    flat = flat_frame(BodyPose(101.0, 101.0, 50.0))
+    depth = flat.depth.copy()
+    depth[200:280, 300:340] = 20.0  # the roof: 30 m up (GSD there 20 / 320 m)
+    depth[10, 10] = 45.0            # a lone 5 m point
+    frame = Frame(flat.rgb, depth, flat.t_world_camera, K640, 0.0, 50.0, flat.pose)
+    counts = count_cells(frame, uniform(frame), GRID)
+    z = dict(zip(counts.cells.tolist(), counts.surface_z.tolist(), strict=True))
+    hc, _ = pixel_heights(frame, GRID)
+    roof = set(hc[200:280, 300:340].ravel().tolist())
+    assert roof and all(z[c] == pytest.approx(30.0, abs=1e-4) for c in roof)
+    lone = int(hc[10, 10])
+    assert z[lone] == pytest.approx(5.0, abs=1e-4)
+    others = [c for c in z if c not in roof and c != lone]
+    assert np.allclose([z[c] for c in others], 0.0, atol=1e-4)
+    cells, heights = sensed_heights(counts)
+    assert np.array_equal(cells, counts.cells[np.isfinite(counts.surface_z)]) and heights.max() == 30.0
+    # with min_points = 2 a lone point cannot raise its cell: the second highest there is the ground
+    two = count_cells(frame, uniform(frame), GRID, min_points=2)
+    z2 = dict(zip(two.cells.tolist(), two.surface_z.tolist(), strict=True))
+    assert z2[lone] == pytest.approx(0.0, abs=1e-4) and all(z2[c] == pytest.approx(30.0, abs=1e-4)
+                                                           for c in roof if z2[c] == z2[c])
+    with pytest.raises(InputError, match="min_points"):
+        count_cells(frame, uniform(frame), GRID, min_points=0)
+
+
+def test_a_wall_on_a_cell_edge_is_the_wall_cell_s_height_not_the_street_s():
+    # GIVEN a 30 m block filling x >= 110 m (a cell edge), seen from (101, 101, 50): the camera sees
+    # the street, the block's west wall and its roof; the depth is exact (float32)
+    frame = flat_frame(BodyPose(101.0, 101.0, 50.0))
+    t = frame.t_world_camera
+    ray = pixel_rays(K640) @ t[:3, :3].T  # world direction per unit planar depth
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_roof = (30.0 - 50.0) / ray[..., 2]
+        t_wall = (110.0 - 101.0) / ray[..., 0]
+        x_roof = 101.0 + t_roof * ray[..., 0]
+        z_wall = 50.0 + t_wall * ray[..., 2]
+    depth = frame.depth.astype(np.float64)
+    wall = (ray[..., 0] > 0) & (x_roof < 110.0) & (z_wall >= 0.0) & (z_wall <= 30.0)
+    roof = (ray[..., 0] > 0) & (x_roof >= 110.0)
+    depth[wall], depth[roof] = t_wall[wall], t_roof[roof]
+    assert wall.sum() > 1000 and roof.sum() > 1000
+    block = Frame(frame.rgb, depth.astype(np.float32), t, K640, 0.0, 50.0, frame.pose)
+    counts = count_cells(block, uniform(block), GRID)
+    j = counts.cells % GRID.cols
+    seen = np.isfinite(counts.surface_z)
+    # THEN the street cells west of the wall (x < 110 m: j <= 54) keep the ground; the block's roof
+    # cells are 30 m, and its edge cells (j = 55) the highest point of the wall seen in them
+    assert np.allclose(counts.surface_z[seen & (j <= 54)], 0.0, atol=1e-3)
+    assert np.allclose(counts.surface_z[seen & (j >= 56)], 30.0, atol=1e-3)
+    edge = counts.surface_z[seen & (j == 55)]
+    assert edge.min() > 0.0 and edge.max() == pytest.approx(30.0, abs=1e-3)
+    # although the wall's points, back-projected, fall on the street side of the edge as often as not
+    pts = back_project_image(block.depth, t, K640)
+    assert np.count_nonzero(GRID.world_to_flat(pts[wall][:, 0], pts[wall][:, 1]) % GRID.cols == 54) > 100
+
+
+def test_one_trial_rule():
+    assert trial_outcome([99, 100, 0], [100, 100, 0], 0.99).tolist() == [False, True, False]
+    assert trial_outcome(np.array([5]), np.array([5]), 0.0).tolist() == [True]
 
 
 def test_pixel_cells_follow_back_projection():

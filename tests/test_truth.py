@@ -149,7 +149,7 @@ def test_bad_inputs(cfg):
         cell_safe(c, Grid(0.0, 0.0, 0.3, 10, 10), cfg)
     with pytest.raises(InputError, match="cell corner"):
         cell_safe(c, Grid(0.1, 0.0, 2.0, 5, 5), cfg)
-    with pytest.raises(InputError, match="outside the city"):
+    with pytest.raises(InputError, match="extend outside"):
         cell_safe(c, Grid.covering(40.0, 40.0, 2.0), cfg)
     with pytest.raises(InputError, match="k must be"):
         block_safe(np.ones((3, 3), bool), 0)

@@ -2,8 +2,10 @@
 and the oracle sensor, through ``simulator.truth(...)``, never through a Frame).
 
 Checked two ways over every module of ``landsite.mission`` and ``landsite.sensing`` as they exist:
-statically (no import of the truth modules, no ``.truth(...)`` call) and at run time (importing them
-does not load the truth modules, even indirectly). The sensing pipeline gets P from its segmenter only.
+statically (no import of the truth modules or of the evaluator, no ``.truth(...)`` call, no read of a
+verdict or of the prior map's staleness: ``.safe``, ``.failed``, ``.stale_share``, ``.touchdown_truth``
+...) and at run time (importing them does not load the truth modules, even indirectly). The sensing
+pipeline gets P from its segmenter only.
 """
 
 from __future__ import annotations
@@ -19,7 +21,11 @@ import landsite
 
 SRC = Path(landsite.__file__).parent
 GUARDED = ("mission", "sensing")
-TRUTH_MODULES = ("landsite.world.truth", "landsite.world.city", "landsite.world.render")
+TRUTH_MODULES = ("landsite.world.truth", "landsite.world.city", "landsite.world.render",
+                 "landsite.experiments")
+#: Attributes that carry truth (verdicts at touchdown, staleness of the prior map): never read here.
+TRUTH_ATTRS = frozenset({"safe", "failed", "surface_label", "majority_label", "stale_share", "n_stale",
+                         "n_pavement", "touchdown_truth"})
 
 
 def _modules() -> list[Path]:
@@ -51,6 +57,17 @@ def _forbidden(name: str) -> bool:
     return any(name == t or name.startswith(t + ".") for t in TRUTH_MODULES)
 
 
+def _truth_reads(tree: ast.AST) -> list[tuple[int, str]]:
+    """(line, name) of every ``x.<truth attribute>`` and every ``getattr(x, "<truth attribute>")``."""
+    out = [(node.lineno, node.attr) for node in ast.walk(tree)
+           if isinstance(node, ast.Attribute) and node.attr in TRUTH_ATTRS]
+    out += [(node.lineno, node.args[1].value) for node in ast.walk(tree)
+            if isinstance(node, ast.Call) and isinstance(node.func, ast.Name)
+            and node.func.id in ("getattr", "hasattr") and len(node.args) >= 2
+            and isinstance(node.args[1], ast.Constant) and node.args[1].value in TRUTH_ATTRS]
+    return sorted(out)
+
+
 def test_there_are_modules_to_guard():
     names = {_module_name(p) for p in _modules()}
     assert {"landsite.sensing.trials", "landsite.sensing.ledger", "landsite.sensing.pipeline"} <= names
@@ -66,6 +83,8 @@ def test_no_truth_import_and_no_truth_call(path: Path):
              if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
              and node.func.attr == "truth"]
     assert not calls, f"{module} calls .truth(...) on line(s) {calls}"
+    reads = _truth_reads(tree)
+    assert not reads, f"{module} reads truth (line, attribute): {reads}"
 
 
 def test_importing_them_loads_no_truth_module():
@@ -96,3 +115,13 @@ def test_the_checks_can_fail(tmp_path):
     names = _imported(tree, "landsite.mission.bad")
     assert "landsite.world.truth" in names and "landsite.world.render.Renderer" in names
     assert any(isinstance(n, ast.Call) and getattr(n.func, "attr", "") == "truth" for n in ast.walk(tree))
+    # reading a verdict or the prior's staleness is caught, however it is spelled
+    leaky = ("ok = rep.safe\nwhy = rep.failed\ns = sim.prior_map().stale_share\n"
+             "v = sim.touchdown_truth(rep)\nn = getattr(prior, 'n_stale')\n"
+             "from landsite.experiments.evaluate import evaluate_touchdown\n")
+    tree = ast.parse(leaky)
+    assert [a for _, a in _truth_reads(tree)] == ["safe", "failed", "stale_share", "touchdown_truth",
+                                                  "n_stale"]
+    assert any(_forbidden(n) for n in _imported(tree, "landsite.mission.bad"))
+    # while the names of mission code's own things are not flagged
+    assert not _truth_reads(ast.parse("ok = safe_viewpoints(h)\nrec['site_safe'] = None\n"))

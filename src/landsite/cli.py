@@ -262,7 +262,7 @@ def _add_city(sub) -> None:
         from landsite.labels import LABELS
         from landsite.prior import write_geotiff
         from landsite.world.city import load_city
-        from landsite.world.prior_map import operator_prior_map
+        from landsite.world.prior_map import operator_prior_map, stale_statistics
 
         cfg = load_config(args.config)
         out = check_writable_dir(args.out)
@@ -287,8 +287,9 @@ def _add_city(sub) -> None:
         for lab in LABELS:
             if counts[lab.id]:
                 print(f"  {lab.name:<18}{counts[lab.id] / g.size:>7.1%}")
+        stale = stale_statistics(city, prior)
         print(f"prior map: {prior.grid.rows} x {prior.grid.cols} cells of {prior.grid.cell_size:g} m; "
-              f"{prior.n_stale} of {prior.n_pavement} pavement cells stale ({prior.stale_share:.1%})")
+              f"{stale.n_stale} of {stale.n_pavement} pavement cells stale ({stale.share:.1%})")
         print(f"wrote {len(written)} files to {out}: {', '.join(w.name for w in written)}")
         return 0
 
@@ -469,10 +470,13 @@ def _add_fly(sub) -> None:
                           + (f" --sensor {sensor}" if args.sensor else "")
                           + (f" --belief {args.belief}" if args.belief else ""))
             raise
+        from landsite.experiments.evaluate import evaluate_touchdown, with_verdict
         from landsite.report.mission import write_outputs
 
+        # the evaluator, after the mission: truth at the true touchdown footprint
+        record = with_verdict(record, evaluate_touchdown(sim, record))
         with console.status("writing the report ..."):
-            paths = write_outputs(out, mission, sim)
+            paths = write_outputs(out, mission, sim, record)
         site, td, fl = record["site"], record["touchdown"], record["flight"]
         console.print(f"[bold]outcome: {record['outcome']}[/]"
                       + (f", site ({site['x']:.1f}, {site['y']:.1f}) m, score {site['score']:.3f}"

@@ -197,8 +197,10 @@ class MissionConfig(Section):
 
 def _check_mission_against(cfg: Config) -> None:
     """Cross-section checks of the mission: confirm-level GSD (camera) and site margin (flight)."""
+    from landsite.sensing.camera import Intrinsics
+
     m, cam, fl = cfg.mission, cfg.camera, cfg.flight
-    fx = (cam.width / 2.0) / math.tan(math.radians(cam.hfov_deg) / 2.0)  # as Intrinsics.from_hfov
+    fx = Intrinsics.from_hfov(cam.width, cam.height, math.radians(cam.hfov_deg)).fx
     h_max = m.hazard_size / m.hazard_pixels * fx
     if m.levels[-1] > h_max + 1e-9:
         raise ValueError(
@@ -215,18 +217,37 @@ def _check_mission_against(cfg: Config) -> None:
                 f"{fl.attitude_sigma_deg:g} deg)")
 
 
-def _check_per_level(name: str, value: float | list[float], lo: float, hi: float, lo_open: bool,
-                     hi_open: bool) -> float | list[float]:
-    """A scalar or a non-empty list of numbers, each inside the stated range (for the sensor model)."""
+def _check_sensing_against(cfg: Config) -> None:
+    """Cross-section checks of the sensor model against the mission's levels (at load, not at start).
+
+    One (theta, hit, false_alarm) per level with false_alarm < hit (:meth:`SensingConfig.level_models`),
+    and neighbouring levels more than twice ``sensing.level_tolerance`` apart, so that no frame can
+    belong to two levels.
+    """
+    m, s = cfg.mission, cfg.sensing
+    s.level_models(len(m.levels), m.belief)
+    for a, b in zip(m.levels, m.levels[1:], strict=False):
+        if a - b <= 2.0 * s.level_tolerance:
+            raise ValueError(f"mission.levels {a:g} m and {b:g} m are not more than twice "
+                             f"sensing.level_tolerance = {s.level_tolerance:g} m apart: a frame could "
+                             f"belong to both")
+
+
+def _check_per_level(name: str, value: float | list[float], which: str) -> float | list[float]:
+    """A scalar or a non-empty list of sensor-model values (``which``: theta, hit or false_alarm),
+    each in range by :func:`landsite.belief.mixture.check_sensor`."""
+    from landsite.belief.mixture import check_sensor
+    from landsite.errors import InputError
+
     values = value if isinstance(value, list) else [value]
     if not values:
         raise ValueError(f"{name} must be a number or a non-empty list, one per level")
     for v in values:
-        ok_lo = v > lo if lo_open else v >= lo
-        ok_hi = v < hi if hi_open else v <= hi
-        if not (math.isfinite(v) and ok_lo and ok_hi):
-            rng = f"{'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
-            raise ValueError(f"{name} value {v!r} is out of range: allowed {rng}")
+        args = {"theta": (v, 1.0, 0.0), "hit": (0.0, v, 0.0), "false_alarm": (0.0, 1.0, v)}[which]
+        try:
+            check_sensor(*args)
+        except InputError as exc:
+            raise ValueError(f"{name} value {v!r} is out of range: {exc}") from None
     return value
 
 
@@ -248,6 +269,14 @@ class SensingConfig(Section):
                                    "this of h_n; frames between levels give no trials", gt=0, le=100)
     probability_tolerance: float = param(1e-3, "", "class probabilities of a pixel must sum to 1 "
                                          "within this", gt=0, le=0.1)
+    obstacle_min_points: int = param(3, "px", "k: a cell's sensed surface height in a frame, which raises "
+                                     "the planner's obstacle map, is its k-th highest back-projected "
+                                     "pixel (none with fewer), so that fewer stray points (rays grazing "
+                                     "a corner) cannot raise it", ge=1, le=64)
+    obstacle_tolerance: float = param(3.0, "m", "a sensed surface height raises the planner's obstacle map "
+                                      "only where it tops the map by more than this (navigation height "
+                                      "and attitude errors lift the sensed ground by up to about this)",
+                                      ge=0, le=100)
     theta: float | list[float] = param(0.3, "", "GBD dependence t of each level's trial on the "
                                        "earlier ones, in [0, 1) (0: independent trials)")
     hit: float | list[float] = param(0.95, "", "hit rate d of each level: Pr(success | fit cell), "
@@ -258,26 +287,29 @@ class SensingConfig(Section):
     @field_validator("theta")
     @classmethod
     def _check_theta(cls, v: float | list[float]) -> float | list[float]:
-        return _check_per_level("sensing.theta", v, 0.0, 1.0, False, True)
+        return _check_per_level("sensing.theta", v, "theta")
 
     @field_validator("hit")
     @classmethod
     def _check_hit(cls, v: float | list[float]) -> float | list[float]:
-        return _check_per_level("sensing.hit", v, 0.0, 1.0, True, False)
+        return _check_per_level("sensing.hit", v, "hit")
 
     @field_validator("false_alarm")
     @classmethod
     def _check_false_alarm(cls, v: float | list[float]) -> float | list[float]:
-        return _check_per_level("sensing.false_alarm", v, 0.0, 1.0, False, True)
+        return _check_per_level("sensing.false_alarm", v, "false_alarm")
 
-    def level_models(self, n_levels: int) -> list[tuple[float, float, float]]:
+    def level_models(self, n_levels: int, belief: str = "gbd") -> list[tuple[float, float, float]]:
         """(theta, hit, false_alarm) for each of ``n_levels`` levels; scalars are broadcast.
 
-        Raises :class:`ConfigError` when a list does not have one entry per level, or when a level's
-        false-alarm rate is not below its hit rate.
+        ``belief`` is the mission's belief model: "binomial" (independent trials) sets every theta
+        to 0, "gbd" keeps the configured ones. Raises :class:`ConfigError` when a list does not have
+        one entry per level, or when a level's false-alarm rate is not below its hit rate.
         """
         if not isinstance(n_levels, int) or n_levels < 1:
             raise ConfigError(f"the mission needs at least one level, got {n_levels!r}")
+        if belief not in ("gbd", "binomial"):
+            raise ConfigError(f"belief model must be 'gbd' or 'binomial', got {belief!r}")
         cols = []
         for name in ("theta", "hit", "false_alarm"):
             v = getattr(self, name)
@@ -291,8 +323,10 @@ class SensingConfig(Section):
         models = list(zip(*cols, strict=True))
         for n, (_, d, f) in enumerate(models):
             if not f < d:
-                raise ConfigError(f"level {n}: sensing.false_alarm = {f!r} must be below sensing.hit "
+                raise ConfigError(f"level {n + 1}: sensing.false_alarm = {f!r} must be below sensing.hit "
                                   f"= {d!r}")
+        if belief == "binomial":
+            models = [(0.0, d, f) for _, d, f in models]
         return models
 
 
@@ -553,6 +587,7 @@ class Config(Section):
     @model_validator(mode="after")
     def _check_mission(self) -> Config:
         _check_mission_against(self)
+        _check_sensing_against(self)
         return self
 
 

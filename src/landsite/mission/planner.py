@@ -255,7 +255,7 @@ def line_of_sight_reference(p, i, j, obstacle_height: np.ndarray, grid: Grid) ->
     p = np.broadcast_to(np.asarray(p, dtype=np.float64), (i.size, 3))
     px, py, pz = p[:, 0:1], p[:, 1:2], p[:, 2:3]
     s = grid.cell_size
-    tx, ty, tz = grid.x0 + (j + 0.5) * s, grid.y0 + (i + 0.5) * s, h[i, j]
+    (tx, ty), tz = grid.cell_centre(i, j), h[i, j]
     dist = np.hypot(tx - px[:, 0], ty - py[:, 0])
     n = max(2, math.ceil(float(dist.max()) / (0.5 * s)))
     t = np.arange(1, n)[None, :] / n
@@ -310,15 +310,9 @@ def occluders(obstacle_height: np.ndarray, width_cells: int = 2) -> np.ndarray:
 
 
 def _box_sum(mask: np.ndarray, hr: int, hc: int) -> np.ndarray:
-    """(rows, cols) sums of ``mask`` over the (2 hr + 1) x (2 hc + 1) box around each cell."""
-    m = np.asarray(mask, dtype=np.int64)
-    sat = np.zeros((m.shape[0] + 1, m.shape[1] + 1), dtype=np.int64)
-    sat[1:, 1:] = m.cumsum(0).cumsum(1)
-    r = np.arange(m.shape[0])
-    c = np.arange(m.shape[1])
-    r0, r1 = np.clip(r - hr, 0, m.shape[0]), np.clip(r + hr + 1, 0, m.shape[0])
-    c0, c1 = np.clip(c - hc, 0, m.shape[1]), np.clip(c + hc + 1, 0, m.shape[1])
-    return (sat[r1][:, c1] - sat[r0][:, c1] - sat[r1][:, c0] + sat[r0][:, c0])
+    """(rows, cols) sums of ``mask`` over the (2 hr + 1) x (2 hc + 1) box around each cell (0 outside)."""
+    m = np.pad(np.asarray(mask, dtype=np.int64), ((hr, hr), (hc, hc)))
+    return _window_sum(m, 2 * hr + 1, 2 * hc + 1)
 
 
 def _box_sum_local(pending: np.ndarray, hr: int, hc: int, r0: int, r1: int, c0: int, c1: int
@@ -385,11 +379,18 @@ def block_cover(blocks: np.ndarray, k: int, shape: tuple[int, int]) -> np.ndarra
     return _window_sum(pad, k) > 0
 
 
-def _window_sum(a: np.ndarray, k: int) -> np.ndarray:
-    """(rows - k + 1, cols - k + 1) sums of ``a`` over each k x k window (by south-west corner)."""
+def _window_sum(a: np.ndarray, kr: int, kc: int | None = None) -> np.ndarray:
+    """(rows - kr + 1, cols - kc + 1) sums of ``a`` over each kr x kc window (by south-west corner).
+
+    The one summed-area table of the planner (``kc`` defaults to ``kr``: k x k windows).
+
+    >>> _window_sum(np.arange(6).reshape(2, 3), 2).tolist()
+    [[8, 12]]
+    """
+    kc = kr if kc is None else kc
     sat = np.zeros((a.shape[0] + 1, a.shape[1] + 1), dtype=a.dtype)
     sat[1:, 1:] = a.cumsum(0).cumsum(1)
-    return sat[k:, k:] - sat[:-k, k:] - sat[k:, :-k] + sat[:-k, :-k]
+    return sat[kr:, kc:] - sat[:-kr, kc:] - sat[kr:, :-kc] + sat[:-kr, :-kc]
 
 
 def site_scores(exceedance: np.ndarray, confirmed: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
@@ -487,9 +488,8 @@ def corridor_height(a: np.ndarray, b: np.ndarray, obstacle_height: np.ndarray, g
     i1 = min(math.floor((hi[1] - grid.y0) / s) + 1, grid.rows)
     if i0 >= i1 or j0 >= j1:
         return 0.0
-    xs = grid.x0 + (np.arange(j0, j1) + 0.5) * s
-    ys = grid.y0 + (np.arange(i0, i1) + 0.5) * s
-    px, py = np.meshgrid(xs, ys)
+    px, py = grid.cell_centre(np.arange(i0, i1)[:, None], np.arange(j0, j1)[None, :])
+    px, py = np.broadcast_arrays(px, py)
     ab = b - a
     L2 = float(ab @ ab)
     t = np.zeros_like(px) if L2 == 0 else np.clip(((px - a[0]) * ab[0] + (py - a[1]) * ab[1]) / L2, 0, 1)
@@ -647,8 +647,7 @@ def plan_coverage(order: np.ndarray, required: np.ndarray, grid: Grid, half: tup
         rank = top[np.argsort(key[top], kind="stable")]
         cand_i, cand_j = ri[rank] + r0, ci[rank] + c0
         if obstacle_height is not None:
-            views = np.column_stack([grid.x0 + (cand_j + 0.5) * grid.cell_size,
-                                     grid.y0 + (cand_i + 0.5) * grid.cell_size,
+            views = np.column_stack([*grid.cell_centre(cand_i, cand_j),
                                      np.full(cand_i.size, float(altitude))])
             sees = line_of_sight(views, np.full(cand_i.size, i), np.full(cand_i.size, j), obstacle_height,
                                  grid)
@@ -661,7 +660,7 @@ def plan_coverage(order: np.ndarray, required: np.ndarray, grid: Grid, half: tup
         else:
             m = 0
         pi, pj = int(cand_i[m]), int(cand_j[m])
-        p = np.array([grid.x0 + (pj + 0.5) * grid.cell_size, grid.y0 + (pi + 0.5) * grid.cell_size])
+        p = np.array(grid.cell_centre(pi, pj), dtype=np.float64)
         vr, vc = (nr, nc) if obstacle_height is None or view_half is None else view_half
         rr0, rr1, cc0, cc1 = max(pi - vr, 0), min(pi + vr + 1, rows), max(pj - vc, 0), min(pj + vc + 1, cols)
         seen = pending[rr0:rr1, cc0:cc1].copy()
@@ -684,23 +683,21 @@ def plan_coverage(order: np.ndarray, required: np.ndarray, grid: Grid, half: tup
             seg = np.hypot(*np.diff(t, axis=0).T)
             ins = np.hypot(*(t[:-1] - p).T) + np.hypot(*(t[1:] - p).T) - seg
             k = int(np.argmin(ins))
-            inc, pos = (float(ins[k]), k + 1) if ins[k] < add_end else (add_end, len(t))
+            inc, insert_at = (float(ins[k]), k + 1) if ins[k] < add_end else (add_end, len(t))
         else:
-            inc, pos = add_end, 1
+            inc, insert_at = add_end, 1
         est = fixed + (length + inc) / speed_h + (len(chosen) + 1) * dwell_s
         if est > budget_s:
             budget_cut = pending.copy()  # this cell and every later one still uncovered
             break
-        tour.insert(pos, p)
+        tour.insert(insert_at, p)
         length += inc
         chosen.append((pi, pj))
         covered[rr0:rr1, cc0:cc1] |= seen
         pending[rr0:rr1, cc0:cc1] &= ~seen
         counts[u0:u1, v0:v1] = _box_sum_local(pending, nr, nc, u0, u1, v0, v1)
     cells = np.array(chosen, dtype=np.int64).reshape(-1, 2)
-    pts = np.column_stack([grid.x0 + (cells[:, 1] + 0.5) * grid.cell_size,
-                           grid.y0 + (cells[:, 0] + 0.5) * grid.cell_size]) if len(cells) else \
-        np.zeros((0, 2))
+    pts = np.column_stack(grid.cell_centre(cells[:, 0], cells[:, 1])) if len(cells) else np.zeros((0, 2))
     perm = order_path(pts, start[:2])
     cells, pts = cells[perm], pts[perm]
     est = fixed + path_length(pts, start[:2]) / speed_h + len(pts) * dwell_s if len(pts) else 0.0
@@ -755,6 +752,8 @@ class PlannerSpec:
     survey_mask : (rows, cols) bool, optional
         Cells worth surveying: those a success at level 1 would make feasible (from their prior).
         None: every cell of the search region.
+    sensed_tolerance : float
+        A sensed surface height raises the obstacle map only where it tops it by more than this (m).
     """
 
     grid: Grid
@@ -780,6 +779,7 @@ class PlannerSpec:
     hover_check: bool = True
     max_sites: int = 5
     survey_mask: np.ndarray | None = None
+    sensed_tolerance: float = 0.0
 
     def __post_init__(self) -> None:
         h = np.asarray(self.obstacle_height, dtype=np.float64)
@@ -809,6 +809,9 @@ class PlannerSpec:
         for name in ("speed_h", "speed_v"):
             if not getattr(self, name) > 0:
                 raise InputError(f"{name} must be > 0 m/s, got {getattr(self, name)!r}")
+        if not (math.isfinite(self.sensed_tolerance) and self.sensed_tolerance >= 0):
+            raise InputError(f"sensed_tolerance must be a finite number >= 0 m, got "
+                             f"{self.sensed_tolerance!r}")
 
     @classmethod
     def from_config(cls, cfg, grid: Grid, obstacle_height: np.ndarray,
@@ -832,6 +835,7 @@ class PlannerSpec:
             clearance_radius=fl.drone_radius + m.clearance_margin, overlap=m.footprint_overlap,
             speed_h=fl.max_horizontal_speed, speed_v=fl.max_vertical_speed, dwell_s=fl.capture_time,
             hover_check=m.hover_check, max_sites=m.max_sites, survey_mask=survey_mask,
+            sensed_tolerance=cfg.sensing.obstacle_tolerance,
         )
 
     @property
@@ -941,7 +945,10 @@ class MissionPlanner:
         self.distance_m = 0.0
         cx, cy = g.centres()
         self._dist = np.hypot(cx - spec.destination[0], cy - spec.destination[1])
-        self._occluders = occluders(spec.obstacle_height)
+        #: The obstacle map (m): the prior DSM, raised where the drone sensed a taller surface.
+        self.obstacle_height = spec.obstacle_height.copy()
+        self._occluders = occluders(self.obstacle_height)
+        self._occluders_stale = False
 
     # ---- the state machine --------------------------------------------------------------
 
@@ -967,10 +974,34 @@ class MissionPlanner:
         self._begin_pass(np.asarray(position, dtype=np.float64))
 
     def next_capture(self) -> Capture | None:
-        """The next capture of the current batch, or None when the batch is done (or the mission is)."""
-        if self.done or self.cursor >= len(self.captures):
-            return None
-        return self.captures[self.cursor]
+        """The next capture of the current batch, or None when the batch is done (or the mission is).
+
+        A level capture whose point is no longer clear of the obstacle map (a sensed obstacle within
+        the clearance radius reaches above its altitude less the transit margin) is skipped, and
+        counted in the stage record as ``skipped_unsafe``.
+        """
+        while not self.done and self.cursor < len(self.captures):
+            cap = self.captures[self.cursor]
+            if cap.level < 0 or self._viewpoint_clear(cap):
+                return cap
+            rec = self.stages[-1].record
+            rec["skipped_unsafe"] = rec.get("skipped_unsafe", 0) + 1
+            self.cursor += 1
+        return None
+
+    def _viewpoint_clear(self, cap: Capture) -> bool:
+        """Is the capture point still clear of the obstacle map? (the rule of :func:`safe_viewpoints`)"""
+        s, g = self.spec, self.spec.grid
+        i, j, inside = g.world_to_cell(cap.x, cap.y)
+        if not inside:
+            return True
+        disc = _disc(s.clearance_radius, g.cell_size)
+        n = disc.shape[0] // 2
+        i, j = int(i), int(j)
+        i0, i1, j0, j1 = max(i - n, 0), min(i + n + 1, g.rows), max(j - n, 0), min(j + n + 1, g.cols)
+        win = self.obstacle_height[i0:i1, j0:j1]
+        mask = disc[i0 - i + n:i1 - i + n, j0 - j + n:j1 - j + n]
+        return float(win[mask].max(initial=0.0)) <= cap.z - s.transit_margin
 
     def captured(self) -> None:
         """The current capture was taken."""
@@ -979,9 +1010,53 @@ class MissionPlanner:
         self.cursor += 1
 
     def transit(self, a, b) -> list[np.ndarray]:
-        """Waypoints from ``a`` to ``b`` (each (3,) m) above the prior DSM (:func:`transit`)."""
+        """Waypoints from ``a`` to ``b`` (each (3,) m) above the obstacle map (:func:`transit`)."""
         s = self.spec
-        return transit(a, b, s.obstacle_height, s.grid, s.clearance_radius, s.transit_margin)
+        return transit(a, b, self.obstacle_height, s.grid, s.clearance_radius, s.transit_margin)
+
+    def sensed(self, cells, heights) -> int:
+        """Raise the obstacle map with sensed surface heights: obstacle = max(prior, sensed).
+
+        A height counts where it tops the map by more than ``spec.sensed_tolerance`` (the
+        navigation's height and attitude errors lift the sensed ground a little everywhere).
+
+        Parameters
+        ----------
+        cells : (n,) int
+            Flat cell indices (i * cols + j).
+        heights : (n,) float
+            Sensed surface height of each (m), e.g. the highest back-projected point of a frame.
+
+        Returns
+        -------
+        int
+            The number of cells whose obstacle height went up.
+        """
+        g = self.spec.grid
+        cells = np.asarray(cells, dtype=np.int64).ravel()
+        z = np.asarray(heights, dtype=np.float64).ravel()
+        if cells.shape != z.shape:
+            raise InputError(f"{cells.size} cells but {z.size} sensed heights: one height per cell")
+        bad = (cells < 0) | (cells >= g.size)
+        if bad.any():
+            raise InputError(f"cell index {int(cells[bad][0])} is not a flat index in [0, {g.size})")
+        if not np.all(np.isfinite(z)):
+            raise InputError(f"sensed height {float(z[~np.isfinite(z)][0])!r} m of cell "
+                             f"{int(cells[~np.isfinite(z)][0])} is not finite")
+        flat = self.obstacle_height.reshape(-1)
+        up = z > flat[cells] + self.spec.sensed_tolerance
+        if not up.any():
+            return 0
+        before = flat[cells[up]].copy()
+        np.maximum.at(flat, cells[up], z[up])
+        self._occluders_stale = True
+        return int(np.count_nonzero(flat[cells[up]] > before))
+
+    def raised_obstacles(self) -> tuple[np.ndarray, np.ndarray]:
+        """(cells, heights): flat ids and heights (m) where the obstacle map is above the prior DSM."""
+        flat = self.obstacle_height.reshape(-1)
+        cells = np.flatnonzero(flat > self.spec.obstacle_height.reshape(-1))
+        return cells, flat[cells].copy()
 
     def update_totals(self, time_s: float, energy_j: float, distance_m: float) -> bool:
         """Record the mission's flight time (s), energy (J) and path length (m) so far.
@@ -1000,6 +1075,30 @@ class MissionPlanner:
                        energy_budget_j=s.energy_budget_j)
             return True
         return False
+
+    def descent_fits(self, time_s: float, energy_j: float, distance_m: float, altitude: float) -> bool:
+        """Before the touchdown is commanded: record the totals and check the budgets cover the descent.
+
+        The vertical descent from ``altitude`` m takes about ``altitude / speed_v`` s, at the mission's
+        mean power so far. Returns True when both budgets cover it; otherwise ends the mission as
+        ``aborted`` (the drone still in the air) and returns False. Once the descent is commanded, the
+        touchdown ends as ``landed`` whatever it cost.
+        """
+        if self.state != State.LAND:
+            raise InputError(f"descent_fits is only valid in state 'land', not {self.state.value!r}")
+        self.time_s, self.energy_j, self.distance_m = float(time_s), float(energy_j), float(distance_m)
+        s = self.spec
+        t_down = max(float(altitude), 0.0) / s.speed_v
+        power = self.energy_j / self.time_s if self.time_s > 0 else 0.0
+        t_end, e_end = self.time_s + t_down, self.energy_j + power * t_down
+        if t_end > s.time_budget_s or e_end > s.energy_budget_j:
+            self._fire(Event.BUDGET_SPENT,
+                       f"the descent from {altitude:.1f} m (about {t_down:.1f} s) would end at {t_end:.1f} s "
+                       f"of {s.time_budget_s:g} s, {e_end:.0f} J of {s.energy_budget_j:g} J",
+                       time_budget_s=s.time_budget_s, energy_j=self.energy_j,
+                       energy_budget_j=s.energy_budget_j, descent_s=t_down)
+            return False
+        return True
 
     def collided(self, where=None) -> None:
         """The simulator reported a collision (at ``where``, (3,) m, if known)."""
@@ -1041,6 +1140,9 @@ class MissionPlanner:
         """Plan the captures of level ``n`` over the current feasible set (the region for n = 0)."""
         s = self.spec
         self.level = n
+        if self._occluders_stale:
+            self._occluders = occluders(self.obstacle_height)
+            self._occluders_stale = False
         si = self._new_stage(n, "level")
         required = self.feasible & (self.level_outcome[n] < 0)
         if n == 0 and s.survey_mask is not None:
@@ -1053,7 +1155,7 @@ class MissionPlanner:
         budget = min(s.level_budget_s[n], remaining)
         cov = plan_coverage(order, required, s.grid, core_half_cells(h, s.intrinsics, s.grid.cell_size,
                                                                       s.overlap),
-                            safe_viewpoints(s.obstacle_height, h, s.clearance_radius, s.transit_margin,
+                            safe_viewpoints(self.obstacle_height, h, s.clearance_radius, s.transit_margin,
                                             s.grid.cell_size),
                             position, h, budget, s.speed_h, s.speed_v, s.dwell_s, self._occluders,
                             core_half_cells(h, s.intrinsics, s.grid.cell_size, VIEW_EDGE),
@@ -1116,17 +1218,26 @@ class MissionPlanner:
         s, n, g = self.spec, self.level, self.spec.grid
         cells = np.asarray(cells, dtype=np.int64).ravel()
         outcomes = np.asarray(outcomes).ravel()
-        if cells.shape != outcomes.shape or (cells.size and (cells.min() < 0 or cells.max() >= g.size)):
-            raise InputError(f"cells ({cells.shape}) must be flat indices in [0, {g.size}) with one "
-                             f"outcome each ({outcomes.shape})")
-        if outcomes.size and not np.all((outcomes == 0) | (outcomes == 1)):
-            raise InputError("outcomes must be 0 or 1")
+        if cells.shape != outcomes.shape:
+            raise InputError(f"{cells.size} cells but {outcomes.size} outcomes: one outcome per cell")
+        out_of_grid = (cells < 0) | (cells >= g.size)
+        if out_of_grid.any():
+            raise InputError(f"cell index {int(cells[out_of_grid][0])} is not a flat index in [0, {g.size})")
+        not01 = (outcomes != 0) & (outcomes != 1)
+        if not01.any():
+            m = int(np.flatnonzero(not01)[0])
+            raise InputError(f"outcomes must be 0 or 1, got {outcomes[m].item()!r} for cell "
+                             f"{divmod(int(cells[m]), g.cols)} (flat {int(cells[m])})")
         e = np.asarray(exceedance, dtype=np.float64)
         if e.shape != g.shape:
             raise InputError(f"exceedance has shape {e.shape}, expected {g.shape}")
         lo = self.level_outcome[n].ravel()
-        if np.any(lo[cells] >= 0):
-            raise InputError(f"a cell got a second trial at level {n + 1}")
+        again = lo[cells] >= 0
+        if again.any() or np.unique(cells).size != cells.size:
+            srt = np.sort(cells)
+            c = int(cells[again][0]) if again.any() else int(srt[np.flatnonzero(np.diff(srt) == 0)[0]])
+            raise InputError(f"cell {divmod(c, g.cols)} (flat {c}) got a second trial at level {n + 1} "
+                             f"({s.levels[n]:g} m)")
         lo[cells] = outcomes
         position = np.asarray(position, dtype=np.float64)
         si = len(self.stages) - 1
@@ -1179,8 +1290,7 @@ class MissionPlanner:
         self.exceedance[si][confirmed] = e[confirmed]
         good = valid & (score >= s.tau_land)
         i0, j0 = np.nonzero(good)
-        cx = g.x0 + (j0 + s.k / 2.0) * g.cell_size
-        cy = g.y0 + (i0 + s.k / 2.0) * g.cell_size
+        cx, cy = g.cell_centre(i0 + (s.k - 1) / 2.0, j0 + (s.k - 1) / 2.0)  # the block's centre
         d = np.hypot(cx - s.destination[0], cy - s.destination[1])
         order = np.lexsort((d, -score[i0, j0]))[:SITE_QUEUE]
         en = np.nan_to_num(e, nan=0.0)
@@ -1211,7 +1321,7 @@ class MissionPlanner:
                 break
             if site.score < s.tau_land:  # cannot happen: the queue holds only sites >= tau_land
                 raise InputError(f"site score {site.score} below tau_land {s.tau_land}")
-            above = corridor_height((site.x, site.y), (site.x, site.y), s.obstacle_height, s.grid,
+            above = corridor_height((site.x, site.y), (site.x, site.y), self.obstacle_height, s.grid,
                                     s.clearance_radius)
             if s.hover_check and above > s.levels[-1] - s.transit_margin:
                 self.site_log.append({"pass": self.pass_ + 1, **site.as_dict(), "declared": False,

@@ -93,10 +93,7 @@ class Reachability:
 
 def level_sensor_models(cfg) -> list[tuple[float, float, float]]:
     """(theta, hit, false_alarm) of each mission level; theta = 0 for the binomial belief."""
-    models = cfg.sensing.level_models(len(cfg.mission.levels))
-    if cfg.mission.belief == "binomial":
-        models = [(0.0, d, f) for _, d, f in models]
-    return models
+    return cfg.sensing.level_models(len(cfg.mission.levels), cfg.mission.belief)
 
 
 def reachability(cfg, prior_table: Mapping[str, tuple[float, float]]) -> Reachability:

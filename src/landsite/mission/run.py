@@ -2,19 +2,24 @@
 
 :class:`Mission` drives a :class:`~landsite.mission.planner.MissionPlanner` over any
 :class:`~landsite.sim.protocol.Simulator` with any segmenter (BiSeNet or the oracle) and either belief
-model (GBD or Binomial). Mission code sees what the drone senses — Frames, their segmentation, the
-prior map — and never the truth: the only truth read here is the evaluator's verdict on the true
-touchdown footprint (``TouchdownReport.safe``), recorded as ``site_safe`` after the mission ended.
+model (GBD or Binomial). Mission code sees what the drone senses — Frames, their segmentation and
+depth, the prior map — and never the truth. Its record keeps the true touchdown point the simulator
+reports, and ``site_safe`` stays None: the verdict (truth at the true touchdown footprint) is the
+evaluator's, :mod:`landsite.experiments.evaluate`, asked by the caller after the mission ended.
+
+After every frame the highest back-projected point of each cell (its sensed surface height) raises
+the planner's obstacle map, so an obstacle the prior DSM does not know (a crane on a new building
+site) is flown over, not into.
 
 Interrupt and resume
 --------------------
 With a state directory, the whole mission state is saved atomically after every frame and every
-decision: belief grid, level ledger, planner, the per-level exceedance maps, the record so far, and
-the simulator's command log. The simulator is restored by replaying that log from its seed (the
-embedded simulator is deterministic given its seed and commands; the replay checks the clock and
-position against the saved ones), and the segmenters are stateless functions of (seed, frame id), so
-a resumed mission continues exactly where the saved one stopped and ends with the same record,
-timings aside.
+decision: belief grid, level ledger, planner (with its sensed obstacles), the per-level exceedance
+maps, the record so far, and the simulator's command log. The simulator is restored by replaying that
+log from its seed (the embedded simulator is deterministic given its seed and commands; the replay
+checks the clock and position against the saved ones), and the segmenters are stateless functions of
+(seed, frame id), so a resumed mission continues exactly where the saved one stopped and ends with
+the same record, timings aside.
 """
 
 from __future__ import annotations
@@ -39,11 +44,11 @@ from landsite.mission.planner import (
     PlannerSpec,
     State,
 )
-from landsite.mission.reachability import check_reachability, level_sensor_models
+from landsite.mission.reachability import check_reachability
 from landsite.prior import prior_layers, prior_table
 from landsite.sensing.ledger import LevelLedger, LevelModel
-from landsite.sensing.pipeline import SensingPipeline
-from landsite.sensing.trials import count_cells
+from landsite.sensing.pipeline import FrameUpdate, SensingPipeline
+from landsite.sensing.trials import sensed_heights
 
 #: Version of the saved mission-state layout.
 STATE_VERSION = 1
@@ -121,17 +126,13 @@ class Mission:
         self.prior_label = np.asarray(prior.label)
         alpha, beta, obstacles = prior_layers(prior.label, prior.height, self.table)
         self.obstacles = obstacles
-        self.models = [LevelModel(h, *mod) for h, mod in zip(m.levels, level_sensor_models(cfg),
-                                                             strict=True)]
+        # the one construction path of the evidence: ledger (levels, sensor model of the belief) and pipeline
+        self.pipeline = SensingPipeline.from_config(segmenter, BeliefGrid(alpha, beta, n_max=len(m.levels)),
+                                                    self.grid, cfg)
+        self.models = list(self.ledger.levels)
         self.spec = PlannerSpec.from_config(cfg, self.grid, obstacles,
                                             survey_mask=worth_surveying(alpha, beta, self.models[0], m.kappa,
                                                                         m.tau_feasible))
-        self.belief = BeliefGrid(alpha, beta, n_max=len(m.levels))
-        s = cfg.sensing
-        self.ledger = LevelLedger(self.grid, self.models, tolerance=s.level_tolerance,
-                                  n_min_fraction=s.n_min_fraction, rho=s.rho)
-        self.pipeline = SensingPipeline(segmenter, self.ledger, self.belief, threshold=s.pixel_threshold,
-                                        tolerance=s.probability_tolerance)
         self.planner = MissionPlanner(self.spec)
         self.timings["plan"] += time.perf_counter() - t0
         # the record so far (all JSON-able), and what the report needs
@@ -144,10 +145,21 @@ class Mission:
         self.touchdown: dict | None = None
         self.error: str | None = None
         self.thumbs: list[np.ndarray] = []
+        self.touchdown_report = None                 # the simulator's TouchdownReport (no verdict)
         self._gen = 0
         self._saved: dict[str, str] = {}
         self._thumbs_saved = 0
         self._hover_frame = None
+
+    @property
+    def ledger(self) -> LevelLedger:
+        """The level ledger (the pipeline's)."""
+        return self.pipeline.ledger
+
+    @property
+    def belief(self) -> BeliefGrid:
+        """The belief grid (the pipeline's)."""
+        return self.pipeline.belief
 
     # ---- the loop ----------------------------------------------------------------------
 
@@ -173,7 +185,7 @@ class Mission:
                 break
             self._capture(cap)
             self._save(full=False)
-        self.progress("end", {"outcome": p.state.value, "site_safe": self.site_safe})
+        self.progress("end", {"outcome": p.state.value})
         return self.record()
 
     def _fly(self, target: np.ndarray) -> bool:
@@ -220,11 +232,10 @@ class Mission:
                  "x": float(frame.pose.x), "y": float(frame.pose.y), "altitude": float(frame.altitude)}
         if cap.level >= 0:
             upd = self.pipeline.process(frame)
-            self.timings["segment"] += upd.timings.get("segment", 0.0)
-            self.timings["trials"] += upd.timings.get("count", 0.0) + upd.timings.get("ledger", 0.0)
-            self.timings["belief"] += upd.timings.get("belief", 0.0)
+            self._account(upd)
             entry["frame_level"] = None if upd.level is None else upd.level + 1
             entry["views"] = 0 if upd.views is None else int(upd.views.cells.size)
+            entry["obstacles_raised"] = self._sense_obstacles(upd)
             self.stage_frames[stage] = self.stage_frames.get(stage, 0) + 1
         else:
             self._hover_frame = frame
@@ -236,6 +247,22 @@ class Mission:
         t, d, e = self._odometry()
         p.update_totals(t, e, d)
         self.progress("frame", {**entry, "state": p.state.value, "frames": len(self.frames)})
+
+    def _account(self, upd: FrameUpdate) -> None:
+        """Add a frame's pipeline timings to the mission's stages."""
+        self.timings["segment"] += upd.timings.get("segment", 0.0)
+        self.timings["trials"] += upd.timings.get("count", 0.0) + upd.timings.get("ledger", 0.0)
+        self.timings["belief"] += upd.timings.get("belief", 0.0)
+
+    def _sense_obstacles(self, upd: FrameUpdate) -> int:
+        """Raise the planner's obstacle map with the frame's sensed surface heights; cells raised."""
+        if upd.counts is None:
+            return 0
+        t0 = time.perf_counter()
+        cells, z = sensed_heights(upd.counts)
+        raised = self.planner.sensed(cells, z)
+        self.timings["plan"] += time.perf_counter() - t0
+        return raised
 
     def _end_of_batch(self) -> None:
         p = self.planner
@@ -261,9 +288,7 @@ class Mission:
             p.level_closed(cells, outcomes, exc, np.asarray(self.sim.position, dtype=np.float64))
             self.timings["plan"] += time.perf_counter() - t0
         elif p.state == State.HOVER_CHECK:
-            t0 = time.perf_counter()
             outcomes = self._hover_outcomes(self._hover_frame)
-            self.timings["trials"] += time.perf_counter() - t0
             t0 = time.perf_counter()
             p.hover_checked(outcomes, np.asarray(self.sim.position, dtype=np.float64))
             self.timings["plan"] += time.perf_counter() - t0
@@ -283,59 +308,53 @@ class Mission:
 
     def _hover_outcomes(self, frame) -> np.ndarray:
         """(k, k) outcomes of the site's cells in the hover frame: 1 pass, 0 fail, -1 not seen."""
-        site, s = self.planner.site, self.cfg.sensing
-        t0 = time.perf_counter()
-        prob = self.segmenter.segment(frame)
-        self.timings["segment"] += time.perf_counter() - t0
-        counts = count_cells(frame, prob, self.grid, threshold=s.pixel_threshold,
-                             tolerance=s.probability_tolerance)
+        site = self.planner.site
         ii, jj = site.cells()
-        flat = ii * self.grid.cols + jj
-        pos = np.searchsorted(counts.cells, flat)
-        pos = np.minimum(pos, max(len(counts.cells) - 1, 0))
-        found = (counts.cells[pos] == flat) if len(counts.cells) else np.zeros(flat.shape, bool)
-        n_pc = np.where(found, counts.n_pc[pos] if len(counts.cells) else 0, 0)
-        n_p = np.where(found, counts.n_p[pos] if len(counts.cells) else 0, 0)
-        enough = n_pc >= self.ledger.n_min(frame)
-        out = np.where(enough, (n_p > s.rho * n_pc).astype(np.int8), np.int8(-1))
+        out, upd = self.pipeline.check(frame, ii * self.grid.cols + jj)
+        self._account(upd)
+        self._sense_obstacles(upd)
         return out.reshape(site.k, site.k)
 
     def _land(self) -> None:
+        """Fly over the site, check the budgets cover the descent, then touch down (always ``landed``)."""
         p, sim = self.planner, self.sim
         x, y = p.landing_target
         if not self._fly(np.array([x, y, self.spec.levels[-1]])):
+            return
+        t, d, e = self._odometry()
+        if not p.descent_fits(t, e, d, float(sim.position[2])):
             return
         t0 = time.perf_counter()
         rep = sim.land((x, y))
         self.timings["flight"] += time.perf_counter() - t0
         self.commands.append(["land", float(x), float(y)])
-        self.trajectory.append([float(rep.timestamp), *[float(v) for v in rep.touchdown]])
-        t, d, e = self._odometry()
-        p.update_totals(t, e, d)  # a budget spent during the descent aborts the mission (drone down)
-        if not p.done and rep.collision:
+        self.trajectory.append([float(rep.timestamp), *[float(v) for v in sim.position]])  # navigation
+        self.touchdown_report = rep
+        if rep.collision:
             p.collided(rep.touchdown)
             self.error = "collision on the landing approach"
-        elif not p.done:
+        else:
             p.touched_down()
+        t, d, e = self._odometry()
+        p.update_totals(t, e, d)  # recorded; the mission has ended, nothing can abort it now
         dest = self.spec.destination
-        # the evaluator: truth at the true touchdown footprint, read only after the decision
+        # the true touchdown point the simulator reports; the verdict on it is the evaluator's
         self.touchdown = {
             "commanded": [float(v) for v in rep.commanded], "true": [float(v) for v in rep.touchdown],
-            "error_m": float(rep.error), "site_safe": rep.safe, "failed": list(rep.failed),
-            "surface_label": rep.surface_label,
+            "error_m": float(rep.error), "collision": bool(rep.collision),
             "distance_to_destination_m": float(math.hypot(rep.touchdown[0] - dest[0],
                                                           rep.touchdown[1] - dest[1])),
         }
 
     # ---- the record --------------------------------------------------------------------
 
-    @property
-    def site_safe(self) -> bool | None:
-        """Truth at the true touchdown footprint (evaluator), None unless the drone touched down."""
-        return None if self.touchdown is None else self.touchdown["site_safe"]
-
     def record(self) -> dict:
-        """The mission record (mission.json): outcome, site, truth at touchdown, levels, costs, why."""
+        """The mission record (mission.json): outcome, site, touchdown, levels, costs, why.
+
+        ``site_safe`` is None here: the verdict is the evaluator's
+        (:func:`landsite.experiments.evaluate.evaluate_touchdown`), added by the caller. ``trajectory``
+        holds navigation positions [t, x, y, z] only; the true touchdown point is ``touchdown.true``.
+        """
         p = self.planner
         t, d, e = self._odometry()
         levels = []
@@ -355,7 +374,7 @@ class Mission:
             "site": None if p.site is None or p.state not in (State.LANDED, State.LAND, State.COLLISION)
             else {**p.site.as_dict(), "cells": [[int(i), int(j)] for i, j in zip(*p.site.cells(),
                                                                                  strict=True)]},
-            "site_safe": self.site_safe,
+            "site_safe": None,
             "touchdown": self.touchdown,
             "destination": list(self.spec.destination),
             "levels": levels,
@@ -410,6 +429,11 @@ class Mission:
         with atomic_path(d / ledger_name) as tmp, open(tmp, "wb") as fh:
             np.savez(fh, **self.ledger.to_arrays())
         files["ledger"] = ledger_name
+        cells, heights = self.planner.raised_obstacles()  # sparse: changes with every frame
+        name = f"obstacles-{g}.npz"
+        with atomic_path(d / name) as tmp, open(tmp, "wb") as fh:
+            np.savez(fh, cells=cells, heights=heights)
+        files["obstacles"] = name
         if full or "belief" not in files:
             name = f"belief-{g}.npz"
             self.belief.save(d / name)
@@ -473,18 +497,23 @@ class Mission:
                                       "and configuration")
         files = state["files"]
         try:
-            self.belief = BeliefGrid.load(d / files["belief"])
-            self.ledger = LevelLedger.load(d / files["ledger"], grid=self.grid, levels=self.models)
+            belief = BeliefGrid.load(d / files["belief"])
+            ledger = LevelLedger.load(d / files["ledger"], grid=self.grid, levels=self.models)
             with np.load(d / files["planner"], allow_pickle=False) as z:
                 arrays = {k: z[k] for k in z.files}
+            with np.load(d / files["obstacles"], allow_pickle=False) as z:
+                raised = (z["cells"], z["heights"])
             thumbs = [np.load(d / f"thumb-{n}.npy", allow_pickle=False) for n in range(int(state["thumbs"]))]
         except (KeyError, OSError, ValueError) as exc:
             raise FileFormatError(f"mission state in {str(d)!r} is incomplete or corrupt: {exc}") from None
-        s = self.cfg.sensing
-        self.pipeline = SensingPipeline(self.segmenter, self.ledger, self.belief,
-                                        threshold=s.pixel_threshold, tolerance=s.probability_tolerance)
+        self.pipeline = SensingPipeline.from_config(self.segmenter, belief, self.grid, self.cfg,
+                                                    ledger=ledger)
         level_maps = arrays.pop("level_maps")
         self.planner = MissionPlanner.from_state_dict(self.spec, state["planner"], arrays)
+        try:
+            self.planner.sensed(*raised)
+        except InputError as exc:
+            raise FileFormatError(f"mission state in {str(d)!r}: sensed obstacles: {exc}") from None
         self.level_maps = list(level_maps)
         self.commands = state["commands"]
         self.trajectory = state["trajectory"]
@@ -517,7 +546,7 @@ class Mission:
                 if hover_id is not None and frame.frame_id == hover_id:
                     self._hover_frame = frame
             elif cmd[0] == "land":
-                sim.land((cmd[1], cmd[2]))
+                self.touchdown_report = sim.land((cmd[1], cmd[2]))
             else:
                 raise FileFormatError(f"unknown command {cmd[0]!r} in the saved mission's log")
         odo = np.array(self._odometry(), dtype=np.float64)
@@ -568,5 +597,6 @@ def make_segmenter(sensor: str, sim, cfg, seed: int):
     if sensor == "bisenet":
         from landsite.segmentation.bisenet import BiSeNetSegmenter
 
-        return BiSeNetSegmenter()
+        sc = cfg.segmentation
+        return BiSeNetSegmenter(threads=sc.threads, batch_frames=sc.batch_frames)
     raise InputError(f"unknown sensor {sensor!r}: use 'bisenet' or 'oracle'")

@@ -50,6 +50,11 @@ def _preview(city, max_px: int = 900) -> tuple[np.ndarray, Grid]:
     return img, Grid(g.x0, g.y0, g.cell_size * step, img.shape[0], img.shape[1], g.crs)
 
 
+def _verdict_colour(td: dict) -> str:
+    """Green for a safe touchdown, red for an unsafe one, grey when it was not judged."""
+    return {True: "lime", False: "red"}.get(td.get("site_safe"), "0.6")
+
+
 def _site_patch(site: dict, cell: float, x0: float, y0: float, **kw) -> Rectangle:
     return Rectangle((x0 + site["j0"] * cell, y0 + site["i0"] * cell), site["k"] * cell, site["k"] * cell,
                      fill=False, **kw)
@@ -131,8 +136,8 @@ def mission_figures(record: dict, arrays: dict, grid: Grid, city=None) -> dict[s
     if site:
         ax.add_patch(_site_patch(site, grid.cell_size, grid.x0, grid.y0, ec="blue", lw=2))
     if td:
-        ax.plot(td["true"][0], td["true"][1], marker="v", ms=9, color="lime" if td["site_safe"] else "red",
-                mec="k", zorder=6, label="touchdown")
+        ax.plot(td["true"][0], td["true"][1], marker="v", ms=9, color=_verdict_colour(td), mec="k",
+                zorder=6, label="touchdown (true)")
     ax.set_xlim(grid.bounds[0], grid.bounds[2])
     ax.set_ylim(grid.bounds[1], grid.bounds[3])
     ax.set_aspect("equal")
@@ -165,14 +170,15 @@ def mission_figures(record: dict, arrays: dict, grid: Grid, city=None) -> dict[s
             if td:
                 r = record.get("drone_radius", 0.5)
                 ax.add_patch(Rectangle((td["true"][0] - r, td["true"][1] - r), 2 * r, 2 * r, fill=False,
-                                       ec="lime" if td["site_safe"] else "red", lw=2))
+                                       ec=_verdict_colour(td), lw=2))
                 ax.plot(*td["commanded"], marker="+", ms=12, color="k")
             ax.set_xlabel(X_LABEL)
             ax.set_ylabel(Y_LABEL)
         present = np.unique(lab)
         ax2.legend(handles=[Patch(facecolor=COLOURS[i] / 255, edgecolor="0.2", label=BY_ID[int(i)].name)
                             for i in present], loc="upper left", bbox_to_anchor=(1.01, 1), fontsize="small")
-        verdict = "none" if not td else ("SAFE" if td["site_safe"] else "UNSAFE " + ", ".join(td["failed"]))
+        verdict = ("none" if not td else "not judged" if td.get("site_safe") is None
+                   else "SAFE" if td["site_safe"] else "UNSAFE " + ", ".join(td.get("failed", [])))
         fig.suptitle(f"Site: blue = declared block, square = true touchdown footprint; truth: {verdict}")
         out["site"] = _png(fig)
     return out
@@ -301,14 +307,16 @@ def write_descent_gif(path: str | os.PathLike, thumbs: list[np.ndarray], caption
     return Path(path)
 
 
-def write_outputs(out: str | os.PathLike, mission, sim=None) -> dict[str, Path]:
+def write_outputs(out: str | os.PathLike, mission, sim=None, record: dict | None = None) -> dict[str, Path]:
     """Write ``mission.json``, ``report.html`` and ``descent.gif`` of a finished mission into ``out``.
 
-    ``sim`` (optional) gives the true city for the preview and the zoomed truth view (display only).
-    Returns the paths written, by name.
+    ``record`` is the record to write (default ``mission.record()``), normally with the evaluator's
+    verdict already in it (``landsite.experiments.evaluate.with_verdict``): mission.json is written
+    once, atomically, with ``site_safe``. ``sim`` (optional) gives the true city for the preview and
+    the zoomed truth view (display only). Returns the paths written, by name.
     """
     out = Path(out)
-    record = mission.record()
+    record = dict(mission.record() if record is None else record)
     record["drone_radius"] = mission.cfg.flight.drone_radius
     paths = {"mission": out / "mission.json", "report": out / "report.html"}
     write_text_atomic(paths["mission"], json.dumps(record, indent=1) + "\n")

@@ -26,11 +26,12 @@ from pathlib import Path
 
 import numpy as np
 
+from landsite.belief.mixture import check_sensor
 from landsite.errors import FileFormatError, InputError
 from landsite.files import atomic_path
 from landsite.grid import Grid
 from landsite.sensing.camera import Frame
-from landsite.sensing.trials import CellCounts, expected_pixels
+from landsite.sensing.trials import CellCounts, expected_pixels, trial_outcome
 
 #: Version of the saved ledger layout.
 LEDGER_VERSION = 1
@@ -54,11 +55,10 @@ class LevelModel:
                 raise InputError(f"LevelModel.{name} must be a number, got {v!r}") from None
         if not (math.isfinite(self.altitude) and self.altitude > 0):
             raise InputError(f"level altitude must be finite and > 0 m, got {self.altitude!r}")
-        if not 0.0 <= self.theta < 1.0:
-            raise InputError(f"level theta must be in [0, 1), got {self.theta!r}")
-        if not (0.0 <= self.false_alarm < self.hit <= 1.0):
-            raise InputError(f"level rates need 0 <= false_alarm < hit <= 1, got false_alarm = "
-                             f"{self.false_alarm!r}, hit = {self.hit!r}")
+        try:
+            check_sensor(self.theta, self.hit, self.false_alarm)
+        except InputError as exc:
+            raise InputError(f"level at {self.altitude:g} m: {exc}") from None
 
 
 @dataclass(frozen=True)
@@ -140,8 +140,11 @@ class LevelLedger:
         if not isinstance(grid, Grid):
             raise InputError(f"grid must be a landsite Grid, got {type(grid).__name__}")
         levels = tuple(levels)
-        if not levels or not all(isinstance(m, LevelModel) for m in levels):
-            raise InputError("levels must be a non-empty sequence of LevelModel")
+        if not levels:
+            raise InputError("levels must be a non-empty sequence of LevelModel, got an empty one")
+        bad = [m for m in levels if not isinstance(m, LevelModel)]
+        if bad:
+            raise InputError(f"levels must be LevelModel, got {type(bad[0]).__name__} {bad[0]!r}")
         tolerance, n_min_fraction, rho = float(tolerance), float(n_min_fraction), float(rho)
         if not (math.isfinite(tolerance) and tolerance > 0):
             raise InputError(f"level tolerance must be > 0 m, got {tolerance!r}")
@@ -170,13 +173,21 @@ class LevelLedger:
         self._records: list[LevelTrials] = []
 
     @classmethod
-    def from_config(cls, grid: Grid, levels_m: Sequence[float], sensing) -> LevelLedger:
-        """A ledger for the level altitudes ``levels_m`` (m) with the ``sensing`` config section."""
-        levels_m = list(levels_m)
-        models = sensing.level_models(len(levels_m))
-        levels = [LevelModel(h, *m) for h, m in zip(levels_m, models, strict=True)]
-        return cls(grid, levels, tolerance=sensing.level_tolerance,
-                   n_min_fraction=sensing.n_min_fraction, rho=sensing.rho)
+    def from_config(cls, grid: Grid, cfg) -> LevelLedger:
+        """The ledger of a :class:`~landsite.config.Config`: its ``mission.levels`` and the sensor model
+        of each (``sensing.level_models`` with ``mission.belief``: theta = 0 for the binomial belief).
+        """
+        s = cfg.sensing
+        return cls(grid, cls.config_levels(cfg), tolerance=s.level_tolerance,
+                   n_min_fraction=s.n_min_fraction, rho=s.rho)
+
+    @staticmethod
+    def config_levels(cfg) -> tuple[LevelModel, ...]:
+        """The levels of a :class:`~landsite.config.Config`: ``mission.levels`` with the sensor model of
+        each for ``mission.belief`` (theta = 0 for the binomial belief)."""
+        m = cfg.mission
+        models = cfg.sensing.level_models(len(m.levels), m.belief)
+        return tuple(LevelModel(h, *mod) for h, mod in zip(m.levels, models, strict=True))
 
     # -- queries ------------------------------------------------------------------------------
 
@@ -196,6 +207,24 @@ class LevelLedger:
     def n_min(self, frame: Frame) -> float:
         """Pixels a view from ``frame`` needs to count: n_min_fraction x (s / GSD)^2."""
         return self.n_min_fraction * expected_pixels(frame, self.grid.cell_size)
+
+    def judge(self, frame: Frame, counts: CellCounts, cells) -> np.ndarray:
+        """What one frame alone says of ``cells`` (flat ids): 1 success, 0 failure, -1 no view that counts.
+
+        The rules of a trial without the level bookkeeping: a view counts when N_pc >= :meth:`n_min`,
+        and succeeds when N_p / N_pc > rho. Returns int8 of the shape of ``cells``.
+        """
+        self._check_counts(frame, counts)
+        cells = np.asarray(cells, dtype=np.int64)
+        pos = np.searchsorted(counts.cells, cells.ravel())
+        found = pos < counts.cells.size
+        found[found] = counts.cells[pos[found]] == cells.ravel()[found]
+        n_pc = np.zeros(cells.size, np.int64)
+        n_p = np.zeros(cells.size, np.int64)
+        n_pc[found], n_p[found] = counts.n_pc[pos[found]], counts.n_p[pos[found]]
+        out = np.where(n_pc >= self.n_min(frame), trial_outcome(n_p, n_pc, self.rho).astype(np.int8),
+                       np.int8(-1))
+        return out.astype(np.int8).reshape(cells.shape)
 
     def tried(self, level: int) -> np.ndarray:
         """(rows, cols) bool: cells that already had their trial at ``level``."""
@@ -232,13 +261,7 @@ class LevelLedger:
         A frame between levels changes nothing (``level`` None). A frame of a level opens it if no
         level is open; a frame of another level than the open one is an error (close it first).
         """
-        if not isinstance(counts, CellCounts):
-            raise InputError(f"counts must be CellCounts, got {type(counts).__name__}")
-        fid = frame.frame_id
-        if isinstance(fid, bool) or not isinstance(fid, int | np.integer) or fid < 0:
-            raise InputError(f"frame ids must be integers >= 0, got {fid!r}")
-        if counts.frame_id != frame.frame_id:
-            raise InputError(f"counts are of frame {counts.frame_id}, not of frame {frame.frame_id}")
+        self._check_counts(frame, counts)
         n = self.level_of(frame.altitude)
         if n is None:
             return ViewUpdate(None, int(frame.frame_id), _empty(np.int64), _empty(np.int32),
@@ -252,15 +275,27 @@ class LevelLedger:
                 f"({self.levels[self._open].altitude:g} m) is still open: close it first")
         n_min = self.n_min(frame)
         cells = counts.cells
-        if cells.size and (cells.min() < 0 or cells.max() >= self.grid.size):
-            raise InputError(f"cell ids of frame {frame.frame_id} fall outside the grid")
         better = (counts.n_pc >= n_min) & (counts.n_pc > self._best_pc[cells]) & ~self._tried[n, cells]
         c = cells[better]
         pc, p = counts.n_pc[better], counts.n_p[better]
         self._best_pc[c] = pc
         self._best_p[c] = p
         self._best_frame[c] = frame.frame_id
-        return ViewUpdate(n, int(frame.frame_id), c, pc, p, p > self.rho * pc, n_min)
+        return ViewUpdate(n, int(frame.frame_id), c, pc, p, trial_outcome(p, pc, self.rho), n_min)
+
+    def _check_counts(self, frame: Frame, counts: CellCounts) -> None:
+        """Raise unless ``counts`` are this grid's counts of ``frame`` (an id >= 0: -1 marks no view)."""
+        if not isinstance(counts, CellCounts):
+            raise InputError(f"counts must be CellCounts, got {type(counts).__name__}")
+        fid = frame.frame_id
+        if counts.frame_id != fid:
+            raise InputError(f"counts are of frame {counts.frame_id!r}, not of frame {fid!r}")
+        if isinstance(fid, bool) or not isinstance(fid, int | np.integer) or fid < 0:
+            raise InputError(f"frame ids must be integers >= 0, got {fid!r}")
+        cells = counts.cells
+        if cells.size and (cells.min() < 0 or cells.max() >= self.grid.size):
+            bad = int(cells.min()) if cells.min() < 0 else int(cells.max())
+            raise InputError(f"cell id {bad} of frame {fid} is outside the grid's 0..{self.grid.size - 1}")
 
     def close_level(self, belief=None) -> LevelTrials:
         """Close the open level: one trial per cell whose best view counts, applied to ``belief``.
@@ -285,8 +320,8 @@ class LevelLedger:
     def _collect(self, n: int) -> LevelTrials:
         cells = np.flatnonzero(self._best_frame >= 0)
         pc, p = self._best_pc[cells], self._best_p[cells]
-        return LevelTrials(n, self.levels[n], cells, p > self.rho * pc, self._best_frame[cells].copy(),
-                           pc, p)
+        return LevelTrials(n, self.levels[n], cells, trial_outcome(p, pc, self.rho),
+                           self._best_frame[cells].copy(), pc, p)
 
     def _reset_views(self) -> None:
         self._best_pc[:] = 0
@@ -383,7 +418,7 @@ class LevelLedger:
                 raise FileFormatError(f"{what}: a cell has two trials at level {n}")
             if np.any(np.diff(tc[sel]) <= 0):
                 raise FileFormatError(f"{what}: trial cells of batch {b} are not ascending")
-            if not np.array_equal(to[sel], tp[sel] > rho * tpc[sel]):
+            if not np.array_equal(to[sel], trial_outcome(tp[sel], tpc[sel], rho)):
                 raise FileFormatError(f"{what}: trial outcomes of batch {b} disagree with their "
                                       f"pixel counts and rho = {rho:g}")
             led._tried[n, tc[sel]] = True

@@ -7,7 +7,11 @@ with their pixel counts and the outcome they would give -- and, when a level clo
 committed to the belief grid and the frame that gave each.
 
 A frame between levels is not segmented and changes nothing. A frame of another level than the open
-one first closes the open level (as :meth:`SensingPipeline.close_level` would).
+one first closes the open level (as :meth:`SensingPipeline.close_level` would). :meth:`SensingPipeline.check`
+judges a frame's view of given cells with the ledger's rules without recording it (the hover check).
+
+:meth:`SensingPipeline.from_config` is the one way to build the pipeline and its ledger from a
+configuration (the mission's levels, and the sensor model of its belief).
 """
 
 from __future__ import annotations
@@ -80,11 +84,14 @@ class SensingPipeline:
         Pixel fitness threshold (paper: 0.5).
     tolerance : float
         Allowed |sum_c P[c] - 1| per pixel.
+    min_points : int
+        A cell's sensed surface height in a frame is its ``min_points``-th highest point
+        (:func:`~landsite.sensing.trials.count_cells`).
     """
 
     def __init__(self, segmenter: Segmenter, ledger: LevelLedger, belief, *,
                  weights: np.ndarray = WEIGHTS, threshold: float = 0.5,
-                 tolerance: float = 1e-3) -> None:
+                 tolerance: float = 1e-3, min_points: int = 1) -> None:
         if not isinstance(segmenter, Segmenter):
             raise InputError(f"segmenter must have segment(frame) -> P, got {type(segmenter).__name__}")
         if not isinstance(ledger, LevelLedger):
@@ -100,14 +107,30 @@ class SensingPipeline:
         self.weights = np.asarray(weights, dtype=np.float64)
         self.threshold = float(threshold)
         self.tolerance = float(tolerance)
+        self.min_points = int(min_points)
         #: Total seconds per stage over every frame and level close so far.
         self.timings: dict[str, float] = dict.fromkeys(STAGES, 0.0)
 
     @classmethod
-    def from_config(cls, segmenter: Segmenter, ledger: LevelLedger, belief, sensing) -> SensingPipeline:
-        """A pipeline with the pixel threshold and probability tolerance of the ``sensing`` section."""
-        return cls(segmenter, ledger, belief, threshold=sensing.pixel_threshold,
-                   tolerance=sensing.probability_tolerance)
+    def from_config(cls, segmenter: Segmenter, belief, grid, cfg, ledger: LevelLedger | None = None
+                    ) -> SensingPipeline:
+        """The pipeline of a :class:`~landsite.config.Config` over ``grid``.
+
+        The ledger is :meth:`LevelLedger.from_config` (``mission.levels``, each level's sensor model
+        for ``mission.belief``) unless a saved one is given (it must have those levels); the pixel
+        threshold, probability tolerance and sensed-height rank (``obstacle_min_points``) come from
+        ``sensing``.
+        """
+        if ledger is None:
+            ledger = LevelLedger.from_config(grid, cfg)
+        elif not isinstance(ledger, LevelLedger):
+            raise InputError(f"ledger must be a LevelLedger, got {type(ledger).__name__}")
+        elif ledger.grid != grid or ledger.levels != LevelLedger.config_levels(cfg):
+            raise InputError(f"the ledger's grid and levels ({ledger.grid}, {ledger.levels}) are not those "
+                             f"of the configuration ({grid}, {LevelLedger.config_levels(cfg)})")
+        s = cfg.sensing
+        return cls(segmenter, ledger, belief, threshold=s.pixel_threshold, tolerance=s.probability_tolerance,
+                   min_points=s.obstacle_min_points)
 
     def process(self, frame: Frame) -> FrameUpdate:
         """Segment one frame, count its pixels per cell and offer them to the ledger."""
@@ -120,19 +143,40 @@ class SensingPipeline:
         closed = None
         if self.ledger.open_level is not None and self.ledger.open_level != level:
             closed = self._close(times)
+        counts = self._count(frame, times)
+        t0 = time.perf_counter()
+        views = self.ledger.add_view(frame, counts)
+        times["ledger"] += time.perf_counter() - t0
+        self._account(times)
+        return FrameUpdate(int(frame.frame_id), level, counts, views, closed, times)
+
+    def check(self, frame: Frame, cells) -> tuple[np.ndarray, FrameUpdate]:
+        """What ``frame`` alone says of ``cells`` (flat ids), by the ledger's rules, recording nothing.
+
+        Returns the outcomes (int8 of the shape of ``cells``: 1 success, 0 failure, -1 no view that
+        counts; :meth:`LevelLedger.judge`) and the frame's update (its counts; no views, no trials).
+        """
+        if not isinstance(frame, Frame):
+            raise InputError(f"expected a landsite Frame, got {type(frame).__name__}")
+        times = dict.fromkeys(STAGES, 0.0)
+        counts = self._count(frame, times)
+        t0 = time.perf_counter()
+        out = self.ledger.judge(frame, counts, cells)
+        times["ledger"] += time.perf_counter() - t0
+        self._account(times)
+        return out, FrameUpdate(int(frame.frame_id), self.ledger.level_of(frame.altitude), counts, None,
+                                None, times)
+
+    def _count(self, frame: Frame, times: dict[str, float]) -> CellCounts:
+        """Segment the frame and count its pixels per cell (timed into ``times``)."""
         t0 = time.perf_counter()
         p = self.segmenter.segment(frame)
         t1 = time.perf_counter()
-        counts = count_cells(frame, p, self.ledger.grid, weights=self.weights,
-                             threshold=self.threshold, tolerance=self.tolerance)
-        t2 = time.perf_counter()
-        views = self.ledger.add_view(frame, counts)
-        t3 = time.perf_counter()
+        counts = count_cells(frame, p, self.ledger.grid, weights=self.weights, threshold=self.threshold,
+                             tolerance=self.tolerance, min_points=self.min_points)
         times["segment"] += t1 - t0
-        times["count"] += t2 - t1
-        times["ledger"] += t3 - t2
-        self._account(times)
-        return FrameUpdate(int(frame.frame_id), level, counts, views, closed, times)
+        times["count"] += time.perf_counter() - t1
+        return counts
 
     def close_level(self) -> LevelTrials:
         """Commit the open level's trials to the belief grid (one per cell with a best view)."""

@@ -10,8 +10,11 @@ program. One instance holds one city (``seed``); ``reset(seed)`` starts a missio
 * ``truth(frame)`` recovers the true pose of that capture from a private record (keyed by
   ``frame_id`` and checked against the frame's transform and timestamp) and returns the renderer's
   class coverage with the transients where they were at that capture.
-* ``land(position)`` flies to above ``position`` at the current altitude, descends, and judges the
-  true touchdown footprint with :mod:`landsite.world.truth`.
+* ``land(position)`` flies to above ``position`` at the current altitude and descends; its report
+  carries the true touchdown point, no verdict.
+* ``touchdown_truth(report)`` is TRUTH for the evaluator only: the verdict of
+  :mod:`landsite.world.truth` on the true footprint of the last touchdown, with the transients where
+  they were at touchdown.
 """
 
 from __future__ import annotations
@@ -30,7 +33,7 @@ from landsite.sim.protocol import FlightReport, TouchdownReport
 from landsite.validate import finite_vector
 from landsite.world.city import City
 from landsite.world.flight import FlightModel, Leg, surface_under
-from landsite.world.truth import footprint_truth
+from landsite.world.truth import FootprintTruth, footprint_truth
 
 #: Truth coverages kept for the most recent frames (each is C x H x W float32).
 _TRUTH_CACHE = 2
@@ -109,6 +112,7 @@ class EmbeddedSimulator:
         self._prior = None
         self._records: dict[int, _Capture] = {}
         self._truths: OrderedDict[int, np.ndarray] = OrderedDict()
+        self._touchdown: TouchdownReport | None = None
         self.reset(self.seed)
 
     # -- state ---------------------------------------------------------------------------------
@@ -184,6 +188,7 @@ class EmbeddedSimulator:
         self._next_id = 0
         self._records.clear()
         self._truths.clear()
+        self._touchdown = None
 
     def _report(self, leg: Leg) -> FlightReport:
         hit = None if leg.collision_at is None else tuple(float(v) for v in leg.collision_at)
@@ -274,9 +279,8 @@ class EmbeddedSimulator:
     def land(self, position) -> TouchdownReport:
         """Fly to above ``position`` (x, y) m at the current altitude, descend and touch down.
 
-        The touchdown point is where the navigation error puts the drone; the report carries the
-        verdict of :mod:`landsite.world.truth` on the true footprint (a square of half-size
-        ``flight.drone_radius``) with the transients as they are at touchdown.
+        The touchdown point is where the navigation error puts the drone. The report holds no verdict
+        (the evaluator asks :meth:`touchdown_truth`).
         """
         xy = finite_vector("land position", position, 2)
         self._require_flying()
@@ -286,20 +290,49 @@ class EmbeddedSimulator:
         if leg.collision:
             cx, cy, cz = (float(v) for v in leg.collision_at)
             t1, d1, e1 = self.odometry
-            return TouchdownReport(commanded=(float(xy[0]), float(xy[1])), touchdown=(cx, cy, cz),
-                                   error=math.hypot(cx - xy[0], cy - xy[1]), time=t1 - t0,
-                                   distance=d1 - d0, energy=e1 - e0, timestamp=t1, collision=True,
-                                   safe=False, failed=("collision",), surface_label=None)
+            self._touchdown = TouchdownReport(
+                commanded=(float(xy[0]), float(xy[1])), touchdown=(cx, cy, cz),
+                error=math.hypot(cx - xy[0], cy - xy[1]), time=t1 - t0, distance=d1 - d0,
+                energy=e1 - e0, timestamp=t1, collision=True)
+            return self._touchdown
         self._world_at(self.flight.time)
         down = self.flight.descend()
         self._world_at(self.flight.time)
         tx, ty, tz = (float(v) for v in down.end)
-        verdict = footprint_truth(self.city, tx, ty, self.cfg.flight.drone_radius, self.cfg.truth)
         t1, d1, e1 = self.odometry
-        return TouchdownReport(commanded=(float(xy[0]), float(xy[1])), touchdown=(tx, ty, tz),
-                               error=math.hypot(tx - xy[0], ty - xy[1]), time=t1 - t0, distance=d1 - d0,
-                               energy=e1 - e0, timestamp=t1, collision=False, safe=verdict.safe,
-                               failed=verdict.failed, surface_label=verdict.majority_label)
+        self._touchdown = TouchdownReport(
+            commanded=(float(xy[0]), float(xy[1])), touchdown=(tx, ty, tz),
+            error=math.hypot(tx - xy[0], ty - xy[1]), time=t1 - t0, distance=d1 - d0, energy=e1 - e0,
+            timestamp=t1, collision=False)
+        return self._touchdown
+
+    def touchdown_truth(self, touchdown) -> FootprintTruth:
+        """TRUTH (evaluator only): :func:`landsite.world.truth.footprint_truth` at the last touchdown.
+
+        ``touchdown`` is the report of the last :meth:`land` since the reset, or its true touchdown
+        point (x, y, z) m; the footprint is the square of half-size ``flight.drone_radius`` there, with
+        the transients where they were at touchdown. Raises :class:`SimulatorError` when the drone has
+        not touched down since the reset, when the approach collided (no footprint), or for a point
+        that is not the touchdown: this is no general truth oracle.
+        """
+        td = self._touchdown
+        if td is None:
+            raise SimulatorError("touchdown_truth: the drone has not landed since the last reset")
+        if td.collision:
+            raise SimulatorError(f"touchdown_truth: the landing approach collided at {td.touchdown}; "
+                                 "there is no touchdown footprint")
+        point = touchdown.touchdown if isinstance(touchdown, TouchdownReport) else touchdown
+        p = finite_vector("touchdown point", point, 3)
+        if not np.allclose(p, td.touchdown, rtol=0.0, atol=1e-9):
+            raise SimulatorError(f"touchdown_truth: {p.tolist()} is not the touchdown point "
+                                 f"{list(td.touchdown)} of the last landing")
+        now = self._world_time
+        self._world_at(td.timestamp)
+        try:
+            return footprint_truth(self.city, td.touchdown[0], td.touchdown[1], self.cfg.flight.drone_radius,
+                                   self.cfg.truth)
+        finally:
+            self._world_at(now)
 
     def height_under(self, x: float, y: float) -> float:
         """True surface height (m) under the drone's disk at (x, y) m (tests and tools only)."""

@@ -2,9 +2,12 @@
 
 Every world landsite flies in — the embedded city, AirSim — is reached only through a
 :class:`Simulator`: ``reset(seed)``, ``fly_to(position, yaw) -> FlightReport``,
-``capture() -> Frame``, ``land(position) -> TouchdownReport`` and ``truth(frame)``. A Frame carries
-what the drone senses and believes (the navigation pose), never truth; ``truth(frame)`` returns the
-per-pixel class coverage of that capture and is for the evaluator and the oracle sensor only.
+``capture() -> Frame``, ``land(position) -> TouchdownReport``, ``truth(frame)`` and
+``touchdown_truth(touchdown)``. A Frame carries what the drone senses and believes (the navigation
+pose), never truth; a TouchdownReport carries the true touchdown point and the flight's bookkeeping,
+never a verdict. The two truth methods are for the evaluator (``landsite.experiments.evaluate``) and
+the oracle sensor only: ``truth(frame)`` returns the per-pixel class coverage of a capture, and
+``touchdown_truth`` the verdict of ``landsite.world.truth`` on the true touchdown footprint.
 
 :func:`check_simulator` is the conformance test of an adapter (in the spirit of Gymnasium's
 ``check_env``): it raises :class:`~landsite.errors.SimulatorError` naming the first broken rule.
@@ -51,7 +54,7 @@ class FlightReport:
 
 @dataclass(frozen=True)
 class TouchdownReport:
-    """Where the drone truly touched down after ``land(position)``, and what truth says of it.
+    """Where the drone truly touched down after ``land(position)``, and what the landing cost.
 
     Attributes
     ----------
@@ -62,10 +65,8 @@ class TouchdownReport:
     time, distance, energy : float, cost of the approach and the descent (s, m, J)
     timestamp : float, mission clock at touchdown (s)
     collision : bool, the approach hit the world before the descent began
-    safe : bool or None, truth (``landsite.world.truth``) at the true touchdown footprint when the
-        simulator can judge it, else None. For the evaluator only.
-    failed : tuple of str, the truth tests that failed (empty when safe or unknown)
-    surface_label : int or None, majority true label under the touchdown footprint
+
+    No verdict: whether the footprint is safe is truth, asked of ``touchdown_truth`` by the evaluator.
     """
 
     commanded: tuple[float, float]
@@ -76,9 +77,6 @@ class TouchdownReport:
     energy: float
     timestamp: float
     collision: bool
-    safe: bool | None
-    failed: tuple[str, ...] = ()
-    surface_label: int | None = None
 
 
 @runtime_checkable
@@ -115,7 +113,15 @@ class Simulator(Protocol):
         """Fly to above ``position`` (x, y) m at the current altitude, descend and touch down."""
 
     def truth(self, frame: Frame) -> np.ndarray:
-        """(C, H, W) float32 true class coverage of the pixels of ``frame``."""
+        """TRUTH: (C, H, W) float32 true class coverage of the pixels of ``frame`` (evaluator, oracle)."""
+
+    def touchdown_truth(self, touchdown) -> Any:
+        """TRUTH (evaluator only): the verdict on the true footprint of the last touchdown.
+
+        ``touchdown`` is the TouchdownReport of the last ``land`` (or its true touchdown point
+        (x, y, z) m). Returns an object with ``safe`` (bool), ``failed`` (tuple of str) and
+        ``majority_label`` (int), or None when the simulator cannot judge it.
+        """
 
     def prior_map(self) -> Any:
         """The operator's prior map on ``grid``: ``.grid``, ``.label`` and ``.height`` (rows, cols)."""
@@ -125,7 +131,7 @@ class Simulator(Protocol):
 # Conformance check
 # --------------------------------------------------------------------------------------------
 
-_METHODS = ("reset", "fly_to", "capture", "land", "truth", "prior_map")
+_METHODS = ("reset", "fly_to", "capture", "land", "truth", "touchdown_truth", "prior_map")
 
 
 def _fail(msg: str) -> SimulatorError:
@@ -302,12 +308,30 @@ def _episode(sim, seed: int) -> tuple[str, list[str]]:
                     f"to {td.touchdown}")
     if td.timestamp < t or td.time < 0 or td.energy < 0:
         raise _fail(f"landing bookkeeping is inconsistent: {td}")
-    if td.safe is not None and not isinstance(td.safe, bool):
-        raise _fail(f"TouchdownReport.safe must be a bool or None, got {td.safe!r}")
     _digest(h, [tx, ty, tz, td.error, td.time, td.energy])
     _expect(SimulatorError, lambda: sim.fly_to(p2), "fly_to after landing")
     _expect(SimulatorError, sim.capture, "capture after landing")
     done.append("land() report; no flight after landing")
+
+    verdict = sim.touchdown_truth(td)
+    if verdict is not None:
+        safe, failed = getattr(verdict, "safe", None), getattr(verdict, "failed", None)
+        if not isinstance(safe, bool):
+            raise _fail(f"touchdown_truth(...).safe must be a bool, got {safe!r}")
+        if not isinstance(failed, tuple) or not all(isinstance(f, str) for f in failed) or (
+                safe and failed) or (not safe and not failed):
+            raise _fail(f"touchdown_truth(...).failed must name the failed tests (none when safe), got "
+                        f"{failed!r} with safe = {safe}")
+        if not isinstance(getattr(verdict, "majority_label", None), int):
+            raise _fail(f"touchdown_truth(...).majority_label must be an int, got "
+                        f"{getattr(verdict, 'majority_label', None)!r}")
+        if sim.touchdown_truth(td.touchdown) != verdict:
+            raise _fail("touchdown_truth(report) and touchdown_truth(report.touchdown) differ")
+        _digest(h, [safe, verdict.majority_label])
+        elsewhere = (tx + 7.0, ty, tz)
+        _expect(SimulatorError, lambda: sim.touchdown_truth(elsewhere),
+                "touchdown_truth of a point that is not the touchdown")
+    done.append("touchdown_truth() verdict on the touchdown footprint only")
     return h.hexdigest(), done
 
 
@@ -316,7 +340,8 @@ def check_simulator(sim, seed: int = 0) -> list[str]:
 
     Runs a short scripted mission twice from ``reset(seed)`` (two captures, a climb above the
     prior's tallest obstacle, a short horizontal leg, bad inputs, a landing) and checks frame shapes
-    and dtypes, truth shape and sums, ``fly_to`` bookkeeping, the landing report, and that the two
+    and dtypes, truth shape and sums, ``fly_to`` bookkeeping, the landing report, the touchdown verdict
+    of ``touchdown_truth`` (asked only of the touchdown point), and that the two
     runs are identical (determinism of ``reset(seed)``). Raises
     :class:`~landsite.errors.SimulatorError` naming the first broken rule.
     """

@@ -4,8 +4,9 @@
 operator's label layer (``City.prior_label``: the city before its staleness changes, with the
 surface beneath every vehicle, piece of street furniture and person) and the tallest static
 surface of each cell (DSM). The staleness changes themselves (new kiosks, construction, re-used
-lots) are only in the truth; the share of the cells the map calls pavement that hold one is
-reported as ``stale_share``, for evaluation (mission code must not read it).
+lots) are only in the truth, so the map carries nothing about them: :func:`stale_statistics`, an
+evaluator-side function of the city, gives the share of the cells the map calls pavement that hold
+one (mission code never sees it).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
+from landsite.errors import InputError
 from landsite.grid import Grid
 from landsite.labels import NUM_CLASSES, TRANSIENT, label_id
 
@@ -35,17 +37,19 @@ class PriorMap:
         Majority label per cell; never a transient label.
     height : (rows, cols) float32
         Tallest static surface in each cell (m), transients and staleness changes excluded.
-    stale_share : float
-        Share of the cells ``label`` calls pavement (sidewalk, plaza) that hold a staleness hazard
-        in the truth. Evaluation only.
-    n_pavement, n_stale : int
-        The counts behind ``stale_share``.
     """
 
     grid: Grid
     label: np.ndarray
     height: np.ndarray
-    stale_share: float
+
+
+@dataclass(frozen=True)
+class StaleStatistics:
+    """How stale a prior map is (truth, for evaluation): of the ``n_pavement`` cells the map calls
+    pavement (sidewalk, plaza), ``n_stale`` hold a staleness change; ``share`` = n_stale / n_pavement."""
+
+    share: float
     n_pavement: int
     n_stale: int
 
@@ -112,8 +116,17 @@ def operator_prior_map(city, cfg=None, grid_cell: float | None = None) -> PriorM
         hidden[r0:r1, c0:c1] = True
     height = np.where(hidden, np.float32(0), city.height)
     height = height.reshape(cells.rows, k, cells.cols, k).max(axis=(1, 3)).astype(np.float32)
-    pave = np.isin(label, PAVEMENT)
+    return PriorMap(cells, label, height)
+
+
+def stale_statistics(city, prior: PriorMap) -> StaleStatistics:
+    """TRUTH (evaluation only): the share of ``prior``'s pavement cells that hold a staleness change
+    of ``city`` (``City.changes``); ``prior`` is :func:`operator_prior_map` of that city."""
+    cells, k = city.grid.coarsen(prior.grid.cell_size)
+    if cells != prior.grid:
+        raise InputError(f"the prior map's grid {prior.grid} is not a coarsening of the city's {city.grid}")
+    changes = np.asarray(city.changes, np.int64).reshape(-1, 5)
+    pave = np.isin(prior.label, PAVEMENT)
     stale = change_cells(changes, cells.shape, k) & pave
     n_pave, n_stale = int(pave.sum()), int(stale.sum())
-    share = n_stale / n_pave if n_pave else 0.0
-    return PriorMap(cells, label, height, share, n_pave, n_stale)
+    return StaleStatistics(n_stale / n_pave if n_pave else 0.0, n_pave, n_stale)
