@@ -512,12 +512,16 @@ class Renderer:
                cfg.ambient, cfg.exposure, self._step_max, city.texel, self.shaded, self.lit)
         f = 2**FIRST_LEVEL
         rects = {(r0 // f, -(-r1 // f), c0 // f, -(-c1 // f)) for r0, r1, c0, c1 in regions}
+        dirty = np.zeros(self._rgb_lv[0].shape[:2], dtype=bool)
         for rect in rects:
             self._level_from_texels(*rect)
+            dirty[rect[0]:rect[1], rect[2]:rect[3]] = True
         for lv in range(1, len(self._rgb_lv)):
-            rects = {(i0 // 2, -(-i1 // 2), j0 // 2, -(-j1 // 2)) for i0, i1, j0, j1 in rects}
-            for rect in rects:
-                self._level_from_parent(lv, *rect)
+            n, m = self._rgb_lv[lv].shape[:2]
+            up = np.zeros((2 * n, 2 * m), dtype=bool)
+            up[:dirty.shape[0], :dirty.shape[1]] = dirty[:2 * n, :2 * m]
+            dirty = up.reshape(n, 2, m, 2).any(axis=(1, 3))
+            self._level_from_parent(lv, *np.nonzero(dirty))
 
     def _level_from_texels(self, i0: int, i1: int, j0: int, j1: int) -> None:
         """Cells [i0, i1) x [j0, j1) of the first pyramid level from the texels (void beyond)."""
@@ -541,22 +545,25 @@ class Renderer:
             self._cov_lv[0][a:b, j0:j1] = ((counts * 255 + f * f // 2) // (f * f)).reshape(
                 n, m, NUM_CLASSES)
 
-    def _level_from_parent(self, lv: int, i0: int, i1: int, j0: int, j1: int) -> None:
-        """Cells [i0, i1) x [j0, j1) of pyramid level ``lv`` from level ``lv - 1`` (void beyond)."""
+    def _level_from_parent(self, lv: int, ii: np.ndarray, jj: np.ndarray) -> None:
+        """Cells (ii, jj) of pyramid level ``lv`` from their 2 x 2 children in ``lv - 1`` (void beyond)."""
         src_rgb, src_cov = self._rgb_lv[lv - 1], self._cov_lv[lv - 1]
-        i1 = min(i1, self._rgb_lv[lv].shape[0])
-        j1 = min(j1, self._rgb_lv[lv].shape[1])
-        n, m = i1 - i0, j1 - j0
-        rgb = np.full((2 * n, 2 * m, 3), self.cfg.void_level, dtype=np.float32)
-        cov = np.zeros((2 * n, 2 * m, NUM_CLASSES), dtype=np.int32)
-        cov[..., 0] = 255
-        part_rgb = src_rgb[2 * i0:2 * i1, 2 * j0:2 * j1]
-        rgb[:part_rgb.shape[0], :part_rgb.shape[1]] = part_rgb
-        cov[:part_rgb.shape[0], :part_rgb.shape[1]] = src_cov[2 * i0:2 * i1, 2 * j0:2 * j1]
-        self._rgb_lv[lv][i0:i1, j0:j1] = (rgb[0::2, 0::2] + rgb[0::2, 1::2] + rgb[1::2, 0::2]
-                                          + rgb[1::2, 1::2]) * np.float32(0.25)
-        self._cov_lv[lv][i0:i1, j0:j1] = (cov[0::2, 0::2] + cov[0::2, 1::2] + cov[1::2, 0::2]
-                                          + cov[1::2, 1::2] + 2) // 4
+        rows, cols = src_rgb.shape[:2]
+        rgb = np.zeros((ii.size, 3), dtype=np.float32)
+        cov = np.zeros((ii.size, NUM_CLASSES), dtype=np.int32)
+        for di in (0, 1):
+            for dj in (0, 1):
+                ci, cj = 2 * ii + di, 2 * jj + dj
+                inside = (ci < rows) & (cj < cols)
+                child_rgb = np.full((ii.size, 3), self.cfg.void_level, dtype=np.float32)
+                child_cov = np.zeros((ii.size, NUM_CLASSES), dtype=np.int32)
+                child_cov[:, 0] = 255
+                child_rgb[inside] = src_rgb[ci[inside], cj[inside]]
+                child_cov[inside] = src_cov[ci[inside], cj[inside]]
+                rgb += child_rgb
+                cov += child_cov
+        self._rgb_lv[lv][ii, jj] = rgb * np.float32(0.25)
+        self._cov_lv[lv][ii, jj] = (cov + 2) // 4
 
     def update(self, boxes: Iterable[tuple[int, int, int, int]]) -> None:
         """Refresh the layers after the city's arrays changed inside texel boxes.
