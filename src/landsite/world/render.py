@@ -513,9 +513,9 @@ class Renderer:
         f = 2**FIRST_LEVEL
         rects = {(r0 // f, -(-r1 // f), c0 // f, -(-c1 // f)) for r0, r1, c0, c1 in regions}
         dirty = np.zeros(self._rgb_lv[0].shape[:2], dtype=bool)
-        for rect in rects:
-            self._level_from_texels(*rect)
-            dirty[rect[0]:rect[1], rect[2]:rect[3]] = True
+        for i0, i1, j0, j1 in rects:
+            dirty[i0:i1, j0:j1] = True
+        self._level_from_texels(*np.nonzero(dirty))
         for lv in range(1, len(self._rgb_lv)):
             n, m = self._rgb_lv[lv].shape[:2]
             up = np.zeros((2 * n, 2 * m), dtype=bool)
@@ -523,27 +523,24 @@ class Renderer:
             dirty = up.reshape(n, 2, m, 2).any(axis=(1, 3))
             self._level_from_parent(lv, *np.nonzero(dirty))
 
-    def _level_from_texels(self, i0: int, i1: int, j0: int, j1: int) -> None:
-        """Cells [i0, i1) x [j0, j1) of the first pyramid level from the texels (void beyond)."""
+    def _level_from_texels(self, ii: np.ndarray, jj: np.ndarray) -> None:
+        """Cells (ii, jj) of the first pyramid level from their f x f texels (void beyond the city)."""
         f = 2**FIRST_LEVEL
         rows, cols = self.city.grid.shape
-        lab_all, rgb_all = self.city.label, self.shaded
-        step = max(1, 2**20 // max(1, (j1 - j0) * f * f))  # about 1 M texels per chunk
-        for a in range(i0, i1, step):
-            b = min(i1, a + step)
-            r0, r1, c0, c1 = a * f, b * f, j0 * f, j1 * f
-            lab = np.zeros((r1 - r0, c1 - c0), dtype=np.int64)
-            rgb = np.full((r1 - r0, c1 - c0, 3), self.cfg.void_level, dtype=np.int32)
-            rr, cc = min(r1, rows) - r0, min(c1, cols) - c0
-            lab[:rr, :cc] = lab_all[r0:r0 + rr, c0:c0 + cc]
-            rgb[:rr, :cc] = rgb_all[r0:r0 + rr, c0:c0 + cc]
-            n, m = b - a, j1 - j0
-            sums = rgb.reshape(n, f, m, f, 3).sum(axis=(1, 3))
-            self._rgb_lv[0][a:b, j0:j1] = sums / np.float32(f * f)
-            cell = (np.arange(r1 - r0) // f)[:, None] * m + (np.arange(c1 - c0) // f)[None, :]
-            counts = np.bincount((cell * NUM_CLASSES + lab).ravel(), minlength=n * m * NUM_CLASSES)
-            self._cov_lv[0][a:b, j0:j1] = ((counts * 255 + f * f // 2) // (f * f)).reshape(
-                n, m, NUM_CLASSES)
+        off = np.arange(f)
+        chunk = 2**16  # cells per pass: about 1 M texels
+        for a in range(0, ii.size, chunk):
+            i, j = ii[a:a + chunk], jj[a:a + chunk]
+            r = i[:, None, None] * f + off[None, :, None]
+            c = j[:, None, None] * f + off[None, None, :]
+            inside = (r < rows) & (c < cols)
+            rr, cc = np.minimum(r, rows - 1), np.minimum(c, cols - 1)
+            lab = np.where(inside, self.city.label[rr, cc], 0).astype(np.int64)
+            rgb = np.where(inside[..., None], self.shaded[rr, cc], self.cfg.void_level).astype(np.int32)
+            self._rgb_lv[0][i, j] = rgb.sum(axis=(1, 2)) / np.float32(f * f)
+            cell = np.arange(i.size)[:, None, None] * NUM_CLASSES + lab
+            counts = np.bincount(cell.ravel(), minlength=i.size * NUM_CLASSES)
+            self._cov_lv[0][i, j] = ((counts * 255 + f * f // 2) // (f * f)).reshape(i.size, NUM_CLASSES)
 
     def _level_from_parent(self, lv: int, ii: np.ndarray, jj: np.ndarray) -> None:
         """Cells (ii, jj) of pyramid level ``lv`` from their 2 x 2 children in ``lv - 1`` (void beyond)."""
