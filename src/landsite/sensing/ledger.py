@@ -32,6 +32,7 @@ from landsite.files import atomic_path
 from landsite.grid import Grid
 from landsite.sensing.camera import Frame
 from landsite.sensing.trials import CellCounts, expected_pixels, trial_outcome
+from landsite.validate import finite_number
 
 #: Version of the saved ledger layout.
 LEDGER_VERSION = 1
@@ -48,12 +49,8 @@ class LevelModel:
 
     def __post_init__(self) -> None:
         for name in ("altitude", "theta", "hit", "false_alarm"):
-            v = getattr(self, name)
-            try:
-                object.__setattr__(self, name, float(v))
-            except (TypeError, ValueError):
-                raise InputError(f"LevelModel.{name} must be a number, got {v!r}") from None
-        if not (math.isfinite(self.altitude) and self.altitude > 0):
+            object.__setattr__(self, name, finite_number(f"LevelModel.{name}", getattr(self, name)))
+        if not self.altitude > 0:
             raise InputError(f"level altitude must be finite and > 0 m, got {self.altitude!r}")
         try:
             check_sensor(self.theta, self.hit, self.false_alarm)

@@ -91,6 +91,15 @@ class Canvas:
             return None
         return r0, r1, c0, c1
 
+    def _windows(self, box) -> tuple[tuple[slice, slice], tuple[slice, slice]] | None:
+        """(slices into the unclipped box, slices into the canvas) of ``box`` clipped, or None."""
+        r0, r1, c0, c1 = (int(v) for v in box)
+        cb = self.clip(r0, r1, c0, c1)
+        if cb is None:
+            return None
+        a0, a1, b0, b1 = cb
+        return (slice(a0 - r0, a1 - r0), slice(b0 - c0, b1 - c0)), (slice(a0, a1), slice(b0, b1))
+
     # -- painting ---------------------------------------------------------------------------
 
     def fill(self, box, label: int, colour, material: int, height=0.0, mask=None,
@@ -100,13 +109,10 @@ class Canvas:
         ``colour`` is (3,) or (h, w, 3) for the unclipped box, ``height`` a scalar or (h, w)
         array (m), ``mask`` None or (h, w) bool. ``stale=True`` leaves the prior label alone.
         """
-        r0, r1, c0, c1 = (int(v) for v in box)
-        cb = self.clip(r0, r1, c0, c1)
-        if cb is None:
+        windows = self._windows(box)
+        if windows is None:
             return
-        a0, a1, b0, b1 = cb
-        sub = (slice(a0 - r0, a1 - r0), slice(b0 - c0, b1 - c0))
-        win = (slice(a0, a1), slice(b0, b1))
+        sub, win = windows
         colour = np.asarray(colour)
         height = np.asarray(height, dtype=np.float32)
         if colour.ndim == 3:
@@ -132,13 +138,10 @@ class Canvas:
 
     def raise_max(self, box, label: int, colour, material: int, height: np.ndarray, mask) -> None:
         """Paint where ``mask`` and ``height`` exceeds what is there (canopies over lower things)."""
-        r0, r1, c0, c1 = (int(v) for v in box)
-        cb = self.clip(r0, r1, c0, c1)
-        if cb is None:
+        windows = self._windows(box)
+        if windows is None:
             return
-        a0, a1, b0, b1 = cb
-        sub = (slice(a0 - r0, a1 - r0), slice(b0 - c0, b1 - c0))
-        win = (slice(a0, a1), slice(b0, b1))
+        sub, win = windows
         h = np.asarray(height, dtype=np.float32)[sub]
         m = np.asarray(mask, dtype=bool)[sub] & (h > self.height[win])
         colour = np.asarray(colour)
