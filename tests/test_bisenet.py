@@ -15,7 +15,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from landsite.config import load_config  # noqa: E402
+from landsite.config import load_config, replace  # noqa: E402
 from landsite.errors import ConfigError, FileFormatError, InputError  # noqa: E402
 from landsite.grid import Grid  # noqa: E402
 from landsite.labels import LANDABLE, NUM_CLASSES, label_id  # noqa: E402
@@ -26,6 +26,7 @@ from landsite.segmentation.bisenet import (  # noqa: E402
     BiSeNetSpec,
     fuse_batchnorm,
     load_weights,
+    read_sidecar,
     save_weights,
     sidecar_path,
 )
@@ -34,6 +35,7 @@ from landsite.segmentation.train import (  # noqa: E402
     SegmentationLoss,
     class_weights,
     learning_rate,
+    model_card,
     train,
 )
 from landsite.world.city import City  # noqa: E402
@@ -185,6 +187,28 @@ def test_resume_continues_bit_identically(tiny_cfg, images, tmp_path):
     # a checkpoint of other settings is refused
     with pytest.raises(ConfigError, match="seed"):
         train(None, None, tiny_cfg, steps=6, checkpoint=tmp_path / "b.ckpt", resume=True, seed=1, **kw)
+
+
+def test_fine_tuning_starts_from_the_given_weights(trained, tiny_cfg, images, tmp_path):
+    # GIVEN the tiny trained weights, WHEN a run starts from them (learning rate 0: no change)
+    _, source = trained
+    kw = {"images": images, "threads": 1, "progress": False, "log": None}
+    still = replace(tiny_cfg, segmentation={"learning_rate": 1e-12})
+    out = tmp_path / "tuned.pt"
+    tuned = train(None, out, still, steps=2, init=source, **kw)
+    # THEN it starts where they ended: the first loss is far below a fresh run's first loss
+    fresh = train(None, None, tiny_cfg, steps=2, **kw)
+    assert tuned.history[0]["loss"] < 0.8 * fresh.history[0]["loss"]
+    # and the weights are (up to the negligible step) the source's, the lineage recorded
+    src, _ = load_weights(source)
+    a, b = dict(src.named_parameters()), dict(tuned.model.named_parameters())  # BN statistics move
+    assert a.keys() == b.keys() and all(torch.allclose(a[k], b[k], atol=1e-5) for k in a)
+    lineage = tuned.sidecar["training"]["init"]
+    assert lineage["sha256"] == read_sidecar(source)["sha256"] and lineage["steps"] == 40
+    assert "Fine-tuned from `tiny.pt`" in model_card(tuned.sidecar)
+    # a source of another width is refused, naming both
+    with pytest.raises(ConfigError, match="width"):
+        train(None, None, replace(tiny_cfg, segmentation={"width": 0.5}), steps=1, init=source, **kw)
 
 
 def test_class_weights_known_answers():

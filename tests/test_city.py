@@ -226,6 +226,20 @@ def test_transients_move_on_their_surface_and_restore_exactly():
     assert np.all(np.abs(speed[walk] - 1.4) <= 0.25) and np.all((speed[~walk] >= 5) & (speed[~walk] <= 10))
     assert np.all(moved <= speed * 10.0 + c.texel)
     assert (moved[walk] > 1.0).mean() > 0.8
+    # a mover turning at the end of its span keeps its box but flips its sprite: reported too
+    k = next(k for k in range(len(movers)) if movers.speed[k] > 0 and not np.array_equal(
+        movers._sprites[k].height, movers._sprites[k].flipped(int(movers.axis[k])).height))
+    span, speed = float(movers.span[k]), float(movers.speed[k])
+    t_turn = ((span - float(movers.phase[k])) % (2.0 * span)) / speed
+    movers.advance(c, t_turn - 1e-4)
+    h1, l1, a1 = layers(c)
+    dirty = movers.advance(c, t_turn + 1e-4)
+    assert movers.boxes(t_turn + 1e-4)[k] in dirty
+    outside = np.ones(c.grid.shape, bool)
+    for r0, r1, c0, c1 in dirty:
+        outside[r0:r1, c0:c1] = False
+    assert not np.array_equal(c.height, h1)
+    assert np.array_equal(c.height[outside], h1[outside]) and np.array_equal(c.label[outside], l1[outside])
     # back at t = 0 the city is exactly as it was
     movers.advance(c, 0.0)
     assert np.array_equal(c.height, h0) and np.array_equal(c.label, l0) and np.array_equal(c.albedo, a0)

@@ -261,6 +261,31 @@ def test_update_after_transients_move_matches_a_fresh_renderer(tower_city):
         r.update([(5, 2, 0, 1)])
 
 
+def test_layer_cache_is_read_back_only_for_the_same_city_and_lighting(tower_city, tmp_path):
+    cfg = RenderConfig(sun_azimuth_deg=250.0, sun_elevation_deg=35.0)
+    made = Renderer(tower_city, cfg, cache_dir=tmp_path)
+    files = list(tmp_path.glob("render-*.npz"))
+    assert len(files) == 1
+    # a cache file with the right key but planted layers is what a second renderer uses
+    with np.load(files[0]) as z:
+        planted = {k: z[k] for k in z.files}
+    planted["_lit"] = np.zeros_like(planted["_lit"])
+    np.savez(files[0], **planted)
+    assert not Renderer(tower_city, cfg, cache_dir=tmp_path).lit.any()
+    # other lighting or another city: other keys, computed afresh
+    other_sun = Renderer(tower_city, RenderConfig(sun_elevation_deg=60.0), cache_dir=tmp_path)
+    assert len(list(tmp_path.glob("render-*.npz"))) == 2 and other_sun.lit.any()
+    city = City(tower_city.grid, tower_city.height.copy(), tower_city.label.copy(), tower_city.albedo.copy())
+    city.height[0, 0] += 1.0
+    assert np.array_equal(Renderer(city, cfg, cache_dir=tmp_path).lit, Renderer(city, cfg).lit)
+    # a corrupt file is recomputed and replaced
+    files[0].write_bytes(b"not a zip")
+    again = Renderer(tower_city, cfg, cache_dir=tmp_path)
+    assert np.array_equal(again.lit, made.lit) and np.array_equal(again._pyr_rgb, made._pyr_rgb)
+    with np.load(files[0]) as z:
+        assert np.array_equal(z["_shaded"], made.shaded)
+
+
 # -- determinism and coverage ---------------------------------------------------------------------
 
 
@@ -273,6 +298,10 @@ def test_same_seed_same_image_other_seed_other_noise(tower_city):
     assert np.array_equal(rgb1, rgb2) and np.array_equal(d1, d2, equal_nan=True)
     assert not np.array_equal(rgb1, rgb3)
     assert rgb1.dtype == np.uint8 and rgb1.shape == (480, 640, 3) and d1.dtype == np.float32
+    # colour and truth from one cast are the two calls' arrays, with the same noise draws
+    rgb4, d4, cov4 = r.render_with_coverage(t, K90, np.random.default_rng(7))
+    assert np.array_equal(rgb4, rgb1) and np.array_equal(d4, d1, equal_nan=True)
+    assert np.array_equal(cov4, r.coverage(t, K90))
 
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])

@@ -163,6 +163,11 @@ def test_truth_of_a_past_frame_has_the_transients_where_they_were(small_cfg, sma
     np.testing.assert_array_equal(b.truth(frames[0]), expected)
     np.testing.assert_array_equal(frames[0].rgb, first.rgb)
     assert b.transients.t == now  # the world is put back
+    # truth made in the capture's own ray cast (for the oracle) is the same truth, images too
+    c = EmbeddedSimulator(small_cfg, 5, city=fresh(small_city), truth_at_capture=True)
+    for fb, fc in zip(frames, mission(c, 4), strict=True):
+        np.testing.assert_array_equal(fc.rgb, fb.rgb)
+        np.testing.assert_array_equal(c.truth(fc), b.truth(fb))
 
 
 def test_a_segment_through_the_tower_is_a_collision(exact):

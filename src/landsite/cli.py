@@ -213,6 +213,9 @@ def _add_train_segmenter(sub) -> None:
     p.add_argument("--width", type=float, help="channel multiplier (default segmentation.width)")
     p.add_argument("--seed", type=int, default=0, help="seed of the weights, batches and augmentation")
     p.add_argument("--resume", action="store_true", help="continue from the checkpoint if there is one")
+    p.add_argument("--init", type=Path, help="fine-tune: start from this weights file (same width) "
+                   "instead of seeded weights")
+    p.add_argument("--lr", type=float, help="peak learning rate (default segmentation.learning_rate)")
     p.add_argument("--checkpoint", type=Path, help="checkpoint file (default "
                    "DATA/checkpoints/<out stem>.ckpt)")
     p.add_argument("--device", help="torch device, e.g. cpu or cuda (default: the GPU if present)")
@@ -224,14 +227,17 @@ def _add_train_segmenter(sub) -> None:
     p.add_argument("--config", type=Path, help="TOML file overlaid on the defaults")
 
     def run(args) -> int:
-        from landsite.config import load_config
+        from landsite.config import load_config, replace
         from landsite.segmentation.train import describe_weights, train
 
         cfg = load_config(args.config)
+        if args.lr is not None:
+            cfg = replace(cfg, segmentation={"learning_rate": args.lr})
         result = train(args.data, args.out, cfg, steps=args.steps, epochs=args.epochs,
                        width=args.width, seed=args.seed, resume=args.resume,
                        checkpoint=args.checkpoint, device=args.device, threads=args.threads,
-                       progress=not args.no_progress, card=args.card, stop_at=args.stop_at)
+                       progress=not args.no_progress, card=args.card, stop_at=args.stop_at,
+                       init=args.init)
         if result.weights is not None:
             print(describe_weights(result.weights))
         return 0
@@ -435,7 +441,7 @@ def _add_fly(sub) -> None:
         from landsite.sim.embedded import EmbeddedSimulator
 
         with console.status("building the city ..."):
-            sim = EmbeddedSimulator(cfg, args.seed)
+            sim = EmbeddedSimulator(cfg, args.seed, truth_at_capture=sensor == "oracle")
             segmenter = make_segmenter(sensor, sim, cfg, args.seed)
 
         def progress(event: str, info: dict) -> None:

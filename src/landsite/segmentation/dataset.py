@@ -156,8 +156,7 @@ def render_views(renderer, views: list[View], rng: np.random.Generator, soft: bo
 
     rgbs, labels, covs = [], [], []
     for v in views:
-        rgb, _depth = renderer.render(v.t_world_camera, v.intrinsics, rng)
-        cov = renderer.coverage(v.t_world_camera, v.intrinsics)
+        rgb, _depth, cov = renderer.render_with_coverage(v.t_world_camera, v.intrinsics, rng)
         rgbs.append(np.asarray(rgb, dtype=np.uint8))
         labels.append(majority_label(cov))
         if soft:

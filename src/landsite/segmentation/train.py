@@ -41,6 +41,7 @@ from landsite.segmentation.bisenet import (
     BiSeNetSpec,
     choose_device,
     count_parameters,
+    load_weights,
     read_sidecar,
     save_weights,
     set_threads,
@@ -288,7 +289,8 @@ def train(data: str | Path, out: str | Path | None, cfg: Config | None = None, *
           epochs: float | None = None, width: float | None = None, seed: int = 0, resume: bool = False,
           checkpoint: str | Path | None = None, device=None, threads: int | None = None,
           progress: bool = True, card: str | Path | None = None, log=print,
-          stop_at: int | None = None, images: dict[str, ImageSet] | None = None) -> TrainResult:
+          stop_at: int | None = None, images: dict[str, ImageSet] | None = None,
+          init: str | Path | None = None) -> TrainResult:
     """Train a BiSeNet on the data set in ``data``; calibrate, score and save it to ``out``.
 
     Parameters
@@ -324,6 +326,9 @@ def train(data: str | Path, out: str | Path | None, cfg: Config | None = None, *
         ``resume``): splits a long run into sessions.
     images : dict, optional
         {'train', 'val', 'test'} -> :class:`ImageSet`, instead of reading ``data`` (tests).
+    init : path, optional
+        Fine-tune: start from this weights file (checksum-verified, same width) instead of seeded
+        weights; its training record is kept in the new sidecar (``training.init``).
     """
     cfg = load_config() if cfg is None else cfg
     if width is not None:
@@ -357,13 +362,18 @@ def train(data: str | Path, out: str | Path | None, cfg: Config | None = None, *
         torch.backends.cudnn.deterministic = True
 
     spec = BiSeNetSpec(width=sc.width)
-    model = BiSeNet(spec, aux_mode="train", seed=seed).to(dev, memory_format=torch.channels_last)
+    model = BiSeNet(spec, aux_mode="train", seed=seed)
+    start_from = None
+    if init is not None:
+        start_from = _start_from(init, model)
+    model = model.to(dev, memory_format=torch.channels_last)
     weights = class_weights(images["train"].class_pixels, sc.class_weighting, sc.class_weight_power,
                             sc.class_weight_max)
     criterion = SegmentationLoss(weights, sc.ohem, sc.ohem_threshold).to(dev)
     opt = torch.optim.AdamW(param_groups(model, sc.weight_decay), lr=sc.learning_rate)
     settings = {"seed": seed, "steps": total, "data": data_id,
-                "segmentation": {k: getattr(sc, k) for k in TRAINING_KEYS}}
+                "segmentation": {k: getattr(sc, k) for k in TRAINING_KEYS},
+                "init": None if start_from is None else start_from["sha256"]}
     if checkpoint is None and out is not None and root is not None:
         checkpoint = root / "checkpoints" / f"{Path(out).stem}.ckpt"
     ckpt = Path(checkpoint) if checkpoint is not None else None
@@ -378,8 +388,10 @@ def train(data: str | Path, out: str | Path | None, cfg: Config | None = None, *
         elif log:
             log(f"no checkpoint at {ckpt}; starting afresh")
     if log:
-        log(f"BiSeNet width {sc.width:g}: {count_parameters(model)} parameters; {len(images['train'])} "
-            f"training images, {total} steps of {sc.batch_size} on {dev} ({n_threads} threads)")
+        origin = "" if start_from is None else f", fine-tuned from {start_from['file']}"
+        log(f"BiSeNet width {sc.width:g}: {count_parameters(model)} parameters{origin}; "
+            f"{len(images['train'])} training images, {total} steps of {sc.batch_size} on {dev} "
+            f"({n_threads} threads)")
 
     bar = _Progress(total, start, progress, log)
     t0 = time.perf_counter()
@@ -444,7 +456,8 @@ def train(data: str | Path, out: str | Path | None, cfg: Config | None = None, *
                      "threads": n_threads, "data": str(root) if root else None, "data_sha256": data_id,
                      "segmentation": settings["segmentation"], "class_weights": weights.tolist(),
                      "final_val_miou": next((h["val_miou"] for h in reversed(history) if "val_miou" in h),
-                                            None)},
+                                            None),
+                     "init": start_from},
         "test_city_seeds": _split_seeds(root, "test") if root else [],
         "val_city_seeds": _split_seeds(root, "val") if root else [],
         "dataset_config": read_manifest(root).get("config") if root else None,
@@ -456,6 +469,18 @@ def train(data: str | Path, out: str | Path | None, cfg: Config | None = None, *
     if card is not None:
         write_text_atomic(card, model_card(sidecar))
     return TrainResult(Path(out) if out is not None else None, sidecar, model, total, seconds, history)
+
+
+def _start_from(init: str | Path, model: BiSeNet) -> dict:
+    """Load the weights file ``init`` into ``model`` (same width); returns its provenance record."""
+    source, info = load_weights(init)
+    if source.spec != model.spec:
+        raise ConfigError(f"--init {str(init)!r} is a BiSeNet {source.spec.as_dict()}, but this run trains "
+                          f"{model.spec.as_dict()}; give the same segmentation.width")
+    model.load_state_dict(source.state_dict(), strict=True)
+    t = info.get("training", {})
+    return {"file": Path(init).name, "sha256": info["sha256"], "steps": t.get("steps"),
+            "seconds": t.get("seconds"), "init": t.get("init")}
 
 
 def _split_seeds(root: Path, split: str) -> list[int]:
@@ -509,6 +534,7 @@ def model_card(sidecar: dict) -> str:
              f"* Training: {t.get('steps')} steps of {t.get('batch_size')} images, seed {t.get('seed')}, "
              f"{t.get('seconds', 0) / 60:.1f} min on {t.get('device')} ({t.get('threads')} threads, "
              f"{t.get('images_per_second', 0):.1f} images/s).",
+             *_lineage(t.get("init")),
              f"* Test cities (unseen in training): {sidecar.get('test_city_seeds')}.", "",
              "## Figures on the test split", ""]
     lines.append(format_scores(sidecar["metrics"]))
@@ -525,6 +551,16 @@ def model_card(sidecar: dict) -> str:
         lines += [f"| {k} | {m[k]:.4f} |" for k in ("miou", "landable_accuracy", "furniture_recall", "ece",
                                                        "ece_landable") if m.get(k) is not None]
     return "\n".join(lines) + "\n"
+
+
+def _lineage(init: dict | None) -> list[str]:
+    """Model-card lines for the weights a fine-tuning started from, oldest last."""
+    lines = []
+    while init:
+        lines.append(f"* Fine-tuned from `{init.get('file')}` (SHA-256 `{init.get('sha256')}`): "
+                     f"{init.get('steps')} steps, {(init.get('seconds') or 0) / 60:.1f} min.")
+        init = init.get("init")
+    return lines
 
 
 @dataclass

@@ -76,6 +76,9 @@ class EmbeddedSimulator:
     transients : object with ``advance(city, t) -> boxes``, optional
         Moving objects of ``city`` (positions a function of time alone); default
         ``city.transients`` (none for a hand-built city).
+    truth_at_capture : bool
+        Also compute each capture's truth coverage in the same ray cast, kept for :meth:`truth`
+        (for the oracle sensor, which asks for the truth of every frame: one cast instead of two).
 
     Attributes
     ----------
@@ -86,7 +89,7 @@ class EmbeddedSimulator:
     """
 
     def __init__(self, cfg: Config | None = None, seed: int = 0, *, city: City | None = None,
-                 transients=None) -> None:
+                 transients=None, truth_at_capture: bool = False) -> None:
         from landsite.world.render import Renderer
 
         self.cfg = load_config() if cfg is None else cfg
@@ -95,10 +98,12 @@ class EmbeddedSimulator:
         if isinstance(seed, bool) or not isinstance(seed, int | np.integer):
             raise InputError(f"seed must be an integer, got {seed!r}")
         self.seed = int(seed)
+        cache_dir = None  # the layers of a seeded city are cached beside it
         if city is None:
-            from landsite.world.city import load_city
+            from landsite.world.city import city_cache_dir, load_city
 
             city = load_city(self.seed, self.cfg)
+            cache_dir = city_cache_dir()
         elif not isinstance(city, City):
             raise InputError(f"city must be a landsite City, got {type(city).__name__}")
         self.city = city
@@ -107,7 +112,8 @@ class EmbeddedSimulator:
         cam = self.cfg.camera
         self.intrinsics = Intrinsics.from_hfov(cam.width, cam.height, math.radians(cam.hfov_deg))
         self.mount = Mount()
-        self.renderer = Renderer(city, self.cfg.render)
+        self.renderer = Renderer(city, self.cfg.render, cache_dir=cache_dir)
+        self.truth_at_capture = bool(truth_at_capture)
         self._world_time = 0.0
         self._prior = None
         self._records: dict[int, _Capture] = {}
@@ -238,13 +244,19 @@ class EmbeddedSimulator:
         t = self.flight.time
         self._world_at(t)
         t_true = camera_to_world(self.flight.true_pose(), self.mount)
-        rgb, depth = self.renderer.render(t_true, self.intrinsics, self._render_rng)
+        cov = None
+        if self.truth_at_capture:
+            rgb, depth, cov = self.renderer.render_with_coverage(t_true, self.intrinsics, self._render_rng)
+        else:
+            rgb, depth = self.renderer.render(t_true, self.intrinsics, self._render_rng)
         nav = self.flight.nav_pose()
         t_nav = camera_to_world(nav, self.mount)
         frame = Frame(rgb=rgb, depth=depth, t_world_camera=t_nav, intrinsics=self.intrinsics,
                       timestamp=t, altitude=float(t_nav[2, 3]), pose=nav, mount=self.mount,
                       frame_id=self._next_id)
         self._records[self._next_id] = _Capture(t_true, frame.t_world_camera.copy(), t)
+        if cov is not None:
+            self._keep_truth(self._next_id, cov)
         self._next_id += 1
         return frame
 
@@ -271,10 +283,13 @@ class EmbeddedSimulator:
             cov = self.renderer.coverage(rec.t_true, frame.intrinsics)
         finally:
             self._world_at(now)
-        self._truths[frame.frame_id] = cov
+        self._keep_truth(frame.frame_id, cov)
+        return cov.copy()
+
+    def _keep_truth(self, frame_id: int, cov: np.ndarray) -> None:
+        self._truths[frame_id] = cov
         while len(self._truths) > _TRUTH_CACHE:
             self._truths.popitem(last=False)
-        return cov.copy()
 
     def land(self, position) -> TouchdownReport:
         """Fly to above ``position`` (x, y) m at the current altitude, descend and touch down.

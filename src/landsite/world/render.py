@@ -42,8 +42,12 @@ the next near 150 m, where it covers 5 pixels); 2 x 2 supersampling roughly halv
 
 from __future__ import annotations
 
+import hashlib
 import math
+import os
+import zipfile
 from collections.abc import Iterable
+from pathlib import Path
 
 import numba
 import numpy as np
@@ -51,6 +55,7 @@ from numba import njit, prange
 
 from landsite.config import RenderConfig
 from landsite.errors import GeometryError, InputError
+from landsite.files import atomic_path
 from landsite.labels import BY_ID, NUM_CLASSES
 from landsite.sensing.camera import Intrinsics, check_transform
 from landsite.world.city import City
@@ -67,7 +72,7 @@ _MISS, _TOP, _WALL_X, _WALL_Y, _INSIDE = 0, 1, 2, 3, 4
 
 
 # ------------------------------------------------------------------------------------------------
-# Compiled kernels (three: keep the first-call compile time of the test suite short)
+# Compiled kernels
 # ------------------------------------------------------------------------------------------------
 
 
@@ -404,6 +409,112 @@ def _frame(height, label, albedo, shaded, tilemax, tile, zmax, pyr_rgb, pyr_cov,
                     cov[k, v, u] /= tot
 
 
+@njit(cache=True)
+def _tile_max(height, tile, boxes, tilemax):  # pragma: no cover - compiled
+    """Recompute ``tilemax`` over the tile x tile tiles that the texel boxes (r0, r1, c0, c1) touch."""
+    rows, cols = height.shape
+    for b in range(boxes.shape[0]):
+        r0, r1, c0, c1 = boxes[b, 0], boxes[b, 1], boxes[b, 2], boxes[b, 3]
+        for ti in range(r0 // tile, -(-r1 // tile)):
+            for tj in range(c0 // tile, -(-c1 // tile)):
+                m = height[ti * tile, tj * tile]
+                for r in range(ti * tile, min((ti + 1) * tile, rows)):
+                    for c in range(tj * tile, min((tj + 1) * tile, cols)):
+                        m = max(m, height[r, c])
+                tilemax[ti, tj] = m
+
+
+@njit(cache=True)
+def _changes(height, seen, boxes):  # pragma: no cover - compiled
+    """Per texel box, in order: the tallest of the old and new heights where they differ (-1: none).
+
+    ``seen`` (the heights the layers were made from) takes the new heights as the boxes are read, so
+    a texel shared by two boxes counts for the first.
+    """
+    top = np.full(boxes.shape[0], -1.0)
+    for b in range(boxes.shape[0]):
+        m = -1.0
+        for r in range(boxes[b, 0], boxes[b, 1]):
+            for c in range(boxes[b, 2], boxes[b, 3]):
+                now, before = height[r, c], seen[r, c]
+                if now != before:
+                    m = max(m, float(now), float(before))
+                    seen[r, c] = now
+        top[b] = m
+    return top
+
+
+@njit(cache=True)
+def _pyramid(label, shaded, void, pyr_rgb, pyr_cov, lev_off, lev_rows, lev_cols, cells):  # pragma: no cover
+    """Rebuild the pyramid cells above the sorted first-level cell keys ``cells`` (i * cols + j).
+
+    The first level averages its f x f texels (void beyond the city), each higher level its 2 x 2
+    children (void beyond the level), float32 colour summed in child order and uint8 class shares
+    rounded half up.
+    """
+    f = 2**FIRST_LEVEL
+    rows, cols = label.shape
+    ncls = pyr_cov.shape[1]
+    counts = np.zeros(ncls, dtype=np.int64)
+    csum = np.zeros(ncls, dtype=np.int64)
+    keys = cells
+    void32 = np.float32(void)
+    for lv in range(lev_rows.size):
+        nc, off = lev_cols[lv], lev_off[lv]
+        if lv > 0:
+            pr, pc, poff = lev_rows[lv - 1], lev_cols[lv - 1], lev_off[lv - 1]
+            parents = np.empty(keys.size, dtype=np.int64)
+            for n in range(keys.size):
+                parents[n] = (keys[n] // pc // 2) * nc + (keys[n] % pc) // 2
+            keys = np.unique(parents)
+        for n in range(keys.size):
+            i, j = keys[n] // nc, keys[n] % nc
+            idx = off + keys[n]
+            if lv == 0:
+                s0 = s1 = s2 = 0
+                counts[:] = 0
+                for r in range(i * f, i * f + f):
+                    for c in range(j * f, j * f + f):
+                        if r < rows and c < cols:
+                            s0 += shaded[r, c, 0]
+                            s1 += shaded[r, c, 1]
+                            s2 += shaded[r, c, 2]
+                            counts[label[r, c]] += 1
+                        else:
+                            s0 += void
+                            s1 += void
+                            s2 += void
+                            counts[0] += 1
+                pyr_rgb[idx, 0] = np.float32(s0 / (f * f))
+                pyr_rgb[idx, 1] = np.float32(s1 / (f * f))
+                pyr_rgb[idx, 2] = np.float32(s2 / (f * f))
+                for k in range(ncls):
+                    pyr_cov[idx, k] = (counts[k] * 255 + f * f // 2) // (f * f)
+            else:
+                a0 = a1 = a2 = np.float32(0.0)
+                csum[:] = 0
+                for di in range(2):
+                    for dj in range(2):
+                        ci, cj = 2 * i + di, 2 * j + dj
+                        if ci < pr and cj < pc:
+                            child = poff + ci * pc + cj
+                            a0 += pyr_rgb[child, 0]
+                            a1 += pyr_rgb[child, 1]
+                            a2 += pyr_rgb[child, 2]
+                            for k in range(ncls):
+                                csum[k] += pyr_cov[child, k]
+                        else:
+                            a0 += void32
+                            a1 += void32
+                            a2 += void32
+                            csum[0] += 255
+                pyr_rgb[idx, 0] = a0 * np.float32(0.25)
+                pyr_rgb[idx, 1] = a1 * np.float32(0.25)
+                pyr_rgb[idx, 2] = a2 * np.float32(0.25)
+                for k in range(ncls):
+                    pyr_cov[idx, k] = (csum[k] + 2) // 4
+
+
 # ------------------------------------------------------------------------------------------------
 # Python side
 # ------------------------------------------------------------------------------------------------
@@ -429,15 +540,8 @@ def majority_label(coverage: np.ndarray) -> np.ndarray:
     return np.argmax(cov, axis=0).astype(np.uint8)
 
 
-def _tile_max(height: np.ndarray, tile: int, r0: int, r1: int, c0: int, c1: int) -> np.ndarray:
-    """Maximum height of the tile x tile tiles [r0, r1) x [c0, c1) (tile indices)."""
-    rows, cols = height.shape
-    out = np.empty((r1 - r0, c1 - c0), dtype=np.float32)
-    starts = np.arange(c0, c1) * tile
-    for a in range(r0, r1):
-        band = height[a * tile:min((a + 1) * tile, rows), :min(c1 * tile, cols)]
-        out[a - r0] = np.maximum.reduceat(band, starts, axis=1).max(axis=0)
-    return out
+#: The per-city layers a :class:`Renderer` can keep in its cache file.
+_CACHED_LAYERS = ("_shaded", "_lit", "_pyr_rgb", "_pyr_cov")
 
 
 class Renderer:
@@ -452,16 +556,19 @@ class Renderer:
         The world; its arrays are read, never copied, so an in-place change needs :meth:`update`.
     cfg : RenderConfig, optional
         Lighting, sampling, optics and noise (defaults: ``RenderConfig()``).
+    cache_dir : path, optional
+        Keep the per-city layers in ``render-<key>.npz`` there and read them back when the city,
+        the lighting and this module are unchanged (the key hashes all three), instead of
+        computing them (seconds for a 1 km^2 city).
 
     Attributes
     ----------
-    lit : (rows, cols) uint8
-        1 where the top of a texel is in direct sun, 0 where it is self-shadowed or in cast shadow.
-    shaded : (rows, cols, 3) uint8
-        Lit colour of the top face of every texel.
+    lit, shaded
+        The sunlit mask and the lit top colour of every texel (properties, current after updates).
     """
 
-    def __init__(self, city: City, cfg: RenderConfig | None = None) -> None:
+    def __init__(self, city: City, cfg: RenderConfig | None = None, *,
+                 cache_dir: str | os.PathLike | None = None) -> None:
         if not isinstance(city, City):
             raise InputError(f"Renderer needs a landsite.world.city.City, got {type(city).__name__}")
         cfg = RenderConfig() if cfg is None else cfg
@@ -476,7 +583,8 @@ class Renderer:
         self._step_max = cfg.max_surface_slope * texel
         self._tile = TILE
         trows, tcols = -(-rows // TILE), -(-cols // TILE)
-        self._tilemax = _tile_max(city.height, TILE, 0, trows, 0, tcols)
+        self._tilemax = np.empty((trows, tcols), dtype=np.float32)
+        _tile_max(city.height, TILE, np.array([[0, rows, 0, cols]], dtype=np.int64), self._tilemax)
         self._height_seen = city.height.copy()  # what the layers were made from (see update)
         self._zmax = float(self._tilemax.max()) + _ZMAX_MARGIN
         # pyramid levels FIRST_LEVEL.. until one cell covers the area
@@ -496,123 +604,152 @@ class Renderer:
                         for o, n, (a, b) in zip(self._lev_off, sizes, shapes, strict=True)]
         self._cov_lv = [self._pyr_cov[o:o + n].reshape(a, b, NUM_CLASSES)
                         for o, n, (a, b) in zip(self._lev_off, sizes, shapes, strict=True)]
-        self.shaded = np.empty((rows, cols, 3), dtype=np.uint8)
-        self.lit = np.empty((rows, cols), dtype=np.uint8)
-        self._refresh([(0, rows, 0, cols)])
+        self._shaded = np.empty((rows, cols, 3), dtype=np.uint8)
+        self._lit = np.empty((rows, cols), dtype=np.uint8)
+        self._pending: list[np.ndarray] = []  # dirty boxes not yet refreshed (see update)
+        key = None if cache_dir is None else self._layers_key()
+        path = None if key is None else Path(cache_dir) / f"render-{key[:24]}.npz"
+        if path is None or not self._read_layers(path, key):
+            self._refresh(np.array([[0, rows, 0, cols]], dtype=np.int64))
+            if path is not None:
+                with atomic_path(path) as tmp:
+                    np.savez(tmp, key=np.array(key), **{name: getattr(self, name) for name in _CACHED_LAYERS})
+
+    def _layers_key(self) -> str:
+        """Hash of what the per-city layers are made from: the city's arrays, the lighting, this code."""
+        h = hashlib.sha1(usedforsecurity=False)
+        cfg = self.cfg
+        h.update(repr((self.city.grid.shape, self.city.texel, cfg.sun_azimuth_deg, cfg.sun_elevation_deg,
+                       cfg.ambient, cfg.exposure, cfg.max_surface_slope, cfg.void_level)).encode())
+        for arr in (self.city.height, self.city.label, self.city.albedo):
+            h.update(memoryview(np.ascontiguousarray(arr)).cast("B"))
+        h.update(Path(__file__).read_bytes())
+        return h.hexdigest()
+
+    def _read_layers(self, path: Path, key: str) -> bool:
+        """Fill the layers from a cache file of ``key``; False if absent or unusable."""
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                if str(z["key"]) != key:
+                    return False
+                arrays = {name: z[name] for name in _CACHED_LAYERS}
+        except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError):
+            return False
+        for name, arr in arrays.items():
+            mine = getattr(self, name)
+            if arr.shape != mine.shape or arr.dtype != mine.dtype:
+                return False
+        for name, arr in arrays.items():
+            getattr(self, name)[...] = arr
+        return True
 
     # -- per-city layers --------------------------------------------------------------------------
 
-    def _refresh(self, regions: list[tuple[int, int, int, int]]) -> None:
-        """Re-shade the texel boxes (r0, r1, c0, c1) in one parallel call, then the pyramid above them."""
-        city, cfg = self.city, self.cfg
-        segs = np.concatenate([np.column_stack([np.arange(r0, r1), np.full(r1 - r0, c0),
-                                                np.full(r1 - r0, c1)]) for r0, r1, c0, c1 in regions])
-        segs = segs.astype(np.int64)
+    @property
+    def lit(self) -> np.ndarray:
+        """(rows, cols) uint8: 1 where the top of a texel is in direct sun, 0 where it is in shadow."""
+        self._flush()
+        return self._lit
+
+    @property
+    def shaded(self) -> np.ndarray:
+        """(rows, cols, 3) uint8 lit colour of the top face of every texel."""
+        self._flush()
+        return self._shaded
+
+    def _refresh(self, regions: np.ndarray) -> None:
+        """Re-shade the (n, 4) texel boxes (r0, r1, c0, c1) in one parallel call, then the pyramid above."""
+        city = self.city
+        cols = city.grid.shape[1]
+        # row segments of the boxes, merged where they overlap (each texel shaded once)
+        r0, r1, c0, c1 = regions.T
+        n_rows = r1 - r0
+        first = np.repeat(np.cumsum(n_rows) - n_rows, n_rows)
+        row = np.repeat(r0, n_rows) + np.arange(first.size) - first
+        start = row * (cols + 1) + np.repeat(c0, n_rows)  # rows never overlap in this key
+        end = row * (cols + 1) + np.repeat(c1, n_rows)
+        order = np.argsort(start, kind="stable")
+        start, end = start[order], np.maximum.accumulate(end[order])
+        new = np.ones(start.size, dtype=bool)
+        new[1:] = start[1:] > end[:-1]
+        lo, hi = start[new], end[np.append(np.flatnonzero(new)[1:] - 1, start.size - 1)]
+        seg_row = lo // (cols + 1)
+        segs = np.column_stack([seg_row, lo - seg_row * (cols + 1), hi - seg_row * (cols + 1)])
+        cfg = self.cfg
         _shade(city.height, city.albedo, self._tilemax, self._tile, self._zmax, segs, self.sun,
-               cfg.ambient, cfg.exposure, self._step_max, city.texel, self.shaded, self.lit)
+               cfg.ambient, cfg.exposure, self._step_max, city.texel, self._shaded, self._lit)
+        # the first-level cells the segments touch, then the pyramid above them
         f = 2**FIRST_LEVEL
-        rects = {(r0 // f, -(-r1 // f), c0 // f, -(-c1 // f)) for r0, r1, c0, c1 in regions}
-        dirty = np.zeros(self._rgb_lv[0].shape[:2], dtype=bool)
-        for i0, i1, j0, j1 in rects:
-            dirty[i0:i1, j0:j1] = True
-        self._level_from_texels(*np.nonzero(dirty))
-        for lv in range(1, len(self._rgb_lv)):
-            n, m = self._rgb_lv[lv].shape[:2]
-            up = np.zeros((2 * n, 2 * m), dtype=bool)
-            up[:dirty.shape[0], :dirty.shape[1]] = dirty[:2 * n, :2 * m]
-            dirty = up.reshape(n, 2, m, 2).any(axis=(1, 3))
-            self._level_from_parent(lv, *np.nonzero(dirty))
-
-    def _level_from_texels(self, ii: np.ndarray, jj: np.ndarray) -> None:
-        """Cells (ii, jj) of the first pyramid level from their f x f texels (void beyond the city)."""
-        f = 2**FIRST_LEVEL
-        rows, cols = self.city.grid.shape
-        off = np.arange(f)
-        chunk = 2**16  # cells per pass: about 1 M texels
-        for a in range(0, ii.size, chunk):
-            i, j = ii[a:a + chunk], jj[a:a + chunk]
-            r = i[:, None, None] * f + off[None, :, None]
-            c = j[:, None, None] * f + off[None, None, :]
-            inside = (r < rows) & (c < cols)
-            rr, cc = np.minimum(r, rows - 1), np.minimum(c, cols - 1)
-            lab = np.where(inside, self.city.label[rr, cc], 0).astype(np.int64)
-            rgb = np.where(inside[..., None], self.shaded[rr, cc], self.cfg.void_level).astype(np.int32)
-            self._rgb_lv[0][i, j] = rgb.sum(axis=(1, 2)) / np.float32(f * f)
-            cell = np.arange(i.size)[:, None, None] * NUM_CLASSES + lab
-            counts = np.bincount(cell.ravel(), minlength=i.size * NUM_CLASSES)
-            self._cov_lv[0][i, j] = ((counts * 255 + f * f // 2) // (f * f)).reshape(i.size, NUM_CLASSES)
-
-    def _level_from_parent(self, lv: int, ii: np.ndarray, jj: np.ndarray) -> None:
-        """Cells (ii, jj) of pyramid level ``lv`` from their 2 x 2 children in ``lv - 1`` (void beyond)."""
-        src_rgb, src_cov = self._rgb_lv[lv - 1], self._cov_lv[lv - 1]
-        rows, cols = src_rgb.shape[:2]
-        rgb = np.zeros((ii.size, 3), dtype=np.float32)
-        cov = np.zeros((ii.size, NUM_CLASSES), dtype=np.int32)
-        for di in (0, 1):
-            for dj in (0, 1):
-                ci, cj = 2 * ii + di, 2 * jj + dj
-                inside = (ci < rows) & (cj < cols)
-                child_rgb = np.full((ii.size, 3), self.cfg.void_level, dtype=np.float32)
-                child_cov = np.zeros((ii.size, NUM_CLASSES), dtype=np.int32)
-                child_cov[:, 0] = 255
-                child_rgb[inside] = src_rgb[ci[inside], cj[inside]]
-                child_cov[inside] = src_cov[ci[inside], cj[inside]]
-                rgb += child_rgb
-                cov += child_cov
-        self._rgb_lv[lv][ii, jj] = rgb * np.float32(0.25)
-        self._cov_lv[lv][ii, jj] = (cov + 2) // 4
+        j0, j1 = segs[:, 1] // f, (segs[:, 2] - 1) // f + 1
+        n_cells = j1 - j0
+        first = np.repeat(np.cumsum(n_cells) - n_cells, n_cells)
+        cells = (np.repeat((segs[:, 0] // f) * self._lev_cols[0] + j0, n_cells)
+                 + np.arange(first.size) - first)
+        mark = np.zeros(self._lev_rows[0] * self._lev_cols[0], dtype=bool)
+        mark[cells] = True  # sorted, each once
+        _pyramid(city.label, self._shaded, int(cfg.void_level), self._pyr_rgb, self._pyr_cov,
+                 self._lev_off, self._lev_rows, self._lev_cols, np.flatnonzero(mark))
 
     def update(self, boxes: Iterable[tuple[int, int, int, int]]) -> None:
-        """Refresh the layers after the city's arrays changed inside texel boxes.
+        """Note that the city's arrays changed inside texel boxes; the layers follow before the next cast.
 
         Parameters
         ----------
         boxes : iterable of (r0, r1, c0, c1)
             Half-open texel index ranges (rows, cols) that changed, e.g. from
-            ``Transients.advance``; clipped to the grid. Colour and labels are re-read in the box
-            (and one texel around it, for the normals); where heights changed, the refresh reaches
-            as far downwind as the shadows of the old and new heights can fall. The renderer keeps a
-            copy of the heights it was made from to know what changed.
+            ``Transients.advance``; clipped to the grid. Boxes gather until the next capture, which
+            first re-reads colour and labels in them (and one texel around, for the normals) and,
+            where heights changed, as far downwind as the shadows of the old and new heights can
+            fall. The renderer keeps a copy of the heights it was made from to know what changed, so
+            several updates between two captures cost one refresh.
         """
-        rows, cols = self.city.grid.shape
-        height = self.city.height
-        tan_el = math.tan(math.radians(self.cfg.sun_elevation_deg))
-        horiz = self.sun[:2] / max(float(np.hypot(*self.sun[:2])), 1e-12)
-        regions = []
-        for box in boxes:
+        items = list(boxes)
+        arr = np.zeros((len(items), 4), dtype=np.int64)
+        for n, box in enumerate(items):
             try:
-                r0, r1, c0, c1 = (int(v) for v in box)
+                vals = [int(v) for v in box]
+                if len(vals) != 4:
+                    raise ValueError
             except (TypeError, ValueError):
                 raise InputError(f"a dirty box must be (r0, r1, c0, c1) integers, got {box!r}") from None
-            if r0 > r1 or c0 > c1:
+            if vals[0] > vals[1] or vals[2] > vals[3]:
                 raise InputError(f"dirty box {box!r} has r0 > r1 or c0 > c1")
-            r0, r1, c0, c1 = max(r0, 0), min(r1, rows), max(c0, 0), min(c1, cols)
-            if r0 >= r1 or c0 >= c1:
-                continue
-            now, before = height[r0:r1, c0:c1], self._height_seen[r0:r1, c0:c1]
-            changed = now != before
-            reach = 0.0  # texels: how far the shadows of what changed can fall
-            if changed.any():
-                top = max(float(now[changed].max()), float(before[changed].max()))
-                reach = top / tan_el / self.city.texel
-                before[...] = now
-                b = self._tile
-                ti0, ti1, tj0, tj1 = r0 // b, -(-r1 // b), c0 // b, -(-c1 // b)
-                self._tilemax[ti0:ti1, tj0:tj1] = _tile_max(height, b, ti0, ti1, tj0, tj1)
-            # shadows fall away from the sun
-            ex, ey = math.ceil(reach * abs(horiz[0])) + 1, math.ceil(reach * abs(horiz[1])) + 1
-            if horiz[0] > 0:
-                c0 -= ex
-            else:
-                c1 += ex
-            if horiz[1] > 0:
-                r0 -= ey
-            else:
-                r1 += ey
-            regions.append((max(r0 - 1, 0), min(r1 + 1, rows), max(c0 - 1, 0), min(c1 + 1, cols)))
-        if regions:  # heights and tiles of every box first, then one shading pass over them all
+            arr[n] = vals
+        rows, cols = self.city.grid.shape
+        np.clip(arr, 0, [rows, rows, cols, cols], out=arr)
+        arr = arr[(arr[:, 0] < arr[:, 1]) & (arr[:, 2] < arr[:, 3])]
+        if arr.size:
+            self._pending.append(arr)
+
+    def _flush(self) -> None:
+        """Bring the layers up to the city's arrays inside the pending boxes (see :meth:`update`)."""
+        if not self._pending:
+            return
+        boxes = np.concatenate(self._pending)
+        self._pending = []
+        rows, cols = self.city.grid.shape
+        top = _changes(self.city.height, self._height_seen, boxes)
+        changed = top >= 0.0
+        if changed.any():
+            _tile_max(self.city.height, self._tile, boxes[changed], self._tilemax)
             self._zmax = float(self._tilemax.max()) + _ZMAX_MARGIN
-            self._refresh(regions)
+        # shadows fall away from the sun, as far as the taller of the old and new heights casts them
+        reach = np.where(changed, top, 0.0) / math.tan(math.radians(self.cfg.sun_elevation_deg)) \
+            / self.city.texel
+        horiz = self.sun[:2] / max(float(np.hypot(*self.sun[:2])), 1e-12)
+        ex = np.ceil(reach * abs(horiz[0])).astype(np.int64) + 1
+        ey = np.ceil(reach * abs(horiz[1])).astype(np.int64) + 1
+        r0, r1, c0, c1 = boxes.T.copy()
+        if horiz[0] > 0:
+            c0 -= ex
+        else:
+            c1 += ex
+        if horiz[1] > 0:
+            r0 -= ey
+        else:
+            r1 += ey
+        self._refresh(np.column_stack([np.maximum(r0 - 1, 0), np.minimum(r1 + 1, rows),
+                                       np.maximum(c0 - 1, 0), np.minimum(c1 + 1, cols)]))
 
     # -- capture ---------------------------------------------------------------------------------
 
@@ -643,8 +780,9 @@ class Renderer:
         cov = np.empty((NUM_CLASSES, k.height, k.width) if do_cov else (NUM_CLASSES, 1, 1),
                        dtype=np.float32)
         numba.set_num_threads(min(self.cfg.threads, numba.config.NUMBA_NUM_THREADS))
+        self._flush()
         city, cfg = self.city, self.cfg
-        _frame(city.height, city.label, city.albedo, self.shaded, self._tilemax, self._tile, self._zmax,
+        _frame(city.height, city.label, city.albedo, self._shaded, self._tilemax, self._tile, self._zmax,
                self._pyr_rgb, self._pyr_cov, self._lev_off, self._lev_rows, self._lev_cols,
                len(self._rgb_lv), np.ascontiguousarray(t[:3, :3]), pos, k.fx, k.fy, k.cx, k.cy,
                cfg.supersample, texel, self.sun, cfg.ambient, cfg.exposure, self._void,
@@ -666,10 +804,22 @@ class Renderer:
         Raises :class:`~landsite.errors.GeometryError` for a camera below the ground or inside a
         column of the height field.
         """
+        return self._capture(t_world_camera, intrinsics, rng, False)[:2]
+
+    def render_with_coverage(self, t_world_camera: np.ndarray, intrinsics: Intrinsics,
+                             rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`render` and :meth:`coverage` of one pose from one ray cast: (rgb, depth, coverage).
+
+        The same arrays as the two calls give (and the same draws from ``rng``), for about the cost
+        of one. Coverage is truth: for the evaluator, the oracle and training data only.
+        """
+        return self._capture(t_world_camera, intrinsics, rng, True)
+
+    def _capture(self, t_world_camera, intrinsics, rng, do_cov: bool):
         if not isinstance(rng, np.random.Generator):
             raise InputError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
         t = self._check_pose(t_world_camera, intrinsics)
-        depth, rgb, _ = self._cast(t, intrinsics, True, False)
+        depth, rgb, cov = self._cast(t, intrinsics, True, do_cov)
         cfg = self.cfg
         if cfg.blur_sigma_px > 0:
             from scipy.ndimage import gaussian_filter
@@ -680,7 +830,7 @@ class Renderer:
             sigma = np.sqrt(np.float32(cfg.noise_sigma**2) + np.float32(cfg.shot_noise)
                             * np.maximum(rgb, 0.0))
             rgb = rgb + sigma * rng.standard_normal(rgb.shape, dtype=np.float32)
-        return np.clip(np.rint(rgb), 0, 255).astype(np.uint8), depth
+        return np.clip(np.rint(rgb), 0, 255).astype(np.uint8), depth, cov
 
     def coverage(self, t_world_camera: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
         """(C, H, W) float32 share of each pixel covered by each class (C = NUM_CLASSES).

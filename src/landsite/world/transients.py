@@ -176,20 +176,22 @@ class Transients:
     def advance(self, city, t: float) -> list[Box]:
         """Move every mover to where it is at time ``t`` (s); return the texel boxes that changed.
 
-        Each moved mover gives its old and its new box (r0, r1, c0, c1), half-open, grid order;
-        movers that did not move give none. Height, label and albedo of ``city`` change in place.
+        Each moved or turned mover gives its old and its new box (r0, r1, c0, c1), half-open, grid
+        order; movers that did neither give none. Height, label and albedo of ``city`` change in place.
         """
         if not np.isfinite(t):
             raise InputError(f"transient time must be finite, got {t!r}")
         if self.t is not None and float(t) == self.t:
             return []
+        was = None if self.t is None else self.positions(self.t)[2]
         old = self.clear(city)
         new = self.stamp(city, t)
         if not old:
             return list(new)
+        turned = self.positions(t)[2] != was  # same box, sprite flipped at the end of its span
         dirty: list[Box] = []
-        for a, b in zip(old, new, strict=True):
-            if a != b:
+        for k, (a, b) in enumerate(zip(old, new, strict=True)):
+            if a != b or turned[k]:
                 dirty += [a, b]
         return dirty
 
