@@ -9,6 +9,7 @@ coverage of truth(), the per-city precompute and the peak memory. Run: ``python 
 from __future__ import annotations
 
 import math
+import tempfile
 import time
 
 import numba
@@ -130,6 +131,11 @@ def main(results: Results) -> None:
     renderer = holder["r"]
     results.add("render: Renderer precompute (shadows, shading, pyramid)", pre_s, memory_mib=mem,
                 note=f"{city.grid.rows}x{city.grid.cols} texels; traced peak")
+    with tempfile.TemporaryDirectory() as cache:
+        Renderer(city, RenderConfig(), cache_dir=cache)  # computes and writes the layers
+        cached = best_time(lambda: Renderer(city, RenderConfig(), cache_dir=cache), repeat=3)
+    results.add("render: Renderer from its layer cache", cached, baseline="precompute",
+                baseline_seconds=pre_s, note="hash of the city + read of the cached layers")
     k = Intrinsics.from_hfov(640, 480, math.radians(90.0))
     rng = np.random.default_rng(1)
     g = city.grid
@@ -156,6 +162,9 @@ def main(results: Results) -> None:
                     baseline_seconds=base)
         cov = best_time(lambda t=t: renderer.coverage(t, k), repeat=5)
         results.add(f"render: coverage (truth) {alt:.0f} m", cov, baseline="plain", baseline_seconds=base)
+        both = best_time(lambda t=t: renderer.render_with_coverage(t, k, rng), repeat=5)
+        results.add(f"render: capture + coverage in one cast {alt:.0f} m", both,
+                    baseline="capture, then coverage", baseline_seconds=full + cov)
     t = camera_to_world(BodyPose(503.3, 497.1, 100.0, yaw=0.3), Mount(pitch=math.radians(30.0)))
     obl = best_time(lambda: renderer.render(t, k, rng), repeat=5)
     results.add("render: capture 100 m, camera pitched 30 deg", obl, target=0.250)
@@ -170,6 +179,7 @@ def main(results: Results) -> None:
             city.height[r0:r1, c0:c1] = h if state["on"] else np.maximum(h, 1.5)
         state["on"] = not state["on"]
         renderer.update(boxes)
+        return renderer.lit  # the layers are refreshed lazily, before the next cast or read
 
     upd = best_time(move, repeat=4)
     results.add("render: update after 50 vehicles moved", upd, note=f"{upd / 50 * 1e3:.2f} ms per box")

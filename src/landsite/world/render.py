@@ -24,8 +24,9 @@ Lighting
     A static sun, azimuth clockwise from north and elevation above the horizon (``render``
     config): the cast-shadow layer (a ray marched from every texel towards the sun over the height
     field) and the Lambert shading of the top faces (normals from the height field; steps steeper
-    than ``render.max_surface_slope`` are walls, not slopes) are computed once per city and
-    refreshed only in the boxes that transients dirtied (:meth:`Renderer.update`). A lit flat
+    than ``render.max_surface_slope`` are walls, not slopes) are computed once per city (or read
+    from the layer cache, ``cache_dir``) and refreshed, before the next cast, only in the boxes
+    that transients dirtied (:meth:`Renderer.update`). A lit flat
     surface of albedo a renders as ``exposure * a``; in shadow it keeps the ``ambient`` share.
     Walls are lit by their own normal, with a shadow ray per wall hit.
 
