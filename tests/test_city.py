@@ -232,7 +232,7 @@ def test_transients_move_on_their_surface_and_restore_exactly():
     span, speed = float(movers.span[k]), float(movers.speed[k])
     t_turn = ((span - float(movers.phase[k])) % (2.0 * span)) / speed
     movers.advance(c, t_turn - 1e-4)
-    h1, l1, a1 = layers(c)
+    h1, l1, _ = layers(c)
     dirty = movers.advance(c, t_turn + 1e-4)
     assert movers.boxes(t_turn + 1e-4)[k] in dirty
     outside = np.ones(c.grid.shape, bool)

@@ -6,15 +6,29 @@ import math
 import subprocess
 import sys
 
+import numba
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy import ndimage
 
 from landsite.belief import BeliefGrid
 from landsite.config import ConfigError, OracleConfig, load_config
 from landsite.errors import InputError, SimulatorError
 from landsite.grid import Grid
 from landsite.labels import NUM_CLASSES, label_id
-from landsite.segmentation.oracle import GROUPS, OracleSegmenter, confusion_matrix
+from landsite.segmentation.oracle import (
+    _GROUP_OF,
+    _GROUP_SIZE,
+    _IS_SMALL,
+    GROUPS,
+    SMALL_OBJECTS,
+    OracleSegmenter,
+    _blur,
+    _degrade_kernel,
+    confusion_matrix,
+)
 from landsite.sensing.camera import BodyPose, Frame, Intrinsics, camera_to_world
 from landsite.sensing.ledger import LevelLedger, LevelModel
 from landsite.sensing.trials import count_cells, pixel_fitness
@@ -255,3 +269,98 @@ def test_full_camera_frame():
     oracle = OracleSegmenter(ConstantTruth(_mixed_cov(480, 640)), seed=1)
     p = oracle.segment(nadir(0.0, 0.0, 100.0, 0, k=k))
     assert p.shape == (NUM_CLASSES, 480, 640) and np.allclose(p.sum(axis=0), 1.0, atol=1e-5)
+
+
+# ------------------------------------------------------------------------------- compiled kernels
+
+
+@settings(max_examples=60)
+@given(h=st.integers(1, 24), w=st.integers(1, 24), sigma=st.floats(0.05, 6.0), seed=st.integers(0, 2**16))
+def test_blur_is_scipys_gaussian_filter(h, w, sigma, seed):
+    # nearest mode, truncate 3: also for sigma < 1 and images smaller than the kernel
+    rng = np.random.default_rng(seed)
+    cov = np.zeros((4, h, w), np.float32)
+    cov[0] = rng.random((h, w))
+    cov[1][rng.random((h, w)) < 0.1] = 1.0  # sparse: isolated pixels, often none in a row
+    cov[2, 0, -1] = 0.5  # a corner pixel (edge replication)
+    got = _blur(cov, sigma)
+    assert got.dtype == np.float32 and got.shape == cov.shape
+    for c in range(4):
+        want = ndimage.gaussian_filter(cov[c], sigma, mode="nearest", truncate=3.0)
+        np.testing.assert_allclose(got[c], want, rtol=0, atol=4 * np.finfo(np.float32).eps)
+        assert np.all(got[c][want == 0] == 0)  # far from any coverage: exactly 0, as scipy
+    assert not np.any(got[3])  # an empty plane stays empty
+    assert _blur(cov, 0.0) is cov
+
+
+def test_blur_of_a_real_size_frame_matches_scipy():
+    cov = _mixed_cov(480, 640, seed=4)
+    cov[:, 100:110, 200:203] = 0.25  # mixed pixels
+    got = _blur(cov, 1.16)
+    want = np.stack([ndimage.gaussian_filter(p, 1.16, mode="nearest", truncate=3.0) for p in cov])
+    np.testing.assert_allclose(got, want, rtol=0, atol=4 * np.finfo(np.float32).eps)
+
+
+def _reference_degrade(cov, fallback, threshold, within, between, factors, scale, inv_t):
+    """Steps 2-4 of the module docstring in plain NumPy (float64), for the compiled kernel to match."""
+    a = cov.astype(np.float64)
+    small = np.isin(np.arange(NUM_CLASSES), SMALL_OBJECTS)
+    keep = np.where(small[:, None, None], np.clip((a - threshold) / 0.1 + 0.5, 0.0, 1.0), 1.0)
+    lost = (a * (1.0 - keep)).sum(axis=0)
+    kept = a * keep
+    surf = kept[~small].sum(axis=0)
+    own = kept[~small] * (lost / np.maximum(surf, 1e-300))  # in proportion to the pixel's surface
+    frame = lost * fallback[~small, None, None]  # or to the frame's
+    kept[~small] += np.where(surf >= 1e-3, own, frame)
+    q = np.maximum(np.tensordot(confusion_matrix(within, between).T, kept, axes=1), 1e-6) ** inv_t
+    h, w = cov.shape[1:]
+    y, x = np.arange(h) / scale, np.arange(w) / scale
+    i0, j0 = y.astype(int), x.astype(int)
+    fy, fx = (y - i0)[:, None], (x - j0)[None, :]
+    rows0, rows1 = factors[:, i0], factors[:, i0 + 1]
+    noise = ((1 - fy) * ((1 - fx) * rows0[:, :, j0] + fx * rows0[:, :, j0 + 1])
+             + fy * ((1 - fx) * rows1[:, :, j0] + fx * rows1[:, :, j0 + 1]))
+    p = q * noise
+    return p / p.sum(axis=0)
+
+
+@pytest.mark.parametrize(("threshold", "within", "between", "scale", "inv_t"),
+                         [(0.5, 0.1, 0.02, 8.0, 1.0), (0.3, 0.2, 0.04, 5.5, 1 / 1.7),
+                          (0.6, 0.0, 0.0, 1.0, 2.0)])
+def test_degrade_kernel_is_the_documented_steps(threshold, within, between, scale, inv_t):
+    rng = np.random.default_rng(5)
+    h, w = 37, 53
+    cov = rng.random((NUM_CLASSES, h, w)) ** 4
+    cov[SMALL_OBJECTS] *= rng.uniform(0.0, 8.0, (len(SMALL_OBJECTS), h, w))  # faint to dominant
+    pure = rng.random((h, w)) < 0.1  # pixels with small objects only: the frame's surface takes it
+    cov[:, pure] = 0.0
+    cov[SMALL_OBJECTS[0], pure] = rng.uniform(0.0, 1.0, int(pure.sum()))
+    cov[SMALL_OBJECTS[1], pure] = 0.2
+    cov = (cov / cov.sum(axis=0)).astype(np.float32)
+    fallback = rng.random(NUM_CLASSES)
+    fallback[SMALL_OBJECTS] = 0.0
+    fallback /= fallback.sum()
+    gh, gw = math.ceil((h - 1) / scale) + 2, math.ceil((w - 1) / scale) + 2
+    factors = np.exp(0.4 * rng.standard_normal((NUM_CLASSES, gh, gw)))
+    out = np.empty_like(cov)
+    _degrade_kernel(cov, _GROUP_OF, _GROUP_SIZE, _IS_SMALL, fallback, threshold, within, between,
+                    factors, scale, inv_t, out)
+    want = _reference_degrade(cov, fallback, threshold, within, between, factors, scale, inv_t)
+    np.testing.assert_allclose(out, want, rtol=2e-6, atol=1e-7)
+
+
+def test_p_does_not_depend_on_the_thread_count():
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("numba has one thread only")
+    k = Intrinsics.from_hfov(640, 480, math.pi / 2)  # big enough for the threads to overlap
+    oracle = OracleSegmenter(ConstantTruth(_mixed_cov(480, 640)), seed=3)
+    frame = nadir(0.0, 0.0, 120.0, 7, k=k)
+    before = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        one = oracle.segment(frame)
+        numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+        many = oracle.segment(frame)
+    finally:
+        numba.set_num_threads(before)
+    assert np.array_equal(one, many)

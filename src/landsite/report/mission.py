@@ -3,8 +3,9 @@
 :func:`mission_figures` draws the figures of one mission (city preview, prior map, exceedance after
 each level, trajectory, the chosen site with a zoomed truth view) from the mission record and arrays;
 :func:`write_report` inlines them as base64 PNG into ``report.html`` with the numbers;
-:func:`write_descent_gif` strings the captured images into ``descent.gif``. Truth (the city) is used
-here for display only, after the mission ended.
+:func:`write_descent_gif` strings the captured images into ``descent.gif`` (one palette for all
+frames, mapped with a NumPy lookup table). Truth (the city) is used here for display only, after the
+mission ended.
 """
 
 from __future__ import annotations
@@ -283,26 +284,118 @@ def write_report(path: str | os.PathLike, record: dict, arrays: dict, grid: Grid
     return path
 
 
+#: Height (px) of the caption bar above each image of the descent GIF.
+CAPTION_PX = 16
+#: The caption bar's colour and its text's; both are in every GIF palette exactly.
+CAPTION_BAR, CAPTION_TEXT = (0, 0, 0), (255, 255, 255)
+#: Palette entries kept for the caption: its two colours and evenly spaced blends between them.
+CAPTION_RAMP = 16
+_LUT_BITS = 6  # bits per channel of the RGB -> palette lookup table
+_PALETTE_SAMPLE = 120_000  # pixels sampled from all frames to adapt the palette to
+
+
+def gif_palette(frames: np.ndarray, colours: int = 256) -> np.ndarray:
+    """One GIF palette for all of ``frames`` ((N, H, W, 3) uint8): (colours, 3) uint8.
+
+    The caption colours (:data:`CAPTION_BAR`, :data:`CAPTION_TEXT`) come first, exactly, then
+    :data:`CAPTION_RAMP` - 2 blends of the two (the anti-aliased text's edges); the rest are the
+    colours (fast octree) of an even subsample of all frames' pixels.
+    """
+    from PIL import Image
+
+    frames = np.asarray(frames)
+    if frames.ndim != 4 or frames.shape[-1] != 3 or frames.dtype != np.uint8 or frames.size == 0:
+        raise InputError(f"frames must be a non-empty (N, H, W, 3) uint8 array, got {frames.dtype} "
+                         f"{frames.shape}")
+    if not CAPTION_RAMP < int(colours) <= 256:
+        raise InputError(f"a GIF palette here has {CAPTION_RAMP + 1} to 256 colours, got {colours!r}")
+    pixels = frames.reshape(-1, 3)
+    step = max(1, pixels.shape[0] // _PALETTE_SAMPLE)
+    sample = Image.fromarray(np.ascontiguousarray(pixels[::step][None]))
+    bar, text = np.array(CAPTION_BAR, dtype=float), np.array(CAPTION_TEXT, dtype=float)
+    blends = [bar + (text - bar) * k / (CAPTION_RAMP - 1) for k in range(1, CAPTION_RAMP - 1)]
+    fixed = np.rint([bar, text, *blends]).astype(np.uint8)
+    adapted = sample.quantize(colors=int(colours) - len(fixed), method=Image.Quantize.FASTOCTREE,
+                              dither=Image.Dither.NONE)
+    table = np.array(adapted.getpalette(), dtype=np.uint8).reshape(-1, 3)
+    adaptive = table[np.unique(np.asarray(adapted))]
+    palette = np.zeros((int(colours), 3), dtype=np.uint8)  # unused entries stay black
+    palette[:len(fixed)] = fixed
+    palette[len(fixed):len(fixed) + len(adaptive)] = adaptive
+    return palette
+
+
+def palette_indices(frames: np.ndarray, palette: np.ndarray, exact=()) -> np.ndarray:
+    """Index of the nearest ``palette`` colour of every pixel of ``frames`` ((..., 3) uint8): uint8.
+
+    Nearest (Euclidean in RGB) to the centre of the pixel's cell of a 64^3 lookup table (cells of
+    4 levels a side), computed for the occupied cells only. The cells holding the colours of the
+    palette entries ``exact`` map to those entries, so pixels of exactly those colours keep them.
+    """
+    frames = np.asarray(frames)
+    palette = np.asarray(palette)
+    if frames.ndim < 1 or frames.shape[-1] != 3 or frames.dtype != np.uint8:
+        raise InputError(f"frames must be a (..., 3) uint8 array, got {frames.dtype} {frames.shape}")
+    if palette.ndim != 2 or palette.shape[1] != 3 or not 1 <= palette.shape[0] <= 256:
+        raise InputError(f"palette must be (K <= 256, 3), got {palette.shape}")
+    shift = 8 - _LUT_BITS
+    c = (frames >> shift).astype(np.int32)
+    key = (c[..., 0] << (2 * _LUT_BITS)) | (c[..., 1] << _LUT_BITS) | c[..., 2]
+    cells = np.flatnonzero(np.bincount(key.ravel(), minlength=1 << (3 * _LUT_BITS)))
+    mask = (1 << _LUT_BITS) - 1
+    centres = np.stack([cells >> (2 * _LUT_BITS), (cells >> _LUT_BITS) & mask, cells & mask], axis=1)
+    centres = (centres << shift) + ((1 << shift) - 1) / 2.0
+    pal = palette.astype(np.float64)
+    lut = np.zeros(1 << (3 * _LUT_BITS), dtype=np.uint8)
+    for n in range(0, cells.size, 8192):  # (8192, K) distances at a time
+        part = centres[n:n + 8192]
+        d = (pal * pal).sum(axis=1)[None] - 2.0 * part @ pal.T
+        lut[cells[n:n + 8192]] = np.argmin(d, axis=1)
+    for k in exact:
+        r, g, b = (palette[k].astype(np.int64) >> shift).tolist()
+        lut[(r << (2 * _LUT_BITS)) | (g << _LUT_BITS) | b] = k
+    return lut[key]
+
+
 def write_descent_gif(path: str | os.PathLike, thumbs: list[np.ndarray], captions: list[str],
                       seconds_per_frame: float = 0.6) -> Path:
-    """An animated GIF of the captured images with a caption bar each; written atomically."""
-    import imageio.v3 as iio
+    """An animated GIF of the captured images with a caption bar each; written atomically.
+
+    ``thumbs`` are (h, w, 3) uint8 images (the largest sets the frame size, smaller ones sit at the
+    top left), each with a :data:`CAPTION_PX` px bar holding its caption above it. All frames share
+    one palette (:func:`gif_palette`) and are mapped to it at once (:func:`palette_indices`), without
+    dithering; the GIF loops, ``seconds_per_frame`` s per frame (rounded to 10 ms).
+    """
     from PIL import Image, ImageDraw
 
     if not thumbs:
         raise InputError("no captured images to make a GIF of")
     if len(captions) != len(thumbs):
         raise InputError(f"{len(captions)} captions for {len(thumbs)} images")
+    try:
+        spf = float(seconds_per_frame)
+    except (TypeError, ValueError):
+        spf = float("nan")
+    if isinstance(seconds_per_frame, bool) or not 0.01 <= spf <= 600:
+        raise InputError(f"seconds_per_frame must be in [0.01, 600] s, got {seconds_per_frame!r}")
     h = max(t.shape[0] for t in thumbs)
     w = max(t.shape[1] for t in thumbs)
-    frames = []
-    for t, cap in zip(thumbs, captions, strict=True):
-        canvas = Image.new("RGB", (w, h + 16), (0, 0, 0))
-        canvas.paste(Image.fromarray(np.asarray(t, dtype=np.uint8)), (0, 16))
-        ImageDraw.Draw(canvas).text((3, 2), cap, fill=(255, 255, 255))
-        frames.append(np.asarray(canvas))
+    frames = np.empty((len(thumbs), h + CAPTION_PX, w, 3), dtype=np.uint8)
+    for n, (t, cap) in enumerate(zip(thumbs, captions, strict=True)):
+        canvas = Image.new("RGB", (w, h + CAPTION_PX), CAPTION_BAR)
+        canvas.paste(Image.fromarray(np.asarray(t, dtype=np.uint8)), (0, CAPTION_PX))
+        ImageDraw.Draw(canvas).text((3, 2), cap, fill=CAPTION_TEXT)
+        frames[n] = np.asarray(canvas)
+    palette = gif_palette(frames)
+    index = palette_indices(frames, palette, exact=(0, 1))
+    images = []
+    for ix in index:
+        im = Image.fromarray(ix)
+        im.putpalette(palette.tobytes())
+        images.append(im)
     buf = io.BytesIO()
-    iio.imwrite(buf, np.stack(frames), extension=".gif", duration=int(seconds_per_frame * 1000), loop=0)
+    images[0].save(buf, format="GIF", save_all=True, append_images=images[1:], optimize=False,
+                   duration=round(spf * 100) * 10, loop=0)
     write_bytes_atomic(path, buf.getvalue())
     return Path(path)
 

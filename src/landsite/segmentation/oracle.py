@@ -25,8 +25,11 @@ interpolated linearly in altitude in between:
    nodes the noise's softmax factors exp(noise) are interpolated bilinearly. The noise comes from
    ``numpy.random.default_rng([seed, frame_id])``: the same seed and frame always give the same P.
 
-Steps 2-4 run in one compiled pass over the pixels; :func:`confusion_matrix` states step 3 as a
-matrix.
+Step 1 is scipy's ``gaussian_filter`` (mode 'nearest', truncate 3) compiled as one separable pass
+over the rows that each class plane's coverage reaches, equal to scipy's to the float32 rounding;
+steps 2-4 run in one compiled pass over the pixels, a row at a time. Both run rows in parallel and
+sum nothing across rows, so P does not depend on the thread count. :func:`confusion_matrix` states
+step 3 as a matrix.
 """
 
 from __future__ import annotations
@@ -36,7 +39,6 @@ from typing import Protocol, runtime_checkable
 
 import numba
 import numpy as np
-from scipy import ndimage
 
 from landsite.config import Config, OracleConfig
 from landsite.errors import InputError, SimulatorError
@@ -176,79 +178,215 @@ class OracleSegmenter:
         return cov
 
 
+def _gaussian_weights(sigma: float, truncate: float = 3.0) -> np.ndarray:
+    """Normalised 1-D Gaussian weights of sigma ``sigma`` px and radius int(truncate * sigma + 0.5) px.
+
+    The kernel of ``scipy.ndimage.gaussian_filter``: (2 r + 1,) float64 summing to 1.
+    """
+    sigma, truncate = float(sigma), float(truncate)
+    if not (math.isfinite(sigma) and sigma > 0):
+        raise InputError(f"blur sigma must be finite and > 0 px, got {sigma!r}")
+    if not (math.isfinite(truncate) and truncate >= 0):
+        raise InputError(f"blur truncate must be finite and >= 0, got {truncate!r}")
+    radius = int(truncate * sigma + 0.5)
+    x = np.arange(-radius, radius + 1)
+    phi = np.exp(-0.5 / (sigma * sigma) * x ** 2)
+    return phi / phi.sum()
+
+
 def _blur(cov: np.ndarray, sigma: float) -> np.ndarray:
-    """Gaussian blur of each class plane by ``sigma`` px (planes with no coverage stay 0)."""
+    """Gaussian blur of each class plane of (C, H, W) non-negative float32 ``cov`` by ``sigma`` px.
+
+    The filter of ``scipy.ndimage.gaussian_filter(plane, sigma, mode="nearest", truncate=3.0)``
+    (columns, then rows; edge pixels replicated; float64 sums rounded to float32 after each pass),
+    compiled and run over the rows of all planes in parallel. Only the span of each row that the
+    plane's coverage can reach is computed: the rest is exactly 0, as scipy gives it.
+    """
     if sigma <= 0:
         return cov
+    cov = np.ascontiguousarray(cov, dtype=np.float32)
+    spans = np.empty((*cov.shape[:2], 2), dtype=np.int64)
+    _row_spans(cov, spans)
     out = np.zeros_like(cov)
-    for c in np.flatnonzero(cov.reshape(cov.shape[0], -1).max(axis=1) > 0):
-        ndimage.gaussian_filter(cov[c], sigma, output=out[c], mode="nearest", truncate=3.0)
+    _blur_kernel(cov, spans, _gaussian_weights(sigma), out)
     return out
 
 
 @numba.njit(cache=True, nogil=True)
+def _row_spans(cov, spans):  # pragma: no cover - compiled
+    """First and last non-zero column of every (plane, row) of ``cov`` into (C, H, 2) ``spans``.
+
+    A row with no coverage gets (W, -1). Serial: it is quick, and a parallel region costs a thread
+    wake-up, which on a busy machine is more.
+    """
+    n_classes, height, width = cov.shape
+    for c in range(n_classes):
+        for v in range(height):
+            first, last = width, -1
+            for u in range(width):
+                if cov[c, v, u] != 0:
+                    first = u
+                    break
+            for u in range(width - 1, first - 1, -1):
+                if cov[c, v, u] != 0:
+                    last = u
+                    break
+            spans[c, v, 0] = first
+            spans[c, v, 1] = last
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def _blur_kernel(cov, spans, weights, out):  # pragma: no cover - compiled
+    """Separable Gaussian of ``cov`` into zeroed ``out``; one (plane, row) per task.
+
+    Each output row needs only input rows, so tasks are independent. Sums run in scipy's order
+    (centre, then the symmetric pairs from the outside in) in float64; the column pass is rounded to
+    float32 before the row pass, as scipy stores it in its float32 output between the passes.
+    """
+    n_classes, height, width = cov.shape
+    r = (weights.size - 1) // 2
+    for n in numba.prange(n_classes * height):
+        c, v = n // height, n % height
+        first, last = width, -1  # the columns the plane has coverage in, over rows v - r .. v + r
+        for k in range(max(v - r, 0), min(v + r, height - 1) + 1):
+            first = min(first, spans[c, k, 0])
+            last = max(last, spans[c, k, 1])
+        if last < 0:
+            continue
+        # slices indexed from 0, so the compiler knows the indices are not negative and vectorises
+        m = last + 1 - first
+        acc = np.empty(width + 2 * r)
+        col = acc[:m]
+        mid = cov[c, v, first:last + 1]
+        for u in range(m):
+            col[u] = np.float64(mid[u]) * weights[r]
+        for j in range(r, 0, -1):
+            lo = cov[c, max(v - j, 0), first:last + 1]
+            hi = cov[c, min(v + j, height - 1), first:last + 1]
+            w = weights[r - j]
+            for u in range(m):
+                col[u] += (np.float64(lo[u]) + np.float64(hi[u])) * w
+        line = np.zeros(width + 2 * r)  # the column-blurred row, edge-replicated by r px each side
+        covered = line[r + first:r + last + 1]
+        for u in range(m):
+            covered[u] = np.float64(np.float32(col[u]))
+        for k in range(r):
+            line[k] = line[r]
+            line[r + width + k] = line[r + width - 1]
+        u0, u1 = max(first - r, 0), min(last + r, width - 1)
+        m = u1 + 1 - u0
+        row = acc[:m]
+        mid = line[r + u0:r + u1 + 1]
+        for u in range(m):
+            row[u] = mid[u] * weights[r]
+        for j in range(r, 0, -1):
+            left = line[r + u0 - j:r + u1 + 1 - j]
+            right = line[r + u0 + j:r + u1 + 1 + j]
+            w = weights[r - j]
+            for u in range(m):
+                row[u] += (left[u] + right[u]) * w
+        dst = out[c, v, u0:u1 + 1]
+        for u in range(m):
+            dst[u] = row[u]
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
 def _degrade_kernel(cov, group_of, group_size, is_small, fallback, threshold, within, between,
                     factors, scale, inv_t, out):  # pragma: no cover - compiled
-    """Steps 2-4 per pixel: fade small objects, confuse (as ``confusion_matrix``), noise, normalise."""
+    """Steps 2-4 per pixel: fade small objects, confuse (as ``confusion_matrix``), noise, normalise.
+
+    Each step runs along a whole row at a time (class by class, so the compiler vectorises it) with
+    every pixel's arithmetic in the same order; blocks of rows run in parallel, each with its own
+    scratch. No sum crosses pixels, so P does not depend on the number of threads.
+    """
     n_classes, height, width = cov.shape
     n_groups = group_size.size
-    c_ = np.empty(n_classes)
-    gsum = np.empty(n_groups)
-    gout = np.empty(n_groups)
-    frow = np.empty((n_classes, factors.shape[2]))
-    for v in range(height):
-        y = v / scale
-        i0 = int(y)
-        fy = y - i0
-        for c in range(n_classes):  # the noise factors interpolated to this row
-            for j in range(factors.shape[2]):
-                frow[c, j] = (1.0 - fy) * factors[c, i0, j] + fy * factors[c, i0 + 1, j]
-        for u in range(width):
-            x = u / scale
-            j0 = int(x)
-            fx = x - j0
-            lost = 0.0
-            surf = 0.0
-            for c in range(n_classes):
-                a = np.float64(cov[c, v, u])
+    n_nodes = factors.shape[2]
+    j0s = np.empty(width, dtype=np.int64)  # the noise nodes left of each column, and the weight
+    fxs = np.empty(width)
+    for u in range(width):
+        x = u / scale
+        j0s[u] = int(x)
+        fxs[u] = x - j0s[u]
+    keep_share = 1.0 - within - between
+    n_blocks = min(height, 32)
+    for b in numba.prange(n_blocks):
+        q = np.empty((n_classes, width))
+        gsum = np.empty((n_groups, width))
+        gout = np.empty((n_groups, width))
+        lost = np.empty(width)
+        surf = np.empty(width)
+        ratio = np.empty(width)
+        spread = np.empty(width)
+        norm = np.empty(width)
+        frow = np.empty(n_nodes)
+        for v in range(b * height // n_blocks, (b + 1) * height // n_blocks):
+            lost[:] = 0.0
+            surf[:] = 0.0
+            for c in range(n_classes):  # 2: small objects below the threshold fade ...
+                cv, qc = cov[c, v], q[c]
                 if is_small[c]:
-                    keep = min(max((a - threshold) / _RAMP + 0.5, 0.0), 1.0)
-                    lost += a * (1.0 - keep)
-                    a *= keep
+                    for u in range(width):
+                        a = np.float64(cv[u])
+                        keep = min(max((a - threshold) / _RAMP + 0.5, 0.0), 1.0)
+                        lost[u] += a * (1.0 - keep)
+                        qc[u] = a * keep
                 else:
-                    surf += a
-                c_[c] = a
-            if lost > 0.0:
-                for c in range(n_classes):
-                    if not is_small[c]:
-                        if surf >= 1e-3:
-                            c_[c] += c_[c] * (lost / surf)
-                        else:
-                            c_[c] += lost * fallback[c]
-            gsum[:] = 0.0
+                    for u in range(width):
+                        a = np.float64(cv[u])
+                        surf[u] += a
+                        qc[u] = a
+            for u in range(width):
+                ratio[u] = lost[u] / surf[u] if surf[u] >= 1e-3 else 0.0
+            for c in range(n_classes):  # ... into the pixel's surface, or the frame's
+                if not is_small[c]:
+                    qc, fb = q[c], fallback[c]
+                    for u in range(width):
+                        if lost[u] > 0.0:
+                            if surf[u] >= 1e-3:
+                                qc[u] += qc[u] * ratio[u]
+                            else:
+                                qc[u] += lost[u] * fb
+            gsum[:, :] = 0.0  # 3: confusion within and between the groups
             for c in range(n_classes):
-                gsum[group_of[c]] += c_[c]
-            spread = 0.0
+                gs, qc = gsum[group_of[c]], q[c]
+                for u in range(width):
+                    gs[u] += qc[u]
+            spread[:] = 0.0
             for g in range(n_groups):
-                gout[g] = between * gsum[g] / (n_classes - group_size[g])
-                spread += gout[g]
-            norm = 0.0
+                gs, go, others = gsum[g], gout[g], n_classes - group_size[g]
+                for u in range(width):
+                    go[u] = between * gs[u] / others
+                    spread[u] += go[u]
+            y = v / scale  # 4: calibration and noise
+            i0 = int(y)
+            fy = y - i0
+            norm[:] = 0.0
             for c in range(n_classes):
                 g = group_of[c]
                 n = group_size[g]
+                qc, gs, go = q[c], gsum[g], gout[g]
+                for j in range(n_nodes):  # the noise factors interpolated to this row
+                    frow[j] = (1.0 - fy) * factors[c, i0, j] + fy * factors[c, i0 + 1, j]
                 if n > 1:
-                    q = (1.0 - within - between) * c_[c] + within * (gsum[g] - c_[c]) / (n - 1)
+                    for u in range(width):
+                        qc[u] = keep_share * qc[u] + within * (gs[u] - qc[u]) / (n - 1)
                 else:
-                    q = (1.0 - between) * c_[c]
-                q += spread - gout[g]
-                q = max(q, _EPS)
+                    for u in range(width):
+                        qc[u] = (1.0 - between) * qc[u]
+                for u in range(width):
+                    qc[u] = max(qc[u] + (spread[u] - go[u]), _EPS)
                 if inv_t != 1.0:
-                    q = q ** inv_t
-                q *= (1.0 - fx) * frow[c, j0] + fx * frow[c, j0 + 1]
-                c_[c] = q
-                norm += q
+                    for u in range(width):
+                        qc[u] = qc[u] ** inv_t
+                for u in range(width):
+                    qu = qc[u] * ((1.0 - fxs[u]) * frow[j0s[u]] + fxs[u] * frow[j0s[u] + 1])
+                    qc[u] = qu
+                    norm[u] += qu
             for c in range(n_classes):
-                out[c, v, u] = c_[c] / norm
+                qc, oc = q[c], out[c, v]
+                for u in range(width):
+                    oc[u] = qc[u] / norm[u]
 
 
 def _group_tables() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
