@@ -705,17 +705,19 @@ class Renderer:
             several updates between two captures cost one refresh.
         """
         items = list(boxes)
-        arr = np.zeros((len(items), 4), dtype=np.int64)
-        for n, box in enumerate(items):
-            try:
-                vals = [int(v) for v in box]
-                if len(vals) != 4:
-                    raise ValueError
-            except (TypeError, ValueError):
-                raise InputError(f"a dirty box must be (r0, r1, c0, c1) integers, got {box!r}") from None
-            if vals[0] > vals[1] or vals[2] > vals[3]:
-                raise InputError(f"dirty box {box!r} has r0 > r1 or c0 > c1")
-            arr[n] = vals
+        try:
+            arr = np.array(items, dtype=np.int64).reshape(len(items), 4)
+        except (TypeError, ValueError, OverflowError):
+            for box in items:  # name the first bad one
+                try:
+                    if len([int(v) for v in box]) != 4:
+                        raise ValueError
+                except (TypeError, ValueError, OverflowError):
+                    raise InputError(f"a dirty box must be (r0, r1, c0, c1) integers, got {box!r}") from None
+            raise InputError("dirty boxes must be (r0, r1, c0, c1) integers") from None
+        bad = np.flatnonzero((arr[:, 0] > arr[:, 1]) | (arr[:, 2] > arr[:, 3]))
+        if bad.size:
+            raise InputError(f"dirty box {items[bad[0]]!r} has r0 > r1 or c0 > c1")
         rows, cols = self.city.grid.shape
         np.clip(arr, 0, [rows, rows, cols, cols], out=arr)
         arr = arr[(arr[:, 0] < arr[:, 1]) & (arr[:, 2] < arr[:, 3])]
