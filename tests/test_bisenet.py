@@ -211,6 +211,16 @@ def test_fine_tuning_starts_from_the_given_weights(trained, tiny_cfg, images, tm
         train(None, None, replace(tiny_cfg, segmentation={"width": 0.5}), steps=1, init=source, **kw)
 
 
+def test_configured_weights_are_the_ones_flown(trained):
+    from landsite.mission.run import default_sensor, make_segmenter
+
+    _, path = trained
+    cfg = load_config(overrides={"segmentation": {"weights": str(path)}})
+    assert default_sensor(cfg) == "bisenet"
+    seg = make_segmenter("bisenet", None, cfg, 0)
+    assert seg.weights == path and seg.info["sha256"] == read_sidecar(path)["sha256"]
+
+
 def test_class_weights_known_answers():
     n = np.array([100.0, 10.0, 1.0])
     w = class_weights(n, "median_frequency", power=1.0, max_ratio=1000.0)

@@ -296,6 +296,14 @@ def test_bad_configuration_is_a_clear_error_before_flying(tmp_path, capsys, toml
     assert main(["config", "--config", str(conf)]) == 2
 
 
+def test_missing_configured_weights_are_a_clear_error_before_flying(tmp_path, capsys):
+    conf = tmp_path / "w.toml"
+    conf.write_text('[segmentation]\nweights = "no/such/bisenet.pt"\n')
+    assert main(["fly", "--config", str(conf), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "segmentation.weights = 'no/such/bisenet.pt' is not a file" in err and "building" not in err
+
+
 def test_unwritable_out_is_a_clear_error_before_flying(tmp_path, capsys):
     blocker = tmp_path / "file"
     blocker.write_text("not a directory")

@@ -430,7 +430,13 @@ def _add_fly(sub) -> None:
             from landsite.errors import InputError
 
             raise InputError(f"--resume: no saved mission in {str(state_dir)!r}")
-        sensor = args.sensor or default_sensor()
+        sensor = args.sensor or default_sensor(cfg)
+        weights = cfg.segmentation.weights
+        if sensor == "bisenet" and weights is not None and not Path(weights).is_file():
+            from landsite.errors import InputError
+
+            raise InputError(f"segmentation.weights = {weights!r} is not a file (a BiSeNet .pt beside "
+                             "its .json sidecar)")
         console = Console(stderr=True, soft_wrap=True)
         console.print(f"[bold]landsite fly[/]: seed {args.seed}, sensor [bold]{sensor}[/]"
                       f"{'' if args.sensor else ' (default)'}, belief {cfg.mission.belief}, levels "

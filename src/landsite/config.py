@@ -471,6 +471,8 @@ class SegmentationConfig(Section):
     threads: int = param(0, "", "torch CPU threads for inference and training (0: torch's default, "
                          "one per physical core)", ge=0, le=1024)
     batch_frames: int = param(4, "", "frames per forward pass in segment_batch", ge=1, le=1024)
+    weights: str | None = param(None, "", "weights file of the BiSeNet sensor (.pt beside its .json "
+                                "sidecar, e.g. from train-segmenter --init; unset: the shipped weights)")
     image_size_px: int = param(256, "px", "edge of the square training images", ge=32, le=4096)
     city_size_m: float = param(400.0, "m", "edge of each generated training city (city.size_m for "
                                "the data set)", gt=0, le=10000)

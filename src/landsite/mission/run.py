@@ -579,12 +579,16 @@ def _thumbnail(rgb: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------------------------
 
 
-def default_sensor() -> str:
-    """'bisenet' when torch and the shipped BiSeNet weights are there, else 'oracle'."""
+def default_sensor(cfg=None) -> str:
+    """'bisenet' when torch and BiSeNet weights are there (``segmentation.weights`` of ``cfg`` when
+    set, else the shipped ones), else 'oracle'."""
     try:
         from landsite.segmentation.bisenet import SHIPPED_WEIGHTS, sidecar_path
     except ImportError:
         return "oracle"
+    configured = None if cfg is None else cfg.segmentation.weights
+    if configured is not None:
+        return "bisenet"  # asked for by name: a missing file is an error when it is loaded, not a fallback
     return "bisenet" if SHIPPED_WEIGHTS.exists() and sidecar_path(SHIPPED_WEIGHTS).exists() else "oracle"
 
 
@@ -598,5 +602,5 @@ def make_segmenter(sensor: str, sim, cfg, seed: int):
         from landsite.segmentation.bisenet import BiSeNetSegmenter
 
         sc = cfg.segmentation
-        return BiSeNetSegmenter(threads=sc.threads, batch_frames=sc.batch_frames)
+        return BiSeNetSegmenter(sc.weights, threads=sc.threads, batch_frames=sc.batch_frames)
     raise InputError(f"unknown sensor {sensor!r}: use 'bisenet' or 'oracle'")
