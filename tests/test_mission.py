@@ -442,7 +442,9 @@ def test_make_segmenter_passes_the_segmentation_configuration(monkeypatch):
     monkeypatch.setattr(bisenet, "BiSeNetSegmenter", Recorder)
     cfg = _cfg({"segmentation": {"threads": 3, "batch_frames": 2}})
     make_segmenter("bisenet", None, cfg, 0)
-    assert got == {"threads": 3, "batch_frames": 2}
+    assert got == {"weights": None, "threads": 3, "batch_frames": 2}
+    make_segmenter("bisenet", None, _cfg({"segmentation": {"weights": "mine.pt"}}), 0)
+    assert got["weights"] == "mine.pt"
 
 
 def test_reachability_table_and_a_tau_land_met_by_a_prior_alone():

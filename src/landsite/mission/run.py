@@ -602,5 +602,5 @@ def make_segmenter(sensor: str, sim, cfg, seed: int):
         from landsite.segmentation.bisenet import BiSeNetSegmenter
 
         sc = cfg.segmentation
-        return BiSeNetSegmenter(sc.weights, threads=sc.threads, batch_frames=sc.batch_frames)
+        return BiSeNetSegmenter(weights=sc.weights, threads=sc.threads, batch_frames=sc.batch_frames)
     raise InputError(f"unknown sensor {sensor!r}: use 'bisenet' or 'oracle'")
