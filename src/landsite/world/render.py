@@ -541,6 +541,12 @@ def majority_label(coverage: np.ndarray) -> np.ndarray:
     return np.argmax(cov, axis=0).astype(np.uint8)
 
 
+def _ranges(starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """Concatenated ``arange(start, start + count)`` for each (start, count) pair: (sum(counts),) int64."""
+    offset = np.repeat(np.cumsum(counts) - counts, counts)
+    return np.repeat(starts, counts) + np.arange(offset.size) - offset
+
+
 #: The per-city layers a :class:`Renderer` can keep in its cache file.
 _CACHED_LAYERS = ("_shaded", "_lit", "_pyr_rgb", "_pyr_cov")
 
@@ -665,8 +671,7 @@ class Renderer:
         # row segments of the boxes, merged where they overlap (each texel shaded once)
         r0, r1, c0, c1 = regions.T
         n_rows = r1 - r0
-        first = np.repeat(np.cumsum(n_rows) - n_rows, n_rows)
-        row = np.repeat(r0, n_rows) + np.arange(first.size) - first
+        row = _ranges(r0, n_rows)
         start = row * (cols + 1) + np.repeat(c0, n_rows)  # rows never overlap in this key
         end = row * (cols + 1) + np.repeat(c1, n_rows)
         order = np.argsort(start, kind="stable")
@@ -682,10 +687,7 @@ class Renderer:
         # the first-level cells the segments touch, then the pyramid above them
         f = 2**FIRST_LEVEL
         j0, j1 = segs[:, 1] // f, (segs[:, 2] - 1) // f + 1
-        n_cells = j1 - j0
-        first = np.repeat(np.cumsum(n_cells) - n_cells, n_cells)
-        cells = (np.repeat((segs[:, 0] // f) * self._lev_cols[0] + j0, n_cells)
-                 + np.arange(first.size) - first)
+        cells = _ranges((segs[:, 0] // f) * self._lev_cols[0] + j0, j1 - j0)
         mark = np.zeros(self._lev_rows[0] * self._lev_cols[0], dtype=bool)
         mark[cells] = True  # sorted, each once
         _pyramid(city.label, self._shaded, int(cfg.void_level), self._pyr_rgb, self._pyr_cov,
