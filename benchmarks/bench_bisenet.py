@@ -1,12 +1,14 @@
 """BiSeNet: inference frames/s at 640 x 480 with 2 threads, peak memory, training images/s at 256 x 256.
 
 Uses the shipped weights when present (else a seeded random initialisation: same cost). Baselines in
-the same run: the plain (BatchNorm not folded) forward pass for inference, and the inference forward
-pass of the same batch for a training step. The GPU is measured too when one is present.
+the same run: the plain (BatchNorm not folded) forward pass for inference, the same network without
+its detail head (the paper's BiSeNet), and the inference forward pass of the same batch for a
+training step. The GPU is measured too when one is present.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
@@ -36,7 +38,7 @@ def main(results: Results) -> None:
         model, _ = load_weights(SHIPPED_WEIGHTS)
         note = "shipped weights"
     else:
-        model = BiSeNet(BiSeNetSpec(width=sc.width), seed=0)
+        model = BiSeNet(BiSeNetSpec(width=sc.width, detail=sc.detail), seed=0)
         note = "random init (no shipped weights)"
     seg = BiSeNetSegmenter.from_model(model, device="cpu", threads=2)
     n_par = count_parameters(model)
@@ -57,6 +59,13 @@ def main(results: Results) -> None:
                 target=1 / 8, baseline="plain forward", baseline_seconds=t_plain, memory_mib=rss1,
                 note=f"{1 / t_seg:.1f} fps (plain {1 / t_plain:.1f} fps); peak RSS +{rss1 - rss0:.0f} MiB; "
                      f"{note}")
+    if model.spec.detail:
+        paper = BiSeNet(dataclasses.replace(model.spec, detail=0), seed=0)
+        bare = BiSeNetSegmenter.from_model(paper, device="cpu", threads=2)
+        t_bare = best_time(lambda: bare.segment(frame), repeat=5)
+        results.add(f"segment 640x480 with the detail head ({model.spec.detail} channels)", t_seg,
+                    baseline="no detail head", baseline_seconds=t_bare,
+                    note=f"{1 / t_bare:.1f} fps without it; {n_par - count_parameters(paper)} parameters")
 
     # training step: batch of 256 x 256, forward (main + aux), loss, backward, AdamW
     size, b = sc.image_size_px, sc.batch_size
@@ -64,7 +73,7 @@ def main(results: Results) -> None:
                     rng.integers(0, 12, (32, size, size)).astype(np.uint8), np.full(32, 50.0),
                     np.zeros(32, np.int64), np.full(12, 1000, np.int64))
     data = ShardDataset(images=imgs, cfg=cfg, seed=0)
-    net = BiSeNet(BiSeNetSpec(width=sc.width), aux_mode="train", seed=0)
+    net = BiSeNet(BiSeNetSpec(width=sc.width, detail=sc.detail), aux_mode="train", seed=0)
     crit = SegmentationLoss()
     opt = torch.optim.AdamW(param_groups(net, sc.weight_decay), lr=1e-3)
     step_no = [0]

@@ -15,6 +15,8 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
+from dataclasses import replace as respec  # noqa: E402
+
 from landsite.config import load_config, replace  # noqa: E402
 from landsite.errors import ConfigError, FileFormatError, InputError  # noqa: E402
 from landsite.grid import Grid  # noqa: E402
@@ -138,6 +140,58 @@ def test_width_scales_parameters_and_spec_round_trips():
         BiSeNetSpec.from_dict({"depth": 3})
 
 
+def test_detail_head_refines_at_a_quarter_of_the_input_resolution():
+    # GIVEN a tiny net with a detail head whose (zero-initialised) classifier is then set non-zero
+    model = BiSeNet(respec(TINY, detail=16), seed=2).eval()
+    plain = BiSeNet(TINY, seed=2).eval()
+    assert model.detail is not None and plain.detail is None
+    assert torch.count_nonzero(model.detail.classifier.weight) == 0
+    x = torch.rand(1, 3, 64, 64) * 255
+    with torch.inference_mode():
+        before = model(x, mode="eval")
+        torch.nn.init.constant_(model.detail.classifier.bias, 0.0)
+        torch.nn.init.normal_(model.detail.classifier.weight, 0.0, 1.0,
+                              generator=torch.Generator().manual_seed(0))
+        after = model(x, mode="eval")
+    # THEN the correction changes the logits, and varies within an 8 x 8 cell of the 1/8 grid
+    delta = (after - before)[0, 0]
+    assert delta.abs().max() > 1e-3
+    cell = delta[16:24, 16:24]
+    assert cell.max() - cell.min() > 1e-3
+    with pytest.raises(InputError, match="detail must be an integer >= 0.*-1"):
+        BiSeNetSpec(detail=-1)
+    # an old sidecar without the key reads as the paper's network
+    old = {k: v for k, v in TINY.as_dict().items() if k != "detail"}
+    assert BiSeNetSpec.from_dict(old).detail == 0
+
+
+def test_detail_head_grafted_onto_trained_weights_keeps_their_output(tmp_path):
+    # GIVEN weights without a detail head (non-trivial BatchNorm statistics)
+    from landsite.segmentation.train import _lineage, _start_from
+    source = BiSeNet(TINY, seed=4)
+    gen = torch.Generator().manual_seed(1)
+    for m in source.modules():
+        if isinstance(m, torch.nn.BatchNorm2d):
+            m.running_mean.copy_(torch.rand(m.num_features, generator=gen) - 0.5)
+    path = tmp_path / "plain.pt"
+    save_weights(source.eval(), path)
+    # WHEN a model with a detail head starts from them
+    model = BiSeNet(respec(TINY, detail=16), seed=9)
+    record = _start_from(path, model)
+    # THEN its output is exactly theirs, and the lineage says what was added
+    x = torch.rand(2, 3, 40, 72, generator=gen) * 255
+    with torch.inference_mode():
+        assert torch.equal(model.eval()(x, mode="eval"), source(x, mode="eval"))
+    assert record["grafted"] == "detail head of 16 channels added"
+    assert _lineage(record)[0].endswith("; detail head of 16 channels added.")
+    # the other way round, or another detail width, is refused naming both architectures
+    save_weights(model, tmp_path / "detail.pt")
+    with pytest.raises(ConfigError, match="detail"):
+        _start_from(tmp_path / "detail.pt", BiSeNet(TINY))
+    with pytest.raises(ConfigError, match="'detail': 24"):
+        _start_from(tmp_path / "detail.pt", BiSeNet(respec(TINY, detail=24)))
+
+
 def test_batchnorm_folding_keeps_outputs():
     model = BiSeNet(TINY, seed=3)
     gen = torch.Generator().manual_seed(0)
@@ -218,7 +272,8 @@ def test_configured_weights_are_the_ones_flown(trained):
     cfg = load_config(overrides={"segmentation": {"weights": str(path)}})
     assert default_sensor(cfg) == "bisenet"
     seg = make_segmenter("bisenet", None, cfg, 0)
-    assert seg.weights == path and seg.info["sha256"] == read_sidecar(path)["sha256"]
+    assert seg.weights == path and seg.sha256 == read_sidecar(path)["sha256"]  # mission.json's record
+    assert BiSeNetSegmenter.from_model(trained[0].model, threads=1).sha256 is None
 
 
 def test_class_weights_known_answers():
@@ -601,7 +656,7 @@ def test_check_weights_renders_the_check_set_and_compares_with_the_card(trained,
         train_mod.measure_check_set(BiSeNetSegmenter(copy), side, cfg)
 
 
-def test_command_line_dataset_and_training(tmp_path):
+def test_command_line_dataset_and_training(tmp_path, capsys):
     from PIL import Image
 
     from landsite.cli import main
@@ -620,10 +675,14 @@ def test_command_line_dataset_and_training(tmp_path):
                  "--out", str(tmp_path / "data"), "--size", "32"]) == 0
     out = tmp_path / "w" / "net.pt"
     assert main(["train-segmenter", "--data", str(tmp_path / "data"), "--out", str(out), "--steps", "2",
-                 "--width", "0.25", "--no-progress", "--config", str(tmp_path / "tiny.toml"),
-                 "--card", str(tmp_path / "card.md")]) == 0
+                 "--width", "0.25", "--detail", "16", "--no-progress",
+                 "--config", str(tmp_path / "tiny.toml"), "--card", str(tmp_path / "card.md")]) == 0
     assert out.exists() and sidecar_path(out).exists() and (tmp_path / "data" / "checkpoints").is_dir()
+    assert read_sidecar(out)["arch"]["detail"] == 16
     assert "model card" in (tmp_path / "card.md").read_text()
+    assert main(["train-segmenter", "--data", str(tmp_path / "data"), "--out", str(out),
+                 "--detail", "-1"]) == 2
+    assert "detail" in capsys.readouterr().err
     assert main(["train-segmenter", "--data", str(tmp_path / "nowhere"), "--out", str(out)]) == 2
 
 

@@ -380,6 +380,20 @@ def test_cache_round_trip_is_exact(tmp_path, monkeypatch):
     assert city_mod.cache_path(7, small_cfg(stale_share=0.1)).name != files[0].name
 
 
+def test_writing_a_city_trims_the_cache_to_its_limit(tmp_path, monkeypatch):
+    import os
+
+    # GIVEN a cache holding a stale city file (another code version, used long ago)
+    stale = tmp_path / "city-7-000000000000-000000000000.npz"
+    stale.write_bytes(b"x" * 1000)
+    os.utime(stale, (1, 1))
+    # WHEN a city is generated under a limit that has no room for both
+    monkeypatch.setenv("LANDSITE_CACHE_MAX_GB", "0")
+    load_city(7, small_cfg(), cache_dir=tmp_path)
+    # THEN the stale file is gone and the new city stays (it is the one just written)
+    assert [p.name for p in tmp_path.iterdir()] == [city_mod.cache_path(7, small_cfg(), tmp_path).name]
+
+
 def test_corrupt_cache_is_regenerated_and_bad_files_are_clear_errors(tmp_path):
     cfg = small_cfg()
     path = city_mod.cache_path(7, cfg, tmp_path)

@@ -261,6 +261,7 @@ def test_cli_fly_writes_the_outputs_and_resumes(tmp_path, capsys):
     rec = json.loads((out / "mission.json").read_text())
     for key in ("outcome", "site", "site_safe", "levels", "flight", "compute_s", "decisions"):
         assert key in rec
+    assert rec["weights_sha256"] is None  # the oracle has no weights
     assert [lv["altitude_m"] for lv in rec["levels"]][:6] == load_config().mission.levels
     assert set(rec["compute_s"]) >= {"render", "segment", "trials", "belief", "plan", "total"}
     html = (out / "report.html").read_text()

@@ -211,10 +211,12 @@ def _add_train_segmenter(sub) -> None:
     length.add_argument("--steps", type=int, help="training steps (default segmentation.steps)")
     length.add_argument("--epochs", type=float, help="passes over the training split instead of steps")
     p.add_argument("--width", type=float, help="channel multiplier (default segmentation.width)")
+    p.add_argument("--detail", type=int, help="channels of the 1/4-resolution detail head, 0 for none "
+                   "(default segmentation.detail)")
     p.add_argument("--seed", type=int, default=0, help="seed of the weights, batches and augmentation")
     p.add_argument("--resume", action="store_true", help="continue from the checkpoint if there is one")
-    p.add_argument("--init", type=Path, help="fine-tune: start from this weights file (same width) "
-                   "instead of seeded weights")
+    p.add_argument("--init", type=Path, help="fine-tune: start from this weights file (same width; "
+                   "a detail head may be added) instead of seeded weights")
     p.add_argument("--lr", type=float, help="peak learning rate (default segmentation.learning_rate)")
     p.add_argument("--checkpoint", type=Path, help="checkpoint file (default "
                    "DATA/checkpoints/<out stem>.ckpt)")
@@ -231,8 +233,9 @@ def _add_train_segmenter(sub) -> None:
         from landsite.segmentation.train import describe_weights, train
 
         cfg = load_config(args.config)
-        if args.lr is not None:
-            cfg = replace(cfg, segmentation={"learning_rate": args.lr})
+        given = {"learning_rate": args.lr, "detail": args.detail}
+        if any(v is not None for v in given.values()):
+            cfg = replace(cfg, segmentation={k: v for k, v in given.items() if v is not None})
         result = train(args.data, args.out, cfg, steps=args.steps, epochs=args.epochs,
                        width=args.width, seed=args.seed, resume=args.resume,
                        checkpoint=args.checkpoint, device=args.device, threads=args.threads,

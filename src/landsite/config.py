@@ -468,6 +468,9 @@ class SegmentationConfig(Section):
 
     width: float = param(1.0, "", "channel multiplier of the BiSeNet (1.0: about 1.3 M parameters)",
                          ge=0.05, le=8)
+    detail: int = param(32, "", "channels (at width 1) of the BiSeNet's 1/4-resolution detail head, "
+                        "which refines the 1/8 logits for small objects (0: none, the paper's network)",
+                        ge=0, le=1024)
     threads: int = param(0, "", "torch CPU threads for inference and training (0: torch's default, "
                          "one per physical core)", ge=0, le=1024)
     batch_frames: int = param(4, "", "frames per forward pass in segment_batch", ge=1, le=1024)

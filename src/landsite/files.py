@@ -42,6 +42,62 @@ def write_text_atomic(path: str | os.PathLike, text: str) -> None:
     write_bytes_atomic(path, text.encode("utf-8"))
 
 
+#: Default size limit of the cache directory (GiB); ``$LANDSITE_CACHE_MAX_GB`` overrides it.
+CACHE_MAX_GB = 4.0
+#: The cache's files (cities and their lighting layers): only these are ever trimmed.
+CACHE_PATTERNS = ("city-*.npz", "render-*.npz")
+
+
+def cache_limit_bytes() -> int:
+    """The cache size limit: ``$LANDSITE_CACHE_MAX_GB`` GiB if set, else :data:`CACHE_MAX_GB`."""
+    from landsite.errors import InputError
+
+    raw = os.environ.get("LANDSITE_CACHE_MAX_GB")
+    if raw is None:
+        return int(CACHE_MAX_GB * 2**30)
+    try:
+        value = float(raw)
+    except ValueError:
+        value = float("nan")
+    if not value >= 0 or value == float("inf"):
+        raise InputError(f"LANDSITE_CACHE_MAX_GB must be a finite number of GiB >= 0, got {raw!r}")
+    return int(value * 2**30)
+
+
+def mark_used(path: str | os.PathLike) -> None:
+    """Note that cache file ``path`` was just used (its mtime orders :func:`trim_cache`)."""
+    with contextlib.suppress(OSError):
+        os.utime(path)
+
+
+def trim_cache(keep: str | os.PathLike, max_bytes: int | None = None) -> list[Path]:
+    """Delete the least recently used cache files beside ``keep`` until they total <= ``max_bytes``.
+
+    Only files matching :data:`CACHE_PATTERNS` count and are deleted; ``keep`` (just written or read)
+    never is. ``max_bytes`` defaults to :func:`cache_limit_bytes`. Files that vanish meanwhile (another
+    process trimming) are skipped. Returns the deleted paths.
+    """
+    keep = Path(keep)
+    limit = cache_limit_bytes() if max_bytes is None else int(max_bytes)
+    entries = []
+    for pattern in CACHE_PATTERNS:
+        for f in keep.parent.glob(pattern):
+            try:
+                st = f.stat()
+            except OSError:
+                continue
+            entries.append((f == keep, st.st_mtime, st.st_size, f))
+    entries.sort(key=lambda e: (e[0], e[1]), reverse=True)  # keep first, then the newest
+    total, removed = 0, []
+    for is_keep, _, size, f in entries:
+        total += size
+        if total > limit and not is_keep:
+            with contextlib.suppress(FileNotFoundError):
+                f.unlink()
+                removed.append(f)
+    return removed
+
+
 def check_writable_dir(path: str | os.PathLike) -> Path:
     """Create directory ``path`` if needed and check that a file can be written in it.
 

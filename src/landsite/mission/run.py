@@ -369,6 +369,7 @@ class Mission:
             "outcome": p.state.value,
             "seed": self.seed,
             "sensor": self.sensor,
+            "weights_sha256": getattr(self.segmenter, "sha256", None),  # a learned sensor's weights
             "belief": self.cfg.mission.belief,
             "config_digest": config_digest(self.cfg),
             "site": None if p.site is None or p.state not in (State.LANDED, State.LAND, State.COLLISION)

@@ -11,6 +11,11 @@ Two paths meet in a feature fusion module:
 :class:`FeatureFusionModule` joins them at 1/8 and a :class:`SegmentHead` gives class logits, upsampled
 bilinearly to the input resolution. Two auxiliary heads on the context path supervise training only.
 
+An optional :class:`DetailHead` (``BiSeNetSpec.detail`` > 0; not in the paper) refines those logits at
+1/4 resolution from the spatial path's 1/4 features: people, street furniture and narrow sidewalks
+are a few pixels wide from altitude, under one 1/8 cell. Its last layer starts at zero, so a detail
+head grafted onto trained weights starts with their exact output.
+
 The output is chosen explicitly by ``aux_mode`` (the model's attribute, or the ``mode`` argument of
 :meth:`BiSeNet.forward`):
 
@@ -80,6 +85,9 @@ class BiSeNetSpec:
         Channels of the feature fusion module's output, at width 1.
     head : int
         Hidden channels of the segment heads, at width 1.
+    detail : int
+        Channels of the 1/4-resolution :class:`DetailHead`, at width 1; 0: none (the paper's network,
+        logits at 1/8).
     """
 
     num_classes: int = NUM_CLASSES
@@ -93,6 +101,7 @@ class BiSeNetSpec:
     context: int = 96
     fusion: int = 128
     head: int = 64
+    detail: int = 0
 
     def __post_init__(self) -> None:
         if not isinstance(self.num_classes, int) or self.num_classes < 2:
@@ -112,6 +121,9 @@ class BiSeNetSpec:
                              f"2, got strides {strides!r}")
         if self.expansion < 1:
             raise InputError(f"BiSeNetSpec.expansion must be >= 1, got {self.expansion!r}")
+        if not isinstance(self.detail, int) or isinstance(self.detail, bool) or self.detail < 0:
+            raise InputError(f"BiSeNetSpec.detail must be an integer >= 0 (0: no detail head), "
+                             f"got {self.detail!r}")
 
     def as_dict(self) -> dict:
         """The spec as plain JSON-able data."""
@@ -209,17 +221,22 @@ class Backbone(nn.Module):
 
 
 class SpatialPath(nn.Module):
-    """Three stride-2 ConvBNReLU blocks (to 1/8) and a 1 x 1 projection."""
+    """Three stride-2 ConvBNReLU blocks (to 1/8) and a 1 x 1 projection.
+
+    :meth:`forward` returns the projected 1/8 features and the 1/4 features of the second block.
+    """
 
     def __init__(self, spec: BiSeNetSpec) -> None:
         super().__init__()
         c1, c2, c3 = (_ch(c, spec.width) for c in spec.spatial)
         self.out_channels = _ch(spec.spatial_out, spec.width)
+        self.quarter_channels = c2
         self.blocks = nn.Sequential(ConvBNReLU(3, c1, 3, 2), ConvBNReLU(c1, c2, 3, 2),
                                     ConvBNReLU(c2, c3, 3, 2), ConvBNReLU(c3, self.out_channels, 1))
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.blocks(x)
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        quarter = self.blocks[1](self.blocks[0](x))
+        return self.blocks[3](self.blocks[2](quarter)), quarter
 
 
 class AttentionRefinementModule(nn.Module):
@@ -290,6 +307,28 @@ class SegmentHead(nn.Module):
         return self.classifier(self.conv(x))
 
 
+class DetailHead(nn.Module):
+    """A 1/4-resolution correction of the 1/8 logits, from low-level features.
+
+    It sees the spatial path's 1/4 features and the main head's hidden 1/8 features
+    (each projected by a 1 x 1 ConvBNReLU, the latter up-sampled), through two 3 x 3 ConvBNReLU. Its
+    classifier is zero at initialisation (see :meth:`BiSeNet.reset_parameters`).
+    """
+
+    def __init__(self, c_quarter: int, c_hidden: int, channels: int, num_classes: int) -> None:
+        super().__init__()
+        self.low = ConvBNReLU(c_quarter, channels, 1)
+        self.high = ConvBNReLU(c_hidden, channels, 1)
+        self.refine = nn.Sequential(ConvBNReLU(2 * channels, channels, 3), ConvBNReLU(channels, channels, 3))
+        self.classifier = nn.Conv2d(channels, num_classes, 1)
+
+    def forward(self, quarter: torch.Tensor, hidden: torch.Tensor) -> torch.Tensor:
+        """(N, Cq, H/4, W/4), (N, Ch, H/8, W/8) -> logit correction (N, C, H/4, W/4)."""
+        size = quarter.shape[-2:]
+        feat = torch.cat([self.low(quarter), _resize(self.high(hidden), size)], dim=1)
+        return self.classifier(self.refine(feat))
+
+
 # --------------------------------------------------------------------------------------------
 # The network
 # --------------------------------------------------------------------------------------------
@@ -322,6 +361,9 @@ class BiSeNet(nn.Module):
             self.head = SegmentHead(fusion, head, self.spec.num_classes)
             self.aux16 = SegmentHead(cc, head, self.spec.num_classes)
             self.aux32 = SegmentHead(cc, head, self.spec.num_classes)
+            self.detail = (DetailHead(self.spatial_path.quarter_channels, head,
+                                      _ch(self.spec.detail, self.spec.width), self.spec.num_classes)
+                           if self.spec.detail else None)
         self.register_buffer("mean", torch.tensor([0.45, 0.45, 0.45]).view(1, 3, 1, 1) * 255.0)
         self.register_buffer("std", torch.tensor([0.25, 0.25, 0.25]).view(1, 3, 1, 1) * 255.0)
         self.register_buffer("temperature", torch.ones(()))
@@ -345,6 +387,8 @@ class BiSeNet(nn.Module):
                 nn.init.zeros_(m.bias)
         for head in (self.head, self.aux16, self.aux32):  # small logits at start: a calm first loss
             nn.init.normal_(head.classifier.weight, 0.0, 0.01, generator=gen)
+        if self.detail is not None:  # no correction at start: a grafted head keeps the trained output
+            nn.init.zeros_(self.detail.classifier.weight)
 
     def set_mode(self, aux_mode: str) -> BiSeNet:
         """Set the default output mode; returns ``self``."""
@@ -358,11 +402,14 @@ class BiSeNet(nn.Module):
             raise InputError(f"BiSeNet input must be (N, 3, H, W), got shape {tuple(x.shape)}")
         size = x.shape[-2:]
         x = (x.to(self.mean.dtype) - self.mean) / self.std
-        spatial = self.spatial_path(x)
+        spatial, quarter = self.spatial_path(x)
         cp8, cp16 = self.context_path(x)
         if cp8.shape[-2:] != spatial.shape[-2:]:  # odd sizes round differently in the two paths
             cp8 = _resize(cp8, spatial.shape[-2:])
-        logits = _resize(self.head(self.ffm(spatial, cp8)), size)
+        hidden = self.head.conv(self.ffm(spatial, cp8))
+        logits = _resize(self.head.classifier(hidden), size)
+        if self.detail is not None:  # each up-sampled on its own: a zero correction changes nothing
+            logits = logits + _resize(self.detail(quarter, hidden), size)
         if mode == "train":
             return logits, _resize(self.aux16(cp8), size), _resize(self.aux32(cp16), size)
         if mode == "prob":
@@ -593,6 +640,11 @@ class BiSeNetSegmenter:
     def num_classes(self) -> int:
         """Number of classes C of the output."""
         return self.model.num_classes
+
+    @property
+    def sha256(self) -> str | None:
+        """SHA-256 of the weights file (checked on load); None for an in-memory model."""
+        return self.info.get("sha256") if self.weights is not None else None
 
     @property
     def temperature(self) -> float:

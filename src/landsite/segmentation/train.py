@@ -19,6 +19,7 @@ suite's quality check of the shipped weights is one call of it.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import math
@@ -51,7 +52,7 @@ from landsite.segmentation.metrics import IGNORE, SegmentationScores, format_sco
 
 CHECKPOINT_FORMAT = 1
 #: The ``segmentation`` keys a checkpoint must agree on to be resumed (what shapes the training).
-TRAINING_KEYS = ("width", "batch_size", "learning_rate", "weight_decay", "schedule", "warmup_steps",
+TRAINING_KEYS = ("width", "detail", "batch_size", "learning_rate", "weight_decay", "schedule", "warmup_steps",
                  "aux_weight", "class_weighting", "class_weight_power", "class_weight_max", "ohem",
                  "ohem_threshold", "scale_min", "scale_max", "jitter")
 
@@ -328,7 +329,9 @@ def train(data: str | Path, out: str | Path | None, cfg: Config | None = None, *
         {'train', 'val', 'test'} -> :class:`ImageSet`, instead of reading ``data`` (tests).
     init : path, optional
         Fine-tune: start from this weights file (checksum-verified, same width) instead of seeded
-        weights; its training record is kept in the new sidecar (``training.init``).
+        weights; its training record is kept in the new sidecar (``training.init``). A file without
+        a detail head may start a run with one: the head is added (``training.init.grafted``) and
+        starts with the file's exact output.
     """
     cfg = load_config() if cfg is None else cfg
     if width is not None:
@@ -361,7 +364,7 @@ def train(data: str | Path, out: str | Path | None, cfg: Config | None = None, *
         torch.backends.cudnn.benchmark = False
         torch.backends.cudnn.deterministic = True
 
-    spec = BiSeNetSpec(width=sc.width)
+    spec = BiSeNetSpec(width=sc.width, detail=sc.detail)
     model = BiSeNet(spec, aux_mode="train", seed=seed)
     start_from = None
     if init is not None:
@@ -452,7 +455,7 @@ def train(data: str | Path, out: str | Path | None, cfg: Config | None = None, *
     info = {
         "metrics": test_scores,
         "training": {"steps": total, "seed": seed, "batch_size": sc.batch_size, "seconds": seconds,
-                     "images_per_second": seen / max(session, 1e-9), "device": str(dev),
+                     "images_per_second": total * sc.batch_size / max(seconds, 1e-9), "device": str(dev),
                      "threads": n_threads, "data": str(root) if root else None, "data_sha256": data_id,
                      "segmentation": settings["segmentation"], "class_weights": weights.tolist(),
                      "final_val_miou": next((h["val_miou"] for h in reversed(history) if "val_miou" in h),
@@ -472,15 +475,25 @@ def train(data: str | Path, out: str | Path | None, cfg: Config | None = None, *
 
 
 def _start_from(init: str | Path, model: BiSeNet) -> dict:
-    """Load the weights file ``init`` into ``model`` (same width); returns its provenance record."""
+    """Load the weights file ``init`` into ``model``; returns its provenance record.
+
+    The architectures must be equal, except that ``init`` may lack the detail head ``model`` has:
+    then the head keeps its initialisation (a zero correction) and the record says ``grafted``.
+    """
     source, info = load_weights(init)
-    if source.spec != model.spec:
+    graft = source.spec.detail == 0 and model.spec.detail > 0
+    if source.spec != (dataclasses.replace(model.spec, detail=0) if graft else model.spec):
         raise ConfigError(f"--init {str(init)!r} is a BiSeNet {source.spec.as_dict()}, but this run trains "
-                          f"{model.spec.as_dict()}; give the same segmentation.width")
-    model.load_state_dict(source.state_dict(), strict=True)
+                          f"{model.spec.as_dict()}; give the same segmentation.width and detail")
+    missing, unexpected = model.load_state_dict(source.state_dict(), strict=not graft)
+    if unexpected or any(not k.startswith("detail.") for k in missing):  # cannot happen for equal specs
+        raise ConfigError(f"--init {str(init)!r} does not fit: missing {missing}, unexpected {unexpected}")
     t = info.get("training", {})
-    return {"file": Path(init).name, "sha256": info["sha256"], "steps": t.get("steps"),
-            "seconds": t.get("seconds"), "init": t.get("init")}
+    record = {"file": Path(init).name, "sha256": info["sha256"], "steps": t.get("steps"),
+              "seconds": t.get("seconds"), "init": t.get("init")}
+    if graft:
+        record["grafted"] = f"detail head of {model.spec.detail} channels added"
+    return record
 
 
 def _split_seeds(root: Path, split: str) -> list[int]:
@@ -528,7 +541,8 @@ def model_card(sidecar: dict) -> str:
     arch = sidecar.get("arch", {})
     lines = ["# BiSeNet segmenter — model card", "",
              f"* Architecture: BiSeNet (Yu et al. 2018), width {arch.get('width')}, "
-             f"{sidecar.get('parameters')} parameters, {sidecar.get('bytes', 0) / 2**20:.2f} MiB; "
+             + (f"1/4-resolution detail head of {arch['detail']} channels, " if arch.get("detail") else "")
+             + f"{sidecar.get('parameters')} parameters, {sidecar.get('bytes', 0) / 2**20:.2f} MiB; "
              f"softmax temperature {sidecar.get('temperature', float('nan')):.3f} (fitted on validation).",
              f"* Weights: `{sidecar.get('file')}`, SHA-256 `{sidecar.get('sha256')}`.",
              f"* Training: {t.get('steps')} steps of {t.get('batch_size')} images, seed {t.get('seed')}, "
@@ -558,7 +572,8 @@ def _lineage(init: dict | None) -> list[str]:
     lines = []
     while init:
         lines.append(f"* Fine-tuned from `{init.get('file')}` (SHA-256 `{init.get('sha256')}`): "
-                     f"{init.get('steps')} steps, {(init.get('seconds') or 0) / 60:.1f} min.")
+                     f"{init.get('steps')} steps, {(init.get('seconds') or 0) / 60:.1f} min"
+                     + (f"; {init['grafted']}." if init.get("grafted") else "."))
         init = init.get("init")
     return lines
 

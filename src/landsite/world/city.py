@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from landsite.errors import ConfigError, FileFormatError, InputError
-from landsite.files import atomic_path
+from landsite.files import atomic_path, mark_used, trim_cache
 from landsite.grid import Grid
 from landsite.labels import TRANSIENT, check_label_array
 
@@ -390,7 +390,8 @@ def load_city(seed: int, cfg=None, cache_dir: str | os.PathLike | None = None) -
 
     The cache key is (seed, configuration hash, code version); files are ``.npz`` under
     ``cache_dir``, ``$LANDSITE_CACHE`` or ``~/.cache/landsite``, written atomically. An unreadable
-    cache file is regenerated.
+    cache file is regenerated. After a write, the least recently used cache files go until the
+    directory holds at most ``$LANDSITE_CACHE_MAX_GB`` (4 GiB; see :func:`landsite.files.trim_cache`).
     """
     from landsite.config import load_config
 
@@ -399,9 +400,13 @@ def load_city(seed: int, cfg=None, cache_dir: str | os.PathLike | None = None) -
     key = f"{int(seed)}/{config_hash(cfg)}/{code_version()}"
     if path.exists():
         try:
-            return read_city(path, key)
+            city = read_city(path, key)
         except FileFormatError:
             pass
+        else:
+            mark_used(path)
+            return city
     city = generate_city(seed, cfg)
     save_city(city, path, key)
+    trim_cache(path)
     return city

@@ -56,7 +56,7 @@ from numba import njit, prange
 
 from landsite.config import RenderConfig
 from landsite.errors import GeometryError, InputError
-from landsite.files import atomic_path
+from landsite.files import atomic_path, mark_used, trim_cache
 from landsite.labels import BY_ID, NUM_CLASSES
 from landsite.sensing.camera import Intrinsics, check_transform
 from landsite.world.city import City
@@ -566,7 +566,8 @@ class Renderer:
     cache_dir : path, optional
         Keep the per-city layers in ``render-<key>.npz`` there and read them back when the city,
         the lighting and this module are unchanged (the key hashes all three), instead of
-        computing them (seconds for a 1 km^2 city).
+        computing them (seconds for a 1 km^2 city); after a write the cache is trimmed to its size
+        limit (:func:`landsite.files.trim_cache`).
 
     Attributes
     ----------
@@ -621,6 +622,9 @@ class Renderer:
             if path is not None:
                 with atomic_path(path) as tmp:
                     np.savez(tmp, key=np.array(key), **{name: getattr(self, name) for name in _CACHED_LAYERS})
+                trim_cache(path)
+        elif path is not None:
+            mark_used(path)
 
     def _layers_key(self) -> str:
         """Hash of what the per-city layers are made from: the city's arrays, the lighting, this code."""
