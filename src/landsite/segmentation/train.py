@@ -485,9 +485,7 @@ def _start_from(init: str | Path, model: BiSeNet) -> dict:
     if source.spec != (dataclasses.replace(model.spec, detail=0) if graft else model.spec):
         raise ConfigError(f"--init {str(init)!r} is a BiSeNet {source.spec.as_dict()}, but this run trains "
                           f"{model.spec.as_dict()}; give the same segmentation.width and detail")
-    missing, unexpected = model.load_state_dict(source.state_dict(), strict=not graft)
-    if unexpected or any(not k.startswith("detail.") for k in missing):  # cannot happen for equal specs
-        raise ConfigError(f"--init {str(init)!r} does not fit: missing {missing}, unexpected {unexpected}")
+    model.load_state_dict(source.state_dict(), strict=not graft)  # equal specs: only detail.* missing
     t = info.get("training", {})
     record = {"file": Path(init).name, "sha256": info["sha256"], "steps": t.get("steps"),
               "seconds": t.get("seconds"), "init": t.get("init")}
