@@ -644,7 +644,7 @@ class BiSeNetSegmenter:
     @property
     def sha256(self) -> str | None:
         """SHA-256 of the weights file (checked on load); None for an in-memory model."""
-        return self.info.get("sha256") if self.weights is not None else None
+        return self.info.get("sha256")  # from_model's info has none
 
     @property
     def temperature(self) -> float:
