@@ -2,8 +2,9 @@
 
 Uses the shipped weights when present (else a seeded random initialisation: same cost). Baselines in
 the same run: the plain (BatchNorm not folded) forward pass for inference, the same network without
-its detail head (the paper's BiSeNet), and the inference forward pass of the same batch for a
-training step. The GPU is measured too when one is present.
+its detail head, and without its height channel (the paper's BiSeNet reads neither), and the inference
+forward pass of the same batch for a training step. Frames are RGB-D: the segmenter's time includes
+turning depth and pose into heights. The GPU is measured too when one is present.
 """
 
 from __future__ import annotations
@@ -27,9 +28,11 @@ def main(results: Results) -> None:
         BiSeNetSpec,
         count_parameters,
         load_weights,
+        network_input,
     )
     from landsite.segmentation.dataset import ImageSet, ShardDataset
     from landsite.segmentation.train import SegmentationLoss, param_groups, to_tensors
+    from landsite.sensing.camera import BodyPose, Frame, Intrinsics, camera_to_world
 
     cfg = load_config()
     sc = cfg.segmentation
@@ -38,14 +41,18 @@ def main(results: Results) -> None:
         model, _ = load_weights(SHIPPED_WEIGHTS)
         note = "shipped weights"
     else:
-        model = BiSeNet(BiSeNetSpec(width=sc.width, detail=sc.detail), seed=0)
+        model = BiSeNet(BiSeNetSpec(width=sc.width, detail=sc.detail, height=sc.height), seed=0)
         note = "random init (no shipped weights)"
     seg = BiSeNetSegmenter.from_model(model, device="cpu", threads=2)
     n_par = count_parameters(model)
     rng = np.random.default_rng(0)
-    frame = rng.integers(0, 256, (480, 640, 3), dtype=np.uint8)
+    k = Intrinsics.from_hfov(640, 480, np.radians(cfg.camera.hfov_deg))
+    pose = BodyPose(0.0, 0.0, 60.0)
+    depth = np.full((480, 640), 60.0, np.float32) - rng.uniform(0, 20, (480, 640)).astype(np.float32)
+    frame = Frame(rng.integers(0, 256, (480, 640, 3), dtype=np.uint8), depth, camera_to_world(pose), k,
+                  0.0, 60.0, pose)
     model.eval()
-    x = torch.from_numpy(frame).permute(2, 0, 1)[None].float().contiguous()
+    x = network_input(frame.rgb[None], frame.height()[None] if model.spec.height else None).contiguous()
 
     def plain() -> None:
         with torch.inference_mode():
@@ -66,14 +73,23 @@ def main(results: Results) -> None:
         results.add(f"segment 640x480 with the detail head ({model.spec.detail} channels)", t_seg,
                     baseline="no detail head", baseline_seconds=t_bare,
                     note=f"{1 / t_bare:.1f} fps without it; {n_par - count_parameters(paper)} parameters")
+    if model.spec.height:
+        rgb_only = BiSeNetSegmenter.from_model(BiSeNet(dataclasses.replace(model.spec, height=False), seed=0),
+                                               device="cpu", threads=2)
+        t_rgb = best_time(lambda: rgb_only.segment(frame), repeat=5)
+        t_h = best_time(frame.height, repeat=5)
+        results.add("segment 640x480 with the height channel", t_seg, baseline="RGB only",
+                    baseline_seconds=t_rgb, note=f"{1 / t_rgb:.1f} fps RGB only; depth to heights "
+                    f"{t_h * 1e3:.1f} ms of it")
 
     # training step: batch of 256 x 256, forward (main + aux), loss, backward, AdamW
     size, b = sc.image_size_px, sc.batch_size
+    heights = rng.uniform(0, 20, (32, size, size)).astype(np.float16) if sc.height else None
     imgs = ImageSet(rng.integers(0, 256, (32, size, size, 3), dtype=np.uint8),
                     rng.integers(0, 12, (32, size, size)).astype(np.uint8), np.full(32, 50.0),
-                    np.zeros(32, np.int64), np.full(12, 1000, np.int64))
+                    np.zeros(32, np.int64), np.full(12, 1000, np.int64), heights)
     data = ShardDataset(images=imgs, cfg=cfg, seed=0)
-    net = BiSeNet(BiSeNetSpec(width=sc.width, detail=sc.detail), aux_mode="train", seed=0)
+    net = BiSeNet(BiSeNetSpec(width=sc.width, detail=sc.detail, height=sc.height), aux_mode="train", seed=0)
     crit = SegmentationLoss()
     opt = torch.optim.AdamW(param_groups(net, sc.weight_decay), lr=1e-3)
     step_no = [0]

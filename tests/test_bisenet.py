@@ -45,10 +45,11 @@ from landsite.world.city import City  # noqa: E402
 TINY = BiSeNetSpec(width=0.25)
 _COLOURS = {"road": (90, 90, 95), "building": (150, 80, 60), "grass": (60, 150, 60),
             "water": (20, 110, 170), "vehicle": (30, 60, 200), "street_furniture": (230, 220, 20)}
+_HEIGHTS = {"building": 15.0, "vehicle": 1.5, "street_furniture": 2.5}
 
 
 def synthetic_images(n: int, size: int = 48, seed: int = 0) -> ds.ImageSet:
-    """Coloured rectangles (buildings, grass, water, vehicles, furniture) on a noisy road."""
+    """Coloured rectangles (buildings, grass, water, vehicles, furniture) on a noisy road, with heights."""
     rng = np.random.default_rng(seed)
     rgb = np.zeros((n, size, size, 3), np.uint8)
     lab = np.zeros((n, size, size), np.uint8)
@@ -65,8 +66,11 @@ def synthetic_images(n: int, size: int = 48, seed: int = 0) -> ds.ImageSet:
             col[m == label_id(name)] = c
         rgb[k] = np.clip(col + rng.normal(0, 10, col.shape), 0, 255).astype(np.uint8)
         lab[k] = m
+    height = np.zeros(lab.shape, np.float16)
+    for name, h in _HEIGHTS.items():
+        height[lab == label_id(name)] = h
     counts = np.bincount(lab.ravel(), minlength=NUM_CLASSES)
-    return ds.ImageSet(rgb, lab, np.linspace(15.0, 190.0, n), np.full(n, -1), counts)
+    return ds.ImageSet(rgb, lab, np.linspace(15.0, 190.0, n), np.full(n, -1), counts, height)
 
 
 @pytest.fixture(scope="module")
@@ -192,6 +196,44 @@ def test_detail_head_grafted_onto_trained_weights_keeps_their_output(tmp_path):
         _start_from(tmp_path / "detail.pt", BiSeNet(respec(TINY, detail=24)))
 
 
+def test_height_channel_grafted_onto_rgb_weights_keeps_their_output(tmp_path):
+    # GIVEN RGB-only weights with non-trivial BatchNorm statistics
+    from landsite.segmentation.train import _start_from
+    source = BiSeNet(respec(TINY, detail=16), seed=4)
+    gen = torch.Generator().manual_seed(2)
+    for m in source.modules():
+        if isinstance(m, torch.nn.BatchNorm2d):
+            m.running_mean.copy_(torch.rand(m.num_features, generator=gen) - 0.5)
+    save_weights(source.eval(), tmp_path / "rgb.pt")
+    # WHEN a model that also reads heights starts from them
+    model = BiSeNet(respec(TINY, detail=16, height=True), seed=9)
+    record = _start_from(tmp_path / "rgb.pt", model)
+    assert record["grafted"] == "height channel added"
+    # THEN whatever the heights, its output is exactly the RGB model's (zero kernels on the channel)
+    rgb = torch.rand(2, 3, 40, 72, generator=gen) * 255
+    height = torch.rand(2, 1, 40, 72, generator=gen) * 30
+    with torch.inference_mode():
+        assert torch.equal(model.eval()(torch.cat([rgb, height], 1), mode="eval"), source(rgb, mode="eval"))
+        # and once the kernels are trained, the heights (NaN read as 0, beyond 100 m clipped) matter
+        for key in ("spatial_path.blocks.0.0.weight", "context_path.backbone.stem.0.weight"):
+            model.state_dict()[key][:, 3].normal_(0.0, 1.0, generator=gen)
+        a = model(torch.cat([rgb, height], 1), mode="eval")
+        assert (a - source(rgb, mode="eval")).abs().max() > 1e-3
+        nan = torch.cat([rgb, torch.full_like(height, float("nan"))], 1)
+        assert torch.equal(model(nan, mode="eval"), model(torch.cat([rgb, 0 * height], 1), mode="eval"))
+        assert torch.equal(model(torch.cat([rgb, height + 1e4], 1), mode="eval"),
+                           model(torch.cat([rgb, torch.full_like(height, 100.0)], 1), mode="eval"))
+    with pytest.raises(InputError, match=r"\(N, 4, H, W\) \(RGB and height\)"):
+        model(rgb)
+    # a height model cannot start an RGB-only one
+    save_weights(model, tmp_path / "height.pt")
+    with pytest.raises(ConfigError, match="height"):
+        _start_from(tmp_path / "height.pt", BiSeNet(respec(TINY, detail=16)))
+    with pytest.raises(InputError, match="height must be true or false"):
+        BiSeNetSpec(height=1)
+    assert BiSeNetSpec.from_dict(TINY.as_dict() | {"height": True}).in_channels == 4
+
+
 def test_batchnorm_folding_keeps_outputs():
     model = BiSeNet(TINY, seed=3)
     gen = torch.Generator().manual_seed(0)
@@ -225,6 +267,30 @@ def test_tiny_model_training_loss_falls(trained):
         assert key in side["metrics"]
     assert side["metrics"]["miou"] > 0.2   # chance level for 6 classes is far lower
     assert json.loads(sidecar_path(out).read_text())["sha256"] == side["sha256"]
+    # a height-reading model's card says how it fares on degraded depth
+    assert side["arch"]["height"] is True
+    assert set(side["robustness"]) == {"height noise 2% of range", "no depth (heights unknown)"}
+    card = model_card(side)
+    assert "## Depth robustness" in card and "| no depth (heights unknown) |" in card
+    assert "height above the ground" in card
+
+
+def test_degraded_heights():
+    from landsite.segmentation.train import degrade_heights
+
+    ims = synthetic_images(6, size=64, seed=4)
+    ims.altitude[:] = 50.0
+    none = degrade_heights(ims, None)
+    assert np.isnan(none.height).all() and none.rgb is ims.rgb and ims.height is not None
+    noisy = degrade_heights(ims, 0.02, seed=1)
+    err = (noisy.height - ims.height.astype(np.float32)) / (50.0 - ims.height.astype(np.float32))
+    assert np.std(err) == pytest.approx(0.02, rel=0.03) and abs(np.mean(err)) < 1e-3
+    assert np.array_equal(noisy.height, degrade_heights(ims, 0.02, seed=1).height)     # seeded
+    assert np.array_equal(degrade_heights(ims, 0.0).height, ims.height.astype(np.float32))
+    with pytest.raises(InputError, match="no heights"):
+        degrade_heights(respec(ims, height=None), 0.02)
+    with pytest.raises(InputError, match="-0.1"):
+        degrade_heights(ims, -0.1)
 
 
 def test_resume_continues_bit_identically(tiny_cfg, images, tmp_path):
@@ -317,25 +383,45 @@ def test_learning_rate_schedules():
 # ---------------------------------------------------------------------------------------------
 
 
+def _frame(rgb: np.ndarray, altitude: float = 30.0, box: float = 0.0):
+    """A nadir RGB-D Frame over flat ground at z = 0, a box ``box`` m tall filling the middle."""
+    from landsite.sensing.camera import BodyPose, Frame, Intrinsics, camera_to_world
+
+    h, w = rgb.shape[:2]
+    depth = np.full((h, w), altitude, np.float32)
+    depth[h // 4:h - h // 4, w // 4:w - w // 4] -= box
+    pose = BodyPose(0.0, 0.0, altitude)
+    k = Intrinsics.from_hfov(w, h, np.pi / 2)
+    return Frame(rgb, depth, camera_to_world(pose), k, 0.0, altitude, pose)
+
+
 def test_segmenter_any_size_and_batches(trained):
     _, out = trained
     seg = BiSeNetSegmenter(out, threads=1, batch_frames=2)
+    assert seg.reads_height
     rng = np.random.default_rng(0)
     shapes = [(37, 53), (32, 32), (37, 53), (1, 1), (37, 53)]
-    frames = [rng.integers(0, 256, (*s, 3), dtype=np.uint8) for s in shapes]
+    frames = [_frame(rng.integers(0, 256, (*s, 3), dtype=np.uint8), box=12.0) for s in shapes]
     probs = seg.segment_batch(frames)
     for p, s in zip(probs, shapes, strict=True):
         assert p.dtype == np.float32 and p.shape == (NUM_CLASSES, *s)
         assert np.allclose(p.sum(0), 1.0, atol=1e-5) and p.min() >= 0.0
     assert np.allclose(seg.segment(frames[0]), probs[0], atol=1e-6)  # batching changes nothing
-    # a Frame works like its rgb
-    from landsite.sensing.camera import BodyPose, Frame, Intrinsics, camera_to_world
-
-    k = Intrinsics.from_hfov(53, 37, np.pi / 2)
-    pose = BodyPose(0.0, 0.0, 30.0)
-    frame = Frame(frames[0], np.full((37, 53), 30.0, np.float32), camera_to_world(pose), k, 0.0, 30.0, pose)
-    assert np.allclose(seg.segment(frame), probs[0], atol=1e-6)
+    # the heights are read: the same image over flat ground gives other probabilities
+    assert np.abs(seg.segment(_frame(frames[0].rgb)) - probs[0]).max() > 1e-4
+    assert np.allclose(seg.predict(frames[0].rgb[None], frames[0].height()[None])[0], probs[0], atol=1e-6)
     assert seg.temperature == pytest.approx(trained[0].sidecar["temperature"])
+    # a bare image has no depth: refused, saying why
+    with pytest.raises(InputError, match="bare image.*height"):
+        seg.segment(frames[0].rgb)
+    with pytest.raises(InputError, match="heights must be float"):
+        seg.predict(frames[0].rgb[None], np.zeros((1, 5, 5), np.float32))
+    # RGB-only weights take bare images, and a Frame works like its rgb
+    plain = BiSeNetSegmenter.from_model(BiSeNet(TINY, seed=1).eval(), threads=1)
+    assert not plain.reads_height
+    assert np.allclose(plain.segment(frames[0]), plain.segment(frames[0].rgb), atol=1e-6)
+    with pytest.raises(InputError, match="RGB only"):
+        plain.predict(frames[0].rgb[None], frames[0].height()[None])
 
 
 @pytest.mark.parametrize("bad, match", [
@@ -345,8 +431,8 @@ def test_segmenter_any_size_and_batches(trained):
     (np.zeros((0, 32, 3), np.uint8), "empty"),
     ([[1, 2, 3]], "Frame or an"),
 ])
-def test_segmenter_rejects_bad_images(trained, bad, match):
-    seg = BiSeNetSegmenter(trained[1], threads=1)
+def test_segmenter_rejects_bad_images(bad, match):
+    seg = BiSeNetSegmenter.from_model(BiSeNet(TINY).eval(), threads=1)
     with pytest.raises(InputError, match=match):
         seg.segment(bad)
 
@@ -511,6 +597,7 @@ def test_write_and_read_rendered_dataset(tmp_path):
         assert im["split"] == next(c["split"] for c in m["cities"] if c["seed"] == im["city_seed"])
     train_set = ds.load_split(tmp_path, "train")
     assert train_set.rgb.shape == (2, 32, 32, 3) and train_set.label.dtype == np.uint8
+    assert train_set.height.shape == (2, 32, 32) and train_set.height.dtype == np.float16
     assert np.all((train_set.altitude >= 10.0) & (train_set.altitude <= 60.0))
     with np.load(tmp_path / m["shards"][0]["file"]) as z:
         cov = z["coverage"]
@@ -529,13 +616,33 @@ def test_write_and_read_rendered_dataset(tmp_path):
         ds.write_dataset(tmp_path / "x", 2, 1, cfg, city_factory=factory)
 
 
+def test_rendered_heights_are_the_surface_above_the_ground():
+    # GIVEN a nadir view 40 m above the toy city's 20 m tower, its edge in the image
+    from landsite.sensing.camera import BodyPose, Mount, camera_to_world
+    from landsite.world.render import Renderer
+
+    city = _toy_city(0)
+    x, y = (float(v) for v in city.grid.cell_centre(80, 60))      # the tower's east edge (cols 20:60)
+    pose = BodyPose(x, y, 40.0, yaw=0.3)
+    k = ds.crop_intrinsics(load_config(), 32)
+    view = ds.View(pose, k, camera_to_world(pose, Mount()))
+    arrays = ds.render_views(Renderer(city, load_config().render), [view], np.random.default_rng(0))
+    h, lab = arrays["height"][0].astype(np.float64), arrays["label"][0]
+    # THEN the tower's roof reads 20 m, the ground beside it 0 m
+    roof, ground = lab == label_id("building"), lab == label_id("road")
+    assert roof.sum() > 100 and ground.sum() > 100
+    assert np.median(h[roof]) == pytest.approx(20.0, abs=0.05)
+    assert np.median(h[ground]) == pytest.approx(0.0, abs=0.05)
+
+
 def test_batches_are_a_function_of_step(tiny_cfg, images):
     a = ds.ShardDataset(images=images["train"], cfg=tiny_cfg, seed=4)
     b = ds.ShardDataset(images=images["train"], cfg=tiny_cfg, seed=4)
-    x5, y5 = a.batch(5, 4)
+    x5, y5, h5 = a.batch(5, 4)
     a.batch(6, 4)
-    x5b, y5b = b.batch(5, 4)
-    assert np.array_equal(x5, x5b) and np.array_equal(y5, y5b)
+    x5b, y5b, h5b = b.batch(5, 4)
+    assert np.array_equal(x5, x5b) and np.array_equal(y5, y5b) and np.array_equal(h5, h5b)
+    assert h5.shape == y5.shape and h5.dtype == np.float32
     # one epoch visits every image once
     idx = np.concatenate([a.batch_indices(s, 4) for s in range(3)])
     assert sorted(idx.tolist()) == list(range(12))
@@ -549,14 +656,28 @@ def test_augmentation_keeps_pixels_and_labels_together():
     rng = np.random.default_rng(0)
     lab = rng.integers(0, NUM_CLASSES, (16, 16)).astype(np.uint8)
     rgb = np.repeat((lab * 20)[..., None], 3, axis=2).astype(np.uint8)
+    height = (lab * 3.0).astype(np.float16)
+    exact = replace(cfg, segmentation={"height_noise": 0.0})
     for k in range(8):
-        r, lab2 = ds.augment(rgb, lab, np.random.default_rng(k), cfg)
-        assert np.array_equal(r[..., 0], lab2 * 20)
-    zoom = load_config(overrides={"segmentation": {"scale_min": 0.5, "scale_max": 2.0}})
+        r, lab2, h2 = ds.augment(rgb, lab, np.random.default_rng(k), exact, height, 80.0)
+        assert np.array_equal(r[..., 0], lab2 * 20) and np.array_equal(h2, lab2 * 3.0)
+        assert ds.augment(rgb, lab, np.random.default_rng(k), exact)[2] is None
+    # the height noise: sd = height_noise x the distance from the camera (80 m - height)
+    noisy = replace(cfg, segmentation={"height_noise": 0.01})
+    r, lab2, h2 = ds.augment(rgb, lab, np.random.default_rng(0), noisy, np.zeros((16, 16), np.float16), 80.0)
+    big = ds.augment(np.zeros((200, 200, 3), np.uint8), np.zeros((200, 200), np.uint8),
+                     np.random.default_rng(1), noisy, np.zeros((200, 200)), 80.0)[2]
+    assert np.std(big) == pytest.approx(0.8, rel=0.03) and abs(np.mean(big)) < 0.02
+    # an unknown altitude (NaN, a user's image): no noise
+    assert np.array_equal(ds.augment(rgb, lab, np.random.default_rng(3), noisy, height)[2],
+                          ds.augment(rgb, lab, np.random.default_rng(3), exact, height, 80.0)[2])
+    zoom = load_config(overrides={"segmentation": {"scale_min": 0.5, "scale_max": 2.0, "height_noise": 0.0}})
     for k in range(8):
-        r, lab2 = ds.augment(rgb, lab, np.random.default_rng(k), zoom)
+        r, lab2, h2 = ds.augment(rgb, lab, np.random.default_rng(k), zoom, height, 80.0)
         assert r.shape == rgb.shape and r.dtype == np.uint8 and lab2.shape == lab.shape
         assert set(np.unique(lab2)) <= set(np.unique(lab)) | {IGNORE}
+        valid = lab2 != IGNORE
+        assert np.array_equal(h2[valid], lab2[valid] * 3.0) and np.all(h2[~valid] == 0.0)
 
 
 def test_user_folder_dataset(tmp_path):
@@ -674,11 +795,15 @@ def test_command_line_dataset_and_training(tmp_path, capsys):
     assert main(["dataset", "--from-folder", str(tmp_path / "user"), "--mapping", str(tmp_path / "map.json"),
                  "--out", str(tmp_path / "data"), "--size", "32"]) == 0
     out = tmp_path / "w" / "net.pt"
+    # a user's folder has no depth: a height-reading model is refused, naming the way out
     assert main(["train-segmenter", "--data", str(tmp_path / "data"), "--out", str(out), "--steps", "2",
-                 "--width", "0.25", "--detail", "16", "--no-progress",
+                 "--width", "0.25", "--no-progress", "--config", str(tmp_path / "tiny.toml")]) == 2
+    assert "no height channel" in capsys.readouterr().err
+    assert main(["train-segmenter", "--data", str(tmp_path / "data"), "--out", str(out), "--steps", "2",
+                 "--width", "0.25", "--detail", "16", "--no-height", "--no-progress",
                  "--config", str(tmp_path / "tiny.toml"), "--card", str(tmp_path / "card.md")]) == 0
     assert out.exists() and sidecar_path(out).exists() and (tmp_path / "data" / "checkpoints").is_dir()
-    assert read_sidecar(out)["arch"]["detail"] == 16
+    assert read_sidecar(out)["arch"]["detail"] == 16 and read_sidecar(out)["arch"]["height"] is False
     assert "model card" in (tmp_path / "card.md").read_text()
     assert main(["train-segmenter", "--data", str(tmp_path / "data"), "--out", str(out),
                  "--detail", "-1"]) == 2

@@ -15,6 +15,7 @@ from landsite.sensing.camera import (
     back_project_image,
     camera_to_world,
     euler_zyx,
+    height_above_ground,
     project,
 )
 
@@ -124,6 +125,31 @@ def test_back_project_image_flat_ground_footprint():
     # pixel centres span (W - 1) px; the full footprint spans W px = 2 h tan(HFOV / 2)
     width_centres = pts[..., 1].max() - pts[..., 1].min()
     assert width_centres + h / K.fx == pytest.approx(2 * h * math.tan(math.pi / 4))
+
+
+def test_height_above_ground_hand_computed():
+    # nadir at 50 m: planar depth d is a surface at 50 - d m, at every pixel
+    t = camera_to_world(BodyPose(3.0, -2.0, 50.0, yaw=0.4))
+    depth = np.full((480, 640), 50.0, np.float32)
+    depth[100:200, 300:400] = 30.0
+    depth[0, 0] = np.nan
+    h = height_above_ground(depth, t, K, 50.0)
+    assert h.dtype == np.float32 and h.shape == (480, 640)
+    assert h[100:200, 300:400] == pytest.approx(np.full((100, 100), 20.0), abs=1e-5)
+    assert h[300:, :] == pytest.approx(np.zeros((180, 640)), abs=1e-5)
+    assert np.isnan(h[0, 0]) and np.isnan(h).sum() == 1
+    # the ground is `altitude` below the camera, wherever the camera is in z (terrain, AirSim)
+    t_high = camera_to_world(BodyPose(0.0, 0.0, 120.0))
+    assert height_above_ground(depth, t_high, K, 50.0)[300, 0] == pytest.approx(0.0, abs=1e-5)
+    # pitched by 20 deg: the optical axis meets the ground at planar depth A / cos(20 deg)
+    theta = math.radians(20.0)
+    t_tilt = camera_to_world(BodyPose(0.0, 0.0, 40.0, pitch=theta))
+    d = np.full((480, 640), np.nan, np.float32)
+    d[239:241, 319:321] = 40.0 / math.cos(theta)  # the four pixels around the principal point
+    centre = height_above_ground(d, t_tilt, K, 40.0)[239:241, 319:321]
+    assert np.abs(centre).max() < 40.0 * math.tan(theta) * 0.5 / K.fx + 1e-4  # half a pixel off axis
+    frame = _frame(depth=np.full((480, 640), 7.5, np.float32))
+    assert frame.height() == pytest.approx(np.full((480, 640), 2.5), abs=1e-5)
 
 
 def _frame(**kw):

@@ -213,10 +213,14 @@ def _add_train_segmenter(sub) -> None:
     p.add_argument("--width", type=float, help="channel multiplier (default segmentation.width)")
     p.add_argument("--detail", type=int, help="channels of the 1/4-resolution detail head, 0 for none "
                    "(default segmentation.detail)")
+    p.add_argument("--height", action=argparse.BooleanOptionalAction, default=None,
+                   help="read each pixel's height above the ground (from depth and pose) as a fourth "
+                   "input channel; --no-height for RGB only, e.g. a user's folder without depth "
+                   "(default segmentation.height)")
     p.add_argument("--seed", type=int, default=0, help="seed of the weights, batches and augmentation")
     p.add_argument("--resume", action="store_true", help="continue from the checkpoint if there is one")
     p.add_argument("--init", type=Path, help="fine-tune: start from this weights file (same width; "
-                   "a detail head may be added) instead of seeded weights")
+                   "a detail head or the height channel may be added) instead of seeded weights")
     p.add_argument("--lr", type=float, help="peak learning rate (default segmentation.learning_rate)")
     p.add_argument("--checkpoint", type=Path, help="checkpoint file (default "
                    "DATA/checkpoints/<out stem>.ckpt)")
@@ -233,7 +237,7 @@ def _add_train_segmenter(sub) -> None:
         from landsite.segmentation.train import describe_weights, train
 
         cfg = load_config(args.config)
-        given = {"learning_rate": args.lr, "detail": args.detail}
+        given = {"learning_rate": args.lr, "detail": args.detail, "height": args.height}
         if any(v is not None for v in given.values()):
             cfg = replace(cfg, segmentation={k: v for k, v in given.items() if v is not None})
         result = train(args.data, args.out, cfg, steps=args.steps, epochs=args.epochs,

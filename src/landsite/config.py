@@ -471,6 +471,12 @@ class SegmentationConfig(Section):
     detail: int = param(32, "", "channels (at width 1) of the BiSeNet's 1/4-resolution detail head, "
                         "which refines the 1/8 logits for small objects (0: none, the paper's network)",
                         ge=0, le=1024)
+    height: bool = param(True, "", "the BiSeNet also reads each pixel's height above the ground, "
+                         "from the frame's depth and pose, as a fourth input channel (false: RGB only, "
+                         "the paper's network; data without depth, such as a user's folder, needs false)")
+    height_noise: float = param(0.005, "", "training augmentation: Gaussian noise on the height "
+                                "channel with a standard deviation of this fraction of the camera's "
+                                "distance to the surface (a depth sensor's error)", ge=0, le=1)
     threads: int = param(0, "", "torch CPU threads for inference and training (0: torch's default, "
                          "one per physical core)", ge=0, le=1024)
     batch_frames: int = param(4, "", "frames per forward pass in segment_batch", ge=1, le=1024)

@@ -16,6 +16,12 @@ An optional :class:`DetailHead` (``BiSeNetSpec.detail`` > 0; not in the paper) r
 are a few pixels wide from altitude, under one 1/8 cell. Its last layer starts at zero, so a detail
 head grafted onto trained weights starts with their exact output.
 
+With ``BiSeNetSpec.height`` (not in the paper) the network reads a fourth input channel: each pixel's
+height above the ground in metres (:func:`landsite.sensing.camera.height_above_ground`, from the
+RGB-D frame's depth and pose). Roofs and plazas, trees and lawns, parked cars and the road under them
+look alike from 100 m; their heights do not. The first convolution of each path takes the extra
+channel; grafted onto RGB-only weights its kernels start at zero (the RGB output, exactly).
+
 The output is chosen explicitly by ``aux_mode`` (the model's attribute, or the ``mode`` argument of
 :meth:`BiSeNet.forward`):
 
@@ -24,10 +30,12 @@ The output is chosen explicitly by ``aux_mode`` (the model's attribute, or the `
 * ``"prob"``: ``softmax(logits / T)`` (N, C, H, W), T the ``temperature`` buffer fitted on validation
   data after training.
 
-Input: (N, 3, H, W) RGB with values in [0, 255] (uint8 or float); the normalisation lives inside the
-model (buffers ``mean`` and ``std``). Any H, W >= 1 works; :class:`BiSeNetSegmenter` pads to
-:data:`STRIDE` for exact alignment. Weights are initialised from an explicit :class:`torch.Generator`
-seeded by ``seed``; constructing a model never touches the global RNG.
+Input: (N, 3, H, W) RGB with values in [0, 255] (uint8 or float), with ``height`` (N, 4, H, W): RGB
+and the height in metres (NaN: unknown); the normalisation lives inside the model (buffers ``mean``
+and ``std``, and :data:`HEIGHT_RANGE_M` / :data:`HEIGHT_SCALE_M`); :func:`network_input` builds it.
+Any H, W >= 1 works; :class:`BiSeNetSegmenter` pads to :data:`STRIDE` for exact alignment. Weights
+are initialised from an explicit :class:`torch.Generator` seeded by ``seed``; constructing a model
+never touches the global RNG.
 """
 
 from __future__ import annotations
@@ -52,6 +60,13 @@ STRIDE = 32
 
 #: Output modes of :meth:`BiSeNet.forward`.
 MODES = ("train", "eval", "prob")
+
+#: Heights (m) outside this range are clipped before they enter the network; NaN counts as 0.
+HEIGHT_RANGE_M = (-10.0, 100.0)
+#: The height channel is divided by this (m), to the scale of the normalised RGB.
+HEIGHT_SCALE_M = 10.0
+#: State-dict keys of the convolutions that read the input (axis 1: the input channels).
+INPUT_CONVOLUTIONS = ("spatial_path.blocks.0.0.weight", "context_path.backbone.stem.0.weight")
 
 
 def _ch(base: int, width: float) -> int:
@@ -88,6 +103,8 @@ class BiSeNetSpec:
     detail : int
         Channels of the 1/4-resolution :class:`DetailHead`, at width 1; 0: none (the paper's network,
         logits at 1/8).
+    height : bool
+        Read a fourth input channel, the height above the ground (m); False: RGB only (the paper's).
     """
 
     num_classes: int = NUM_CLASSES
@@ -102,6 +119,7 @@ class BiSeNetSpec:
     fusion: int = 128
     head: int = 64
     detail: int = 0
+    height: bool = False
 
     def __post_init__(self) -> None:
         if not isinstance(self.num_classes, int) or self.num_classes < 2:
@@ -124,6 +142,13 @@ class BiSeNetSpec:
         if not isinstance(self.detail, int) or isinstance(self.detail, bool) or self.detail < 0:
             raise InputError(f"BiSeNetSpec.detail must be an integer >= 0 (0: no detail head), "
                              f"got {self.detail!r}")
+        if not isinstance(self.height, bool):
+            raise InputError(f"BiSeNetSpec.height must be true or false, got {self.height!r}")
+
+    @property
+    def in_channels(self) -> int:
+        """Input channels: 3 (RGB), or 4 with the height channel."""
+        return 3 + int(self.height)
 
     def as_dict(self) -> dict:
         """The spec as plain JSON-able data."""
@@ -192,7 +217,7 @@ class Backbone(nn.Module):
         super().__init__()
         w = spec.width
         c = _ch(spec.stem, w)
-        self.stem = ConvBNReLU(3, c, 3, 2)
+        self.stem = ConvBNReLU(spec.in_channels, c, 3, 2)
         self.stages = nn.ModuleList()
         self.stage_stride: list[int] = []
         stride = 2
@@ -231,7 +256,7 @@ class SpatialPath(nn.Module):
         c1, c2, c3 = (_ch(c, spec.width) for c in spec.spatial)
         self.out_channels = _ch(spec.spatial_out, spec.width)
         self.quarter_channels = c2
-        self.blocks = nn.Sequential(ConvBNReLU(3, c1, 3, 2), ConvBNReLU(c1, c2, 3, 2),
+        self.blocks = nn.Sequential(ConvBNReLU(spec.in_channels, c1, 3, 2), ConvBNReLU(c1, c2, 3, 2),
                                     ConvBNReLU(c2, c3, 3, 2), ConvBNReLU(c3, self.out_channels, 1))
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -396,12 +421,19 @@ class BiSeNet(nn.Module):
         return self
 
     def forward(self, x: torch.Tensor, mode: str | None = None):
-        """(N, 3, H, W) RGB in [0, 255] -> logits / probabilities (N, C, H, W) (see ``aux_mode``)."""
+        """(N, 3 | 4, H, W) RGB in [0, 255] (and height, m) -> logits / probabilities (N, C, H, W)."""
         mode = self.aux_mode if mode is None else _check_mode(mode)
-        if x.ndim != 4 or x.shape[1] != 3:
-            raise InputError(f"BiSeNet input must be (N, 3, H, W), got shape {tuple(x.shape)}")
+        c = self.spec.in_channels
+        if x.ndim != 4 or x.shape[1] != c:
+            what = "RGB and height" if self.spec.height else "RGB"
+            raise InputError(f"BiSeNet input must be (N, {c}, H, W) ({what}), got shape {tuple(x.shape)}")
         size = x.shape[-2:]
-        x = (x.to(self.mean.dtype) - self.mean) / self.std
+        x = x.to(self.mean.dtype)
+        rgb = (x[:, :3] - self.mean) / self.std
+        if self.spec.height:
+            h = torch.nan_to_num(x[:, 3:], nan=0.0).clamp(*HEIGHT_RANGE_M) / HEIGHT_SCALE_M
+            rgb = torch.cat([rgb, h], dim=1)
+        x = rgb
         spatial, quarter = self.spatial_path(x)
         cp8, cp16 = self.context_path(x)
         if cp8.shape[-2:] != spatial.shape[-2:]:  # odd sizes round differently in the two paths
@@ -415,6 +447,18 @@ class BiSeNet(nn.Module):
         if mode == "prob":
             return torch.softmax(logits / self.temperature, dim=1)
         return logits
+
+
+def network_input(rgb: np.ndarray, height: np.ndarray | None = None, device=None) -> torch.Tensor:
+    """(N, H, W, 3) uint8 images [and (N, H, W) heights, m] -> the (N, 3 | 4, H, W) float input tensor.
+
+    Channels-last memory order (faster convolutions on CPU), on ``device``.
+    """
+    x = torch.from_numpy(np.ascontiguousarray(rgb)).permute(0, 3, 1, 2).float()
+    if height is not None:
+        h = torch.from_numpy(np.ascontiguousarray(height, dtype=np.float32))[:, None]
+        x = torch.cat([x, h], dim=1)
+    return x.to(device).contiguous(memory_format=torch.channels_last)
 
 
 def _check_mode(mode: str) -> str:
@@ -582,6 +626,14 @@ def _as_rgb(frame, what: str = "frame") -> np.ndarray:
     return rgb
 
 
+def _as_height(frame, what: str = "frame") -> np.ndarray:
+    if not hasattr(frame, "height") or not callable(frame.height):
+        raise InputError(f"{what} is a bare image, but these weights also read the height above the "
+                         "ground: pass a Frame (RGB-D with pose), or use weights trained with "
+                         "segmentation.height = false")
+    return frame.height()
+
+
 class BiSeNetSegmenter:
     """BiSeNet behind landsite's segmenter interface: ``segment(frame) -> P`` (C, H, W) float32.
 
@@ -651,13 +703,19 @@ class BiSeNetSegmenter:
         """Softmax temperature fitted on validation data."""
         return float(self.model.temperature)
 
+    @property
+    def reads_height(self) -> bool:
+        """Whether the network also reads the height channel (then frames must be RGB-D Frames)."""
+        return self.model.spec.height
+
     def segment(self, frame) -> np.ndarray:
-        """A Frame (or an (H, W, 3) uint8 image) -> class probabilities (C, H, W) float32."""
+        """A Frame (or, for RGB-only weights, an (H, W, 3) uint8 image) -> probabilities (C, H, W) float32."""
         return self.segment_batch([frame])[0]
 
     def segment_batch(self, frames) -> list[np.ndarray]:
         """Several Frames or images -> a list of (C, H, W) float32; same-size frames share passes."""
         rgbs = [_as_rgb(f, f"frame {i}") for i, f in enumerate(frames)]
+        heights = [_as_height(f, f"frame {i}") for i, f in enumerate(frames)] if self.reads_height else None
         out: list[np.ndarray | None] = [None] * len(rgbs)
         by_size: dict[tuple[int, int], list[int]] = {}
         for i, r in enumerate(rgbs):
@@ -665,20 +723,33 @@ class BiSeNetSegmenter:
         for idx in by_size.values():
             for k in range(0, len(idx), self.batch_frames):
                 chunk = idx[k:k + self.batch_frames]
-                probs = self.predict(np.stack([rgbs[i] for i in chunk]))
+                probs = self.predict(np.stack([rgbs[i] for i in chunk]),
+                                     None if heights is None else np.stack([heights[i] for i in chunk]))
                 for i, p in zip(chunk, probs, strict=True):
                     out[i] = p
         return out
 
-    def predict(self, rgb: np.ndarray) -> np.ndarray:
-        """(N, H, W, 3) uint8 images -> (N, C, H, W) float32 probabilities, in one forward pass."""
+    def predict(self, rgb: np.ndarray, height: np.ndarray | None = None) -> np.ndarray:
+        """(N, H, W, 3) uint8 images [and (N, H, W) heights above the ground, m, for weights that read
+        them] -> (N, C, H, W) float32 probabilities, in one forward pass."""
         rgb = np.asarray(rgb)
         if rgb.ndim != 4 or rgb.dtype != np.uint8 or rgb.shape[-1] != 3 or 0 in rgb.shape:
             raise InputError(f"predict takes (N, H, W, 3) uint8 images, got {rgb.dtype} {rgb.shape}")
+        if self.reads_height:
+            if height is None:
+                raise InputError("these weights read the height above the ground: give predict the "
+                                 "(N, H, W) heights too")
+            height = np.asarray(height)
+            if height.shape != rgb.shape[:3] or height.dtype.kind != "f":
+                raise InputError(f"heights must be float (N, H, W) = {rgb.shape[:3]}, got {height.dtype} "
+                                 f"{height.shape}")
+        elif height is not None:
+            raise InputError("these weights read RGB only (segmentation.height = false), but heights "
+                             "were given")
         _, h, w, _ = rgb.shape
         ph, pw = -h % STRIDE, -w % STRIDE
         with torch.inference_mode():
-            x = torch.from_numpy(np.ascontiguousarray(rgb)).to(self.device).permute(0, 3, 1, 2).float()
+            x = network_input(rgb, height, self.device)
             if ph or pw:
                 x = F.pad(x, (0, pw, 0, ph), mode="replicate")
             p = self.model(x.contiguous(memory_format=torch.channels_last), mode="prob")[:, :, :h, :w]

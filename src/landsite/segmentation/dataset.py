@@ -4,7 +4,9 @@ A data set is a directory of compressed ``.npz`` shards and a ``manifest.json``:
 
 * ``city-<seed>.npz`` (rendered) or ``user-<k>.npz`` (a user's folder): ``rgb`` (N, S, S, 3) uint8,
   ``label`` (N, S, S) uint8 (label ids, :data:`~landsite.segmentation.metrics.IGNORE` = 255 counts
-  nowhere), ``altitude`` (N,) float32 m (NaN when unknown) and, with ``soft``, ``coverage``
+  nowhere), ``altitude`` (N,) float32 m (NaN when unknown), for rendered data ``height`` (N, S, S)
+  float16, each pixel's height above the ground in metres (from the depth image and the pose, see
+  :func:`~landsite.sensing.camera.height_above_ground`) and, with ``soft``, ``coverage``
   (N, C, S, S) uint8 class coverage fractions x 255;
 * ``manifest.json``: the split of every city (train / val / test, BY CITY SEED, so test cities are
   unseen), the per-split class pixel counts, the configuration that made the data, and per image its
@@ -17,7 +19,8 @@ altitude in training as in flight, and the view angles of the whole image are se
 :class:`ShardDataset` serves a split as a map-style data set (``len``, ``[i]``, usable by a torch
 ``DataLoader``) with seeded augmentation (zoom, flips, 90-degree rotations, colour jitter), and as
 deterministic batches indexed by step (:meth:`ShardDataset.batch`), which makes a resumed training run
-see exactly the batches it would have seen. Nothing here imports torch.
+see exactly the batches it would have seen. The height channel gets depth-sensor noise in training
+(``segmentation.height_noise``). Nothing here imports torch.
 """
 
 from __future__ import annotations
@@ -37,7 +40,7 @@ from landsite.errors import FileFormatError, InputError, SimulatorError
 from landsite.files import atomic_path, write_text_atomic
 from landsite.labels import LABELS, NUM_CLASSES, label_id
 from landsite.segmentation.metrics import IGNORE
-from landsite.sensing.camera import BodyPose, Intrinsics, Mount, camera_to_world
+from landsite.sensing.camera import BodyPose, Intrinsics, Mount, camera_to_world, height_above_ground
 
 SPLITS = ("train", "val", "test")
 MANIFEST = "manifest.json"
@@ -151,18 +154,21 @@ def sample_view(city, rng: np.random.Generator, cfg: Config, size: int, tries: i
 
 def render_views(renderer, views: list[View], rng: np.random.Generator, soft: bool = False) -> dict:
     """Render ``views``: {'rgb' (N, S, S, 3) uint8, 'label' (N, S, S) uint8, 'altitude' (N,) float32,
-    and with ``soft`` 'coverage' (N, C, S, S) uint8 (fraction x 255)}."""
+    'height' (N, S, S) float16 m above the ground, and with ``soft`` 'coverage' (N, C, S, S) uint8
+    (fraction x 255)}."""
     from landsite.world.render import majority_label
 
-    rgbs, labels, covs = [], [], []
+    rgbs, labels, heights, covs = [], [], [], []
     for v in views:
-        rgb, _depth, cov = renderer.render_with_coverage(v.t_world_camera, v.intrinsics, rng)
+        rgb, depth, cov = renderer.render_with_coverage(v.t_world_camera, v.intrinsics, rng)
         rgbs.append(np.asarray(rgb, dtype=np.uint8))
         labels.append(majority_label(cov))
+        heights.append(height_above_ground(depth, v.t_world_camera, v.intrinsics, v.altitude))
         if soft:
             covs.append(np.round(np.clip(cov, 0.0, 1.0) * 255.0).astype(np.uint8))
     out = {"rgb": np.stack(rgbs), "label": np.stack(labels),
-           "altitude": np.array([v.altitude for v in views], dtype=np.float32)}
+           "altitude": np.array([v.altitude for v in views], dtype=np.float32),
+           "height": np.stack(heights).astype(np.float16)}
     if soft:
         out["coverage"] = np.stack(covs)
     return out
@@ -266,7 +272,7 @@ def write_dataset(out: str | Path, cities: int, frames: int, cfg: Config | None 
     dump = city_cfg.model_dump(mode="json")
     views_cfg = {k: dump["segmentation"][k] for k in ("altitude_min_m", "altitude_max_m", "altitude_sampling",
                                                       "attitude_noise_deg", "clearance_m")}
-    request = {"frames": frames, "size": size, "seed": seed, "soft": soft, "views": views_cfg,
+    request = {"frames": frames, "size": size, "seed": seed, "soft": soft, "views": views_cfg, "height": True,
                **{k: dump[k] for k in ("city", "render", "camera", "grid")}}
     request_text = json.dumps(request, sort_keys=True)
     shards, images = [], []
@@ -299,7 +305,7 @@ def write_dataset(out: str | Path, cities: int, frames: int, cfg: Config | None 
             progress(k + 1, len(seeds), f"city {city_seed} ({part})")
     manifest = {
         "format": FORMAT_VERSION, "kind": "simulator", "image_size": size,
-        "classes": [lab.name for lab in LABELS], "seed": seed, "soft": soft,
+        "classes": [lab.name for lab in LABELS], "seed": seed, "soft": soft, "height": True,
         "cities": [{"seed": s, "split": split[s]} for s in seeds],
         "class_pixels": {s: counts[s].tolist() for s in SPLITS},
         "config": city_cfg.model_dump(mode="json"),
@@ -349,6 +355,7 @@ class ImageSet:
     altitude : (N,) float64, m (NaN when unknown)
     city_seed : (N,) int64 (-1 for user data)
     class_pixels : (C,) int64, true pixel count per class
+    height : (N, S, S) float16 or float32, m above the ground (NaN: unknown), or None (no depth)
     """
 
     rgb: np.ndarray
@@ -356,6 +363,7 @@ class ImageSet:
     altitude: np.ndarray
     city_seed: np.ndarray
     class_pixels: np.ndarray
+    height: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.rgb)
@@ -367,7 +375,7 @@ def load_split(root: str | Path, split: str, verify: bool = True) -> ImageSet:
         raise InputError(f"split must be one of {SPLITS}, got {split!r}")
     root = Path(root)
     m = read_manifest(root)
-    rgb, label, alt, city = [], [], [], []
+    rgb, label, alt, city, height = [], [], [], [], []
     for sh in m["shards"]:
         if sh["split"] != split:
             continue
@@ -379,11 +387,17 @@ def load_split(root: str | Path, split: str, verify: bool = True) -> ImageSet:
         try:
             with np.load(path) as z:
                 r, lab, a = z["rgb"], z["label"], z["altitude"]
+                hgt = z["height"] if "height" in z.files else None
         except (OSError, ValueError, KeyError) as exc:
             raise FileFormatError(f"shard {str(path)!r} is not a readable data-set shard: {exc}") from None
         s = m["image_size"]
-        if r.dtype != np.uint8 or r.shape[1:] != (s, s, 3) or lab.shape != r.shape[:3] or len(a) != len(r):
+        if r.dtype != np.uint8 or r.shape[1:] != (s, s, 3) or lab.shape != r.shape[:3] or len(a) != len(r) \
+                or (hgt is not None and (hgt.shape != lab.shape or hgt.dtype.kind != "f")):
             raise FileFormatError(f"shard {str(path)!r} holds arrays of the wrong shape or dtype")
+        if height and (height[0] is None) != (hgt is None):
+            raise FileFormatError(f"shard {str(path)!r} {'lacks' if hgt is None else 'has'} the height "
+                                  f"channel, unlike the split's first shard")
+        height.append(hgt)
         rgb.append(r)
         label.append(lab.astype(np.uint8))
         alt.append(a.astype(np.float64))
@@ -392,7 +406,7 @@ def load_split(root: str | Path, split: str, verify: bool = True) -> ImageSet:
         raise FileFormatError(f"data set {str(root)!r} has no {split!r} images")
     lab = np.concatenate(label)
     return ImageSet(np.concatenate(rgb), lab, np.concatenate(alt), np.concatenate(city),
-                    _class_counts(lab))
+                    _class_counts(lab), None if height[0] is None else np.concatenate(height))
 
 
 # --------------------------------------------------------------------------------------------
@@ -407,15 +421,20 @@ def _resize(img: np.ndarray, size: tuple[int, int], box: tuple[float, float, flo
     return np.asarray(Image.fromarray(img).resize(size, resample=mode, box=box))
 
 
-def augment(rgb: np.ndarray, label: np.ndarray, rng: np.random.Generator, cfg: Config) -> tuple:
-    """Seeded augmentation of one (S, S, 3) uint8 image and its (S, S) labels.
+def augment(rgb: np.ndarray, label: np.ndarray, rng: np.random.Generator, cfg: Config,
+            height: np.ndarray | None = None, altitude: float = float("nan")) -> tuple:
+    """Seeded augmentation of one (S, S, 3) uint8 image, its (S, S) labels and optional (S, S) heights.
 
     Zoom by a log-uniform factor in [scale_min, scale_max] (zooming out pads with ignored pixels),
     horizontal / vertical flips, a rotation by a multiple of 90 degrees, and brightness, contrast and
-    saturation jitter. Returns new arrays of the same shapes and dtypes.
+    saturation jitter. Heights (m) move with the pixels and get Gaussian noise of ``height_noise`` x
+    the distance from the camera at ``altitude`` m (none when the altitude is unknown). Returns
+    ``(rgb, label, height)``: new arrays of the same shapes (height float32, or None).
     """
     sc = cfg.segmentation
     h, w = label.shape
+    if height is not None:
+        height = np.asarray(height, dtype=np.float32)
     z = float(np.exp(rng.uniform(np.log(sc.scale_min), np.log(sc.scale_max))))
     if z > 1.0:                      # zoom in: a smaller window, stretched to the full size
         cw, ch = w / z, h / z
@@ -423,6 +442,8 @@ def augment(rgb: np.ndarray, label: np.ndarray, rng: np.random.Generator, cfg: C
         box = (x0, y0, x0 + cw, y0 + ch)
         rgb = _resize(rgb, (w, h), box, False)
         label = _resize(label, (w, h), box, True)
+        if height is not None:
+            height = _resize(height, (w, h), box, True)
     elif z < 1.0:                    # zoom out: shrink and paste, the border ignored
         sw, sh = max(1, round(w * z)), max(1, round(h * z))
         small = _resize(rgb, (sw, sh), (0, 0, w, h), False)
@@ -433,13 +454,23 @@ def augment(rgb: np.ndarray, label: np.ndarray, rng: np.random.Generator, cfg: C
         label = np.full((h, w), IGNORE, np.uint8)
         rgb[oy:oy + sh, ox:ox + sw] = small
         label[oy:oy + sh, ox:ox + sw] = small_l
+        if height is not None:
+            small_h = _resize(height, (sw, sh), (0, 0, w, h), True)
+            height = np.zeros((h, w), np.float32)
+            height[oy:oy + sh, ox:ox + sw] = small_h
     if rng.random() < 0.5:
         rgb, label = rgb[:, ::-1], label[:, ::-1]
+        height = None if height is None else height[:, ::-1]
     if rng.random() < 0.5:
         rgb, label = rgb[::-1], label[::-1]
+        height = None if height is None else height[::-1]
     k = int(rng.integers(0, 4))
     if k and h == w:
         rgb, label = np.rot90(rgb, k), np.rot90(label, k)
+        height = None if height is None else np.rot90(height, k)
+    if height is not None and sc.height_noise > 0 and math.isfinite(altitude):
+        distance = np.maximum(float(altitude) - height, 1.0)
+        height = height + (sc.height_noise * distance * rng.standard_normal((h, w))).astype(np.float32)
     j = sc.jitter
     if j > 0:
         b, c, s = rng.uniform(1.0 - j, 1.0 + j, 3)
@@ -448,7 +479,8 @@ def augment(rgb: np.ndarray, label: np.ndarray, rng: np.random.Generator, cfg: C
         x = grey + (x - grey) * s
         x = x.mean() + (x - x.mean()) * c
         rgb = np.clip(x + 0.5, 0, 255).astype(np.uint8)
-    return np.ascontiguousarray(rgb), np.ascontiguousarray(label)
+    return (np.ascontiguousarray(rgb), np.ascontiguousarray(label),
+            None if height is None else np.ascontiguousarray(height, dtype=np.float32))
 
 
 class ShardDataset:
@@ -489,15 +521,18 @@ class ShardDataset:
         """Change the augmentation stream used by ``[i]`` (as a torch sampler's ``set_epoch``)."""
         self.epoch = int(epoch)
 
-    def sample(self, index: int, stream: int) -> tuple[np.ndarray, np.ndarray]:
-        """Image ``index`` augmented with the random stream ``stream``: ((S, S, 3) uint8, (S, S) uint8)."""
-        rgb, label = self.images.rgb[index], self.images.label[index]
+    def sample(self, index: int, stream: int) -> tuple:
+        """Image ``index`` augmented with the random stream ``stream``: ((S, S, 3) uint8, (S, S) uint8
+        labels, (S, S) float32 heights or None)."""
+        ims = self.images
+        rgb, label = ims.rgb[index], ims.label[index]
+        height = None if ims.height is None else ims.height[index]
         if not self.augmentation:
-            return rgb, label
+            return rgb, label, None if height is None else height.astype(np.float32)
         rng = np.random.default_rng([self.seed, int(stream), int(index), 0xA06])
-        return augment(rgb, label, rng, self.cfg)
+        return augment(rgb, label, rng, self.cfg, height, float(ims.altitude[index]))
 
-    def __getitem__(self, index: int) -> tuple[np.ndarray, np.ndarray]:
+    def __getitem__(self, index: int) -> tuple:
         if not -len(self) <= index < len(self):
             raise IndexError(f"index {index} out of range for {len(self)} images")
         return self.sample(int(index) % len(self), self.epoch)
@@ -515,11 +550,13 @@ class ShardDataset:
         pos = np.arange(step * batch_size, (step + 1) * batch_size)
         return np.array([self._epoch_perm(int(p // n))[p % n] for p in pos], dtype=np.int64)
 
-    def batch(self, step: int, batch_size: int) -> tuple[np.ndarray, np.ndarray]:
-        """The batch of training step ``step``: ((B, S, S, 3) uint8, (B, S, S) uint8), same for any resume."""
+    def batch(self, step: int, batch_size: int) -> tuple:
+        """The batch of training step ``step``: ((B, S, S, 3) uint8, (B, S, S) uint8 labels, (B, S, S)
+        float32 heights or None), the same for any resume."""
         idx = self.batch_indices(step, batch_size)
-        pairs = [self.sample(int(i), step * batch_size + j) for j, i in enumerate(idx)]
-        return np.stack([p[0] for p in pairs]), np.stack([p[1] for p in pairs])
+        items = [self.sample(int(i), step * batch_size + j) for j, i in enumerate(idx)]
+        heights = None if items[0][2] is None else np.stack([t[2] for t in items])
+        return np.stack([t[0] for t in items]), np.stack([t[1] for t in items]), heights
 
 
 # --------------------------------------------------------------------------------------------

@@ -37,24 +37,32 @@ from landsite.errors import ConfigError, FileFormatError, InputError
 from landsite.files import atomic_path, write_text_atomic
 from landsite.labels import NUM_CLASSES
 from landsite.segmentation.bisenet import (
+    INPUT_CONVOLUTIONS,
     BiSeNet,
     BiSeNetSegmenter,
     BiSeNetSpec,
     choose_device,
     count_parameters,
     load_weights,
+    network_input,
     read_sidecar,
     save_weights,
     set_threads,
 )
 from landsite.segmentation.dataset import ImageSet, ShardDataset, load_split, read_manifest
-from landsite.segmentation.metrics import IGNORE, SegmentationScores, format_scores, quality_failures
+from landsite.segmentation.metrics import (
+    IGNORE,
+    QUALITY_TARGETS,
+    SegmentationScores,
+    format_scores,
+    quality_failures,
+)
 
 CHECKPOINT_FORMAT = 1
 #: The ``segmentation`` keys a checkpoint must agree on to be resumed (what shapes the training).
-TRAINING_KEYS = ("width", "detail", "batch_size", "learning_rate", "weight_decay", "schedule", "warmup_steps",
-                 "aux_weight", "class_weighting", "class_weight_power", "class_weight_max", "ohem",
-                 "ohem_threshold", "scale_min", "scale_max", "jitter")
+TRAINING_KEYS = ("width", "detail", "height", "height_noise", "batch_size", "learning_rate", "weight_decay",
+                 "schedule", "warmup_steps", "aux_weight", "class_weighting", "class_weight_power",
+                 "class_weight_max", "ohem", "ohem_threshold", "scale_min", "scale_max", "jitter")
 
 
 # --------------------------------------------------------------------------------------------
@@ -146,12 +154,12 @@ def param_groups(model: torch.nn.Module, weight_decay: float) -> list[dict]:
     return [{"params": decay, "weight_decay": weight_decay}, {"params": no_decay, "weight_decay": 0.0}]
 
 
-def to_tensors(rgb: np.ndarray, label: np.ndarray, device) -> tuple[torch.Tensor, torch.Tensor]:
-    """(N, H, W, 3) uint8 images and (N, H, W) label ids -> channels-last float and long tensors."""
-    x = torch.from_numpy(np.ascontiguousarray(rgb)).permute(0, 3, 1, 2).float()
-    x = x.contiguous(memory_format=torch.channels_last)  # about 15% faster training on CPU
+def to_tensors(rgb: np.ndarray, label: np.ndarray, height: np.ndarray | None,
+               device) -> tuple[torch.Tensor, torch.Tensor]:
+    """(N, H, W, 3) uint8 images, (N, H, W) label ids and optional (N, H, W) heights (m) -> the
+    channels-last float input (:func:`~landsite.segmentation.bisenet.network_input`) and long labels."""
     y = torch.from_numpy(np.ascontiguousarray(label)).long()
-    return x.to(device), y.to(device)
+    return network_input(rgb, height, device), y.to(device)
 
 
 # --------------------------------------------------------------------------------------------
@@ -172,18 +180,64 @@ def evaluate(segmenter: BiSeNetSegmenter, images: ImageSet, cfg: Config | None =
     cfg = load_config() if cfg is None else cfg
     scores = scores_for(cfg) if scores is None else scores
     b = segmenter.batch_frames
+    height = _heights_for(segmenter.model.spec, images)
     for k in range(0, len(images), b):
-        p = segmenter.predict(images.rgb[k:k + b])
+        p = segmenter.predict(images.rgb[k:k + b], None if height is None else height[k:k + b])
         scores.update_batch(p, images.label[k:k + b], images.altitude[k:k + b])
     return scores.result()
 
 
-def _logits(model: BiSeNet, rgb: np.ndarray, device, batch: int = 8):
+def _heights_for(spec: BiSeNetSpec, images: ImageSet, what: str = "these images") -> np.ndarray | None:
+    """The images' heights if a model of ``spec`` reads them (an error naming the problem if they have
+    none)."""
+    if not spec.height:
+        return None
+    if images.height is None:
+        raise InputError(f"the model reads the height above the ground, but {what} have no height "
+                         "channel (a user's folder or an old data set: re-render it with `landsite "
+                         "dataset`, or train with segmentation.height = false)")
+    return images.height
+
+
+#: The headline figures of the model card (and of its robustness and check-set tables).
+HEADLINE = tuple(QUALITY_TARGETS)
+#: Depth degradations of the model card's robustness table: name -> noise on the height channel
+#: (standard deviation as a fraction of the camera's distance to the surface), or None: no depth at all.
+DEPTH_DEGRADATIONS = {"height noise 2% of range": 0.02, "no depth (heights unknown)": None}
+
+
+def degrade_heights(images: ImageSet, noise: float | None, seed: int = 0) -> ImageSet:
+    """``images`` with Gaussian noise of sd ``noise`` x (altitude - height) on the heights, or with
+    ``noise`` None every height unknown (NaN); seeded. Other arrays are shared, not copied."""
+    if images.height is None:
+        raise InputError("these images have no heights to degrade")
+    h = images.height.astype(np.float32)
+    if noise is None:
+        return dataclasses.replace(images, height=np.full_like(h, np.nan))
+    if not noise >= 0:
+        raise InputError(f"height noise must be >= 0, got {noise!r}")
+    rng = np.random.default_rng([seed, 0xDE97])
+    distance = np.maximum(images.altitude.astype(np.float32)[:, None, None] - h, 1.0)
+    return dataclasses.replace(images, height=h + noise * distance * rng.standard_normal(h.shape, np.float32))
+
+
+def depth_robustness(segmenter: BiSeNetSegmenter, images: ImageSet, cfg: Config | None = None) -> dict:
+    """Headline figures of a height-reading segmenter on ``images`` under each of
+    :data:`DEPTH_DEGRADATIONS`: {name: {figure: value}}."""
+    out = {}
+    for name, noise in DEPTH_DEGRADATIONS.items():
+        r = evaluate(segmenter, degrade_heights(images, noise), cfg)
+        out[name] = {k: r[k] for k in HEADLINE}
+    return out
+
+
+def _logits(model: BiSeNet, images: ImageSet, idx: np.ndarray, device, batch: int = 8):
     model.eval()
+    height = _heights_for(model.spec, images)
     with torch.inference_mode():
-        for k in range(0, len(rgb), batch):
-            x = torch.from_numpy(np.ascontiguousarray(rgb[k:k + batch])).permute(0, 3, 1, 2).float()
-            x = x.to(device).contiguous(memory_format=torch.channels_last)
+        for k in range(0, len(idx), batch):
+            sel = idx[k:k + batch]
+            x = network_input(images.rgb[sel], None if height is None else height[sel], device)
             yield k, model(x, mode="eval").float().cpu()
 
 
@@ -192,7 +246,7 @@ def fast_miou(model: BiSeNet, images: ImageSet, device, limit: int | None = None
     n = len(images) if limit is None else min(limit, len(images))
     idx = np.linspace(0, len(images) - 1, n).round().astype(int)
     cm = np.zeros((NUM_CLASSES, NUM_CLASSES), np.int64)
-    for k, logit in _logits(model, images.rgb[idx], device):
+    for k, logit in _logits(model, images, idx, device):
         pred = logit.argmax(1).numpy()
         lab = images.label[idx[k:k + len(pred)]]
         v = lab != IGNORE
@@ -215,7 +269,7 @@ def fit_temperature(model: BiSeNet, images: ImageSet, device=None, max_pixels: i
     per_image = max(1, max_pixels // max(1, len(images)))
     rng = np.random.default_rng([seed, 0x7E])
     zs, ys = [], []
-    for k, logit in _logits(model, images.rgb, device):
+    for k, logit in _logits(model, images, np.arange(len(images)), device):
         for j in range(len(logit)):
             lab = images.label[k + j].ravel()
             valid = np.flatnonzero(lab != IGNORE)
@@ -348,6 +402,11 @@ def train(data: str | Path, out: str | Path | None, cfg: Config | None = None, *
         data_id = _manifest_digest(root)
     else:
         data_id = hashlib.sha256(b"".join(images[s].rgb[:4].tobytes() for s in images)).hexdigest()
+    spec = BiSeNetSpec(width=sc.width, detail=sc.detail, height=sc.height)
+    for part in ("train", "val", "test"):
+        _heights_for(spec, images[part], f"the {part} images")
+    if not spec.height:  # an RGB-only network: do not augment heights it never reads
+        images = {part: dataclasses.replace(ims, height=None) for part, ims in images.items()}
     train_set = ShardDataset(images=images["train"], cfg=cfg, augmentation=True, seed=seed)
     if epochs is not None:
         if not epochs > 0:
@@ -364,7 +423,6 @@ def train(data: str | Path, out: str | Path | None, cfg: Config | None = None, *
         torch.backends.cudnn.benchmark = False
         torch.backends.cudnn.deterministic = True
 
-    spec = BiSeNetSpec(width=sc.width, detail=sc.detail)
     model = BiSeNet(spec, aux_mode="train", seed=seed)
     start_from = None
     if init is not None:
@@ -450,8 +508,7 @@ def train(data: str | Path, out: str | Path | None, cfg: Config | None = None, *
     test_scores = evaluate(segmenter, images["test"], cfg)
     if log:
         log(f"temperature {temperature:.3f}; test: " + ", ".join(
-            f"{k} {test_scores[k]:.4f}" for k in ("miou", "landable_accuracy", "furniture_recall", "ece",
-                                                  "ece_landable") if test_scores[k] is not None))
+            f"{k} {test_scores[k]:.4f}" for k in HEADLINE if test_scores[k] is not None))
     info = {
         "metrics": test_scores,
         "training": {"steps": total, "seed": seed, "batch_size": sc.batch_size, "seconds": seconds,
@@ -465,6 +522,8 @@ def train(data: str | Path, out: str | Path | None, cfg: Config | None = None, *
         "val_city_seeds": _split_seeds(root, "val") if root else [],
         "dataset_config": read_manifest(root).get("config") if root else None,
     }
+    if spec.height:
+        info["robustness"] = depth_robustness(segmenter, images["test"], cfg)
     if info["test_city_seeds"]:
         info["check"] = measure_check_set(segmenter, info, cfg)
     model.set_mode("prob")
@@ -477,20 +536,32 @@ def train(data: str | Path, out: str | Path | None, cfg: Config | None = None, *
 def _start_from(init: str | Path, model: BiSeNet) -> dict:
     """Load the weights file ``init`` into ``model``; returns its provenance record.
 
-    The architectures must be equal, except that ``init`` may lack the detail head ``model`` has:
-    then the head keeps its initialisation (a zero correction) and the record says ``grafted``.
+    The architectures must be equal, except that ``init`` may lack the detail head or the height
+    channel ``model`` has: a grafted head keeps its initialisation (a zero correction), a grafted
+    height channel gets zero kernels in the input convolutions, so the model starts with the file's
+    exact output; the record says what was ``grafted``.
     """
     source, info = load_weights(init)
-    graft = source.spec.detail == 0 and model.spec.detail > 0
-    if source.spec != (dataclasses.replace(model.spec, detail=0) if graft else model.spec):
+    add_detail = source.spec.detail == 0 and model.spec.detail > 0
+    add_height = not source.spec.height and model.spec.height
+    base = dataclasses.replace(model.spec, detail=0 if add_detail else model.spec.detail,
+                               height=source.spec.height if add_height else model.spec.height)
+    if source.spec != base:
         raise ConfigError(f"--init {str(init)!r} is a BiSeNet {source.spec.as_dict()}, but this run trains "
-                          f"{model.spec.as_dict()}; give the same segmentation.width and detail")
-    model.load_state_dict(source.state_dict(), strict=not graft)  # equal specs: only detail.* missing
+                          f"{model.spec.as_dict()}; give the same segmentation.width, detail and height")
+    state = source.state_dict()
+    if add_height:
+        for key in INPUT_CONVOLUTIONS:
+            w = state[key]
+            state[key] = torch.cat([w, torch.zeros_like(w[:, :1])], dim=1)
+    model.load_state_dict(state, strict=not add_detail)  # equal specs: only detail.* missing
     t = info.get("training", {})
     record = {"file": Path(init).name, "sha256": info["sha256"], "steps": t.get("steps"),
               "seconds": t.get("seconds"), "init": t.get("init")}
-    if graft:
-        record["grafted"] = f"detail head of {model.spec.detail} channels added"
+    grafted = ([f"detail head of {model.spec.detail} channels added"] if add_detail else []) + \
+        (["height channel added"] if add_height else [])
+    if grafted:
+        record["grafted"] = "; ".join(grafted)
     return record
 
 
@@ -540,6 +611,9 @@ def model_card(sidecar: dict) -> str:
     lines = ["# BiSeNet segmenter — model card", "",
              f"* Architecture: BiSeNet (Yu et al. 2018), width {arch.get('width')}, "
              + (f"1/4-resolution detail head of {arch['detail']} channels, " if arch.get("detail") else "")
+             + ("a fourth input channel of height above the ground (from depth and pose; trained with "
+                f"noise of sd {t.get('segmentation', {}).get('height_noise', 0) * 100:g}% of the range), "
+                if arch.get("height") else "")
              + f"{sidecar.get('parameters')} parameters, {sidecar.get('bytes', 0) / 2**20:.2f} MiB; "
              f"softmax temperature {sidecar.get('temperature', float('nan')):.3f} (fitted on validation).",
              f"* Weights: `{sidecar.get('file')}`, SHA-256 `{sidecar.get('sha256')}`.",
@@ -550,6 +624,14 @@ def model_card(sidecar: dict) -> str:
              f"* Test cities (unseen in training): {sidecar.get('test_city_seeds')}.", "",
              "## Figures on the test split", ""]
     lines.append(format_scores(sidecar["metrics"]))
+    robust = sidecar.get("robustness")
+    if robust:
+        lines += ["## Depth robustness", "",
+                  "The simulator's depth is exact. The same test images with degraded heights (seeded):", "",
+                  "| heights | " + " | ".join(HEADLINE) + " |", "|---" * (len(HEADLINE) + 1) + "|",
+                  "| as rendered | " + " | ".join(_fmt(sidecar["metrics"].get(k)) for k in HEADLINE) + " |"]
+        lines += [f"| {name} | " + " | ".join(_fmt(fig.get(k)) for k in HEADLINE) + " |"
+                  for name, fig in robust.items()]
     check = sidecar.get("check")
     if check:
         m = check["metrics"]
@@ -560,9 +642,12 @@ def model_card(sidecar: dict) -> str:
                   "figure / 0.9, or the target). They were measured on the same set when the weights were "
                   "made; the set is small, so they scatter around the test-split figures above.", "",
                   "| figure | check set |", "|---|---|"]
-        lines += [f"| {k} | {m[k]:.4f} |" for k in ("miou", "landable_accuracy", "furniture_recall", "ece",
-                                                       "ece_landable") if m.get(k) is not None]
+        lines += [f"| {k} | {m[k]:.4f} |" for k in HEADLINE if m.get(k) is not None]
     return "\n".join(lines) + "\n"
+
+
+def _fmt(v) -> str:
+    return "—" if v is None else f"{v:.3f}"
 
 
 def _lineage(init: dict | None) -> list[str]:
@@ -596,7 +681,7 @@ def render_check_frames(city_seeds: list[int], frames_per_city: int, cfg: Config
     sc = cfg.segmentation
     base = validate_config(dataset_config) if dataset_config else replace(
         cfg, city={"size_m": sc.city_size_m})
-    rgb, lab, alt, city_ids = [], [], [], []
+    rgb, lab, alt, city_ids, height = [], [], [], [], []
     for city_seed in city_seeds:
         city = load_city(int(city_seed), base)
         renderer = Renderer(city, base.render)
@@ -610,11 +695,13 @@ def render_check_frames(city_seeds: list[int], frames_per_city: int, cfg: Config
         arrays = render_views(renderer, views, rng)
         rgb.append(arrays["rgb"])
         lab.append(arrays["label"])
+        height.append(arrays["height"])
         alt.append(arrays["altitude"].astype(np.float64))
         city_ids.append(np.full(frames_per_city, city_seed, np.int64))
     label = np.concatenate(lab)
     counts = np.bincount(label.ravel().astype(np.int64), minlength=NUM_CLASSES)[:NUM_CLASSES]
-    return ImageSet(np.concatenate(rgb), label, np.concatenate(alt), np.concatenate(city_ids), counts)
+    return ImageSet(np.concatenate(rgb), label, np.concatenate(alt), np.concatenate(city_ids), counts,
+                    np.concatenate(height))
 
 
 #: The fixed check set of the shipped-weights test: views per test city, number of cities, view seed.
@@ -658,7 +745,6 @@ def describe_weights(weights: str | Path) -> str:
     """One paragraph about a weights file: architecture, checksum and headline figures."""
     info = read_sidecar(weights)
     m = info.get("metrics", {})
-    figs = ", ".join(f"{k} {m[k]:.3f}" for k in ("miou", "landable_accuracy", "furniture_recall", "ece",
-                                                  "ece_landable") if m.get(k) is not None)
+    figs = ", ".join(f"{k} {m[k]:.3f}" for k in HEADLINE if m.get(k) is not None)
     return (f"{weights}: BiSeNet width {info['arch'].get('width')}, {info.get('parameters')} parameters, "
             f"sha256 {info['sha256'][:16]}...; {figs}")

@@ -235,6 +235,16 @@ def back_project_image(depth: np.ndarray, t_wc: np.ndarray, k: Intrinsics) -> np
     return pc @ t_wc[:3, :3].T + t_wc[:3, 3]
 
 
+def height_above_ground(depth: np.ndarray, t_wc: np.ndarray, k: Intrinsics, altitude: float) -> np.ndarray:
+    """Height (m) of each pixel's surface point above the ground under the camera, (H, W) float32.
+
+    The ground is ``altitude`` m below the camera centre (the navigation altitude), so the height of
+    a pixel is its back-projected world z minus ``t_wc[2, 3] - altitude``; NaN where depth is NaN.
+    """
+    z = back_project_image(depth, t_wc, k)[..., 2]
+    return (z - (float(t_wc[2, 3]) - float(altitude))).astype(np.float32)
+
+
 @dataclass(frozen=True, eq=False)
 class Frame:
     """One RGB-D capture. No truth: labels and class coverage come only from ``simulator.truth``.
@@ -289,6 +299,11 @@ class Frame:
     def shape(self) -> tuple[int, int]:
         """(H, W) in pixels."""
         return (self.intrinsics.height, self.intrinsics.width)
+
+    def height(self) -> np.ndarray:
+        """(H, W) float32 height (m) of each pixel's surface above the ground (see
+        :func:`height_above_ground`); NaN where nothing was hit."""
+        return height_above_ground(self.depth, self.t_world_camera, self.intrinsics, self.altitude)
 
     def metadata(self) -> dict:
         """Pose, transform and intrinsics as plain JSON-able data (frame.json)."""
