@@ -239,10 +239,18 @@ def height_above_ground(depth: np.ndarray, t_wc: np.ndarray, k: Intrinsics, alti
     """Height (m) of each pixel's surface point above the ground under the camera, (H, W) float32.
 
     The ground is ``altitude`` m below the camera centre (the navigation altitude), so the height of
-    a pixel is its back-projected world z minus ``t_wc[2, 3] - altitude``; NaN where depth is NaN.
+    a pixel is its back-projected world z minus ``t_wc[2, 3] - altitude``: ``altitude`` plus depth
+    times the world-z component of the pixel's unit-depth ray (only that row of the rotation is
+    needed). NaN where depth is NaN.
     """
-    z = back_project_image(depth, t_wc, k)[..., 2]
-    return (z - (float(t_wc[2, 3]) - float(altitude))).astype(np.float32)
+    d = np.asarray(depth)
+    if d.shape != (k.height, k.width):
+        raise InputError(f"depth has shape {d.shape}, expected {(k.height, k.width)}")
+    r = np.asarray(t_wc, dtype=np.float64)[2, :3]
+    u = (np.arange(k.width) - k.cx) / k.fx
+    v = (np.arange(k.height) - k.cy) / k.fy
+    dz = (r[0] * u[None, :] + r[1] * v[:, None] + r[2]).astype(np.float32)
+    return d.astype(np.float32) * dz + np.float32(altitude)
 
 
 @dataclass(frozen=True, eq=False)
