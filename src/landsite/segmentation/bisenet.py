@@ -432,8 +432,7 @@ class BiSeNet(nn.Module):
         rgb = (x[:, :3] - self.mean) / self.std
         if self.spec.height:
             h = torch.nan_to_num(x[:, 3:], nan=0.0).clamp(*HEIGHT_RANGE_M) / HEIGHT_SCALE_M
-            rgb = torch.cat([rgb, h], dim=1)
-        x = rgb
+        x = torch.cat([rgb, h], dim=1) if self.spec.height else rgb
         spatial, quarter = self.spatial_path(x)
         cp8, cp16 = self.context_path(x)
         if cp8.shape[-2:] != spatial.shape[-2:]:  # odd sizes round differently in the two paths

@@ -384,8 +384,8 @@ def train(data: str | Path, out: str | Path | None, cfg: Config | None = None, *
     init : path, optional
         Fine-tune: start from this weights file (checksum-verified, same width) instead of seeded
         weights; its training record is kept in the new sidecar (``training.init``). A file without
-        a detail head may start a run with one: the head is added (``training.init.grafted``) and
-        starts with the file's exact output.
+        a detail head or a height channel may start a run with them: they are added
+        (``training.init.grafted``) and the model starts with the file's exact output.
     """
     cfg = load_config() if cfg is None else cfg
     if width is not None:
