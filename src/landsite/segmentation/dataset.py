@@ -421,6 +421,17 @@ def _resize(img: np.ndarray, size: tuple[int, int], box: tuple[float, float, flo
     return np.asarray(Image.fromarray(img).resize(size, resample=mode, box=box))
 
 
+def depth_noise(height: np.ndarray, altitude, fraction: float, normal: np.ndarray) -> np.ndarray:
+    """Heights (m) seen by a depth sensor whose error has sd ``fraction`` x the distance from a camera
+    at ``altitude`` m (at least 1 m): ``height + fraction * distance * normal``, float32.
+
+    ``normal``: standard normal draws of ``height``'s shape (the caller's random stream); ``altitude``
+    a scalar or an array broadcast against ``height``.
+    """
+    distance = np.maximum(altitude - height, 1.0)
+    return height + (fraction * distance * normal).astype(np.float32)
+
+
 def augment(rgb: np.ndarray, label: np.ndarray, rng: np.random.Generator, cfg: Config,
             height: np.ndarray | None = None, altitude: float = float("nan")) -> tuple:
     """Seeded augmentation of one (S, S, 3) uint8 image, its (S, S) labels and optional (S, S) heights.
@@ -469,8 +480,7 @@ def augment(rgb: np.ndarray, label: np.ndarray, rng: np.random.Generator, cfg: C
         rgb, label = np.rot90(rgb, k), np.rot90(label, k)
         height = None if height is None else np.rot90(height, k)
     if height is not None and sc.height_noise > 0 and math.isfinite(altitude):
-        distance = np.maximum(float(altitude) - height, 1.0)
-        height = height + (sc.height_noise * distance * rng.standard_normal((h, w))).astype(np.float32)
+        height = depth_noise(height, float(altitude), sc.height_noise, rng.standard_normal((h, w)))
     j = sc.jitter
     if j > 0:
         b, c, s = rng.uniform(1.0 - j, 1.0 + j, 3)

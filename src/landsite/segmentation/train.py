@@ -49,7 +49,7 @@ from landsite.segmentation.bisenet import (
     save_weights,
     set_threads,
 )
-from landsite.segmentation.dataset import ImageSet, ShardDataset, load_split, read_manifest
+from landsite.segmentation.dataset import ImageSet, ShardDataset, depth_noise, load_split, read_manifest
 from landsite.segmentation.metrics import (
     IGNORE,
     QUALITY_TARGETS,
@@ -217,8 +217,9 @@ def degrade_heights(images: ImageSet, noise: float | None, seed: int = 0) -> Ima
     if not noise >= 0:
         raise InputError(f"height noise must be >= 0, got {noise!r}")
     rng = np.random.default_rng([seed, 0xDE97])
-    distance = np.maximum(images.altitude.astype(np.float32)[:, None, None] - h, 1.0)
-    return dataclasses.replace(images, height=h + noise * distance * rng.standard_normal(h.shape, np.float32))
+    altitude = images.altitude.astype(np.float32)[:, None, None]
+    noisy = depth_noise(h, altitude, noise, rng.standard_normal(h.shape, np.float32))
+    return dataclasses.replace(images, height=noisy)
 
 
 def depth_robustness(segmenter: BiSeNetSegmenter, images: ImageSet, cfg: Config | None = None) -> dict:
