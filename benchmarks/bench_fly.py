@@ -1,11 +1,12 @@
 """The main job, ``landsite fly``, on the default 1 km^2 city: wall time in total and per stage.
 
-Each run is a fresh process (``python -m landsite.cli fly --seed 1 --out DIR``) with its own city
-cache (``$LANDSITE_CACHE``): **cold** generates and caches the city, **warm** loads it. The oracle is
-timed cold and warm, and so is BiSeNet when its shipped weights exist (its cold run starts from an
-empty cache of its own). Per stage (render, segment, trials, belief, plan, flight, io) the seconds
-come from ``mission.json``; each stage is also given as a share of its run's wall time, and each
-total against the warm oracle run measured here.
+Each run is :func:`landsite.experiments.fly_mission` (what ``landsite fly`` calls) in a fresh
+interpreter (``multiprocessing`` spawn) with its own city cache (``$LANDSITE_CACHE``): **cold**
+generates and caches the city, **warm** loads it. The oracle is timed cold and warm, and so is
+BiSeNet when its shipped weights exist (its cold run starts from an empty cache of its own). Per
+stage (render, segment, trials, belief, plan, flight, io) the seconds come from the record; each
+stage is also given as a share of its run's wall time, and each total against the warm oracle run
+measured here. The wall time includes the interpreter's start and imports, as a user's run does.
 Targets (warm): under 30 s with the oracle, under 5 minutes with BiSeNet.
 
 Run: ``python -m benchmarks fly``.
@@ -13,10 +14,8 @@ Run: ``python -m benchmarks fly``.
 
 from __future__ import annotations
 
-import json
+import multiprocessing
 import os
-import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -27,16 +26,26 @@ SEED = 1
 TARGETS = {"oracle": 30.0, "bisenet": 300.0}
 
 
+def _child(out: str, cache: str, sensor: str, queue) -> None:
+    os.environ["LANDSITE_CACHE"] = cache
+    from landsite.config import load_config
+    from landsite.experiments import fly_mission
+
+    queue.put(fly_mission(load_config(), SEED, sensor=sensor, out=out))
+
+
 def _fly(out: Path, cache: Path, sensor: str) -> tuple[float, dict]:
-    env = dict(os.environ, LANDSITE_CACHE=str(cache))
+    ctx = multiprocessing.get_context("spawn")
+    queue = ctx.Queue()
     t0 = time.perf_counter()
-    cmd = [sys.executable, "-m", "landsite.cli", "fly", "--seed", str(SEED), "--sensor", sensor,
-           "--out", str(out)]
-    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
+    proc = ctx.Process(target=_child, args=(str(out), str(cache), sensor, queue))
+    proc.start()
+    record = queue.get()
+    proc.join()
     wall = time.perf_counter() - t0
-    if proc.returncode != 0:
-        raise RuntimeError(f"landsite fly --sensor {sensor} failed:\n{proc.stderr[-3000:]}")
-    return wall, json.loads((out / "mission.json").read_text())
+    if proc.exitcode != 0:
+        raise RuntimeError(f"fly_mission --sensor {sensor} failed with exit code {proc.exitcode}")
+    return wall, record
 
 
 def _report(results: Results, name: str, wall: float, rec: dict, sensor: str, base: float | None,
@@ -52,7 +61,7 @@ def _report(results: Results, name: str, wall: float, rec: dict, sensor: str, ba
 
 
 def main(results: Results) -> None:
-    from landsite.mission.run import default_sensor
+    from landsite.experiments.missions import default_sensor
 
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)

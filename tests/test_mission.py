@@ -16,7 +16,7 @@ import pytest
 from landsite.cli import main
 from landsite.config import load_config
 from landsite.errors import ConfigError, FileFormatError
-from landsite.experiments.evaluate import evaluate_touchdown, with_verdict
+from landsite.experiments.evaluate import judge
 from landsite.grid import Grid
 from landsite.labels import label_id
 from landsite.mission.reachability import check_reachability, reachability
@@ -46,7 +46,7 @@ def fly(cfg, seed: int, sim=None, **kw) -> tuple[dict, Mission]:
     mission = Mission(cfg, sim, OracleSegmenter(sim, cfg, seed=seed), seed=seed, sensor="oracle", **kw)
     rec = mission.run()
     assert rec["site_safe"] is None  # the mission itself never knows the truth
-    return with_verdict(rec, evaluate_touchdown(sim, rec)), mission
+    return judge(sim, rec), mission
 
 
 # ---- a hand-built world: two plazas, a tower between them ------------------------------------
@@ -106,6 +106,7 @@ def world_sim(cfg, transients=None) -> EmbeddedSimulator:
 def _strip(record: dict) -> dict:
     out = dict(record)
     out.pop("compute_s")
+    out.pop("wall_s", None)
     return out
 
 
@@ -234,7 +235,7 @@ def test_resume_gives_the_same_record(tmp_path, stop_at, world_ref):
     m.resume()
     assert len(m.frames) == stop_at - 1
     rec = m.run()
-    rec = with_verdict(rec, evaluate_touchdown(sim, rec))
+    rec = judge(sim, rec)
     assert _strip(rec) == _strip(ref)
     assert np.array_equal(m.planner.obstacle_height, world_ref[1].planner.obstacle_height)
     assert len(m.thumbs) == len(rec["frames"])
@@ -423,8 +424,8 @@ def test_the_mission_builds_its_evidence_for_the_belief_model():
     cfg = _cfg(WORLD_CFG, {"mission": {"belief": "binomial"}})
     sim = world_sim(cfg)
     m = Mission(cfg, sim, OracleSegmenter(sim, cfg), seed=0)
-    assert [lv.theta for lv in m.ledger.levels] == [0.0] * 6  # independent trials: theta = 0
-    assert [lv.hit for lv in m.ledger.levels] == [cfg.sensing.hit] * 6
+    # the paper's conjugate update: independent, error-free trials (theta 0, hit 1, false alarm 0)
+    assert [(lv.theta, lv.hit, lv.false_alarm) for lv in m.ledger.levels] == [(0.0, 1.0, 0.0)] * 6
     assert m.pipeline.ledger is m.ledger and m.pipeline.belief is m.belief
     gbd = Mission(_cfg(WORLD_CFG), sim, OracleSegmenter(sim, cfg), seed=0)
     assert {lv.theta for lv in gbd.ledger.levels} == {cfg.sensing.theta}
@@ -432,7 +433,7 @@ def test_the_mission_builds_its_evidence_for_the_belief_model():
 
 def test_make_segmenter_passes_the_segmentation_configuration(monkeypatch):
     import landsite.segmentation.bisenet as bisenet
-    from landsite.mission.run import make_segmenter
+    from landsite.experiments.missions import make_segmenter
 
     got = {}
 

@@ -66,8 +66,9 @@ def test_check_simulator_on_a_hand_built_world(cfg):
     sim = EmbeddedSimulator(cfg, 0, city=tower_world())
     assert isinstance(sim, Simulator)
     done = check_simulator(sim, seed=4)
-    assert done[-1] == "reset(seed) is deterministic" and len(done) == 8
+    assert done[-1] == "reset(seed) is deterministic" and len(done) == 9
     assert "touchdown_truth() verdict on the touchdown footprint only" in done
+    assert "cells_truth() of grid cells at a past time" in done
 
 
 def test_check_simulator_on_a_seeded_city(small_cfg, small_city):

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 from pathlib import Path
 
 from landsite.errors import LandsiteError
@@ -393,6 +394,8 @@ def _add_capture(sub) -> None:
 
 
 def _add_fly(sub) -> None:
+    from landsite.experiments.strategies import STRATEGIES
+
     p = sub.add_parser(
         "fly",
         help="fly a landing mission over the embedded city (the main job)",
@@ -400,10 +403,11 @@ def _add_fly(sub) -> None:
                     "the search region from the highest level, keep the still-feasible cells level "
                     "by level, confirm a k x k site at the lowest level, hover over it to check "
                     "again, and land. Writes mission.json (outcome, site, truth at the true "
-                    "touchdown, per-level numbers, costs, compute time per stage, the decision "
-                    "log), report.html (self-contained) and descent.gif into --out; the mission "
-                    "state is saved after every frame under --out/state, so an interrupted "
-                    "mission continues with --resume.",
+                    "touchdown and on the declared site, per-level numbers, costs, compute time per "
+                    "stage, the decision log), report.html (self-contained) and descent.gif into "
+                    "--out; the mission state is saved after every frame under --out/state, so an "
+                    "interrupted mission continues with --resume. --strategy flies one of the "
+                    "evaluation's other strategies instead.",
     )
     p.add_argument("--seed", type=int, default=0, help="city and mission seed (default 0)")
     p.add_argument("--config", type=Path, metavar="FILE", help="TOML file overlaid on the defaults")
@@ -411,54 +415,37 @@ def _add_fly(sub) -> None:
                    help="segmenter: bisenet (the shipped weights) or oracle (truth degraded like a "
                         "net); default: bisenet when its shipped weights exist, else oracle")
     p.add_argument("--belief", choices=("gbd", "binomial"), default=None,
-                   help="belief model (default: mission.belief of the configuration, gbd)")
+                   help="belief model (default: mission.belief of the configuration, gbd; binomial is "
+                        "the paper's conjugate update)")
+    p.add_argument("--strategy", choices=tuple(STRATEGIES), default="ours",
+                   help="flight computer: " + "; ".join(f"{s.name}: {s.summary}"
+                                                        for s in STRATEGIES.values()))
     p.add_argument("--out", type=Path, default=Path("out/fly"), metavar="DIR",
                    help="output directory (default out/fly)")
     p.add_argument("--resume", action="store_true",
                    help="continue the mission saved in --out/state (same seed, sensor, belief, config)")
 
     def run(args) -> int:
-        import shutil
-
         from rich.console import Console
 
-        from landsite.config import load_config, replace
-        from landsite.files import check_writable_dir
-        from landsite.mission.reachability import check_reachability
-        from landsite.mission.run import Mission, default_sensor, make_segmenter
+        from landsite.config import load_config
+        from landsite.experiments.missions import fly_mission
 
         cfg = load_config(args.config)
-        if args.belief:
-            cfg = replace(cfg, mission={"belief": args.belief})
-        out = check_writable_dir(args.out)  # before flying
-        reach = check_reachability(cfg)
-        state_dir = out / "state"
-        if args.resume and not (state_dir / "state.json").exists():
-            from landsite.errors import InputError
-
-            raise InputError(f"--resume: no saved mission in {str(state_dir)!r}")
-        sensor = args.sensor or default_sensor(cfg)
-        weights = cfg.segmentation.weights
-        if sensor == "bisenet" and weights is not None and not Path(weights).is_file():
-            from landsite.errors import InputError
-
-            raise InputError(f"segmentation.weights = {weights!r} is not a file (a BiSeNet .pt beside "
-                             "its .json sidecar)")
         console = Console(stderr=True, soft_wrap=True)
-        console.print(f"[bold]landsite fly[/]: seed {args.seed}, sensor [bold]{sensor}[/]"
-                      f"{'' if args.sensor else ' (default)'}, belief {cfg.mission.belief}, levels "
-                      f"{', '.join(f'{h:g}' for h in cfg.mission.levels)} m, tau_land "
-                      f"{cfg.mission.tau_land:g} (best reachable site {reach.best.best_site_score:.3f})")
-        if not args.resume and state_dir.exists():
-            shutil.rmtree(state_dir)
-        from landsite.sim.embedded import EmbeddedSimulator
-
-        with console.status("building the city ..."):
-            sim = EmbeddedSimulator(cfg, args.seed, truth_at_capture=sensor == "oracle")
-            segmenter = make_segmenter(sensor, sim, cfg, args.seed)
 
         def progress(event: str, info: dict) -> None:
-            if event == "level":
+            if event == "start":
+                what = (f"belief {info['belief']}, levels {', '.join(f'{h:g}' for h in info['levels'])} m, "
+                        f"tau_land {info['tau_land']:g} (best reachable site {info['best_site_score']:.3f})"
+                        if "levels" in info else f"strategy {info['strategy']}")
+                console.print(f"[bold]landsite fly[/]: seed {info['seed']}, sensor [bold]{info['sensor']}[/]"
+                              f"{'' if args.sensor or not info['uses_network'] else ' (default)'}, {what}")
+            elif event == "build":
+                console.print("building the city ...")
+            elif event == "resume":
+                console.print("replaying the saved mission ...")
+            elif event == "level":
                 if info.get("kind") == "sites":
                     return
                 console.print(f"[cyan]pass {info.get('pass')} level {info.get('level')}[/] at "
@@ -475,38 +462,110 @@ def _add_fly(sub) -> None:
                 console.print(f"  [yellow]{info['from']} -> {info['to']}[/] ({info['event']}): {info['why']}",
                               highlight=False)
 
-        mission = Mission(cfg, sim, segmenter, seed=args.seed, sensor=sensor, state_dir=state_dir,
-                          progress=progress)
-        if args.resume:
-            with console.status("replaying the saved mission ..."):
-                mission.resume()
         try:
-            record = mission.run()
+            record = fly_mission(cfg, args.seed, sensor=args.sensor, belief=args.belief,
+                                 strategy=args.strategy, out=args.out, progress=progress,
+                                 resume=args.resume)
         except KeyboardInterrupt:
-            console.print(f"[red]interrupted[/]: the mission state is saved in {state_dir}; continue "
-                          f"with: landsite fly --seed {args.seed} --out {out} --resume"
+            console.print(f"[red]interrupted[/]: the mission state is saved in {args.out / 'state'}; "
+                          f"continue with: landsite fly --seed {args.seed} --out {args.out} --resume"
                           + (f" --config {args.config}" if args.config else "")
-                          + (f" --sensor {sensor}" if args.sensor else "")
-                          + (f" --belief {args.belief}" if args.belief else ""))
+                          + (f" --sensor {args.sensor}" if args.sensor else "")
+                          + (f" --belief {args.belief}" if args.belief else "")
+                          + (f" --strategy {args.strategy}" if args.strategy != "ours" else ""))
             raise
-        from landsite.experiments.evaluate import evaluate_touchdown, with_verdict
-        from landsite.report.mission import write_outputs
-
-        # the evaluator, after the mission: truth at the true touchdown footprint
-        record = with_verdict(record, evaluate_touchdown(sim, record))
-        with console.status("writing the report ..."):
-            paths = write_outputs(out, mission, sim, record)
         site, td, fl = record["site"], record["touchdown"], record["flight"]
+        score = "" if site is None or site.get("score") is None else f", score {site['score']:.3f}"
         console.print(f"[bold]outcome: {record['outcome']}[/]"
-                      + (f", site ({site['x']:.1f}, {site['y']:.1f}) m, score {site['score']:.3f}"
-                         if site else "")
+                      + (f", site ({site['x']:.1f}, {site['y']:.1f}) m{score}" if site else "")
                       + (f", truth at touchdown: {'SAFE' if td['site_safe'] else 'UNSAFE'}"
-                         f" (error {td['error_m']:.2f} m)" if td else ""))
+                         f" (error {td['error_m']:.2f} m)" if td else "")
+                      + (f"; declared site {record['site_cells_safe']}/{len(site['cells'])} cells truly safe"
+                         if record.get("site_cells_safe") is not None else ""))
         stages = ", ".join(f"{k} {v:.1f}" for k, v in record["compute_s"].items() if k != "total")
         console.print(f"flight {fl['time_s']:.0f} s, {fl['path_length_m']:.0f} m, "
                       f"{fl['energy_j'] / 1e3:.1f} kJ, {fl['frames']} frames; compute "
-                      f"{record['compute_s']['total']:.1f} s ({stages}); sensor {sensor}")
-        console.print("wrote " + ", ".join(str(v) for v in paths.values()))
+                      f"{record['compute_s']['total']:.1f} s ({stages}); sensor {record['sensor']}")
+        console.print("wrote " + ", ".join(record["outputs"].values()))
+        return 0
+
+    p.set_defaults(func=run)
+
+
+def _add_evaluate(sub) -> None:
+    from landsite.experiments.strategies import STRATEGIES
+
+    p = sub.add_parser(
+        "evaluate",
+        help="fly every strategy on the same seeded missions (Monte Carlo, on Dask)",
+        description="Fly --runs missions (seeds --seed-start ...) of each strategy with the same "
+                    "simulator, sensor and evaluator, on a Dask LocalCluster of --workers processes "
+                    "(or a running scheduler), and write results.parquet (one row per strategy and "
+                    "seed), summary.md (rates with 95%% Clopper-Pearson bounds, costs against the "
+                    "omniscient floor, the reliability of the declared score) and plots into --out. "
+                    "The omniscient floor is always flown beside the strategies asked for. An "
+                    "interrupted evaluation continues with --resume, which may also add seeds or "
+                    "strategies. Strategies: " + "; ".join(f"{s.name}: {s.summary}"
+                                                            for s in STRATEGIES.values()),
+    )
+    p.add_argument("--strategies", required=True, metavar="LIST",
+                   help=f"comma-separated strategies ({', '.join(STRATEGIES)})")
+    p.add_argument("--runs", type=int, required=True, metavar="N", help="missions per strategy (seeds)")
+    p.add_argument("--seed-start", type=int, required=True, metavar="S", help="first seed")
+    p.add_argument("--sensor", choices=("oracle", "bisenet"), required=True,
+                   help="segmenter of the strategies that use one")
+    p.add_argument("--city-size", type=float, metavar="M", help="city edge (m): city.size_m")
+    p.add_argument("--config", type=Path, metavar="FILE", help="TOML file overlaid on the defaults")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, default=2, metavar="K",
+                       help="processes of the local Dask cluster (default 2; 0: no Dask, in this process)")
+    where.add_argument("--scheduler", metavar="ADDRESS",
+                       help="a running Dask scheduler, e.g. tcp://10.0.0.5:8786 (its workers need landsite)")
+    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="evaluation directory")
+    p.add_argument("--resume", action="store_true", help="continue the evaluation in --out")
+
+    def run(args) -> int:
+        from landsite.config import load_config, replace
+        from landsite.experiments.montecarlo import Plan, evaluate
+        from landsite.experiments.summary import outcome_class, summarise
+
+        cfg = load_config(args.config)
+        if args.city_size is not None:
+            cfg = replace(cfg, city={"size_m": args.city_size})
+        plan = Plan.make(args.strategies, args.runs, args.seed_start, args.sensor, cfg)
+        started = time.perf_counter()
+        first = {}
+
+        def progress(done: int, total: int, row) -> None:
+            if row is None:
+                first["done"] = done
+                print(f"landsite evaluate: {total} missions ({', '.join(plan.strategies)} x "
+                      f"{len(plan.seeds)} seeds, sensor {plan.sensor}), {done} already flown; "
+                      + (f"scheduler {args.scheduler}" if args.scheduler else
+                         f"{args.workers} workers" if args.workers else "in this process"),
+                      file=sys.stderr, flush=True)
+                return
+            now = done - first["done"]
+            rate = (time.perf_counter() - started) / max(now, 1)
+            eta = rate * (total - done)
+            what = outcome_class(row).replace("_", " ")
+            print(f"  {done}/{total} {row['strategy']} seed {row['seed']}: {what}"
+                  + (f", {row['flight_time_s']:.0f} s flown" if row["flight_time_s"] is not None else "")
+                  + f" (ETA {int(eta // 3600)}:{int(eta % 3600 // 60):02d}:{int(eta % 60):02d})",
+                  file=sys.stderr, flush=True)
+
+        result = evaluate(plan, args.out, workers=args.workers, scheduler=args.scheduler,
+                          resume=args.resume, progress=progress)
+        for s in summarise(result.rows):
+            print(f"{s.strategy:<12} {s.missions:>5} missions: landed safe {s.rate('landed_safe'):.1%}, "
+                  f"unsafe {s.rate('landed_unsafe'):.1%} (95% upper {s.unsafe_upper95:.2%}), no site "
+                  f"{s.rate('no_site'):.1%}; median time {s.time_median_s:.0f} s "
+                  f"({s.ratio_median:.1f}x omniscient)")
+        print(f"wrote {', '.join(str(p) for p in result.files.values())}")
+        if result.errors:
+            print(f"landsite evaluate: {len(result.errors)} missions raised an error (see "
+                  f"{args.out / 'summary.md'}); --resume flies them again", file=sys.stderr)
+            return 1
         return 0
 
     p.set_defaults(func=run)
@@ -514,7 +573,7 @@ def _add_fly(sub) -> None:
 
 #: Every subcommand, in the order ``--help`` lists them.
 COMMANDS = [_add_config, _add_prior, _add_dataset, _add_train_segmenter, _add_city, _add_capture,
-            _add_fly]
+            _add_fly, _add_evaluate]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -166,8 +166,9 @@ class MissionConfig(Section):
     max_sites: int = param(5, "", "hover checks of declared sites per search pass before giving up",
                            ge=1, le=1000)
     belief: Literal["gbd", "binomial"] = param(
-        "gbd", "", "belief model: gbd (correlated trials across levels, sensing theta) or binomial "
-        "(independent trials, theta = 0)")
+        "gbd", "", "belief model: gbd (correlated trials across levels with the sensing section's "
+        "theta, hit and false-alarm rates) or binomial (the paper's conjugate Beta-Binomial update: "
+        "independent, error-free trials, theta 0, hit 1, false alarm 0)")
 
     @field_validator("levels")
     @classmethod
@@ -302,8 +303,9 @@ class SensingConfig(Section):
     def level_models(self, n_levels: int, belief: str = "gbd") -> list[tuple[float, float, float]]:
         """(theta, hit, false_alarm) for each of ``n_levels`` levels; scalars are broadcast.
 
-        ``belief`` is the mission's belief model: "binomial" (independent trials) sets every theta
-        to 0, "gbd" keeps the configured ones. Raises :class:`ConfigError` when a list does not have
+        ``belief`` is the mission's belief model: "binomial" is the paper's conjugate Beta-Binomial
+        update (theta 0, hit 1, false alarm 0 at every level, whatever is configured), "gbd" keeps
+        the configured ones. Raises :class:`ConfigError` when a list does not have
         one entry per level, or when a level's false-alarm rate is not below its hit rate.
         """
         if not isinstance(n_levels, int) or n_levels < 1:
@@ -326,7 +328,7 @@ class SensingConfig(Section):
                 raise ConfigError(f"level {n + 1}: sensing.false_alarm = {f!r} must be below sensing.hit "
                                   f"= {d!r}")
         if belief == "binomial":
-            models = [(0.0, d, f) for _, d, f in models]
+            models = [(0.0, 1.0, 0.0)] * n_levels
         return models
 
 

@@ -32,6 +32,10 @@ class SimulatorError(LandsiteError, RuntimeError):
     """The simulator (embedded or AirSim) could not do what was asked."""
 
 
+class SchedulerError(LandsiteError, ConnectionError):
+    """A service landsite was told to use (a Dask scheduler) did not answer."""
+
+
 class MissingDependencyError(LandsiteError, ImportError):
     """An optional dependency is not installed; the message says which extra provides it."""
 

@@ -42,6 +42,14 @@ def write_text_atomic(path: str | os.PathLike, text: str) -> None:
     write_bytes_atomic(path, text.encode("utf-8"))
 
 
+def write_json_atomic(path: str | os.PathLike, data) -> Path:
+    """Write ``data`` as indented JSON (UTF-8, one trailing newline) to ``path`` atomically; return it."""
+    import json
+
+    write_text_atomic(path, json.dumps(data, indent=1) + "\n")
+    return Path(path)
+
+
 #: Default size limit of the cache directory (GiB); ``$LANDSITE_CACHE_MAX_GB`` overrides it.
 CACHE_MAX_GB = 4.0
 #: The cache's files (cities and their lighting layers): only these are ever trimmed.
@@ -70,6 +78,25 @@ def mark_used(path: str | os.PathLike) -> None:
         os.utime(path)
 
 
+@contextlib.contextmanager
+def cache_lock(path: str | os.PathLike) -> Iterator[None]:
+    """Hold an exclusive advisory lock on cache entry ``path`` (a ``.lock`` file beside it).
+
+    Processes that build the same entry at once (two workers of an evaluation flying the same city)
+    take turns: the second waits, then finds the entry the first wrote instead of building it again.
+    """
+    import fcntl
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path.with_name(path.name + ".lock"), "a") as fh:
+        fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
+
+
 def trim_cache(keep: str | os.PathLike, max_bytes: int | None = None) -> list[Path]:
     """Delete the least recently used cache files beside ``keep`` until they total <= ``max_bytes``.
 
@@ -95,6 +122,8 @@ def trim_cache(keep: str | os.PathLike, max_bytes: int | None = None) -> list[Pa
             with contextlib.suppress(FileNotFoundError):
                 f.unlink()
                 removed.append(f)
+            with contextlib.suppress(FileNotFoundError):
+                f.with_name(f.name + ".lock").unlink()  # its lock (cache_lock), if it had one
     return removed
 
 

@@ -1,20 +1,30 @@
-"""The evaluator: truth at the true touchdown footprint of a finished mission (DESIGN.md, Truth).
+"""The evaluator: truth at the true touchdown footprint, and on the declared site (DESIGN.md, Truth).
 
-The mission loop (``landsite.mission``) is truth-free: its record holds the outcome, the declared
-site and the true touchdown point the simulator reported, and ``site_safe`` stays None. The verdict
-comes from here, after the mission ended, through the simulator's evaluator-only truth access
-(``touchdown_truth``, which judges the footprint with :func:`landsite.world.truth.footprint_truth`)::
+Every strategy's flight computer is truth-free (the omniscient floor aside): its record holds the
+outcome, the declared site and the true touchdown point the simulator reported, and the verdicts
+stay None. They come from here, after the mission ended, through the simulator's evaluator-only
+truth access::
 
     record = Mission(cfg, sim, segmenter, seed=seed).run()
-    record = with_verdict(record, evaluate_touchdown(sim, record))
+    record = judge(sim, record)
 
-:func:`with_verdict` writes ``site_safe`` and the failed tests into a copy of the record, which the
-CLI then writes to ``mission.json`` once.
+Two verdicts, kept apart:
+
+* **the touchdown** (``site_safe``, and ``failed`` / ``surface_label`` in ``touchdown``): the true
+  footprint where the drone came down, judged by :func:`landsite.world.truth.footprint_truth`
+  (``touchdown_truth``). A mission is counted unsafe when this is unsafe.
+* **the decision** (``site_cells_safe``, ``site_cells_safe_touchdown``, ``site_truly_safe``): how
+  many of the declared site's k x k cells were truly safe (:func:`landsite.world.truth.cells_safe`,
+  ``cells_truth``) when the site was declared, and when the drone touched down. A declared site
+  that was not wholly safe when it was declared is a false accept of the decision, even when the
+  touchdown itself was lucky.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+
+import numpy as np
 
 from landsite.errors import InputError
 
@@ -41,6 +51,30 @@ class TouchdownVerdict:
     def as_dict(self) -> dict:
         """Plain JSON-able fields."""
         return {"site_safe": self.site_safe, "failed": list(self.failed), "surface_label": self.surface_label}
+
+
+@dataclass(frozen=True)
+class SiteVerdict:
+    """Truth of the declared site's cells.
+
+    Attributes
+    ----------
+    cells : int
+        Cells of the site (k x k).
+    safe_at_declaration : int
+        Of them, truly safe when the site was declared.
+    safe_at_touchdown : int or None
+        Truly safe when the drone touched down (None: it did not touch down there).
+    """
+
+    cells: int
+    safe_at_declaration: int
+    safe_at_touchdown: int | None
+
+    @property
+    def truly_safe(self) -> bool:
+        """Every cell of the site was truly safe when it was declared."""
+        return self.safe_at_declaration == self.cells
 
 
 def evaluate_touchdown(sim, record: dict) -> TouchdownVerdict | None:
@@ -70,18 +104,59 @@ def evaluate_touchdown(sim, record: dict) -> TouchdownVerdict | None:
     return TouchdownVerdict(bool(truth.safe), tuple(truth.failed), int(truth.majority_label))
 
 
-def with_verdict(record: dict, verdict: TouchdownVerdict | None) -> dict:
-    """A copy of ``record`` with the verdict: ``site_safe``, and ``failed`` / ``surface_label`` in
-    ``touchdown``."""
+def evaluate_site(sim, record: dict) -> SiteVerdict | None:
+    """The verdict on the declared site's cells, or None without a declared site (or a simulator
+    that cannot judge cells).
+
+    The site's ``cells`` ([i, j] of the belief grid) are judged at its ``declared_time_s`` and, if
+    the drone touched down, at the touchdown's ``time_s``.
+    """
+    if not isinstance(record, dict):
+        raise InputError(f"record must be a mission record (dict), got {type(record).__name__}")
+    site = record.get("site")
+    if site is None:
+        return None
+    try:
+        ij = np.asarray(site["cells"], dtype=np.int64).reshape(-1, 2)
+        t_declared = float(site["declared_time_s"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InputError(f"the record's site has no cells and declaration time: {exc!r}") from None
+    if ij.size == 0:
+        raise InputError("the record's declared site has no cells")
+    flat = ij[:, 0] * sim.grid.cols + ij[:, 1]
+    at_declaration = sim.cells_truth(flat, t_declared)
+    if at_declaration is None:
+        return None
+    td = record.get("touchdown")
+    at_touchdown = None
+    if td is not None and not td.get("collision") and td.get("time_s") is not None:
+        at_touchdown = int(np.count_nonzero(sim.cells_truth(flat, float(td["time_s"]))))
+    return SiteVerdict(int(flat.size), int(np.count_nonzero(at_declaration)), at_touchdown)
+
+
+def with_verdict(record: dict, verdict: TouchdownVerdict | None, site: SiteVerdict | None = None) -> dict:
+    """A copy of ``record`` with the verdicts: ``site_safe`` (touchdown), and ``failed`` /
+    ``surface_label`` in ``touchdown``; ``site_cells_safe``, ``site_cells_safe_touchdown`` and
+    ``site_truly_safe`` (the declared site; None without one)."""
     out = dict(record)
     if verdict is None:
         if record.get("touchdown") is not None:
             raise InputError("the record has a touchdown but no verdict was given")
         out["site_safe"] = None
-        return out
-    if record.get("touchdown") is None:
-        raise InputError("a verdict was given for a record without a touchdown")
-    out["site_safe"] = verdict.site_safe
-    out["touchdown"] = {**record["touchdown"], "site_safe": verdict.site_safe, "failed": list(verdict.failed),
-                        "surface_label": verdict.surface_label}
+    else:
+        if record.get("touchdown") is None:
+            raise InputError("a verdict was given for a record without a touchdown")
+        out["site_safe"] = verdict.site_safe
+        out["touchdown"] = {**record["touchdown"], "site_safe": verdict.site_safe,
+                            "failed": list(verdict.failed), "surface_label": verdict.surface_label}
+    if site is not None and record.get("site") is None:
+        raise InputError("a site verdict was given for a record without a declared site")
+    out["site_cells_safe"] = None if site is None else site.safe_at_declaration
+    out["site_cells_safe_touchdown"] = None if site is None else site.safe_at_touchdown
+    out["site_truly_safe"] = None if site is None else site.truly_safe
     return out
+
+
+def judge(sim, record: dict) -> dict:
+    """``record`` with both verdicts (:func:`evaluate_touchdown`, :func:`evaluate_site`) from ``sim``."""
+    return with_verdict(record, evaluate_touchdown(sim, record), evaluate_site(sim, record))

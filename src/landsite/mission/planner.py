@@ -709,6 +709,21 @@ def plan_coverage(order: np.ndarray, required: np.ndarray, grid: Grid, half: tup
 # --------------------------------------------------------------------------------------------
 
 
+def destination(cfg, grid: Grid) -> tuple[float, float]:
+    """(x, y) m of the mission's destination: ``mission.destination_x/y``, the area centre by default.
+
+    Raises :class:`InputError` for a destination outside the area of ``grid``.
+    """
+    m = cfg.mission
+    dest = (grid.x0 + grid.width / 2.0 if m.destination_x is None else float(m.destination_x),
+            grid.y0 + grid.height / 2.0 if m.destination_y is None else float(m.destination_y))
+    x_min, y_min, x_max, y_max = grid.bounds
+    if not (x_min <= dest[0] <= x_max and y_min <= dest[1] <= y_max):
+        raise InputError(f"mission destination ({dest[0]:g}, {dest[1]:g}) m is outside the area "
+                         f"[{x_min:g}, {x_max:g}] x [{y_min:g}, {y_max:g}] m")
+    return dest
+
+
 @dataclass(frozen=True)
 class PlannerSpec:
     """Everything the planner needs, as plain numbers and arrays (no simulator, no truth).
@@ -818,12 +833,7 @@ class PlannerSpec:
                     survey_mask: np.ndarray | None = None) -> PlannerSpec:
         """The spec of a :class:`~landsite.config.Config` over ``grid`` with the prior DSM."""
         m, fl, cam = cfg.mission, cfg.flight, cfg.camera
-        dest = (grid.x0 + grid.width / 2.0 if m.destination_x is None else m.destination_x,
-                grid.y0 + grid.height / 2.0 if m.destination_y is None else m.destination_y)
-        x_min, y_min, x_max, y_max = grid.bounds
-        if not (x_min <= dest[0] <= x_max and y_min <= dest[1] <= y_max):
-            raise InputError(f"mission destination ({dest[0]:g}, {dest[1]:g}) m is outside the area "
-                             f"[{x_min:g}, {x_max:g}] x [{y_min:g}, {y_max:g}] m")
+        dest = destination(cfg, grid)
         return cls(
             grid=grid, obstacle_height=obstacle_height,
             intrinsics=Intrinsics.from_hfov(cam.width, cam.height, math.radians(cam.hfov_deg)),
@@ -1331,6 +1341,7 @@ class MissionPlanner:
             self.sites_tried += 1
             self.site = site
             entry = {"pass": self.pass_ + 1, **site.as_dict(), "declared": True,
+                     "time_s": round(self.time_s, 3),
                      "why": f"every cell confirmed at {s.levels[-1]:g} m and score {site.score:.4f} >= "
                             f"tau_land {s.tau_land:g}"}
             self.site_log.append(entry)
@@ -1395,6 +1406,13 @@ class MissionPlanner:
         entry["why"] += (f"; hover check failed: {int((o == 0).sum())} cells failed, "
                          f"{int((o < 0).sum())} unseen")
         return self._next_site(np.asarray(position, dtype=np.float64))
+
+    @property
+    def declared_time_s(self) -> float | None:
+        """Flight time (s) at which the current site was declared (None without a site)."""
+        if self.site is None:
+            return None
+        return next(e["time_s"] for e in reversed(self.site_log) if e["declared"])
 
     @property
     def landing_target(self) -> tuple[float, float] | None:

@@ -92,7 +92,7 @@ class Reachability:
 
 
 def level_sensor_models(cfg) -> list[tuple[float, float, float]]:
-    """(theta, hit, false_alarm) of each mission level; theta = 0 for the binomial belief."""
+    """(theta, hit, false_alarm) of each mission level; the paper's (0, 1, 0) for the binomial belief."""
     return cfg.sensing.level_models(len(cfg.mission.levels), cfg.mission.belief)
 
 

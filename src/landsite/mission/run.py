@@ -207,11 +207,8 @@ class Mission:
         return True
 
     def _odometry(self) -> tuple[float, float, float]:
-        """(time s, distance m, energy J) of the mission so far."""
-        odo = getattr(self.sim, "odometry", None)
-        if odo is not None:
-            return tuple(float(v) for v in odo)
-        return float(self.sim.time), math.nan, math.nan
+        """(time s, distance m, energy J) of the mission so far (the simulator's ``odometry``)."""
+        return tuple(float(v) for v in self.sim.odometry)
 
     def _capture(self, cap) -> None:
         p, sim = self.planner, self.sim
@@ -337,14 +334,8 @@ class Mission:
             p.touched_down()
         t, d, e = self._odometry()
         p.update_totals(t, e, d)  # recorded; the mission has ended, nothing can abort it now
-        dest = self.spec.destination
         # the true touchdown point the simulator reports; the verdict on it is the evaluator's
-        self.touchdown = {
-            "commanded": [float(v) for v in rep.commanded], "true": [float(v) for v in rep.touchdown],
-            "error_m": float(rep.error), "collision": bool(rep.collision),
-            "distance_to_destination_m": float(math.hypot(rep.touchdown[0] - dest[0],
-                                                          rep.touchdown[1] - dest[1])),
-        }
+        self.touchdown = rep.as_record(self.spec.destination)
 
     # ---- the record --------------------------------------------------------------------
 
@@ -352,7 +343,7 @@ class Mission:
         """The mission record (mission.json): outcome, site, touchdown, levels, costs, why.
 
         ``site_safe`` is None here: the verdict is the evaluator's
-        (:func:`landsite.experiments.evaluate.evaluate_touchdown`), added by the caller. ``trajectory``
+        (:func:`landsite.experiments.evaluate.judge`), added by the caller. ``trajectory``
         holds navigation positions [t, x, y, z] only; the true touchdown point is ``touchdown.true``.
         """
         p = self.planner
@@ -373,8 +364,8 @@ class Mission:
             "belief": self.cfg.mission.belief,
             "config_digest": config_digest(self.cfg),
             "site": None if p.site is None or p.state not in (State.LANDED, State.LAND, State.COLLISION)
-            else {**p.site.as_dict(), "cells": [[int(i), int(j)] for i, j in zip(*p.site.cells(),
-                                                                                 strict=True)]},
+            else {**p.site.as_dict(), "declared_time_s": p.declared_time_s,
+                  "cells": [[int(i), int(j)] for i, j in zip(*p.site.cells(), strict=True)]},
             "site_safe": None,
             "touchdown": self.touchdown,
             "destination": list(self.spec.destination),
@@ -573,35 +564,3 @@ def _thumbnail(rgb: np.ndarray) -> np.ndarray:
     h, w = rgb.shape[:2]
     step = max(1, math.ceil(max(h, w) / THUMB_PX))
     return np.ascontiguousarray(rgb[::step, ::step])
-
-
-# --------------------------------------------------------------------------------------------
-# The main job: a mission on the embedded city
-# --------------------------------------------------------------------------------------------
-
-
-def default_sensor(cfg=None) -> str:
-    """'bisenet' when torch and BiSeNet weights are there (``segmentation.weights`` of ``cfg`` when
-    set, else the shipped ones), else 'oracle'."""
-    try:
-        from landsite.segmentation.bisenet import SHIPPED_WEIGHTS, sidecar_path
-    except ImportError:
-        return "oracle"
-    configured = None if cfg is None else cfg.segmentation.weights
-    if configured is not None:
-        return "bisenet"  # asked for by name: a missing file is an error when it is loaded, not a fallback
-    return "bisenet" if SHIPPED_WEIGHTS.exists() and sidecar_path(SHIPPED_WEIGHTS).exists() else "oracle"
-
-
-def make_segmenter(sensor: str, sim, cfg, seed: int):
-    """The segmenter called ``sensor`` ("oracle" or "bisenet") for ``sim``."""
-    if sensor == "oracle":
-        from landsite.segmentation.oracle import OracleSegmenter
-
-        return OracleSegmenter(sim, cfg, seed=seed)
-    if sensor == "bisenet":
-        from landsite.segmentation.bisenet import BiSeNetSegmenter
-
-        sc = cfg.segmentation
-        return BiSeNetSegmenter(weights=sc.weights, threads=sc.threads, batch_frames=sc.batch_frames)
-    raise InputError(f"unknown sensor {sensor!r}: use 'bisenet' or 'oracle'")

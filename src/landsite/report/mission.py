@@ -25,7 +25,7 @@ require("matplotlib", "plot")
 
 from matplotlib.patches import Patch, Rectangle  # noqa: E402
 
-from landsite.files import write_bytes_atomic, write_text_atomic  # noqa: E402
+from landsite.files import write_bytes_atomic, write_json_atomic, write_text_atomic  # noqa: E402
 from landsite.grid import Grid  # noqa: E402
 from landsite.labels import BY_ID, COLOURS  # noqa: E402
 from landsite.report.plots import X_LABEL, Y_LABEL, grid_extent, new_figure, plot_label_map  # noqa: E402
@@ -400,20 +400,18 @@ def write_descent_gif(path: str | os.PathLike, thumbs: list[np.ndarray], caption
     return Path(path)
 
 
-def write_outputs(out: str | os.PathLike, mission, sim=None, record: dict | None = None) -> dict[str, Path]:
+def write_outputs(out: str | os.PathLike, mission, record: dict | None = None, city=None) -> dict[str, Path]:
     """Write ``mission.json``, ``report.html`` and ``descent.gif`` of a finished mission into ``out``.
 
     ``record`` is the record to write (default ``mission.record()``), normally with the evaluator's
-    verdict already in it (``landsite.experiments.evaluate.with_verdict``): mission.json is written
-    once, atomically, with ``site_safe``. ``sim`` (optional) gives the true city for the preview and
-    the zoomed truth view (display only). Returns the paths written, by name.
+    verdicts already in it (``landsite.experiments.evaluate.judge``): mission.json is written
+    once, atomically. ``city`` (optional) is the true world, for the preview and the zoomed truth
+    view (display only). Returns the paths written, by name.
     """
     out = Path(out)
     record = dict(mission.record() if record is None else record)
     record["drone_radius"] = mission.cfg.flight.drone_radius
-    paths = {"mission": out / "mission.json", "report": out / "report.html"}
-    write_text_atomic(paths["mission"], json.dumps(record, indent=1) + "\n")
-    city = getattr(sim, "city", None)
+    paths = {"mission": write_json_atomic(out / "mission.json", record), "report": out / "report.html"}
     write_report(paths["report"], record, mission.report_arrays(), mission.grid, city)
     if mission.thumbs:
         caps = []
@@ -422,3 +420,4 @@ def write_outputs(out: str | os.PathLike, mission, sim=None, record: dict | None
             caps.append(f"#{f['frame_id']} {what} {f['altitude']:.0f} m  t={f['t']:.0f} s")
         paths["gif"] = write_descent_gif(out / "descent.gif", mission.thumbs, caps)
     return paths
+

@@ -37,7 +37,8 @@ def new_figure(figsize: tuple[float, float] = (6.4, 4.8), dpi: float = 100.0) ->
     return fig
 
 
-def _axes(ax, figsize=(6.4, 4.8)):
+def figure_axes(ax, figsize=(6.4, 4.8)):
+    """(figure, axis): those of ``ax``, or a new figure of ``figsize`` inches with one axis."""
     if ax is None:
         fig = new_figure(figsize)
         return fig, fig.add_subplot()
@@ -89,7 +90,7 @@ def plot_prior_curves(table: Mapping[str, tuple[float, float]], ax=None, *, kapp
 
     from landsite.belief.beta import check_shape_params
 
-    fig, ax = _axes(ax)
+    fig, ax = figure_axes(ax)
     groups: dict[tuple[float, float], list[str]] = {}
     for name in sorted(table, key=label_id):
         a, b = check_shape_params(*table[name], names=(f"alpha of {name!r}", f"beta of {name!r}"))
@@ -153,7 +154,7 @@ def plot_exceedance(p, grid: Grid, kappa: float, ax=None):
     arr = _finite_layer(p, grid, "exceedance")
     if np.any(~np.isfinite(arr) | (arr < 0) | (arr > 1)):
         raise InputError("exceedance map must hold probabilities in [0, 1]")
-    fig, ax = _axes(ax)
+    fig, ax = figure_axes(ax)
     im = _map(ax, arr, grid, f"Prior landing probability Pr(K > {kappa:g})", cmap="RdYlGn",
               vmin=0.0, vmax=1.0)
     fig.colorbar(im, ax=ax, label=f"Pr(K > {kappa:g})")
@@ -177,7 +178,7 @@ def plot_label_map(labels, grid: Grid, ax=None):
     ids = check_label_array(grid.check_layer(labels, "label map"), "label map")
     if ids.ndim != 2:
         raise InputError(f"label map must be 2-D (rows, cols), got shape {ids.shape}")
-    fig, ax = _axes(ax, (7.6, 4.8))
+    fig, ax = figure_axes(ax, (7.6, 4.8))
     _map(ax, COLOURS[ids], grid, "Prior labels")
     present = np.unique(ids)
     handles = [Patch(facecolor=COLOURS[i] / 255.0, edgecolor="0.2", label=BY_ID[int(i)].name)

@@ -172,7 +172,8 @@ class LevelLedger:
     @classmethod
     def from_config(cls, grid: Grid, cfg) -> LevelLedger:
         """The ledger of a :class:`~landsite.config.Config`: its ``mission.levels`` and the sensor model
-        of each (``sensing.level_models`` with ``mission.belief``: theta = 0 for the binomial belief).
+        of each (``sensing.level_models`` with ``mission.belief``: theta 0, hit 1, false alarm 0 for
+        the binomial belief).
         """
         s = cfg.sensing
         return cls(grid, cls.config_levels(cfg), tolerance=s.level_tolerance,
@@ -181,7 +182,7 @@ class LevelLedger:
     @staticmethod
     def config_levels(cfg) -> tuple[LevelModel, ...]:
         """The levels of a :class:`~landsite.config.Config`: ``mission.levels`` with the sensor model of
-        each for ``mission.belief`` (theta = 0 for the binomial belief)."""
+        each for ``mission.belief`` (theta 0, hit 1, false alarm 0 for the binomial belief)."""
         m = cfg.mission
         models = cfg.sensing.level_models(len(m.levels), m.belief)
         return tuple(LevelModel(h, *mod) for h, mod in zip(m.levels, models, strict=True))

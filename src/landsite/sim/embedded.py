@@ -15,6 +15,9 @@ program. One instance holds one city (``seed``); ``reset(seed)`` starts a missio
 * ``touchdown_truth(report)`` is TRUTH for the evaluator only: the verdict of
   :mod:`landsite.world.truth` on the true footprint of the last touchdown, with the transients where
   they were at touchdown.
+* ``cells_truth(cells, t)`` is TRUTH for the evaluator (and the omniscient strategy) only: the
+  verdict of :func:`landsite.world.truth.cells_safe` on belief-grid cells, with the transients where
+  they were at mission time ``t``.
 """
 
 from __future__ import annotations
@@ -30,10 +33,10 @@ from landsite.errors import ConfigError, InputError, SimulatorError
 from landsite.grid import Grid
 from landsite.sensing.camera import Frame, Intrinsics, Mount, camera_to_world
 from landsite.sim.protocol import FlightReport, TouchdownReport
-from landsite.validate import finite_vector
+from landsite.validate import finite_number, finite_vector
 from landsite.world.city import City
 from landsite.world.flight import FlightModel, Leg, surface_under
-from landsite.world.truth import FootprintTruth, footprint_truth
+from landsite.world.truth import FootprintTruth, cells_safe, footprint_truth
 
 #: Truth coverages kept for the most recent frames (each is C x H x W float32).
 _TRUTH_CACHE = 2
@@ -346,6 +349,24 @@ class EmbeddedSimulator:
         try:
             return footprint_truth(self.city, td.touchdown[0], td.touchdown[1], self.cfg.flight.drone_radius,
                                    self.cfg.truth)
+        finally:
+            self._world_at(now)
+
+    def cells_truth(self, cells, timestamp: float) -> np.ndarray:
+        """TRUTH (evaluator only): (n,) bool, each belief-grid cell (flat ids) truly safe at time ``t``.
+
+        ``timestamp`` is a mission time (s) since the reset, at most the clock now: the transients are
+        put back where they were then. Raises :class:`InputError` for a cell outside the grid or a
+        time outside [0, ``time``].
+        """
+        t = finite_number("cells_truth timestamp (s)", timestamp)
+        if not 0.0 <= t <= self.time + 1e-9:
+            raise InputError(f"cells_truth: timestamp {t:g} s is outside the mission so far "
+                             f"[0, {self.time:g}] s")
+        now = self._world_time
+        self._world_at(float(t))
+        try:
+            return cells_safe(self.city, self.grid, cells, self.cfg.truth)
         finally:
             self._world_at(now)
 

@@ -2,12 +2,14 @@
 
 Every world landsite flies in — the embedded city, AirSim — is reached only through a
 :class:`Simulator`: ``reset(seed)``, ``fly_to(position, yaw) -> FlightReport``,
-``capture() -> Frame``, ``land(position) -> TouchdownReport``, ``truth(frame)`` and
-``touchdown_truth(touchdown)``. A Frame carries what the drone senses and believes (the navigation
-pose), never truth; a TouchdownReport carries the true touchdown point and the flight's bookkeeping,
-never a verdict. The two truth methods are for the evaluator (``landsite.experiments.evaluate``) and
-the oracle sensor only: ``truth(frame)`` returns the per-pixel class coverage of a capture, and
-``touchdown_truth`` the verdict of ``landsite.world.truth`` on the true touchdown footprint.
+``capture() -> Frame``, ``land(position) -> TouchdownReport``, ``odometry``, ``truth(frame)``,
+``touchdown_truth(touchdown)`` and ``cells_truth(cells, timestamp)``. A Frame carries what the
+drone senses and believes (the navigation pose), never truth; a TouchdownReport carries the true
+touchdown point and the flight's bookkeeping, never a verdict. The truth methods are for the
+evaluator (``landsite.experiments``) and the oracle sensor only: ``truth(frame)`` returns the
+per-pixel class coverage of a capture, ``touchdown_truth`` the verdict of ``landsite.world.truth``
+on the true touchdown footprint, and ``cells_truth`` that of belief-grid cells at a past time (the
+declared site, judged as it was when it was declared).
 
 :func:`check_simulator` is the conformance test of an adapter (in the spirit of Gymnasium's
 ``check_env``): it raises :class:`~landsite.errors.SimulatorError` naming the first broken rule.
@@ -78,6 +80,15 @@ class TouchdownReport:
     timestamp: float
     collision: bool
 
+    def as_record(self, destination: tuple[float, float]) -> dict:
+        """The ``touchdown`` entry of a mission record (JSON-able), with the true touchdown point's
+        distance (m) from ``destination`` (x, y) m; no verdict."""
+        x, y, _ = self.touchdown
+        return {"commanded": [float(v) for v in self.commanded], "true": [float(v) for v in self.touchdown],
+                "error_m": float(self.error), "collision": bool(self.collision),
+                "time_s": float(self.timestamp),
+                "distance_to_destination_m": float(math.hypot(x - destination[0], y - destination[1]))}
+
 
 @runtime_checkable
 class Simulator(Protocol):
@@ -99,6 +110,10 @@ class Simulator(Protocol):
 
     @property
     def position(self) -> np.ndarray: ...
+
+    @property
+    def odometry(self) -> tuple[float, float, float]:
+        """(flight time s, path length m, energy J) since the last ``reset``."""
 
     def reset(self, seed: int) -> None:
         """Start a new mission: clock 0, drone at its start, randomness from ``seed``."""
@@ -123,6 +138,11 @@ class Simulator(Protocol):
         ``majority_label`` (int), or None when the simulator cannot judge it.
         """
 
+    def cells_truth(self, cells, timestamp: float) -> np.ndarray | None:
+        """TRUTH (evaluator only): (n,) bool, each belief-grid cell (flat ids ``cells``) truly safe
+        at mission time ``timestamp`` s (0 <= timestamp <= ``time``), or None when the simulator
+        cannot judge."""
+
     def prior_map(self) -> Any:
         """The operator's prior map on ``grid``: ``.grid``, ``.label`` and ``.height`` (rows, cols)."""
 
@@ -131,7 +151,7 @@ class Simulator(Protocol):
 # Conformance check
 # --------------------------------------------------------------------------------------------
 
-_METHODS = ("reset", "fly_to", "capture", "land", "truth", "touchdown_truth", "prior_map")
+_METHODS = ("reset", "fly_to", "capture", "land", "truth", "touchdown_truth", "cells_truth", "prior_map")
 
 
 def _fail(msg: str) -> SimulatorError:
@@ -272,7 +292,15 @@ def _episode(sim, seed: int) -> tuple[str, list[str]]:
     rep2 = sim.fly_to(p2, 0.5)
     _check_flight(rep2, t, p1, p2, sim)
     _digest(h, [rep.time, rep.distance, rep.energy, rep2.time, rep2.distance, rep2.energy])
-    done.append("fly_to() bookkeeping (time, distance, energy, clock, position)")
+    odo = sim.odometry
+    if (not isinstance(odo, tuple) or len(odo) != 3 or not all(math.isfinite(v) for v in odo)
+            or abs(odo[0] - sim.time) > 1e-9 * max(1.0, sim.time)):
+        raise _fail(f"odometry must be (time s, distance m, energy J) with time = the clock {sim.time}, "
+                    f"got {odo!r}")
+    if odo[1] < rep.distance + rep2.distance - 1e-6 or odo[2] < rep.energy + rep2.energy - 1e-6:
+        raise _fail(f"odometry {odo!r} is less than the two legs flown since reset (distance "
+                    f"{rep.distance + rep2.distance} m, energy {rep.energy + rep2.energy} J)")
+    done.append("fly_to() bookkeeping (time, distance, energy, clock, position, odometry)")
 
     f2 = sim.capture()
     check_frame(f2, k)
@@ -332,6 +360,20 @@ def _episode(sim, seed: int) -> tuple[str, list[str]]:
         _expect(SimulatorError, lambda: sim.touchdown_truth(elsewhere),
                 "touchdown_truth of a point that is not the touchdown")
     done.append("touchdown_truth() verdict on the touchdown footprint only")
+
+    probe = np.array([0, grid.size // 2, grid.size - 1], dtype=np.int64)
+    cells = sim.cells_truth(probe, 0.0)
+    if cells is not None:
+        if not isinstance(cells, np.ndarray) or cells.dtype != bool or cells.shape != probe.shape:
+            got = f"{cells.dtype} {cells.shape}" if isinstance(cells, np.ndarray) else type(cells).__name__
+            raise _fail(f"cells_truth(cells, t) must return bool {probe.shape} or None, got {got}")
+        if not np.array_equal(sim.cells_truth(probe[::-1], 0.0), cells[::-1]):
+            raise _fail("cells_truth depends on the order of the cells asked")
+        _digest(h, cells)
+        _expect(InputError, lambda: sim.cells_truth([grid.size], 0.0),
+                "cells_truth of a cell outside the grid")
+        _expect(InputError, lambda: sim.cells_truth(probe, sim.time + 1.0), "cells_truth of a future time")
+    done.append("cells_truth() of grid cells at a past time")
     return h.hexdigest(), done
 
 

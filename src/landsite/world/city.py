@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from landsite.errors import ConfigError, FileFormatError, InputError
-from landsite.files import atomic_path, mark_used, trim_cache
+from landsite.files import atomic_path, cache_lock, mark_used, trim_cache
 from landsite.grid import Grid
 from landsite.labels import TRANSIENT, check_label_array
 
@@ -398,15 +398,16 @@ def load_city(seed: int, cfg=None, cache_dir: str | os.PathLike | None = None) -
     cfg = load_config() if cfg is None else cfg
     path = cache_path(seed, cfg, cache_dir)
     key = f"{int(seed)}/{config_hash(cfg)}/{code_version()}"
-    if path.exists():
-        try:
-            city = read_city(path, key)
-        except FileFormatError:
-            pass
-        else:
-            mark_used(path)
-            return city
-    city = generate_city(seed, cfg)
-    save_city(city, path, key)
+    with cache_lock(path):  # one builder per entry; the others wait and read what it wrote
+        if path.exists():
+            try:
+                city = read_city(path, key)
+            except FileFormatError:
+                pass
+            else:
+                mark_used(path)
+                return city
+        city = generate_city(seed, cfg)
+        save_city(city, path, key)
     trim_cache(path)
     return city

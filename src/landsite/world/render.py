@@ -56,7 +56,7 @@ from numba import njit, prange
 
 from landsite.config import RenderConfig
 from landsite.errors import GeometryError, InputError
-from landsite.files import atomic_path, mark_used, trim_cache
+from landsite.files import atomic_path, cache_lock, mark_used, trim_cache
 from landsite.labels import BY_ID, NUM_CLASSES
 from landsite.sensing.camera import Intrinsics, check_transform
 from landsite.world.city import City
@@ -616,15 +616,18 @@ class Renderer:
         self._lit = np.empty((rows, cols), dtype=np.uint8)
         self._pending: list[np.ndarray] = []  # dirty boxes not yet refreshed (see update)
         key = None if cache_dir is None else self._layers_key()
-        path = None if key is None else Path(cache_dir) / f"render-{key[:24]}.npz"
-        if path is None or not self._read_layers(path, key):
+        if key is None:
             self._refresh(np.array([[0, rows, 0, cols]], dtype=np.int64))
-            if path is not None:
-                with atomic_path(path) as tmp:
-                    np.savez(tmp, key=np.array(key), **{name: getattr(self, name) for name in _CACHED_LAYERS})
-                trim_cache(path)
-        elif path is not None:
-            mark_used(path)
+            return
+        path = Path(cache_dir) / f"render-{key[:24]}.npz"
+        with cache_lock(path):  # one builder per entry; the others wait and read what it wrote
+            if self._read_layers(path, key):
+                mark_used(path)
+                return
+            self._refresh(np.array([[0, rows, 0, cols]], dtype=np.int64))
+            with atomic_path(path) as tmp:
+                np.savez(tmp, key=np.array(key), **{name: getattr(self, name) for name in _CACHED_LAYERS})
+        trim_cache(path)
 
     def _layers_key(self) -> str:
         """Hash of what the per-city layers are made from: the city's arrays, the lighting, this code."""

@@ -139,20 +139,54 @@ class CellTruth:
         return self.landable & self.no_transient & self.flat & self.clear
 
 
-def cell_truth(city: City, grid: Grid, cfg: TruthConfig | Config) -> CellTruth:
+def cell_truth(city: City, grid: Grid, cfg: TruthConfig | Config,
+               window: tuple[int, int, int, int] | None = None) -> CellTruth:
     """Each of the four truth tests for every cell of ``grid`` (see the module docstring).
 
     ``grid`` must lie inside the city area, its cells a whole number of texels on texel corners.
+    ``window`` = (i0, i1, j0, j1) restricts the tests to the cells i0 <= i < i1, j0 <= j < j1 (the
+    layers then have that shape); only the texels within the clearance of the window are read, and
+    the result equals the same slice of the whole grid's.
     """
     t = _section(cfg)
     k, r0, c0 = grid.placement_in(city.grid)
-    lab = _blocks(city.label, grid, k, r0, c0)
-    hgt = _blocks(city.height, grid, k, r0, c0)
+    i0, i1, j0, j1 = (0, grid.rows, 0, grid.cols) if window is None else (int(v) for v in window)
+    if not (0 <= i0 < i1 <= grid.rows and 0 <= j0 < j1 <= grid.cols):
+        raise InputError(f"cell window {window!r} is not a non-empty (i0, i1, j0, j1) inside the "
+                         f"{grid.rows} x {grid.cols} grid")
+    sub = Grid(grid.x0 + j0 * grid.cell_size, grid.y0 + i0 * grid.cell_size, grid.cell_size,
+               i1 - i0, j1 - j0, grid.crs)
+    r0, c0 = r0 + i0 * k, c0 + j0 * k
+    pad = math.ceil(t.clearance / city.texel) + 1  # obstacles farther than this cannot matter
+    a0, a1 = max(r0 - pad, 0), min(r0 + sub.rows * k + pad, city.grid.rows)
+    b0, b1 = max(c0 - pad, 0), min(c0 + sub.cols * k + pad, city.grid.cols)
+    lab = _blocks(city.label, sub, k, r0, c0)
+    hgt = _blocks(city.height, sub, k, r0, c0)
     landable = LANDABLE[lab].all(axis=2)
     no_transient = ~TRANSIENT[lab].any(axis=2)
     flat = (hgt.max(axis=2).astype(np.float64) - hgt.min(axis=2)) <= t.flatness + 1e-6
-    clear = _blocks(texel_clear(city, t), grid, k, r0, c0).all(axis=2)
+    obstacles = clearance_obstacles(city.label[a0:a1, b0:b1], city.height[a0:a1, b0:b1], t)
+    near = within_gap(obstacles, t.clearance * (1.0 - _EPS) / city.texel)
+    clear = _blocks(~near, sub, k, r0 - a0, c0 - b0).all(axis=2)
     return CellTruth(landable, no_transient, flat, clear)
+
+
+def cells_safe(city: City, grid: Grid, cells, cfg: TruthConfig | Config) -> np.ndarray:
+    """Truth of some cells of ``grid``: (n,) bool, cell ``cells[m]`` (flat id i * cols + j) is safe.
+
+    Computed over the cells' bounding box only (:func:`cell_truth` with a window), so judging a site
+    costs little on a large city.
+    """
+    flat = np.asarray(cells, dtype=np.int64).ravel()
+    if flat.size == 0:
+        return np.zeros(0, dtype=bool)
+    if flat.min() < 0 or flat.max() >= grid.size:
+        bad = int(flat.min()) if flat.min() < 0 else int(flat.max())
+        raise InputError(f"cell id {bad} is not a flat index of the {grid.rows} x {grid.cols} grid")
+    i, j = np.divmod(flat, grid.cols)
+    i0, j0 = int(i.min()), int(j.min())
+    safe = cell_truth(city, grid, cfg, (i0, int(i.max()) + 1, j0, int(j.max()) + 1)).safe
+    return safe[i - i0, j - j0]
 
 
 def cell_safe(city: City, grid: Grid, cfg: TruthConfig | Config) -> np.ndarray:

@@ -1,0 +1,141 @@
+"""The main job as one library call: :func:`fly_mission` builds the world, the sensor and the flight
+computer of a strategy, flies it, asks the evaluator for the verdict and writes the outputs.
+
+``landsite fly``, ``landsite evaluate`` (each of its Monte Carlo missions), the tests and
+``benchmarks/bench_fly.py`` all call it; nothing else assembles a mission on the embedded city::
+
+    >>> from landsite.config import load_config
+    >>> cfg = load_config(overrides={"city": {"size_m": 200.0}})
+    >>> record = fly_mission(cfg, 3, sensor="oracle")               # doctest: +SKIP
+    >>> record["outcome"], record["site_safe"], record["site_truly_safe"]  # doctest: +SKIP
+    ('landed', True, True)
+
+A mission is a pure function of (strategy, seed, configuration): the city, the navigation error, the
+sensor noise and the oracle's noise all come from the seed, so the same call gives the same record
+(timings aside) on any machine and in any process.
+"""
+
+from __future__ import annotations
+
+import shutil
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from landsite.errors import InputError
+
+#: Sensors a mission can fly with.
+SENSORS = ("bisenet", "oracle")
+
+
+def default_sensor(cfg=None) -> str:
+    """'bisenet' when torch and BiSeNet weights are there (``segmentation.weights`` of ``cfg`` when
+    set, else the shipped ones), else 'oracle'."""
+    try:
+        from landsite.segmentation.bisenet import SHIPPED_WEIGHTS, sidecar_path
+    except ImportError:
+        return "oracle"
+    configured = None if cfg is None else cfg.segmentation.weights
+    if configured is not None:
+        return "bisenet"  # asked for by name: a missing file is an error when it is loaded, not a fallback
+    return "bisenet" if SHIPPED_WEIGHTS.exists() and sidecar_path(SHIPPED_WEIGHTS).exists() else "oracle"
+
+
+def check_sensor_available(sensor: str, cfg) -> None:
+    """Raise :class:`InputError` before flying when ``sensor`` cannot be built from ``cfg``."""
+    if sensor not in SENSORS:
+        raise InputError(f"unknown sensor {sensor!r}: use one of {', '.join(SENSORS)}")
+    weights = cfg.segmentation.weights
+    if sensor == "bisenet" and weights is not None and not Path(weights).is_file():
+        raise InputError(f"segmentation.weights = {weights!r} is not a file (a BiSeNet .pt beside "
+                         "its .json sidecar)")
+
+
+def make_segmenter(sensor: str, sim, cfg, seed: int):
+    """The segmenter called ``sensor`` ("oracle" or "bisenet") for ``sim``."""
+    if sensor == "oracle":
+        from landsite.segmentation.oracle import OracleSegmenter
+
+        return OracleSegmenter(sim, cfg, seed=seed)
+    if sensor == "bisenet":
+        from landsite.segmentation.bisenet import BiSeNetSegmenter
+
+        sc = cfg.segmentation
+        return BiSeNetSegmenter(weights=sc.weights, threads=sc.threads, batch_frames=sc.batch_frames)
+    raise InputError(f"unknown sensor {sensor!r}: use one of {', '.join(SENSORS)}")
+
+
+def fly_mission(cfg, seed: int, *, sensor: str | None = None, belief: str | None = None,
+                strategy: str = "ours", out: str | Path | None = None,
+                progress: Callable[[str, dict], None] | None = None, resume: bool = False) -> dict:
+    """Fly one mission of ``strategy`` over the embedded city of ``seed``; return the judged record.
+
+    Parameters
+    ----------
+    cfg : Config
+        The configuration (the strategy adapts its own copy, e.g. the binomial belief).
+    seed : int
+        City and mission seed.
+    sensor : {"bisenet", "oracle"}, optional
+        The segmenter (default :func:`default_sensor`); strategies that fly without a network
+        (``geometric``, ``omniscient``) ignore it.
+    belief : {"gbd", "binomial"}, optional
+        Overrides ``mission.belief`` for the descent strategies.
+    strategy : str
+        A name of :data:`landsite.experiments.strategies.STRATEGIES`.
+    out : path, optional
+        Output directory: ``mission.json`` (and for the descent strategies ``report.html``,
+        ``descent.gif`` and the resumable state in ``out/state``). Checked before flying.
+    progress : callable(event, info), optional
+        ``("start", ...)`` with what will fly, ``("build", {})`` before the world is built, then the
+        flight computer's own events (``"level"``, ``"frame"``, ``"decision"``, ``"end"``).
+    resume : bool
+        Continue the mission saved in ``out/state`` (descent strategies; same seed, sensor and
+        configuration).
+
+    Returns
+    -------
+    dict
+        The mission record with the evaluator's verdicts (:func:`landsite.experiments.evaluate.judge`)
+        and ``wall_s``, the seconds it took to build, fly and judge; with ``out`` also
+        ``outputs``, the files written (name -> path; not in ``mission.json`` itself).
+    """
+    from landsite.config import Config
+    from landsite.experiments.strategies import get_strategy
+    from landsite.files import check_writable_dir
+
+    t0 = time.perf_counter()
+    if not isinstance(cfg, Config):
+        raise InputError(f"cfg must be a landsite Config, got {type(cfg).__name__}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise InputError(f"seed must be an integer >= 0, got {seed!r}")
+    strat = get_strategy(strategy)
+    cfg = strat.configure(cfg, belief)
+    if strat.uses_network:
+        sensor = sensor or default_sensor(cfg)
+        check_sensor_available(sensor, cfg)
+    else:
+        sensor = strat.sensor
+    out = None if out is None else check_writable_dir(out)
+    state_dir = None if out is None or not strat.resumable else out / "state"
+    if resume:
+        if state_dir is None:
+            raise InputError(f"--resume needs an output directory and a resumable strategy; "
+                             f"{strategy!r} flies from scratch")
+        if not (state_dir / "state.json").exists():
+            raise InputError(f"--resume: no saved mission in {str(state_dir)!r}")
+    elif state_dir is not None and state_dir.exists():
+        shutil.rmtree(state_dir)
+    report = progress or (lambda event, info: None)
+    report("start", {"seed": seed, "strategy": strat.name, "sensor": sensor,
+                     "uses_network": strat.uses_network, **strat.describe(cfg)})
+    report("build", {})
+    flight = strat.fly(cfg, seed, sensor=sensor, state_dir=state_dir, progress=progress, resume=resume)
+    from landsite.experiments.evaluate import judge
+
+    record = {**judge(flight.sim, flight.record), "strategy": strat.name,
+              "wall_s": round(time.perf_counter() - t0, 4)}
+    if out is not None:
+        paths = flight.write(out, record)
+        record["outputs"] = {name: str(path) for name, path in paths.items()}
+    return record

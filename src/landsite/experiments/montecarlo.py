@@ -1,0 +1,382 @@
+"""Evaluation at scale: every strategy on the same seeded missions, on Dask (``landsite evaluate``).
+
+Each mission is a pure function of (strategy, seed, sensor, configuration), :func:`mission_row`: it
+flies :func:`landsite.experiments.missions.fly_mission` and flattens the judged record into one row.
+:func:`evaluate` runs the missions of a :class:`Plan` in this process (``workers=0``), on a Dask
+``LocalCluster`` of ``workers`` processes, or on any running Dask scheduler (``scheduler``), and
+writes into its output directory
+
+* ``evaluation.json`` -- the plan (strategies, seeds, sensor, the whole configuration), which a
+  ``--resume`` must match;
+* ``missions/<strategy>/<seed>.json`` -- one row per finished mission, written atomically as it
+  arrives, so an interrupted evaluation loses at most the missions in flight;
+* ``results.parquet`` -- every row, ordered by strategy then seed, with :data:`COLUMNS`;
+* ``summary.md`` and the plots (:mod:`landsite.experiments.summary`).
+
+Every mission runs on one core (``segmentation.threads`` and ``render.threads`` are set to 1), so a
+row does not depend on how many missions run beside it: the same seeds give the same rows on one
+worker, two, or a cluster (timing columns aside, :data:`TIMING_COLUMNS`). A worker that dies has its
+missions re-run by the scheduler; since rows are keyed by (strategy, seed) and written once, none is
+lost or counted twice. The ``omniscient`` floor is always flown beside the strategies asked for: its
+flight time is every other mission's ``omniscient_time_s``.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+import traceback
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from landsite.errors import InputError, SchedulerError
+
+#: Columns of ``results.parquet``: name -> (Arrow type name, description).
+COLUMNS: dict[str, tuple[str, str]] = {
+    "strategy": ("string", "strategy flown"),
+    "seed": ("int64", "city and mission seed"),
+    "sensor": ("string", "what the flight computer sensed with: bisenet, oracle, depth or truth"),
+    "belief": ("string", "belief model of a descent strategy (gbd, binomial), else null"),
+    "outcome": ("string", "landed, no_site, aborted, collision or error"),
+    "touchdown_safe": ("bool", "the true touchdown footprint was truly safe (null: no touchdown)"),
+    "site_truly_safe": ("bool", "every cell of the declared site was truly safe when declared"),
+    "site_cells_safe": ("int64", "cells of the declared site truly safe when it was declared"),
+    "site_cells_safe_touchdown": ("int64", "cells of the declared site truly safe at touchdown"),
+    "site_cells": ("int64", "cells of the declared site (k x k)"),
+    "declared_score": ("double", "the number declared with the site (null: none declared)"),
+    "declared_time_s": ("double", "flight time at which the landed site was declared (s)"),
+    "flight_time_s": ("double", "flight time of the mission (s): to touchdown when landed"),
+    "path_m": ("double", "length of the path flown (m)"),
+    "energy_j": ("double", "electrical energy spent (J)"),
+    "frames": ("int64", "images captured"),
+    "distance_to_destination_m": ("double", "true touchdown point to the destination (m)"),
+    "touchdown_error_m": ("double", "commanded to true touchdown point (m): the navigation error"),
+    "omniscient_time_s": ("double", "flight time of the omniscient floor on the same seed (s)"),
+    "compute_s": ("double", "compute of the flight computer (s), all stages"),
+    "wall_s": ("double", "seconds to build, fly and judge the mission"),
+    "failed": ("string", "truth tests the touchdown failed, comma-separated"),
+    "error": ("string", "what went wrong (a collision, or the exception of an error row)"),
+    "config_digest": ("string", "digest of the configuration flown"),
+    "weights_sha256": ("string", "SHA-256 of the BiSeNet weights flown (null: none)"),
+}
+#: Columns that measure this machine, not the mission: they differ between runs.
+TIMING_COLUMNS = ("compute_s", "wall_s")
+#: The strategy flown beside every evaluation: the floor of the flight times.
+FLOOR = "omniscient"
+#: Layout version of ``evaluation.json``.
+PLAN_VERSION = 1
+
+
+@dataclass(frozen=True)
+class Plan:
+    """What an evaluation flies: ``strategies`` x ``seeds`` with ``sensor`` under ``config``.
+
+    Attributes
+    ----------
+    strategies : tuple of str
+        Strategy names (:data:`~landsite.experiments.strategies.STRATEGIES`); the floor is added.
+    seeds : tuple of int
+    sensor : str
+        "bisenet" or "oracle" (strategies without a network ignore it).
+    config : dict
+        The whole configuration (``Config.model_dump()``) every mission starts from.
+    """
+
+    strategies: tuple[str, ...]
+    seeds: tuple[int, ...]
+    sensor: str
+    config: dict
+
+    @classmethod
+    def make(cls, strategies, runs: int, seed_start: int, sensor: str, cfg) -> Plan:
+        """Check the request and build the plan; :class:`InputError` names the bad value."""
+        from landsite.config import replace
+        from landsite.experiments.missions import SENSORS, check_sensor_available
+        from landsite.experiments.strategies import get_strategy
+
+        names = [s.strip() for s in (strategies.split(",") if isinstance(strategies, str) else strategies)]
+        if not names or any(not n for n in names):
+            raise InputError(f"--strategies must name at least one strategy, got {strategies!r}")
+        for n in names:
+            get_strategy(n)
+        if len(set(names)) != len(names):
+            raise InputError(f"--strategies names a strategy twice: {strategies!r}")
+        if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
+            raise InputError(f"--runs must be an integer >= 1, got {runs!r}")
+        if isinstance(seed_start, bool) or not isinstance(seed_start, int) or seed_start < 0:
+            raise InputError(f"--seed-start must be an integer >= 0, got {seed_start!r}")
+        if sensor not in SENSORS:
+            raise InputError(f"--sensor must be one of {', '.join(SENSORS)}, got {sensor!r}")
+        if FLOOR not in names:
+            names.append(FLOOR)
+        cfg = replace(cfg, segmentation={"threads": 1}, render={"threads": 1})  # one core a mission
+        for n in names:  # every strategy's configuration is checked before anything flies
+            strat = get_strategy(n)
+            strat.describe(strat.configure(cfg, None))
+            if strat.uses_network:
+                check_sensor_available(sensor, cfg)
+        return cls(tuple(names), tuple(range(seed_start, seed_start + runs)), sensor, cfg.model_dump())
+
+    def missions(self) -> list[tuple[str, int]]:
+        """(strategy, seed) of every mission, seed by seed (a seed's city is built once, then read)."""
+        return [(s, seed) for seed in self.seeds for s in self.strategies]
+
+    def identity(self) -> dict:
+        """What makes a row of this plan the same as another's: the sensor and the configuration."""
+        from landsite.config import validate_config
+        from landsite.mission.run import config_digest
+
+        return {"sensor": self.sensor, "config_digest": config_digest(validate_config(self.config))}
+
+    def as_dict(self) -> dict:
+        """Plain JSON-able fields (``evaluation.json``)."""
+        return {"version": PLAN_VERSION, "strategies": list(self.strategies), "seeds": list(self.seeds),
+                **self.identity(), "config": self.config}
+
+
+def mission_row(strategy: str, seed: int, sensor: str, config: dict) -> dict:
+    """Fly one mission and return its row (:data:`COLUMNS`): the pure function each worker runs.
+
+    An exception inside the mission becomes a row with outcome ``error`` and the exception in
+    ``error``, so one broken mission does not stop the evaluation.
+    """
+    from landsite.config import validate_config
+    from landsite.experiments.missions import fly_mission
+
+    t0 = time.perf_counter()
+    try:
+        cfg = validate_config(config)
+        record = fly_mission(cfg, seed, sensor=sensor, strategy=strategy)
+    except Exception as exc:  # a row, not a crash: the evaluation goes on
+        last = traceback.extract_tb(exc.__traceback__)[-1]
+        return _error_row(strategy, seed, sensor,
+                          f"{type(exc).__name__}: {exc} ({Path(last.filename).name}:{last.lineno})",
+                          time.perf_counter() - t0)
+    return row_of(record)
+
+
+def row_of(record: dict) -> dict:
+    """The row of a judged mission record (:func:`~landsite.experiments.missions.fly_mission`)."""
+    site, td, fl = record.get("site"), record.get("touchdown"), record["flight"]
+    return _complete({
+        "strategy": record["strategy"], "seed": int(record["seed"]), "sensor": record["sensor"],
+        "belief": record.get("belief"), "outcome": record["outcome"],
+        "touchdown_safe": record.get("site_safe"), "site_truly_safe": record.get("site_truly_safe"),
+        "site_cells_safe": record.get("site_cells_safe"),
+        "site_cells_safe_touchdown": record.get("site_cells_safe_touchdown"),
+        "site_cells": None if site is None else len(site["cells"]),
+        "declared_score": None if site is None else site.get("score"),
+        "declared_time_s": None if site is None else site.get("declared_time_s"),
+        "flight_time_s": fl["time_s"], "path_m": fl["path_length_m"], "energy_j": fl["energy_j"],
+        "frames": fl["frames"],
+        "distance_to_destination_m": None if td is None else td["distance_to_destination_m"],
+        "touchdown_error_m": None if td is None else td["error_m"],
+        "compute_s": record["compute_s"]["total"], "wall_s": record.get("wall_s"),
+        "failed": None if td is None or not td.get("failed") else ",".join(td["failed"]),
+        "error": record.get("error"), "config_digest": record.get("config_digest"),
+        "weights_sha256": record.get("weights_sha256"),
+    })
+
+
+def _error_row(strategy: str, seed: int, sensor: str, error: str, wall_s: float | None) -> dict:
+    return _complete({"strategy": strategy, "seed": int(seed), "sensor": sensor, "outcome": "error",
+                      "error": error, "wall_s": None if wall_s is None else round(wall_s, 4)})
+
+
+def _complete(row: dict) -> dict:
+    """``row`` with every column (None where absent), in :data:`COLUMNS` order; omniscient time later."""
+    return {name: row.get(name) for name in COLUMNS}
+
+
+# --------------------------------------------------------------------------------------------
+# The evaluation folder
+# --------------------------------------------------------------------------------------------
+
+
+def _row_path(out: Path, strategy: str, seed: int) -> Path:
+    return out / "missions" / strategy / f"{seed}.json"
+
+
+def read_rows(out: str | Path) -> dict[tuple[str, int], dict]:
+    """The rows saved in an evaluation folder, by (strategy, seed)."""
+    from landsite.errors import FileFormatError
+
+    out = Path(out)
+    rows = {}
+    for path in sorted((out / "missions").glob("*/*.json")):
+        try:
+            row = json.loads(path.read_text(encoding="utf-8"))
+            key = (str(row["strategy"]), int(row["seed"]))
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise FileFormatError(f"mission row {str(path)!r} is unreadable ({exc}); delete it and "
+                                  "--resume to fly that mission again") from None
+        if key != (path.parent.name, int(path.stem)):
+            raise FileFormatError(f"mission row {str(path)!r} holds {key}, not its own mission")
+        rows[key] = _complete(row)
+    return rows
+
+
+def _check_folder(out: Path, plan: Plan, resume: bool) -> dict | None:
+    """The saved plan of ``out`` (None for a fresh folder); refuses another evaluation's folder."""
+    from landsite.errors import FileFormatError
+
+    saved_path = out / "evaluation.json"
+    if not saved_path.exists():
+        extra = [p.name for p in out.iterdir()] if out.is_dir() else []
+        if extra:
+            shown = ", ".join(sorted(extra)[:5]) + (" ..." if len(extra) > 5 else "")
+            raise InputError(f"--out {str(out)!r} is not empty and holds no evaluation ({shown}): "
+                             "choose an empty or new directory")
+        if resume:
+            raise InputError(f"--resume: {str(out)!r} holds no evaluation to continue")
+        return None
+    try:
+        saved = json.loads(saved_path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise FileFormatError(f"{str(saved_path)!r} is unreadable: {exc}") from None
+    mine = plan.identity()
+    for key, value in mine.items():
+        if saved.get(key) != value:
+            raise InputError(f"--out {str(out)!r} holds another evaluation ({key} {saved.get(key)!r}, "
+                             f"this one {value!r}); nothing was changed: choose another --out")
+    if not resume:
+        done = len(read_rows(out))
+        raise InputError(f"--out {str(out)!r} already holds this evaluation ({done} missions flown): "
+                         "continue it with --resume, or choose another --out")
+    return saved
+
+
+# --------------------------------------------------------------------------------------------
+# Running
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class Outcome:
+    """What :func:`evaluate` did: every row of the plan (with ``omniscient_time_s``), how many
+    missions it flew now, and the files it wrote."""
+
+    rows: list[dict]
+    flown: int
+    files: dict[str, Path]
+
+    @property
+    def errors(self) -> list[dict]:
+        """Rows of missions that raised instead of ending."""
+        return [r for r in self.rows if r["outcome"] == "error"]
+
+
+def evaluate(plan: Plan, out: str | Path, *, workers: int = 2, scheduler: str | None = None,
+             resume: bool = False, progress: Callable[[int, int, dict | None], None] | None = None,
+             connect_timeout_s: float = 10.0) -> Outcome:
+    """Fly the missions of ``plan`` not yet in ``out``, then write ``results.parquet`` and the summary.
+
+    Parameters
+    ----------
+    plan : Plan
+    out : path
+        The evaluation folder (see the module docstring); a folder of another evaluation, or one
+        that is not empty and holds none, is refused before anything flies.
+    workers : int
+        0: fly in this process (no Dask); K >= 1: a Dask ``LocalCluster`` of K processes.
+    scheduler : str, optional
+        Address of a running Dask scheduler to use instead (its workers need landsite installed).
+    resume : bool
+        Continue the evaluation in ``out``: missions already there are not flown again (rows of
+        ``error`` missions are). The plan may add seeds or strategies to it; its sensor and
+        configuration must be the same.
+    progress : callable(done, total, row), optional
+        Called once before the first mission (row None) and after every mission.
+    connect_timeout_s : float
+        How long to wait for ``scheduler`` to answer (s).
+    """
+    from landsite.experiments.summary import write_summary
+    from landsite.files import check_writable_dir, write_json_atomic
+
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 0:
+        raise InputError(f"--workers must be an integer >= 0 (0: in this process), got {workers!r}")
+    out = Path(out)
+    if str(out).strip() in ("", "."):
+        raise InputError(f"--out must name an evaluation directory, got {str(out)!r}")
+    saved = _check_folder(out, plan, resume)
+    check_writable_dir(out)
+    if saved is not None:  # a resume may grow the plan: keep the union
+        plan = Plan(tuple(dict.fromkeys([*saved["strategies"], *plan.strategies])),
+                    tuple(sorted(set(saved["seeds"]) | set(plan.seeds))), plan.sensor, plan.config)
+    write_json_atomic(out / "evaluation.json", plan.as_dict())
+    rows = {k: r for k, r in read_rows(out).items() if r["outcome"] != "error"}
+    todo = [m for m in plan.missions() if m not in rows]
+    total = len(plan.missions())
+    report = progress or (lambda done, total, row: None)
+    done = total - len(todo)
+    report(done, total, None)
+
+    def take(row: dict) -> None:
+        nonlocal done
+        write_json_atomic(_row_path(out, row["strategy"], row["seed"]), row)
+        rows[row["strategy"], row["seed"]] = row
+        done += 1
+        report(done, total, row)
+
+    if todo:
+        if workers == 0 and scheduler is None:
+            for strategy, seed in todo:
+                take(mission_row(strategy, seed, plan.sensor, plan.config))
+        else:
+            _run_dask(todo, plan, take, workers, scheduler, connect_timeout_s)
+    ordered = [with_floor(rows[m], rows) for m in sorted(plan.missions(), key=_order(plan))]
+    files = write_summary(out, ordered, plan)
+    return Outcome(ordered, len(todo), files)
+
+
+def _order(plan: Plan):
+    rank = {s: n for n, s in enumerate(plan.strategies)}
+    return lambda m: (rank[m[0]], m[1])
+
+
+def with_floor(row: dict, rows: dict[tuple[str, int], dict]) -> dict:
+    """``row`` with ``omniscient_time_s``: the floor's flight time on the same seed, when it landed."""
+    floor = rows.get((FLOOR, row["seed"]))
+    t = None if floor is None or floor["outcome"] != "landed" else floor["flight_time_s"]
+    return {**row, "omniscient_time_s": t}
+
+
+def _run_dask(todo, plan: Plan, take, workers: int, scheduler: str | None, timeout: float) -> None:
+    """Fly ``todo`` on Dask, handing each row to ``take`` as it arrives (in this process)."""
+    import logging
+
+    from landsite.errors import require
+
+    require("distributed", "experiments")
+    from distributed import Client, LocalCluster, as_completed
+
+    cluster = None
+    if scheduler is None:
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                               dashboard_address=None, silence_logs=logging.ERROR)
+        client = Client(cluster)
+    else:
+        try:
+            client = Client(scheduler, timeout=timeout)
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise SchedulerError(f"--scheduler {scheduler!r} does not answer ({type(exc).__name__}: {exc}); "
+                                 "start one with `dask scheduler`, or leave --scheduler out") from None
+    try:
+        futures = {client.submit(mission_row, s, seed, plan.sensor, plan.config, pure=False,
+                                 key=f"landsite-mission-{s}-{seed}-{time.time_ns()}"): (s, seed)
+                   for s, seed in todo}
+        try:
+            for fut in as_completed(futures):
+                s, seed = futures[fut]
+                try:
+                    row = fut.result()
+                except Exception as exc:  # the scheduler gave up on it (e.g. it kept killing workers)
+                    row = _error_row(s, seed, plan.sensor, f"{type(exc).__name__}: {exc}", None)
+                take(row)
+        finally:
+            client.cancel(list(futures))
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()

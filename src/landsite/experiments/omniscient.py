@@ -1,0 +1,101 @@
+"""The omniscient floor: a drone that knows the truth flies straight to the truly safe site nearest
+the destination and lands.
+
+It reads truth by design (the simulator's evaluator-only ``cells_truth``), so it lives here, beside
+the evaluator; every other strategy is truth-free. Its flight time is the floor each other strategy
+is compared to, mission by mission (``omniscient_time_s`` of the evaluation).
+
+The site is the k x k block of cells (k as for every strategy: the drone's footprint plus the
+clearance margin) whose every cell is truly safe at the start, nearest the destination by its
+centre. The drone flies there at its current altitude, or climbs above the tallest prior obstacle
+on the way plus ``mission.transit_margin`` (the transits of :func:`landsite.mission.planner.transit`),
+then descends vertically and touches down. It takes no image.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from landsite.mission.planner import CAPTURE_YAW, destination, site_cells, transit
+from landsite.mission.run import config_digest
+from landsite.world.truth import block_safe
+
+
+def plan_site(safe: np.ndarray, k: int, grid, dest: tuple[float, float]) -> tuple[int, int] | None:
+    """South-west cell (i0, j0) of the truly safe k x k site whose centre is nearest ``dest`` (m).
+
+    ``safe`` is the (rows, cols) per-cell truth; ties go to the lower (i0, j0). None when no site is
+    safe.
+
+    >>> from landsite.grid import Grid
+    >>> safe = np.zeros((10, 10), bool); safe[0:3, 0:3] = safe[6:9, 6:9] = True
+    >>> plan_site(safe, 3, Grid(0, 0, 2, 10, 10), (14.0, 14.0))
+    (6, 6)
+    """
+    blocks = block_safe(safe, k)
+    i0, j0 = np.nonzero(blocks)
+    if not i0.size:
+        return None
+    cx, cy = grid.cell_centre(i0 + (k - 1) / 2.0, j0 + (k - 1) / 2.0)
+    best = int(np.argmin(np.hypot(cx - dest[0], cy - dest[1])))
+    return int(i0[best]), int(j0[best])
+
+
+def fly_omniscient(cfg, sim, seed: int) -> dict:
+    """Fly the omniscient floor over ``sim`` (freshly reset); return its record (no verdict yet)."""
+    t_start = time.perf_counter()
+    g = sim.grid
+    m = cfg.mission
+    dest = destination(cfg, g)
+    k = site_cells(cfg.flight.drone_radius, m.clearance_margin, g.cell_size)
+    safe = sim.cells_truth(np.arange(g.size), sim.time).reshape(g.shape)
+    site0 = plan_site(safe, k, g, dest)
+    t_plan = time.perf_counter() - t_start
+    pos = np.asarray(sim.position, dtype=np.float64)
+    trajectory = [[float(sim.time), *pos.tolist()]]
+    record = {
+        "outcome": "no_site", "seed": int(seed), "sensor": "truth", "weights_sha256": None,
+        "belief": None, "config_digest": config_digest(cfg), "site": None, "site_safe": None,
+        "touchdown": None, "destination": list(dest), "error": None,
+        "decisions": {"truly_safe_cells": int(safe.sum()),
+                      "truly_safe_sites": int(block_safe(safe, k).sum())},
+    }
+    t_fly = time.perf_counter()
+    if site0 is not None:
+        i0, j0 = site0
+        x, y = (float(v) for v in g.cell_centre(i0 + (k - 1) / 2.0, j0 + (k - 1) / 2.0))
+        i, j = np.meshgrid(np.arange(i0, i0 + k), np.arange(j0, j0 + k), indexing="ij")
+        record["site"] = {"i0": i0, "j0": j0, "k": k, "x": x, "y": y, "score": None,
+                          "declared_time_s": float(sim.time),
+                          "cells": [[int(a), int(b)] for a, b in zip(i.ravel(), j.ravel(), strict=True)]}
+        record["decisions"]["why"] = (f"the truly safe {k} x {k} site nearest the destination, "
+                                      f"{math.hypot(x - dest[0], y - dest[1]):.1f} m from it")
+        heights = sim.prior_map().height
+        target = np.array([x, y, pos[2]])
+        for wp in transit(pos, target, heights, g, cfg.flight.drone_radius + m.clearance_margin,
+                          m.transit_margin):
+            rep = sim.fly_to(wp, CAPTURE_YAW)
+            trajectory.append([float(rep.timestamp), *[float(v) for v in rep.position]])
+            if rep.collision:
+                record.update(outcome="collision", error=f"collision at {rep.collision_at}")
+                break
+        else:
+            td = sim.land((x, y))
+            trajectory.append([float(td.timestamp), *[float(v) for v in sim.position]])
+            record["touchdown"] = td.as_record(dest)
+            record["outcome"] = "collision" if td.collision else "landed"
+            if td.collision:
+                record["error"] = "collision on the landing approach"
+    else:
+        record["decisions"]["why"] = "no truly safe site in the whole area"
+    t, d, e = sim.odometry
+    record["flight"] = {"time_s": float(t), "path_length_m": float(d), "energy_j": float(e), "frames": 0,
+                        "hover_check_frames": 0}
+    fly_s = time.perf_counter() - t_fly
+    record["compute_s"] = {"plan": round(t_plan, 4), "flight": round(fly_s, 4),
+                           "total": round(t_plan + fly_s, 4)}
+    record["trajectory"] = trajectory
+    return record

@@ -1,0 +1,166 @@
+"""The strategies the evaluation compares, each flown by the same simulator, sensor and evaluator on
+the same seeds (``landsite evaluate --strategies ...``, ``landsite fly --strategy ...``).
+
+=============  ==================================================================================
+``ours``       the multi-resolution descent (:class:`landsite.mission.run.Mission`) with the GBD
+               belief, default configuration
+``binomial``   the same descent with the paper's own Beta-Binomial update: theta = 0, hit = 1,
+               false alarm = 0, the conjugate update exactly as the paper states it
+``omniscient`` the floor: knows the truth, flies straight to the truly safe site nearest the
+               destination and lands (:mod:`landsite.experiments.omniscient`)
+=============  ==================================================================================
+
+A strategy adapts the configuration (:meth:`Strategy.configure`), then flies one mission
+(:meth:`Strategy.fly`) and hands back the truth-free record with the simulator it flew, for the
+evaluator's verdict, and a writer of its outputs.
+"""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from landsite.errors import InputError
+
+
+@dataclass
+class Flight:
+    """One flown mission: the simulator (for the evaluator), the truth-free record, and a writer
+    ``write(out, judged_record) -> {name: path}`` of its outputs."""
+
+    sim: object
+    record: dict
+    write: Callable[[Path, dict], dict[str, Path]]
+
+
+class Strategy(abc.ABC):
+    """One way to find a landing site (see the module docstring).
+
+    Attributes
+    ----------
+    name : str
+    summary : str
+        One line for ``--help`` and the evaluation's summary.
+    uses_network : bool
+        Flies with a segmenter (``sensor``); False: flies without one, as :attr:`sensor`.
+    sensor : str
+        What a strategy without a network senses with ("depth", "truth").
+    resumable : bool
+        An interrupted mission continues with ``--resume`` (else it is flown again from scratch).
+    """
+
+    name = ""
+    summary = ""
+    uses_network = True
+    sensor = ""
+    resumable = False
+
+    def configure(self, cfg, belief: str | None):
+        """The configuration this strategy flies, from the user's (and a ``--belief`` override)."""
+        if belief is not None:
+            raise InputError(f"strategy {self.name!r} has no belief model to choose (--belief {belief})")
+        return cfg
+
+    def describe(self, cfg) -> dict:
+        """What is about to fly, for the start message: plain JSON-able numbers."""
+        return {}
+
+    @abc.abstractmethod
+    def fly(self, cfg, seed: int, *, sensor: str, state_dir: Path | None, progress, resume: bool) -> Flight:
+        """Fly one mission from ``reset(seed)``."""
+
+
+class Descent(Strategy):
+    """The multi-resolution descent (:class:`~landsite.mission.run.Mission`) with a belief model."""
+
+    uses_network = True
+    resumable = True
+
+    def __init__(self, name: str, summary: str, belief: str | None) -> None:
+        self.name, self.summary, self.belief = name, summary, belief
+
+    def configure(self, cfg, belief: str | None):
+        from landsite.config import replace
+
+        if self.belief is not None and belief not in (None, self.belief):
+            raise InputError(f"strategy {self.name!r} flies the {self.belief} belief; --belief {belief} "
+                             f"contradicts it")
+        chosen = self.belief or belief
+        if chosen is None or chosen == cfg.mission.belief:
+            return cfg
+        return replace(cfg, mission={"belief": chosen})
+
+    def describe(self, cfg) -> dict:
+        from landsite.mission.reachability import check_reachability
+
+        reach = check_reachability(cfg)
+        return {"belief": cfg.mission.belief, "levels": list(cfg.mission.levels),
+                "tau_land": cfg.mission.tau_land, "best_site_score": reach.best.best_site_score}
+
+    def fly(self, cfg, seed: int, *, sensor: str, state_dir: Path | None, progress, resume: bool) -> Flight:
+        from landsite.experiments.missions import make_segmenter
+        from landsite.mission.run import Mission
+        from landsite.sim.embedded import EmbeddedSimulator
+
+        sim = EmbeddedSimulator(cfg, seed, truth_at_capture=sensor == "oracle")
+        mission = Mission(cfg, sim, make_segmenter(sensor, sim, cfg, seed), seed=seed, sensor=sensor,
+                          state_dir=state_dir, progress=progress)
+        if resume:
+            if progress is not None:
+                progress("resume", {})
+            mission.resume()
+        record = mission.run()
+
+        def write(out: Path, judged: dict) -> dict[str, Path]:
+            from landsite.report.mission import write_outputs
+
+            return write_outputs(out, mission, judged, city=sim.city)
+
+        return Flight(sim, record, write)
+
+
+class Omniscient(Strategy):
+    """The floor (:func:`landsite.experiments.omniscient.fly_omniscient`)."""
+
+    name = "omniscient"
+    summary = "knows the truth: flies straight to the truly safe site nearest the destination"
+    uses_network = False
+    sensor = "truth"
+
+    def configure(self, cfg, belief: str | None):
+        return cfg  # no belief: it knows
+
+    def fly(self, cfg, seed: int, *, sensor: str, state_dir: Path | None, progress, resume: bool) -> Flight:
+        from landsite.experiments.omniscient import fly_omniscient
+        from landsite.sim.embedded import EmbeddedSimulator
+
+        sim = EmbeddedSimulator(cfg, seed)
+        record = fly_omniscient(cfg, sim, seed)
+        if progress is not None:
+            progress("end", {"outcome": record["outcome"]})
+
+        def write(out: Path, judged: dict) -> dict[str, Path]:
+            from landsite.files import write_json_atomic
+
+            return {"mission": write_json_atomic(Path(out) / "mission.json", judged)}
+
+        return Flight(sim, record, write)
+
+
+#: Every strategy, by name, in the order the evaluation reports them.
+STRATEGIES: dict[str, Strategy] = {s.name: s for s in (
+    Descent("ours", "the multi-resolution descent, GBD belief, default configuration", None),
+    Descent("binomial", "the same descent with the paper's Beta-Binomial update (theta 0, hit 1, "
+            "false alarm 0)", "binomial"),
+    Omniscient(),
+)}
+
+
+def get_strategy(name: str) -> Strategy:
+    """The strategy called ``name``; :class:`InputError` naming the known ones otherwise."""
+    try:
+        return STRATEGIES[name]
+    except (KeyError, TypeError):
+        raise InputError(f"unknown strategy {name!r}: use one of {', '.join(STRATEGIES)}") from None

@@ -1,0 +1,300 @@
+"""The evaluation's numbers: per-strategy rates with exact intervals, costs against the omniscient
+floor, a reliability table of the declared score, and the files that show them.
+
+:func:`summarise` turns rows (:data:`landsite.experiments.montecarlo.COLUMNS`) into one
+:class:`StrategySummary` per strategy; :func:`reliability` bins the declared score against the
+observed truly-safe frequency of the touchdowns; :func:`write_summary` writes ``results.parquet``,
+``summary.md`` and the plots (``time_to_land.png``, ``reliability.png``, ``outcomes.png``).
+
+Rates are over all missions of a strategy; times, paths and distances over its landed missions (a
+mission that never touched down has no time to touchdown). The unsafe rate's bound is the one-sided
+95% Clopper-Pearson upper bound (:func:`~landsite.experiments.stats.clopper_pearson_upper`).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from landsite.experiments.stats import clopper_pearson, clopper_pearson_upper
+
+#: Mission outcomes in the order the tables and plots show them.
+OUTCOMES = ("landed_safe", "landed_unsafe", "no_site", "aborted", "collision", "error")
+
+
+def outcome_class(row: dict) -> str:
+    """One of :data:`OUTCOMES` for a row: a landing is split by the truth at its touchdown."""
+    if row["outcome"] == "landed":
+        return "landed_safe" if row["touchdown_safe"] else "landed_unsafe"
+    return row["outcome"]
+
+
+def _median(values) -> float:
+    v = [x for x in values if x is not None and not (isinstance(x, float) and math.isnan(x))]
+    return float(np.median(v)) if v else math.nan
+
+
+def _quantile(values, q: float) -> float:
+    v = [x for x in values if x is not None and not (isinstance(x, float) and math.isnan(x))]
+    return float(np.quantile(v, q)) if v else math.nan
+
+
+@dataclass(frozen=True)
+class StrategySummary:
+    """The numbers of one strategy over its missions (see the module docstring)."""
+
+    strategy: str
+    sensor: str
+    missions: int
+    counts: dict[str, int]
+    declared: int
+    false_accepts: int
+    time_median_s: float
+    time_p90_s: float
+    ratio_median: float
+    ratio_p90: float
+    path_median_m: float
+    distance_median_m: float
+    frames_median: float
+    compute_per_frame_s: float
+    seeds: dict[str, list[int]] = field(default_factory=dict)
+
+    def rate(self, outcome: str) -> float:
+        """Share of the missions with ``outcome`` (one of :data:`OUTCOMES`)."""
+        return self.counts[outcome] / self.missions if self.missions else math.nan
+
+    @property
+    def unsafe_upper95(self) -> float:
+        """One-sided 95% upper bound on the unsafe-touchdown rate."""
+        return clopper_pearson_upper(self.counts["landed_unsafe"], self.missions)
+
+    @property
+    def false_accept_rate(self) -> float:
+        """Share of the declared sites that were not wholly safe when declared."""
+        return self.false_accepts / self.declared if self.declared else math.nan
+
+    @property
+    def false_accept_upper95(self) -> float:
+        """One-sided 95% upper bound on the false-accept rate."""
+        return clopper_pearson_upper(self.false_accepts, self.declared)
+
+
+def summarise(rows: list[dict]) -> list[StrategySummary]:
+    """One summary per strategy, in the order the strategies first appear in ``rows``."""
+    out = []
+    for strategy in dict.fromkeys(r["strategy"] for r in rows):
+        mine = [r for r in rows if r["strategy"] == strategy]
+        classes = [outcome_class(r) for r in mine]
+        counts = {c: classes.count(c) for c in OUTCOMES}
+        landed = [r for r in mine if r["outcome"] == "landed"]
+        declared = [r for r in mine if r["site_truly_safe"] is not None]
+        ratios = [r["flight_time_s"] / r["omniscient_time_s"] for r in landed if r["omniscient_time_s"]]
+        frames = sum(r["frames"] or 0 for r in mine)
+        compute = sum(r["compute_s"] or 0.0 for r in mine)
+        seeds = {c: [r["seed"] for r, k in zip(mine, classes, strict=True) if k == c]
+                 for c in ("landed_unsafe", "no_site", "aborted", "collision", "error")}
+        seeds["false_accept"] = [r["seed"] for r in declared if not r["site_truly_safe"]]
+        sensors = sorted({str(r["sensor"]) for r in mine})
+        out.append(StrategySummary(
+            strategy=strategy, sensor=",".join(sensors), missions=len(mine), counts=counts,
+            declared=len(declared), false_accepts=len(seeds["false_accept"]),
+            time_median_s=_median(r["flight_time_s"] for r in landed),
+            time_p90_s=_quantile([r["flight_time_s"] for r in landed], 0.9),
+            ratio_median=_median(ratios), ratio_p90=_quantile(ratios, 0.9),
+            path_median_m=_median(r["path_m"] for r in landed),
+            distance_median_m=_median(r["distance_to_destination_m"] for r in landed),
+            frames_median=_median(r["frames"] for r in mine),
+            compute_per_frame_s=compute / frames if frames else math.nan,
+            seeds=seeds,
+        ))
+    return out
+
+
+@dataclass(frozen=True)
+class ReliabilityBin:
+    """Declared scores in [lo, hi): their mean, and how often the touchdown was truly safe."""
+
+    lo: float
+    hi: float
+    n: int
+    mean_declared: float
+    safe: int
+
+    @property
+    def observed(self) -> float:
+        """Observed truly-safe frequency of the touchdowns in the bin."""
+        return self.safe / self.n if self.n else math.nan
+
+    @property
+    def interval(self) -> tuple[float, float]:
+        """Two-sided 95% Clopper-Pearson interval of :attr:`observed`."""
+        return clopper_pearson(self.safe, self.n)
+
+    @property
+    def consistent(self) -> bool:
+        """The mean declared score lies inside the interval."""
+        lo, hi = self.interval
+        return lo <= self.mean_declared <= hi
+
+
+def reliability(rows: list[dict], bins: int = 8, min_per_bin: int = 10) -> dict[str, list[ReliabilityBin]]:
+    """Per strategy, the landed missions' declared scores in equal-count bins against the observed
+    truly-safe frequency of their touchdowns. Strategies that declare no score are left out; a bin
+    holds at least ``min_per_bin`` missions (fewer bins when there are few)."""
+    out = {}
+    for strategy in dict.fromkeys(r["strategy"] for r in rows):
+        pts = sorted((float(r["declared_score"]), bool(r["touchdown_safe"])) for r in rows
+                     if r["strategy"] == strategy and r["outcome"] == "landed"
+                     and r["declared_score"] is not None and r["touchdown_safe"] is not None)
+        if not pts:
+            continue
+        nb = max(1, min(bins, len(pts) // min_per_bin))
+        edges = np.linspace(0, len(pts), nb + 1).round().astype(int)
+        group = []
+        for a, b in itertools.pairwise(edges):
+            part = pts[a:b]
+            lo = part[0][0]
+            hi = pts[b][0] if b < len(pts) else math.nextafter(part[-1][0], math.inf)
+            group.append(ReliabilityBin(lo, hi, len(part), float(np.mean([p for p, _ in part])),
+                                        sum(s for _, s in part)))
+        out[strategy] = group
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# Files
+# --------------------------------------------------------------------------------------------
+
+
+def _f(v, fmt: str = ".0f", unit: str = "") -> str:
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "-"
+    return f"{v:{fmt}}{unit}"
+
+
+def _pct(k: int, n: int) -> str:
+    return "-" if not n else f"{k / n:.1%} ({k})"
+
+
+def summary_markdown(rows: list[dict], plan) -> str:
+    """``summary.md``: what was flown, and the tables of :func:`summarise` and :func:`reliability`."""
+    sums = summarise(rows)
+    cfg = plan.config
+    seeds = plan.seeds
+    lines = [
+        "# Evaluation summary", "",
+        f"- strategies: {', '.join(plan.strategies)}; seeds {seeds[0]}..{seeds[-1]} ({len(seeds)} per "
+        f"strategy); sensor {plan.sensor} (strategies without a network: depth or truth)",
+        f"- city {cfg['city']['size_m']:g} m x {cfg['city']['size_m']:g} m; configuration digest "
+        f"{plan.identity()['config_digest']}",
+        "- rates over all missions; times, paths and distances over the landed ones; the bound is the "
+        "one-sided 95% Clopper-Pearson upper bound", "",
+        "## Outcomes", "",
+        "| strategy | sensor | missions | landed safe | landed unsafe | unsafe (95% upper) | no site | "
+        "aborted | collision | error |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for s in sums:
+        c, n = s.counts, s.missions
+        lines.append(f"| {s.strategy} | {s.sensor} | {n} | {_pct(c['landed_safe'], n)} | "
+                     f"{_pct(c['landed_unsafe'], n)} | {_f(s.unsafe_upper95, '.2%')} | "
+                     f"{_pct(c['no_site'], n)} | {_pct(c['aborted'], n)} | {_pct(c['collision'], n)} | "
+                     f"{_pct(c['error'], n)} |")
+    lines += ["", "## Decisions", "",
+              "A false accept is a declared site not wholly safe when it was declared, even if the "
+              "touchdown itself was lucky.", "",
+              "| strategy | sites declared | false accepts | false-accept rate (95% upper) |",
+              "|---|---:|---:|---:|"]
+    for s in sums:
+        lines.append(f"| {s.strategy} | {s.declared} | {s.false_accepts} | "
+                     f"{_f(s.false_accept_rate, '.2%')} ({_f(s.false_accept_upper95, '.2%')}) |")
+    lines += ["", "## Cost", "",
+              "Flight time to touchdown, and its ratio to the omniscient floor's on the same seed.", "",
+              "| strategy | median time | p90 time | median ratio | p90 ratio | median path | "
+              "median distance to destination | median frames | compute per frame |",
+              "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for s in sums:
+        lines.append(f"| {s.strategy} | {_f(s.time_median_s, '.0f', ' s')} | "
+                     f"{_f(s.time_p90_s, '.0f', ' s')} | "
+                     f"{_f(s.ratio_median, '.1f', 'x')} | {_f(s.ratio_p90, '.1f', 'x')} | "
+                     f"{_f(s.path_median_m, '.0f', ' m')} | {_f(s.distance_median_m, '.0f', ' m')} | "
+                     f"{_f(s.frames_median, '.0f')} | {_f(s.compute_per_frame_s, '.2f', ' s')} |")
+    rel = reliability(rows)
+    if rel:
+        lines += ["", "## Reliability of the declared score", "",
+                  "Landed missions in equal-count bins of the declared score, against how often their "
+                  "touchdown was truly safe (95% Clopper-Pearson interval).", "",
+                  "| strategy | declared in | missions | mean declared | observed safe | 95% interval | "
+                  "inside |", "|---|---|---:|---:|---:|---|---|"]
+        for strategy, group in rel.items():
+            for b in group:
+                lo, hi = b.interval
+                lines.append(f"| {strategy} | [{b.lo:.4f}, {b.hi:.4f}) | {b.n} | {b.mean_declared:.4f} | "
+                             f"{b.observed:.4f} | [{lo:.4f}, {hi:.4f}] | {'yes' if b.consistent else 'no'} |")
+    lines += ["", "## Missions to look at", "",
+              "Each replays exactly with `landsite fly --seed N --strategy S` (and the evaluation's "
+              "configuration and sensor).", ""]
+    any_listed = False
+    for s in sums:
+        for what, seeds_ in s.seeds.items():
+            if seeds_:
+                any_listed = True
+                more = f" and {len(seeds_) - 20} more" if len(seeds_) > 20 else ""
+                lines.append(f"- {s.strategy}, {what.replace('_', ' ')}: seeds "
+                             f"{', '.join(map(str, seeds_[:20]))}{more}")
+    if not any_listed:
+        lines.append("- none: every mission landed truly safe on a truly safe site")
+    errors = [r for r in rows if r["outcome"] == "error"]
+    if errors:
+        lines += ["", "## Errors", ""]
+        lines += [f"- {r['strategy']} seed {r['seed']}: {r['error']}" for r in errors[:20]]
+    lines += ["", "![time to land](time_to_land.png)", "![reliability](reliability.png)",
+              "![outcomes](outcomes.png)", ""]
+    return "\n".join(lines)
+
+
+def write_parquet(path: str | Path, rows: list[dict]) -> Path:
+    """Write ``rows`` as ``results.parquet`` (:data:`~landsite.experiments.montecarlo.COLUMNS`),
+    atomically."""
+    from landsite.errors import require
+    from landsite.experiments.montecarlo import COLUMNS
+    from landsite.files import atomic_path
+
+    pa = require("pyarrow", "experiments")
+    pq = require("pyarrow.parquet", "experiments")
+    types = {"string": pa.string(), "int64": pa.int64(), "double": pa.float64(), "bool": pa.bool_()}
+    schema = pa.schema([pa.field(name, types[kind]) for name, (kind, _) in COLUMNS.items()])
+    columns = {name: [r.get(name) for r in rows] for name in COLUMNS}
+    table = pa.Table.from_pydict(columns, schema=schema)
+    with atomic_path(path) as tmp:
+        pq.write_table(table, tmp)
+    return Path(path)
+
+
+def read_parquet(path: str | Path) -> list[dict]:
+    """The rows of a ``results.parquet``."""
+    from landsite.errors import require
+
+    pq = require("pyarrow.parquet", "experiments")
+    return pq.read_table(path).to_pylist()
+
+
+def write_summary(out: str | Path, rows: list[dict], plan) -> dict[str, Path]:
+    """Write ``results.parquet``, ``summary.md`` and the three plots into ``out``; return the paths."""
+    from landsite.files import write_text_atomic
+
+    out = Path(out)
+    files = {"results": write_parquet(out / "results.parquet", rows)}
+    write_text_atomic(out / "summary.md", summary_markdown(rows, plan))
+    files["summary"] = out / "summary.md"
+    from landsite.report.evaluation import plot_outcomes, plot_reliability, plot_time_to_land
+    from landsite.report.plots import save_figure
+
+    files["time_to_land"] = save_figure(plot_time_to_land(rows), out / "time_to_land.png")
+    files["reliability"] = save_figure(plot_reliability(reliability(rows)), out / "reliability.png")
+    files["outcomes"] = save_figure(plot_outcomes(summarise(rows)), out / "outcomes.png")
+    return files

@@ -1,0 +1,92 @@
+"""Figures of an evaluation (``landsite evaluate``): time to land, reliability, outcomes.
+
+Each function takes the data (rows of ``results.parquet``, or what
+:mod:`landsite.experiments.summary` computed from them) and an optional axis, and returns the figure.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from landsite.errors import require
+
+require("matplotlib", "plot")
+
+from landsite.report.plots import figure_axes  # noqa: E402
+
+#: Colours of the outcome classes (landsite.experiments.summary.OUTCOMES).
+OUTCOME_COLOURS = {"landed_safe": "#2ca02c", "landed_unsafe": "#d62728", "no_site": "#7f7f7f",
+                   "aborted": "#ff7f0e", "collision": "#000000", "error": "#9467bd"}
+
+
+def plot_time_to_land(rows: list[dict], ax=None):
+    """Empirical CDF of the flight time to touchdown per strategy, over all its missions.
+
+    A strategy's curve ends below 1 by the share of its missions that never landed.
+    """
+    fig, ax = figure_axes(ax, (7.0, 4.6))
+    for strategy in dict.fromkeys(r["strategy"] for r in rows):
+        mine = [r for r in rows if r["strategy"] == strategy]
+        t = np.sort([r["flight_time_s"] for r in mine if r["outcome"] == "landed"])
+        if not t.size:
+            continue
+        y = np.arange(1, t.size + 1) / len(mine)
+        ax.step(np.concatenate([[t[0]], t]), np.concatenate([[0.0], y]), where="post",
+                label=f"{strategy} ({t.size}/{len(mine)} landed)")
+    ax.set_xscale("log")
+    ax.set_xlabel("flight time to touchdown (s)")
+    ax.set_ylabel("share of missions landed")
+    ax.set_ylim(0, 1.02)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize="small", loc="lower right")
+    ax.set_title("Time to land")
+    return fig
+
+
+def plot_reliability(bins: dict, ax=None):
+    """Reliability diagram: each bin's mean declared score against the observed truly-safe frequency
+    of its touchdowns, with 95% Clopper-Pearson intervals; the diagonal is perfect calibration.
+
+    ``bins`` is :func:`landsite.experiments.summary.reliability`'s result.
+    """
+    fig, ax = figure_axes(ax, (5.6, 5.2))
+    ax.plot([0, 1], [0, 1], color="0.6", lw=1, ls="--", label="calibrated")
+    for strategy, group in bins.items():
+        x = np.array([b.mean_declared for b in group])
+        y = np.array([b.observed for b in group])
+        lo = np.array([b.interval[0] for b in group])
+        hi = np.array([b.interval[1] for b in group])
+        ax.errorbar(x, y, yerr=[y - lo, hi - y], marker="o", ms=4, capsize=3, lw=1,
+                    label=f"{strategy} ({sum(b.n for b in group)} landings)")
+    if not bins:
+        ax.text(0.5, 0.5, "no declared scores", ha="center", va="center", transform=ax.transAxes)
+    ax.set_xlim(-0.02, 1.02)
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_xlabel("declared score (bin mean)")
+    ax.set_ylabel("observed truly-safe touchdowns")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize="small", loc="upper left")
+    ax.set_title("Reliability of the declared score")
+    return fig
+
+
+def plot_outcomes(summaries: list, ax=None):
+    """Stacked bars of the outcome shares per strategy
+    (:class:`landsite.experiments.summary.StrategySummary` list)."""
+    from landsite.experiments.summary import OUTCOMES
+
+    fig, ax = figure_axes(ax, (7.0, 0.6 * max(len(summaries), 2) + 1.4))
+    names = [s.strategy for s in summaries]
+    left = np.zeros(len(summaries))
+    for outcome in OUTCOMES:
+        share = np.array([s.rate(outcome) for s in summaries])
+        if not share.any():
+            continue
+        ax.barh(names, share, left=left, color=OUTCOME_COLOURS[outcome], label=outcome.replace("_", " "))
+        left += share
+    ax.invert_yaxis()
+    ax.set_xlim(0, 1)
+    ax.set_xlabel("share of missions")
+    ax.legend(fontsize="small", ncol=3, loc="upper center", bbox_to_anchor=(0.5, -0.25))
+    ax.set_title("Outcomes")
+    return fig
