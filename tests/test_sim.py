@@ -171,6 +171,28 @@ def test_truth_of_a_past_frame_has_the_transients_where_they_were(small_cfg, sma
         np.testing.assert_array_equal(c.truth(fc), b.truth(fb))
 
 
+def test_cells_truth_sees_the_transients_where_they_were_then(small_cfg, small_city):
+    from landsite.world.truth import cells_safe
+
+    sim = EmbeddedSimulator(small_cfg, 5, city=fresh(small_city))
+    g = sim.grid
+    everything = np.arange(g.size)
+    at_start = cells_safe(sim.city, g, everything, small_cfg.truth)  # the world at t = 0
+    sim.fly_to([100.0, 100.0, 60.0])
+    sim.fly_to([160.0, 100.0, 60.0])
+    later = sim.transients.t  # where the world stands now (moved at the start of the last leg)
+    assert 0.0 < later < sim.time
+    now = cells_safe(sim.city, g, everything, small_cfg.truth)
+    assert not np.array_equal(now, at_start)  # people walked, cars drove
+    np.testing.assert_array_equal(sim.cells_truth(everything, 0.0), at_start)
+    np.testing.assert_array_equal(sim.cells_truth(everything, later), now)
+    assert sim.transients.t == later  # the world is put back
+    with pytest.raises(InputError, match="outside the mission so far"):
+        sim.cells_truth(everything[:3], sim.time + 5.0)
+    with pytest.raises(InputError, match="not a flat index"):
+        sim.cells_truth([-1], 0.0)
+
+
 def test_a_segment_through_the_tower_is_a_collision(exact):
     sim = EmbeddedSimulator(exact, 0, city=tower_world())
     assert not sim.fly_to([20.0, 45.0, 20.0]).collision  # vertical descent beside the tower

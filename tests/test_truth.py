@@ -17,6 +17,7 @@ from landsite.world.truth import (
     block_safe,
     cell_safe,
     cell_truth,
+    cells_safe,
     footprint_safe,
     footprint_truth,
     texel_clear,
@@ -189,3 +190,24 @@ def test_within_gap_matches_brute_force(mask, gap):
                 m = np.maximum(np.abs(jj - j) - 1, 0)
                 want[i, j] = bool(np.min(np.hypot(n, m)) < gap)
     np.testing.assert_array_equal(got, want)
+
+
+def test_a_window_of_cells_is_judged_as_the_whole_grid_judges_it(cfg):
+    # GIVEN a tower, a lamp post and a person on a plaza: obstacles whose clearance crosses cell edges
+    c = tower()
+    paint(c, 70, 70.25, 20, 20.25, "street_furniture", 6.0)
+    paint(c, 10, 11, 10, 10.5, "person", 1.7)
+    whole = cell_truth(c, CELL, cfg)
+    for window in ((8, 13, 32, 38), (0, 50, 0, 50), (38, 42, 38, 52 - 2), (4, 6, 4, 7)):
+        i0, i1, j0, j1 = window
+        part = cell_truth(c, CELL, cfg, window)
+        for name in ("landable", "no_transient", "flat", "clear"):
+            np.testing.assert_array_equal(getattr(part, name), getattr(whole, name)[i0:i1, j0:j1], name)
+    # cells_safe judges scattered flat ids over their bounding box, in the order asked
+    ids = np.array([10 * 50 + 35, 5 * 50 + 5, 9 * 50 + 34, 20 * 50 + 20])
+    np.testing.assert_array_equal(cells_safe(c, CELL, ids, cfg), whole.safe.ravel()[ids])
+    assert cells_safe(c, CELL, [], cfg).shape == (0,)
+    with pytest.raises(InputError, match="cell id 2500 is not a flat index"):
+        cells_safe(c, CELL, [2500], cfg)
+    with pytest.raises(InputError, match="cell window"):
+        cell_truth(c, CELL, cfg, (5, 5, 0, 3))

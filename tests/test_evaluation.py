@@ -1,0 +1,201 @@
+"""The evaluation harness (landsite.experiments.montecarlo, summary, stats) and `landsite evaluate`.
+
+Budget: about a minute on two free cores: a handful of missions on 100 m cities with the oracle,
+flown in this process, on a Dask LocalCluster, through a killed worker and an interrupted run.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+
+import pytest
+from scipy import stats
+
+from landsite.cli import main
+from landsite.config import load_config
+from landsite.errors import InputError, SchedulerError
+from landsite.experiments.montecarlo import COLUMNS, TIMING_COLUMNS, Plan, evaluate, read_rows
+from landsite.experiments.stats import clopper_pearson, clopper_pearson_upper
+from landsite.experiments.summary import read_parquet, reliability, summarise
+
+TINY = {"city": {"size_m": 100.0}}
+
+
+def _plan(seeds=(1, 2), strategies="ours") -> Plan:
+    return Plan.make(strategies, len(seeds), seeds[0], "oracle", load_config(overrides=TINY))
+
+
+def _semantic(rows: list[dict]) -> list[dict]:
+    """Rows without the columns that time this machine."""
+    return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows]
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """The plan flown in this process, no Dask: the rows every other way must reproduce."""
+    out = tmp_path_factory.mktemp("reference")
+    result = evaluate(_plan(), out, workers=0)
+    return out, result
+
+
+def test_every_mission_once_with_the_floor_and_the_files(reference):
+    out, result = reference
+    # GIVEN ours on seeds 1, 2: THEN the omniscient floor was flown beside it, seed by seed
+    assert [(r["strategy"], r["seed"]) for r in result.rows] == [("ours", 1), ("ours", 2),
+                                                                 ("omniscient", 1), ("omniscient", 2)]
+    for name in ("results.parquet", "summary.md", "time_to_land.png", "reliability.png", "outcomes.png",
+                 "evaluation.json"):
+        assert (out / name).is_file(), name
+    rows = read_parquet(out / "results.parquet")
+    assert list(rows[0]) == list(COLUMNS)
+    assert _semantic(rows) == _semantic(result.rows)
+    floor = {r["seed"]: r["flight_time_s"] for r in rows if r["strategy"] == "omniscient"}
+    for r in rows:
+        assert r["omniscient_time_s"] == pytest.approx(floor[r["seed"]])
+        assert r["outcome"] in ("landed", "no_site", "aborted", "collision")
+        if r["outcome"] == "landed":
+            assert r["touchdown_safe"] is not None and r["site_cells"] == 9
+            assert r["site_truly_safe"] == (r["site_cells_safe"] == 9)
+    assert all(r["sensor"] == "oracle" for r in rows if r["strategy"] == "ours")
+    text = (out / "summary.md").read_text()
+    assert "| ours | oracle | 2 |" in text and "Clopper-Pearson" in text
+
+
+def test_a_dask_cluster_gives_the_same_rows(reference, tmp_path):
+    _, ref = reference
+    result = evaluate(_plan(), tmp_path / "cluster", workers=2)
+    assert result.flown == 4
+    assert _semantic(result.rows) == _semantic(ref.rows)
+
+
+def test_a_killed_worker_loses_no_mission_and_counts_none_twice(reference, tmp_path):
+    distributed = pytest.importorskip("distributed")
+    _, ref = reference
+    cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                       dashboard_address=":0")
+    killer = distributed.Client(cluster)
+    killed = []
+
+    def kill_one(done, total, row):
+        # after the first mission, SIGKILL a worker while it flies another
+        if row is not None and not killed:
+            busy = [w for w, keys in killer.processing().items() if keys]
+            assert busy, "no worker is flying a mission"
+            os.kill(killer.run(os.getpid, workers=busy[:1])[busy[0]], signal.SIGKILL)
+            killed.append(busy[0])
+
+    try:
+        result = evaluate(_plan(), tmp_path / "killed", scheduler=cluster.scheduler_address,
+                          progress=kill_one)
+    finally:
+        killer.close()
+        cluster.close()
+    assert killed
+    keys = [(r["strategy"], r["seed"]) for r in read_parquet(tmp_path / "killed" / "results.parquet")]
+    assert sorted(keys) == sorted(set(keys)) == sorted(_plan().missions())
+    assert _semantic(result.rows) == _semantic(ref.rows)
+
+
+def test_resume_after_an_interruption_gives_the_same_results(reference, tmp_path):
+    _, ref = reference
+    out = tmp_path / "cut"
+
+    def stop_after_two(done, total, row):
+        if done == 2:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        evaluate(_plan(), out, workers=0, progress=stop_after_two)
+    assert len(read_rows(out)) == 2 and not (out / "results.parquet").exists()
+    result = evaluate(_plan(), out, workers=0, resume=True)
+    assert result.flown == 2
+    assert _semantic(read_parquet(out / "results.parquet")) == _semantic(ref.rows)
+    # a resume may grow the evaluation: one more seed flies only the new missions
+    grown = evaluate(_plan(seeds=(1, 2, 3)), out, workers=0, resume=True)
+    assert grown.flown == 2 and len(grown.rows) == 6
+
+
+def test_bad_requests_are_clear_errors_and_overwrite_nothing(reference, tmp_path, capsys):
+    out, _ = reference
+    before = (out / "results.parquet").read_bytes()
+    with pytest.raises(InputError, match="unknown strategy 'sideways'"):
+        _plan(strategies="ours,sideways")
+    with pytest.raises(InputError, match="--runs must be an integer >= 1, got 0"):
+        Plan.make("ours", 0, 1, "oracle", load_config())
+    # another evaluation's folder (another configuration) is refused before anything flies
+    other = Plan.make("ours", 2, 1, "oracle", load_config(overrides={"city": {"size_m": 120.0}}))
+    with pytest.raises(InputError, match="holds another evaluation"):
+        evaluate(other, out, workers=0)
+    with pytest.raises(InputError, match="already holds this evaluation .* --resume"):
+        evaluate(_plan(), out, workers=0)
+    assert (out / "results.parquet").read_bytes() == before
+    # a folder that holds something else is not an evaluation folder
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "notes.txt").write_text("keep me")
+    with pytest.raises(InputError, match="not empty and holds no evaluation"):
+        evaluate(_plan(), tmp_path / "mine", workers=0)
+    assert (tmp_path / "mine" / "notes.txt").read_text() == "keep me"
+    # a scheduler that does not answer
+    with pytest.raises(SchedulerError, match="does not answer"):
+        evaluate(_plan(), tmp_path / "nowhere", scheduler="tcp://127.0.0.1:9", connect_timeout_s=1.0)
+    # the CLI says the same in one line, exit 2
+    code = main(["evaluate", "--strategies", "ours", "--runs", "0", "--seed-start", "1", "--sensor",
+                 "oracle", "--out", str(tmp_path / "cli")])
+    assert code == 2 and "--runs must be an integer >= 1" in capsys.readouterr().err
+    assert not (tmp_path / "cli").exists()
+
+
+def test_cli_evaluate_resumes_and_reports(tmp_path, capsys):
+    conf = tmp_path / "tiny.toml"
+    conf.write_text("[city]\nsize_m = 100.0\n")
+    args = ["evaluate", "--strategies", "omniscient", "--runs", "2", "--seed-start", "5", "--sensor",
+            "oracle", "--config", str(conf), "--workers", "0", "--out", str(tmp_path / "ev")]
+    assert main(args) == 0
+    cap = capsys.readouterr()
+    assert "2/2 omniscient seed 6" in cap.err and "ETA" in cap.err and "omniscient" in cap.out
+    plan = json.loads((tmp_path / "ev" / "evaluation.json").read_text())
+    assert plan["seeds"] == [5, 6] and plan["strategies"] == ["omniscient"]
+    assert main(args) == 2 and "--resume" in capsys.readouterr().err
+    assert main([*args, "--resume"]) == 0 and "2 already flown" in capsys.readouterr().err
+
+
+# ---- statistics ----------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(("k", "n"), [(0, 1), (0, 100), (3, 100), (17, 40), (40, 40)])
+def test_clopper_pearson_inverts_the_binomial_tail(k, n):
+    up = clopper_pearson_upper(k, n)
+    if k < n:  # at the bound, k or fewer events have probability 5%
+        assert stats.binom.cdf(k, n, up) == pytest.approx(0.05, abs=1e-9)
+    else:
+        assert up == 1.0
+    lo, hi = clopper_pearson(k, n)
+    assert lo <= k / n <= hi
+    if k > 0:
+        assert stats.binom.sf(k - 1, n, lo) == pytest.approx(0.025, abs=1e-9)
+    with pytest.raises(InputError, match="must be <= n"):
+        clopper_pearson_upper(n + 1, n)
+
+
+def _row(strategy, seed, outcome, safe=None, truly=None, score=None, t=100.0, floor=50.0):
+    return {**dict.fromkeys(COLUMNS), "strategy": strategy, "seed": seed, "sensor": "oracle",
+            "outcome": outcome, "touchdown_safe": safe, "site_truly_safe": truly, "declared_score": score,
+            "flight_time_s": t, "omniscient_time_s": floor, "frames": 10, "compute_s": 1.0, "path_m": 500.0,
+            "distance_to_destination_m": 20.0}
+
+
+def test_summary_counts_rates_and_a_lucky_touchdown_as_a_false_accept():
+    rows = [_row("ours", 1, "landed", True, True, 0.99), _row("ours", 2, "landed", True, False, 0.98),
+            _row("ours", 3, "landed", False, False, 0.97, t=300.0), _row("ours", 4, "no_site", t=900.0),
+            _row("ours", 5, "aborted")]
+    (s,) = summarise(rows)
+    assert s.counts == {"landed_safe": 2, "landed_unsafe": 1, "no_site": 1, "aborted": 1, "collision": 0,
+                        "error": 0}
+    # seed 2 touched down safely on a site that was not wholly safe: a false accept all the same
+    assert (s.declared, s.false_accepts) == (3, 2) and s.seeds["false_accept"] == [2, 3]
+    assert s.unsafe_upper95 == pytest.approx(clopper_pearson_upper(1, 5))
+    assert s.time_median_s == 100.0 and s.ratio_median == 2.0  # over the landed missions only
+    bins = reliability(rows, min_per_bin=1)["ours"]
+    assert sum(b.n for b in bins) == 3 and sum(b.safe for b in bins) == 2
