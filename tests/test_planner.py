@@ -18,29 +18,28 @@ from scipy import stats
 
 from landsite.errors import InputError
 from landsite.grid import Grid
-from landsite.mission.planner import (
-    ACTIVE_STATES,
-    END_STATES,
-    LEVEL_STATES,
-    TRANSITIONS,
-    Event,
-    MissionPlanner,
-    PlannerSpec,
-    Reason,
-    State,
-    block_cover,
+from landsite.mission.coverage import plan_coverage
+from landsite.mission.geometry import (
     core_half_cells,
-    feasible_set,
     footprint_size,
     line_of_sight,
     line_of_sight_reference,
     order_path,
     path_length,
-    plan_coverage,
     safe_viewpoints,
     site_cells,
-    site_scores,
     transit,
+)
+from landsite.mission.planner import MissionPlanner, PlannerSpec
+from landsite.mission.sites import block_cover, feasible_set, site_scores
+from landsite.mission.states import (
+    ACTIVE_STATES,
+    END_STATES,
+    LEVEL_STATES,
+    TRANSITIONS,
+    Event,
+    Reason,
+    State,
     transition,
 )
 from landsite.sensing.camera import Intrinsics
@@ -554,14 +553,14 @@ def test_level_closed_errors_name_the_bad_value():
 @given(rows=st.integers(1, 9), cols=st.integers(1, 9), hr=st.integers(0, 4), hc=st.integers(0, 4),
        seed=st.integers(0, 1000))
 def test_box_and_window_sums_match_brute_force(rows, cols, hr, hc, seed):
-    from landsite.mission.planner import _box_sum, _window_sum
+    from landsite.mission.sites import box_sum, window_sum
 
     m = np.random.default_rng(seed).random((rows, cols)) < 0.5
-    box = _box_sum(m, hr, hc)
+    box = box_sum(m, hr, hc)
     want = np.array([[m[max(i - hr, 0):i + hr + 1, max(j - hc, 0):j + hc + 1].sum() for j in range(cols)]
                      for i in range(rows)])
     assert np.array_equal(box, want)
     k = min(rows, cols, hr + 1)
-    win = _window_sum(m.astype(np.int64), k)
+    win = window_sum(m.astype(np.int64), k)
     assert np.array_equal(win, [[m[i:i + k, j:j + k].sum() for j in range(cols - k + 1)]
                                 for i in range(rows - k + 1)])

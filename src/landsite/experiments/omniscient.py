@@ -8,7 +8,7 @@ is compared to, mission by mission (``omniscient_time_s`` of the evaluation).
 The site is the k x k block of cells (k as for every strategy: the drone's footprint plus the
 clearance margin) whose every cell is truly safe at the start, nearest the destination by its
 centre. The drone flies there at its current altitude, or climbs above the tallest prior obstacle
-on the way plus ``mission.transit_margin`` (the transits of :func:`landsite.mission.planner.transit`),
+on the way plus ``mission.transit_margin`` (the transits of :func:`landsite.mission.geometry.transit`),
 then descends vertically and touches down. It takes no image.
 """
 
@@ -19,7 +19,7 @@ import time
 
 import numpy as np
 
-from landsite.mission.planner import CAPTURE_YAW, destination, site_cells, transit
+from landsite.mission.geometry import CAPTURE_YAW, destination, site_cells, transit
 from landsite.mission.run import config_digest
 from landsite.world.truth import block_safe
 

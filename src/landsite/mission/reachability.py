@@ -99,7 +99,7 @@ def level_sensor_models(cfg) -> list[tuple[float, float, float]]:
 def reachability(cfg, prior_table: Mapping[str, tuple[float, float]]) -> Reachability:
     """The reachability table of ``cfg`` (a :class:`~landsite.config.Config`) with ``prior_table``."""
     from landsite.belief import posterior
-    from landsite.mission.planner import site_cells
+    from landsite.mission.geometry import site_cells
 
     m = cfg.mission
     n = len(m.levels)

@@ -37,14 +37,10 @@ import numpy as np
 from landsite.belief import BeliefGrid, posterior
 from landsite.errors import FileFormatError, InputError, SimulatorError
 from landsite.files import atomic_path, write_text_atomic
-from landsite.mission.planner import (
-    CAPTURE_YAW,
-    LEVEL_STATES,
-    MissionPlanner,
-    PlannerSpec,
-    State,
-)
+from landsite.mission.geometry import CAPTURE_YAW
+from landsite.mission.planner import MissionPlanner, PlannerSpec
 from landsite.mission.reachability import check_reachability
+from landsite.mission.states import LEVEL_STATES, State
 from landsite.prior import prior_layers, prior_table
 from landsite.sensing.ledger import LevelLedger, LevelModel
 from landsite.sensing.pipeline import FrameUpdate, SensingPipeline

@@ -76,8 +76,9 @@ class SensingPipeline:
         Source of the class probabilities P (the only one).
     ledger : LevelLedger
         Best views and committed trials (saved with the mission state).
-    belief : BeliefGrid
+    belief : BeliefGrid or None
         Receives each closed level's trials (``apply_trials``); its shape must be the ledger's grid.
+        None: the trials are only recorded in the ledger (e.g. to calibrate the sensor).
     weights : (C,) float
         Landing weights w_c (default: the label table's).
     threshold : float
@@ -96,9 +97,9 @@ class SensingPipeline:
             raise InputError(f"segmenter must have segment(frame) -> P, got {type(segmenter).__name__}")
         if not isinstance(ledger, LevelLedger):
             raise InputError(f"ledger must be a LevelLedger, got {type(ledger).__name__}")
-        if not callable(getattr(belief, "apply_trials", None)):
+        if belief is not None and not callable(getattr(belief, "apply_trials", None)):
             raise InputError(f"belief must have apply_trials(...), got {type(belief).__name__}")
-        if tuple(getattr(belief, "shape", ledger.grid.shape)) != ledger.grid.shape:
+        if belief is not None and tuple(getattr(belief, "shape", ledger.grid.shape)) != ledger.grid.shape:
             raise InputError(f"belief grid shape {belief.shape} differs from the ledger's grid "
                              f"{ledger.grid.shape}")
         self.segmenter = segmenter

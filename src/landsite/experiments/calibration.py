@@ -1,0 +1,208 @@
+"""Calibration data: every view a mission would take, at every level, paired with the truth.
+
+:func:`collect_city` flies the levels of a configuration over one square region of a calibration
+city, highest first, each covered by a lattice of nadir captures with overlapping footprints (the
+way a mission covers a level), and pushes every frame through the mission's own sensing path
+(:class:`~landsite.sensing.pipeline.SensingPipeline`: the segmenter, the pixel counts, the level
+ledger's view rule and trial rule). Every counted view of every cell is kept -- with its pixel
+counts, its outcome, whether it was the cell's best view at that level (the one trial the ledger
+commits) -- together with the cell's prior label and whether the cell was truly safe
+(:func:`landsite.world.truth.cell_truth`) at the moment of the view, in two parts: the cell's own
+surface (landable, no transient, flat: what a sensor looking at the cell can see) and its clearance
+from obstacles (which depends on what stands around it). The flight between captures is real
+(transits above the prior DSM at the configured speeds), so people walk and cars drive between
+levels as they do during a mission.
+
+Calibration cities have their own seeds (:data:`SEED_START`): missions and evaluations use seeds
+below it, BiSeNet's training, validation and test cities ``segmentation.first_city_seed`` (100000)
+and above.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from landsite.errors import InputError
+
+#: First seed of the calibration cities (missions and evaluations use the seeds below).
+SEED_START = 50000
+#: Fields of a view table (one row per counted view), with their dtypes.
+VIEW_FIELDS = {"seed": np.int64, "level": np.int16, "frame": np.int32, "time_s": np.float32,
+               "cell": np.int64, "prior_label": np.uint8, "surface": np.bool_, "clear": np.bool_,
+               "n_pc": np.int32, "n_p": np.int32, "outcome": np.bool_, "best": np.bool_}
+
+
+@dataclass(frozen=True)
+class ViewTable:
+    """Columns of equal length (:data:`VIEW_FIELDS`), one row per counted view of a cell.
+
+    ``level`` indexes :attr:`altitudes` (m); ``cell`` is a flat id of the city's belief grid;
+    ``surface`` and ``clear`` are the cell's truth at ``time_s``; ``best`` marks the view that gave
+    the cell its one trial at that level.
+    """
+
+    columns: dict[str, np.ndarray]
+    altitudes: tuple[float, ...]
+
+    def __len__(self) -> int:
+        return int(self.columns["cell"].size)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.columns[name]
+
+    @classmethod
+    def concat(cls, tables: list[ViewTable]) -> ViewTable:
+        """One table of several (same altitudes)."""
+        if not tables:
+            raise InputError("no view tables to join")
+        alts = tables[0].altitudes
+        if any(t.altitudes != alts for t in tables):
+            raise InputError("view tables of different levels cannot be joined")
+        return cls({k: np.concatenate([t.columns[k] for t in tables]) for k in VIEW_FIELDS}, alts)
+
+    def trials(self) -> ViewTable:
+        """The rows that are trials: each cell's best view at each level."""
+        keep = self.columns["best"]
+        return ViewTable({k: v[keep] for k, v in self.columns.items()}, self.altitudes)
+
+
+def lattice(region: tuple[float, float, float, float], spacing: tuple[float, float]) -> np.ndarray:
+    """(n, 2) capture points (m) covering ``region`` (x0, x1, y0, y1) with ``spacing`` (dx, dy),
+    row by row in boustrophedon order.
+
+    >>> lattice((0.0, 10.0, 0.0, 4.0), (5.0, 4.0)).tolist()
+    [[2.5, 2.0], [7.5, 2.0]]
+    """
+    x0, x1, y0, y1 = region
+    dx, dy = spacing
+    if not (dx > 0 and dy > 0 and x1 > x0 and y1 > y0):
+        raise InputError(f"a lattice needs a region with x1 > x0, y1 > y0 and spacings > 0, got "
+                         f"{region!r} and {spacing!r}")
+    nx, ny = max(1, math.ceil((x1 - x0) / dx)), max(1, math.ceil((y1 - y0) / dy))
+    xs = x0 + (x1 - x0) * (np.arange(nx) + 0.5) / nx
+    ys = y0 + (y1 - y0) * (np.arange(ny) + 0.5) / ny
+    rows = [np.column_stack([xs if r % 2 == 0 else xs[::-1], np.full(nx, y)]) for r, y in enumerate(ys)]
+    return np.vstack(rows)
+
+
+def collect_city(cfg, seed: int, sensor: str, *, region_m: float = 240.0,
+                 progress: Callable[[str, dict], None] | None = None) -> ViewTable:
+    """Every counted view of one calibration city at every level of ``cfg`` (see the module docstring).
+
+    Parameters
+    ----------
+    cfg : Config
+        ``mission.levels`` are the altitudes flown; ``sensing`` gives the view and trial rules;
+        ``mission.footprint_overlap`` the overlap of neighbouring footprints.
+    seed : int
+        The city (and its mission randomness).
+    sensor : {"bisenet", "oracle"}
+    region_m : float
+        Edge of the square region covered (m), placed by the seed inside the city.
+    progress : callable(event, info), optional
+        ``("level", {...})`` before each level, ``("frame", {...})`` after each capture.
+    """
+    from landsite.experiments.missions import make_segmenter
+    from landsite.mission.geometry import CAPTURE_YAW, footprint_size, safe_viewpoints, transit
+    from landsite.sensing.ledger import LevelLedger
+    from landsite.sensing.pipeline import SensingPipeline
+    from landsite.sensing.trials import trial_outcome
+    from landsite.sim.embedded import EmbeddedSimulator
+
+    report = progress or (lambda event, info: None)
+    sim = EmbeddedSimulator(cfg, seed, truth_at_capture=sensor == "oracle")
+    grid = sim.grid
+    ledger = LevelLedger.from_config(grid, cfg)
+    pipeline = SensingPipeline.from_config(make_segmenter(sensor, sim, cfg, seed), None, grid, cfg,
+                                           ledger=ledger)
+    prior = sim.prior_map()
+    obstacles = np.asarray(prior.height, dtype=np.float64)
+    labels = np.asarray(prior.label, dtype=np.uint8).reshape(-1)
+    m = cfg.mission
+    radius = cfg.flight.drone_radius + m.clearance_margin
+    x_min, y_min, x_max, y_max = grid.bounds
+    if not 0 < region_m <= min(x_max - x_min, y_max - y_min):
+        raise InputError(f"region_m = {region_m!r} m must be > 0 and fit in the {x_max - x_min:g} m city")
+    rng = np.random.default_rng([seed, 7])
+    cx = rng.uniform(x_min + region_m / 2, x_max - region_m / 2)
+    cy = rng.uniform(y_min + region_m / 2, y_max - region_m / 2)
+    region = (cx - region_m / 2, cx + region_m / 2, cy - region_m / 2, cy + region_m / 2)
+    levels: list[dict[str, np.ndarray]] = []
+    pos = np.asarray(sim.position, dtype=np.float64)
+    for n, lv in enumerate(ledger.levels):
+        h = lv.altitude
+        fw, fh = footprint_size(h, sim.intrinsics)
+        points = lattice(region, (fw * (1 - m.footprint_overlap), fh * (1 - m.footprint_overlap)))
+        clear = safe_viewpoints(obstacles, h, radius, m.transit_margin, grid.cell_size)
+        i, j, inside = grid.world_to_cell(points[:, 0], points[:, 1])
+        points = points[inside & clear[np.clip(i, 0, grid.rows - 1), np.clip(j, 0, grid.cols - 1)]]
+        report("level", {"seed": seed, "level": n + 1, "altitude_m": h, "captures": len(points)})
+        views: dict[str, list[np.ndarray]] = {k: [] for k in VIEW_FIELDS}
+        for x, y in points:
+            for wp in transit(pos, np.array([x, y, h]), obstacles, grid, radius, m.transit_margin):
+                rep = sim.fly_to(wp, CAPTURE_YAW)
+                if rep.collision:
+                    raise InputError(f"calibration city {seed}: a transit collided at {rep.collision_at}")
+            pos = np.asarray(sim.position, dtype=np.float64)
+            frame = sim.capture()
+            counts = pipeline.process(frame).counts
+            counted = counts.n_pc >= ledger.n_min(frame)
+            cells = counts.cells[counted]
+            n_pc, n_p = counts.n_pc[counted], counts.n_p[counted]
+            views["frame"].append(np.full(cells.size, frame.frame_id))
+            views["time_s"].append(np.full(cells.size, frame.timestamp))
+            views["cell"].append(cells)
+            surface, clear = _truth(sim, cells, cfg)
+            views["surface"].append(surface)
+            views["clear"].append(clear)
+            views["n_pc"].append(n_pc)
+            views["n_p"].append(n_p)
+            views["outcome"].append(trial_outcome(n_p, n_pc, ledger.rho))
+            report("frame", {"seed": seed, "level": n + 1, "frame": frame.frame_id, "views": int(cells.size)})
+        trials = pipeline.close_level()
+        table = {k: np.concatenate(v) if v else np.zeros(0) for k, v in views.items() if v}
+        if not table:
+            continue
+        key = table["frame"].astype(np.int64) * grid.size + table["cell"]
+        table["best"] = np.isin(key, trials.frame_ids * grid.size + trials.cells)
+        table["seed"] = np.full(key.size, seed)
+        table["level"] = np.full(key.size, n)
+        table["prior_label"] = labels[table["cell"]]
+        levels.append(table)
+    cols = {k: (np.concatenate([t[k] for t in levels]) if levels else np.zeros(0)).astype(dtype)
+            for k, dtype in VIEW_FIELDS.items()}
+    return ViewTable(cols, tuple(lv.altitude for lv in ledger.levels))
+
+
+def _truth(sim, cells: np.ndarray, cfg) -> tuple[np.ndarray, np.ndarray]:
+    """TRUTH of ``cells`` (flat ids) as the world is now (just after a capture): whether each cell's
+    own surface is safe (landable, no transient, flat: what a sensor looking at the cell can see)
+    and whether it keeps the clearance from obstacles (which depends on its surroundings)."""
+    from landsite.world.truth import cell_truth
+
+    g = sim.grid
+    if not cells.size:
+        return np.zeros(0, bool), np.zeros(0, bool)
+    i, j = np.divmod(cells, g.cols)
+    i0, j0 = int(i.min()), int(j.min())
+    t = cell_truth(sim.city, g, cfg.truth, (i0, int(i.max()) + 1, j0, int(j.max()) + 1))
+    ii, jj = i - i0, j - j0
+    return (t.landable & t.no_transient & t.flat)[ii, jj], t.clear[ii, jj]
+
+
+def collect(cfg, seeds, sensor: str, *, region_m: float = 240.0,
+            progress: Callable[[str, dict], None] | None = None) -> ViewTable:
+    """:func:`collect_city` over several cities, joined."""
+    t0 = time.perf_counter()
+    tables = []
+    for k, seed in enumerate(seeds):
+        tables.append(collect_city(cfg, int(seed), sensor, region_m=region_m, progress=progress))
+        if progress is not None:
+            progress("city", {"seed": int(seed), "done": k + 1, "total": len(seeds),
+                              "views": len(tables[-1]), "elapsed_s": time.perf_counter() - t0})
+    return ViewTable.concat(tables)
