@@ -239,7 +239,7 @@ class Mission:
             entry["site"] = None if p.site is None else [p.site.i0, p.site.j0, p.site.k]
         self.frames.append(entry)
         if self.keep_thumbnails:
-            self.thumbs.append(_thumbnail(frame.rgb))
+            self.thumbs.append(thumbnail(frame.rgb))
         p.captured()
         t, d, e = self._odometry()
         p.update_totals(t, e, d)
@@ -559,7 +559,7 @@ def worth_surveying(alpha: np.ndarray, beta: np.ndarray, model: LevelModel, kapp
     return ok[inverse.ravel()].reshape(np.shape(alpha))
 
 
-def _thumbnail(rgb: np.ndarray) -> np.ndarray:
+def thumbnail(rgb: np.ndarray) -> np.ndarray:
     """A small copy of an image (longer side :data:`THUMB_PX`), nearest-neighbour, uint8."""
     h, w = rgb.shape[:2]
     step = max(1, math.ceil(max(h, w) / THUMB_PX))
