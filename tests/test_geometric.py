@@ -1,0 +1,306 @@
+"""The geometric baseline (landsite.mission.geometric): PX4's safe_landing_planner on depth alone.
+
+The cell statistics against hand computations, each classification rule with a success and a
+failure, and the waypoint generator's decisions against PX4's own test values.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from landsite.errors import InputError
+from landsite.grid import Grid
+from landsite.mission.geometric import (
+    END_STATES,
+    PATTERN,
+    PX4_DEFAULTS,
+    TRANSITIONS,
+    CellStats,
+    Event,
+    SlpParams,
+    State,
+    blend,
+    cell_statistics,
+    classify,
+    find_patch,
+    ground_height,
+    landable,
+    landing_mask,
+    local_grid,
+    neighbourhood,
+    next_spiral_index,
+    patch_cells,
+    spiral_goal,
+    transition,
+    vote,
+)
+
+N = PX4_DEFAULTS.cells  # 40 cells of 0.25 m
+
+
+def _stats(count, mean, var) -> CellStats:
+    shape = (N, N)
+    return CellStats(np.broadcast_to(np.asarray(count, np.int64), shape).copy(),
+                     np.broadcast_to(np.asarray(mean, float), shape).copy(),
+                     np.broadcast_to(np.asarray(var, float), shape).copy())
+
+
+def _welford(values):
+    """PX4's computeOnlineMeanVariance, point by point: (mean, population variance)."""
+    mean = var = 0.0
+    for n, x in enumerate(values, start=1):
+        new = (mean * (n - 1) + x) / n
+        var = (var * (n - 1) + (x - mean) * (x - new)) / n
+        mean = new
+    return mean, var
+
+
+# ---- the grid ------------------------------------------------------------------------------
+
+
+def test_local_grid_is_centred_on_the_hover_point_as_px4s():
+    g = local_grid(4.2, 3.9)
+    assert (g.rows, g.cols, g.cell_size) == (40, 40, 0.25)
+    assert (g.x0, g.y0) == pytest.approx((-0.8, -1.1))
+    i, j, _ = g.world_to_cell(4.2 + 0.1, 3.9 + 0.1)
+    assert (int(i), int(j)) == (20, 20)  # the centre cell starts at the hover point
+    with pytest.raises(InputError, match="finite"):
+        local_grid(math.nan, 0.0)
+
+
+def test_cell_statistics_are_welfords_mean_and_variance_and_bin_like_px4():
+    # GIVEN PX4's binning test: points in cells (0, 0), (9, 9) (six of them), (5, 3), and two outside
+    g = Grid(-0.8, -1.1, 1.0, 10, 10)  # PX4's 10 m grid of 1 m cells around (4.2, 3.9)
+    z99 = [1.065, 1.047, 1.134, 1.144, 1.104, 1.110]
+    pts = np.array([[-4.6, -2.1, 1.213], [15.2, -13.4, 0.987],  # outside
+                    [4.2, 3.9, 1.145], [-0.5, -1.0, 1.198], [8.9, 8.6, z99[0]], [4.2, 2.0, 1.287],
+                    [9.1, 8.5, z99[1]], [8.7, 8.0, z99[2]], [8.7, 8.0, z99[3]], [8.7, 8.0, z99[4]],
+                    [8.7, 8.0, z99[5]], [np.nan, 1.0, 1.0]])  # a NaN point drops
+    # WHEN they are binned
+    s = cell_statistics(pts, g)
+    # THEN (rows are y, columns x) the counts, means and variances are Welford's
+    assert s.count.sum() == 9 and s.count[0, 0] == 1 and s.count[9, 9] == 6 and s.count[3, 5] == 1
+    assert s.mean[0, 0] == pytest.approx(1.198) and s.mean[3, 5] == pytest.approx(1.287)
+    assert s.mean[5, 5] == pytest.approx(1.145)
+    mean, var = _welford(z99)
+    assert s.mean[9, 9] == pytest.approx(mean, rel=1e-12) and s.var[9, 9] == pytest.approx(var, rel=1e-9)
+    assert s.var[9, 9] == pytest.approx(np.mean(np.square(z99)) - np.mean(z99) ** 2, abs=1e-9)
+    assert s.var[0, 0] == 0.0
+    # AND cells without points are unknown, not 0
+    assert np.isnan(s.mean[1, 1]) and np.isnan(s.var[1, 1]) and s.count[1, 1] == 0
+
+
+def test_cell_statistics_of_many_heights_match_the_two_pass_and_welford():
+    rng = np.random.default_rng(3)
+    z = rng.uniform(4.0, 10.0, 1000)
+    pts = np.column_stack([np.full(1000, 0.3), np.full(1000, 0.6), z])
+    s = cell_statistics(pts, Grid(0.0, 0.0, 4.0, 3, 3))
+    mean, var = _welford(z)
+    assert s.mean[0, 0] == pytest.approx(mean, rel=1e-12) and s.var[0, 0] == pytest.approx(var, rel=1e-9)
+    assert s.var[0, 0] == pytest.approx(np.var(z), rel=1e-12)
+    with pytest.raises(InputError, match=r"\(\.\.\., 3\)"):
+        cell_statistics(np.zeros((5, 2)), Grid(0.0, 0.0, 4.0, 3, 3))
+
+
+def test_blend_is_alpha_previous_plus_one_minus_alpha_current():
+    # GIVEN PX4's combine test values, a cell seen for the first time and a cell not seen now
+    prev = CellStats(np.array([[5, 5, 0, 3]]), np.array([[1.5, 5.15, np.nan, 2.0]]),
+                     np.array([[0.01, 0.02, np.nan, 0.03]]))
+    cur = CellStats(np.array([[7, 7, 4, 0]]), np.array([[1.0, 3.21, 0.7, np.nan]]),
+                    np.array([[0.05, 0.04, 0.02, np.nan]]))
+    b = blend(prev, cur, 0.9)
+    assert b.mean[0, :2] == pytest.approx([0.9 * 1.5 + 0.1 * 1.0, 0.9 * 5.15 + 0.1 * 3.21])
+    assert b.var[0, :2] == pytest.approx([0.9 * 0.01 + 0.1 * 0.05, 0.9 * 0.02 + 0.1 * 0.04])
+    assert (b.mean[0, 2], b.var[0, 2]) == (0.7, 0.02)      # first view: taken as it is
+    assert (b.mean[0, 3], b.var[0, 3]) == (2.0, 0.03)      # no points now: kept
+    assert b.count.tolist() == [[7, 7, 4, 0]]              # the count is the current frame's
+    assert blend(None, cur, 0.9) is cur
+    # AND n identical frames after a first one leave the statistics where they are
+    x = blend(cur, cur, 0.9)
+    assert np.array_equal(x.mean, cur.mean, equal_nan=True)
+    with pytest.raises(InputError, match="alpha"):
+        blend(prev, cur, 1.5)
+
+
+# ---- classification ------------------------------------------------------------------------
+
+
+def test_a_cell_is_landable_with_enough_points_and_a_small_spread():
+    s = CellStats(np.array([[50, 49, 100, 0]]), np.array([[0.0, 0.0, 0.0, np.nan]]),
+                  np.array([[0.2 ** 2, 0.0, 0.201 ** 2, np.nan]]))
+    assert landable(s).tolist() == [[True, False, False, False]]  # n >= 50 and std <= 0.2 m only
+
+
+def _flat(land=True):
+    return np.full((N, N), land), np.zeros((N, N))
+
+
+def test_neighbourhood_accepts_a_flat_field_and_refuses_the_grid_border():
+    land, mean = _flat()
+    ok = neighbourhood(land, mean)
+    assert ok[5:-5, 5:-5].all()
+    # the border: 66 of the 121 cells lie inside the grid, not more than 70
+    assert not ok[0].any() and not ok[:, -1].any()
+    assert ok[1, 5:-5].all()  # 77 inside: more than 70
+
+
+def test_neighbourhood_needs_more_than_70_landable_cells():
+    land, mean = _flat(False)
+    c = N // 2
+    win = land[c - 5:c + 6, c - 5:c + 6].reshape(-1)
+    win[:70] = True
+    land[c - 5:c + 6, c - 5:c + 6] = win.reshape(11, 11)
+    assert not neighbourhood(land, mean)[c, c]     # 70: refused
+    land[c + 5, c + 5] = True
+    assert neighbourhood(land, mean)[c, c]         # 71: accepted
+
+
+def test_neighbourhood_allows_at_most_70_cells_of_another_height():
+    land, mean = _flat()
+    c = N // 2
+    win = mean[c - 5:c + 6, c - 5:c + 6].reshape(-1)
+    win[np.flatnonzero(np.arange(121) != 60)[:70]] = 0.11  # 70 of the cell's 120 neighbours
+    mean[c - 5:c + 6, c - 5:c + 6] = win.reshape(11, 11)
+    assert mean[c, c] == 0.0 and neighbourhood(land, mean)[c, c]      # 70 differ: accepted
+    mean[c + 5, c + 5] = 0.11
+    assert not neighbourhood(land, mean)[c, c]                        # 71 differ: refused
+    mean[c - 5:c + 6, c - 5:c + 6] = np.where(mean[c - 5:c + 6, c - 5:c + 6] > 0, 0.09, 0.0)
+    assert neighbourhood(land, mean)[c, c]                            # 0.09 m: no difference
+
+
+def test_neighbourhood_replaces_the_cells_own_verdict_as_px4s_does():
+    land, mean = _flat()
+    c = N // 2
+    land[c, c] = False  # a rough cell with the height of the field around it
+    assert neighbourhood(land, mean)[c, c]
+    mean[c, c] = 1.5    # a box: its height differs from all 120 neighbours
+    assert not neighbourhood(land, mean)[c, c]
+    assert neighbourhood(land, mean)[c, c + 1]
+    no_test = SlpParams(smoothing_size=0)
+    assert not neighbourhood(land, mean, no_test)[c, c] and neighbourhood(land, mean, no_test)[c, c + 1]
+
+
+def test_a_step_is_refused_only_through_the_cells_it_cuts():
+    # GIVEN a 0.5 m step through flat ground, seen as cell statistics
+    c = N // 2
+    # WHEN the step runs along cell edges
+    mean = np.where(np.arange(N)[None, :] >= c, 0.5, 0.0) * np.ones((N, 1))
+    s = _stats(100, mean, 0.0)
+    # THEN no cell beside it has more than 55 of 121 cells of the other height: it passes
+    assert classify(s)[5:-5, 5:-5].all()
+    # WHEN it cuts a column of cells in half (std 0.25 m, mean 0.25 m)
+    mean[:, c] = 0.25
+    var = np.zeros((N, N))
+    var[:, c] = 0.25 ** 2
+    ok = classify(_stats(100, mean, var))
+    # THEN that column's mean differs from both sides and it is refused; its neighbours pass (66 differ)
+    assert not ok[:, c].any() and ok[5:-5, c - 1].all() and ok[5:-5, c + 1].all()
+    # AND a cut of 10 % (mean 0.05 m off one side, 0.45 m off the other) passes
+    mean[:, c] = 0.05
+    assert classify(_stats(100, mean, 0.0))[5:-5, c].all()
+
+
+# ---- the waypoint generator's decisions ---------------------------------------------------
+
+
+def test_votes_need_about_five_landable_frames_of_twenty():
+    h = np.zeros(3)
+    for k in range(20):
+        h = vote(h, np.array([1, k >= 15, k >= 16]), 0.9)
+    assert h[0] == pytest.approx(1 - 0.9 ** 20)
+    assert (h > PX4_DEFAULTS.can_land_thr).tolist() == [True, True, False]  # 1 - 0.9^5 = 0.41, ^4 = 0.34
+    with pytest.raises(InputError, match="beta"):
+        vote(h, h, -0.1)
+
+
+def test_landing_mask_is_px4s_circle_of_13_cells():
+    m = landing_mask(6)
+    assert m.shape == (13, 13) and m.sum() == 137
+    assert np.array_equal(m, m.T) and np.array_equal(m, m[::-1])
+    assert m[6].all() and m[:, 6].all() and not m[0, 0] and not m[0, 3] and m[0, 4]
+    with pytest.raises(InputError, match="half-size"):
+        landing_mask(-1)
+
+
+def test_find_patch_prefers_the_patch_under_the_drone():
+    mask = landing_mask(6)
+    assert find_patch(np.ones((N, N), bool), mask) == (20, 20)
+    assert find_patch(np.zeros((N, N), bool), mask) is None
+
+
+def test_find_patch_searches_the_eight_directions_nearest_first():
+    mask = landing_mask(6)
+    # PX4's full-grid test: only one quarter can land (here the south-west one: rows and cols < 20)
+    can = np.zeros((N, N), bool)
+    can[:20, :20] = True
+    # the first patch that fits lies 7 cells south-west (direction 6 of PATTERN)
+    assert find_patch(can, mask) == (13, 13)
+    assert PATTERN[5] == (-1, -1)
+    # a cell the circle leaves out (a corner of its box) does not matter; one inside it does
+    can = np.ones((N, N), bool)
+    can[14, 14] = False            # the corner of the centre patch's 13 x 13 box
+    assert find_patch(can, mask) == (20, 20)
+    can[20, 20] = False            # the centre cell: a diagonal leaves it out sooner (5 cells NE,
+    assert find_patch(can, mask) == (25, 25)  # 7.1 cells away) than a side (7 cells E)
+    with pytest.raises(InputError, match="odd square mask"):
+        find_patch(can, np.ones((4, 4), bool))
+
+
+def test_ground_is_the_80th_percentile_of_the_central_cells():
+    mean = np.full((N, N), 30.0)  # a roof around
+    mean[14:27, 14:27] = 0.0      # the 13 x 13 central cells: ground
+    assert ground_height(mean, 6) == 0.0
+    mean[14:17, 14:27] = 2.0      # 39 of 169 cells (23 %) are 2 m boxes: above the 80th percentile
+    assert ground_height(mean, 6) == 2.0
+    mean[14:16, 14:27] = 0.0      # 13 of 169 (8 %): not
+    assert ground_height(mean, 6) == 0.0
+    mean[14:27, 14:27] = np.nan   # nothing seen
+    assert ground_height(mean, 6) is None
+
+
+def test_spiral_follows_px4s_test_waypoints():
+    # PX4's goTo_repeat_spiral: anchor (10, 10), 1 m cells, spiral_width 2, smoothing_land_cell 6
+    p = SlpParams(cell_size=1.0, grid_size=20.0)
+    expected = [(34, 10), (34, 34), (10, 34), (-14, 34), (-14, 10), (-14, -14), (10, -14), (34, -14),
+                (58, 10), (58, 58)]
+    assert [spiral_goal((10.0, 10.0), n, p) for n in range(10)] == expected
+    assert spiral_goal((0.0, 0.0), 16) == (18.0, 0.0)  # 6 m rings with the defaults
+    assert next_spiral_index((0.0, 0.0), 7, (-20.0, -20.0, 20.0, 20.0)) == 8
+    assert next_spiral_index((0.0, 0.0), 15, (-10.0, -10.0, 10.0, 10.0)) is None
+
+
+def test_patch_cells_are_the_belief_cells_under_the_mask():
+    g = Grid(0.0, 0.0, 2.0, 10, 10)
+    local = local_grid(5.0, 5.0)            # cell (20, 20) starts at (5, 5)
+    cells = patch_cells(local, (20, 20), landing_mask(6), g)
+    # the mask spans x and y in [3.5, 6.75] m around (5.125, 5.125): belief cells 1 ... 3 each way,
+    # but its circle does not reach into cell (1, 1) (its nearest fine cell is 7.1 cells away)
+    assert cells == [[1, 2], [1, 3], [2, 1], [2, 2], [2, 3], [3, 1], [3, 2], [3, 3]]
+
+
+def test_params_are_px4s_defaults_and_bad_ones_are_refused():
+    p = PX4_DEFAULTS
+    assert (p.std_dev_threshold, p.smoothing_size, p.mean_diff_thr, p.max_n_mean_diff_cells,
+            p.min_n_land_cells, p.grid_size, p.cell_size, p.alpha) == (0.2, 5, 0.1, 70, 70, 10.0, 0.25, 0.9)
+    assert (p.can_land_thr, p.loiter_height, p.smoothing_land_cell, p.beta, p.vertical_range_error,
+            p.spiral_width) == (0.4, 8.0, 6, 0.9, 0.5, 2.0)
+    with pytest.raises(InputError, match=r"SlpParams.alpha must be a number in \[0, 1\], got 1.2"):
+        SlpParams(alpha=1.2)
+    with pytest.raises(InputError, match="SlpParams.smoothing_size must be an integer"):
+        SlpParams(smoothing_size=2.5)
+    with pytest.raises(InputError, match="does not fit"):
+        SlpParams(grid_size=3.0)
+
+
+def test_state_machine_table():
+    for s in State:
+        if s not in END_STATES and s is not State.LAND:
+            assert TRANSITIONS[s, Event.BUDGET_SPENT] is State.ABORTED
+            assert TRANSITIONS[s, Event.COLLIDED] is State.COLLISION
+    assert transition(State.EVALUATE_GRID, Event.NO_PATCH) is State.GOTO
+    assert transition(State.GOTO, Event.EXHAUSTED) is State.NO_SITE
+    with pytest.raises(InputError, match="not possible"):
+        transition(State.LAND, Event.BUDGET_SPENT)  # once descending, it lands
