@@ -1,7 +1,10 @@
-"""The geometric baseline (landsite.mission.geometric): PX4's safe_landing_planner on depth alone.
+"""The geometric baseline (landsite.mission.geometric, geometric_run): PX4's safe_landing_planner on
+depth alone.
 
 The cell statistics against hand computations, each classification rule with a success and a
-failure, and the waypoint generator's decisions against PX4's own test values.
+failure, the waypoint generator's decisions against PX4's own test values, and closed loops over
+hand-built worlds of rough rubble with flat plazas. Budget: about 30-40 s on two shared cores (the
+closed loops render about 20 frames per hover point).
 """
 
 from __future__ import annotations
@@ -11,8 +14,14 @@ import math
 import numpy as np
 import pytest
 
+from landsite.config import load_config
 from landsite.errors import InputError
+from landsite.experiments.evaluate import judge
+from landsite.experiments.missions import fly_mission
+from landsite.experiments.montecarlo import row_of
+from landsite.experiments.strategies import STRATEGIES
 from landsite.grid import Grid
+from landsite.labels import label_id
 from landsite.mission.geometric import (
     END_STATES,
     PATTERN,
@@ -37,6 +46,9 @@ from landsite.mission.geometric import (
     transition,
     vote,
 )
+from landsite.mission.geometric_run import GeometricMission
+from landsite.sim.embedded import EmbeddedSimulator
+from landsite.world.city import City
 
 N = PX4_DEFAULTS.cells  # 40 cells of 0.25 m
 
@@ -304,3 +316,117 @@ def test_state_machine_table():
     assert transition(State.GOTO, Event.EXHAUSTED) is State.NO_SITE
     with pytest.raises(InputError, match="not possible"):
         transition(State.LAND, Event.BUDGET_SPENT)  # once descending, it lands
+
+
+# ---- closed loops over hand-built worlds ----------------------------------------------------
+
+TEX = 0.25
+SIZE = 40.0
+#: The destination: hover grids around it (and the 6 m spiral points) have their cell edges half a
+#: texel off the texel edges, so each 0.25 m cell sees 2 x 2 quarter texels.
+DEST = 20.125
+
+
+def rubble_world(*plazas, size: float = SIZE) -> City:
+    """``size`` m square of rough grass (each texel 0 ... 1.5 m high) with flat plazas (x0, x1, y0, y1,
+    h) m."""
+    n = round(size / TEX)
+    height = np.random.default_rng(7).uniform(0.0, 1.5, (n, n)).astype(np.float32)
+    label = np.full((n, n), label_id("grass"), np.uint8)
+    albedo = np.full((n, n, 3), 90, np.uint8)
+    for x0, x1, y0, y1, h in plazas:
+        box = slice(round(y0 / TEX), round(y1 / TEX)), slice(round(x0 / TEX), round(x1 / TEX))
+        label[box], height[box], albedo[box] = label_id("plaza"), h, (200, 190, 180)
+    return City(Grid(0.0, 0.0, TEX, n, n), height, label, albedo)
+
+
+def _fly(city: City, params: SlpParams = PX4_DEFAULTS, dest: float = DEST) -> dict:
+    cfg = load_config(overrides={"flight": {"navigation_noise": False},
+                                 "mission": {"destination_x": dest, "destination_y": dest}})
+    sim = EmbeddedSimulator(cfg, 0, city=city)
+    rec = GeometricMission(cfg, sim, 0, params=params).run()
+    assert rec["site_safe"] is None  # the flight computer never knows the truth
+    return judge(sim, rec)
+
+
+def _inside(rec: dict, box) -> bool:
+    x, y, _ = rec["touchdown"]["true"]
+    return box[0] <= x <= box[1] and box[2] <= y <= box[3]
+
+
+def test_lands_on_the_one_flat_patch_beside_the_destination():
+    # GIVEN rough ground everywhere but a 5 m plaza whose edge runs 0.4 m east of the destination
+    plaza = (20.5, 25.5, 18.0, 23.0, 0.0)
+    rec = _fly(rubble_world(plaza))
+    # THEN it lands on the plaza, found in the first grid, and the touchdown is truly safe
+    assert rec["outcome"] == "landed" and _inside(rec, plaza) and rec["site_safe"] is True
+    points = rec["decisions"]["hover_points"]
+    assert len(points) == 1 and points[0]["patch"] is not None and points[0]["patch"] != [0, 0]
+    assert abs(points[0]["loiter_altitude_m"] - points[0]["ground_m"] - 8.0) < 0.5
+    assert rec["flight"]["frames"] == points[0]["frames"] == 1 + points[0]["altitude_steps"] + 20
+    assert rec["site"]["cells"] and rec["site"]["declared_time_s"] <= rec["touchdown"]["time_s"]
+
+
+def test_spiral_search_finds_a_flat_patch_away_from_the_destination():
+    # GIVEN a plaza around the spiral's second point, 6 m north-east of the destination
+    plaza = (23.5, 28.75, 23.5, 28.75, 0.0)
+    rec = _fly(rubble_world(plaza))
+    # THEN the destination's grid and the east point's have no patch, the north-east one has
+    points = rec["decisions"]["hover_points"]
+    assert [p["spiral_index"] for p in points] == [None, 0, 1]
+    assert [p["patch"] is None for p in points] == [True, True, False]
+    assert (points[1]["x"], points[1]["y"]) == (DEST + 6.0, DEST)
+    assert (points[2]["x"], points[2]["y"]) == (DEST + 6.0, DEST + 6.0)
+    assert rec["outcome"] == "landed" and _inside(rec, plaza) and rec["site_safe"] is True
+
+
+def test_refuses_a_plaza_with_a_half_metre_step_and_lands_on_a_flat_one():
+    # GIVEN a 5 m plaza under the destination with a 0.5 m step through its middle (each half 2.5 m,
+    # narrower than the 3.25 m mask, so a landing there would straddle the step), and a flat plaza
+    # around the spiral's first point, 6 m east
+    low, high = (17.75, 20.25, 17.75, 22.75, 0.0), (20.25, 22.75, 17.75, 22.75, 0.5)
+    flat = (23.75, 28.75, 17.75, 22.75, 0.0)
+    rec = _fly(rubble_world(low, high, flat))
+    # THEN the stepped plaza is not chosen; the flat one is
+    points = rec["decisions"]["hover_points"]
+    assert points[0]["patch"] is None and points[0]["can_land_cells"] > 0
+    assert rec["outcome"] == "landed" and _inside(rec, flat) and rec["site_safe"] is True
+    assert len(points) == 2
+    # AND it is the step that was refused: the same plaza without it is landed on, under the destination
+    rec = _fly(rubble_world((17.75, 22.75, 17.75, 22.75, 0.0), flat))
+    assert rec["outcome"] == "landed" and len(rec["decisions"]["hover_points"]) == 1
+    assert _inside(rec, (17.75, 22.75, 17.75, 22.75))
+
+
+def test_no_flat_patch_in_the_area_ends_the_spiral_with_no_site():
+    # GIVEN a 24 m area of rubble with the stepped plaza under its centre, and votes cut to 2 frames
+    # (beta 0.5) to keep the test short
+    low, high = (9.75, 12.25, 9.75, 14.75, 0.0), (12.25, 14.75, 9.75, 14.75, 0.5)
+    rec = _fly(rubble_world(low, high, size=24.0), SlpParams(decision_frames=2, beta=0.5), dest=12.125)
+    # THEN the drone flies the whole first ring (6 m), the three points of the second ring (12 m) that
+    # lie inside the area (W, SW, S: spiral indices 12, 13, 14), and reports no site: the third ring
+    # (18 m) lies wholly outside
+    points = rec["decisions"]["hover_points"]
+    assert [p["spiral_index"] for p in points] == [None, *range(8), 12, 13, 14]
+    assert (points[9]["x"], points[9]["y"]) == (0.125, 12.125)
+    assert all(p["patch"] is None for p in points)
+    assert rec["outcome"] == "no_site" and rec["site"] is None and rec["touchdown"] is None
+    assert "left the area" in rec["decisions"]["why"]
+
+
+def test_geometric_is_a_registered_strategy_that_flies_a_generated_city(tmp_path):
+    s = STRATEGIES["geometric"]
+    assert (s.uses_network, s.sensor, s.resumable) == (False, "depth", False)
+    cfg = load_config(overrides={"city": {"size_m": 200.0}})
+    rec = fly_mission(cfg, 3, strategy="geometric", out=tmp_path)
+    assert rec["strategy"] == "geometric" and rec["sensor"] == "depth" and rec["belief"] is None
+    assert rec["outcome"] in ("landed", "no_site", "aborted", "collision")
+    for key in ("seed", "weights_sha256", "config_digest", "site", "site_safe", "touchdown", "destination",
+                "error", "decisions", "flight", "compute_s", "trajectory"):
+        assert key in rec
+    assert set(rec["flight"]) == {"time_s", "path_length_m", "energy_j", "frames", "hover_check_frames"}
+    assert (tmp_path / "mission.json").exists() and (tmp_path / "descent.gif").exists()
+    row = row_of(rec)  # the evaluation's row of it
+    assert row["strategy"] == "geometric" and row["declared_score"] is None and row["frames"] >= 21
+    with pytest.raises(InputError, match="no belief model"):
+        fly_mission(cfg, 3, strategy="geometric", belief="binomial")

@@ -6,6 +6,9 @@ the same seeds (``landsite evaluate --strategies ...``, ``landsite fly --strateg
                belief, default configuration
 ``binomial``   the same descent with the paper's own Beta-Binomial update: theta = 0, hit = 1,
                false alarm = 0, the conjugate update exactly as the paper states it
+``geometric``  PX4-Avoidance's ``safe_landing_planner`` on the depth image alone: flat 0.25 m cells
+               voted from a loiter 8 m above the ground, a square spiral when none fits
+               (:mod:`landsite.mission.geometric`); no network, no labels
 ``omniscient`` the floor: knows the truth, flies straight to the truly safe site nearest the
                destination and lands (:mod:`landsite.experiments.omniscient`)
 =============  ==================================================================================
@@ -121,6 +124,43 @@ class Descent(Strategy):
         return Flight(sim, record, write)
 
 
+class Geometric(Strategy):
+    """PX4's safe landing planner on depth alone
+    (:class:`landsite.mission.geometric_run.GeometricMission`)."""
+
+    name = "geometric"
+    summary = ("PX4-Avoidance's safe_landing_planner on the depth image alone: flat 0.25 m cells, "
+               "no semantics")
+    uses_network = False
+    sensor = "depth"
+
+    def describe(self, cfg) -> dict:
+        from landsite.mission.geometric import PX4_DEFAULTS
+
+        p = PX4_DEFAULTS
+        return {"cell_size_m": p.cell_size, "loiter_height_m": p.loiter_height,
+                "decision_frames": p.decision_frames}
+
+    def fly(self, cfg, seed: int, *, sensor: str, state_dir: Path | None, progress, resume: bool) -> Flight:
+        from landsite.mission.geometric_run import GeometricMission
+        from landsite.sim.embedded import EmbeddedSimulator
+
+        sim = EmbeddedSimulator(cfg, seed)
+        mission = GeometricMission(cfg, sim, seed, progress=progress)
+        record = mission.run()
+
+        def write(out: Path, judged: dict) -> dict[str, Path]:
+            from landsite.files import write_json_atomic
+            from landsite.report.mission import write_descent_gif
+
+            paths = {"mission": write_json_atomic(Path(out) / "mission.json", judged)}
+            if mission.thumbs:
+                paths["gif"] = write_descent_gif(Path(out) / "descent.gif", mission.thumbs, mission.captions)
+            return paths
+
+        return Flight(sim, record, write)
+
+
 class Omniscient(Strategy):
     """The floor (:func:`landsite.experiments.omniscient.fly_omniscient`)."""
 
@@ -154,6 +194,7 @@ STRATEGIES: dict[str, Strategy] = {s.name: s for s in (
     Descent("ours", "the multi-resolution descent, GBD belief, default configuration", None),
     Descent("binomial", "the same descent with the paper's Beta-Binomial update (theta 0, hit 1, "
             "false alarm 0)", "binomial"),
+    Geometric(),
     Omniscient(),
 )}
 
