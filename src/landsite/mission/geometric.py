@@ -69,7 +69,7 @@ Differences from PX4, and why
 7. **Landing point.** The centre of the mask's centre cell; PX4 adds the patch's offset to the
    vehicle position, 1/2 cell from that centre.
 8. **Flying between points.** Transits climb above the operator's prior DSM plus
-   ``mission.transit_margin`` (:func:`landsite.mission.planner.transit`), as every strategy's do;
+   ``mission.transit_margin`` (:func:`landsite.mission.geometry.transit`), as every strategy's do;
    PX4 flies the spiral at the loiter altitude and relies on the avoidance stack. A spiral point is
    never approached below that clearance (ALTITUDE_CHANGE then descends on the depth data).
 9. **End of the search.** PX4's spiral never ends. Ours skips points outside the area, reports

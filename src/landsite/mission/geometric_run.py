@@ -37,7 +37,7 @@ from landsite.mission.geometric import (
     transition,
     vote,
 )
-from landsite.mission.planner import CAPTURE_YAW, corridor_height, destination, transit
+from landsite.mission.geometry import CAPTURE_YAW, corridor_height, destination, transit
 from landsite.mission.run import config_digest, thumbnail
 from landsite.sensing.camera import back_project_image
 
