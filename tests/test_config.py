@@ -77,3 +77,51 @@ def test_config_is_immutable_and_replace_validates():
     assert replace(cfg, camera={"width": 800}).camera.width == 800
     with pytest.raises(ConfigError, match="camera.width"):
         replace(cfg, camera={"width": 1})
+
+
+@pytest.mark.parametrize(("overrides", "message"), [
+    ({"city": {"size_m": "300"}}, "city.size_m = '300' is a string; it must be a number (m): write the "
+                                  "number without quotes"),
+    ({"mission": {"hover_check": "yes"}}, "mission.hover_check = 'yes' is a string; it must be true or "
+                                          "false: write true or false, without quotes"),
+    ({"mission": {"hover_check": 1}}, "mission.hover_check = 1 is a whole number; it must be true or false"),
+    ({"camera": {"width": 640.5}}, "camera.width = 640.5 is a number; it must be a whole number (px)"),
+    ({"sensing": {"theta": "0.3"}}, "sensing.theta = '0.3' is a string; it must be a number or a list"),
+    ({"mission": {"levels": [200.0, "40"]}}, "mission.levels.1 = '40' is a string; it must be a number (m)"),
+    ({"prior": {"table": {"sidewalk": ["3", 1.0]}}}, "prior.table.sidewalk.0 = '3' is a string"),
+    ({"segmentation": {"weights": 3}}, "segmentation.weights = 3 is a whole number; it must be a string"),
+])
+def test_types_are_strict_no_string_is_coerced(overrides, message):
+    # GIVEN a value of the wrong type WHEN loaded THEN it is refused, naming key, value and type
+    with pytest.raises(ConfigError) as exc:
+        load_config(overrides=overrides)
+    assert message in str(exc.value)
+
+
+def test_whole_numbers_are_real_numbers_and_toml_pairs_are_pairs(tmp_path):
+    path = tmp_path / "c.toml"
+    path.write_text("[city]\nsize_m = 300\n[mission]\nlevels = [200, 150, 110, 80, 55, 40]\n"
+                    "[prior.table]\nsidewalk = [3, 1]\n")
+    cfg = load_config(path)
+    assert cfg.city.size_m == 300.0 and isinstance(cfg.city.size_m, float)
+    assert cfg.mission.levels[0] == 200.0 and isinstance(cfg.mission.levels[0], float)
+    assert cfg.prior.table["sidewalk"] == (3.0, 1.0)
+    assert replace(cfg, camera={"width": 800}).prior.table == cfg.prior.table  # a dump validates again
+
+
+@pytest.mark.parametrize(("content", "message"), [
+    ("[camera]\nwidth = 800\n".encode("utf-16"), "is not UTF-8 text"),
+    (b"\x89PNG\r\n\x1a\n\x00\x00", "is not UTF-8 text"),
+    (b"camera = 3\n", "camera = 3 is a whole number; it must be a table"),
+])
+def test_a_config_file_that_is_not_utf8_toml_is_refused(tmp_path, content, message):
+    path = tmp_path / "c.toml"
+    path.write_bytes(content)
+    with pytest.raises(ConfigError, match=message) as exc:
+        load_config(path)
+    assert "c.toml" in str(exc.value) or "camera" in str(exc.value)
+
+
+def test_a_config_path_that_is_a_directory_is_refused(tmp_path):
+    with pytest.raises(ConfigError, match="is a directory, not a TOML file"):
+        load_config(tmp_path)

@@ -7,6 +7,11 @@ description. A TOML file is overlaid on the defaults; an unknown key or an out-o
 Sections are added by the modules that need them, but always in this file: no other module invents
 its own configuration format. ``landsite config --show`` prints the effective configuration.
 
+Types are strict: a number must be written as a number and a switch as ``true`` / ``false`` (the
+string ``"300"`` is not 300 m, ``"yes"`` is not true); a whole number is accepted where a real one
+is expected (``size_m = 300``). This module imports no domain module: its value checks are the
+shared ones of :mod:`landsite.validate`.
+
 >>> cfg = load_config(overrides={"camera": {"hfov_deg": 60.0}})
 >>> cfg.camera.hfov_deg
 60.0
@@ -21,13 +26,17 @@ from __future__ import annotations
 
 import math
 import tomllib
+import types
+import typing
 from pathlib import Path
 from typing import Any, Literal
 
 import annotated_types as at
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from landsite.errors import ConfigError
+from landsite.errors import ConfigError, InputError
+from landsite.labels import BY_NAME
+from landsite.validate import check_sensor, focal_from_hfov
 
 
 def param(default: Any, unit: str, description: str, *, ge: float | None = None,
@@ -38,10 +47,11 @@ def param(default: Any, unit: str, description: str, *, ge: float | None = None,
 
 
 class Section(BaseModel):
-    """Base of every configuration section: unknown keys are errors; values are immutable."""
+    """Base of every configuration section: unknown keys are errors; values are immutable and of
+    their declared type (strict: no string-to-number or string-to-bool coercion)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True,
-                              validate_assignment=True)
+                              validate_assignment=True, strict=True)
 
 
 # --------------------------------------------------------------------------------------------
@@ -69,11 +79,17 @@ class PriorConfig(Section):
     table: dict[str, tuple[float, float]] = param(
         {}, "", "label name -> [alpha, beta] (both > 0) overriding the default prior of that label")
 
+    @field_validator("table", mode="before")
+    @classmethod
+    def _pairs(cls, table):
+        """TOML and JSON write a pair as an array: [alpha, beta] -> (alpha, beta)."""
+        if isinstance(table, dict):
+            return {k: tuple(v) if isinstance(v, list) else v for k, v in table.items()}
+        return table
+
     @field_validator("table")
     @classmethod
     def _check_table(cls, table: dict[str, tuple[float, float]]) -> dict[str, tuple[float, float]]:
-        from landsite.labels import BY_NAME
-
         for name, (a, b) in table.items():
             if name not in BY_NAME:
                 raise ValueError(f"unknown label name {name!r}; known labels: {', '.join(BY_NAME)}")
@@ -198,10 +214,8 @@ class MissionConfig(Section):
 
 def _check_mission_against(cfg: Config) -> None:
     """Cross-section checks of the mission: confirm-level GSD (camera) and site margin (flight)."""
-    from landsite.sensing.camera import Intrinsics
-
     m, cam, fl = cfg.mission, cfg.camera, cfg.flight
-    fx = Intrinsics.from_hfov(cam.width, cam.height, math.radians(cam.hfov_deg)).fx
+    fx = focal_from_hfov(cam.width, cam.height, math.radians(cam.hfov_deg))
     h_max = m.hazard_size / m.hazard_pixels * fx
     if m.levels[-1] > h_max + 1e-9:
         raise ValueError(
@@ -236,10 +250,7 @@ def _check_sensing_against(cfg: Config) -> None:
 
 def _check_per_level(name: str, value: float | list[float], which: str) -> float | list[float]:
     """A scalar or a non-empty list of sensor-model values (``which``: theta, hit or false_alarm),
-    each in range by :func:`landsite.belief.mixture.check_sensor`."""
-    from landsite.belief.mixture import check_sensor
-    from landsite.errors import InputError
-
+    each in range by :func:`landsite.validate.check_sensor`."""
     values = value if isinstance(value, list) else [value]
     if not values:
         raise ValueError(f"{name} must be a number or a non-empty list, one per level")
@@ -631,29 +642,62 @@ def _range_text(info) -> str:
     return "any"
 
 
+def _is_tagged_union(ann) -> bool:
+    """True for a union of several non-None types, whose errors pydantic locates per member."""
+    return (typing.get_origin(ann) in (typing.Union, types.UnionType)
+            and sum(a is not type(None) for a in typing.get_args(ann)) > 1)
+
+
 def _field_at(loc: tuple) -> tuple[str, Any]:
-    """Dotted key and FieldInfo (or None) of a pydantic error location."""
+    """Dotted key and FieldInfo (or None) of a pydantic error location (union members left out)."""
     model: Any = Config
     info = None
-    keys = []
+    keys: list[str] = []
+    tag = False
     for part in loc:
+        if tag:  # the union member pydantic tried ('float', 'list[float]'): not part of the key
+            tag = False
+            continue
         keys.append(str(part))
         fields = getattr(model, "model_fields", None)
         if fields is not None and part in fields:
             info = fields[part]
             ann = info.annotation
             model = ann if isinstance(ann, type) and issubclass(ann, BaseModel) else None
+            tag = _is_tagged_union(ann)
         else:
             model = None
     return ".".join(keys), info
 
 
+#: What a value of each pydantic type error had to be, in TOML words.
+_EXPECTED = {"float_type": "a number", "int_type": "a whole number", "int_from_float": "a whole number",
+             "bool_type": "true or false", "string_type": "a string", "list_type": "a list",
+             "tuple_type": "a pair [a, b]", "dict_type": "a table", "model_type": "a table"}
+
+
+def _toml_kind(value) -> str:
+    """What ``value`` is, in TOML words (for a wrong-type message)."""
+    for kind, name in ((bool, "a boolean"), (str, "a string"), (int, "a whole number"),
+                       (float, "a number"), (list, "a list"), (tuple, "a list"), (dict, "a table")):
+        if isinstance(value, kind):
+            return name
+    return f"a {type(value).__name__}"
+
+
 def _config_error(exc: ValidationError) -> ConfigError:
-    lines = []
+    lines: list[str] = []
+    wrong_type: dict[str, tuple[Any, Any, list[str]]] = {}  # key -> (value, info, expected kinds)
     for err in exc.errors():
         key, info = _field_at(err["loc"])
         value = err.get("input")
-        if err["type"] == "extra_forbidden":
+        if err["type"] in _EXPECTED:
+            entry = wrong_type.setdefault(key, (value, info, []))
+            if _EXPECTED[err["type"]] not in entry[2]:
+                entry[2].append(_EXPECTED[err["type"]])
+            if len(entry[2]) == 1:
+                lines.append(key)  # placeholder, filled below in the order the errors came
+        elif err["type"] == "extra_forbidden":
             parent = key.rsplit(".", 1)[0] if "." in key else ""
             lines.append(f"unknown key {key!r}" + (f" in section [{parent}]" if parent else ""))
         elif err["type"] in ("greater_than", "greater_than_equal", "less_than",
@@ -667,6 +711,15 @@ def _config_error(exc: ValidationError) -> ConfigError:
         else:
             where = f"{key} = {value!r}: " if key else ""
             lines.append(f"{where}{err['msg']}")
+    for key, (value, info, expected) in wrong_type.items():
+        unit = (info.json_schema_extra or {}).get("unit", "") if info is not None else ""
+        hint = ""
+        if isinstance(value, str) and "true or false" in expected:
+            hint = ": write true or false, without quotes"
+        elif isinstance(value, str) and ("a number" in expected or "a whole number" in expected):
+            hint = ": write the number without quotes"
+        lines[lines.index(key)] = (f"{key} = {value!r} is {_toml_kind(value)}; it must be "
+                                   f"{' or '.join(expected)}{f' ({unit})' if unit else ''}{hint}")
     return ConfigError("; ".join(lines))
 
 
@@ -685,12 +738,18 @@ def load_config(path: str | Path | None = None, overrides: dict | None = None) -
     data: dict = {}
     if path is not None:
         path = Path(path)
+        where = f"configuration file {str(path)!r}"
         try:
             data = tomllib.loads(path.read_text(encoding="utf-8"))
         except FileNotFoundError:
-            raise ConfigError(f"configuration file {str(path)!r} does not exist") from None
+            raise ConfigError(f"{where} does not exist") from None
+        except IsADirectoryError:
+            raise ConfigError(f"{where} is a directory, not a TOML file") from None
+        except UnicodeDecodeError as exc:
+            raise ConfigError(f"{where} is not UTF-8 text (byte {exc.start}: {exc.reason}); a TOML "
+                              "configuration is a UTF-8 text file (not binary, not UTF-16)") from None
         except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"configuration file {str(path)!r} is not valid TOML: {exc}") from None
+            raise ConfigError(f"{where} is not valid TOML: {exc}") from None
     if overrides:
         data = _merge(data, overrides)
     return validate_config(data)

@@ -1,4 +1,9 @@
-"""Small argument checks shared across landsite: finite numbers and vectors, with errors naming the value."""
+"""Small argument checks shared across landsite, with errors naming the value: finite numbers and
+vectors, the sensor model's rates, and the pinhole camera's field of view.
+
+This module sits at the bottom of the package (it imports only :mod:`landsite.errors` and NumPy), so
+that the configuration schema and the domain modules check their values with the same statements.
+"""
 
 from __future__ import annotations
 
@@ -6,7 +11,7 @@ import math
 
 import numpy as np
 
-from landsite.errors import InputError
+from landsite.errors import GeometryError, InputError
 
 
 def finite_number(name: str, value) -> float:
@@ -39,3 +44,50 @@ def finite_vector(name: str, value, size: int) -> np.ndarray:
     if not np.all(np.isfinite(v)):
         raise InputError(f"{name} must be finite, got {v.tolist()}")
     return v
+
+
+def check_sensor(theta, hit, false_alarm) -> None:
+    """Raise unless theta in [0, 1) and 0 <= false_alarm < hit <= 1, elementwise (NaN rejected).
+
+    >>> check_sensor(0.3, 0.9, 0.1)
+    >>> check_sensor(0.0, 0.5, 0.6)
+    Traceback (most recent call last):
+    ...
+    landsite.errors.InputError: false_alarm must satisfy 0 <= false_alarm < hit; got false_alarm=0.6, hit=0.5
+    """
+    try:
+        t, d, f = (np.asarray(v, dtype=np.float64) for v in (theta, hit, false_alarm))
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"theta, hit and false_alarm must be floats; got {theta!r}, {hit!r}, "
+                         f"{false_alarm!r}") from exc
+    bad = ~((t >= 0) & (t < 1))
+    if np.any(bad):
+        raise InputError(f"theta must lie in [0, 1); got {t[bad].flat[0].item() if t.ndim else t.item()!r}")
+    bad = ~((d > 0) & (d <= 1))
+    if np.any(bad):
+        raise InputError(f"hit must lie in (0, 1]; got {d[bad].flat[0].item() if d.ndim else d.item()!r}")
+    bad = ~((f >= 0) & (f < d))
+    if np.any(bad):
+        fb, db = np.broadcast_arrays(f, d)
+        raise InputError(
+            f"false_alarm must satisfy 0 <= false_alarm < hit; got false_alarm={fb[bad].flat[0].item()!r}, "
+            f"hit={db[bad].flat[0].item()!r}"
+        )
+
+
+def focal_from_hfov(width: int, height: int, hfov: float) -> float:
+    """Focal length (px) of a square-pixel pinhole camera ``width`` x ``height`` px with a horizontal
+    field of view ``hfov`` rad: fx = fy = (width / 2) / tan(hfov / 2) (``docs/conventions.md``).
+
+    Raises :class:`GeometryError` unless hfov is in (0, pi) rad and the size positive integers.
+
+    >>> focal_from_hfov(640, 480, math.pi / 2)
+    320.00000000000006
+    """
+    hfov = finite_number("hfov", hfov)
+    if not 0.0 < hfov < math.pi:
+        raise GeometryError(f"horizontal field of view must be in (0, pi) rad, got {hfov!r}")
+    if (not isinstance(width, int) or not isinstance(height, int) or isinstance(width, bool)
+            or isinstance(height, bool) or width <= 0 or height <= 0):
+        raise GeometryError(f"image size must be positive integers, got {width!r} x {height!r}")
+    return (width / 2.0) / math.tan(hfov / 2.0)

@@ -32,9 +32,10 @@ import numpy as np
 from scipy import special
 
 from landsite.belief.beta import betainc, check_kappa, log_beta_front
-from landsite.belief.mixture import BetaMixture, check_outcomes, check_sensor
+from landsite.belief.mixture import BetaMixture, check_outcomes
 from landsite.errors import FileFormatError, InputError
 from landsite.files import atomic_path
+from landsite.validate import check_sensor
 
 _KIND = "landsite.BeliefGrid"
 _VERSION = 1

@@ -20,6 +20,7 @@ from scipy import special
 
 from landsite.belief.beta import check_kappa, check_shape_params
 from landsite.errors import InputError
+from landsite.validate import check_sensor
 
 
 class BetaMixture:
@@ -148,28 +149,6 @@ def _per_trial(value, n: int, name: str) -> np.ndarray:
     if arr.shape != (n,):
         raise InputError(f"{name} must be a float or one value per outcome ({n}); got shape {arr.shape}")
     return arr
-
-
-def check_sensor(theta, hit, false_alarm) -> None:
-    """Raise unless theta in [0, 1) and 0 <= false_alarm < hit <= 1, elementwise (NaN rejected)."""
-    try:
-        t, d, f = (np.asarray(v, dtype=np.float64) for v in (theta, hit, false_alarm))
-    except (TypeError, ValueError) as exc:
-        raise InputError(f"theta, hit and false_alarm must be floats; got {theta!r}, {hit!r}, "
-                         f"{false_alarm!r}") from exc
-    bad = ~((t >= 0) & (t < 1))
-    if np.any(bad):
-        raise InputError(f"theta must lie in [0, 1); got {t[bad].flat[0].item() if t.ndim else t.item()!r}")
-    bad = ~((d > 0) & (d <= 1))
-    if np.any(bad):
-        raise InputError(f"hit must lie in (0, 1]; got {d[bad].flat[0].item() if d.ndim else d.item()!r}")
-    bad = ~((f >= 0) & (f < d))
-    if np.any(bad):
-        fb, db = np.broadcast_arrays(f, d)
-        raise InputError(
-            f"false_alarm must satisfy 0 <= false_alarm < hit; got false_alarm={fb[bad].flat[0].item()!r}, "
-            f"hit={db[bad].flat[0].item()!r}"
-        )
 
 
 def check_outcomes(outcomes) -> np.ndarray:

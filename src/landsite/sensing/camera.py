@@ -22,6 +22,7 @@ import numpy as np
 
 from landsite.errors import GeometryError, InputError
 from landsite.validate import finite_number as _finite
+from landsite.validate import focal_from_hfov
 
 
 def rot_x(a: float) -> np.ndarray:
@@ -76,12 +77,7 @@ class Intrinsics:
     @classmethod
     def from_hfov(cls, width: int, height: int, hfov: float) -> Intrinsics:
         """Square-pixel intrinsics with a centred principal point from the HFOV (rad)."""
-        hfov = _finite("hfov", hfov)
-        if not 0.0 < hfov < math.pi:
-            raise GeometryError(f"horizontal field of view must be in (0, pi) rad, got {hfov!r}")
-        if not isinstance(width, int) or not isinstance(height, int) or width <= 0 or height <= 0:
-            raise GeometryError(f"image size must be positive integers, got {width!r} x {height!r}")
-        f = (width / 2.0) / math.tan(hfov / 2.0)
+        f = focal_from_hfov(width, height, hfov)
         return cls(f, f, (width - 1) / 2.0, (height - 1) / 2.0, width, height)
 
     @property
