@@ -22,3 +22,21 @@ def _city_cache(tmp_path_factory):
     os.environ["LANDSITE_CACHE"] = str(shared)
     yield
     os.environ.pop("LANDSITE_CACHE", None)
+
+
+@pytest.fixture(scope="session")
+def small_cfg():
+    """The configuration of the shared small city (defaults, 200 m city)."""
+    from landsite.config import load_config
+    from worlds import SMALL
+
+    return load_config(overrides=SMALL)
+
+
+@pytest.fixture(scope="session")
+def small_city(small_cfg):
+    """The one shared generated city: seed 5, 200 m, through the run's city cache. Read it, never
+    change it: a simulator moves a city's transients in place, so give it ``worlds.fresh(small_city)``."""
+    from landsite.world.city import load_city
+
+    return load_city(5, small_cfg)

@@ -58,6 +58,7 @@ histories = st.integers(1, 8).flatmap(lambda n: st.tuples(
 
 
 # no shrinking: each example costs three 30-digit quadratures, and a failure prints its example anyway
+@pytest.mark.slow
 @settings(max_examples=60, deadline=None, phases=[Phase.explicit, Phase.reuse, Phase.generate])
 @given(a=shape_param, b=shape_param, history=histories, kappa=st.floats(0.01, 0.99))
 def test_posterior_matches_quadrature(a, b, history, kappa):

@@ -7,8 +7,6 @@ one torch thread, so that they stay fast on a shared 2-core machine.
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -196,6 +194,7 @@ def test_detail_head_grafted_onto_trained_weights_keeps_their_output(tmp_path):
         _start_from(tmp_path / "detail.pt", BiSeNet(respec(TINY, detail=24)))
 
 
+@pytest.mark.slow
 def test_height_channel_grafted_onto_rgb_weights_keeps_their_output(tmp_path):
     # GIVEN RGB-only weights with non-trivial BatchNorm statistics
     from landsite.segmentation.train import _start_from
@@ -256,6 +255,7 @@ def test_batchnorm_folding_keeps_outputs():
 # ---------------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_tiny_model_training_loss_falls(trained):
     result, out = trained
     losses = [h["loss"] for h in result.history]
@@ -712,30 +712,6 @@ def test_user_folder_dataset(tmp_path):
 
 
 # ---------------------------------------------------------------------------------------------
-# Import hygiene
-# ---------------------------------------------------------------------------------------------
-
-
-def test_core_modules_import_without_torch():
-    code = (
-        "import sys, importlib, pkgutil\n"
-        "sys.modules['torch'] = None\n"
-        "import landsite.belief, landsite.grid, landsite.sensing, landsite.segmentation\n"
-        "for pkg in (landsite.belief, landsite.sensing):\n"
-        "    for m in pkgutil.iter_modules(pkg.__path__):\n"
-        "        importlib.import_module(pkg.__name__ + '.' + m.name)\n"
-        "import landsite.segmentation.metrics, landsite.segmentation.dataset\n"
-        "try:\n"
-        "    import landsite.segmentation.bisenet\n"
-        "except ImportError:\n"
-        "    print('blocked')\n"
-    )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() == "blocked"   # the check itself works: torch really was blocked
-
-
-# ---------------------------------------------------------------------------------------------
 # The quality check of a weights file, and the command line
 # ---------------------------------------------------------------------------------------------
 
@@ -811,6 +787,7 @@ def test_command_line_dataset_and_training(tmp_path, capsys):
     assert main(["train-segmenter", "--data", str(tmp_path / "nowhere"), "--out", str(out)]) == 2
 
 
+@pytest.mark.slow
 def test_shipped_weights_reach_the_model_card_floor():
     """The shipped model, on fresh frames of two of its unseen test cities, reaches 0.9 x every
     model-card figure (ECE: at most the card's / 0.9 plus a small-sample slack)."""

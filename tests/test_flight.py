@@ -9,9 +9,6 @@ import pytest
 
 from landsite.config import load_config
 from landsite.errors import ConfigError, GeometryError, InputError, SimulatorError
-from landsite.grid import Grid
-from landsite.labels import label_id
-from landsite.world.city import City
 from landsite.world.flight import (
     FlightModel,
     Navigation,
@@ -21,22 +18,7 @@ from landsite.world.flight import (
     power,
     surface_under,
 )
-
-TEX = 0.25
-
-
-def plaza(size: float = 100.0) -> City:
-    g = Grid.covering(size, size, TEX)
-    return City(g, np.zeros(g.shape, np.float32), np.full(g.shape, label_id("plaza"), np.uint8),
-                np.full((*g.shape, 3), 128, np.uint8))
-
-
-def tower(height: float = 30.0) -> City:
-    """A building on [40, 50] x [40, 50] m, ``height`` m tall, on a 100 m plaza."""
-    c = plaza()
-    c.height[160:200, 160:200] = height
-    c.label[160:200, 160:200] = label_id("building")
-    return c
+from worlds import plaza, tower
 
 
 def exact(**flight):

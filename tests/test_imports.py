@@ -52,3 +52,31 @@ def test_the_source_check_can_fail(tmp_path):
     assert landsite_imports(bad) == {"landsite.world.city", "landsite.sensing.camera"}
     rc, loaded, _ = loaded_after("import landsite.sensing.camera")
     assert rc == 0 and "landsite.sensing.camera" in loaded
+
+
+def test_core_modules_import_without_torch():
+    # GIVEN torch made unimportable WHEN the core, the sensing side and the oracle are imported THEN
+    # none of them needs it, while the BiSeNet module does (the check itself works)
+    rc, loaded, err = loaded_after(
+        "import importlib, pkgutil\n"
+        "import landsite.belief, landsite.grid, landsite.sensing, landsite.segmentation\n"
+        "for pkg in (landsite.belief, landsite.sensing):\n"
+        "    for m in pkgutil.iter_modules(pkg.__path__):\n"
+        "        importlib.import_module(pkg.__name__ + '.' + m.name)\n"
+        "import landsite.segmentation.metrics, landsite.segmentation.dataset, landsite.segmentation.oracle\n"
+        "try:\n"
+        "    import landsite.segmentation.bisenet\n"
+        "except ImportError:\n"
+        "    pass\n", blocked=("torch",))
+    assert rc == 0, err
+    assert "landsite.segmentation.oracle" in loaded and "landsite.segmentation.bisenet" not in loaded
+
+
+def test_mission_code_cannot_reach_truth():
+    # the planner and the closed loop import neither the world (truth), the simulator, a segmenter,
+    # torch nor matplotlib: truth reaches them only as the simulator's touchdown verdict
+    rc, loaded, err = loaded_after("import landsite.mission.planner, landsite.mission.run, "
+                                   "landsite.mission.reachability")
+    assert rc == 0, err
+    above = ("landsite.world", "landsite.sim", "landsite.segmentation", "torch", "matplotlib")
+    assert sorted(m for m in loaded if m.startswith(above)) == []

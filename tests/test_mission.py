@@ -17,18 +17,27 @@ from landsite.cli import main
 from landsite.config import load_config
 from landsite.errors import ConfigError, FileFormatError
 from landsite.experiments.evaluate import judge
-from landsite.grid import Grid
 from landsite.labels import label_id
 from landsite.mission.reachability import check_reachability, reachability
 from landsite.mission.run import Mission
 from landsite.prior import prior_table
 from landsite.segmentation.oracle import OracleSegmenter
 from landsite.sim.embedded import EmbeddedSimulator
-from landsite.world.canvas import CHANGE_KIND
 from landsite.world.city import City
 from landsite.world.truth import block_safe, cell_safe
+from worlds import (
+    JIB,
+    JIB_H,
+    PLAZA_A,
+    SMALL,
+    TEX,
+    TOWER,
+    TOWER_H,
+    jib_world,
+    one_site_world,
+    two_plaza_world,
+)
 
-SMALL = {"city": {"size_m": 200.0}}
 NO_NOISE = {"flight": {"navigation_noise": False}}
 
 
@@ -50,34 +59,6 @@ def fly(cfg, seed: int, sim=None, **kw) -> tuple[dict, Mission]:
 
 
 # ---- a hand-built world: two plazas, a tower between them ------------------------------------
-
-TEX = 0.25
-PLAZA_A = (14.0, 30.0, 40.0, 56.0)  # x0, x1, y0, y1 (m)
-PLAZA_B = (70.0, 86.0, 40.0, 56.0)
-TOWER = (44.0, 56.0, 20.0, 80.0)
-TOWER_H = 70.0
-
-
-def _box(b):
-    x0, x1, y0, y1 = b
-    return slice(round(y0 / TEX), round(y1 / TEX)), slice(round(x0 / TEX), round(x1 / TEX))
-
-
-def two_plaza_world() -> City:
-    """100 m x 100 m: road, some 30 m buildings, plazas A (west) and B (east), a 70 m tower between."""
-    n = round(100.0 / TEX)
-    label = np.full((n, n), label_id("road"), np.uint8)
-    height = np.zeros((n, n), np.float32)
-    albedo = np.full((n, n, 3), 85, np.uint8)
-    for b in ((2.0, 40.0, 2.0, 30.0), (60.0, 98.0, 2.0, 30.0), (2.0, 40.0, 66.0, 98.0),
-              (60.0, 98.0, 66.0, 98.0)):
-        label[_box(b)], height[_box(b)], albedo[_box(b)] = label_id("building"), 30.0, (120, 118, 115)
-    for b in (PLAZA_A, PLAZA_B):
-        label[_box(b)], height[_box(b)], albedo[_box(b)] = label_id("plaza"), 0.0, (205, 195, 185)
-    t = _box(TOWER)
-    label[t], height[t], albedo[t] = label_id("building"), TOWER_H, (100, 100, 110)
-    return City(Grid(0.0, 0.0, TEX, n, n), height, label, albedo)
-
 
 class WalkOn:
     """A scripted transient: a person steps onto ``box`` (texels r0, r1, c0, c1) at time ``t`` (s)."""
@@ -120,6 +101,7 @@ def world_ref():
 # ---- generated cities --------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_ten_small_cities_land_safely_with_the_oracle():
     # GIVEN ten 200 m cities, the oracle and the default thresholds (exact navigation)
     cfg = _cfg(SMALL, NO_NOISE)
@@ -135,6 +117,7 @@ def test_ten_small_cities_land_safely_with_the_oracle():
     assert outcomes.count("landed") >= 8, outcomes
 
 
+@pytest.mark.slow
 def test_navigation_noise_run_lands_safely_within_the_error():
     cfg = _cfg(SMALL)  # navigation noise on (the default)
     assert cfg.flight.navigation_noise
@@ -157,6 +140,7 @@ def test_navigation_noise_run_lands_safely_within_the_error():
 # ---- the hand-built world ----------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_tower_between_footprints_is_flown_over_and_a_plaza_is_found(world_ref):
     cfg = _cfg(WORLD_CFG)
     rec, _ = world_ref
@@ -175,6 +159,7 @@ def test_tower_between_footprints_is_flown_over_and_a_plaza_is_found(world_ref):
     assert any(f["level"] == 6 and f["x"] > TOWER[1] for f in rec["frames"])
 
 
+@pytest.mark.slow
 def test_person_walking_onto_the_site_makes_the_hover_check_move_on(world_ref):
     cfg = _cfg(WORLD_CFG)
     ref, m = world_ref
@@ -218,6 +203,7 @@ def test_budget_abort():
     assert rec["outcome"] == "aborted" and rec["touchdown"] is None
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("stop_at", [3, 9])
 def test_resume_gives_the_same_record(tmp_path, stop_at, world_ref):
     cfg = _cfg(WORLD_CFG)
@@ -252,6 +238,7 @@ def test_resume_gives_the_same_record(tmp_path, stop_at, world_ref):
 # ---- `landsite fly` ------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_cli_fly_writes_the_outputs_and_resumes(tmp_path, capsys):
     conf = tmp_path / "small.toml"
     conf.write_text("[city]\nsize_m = 200.0\n")
@@ -325,6 +312,7 @@ def test_unreachable_tau_land_is_refused_by_the_mission():
 # ---- the touchdown, the stale crane, the one safe site, wiring -----------------------------------
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("when", ["during the descent", "after the touchdown"])
 def test_a_touchdown_always_ends_as_landed(world_ref, when):
     # GIVEN the reference mission: the land command at t_cmd, the touchdown at t_down
@@ -346,27 +334,7 @@ def test_a_touchdown_always_ends_as_landed(world_ref, when):
     assert (rec["outcome"] == "landed") == (rec["touchdown"] is not None)
 
 
-JIB = (49.0, 51.0, 20.0, 80.0)  # x0, x1, y0, y1 (m)
-JIB_H = 45.0
-
-
-def jib_world() -> City:
-    """100 m of road, plazas at the west and east edges, and between them a tower crane's jib, 45 m up
-    (a 2 m strip in a 2.5-D world), that went up after the operator's map was made."""
-    n = round(100.0 / TEX)
-    label = np.full((n, n), label_id("road"), np.uint8)
-    height = np.zeros((n, n), np.float32)
-    albedo = np.full((n, n, 3), 85, np.uint8)
-    for b in ((2.0, 18.0, 40.0, 56.0), (82.0, 98.0, 40.0, 56.0)):
-        label[_box(b)], albedo[_box(b)] = label_id("plaza"), (205, 195, 185)
-    prior = label.copy()
-    s = _box(JIB)
-    label[s], height[s], albedo[s] = label_id("construction"), JIB_H, (220, 180, 40)
-    changes = np.array([[CHANGE_KIND["construction"], s[0].start, s[0].stop, s[1].start, s[1].stop]],
-                       np.int32)
-    return City(Grid(0.0, 0.0, TEX, n, n), height, label, albedo, prior_label=prior, changes=changes)
-
-
+@pytest.mark.slow
 def test_a_stale_crane_is_sensed_and_flown_over(monkeypatch):
     cfg = _cfg(NO_NOISE)
     sim = EmbeddedSimulator(cfg, 0, city=jib_world())
@@ -389,23 +357,6 @@ def test_a_stale_crane_is_sensed_and_flown_over(monkeypatch):
     monkeypatch.setattr(MissionPlanner, "sensed", lambda self, cells, heights: 0)
     blind, _ = fly(cfg, 0, sim=EmbeddedSimulator(cfg, 0, city=jib_world()))
     assert blind["outcome"] == "collision"
-
-
-def one_site_world() -> City:
-    """Road, two 30 m buildings, a plaza the operator's map shows but that is a building site now, and
-    an 8 m x 8 m sidewalk whose cell-aligned core holds exactly one safe 3 x 3 site (cells 23-25 x 7-9)."""
-    n = round(100.0 / TEX)
-    label = np.full((n, n), label_id("road"), np.uint8)
-    height = np.zeros((n, n), np.float32)
-    albedo = np.full((n, n, 3), 85, np.uint8)
-    label[_box((13.0, 21.0, 45.0, 53.0))], albedo[_box((13.0, 21.0, 45.0, 53.0))] = label_id("sidewalk"), 190
-    for b in ((2.0, 40.0, 2.0, 30.0), (60.0, 98.0, 2.0, 30.0)):
-        label[_box(b)], height[_box(b)], albedo[_box(b)] = label_id("building"), 30.0, (120, 118, 115)
-    prior = label.copy()
-    decoy = _box((60.0, 90.0, 60.0, 90.0))
-    prior[decoy] = label_id("plaza")
-    label[decoy], albedo[decoy] = label_id("construction"), (150, 120, 90)
-    return City(Grid(0.0, 0.0, TEX, n, n), height, label, albedo, prior_label=prior)
 
 
 def test_a_world_with_exactly_one_safe_site_finds_it_in_the_closed_loop():

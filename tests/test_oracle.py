@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import math
-import subprocess
-import sys
 
 import numba
 import numpy as np
@@ -88,6 +86,7 @@ def booth_city(n_side: int = 6, spacing: float = 16.0, seed: int = 1):
 # ------------------------------------------------------------------------------- figure 14
 
 
+@pytest.mark.slow
 def test_phone_booths_are_seen_at_20_m_and_lost_at_150_m():
     # GIVEN 36 phone-booth cells (the paper used 31) and one nadir frame over each at each level
     city, grid, cells = booth_city()
@@ -255,12 +254,6 @@ def test_config_lists_are_checked():
     c = OracleConfig()
     assert d["blur_px"] == pytest.approx((c.blur_px[2] + c.blur_px[3]) / 2)
     assert oracle.degradation(1000.0)["noise"] == c.noise[-1]
-
-
-def test_oracle_imports_without_torch():
-    code = ("import sys, landsite.segmentation.oracle, landsite.segmentation; "
-            "assert 'torch' not in sys.modules, 'torch was imported'")
-    subprocess.run([sys.executable, "-c", code], check=True)
 
 
 def test_full_camera_frame():

@@ -466,19 +466,6 @@ def test_bad_inputs_are_clear_errors():
         p.explain(-1, 0)
 
 
-def test_mission_code_cannot_reach_truth():
-    # the planner and the closed loop import neither the world (truth), the simulator, a segmenter,
-    # torch nor matplotlib: truth reaches them only as the simulator's touchdown verdict
-    import subprocess
-    import sys
-
-    code = ("import sys, landsite.mission.planner, landsite.mission.run, landsite.mission.reachability; "
-            "print([m for m in sys.modules if m.startswith(('landsite.world', 'landsite.sim', "
-            "'landsite.segmentation', 'torch', 'matplotlib'))])")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "[]"
-
-
 # ---- sensed obstacles, the descent budget, the summed-area sums -------------------------------
 
 

@@ -9,7 +9,6 @@ from hypothesis import strategies as st
 
 from landsite.config import RenderConfig
 from landsite.errors import GeometryError, InputError
-from landsite.grid import Grid
 from landsite.labels import NUM_CLASSES, label_id
 from landsite.sensing.camera import (
     BodyPose,
@@ -19,30 +18,14 @@ from landsite.sensing.camera import (
     camera_to_world,
     project,
 )
-from landsite.world.city import City
 from landsite.world.render import Renderer, majority_label
+from worlds import TEX, checkerboard, flat_city, fresh, paint
 
-TEXEL = 0.25
+GREY = 120  # the colour of the flat worlds here
 K90 = Intrinsics.from_hfov(640, 480, math.radians(90.0))
 CLEAN = RenderConfig(noise_sigma=0.0, shot_noise=0.0, blur_sigma_px=0.0)
 PLAZA, BUILDING, FURNITURE, SIDEWALK = (label_id(n) for n in ("plaza", "building", "street_furniture",
                                                               "sidewalk"))
-
-
-def flat_city(width_m: float, height_m: float, lab: int = PLAZA, grey: int = 120) -> City:
-    g = Grid.covering(width_m, height_m, TEXEL)
-    return City(g, np.zeros(g.shape, np.float32), np.full(g.shape, lab, np.uint8),
-                np.full((*g.shape, 3), grey, np.uint8))
-
-
-def put_box(city: City, x0: float, y0: float, x1: float, y1: float, h: float, lab: int,
-            grey: int = 120) -> tuple[int, int, int, int]:
-    """A column of height h (m) over [x0, x1) x [y0, y1) (m, texel-aligned); returns its texel box."""
-    c0, c1, r0, r1 = (round(v / TEXEL) for v in (x0, x1, y0, y1))
-    city.height[r0:r1, c0:c1] = h
-    city.label[r0:r1, c0:c1] = lab
-    city.albedo[r0:r1, c0:c1] = grey
-    return r0, r1, c0, c1
 
 
 def nadir(x: float, y: float, z: float, yaw: float = 0.0) -> np.ndarray:
@@ -52,15 +35,15 @@ def nadir(x: float, y: float, z: float, yaw: float = 0.0) -> np.ndarray:
 @pytest.fixture(scope="module")
 def plaza():
     """100 m x 60 m flat plaza."""
-    return Renderer(flat_city(100.0, 60.0), CLEAN)
+    return Renderer(flat_city(100.0, 60.0, grey=GREY), CLEAN)
 
 
 @pytest.fixture(scope="module")
 def tower_city():
     """120 m x 120 m plaza, a 20 m x 20 m x 12 m tower at the centre, a 0.25 m x 3 m bright pillar."""
     city = flat_city(120.0, 120.0, grey=60)
-    put_box(city, 50.0, 50.0, 70.0, 70.0, 12.0, BUILDING, grey=90)
-    put_box(city, 30.0, 80.0, 30.25, 80.25, 3.0, FURNITURE, grey=250)
+    paint(city, (50.0, 70.0, 50.0, 70.0), "building", 12.0, grey=90)
+    paint(city, (30.0, 30.25, 80.0, 80.25), "street_furniture", 3.0, grey=250)
     return city
 
 
@@ -166,10 +149,11 @@ def test_camera_below_ground_or_inside_a_building_is_an_error(tower):
 # -- small objects fade with altitude ------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_phone_booth_coverage_falls_smoothly_with_altitude():
     # GIVEN a 1 m x 1 m x 2.5 m phone booth on a sidewalk, the camera nearly above it
-    city = flat_city(160.0, 160.0, lab=SIDEWALK)
-    put_box(city, 80.0, 80.0, 81.0, 81.0, 2.5, FURNITURE)
+    city = flat_city(160.0, 160.0, label="sidewalk", grey=GREY)
+    paint(city, (80.0, 81.0, 80.0, 81.0), "street_furniture", 2.5)
     renderer = Renderer(city, CLEAN)
     alts = np.arange(20.0, 151.0, 5.0)
     mass = []
@@ -189,11 +173,7 @@ def test_phone_booth_coverage_falls_smoothly_with_altitude():
 
 def test_checkerboard_is_resolved_low_and_grey_high():
     # texel-sized black and white squares: resolved from 10 m, a smooth grey from far away
-    city = flat_city(200.0, 200.0)
-    r, c = np.indices(city.grid.shape)
-    odd = (r + c) % 2 == 1
-    city.albedo[odd], city.albedo[~odd] = 255, 0
-    city.label[odd] = SIDEWALK
+    city = checkerboard(200.0, TEX, odd="sidewalk", even="plaza", greys=(0, 255))
     renderer = Renderer(city, RenderConfig(noise_sigma=0.0, shot_noise=0.0, blur_sigma_px=0.0,
                                            sun_elevation_deg=90.0, ambient=0.0))
     k = Intrinsics.from_hfov(64, 48, math.radians(10.0))
@@ -227,36 +207,35 @@ def test_facades_seen_from_the_side_are_building_and_lit_by_their_own_normal(tow
 def test_tower_shadow_has_the_length_the_sun_gives():
     # sun due south at 45 deg: a 12 m tower shades 12 m of ground to its north
     city = flat_city(60.0, 60.0, grey=200)
-    put_box(city, 20.0, 10.0, 40.0, 30.0, 12.0, BUILDING, grey=200)
+    paint(city, (20.0, 40.0, 10.0, 30.0), "building", 12.0, grey=200)
     cfg = RenderConfig(sun_azimuth_deg=180.0, sun_elevation_deg=45.0, ambient=0.3, exposure=1.0)
     r = Renderer(city, cfg)
     column = r.lit[:, 120]  # x = 30.125 m
-    north = np.arange(city.grid.rows) * TEXEL + TEXEL / 2 - 30.0  # distance north of the wall (m)
-    assert np.all(column[(north > 0.0) & (north < 12.0 - TEXEL)] == 0)
-    assert np.all(column[north > 12.0 + TEXEL] == 1)
+    north = np.arange(city.grid.rows) * TEX + TEX / 2 - 30.0  # distance north of the wall (m)
+    assert np.all(column[(north > 0.0) & (north < 12.0 - TEX)] == 0)
+    assert np.all(column[north > 12.0 + TEX] == 1)
     assert np.all(column[north < -20.0] == 1) and np.all(column[(north > -20) & (north < 0)] == 1)
     # lit flat ground keeps its albedo, shadow keeps the ambient share
     assert np.all(r.shaded[200, 120] == 200) and np.all(r.shaded[125, 120] == 60)
 
 
 def test_update_after_transients_move_matches_a_fresh_renderer(tower_city):
-    city = City(tower_city.grid, tower_city.height.copy(), tower_city.label.copy(),
-                tower_city.albedo.copy())
+    city = fresh(tower_city)
     cfg = RenderConfig(sun_azimuth_deg=250.0, sun_elevation_deg=35.0)
     r = Renderer(city, cfg)
     # a 2 m vehicle leaves one place and a 20 m crane arrives beside the tower
-    a = put_box(city, 10.0, 10.0, 14.5, 12.0, 2.0, label_id("vehicle"), grey=30)
+    a = paint(city, (10.0, 14.5, 10.0, 12.0), "vehicle", 2.0, grey=30)
     r.update([a])
     city.height[a[0]:a[1], a[2]:a[3]] = 0.0
     city.label[a[0]:a[1], a[2]:a[3]] = PLAZA
     city.albedo[a[0]:a[1], a[2]:a[3]] = 60
-    b = put_box(city, 75.0, 40.0, 76.0, 41.0, 20.0, label_id("construction"), grey=200)
+    b = paint(city, (75.0, 76.0, 40.0, 41.0), "construction", 20.0, grey=200)
     r.update([a, b, (-5, 3, 470, 500)])
-    fresh = Renderer(city, cfg)
-    assert np.array_equal(r.lit, fresh.lit) and np.array_equal(r.shaded, fresh.shaded)
-    assert np.array_equal(r._pyr_rgb, fresh._pyr_rgb) and np.array_equal(r._pyr_cov, fresh._pyr_cov)
+    anew = Renderer(city, cfg)
+    assert np.array_equal(r.lit, anew.lit) and np.array_equal(r.shaded, anew.shaded)
+    assert np.array_equal(r._pyr_rgb, anew._pyr_rgb) and np.array_equal(r._pyr_cov, anew._pyr_cov)
     t = nadir(60.0, 45.0, 60.0, yaw=0.4)
-    assert np.array_equal(r.coverage(t, K90), fresh.coverage(t, K90))
+    assert np.array_equal(r.coverage(t, K90), anew.coverage(t, K90))
     with pytest.raises(InputError, match="r0 > r1"):
         r.update([(5, 2, 0, 1)])
 
@@ -275,7 +254,7 @@ def test_layer_cache_is_read_back_only_for_the_same_city_and_lighting(tower_city
     # other lighting or another city: other keys, computed afresh
     other_sun = Renderer(tower_city, RenderConfig(sun_elevation_deg=60.0), cache_dir=tmp_path)
     assert len(list(tmp_path.glob("render-*.npz"))) == 2 and other_sun.lit.any()
-    city = City(tower_city.grid, tower_city.height.copy(), tower_city.label.copy(), tower_city.albedo.copy())
+    city = fresh(tower_city)
     city.height[0, 0] += 1.0
     assert np.array_equal(Renderer(city, cfg, cache_dir=tmp_path).lit, Renderer(city, cfg).lit)
     # a corrupt file is recomputed and replaced

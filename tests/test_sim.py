@@ -17,22 +17,8 @@ from landsite.labels import NUM_CLASSES, label_id
 from landsite.sensing.camera import camera_to_world
 from landsite.sim import FlightReport, Simulator, TouchdownReport, check_simulator
 from landsite.sim.embedded import EmbeddedSimulator
-from landsite.world.city import City, generate_city
 from landsite.world.prior_map import stale_statistics
-
-SMALL = {"city": {"size_m": 200.0}}
-
-
-def tower_world() -> City:
-    """A 100 m plaza with a 30 m tower on [40, 50] x [40, 50] m (0.25 m texels)."""
-    g = Grid.covering(100.0, 100.0, 0.25)
-    height = np.zeros(g.shape, np.float32)
-    label = np.full(g.shape, label_id("plaza"), np.uint8)
-    height[160:200, 160:200] = 30.0
-    label[160:200, 160:200] = label_id("building")
-    albedo = np.full((*g.shape, 3), 150, np.uint8)
-    albedo[160:200, 160:200] = 90
-    return City(g, height, label, albedo)
+from worlds import fresh, tower
 
 
 @pytest.fixture(scope="module")
@@ -45,25 +31,8 @@ def exact(cfg):
     return replace(cfg, flight={"navigation_noise": False})
 
 
-@pytest.fixture(scope="module")
-def small_cfg():
-    return load_config(overrides=SMALL)
-
-
-@pytest.fixture(scope="module")
-def small_city(small_cfg):
-    return generate_city(5, small_cfg)
-
-
-def fresh(city: City) -> City:
-    """A private copy of a city (simulators move its transients in place)."""
-    import copy
-
-    return copy.deepcopy(city)
-
-
 def test_check_simulator_on_a_hand_built_world(cfg):
-    sim = EmbeddedSimulator(cfg, 0, city=tower_world())
+    sim = EmbeddedSimulator(cfg, 0, city=tower())
     assert isinstance(sim, Simulator)
     done = check_simulator(sim, seed=4)
     assert done[-1] == "reset(seed) is deterministic" and len(done) == 9
@@ -90,7 +59,7 @@ def test_check_simulator_catches_a_broken_adapter(cfg):
             return 0.5 * super().truth(frame)
 
     with pytest.raises(SimulatorError, match="sum to 1"):
-        check_simulator(Leaky(cfg, 0, city=tower_world()))
+        check_simulator(Leaky(cfg, 0, city=tower()))
 
     class Forgetful(EmbeddedSimulator):
         def reset(self, seed):  # ignores the seed: two missions differ
@@ -98,7 +67,7 @@ def test_check_simulator_catches_a_broken_adapter(cfg):
             super().reset(self._calls)
 
     with pytest.raises(SimulatorError, match="not deterministic"):
-        check_simulator(Forgetful(cfg, 0, city=tower_world()))
+        check_simulator(Forgetful(cfg, 0, city=tower()))
 
     class Oracle(EmbeddedSimulator):
         def touchdown_truth(self, touchdown):  # judges any point: a general truth oracle
@@ -108,11 +77,11 @@ def test_check_simulator_catches_a_broken_adapter(cfg):
             return footprint_truth(self.city, x, y, 0.5, self.cfg.truth)
 
     with pytest.raises(SimulatorError, match="not the touchdown"):
-        check_simulator(Oracle(cfg, 0, city=tower_world()))
+        check_simulator(Oracle(cfg, 0, city=tower()))
 
 
 def test_frames_carry_the_navigation_pose_and_the_image_the_true_one(cfg):
-    sim = EmbeddedSimulator(cfg, 0, city=tower_world())
+    sim = EmbeddedSimulator(cfg, 0, city=tower())
     sim.reset(11)
     sim.fly_to([30.0, 45.0, 60.0])
     frame = sim.capture()
@@ -129,7 +98,7 @@ def test_frames_carry_the_navigation_pose_and_the_image_the_true_one(cfg):
 
 
 def test_nadir_depth_over_the_plaza_and_the_roof(exact):
-    sim = EmbeddedSimulator(exact, 0, city=tower_world())
+    sim = EmbeddedSimulator(exact, 0, city=tower())
     sim.place([20.0, 20.0, 50.0])
     f = sim.capture()
     k = f.intrinsics
@@ -142,6 +111,7 @@ def test_nadir_depth_over_the_plaza_and_the_roof(exact):
     assert cov[label_id("building"), k.height // 2, k.width // 2] == pytest.approx(1.0)
 
 
+@pytest.mark.slow
 def test_truth_of_a_past_frame_has_the_transients_where_they_were(small_cfg, small_city):
     def mission(sim, n):
         sim.reset(2)
@@ -172,7 +142,7 @@ def test_truth_of_a_past_frame_has_the_transients_where_they_were(small_cfg, sma
 
 
 def test_a_segment_through_the_tower_is_a_collision(exact):
-    sim = EmbeddedSimulator(exact, 0, city=tower_world())
+    sim = EmbeddedSimulator(exact, 0, city=tower())
     assert not sim.fly_to([20.0, 45.0, 20.0]).collision  # vertical descent beside the tower
     rep = sim.fly_to([70.0, 45.0, 20.0])
     assert isinstance(rep, FlightReport) and rep.collision
@@ -184,7 +154,7 @@ def test_a_segment_through_the_tower_is_a_collision(exact):
 
 
 def test_noisy_landings_land_within_the_stated_error(cfg):
-    sim = EmbeddedSimulator(cfg, 0, city=tower_world())
+    sim = EmbeddedSimulator(cfg, 0, city=tower())
     sigma = cfg.flight.gnss_sigma
     errors = []
     for seed in range(12):
@@ -200,7 +170,7 @@ def test_noisy_landings_land_within_the_stated_error(cfg):
 
 
 def test_landing_verdicts_next_to_and_on_the_tower(exact):
-    sim = EmbeddedSimulator(exact, 0, city=tower_world())
+    sim = EmbeddedSimulator(exact, 0, city=tower())
     near = sim.land([39.0, 45.0])  # 0.5 m gap to the wall < 1 m clearance
     v = sim.touchdown_truth(near)
     assert near.error == 0.0 and not v.safe and v.failed == ("clear",)
@@ -221,7 +191,7 @@ def test_the_touchdown_report_holds_no_verdict_and_touchdown_truth_only_judges_t
 
     assert {f.name for f in dataclasses.fields(TouchdownReport)} == {
         "commanded", "touchdown", "error", "time", "distance", "energy", "timestamp", "collision"}
-    sim = EmbeddedSimulator(exact, 0, city=tower_world())
+    sim = EmbeddedSimulator(exact, 0, city=tower())
     with pytest.raises(SimulatorError, match="has not landed"):
         sim.touchdown_truth((20.0, 20.0, 0.0))
     td = sim.land([20.0, 20.0])
@@ -239,7 +209,7 @@ def test_the_touchdown_report_holds_no_verdict_and_touchdown_truth_only_judges_t
 
 
 def test_a_pose_outside_the_area_gives_nan_depth(exact):
-    sim = EmbeddedSimulator(exact, 0, city=tower_world())
+    sim = EmbeddedSimulator(exact, 0, city=tower())
     sim.place([-20.0, 50.0, 30.0])
     f = sim.capture()
     assert np.isnan(f.depth).any() and np.isfinite(f.depth).any()
@@ -248,7 +218,7 @@ def test_a_pose_outside_the_area_gives_nan_depth(exact):
 
 
 def test_bad_inputs(cfg, exact):
-    sim = EmbeddedSimulator(exact, 0, city=tower_world())
+    sim = EmbeddedSimulator(exact, 0, city=tower())
     with pytest.raises(GeometryError, match="below ground"):
         sim.place([20.0, 20.0, -1.0])
     with pytest.raises(GeometryError, match="inside an object 30.00 m tall"):
@@ -260,7 +230,7 @@ def test_bad_inputs(cfg, exact):
     with pytest.raises(InputError, match="finite"):
         sim.fly_to([20.0, math.inf, 5.0])
     frame = sim.capture()
-    other = EmbeddedSimulator(exact, 0, city=tower_world())
+    other = EmbeddedSimulator(exact, 0, city=tower())
     other.place([30.0, 30.0, 50.0])
     other.capture()  # its frame 0 was taken elsewhere
     with pytest.raises(SimulatorError, match="not captured by this simulator"):
@@ -270,9 +240,9 @@ def test_bad_inputs(cfg, exact):
         sim.truth(frame)
     with pytest.raises(GeometryError, match="inside an object"):
         EmbeddedSimulator(replace(cfg, flight={"start_x": 45.0, "start_y": 45.0, "start_altitude": 20.0}),
-                          0, city=tower_world())
+                          0, city=tower())
     with pytest.raises(ConfigError, match="whole number of"):
-        EmbeddedSimulator(replace(cfg, grid={"cell_size": 3.0}), 0, city=tower_world())
+        EmbeddedSimulator(replace(cfg, grid={"cell_size": 3.0}), 0, city=tower())
     with pytest.raises(ConfigError, match="camera.hfov_deg"):
         replace(cfg, camera={"hfov_deg": 0.0})
     with pytest.raises(ConfigError, match="unknown key 'flight.altitude'"):

@@ -12,7 +12,6 @@ from landsite.config import load_config
 from landsite.errors import ConfigError, InputError
 from landsite.grid import Grid
 from landsite.labels import label_id
-from landsite.world.city import City
 from landsite.world.truth import (
     block_safe,
     cell_safe,
@@ -22,30 +21,9 @@ from landsite.world.truth import (
     texel_clear,
     within_gap,
 )
+from worlds import checkerboard, paint, plaza, tower
 
-TEX = 0.25  # m per texel
 CELL = Grid.covering(100.0, 100.0, 2.0)  # 50 x 50 cells of 8 x 8 texels
-
-
-def plaza(size: float = 100.0, label: str = "plaza") -> City:
-    """GIVEN a flat paved square of ``size`` m at 0.25 m texels."""
-    g = Grid.covering(size, size, TEX)
-    return City(g, np.zeros(g.shape, np.float32), np.full(g.shape, label_id(label), np.uint8),
-                np.full((*g.shape, 3), 128, np.uint8))
-
-
-def paint(city: City, x0: float, x1: float, y0: float, y1: float, label: str, height: float = 0.0) -> None:
-    """Set label and height of the texels of the box [x0, x1) x [y0, y1) m."""
-    j0, j1, i0, i1 = (round(v / TEX) for v in (x0, x1, y0, y1))
-    city.label[i0:i1, j0:j1] = label_id(label)
-    city.height[i0:i1, j0:j1] = height
-
-
-def tower() -> City:
-    """A 10 m x 10 m, 30 m tall building on [40, 50] x [40, 50] m of a plaza."""
-    c = plaza()
-    paint(c, 40, 50, 40, 50, "building", 30.0)
-    return c
 
 
 @pytest.fixture(scope="module")
@@ -66,9 +44,8 @@ def test_non_landable_surfaces_are_unsafe(cfg, label):
 
 
 def test_checkerboard_safe_cells_are_the_paved_ones(cfg):
-    c = plaza()
+    c = checkerboard(100.0, 2.0, odd="road", even="plaza")
     board = (np.add.outer(np.arange(50), np.arange(50)) % 2).astype(bool)  # True: road cell
-    c.label[np.kron(board, np.ones((8, 8), dtype=bool))] = label_id("road")
     safe = cell_safe(c, CELL, cfg)
     np.testing.assert_array_equal(safe, ~board)
     assert not block_safe(safe, 2).any()
@@ -102,10 +79,10 @@ def test_footprint_gap_to_a_wall(cfg):
 
 def test_footprint_agrees_with_cells_on_cell_squares():
     c = tower()
-    paint(c, 10, 11, 10, 10.5, "person", 1.7)
-    paint(c, 70, 70.25, 20, 20.25, "street_furniture", 6.0)  # a lamp post
-    paint(c, 20, 22, 70, 71, "sidewalk", 0.15)  # a kerb inside one cell: range 0.15 m <= 0.2 m
-    paint(c, 30, 31, 70, 71, "sidewalk", 0.3)  # range 0.3 m > 0.2 m
+    paint(c, (10, 11, 10, 10.5), "person", 1.7)
+    paint(c, (70, 70.25, 20, 20.25), "street_furniture", 6.0)  # a lamp post
+    paint(c, (20, 22, 70, 71), "sidewalk", 0.15)  # a kerb inside one cell: range 0.15 m <= 0.2 m
+    paint(c, (30, 31, 70, 71), "sidewalk", 0.3)  # range 0.3 m > 0.2 m
     for clearance in (0.0, 1.0, 2.5):
         t = load_config(overrides={"truth": {"clearance": clearance}}).truth
         cells = cell_safe(c, CELL, t)
@@ -115,11 +92,11 @@ def test_footprint_agrees_with_cells_on_cell_squares():
 
 def test_transients_flatness_and_tall_objects(cfg):
     c = plaza()
-    paint(c, 10, 11, 10, 10.5, "person", 1.7)  # cell (5, 5); not tall: neighbours unaffected
-    paint(c, 70, 70.25, 20, 20.25, "street_furniture", 6.0)  # lamp post in cell (10, 35), corner
-    paint(c, 20, 22, 70, 71, "sidewalk", 0.15)  # cell (35, 10): kerb of 0.15 m
-    paint(c, 30, 31, 70, 71, "sidewalk", 0.3)  # cell (35, 15): step of 0.3 m
-    paint(c, 80, 80.5, 80, 80.5, "tree", 0.5)  # a low bush labelled tree: needs clearance
+    paint(c, (10, 11, 10, 10.5), "person", 1.7)  # cell (5, 5); not tall: neighbours unaffected
+    paint(c, (70, 70.25, 20, 20.25), "street_furniture", 6.0)  # lamp post in cell (10, 35), corner
+    paint(c, (20, 22, 70, 71), "sidewalk", 0.15)  # cell (35, 10): kerb of 0.15 m
+    paint(c, (30, 31, 70, 71), "sidewalk", 0.3)  # cell (35, 15): step of 0.3 m
+    paint(c, (80, 80.5, 80, 80.5), "tree", 0.5)  # a low bush labelled tree: needs clearance
     t = cell_truth(c, CELL, cfg)
     assert not t.no_transient[5, 5] and t.safe[5, 4] and t.safe[4, 5]
     # lamp post at texel [70, 70.25] x [20, 20.25]: cells within 1 m are (10, 34), (9, 34), (9, 35)
@@ -167,7 +144,7 @@ def test_bad_inputs(cfg):
 
 def test_texel_gap_is_square_to_square(cfg):
     c = plaza(10.0)
-    paint(c, 5.0, 5.25, 5.0, 5.25, "tree", 8.0)  # one obstacle texel at index (20, 20)
+    paint(c, (5.0, 5.25, 5.0, 5.25), "tree", 8.0)  # one obstacle texel at index (20, 20)
     clear = texel_clear(c, cfg)  # clearance 1 m = 4 texels of gap
     row = clear[20, 20:27]
     np.testing.assert_array_equal(row, [False] * 5 + [True] * 2)  # offsets 0..4 blocked, 5 free
