@@ -30,7 +30,7 @@ def clopper_pearson_upper(k: int, n: int, confidence: float = 0.95) -> float:
     about 3 / n at 95% (the rule of three).
 
     >>> round(clopper_pearson_upper(0, 100), 5)
-    0.0295
+    0.02951
     >>> round(clopper_pearson_upper(3, 100), 5)
     0.07571
     """
