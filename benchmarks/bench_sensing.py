@@ -22,7 +22,7 @@ from landsite.belief import BeliefGrid
 from landsite.grid import Grid
 from landsite.labels import NUM_CLASSES, WEIGHTS
 from landsite.sensing.camera import BodyPose, Frame, Intrinsics, camera_to_world
-from landsite.sensing.ledger import LevelLedger, LevelModel
+from landsite.sensing.ledger import LevelLedger
 from landsite.sensing.trials import count_cells, pixel_cells, pixel_fitness
 
 TARGET_S = 0.010
@@ -60,7 +60,7 @@ def _probabilities(k: Intrinsics) -> np.ndarray:
 def main(results: Results) -> None:
     k = Intrinsics.from_hfov(640, 480, math.pi / 2)
     grid = Grid(0.0, 0.0, 2.0, 500, 500)
-    levels = [LevelModel(200.0, 0.0, 0.9, 0.2), LevelModel(100.0, 0.3, 0.95, 0.1)]
+    levels = [200.0, 100.0]
     p = _probabilities(k)
     for h in (100.0, 200.0):
         frame = _frame(h, k)

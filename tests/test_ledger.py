@@ -12,13 +12,15 @@ from landsite.config import ConfigError, SensingConfig, load_config
 from landsite.errors import FileFormatError, InputError
 from landsite.grid import Grid
 from landsite.labels import NUM_CLASSES, label_id
+from landsite.levels import Rates, levels_of
 from landsite.sensing.camera import BodyPose, Frame, Intrinsics, camera_to_world, pixel_rays
-from landsite.sensing.ledger import LevelLedger, LevelModel
+from landsite.sensing.ledger import LevelLedger
 from landsite.sensing.trials import CellCounts, count_cells
 
 K = Intrinsics(256.0, 256.0, 63.5, 47.5, 128, 96)  # GSD = h / 256: 12 x 16 m at 32 m, 24 x 32 m at 64 m
 GRID = Grid(0.0, 0.0, 2.0, 60, 60)
-LEVELS = [LevelModel(64.0, 0.0, 0.9, 0.2), LevelModel(32.0, 0.3, 0.95, 0.05)]
+LEVELS = [64.0, 32.0]  # altitudes (m)
+RATES = [Rates(0.0, 0.9, 0.2), Rates(0.3, 0.95, 0.05)]  # their sensor models, for the belief
 CELL = 30 * 60 + 30  # covers x, y in [60, 62)
 SIDEWALK, FURNITURE = label_id("sidewalk"), label_id("street_furniture")
 
@@ -59,6 +61,14 @@ def new_belief() -> BeliefGrid:
     return BeliefGrid(np.full(GRID.shape, 2.0), np.full(GRID.shape, 2.0), n_max=4)
 
 
+def commit(ledger: LevelLedger, belief: BeliefGrid):
+    """Close the open level and apply its trials with its rates (what the sensing pipeline does)."""
+    trials = ledger.close_level()
+    r = RATES[trials.level]
+    belief.apply_trials(trials.cells, trials.outcomes, r.theta, r.hit, r.false_alarm)
+    return trials
+
+
 def n_pc_of(counts: CellCounts, cell: int) -> int:
     k = np.searchsorted(counts.cells, cell)
     return int(counts.n_pc[k]) if k < len(counts) and counts.cells[k] == cell else 0
@@ -79,13 +89,13 @@ def test_two_views_give_one_trial_from_the_view_with_more_pixels(order):
     n_full, n_part = n_pc_of(views[1], CELL), n_pc_of(views[2], CELL)
     assert n_full == 256 and 128 <= n_part < 256  # both views count (n_min = 128)
     # THEN closing the level gives CELL exactly one trial, from the frame with more pixels
-    trials = ledger.close_level(belief)
+    trials = commit(ledger, belief)
     k = np.searchsorted(trials.cells, CELL)
     assert trials.cells[k] == CELL and trials.frame_ids[k] == 1 and trials.n_pc[k] == 256
     assert trials.outcomes[k]
     assert belief.trial_counts().reshape(-1)[CELL] == 1
     assert np.array_equal(np.flatnonzero(belief.trial_counts().reshape(-1)), trials.cells)
-    assert trials.level == 1 and trials.model == LEVELS[1]
+    assert trials.level == 1 and trials.altitude == LEVELS[1]
 
 
 def test_a_later_better_view_replaces_an_obstructed_worse_one():
@@ -127,13 +137,13 @@ def test_frames_between_levels_give_nothing_and_the_next_level_a_second_trial():
     assert ledger.level_of(60.9) is None and ledger.level_of(48.0) is None
     _, u0 = observe(ledger, flat_frame(61.0, 61.0, 64.0, 0))
     assert u0.level == 0 and CELL in u0.cells
-    first = ledger.close_level(belief)
+    first = commit(ledger, belief)
     # descending: a frame at 48 m belongs to no level
     _, between = observe(ledger, flat_frame(61.0, 61.0, 48.0, 1, yaw=0.3))
     assert between.level is None and len(between.cells) == 0 and ledger.open_level is None
     _, u2 = observe(ledger, flat_frame(61.0, 61.0, 32.0, 2), hazard=(60.0, 62.0, 60.0, 61.0))
     assert u2.level == 1 and ledger.open_level == 1
-    second = ledger.close_level(belief)
+    second = commit(ledger, belief)
     assert CELL in first.cells and CELL in second.cells
     assert belief.trial_counts().reshape(-1)[CELL] == 2
     assert belief.history.reshape(-1, 4)[CELL].tolist() == [1, 0, -1, -1]
@@ -145,10 +155,10 @@ def test_frames_between_levels_give_nothing_and_the_next_level_a_second_trial():
 def test_a_reopened_level_gives_no_second_trial():
     ledger, belief = new_ledger(), new_belief()
     observe(ledger, flat_frame(61.0, 61.0, 64.0, 0))
-    first = ledger.close_level(belief)
+    first = commit(ledger, belief)
     _, again = observe(ledger, flat_frame(61.0 + 20.0, 61.0, 64.0, 1))  # overlaps the first footprint
     assert CELL not in again.cells
-    second = ledger.close_level(belief)
+    second = commit(ledger, belief)
     assert not np.intersect1d(first.cells, second.cells).size and len(second) > 0
     assert belief.trial_counts().max() == 1
     merged = ledger.trials(0)
@@ -175,9 +185,9 @@ def test_bad_levels_and_parameters():
     with pytest.raises(InputError, match="n_min_fraction"):
         LevelLedger(GRID, LEVELS, tolerance=3.0, n_min_fraction=0.0, rho=0.99)
     with pytest.raises(InputError, match="false_alarm < hit"):
-        LevelModel(40.0, 0.0, 0.5, 0.6)
+        Rates(0.0, 0.5, 0.6)
     with pytest.raises(InputError, match="theta"):
-        LevelModel(40.0, 1.0, 0.9, 0.1)
+        Rates(1.0, 0.9, 0.1)
 
 
 THREE = {"mission": {"levels": [100.0, 60.0, 30.0], "level_budget_s": [100.0]},
@@ -187,13 +197,14 @@ THREE = {"mission": {"levels": [100.0, 60.0, 30.0], "level_budget_s": [100.0]},
 def test_from_config_broadcasts_and_honours_the_belief_model():
     cfg = load_config(overrides=THREE)
     ledger = LevelLedger.from_config(GRID, cfg)
-    assert [m.altitude for m in ledger.levels] == [100.0, 60.0, 30.0]
-    assert [m.hit for m in ledger.levels] == [0.9, 0.95, 0.97]
-    assert {m.theta for m in ledger.levels} == {SensingConfig().theta} and SensingConfig().theta > 0
+    assert ledger.altitudes == (100.0, 60.0, 30.0)
+    levels = levels_of(cfg)
+    assert [lv.rates.hit for lv in levels] == [0.9, 0.95, 0.97]
+    assert {lv.rates.theta for lv in levels} == {SensingConfig().theta} and SensingConfig().theta > 0
     assert ledger.tolerance == cfg.sensing.level_tolerance and ledger.rho == cfg.sensing.rho
     # the binomial belief is the paper's conjugate update: independent, error-free trials at every level
     binomial = load_config(overrides={**THREE, "mission": {**THREE["mission"], "belief": "binomial"}})
-    assert [(m.theta, m.hit, m.false_alarm) for m in LevelLedger.from_config(GRID, binomial).levels] == [
+    assert [(lv.rates.theta, lv.rates.hit, lv.rates.false_alarm) for lv in levels_of(binomial)] == [
         (0.0, 1.0, 0.0)] * 3
 
 
@@ -242,7 +253,7 @@ def _run(steps, ledger, belief):
         if kind == "view":
             observe(ledger, frame, hazard=(61.0, 61.5, 61.0, 61.5))
         else:
-            ledger.close_level(belief)
+            commit(ledger, belief)
 
 
 @pytest.mark.parametrize("cut", [2, 4, 6])
@@ -255,7 +266,7 @@ def test_save_load_resume_is_identical(tmp_path, cut):
     _run(steps[:cut], led, bel)
     led.save(tmp_path / "ledger.npz")
     bel.save(tmp_path / "belief.npz")
-    led2 = LevelLedger.load(tmp_path / "ledger.npz", grid=GRID, levels=LEVELS)
+    led2 = LevelLedger.load(tmp_path / "ledger.npz", grid=GRID, altitudes=LEVELS)
     bel2 = BeliefGrid.load(tmp_path / "belief.npz")
     assert led2.open_level == led.open_level
     _run(steps[cut:], led2, bel2)
@@ -274,7 +285,7 @@ def test_load_rejects_bad_files(tmp_path):
     with pytest.raises(FileFormatError, match="saved for"):
         LevelLedger.load(path, grid=Grid(0.0, 0.0, 2.0, 60, 61))
     with pytest.raises(FileFormatError, match="levels"):
-        LevelLedger.load(path, levels=LEVELS[:1])
+        LevelLedger.load(path, altitudes=LEVELS[:1])
     with pytest.raises(FileFormatError, match="does not exist"):
         LevelLedger.load(tmp_path / "missing.npz")
     (tmp_path / "junk.npz").write_bytes(b"not a zip")
@@ -284,7 +295,7 @@ def test_load_rejects_bad_files(tmp_path):
     for key, value, why in [("trial_outcomes", ~arrays["trial_outcomes"], "disagree"),
                             ("trial_cells", arrays["trial_cells"] + GRID.size, "outside the grid"),
                             ("version", np.array(99), "version"),
-                            ("levels", np.zeros((2, 3)), "shape")]:
+                            ("altitudes", np.zeros((2, 3)), "shape")]:
         bad = dict(arrays, **{key: value})
         with pytest.raises(FileFormatError, match=why):
             LevelLedger.from_arrays(bad)

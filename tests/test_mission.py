@@ -376,10 +376,12 @@ def test_the_mission_builds_its_evidence_for_the_belief_model():
     sim = world_sim(cfg)
     m = Mission(cfg, sim, OracleSegmenter(sim, cfg), seed=0)
     # the paper's conjugate update: independent, error-free trials (theta 0, hit 1, false alarm 0)
-    assert [(lv.theta, lv.hit, lv.false_alarm) for lv in m.ledger.levels] == [(0.0, 1.0, 0.0)] * 6
-    assert m.pipeline.ledger is m.ledger and m.pipeline.belief is m.belief
+    rates = [lv.rates for lv in m.levels]
+    assert [(r.theta, r.hit, r.false_alarm) for r in rates] == [(0.0, 1.0, 0.0)] * 6
+    assert m.pipeline.ledger is m.ledger and m.pipeline.belief is m.belief and m.pipeline.levels == m.levels
+    assert m.ledger.altitudes == tuple(cfg.mission.levels)
     gbd = Mission(_cfg(WORLD_CFG), sim, OracleSegmenter(sim, cfg), seed=0)
-    assert {lv.theta for lv in gbd.ledger.levels} == {cfg.sensing.theta}
+    assert {lv.rates.theta for lv in gbd.levels} == {cfg.sensing.theta}
 
 
 def test_make_segmenter_passes_the_segmentation_configuration(monkeypatch):

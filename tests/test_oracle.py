@@ -16,6 +16,7 @@ from landsite.config import ConfigError, OracleConfig, load_config
 from landsite.errors import InputError, SimulatorError
 from landsite.grid import Grid
 from landsite.labels import NUM_CLASSES, label_id
+from landsite.levels import Rates
 from landsite.segmentation.oracle import (
     _GROUP_OF,
     _GROUP_SIZE,
@@ -28,7 +29,7 @@ from landsite.segmentation.oracle import (
     confusion_matrix,
 )
 from landsite.sensing.camera import BodyPose, Frame, Intrinsics, camera_to_world
-from landsite.sensing.ledger import LevelLedger, LevelModel
+from landsite.sensing.ledger import LevelLedger
 from landsite.sensing.trials import count_cells, pixel_fitness
 from landsite.world.city import City
 from landsite.world.render import Renderer
@@ -92,8 +93,8 @@ def test_phone_booths_are_seen_at_20_m_and_lost_at_150_m():
     city, grid, cells = booth_city()
     world = RenderedTruth(city)
     oracle = OracleSegmenter(world, seed=7)
-    ledger = LevelLedger(grid, [LevelModel(150.0, 0.0, 0.9, 0.6), LevelModel(20.0, 0.3, 0.95, 0.05)],
-                         tolerance=3.0, n_min_fraction=0.5, rho=0.99)
+    ledger = LevelLedger(grid, [150.0, 20.0], tolerance=3.0, n_min_fraction=0.5, rho=0.99)
+    rates = [Rates(0.0, 0.9, 0.6), Rates(0.3, 0.95, 0.05)]
     belief = BeliefGrid(np.full(grid.shape, 2.0), np.full(grid.shape, 2.0), n_max=2)
     fid = 0
     for h in (150.0, 20.0):
@@ -101,7 +102,9 @@ def test_phone_booths_are_seen_at_20_m_and_lost_at_150_m():
             frame = world.capture(cj * 2 + 1.0, ci * 2 + 1.0, h, fid)
             ledger.add_view(frame, count_cells(frame, oracle.segment(frame), grid))
             fid += 1
-        ledger.close_level(belief)
+        trials = ledger.close_level()
+        r = rates[trials.level]
+        belief.apply_trials(trials.cells, trials.outcomes, r.theta, r.hit, r.false_alarm)
     flat = np.array([ci * grid.cols + cj for ci, cj in cells])
     passed = {}
     for level in (0, 1):

@@ -7,11 +7,12 @@ import math
 import numpy as np
 import pytest
 
-from landsite.belief import BeliefGrid
+from landsite.belief import BeliefGrid, posterior
 from landsite.config import load_config
 from landsite.errors import InputError
 from landsite.grid import Grid
 from landsite.labels import NUM_CLASSES, label_id
+from landsite.levels import levels_of
 from landsite.segmentation.oracle import OracleSegmenter
 from landsite.sensing.camera import BodyPose, Frame, Intrinsics, back_project_image, camera_to_world
 from landsite.sensing.ledger import LevelLedger
@@ -50,10 +51,14 @@ def config(levels=(40.0, 10.0), belief: str = "gbd"):
                                               "belief": belief}})
 
 
+PRIOR = np.full(GRID.shape, SIDEWALK)  # the prior label of every cell
+
+
 def make(levels=(40.0, 10.0), segmenter=None, belief_model: str = "gbd"):
     belief = BeliefGrid(np.full(GRID.shape, 2.0), np.full(GRID.shape, 2.0), n_max=len(levels))
     seg = segmenter or WorldSegmenter()
-    return SensingPipeline.from_config(seg, belief, GRID, config(levels, belief_model)), seg, belief
+    return (SensingPipeline.from_config(seg, belief, GRID, config(levels, belief_model), prior_label=PRIOR),
+            seg, belief)
 
 
 def test_a_descent_gives_one_trial_per_level_and_reports_what_changed():
@@ -76,10 +81,13 @@ def test_a_descent_gives_one_trial_per_level_and_reports_what_changed():
     u3 = pipe.process(nadir(101.0, 101.0, 10.0, 3))
     assert u3.closed is not None and u3.closed.level == 0 and u3.level == 1
     assert belief.trial_counts().reshape(-1)[CELL] == 1
-    assert np.array_equal(np.flatnonzero(belief.trial_counts().reshape(-1)), u3.closed.cells)
-    assert set(u3.closed.frame_ids.tolist()) <= {0, 1}
-    trials = pipe.close_level()
-    assert trials.level == 1 and CELL in trials.cells
+    assert np.array_equal(np.flatnonzero(belief.trial_counts().reshape(-1)), u3.closed.trials.cells)
+    assert set(u3.closed.trials.frame_ids.tolist()) <= {0, 1}
+    # the exceedance handed over is the belief after the trials
+    assert np.array_equal(u3.closed.exceedance, belief.exceedance(load_config().mission.kappa))
+    closed = pipe.close_level()
+    trials = closed.trials
+    assert closed.level == trials.level == 1 and CELL in trials.cells
     hist = belief.history.reshape(-1, 2)
     assert hist[CELL].tolist() == [0, 0]  # the half-covered cell fails at both levels
     assert hist[CELL + 2].tolist() == [1, 1]  # its clean neighbour succeeds at both
@@ -100,7 +108,7 @@ def test_full_size_frame_with_the_oracle():
     up = pipe.process(nadir(101.0, 100.0, 20.0, 0, k=k))
     assert up.level == 1 and len(up.counts) == 20 * 15  # 40 x 30 m, cell-aligned, 1024 px per cell
     assert np.all(up.counts.n_pc == 1024)
-    trials = pipe.close_level()
+    trials = pipe.close_level().trials
     assert len(trials) == 20 * 15 and 1 <= np.count_nonzero(~trials.outcomes) <= 4
     assert belief.trial_counts().sum() == len(trials)
 
@@ -116,15 +124,20 @@ def test_bad_segmenter_output_and_bad_wiring():
     assert pipe.ledger.open_level is None  # nothing was recorded
     _, seg, belief = make()
     ledger = LevelLedger.from_config(GRID, config())
+    levels = levels_of(config())
     with pytest.raises(InputError, match="segment"):
-        SensingPipeline(object(), ledger, belief)
+        SensingPipeline(object(), ledger, belief, levels=levels, prior_label=PRIOR)
     with pytest.raises(InputError, match="LevelLedger"):
-        SensingPipeline(seg, object(), belief)
+        SensingPipeline(seg, object(), belief, levels=levels, prior_label=PRIOR)
     small = BeliefGrid(np.full((3, 3), 2.0), np.full((3, 3), 2.0), n_max=2)
     with pytest.raises(InputError, match="shape"):
-        SensingPipeline(seg, ledger, small)
+        SensingPipeline(seg, ledger, small, levels=levels, prior_label=PRIOR)
+    with pytest.raises(InputError, match="needs the levels' sensor models and the cells' prior labels"):
+        SensingPipeline(seg, ledger, belief)
+    with pytest.raises(InputError, match="not the ledger's"):
+        SensingPipeline(seg, ledger, belief, levels=levels[:1], prior_label=PRIOR)
     with pytest.raises(InputError, match="Frame"):
-        SensingPipeline(seg, ledger, belief).process(np.zeros((4, 4)))
+        SensingPipeline(seg, ledger, belief, levels=levels, prior_label=PRIOR).process(np.zeros((4, 4)))
     assert isinstance(seg, Segmenter)
 
 
@@ -136,22 +149,45 @@ def test_pose_outside_the_grid_and_no_valid_depth():
     blind = Frame(f.rgb, np.full(f.shape, np.nan, np.float32), f.t_world_camera, K, 1.0, 40.0, f.pose,
                   frame_id=1)
     assert len(pipe.process(blind).counts) == 0
-    assert len(pipe.close_level()) == 0 and belief.trial_counts().sum() == 0
+    assert len(pipe.close_level().trials) == 0 and belief.trial_counts().sum() == 0
 
 
 def test_from_config_is_the_one_construction_path_and_honours_the_belief_model():
     gbd, _, _ = make()
     binomial, _, belief = make(belief_model="binomial")
     theta = load_config().sensing.theta
-    assert [m.theta for m in gbd.ledger.levels] == [theta, theta] and theta > 0
-    assert [m.theta for m in binomial.ledger.levels] == [0.0, 0.0]
-    assert [m.altitude for m in binomial.ledger.levels] == [40.0, 10.0]
+    assert [lv.rates.theta for lv in gbd.levels] == [theta, theta] and theta > 0
+    assert [(lv.rates.theta, lv.rates.hit, lv.rates.false_alarm) for lv in binomial.levels] == [(0, 1, 0)] * 2
+    assert binomial.ledger.altitudes == (40.0, 10.0)
     # a saved ledger is taken as it is, if it has the configuration's grid and levels
     again = SensingPipeline.from_config(WorldSegmenter(), belief, GRID, config(belief="binomial"),
-                                        ledger=binomial.ledger)
+                                        prior_label=PRIOR, ledger=binomial.ledger)
     assert again.ledger is binomial.ledger
     with pytest.raises(InputError, match="not those of the configuration"):
-        SensingPipeline.from_config(WorldSegmenter(), belief, GRID, config(), ledger=binomial.ledger)
+        SensingPipeline.from_config(WorldSegmenter(), belief, GRID, config(levels=(40.0, 20.0)),
+                                    prior_label=PRIOR, ledger=binomial.ledger)
+
+
+def test_each_cell_gets_the_rates_of_its_prior_label_group():
+    # GIVEN grass with its own (poor) sensor model and pavement with the default one
+    cfg = load_config(overrides={"mission": {"levels": [40.0, 10.0], "level_budget_s": [100.0]},
+                                 "sensing": {"groups": {"lawn": {"labels": ["grass"], "hit": 0.6,
+                                                                 "false_alarm": 0.4}}}})
+    prior = PRIOR.copy()
+    prior[:, 51:] = label_id("grass")  # the prior map: grass east of x = 102 m
+    belief = BeliefGrid(np.full(GRID.shape, 2.0), np.full(GRID.shape, 2.0), n_max=2)
+    pipe = SensingPipeline.from_config(WorldSegmenter(), belief, GRID, cfg, prior_label=prior)
+    pipe.process(nadir(101.0, 101.0, 40.0, 0))
+    closed = pipe.close_level()
+    # THEN the same success moves a grass cell less than a pavement cell, each by its own rates
+    e = closed.exceedance.reshape(-1)
+    pavement, grass = 50 * 100 + 49, 50 * 100 + 52
+    for c in (pavement, grass):
+        assert closed.trials.outcomes[np.searchsorted(closed.trials.cells, c)]
+    s = cfg.sensing
+    assert e[pavement] == pytest.approx(posterior(2, 2, [1], 0, s.hit, s.false_alarm).exceedance(0.5))
+    assert e[grass] == pytest.approx(posterior(2, 2, [1], 0, 0.6, 0.4).exceedance(0.5))
+    assert e[pavement] > e[grass] > 0.5
 
 
 def test_check_judges_cells_with_the_ledger_rules_and_records_nothing():

@@ -36,6 +36,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from landsite.errors import ConfigError, InputError
 from landsite.labels import BY_NAME
+from landsite.levels import levels_of
 from landsite.validate import check_sensor, focal_from_hfov
 
 
@@ -233,19 +234,12 @@ def _check_mission_against(cfg: Config) -> None:
 
 
 def _check_sensing_against(cfg: Config) -> None:
-    """Cross-section checks of the sensor model against the mission's levels (at load, not at start).
-
-    One (theta, hit, false_alarm) per level with false_alarm < hit (:meth:`SensingConfig.level_models`),
-    and neighbouring levels more than twice ``sensing.level_tolerance`` apart, so that no frame can
-    belong to two levels.
-    """
-    m, s = cfg.mission, cfg.sensing
-    s.level_models(len(m.levels), m.belief)
-    for a, b in zip(m.levels, m.levels[1:], strict=False):
-        if a - b <= 2.0 * s.level_tolerance:
-            raise ValueError(f"mission.levels {a:g} m and {b:g} m are not more than twice "
-                             f"sensing.level_tolerance = {s.level_tolerance:g} m apart: a frame could "
-                             f"belong to both")
+    """Cross-section checks of the sensor model against the mission's levels (at load, not at start):
+    the levels are built once, by :func:`landsite.levels.levels_of`, which checks every rule."""
+    try:
+        levels_of(cfg)
+    except InputError as exc:
+        raise ValueError(str(exc)) from None
 
 
 def _check_per_level(name: str, value: float | list[float], which: str) -> float | list[float]:
@@ -263,12 +257,30 @@ def _check_per_level(name: str, value: float | list[float], which: str) -> float
     return value
 
 
+class SensorGroup(Section):
+    """A group of prior labels whose sensor model is fitted apart (``[sensing.groups.<name>]``).
+
+    A rate left out is the ``[sensing]`` one; each is one number or one per level.
+    """
+
+    labels: list[str] = param([], "", "names of the prior labels in the group")
+    theta: float | list[float] | None = param(None, "", "GBD dependence of the group's trials, per level")
+    hit: float | list[float] | None = param(None, "", "hit rate of the group's trials, per level")
+    false_alarm: float | list[float] | None = param(None, "", "false-alarm rate of the group's trials, "
+                                                    "per level")
+
+    @field_validator("theta", "hit", "false_alarm")
+    @classmethod
+    def _check_rates(cls, v, info):
+        return v if v is None else _check_per_level(f"sensing.groups.*.{info.field_name}", v, info.field_name)
+
+
 class SensingConfig(Section):
     """Sensor -> trial (paper eqs. 8-9): pixel fitness, level membership, best view, sensor model.
 
     ``theta``, ``hit`` and ``false_alarm`` are one number for every level, or a list with one entry
-    per level of the mission (checked against the mission's levels by
-    :meth:`level_models`).
+    per level of the mission; ``groups`` give prior labels whose rates were fitted apart. The levels
+    are built and checked once, by :func:`landsite.levels.levels_of`.
     """
 
     pixel_threshold: float = param(0.5, "", "a pixel is fit when its fitness p = sum_c w_c P[c] exceeds "
@@ -295,6 +307,8 @@ class SensingConfig(Section):
                                      "in (0, 1]")
     false_alarm: float | list[float] = param(0.1, "", "false-alarm rate f of each level: Pr(success "
                                              "| unfit cell), in [0, 1), below the hit rate")
+    groups: dict[str, SensorGroup] = param({}, "", "groups of prior labels with their own theta, hit and "
+                                           "false-alarm rates (by a calibration), [sensing.groups.NAME]")
 
     @field_validator("theta")
     @classmethod
@@ -310,37 +324,6 @@ class SensingConfig(Section):
     @classmethod
     def _check_false_alarm(cls, v: float | list[float]) -> float | list[float]:
         return _check_per_level("sensing.false_alarm", v, "false_alarm")
-
-    def level_models(self, n_levels: int, belief: str = "gbd") -> list[tuple[float, float, float]]:
-        """(theta, hit, false_alarm) for each of ``n_levels`` levels; scalars are broadcast.
-
-        ``belief`` is the mission's belief model: "binomial" is the paper's conjugate Beta-Binomial
-        update (theta 0, hit 1, false alarm 0 at every level, whatever is configured), "gbd" keeps
-        the configured ones. Raises :class:`ConfigError` when a list does not have
-        one entry per level, or when a level's false-alarm rate is not below its hit rate.
-        """
-        if not isinstance(n_levels, int) or n_levels < 1:
-            raise ConfigError(f"the mission needs at least one level, got {n_levels!r}")
-        if belief not in ("gbd", "binomial"):
-            raise ConfigError(f"belief model must be 'gbd' or 'binomial', got {belief!r}")
-        cols = []
-        for name in ("theta", "hit", "false_alarm"):
-            v = getattr(self, name)
-            if isinstance(v, list):
-                if len(v) != n_levels:
-                    raise ConfigError(f"sensing.{name} has {len(v)} entries but the mission has "
-                                      f"{n_levels} levels: give one per level or a single number")
-                cols.append([float(x) for x in v])
-            else:
-                cols.append([float(v)] * n_levels)
-        models = list(zip(*cols, strict=True))
-        for n, (_, d, f) in enumerate(models):
-            if not f < d:
-                raise ConfigError(f"level {n + 1}: sensing.false_alarm = {f!r} must be below sensing.hit "
-                                  f"= {d!r}")
-        if belief == "binomial":
-            models = [(0.0, 1.0, 0.0)] * n_levels
-        return models
 
 
 def _check_oracle_list(name: str, v: list[float], info, lo: float, hi: float) -> list[float]:
@@ -796,7 +779,10 @@ def format_config(cfg: Config) -> str:
         scalars, subs = [], []
         for name, info in type(model).model_fields.items():
             value = getattr(model, name)
-            (subs if isinstance(value, BaseModel) else scalars).append((name, info, value))
+            if isinstance(value, dict) and value and all(isinstance(v, BaseModel) for v in value.values()):
+                subs += [(f"{name}.{key}", info, v) for key, v in value.items()]  # [section.name.key]
+            else:
+                (subs if isinstance(value, BaseModel) else scalars).append((name, info, value))
         if scalars and prefix:
             doc = (type(model).__doc__ or "").strip().splitlines()
             out.append(f"[{prefix}]" + (f"  # {doc[0]}" if doc else ""))

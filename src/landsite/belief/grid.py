@@ -62,12 +62,12 @@ def _apply_kernel(cells, outcomes, theta, hit, false_alarm, a0, b0, weights, tri
         n = trials[c]
         h = outcomes[k]
         if n == 0:
-            s0 = false_alarm
-            s1 = hit
+            s0 = false_alarm[k]
+            s1 = hit[k]
         else:
             rate = successes[c] / n
-            s0 = (1.0 - theta) * false_alarm + theta * rate
-            s1 = (1.0 - theta) * hit + theta * rate
+            s0 = (1.0 - theta[k]) * false_alarm[k] + theta[k] * rate
+            s1 = (1.0 - theta[k]) * hit[k] + theta[k] * rate
         if h == 1:
             e0 = s0
             e1 = s1
@@ -274,8 +274,7 @@ class BeliefGrid:
             raise InputError(f"flat cell index {flat[bad][0].item()} is outside [0, {rows * cols})")
         return flat.astype(np.int64, copy=False)
 
-    def apply_trials(self, cells, outcomes, theta: float = 0.0, hit: float = 1.0,
-                     false_alarm: float = 0.0) -> None:
+    def apply_trials(self, cells, outcomes, theta=0.0, hit=1.0, false_alarm=0.0) -> None:
         """Apply one level's trials: one trial to each of ``cells``.
 
         Parameters
@@ -284,9 +283,10 @@ class BeliefGrid:
             Flat indices ``i * cols + j`` or row/column indices; each cell at most once.
         outcomes : array_like of 0/1, shape (n,)
             Trial outcome of each cell.
-        theta, hit, false_alarm : float
+        theta, hit, false_alarm : float or (n,) float
             The level's GBD dependence in [0, 1) (ignored for a cell's first trial), hit rate and
-            false-alarm rate, 0 <= false_alarm < hit <= 1.
+            false-alarm rate, 0 <= false_alarm < hit <= 1: one for the level, or one per cell (the
+            rates of each cell's prior-label group, ``landsite.levels.Level.rates_for``).
 
         Raises
         ------
@@ -298,14 +298,20 @@ class BeliefGrid:
         h = check_outcomes(outcomes)
         if h.shape != flat.shape:
             raise InputError(f"outcomes shape {h.shape} does not match cells shape {flat.shape}")
+        rates = []
         for name, value in (("theta", theta), ("hit", hit), ("false_alarm", false_alarm)):
-            if np.ndim(value) != 0:
-                raise InputError(f"{name} must be one float for the level; got shape {np.shape(value)}")
-        check_sensor(theta, hit, false_alarm)
+            v = np.asarray(value, dtype=np.float64)
+            if v.ndim == 0:
+                v = np.full(flat.shape, float(v))
+            if v.shape != flat.shape:
+                raise InputError(f"{name} must be one float for the level or one per cell ({flat.size}); "
+                                 f"got shape {v.shape}")
+            rates.append(np.ascontiguousarray(v))
+        check_sensor(*rates)
         self._calls += 1
         rows, cols = self.shape
         code, pos = _apply_kernel(
-            flat, h, float(theta), float(hit), float(false_alarm), self._a0.reshape(-1), self._b0.reshape(-1),
+            flat, h, *rates, self._a0.reshape(-1), self._b0.reshape(-1),
             self._weights.reshape(rows * cols, -1), self._trials.reshape(-1), self._successes.reshape(-1),
             self._history.reshape(rows * cols, -1), self._stamp, self._calls,
         )

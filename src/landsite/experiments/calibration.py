@@ -118,8 +118,9 @@ def collect_city(cfg, seed: int, sensor: str, *, region_m: float = 240.0,
     sim = EmbeddedSimulator(cfg, seed, truth_at_capture=sensor == "oracle")
     grid = sim.grid
     ledger = LevelLedger.from_config(grid, cfg)
-    pipeline = SensingPipeline.from_config(make_segmenter(sensor, sim, cfg, seed), None, grid, cfg,
-                                           ledger=ledger)
+    pipeline = SensingPipeline(make_segmenter(sensor, sim, cfg, seed), ledger, None,
+                               threshold=cfg.sensing.pixel_threshold,
+                               tolerance=cfg.sensing.probability_tolerance)
     prior = sim.prior_map()
     obstacles = np.asarray(prior.height, dtype=np.float64)
     labels = np.asarray(prior.label, dtype=np.uint8).reshape(-1)
@@ -134,8 +135,7 @@ def collect_city(cfg, seed: int, sensor: str, *, region_m: float = 240.0,
     region = (cx - region_m / 2, cx + region_m / 2, cy - region_m / 2, cy + region_m / 2)
     levels: list[dict[str, np.ndarray]] = []
     pos = np.asarray(sim.position, dtype=np.float64)
-    for n, lv in enumerate(ledger.levels):
-        h = lv.altitude
+    for n, h in enumerate(ledger.altitudes):
         fw, fh = footprint_size(h, sim.intrinsics)
         points = lattice(region, (fw * (1 - m.footprint_overlap), fh * (1 - m.footprint_overlap)))
         clear = safe_viewpoints(obstacles, h, radius, m.transit_margin, grid.cell_size)
@@ -164,7 +164,7 @@ def collect_city(cfg, seed: int, sensor: str, *, region_m: float = 240.0,
             views["n_p"].append(n_p)
             views["outcome"].append(trial_outcome(n_p, n_pc, ledger.rho))
             report("frame", {"seed": seed, "level": n + 1, "frame": frame.frame_id, "views": int(cells.size)})
-        trials = pipeline.close_level()
+        trials = pipeline.close_level().trials
         table = {k: np.concatenate(v) if v else np.zeros(0) for k, v in views.items() if v}
         if not table:
             continue
@@ -176,7 +176,7 @@ def collect_city(cfg, seed: int, sensor: str, *, region_m: float = 240.0,
         levels.append(table)
     cols = {k: (np.concatenate([t[k] for t in levels]) if levels else np.zeros(0)).astype(dtype)
             for k, dtype in VIEW_FIELDS.items()}
-    return ViewTable(cols, tuple(lv.altitude for lv in ledger.levels))
+    return ViewTable(cols, ledger.altitudes)
 
 
 def _truth(sim, cells: np.ndarray, cfg) -> tuple[np.ndarray, np.ndarray]:
@@ -206,3 +206,30 @@ def collect(cfg, seeds, sensor: str, *, region_m: float = 240.0,
             progress("city", {"seed": int(seed), "done": k + 1, "total": len(seeds),
                               "views": len(tables[-1]), "elapsed_s": time.perf_counter() - t0})
     return ViewTable.concat(tables)
+
+
+def histories(table: ViewTable):
+    """The trial histories of the cells of ``table`` (its best views), for the sensor fit.
+
+    One entry per (city, cell) with a trial at some level: its prior label, its outcome at each level
+    (-1 where it had none) and its surface truth. A cell whose surface truth changed between its
+    trials (a person walked in, a car drove off) is left out: the fit needs one truth per cell.
+    Returns (:class:`~landsite.experiments.sensor_fit.Histories`, cells left out).
+    """
+    from landsite.experiments.sensor_fit import Histories
+
+    t = table.trials()
+    levels = len(table.altitudes)
+    key = t["seed"].astype(np.int64) * (1 << 32) + t["cell"]
+    uniq, inverse = np.unique(key, return_inverse=True)
+    outcomes = np.full((uniq.size, levels), -1, dtype=np.int8)
+    outcomes[inverse, t["level"]] = t["outcome"]
+    labels = np.zeros(uniq.size, dtype=np.int64)
+    labels[inverse] = t["prior_label"]
+    safe_any = np.zeros(uniq.size, dtype=bool)
+    safe_all = np.ones(uniq.size, dtype=bool)
+    np.logical_or.at(safe_any, inverse, t["surface"])
+    np.logical_and.at(safe_all, inverse, t["surface"])
+    steady = safe_any == safe_all
+    h = Histories.from_cells(labels[steady], outcomes[steady], safe_all[steady], table.altitudes)
+    return h, int((~steady).sum())

@@ -91,30 +91,25 @@ class Reachability:
                 "labels": [r.__dict__.copy() for r in self.rows]}
 
 
-def level_sensor_models(cfg) -> list[tuple[float, float, float]]:
-    """(theta, hit, false_alarm) of each mission level; the paper's (0, 1, 0) for the binomial belief."""
-    return cfg.sensing.level_models(len(cfg.mission.levels), cfg.mission.belief)
-
-
 def reachability(cfg, prior_table: Mapping[str, tuple[float, float]]) -> Reachability:
     """The reachability table of ``cfg`` (a :class:`~landsite.config.Config`) with ``prior_table``."""
     from landsite.belief import posterior
+    from landsite.levels import levels_of
     from landsite.mission.geometry import site_cells
 
     m = cfg.mission
-    n = len(m.levels)
-    models = level_sensor_models(cfg)
-    theta = [t for t, _, _ in models]
-    hit = [d for _, d, _ in models]
-    fa = [f for _, _, f in models]
+    levels = levels_of(cfg)
+    n = len(levels)
     k = site_cells(cfg.flight.drone_radius, m.clearance_margin, cfg.grid.cell_size)
     rows = []
     for lab in LABELS:
         if lab.name not in prior_table:
             raise ConfigError(f"the prior table has no row for label {lab.name!r}")
         a, b = (float(v) for v in prior_table[lab.name])
+        rates = [lv.rates_of(lab.name) for lv in levels]
         e0 = float(posterior(a, b, []).exceedance(m.kappa))
-        e_best = float(posterior(a, b, [1] * n, theta, hit, fa).exceedance(m.kappa))
+        e_best = float(posterior(a, b, [1] * n, [r.theta for r in rates], [r.hit for r in rates],
+                                 [r.false_alarm for r in rates]).exceedance(m.kappa))
         rows.append(ReachRow(lab.name, a, b, e0, e_best, 1.0 - k * k * (1.0 - e0),
                              1.0 - k * k * (1.0 - e_best), bool(lab.transient)))
     return Reachability(tuple(rows), m.kappa, m.tau_land, k, n, m.belief)

@@ -37,14 +37,14 @@ import numpy as np
 from landsite.belief import BeliefGrid, posterior
 from landsite.errors import FileFormatError, InputError, SimulatorError
 from landsite.files import atomic_path, write_text_atomic
+from landsite.levels import Level, levels_of
 from landsite.mission.geometry import CAPTURE_YAW
 from landsite.mission.planner import MissionPlanner, PlannerSpec
 from landsite.mission.reachability import check_reachability
 from landsite.mission.states import LEVEL_STATES, State
 from landsite.prior import prior_layers, prior_table
-from landsite.sensing.ledger import LevelLedger, LevelModel
+from landsite.sensing.ledger import LevelLedger
 from landsite.sensing.pipeline import FrameUpdate, SensingPipeline
-from landsite.sensing.trials import sensed_heights
 
 #: Version of the saved mission-state layout.
 STATE_VERSION = 1
@@ -122,12 +122,14 @@ class Mission:
         self.prior_label = np.asarray(prior.label)
         alpha, beta, obstacles = prior_layers(prior.label, prior.height, self.table)
         self.obstacles = obstacles
-        # the one construction path of the evidence: ledger (levels, sensor model of the belief) and pipeline
+        # the one construction path of the evidence: the levels, their ledger and the pipeline
+        self.levels = levels_of(cfg)
         self.pipeline = SensingPipeline.from_config(segmenter, BeliefGrid(alpha, beta, n_max=len(m.levels)),
-                                                    self.grid, cfg)
-        self.models = list(self.ledger.levels)
+                                                    self.grid, cfg, prior_label=self.prior_label,
+                                                    levels=self.levels)
         self.spec = PlannerSpec.from_config(cfg, self.grid, obstacles,
-                                            survey_mask=worth_surveying(alpha, beta, self.models[0], m.kappa,
+                                            survey_mask=worth_surveying(alpha, beta, self.prior_label,
+                                                                        self.levels[0], m.kappa,
                                                                         m.tau_feasible))
         self.planner = MissionPlanner(self.spec)
         self.timings["plan"] += time.perf_counter() - t0
@@ -249,11 +251,10 @@ class Mission:
 
     def _sense_obstacles(self, upd: FrameUpdate) -> int:
         """Raise the planner's obstacle map with the frame's sensed surface heights; cells raised."""
-        if upd.counts is None:
+        if upd.sensed is None:
             return 0
         t0 = time.perf_counter()
-        cells, z = sensed_heights(upd.counts)
-        raised = self.planner.sensed(cells, z)
+        raised = self.planner.sensed(*upd.sensed)
         self.timings["plan"] += time.perf_counter() - t0
         return raised
 
@@ -267,11 +268,12 @@ class Mission:
                 if self.ledger.open_level != level:
                     raise SimulatorError(f"frames of level {self.ledger.open_level + 1} were taken while "
                                          f"the planner flew level {level + 1}")
-                trials = self.pipeline.close_level()
-                cells, outcomes = trials.cells, trials.outcomes.astype(np.int8)
+                closed = self.pipeline.close_level()
+                cells, outcomes = closed.trials.cells, closed.trials.outcomes.astype(np.int8)
+                exc = closed.exceedance
             else:
                 cells, outcomes = np.zeros(0, np.int64), np.zeros(0, np.int8)
-            exc = self.belief.exceedance(self.cfg.mission.kappa)
+                exc = self.belief.exceedance(self.cfg.mission.kappa)
             self.timings["belief"] += time.perf_counter() - t0
             self.level_maps.append(exc.astype(np.float32))
             self.level_map_info.append({"pass": p.pass_ + 1, "level": level + 1,
@@ -486,7 +488,8 @@ class Mission:
         files = state["files"]
         try:
             belief = BeliefGrid.load(d / files["belief"])
-            ledger = LevelLedger.load(d / files["ledger"], grid=self.grid, levels=self.models)
+            ledger = LevelLedger.load(d / files["ledger"], grid=self.grid,
+                                      altitudes=[lv.altitude for lv in self.levels])
             with np.load(d / files["planner"], allow_pickle=False) as z:
                 arrays = {k: z[k] for k in z.files}
             with np.load(d / files["obstacles"], allow_pickle=False) as z:
@@ -495,7 +498,8 @@ class Mission:
         except (KeyError, OSError, ValueError) as exc:
             raise FileFormatError(f"mission state in {str(d)!r} is incomplete or corrupt: {exc}") from None
         self.pipeline = SensingPipeline.from_config(self.segmenter, belief, self.grid, self.cfg,
-                                                    ledger=ledger)
+                                                    prior_label=self.prior_label, ledger=ledger,
+                                                    levels=self.levels)
         level_maps = arrays.pop("level_maps")
         self.planner = MissionPlanner.from_state_dict(self.spec, state["planner"], arrays)
         try:
@@ -545,13 +549,14 @@ class Mission:
         self.timings["render"] += time.perf_counter() - t0
 
 
-def worth_surveying(alpha: np.ndarray, beta: np.ndarray, model: LevelModel, kappa: float,
+def worth_surveying(alpha: np.ndarray, beta: np.ndarray, labels: np.ndarray, level: Level, kappa: float,
                     tau_feasible: float) -> np.ndarray:
-    """(rows, cols) bool: cells whose prior a success at level 1 would lift to tau_feasible or above."""
-    pairs, inverse = np.unique(np.stack([np.ravel(alpha), np.ravel(beta)], axis=1), axis=0,
-                               return_inverse=True)
-    ok = np.array([posterior(a, b, [1], model.theta, model.hit, model.false_alarm).exceedance(kappa)
-                   >= tau_feasible for a, b in pairs])
+    """(rows, cols) bool: cells whose prior a success at ``level`` (with its rates for the cell's
+    prior label) would lift to tau_feasible or above."""
+    theta, hit, fa = level.rates_for(np.ravel(labels))
+    keys = np.stack([np.ravel(alpha), np.ravel(beta), theta, hit, fa], axis=1)
+    uniq, inverse = np.unique(keys, axis=0, return_inverse=True)
+    ok = np.array([posterior(a, b, [1], t, d, f).exceedance(kappa) >= tau_feasible for a, b, t, d, f in uniq])
     return ok[inverse.ravel()].reshape(np.shape(alpha))
 
 

@@ -6,9 +6,10 @@ open, each cell keeps its **best view**: of the views that count -- N_pc at leas
 x the expected (s / GSD)^2 of their frame -- the one with the most pixels, with its N_p and the frame
 that gave it (the earlier view wins a tie; a later frame can only improve a cell's view, never take
 its trial away). When the level is closed (:meth:`LevelLedger.close_level`), each cell with a best
-view gets exactly one trial,
-H = 1 iff N_p / N_pc > rho, applied to the belief grid with that level's (theta, hit, false alarm).
-A cell that already had its trial at a level gets no second one if the level is opened again.
+view gets exactly one trial, H = 1 iff N_p / N_pc > rho, which the sensing pipeline applies to the
+belief grid with that level's sensor model (:class:`landsite.levels.Level`). A cell that already had
+its trial at a level gets no second one if the level is opened again. The ledger knows the levels by
+their altitudes only; what a level's trials are worth is the level's, not the ledger's.
 
 The ledger keeps the record of every trial (level, cell, outcome, frame id, N_pc, N_p) and is saved
 with the mission state as a plain ``.npz`` (no pickle), written atomically; a loaded ledger goes on
@@ -26,36 +27,16 @@ from pathlib import Path
 
 import numpy as np
 
-from landsite.belief.mixture import check_sensor
 from landsite.errors import FileFormatError, InputError
 from landsite.files import atomic_path
 from landsite.grid import Grid
+from landsite.levels import levels_of
 from landsite.sensing.camera import Frame
 from landsite.sensing.trials import CellCounts, expected_pixels, trial_outcome
 from landsite.validate import finite_number
 
 #: Version of the saved ledger layout.
-LEDGER_VERSION = 1
-
-
-@dataclass(frozen=True)
-class LevelModel:
-    """One level: altitude h_n (m) and its sensor model (GBD theta, hit rate d, false-alarm rate f)."""
-
-    altitude: float
-    theta: float
-    hit: float
-    false_alarm: float
-
-    def __post_init__(self) -> None:
-        for name in ("altitude", "theta", "hit", "false_alarm"):
-            object.__setattr__(self, name, finite_number(f"LevelModel.{name}", getattr(self, name)))
-        if not self.altitude > 0:
-            raise InputError(f"level altitude must be finite and > 0 m, got {self.altitude!r}")
-        try:
-            check_sensor(self.theta, self.hit, self.false_alarm)
-        except InputError as exc:
-            raise InputError(f"level at {self.altitude:g} m: {exc}") from None
+LEDGER_VERSION = 2
 
 
 @dataclass(frozen=True)
@@ -93,7 +74,7 @@ class LevelTrials:
     Attributes
     ----------
     level : int
-    model : LevelModel
+    altitude : float, the level's altitude (m)
     cells : (n,) int64, ascending flat ids
     outcomes : (n,) bool, H = 1 iff N_p / N_pc > rho
     frame_ids : (n,) int64, the frame of each cell's best view
@@ -101,7 +82,7 @@ class LevelTrials:
     """
 
     level: int
-    model: LevelModel
+    altitude: float
     cells: np.ndarray
     outcomes: np.ndarray
     frame_ids: np.ndarray
@@ -122,8 +103,8 @@ class LevelLedger:
     Parameters
     ----------
     grid : Grid
-    levels : sequence of LevelModel
-        h_1 > ... > h_L, strictly decreasing, at least ``2 * tolerance`` apart.
+    altitudes : sequence of float
+        h_1 > ... > h_L (m), strictly decreasing, more than ``2 * tolerance`` apart.
     tolerance : float
         A frame belongs to level n when |altitude - h_n| <= tolerance (m).
     n_min_fraction : float
@@ -132,16 +113,10 @@ class LevelLedger:
         A trial succeeds when N_p / N_pc > rho, in [0, 1).
     """
 
-    def __init__(self, grid: Grid, levels: Sequence[LevelModel], *, tolerance: float,
+    def __init__(self, grid: Grid, altitudes: Sequence[float], *, tolerance: float,
                  n_min_fraction: float, rho: float) -> None:
         if not isinstance(grid, Grid):
             raise InputError(f"grid must be a landsite Grid, got {type(grid).__name__}")
-        levels = tuple(levels)
-        if not levels:
-            raise InputError("levels must be a non-empty sequence of LevelModel, got an empty one")
-        bad = [m for m in levels if not isinstance(m, LevelModel)]
-        if bad:
-            raise InputError(f"levels must be LevelModel, got {type(bad[0]).__name__} {bad[0]!r}")
         tolerance, n_min_fraction, rho = float(tolerance), float(n_min_fraction), float(rho)
         if not (math.isfinite(tolerance) and tolerance > 0):
             raise InputError(f"level tolerance must be > 0 m, got {tolerance!r}")
@@ -149,7 +124,9 @@ class LevelLedger:
             raise InputError(f"n_min_fraction must be in (0, 1], got {n_min_fraction!r}")
         if not 0.0 <= rho < 1.0:
             raise InputError(f"rho must be in [0, 1), got {rho!r}")
-        alts = [m.altitude for m in levels]
+        alts = tuple(finite_number("level altitude", a) for a in altitudes)
+        if not alts or any(a <= 0 for a in alts):
+            raise InputError(f"the ledger needs at least one level altitude > 0 m, got {alts!r}")
         for a, b in itertools.pairwise(alts):
             if not b < a:
                 raise InputError(f"level altitudes must be strictly decreasing, got {alts!r}")
@@ -157,35 +134,27 @@ class LevelLedger:
                 raise InputError(f"levels {a:g} m and {b:g} m are not more than twice the tolerance "
                                  f"({tolerance:g} m) apart: a frame could belong to both")
         self.grid = grid
-        self.levels = levels
+        self.altitudes = alts
         self.tolerance = tolerance
         self.n_min_fraction = n_min_fraction
         self.rho = rho
         self._open: int | None = None
         # np.full, not np.zeros: the pages are touched now, not on the first frames of the mission
-        self._tried = np.full((len(levels), grid.size), False)
+        self._tried = np.full((len(alts), grid.size), False)
         self._best_pc = np.full(grid.size, 0, dtype=np.int32)
         self._best_p = np.full(grid.size, 0, dtype=np.int32)
         self._best_frame = np.full(grid.size, -1, dtype=np.int64)
         self._records: list[LevelTrials] = []
 
     @classmethod
-    def from_config(cls, grid: Grid, cfg) -> LevelLedger:
-        """The ledger of a :class:`~landsite.config.Config`: its ``mission.levels`` and the sensor model
-        of each (``sensing.level_models`` with ``mission.belief``: theta 0, hit 1, false alarm 0 for
-        the binomial belief).
-        """
+    def from_config(cls, grid: Grid, cfg, altitudes: Sequence[float] | None = None) -> LevelLedger:
+        """The ledger of a :class:`~landsite.config.Config`: the altitudes of its levels
+        (:func:`landsite.levels.levels_of`, which answers "the levels of this configuration" for every
+        tool) unless others are given, with the view and trial rules of ``sensing``."""
         s = cfg.sensing
-        return cls(grid, cls.config_levels(cfg), tolerance=s.level_tolerance,
-                   n_min_fraction=s.n_min_fraction, rho=s.rho)
-
-    @staticmethod
-    def config_levels(cfg) -> tuple[LevelModel, ...]:
-        """The levels of a :class:`~landsite.config.Config`: ``mission.levels`` with the sensor model of
-        each for ``mission.belief`` (theta 0, hit 1, false alarm 0 for the binomial belief)."""
-        m = cfg.mission
-        models = cfg.sensing.level_models(len(m.levels), m.belief)
-        return tuple(LevelModel(h, *mod) for h, mod in zip(m.levels, models, strict=True))
+        if altitudes is None:
+            altitudes = [lv.altitude for lv in levels_of(cfg)]
+        return cls(grid, altitudes, tolerance=s.level_tolerance, n_min_fraction=s.n_min_fraction, rho=s.rho)
 
     # -- queries ------------------------------------------------------------------------------
 
@@ -197,8 +166,8 @@ class LevelLedger:
     def level_of(self, altitude: float) -> int | None:
         """Index of the level a frame at ``altitude`` (m) belongs to, or None between levels."""
         a = float(altitude)
-        for n, m in enumerate(self.levels):
-            if abs(a - m.altitude) <= self.tolerance:
+        for n, h in enumerate(self.altitudes):
+            if abs(a - h) <= self.tolerance:
                 return n
         return None
 
@@ -244,12 +213,12 @@ class LevelLedger:
         n = self._level_index(level)
         batches = [r for r in self._records if r.level == n]
         if not batches:
-            return LevelTrials(n, self.levels[n], _empty(np.int64), _empty(bool), _empty(np.int64),
+            return LevelTrials(n, self.altitudes[n], _empty(np.int64), _empty(bool), _empty(np.int64),
                                _empty(np.int32), _empty(np.int32))
         parts = [np.concatenate([getattr(b, k) for b in batches])
                  for k in ("cells", "outcomes", "frame_ids", "n_pc", "n_p")]
         order = np.argsort(parts[0], kind="stable")
-        return LevelTrials(n, self.levels[n], *(a[order] for a in parts))
+        return LevelTrials(n, self.altitudes[n], *(a[order] for a in parts))
 
     # -- updates ------------------------------------------------------------------------------
 
@@ -269,8 +238,8 @@ class LevelLedger:
         elif self._open != n:
             raise InputError(
                 f"frame {frame.frame_id} at {frame.altitude:g} m belongs to level {n} "
-                f"({self.levels[n].altitude:g} m) but level {self._open} "
-                f"({self.levels[self._open].altitude:g} m) is still open: close it first")
+                f"({self.altitudes[n]:g} m) but level {self._open} "
+                f"({self.altitudes[self._open]:g} m) is still open: close it first")
         n_min = self.n_min(frame)
         cells = counts.cells
         better = (counts.n_pc >= n_min) & (counts.n_pc > self._best_pc[cells]) & ~self._tried[n, cells]
@@ -295,20 +264,13 @@ class LevelLedger:
             bad = int(cells.min()) if cells.min() < 0 else int(cells.max())
             raise InputError(f"cell id {bad} of frame {fid} is outside the grid's 0..{self.grid.size - 1}")
 
-    def close_level(self, belief=None) -> LevelTrials:
-        """Close the open level: one trial per cell whose best view counts, applied to ``belief``.
-
-        ``belief`` (a ``landsite.belief.BeliefGrid``; None to only record) receives
-        ``apply_trials(cells, outcomes, theta, hit, false_alarm)`` with the level's model. Closing
-        with no level open is an error.
-        """
+    def close_level(self) -> LevelTrials:
+        """Close the open level: one trial per cell whose best view counts (the sensing pipeline
+        applies them to the belief grid). Closing with no level open is an error."""
         if self._open is None:
             raise InputError("no level is open: there is nothing to close")
         n = self._open
         trials = self._collect(n)
-        if belief is not None and len(trials):
-            m = trials.model
-            belief.apply_trials(trials.cells, trials.outcomes, m.theta, m.hit, m.false_alarm)
         self._tried[n, trials.cells] = True
         self._records.append(trials)
         self._reset_views()
@@ -318,7 +280,7 @@ class LevelLedger:
     def _collect(self, n: int) -> LevelTrials:
         cells = np.flatnonzero(self._best_frame >= 0)
         pc, p = self._best_pc[cells], self._best_p[cells]
-        return LevelTrials(n, self.levels[n], cells, trial_outcome(p, pc, self.rho),
+        return LevelTrials(n, self.altitudes[n], cells, trial_outcome(p, pc, self.rho),
                            self._best_frame[cells].copy(), pc, p)
 
     def _reset_views(self) -> None:
@@ -328,8 +290,8 @@ class LevelLedger:
 
     def _level_index(self, level) -> int:
         if isinstance(level, bool) or not isinstance(level, int | np.integer) or not (
-                0 <= level < len(self.levels)):
-            raise InputError(f"level must be an index in 0..{len(self.levels) - 1}, got {level!r}")
+                0 <= level < len(self.altitudes)):
+            raise InputError(f"level must be an index in 0..{len(self.altitudes) - 1}, got {level!r}")
         return int(level)
 
     # -- persistence --------------------------------------------------------------------------
@@ -347,8 +309,7 @@ class LevelLedger:
             "version": np.array(LEDGER_VERSION, dtype=np.int64),
             "grid": np.array([g.x0, g.y0, g.cell_size, g.rows, g.cols], dtype=np.float64),
             "grid_crs": np.array(g.crs or ""),
-            "levels": np.array([[m.altitude, m.theta, m.hit, m.false_alarm] for m in self.levels],
-                               dtype=np.float64),
+            "altitudes": np.array(self.altitudes, dtype=np.float64),
             "params": np.array([self.tolerance, self.n_min_fraction, self.rho], dtype=np.float64),
             "open_level": np.array(-1 if self._open is None else self._open, dtype=np.int64),
             "view_cells": views.astype(np.int64),
@@ -376,8 +337,7 @@ class LevelLedger:
         crs = str(a.get("grid_crs", (), "U")) or None
         try:
             grid = Grid(float(gv[0]), float(gv[1]), float(gv[2]), int(gv[3]), int(gv[4]), crs)
-            lv = a.get("levels", (-1, 4), "f")
-            levels = [LevelModel(*row) for row in lv]
+            levels = [float(h) for h in a.get("altitudes", (-1,), "f")]
             tol, nmf, rho = (float(x) for x in a.get("params", (3,), "f"))
             led = cls(grid, levels, tolerance=tol, n_min_fraction=nmf, rho=rho)
         except InputError as exc:
@@ -420,7 +380,7 @@ class LevelLedger:
                 raise FileFormatError(f"{what}: trial outcomes of batch {b} disagree with their "
                                       f"pixel counts and rho = {rho:g}")
             led._tried[n, tc[sel]] = True
-            led._records.append(LevelTrials(n, levels[n], tc[sel], to[sel], tf[sel],
+            led._records.append(LevelTrials(n, led.altitudes[n], tc[sel], to[sel], tf[sel],
                                             tpc[sel].astype(np.int32), tp[sel].astype(np.int32)))
         return led
 
@@ -433,7 +393,7 @@ class LevelLedger:
 
     @classmethod
     def load(cls, path: str | os.PathLike, grid: Grid | None = None,
-             levels: Sequence[LevelModel] | None = None) -> LevelLedger:
+             altitudes: Sequence[float] | None = None) -> LevelLedger:
         """Read a ledger written by :meth:`save`; check it against ``grid`` and ``levels`` if given.
 
         Raises :class:`FileFormatError` for a missing, corrupt or inconsistent file, or one saved
@@ -450,9 +410,9 @@ class LevelLedger:
         led = cls.from_arrays(arrays, what=f"ledger file {str(path)!r}")
         if grid is not None and led.grid != grid:
             raise FileFormatError(f"ledger file {str(path)!r} was saved for {led.grid}, not {grid}")
-        if levels is not None and tuple(levels) != led.levels:
-            raise FileFormatError(f"ledger file {str(path)!r} was saved for levels {led.levels}, "
-                                  f"not {tuple(levels)}")
+        if altitudes is not None and tuple(float(h) for h in altitudes) != led.altitudes:
+            raise FileFormatError(f"ledger file {str(path)!r} was saved for levels {led.altitudes} m, "
+                                  f"not {tuple(float(h) for h in altitudes)} m")
         return led
 
 

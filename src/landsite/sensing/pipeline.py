@@ -1,22 +1,27 @@
 """Frame -> segmenter -> pixel counts -> level ledger -> trials -> belief grid, timed per stage.
 
-The pipeline is the one path from a capture to evidence. It gets class probabilities only from a
-segmenter's ``segment(frame) -> P`` (BiSeNet or the oracle alike) and never sees truth. For each
-frame it reports what changed -- the cells whose best view at the frame's level the frame now is,
-with their pixel counts and the outcome they would give -- and, when a level closes, the trials
-committed to the belief grid and the frame that gave each.
+The pipeline is the one path from a capture to evidence, and the one owner of "the open level". It
+gets class probabilities only from a segmenter's ``segment(frame) -> P`` (BiSeNet or the oracle
+alike) and never sees truth. For each frame it reports what changed (:class:`FrameUpdate`): the
+cells whose best view at the frame's level the frame now is, with their pixel counts and the outcome
+they would give, and the cells' sensed surface heights. When a level closes it applies the trials
+to the belief grid with the level's sensor model for each cell's prior label
+(:class:`landsite.levels.Level`) and hands back one :class:`LevelClosed`: the trials and the
+exceedance Pr(K > kappa) after them, which the planner uses as they are.
 
 A frame between levels is not segmented and changes nothing. A frame of another level than the open
-one first closes the open level (as :meth:`SensingPipeline.close_level` would). :meth:`SensingPipeline.check`
-judges a frame's view of given cells with the ledger's rules without recording it (the hover check).
+one first closes the open level (as :meth:`SensingPipeline.close_level` would).
+:meth:`SensingPipeline.check` judges a frame's view of given cells with the ledger's rules without
+recording it.
 
 :meth:`SensingPipeline.from_config` is the one way to build the pipeline and its ledger from a
-configuration (the mission's levels, and the sensor model of its belief).
+configuration (its levels, and the sensor model of its belief).
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
@@ -24,9 +29,10 @@ import numpy as np
 
 from landsite.errors import InputError
 from landsite.labels import WEIGHTS
+from landsite.levels import Level, levels_of
 from landsite.sensing.camera import Frame
 from landsite.sensing.ledger import LevelLedger, LevelTrials, ViewUpdate
-from landsite.sensing.trials import CellCounts, count_cells
+from landsite.sensing.trials import CellCounts, count_cells, sensed_heights
 
 #: The stages timed for every frame, in order.
 STAGES = ("segment", "count", "ledger", "belief")
@@ -38,6 +44,25 @@ class Segmenter(Protocol):
 
     def segment(self, frame: Frame) -> np.ndarray:
         """Class probabilities of the frame's pixels."""
+
+
+@dataclass(frozen=True)
+class LevelClosed:
+    """What closing a level gave: its trials, applied, and the belief after them.
+
+    Attributes
+    ----------
+    level : int
+        The level's index (0 = h_1).
+    trials : LevelTrials
+        One trial per cell with a best view (cells, outcomes, frames, pixel counts).
+    exceedance : (rows, cols) float64 or None
+        Pr(K > kappa) of every cell after the trials (None without a belief grid).
+    """
+
+    level: int
+    trials: LevelTrials
+    exceedance: np.ndarray | None
 
 
 @dataclass(frozen=True)
@@ -53,8 +78,10 @@ class FrameUpdate:
         N_pc and N_p of every cell the frame touched.
     views : ViewUpdate or None
         The cells whose best view at this level the frame now is (cells, n_pc, n_p, outcomes).
-    closed : LevelTrials or None
-        The trials of a level this frame closed (it belongs to another level), else None.
+    closed : LevelClosed or None
+        The level this frame closed (it belongs to another level), else None.
+    sensed : (cells, heights) or None
+        Flat ids of the cells with a sensed surface height in this frame, and that height (m).
     timings : dict of str -> float
         Seconds spent in each of :data:`STAGES` for this frame.
     """
@@ -63,7 +90,8 @@ class FrameUpdate:
     level: int | None
     counts: CellCounts | None
     views: ViewUpdate | None
-    closed: LevelTrials | None
+    closed: LevelClosed | None
+    sensed: tuple[np.ndarray, np.ndarray] | None = None
     timings: dict[str, float] = field(default_factory=dict)
 
 
@@ -79,6 +107,12 @@ class SensingPipeline:
     belief : BeliefGrid or None
         Receives each closed level's trials (``apply_trials``); its shape must be the ledger's grid.
         None: the trials are only recorded in the ledger (e.g. to calibrate the sensor).
+    levels : sequence of Level, optional
+        The ledger's levels with their sensor models (needed with a belief grid); the same altitudes.
+    prior_label : (rows, cols) int, optional
+        The prior label of every cell: which group's rates its trials get (needed with a belief grid).
+    kappa : float
+        The fitness threshold of the exceedance handed back with each closed level.
     weights : (C,) float
         Landing weights w_c (default: the label table's).
     threshold : float
@@ -91,20 +125,39 @@ class SensingPipeline:
     """
 
     def __init__(self, segmenter: Segmenter, ledger: LevelLedger, belief, *,
-                 weights: np.ndarray = WEIGHTS, threshold: float = 0.5,
+                 levels: Sequence[Level] | None = None, prior_label: np.ndarray | None = None,
+                 kappa: float = 0.5, weights: np.ndarray = WEIGHTS, threshold: float = 0.5,
                  tolerance: float = 1e-3, min_points: int = 1) -> None:
         if not isinstance(segmenter, Segmenter):
             raise InputError(f"segmenter must have segment(frame) -> P, got {type(segmenter).__name__}")
         if not isinstance(ledger, LevelLedger):
             raise InputError(f"ledger must be a LevelLedger, got {type(ledger).__name__}")
-        if belief is not None and not callable(getattr(belief, "apply_trials", None)):
-            raise InputError(f"belief must have apply_trials(...), got {type(belief).__name__}")
-        if belief is not None and tuple(getattr(belief, "shape", ledger.grid.shape)) != ledger.grid.shape:
-            raise InputError(f"belief grid shape {belief.shape} differs from the ledger's grid "
-                             f"{ledger.grid.shape}")
+        if belief is not None:
+            if not callable(getattr(belief, "apply_trials", None)):
+                raise InputError(f"belief must have apply_trials(...), got {type(belief).__name__}")
+            if tuple(belief.shape) != ledger.grid.shape:
+                raise InputError(f"belief grid shape {belief.shape} differs from the ledger's grid "
+                                 f"{ledger.grid.shape}")
+            if levels is None or prior_label is None:
+                raise InputError("a pipeline with a belief grid needs the levels' sensor models and the "
+                                 "cells' prior labels")
+        if levels is not None:
+            levels = tuple(levels)
+            if tuple(lv.altitude for lv in levels) != ledger.altitudes:
+                raise InputError(f"the levels {[lv.altitude for lv in levels]} m are not the ledger's "
+                                 f"{list(ledger.altitudes)} m")
+        if prior_label is not None:
+            prior_label = np.asarray(prior_label)
+            if prior_label.shape != ledger.grid.shape:
+                raise InputError(f"prior labels have shape {prior_label.shape}, expected the grid's "
+                                 f"{ledger.grid.shape}")
+            prior_label = prior_label.reshape(-1)
         self.segmenter = segmenter
         self.ledger = ledger
         self.belief = belief
+        self.levels = levels
+        self.prior_label = prior_label
+        self.kappa = float(kappa)
         self.weights = np.asarray(weights, dtype=np.float64)
         self.threshold = float(threshold)
         self.tolerance = float(tolerance)
@@ -113,24 +166,28 @@ class SensingPipeline:
         self.timings: dict[str, float] = dict.fromkeys(STAGES, 0.0)
 
     @classmethod
-    def from_config(cls, segmenter: Segmenter, belief, grid, cfg, ledger: LevelLedger | None = None
+    def from_config(cls, segmenter: Segmenter, belief, grid, cfg, *, prior_label: np.ndarray | None = None,
+                    ledger: LevelLedger | None = None, levels: Sequence[Level] | None = None
                     ) -> SensingPipeline:
         """The pipeline of a :class:`~landsite.config.Config` over ``grid``.
 
-        The ledger is :meth:`LevelLedger.from_config` (``mission.levels``, each level's sensor model
-        for ``mission.belief``) unless a saved one is given (it must have those levels); the pixel
-        threshold, probability tolerance and sensed-height rank (``obstacle_min_points``) come from
-        ``sensing``.
+        ``levels`` default to the configuration's (:func:`landsite.levels.levels_of`); the ledger is
+        :meth:`LevelLedger.from_config` at their altitudes unless a saved one is given (it must have
+        them); kappa (``mission.kappa``), the pixel threshold, probability tolerance and sensed-height
+        rank (``obstacle_min_points``) come from the configuration.
         """
+        levels = levels_of(cfg) if levels is None else tuple(levels)
+        altitudes = [lv.altitude for lv in levels]
         if ledger is None:
-            ledger = LevelLedger.from_config(grid, cfg)
+            ledger = LevelLedger.from_config(grid, cfg, altitudes)
         elif not isinstance(ledger, LevelLedger):
             raise InputError(f"ledger must be a LevelLedger, got {type(ledger).__name__}")
-        elif ledger.grid != grid or ledger.levels != LevelLedger.config_levels(cfg):
-            raise InputError(f"the ledger's grid and levels ({ledger.grid}, {ledger.levels}) are not those "
-                             f"of the configuration ({grid}, {LevelLedger.config_levels(cfg)})")
+        elif ledger.grid != grid or ledger.altitudes != tuple(altitudes):
+            raise InputError(f"the ledger's grid and levels ({ledger.grid}, {ledger.altitudes} m) are not "
+                             f"those of the configuration ({grid}, {tuple(altitudes)} m)")
         s = cfg.sensing
-        return cls(segmenter, ledger, belief, threshold=s.pixel_threshold, tolerance=s.probability_tolerance,
+        return cls(segmenter, ledger, belief, levels=levels, prior_label=prior_label, kappa=cfg.mission.kappa,
+                   threshold=s.pixel_threshold, tolerance=s.probability_tolerance,
                    min_points=s.obstacle_min_points)
 
     def process(self, frame: Frame) -> FrameUpdate:
@@ -140,7 +197,7 @@ class SensingPipeline:
         times = dict.fromkeys(STAGES, 0.0)
         level = self.ledger.level_of(frame.altitude)
         if level is None:
-            return FrameUpdate(int(frame.frame_id), None, None, None, None, times)
+            return FrameUpdate(int(frame.frame_id), None, None, None, None, None, times)
         closed = None
         if self.ledger.open_level is not None and self.ledger.open_level != level:
             closed = self._close(times)
@@ -149,7 +206,7 @@ class SensingPipeline:
         views = self.ledger.add_view(frame, counts)
         times["ledger"] += time.perf_counter() - t0
         self._account(times)
-        return FrameUpdate(int(frame.frame_id), level, counts, views, closed, times)
+        return FrameUpdate(int(frame.frame_id), level, counts, views, closed, sensed_heights(counts), times)
 
     def check(self, frame: Frame, cells) -> tuple[np.ndarray, FrameUpdate]:
         """What ``frame`` alone says of ``cells`` (flat ids), by the ledger's rules, recording nothing.
@@ -166,7 +223,7 @@ class SensingPipeline:
         times["ledger"] += time.perf_counter() - t0
         self._account(times)
         return out, FrameUpdate(int(frame.frame_id), self.ledger.level_of(frame.altitude), counts, None,
-                                None, times)
+                                None, sensed_heights(counts), times)
 
     def _count(self, frame: Frame, times: dict[str, float]) -> CellCounts:
         """Segment the frame and count its pixels per cell (timed into ``times``)."""
@@ -179,18 +236,24 @@ class SensingPipeline:
         times["count"] += time.perf_counter() - t1
         return counts
 
-    def close_level(self) -> LevelTrials:
-        """Commit the open level's trials to the belief grid (one per cell with a best view)."""
+    def close_level(self) -> LevelClosed:
+        """Close the open level: its trials (one per cell with a best view) go to the belief grid."""
         times = dict.fromkeys(STAGES, 0.0)
-        trials = self._close(times)
+        closed = self._close(times)
         self._account(times)
-        return trials
+        return closed
 
-    def _close(self, times: dict[str, float]) -> LevelTrials:
+    def _close(self, times: dict[str, float]) -> LevelClosed:
         t0 = time.perf_counter()
-        trials = self.ledger.close_level(self.belief)
+        trials = self.ledger.close_level()
+        exceedance = None
+        if self.belief is not None:
+            if len(trials):
+                rates = self.levels[trials.level].rates_for(self.prior_label[trials.cells])
+                self.belief.apply_trials(trials.cells, trials.outcomes, *rates)
+            exceedance = self.belief.exceedance(self.kappa)
         times["belief"] += time.perf_counter() - t0
-        return trials
+        return LevelClosed(trials.level, trials, exceedance)
 
     def _account(self, times: dict[str, float]) -> None:
         for k, v in times.items():

@@ -1,0 +1,197 @@
+"""The levels of a mission, built once from the configuration and validated once.
+
+A :class:`Level` is everything one altitude of the descent is: its altitude h_n (m), its flight-time
+budget (s), and its sensor model -- the GBD dependence theta, the hit rate d = Pr(success | safe)
+and the false-alarm rate f = Pr(success | unsafe) of its trials -- for every prior label, since a
+calibration may fit the rates of a group of labels (grass, say) apart from the rest
+(``[sensing.groups.<name>]``). :func:`build_levels` makes them from plain numbers and is the one
+place their rules are checked: strictly decreasing altitudes more than twice the level tolerance
+apart, one value per level (or one for all), 0 <= theta < 1 and 0 <= f < d <= 1 at every level and
+for every group. :func:`levels_of` gives the levels of a :class:`~landsite.config.Config`; the
+ledger, the belief updates, the planner and the reachability table all take their levels from it.
+
+>>> lv = build_levels([100.0, 40.0], [60.0], theta=0.3, hit=[0.8, 0.9], false_alarm=0.1)
+>>> [(round(l.altitude), l.budget_s, l.rates.hit) for l in lv]
+[(100, 60.0, 0.8), (40, 60.0, 0.9)]
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from landsite.errors import InputError
+from landsite.labels import BY_NAME, NUM_CLASSES
+from landsite.validate import check_sensor, finite_number
+
+#: Belief models: the GBD with the configured sensor model, or the paper's conjugate Beta-Binomial.
+BELIEFS = ("gbd", "binomial")
+
+
+@dataclass(frozen=True)
+class Rates:
+    """A sensor model at one level: GBD dependence, hit rate, false-alarm rate."""
+
+    theta: float
+    hit: float
+    false_alarm: float
+
+    def __post_init__(self) -> None:
+        for name in ("theta", "hit", "false_alarm"):
+            object.__setattr__(self, name, finite_number(name, getattr(self, name)))
+        check_sensor(self.theta, self.hit, self.false_alarm)
+
+
+@dataclass(frozen=True)
+class Level:
+    """One level of the descent.
+
+    Attributes
+    ----------
+    altitude : float
+        h_n (m).
+    budget_s : float
+        Flight-time budget of the level (s).
+    rates : Rates
+        The sensor model of the labels in no group.
+    groups : tuple of (name, label ids, Rates)
+        The sensor model of each group of prior labels fitted apart.
+    """
+
+    altitude: float
+    budget_s: float
+    rates: Rates
+    groups: tuple[tuple[str, tuple[int, ...], Rates], ...] = ()
+
+    def __post_init__(self) -> None:
+        a = finite_number("level altitude", self.altitude)
+        if not a > 0:
+            raise InputError(f"level altitude must be > 0 m, got {self.altitude!r}")
+        b = finite_number(f"budget of the level at {a:g} m", self.budget_s)
+        if not b > 0:
+            raise InputError(f"the budget of the level at {a:g} m must be > 0 s, got {self.budget_s!r}")
+        object.__setattr__(self, "altitude", a)
+        object.__setattr__(self, "budget_s", b)
+
+    def table(self) -> np.ndarray:
+        """(NUM_CLASSES, 3) float64: (theta, hit, false_alarm) of a cell of each prior label id."""
+        out = np.tile([self.rates.theta, self.rates.hit, self.rates.false_alarm], (NUM_CLASSES, 1))
+        for _, ids, r in self.groups:
+            out[list(ids)] = (r.theta, r.hit, r.false_alarm)
+        return out
+
+    def rates_for(self, labels) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(theta, hit, false_alarm), each (n,), of cells with prior label ids ``labels`` (n,)."""
+        t = self.table()[np.asarray(labels, dtype=np.int64)]
+        return t[:, 0], t[:, 1], t[:, 2]
+
+    def rates_of(self, label: str) -> Rates:
+        """The sensor model of one prior label (by name)."""
+        lid = BY_NAME[label].id if label in BY_NAME else None
+        if lid is None:
+            raise InputError(f"unknown label name {label!r}")
+        for _, ids, r in self.groups:
+            if lid in ids:
+                return r
+        return self.rates
+
+
+def _per_level(name: str, value, n: int) -> list[float]:
+    values = list(value) if isinstance(value, list | tuple | np.ndarray) else [value]
+    if len(values) == 1:
+        values = values * n
+    if len(values) != n:
+        raise InputError(f"{name} has {len(values)} entries but the mission has {n} levels: give one per "
+                         "level or a single number")
+    return [finite_number(name, v) for v in values]
+
+
+def build_levels(altitudes: Sequence[float], budgets, *, theta, hit, false_alarm,
+                 groups: Mapping[str, Mapping] | None = None, belief: str = "gbd",
+                 tolerance: float | None = None) -> tuple[Level, ...]:
+    """The levels of a mission, checked (see the module docstring).
+
+    Parameters
+    ----------
+    altitudes : sequence of float
+        h_1 > ... > h_L (m).
+    budgets : float or sequence of float
+        Flight-time budget of each level (s), or one for all.
+    theta, hit, false_alarm : float or sequence of float
+        The sensor model of each level (or one for all), for labels in no group.
+    groups : mapping of name -> {"labels": [names], "theta": ..., "hit": ..., "false_alarm": ...}
+        Groups of prior labels with their own rates (a missing rate is the default one).
+    belief : {"gbd", "binomial"}
+        "binomial" is the paper's conjugate update: theta 0, hit 1, false alarm 0 everywhere, whatever
+        the rates say.
+    tolerance : float, optional
+        The level tolerance (m): neighbouring levels must be more than twice it apart.
+
+    Raises
+    ------
+    InputError
+        Naming the level, the group and the value that break a rule.
+    """
+    if belief not in BELIEFS:
+        raise InputError(f"belief model must be one of {', '.join(BELIEFS)}, got {belief!r}")
+    alts = [finite_number("level altitude", a) for a in altitudes]
+    n = len(alts)
+    if n < 1:
+        raise InputError("the mission needs at least one level")
+    for k in range(n - 1):
+        if not alts[k + 1] < alts[k]:
+            raise InputError(f"mission.levels = {alts!r}: altitudes must be strictly decreasing")
+        if tolerance is not None and alts[k] - alts[k + 1] <= 2.0 * tolerance:
+            raise InputError(f"mission.levels {alts[k]:g} m and {alts[k + 1]:g} m are not more than twice "
+                             f"sensing.level_tolerance = {tolerance:g} m apart: a frame could belong to both")
+    buds = _per_level("mission.level_budget_s", budgets, n)
+    default = _rates("sensing", theta, hit, false_alarm, n, belief)
+    grouped: list[tuple[str, tuple[int, ...], list[Rates]]] = []
+    seen: dict[int, str] = {}
+    for name, g in (groups or {}).items():
+        labels = list(g.get("labels", []))
+        if not labels:
+            raise InputError(f"sensing group {name!r} names no labels")
+        ids = []
+        for lab in labels:
+            if lab not in BY_NAME:
+                raise InputError(f"sensing group {name!r}: unknown label name {lab!r}; known labels: "
+                                 f"{', '.join(BY_NAME)}")
+            lid = BY_NAME[lab].id
+            if lid in seen:
+                raise InputError(f"label {lab!r} is in two sensing groups, {seen[lid]!r} and {name!r}")
+            seen[lid] = name
+            ids.append(lid)
+        rates = _rates(f"sensing.groups.{name}", g.get("theta", theta), g.get("hit", hit),
+                       g.get("false_alarm", false_alarm), n, belief)
+        grouped.append((name, tuple(sorted(ids)), rates))
+    return tuple(Level(alts[k], buds[k], default[k], tuple((nm, ids, r[k]) for nm, ids, r in grouped))
+                 for k in range(n))
+
+
+def _rates(where: str, theta, hit, false_alarm, n: int, belief: str) -> list[Rates]:
+    if belief == "binomial":
+        return [Rates(0.0, 1.0, 0.0)] * n
+    cols = [_per_level(f"{where}.{name}", v, n) for name, v in
+            (("theta", theta), ("hit", hit), ("false_alarm", false_alarm))]
+    out = []
+    for k, (t, d, f) in enumerate(zip(*cols, strict=True)):
+        if not f < d:
+            raise InputError(f"level {k + 1}: {where}.false_alarm = {f!r} must be below {where}.hit = {d!r}")
+        try:
+            out.append(Rates(t, d, f))
+        except InputError as exc:
+            raise InputError(f"level {k + 1}: {where}: {exc}") from None
+    return out
+
+
+def levels_of(cfg) -> tuple[Level, ...]:
+    """The levels of a :class:`~landsite.config.Config`: ``mission.levels`` and ``level_budget_s``
+    with the sensor model of ``sensing`` (and its groups) for ``mission.belief``."""
+    m, s = cfg.mission, cfg.sensing
+    return build_levels(m.levels, m.level_budget_s, theta=s.theta, hit=s.hit, false_alarm=s.false_alarm,
+                        groups={k: {f: v for f, v in g.model_dump().items() if v is not None}
+                                for k, g in s.groups.items()}, belief=m.belief,
+                        tolerance=s.level_tolerance)
