@@ -99,7 +99,12 @@ class Mission:
     state_dir : path, optional
         Where the mission state is saved after every frame (None: not saved).
     progress : callable(event, info), optional
-        Called with ("level", ...), ("frame", ...), ("decision", ...), ("end", ...) as the mission goes.
+        Called with ("level", ...), ("frame", ...), ("decision", ...), ("end", ...) as the mission goes,
+        and for the recorders and hand-offs (:mod:`landsite.sim.recording`, :mod:`landsite.sim.mavlink`):
+        ("waypoint", {t, position, target, yaw}) after every leg flown, ("capture", {frame, sensed,
+        level}) with every Frame (``sensed``: it went to the pipeline, at ``level``, 1-based or None),
+        ("level_closed", {level, trials}) when the pipeline closed a level, ("landing", {x, y, score})
+        before the touchdown.
     keep_thumbnails : bool
         Keep a small copy of every captured image for the descent GIF.
     """
@@ -197,6 +202,9 @@ class Mission:
             self.timings["flight"] += time.perf_counter() - t0
             self.commands.append(["fly", *[float(v) for v in wp], CAPTURE_YAW])
             self.trajectory.append([float(rep.timestamp), *[float(v) for v in rep.position]])
+            self.progress("waypoint", {"t": float(rep.timestamp), "yaw": CAPTURE_YAW,
+                                       "position": [float(v) for v in rep.position],
+                                       "target": [float(v) for v in wp]})
             if rep.collision:
                 p.collided(rep.collision_at)
                 self.error = f"collision at {rep.collision_at}"
@@ -238,6 +246,8 @@ class Mission:
             self._hover_frame = frame
             entry["site"] = None if p.site is None else [p.site.i0, p.site.j0, p.site.k]
         self.frames.append(entry)
+        self.progress("capture", {"frame": frame, "sensed": cap.level >= 0,
+                                  "level": entry.get("frame_level")})
         if self.keep_thumbnails:
             self.thumbs.append(_thumbnail(frame.rgb))
         p.captured()
@@ -272,6 +282,7 @@ class Mission:
                     raise SimulatorError(f"frames of level {self.ledger.open_level + 1} were taken while "
                                          f"the planner flew level {level + 1}")
                 trials = self.pipeline.close_level()
+                self.progress("level_closed", {"level": trials.level, "trials": len(trials)})
                 cells, outcomes = trials.cells, trials.outcomes.astype(np.int8)
             else:
                 cells, outcomes = np.zeros(0, np.int64), np.zeros(0, np.int8)
@@ -321,6 +332,7 @@ class Mission:
         t, d, e = self._odometry()
         if not p.descent_fits(t, e, d, float(sim.position[2])):
             return
+        self.progress("landing", {"x": float(x), "y": float(y), "score": p.site.score})
         t0 = time.perf_counter()
         rep = sim.land((x, y))
         self.timings["flight"] += time.perf_counter() - t0

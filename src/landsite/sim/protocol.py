@@ -7,7 +7,8 @@ Every world landsite flies in — the embedded city, AirSim — is reached only 
 drone senses and believes (the navigation pose), never truth; a TouchdownReport carries the true
 touchdown point and the flight's bookkeeping, never a verdict. The truth methods are for the
 evaluator (``landsite.experiments``) and the oracle sensor only: ``truth(frame)`` returns the
-per-pixel class coverage of a capture, ``touchdown_truth`` the verdict of ``landsite.world.truth``
+per-pixel class coverage of a capture (or None from a world without truth, e.g. AirSim with no
+segmentation), ``touchdown_truth`` the verdict of ``landsite.world.truth``
 on the true touchdown footprint, and ``cells_truth`` that of belief-grid cells at a past time (the
 declared site, judged as it was when it was declared).
 
@@ -127,8 +128,9 @@ class Simulator(Protocol):
     def land(self, position) -> TouchdownReport:
         """Fly to above ``position`` (x, y) m at the current altitude, descend and touch down."""
 
-    def truth(self, frame: Frame) -> np.ndarray:
-        """TRUTH: (C, H, W) float32 true class coverage of the pixels of ``frame`` (evaluator, oracle)."""
+    def truth(self, frame: Frame) -> np.ndarray | None:
+        """TRUTH: (C, H, W) float32 true class coverage of the pixels of ``frame`` (evaluator, oracle),
+        or None when the simulator has no truth."""
 
     def touchdown_truth(self, touchdown) -> Any:
         """TRUTH (evaluator only): the verdict on the true footprint of the last touchdown.
@@ -276,8 +278,9 @@ def _episode(sim, seed: int) -> tuple[str, list[str]]:
     f1 = sim.capture()
     check_frame(f1, k)
     cov1 = sim.truth(f1)
-    check_truth(cov1, f1)
-    _digest(h, f1.rgb, f1.depth, f1.t_world_camera, [f1.timestamp], cov1)
+    if cov1 is not None:
+        check_truth(cov1, f1)
+    _digest(h, f1.rgb, f1.depth, f1.t_world_camera, [f1.timestamp], *([] if cov1 is None else [cov1]))
     done.append("capture() frame and truth(frame)")
 
     # climb above the prior's tallest obstacle, then a short horizontal leg that stays in the area
@@ -309,11 +312,14 @@ def _episode(sim, seed: int) -> tuple[str, list[str]]:
     if not f2.timestamp >= rep2.timestamp:
         raise _fail(f"frame timestamp {f2.timestamp} s precedes the flight's end {rep2.timestamp} s")
     cov2 = sim.truth(f2)
-    check_truth(cov2, f2)
-    again = sim.truth(f1)
-    if not np.array_equal(again, cov1):
-        raise _fail("truth(frame) of an earlier frame changed after the drone moved on")
-    _digest(h, f2.rgb, f2.depth, f2.t_world_camera, [f2.timestamp], cov2)
+    if (cov1 is None) != (cov2 is None):
+        raise _fail("truth(frame) must be None for every frame or for none")
+    if cov2 is not None:
+        check_truth(cov2, f2)
+        if not np.array_equal(sim.truth(f1), cov1):
+            raise _fail("truth(frame) of an earlier frame changed after the drone moved on")
+        _digest(h, cov2)
+    _digest(h, f2.rgb, f2.depth, f2.t_world_camera, [f2.timestamp])
     done.append("frame ids and timestamps; truth of an earlier frame is stable")
 
     _expect(InputError, lambda: sim.fly_to([np.nan, p2[1], p2[2]]), "fly_to with NaN")
@@ -382,9 +388,9 @@ def check_simulator(sim, seed: int = 0) -> list[str]:
 
     Runs a short scripted mission twice from ``reset(seed)`` (two captures, a climb above the
     prior's tallest obstacle, a short horizontal leg, bad inputs, a landing) and checks frame shapes
-    and dtypes, truth shape and sums, ``fly_to`` bookkeeping, the landing report, the touchdown verdict
-    of ``touchdown_truth`` (asked only of the touchdown point), and that the two
-    runs are identical (determinism of ``reset(seed)``). Raises
+    and dtypes, truth shape and sums (when the simulator has truth), ``fly_to`` bookkeeping, the
+    landing report, the touchdown verdict of ``touchdown_truth`` (asked only of the touchdown
+    point), and that the two runs are identical (determinism of ``reset(seed)``). Raises
     :class:`~landsite.errors.SimulatorError` naming the first broken rule.
     """
     missing = [m for m in _METHODS if not callable(getattr(sim, m, None))]
