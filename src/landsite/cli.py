@@ -398,7 +398,7 @@ def _add_fly(sub) -> None:
 
     p = sub.add_parser(
         "fly",
-        help="fly a landing mission over the embedded city (the main job)",
+        help="fly a landing mission over the embedded city or in AirSim (the main job)",
         description="Fly the multi-resolution descent over the procedural city of a seed: survey "
                     "the search region from the highest level, keep the still-feasible cells level "
                     "by level, confirm a k x k site at the lowest level, hover over it to check "
@@ -407,7 +407,10 @@ def _add_fly(sub) -> None:
                     "stage, the decision log), report.html (self-contained) and descent.gif into "
                     "--out; the mission state is saved after every frame under --out/state, so an "
                     "interrupted mission continues with --resume. --strategy flies one of the "
-                    "evaluation's other strategies instead.",
+                    "evaluation's other strategies instead. --sim airsim flies in a running AirSim "
+                    "(the [airsim] section: prior rasters, origin, camera); --record DIR writes what "
+                    "the sensing pipeline saw for `landsite replay`; --mavlink streams the waypoints "
+                    "and the landing target to an autopilot (docs/airsim.md).",
     )
     p.add_argument("--seed", type=int, default=0, help="city and mission seed (default 0)")
     p.add_argument("--config", type=Path, metavar="FILE", help="TOML file overlaid on the defaults")
@@ -424,14 +427,26 @@ def _add_fly(sub) -> None:
                    help="output directory (default out/fly)")
     p.add_argument("--resume", action="store_true",
                    help="continue the mission saved in --out/state (same seed, sensor, belief, config)")
+    p.add_argument("--sim", choices=("embedded", "airsim"), default="embedded",
+                   help="where to fly: the embedded procedural city (default) or a running AirSim")
+    p.add_argument("--airsim-host", metavar="HOST", help="AirSim RPC server address (airsim.host)")
+    p.add_argument("--airsim-port", type=int, metavar="PORT", help="AirSim RPC port (airsim.port)")
+    p.add_argument("--record", type=Path, metavar="DIR",
+                   help="write a recording of the flight (frames, level closes) into this new directory")
+    p.add_argument("--mavlink", metavar="CONNECTION",
+                   help="stream the waypoints and the landing target to an autopilot, e.g. "
+                        "udpout:127.0.0.1:14540 (mavlink.connection)")
 
     def run(args) -> int:
         from rich.console import Console
 
-        from landsite.config import load_config
+        from landsite.config import load_config, replace
         from landsite.experiments.missions import fly_mission
 
         cfg = load_config(args.config)
+        given = {"host": args.airsim_host, "port": args.airsim_port}
+        if any(v is not None for v in given.values()):
+            cfg = replace(cfg, airsim={k: v for k, v in given.items() if v is not None})
         console = Console(stderr=True, soft_wrap=True)
 
         def progress(event: str, info: dict) -> None:
@@ -465,7 +480,8 @@ def _add_fly(sub) -> None:
         try:
             record = fly_mission(cfg, args.seed, sensor=args.sensor, belief=args.belief,
                                  strategy=args.strategy, out=args.out, progress=progress,
-                                 resume=args.resume)
+                                 resume=args.resume, simulator=args.sim, recording=args.record,
+                                 mavlink=args.mavlink)
         except KeyboardInterrupt:
             console.print(f"[red]interrupted[/]: the mission state is saved in {args.out / 'state'}; "
                           f"continue with: landsite fly --seed {args.seed} --out {args.out} --resume"
@@ -476,9 +492,10 @@ def _add_fly(sub) -> None:
             raise
         site, td, fl = record["site"], record["touchdown"], record["flight"]
         score = "" if site is None or site.get("score") is None else f", score {site['score']:.3f}"
+        verdict = {True: "SAFE", False: "UNSAFE", None: "not judged (no truth)"}
         console.print(f"[bold]outcome: {record['outcome']}[/]"
                       + (f", site ({site['x']:.1f}, {site['y']:.1f}) m{score}" if site else "")
-                      + (f", truth at touchdown: {'SAFE' if td['site_safe'] else 'UNSAFE'}"
+                      + (f", truth at touchdown: {verdict[td['site_safe']]}"
                          f" (error {td['error_m']:.2f} m)" if td else "")
                       + (f"; declared site {record['site_cells_safe']}/{len(site['cells'])} cells truly safe"
                          if record.get("site_cells_safe") is not None else ""))
@@ -571,9 +588,50 @@ def _add_evaluate(sub) -> None:
     p.set_defaults(func=run)
 
 
+def _add_replay(sub) -> None:
+    p = sub.add_parser(
+        "replay",
+        help="rebuild a recorded flight's belief maps, with no simulator",
+        description="Feed the frames and level closes of a recording (`landsite fly --record`, or one "
+                    "written by hand from a real flight: docs/airsim.md) through the sensing pipeline "
+                    "with BiSeNet, and write the belief grid (belief.npz), Pr(K > kappa) after each "
+                    "level close (level_maps.npz), replay.json and report.html into --out. With the "
+                    "live flight's segmenter the maps are the live mission's, bit for bit.",
+    )
+    p.add_argument("recording", type=Path, metavar="RECORDING", help="the recording's directory")
+    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")
+    p.add_argument("--config", type=Path, metavar="FILE",
+                   help="TOML file overlaid on the defaults, instead of the recording's configuration")
+
+    def run(args) -> int:
+        from landsite.config import load_config
+        from landsite.experiments.missions import make_segmenter
+        from landsite.sim.recording import Recording, replay, write_replay
+
+        rec = Recording.load(args.recording, None if args.config is None else load_config(args.config))
+        segmenter = make_segmenter("bisenet", None, rec.cfg, rec.seed or 0)
+
+        def tick(done: int, total: int) -> None:
+            if done == total or done % 25 == 0:
+                print(f"  {done}/{total} events", file=sys.stderr, flush=True)
+
+        result = replay(rec, segmenter, progress=tick)
+        paths = write_replay(result, rec, args.out)
+        print(f"replayed {result.frames} frames ({result.sensed} sensed) and {len(result.closes)} level "
+              f"closes of {args.recording}")
+        for c in result.closes:
+            print(f"  level {c['level']} ({c['altitude_m']:g} m): {c['frames']} frames, {c['trials']} "
+                  f"trials, "
+                  f"{c['successes']} successes")
+        print("wrote " + ", ".join(str(v) for v in paths.values()))
+        return 0
+
+    p.set_defaults(func=run)
+
+
 #: Every subcommand, in the order ``--help`` lists them.
 COMMANDS = [_add_config, _add_prior, _add_dataset, _add_train_segmenter, _add_city, _add_capture,
-            _add_fly, _add_evaluate]
+            _add_fly, _add_replay, _add_evaluate]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -577,6 +577,51 @@ class RenderConfig(Section):
     threads: int = param(2, "", "numba threads of the ray cast", ge=1, le=256)
 
 
+class AirSimConfig(Section):
+    """The AirSim / Cosys-AirSim adapter (landsite.sim.airsim, ``landsite fly --sim airsim``)."""
+
+    host: str = param("127.0.0.1", "", "address of the AirSim RPC server")
+    port: int = param(41451, "", "TCP port of the AirSim RPC server", ge=1, le=65535)
+    timeout_s: float = param(120.0, "s", "longest wait for one AirSim call (a flight leg included)",
+                             gt=0, le=86400)
+    vehicle: str = param("", "", "name of the multirotor in settings.json (empty: the only one)")
+    camera: str = param("bottom_center", "", "name of the downward camera in settings.json")
+    prior_labels: str | None = param(None, "", "the operator's label raster of the area (GeoTIFF, or "
+                                     ".npy in grid order with origin 0, 0 and grid.cell_size cells)")
+    prior_heights: str | None = param(None, "", "surface heights of the area (m, same grid; unset: "
+                                      "no DSM, the obstacle map is 0 m)")
+    origin_x: float | None = param(None, "m", "landsite x of AirSim's NED origin (the vehicle's start; "
+                                   "unset: the area centre)")
+    origin_y: float | None = param(None, "m", "landsite y of AirSim's NED origin (unset: the area centre)")
+    origin_z: float = param(0.0, "m", "landsite z of AirSim's NED origin (the ground under the start)",
+                            ge=-1000, le=1000)
+    max_depth: float = param(1000.0, "m", "planar depths at or beyond this are no hit (NaN): AirSim's "
+                             "far plane and sky", gt=0, le=1e6)
+    segmentation: str | None = param(None, "", "label mapping (TOML, mesh-name regex = label name) "
+                                     "that turns AirSim's segmentation into truth for the oracle and "
+                                     "the evaluator (unset: the flight has no truth)")
+
+
+class MavlinkConfig(Section):
+    """The MAVLink hand-off (landsite.sim.mavlink, ``landsite fly --mavlink``): setpoints and the
+    landing target streamed to an autopilot."""
+
+    connection: str | None = param(None, "", "pymavlink connection, e.g. udpout:127.0.0.1:14540 "
+                                   "(unset: no hand-off)")
+    source_system: int = param(1, "", "MAVLink system id of landsite (the companion computer)",
+                               ge=1, le=255)
+    source_component: int = param(191, "", "MAVLink component id of landsite (191: onboard "
+                                  "computer)", ge=1, le=255)
+    target_system: int = param(1, "", "MAVLink system id of the autopilot", ge=1, le=255)
+    target_component: int = param(1, "", "MAVLink component id of the autopilot", ge=0, le=255)
+    origin_x: float | None = param(None, "m", "landsite x of the autopilot's local NED origin (unset: "
+                                   "airsim.origin_x, else the area centre)")
+    origin_y: float | None = param(None, "m", "landsite y of the autopilot's local NED origin (unset: "
+                                   "airsim.origin_y, else the area centre)")
+    origin_z: float = param(0.0, "m", "landsite z of the autopilot's local NED origin", ge=-1000,
+                            le=1000)
+
+
 # --------------------------------------------------------------------------------------------
 # The root
 # --------------------------------------------------------------------------------------------
@@ -596,6 +641,8 @@ class Config(Section):
     city: CityConfig = CityConfig()
     segmentation: SegmentationConfig = SegmentationConfig()
     render: RenderConfig = RenderConfig()
+    airsim: AirSimConfig = AirSimConfig()
+    mavlink: MavlinkConfig = MavlinkConfig()
 
     @model_validator(mode="after")
     def _check_mission(self) -> Config:

@@ -26,6 +26,8 @@ from landsite.errors import InputError
 
 #: Sensors a mission can fly with.
 SENSORS = ("bisenet", "oracle")
+#: Simulators a mission can fly in: the embedded city, or a running AirSim (``landsite.sim.airsim``).
+SIMULATORS = ("embedded", "airsim")
 
 
 def default_sensor(cfg=None) -> str:
@@ -65,10 +67,53 @@ def make_segmenter(sensor: str, sim, cfg, seed: int):
     raise InputError(f"unknown sensor {sensor!r}: use one of {', '.join(SENSORS)}")
 
 
+def make_simulator(simulator: str, cfg, seed: int, *, truth_at_capture: bool = False):
+    """The simulator called ``simulator`` (:data:`SIMULATORS`), reset with ``seed``: the embedded city
+    of ``seed`` (``truth_at_capture`` for the oracle), or the AirSim of ``cfg.airsim``."""
+    if simulator == "embedded":
+        from landsite.sim.embedded import EmbeddedSimulator
+
+        return EmbeddedSimulator(cfg, seed, truth_at_capture=truth_at_capture)
+    if simulator == "airsim":
+        from landsite.sim.airsim import AirSimSimulator
+
+        return AirSimSimulator(cfg, seed)
+    raise InputError(f"unknown simulator {simulator!r}: use one of {', '.join(SIMULATORS)}")
+
+
+def _check_simulator_choice(simulator: str, cfg, sensor: str, resume: bool) -> None:
+    """Raise :class:`InputError` before flying when ``simulator`` cannot fly this mission."""
+    if simulator not in SIMULATORS:
+        raise InputError(f"unknown simulator {simulator!r}: use one of {', '.join(SIMULATORS)}")
+    if simulator == "embedded":
+        return
+    if resume:
+        raise InputError(f"--resume replays the saved commands in a deterministic simulator; a {simulator} "
+                         "mission cannot be replayed: fly it again")
+    if sensor == "oracle" and cfg.airsim.segmentation is None:
+        raise InputError("the oracle sensor degrades the truth, and an AirSim flight has truth only with "
+                         "airsim.segmentation (a mesh-name -> label mapping): set it, or fly --sensor "
+                         "bisenet")
+
+
+def fan_out(*listeners):
+    """One progress callback that calls each of ``listeners`` (None ones skipped) in turn."""
+    active = [f for f in listeners if f is not None]
+
+    def progress(event: str, info: dict) -> None:
+        for f in active:
+            f(event, info)
+
+    return progress
+
+
 def fly_mission(cfg, seed: int, *, sensor: str | None = None, belief: str | None = None,
                 strategy: str = "ours", out: str | Path | None = None,
-                progress: Callable[[str, dict], None] | None = None, resume: bool = False) -> dict:
-    """Fly one mission of ``strategy`` over the embedded city of ``seed``; return the judged record.
+                progress: Callable[[str, dict], None] | None = None, resume: bool = False,
+                simulator: str = "embedded", recording: str | Path | None = None,
+                mavlink: str | None = None) -> dict:
+    """Fly one mission of ``strategy`` in ``simulator`` (the embedded city of ``seed`` by default);
+    return the judged record.
 
     Parameters
     ----------
@@ -90,8 +135,17 @@ def fly_mission(cfg, seed: int, *, sensor: str | None = None, belief: str | None
         ``("start", ...)`` with what will fly, ``("build", {})`` before the world is built, then the
         flight computer's own events (``"level"``, ``"frame"``, ``"decision"``, ``"end"``).
     resume : bool
-        Continue the mission saved in ``out/state`` (descent strategies; same seed, sensor and
-        configuration).
+        Continue the mission saved in ``out/state`` (descent strategies, embedded simulator; same seed,
+        sensor and configuration).
+    simulator : {"embedded", "airsim"}
+        Where to fly: the embedded city of ``seed``, or the AirSim of the ``airsim`` section
+        (:class:`landsite.sim.airsim.AirSimSimulator`; its verdicts are None unless it has truth).
+    recording : path, optional
+        Write a recording of the flight into this new directory (:class:`landsite.sim.recording.Recorder`;
+        ``landsite replay`` rebuilds its belief maps). Descent strategies only.
+    mavlink : str, optional
+        Stream the waypoints and the landing target to an autopilot over this pymavlink connection
+        (:class:`landsite.sim.mavlink.MavlinkHandoff`; default ``mavlink.connection``, none if unset).
 
     Returns
     -------
@@ -116,6 +170,12 @@ def fly_mission(cfg, seed: int, *, sensor: str | None = None, belief: str | None
         check_sensor_available(sensor, cfg)
     else:
         sensor = strat.sensor
+    _check_simulator_choice(simulator, cfg, sensor, resume)
+    if recording is not None and not strat.resumable:
+        raise InputError(f"--record writes what a descent's sensing pipeline saw; strategy {strategy!r} "
+                         "has none")
+    if recording is not None and resume:
+        raise InputError("--record starts a recording with the flight: it cannot continue a resumed one")
     out = None if out is None else check_writable_dir(out)
     state_dir = None if out is None or not strat.resumable else out / "state"
     if resume:
@@ -129,13 +189,30 @@ def fly_mission(cfg, seed: int, *, sensor: str | None = None, belief: str | None
     report = progress or (lambda event, info: None)
     report("start", {"seed": seed, "strategy": strat.name, "sensor": sensor,
                      "uses_network": strat.uses_network, **strat.describe(cfg)})
+    recorder = handoff = None
+    if recording is not None:
+        from landsite.sim.recording import Recorder
+
+        recorder = Recorder(recording, cfg, seed=seed, sensor=sensor)
+    if mavlink is not None or cfg.mavlink.connection is not None:
+        from landsite.sim.mavlink import MavlinkHandoff
+
+        handoff = MavlinkHandoff(cfg, mavlink)
     report("build", {})
-    flight = strat.fly(cfg, seed, sensor=sensor, state_dir=state_dir, progress=progress, resume=resume)
+    try:
+        flight = strat.fly(cfg, seed, sensor=sensor, simulator=simulator, state_dir=state_dir,
+                           progress=fan_out(progress, recorder, handoff), resume=resume)
+    finally:
+        for listener in (recorder, handoff):
+            if listener is not None:
+                listener.close()
     from landsite.experiments.evaluate import judge
 
-    record = {**judge(flight.sim, flight.record), "strategy": strat.name,
-              "wall_s": round(time.perf_counter() - t0, 4)}
+    record = {**judge(flight.sim, flight.record), "strategy": strat.name, "simulator": simulator,
+                  "wall_s": round(time.perf_counter() - t0, 4)}
     if out is not None:
         paths = flight.write(out, record)
         record["outputs"] = {name: str(path) for name, path in paths.items()}
+    if recorder is not None:
+        record.setdefault("outputs", {})["recording"] = str(recorder.path)
     return record

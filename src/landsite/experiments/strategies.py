@@ -68,8 +68,11 @@ class Strategy(abc.ABC):
         return {}
 
     @abc.abstractmethod
-    def fly(self, cfg, seed: int, *, sensor: str, state_dir: Path | None, progress, resume: bool) -> Flight:
-        """Fly one mission from ``reset(seed)``."""
+    def fly(self, cfg, seed: int, *, sensor: str, simulator: str, state_dir: Path | None, progress,
+            resume: bool) -> Flight:
+        """Fly one mission from ``reset(seed)`` in ``simulator`` (a name of
+        :data:`landsite.experiments.missions.SIMULATORS`); ``progress`` also gets ``("ready", {"sim":
+        sim})`` once the world is built."""
 
 
 class Descent(Strategy):
@@ -99,12 +102,15 @@ class Descent(Strategy):
         return {"belief": cfg.mission.belief, "levels": list(cfg.mission.levels),
                 "tau_land": cfg.mission.tau_land, "best_site_score": reach.best.best_site_score}
 
-    def fly(self, cfg, seed: int, *, sensor: str, state_dir: Path | None, progress, resume: bool) -> Flight:
-        from landsite.experiments.missions import make_segmenter
+    def fly(self, cfg, seed: int, *, sensor: str, simulator: str, state_dir: Path | None, progress,
+            resume: bool) -> Flight:
+        from landsite.experiments.missions import make_segmenter, make_simulator
         from landsite.mission.run import Mission
         from landsite.sim.embedded import EmbeddedSimulator
 
-        sim = EmbeddedSimulator(cfg, seed, truth_at_capture=sensor == "oracle")
+        sim = make_simulator(simulator, cfg, seed, truth_at_capture=sensor == "oracle")
+        if progress is not None:
+            progress("ready", {"sim": sim})
         mission = Mission(cfg, sim, make_segmenter(sensor, sim, cfg, seed), seed=seed, sensor=sensor,
                           state_dir=state_dir, progress=progress)
         if resume:
@@ -116,7 +122,8 @@ class Descent(Strategy):
         def write(out: Path, judged: dict) -> dict[str, Path]:
             from landsite.report.mission import write_outputs
 
-            return write_outputs(out, mission, judged, city=sim.city)
+            return write_outputs(out, mission, judged,
+                                 city=sim.city if isinstance(sim, EmbeddedSimulator) else None)
 
         return Flight(sim, record, write)
 
@@ -132,10 +139,14 @@ class Omniscient(Strategy):
     def configure(self, cfg, belief: str | None):
         return cfg  # no belief: it knows
 
-    def fly(self, cfg, seed: int, *, sensor: str, state_dir: Path | None, progress, resume: bool) -> Flight:
+    def fly(self, cfg, seed: int, *, sensor: str, simulator: str, state_dir: Path | None, progress,
+            resume: bool) -> Flight:
         from landsite.experiments.omniscient import fly_omniscient
         from landsite.sim.embedded import EmbeddedSimulator
 
+        if simulator != "embedded":
+            raise InputError(f"strategy {self.name!r} flies on the truth of every cell: only the embedded "
+                             f"simulator has it, not {simulator!r}")
         sim = EmbeddedSimulator(cfg, seed)
         record = fly_omniscient(cfg, sim, seed)
         if progress is not None:

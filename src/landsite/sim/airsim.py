@@ -1,0 +1,439 @@
+"""The AirSim adapter: a Cosys-AirSim (or Microsoft AirSim) multirotor behind landsite's Simulator.
+
+:class:`AirSimSimulator` talks to a running AirSim over its msgpack-RPC API with the ``cosysairsim``
+client (``pip install 'landsite[airsim]'``; this is the only module that imports it). Every NED
+position, attitude quaternion and camera axis AirSim reports is converted by
+:mod:`landsite.sim.ned`, so a Frame from AirSim follows ``docs/conventions.md`` exactly as one from
+the embedded city does.
+
+* The area, its grid and the prior map come from the operator's rasters (``airsim.prior_labels``,
+  ``airsim.prior_heights``); AirSim's NED origin (the vehicle's start) lies at ``airsim.origin_*``.
+* ``reset(seed)`` resets AirSim, arms, takes off and climbs to ``flight.start_altitude`` (then flies
+  to ``flight.start_x``, ``start_y`` when they are set); the mission clock starts there. AirSim has
+  no randomness landsite can seed: ``seed`` only names the mission.
+* ``fly_to`` is ``moveToPosition`` at the flight section's speed limits; time and position come from
+  AirSim's own clock and state estimate, the path length is the straight leg flown, the energy the
+  flight section's power model over that leg (AirSim reports none), and a collision is AirSim's
+  collision report.
+* ``capture`` asks for one uncompressed Scene image (BGR bytes) and one float DepthPlanar image of
+  ``airsim.camera`` in one call; depths at or beyond ``airsim.max_depth`` are no hit (NaN). The
+  Frame's transform is the camera pose AirSim reports with the images; its body pose is the state
+  estimate.
+* Truth exists only when ``airsim.segmentation`` maps mesh names to labels: ``reset`` then sets the
+  meshes' segmentation ids to label ids and each capture also asks for the Segmentation image, whose
+  colours ``truth(frame)`` turns back into labels. Without it ``truth`` returns None.
+  ``touchdown_truth`` and ``cells_truth`` always return None: AirSim cannot judge a footprint.
+
+The image size and field of view are landsite's ``camera`` section; AirSim's settings.json must
+agree (``CameraDefaults.CaptureSettings`` Width, Height, FOV_Degrees), which the adapter checks.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from landsite.config import Config
+from landsite.errors import ConfigError, GeometryError, InputError, SimulatorError, require
+from landsite.labels import NUM_CLASSES, check_label_array, label_id
+from landsite.prior import check_heights, read_raster
+from landsite.sensing.camera import Frame, Intrinsics
+from landsite.sim.ned import NedFrame, yaw_to_ned
+from landsite.sim.protocol import FlightReport, TouchdownReport
+from landsite.validate import finite_vector
+from landsite.world.flight import power
+from landsite.world.prior_map import PriorMap
+
+airsim = require("cosysairsim", "airsim")
+msgpackrpc = require("msgpackrpc", "airsim")
+
+#: AirSim's image types (its ImageType enum) that a capture asks for.
+SCENE, DEPTH_PLANAR, SEGMENTATION = (airsim.ImageType.Scene, airsim.ImageType.DepthPlanar,
+                                     airsim.ImageType.Segmentation)
+_NS = 1e-9  # AirSim timestamps are nanoseconds
+
+
+def load_prior(cfg: Config) -> PriorMap:
+    """The operator's prior map of an AirSim area from ``airsim.prior_labels`` (and ``prior_heights``).
+
+    Raises :class:`ConfigError` when no label raster is configured or the rasters' cells are not
+    ``grid.cell_size``, and the errors of :func:`landsite.prior.read_raster` for unreadable files.
+    """
+    ac, s = cfg.airsim, cfg.grid.cell_size
+    if ac.prior_labels is None:
+        raise ConfigError("airsim.prior_labels is unset: an AirSim flight needs the operator's label "
+                          "raster of the area (GeoTIFF or .npy)")
+    labels, grid = read_raster(ac.prior_labels, cell_size=s)
+    if not math.isclose(grid.cell_size, s, rel_tol=1e-9):
+        raise ConfigError(f"airsim.prior_labels {ac.prior_labels!r} has {grid.cell_size:g} m cells, "
+                          f"grid.cell_size is {s:g} m")
+    label = check_label_array(labels, f"label raster {ac.prior_labels!r}")
+    if ac.prior_heights is None:
+        height = np.zeros(grid.shape, np.float32)
+    else:
+        h, hgrid = read_raster(ac.prior_heights, cell_size=s, x0=grid.x0, y0=grid.y0, crs=grid.crs)
+        if hgrid != grid:
+            raise ConfigError(f"airsim.prior_heights grid {hgrid} differs from the label raster's {grid}")
+        height = check_heights(h, grid.shape).astype(np.float32)
+    return PriorMap(grid, label, height)
+
+
+def load_segmentation_mapping(path: str | Path) -> list[tuple[str, int]]:
+    """(mesh-name regex, label id) pairs, in file order, from a TOML ``[labels]`` table.
+
+    Raises :class:`ConfigError` for a missing or malformed file or an unknown label name.
+    """
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ConfigError(f"airsim.segmentation file {str(path)!r} does not exist") from None
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise ConfigError(f"airsim.segmentation file {str(path)!r} is not valid TOML: {exc}") from None
+    table = data.get("labels")
+    if not isinstance(table, dict) or not table:
+        raise ConfigError(f"airsim.segmentation file {str(path)!r} needs a [labels] table of "
+                          '"mesh-name regex" = "label name" lines')
+    out = []
+    for pattern, name in table.items():
+        try:
+            out.append((str(pattern), label_id(name)))
+        except InputError as exc:
+            raise ConfigError(f"airsim.segmentation file {str(path)!r}, {pattern!r}: {exc}") from None
+    return out
+
+
+@dataclass(frozen=True)
+class _Capture:
+    """Private record of one capture with truth: its labels and what identifies the frame."""
+
+    timestamp: float
+    t_wc: np.ndarray
+    labels: np.ndarray
+
+
+class AirSimSimulator:
+    """A multirotor in a running AirSim (see the module docstring).
+
+    Parameters
+    ----------
+    cfg : Config
+        ``airsim`` (server, vehicle, camera, prior rasters, origin, depth range, segmentation),
+        ``camera``, ``grid`` and ``flight`` are used.
+    seed : int
+        The first mission's seed (``reset(seed)`` is called: the drone takes off).
+    client : object, optional
+        A ready ``cosysairsim.MultirotorClient`` (default: one for ``airsim.host``, ``airsim.port``).
+
+    Attributes
+    ----------
+    grid : Grid, the prior rasters' grid
+    intrinsics : Intrinsics, of the ``camera`` section (checked against AirSim's field of view)
+    ned : NedFrame, AirSim's NED origin in landsite's world
+    address : str, ``host:port`` of the server
+    """
+
+    def __init__(self, cfg: Config, seed: int = 0, *, client=None) -> None:
+        if not isinstance(cfg, Config):
+            raise InputError(f"cfg must be a landsite Config, got {type(cfg).__name__}")
+        self.cfg = cfg
+        ac = cfg.airsim
+        self.address = f"{ac.host}:{ac.port}"
+        self._prior = load_prior(cfg)
+        self.grid = self._prior.grid
+        cx, cy = self.grid.x0 + self.grid.width / 2, self.grid.y0 + self.grid.height / 2
+        self.ned = NedFrame((cx if ac.origin_x is None else ac.origin_x,
+                             cy if ac.origin_y is None else ac.origin_y, ac.origin_z))
+        self._mapping = None if ac.segmentation is None else load_segmentation_mapping(ac.segmentation)
+        cam = cfg.camera
+        self.intrinsics = Intrinsics.from_hfov(cam.width, cam.height, math.radians(cam.hfov_deg))
+        self._client = (airsim.MultirotorClient(ac.host, ac.port, timeout_value=ac.timeout_s)
+                        if client is None else client)
+        if not self._call("ping", self._client.ping):
+            raise SimulatorError(f"AirSim at {self.address} did not answer ping")
+        fov = float(self._call("simGetCameraInfo", self._client.simGetCameraInfo, ac.camera,
+                               ac.vehicle).fov)
+        if abs(fov - cam.hfov_deg) > 0.01:
+            raise SimulatorError(f"AirSim camera {ac.camera!r} has a {fov:g} deg field of view, "
+                                 f"camera.hfov_deg is {cam.hfov_deg:g} deg: set FOV_Degrees in "
+                                 "settings.json (CameraDefaults.CaptureSettings) or camera.hfov_deg")
+        if self._mapping is not None:  # segmentation colour (24-bit code) of each label id, sorted
+            cmap = np.asarray(airsim.MultirotorClient.simGetSegmentationColorMap())[:NUM_CLASSES]
+            codes = (cmap[:, 0].astype(np.int64) << 16) | (cmap[:, 1] << 8) | cmap[:, 2]
+            self._label_of = np.argsort(codes)
+            self._codes = codes[self._label_of]
+        self.reset(seed)
+
+    # -- plumbing ------------------------------------------------------------------------------
+
+    def _call(self, what: str, fn, *args):
+        """``fn(*args)`` (a client call); an RPC or socket failure becomes a :class:`SimulatorError`."""
+        try:
+            return fn(*args)
+        except (msgpackrpc.error.RPCError, OSError) as exc:
+            raise SimulatorError(f"AirSim at {self.address}: {what} failed: {exc}") from None
+
+    def _wait(self, what: str, fn, *args):
+        """Start an asynchronous AirSim command and wait for it to finish."""
+        return self._call(what, lambda: fn(*args).get())
+
+    def _state(self):
+        """Mission clock (s) and navigation position (ENU, m) from AirSim's state estimate."""
+        st = self._call("getMultirotorState", self._client.getMultirotorState, self.cfg.airsim.vehicle)
+        k = st.kinematics_estimated
+        return st, self.ned.to_enu(_vector(k.position))
+
+    def _clock(self, stamp_ns) -> float:
+        return (int(stamp_ns) - self._t0) * _NS
+
+    def _require_flying(self) -> None:
+        if self._crashed:
+            raise SimulatorError("the drone has crashed; reset the simulator")
+        if self._landed:
+            raise SimulatorError("the drone has landed; reset the simulator")
+
+    def _move(self, target_enu: np.ndarray, yaw: float | None) -> None:
+        """moveToPosition to ``target_enu`` within the flight section's speed limits, then wait."""
+        fc, ac = self.cfg.flight, self.cfg.airsim
+        d = target_enu - self._position
+        dh, dv = float(np.hypot(d[0], d[1])), abs(float(d[2]))
+        length = math.hypot(dh, dv)
+        speed = fc.max_horizontal_speed if length == 0 else min(
+            fc.max_horizontal_speed * length / dh if dh > 0 else math.inf,
+            fc.max_vertical_speed * length / dv if dv > 0 else math.inf)
+        mode = (airsim.YawMode(True, 0.0) if yaw is None
+                else airsim.YawMode(False, math.degrees(yaw_to_ned(yaw))))
+        n, e, down = (float(v) for v in self.ned.to_ned(target_enu))
+        self._wait("moveToPosition", self._client.moveToPositionAsync, n, e, down, speed, ac.timeout_s,
+                   airsim.DrivetrainType.MaxDegreeOfFreedom, mode, -1, 1, ac.vehicle)
+
+    def _new_collision(self):
+        """AirSim's collision report if the drone hit something since the last check, else None."""
+        info = self._call("simGetCollisionInfo", self._client.simGetCollisionInfo, self.cfg.airsim.vehicle)
+        stamp = int(info.time_stamp)
+        if not info.has_collided or stamp <= self._collision_stamp:
+            return None
+        self._collision_stamp = stamp
+        return tuple(float(v) for v in self.ned.to_enu(_vector(info.impact_point)))
+
+    # -- state ---------------------------------------------------------------------------------
+
+    @property
+    def time(self) -> float:
+        """Mission clock (s) since the last reset (AirSim's clock)."""
+        return self._time
+
+    @property
+    def position(self) -> np.ndarray:
+        """(3,) the navigation's position (m, ENU): AirSim's state estimate."""
+        return self._position.copy()
+
+    @property
+    def odometry(self) -> tuple[float, float, float]:
+        """(flight time s, path length m, energy J) since the last reset."""
+        return self._time, self._distance, self._energy
+
+    def prior_map(self) -> PriorMap:
+        """The operator's prior map (``airsim.prior_labels``, ``prior_heights``) on :attr:`grid`."""
+        return self._prior
+
+    # -- the protocol --------------------------------------------------------------------------
+
+    def reset(self, seed: int) -> None:
+        """Reset AirSim, arm, take off and climb to ``flight.start_altitude``; the clock starts at 0."""
+        if isinstance(seed, bool) or not isinstance(seed, int | np.integer):
+            raise InputError(f"seed must be an integer, got {seed!r}")
+        self.seed = int(seed)
+        c, ac, fc = self._client, self.cfg.airsim, self.cfg.flight
+        self._call("reset", c.reset)
+        self._call("enableApiControl", c.enableApiControl, True, ac.vehicle)
+        self._call("armDisarm", c.armDisarm, True, ac.vehicle)
+        if self._mapping is not None:
+            self._call("simSetSegmentationObjectID", c.simSetSegmentationObjectID, ".*", label_id("void"),
+                       True)
+            for pattern, lid in self._mapping:
+                if not self._call("simSetSegmentationObjectID", c.simSetSegmentationObjectID, pattern,
+                                  lid, True):
+                    raise SimulatorError(f"airsim.segmentation: no mesh of the AirSim world matches "
+                                         f"{pattern!r}")
+        self._wait("takeoff", c.takeoffAsync, ac.timeout_s, ac.vehicle)
+        self._landed = self._crashed = False
+        _, self._position = self._state()
+        origin = np.asarray(self.ned.origin)
+        start = [origin[0], origin[1], fc.start_altitude]
+        self._move(np.array(start), None)
+        _, self._position = self._state()
+        if fc.start_x is not None or fc.start_y is not None:
+            start[:2] = [origin[0] if fc.start_x is None else fc.start_x,
+                         origin[1] if fc.start_y is None else fc.start_y]
+            self._move(np.array(start), None)
+        st, self._position = self._state()
+        self._t0 = int(st.timestamp)
+        self._time = self._distance = self._energy = 0.0
+        self._collision_stamp = int(self._call("simGetCollisionInfo", c.simGetCollisionInfo,
+                                               ac.vehicle).time_stamp)
+        self._next_id = 0
+        self._records: dict[int, _Capture] = {}
+
+    def _leg(self, target: np.ndarray, yaw: float | None) -> FlightReport:
+        p0, t0 = self._position, self._time
+        self._move(target, yaw)
+        st, self._position = self._state()
+        self._time = max(self._time, self._clock(st.timestamp))
+        hit = self._new_collision()
+        if hit is not None:
+            self._crashed = True
+        dt = self._time - t0
+        d = self._position - p0
+        dist = float(np.linalg.norm(d))
+        energy = float(power(math.hypot(d[0], d[1]) / dt, d[2] / dt, self.cfg.flight) * dt) if dt > 0 else 0.0
+        self._distance += dist
+        self._energy += energy
+        return FlightReport(time=dt, distance=dist, energy=energy, collision=hit is not None,
+                            collision_at=hit, timestamp=self._time,
+                            position=tuple(float(v) for v in self._position))
+
+    def fly_to(self, position, yaw: float | None = None) -> FlightReport:
+        """Fly straight to ``position`` (3,) m (ENU), turning to ``yaw`` rad (None keeps the heading).
+
+        Raises :class:`GeometryError` for a target at or below the ground (z <= 0), and
+        :class:`SimulatorError` after a landing or a collision, or when AirSim fails.
+        """
+        p = finite_vector("fly_to position", position, 3)
+        if p[2] <= 0:
+            raise GeometryError(f"fly_to target {p.tolist()} is at or below the ground (z <= 0 m)")
+        self._require_flying()
+        return self._leg(p, yaw)
+
+    def capture(self) -> Frame:
+        """One RGB-D capture of ``airsim.camera`` at the current pose (and its segmentation if mapped)."""
+        self._require_flying()
+        ac, k = self.cfg.airsim, self.intrinsics
+        requests = [airsim.ImageRequest(ac.camera, SCENE, False, False),
+                    airsim.ImageRequest(ac.camera, DEPTH_PLANAR, True, False)]
+        if self._mapping is not None:
+            requests.append(airsim.ImageRequest(ac.camera, SEGMENTATION, False, False))
+        responses = self._call("simGetImages", self._client.simGetImages, requests, ac.vehicle)
+        if len(responses) != len(requests):
+            raise SimulatorError(f"AirSim answered {len(responses)} images to {len(requests)} requests")
+        for r in responses:
+            if (int(r.width), int(r.height)) != (k.width, k.height):
+                raise SimulatorError(f"AirSim camera {ac.camera!r} gives {r.width} x {r.height} px images, "
+                                     f"the camera section {k.width} x {k.height}: set Width and Height in "
+                                     "settings.json (CameraDefaults.CaptureSettings) or camera.width/height")
+        scene, depth_r = responses[0], responses[1]
+        rgb = _bgr_image(scene, k)[..., ::-1].copy()
+        depth = np.asarray(depth_r.image_data_float, dtype=np.float32)
+        if depth.size != k.width * k.height:
+            raise SimulatorError(f"AirSim depth image has {depth.size} values, expected {k.width * k.height}")
+        depth = depth.reshape(k.height, k.width)
+        depth[~np.isfinite(depth) | (depth <= 0) | (depth >= ac.max_depth)] = np.nan
+        t_wc = self.ned.camera_to_world(_vector(scene.camera_position), _quaternion(scene.camera_orientation))
+        st, self._position = self._state()
+        kin = st.kinematics_estimated
+        pose = self.ned.body_pose(_vector(kin.position), _quaternion(kin.orientation))
+        self._time = max(self._time, self._clock(scene.time_stamp), self._clock(st.timestamp))
+        frame = Frame(rgb=rgb, depth=depth, t_world_camera=t_wc, intrinsics=k, timestamp=self._time,
+                      altitude=float(t_wc[2, 3]), pose=pose, frame_id=self._next_id)
+        if self._mapping is not None:
+            self._records[self._next_id] = _Capture(self._time, frame.t_world_camera.copy(),
+                                                    self._labels(responses[2], depth))
+        self._next_id += 1
+        return frame
+
+    def _labels(self, response, depth: np.ndarray) -> np.ndarray:
+        """(H, W) uint8 label ids of a Segmentation image (void where nothing was hit)."""
+        bgr = _bgr_image(response, self.intrinsics).astype(np.int64)
+        code = (bgr[..., 2] << 16) | (bgr[..., 1] << 8) | bgr[..., 0]
+        pos = np.clip(np.searchsorted(self._codes, code), 0, NUM_CLASSES - 1)
+        ok = self._codes[pos] == code
+        hit = np.isfinite(depth)
+        if np.any(hit & ~ok):
+            r, c = (int(v) for v in np.argwhere(hit & ~ok)[0])
+            raise SimulatorError(f"segmentation colour (r, g, b) = {tuple(int(v) for v in bgr[r, c, ::-1])} "
+                                 f"at row {r}, column {c} is no label's: every mesh must match "
+                                 "airsim.segmentation")
+        labels = np.where(ok, self._label_of[pos], label_id("void")).astype(np.uint8)
+        labels[~hit] = label_id("void")
+        return labels
+
+    def truth(self, frame: Frame) -> np.ndarray | None:
+        """TRUTH: (C, H, W) float32 one-hot class coverage of ``frame`` from AirSim's segmentation, or
+        None without ``airsim.segmentation``. Raises :class:`SimulatorError` for a frame this
+        simulator did not capture since its last reset."""
+        if not isinstance(frame, Frame):
+            raise InputError(f"truth() needs a Frame, got {type(frame).__name__}")
+        if self._mapping is None:
+            return None
+        rec = self._records.get(frame.frame_id)
+        if (rec is None or rec.timestamp != frame.timestamp
+                or not np.array_equal(rec.t_wc, frame.t_world_camera)):
+            raise SimulatorError(f"frame {frame.frame_id} was not captured by this simulator since its "
+                                 "last reset")
+        cov = np.zeros((NUM_CLASSES, *rec.labels.shape), np.float32)
+        np.put_along_axis(cov, rec.labels[None].astype(np.int64), 1.0, axis=0)
+        return cov
+
+    def land(self, position) -> TouchdownReport:
+        """Fly to above ``position`` (x, y) m at the current altitude, then AirSim's land; the report's
+        touchdown point is AirSim's true vehicle pose, and holds no verdict."""
+        xy = finite_vector("land position", position, 2)
+        self._require_flying()
+        t0, d0, e0 = self.odometry
+        rep = self._leg(np.array([xy[0], xy[1], self._position[2]]), None)
+        if rep.collision:
+            cx, cy, cz = rep.collision_at
+            t1, d1, e1 = self.odometry
+            return TouchdownReport((float(xy[0]), float(xy[1])), (cx, cy, cz),
+                                   math.hypot(cx - xy[0], cy - xy[1]), t1 - t0, d1 - d0, e1 - e0, t1, True)
+        ac = self.cfg.airsim
+        z0, t_before = float(self._position[2]), self._time
+        self._wait("land", self._client.landAsync, ac.timeout_s, ac.vehicle)
+        st, self._position = self._state()
+        self._time = max(self._time, self._clock(st.timestamp))
+        self._landed = True
+        self._collision_stamp = int(self._call("simGetCollisionInfo", self._client.simGetCollisionInfo,
+                                               ac.vehicle).time_stamp)  # touching the ground is no crash
+        pose = self._call("simGetVehiclePose", self._client.simGetVehiclePose, ac.vehicle)
+        tx, ty, tz = (float(v) for v in self.ned.to_enu(_vector(pose.position)))
+        dt = self._time - t_before
+        self._distance += abs(z0 - float(self._position[2]))
+        self._energy += float(power(0.0, -1.0, self.cfg.flight) * dt)
+        t1, d1, e1 = self.odometry
+        return TouchdownReport((float(xy[0]), float(xy[1])), (tx, ty, tz), math.hypot(tx - xy[0], ty - xy[1]),
+                               t1 - t0, d1 - d0, e1 - e0, t1, False)
+
+    def touchdown_truth(self, touchdown) -> None:
+        """TRUTH: None -- AirSim cannot judge a touchdown footprint."""
+        return None
+
+    def cells_truth(self, cells, timestamp: float) -> None:
+        """TRUTH: None -- AirSim cannot judge belief-grid cells."""
+        return None
+
+    def close(self) -> None:
+        """Close the connection to AirSim."""
+        self._client.client.close()
+
+
+def _vector(v) -> np.ndarray:
+    """An AirSim Vector3r -> (3,) float64 (x, y, z)."""
+    return np.array([float(v.x_val), float(v.y_val), float(v.z_val)])
+
+
+def _quaternion(q) -> tuple[float, float, float, float]:
+    """An AirSim Quaternionr -> (w, x, y, z), read by name (its constructor puts w last)."""
+    return float(q.w_val), float(q.x_val), float(q.y_val), float(q.z_val)
+
+
+def _bgr_image(response, k: Intrinsics) -> np.ndarray:
+    """An uncompressed 8-bit AirSim image response -> (H, W, 3) uint8 in AirSim's BGR order."""
+    data = np.frombuffer(bytes(response.image_data_uint8), dtype=np.uint8)
+    if data.size != k.width * k.height * 3:
+        raise SimulatorError(f"AirSim image of type {response.image_type} has {data.size} bytes, expected "
+                             f"{k.width} x {k.height} x 3 (uncompressed)")
+    return data.reshape(k.height, k.width, 3)
