@@ -1,0 +1,417 @@
+"""The AirSim adapter (landsite.sim.airsim) against a local msgpack-RPC AirSim, the NED conventions
+(landsite.sim.ned), recordings and their replay (landsite.sim.recording), the MAVLink hand-off
+(landsite.sim.mavlink), and `landsite fly --sim airsim` / `landsite replay`.
+
+The AirSim is ``tests/airsim_fake.py``: a real socket server over a hand-built 100 m world, talked
+to by the real cosysairsim client. Budget: about a minute on two cores (the renderer's first compile
+and one closed-loop mission in AirSim dominate).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import socket
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import common as mavlink2
+
+from airsim_fake import NO_HIT, ORIGIN, FakeAirSim, Server, free_port, plaza_world
+from landsite.belief import BeliefGrid
+from landsite.cli import main
+from landsite.config import load_config, replace
+from landsite.errors import ConfigError, FileFormatError, InputError, SimulatorError
+from landsite.labels import NUM_CLASSES, label_id
+from landsite.mission.run import Mission
+from landsite.sensing.camera import BodyPose, Mount, camera_to_world, project
+from landsite.sim import Simulator, check_simulator
+from landsite.sim.airsim import AirSimSimulator
+from landsite.sim.embedded import EmbeddedSimulator
+from landsite.sim.mavlink import POSITION_AND_YAW, MavlinkHandoff
+from landsite.sim.ned import NedFrame, quaternion_from_euler_ned, quaternion_matrix, yaw_from_ned, yaw_to_ned
+from landsite.sim.protocol import check_truth
+from landsite.sim.recording import EVENTS, Recorder, Recording, replay
+from landsite.world.prior_map import operator_prior_map
+
+BASE = {"flight": {"navigation_noise": False},
+        "mission": {"destination_x": 22.0, "destination_y": 42.0}}
+PLAZA = (10.0, 34.0, 30.0, 54.0)  # x0, x1, y0, y1 of the plaza (airsim_fake.plaza_world)
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory):
+    """The world, its prior rasters and segmentation mapping on disk, and a running AirSim over it."""
+    d = tmp_path_factory.mktemp("airsim")
+    city = plaza_world()
+    cfg = load_config(overrides=BASE)
+    prior = operator_prior_map(city, cfg)
+    np.save(d / "labels.npy", prior.label)
+    np.save(d / "heights.npy", prior.height)
+    (d / "segmentation.toml").write_text('[labels]\n"Road.*" = "road"\n"Tower.*" = "building"\n')
+    api = FakeAirSim(city, cfg)
+    with Server(api) as server:
+        airsim = {"port": server.port, "prior_labels": str(d / "labels.npy"),
+                  "prior_heights": str(d / "heights.npy"), "origin_x": ORIGIN[0], "origin_y": ORIGIN[1]}
+        yield {"dir": d, "city": city, "api": api, "server": server, "airsim": airsim,
+               "seg": str(d / "segmentation.toml")}
+
+
+def _cfg(world, **airsim):
+    return load_config(overrides={**BASE, "airsim": {**world["airsim"], **airsim}})
+
+
+# ---- NED conventions ---------------------------------------------------------------------------
+
+
+def test_ned_frame_positions_headings_and_quaternion_order():
+    frame = NedFrame((100.0, 200.0, 5.0))
+    # 3 m north, 4 m east, 10 m down of the origin
+    assert frame.to_enu([3.0, 4.0, 10.0]).tolist() == [104.0, 203.0, -5.0]
+    assert np.allclose(frame.to_ned(frame.to_enu([[1.0, -2.0, 3.0]])), [[1.0, -2.0, 3.0]])
+    # landsite yaw 0 (east) is NED yaw +90 deg; north is 0 in NED, +90 deg in landsite
+    assert yaw_to_ned(0.0) == pytest.approx(math.pi / 2)
+    assert yaw_to_ned(math.pi / 2) == pytest.approx(0.0)
+    assert yaw_from_ned(yaw_to_ned(2.5)) == pytest.approx(2.5)
+    # (w, x, y, z): a quarter turn about NED z (down) is a clockwise turn seen from above
+    r = quaternion_matrix((math.cos(math.pi / 4), 0.0, 0.0, math.sin(math.pi / 4)))
+    assert np.allclose(r @ [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])  # north -> east
+    # a drone heading east in NED is yaw 0 in landsite, level
+    pose = frame.body_pose([0.0, 0.0, -50.0], quaternion_from_euler_ned(math.pi / 2, 0.0, 0.0))
+    assert (pose.z, pose.yaw, pose.pitch, pose.roll) == pytest.approx((55.0, 0.0, 0.0, 0.0), abs=1e-12)
+    # nose up 10 deg in NED is nose up in landsite too (landsite pitch is about body y = left: negative)
+    up = frame.body_pose([0.0, 0.0, 0.0], quaternion_from_euler_ned(0.0, math.radians(10), 0.0))
+    assert up.pitch == pytest.approx(-math.radians(10)) and up.yaw == pytest.approx(math.pi / 2)
+    # a nadir camera on a drone heading north sees north at the top of the image and east on the right,
+    # exactly landsite's nadir mount at yaw 90 deg
+    t = frame.camera_to_world([0.0, 0.0, -95.0], quaternion_from_euler_ned(0.0, -math.pi / 2, 0.0))
+    assert np.allclose(t, camera_to_world(BodyPose(100.0, 200.0, 100.0, math.pi / 2)))
+
+
+def test_ned_conversions_refuse_bad_input():
+    with pytest.raises(InputError, match="zero norm"):
+        quaternion_matrix((0.0, 0.0, 0.0, 0.0))
+    with pytest.raises(InputError, match="4 finite numbers"):
+        quaternion_matrix((1.0, np.nan, 0.0, 0.0))
+    with pytest.raises(InputError, match="NED origin"):
+        NedFrame((0.0, 1.0))
+    with pytest.raises(InputError, match="camera position"):
+        NedFrame((0.0, 0.0, 0.0)).camera_to_world([0.0, np.inf, 0.0], (1.0, 0.0, 0.0, 0.0))
+
+
+# ---- the adapter over RPC ----------------------------------------------------------------------
+
+
+def test_check_simulator_passes_over_the_rpc_server(world):
+    sim = AirSimSimulator(_cfg(world), 0)
+    assert isinstance(sim, Simulator)
+    done = check_simulator(sim, seed=3)
+    assert done[-1] == "reset(seed) is deterministic" and len(done) == 9
+    assert sim.touchdown_truth(None) is None and sim.cells_truth([0], 0.0) is None
+    sim.reset(0)
+    assert sim.truth(sim.capture()) is None  # no segmentation mapping: no truth
+    seg = AirSimSimulator(_cfg(world, segmentation=world["seg"]), 0)
+    check_simulator(seg, seed=3)
+    assert world["api"].segmentation_ids == {".*": label_id("void"), "Road.*": label_id("road"),
+                                             "Tower.*": label_id("building")}
+
+
+def test_frames_follow_landsite_conventions(world):
+    # GIVEN the drone flown to the north-east corner (over the 40 m tower), heading east
+    api, city = world["api"], world["city"]
+    sim = AirSimSimulator(_cfg(world, segmentation=world["seg"]), 0)
+    sim.fly_to([70.0, 75.0, 100.0], 0.0)
+    frame = sim.capture()
+    # THEN the frame's transform is landsite's nadir camera at the true pose, the image is AirSim's
+    # scene in RGB order, and the depth is planar with NaN beyond the area
+    t_true = camera_to_world(api.flight.true_pose(), Mount())
+    assert np.allclose(frame.t_world_camera, t_true, atol=1e-9)
+    assert frame.altitude == pytest.approx(100.0) and frame.pose.yaw == pytest.approx(0.0, abs=1e-12)
+    rgb, depth, cov = api.renderer.render_with_coverage(t_true, api.k, np.random.default_rng(0))
+    assert np.array_equal(np.isnan(frame.depth), np.isnan(depth)) and np.isnan(frame.depth).any()
+    assert np.allclose(frame.depth, depth, equal_nan=True)
+    assert np.abs(frame.rgb.astype(int) - rgb.astype(int)).max() <= 12  # sensor noise only
+    (u, v), _ = project(np.array([70.0, 75.0, 40.0]), frame.t_world_camera, frame.intrinsics)
+    assert frame.depth[round(v), round(u)] == pytest.approx(60.0, abs=0.01)  # the tower's roof
+    # a pixel of the plaza (south-west) back-projects onto the plaza
+    (u, v), _ = project(np.array([30.0, 50.0, 0.0]), frame.t_world_camera, frame.intrinsics)
+    assert frame.depth[round(v), round(u)] == pytest.approx(100.0, abs=0.01)
+    # AND the truth is the segmentation turned back into labels
+    truth = sim.truth(frame)
+    check_truth(truth, frame)
+    labels = truth.argmax(axis=0)
+    hit = np.isfinite(frame.depth)
+    assert np.array_equal(labels[hit], cov.argmax(axis=0)[hit])
+    assert labels[round(v), round(u)] == city.label[round(50.0 / 0.25), round(30.0 / 0.25)]
+    assert truth.shape == (NUM_CLASSES, *frame.shape)
+    other = EmbeddedSimulator(load_config(overrides=BASE), 0, city=plaza_world()).capture()
+    with pytest.raises(SimulatorError, match="not captured by this simulator"):
+        sim.truth(other)
+
+
+def test_a_collision_is_reported_and_ends_the_flight(world):
+    sim = AirSimSimulator(_cfg(world), 0)
+    sim.fly_to([70.0, 40.0, 30.0])
+    rep = sim.fly_to([70.0, 80.0, 30.0])  # into the 40 m tower at y = 60 m
+    assert rep.collision and rep.collision_at[1] == pytest.approx(60.0 - 0.5, abs=0.2)
+    with pytest.raises(SimulatorError, match="crashed"):
+        sim.capture()
+
+
+def test_airsim_errors_name_what_to_fix(world, tmp_path):
+    with pytest.raises(SimulatorError, match=f"127.0.0.1:{(port := free_port())}"):
+        AirSimSimulator(_cfg(world, port=port), 0)
+    with pytest.raises(ConfigError, match="airsim.prior_labels is unset"):
+        AirSimSimulator(_cfg(world, prior_labels=None), 0)
+    with pytest.raises(SimulatorError, match="FOV_Degrees"):
+        AirSimSimulator(load_config(overrides={**BASE, "camera": {"hfov_deg": 80.0},
+                                               "airsim": world["airsim"]}), 0)
+    small = load_config(overrides={**BASE, "camera": {"width": 320, "height": 240},
+                                   "mission": {"levels": [200.0, 100.0, 20.0], "level_budget_s": [300.0]},
+                                   "airsim": world["airsim"]})
+    with pytest.raises(SimulatorError, match="gives 640 x 480 px images"):
+        AirSimSimulator(small, 0).capture()
+    with pytest.raises(SimulatorError, match="no camera 'front_center'"):
+        AirSimSimulator(_cfg(world, camera="front_center"), 0).capture()
+    (tmp_path / "bad.toml").write_text('[labels]\n"Road.*" = "asphalt"\n')
+    with pytest.raises(ConfigError, match="asphalt"):
+        AirSimSimulator(_cfg(world, segmentation=str(tmp_path / "bad.toml")), 0)
+    (tmp_path / "none.toml").write_text('[labels]\n"NoSuchMesh.*" = "road"\n')
+    with pytest.raises(SimulatorError, match="no mesh of the AirSim world matches 'NoSuchMesh"):
+        AirSimSimulator(_cfg(world, segmentation=str(tmp_path / "none.toml")), 0)
+
+
+# ---- `landsite fly --sim airsim`, the MAVLink hand-off and recordings --------------------------------
+
+
+def _listen() -> socket.socket:
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    sock.settimeout(0.2)
+    return sock
+
+
+def _received(sock: socket.socket) -> list:
+    parser = mavlink2.MAVLink(None)
+    out = []
+    while True:
+        try:
+            data = sock.recv(65536)
+        except TimeoutError:
+            return out
+        out += parser.parse_buffer(data) or []
+
+
+def test_cli_fly_in_airsim_lands_records_and_hands_off(world, tmp_path, capsys):
+    # GIVEN AirSim with segmentation (the oracle's truth) and an autopilot listening on UDP
+    conf = tmp_path / "airsim.toml"
+    a = {**world["airsim"], "segmentation": world["seg"]}
+    conf.write_text("[flight]\nnavigation_noise = false\n[mission]\ndestination_x = 22.0\n"
+                    "destination_y = 42.0\n[airsim]\n"
+                    + "".join(f"{k} = {json.dumps(v)}\n" for k, v in a.items() if k != "port"))
+    out, rec, autopilot = tmp_path / "out", tmp_path / "rec", _listen()
+    port = str(world["server"].port)
+    argv = ["fly", "--sim", "airsim", "--airsim-host", "127.0.0.1", "--airsim-port", port,
+            "--config", str(conf), "--sensor", "oracle", "--out", str(out), "--record", str(rec),
+            "--mavlink", f"udpout:127.0.0.1:{autopilot.getsockname()[1]}"]
+    assert main(argv) == 0
+    err = capsys.readouterr().err
+    assert "not judged (no truth)" in err
+    # THEN it lands on the plaza, unjudged (AirSim cannot judge a footprint), with the usual outputs
+    m = json.loads((out / "mission.json").read_text())
+    assert m["simulator"] == "airsim" and m["outcome"] == "landed" and m["site_safe"] is None
+    x0, x1, y0, y1 = PLAZA
+    assert x0 <= m["site"]["x"] <= x1 and y0 <= m["site"]["y"] <= y1
+    assert (out / "report.html").exists() and (out / "descent.gif").exists()
+    # AND the autopilot got a setpoint per waypoint flown, in its local NED frame, and the landing target
+    msgs = _received(autopilot)
+    autopilot.close()
+    setpoints = [x for x in msgs if x.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+    flown = [p for p in m["trajectory"][1:-1]]
+    assert len(setpoints) == len(flown) >= 3
+    last = setpoints[-1]
+    assert last.coordinate_frame == mavlink2.MAV_FRAME_LOCAL_NED and last.type_mask == POSITION_AND_YAW
+    x, y, z = flown[-1][1:]
+    assert (last.x, last.y, last.z) == pytest.approx((y - ORIGIN[1], x - ORIGIN[0], -z), abs=1e-3)
+    assert last.yaw == pytest.approx(0.0, abs=1e-6)  # heading north
+    target = next(x for x in msgs if x.get_type() == "LANDING_TARGET")
+    assert target.position_valid == 1 and target.frame == mavlink2.MAV_FRAME_LOCAL_NED
+    assert (target.x, target.y) == pytest.approx((m["site"]["y"] - ORIGIN[1], m["site"]["x"] - ORIGIN[0]),
+                                                 abs=1e-3)
+    assert sum(x.get_type() == "HEARTBEAT" for x in msgs) >= len(setpoints)
+    # AND the recording holds every frame and the level closes
+    r = Recording.load(rec)
+    frames = [e for e in r.events if "frame" in e]
+    assert len(frames) == m["flight"]["frames"] and r.sensor == "oracle" and r.seed == 0
+    assert [e["close"] for e in r.events if "close" in e] == [c["level"] for c in m["level_closes"]]
+
+
+def test_cli_fly_in_airsim_refuses_what_it_cannot_do(world, tmp_path, capsys):
+    port = str(world["server"].port)
+    conf = tmp_path / "c.toml"
+    conf.write_text("[airsim]\n" + "".join(f"{k} = {json.dumps(v)}\n" for k, v in world["airsim"].items()
+                                          if k != "port"))
+    base = ["fly", "--sim", "airsim", "--airsim-port", port, "--config", str(conf),
+            "--out", str(tmp_path / "o")]
+    assert main([*base, "--sensor", "oracle"]) == 2
+    assert "airsim.segmentation" in capsys.readouterr().err
+    assert main([*base, "--sensor", "bisenet", "--resume"]) == 2
+    assert "cannot be replayed" in capsys.readouterr().err
+    assert main([*base, "--strategy", "omniscient"]) == 2
+    assert "only the embedded simulator" in capsys.readouterr().err
+
+
+# ---- replay ------------------------------------------------------------------------------------------
+
+
+class ColourSegmenter:
+    """A deterministic sensor from the frame alone: tall -> building, bright -> plaza, else road."""
+
+    def segment(self, frame):
+        h = np.nan_to_num(frame.height(), nan=0.0)
+        bright = frame.rgb.mean(axis=2) > 140
+        lab = np.where(h > 2.0, label_id("building"), np.where(bright, label_id("plaza"), label_id("road")))
+        p = np.full((NUM_CLASSES, *lab.shape), 0.01 / (NUM_CLASSES - 1), np.float32)
+        np.put_along_axis(p, lab[None], 0.99, axis=0)
+        return p
+
+
+def _live_with_recording(path):
+    cfg = load_config(overrides=BASE)
+    sim = EmbeddedSimulator(cfg, 0, city=plaza_world())
+    recorder = Recorder(path, cfg, seed=0, sensor="colour")
+    recorder("ready", {"sim": sim})
+    mission = Mission(cfg, sim, ColourSegmenter(), seed=0, sensor="colour", progress=recorder)
+    record = mission.run()
+    recorder.close()
+    return mission, record
+
+
+@pytest.fixture(scope="module")
+def live(tmp_path_factory):
+    path = tmp_path_factory.mktemp("live") / "rec"
+    mission, record = _live_with_recording(path)
+    return path, mission, record
+
+
+def test_replay_reproduces_the_live_belief_maps_exactly(live, tmp_path):
+    path, mission, record = live
+    assert record["outcome"] == "landed"
+    result = replay(Recording.load(path), ColourSegmenter())
+    closed = [info["trials"] > 0 for info in mission.level_map_info]
+    live_maps = [m for m, c in zip(mission.level_maps, closed, strict=True) if c]
+    assert len(result.closes) == len(live_maps) >= 2
+    assert np.array_equal(result.level_maps, np.stack(live_maps))
+    a, b = mission.belief, result.belief
+    for name in ("alpha0", "beta0", "weights", "history"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    assert np.array_equal(a.trial_counts(), b.trial_counts()) and a.trial_counts().sum() > 0
+    assert [c["trials"] for c in result.closes] == [i["trials"] for i, c in
+                                                    zip(mission.level_map_info, closed, strict=True) if c]
+    assert result.sensed == sum(1 for f in record["frames"] if f["purpose"] != "hover_check")
+    # written maps read back identical
+    from landsite.sim.recording import write_replay
+
+    paths = write_replay(result, Recording.load(path), tmp_path / "out")
+    assert np.array_equal(BeliefGrid.load(paths["belief"]).history, a.history)
+    with np.load(paths["level_maps"]) as z:
+        assert np.array_equal(z["exceedance"], result.level_maps)
+    assert "<img" in paths["report"].read_text()
+
+
+def test_a_tampered_recording_is_refused(live, tmp_path):
+    import shutil
+
+    path = tmp_path / "rec"
+    shutil.copytree(live[0], path)
+    lines = (path / EVENTS).read_text().splitlines()
+    first = json.loads(lines[0])
+    first["level"] = 3
+    (path / EVENTS).write_text("\n".join([json.dumps(first), *lines[1:]]) + "\n")
+    with pytest.raises(FileFormatError, match="recorded at level 3 but its altitude"):
+        replay(Recording.load(path), ColourSegmenter())
+    close = next(n for n, line in enumerate(lines) if '"close"' in line)
+    (path / EVENTS).write_text("\n".join([lines[close], *lines]) + "\n")
+    with pytest.raises(FileFormatError, match="line 1: closes level 1, but no level is open"):
+        replay(Recording.load(path), ColourSegmenter())
+    (path / EVENTS).write_text(lines[0][:40] + "\n")
+    with pytest.raises(FileFormatError, match="line 1 is not JSON"):
+        Recording.load(path)
+    with pytest.raises(FileFormatError, match="holds no recording"):
+        Recording.load(tmp_path)
+    with pytest.raises(InputError, match="already holds a recording"):
+        Recorder(live[0], load_config(), seed=0, sensor="x")
+
+
+def test_cli_replays_a_hand_written_recording_with_bisenet(tmp_path, capsys):
+    # GIVEN a recording written by hand as docs/airsim.md says: a small camera, poses instead of
+    # transforms, .npy priors in grid order, a configuration for two levels
+    cfg = load_config(overrides={**BASE, "camera": {"width": 160, "height": 120},
+                                 "mission": {"levels": [30.0, 10.0], "level_budget_s": [100.0]}})
+    sim = EmbeddedSimulator(cfg, 0, city=plaza_world())
+    rec = tmp_path / "hand"
+    (rec / "frames").mkdir(parents=True)
+    prior = sim.prior_map()
+    np.save(rec / "labels.npy", prior.label)
+    g = prior.grid
+    (rec / "recording.json").write_text(json.dumps({
+        "format": "landsite-recording", "version": 1, "config": json.loads(cfg.model_dump_json()),
+        "grid": {"x0": g.x0, "y0": g.y0, "cell_size": g.cell_size, "rows": g.rows, "cols": g.cols},
+        "prior": {"labels": "labels.npy", "heights": None}, "intrinsics": sim.intrinsics.as_dict()}))
+    from PIL import Image
+
+    events = []
+    for n, (x, y, z) in enumerate([(22.0, 42.0, 30.0), (22.0, 42.0, 10.0), (26.0, 44.0, 10.0)]):
+        sim.place([x, y, z], math.pi / 2)
+        f = sim.capture()
+        Image.fromarray(f.rgb).save(rec / "frames" / f"{n}.png")
+        np.save(rec / "frames" / f"{n}.npy", f.depth)
+        if n == 1:
+            events.append({"close": 1})
+        events.append({"frame": n, "rgb": f"frames/{n}.png", "depth": f"frames/{n}.npy",
+                       "timestamp": f.timestamp, "level": 1 if n == 0 else 2, "pose": f.pose.as_dict()})
+    events.append({"close": 2})
+    (rec / EVENTS).write_text("".join(json.dumps(e) + "\n" for e in events))
+    # WHEN it is replayed from the command line
+    assert main(["replay", str(rec), "--out", str(tmp_path / "out")]) == 0
+    out = capsys.readouterr().out
+    assert "replayed 3 frames (3 sensed) and 2 level closes" in out
+    summary = json.loads((tmp_path / "out" / "replay.json").read_text())
+    assert [c["frames"] for c in summary["closes"]] == [1, 2] and summary["closes"][0]["trials"] > 0
+    assert (tmp_path / "out" / "report.html").exists()
+    # a directory without a recording is a clear error
+    assert main(["replay", str(tmp_path), "--out", str(tmp_path / "o2")]) == 2
+    assert "holds no recording" in capsys.readouterr().err
+
+
+# ---- the MAVLink hand-off alone ----------------------------------------------------------------------
+
+
+def test_mavlink_handoff_converts_to_the_autopilots_frame_and_refuses_bad_use(world):
+    cfg = replace(load_config(overrides=BASE), mavlink={"origin_x": 10.0, "origin_y": 20.0, "origin_z": 0.0})
+    sock = _listen()
+    h = MavlinkHandoff(cfg, f"udpout:127.0.0.1:{sock.getsockname()[1]}")
+    with pytest.raises(InputError, match="before the simulator was ready"):
+        h("waypoint", {"t": 0.0, "target": [0.0, 0.0, 50.0], "position": [0.0, 0.0, 50.0], "yaw": 0.0})
+    sim = EmbeddedSimulator(cfg, 0, city=plaza_world())
+    h("ready", {"sim": sim})
+    with pytest.raises(InputError, match="no waypoint was flown"):
+        h("landing", {"x": 22.0, "y": 42.0, "score": 0.9})
+    at = [30.0, 45.0, 40.0]
+    h("waypoint", {"t": 1.5, "target": at, "position": at, "yaw": math.pi / 2})
+    h("landing", {"x": 22.0, "y": 41.0, "score": 0.9})
+    h.close()
+    msgs = {m.get_type(): m for m in _received(sock)}
+    sock.close()
+    sp = msgs["SET_POSITION_TARGET_LOCAL_NED"]
+    assert (sp.x, sp.y, sp.z, sp.time_boot_ms) == pytest.approx((25.0, 20.0, -40.0, 1500))
+    lt = msgs["LANDING_TARGET"]
+    assert (lt.x, lt.y, lt.z, lt.time_usec) == pytest.approx((21.0, 12.0, 0.0, 1_500_000))
+    # seen from (30, 45, 40) heading north: the target is 8 m west (image left) and 4 m south (image down)
+    assert lt.angle_x == pytest.approx(math.atan(-8.0 / 40.0), abs=1e-6)
+    assert lt.angle_y == pytest.approx(math.atan(4.0 / 40.0), abs=1e-6)
+    assert lt.distance == pytest.approx(math.sqrt(8**2 + 4**2 + 40**2), abs=1e-4)
+    with pytest.raises(InputError, match="needs a connection"):
+        MavlinkHandoff(cfg)
+    assert h.sent == {"HEARTBEAT": 3, "SET_POSITION_TARGET_LOCAL_NED": 1, "LANDING_TARGET": 1}
+    assert cfg.airsim.max_depth < NO_HIT
