@@ -19,6 +19,7 @@ import math
 import socket
 import socketserver
 import threading
+import time
 
 import cosysairsim as airsim
 import msgpack
@@ -81,7 +82,9 @@ class FakeAirSim:
     """The AirSim API methods the adapter calls, over ``city`` (one multirotor, one camera).
 
     ``width`` x ``height`` px and ``fov_deg`` play settings.json's CaptureSettings; ``calls`` counts
-    the methods called.
+    the methods called. Faults for the tests: ``die_after_images`` (the server stops answering after
+    that many simGetImages), ``slow`` (method -> seconds to wait before answering), ``short_scene``
+    (a Scene image with bytes missing), ``skew_depth`` (the depth image 1 ms later than the scene).
     """
 
     def __init__(self, city: City, cfg, *, width: int = 640, height: int = 480, fov_deg: float = 90.0,
@@ -93,6 +96,9 @@ class FakeAirSim:
         self.renderer = Renderer(city, self.cfg.render)
         self.calls: dict[str, int] = {}
         self.segmentation_ids: dict[str, int] = {}
+        self.die_after_images: int | None = None
+        self.slow: dict[str, float] = {}
+        self.short_scene = self.skew_depth = False
         self.lock = threading.Lock()
         self.reset()
 
@@ -155,6 +161,10 @@ class FakeAirSim:
             self.collision = (leg.collision_at.copy(), self.clock_ns())
         return True
 
+    def hover(self, vehicle):
+        self.flight.hover(self.cfg.flight.capture_time)
+        return True
+
     def land(self, timeout, vehicle):
         self.flight.descend()
         return True
@@ -199,9 +209,9 @@ class FakeAirSim:
                 r.image_data_float = np.nan_to_num(depth, nan=NO_HIT).ravel().tolist()
             elif kind == airsim.ImageType.Scene:
                 r.image_data_uint8, r.image_data_float = rgb[..., ::-1].tobytes(), []
-            elif kind == airsim.ImageType.Segmentation:
-                if not self.segmentation_ids:
-                    raise RuntimeError("no segmentation ids were set")
+                if self.short_scene:
+                    r.image_data_uint8 = r.image_data_uint8[:-3]
+            elif kind == airsim.ImageType.Segmentation:  # the meshes' ids are their label ids
                 colours = airsim.MultirotorClient.simGetSegmentationColorMap().astype(np.uint8)
                 r.image_data_uint8, r.image_data_float = colours[cov.argmax(axis=0)][..., ::-1].tobytes(), []
             else:
@@ -209,6 +219,8 @@ class FakeAirSim:
             r.camera_position = vector(ned([x, y, z]))
             r.camera_orientation = quaternion(self.psi(), -math.pi / 2, 0.0)
             r.time_stamp, r.message, r.pixels_as_float = self.clock_ns(), "", bool(req["pixels_as_float"])
+            if self.skew_depth and kind == airsim.ImageType.DepthPlanar:
+                r.time_stamp += 1_000_000
             r.compress, r.width, r.height, r.image_type = False, self.k.width, self.k.height, kind
             r.annotation_name = ""
             out.append(r)
@@ -234,6 +246,10 @@ class _Handler(socketserver.BaseRequestHandler):
             for kind, msgid, method, params in unpacker:
                 if kind != 0:
                     continue
+                limit = api.die_after_images
+                if limit is not None and api.calls.get("simGetImages", 0) >= limit:
+                    return  # the server died: this connection gets no answer any more
+                time.sleep(api.slow.get(method, 0.0))
                 with api.lock:
                     api.calls[method] = api.calls.get(method, 0) + 1
                     try:
@@ -252,8 +268,8 @@ class Server(socketserver.ThreadingTCPServer):
     daemon_threads = True
     allow_reuse_address = True
 
-    def __init__(self, api: FakeAirSim) -> None:
-        super().__init__(("127.0.0.1", 0), _Handler)
+    def __init__(self, api: FakeAirSim, port: int = 0) -> None:
+        super().__init__(("127.0.0.1", port), _Handler)
         self.api = api
         self.port = self.server_address[1]
         self.thread = threading.Thread(target=self.serve_forever, daemon=True)

@@ -36,6 +36,11 @@ class SchedulerError(LandsiteError, ConnectionError):
     """A service landsite was told to use (a Dask scheduler) did not answer."""
 
 
+class ConnectionLostError(LandsiteError, ConnectionError):
+    """A simulator landsite talks to over the network (AirSim) did not answer or went away: the
+    mission stops (its state saved for ``--resume``), and is never judged as a collision."""
+
+
 class MissingDependencyError(LandsiteError, ImportError):
     """An optional dependency is not installed; the message says which extra provides it."""
 

@@ -81,15 +81,12 @@ def make_simulator(simulator: str, cfg, seed: int, *, truth_at_capture: bool = F
     raise InputError(f"unknown simulator {simulator!r}: use one of {', '.join(SIMULATORS)}")
 
 
-def _check_simulator_choice(simulator: str, cfg, sensor: str, resume: bool) -> None:
+def _check_simulator_choice(simulator: str, cfg, sensor: str) -> None:
     """Raise :class:`InputError` before flying when ``simulator`` cannot fly this mission."""
     if simulator not in SIMULATORS:
         raise InputError(f"unknown simulator {simulator!r}: use one of {', '.join(SIMULATORS)}")
     if simulator == "embedded":
         return
-    if resume:
-        raise InputError(f"--resume replays the saved commands in a deterministic simulator; a {simulator} "
-                         "mission cannot be replayed: fly it again")
     if sensor == "oracle" and cfg.airsim.segmentation is None:
         raise InputError("the oracle sensor degrades the truth, and an AirSim flight has truth only with "
                          "airsim.segmentation (a mesh-name -> label mapping): set it, or fly --sensor "
@@ -135,8 +132,9 @@ def fly_mission(cfg, seed: int, *, sensor: str | None = None, belief: str | None
         ``("start", ...)`` with what will fly, ``("build", {})`` before the world is built, then the
         flight computer's own events (``"level"``, ``"frame"``, ``"decision"``, ``"end"``).
     resume : bool
-        Continue the mission saved in ``out/state`` (descent strategies, embedded simulator; same seed,
-        sensor and configuration).
+        Continue the mission saved in ``out/state`` (descent strategies; same seed, sensor and
+        configuration): the saved commands are flown again from ``reset(seed)``, which needs a
+        deterministic simulator (AirSim: a steppable clock, no wind or noise).
     simulator : {"embedded", "airsim"}
         Where to fly: the embedded city of ``seed``, or the AirSim of the ``airsim`` section
         (:class:`landsite.sim.airsim.AirSimSimulator`; its verdicts are None unless it has truth).
@@ -170,7 +168,7 @@ def fly_mission(cfg, seed: int, *, sensor: str | None = None, belief: str | None
         check_sensor_available(sensor, cfg)
     else:
         sensor = strat.sensor
-    _check_simulator_choice(simulator, cfg, sensor, resume)
+    _check_simulator_choice(simulator, cfg, sensor)
     if recording is not None and not strat.resumable:
         raise InputError(f"--record writes what a descent's sensing pipeline saw; strategy {strategy!r} "
                          "has none")
@@ -209,7 +207,7 @@ def fly_mission(cfg, seed: int, *, sensor: str | None = None, belief: str | None
     from landsite.experiments.evaluate import judge
 
     record = {**judge(flight.sim, flight.record), "strategy": strat.name, "simulator": simulator,
-                  "wall_s": round(time.perf_counter() - t0, 4)}
+              "wall_s": round(time.perf_counter() - t0, 4)}
     if out is not None:
         paths = flight.write(out, record)
         record["outputs"] = {name: str(path) for name, path in paths.items()}

@@ -15,13 +15,17 @@ the embedded city does.
   AirSim's own clock and state estimate, the path length is the straight leg flown, the energy the
   flight section's power model over that leg (AirSim reports none), and a collision is AirSim's
   collision report.
-* ``capture`` asks for one uncompressed Scene image (BGR bytes) and one float DepthPlanar image of
-  ``airsim.camera`` in one call; depths at or beyond ``airsim.max_depth`` are no hit (NaN). The
-  Frame's transform is the camera pose AirSim reports with the images; its body pose is the state
-  estimate.
-* Truth exists only when ``airsim.segmentation`` maps mesh names to labels: ``reset`` then sets the
-  meshes' segmentation ids to label ids and each capture also asks for the Segmentation image, whose
-  colours ``truth(frame)`` turns back into labels. Without it ``truth`` returns None.
+* ``capture`` hovers (``hoverAsync``), then asks for one uncompressed Scene image (BGR bytes) and one
+  float DepthPlanar image of ``airsim.camera`` in one call, which must share one timestamp and pose;
+  depths at or beyond ``airsim.max_depth`` are no hit (NaN). The Frame's transform is the camera pose
+  AirSim reports with the images; its body pose is the state estimate.
+* Truth exists only with ``airsim.segmentation``: a ``[labels]`` table of mesh names (``reset`` then
+  sets the meshes' segmentation ids to label ids) or an ``[ids]`` table of the world's own ids; each
+  capture then also asks for the Segmentation image, whose colours ``truth(frame)`` turns back into
+  labels. Without it ``truth`` returns None.
+* No answer within ``airsim.timeout_s``, or a lost connection, raises
+  :class:`~landsite.errors.ConnectionLostError` (the mission stops with its state saved); AirSim
+  refusing a call raises :class:`~landsite.errors.SimulatorError`.
   ``touchdown_truth`` and ``cells_truth`` always return None: AirSim cannot judge a footprint.
 
 The image size and field of view are landsite's ``camera`` section; AirSim's settings.json must
@@ -38,15 +42,21 @@ from pathlib import Path
 import numpy as np
 
 from landsite.config import Config
-from landsite.errors import ConfigError, GeometryError, InputError, SimulatorError, require
-from landsite.labels import NUM_CLASSES, check_label_array, label_id
-from landsite.prior import check_heights, read_raster
+from landsite.errors import (
+    ConfigError,
+    ConnectionLostError,
+    GeometryError,
+    InputError,
+    SimulatorError,
+    require,
+)
+from landsite.labels import NUM_CLASSES, label_id
 from landsite.sensing.camera import Frame, Intrinsics
 from landsite.sim.ned import NedFrame, yaw_to_ned
 from landsite.sim.protocol import FlightReport, TouchdownReport
 from landsite.validate import finite_vector
 from landsite.world.flight import power
-from landsite.world.prior_map import PriorMap
+from landsite.world.prior_map import PriorMap, read_prior_map
 
 airsim = require("cosysairsim", "airsim")
 msgpackrpc = require("msgpackrpc", "airsim")
@@ -58,34 +68,62 @@ _NS = 1e-9  # AirSim timestamps are nanoseconds
 
 
 def load_prior(cfg: Config) -> PriorMap:
-    """The operator's prior map of an AirSim area from ``airsim.prior_labels`` (and ``prior_heights``).
+    """The operator's prior map of an AirSim area from ``airsim.prior_labels`` (and ``prior_heights``),
+    on cells of ``grid.cell_size`` (:func:`landsite.world.prior_map.read_prior_map`).
 
-    Raises :class:`ConfigError` when no label raster is configured or the rasters' cells are not
-    ``grid.cell_size``, and the errors of :func:`landsite.prior.read_raster` for unreadable files.
+    Raises :class:`ConfigError` when no label raster is configured or the rasters do not make a prior
+    map of ``grid.cell_size`` cells, and the errors of :func:`landsite.prior.read_raster` for
+    unreadable files.
     """
-    ac, s = cfg.airsim, cfg.grid.cell_size
+    ac = cfg.airsim
     if ac.prior_labels is None:
         raise ConfigError("airsim.prior_labels is unset: an AirSim flight needs the operator's label "
                           "raster of the area (GeoTIFF or .npy)")
-    labels, grid = read_raster(ac.prior_labels, cell_size=s)
-    if not math.isclose(grid.cell_size, s, rel_tol=1e-9):
-        raise ConfigError(f"airsim.prior_labels {ac.prior_labels!r} has {grid.cell_size:g} m cells, "
-                          f"grid.cell_size is {s:g} m")
-    label = check_label_array(labels, f"label raster {ac.prior_labels!r}")
-    if ac.prior_heights is None:
-        height = np.zeros(grid.shape, np.float32)
-    else:
-        h, hgrid = read_raster(ac.prior_heights, cell_size=s, x0=grid.x0, y0=grid.y0, crs=grid.crs)
-        if hgrid != grid:
-            raise ConfigError(f"airsim.prior_heights grid {hgrid} differs from the label raster's {grid}")
-        height = check_heights(h, grid.shape).astype(np.float32)
-    return PriorMap(grid, label, height)
+    try:
+        return read_prior_map(ac.prior_labels, ac.prior_heights, cell_size=cfg.grid.cell_size)
+    except InputError as exc:
+        raise ConfigError(f"airsim.prior_labels / prior_heights: {exc}") from None
 
 
-def load_segmentation_mapping(path: str | Path) -> list[tuple[str, int]]:
-    """(mesh-name regex, label id) pairs, in file order, from a TOML ``[labels]`` table.
+def settings(cfg: Config) -> dict:
+    """An AirSim ``settings.json`` (as a dict) for landsite's nadir camera: a SimpleFlight multirotor
+    (``airsim.vehicle``, "Drone" if unset) whose ``airsim.camera`` looks straight down (pitch -90 deg)
+    with the ``camera`` section's size and field of view for the Scene, DepthPlanar and Segmentation
+    image types."""
+    cam, ac = cfg.camera, cfg.airsim
+    capture = [{"ImageType": t, "Width": cam.width, "Height": cam.height, "FOV_Degrees": cam.hfov_deg}
+               for t in (SCENE, DEPTH_PLANAR, SEGMENTATION)]
+    camera = {"CaptureSettings": capture, "X": 0.0, "Y": 0.0, "Z": 0.0, "Pitch": -90.0, "Roll": 0.0,
+              "Yaw": 0.0}
+    return {"SettingsVersion": 2.0, "SimMode": "Multirotor", "CameraDefaults": {"CaptureSettings": capture},
+            "Vehicles": {ac.vehicle or "Drone": {"VehicleType": "SimpleFlight", "AutoCreate": True,
+                                                 "Cameras": {ac.camera: camera}}}}
 
-    Raises :class:`ConfigError` for a missing or malformed file or an unknown label name.
+
+@dataclass(frozen=True)
+class SegmentationMapping:
+    """How AirSim's segmentation becomes landsite labels (``airsim.segmentation``).
+
+    Attributes
+    ----------
+    patterns : tuple of (str, int)
+        ``[labels]``: (mesh-name regex, label id), in file order; ``reset`` sets every mesh to void,
+        then each pattern's meshes to its label id, so that segmentation ids are label ids.
+    label_of_id : (256,) int16
+        Label id of each segmentation id (object ids 0..255), -1 where unknown.
+    """
+
+    patterns: tuple[tuple[str, int], ...]
+    label_of_id: np.ndarray
+
+
+def load_segmentation_mapping(path: str | Path) -> SegmentationMapping:
+    """The segmentation mapping of a TOML file: a ``[labels]`` table ("mesh-name regex" = "label
+    name", set at every reset) or an ``[ids]`` table ("segmentation id" = "label name", for a world
+    whose meshes already carry ids).
+
+    Raises :class:`ConfigError` for a missing or malformed file, an unknown label name or an id
+    outside 0..255.
     """
     path = Path(path)
     try:
@@ -94,17 +132,29 @@ def load_segmentation_mapping(path: str | Path) -> list[tuple[str, int]]:
         raise ConfigError(f"airsim.segmentation file {str(path)!r} does not exist") from None
     except (OSError, tomllib.TOMLDecodeError) as exc:
         raise ConfigError(f"airsim.segmentation file {str(path)!r} is not valid TOML: {exc}") from None
-    table = data.get("labels")
-    if not isinstance(table, dict) or not table:
-        raise ConfigError(f"airsim.segmentation file {str(path)!r} needs a [labels] table of "
-                          '"mesh-name regex" = "label name" lines')
-    out = []
-    for pattern, name in table.items():
+    tables = {k: data[k] for k in ("labels", "ids") if k in data}
+    if len(tables) != 1 or not isinstance(next(iter(tables.values())), dict) or not any(tables.values()):
+        raise ConfigError(f"airsim.segmentation file {str(path)!r} needs one [labels] table of "
+                          '"mesh-name regex" = "label name" lines, or one [ids] table of "segmentation id" '
+                          '= "label name" lines')
+    (kind, table), = tables.items()
+    pairs = []
+    for key, name in table.items():
         try:
-            out.append((str(pattern), label_id(name)))
+            lid = label_id(name)
         except InputError as exc:
-            raise ConfigError(f"airsim.segmentation file {str(path)!r}, {pattern!r}: {exc}") from None
-    return out
+            raise ConfigError(f"airsim.segmentation file {str(path)!r}, {key!r}: {exc}") from None
+        if kind == "ids" and not (key.isdigit() and int(key) <= 255):
+            raise ConfigError(f"airsim.segmentation file {str(path)!r}: segmentation id {key!r} is not an "
+                              "integer in 0..255")
+        pairs.append((key, lid))
+    label_of_id = np.full(256, -1, np.int16)
+    if kind == "labels":
+        label_of_id[:NUM_CLASSES] = np.arange(NUM_CLASSES)
+        return SegmentationMapping(tuple(pairs), label_of_id)
+    for key, lid in pairs:
+        label_of_id[int(key)] = lid
+    return SegmentationMapping((), label_of_id)
 
 
 @dataclass(frozen=True)
@@ -161,20 +211,24 @@ class AirSimSimulator:
             raise SimulatorError(f"AirSim camera {ac.camera!r} has a {fov:g} deg field of view, "
                                  f"camera.hfov_deg is {cam.hfov_deg:g} deg: set FOV_Degrees in "
                                  "settings.json (CameraDefaults.CaptureSettings) or camera.hfov_deg")
-        if self._mapping is not None:  # segmentation colour (24-bit code) of each label id, sorted
-            cmap = np.asarray(airsim.MultirotorClient.simGetSegmentationColorMap())[:NUM_CLASSES]
+        if self._mapping is not None:  # segmentation colour (24-bit code) of each object id, sorted
+            cmap = np.asarray(airsim.MultirotorClient.simGetSegmentationColorMap())[:256]
             codes = (cmap[:, 0].astype(np.int64) << 16) | (cmap[:, 1] << 8) | cmap[:, 2]
-            self._label_of = np.argsort(codes)
-            self._codes = codes[self._label_of]
+            self._id_of = np.argsort(codes)
+            self._codes = codes[self._id_of]
         self.reset(seed)
 
     # -- plumbing ------------------------------------------------------------------------------
 
     def _call(self, what: str, fn, *args):
-        """``fn(*args)`` (a client call); an RPC or socket failure becomes a :class:`SimulatorError`."""
+        """``fn(*args)`` (a client call). AirSim refusing the call is a :class:`SimulatorError`; no
+        answer within ``airsim.timeout_s``, a refused or lost connection a :class:`ConnectionLostError`."""
         try:
             return fn(*args)
-        except (msgpackrpc.error.RPCError, OSError) as exc:
+        except (msgpackrpc.error.TimeoutError, msgpackrpc.error.TransportError, OSError) as exc:
+            raise ConnectionLostError(f"AirSim at {self.address} did not answer {what} "
+                                      f"({type(exc).__name__}: {exc})") from None
+        except msgpackrpc.error.RPCError as exc:
             raise SimulatorError(f"AirSim at {self.address}: {what} failed: {exc}") from None
 
     def _wait(self, what: str, fn, *args):
@@ -252,10 +306,10 @@ class AirSimSimulator:
         self._call("reset", c.reset)
         self._call("enableApiControl", c.enableApiControl, True, ac.vehicle)
         self._call("armDisarm", c.armDisarm, True, ac.vehicle)
-        if self._mapping is not None:
+        if self._mapping is not None and self._mapping.patterns:
             self._call("simSetSegmentationObjectID", c.simSetSegmentationObjectID, ".*", label_id("void"),
                        True)
-            for pattern, lid in self._mapping:
+            for pattern, lid in self._mapping.patterns:
                 if not self._call("simSetSegmentationObjectID", c.simSetSegmentationObjectID, pattern,
                                   lid, True):
                     raise SimulatorError(f"airsim.segmentation: no mesh of the AirSim world matches "
@@ -310,9 +364,16 @@ class AirSimSimulator:
         return self._leg(p, yaw)
 
     def capture(self) -> Frame:
-        """One RGB-D capture of ``airsim.camera`` at the current pose (and its segmentation if mapped)."""
+        """Hover, then one RGB-D capture of ``airsim.camera`` at the current pose (and its segmentation
+        if mapped). Raises :class:`SimulatorError` for images of the wrong size, a torn capture
+        (images of different times or poses) or a collision while hovering."""
         self._require_flying()
         ac, k = self.cfg.airsim, self.intrinsics
+        self._wait("hover", self._client.hoverAsync, ac.vehicle)
+        hit = self._new_collision()
+        if hit is not None:
+            self._crashed = True
+            raise SimulatorError(f"collision while hovering for a capture at {list(hit)}")
         requests = [airsim.ImageRequest(ac.camera, SCENE, False, False),
                     airsim.ImageRequest(ac.camera, DEPTH_PLANAR, True, False)]
         if self._mapping is not None:
@@ -326,6 +387,11 @@ class AirSimSimulator:
                                      f"the camera section {k.width} x {k.height}: set Width and Height in "
                                      "settings.json (CameraDefaults.CaptureSettings) or camera.width/height")
         scene, depth_r = responses[0], responses[1]
+        for r in responses[1:]:
+            same_pose = np.allclose(_vector(r.camera_position), _vector(scene.camera_position), atol=1e-6)
+            if int(r.time_stamp) != int(scene.time_stamp) or not same_pose:
+                raise SimulatorError(f"AirSim's images of one capture differ in time ({int(r.time_stamp)} "
+                                     f"ns, {int(scene.time_stamp)} ns) or camera position: not one capture")
         rgb = _bgr_image(scene, k)[..., ::-1].copy()
         depth = np.asarray(depth_r.image_data_float, dtype=np.float32)
         if depth.size != k.width * k.height:
@@ -349,15 +415,15 @@ class AirSimSimulator:
         """(H, W) uint8 label ids of a Segmentation image (void where nothing was hit)."""
         bgr = _bgr_image(response, self.intrinsics).astype(np.int64)
         code = (bgr[..., 2] << 16) | (bgr[..., 1] << 8) | bgr[..., 0]
-        pos = np.clip(np.searchsorted(self._codes, code), 0, NUM_CLASSES - 1)
-        ok = self._codes[pos] == code
+        pos = np.clip(np.searchsorted(self._codes, code), 0, self._codes.size - 1)
+        lab = np.where(self._codes[pos] == code, self._mapping.label_of_id[self._id_of[pos]], -1)
         hit = np.isfinite(depth)
-        if np.any(hit & ~ok):
-            r, c = (int(v) for v in np.argwhere(hit & ~ok)[0])
+        if np.any(hit & (lab < 0)):
+            r, c = (int(v) for v in np.argwhere(hit & (lab < 0))[0])
             raise SimulatorError(f"segmentation colour (r, g, b) = {tuple(int(v) for v in bgr[r, c, ::-1])} "
                                  f"at row {r}, column {c} is no label's: every mesh must match "
                                  "airsim.segmentation")
-        labels = np.where(ok, self._label_of[pos], label_id("void")).astype(np.uint8)
+        labels = np.where(lab >= 0, lab, label_id("void")).astype(np.uint8)
         labels[~hit] = label_id("void")
         return labels
 
