@@ -393,10 +393,36 @@ def _add_capture(sub) -> None:
     p.set_defaults(func=run)
 
 
+def _fly_arguments(p, strategies) -> None:
+    """The arguments of `landsite fly` (and `landsite record`)."""
+    p.add_argument("--seed", type=int, default=0, help="city and mission seed (default 0)")
+    p.add_argument("--config", type=Path, metavar="FILE", help="TOML file overlaid on the defaults")
+    p.add_argument("--sensor", choices=("bisenet", "oracle"), default=None,
+                   help="segmenter: bisenet (the shipped weights) or oracle (truth degraded like a "
+                        "net); default: bisenet when its shipped weights exist, else oracle")
+    p.add_argument("--belief", choices=("gbd", "binomial"), default=None,
+                   help="belief model (default: mission.belief of the configuration, gbd; binomial is "
+                        "the paper's conjugate update)")
+    p.add_argument("--strategy", choices=tuple(strategies), default="ours",
+                   help="flight computer: " + "; ".join(f"{s.name}: {s.summary}"
+                                                        for s in strategies.values()))
+    p.add_argument("--out", type=Path, default=Path("out/fly"), metavar="DIR",
+                   help="output directory (default out/fly)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the mission saved in --out/state (same seed, sensor, belief, config)")
+    p.add_argument("--sim", choices=("embedded", "airsim"), default="embedded",
+                   help="where to fly: the embedded procedural city (default) or a running AirSim")
+    p.add_argument("--airsim-host", metavar="HOST", help="AirSim RPC server address (airsim.host)")
+    p.add_argument("--airsim-port", type=int, metavar="PORT", help="AirSim RPC port (airsim.port)")
+    p.add_argument("--mavlink", metavar="CONNECTION",
+                   help="stream the waypoints and the landing target to an autopilot, e.g. "
+                        "udpout:127.0.0.1:14540 (mavlink.connection)")
+
+
 def _add_fly(sub) -> None:
     from landsite.experiments.strategies import STRATEGIES
 
-    p = sub.add_parser(
+    fly = sub.add_parser(
         "fly",
         help="fly a landing mission over the embedded city or in AirSim (the main job)",
         description="Fly the multi-resolution descent over the procedural city of a seed: survey "
@@ -409,38 +435,28 @@ def _add_fly(sub) -> None:
                     "interrupted mission continues with --resume. --strategy flies one of the "
                     "evaluation's other strategies instead. --sim airsim flies in a running AirSim "
                     "(the [airsim] section: prior rasters, origin, camera); --record DIR writes what "
-                    "the sensing pipeline saw for `landsite replay`; --mavlink streams the waypoints "
+                    "the sensing pipeline saw for `landsite replay`; --mavlink streams the setpoints "
                     "and the landing target to an autopilot (docs/airsim.md).",
     )
-    p.add_argument("--seed", type=int, default=0, help="city and mission seed (default 0)")
-    p.add_argument("--config", type=Path, metavar="FILE", help="TOML file overlaid on the defaults")
-    p.add_argument("--sensor", choices=("bisenet", "oracle"), default=None,
-                   help="segmenter: bisenet (the shipped weights) or oracle (truth degraded like a "
-                        "net); default: bisenet when its shipped weights exist, else oracle")
-    p.add_argument("--belief", choices=("gbd", "binomial"), default=None,
-                   help="belief model (default: mission.belief of the configuration, gbd; binomial is "
-                        "the paper's conjugate update)")
-    p.add_argument("--strategy", choices=tuple(STRATEGIES), default="ours",
-                   help="flight computer: " + "; ".join(f"{s.name}: {s.summary}"
-                                                        for s in STRATEGIES.values()))
-    p.add_argument("--out", type=Path, default=Path("out/fly"), metavar="DIR",
-                   help="output directory (default out/fly)")
-    p.add_argument("--resume", action="store_true",
-                   help="continue the mission saved in --out/state (same seed, sensor, belief, config)")
-    p.add_argument("--sim", choices=("embedded", "airsim"), default="embedded",
-                   help="where to fly: the embedded procedural city (default) or a running AirSim")
-    p.add_argument("--airsim-host", metavar="HOST", help="AirSim RPC server address (airsim.host)")
-    p.add_argument("--airsim-port", type=int, metavar="PORT", help="AirSim RPC port (airsim.port)")
-    p.add_argument("--record", type=Path, metavar="DIR",
-                   help="write a recording of the flight (frames, level closes) into this new directory")
-    p.add_argument("--mavlink", metavar="CONNECTION",
-                   help="stream the waypoints and the landing target to an autopilot, e.g. "
-                        "udpout:127.0.0.1:14540 (mavlink.connection)")
+    fly.add_argument("--record", type=Path, metavar="DIR",
+                     help="write a recording of the flight (frames, level closes) into this new directory")
+    record = sub.add_parser(
+        "record",
+        help="fly a mission and record what its sensing pipeline saw (for landsite replay)",
+        description="`landsite fly --record DIR`: fly the mission (every option of `landsite fly`, in "
+                    "any simulator) and write its frames (rgb, depth, camera-to-world transform, "
+                    "intrinsics, timestamp, altitude, level) and level closes into DIR, the folder "
+                    "format of docs/airsim.md that `landsite replay` reads.",
+    )
+    record.add_argument("record", type=Path, metavar="DIR", help="the new recording's directory")
+    for p in (fly, record):
+        _fly_arguments(p, STRATEGIES)
 
     def run(args) -> int:
         from rich.console import Console
 
         from landsite.config import load_config, replace
+        from landsite.errors import ConnectionLostError
         from landsite.experiments.missions import fly_mission
 
         cfg = load_config(args.config)
@@ -482,13 +498,17 @@ def _add_fly(sub) -> None:
                                  strategy=args.strategy, out=args.out, progress=progress,
                                  resume=args.resume, simulator=args.sim, recording=args.record,
                                  mavlink=args.mavlink)
-        except KeyboardInterrupt:
-            console.print(f"[red]interrupted[/]: the mission state is saved in {args.out / 'state'}; "
+        except (KeyboardInterrupt, ConnectionLostError) as exc:
+            why = "interrupted" if isinstance(exc, KeyboardInterrupt) else "the simulator went away"
+            console.print(f"[red]{why}[/]: the mission state is saved in {args.out / 'state'}; "
                           f"continue with: landsite fly --seed {args.seed} --out {args.out} --resume"
                           + (f" --config {args.config}" if args.config else "")
                           + (f" --sensor {args.sensor}" if args.sensor else "")
                           + (f" --belief {args.belief}" if args.belief else "")
-                          + (f" --strategy {args.strategy}" if args.strategy != "ours" else ""))
+                          + (f" --strategy {args.strategy}" if args.strategy != "ours" else "")
+                          + (f" --sim {args.sim}" if args.sim != "embedded" else "")
+                          + (f" --airsim-host {args.airsim_host}" if args.airsim_host else "")
+                          + (f" --airsim-port {args.airsim_port}" if args.airsim_port else ""))
             raise
         site, td, fl = record["site"], record["touchdown"], record["flight"]
         score = "" if site is None or site.get("score") is None else f", score {site['score']:.3f}"
@@ -506,7 +526,8 @@ def _add_fly(sub) -> None:
         console.print("wrote " + ", ".join(record["outputs"].values()))
         return 0
 
-    p.set_defaults(func=run)
+    for p in (fly, record):
+        p.set_defaults(func=run)
 
 
 def _add_evaluate(sub) -> None:
@@ -602,13 +623,21 @@ def _add_replay(sub) -> None:
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")
     p.add_argument("--config", type=Path, metavar="FILE",
                    help="TOML file overlaid on the defaults, instead of the recording's configuration")
+    p.add_argument("--prior", type=Path, metavar="LABELS",
+                   help="the operator's label raster (GeoTIFF, or .npy in grid order) instead of the "
+                        "recording's prior map")
+    p.add_argument("--dsm", type=Path, metavar="DSM", help="surface heights (m) on the --prior grid")
 
     def run(args) -> int:
         from landsite.config import load_config
+        from landsite.errors import InputError
         from landsite.experiments.missions import make_segmenter
         from landsite.sim.recording import Recording, replay, write_replay
 
-        rec = Recording.load(args.recording, None if args.config is None else load_config(args.config))
+        if args.dsm is not None and args.prior is None:
+            raise InputError("--dsm needs --prior (the label raster it belongs to)")
+        rec = Recording.load(args.recording, None if args.config is None else load_config(args.config),
+                             None if args.prior is None else (args.prior, args.dsm))
         segmenter = make_segmenter("bisenet", None, rec.cfg, rec.seed or 0)
 
         def tick(done: int, total: int) -> None:
@@ -629,9 +658,39 @@ def _add_replay(sub) -> None:
     p.set_defaults(func=run)
 
 
+def _add_airsim(sub) -> None:
+    p = sub.add_parser(
+        "airsim",
+        help="AirSim helpers: write a settings.json for landsite's nadir camera",
+        description="`landsite airsim settings --out FILE` writes an AirSim settings.json: a "
+                    "SimpleFlight multirotor whose downward camera (airsim.camera, pitch -90 deg) has "
+                    "the [camera] section's image size and field of view for the Scene, DepthPlanar "
+                    "and Segmentation images that `landsite fly --sim airsim` asks for.",
+    )
+    what = p.add_subparsers(dest="what", metavar="WHAT", required=True)
+    s = what.add_parser("settings", help="write settings.json for the nadir camera")
+    s.add_argument("--out", type=Path, required=True, metavar="FILE", help="settings.json to write")
+    s.add_argument("--config", type=Path, metavar="FILE", help="TOML file overlaid on the defaults")
+
+    def run(args) -> int:
+        from landsite.config import load_config
+        from landsite.files import write_json_atomic
+        from landsite.sim.airsim import settings
+
+        cfg = load_config(args.config)
+        path = write_json_atomic(args.out, settings(cfg))
+        cam = cfg.camera
+        print(f"wrote {path}: camera {cfg.airsim.camera!r} looking down, {cam.width} x {cam.height} px, "
+              f"FOV {cam.hfov_deg:g} deg (Scene, DepthPlanar, Segmentation); copy it to "
+              "~/Documents/AirSim/settings.json")
+        return 0
+
+    s.set_defaults(func=run)
+
+
 #: Every subcommand, in the order ``--help`` lists them.
 COMMANDS = [_add_config, _add_prior, _add_dataset, _add_train_segmenter, _add_city, _add_capture,
-            _add_fly, _add_replay, _add_evaluate]
+            _add_fly, _add_replay, _add_airsim, _add_evaluate]
 
 
 def build_parser() -> argparse.ArgumentParser:

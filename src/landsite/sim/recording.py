@@ -41,11 +41,10 @@ from landsite.config import Config, validate_config
 from landsite.errors import ConfigError, FileFormatError, InputError, LandsiteError
 from landsite.files import atomic_path, check_writable_dir, write_json_atomic
 from landsite.grid import Grid
-from landsite.labels import check_label_array
-from landsite.prior import check_heights, prior_layers, prior_table, read_raster
+from landsite.prior import prior_layers, prior_table
 from landsite.sensing.camera import BodyPose, Frame, Intrinsics, Mount, camera_to_world
 from landsite.sensing.pipeline import STAGES, SensingPipeline
-from landsite.world.prior_map import PriorMap
+from landsite.world.prior_map import PriorMap, read_prior_map
 
 #: Identifies a recording's manifest, and its layout version.
 FORMAT, VERSION = "landsite-recording", 1
@@ -149,8 +148,10 @@ class Recording:
     sensor: str | None = None
 
     @classmethod
-    def load(cls, path: str | os.PathLike, cfg: Config | None = None) -> Recording:
-        """Read the recording in ``path``; ``cfg`` overrides (or stands in for) its configuration.
+    def load(cls, path: str | os.PathLike, cfg: Config | None = None, prior=None) -> Recording:
+        """Read the recording in ``path``; ``cfg`` overrides (or stands in for) its configuration, and
+        ``prior`` = (labels, heights or None) raster files its prior map and grid (GeoTIFF, or ``.npy``
+        in grid order from 0, 0; the header's ``grid`` and ``prior`` may then be absent).
 
         Raises :class:`FileFormatError` naming the file and the bad entry for a missing, malformed
         or inconsistent manifest, event line or prior raster.
@@ -174,11 +175,15 @@ class Recording:
             except ConfigError as exc:
                 raise FileFormatError(f"{what}: its configuration is invalid: {exc}") from None
         try:
-            g = man["grid"]
-            grid = Grid(float(g["x0"]), float(g["y0"]), float(g["cell_size"]), int(g["rows"]),
-                        int(g["cols"]), g.get("crs"))
             intrinsics = _intrinsics(man["intrinsics"])
-            prior = _load_prior(path, man["prior"], grid)
+            if prior is None:
+                g = man["grid"]
+                grid = Grid(float(g["x0"]), float(g["y0"]), float(g["cell_size"]), int(g["rows"]),
+                            int(g["cols"]), g.get("crs"))
+                prior_map = _load_prior(path, man["prior"], grid)
+            else:
+                labels, heights = prior
+                prior_map = read_prior_map(labels, heights, cell_size=cfg.grid.cell_size)
         except (KeyError, TypeError, ValueError) as exc:
             raise FileFormatError(f"{what}: missing or malformed entry {exc}") from None
         except LandsiteError as exc:
@@ -201,7 +206,7 @@ class Recording:
                                       f"{line[:80]!r}")
             ev["_line"] = n
             events.append(ev)
-        return cls(path, cfg, prior, intrinsics, events, man.get("seed"), man.get("sensor"))
+        return cls(path, cfg, prior_map, intrinsics, events, man.get("seed"), man.get("sensor"))
 
     def frame(self, event: dict) -> Frame:
         """The Frame of a frame event (its images read from disk)."""
@@ -234,21 +239,14 @@ def _intrinsics(d: dict) -> Intrinsics:
 
 
 def _load_prior(root: Path, files: dict, grid: Grid) -> PriorMap:
-    """The recording's prior map (``.npy`` in grid order, or GeoTIFF) on ``grid``."""
-    labels, lgrid = read_raster(root / files["labels"], cell_size=grid.cell_size, x0=grid.x0, y0=grid.y0,
-                                crs=grid.crs)
-    if lgrid != grid:
-        raise FileFormatError(f"prior labels {files['labels']!r} lie on {lgrid}, the manifest's grid is "
+    """The recording's prior map (``.npy`` in grid order, or GeoTIFF), which must lie on ``grid``."""
+    heights = files.get("heights")
+    prior = read_prior_map(root / files["labels"], None if heights is None else root / heights,
+                           cell_size=grid.cell_size, x0=grid.x0, y0=grid.y0, crs=grid.crs)
+    if prior.grid != grid:
+        raise FileFormatError(f"prior labels {files['labels']!r} lie on {prior.grid}, the manifest's grid is "
                               f"{grid}")
-    label = check_label_array(labels, f"prior labels {files['labels']!r}")
-    if files.get("heights") is None:
-        return PriorMap(grid, label, np.zeros(grid.shape, np.float32))
-    heights, hgrid = read_raster(root / files["heights"], cell_size=grid.cell_size, x0=grid.x0, y0=grid.y0,
-                                 crs=grid.crs)
-    if hgrid != grid:
-        raise FileFormatError(f"prior heights {files['heights']!r} lie on {hgrid}, the manifest's grid is "
-                              f"{grid}")
-    return PriorMap(grid, label, check_heights(heights, grid.shape).astype(np.float32))
+    return prior
 
 
 def _read_rgb(path: Path) -> np.ndarray:
