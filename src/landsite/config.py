@@ -614,6 +614,8 @@ class MavlinkConfig(Section):
                                   "computer)", ge=1, le=255)
     target_system: int = param(1, "", "MAVLink system id of the autopilot", ge=1, le=255)
     target_component: int = param(1, "", "MAVLink component id of the autopilot", ge=0, le=255)
+    rate_hz: float = param(10.0, "Hz", "rate of the setpoint and landing-target stream (PX4's offboard "
+                           "mode needs at least 2 Hz); heartbeats go at 1 Hz", gt=0, le=100)
     origin_x: float | None = param(None, "m", "landsite x of the autopilot's local NED origin (unset: "
                                    "airsim.origin_x, else the area centre)")
     origin_y: float | None = param(None, "m", "landsite y of the autopilot's local NED origin (unset: "
