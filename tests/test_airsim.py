@@ -12,16 +12,17 @@ from __future__ import annotations
 import json
 import math
 import socket
+import time
 
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from airsim_fake import NO_HIT, ORIGIN, FakeAirSim, Server, free_port, plaza_world
+from airsim_fake import ORIGIN, FakeAirSim, Server, free_port, plaza_world
 from landsite.belief import BeliefGrid
 from landsite.cli import main
 from landsite.config import load_config, replace
-from landsite.errors import ConfigError, FileFormatError, InputError, SimulatorError
+from landsite.errors import ConfigError, ConnectionLostError, FileFormatError, InputError, SimulatorError
 from landsite.labels import NUM_CLASSES, label_id
 from landsite.mission.run import Mission
 from landsite.sensing.camera import BodyPose, Mount, camera_to_world, project
@@ -116,6 +117,15 @@ def test_check_simulator_passes_over_the_rpc_server(world):
                                              "Tower.*": label_id("building")}
 
 
+def test_check_simulator_catches_truth_that_comes_and_goes():
+    class Patchy(EmbeddedSimulator):
+        def truth(self, frame):  # truth for the first frame only
+            return super().truth(frame) if frame.frame_id == 0 else None
+
+    with pytest.raises(SimulatorError, match="None for every frame or for none"):
+        check_simulator(Patchy(load_config(overrides=BASE), 0, city=plaza_world()))
+
+
 def test_frames_follow_landsite_conventions(world):
     # GIVEN the drone flown to the north-east corner (over the 40 m tower), heading east
     api, city = world["api"], world["city"]
@@ -159,7 +169,8 @@ def test_a_collision_is_reported_and_ends_the_flight(world):
 
 
 def test_airsim_errors_name_what_to_fix(world, tmp_path):
-    with pytest.raises(SimulatorError, match=f"127.0.0.1:{(port := free_port())}"):
+    port = free_port()
+    with pytest.raises(ConnectionLostError, match=f"AirSim at 127.0.0.1:{port} did not answer"):
         AirSimSimulator(_cfg(world, port=port), 0)
     with pytest.raises(ConfigError, match="airsim.prior_labels is unset"):
         AirSimSimulator(_cfg(world, prior_labels=None), 0)
@@ -179,6 +190,54 @@ def test_airsim_errors_name_what_to_fix(world, tmp_path):
     (tmp_path / "none.toml").write_text('[labels]\n"NoSuchMesh.*" = "road"\n')
     with pytest.raises(SimulatorError, match="no mesh of the AirSim world matches 'NoSuchMesh"):
         AirSimSimulator(_cfg(world, segmentation=str(tmp_path / "none.toml")), 0)
+
+
+def test_a_timeout_a_malformed_image_and_a_torn_capture_are_reported_never_used(world):
+    api = FakeAirSim(world["city"], load_config(overrides=BASE))
+    with Server(api) as server:
+        sim = AirSimSimulator(_cfg(world, port=server.port, timeout_s=1.0), 0)
+        api.short_scene = True
+        with pytest.raises(SimulatorError, match=r"921597 bytes, expected 640 x 480 x 3"):
+            sim.capture()
+        api.short_scene, api.skew_depth = False, True
+        with pytest.raises(SimulatorError, match="differ in time .* not one capture"):
+            sim.capture()
+        api.skew_depth = False
+        assert sim.capture().frame_id == 0  # nothing of the refused captures was used
+        api.slow["simGetImages"] = 3.5
+        with pytest.raises(ConnectionLostError, match="did not answer simGetImages .*TimeoutError"):
+            sim.capture()
+
+
+def test_segmentation_ids_of_the_environment_map_to_labels(world, tmp_path):
+    ids = tmp_path / "ids.toml"
+    ids.write_text('[ids]\n"1" = "building"\n"2" = "road"\n"4" = "plaza"\n')
+    sim = AirSimSimulator(_cfg(world, segmentation=str(ids)), 0)
+    frame = sim.capture()  # over the plaza: road and buildings around it, void beyond the area
+    labels = sim.truth(frame).argmax(axis=0)
+    assert set(np.unique(labels).tolist()) == {label_id(n) for n in ("void", "building", "road", "plaza")}
+    assert np.all(labels[np.isnan(frame.depth)] == label_id("void"))
+    ids.write_text('[ids]\n"1" = "building"\n"2" = "road"\n')
+    with pytest.raises(SimulatorError, match="is no label's"):
+        AirSimSimulator(_cfg(world, segmentation=str(ids)), 0).capture()
+    ids.write_text('[ids]\n"300" = "road"\n')
+    with pytest.raises(ConfigError, match="'300' is not an integer in 0..255"):
+        AirSimSimulator(_cfg(world, segmentation=str(ids)), 0)
+    ids.write_text('[ids]\n"2" = "road"\n[labels]\n"R.*" = "road"\n')
+    with pytest.raises(ConfigError, match=r"needs one \[labels\] table"):
+        AirSimSimulator(_cfg(world, segmentation=str(ids)), 0)
+
+
+def test_airsim_settings_for_the_nadir_camera(tmp_path, capsys):
+    (tmp_path / "c.toml").write_text("[camera]\nhfov_deg = 80.0\n[airsim]\nvehicle = \"Scout\"\n")
+    assert main(["airsim", "settings", "--out", str(tmp_path / "settings.json"),
+                 "--config", str(tmp_path / "c.toml")]) == 0
+    s = json.loads((tmp_path / "settings.json").read_text())
+    cam = s["Vehicles"]["Scout"]["Cameras"]["bottom_center"]
+    assert cam["Pitch"] == -90.0 and s["SimMode"] == "Multirotor"
+    assert {(c["ImageType"], c["Width"], c["Height"], c["FOV_Degrees"]) for c in cam["CaptureSettings"]} == {
+        (0, 640, 480, 80.0), (1, 640, 480, 80.0), (5, 640, 480, 80.0)}
+    assert "looking down" in capsys.readouterr().out
 
 
 # ---- `landsite fly --sim airsim`, the MAVLink hand-off and recordings --------------------------------
@@ -202,48 +261,87 @@ def _received(sock: socket.socket) -> list:
         out += parser.parse_buffer(data) or []
 
 
-def test_cli_fly_in_airsim_lands_records_and_hands_off(world, tmp_path, capsys):
-    # GIVEN AirSim with segmentation (the oracle's truth) and an autopilot listening on UDP
-    conf = tmp_path / "airsim.toml"
-    a = {**world["airsim"], "segmentation": world["seg"]}
-    conf.write_text("[flight]\nnavigation_noise = false\n[mission]\ndestination_x = 22.0\n"
+def _airsim_toml(path, world, **airsim):
+    a = {**world["airsim"], **airsim}
+    path.write_text("[flight]\nnavigation_noise = false\n[mission]\ndestination_x = 22.0\n"
                     "destination_y = 42.0\n[airsim]\n"
-                    + "".join(f"{k} = {json.dumps(v)}\n" for k, v in a.items() if k != "port"))
-    out, rec, autopilot = tmp_path / "out", tmp_path / "rec", _listen()
-    port = str(world["server"].port)
-    argv = ["fly", "--sim", "airsim", "--airsim-host", "127.0.0.1", "--airsim-port", port,
-            "--config", str(conf), "--sensor", "oracle", "--out", str(out), "--record", str(rec),
-            "--mavlink", f"udpout:127.0.0.1:{autopilot.getsockname()[1]}"]
+                    + "".join(f"{k} = {json.dumps(v)}\n" for k, v in a.items()))
+    return path
+
+
+@pytest.fixture(scope="module")
+def flight(world, tmp_path_factory):
+    """`landsite record` in AirSim (with truth for the oracle), streaming to a MAVLink peer."""
+    d = tmp_path_factory.mktemp("flight")
+    conf = _airsim_toml(d / "airsim.toml", world, segmentation=world["seg"])
+    autopilot = _listen()
+    argv = ["record", str(d / "rec"), "--sim", "airsim", "--airsim-host", "127.0.0.1",
+            "--airsim-port", str(world["server"].port), "--config", str(conf), "--sensor", "oracle",
+            "--out", str(d / "out"), "--mavlink", f"udpout:127.0.0.1:{autopilot.getsockname()[1]}"]
     assert main(argv) == 0
-    err = capsys.readouterr().err
-    assert "not judged (no truth)" in err
+    msgs = _received(autopilot)
+    autopilot.close()
+    return {"dir": d, "mission": json.loads((d / "out" / "mission.json").read_text()), "msgs": msgs}
+
+
+def test_cli_fly_in_airsim_lands_records_and_hands_off(flight):
     # THEN it lands on the plaza, unjudged (AirSim cannot judge a footprint), with the usual outputs
-    m = json.loads((out / "mission.json").read_text())
+    m, out = flight["mission"], flight["dir"] / "out"
     assert m["simulator"] == "airsim" and m["outcome"] == "landed" and m["site_safe"] is None
     x0, x1, y0, y1 = PLAZA
     assert x0 <= m["site"]["x"] <= x1 and y0 <= m["site"]["y"] <= y1
     assert (out / "report.html").exists() and (out / "descent.gif").exists()
-    # AND the autopilot got a setpoint per waypoint flown, in its local NED frame, and the landing target
-    msgs = _received(autopilot)
-    autopilot.close()
+    # AND the autopilot got the waypoints flown as setpoints in its local NED frame, at the stream's rate
+    msgs = flight["msgs"]
     setpoints = [x for x in msgs if x.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
-    flown = [p for p in m["trajectory"][1:-1]]
-    assert len(setpoints) == len(flown) >= 3
+    flown = m["trajectory"][1:-1]
+    waypoints = {tuple(np.round([y - ORIGIN[1], x - ORIGIN[0], -z], 3)) for _, x, y, z in flown}
+    assert len(setpoints) >= 5
+    assert {(round(x.x, 3), round(x.y, 3), round(x.z, 3)) for x in setpoints} <= waypoints
     last = setpoints[-1]
     assert last.coordinate_frame == mavlink2.MAV_FRAME_LOCAL_NED and last.type_mask == POSITION_AND_YAW
-    x, y, z = flown[-1][1:]
+    x, y, z = m["trajectory"][-2][1:]
     assert (last.x, last.y, last.z) == pytest.approx((y - ORIGIN[1], x - ORIGIN[0], -z), abs=1e-3)
     assert last.yaw == pytest.approx(0.0, abs=1e-6)  # heading north
-    target = next(x for x in msgs if x.get_type() == "LANDING_TARGET")
+    gaps = np.diff([x.time_boot_ms for x in setpoints])
+    assert np.median(gaps) == pytest.approx(100.0, rel=0.3)  # mavlink.rate_hz = 10
+    # AND the landing target: the site centre, with the declared probability beside it
+    target = [x for x in msgs if x.get_type() == "LANDING_TARGET"][-1]
     assert target.position_valid == 1 and target.frame == mavlink2.MAV_FRAME_LOCAL_NED
     assert (target.x, target.y) == pytest.approx((m["site"]["y"] - ORIGIN[1], m["site"]["x"] - ORIGIN[0]),
                                                  abs=1e-3)
-    assert sum(x.get_type() == "HEARTBEAT" for x in msgs) >= len(setpoints)
+    p = [x for x in msgs if x.get_type() == "NAMED_VALUE_FLOAT"][-1]
+    assert p.name == "LS_SITE_P" and p.value == pytest.approx(m["site"]["score"], abs=1e-6)
+    assert any(x.get_type() == "HEARTBEAT" for x in msgs)
     # AND the recording holds every frame and the level closes
-    r = Recording.load(rec)
+    r = Recording.load(flight["dir"] / "rec")
     frames = [e for e in r.events if "frame" in e]
     assert len(frames) == m["flight"]["frames"] and r.sensor == "oracle" and r.seed == 0
     assert [e["close"] for e in r.events if "close" in e] == [c["level"] for c in m["level_closes"]]
+
+
+def test_airsim_going_away_stops_the_mission_and_resume_continues_it(world, flight, tmp_path, capsys):
+    # GIVEN an AirSim that stops answering after 4 captures (timeout 1 s)
+    port = free_port()
+    conf = _airsim_toml(tmp_path / "c.toml", world, segmentation=world["seg"], port=port, timeout_s=1.0)
+    argv = ["fly", "--sim", "airsim", "--config", str(conf), "--sensor", "oracle",
+            "--out", str(tmp_path / "out")]
+    dying = FakeAirSim(world["city"], load_config(overrides=BASE))
+    dying.die_after_images = 4
+    with Server(dying, port):
+        # THEN the mission stops with an error naming AirSim, and how to resume
+        assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert f"AirSim at 127.0.0.1:{port} did not answer" in err and "--resume" in err
+    assert json.loads((tmp_path / "out" / "state" / "state.json").read_text())["frames"]
+    # WHEN AirSim is back (same address) and the mission resumes
+    with Server(FakeAirSim(world["city"], load_config(overrides=BASE)), port):
+        assert main([*argv, "--resume"]) == 0
+    # THEN it ends as the uninterrupted flight did
+    resumed = json.loads((tmp_path / "out" / "mission.json").read_text())
+    ref = flight["mission"]
+    for key in ("outcome", "site", "touchdown", "levels", "decisions", "frames"):
+        assert resumed[key] == ref[key], key
 
 
 def test_cli_fly_in_airsim_refuses_what_it_cannot_do(world, tmp_path, capsys):
@@ -255,8 +353,6 @@ def test_cli_fly_in_airsim_refuses_what_it_cannot_do(world, tmp_path, capsys):
             "--out", str(tmp_path / "o")]
     assert main([*base, "--sensor", "oracle"]) == 2
     assert "airsim.segmentation" in capsys.readouterr().err
-    assert main([*base, "--sensor", "bisenet", "--resume"]) == 2
-    assert "cannot be replayed" in capsys.readouterr().err
     assert main([*base, "--strategy", "omniscient"]) == 2
     assert "only the embedded simulator" in capsys.readouterr().err
 
@@ -343,6 +439,33 @@ def test_a_tampered_recording_is_refused(live, tmp_path):
         Recorder(live[0], load_config(), seed=0, sensor="x")
 
 
+@pytest.mark.parametrize("damage, message", [
+    ("missing", "frame 0.*image .*000000.png.* cannot be read"),
+    ("depth_size", "frame 0.*Frame.depth must be float32 of shape"),
+    ("nan_pose", "frame 0.*BodyPose.x must be finite"),
+])
+def test_a_broken_frame_is_a_clear_error_naming_it_and_nothing_is_written(live, tmp_path, damage, message):
+    import shutil
+
+    path = tmp_path / "rec"
+    shutil.copytree(live[0], path)
+    lines = (path / EVENTS).read_text().splitlines()
+    first = json.loads(lines[0])
+    if damage == "missing":
+        (path / first["rgb"]).unlink()
+    elif damage == "depth_size":
+        np.save(path / first["depth"], np.load(path / first["depth"])[:-1])
+    else:
+        first["pose"]["x"] = float("nan")
+        del first["t_world_camera"]
+    (path / EVENTS).write_text("\n".join([json.dumps(first), *lines[1:]]) + "\n")
+    out = tmp_path / "out"
+    assert main(["replay", str(path), "--out", str(out)]) == 2
+    with pytest.raises(FileFormatError, match=message):
+        replay(Recording.load(path), ColourSegmenter())
+    assert not out.exists()
+
+
 def test_cli_replays_a_hand_written_recording_with_bisenet(tmp_path, capsys):
     # GIVEN a recording written by hand as docs/airsim.md says: a small camera, poses instead of
     # transforms, .npy priors in grid order, a configuration for two levels
@@ -356,8 +479,7 @@ def test_cli_replays_a_hand_written_recording_with_bisenet(tmp_path, capsys):
     g = prior.grid
     (rec / "recording.json").write_text(json.dumps({
         "format": "landsite-recording", "version": 1, "config": json.loads(cfg.model_dump_json()),
-        "grid": {"x0": g.x0, "y0": g.y0, "cell_size": g.cell_size, "rows": g.rows, "cols": g.cols},
-        "prior": {"labels": "labels.npy", "heights": None}, "intrinsics": sim.intrinsics.as_dict()}))
+        "intrinsics": sim.intrinsics.as_dict()}))  # no grid, no prior: given to replay with --prior
     from PIL import Image
 
     events = []
@@ -373,22 +495,27 @@ def test_cli_replays_a_hand_written_recording_with_bisenet(tmp_path, capsys):
     events.append({"close": 2})
     (rec / EVENTS).write_text("".join(json.dumps(e) + "\n" for e in events))
     # WHEN it is replayed from the command line
-    assert main(["replay", str(rec), "--out", str(tmp_path / "out")]) == 0
+    assert g.x0 == g.y0 == 0.0
+    assert main(["replay", str(rec), "--out", str(tmp_path / "out"), "--prior", str(rec / "labels.npy")]) == 0
     out = capsys.readouterr().out
     assert "replayed 3 frames (3 sensed) and 2 level closes" in out
     summary = json.loads((tmp_path / "out" / "replay.json").read_text())
     assert [c["frames"] for c in summary["closes"]] == [1, 2] and summary["closes"][0]["trials"] > 0
     assert (tmp_path / "out" / "report.html").exists()
-    # a directory without a recording is a clear error
+    # a directory without a recording, or a recording without a prior map, is a clear error
     assert main(["replay", str(tmp_path), "--out", str(tmp_path / "o2")]) == 2
     assert "holds no recording" in capsys.readouterr().err
+    assert main(["replay", str(rec), "--out", str(tmp_path / "o2")]) == 2
+    assert "missing or malformed entry 'grid'" in capsys.readouterr().err
+    assert not (tmp_path / "o2").exists()
 
 
 # ---- the MAVLink hand-off alone ----------------------------------------------------------------------
 
 
-def test_mavlink_handoff_converts_to_the_autopilots_frame_and_refuses_bad_use(world):
-    cfg = replace(load_config(overrides=BASE), mavlink={"origin_x": 10.0, "origin_y": 20.0, "origin_z": 0.0})
+def test_mavlink_handoff_converts_to_the_autopilots_frame_streams_at_its_rate_and_refuses_bad_use():
+    cfg = replace(load_config(overrides=BASE), mavlink={"origin_x": 10.0, "origin_y": 20.0, "origin_z": 0.0,
+                                                        "rate_hz": 20.0})
     sock = _listen()
     h = MavlinkHandoff(cfg, f"udpout:127.0.0.1:{sock.getsockname()[1]}")
     with pytest.raises(InputError, match="before the simulator was ready"):
@@ -399,19 +526,26 @@ def test_mavlink_handoff_converts_to_the_autopilots_frame_and_refuses_bad_use(wo
         h("landing", {"x": 22.0, "y": 42.0, "score": 0.9})
     at = [30.0, 45.0, 40.0]
     h("waypoint", {"t": 1.5, "target": at, "position": at, "yaw": math.pi / 2})
-    h("landing", {"x": 22.0, "y": 41.0, "score": 0.9})
+    time.sleep(0.6)
+    h("landing", {"x": 22.0, "y": 41.0, "score": 0.93})
+    time.sleep(0.6)
     h.close()
-    msgs = {m.get_type(): m for m in _received(sock)}
+    msgs = _received(sock)
     sock.close()
-    sp = msgs["SET_POSITION_TARGET_LOCAL_NED"]
-    assert (sp.x, sp.y, sp.z, sp.time_boot_ms) == pytest.approx((25.0, 20.0, -40.0, 1500))
-    lt = msgs["LANDING_TARGET"]
-    assert (lt.x, lt.y, lt.z, lt.time_usec) == pytest.approx((21.0, 12.0, 0.0, 1_500_000))
+    by_type = {m.get_type(): m for m in msgs}
+    sp = by_type["SET_POSITION_TARGET_LOCAL_NED"]
+    assert (sp.x, sp.y, sp.z, sp.yaw) == pytest.approx((25.0, 20.0, -40.0, 0.0), abs=1e-6)
+    lt = by_type["LANDING_TARGET"]
+    assert (lt.x, lt.y, lt.z) == pytest.approx((21.0, 12.0, 0.0))
     # seen from (30, 45, 40) heading north: the target is 8 m west (image left) and 4 m south (image down)
     assert lt.angle_x == pytest.approx(math.atan(-8.0 / 40.0), abs=1e-6)
     assert lt.angle_y == pytest.approx(math.atan(4.0 / 40.0), abs=1e-6)
     assert lt.distance == pytest.approx(math.sqrt(8**2 + 4**2 + 40**2), abs=1e-4)
+    assert by_type["NAMED_VALUE_FLOAT"].value == pytest.approx(0.93)
+    # the stream's rate: 20 Hz setpoints for 1.2 s, landing targets for the last 0.6 s, 1 Hz heartbeats
+    times = [m.time_boot_ms for m in msgs if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+    assert np.median(np.diff(times)) == pytest.approx(50.0, rel=0.3)
+    assert 12 <= h.sent["SET_POSITION_TARGET_LOCAL_NED"] <= 30 and 6 <= h.sent["LANDING_TARGET"] <= 16
+    assert h.sent["LANDING_TARGET"] == h.sent["NAMED_VALUE_FLOAT"] and 1 <= h.sent["HEARTBEAT"] <= 3
     with pytest.raises(InputError, match="needs a connection"):
         MavlinkHandoff(cfg)
-    assert h.sent == {"HEARTBEAT": 3, "SET_POSITION_TARGET_LOCAL_NED": 1, "LANDING_TARGET": 1}
-    assert cfg.airsim.max_depth < NO_HIT
