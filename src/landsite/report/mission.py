@@ -204,14 +204,19 @@ def _grid_table(header: list[str], rows: list[list]) -> str:
     return f"<table><tr>{head}</tr>{body}</table>"
 
 
+def figure_html(figures: dict[str, bytes], name: str, caption: str) -> str:
+    """The HTML figure of PNG ``figures[name]`` inlined as base64 with ``caption`` ("" without it)."""
+    if name not in figures:
+        return ""
+    b64 = base64.b64encode(figures[name]).decode("ascii")
+    return (f'<figure><img alt="{html.escape(name)}" src="data:image/png;base64,{b64}">'
+            f"<figcaption>{html.escape(caption)}</figcaption></figure>")
+
+
 def render_html(record: dict, figures: dict[str, bytes]) -> str:
     """The report page: figures inlined as base64 PNG, and the numbers."""
     def img(name: str, caption: str) -> str:
-        if name not in figures:
-            return ""
-        b64 = base64.b64encode(figures[name]).decode("ascii")
-        return (f'<figure><img alt="{html.escape(name)}" src="data:image/png;base64,{b64}">'
-                f"<figcaption>{html.escape(caption)}</figcaption></figure>")
+        return figure_html(figures, name, caption)
 
     fl, cs = record.get("flight", {}), record.get("compute_s", {})
     site = record.get("site") or {}

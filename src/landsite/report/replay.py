@@ -7,13 +7,12 @@ replay's belief maps and the recording's frames.
 
 from __future__ import annotations
 
-import base64
 import html
 import os
 from pathlib import Path
 
 from landsite.files import write_text_atomic
-from landsite.report.mission import mission_figures
+from landsite.report.mission import figure_html, mission_figures
 
 
 def replay_figures(result, recording) -> dict[str, bytes]:
@@ -35,11 +34,7 @@ def write_replay_report(path: str | os.PathLike, result, recording) -> Path:
     figs = replay_figures(result, recording)
 
     def img(name: str, caption: str) -> str:
-        if name not in figs:
-            return ""
-        b64 = base64.b64encode(figs[name]).decode("ascii")
-        return (f'<figure><img alt="{name}" src="data:image/png;base64,{b64}">'
-                f"<figcaption>{html.escape(caption)}</figcaption></figure>")
+        return figure_html(figs, name, caption)
 
     rows = "".join(f"<tr><td>{n + 1}</td><td>{c['level']}</td><td>{c['altitude_m']:g}</td><td>{c['frames']}"
                    f"</td><td>{c['trials']}</td><td>{c['successes']}</td></tr>"
