@@ -650,8 +650,7 @@ def _add_replay(sub) -> None:
               f"closes of {args.recording}")
         for c in result.closes:
             print(f"  level {c['level']} ({c['altitude_m']:g} m): {c['frames']} frames, {c['trials']} "
-                  f"trials, "
-                  f"{c['successes']} successes")
+                  f"trials, {c['successes']} successes")
         print("wrote " + ", ".join(str(v) for v in paths.values()))
         return 0
 

@@ -176,8 +176,6 @@ class AirSimSimulator:
         ``camera``, ``grid`` and ``flight`` are used.
     seed : int
         The first mission's seed (``reset(seed)`` is called: the drone takes off).
-    client : object, optional
-        A ready ``cosysairsim.MultirotorClient`` (default: one for ``airsim.host``, ``airsim.port``).
 
     Attributes
     ----------
@@ -187,7 +185,7 @@ class AirSimSimulator:
     address : str, ``host:port`` of the server
     """
 
-    def __init__(self, cfg: Config, seed: int = 0, *, client=None) -> None:
+    def __init__(self, cfg: Config, seed: int = 0) -> None:
         if not isinstance(cfg, Config):
             raise InputError(f"cfg must be a landsite Config, got {type(cfg).__name__}")
         self.cfg = cfg
@@ -201,8 +199,7 @@ class AirSimSimulator:
         self._mapping = None if ac.segmentation is None else load_segmentation_mapping(ac.segmentation)
         cam = cfg.camera
         self.intrinsics = Intrinsics.from_hfov(cam.width, cam.height, math.radians(cam.hfov_deg))
-        self._client = (airsim.MultirotorClient(ac.host, ac.port, timeout_value=ac.timeout_s)
-                        if client is None else client)
+        self._client = airsim.MultirotorClient(ac.host, ac.port, timeout_value=ac.timeout_s)
         if not self._call("ping", self._client.ping):
             raise SimulatorError(f"AirSim at {self.address} did not answer ping")
         fov = float(self._call("simGetCameraInfo", self._client.simGetCameraInfo, ac.camera,
@@ -236,7 +233,7 @@ class AirSimSimulator:
         return self._call(what, lambda: fn(*args).get())
 
     def _state(self):
-        """Mission clock (s) and navigation position (ENU, m) from AirSim's state estimate."""
+        """AirSim's multirotor state, and the navigation position (ENU, m) of its state estimate."""
         st = self._call("getMultirotorState", self._client.getMultirotorState, self.cfg.airsim.vehicle)
         k = st.kinematics_estimated
         return st, self.ned.to_enu(_vector(k.position))
@@ -480,10 +477,6 @@ class AirSimSimulator:
     def cells_truth(self, cells, timestamp: float) -> None:
         """TRUTH: None -- AirSim cannot judge belief-grid cells."""
         return None
-
-    def close(self) -> None:
-        """Close the connection to AirSim."""
-        self._client.client.close()
 
 
 def _vector(v) -> np.ndarray:
