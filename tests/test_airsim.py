@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import math
 import socket
+import threading
 import time
 
 import numpy as np
@@ -243,22 +244,34 @@ def test_airsim_settings_for_the_nadir_camera(tmp_path, capsys):
 # ---- `landsite fly --sim airsim`, the MAVLink hand-off and recordings --------------------------------
 
 
-def _listen() -> socket.socket:
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sock.bind(("127.0.0.1", 0))
-    sock.settimeout(0.2)
-    return sock
+class Autopilot:
+    """A MAVLink peer on 127.0.0.1 (a free UDP port) that reads while the mission flies, so that no
+    datagram is dropped from a full socket buffer; :meth:`stop` returns the parsed messages."""
 
+    def __init__(self) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.1)
+        self.port = self.sock.getsockname()[1]
+        self.data: list[bytes] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._read, daemon=True)
+        self._thread.start()
 
-def _received(sock: socket.socket) -> list:
-    parser = mavlink2.MAVLink(None)
-    out = []
-    while True:
-        try:
-            data = sock.recv(65536)
-        except TimeoutError:
-            return out
-        out += parser.parse_buffer(data) or []
+    def _read(self) -> None:
+        while not self._stop.is_set():
+            try:
+                self.data.append(self.sock.recv(65536))
+            except TimeoutError:
+                continue
+
+    def stop(self) -> list:
+        time.sleep(0.2)  # the last datagrams in flight
+        self._stop.set()
+        self._thread.join()
+        self.sock.close()
+        parser = mavlink2.MAVLink(None)
+        return [m for d in self.data for m in parser.parse_buffer(d) or []]
 
 
 def _airsim_toml(path, world, **airsim):
@@ -274,13 +287,12 @@ def flight(world, tmp_path_factory):
     """`landsite record` in AirSim (with truth for the oracle), streaming to a MAVLink peer."""
     d = tmp_path_factory.mktemp("flight")
     conf = _airsim_toml(d / "airsim.toml", world, segmentation=world["seg"])
-    autopilot = _listen()
+    autopilot = Autopilot()
     argv = ["record", str(d / "rec"), "--sim", "airsim", "--airsim-host", "127.0.0.1",
             "--airsim-port", str(world["server"].port), "--config", str(conf), "--sensor", "oracle",
-            "--out", str(d / "out"), "--mavlink", f"udpout:127.0.0.1:{autopilot.getsockname()[1]}"]
+            "--out", str(d / "out"), "--mavlink", f"udpout:127.0.0.1:{autopilot.port}"]
     assert main(argv) == 0
-    msgs = _received(autopilot)
-    autopilot.close()
+    msgs = autopilot.stop()
     return {"dir": d, "mission": json.loads((d / "out" / "mission.json").read_text()), "msgs": msgs}
 
 
@@ -516,8 +528,8 @@ def test_cli_replays_a_hand_written_recording_with_bisenet(tmp_path, capsys):
 def test_mavlink_handoff_converts_to_the_autopilots_frame_streams_at_its_rate_and_refuses_bad_use():
     cfg = replace(load_config(overrides=BASE), mavlink={"origin_x": 10.0, "origin_y": 20.0, "origin_z": 0.0,
                                                         "rate_hz": 20.0})
-    sock = _listen()
-    h = MavlinkHandoff(cfg, f"udpout:127.0.0.1:{sock.getsockname()[1]}")
+    autopilot = Autopilot()
+    h = MavlinkHandoff(cfg, f"udpout:127.0.0.1:{autopilot.port}")
     with pytest.raises(InputError, match="before the simulator was ready"):
         h("waypoint", {"t": 0.0, "target": [0.0, 0.0, 50.0], "position": [0.0, 0.0, 50.0], "yaw": 0.0})
     sim = EmbeddedSimulator(cfg, 0, city=plaza_world())
@@ -530,8 +542,7 @@ def test_mavlink_handoff_converts_to_the_autopilots_frame_streams_at_its_rate_an
     h("landing", {"x": 22.0, "y": 41.0, "score": 0.93})
     time.sleep(0.6)
     h.close()
-    msgs = _received(sock)
-    sock.close()
+    msgs = autopilot.stop()
     by_type = {m.get_type(): m for m in msgs}
     sp = by_type["SET_POSITION_TARGET_LOCAL_NED"]
     assert (sp.x, sp.y, sp.z, sp.yaw) == pytest.approx((25.0, 20.0, -40.0, 0.0), abs=1e-6)
