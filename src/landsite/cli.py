@@ -393,22 +393,8 @@ def _add_capture(sub) -> None:
     p.set_defaults(func=run)
 
 
-def _add_fly(sub) -> None:
-    from landsite.experiments.strategies import STRATEGIES
-
-    p = sub.add_parser(
-        "fly",
-        help="fly a landing mission over the embedded city (the main job)",
-        description="Fly the multi-resolution descent over the procedural city of a seed: survey "
-                    "the search region from the highest level, keep the still-feasible cells level "
-                    "by level, confirm a k x k site at the lowest level, hover over it to check "
-                    "again, and land. Writes mission.json (outcome, site, truth at the true "
-                    "touchdown and on the declared site, per-level numbers, costs, compute time per "
-                    "stage, the decision log), report.html (self-contained) and descent.gif into "
-                    "--out; the mission state is saved after every frame under --out/state, so an "
-                    "interrupted mission continues with --resume. --strategy flies one of the "
-                    "evaluation's other strategies instead.",
-    )
+def _fly_arguments(p, strategies) -> None:
+    """The arguments of `landsite fly` (and `landsite record`)."""
     p.add_argument("--seed", type=int, default=0, help="city and mission seed (default 0)")
     p.add_argument("--config", type=Path, metavar="FILE", help="TOML file overlaid on the defaults")
     p.add_argument("--sensor", choices=("bisenet", "oracle"), default=None,
@@ -417,21 +403,66 @@ def _add_fly(sub) -> None:
     p.add_argument("--belief", choices=("gbd", "binomial"), default=None,
                    help="belief model (default: mission.belief of the configuration, gbd; binomial is "
                         "the paper's conjugate update)")
-    p.add_argument("--strategy", choices=tuple(STRATEGIES), default="ours",
+    p.add_argument("--strategy", choices=tuple(strategies), default="ours",
                    help="flight computer: " + "; ".join(f"{s.name}: {s.summary}"
-                                                        for s in STRATEGIES.values()))
+                                                        for s in strategies.values()))
     p.add_argument("--out", type=Path, default=Path("out/fly"), metavar="DIR",
                    help="output directory (default out/fly)")
     p.add_argument("--resume", action="store_true",
                    help="continue the mission saved in --out/state (same seed, sensor, belief, config)")
+    p.add_argument("--sim", choices=("embedded", "airsim"), default="embedded",
+                   help="where to fly: the embedded procedural city (default) or a running AirSim")
+    p.add_argument("--airsim-host", metavar="HOST", help="AirSim RPC server address (airsim.host)")
+    p.add_argument("--airsim-port", type=int, metavar="PORT", help="AirSim RPC port (airsim.port)")
+    p.add_argument("--mavlink", metavar="CONNECTION",
+                   help="stream the waypoints and the landing target to an autopilot, e.g. "
+                        "udpout:127.0.0.1:14540 (mavlink.connection)")
+
+
+def _add_fly(sub) -> None:
+    from landsite.experiments.strategies import STRATEGIES
+
+    fly = sub.add_parser(
+        "fly",
+        help="fly a landing mission over the embedded city or in AirSim (the main job)",
+        description="Fly the multi-resolution descent over the procedural city of a seed: survey "
+                    "the search region from the highest level, keep the still-feasible cells level "
+                    "by level, confirm a k x k site at the lowest level, hover over it to check "
+                    "again, and land. Writes mission.json (outcome, site, truth at the true "
+                    "touchdown and on the declared site, per-level numbers, costs, compute time per "
+                    "stage, the decision log), report.html (self-contained) and descent.gif into "
+                    "--out; the mission state is saved after every frame under --out/state, so an "
+                    "interrupted mission continues with --resume. --strategy flies one of the "
+                    "evaluation's other strategies instead. --sim airsim flies in a running AirSim "
+                    "(the [airsim] section: prior rasters, origin, camera); --record DIR writes what "
+                    "the sensing pipeline saw for `landsite replay`; --mavlink streams the setpoints "
+                    "and the landing target to an autopilot (docs/airsim.md).",
+    )
+    fly.add_argument("--record", type=Path, metavar="DIR",
+                     help="write a recording of the flight (frames, level closes) into this new directory")
+    record = sub.add_parser(
+        "record",
+        help="fly a mission and record what its sensing pipeline saw (for landsite replay)",
+        description="`landsite fly --record DIR`: fly the mission (every option of `landsite fly`, in "
+                    "any simulator) and write its frames (rgb, depth, camera-to-world transform, "
+                    "intrinsics, timestamp, altitude, level) and level closes into DIR, the folder "
+                    "format of docs/airsim.md that `landsite replay` reads.",
+    )
+    record.add_argument("record", type=Path, metavar="DIR", help="the new recording's directory")
+    for p in (fly, record):
+        _fly_arguments(p, STRATEGIES)
 
     def run(args) -> int:
         from rich.console import Console
 
-        from landsite.config import load_config
+        from landsite.config import load_config, replace
+        from landsite.errors import ConnectionLostError
         from landsite.experiments.missions import fly_mission
 
         cfg = load_config(args.config)
+        given = {"host": args.airsim_host, "port": args.airsim_port}
+        if any(v is not None for v in given.values()):
+            cfg = replace(cfg, airsim={k: v for k, v in given.items() if v is not None})
         console = Console(stderr=True, soft_wrap=True)
 
         def progress(event: str, info: dict) -> None:
@@ -465,20 +496,26 @@ def _add_fly(sub) -> None:
         try:
             record = fly_mission(cfg, args.seed, sensor=args.sensor, belief=args.belief,
                                  strategy=args.strategy, out=args.out, progress=progress,
-                                 resume=args.resume)
-        except KeyboardInterrupt:
-            console.print(f"[red]interrupted[/]: the mission state is saved in {args.out / 'state'}; "
+                                 resume=args.resume, simulator=args.sim, recording=args.record,
+                                 mavlink=args.mavlink)
+        except (KeyboardInterrupt, ConnectionLostError) as exc:
+            why = "interrupted" if isinstance(exc, KeyboardInterrupt) else "the simulator went away"
+            console.print(f"[red]{why}[/]: the mission state is saved in {args.out / 'state'}; "
                           f"continue with: landsite fly --seed {args.seed} --out {args.out} --resume"
                           + (f" --config {args.config}" if args.config else "")
                           + (f" --sensor {args.sensor}" if args.sensor else "")
                           + (f" --belief {args.belief}" if args.belief else "")
-                          + (f" --strategy {args.strategy}" if args.strategy != "ours" else ""))
+                          + (f" --strategy {args.strategy}" if args.strategy != "ours" else "")
+                          + (f" --sim {args.sim}" if args.sim != "embedded" else "")
+                          + (f" --airsim-host {args.airsim_host}" if args.airsim_host else "")
+                          + (f" --airsim-port {args.airsim_port}" if args.airsim_port else ""))
             raise
         site, td, fl = record["site"], record["touchdown"], record["flight"]
         score = "" if site is None or site.get("score") is None else f", score {site['score']:.3f}"
+        verdict = {True: "SAFE", False: "UNSAFE", None: "not judged (no truth)"}
         console.print(f"[bold]outcome: {record['outcome']}[/]"
                       + (f", site ({site['x']:.1f}, {site['y']:.1f}) m{score}" if site else "")
-                      + (f", truth at touchdown: {'SAFE' if td['site_safe'] else 'UNSAFE'}"
+                      + (f", truth at touchdown: {verdict[td['site_safe']]}"
                          f" (error {td['error_m']:.2f} m)" if td else "")
                       + (f"; declared site {record['site_cells_safe']}/{len(site['cells'])} cells truly safe"
                          if record.get("site_cells_safe") is not None else ""))
@@ -489,7 +526,8 @@ def _add_fly(sub) -> None:
         console.print("wrote " + ", ".join(record["outputs"].values()))
         return 0
 
-    p.set_defaults(func=run)
+    for p in (fly, record):
+        p.set_defaults(func=run)
 
 
 def _add_evaluate(sub) -> None:
@@ -571,9 +609,87 @@ def _add_evaluate(sub) -> None:
     p.set_defaults(func=run)
 
 
+def _add_replay(sub) -> None:
+    p = sub.add_parser(
+        "replay",
+        help="rebuild a recorded flight's belief maps, with no simulator",
+        description="Feed the frames and level closes of a recording (`landsite fly --record`, or one "
+                    "written by hand from a real flight: docs/airsim.md) through the sensing pipeline "
+                    "with BiSeNet, and write the belief grid (belief.npz), Pr(K > kappa) after each "
+                    "level close (level_maps.npz), replay.json and report.html into --out. With the "
+                    "live flight's segmenter the maps are the live mission's, bit for bit.",
+    )
+    p.add_argument("recording", type=Path, metavar="RECORDING", help="the recording's directory")
+    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")
+    p.add_argument("--config", type=Path, metavar="FILE",
+                   help="TOML file overlaid on the defaults, instead of the recording's configuration")
+    p.add_argument("--prior", type=Path, metavar="LABELS",
+                   help="the operator's label raster (GeoTIFF, or .npy in grid order) instead of the "
+                        "recording's prior map")
+    p.add_argument("--dsm", type=Path, metavar="DSM", help="surface heights (m) on the --prior grid")
+
+    def run(args) -> int:
+        from landsite.config import load_config
+        from landsite.errors import InputError
+        from landsite.experiments.missions import make_segmenter
+        from landsite.sim.recording import Recording, replay, write_replay
+
+        if args.dsm is not None and args.prior is None:
+            raise InputError("--dsm needs --prior (the label raster it belongs to)")
+        rec = Recording.load(args.recording, None if args.config is None else load_config(args.config),
+                             None if args.prior is None else (args.prior, args.dsm))
+        segmenter = make_segmenter("bisenet", None, rec.cfg, rec.seed or 0)
+
+        def tick(done: int, total: int) -> None:
+            if done == total or done % 25 == 0:
+                print(f"  {done}/{total} events", file=sys.stderr, flush=True)
+
+        result = replay(rec, segmenter, progress=tick)
+        paths = write_replay(result, rec, args.out)
+        print(f"replayed {result.frames} frames ({result.sensed} sensed) and {len(result.closes)} level "
+              f"closes of {args.recording}")
+        for c in result.closes:
+            print(f"  level {c['level']} ({c['altitude_m']:g} m): {c['frames']} frames, {c['trials']} "
+                  f"trials, {c['successes']} successes")
+        print("wrote " + ", ".join(str(v) for v in paths.values()))
+        return 0
+
+    p.set_defaults(func=run)
+
+
+def _add_airsim(sub) -> None:
+    p = sub.add_parser(
+        "airsim",
+        help="AirSim helpers: write a settings.json for landsite's nadir camera",
+        description="`landsite airsim settings --out FILE` writes an AirSim settings.json: a "
+                    "SimpleFlight multirotor whose downward camera (airsim.camera, pitch -90 deg) has "
+                    "the [camera] section's image size and field of view for the Scene, DepthPlanar "
+                    "and Segmentation images that `landsite fly --sim airsim` asks for.",
+    )
+    what = p.add_subparsers(dest="what", metavar="WHAT", required=True)
+    s = what.add_parser("settings", help="write settings.json for the nadir camera")
+    s.add_argument("--out", type=Path, required=True, metavar="FILE", help="settings.json to write")
+    s.add_argument("--config", type=Path, metavar="FILE", help="TOML file overlaid on the defaults")
+
+    def run(args) -> int:
+        from landsite.config import load_config
+        from landsite.files import write_json_atomic
+        from landsite.sim.airsim import settings
+
+        cfg = load_config(args.config)
+        path = write_json_atomic(args.out, settings(cfg))
+        cam = cfg.camera
+        print(f"wrote {path}: camera {cfg.airsim.camera!r} looking down, {cam.width} x {cam.height} px, "
+              f"FOV {cam.hfov_deg:g} deg (Scene, DepthPlanar, Segmentation); copy it to "
+              "~/Documents/AirSim/settings.json")
+        return 0
+
+    s.set_defaults(func=run)
+
+
 #: Every subcommand, in the order ``--help`` lists them.
 COMMANDS = [_add_config, _add_prior, _add_dataset, _add_train_segmenter, _add_city, _add_capture,
-            _add_fly, _add_evaluate]
+            _add_fly, _add_replay, _add_airsim, _add_evaluate]
 
 
 def build_parser() -> argparse.ArgumentParser:
