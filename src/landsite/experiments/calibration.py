@@ -21,7 +21,6 @@ and above.
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -35,6 +34,47 @@ SEED_START = 50000
 VIEW_FIELDS = {"seed": np.int64, "level": np.int16, "frame": np.int32, "time_s": np.float32,
                "cell": np.int64, "prior_label": np.uint8, "surface": np.bool_, "clear": np.bool_,
                "n_pc": np.int32, "n_p": np.int32, "outcome": np.bool_, "best": np.bool_}
+
+
+#: Offsets (m) of the touchdown points judged around each site's centre: a 5 x 5 lattice 1 m apart,
+#: so that a navigation error of any spread can be weighed in afterwards.
+TOUCHDOWN_OFFSETS = np.array([(dx, dy) for dy in (-2.0, -1.0, 0.0, 1.0, 2.0)
+                              for dx in (-2.0, -1.0, 0.0, 1.0, 2.0)])
+#: Prior labels of the cells a site may be made of (the planner never considers others).
+SITE_LABELS = ("sidewalk", "plaza", "grass")
+
+
+@dataclass(frozen=True)
+class SiteTable:
+    """Every k x k site of landable prior cells in the region, with the truth of a touchdown near it.
+
+    Attributes
+    ----------
+    seed, i0, j0 : (n,) int
+        The city and the site's south-west cell.
+    touchdown_safe : (n, 25) bool
+        :func:`landsite.world.truth.footprint_truth` of a touchdown at the site's centre plus each
+        of :data:`TOUCHDOWN_OFFSETS`, as the world was at the end of the flight.
+    k : int
+    """
+
+    seed: np.ndarray
+    i0: np.ndarray
+    j0: np.ndarray
+    touchdown_safe: np.ndarray
+    k: int
+
+    def __len__(self) -> int:
+        return int(self.seed.size)
+
+    @classmethod
+    def concat(cls, tables: list[SiteTable]) -> SiteTable:
+        """One table of several (same k)."""
+        if not tables or any(t.k != tables[0].k for t in tables):
+            raise InputError("site tables to join must be non-empty and of one site size")
+        return cls(*(np.concatenate([getattr(t, f) for t in tables]) for f in ("seed", "i0", "j0",
+                                                                               "touchdown_safe")),
+                   tables[0].k)
 
 
 @dataclass(frozen=True)
@@ -91,8 +131,9 @@ def lattice(region: tuple[float, float, float, float], spacing: tuple[float, flo
 
 
 def collect_city(cfg, seed: int, sensor: str, *, region_m: float = 240.0,
-                 progress: Callable[[str, dict], None] | None = None) -> ViewTable:
-    """Every counted view of one calibration city at every level of ``cfg`` (see the module docstring).
+                 progress: Callable[[str, dict], None] | None = None) -> tuple[ViewTable, SiteTable]:
+    """Every counted view of one calibration city at every level of ``cfg`` (see the module docstring),
+    and the truth of touchdowns around every site of its region (:class:`SiteTable`).
 
     Parameters
     ----------
@@ -176,7 +217,31 @@ def collect_city(cfg, seed: int, sensor: str, *, region_m: float = 240.0,
         levels.append(table)
     cols = {k: (np.concatenate([t[k] for t in levels]) if levels else np.zeros(0)).astype(dtype)
             for k, dtype in VIEW_FIELDS.items()}
-    return ViewTable(cols, ledger.altitudes)
+    return ViewTable(cols, ledger.altitudes), _sites(sim, cfg, seed, region, labels)
+
+
+def _sites(sim, cfg, seed: int, region, labels: np.ndarray) -> SiteTable:
+    """TRUTH of touchdowns at and around every site of landable prior cells inside ``region``, as the
+    world is now (after the last capture)."""
+    from landsite.labels import BY_NAME
+    from landsite.mission.geometry import site_cells
+    from landsite.mission.sites import block_all
+    from landsite.world.truth import footprint_truth
+
+    g = sim.grid
+    k = site_cells(cfg.flight.drone_radius, cfg.mission.clearance_margin, g.cell_size)
+    landable = np.isin(labels.reshape(g.shape), [BY_NAME[n].id for n in SITE_LABELS])
+    x0, x1, y0, y1 = region
+    cx, cy = g.centres()
+    landable &= (cx >= x0) & (cx < x1) & (cy >= y0) & (cy < y1)
+    i0, j0 = np.nonzero(block_all(landable, k))
+    xs, ys = g.cell_centre(i0 + (k - 1) / 2.0, j0 + (k - 1) / 2.0)
+    safe = np.zeros((i0.size, len(TOUCHDOWN_OFFSETS)), dtype=bool)
+    r = cfg.flight.drone_radius
+    for n, (x, y) in enumerate(zip(np.atleast_1d(xs), np.atleast_1d(ys), strict=True)):
+        for m, (dx, dy) in enumerate(TOUCHDOWN_OFFSETS):
+            safe[n, m] = footprint_truth(sim.city, float(x + dx), float(y + dy), r, cfg.truth).safe
+    return SiteTable(np.full(i0.size, seed), i0, j0, safe, k)
 
 
 def _truth(sim, cells: np.ndarray, cfg) -> tuple[np.ndarray, np.ndarray]:
@@ -195,17 +260,28 @@ def _truth(sim, cells: np.ndarray, cfg) -> tuple[np.ndarray, np.ndarray]:
     return (t.landable & t.no_transient & t.flat)[ii, jj], t.clear[ii, jj]
 
 
-def collect(cfg, seeds, sensor: str, *, region_m: float = 240.0,
-            progress: Callable[[str, dict], None] | None = None) -> ViewTable:
-    """:func:`collect_city` over several cities, joined."""
-    t0 = time.perf_counter()
-    tables = []
-    for k, seed in enumerate(seeds):
-        tables.append(collect_city(cfg, int(seed), sensor, region_m=region_m, progress=progress))
-        if progress is not None:
-            progress("city", {"seed": int(seed), "done": k + 1, "total": len(seeds),
-                              "views": len(tables[-1]), "elapsed_s": time.perf_counter() - t0})
-    return ViewTable.concat(tables)
+def save_city(path, views: ViewTable, sites: SiteTable) -> None:
+    """Write one city's calibration data (``.npz``, no pickle) atomically."""
+    from landsite.files import atomic_path
+
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        np.savez_compressed(fh, altitudes=np.array(views.altitudes), k=np.array(sites.k),
+                            **views.columns, **{f"site_{f}": getattr(sites, f)
+                                                for f in ("seed", "i0", "j0", "touchdown_safe")})
+
+
+def load_city(path) -> tuple[ViewTable, SiteTable]:
+    """Read one city's calibration data written by :func:`save_city`."""
+    from landsite.errors import FileFormatError
+
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            views = ViewTable({k: z[k] for k in VIEW_FIELDS}, tuple(float(a) for a in z["altitudes"]))
+            sites = SiteTable(*(z[f"site_{f}"] for f in ("seed", "i0", "j0", "touchdown_safe")), int(z["k"]))
+    except (OSError, ValueError, KeyError, EOFError) as exc:
+        raise FileFormatError(f"calibration data {str(path)!r} is unreadable ({exc}); delete it to "
+                              "collect that city again") from None
+    return views, sites
 
 
 def histories(table: ViewTable):
