@@ -18,6 +18,7 @@ from landsite.errors import ConfigError, FileFormatError, InputError
 from landsite.grid import Grid
 from landsite.labels import LANDABLE, NUM_CLASSES, TRANSIENT, label_id
 from landsite.world import city as city_mod
+from landsite.world.cache import CacheRebuilt
 from landsite.world.city import City, generate_city, load_city, read_city, save_city
 from landsite.world.prior_map import PAVEMENT, majority_labels, operator_prior_map, stale_statistics
 from landsite.world.transients import KIND_PERSON
@@ -357,7 +358,7 @@ def test_cache_round_trip_is_exact(tmp_path, monkeypatch):
     cfg = small_cfg()
     # GIVEN an empty cache WHEN a city is loaded THEN it is generated and written
     first = load_city(7, cfg, cache_dir=tmp_path)
-    files = list(tmp_path.glob("city-7-*.npz"))
+    files = list(tmp_path.glob("city-*-7-*.npz"))
     assert len(files) == 1
     # WHEN it is loaded again THEN it comes from the file (generation is not called), identical
     monkeypatch.setattr(city_mod, "generate_city", lambda *a, **k: pytest.fail("regenerated"))
@@ -399,7 +400,8 @@ def test_corrupt_cache_is_regenerated_and_bad_files_are_clear_errors(tmp_path):
     path = city_mod.cache_path(7, cfg, tmp_path)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_bytes(b"not a zip file")
-    c = load_city(7, cfg, cache_dir=tmp_path)
+    with pytest.warns(CacheRebuilt, match="is built again: .* is unreadable"):
+        c = load_city(7, cfg, cache_dir=tmp_path)
     assert np.array_equal(c.label, city_of(7).label)
     assert read_city(path).seed == 7
     with pytest.raises(FileFormatError, match="does not exist"):
@@ -411,3 +413,27 @@ def test_corrupt_cache_is_regenerated_and_bad_files_are_clear_errors(tmp_path):
         read_city(path, key="something else")
     with pytest.raises(InputError, match=r"\.npz"):
         save_city(c, tmp_path / "city.bin")
+
+
+@pytest.mark.slow
+def test_a_tampered_cache_file_is_detected_and_rebuilt_and_the_mission_is_the_same(tmp_path, monkeypatch):
+    from landsite.experiments.missions import fly_mission
+
+    monkeypatch.setenv("LANDSITE_CACHE", str(tmp_path))
+    cfg = load_config(overrides={"city": {"size_m": 200.0}, "flight": {"navigation_noise": False}})
+    clean = fly_mission(cfg, 3, sensor="oracle")
+    # GIVEN the cached city rewritten with valid arrays and its old key: the roads are plazas now
+    path = city_mod.cache_path(3, cfg)
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["label"] = np.where(arrays["label"] == label_id("road"), label_id("plaza"), arrays["label"])
+    np.savez(path, **arrays)
+    with pytest.raises(FileFormatError, match="does not match its content digest"):
+        read_city(path)
+    # WHEN the mission is flown again THEN the file is noticed, rebuilt, and the mission is the same
+    with pytest.warns(CacheRebuilt, match="does not match its content digest"):
+        again = fly_mission(cfg, 3, sensor="oracle")
+    timing = ("compute_s", "wall_s")
+    assert {k: v for k, v in again.items() if k not in timing} == \
+           {k: v for k, v in clean.items() if k not in timing}
+    assert np.array_equal(read_city(path).label, generate_city(3, cfg).label)

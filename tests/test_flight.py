@@ -147,7 +147,7 @@ def test_bad_inputs():
     cfg = exact()
     with pytest.raises(GeometryError, match="inside an object"):
         FlightModel(tower(), cfg, np.random.default_rng(0), [45.0, 45.0, 20.0])
-    with pytest.raises(GeometryError, match="below ground"):
+    with pytest.raises(GeometryError, match="at or below the ground"):
         FlightModel(plaza(), cfg, np.random.default_rng(0), [45.0, 45.0, -2.0])
     f = FlightModel(plaza(), cfg, np.random.default_rng(0), [45.0, 45.0, 20.0])
     with pytest.raises(GeometryError, match="at or below the ground"):
@@ -158,6 +158,12 @@ def test_bad_inputs():
         f.fly_to([45.0, 10.0])
     with pytest.raises(InputError, match="hover time"):
         f.hover(-1.0)
+    # outside the flight envelope: beyond the area, above the ceiling; the message gives the range
+    with pytest.raises(GeometryError, match=r"x must be in \[0, 100\] m and y in \[0, 100\] m"):
+        f.fly_to([1e6, 45.0, 20.0])
+    with pytest.raises(GeometryError, match=r"altitude must be in \(0, 500\] m"):
+        f.fly_to([45.0, 45.0, 1e9])
+    assert f.fly_to([100.0, 0.0, 500.0]).distance > 0  # the edges belong to the envelope
     with pytest.raises(ConfigError, match="max_horizontal_speed"):
         load_config(overrides={"flight": {"max_horizontal_speed": 0.0}})
     with pytest.raises(ConfigError, match="unknown key 'flight.speed'"):

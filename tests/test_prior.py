@@ -383,7 +383,7 @@ def test_cli_prior_refuses_an_unwritable_out_before_any_work(tmp_path, capsys):
     rc = main(["prior", "--labels", str(tmp_path / "missing.npy"), "--out", str(tmp_path / "file" / "o")])
     assert rc == 2
     err = capsys.readouterr().err
-    assert "output directory" in err and "file/o" in err
+    assert "--out" in err and "cannot be created or written to" in err and "file/o" in err
 
 
 def test_cli_prior_names_an_unknown_label_id(tmp_path, capsys):
@@ -393,7 +393,7 @@ def test_cli_prior_names_an_unknown_label_id(tmp_path, capsys):
     rc = main(["prior", "--labels", str(tmp_path / "l.npy"), "--out", str(tmp_path / "o")])
     assert rc == 2
     assert "unknown label id 99 at index (1, 2)" in capsys.readouterr().err
-    assert list((tmp_path / "o").iterdir()) == []
+    assert not (tmp_path / "o").exists()  # the folder the failed command created is gone again
 
 
 def test_cli_prior_refuses_heights_on_another_grid(tmp_path, capsys):

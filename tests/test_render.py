@@ -18,6 +18,7 @@ from landsite.sensing.camera import (
     camera_to_world,
     project,
 )
+from landsite.world.cache import CacheRebuilt, content_digest
 from landsite.world.render import Renderer, majority_label
 from worlds import TEX, checkerboard, flat_city, fresh, paint
 
@@ -245,21 +246,33 @@ def test_layer_cache_is_read_back_only_for_the_same_city_and_lighting(tower_city
     made = Renderer(tower_city, cfg, cache_dir=tmp_path)
     files = list(tmp_path.glob("render-*.npz"))
     assert len(files) == 1
-    # a cache file with the right key but planted layers is what a second renderer uses
+    # a cache file with the right key and digest is what a second renderer uses (its layers planted)
     with np.load(files[0]) as z:
         planted = {k: z[k] for k in z.files}
     planted["_lit"] = np.zeros_like(planted["_lit"])
-    np.savez(files[0], **planted)
+    np.savez(files[0], **{**planted, "digest": np.array(content_digest(planted))})
     assert not Renderer(tower_city, cfg, cache_dir=tmp_path).lit.any()
+    # the same planted layers under the old digest are noticed and computed again
+    np.savez(files[0], **planted)
+    with pytest.warns(CacheRebuilt, match="does not match its content digest"):
+        rebuilt = Renderer(tower_city, cfg, cache_dir=tmp_path)
+    assert np.array_equal(rebuilt.lit, made.lit)
+    with np.load(files[0]) as z:
+        assert np.array_equal(z["_lit"], made.lit)
     # other lighting or another city: other keys, computed afresh
     other_sun = Renderer(tower_city, RenderConfig(sun_elevation_deg=60.0), cache_dir=tmp_path)
     assert len(list(tmp_path.glob("render-*.npz"))) == 2 and other_sun.lit.any()
     city = fresh(tower_city)
     city.height[0, 0] += 1.0
     assert np.array_equal(Renderer(city, cfg, cache_dir=tmp_path).lit, Renderer(city, cfg).lit)
-    # a corrupt file is recomputed and replaced
+    # a corrupt file is recomputed and replaced, and so is an empty directory in its place
     files[0].write_bytes(b"not a zip")
-    again = Renderer(tower_city, cfg, cache_dir=tmp_path)
+    with pytest.warns(CacheRebuilt, match="unreadable"):
+        again = Renderer(tower_city, cfg, cache_dir=tmp_path)
+    files[0].unlink()
+    files[0].mkdir()
+    with pytest.warns(CacheRebuilt, match="empty directory"):
+        again = Renderer(tower_city, cfg, cache_dir=tmp_path)
     assert np.array_equal(again.lit, made.lit) and np.array_equal(again._pyr_rgb, made._pyr_rgb)
     with np.load(files[0]) as z:
         assert np.array_equal(z["_shaded"], made.shaded)

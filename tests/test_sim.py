@@ -210,7 +210,7 @@ def test_the_touchdown_report_holds_no_verdict_and_touchdown_truth_only_judges_t
 
 def test_a_pose_outside_the_area_gives_nan_depth(exact):
     sim = EmbeddedSimulator(exact, 0, city=tower())
-    sim.place([-20.0, 50.0, 30.0])
+    sim.place([5.0, 50.0, 30.0])  # the footprint reaches 25 m beyond the west edge
     f = sim.capture()
     assert np.isnan(f.depth).any() and np.isfinite(f.depth).any()
     cov = sim.truth(f)
@@ -219,8 +219,10 @@ def test_a_pose_outside_the_area_gives_nan_depth(exact):
 
 def test_bad_inputs(cfg, exact):
     sim = EmbeddedSimulator(exact, 0, city=tower())
-    with pytest.raises(GeometryError, match="below ground"):
+    with pytest.raises(GeometryError, match="at or below the ground"):
         sim.place([20.0, 20.0, -1.0])
+    with pytest.raises(GeometryError, match=r"outside the flight envelope: x must be in \[0, 100\] m"):
+        sim.place([-20.0, 50.0, 30.0])
     with pytest.raises(GeometryError, match="inside an object 30.00 m tall"):
         sim.place([45.0, 45.0, 12.0])
     with pytest.raises(GeometryError, match="at or below the ground"):

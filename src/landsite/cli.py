@@ -2,17 +2,25 @@
 
 Each subcommand is an ``_add_<name>(subparsers)`` function below that declares its arguments and
 sets ``func``; heavy modules are imported inside the handlers so that ``--help`` stays instant.
-Errors of the :class:`~landsite.errors.LandsiteError` family are printed as one line and exit 2.
+
+A command that fails prints one line, ``landsite <command>: error: ...``, and exits with 2 when the
+input was bad (:class:`~landsite.errors.ConfigError`, ``InputError``, ``FileFormatError``,
+``GeometryError``) or 1 when the environment failed it (``SimulatorError``,
+``MissingDependencyError``, ``SchedulerError``, ``BusyError``, an ``OSError`` such as a full disk or a
+denied permission, named with its path); ``landsite --debug <command>`` adds the traceback.
 """
 
 from __future__ import annotations
 
 import argparse
+import errno
 import sys
 import time
+import traceback
+import warnings
 from pathlib import Path
 
-from landsite.errors import LandsiteError
+from landsite.errors import EXIT_ENVIRONMENT, LandsiteError
 
 
 def _add_config(sub) -> None:
@@ -48,6 +56,11 @@ def _add_config(sub) -> None:
     p.set_defaults(func=run)
 
 
+#: The files of one ``landsite prior`` set (obstacles.tif only with --heights).
+PRIOR_FILES = ("alpha.tif", "beta.tif", "exceedance.tif", "obstacles.tif", "alpha_beta.png",
+               "exceedance.png", "prior_curves.png", "labels.png")
+
+
 def _add_prior(sub) -> None:
     p = sub.add_parser(
         "prior",
@@ -77,47 +90,49 @@ def _add_prior(sub) -> None:
         from landsite.belief.beta import check_kappa, exceedance
         from landsite.config import load_config
         from landsite.errors import InputError
-        from landsite.files import check_writable_dir
+        from landsite.files import output_dir, staged_set
         from landsite.labels import LABELS
         from landsite.prior import prior_layers, prior_table, read_raster, write_geotiff
 
         cfg = load_config(args.config)
         kappa = float(check_kappa(cfg.mission.kappa if args.kappa is None else args.kappa))
         table = prior_table(cfg.prior.table)
-        out = check_writable_dir(args.out)
 
-        labels, grid = read_raster(args.labels, cell_size=cfg.grid.cell_size)
-        heights = None
-        if args.heights is not None:
-            heights, hgrid = read_raster(args.heights, cell_size=grid.cell_size, x0=grid.x0,
-                                         y0=grid.y0, crs=grid.crs)
-            if hgrid.shape != grid.shape or hgrid.crs != grid.crs or not np.allclose(
-                    (hgrid.x0, hgrid.y0, hgrid.cell_size), (grid.x0, grid.y0, grid.cell_size),
-                    rtol=0.0, atol=1e-6 * grid.cell_size):
-                raise InputError(f"height raster grid {hgrid} does not match the label raster grid {grid}")
-        alpha, beta, obstacles = prior_layers(labels, heights, table)
-        p_exceed = exceedance(alpha, beta, kappa)
+        with output_dir(args.out) as out:  # checked before any work
+            labels, grid = read_raster(args.labels, cell_size=cfg.grid.cell_size)
+            heights = None
+            if args.heights is not None:
+                heights, hgrid = read_raster(args.heights, cell_size=grid.cell_size, x0=grid.x0,
+                                             y0=grid.y0, crs=grid.crs)
+                if hgrid.shape != grid.shape or hgrid.crs != grid.crs or not np.allclose(
+                        (hgrid.x0, hgrid.y0, hgrid.cell_size), (grid.x0, grid.y0, grid.cell_size),
+                        rtol=0.0, atol=1e-6 * grid.cell_size):
+                    raise InputError(f"height raster grid {hgrid} does not match the label raster grid "
+                                     f"{grid}")
+            alpha, beta, obstacles = prior_layers(labels, heights, table)
+            p_exceed = exceedance(alpha, beta, kappa)
 
-        from landsite.report.plots import (
-            plot_alpha_beta,
-            plot_exceedance,
-            plot_label_map,
-            plot_prior_curves,
-            save_figure,
-        )
+            from landsite.report.plots import (
+                plot_alpha_beta,
+                plot_exceedance,
+                plot_label_map,
+                plot_prior_curves,
+                save_figure,
+            )
 
-        written = [write_geotiff(out / "alpha.tif", alpha, grid),
-                   write_geotiff(out / "beta.tif", beta, grid),
-                   write_geotiff(out / "exceedance.tif", p_exceed, grid)]
-        if heights is not None:
-            written.append(write_geotiff(out / "obstacles.tif", obstacles, grid))
-        ids = labels.astype(np.int64)
-        counts = np.bincount(ids.ravel(), minlength=len(LABELS))
-        present = {lab.name: table[lab.name] for lab in LABELS if counts[lab.id]}
-        written += [save_figure(plot_alpha_beta(alpha, beta, grid), out / "alpha_beta.png"),
-                    save_figure(plot_exceedance(p_exceed, grid, kappa), out / "exceedance.png"),
-                    save_figure(plot_prior_curves(present, kappa=kappa), out / "prior_curves.png"),
-                    save_figure(plot_label_map(labels, grid), out / "labels.png")]
+            ids = labels.astype(np.int64)
+            counts = np.bincount(ids.ravel(), minlength=len(LABELS))
+            present = {lab.name: table[lab.name] for lab in LABELS if counts[lab.id]}
+            with staged_set(out, PRIOR_FILES) as stage:
+                written = [write_geotiff(stage / "alpha.tif", alpha, grid),
+                           write_geotiff(stage / "beta.tif", beta, grid),
+                           write_geotiff(stage / "exceedance.tif", p_exceed, grid)]
+                if heights is not None:
+                    written.append(write_geotiff(stage / "obstacles.tif", obstacles, grid))
+                written += [save_figure(plot_alpha_beta(alpha, beta, grid), stage / "alpha_beta.png"),
+                            save_figure(plot_exceedance(p_exceed, grid, kappa), stage / "exceedance.png"),
+                            save_figure(plot_prior_curves(present, kappa=kappa), stage / "prior_curves.png"),
+                            save_figure(plot_label_map(labels, grid), stage / "labels.png")]
 
         crs = grid.crs or "local frame"
         print(f"prior map: {grid.rows} x {grid.cols} cells of {grid.cell_size:g} m "
@@ -253,6 +268,10 @@ def _add_train_segmenter(sub) -> None:
     p.set_defaults(func=run)
 
 
+#: The files of one ``landsite city`` set.
+CITY_FILES = ("dsm.tif", "labels.tif", "prior_labels.tif", "prior_heights.tif", "preview.png")
+
+
 def _add_city(sub) -> None:
     p = sub.add_parser(
         "city",
@@ -272,26 +291,25 @@ def _add_city(sub) -> None:
         import numpy as np
 
         from landsite.config import load_config
-        from landsite.files import check_writable_dir
+        from landsite.files import output_dir, staged_set
         from landsite.labels import LABELS
         from landsite.prior import write_geotiff
+        from landsite.report.plots import plot_label_map, save_figure
         from landsite.world.city import load_city
         from landsite.world.prior_map import operator_prior_map, stale_statistics
 
         cfg = load_config(args.config)
-        out = check_writable_dir(args.out)
-        city = load_city(args.seed, cfg)
-        prior = operator_prior_map(city, cfg)
-        written = [write_geotiff(out / "dsm.tif", city.height, city.grid),
-                   write_geotiff(out / "labels.tif", city.label, city.grid),
-                   write_geotiff(out / "prior_labels.tif", prior.label, prior.grid),
-                   write_geotiff(out / "prior_heights.tif", prior.height, prior.grid)]
-
-        from landsite.report.plots import plot_label_map, save_figure
-
-        fig = plot_label_map(city.label, city.grid)
-        fig.axes[0].set_title(f"City {args.seed}: true labels ({city.texel:g} m texels)")
-        written.append(save_figure(fig, out / "preview.png", dpi=150))
+        with output_dir(args.out) as out:
+            city = load_city(args.seed, cfg)
+            prior = operator_prior_map(city, cfg)
+            with staged_set(out, CITY_FILES) as stage:
+                written = [write_geotiff(stage / "dsm.tif", city.height, city.grid),
+                           write_geotiff(stage / "labels.tif", city.label, city.grid),
+                           write_geotiff(stage / "prior_labels.tif", prior.label, prior.grid),
+                           write_geotiff(stage / "prior_heights.tif", prior.height, prior.grid)]
+                fig = plot_label_map(city.label, city.grid)
+                fig.axes[0].set_title(f"City {args.seed}: true labels ({city.texel:g} m texels)")
+                written.append(save_figure(fig, stage / "preview.png", dpi=150))
 
         g = city.grid
         counts = np.bincount(city.label.ravel(), minlength=len(LABELS))
@@ -308,6 +326,10 @@ def _add_city(sub) -> None:
         return 0
 
     p.set_defaults(func=run)
+
+
+#: The files of one ``landsite capture`` set.
+CAPTURE_FILES = ("rgb.png", "depth.npy", "labels.png", "labels.npy", "frame.json")
 
 
 def _add_capture(sub) -> None:
@@ -341,41 +363,42 @@ def _add_capture(sub) -> None:
         from PIL import Image
 
         from landsite.config import load_config, replace
-        from landsite.errors import GeometryError, InputError
-        from landsite.files import atomic_path, check_writable_dir, write_text_atomic
+        from landsite.errors import InputError
+        from landsite.files import atomic_path, output_dir, staged_set, write_text_atomic
         from landsite.labels import BY_ID, colourise
         from landsite.sim.embedded import EmbeddedSimulator
+        from landsite.world.city import city_grid
+        from landsite.world.flight import check_envelope
         from landsite.world.render import majority_label
 
-        for name in ("x", "y", "altitude", "yaw"):
-            if not math.isfinite(getattr(args, name)):
-                raise InputError(f"--{name} must be finite, got {getattr(args, name)!r}")
-        if args.altitude <= 0:
-            raise GeometryError(f"--altitude {args.altitude:g} m puts the camera at or below the "
-                                "ground; it must be > 0 m")
+        if not math.isfinite(args.yaw):
+            raise InputError(f"--yaw must be finite, got {args.yaw!r}")
         cfg = load_config(args.config)
         if not args.navigation_noise:
             cfg = replace(cfg, flight={"navigation_noise": False})
-        out = check_writable_dir(args.out)
-        sim = EmbeddedSimulator(cfg, args.seed)
-        sim.place([args.x, args.y, args.altitude], math.radians(args.yaw))
-        frame = sim.capture()
-        labels = majority_label(sim.truth(frame))
-
-        with atomic_path(out / "rgb.png") as tmp:
-            Image.fromarray(frame.rgb).save(tmp)
-        with atomic_path(out / "depth.npy") as tmp:
-            np.save(tmp, frame.depth)
-        with atomic_path(out / "labels.png") as tmp:
-            Image.fromarray(colourise(labels)).save(tmp)
-        with atomic_path(out / "labels.npy") as tmp:
-            np.save(tmp, labels)
-        meta = {"seed": args.seed,
-                "requested": {"x": args.x, "y": args.y, "altitude": args.altitude,
-                              "yaw_deg": args.yaw},
-                "navigation_noise": bool(args.navigation_noise),
-                **frame.metadata()}
-        write_text_atomic(out / "frame.json", json.dumps(meta, indent=2) + "\n")
+        # the city's area is known before the city is built: a position outside it is refused at once
+        check_envelope([args.x, args.y, args.altitude], city_grid(cfg).bounds, cfg.flight,
+                       "camera position (--x, --y, --altitude)")
+        with output_dir(args.out) as out:
+            sim = EmbeddedSimulator(cfg, args.seed)
+            sim.place([args.x, args.y, args.altitude], math.radians(args.yaw))
+            frame = sim.capture()
+            labels = majority_label(sim.truth(frame))
+            meta = {"seed": args.seed,
+                    "requested": {"x": args.x, "y": args.y, "altitude": args.altitude,
+                                  "yaw_deg": args.yaw},
+                    "navigation_noise": bool(args.navigation_noise),
+                    **frame.metadata()}
+            with staged_set(out, CAPTURE_FILES) as stage:
+                with atomic_path(stage / "rgb.png") as tmp:
+                    Image.fromarray(frame.rgb).save(tmp)
+                with atomic_path(stage / "depth.npy") as tmp:
+                    np.save(tmp, frame.depth)
+                with atomic_path(stage / "labels.png") as tmp:
+                    Image.fromarray(colourise(labels)).save(tmp)
+                with atomic_path(stage / "labels.npy") as tmp:
+                    np.save(tmp, labels)
+                write_text_atomic(stage / "frame.json", json.dumps(meta, indent=2) + "\n")
 
         k = frame.intrinsics
         valid = np.isfinite(frame.depth)
@@ -387,7 +410,7 @@ def _add_capture(sub) -> None:
               f"at nadir; depth {np.nanmin(frame.depth) if valid.any() else float('nan'):.1f}.."
               f"{np.nanmax(frame.depth) if valid.any() else float('nan'):.1f} m ({valid.mean():.0%} hit)")
         print(f"labels: {top}")
-        print(f"wrote 5 files to {out}: rgb.png, depth.npy, labels.png, labels.npy, frame.json")
+        print(f"wrote {len(CAPTURE_FILES)} files to {out}: {', '.join(CAPTURE_FILES)}")
         return 0
 
     p.set_defaults(func=run)
@@ -406,8 +429,10 @@ def _add_fly(sub) -> None:
                     "touchdown and on the declared site, per-level numbers, costs, compute time per "
                     "stage, the decision log), report.html (self-contained) and descent.gif into "
                     "--out; the mission state is saved after every frame under --out/state, so an "
-                    "interrupted mission continues with --resume. --strategy flies one of the "
-                    "evaluation's other strategies instead.",
+                    "interrupted mission continues with --resume. One run writes into an --out at a "
+                    "time; a fresh run replaces a finished mission there, an unfinished one only "
+                    "with --overwrite. --strategy flies one of the evaluation's other strategies "
+                    "instead.",
     )
     p.add_argument("--seed", type=int, default=0, help="city and mission seed (default 0)")
     p.add_argument("--config", type=Path, metavar="FILE", help="TOML file overlaid on the defaults")
@@ -424,6 +449,9 @@ def _add_fly(sub) -> None:
                    help="output directory (default out/fly)")
     p.add_argument("--resume", action="store_true",
                    help="continue the mission saved in --out/state (same seed, sensor, belief, config)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="start afresh even where --out holds an unfinished mission (which is lost); "
+                        "without it such a folder is refused")
 
     def run(args) -> int:
         from rich.console import Console
@@ -465,7 +493,7 @@ def _add_fly(sub) -> None:
         try:
             record = fly_mission(cfg, args.seed, sensor=args.sensor, belief=args.belief,
                                  strategy=args.strategy, out=args.out, progress=progress,
-                                 resume=args.resume)
+                                 resume=args.resume, overwrite=args.overwrite)
         except KeyboardInterrupt:
             console.print(f"[red]interrupted[/]: the mission state is saved in {args.out / 'state'}; "
                           f"continue with: landsite fly --seed {args.seed} --out {args.out} --resume"
@@ -571,9 +599,38 @@ def _add_evaluate(sub) -> None:
     p.set_defaults(func=run)
 
 
+def _add_cache(sub) -> None:
+    p = sub.add_parser(
+        "cache",
+        help="show or prune the cache of generated cities and their lighting layers",
+        description="The cache ($LANDSITE_CACHE, default ~/.cache/landsite) keeps generated cities "
+                    "and their renderers' lighting layers, about 240 MB per 1 km city, each file "
+                    "named with the code version that wrote it and checked against a digest of its "
+                    "content when read. It trims itself to $LANDSITE_CACHE_MAX_GB (4 GiB) after each "
+                    "write, files of old code versions first, then the least recently used. --show "
+                    "lists it; --prune removes every file of an old code version and the temporary "
+                    "files of killed writers, then trims it to its limit.",
+    )
+    what = p.add_mutually_exclusive_group(required=True)
+    what.add_argument("--show", action="store_true", help="list the cache's files and their sizes")
+    what.add_argument("--prune", action="store_true",
+                      help="remove files of old code versions and stale temporaries, then trim")
+
+    def run(args) -> int:
+        from landsite.world.cache import describe, prune
+
+        if args.prune:
+            removed = prune()
+            print(f"removed {len(removed)} files" + "".join(f"\n  {p.name}" for p in removed))
+        sys.stdout.write(describe())
+        return 0
+
+    p.set_defaults(func=run)
+
+
 #: Every subcommand, in the order ``--help`` lists them.
 COMMANDS = [_add_config, _add_prior, _add_dataset, _add_train_segmenter, _add_city, _add_capture,
-            _add_fly, _add_evaluate]
+            _add_fly, _add_evaluate, _add_cache]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -586,10 +643,27 @@ def build_parser() -> argparse.ArgumentParser:
     from landsite import __version__
 
     parser.add_argument("--version", action="version", version=f"landsite {__version__}")
+    parser.add_argument("--debug", action="store_true",
+                        help="print the traceback of an error, not only its one-line message")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for add in COMMANDS:
         add(sub)
     return parser
+
+
+def os_error_text(exc: OSError) -> str:
+    """One line for an ``OSError`` that names its path and what to do (a full disk, no permission)."""
+    where = " -> ".join(repr(str(f)) for f in (exc.filename, exc.filename2) if f is not None) or "a file"
+    if exc.errno == errno.ENOSPC:
+        return f"no space left on the device while writing {where}: free some space there or choose " \
+               "another --out"
+    if exc.errno == errno.EDQUOT:
+        return f"disk quota exceeded while writing {where}: free some space or choose another --out"
+    if exc.errno in (errno.EACCES, errno.EPERM):
+        return f"permission denied: {where}"
+    if exc.errno == errno.EROFS:
+        return f"read-only file system: {where}; choose another --out"
+    return f"{exc.strerror or exc}: {where}"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -599,11 +673,24 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    def notice(message, category, filename, lineno, file=None, line=None) -> None:
+        kind = "notice" if issubclass(category, UserWarning) else "warning"
+        print(f"landsite {args.command}: {kind}: {message}", file=sys.stderr)
+
     try:
-        return int(args.func(args) or 0)
+        with warnings.catch_warnings():
+            warnings.showwarning = notice  # one line each, restored on leaving
+            return int(args.func(args) or 0)
     except LandsiteError as exc:
+        if args.debug:
+            traceback.print_exc()
         print(f"landsite {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+        return exc.exit_code
+    except OSError as exc:
+        if args.debug:
+            traceback.print_exc()
+        print(f"landsite {args.command}: error: {os_error_text(exc)}", file=sys.stderr)
+        return EXIT_ENVIRONMENT
     except KeyboardInterrupt:
         print(f"landsite {args.command}: interrupted", file=sys.stderr)
         return 130

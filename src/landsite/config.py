@@ -138,6 +138,8 @@ class FlightConfig(Section):
                                       "per axis, drawn per capture", ge=0, le=10)
     capture_time: float = param(0.2, "s", "hover time spent on one capture", ge=0, le=60)
     start_altitude: float = param(100.0, "m", "altitude of the drone at reset", gt=0, le=1000)
+    max_altitude: float = param(500.0, "m", "ceiling of the flight envelope: no position (start, "
+                                "waypoint, capture) may be higher", gt=0, le=10000)
     start_x: float | None = param(None, "m", "x of the drone at reset (unset: the area centre)")
     start_y: float | None = param(None, "m", "y of the drone at reset (unset: the area centre)")
 
@@ -210,6 +212,16 @@ class MissionConfig(Section):
             raise ValueError(f"mission.level_budget_s = {self.level_budget_s!r}: every budget must be "
                              "finite and > 0 s")
         return self
+
+
+def _check_envelope(cfg: Config) -> None:
+    """The start and the highest level lie inside the flight envelope (``flight.max_altitude``)."""
+    fl = cfg.flight
+    for what, h in (("flight.start_altitude", fl.start_altitude),
+                    ("the highest of mission.levels", cfg.mission.levels[0])):
+        if h > fl.max_altitude:
+            raise ValueError(f"{what} = {h:g} m is above flight.max_altitude = {fl.max_altitude:g} m, "
+                             "the ceiling of the flight envelope")
 
 
 def _check_mission_against(cfg: Config) -> None:
@@ -610,6 +622,7 @@ class Config(Section):
 
     @model_validator(mode="after")
     def _check_mission(self) -> Config:
+        _check_envelope(self)
         _check_mission_against(self)
         _check_sensing_against(self)
         return self

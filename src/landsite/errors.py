@@ -7,25 +7,45 @@ the value-like ones also derive from :class:`ValueError` so that generic code st
 
 from __future__ import annotations
 
+#: Exit status of a command that failed on bad input (a value, a file, a configuration): fix the input.
+EXIT_BAD_INPUT = 2
+#: Exit status of a command that failed on its environment (a service, a dependency, the disk, a busy
+#: folder): the same command can succeed once that is mended.
+EXIT_ENVIRONMENT = 1
+
 
 class LandsiteError(Exception):
-    """Base class of every error landsite raises on purpose."""
+    """Base class of every error landsite raises on purpose.
+
+    ``exit_code`` is the exit status of a command that ends with it: :data:`EXIT_BAD_INPUT` for the
+    user's input, :data:`EXIT_ENVIRONMENT` for the environment.
+    """
+
+    exit_code = EXIT_ENVIRONMENT
 
 
 class ConfigError(LandsiteError, ValueError):
     """A configuration key is unknown, or its value is out of range or of the wrong type."""
 
+    exit_code = EXIT_BAD_INPUT
+
 
 class InputError(LandsiteError, ValueError):
     """An argument or input array is invalid (shape, dtype, range, NaN, unknown label ...)."""
+
+    exit_code = EXIT_BAD_INPUT
 
 
 class FileFormatError(LandsiteError, ValueError):
     """A file on disk is corrupt, truncated, of the wrong kind, or does not match what was expected."""
 
+    exit_code = EXIT_BAD_INPUT
+
 
 class GeometryError(LandsiteError, ValueError):
     """A pose or camera is physically impossible (below ground, inside a building, zero FOV ...)."""
+
+    exit_code = EXIT_BAD_INPUT
 
 
 class SimulatorError(LandsiteError, RuntimeError):
@@ -34,6 +54,17 @@ class SimulatorError(LandsiteError, RuntimeError):
 
 class SchedulerError(LandsiteError, ConnectionError):
     """A service landsite was told to use (a Dask scheduler) did not answer."""
+
+
+class BusyError(LandsiteError, RuntimeError):
+    """Another process holds what this one needs (the lock on an output folder); the message names it.
+
+    ``holder`` is what the holder wrote about itself (pid, host, command, start time; {} if nothing).
+    """
+
+    def __init__(self, message: str, holder: dict | None = None) -> None:
+        super().__init__(message)
+        self.holder = {} if holder is None else dict(holder)
 
 
 class MissingDependencyError(LandsiteError, ImportError):

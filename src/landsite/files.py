@@ -1,11 +1,34 @@
-"""Atomic file output: a half-written file never replaces a good one."""
+"""Files on disk: atomic output, sets of files, one writer per output folder, and the cache.
+
+* :func:`atomic_path` and the ``write_*_atomic`` helpers: a half-written file never replaces a good
+  one; an ``OSError`` names the file it was writing (a full disk says which path filled up).
+* :func:`staged_set`: the files of one set (a capture, a mission's report) are written into a
+  temporary folder beside them and moved into place only once every one of them is complete, so a
+  failure leaves the previous set intact.
+* :func:`output_dir`: an output folder with one writer: an advisory lock (:func:`hold_lock`) that a
+  second writer finds held, with the holder's pid, host, command and start time; an empty or
+  current-directory path is refused, and a folder the command created is removed again when the
+  command fails before writing anything into it.
+* :func:`cache_lock`, :func:`trim_cache`: one builder per cache entry, and a cache that keeps itself
+  under its size limit.
+"""
 
 from __future__ import annotations
 
 import contextlib
+import hashlib
+import json
 import os
-from collections.abc import Iterator
+import shutil
+import socket
+import sys
+import tempfile
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
 from pathlib import Path
+
+from landsite.errors import BusyError, InputError
 
 
 @contextlib.contextmanager
@@ -18,7 +41,7 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}{path.suffix}")
+    tmp = temporary_name(path)
     try:
         yield tmp
         if not tmp.exists():
@@ -26,9 +49,71 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
         with open(tmp, "rb") as fh:
             os.fsync(fh.fileno())
         os.replace(tmp, path)
+    except OSError as exc:
+        if exc.filename not in (None, str(tmp)):
+            raise
+        # name the file being written, not its temporary (a writer may give no name at all)
+        raise type(exc)(exc.errno, exc.strerror or str(exc), str(path)) from None
     finally:
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()
+
+
+#: The part of a temporary file's name between its stem and its suffix (see :func:`temporary_name`).
+TMP_MARK = ".tmp-"
+
+
+def temporary_name(path: str | os.PathLike) -> Path:
+    """The temporary file :func:`atomic_path` writes before renaming it to ``path``:
+    ``.<stem>.tmp-<pid><suffix>`` beside it (the suffix is kept: writers pick the format from it)."""
+    path = Path(path)
+    return path.with_name(f".{path.stem}{TMP_MARK}{os.getpid()}{path.suffix}")
+
+
+def stale_temporaries(directory: str | os.PathLike) -> list[Path]:
+    """Temporary files and folders in ``directory`` (:func:`temporary_name`, :func:`staged_set`) whose
+    writer is no longer running on this host: what a killed process left behind."""
+    out = []
+    for entry in Path(directory).glob(f".*{TMP_MARK}*"):
+        pid = entry.name.rsplit(TMP_MARK, 1)[1].split(".", 1)[0]
+        if pid.isdigit() and not _alive(int(pid)):
+            out.append(entry)
+    return sorted(out)
+
+
+def remove_stale_temporaries(directory: str | os.PathLike) -> list[Path]:
+    """Delete :func:`stale_temporaries` of ``directory``; return what was deleted."""
+    removed = []
+    for entry in stale_temporaries(directory):
+        with contextlib.suppress(FileNotFoundError):
+            if entry.is_dir() and not entry.is_symlink():
+                shutil.rmtree(entry)
+            else:
+                entry.unlink()
+            removed.append(entry)
+    return removed
+
+
+def _alive(pid: int) -> bool:
+    """Whether process ``pid`` runs on this host (a process of another user counts as running)."""
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def file_sha256(path: str | os.PathLike) -> str:
+    """SHA-256 (hex) of the content of the file at ``path``."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
 
 
 def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> None:
@@ -58,8 +143,6 @@ CACHE_PATTERNS = ("city-*.npz", "render-*.npz")
 
 def cache_limit_bytes() -> int:
     """The cache size limit: ``$LANDSITE_CACHE_MAX_GB`` GiB if set, else :data:`CACHE_MAX_GB`."""
-    from landsite.errors import InputError
-
     raw = os.environ.get("LANDSITE_CACHE_MAX_GB")
     if raw is None:
         return int(CACHE_MAX_GB * 2**30)
@@ -78,72 +161,239 @@ def mark_used(path: str | os.PathLike) -> None:
         os.utime(path)
 
 
+#: Name of the lock file :func:`output_dir` keeps inside an output folder while a command writes it.
+OUTPUT_LOCK = ".landsite.lock"
+
+
+@contextlib.contextmanager
+def hold_lock(lock_path: str | os.PathLike, *, wait: bool, holder: dict | None = None) -> Iterator[None]:
+    """Hold an exclusive advisory lock (``fcntl.flock``) on the file ``lock_path``, created for it.
+
+    With ``wait`` a second process blocks until the first releases the lock; without, it gets a
+    :class:`~landsite.errors.BusyError` at once, whose ``holder`` attribute is what the holder wrote
+    (``holder``: a JSON-able dict stored in the lock file while it is held). The lock file is removed
+    when the lock is released, so no lock file outlives its holder; a process that opened the file
+    just before it was removed notices (another inode) and locks the new one instead.
+    """
+    import fcntl
+
+    lock_path = Path(lock_path)
+    while True:
+        fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
+        except BlockingIOError:
+            holder_now = _read_holder(fd)
+            os.close(fd)
+            raise BusyError(f"{str(lock_path)!r} is locked by another process", holder_now) from None
+        except BaseException:
+            os.close(fd)
+            raise
+        try:
+            st = os.stat(lock_path)
+        except FileNotFoundError:
+            st = None
+        mine = os.fstat(fd)
+        if st is not None and (st.st_ino, st.st_dev) == (mine.st_ino, mine.st_dev):
+            break
+        os.close(fd)  # released and removed by its last holder meanwhile: lock the file there now
+    try:
+        if holder is not None:
+            os.ftruncate(fd, 0)
+            os.write(fd, json.dumps(holder).encode("utf-8"))
+        yield
+    finally:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(lock_path)
+        os.close(fd)
+
+
+def _read_holder(fd: int) -> dict:
+    """What the holder of a lock wrote into its lock file ({} while it has written nothing yet)."""
+    try:
+        os.lseek(fd, 0, os.SEEK_SET)
+        data = json.loads(os.read(fd, 65536).decode("utf-8") or "{}")
+    except (OSError, ValueError):
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
 @contextlib.contextmanager
 def cache_lock(path: str | os.PathLike) -> Iterator[None]:
-    """Hold an exclusive advisory lock on cache entry ``path`` (a ``.lock`` file beside it).
+    """Hold an exclusive advisory lock on cache entry ``path`` (a ``.lock`` file beside it, removed
+    when released).
 
     Processes that build the same entry at once (two workers of an evaluation flying the same city)
     take turns: the second waits, then finds the entry the first wrote instead of building it again.
     """
-    import fcntl
-
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path.with_name(path.name + ".lock"), "a") as fh:
-        fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
+    with hold_lock(path.with_name(path.name + ".lock"), wait=True):
+        yield
 
 
-def trim_cache(keep: str | os.PathLike, max_bytes: int | None = None) -> list[Path]:
-    """Delete the least recently used cache files beside ``keep`` until they total <= ``max_bytes``.
+def _holder_text(holder: dict) -> str:
+    """'pid 12 on host h, `landsite fly ...`, since 2025-01-01 10:00:00' from a lock file's holder."""
+    if not holder:
+        return "a process that is just starting"
+    parts = [f"pid {holder.get('pid', '?')} on {holder.get('host', '?')}"]
+    if holder.get("command"):
+        parts.append(f"`{holder['command']}`")
+    if holder.get("started"):
+        parts.append(f"since {holder['started']}")
+    return ", ".join(parts)
 
-    Only files matching :data:`CACHE_PATTERNS` count and are deleted; ``keep`` (just written or read)
-    never is. ``max_bytes`` defaults to :func:`cache_limit_bytes`. Files that vanish meanwhile (another
-    process trimming) are skipped. Returns the deleted paths.
+
+@contextlib.contextmanager
+def output_dir(path: str | os.PathLike, what: str = "--out") -> Iterator[Path]:
+    """The output folder ``path``, created if needed, with this process as its one writer.
+
+    Raises :class:`~landsite.errors.InputError` for an empty path or the current directory, a file
+    in the way, or a folder that cannot be written to; :class:`~landsite.errors.BusyError` naming the
+    holder (pid, host, command, start time) when another process writes into it. The lock
+    (:data:`OUTPUT_LOCK` inside the folder) is held until the block ends; folders this call created
+    are removed again when the block fails and left them empty. ``what`` names the path in messages.
     """
-    keep = Path(keep)
-    limit = cache_limit_bytes() if max_bytes is None else int(max_bytes)
-    entries = []
-    for pattern in CACHE_PATTERNS:
-        for f in keep.parent.glob(pattern):
-            try:
-                st = f.stat()
-            except OSError:
-                continue
-            entries.append((f == keep, st.st_mtime, st.st_size, f))
-    entries.sort(key=lambda e: (e[0], e[1]), reverse=True)  # keep first, then the newest
-    total, removed = 0, []
-    for is_keep, _, size, f in entries:
-        total += size
-        if total > limit and not is_keep:
-            with contextlib.suppress(FileNotFoundError):
-                f.unlink()
-                removed.append(f)
-            with contextlib.suppress(FileNotFoundError):
-                f.with_name(f.name + ".lock").unlink()  # its lock (cache_lock), if it had one
-    return removed
-
-
-def check_writable_dir(path: str | os.PathLike) -> Path:
-    """Create directory ``path`` if needed and check that a file can be written in it.
-
-    Raises :class:`~landsite.errors.InputError` naming the directory when it cannot be created
-    (e.g. a file is in the way) or written to. Returns the path.
-    """
-    import tempfile
-
-    from landsite.errors import InputError
-
     path = Path(path)
+    if str(path).strip() in ("", ".") or path.resolve() == Path.cwd().resolve():
+        raise InputError(f"{what} {str(path)!r} is the current directory: name a directory of its own "
+                         "for the outputs (e.g. out/fly)")
+    if path.exists() and not path.is_dir():
+        raise InputError(f"{what} {str(path)!r} is a file, not a directory: choose another {what}")
+    created = [p for p in (path, *path.parents) if not p.exists()]
     try:
         path.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryFile(dir=path):
             pass
     except OSError as exc:
-        raise InputError(
-            f"output directory {str(path)!r} cannot be created or written to: {exc.strerror or exc}"
-        ) from None
-    return path
+        _remove_empty(created)
+        raise InputError(f"{what} {str(path)!r} cannot be created or written to: "
+                         f"{exc.strerror or exc}") from None
+    holder = {"pid": os.getpid(), "host": socket.gethostname(),
+              "command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]) if sys.argv else "",
+              "started": time.strftime("%Y-%m-%d %H:%M:%S")}
+    with contextlib.ExitStack() as lock:
+        try:
+            lock.enter_context(hold_lock(path / OUTPUT_LOCK, wait=False, holder=holder))
+        except BusyError as exc:
+            raise BusyError(f"{what} {str(path)!r} is being written by another landsite run "
+                            f"({_holder_text(exc.holder)}): wait for it to end, or choose another "
+                            f"{what}", exc.holder) from None
+        try:
+            yield path
+        except BaseException:
+            lock.close()  # the lock file goes first, then the folders left empty
+            _remove_empty(created)
+            raise
+
+
+def _remove_empty(created: list[Path]) -> None:
+    """Remove the folders of ``created`` (deepest first) that are empty."""
+    for p in created:
+        with contextlib.suppress(OSError):
+            p.rmdir()
+
+
+@contextlib.contextmanager
+def staged_set(out: str | os.PathLike, names: Sequence[str]) -> Iterator[Path]:
+    """Write the files ``names`` of one set into a temporary folder inside ``out``; move them into
+    ``out`` when the block ends.
+
+    The body writes any of ``names`` into the yielded folder. Only when it returns are the files
+    moved into ``out``, one rename each, after every one of them is complete; a file of the set the
+    body did not write is removed from ``out``, so no file of an earlier set is left beside the new
+    ones. If the body raises (a full disk, a crash in a writer), the temporary folder is removed and
+    ``out`` keeps its previous set. Raises :class:`~landsite.errors.InputError` first when a name is
+    taken by a directory (:func:`check_set_names`).
+    """
+    out = Path(out)
+    check_set_names(out, names)
+    stage = Path(tempfile.mkdtemp(prefix=f".set{TMP_MARK}{os.getpid()}.", dir=out))
+    try:
+        try:
+            yield stage
+        except OSError as exc:
+            if exc.filename is None or Path(exc.filename).parent != stage:
+                raise
+            # name the output the set was writing, not its place in the temporary folder
+            raise type(exc)(exc.errno, exc.strerror, str(out / Path(exc.filename).name)) from None
+        unknown = sorted(set(os.listdir(stage)) - set(names))
+        if unknown:
+            raise FileExistsError(f"the set in {stage} holds files it does not declare: {unknown}")
+        for name in names:
+            src = stage / name
+            if src.exists():
+                os.replace(src, out / name)
+            else:
+                with contextlib.suppress(FileNotFoundError):
+                    (out / name).unlink()
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+
+
+def check_set_names(out: str | os.PathLike, names: Sequence[str]) -> None:
+    """Raise :class:`~landsite.errors.InputError` if a file of the set ``names`` in ``out`` is a
+    directory (or anything but a file): checked before the work that makes the set."""
+    out = Path(out)
+    for name in names:
+        target = out / name
+        if target.exists() and not target.is_file():
+            raise InputError(f"{str(target)!r} is a directory, not a file: the output {name} cannot be "
+                             "written there; remove it or choose another --out")
+
+
+@dataclass(frozen=True)
+class CacheEntry:
+    """One cache file: ``path``, ``kind`` and ``version`` (from its name ``<kind>-<version>-...``),
+    ``size`` (bytes), ``used`` (its mtime, s since the epoch: :func:`mark_used`) and ``current``
+    (its version is the one this code writes)."""
+
+    path: Path
+    kind: str
+    version: str
+    size: int
+    used: float
+    current: bool
+
+
+def cache_entries(directory: str | os.PathLike, current: dict[str, str] | None = None) -> list[CacheEntry]:
+    """The cache files (:data:`CACHE_PATTERNS`) in ``directory``; ``current`` maps each kind to the
+    version this code writes (None: every file counts as current). Files that vanish meanwhile
+    (another process trimming) are skipped."""
+    out = []
+    for pattern in CACHE_PATTERNS:
+        for f in Path(directory).glob(pattern):
+            try:
+                st = f.stat()
+            except OSError:
+                continue
+            if not f.is_file():
+                continue
+            kind, _, rest = f.stem.partition("-")
+            version = rest.split("-", 1)[0]
+            out.append(CacheEntry(f, kind, version, st.st_size, st.st_mtime,
+                                  current is None or current.get(kind) == version))
+    return out
+
+
+def trim_cache(directory: str | os.PathLike, max_bytes: int | None = None, *,
+               keep: str | os.PathLike | None = None, current: dict[str, str] | None = None) -> list[Path]:
+    """Delete cache files in ``directory`` until they total <= ``max_bytes``: first those of an old
+    code version (not in ``current``, see :func:`cache_entries`), then the least recently used.
+
+    ``keep`` (just written or read) never is deleted. ``max_bytes`` defaults to
+    :func:`cache_limit_bytes`. Returns the deleted paths.
+    """
+    limit = cache_limit_bytes() if max_bytes is None else int(max_bytes)
+    keep = None if keep is None else Path(keep)
+    entries = cache_entries(directory, current)
+    total = sum(e.size for e in entries)
+    removed = []
+    for e in sorted((e for e in entries if e.path != keep), key=lambda e: (e.current, e.used)):
+        if total <= limit:
+            break
+        with contextlib.suppress(FileNotFoundError):
+            e.path.unlink()
+            removed.append(e.path)
+        total -= e.size
+    return removed

@@ -14,18 +14,34 @@ import numpy as np
 from landsite.errors import GeometryError, InputError
 
 
+def shown(value) -> str:
+    """``repr`` of a value for a message, NumPy scalars and arrays as plain Python (``nan``, not
+    ``np.float64(nan)``).
+
+    >>> shown(np.float64("nan")), shown(np.array([1.5, 2.0])), shown("a")
+    ('nan', '[1.5, 2.0]', "'a'")
+    """
+    if isinstance(value, np.generic | np.ndarray):
+        value = value.tolist()
+    return repr(value)
+
+
 def finite_number(name: str, value) -> float:
     """``value`` as a finite float, or :class:`InputError` naming ``name`` and the value.
 
     >>> finite_number("altitude", "12.5")
     12.5
+    >>> finite_number("altitude", np.float64("nan"))
+    Traceback (most recent call last):
+    ...
+    landsite.errors.InputError: altitude must be finite, got nan
     """
     try:
         f = float(value)
     except (TypeError, ValueError):
-        raise InputError(f"{name} must be a number, got {value!r}") from None
+        raise InputError(f"{name} must be a number, got {shown(value)}") from None
     if not math.isfinite(f):
-        raise InputError(f"{name} must be finite, got {value!r}")
+        raise InputError(f"{name} must be finite, got {shown(value)}")
     return f
 
 
@@ -38,9 +54,9 @@ def finite_vector(name: str, value, size: int) -> np.ndarray:
     try:
         v = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
-        raise InputError(f"{name} must be {what}, got {value!r}") from None
+        raise InputError(f"{name} must be {what}, got {shown(value)}") from None
     if v.shape != (size,):
-        raise InputError(f"{name} must be {what}, got shape {v.shape}: {value!r}")
+        raise InputError(f"{name} must be {what}, got shape {v.shape}: {shown(value)}")
     if not np.all(np.isfinite(v)):
         raise InputError(f"{name} must be finite, got {v.tolist()}")
     return v

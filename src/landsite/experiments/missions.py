@@ -67,7 +67,8 @@ def make_segmenter(sensor: str, sim, cfg, seed: int):
 
 def fly_mission(cfg, seed: int, *, sensor: str | None = None, belief: str | None = None,
                 strategy: str = "ours", out: str | Path | None = None,
-                progress: Callable[[str, dict], None] | None = None, resume: bool = False) -> dict:
+                progress: Callable[[str, dict], None] | None = None, resume: bool = False,
+                overwrite: bool = False) -> dict:
     """Fly one mission of ``strategy`` over the embedded city of ``seed``; return the judged record.
 
     Parameters
@@ -84,14 +85,20 @@ def fly_mission(cfg, seed: int, *, sensor: str | None = None, belief: str | None
     strategy : str
         A name of :data:`landsite.experiments.strategies.STRATEGIES`.
     out : path, optional
-        Output directory: ``mission.json`` (and for the descent strategies ``report.html``,
-        ``descent.gif`` and the resumable state in ``out/state``). Checked before flying.
+        Output directory, written by this process alone (:func:`landsite.files.output_dir`: a
+        second writer is refused, naming this one): ``mission.json`` (and for the descent strategies
+        ``report.html`` and ``descent.gif``), replaced as one set when the mission has ended
+        (:func:`landsite.files.staged_set`), and the resumable state in ``out/state``. Checked
+        before flying.
     progress : callable(event, info), optional
         ``("start", ...)`` with what will fly, ``("build", {})`` before the world is built, then the
         flight computer's own events (``"level"``, ``"frame"``, ``"decision"``, ``"end"``).
     resume : bool
         Continue the mission saved in ``out/state`` (descent strategies; same seed, sensor and
         configuration).
+    overwrite : bool
+        Start afresh even where ``out/state`` holds an unfinished mission (without it, that is
+        refused: the saved mission would be lost).
 
     Returns
     -------
@@ -102,13 +109,15 @@ def fly_mission(cfg, seed: int, *, sensor: str | None = None, belief: str | None
     """
     from landsite.config import Config
     from landsite.experiments.strategies import get_strategy
-    from landsite.files import check_writable_dir
+    from landsite.files import output_dir
 
     t0 = time.perf_counter()
     if not isinstance(cfg, Config):
         raise InputError(f"cfg must be a landsite Config, got {type(cfg).__name__}")
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise InputError(f"seed must be an integer >= 0, got {seed!r}")
+    if resume and overwrite:
+        raise InputError("--resume continues the saved mission and --overwrite replaces it: give one")
     strat = get_strategy(strategy)
     cfg = strat.configure(cfg, belief)
     if strat.uses_network:
@@ -116,26 +125,60 @@ def fly_mission(cfg, seed: int, *, sensor: str | None = None, belief: str | None
         check_sensor_available(sensor, cfg)
     else:
         sensor = strat.sensor
-    out = None if out is None else check_writable_dir(out)
-    state_dir = None if out is None or not strat.resumable else out / "state"
+    if out is None:
+        if resume:
+            raise InputError("--resume needs the output directory of the saved mission")
+        return _fly(strat, cfg, seed, sensor, None, None, progress, False, t0)
+    with output_dir(out) as out:
+        state_dir = _prepare_out(out, strat, resume, overwrite)
+        return _fly(strat, cfg, seed, sensor, out, state_dir, progress, resume, t0)
+
+
+def _prepare_out(out: Path, strat, resume: bool, overwrite: bool) -> Path | None:
+    """Check ``out`` for a mission of ``strat`` before it flies; return its state directory.
+
+    The output names must be free of directories; a resume needs a saved mission; a fresh mission
+    replaces a finished one, but an unfinished one only with ``overwrite``.
+    """
+    from landsite.files import check_set_names
+    from landsite.mission.state import saved_mission
+
+    check_set_names(out, strat.outputs)
+    state_dir = out / "state" if strat.resumable else None
+    if state_dir is not None and state_dir.exists() and not state_dir.is_dir():
+        raise InputError(f"{str(state_dir)!r} is a file, not the mission's state directory: remove it "
+                         "or choose another --out")
+    saved = None if state_dir is None else saved_mission(state_dir)
     if resume:
         if state_dir is None:
-            raise InputError(f"--resume needs an output directory and a resumable strategy; "
-                             f"{strategy!r} flies from scratch")
-        if not (state_dir / "state.json").exists():
+            raise InputError(f"--resume needs a resumable strategy; {strat.name!r} flies from scratch")
+        if saved is None:
             raise InputError(f"--resume: no saved mission in {str(state_dir)!r}")
+    elif saved is not None and not saved["finished"] and not overwrite:
+        what = (f"seed {saved['seed']}, sensor {saved['sensor']}, {saved['frames']} frames flown"
+                if saved["seed"] is not None else "its state.json is unreadable")
+        raise InputError(f"--out {str(out)!r} holds an unfinished mission ({what}): continue it with "
+                         "--resume, or replace it with --overwrite")
     elif state_dir is not None and state_dir.exists():
         shutil.rmtree(state_dir)
+    return state_dir
+
+
+def _fly(strat, cfg, seed: int, sensor: str, out: Path | None, state_dir: Path | None, progress,
+         resume: bool, t0: float) -> dict:
+    """Fly, judge and (with ``out``) write the outputs of one mission of ``strat``."""
+    from landsite.experiments.evaluate import judge
+    from landsite.files import staged_set
+
     report = progress or (lambda event, info: None)
     report("start", {"seed": seed, "strategy": strat.name, "sensor": sensor,
                      "uses_network": strat.uses_network, **strat.describe(cfg)})
     report("build", {})
     flight = strat.fly(cfg, seed, sensor=sensor, state_dir=state_dir, progress=progress, resume=resume)
-    from landsite.experiments.evaluate import judge
-
     record = {**judge(flight.sim, flight.record), "strategy": strat.name,
               "wall_s": round(time.perf_counter() - t0, 4)}
     if out is not None:
-        paths = flight.write(out, record)
-        record["outputs"] = {name: str(path) for name, path in paths.items()}
+        with staged_set(out, strat.outputs) as stage:
+            written = flight.write(stage, record)
+        record["outputs"] = {name: str(out / path.name) for name, path in written.items()}
     return record

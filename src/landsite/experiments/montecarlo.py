@@ -220,10 +220,11 @@ def read_rows(out: str | Path) -> dict[tuple[str, int], dict]:
 def _check_folder(out: Path, plan: Plan, resume: bool) -> dict | None:
     """The saved plan of ``out`` (None for a fresh folder); refuses another evaluation's folder."""
     from landsite.errors import FileFormatError
+    from landsite.files import OUTPUT_LOCK
 
     saved_path = out / "evaluation.json"
     if not saved_path.exists():
-        extra = [p.name for p in out.iterdir()] if out.is_dir() else []
+        extra = [p.name for p in out.iterdir() if p.name != OUTPUT_LOCK] if out.is_dir() else []
         if extra:
             shown = ", ".join(sorted(extra)[:5]) + (" ..." if len(extra) > 5 else "")
             raise InputError(f"--out {str(out)!r} is not empty and holds no evaluation ({shown}): "
@@ -276,8 +277,9 @@ def evaluate(plan: Plan, out: str | Path, *, workers: int = 2, scheduler: str | 
     ----------
     plan : Plan
     out : path
-        The evaluation folder (see the module docstring); a folder of another evaluation, or one
-        that is not empty and holds none, is refused before anything flies.
+        The evaluation folder (see the module docstring), written by one evaluation at a time
+        (:func:`landsite.files.output_dir`); a folder of another evaluation, or one that is not
+        empty and holds none, is refused before anything flies.
     workers : int
         0: fly in this process (no Dask); K >= 1: a Dask ``LocalCluster`` of K processes.
     scheduler : str, optional
@@ -292,41 +294,38 @@ def evaluate(plan: Plan, out: str | Path, *, workers: int = 2, scheduler: str | 
         How long to wait for ``scheduler`` to answer (s).
     """
     from landsite.experiments.summary import write_summary
-    from landsite.files import check_writable_dir, write_json_atomic
+    from landsite.files import output_dir, write_json_atomic
 
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 0:
         raise InputError(f"--workers must be an integer >= 0 (0: in this process), got {workers!r}")
-    out = Path(out)
-    if str(out).strip() in ("", "."):
-        raise InputError(f"--out must name an evaluation directory, got {str(out)!r}")
-    saved = _check_folder(out, plan, resume)
-    check_writable_dir(out)
-    if saved is not None:  # a resume may grow the plan: keep the union
-        plan = Plan(tuple(dict.fromkeys([*saved["strategies"], *plan.strategies])),
-                    tuple(sorted(set(saved["seeds"]) | set(plan.seeds))), plan.sensor, plan.config)
-    write_json_atomic(out / "evaluation.json", plan.as_dict())
-    rows = {k: r for k, r in read_rows(out).items() if r["outcome"] != "error"}
-    todo = [m for m in plan.missions() if m not in rows]
-    total = len(plan.missions())
-    report = progress or (lambda done, total, row: None)
-    done = total - len(todo)
-    report(done, total, None)
+    with output_dir(out) as out:  # one evaluation writes into a folder at a time
+        saved = _check_folder(out, plan, resume)
+        if saved is not None:  # a resume may grow the plan: keep the union
+            plan = Plan(tuple(dict.fromkeys([*saved["strategies"], *plan.strategies])),
+                        tuple(sorted(set(saved["seeds"]) | set(plan.seeds))), plan.sensor, plan.config)
+        write_json_atomic(out / "evaluation.json", plan.as_dict())
+        rows = {k: r for k, r in read_rows(out).items() if r["outcome"] != "error"}
+        todo = [m for m in plan.missions() if m not in rows]
+        total = len(plan.missions())
+        report = progress or (lambda done, total, row: None)
+        done = total - len(todo)
+        report(done, total, None)
 
-    def take(row: dict) -> None:
-        nonlocal done
-        write_json_atomic(_row_path(out, row["strategy"], row["seed"]), row)
-        rows[row["strategy"], row["seed"]] = row
-        done += 1
-        report(done, total, row)
+        def take(row: dict) -> None:
+            nonlocal done
+            write_json_atomic(_row_path(out, row["strategy"], row["seed"]), row)
+            rows[row["strategy"], row["seed"]] = row
+            done += 1
+            report(done, total, row)
 
-    if todo:
-        if workers == 0 and scheduler is None:
-            for strategy, seed in todo:
-                take(mission_row(strategy, seed, plan.sensor, plan.config))
-        else:
-            _run_dask(todo, plan, take, workers, scheduler, connect_timeout_s)
-    ordered = [with_floor(rows[m], rows) for m in sorted(plan.missions(), key=_order(plan))]
-    files = write_summary(out, ordered, plan)
+        if todo:
+            if workers == 0 and scheduler is None:
+                for strategy, seed in todo:
+                    take(mission_row(strategy, seed, plan.sensor, plan.config))
+            else:
+                _run_dask(todo, plan, take, workers, scheduler, connect_timeout_s)
+        ordered = [with_floor(rows[m], rows) for m in sorted(plan.missions(), key=_order(plan))]
+        files = write_summary(out, ordered, plan)
     return Outcome(ordered, len(todo), files)
 
 

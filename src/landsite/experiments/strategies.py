@@ -49,6 +49,8 @@ class Strategy(abc.ABC):
         What a strategy without a network senses with ("depth", "truth").
     resumable : bool
         An interrupted mission continues with ``--resume`` (else it is flown again from scratch).
+    outputs : tuple of str
+        The files its writer may write into ``--out``: one set, replaced whole.
     """
 
     name = ""
@@ -56,6 +58,7 @@ class Strategy(abc.ABC):
     uses_network = True
     sensor = ""
     resumable = False
+    outputs: tuple[str, ...] = ("mission.json",)
 
     def configure(self, cfg, belief: str | None):
         """The configuration this strategy flies, from the user's (and a ``--belief`` override)."""
@@ -77,6 +80,7 @@ class Descent(Strategy):
 
     uses_network = True
     resumable = True
+    outputs = ("mission.json", "report.html", "descent.gif")
 
     def __init__(self, name: str, summary: str, belief: str | None) -> None:
         self.name, self.summary, self.belief = name, summary, belief

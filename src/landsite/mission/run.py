@@ -13,22 +13,24 @@ site) is flown over, not into.
 
 Interrupt and resume
 --------------------
-With a state directory, the whole mission state is saved atomically after every frame and every
-decision: belief grid, level ledger, planner (with its sensed obstacles), the per-level exceedance
-maps, the record so far, and the simulator's command log. The simulator is restored by replaying that
-log from its seed (the embedded simulator is deterministic given its seed and commands; the replay
-checks the clock and position against the saved ones), and the segmenters are stateless functions of
-(seed, frame id), so a resumed mission continues exactly where the saved one stopped and ends with
-the same record, timings aside.
+With a state directory, the whole mission state is saved after every frame and every decision, as
+one generation of a :class:`~landsite.mission.state.StateStore` (written whole or not at all, every
+file with its SHA-256): belief grid, level ledger, planner (with its sensed obstacles), the per-level
+exceedance maps, the record so far, and the simulator's command log. The simulator is restored by
+replaying that log from its seed (the embedded simulator is deterministic given its seed and
+commands; the replay checks the clock and position against the saved ones), and the segmenters are
+stateless functions of (seed, frame id), so a resumed mission continues exactly where the saved one
+stopped and ends with the same record, timings aside; a state that was changed after it was saved is
+refused.
 """
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import json
 import math
 import time
+import zipfile
 from collections.abc import Callable
 from pathlib import Path
 
@@ -36,7 +38,7 @@ import numpy as np
 
 from landsite.belief import BeliefGrid, posterior
 from landsite.errors import FileFormatError, InputError, SimulatorError
-from landsite.files import atomic_path, write_text_atomic
+from landsite.files import atomic_path
 from landsite.mission.planner import (
     CAPTURE_YAW,
     LEVEL_STATES,
@@ -45,13 +47,12 @@ from landsite.mission.planner import (
     State,
 )
 from landsite.mission.reachability import check_reachability
+from landsite.mission.state import StateStore
 from landsite.prior import prior_layers, prior_table
 from landsite.sensing.ledger import LevelLedger, LevelModel
 from landsite.sensing.pipeline import FrameUpdate, SensingPipeline
 from landsite.sensing.trials import sensed_heights
 
-#: Version of the saved mission-state layout.
-STATE_VERSION = 1
 #: Compute stages timed for mission.json, in order.
 STAGES = ("render", "segment", "trials", "belief", "plan", "flight", "io")
 #: Edge (px) of the longer side of the thumbnails kept for the descent GIF.
@@ -111,6 +112,7 @@ class Mission:
         self.cfg, self.sim, self.segmenter = cfg, sim, segmenter
         self.seed, self.sensor = int(seed), str(sensor)
         self.state_dir = None if state_dir is None else Path(state_dir)
+        self.store = None if state_dir is None else StateStore(state_dir)
         self.progress = progress or (lambda event, info: None)
         self.keep_thumbnails = keep_thumbnails
         self.timings = dict.fromkeys(STAGES, 0.0)
@@ -146,9 +148,6 @@ class Mission:
         self.error: str | None = None
         self.thumbs: list[np.ndarray] = []
         self.touchdown_report = None                 # the simulator's TouchdownReport (no verdict)
-        self._gen = 0
-        self._saved: dict[str, str] = {}
-        self._thumbs_saved = 0
         self._hover_frame = None
 
     @property
@@ -408,53 +407,30 @@ class Mission:
     # ---- saving and resuming -------------------------------------------------------------
 
     def _save(self, full: bool) -> None:
-        """Save the mission state atomically: arrays first (new generation), then state.json."""
-        if self.state_dir is None:
+        """Save the mission state as a new generation: ledger and sensed obstacles after every frame,
+        belief and planner (``full``, and the first time) after every decision."""
+        if self.store is None:
             return
         t0 = time.perf_counter()
-        d = self.state_dir
-        d.mkdir(parents=True, exist_ok=True)
-        self._gen += 1
-        g = self._gen
-        files = dict(self._saved)
-        ledger_name = f"ledger-{g}.npz"
-        with atomic_path(d / ledger_name) as tmp, open(tmp, "wb") as fh:
-            np.savez(fh, **self.ledger.to_arrays())
-        files["ledger"] = ledger_name
         cells, heights = self.planner.raised_obstacles()  # sparse: changes with every frame
-        name = f"obstacles-{g}.npz"
-        with atomic_path(d / name) as tmp, open(tmp, "wb") as fh:
-            np.savez(fh, cells=cells, heights=heights)
-        files["obstacles"] = name
-        if full or "belief" not in files:
-            name = f"belief-{g}.npz"
-            self.belief.save(d / name)
-            files["belief"] = name
-            meta, arrays = self.planner.state_dict()
-            name = f"planner-{g}.npz"
-            with atomic_path(d / name) as tmp, open(tmp, "wb") as fh:
-                np.savez(fh, level_maps=(np.stack(self.level_maps) if self.level_maps
-                                         else np.zeros((0, *self.grid.shape), np.float32)), **arrays)
-            files["planner"] = name
-        for n in range(self._thumbs_saved, len(self.thumbs)):  # immutable: each written once
-            with atomic_path(d / f"thumb-{n}.npy") as tmp, open(tmp, "wb") as fh:
-                np.save(fh, self.thumbs[n], allow_pickle=False)
-        self._thumbs_saved = len(self.thumbs)
-        meta, _ = self.planner.state_dict()
-        state = {
-            "version": STATE_VERSION, "generation": g, "seed": self.seed, "sensor": self.sensor,
-            "config_digest": config_digest(self.cfg), "files": files, "planner": meta,
-            "commands": self.commands, "trajectory": self.trajectory, "frames": self.frames,
+        writers = {"ledger": self.ledger.save,
+                   "obstacles": lambda path: _savez(path, cells=cells, heights=heights)}
+        meta, arrays = self.planner.state_dict()
+        if full or self.store.generation == 0:
+            level_maps = (np.stack(self.level_maps) if self.level_maps
+                          else np.zeros((0, *self.grid.shape), np.float32))
+            writers["belief"] = self.belief.save
+            writers["planner"] = lambda path: _savez(path, level_maps=level_maps, **arrays)
+        mission = {
+            "seed": self.seed, "sensor": self.sensor, "config_digest": config_digest(self.cfg),
+            "finished": self.planner.done, "planner": meta, "commands": self.commands,
+            "trajectory": self.trajectory, "frames": self.frames,
             "stage_frames": {str(k): v for k, v in self.stage_frames.items()},
             "level_map_info": self.level_map_info, "touchdown": self.touchdown, "error": self.error,
-            "timings": self.timings, "odometry": list(self._odometry()), "thumbs": self._thumbs_saved,
+            "timings": self.timings, "odometry": list(self._odometry()),
             "hover_frame": None if self._hover_frame is None else int(self._hover_frame.frame_id),
         }
-        write_text_atomic(d / "state.json", json.dumps(_jsonable(state)))
-        for old in set(self._saved.values()) - set(files.values()):
-            with contextlib.suppress(FileNotFoundError):
-                (d / old).unlink()
-        self._saved = files
+        self.store.save(_jsonable(mission), writers, self.thumbs)
         self.timings["io"] += time.perf_counter() - t0
 
     def resume(self) -> None:
@@ -463,49 +439,43 @@ class Mission:
         Raises
         ------
         FileFormatError
-            No state, a corrupt one, or one saved for another seed, sensor or configuration.
+            No state, a corrupt or edited one (:meth:`StateStore.load`), or one saved for another
+            seed, sensor or configuration.
         SimulatorError
             The replayed simulator does not arrive where the saved mission was.
         """
-        d = self.state_dir
-        if d is None:
+        if self.store is None:
             raise InputError("resume needs a state directory")
-        path = d / "state.json"
-        try:
-            state = json.loads(path.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise FileFormatError(f"no saved mission to resume in {str(d)!r} (state.json is missing)") \
-                from None
-        except (OSError, ValueError) as exc:
-            raise FileFormatError(f"mission state {str(path)!r} is unreadable: {exc}") from None
-        if state.get("version") != STATE_VERSION:
-            raise FileFormatError(f"mission state {str(path)!r} has layout version "
-                                  f"{state.get('version')!r}, not {STATE_VERSION}")
+        d = self.state_dir
+        state, paths, thumb_paths = self.store.load()
         for key, mine in (("seed", self.seed), ("sensor", self.sensor),
                           ("config_digest", config_digest(self.cfg))):
-            if state.get(key) != mine:
-                raise FileFormatError(f"the saved mission in {str(d)!r} has {key} {state.get(key)!r}, "
+            if state[key] != mine:
+                raise FileFormatError(f"the saved mission in {str(d)!r} has {key} {state[key]!r}, "
                                       f"this run has {mine!r}: resume with the same seed, sensor, belief "
                                       "and configuration")
-        files = state["files"]
+        missing = sorted({"belief", "ledger", "planner", "obstacles"} - set(paths))
+        if missing:
+            raise FileFormatError(f"mission state in {str(d)!r} has no {', '.join(missing)} file")
         try:
-            belief = BeliefGrid.load(d / files["belief"])
-            ledger = LevelLedger.load(d / files["ledger"], grid=self.grid, levels=self.models)
-            with np.load(d / files["planner"], allow_pickle=False) as z:
+            belief = BeliefGrid.load(paths["belief"])
+            ledger = LevelLedger.load(paths["ledger"], grid=self.grid, levels=self.models)
+            with np.load(paths["planner"], allow_pickle=False) as z:
                 arrays = {k: z[k] for k in z.files}
-            with np.load(d / files["obstacles"], allow_pickle=False) as z:
+            with np.load(paths["obstacles"], allow_pickle=False) as z:
                 raised = (z["cells"], z["heights"])
-            thumbs = [np.load(d / f"thumb-{n}.npy", allow_pickle=False) for n in range(int(state["thumbs"]))]
-        except (KeyError, OSError, ValueError) as exc:
-            raise FileFormatError(f"mission state in {str(d)!r} is incomplete or corrupt: {exc}") from None
+            thumbs = [np.load(t, allow_pickle=False) for t in thumb_paths]
+            level_maps = arrays.pop("level_maps")
+            planner = MissionPlanner.from_state_dict(self.spec, state["planner"], arrays)
+            planner.sensed(*raised)
+        except (KeyError, TypeError, OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+            # InputError and FileFormatError are ValueErrors: the files passed their digests, so this
+            # is a state another version of landsite wrote
+            raise FileFormatError(f"mission state in {str(d)!r} cannot be read back "
+                                  f"({type(exc).__name__}: {exc}); fly again with --overwrite") from None
         self.pipeline = SensingPipeline.from_config(self.segmenter, belief, self.grid, self.cfg,
                                                     ledger=ledger)
-        level_maps = arrays.pop("level_maps")
-        self.planner = MissionPlanner.from_state_dict(self.spec, state["planner"], arrays)
-        try:
-            self.planner.sensed(*raised)
-        except InputError as exc:
-            raise FileFormatError(f"mission state in {str(d)!r}: sensed obstacles: {exc}") from None
+        self.planner = planner
         self.level_maps = list(level_maps)
         self.commands = state["commands"]
         self.trajectory = state["trajectory"]
@@ -515,9 +485,6 @@ class Mission:
         self.touchdown, self.error = state["touchdown"], state["error"]
         self.timings = {k: float(state["timings"].get(k, 0.0)) for k in STAGES}
         self.thumbs = thumbs
-        self._thumbs_saved = len(thumbs)
-        self._gen = int(state["generation"])
-        self._saved = dict(files)
         self._replay(state)
 
     def _replay(self, state: dict) -> None:
@@ -557,6 +524,12 @@ def worth_surveying(alpha: np.ndarray, beta: np.ndarray, model: LevelModel, kapp
     ok = np.array([posterior(a, b, [1], model.theta, model.hit, model.false_alarm).exceedance(kappa)
                    >= tau_feasible for a, b in pairs])
     return ok[inverse.ravel()].reshape(np.shape(alpha))
+
+
+def _savez(path: Path, **arrays: np.ndarray) -> None:
+    """Write ``arrays`` to ``path`` (.npz, no pickle) atomically."""
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        np.savez(fh, **arrays)
 
 
 def _thumbnail(rgb: np.ndarray) -> np.ndarray:

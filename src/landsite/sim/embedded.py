@@ -103,10 +103,11 @@ class EmbeddedSimulator:
         self.seed = int(seed)
         cache_dir = None  # the layers of a seeded city are cached beside it
         if city is None:
-            from landsite.world.city import city_cache_dir, load_city
+            from landsite.world.cache import cache_dir as world_cache_dir
+            from landsite.world.city import load_city
 
             city = load_city(self.seed, self.cfg)
-            cache_dir = city_cache_dir()
+            cache_dir = world_cache_dir()
         elif not isinstance(city, City):
             raise InputError(f"city must be a landsite City, got {type(city).__name__}")
         self.city = city
@@ -219,19 +220,16 @@ class EmbeddedSimulator:
     def place(self, position, yaw: float = 0.0) -> None:
         """Put the drone at the TRUE ``position`` (3,) m with ``yaw`` rad, without flying (CLI, figures).
 
-        Raises :class:`GeometryError` for a position below the ground or inside a building or any
-        other object of the DSM.
+        Raises :class:`GeometryError` for a position outside the flight envelope (over the area, in
+        (0, ``flight.max_altitude``] m) or inside a building or any other object of the DSM.
         """
         self._require_flying()
         self._world_at(self.flight.time)
-        p = np.asarray(position, dtype=np.float64) if np.ndim(position) == 1 else None
-        if p is None or p.shape != (3,) or not np.all(np.isfinite(p)):
-            raise InputError(f"position must be 3 finite numbers (x, y, z) in metres, got {position!r}")
-        if not math.isfinite(yaw):
-            raise InputError(f"yaw must be finite, got {yaw!r}")
+        p = finite_vector("position", position, 3)
+        yaw = finite_number("yaw", yaw)
         self.flight.check_free(p, "camera position")
         self.flight.commanded = p + self.flight.nav.bias
-        self.flight.yaw = float(yaw)
+        self.flight.yaw = yaw
 
     def capture(self) -> Frame:
         """Hover ``flight.capture_time`` s, then capture one RGB-D frame at the current pose.

@@ -12,7 +12,8 @@ on the layers at time 0.
 the streets (:mod:`~landsite.world.streetscape`), the staleness changes
 (:mod:`~landsite.world.staleness`), textures (:mod:`~landsite.world.materials`) and the movers.
 One seed gives one city: every random draw comes from child streams of ``SeedSequence(seed)``.
-:func:`load_city` caches generated cities on disk (``.npz``, no pickle).
+:func:`load_city` caches generated cities on disk (``.npz``, no pickle, with a digest of their content:
+:mod:`landsite.world.cache`).
 """
 
 from __future__ import annotations
@@ -27,12 +28,18 @@ from pathlib import Path
 import numpy as np
 
 from landsite.errors import ConfigError, FileFormatError, InputError
-from landsite.files import atomic_path, cache_lock, mark_used, trim_cache
+from landsite.files import atomic_path, cache_limit_bytes, cache_lock, mark_used
 from landsite.grid import Grid
 from landsite.labels import TRANSIENT, check_label_array
-
-#: Bump when the generator changes in a way the source hash would not show (data files, ...).
-GENERATOR_VERSION = 1
+from landsite.world.cache import (
+    check_digest,
+    clear_entry,
+    code_version,
+    content_digest,
+    entry_path,
+    notice_rebuilt,
+    trim,
+)
 
 
 @dataclass
@@ -165,6 +172,13 @@ def _stochastic_round(rng: np.random.Generator, x: float) -> int:
     return base + int(rng.random() < x - base)
 
 
+def city_grid(cfg) -> Grid:
+    """The texel grid of every generated city under ``cfg``: ``city.size_m`` square in
+    ``city.texel_m`` texels, south-west corner (0, 0) m (known before a city is built)."""
+    n = round(cfg.city.size_m / cfg.city.texel_m)
+    return Grid(0.0, 0.0, cfg.city.texel_m, n, n)
+
+
 def generate_city(seed: int, cfg=None) -> City:
     """Generate the city of ``seed`` under ``cfg`` (the defaults if None).
 
@@ -208,9 +222,10 @@ def generate_city(seed: int, cfg=None) -> City:
     cfg = load_config() if cfg is None else cfg
     c = cfg.city
     t = c.texel_m
-    n = round(c.size_m / t)
+    grid = city_grid(cfg)
+    n = grid.rows
     try:
-        k_cell = Grid(0.0, 0.0, t, n, n).coarsen(cfg.grid.cell_size)[1]
+        k_cell = grid.coarsen(cfg.grid.cell_size)[1]
     except InputError:
         raise ConfigError(f"grid.cell_size = {cfg.grid.cell_size:g} m must be a whole number of "
                           f"city.texel_m = {t:g} m texels and divide city.size_m = {c.size_m:g} m"
@@ -262,7 +277,7 @@ def generate_city(seed: int, cfg=None) -> City:
     movers = spawn(rm, cv.label, cv.height, t, roads, int(rm.poisson(c.people_per_1000m2 * pave_m2 / 1e3)),
                    int(rm.poisson(c.driving_per_km * road_km)), c.walk_speed_mps,
                    (c.drive_speed_min_mps, c.drive_speed_max_mps), prior=cv.prior)
-    city = City(Grid(0.0, 0.0, t, n, n), cv.height, cv.label, cv.albedo, seed, prior_label=cv.prior,
+    city = City(grid, cv.height, cv.label, cv.albedo, seed, prior_label=cv.prior,
                 objects=np.asarray(cv.objects, np.int32).reshape(-1, 5),
                 changes=np.asarray(cv.changes, np.int32).reshape(-1, 5), transients=movers)
     movers.stamp(city, 0.0)
@@ -273,44 +288,20 @@ def generate_city(seed: int, cfg=None) -> City:
 # Files and the cache
 # --------------------------------------------------------------------------------------------
 
-_WORLD_SOURCES = ("canvas.py", "materials.py", "streets.py", "blocks.py", "streetscape.py",
-                  "sprites.py", "staleness.py", "transients.py", "prior_map.py", "city.py")
-
-
-def code_version() -> str:
-    """Hash of the generator's source (world modules and the label table) and its version."""
-    import landsite
-
-    h = hashlib.sha256(f"{landsite.__version__}/{GENERATOR_VERSION}".encode())
-    here = Path(__file__).parent
-    for name in _WORLD_SOURCES:
-        h.update((here / name).read_bytes())
-    h.update((here.parent / "labels.py").read_bytes())
-    return h.hexdigest()
-
-
 def config_hash(cfg) -> str:
     """Hash of the configuration a city depends on (``city`` section and ``grid.cell_size``)."""
     data = {"city": cfg.city.model_dump(), "cell_size": cfg.grid.cell_size}
     return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()
 
 
-def city_cache_dir(path: str | os.PathLike | None = None) -> Path:
-    """The city cache directory: ``path``, else ``$LANDSITE_CACHE``, else ``~/.cache/landsite``."""
-    if path is not None:
-        return Path(path)
-    env = os.environ.get("LANDSITE_CACHE")
-    return Path(env) if env else Path.home() / ".cache" / "landsite"
-
-
 def cache_path(seed: int, cfg, directory: str | os.PathLike | None = None) -> Path:
-    """Where the city of ``seed`` under ``cfg`` is cached."""
-    return city_cache_dir(directory) / (f"city-{_check_seed(seed)}-{config_hash(cfg)[:12]}-"
-                                   f"{code_version()[:12]}.npz")
+    """Where the city of ``seed`` under ``cfg`` is cached (:func:`landsite.world.cache.entry_path`)."""
+    return entry_path("city", f"{_check_seed(seed)}-{config_hash(cfg)[:12]}", directory)
 
 
 def save_city(city: City, path: str | os.PathLike, key: str = "") -> None:
-    """Write ``city`` to ``path`` (.npz, no pickle) atomically; ``key`` is stored for checks.
+    """Write ``city`` to ``path`` (.npz, no pickle) atomically; ``key`` is stored for checks, and
+    the digest of the content (:func:`landsite.world.cache.content_digest`).
 
     The layers are written without the movers, which are re-stamped on reading.
     """
@@ -340,6 +331,7 @@ def save_city(city: City, path: str | os.PathLike, key: str = "") -> None:
             data["movers_texel"] = np.array(movers.texel, np.float64)
             for name, arr in movers.arrays().items():
                 data[f"movers_{name}"] = arr
+        data["digest"] = np.array(content_digest(data))
         with atomic_path(path) as tmp:
             np.savez(tmp, **data)
     finally:
@@ -350,32 +342,32 @@ def save_city(city: City, path: str | os.PathLike, key: str = "") -> None:
 def read_city(path: str | os.PathLike, key: str | None = None) -> City:
     """Read a city written by :func:`save_city`; with ``key``, check it matches the stored one.
 
-    Raises :class:`FileFormatError` if the file is missing, corrupt, or does not match.
+    Raises :class:`FileFormatError` if the file is missing, corrupt, does not match its content
+    digest, or does not match ``key``.
     """
     from landsite.world.transients import FIELDS, Transients
 
     path = Path(path)
     try:
         with np.load(path, allow_pickle=False) as z:
-            files = set(z.files)
-            need = {"height", "label", "albedo", "grid", "crs", "seed", "objects", "changes", "key"}
-            if not need <= files:
-                raise FileFormatError(f"{str(path)!r} is not a landsite city file (missing "
-                                      f"{', '.join(sorted(need - files))})")
-            if key is not None and str(z["key"]) != key:
-                raise FileFormatError(f"{str(path)!r} holds another city or code version")
-            x0, y0, cell, rows, cols = (float(v) for v in z["grid"])
-            grid = Grid(x0, y0, cell, int(rows), int(cols), str(z["crs"]) or None)
-            city = City(grid, z["height"], z["label"], z["albedo"], int(z["seed"]),
-                        prior_label=z["prior_label"] if "prior_label" in files else None,
-                        objects=z["objects"], changes=z["changes"])
-            if "movers_t" in files:
-                arrays = {name: z[f"movers_{name}"] for name in FIELDS}
-                movers = Transients(float(z["movers_texel"]), **arrays)
-                city.transients = movers
-                t = float(z["movers_t"])
-                if np.isfinite(t):
-                    movers.stamp(city, t)
+            a = {name: z[name] for name in z.files}
+        need = {"height", "label", "albedo", "grid", "crs", "seed", "objects", "changes", "key"}
+        if not need <= set(a):
+            raise FileFormatError(f"{str(path)!r} is not a landsite city file (missing "
+                                  f"{', '.join(sorted(need - set(a)))})")
+        if key is not None and str(a["key"]) != key:
+            raise FileFormatError(f"{str(path)!r} holds another city or code version")
+        check_digest(a, path)
+        x0, y0, cell, rows, cols = (float(v) for v in a["grid"])
+        grid = Grid(x0, y0, cell, int(rows), int(cols), str(a["crs"]) or None)
+        city = City(grid, a["height"], a["label"], a["albedo"], int(a["seed"]),
+                    prior_label=a.get("prior_label"), objects=a["objects"], changes=a["changes"])
+        if "movers_t" in a:
+            movers = Transients(float(a["movers_texel"]), **{name: a[f"movers_{name}"] for name in FIELDS})
+            city.transients = movers
+            t = float(a["movers_t"])
+            if np.isfinite(t):
+                movers.stamp(city, t)
     except FileNotFoundError:
         raise FileFormatError(f"city file {str(path)!r} does not exist") from None
     except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as exc:
@@ -389,25 +381,30 @@ def load_city(seed: int, cfg=None, cache_dir: str | os.PathLike | None = None) -
     """The city of ``seed`` under ``cfg``, from the cache if there, else generated and cached.
 
     The cache key is (seed, configuration hash, code version); files are ``.npz`` under
-    ``cache_dir``, ``$LANDSITE_CACHE`` or ``~/.cache/landsite``, written atomically. An unreadable
-    cache file is regenerated. After a write, the least recently used cache files go until the
-    directory holds at most ``$LANDSITE_CACHE_MAX_GB`` (4 GiB; see :func:`landsite.files.trim_cache`).
+    ``cache_dir``, ``$LANDSITE_CACHE`` or ``~/.cache/landsite`` (:mod:`landsite.world.cache`),
+    written atomically with a digest of their content. A cache file that cannot be read or fails its
+    digest is generated again, with a :class:`~landsite.world.cache.CacheRebuilt` notice. After a
+    write the cache is trimmed to ``$LANDSITE_CACHE_MAX_GB`` (4 GiB), files of old code versions
+    first (:func:`landsite.world.cache.trim`). A bad ``$LANDSITE_CACHE`` or
+    ``$LANDSITE_CACHE_MAX_GB`` is an :class:`InputError` before anything is generated.
     """
     from landsite.config import load_config
 
     cfg = load_config() if cfg is None else cfg
+    cache_limit_bytes()  # a bad limit is refused now, not after minutes of generation
     path = cache_path(seed, cfg, cache_dir)
-    key = f"{int(seed)}/{config_hash(cfg)}/{code_version()}"
+    key = f"{int(seed)}/{config_hash(cfg)}/{code_version('city')}"
     with cache_lock(path):  # one builder per entry; the others wait and read what it wrote
+        clear_entry(path)
         if path.exists():
             try:
                 city = read_city(path, key)
-            except FileFormatError:
-                pass
+            except FileFormatError as exc:
+                notice_rebuilt(path, str(exc))
             else:
                 mark_used(path)
                 return city
         city = generate_city(seed, cfg)
         save_city(city, path, key)
-    trim_cache(path)
+    trim(path)
     return city

@@ -138,6 +138,30 @@ class Navigation:
 # --------------------------------------------------------------------------------------------
 
 
+def check_envelope(p, bounds, cfg: FlightConfig, what: str) -> np.ndarray:
+    """``p`` (3,) m as float64 if it lies in the flight envelope: over the area ``bounds``
+    (x_min, y_min, x_max, y_max) m and at an altitude in (0, ``cfg.max_altitude``] m; else
+    :class:`GeometryError` naming the point and the allowed range.
+
+    >>> from landsite.config import FlightConfig
+    >>> try:
+    ...     check_envelope([50.0, 20.0, 1e9], (0.0, 0.0, 100.0, 100.0), FlightConfig(), "camera")
+    ... except GeometryError as exc:
+    ...     print(exc)
+    camera (50, 20, 1e+09) m is outside the flight envelope: the altitude must be in (0, 500] m
+    """
+    p = finite_vector(what, p, 3)
+    x_min, y_min, x_max, y_max = (float(b) for b in bounds)
+    where = f"{what} ({p[0]:.6g}, {p[1]:.6g}, {p[2]:.6g}) m is outside the flight envelope"
+    if not (x_min <= p[0] <= x_max and y_min <= p[1] <= y_max):
+        raise GeometryError(f"{where}: x must be in [{x_min:g}, {x_max:g}] m and y in [{y_min:g}, "
+                            f"{y_max:g}] m (the city area)")
+    if not 0.0 < p[2] <= cfg.max_altitude:
+        below = " (at or below the ground)" if p[2] <= 0.0 else ""
+        raise GeometryError(f"{where}{below}: the altitude must be in (0, {cfg.max_altitude:g}] m")
+    return p
+
+
 def surface_under(city: City, x, y, radius: float) -> np.ndarray:
     """Highest surface (m) within ``radius`` m of each point (x, y); vectorised over points.
 
@@ -279,10 +303,9 @@ class FlightModel:
         return BodyPose(x, y, z, float(wrap_angle(self.yaw + e[0])), float(e[1]), float(e[2]))
 
     def check_free(self, p, what: str) -> None:
-        """Raise :class:`GeometryError` if the true point ``p`` (m) is below ground or inside the DSM."""
-        p = finite_vector(what, p, 3)
-        if p[2] <= 0.0:
-            raise GeometryError(f"{what} ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) m is below ground (z <= 0)")
+        """Raise :class:`GeometryError` if the true point ``p`` (m) is outside the flight envelope
+        (:func:`check_envelope`) or inside the DSM."""
+        p = check_envelope(p, self.city.grid.bounds, self.cfg, what)
         h = float(surface_under(self.city, p[0], p[1], self.cfg.drone_radius)[0])
         if p[2] <= h:
             raise GeometryError(f"{what} ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) m is inside an object "
@@ -325,9 +348,7 @@ class FlightModel:
         collision (``Leg.collision_at``) and the model is then ``crashed``.
         """
         self._require_flying()
-        target = finite_vector("fly_to target", target, 3)
-        if target[2] <= 0.0:
-            raise GeometryError(f"fly_to target z = {target[2]!r} m is at or below the ground")
+        target = check_envelope(target, self.city.grid.bounds, self.cfg, "fly_to target")
         yaw = self.yaw if yaw is None else finite_number("yaw", yaw)
         d = target - self.commanded
         dyaw = float(wrap_angle(yaw - self.yaw))

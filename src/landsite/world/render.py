@@ -55,10 +55,19 @@ import numpy as np
 from numba import njit, prange
 
 from landsite.config import RenderConfig
-from landsite.errors import GeometryError, InputError
-from landsite.files import atomic_path, cache_lock, mark_used, trim_cache
+from landsite.errors import FileFormatError, GeometryError, InputError
+from landsite.files import atomic_path, cache_lock, mark_used
 from landsite.labels import BY_ID, NUM_CLASSES
 from landsite.sensing.camera import Intrinsics, check_transform
+from landsite.world.cache import (
+    check_digest,
+    clear_entry,
+    code_version,
+    content_digest,
+    entry_path,
+    notice_rebuilt,
+    trim,
+)
 from landsite.world.city import City
 
 #: Edge (texels) of the tiles whose maximum height lets a ray skip empty space.
@@ -564,10 +573,11 @@ class Renderer:
     cfg : RenderConfig, optional
         Lighting, sampling, optics and noise (defaults: ``RenderConfig()``).
     cache_dir : path, optional
-        Keep the per-city layers in ``render-<key>.npz`` there and read them back when the city,
-        the lighting and this module are unchanged (the key hashes all three), instead of
-        computing them (seconds for a 1 km^2 city); after a write the cache is trimmed to its size
-        limit (:func:`landsite.files.trim_cache`).
+        Keep the per-city layers in ``render-<version>-<key>.npz`` there (with a digest of their
+        content, :mod:`landsite.world.cache`) and read them back when the city, the lighting and
+        this module are unchanged (the key hashes all three), instead of computing them (seconds
+        for a 1 km^2 city); a file that fails its checks is computed again, with a notice. After a
+        write the cache is trimmed to its size limit (:func:`landsite.world.cache.trim`).
 
     Attributes
     ----------
@@ -619,15 +629,18 @@ class Renderer:
         if key is None:
             self._refresh(np.array([[0, rows, 0, cols]], dtype=np.int64))
             return
-        path = Path(cache_dir) / f"render-{key[:24]}.npz"
+        path = entry_path("render", key[:24], cache_dir)
         with cache_lock(path):  # one builder per entry; the others wait and read what it wrote
+            clear_entry(path)
             if self._read_layers(path, key):
                 mark_used(path)
                 return
             self._refresh(np.array([[0, rows, 0, cols]], dtype=np.int64))
+            data = {"key": np.array(key), **{name: getattr(self, name) for name in _CACHED_LAYERS}}
+            data["digest"] = np.array(content_digest(data))
             with atomic_path(path) as tmp:
-                np.savez(tmp, key=np.array(key), **{name: getattr(self, name) for name in _CACHED_LAYERS})
-        trim_cache(path)
+                np.savez(tmp, **data)
+        trim(path)
 
     def _layers_key(self) -> str:
         """Hash of what the per-city layers are made from: the city's arrays, the lighting, this code."""
@@ -637,24 +650,31 @@ class Renderer:
                        cfg.ambient, cfg.exposure, cfg.max_surface_slope, cfg.void_level)).encode())
         for arr in (self.city.height, self.city.label, self.city.albedo):
             h.update(memoryview(np.ascontiguousarray(arr)).cast("B"))
-        h.update(Path(__file__).read_bytes())
+        h.update(code_version("render").encode())
         return h.hexdigest()
 
     def _read_layers(self, path: Path, key: str) -> bool:
-        """Fill the layers from a cache file of ``key``; False if absent or unusable."""
+        """Fill the layers from a cache file of ``key``; False if absent, or unusable (then with a
+        :class:`~landsite.world.cache.CacheRebuilt` notice)."""
+        if not path.exists():
+            return False
         try:
             with np.load(path, allow_pickle=False) as z:
-                if str(z["key"]) != key:
-                    return False
-                arrays = {name: z[name] for name in _CACHED_LAYERS}
-        except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError):
+                arrays = {name: z[name] for name in z.files}
+            if str(arrays["key"]) != key:
+                raise FileFormatError(f"cache file {str(path)!r} holds the layers of another city")
+            check_digest(arrays, path)
+            for name in _CACHED_LAYERS:
+                mine = getattr(self, name)
+                if arrays[name].shape != mine.shape or arrays[name].dtype != mine.dtype:
+                    raise FileFormatError(f"cache file {str(path)!r}: {name} has {arrays[name].dtype} "
+                                          f"{arrays[name].shape}, not {mine.dtype} {mine.shape}")
+        except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as exc:
+            notice_rebuilt(path, str(exc) if isinstance(exc, FileFormatError)
+                           else f"it is unreadable ({exc})")
             return False
-        for name, arr in arrays.items():
-            mine = getattr(self, name)
-            if arr.shape != mine.shape or arr.dtype != mine.dtype:
-                return False
-        for name, arr in arrays.items():
-            getattr(self, name)[...] = arr
+        for name in _CACHED_LAYERS:
+            getattr(self, name)[...] = arrays[name]
         return True
 
     # -- per-city layers --------------------------------------------------------------------------
