@@ -15,7 +15,7 @@ torch = pytest.importorskip("torch")
 
 from dataclasses import replace as respec  # noqa: E402
 
-from landsite.config import load_config, replace  # noqa: E402
+from landsite.config import SegmentationConfig, load_config, replace  # noqa: E402
 from landsite.errors import ConfigError, FileFormatError, InputError  # noqa: E402
 from landsite.grid import Grid  # noqa: E402
 from landsite.labels import LANDABLE, NUM_CLASSES, label_id  # noqa: E402
@@ -38,9 +38,16 @@ from landsite.segmentation.train import (  # noqa: E402
     model_card,
     train,
 )
+from landsite.sim import training  # noqa: E402
 from landsite.world.city import City  # noqa: E402
 
 TINY = BiSeNetSpec(width=0.25)
+
+
+def segmenter_of(weights, **segmentation) -> BiSeNetSegmenter:
+    """The BiSeNet segmenter of a weights file, with other segmentation settings."""
+    return BiSeNetSegmenter(SegmentationConfig(weights=str(weights), **segmentation))
+
 _COLOURS = {"road": (90, 90, 95), "building": (150, 80, 60), "grass": (60, 150, 60),
             "water": (20, 110, 170), "vehicle": (30, 60, 200), "street_furniture": (230, 220, 20)}
 _HEIGHTS = {"building": 15.0, "vehicle": 1.5, "street_furniture": 2.5}
@@ -397,7 +404,7 @@ def _frame(rgb: np.ndarray, altitude: float = 30.0, box: float = 0.0):
 
 def test_segmenter_any_size_and_batches(trained):
     _, out = trained
-    seg = BiSeNetSegmenter(out, threads=1, batch_frames=2)
+    seg = segmenter_of(out, threads=1, batch_frames=2)
     assert seg.reads_height
     rng = np.random.default_rng(0)
     shapes = [(37, 53), (32, 32), (37, 53), (1, 1), (37, 53)]
@@ -424,6 +431,21 @@ def test_segmenter_any_size_and_batches(trained):
         plain.predict(frames[0].rgb[None], frames[0].height()[None])
 
 
+def test_the_segmenter_takes_its_configuration_and_restores_torchs_threads(trained):
+    _, out = trained
+    before = torch.get_num_threads()
+    seg = segmenter_of(out, threads=before + 1, batch_frames=3)
+    assert (seg.threads, seg.batch_frames, seg.weights) == (before + 1, 3, out)
+    assert torch.get_num_threads() == before  # building it changes nothing process-wide
+    seen = []
+    forward = seg.model.forward
+    seg.model.forward = lambda *a, **k: seen.append(torch.get_num_threads()) or forward(*a, **k)
+    seg.segment(_frame(np.zeros((32, 32, 3), np.uint8)))
+    assert seen == [before + 1] and torch.get_num_threads() == before  # set for the pass, restored
+    with pytest.raises(InputError, match="cfg must be a SegmentationConfig"):
+        BiSeNetSegmenter(str(out))
+
+
 @pytest.mark.parametrize("bad, match", [
     (np.zeros((32, 32, 3), np.float32), "uint8"),
     (np.zeros((32, 32), np.uint8), r"\(H, W, 3\)"),
@@ -448,7 +470,13 @@ def test_weights_file_errors(trained, tmp_path):
     bad.write_bytes(bytes(data))
     sidecar_path(bad).write_text(sidecar_path(out).read_text())
     with pytest.raises(FileFormatError, match="tampered"):
-        BiSeNetSegmenter(bad)
+        segmenter_of(bad)
+    # a sidecar that is a directory
+    odd = tmp_path / "odd.pt"
+    odd.write_bytes(out.read_bytes())
+    sidecar_path(odd).mkdir()
+    with pytest.raises(FileFormatError, match=r"weights sidecar '.*odd.json' is a directory, not the JSON"):
+        segmenter_of(odd)
     # corrupt but with a matching checksum: not a state dict
     import hashlib
 
@@ -569,7 +597,7 @@ def test_sample_view_geometry():
     from landsite.world.flight import surface_under
 
     for _ in range(20):
-        v = ds.sample_view(city, rng, cfg, 64)
+        v = training.sample_view(city, rng, cfg, 64)
         assert 10.0 <= v.altitude <= 250.0
         x, y, z = v.t_world_camera[:3, 3]
         assert surface_under(city, x, y, cfg.segmentation.clearance_m)[0] + 4.0 < z
@@ -590,7 +618,8 @@ def test_write_and_read_rendered_dataset(tmp_path):
         calls.append(seed)
         return _toy_city(seed)
 
-    m = ds.write_dataset(tmp_path, 3, 2, cfg, size=32, first_city_seed=500, city_factory=factory, soft=True)
+    m = training.write_dataset(tmp_path, 3, 2, cfg, size=32, first_city_seed=500, city_factory=factory,
+                               soft=True)
     assert sorted(c["split"] for c in m["cities"]) == ["test", "train", "val"]
     assert len(m["images"]) == 6 and {i["city_seed"] for i in m["images"]} == {500, 501, 502}
     for im in m["images"]:
@@ -605,7 +634,8 @@ def test_write_and_read_rendered_dataset(tmp_path):
         assert np.all(np.abs(cov.sum(1).astype(int) - 255) <= NUM_CLASSES)   # fractions x 255
         assert np.mean(np.argmax(cov, axis=1) == z["label"]) > 0.99
     # a second run with the same request reuses the shards
-    m2 = ds.write_dataset(tmp_path, 3, 2, cfg, size=32, first_city_seed=500, city_factory=factory, soft=True)
+    m2 = training.write_dataset(tmp_path, 3, 2, cfg, size=32, first_city_seed=500, city_factory=factory,
+                                soft=True)
     assert len(calls) == 3 and m2["shards"] == m["shards"]
     # a damaged shard is caught
     shard = tmp_path / next(s["file"] for s in m["shards"] if s["split"] == "val")
@@ -613,7 +643,7 @@ def test_write_and_read_rendered_dataset(tmp_path):
     with pytest.raises(FileFormatError, match="SHA-256"):
         ds.load_split(tmp_path, "val")
     with pytest.raises(InputError, match="at least 3 cities"):
-        ds.write_dataset(tmp_path / "x", 2, 1, cfg, city_factory=factory)
+        training.write_dataset(tmp_path / "x", 2, 1, cfg, city_factory=factory)
 
 
 def test_rendered_heights_are_the_surface_above_the_ground():
@@ -624,9 +654,9 @@ def test_rendered_heights_are_the_surface_above_the_ground():
     city = _toy_city(0)
     x, y = (float(v) for v in city.grid.cell_centre(80, 60))      # the tower's east edge (cols 20:60)
     pose = BodyPose(x, y, 40.0, yaw=0.3)
-    k = ds.crop_intrinsics(load_config(), 32)
-    view = ds.View(pose, k, camera_to_world(pose, Mount()))
-    arrays = ds.render_views(Renderer(city, load_config().render), [view], np.random.default_rng(0))
+    k = training.crop_intrinsics(load_config(), 32)
+    view = training.View(pose, k, camera_to_world(pose, Mount()))
+    arrays = training.render_views(Renderer(city, load_config().render), [view], np.random.default_rng(0))
     h, lab = arrays["height"][0].astype(np.float64), arrays["label"][0]
     # THEN the tower's roof reads 20 m, the ground beside it 0 m
     roof, ground = lab == label_id("building"), lab == label_id("road")
@@ -717,12 +747,9 @@ def test_user_folder_dataset(tmp_path):
 
 
 def test_check_weights_renders_the_check_set_and_compares_with_the_card(trained, tmp_path, monkeypatch):
-    from landsite.segmentation import train as train_mod
-    from landsite.segmentation.bisenet import BiSeNetSegmenter
-
     monkeypatch.setenv("LANDSITE_CACHE", str(tmp_path / "cache"))
-    monkeypatch.setitem(train_mod.CHECK_SET, "cities", 1)
-    monkeypatch.setitem(train_mod.CHECK_SET, "frames_per_city", 4)
+    monkeypatch.setitem(training.CHECK_SET, "cities", 1)
+    monkeypatch.setitem(training.CHECK_SET, "frames_per_city", 4)
     _, out = trained
     copy = tmp_path / "w.pt"
     copy.write_bytes(out.read_bytes())
@@ -733,24 +760,24 @@ def test_check_weights_renders_the_check_set_and_compares_with_the_card(trained,
     sidecar_path(copy).write_text(json.dumps(side))
     cfg = load_config(overrides={"segmentation": {"image_size_px": 64, "min_band_pixels": 20}})
     with pytest.raises(FileFormatError, match="no check-set figures"):
-        train_mod.check_weights(copy, cfg=cfg)
-    check = train_mod.measure_check_set(BiSeNetSegmenter(copy), side, cfg)
+        training.check_weights(copy, cfg=cfg)
+    check = training.measure_check_set(segmenter_of(copy), side, cfg)
     assert check["metrics"]["images"] == 4 and check["metrics"]["pixels"] == 4 * 64 * 64
     alts = [b["images"] for b in check["metrics"]["bands"]]
     assert sum(alts) == 4 and alts[-1] == 0                     # spread over 10-200 m only
     side["check"] = check
     sidecar_path(copy).write_text(json.dumps(side))
-    report = train_mod.check_weights(copy, cfg=cfg)              # the same set again: same figures
+    report = training.check_weights(copy, cfg=cfg)              # the same set again: same figures
     # (a 120 m city has no street furniture: that figure is "not measured", every other one passes)
     assert all("not measured" in f for f in report.failures), report.failures
     assert report.measured["miou"] == pytest.approx(check["metrics"]["miou"])
     side["check"] = dict(check, metrics=dict(check["metrics"], miou=1.0, ece=0.0))  # no tiny net matches
     sidecar_path(copy).write_text(json.dumps(side))
-    assert any(f.startswith("miou") for f in train_mod.check_weights(copy, cfg=cfg).failures)
+    assert any(f.startswith("miou") for f in training.check_weights(copy, cfg=cfg).failures)
     side["test_city_seeds"] = []
     sidecar_path(copy).write_text(json.dumps(side))
     with pytest.raises(FileFormatError, match="no test cities"):
-        train_mod.measure_check_set(BiSeNetSegmenter(copy), side, cfg)
+        training.measure_check_set(segmenter_of(copy), side, cfg)
 
 
 def test_command_line_dataset_and_training(tmp_path, capsys):
@@ -792,10 +819,9 @@ def test_shipped_weights_reach_the_model_card_floor():
     """The shipped model, on fresh frames of two of its unseen test cities, reaches 0.9 x every
     model-card figure (ECE: at most the card's / 0.9 plus a small-sample slack)."""
     from landsite.segmentation.bisenet import SHIPPED_WEIGHTS
-    from landsite.segmentation.train import check_weights
 
     assert SHIPPED_WEIGHTS.exists(), "no shipped weights in the package"
-    report = check_weights()
+    report = training.check_weights()
     assert report.failures == [], report.failures
     assert report.measured["miou"] >= 0.9 * report.card["miou"]
     assert report.card["miou"] > 0.4          # the card's own check-set figure is not a degenerate one

@@ -31,7 +31,7 @@ def loaded_after(statement: str, blocked: tuple[str, ...] = ()) -> tuple[int, se
             f"for name in {blocked!r}:\n"
             "    sys.modules[name] = None\n"
             f"{statement}\n"
-            "print(','.join(sorted(sys.modules)))\n")
+            "print(','.join(sorted(m for m, v in sys.modules.items() if v is not None)))\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     return out.returncode, set(out.stdout.strip().split(",")), out.stderr
 
@@ -80,3 +80,88 @@ def test_mission_code_cannot_reach_truth():
     assert rc == 0, err
     above = ("landsite.world", "landsite.sim", "landsite.segmentation", "torch", "matplotlib")
     assert sorted(m for m in loaded if m.startswith(above)) == []
+
+
+#: The layers of landsite, lowest first: a package may import its own modules and those of lower
+#: layers only (docs: labels/grid -> belief, sensing, world -> mission -> sim -> experiments -> cli/report).
+LAYERS = [("errors",), ("validate", "files", "labels", "grid"), ("config",), ("belief",),
+          ("sensing", "prior"), ("world", "segmentation"), ("mission",), ("sim",), ("experiments",),
+          ("report",), ("cli",)]
+RANK = {name: rank for rank, names in enumerate(LAYERS) for name in names}
+#: Imports that still reach up a layer: the evaluation writes a mission's report and its summary
+#: plots through landsite.report (to be turned around: the report receiving them from the caller).
+KNOWN_UPWARD = {("experiments", "report")}
+
+
+def _part(module: str) -> str:
+    """'landsite.world.city' -> 'world'; 'landsite' itself -> 'errors' (the root holds only __version__)."""
+    parts = module.split(".")
+    return parts[1] if len(parts) > 1 else "errors"
+
+
+def upward_imports(root: Path = SRC) -> list[tuple[str, str]]:
+    """(module, imported) pairs under ``root`` where a package imports one of a higher layer."""
+    bad = []
+    for path in sorted(root.rglob("*.py")):
+        module = "landsite." + ".".join(path.relative_to(root).with_suffix("").parts)
+        mine = _part(module.removesuffix(".__init__"))
+        for name in landsite_imports(path):
+            theirs = _part(name)
+            if theirs != mine and RANK[theirs] >= RANK[mine] and (mine, theirs) not in KNOWN_UPWARD:
+                bad.append((module, name))
+    return bad
+
+
+def test_every_package_imports_only_lower_layers():
+    assert set(RANK) >= {p.name for p in SRC.iterdir() if p.is_dir() and (p / "__init__.py").exists()}
+    assert upward_imports() == []
+
+
+def test_the_layer_check_can_fail(tmp_path):
+    (tmp_path / "segmentation").mkdir()
+    (tmp_path / "segmentation" / "dataset.py").write_text("def f():\n"
+                                                           "    from landsite.world.city import load_city\n")
+    (tmp_path / "config.py").write_text("from landsite.sensing.camera import Intrinsics\n")
+    assert upward_imports(tmp_path) == [("landsite.config", "landsite.sensing.camera"),
+                                        ("landsite.segmentation.dataset", "landsite.world.city")]
+
+
+def test_segmentation_imports_only_torch_and_the_core():
+    core = {"landsite.errors", "landsite.config", "landsite.files", "landsite.labels", "landsite.validate",
+            "landsite.sensing.camera"}
+    for path in sorted((SRC / "segmentation").glob("*.py")):
+        others = {m for m in landsite_imports(path) if not m.startswith("landsite.segmentation")}
+        assert others <= core, f"{path.name} imports {sorted(others - core)}"
+
+
+def test_torch_and_rasterio_come_only_through_require():
+    # GIVEN the source WHEN its import statements are read THEN none imports torch or rasterio bare:
+    # each goes through landsite.errors.require, whose error names the extra to install
+    for path in sorted(SRC.rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                     else [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+            assert not [n for n in names if n.split(".")[0] in ("torch", "rasterio")], path
+
+
+def test_the_core_imports_without_torch_rasterio_and_matplotlib():
+    rc, loaded, err = loaded_after("import landsite.config, landsite.belief, landsite.sensing, "
+                                   "landsite.mission", blocked=("torch", "rasterio", "matplotlib"))
+    assert rc == 0, err
+    assert not {"torch", "rasterio", "matplotlib"} & loaded
+
+
+def test_fly_with_bisenet_without_torch_names_the_extra(tmp_path):
+    out = tmp_path / "out"
+    code = ("import sys\nsys.modules['torch'] = None\nfrom landsite.cli import main\n"
+            f"sys.exit(main(['fly', '--sensor', 'bisenet', '--out', {str(out)!r}]))\n")
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 1, run.stderr
+    assert run.stderr.strip() == ("landsite fly: error: 'torch' is not installed; install it with: "
+                                  "pip install 'landsite[segmentation]'")
+    assert not out.exists()  # refused before anything was built or written
+    # and without it the default sensor is the oracle, not an error
+    code = ("import sys\nsys.modules['torch'] = None\n"
+            "from landsite.experiments.missions import default_sensor\nprint(default_sensor())\n")
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          check=True).stdout.strip() == "oracle"

@@ -386,18 +386,16 @@ def test_make_segmenter_passes_the_segmentation_configuration(monkeypatch):
     import landsite.segmentation.bisenet as bisenet
     from landsite.experiments.missions import make_segmenter
 
-    got = {}
+    got = []
 
     class Recorder:
-        def __init__(self, **kw):
-            got.update(kw)
+        def __init__(self, cfg):
+            got.append(cfg)
 
     monkeypatch.setattr(bisenet, "BiSeNetSegmenter", Recorder)
-    cfg = _cfg({"segmentation": {"threads": 3, "batch_frames": 2}})
+    cfg = _cfg({"segmentation": {"threads": 3, "batch_frames": 2, "weights": "mine.pt"}})
     make_segmenter("bisenet", None, cfg, 0)
-    assert got == {"weights": None, "threads": 3, "batch_frames": 2}
-    make_segmenter("bisenet", None, _cfg({"segmentation": {"weights": "mine.pt"}}), 0)
-    assert got["weights"] == "mine.pt"
+    assert got == [cfg.segmentation]
 
 
 def test_reachability_table_and_a_tau_land_met_by_a_prior_alone():

@@ -324,6 +324,18 @@ def test_cache_show_and_prune(tmp_path, capsys, monkeypatch):
         main(["cache"])  # one of --show, --prune is required
 
 
+def test_a_weights_sidecar_that_is_a_directory_is_refused_before_flying(tmp_path, capsys):
+    pytest.importorskip("torch")
+    weights = tmp_path / "net.pt"
+    weights.write_bytes(b"weights")
+    (tmp_path / "net.json").mkdir()
+    conf = tmp_path / "w.toml"
+    conf.write_text(f'[segmentation]\nweights = "{weights}"\n')
+    assert main(["fly", "--sensor", "bisenet", "--config", str(conf), "--out", str(tmp_path / "out")]) == 2
+    assert "net.json' is a directory, not the JSON file" in one_line(capsys)
+    assert not (tmp_path / "out").exists()
+
+
 def test_an_evaluation_folder_has_one_writer_too(tmp_path, capsys):
     out = tmp_path / "eval"
     code = ("import time\nfrom landsite.files import output_dir\n"

@@ -181,6 +181,7 @@ def _add_dataset(sub) -> None:
         from landsite.config import load_config
         from landsite.errors import InputError
         from landsite.segmentation import dataset
+        from landsite.sim.training import write_dataset
 
         cfg = load_config(args.config)
         if args.from_folder is not None:
@@ -201,9 +202,9 @@ def _add_dataset(sub) -> None:
                     if not sys.stderr.isatty():
                         print(f"{done}/{total} {what}", flush=True)
 
-                m = dataset.write_dataset(args.out, args.cities, args.frames, cfg, size=args.size,
-                                          seed=args.seed, first_city_seed=args.first_seed,
-                                          soft=args.soft, progress=tick)
+                m = write_dataset(args.out, args.cities, args.frames, cfg, size=args.size,
+                                  seed=args.seed, first_city_seed=args.first_seed, soft=args.soft,
+                                  progress=tick)
         n = {s: sum(1 for i in m["images"] if i["split"] == s) for s in dataset.SPLITS}
         print(f"wrote {len(m['images'])} images ({', '.join(f'{k} {v}' for k, v in n.items())}) "
               f"to {args.out}")
@@ -251,6 +252,7 @@ def _add_train_segmenter(sub) -> None:
     def run(args) -> int:
         from landsite.config import load_config, replace
         from landsite.segmentation.train import describe_weights, train
+        from landsite.sim.training import measure_check_set
 
         cfg = load_config(args.config)
         given = {"learning_rate": args.lr, "detail": args.detail, "height": args.height}
@@ -260,7 +262,7 @@ def _add_train_segmenter(sub) -> None:
                        width=args.width, seed=args.seed, resume=args.resume,
                        checkpoint=args.checkpoint, device=args.device, threads=args.threads,
                        progress=not args.no_progress, card=args.card, stop_at=args.stop_at,
-                       init=args.init)
+                       init=args.init, check=lambda seg, sidecar: measure_check_set(seg, sidecar, cfg))
         if result.weights is not None:
             print(describe_weights(result.weights))
         return 0

@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from landsite.belief.beta import exceedance
-from landsite.errors import FileFormatError, InputError
+from landsite.errors import FileFormatError, InputError, require
 from landsite.files import atomic_path
 from landsite.grid import Grid, to_north_up
 from landsite.labels import LABELS, check_label_array, label_id
@@ -223,8 +223,8 @@ def read_raster(path: str | os.PathLike, *, cell_size: float = 2.0, x0: float = 
 
 
 def _read_geotiff(path: Path) -> tuple[np.ndarray, Grid]:
-    import rasterio
-    from rasterio.transform import Affine
+    rasterio = require("rasterio", "geo")
+    Affine = require("rasterio.transform", "geo").Affine
 
     try:
         with rasterio.open(path) as src:
@@ -261,8 +261,8 @@ def write_geotiff(path: str | os.PathLike, array, grid: Grid, *, nodata: float |
     The geotransform is ``grid.geotransform()`` and the CRS ``grid.crs`` (none for a local frame).
     Booleans are written as uint8, float16 as float32; other dtypes are kept. Returns the path.
     """
-    import rasterio
-    from rasterio.transform import Affine
+    rasterio = require("rasterio", "geo")
+    Affine = require("rasterio.transform", "geo").Affine
 
     arr = grid.check_layer(array, "raster layer")
     if arr.ndim != 2:

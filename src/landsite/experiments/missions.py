@@ -22,7 +22,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from landsite.errors import InputError
+from landsite.errors import InputError, require
 
 #: Sensors a mission can fly with.
 SENSORS = ("bisenet", "oracle")
@@ -42,13 +42,23 @@ def default_sensor(cfg=None) -> str:
 
 
 def check_sensor_available(sensor: str, cfg) -> None:
-    """Raise :class:`InputError` before flying when ``sensor`` cannot be built from ``cfg``."""
+    """Raise before flying when ``sensor`` cannot be built from ``cfg``: :class:`InputError` for an
+    unknown sensor or a missing weights file, :class:`~landsite.errors.FileFormatError` for a bad
+    sidecar, :class:`~landsite.errors.MissingDependencyError` naming the extra to install when
+    BiSeNet's torch is not there."""
     if sensor not in SENSORS:
         raise InputError(f"unknown sensor {sensor!r}: use one of {', '.join(SENSORS)}")
+    if sensor != "bisenet":
+        return
+    require("torch", "segmentation")
     weights = cfg.segmentation.weights
-    if sensor == "bisenet" and weights is not None and not Path(weights).is_file():
-        raise InputError(f"segmentation.weights = {weights!r} is not a file (a BiSeNet .pt beside "
-                         "its .json sidecar)")
+    if weights is not None:
+        if not Path(weights).is_file():
+            raise InputError(f"segmentation.weights = {weights!r} is not a file (a BiSeNet .pt beside "
+                             "its .json sidecar)")
+        from landsite.segmentation.bisenet import read_sidecar
+
+        read_sidecar(weights)
 
 
 def make_segmenter(sensor: str, sim, cfg, seed: int):
@@ -60,8 +70,7 @@ def make_segmenter(sensor: str, sim, cfg, seed: int):
     if sensor == "bisenet":
         from landsite.segmentation.bisenet import BiSeNetSegmenter
 
-        sc = cfg.segmentation
-        return BiSeNetSegmenter(weights=sc.weights, threads=sc.threads, batch_frames=sc.batch_frames)
+        return BiSeNetSegmenter(cfg.segmentation)
     raise InputError(f"unknown sensor {sensor!r}: use one of {', '.join(SENSORS)}")
 
 

@@ -40,20 +40,24 @@ never touches the global RNG.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import io
 import json
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
-import torch
-import torch.nn.functional as F
-from torch import nn
 
-from landsite.errors import FileFormatError, InputError
+from landsite.config import SegmentationConfig
+from landsite.errors import FileFormatError, InputError, require
 from landsite.files import write_bytes_atomic, write_text_atomic
 from landsite.labels import NUM_CLASSES
+
+torch = require("torch", "segmentation")
+nn = torch.nn
+F = torch.nn.functional
 
 #: Total down-sampling of the context path: pad inputs to a multiple of this.
 STRIDE = 32
@@ -540,6 +544,10 @@ def read_sidecar(weights: str | Path) -> dict:
     except FileNotFoundError:
         raise FileFormatError(f"weights sidecar {str(side)!r} does not exist (it holds the checksum "
                               "and architecture; train-segmenter writes it next to the weights)") from None
+    except IsADirectoryError:
+        raise FileFormatError(f"weights sidecar {str(side)!r} is a directory, not the JSON file of the "
+                              "weights' checksum and architecture: remove it and give the weights' own "
+                              "sidecar") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise FileFormatError(f"weights sidecar {str(side)!r} is not valid JSON: {exc}") from None
     if not isinstance(info, dict) or info.get("format") != SIDECAR_FORMAT or \
@@ -589,14 +597,21 @@ def load_weights(path: str | Path) -> tuple[BiSeNet, dict]:
 # --------------------------------------------------------------------------------------------
 
 
-def set_threads(threads: int | None) -> int:
-    """Set torch's CPU threads (process-wide) when ``threads`` > 0; return the number in use."""
-    if threads is not None:
-        if not isinstance(threads, int) or isinstance(threads, bool) or threads < 0:
-            raise InputError(f"threads must be an integer >= 0 (0: torch's default), got {threads!r}")
-        if threads > 0:
-            torch.set_num_threads(threads)
-    return torch.get_num_threads()
+@contextlib.contextmanager
+def torch_threads(threads: int) -> Iterator[int]:
+    """Run the block with torch on ``threads`` CPU threads (0: as it is), restoring the process-wide
+    count on leaving; yields the number in use."""
+    if not isinstance(threads, int) or isinstance(threads, bool) or threads < 0:
+        raise InputError(f"threads must be an integer >= 0 (0: torch's default), got {threads!r}")
+    before = torch.get_num_threads()
+    if threads == 0 or threads == before:
+        yield before
+        return
+    torch.set_num_threads(threads)
+    try:
+        yield threads
+    finally:
+        torch.set_num_threads(before)
 
 
 def choose_device(device: str | torch.device | None = None) -> torch.device:
@@ -638,16 +653,14 @@ class BiSeNetSegmenter:
 
     Parameters
     ----------
-    weights : path, optional
-        Weights file with its ``.json`` sidecar (default: the shipped ones, :data:`SHIPPED_WEIGHTS`).
-        Its SHA-256 is checked before it is read.
+    cfg : SegmentationConfig, optional
+        The segmentation section (default: its defaults): ``weights``, the weights file with its
+        ``.json`` sidecar (unset: the shipped ones, :data:`SHIPPED_WEIGHTS`; its SHA-256 is checked
+        before it is read), ``threads``, torch's CPU threads during a forward pass (0: torch's own
+        choice; the process-wide count is restored after each pass), and ``batch_frames``, frames per
+        forward pass in :meth:`segment_batch`.
     device : str or torch.device, optional
         Default: the GPU when present, else the CPU.
-    threads : int, optional
-        torch CPU threads (process-wide); default ``segmentation.threads`` of the defaults (0: torch's
-        own choice, one per physical core).
-    batch_frames : int, optional
-        Frames per forward pass in :meth:`segment_batch` (default ``segmentation.batch_frames``).
 
     Any image size works: the image is padded (edge replication) to a multiple of :data:`STRIDE` and
     the probabilities cropped back. P sums to 1 over classes at every pixel (softmax with the fitted
@@ -655,19 +668,17 @@ class BiSeNetSegmenter:
     convolutions and in channels-last memory order (about 1.3x faster on CPU).
     """
 
-    def __init__(self, weights: str | Path | None = None, device=None, threads: int | None = None,
-                 batch_frames: int | None = None) -> None:
-        from landsite.config import load_config
-
-        sc = load_config().segmentation
-        path = SHIPPED_WEIGHTS if weights is None else Path(weights)
+    def __init__(self, cfg: SegmentationConfig | None = None, device=None) -> None:
+        cfg = SegmentationConfig() if cfg is None else cfg
+        if not isinstance(cfg, SegmentationConfig):
+            raise InputError(f"cfg must be a SegmentationConfig, got {type(cfg).__name__}")
+        path = SHIPPED_WEIGHTS if cfg.weights is None else Path(cfg.weights)
         model, self.info = load_weights(path)
-        self._setup(model, device, sc.threads if threads is None else threads,
-                    sc.batch_frames if batch_frames is None else batch_frames)
+        self._setup(model, device, cfg.threads, cfg.batch_frames)
         self.weights = path
 
     @classmethod
-    def from_model(cls, model: BiSeNet, device=None, threads: int | None = None,
+    def from_model(cls, model: BiSeNet, device=None, threads: int = 0,
                    batch_frames: int = 4) -> BiSeNetSegmenter:
         """A segmenter around an in-memory model (a copy in eval mode; the model itself is untouched)."""
         seg = cls.__new__(cls)
@@ -678,10 +689,12 @@ class BiSeNetSegmenter:
         seg._setup(clone.eval(), device, threads, batch_frames)
         return seg
 
-    def _setup(self, model: BiSeNet, device, threads, batch_frames) -> None:
+    def _setup(self, model: BiSeNet, device, threads: int, batch_frames: int) -> None:
         if not isinstance(batch_frames, int) or batch_frames < 1:
             raise InputError(f"batch_frames must be a positive integer, got {batch_frames!r}")
-        self.threads = set_threads(threads)
+        if not isinstance(threads, int) or isinstance(threads, bool) or threads < 0:
+            raise InputError(f"threads must be an integer >= 0 (0: torch's default), got {threads!r}")
+        self.threads = threads
         self.device = choose_device(device)
         self.batch_frames = batch_frames
         self.model = fuse_batchnorm(model.eval().set_mode("prob")).to(self.device,
@@ -747,7 +760,7 @@ class BiSeNetSegmenter:
                              "were given")
         _, h, w, _ = rgb.shape
         ph, pw = -h % STRIDE, -w % STRIDE
-        with torch.inference_mode():
+        with torch.inference_mode(), torch_threads(self.threads):
             x = network_input(rgb, height, self.device)
             if ph or pw:
                 x = F.pad(x, (0, pw, 0, ph), mode="replicate")

@@ -1,4 +1,6 @@
-"""Training data for the segmenter: rendered from the embedded simulator, or read from a user's folder.
+"""Training data for the segmenter: the data-set format, reading it, augmenting it, and a user's folder
+converted into it. Rendering a data set from the embedded simulator is the simulator side's job
+(:mod:`landsite.sim.training`), so nothing here imports the world (nor torch).
 
 A data set is a directory of compressed ``.npz`` shards and a ``manifest.json``:
 
@@ -12,166 +14,34 @@ A data set is a directory of compressed ``.npz`` shards and a ``manifest.json``:
   unseen), the per-split class pixel counts, the configuration that made the data, and per image its
   shard, city seed, body pose, camera-to-world transform, intrinsics and altitude.
 
-Rendered images are square crops of the configured camera: the focal length of the full camera and a
-principal point placed anywhere in the full image, so that a pixel covers the same ground at a given
-altitude in training as in flight, and the view angles of the whole image are seen.
-
 :class:`ShardDataset` serves a split as a map-style data set (``len``, ``[i]``, usable by a torch
 ``DataLoader``) with seeded augmentation (zoom, flips, 90-degree rotations, colour jitter), and as
 deterministic batches indexed by step (:meth:`ShardDataset.batch`), which makes a resumed training run
 see exactly the batches it would have seen. The height channel gets depth-sensor noise in training
-(``segmentation.height_noise``). Nothing here imports torch.
+(``segmentation.height_noise``).
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import tomllib
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from landsite.config import Config, load_config, replace
-from landsite.errors import FileFormatError, InputError, SimulatorError
-from landsite.files import atomic_path, write_text_atomic
+from landsite.config import Config, load_config
+from landsite.errors import FileFormatError, InputError
+from landsite.files import atomic_path, file_sha256, write_text_atomic
 from landsite.labels import LABELS, NUM_CLASSES, label_id
 from landsite.segmentation.metrics import IGNORE
-from landsite.sensing.camera import BodyPose, Intrinsics, Mount, camera_to_world, height_above_ground
 
 SPLITS = ("train", "val", "test")
 MANIFEST = "manifest.json"
 FORMAT_VERSION = 1
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
-
-
-# --------------------------------------------------------------------------------------------
-# Views: where the camera is
-# --------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class View:
-    """One camera placement of the data set.
-
-    Attributes
-    ----------
-    pose : BodyPose
-        Body position (m, ENU) and attitude (rad).
-    intrinsics : Intrinsics
-        Crop intrinsics (S x S pixels, the full camera's focal length, shifted principal point).
-    t_world_camera : (4, 4) float64
-        Camera-to-world transform (nadir mount).
-    """
-
-    pose: BodyPose
-    intrinsics: Intrinsics
-    t_world_camera: np.ndarray
-
-    @property
-    def altitude(self) -> float:
-        """Camera height above the flat ground (m)."""
-        return float(self.t_world_camera[2, 3])
-
-    def as_dict(self) -> dict:
-        """JSON-able pose, transform, intrinsics and altitude."""
-        return {"altitude": self.altitude, "pose": self.pose.as_dict(),
-                "t_world_camera": self.t_world_camera.tolist(), "intrinsics": self.intrinsics.as_dict()}
-
-
-def crop_intrinsics(cfg: Config, size: int, du: float = 0.0, dv: float = 0.0) -> Intrinsics:
-    """Intrinsics of a ``size`` x ``size`` crop of the configured camera, offset (du, dv) px from its centre.
-
-    The crop keeps the full camera's focal length (hence its ground sample distance); its principal
-    point moves by (du, dv), so the crop sees what the full image sees around pixel
-    (cx_full - du, cy_full - dv).
-    """
-    full = Intrinsics.from_hfov(cfg.camera.width, cfg.camera.height, math.radians(cfg.camera.hfov_deg))
-    if not isinstance(size, int) or size < 1:
-        raise InputError(f"crop size must be a positive integer number of pixels, got {size!r}")
-    c = (size - 1) / 2.0
-    return Intrinsics(full.fx, full.fy, c + du, c + dv, size, size)
-
-
-def _max_offsets(cfg: Config, size: int) -> tuple[float, float]:
-    return (max(0.0, (cfg.camera.width - size) / 2.0), max(0.0, (cfg.camera.height - size) / 2.0))
-
-
-def draw_altitude(rng: np.random.Generator, lo: float, hi: float, sampling: str) -> float:
-    """One altitude (m) in [lo, hi], uniform in h, sqrt(h) or log(h) (``sampling``)."""
-    if sampling == "uniform":
-        return float(rng.uniform(lo, hi))
-    if sampling == "sqrt":
-        return float(rng.uniform(math.sqrt(lo), math.sqrt(hi)) ** 2)
-    if sampling == "log":
-        return float(math.exp(rng.uniform(math.log(lo), math.log(hi))))
-    raise InputError(f"altitude sampling must be uniform, sqrt or log, got {sampling!r}")
-
-
-def sample_view(city, rng: np.random.Generator, cfg: Config, size: int, tries: int = 200,
-                sampling: str = "uniform") -> View:
-    """A random view over ``city``: altitude drawn over the configured range (``sampling``, see
-    :func:`draw_altitude`), yaw uniform, pitch and roll small.
-
-    The crop's footprint centre is drawn inside the city (kept away from the edges when the footprint
-    fits), and the camera keeps ``segmentation.clearance_m`` above the surface around it. Raises
-    :class:`SimulatorError` when no such view is found in ``tries`` draws.
-    """
-    from landsite.world.flight import surface_under
-
-    sc = cfg.segmentation
-    grid = city.grid
-    x_lo, y_lo, x_hi, y_hi = grid.bounds
-    mu, mv = _max_offsets(cfg, size)
-    sigma = math.radians(sc.attitude_noise_deg)
-    for _ in range(tries):
-        alt = draw_altitude(rng, sc.altitude_min_m, sc.altitude_max_m, sampling)
-        yaw = float(rng.uniform(0.0, 2.0 * math.pi))
-        pitch, roll = (float(v) for v in np.clip(rng.normal(0.0, sigma, 2), -3 * sigma, 3 * sigma))
-        du, dv = float(rng.uniform(-mu, mu)), float(rng.uniform(-mv, mv))
-        k = crop_intrinsics(cfg, size, du, dv)
-        half = alt * (size / 2.0) / k.fx * math.sqrt(2.0)   # footprint half-diagonal (m), any yaw
-        mx, my = min(half, (x_hi - x_lo) / 2.0), min(half, (y_hi - y_lo) / 2.0)
-        xf, yf = float(rng.uniform(x_lo + mx, x_hi - mx)), float(rng.uniform(y_lo + my, y_hi - my))
-        t0 = camera_to_world(BodyPose(0.0, 0.0, alt, yaw, pitch, roll), Mount())
-        ray = t0[:3, :3] @ np.array([-du / k.fx, -dv / k.fy, 1.0])    # crop-centre ray, world frame
-        s = alt / -ray[2]
-        pose = BodyPose(xf - s * ray[0], yf - s * ray[1], alt, yaw, pitch, roll)
-        t = camera_to_world(pose, Mount())
-        if surface_under(city, t[0, 3], t[1, 3], sc.clearance_m)[0] + sc.clearance_m < t[2, 3]:
-            return View(pose, k, t)
-    raise SimulatorError(f"no view with {sc.clearance_m:g} m clearance found in {tries} draws over "
-                         f"city seed {city.seed} (altitudes {sc.altitude_min_m:g}-{sc.altitude_max_m:g} m)")
-
-
-# --------------------------------------------------------------------------------------------
-# Rendering a data set
-# --------------------------------------------------------------------------------------------
-
-
-def render_views(renderer, views: list[View], rng: np.random.Generator, soft: bool = False) -> dict:
-    """Render ``views``: {'rgb' (N, S, S, 3) uint8, 'label' (N, S, S) uint8, 'altitude' (N,) float32,
-    'height' (N, S, S) float16 m above the ground, and with ``soft`` 'coverage' (N, C, S, S) uint8
-    (fraction x 255)}."""
-    from landsite.world.render import majority_label
-
-    rgbs, labels, heights, covs = [], [], [], []
-    for v in views:
-        rgb, depth, cov = renderer.render_with_coverage(v.t_world_camera, v.intrinsics, rng)
-        rgbs.append(np.asarray(rgb, dtype=np.uint8))
-        labels.append(majority_label(cov))
-        heights.append(height_above_ground(depth, v.t_world_camera, v.intrinsics, v.altitude))
-        if soft:
-            covs.append(np.round(np.clip(cov, 0.0, 1.0) * 255.0).astype(np.uint8))
-    out = {"rgb": np.stack(rgbs), "label": np.stack(labels),
-           "altitude": np.array([v.altitude for v in views], dtype=np.float32),
-           "height": np.stack(heights).astype(np.float16)}
-    if soft:
-        out["coverage"] = np.stack(covs)
-    return out
 
 
 def split_seeds(seeds: list[int], val_fraction: float, test_fraction: float, seed: int) -> dict[int, str]:
@@ -192,130 +62,21 @@ def split_seeds(seeds: list[int], val_fraction: float, test_fraction: float, see
     return out
 
 
-def _default_city_factory(seed: int, cfg: Config):
-    from landsite.world.city import generate_city
-
-    return generate_city(seed, cfg)
-
-
-def _default_renderer_factory(city, cfg: Config):
-    from landsite.world.render import Renderer
-
-    return Renderer(city, cfg.render)
-
-
-def _dataset_config(cfg: Config) -> Config:
-    """The configuration the data set's cities are generated with (city.size_m from segmentation)."""
-    return replace(cfg, city={"size_m": cfg.segmentation.city_size_m})
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
-def _save_shard(path: Path, arrays: dict) -> str:
+def save_shard(path: Path, arrays: dict) -> str:
+    """Write one shard (compressed .npz) atomically; return its SHA-256."""
     with atomic_path(path) as tmp:
         np.savez_compressed(tmp, **arrays)
-    return _sha256(path)
+    return file_sha256(path)
 
 
-def _class_counts(label: np.ndarray) -> np.ndarray:
+def class_counts(label: np.ndarray) -> np.ndarray:
+    """(C,) int64 pixel count of each class in ``label`` (IGNORE pixels left out)."""
     lab = label[label != IGNORE]
     return np.bincount(lab.ravel().astype(np.int64), minlength=NUM_CLASSES)[:NUM_CLASSES]
 
 
-def write_dataset(out: str | Path, cities: int, frames: int, cfg: Config | None = None, *,
-                  size: int | None = None, seed: int = 0, first_city_seed: int | None = None,
-                  soft: bool = False, progress: Callable[[int, int, str], None] | None = None,
-                  city_factory=None, renderer_factory=None) -> dict:
-    """Render ``cities`` seeded cities x ``frames`` views into shards under ``out``; return the manifest.
-
-    Parameters
-    ----------
-    out : path
-        Output directory (created). Shards already there with the same request are kept, so an
-        interrupted run resumes.
-    cities, frames : int
-        Number of cities (>= 3: each split gets at least one) and views per city.
-    cfg : Config
-        Configuration (default: the defaults); ``segmentation`` gives the altitudes, city size, splits.
-    size : int
-        Image edge S in pixels (default ``segmentation.image_size_px``).
-    seed : int
-        Seed of the views, the sensor noise and the split.
-    first_city_seed : int
-        City seeds are ``first_city_seed + k`` (default ``segmentation.first_city_seed``).
-    soft : bool
-        Also store the class coverage fractions.
-    progress : callable(done, total, what), optional
-        Called after each city.
-    city_factory, renderer_factory : callable, optional
-        ``(seed, cfg) -> City`` and ``(city, cfg) -> Renderer`` (default: the embedded simulator's).
-    """
-    cfg = load_config() if cfg is None else cfg
-    sc = cfg.segmentation
-    size = sc.image_size_px if size is None else int(size)
-    if not isinstance(cities, int) or not isinstance(frames, int) or frames < 1:
-        raise InputError(f"cities and frames must be positive integers, got {cities!r}, {frames!r}")
-    first = sc.first_city_seed if first_city_seed is None else int(first_city_seed)
-    seeds = [first + k for k in range(cities)]
-    split = split_seeds(seeds, sc.val_fraction, sc.test_fraction, seed)
-    city_cfg = _dataset_config(cfg)
-    make_city = city_factory or _default_city_factory
-    make_renderer = renderer_factory or _default_renderer_factory
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    dump = city_cfg.model_dump(mode="json")
-    views_cfg = {k: dump["segmentation"][k] for k in ("altitude_min_m", "altitude_max_m", "altitude_sampling",
-                                                      "attitude_noise_deg", "clearance_m")}
-    request = {"frames": frames, "size": size, "seed": seed, "soft": soft, "views": views_cfg, "height": True,
-               **{k: dump[k] for k in ("city", "render", "camera", "grid")}}
-    request_text = json.dumps(request, sort_keys=True)
-    shards, images = [], []
-    counts = {s: np.zeros(NUM_CLASSES, np.int64) for s in SPLITS}
-    for k, city_seed in enumerate(seeds):
-        path = out / f"city-{city_seed}.npz"
-        meta_path = out / f"city-{city_seed}.json"
-        meta = _read_json(meta_path) if meta_path.exists() and path.exists() else None
-        request_id = hashlib.sha256(f"{request_text}/{split[city_seed]}".encode()).hexdigest()[:16]
-        if meta is None or meta.get("request_id") != request_id or meta.get("sha256") != _sha256(path):
-            city = make_city(city_seed, city_cfg)
-            renderer = make_renderer(city, city_cfg)
-            view_rng, noise_rng = (np.random.default_rng(s) for s in
-                                   np.random.SeedSequence([int(seed), int(city_seed)]).spawn(2))
-            sampling = sc.altitude_sampling if split[city_seed] == "train" else "uniform"
-            views = [sample_view(city, view_rng, city_cfg, size, sampling=sampling) for _ in range(frames)]
-            arrays = render_views(renderer, views, noise_rng, soft)
-            meta = {"request_id": request_id, "city_seed": city_seed, "frames": frames,
-                    "class_pixels": _class_counts(arrays["label"]).tolist(),
-                    "views": [v.as_dict() for v in views]}
-            meta["sha256"] = _save_shard(path, arrays)
-            write_text_atomic(meta_path, json.dumps(meta) + "\n")
-        part = split[city_seed]
-        counts[part] += np.asarray(meta["class_pixels"], dtype=np.int64)
-        shards.append({"file": path.name, "split": part, "city_seed": city_seed, "count": frames,
-                       "sha256": meta["sha256"]})
-        for i, v in enumerate(meta["views"]):
-            images.append({"shard": path.name, "index": i, "city_seed": city_seed, "split": part, **v})
-        if progress is not None:
-            progress(k + 1, len(seeds), f"city {city_seed} ({part})")
-    manifest = {
-        "format": FORMAT_VERSION, "kind": "simulator", "image_size": size,
-        "classes": [lab.name for lab in LABELS], "seed": seed, "soft": soft, "height": True,
-        "cities": [{"seed": s, "split": split[s]} for s in seeds],
-        "class_pixels": {s: counts[s].tolist() for s in SPLITS},
-        "config": city_cfg.model_dump(mode="json"),
-        "shards": shards, "images": images,
-    }
-    write_text_atomic(out / MANIFEST, json.dumps(manifest, indent=1) + "\n")
-    return manifest
-
-
-def _read_json(path: Path):
+def read_json(path: Path):
+    """The JSON content of ``path``; :class:`FileFormatError` if missing or not JSON."""
     try:
         return json.loads(Path(path).read_text(encoding="utf-8"))
     except FileNotFoundError:
@@ -334,7 +95,7 @@ def read_manifest(root: str | Path) -> dict:
     root = Path(root)
     if not root.is_dir():
         raise FileFormatError(f"data set directory {str(root)!r} does not exist")
-    m = _read_json(root / MANIFEST)
+    m = read_json(root / MANIFEST)
     if not isinstance(m, dict) or m.get("format") != FORMAT_VERSION:
         raise FileFormatError(f"{str(root / MANIFEST)!r} is not a landsite data set manifest "
                               f"(format {FORMAT_VERSION})")
@@ -382,7 +143,7 @@ def load_split(root: str | Path, split: str, verify: bool = True) -> ImageSet:
         path = root / sh["file"]
         if not path.exists():
             raise FileFormatError(f"shard {str(path)!r} listed in the manifest is missing")
-        if verify and _sha256(path) != sh["sha256"]:
+        if verify and file_sha256(path) != sh["sha256"]:
             raise FileFormatError(f"shard {str(path)!r} does not match its SHA-256 in the manifest")
         try:
             with np.load(path) as z:
@@ -406,7 +167,7 @@ def load_split(root: str | Path, split: str, verify: bool = True) -> ImageSet:
         raise FileFormatError(f"data set {str(root)!r} has no {split!r} images")
     lab = np.concatenate(label)
     return ImageSet(np.concatenate(rgb), lab, np.concatenate(alt), np.concatenate(city),
-                    _class_counts(lab), None if height[0] is None else np.concatenate(height))
+                    class_counts(lab), None if height[0] is None else np.concatenate(height))
 
 
 # --------------------------------------------------------------------------------------------
@@ -720,12 +481,12 @@ def write_user_dataset(folder: str | Path, mapping_file: str | Path, out: str | 
         name = f"user-{part}-{sum(s['split'] == part for s in shards):04d}.npz"
         arrays = {"rgb": np.stack([t[0] for t in items]), "label": np.stack([t[1] for t in items]),
                   "altitude": np.array([t[2] for t in items], np.float32)}
-        digest = _save_shard(out / name, arrays)
+        digest = save_shard(out / name, arrays)
         shards.append({"file": name, "split": part, "city_seed": -1, "count": len(items), "sha256": digest})
         for i, t in enumerate(items):
             entries.append({"shard": name, "index": i, "city_seed": -1, "split": part, "source": t[3],
                             "altitude": None if math.isnan(t[2]) else t[2]})
-        counts[part] += sum(_class_counts(t[1]) for t in items)
+        counts[part] += sum(class_counts(t[1]) for t in items)
         buf[part] = []
 
     for k, p in enumerate(images):

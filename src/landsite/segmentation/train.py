@@ -12,9 +12,9 @@ model is scored on the test split (:class:`~landsite.segmentation.metrics.Segmen
 weights and their sidecar (architecture, SHA-256, temperature, the scores = the model card's figures,
 the training record) are written with :func:`~landsite.segmentation.bisenet.save_weights`.
 
-:func:`check_weights` re-renders the fixed check set of a weights file's test cities
-(:data:`CHECK_SET`, scored when the weights were made and listed in the model card) and compares: the
-suite's quality check of the shipped weights is one call of it.
+The fixed check set a weights file is scored on is rendered on the simulator side
+(:mod:`landsite.sim.training`: :func:`~landsite.sim.training.check_weights`), which hands its
+scoring in as ``check``: nothing here imports the world.
 """
 
 from __future__ import annotations
@@ -25,15 +25,14 @@ import json
 import math
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import torch
-import torch.nn.functional as F
 
 from landsite.config import Config, load_config, replace
-from landsite.errors import ConfigError, FileFormatError, InputError
+from landsite.errors import ConfigError, FileFormatError, InputError, require
 from landsite.files import atomic_path, write_text_atomic
 from landsite.labels import NUM_CLASSES
 from landsite.segmentation.bisenet import (
@@ -47,7 +46,7 @@ from landsite.segmentation.bisenet import (
     network_input,
     read_sidecar,
     save_weights,
-    set_threads,
+    torch_threads,
 )
 from landsite.segmentation.dataset import ImageSet, ShardDataset, depth_noise, load_split, read_manifest
 from landsite.segmentation.metrics import (
@@ -55,8 +54,10 @@ from landsite.segmentation.metrics import (
     QUALITY_TARGETS,
     SegmentationScores,
     format_scores,
-    quality_failures,
 )
+
+torch = require("torch", "segmentation")
+F = torch.nn.functional
 
 CHECKPOINT_FORMAT = 1
 #: The ``segmentation`` keys a checkpoint must agree on to be resumed (what shapes the training).
@@ -346,7 +347,8 @@ def train(data: str | Path, out: str | Path | None, cfg: Config | None = None, *
           checkpoint: str | Path | None = None, device=None, threads: int | None = None,
           progress: bool = True, card: str | Path | None = None, log=print,
           stop_at: int | None = None, images: dict[str, ImageSet] | None = None,
-          init: str | Path | None = None) -> TrainResult:
+          init: str | Path | None = None,
+          check: Callable[[BiSeNetSegmenter, dict], dict] | None = None) -> TrainResult:
     """Train a BiSeNet on the data set in ``data``; calibrate, score and save it to ``out``.
 
     Parameters
@@ -370,7 +372,8 @@ def train(data: str | Path, out: str | Path | None, cfg: Config | None = None, *
         Checkpoint file, written every ``segmentation.checkpoint_every`` steps (default:
         ``<data>/checkpoints/<out stem>.ckpt``; none when both ``out`` and ``data`` are absent).
     device, threads :
-        torch device (default: GPU if present) and CPU threads (default ``segmentation.threads``).
+        torch device (default: GPU if present) and CPU threads (default ``segmentation.threads``;
+        0: torch's own choice).
     progress : bool
         Show a progress bar (on a terminal) or log a line at each validation.
     card : path, optional
@@ -387,8 +390,23 @@ def train(data: str | Path, out: str | Path | None, cfg: Config | None = None, *
         weights; its training record is kept in the new sidecar (``training.init``). A file without
         a detail head or a height channel may start a run with them: they are added
         (``training.init.grafted``) and the model starts with the file's exact output.
+    check : callable(segmenter, sidecar) -> dict, optional
+        Scores the finished network on the fixed check set of its test cities, stored in the sidecar
+        as ``check`` (``landsite train-segmenter`` passes
+        :func:`landsite.sim.training.measure_check_set`, which renders it); None: no check set.
+
+    torch's CPU thread count is set for the run (``threads``) and restored when it ends.
     """
     cfg = load_config() if cfg is None else cfg
+    with torch_threads(cfg.segmentation.threads if threads is None else threads):
+        return _train(data, out, cfg, steps=steps, epochs=epochs, width=width, seed=seed, resume=resume,
+                      checkpoint=checkpoint, device=device, progress=progress, card=card, log=log,
+                      stop_at=stop_at, images=images, init=init, check=check)
+
+
+def _train(data, out, cfg: Config, *, steps, epochs, width, seed, resume, checkpoint, device, progress,
+           card, log, stop_at, images, init, check) -> TrainResult:
+    """The body of :func:`train`, under its thread count."""
     if width is not None:
         cfg = replace(cfg, segmentation={"width": width})
     sc = cfg.segmentation
@@ -419,7 +437,7 @@ def train(data: str | Path, out: str | Path | None, cfg: Config | None = None, *
     if stop_at is not None and not 1 <= stop_at <= total:
         raise InputError(f"stop_at must be in [1, {total}], got {stop_at!r}")
     dev = choose_device(device)
-    n_threads = set_threads(sc.threads if threads is None else threads)
+    n_threads = torch.get_num_threads()
     if dev.type == "cuda":
         torch.backends.cudnn.benchmark = False
         torch.backends.cudnn.deterministic = True
@@ -525,8 +543,8 @@ def train(data: str | Path, out: str | Path | None, cfg: Config | None = None, *
     }
     if spec.height:
         info["robustness"] = depth_robustness(segmenter, images["test"], cfg)
-    if info["test_city_seeds"]:
-        info["check"] = measure_check_set(segmenter, info, cfg)
+    if info["test_city_seeds"] and check is not None:
+        info["check"] = check(segmenter, info)
     model.set_mode("prob")
     sidecar = save_weights(model, out, info) if out is not None else {"metrics": test_scores, **info}
     if card is not None:
@@ -660,86 +678,6 @@ def _lineage(init: dict | None) -> list[str]:
                      + (f"; {init['grafted']}." if init.get("grafted") else "."))
         init = init.get("init")
     return lines
-
-
-@dataclass
-class QualityReport:
-    """Result of :func:`check_weights`: the scores measured, the card's, and what missed its floor."""
-
-    measured: dict
-    card: dict
-    failures: list[str]
-
-
-def render_check_frames(city_seeds: list[int], frames_per_city: int, cfg: Config, seed: int = 0,
-                        dataset_config: dict | None = None) -> ImageSet:
-    """Render ``frames_per_city`` views of each test city, altitudes spread evenly over the headline range."""
-    from landsite.config import validate_config
-    from landsite.segmentation.dataset import render_views, sample_view
-    from landsite.world.city import load_city
-    from landsite.world.render import Renderer
-
-    sc = cfg.segmentation
-    base = validate_config(dataset_config) if dataset_config else replace(
-        cfg, city={"size_m": sc.city_size_m})
-    rgb, lab, alt, city_ids, height = [], [], [], [], []
-    for city_seed in city_seeds:
-        city = load_city(int(city_seed), base)
-        renderer = Renderer(city, base.render)
-        rng = np.random.default_rng([seed, int(city_seed), 0xC4EC])
-        lo, hi = sc.bands_m[0], sc.headline_max_altitude_m
-        views = []
-        for k in range(frames_per_city):  # stratified altitudes: one view per equal slice
-            a = lo + (hi - lo) * (k + 0.5) / frames_per_city
-            one = replace(base, segmentation={"altitude_min_m": max(1e-3, a - 1e-3), "altitude_max_m": a})
-            views.append(sample_view(city, rng, one, sc.image_size_px))
-        arrays = render_views(renderer, views, rng)
-        rgb.append(arrays["rgb"])
-        lab.append(arrays["label"])
-        height.append(arrays["height"])
-        alt.append(arrays["altitude"].astype(np.float64))
-        city_ids.append(np.full(frames_per_city, city_seed, np.int64))
-    label = np.concatenate(lab)
-    counts = np.bincount(label.ravel().astype(np.int64), minlength=NUM_CLASSES)[:NUM_CLASSES]
-    return ImageSet(np.concatenate(rgb), label, np.concatenate(alt), np.concatenate(city_ids), counts,
-                    np.concatenate(height))
-
-
-#: The fixed check set of the shipped-weights test: views per test city, number of cities, view seed.
-CHECK_SET = {"cities": 2, "frames_per_city": 24, "seed": 0}
-
-
-def measure_check_set(segmenter, sidecar: dict, cfg: Config | None = None) -> dict:
-    """Score ``segmenter`` on the fixed check set of a sidecar's test cities (:data:`CHECK_SET`).
-
-    Returns the record stored in the sidecar under ``"check"``: the set's definition and its figures.
-    About 10 s once the two cities are cached.
-    """
-    cfg = load_config() if cfg is None else cfg
-    seeds = [int(x) for x in (sidecar.get("test_city_seeds") or [])[:CHECK_SET["cities"]]]
-    if not seeds:
-        raise FileFormatError("the weights' sidecar lists no test cities to check on")
-    images = render_check_frames(seeds, CHECK_SET["frames_per_city"], cfg, CHECK_SET["seed"],
-                                 sidecar.get("dataset_config"))
-    return {"city_seeds": seeds, "frames_per_city": CHECK_SET["frames_per_city"], "seed": CHECK_SET["seed"],
-            "metrics": evaluate(segmenter, images, cfg)}
-
-
-def check_weights(weights: str | Path | None = None, factor: float = 0.9,
-                  cfg: Config | None = None) -> QualityReport:
-    """Re-measure a weights file (default: the shipped one) on its sidecar's check set.
-
-    The figures are compared by :func:`~landsite.segmentation.metrics.quality_failures` with those the
-    model card lists for the same check set (floors of ``factor`` x the card; ECE ceilings of the card /
-    ``factor`` or the target). Catches a changed inference path, renderer, city generator or weights.
-    """
-    seg = BiSeNetSegmenter(weights)
-    side = seg.info
-    card = (side.get("check") or {}).get("metrics")
-    if not card:
-        raise FileFormatError("the weights' sidecar has no check-set figures; re-run train-segmenter")
-    measured = measure_check_set(seg, side, cfg)["metrics"]
-    return QualityReport(measured, card, quality_failures(measured, card, factor))
 
 
 def describe_weights(weights: str | Path) -> str:
