@@ -336,15 +336,25 @@ def test_a_weights_sidecar_that_is_a_directory_is_refused_before_flying(tmp_path
     assert not (tmp_path / "out").exists()
 
 
-def test_an_evaluation_folder_has_one_writer_too(tmp_path, capsys):
-    out = tmp_path / "eval"
+@pytest.mark.parametrize("command", [
+    ["evaluate", "--strategies", "ours", "--runs", "1", "--seed-start", "0", "--sensor", "oracle",
+     "--workers", "0"],
+    ["dataset", "--cities", "3", "--frames", "1"],
+    ["city", "--seed", "5"],
+    ["capture", "--seed", "5", "--x", "10", "--y", "10", "--altitude", "40"],
+    ["prior", "--labels", str(Path(__file__).parents[1] / "src/landsite/data/example_labels.npy")],
+])
+def test_every_output_folder_has_one_writer(tmp_path, capsys, monkeypatch, command):
+    import landsite.world.city as city_mod
+
+    monkeypatch.setattr(city_mod, "generate_city", lambda *a, **k: pytest.fail("work began"))
+    out = tmp_path / "out"
     code = ("import time\nfrom landsite.files import output_dir\n"
             f"with output_dir({str(out)!r}):\n    print('held', flush=True)\n    time.sleep(60)\n")
     holder = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
     try:
         assert holder.stdout.readline().strip() == "held"
-        assert main(["evaluate", "--strategies", "ours", "--runs", "1", "--seed-start", "0", "--sensor",
-                     "oracle", "--workers", "0", "--out", str(out)]) == 1
+        assert main([*command, "--out", str(out)]) == 1
         assert f"--out '{out}' is being written by another landsite run (pid {holder.pid}" in one_line(capsys)
         assert list(out.iterdir()) == [out / OUTPUT_LOCK]  # the holder's lock, nothing of this run
     finally:

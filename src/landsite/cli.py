@@ -180,6 +180,7 @@ def _add_dataset(sub) -> None:
     def run(args) -> int:
         from landsite.config import load_config
         from landsite.errors import InputError
+        from landsite.files import output_dir
         from landsite.segmentation import dataset
         from landsite.sim.training import write_dataset
 
@@ -187,14 +188,15 @@ def _add_dataset(sub) -> None:
         if args.from_folder is not None:
             if args.mapping is None:
                 raise InputError("--from-folder needs --mapping")
-            m = dataset.write_user_dataset(args.from_folder, args.mapping, args.out, cfg, size=args.size,
-                                           seed=args.seed)
+            with output_dir(args.out) as out:
+                m = dataset.write_user_dataset(args.from_folder, args.mapping, out, cfg, size=args.size,
+                                               seed=args.seed)
         else:
             if args.cities is None or args.frames is None:
                 raise InputError("give --cities and --frames (or --from-folder and --mapping)")
             from rich.progress import Progress
 
-            with Progress(disable=not sys.stderr.isatty()) as bar:
+            with output_dir(args.out) as out, Progress(disable=not sys.stderr.isatty()) as bar:
                 task = bar.add_task("rendering", total=args.cities)
 
                 def tick(done: int, total: int, what: str) -> None:
@@ -202,7 +204,7 @@ def _add_dataset(sub) -> None:
                     if not sys.stderr.isatty():
                         print(f"{done}/{total} {what}", flush=True)
 
-                m = write_dataset(args.out, args.cities, args.frames, cfg, size=args.size,
+                m = write_dataset(out, args.cities, args.frames, cfg, size=args.size,
                                   seed=args.seed, first_city_seed=args.first_seed, soft=args.soft,
                                   progress=tick)
         n = {s: sum(1 for i in m["images"] if i["split"] == s) for s in dataset.SPLITS}
