@@ -158,7 +158,7 @@ def test_a_set_is_replaced_whole_or_not_at_all(tmp_path):
     with pytest.raises(InputError, match="c.txt' is a directory, not a file"), staged_set(tmp_path, names):
         pytest.fail("the body must not run")
     (tmp_path / "c.txt").rmdir()
-    with pytest.raises(FileExistsError, match="does not declare"), staged_set(tmp_path, names) as stage:
+    with pytest.raises(RuntimeError, match="does not declare"), staged_set(tmp_path, names) as stage:
         write_text_atomic(stage / "d.txt", "stray")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.txt", "b.txt"]
 

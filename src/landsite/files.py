@@ -319,7 +319,7 @@ def staged_set(out: str | os.PathLike, names: Sequence[str]) -> Iterator[Path]:
             raise type(exc)(exc.errno, exc.strerror, str(out / Path(exc.filename).name)) from None
         unknown = sorted(set(os.listdir(stage)) - set(names))
         if unknown:
-            raise FileExistsError(f"the set in {stage} holds files it does not declare: {unknown}")
+            raise RuntimeError(f"the set in {stage} holds files it does not declare: {unknown}")
         for name in names:
             src = stage / name
             if src.exists():
