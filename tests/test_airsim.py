@@ -342,7 +342,7 @@ def test_airsim_going_away_stops_the_mission_and_resume_continues_it(world, flig
     dying.die_after_images = 4
     with Server(dying, port):
         # THEN the mission stops with an error naming AirSim, and how to resume
-        assert main(argv) == 2
+        assert main(argv) == 1  # the environment failed: exit 1, one line, the state kept
     err = capsys.readouterr().err
     assert f"AirSim at 127.0.0.1:{port} did not answer" in err and "--resume" in err
     assert json.loads((tmp_path / "out" / "state" / "state.json").read_text())["frames"]
@@ -418,7 +418,7 @@ def test_replay_reproduces_the_live_belief_maps_exactly(live, tmp_path):
                                                     zip(mission.level_map_info, closed, strict=True) if c]
     assert result.sensed == sum(1 for f in record["frames"] if f["purpose"] != "hover_check")
     # written maps read back identical
-    from landsite.sim.recording import write_replay
+    from landsite.report.replay import write_replay
 
     paths = write_replay(result, Recording.load(path), tmp_path / "out")
     assert np.array_equal(BeliefGrid.load(paths["belief"]).history, a.history)

@@ -270,7 +270,8 @@ def test_apply_trials_rejects_bad_input_and_changes_nothing():
         ((np.array([1]), [1], 0.0, 0.3, 0.3), "false_alarm"),
         ((np.array([1]), [1], 0.0, 1.2), "hit"),
         ((np.array([1]), [1], float("nan")), "theta"),
-        ((np.array([1]), [1], 0.0, 1.0, [0.1]), "one float"),
+        ((np.array([1]), [1], 0.0, 1.0, [0.1, 0.2]), "one float for the level or one per cell"),
+        ((np.array([1, 2]), [1, 1], 0.0, [0.9, 0.3], [0.1, 0.4]), "false_alarm"),
     ]
     for args, message in bad_calls:
         with pytest.raises(InputError, match=message):

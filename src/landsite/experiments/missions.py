@@ -22,7 +22,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from landsite.errors import InputError
+from landsite.errors import InputError, require
 
 #: Sensors a mission can fly with.
 SENSORS = ("bisenet", "oracle")
@@ -44,13 +44,23 @@ def default_sensor(cfg=None) -> str:
 
 
 def check_sensor_available(sensor: str, cfg) -> None:
-    """Raise :class:`InputError` before flying when ``sensor`` cannot be built from ``cfg``."""
+    """Raise before flying when ``sensor`` cannot be built from ``cfg``: :class:`InputError` for an
+    unknown sensor or a missing weights file, :class:`~landsite.errors.FileFormatError` for a bad
+    sidecar, :class:`~landsite.errors.MissingDependencyError` naming the extra to install when
+    BiSeNet's torch is not there."""
     if sensor not in SENSORS:
         raise InputError(f"unknown sensor {sensor!r}: use one of {', '.join(SENSORS)}")
+    if sensor != "bisenet":
+        return
+    require("torch", "segmentation")
     weights = cfg.segmentation.weights
-    if sensor == "bisenet" and weights is not None and not Path(weights).is_file():
-        raise InputError(f"segmentation.weights = {weights!r} is not a file (a BiSeNet .pt beside "
-                         "its .json sidecar)")
+    if weights is not None:
+        if not Path(weights).is_file():
+            raise InputError(f"segmentation.weights = {weights!r} is not a file (a BiSeNet .pt beside "
+                             "its .json sidecar)")
+        from landsite.segmentation.bisenet import read_sidecar
+
+        read_sidecar(weights)
 
 
 def make_segmenter(sensor: str, sim, cfg, seed: int):
@@ -62,8 +72,7 @@ def make_segmenter(sensor: str, sim, cfg, seed: int):
     if sensor == "bisenet":
         from landsite.segmentation.bisenet import BiSeNetSegmenter
 
-        sc = cfg.segmentation
-        return BiSeNetSegmenter(weights=sc.weights, threads=sc.threads, batch_frames=sc.batch_frames)
+        return BiSeNetSegmenter(cfg.segmentation)
     raise InputError(f"unknown sensor {sensor!r}: use one of {', '.join(SENSORS)}")
 
 
@@ -107,8 +116,8 @@ def fan_out(*listeners):
 def fly_mission(cfg, seed: int, *, sensor: str | None = None, belief: str | None = None,
                 strategy: str = "ours", out: str | Path | None = None,
                 progress: Callable[[str, dict], None] | None = None, resume: bool = False,
-                simulator: str = "embedded", recording: str | Path | None = None,
-                mavlink: str | None = None) -> dict:
+                overwrite: bool = False, simulator: str = "embedded",
+                recording: str | Path | None = None, mavlink: str | None = None) -> dict:
     """Fly one mission of ``strategy`` in ``simulator`` (the embedded city of ``seed`` by default);
     return the judged record.
 
@@ -126,8 +135,11 @@ def fly_mission(cfg, seed: int, *, sensor: str | None = None, belief: str | None
     strategy : str
         A name of :data:`landsite.experiments.strategies.STRATEGIES`.
     out : path, optional
-        Output directory: ``mission.json`` (and for the descent strategies ``report.html``,
-        ``descent.gif`` and the resumable state in ``out/state``). Checked before flying.
+        Output directory, written by this process alone (:func:`landsite.files.output_dir`: a
+        second writer is refused, naming this one): ``mission.json`` (and for the descent strategies
+        ``report.html`` and ``descent.gif``), replaced as one set when the mission has ended
+        (:func:`landsite.files.staged_set`), and the resumable state in ``out/state``. Checked
+        before flying.
     progress : callable(event, info), optional
         ``("start", ...)`` with what will fly, ``("build", {})`` before the world is built, then the
         flight computer's own events (``"level"``, ``"frame"``, ``"decision"``, ``"end"``).
@@ -135,6 +147,9 @@ def fly_mission(cfg, seed: int, *, sensor: str | None = None, belief: str | None
         Continue the mission saved in ``out/state`` (descent strategies; same seed, sensor and
         configuration): the saved commands are flown again from ``reset(seed)``, which needs a
         deterministic simulator (AirSim: a steppable clock, no wind or noise).
+    overwrite : bool
+        Start afresh even where ``out/state`` holds an unfinished mission (without it, that is
+        refused: the saved mission would be lost).
     simulator : {"embedded", "airsim"}
         Where to fly: the embedded city of ``seed``, or the AirSim of the ``airsim`` section
         (:class:`landsite.sim.airsim.AirSimSimulator`; its verdicts are None unless it has truth).
@@ -154,13 +169,15 @@ def fly_mission(cfg, seed: int, *, sensor: str | None = None, belief: str | None
     """
     from landsite.config import Config
     from landsite.experiments.strategies import get_strategy
-    from landsite.files import check_writable_dir
+    from landsite.files import output_dir
 
     t0 = time.perf_counter()
     if not isinstance(cfg, Config):
         raise InputError(f"cfg must be a landsite Config, got {type(cfg).__name__}")
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise InputError(f"seed must be an integer >= 0, got {seed!r}")
+    if resume and overwrite:
+        raise InputError("--resume continues the saved mission and --overwrite replaces it: give one")
     strat = get_strategy(strategy)
     cfg = strat.configure(cfg, belief)
     if strat.uses_network:
@@ -174,43 +191,86 @@ def fly_mission(cfg, seed: int, *, sensor: str | None = None, belief: str | None
                          "has none")
     if recording is not None and resume:
         raise InputError("--record starts a recording with the flight: it cannot continue a resumed one")
-    out = None if out is None else check_writable_dir(out)
-    state_dir = None if out is None or not strat.resumable else out / "state"
+    run = _Run(strat, cfg, seed, sensor, simulator, recording, mavlink, progress, t0)
+    if out is None:
+        if resume:
+            raise InputError("--resume needs the output directory of the saved mission")
+        return run.fly(None, None, False)
+    with output_dir(out) as out:
+        state_dir = _prepare_out(out, strat, resume, overwrite)
+        return run.fly(out, state_dir, resume)
+
+
+def _prepare_out(out: Path, strat, resume: bool, overwrite: bool) -> Path | None:
+    """Check ``out`` for a mission of ``strat`` before it flies; return its state directory.
+
+    The output names must be free of directories; a resume needs a saved mission; a fresh mission
+    replaces a finished one, but an unfinished one only with ``overwrite``.
+    """
+    from landsite.files import check_set_names
+    from landsite.mission.state import saved_mission
+
+    check_set_names(out, strat.outputs)
+    state_dir = out / "state" if strat.resumable else None
+    if state_dir is not None and state_dir.exists() and not state_dir.is_dir():
+        raise InputError(f"{str(state_dir)!r} is a file, not the mission's state directory: remove it "
+                         "or choose another --out")
+    saved = None if state_dir is None else saved_mission(state_dir)
     if resume:
         if state_dir is None:
-            raise InputError(f"--resume needs an output directory and a resumable strategy; "
-                             f"{strategy!r} flies from scratch")
-        if not (state_dir / "state.json").exists():
+            raise InputError(f"--resume needs a resumable strategy; {strat.name!r} flies from scratch")
+        if saved is None:
             raise InputError(f"--resume: no saved mission in {str(state_dir)!r}")
+    elif saved is not None and not saved["finished"] and not overwrite:
+        what = (f"seed {saved['seed']}, sensor {saved['sensor']}, {saved['frames']} frames flown"
+                if saved["seed"] is not None else "its state.json is unreadable")
+        raise InputError(f"--out {str(out)!r} holds an unfinished mission ({what}): continue it with "
+                         "--resume, or replace it with --overwrite")
     elif state_dir is not None and state_dir.exists():
         shutil.rmtree(state_dir)
-    report = progress or (lambda event, info: None)
-    report("start", {"seed": seed, "strategy": strat.name, "sensor": sensor,
-                     "uses_network": strat.uses_network, **strat.describe(cfg)})
-    recorder = handoff = None
-    if recording is not None:
-        from landsite.sim.recording import Recorder
+    return state_dir
 
-        recorder = Recorder(recording, cfg, seed=seed, sensor=sensor)
-    if mavlink is not None or cfg.mavlink.connection is not None:
-        from landsite.sim.mavlink import MavlinkHandoff
 
-        handoff = MavlinkHandoff(cfg, mavlink)
-    report("build", {})
-    try:
-        flight = strat.fly(cfg, seed, sensor=sensor, simulator=simulator, state_dir=state_dir,
-                           progress=fan_out(progress, recorder, handoff), resume=resume)
-    finally:
-        for listener in (recorder, handoff):
-            if listener is not None:
-                listener.close()
-    from landsite.experiments.evaluate import judge
+class _Run:
+    """One mission of a strategy, flown, judged and (with an output directory) written."""
 
-    record = {**judge(flight.sim, flight.record), "strategy": strat.name, "simulator": simulator,
-              "wall_s": round(time.perf_counter() - t0, 4)}
-    if out is not None:
-        paths = flight.write(out, record)
-        record["outputs"] = {name: str(path) for name, path in paths.items()}
-    if recorder is not None:
-        record.setdefault("outputs", {})["recording"] = str(recorder.path)
-    return record
+    def __init__(self, strat, cfg, seed: int, sensor: str, simulator: str, recording, mavlink, progress,
+                 t0: float) -> None:
+        self.strat, self.cfg, self.seed, self.sensor, self.simulator = strat, cfg, seed, sensor, simulator
+        self.recording, self.mavlink, self.progress, self.t0 = recording, mavlink, progress, t0
+
+    def fly(self, out: Path | None, state_dir: Path | None, resume: bool) -> dict:
+        from landsite.experiments.evaluate import judge
+        from landsite.files import staged_set
+
+        strat, cfg = self.strat, self.cfg
+        report = self.progress or (lambda event, info: None)
+        report("start", {"seed": self.seed, "strategy": strat.name, "sensor": self.sensor,
+                         "uses_network": strat.uses_network, **strat.describe(cfg)})
+        recorder = handoff = None
+        if self.recording is not None:
+            from landsite.sim.recording import Recorder
+
+            recorder = Recorder(self.recording, cfg, seed=self.seed, sensor=self.sensor)
+        if self.mavlink is not None or cfg.mavlink.connection is not None:
+            from landsite.sim.mavlink import MavlinkHandoff
+
+            handoff = MavlinkHandoff(cfg, self.mavlink)
+        report("build", {})
+        try:
+            flight = strat.fly(cfg, self.seed, sensor=self.sensor, simulator=self.simulator,
+                               state_dir=state_dir, progress=fan_out(self.progress, recorder, handoff),
+                               resume=resume)
+        finally:
+            for listener in (recorder, handoff):
+                if listener is not None:
+                    listener.close()
+        record = {**judge(flight.sim, flight.record), "strategy": strat.name, "simulator": self.simulator,
+                  "wall_s": round(time.perf_counter() - self.t0, 4)}
+        if out is not None:
+            with staged_set(out, strat.outputs) as stage:
+                written = flight.write(stage, record)
+            record["outputs"] = {name: str(out / path.name) for name, path in written.items()}
+        if recorder is not None:
+            record.setdefault("outputs", {})["recording"] = str(recorder.path)
+        return record

@@ -203,8 +203,8 @@ class SensorFit:
 def beta_prior(pi: float, concentration: float = PRIOR_CONCENTRATION) -> tuple[float, float]:
     """The belief grid's Beta(alpha, beta) for a prior Pr(safe) = ``pi``: (pi s, (1 - pi) s).
 
-    >>> beta_prior(0.25, 1e-4)
-    (2.5e-05, 7.5e-05)
+    >>> [round(v, 9) for v in beta_prior(0.25, 1e-4)]
+    [2.5e-05, 7.5e-05]
     """
     if not 0.0 < pi < 1.0:
         raise InputError(f"a prior Pr(safe) must be in (0, 1), got {pi!r}")

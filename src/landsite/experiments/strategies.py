@@ -52,6 +52,8 @@ class Strategy(abc.ABC):
         What a strategy without a network senses with ("depth", "truth").
     resumable : bool
         An interrupted mission continues with ``--resume`` (else it is flown again from scratch).
+    outputs : tuple of str
+        The files its writer may write into ``--out``: one set, replaced whole.
     """
 
     name = ""
@@ -59,6 +61,7 @@ class Strategy(abc.ABC):
     uses_network = True
     sensor = ""
     resumable = False
+    outputs: tuple[str, ...] = ("mission.json",)
 
     def configure(self, cfg, belief: str | None):
         """The configuration this strategy flies, from the user's (and a ``--belief`` override)."""
@@ -83,6 +86,7 @@ class Descent(Strategy):
 
     uses_network = True
     resumable = True
+    outputs = ("mission.json", "report.html", "descent.gif")
 
     def __init__(self, name: str, summary: str, belief: str | None) -> None:
         self.name, self.summary, self.belief = name, summary, belief
@@ -140,6 +144,7 @@ class Geometric(Strategy):
                "no semantics")
     uses_network = False
     sensor = "depth"
+    outputs = ("mission.json", "descent.gif")
 
     def describe(self, cfg) -> dict:
         from landsite.mission.geometric import PX4_DEFAULTS
@@ -148,11 +153,12 @@ class Geometric(Strategy):
         return {"cell_size_m": p.cell_size, "loiter_height_m": p.loiter_height,
                 "decision_frames": p.decision_frames}
 
-    def fly(self, cfg, seed: int, *, sensor: str, state_dir: Path | None, progress, resume: bool) -> Flight:
+    def fly(self, cfg, seed: int, *, sensor: str, simulator: str, state_dir: Path | None, progress,
+            resume: bool) -> Flight:
+        from landsite.experiments.missions import make_simulator
         from landsite.mission.geometric_run import GeometricMission
-        from landsite.sim.embedded import EmbeddedSimulator
 
-        sim = EmbeddedSimulator(cfg, seed)
+        sim = make_simulator(simulator, cfg, seed)
         mission = GeometricMission(cfg, sim, seed, progress=progress)
         record = mission.run()
 

@@ -22,14 +22,9 @@ descents are vertical.
 
 States and events
 -----------------
-``TRANSITIONS`` is the whole state machine: (state, event) -> state. Every move is logged with the
+The state machine is :data:`landsite.mission.states.TRANSITIONS`; every move is logged with the
 numbers that caused it, and every cell considered at a stage records why it was kept or dropped
-(:class:`Reason`); :meth:`MissionPlanner.explain` turns that into sentences.
-
->>> TRANSITIONS[State.CONFIRM, Event.SITE_DECLARED]
-<State.HOVER_CHECK: 'hover_check'>
->>> sorted(s.value for s in END_STATES)
-['aborted', 'collision', 'landed', 'no_site']
+(:class:`~landsite.mission.states.Reason`); :meth:`MissionPlanner.explain` turns that into sentences.
 """
 
 from __future__ import annotations

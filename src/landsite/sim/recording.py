@@ -23,11 +23,12 @@ mission flies (a ``progress`` listener of :class:`~landsite.mission.run.Mission`
 "capture" and "level_closed" events); :func:`replay` feeds the sensed frames and the level closes,
 in order, through a :class:`~landsite.sensing.pipeline.SensingPipeline` built as the mission built
 its own, so that with the same segmenter the belief grid and the exceedance after each close are
-those of the live mission, bit for bit. :func:`write_replay` writes them.
+those of the live mission, bit for bit. :func:`landsite.report.replay.write_replay` writes them.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 from dataclasses import dataclass, field
@@ -39,7 +40,7 @@ from PIL import Image
 from landsite.belief import BeliefGrid
 from landsite.config import Config, validate_config
 from landsite.errors import ConfigError, FileFormatError, InputError, LandsiteError
-from landsite.files import atomic_path, check_writable_dir, write_json_atomic
+from landsite.files import atomic_path, output_dir, write_json_atomic
 from landsite.grid import Grid
 from landsite.prior import prior_layers, prior_table
 from landsite.sensing.camera import BodyPose, Frame, Intrinsics, Mount, camera_to_world
@@ -71,6 +72,7 @@ class Recorder:
         self.cfg, self.seed, self.sensor = cfg, int(seed), str(sensor)
         self.frames = 0
         self._events = None
+        self._lock = contextlib.ExitStack()  # the recording's folder has one writer: this recorder
 
     def __call__(self, event: str, info: dict) -> None:
         if event == "ready":
@@ -81,7 +83,7 @@ class Recorder:
             self._append({"close": int(info["level"]) + 1})
 
     def _start(self, sim) -> None:
-        d = check_writable_dir(self.path)
+        d = self._lock.enter_context(output_dir(self.path, "--record"))
         (d / "frames").mkdir(exist_ok=True)
         prior = sim.prior_map()
         for name, arr in (("prior_labels.npy", np.asarray(prior.label)),
@@ -118,10 +120,11 @@ class Recorder:
         os.fsync(self._events.fileno())
 
     def close(self) -> None:
-        """Close the event file (the recording stays readable at any moment before)."""
+        """Close the event file and let the folder go (the recording stays readable at any moment)."""
         if self._events is not None:
             self._events.close()
             self._events = None
+        self._lock.close()
 
 
 @dataclass
@@ -337,24 +340,6 @@ def replay(recording: Recording, segmenter, progress=None) -> Replay:
             progress(n, len(recording.events))
     level_maps = np.stack(maps) if maps else np.zeros((0, *prior.grid.shape), np.float32)
     return Replay(pipeline.belief, level_maps, closes, frames, sensed, dict(pipeline.timings))
-
-
-def write_replay(result: Replay, recording: Recording, out: str | os.PathLike) -> dict[str, Path]:
-    """Write a replay's belief maps into ``out``: ``belief.npz`` (the belief grid), ``level_maps.npz``
-    (``exceedance`` (n, rows, cols) after each close, with its ``levels``), ``replay.json`` (the
-    numbers) and ``report.html`` (:mod:`landsite.report.replay`). Returns name -> path."""
-    from landsite.report.replay import write_replay_report
-
-    out = check_writable_dir(out)
-    paths = {"belief": out / "belief.npz", "level_maps": out / "level_maps.npz",
-             "summary": out / "replay.json", "report": out / "report.html"}
-    result.belief.save(paths["belief"])
-    with atomic_path(paths["level_maps"]) as tmp, open(tmp, "wb") as fh:
-        np.savez(fh, exceedance=result.level_maps,
-                 levels=np.array([c["level"] for c in result.closes], dtype=np.int64))
-    write_json_atomic(paths["summary"], summary(result, recording))
-    write_replay_report(paths["report"], result, recording)
-    return paths
 
 
 def summary(result: Replay, recording: Recording) -> dict:
