@@ -83,6 +83,25 @@ class PriorConfig(Section):
         return table
 
 
+class PriorMapConfig(Section):
+    """The operator's prior map (landsite.world.prior_map): how it departs from the city besides its
+    staleness. The defaults (all 0) give the map as it is made today, unchanged."""
+
+    offset_x_m: float = param(0.0, "m", "misregistration: the map's content is shifted this far east "
+                              "of the truth (rounded to whole city.texel_m texels; labels and heights)",
+                              ge=-100, le=100)
+    offset_y_m: float = param(0.0, "m", "misregistration: the map's content is shifted this far north "
+                              "of the truth (rounded to whole city.texel_m texels; labels and heights)",
+                              ge=-100, le=100)
+    generalise_width_m: float = param(0.0, "m", "generalisation: features of open ground (sidewalk, "
+                                      "plaza, grass, water) narrower than this are absorbed by their "
+                                      "surroundings, as on an operator's map (park paths, planted edges "
+                                      "of parking lots, pond shores; 0: none)", ge=0, le=50)
+    generalise_area_m2: float = param(0.0, "m^2", "generalisation: features of open ground smaller "
+                                      "than this are absorbed by their surroundings (pools, fountains, "
+                                      "small lawns; 0: none)", ge=0, le=1e5)
+
+
 class TruthConfig(Section):
     """Ground truth of "safe to land" (landsite.world.truth): flatness and clearance thresholds."""
 
@@ -196,6 +215,21 @@ class MissionConfig(Section):
         return self
 
 
+def required_clearance_margin(flight: FlightConfig, mission: MissionConfig) -> float:
+    """The least ``mission.clearance_margin`` (m) the configuration accepts: 2 sigma of the
+    ground-projection error at the confirm level h_L, sigma = hypot(gnss_sigma, h_L tan(attitude
+    sigma)); 0 m without navigation noise.
+
+    >>> d = Config()
+    >>> round(required_clearance_margin(d.flight, d.mission), 4)
+    2.0276
+    """
+    if not flight.navigation_noise:
+        return 0.0
+    tilt = mission.levels[-1] * math.tan(math.radians(flight.attitude_sigma_deg))
+    return 2.0 * math.hypot(flight.gnss_sigma, tilt)
+
+
 def _check_mission_against(cfg: Config) -> None:
     """Cross-section checks of the mission: confirm-level GSD (camera) and site margin (flight)."""
     from landsite.sensing.camera import Intrinsics
@@ -208,14 +242,13 @@ def _check_mission_against(cfg: Config) -> None:
             f"mission.levels: the confirm level {m.levels[-1]:g} m is too high to resolve a "
             f"{m.hazard_size:g} m hazard with {m.hazard_pixels:g} px ({cam.width} px, HFOV "
             f"{cam.hfov_deg:g} deg): it must be at most {h_max:.4g} m")
-    if fl.navigation_noise:
-        sigma = math.hypot(fl.gnss_sigma, m.levels[-1] * math.tan(math.radians(fl.attitude_sigma_deg)))
-        if m.clearance_margin < 2.0 * sigma - 1e-9:
-            raise ValueError(
-                f"mission.clearance_margin = {m.clearance_margin:g} m is below 2 sigma = "
-                f"{2.0 * sigma:.3g} m of the ground-projection error at the confirm level "
-                f"{m.levels[-1]:g} m (flight.gnss_sigma {fl.gnss_sigma:g} m, attitude "
-                f"{fl.attitude_sigma_deg:g} deg)")
+    need = required_clearance_margin(fl, m)
+    if m.clearance_margin < need - 1e-9:
+        raise ValueError(
+            f"mission.clearance_margin = {m.clearance_margin:g} m is below 2 sigma = "
+            f"{need:.3g} m of the ground-projection error at the confirm level "
+            f"{m.levels[-1]:g} m (flight.gnss_sigma {fl.gnss_sigma:g} m, attitude "
+            f"{fl.attitude_sigma_deg:g} deg)")
 
 
 def _check_sensing_against(cfg: Config) -> None:
@@ -588,6 +621,7 @@ class Config(Section):
     camera: CameraConfig = CameraConfig()
     grid: GridConfig = GridConfig()
     prior: PriorConfig = PriorConfig()
+    prior_map: PriorMapConfig = PriorMapConfig()
     truth: TruthConfig = TruthConfig()
     flight: FlightConfig = FlightConfig()
     mission: MissionConfig = MissionConfig()
