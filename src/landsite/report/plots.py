@@ -51,8 +51,9 @@ def grid_extent(grid: Grid) -> tuple[float, float, float, float]:
     return (x_min, x_max, y_min, y_max)
 
 
-def _map(ax, layer: np.ndarray, grid: Grid, title: str, **kwargs):
-    """Draw a grid-ordered layer north-up on ``ax``; returns the AxesImage."""
+def draw_map(ax, layer: np.ndarray, grid: Grid, title: str, **kwargs):
+    """Draw a grid-ordered layer (rows, cols[, 3]) north-up on ``ax`` in world metres, with ``imshow``
+    keyword arguments; returns the AxesImage."""
     im = ax.imshow(layer, origin="lower", extent=grid_extent(grid), interpolation="nearest", **kwargs)
     ax.set_xlabel(X_LABEL)
     ax.set_ylabel(Y_LABEL)
@@ -61,7 +62,9 @@ def _map(ax, layer: np.ndarray, grid: Grid, title: str, **kwargs):
     return im
 
 
-def _finite_layer(layer, grid: Grid, what: str) -> np.ndarray:
+def finite_layer(layer, grid: Grid, what: str) -> np.ndarray:
+    """``layer`` as a float64 (rows, cols) array of ``grid``; :class:`InputError` naming ``what``
+    otherwise."""
     arr = np.asarray(grid.check_layer(layer, what), dtype=np.float64)
     if arr.ndim != 2:
         raise InputError(f"{what} must be 2-D (rows, cols), got shape {arr.shape}")
@@ -126,11 +129,11 @@ def plot_alpha_beta(alpha, beta, grid: Grid):
     -------
     matplotlib.figure.Figure
     """
-    a = _finite_layer(alpha, grid, "alpha")
-    b = _finite_layer(beta, grid, "beta")
+    a = finite_layer(alpha, grid, "alpha")
+    b = finite_layer(beta, grid, "beta")
     fig = new_figure((11.0, 4.8))
     for ax, layer, name in zip(fig.subplots(1, 2), (a, b), ("α", "β"), strict=True):
-        im = _map(ax, layer, grid, f"Prior {name} per cell", cmap="viridis")
+        im = draw_map(ax, layer, grid, f"Prior {name} per cell", cmap="viridis")
         fig.colorbar(im, ax=ax, label=f"prior {name}", shrink=0.85)
     return fig
 
@@ -151,11 +154,11 @@ def plot_exceedance(p, grid: Grid, kappa: float, ax=None):
     -------
     matplotlib.figure.Figure
     """
-    arr = _finite_layer(p, grid, "exceedance")
+    arr = finite_layer(p, grid, "exceedance")
     if np.any(~np.isfinite(arr) | (arr < 0) | (arr > 1)):
         raise InputError("exceedance map must hold probabilities in [0, 1]")
     fig, ax = figure_axes(ax)
-    im = _map(ax, arr, grid, f"Prior landing probability Pr(K > {kappa:g})", cmap="RdYlGn",
+    im = draw_map(ax, arr, grid, f"Prior landing probability Pr(K > {kappa:g})", cmap="RdYlGn",
               vmin=0.0, vmax=1.0)
     fig.colorbar(im, ax=ax, label=f"Pr(K > {kappa:g})")
     return fig
@@ -179,7 +182,7 @@ def plot_label_map(labels, grid: Grid, ax=None):
     if ids.ndim != 2:
         raise InputError(f"label map must be 2-D (rows, cols), got shape {ids.shape}")
     fig, ax = figure_axes(ax, (7.6, 4.8))
-    _map(ax, COLOURS[ids], grid, "Prior labels")
+    draw_map(ax, COLOURS[ids], grid, "Prior labels")
     present = np.unique(ids)
     handles = [Patch(facecolor=COLOURS[i] / 255.0, edgecolor="0.2", label=BY_ID[int(i)].name)
                for i in present]

@@ -170,14 +170,15 @@ class LevelLedger:
         self._records: list[LevelTrials] = []
 
     @classmethod
-    def from_config(cls, grid: Grid, cfg) -> LevelLedger:
+    def from_config(cls, grid: Grid, cfg, levels: Sequence[LevelModel] | None = None) -> LevelLedger:
         """The ledger of a :class:`~landsite.config.Config`: its ``mission.levels`` and the sensor model
         of each (``sensing.level_models`` with ``mission.belief``: theta 0, hit 1, false alarm 0 for
-        the binomial belief).
+        the binomial belief), or ``levels`` instead (an experiment at altitudes of its own); the
+        tolerance, ``n_min_fraction`` and ``rho`` come from ``sensing``.
         """
         s = cfg.sensing
-        return cls(grid, cls.config_levels(cfg), tolerance=s.level_tolerance,
-                   n_min_fraction=s.n_min_fraction, rho=s.rho)
+        return cls(grid, cls.config_levels(cfg) if levels is None else levels,
+                   tolerance=s.level_tolerance, n_min_fraction=s.n_min_fraction, rho=s.rho)
 
     @staticmethod
     def config_levels(cfg) -> tuple[LevelModel, ...]:

@@ -17,6 +17,7 @@ configuration (the mission's levels, and the sensor model of its belief).
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
@@ -25,7 +26,7 @@ import numpy as np
 from landsite.errors import InputError
 from landsite.labels import WEIGHTS
 from landsite.sensing.camera import Frame
-from landsite.sensing.ledger import LevelLedger, LevelTrials, ViewUpdate
+from landsite.sensing.ledger import LevelLedger, LevelModel, LevelTrials, ViewUpdate
 from landsite.sensing.trials import CellCounts, count_cells
 
 #: The stages timed for every frame, in order.
@@ -112,22 +113,23 @@ class SensingPipeline:
         self.timings: dict[str, float] = dict.fromkeys(STAGES, 0.0)
 
     @classmethod
-    def from_config(cls, segmenter: Segmenter, belief, grid, cfg, ledger: LevelLedger | None = None
-                    ) -> SensingPipeline:
+    def from_config(cls, segmenter: Segmenter, belief, grid, cfg, ledger: LevelLedger | None = None,
+                    levels: Sequence[LevelModel] | None = None) -> SensingPipeline:
         """The pipeline of a :class:`~landsite.config.Config` over ``grid``.
 
         The ledger is :meth:`LevelLedger.from_config` (``mission.levels``, each level's sensor model
-        for ``mission.belief``) unless a saved one is given (it must have those levels); the pixel
-        threshold, probability tolerance and sensed-height rank (``obstacle_min_points``) come from
-        ``sensing``.
+        for ``mission.belief``, or ``levels`` when given: an experiment at altitudes of its own)
+        unless a saved one is given (it must have those levels); the pixel threshold, probability
+        tolerance and sensed-height rank (``obstacle_min_points``) come from ``sensing``.
         """
+        expected = LevelLedger.config_levels(cfg) if levels is None else tuple(levels)
         if ledger is None:
-            ledger = LevelLedger.from_config(grid, cfg)
+            ledger = LevelLedger.from_config(grid, cfg, expected)
         elif not isinstance(ledger, LevelLedger):
             raise InputError(f"ledger must be a LevelLedger, got {type(ledger).__name__}")
-        elif ledger.grid != grid or ledger.levels != LevelLedger.config_levels(cfg):
+        elif ledger.grid != grid or ledger.levels != expected:
             raise InputError(f"the ledger's grid and levels ({ledger.grid}, {ledger.levels}) are not those "
-                             f"of the configuration ({grid}, {LevelLedger.config_levels(cfg)})")
+                             f"of the configuration ({grid}, {expected})")
         s = cfg.sensing
         return cls(segmenter, ledger, belief, threshold=s.pixel_threshold, tolerance=s.probability_tolerance,
                    min_points=s.obstacle_min_points)
