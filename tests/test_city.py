@@ -390,8 +390,10 @@ def test_writing_a_city_trims_the_cache_to_its_limit(tmp_path, monkeypatch):
     # WHEN a city is generated under a limit that has no room for both
     monkeypatch.setenv("LANDSITE_CACHE_MAX_GB", "0")
     load_city(7, small_cfg(), cache_dir=tmp_path)
-    # THEN the stale file is gone and the new city stays (it is the one just written)
-    assert [p.name for p in tmp_path.iterdir()] == [city_mod.cache_path(7, small_cfg(), tmp_path).name]
+    # THEN the stale file is gone and the new city stays (it is the one just written), with the lock
+    # its builder held (landsite.files.cache_lock)
+    name = city_mod.cache_path(7, small_cfg(), tmp_path).name
+    assert sorted(p.name for p in tmp_path.iterdir()) == [name, name + ".lock"]
 
 
 def test_corrupt_cache_is_regenerated_and_bad_files_are_clear_errors(tmp_path):

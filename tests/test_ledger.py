@@ -191,10 +191,10 @@ def test_from_config_broadcasts_and_honours_the_belief_model():
     assert [m.hit for m in ledger.levels] == [0.9, 0.95, 0.97]
     assert {m.theta for m in ledger.levels} == {SensingConfig().theta} and SensingConfig().theta > 0
     assert ledger.tolerance == cfg.sensing.level_tolerance and ledger.rho == cfg.sensing.rho
-    # the binomial belief has independent trials: theta is 0 at every level
+    # the binomial belief is the paper's conjugate update: independent, error-free trials at every level
     binomial = load_config(overrides={**THREE, "mission": {**THREE["mission"], "belief": "binomial"}})
-    assert [m.theta for m in LevelLedger.from_config(GRID, binomial).levels] == [0.0, 0.0, 0.0]
-    assert [m.hit for m in LevelLedger.from_config(GRID, binomial).levels] == [0.9, 0.95, 0.97]
+    assert [(m.theta, m.hit, m.false_alarm) for m in LevelLedger.from_config(GRID, binomial).levels] == [
+        (0.0, 1.0, 0.0)] * 3
 
 
 @pytest.mark.parametrize(("overrides", "message"), [

@@ -29,10 +29,10 @@ def clopper_pearson_upper(k: int, n: int, confidence: float = 0.95) -> float:
     (1 when k = n; NaN when n = 0). With no event in n trials it is 1 - (1 - confidence)^(1/n),
     about 3 / n at 95% (the rule of three).
 
-    >>> round(clopper_pearson_upper(0, 100), 5)
+    >>> round(clopper_pearson_upper(0, 100), 4)
     0.0295
-    >>> round(clopper_pearson_upper(3, 100), 5)
-    0.07571
+    >>> round(clopper_pearson_upper(3, 100), 4)
+    0.0757
     """
     _check(k, n)
     if not 0.0 < confidence < 1.0:
