@@ -292,6 +292,8 @@ def test_cli_lists_the_experiments(capsys):
     (["experiment", "fig99", "--out", "{out}"], "invalid choice: 'fig99'"),
     (["experiment", "single-altitude", "--altitude", "-5", "--sensor", "oracle", "--out", "{out}"],
      "--altitude: altitude -5.0 m is out of range"),
+    (["experiment", "single-altitude", "--area", "0", "--sensor", "oracle", "--out", "{out}"],
+     "--area must be a length > 0 m"),
     (["experiment", "altitude-trials", "--altitudes", "10,x", "--out", "{out}"], "comma-separated numbers"),
     (["experiment", "altitude-trials", "--booths", "0", "--out", "{out}"], "--booths must be"),
     (["experiment", "robustness", "--strategies", "ours", "--runs", "0", "--seed-start", "0",

@@ -241,6 +241,30 @@ def test_robustness_writes_one_row_per_variant_and_strategy(tmp_path):
     assert again["variants"][0]["strategies"] == by["baseline"]["strategies"]
 
 
+def test_a_variant_the_configuration_refuses_is_reported_not_flown(tmp_path):
+    # GIVEN the descent: doubled navigation noise needs a 4.09 m margin, so 5 x 5-cell sites, whose
+    # union-bound score cannot reach the default tau_land
+    cfg = load_config(overrides={"city": {"size_m": 200.0}})
+    plans, notes, refused = rb.plan_variants(cfg, ["baseline", "nav-noise-x2"], "ours", 1, 0, "oracle")
+    # THEN the variant is refused with the reason, its margin note kept, and the baseline planned
+    assert set(plans) == {"baseline"} and set(refused) == {"nav-noise-x2"}
+    assert "tau_land = 0.25 is unreachable" in refused["nav-noise-x2"] and "5 x 5" in refused["nav-noise-x2"]
+    assert "raised from 2.2 m" in notes["nav-noise-x2"][0]
+    # and when every variant is refused, nothing is planned: the refusal is raised
+    with pytest.raises(ConfigError, match="unreachable"):
+        rb.plan_variants(cfg, ["nav-noise-x2"], "ours", 1, 0, "oracle")
+    with pytest.raises(ConfigError, match="unreachable"):
+        rb.robustness(cfg, tmp_path / "rob", strategies="ours", runs=1, seed_start=0, sensor="oracle",
+                      variants="nav-noise-x2")
+    assert not (tmp_path / "rob").exists()
+    # its row says so
+    doc = {"strategies": ["ours"], "runs": 1, "seed_start": 0, "sensor": "oracle", "city_size_m": 200.0,
+           "variants": [{"name": "nav-noise-x2", "summary": "", "notes": notes["nav-noise-x2"],
+                         "same_as": None, "refused": refused["nav-noise-x2"], "strategies": []}]}
+    assert "| nav-noise-x2 | - | 0 | - | - | - | - | - | - | mission.clearance_margin raised" in \
+        rb.robustness_markdown(doc)
+
+
 def test_table_rows_from_summaries():
     from landsite.experiments.montecarlo import COLUMNS
     from landsite.experiments.summary import summarise
@@ -259,7 +283,7 @@ def test_table_rows_from_summaries():
     assert r["false_accept_rate"] == 0.5 and r["time_median_s"] == 250.0 and r["prior_agreement"] == 0.95
     doc = {"strategies": ["ours"], "runs": 3, "seed_start": 1, "sensor": "oracle", "city_size_m": 1000.0,
            "variants": [{"name": "baseline", "summary": "as given", "notes": [], "same_as": None,
-                         "strategies": [r]}]}
+                         "refused": None, "strategies": [r]}]}
     md = rb.robustness_markdown(doc)
     assert "| baseline | ours | 3 | 33.3% | 33.3% (" in md and "50.0% (1/2) | 250 s | 95.00% |" in md
 

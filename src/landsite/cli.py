@@ -501,7 +501,7 @@ def _add_evaluate(sub) -> None:
         description="Fly --runs missions (seeds --seed-start ...) of each strategy with the same "
                     "simulator, sensor and evaluator, on a Dask LocalCluster of --workers processes "
                     "(or a running scheduler), and write results.parquet (one row per strategy and "
-                    "seed), summary.md (rates with 95%% Clopper-Pearson bounds, costs against the "
+                    "seed), summary.md (rates with 95% Clopper-Pearson bounds, costs against the "
                     "omniscient floor, the reliability of the declared score) and plots into --out. "
                     "The omniscient floor is always flown beside the strategies asked for. An "
                     "interrupted evaluation continues with --resume, which may also add seeds or "
@@ -654,7 +654,7 @@ def _add_experiment(sub) -> None:
              "navigation noise and three times the pedestrians",
         description="Run the Monte Carlo evaluation (as landsite evaluate) once per variant, each into "
                     "OUT/<variant>/, and write OUT/robustness.md and OUT/robustness.json: one row per "
-                    "variant and strategy with landed safe, landed unsafe (95%% upper bound), no site, "
+                    "variant and strategy with landed safe, landed unsafe (95% upper bound), no site, "
                     "false-accept rate, median time and the prior map's agreement with the true "
                     "labels. Variants: " + "; ".join(f"{k}: {v}" for k, v in VARIANTS.items()),
     )
@@ -743,7 +743,7 @@ def _run_single_altitude(args) -> int:
     from landsite.files import check_writable_dir
     from landsite.sim.embedded import EmbeddedSimulator
 
-    paper.check_altitudes([args.altitude], "--altitude")
+    paper.check_single_altitude(args.altitude, args.area, args.belief)
     cfg = _experiment_config(args, args.navigation_noise)
     sensor = args.sensor or default_sensor(cfg)
     check_sensor_available(sensor, cfg)
@@ -784,8 +784,9 @@ def _run_robustness(args) -> int:
     def progress(event: str, info: dict) -> None:
         if event == "variant":
             same = f" (same configuration as {info['same_as']}: not flown again)" if info["same_as"] else ""
+            why = f" refused, not flown: {info['refused']}" if info["refused"] else ""
             print(f"landsite experiment robustness: variant {info['index']}/{info['total']} "
-                  f"{info['name']}{same}", file=sys.stderr, flush=True)
+                  f"{info['name']}{same}{why}", file=sys.stderr, flush=True)
         elif event == "mission" and info["row"] is None:
             print(f"  {info['total']} missions, {info['done']} already flown", file=sys.stderr, flush=True)
         elif event == "mission":
@@ -803,6 +804,8 @@ def _run_robustness(args) -> int:
                      workers=args.workers, scheduler=args.scheduler, resume=args.resume,
                      progress=progress)
     for v in doc["variants"]:
+        if v["refused"]:
+            print(f"{v['name']:<17} refused: {v['refused']}")
         for r in v["strategies"]:
             print(f"{v['name']:<17} {r['strategy']:<11} landed safe {r['landed_safe']:.1%}, unsafe "
                   f"{r['landed_unsafe']:.1%}, no site {r['no_site']:.1%}; prior agreement "

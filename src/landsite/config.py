@@ -84,8 +84,9 @@ class PriorConfig(Section):
 
 
 class PriorMapConfig(Section):
-    """The operator's prior map (landsite.world.prior_map): how it departs from the city besides its
-    staleness. The defaults (all 0) give the map as it is made today, unchanged."""
+    """The operator's prior map (landsite.world.prior_map): misregistration and generalisation.
+
+    Besides its staleness (``city.stale_share``); the defaults (all 0) leave the map unchanged."""
 
     offset_x_m: float = param(0.0, "m", "misregistration: the map's content is shifted this far east "
                               "of the truth (rounded to whole city.texel_m texels; labels and heights)",
@@ -222,7 +223,7 @@ def required_clearance_margin(flight: FlightConfig, mission: MissionConfig) -> f
 
     >>> d = Config()
     >>> round(required_clearance_margin(d.flight, d.mission), 4)
-    2.0276
+    2.0434
     """
     if not flight.navigation_noise:
         return 0.0

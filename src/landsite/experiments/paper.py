@@ -425,6 +425,17 @@ class SingleAltitude:
     stats: dict
 
 
+def check_single_altitude(altitude, area_m, belief: str) -> float:
+    """The altitude (m) of :func:`single_altitude` after checking its arguments; :class:`InputError`
+    names a bad one."""
+    (h,) = check_altitudes([altitude], "--altitude")
+    if not (isinstance(area_m, int | float) and math.isfinite(area_m) and area_m > 0):
+        raise InputError(f"--area must be a length > 0 m, got {area_m!r}")
+    if belief not in ("binomial", "gbd"):
+        raise InputError(f"--belief must be binomial or gbd, got {belief!r}")
+    return h
+
+
 def single_altitude(cfg, sim, segmenter, *, altitude: float = 100.0, area_m: float = 300.0,
                     belief: str = "binomial", sensor: str = "", progress: Progress | None = None
                     ) -> SingleAltitude:
@@ -442,11 +453,7 @@ def single_altitude(cfg, sim, segmenter, *, altitude: float = 100.0, area_m: flo
     from landsite.mission.run import config_digest
     from landsite.sensing.ledger import LevelModel
 
-    (h,) = check_altitudes([altitude], "--altitude")
-    if not (isinstance(area_m, int | float) and math.isfinite(area_m) and area_m > 0):
-        raise InputError(f"--area must be a length > 0 m, got {area_m!r}")
-    if belief not in ("binomial", "gbd"):
-        raise InputError(f"--belief must be binomial or gbd, got {belief!r}")
+    h = check_single_altitude(altitude, area_m, belief)
     m = cfg.mission
     if belief == "binomial":
         model = (0.0, 1.0, 0.0)

@@ -9,6 +9,7 @@ seeds under it, into ``OUT/<variant>/`` (a folder ``landsite evaluate --resume``
 prior map's agreement with the truth (:func:`landsite.world.prior_map.prior_agreement`, measured on
 the cities of the first seeds). A variant whose configuration is the baseline's (``stale-0.03`` under
 the default ``city.stale_share``) is not flown twice: its row is the earlier variant's, marked so.
+A variant whose configuration is refused (:func:`plan_variants`) gets a row that says why.
 
 ====================  ==============================================================================
 ``baseline``          the configuration as given
@@ -141,7 +142,7 @@ def robustness(cfg, out: str | Path, *, strategies, runs: int, seed_start: int, 
     resume : bool
         Continue: variants already in ``out`` are resumed, the others started.
     progress : callable(event, info), optional
-        ``("variant", {name, index, total, same_as})`` before each variant, ``("mission", {variant,
+        ``("variant", {name, index, total, same_as, refused})`` before each variant, ``("mission", {variant,
         done, total, row})`` as :func:`evaluate` reports, ``("agreement", {variant, seed})`` per city
         measured.
 
@@ -150,7 +151,7 @@ def robustness(cfg, out: str | Path, *, strategies, runs: int, seed_start: int, 
     dict
         The ``robustness.json`` document (see :func:`robustness_markdown` for the table).
     """
-    from landsite.experiments.montecarlo import Plan, evaluate
+    from landsite.experiments.montecarlo import evaluate
     from landsite.experiments.summary import summarise
     from landsite.files import check_writable_dir, write_json_atomic, write_text_atomic
 
@@ -158,10 +159,7 @@ def robustness(cfg, out: str | Path, *, strategies, runs: int, seed_start: int, 
     out = Path(out)
     if str(out).strip() in ("", "."):
         raise InputError(f"--out must name a directory, got {str(out)!r}")
-    plans, notes = {}, {}
-    for name in names:  # every variant is checked before anything flies
-        vcfg, notes[name] = variant_config(name, cfg)
-        plans[name] = Plan.make(strategies, runs, seed_start, sensor, vcfg)
+    plans, notes, refused = plan_variants(cfg, names, strategies, runs, seed_start, sensor)
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {str(out)!r} is not a directory")
     if not resume and out.is_dir() and any(out.iterdir()):
@@ -173,11 +171,18 @@ def robustness(cfg, out: str | Path, *, strategies, runs: int, seed_start: int, 
     done: dict[str, dict] = {}
     entries = []
     for k, name in enumerate(names):
+        if name in refused:
+            report("variant", {"name": name, "index": k + 1, "total": len(names), "same_as": None,
+                               "refused": refused[name]})
+            entries.append({"name": name, "summary": VARIANTS[name], "notes": notes[name],
+                            "refused": refused[name], "config_digest": None, "same_as": None,
+                            "folder": None, "prior_agreement": None, "strategies": []})
+            continue
         plan = plans[name]
         digest = plan.identity()["config_digest"]
         same = first.setdefault(digest, name)
         report("variant", {"name": name, "index": k + 1, "total": len(names),
-                           "same_as": None if same == name else same})
+                           "same_as": None if same == name else same, "refused": None})
         if same == name:
             folder = out / name
             outcome = evaluate(plan, folder, workers=workers, scheduler=scheduler,
@@ -187,17 +192,43 @@ def robustness(cfg, out: str | Path, *, strategies, runs: int, seed_start: int, 
             agreement = _agreement(plan, name, report)
             done[name] = {"folder": str(folder), "agreement": agreement,
                           "rows": summary_rows(summarise(outcome.rows), agreement["mean"])}
-        entries.append({"name": name, "summary": VARIANTS[name], "notes": notes[name],
+        entries.append({"name": name, "summary": VARIANTS[name], "notes": notes[name], "refused": None,
                         "config_digest": digest, "same_as": None if same == name else same,
                         "folder": done[same]["folder"], "prior_agreement": done[same]["agreement"],
                         "strategies": done[same]["rows"]})
-    any_plan = plans[names[0]]
+    any_plan = next(iter(plans.values()))
     doc = {"experiment": "robustness", "strategies": list(any_plan.strategies), "runs": len(any_plan.seeds),
            "seed_start": any_plan.seeds[0], "sensor": sensor,
            "city_size_m": cfg.city.size_m, "variants": entries}
     write_json_atomic(out / "robustness.json", doc)
     write_text_atomic(out / "robustness.md", robustness_markdown(doc))
     return doc
+
+
+def plan_variants(cfg, names: list[str], strategies, runs: int, seed_start: int, sensor: str):
+    """The evaluation plan of every variant, checked before anything flies.
+
+    Returns (plans, notes, refused): variant -> :class:`~landsite.experiments.montecarlo.Plan`, ->
+    notes of :func:`variant_config`, and -> the first line of the :class:`ConfigError` that refused
+    the variant's configuration (doubled navigation noise can make the site too large for
+    ``mission.tau_land``: that variant is then reported as refused, not flown). Bad input
+    (:class:`InputError`) is raised; so is the first refusal when every variant is refused.
+    """
+    from landsite.errors import ConfigError
+    from landsite.experiments.montecarlo import Plan
+
+    plans, notes, refused, first_error = {}, {}, {}, None
+    for name in names:
+        try:
+            vcfg, notes[name] = variant_config(name, cfg)
+            plans[name] = Plan.make(strategies, runs, seed_start, sensor, vcfg)
+        except ConfigError as exc:
+            notes.setdefault(name, [])
+            refused[name] = str(exc).splitlines()[0]
+            first_error = first_error or exc
+    if not plans:
+        raise first_error
+    return plans, notes, refused
 
 
 def _agreement(plan, name: str, report) -> dict:
@@ -238,7 +269,9 @@ def robustness_markdown(doc: dict) -> str:
     ]
     for v in doc["variants"]:
         notes = "; ".join(([f"same configuration as {v['same_as']}: its missions"] if v["same_as"] else [])
-                          + v["notes"])
+                          + v["notes"] + ([f"refused, not flown: {v['refused']}"] if v["refused"] else []))
+        if v["refused"]:
+            lines.append(f"| {v['name']} | - | 0 | - | - | - | - | - | - | {notes} |")
         for r in v["strategies"]:
             fa = "-" if r["false_accept_rate"] is None else (
                 f"{r['false_accept_rate']:.1%} ({r['false_accepts']}/{r['declared']})")
