@@ -599,9 +599,11 @@ def _add_experiment(sub) -> None:
                     "..., choose for each the cell it occupies (partly) whose other texels are all "
                     "landable, put the camera straight above it at every altitude, and take the "
                     "cell's trial as a mission does (pipeline counts, the view rule N_pc >= "
-                    "n_min_fraction x expected pixels, H = 1 iff N_p / N_pc > rho). Writes "
-                    "altitude_trials.json (altitudes, success_frequency per sensor, every raw trial: "
-                    "seed, cell, altitude, outcome, N_pc, N_p) and altitude_trials.png.",
+                    "n_min_fraction x expected pixels, H = 1 iff N_p / N_pc > rho), and that of a "
+                    "control cell of the same ground two or three cells away, from the same frame. "
+                    "Writes altitude_trials.json (altitudes, success_frequency per sensor, the "
+                    "control cells' too, every raw trial: sensor, kind, seed, cell, altitude, "
+                    "outcome, N_pc, N_p) and altitude_trials.png.",
     )
     a.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")
     a.add_argument("--sensor", choices=("bisenet", "oracle", "both"), default="both",
