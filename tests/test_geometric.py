@@ -424,7 +424,7 @@ def test_geometric_is_a_registered_strategy_that_flies_a_generated_city(tmp_path
     for key in ("seed", "weights_sha256", "config_digest", "site", "site_safe", "touchdown", "destination",
                 "error", "decisions", "flight", "compute_s", "trajectory"):
         assert key in rec
-    assert set(rec["flight"]) == {"time_s", "path_length_m", "energy_j", "frames", "hover_check_frames"}
+    assert set(rec["flight"]) == {"time_s", "path_length_m", "energy_j", "frames"}
     assert (tmp_path / "mission.json").exists() and (tmp_path / "descent.gif").exists()
     row = row_of(rec)  # the evaluation's row of it
     assert row["strategy"] == "geometric" and row["declared_score"] is None and row["frames"] >= 21

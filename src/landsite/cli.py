@@ -48,9 +48,11 @@ def _add_config(sub) -> None:
         if reach.problems():
             raise ConfigError("; ".join(reach.problems()))
         if not args.show:
-            print(f"configuration OK{f' ({args.config})' if args.config else ' (defaults)'}: best "
-                  f"reachable site score {reach.best.best_site_score:.3f} ({reach.best.label}) >= "
-                  f"tau_land {cfg.mission.tau_land:g}")
+            print(f"configuration OK{f' ({args.config})' if args.config else ' (defaults)'}: a site is "
+                  f"declared only when its touchdown is truly safe with probability >= "
+                  f"{1 - cfg.mission.risk:g} (mission.risk {cfg.mission.risk:g}: at most "
+                  f"{cfg.mission.risk * 100:g} unsafe touchdowns in 100 declared); the best reachable "
+                  f"site, {reach.best.label}, reaches {reach.best.best_site_probability:.4f}")
         return 0
 
     p.set_defaults(func=run)
@@ -456,11 +458,16 @@ def _add_fly(sub) -> None:
         "fly",
         help="fly a landing mission over the embedded city or in AirSim (the main job)",
         description="Fly the multi-resolution descent over the procedural city of a seed: survey "
-                    "the search region from the highest level, keep the still-feasible cells level "
-                    "by level, confirm a k x k site at the lowest level, hover over it to check "
-                    "again, and land. Writes mission.json (outcome, site, truth at the true "
-                    "touchdown and on the declared site, per-level numbers, costs, compute time per "
-                    "stage, the decision log), report.html (self-contained) and descent.gif into "
+                    "the region around the destination from the highest level the start altitude "
+                    "reaches (never above mission.ceiling_m), descend over the best candidate sites "
+                    "level by level (best first by expected time to touchdown plus a distance cost, "
+                    "going back to candidates a budget cut, widening the region ring by ring when "
+                    "none is left), confirm the best site with one capture right above it at the "
+                    "lowest level, and land when its touchdown is truly safe with probability >= "
+                    "1 - mission.risk. Writes mission.json (outcome, site, truth at the true "
+                    "touchdown and on the declared site, every batch, planned and flown time per "
+                    "phase, costs, compute time per stage, the decision log), report.html "
+                    "(self-contained) and descent.gif into "
                     "--out; the mission state is saved after every frame under --out/state, so an "
                     "interrupted mission continues with --resume. One run writes into an --out at a "
                     "time; a fresh run replaces a finished mission there, an unfinished one only "
@@ -500,7 +507,8 @@ def _add_fly(sub) -> None:
         def progress(event: str, info: dict) -> None:
             if event == "start":
                 what = (f"belief {info['belief']}, levels {', '.join(f'{h:g}' for h in info['levels'])} m, "
-                        f"tau_land {info['tau_land']:g} (best reachable site {info['best_site_score']:.3f})"
+                        f"declares at probability >= {1 - info['risk']:g} (best reachable site "
+                        f"{info['best_site_probability']:.4f})"
                         if "levels" in info else f"strategy {info['strategy']}")
                 console.print(f"[bold]landsite fly[/]: seed {info['seed']}, sensor [bold]{info['sensor']}[/]"
                               f"{'' if args.sensor or not info['uses_network'] else ' (default)'}, {what}")
@@ -508,13 +516,14 @@ def _add_fly(sub) -> None:
                 console.print("building the city ...")
             elif event == "resume":
                 console.print("replaying the saved mission ...")
-            elif event == "level":
-                if info.get("kind") == "sites":
-                    return
-                console.print(f"[cyan]pass {info.get('pass')} level {info.get('level')}[/] at "
-                              f"{info.get('altitude_m'):g} m ({info.get('kind')}): {info.get('required')} "
-                              f"cells to cover with {info.get('captures')} captures, planned "
-                              f"{info.get('estimated_time_s', 0):.0f} s of {info.get('budget_s', 0):.0f} s"
+            elif event == "batch":
+                console.print(f"[cyan]batch {info.get('batch')}: level {info.get('level')}[/] at "
+                              f"{info.get('altitude_m'):g} m ({info.get('kind')}): "
+                              + (f"{info.get('required')} cells of {info.get('candidates')} candidate sites, "
+                                 if info.get("kind") != "confirm" else "")
+                              + f"{info.get('captures')} captures"
+                              + (f", planned {info['estimated_time_s']:.0f} s of {info['budget_s']:.0f} s"
+                                 if "estimated_time_s" in info else "")
                               + (f", {info['budget_cut']} cut by the budget" if info.get("budget_cut")
                                  else ""))
             elif event == "frame":
@@ -544,7 +553,8 @@ def _add_fly(sub) -> None:
                           + (f" --airsim-port {args.airsim_port}" if args.airsim_port else ""))
             raise
         site, td, fl = record["site"], record["touchdown"], record["flight"]
-        score = "" if site is None or site.get("score") is None else f", score {site['score']:.3f}"
+        score = ("" if site is None or site.get("score") is None else
+                 f", declared safe with probability {site['score']:.4f}")
         verdict = {True: "SAFE", False: "UNSAFE", None: "not judged (no truth)"}
         console.print(f"[bold]outcome: {record['outcome']}[/]"
                       + (f", site ({site['x']:.1f}, {site['y']:.1f}) m{score}" if site else "")
@@ -637,6 +647,62 @@ def _add_evaluate(sub) -> None:
             print(f"landsite evaluate: {len(result.errors)} missions raised an error (see "
                   f"{args.out / 'summary.md'}); --resume flies them again", file=sys.stderr)
             return 1
+        return 0
+
+    p.set_defaults(func=run)
+
+
+def _add_calibrate(sub) -> None:
+    p = sub.add_parser(
+        "calibrate",
+        help="measure the sensor model, the priors and the site model on calibration cities",
+        description="Fly every configured level over a region of each calibration city (seeds "
+                    "--seed-start ... from 50000 up, apart from mission, evaluation and training "
+                    "seeds), take each cell's trial as a mission does, pair it with the cell's truth, "
+                    "and fit by maximum likelihood the hit and false-alarm rates and the GBD dependence "
+                    "per level and per label group (with a likelihood-ratio test against one pooled "
+                    "sensor), each label's prior Pr(safe), and the site model (the probability of a "
+                    "safe touchdown against the union bound over a site's cells). Writes into --out "
+                    "calibration.toml (a fragment `landsite fly --config` accepts), calibration.json "
+                    "(provenance: weights SHA-256, cities, counts, 95%% intervals, parameter "
+                    "recovery), report.md and figures. Each city is kept in --out/cities, so an "
+                    "interrupted run goes on where it stopped when started again.",
+    )
+    p.add_argument("--sensor", choices=("bisenet", "oracle"), required=True, help="the segmenter measured")
+    p.add_argument("--cities", type=int, required=True, metavar="N", help="calibration cities (>= 2)")
+    p.add_argument("--seed-start", type=int, default=50000, metavar="S",
+                   help="first calibration seed (default 50000)")
+    p.add_argument("--region", type=float, default=240.0, metavar="M",
+                   help="edge of the square region flown in each city (m, default 240)")
+    p.add_argument("--config", type=Path, metavar="FILE", help="TOML file overlaid on the defaults")
+    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="calibration directory")
+
+    def run(args) -> int:
+        from landsite.config import load_config
+        from landsite.experiments.calibrate import run_calibration
+
+        cfg = load_config(args.config)
+        started = time.perf_counter()
+
+        def progress(event: str, info: dict) -> None:
+            if event == "city":
+                done = info["index"]
+                eta = ("" if not done else
+                       f" (ETA {_hms((time.perf_counter() - started) / done * (info['cities'] - done))})")
+                print(f"  city {done + 1}/{info['cities']} seed {info['seed']}"
+                      + (": collected before" if info["cached"] else eta), file=sys.stderr, flush=True)
+            elif event == "level":
+                print(f"    level {info['level']} ({info['altitude_m']:g} m): {info['captures']} captures",
+                      file=sys.stderr, flush=True)
+            elif event == "fit":
+                print(f"  fitting {info['cities']} cities", file=sys.stderr, flush=True)
+
+        command = (f"landsite calibrate --sensor {args.sensor} --cities {args.cities} --seed-start "
+                   f"{args.seed_start} --region {args.region:g}"
+                   + (f" --config {args.config}" if args.config else "") + " --out DIR")
+        files = run_calibration(cfg, args.sensor, range(args.seed_start, args.seed_start + args.cities),
+                                args.out, region_m=args.region, command=command, progress=progress)
+        print(f"wrote {', '.join(str(f) for f in files.values())}")
         return 0
 
     p.set_defaults(func=run)
@@ -1002,7 +1068,7 @@ def _run_robustness(args) -> int:
 
 #: Every subcommand, in the order ``--help`` lists them.
 COMMANDS = [_add_config, _add_prior, _add_dataset, _add_train_segmenter, _add_city, _add_capture,
-            _add_fly, _add_replay, _add_airsim, _add_evaluate, _add_experiment, _add_cache]
+            _add_fly, _add_replay, _add_airsim, _add_evaluate, _add_calibrate, _add_experiment, _add_cache]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -24,6 +24,7 @@ camera.hfov_deg = 200.0 is out of range: allowed (0, 180) deg
 
 from __future__ import annotations
 
+import itertools
 import math
 import tomllib
 import types
@@ -38,6 +39,12 @@ from landsite.errors import ConfigError, InputError
 from landsite.labels import BY_NAME
 from landsite.levels import levels_of
 from landsite.validate import check_sensor, focal_from_hfov
+
+#: The shipped calibration of the shipped BiSeNet (``landsite calibrate``, provenance in the JSON file
+#: beside it): the defaults of the levels, the sensor model, the site model and the priors below are
+#: its values, read from this one file (docs/calibration.md).
+CALIBRATION_FILE = Path(__file__).resolve().parent / "data" / "calibration" / "bisenet.toml"
+_SHIPPED = tomllib.loads(CALIBRATION_FILE.read_text(encoding="utf-8"))
 
 
 def param(default: Any, unit: str, description: str, *, ge: float | None = None,
@@ -78,7 +85,9 @@ class PriorConfig(Section):
     """The prior map: per-label Beta(alpha, beta) overriding landsite.prior.default_prior_table()."""
 
     table: dict[str, tuple[float, float]] = param(
-        {}, "", "label name -> [alpha, beta] (both > 0) overriding the default prior of that label")
+        {k: tuple(v) for k, v in _SHIPPED["prior"]["table"].items()}, "", "label name -> [alpha, beta] "
+        "(both > 0) overriding the paper's prior of that label (landsite.prior; default: the shipped "
+        "calibration's Pr(safe) per label, as the two-point Beta prior of docs/calibration.md)")
 
     @field_validator("table", mode="before")
     @classmethod
@@ -169,41 +178,49 @@ class MissionConfig(Section):
     """The multi-resolution mission (landsite.mission): levels, thresholds, site size, budgets, region."""
 
     levels: list[float] = param(
-        [200.0, 150.0, 110.0, 80.0, 55.0, 40.0], "m", "altitudes of the levels, strictly decreasing; "
-        "the last is the confirm level, low enough to resolve the smallest hazard")
+        _SHIPPED["mission"]["levels"], "m", "altitudes of the levels, strictly decreasing; "
+        "the last is the confirm level, low enough to resolve the smallest hazard; levels above "
+        "ceiling_m are not flown")
+    ceiling_m: float = param(120.0, "m", "highest altitude a level may be flown at (regulations: 120 m "
+                             "in most countries)", gt=0, le=10000)
     hazard_size: float = param(1.0, "m", "edge of the smallest hazard the confirm level must resolve",
                                gt=0, le=100)
     hazard_pixels: float = param(8.0, "px", "pixels across the smallest hazard at the confirm level",
                                  gt=0, le=1000)
     kappa: float = param(0.5, "", "fitness threshold: the belief is about Pr(K > kappa)", gt=0, lt=1)
-    tau_feasible: float = param(0.5, "", "a cell stays feasible while Pr(K > kappa) >= tau_feasible",
+    tau_feasible: float = param(0.5, "", "a cell stays a candidate while Pr(K > kappa) >= tau_feasible",
                                 gt=0, lt=1)
-    tau_land: float = param(0.25, "", "a site is declared only when its union-bound score "
-                            "1 - sum_i (1 - Pr(K_i > kappa)) reaches tau_land", gt=0, lt=1)
+    risk: float = param(0.01, "", "the largest accepted chance that a declared site's touchdown is "
+                        "unsafe: a site is declared only when the probability that its touchdown is truly "
+                        "safe reaches 1 - risk (0.01: at most 1 unsafe touchdown in 100 declared)",
+                        gt=0, lt=1)
+    site_calibration: list[list[float]] = param(
+        _SHIPPED["mission"]["site_calibration"], "", "[U, P] knots of the measured map g from a site's "
+        "union bound U = 1 - sum_i (1 - Pr(K_i > kappa)) over its cells to its probability of a safe "
+        "touchdown (landsite calibrate; [[0, 0], [1, 1]]: U itself, a bound under any dependence)")
     clearance_margin: float = param(2.2, "m", "margin around the drone's footprint in a site (at least "
                                     "2 sigma of the ground-projection error at the confirm level)",
                                     ge=0, le=100)
     level_budget_s: list[float] = param(
-        [300.0, 100.0, 100.0, 100.0, 100.0, 100.0], "s", "flight-time budget of each level (one per "
-        "level, or one value for all): the ranked cells that do not fit are cut")
-    time_budget_s: float = param(2400.0, "s", "total flight time after which the mission is aborted",
+        [60.0], "s", "flight-time budget of one batch at each level once over its best candidate (one "
+        "per level, or one value for all): the ranked cells that do not fit stay on the frontier")
+    time_budget_s: float = param(1200.0, "s", "total flight time after which the mission is aborted",
                                  gt=0, le=1e6)
-    energy_budget_j: float = param(8.0e5, "J", "total energy after which the mission is aborted",
+    energy_budget_j: float = param(4.0e5, "J", "total energy after which the mission is aborted",
                                    gt=0, le=1e9)
     destination_x: float | None = param(None, "m", "x of the destination (unset: the area centre)")
     destination_y: float | None = param(None, "m", "y of the destination (unset: the area centre)")
-    search_radius: float | None = param(None, "m", "radius of the search region around the destination "
-                                        "(unset: the whole area)", gt=0)
-    widen_factor: float = param(2.0, "", "the search radius is multiplied by this once when no site is "
-                                "found", gt=1, le=100)
+    search_radius: float | None = param(None, "m", "radius of the first search region around the "
+                                        "destination (unset: as wide as one survey image)", gt=0)
+    widen_factor: float = param(2.0, "", "when no candidate is left in the search region its radius is "
+                                "multiplied by this, until it holds the whole area", gt=1, le=100)
+    distance_cost_s_per_m: float = param(0.5, "s/m", "seconds of expected flight time a metre of "
+                                         "distance from the destination is worth when candidate sites "
+                                         "are ranked (docs/descent.md)", ge=0, le=1000)
     transit_margin: float = param(10.0, "m", "transits fly this far above the tallest prior obstacle "
                                   "on the segment", ge=0, le=500)
     footprint_overlap: float = param(0.2, "", "overlap of neighbouring image footprints, as a fraction "
                                      "of the footprint", ge=0, lt=0.9)
-    hover_check: bool = param(True, "", "hover over a declared site and check it again before "
-                              "touchdown")
-    max_sites: int = param(5, "", "hover checks of declared sites per search pass before giving up",
-                           ge=1, le=1000)
     belief: Literal["gbd", "binomial"] = param(
         "gbd", "", "belief model: gbd (correlated trials across levels with the sensing section's "
         "theta, hit and false-alarm rates) or binomial (the paper's conjugate Beta-Binomial update: "
@@ -212,14 +229,32 @@ class MissionConfig(Section):
     @field_validator("levels")
     @classmethod
     def _check_levels(cls, levels: list[float]) -> list[float]:
-        if len(levels) < 2:
-            raise ValueError(f"mission.levels = {levels!r}: at least two levels are needed (a survey "
-                             "level and the confirm level)")
+        if not levels:
+            raise ValueError("mission.levels is empty: at least the confirm level is needed")
         if not all(math.isfinite(h) and h > 0 for h in levels):
             raise ValueError(f"mission.levels = {levels!r}: every altitude must be finite and > 0 m")
         if any(levels[n + 1] >= levels[n] for n in range(len(levels) - 1)):
             raise ValueError(f"mission.levels = {levels!r}: altitudes must be strictly decreasing")
         return levels
+
+    @field_validator("site_calibration")
+    @classmethod
+    def _check_site_calibration(cls, table: list[list[float]]) -> list[list[float]]:
+        if len(table) < 2 or any(len(row) != 2 for row in table):
+            raise ValueError(f"mission.site_calibration = {table!r}: give at least two [U, P] pairs")
+        u = [row[0] for row in table]
+        pr = [row[1] for row in table]
+        if not all(math.isfinite(v) for v in u + pr):
+            raise ValueError(f"mission.site_calibration = {table!r}: every value must be finite")
+        if any(b <= a for a, b in itertools.pairwise(u)) or u[-1] > 1.0:
+            raise ValueError(f"mission.site_calibration: U = {u!r} must increase and be at most 1")
+        if any(b < a for a, b in itertools.pairwise(pr)) or min(pr) < 0.0 or max(pr) > 1.0:
+            raise ValueError(f"mission.site_calibration: P = {pr!r} must lie in [0, 1] and not decrease")
+        return table
+
+    def flown_levels(self) -> list[float]:
+        """The levels flown: those at or below ``ceiling_m``."""
+        return [h for h in self.levels if h <= self.ceiling_m]
 
     @model_validator(mode="after")
     def _check_budgets(self) -> MissionConfig:
@@ -270,6 +305,9 @@ def _check_mission_against(cfg: Config) -> None:
             f"mission.levels: the confirm level {m.levels[-1]:g} m is too high to resolve a "
             f"{m.hazard_size:g} m hazard with {m.hazard_pixels:g} px ({cam.width} px, HFOV "
             f"{cam.hfov_deg:g} deg): it must be at most {h_max:.4g} m")
+    if m.levels[-1] > m.ceiling_m:
+        raise ValueError(f"mission.ceiling_m = {m.ceiling_m:g} m is below the confirm level "
+                         f"{m.levels[-1]:g} m: no level could be flown")
     need = required_clearance_margin(fl, m)
     if m.clearance_margin < need - 1e-9:
         raise ValueError(
@@ -347,14 +385,17 @@ class SensingConfig(Section):
                                       "only where it tops the map by more than this (navigation height "
                                       "and attitude errors lift the sensed ground by up to about this)",
                                       ge=0, le=100)
-    theta: float | list[float] = param(0.3, "", "GBD dependence t of each level's trial on the "
-                                       "earlier ones, in [0, 1) (0: independent trials)")
-    hit: float | list[float] = param(0.95, "", "hit rate d of each level: Pr(success | fit cell), "
-                                     "in (0, 1]")
-    false_alarm: float | list[float] = param(0.1, "", "false-alarm rate f of each level: Pr(success "
-                                             "| unfit cell), in [0, 1), below the hit rate")
-    groups: dict[str, SensorGroup] = param({}, "", "groups of prior labels with their own theta, hit and "
-                                           "false-alarm rates (by a calibration), [sensing.groups.NAME]")
+    theta: float | list[float] = param(_SHIPPED["sensing"]["theta"], "", "GBD dependence t of each "
+                                       "level's trial on the earlier ones, in [0, 1) (0: independent)")
+    hit: float | list[float] = param(_SHIPPED["sensing"]["hit"], "", "hit rate d of each level: "
+                                     "Pr(success | safe cell), in (0, 1]")
+    false_alarm: float | list[float] = param(_SHIPPED["sensing"]["false_alarm"], "", "false-alarm rate f "
+                                             "of each level: Pr(success | unsafe cell), in [0, 1), below "
+                                             "the hit rate")
+    groups: dict[str, SensorGroup] = param(
+        {k: SensorGroup(**v) for k, v in _SHIPPED["sensing"].get("groups", {}).items()}, "",
+        "groups of prior labels with their own theta, hit and false-alarm rates (by a calibration), "
+        "[sensing.groups.NAME]")
 
     @field_validator("theta")
     @classmethod

@@ -188,10 +188,13 @@ def _rates(where: str, theta, hit, false_alarm, n: int, belief: str) -> list[Rat
 
 
 def levels_of(cfg) -> tuple[Level, ...]:
-    """The levels of a :class:`~landsite.config.Config`: ``mission.levels`` and ``level_budget_s``
-    with the sensor model of ``sensing`` (and its groups) for ``mission.belief``."""
+    """The levels a :class:`~landsite.config.Config`'s missions fly: ``mission.levels`` at or below
+    ``mission.ceiling_m``, with their ``level_budget_s`` and the sensor model of ``sensing`` (and its
+    groups) for ``mission.belief``. Every rule of :func:`build_levels` is checked over all the
+    configured levels, flown or not."""
     m, s = cfg.mission, cfg.sensing
-    return build_levels(m.levels, m.level_budget_s, theta=s.theta, hit=s.hit, false_alarm=s.false_alarm,
-                        groups={k: {f: v for f, v in g.model_dump().items() if v is not None}
-                                for k, g in s.groups.items()}, belief=m.belief,
-                        tolerance=s.level_tolerance)
+    levels = build_levels(m.levels, m.level_budget_s, theta=s.theta, hit=s.hit, false_alarm=s.false_alarm,
+                          groups={k: {f: v for f, v in g.model_dump().items() if v is not None}
+                                  for k, g in s.groups.items()}, belief=m.belief,
+                          tolerance=s.level_tolerance)
+    return tuple(lv for lv in levels if lv.altitude <= m.ceiling_m)

@@ -92,8 +92,7 @@ def fly_omniscient(cfg, sim, seed: int) -> dict:
     else:
         record["decisions"]["why"] = "no truly safe site in the whole area"
     t, d, e = sim.odometry
-    record["flight"] = {"time_s": float(t), "path_length_m": float(d), "energy_j": float(e), "frames": 0,
-                        "hover_check_frames": 0}
+    record["flight"] = {"time_s": float(t), "path_length_m": float(d), "energy_j": float(e), "frames": 0}
     fly_s = time.perf_counter() - t_fly
     record["compute_s"] = {"plan": round(t_plan, 4), "flight": round(fly_s, 4),
                            "total": round(t_plan + fly_s, 4)}

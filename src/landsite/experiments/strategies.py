@@ -106,8 +106,8 @@ class Descent(Strategy):
         from landsite.mission.reachability import check_reachability
 
         reach = check_reachability(cfg)
-        return {"belief": cfg.mission.belief, "levels": list(cfg.mission.levels),
-                "tau_land": cfg.mission.tau_land, "best_site_score": reach.best.best_site_score}
+        return {"belief": cfg.mission.belief, "levels": list(cfg.mission.flown_levels()),
+                "risk": cfg.mission.risk, "best_site_probability": reach.best.best_site_probability}
 
     def fly(self, cfg, seed: int, *, sensor: str, simulator: str, state_dir: Path | None, progress,
             resume: bool) -> Flight:

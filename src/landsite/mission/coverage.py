@@ -87,77 +87,125 @@ def plan_coverage(order: np.ndarray, required: np.ndarray, grid: Grid, half: tup
         A capture must newly see at least this many required cells (e.g. one site's k x k);
         the cells only such captures would see are left out (``low_gain``).
     """
-    req = np.asarray(required, dtype=bool)
-    pending = req.copy()
-    rows, cols = req.shape
-    nr, nc = half
-    start = np.asarray(start, dtype=np.float64)
-    budget_cut = np.zeros_like(req)
-    no_view = np.zeros_like(req)
-    low_gain = np.zeros_like(req)
-    covered = np.zeros_like(req)
-    chosen: list[tuple[int, int]] = []
-    tour = [start[:2].copy()]
-    length = 0.0
-    fixed = abs(float(start[2]) - altitude) / speed_v
-    counts = box_sum(pending, nr, nc)
-    order = np.asarray(order, dtype=np.int64)
-    flat_pending = pending.reshape(-1)  # a view: follows every update of ``pending``
-    pos = 0
-    while pos < order.size:
-        chunk = order[pos:pos + 4096]
-        hit = np.flatnonzero(flat_pending[chunk])
-        if not hit.size:
-            pos += chunk.size
+    plan = _Planning(np.asarray(required, dtype=bool), grid, half, safe, np.asarray(start, dtype=np.float64),
+                     altitude, speed_h, speed_v, dwell_s, obstacle_height,
+                     half if obstacle_height is None or view_half is None else view_half, min_gain)
+    for i, j in plan.next_required(np.asarray(order, dtype=np.int64)):
+        candidates = plan.viewpoints(i, j)
+        if candidates is None:
+            plan.drop(i, j, plan.no_view)
             continue
-        pos += int(hit[0]) + 1
-        i, j = divmod(int(chunk[hit[0]]), cols)
-        r0, r1, c0, c1 = max(i - nr, 0), min(i + nr + 1, rows), max(j - nc, 0), min(j + nc + 1, cols)
-        win = np.where(safe[r0:r1, c0:c1], counts[r0:r1, c0:c1], -1)
+        pi, pj = candidates
+        seen = plan.seen_from(pi, pj)
+        if int(seen.sum()) < plan.min_gain:  # not worth a capture: these cells are left unseen
+            plan.leave_out(i, j, pi, pj, seen)
+            continue
+        if not plan.add(pi, pj, seen, budget_s):
+            break  # this cell and every later one still uncovered are cut by the budget
+    return plan.result()
+
+
+class _Planning:
+    """The state of one :func:`plan_coverage` run, and its steps."""
+
+    def __init__(self, required, grid: Grid, half, safe, start, altitude: float, speed_h: float,
+                 speed_v: float, dwell_s: float, obstacle_height, view_half, min_gain: int) -> None:
+        self.req, self.grid, self.clear, self.start = required, grid, safe, start
+        self.altitude, self.speed_h, self.dwell_s = float(altitude), float(speed_h), float(dwell_s)
+        self.obstacles, self.min_gain = obstacle_height, int(min_gain)
+        self.nr, self.nc = half
+        self.vr, self.vc = view_half
+        self.pending = required.copy()
+        self.no_view = np.zeros_like(required)
+        self.low_gain = np.zeros_like(required)
+        self.covered = np.zeros_like(required)
+        self.budget_cut = np.zeros_like(required)
+        self.chosen: list[tuple[int, int]] = []
+        self.tour = [start[:2].copy()]
+        self.length = 0.0
+        self.fixed = abs(float(start[2]) - self.altitude) / speed_v
+        self.counts = box_sum(self.pending, self.nr, self.nc)
+
+    def next_required(self, order: np.ndarray):
+        """The still-pending required cells (i, j), best ranked first (skips covered ones)."""
+        flat = self.pending.reshape(-1)  # a view: follows every update of ``pending``
+        cols = self.req.shape[1]
+        pos = 0
+        while pos < order.size:
+            chunk = order[pos:pos + 4096]
+            hit = np.flatnonzero(flat[chunk])
+            if not hit.size:
+                pos += chunk.size
+                continue
+            pos += int(hit[0]) + 1
+            yield divmod(int(chunk[hit[0]]), cols)
+
+    def _window(self, i: int, j: int, hr: int, hc: int) -> tuple[int, int, int, int]:
+        rows, cols = self.req.shape
+        return max(i - hr, 0), min(i + hr + 1, rows), max(j - hc, 0), min(j + hc + 1, cols)
+
+    def viewpoints(self, i: int, j: int) -> tuple[int, int] | None:
+        """The clear capture cell whose core holds (i, j) and the most pending cells (ties: nearest),
+        with a line of sight to (i, j) when there is an obstacle map; None if there is none."""
+        r0, r1, c0, c1 = self._window(i, j, self.nr, self.nc)
+        win = np.where(self.clear[r0:r1, c0:c1], self.counts[r0:r1, c0:c1], -1)
         if win.max() <= 0:
-            no_view[i, j] = True
-            pending[i, j] = False
-            counts[r0:r1, c0:c1] -= 1
-            continue
+            return None
         ri, ci = np.nonzero(win > 0)
         d2 = (ri + r0 - i) ** 2 + (ci + c0 - j) ** 2
         key = -win[ri, ci].astype(np.int64) * (int(d2.max()) + 1) + d2  # most cells, then nearest
-        tries = min(VIEWPOINT_TRIES if obstacle_height is not None else 1, key.size)
+        tries = min(VIEWPOINT_TRIES if self.obstacles is not None else 1, key.size)
         top = np.argpartition(key, tries - 1)[:tries] if tries < key.size else np.arange(key.size)
         rank = top[np.argsort(key[top], kind="stable")]
         cand_i, cand_j = ri[rank] + r0, ci[rank] + c0
-        if obstacle_height is not None:
-            views = np.column_stack([*grid.cell_centre(cand_i, cand_j),
-                                     np.full(cand_i.size, float(altitude))])
-            sees = line_of_sight(views, np.full(cand_i.size, i), np.full(cand_i.size, j), obstacle_height,
-                                 grid)
-            if not sees.any():
-                no_view[i, j] = True
-                pending[i, j] = False
-                counts[r0:r1, c0:c1] -= 1
-                continue
-            m = int(np.argmax(sees))
-        else:
-            m = 0
-        pi, pj = int(cand_i[m]), int(cand_j[m])
-        p = np.array(grid.cell_centre(pi, pj), dtype=np.float64)
-        vr, vc = (nr, nc) if obstacle_height is None or view_half is None else view_half
-        rr0, rr1, cc0, cc1 = max(pi - vr, 0), min(pi + vr + 1, rows), max(pj - vc, 0), min(pj + vc + 1, cols)
-        seen = pending[rr0:rr1, cc0:cc1].copy()
-        if obstacle_height is not None:
+        if self.obstacles is None:
+            return int(cand_i[0]), int(cand_j[0])
+        views = np.column_stack([*self.grid.cell_centre(cand_i, cand_j), np.full(cand_i.size, self.altitude)])
+        sees = line_of_sight(views, np.full(cand_i.size, i), np.full(cand_i.size, j), self.obstacles,
+                             self.grid)
+        if not sees.any():
+            return None
+        m = int(np.argmax(sees))
+        return int(cand_i[m]), int(cand_j[m])
+
+    def seen_from(self, pi: int, pj: int) -> np.ndarray:
+        """The pending cells a capture above cell (pi, pj) sees (its view window, lines of sight)."""
+        rr0, rr1, cc0, cc1 = self._window(pi, pj, self.vr, self.vc)
+        seen = self.pending[rr0:rr1, cc0:cc1].copy()
+        if self.obstacles is not None:
+            p = self.grid.cell_centre(pi, pj)
             wi, wj = np.nonzero(seen)
-            seen[wi, wj] = line_of_sight((p[0], p[1], altitude), wi + rr0, wj + cc0, obstacle_height, grid)
-        u0, u1 = max(pi - vr - nr, 0), min(pi + vr + nr + 1, rows)
-        v0, v1 = max(pj - vc - nc, 0), min(pj + vc + nc + 1, cols)
-        if int(seen.sum()) < min_gain:  # not worth a capture: these cells are left unseen
-            low_gain[rr0:rr1, cc0:cc1] |= seen
-            low_gain[i, j] = True
-            pending[rr0:rr1, cc0:cc1] &= ~seen
-            pending[i, j] = False
-            counts[u0:u1, v0:v1] = box_sum_local(pending, nr, nc, u0, u1, v0, v1)
-            continue
-        # cheapest insertion into the open path
-        t = np.asarray(tour)
+            seen[wi, wj] = line_of_sight((float(p[0]), float(p[1]), self.altitude), wi + rr0, wj + cc0,
+                                         self.obstacles, self.grid)
+        return seen
+
+    def _forget(self, pi: int, pj: int, seen: np.ndarray) -> None:
+        """The cells ``seen`` from (pi, pj) are pending no more; refresh the counts around them."""
+        rr0, rr1, cc0, cc1 = self._window(pi, pj, self.vr, self.vc)
+        self.pending[rr0:rr1, cc0:cc1] &= ~seen
+        u0, u1, v0, v1 = self._window(pi, pj, self.vr + self.nr, self.vc + self.nc)
+        self.counts[u0:u1, v0:v1] = box_sum_local(self.pending, self.nr, self.nc, u0, u1, v0, v1)
+
+    def drop(self, i: int, j: int, why: np.ndarray) -> None:
+        """Give up on cell (i, j), marking it in ``why``."""
+        why[i, j] = True
+        self.pending[i, j] = False
+        r0, r1, c0, c1 = self._window(i, j, self.nr, self.nc)
+        self.counts[r0:r1, c0:c1] -= 1
+
+    def leave_out(self, i: int, j: int, pi: int, pj: int, seen: np.ndarray) -> None:
+        """Only a low-gain capture would see (i, j): leave it and the cells that capture sees."""
+        rr0, rr1, cc0, cc1 = self._window(pi, pj, self.vr, self.vc)
+        self.low_gain[rr0:rr1, cc0:cc1] |= seen
+        self.low_gain[i, j] = True
+        self.pending[i, j] = False
+        self._forget(pi, pj, seen)
+
+    def add(self, pi: int, pj: int, seen: np.ndarray, budget_s: float) -> bool:
+        """Insert the capture above (pi, pj) where it lengthens the open path least; False (and the
+        pending cells cut) when that would take the estimated time over ``budget_s``."""
+        p = np.array(self.grid.cell_centre(pi, pj), dtype=np.float64)
+        t = np.asarray(self.tour)
         add_end = float(np.hypot(*(t[-1] - p)))
         if len(t) > 1:
             seg = np.hypot(*np.diff(t, axis=0).T)
@@ -166,19 +214,26 @@ def plan_coverage(order: np.ndarray, required: np.ndarray, grid: Grid, half: tup
             inc, insert_at = (float(ins[k]), k + 1) if ins[k] < add_end else (add_end, len(t))
         else:
             inc, insert_at = add_end, 1
-        est = fixed + (length + inc) / speed_h + (len(chosen) + 1) * dwell_s
+        est = self.fixed + (self.length + inc) / self.speed_h + (len(self.chosen) + 1) * self.dwell_s
         if est > budget_s:
-            budget_cut = pending.copy()  # this cell and every later one still uncovered
-            break
-        tour.insert(insert_at, p)
-        length += inc
-        chosen.append((pi, pj))
-        covered[rr0:rr1, cc0:cc1] |= seen
-        pending[rr0:rr1, cc0:cc1] &= ~seen
-        counts[u0:u1, v0:v1] = box_sum_local(pending, nr, nc, u0, u1, v0, v1)
-    cells = np.array(chosen, dtype=np.int64).reshape(-1, 2)
-    pts = np.column_stack(grid.cell_centre(cells[:, 0], cells[:, 1])) if len(cells) else np.zeros((0, 2))
-    perm = order_path(pts, start[:2])
-    cells, pts = cells[perm], pts[perm]
-    est = fixed + path_length(pts, start[:2]) / speed_h + len(pts) * dwell_s if len(pts) else 0.0
-    return Coverage(cells, pts, covered & req, budget_cut, no_view, low_gain & req, float(est))
+            self.budget_cut = self.pending.copy()
+            return False
+        self.tour.insert(insert_at, p)
+        self.length += inc
+        self.chosen.append((pi, pj))
+        rr0, rr1, cc0, cc1 = self._window(pi, pj, self.vr, self.vc)
+        self.covered[rr0:rr1, cc0:cc1] |= seen
+        self._forget(pi, pj, seen)
+        return True
+
+    def result(self) -> Coverage:
+        """The captures in flying order (nearest neighbour + 2-opt from the start) and what was left out."""
+        cells = np.array(self.chosen, dtype=np.int64).reshape(-1, 2)
+        pts = (np.column_stack(self.grid.cell_centre(cells[:, 0], cells[:, 1])) if len(cells)
+               else np.zeros((0, 2)))
+        perm = order_path(pts, self.start[:2])
+        cells, pts = cells[perm], pts[perm]
+        est = (self.fixed + path_length(pts, self.start[:2]) / self.speed_h + len(pts) * self.dwell_s
+               if len(pts) else 0.0)
+        return Coverage(cells, pts, self.covered & self.req, self.budget_cut, self.no_view,
+                        self.low_gain & self.req, float(est))

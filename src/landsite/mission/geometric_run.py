@@ -293,7 +293,7 @@ class GeometricMission:
                           "cell_size_m": m.cell_size, "grid_cells": m.cells,
                           "loiter_height_m": m.loiter_height, "decision_frames": m.decision_frames},
             "flight": {"time_s": float(t), "path_length_m": float(d), "energy_j": float(e),
-                       "frames": self.frames, "hover_check_frames": 0},
+                       "frames": self.frames},
             "compute_s": {**{k: round(v, 4) for k, v in self.timings.items()},
                           "total": round(sum(self.timings.values()), 4)},
             "trajectory": self.trajectory,

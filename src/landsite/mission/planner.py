@@ -1,30 +1,45 @@
-"""The descent planner: an explicit state machine over arrays (DESIGN.md, Decision and descent).
+"""The descent planner: a best-first, anytime search over candidate sites (DESIGN.md, Decision and
+descent).
 
-The planner is pure: it sees the grid geometry, the prior DSM (its obstacle map), the per-level trial
-outcomes and the exceedance Pr(K > kappa) of every cell, and it answers with capture points, transits
-and a landing target. It never sees a simulator, a frame or the truth.
+The planner is pure: it sees the grid geometry, its obstacle map (the prior DSM, raised where the
+drone sensed a taller surface), the exceedance Pr(K > kappa) of every cell and the levels each cell
+was tried at, and it answers with batches of capture points, transits and a landing target. It never
+sees a simulator, a frame or the truth.
 
-The descent
------------
-Levels h_1 > ... > h_L; the last is the confirm level. Level 1 covers the search region (the whole
-area, or a disc around the destination). After level n the feasible set L_n holds the cells with a
-trial at every level so far and Pr(K > kappa) >= tau_feasible that lie in at least one k x k block of
-such cells (a lone cell can never become a site). L_n is ranked by exceedance, then by distance to
-the destination, and level n + 1 covers it, best first, with overlapping image footprints until the
-level's flight-time budget is spent; the capture points are ordered into a short path (nearest
-neighbour, then 2-opt). After the confirm level, sites are the k x k blocks whose every cell had a
-successful trial there; a site's score is the union bound 1 - sum_i (1 - e_i) (valid under any
-dependence between cells) and it is declared only when the score reaches tau_land. The drone hovers
-over the best declared site at the confirm altitude, checks it once more, and lands there or moves on
-to the next one. When nothing is left, the search region is widened once, then the outcome is
-``no_site``. Transits fly above the tallest prior obstacle on the segment plus a margin; climbs and
-descents are vertical.
+The search
+----------
+Levels h_1 > ... > h_L lie under the ceiling (``mission.ceiling_m``); the last is the **confirm
+level**, low enough to resolve the smallest hazard. The survey flies at the highest level the start
+altitude reaches, never climbing above it unless nothing lower is a level. The search region is a
+disc around the destination, first as wide as one survey image, grown by ``widen_factor`` ring by
+ring, only when no candidate is left in it.
 
-States and events
------------------
-The state machine is :data:`landsite.mission.states.TRANSITIONS`; every move is logged with the
-numbers that caused it, and every cell considered at a stage records why it was kept or dropped
-(:class:`~landsite.mission.states.Reason`); :meth:`MissionPlanner.explain` turns that into sentences.
+A **candidate** is a k x k site of cells that are still feasible (Pr(K > kappa) >= tau_feasible),
+inside the region and not rejected. Each has a depth (the deepest level every one of its cells has a
+trial at) and a next level: the survey level while some cell is unsurveyed, then the levels below,
+one by one, down to the confirm level. Candidates are ranked by one explicit cost (docs/descent.md),
+
+    cost = T / P_pass + distance_cost_s_per_m * d,
+
+T the flight time to finish the site (fly there, descend through its remaining levels to the ground,
+capture), P_pass the chance it passes (the product of its cells' Pr(K > kappa)) and d its distance
+from the destination. Each decision takes the cheapest candidate and flies one batch at its next
+level: at the survey and the levels in between, the cells of every candidate waiting for that level,
+best first, with overlapping footprints within the level's budget (``level_budget_s``); cells the
+budget cuts stay on the frontier and come back when they are the best again (backtracking: the next
+batch may be at a level above the last). At the confirm level the batch is one capture directly above
+the site, right before touchdown: its trials update the site's cells, and the site is declared when
+its probability of a safe touchdown (:class:`landsite.belief.decision.SiteModel`: the calibrated map
+of the union bound over its cells) reaches 1 - ``risk``; otherwise it is rejected and the search
+goes on. A declared site therefore lies in the last feasible set, every cell tried at the confirm
+level. ``no_site`` comes only when no candidate is left in the whole area; ``aborted`` when the time
+or energy budget is spent.
+
+Transits fly above the tallest obstacle on the segment plus a margin; climbs and descents are
+vertical. The state machine is :data:`landsite.mission.states.TRANSITIONS`; every move is logged
+with the numbers that caused it, every cell a batch considered records why it was kept or dropped
+(:class:`~landsite.mission.states.Reason`), and :meth:`MissionPlanner.explain` turns that into
+sentences.
 """
 
 from __future__ import annotations
@@ -34,21 +49,22 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from landsite.belief.decision import SiteModel
 from landsite.errors import InputError
 from landsite.grid import Grid
 from landsite.mission.coverage import SURVEY_MIN_GAIN, VIEW_EDGE, plan_coverage
 from landsite.mission.geometry import (
     CAPTURE_YAW,
     core_half_cells,
-    corridor_height,
     destination,
     disc,
+    footprint_size,
     occluders,
     safe_viewpoints,
     site_cells,
     transit,
 )
-from landsite.mission.sites import block_cover, feasible_set, site_scores
+from landsite.mission.sites import block_all, window_sum
 from landsite.mission.states import (
     END_STATES,
     LEVEL_STATES,
@@ -59,10 +75,10 @@ from landsite.mission.states import (
     transition,
 )
 from landsite.sensing.camera import Intrinsics
+from landsite.sensing.pipeline import LevelClosed
 
-# --------------------------------------------------------------------------------------------
-# The mission planner (state machine)
-# --------------------------------------------------------------------------------------------
+#: Most decisions one batch end may take before a batch is flown (each rejects, skips or widens).
+_MAX_DECISIONS = 100_000
 
 
 @dataclass(frozen=True)
@@ -72,121 +88,129 @@ class PlannerSpec:
     Attributes
     ----------
     grid : Grid
-        The belief grid.
     obstacle_height : (rows, cols) float
         Prior DSM heights (m): the planner's obstacle map.
+    prior_exceedance : (rows, cols) float
+        Pr(K > kappa) of every cell before any trial (from the prior map).
     intrinsics : Intrinsics
-        The camera.
     levels : tuple of float
-        Altitudes h_1 > ... > h_L (m); the last is the confirm level.
-    kappa, tau_feasible, tau_land : float
-        Fitness threshold, feasibility and landing thresholds.
+        Altitudes h_1 > ... > h_L (m) under the ceiling; the last is the confirm level.
+    level_budget_s : tuple of float
+        Flight-time budget of one batch at each level (s).
+    kappa, tau_feasible : float
+    risk : float
+        A site is declared only when its probability of a safe touchdown is at least 1 - risk.
+    site_model : SiteModel
+        The map from a site's union bound to that probability.
     k : int
         Site edge (cells).
-    level_budget_s : tuple of float
-        Flight-time budget of each level (s).
     time_budget_s, energy_budget_j : float
         Totals after which the mission is aborted (s, J).
     destination : (float, float)
         (x, y) m.
     search_radius : float or None
-        Radius of the search region (m) around the destination; None: the whole area.
+        Radius of the first search region (m); None: the inscribed radius of one survey image.
     widen_factor : float
-        The radius grows by this once when nothing is found.
+        Each widening multiplies the radius by this, until the region holds the whole area.
+    distance_cost : float
+        Seconds of expected flight a metre of distance from the destination is worth (s/m).
     transit_margin : float
-        Height (m) kept above the tallest prior obstacle on a transit or under a capture.
+        Height (m) kept above the tallest obstacle on a transit or under a capture.
     clearance_radius : float
-        Horizontal radius (m) around the drone kept clear of prior obstacles (drone + margin).
+        Horizontal radius (m) around the drone kept clear of obstacles (drone + margin).
     overlap : float
         Footprint overlap fraction.
     speed_h, speed_v, dwell_s : float
         Horizontal and vertical speeds (m/s) and time per capture (s), for the time estimates.
-    hover_check : bool
-        Hover over a declared site and look again before landing.
-    max_sites : int
-        Hover checks per pass before giving up on the pass.
     survey_mask : (rows, cols) bool, optional
-        Cells worth surveying: those a success at level 1 would make feasible (from their prior).
-        None: every cell of the search region.
+        Cells worth surveying: those a success at the survey level would make feasible. None: all.
     sensed_tolerance : float
         A sensed surface height raises the obstacle map only where it tops it by more than this (m).
     """
 
     grid: Grid
     obstacle_height: np.ndarray
+    prior_exceedance: np.ndarray
     intrinsics: Intrinsics
     levels: tuple[float, ...]
+    level_budget_s: tuple[float, ...]
     kappa: float
     tau_feasible: float
-    tau_land: float
+    risk: float
+    site_model: SiteModel
     k: int
-    level_budget_s: tuple[float, ...]
     time_budget_s: float
     energy_budget_j: float
     destination: tuple[float, float]
     search_radius: float | None
     widen_factor: float
+    distance_cost: float
     transit_margin: float
     clearance_radius: float
     overlap: float
     speed_h: float
     speed_v: float
     dwell_s: float
-    hover_check: bool = True
-    max_sites: int = 5
     survey_mask: np.ndarray | None = None
     sensed_tolerance: float = 0.0
 
     def __post_init__(self) -> None:
-        h = np.asarray(self.obstacle_height, dtype=np.float64)
-        if h.shape != self.grid.shape or not np.all(np.isfinite(h)):
-            raise InputError(f"obstacle_height must be finite with the grid's shape {self.grid.shape}, "
-                             f"got {h.shape}")
-        object.__setattr__(self, "obstacle_height", h)
+        g = self.grid
+        for name in ("obstacle_height", "prior_exceedance"):
+            a = np.asarray(getattr(self, name), dtype=np.float64)
+            if a.shape != g.shape or not np.all(np.isfinite(a)):
+                raise InputError(f"{name} must be finite with the grid's shape {g.shape}, got {a.shape}")
+            object.__setattr__(self, name, a)
         if self.survey_mask is not None:
             sm = np.asarray(self.survey_mask)
-            if sm.shape != self.grid.shape or sm.dtype != bool:
-                raise InputError(f"survey_mask must be bool with the grid's shape {self.grid.shape}, got "
+            if sm.shape != g.shape or sm.dtype != bool:
+                raise InputError(f"survey_mask must be bool with the grid's shape {g.shape}, got "
                                  f"{sm.dtype} {sm.shape}")
         lv = tuple(float(x) for x in self.levels)
-        if len(lv) < 2 or any(lv[n + 1] >= lv[n] for n in range(len(lv) - 1)) or lv[-1] <= 0:
-            raise InputError(f"levels must be at least two strictly decreasing altitudes > 0 m, got {lv}")
+        if not lv or any(lv[n + 1] >= lv[n] for n in range(len(lv) - 1)) or lv[-1] <= 0:
+            raise InputError(f"levels must be strictly decreasing altitudes > 0 m, got {lv}")
         object.__setattr__(self, "levels", lv)
         if len(self.level_budget_s) != len(lv):
             raise InputError(f"level_budget_s needs one value per level ({len(lv)}), got "
                              f"{self.level_budget_s!r}")
-        for name in ("kappa", "tau_feasible", "tau_land"):
+        for name in ("kappa", "tau_feasible", "risk"):
             if not 0.0 < getattr(self, name) < 1.0:
                 raise InputError(f"{name} must be in (0, 1), got {getattr(self, name)!r}")
+        if not isinstance(self.site_model, SiteModel):
+            raise InputError(f"site_model must be a SiteModel, got {type(self.site_model).__name__}")
         if not (isinstance(self.k, int) and self.k >= 1):
             raise InputError(f"site edge k must be a positive integer, got {self.k!r}")
         if self.search_radius is not None and not self.search_radius > 0:
             raise InputError(f"search_radius must be > 0 m or None, got {self.search_radius!r}")
+        if not self.widen_factor > 1.0:
+            raise InputError(f"widen_factor must be > 1, got {self.widen_factor!r}")
         for name in ("speed_h", "speed_v"):
             if not getattr(self, name) > 0:
                 raise InputError(f"{name} must be > 0 m/s, got {getattr(self, name)!r}")
-        if not (math.isfinite(self.sensed_tolerance) and self.sensed_tolerance >= 0):
-            raise InputError(f"sensed_tolerance must be a finite number >= 0 m, got "
-                             f"{self.sensed_tolerance!r}")
+        for name in ("sensed_tolerance", "distance_cost"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise InputError(f"{name} must be a finite number >= 0, got {v!r}")
 
     @classmethod
-    def from_config(cls, cfg, grid: Grid, obstacle_height: np.ndarray,
-                    survey_mask: np.ndarray | None = None) -> PlannerSpec:
-        """The spec of a :class:`~landsite.config.Config` over ``grid`` with the prior DSM."""
+    def from_config(cls, cfg, grid: Grid, obstacle_height: np.ndarray, prior_exceedance: np.ndarray,
+                    levels, survey_mask: np.ndarray | None = None) -> PlannerSpec:
+        """The spec of a :class:`~landsite.config.Config` over ``grid``, flying ``levels``
+        (:class:`~landsite.levels.Level` objects, already under the ceiling)."""
         m, fl, cam = cfg.mission, cfg.flight, cfg.camera
-        dest = destination(cfg, grid)
         return cls(
-            grid=grid, obstacle_height=obstacle_height,
+            grid=grid, obstacle_height=obstacle_height, prior_exceedance=prior_exceedance,
             intrinsics=Intrinsics.from_hfov(cam.width, cam.height, math.radians(cam.hfov_deg)),
-            levels=tuple(m.levels), kappa=m.kappa, tau_feasible=m.tau_feasible, tau_land=m.tau_land,
+            levels=tuple(lv.altitude for lv in levels), level_budget_s=tuple(lv.budget_s for lv in levels),
+            kappa=m.kappa, tau_feasible=m.tau_feasible, risk=m.risk,
+            site_model=SiteModel(m.site_calibration),
             k=site_cells(fl.drone_radius, m.clearance_margin, grid.cell_size),
-            level_budget_s=tuple(m.level_budget_s), time_budget_s=m.time_budget_s,
-            energy_budget_j=m.energy_budget_j, destination=dest, search_radius=m.search_radius,
-            widen_factor=m.widen_factor, transit_margin=m.transit_margin,
-            clearance_radius=fl.drone_radius + m.clearance_margin, overlap=m.footprint_overlap,
-            speed_h=fl.max_horizontal_speed, speed_v=fl.max_vertical_speed, dwell_s=fl.capture_time,
-            hover_check=m.hover_check, max_sites=m.max_sites, survey_mask=survey_mask,
-            sensed_tolerance=cfg.sensing.obstacle_tolerance,
+            time_budget_s=m.time_budget_s, energy_budget_j=m.energy_budget_j,
+            destination=destination(cfg, grid), search_radius=m.search_radius,
+            widen_factor=m.widen_factor, distance_cost=m.distance_cost_s_per_m,
+            transit_margin=m.transit_margin, clearance_radius=fl.drone_radius + m.clearance_margin,
+            overlap=m.footprint_overlap, speed_h=fl.max_horizontal_speed, speed_v=fl.max_vertical_speed,
+            dwell_s=fl.capture_time, survey_mask=survey_mask, sensed_tolerance=cfg.sensing.obstacle_tolerance,
         )
 
     @property
@@ -194,16 +218,30 @@ class PlannerSpec:
         """Index of the confirm level."""
         return len(self.levels) - 1
 
+    def survey_level(self, altitude: float) -> int:
+        """The survey level for a drone at ``altitude`` (m) (:func:`survey_level`)."""
+        return survey_level(self.levels, altitude)
+
+
+def survey_level(levels, altitude: float, tolerance: float = 3.0) -> int:
+    """Index of the survey level among ``levels`` (m, decreasing) for a drone at ``altitude`` (m): the
+    highest level it reaches without climbing (within ``tolerance`` m), else the lowest level (the
+    drone is below every level)."""
+    for n, h in enumerate(levels):
+        if h <= altitude + tolerance:
+            return n
+    return len(levels) - 1
+
 
 @dataclass(frozen=True)
 class Capture:
-    """One capture point: where (m), at which level (index; -1 for a hover check) and why."""
+    """One capture point: where (m), at which level (index) and why."""
 
     x: float
     y: float
     z: float
     level: int
-    purpose: str  # "survey", "descend", "confirm", "hover_check"
+    purpose: str  # "survey", "descend", "confirm"
 
     @property
     def position(self) -> np.ndarray:
@@ -222,7 +260,8 @@ class Capture:
 
 @dataclass
 class Site:
-    """A k x k block of cells: south-west cell (i0, j0), its centre (m) and union-bound score."""
+    """A k x k block of cells: south-west cell (i0, j0), its centre (m), the declared probability of a
+    safe touchdown (``score``), its union bound and its cells' lowest Pr(K > kappa)."""
 
     i0: int
     j0: int
@@ -230,6 +269,7 @@ class Site:
     x: float
     y: float
     score: float
+    union_bound: float
     min_exceedance: float
 
     def cells(self) -> tuple[np.ndarray, np.ndarray]:
@@ -240,57 +280,72 @@ class Site:
 
     def as_dict(self) -> dict:
         """Plain JSON-able fields."""
-        return {"i0": self.i0, "j0": self.j0, "k": self.k, "x": self.x, "y": self.y,
-                "score": self.score, "min_exceedance": self.min_exceedance}
-
-
-#: Number of candidate sites kept in the queue of one pass.
-SITE_QUEUE = 256
+        return {"i0": self.i0, "j0": self.j0, "k": self.k, "x": self.x, "y": self.y, "score": self.score,
+                "union_bound": self.union_bound, "min_exceedance": self.min_exceedance}
 
 
 @dataclass
-class _Stage:
-    """Bookkeeping of one stage: a level (or the site choice) of one pass."""
+class _Candidates:
+    """Every candidate site at one decision, as arrays over the sites (see the module docstring)."""
 
-    pass_: int
-    level: int          # level index; -1 for the site choice
-    kind: str           # "level" or "sites"
-    record: dict = field(default_factory=dict)
+    i0: np.ndarray
+    j0: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    depth: np.ndarray
+    next_level: np.ndarray
+    union: np.ndarray
+    probability: np.ndarray
+    cost: np.ndarray
+    distance: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.i0.size)
+
+
+@dataclass
+class _Batch:
+    """The batch being flown: its level, kind, captures, and for a confirm batch its site."""
+
+    level: int
+    kind: str
+    captures: list[Capture] = field(default_factory=list)
+    cursor: int = 0
+    site: Site | None = None
+    required: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    left_out: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 class MissionPlanner:
-    """The descent as a state machine over arrays (see the module docstring).
+    """The search as a state machine over arrays (see the module docstring).
 
     Drive it with :meth:`start`, then repeatedly take :meth:`next_capture` (fly there along
-    :meth:`transit`, capture, then :meth:`captured`) until it returns None, and report the end of
-    the batch: :meth:`level_closed` (levels), :meth:`hover_checked` (hover check) or
-    :meth:`touched_down` (landing). :meth:`update_totals` and :meth:`collided` may end the mission
-    at any time. :attr:`state` is the current :class:`State`; :attr:`log` the transitions.
+    :meth:`transit`, capture, then :meth:`captured`) until it returns None, and report the end of the
+    batch with :meth:`batch_closed` (the level's trials and the exceedance after them), or, in state
+    ``land``, fly to :attr:`landing_target`, check :meth:`descent_fits` and report
+    :meth:`touched_down`. :meth:`update_totals` and :meth:`collided` may end the mission at any time.
+    :attr:`state` is the current :class:`State`; :attr:`log` the transitions.
     """
 
     def __init__(self, spec: PlannerSpec) -> None:
         self.spec = spec
-        g = spec.grid
+        g, k = spec.grid, spec.k
         self.state = State.SURVEY
         self.started = False
-        self.pass_ = 0
-        self.radius = spec.search_radius
-        self.level = 0
-        self.captures: list[Capture] = []
-        self.cursor = 0
-        self.level_outcome = np.full((len(spec.levels), *g.shape), -1, dtype=np.int8)
-        self.excluded = np.zeros(g.shape, dtype=bool)
-        self.feasible = np.zeros(g.shape, dtype=bool)
-        self.region = np.zeros(g.shape, dtype=bool)
-        self.stages: list[_Stage] = []
-        self.reasons: list[np.ndarray] = []      # per stage (rows, cols) int8
-        self.exceedance: list[np.ndarray] = []   # per stage (rows, cols) float32, NaN where unused
-        self.rank: list[np.ndarray] = []         # per stage (rows, cols) int32, -1 where unranked
-        self.sites: list[Site] = []
+        self.survey = 0
+        self.radius = 0.0
+        self.ring = 0
+        self.depth = np.full(g.shape, -1, dtype=np.int8)     # deepest level with a trial
+        self.skipped = np.full(g.shape, -1, dtype=np.int8)   # deepest level passed over without one
+        self.exc = spec.prior_exceedance.copy()
+        self.rejected = np.zeros((max(g.rows - k + 1, 0), max(g.cols - k + 1, 0)), dtype=bool)
+        self.batch: _Batch | None = None
+        self.records: list[dict] = []
+        self.reasons: list[tuple[np.ndarray, np.ndarray]] = []  # per batch: (flat cells, codes)
         self.site_log: list[dict] = []
-        self.sites_tried = 0
         self.site: Site | None = None
         self.log: list[dict] = []
+        self._rejected_why: list[str] = []
         self.time_s = 0.0
         self.energy_j = 0.0
         self.distance_m = 0.0
@@ -308,7 +363,15 @@ class MissionPlanner:
         """True in an end state."""
         return self.state in END_STATES
 
+    @property
+    def level(self) -> int:
+        """Index of the level of the batch being flown (-1 when none is)."""
+        return -1 if self.batch is None else self.batch.level
+
     def _fire(self, event: Event, why: str, **numbers) -> Event:
+        if self._rejected_why:  # the sites judged and rejected since the last transition, first
+            why = "; ".join(self._rejected_why) + "; then " + why
+            self._rejected_why = []
         new = transition(self.state, event)
         self.log.append({"from": self.state.value, "event": event.value, "to": new.value, "why": why,
                          "time_s": round(self.time_s, 3), **numbers})
@@ -318,32 +381,45 @@ class MissionPlanner:
     # ---- driving -----------------------------------------------------------------------
 
     def start(self, position) -> None:
-        """Begin the mission at ``position`` (3,) m: plan the survey of the search region."""
+        """Begin the mission at ``position`` (3,) m: choose the survey level, size the first region,
+        and plan the first batch."""
         if self.started:
             raise InputError("the mission planner was already started")
+        s = self.spec
+        p = np.asarray(position, dtype=np.float64)
         self.started = True
-        self._begin_pass(np.asarray(position, dtype=np.float64))
+        self.survey = s.survey_level(float(p[2]))
+        fw, fh = footprint_size(s.levels[self.survey], s.intrinsics)
+        self.radius = s.search_radius if s.search_radius is not None else 0.5 * min(fw, fh)
+        self.radius = min(self.radius, self._far)
+        self._decide(p)
+
+    @property
+    def _far(self) -> float:
+        """A radius that holds the whole area."""
+        return float(self._dist.max()) + self.spec.grid.cell_size
 
     def next_capture(self) -> Capture | None:
         """The next capture of the current batch, or None when the batch is done (or the mission is).
 
-        A level capture whose point is no longer clear of the obstacle map (a sensed obstacle within
-        the clearance radius reaches above its altitude less the transit margin) is skipped, and
-        counted in the stage record as ``skipped_unsafe``.
+        A capture whose point is no longer clear of the obstacle map (a sensed obstacle within the
+        clearance radius reaches above its altitude less the transit margin) is skipped, and counted
+        in the batch record as ``skipped_unsafe``.
         """
-        while not self.done and self.cursor < len(self.captures):
-            cap = self.captures[self.cursor]
-            if cap.level < 0 or self._viewpoint_clear(cap):
+        b = self.batch
+        while not self.done and b is not None and b.cursor < len(b.captures):
+            cap = b.captures[b.cursor]
+            if self._viewpoint_clear(cap.x, cap.y, cap.z):
                 return cap
-            rec = self.stages[-1].record
+            rec = self.records[-1]
             rec["skipped_unsafe"] = rec.get("skipped_unsafe", 0) + 1
-            self.cursor += 1
+            b.cursor += 1
         return None
 
-    def _viewpoint_clear(self, cap: Capture) -> bool:
-        """Is the capture point still clear of the obstacle map? (the rule of :func:`safe_viewpoints`)"""
+    def _viewpoint_clear(self, x: float, y: float, z: float) -> bool:
+        """Is a capture at (x, y, z) m clear of the obstacle map? (the rule of :func:`safe_viewpoints`)"""
         s, g = self.spec, self.spec.grid
-        i, j, inside = g.world_to_cell(cap.x, cap.y)
+        i, j, inside = g.world_to_cell(x, y)
         if not inside:
             return True
         mask_all = disc(s.clearance_radius, g.cell_size)
@@ -352,13 +428,13 @@ class MissionPlanner:
         i0, i1, j0, j1 = max(i - n, 0), min(i + n + 1, g.rows), max(j - n, 0), min(j + n + 1, g.cols)
         win = self.obstacle_height[i0:i1, j0:j1]
         mask = mask_all[i0 - i + n:i1 - i + n, j0 - j + n:j1 - j + n]
-        return float(win[mask].max(initial=0.0)) <= cap.z - s.transit_margin
+        return float(win[mask].max(initial=0.0)) <= z - s.transit_margin
 
     def captured(self) -> None:
         """The current capture was taken."""
         if self.next_capture() is None:
             raise InputError("no capture is pending")
-        self.cursor += 1
+        self.batch.cursor += 1
 
     def transit(self, a, b) -> list[np.ndarray]:
         """Waypoints from ``a`` to ``b`` (each (3,) m) above the obstacle map (:func:`transit`)."""
@@ -457,296 +533,289 @@ class MissionPlanner:
             pos = None if where is None else [float(v) for v in np.asarray(where).ravel()[:3]]
             self._fire(Event.COLLIDED, "the simulator reported a collision", position=pos)
 
-    # ---- levels ------------------------------------------------------------------------
+    # ---- candidates ----------------------------------------------------------------------
 
-    def _region_mask(self) -> np.ndarray:
-        if self.radius is None:
-            return np.ones(self.spec.grid.shape, dtype=bool)
+    def _region(self) -> np.ndarray:
         return self._dist <= self.radius
 
-    def _begin_pass(self, position: np.ndarray) -> None:
-        self.region = self._region_mask()
-        self.feasible = self.region & ~self.excluded
-        self.sites, self.sites_tried, self.site = [], 0, None
-        self._plan_level(0, position)
+    def _block_min_depth(self, depth: np.ndarray) -> np.ndarray:
+        """(rows - k + 1, cols - k + 1): the smallest depth in each k x k block."""
+        k, n_levels = self.spec.k, len(self.spec.levels)
+        out = np.full(self.rejected.shape, n_levels - 1, dtype=np.int8)
+        for d in range(n_levels - 2, -2, -1):  # from deep to shallow: the last that holds wins
+            out[window_sum((depth <= d).astype(np.int64), k) > 0] = d
+        return out
 
-    def _rank(self, cells: np.ndarray, exceedance: np.ndarray | None) -> np.ndarray:
-        """Flat indices of ``cells`` (bool mask), best first: exceedance desc, then distance."""
-        flat = np.flatnonzero(cells)
-        d = self._dist.ravel()[flat]
-        if exceedance is None:
-            return flat[np.argsort(d, kind="stable")]
-        e = np.nan_to_num(exceedance.ravel()[flat], nan=-1.0)
-        return flat[np.lexsort((d, -e))]
+    def _candidates(self, position: np.ndarray) -> _Candidates:
+        """Every candidate site with its depth, next level, probability and cost."""
+        s, g = self.spec, self.spec.grid
+        k = s.k
+        depth = np.maximum(self.depth, self.skipped)
+        seen = self.depth >= 0
+        surveyable = seen | (True if s.survey_mask is None else s.survey_mask)
+        alive = (self.exc >= s.tau_feasible) & self._region() & surveyable
+        blocks = block_all(alive, k) & ~self.rejected
+        i0, j0 = np.nonzero(blocks)
+        e = np.clip(self.exc, 1e-12, 1.0)
+        union = (1.0 - window_sum(1.0 - e, k))[i0, j0]
+        log_pass = window_sum(np.log(e), k)[i0, j0]
+        site_depth = self._block_min_depth(depth)[i0, j0].astype(np.int64)
+        nxt = np.maximum(site_depth + 1, self.survey)
+        cx, cy = g.cell_centre(i0 + (k - 1) / 2.0, j0 + (k - 1) / 2.0)
+        cx, cy = np.atleast_1d(cx), np.atleast_1d(cy)
+        dist = np.hypot(cx - s.destination[0], cy - s.destination[1])
+        h_next = np.asarray(s.levels)[np.minimum(nxt, s.confirm)]
+        t = (np.hypot(cx - position[0], cy - position[1]) / s.speed_h
+             + (np.abs(position[2] - h_next) + h_next) / s.speed_v
+             + (s.confirm - np.minimum(nxt, s.confirm) + 1) * s.dwell_s)
+        p_pass = np.maximum(np.exp(log_pass), 1e-3)
+        prob = s.site_model.probability(union)
+        return _Candidates(i0, j0, cx, cy, site_depth, nxt, union, prob,
+                           t / p_pass + s.distance_cost * dist, dist)
 
-    def _new_stage(self, level: int, kind: str) -> int:
-        g = self.spec.grid
-        self.stages.append(_Stage(self.pass_, level, kind))
-        self.reasons.append(np.zeros(g.shape, dtype=np.int8))
-        self.exceedance.append(np.full(g.shape, np.nan, dtype=np.float32))
-        self.rank.append(np.full(g.shape, -1, dtype=np.int32))
-        return len(self.stages) - 1
+    def _site(self, c: _Candidates, m: int) -> Site:
+        k = self.spec.k
+        a, b = int(c.i0[m]), int(c.j0[m])
+        return Site(a, b, k, float(c.x[m]), float(c.y[m]), float(c.probability[m]), float(c.union[m]),
+                    float(self.exc[a:a + k, b:b + k].min()))
 
-    def _plan_level(self, n: int, position: np.ndarray, exceedance: np.ndarray | None = None) -> None:
-        """Plan the captures of level ``n`` over the current feasible set (the region for n = 0)."""
+    # ---- decisions ---------------------------------------------------------------------
+
+    def _decide(self, position: np.ndarray) -> Event:
+        """Plan the next batch (or land, widen, give up): see the module docstring."""
         s = self.spec
-        self.level = n
+        for _ in range(_MAX_DECISIONS):
+            if self.done:
+                return Event(self.log[-1]["event"])
+            c = self._candidates(position)
+            if not len(c):
+                if self.radius >= self._far:
+                    self.batch = None
+                    return self._fire(Event.EXHAUSTED, "no candidate site is left in the whole area",
+                                      search_radius_m=self.radius)
+                self.radius = min(self.radius * s.widen_factor, self._far)
+                self.ring += 1
+                self._fire(Event.WIDEN, f"no candidate site is left in the region: its radius grows to "
+                           f"{self.radius:g} m", search_radius_m=self.radius, ring=self.ring)
+                continue
+            done = c.next_level > s.confirm  # every cell tried at the confirm level
+            ready = done & (c.probability >= 1.0 - s.risk)
+            if ready.any():
+                m = int(np.flatnonzero(ready)[np.argmin(c.cost[ready])])
+                return self._declare(self._site(c, m))
+            if done.any():  # confirmed and still below 1 - risk: nothing left to learn about these
+                self.rejected[c.i0[done], c.j0[done]] = True
+                for m in np.flatnonzero(done)[:20]:
+                    self.site_log.append({"batch": len(self.records), **self._site(c, m).as_dict(),
+                                          "declared": False, "why": "every cell tried at the confirm level, "
+                                          f"probability {c.probability[m]:.4f} < {1 - s.risk:g}"})
+                continue
+            best = int(np.argmin(c.cost))
+            n = int(c.next_level[best])
+            planned = (self._plan_confirm(self._site(c, best), position) if n == s.confirm
+                       else self._plan_level(n, c, position))
+            if planned is not None:
+                return planned
+
+    def _plan_confirm(self, site: Site, position: np.ndarray) -> Event | None:
+        """One capture above ``site`` at the confirm level; None (the site rejected) when its point is
+        not clear of the obstacle map."""
+        s = self.spec
+        h = s.levels[s.confirm]
+        if not self._viewpoint_clear(site.x, site.y, h):
+            self.rejected[site.i0, site.j0] = True
+            self.site_log.append({"batch": len(self.records), **site.as_dict(), "declared": False,
+                                  "why": f"no capture point clear of the obstacles {h:g} m above it"})
+            return None
+        rec = self._new_batch(s.confirm, "confirm", position,
+                              [Capture(site.x, site.y, h, s.confirm, "confirm")],
+                              site=site)
+        rec["site"] = site.as_dict()
+        ii, jj = site.cells()
+        self.batch.required = ii * s.grid.cols + jj
+        return self._fire(Event.CONFIRM_NEXT, f"the best site, ({site.x:.1f}, {site.y:.1f}) m "
+                          f"{float(np.hypot(site.x - s.destination[0], site.y - s.destination[1])):.0f} m "
+                          f"from the destination, has probability {site.score:.4f}: confirm it from "
+                          f"{h:g} m", x=site.x, y=site.y, score=site.score)
+
+    def _plan_level(self, n: int, c: _Candidates, position: np.ndarray) -> Event | None:
+        """A batch at level ``n`` over the cells of every candidate waiting for it, best first.
+
+        None when nothing could be covered (the cells without a viewpoint or worth at this level skip
+        it) and a new decision is needed.
+        """
+        s, g = self.spec, self.spec.grid
+        k = s.k
+        waiting = np.flatnonzero(c.next_level == n)
+        ranked = waiting[np.argsort(c.cost[waiting], kind="stable")]
+        # each cell's rank: the best rank of a waiting site holding it that needs the level
+        depth = np.maximum(self.depth, self.skipped)
+        rank = np.full(g.size, np.iinfo(np.int64).max, dtype=np.int64)
+        r = np.arange(ranked.size, dtype=np.int64)
+        for di in range(k):
+            for dj in range(k):
+                flat = (c.i0[ranked] + di) * g.cols + (c.j0[ranked] + dj)
+                np.minimum.at(rank, flat, r)
+        needs = (rank < np.iinfo(np.int64).max) & (depth.reshape(-1) < n)
+        order = np.flatnonzero(needs)
+        order = order[np.argsort(rank[order], kind="stable")]
+        required = np.zeros(g.shape, dtype=bool)
+        required.reshape(-1)[order] = True
+        h = s.levels[n]
         if self._occluders_stale:
             self._occluders = occluders(self.obstacle_height)
             self._occluders_stale = False
-        si = self._new_stage(n, "level")
-        required = self.feasible & (self.level_outcome[n] < 0)
-        if n == 0 and s.survey_mask is not None:
-            self.reasons[si][required & ~s.survey_mask] = Reason.PRIOR_TOO_LOW
-            required &= s.survey_mask
-        order = self._rank(required, exceedance)
-        self.rank[si].ravel()[order] = np.arange(len(order), dtype=np.int32)
-        h = s.levels[n]
         remaining = max(s.time_budget_s - self.time_s, 0.0)
-        budget = min(s.level_budget_s[n], remaining)
-        cov = plan_coverage(order, required, s.grid, core_half_cells(h, s.intrinsics, s.grid.cell_size,
-                                                                      s.overlap),
+        best = int(ranked[0])  # the level's budget starts once the drone is over its best candidate
+        reach = (math.hypot(c.x[best] - position[0], c.y[best] - position[1]) / s.speed_h
+                 + abs(position[2] - h) / s.speed_v)
+        budget = min(s.level_budget_s[n] + reach, remaining)
+        cov = plan_coverage(order, required, g, core_half_cells(h, s.intrinsics, g.cell_size, s.overlap),
                             safe_viewpoints(self.obstacle_height, h, s.clearance_radius, s.transit_margin,
-                                            s.grid.cell_size),
+                                            g.cell_size),
                             position, h, budget, s.speed_h, s.speed_v, s.dwell_s, self._occluders,
-                            core_half_cells(h, s.intrinsics, s.grid.cell_size, VIEW_EDGE),
+                            core_half_cells(h, s.intrinsics, g.cell_size, VIEW_EDGE),
                             self._min_gain(n, h, int(required.sum())))
-        r = self.reasons[si]
-        r[cov.budget_cut] = Reason.BUDGET_CUT
-        r[cov.no_viewpoint] = Reason.NO_VIEWPOINT
-        r[cov.low_gain] = Reason.LOW_GAIN
-        purpose = "survey" if n == 0 else ("confirm" if n == s.confirm else "descend")
-        self.captures = [Capture(float(x), float(y), h, n, purpose) for x, y in cov.points]
-        self.cursor = 0
-        self.stages[si].record = {
-            "pass": self.pass_ + 1, "level": n + 1, "altitude_m": h, "kind": purpose,
-            "candidates": int(self.feasible.sum()), "required": int(required.sum()),
-            "captures": len(self.captures), "budget_s": budget,
-            "estimated_time_s": round(cov.estimated_time, 3),
-            "budget_cut": int(cov.budget_cut.sum()), "no_viewpoint": int(cov.no_viewpoint.sum()),
-            "low_gain": int(cov.low_gain.sum()),
-            "search_radius_m": self.radius,
-        }
-        if required.any() and not self.captures and cov.budget_cut.any() and remaining < s.level_budget_s[n]:
-            self._fire(Event.BUDGET_SPENT, f"the remaining flight time {remaining:.1f} s cannot reach "
-                       f"level {n + 1} ({h:g} m)", level=n + 1, remaining_s=remaining)
+        kind = "survey" if n == self.survey else "descend"
+        if not len(cov.points):
+            blind = cov.no_viewpoint | cov.low_gain
+            if blind.any():  # this level cannot see them: they go on to the next one
+                self.skipped[blind] = np.maximum(self.skipped[blind], n)
+                return None
+            return self._fire(Event.BUDGET_SPENT, f"the remaining flight time {remaining:.1f} s cannot "
+                              f"fly a batch at level {n + 1} ({h:g} m)", level=n + 1, remaining_s=remaining)
+        captures = [Capture(float(x), float(y), h, n, kind) for x, y in cov.points]
+        rec = self._new_batch(n, kind, position, captures)
+        rec.update(required=int(required.sum()), candidates=int(ranked.size),
+                   estimated_time_s=round(cov.estimated_time, 3), budget_s=budget,
+                   budget_cut=int(cov.budget_cut.sum()), no_viewpoint=int(cov.no_viewpoint.sum()),
+                   low_gain=int(cov.low_gain.sum()), best_site=self._site(c, int(ranked[0])).as_dict())
+        self.batch.required = order
+        self.batch.left_out = {"budget_cut": cov.budget_cut, "no_viewpoint": cov.no_viewpoint,
+                               "low_gain": cov.low_gain}
+        skip = cov.no_viewpoint | cov.low_gain
+        self.skipped[skip] = np.maximum(self.skipped[skip], n)
+        previous = self.records[-2]["level"] - 1 if len(self.records) > 1 else -1
+        if kind == "survey":
+            ev = Event.SURVEY_NEXT
+        elif self.state in (State.DESCEND, State.CONFIRM) and n < previous:
+            ev = Event.BACKTRACK
+        else:
+            ev = Event.DESCEND_NEXT
+        top = rec["best_site"]
+        back = (f"back to level {n + 1} from level {previous + 1}: the best candidate left is still "
+                f"waiting there (cut by a budget, or behind sites that failed); " if ev == Event.BACKTRACK
+                else "")
+        return self._fire(ev, f"{back}level {n + 1} ({h:g} m) over {int(required.sum())} cells of "
+                          f"{ranked.size} candidate sites, the best ({top['x']:.1f}, {top['y']:.1f}) m: "
+                          f"{len(captures)} captures, about {cov.estimated_time:.0f} s",
+                          level=n + 1, captures=len(captures), revisit=ev == Event.BACKTRACK)
 
     def _min_gain(self, n: int, altitude: float, required: int) -> int:
-        """Required cells a capture of level ``n`` must newly see to be flown.
-
-        One site's k x k at the descent levels (every feasible block counts); at the survey also
-        :data:`SURVEY_MIN_GAIN` of a core (or of the ``required`` cells, if fewer), so the survey does
-        not chase every cell hidden in the lee of a building.
-        """
+        """Required cells a capture of level ``n`` must newly see to be flown: one site's k x k, and at
+        the survey also :data:`SURVEY_MIN_GAIN` of a core (or of the ``required`` cells, if fewer), so
+        the survey does not chase every cell hidden in the lee of a building."""
         s = self.spec
-        if n > 0:
+        if n != self.survey:
             return s.k * s.k
         nr, nc = core_half_cells(altitude, s.intrinsics, s.grid.cell_size, s.overlap)
         return max(s.k * s.k, math.ceil(SURVEY_MIN_GAIN * min((2 * nr + 1) * (2 * nc + 1), required)))
 
-    def level_closed(self, cells, outcomes, exceedance, position) -> Event:
-        """The current level ended: its trials and the updated exceedance; plan what comes next.
-
-        Parameters
-        ----------
-        cells : (m,) int
-            Flat indices (i * cols + j) of the cells that got a trial at this level.
-        outcomes : (m,) int
-            Their outcomes, 1 success and 0 failure.
-        exceedance : (rows, cols) float
-            Pr(K > kappa) of every cell after the update.
-        position : (3,) float
-            Current position (m).
-
-        Returns
-        -------
-        Event
-            The event fired.
-        """
-        if self.state not in LEVEL_STATES or self.next_capture() is not None:
-            raise InputError(f"level_closed is only valid at the end of a level (state "
-                             f"{self.state.value!r}, {len(self.captures) - self.cursor} captures left)")
-        s, n, g = self.spec, self.level, self.spec.grid
-        cells = np.asarray(cells, dtype=np.int64).ravel()
-        outcomes = np.asarray(outcomes).ravel()
-        if cells.shape != outcomes.shape:
-            raise InputError(f"{cells.size} cells but {outcomes.size} outcomes: one outcome per cell")
-        out_of_grid = (cells < 0) | (cells >= g.size)
-        if out_of_grid.any():
-            raise InputError(f"cell index {int(cells[out_of_grid][0])} is not a flat index in [0, {g.size})")
-        not01 = (outcomes != 0) & (outcomes != 1)
-        if not01.any():
-            m = int(np.flatnonzero(not01)[0])
-            raise InputError(f"outcomes must be 0 or 1, got {outcomes[m].item()!r} for cell "
-                             f"{divmod(int(cells[m]), g.cols)} (flat {int(cells[m])})")
-        e = np.asarray(exceedance, dtype=np.float64)
-        if e.shape != g.shape:
-            raise InputError(f"exceedance has shape {e.shape}, expected {g.shape}")
-        lo = self.level_outcome[n].ravel()
-        again = lo[cells] >= 0
-        if again.any() or np.unique(cells).size != cells.size:
-            srt = np.sort(cells)
-            c = int(cells[again][0]) if again.any() else int(srt[np.flatnonzero(np.diff(srt) == 0)[0]])
-            raise InputError(f"cell {divmod(c, g.cols)} (flat {c}) got a second trial at level {n + 1} "
-                             f"({s.levels[n]:g} m)")
-        lo[cells] = outcomes
-        position = np.asarray(position, dtype=np.float64)
-        si = len(self.stages) - 1
-        rec = self.stages[si].record
-        r = self.reasons[si]
-        self.exceedance[si][self.feasible] = e[self.feasible]
-        observed = self.level_outcome[n] >= 0
-        prev = self.feasible
-        planned = r != Reason.NONE  # budget-cut or no-viewpoint, recorded at planning
-        r[prev & ~observed & ~planned] = Reason.UNOBSERVED
-        rec["trials"] = int(cells.size)
-        rec["successes"] = int(outcomes.sum())
-        if n < s.confirm:
-            kept, why = feasible_set(e, prev & observed, s.tau_feasible, s.k)
-            r[prev & observed] = why[prev & observed]
-            self.feasible = kept
-            rec["kept"] = int(kept.sum())
-            rec["dropped"] = self._counts(r, prev & ~kept)
-            if not kept.any():
-                return self._nothing_left(position, f"no cell is feasible after level {n + 1} "
-                                          f"(tau_feasible {s.tau_feasible:g})")
-            nxt = n + 1
-            ev = Event.FEASIBLE_LAST if nxt == s.confirm else Event.FEASIBLE
-            self._fire(ev, f"{int(kept.sum())} feasible cells after level {n + 1} "
-                       f"({s.levels[n]:g} m); next level {nxt + 1} at {s.levels[nxt]:g} m",
-                       level=n + 1, kept=int(kept.sum()))
-            self._plan_level(nxt, position, e)
-            return Event(self.log[-1]["event"])  # BUDGET_SPENT if the next level cannot be flown
-        # the confirm level
-        ok = prev & observed & (self.level_outcome[n] == 1)
-        r[prev & observed & (self.level_outcome[n] == 0)] = Reason.FAILED_TRIAL
-        r[ok] = Reason.KEPT
-        rec["kept"] = int(ok.sum())
-        rec["dropped"] = self._counts(r, prev & ~ok)
-        self._choose_sites(e)
-        return self._next_site(position)
-
-    @staticmethod
-    def _counts(reason: np.ndarray, mask: np.ndarray) -> dict[str, int]:
-        vals, cnt = np.unique(reason[mask], return_counts=True)
-        return {Reason(int(v)).name.lower(): int(c) for v, c in zip(vals, cnt, strict=True)}
-
-    def _choose_sites(self, e: np.ndarray) -> None:
-        """Score the k x k blocks of confirmed cells; queue those reaching tau_land, best first."""
-        s, g = self.spec, self.spec.grid
-        confirmed = (self.level_outcome[s.confirm] == 1) & ~self.excluded
-        score, valid = site_scores(e, confirmed, s.k)
-        si = self._new_stage(-1, "sites")
-        r = self.reasons[si]
-        self.exceedance[si][confirmed] = e[confirmed]
-        good = valid & (score >= s.tau_land)
-        i0, j0 = np.nonzero(good)
-        cx, cy = g.cell_centre(i0 + (s.k - 1) / 2.0, j0 + (s.k - 1) / 2.0)  # the block's centre
-        d = np.hypot(cx - s.destination[0], cy - s.destination[1])
-        order = np.lexsort((d, -score[i0, j0]))[:SITE_QUEUE]
-        en = np.nan_to_num(e, nan=0.0)
-        self.sites = []
-        for m in order:
-            a, b = int(i0[m]), int(j0[m])
-            self.sites.append(Site(a, b, s.k, float(cx[m]), float(cy[m]), float(score[a, b]),
-                                   float(en[a:a + s.k, b:b + s.k].min())))
-        in_good = block_cover(good, s.k, g.shape)
-        r[confirmed] = Reason.SITE_BELOW_TAU
-        r[confirmed & in_good] = Reason.KEPT
-        best_valid = float(score[valid].max()) if valid.any() else None
-        self.stages[si].record = {
-            "pass": self.pass_ + 1, "level": None, "kind": "sites", "confirmed_cells": int(confirmed.sum()),
-            "blocks_all_confirmed": int(valid.sum()), "sites_reaching_tau_land": int(good.sum()),
-            "best_score": best_valid, "tau_land": s.tau_land, "k": s.k,
-            "top": [site.as_dict() for site in self.sites[:10]],
-        }
-
-    def _next_site(self, position: np.ndarray) -> Event:
-        """Declare the best queued site (or widen / give up)."""
+    def _new_batch(self, n: int, kind: str, position: np.ndarray, captures: list[Capture],
+                   site: Site | None = None) -> dict:
         s = self.spec
-        while self.sites:
-            site = self.sites.pop(0)
-            if self.excluded[site.i0:site.i0 + site.k, site.j0:site.j0 + site.k].any():
-                continue
-            if self.sites_tried >= s.max_sites:
-                break
-            if site.score < s.tau_land:  # cannot happen: the queue holds only sites >= tau_land
-                raise InputError(f"site score {site.score} below tau_land {s.tau_land}")
-            above = corridor_height((site.x, site.y), (site.x, site.y), self.obstacle_height, s.grid,
-                                    s.clearance_radius)
-            if s.hover_check and above > s.levels[-1] - s.transit_margin:
-                self.site_log.append({"pass": self.pass_ + 1, **site.as_dict(), "declared": False,
-                                      "why": f"no clear hover point: a {above:g} m prior obstacle within "
-                                             f"{s.clearance_radius:g} m"})
-                continue
-            self.sites_tried += 1
-            self.site = site
-            entry = {"pass": self.pass_ + 1, **site.as_dict(), "declared": True,
-                     "time_s": round(self.time_s, 3),
-                     "why": f"every cell confirmed at {s.levels[-1]:g} m and score {site.score:.4f} >= "
-                            f"tau_land {s.tau_land:g}"}
-            self.site_log.append(entry)
-            if not s.hover_check:
-                ev = Event.SITE_DECLARED_UNCHECKED
-            else:
-                ev = Event.SITE_DECLARED if self.state == State.CONFIRM else Event.CHECK_FAILED
-            what = "hover check next" if s.hover_check else "hover check off"
-            self._fire(ev, f"site at ({site.x:.1f}, {site.y:.1f}) m, score {site.score:.4f} >= "
-                       f"tau_land {s.tau_land:g}; {what}", score=site.score, x=site.x, y=site.y)
-            self.captures = [Capture(site.x, site.y, s.levels[-1], -1, "hover_check")] if s.hover_check \
-                else []
-            self.cursor = 0
-            return ev
-        self.site = None
-        why = ("hover checks exhausted" if self.sites_tried >= s.max_sites
-               else "no site reaches tau_land" if self.sites_tried == 0 else "every declared site failed")
-        return self._nothing_left(position, why)
+        self.batch = _Batch(n, kind, captures, site=site)
+        rec = {"batch": len(self.records) + 1, "level": n + 1, "altitude_m": s.levels[n], "kind": kind,
+               "captures": len(captures), "search_radius_m": self.radius, "ring": self.ring,
+               "time_start_s": round(self.time_s, 3),
+               "from": [round(float(v), 2) for v in np.asarray(position)[:3]]}
+        self.records.append(rec)
+        return rec
 
-    def _nothing_left(self, position: np.ndarray, why: str) -> Event:
-        """Widen the search region once, or end as no_site."""
-        s, g = self.spec, self.spec.grid
-        far = float(self._dist.max()) + g.cell_size
-        can = self.pass_ == 0 and self.radius is not None and self.radius < far
-        if can:
-            self.radius = min(self.radius * s.widen_factor, far)
-            self.pass_ += 1
-            self._fire(Event.WIDEN, f"{why}; search radius widened to {self.radius:g} m",
-                       search_radius_m=self.radius)
-            self._begin_pass(position)
-            return Event.WIDEN
-        self.captures, self.cursor = [], 0
-        if self.pass_ > 0:
-            why += "; the search region was already widened once"
-        elif self.radius is None or self.radius >= far:
-            why += "; the search region is already the whole area"
-        self._fire(Event.EXHAUSTED, why)
-        return Event.EXHAUSTED
+    # ---- the end of a batch --------------------------------------------------------------
 
-    # ---- hover check and landing --------------------------------------------------------
+    def batch_closed(self, closed: LevelClosed, position) -> Event:
+        """The current batch ended: the sensing pipeline closed its level (``closed``: the trials the
+        level got and the exceedance after them; used as given) with the drone at ``position`` (3,) m."""
+        if self.state not in LEVEL_STATES or self.batch is None or self.next_capture() is not None:
+            raise InputError(f"batch_closed is only valid at the end of a batch (state {self.state.value!r})")
+        g, b = self.spec.grid, self.batch
+        if closed.level != b.level:
+            raise InputError(f"the pipeline closed level {closed.level + 1}, the batch flew level "
+                             f"{b.level + 1}")
+        cells, outcomes = closed.trials.cells, closed.trials.outcomes
+        flat_depth = self.depth.reshape(-1)
+        flat_depth[cells] = np.maximum(flat_depth[cells], b.level)
+        self.exc = np.nan_to_num(closed.exceedance, nan=0.0)
+        # cells the batch planned but that got no trial at its level: the level passed them over
+        got = np.zeros(g.size, dtype=bool)
+        got[cells] = True
+        planned = b.required[~got[b.required]]
+        if b.left_out:
+            planned = planned[~b.left_out["budget_cut"].reshape(-1)[planned]]
+        flat_skip = self.skipped.reshape(-1)
+        flat_skip[planned] = np.maximum(flat_skip[planned], b.level)
+        rec = self.records[-1]
+        rec.update(trials=int(cells.size), successes=int(np.count_nonzero(outcomes == 1)),
+                   time_end_s=round(self.time_s, 3))
+        self._record_reasons(b, got)
+        if b.kind == "confirm":
+            return self._judge(b.site, np.asarray(position, dtype=np.float64))
+        return self._decide(np.asarray(position, dtype=np.float64))
 
-    def hover_checked(self, outcomes, position) -> Event:
-        """Result of the hover check: (k, k) outcomes of the site's cells (1 pass, 0 fail, -1 unseen)."""
-        if self.state != State.HOVER_CHECK or self.next_capture() is not None or self.site is None:
-            raise InputError(f"hover_checked is only valid after the hover-check capture (state "
-                             f"{self.state.value!r})")
-        site = self.site
-        o = np.asarray(outcomes).reshape(site.k, site.k)
-        passed = bool(np.all(o == 1))
-        entry = self.site_log[-1]
-        entry["hover_check"] = {"passed": passed, "failed_cells": int((o == 0).sum()),
-                                "unseen_cells": int((o < 0).sum())}
-        if passed:
-            self.captures, self.cursor = [], 0
-            self._fire(Event.CHECK_PASSED, f"hover check: all {site.k * site.k} cells pass again",
-                       x=site.x, y=site.y)
-            return Event.CHECK_PASSED
-        bad = o != 1
+    def _record_reasons(self, b: _Batch, got: np.ndarray) -> None:
+        """Why each cell the batch planned was kept or dropped (sparse: only those cells)."""
+        s = self.spec
+        req = b.required
+        codes = np.full(req.size, Reason.KEPT, dtype=np.int8)
+        codes[self.exc.reshape(-1)[req] < s.tau_feasible] = Reason.BELOW_TAU
+        codes[~got[req]] = Reason.UNOBSERVED
+        for name, reason in (("budget_cut", Reason.BUDGET_CUT), ("no_viewpoint", Reason.NO_VIEWPOINT),
+                             ("low_gain", Reason.LOW_GAIN)):
+            if name in b.left_out:
+                codes[b.left_out[name].reshape(-1)[req]] = reason
+        self.reasons.append((req.astype(np.int32), codes))
+        counts = np.bincount(codes, minlength=len(Reason))
+        self.records[-1]["cells"] = {Reason(v).name.lower(): int(n) for v, n in enumerate(counts) if n}
+
+    def _judge(self, site: Site, position: np.ndarray) -> Event:
+        """After the confirm capture above ``site``: declare it, or reject it and decide again."""
+        s = self.spec
         ii, jj = site.cells()
-        self.excluded[ii[bad.ravel()], jj[bad.ravel()]] = True
-        self.reasons[-1][ii[bad.ravel()], jj[bad.ravel()]] = Reason.FAILED_CHECK
-        entry["why"] += (f"; hover check failed: {int((o == 0).sum())} cells failed, "
-                         f"{int((o < 0).sum())} unseen")
-        return self._next_site(np.asarray(position, dtype=np.float64))
+        e = np.clip(self.exc[ii, jj], 0.0, 1.0)
+        union = float(1.0 - np.sum(1.0 - e))
+        prob = float(s.site_model.probability(union))
+        judged = Site(site.i0, site.j0, site.k, site.x, site.y, prob, union, float(e.min()))
+        self.records[-1]["site"] = judged.as_dict()
+        tried = bool(np.all(self.depth[ii, jj] >= s.confirm))
+        feasible = bool(np.all(e >= s.tau_feasible))
+        if tried and feasible and prob >= 1.0 - s.risk:
+            return self._declare(judged)
+        self.rejected[site.i0, site.j0] = True
+        why = (f"probability {prob:.4f} < {1 - s.risk:g}" if tried and feasible else
+               "a cell got no trial at the confirm level" if not tried else
+               f"a cell fell below tau_feasible (lowest Pr(K > kappa) {e.min():.4f})")
+        self.site_log.append({"batch": len(self.records), **judged.as_dict(), "declared": False, "why": why})
+        self._rejected_why.append(f"site ({site.x:.1f}, {site.y:.1f}) m rejected after its confirm capture: "
+                                  f"{why}")
+        ci = self.reasons[-1][0]
+        codes = self.reasons[-1][1]
+        codes[np.isin(ci, ii * s.grid.cols + jj) & (codes == Reason.KEPT)] = Reason.SITE_REJECTED
+        return self._decide(position)
+
+    def _declare(self, site: Site) -> Event:
+        s = self.spec
+        self.site = site
+        self.batch = None
+        self.site_log.append({"batch": len(self.records), **site.as_dict(), "declared": True,
+                              "time_s": round(self.time_s, 3),
+                              "why": f"every cell tried at the confirm level ({s.levels[s.confirm]:g} m) and "
+                                     f"probability {site.score:.4f} >= {1 - s.risk:g}"})
+        return self._fire(Event.SITE_DECLARED, f"site at ({site.x:.1f}, {site.y:.1f}) m: probability of a "
+                          f"safe touchdown {site.score:.4f} >= {1 - s.risk:g}", score=site.score, x=site.x,
+                          y=site.y)
+
+    # ---- landing -------------------------------------------------------------------------
 
     @property
     def declared_time_s(self) -> float | None:
@@ -765,111 +834,110 @@ class MissionPlanner:
         if self.state != State.LAND:
             raise InputError(f"touched_down is only valid in state 'land', not {self.state.value!r}")
         site = self.site
-        ii, jj = site.cells()
-        self.reasons[-1][ii, jj] = Reason.LANDED_ON
         self.site_log[-1]["landed"] = True
-        self._fire(Event.TOUCHED_DOWN, f"touched down at site ({site.x:.1f}, {site.y:.1f}) m, score "
-                   f"{site.score:.4f}", score=site.score)
-        return Event.TOUCHED_DOWN
+        return self._fire(Event.TOUCHED_DOWN, f"touched down at site ({site.x:.1f}, {site.y:.1f}) m, "
+                          f"probability {site.score:.4f}", score=site.score)
 
     # ---- why ---------------------------------------------------------------------------
 
     def explain(self, i: int, j: int) -> list[str]:
-        """Why cell (i, j) was kept or dropped at each stage it was considered, with the numbers."""
+        """Why cell (i, j) was kept or dropped in each batch that considered it, with the numbers."""
         g, s = self.spec.grid, self.spec
         if not (0 <= i < g.rows and 0 <= j < g.cols):
             raise InputError(f"cell ({i}, {j}) is outside the {g.rows} x {g.cols} grid")
+        c = i * g.cols + j
         out = []
-        for st, r, e, rk in zip(self.stages, self.reasons, self.exceedance, self.rank, strict=True):
-            code = Reason(int(r[i, j]))
-            if code == Reason.NONE and rk[i, j] < 0 and math.isnan(e[i, j]):
+        for rec, (cells, codes) in zip(self.records, self.reasons, strict=False):
+            hit = np.flatnonzero(cells == c)
+            if not hit.size:
                 continue
-            where = (f"pass {st.pass_ + 1}, level {st.level + 1} ({s.levels[st.level]:g} m)"
-                     if st.kind == "level" else f"pass {st.pass_ + 1}, site choice")
-            bits = [REASON_TEXT[code]]
-            if not math.isnan(e[i, j]):
-                bits.append(f"Pr(K > {s.kappa:g}) = {e[i, j]:.4f} (tau_feasible {s.tau_feasible:g})")
-            if rk[i, j] >= 0:
-                bits.append(f"rank {int(rk[i, j]) + 1}")
-            if code == Reason.BUDGET_CUT:
-                bits.append(f"budget {st.record.get('budget_s', float('nan')):g} s")
-            if st.kind == "level" and self.level_outcome[st.level, i, j] >= 0:
-                bits.append(f"trial {'success' if self.level_outcome[st.level, i, j] else 'failure'}")
-            out.append(f"{where}: " + "; ".join(bits))
+            code = Reason(int(codes[hit[0]]))
+            out.append(f"batch {rec['batch']}, level {rec['level']} ({rec['altitude_m']:g} m, "
+                       f"{rec['kind']}): "
+                       f"{REASON_TEXT[code]}")
+        if self.site is not None:
+            ii, jj = self.site.cells()
+            if np.any((ii == i) & (jj == j)):
+                what = REASON_TEXT[Reason.LANDED_ON] if self.state == State.LANDED else "in the declared site"
+                out.append(f"{what}"
+                           f": probability {self.site.score:.4f}")
+        if not out:
+            out.append(REASON_TEXT[Reason.OUTSIDE if self._dist[i, j] > self.radius else Reason.NONE])
+        out.append(f"now: Pr(K > {s.kappa:g}) = {self.exc[i, j]:.4f} (tau_feasible {s.tau_feasible:g}), "
+                   f"deepest trial at level {int(self.depth[i, j]) + 1 if self.depth[i, j] >= 0 else 'none'}")
         return out
 
     def decisions(self) -> dict:
-        """The decision log as plain JSON-able data: transitions, stages (counts by reason), sites."""
-        return {"transitions": list(self.log), "stages": [dict(st.record) for st in self.stages],
+        """The decision log as plain JSON-able data: transitions, batches, sites."""
+        return {"transitions": list(self.log), "batches": [dict(r) for r in self.records],
                 "sites": [dict(x) for x in self.site_log]}
-
-    def stage_arrays(self) -> dict[str, np.ndarray]:
-        """Per-stage reason, exceedance and rank arrays (S, rows, cols), and the level outcomes."""
-        g = self.spec.grid
-        empty = np.zeros((0, *g.shape))
-        return {
-            "reasons": np.stack(self.reasons) if self.reasons else empty.astype(np.int8),
-            "exceedance": np.stack(self.exceedance) if self.exceedance else empty.astype(np.float32),
-            "rank": np.stack(self.rank) if self.rank else empty.astype(np.int32),
-            "level_outcome": self.level_outcome.copy(),
-            "excluded": self.excluded.copy(),
-            "feasible": self.feasible.copy(),
-            "region": self.region.copy(),
-        }
 
     # ---- resume ------------------------------------------------------------------------
 
     def state_dict(self) -> tuple[dict, dict[str, np.ndarray]]:
         """The planner's whole state: JSON-able metadata and arrays (for an atomic save)."""
+        b = self.batch
         meta = {
-            "state": self.state.value, "started": self.started, "pass": self.pass_,
-            "radius": self.radius, "level": self.level, "cursor": self.cursor,
-            "captures": [c.as_dict() for c in self.captures],
-            "stages": [{"pass": st.pass_, "level": st.level, "kind": st.kind, "record": st.record}
-                       for st in self.stages],
-            "sites": [x.as_dict() for x in self.sites], "site": None if self.site is None
-            else self.site.as_dict(), "site_log": self.site_log, "sites_tried": self.sites_tried,
-            "log": self.log, "time_s": self.time_s, "energy_j": self.energy_j,
-            "distance_m": self.distance_m,
+            "state": self.state.value, "started": self.started, "survey": self.survey, "radius": self.radius,
+            "ring": self.ring, "records": self.records, "site_log": self.site_log,
+            "site": None if self.site is None else self.site.as_dict(), "log": self.log,
+            "time_s": self.time_s, "energy_j": self.energy_j, "distance_m": self.distance_m,
+            "batch": None if b is None else {
+                "level": b.level, "kind": b.kind, "cursor": b.cursor,
+                "captures": [c.as_dict() for c in b.captures],
+                "site": None if b.site is None else b.site.as_dict()},
         }
-        return meta, self.stage_arrays()
+        cells = [r[0] for r in self.reasons]
+        arrays = {
+            "depth": self.depth.copy(), "skipped": self.skipped.copy(), "exceedance": self.exc.copy(),
+            "rejected": self.rejected.copy(),
+            "reason_batch": np.concatenate([np.full(c.size, n, np.int32) for n, c in enumerate(cells)])
+            if cells else np.zeros(0, np.int32),
+            "reason_cells": np.concatenate(cells) if cells else np.zeros(0, np.int32),
+            "reason_codes": np.concatenate([r[1] for r in self.reasons]) if cells else np.zeros(0, np.int8),
+            "batch_required": np.zeros(0, np.int64) if b is None else b.required.astype(np.int64),
+        }
+        for name in ("budget_cut", "no_viewpoint", "low_gain"):
+            arrays[f"batch_{name}"] = (b.left_out[name] if b is not None and b.left_out
+                                       else np.zeros((0, 0), bool))
+        return meta, arrays
 
     @classmethod
-    def from_state_dict(cls, spec: PlannerSpec, meta: dict, arrays: dict[str, np.ndarray]
-                        ) -> MissionPlanner:
+    def from_state_dict(cls, spec: PlannerSpec, meta: dict, arrays: dict[str, np.ndarray]) -> MissionPlanner:
         """Rebuild a planner saved by :meth:`state_dict` (same spec)."""
         p = cls(spec)
+        g = spec.grid
         try:
             p.state = State(meta["state"])
             p.started = bool(meta["started"])
-            p.pass_ = int(meta["pass"])
-            p.radius = meta["radius"]
-            p.level = int(meta["level"])
-            p.cursor = int(meta["cursor"])
-            p.captures = [Capture(**c) for c in meta["captures"]]
-            p.stages = [_Stage(st["pass"], st["level"], st["kind"], st["record"]) for st in meta["stages"]]
-            p.sites = [Site(**x) for x in meta["sites"]]
+            p.survey, p.radius, p.ring = int(meta["survey"]), float(meta["radius"]), int(meta["ring"])
+            p.records, p.site_log, p.log = list(meta["records"]), list(meta["site_log"]), list(meta["log"])
             p.site = None if meta["site"] is None else Site(**meta["site"])
-            p.site_log, p.sites_tried, p.log = meta["site_log"], int(meta["sites_tried"]), meta["log"]
-            p.time_s, p.energy_j, p.distance_m = meta["time_s"], meta["energy_j"], meta["distance_m"]
-            n = len(p.stages)
-            shape = spec.grid.shape
-            for name, dt in (("reasons", np.int8), ("exceedance", np.float32), ("rank", np.int32)):
+            p.time_s, p.energy_j, p.distance_m = (float(meta[k])
+                                                  for k in ("time_s", "energy_j", "distance_m"))
+            for name, dt, shape in (("depth", np.int8, g.shape), ("skipped", np.int8, g.shape),
+                                    ("exceedance", np.float64, g.shape),
+                                    ("rejected", bool, p.rejected.shape)):
                 a = np.asarray(arrays[name])
-                if a.shape != (n, *shape) or a.dtype != dt:
+                if a.shape != shape or a.dtype != dt:
                     raise InputError(f"saved planner array {name!r} has {a.dtype} {a.shape}, expected "
-                                     f"{np.dtype(dt)} {(n, *shape)}")
-                setattr(p, name, list(a.copy()))
-            lo = np.asarray(arrays["level_outcome"])
-            if lo.shape != p.level_outcome.shape or lo.dtype != np.int8:
-                raise InputError(f"saved level outcomes have {lo.dtype} {lo.shape}, expected int8 "
-                                 f"{p.level_outcome.shape}")
-            p.level_outcome = lo.copy()
-            for name in ("excluded", "feasible", "region"):
-                a = np.asarray(arrays[name])
-                if a.shape != shape or a.dtype != bool:
-                    raise InputError(f"saved planner mask {name!r} has {a.dtype} {a.shape}")
-                setattr(p, name, a.copy())
+                                     f"{np.dtype(dt)} {shape}")
+            p.depth, p.skipped = arrays["depth"].copy(), arrays["skipped"].copy()
+            p.exc, p.rejected = arrays["exceedance"].copy(), arrays["rejected"].copy()
+            rb, rc, rd = (np.asarray(arrays[k]) for k in ("reason_batch", "reason_cells", "reason_codes"))
+            if not (rb.shape == rc.shape == rd.shape) or (rb.size and (rb.max() >= len(p.records) or
+                                                                        rc.min() < 0 or rc.max() >= g.size)):
+                raise InputError("saved planner reasons are inconsistent with its batches and grid")
+            p.reasons = [(rc[rb == n].astype(np.int32), rd[rb == n].astype(np.int8))
+                         for n in range(int(rb.max()) + 1 if rb.size else 0)]
+            b = meta["batch"]
+            if b is not None:
+                left = {name: np.asarray(arrays[f"batch_{name}"], dtype=bool)
+                        for name in ("budget_cut", "no_viewpoint", "low_gain")}
+                p.batch = _Batch(int(b["level"]), str(b["kind"]), [Capture(**c) for c in b["captures"]],
+                                 int(b["cursor"]), None if b["site"] is None else Site(**b["site"]),
+                                 np.asarray(arrays["batch_required"], dtype=np.int64),
+                                 left if left["budget_cut"].shape == g.shape else {})
         except (KeyError, TypeError, ValueError) as exc:
             if isinstance(exc, InputError):
                 raise

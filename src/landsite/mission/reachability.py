@@ -1,12 +1,13 @@
-"""Can the mission's tau_land be reached, and only with evidence? (DESIGN.md, Decision and descent)
+"""Can a site be declared, and only with evidence? (DESIGN.md, Decision and descent)
 
-A site is a k x k block of cells scored by the union bound 1 - sum_i (1 - e_i), e_i = Pr(K_i > kappa).
-With one trial per cell per level, a cell's exceedance can at best be that of L successes from its
-prior, so the best site any label can give is k x k such cells. :func:`check_reachability` tabulates,
-per label, the prior exceedance and the best exceedance L successes reach (with the configured belief
-model and sensor rates), and the site scores they make; it refuses a tau_land that no label can reach
-(the mission could never land) or one that a prior alone already meets (the observations would not
-matter).
+A site is declared when its probability of a safe touchdown, g(U) of the union bound
+U = 1 - sum_i (1 - e_i) over its k x k cells, e_i = Pr(K_i > kappa)
+(:class:`landsite.belief.decision.SiteModel`), reaches 1 - ``mission.risk``. With one trial per cell
+per level, a cell's exceedance is at best that of a success at every flown level, so the best site any
+label can give is k x k such cells. :func:`check_reachability` tabulates, per label, the prior
+exceedance and the best one those successes reach (with the configured belief model and the label's
+sensor rates), and the site probabilities they make; it refuses a risk that no label can meet (the
+mission could never land) or one that a prior alone already meets (the observations would not matter).
 """
 
 from __future__ import annotations
@@ -20,15 +21,15 @@ from landsite.labels import LABELS
 
 @dataclass(frozen=True)
 class ReachRow:
-    """One label: prior (alpha, beta), prior and best exceedance, and the site scores they give."""
+    """One label: prior (alpha, beta), prior and best exceedance, and the site probabilities they give."""
 
     label: str
     alpha: float
     beta: float
     prior_exceedance: float
     best_exceedance: float
-    prior_site_score: float
-    best_site_score: float
+    prior_site_probability: float
+    best_site_probability: float
     transient: bool
 
 
@@ -38,55 +39,58 @@ class Reachability:
 
     rows: tuple[ReachRow, ...]
     kappa: float
-    tau_land: float
+    risk: float
     k: int
     levels: int
     belief: str
 
     @property
     def best(self) -> ReachRow:
-        """The label whose best site scores highest (transient labels excluded)."""
-        return max((r for r in self.rows if not r.transient), key=lambda r: r.best_site_score)
+        """The label whose best site is the most probable (transient labels excluded)."""
+        return max((r for r in self.rows if not r.transient), key=lambda r: r.best_site_probability)
 
     @property
     def prior_best(self) -> ReachRow:
-        """The label whose prior alone gives the highest site score (transient labels excluded)."""
-        return max((r for r in self.rows if not r.transient), key=lambda r: r.prior_site_score)
+        """The label whose prior alone gives the most probable site (transient labels excluded)."""
+        return max((r for r in self.rows if not r.transient), key=lambda r: r.prior_site_probability)
 
     def problems(self) -> list[str]:
-        """Why tau_land is refused (empty when it is fine)."""
+        """Why the risk is refused (empty when it is fine)."""
         out = []
         b, p = self.best, self.prior_best
-        if b.best_site_score < self.tau_land:
+        need = 1.0 - self.risk
+        if b.best_site_probability < need:
             out.append(
-                f"mission.tau_land = {self.tau_land:g} is unreachable: the best site, {self.k} x {self.k} "
-                f"{b.label} cells after {self.levels} successes ({self.belief} belief), scores "
-                f"{b.best_site_score:.4f}; lower tau_land, add levels or loosen the sensor model")
-        if p.prior_site_score >= self.tau_land:
+                f"mission.risk = {self.risk:g} cannot be met: the best site, {self.k} x {self.k} {b.label} "
+                f"cells after {self.levels} successes ({self.belief} belief), is safe with probability "
+                f"{b.best_site_probability:.4f} < {need:g}; raise risk, add levels, or calibrate the "
+                "sensor and site model (landsite calibrate)")
+        if p.prior_site_probability >= need:
             out.append(
-                f"mission.tau_land = {self.tau_land:g} is met by a prior alone: {self.k} x {self.k} "
-                f"{p.label} cells score {p.prior_site_score:.4f} before any observation; raise tau_land")
+                f"mission.risk = {self.risk:g} is met by a prior alone: {self.k} x {self.k} {p.label} "
+                f"cells are safe with probability {p.prior_site_probability:.4f} before any observation; "
+                "lower risk")
         return out
 
     def format(self) -> str:
         """The table as aligned text, with the verdict."""
-        head = (f"tau_land reachability: kappa {self.kappa:g}, {self.levels} levels, {self.belief} belief, "
-                f"sites of {self.k} x {self.k} cells, tau_land {self.tau_land:g}")
+        head = (f"site reachability: kappa {self.kappa:g}, {self.levels} levels, {self.belief} belief, "
+                f"sites of {self.k} x {self.k} cells, declared at probability >= {1 - self.risk:g}")
         lines = [head, f"  {'label':<17} {'alpha':>6} {'beta':>6} {'Pr prior':>9} {'Pr best':>9} "
                        f"{'site prior':>11} {'site best':>10}"]
         for r in self.rows:
             note = "  (transient: never in a prior map)" if r.transient else (
-                "  reaches tau_land" if r.best_site_score >= self.tau_land else "")
+                "  can be declared" if r.best_site_probability >= 1 - self.risk else "")
             lines.append(f"  {r.label:<17} {r.alpha:>6g} {r.beta:>6g} {r.prior_exceedance:>9.4f} "
-                         f"{r.best_exceedance:>9.4f} {r.prior_site_score:>11.4f} "
-                         f"{r.best_site_score:>10.4f}{note}")
+                         f"{r.best_exceedance:>9.4f} {r.prior_site_probability:>11.4f} "
+                         f"{r.best_site_probability:>10.4f}{note}")
         probs = self.problems()
         lines.append("  verdict: " + ("OK" if not probs else "REFUSED: " + "; ".join(probs)))
         return "\n".join(lines)
 
     def as_dict(self) -> dict:
         """Plain JSON-able data."""
-        return {"kappa": self.kappa, "tau_land": self.tau_land, "k": self.k, "levels": self.levels,
+        return {"kappa": self.kappa, "risk": self.risk, "k": self.k, "levels": self.levels,
                 "belief": self.belief, "problems": self.problems(),
                 "labels": [r.__dict__.copy() for r in self.rows]}
 
@@ -94,6 +98,7 @@ class Reachability:
 def reachability(cfg, prior_table: Mapping[str, tuple[float, float]]) -> Reachability:
     """The reachability table of ``cfg`` (a :class:`~landsite.config.Config`) with ``prior_table``."""
     from landsite.belief import posterior
+    from landsite.belief.decision import SiteModel
     from landsite.levels import levels_of
     from landsite.mission.geometry import site_cells
 
@@ -101,6 +106,7 @@ def reachability(cfg, prior_table: Mapping[str, tuple[float, float]]) -> Reachab
     levels = levels_of(cfg)
     n = len(levels)
     k = site_cells(cfg.flight.drone_radius, m.clearance_margin, cfg.grid.cell_size)
+    g = SiteModel(m.site_calibration)
     rows = []
     for lab in LABELS:
         if lab.name not in prior_table:
@@ -110,13 +116,13 @@ def reachability(cfg, prior_table: Mapping[str, tuple[float, float]]) -> Reachab
         e0 = float(posterior(a, b, []).exceedance(m.kappa))
         e_best = float(posterior(a, b, [1] * n, [r.theta for r in rates], [r.hit for r in rates],
                                  [r.false_alarm for r in rates]).exceedance(m.kappa))
-        rows.append(ReachRow(lab.name, a, b, e0, e_best, 1.0 - k * k * (1.0 - e0),
-                             1.0 - k * k * (1.0 - e_best), bool(lab.transient)))
-    return Reachability(tuple(rows), m.kappa, m.tau_land, k, n, m.belief)
+        rows.append(ReachRow(lab.name, a, b, e0, e_best, float(g.probability(1.0 - k * k * (1.0 - e0))),
+                             float(g.probability(1.0 - k * k * (1.0 - e_best))), bool(lab.transient)))
+    return Reachability(tuple(rows), m.kappa, m.risk, k, n, m.belief)
 
 
 def check_reachability(cfg, prior_table: Mapping[str, tuple[float, float]] | None = None) -> Reachability:
-    """The reachability table; :class:`ConfigError` if tau_land is unreachable or met by a prior alone.
+    """The reachability table; :class:`ConfigError` if the risk cannot be met or is met by a prior alone.
 
     ``prior_table`` defaults to the configuration's (``landsite.prior`` defaults overlaid by
     ``[prior.table]``).

@@ -41,7 +41,7 @@ from landsite.errors import FileFormatError, InputError, SimulatorError
 from landsite.files import atomic_path
 from landsite.levels import Level, levels_of
 from landsite.mission.geometry import CAPTURE_YAW
-from landsite.mission.planner import MissionPlanner, PlannerSpec
+from landsite.mission.planner import MissionPlanner, PlannerSpec, survey_level
 from landsite.mission.reachability import check_reachability
 from landsite.mission.state import StateStore
 from landsite.mission.states import LEVEL_STATES, State
@@ -86,7 +86,7 @@ class Mission:
     cfg : Config
         The whole configuration (``mission``, ``sensing``, ``flight``, ``camera``, ``grid``, ``prior``).
     sim : Simulator
-        The world (embedded or AirSim), freshly reset with ``seed``.
+        The world (embedded or AirSim), freshly reset with ``seed`` (its position is the start).
     segmenter : object with ``segment(frame) -> P``
         BiSeNet or the oracle.
     seed : int
@@ -96,12 +96,12 @@ class Mission:
     state_dir : path, optional
         Where the mission state is saved after every frame (None: not saved).
     progress : callable(event, info), optional
-        Called with ("level", ...), ("frame", ...), ("decision", ...), ("end", ...) as the mission goes,
+        Called with ("batch", ...), ("frame", ...), ("decision", ...), ("end", ...) as the mission goes,
         and for the recorders and hand-offs (:mod:`landsite.sim.recording`, :mod:`landsite.sim.mavlink`):
         ("waypoint", {t, position, target, yaw}) after every leg flown, ("capture", {frame, sensed,
         level}) with every Frame (``sensed``: it went to the pipeline, at ``level``, 1-based or None),
-        ("level_closed", {level, trials}) when the pipeline closed a level, ("landing", {x, y, score})
-        before the touchdown.
+        ("level_closed", {level, trials}) when the pipeline closed a batch's level, ("landing", {x, y,
+        score}) before the touchdown.
     keep_thumbnails : bool
         Keep a small copy of every captured image for the descent GIF.
     """
@@ -131,27 +131,27 @@ class Mission:
         self.obstacles = obstacles
         # the one construction path of the evidence: the levels, their ledger and the pipeline
         self.levels = levels_of(cfg)
-        self.pipeline = SensingPipeline.from_config(segmenter, BeliefGrid(alpha, beta, n_max=len(m.levels)),
-                                                    self.grid, cfg, prior_label=self.prior_label,
-                                                    levels=self.levels)
-        self.spec = PlannerSpec.from_config(cfg, self.grid, obstacles,
-                                            survey_mask=worth_surveying(alpha, beta, self.prior_label,
-                                                                        self.levels[0], m.kappa,
-                                                                        m.tau_feasible))
+        belief = BeliefGrid(alpha, beta, n_max=len(self.levels))
+        self.pipeline = SensingPipeline.from_config(segmenter, belief, self.grid, cfg,
+                                                    prior_label=self.prior_label, levels=self.levels)
+        survey = survey_level([lv.altitude for lv in self.levels], float(np.asarray(sim.position)[2]))
+        self.spec = PlannerSpec.from_config(
+            cfg, self.grid, obstacles, belief.exceedance(m.kappa), self.levels,
+            survey_mask=worth_surveying(alpha, beta, self.prior_label, self.levels[survey], m.kappa,
+                                        m.tau_feasible))
         self.planner = MissionPlanner(self.spec)
         self.timings["plan"] += time.perf_counter() - t0
         # the record so far (all JSON-able), and what the report needs
         self.commands: list[list] = []
         self.trajectory: list[list[float]] = []      # [t, x, y, z] navigation positions
         self.frames: list[dict] = []                 # one entry per capture
-        self.stage_frames: dict[int, int] = {}       # stage index -> frames
-        self.level_maps: list[np.ndarray] = []       # exceedance (rows, cols) after each level close
+        self.level_maps: list[np.ndarray] = []       # exceedance (rows, cols) after each batch
         self.level_map_info: list[dict] = []
+        self.landing: dict | None = None             # planned and flown time of the landing
         self.touchdown: dict | None = None
         self.error: str | None = None
         self.thumbs: list[np.ndarray] = []
         self.touchdown_report = None                 # the simulator's TouchdownReport (no verdict)
-        self._hover_frame = None
 
     @property
     def ledger(self) -> LevelLedger:
@@ -174,9 +174,13 @@ class Mission:
             self.trajectory.append([float(self.sim.time), *pos.tolist()])
             p.start(pos)
             self.timings["plan"] += time.perf_counter() - t0
-            self._announce_level()
+            self._announce()
             self._save(full=True)
         while not p.done:
+            if p.state == State.LAND:
+                self._land()
+                self._save(full=True)
+                continue
             cap = p.next_capture()
             if cap is None:
                 self._end_of_batch()
@@ -228,23 +232,20 @@ class Mission:
             return
         self.timings["render"] += time.perf_counter() - t0
         self.commands.append(["capture"])
-        stage = len(p.stages) - 1
+        upd = self.pipeline.process(frame)
+        if upd.closed is not None:  # the mission closes every batch's level itself
+            raise SimulatorError(f"frame {frame.frame_id} at {frame.altitude:.1f} m closed level "
+                                 f"{upd.closed.level + 1} while the planner flew level {cap.level + 1}")
+        self._account(upd)
         entry = {"frame_id": int(frame.frame_id), "t": float(frame.timestamp), "purpose": cap.purpose,
-                 "level": cap.level + 1 if cap.level >= 0 else None, "pass": p.pass_ + 1,
-                 "x": float(frame.pose.x), "y": float(frame.pose.y), "altitude": float(frame.altitude)}
-        if cap.level >= 0:
-            upd = self.pipeline.process(frame)
-            self._account(upd)
-            entry["frame_level"] = None if upd.level is None else upd.level + 1
-            entry["views"] = 0 if upd.views is None else int(upd.views.cells.size)
-            entry["obstacles_raised"] = self._sense_obstacles(upd)
-            self.stage_frames[stage] = self.stage_frames.get(stage, 0) + 1
-        else:
-            self._hover_frame = frame
-            entry["site"] = None if p.site is None else [p.site.i0, p.site.j0, p.site.k]
+                 "batch": len(p.records), "level": cap.level + 1,
+                 "frame_level": None if upd.level is None else upd.level + 1,
+                 "x": float(frame.pose.x), "y": float(frame.pose.y), "altitude": float(frame.altitude),
+                 "views": 0 if upd.views is None else int(upd.views.cells.size),
+                 "obstacles_raised": self._sense_obstacles(upd)}
         self.frames.append(entry)
-        self.progress("capture", {"frame": frame, "sensed": cap.level >= 0,
-                                  "level": entry.get("frame_level")})
+        self.progress("capture", {"frame": frame, "sensed": upd.level is not None,
+                                  "level": entry["frame_level"]})
         if self.keep_thumbnails:
             self.thumbs.append(thumbnail(frame.rgb))
         p.captured()
@@ -268,63 +269,40 @@ class Mission:
         return raised
 
     def _end_of_batch(self) -> None:
+        """The batch's captures are flown: the pipeline closes its level, the planner decides."""
         p = self.planner
         before = p.state
-        if p.state in LEVEL_STATES:
-            t0 = time.perf_counter()
-            level = p.level
-            if self.ledger.open_level is not None:
-                if self.ledger.open_level != level:
-                    raise SimulatorError(f"frames of level {self.ledger.open_level + 1} were taken while "
-                                         f"the planner flew level {level + 1}")
-                closed = self.pipeline.close_level()
-                self.progress("level_closed", {"level": closed.level, "trials": len(closed.trials)})
-                cells, outcomes = closed.trials.cells, closed.trials.outcomes.astype(np.int8)
-                exc = closed.exceedance
-            else:
-                cells, outcomes = np.zeros(0, np.int64), np.zeros(0, np.int8)
-                exc = self.belief.exceedance(self.cfg.mission.kappa)
-            self.timings["belief"] += time.perf_counter() - t0
-            self.level_maps.append(exc.astype(np.float32))
-            self.level_map_info.append({"pass": p.pass_ + 1, "level": level + 1,
-                                        "altitude_m": self.spec.levels[level],
-                                        "trials": int(cells.size), "successes": int(outcomes.sum())})
-            t0 = time.perf_counter()
-            p.level_closed(cells, outcomes, exc, np.asarray(self.sim.position, dtype=np.float64))
-            self.timings["plan"] += time.perf_counter() - t0
-        elif p.state == State.HOVER_CHECK:
-            outcomes = self._hover_outcomes(self._hover_frame)
-            t0 = time.perf_counter()
-            p.hover_checked(outcomes, np.asarray(self.sim.position, dtype=np.float64))
-            self.timings["plan"] += time.perf_counter() - t0
-        elif p.state == State.LAND:
-            self._land()
-        last = p.log[-1] if p.log else None
-        if last is not None:
-            self.progress("decision", {"from": before.value, **last})
-        if p.state in LEVEL_STATES and last is not None and last["to"] in (
-                "survey", "descend", "confirm"):
-            self._announce_level()
+        t0 = time.perf_counter()
+        closed = self.pipeline.close_level(p.level)
+        self.timings["belief"] += time.perf_counter() - t0
+        self.progress("level_closed", {"level": closed.level, "trials": len(closed.trials)})
+        trials = closed.trials
+        self.level_maps.append(closed.exceedance.astype(np.float32))
+        self.level_map_info.append({"batch": len(p.records), "level": closed.level + 1,
+                                    "altitude_m": trials.altitude, "trials": len(trials),
+                                    "successes": int(np.count_nonzero(trials.outcomes))})
+        t0 = time.perf_counter()
+        p.batch_closed(closed, np.asarray(self.sim.position, dtype=np.float64))
+        self.timings["plan"] += time.perf_counter() - t0
+        last = p.log[-1]
+        self.progress("decision", {"from": before.value, **last})
+        if p.batch is not None and p.state in LEVEL_STATES:
+            self._announce()
 
-    def _announce_level(self) -> None:
-        p = self.planner
-        rec = p.stages[-1].record if p.stages else {}
-        self.progress("level", dict(rec))
-
-    def _hover_outcomes(self, frame) -> np.ndarray:
-        """(k, k) outcomes of the site's cells in the hover frame: 1 pass, 0 fail, -1 not seen."""
-        site = self.planner.site
-        ii, jj = site.cells()
-        out, upd = self.pipeline.check(frame, ii * self.grid.cols + jj)
-        self._account(upd)
-        self._sense_obstacles(upd)
-        return out.reshape(site.k, site.k)
+    def _announce(self) -> None:
+        if self.planner.records:
+            self.progress("batch", dict(self.planner.records[-1]))
 
     def _land(self) -> None:
         """Fly over the site, check the budgets cover the descent, then touch down (always ``landed``)."""
-        p, sim = self.planner, self.sim
+        p, sim, s = self.planner, self.sim, self.spec
         x, y = p.landing_target
-        if not self._fly(np.array([x, y, self.spec.levels[-1]])):
+        t_start = self._odometry()[0]
+        pos = np.asarray(sim.position, dtype=np.float64)
+        planned = (math.hypot(x - pos[0], y - pos[1]) / s.speed_h
+                   + max(pos[2] - s.levels[-1], 0.0) / s.speed_v + s.levels[-1] / s.speed_v)
+        self.landing = {"planned_s": planned, "time_start_s": t_start}
+        if not self._fly(np.array([x, y, max(s.levels[-1], float(pos[2]))])):
             return
         t, d, e = self._odometry()
         if not p.descent_fits(t, e, d, float(sim.position[2])):
@@ -343,13 +321,31 @@ class Mission:
             p.touched_down()
         t, d, e = self._odometry()
         p.update_totals(t, e, d)  # recorded; the mission has ended, nothing can abort it now
+        self.landing["flown_s"] = t - t_start
         # the true touchdown point the simulator reports; the verdict on it is the evaluator's
-        self.touchdown = rep.as_record(self.spec.destination)
+        self.touchdown = rep.as_record(s.destination)
 
     # ---- the record --------------------------------------------------------------------
 
+    def phases(self) -> list[dict]:
+        """Planned and flown time (s) of every phase: each batch (its first leg, from where the last
+        one ended, holds the climb or transit to it) and the landing."""
+        out = []
+        for rec in self.planner.records:
+            if "time_end_s" not in rec:
+                continue
+            first = next((f["t"] for f in self.frames if f["batch"] == rec["batch"]), None)
+            out.append({"phase": f"{rec['kind']} level {rec['level']} ({rec['altitude_m']:g} m)",
+                        "batch": rec["batch"], "planned_s": rec.get("estimated_time_s"),
+                        "flown_s": rec["time_end_s"] - rec["time_start_s"],
+                        "to_first_capture_s": None if first is None else first - rec["time_start_s"]})
+        if self.landing is not None and "flown_s" in self.landing:
+            out.append({"phase": "landing", "planned_s": self.landing["planned_s"],
+                        "flown_s": self.landing["flown_s"]})
+        return out
+
     def record(self) -> dict:
-        """The mission record (mission.json): outcome, site, touchdown, levels, costs, why.
+        """The mission record (mission.json): outcome, site, touchdown, batches, phases, costs, why.
 
         ``site_safe`` is None here: the verdict is the evaluator's
         (:func:`landsite.experiments.evaluate.judge`), added by the caller. ``trajectory``
@@ -357,14 +353,8 @@ class Mission:
         """
         p = self.planner
         t, d, e = self._odometry()
-        levels = []
-        for si, st in enumerate(p.stages):
-            if st.kind != "level":
-                continue
-            r = dict(st.record)
-            r["frames"] = self.stage_frames.get(si, 0)
-            levels.append(r)
-        hover_frames = sum(1 for f in self.frames if f["purpose"] == "hover_check")
+        batches = [{**r, "frames": sum(1 for f in self.frames if f["batch"] == r["batch"])}
+                   for r in p.records]
         rec = {
             "outcome": p.state.value,
             "seed": self.seed,
@@ -378,10 +368,11 @@ class Mission:
             "site_safe": None,
             "touchdown": self.touchdown,
             "destination": list(self.spec.destination),
-            "levels": levels,
+            "levels_flown": list(self.spec.levels),
+            "batches": batches,
+            "phases": self.phases(),
             "level_closes": self.level_map_info,
-            "flight": {"time_s": t, "path_length_m": d, "energy_j": e, "frames": len(self.frames),
-                       "hover_check_frames": hover_frames},
+            "flight": {"time_s": t, "path_length_m": d, "energy_j": e, "frames": len(self.frames)},
             "compute_s": {**{k: round(v, 4) for k, v in self.timings.items()},
                           "total": round(sum(self.timings.values()), 4)},
             "decisions": p.decisions(),
@@ -394,7 +385,7 @@ class Mission:
         return _jsonable(rec)
 
     def _why(self) -> dict:
-        """The planner's reasons, stage by stage, for the site's centre cell and the destination's."""
+        """The planner's reasons, batch by batch, for the site's centre cell and the destination's."""
         g, p = self.grid, self.planner
         out = {}
         points = {"destination": self.spec.destination}
@@ -403,16 +394,18 @@ class Mission:
         for name, (x, y) in points.items():
             i, j, inside = g.world_to_cell(x, y)
             if bool(inside):
-                out[name] = {"cell": [int(i), int(j)], "stages": p.explain(int(i), int(j))}
+                out[name] = {"cell": [int(i), int(j)], "batches": p.explain(int(i), int(j))}
         return out
 
     def report_arrays(self) -> dict[str, np.ndarray]:
-        """Arrays for the report: prior labels, obstacles, exceedance after each level, stage arrays."""
-        out = {"prior_label": self.prior_label, "obstacles": self.obstacles.astype(np.float32),
-               "level_maps": (np.stack(self.level_maps) if self.level_maps
-                              else np.zeros((0, *self.grid.shape), np.float32))}
-        out.update({f"planner_{k}": v for k, v in self.planner.stage_arrays().items()})
-        return out
+        """Arrays for the report: prior labels, obstacles, exceedance after each batch, the planner's
+        depth (deepest level tried, -1 none), skipped levels and rejected sites."""
+        p = self.planner
+        return {"prior_label": self.prior_label, "obstacles": self.obstacles.astype(np.float32),
+                "level_maps": (np.stack(self.level_maps) if self.level_maps
+                               else np.zeros((0, *self.grid.shape), np.float32)),
+                "planner_depth": p.depth.copy(), "planner_skipped": p.skipped.copy(),
+                "planner_rejected": p.rejected.copy()}
 
     # ---- saving and resuming -------------------------------------------------------------
 
@@ -435,10 +428,8 @@ class Mission:
             "seed": self.seed, "sensor": self.sensor, "config_digest": config_digest(self.cfg),
             "finished": self.planner.done, "planner": meta, "commands": self.commands,
             "trajectory": self.trajectory, "frames": self.frames,
-            "stage_frames": {str(k): v for k, v in self.stage_frames.items()},
-            "level_map_info": self.level_map_info, "touchdown": self.touchdown, "error": self.error,
-            "timings": self.timings, "odometry": list(self._odometry()),
-            "hover_frame": None if self._hover_frame is None else int(self._hover_frame.frame_id),
+            "level_map_info": self.level_map_info, "landing": self.landing, "touchdown": self.touchdown,
+            "error": self.error, "timings": self.timings, "odometry": list(self._odometry()),
         }
         self.store.save(_jsonable(mission), writers, self.thumbs)
         self.timings["io"] += time.perf_counter() - t0
@@ -492,8 +483,8 @@ class Mission:
         self.commands = state["commands"]
         self.trajectory = state["trajectory"]
         self.frames = state["frames"]
-        self.stage_frames = {int(k): v for k, v in state["stage_frames"].items()}
         self.level_map_info = state["level_map_info"]
+        self.landing = state["landing"]
         self.touchdown, self.error = state["touchdown"], state["error"]
         self.timings = {k: float(state["timings"].get(k, 0.0)) for k in STAGES}
         self.thumbs = thumbs
@@ -504,18 +495,14 @@ class Mission:
         t0 = time.perf_counter()
         sim = self.sim
         sim.reset(self.seed)
-        hover_id = state.get("hover_frame")
-        self._hover_frame = None
         for cmd in self.commands:
             if cmd[0] == "fly":
                 sim.fly_to(np.array(cmd[1:4]), cmd[4])
             elif cmd[0] == "capture":
                 try:
-                    frame = sim.capture()
+                    sim.capture()
                 except SimulatorError:
                     continue
-                if hover_id is not None and frame.frame_id == hover_id:
-                    self._hover_frame = frame
             elif cmd[0] == "land":
                 self.touchdown_report = sim.land((cmd[1], cmd[2]))
             else:

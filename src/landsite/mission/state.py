@@ -38,7 +38,7 @@ from landsite.errors import FileFormatError
 from landsite.files import TMP_MARK, atomic_path, file_sha256, remove_stale_temporaries, write_text_atomic
 
 #: Version of the saved mission-state layout.
-STATE_VERSION = 2
+STATE_VERSION = 3
 #: The pointer file of a state directory.
 STATE_FILE = "state.json"
 #: Folder of the thumbnails (immutable, one file per capture).
@@ -78,14 +78,13 @@ MISSION_FIELDS: dict[str, tuple[str, Callable[[object], bool]]] = {
     "trajectory": ("a list of [t, x, y, z] points",
                    _list_of(lambda p: isinstance(p, list) and len(p) == 4 and all(_point(v) for v in p))),
     "frames": ("a list of objects", _list_of(_is(dict))),
-    "stage_frames": ("an object of integers", _dict_of(_is(int))),
     "level_map_info": ("a list of objects", _list_of(_is(dict))),
+    "landing": ("an object or null", _optional(_is(dict))),
     "touchdown": ("an object or null", _optional(_is(dict))),
     "error": ("a string or null", _optional(_is(str))),
     "timings": ("an object of numbers", _dict_of(_is(*_NUM))),
     "odometry": ("a list of 3 numbers or nulls",
                  lambda v: isinstance(v, list) and len(v) == 3 and all(_optional(_point)(x) for x in v)),
-    "hover_frame": ("an integer or null", _optional(_is(int))),
 }
 _ENVELOPE: dict[str, tuple[str, Callable[[object], bool]]] = {
     "version": ("an integer", _is(int)),

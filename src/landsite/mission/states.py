@@ -1,11 +1,14 @@
-"""The mission's states and events, as one table, and the reasons a cell was kept or dropped.
+"""The mission's states and events, as one table, and the reasons a cell or a site was dropped.
 
 ``TRANSITIONS`` is the whole state machine: (state, event) -> state; nothing else moves a mission.
-Every move is logged with the numbers that caused it, and every cell considered at a stage records
-why it was kept or dropped (:class:`Reason`), which :data:`REASON_TEXT` turns into words.
+The planner flies batches: a batch of captures at one level, then a decision. Every move is logged
+with the numbers that caused it, and every cell considered in a batch records why it was kept or
+dropped (:class:`Reason`), which :data:`REASON_TEXT` turns into words.
 
 >>> TRANSITIONS[State.CONFIRM, Event.SITE_DECLARED]
-<State.HOVER_CHECK: 'hover_check'>
+<State.LAND: 'land'>
+>>> TRANSITIONS[State.CONFIRM, Event.BACKTRACK]
+<State.DESCEND: 'descend'>
 >>> sorted(s.value for s in END_STATES)
 ['aborted', 'collision', 'landed', 'no_site']
 """
@@ -20,11 +23,10 @@ from landsite.errors import InputError
 class State(enum.Enum):
     """Mission states; the last four are end states."""
 
-    SURVEY = "survey"            # level 1 over the search region
-    DESCEND = "descend"          # an intermediate level over the previous feasible set
-    CONFIRM = "confirm"          # the confirm level over the previous feasible set
-    HOVER_CHECK = "hover_check"  # hovering over a declared site, looking once more
-    LAND = "land"                # touchdown commanded
+    SURVEY = "survey"      # the survey level over the search region (or the cells of its frontier)
+    DESCEND = "descend"    # a level between the survey and the confirm level, over the best candidates
+    CONFIRM = "confirm"    # the confirm level, directly above the best site, right before touchdown
+    LAND = "land"          # touchdown commanded
     LANDED = "landed"
     NO_SITE = "no_site"
     ABORTED = "aborted"
@@ -34,17 +36,16 @@ class State(enum.Enum):
 class Event(enum.Enum):
     """What can happen to the mission."""
 
-    FEASIBLE = "feasible"                      # a level closed, feasible set not empty; next: intermediate
-    FEASIBLE_LAST = "feasible_last"            # ... and the next level is the confirm level
-    SITE_DECLARED = "site_declared"            # the confirm level gave a site with score >= tau_land
-    SITE_DECLARED_UNCHECKED = "site_declared_unchecked"  # the same, with the hover check turned off
-    CHECK_PASSED = "check_passed"              # every cell of the site passed again
-    CHECK_FAILED = "check_failed"              # a cell failed; another declared site is left
-    WIDEN = "widen"                            # nothing left in this pass; the region is widened once
-    EXHAUSTED = "exhausted"                    # nothing left and the region cannot be widened
+    SURVEY_NEXT = "survey_next"      # the best candidates need the survey level (cells left on its frontier)
+    DESCEND_NEXT = "descend_next"    # ... a level below the one just flown
+    CONFIRM_NEXT = "confirm_next"    # ... the confirm level: one capture over the best site
+    BACKTRACK = "backtrack"          # the best candidates need a level above the one just flown
+    SITE_DECLARED = "site_declared"  # the confirmed site's probability of a safe touchdown >= 1 - risk
+    WIDEN = "widen"                  # no candidate left in the region: it grows to the next ring
+    EXHAUSTED = "exhausted"          # no candidate left in the whole area
     TOUCHED_DOWN = "touched_down"
-    BUDGET_SPENT = "budget_spent"              # flight time or energy over budget
-    COLLIDED = "collided"                      # the simulator reported a collision
+    BUDGET_SPENT = "budget_spent"    # flight time or energy over budget
+    COLLIDED = "collided"            # the simulator reported a collision
 
 
 END_STATES = frozenset({State.LANDED, State.NO_SITE, State.ABORTED, State.COLLISION})
@@ -54,17 +55,14 @@ LEVEL_STATES = frozenset({State.SURVEY, State.DESCEND, State.CONFIRM})
 _S, _E = State, Event
 #: The state machine: (state, event) -> next state. Nothing else moves the mission.
 TRANSITIONS: dict[tuple[State, Event], State] = {
-    (_S.SURVEY, _E.FEASIBLE): _S.DESCEND,
-    (_S.SURVEY, _E.FEASIBLE_LAST): _S.CONFIRM,
-    (_S.DESCEND, _E.FEASIBLE): _S.DESCEND,
-    (_S.DESCEND, _E.FEASIBLE_LAST): _S.CONFIRM,
-    (_S.CONFIRM, _E.SITE_DECLARED): _S.HOVER_CHECK,
-    (_S.CONFIRM, _E.SITE_DECLARED_UNCHECKED): _S.LAND,
-    (_S.HOVER_CHECK, _E.CHECK_PASSED): _S.LAND,
-    (_S.HOVER_CHECK, _E.CHECK_FAILED): _S.HOVER_CHECK,
+    **{(s, _E.SURVEY_NEXT): _S.SURVEY for s in LEVEL_STATES},
+    **{(s, _E.DESCEND_NEXT): _S.DESCEND for s in LEVEL_STATES},
+    **{(s, _E.CONFIRM_NEXT): _S.CONFIRM for s in LEVEL_STATES},
+    **{(s, _E.BACKTRACK): _S.DESCEND for s in (_S.DESCEND, _S.CONFIRM)},
+    **{(s, _E.WIDEN): _S.SURVEY for s in LEVEL_STATES},
+    **{(s, _E.EXHAUSTED): _S.NO_SITE for s in LEVEL_STATES},
+    **{(s, _E.SITE_DECLARED): _S.LAND for s in LEVEL_STATES},
     (_S.LAND, _E.TOUCHED_DOWN): _S.LANDED,
-    **{(s, _E.WIDEN): _S.SURVEY for s in (_S.SURVEY, _S.DESCEND, _S.CONFIRM, _S.HOVER_CHECK)},
-    **{(s, _E.EXHAUSTED): _S.NO_SITE for s in (_S.SURVEY, _S.DESCEND, _S.CONFIRM, _S.HOVER_CHECK)},
     **{(s, _E.BUDGET_SPENT): _S.ABORTED for s in ACTIVE_STATES},
     **{(s, _E.COLLIDED): _S.COLLISION for s in ACTIVE_STATES},
 }
@@ -80,35 +78,34 @@ def transition(state: State, event: Event) -> State:
 
 
 class Reason(enum.IntEnum):
-    """Why a cell was kept or dropped at one stage (one level, or the site choice, of one pass)."""
+    """Why a cell was kept or dropped in one batch (or at the site decision)."""
 
-    NONE = 0           # not a candidate at this stage
-    KEPT = 1           # in the feasible set (levels) / confirmed at the confirm level / in a declared site
-    BELOW_TAU = 2      # Pr(K > kappa) < tau_feasible
-    UNOBSERVED = 3     # planned, but no trial at this level: unknown, not "near its prior"
-    NO_BLOCK = 4       # feasible, but in no k x k block of feasible cells
-    BUDGET_CUT = 5     # ranked beyond what the level's flight-time budget covers
-    NO_VIEWPOINT = 6   # no capture point clear of the prior obstacles sees it at this level (DSM)
-    FAILED_TRIAL = 7   # its trial at the confirm level failed
-    SITE_BELOW_TAU = 8  # confirmed, but every site containing it scores below tau_land
-    FAILED_CHECK = 9   # failed (or was not seen by) the hover check of a declared site
-    LANDED_ON = 10     # part of the site landed on
-    PRIOR_TOO_LOW = 11  # not surveyed: even a success at level 1 would leave it below tau_feasible
-    LOW_GAIN = 12      # only captures that would see fewer than k x k required cells see it
+    NONE = 0            # not considered
+    KEPT = 1            # still a candidate after the batch / in the declared site
+    BELOW_TAU = 2       # Pr(K > kappa) below tau_feasible
+    UNOBSERVED = 3      # planned, but no trial at this level: unknown, not "near its prior"
+    NO_BLOCK = 4        # feasible, but in no k x k block of candidate cells
+    BUDGET_CUT = 5      # ranked beyond what the batch's flight-time budget covers: left on the frontier
+    NO_VIEWPOINT = 6    # no capture point clear of the obstacles with a line of sight to it at this level
+    SITE_REJECTED = 7   # its site was confirmed but stayed below 1 - risk
+    LANDED_ON = 8       # part of the site landed on
+    PRIOR_TOO_LOW = 9   # not surveyed: even a success at the survey level would leave it below tau
+    LOW_GAIN = 10       # only captures that would see fewer than a site's k x k required cells see it
+    OUTSIDE = 11        # outside the search region (so far)
 
 
 REASON_TEXT = {
-    Reason.NONE: "not a candidate",
+    Reason.NONE: "not considered",
     Reason.KEPT: "kept",
     Reason.BELOW_TAU: "Pr(K > kappa) below tau_feasible",
     Reason.UNOBSERVED: "not observed at this level (unknown)",
-    Reason.NO_BLOCK: "in no k x k block of feasible cells",
-    Reason.BUDGET_CUT: "ranked beyond the level's flight-time budget",
-    Reason.NO_VIEWPOINT: "no capture point clear of the prior obstacles with a line of sight to it",
-    Reason.FAILED_TRIAL: "its trial at the confirm level failed",
-    Reason.SITE_BELOW_TAU: "every site containing it scores below tau_land",
-    Reason.FAILED_CHECK: "failed the hover check",
+    Reason.NO_BLOCK: "in no k x k block of candidate cells",
+    Reason.BUDGET_CUT: "ranked beyond the batch's flight-time budget: left on the frontier",
+    Reason.NO_VIEWPOINT: "no capture point clear of the obstacles with a line of sight to it",
+    Reason.SITE_REJECTED: "its site was confirmed but its probability stayed below 1 - risk",
     Reason.LANDED_ON: "part of the site landed on",
-    Reason.PRIOR_TOO_LOW: "not surveyed: even a success at level 1 would leave it below tau_feasible",
+    Reason.PRIOR_TOO_LOW: "not surveyed: even a success at the survey level would leave it below "
+                          "tau_feasible",
     Reason.LOW_GAIN: "only captures that would see fewer than a site's k x k cells see it",
+    Reason.OUTSIDE: "outside the search region so far",
 }

@@ -97,16 +97,23 @@ def mission_figures(record: dict, arrays: dict, grid: Grid, city=None) -> dict[s
     maps = np.asarray(arrays["level_maps"])
     info = record.get("level_closes", [])
     if len(maps):
-        n = len(maps)
+        # the exceedance after the last batch of each level, in the order the levels were left
+        last = {}
+        for m in range(len(maps)):
+            meta = info[m] if m < len(info) else {}
+            last.pop(meta.get("level"), None)
+            last[meta.get("level")] = m
+        shown = sorted(last.values())[-9:]
+        n = len(shown)
         cols = min(n, 3)
         rows = -(-n // cols)
         fig = new_figure((4.2 * cols, 3.8 * rows))
-        for m in range(n):
-            ax = fig.add_subplot(rows, cols, m + 1)
+        for slot, m in enumerate(shown):
+            ax = fig.add_subplot(rows, cols, slot + 1)
             im = ax.imshow(maps[m], origin="lower", extent=grid_extent(grid), cmap="RdYlGn", vmin=0,
                            vmax=1, interpolation="nearest")
             meta = info[m] if m < len(info) else {}
-            ax.set_title(f"pass {meta.get('pass', '?')}, level {meta.get('level', '?')} "
+            ax.set_title(f"batch {meta.get('batch', '?')}, level {meta.get('level', '?')} "
                          f"({meta.get('altitude_m', 0):g} m): {meta.get('trials', 0)} trials",
                          fontsize="small")
             ax.set_xticks([])
@@ -128,10 +135,10 @@ def mission_figures(record: dict, arrays: dict, grid: Grid, city=None) -> dict[s
         alt = next(f["altitude"] for f in frames if f.get("level") == lv)
         ax.scatter(pts[:, 0], pts[:, 1], s=18, color=LEVEL_COLOURS[(lv - 1) % len(LEVEL_COLOURS)],
                    edgecolor="k", lw=0.3, zorder=3, label=f"level {lv} (~{alt:.0f} m)")
-    hov = np.array([[f["x"], f["y"]] for f in frames if f.get("purpose") == "hover_check"]).reshape(-1, 2)
-    if len(hov):
-        ax.scatter(hov[:, 0], hov[:, 1], s=60, marker="s", facecolor="none", edgecolor="m", lw=1.5,
-                   zorder=4, label="hover check")
+    conf = np.array([[f["x"], f["y"]] for f in frames if f.get("purpose") == "confirm"]).reshape(-1, 2)
+    if len(conf):
+        ax.scatter(conf[:, 0], conf[:, 1], s=60, marker="s", facecolor="none", edgecolor="m", lw=1.5,
+                   zorder=4, label="confirm captures")
     if dest:
         ax.plot(*dest, marker="*", ms=14, color="gold", mec="k", zorder=5, label="destination")
     if site:
@@ -224,40 +231,47 @@ def render_html(record: dict, figures: dict[str, bytes]) -> str:
     summary = _table([
         ("outcome", record.get("outcome")), ("site safe (truth at touchdown)", record.get("site_safe")),
         ("sensor", record.get("sensor")), ("belief", record.get("belief")), ("seed", record.get("seed")),
-        ("site score (union bound)", site.get("score")), ("site centre (m)", [site.get("x"), site.get("y")]
-                                                           if site else None),
+        ("declared probability of a safe touchdown", site.get("score")),
+        ("union bound over the site's cells", site.get("union_bound")),
+        ("site centre (m)", [site.get("x"), site.get("y")] if site else None),
         ("touchdown error (m)", td.get("error_m")), ("distance to destination (m)",
                                                      td.get("distance_to_destination_m")),
         ("flight time (s)", fl.get("time_s")), ("path length (m)", fl.get("path_length_m")),
         ("energy (J)", fl.get("energy_j")), ("frames", fl.get("frames")),
         ("error", record.get("error")),
     ])
-    lv_rows = [[r.get("pass"), r.get("level"), r.get("altitude_m"), r.get("frames"), r.get("required"),
-                r.get("trials"), r.get("kept"), r.get("budget_cut"), r.get("estimated_time_s"),
-                r.get("dropped")] for r in record.get("levels", [])]
-    levels = _grid_table(["pass", "level", "altitude (m)", "frames", "cells to cover", "trials", "kept",
-                          "budget cut", "planned time (s)", "dropped (by reason)"], lv_rows)
+    lv_rows = [[r.get("batch"), r.get("kind"), r.get("level"), r.get("altitude_m"), r.get("frames"),
+                r.get("required"), r.get("trials"), r.get("budget_cut"), r.get("estimated_time_s"),
+                r.get("cells")] for r in record.get("batches", [])]
+    levels = _grid_table(["batch", "kind", "level", "altitude (m)", "frames", "cells to cover", "trials",
+                          "budget cut", "planned time (s)", "cells (by reason)"], lv_rows)
+    phases = _grid_table(["phase", "planned (s)", "flown (s)", "to the first capture (s)"],
+                         [[p.get("phase"), p.get("planned_s"), p.get("flown_s"), p.get("to_first_capture_s")]
+                          for p in record.get("phases", [])])
     compute = _grid_table(list(cs), [[cs[k] for k in cs]])
     trans = _grid_table(["time (s)", "from", "event", "to", "why"],
                         [[t.get("time_s"), t.get("from"), t.get("event"), t.get("to"), t.get("why")]
                          for t in record.get("decisions", {}).get("transitions", [])])
-    sites = _grid_table(["pass", "block (i0, j0, k)", "centre (m)", "score", "min Pr", "declared",
-                         "hover check", "why"],
-                        [[s.get("pass"), [s.get("i0"), s.get("j0"), s.get("k")], [s.get("x"), s.get("y")],
-                          s.get("score"), s.get("min_exceedance"), s.get("declared"), s.get("hover_check"),
+    sites = _grid_table(["batch", "block (i0, j0, k)", "centre (m)", "probability", "union bound", "min Pr",
+                         "declared", "why"],
+                        [[s.get("batch"), [s.get("i0"), s.get("j0"), s.get("k")], [s.get("x"), s.get("y")],
+                          s.get("score"), s.get("union_bound"), s.get("min_exceedance"), s.get("declared"),
                           s.get("why")] for s in record.get("decisions", {}).get("sites", [])])
     reach = record.get("reachability", {})
     reach_t = _grid_table(["label", "Pr prior", "Pr best", "site prior", "site best"],
-                          [[r["label"], r["prior_exceedance"], r["best_exceedance"], r["prior_site_score"],
-                            r["best_site_score"]] for r in reach.get("labels", []) if not r.get("transient")])
+                          [[r["label"], r["prior_exceedance"], r["best_exceedance"],
+                            r["prior_site_probability"], r["best_site_probability"]]
+                           for r in reach.get("labels", []) if not r.get("transient")])
     style = ("body{font-family:system-ui,sans-serif;margin:2em;max-width:1100px}"
              "table{border-collapse:collapse;margin:0.5em 0 1.5em}td,th{border:1px solid #ccc;"
              "padding:3px 8px;font-size:13px;text-align:left;vertical-align:top}"
              "figure{margin:1em 0}img{max-width:100%}figcaption{color:#555;font-size:13px}")
     outcome = html.escape(str(record.get("outcome")))
-    cap_exc = "Pr(K > kappa) of every cell after each level: the feasible set shrinks as the drone descends."
+    cap_exc = ("Pr(K > kappa) of every cell after the last batch of each level (up to nine): the candidates "
+               "shrink as the drone descends.")
     cap_traj = "The flight over the prior map: capture points by level, the declared site and the touchdown."
-    reach_h = f"kappa {reach.get('kappa')}, {reach.get('levels')} levels, k = {reach.get('k')}"
+    reach_h = (f"kappa {reach.get('kappa')}, {reach.get('levels')} levels, k = {reach.get('k')}, declared at "
+               f">= {1 - reach.get('risk', 0):g}")
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><title>landsite mission: {outcome}</title>
 <style>{style}</style></head><body>
@@ -265,8 +279,10 @@ def render_html(record: dict, figures: dict[str, bytes]) -> str:
 {summary}
 {img('city', 'The city (truth, for display): the destination is the star.')}
 {img('prior', "The operator's prior map at cell resolution: what the planner knows before flying.")}
-<h2>Levels</h2>
+<h2>Batches</h2>
 {levels}
+<h3>Planned and flown time per phase</h3>
+{phases}
 {img('exceedance', cap_exc)}
 {img('trajectory', cap_traj)}
 {img('site', 'The chosen site, zoomed, against the truth.')}
@@ -274,7 +290,7 @@ def render_html(record: dict, figures: dict[str, bytes]) -> str:
 {trans}
 <h3>Sites</h3>
 {sites}
-<h3>tau_land reachability ({reach_h})</h3>
+<h3>Site reachability ({reach_h})</h3>
 {reach_t}
 <h2>Compute time per stage (s)</h2>
 {compute}
@@ -421,7 +437,7 @@ def write_outputs(out: str | os.PathLike, mission, record: dict | None = None, c
     if mission.thumbs:
         caps = []
         for f in record["frames"]:
-            what = f"level {f['level']}" if f.get("level") else "hover check"
+            what = f"{f.get('purpose', 'level')} level {f['level']}"
             caps.append(f"#{f['frame_id']} {what} {f['altitude']:.0f} m  t={f['t']:.0f} s")
         paths["gif"] = write_descent_gif(out / "descent.gif", mission.thumbs, caps)
     return paths

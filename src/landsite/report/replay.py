@@ -22,11 +22,11 @@ def replay_figures(result, recording) -> dict[str, bytes]:
     """PNG bytes of the replay's figures by name ("prior", "exceedance", "trajectory")."""
     frames = [{"x": ev["pose"]["x"], "y": ev["pose"]["y"], "altitude": ev.get("altitude", ev["pose"]["z"]),
                "level": ev.get("level") if ev.get("sensed", True) else None,
-               "purpose": "level" if ev.get("sensed", True) else "hover_check"}
+               "purpose": "level"}
               for ev in recording.events if "frame" in ev]
     record = {"outcome": "replay", "seed": recording.seed, "frames": frames, "trajectory": [],
               "reachability": {"kappa": recording.cfg.mission.kappa},
-              "level_closes": [{"pass": n + 1, "level": c["level"], "altitude_m": c["altitude_m"],
+              "level_closes": [{"batch": n + 1, "level": c["level"], "altitude_m": c["altitude_m"],
                                 "trials": c["trials"]} for n, c in enumerate(result.closes)]}
     arrays = {"prior_label": recording.prior.label, "level_maps": result.level_maps}
     return mission_figures(record, arrays, recording.prior.grid)

@@ -208,13 +208,18 @@ class LevelLedger:
         """Every committed batch of trials, in the order the levels were closed."""
         return tuple(self._records)
 
+    def no_trials(self, level: int) -> LevelTrials:
+        """An empty batch of trials at ``level`` (a batch whose frames gave no view)."""
+        n = self._level_index(level)
+        return LevelTrials(n, self.altitudes[n], _empty(np.int64), _empty(bool), _empty(np.int64),
+                           _empty(np.int32), _empty(np.int32))
+
     def trials(self, level: int) -> LevelTrials:
         """All trials committed at ``level`` (merged over re-openings), cells ascending."""
         n = self._level_index(level)
         batches = [r for r in self._records if r.level == n]
         if not batches:
-            return LevelTrials(n, self.altitudes[n], _empty(np.int64), _empty(bool), _empty(np.int64),
-                               _empty(np.int32), _empty(np.int32))
+            return self.no_trials(n)
         parts = [np.concatenate([getattr(b, k) for b in batches])
                  for k in ("cells", "outcomes", "frame_ids", "n_pc", "n_p")]
         order = np.argsort(parts[0], kind="stable")

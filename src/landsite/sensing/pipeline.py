@@ -236,9 +236,22 @@ class SensingPipeline:
         times["count"] += time.perf_counter() - t1
         return counts
 
-    def close_level(self) -> LevelClosed:
-        """Close the open level: its trials (one per cell with a best view) go to the belief grid."""
+    def close_level(self, level: int | None = None) -> LevelClosed:
+        """Close the open level: its trials (one per cell with a best view) go to the belief grid.
+
+        With ``level`` (an index), the caller flew a batch at that level: when none of its frames
+        gave a view (none was taken, or none at the level's altitude) no level is open, and the
+        batch closes with no trials; when another level is open, that is an error.
+        """
         times = dict.fromkeys(STAGES, 0.0)
+        open_level = self.ledger.open_level
+        if level is not None and open_level is None:
+            trials = self.ledger.no_trials(level)
+            exceedance = None if self.belief is None else self.belief.exceedance(self.kappa)
+            return LevelClosed(trials.level, trials, exceedance)
+        if level is not None and open_level != level:
+            raise InputError(f"level {open_level + 1} is open, not level {int(level) + 1}: its frames "
+                             "were taken during another level's batch")
         closed = self._close(times)
         self._account(times)
         return closed

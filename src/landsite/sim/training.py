@@ -288,12 +288,17 @@ class QualityReport:
     failures: list[str]
 
 
+#: Configuration sections that decide what a rendered training or check frame looks like.
+RENDER_SECTIONS = ("camera", "grid", "truth", "city", "render", "prior_map")
+
+
 def render_check_frames(city_seeds: list[int], frames_per_city: int, cfg: Config, seed: int = 0,
                         dataset_config: dict | None = None) -> ImageSet:
     """Render ``frames_per_city`` views of each test city, altitudes spread evenly over the headline range."""
     sc = cfg.segmentation
-    base = validate_config(dataset_config) if dataset_config else replace(
-        cfg, city={"size_m": sc.city_size_m})
+    # the sections that make the frames (a sidecar written by an older landsite may hold others)
+    drawn = {k: v for k, v in (dataset_config or {}).items() if k in RENDER_SECTIONS}
+    base = validate_config(drawn) if dataset_config else replace(cfg, city={"size_m": sc.city_size_m})
     rgb, lab, alt, city_ids, height = [], [], [], [], []
     for city_seed in city_seeds:
         city = load_city(int(city_seed), base)
