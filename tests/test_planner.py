@@ -1,13 +1,17 @@
 """The pure descent planner on synthetic worlds (no simulator, no truth module, no belief grid).
 
 A tiny driver stands in for the closed loop: a capture observes every cell whose centre lies in its
-footprint; at the end of a level each observed cell gets one trial, whose outcome is the world's
-``fit`` map; the belief is the conjugate Binomial Beta(a0 + S, b0 + N - S) and the exceedance is its
-upper tail, computed here with scipy so the planner is tested on known numbers.
+footprint; at the end of a batch each observed cell without a trial at the batch's level gets one,
+whose outcome is the world's ``fit`` map at that level; the belief is the conjugate Binomial
+Beta(a0 + S, b0 + N - S) and the exceedance is its upper tail, computed here with scipy so the
+planner is tested on known numbers. The site model maps the union bound of three successes from
+Beta(3, 2) (U = 1 - 9 (1 - 0.9375) = 0.4375) just above 0.99, so such a site is declared at risk 0.01
+and a site with any failure is not.
 """
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -16,8 +20,11 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy import stats
 
+from landsite.belief.decision import SiteModel
+from landsite.config import load_config
 from landsite.errors import InputError
 from landsite.grid import Grid
+from landsite.levels import levels_of
 from landsite.mission.coverage import plan_coverage
 from landsite.mission.geometry import (
     core_half_cells,
@@ -30,58 +37,67 @@ from landsite.mission.geometry import (
     site_cells,
     transit,
 )
-from landsite.mission.planner import MissionPlanner, PlannerSpec
-from landsite.mission.sites import block_cover, feasible_set, site_scores
+from landsite.mission.planner import MissionPlanner, PlannerSpec, survey_level
+from landsite.mission.sites import union_bounds
 from landsite.mission.states import (
     ACTIVE_STATES,
     END_STATES,
-    LEVEL_STATES,
     TRANSITIONS,
     Event,
-    Reason,
     State,
     transition,
 )
 from landsite.sensing.camera import Intrinsics
+from landsite.sensing.ledger import LevelTrials
+from landsite.sensing.pipeline import LevelClosed
 
 K640 = Intrinsics.from_hfov(640, 480, math.radians(90.0))
 PRIOR = (3.0, 2.0)
 KAPPA = 0.5
+#: U of three successes from Beta(3, 2) over 9 cells is 0.4375: just declared at risk 0.01.
+SITE = SiteModel([[-8.0, 0.0], [0.0, 0.5], [0.43, 0.99], [1.0, 1.0]])
+U3 = 1 - 9 * (1 - stats.beta.sf(KAPPA, PRIOR[0] + 3, PRIOR[1]))
 
 
-def make_spec(rows=100, cols=100, obstacles=None, **kw) -> PlannerSpec:
+def make_spec(rows=100, cols=100, obstacles=None, prior=PRIOR, **kw) -> PlannerSpec:
     grid = Grid(0.0, 0.0, 2.0, rows, cols)
+    a, b = (np.broadcast_to(np.asarray(v, dtype=float), grid.shape) for v in prior)
     base = dict(
         grid=grid, obstacle_height=np.zeros(grid.shape) if obstacles is None else obstacles,
-        intrinsics=K640, levels=(120.0, 80.0, 40.0), kappa=KAPPA, tau_feasible=0.55, tau_land=0.4,
-        k=3, level_budget_s=(600.0, 400.0, 400.0), time_budget_s=5000.0, energy_budget_j=1e9,
-        destination=(grid.width / 2, grid.height / 2), search_radius=None, widen_factor=2.0,
-        transit_margin=10.0, clearance_radius=2.7, overlap=0.2, speed_h=10.0, speed_v=3.0, dwell_s=0.2,
-        hover_check=True, max_sites=5,
+        prior_exceedance=stats.beta.sf(KAPPA, a, b), intrinsics=K640, levels=(120.0, 80.0, 40.0),
+        level_budget_s=(600.0, 400.0, 400.0), kappa=KAPPA, tau_feasible=0.55, risk=0.01, site_model=SITE,
+        k=3, time_budget_s=5000.0, energy_budget_j=1e9, destination=(grid.width / 2, grid.height / 2),
+        search_radius=None, widen_factor=2.0, distance_cost=0.5, transit_margin=10.0, clearance_radius=2.7,
+        overlap=0.2, speed_h=10.0, speed_v=3.0, dwell_s=0.2,
     )
     base.update(kw)
     return PlannerSpec(**base)
 
 
 class Driver:
-    """Flies a planner through a synthetic world whose trials are the ``fit`` map, deterministically."""
+    """Flies a planner through a synthetic world, deterministically.
 
-    def __init__(self, spec: PlannerSpec, fit: np.ndarray, start=(100.0, 100.0, 100.0),
-                 hover_fit: np.ndarray | None = None):
-        self.spec, self.fit = spec, np.asarray(fit, dtype=np.int8)
-        self.hover_fit = self.fit if hover_fit is None else np.asarray(hover_fit, dtype=np.int8)
+    ``fit`` is the outcome of every cell's trial at every level, or a list of one map per level.
+    """
+
+    def __init__(self, spec: PlannerSpec, fit, start=(100.0, 100.0, 120.0), prior=PRIOR):
+        self.spec = spec
+        n = len(spec.levels)
+        maps = fit if isinstance(fit, list | tuple) else [fit] * n
+        self.fit = [np.asarray(f, dtype=np.int8) for f in maps]
+        self.a0, self.b0 = (np.broadcast_to(np.asarray(v, dtype=float), spec.grid.shape) for v in prior)
         self.S = np.zeros(spec.grid.shape)
         self.N = np.zeros(spec.grid.shape)
+        self.tried = np.zeros((n, *spec.grid.shape), dtype=bool)
         self.pos = np.asarray(start, dtype=np.float64)
         self.observed = np.zeros(spec.grid.shape, dtype=bool)
         self.legs: list[tuple[np.ndarray, np.ndarray]] = []
         self.captures = []
         self.time = 0.0
-        cx, cy = spec.grid.centres()
-        self.cx, self.cy = cx, cy
+        self.cx, self.cy = spec.grid.centres()
 
     def exceedance(self) -> np.ndarray:
-        return stats.beta.sf(KAPPA, PRIOR[0] + self.S, PRIOR[1] + self.N - self.S)
+        return stats.beta.sf(KAPPA, self.a0 + self.S, self.b0 + self.N - self.S)
 
     def seen(self, cap) -> np.ndarray:
         fw, fh = footprint_size(cap.z, self.spec.intrinsics)
@@ -93,6 +109,9 @@ class Driver:
         for _ in range(max_steps):
             if planner.done or (stop is not None and stop(planner)):
                 return planner
+            if planner.state is State.LAND:
+                planner.touched_down()
+                continue
             cap = planner.next_capture()
             if cap is None:
                 self.close(planner)
@@ -102,26 +121,26 @@ class Driver:
                 self.time += np.hypot(*(wp[:2] - self.pos[:2])) / 10.0 + abs(wp[2] - self.pos[2]) / 3.0
                 self.pos = wp
             self.captures.append(cap)
-            if cap.level >= 0:
-                self.observed |= self.seen(cap)
+            self.observed |= self.seen(cap)
             planner.captured()
             planner.update_totals(self.time, 200.0 * self.time, 0.0)
         raise AssertionError("mission did not end")
 
+    def closed(self, n: int) -> LevelClosed:
+        """The batch's level closes: every observed cell without a trial at level n gets one."""
+        cells = np.flatnonzero(self.observed & ~self.tried[n])
+        out = self.fit[n].ravel()[cells]
+        self.tried[n].ravel()[cells] = True
+        self.S.ravel()[cells] += out
+        self.N.ravel()[cells] += 1
+        self.observed[:] = False
+        z = np.zeros(cells.size, np.int64)
+        trials = LevelTrials(n, self.spec.levels[n], cells, out.astype(bool), z, z.astype(np.int32),
+                             z.astype(np.int32))
+        return LevelClosed(n, trials, self.exceedance())
+
     def close(self, planner: MissionPlanner) -> None:
-        if planner.state in LEVEL_STATES:
-            lo = planner.level_outcome[planner.level]
-            cells = np.flatnonzero(self.observed & (lo < 0))
-            out = self.fit.ravel()[cells]
-            self.S.ravel()[cells] += out
-            self.N.ravel()[cells] += 1
-            self.observed[:] = False
-            planner.level_closed(cells, out, self.exceedance(), self.pos)
-        elif planner.state == State.HOVER_CHECK:
-            ii, jj = planner.site.cells()
-            planner.hover_checked(self.hover_fit[ii, jj].reshape(planner.site.k, -1), self.pos)
-        elif planner.state == State.LAND:
-            planner.touched_down()
+        planner.batch_closed(self.closed(planner.level), self.pos)
 
 
 def one_block_world(shape=(100, 100), at=(70, 20), k=3) -> np.ndarray:
@@ -181,36 +200,19 @@ def test_footprint_and_core():
     assert site_cells(0.5, 2.2, 2.0) == 3 and site_cells(0.5, 0.5, 2.0) == 1 and site_cells(1, 2.6, 2) == 4
 
 
-def test_union_bound_scores_match_brute_force():
+def test_union_bounds_match_brute_force():
     rng = np.random.default_rng(1)
     e = rng.uniform(0.8, 1.0, (7, 9))
-    ok = rng.uniform(size=(7, 9)) < 0.8
-    score, valid = site_scores(e, ok, 3)
+    u = union_bounds(e, 3)
+    assert u.shape == (5, 7)
     for i in range(5):
         for j in range(7):
-            assert score[i, j] == pytest.approx(1.0 - np.sum(1.0 - e[i:i + 3, j:j + 3]))
-            assert valid[i, j] == ok[i:i + 3, j:j + 3].all()
+            assert u[i, j] == pytest.approx(1.0 - np.sum(1.0 - e[i:i + 3, j:j + 3]))
     # unknown cells (NaN) count as e = 0: a site with an unknown cell cannot score well
     e[0, 0] = np.nan
-    assert site_scores(e, ok, 3)[0][0, 0] == pytest.approx(1.0 - np.sum(1.0 - np.nan_to_num(e[:3, :3])))
-
-
-def test_feasible_set_reasons_and_block_support():
-    e = np.full((6, 6), 0.9)
-    e[0, 0] = 0.1                      # below tau
-    e[3:, 3:] = 0.2                    # leaves (2, 5) ... isolated?
-    cand = np.ones((6, 6), bool)
-    cand[5, 0] = False                 # not a candidate
-    kept, why = feasible_set(e, cand, 0.5, 3)
-    assert why[0, 0] == Reason.BELOW_TAU and why[5, 0] == Reason.NONE and why[4, 4] == Reason.BELOW_TAU
-    # every kept cell is inside a fully feasible 3 x 3 block
-    blocks = site_scores(np.where(kept, 1.0, 0.0), kept, 3)[1]
-    assert np.array_equal(block_cover(blocks, 3, kept.shape), kept)
-    # a feasible cell with no full block around it is dropped as NO_BLOCK
-    e2 = np.zeros((5, 5))
-    e2[2, 2] = 0.9
-    kept2, why2 = feasible_set(e2, np.ones((5, 5), bool), 0.5, 3)
-    assert not kept2.any() and why2[2, 2] == Reason.NO_BLOCK
+    assert union_bounds(e, 3)[0, 0] == pytest.approx(1.0 - np.sum(1.0 - np.nan_to_num(e[:3, :3])))
+    with pytest.raises(InputError, match="holds no 3 x 3 site"):
+        union_bounds(np.ones((2, 5)), 3)
 
 
 def test_order_path_is_short():
@@ -244,16 +246,14 @@ def test_tower_between_two_footprints_is_flown_over():
 
 def test_coverage_ranks_and_caps_by_budget():
     grid = Grid(0, 0, 2.0, 200, 200)
-    spec = make_spec(200, 200)
     e = np.zeros(grid.shape)
     # three clusters of feasible cells; the best is farthest from the start
     e[150:160, 150:160] = 0.95
     e[20:30, 20:30] = 0.80
     e[20:30, 170:180] = 0.70
     feasible = e > 0
-    p = MissionPlanner(spec)
-    order = p._rank(feasible, e)
-    assert e.ravel()[order[0]] == 0.95 and e.ravel()[order[-1]] == 0.70
+    flat = np.flatnonzero(feasible)
+    order = flat[np.argsort(-e.ravel()[flat], kind="stable")]  # best first
     half = core_half_cells(40.0, K640, 2.0, 0.2)
     safe = np.ones(grid.shape, bool)
     start = np.array([50.0, 50.0, 40.0])
@@ -303,32 +303,88 @@ def test_safe_viewpoints_respect_towers():
 
 def test_exactly_one_safe_site_is_found():
     spec = make_spec()
-    fit = one_block_world()
-    d = Driver(spec, fit)
+    d = Driver(spec, one_block_world())
     p = d.run(MissionPlanner(spec))
     assert p.state is State.LANDED
-    assert (p.site.i0, p.site.j0) == (70, 20) and p.site.score >= spec.tau_land
-    assert p.site.score == pytest.approx(1 - 9 * (1 - stats.beta.sf(KAPPA, PRIOR[0] + 3, PRIOR[1])))
+    assert (p.site.i0, p.site.j0) == (70, 20)
+    # the declared number is the site model's map of the union bound of three successes
+    assert p.site.union_bound == pytest.approx(U3) and p.site.score == pytest.approx(SITE.probability(U3))
+    assert p.site.score >= 1 - spec.risk
     events = [t["event"] for t in p.log]
-    assert events == ["feasible", "feasible_last", "site_declared", "check_passed", "touched_down"]
-    assert [c.purpose for c in d.captures][-1] == "hover_check"
+    assert events[0] == "survey_next" and events[-2:] == ["site_declared", "touched_down"]
+    assert [c.purpose for c in d.captures][-1] == "confirm" and "confirm_next" in events
+    # the last capture is right above the site, at the confirm level
+    last = d.captures[-1]
+    assert (last.x, last.y, last.z) == (p.site.x, p.site.y, 40.0)
     # the why: a cell of the site was kept at every level and landed on; an unfit cell was dropped
     why = p.explain(71, 21)
-    assert any("level 3" in w and "kept" in w for w in why) and "landed on" in why[-1]
-    assert any("below tau_feasible" in w for w in p.explain(10, 10))
+    assert any("level 3" in w and "kept" in w for w in why) and "landed on" in why[-2]
+    assert any("below tau_feasible" in w for w in p.explain(40, 40))
 
 
-def test_no_landable_cell_gives_no_site_after_one_widening():
+def test_a_near_site_wins_over_a_slightly_better_one_far_away_by_the_distance_cost():
+    # GIVEN a 500 m x 100 m strip, the destination at x = 40 m, one fit site 21 m from it and a
+    # slightly better one (a stronger prior, Beta(4, 2)) 400 m away; both in the search region
+    shape = (50, 250)
+    near, far = (23, 29), (23, 219)
+    fit = one_block_world(shape, near) | one_block_world(shape, far)
+    a = np.full(shape, PRIOR[0])
+    a[far[0]:far[0] + 3, far[1]:far[1] + 3] = 4.0
+    prior = (a, PRIOR[1])
+    kw = dict(rows=50, cols=250, prior=prior, destination=(40.0, 50.0), search_radius=500.0)
+    spec = make_spec(**kw)
+    p = Driver(spec, fit, start=(40.0, 50.0, 120.0), prior=prior).run(MissionPlanner(spec))
+    # THEN the near one is chosen (the far one is better: it would be declared too)
+    assert p.state is State.LANDED and (p.site.i0, p.site.j0) == near
+    assert math.hypot(p.site.x - 40.0, p.site.y - 50.0) < 25.0
+    # and with the drone starting above the far site it is the distance term that decides: without
+    # it the far site (better, and under the drone) wins; with it, the one at the destination
+    for cost, want in ((0.0, far), (2.0, near)):
+        spec = make_spec(distance_cost=cost, **kw)
+        q = Driver(spec, fit, start=(440.0, 50.0, 120.0), prior=prior).run(MissionPlanner(spec))
+        assert q.state is State.LANDED and (q.site.i0, q.site.j0) == want, cost
+
+
+def test_the_planner_backtracks_to_candidates_a_budget_cut_when_the_best_fail_at_the_confirm_level():
+    # GIVEN levels 120, 60, 30 m; a 22 m plaza A at the destination whose cells pass at 120 and 60 m
+    # but fail at 30 m (small hazards only the confirm level resolves), and a site B 84 m away that
+    # passes everywhere; a level budget at 60 m too small to cover B after A
+    fit = np.zeros((100, 100), np.int8)
+    fit[45:56, 45:56] = 1
+    fit[90:93, 48:51] = 1
+    confirm = fit.copy()
+    confirm[45:56, 45:56] = 0
+    spec = make_spec(levels=(120.0, 60.0, 30.0), level_budget_s=(600.0, 2.0, 400.0))
+    d = Driver(spec, [fit, fit, confirm])
+    p = d.run(MissionPlanner(spec))
+    # THEN the first batch at 60 m covers A and cuts B; every A site fails its confirm capture; the
+    # planner goes back to 60 m for B, then confirms B and lands there
+    batches = p.decisions()["batches"]
+    first60 = next(b for b in batches if b["level"] == 2)
+    assert first60["budget_cut"] > 0
+    assert p.state is State.LANDED and (p.site.i0, p.site.j0) == (90, 48)
+    back = [t for t in p.log if t["event"] == "backtrack"]
+    assert len(back) == 1 and back[0]["revisit"] and back[0]["level"] == 2
+    assert "back to level 2 from level 3" in back[0]["why"]
+    rejected = [x for x in p.site_log if not x["declared"]]
+    assert rejected and all(45 <= x["i0"] <= 53 and 45 <= x["j0"] <= 53 for x in rejected)
+    # the declared site lies in the last feasible set, every cell tried at the confirm level
+    ii, jj = p.site.cells()
+    assert (p.exc[ii, jj] >= spec.tau_feasible).all() and (p.depth[ii, jj] == spec.confirm).all()
+
+
+def test_no_safe_cell_anywhere_ends_no_site_after_every_candidate_was_tried_within_the_budget():
     spec = make_spec(search_radius=40.0)
     d = Driver(spec, np.zeros((100, 100), np.int8))
     p = d.run(MissionPlanner(spec))
     assert p.state is State.NO_SITE
     events = [t["event"] for t in p.log]
-    assert events == ["widen", "exhausted"]
-    assert p.log[0]["search_radius_m"] == 80.0 and "already widened" in p.log[-1]["why"]
-    # whole area: nothing to widen
-    p2 = Driver(make_spec(), np.zeros((100, 100), np.int8)).run(MissionPlanner(make_spec()))
-    assert p2.state is State.NO_SITE and [t["event"] for t in p2.log] == ["exhausted"]
+    assert events.count("widen") >= 2 and events[-1] == "exhausted"
+    assert p.log[events.index("widen")]["search_radius_m"] == 80.0
+    assert "no candidate site is left in the whole area" in p.log[-1]["why"]
+    # every cell of the area got its survey trial (and failed it) before the planner gave up
+    assert (p.depth >= 0).all() and (p.exc < spec.tau_feasible).all()
+    assert p.time_s < spec.time_budget_s
 
 
 def test_widening_finds_a_site_outside_the_first_region():
@@ -336,63 +392,64 @@ def test_widening_finds_a_site_outside_the_first_region():
     d = Driver(spec, one_block_world(at=(85, 85)))
     p = d.run(MissionPlanner(spec))
     assert p.state is State.LANDED and (p.site.i0, p.site.j0) == (85, 85)
-    assert p.log[0]["event"] == "widen"
+    assert "widen" in [t["event"] for t in p.log]
 
 
-def test_never_lands_below_tau_land():
-    # the one fit block reaches 1 - 9 (1 - 0.9375) = 0.4375 after three successes
-    spec = make_spec(tau_land=0.45)
+def test_a_site_below_the_risk_is_never_declared():
+    # the one fit block reaches U = 0.4375 after three successes: below what risk 0.009 needs
+    spec = make_spec(risk=0.009)
     p = Driver(spec, one_block_world()).run(MissionPlanner(spec))
-    assert p.state is State.NO_SITE and "no site reaches tau_land" in p.log[-1]["why"]
-    assert p.decisions()["stages"][-1]["best_score"] == pytest.approx(1 - 9 * (1 - stats.beta.sf(
-        KAPPA, 6, 2)))
+    assert p.state is State.NO_SITE
+    judged = [x for x in p.site_log if (x["i0"], x["j0"]) == (70, 20)]
+    assert judged and not judged[0]["declared"] and judged[0]["union_bound"] == pytest.approx(U3)
 
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(seed=st.integers(0, 10_000), tau_land=st.floats(0.05, 0.6), share=st.floats(0.0, 0.6))
-def test_declared_sites_always_reach_tau_land_and_are_confirmed(seed, tau_land, share):
+@given(seed=st.integers(0, 10_000), risk=st.floats(0.005, 0.2), share=st.floats(0.0, 0.6),
+       flaky=st.floats(0.0, 0.3))
+def test_declared_sites_meet_the_risk_lie_in_the_last_feasible_set_and_were_confirmed(seed, risk, share,
+                                                                                        flaky):
     rng = np.random.default_rng(seed)
     fit = (rng.uniform(size=(40, 40)) < share).astype(np.int8)
     i0, j0 = rng.integers(0, 37, 2)
     fit[i0:i0 + 3, j0:j0 + 3] = 1
-    hover = fit * (rng.uniform(size=fit.shape) < 0.9)  # transients make some hover checks fail
-    spec = make_spec(40, 40, tau_land=tau_land, levels=(80.0, 60.0, 40.0),
-                     destination=(40.0, 40.0))
-    p = Driver(spec, fit, start=(40.0, 40.0, 80.0), hover_fit=hover).run(MissionPlanner(spec))
-    for entry in p.site_log:
-        if entry["declared"]:
-            assert entry["score"] >= tau_land
-            i0, j0, k = entry["i0"], entry["j0"], entry["k"]
-            assert (p.level_outcome[-1, i0:i0 + k, j0:j0 + k] == 1).all()
+    confirm = fit * (rng.uniform(size=fit.shape) >= flaky)  # transients fail some confirm trials
+    spec = make_spec(40, 40, risk=risk, levels=(80.0, 60.0, 40.0), destination=(40.0, 40.0))
+    d = Driver(spec, [fit, fit, confirm], start=(40.0, 40.0, 80.0))
+    p = d.run(MissionPlanner(spec))
+    assert p.state in (State.LANDED, State.NO_SITE)
+    declared = [x for x in p.site_log if x["declared"]]
+    assert len(declared) == (p.state is State.LANDED)
     if p.state is State.LANDED:
-        assert p.site.score >= tau_land
         ii, jj = p.site.cells()
-        assert (hover[ii, jj] == 1).all()
-    else:
-        assert p.state is State.NO_SITE
+        assert p.site.score >= 1 - risk
+        assert p.site.score == pytest.approx(SITE.probability(1 - np.sum(1 - d.exceedance()[ii, jj])))
+        assert d.tried[-1][ii, jj].all()  # every cell has its trial at the confirm level
+        assert (d.exceedance()[ii, jj] >= spec.tau_feasible).all()
 
 
-def test_hover_check_failure_moves_on_to_the_next_site():
-    # GIVEN two fit blocks; a person walks onto the better one before the hover check
-    fit = one_block_world()
-    fit[20:23, 70:73] = 1
-    hover = fit.copy()
-    spec = make_spec(destination=(2.0 * 21.5, 2.0 * 71.5))
-    hover[71, 21] = 0  # the site nearest the destination is (70, 20)
-    d = Driver(spec, fit, hover_fit=hover)
+def test_a_start_below_the_top_level_surveys_at_the_highest_level_it_reaches_under_the_ceiling():
+    # GIVEN levels up to 200 m, a ceiling of 120 m, and a drone starting at 90 m
+    cfg = load_config(overrides={"mission": {"levels": [200.0, 150.0, 100.0, 60.0, 25.0], "ceiling_m": 120.0},
+                                 "sensing": {"theta": 0.3, "hit": 0.9, "false_alarm": 0.1, "groups": {}}})
+    levels = levels_of(cfg)
+    # THEN no level above the ceiling is flown, and the confirm level still resolves a 1 m hazard
+    assert [lv.altitude for lv in levels] == [100.0, 60.0, 25.0]
+    gsd = 2 * 25.0 * math.tan(math.radians(cfg.camera.hfov_deg) / 2) / cfg.camera.width
+    assert cfg.mission.hazard_size / gsd >= cfg.mission.hazard_pixels
+    # (a block with a stronger prior, Beta(4, 2): two successes reach the risk)
+    prior = (np.where(one_block_world() == 1, 4.0, PRIOR[0]), PRIOR[1])
+    spec = make_spec(levels=tuple(lv.altitude for lv in levels), level_budget_s=(600.0, 400.0, 400.0),
+                     prior=prior)
+    assert survey_level(spec.levels, 90.0) == 1 and survey_level(spec.levels, 98.0) == 0
+    assert survey_level(spec.levels, 10.0) == 2
+    d = Driver(spec, one_block_world(), start=(100.0, 100.0, 90.0), prior=prior)
     p = d.run(MissionPlanner(spec))
-    assert p.state is State.LANDED and (p.site.i0, p.site.j0) == (20, 70)
-    assert [t["event"] for t in p.log][-3:] == ["check_failed", "check_passed", "touched_down"]
-    assert p.site_log[0]["hover_check"]["passed"] is False and p.excluded[71, 21]
-    assert any("failed the hover check" in w for w in p.explain(71, 21))
-
-
-def test_hover_check_off_lands_directly():
-    spec = make_spec(hover_check=False)
-    d = Driver(spec, one_block_world())
-    p = d.run(MissionPlanner(spec))
-    assert p.state is State.LANDED and "site_declared_unchecked" in [t["event"] for t in p.log]
-    assert all(c.purpose != "hover_check" for c in d.captures)
+    assert p.state is State.LANDED and p.survey == 1
+    assert max(c.z for c in d.captures) == 60.0 and max(w[2] for _, w in d.legs) <= 90.0
+    # a ceiling under the confirm level is refused when the configuration loads
+    with pytest.raises(Exception, match="ceiling_m = 20 m is below the confirm level 25 m"):
+        load_config(overrides={"mission": {"ceiling_m": 20.0}})
 
 
 def test_budget_and_collision_end_the_mission():
@@ -426,22 +483,28 @@ def test_tower_between_capture_points_in_a_mission_is_flown_over():
 
 
 def test_state_dict_round_trip_continues_identically():
-    spec = make_spec()
-    fit = one_block_world()
-    ref = Driver(spec, fit).run(MissionPlanner(spec))
-    d = Driver(spec, fit)
-    p = d.run(MissionPlanner(spec), stop=lambda q: q.state is State.CONFIRM and q.cursor == 1)
+    spec = make_spec(level_budget_s=(600.0, 2.0, 400.0))
+    fit = np.zeros((100, 100), np.int8)
+    fit[45:56, 45:56] = 1
+    fit[90:93, 48:51] = 1
+    confirm = fit.copy()
+    confirm[45:56, 45:56] = 0
+    worlds = [fit, fit, confirm]
+    ref = Driver(spec, worlds).run(MissionPlanner(spec))
+    d = Driver(spec, worlds)
+    # stop in the middle of a batch at level 2, after a backtrack
+    p = d.run(MissionPlanner(spec), stop=lambda q: any(t["event"] == "backtrack" for t in q.log))
     meta, arrays = p.state_dict()
-    import json
-
     meta = json.loads(json.dumps(meta))
     q = MissionPlanner.from_state_dict(spec, meta, arrays)
     q = d.run(q)
     assert q.state is ref.state and q.site.as_dict() == ref.site.as_dict()
     assert q.decisions() == ref.decisions()
-    bad = dict(arrays, reasons=arrays["reasons"][:1])
+    bad = dict(arrays, reason_cells=arrays["reason_cells"][:1])
     with pytest.raises(InputError, match="reasons"):
         MissionPlanner.from_state_dict(spec, meta, bad)
+    with pytest.raises(InputError, match="saved planner array 'depth'"):
+        MissionPlanner.from_state_dict(spec, meta, dict(arrays, depth=arrays["depth"][:3]))
 
 
 def test_bad_inputs_are_clear_errors():
@@ -451,27 +514,36 @@ def test_bad_inputs_are_clear_errors():
         make_spec(level_budget_s=(1.0,))
     with pytest.raises(InputError, match="obstacle_height"):
         make_spec(obstacles=np.zeros((3, 3)))
+    with pytest.raises(InputError, match="prior_exceedance"):
+        make_spec(prior_exceedance=np.full((100, 100), np.nan))
+    with pytest.raises(InputError, match="risk must be in"):
+        make_spec(risk=0.0)
+    with pytest.raises(InputError, match="site_model must be a SiteModel"):
+        make_spec(site_model=[[0, 0], [1, 1]])
+    with pytest.raises(InputError, match="distance_cost"):
+        make_spec(distance_cost=-1.0)
     p = MissionPlanner(make_spec())
-    p.start((100.0, 100.0, 100.0))
-    with pytest.raises(InputError, match="only valid at the end of a level"):
-        p.level_closed([], [], np.zeros((100, 100)), (0, 0, 0))
+    p.start((100.0, 100.0, 120.0))
+    d = Driver(make_spec(), one_block_world())
+    with pytest.raises(InputError, match="only valid at the end of a batch"):
+        p.batch_closed(d.closed(0), (0, 0, 0))
     with pytest.raises(InputError, match="already started"):
         p.start((0, 0, 0))
     while p.next_capture() is not None:
         p.captured()
-    with pytest.raises(InputError, match="0 or 1"):
-        p.level_closed([1], [2], np.zeros((100, 100)), (0, 0, 0))
+    with pytest.raises(InputError, match="the pipeline closed level 2, the batch flew level 1"):
+        p.batch_closed(d.closed(1), (0, 0, 0))
     with pytest.raises(InputError, match="outside"):
         p.explain(-1, 0)
 
 
-# ---- sensed obstacles, the descent budget, the summed-area sums -------------------------------
+# ---- sensed obstacles, the descent budget -----------------------------------------------------
 
 
 def test_sensed_obstacles_raise_the_map_for_transits_and_captures():
     spec = make_spec()
     p = MissionPlanner(spec)
-    p.start((100.0, 100.0, 100.0))
+    p.start((100.0, 100.0, 120.0))
     g = spec.grid
     # GIVEN a crane the prior does not know: sensed at 50 m in cell (50, 50) (x, y in [100, 102))
     crane = 50 * g.cols + 50
@@ -488,7 +560,7 @@ def test_sensed_obstacles_raise_the_map_for_transits_and_captures():
     i, j, _ = g.world_to_cell(cap.x, cap.y)
     assert p.sensed([int(i) * g.cols + int(j)], [cap.z - 5.0]) == 1
     nxt = p.next_capture()
-    assert nxt is not cap and p.stages[-1].record["skipped_unsafe"] == 1
+    assert nxt is not cap and p.records[-1]["skipped_unsafe"] == 1
     # a restored planner gets the same map back from raised_obstacles()
     meta, arrays = p.state_dict()
     q = MissionPlanner.from_state_dict(spec, meta, arrays)
@@ -520,20 +592,6 @@ def test_the_descent_is_commanded_only_when_the_budgets_cover_it():
     assert not p.update_totals(1e9, 1e12, 0.0) and p.state is State.LANDED
     with pytest.raises(InputError, match="only valid in state 'land'"):
         p.descent_fits(t, 0.0, 0.0, 40.0)
-
-
-def test_level_closed_errors_name_the_bad_value():
-    p = MissionPlanner(make_spec())
-    p.start((100.0, 100.0, 100.0))
-    while p.next_capture() is not None:
-        p.captured()
-    e = np.zeros((100, 100))
-    with pytest.raises(InputError, match=r"outcomes must be 0 or 1, got 2 for cell \(0, 5\)"):
-        p.level_closed([3, 5], [1, 2], e, (0, 0, 0))
-    with pytest.raises(InputError, match=r"cell \(1, 2\) \(flat 102\) got a second trial at level 1"):
-        p.level_closed([102, 102], [1, 1], e, (0, 0, 0))
-    with pytest.raises(InputError, match="cell index -4 is not a flat index"):
-        p.level_closed([-4], [1], e, (0, 0, 0))
 
 
 @settings(max_examples=20, deadline=None)

@@ -61,7 +61,8 @@ def plan_coverage(order: np.ndarray, required: np.ndarray, grid: Grid, half: tup
     within ``view_half`` (its footprint less a small edge), so cells hidden behind a tower get a view
     from its other side, or from a neighbouring capture. Each new point's cheapest
     insertion into the path so far is added to the estimated time; the first cell whose point would
-    exceed ``budget_s`` ends the level: it and every later, uncovered cell are cut.
+    exceed ``budget_s`` ends the level: it and every later, uncovered cell are cut (the first point
+    is always taken, so a batch always flies at least one capture).
 
     Parameters
     ----------
@@ -203,7 +204,8 @@ class _Planning:
 
     def add(self, pi: int, pj: int, seen: np.ndarray, budget_s: float) -> bool:
         """Insert the capture above (pi, pj) where it lengthens the open path least; False (and the
-        pending cells cut) when that would take the estimated time over ``budget_s``."""
+        pending cells cut) when that would take the estimated time over ``budget_s``. The first
+        capture is always taken: a batch's budget counts from where it starts."""
         p = np.array(self.grid.cell_centre(pi, pj), dtype=np.float64)
         t = np.asarray(self.tour)
         add_end = float(np.hypot(*(t[-1] - p)))
@@ -215,7 +217,7 @@ class _Planning:
         else:
             inc, insert_at = add_end, 1
         est = self.fixed + (self.length + inc) / self.speed_h + (len(self.chosen) + 1) * self.dwell_s
-        if est > budget_s:
+        if est > budget_s and self.chosen:
             self.budget_cut = self.pending.copy()
             return False
         self.tour.insert(insert_at, p)

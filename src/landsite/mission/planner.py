@@ -64,7 +64,7 @@ from landsite.mission.geometry import (
     site_cells,
     transit,
 )
-from landsite.mission.sites import block_all, window_sum
+from landsite.mission.sites import block_all, union_bounds, window_sum
 from landsite.mission.states import (
     END_STATES,
     LEVEL_STATES,
@@ -557,7 +557,7 @@ class MissionPlanner:
         blocks = block_all(alive, k) & ~self.rejected
         i0, j0 = np.nonzero(blocks)
         e = np.clip(self.exc, 1e-12, 1.0)
-        union = (1.0 - window_sum(1.0 - e, k))[i0, j0]
+        union = union_bounds(e, k)[i0, j0]
         log_pass = window_sum(np.log(e), k)[i0, j0]
         site_depth = self._block_min_depth(depth)[i0, j0].astype(np.int64)
         nxt = np.maximum(site_depth + 1, self.survey)
@@ -631,6 +631,8 @@ class MissionPlanner:
                               [Capture(site.x, site.y, h, s.confirm, "confirm")],
                               site=site)
         rec["site"] = site.as_dict()
+        rec["estimated_time_s"] = round(math.hypot(site.x - position[0], site.y - position[1]) / s.speed_h
+                                        + abs(float(position[2]) - h) / s.speed_v + s.dwell_s, 3)
         ii, jj = site.cells()
         self.batch.required = ii * s.grid.cols + jj
         return self._fire(Event.CONFIRM_NEXT, f"the best site, ({site.x:.1f}, {site.y:.1f}) m "
@@ -783,7 +785,7 @@ class MissionPlanner:
         s = self.spec
         ii, jj = site.cells()
         e = np.clip(self.exc[ii, jj], 0.0, 1.0)
-        union = float(1.0 - np.sum(1.0 - e))
+        union = float(union_bounds(e.reshape(site.k, site.k), site.k)[0, 0])
         prob = float(s.site_model.probability(union))
         judged = Site(site.i0, site.j0, site.k, site.x, site.y, prob, union, float(e.min()))
         self.records[-1]["site"] = judged.as_dict()
@@ -862,7 +864,9 @@ class MissionPlanner:
                 out.append(f"{what}"
                            f": probability {self.site.score:.4f}")
         if not out:
-            out.append(REASON_TEXT[Reason.OUTSIDE if self._dist[i, j] > self.radius else Reason.NONE])
+            never = s.survey_mask is not None and not s.survey_mask[i, j]
+            out.append(REASON_TEXT[Reason.OUTSIDE if self._dist[i, j] > self.radius else
+                                   Reason.PRIOR_TOO_LOW if never else Reason.NONE])
         out.append(f"now: Pr(K > {s.kappa:g}) = {self.exc[i, j]:.4f} (tau_feasible {s.tau_feasible:g}), "
                    f"deepest trial at level {int(self.depth[i, j]) + 1 if self.depth[i, j] >= 0 else 'none'}")
         return out

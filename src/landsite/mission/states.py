@@ -84,14 +84,13 @@ class Reason(enum.IntEnum):
     KEPT = 1            # still a candidate after the batch / in the declared site
     BELOW_TAU = 2       # Pr(K > kappa) below tau_feasible
     UNOBSERVED = 3      # planned, but no trial at this level: unknown, not "near its prior"
-    NO_BLOCK = 4        # feasible, but in no k x k block of candidate cells
-    BUDGET_CUT = 5      # ranked beyond what the batch's flight-time budget covers: left on the frontier
-    NO_VIEWPOINT = 6    # no capture point clear of the obstacles with a line of sight to it at this level
-    SITE_REJECTED = 7   # its site was confirmed but stayed below 1 - risk
-    LANDED_ON = 8       # part of the site landed on
-    PRIOR_TOO_LOW = 9   # not surveyed: even a success at the survey level would leave it below tau
-    LOW_GAIN = 10       # only captures that would see fewer than a site's k x k required cells see it
-    OUTSIDE = 11        # outside the search region (so far)
+    BUDGET_CUT = 4      # ranked beyond what the batch's flight-time budget covers: left on the frontier
+    NO_VIEWPOINT = 5    # no capture point clear of the obstacles with a line of sight to it at this level
+    SITE_REJECTED = 6   # its site was confirmed but stayed below 1 - risk
+    LANDED_ON = 7       # part of the site landed on
+    PRIOR_TOO_LOW = 8   # not surveyed: even a success at the survey level would leave it below tau
+    LOW_GAIN = 9       # only captures that would see fewer than a site's k x k required cells see it
+    OUTSIDE = 10        # outside the search region (so far)
 
 
 REASON_TEXT = {
@@ -99,7 +98,6 @@ REASON_TEXT = {
     Reason.KEPT: "kept",
     Reason.BELOW_TAU: "Pr(K > kappa) below tau_feasible",
     Reason.UNOBSERVED: "not observed at this level (unknown)",
-    Reason.NO_BLOCK: "in no k x k block of candidate cells",
     Reason.BUDGET_CUT: "ranked beyond the batch's flight-time budget: left on the frontier",
     Reason.NO_VIEWPOINT: "no capture point clear of the obstacles with a line of sight to it",
     Reason.SITE_REJECTED: "its site was confirmed but its probability stayed below 1 - risk",
