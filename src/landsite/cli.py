@@ -51,7 +51,7 @@ def _add_config(sub) -> None:
             print(f"configuration OK{f' ({args.config})' if args.config else ' (defaults)'}: a site is "
                   f"declared only when its touchdown is truly safe with probability >= "
                   f"{1 - cfg.mission.risk:g} (mission.risk {cfg.mission.risk:g}: at most "
-                  f"{cfg.mission.risk * 100:g} unsafe touchdowns in 100 declared); the best reachable "
+                  f"{cfg.mission.risk * 100:g} in 100 declared touchdowns unsafe); the best reachable "
                   f"site, {reach.best.label}, reaches {reach.best.best_site_probability:.4f}")
         return 0
 
@@ -522,7 +522,8 @@ def _add_fly(sub) -> None:
                               + (f"{info.get('required')} cells of {info.get('candidates')} candidate sites, "
                                  if info.get("kind") != "confirm" else "")
                               + f"{info.get('captures')} captures"
-                              + (f", planned {info['estimated_time_s']:.0f} s of {info['budget_s']:.0f} s"
+                              + (f", planned {info['estimated_time_s']:.0f} s"
+                                 + (f" of {info['budget_s']:.0f} s" if "budget_s" in info else "")
                                  if "estimated_time_s" in info else "")
                               + (f", {info['budget_cut']} cut by the budget" if info.get("budget_cut")
                                  else ""))

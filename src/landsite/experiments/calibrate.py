@@ -46,8 +46,9 @@ from landsite.experiments.sensor_fit import (
 )
 from landsite.labels import BY_ID, BY_NAME, LABELS
 
-#: The default sensor groups: pavement (sidewalk and plaza) and grass.
-GROUPS = {"pavement": ("sidewalk", "plaza"), "grass": ("grass",)}
+#: The default sensor groups: one per landable label (sidewalk and plaza pooled as pavement fit their
+#: success frequencies worse: the plaza's trials succeed more often than the sidewalk's).
+GROUPS = {"sidewalk": ("sidewalk",), "plaza": ("plaza",), "grass": ("grass",)}
 #: Fewest sites (by weight) a bin of U needs to give a knot of the site model.
 MIN_SITES = 200
 #: Edges of the bins of U whose safe frequencies become the site model's knots.
@@ -248,6 +249,7 @@ def site_knots(u: np.ndarray, safe: np.ndarray, k: int, edges=U_EDGES, min_sites
     if u.shape != w.shape or u.ndim != 1 or not u.size:
         raise InputError(f"site_knots needs equal (n,) union bounds and safe weights, got {u.shape}, "
                          f"{w.shape}")
+    lowest = float(1 - k * k)  # every cell of the site surely unsafe
     idx = np.digitize(u, edges[1:-1])
     counts = np.bincount(idx, minlength=len(edges) - 1)
     groups: list[list[int]] = []
@@ -263,16 +265,17 @@ def site_knots(u: np.ndarray, safe: np.ndarray, k: int, edges=U_EDGES, min_sites
     bins = []
     for grp in groups:
         m = np.isin(idx, grp)
-        n, k = float(m.sum()), float(w[m].sum())
-        bins.append(SiteBin(float(edges[grp[0]]), float(edges[grp[-1] + 1]), float(u[m].mean()), n, k,
-                            _lower(k, n), float(stats.beta.ppf(0.95, k + 1, n - k)) if k < n else 1.0))
+        n, safe_n = float(m.sum()), float(w[m].sum())
+        upper = float(stats.beta.ppf(0.95, safe_n + 1, n - safe_n)) if safe_n < n else 1.0
+        bins.append(SiteBin(float(edges[grp[0]]), float(edges[grp[-1] + 1]), float(u[m].mean()), n, safe_n,
+                            _lower(safe_n, n), upper))
     freq = _isotonic(np.array([b.frequency for b in bins]), np.array([b.sites for b in bins]))
     knots, last = [], 0.0
     for b, f in zip(bins, freq, strict=True):
         last = max(last, _lower(f * b.sites, b.sites))
         knots.append([round(b.mean_u, 6), round(last, 6)])
-    if knots[0][0] > 1.0 - k * k:
-        knots.insert(0, [float(1 - k * k), 0.0])
+    if knots[0][0] > lowest:
+        knots.insert(0, [lowest, 0.0])
     return bins, knots
 
 

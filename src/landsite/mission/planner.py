@@ -431,10 +431,12 @@ class MissionPlanner:
         return float(win[mask].max(initial=0.0)) <= z - s.transit_margin
 
     def captured(self) -> None:
-        """The current capture was taken."""
-        if self.next_capture() is None:
+        """The capture :meth:`next_capture` returned was taken (even if what the frame sensed has
+        since made its point unclear: the next call skips only the captures still to come)."""
+        b = self.batch
+        if self.done or b is None or b.cursor >= len(b.captures):
             raise InputError("no capture is pending")
-        self.batch.cursor += 1
+        b.cursor += 1
 
     def transit(self, a, b) -> list[np.ndarray]:
         """Waypoints from ``a`` to ``b`` (each (3,) m) above the obstacle map (:func:`transit`)."""
