@@ -33,7 +33,7 @@ import numpy as np
 from scipy import stats
 
 from landsite.errors import InputError
-from landsite.experiments.calibration import SITE_LABELS, TOUCHDOWN_OFFSETS, SiteTable, ViewTable
+from landsite.experiments.calibration import GROUPS, SITE_LABELS, TOUCHDOWN_OFFSETS, SiteTable, ViewTable
 from landsite.experiments.sensor_fit import (
     PRIOR_CONCENTRATION,
     Histories,
@@ -46,9 +46,6 @@ from landsite.experiments.sensor_fit import (
 )
 from landsite.labels import BY_ID, BY_NAME, LABELS
 
-#: The default sensor groups: one per landable label (sidewalk and plaza pooled as pavement fit their
-#: success frequencies worse: the plaza's trials succeed more often than the sidewalk's).
-GROUPS = {"sidewalk": ("sidewalk",), "plaza": ("plaza",), "grass": ("grass",)}
 #: Fewest sites (by weight) a bin of U needs to give a knot of the site model.
 MIN_SITES = 200
 #: Edges of the bins of U whose safe frequencies become the site model's knots.
@@ -389,7 +386,7 @@ def run_calibration(cfg, sensor: str, seeds, out, *, region_m: float = 240.0, co
 
     from landsite.experiments.calibration import SEED_START, collect_city, load_city, save_city
     from landsite.files import atomic_path, output_dir
-    from landsite.sim.embedded import EmbeddedSimulator
+    from landsite.world.city import city_grid
 
     seeds = [int(s) for s in seeds]
     bad = [s for s in seeds if not SEED_START <= s < SEED_START + 50000]
@@ -428,7 +425,7 @@ def run_calibration(cfg, sensor: str, seeds, out, *, region_m: float = 240.0, co
             views.append(v)
             sites.append(s)
         report("fit", {"cities": len(seeds)})
-        grid = EmbeddedSimulator(cfg, seeds[0]).grid
+        grid = city_grid(cfg).coarsen(cfg.grid.cell_size)[0]  # the belief grid of every city
         weights = None
         if sensor == "bisenet":
             from landsite.segmentation.bisenet import SHIPPED_WEIGHTS, read_sidecar
@@ -468,3 +465,27 @@ def write_calibration(cal: Calibration, views: ViewTable, out, command: str) -> 
         save_figure(plot_altitude_curve(prov), tmp / "altitude_curve.png")
         save_figure(plot_site_model(prov), tmp / "site_model.png")
     return {name: out / name for name in CALIBRATION_FILES}
+
+
+def config_fit(cfg) -> SensorFit:
+    """The sensor model and priors a configuration flies with, as a :class:`SensorFit` over its flown
+    levels (:func:`landsite.levels.levels_of`): one group per ``[sensing.groups]`` entry, the
+    ``[sensing]`` rates for the site labels in none (group ``"default"``), and Pr(safe) of every label
+    the mean of its prior Beta. Used to check a shipped calibration against fresh trials."""
+    from landsite.levels import levels_of
+    from landsite.prior import prior_table
+
+    levels = levels_of(cfg)
+    groups = {name: tuple(g.labels) for name, g in cfg.sensing.groups.items()}
+    rest = tuple(n for n in SITE_LABELS if not any(n in g for g in groups.values()))
+    if rest:
+        groups["default"] = rest
+    fit = SensorFit(tuple(lv.altitude for lv in levels), groups, {}, {}, {}, 0.0, 0)
+    for name, members in groups.items():
+        rates = [lv.rates_of(members[0]) for lv in levels]
+        fit.hit[name] = np.array([r.hit for r in rates])
+        fit.false_alarm[name] = np.array([r.false_alarm for r in rates])
+        fit.theta[name] = np.array([r.theta for r in rates])
+    for name, (a, b) in prior_table(cfg.prior.table).items():
+        fit.prior_safe[name] = a / (a + b)
+    return fit

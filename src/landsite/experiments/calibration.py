@@ -42,6 +42,11 @@ TOUCHDOWN_OFFSETS = np.array([(dx, dy) for dy in (-2.0, -1.0, 0.0, 1.0, 2.0)
                               for dx in (-2.0, -1.0, 0.0, 1.0, 2.0)])
 #: Prior labels of the cells a site may be made of (the planner never considers others).
 SITE_LABELS = ("sidewalk", "plaza", "grass")
+#: Groups of prior labels that share a sensor model: the groups the calibration fits (each site label
+#: alone, as the likelihood-ratio test asks) and whose trial rates are compared (:func:`trial_rates`).
+#: (Sidewalk and plaza pooled as pavement fit their success frequencies worse: the plaza's trials
+#: succeed more often than the sidewalk's.)
+GROUPS: dict[str, tuple[str, ...]] = {name: (name,) for name in SITE_LABELS}
 
 
 @dataclass(frozen=True)
@@ -109,6 +114,94 @@ class ViewTable:
         """The rows that are trials: each cell's best view at each level."""
         keep = self.columns["best"]
         return ViewTable({k: v[keep] for k, v in self.columns.items()}, self.altitudes)
+
+
+@dataclass(frozen=True)
+class TrialRates:
+    """A sensor's trial counts per prior-label group and level, split by the cells' surface truth.
+
+    Attributes
+    ----------
+    groups : tuple of str
+        Group names (rows), e.g. the keys of :data:`GROUPS`.
+    altitudes : tuple of float
+        The levels (m, columns).
+    safe, safe_successes : (G, L) int64
+        Trials on cells whose surface was truly safe, and how many of them succeeded.
+    unsafe, unsafe_successes : (G, L) int64
+        The same on cells whose surface was not.
+    """
+
+    groups: tuple[str, ...]
+    altitudes: tuple[float, ...]
+    safe: np.ndarray
+    safe_successes: np.ndarray
+    unsafe: np.ndarray
+    unsafe_successes: np.ndarray
+
+    @property
+    def hit(self) -> np.ndarray:
+        """(G, L) share of trials that succeed on truly safe cells (NaN where there are none)."""
+        return _share(self.safe_successes, self.safe)
+
+    @property
+    def false_alarm(self) -> np.ndarray:
+        """(G, L) share of trials that succeed on cells that are not safe (NaN where there are none)."""
+        return _share(self.unsafe_successes, self.unsafe)
+
+    def standard_errors(self) -> tuple[np.ndarray, np.ndarray]:
+        """(G, L) binomial standard errors of :attr:`hit` and :attr:`false_alarm` (trials taken as
+        independent, which neighbouring cells of one city are not: a lower bound)."""
+        hit, fa = self.hit, self.false_alarm
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.sqrt(hit * (1 - hit) / self.safe), np.sqrt(fa * (1 - fa) / self.unsafe)
+
+
+def _share(k: np.ndarray, n: np.ndarray) -> np.ndarray:
+    return np.divide(k, n, out=np.full(n.shape, np.nan), where=n > 0)
+
+
+def trial_rates(views: ViewTable, groups: dict[str, tuple[str, ...]] | None = None) -> TrialRates:
+    """Per level and prior-label group, the hit and false-alarm rates of the trials of ``views``.
+
+    Of each cell's trial (its best view at a level, :meth:`ViewTable.trials`) on cells whose prior
+    label is in the group: hit = the share that succeed among cells whose surface is truly safe
+    (``surface``), false alarm = the share that succeed among the others. The one definition of the
+    rates the oracle is fitted to (:mod:`landsite.segmentation.oracle`).
+
+    Parameters
+    ----------
+    views : ViewTable
+    groups : dict of str -> tuple of label names, optional
+        Default :data:`GROUPS`.
+
+    >>> cols = {k: np.zeros(4, d) for k, d in VIEW_FIELDS.items()}
+    >>> cols["prior_label"][:] = 3                          # sidewalk
+    >>> cols["surface"][:] = [True, True, False, False]
+    >>> cols["outcome"][:] = [True, False, True, False]
+    >>> cols["best"][:] = [True, True, True, False]         # the last view is not a trial
+    >>> r = trial_rates(ViewTable(cols, (40.0,)))
+    >>> r.hit[0].tolist(), r.false_alarm[0].tolist(), r.unsafe[0].tolist()
+    ([0.5], [1.0], [1])
+    """
+    from landsite.labels import BY_NAME
+
+    groups = GROUPS if groups is None else groups
+    if not groups:
+        raise InputError("trial_rates needs at least one group of prior labels")
+    unknown = sorted({n for names in groups.values() for n in names} - set(BY_NAME))
+    if unknown:
+        raise InputError(f"rate groups name unknown labels {unknown!r}")
+    t = views.trials()
+    levels = len(views.altitudes)
+    out = np.zeros((4, len(groups), levels), dtype=np.int64)
+    for g, names in enumerate(groups.values()):
+        mine = np.isin(t["prior_label"], [BY_NAME[n].id for n in names])
+        for k, part in enumerate((mine & t["surface"], mine & ~t["surface"])):
+            lv = t["level"][part].astype(np.int64)
+            out[2 * k, g] = np.bincount(lv, minlength=levels)
+            out[2 * k + 1, g] = np.bincount(lv, weights=t["outcome"][part], minlength=levels)
+    return TrialRates(tuple(groups), views.altitudes, *out)
 
 
 def lattice(region: tuple[float, float, float, float], spacing: tuple[float, float]) -> np.ndarray:

@@ -414,9 +414,35 @@ def success_by_level(h: Histories, fitted: SensorFit | None = None) -> dict[str,
     return out
 
 
-def _predicted(h: Histories, fitted: SensorFit, names) -> np.ndarray:
+def success_given_truth(h: Histories, fitted: SensorFit) -> dict[str, np.ndarray]:
+    """Per label, the success frequency at each level on truly safe and on unsafe cells, observed and
+    as the model predicts it: Pr(success at level n | the cell's truth and earlier trials), which is
+    hit (false alarm) blended with the earlier trials' success rate by theta. Unlike
+    :func:`success_by_level` this tests the sensor model alone, whatever a city's share of safe cells.
+
+    Returns label name -> (2, L, 3) array: [safe, unsafe] x level x (observed, predicted, trials).
+    """
+    names = np.array([BY_ID[int(i)].name for i in h.labels])
+    levels = h.outcomes.shape[1]
+    out = {}
+    branch = [_predicted(h, fitted, names, truth) for truth in (True, False)]
+    for nm in sorted(set(names.tolist()), key=lambda s: BY_NAME[s].id):
+        sel = names == nm
+        rows = []
+        for weight, pred in zip((h.safe, h.unsafe), branch, strict=True):
+            w = weight[sel][:, None] * (h.outcomes[sel] >= 0)
+            total = w.sum(axis=0)
+            ratio = {"out": np.full(levels, np.nan), "where": total > 0}
+            rows.append(np.column_stack([np.divide((w * (h.outcomes[sel] == 1)).sum(axis=0), total, **ratio),
+                                         np.divide((w * pred[sel]).sum(axis=0), total, **ratio), total]))
+        out[nm] = np.stack(rows)
+    return out
+
+
+def _predicted(h: Histories, fitted: SensorFit, names, truth: bool | None = None) -> np.ndarray:
     """(P, L): the model's one-step-ahead success probability of each pattern's trial at each level,
-    mixing the safe and unsafe branches by the posterior after the earlier trials."""
+    on the safe (``truth`` True) or unsafe branch, or (None) mixing the two by the posterior after the
+    earlier trials."""
     p, levels = h.outcomes.shape
     d, f, t = fitted.rates_of(list(names))
     pi = np.array([fitted.prior_safe[nm] for nm in names])
@@ -424,8 +450,11 @@ def _predicted(h: Histories, fitted: SensorFit, names) -> np.ndarray:
     for lv in range(levels):
         past = h.outcomes.copy()
         past[:, lv:] = -1
-        log1, log0 = class_likelihoods(past, d, f, t)
-        post = special.expit(np.log(pi) - np.log1p(-pi) + log1 - log0)
+        if truth is None:
+            log1, log0 = class_likelihoods(past, d, f, t)
+            post = special.expit(np.log(pi) - np.log1p(-pi) + log1 - log0)
+        else:
+            post = np.full(p, float(truth))
         seen_before = past >= 0
         n = seen_before.sum(axis=1)
         s = (past == 1).sum(axis=1)
