@@ -82,9 +82,10 @@ def test_config_is_immutable_and_replace_validates():
 @pytest.mark.parametrize(("overrides", "message"), [
     ({"city": {"size_m": "300"}}, "city.size_m = '300' is a string; it must be a number (m): write the "
                                   "number without quotes"),
-    ({"mission": {"hover_check": "yes"}}, "mission.hover_check = 'yes' is a string; it must be true or "
-                                          "false: write true or false, without quotes"),
-    ({"mission": {"hover_check": 1}}, "mission.hover_check = 1 is a whole number; it must be true or false"),
+    ({"flight": {"navigation_noise": "yes"}}, "flight.navigation_noise = 'yes' is a string; it must be true "
+                                              "or false: write true or false, without quotes"),
+    ({"flight": {"navigation_noise": 1}}, "flight.navigation_noise = 1 is a whole number; it must be true or "
+                                          "false"),
     ({"camera": {"width": 640.5}}, "camera.width = 640.5 is a number; it must be a whole number (px)"),
     ({"sensing": {"theta": "0.3"}}, "sensing.theta = '0.3' is a string; it must be a number or a list"),
     ({"mission": {"levels": [200.0, "40"]}}, "mission.levels.1 = '40' is a string; it must be a number (m)"),

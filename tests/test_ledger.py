@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from landsite.belief import BeliefGrid
-from landsite.config import ConfigError, SensingConfig, load_config
+from landsite.config import ConfigError, MissionConfig, SensingConfig, load_config
 from landsite.errors import FileFormatError, InputError
 from landsite.grid import Grid
 from landsite.labels import NUM_CLASSES, label_id
@@ -191,7 +191,8 @@ def test_bad_levels_and_parameters():
 
 
 THREE = {"mission": {"levels": [100.0, 60.0, 30.0], "level_budget_s": [100.0]},
-         "sensing": {"hit": [0.9, 0.95, 0.97]}}
+         "sensing": {"theta": 0.3, "hit": [0.9, 0.95, 0.97], "false_alarm": 0.1,
+                     "groups": {"grass": {"labels": ["grass"], "hit": 0.8}}}}
 
 
 def test_from_config_broadcasts_and_honours_the_belief_model():
@@ -200,19 +201,40 @@ def test_from_config_broadcasts_and_honours_the_belief_model():
     assert ledger.altitudes == (100.0, 60.0, 30.0)
     levels = levels_of(cfg)
     assert [lv.rates.hit for lv in levels] == [0.9, 0.95, 0.97]
-    assert {lv.rates.theta for lv in levels} == {SensingConfig().theta} and SensingConfig().theta > 0
+    # a single number serves every level, for the labels in no group and for a group's missing rates
+    assert [(lv.rates.theta, lv.rates.false_alarm) for lv in levels] == [(0.3, 0.1)] * 3
+    assert [lv.rates_of("grass") for lv in levels] == [Rates(0.3, 0.8, 0.1)] * 3
+    assert [lv.rates_of("sidewalk") for lv in levels] == [lv.rates for lv in levels]
     assert ledger.tolerance == cfg.sensing.level_tolerance and ledger.rho == cfg.sensing.rho
     # the binomial belief is the paper's conjugate update: independent, error-free trials at every level
     binomial = load_config(overrides={**THREE, "mission": {**THREE["mission"], "belief": "binomial"}})
     assert [(lv.rates.theta, lv.rates.hit, lv.rates.false_alarm) for lv in levels_of(binomial)] == [
         (0.0, 1.0, 0.0)] * 3
+    assert {lv.rates_of("grass") for lv in levels_of(binomial)} == {Rates(0.0, 1.0, 0.0)}
+
+
+def test_the_shipped_sensor_model_has_one_rate_per_default_level():
+    # GIVEN the defaults WHEN the levels are built THEN each level has its own calibrated rates
+    levels = levels_of(load_config())
+    assert len(levels) == len(SensingConfig().theta) == len(MissionConfig().levels)
+    assert [lv.rates.hit for lv in levels] == SensingConfig().hit
+    # GIVEN other levels but the default rates WHEN loaded THEN the error names the values and says why
+    with pytest.raises(ConfigError) as exc:
+        load_config(overrides={"mission": {"levels": [40.0, 10.0]}})
+    msg = str(exc.value)
+    assert "sensing.theta has 6 entries but the mission has 2 levels" in msg
+    assert f"sensing.theta = [{', '.join(f'{v:g}' for v in SensingConfig().theta)}]" in msg
+    assert "mission.levels = [40, 10]" in msg
+    assert "calibrated one per level for the default mission.levels" in msg and "landsite calibrate" in msg
 
 
 @pytest.mark.parametrize(("overrides", "message"), [
     ({"sensing": {"hit": [0.9, 0.95]}}, "sensing.hit has 2 entries but the mission has 6 levels"),
     ({"sensing": {"false_alarm": [0.1, 1.0]}}, "sensing.false_alarm value 1.0 is out of range"),
     ({"sensing": {"hit": 0.3, "false_alarm": 0.4}}, "sensing.false_alarm = 0.4 must be below sensing.hit"),
-    ({"sensing": {"level_tolerance": 20.0}}, "150 m and 110 m are not more than twice sensing.level_tol"),
+    ({"sensing": {"groups": {"grass": {"labels": ["grass"], "hit": [0.9, 0.95]}}}},
+     "sensing.groups.grass.hit has 2 entries but the mission has 6 levels"),
+    ({"sensing": {"level_tolerance": 20.0}}, "120 m and 100 m are not more than twice sensing.level_tol"),
 ])
 def test_sensor_model_errors_are_caught_when_the_configuration_loads(overrides, message):
     with pytest.raises(ConfigError, match=message):

@@ -252,7 +252,8 @@ def test_a_capture_is_a_set_replaced_whole_or_kept(small, small_city, tmp_path, 
     ("[camera]\nwidth = 640\n".encode("utf-16"), "is not UTF-8 text"),
     (b"\x89PNG\r\n\x1a\n\x00\x00\x00", "is not UTF-8 text"),
     (b"[city]\nsize_m = \"300\"\n", "city.size_m = '300' is a string; it must be a number (m)"),
-    (b"[mission]\nhover_check = \"yes\"\n", "mission.hover_check = 'yes' is a string; it must be true"),
+    (b"[flight]\nnavigation_noise = \"yes\"\n",
+     "flight.navigation_noise = 'yes' is a string; it must be true"),
     (None, "is a directory, not a TOML file"),
 ])
 def test_a_bad_config_file_is_one_line_and_exit_2(tmp_path, capsys, content, message):

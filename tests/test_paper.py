@@ -12,13 +12,14 @@ import numpy as np
 import pytest
 
 from landsite.cli import main
-from landsite.config import load_config
+from landsite.config import load_config, replace
 from landsite.errors import GeometryError, InputError
 from landsite.experiments import paper
 from landsite.grid import Grid
 from landsite.labels import label_id
 from landsite.levels import Level, Rates
 from landsite.mission.planner import CAPTURE_YAW
+from landsite.prior import default_prior_table
 from landsite.segmentation.oracle import OracleSegmenter
 from landsite.sim.embedded import EmbeddedSimulator
 from landsite.world.canvas import OBJECT_KIND
@@ -217,9 +218,12 @@ def half_and_half() -> City:
 
 
 def test_single_altitude_updates_each_cell_once_the_right_way(tmp_path):
-    # GIVEN plaza (prior 0.60) beside buildings (prior 0.06), flown at 50 m with overlapping frames
-    sim = world_sim(half_and_half())
-    res = paper.single_altitude(EXACT, sim, OracleSegmenter(sim, EXACT, seed=3), altitude=50.0,
+    # GIVEN the paper's priors (not the shipped calibration's): plaza Beta(2.5, 2) (Pr(K > 0.5) 0.60)
+    # beside buildings (0.06), flown at 50 m with overlapping frames
+    cfg = replace(EXACT, prior={"table": default_prior_table()})
+    assert cfg.prior.table["plaza"] == (2.5, 2.0)
+    sim = world_sim(half_and_half(), cfg)
+    res = paper.single_altitude(cfg, sim, OracleSegmenter(sim, cfg, seed=3), altitude=50.0,
                                 area_m=100.0, sensor="oracle")
     st = res.stats
     # THEN the frames overlap, yet every cell seen was updated exactly once

@@ -46,9 +46,15 @@ class WorldSegmenter:
         return (np.arange(NUM_CLASSES)[:, None, None] == lab[None]).astype(np.float32)
 
 
-def config(levels=(40.0, 10.0), belief: str = "gbd"):
+#: The sensor model of these tests, one for every level and label (the shipped calibration has one
+#: per default level, and its own groups): the tests are about the pipeline's arithmetic.
+RATES = {"theta": 0.3, "hit": 0.95, "false_alarm": 0.1}
+
+
+def config(levels=(40.0, 10.0), belief: str = "gbd", groups=None):
     return load_config(overrides={"mission": {"levels": list(levels), "level_budget_s": [100.0],
-                                              "belief": belief}})
+                                              "belief": belief},
+                                  "sensing": {**RATES, "groups": groups or {}}})
 
 
 PRIOR = np.full(GRID.shape, SIDEWALK)  # the prior label of every cell
@@ -84,13 +90,19 @@ def test_a_descent_gives_one_trial_per_level_and_reports_what_changed():
     assert np.array_equal(np.flatnonzero(belief.trial_counts().reshape(-1)), u3.closed.trials.cells)
     assert set(u3.closed.trials.frame_ids.tolist()) <= {0, 1}
     # the exceedance handed over is the belief after the trials
-    assert np.array_equal(u3.closed.exceedance, belief.exceedance(load_config().mission.kappa))
+    assert np.array_equal(u3.closed.exceedance, belief.exceedance(config().mission.kappa))
+    # ... with the level's rates: a success from Beta(2, 2), then the second level's dependent trial
+    assert u3.closed.exceedance.reshape(-1)[CELL + 2] == pytest.approx(
+        posterior(2, 2, [1], 0.0, RATES["hit"], RATES["false_alarm"]).exceedance(0.5))
     closed = pipe.close_level()
     trials = closed.trials
     assert closed.level == trials.level == 1 and CELL in trials.cells
     hist = belief.history.reshape(-1, 2)
     assert hist[CELL].tolist() == [0, 0]  # the half-covered cell fails at both levels
     assert hist[CELL + 2].tolist() == [1, 1]  # its clean neighbour succeeds at both
+    r = [RATES[k] for k in ("theta", "hit", "false_alarm")]
+    assert closed.exceedance.reshape(-1)[CELL + 2] == pytest.approx(
+        posterior(2, 2, [1, 1], [0.0, r[0]], r[1], r[2]).exceedance(0.5))
     assert pipe.timings["belief"] > 0 and pipe.timings["count"] > 0
 
 
@@ -155,8 +167,10 @@ def test_pose_outside_the_grid_and_no_valid_depth():
 def test_from_config_is_the_one_construction_path_and_honours_the_belief_model():
     gbd, _, _ = make()
     binomial, _, belief = make(belief_model="binomial")
-    theta = load_config().sensing.theta
+    theta = config().sensing.theta
     assert [lv.rates.theta for lv in gbd.levels] == [theta, theta] and theta > 0
+    assert [(lv.rates.hit, lv.rates.false_alarm) for lv in gbd.levels] == [
+        (RATES["hit"], RATES["false_alarm"])] * 2
     assert [(lv.rates.theta, lv.rates.hit, lv.rates.false_alarm) for lv in binomial.levels] == [(0, 1, 0)] * 2
     assert binomial.ledger.altitudes == (40.0, 10.0)
     # a saved ledger is taken as it is, if it has the configuration's grid and levels
@@ -170,9 +184,7 @@ def test_from_config_is_the_one_construction_path_and_honours_the_belief_model()
 
 def test_each_cell_gets_the_rates_of_its_prior_label_group():
     # GIVEN grass with its own (poor) sensor model and pavement with the default one
-    cfg = load_config(overrides={"mission": {"levels": [40.0, 10.0], "level_budget_s": [100.0]},
-                                 "sensing": {"groups": {"lawn": {"labels": ["grass"], "hit": 0.6,
-                                                                 "false_alarm": 0.4}}}})
+    cfg = config(groups={"lawn": {"labels": ["grass"], "hit": 0.6, "false_alarm": 0.4}})
     prior = PRIOR.copy()
     prior[:, 51:] = label_id("grass")  # the prior map: grass east of x = 102 m
     belief = BeliefGrid(np.full(GRID.shape, 2.0), np.full(GRID.shape, 2.0), n_max=2)
@@ -200,3 +212,30 @@ def test_check_judges_cells_with_the_ledger_rules_and_records_nothing():
     # the counts carry the sensed surface height of each cell: the flat ground, z = 0
     z = upd.counts.surface_z
     assert np.allclose(z, 0.0, atol=1e-9) and len(z) == len(upd.counts) and pipe.min_points == 3
+
+
+def test_close_level_of_a_batch_with_no_view_or_another_level_open():
+    pipe, _, belief = make()
+    before = belief.exceedance(config().mission.kappa)
+    # GIVEN a batch at level 2 that gave no view (no frame) WHEN it closes THEN no trials, of level 2,
+    # and the belief's exceedance as it is
+    empty = pipe.close_level(1)
+    assert empty.level == empty.trials.level == 1 and empty.trials.altitude == 10.0
+    assert len(empty.trials) == 0 and len(empty.trials.outcomes) == 0
+    assert np.array_equal(empty.exceedance, before) and empty.exceedance.shape == GRID.shape
+    assert pipe.ledger.open_level is None and pipe.ledger.records == () and belief.trial_counts().sum() == 0
+    # a frame between the levels opens none: the batch still closes empty
+    assert pipe.process(nadir(101.0, 101.0, 25.0, 0)).level is None
+    assert pipe.close_level(0).level == 0 and len(pipe.close_level(0).trials) == 0
+    # GIVEN level 1 open WHEN a level-2 batch closes THEN an error naming both, and nothing changes
+    pipe.process(nadir(101.0, 101.0, 40.0, 1))
+    with pytest.raises(InputError, match=r"level 1 \(40 m\) is open, not level 2 \(10 m\)"):
+        pipe.close_level(1)
+    assert pipe.ledger.open_level == 0 and belief.trial_counts().sum() == 0
+    with pytest.raises(InputError, match="level must be an index in 0..1, got 2"):
+        pipe.close_level(2)
+    # the open level's own batch closes it, with its trials applied
+    closed = pipe.close_level(0)
+    assert closed.level == 0 and CELL in closed.trials.cells and pipe.ledger.open_level is None
+    assert belief.trial_counts().sum() == len(closed.trials) > 0
+    assert not np.array_equal(closed.exceedance, before)

@@ -339,7 +339,12 @@ def test_cli_prior_on_the_example_raster(tmp_path, capsys):
             assert (src.height, src.width) == grid.shape
         layers[name], g = read_raster(out / f"{name}.tif")
         assert g == grid
-    alpha, beta, obstacles = prior_layers(labels, np.load(DATA / "example_heights.npy"))
+    # the layers are those of the configuration's prior table: by default the shipped calibration's
+    table = prior_table(load_config().prior.table)
+    assert table["sidewalk"] != default_prior_table()["sidewalk"]
+    alpha, beta, obstacles = prior_layers(labels, np.load(DATA / "example_heights.npy"), table)
+    sidewalk = labels == label_id("sidewalk")
+    assert sidewalk.any() and np.all(layers["alpha"][sidewalk] == table["sidewalk"][0])
     np.testing.assert_array_equal(layers["alpha"], alpha)
     np.testing.assert_array_equal(layers["beta"], beta)
     np.testing.assert_array_equal(layers["obstacles"], obstacles)
@@ -352,6 +357,11 @@ def test_cli_prior_on_the_example_raster(tmp_path, capsys):
     assert f"{share:.1%}" in text
     n_sidewalk = int(np.sum(labels == label_id("sidewalk")))
     assert any(line.split()[:2] == ["sidewalk", str(n_sidewalk)] for line in text.splitlines())
+    # one column each for label, cells, share, alpha, beta and Pr(K > kappa), however small alpha is
+    rows = {line.split()[0]: line.split() for line in text.splitlines() if line.split()}
+    for name in ("sidewalk", "building"):
+        a, b = table[name]
+        assert len(rows[name]) == 6 and [float(v) for v in rows[name][3:5]] == pytest.approx([a, b], rel=1e-5)
 
 
 def test_cli_prior_with_config_override_and_geotiff_input(tmp_path):

@@ -8,6 +8,7 @@ city, one mission per variant, and write the evaluation's plots).
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -18,6 +19,8 @@ from landsite.errors import ConfigError, InputError
 from landsite.experiments import robustness as rb
 from landsite.grid import Grid
 from landsite.labels import label_id
+from landsite.mission.reachability import reachability
+from landsite.prior import prior_table
 from landsite.world.city import City, generate_city
 from landsite.world.prior_map import (
     generalise_labels,
@@ -181,7 +184,10 @@ def test_doubled_navigation_noise_needs_a_wider_margin_and_the_variant_gives_it(
     need = required_clearance_margin(vcfg.flight, vcfg.mission)
     assert vcfg.flight.gnss_sigma == 2.0 and vcfg.flight.attitude_sigma_deg == pytest.approx(0.6)
     assert need - 1e-9 <= vcfg.mission.clearance_margin < need + 0.01
-    assert notes and "raised from 2.2 m to 4.09 m" in notes[0]
+    # 2 sigma at the 25 m confirm level: 2 hypot(2 m, 25 m tan 0.6 deg) = 4.034 m, rounded up to the cm
+    assert vcfg.mission.levels[-1] == 25.0
+    assert need == pytest.approx(2.0 * math.hypot(2.0, 25.0 * math.tan(math.radians(0.6))))
+    assert notes and "raised from 2.2 m to 4.04 m" in notes[0]
     # without navigation noise nothing needs raising, and the note says the variant is void
     quiet, notes = rb.variant_config("nav-noise-x2", replace(cfg, flight={"navigation_noise": False}))
     assert quiet.mission.clearance_margin == cfg.mission.clearance_margin and "off" in notes[0]
@@ -242,18 +248,29 @@ def test_robustness_writes_one_row_per_variant_and_strategy(tmp_path):
 
 
 def test_a_variant_the_configuration_refuses_is_reported_not_flown(tmp_path):
-    # GIVEN the descent: doubled navigation noise needs a 4.09 m margin, so 5 x 5-cell sites, whose
-    # union-bound score cannot reach the default tau_land
-    cfg = load_config(overrides={"city": {"size_m": 200.0}})
+    # GIVEN the descent: doubled navigation noise needs a 4.04 m margin, so 5 x 5-cell sites instead of
+    # 3 x 3, whose best probability of a safe touchdown is lower; and a risk between the two
+    base = load_config(overrides={"city": {"size_m": 200.0}})
+    best = {}
+    for name in ("baseline", "nav-noise-x2"):
+        vcfg = rb.variant_config(name, base)[0]
+        best[name] = reachability(vcfg, prior_table(vcfg.prior.table)).best.best_site_probability
+    wide, narrow = best["nav-noise-x2"], best["baseline"]
+    assert wide < narrow
+    risk = round(1.0 - (wide + narrow) / 2.0, 6)
+    assert wide < 1.0 - risk < narrow
+    cfg = replace(base, mission={"risk": risk})
     plans, notes, refused = rb.plan_variants(cfg, ["baseline", "nav-noise-x2"], "ours", 1, 0, "oracle")
-    # THEN the variant is refused with the reason, its margin note kept, and the baseline planned
+    # THEN the variant is refused by the reachability check, with the reason, its margin note kept,
+    # and the baseline planned
     assert set(plans) == {"baseline"} and set(refused) == {"nav-noise-x2"}
-    assert "tau_land = 0.25 is unreachable" in refused["nav-noise-x2"] and "5 x 5" in refused["nav-noise-x2"]
+    assert f"mission.risk = {risk:g} cannot be met" in refused["nav-noise-x2"]
+    assert "5 x 5" in refused["nav-noise-x2"]
     assert "raised from 2.2 m" in notes["nav-noise-x2"][0]
     # and when every variant is refused, nothing is planned: the refusal is raised
-    with pytest.raises(ConfigError, match="unreachable"):
+    with pytest.raises(ConfigError, match="cannot be met"):
         rb.plan_variants(cfg, ["nav-noise-x2"], "ours", 1, 0, "oracle")
-    with pytest.raises(ConfigError, match="unreachable"):
+    with pytest.raises(ConfigError, match="cannot be met"):
         rb.robustness(cfg, tmp_path / "rob", strategies="ours", runs=1, seed_start=0, sensor="oracle",
                       variants="nav-noise-x2")
     assert not (tmp_path / "rob").exists()

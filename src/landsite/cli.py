@@ -140,12 +140,13 @@ def _add_prior(sub) -> None:
         print(f"prior map: {grid.rows} x {grid.cols} cells of {grid.cell_size:g} m "
               f"({grid.width:g} m x {grid.height:g} m), south-west corner ({grid.x0:g}, {grid.y0:g}) m, "
               f"{crs}")
-        print(f"{'label':<18}{'cells':>8}{'share':>8}{'alpha':>7}{'beta':>6}{f'Pr(K>{kappa:g})':>11}")
+        # alpha and beta may be tiny (the two-point priors of a calibration): a space always parts them
+        print(f"{'label':<18}{'cells':>8}{'share':>8} {'alpha':>11} {'beta':>11}{f'Pr(K>{kappa:g})':>11}")
         for lab in LABELS:
             if counts[lab.id]:
                 a, b = table[lab.name]
                 print(f"{lab.name:<18}{counts[lab.id]:>8d}{counts[lab.id] / grid.size:>8.1%}"
-                      f"{a:>7g}{b:>6g}{exceedance(a, b, kappa):>11.3f}")
+                      f" {a:>11.6g} {b:>11.6g}{exceedance(a, b, kappa):>11.3f}")
         print(f"cells with Pr(K > {kappa:g}) > 0.5: {np.mean(p_exceed > 0.5):.1%}; "
               f"mean Pr(K > {kappa:g}): {np.mean(p_exceed):.3f}")
         if heights is not None:

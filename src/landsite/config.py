@@ -285,9 +285,9 @@ def required_clearance_margin(flight: FlightConfig, mission: MissionConfig) -> f
     ground-projection error at the confirm level h_L, sigma = hypot(gnss_sigma, h_L tan(attitude
     sigma)); 0 m without navigation noise.
 
-    >>> d = Config()
+    >>> d = Config()  # gnss_sigma 1 m, attitude sigma 0.3 deg, confirm level 25 m
     >>> round(required_clearance_margin(d.flight, d.mission), 4)
-    2.0434
+    2.0171
     """
     if not flight.navigation_noise:
         return 0.0

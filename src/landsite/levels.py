@@ -98,14 +98,31 @@ class Level:
         return self.rates
 
 
-def _per_level(name: str, value, n: int) -> list[float]:
+#: Why a sensor-model list may have the wrong length: the shipped rates are per default level.
+_CALIBRATED_HINT = ("the shipped sensing rates (sensing.theta, hit and false_alarm, and those of "
+                    "sensing.groups, from landsite/data/calibration/bisenet.toml) are calibrated one per "
+                    "level for the default mission.levels: with other levels, set them for those levels "
+                    "(a single number serves every level) or measure them with `landsite calibrate`")
+
+
+def _per_level(name: str, value, altitudes: Sequence[float], hint: str = "") -> list[float]:
+    n = len(altitudes)
     values = list(value) if isinstance(value, list | tuple | np.ndarray) else [value]
     if len(values) == 1:
         values = values * n
     if len(values) != n:
         raise InputError(f"{name} has {len(values)} entries but the mission has {n} levels: give one per "
-                         "level or a single number")
+                         f"level or a single number ({name} = {_plain(values)}, mission.levels = "
+                         f"{_plain(altitudes)})" + (f"; {hint}" if hint else ""))
     return [finite_number(name, v) for v in values]
+
+
+def _plain(values) -> str:
+    """``values`` as a short list of plain numbers (no numpy reprs)."""
+    try:
+        return "[" + ", ".join(f"{float(v):g}" for v in values) + "]"
+    except (TypeError, ValueError):
+        return repr(list(values))
 
 
 def build_levels(altitudes: Sequence[float], budgets, *, theta, hit, false_alarm,
@@ -146,8 +163,8 @@ def build_levels(altitudes: Sequence[float], budgets, *, theta, hit, false_alarm
         if tolerance is not None and alts[k] - alts[k + 1] <= 2.0 * tolerance:
             raise InputError(f"mission.levels {alts[k]:g} m and {alts[k + 1]:g} m are not more than twice "
                              f"sensing.level_tolerance = {tolerance:g} m apart: a frame could belong to both")
-    buds = _per_level("mission.level_budget_s", budgets, n)
-    default = _rates("sensing", theta, hit, false_alarm, n, belief)
+    buds = _per_level("mission.level_budget_s", budgets, alts)
+    default = _rates("sensing", theta, hit, false_alarm, alts, belief)
     grouped: list[tuple[str, tuple[int, ...], list[Rates]]] = []
     seen: dict[int, str] = {}
     for name, g in (groups or {}).items():
@@ -165,16 +182,16 @@ def build_levels(altitudes: Sequence[float], budgets, *, theta, hit, false_alarm
             seen[lid] = name
             ids.append(lid)
         rates = _rates(f"sensing.groups.{name}", g.get("theta", theta), g.get("hit", hit),
-                       g.get("false_alarm", false_alarm), n, belief)
+                       g.get("false_alarm", false_alarm), alts, belief)
         grouped.append((name, tuple(sorted(ids)), rates))
     return tuple(Level(alts[k], buds[k], default[k], tuple((nm, ids, r[k]) for nm, ids, r in grouped))
                  for k in range(n))
 
 
-def _rates(where: str, theta, hit, false_alarm, n: int, belief: str) -> list[Rates]:
+def _rates(where: str, theta, hit, false_alarm, altitudes: Sequence[float], belief: str) -> list[Rates]:
     if belief == "binomial":
-        return [Rates(0.0, 1.0, 0.0)] * n
-    cols = [_per_level(f"{where}.{name}", v, n) for name, v in
+        return [Rates(0.0, 1.0, 0.0)] * len(altitudes)
+    cols = [_per_level(f"{where}.{name}", v, altitudes, _CALIBRATED_HINT) for name, v in
             (("theta", theta), ("hit", hit), ("false_alarm", false_alarm))]
     out = []
     for k, (t, d, f) in enumerate(zip(*cols, strict=True)):

@@ -17,9 +17,9 @@ it reaches 1 - ``mission.risk``.
 
 >>> m = SiteModel([[0.0, 0.0], [0.5, 0.9], [0.9, 0.995], [1.0, 1.0]])
 >>> [round(float(p), 4) for p in m.probability(np.array([-3.0, 0.5, 0.8]))]
-[0.0, 0.9, 0.97125]
+[0.0, 0.9, 0.9713]
 >>> round(m.needed(0.99), 4)
-0.8632
+0.8789
 """
 
 from __future__ import annotations

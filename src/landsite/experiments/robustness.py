@@ -210,9 +210,12 @@ def plan_variants(cfg, names: list[str], strategies, runs: int, seed_start: int,
 
     Returns (plans, notes, refused): variant -> :class:`~landsite.experiments.montecarlo.Plan`, ->
     notes of :func:`variant_config`, and -> the first line of the :class:`ConfigError` that refused
-    the variant's configuration (doubled navigation noise can make the site too large for
-    ``mission.tau_land``: that variant is then reported as refused, not flown). Bad input
-    (:class:`InputError`) is raised; so is the first refusal when every variant is refused.
+    the variant's configuration (doubled navigation noise raises the clearance margin, so a site has
+    more cells and its best probability of a safe touchdown may fall short of 1 - ``mission.risk``:
+    the reachability check that each strategy runs when the plan is made,
+    :func:`landsite.mission.reachability.check_reachability`, then refuses it, and that variant is
+    reported as refused, not flown). Bad input (:class:`InputError`) is raised; so is the first
+    refusal when every variant is refused.
     """
     from landsite.errors import ConfigError
     from landsite.experiments.montecarlo import Plan

@@ -245,13 +245,16 @@ class SensingPipeline:
         """
         times = dict.fromkeys(STAGES, 0.0)
         open_level = self.ledger.open_level
-        if level is not None and open_level is None:
-            trials = self.ledger.no_trials(level)
-            exceedance = None if self.belief is None else self.belief.exceedance(self.kappa)
-            return LevelClosed(trials.level, trials, exceedance)
-        if level is not None and open_level != level:
-            raise InputError(f"level {open_level + 1} is open, not level {int(level) + 1}: its frames "
-                             "were taken during another level's batch")
+        if level is not None:
+            empty = self.ledger.no_trials(level)  # checks the index
+            if open_level is None:
+                exceedance = None if self.belief is None else self.belief.exceedance(self.kappa)
+                return LevelClosed(empty.level, empty, exceedance)
+            if open_level != empty.level:
+                alt = self.ledger.altitudes
+                raise InputError(f"level {open_level + 1} ({alt[open_level]:g} m) is open, not level "
+                                 f"{empty.level + 1} ({alt[empty.level]:g} m): its frames were taken "
+                                 "during another level's batch")
         closed = self._close(times)
         self._account(times)
         return closed
