@@ -21,11 +21,16 @@ from landsite.segmentation.oracle import (
     _GROUP_OF,
     _GROUP_SIZE,
     _IS_SMALL,
+    _IS_SURFACE,
+    _MISSED_AS,
     GROUPS,
     SMALL_OBJECTS,
+    SURFACES,
     OracleSegmenter,
     _blur,
     _degrade_kernel,
+    _grown_hazards,
+    _quantile,
     confusion_matrix,
 )
 from landsite.sensing.camera import BodyPose, Frame, Intrinsics, camera_to_world
@@ -36,6 +41,9 @@ from landsite.world.render import Renderer
 
 SIDEWALK, ROAD, FURNITURE = label_id("sidewalk"), label_id("road"), label_id("street_furniture")
 TEXEL = 0.25
+#: Step 3 (overlooked, grown and missed hazards) off: the oracle of the other steps alone.
+NO_RATES = {"spread_m": [0.0] * 6, **{f"{k}_{n}": [0.0] * 6 for k in ("miss", "false") for n in SURFACES}}
+WITHOUT_STEP_3 = OracleConfig(**NO_RATES)
 # 640 px over 90 deg has fx = 320 px; a 64 x 64 crop of that camera keeps its GSD (h / 320)
 K64 = Intrinsics(320.0, 320.0, 31.5, 31.5, 64, 64)
 
@@ -92,7 +100,7 @@ def test_phone_booths_are_seen_at_20_m_and_lost_at_150_m():
     # GIVEN 36 phone-booth cells (the paper used 31) and one nadir frame over each at each level
     city, grid, cells = booth_city()
     world = RenderedTruth(city)
-    oracle = OracleSegmenter(world, seed=7)
+    oracle = OracleSegmenter(world, WITHOUT_STEP_3, seed=7)  # the fitted misses apart (step 3)
     ledger = LevelLedger(grid, [150.0, 20.0], tolerance=3.0, n_min_fraction=0.5, rho=0.99)
     rates = [Rates(0.0, 0.9, 0.6), Rates(0.3, 0.95, 0.05)]
     belief = BeliefGrid(np.full(grid.shape, 2.0), np.full(grid.shape, 2.0), n_max=2)
@@ -125,7 +133,7 @@ def test_clean_sidewalk_passes_and_road_fails_at_every_level():
     city = City(tg, np.zeros(tg.shape, np.float32), label, np.zeros((*tg.shape, 3), np.uint8))
     grid = Grid(0.0, 0.0, 2.0, 50, 50)
     world = RenderedTruth(city)
-    oracle = OracleSegmenter(world, seed=3)
+    oracle = OracleSegmenter(world, WITHOUT_STEP_3, seed=3)  # the fitted misses apart (step 3)
     k = Intrinsics(320.0, 320.0, 127.5, 127.5, 256, 256)  # 16 m across at 20 m
     for n, h in enumerate((20.0, 60.0, 120.0, 200.0)):
         frame = world.capture(50.0, 50.0, h, n, k=k)
@@ -185,14 +193,14 @@ def test_it_never_reads_truth_from_the_frame():
 
 def test_without_degradation_it_returns_the_confused_coverage():
     # no blur, noise or confusion: P is the coverage itself (floored at 1e-6, renormalised)
-    flat = dict(blur_px=[0.0], confusion_within=[0.0], confusion_between=[0.0], noise=[0.0])
+    flat = dict(blur_px=[0.0], confusion_within=[0.0], confusion_between=[0.0], noise=[0.0], **NO_RATES)
     cfg = OracleConfig(altitudes=[50.0], detect_coverage=0.01, **flat)
     cov = _mixed_cov()
     p = OracleSegmenter(ConstantTruth(cov), cfg).segment(nadir(0.0, 0.0, 50.0, 0))
     assert np.allclose(p, cov, atol=2e-5)
     # confusion only: P = M^T coverage, as confusion_matrix states it
     cfg = OracleConfig(altitudes=[50.0], detect_coverage=0.01, blur_px=[0.0], noise=[0.0],
-                       confusion_within=[0.2], confusion_between=[0.05])
+                       confusion_within=[0.2], confusion_between=[0.05], **NO_RATES)
     p = OracleSegmenter(ConstantTruth(cov), cfg).segment(nadir(0.0, 0.0, 50.0, 0))
     m = confusion_matrix(0.2, 0.05)
     assert np.allclose(p, np.tensordot(m.T, cov, axes=1), atol=2e-5)
@@ -218,7 +226,7 @@ def test_small_objects_fade_into_their_surface():
     # a 1 m phone booth at 150 m (2 px across) fades into the sidewalk; at 20 m it stays
     city, _, cells = booth_city(n_side=1)
     world = RenderedTruth(city)
-    oracle = OracleSegmenter(world, seed=0)
+    oracle = OracleSegmenter(world, WITHOUT_STEP_3, seed=0)
     ci, cj = cells[0]
     for h, seen in ((150.0, False), (20.0, True)):
         frame = world.capture(cj * 2 + 1.0, ci * 2 + 1.0, h, 0)
@@ -297,8 +305,20 @@ def test_blur_of_a_real_size_frame_matches_scipy():
     np.testing.assert_allclose(got, want, rtol=0, atol=4 * np.finfo(np.float32).eps)
 
 
-def _reference_degrade(cov, fallback, threshold, within, between, factors, scale, inv_t):
-    """Steps 2-4 of the module docstring in plain NumPy (float64), for the compiled kernel to match."""
+def _unit_field(nodes, h, w, pscale):
+    """A node field interpolated bilinearly to (h, w) pixels and rescaled to unit variance."""
+    y, x = np.arange(h) / pscale, np.arange(w) / pscale
+    i0, j0 = y.astype(int), x.astype(int)
+    fy, fx = (y - i0)[:, None], (x - j0)[None, :]
+    r0, r1 = nodes[i0], nodes[i0 + 1]
+    z = ((1 - fy) * ((1 - fx) * r0[:, j0] + fx * r0[:, j0 + 1])
+         + fy * ((1 - fx) * r1[:, j0] + fx * r1[:, j0 + 1]))
+    return z / np.sqrt(((1 - fy) ** 2 + fy ** 2) * ((1 - fx) ** 2 + fx ** 2))
+
+
+def _reference_degrade(cov, fallback, threshold, within, between, factors, scale, inv_t, grown=None,
+                       fields=None, pscale=1.0, miss_t=None, false_t=None):
+    """Steps 2-5 of the module docstring in plain NumPy (float64), for the compiled kernel to match."""
     a = cov.astype(np.float64)
     small = np.isin(np.arange(NUM_CLASSES), SMALL_OBJECTS)
     keep = np.where(small[:, None, None], np.clip((a - threshold) / 0.1 + 0.5, 0.0, 1.0), 1.0)
@@ -308,8 +328,30 @@ def _reference_degrade(cov, fallback, threshold, within, between, factors, scale
     own = kept[~small] * (lost / np.maximum(surf, 1e-300))  # in proportion to the pixel's surface
     frame = lost * fallback[~small, None, None]  # or to the frame's
     kept[~small] += np.where(surf >= 1e-3, own, frame)
-    q = np.maximum(np.tensordot(confusion_matrix(within, between).T, kept, axes=1), 1e-6) ** inv_t
     h, w = cov.shape[1:]
+    if fields is not None:  # step 3
+        z_miss, z_false = (_unit_field(fields[k], h, w, pscale) for k in (0, 1))
+        land = _IS_SURFACE
+        hazard = kept[~land].sum(axis=0)
+        claims = land[:, None, None] & (kept >= 0.01) & (z_false[None] < false_t[:, None, None])
+        claim = (kept * claims).sum(axis=0)
+        over = claim > 0
+        new = kept.copy()
+        new[~land] = np.where(over, 0.0, kept[~land])
+        new += np.where(over & claims, hazard * kept / np.where(over, claim, 1.0), 0.0)
+        if grown is not None:
+            g = ~over & (grown > hazard) & (hazard < 1.0)
+            kf = np.where(g, np.maximum(1.0 - grown, 0.0) / np.where(g, 1.0 - hazard, 1.0), 1.0)
+            for c in np.nonzero(land)[0]:
+                moved = new[c] * (1.0 - kf)
+                new[c] -= moved
+                new[_MISSED_AS[c]] += moved
+        for c in np.nonzero(land)[0]:
+            missed = z_miss < miss_t[c]
+            new[_MISSED_AS[c]] += np.where(missed, new[c], 0.0)
+            new[c] = np.where(missed, 0.0, new[c])
+        kept = new
+    q = np.maximum(np.tensordot(confusion_matrix(within, between).T, kept, axes=1), 1e-6) ** inv_t
     y, x = np.arange(h) / scale, np.arange(w) / scale
     i0, j0 = y.astype(int), x.astype(int)
     fy, fx = (y - i0)[:, None], (x - j0)[None, :]
@@ -320,10 +362,19 @@ def _reference_degrade(cov, fallback, threshold, within, between, factors, scale
     return p / p.sum(axis=0)
 
 
-@pytest.mark.parametrize(("threshold", "within", "between", "scale", "inv_t"),
-                         [(0.5, 0.1, 0.02, 8.0, 1.0), (0.3, 0.2, 0.04, 5.5, 1 / 1.7),
-                          (0.6, 0.0, 0.0, 1.0, 2.0)])
-def test_degrade_kernel_is_the_documented_steps(threshold, within, between, scale, inv_t):
+def _seen_hazards(cov, threshold):
+    a = cov.astype(np.float64)
+    small = np.isin(np.arange(NUM_CLASSES), SMALL_OBJECTS)
+    keep = np.where(small[:, None, None], np.clip((a - threshold) / 0.1 + 0.5, 0.0, 1.0), 1.0)
+    return (a * keep)[~_IS_SURFACE].sum(axis=0)
+
+
+@pytest.mark.parametrize(("threshold", "within", "between", "scale", "inv_t", "radius", "pscale", "rates"),
+                         [(0.5, 0.1, 0.02, 8.0, 1.0, 0, 5.0, (0.0, 0.0)),
+                          (0.3, 0.2, 0.04, 5.5, 1 / 1.7, 2, 3.3, (0.3, 0.2)),
+                          (0.6, 0.0, 0.0, 1.0, 2.0, 1, 0.7, (0.6, 0.5))])
+def test_degrade_kernel_is_the_documented_steps(threshold, within, between, scale, inv_t, radius, pscale,
+                                                rates):
     rng = np.random.default_rng(5)
     h, w = 37, 53
     cov = rng.random((NUM_CLASSES, h, w)) ** 4
@@ -338,11 +389,85 @@ def test_degrade_kernel_is_the_documented_steps(threshold, within, between, scal
     fallback /= fallback.sum()
     gh, gw = math.ceil((h - 1) / scale) + 2, math.ceil((w - 1) / scale) + 2
     factors = np.exp(0.4 * rng.standard_normal((NUM_CLASSES, gh, gw)))
+    ph, pw = math.ceil((h - 1) / pscale) + 2, math.ceil((w - 1) / pscale) + 2
+    fields = rng.standard_normal((2, ph, pw))
+    miss_t, false_t = np.full(NUM_CLASSES, -np.inf), np.full(NUM_CLASSES, -np.inf)
+    miss_t[_IS_SURFACE] = [_quantile(rates[0] * f) for f in (1.0, 0.5, 1.5)]
+    false_t[_IS_SURFACE] = [_quantile(rates[1] * f) for f in (0.5, 1.0, 1.5)]
+    grown = np.empty((h, w) if radius else (1, 1), np.float32)
+    if radius:
+        _grown_hazards(cov, _IS_SMALL, _IS_SURFACE, threshold, radius, grown)
+        want = ndimage.maximum_filter(_seen_hazards(cov, threshold), size=2 * radius + 1, mode="nearest")
+        np.testing.assert_allclose(grown, want, rtol=1e-6, atol=1e-7)  # the seen hazards, grown
     out = np.empty_like(cov)
     _degrade_kernel(cov, _GROUP_OF, _GROUP_SIZE, _IS_SMALL, fallback, threshold, within, between,
-                    factors, scale, inv_t, out)
-    want = _reference_degrade(cov, fallback, threshold, within, between, factors, scale, inv_t)
+                    factors, scale, inv_t, grown, radius > 0, fields, pscale, miss_t, false_t, _MISSED_AS,
+                    out)
+    want = _reference_degrade(cov, fallback, threshold, within, between, factors, scale, inv_t,
+                              grown.astype(np.float64) if radius else None, fields, pscale, miss_t, false_t)
     np.testing.assert_allclose(out, want, rtol=2e-6, atol=1e-7)
+
+
+def test_a_share_miss_of_the_surface_is_missed_in_patches():
+    # a clean sidewalk seen from 100 m by an oracle that only misses (no blur, noise or confusion)
+    only = {**NO_RATES, "blur_px": [0.0] * 5, "noise": [0.0] * 5, "confusion_within": [0.0] * 5,
+            "confusion_between": [0.0] * 5}
+    cov = np.zeros((NUM_CLASSES, 256, 256), np.float32)
+    cov[SIDEWALK] = 1.0
+    k = Intrinsics(320.0, 320.0, 127.5, 127.5, 256, 256)  # 80 m across at 100 m: 20 x 20 patches
+    for miss in (0.1, 0.4):
+        cfg = OracleConfig(**{**only, "miss_sidewalk": [miss] * 6})
+        oracle = OracleSegmenter(ConstantTruth(cov), cfg, seed=1)
+        road = np.array([(oracle.segment(nadir(0.0, 0.0, 100.0, n, k=k))[ROAD] > 0.5).mean()
+                         for n in range(20)])
+        # THEN that share of the pixels is read as road (20 frames of 400 patches), in patches:
+        # the road pixels' neighbours are mostly road too
+        assert abs(road.mean() - miss) < 0.03, (miss, road.mean())
+        p = oracle.segment(nadir(0.0, 0.0, 100.0, 0, k=k))[ROAD] > 0.5
+        assert (p[:, 1:] & p[:, :-1]).sum() >= 0.8 * p[:, 1:].sum()
+    # a plaza is missed by its own rate, grass as tree; a road is never a missed surface
+    assert _MISSED_AS[label_id("plaza")] == ROAD and _MISSED_AS[label_id("grass")] == label_id("tree")
+    assert _MISSED_AS[ROAD] == -1
+
+
+def test_overlooked_hazards_read_as_the_surface_and_seen_ones_grow():
+    # a sidewalk with a 0.5 m road stripe across it, seen from 25 m (2 px/0.1 m: the stripe is 6.4 px)
+    only = {**NO_RATES, "noise": [0.0] * 5, "confusion_within": [0.0] * 5, "confusion_between": [0.0] * 5}
+    cov = np.zeros((NUM_CLASSES, 64, 64), np.float32)
+    cov[SIDEWALK] = 1.0
+    cov[SIDEWALK, :, 30:36], cov[ROAD, :, 30:36] = 0.0, 1.0
+    frame = nadir(0.0, 0.0, 25.0, 0)
+    unfit = pixel_fitness(OracleSegmenter(ConstantTruth(cov), OracleConfig(**only)).segment(frame)) < 0.5
+    grown = OracleConfig(**{**only, "spread_m": [0.25] * 6})  # 3.2 px: 3 px each side
+    wide = pixel_fitness(OracleSegmenter(ConstantTruth(cov), grown).segment(frame)) < 0.5
+    assert unfit.sum(axis=1).tolist() == [6] * 64
+    assert wide.sum(axis=1).tolist() == [12] * 64
+    # overlooked in one patch over the whole frame (95 % of frames): the stripe's blurred edges read as
+    # sidewalk and it is not grown; its middle stays road
+    over = OracleConfig(**{**only, "spread_m": [0.25] * 6, "false_sidewalk": [0.95] * 6, "patch_m": 100.0})
+    oracle = OracleSegmenter(ConstantTruth(cov), over, seed=4)
+    narrow = [pixel_fitness(oracle.segment(nadir(0.0, 0.0, 25.0, n))) < 0.5 for n in range(20)]
+    overlooked = [m for m in narrow if m.sum() < unfit.sum()]
+    assert len(overlooked) >= 16
+    assert all(m.sum() in (unfit.sum(), wide.sum()) for m in narrow if m.sum() >= unfit.sum())
+    assert all(m[:, 32:34].all() and m.sum(axis=1).max() <= 4 for m in overlooked)
+
+
+def test_the_fitted_rates_are_set_per_rate_altitude():
+    c = OracleConfig()
+    o = OracleSegmenter(ConstantTruth(_mixed_cov()), c)
+    assert c.rate_altitudes == sorted(c.rate_altitudes)
+    r = o.surface_rates(c.rate_altitudes[2])
+    assert r["miss_plaza"] == c.miss_plaza[2] and r["false_grass"] == c.false_grass[2]
+    assert o.surface_rates(1000.0)["spread_m"] == c.spread_m[-1]
+    with pytest.raises(ConfigError, match="oracle.miss_grass has 2 values but oracle.rate_altitudes has 6"):
+        load_config(overrides={"oracle": {"miss_grass": [0.1, 0.2]}})
+    with pytest.raises(ConfigError, match="out of range"):
+        load_config(overrides={"oracle": {"false_plaza": [0.1, 0.1, 0.1, 0.1, 0.1, 0.99]}})
+    with pytest.raises(ConfigError, match="out of range"):
+        load_config(overrides={"oracle": {"spread_m": [0.1, 0.1, 0.1, 0.1, 0.1, -0.1]}})
+    with pytest.raises(ConfigError, match="strictly increasing"):
+        load_config(overrides={"oracle": {"rate_altitudes": [25.0, 40.0, 40.0, 80.0, 100.0, 120.0]}})
 
 
 def test_p_does_not_depend_on_the_thread_count():
@@ -360,3 +485,43 @@ def test_p_does_not_depend_on_the_thread_count():
     finally:
         numba.set_num_threads(before)
     assert np.array_equal(one, many)
+
+
+# ------------------------------------------------------------------------------- fitted to BiSeNet
+
+
+def test_the_targets_are_bisenet_s_measured_rates_at_the_mission_levels():
+    from landsite.experiments.calibration import GROUPS as RATE_GROUPS
+    from landsite.experiments.oracle_fit import TARGETS_FILE, load_targets
+
+    t = load_targets()
+    cfg = load_config()
+    assert t.groups == tuple(RATE_GROUPS) and list(t.altitudes) == cfg.mission.levels
+    assert sorted(t.altitudes) == OracleConfig().rate_altitudes  # one fitted value per level
+    assert t.safe.min() > 10000 and t.unsafe.min() > 3000  # 24 cities
+    assert "bisenet" in TARGETS_FILE.read_text(encoding="utf-8")
+
+
+@pytest.mark.slow
+def test_the_oracle_s_trial_rates_are_bisenet_s_on_a_check_city():
+    # GIVEN a calibration city the fit never saw, flown at every default level with the default oracle
+    from landsite.experiments.calibration import collect_city, trial_rates
+    from landsite.experiments.oracle_fit import load_targets
+
+    views, _ = collect_city(load_config(), 50999, "oracle", region_m=240.0)
+    r, t = trial_rates(views), load_targets()
+    # THEN per group and level, its hit and false-alarm rates are BiSeNet's within 4 sigma of the two
+    # counts, plus 0.08 for the spread between cities: the fit matches the rates pooled over cities,
+    # and one city's rates spread around them by more than 0.03 (BiSeNet's too; docs/segmentation.md)
+    checked = 0
+    for name, got, n, want, n_b in (("hit", r.hit, r.safe, t.hit, t.safe),
+                                    ("false alarm", r.false_alarm, r.unsafe, t.false_alarm, t.unsafe)):
+        for g, group in enumerate(r.groups):
+            for lv, alt in enumerate(r.altitudes):
+                if n[g, lv] < 100:
+                    continue
+                p = want[g, lv]
+                sigma = math.sqrt(p * (1 - p) / n[g, lv] + p * (1 - p) / n_b[g, lv])
+                assert abs(got[g, lv] - p) <= 4 * sigma + 0.08, (name, group, alt, got[g, lv], p, n[g, lv])
+                checked += 1
+    assert checked >= 18

@@ -413,31 +413,55 @@ class SensingConfig(Section):
         return _check_per_level("sensing.false_alarm", v, "false_alarm")
 
 
-def _check_oracle_list(name: str, v: list[float], info, lo: float, hi: float) -> list[float]:
-    """One value per oracle altitude, each in [lo, hi]."""
-    alts = info.data.get("altitudes")
+def _check_oracle_list(name: str, v: list[float], info, lo: float, hi: float,
+                       altitudes: str = "altitudes") -> list[float]:
+    """One value per oracle altitude (of the list called ``altitudes``), each in [lo, hi]."""
+    alts = info.data.get(altitudes)
     if alts is not None and len(v) != len(alts):
-        raise ValueError(f"{name} has {len(v)} values but oracle.altitudes has {len(alts)}")
+        raise ValueError(f"{name} has {len(v)} values but oracle.{altitudes} has {len(alts)}")
     for x in v:
         if not (math.isfinite(x) and lo <= x <= hi):
             raise ValueError(f"{name} value {x!r} is out of range: allowed [{lo:g}, {hi:g}]")
     return v
 
 
+#: The oracle's fitted degradation (landsite.experiments.oracle_fit), at the calibration levels.
+_ORACLE_LEVELS = [25.0, 40.0, 55.0, 80.0, 100.0, 120.0]
+_ORACLE_FIT: dict[str, Any] = {
+    "spread_m": [0.4, 0.4, 0.4, 0.3, 0.4, 0.4],
+    "patch_m": 4.0,
+    "miss_sidewalk": [0.1909, 0.243, 0.2468, 0.2488, 0.1633, 0.1912],
+    "miss_plaza": [0.1102, 0.1475, 0.1234, 0.1985, 0.1153, 0.1036],
+    "miss_grass": [0.0627, 0.0968, 0.0, 0.0008, 0.0353, 0.0148],
+    "false_sidewalk": [0.7034, 0.5324, 0.5941, 0.146, 0.111, 0.1221],
+    "false_plaza": [0.5401, 0.3813, 0.3966, 0.3893, 0.1052, 0.0138],
+    "false_grass": [0.3844, 0.0006, 0.0, 0.0018, 0.1785, 0.244],
+}
+
+
 class OracleConfig(Section):
     """The oracle segmenter (landsite.segmentation.oracle): how truth is degraded like a real net.
 
     The per-altitude lists give, at each altitude of ``altitudes``, the net's blur, its confusion
-    within and between class groups and its logit noise; between them the values are interpolated
-    linearly in altitude, and held beyond the ends. Defaults are chosen to reproduce the paper's
-    figure 14 (a phone booth is seen at 20 m and lost at 150 m); the evaluation fits them to BiSeNet.
+    within and between class groups and its logit noise, and at each of ``rate_altitudes`` the growth
+    of seen hazards and, per landable surface, the share of it missed and the share where the hazards
+    touching it are overlooked; between them the values are interpolated linearly in altitude, and
+    held beyond the ends. The blur and ``detect_coverage`` reproduce the paper's figure 14 (a phone
+    booth is seen at 20 m and lost at 150 m). ``spread_m``, ``miss_*`` and ``false_*`` (with
+    ``confusion_within`` lowered at height, where grass was read as tree more often than BiSeNet reads
+    it) are fitted (landsite.experiments.oracle_fit) so that the oracle's trial rates per prior-label
+    group and level (calibration.trial_rates: hit on truly safe cells, false alarm on the others) are
+    BiSeNet's, as measured on the 24 calibration cities (data/calibration/bisenet_rates.json): on the
+    12 fitting cities all 36 are within 0.025 of them, on 8 other cities 30 within 0.03 (grass at 80,
+    55 and 25 m and plaza hits at 40 m off by up to 0.084; docs/segmentation.md); between single cities
+    both sensors' rates spread by more than 0.1.
     """
 
     altitudes: list[float] = param([20.0, 50.0, 100.0, 150.0, 200.0], "m",
                                    "altitudes at which the per-altitude lists are given, increasing")
     blur_px: list[float] = param([0.8, 0.9, 1.1, 1.4, 1.8], "px",
                                  "sigma of the net's Gaussian blur of class coverage, per altitude")
-    confusion_within: list[float] = param([0.04, 0.06, 0.1, 0.14, 0.2], "",
+    confusion_within: list[float] = param([0.04, 0.03, 0.04, 0.07, 0.1], "",
                                           "share of a class's mass given to the other classes of "
                                           "its group (paved, vegetation, small objects), per altitude")
     confusion_between: list[float] = param([0.005, 0.01, 0.015, 0.02, 0.04], "",
@@ -452,6 +476,28 @@ class OracleConfig(Section):
                                    "below, it fades into the surrounding surface", gt=0, lt=1)
     temperature: float = param(1.0, "", "softmax temperature of the output (> 1: less confident)",
                                gt=0, le=10)
+    rate_altitudes: list[float] = param(_ORACLE_LEVELS, "m", "altitudes at which spread_m and the miss_* "
+                                        "and false_* rates are given, increasing (those they were "
+                                        "fitted at)")
+    spread_m: list[float] = param(_ORACLE_FIT["spread_m"], "m",
+                                  "seen hazards (every class but sidewalk, plaza and grass) grow by this "
+                                  "much on the ground into the surface around them, per rate altitude")
+    patch_m: float = param(_ORACLE_FIT["patch_m"], "m", "distance on the ground between the nodes of "
+                           "the miss and false-surface fields: the net's misses come in patches of "
+                           "about this size", ge=0.5, le=100)
+    miss_sidewalk: list[float] = param(_ORACLE_FIT["miss_sidewalk"], "", "share of the sidewalk, in "
+                                       "patches, read as road, per rate altitude")
+    miss_plaza: list[float] = param(_ORACLE_FIT["miss_plaza"], "", "share of the plaza, in patches, "
+                                    "read as road, per rate altitude")
+    miss_grass: list[float] = param(_ORACLE_FIT["miss_grass"], "", "share of the grass, in patches, "
+                                    "read as tree, per rate altitude")
+    false_sidewalk: list[float] = param(_ORACLE_FIT["false_sidewalk"], "", "share of the sidewalk, in "
+                                        "patches, where the hazards touching it are overlooked (read as "
+                                        "sidewalk, not grown), per rate altitude")
+    false_plaza: list[float] = param(_ORACLE_FIT["false_plaza"], "", "the same for the plaza, per rate "
+                                     "altitude")
+    false_grass: list[float] = param(_ORACLE_FIT["false_grass"], "", "the same for the grass, per rate "
+                                     "altitude")
 
     @field_validator("altitudes")
     @classmethod
@@ -471,6 +517,26 @@ class OracleConfig(Section):
     @classmethod
     def _check_share(cls, v: list[float], info) -> list[float]:
         return _check_oracle_list(f"oracle.{info.field_name}", v, info, 0.0, 0.5)
+
+    @field_validator("rate_altitudes")
+    @classmethod
+    def _check_rate_altitudes(cls, v: list[float]) -> list[float]:
+        if not v or any(not (math.isfinite(a) and a > 0) for a in v):
+            raise ValueError(f"oracle.rate_altitudes must be a non-empty list of altitudes > 0 m, got {v!r}")
+        if any(v[n + 1] <= v[n] for n in range(len(v) - 1)):
+            raise ValueError(f"oracle.rate_altitudes must be strictly increasing, got {v!r}")
+        return v
+
+    @field_validator("spread_m")
+    @classmethod
+    def _check_spread(cls, v: list[float], info) -> list[float]:
+        return _check_oracle_list(f"oracle.{info.field_name}", v, info, 0.0, 5.0, "rate_altitudes")
+
+    @field_validator("miss_sidewalk", "miss_plaza", "miss_grass", "false_sidewalk", "false_plaza",
+                     "false_grass")
+    @classmethod
+    def _check_rate(cls, v: list[float], info) -> list[float]:
+        return _check_oracle_list(f"oracle.{info.field_name}", v, info, 0.0, 0.95, "rate_altitudes")
 
 
 class CityConfig(Section):

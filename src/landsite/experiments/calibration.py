@@ -242,22 +242,55 @@ def collect_city(cfg, seed: int, sensor: str, *, region_m: float = 240.0,
         ``("level", {...})`` before each level, ``("frame", {...})`` after each capture.
     """
     from landsite.experiments.missions import make_segmenter
-    from landsite.mission.geometry import CAPTURE_YAW, footprint_size, safe_viewpoints, transit
-    from landsite.sensing.ledger import LevelLedger
-    from landsite.sensing.pipeline import SensingPipeline
-    from landsite.sensing.trials import trial_outcome
     from landsite.sim.embedded import EmbeddedSimulator
 
     report = progress or (lambda event, info: None)
     sim = EmbeddedSimulator(cfg, seed, truth_at_capture=sensor == "oracle")
-    grid = sim.grid
+    pipeline, ledger = _pipeline(make_segmenter(sensor, sim, cfg, seed), sim.grid, cfg)
+    labels = np.asarray(sim.prior_map().label, dtype=np.uint8).reshape(-1)
+    levels: list[dict[str, np.ndarray]] = []
+    views: dict[str, list[np.ndarray]] = {}
+    region = None
+    for event, n, item in fly_levels(sim, cfg, seed, ledger, region_m, report):
+        if event == "region":
+            region = item
+        elif event == "level":
+            views = {k: [] for k in VIEW_FIELDS}
+        elif event == "frame":
+            counts = pipeline.process(item).counts
+            cells, n_pc, n_p = counted_views(counts, ledger, item)
+            _add_views(views, item, cells, n_pc, n_p, *_truth(sim, cells, cfg), ledger.rho)
+            report("frame", {"seed": seed, "level": n + 1, "frame": item.frame_id, "views": int(cells.size)})
+        else:  # the level's end
+            table = level_table(views, pipeline.close_level().trials, seed, n, labels, sim.grid.size)
+            if table is not None:
+                levels.append(table)
+    return join_levels(levels, ledger.altitudes), _sites(sim, cfg, seed, region, labels)
+
+
+def _pipeline(segmenter, grid, cfg):
+    """The mission's sensing path for ``segmenter``: (SensingPipeline, its LevelLedger)."""
+    from landsite.sensing.ledger import LevelLedger
+    from landsite.sensing.pipeline import SensingPipeline
+
     ledger = LevelLedger.from_config(grid, cfg)
-    pipeline = SensingPipeline(make_segmenter(sensor, sim, cfg, seed), ledger, None,
-                               threshold=cfg.sensing.pixel_threshold,
+    pipeline = SensingPipeline(segmenter, ledger, None, threshold=cfg.sensing.pixel_threshold,
                                tolerance=cfg.sensing.probability_tolerance)
-    prior = sim.prior_map()
-    obstacles = np.asarray(prior.height, dtype=np.float64)
-    labels = np.asarray(prior.label, dtype=np.uint8).reshape(-1)
+    return pipeline, ledger
+
+
+def fly_levels(sim, cfg, seed: int, ledger, region_m: float, report: Callable[[str, dict], None]):
+    """Fly the calibration flight of one city (see the module docstring), as a generator of events.
+
+    Yields ``("region", -1, (x0, x1, y0, y1))`` first, then per level ``n`` ``("level", n, altitude)``,
+    ``("frame", n, frame)`` after each capture (the simulator waits at the capture until the next
+    item is asked for, so truth read then is truth at the capture) and ``("end", n, None)``. The
+    flight depends on the city, the seed and the configuration only, never on the sensor.
+    """
+    from landsite.mission.geometry import CAPTURE_YAW, footprint_size, safe_viewpoints, transit
+
+    grid = sim.grid
+    obstacles = np.asarray(sim.prior_map().height, dtype=np.float64)
     m = cfg.mission
     radius = cfg.flight.drone_radius + m.clearance_margin
     x_min, y_min, x_max, y_max = grid.bounds
@@ -267,7 +300,7 @@ def collect_city(cfg, seed: int, sensor: str, *, region_m: float = 240.0,
     cx = rng.uniform(x_min + region_m / 2, x_max - region_m / 2)
     cy = rng.uniform(y_min + region_m / 2, y_max - region_m / 2)
     region = (cx - region_m / 2, cx + region_m / 2, cy - region_m / 2, cy + region_m / 2)
-    levels: list[dict[str, np.ndarray]] = []
+    yield "region", -1, region
     pos = np.asarray(sim.position, dtype=np.float64)
     for n, h in enumerate(ledger.altitudes):
         fw, fh = footprint_size(h, sim.intrinsics)
@@ -276,41 +309,56 @@ def collect_city(cfg, seed: int, sensor: str, *, region_m: float = 240.0,
         i, j, inside = grid.world_to_cell(points[:, 0], points[:, 1])
         points = points[inside & clear[np.clip(i, 0, grid.rows - 1), np.clip(j, 0, grid.cols - 1)]]
         report("level", {"seed": seed, "level": n + 1, "altitude_m": h, "captures": len(points)})
-        views: dict[str, list[np.ndarray]] = {k: [] for k in VIEW_FIELDS}
+        yield "level", n, h
         for x, y in points:
             for wp in transit(pos, np.array([x, y, h]), obstacles, grid, radius, m.transit_margin):
                 rep = sim.fly_to(wp, CAPTURE_YAW)
                 if rep.collision:
                     raise InputError(f"calibration city {seed}: a transit collided at {rep.collision_at}")
             pos = np.asarray(sim.position, dtype=np.float64)
-            frame = sim.capture()
-            counts = pipeline.process(frame).counts
-            counted = counts.n_pc >= ledger.n_min(frame)
-            cells = counts.cells[counted]
-            n_pc, n_p = counts.n_pc[counted], counts.n_p[counted]
-            views["frame"].append(np.full(cells.size, frame.frame_id))
-            views["time_s"].append(np.full(cells.size, frame.timestamp))
-            views["cell"].append(cells)
-            surface, clear = _truth(sim, cells, cfg)
-            views["surface"].append(surface)
-            views["clear"].append(clear)
-            views["n_pc"].append(n_pc)
-            views["n_p"].append(n_p)
-            views["outcome"].append(trial_outcome(n_p, n_pc, ledger.rho))
-            report("frame", {"seed": seed, "level": n + 1, "frame": frame.frame_id, "views": int(cells.size)})
-        trials = pipeline.close_level().trials
-        table = {k: np.concatenate(v) if v else np.zeros(0) for k, v in views.items() if v}
-        if not table:
-            continue
-        key = table["frame"].astype(np.int64) * grid.size + table["cell"]
-        table["best"] = np.isin(key, trials.frame_ids * grid.size + trials.cells)
-        table["seed"] = np.full(key.size, seed)
-        table["level"] = np.full(key.size, n)
-        table["prior_label"] = labels[table["cell"]]
-        levels.append(table)
+            yield "frame", n, sim.capture()
+        yield "end", n, None
+
+
+def counted_views(counts, ledger, frame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The cells of one frame's counts that give a view (N_pc at least the ledger's n_min), with their
+    N_pc and N_p. Which cells count depends on the geometry only (N_pc), not on the sensor."""
+    counted = counts.n_pc >= ledger.n_min(frame)
+    return counts.cells[counted], counts.n_pc[counted], counts.n_p[counted]
+
+
+def _add_views(views, frame, cells, n_pc, n_p, surface, clear, rho) -> None:
+    from landsite.sensing.trials import trial_outcome
+
+    views["frame"].append(np.full(cells.size, frame.frame_id))
+    views["time_s"].append(np.full(cells.size, frame.timestamp))
+    views["cell"].append(cells)
+    views["surface"].append(surface)
+    views["clear"].append(clear)
+    views["n_pc"].append(n_pc)
+    views["n_p"].append(n_p)
+    views["outcome"].append(trial_outcome(n_p, n_pc, rho))
+
+
+def level_table(views, trials, seed: int, n: int, labels: np.ndarray, grid_size: int):
+    """One level's view columns (lists of per-frame arrays) as arrays, with ``best`` marked from the
+    level's trials; None when no frame was taken."""
+    table = {k: np.concatenate(v) if v else np.zeros(0) for k, v in views.items() if v}
+    if not table:
+        return None
+    key = table["frame"].astype(np.int64) * grid_size + table["cell"]
+    table["best"] = np.isin(key, trials.frame_ids * grid_size + trials.cells)
+    table["seed"] = np.full(key.size, seed)
+    table["level"] = np.full(key.size, n)
+    table["prior_label"] = labels[table["cell"]]
+    return table
+
+
+def join_levels(levels: list[dict[str, np.ndarray]], altitudes) -> ViewTable:
+    """The view table of the per-level tables of :func:`level_table`."""
     cols = {k: (np.concatenate([t[k] for t in levels]) if levels else np.zeros(0)).astype(dtype)
             for k, dtype in VIEW_FIELDS.items()}
-    return ViewTable(cols, ledger.altitudes), _sites(sim, cfg, seed, region, labels)
+    return ViewTable(cols, tuple(altitudes))
 
 
 def _sites(sim, cfg, seed: int, region, labels: np.ndarray) -> SiteTable:

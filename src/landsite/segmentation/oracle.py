@@ -1,11 +1,10 @@
 """The oracle segmenter: truth degraded as a real net degrades it at altitude (NumPy, numba; no torch).
 
-A fast stand-in for BiSeNet in large Monte Carlo studies, behind the same ``segment(frame) -> P``
-interface: (C, H, W) float32 class probabilities summing to 1 per pixel. It reads the true class
-coverage of the frame's pixels from its truth source (``simulator.truth(frame)``) -- never from the
-Frame, which carries no truth -- and degrades it in four documented steps whose few parameters live
-in the ``oracle`` configuration section, each given per altitude (``OracleConfig.altitudes``) and
-interpolated linearly in altitude in between:
+A fast stand-in for BiSeNet behind the same ``segment(frame) -> P`` interface: (C, H, W) float32 class
+probabilities summing to 1 per pixel. It reads the true class coverage of the frame's pixels from its
+truth source (``simulator.truth(frame)``) -- never from the Frame, which carries no truth -- and
+degrades it in five documented steps whose parameters live in the ``oracle`` configuration section,
+each given per altitude and interpolated linearly in altitude in between (held beyond the ends):
 
 1. **Blur** (``blur_px``): a Gaussian of sigma ``blur_px`` pixels over the coverage, the net's limited
    resolution. Fixed in pixels, its scale on the ground grows with the GSD (altitude / fx).
@@ -16,25 +15,59 @@ interpolated linearly in altitude in between:
    blurred peak coverage of an object depends on its size relative to the GSD and the blur, a 1 m
    phone booth is seen at 20 m (16 px across) and lost at 150 m (2 px across), as in the paper's
    figure 14.
-3. **Confusion** (``confusion_within``, ``confusion_between``): each class gives that share of its
+3. **Overlooked, grown and missed hazards** (``spread_m``, ``patch_m``, ``miss_*``, ``false_*``, given
+   at ``rate_altitudes``). Two smooth random fields, standard normal at every pixel, are drawn on
+   nodes ``patch_m`` metres apart on the ground (interpolated bilinearly and rescaled to unit
+   variance), so that the net's errors come in patches as a net's do. Where the *false-surface* field
+   lies below the standard normal quantile of ``false_<surface>`` for a landable surface (sidewalk,
+   plaza, grass) with at least 1 % of a pixel, the pixel's hazard mass (every class that is not a
+   landable surface) goes to those surfaces: near them, the hazards are overlooked. Elsewhere the
+   seen hazards grow by ``spread_m`` on the ground: a pixel's hazard share is raised to the largest
+   within a square of round(spread_m fx / altitude) px around it, the surface it displaces read as
+   the class a missed surface is read as (:data:`MISSED_AS`: road for pavement, tree for grass), as
+   a net's class boundaries bleed into the surface beside an object. Where the *miss* field lies below
+   the quantile of ``miss_<surface>``, all of that surface's mass is read as that class: a share
+   ``miss_<surface>`` of the surface is missed, in patches. The field is a Gaussian copula, so the
+   rates are exactly the shares of the pixels they act on.
+4. **Confusion** (``confusion_within``, ``confusion_between``): each class gives that share of its
    mass to the other classes of its group (:data:`GROUPS`: paved, vegetation, small objects) and to
    the classes of the other groups, uniformly.
-4. **Calibration and noise** (``temperature``, ``noise``, ``noise_scale_px``): P is the softmax of
+5. **Calibration and noise** (``temperature``, ``noise``, ``noise_scale_px``): P is the softmax of
    log(q) / temperature plus Gaussian logit noise of standard deviation ``noise``, drawn per class
    on nodes ``noise_scale_px`` pixels apart (errors come in patches, as a net's do); between the
-   nodes the noise's softmax factors exp(noise) are interpolated bilinearly. The noise comes from
-   ``numpy.random.default_rng([seed, frame_id])``: the same seed and frame always give the same P.
+   nodes the noise's softmax factors exp(noise) are interpolated bilinearly. The noise and the fields
+   of step 3 come from ``numpy.random.default_rng([seed, frame_id])``: the same seed and frame always
+   give the same P.
+
+**Fitted to BiSeNet.** The rates of step 3 are fitted (:mod:`landsite.experiments.oracle_fit`, by
+``python -m landsite.experiments.oracle_fit``) so that the oracle's trial rates -- per prior-label
+group (sidewalk, plaza, grass) and level, the hit rate on truly safe cells and the false-alarm rate on
+the others (:func:`landsite.experiments.calibration.trial_rates`) -- are BiSeNet's, as measured on the
+24 calibration cities (``landsite/data/calibration/bisenet_rates.json``). On the 12 fitting cities
+(50000-50011, 120 m regions; 1800-11400 trials on safe cells and 470-5600 on unsafe ones per entry) all
+36 rates are within 0.025 of BiSeNet's (grass at 80 m: false alarm +0.025, the largest; the growth's
+whole-pixel radius leaves no finer setting there). Checked with the calibration flight
+itself on 8 other calibration cities (50016-50023, 240 m regions), 30 of the 36 are within 0.03; off
+by more: plaza hit at 40 m (-0.034), grass at 80 and 55 m (hit +0.084 and +0.054, false alarm -0.037
+and -0.039) and 25 m (false alarm -0.056) (docs/segmentation.md has the tables). It matches rates
+pooled over cities: between single cities BiSeNet's rates spread by more than 0.1, the oracle's too.
+The other steps' parameters
+are not fitted, except ``confusion_within``, lowered at height, where the oracle read grass as tree
+more often than BiSeNet fails it.
+The fit matches those rates only: how the trials of one cell at several levels depend on each other
+(the sensor model's theta) is not fitted (the fields are drawn anew for every frame).
 
 Step 1 is scipy's ``gaussian_filter`` (mode 'nearest', truncate 3) compiled as one separable pass
 over the rows that each class plane's coverage reaches, equal to scipy's to the float32 rounding;
-steps 2-4 run in one compiled pass over the pixels, a row at a time. Both run rows in parallel and
-sum nothing across rows, so P does not depend on the thread count. :func:`confusion_matrix` states
-step 3 as a matrix.
+the growth of step 3 is one compiled pass (a separable maximum filter), and steps 2-5 run in one
+compiled pass over the pixels, a row at a time. All run rows in parallel and sum nothing across rows,
+so P does not depend on the thread count. :func:`confusion_matrix` states step 4 as a matrix.
 """
 
 from __future__ import annotations
 
 import math
+from statistics import NormalDist
 from typing import Protocol, runtime_checkable
 
 import numba
@@ -55,11 +88,17 @@ GROUPS: tuple[tuple[str, ...], ...] = (
     ("void",),
 )
 
+#: The landable surfaces (by label name), each with its own miss and false-surface rates.
+SURFACES: tuple[str, ...] = ("sidewalk", "plaza", "grass")
+#: What a missed surface is read as: pavement as road, grass as tree.
+MISSED_AS: dict[str, str] = {"sidewalk": "road", "plaza": "road", "grass": "tree"}
+
 #: Label ids of the small-object group: these fade below the detection threshold.
 SMALL_OBJECTS = np.array([label_id(n) for n in GROUPS[2]], dtype=np.int64)
 
 _RAMP = 0.1  # width of the soft detection step (coverage fraction)
 _EPS = 1e-6  # probability floor before the log
+_CLAIM = 0.01  # least share of a surface class in a pixel for a false-surface patch to claim it
 
 
 @runtime_checkable
@@ -142,6 +181,7 @@ class OracleSegmenter:
         if isinstance(fid, bool) or not isinstance(fid, int | np.integer) or fid < 0:
             raise InputError(f"frame ids must be integers >= 0, got {fid!r}")
         par = self.degradation(frame.altitude)
+        rates = self.surface_rates(frame.altitude)
         cov = _blur(self._coverage(frame), par["blur_px"])
         h, w = frame.shape
         scale = float(self.cfg.noise_scale_px)
@@ -149,14 +189,37 @@ class OracleSegmenter:
         rng = np.random.default_rng([self.seed, int(fid)])
         nodes = rng.standard_normal((NUM_CLASSES, gh, gw))
         factors = np.exp(par["noise"] * nodes)  # logit noise on the nodes, as softmax factors
+        px_per_m = float(frame.intrinsics.fx) / float(frame.altitude)  # on the ground below the camera
+        pscale = max(float(self.cfg.patch_m) * px_per_m, 0.5)
+        ph, pw = math.ceil((h - 1) / pscale) + 2, math.ceil((w - 1) / pscale) + 2
+        fields = rng.standard_normal((2, ph, pw))  # the miss and the false-surface field
+        miss_t, false_t = np.full(NUM_CLASSES, -np.inf), np.full(NUM_CLASSES, -np.inf)
+        for name, c in zip(SURFACES, _SURFACE_IDS, strict=True):
+            miss_t[c] = _quantile(rates["miss_" + name])
+            false_t[c] = _quantile(rates["false_" + name])
         surface = cov.sum(axis=(1, 2), dtype=np.float64)
         surface[SMALL_OBJECTS] = 0.0
         fallback = surface / surface.sum() if surface.sum() > 0 else np.eye(NUM_CLASSES)[0]
+        threshold = float(self.cfg.detect_coverage)
+        radius = round(rates["spread_m"] * px_per_m)
+        grown = np.empty((h, w) if radius > 0 else (1, 1), dtype=np.float32)
+        if radius > 0:
+            _grown_hazards(cov, _IS_SMALL, _IS_SURFACE, threshold, radius, grown)
         out = np.empty_like(cov)
-        _degrade_kernel(cov, _GROUP_OF, _GROUP_SIZE, _IS_SMALL, fallback, float(self.cfg.detect_coverage),
+        _degrade_kernel(cov, _GROUP_OF, _GROUP_SIZE, _IS_SMALL, fallback, threshold,
                         par["confusion_within"], par["confusion_between"], factors, scale,
-                        1.0 / float(self.cfg.temperature), out)
+                        1.0 / float(self.cfg.temperature), grown, radius > 0, fields, pscale,
+                        miss_t, false_t, _MISSED_AS, out)
         return out
+
+    def surface_rates(self, altitude: float) -> dict[str, float]:
+        """The interpolated per-altitude ``spread_m``, ``miss_*`` and ``false_*`` at ``altitude`` (m)."""
+        a = float(altitude)
+        if not (math.isfinite(a) and a > 0):
+            raise InputError(f"altitude must be finite and > 0 m, got {altitude!r}")
+        c = self.cfg
+        names = ["spread_m"] + [f"{k}_{n}" for k in ("miss", "false") for n in SURFACES]
+        return {name: float(np.interp(a, c.rate_altitudes, getattr(c, name))) for name in names}
 
     def _coverage(self, frame: Frame) -> np.ndarray:
         """The truth source's coverage, checked and normalised; void where nothing was hit."""
@@ -291,9 +354,51 @@ def _blur_kernel(cov, spans, weights, out):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)
+def _grown_hazards(cov, is_small, is_surface, threshold, radius, out):  # pragma: no cover - compiled
+    """The seen hazard share of each pixel, grown by ``radius`` px: into (H, W) float32 ``out``.
+
+    A pixel's seen hazard share is its coverage of the classes that are not landable surface, small
+    objects counted by the part of them that stays seen (step 2); grown, it is the largest of these
+    over the (2 radius + 1)^2 square around the pixel (clipped at the frame), as two separable passes
+    of rows in parallel.
+    """
+    n_classes, height, width = cov.shape
+    rows = np.empty((height, width), dtype=np.float32)
+    for v in numba.prange(height):
+        share = np.zeros(width)
+        for c in range(n_classes):
+            if is_surface[c]:
+                continue
+            cv = cov[c, v]
+            if is_small[c]:
+                for u in range(width):
+                    a = np.float64(cv[u])
+                    share[u] += a * min(max((a - threshold) / _RAMP + 0.5, 0.0), 1.0)
+            else:
+                for u in range(width):
+                    share[u] += cv[u]
+        for u in range(width):
+            m = 0.0
+            for k in range(max(u - radius, 0), min(u + radius, width - 1) + 1):
+                m = max(m, share[k])
+            rows[v, u] = m
+    for v in numba.prange(height):
+        line = out[v]
+        line[:] = rows[v]
+        for k in range(max(v - radius, 0), min(v + radius, height - 1) + 1):
+            other = rows[k]
+            for u in range(width):
+                line[u] = max(line[u], other[u])
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
 def _degrade_kernel(cov, group_of, group_size, is_small, fallback, threshold, within, between,
-                    factors, scale, inv_t, out):  # pragma: no cover - compiled
-    """Steps 2-4 per pixel: fade small objects, confuse (as ``confusion_matrix``), noise, normalise.
+                    factors, scale, inv_t, grown, grow, fields, pscale, miss_t, false_t, missed_as,
+                    out):  # pragma: no cover - compiled
+    """Steps 2-5 per pixel: fade small objects; overlook, grow and miss (``grown``: the grown seen
+    hazard share when ``grow``; ``fields``: the miss and false-surface fields on nodes ``pscale`` px
+    apart, compared with the per-class quantiles ``miss_t`` and ``false_t``; a missed surface class
+    goes to ``missed_as``); confuse (as ``confusion_matrix``); noise; normalise.
 
     Each step runs along a whole row at a time (class by class, so the compiler vectorises it) with
     every pixel's arithmetic in the same order; blocks of rows run in parallel, each with its own
@@ -308,6 +413,13 @@ def _degrade_kernel(cov, group_of, group_size, is_small, fallback, threshold, wi
         x = u / scale
         j0s[u] = int(x)
         fxs[u] = x - j0s[u]
+    n_pnodes = fields.shape[2]
+    pj0s = np.empty(width, dtype=np.int64)  # the same for the miss and false-surface fields
+    pfxs = np.empty(width)
+    for u in range(width):
+        x = u / pscale
+        pj0s[u] = int(x)
+        pfxs[u] = x - pj0s[u]
     keep_share = 1.0 - within - between
     n_blocks = min(height, 32)
     for b in numba.prange(n_blocks):
@@ -320,6 +432,8 @@ def _degrade_kernel(cov, group_of, group_size, is_small, fallback, threshold, wi
         spread = np.empty(width)
         norm = np.empty(width)
         frow = np.empty(n_nodes)
+        zrow = np.empty((2, n_pnodes))
+        zpx = np.empty((2, width))
         for v in range(b * height // n_blocks, (b + 1) * height // n_blocks):
             lost[:] = 0.0
             surf[:] = 0.0
@@ -347,7 +461,44 @@ def _degrade_kernel(cov, group_of, group_size, is_small, fallback, threshold, wi
                                 qc[u] += qc[u] * ratio[u]
                             else:
                                 qc[u] += lost[u] * fb
-            gsum[:, :] = 0.0  # 3: confusion within and between the groups
+            y = v / pscale  # 3: overlooked, grown and missed hazards
+            i0 = int(y)
+            fy = y - i0
+            vy = (1.0 - fy) ** 2 + fy ** 2
+            for k in range(2):  # the fields at this row's pixels, scaled back to unit variance
+                for j in range(n_pnodes):
+                    zrow[k, j] = (1.0 - fy) * fields[k, i0, j] + fy * fields[k, i0 + 1, j]
+                for u in range(width):
+                    fx = pfxs[u]
+                    z = (1.0 - fx) * zrow[k, pj0s[u]] + fx * zrow[k, pj0s[u] + 1]
+                    zpx[k, u] = z / math.sqrt(vy * ((1.0 - fx) ** 2 + fx ** 2))
+            for u in range(width):
+                hazard = 0.0
+                claim = 0.0
+                for c in range(n_classes):
+                    if missed_as[c] < 0:
+                        hazard += q[c, u]
+                    elif q[c, u] >= _CLAIM and zpx[1, u] < false_t[c]:
+                        claim += q[c, u]
+                if claim > 0.0:  # a false-surface patch: the hazards go to the claiming surfaces
+                    for c in range(n_classes):
+                        if missed_as[c] < 0:
+                            q[c, u] = 0.0
+                    for c in range(n_classes):
+                        if missed_as[c] >= 0 and q[c, u] >= _CLAIM and zpx[1, u] < false_t[c]:
+                            q[c, u] += hazard * q[c, u] / claim
+                elif grow and grown[v, u] > hazard and hazard < 1.0:
+                    keep = max(1.0 - grown[v, u], 0.0) / (1.0 - hazard)
+                    for c in range(n_classes):
+                        if missed_as[c] >= 0:
+                            moved = q[c, u] * (1.0 - keep)
+                            q[c, u] -= moved
+                            q[missed_as[c], u] += moved
+                for c in range(n_classes):
+                    if missed_as[c] >= 0 and zpx[0, u] < miss_t[c]:
+                        q[missed_as[c], u] += q[c, u]
+                        q[c, u] = 0.0
+            gsum[:, :] = 0.0  # 4: confusion within and between the groups
             for c in range(n_classes):
                 gs, qc = gsum[group_of[c]], q[c]
                 for u in range(width):
@@ -358,7 +509,7 @@ def _degrade_kernel(cov, group_of, group_size, is_small, fallback, threshold, wi
                 for u in range(width):
                     go[u] = between * gs[u] / others
                     spread[u] += go[u]
-            y = v / scale  # 4: calibration and noise
+            y = v / scale  # 5: calibration and noise
             i0 = int(y)
             fy = y - i0
             norm[:] = 0.0
@@ -403,3 +554,21 @@ def _group_tables() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 _GROUP_OF, _GROUP_SIZE, _IS_SMALL = _group_tables()
+#: Label ids of the landable surfaces, in the order of :data:`SURFACES`.
+_SURFACE_IDS = np.array([label_id(n) for n in SURFACES], dtype=np.int64)
+_IS_SURFACE = np.zeros(NUM_CLASSES, dtype=np.bool_)
+_IS_SURFACE[_SURFACE_IDS] = True
+#: The class a missed (or overgrown) landable surface is read as; -1 for the other classes.
+_MISSED_AS = np.full(NUM_CLASSES, -1, dtype=np.int64)
+for _name, _as in MISSED_AS.items():
+    _MISSED_AS[label_id(_name)] = label_id(_as)
+
+
+def _quantile(p: float) -> float:
+    """The standard normal quantile of ``p`` (-inf at 0, inf at 1): a pixel's field is below it
+    with probability ``p``."""
+    if p <= 0.0:
+        return -math.inf
+    if p >= 1.0:
+        return math.inf
+    return NormalDist().inv_cdf(p)
