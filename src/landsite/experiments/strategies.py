@@ -6,6 +6,10 @@ the same seeds (``landsite evaluate --strategies ...``, ``landsite fly --strateg
                belief, default configuration
 ``binomial``   the same descent with the paper's own Beta-Binomial update: theta = 0, hit = 1,
                false alarm = 0, the conjugate update exactly as the paper states it
+``single-high`` one level only, the survey level of the start altitude: survey around the
+               destination, declare from those images alone, no descent (:class:`SingleLevel`)
+``single-low`` one level only, the confirm level: cover the area around the destination at that
+               altitude, nearest first, and land at the first site that passes
 ``geometric``  PX4-Avoidance's ``safe_landing_planner`` on the depth image alone: flat 0.25 m cells
                voted from a loiter 8 m above the ground, a square spiral when none fits
                (:mod:`landsite.mission.geometric`); no network, no labels
@@ -21,6 +25,7 @@ evaluator's verdict, and a writer of its outputs.
 from __future__ import annotations
 
 import abc
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -135,6 +140,63 @@ class Descent(Strategy):
         return Flight(sim, record, write)
 
 
+class SingleLevel(Descent):
+    """The descent with one level: the survey level the start altitude reaches (``high``) or the
+    confirm level (``low``), with that level's calibrated sensor model. The planner then has
+    nothing to descend to: ``high`` surveys ring by ring and decides from the survey; ``low`` covers
+    the rings at the confirm altitude, cheapest (nearest) cells first, and lands at the first site
+    that passes.
+
+    One trial per cell cannot reach the default risk with a sensor as noisy as the shipped BiSeNet
+    (``landsite config`` refuses such a configuration), so a single level lands where every cell of
+    a site succeeded, as the paper's rule does: ``mission.risk`` is raised, where it must be, until
+    an all-success site of every label the planner may choose (prior Pr(K > kappa) >= tau_feasible)
+    is declared -- 1 - the least of their best site probabilities
+    (:func:`landsite.mission.reachability.reachability`), rounded up to 0.001. The evaluation's
+    unsafe and false-accept rates show what that costs.
+
+    ``high`` gives up the confirm level's resolution on purpose: its hazard rule is relaxed to what
+    its altitude resolves (``mission.hazard_pixels``), and its clearance margin raised to 2 sigma of
+    the ground-projection error there (:func:`landsite.config.required_clearance_margin`).
+    """
+
+    def __init__(self, name: str, summary: str, which: str) -> None:
+        super().__init__(name, summary, None)
+        self.which = which
+
+    def configure(self, cfg, belief: str | None):
+        from landsite.config import replace, required_clearance_margin
+        from landsite.mission.planner import survey_level
+        from landsite.mission.reachability import reachability
+        from landsite.prior import prior_table
+        from landsite.validate import focal_from_hfov
+
+        cfg = super().configure(cfg, belief)
+        m, s = cfg.mission, cfg.sensing
+        flown = m.flown_levels()
+        n = survey_level(flown, cfg.flight.start_altitude) if self.which == "high" else len(flown) - 1
+        k = m.levels.index(flown[n])
+
+        def pick(v):
+            return [v[k]] if isinstance(v, list) and len(v) == len(m.levels) else v
+
+        sensing = {"theta": pick(s.theta), "hit": pick(s.hit), "false_alarm": pick(s.false_alarm),
+                   "groups": {name: {f: pick(v) for f, v in g.model_dump().items() if v is not None}
+                              for name, g in s.groups.items()}}
+        mission = {"levels": [flown[n]], "level_budget_s": [m.level_budget_s[k]]}
+        if self.which == "high":
+            cam = cfg.camera
+            fx = focal_from_hfov(cam.width, cam.height, math.radians(cam.hfov_deg))
+            mission["hazard_pixels"] = min(m.hazard_pixels, m.hazard_size * fx / flown[n])
+            need = required_clearance_margin(cfg.flight, m.model_copy(update={"levels": [flown[n]]}))
+            mission["clearance_margin"] = max(m.clearance_margin, math.ceil(need * 1e4) / 1e4)
+        one = replace(cfg, mission=mission, sensing=sensing)
+        rows = reachability(one, prior_table(one.prior.table)).rows
+        worst = min(r.best_site_probability for r in rows
+                    if not r.transient and r.prior_exceedance >= m.tau_feasible)
+        return replace(one, mission={"risk": max(m.risk, math.ceil((1.0 - worst) * 1000.0) / 1000.0)})
+
+
 class Geometric(Strategy):
     """PX4's safe landing planner on depth alone
     (:class:`landsite.mission.geometric_run.GeometricMission`)."""
@@ -211,6 +273,10 @@ STRATEGIES: dict[str, Strategy] = {s.name: s for s in (
     Descent("ours", "the multi-resolution descent, GBD belief, default configuration", None),
     Descent("binomial", "the same descent with the paper's Beta-Binomial update (theta 0, hit 1, "
             "false alarm 0)", "binomial"),
+    SingleLevel("single-high", "one level, the survey level of the start altitude: decide from the "
+                "survey, no descent", "high"),
+    SingleLevel("single-low", "one level, the confirm level: cover around the destination nearest "
+                "first, land at the first site that passes", "low"),
     Geometric(),
     Omniscient(),
 )}
