@@ -39,6 +39,9 @@ from landsite.world.prior_map import operator_prior_map
 BASE = {"flight": {"navigation_noise": False},
         "mission": {"destination_x": 22.0, "destination_y": 42.0}}
 PLAZA = (10.0, 34.0, 30.0, 54.0)  # x0, x1, y0, y1 of the plaza (airsim_fake.plaza_world)
+#: One sensor model for every level (the shipped rates are one per default level): for the
+#: configurations below that fly other levels.
+ONE_RATE = {"theta": 0.3, "hit": 0.9, "false_alarm": 0.1, "groups": {}}
 
 
 @pytest.fixture(scope="module")
@@ -180,7 +183,7 @@ def test_airsim_errors_name_what_to_fix(world, tmp_path):
                                                "airsim": world["airsim"]}), 0)
     small = load_config(overrides={**BASE, "camera": {"width": 320, "height": 240},
                                    "mission": {"levels": [200.0, 100.0, 20.0], "level_budget_s": [300.0]},
-                                   "airsim": world["airsim"]})
+                                   "sensing": ONE_RATE, "airsim": world["airsim"]})
     with pytest.raises(SimulatorError, match="gives 640 x 480 px images"):
         AirSimSimulator(small, 0).capture()
     with pytest.raises(SimulatorError, match="no camera 'front_center'"):
@@ -352,7 +355,7 @@ def test_airsim_going_away_stops_the_mission_and_resume_continues_it(world, flig
     # THEN it ends as the uninterrupted flight did
     resumed = json.loads((tmp_path / "out" / "mission.json").read_text())
     ref = flight["mission"]
-    for key in ("outcome", "site", "touchdown", "levels", "decisions", "frames"):
+    for key in ("outcome", "site", "touchdown", "batches", "phases", "level_closes", "decisions", "frames"):
         assert resumed[key] == ref[key], key
 
 
@@ -416,7 +419,7 @@ def test_replay_reproduces_the_live_belief_maps_exactly(live, tmp_path):
     assert np.array_equal(a.trial_counts(), b.trial_counts()) and a.trial_counts().sum() > 0
     assert [c["trials"] for c in result.closes] == [i["trials"] for i, c in
                                                     zip(mission.level_map_info, closed, strict=True) if c]
-    assert result.sensed == sum(1 for f in record["frames"] if f["purpose"] != "hover_check")
+    assert result.sensed == sum(1 for f in record["frames"] if f["frame_level"] is not None)
     # written maps read back identical
     from landsite.report.replay import write_replay
 
@@ -439,8 +442,9 @@ def test_a_tampered_recording_is_refused(live, tmp_path):
     with pytest.raises(FileFormatError, match="recorded at level 3 but its altitude"):
         replay(Recording.load(path), ColourSegmenter())
     close = next(n for n, line in enumerate(lines) if '"close"' in line)
+    level = json.loads(lines[close])["close"]  # the survey's level: the first level the drone reaches
     (path / EVENTS).write_text("\n".join([lines[close], *lines]) + "\n")
-    with pytest.raises(FileFormatError, match="line 1: closes level 1, but no level is open"):
+    with pytest.raises(FileFormatError, match=f"line 1: closes level {level}, but no level is open"):
         replay(Recording.load(path), ColourSegmenter())
     (path / EVENTS).write_text(lines[0][:40] + "\n")
     with pytest.raises(FileFormatError, match="line 1 is not JSON"):
@@ -482,7 +486,8 @@ def test_cli_replays_a_hand_written_recording_with_bisenet(tmp_path, capsys):
     # GIVEN a recording written by hand as docs/airsim.md says: a small camera, poses instead of
     # transforms, .npy priors in grid order, a configuration for two levels
     cfg = load_config(overrides={**BASE, "camera": {"width": 160, "height": 120},
-                                 "mission": {"levels": [30.0, 10.0], "level_budget_s": [100.0]}})
+                                 "mission": {"levels": [30.0, 10.0], "level_budget_s": [100.0]},
+                                 "sensing": ONE_RATE})
     sim = EmbeddedSimulator(cfg, 0, city=plaza_world())
     rec = tmp_path / "hand"
     (rec / "frames").mkdir(parents=True)

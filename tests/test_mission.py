@@ -109,11 +109,11 @@ def test_ten_small_cities_land_safely_with_the_oracle():
     for seed in range(10):
         rec, _ = fly(cfg, seed)
         outcomes.append(rec["outcome"])
-        # THEN no mission collides, and every landing is truly safe and scored >= tau_land
+        # THEN no mission collides, and every landing is truly safe, declared at probability >= 1 - risk
         assert rec["outcome"] != "collision", (seed, rec["error"])
         if rec["outcome"] == "landed":
             assert rec["site_safe"] is True, (seed, rec["touchdown"])
-            assert rec["site"]["score"] >= cfg.mission.tau_land
+            assert rec["site"]["score"] >= 1.0 - cfg.mission.risk
     assert outcomes.count("landed") >= 8, outcomes
 
 
@@ -124,8 +124,10 @@ def test_navigation_noise_run_lands_safely_within_the_error():
     rec, _ = fly(cfg, 3)  # a seed that lands (pinned: the test must not pass on a no_site)
     assert rec["outcome"] == "landed" and rec["site_safe"] is True
     td = rec["touchdown"]
-    sigma = math.hypot(cfg.flight.gnss_sigma, 40 * math.tan(math.radians(0.3)))
-    assert 0.1 < td["error_m"] < 2.0 * sigma + 1.0
+    tilt = cfg.mission.levels[-1] * math.tan(math.radians(cfg.flight.attitude_sigma_deg))
+    sigma = math.hypot(cfg.flight.gnss_sigma, tilt)
+    # exact navigation touches down exactly on the commanded point (error 0.0 m); with noise it does not
+    assert 1e-3 < td["error_m"] < 2.0 * sigma + 1.0
     k = rec["site"]["k"]
     # the true touchdown is inside the declared site: the margin covered the error
     half = k * cfg.grid.cell_size / 2 - cfg.flight.drone_radius
@@ -154,33 +156,44 @@ def test_tower_between_footprints_is_flown_over_and_a_plaza_is_found(world_ref):
                 and min(a[2], b[2]) < TOWER[3] and max(a[2], b[2]) > TOWER[2]):
             crossed = True
             assert min(a[3], b[3]) >= TOWER_H + cfg.mission.transit_margin - 1e-6
-    # the confirm level looked at both plazas, so the tower was crossed at least once
+    # the levels below the survey looked at both plazas, so the tower was crossed at least once
     assert crossed
-    assert any(f["level"] == 6 and f["x"] > TOWER[1] for f in rec["frames"])
+    below = [f for f in rec["frames"] if f["purpose"] == "descend"]
+    assert any(f["x"] > TOWER[1] for f in below) and any(f["x"] < TOWER[0] for f in below)
+    # and the one confirm capture was taken right above the declared site, at the confirm level
+    confirm = [f for f in rec["frames"] if f["purpose"] == "confirm"]
+    assert len(confirm) == 1
+    assert (confirm[0]["x"], confirm[0]["y"], confirm[0]["altitude"]) == pytest.approx(
+        (rec["site"]["x"], rec["site"]["y"], cfg.mission.levels[-1]), abs=1e-6)
 
 
 @pytest.mark.slow
-def test_person_walking_onto_the_site_makes_the_hover_check_move_on(world_ref):
+def test_person_walking_onto_the_site_before_its_confirm_capture_makes_the_planner_move_on(world_ref):
     cfg = _cfg(WORLD_CFG)
-    ref, m = world_ref
-    first = ref["decisions"]["sites"][0]
-    hover = next(f for f in ref["frames"] if f["purpose"] == "hover_check")
-    last_confirm = max(f["t"] for f in ref["frames"] if f["purpose"] == "confirm")
-    # the person steps onto the centre cell of the declared site between the confirm level and the check
+    ref, _ = world_ref
+    first = ref["site"]
+    confirm = next(f for f in ref["frames"] if f["purpose"] == "confirm")
+    last_descend = max(f["t"] for f in ref["frames"] if f["purpose"] == "descend")
+    # GIVEN a person who steps onto the centre cell of the reference's site after the last level above
+    # the confirm level flew, before the confirm capture right above the site
     c, r = round(first["x"] / TEX), round(first["y"] / TEX)
-    walker = WalkOn((r - 2, r + 2, c - 2, c + 2), 0.5 * (last_confirm + hover["t"]))
+    walker = WalkOn((r - 2, r + 2, c - 2, c + 2), 0.5 * (last_descend + confirm["t"]))
     rec, m = fly(cfg, 0, sim=world_sim(cfg, walker))
     assert walker.done
+    # THEN the confirm capture sees the person: the same site is judged and rejected, not declared
     sites = rec["decisions"]["sites"]
-    assert sites[0]["i0"] == first["i0"] and sites[0]["j0"] == first["j0"]
-    assert sites[0]["hover_check"]["passed"] is False and sites[0]["hover_check"]["failed_cells"] >= 1
-    assert "check_failed" in [t["event"] for t in rec["decisions"]["transitions"]]
+    assert (sites[0]["i0"], sites[0]["j0"]) == (first["i0"], first["j0"]) and sites[0]["declared"] is False
+    assert sites[0]["score"] < 1.0 - cfg.mission.risk or sites[0]["min_exceedance"] < cfg.mission.tau_feasible
+    assert "rejected after its confirm capture" in " ".join(t["why"] for t in rec["decisions"]["transitions"])
+    # AND the mission moves on and lands safely on another site, clear of the person's cell
     assert rec["outcome"] == "landed" and rec["site_safe"] is True
     assert (rec["site"]["i0"], rec["site"]["j0"]) != (first["i0"], first["j0"])
+    assert [s["declared"] for s in sites].count(True) == 1 and sites[-1]["declared"] is True
     ci, cj = int(r * TEX // 2), int(c * TEX // 2)  # the person's cell
     i0, j0 = rec["site"]["i0"], rec["site"]["j0"]
     assert not (i0 <= ci < i0 + 3 and j0 <= cj < j0 + 3)
-    assert any("failed the hover check" in w for w in m.planner.explain(ci, cj))
+    why = m.planner.explain(ci, cj)
+    assert any(w.startswith(f"batch {confirm['batch']}, level 6") and "kept" not in w for w in why), why
 
 
 def test_no_landable_cell_gives_no_site():
@@ -193,7 +206,7 @@ def test_no_landable_cell_gives_no_site():
     rec, _ = fly(cfg, 0, sim=EmbeddedSimulator(cfg, 0, city=city))
     # THEN the drone looks, finds nothing, widens the region once, looks again, and gives up
     assert rec["outcome"] == "no_site" and rec["site"] is None and rec["touchdown"] is None
-    assert rec["flight"]["frames"] >= 1 and rec["levels"][0]["trials"] > 0
+    assert rec["flight"]["frames"] >= 1 and rec["batches"][0]["trials"] > 0
     assert [t["event"] for t in rec["decisions"]["transitions"]][-2:] == ["widen", "exhausted"]
 
 
@@ -226,7 +239,7 @@ def test_resume_gives_the_same_record(tmp_path, stop_at, world_ref):
     assert np.array_equal(m.planner.obstacle_height, world_ref[1].planner.obstacle_height)
     assert len(m.thumbs) == len(rec["frames"])
     # a resume with another seed or configuration is refused
-    other = _cfg(WORLD_CFG, {"mission": {"tau_land": 0.3}})
+    other = _cfg(WORLD_CFG, {"mission": {"risk": 0.02}})
     m2 = Mission(other, world_sim(other), OracleSegmenter(sim, other), seed=0, sensor="oracle",
                  state_dir=tmp_path / "cut")
     with pytest.raises(FileFormatError, match="config_digest"):
@@ -247,10 +260,16 @@ def test_cli_fly_writes_the_outputs_and_resumes(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "sensor oracle" in err and "outcome:" in err
     rec = json.loads((out / "mission.json").read_text())
-    for key in ("outcome", "site", "site_safe", "levels", "flight", "compute_s", "decisions"):
+    for key in ("outcome", "site", "site_safe", "batches", "phases", "level_closes", "flight", "compute_s",
+                "decisions"):
         assert key in rec
     assert rec["weights_sha256"] is None  # the oracle has no weights
-    assert [lv["altitude_m"] for lv in rec["levels"]][:6] == load_config().mission.levels
+    assert rec["levels_flown"] == load_config().mission.flown_levels()
+    # every batch flown is a phase with its planned and flown time, and the landing is the last
+    flown = [b for b in rec["batches"] if "time_end_s" in b]
+    assert [p.get("batch") for p in rec["phases"]] == [b["batch"] for b in flown] + [None]
+    assert rec["phases"][-1]["phase"] == "landing" and all(p["flown_s"] > 0 for p in rec["phases"])
+    assert sum(b["frames"] for b in rec["batches"]) == rec["flight"]["frames"]
     assert set(rec["compute_s"]) >= {"render", "segment", "trials", "belief", "plan", "total"}
     html = (out / "report.html").read_text()
     assert html.count("data:image/png;base64,") >= 4 and "<script" not in html and "http" not in html
@@ -268,7 +287,7 @@ def test_cli_fly_writes_the_outputs_and_resumes(tmp_path, capsys):
     ("[mission]\nflying_height = 3\n", "unknown key 'mission.flying_height'"),
     ("[mission]\nlevels = [200.0, 100.0, 60.0]\nlevel_budget_s = [300.0]\n", "too high to resolve"),
     ("[mission]\nlevels = [100.0, 200.0, 40.0]\nlevel_budget_s = [300.0]\n", "strictly decreasing"),
-    ("[mission]\ntau_land = 0.9\n", "tau_land = 0.9 is unreachable"),
+    ("[mission]\nrisk = 0.0001\n", "mission.risk = 0.0001 cannot be met"),
     ("[mission]\nclearance_margin = 0.5\n", "below 2 sigma"),
     ("[sensing]\ntheta = [0.1, 0.2]\n", "sensing.theta has 2 entries but the mission has 6 levels"),
     ("[sensing]\nhit = 0.3\nfalse_alarm = 0.4\n", "sensing.false_alarm = 0.4 must be below sensing.hit"),
@@ -303,9 +322,9 @@ def test_unwritable_out_is_a_clear_error_before_flying(tmp_path, capsys):
     assert "no saved mission" in capsys.readouterr().err
 
 
-def test_unreachable_tau_land_is_refused_by_the_mission():
-    cfg = _cfg(WORLD_CFG, {"mission": {"tau_land": 0.6}})
-    with pytest.raises(ConfigError, match="unreachable"):
+def test_unreachable_risk_is_refused_by_the_mission():
+    cfg = _cfg(WORLD_CFG, {"mission": {"risk": 0.0001}})
+    with pytest.raises(ConfigError, match="cannot be met"):
         Mission(cfg, world_sim(cfg), OracleSegmenter(world_sim(cfg), cfg), seed=0)
 
 
@@ -318,7 +337,12 @@ def test_a_touchdown_always_ends_as_landed(world_ref, when):
     # GIVEN the reference mission: the land command at t_cmd, the touchdown at t_down
     ref, _ = world_ref
     t_cmd, t_down = ref["trajectory"][-2][0], ref["trajectory"][-1][0]
-    assert ref["outcome"] == "landed" and t_down - t_cmd > 10.0  # a 40 m descent at 3 m/s
+    cfg0 = _cfg(WORLD_CFG)
+    descent = cfg0.mission.levels[-1] / cfg0.flight.max_vertical_speed  # from the confirm level (25 m)
+    assert ref["outcome"] == "landed" and t_down - t_cmd == pytest.approx(descent, rel=0.05)
+    # the landing is the record's last phase: planned and flown as the descent from the confirm level
+    assert ref["phases"][-1] == {"phase": "landing", "planned_s": pytest.approx(descent),
+                                 "flown_s": pytest.approx(t_down - t_cmd)}
     budget = t_cmd + 0.5 * (t_down - t_cmd) if when == "during the descent" else t_down + 1.0
     cfg = _cfg(WORLD_CFG, {"mission": {"time_budget_s": budget}})
     rec, m = fly(cfg, 0, sim=world_sim(cfg))
@@ -327,6 +351,7 @@ def test_a_touchdown_always_ends_as_landed(world_ref, when):
         assert rec["outcome"] == "aborted" and rec["touchdown"] is None and rec["site"] is None
         assert rec["site_safe"] is None and not any(c[0] == "land" for c in m.commands)
         assert "descent" in rec["decisions"]["transitions"][-1]["why"]
+        assert "landing" not in [p["phase"] for p in rec["phases"]]  # never flown
     else:
         # a touchdown is landed, whatever its descent cost
         assert rec["outcome"] == "landed" and rec["site_safe"] is True
@@ -360,7 +385,11 @@ def test_a_stale_crane_is_sensed_and_flown_over(monkeypatch):
 
 
 def test_a_world_with_exactly_one_safe_site_finds_it_in_the_closed_loop():
-    cfg = _cfg(NO_NOISE)
+    # the one safe site is sidewalk: at the calibrated defaults its best site (six successes per cell)
+    # reaches 0.983 < 0.99 (the reachability table), so this mission accepts a risk of 0.05
+    cfg = _cfg(NO_NOISE, {"mission": {"risk": 0.05}})
+    assert "sidewalk" not in [r.label for r in check_reachability(_cfg(NO_NOISE)).rows
+                              if r.best_site_probability >= 0.99]
     city = one_site_world()
     sim = EmbeddedSimulator(cfg, 0, city=city)
     safe_sites = np.argwhere(block_safe(cell_safe(city, sim.grid, cfg), 3))
@@ -368,7 +397,10 @@ def test_a_world_with_exactly_one_safe_site_finds_it_in_the_closed_loop():
     rec, _ = fly(cfg, 0, sim=sim)
     assert rec["outcome"] == "landed" and rec["site_safe"] is True
     assert (rec["site"]["i0"], rec["site"]["j0"]) == (23, 7)
-    assert rec["decisions"]["stages"][-1]["sites_reaching_tau_land"] == 1
+    # after the survey exactly one candidate site is left, and it is the only site ever judged
+    descend = [b for b in rec["batches"] if b["kind"] == "descend"]
+    assert descend and all(b["candidates"] == 1 for b in descend)
+    assert [(s["i0"], s["j0"], s["declared"]) for s in rec["decisions"]["sites"]] == [(23, 7, True)]
 
 
 def test_the_mission_builds_its_evidence_for_the_belief_model():
@@ -381,7 +413,7 @@ def test_the_mission_builds_its_evidence_for_the_belief_model():
     assert m.pipeline.ledger is m.ledger and m.pipeline.belief is m.belief and m.pipeline.levels == m.levels
     assert m.ledger.altitudes == tuple(cfg.mission.levels)
     gbd = Mission(_cfg(WORLD_CFG), sim, OracleSegmenter(sim, cfg), seed=0)
-    assert {lv.rates.theta for lv in gbd.levels} == {cfg.sensing.theta}
+    assert [lv.rates.theta for lv in gbd.levels] == list(cfg.sensing.theta)
 
 
 def test_make_segmenter_passes_the_segmentation_configuration(monkeypatch):
@@ -400,22 +432,32 @@ def test_make_segmenter_passes_the_segmentation_configuration(monkeypatch):
     assert got == [cfg.segmentation]
 
 
-def test_reachability_table_and_a_tau_land_met_by_a_prior_alone():
+def test_reachability_table_and_a_risk_met_by_a_prior_alone():
     from scipy import stats
 
-    # the binomial belief with a perfect sensor: L successes give Beta(a + L, b) exactly
-    cfg = _cfg({"mission": {"belief": "binomial"}, "sensing": {"hit": 1.0, "false_alarm": 0.0}})
+    from landsite.belief.decision import SiteModel
+
+    # the binomial belief (a perfect sensor whatever the rates say): L successes give Beta(a + L, b)
+    # exactly, and a site of k x k such cells is safe with probability g(1 - k^2 Pr(p < kappa))
+    cfg = _cfg({"mission": {"belief": "binomial"}})
     table = prior_table(cfg.prior.table)
     reach = reachability(cfg, table)
+    g = SiteModel(cfg.mission.site_calibration)
     row = next(r for r in reach.rows if r.label == "sidewalk")
     a, b = table["sidewalk"]
     n, k = len(cfg.mission.levels), reach.k
+    assert n == reach.levels == 6 and k == 3
     assert row.prior_exceedance == pytest.approx(stats.beta.sf(0.5, a, b), rel=1e-9)
     assert row.best_exceedance == pytest.approx(stats.beta.sf(0.5, a + n, b), rel=1e-9)
-    assert row.best_site_score == pytest.approx(1 - k * k * stats.beta.cdf(0.5, a + n, b), rel=1e-9)
-    assert reach.best.label in ("sidewalk", "plaza") and not reach.problems()
+    assert row.prior_site_probability == pytest.approx(
+        float(g.probability(1 - k * k * stats.beta.cdf(0.5, a, b))), rel=1e-9)
+    assert row.best_site_probability == pytest.approx(
+        float(g.probability(1 - k * k * stats.beta.cdf(0.5, a + n, b))), rel=1e-9)
+    assert reach.best.best_site_probability == max(r.best_site_probability for r in reach.rows
+                                                   if not r.transient)
+    assert reach.best.best_site_probability >= 1 - cfg.mission.risk and not reach.problems()
     assert "verdict: OK" in reach.format()
-    # a prior that alone reaches tau_land is refused: the observations would not matter
+    # a prior that alone meets the risk is refused: the observations would not matter
     easy = _cfg({"prior": {"table": {"sidewalk": [40.0, 1.0]}}})
-    with pytest.raises(ConfigError, match="met by a prior alone: 3 x 3 sidewalk cells score"):
+    with pytest.raises(ConfigError, match="met by a prior alone: 3 x 3 sidewalk cells are safe with"):
         check_reachability(easy)

@@ -17,9 +17,8 @@ from landsite.mission.state import STATE_FILE, StateStore, saved_mission
 
 MISSION = {"seed": 3, "sensor": "oracle", "config_digest": "abc", "finished": False, "planner": {},
            "commands": [["fly", 1.0, 2.0, 3.0, 0.0], ["capture"]], "trajectory": [[0.0, 1.0, 2.0, 3.0]],
-           "frames": [{"frame_id": 0}], "stage_frames": {"0": 1}, "level_map_info": [],
-           "touchdown": None, "error": None, "timings": {"render": 0.5}, "odometry": [1.0, 2.0, None],
-           "hover_frame": None}
+           "frames": [{"frame_id": 0}], "level_map_info": [], "landing": {"planned_s": 12.5},
+           "touchdown": None, "error": None, "timings": {"render": 0.5}, "odometry": [1.0, 2.0, None]}
 
 
 def writer(value: float):
@@ -43,6 +42,7 @@ def test_a_generation_points_at_the_newest_file_of_each_name(tmp_path):
     store = saved(tmp_path, 3)
     mission, paths, thumbs = StateStore(store.directory).load()
     assert mission["frames"] == [{"frame_id": 0}, {"frame_id": 1}, {"frame_id": 2}]
+    assert mission == {**MISSION, "frames": mission["frames"]}  # every field back as it was saved
     assert paths["a"].parent.name == "gen-3" and paths["b"].parent.name == "gen-1"
     with np.load(paths["a"]) as z:
         assert z["x"][0] == 2.0
@@ -75,6 +75,8 @@ def test_a_save_that_fails_leaves_the_previous_generation_whole(tmp_path):
     (lambda s: s.update(trajectory="somewhere"), r"'trajectory' must be a list of \[t, x, y, z\] points"),
     (lambda s: s.update(seed="3"), "'seed' must be an integer"),
     (lambda s: s.update(finished=1), "'finished' must be true or false"),
+    (lambda s: s.update(landing=[12.5]), "'landing' must be an object or null"),
+    (lambda s: s.update(hover_frame=None), r"unknown keys \['hover_frame'\]"),
     (lambda s: s.pop("commands"), "has no 'commands'"),
     (lambda s: s.update(extra=1), r"unknown keys \['extra'\]"),
     (lambda s: s.update(version=1), "layout version 1"),
