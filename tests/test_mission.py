@@ -385,8 +385,9 @@ def test_a_stale_crane_is_sensed_and_flown_over(monkeypatch):
 
 
 def test_a_world_with_exactly_one_safe_site_finds_it_in_the_closed_loop():
-    # the one safe site is sidewalk: at the calibrated defaults its best site (six successes per cell)
-    # reaches 0.983 < 0.99 (the reachability table), so this mission accepts a risk of 0.05
+    # the one safe site is sidewalk: at the calibrated defaults its best site (a success per cell at
+    # each of the five levels a 100 m start flies) reaches 0.974 < 0.99 (the reachability table), so
+    # this mission accepts a risk of 0.05
     cfg = _cfg(NO_NOISE, {"mission": {"risk": 0.05}})
     assert "sidewalk" not in [r.label for r in check_reachability(_cfg(NO_NOISE)).rows
                               if r.best_site_probability >= 0.99]

@@ -9,9 +9,9 @@ stream of at least 2 Hz):
 * SET_POSITION_TARGET_LOCAL_NED of the latest waypoint flown (``"waypoint"``): the position in the
   autopilot's local NED frame (``MAV_FRAME_LOCAL_NED``; position and yaw only: the velocity,
   acceleration and yaw-rate bits of ``type_mask`` are set);
-* once the site is handed over for touchdown (``"landing"``: declared and, with the hover check,
-  confirmed), LANDING_TARGET with ``position_valid`` 1, the site centre on the prior map's surface
-  as x, y, z in the same frame, and the angular offsets and distance of that point seen from the
+* once the site is handed over for touchdown (``"landing"``: declared after its confirm capture),
+  LANDING_TARGET with ``position_valid`` 1, the site centre on the prior map's surface as x, y, z in
+  the same frame, and the angular offsets and distance of that point seen from the
   drone's last position through its nadir camera (``angle_x`` along the image's x axis, right;
   ``angle_y`` along its y axis, down), for the autopilot's precision landing; beside it
   NAMED_VALUE_FLOAT ``LS_SITE_P``, the declared probability that the site is safe (its score);

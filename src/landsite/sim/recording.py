@@ -18,12 +18,13 @@ flight)::
     frames/NNNNNN.png, frames/NNNNNN.npy  RGB (8-bit, lossless) and planar depth (float32 m, NaN no hit)
 
 A frame with ``sensed`` true went to the sensing pipeline (a level's view); one with ``sensed``
-false (the hover check) did not change the beliefs. :class:`Recorder` writes a recording while a
-mission flies (a ``progress`` listener of :class:`~landsite.mission.run.Mission`: the "ready",
-"capture" and "level_closed" events); :func:`replay` feeds the sensed frames and the level closes,
-in order, through a :class:`~landsite.sensing.pipeline.SensingPipeline` built as the mission built
-its own, so that with the same segmenter the belief grid and the exceedance after each close are
-those of the live mission, bit for bit. :func:`landsite.report.replay.write_replay` writes them.
+false (taken off every level's altitude) did not change the beliefs. :class:`Recorder` writes a
+recording while a mission flies (a ``progress`` listener of :class:`~landsite.mission.run.Mission`:
+the "ready", "capture" and "level_closed" events); :func:`replay` feeds the sensed frames and the
+level closes, in order, through a :class:`~landsite.sensing.pipeline.SensingPipeline` built as the
+mission built its own, so that with the same segmenter the belief grid and the exceedance after each
+close are those of the live mission, bit for bit. :func:`landsite.report.replay.write_replay` writes
+them.
 """
 
 from __future__ import annotations
