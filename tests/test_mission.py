@@ -446,8 +446,11 @@ def test_reachability_table_and_a_risk_met_by_a_prior_alone():
     g = SiteModel(cfg.mission.site_calibration)
     row = next(r for r in reach.rows if r.label == "sidewalk")
     a, b = table["sidewalk"]
-    n, k = len(cfg.mission.levels), reach.k
-    assert n == reach.levels == 6 and k == 3
+    n, k = len(cfg.mission.levels) - 1, reach.k  # a 100 m start flies the levels from 100 m down
+    assert n == reach.levels == 5 and k == 3
+    high = reachability(_cfg({"mission": {"belief": "binomial"}, "flight": {"start_altitude": 120.0}}), table)
+    assert high.levels == 6 and next(r for r in high.rows if r.label == "sidewalk").best_exceedance == \
+        pytest.approx(stats.beta.sf(0.5, a + 6, b), rel=1e-9)
     assert row.prior_exceedance == pytest.approx(stats.beta.sf(0.5, a, b), rel=1e-9)
     assert row.best_exceedance == pytest.approx(stats.beta.sf(0.5, a + n, b), rel=1e-9)
     assert row.prior_site_probability == pytest.approx(

@@ -6,6 +6,8 @@ Each function takes the data (rows of ``results.parquet``, or what
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from landsite.errors import require
@@ -45,12 +47,15 @@ def plot_time_to_land(rows: list[dict], ax=None):
 
 def plot_reliability(bins: dict, ax=None):
     """Reliability diagram: each bin's mean declared score against the observed truly-safe frequency
-    of its touchdowns, with 95% Clopper-Pearson intervals; the diagonal is perfect calibration.
+    of its touchdowns, with 95% Clopper-Pearson intervals; the diagonal is perfect calibration. The
+    axes zoom on the scores and intervals when all lie above 0.5 (declared probabilities near 1).
 
     ``bins`` is :func:`landsite.experiments.summary.reliability`'s result.
     """
     fig, ax = figure_axes(ax, (5.6, 5.2))
-    ax.plot([0, 1], [0, 1], color="0.6", lw=1, ls="--", label="calibrated")
+    low = min((min(b.mean_declared, b.interval[0]) for group in bins.values() for b in group), default=0.0)
+    start = 0.0 if low < 0.5 else math.floor((low - 0.02) * 50.0) / 50.0  # zoom on high scores
+    ax.plot([start, 1], [start, 1], color="0.6", lw=1, ls="--", label="calibrated")
     for strategy, group in bins.items():
         x = np.array([b.mean_declared for b in group])
         y = np.array([b.observed for b in group])
@@ -60,8 +65,9 @@ def plot_reliability(bins: dict, ax=None):
                     label=f"{strategy} ({sum(b.n for b in group)} landings)")
     if not bins:
         ax.text(0.5, 0.5, "no declared scores", ha="center", va="center", transform=ax.transAxes)
-    ax.set_xlim(-0.02, 1.02)
-    ax.set_ylim(-0.02, 1.02)
+    pad = 0.02 * (1.0 - start)
+    ax.set_xlim(start - pad, 1.0 + pad)
+    ax.set_ylim(start - pad, 1.0 + pad)
     ax.set_xlabel("declared score (bin mean)")
     ax.set_ylabel("observed truly-safe touchdowns")
     ax.grid(True, alpha=0.3)
