@@ -35,6 +35,7 @@ from landsite.sim.ned import NedFrame, quaternion_from_euler_ned, quaternion_mat
 from landsite.sim.protocol import check_truth
 from landsite.sim.recording import EVENTS, Recorder, Recording, replay
 from landsite.world.prior_map import operator_prior_map
+from worlds import CLEAN_ORACLE
 
 BASE = {"flight": {"navigation_noise": False},
         "mission": {"destination_x": 22.0, "destination_y": 42.0}}
@@ -280,7 +281,8 @@ class Autopilot:
 def _airsim_toml(path, world, **airsim):
     a = {**world["airsim"], **airsim}
     path.write_text("[flight]\nnavigation_noise = false\n[mission]\ndestination_x = 22.0\n"
-                    "destination_y = 42.0\n[airsim]\n"
+                    "destination_y = 42.0\n[oracle]\n"
+                    + "".join(f"{k} = {json.dumps(v)}\n" for k, v in CLEAN_ORACLE.items()) + "[airsim]\n"
                     + "".join(f"{k} = {json.dumps(v)}\n" for k, v in a.items()))
     return path
 

@@ -26,6 +26,7 @@ from landsite.sim.embedded import EmbeddedSimulator
 from landsite.world.city import City
 from landsite.world.truth import block_safe, cell_safe
 from worlds import (
+    CLEAN_ORACLE,
     JIB,
     JIB_H,
     PLAZA_A,
@@ -42,7 +43,9 @@ NO_NOISE = {"flight": {"navigation_noise": False}}
 
 
 def _cfg(*overrides: dict):
-    merged: dict = {}
+    """The defaults with ``overrides``, flown with the clean oracle: these worlds test the closed loop,
+    with one right answer each, not the sensor."""
+    merged: dict = {"oracle": dict(CLEAN_ORACLE)}
     for o in overrides:
         for k, v in o.items():
             merged.setdefault(k, {}).update(v)
@@ -254,7 +257,8 @@ def test_resume_gives_the_same_record(tmp_path, stop_at, world_ref):
 @pytest.mark.slow
 def test_cli_fly_writes_the_outputs_and_resumes(tmp_path, capsys):
     conf = tmp_path / "small.toml"
-    conf.write_text("[city]\nsize_m = 200.0\n")
+    conf.write_text("[city]\nsize_m = 200.0\n[oracle]\n"  # the clean oracle: this seed lands
+                    + "".join(f"{k} = {json.dumps(v)}\n" for k, v in CLEAN_ORACLE.items()))
     out = tmp_path / "out"
     assert main(["fly", "--seed", "2", "--config", str(conf), "--sensor", "oracle", "--out", str(out)]) == 0
     err = capsys.readouterr().err

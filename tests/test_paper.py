@@ -24,11 +24,12 @@ from landsite.segmentation.oracle import OracleSegmenter
 from landsite.sim.embedded import EmbeddedSimulator
 from landsite.world.canvas import OBJECT_KIND
 from landsite.world.city import City
+from worlds import CLEAN_ORACLE
 
 TEX = 0.25
 SIDEWALK, ROAD, PLAZA = label_id("sidewalk"), label_id("road"), label_id("plaza")
 BUILDING, FURNITURE = label_id("building"), label_id("street_furniture")
-EXACT = load_config(overrides={"flight": {"navigation_noise": False}})
+EXACT = load_config(overrides={"flight": {"navigation_noise": False}, "oracle": CLEAN_ORACLE})
 LOW, HIGH = (10.0, 20.0, 40.0), (150.0, 200.0)
 
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from landsite.belief import BeliefGrid, posterior
-from landsite.config import load_config
+from landsite.config import OracleConfig, load_config
 from landsite.errors import InputError
 from landsite.grid import Grid
 from landsite.labels import NUM_CLASSES, label_id
@@ -17,6 +17,7 @@ from landsite.segmentation.oracle import OracleSegmenter
 from landsite.sensing.camera import BodyPose, Frame, Intrinsics, back_project_image, camera_to_world
 from landsite.sensing.ledger import LevelLedger
 from landsite.sensing.pipeline import STAGES, FrameUpdate, Segmenter, SensingPipeline
+from worlds import CLEAN_ORACLE
 
 K = Intrinsics.from_hfov(160, 120, math.pi / 2)  # fx = 80 px
 GRID = Grid(0.0, 0.0, 2.0, 100, 100)
@@ -116,7 +117,8 @@ def test_full_size_frame_with_the_oracle():
             return cov
 
     k = Intrinsics.from_hfov(640, 480, math.pi / 2)
-    pipe, _, belief = make(levels=(100.0, 20.0), segmenter=OracleSegmenter(FlatTruth(), seed=0))
+    clean = OracleSegmenter(FlatTruth(), OracleConfig(**CLEAN_ORACLE), seed=0)
+    pipe, _, belief = make(levels=(100.0, 20.0), segmenter=clean)
     up = pipe.process(nadir(101.0, 100.0, 20.0, 0, k=k))
     assert up.level == 1 and len(up.counts) == 20 * 15  # 40 x 30 m, cell-aligned, 1024 px per cell
     assert np.all(up.counts.n_pc == 1024)

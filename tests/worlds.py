@@ -21,8 +21,14 @@ import numpy as np
 
 from landsite.grid import Grid
 from landsite.labels import label_id
+from landsite.segmentation.oracle import SURFACES
 from landsite.world.canvas import CHANGE_KIND
 from landsite.world.city import City
+
+#: The oracle without its fitted misses, overlooked and grown hazards (landsite.segmentation.oracle):
+#: a near-perfect sensor, for tests whose hand-built worlds have exactly one right answer.
+CLEAN_ORACLE = {"spread_m": [0.0] * 6,
+                **{f"{kind}_{surface}": [0.0] * 6 for kind in ("miss", "false") for surface in SURFACES}}
 
 #: Texel edge (m) of every analytic world.
 TEX = 0.25
