@@ -25,9 +25,11 @@ from landsite.mission.run import Mission
 from landsite.segmentation.oracle import OracleSegmenter
 from landsite.sim.embedded import EmbeddedSimulator
 from landsite.world.truth import block_safe
-from worlds import PLAZA_A, two_plaza_world
+from worlds import CLEAN_ORACLE, PLAZA_A, two_plaza_world
 
-WORLD = {"flight": {"navigation_noise": False}, "mission": {"destination_x": 36.0, "destination_y": 48.0}}
+#: The two-plaza world with exact navigation and the clean oracle: one right answer.
+WORLD = {"flight": {"navigation_noise": False}, "mission": {"destination_x": 36.0, "destination_y": 48.0},
+         "oracle": CLEAN_ORACLE}
 
 
 def test_single_level_strategies_fly_one_level_with_its_rates_and_a_risk_one_trial_can_meet():
