@@ -176,6 +176,28 @@ def test_a_fitted_fragment_loads_and_lower_hit_rates_lower_the_beliefs(tmp_path)
     json.dumps(prov)
 
 
+def test_the_calibration_set_is_written_whole_and_its_fragment_flies(tmp_path):
+    # GIVEN a calibration of synthetic cities
+    views, sites = _tables(known_fit(strong=True), np.random.default_rng(11), side=60)
+    c = cal.fit_calibration(views, sites, _cfg3(), sensor="oracle", grid_shape=(60, 60),
+                            groups={"pavement": ("sidewalk", "plaza"), "grass": ("grass",)},
+                            recovery_seed=None)
+    # WHEN written THEN every file of the set is there, the report names its command and tables,
+    # the provenance is the calibration's, and the fragment is a configuration
+    files = cal.write_calibration(c, views, tmp_path / "cal", "landsite calibrate --test")
+    assert sorted(p.name for p in files.values()) == sorted(cal.CALIBRATION_FILES)
+    assert all(p.stat().st_size > 0 for p in files.values())
+    md = (tmp_path / "cal" / "report.md").read_text(encoding="utf-8")
+    assert "landsite calibrate --test" in md
+    assert "## Sensor, per group and level" in md and "## Site model" in md
+    prov = json.loads((tmp_path / "cal" / "calibration.json").read_text(encoding="utf-8"))
+    assert prov["cities"] == [50000, 50001] and prov["site_model"]["knots"] == c.knots
+    assert load_config(tmp_path / "cal" / "calibration.toml").mission.levels == list(ALTS)
+    # and a second write replaces the set as one: no temporary folder is left beside it
+    cal.write_calibration(c, views, tmp_path / "cal", "landsite calibrate --test")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cal"]
+
+
 def _toml(data: dict) -> str:
     """A small TOML writer for the fragment's shapes (tables of numbers, lists and strings)."""
     def value(v):

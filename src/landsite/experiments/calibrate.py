@@ -437,7 +437,8 @@ def run_calibration(cfg, sensor: str, seeds, out, *, region_m: float = 240.0, co
 
 
 def write_calibration(cal: Calibration, views: ViewTable, out, command: str) -> dict[str, object]:
-    """Write the fragment, its provenance, the report and its figures into ``out`` as one set."""
+    """Write the fragment, its provenance, the report and its figures into ``out`` (created if need be)
+    as one set: a failure leaves an earlier set there intact."""
     import json
     from pathlib import Path
 
@@ -456,6 +457,7 @@ def write_calibration(cal: Calibration, views: ViewTable, out, command: str) -> 
     h = _histories(cells, site, views.altitudes)
     prov = cal.provenance(command)
     out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
     with staged_set(out, CALIBRATION_FILES) as tmp:
         (tmp / "calibration.toml").write_text(cal.fragment(command), encoding="utf-8")
         (tmp / "calibration.json").write_text(json.dumps(prov, indent=1), encoding="utf-8")

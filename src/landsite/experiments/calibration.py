@@ -423,30 +423,3 @@ def load_city(path) -> tuple[ViewTable, SiteTable]:
         raise FileFormatError(f"calibration data {str(path)!r} is unreadable ({exc}); delete it to "
                               "collect that city again") from None
     return views, sites
-
-
-def histories(table: ViewTable):
-    """The trial histories of the cells of ``table`` (its best views), for the sensor fit.
-
-    One entry per (city, cell) with a trial at some level: its prior label, its outcome at each level
-    (-1 where it had none) and its surface truth. A cell whose surface truth changed between its
-    trials (a person walked in, a car drove off) is left out: the fit needs one truth per cell.
-    Returns (:class:`~landsite.experiments.sensor_fit.Histories`, cells left out).
-    """
-    from landsite.experiments.sensor_fit import Histories
-
-    t = table.trials()
-    levels = len(table.altitudes)
-    key = t["seed"].astype(np.int64) * (1 << 32) + t["cell"]
-    uniq, inverse = np.unique(key, return_inverse=True)
-    outcomes = np.full((uniq.size, levels), -1, dtype=np.int8)
-    outcomes[inverse, t["level"]] = t["outcome"]
-    labels = np.zeros(uniq.size, dtype=np.int64)
-    labels[inverse] = t["prior_label"]
-    safe_any = np.zeros(uniq.size, dtype=bool)
-    safe_all = np.ones(uniq.size, dtype=bool)
-    np.logical_or.at(safe_any, inverse, t["surface"])
-    np.logical_and.at(safe_all, inverse, t["surface"])
-    steady = safe_any == safe_all
-    h = Histories.from_cells(labels[steady], outcomes[steady], safe_all[steady], table.altitudes)
-    return h, int((~steady).sum())

@@ -31,14 +31,19 @@ def plot_success_by_level(table: dict[str, np.ndarray], altitudes, ax=None):
         line = ax.plot(alts, pred, lw=1.2, label=f"{name} (model)")[0]
         ax.errorbar(alts, obs, yerr=[obs - lo, hi - obs], fmt="o", ms=4, capsize=3,
                     color=line.get_color(), label=f"{name} (observed)")
+    _altitude_axes(ax, "success frequency of a trial", "Trials: observed against the fitted model")
+    return fig
+
+
+def _altitude_axes(ax, ylabel: str, title: str) -> None:
+    """Level altitude on x, highest first; a share in [0, 1] on y."""
     ax.set_xlabel("level altitude (m)")
-    ax.set_ylabel("success frequency of a trial")
+    ax.set_ylabel(ylabel)
     ax.set_ylim(0, 1)
     ax.invert_xaxis()
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize="x-small", ncol=2)
-    ax.set_title("Trials: observed against the fitted model")
-    return fig
+    ax.set_title(title)
 
 
 def plot_altitude_curve(provenance: dict, ax=None):
@@ -51,13 +56,7 @@ def plot_altitude_curve(provenance: dict, ax=None):
             ci = np.asarray(g.get(f"{key}_ci95", np.column_stack([v, v])))
             ax.errorbar(alts, v, yerr=[v - ci[:, 0], ci[:, 1] - v], fmt=style, ms=4, capsize=3,
                         label=f"{name} {key.replace('_', ' ')}")
-    ax.set_xlabel("level altitude (m)")
-    ax.set_ylabel("rate")
-    ax.set_ylim(0, 1)
-    ax.invert_xaxis()
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize="x-small", ncol=2)
-    ax.set_title("Sensor model by altitude")
+    _altitude_axes(ax, "rate", "Sensor model by altitude")
     return fig
 
 
