@@ -591,19 +591,7 @@ def _add_evaluate(sub) -> None:
                     "strategies. Strategies: " + "; ".join(f"{s.name}: {s.summary}"
                                                             for s in STRATEGIES.values()),
     )
-    p.add_argument("--strategies", required=True, metavar="LIST",
-                   help=f"comma-separated strategies ({', '.join(STRATEGIES)})")
-    p.add_argument("--runs", type=int, required=True, metavar="N", help="missions per strategy (seeds)")
-    p.add_argument("--seed-start", type=int, required=True, metavar="S", help="first seed")
-    p.add_argument("--sensor", choices=("oracle", "bisenet"), required=True,
-                   help="segmenter of the strategies that use one")
-    p.add_argument("--city-size", type=float, metavar="M", help="city edge (m): city.size_m")
-    p.add_argument("--config", type=Path, metavar="FILE", help="TOML file overlaid on the defaults")
-    where = p.add_mutually_exclusive_group()
-    where.add_argument("--workers", type=int, default=2, metavar="K",
-                       help="processes of the local Dask cluster (default 2; 0: no Dask, in this process)")
-    where.add_argument("--scheduler", metavar="ADDRESS",
-                       help="a running Dask scheduler, e.g. tcp://10.0.0.5:8786 (its workers need landsite)")
+    _add_plan_arguments(p, "missions per strategy (seeds)")
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="evaluation directory")
     p.add_argument("--resume", action="store_true", help="continue the evaluation in --out")
 
@@ -652,6 +640,25 @@ def _add_evaluate(sub) -> None:
         return 0
 
     p.set_defaults(func=run)
+
+
+def _add_plan_arguments(p, runs_help: str) -> None:
+    """The arguments of an evaluation plan and where it runs (``evaluate``, ``experiment robustness``)."""
+    from landsite.experiments.strategies import STRATEGIES
+
+    p.add_argument("--strategies", required=True, metavar="LIST",
+                   help=f"comma-separated strategies ({', '.join(STRATEGIES)})")
+    p.add_argument("--runs", type=int, required=True, metavar="N", help=runs_help)
+    p.add_argument("--seed-start", type=int, required=True, metavar="S", help="first seed")
+    p.add_argument("--sensor", choices=("oracle", "bisenet"), required=True,
+                   help="segmenter of the strategies that use one")
+    p.add_argument("--city-size", type=float, metavar="M", help="city edge (m): city.size_m")
+    p.add_argument("--config", type=Path, metavar="FILE", help="TOML file overlaid on the defaults")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, default=2, metavar="K",
+                       help="processes of the local Dask cluster (default 2; 0: no Dask, in this process)")
+    where.add_argument("--scheduler", metavar="ADDRESS",
+                       help="a running Dask scheduler, e.g. tcp://10.0.0.5:8786 (its workers need landsite)")
 
 
 def _add_calibrate(sub) -> None:
@@ -829,7 +836,6 @@ def _hms(seconds: float) -> str:
 def _add_experiment(sub) -> None:
     from landsite.experiments.paper import DEFAULT_ALTITUDES, DEFAULT_BOOTHS, DEFAULT_SEED_START
     from landsite.experiments.robustness import VARIANTS
-    from landsite.experiments.strategies import STRATEGIES
 
     p = sub.add_parser(
         "experiment",
@@ -909,19 +915,8 @@ def _add_experiment(sub) -> None:
                     "false-accept rate, median time and the prior map's agreement with the true "
                     "labels. Variants: " + "; ".join(f"{k}: {v}" for k, v in VARIANTS.items()),
     )
-    r.add_argument("--strategies", required=True, metavar="LIST",
-                   help=f"comma-separated strategies ({', '.join(STRATEGIES)})")
-    r.add_argument("--runs", type=int, required=True, metavar="N", help="missions per strategy and variant")
-    r.add_argument("--seed-start", type=int, required=True, metavar="S", help="first seed")
-    r.add_argument("--sensor", choices=("oracle", "bisenet"), required=True,
-                   help="segmenter of the strategies that use one")
     r.add_argument("--variants", metavar="LIST", help="comma-separated variants (default: all)")
-    r.add_argument("--city-size", type=float, metavar="M", help="city edge (m): city.size_m")
-    r.add_argument("--config", type=Path, metavar="FILE", help="TOML file overlaid on the defaults")
-    where = r.add_mutually_exclusive_group()
-    where.add_argument("--workers", type=int, default=2, metavar="K",
-                       help="processes of the local Dask cluster (default 2; 0: in this process)")
-    where.add_argument("--scheduler", metavar="ADDRESS", help="a running Dask scheduler")
+    _add_plan_arguments(r, "missions per strategy and variant")
     r.add_argument("--out", type=Path, required=True, metavar="DIR", help="robustness directory")
     r.add_argument("--resume", action="store_true", help="continue the robustness run in --out")
     r.set_defaults(func=_run_robustness)

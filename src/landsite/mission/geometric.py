@@ -96,6 +96,7 @@ from numpy.lib.stride_tricks import sliding_window_view
 
 from landsite.errors import InputError
 from landsite.grid import Grid
+from landsite.mission.states import table_transition
 
 #: The square spiral's and the patch search's compass order, (east, north) unit steps (PX4's
 #: ``exploration_pattern``): E, NE, N, NW, W, SW, S, SE.
@@ -486,7 +487,4 @@ del _S, _E
 
 def transition(state: State, event: Event) -> State:
     """The state after ``event`` in ``state``; :class:`InputError` if the table has no such move."""
-    try:
-        return TRANSITIONS[state, event]
-    except KeyError:
-        raise InputError(f"event {event.value!r} is not possible in state {state.value!r}") from None
+    return table_transition(TRANSITIONS, state, event)

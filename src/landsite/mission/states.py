@@ -71,8 +71,14 @@ del _S, _E
 
 def transition(state: State, event: Event) -> State:
     """The state after ``event`` in ``state``; :class:`InputError` if the table has no such move."""
+    return table_transition(TRANSITIONS, state, event)
+
+
+def table_transition(table: dict, state, event):
+    """The state after ``event`` in ``state`` by the (state, event) -> state ``table`` of a state
+    machine (this one's, or the geometric baseline's); :class:`InputError` if it has no such move."""
     try:
-        return TRANSITIONS[state, event]
+        return table[state, event]
     except KeyError:
         raise InputError(f"event {event.value!r} is not possible in state {state.value!r}") from None
 
