@@ -182,6 +182,48 @@ def test_grid_agrees_with_posterior_cell_by_cell(seed, distinct, levels):
     assert np.array_equal(grid.success_counts().ravel(), [sum(x[0] for x in t) for t in trials])
 
 
+@settings(max_examples=15, deadline=None, phases=[Phase.explicit, Phase.reuse, Phase.generate])
+@given(a=shape_param, b=shape_param, history=histories, kappa=st.floats(0.05, 0.95),
+       future=st.integers(1, 3), seed=st.integers(0, 2**32 - 1))
+def test_outlook_is_the_predictive_success_and_the_exceedance_after_successes(a, b, history, kappa,
+                                                                              future, seed):
+    # GIVEN a cell with a history, and the sensor model of the trials still to come
+    outcomes, theta, hit, fa, _ = history
+    rng = np.random.default_rng(seed)
+    nxt = [(float(rng.uniform(0, 0.99)), float(rng.uniform(0.51, 1.0)), float(rng.uniform(0, 0.49)))
+           for _ in range(future)]
+    grid = BeliefGrid(np.full((1, 2), a), np.full((1, 2), b), n_max=len(outcomes) + future)
+    for n, h in enumerate(outcomes):
+        grid.apply_trials(np.array([0, 1]), np.array([h, 1 - h]), theta[n], hit[n], fa[n])
+    before = (grid.exceedance(kappa).copy(), grid.weights.copy())
+    # THEN the predictive success is the ratio of marginal likelihoods Z(h, 1) / Z(h) (quadrature)
+    t1, d1, f1 = nxt[0]
+    got = grid.success_probability(np.array([0]), t1, d1, f1)[0]
+    *_, z, _ = quadrature_reference(a, b, outcomes, theta, hit, fa, kappa)
+    *_, z1, _ = quadrature_reference(a, b, [*outcomes, 1], [*theta, t1], [*hit, d1], [*fa, f1], kappa)
+    assert abs(got - float(z1 / z)) < 1e-9
+    fresh = BeliefGrid(np.full((1, 1), a), np.full((1, 1), b), n_max=1)  # the first trial: no theta
+    want = f1 + (d1 - f1) * a / (a + b)
+    assert fresh.success_probability(np.array([0]), t1, d1, f1)[0] == pytest.approx(want)
+    # and the exceedance after the successes is the posterior's with them appended (cell 0 gets them
+    # all, cell 1 only the last), with nothing changed in the grid
+    mask = [np.array([True, n == future - 1]) for n in range(future)]
+    after = grid.exceedance_after(kappa, np.array([0, 1]), [(m, *r) for m, r in zip(mask, nxt, strict=True)])
+    t, d, f = (list(v) for v in zip(*nxt, strict=True))
+    want0 = posterior(a, b, [*outcomes, *[1] * future], [*theta, *t], [*hit, *d], [*fa, *f]).exceedance(kappa)
+    flipped = [1 - h for h in outcomes]
+    want1 = posterior(a, b, [*flipped, 1], [*theta, t[-1]], [*hit, d[-1]], [*fa, f[-1]]).exceedance(kappa)
+    assert abs(after[0] - want0) < 1e-12 and abs(after[1] - want1) < 1e-12
+    assert after[0] >= before[0][0, 0] - 1e-12  # a success never lowers the exceedance
+    assert np.array_equal(grid.exceedance(kappa), before[0]) and np.array_equal(grid.weights, before[1])
+    with pytest.raises(InputError, match="n_max"):
+        grid.exceedance_after(kappa, np.array([0]), [(np.array([True]), *r) for r in [*nxt, nxt[0]]])
+    with pytest.raises(InputError, match="mask"):
+        grid.exceedance_after(kappa, np.array([0]), [(np.array([True, False]), *nxt[0])])
+    with pytest.raises(InputError, match="false_alarm"):
+        grid.success_probability(np.array([0]), 0.1, 0.4, 0.6)
+
+
 def per_component_exceedance(grid, kappa):
     """The baseline: one betainc per component, vectorised over cells and components."""
     n = grid.trial_counts()[..., None]

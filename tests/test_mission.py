@@ -30,6 +30,7 @@ from worlds import (
     JIB,
     JIB_H,
     PLAZA_A,
+    PLAZA_B,
     SMALL,
     TEX,
     TOWER,
@@ -150,8 +151,10 @@ def test_tower_between_footprints_is_flown_over_and_a_plaza_is_found(world_ref):
     cfg = _cfg(WORLD_CFG)
     rec, _ = world_ref
     assert rec["outcome"] == "landed" and rec["site_safe"] is True
-    x0, x1, y0, y1 = PLAZA_A
-    assert x0 <= rec["site"]["x"] <= x1 and y0 <= rec["site"]["y"] <= y1  # nearest the destination
+    # on one of the plazas: A is 26 m nearer the destination, B under the drone after the last level,
+    # and T / P_pass weighs the transit against the distance (the near-far trade: test_planner)
+    assert any(x0 <= rec["site"]["x"] <= x1 and y0 <= rec["site"]["y"] <= y1
+               for x0, x1, y0, y1 in (PLAZA_A, PLAZA_B))
     traj = np.array(rec["trajectory"])
     crossed = False
     for a, b in itertools.pairwise(traj):

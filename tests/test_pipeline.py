@@ -241,3 +241,43 @@ def test_close_level_of_a_batch_with_no_view_or_another_level_open():
     assert closed.level == 0 and CELL in closed.trials.cells and pipe.ledger.open_level is None
     assert belief.trial_counts().sum() == len(closed.trials) > 0
     assert not np.array_equal(closed.exceedance, before)
+
+
+def test_the_outlook_is_each_cells_confirm_success_and_best_case_by_its_own_rates():
+    # GIVEN grass with its own (poor) sensor model, pavement with the default one, two levels
+    cfg = config(groups={"lawn": {"labels": ["grass"], "hit": 0.6, "false_alarm": 0.4}})
+    prior = PRIOR.copy()
+    prior[:, 51:] = label_id("grass")
+    belief = BeliefGrid(np.full(GRID.shape, 2.0), np.full(GRID.shape, 2.0), n_max=2)
+    pipe = SensingPipeline.from_config(WorldSegmenter(), belief, GRID, cfg, prior_label=prior)
+    s = cfg.sensing
+    rates = {"pavement": (s.theta, s.hit, s.false_alarm), "grass": (s.theta, 0.6, 0.4)}
+    # before any trial: the first trial's success f + (d - f) E[K], the best case two successes
+    o = pipe.outlook()
+    assert o.success[0, 0] == pytest.approx(s.false_alarm + (s.hit - s.false_alarm) * 0.5)
+    assert o.best[0, 60] == pytest.approx(posterior(2, 2, [1, 1], [0, s.theta], 0.6, 0.4).exceedance(0.5))
+    pipe.process(nadir(101.0, 101.0, 40.0, 0))
+    closed = pipe.close_level()
+    # THEN after level 1 each tried cell's outlook is that of its confirm trial, by its group's rates
+    pavement, grass, untried = (50, 49), (50, 52), (0, 0)
+    for cell, group in ((pavement, "pavement"), (grass, "grass")):
+        t, d, f = rates[group]
+        mean = posterior(2, 2, [1], 0, d, f).mean()
+        assert closed.outlook.success[cell] == pytest.approx((1 - t) * (f + (d - f) * mean) + t)
+        want = posterior(2, 2, [1, 1], [0, t], d, f).exceedance(0.5)
+        assert closed.outlook.best[cell] == pytest.approx(want)
+    assert closed.outlook.best[untried] == pytest.approx(o.best[untried])
+    # the half-covered cell failed: its best case is one success after the failure
+    assert closed.outlook.best.reshape(-1)[CELL] == pytest.approx(
+        posterior(2, 2, [0, 1], [0, s.theta], s.hit, s.false_alarm).exceedance(0.5))
+    # after the confirm level its cells have nothing left: success 1, best = the exceedance
+    pipe.process(nadir(101.0, 101.0, 10.0, 1))
+    last = pipe.close_level()
+    done = last.trials.cells
+    assert np.all(last.outlook.success.reshape(-1)[done] == 1.0)
+    assert np.array_equal(last.outlook.best.reshape(-1)[done], last.exceedance.reshape(-1)[done])
+    # and the incremental outlook is the one a fresh pipeline computes over the whole grid
+    fresh = SensingPipeline.from_config(WorldSegmenter(), belief, GRID, cfg, prior_label=prior,
+                                        ledger=pipe.ledger).outlook()
+    assert np.array_equal(fresh.success, last.outlook.success)
+    assert np.array_equal(fresh.best, last.outlook.best)

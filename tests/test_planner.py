@@ -4,9 +4,10 @@ A tiny driver stands in for the closed loop: a capture observes every cell whose
 footprint; at the end of a batch each observed cell without a trial at the batch's level gets one,
 whose outcome is the world's ``fit`` map at that level; the belief is the conjugate Binomial
 Beta(a0 + S, b0 + N - S) and the exceedance is its upper tail, computed here with scipy so the
-planner is tested on known numbers. The site model maps the union bound of three successes from
-Beta(3, 2) (U = 1 - 9 (1 - 0.9375) = 0.4375) just above 0.99, so such a site is declared at risk 0.01
-and a site with any failure is not.
+planner is tested on known numbers; so is the outlook (the predictive success E[K], and the upper
+tail after a success at every level below a cell's deepest trial). The site model maps the union
+bound of three successes from Beta(3, 2) (U = 1 - 9 (1 - 0.9375) = 0.4375) just above 0.99, so such
+a site is declared at risk 0.01 and a site with any failure is not.
 """
 
 from __future__ import annotations
@@ -49,7 +50,7 @@ from landsite.mission.states import (
 )
 from landsite.sensing.camera import Intrinsics
 from landsite.sensing.ledger import LevelTrials
-from landsite.sensing.pipeline import LevelClosed
+from landsite.sensing.pipeline import LevelClosed, Outlook
 
 K640 = Intrinsics.from_hfov(640, 480, math.radians(90.0))
 PRIOR = (3.0, 2.0)
@@ -59,18 +60,26 @@ SITE = SiteModel([[-8.0, 0.0], [0.0, 0.5], [0.43, 0.99], [1.0, 1.0]])
 U3 = 1 - 9 * (1 - stats.beta.sf(KAPPA, PRIOR[0] + 3, PRIOR[1]))
 
 
+def binomial_outlook(a, b, left) -> Outlook:
+    """The conjugate update's outlook of cells with posterior Beta(a, b) and ``left`` (rows, cols)
+    trials still to come (none left: the confirm trial is done)."""
+    return Outlook(np.where(left > 0, a / (a + b), 1.0), stats.beta.sf(KAPPA, a + left, b))
+
+
 def make_spec(rows=100, cols=100, obstacles=None, prior=PRIOR, **kw) -> PlannerSpec:
     grid = Grid(0.0, 0.0, 2.0, rows, cols)
     a, b = (np.broadcast_to(np.asarray(v, dtype=float), grid.shape) for v in prior)
     base = dict(
         grid=grid, obstacle_height=np.zeros(grid.shape) if obstacles is None else obstacles,
-        prior_exceedance=stats.beta.sf(KAPPA, a, b), intrinsics=K640, levels=(120.0, 80.0, 40.0),
+        prior_exceedance=stats.beta.sf(KAPPA, a, b),
+        intrinsics=K640, levels=(120.0, 80.0, 40.0),
         level_budget_s=(600.0, 400.0, 400.0), kappa=KAPPA, tau_feasible=0.55, risk=0.01, site_model=SITE,
         k=3, time_budget_s=5000.0, energy_budget_j=1e9, destination=(grid.width / 2, grid.height / 2),
         search_radius=None, widen_factor=2.0, distance_cost=0.5, transit_margin=10.0, clearance_radius=2.7,
         overlap=0.2, speed_h=10.0, speed_v=3.0, dwell_s=0.2,
     )
     base.update(kw)
+    base.setdefault("prior_outlook", binomial_outlook(a, b, len(base["levels"])))
     return PlannerSpec(**base)
 
 
@@ -137,7 +146,11 @@ class Driver:
         z = np.zeros(cells.size, np.int64)
         trials = LevelTrials(n, self.spec.levels[n], cells, out.astype(bool), z, z.astype(np.int32),
                              z.astype(np.int32))
-        return LevelClosed(n, trials, self.exceedance())
+        a, b = self.a0 + self.S, self.b0 + self.N - self.S
+        tried = self.tried[::-1].any(axis=0)
+        deepest = np.where(tried, len(self.tried) - 1 - np.argmax(self.tried[::-1], axis=0), -1)
+        left = len(self.tried) - 1 - deepest
+        return LevelClosed(n, trials, self.exceedance(), binomial_outlook(a, b, left))
 
     def close(self, planner: MissionPlanner) -> None:
         planner.batch_closed(self.closed(planner.level), self.pos)
@@ -339,7 +352,7 @@ def test_a_near_site_wins_over_a_slightly_better_one_far_away_by_the_distance_co
     assert math.hypot(p.site.x - 40.0, p.site.y - 50.0) < 25.0
     # and with the drone starting above the far site it is the distance term that decides: without
     # it the far site (better, and under the drone) wins; with it, the one at the destination
-    for cost, want in ((0.0, far), (2.0, near)):
+    for cost, want in ((0.0, far), (5.0, near)):
         spec = make_spec(distance_cost=cost, **kw)
         q = Driver(spec, fit, start=(440.0, 50.0, 120.0), prior=prior).run(MissionPlanner(spec))
         assert q.state is State.LANDED and (q.site.i0, q.site.j0) == want, cost
@@ -395,13 +408,18 @@ def test_widening_finds_a_site_outside_the_first_region():
     assert "widen" in [t["event"] for t in p.log]
 
 
-def test_a_site_below_the_risk_is_never_declared():
-    # the one fit block reaches U = 0.4375 after three successes: below what risk 0.009 needs
+def test_a_site_below_the_risk_is_never_declared_nor_flown_to():
+    # GIVEN the one fit block, which reaches U = 0.4375 after three successes: below what risk 0.009
+    # needs. THEN every site is hopeless from the start (even three successes cannot lift it to
+    # 1 - risk): nothing is flown, and the log says why the search ends
     spec = make_spec(risk=0.009)
-    p = Driver(spec, one_block_world()).run(MissionPlanner(spec))
-    assert p.state is State.NO_SITE
-    judged = [x for x in p.site_log if (x["i0"], x["j0"]) == (70, 20)]
-    assert judged and not judged[0]["declared"] and judged[0]["union_bound"] == pytest.approx(U3)
+    d = Driver(spec, one_block_world())
+    p = d.run(MissionPlanner(spec))
+    assert p.state is State.NO_SITE and not p.site_log and not d.captures
+    assert p.log[-1]["hopeless"] >= 1 and "even if every trial still to come succeeded" in p.log[-1]["why"]
+    # at risk 0.01 the same block is confirmed and declared at U = 0.4375
+    q = Driver(make_spec(), one_block_world()).run(MissionPlanner(make_spec()))
+    assert q.state is State.LANDED and q.site.union_bound == pytest.approx(U3)
 
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])

@@ -409,6 +409,52 @@ class BeliefGrid:
                 self._cache.popitem(last=False)
         return values.reshape(-1)[flat] if cells is not None else values.copy()
 
+    def success_probability(self, cells, theta=0.0, hit=1.0, false_alarm=0.0) -> np.ndarray:
+        """The predictive probability that one more trial of each of ``cells`` succeeds, (n,).
+
+        It is the posterior mean of the trial's success probability, (1 - t)(f + (d - f) E[K]) + t S / N
+        (the first trial: f + (d - f) E[K]); ``cells`` and the sensor model as in :meth:`apply_trials`.
+        """
+        flat = self._flat_cells(cells)
+        rows, cols = self.shape
+        t, d, f = (np.broadcast_to(np.asarray(v, dtype=np.float64), flat.shape)
+                   for v in (theta, hit, false_alarm))
+        check_sensor(t, d, f)
+        n = self._trials.reshape(-1)[flat]
+        s = self._successes.reshape(-1)[flat]
+        a0, b0 = self._a0.reshape(-1)[flat], self._b0.reshape(-1)[flat]
+        weights = self._weights.reshape(rows * cols, -1)[flat]
+        first = f + (d - f) * (weights @ np.arange(self.n_max + 1) + a0) / (a0 + b0 + n)
+        rate = np.divide(s, n, out=np.zeros(flat.size), where=n > 0)
+        return np.where(n > 0, (1.0 - t) * first + t * rate, first)
+
+    def exceedance_after(self, kappa: float, cells, successes) -> np.ndarray:
+        """Pr(K > kappa) of each of ``cells`` if the given trials came and all succeeded, (n,);
+        nothing changes.
+
+        ``successes`` is a sequence, in trial order, of ``(mask, theta, hit, false_alarm)``: a bool (n,)
+        (which of ``cells`` get that trial) and the trial's sensor model as in :meth:`apply_trials`
+        (floats or (n,)). Each cell must have room for its trials (``n_max``).
+        """
+        flat = self._flat_cells(cells)
+        if not flat.size:
+            return np.zeros(0)
+        rows, cols = self.shape
+        scratch = BeliefGrid.__new__(BeliefGrid)
+        scratch._setup(self._a0.reshape(-1)[flat][None].copy(), self._b0.reshape(-1)[flat][None].copy(),
+                       self._weights.reshape(rows * cols, -1)[flat][None].copy(),
+                       self._trials.reshape(-1)[flat][None].copy(),
+                       self._successes.reshape(-1)[flat][None].copy(),
+                       self._history.reshape(rows * cols, -1)[flat][None].copy())
+        for mask, *rates in successes:
+            mask = np.asarray(mask, dtype=bool)
+            if mask.shape != flat.shape:
+                raise InputError(f"a trial's mask must have the cells' shape {flat.shape}, got {mask.shape}")
+            sel = np.flatnonzero(mask)
+            rates = [np.broadcast_to(np.asarray(v, dtype=np.float64), flat.shape)[sel] for v in rates]
+            scratch.apply_trials(sel, np.ones(sel.size, np.int8), *rates)
+        return scratch.exceedance(kappa)[0]
+
     def mean(self) -> np.ndarray:
         """E[K] of each cell, (rows, cols)."""
         m = np.arange(self.n_max + 1)

@@ -15,19 +15,25 @@ disc around the destination, first as wide as one survey image, grown by ``widen
 ring, only when no candidate is left in it.
 
 A **candidate** is a k x k site of cells that are still feasible (Pr(K > kappa) >= tau_feasible),
-inside the region and not rejected. Each has a depth (the deepest level every one of its cells has a
+inside the region, not rejected, and not hopeless: a site whose probability would stay below
+1 - ``risk`` even if every trial still to come succeeded (:class:`~landsite.sensing.pipeline.Outlook`)
+is no candidate. Each has a depth (the deepest level every one of its cells has a
 trial at) and a next level: the survey level while some cell is unsurveyed, then the levels below,
 one by one, down to the confirm level. Candidates are ranked by one explicit cost (docs/descent.md),
 
     cost = T / P_pass + distance_cost_s_per_m * d,
 
 T the flight time to finish the site (fly there, descend through its remaining levels to the ground,
-capture), P_pass the chance it passes (the product of its cells' Pr(K > kappa)) and d its distance
-from the destination. Each decision takes the cheapest candidate and flies one batch at its next
-level: at the survey and the levels in between, the cells of every candidate waiting for that level,
-best first, with overlapping footprints within the level's budget (``level_budget_s``); cells the
-budget cuts stay on the frontier and come back when they are the best again (backtracking: the next
-batch may be at a level above the last). At the confirm level the batch is one capture directly above
+capture), P_pass the chance it passes its confirm capture (the product over its cells of the
+predictive probability that the cell's confirm trial succeeds, from the calibrated sensor model and
+the cell's evidence so far) and d its distance
+from the destination. Without the distance term, taking candidates in increasing T / P_pass is the
+order that minimises the expected time to the first pass when each try costs its own T. Each
+decision takes the cheapest candidate and flies one batch at its next level: at the survey and the
+levels in between, the cells of every candidate waiting for that level, best first, with
+overlapping footprints within the level's budget (``level_budget_s``); cells the budget cuts stay on
+the frontier and come back when they are the best again (backtracking: the next batch may be at a
+level above the last). At the confirm level the batch is one capture directly above
 the site, right before touchdown: its trials update the site's cells, and the site is declared when
 its probability of a safe touchdown (:class:`landsite.belief.decision.SiteModel`: the calibrated map
 of the union bound over its cells) reaches 1 - ``risk``; otherwise it is rejected and the search
@@ -75,7 +81,7 @@ from landsite.mission.states import (
     transition,
 )
 from landsite.sensing.camera import Intrinsics
-from landsite.sensing.pipeline import LevelClosed
+from landsite.sensing.pipeline import LevelClosed, Outlook
 
 #: Most decisions one batch end may take before a batch is flown (each rejects, skips or widens).
 _MAX_DECISIONS = 100_000
@@ -92,6 +98,8 @@ class PlannerSpec:
         Prior DSM heights (m): the planner's obstacle map.
     prior_exceedance : (rows, cols) float
         Pr(K > kappa) of every cell before any trial (from the prior map).
+    prior_outlook : Outlook
+        The outlook of every cell before any trial.
     intrinsics : Intrinsics
     levels : tuple of float
         Altitudes h_1 > ... > h_L (m) under the ceiling; the last is the confirm level.
@@ -131,6 +139,7 @@ class PlannerSpec:
     grid: Grid
     obstacle_height: np.ndarray
     prior_exceedance: np.ndarray
+    prior_outlook: Outlook
     intrinsics: Intrinsics
     levels: tuple[float, ...]
     level_budget_s: tuple[float, ...]
@@ -161,6 +170,9 @@ class PlannerSpec:
             if a.shape != g.shape or not np.all(np.isfinite(a)):
                 raise InputError(f"{name} must be finite with the grid's shape {g.shape}, got {a.shape}")
             object.__setattr__(self, name, a)
+        o = self.prior_outlook
+        if not isinstance(o, Outlook) or o.success.shape != g.shape or o.best.shape != g.shape:
+            raise InputError(f"prior_outlook must be a Outlook with the grid's shape {g.shape}")
         if self.survey_mask is not None:
             sm = np.asarray(self.survey_mask)
             if sm.shape != g.shape or sm.dtype != bool:
@@ -194,12 +206,14 @@ class PlannerSpec:
 
     @classmethod
     def from_config(cls, cfg, grid: Grid, obstacle_height: np.ndarray, prior_exceedance: np.ndarray,
-                    levels, survey_mask: np.ndarray | None = None) -> PlannerSpec:
+                    prior_outlook: Outlook, levels, survey_mask: np.ndarray | None = None
+                    ) -> PlannerSpec:
         """The spec of a :class:`~landsite.config.Config` over ``grid``, flying ``levels``
         (:class:`~landsite.levels.Level` objects, already under the ceiling)."""
         m, fl, cam = cfg.mission, cfg.flight, cfg.camera
         return cls(
             grid=grid, obstacle_height=obstacle_height, prior_exceedance=prior_exceedance,
+            prior_outlook=prior_outlook,
             intrinsics=Intrinsics.from_hfov(cam.width, cam.height, math.radians(cam.hfov_deg)),
             levels=tuple(lv.altitude for lv in levels), level_budget_s=tuple(lv.budget_s for lv in levels),
             kappa=m.kappa, tau_feasible=m.tau_feasible, risk=m.risk,
@@ -298,6 +312,7 @@ class _Candidates:
     probability: np.ndarray
     cost: np.ndarray
     distance: np.ndarray
+    hopeless: int  # sites left out: below 1 - risk even if every trial still to come succeeded
 
     def __len__(self) -> int:
         return int(self.i0.size)
@@ -338,6 +353,8 @@ class MissionPlanner:
         self.depth = np.full(g.shape, -1, dtype=np.int8)     # deepest level with a trial
         self.skipped = np.full(g.shape, -1, dtype=np.int8)   # deepest level passed over without one
         self.exc = spec.prior_exceedance.copy()
+        self.outlook = spec.prior_outlook
+        self._window_cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self.rejected = np.zeros((max(g.rows - k + 1, 0), max(g.cols - k + 1, 0)), dtype=bool)
         self.batch: _Batch | None = None
         self.records: list[dict] = []
@@ -548,6 +565,16 @@ class MissionPlanner:
             out[window_sum((depth <= d).astype(np.int64), k) > 0] = d
         return out
 
+    def _windows(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per k x k block, under the evidence so far: the union bound, log P_pass, and the union bound
+        if every trial still to come succeeded (cached until the next batch closes)."""
+        if self._window_cache is None:
+            k, o = self.spec.k, self.outlook
+            self._window_cache = (union_bounds(np.clip(self.exc, 1e-12, 1.0), k),
+                                  window_sum(np.log(np.clip(o.success, 1e-12, 1.0)), k),
+                                  union_bounds(np.clip(o.best, 1e-12, 1.0), k))
+        return self._window_cache
+
     def _candidates(self, position: np.ndarray) -> _Candidates:
         """Every candidate site with its depth, next level, probability and cost."""
         s, g = self.spec, self.spec.grid
@@ -558,11 +585,13 @@ class MissionPlanner:
         alive = (self.exc >= s.tau_feasible) & self._region() & surveyable
         blocks = block_all(alive, k) & ~self.rejected
         i0, j0 = np.nonzero(blocks)
-        e = np.clip(self.exc, 1e-12, 1.0)
-        union = union_bounds(e, k)[i0, j0]
-        log_pass = window_sum(np.log(e), k)[i0, j0]
         site_depth = self._block_min_depth(depth)[i0, j0].astype(np.int64)
         nxt = np.maximum(site_depth + 1, self.survey)
+        union_now, log_pass, union_if = self._windows()
+        hopeless = s.site_model.probability(union_if[i0, j0]) < 1.0 - s.risk
+        keep = ~hopeless
+        i0, j0, site_depth, nxt = i0[keep], j0[keep], site_depth[keep], nxt[keep]
+        union = union_now[i0, j0]
         cx, cy = g.cell_centre(i0 + (k - 1) / 2.0, j0 + (k - 1) / 2.0)
         cx, cy = np.atleast_1d(cx), np.atleast_1d(cy)
         dist = np.hypot(cx - s.destination[0], cy - s.destination[1])
@@ -570,10 +599,10 @@ class MissionPlanner:
         t = (np.hypot(cx - position[0], cy - position[1]) / s.speed_h
              + (np.abs(position[2] - h_next) + h_next) / s.speed_v
              + (s.confirm - np.minimum(nxt, s.confirm) + 1) * s.dwell_s)
-        p_pass = np.maximum(np.exp(log_pass), 1e-3)
+        p_pass = np.maximum(np.exp(log_pass[i0, j0]), 1e-6)
         prob = s.site_model.probability(union)
         return _Candidates(i0, j0, cx, cy, site_depth, nxt, union, prob,
-                           t / p_pass + s.distance_cost * dist, dist)
+                           t / p_pass + s.distance_cost * dist, dist, int(hopeless.sum()))
 
     def _site(self, c: _Candidates, m: int) -> Site:
         k = self.spec.k
@@ -591,14 +620,16 @@ class MissionPlanner:
                 return Event(self.log[-1]["event"])
             c = self._candidates(position)
             if not len(c):
+                left_out = self._left_out(c.hopeless)
                 if self.radius >= self._far:
                     self.batch = None
-                    return self._fire(Event.EXHAUSTED, "no candidate site is left in the whole area",
-                                      search_radius_m=self.radius)
+                    return self._fire(Event.EXHAUSTED, "no candidate site is left in the whole area"
+                                      f"{left_out}", search_radius_m=self.radius, hopeless=c.hopeless)
                 self.radius = min(self.radius * s.widen_factor, self._far)
                 self.ring += 1
-                self._fire(Event.WIDEN, f"no candidate site is left in the region: its radius grows to "
-                           f"{self.radius:g} m", search_radius_m=self.radius, ring=self.ring)
+                self._fire(Event.WIDEN, f"no candidate site is left in the region{left_out}: its radius "
+                           f"grows to {self.radius:g} m", search_radius_m=self.radius, ring=self.ring,
+                           hopeless=c.hopeless)
                 continue
             done = c.next_level > s.confirm  # every cell tried at the confirm level
             ready = done & (c.probability >= 1.0 - s.risk)
@@ -614,14 +645,19 @@ class MissionPlanner:
                 continue
             best = int(np.argmin(c.cost))
             n = int(c.next_level[best])
-            planned = (self._plan_confirm(self._site(c, best), position) if n == s.confirm
+            planned = (self._plan_confirm(self._site(c, best), position, c.hopeless) if n == s.confirm
                        else self._plan_level(n, c, position))
             if planned is not None:
                 return planned
 
-    def _plan_confirm(self, site: Site, position: np.ndarray) -> Event | None:
+    def _left_out(self, hopeless: int) -> str:
+        """The decision log's words for the sites left out as unable to pass."""
+        return (f" ({hopeless} sites left out: below {1 - self.spec.risk:g} even if every trial still to "
+                "come succeeded)" if hopeless else "")
+
+    def _plan_confirm(self, site: Site, position: np.ndarray, hopeless: int) -> Event | None:
         """One capture above ``site`` at the confirm level; None (the site rejected) when its point is
-        not clear of the obstacle map."""
+        not clear of the obstacle map. ``hopeless``: the sites left out as unable to pass."""
         s = self.spec
         h = s.levels[s.confirm]
         if not self._viewpoint_clear(site.x, site.y, h):
@@ -640,7 +676,8 @@ class MissionPlanner:
         return self._fire(Event.CONFIRM_NEXT, f"the best site, ({site.x:.1f}, {site.y:.1f}) m "
                           f"{float(np.hypot(site.x - s.destination[0], site.y - s.destination[1])):.0f} m "
                           f"from the destination, has probability {site.score:.4f}: confirm it from "
-                          f"{h:g} m", x=site.x, y=site.y, score=site.score)
+                          f"{h:g} m{self._left_out(hopeless)}", x=site.x, y=site.y, score=site.score,
+                          hopeless=hopeless)
 
     def _plan_level(self, n: int, c: _Candidates, position: np.ndarray) -> Event | None:
         """A batch at level ``n`` over the cells of every candidate waiting for it, best first.
@@ -751,6 +788,10 @@ class MissionPlanner:
         flat_depth = self.depth.reshape(-1)
         flat_depth[cells] = np.maximum(flat_depth[cells], b.level)
         self.exc = np.nan_to_num(closed.exceedance, nan=0.0)
+        if closed.outlook is None:
+            raise InputError("the closed level carries no confirm outlook (a pipeline without a belief grid)")
+        self.outlook = closed.outlook
+        self._window_cache = None
         # cells the batch planned but that got no trial at its level: the level passed them over
         got = np.zeros(g.size, dtype=bool)
         got[cells] = True
@@ -896,6 +937,8 @@ class MissionPlanner:
         cells = [r[0] for r in self.reasons]
         arrays = {
             "depth": self.depth.copy(), "skipped": self.skipped.copy(), "exceedance": self.exc.copy(),
+            "outlook_success": self.outlook.success.copy(),
+            "outlook_best": self.outlook.best.copy(),
             "rejected": self.rejected.copy(),
             "reason_batch": np.concatenate([np.full(c.size, n, np.int32) for n, c in enumerate(cells)])
             if cells else np.zeros(0, np.int32),
@@ -923,6 +966,8 @@ class MissionPlanner:
                                                   for k in ("time_s", "energy_j", "distance_m"))
             for name, dt, shape in (("depth", np.int8, g.shape), ("skipped", np.int8, g.shape),
                                     ("exceedance", np.float64, g.shape),
+                                    ("outlook_success", np.float64, g.shape),
+                                    ("outlook_best", np.float64, g.shape),
                                     ("rejected", bool, p.rejected.shape)):
                 a = np.asarray(arrays[name])
                 if a.shape != shape or a.dtype != dt:
@@ -930,6 +975,7 @@ class MissionPlanner:
                                      f"{np.dtype(dt)} {shape}")
             p.depth, p.skipped = arrays["depth"].copy(), arrays["skipped"].copy()
             p.exc, p.rejected = arrays["exceedance"].copy(), arrays["rejected"].copy()
+            p.outlook = Outlook(arrays["outlook_success"].copy(), arrays["outlook_best"].copy())
             rb, rc, rd = (np.asarray(arrays[k]) for k in ("reason_batch", "reason_cells", "reason_codes"))
             if not (rb.shape == rc.shape == rd.shape) or (rb.size and (rb.max() >= len(p.records) or
                                                                         rc.min() < 0 or rc.max() >= g.size)):

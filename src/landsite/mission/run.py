@@ -136,7 +136,8 @@ class Mission:
                                                     prior_label=self.prior_label, levels=self.levels)
         survey = survey_level([lv.altitude for lv in self.levels], float(np.asarray(sim.position)[2]))
         self.spec = PlannerSpec.from_config(
-            cfg, self.grid, obstacles, belief.exceedance(m.kappa), self.levels,
+            cfg, self.grid, obstacles, belief.exceedance(m.kappa), self.pipeline.outlook(),
+            self.levels,
             survey_mask=worth_surveying(alpha, beta, self.prior_label, self.levels[survey], m.kappa,
                                         m.tau_feasible))
         self.planner = MissionPlanner(self.spec)

@@ -6,8 +6,9 @@ alike) and never sees truth. For each frame it reports what changed (:class:`Fra
 cells whose best view at the frame's level the frame now is, with their pixel counts and the outcome
 they would give, and the cells' sensed surface heights. When a level closes it applies the trials
 to the belief grid with the level's sensor model for each cell's prior label
-(:class:`landsite.levels.Level`) and hands back one :class:`LevelClosed`: the trials and the
-exceedance Pr(K > kappa) after them, which the planner uses as they are.
+(:class:`landsite.levels.Level`) and hands back one :class:`LevelClosed`: the trials, the
+exceedance Pr(K > kappa) after them and the :class:`Outlook` (what the trials still to come could
+do to each cell), which the planner uses as they are.
 
 A frame between levels is not segmented and changes nothing. A frame of another level than the open
 one first closes the open level (as :meth:`SensingPipeline.close_level` would).
@@ -58,11 +59,35 @@ class LevelClosed:
         One trial per cell with a best view (cells, outcomes, frames, pixel counts).
     exceedance : (rows, cols) float64 or None
         Pr(K > kappa) of every cell after the trials (None without a belief grid).
+    outlook : Outlook or None
+        The outlook after the trials (None without a belief grid).
     """
 
     level: int
     trials: LevelTrials
     exceedance: np.ndarray | None
+    outlook: Outlook | None = None
+
+
+@dataclass(frozen=True)
+class Outlook:
+    """What the trials still to come could do to each cell, from the belief so far (the calibrated
+    rates of each cell's prior label at each level).
+
+    Attributes
+    ----------
+    success : (rows, cols) float64
+        The predictive probability that the cell's trial at the confirm level (the last) succeeds
+        (:meth:`landsite.belief.grid.BeliefGrid.success_probability`); 1 where the cell already had
+        it (nothing is left to pass).
+    best : (rows, cols) float64
+        Pr(K > kappa) if every level below the cell's deepest trial gave it a success
+        (:meth:`~landsite.belief.grid.BeliefGrid.exceedance_after`): the most its evidence can still
+        become, since a success never lowers it; its exceedance as it is after the confirm trial.
+    """
+
+    success: np.ndarray
+    best: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -164,6 +189,8 @@ class SensingPipeline:
         self.min_points = int(min_points)
         #: Total seconds per stage over every frame and level close so far.
         self.timings: dict[str, float] = dict.fromkeys(STAGES, 0.0)
+        self._outlook: Outlook | None = None  # kept whole; a close recomputes its cells
+        self._stale = np.zeros(0, np.int64)
 
     @classmethod
     def from_config(cls, segmenter: Segmenter, belief, grid, cfg, *, prior_label: np.ndarray | None = None,
@@ -248,8 +275,10 @@ class SensingPipeline:
         if level is not None:
             empty = self.ledger.no_trials(level)  # checks the index
             if open_level is None:
-                exceedance = None if self.belief is None else self.belief.exceedance(self.kappa)
-                return LevelClosed(empty.level, empty, exceedance)
+                if self.belief is None:
+                    return LevelClosed(empty.level, empty, None)
+                return LevelClosed(empty.level, empty, self.belief.exceedance(self.kappa),
+                                   self.outlook())
             if open_level != empty.level:
                 alt = self.ledger.altitudes
                 raise InputError(f"level {open_level + 1} ({alt[open_level]:g} m) is open, not level "
@@ -262,14 +291,43 @@ class SensingPipeline:
     def _close(self, times: dict[str, float]) -> LevelClosed:
         t0 = time.perf_counter()
         trials = self.ledger.close_level()
-        exceedance = None
+        exceedance = outlook = None
         if self.belief is not None:
             if len(trials):
                 rates = self.levels[trials.level].rates_for(self.prior_label[trials.cells])
                 self.belief.apply_trials(trials.cells, trials.outcomes, *rates)
+                self._stale = np.union1d(self._stale, trials.cells)
             exceedance = self.belief.exceedance(self.kappa)
+            outlook = self.outlook()
         times["belief"] += time.perf_counter() - t0
-        return LevelClosed(trials.level, trials, exceedance)
+        return LevelClosed(trials.level, trials, exceedance, outlook)
+
+    def outlook(self) -> Outlook:
+        """The :class:`Outlook` of every cell under the belief so far; after the first call only the
+        cells whose belief changed since are recomputed."""
+        if self.belief is None:
+            raise InputError("a pipeline without a belief grid has no outlook")
+        rows, cols = self.ledger.grid.shape
+        if self._outlook is None:
+            self._outlook = Outlook(np.ones(rows * cols), np.zeros(rows * cols))
+            cells = np.arange(rows * cols, dtype=np.int64)
+        else:
+            cells = self._stale
+        n_levels = len(self.levels)
+        tried = np.stack([self.ledger.tried(n).reshape(-1)[cells] for n in range(n_levels)])
+        deepest = np.where(tried.any(axis=0), n_levels - 1 - np.argmax(tried[::-1], axis=0), -1)
+        labels = self.prior_label[cells]
+        rates = [lv.rates_for(labels) for lv in self.levels]
+        succ, best = self._outlook.success, self._outlook.best
+        open_ = ~tried[-1]
+        succ[cells[~open_]] = 1.0
+        if open_.any():
+            succ[cells[open_]] = self.belief.success_probability(cells[open_],
+                                                                 *(r[open_] for r in rates[-1]))
+        best[cells] = self.belief.exceedance_after(
+            self.kappa, cells, [(deepest < n, *rates[n]) for n in range(n_levels)])
+        self._stale = np.zeros(0, np.int64)
+        return Outlook(succ.reshape(rows, cols).copy(), best.reshape(rows, cols).copy())
 
     def _account(self, times: dict[str, float]) -> None:
         for k, v in times.items():
