@@ -525,3 +525,50 @@ def test_the_oracle_s_trial_rates_are_bisenet_s_on_a_check_city():
                 assert abs(got[g, lv] - p) <= 4 * sigma + 0.08, (name, group, alt, got[g, lv], p, n[g, lv])
                 checked += 1
     assert checked >= 18
+
+
+def _response(miss, false, noise=0.0, seed=0):
+    """A synthetic oracle: per (G, L) cell, hit = 0.8 (1 - miss) and false alarm / hit = 0.1 + 0.5
+    false, with trial counts of 10^4 (and optional noise on the hit, as between iterations)."""
+    from landsite.experiments.calibration import TrialRates
+
+    rng = np.random.default_rng(seed)
+    hit = np.clip(0.8 * (1 - miss) + noise * rng.standard_normal(miss.shape), 0.0, 1.0)
+    fa = np.clip(hit * (0.1 + 0.5 * false), 0.0, 1.0)
+    n = np.full(miss.shape, 10_000, np.int64)
+    return TrialRates(("a", "b", "c"), (120.0, 100.0, 80.0, 55.0, 40.0, 25.0), n,
+                      np.round(hit * n).astype(np.int64), n, np.round(fa * n).astype(np.int64))
+
+
+def test_the_fit_recovers_known_rates_and_returns_its_best_iterate(monkeypatch):
+    # GIVEN a synthetic response of the two rates, and targets drawn from known rates
+    from landsite.experiments import oracle_fit
+
+    rng = np.random.default_rng(4)
+    true_miss, true_false = rng.uniform(0.02, 0.3, (3, 6)), rng.uniform(0.05, 0.6, (3, 6))
+    targets = _response(true_miss, true_false)
+    targets = type(targets)(tuple(oracle_fit.GROUPS), targets.altitudes, *(
+        getattr(targets, k) for k in ("safe", "safe_successes", "unsafe", "unsafe_successes")))
+    order = np.argsort(targets.altitudes)
+    back = np.argsort(order)
+
+    def rates_of(cfg):
+        return tuple(np.array([np.asarray(getattr(cfg, f"{kind}_{g}"))[back] for g in oracle_fit.GROUPS])
+                     for kind in ("miss", "false"))
+
+    calls = []
+    monkeypatch.setattr(oracle_fit, "measure",
+                        lambda cities, cfg: calls.append(1) or _response(*rates_of(cfg), noise=0.0))
+    cfg, r, history = oracle_fit.fit([], targets, iterations=30, start=(np.zeros((3, 6)), np.zeros((3, 6))),
+                                     log=lambda *_: None)
+    # THEN the fit stops within its tolerance, at the rates that made the targets
+    assert history[-1] <= 0.004 and len(calls) == len(history)
+    miss, false = rates_of(cfg)
+    assert np.allclose(miss, true_miss, atol=0.01) and np.allclose(false, true_false, atol=0.03)
+    # and when the measurements are noisy, what it returns is the best iterate measured, not the last
+    seeds = iter(range(1000))
+    monkeypatch.setattr(oracle_fit, "measure",
+                        lambda cities, cfg: _response(*rates_of(cfg), noise=0.03, seed=next(seeds)))
+    cfg, r, history = oracle_fit.fit([], targets, iterations=8, log=lambda *_: None)
+    worst = np.nanmax(np.abs(np.stack([r.hit - targets.hit, r.false_alarm - targets.false_alarm])))
+    assert worst == pytest.approx(min(history))

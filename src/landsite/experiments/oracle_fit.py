@@ -233,10 +233,11 @@ def fit(cities, targets: TrialRates | None = None, base=None, *, iterations: int
     towards the target ratio of false alarm to hit (the miss lowers both alike): hit falls with the
     miss rate, the ratio rises with the false-surface rate. Each step is a secant step on the last two
     measurements (a default slope before that), kept inside the bracket of the values measured on
-    either side of the target. Stops when every rate is within ``tol`` of its target.
+    either side of the target. Stops when every rate is within ``tol`` of its target. The two rates of
+    a cell act on both its trial rates, so the steps need not always improve: the result is the best
+    iterate (the smallest largest difference), not the last.
 
-    Returns (the fitted OracleConfig, the last measured TrialRates, the largest difference per
-    iteration).
+    Returns (the fitted OracleConfig, its measured TrialRates, the largest difference per iteration).
     """
     from landsite.config import OracleConfig
 
@@ -260,6 +261,7 @@ def fit(cities, targets: TrialRates | None = None, base=None, *, iterations: int
     lo, hi = np.zeros_like(x), np.full_like(x, 0.9)  # the brackets of each variable
     prev = None
     history = []
+    best = None
     for it in range(iterations + 1):
         cfg = _with_rates(cfg, x[0], x[1], order)
         t0 = time.perf_counter()
@@ -269,6 +271,8 @@ def fit(cities, targets: TrialRates | None = None, base=None, *, iterations: int
         k, g, lv = np.unravel_index(np.argmax(np.abs(diff)), diff.shape)
         worst = float(np.abs(diff[k, g, lv]))
         history.append(worst)
+        if best is None or worst < best[0]:
+            best = (worst, cfg, r)
         log(f"iteration {it}: largest difference {worst:.4f} ({('hit', 'false alarm')[k]}, "
             f"{GROUPS_NAMES[g]}, {targets.altitudes[lv]:g} m; miss {x[0, g, lv]:.3f}, false "
             f"{x[1, g, lv]:.3f}; {time.perf_counter() - t0:.0f} s)")
@@ -292,7 +296,7 @@ def fit(cities, targets: TrialRates | None = None, base=None, *, iterations: int
         inside = (new > lo) & (new < hi)
         new = np.where(inside | (lo >= hi), new, (lo + hi) / 2)
         x = np.clip(new, 0.0, 0.9)
-    return cfg, r, history
+    return best[1], best[2], history
 
 
 def table(oracle: TrialRates, bisenet: TrialRates) -> str:
