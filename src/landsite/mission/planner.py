@@ -16,30 +16,30 @@ ring, only when no candidate is left in it.
 
 A **candidate** is a k x k site of cells that are still feasible (Pr(K > kappa) >= tau_feasible),
 inside the region, not rejected, and not hopeless: a site whose probability would stay below
-1 - ``risk`` even if every trial still to come succeeded (:class:`~landsite.sensing.pipeline.Outlook`)
-is no candidate. Each has a depth (the deepest level every one of its cells has a
-trial at) and a next level: the survey level while some cell is unsurveyed, then the levels below,
-one by one, down to the confirm level. Candidates are ranked by one explicit cost (docs/descent.md),
+1 - ``risk`` even if every trial still to come succeeded
+(:class:`~landsite.sensing.pipeline.Outlook`) is no candidate. Each has a depth (the deepest level
+every one of its cells has a trial at) and a next level: the survey level while some cell is
+unsurveyed, then the levels below, one by one, down to the confirm level. Candidates are ranked by
+one explicit cost (docs/descent.md),
 
     cost = T / P_pass + distance_cost_s_per_m * d,
 
 T the flight time to finish the site (fly there, descend through its remaining levels to the ground,
 capture), P_pass the chance it passes its confirm capture (the product over its cells of the
 predictive probability that the cell's confirm trial succeeds, from the calibrated sensor model and
-the cell's evidence so far) and d its distance
-from the destination. Without the distance term, taking candidates in increasing T / P_pass is the
-order that minimises the expected time to the first pass when each try costs its own T. Each
-decision takes the cheapest candidate and flies one batch at its next level: at the survey and the
-levels in between, the cells of every candidate waiting for that level, best first, with
-overlapping footprints within the level's budget (``level_budget_s``); cells the budget cuts stay on
-the frontier and come back when they are the best again (backtracking: the next batch may be at a
-level above the last). At the confirm level the batch is one capture directly above
-the site, right before touchdown: its trials update the site's cells, and the site is declared when
-its probability of a safe touchdown (:class:`landsite.belief.decision.SiteModel`: the calibrated map
-of the union bound over its cells) reaches 1 - ``risk``; otherwise it is rejected and the search
-goes on. A declared site therefore lies in the last feasible set, every cell tried at the confirm
-level. ``no_site`` comes only when no candidate is left in the whole area; ``aborted`` when the time
-or energy budget is spent.
+the cell's evidence so far) and d its distance from the destination. Without the distance term,
+taking candidates in increasing T / P_pass is the order that minimises the expected time to the
+first pass when each try costs its own T. Each decision takes the cheapest candidate and flies one
+batch at its next level: at the survey and the levels in between, the cells of every candidate
+waiting for that level, best first, with overlapping footprints within the level's budget
+(``level_budget_s``); cells the budget cuts stay on the frontier and come back when they are the
+best again (backtracking: the next batch may be at a level above the last). At the confirm level the
+batch is one capture directly above the site, right before touchdown: its trials update the site's
+cells, and the site is declared when its probability of a safe touchdown
+(:class:`landsite.belief.decision.SiteModel`: the calibrated map of the union bound over its cells)
+reaches 1 - ``risk``; otherwise it is rejected and the search goes on. A declared site therefore
+lies in the last feasible set, every cell tried at the confirm level. ``no_site`` comes only when no
+candidate is left in the whole area; ``aborted`` when the time or energy budget is spent.
 
 Transits fly above the tallest obstacle on the segment plus a margin; climbs and descents are
 vertical. The state machine is :data:`landsite.mission.states.TRANSITIONS`; every move is logged
@@ -172,7 +172,7 @@ class PlannerSpec:
             object.__setattr__(self, name, a)
         o = self.prior_outlook
         if not isinstance(o, Outlook) or o.success.shape != g.shape or o.best.shape != g.shape:
-            raise InputError(f"prior_outlook must be a Outlook with the grid's shape {g.shape}")
+            raise InputError(f"prior_outlook must be an Outlook with the grid's shape {g.shape}")
         if self.survey_mask is not None:
             sm = np.asarray(self.survey_mask)
             if sm.shape != g.shape or sm.dtype != bool:
