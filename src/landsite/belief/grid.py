@@ -416,15 +416,12 @@ class BeliefGrid:
         (the first trial: f + (d - f) E[K]); ``cells`` and the sensor model as in :meth:`apply_trials`.
         """
         flat = self._flat_cells(cells)
-        rows, cols = self.shape
         t, d, f = (np.broadcast_to(np.asarray(v, dtype=np.float64), flat.shape)
                    for v in (theta, hit, false_alarm))
         check_sensor(t, d, f)
         n = self._trials.reshape(-1)[flat]
         s = self._successes.reshape(-1)[flat]
-        a0, b0 = self._a0.reshape(-1)[flat], self._b0.reshape(-1)[flat]
-        weights = self._weights.reshape(rows * cols, -1)[flat]
-        first = f + (d - f) * (weights @ np.arange(self.n_max + 1) + a0) / (a0 + b0 + n)
+        first = f + (d - f) * self.mean(flat)
         rate = np.divide(s, n, out=np.zeros(flat.size), where=n > 0)
         return np.where(n > 0, (1.0 - t) * first + t * rate, first)
 
@@ -455,11 +452,17 @@ class BeliefGrid:
             scratch.apply_trials(sel, np.ones(sel.size, np.int8), *rates)
         return scratch.exceedance(kappa)[0]
 
-    def mean(self) -> np.ndarray:
-        """E[K] of each cell, (rows, cols)."""
+    def mean(self, cells=None) -> np.ndarray:
+        """E[K] of each cell, (rows, cols); of ``cells`` only (as in :meth:`apply_trials`), (n,)."""
         m = np.arange(self.n_max + 1)
-        num = np.einsum("ijm,ijm->ij", self._weights, self._a0[..., None] + m)
-        return num / (self._a0 + self._b0 + self._trials)
+        if cells is None:
+            num = np.einsum("ijm,ijm->ij", self._weights, self._a0[..., None] + m)
+            return num / (self._a0 + self._b0 + self._trials)
+        flat = self._flat_cells(cells)
+        rows, cols = self.shape
+        a0 = self._a0.reshape(-1)[flat]
+        num = np.einsum("cm,cm->c", self._weights.reshape(rows * cols, -1)[flat], a0[:, None] + m)
+        return num / (a0 + self._b0.reshape(-1)[flat] + self._trials.reshape(-1)[flat])
 
     def to_mixture(self, i: int, j: int) -> BetaMixture:
         """The posterior of cell (i, j) as a :class:`BetaMixture` of N + 1 components."""
