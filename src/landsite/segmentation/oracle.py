@@ -55,7 +55,8 @@ The other steps' parameters
 are not fitted, except ``confusion_within``, lowered at height, where the oracle read grass as tree
 more often than BiSeNet fails it.
 The fit matches those rates only: how the trials of one cell at several levels depend on each other
-(the sensor model's theta) is not fitted (the fields are drawn anew for every frame).
+(the sensor model's theta) is not fitted (the fields are drawn anew for every frame), and measured
+it is weaker than BiSeNet's, most on pavement (plaza 0.19-0.36 against 0.41-0.55; docs/segmentation.md).
 
 Step 1 is scipy's ``gaussian_filter`` (mode 'nearest', truncate 3) compiled as one separable pass
 over the rows that each class plane's coverage reaches, equal to scipy's to the float32 rounding;
