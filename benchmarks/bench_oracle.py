@@ -3,7 +3,8 @@
 Oracle: ``OracleSegmenter.segment`` on a city-like (12, 480, 640) coverage (blocks of the common
 classes, small objects scattered, mixed pixels at the edges) at 110 m, and its two compiled steps:
 the blur (baseline in the same run: ``scipy.ndimage.gaussian_filter`` per covered class plane, the
-filter it reproduces) and the degradation kernel (baseline: the same kernel on one thread).
+filter it reproduces) and the degradation kernel (baseline: the same kernel on one thread); and the
+cost of the ground-anchored fields (baseline: the same segment with ``persistence`` 0).
 GIF: ``write_descent_gif`` of 67 city-like 160 x 214 thumbnails (the mission's size for a 640 x 480
 camera); baseline: imageio's GIF writer, which quantises every frame on its own.
 
@@ -98,12 +99,21 @@ def _oracle(results: Results) -> None:
     results.add("oracle blur (compiled, parallel rows)", sec, baseline="scipy", baseline_seconds=base)
 
     blurred = oracle._blur(cov, sigma)
-    factors = np.exp(0.35 * np.random.default_rng(0).standard_normal((NUM_CLASSES, 62, 82)))
+    rng = np.random.default_rng(0)
+    factors = np.exp(0.35 * rng.standard_normal((NUM_CLASSES, 62, 82)))
     fallback = np.full(NUM_CLASSES, 1.0 / NUM_CLASSES)
+    pscale = 4.0 * k.fx / ALTITUDE  # 4 m patches
+    fields = rng.standard_normal((2, math.ceil(479 / pscale) + 2, math.ceil(639 / pscale) + 2))
+    anchored = rng.standard_normal((2, 480, 640))
+    miss_t, false_t = np.full(NUM_CLASSES, -np.inf), np.full(NUM_CLASSES, -np.inf)
+    miss_t[oracle._SURFACE_IDS], false_t[oracle._SURFACE_IDS] = -1.0, -1.2
+    grown = np.empty((480, 640), np.float32)
+    oracle._grown_hazards(blurred, oracle._IS_SMALL, oracle._IS_SURFACE, 0.5, 1, grown)
 
     def kernel():
         oracle._degrade_kernel(blurred, oracle._GROUP_OF, oracle._GROUP_SIZE, oracle._IS_SMALL, fallback,
-                               0.5, 0.1, 0.015, factors, 8.0, 1.0, out)
+                               0.5, 0.1, 0.015, factors, 8.0, 1.0, grown, True, fields, pscale, anchored,
+                               True, 0.6, 0.8, miss_t, false_t, oracle._MISSED_AS, out)
 
     threads = numba.get_num_threads()
     numba.set_num_threads(1)
@@ -125,6 +135,13 @@ def _oracle(results: Results) -> None:
     results.add(f"oracle segment, 640 x 480 at {ALTITUDE:.0f} m, {threads} threads", total,
                 baseline="1 thread", baseline_seconds=one,
                 note=f"(x {FRAMES} frames: {total * FRAMES:.2f} s)")
+    anew = oracle.OracleSegmenter(seg.truth_source, seg.cfg.model_copy(
+        update={"persistence": [0.0] * len(seg.cfg.rate_altitudes)}), seed=1)
+    drawn = best_time(lambda: anew.segment(frame), repeat=5)
+    results.add(f"oracle segment without persistence, {threads} threads", drawn)
+    results.add(f"oracle segment with persistence {seg.surface_rates(ALTITUDE)['persistence']:.2f} "
+                f"(the ground-anchored fields), {threads} threads", total,
+                baseline="without", baseline_seconds=drawn)
 
 
 def _gif(results: Results) -> None:

@@ -29,7 +29,10 @@ from landsite.segmentation.oracle import (
     OracleSegmenter,
     _blur,
     _degrade_kernel,
+    _field_key,
+    _ground_fields,
     _grown_hazards,
+    _node_normal,
     _quantile,
     confusion_matrix,
 )
@@ -42,7 +45,8 @@ from landsite.world.render import Renderer
 SIDEWALK, ROAD, FURNITURE = label_id("sidewalk"), label_id("road"), label_id("street_furniture")
 TEXEL = 0.25
 #: Step 3 (overlooked, grown and missed hazards) off: the oracle of the other steps alone.
-NO_RATES = {"spread_m": [0.0] * 6, **{f"{k}_{n}": [0.0] * 6 for k in ("miss", "false") for n in SURFACES}}
+NO_RATES = {"spread_m": [0.0] * 6, "persistence": [0.0] * 6,
+            **{f"{k}_{n}": [0.0] * 6 for k in ("miss", "false") for n in SURFACES}}
 WITHOUT_STEP_3 = OracleConfig(**NO_RATES)
 # 640 px over 90 deg has fx = 320 px; a 64 x 64 crop of that camera keeps its GSD (h / 320)
 K64 = Intrinsics(320.0, 320.0, 31.5, 31.5, 64, 64)
@@ -184,9 +188,14 @@ def test_it_never_reads_truth_from_the_frame():
     oracle = OracleSegmenter(ConstantTruth(cov), seed=2)
     clean = oracle.segment(nadir(5.0, 5.0, 60.0, 3))
     rng = np.random.default_rng(0)
-    garbage = nadir(5.0, 5.0, 60.0, 3, rgb=rng.integers(0, 256, (64, 64, 3), dtype=np.uint8),
-                    depth=rng.uniform(1.0, 500.0, (64, 64)).astype(np.float32))
+    garbage = nadir(5.0, 5.0, 60.0, 3, rgb=rng.integers(0, 256, (64, 64, 3), dtype=np.uint8))
     assert np.array_equal(oracle.segment(garbage), clean)
+    # the depth only says where on the ground the persistent patches are: without persistence,
+    # garbage depth changes nothing either
+    anew = OracleSegmenter(ConstantTruth(cov), OracleConfig(persistence=[0.0] * 6), seed=2)
+    garbage = nadir(5.0, 5.0, 60.0, 3, rgb=garbage.rgb,
+                    depth=rng.uniform(1.0, 500.0, (64, 64)).astype(np.float32))
+    assert np.array_equal(anew.segment(garbage), anew.segment(nadir(5.0, 5.0, 60.0, 3)))
     assert np.array_equal(cov, _mixed_cov())  # and it leaves its source's array alone
     assert not any("truth" in name or "label" in name for name in vars(garbage))
 
@@ -317,7 +326,7 @@ def _unit_field(nodes, h, w, pscale):
 
 
 def _reference_degrade(cov, fallback, threshold, within, between, factors, scale, inv_t, grown=None,
-                       fields=None, pscale=1.0, miss_t=None, false_t=None):
+                       fields=None, pscale=1.0, miss_t=None, false_t=None, anchored=None, share=0.0):
     """Steps 2-5 of the module docstring in plain NumPy (float64), for the compiled kernel to match."""
     a = cov.astype(np.float64)
     small = np.isin(np.arange(NUM_CLASSES), SMALL_OBJECTS)
@@ -331,6 +340,10 @@ def _reference_degrade(cov, fallback, threshold, within, between, factors, scale
     h, w = cov.shape[1:]
     if fields is not None:  # step 3
         z_miss, z_false = (_unit_field(fields[k], h, w, pscale) for k in (0, 1))
+        if share > 0:  # mixed with the ground-anchored fields where they are known
+            z_miss, z_false = (np.where(np.isnan(anchored[k]), z,
+                                        math.sqrt(1 - share) * z + math.sqrt(share) * anchored[k])
+                               for k, z in ((0, z_miss), (1, z_false)))
         land = _IS_SURFACE
         hazard = kept[~land].sum(axis=0)
         claims = land[:, None, None] & (kept >= 0.01) & (z_false[None] < false_t[:, None, None])
@@ -369,12 +382,14 @@ def _seen_hazards(cov, threshold):
     return (a * keep)[~_IS_SURFACE].sum(axis=0)
 
 
-@pytest.mark.parametrize(("threshold", "within", "between", "scale", "inv_t", "radius", "pscale", "rates"),
-                         [(0.5, 0.1, 0.02, 8.0, 1.0, 0, 5.0, (0.0, 0.0)),
-                          (0.3, 0.2, 0.04, 5.5, 1 / 1.7, 2, 3.3, (0.3, 0.2)),
-                          (0.6, 0.0, 0.0, 1.0, 2.0, 1, 0.7, (0.6, 0.5))])
+@pytest.mark.parametrize(("threshold", "within", "between", "scale", "inv_t", "radius", "pscale", "rates",
+                          "share"),
+                         [(0.5, 0.1, 0.02, 8.0, 1.0, 0, 5.0, (0.0, 0.0), 0.0),
+                          (0.3, 0.2, 0.04, 5.5, 1 / 1.7, 2, 3.3, (0.3, 0.2), 0.0),
+                          (0.3, 0.2, 0.04, 5.5, 1 / 1.7, 2, 3.3, (0.3, 0.2), 0.4),
+                          (0.6, 0.0, 0.0, 1.0, 2.0, 1, 0.7, (0.6, 0.5), 1.0)])
 def test_degrade_kernel_is_the_documented_steps(threshold, within, between, scale, inv_t, radius, pscale,
-                                                rates):
+                                                rates, share):
     rng = np.random.default_rng(5)
     h, w = 37, 53
     cov = rng.random((NUM_CLASSES, h, w)) ** 4
@@ -399,12 +414,15 @@ def test_degrade_kernel_is_the_documented_steps(threshold, within, between, scal
         _grown_hazards(cov, _IS_SMALL, _IS_SURFACE, threshold, radius, grown)
         want = ndimage.maximum_filter(_seen_hazards(cov, threshold), size=2 * radius + 1, mode="nearest")
         np.testing.assert_allclose(grown, want, rtol=1e-6, atol=1e-7)  # the seen hazards, grown
+    anchored = rng.standard_normal((2, h, w))
+    anchored[:, rng.random((h, w)) < 0.1] = np.nan  # pixels that saw nothing keep the frame's field
     out = np.empty_like(cov)
     _degrade_kernel(cov, _GROUP_OF, _GROUP_SIZE, _IS_SMALL, fallback, threshold, within, between,
-                    factors, scale, inv_t, grown, radius > 0, fields, pscale, miss_t, false_t, _MISSED_AS,
-                    out)
+                    factors, scale, inv_t, grown, radius > 0, fields, pscale, anchored, share > 0,
+                    math.sqrt(1 - share), math.sqrt(share), miss_t, false_t, _MISSED_AS, out)
     want = _reference_degrade(cov, fallback, threshold, within, between, factors, scale, inv_t,
-                              grown.astype(np.float64) if radius else None, fields, pscale, miss_t, false_t)
+                              grown.astype(np.float64) if radius else None, fields, pscale, miss_t, false_t,
+                              anchored, share)
     np.testing.assert_allclose(out, want, rtol=2e-6, atol=1e-7)
 
 
@@ -485,6 +503,96 @@ def test_p_does_not_depend_on_the_thread_count():
     finally:
         numba.set_num_threads(before)
     assert np.array_equal(one, many)
+
+
+# ------------------------------------------------------------------------------- persistence
+
+
+def test_ground_nodes_are_independent_standard_normals_of_the_seed():
+    key = _field_key(3)
+    z = np.array([[_node_normal(key, k, i, j) for i in range(-60, 60) for j in range(-60, 60)]
+                  for k in (0, 1)])
+    # 14,400 nodes per field: mean 0 +- 0.03, sd 1 +- 0.02, the 10 % quantile where it belongs,
+    # neighbours and the two fields uncorrelated
+    assert np.abs(z.mean(axis=1)).max() < 0.03 and np.abs(z.std(axis=1) - 1).max() < 0.02
+    assert np.abs((z < _quantile(0.1)).mean(axis=1) - 0.1).max() < 0.01
+    grid = z[0].reshape(120, 120)
+    assert abs(np.corrcoef(grid[:, 1:].ravel(), grid[:, :-1].ravel())[0, 1]) < 0.03
+    assert abs(np.corrcoef(z[0], z[1])[0, 1]) < 0.03
+    assert _node_normal(key, 0, -5, 7) == _node_normal(_field_key(3), 0, -5, 7)
+    assert _node_normal(key, 0, -5, 7) != _node_normal(_field_key(4), 0, -5, 7)
+
+
+def _ground_xy(frame):
+    """(H, W) world x and y (m) of a nadir frame's pixels."""
+    from landsite.sensing.camera import back_project_image
+
+    p = back_project_image(frame.depth, frame.t_world_camera, frame.intrinsics)
+    return p[..., 0], p[..., 1]
+
+
+def test_ground_fields_are_the_same_on_the_same_ground_in_every_frame():
+    # GIVEN two frames from 60 and 100 m, 7 m apart, and one seeing nothing in a corner
+    k = Intrinsics(320.0, 320.0, 63.5, 63.5, 128, 128)
+    a, b = nadir(0.0, 0.0, 60.0, 0, k=k), nadir(7.0, -3.0, 100.0, 5, k=k)
+    key = _field_key(9)
+    fa, fb = np.empty((2, 128, 128)), np.empty((2, 128, 128))
+    _ground_fields(a.depth, a.t_world_camera, k.fx, k.fy, k.cx, k.cy, 4.0, key, fa)
+    depth = b.depth.copy()
+    depth[:10, :10] = np.nan
+    _ground_fields(depth, b.t_world_camera, k.fx, k.fy, k.cx, k.cy, 4.0, key, fb)
+    # THEN each is the nodes' bilinear interpolation at its pixels' ground points, with unit variance
+    for f, frame in ((fa, a), (fb, b)):
+        x, y = _ground_xy(frame)
+        gy, gx = y / 4.0, x / 4.0
+        i0, j0 = np.floor(gy).astype(int), np.floor(gx).astype(int)
+        ty, tx = gy - i0, gx - j0
+        node = np.vectorize(lambda k_, i, j: _node_normal(key, k_, i, j))
+        for field in (0, 1):
+            want = ((1 - ty) * ((1 - tx) * node(field, i0, j0) + tx * node(field, i0, j0 + 1))
+                    + ty * ((1 - tx) * node(field, i0 + 1, j0) + tx * node(field, i0 + 1, j0 + 1)))
+            want /= np.sqrt(((1 - ty) ** 2 + ty ** 2) * ((1 - tx) ** 2 + tx ** 2))
+            if frame is b:
+                want[:10, :10] = np.nan
+            np.testing.assert_allclose(f[field], want, rtol=1e-12, atol=1e-12)
+    assert np.isnan(fb[:, :10, :10]).all() and np.isfinite(fb[:, 10:]).all()
+
+
+def test_persistent_misses_stay_on_the_ground_and_keep_their_rate():
+    # a clean sidewalk, an oracle that only misses (20 %), frames 0-19 all over the same ground from
+    # 100 m (80 x 80 m at 256 x 256 px: 400 patches a frame)
+    only = {**NO_RATES, "blur_px": [0.0] * 5, "noise": [0.0] * 5, "confusion_within": [0.0] * 5,
+            "confusion_between": [0.0] * 5, "miss_sidewalk": [0.2] * 6}
+    cov = np.zeros((NUM_CLASSES, 256, 256), np.float32)
+    cov[SIDEWALK] = 1.0
+    k = Intrinsics(320.0, 320.0, 127.5, 127.5, 256, 256)
+    agree = {}
+    for share in (0.0, 0.5, 1.0):
+        cfg = OracleConfig(**{**only, "persistence": [share] * 6})
+        # THEN the missed share is the rate at every persistence (a Gaussian copula; one frame of
+        # each of 20 seeds, whose ground fields differ) ...
+        rate = np.mean([OracleSegmenter(ConstantTruth(cov), cfg, seed=s).segment(
+            nadir(0.0, 0.0, 100.0, 0, k=k))[ROAD] > 0.5 for s in range(20)])
+        assert abs(rate - 0.2) < 0.03, (share, rate)
+        # ... and the chance that a pixel missed in one frame is missed in the next grows with it:
+        # 0.2 when drawn anew, 1 when the patches stay on the ground
+        oracle = OracleSegmenter(ConstantTruth(cov), cfg, seed=2)
+        road = np.array([oracle.segment(nadir(0.0, 0.0, 100.0, n, k=k))[ROAD] > 0.5 for n in range(20)])
+        agree[share] = (road[1:] & road[:-1]).sum() / road[:-1].sum()
+    assert abs(agree[0.0] - 0.2) < 0.03 and agree[1.0] == 1.0
+    assert agree[0.0] + 0.15 < agree[0.5] < agree[1.0] - 0.15
+    # at persistence 1 a frame 10 m east sees the same misses on the ground it shares
+    oracle = OracleSegmenter(ConstantTruth(cov), OracleConfig(**{**only, "persistence": [1.0] * 6}), seed=2)
+    a, b = nadir(0.0, 0.0, 100.0, 0, k=k), nadir(10.0, 0.0, 100.0, 1, k=k)
+    ma, mb = oracle.segment(a)[ROAD] > 0.5, oracle.segment(b)[ROAD] > 0.5
+    (xa, ya), (xb, yb) = _ground_xy(a), _ground_xy(b)
+    # (rows run south at 0.3125 m a pixel: frame b's row v sees what frame a's row v - 32 sees)
+    assert np.allclose(xb[32:], xa[:-32]) and np.allclose(yb[32:], ya[:-32])
+    assert np.array_equal(mb[32:], ma[:-32]) and ma[:-32].any() and not ma[:-32].all()
+    with pytest.raises(ConfigError, match="oracle.persistence value 1.5 is out of range"):
+        load_config(overrides={"oracle": {"persistence": [1.5] * 6}})
+    with pytest.raises(ConfigError, match="oracle.persistence has 2 values"):
+        load_config(overrides={"oracle": {"persistence": [0.5, 0.5]}})
 
 
 # ------------------------------------------------------------------------------- fitted to BiSeNet

@@ -425,11 +425,13 @@ def _check_oracle_list(name: str, v: list[float], info, lo: float, hi: float,
     return v
 
 
-#: The oracle's fitted degradation (landsite.experiments.oracle_fit), at the calibration levels.
+#: The oracle's fitted degradation at the calibration levels: the rates by
+#: landsite.experiments.oracle_fit, the persistence by calibration flights (docs/segmentation.md).
 _ORACLE_LEVELS = [25.0, 40.0, 55.0, 80.0, 100.0, 120.0]
 _ORACLE_FIT: dict[str, Any] = {
     "spread_m": [0.4, 0.4, 0.4, 0.3, 0.4, 0.4],
     "patch_m": 4.0,
+    "persistence": [0.2, 0.15, 0.4, 0.75, 0.65, 0.65],
     "miss_sidewalk": [0.1909, 0.243, 0.2468, 0.2488, 0.1633, 0.1912],
     "miss_plaza": [0.1102, 0.1475, 0.1234, 0.1985, 0.1153, 0.1036],
     "miss_grass": [0.0627, 0.0968, 0.0, 0.0008, 0.0353, 0.0148],
@@ -454,7 +456,8 @@ class OracleConfig(Section):
     BiSeNet's, as measured on the 24 calibration cities (data/calibration/bisenet_rates.json): on the
     12 fitting cities all 36 are within 0.025 of them, on 8 other cities 30 within 0.03 (grass at 80,
     55 and 25 m and plaza hits at 40 m off by up to 0.084; docs/segmentation.md); between single cities
-    both sensors' rates spread by more than 0.1.
+    both sensors' rates spread by more than 0.1. ``persistence`` is fitted apart, so that the
+    dependence of a cell's trials across levels (the sensor model's theta) is BiSeNet's as well.
     """
 
     altitudes: list[float] = param([20.0, 50.0, 100.0, 150.0, 200.0], "m",
@@ -482,6 +485,11 @@ class OracleConfig(Section):
     spread_m: list[float] = param(_ORACLE_FIT["spread_m"], "m",
                                   "seen hazards (every class but sidewalk, plaza and grass) grow by this "
                                   "much on the ground into the surface around them, per rate altitude")
+    persistence: list[float] = param(_ORACLE_FIT["persistence"], "", "share of the variance of the "
+                                     "miss and false-surface fields that stays where it is on the "
+                                     "ground from frame to frame (0: every frame's patches drawn anew; "
+                                     "1: the same patches in every frame), per rate altitude: how much "
+                                     "a cell's trials at several levels depend on each other")
     patch_m: float = param(_ORACLE_FIT["patch_m"], "m", "distance on the ground between the nodes of "
                            "the miss and false-surface fields: the net's misses come in patches of "
                            "about this size", ge=0.5, le=100)
@@ -531,6 +539,11 @@ class OracleConfig(Section):
     @classmethod
     def _check_spread(cls, v: list[float], info) -> list[float]:
         return _check_oracle_list(f"oracle.{info.field_name}", v, info, 0.0, 5.0, "rate_altitudes")
+
+    @field_validator("persistence")
+    @classmethod
+    def _check_persistence(cls, v: list[float], info) -> list[float]:
+        return _check_oracle_list(f"oracle.{info.field_name}", v, info, 0.0, 1.0, "rate_altitudes")
 
     @field_validator("miss_sidewalk", "miss_plaza", "miss_grass", "false_sidewalk", "false_plaza",
                      "false_grass")

@@ -28,7 +28,12 @@ each given per altitude and interpolated linearly in altitude in between (held b
    a net's class boundaries bleed into the surface beside an object. Where the *miss* field lies below
    the quantile of ``miss_<surface>``, all of that surface's mass is read as that class: a share
    ``miss_<surface>`` of the surface is missed, in patches. The field is a Gaussian copula, so the
-   rates are exactly the shares of the pixels they act on.
+   rates are exactly the shares of the pixels they act on. A share ``persistence`` of each field's
+   variance stays where it is on the ground: the field is sqrt(1 - persistence) times one drawn for
+   the frame plus sqrt(persistence) times one drawn once per seed on world nodes ``patch_m`` apart
+   (a hash of the seed and the node, so unbounded), read at the world point each pixel sees (the
+   frame's depth and pose). It stays standard normal, so the rates hold, while a patch the net gets
+   wrong in one frame tends to be wrong in the next, as a net's errors follow what it looks at.
 4. **Confusion** (``confusion_within``, ``confusion_between``): each class gives that share of its
    mass to the other classes of its group (:data:`GROUPS`: paved, vegetation, small objects) and to
    the classes of the other groups, uniformly.
@@ -54,9 +59,12 @@ pooled over cities: between single cities BiSeNet's rates spread by more than 0.
 The other steps' parameters
 are not fitted, except ``confusion_within``, lowered at height, where the oracle read grass as tree
 more often than BiSeNet fails it.
-The fit matches those rates only: how the trials of one cell at several levels depend on each other
-(the sensor model's theta) is not fitted (the fields are drawn anew for every frame), and measured
-it is weaker than BiSeNet's, most on pavement (plaza 0.19-0.36 against 0.41-0.55; docs/segmentation.md).
+How the trials of one cell at several levels depend on each other (the sensor model's theta) is
+set by ``persistence``, fitted apart from the rates by calibration flights of the oracle
+(``landsite calibrate --sensor oracle``): with the shipped values every plaza and pooled theta is
+within 0.035 of BiSeNet's (without persistence, the fields all drawn anew for every frame, plaza's
+was 0.19-0.36 against 0.41-0.55; docs/segmentation.md). The rates were fitted without persistence
+and held with it.
 
 Step 1 is scipy's ``gaussian_filter`` (mode 'nearest', truncate 3) compiled as one separable pass
 over the rows that each class plane's coverage reaches, equal to scipy's to the float32 rounding;
@@ -194,6 +202,13 @@ class OracleSegmenter:
         pscale = max(float(self.cfg.patch_m) * px_per_m, 0.5)
         ph, pw = math.ceil((h - 1) / pscale) + 2, math.ceil((w - 1) / pscale) + 2
         fields = rng.standard_normal((2, ph, pw))  # the miss and the false-surface field
+        share = rates["persistence"]
+        anchored = np.full((2, 1, 1), np.nan)
+        if share > 0.0:  # the part of the fields that stays where it is on the ground
+            anchored = np.empty((2, h, w))
+            k = frame.intrinsics
+            _ground_fields(frame.depth, frame.t_world_camera, k.fx, k.fy, k.cx, k.cy,
+                           float(self.cfg.patch_m), _field_key(self.seed), anchored)
         miss_t, false_t = np.full(NUM_CLASSES, -np.inf), np.full(NUM_CLASSES, -np.inf)
         for name, c in zip(SURFACES, _SURFACE_IDS, strict=True):
             miss_t[c] = _quantile(rates["miss_" + name])
@@ -210,16 +225,18 @@ class OracleSegmenter:
         _degrade_kernel(cov, _GROUP_OF, _GROUP_SIZE, _IS_SMALL, fallback, threshold,
                         par["confusion_within"], par["confusion_between"], factors, scale,
                         1.0 / float(self.cfg.temperature), grown, radius > 0, fields, pscale,
+                        anchored, share > 0.0, math.sqrt(1.0 - share), math.sqrt(share),
                         miss_t, false_t, _MISSED_AS, out)
         return out
 
     def surface_rates(self, altitude: float) -> dict[str, float]:
-        """The interpolated per-altitude ``spread_m``, ``miss_*`` and ``false_*`` at ``altitude`` (m)."""
+        """The interpolated per-altitude ``spread_m``, ``persistence``, ``miss_*`` and ``false_*`` at
+        ``altitude`` (m)."""
         a = float(altitude)
         if not (math.isfinite(a) and a > 0):
             raise InputError(f"altitude must be finite and > 0 m, got {altitude!r}")
         c = self.cfg
-        names = ["spread_m"] + [f"{k}_{n}" for k in ("miss", "false") for n in SURFACES]
+        names = ["spread_m", "persistence"] + [f"{k}_{n}" for k in ("miss", "false") for n in SURFACES]
         return {name: float(np.interp(a, c.rate_altitudes, getattr(c, name))) for name in names}
 
     def _coverage(self, frame: Frame) -> np.ndarray:
@@ -394,12 +411,14 @@ def _grown_hazards(cov, is_small, is_surface, threshold, radius, out):  # pragma
 
 @numba.njit(cache=True, nogil=True, parallel=True)
 def _degrade_kernel(cov, group_of, group_size, is_small, fallback, threshold, within, between,
-                    factors, scale, inv_t, grown, grow, fields, pscale, miss_t, false_t, missed_as,
-                    out):  # pragma: no cover - compiled
+                    factors, scale, inv_t, grown, grow, fields, pscale, anchored, anchor, w_frame,
+                    w_ground, miss_t, false_t, missed_as, out):  # pragma: no cover - compiled
     """Steps 2-5 per pixel: fade small objects; overlook, grow and miss (``grown``: the grown seen
     hazard share when ``grow``; ``fields``: the miss and false-surface fields on nodes ``pscale`` px
-    apart, compared with the per-class quantiles ``miss_t`` and ``false_t``; a missed surface class
-    goes to ``missed_as``); confuse (as ``confusion_matrix``); noise; normalise.
+    apart, when ``anchor`` mixed as ``w_frame`` z + ``w_ground`` g with the ground-anchored fields
+    ``anchored`` (2, H, W) where those are not NaN, compared with the per-class quantiles ``miss_t``
+    and ``false_t``; a missed surface class goes to ``missed_as``); confuse (as ``confusion_matrix``);
+    noise; normalise.
 
     Each step runs along a whole row at a time (class by class, so the compiler vectorises it) with
     every pixel's arithmetic in the same order; blocks of rows run in parallel, each with its own
@@ -473,6 +492,11 @@ def _degrade_kernel(cov, group_of, group_size, is_small, fallback, threshold, wi
                     fx = pfxs[u]
                     z = (1.0 - fx) * zrow[k, pj0s[u]] + fx * zrow[k, pj0s[u] + 1]
                     zpx[k, u] = z / math.sqrt(vy * ((1.0 - fx) ** 2 + fx ** 2))
+                if anchor:
+                    for u in range(width):
+                        g = anchored[k, v, u]
+                        if not math.isnan(g):
+                            zpx[k, u] = w_frame * zpx[k, u] + w_ground * g
             for u in range(width):
                 hazard = 0.0
                 claim = 0.0
@@ -539,6 +563,100 @@ def _degrade_kernel(cov, group_of, group_size, is_small, fallback, threshold, wi
                 qc, oc = q[c], out[c, v]
                 for u in range(width):
                     oc[u] = qc[u] / norm[u]
+
+
+_M1 = np.uint64(0xBF58476D1CE4E5B9)
+_M2 = np.uint64(0x94D049BB133111EB)
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+_OFFSET = 1 << 31  # node indices are offset by this before hashing, so that they are >= 0
+
+
+@numba.njit(cache=True, inline="always")
+def _mix(z):  # pragma: no cover - compiled
+    """The splitmix64 finaliser: a uint64 -> a uint64, every output bit depending on every input bit."""
+    z = (z ^ (z >> np.uint64(30))) * _M1
+    z = (z ^ (z >> np.uint64(27))) * _M2
+    return z ^ (z >> np.uint64(31))
+
+
+@numba.njit(cache=True)
+def _node_normal(key, field, i, j):  # pragma: no cover - compiled
+    """The standard normal value of ground node (i, j) of field ``field`` (0 miss, 1 false surface)
+    under ``key``: a hash of the four, so that it needs no stored array and no bounds (Box-Muller)."""
+    h = _mix(key ^ (np.uint64(field) + _GOLDEN))
+    h = _mix(h ^ np.uint64(i + _OFFSET))
+    h = _mix(h ^ (np.uint64(j + _OFFSET) * _GOLDEN))
+    g = _mix(h ^ _GOLDEN)
+    u1 = (np.float64(h >> np.uint64(11)) + 1.0) * 2.0 ** -53  # (0, 1]
+    u2 = np.float64(g >> np.uint64(11)) * 2.0 ** -53
+    return math.sqrt(-2.0 * math.log(u1)) * math.cos(2.0 * math.pi * u2)
+
+
+def _ground_fields(depth, t_wc, fx, fy, cx, cy, node_m, key, out) -> None:
+    """The ground-anchored miss and false-surface fields at every pixel of a frame into (2, H, W)
+    float64 ``out``: standard normal values on world nodes ``node_m`` metres apart in x and y (drawn
+    by :func:`_node_normal`, the same for every frame under ``key``), interpolated bilinearly at the
+    world point each pixel sees (planar ``depth`` (H, W) m, camera-to-world ``t_wc`` (4, 4),
+    intrinsics in px) and rescaled to unit variance. NaN where the depth is NaN.
+    """
+    _ground_nodes(depth, np.asarray(t_wc, dtype=np.float64), fx, fy, cx, cy, node_m, out)
+    seen = np.isfinite(out[0])
+    if not seen.any():
+        return
+    i0, j0 = math.floor(out[0][seen].min()), math.floor(out[1][seen].min())
+    i1, j1 = math.floor(out[0][seen].max()), math.floor(out[1][seen].max())
+    nodes = np.empty((2, i1 - i0 + 2, j1 - j0 + 2))
+    _node_table(key, i0, j0, nodes)
+    _interpolate_nodes(nodes, i0, j0, out)
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def _ground_nodes(depth, t_wc, fx, fy, cx, cy, node_m, out):  # pragma: no cover - compiled
+    """Each pixel's world point in node units into (2, H, W) ``out``: (y, x) / ``node_m``; NaN where
+    the depth is NaN."""
+    height, width = depth.shape
+    for v in numba.prange(height):
+        for u in range(width):
+            d = np.float64(depth[v, u])
+            a, b = (u - cx) / fx * d, (v - cy) / fy * d
+            out[0, v, u] = (t_wc[1, 0] * a + t_wc[1, 1] * b + t_wc[1, 2] * d + t_wc[1, 3]) / node_m
+            out[1, v, u] = (t_wc[0, 0] * a + t_wc[0, 1] * b + t_wc[0, 2] * d + t_wc[0, 3]) / node_m
+
+
+@numba.njit(cache=True, nogil=True)
+def _node_table(key, i0, j0, nodes):  # pragma: no cover - compiled
+    """The node values of both fields on rows i0.. and columns j0.. into (2, n, m) ``nodes``."""
+    for k in range(2):
+        for i in range(nodes.shape[1]):
+            for j in range(nodes.shape[2]):
+                nodes[k, i, j] = _node_normal(key, k, i0 + i, j0 + j)
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def _interpolate_nodes(nodes, i0, j0, out):  # pragma: no cover - compiled
+    """Replace the node coordinates (y, x) in (2, H, W) ``out`` by both fields interpolated there
+    bilinearly, rescaled to unit variance; NaN stays NaN."""
+    height, width = out.shape[1:]
+    for v in numba.prange(height):
+        for u in range(width):
+            gy, gx = out[0, v, u], out[1, v, u]
+            if math.isnan(gy):
+                out[1, v, u] = np.nan
+                continue
+            fi, fj = math.floor(gy), math.floor(gx)
+            ty, tx = gy - fi, gx - fj
+            i, j = int(fi) - i0, int(fj) - j0
+            scale = 1.0 / math.sqrt(((1.0 - ty) ** 2 + ty ** 2) * ((1.0 - tx) ** 2 + tx ** 2))
+            for k in range(2):
+                z = ((1.0 - ty) * ((1.0 - tx) * nodes[k, i, j] + tx * nodes[k, i, j + 1])
+                     + ty * ((1.0 - tx) * nodes[k, i + 1, j] + tx * nodes[k, i + 1, j + 1]))
+                out[k, v, u] = z * scale
+
+
+def _field_key(seed: int) -> np.uint64:
+    """The key of the ground-anchored fields of the oracle seeded ``seed``: its own stream, apart
+    from the per-frame draws of ``default_rng([seed, frame_id])``."""
+    return np.random.SeedSequence([seed, 0x6A0]).generate_state(1, np.uint64)[0]
 
 
 def _group_tables() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
