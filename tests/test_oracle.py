@@ -680,3 +680,14 @@ def test_the_fit_recovers_known_rates_and_returns_its_best_iterate(monkeypatch):
     cfg, r, history = oracle_fit.fit([], targets, iterations=8, log=lambda *_: None)
     worst = np.nanmax(np.abs(np.stack([r.hit - targets.hit, r.false_alarm - targets.false_alarm])))
     assert worst == pytest.approx(min(history))
+
+
+def test_the_fit_reads_its_configuration_file(tmp_path):
+    from landsite.experiments import oracle_fit
+
+    with pytest.raises(ConfigError, match="missing.toml"):
+        oracle_fit.main(["--config", str(tmp_path / "missing.toml")])
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[oracle]\npersistence = [2.0, 0, 0, 0, 0, 0]\n", encoding="utf-8")
+    with pytest.raises(ConfigError, match="oracle.persistence value 2.0 is out of range"):
+        oracle_fit.main(["--config", str(bad)])

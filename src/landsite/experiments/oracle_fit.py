@@ -22,6 +22,10 @@ check cities)::
     python -m landsite.experiments.oracle_fit --fit 50000-50011 --from-zero --check 50016-50019
 
 Without ``--from-zero`` the fit starts from the configured rates (the shipped ones: it stops at once).
+The rates were fitted without persistence (``oracle.persistence`` 0, the fields drawn anew for every
+frame; ``--config`` with a file holding that reproduces the fit exactly); the persistence is fitted
+apart, to BiSeNet's theta, by calibration flights of the oracle (docs/segmentation.md), and the
+rates held with it.
 """
 
 from __future__ import annotations
@@ -334,8 +338,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--iterations", type=int, default=12)
     ap.add_argument("--from-zero", action="store_true",
                     help="start from no misses and no false surface (default: from the configured rates)")
+    ap.add_argument("--config", default=None,
+                    help="TOML file over the defaults (e.g. another oracle.persistence)")
     args = ap.parse_args(argv)
-    cfg = load_config()
+    cfg = load_config(args.config)
     targets = load_targets()
     print("recording the fitting cities ...", flush=True)
     cities = [record_city(cfg, s, region_m=args.fit_region) for s in _seeds(args.fit)]

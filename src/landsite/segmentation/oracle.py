@@ -33,7 +33,10 @@ each given per altitude and interpolated linearly in altitude in between (held b
    the frame plus sqrt(persistence) times one drawn once per seed on world nodes ``patch_m`` apart
    (a hash of the seed and the node, so unbounded), read at the world point each pixel sees (the
    frame's depth and pose). It stays standard normal, so the rates hold, while a patch the net gets
-   wrong in one frame tends to be wrong in the next, as a net's errors follow what it looks at.
+   wrong in one frame tends to be wrong in the next, as a net's errors follow what it looks at. (The
+   frame's pose is the navigation estimate, so the patches stay where the mission puts the pixels;
+   a net's errors stay with the true scene, which is off by the navigation error, about a quarter
+   of a patch. The fitted persistence absorbs the difference.)
 4. **Confusion** (``confusion_within``, ``confusion_between``): each class gives that share of its
    mass to the other classes of its group (:data:`GROUPS`: paved, vegetation, small objects) and to
    the classes of the other groups, uniformly.
