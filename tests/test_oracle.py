@@ -536,24 +536,21 @@ def test_ground_fields_are_the_same_on_the_same_ground_in_every_frame():
     k = Intrinsics(320.0, 320.0, 63.5, 63.5, 128, 128)
     a, b = nadir(0.0, 0.0, 60.0, 0, k=k), nadir(7.0, -3.0, 100.0, 5, k=k)
     key = _field_key(9)
-    fa, fb = np.empty((2, 128, 128)), np.empty((2, 128, 128))
-    _ground_fields(a.depth, a.t_world_camera, k.fx, k.fy, k.cx, k.cy, 4.0, key, fa)
     depth = b.depth.copy()
     depth[:10, :10] = np.nan
-    _ground_fields(depth, b.t_world_camera, k.fx, k.fy, k.cx, k.cy, 4.0, key, fb)
+    b = nadir(7.0, -3.0, 100.0, 5, k=k, depth=depth)
+    fa, fb = _ground_fields(a, 4.0, key), _ground_fields(b, 4.0, key)
     # THEN each is the nodes' bilinear interpolation at its pixels' ground points, with unit variance
     for f, frame in ((fa, a), (fb, b)):
         x, y = _ground_xy(frame)
         gy, gx = y / 4.0, x / 4.0
-        i0, j0 = np.floor(gy).astype(int), np.floor(gx).astype(int)
+        i0, j0 = (np.floor(np.nan_to_num(g)).astype(int) for g in (gy, gx))  # NaN stays in ty, tx
         ty, tx = gy - i0, gx - j0
         node = np.vectorize(lambda k_, i, j: _node_normal(key, k_, i, j))
         for field in (0, 1):
             want = ((1 - ty) * ((1 - tx) * node(field, i0, j0) + tx * node(field, i0, j0 + 1))
                     + ty * ((1 - tx) * node(field, i0 + 1, j0) + tx * node(field, i0 + 1, j0 + 1)))
             want /= np.sqrt(((1 - ty) ** 2 + ty ** 2) * ((1 - tx) ** 2 + tx ** 2))
-            if frame is b:
-                want[:10, :10] = np.nan
             np.testing.assert_allclose(f[field], want, rtol=1e-12, atol=1e-12)
     assert np.isnan(fb[:, :10, :10]).all() and np.isfinite(fb[:, 10:]).all()
 

@@ -88,7 +88,7 @@ import numpy as np
 from landsite.config import Config, OracleConfig
 from landsite.errors import InputError, SimulatorError
 from landsite.labels import NUM_CLASSES, label_id
-from landsite.sensing.camera import Frame
+from landsite.sensing.camera import Frame, back_project_image
 
 #: Groups of similar classes, confused with each other more than with the rest (by label name).
 GROUPS: tuple[tuple[str, ...], ...] = (
@@ -208,10 +208,7 @@ class OracleSegmenter:
         share = rates["persistence"]
         anchored = np.full((2, 1, 1), np.nan)
         if share > 0.0:  # the part of the fields that stays where it is on the ground
-            anchored = np.empty((2, h, w))
-            k = frame.intrinsics
-            _ground_fields(frame.depth, frame.t_world_camera, k.fx, k.fy, k.cx, k.cy,
-                           float(self.cfg.patch_m), _field_key(self.seed), anchored)
+            anchored = _ground_fields(frame, float(self.cfg.patch_m), _field_key(self.seed))
         miss_t, false_t = np.full(NUM_CLASSES, -np.inf), np.full(NUM_CLASSES, -np.inf)
         for name, c in zip(SURFACES, _SURFACE_IDS, strict=True):
             miss_t[c] = _quantile(rates["miss_" + name])
@@ -595,35 +592,24 @@ def _node_normal(key, field, i, j):  # pragma: no cover - compiled
     return math.sqrt(-2.0 * math.log(u1)) * math.cos(2.0 * math.pi * u2)
 
 
-def _ground_fields(depth, t_wc, fx, fy, cx, cy, node_m, key, out) -> None:
-    """The ground-anchored miss and false-surface fields at every pixel of a frame into (2, H, W)
-    float64 ``out``: standard normal values on world nodes ``node_m`` metres apart in x and y (drawn
-    by :func:`_node_normal`, the same for every frame under ``key``), interpolated bilinearly at the
-    world point each pixel sees (planar ``depth`` (H, W) m, camera-to-world ``t_wc`` (4, 4),
-    intrinsics in px) and rescaled to unit variance. NaN where the depth is NaN.
+def _ground_fields(frame: Frame, node_m: float, key: np.uint64) -> np.ndarray:
+    """The ground-anchored miss and false-surface fields at every pixel of ``frame``: (2, H, W)
+    float64, standard normal values on world nodes ``node_m`` metres apart in x and y (drawn by
+    :func:`_node_normal`, the same for every frame under ``key``), interpolated bilinearly at the
+    world point each pixel sees (its depth back-projected with the frame's pose) and rescaled to
+    unit variance. NaN where the depth is NaN.
     """
-    _ground_nodes(depth, np.asarray(t_wc, dtype=np.float64), fx, fy, cx, cy, node_m, out)
+    points = back_project_image(frame.depth, frame.t_world_camera, frame.intrinsics)
+    out = np.stack([points[..., 1], points[..., 0]]) / node_m  # node coordinates (y, x)
     seen = np.isfinite(out[0])
     if not seen.any():
-        return
+        return out
     i0, j0 = math.floor(out[0][seen].min()), math.floor(out[1][seen].min())
     i1, j1 = math.floor(out[0][seen].max()), math.floor(out[1][seen].max())
     nodes = np.empty((2, i1 - i0 + 2, j1 - j0 + 2))
     _node_table(key, i0, j0, nodes)
     _interpolate_nodes(nodes, i0, j0, out)
-
-
-@numba.njit(cache=True, nogil=True, parallel=True)
-def _ground_nodes(depth, t_wc, fx, fy, cx, cy, node_m, out):  # pragma: no cover - compiled
-    """Each pixel's world point in node units into (2, H, W) ``out``: (y, x) / ``node_m``; NaN where
-    the depth is NaN."""
-    height, width = depth.shape
-    for v in numba.prange(height):
-        for u in range(width):
-            d = np.float64(depth[v, u])
-            a, b = (u - cx) / fx * d, (v - cy) / fy * d
-            out[0, v, u] = (t_wc[1, 0] * a + t_wc[1, 1] * b + t_wc[1, 2] * d + t_wc[1, 3]) / node_m
-            out[1, v, u] = (t_wc[0, 0] * a + t_wc[0, 1] * b + t_wc[0, 2] * d + t_wc[0, 3]) / node_m
+    return out
 
 
 @numba.njit(cache=True, nogil=True)
