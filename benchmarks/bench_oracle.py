@@ -102,7 +102,7 @@ def _oracle(results: Results) -> None:
     rng = np.random.default_rng(0)
     factors = np.exp(0.35 * rng.standard_normal((NUM_CLASSES, 62, 82)))
     fallback = np.full(NUM_CLASSES, 1.0 / NUM_CLASSES)
-    pscale = 4.0 * k.fx / ALTITUDE  # 4 m patches
+    pscale = float(seg.cfg.patch_m) * k.fx / ALTITUDE  # the configured patches, in px
     fields = rng.standard_normal((2, math.ceil(479 / pscale) + 2, math.ceil(639 / pscale) + 2))
     anchored = rng.standard_normal((2, 480, 640))
     miss_t, false_t = np.full(NUM_CLASSES, -np.inf), np.full(NUM_CLASSES, -np.inf)
