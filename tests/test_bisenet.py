@@ -34,6 +34,7 @@ from landsite.segmentation.metrics import IGNORE, SegmentationScores, quality_fa
 from landsite.segmentation.train import (  # noqa: E402
     SegmentationLoss,
     class_weights,
+    height_variants,
     learning_rate,
     model_card,
     train,
@@ -75,7 +76,11 @@ def synthetic_images(n: int, size: int = 48, seed: int = 0) -> ds.ImageSet:
     for name, h in _HEIGHTS.items():
         height[lab == label_id(name)] = h
     counts = np.bincount(lab.ravel(), minlength=NUM_CLASSES)
-    return ds.ImageSet(rgb, lab, np.linspace(15.0, 190.0, n), np.full(n, -1), counts, height)
+    altitude = np.linspace(20.0, 190.0, n)
+    pose = np.zeros((n, 6))
+    pose[:, 2] = altitude  # nadir views of the flat scene, through the configured camera's focal length
+    intrinsics = np.tile([320.0, 320.0, (size - 1) / 2, (size - 1) / 2], (n, 1))
+    return ds.ImageSet(rgb, lab, altitude, np.full(n, -1), counts, height, pose, intrinsics)
 
 
 @pytest.fixture(scope="module")
@@ -276,28 +281,48 @@ def test_tiny_model_training_loss_falls(trained):
     assert json.loads(sidecar_path(out).read_text())["sha256"] == side["sha256"]
     # a height-reading model's card says how it fares on degraded depth
     assert side["arch"]["height"] is True
-    assert set(side["robustness"]) == {"height noise 2% of range", "no depth (heights unknown)"}
+    assert set(side["robustness"]) == set(height_variants(tiny_cfg))
+    assert "person_recall" in side["robustness"]["altitude bias +1 m, navigation's ground"]
     card = model_card(side)
     assert "## Depth robustness" in card and "| no depth (heights unknown) |" in card
-    assert "height above the ground" in card
+    assert "| as flown |" in card and "| altitude bias -2 m, ground from the depth |" in card
+    assert "height above the ground" in card and "navigation's ground for 10% of the images" in card
 
 
-def test_degraded_heights():
-    from landsite.segmentation.train import degrade_heights
-
-    ims = synthetic_images(6, size=64, seed=4)
-    ims.altitude[:] = 50.0
-    none = degrade_heights(ims, None)
-    assert np.isnan(none.height).all() and none.rgb is ims.rgb and ims.height is not None
-    noisy = degrade_heights(ims, 0.02, seed=1)
-    err = (noisy.height - ims.height.astype(np.float32)) / (50.0 - ims.height.astype(np.float32))
-    assert np.std(err) == pytest.approx(0.02, rel=0.03) and abs(np.mean(err)) < 1e-3
-    assert np.array_equal(noisy.height, degrade_heights(ims, 0.02, seed=1).height)     # seeded
-    assert np.array_equal(degrade_heights(ims, 0.0).height, ims.height.astype(np.float32))
-    with pytest.raises(InputError, match="no heights"):
-        degrade_heights(respec(ims, height=None), 0.02)
-    with pytest.raises(InputError, match="-0.1"):
-        degrade_heights(ims, -0.1)
+def test_heights_as_flown():
+    # GIVEN nadir views of flat scenes with exact heights (roofs 15 m, cars 1.5 m, booths 2.5 m)
+    cfg = load_config()
+    ims = synthetic_images(6, size=128, seed=4)  # 16 tiles of the ground estimate each
+    exact = ims.height.astype(np.float32)
+    err = ds.NavigationError(vertical=0.8, pitch=np.radians(0.5), roll=np.radians(-0.3))
+    k = 3
+    # WHEN flown with a wrong navigation THEN the navigation's ground carries its error, the
+    # ground from the depth does not
+    nav = ds.flown_heights(exact[k], ims.pose[k], ims.intrinsics[k], err, ground="navigation")
+    est = ds.flown_heights(exact[k], ims.pose[k], ims.intrinsics[k], err)
+    assert np.abs(nav - exact[k]).mean() > 0.5 and np.abs(est - exact[k]).max() < 0.02
+    level = ds.flown_heights(exact[k], ims.pose[k], ims.intrinsics[k], ds.NavigationError(vertical=0.8),
+                             ground="navigation")
+    np.testing.assert_allclose(level, exact[k] + 0.8, atol=1e-3)
+    # depth noise of 2% of the range moves the heights by about 2% of the depth
+    normal = np.random.default_rng(0).standard_normal(exact[k].shape)
+    noisy = ds.flown_heights(exact[k], ims.pose[k], ims.intrinsics[k], ds.NavigationError(),
+                             ground="navigation", noise=0.02, normal=normal)
+    rel = (noisy - exact[k]) / (ims.altitude[k] - exact[k])
+    assert np.std(rel) == pytest.approx(0.02, rel=0.05)
+    # a split flown with the configured errors is seeded, keeps the other arrays and drops the pose
+    a, b = ds.flown_split(ims, cfg, seed=1), ds.flown_split(ims, cfg, seed=1)
+    assert np.array_equal(a.height, b.height) and a.rgb is ims.rgb and a.pose is None
+    assert np.abs(a.height - exact).max() < 0.05
+    assert ds.flown_split(a, cfg) is a  # no pose: already flown
+    biased = ds.flown_split(ims, cfg, vertical=2.0, ground="navigation")
+    assert np.median(biased.height - exact) == pytest.approx(2.0, abs=0.3)
+    with pytest.raises(InputError, match="ground must be"):
+        ds.flown_heights(exact[k], ims.pose[k], ims.intrinsics[k], err, ground="prior")
+    # in training every sample is flown: a navigation error, a ground, depth noise
+    data = ds.ShardDataset(images=ims, cfg=cfg, seed=0)
+    h1, h2 = data.sample(2, 0)[2], data.sample(2, 1)[2]
+    assert h1.dtype == np.float32 and not np.array_equal(h1, h2)
 
 
 def test_resume_continues_bit_identically(tiny_cfg, images, tmp_path):
@@ -332,7 +357,13 @@ def test_fine_tuning_starts_from_the_given_weights(trained, tiny_cfg, images, tm
     assert a.keys() == b.keys() and all(torch.allclose(a[k], b[k], atol=1e-5) for k in a)
     lineage = tuned.sidecar["training"]["init"]
     assert lineage["sha256"] == read_sidecar(source)["sha256"] and lineage["steps"] == 40
-    assert "Fine-tuned from `tiny.pt`" in model_card(tuned.sidecar)
+    card = model_card(tuned.sidecar)
+    assert "Fine-tuned from `tiny.pt`" in card
+    # the card compares it with its source on the same images: the same weights, the same figures
+    before, after = tuned.sidecar["init_scores"], tuned.sidecar["robustness"]
+    assert before["as flown"]["miou"] == pytest.approx(tuned.sidecar["metrics"]["miou"], abs=0.02)
+    assert set(before) == {"as flown", *after}
+    assert "## Against the weights it was fine-tuned from" in card and "| as flown |" in card
     # a source of another width is refused, naming both
     with pytest.raises(ConfigError, match="width"):
         train(None, None, replace(tiny_cfg, segmentation={"width": 0.5}), steps=1, init=source, **kw)

@@ -15,9 +15,9 @@ from landsite.sensing.camera import (
     back_project_image,
     camera_to_world,
     euler_zyx,
-    height_above_ground,
     project,
 )
+from landsite.sensing.ground import GroundPlane
 
 K = Intrinsics.from_hfov(640, 480, math.radians(90.0))
 
@@ -127,7 +127,12 @@ def test_back_project_image_flat_ground_footprint():
     assert width_centres + h / K.fx == pytest.approx(2 * h * math.tan(math.pi / 4))
 
 
-def test_height_above_ground_hand_computed():
+def height_above_ground(depth, t, k, altitude):
+    """Heights above the navigation's ground: ``altitude`` below the camera."""
+    return GroundPlane.navigation(t, altitude).heights(depth, t, k)
+
+
+def test_heights_above_a_level_ground_hand_computed():
     # nadir at 50 m: planar depth d is a surface at 50 - d m, at every pixel
     t = camera_to_world(BodyPose(3.0, -2.0, 50.0, yaw=0.4))
     depth = np.full((480, 640), 50.0, np.float32)
@@ -148,8 +153,12 @@ def test_height_above_ground_hand_computed():
     d[239:241, 319:321] = 40.0 / math.cos(theta)  # the four pixels around the principal point
     centre = height_above_ground(d, t_tilt, K, 40.0)[239:241, 319:321]
     assert np.abs(centre).max() < 40.0 * math.tan(theta) * 0.5 / K.fx + 1e-4  # half a pixel off axis
+    # a frame's own heights take the ground from its depth: one flat surface 2.5 m above the
+    # navigation's ground is within the estimate's tolerance of it, so it is the ground
     frame = _frame(depth=np.full((480, 640), 7.5, np.float32))
-    assert frame.height() == pytest.approx(np.full((480, 640), 2.5), abs=1e-5)
+    assert frame.ground().source == "plane" and frame.ground().z == pytest.approx(2.5)
+    assert frame.height() == pytest.approx(np.zeros((480, 640)), abs=1e-5)
+    assert frame.ground() is frame.ground()  # estimated once
 
 
 def _frame(**kw):

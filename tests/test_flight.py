@@ -143,6 +143,22 @@ def test_noisy_frames_believe_the_commanded_pose():
     assert 0 < abs(nav.pitch) < math.radians(2.0) and nav.yaw != 0.3
 
 
+def test_the_bias_of_any_past_moment_is_kept():
+    cfg = load_config().flight
+    f = FlightModel(plaza(), cfg, np.random.default_rng(2), [30.0, 30.0, 50.0])
+    start = f.nav.bias.copy()
+    f.fly_to([60.0, 30.0, 50.0])  # 3 s
+    after_leg, t_leg = f.nav.bias.copy(), f.time
+    f.hover(10.0)
+    np.testing.assert_array_equal(f.bias_at(0.0), start)
+    np.testing.assert_array_equal(f.bias_at(t_leg), after_leg)  # a leg's end: its bias
+    np.testing.assert_array_equal(f.bias_at(t_leg + 5.0), after_leg)  # during the hover: still
+    np.testing.assert_array_equal(f.bias_at(f.time), f.nav.bias)
+    assert not np.array_equal(start, after_leg)
+    with pytest.raises(InputError, match="outside the mission so far"):
+        f.bias_at(f.time + 1.0)
+
+
 def test_bad_inputs():
     cfg = exact()
     with pytest.raises(GeometryError, match="inside an object"):

@@ -141,21 +141,58 @@ def test_truth_of_a_past_frame_has_the_transients_where_they_were(small_cfg, sma
         np.testing.assert_array_equal(c.truth(fc), b.truth(fb))
 
 
+def test_view_truth_judges_the_ground_the_frame_saw():
+    # GIVEN a board of 2 m road and plaza squares, a drone whose navigation is off by about 1 m, 1
+    # m, 0.5 m (seed 3) and a nadir frame from 30 m
+    from landsite.world.truth import cells_region_truth
+    from worlds import checkerboard
+
+    cfg = load_config(overrides={"city": {"size_m": 100.0}})
+    sim = EmbeddedSimulator(cfg, 3, city=checkerboard(100.0, 2.0, odd="road", even="plaza"))
+    sim.fly_to([51.0, 49.0, 30.0])
+    frame = sim.capture()
+    cells = np.arange(sim.grid.size)[::7]
+    got = sim.view_truth(frame, cells)
+    # THEN each cell is judged where its pixels truly looked: the world shifted by the navigation's
+    # error of that capture (its true pose times the inverse of the navigation's)
+    rec = sim._records[frame.frame_id]
+    want = cells_region_truth(sim.city, sim.grid, cells, cfg.truth, rec.t_true @ np.linalg.inv(rec.t_nav))
+    np.testing.assert_array_equal(got.safe, want.safe)
+    assert not np.array_equal(got.surface, cells_region_truth(sim.city, sim.grid, cells, cfg.truth).surface)
+    # the cell the frame puts the ground of a point in is where its pixels of that point fell
+    x, y = 40.5, 60.5
+    cell = sim.drone_frame_cell(frame, x, y)
+    xs, ys = sim.grid.cell_centre(*divmod(cell, sim.grid.cols))
+    assert abs(xs + rec.t_true[0, 3] - rec.t_nav[0, 3] - x) <= 1.0 + 0.1
+    assert abs(ys + rec.t_true[1, 3] - rec.t_nav[1, 3] - y) <= 1.0 + 0.1
+    with pytest.raises(SimulatorError, match="was not captured"):
+        EmbeddedSimulator(cfg, 3, city=checkerboard(100.0, 2.0)).view_truth(frame, cells)
+
+
 def test_cells_truth_sees_the_transients_where_they_were_then(small_cfg, small_city):
     from landsite.world.truth import cells_safe
 
     sim = EmbeddedSimulator(small_cfg, 5, city=fresh(small_city))
     g = sim.grid
     everything = np.arange(g.size)
-    at_start = cells_safe(sim.city, g, everything, small_cfg.truth)  # the world at t = 0
+
+    def drone_frame(t):  # the drone's frame at t: the world shifted by the navigation's bias then
+        m = np.eye(4)
+        m[:3, 3] = -sim.flight.bias_at(t)
+        return m
+
+    at_start = cells_safe(sim.city, g, everything, small_cfg.truth, drone_frame(0.0))  # the world at t = 0
     sim.fly_to([100.0, 100.0, 60.0])
     sim.fly_to([160.0, 100.0, 60.0])
     later = sim.transients.t  # where the world stands now (moved at the start of the last leg)
     assert 0.0 < later < sim.time
-    now = cells_safe(sim.city, g, everything, small_cfg.truth)
+    now = cells_safe(sim.city, g, everything, small_cfg.truth, drone_frame(later))
     assert not np.array_equal(now, at_start)  # people walked, cars drove
     np.testing.assert_array_equal(sim.cells_truth(everything, 0.0), at_start)
     np.testing.assert_array_equal(sim.cells_truth(everything, later), now)
+    # the drone's cells are not the world's: its navigation is 1.4 m off
+    assert np.hypot(*sim.flight.bias_at(later)[:2]) > 0.1
+    assert not np.array_equal(now, cells_safe(sim.city, g, everything, small_cfg.truth))
     assert sim.transients.t == later  # the world is put back
     with pytest.raises(InputError, match="outside the mission so far"):
         sim.cells_truth(everything[:3], sim.time + 5.0)

@@ -163,6 +163,24 @@ def test_sensed_heights_are_the_highest_point_of_each_cell():
         count_cells(frame, uniform(frame), GRID, min_points=0)
 
 
+def test_sensed_heights_stand_on_the_ground_the_frame_sees_not_on_the_navigation_altitude():
+    # GIVEN the roof frame, but the navigation 1.2 m too high and tilted 0.4 deg about x
+    flat = flat_frame(BodyPose(101.0, 101.0, 50.0))
+    depth = flat.depth.copy()
+    depth[200:280, 300:340] = 20.0
+    nav = BodyPose(101.0, 101.0, 51.2, roll=math.radians(0.4))
+    frame = Frame(flat.rgb, depth, camera_to_world(nav), K640, 0.0, 51.2, nav)
+    counts = count_cells(frame, uniform(frame), GRID)
+    hc, hz = pixel_heights(frame, GRID)
+    roof = set(hc[200:280, 300:340].ravel().tolist())
+    z = dict(zip(counts.cells.tolist(), counts.surface_z.tolist(), strict=True))
+    # THEN the ground cells are at 0 and the roof at 30 m, as with exact navigation
+    assert frame.ground().source == "plane" and frame.ground().z == pytest.approx(1.2, abs=0.01)
+    assert all(z[c] == pytest.approx(30.0, abs=0.05) for c in roof)
+    assert np.allclose([v for c, v in z.items() if c not in roof and v == v], 0.0, atol=0.01)
+    assert np.nanmax(np.abs(hz[300:, :])) < 0.01  # the NumPy statement agrees
+
+
 def test_a_wall_on_a_cell_edge_is_the_wall_cell_s_height_not_the_street_s():
     # GIVEN a 30 m block filling x >= 110 m (a cell edge), seen from (101, 101, 50): the camera sees
     # the street, the block's west wall and its roof; the depth is exact (float32)

@@ -11,18 +11,22 @@ from hypothesis.extra.numpy import arrays
 from landsite.config import load_config
 from landsite.errors import ConfigError, InputError
 from landsite.grid import Grid
-from landsite.labels import label_id
+from landsite.labels import LANDABLE, NUM_CLASSES, TRANSIENT, label_id
+from landsite.sensing.camera import rot_z
+from landsite.world.city import City
 from landsite.world.truth import (
+    CLEARANCE_LABELS,
     block_safe,
     cell_safe,
     cell_truth,
+    cells_region_truth,
     cells_safe,
+    drone_frame_positions,
     footprint_safe,
     footprint_truth,
-    texel_clear,
-    within_gap,
+    region_truth,
 )
-from worlds import checkerboard, paint, plaza, tower
+from worlds import TEX, checkerboard, paint, plaza, tower
 
 CELL = Grid.covering(100.0, 100.0, 2.0)  # 50 x 50 cells of 8 x 8 texels
 
@@ -107,7 +111,7 @@ def test_transients_flatness_and_tall_objects(cfg):
     assert t.flat[35, 10] and t.safe[35, 10]
     assert not t.flat[35, 15] and t.landable[35, 15]
     assert not t.clear[39, 39] and not t.safe[40, 40] and t.safe[38, 40]
-    assert texel_clear(c, load_config(overrides={"truth": {"clearance": 0.0}}).truth).all()
+    assert cell_truth(c, CELL, load_config(overrides={"truth": {"clearance": 0.0}}).truth).clear.all()
 
 
 @settings(max_examples=60, deadline=None)
@@ -146,27 +150,91 @@ def test_bad_inputs(cfg):
 def test_texel_gap_is_square_to_square(cfg):
     c = plaza(10.0)
     paint(c, (5.0, 5.25, 5.0, 5.25), "tree", 8.0)  # one obstacle texel at index (20, 20)
-    clear = texel_clear(c, cfg)  # clearance 1 m = 4 texels of gap
-    row = clear[20, 20:27]
+    centre = lambda k: (k + 0.5) * 0.25  # noqa: E731 - the centre (m) of texel k
+    # each region one texel: the gap to the obstacle is texel square to texel square (clearance 1 m)
+    row = region_truth(c, centre(np.arange(20, 27)), centre(20), 0.125, cfg).clear
     np.testing.assert_array_equal(row, [False] * 5 + [True] * 2)  # offsets 0..4 blocked, 5 free
-    assert clear[24, 24] and not clear[23, 24]  # gaps hypot(0.75, 0.75) >= 1 > hypot(0.5, 0.75)
+    clear = region_truth(c, centre(np.array([24, 24])), centre(np.array([24, 23])), 0.125, cfg).clear
+    assert clear[0] and not clear[1]  # gaps hypot(0.75, 0.75) >= 1 > hypot(0.5, 0.75)
+
+
+def brute_region(label, height, x, y, half, cfg):
+    """The four tests of one region straight from the definitions (texels of TEX m from (0, 0))."""
+    cx, cy = (np.arange(label.shape[1]) + 0.5) * TEX, (np.arange(label.shape[0]) + 0.5) * TEX
+    dx, dy = np.abs(cx - x)[None, :], np.abs(cy - y)[:, None]
+    inner = (dx < 0.5 * TEX + half - 1e-6 * TEX) & (dy < 0.5 * TEX + half - 1e-6 * TEX)
+    if not inner.any():
+        return (False, False, False, False)
+    gap = np.hypot(np.maximum(dy - 0.5 * TEX - half, 0.0), np.maximum(dx - 0.5 * TEX - half, 0.0))
+    obstacle = np.isin(label, [label_id(n) for n in CLEARANCE_LABELS]) | (height >= cfg.tall_object_height)
+    h = height[inner].astype(np.float64)
+    return (bool(LANDABLE[label[inner]].all()), not bool(TRANSIENT[label[inner]].any()),
+            bool(h.max() - h.min() <= cfg.flatness + 1e-6),
+            not bool((obstacle & (gap < cfg.clearance * (1 - 1e-6))).any()))
 
 
 @settings(max_examples=60, deadline=None)
-@given(arrays(bool, st.tuples(st.integers(1, 12), st.integers(1, 12))),
-       st.one_of(st.floats(0.0, 6.0, allow_nan=False), st.sampled_from([1.0, 4.0, 5.0, 5.0 + 1e-12])))
-def test_within_gap_matches_brute_force(mask, gap):
-    got = within_gap(mask, gap)
-    ii, jj = np.nonzero(mask)
-    rows, cols = mask.shape
-    want = np.zeros_like(mask)
-    for i in range(rows):
-        for j in range(cols):
-            if len(ii):
-                n = np.maximum(np.abs(ii - i) - 1, 0)
-                m = np.maximum(np.abs(jj - j) - 1, 0)
-                want[i, j] = bool(np.min(np.hypot(n, m)) < gap)
-    np.testing.assert_array_equal(got, want)
+@given(arrays(np.uint8, st.tuples(st.integers(4, 16), st.integers(4, 16)),
+              elements=st.integers(0, NUM_CLASSES - 1)),
+       st.floats(-1.0, 5.0), st.floats(-1.0, 5.0), st.sampled_from([0.125, 0.5, 0.6, 1.0, 1.3]),
+       st.sampled_from([0.0, 0.25, 1.0, 1.1]))
+def test_region_truth_matches_the_definitions(labels, x, y, half, clearance):
+    # GIVEN random labels and heights on a small texel grid, and a square anywhere, even half outside
+    rng = np.random.default_rng(labels.size)
+    heights = rng.choice([0.0, 0.1, 0.3, 2.0, 5.0], labels.shape).astype(np.float32)
+    g = Grid(0.0, 0.0, TEX, *labels.shape)
+    c = City(g, heights, labels, np.zeros((*labels.shape, 3), np.uint8))
+    t = load_config(overrides={"truth": {"clearance": clearance}}).truth
+    # WHEN it is judged THEN the compiled pass gives what the definitions say
+    r = region_truth(c, x, y, half, t)
+    got = (bool(r.landable[0]), bool(r.no_transient[0]), bool(r.flat[0]), bool(r.clear[0]))
+    assert got == brute_region(labels, heights, x, y, half, t)
+    x_max, y_max = labels.shape[1] * TEX, labels.shape[0] * TEX
+    assert bool(r.inside[0]) == (x - half >= -1e-9 and y - half >= -1e-9 and x + half <= x_max + 1e-9
+                                 and y + half <= y_max + 1e-9)
+
+
+def test_drone_frame_positions_by_hand():
+    # a position bias: the drone's frame is the world shifted by b, so its (x, y) is at (x, y) - b
+    shift = np.eye(4)
+    shift[:3, 3] = [-1.5, 0.5, -0.4]
+    x, y = drone_frame_positions(shift, [10.0, 20.0], [5.0, 5.0])
+    np.testing.assert_allclose(x, [8.5, 18.5])
+    np.testing.assert_allclose(y, [5.5, 5.5])
+    # a yaw error of 90 degrees about a camera at (50, 50, 30): the point 10 m east of it is truly
+    # 10 m north of it
+    m = np.eye(4)
+    m[:3, :3] = rot_z(np.pi / 2)
+    m[:3, 3] = np.array([50.0, 50.0, 30.0]) - m[:3, :3] @ np.array([50.0, 50.0, 30.0])
+    x, y = drone_frame_positions(m, 60.0, 50.0)
+    assert x == pytest.approx(50.0) and y == pytest.approx(60.0)
+    # a tilt: the vertical through the point meets the true ground where the tilted frame puts it
+    tilt = np.eye(4)
+    a = 0.01
+    tilt[:3, :3] = [[np.cos(a), 0.0, np.sin(a)], [0.0, 1.0, 0.0], [-np.sin(a), 0.0, np.cos(a)]]
+    x, y = drone_frame_positions(tilt, 30.0, 0.0)
+    p = tilt @ np.array([30.0, 0.0, np.tan(a) * 30.0 / 1.0, 1.0])  # the drone-frame point whose true z is 0
+    assert p[2] == pytest.approx(0.0, abs=1e-9) and x == pytest.approx(p[0]) and y == pytest.approx(0.0)
+    with pytest.raises(InputError, match="drone-to-world transform"):
+        drone_frame_positions(np.eye(3), 0.0, 0.0)
+
+
+def test_cells_in_the_drone_frame_are_judged_where_their_ground_lies(cfg):
+    # GIVEN a board of 2 m road and plaza squares, and a drone whose frame is 2 m east of the world
+    c = checkerboard(100.0, 2.0, odd="road", even="plaza")
+    board = (np.add.outer(np.arange(50), np.arange(50)) % 2).astype(bool)  # True: road cell
+    shift = np.eye(4)
+    shift[0, 3] = -2.0  # its cell (i, j) truly lies over the world's cell (i, j - 1)
+    cells = np.arange(1, 50) + 20 * 50  # row 20, columns 1..49
+    got = cells_safe(c, CELL, cells, cfg, shift)
+    np.testing.assert_array_equal(got, ~board[20, :49])
+    np.testing.assert_array_equal(cells_safe(c, CELL, cells, cfg), ~board[20, 1:])
+    # half a cell off: every cell straddles a road square; shifted out of the city: not inside
+    shift[0, 3] = -1.0
+    assert not cells_safe(c, CELL, cells, cfg, shift).any()
+    shift[0, 3] = -3.0
+    r = cells_region_truth(c, CELL, [20 * 50], cfg, shift)
+    assert not r.inside[0] and not r.safe[0]
 
 
 def test_a_window_of_cells_is_judged_as_the_whole_grid_judges_it(cfg):

@@ -381,10 +381,10 @@ class SensingConfig(Section):
                                      "the planner's obstacle map, is its k-th highest back-projected "
                                      "pixel (none with fewer), so that fewer stray points (rays grazing "
                                      "a corner) cannot raise it", ge=1, le=64)
-    obstacle_tolerance: float = param(3.0, "m", "a sensed surface height raises the planner's obstacle map "
-                                      "only where it tops the map by more than this (navigation height "
-                                      "and attitude errors lift the sensed ground by up to about this)",
-                                      ge=0, le=100)
+    obstacle_tolerance: float = param(3.0, "m", "a sensed surface height (above the ground the frame "
+                                      "itself sees) raises the planner's obstacle map only where it tops "
+                                      "the map by more than this (cars, people and kiosks that the prior "
+                                      "DSM leaves out stay below it)", ge=0, le=100)
     theta: float | list[float] = param(_SHIPPED["sensing"]["theta"], "", "GBD dependence t of each "
                                        "level's trial on the earlier ones, in [0, 1) (0: independent)")
     hit: float | list[float] = param(_SHIPPED["sensing"]["hit"], "", "hit rate d of each level: "
@@ -636,9 +636,17 @@ class SegmentationConfig(Section):
     height: bool = param(True, "", "the BiSeNet also reads each pixel's height above the ground, "
                          "from the frame's depth and pose, as a fourth input channel (false: RGB only, "
                          "the paper's network; data without depth, such as a user's folder, needs false)")
-    height_noise: float = param(0.005, "", "training augmentation: Gaussian noise on the height "
-                                "channel with a standard deviation of this fraction of the camera's "
-                                "distance to the surface (a depth sensor's error)", ge=0, le=1)
+    height_noise: float = param(0.005, "", "training augmentation: Gaussian noise on each pixel's depth "
+                                "with a standard deviation of this fraction of the depth (a depth "
+                                "sensor's error), before the heights are made from it", ge=0, le=1)
+    navigation_error_scale: float = param(4.0, "", "training augmentation: each image's heights are made "
+                                          "with a navigation error drawn with flight.gnss_sigma_vertical "
+                                          "and flight.attitude_sigma_deg times a factor uniform in [0, "
+                                          "this] (the heights' ground comes from the depth, as in flight)",
+                                          ge=0, le=100)
+    ground_fallback_share: float = param(0.1, "", "training augmentation: share of the images whose "
+                                         "heights take the navigation's ground, as a frame that sees no "
+                                         "ground does", ge=0, le=1)
     threads: int = param(0, "", "torch CPU threads for inference and training (0: torch's default, "
                          "one per physical core)", ge=0, le=1024)
     batch_frames: int = param(4, "", "frames per forward pass in segment_batch", ge=1, le=1024)

@@ -6,10 +6,11 @@ way a mission covers a level), and pushes every frame through the mission's own 
 (:class:`~landsite.sensing.pipeline.SensingPipeline`: the segmenter, the pixel counts, the level
 ledger's view rule and trial rule). Every counted view of every cell is kept -- with its pixel
 counts, its outcome, whether it was the cell's best view at that level (the one trial the ledger
-commits) -- together with the cell's prior label and whether the cell was truly safe
-(:func:`landsite.world.truth.cell_truth`) at the moment of the view, in two parts: the cell's own
-surface (landable, no transient, flat: what a sensor looking at the cell can see) and its clearance
-from obstacles (which depends on what stands around it). The flight between captures is real
+commits) -- together with the cell's prior label and whether the cell was truly safe at the moment
+of the view, in the drone's frame (``EmbeddedSimulator.view_truth``: the ground the frame's pixels of
+the cell truly saw, through the capture's true pose), in two parts: the cell's own surface
+(landable, no transient, flat: what a sensor looking at the cell can see) and its clearance from
+obstacles (which depends on what stands around it). The flight between captures is real
 (transits above the prior DSM at the configured speeds), so people walk and cars drive between
 levels as they do during a mission.
 
@@ -59,7 +60,8 @@ class SiteTable:
         The city and the site's south-west cell.
     touchdown_safe : (n, 25) bool
         :func:`landsite.world.truth.footprint_truth` of a touchdown at the site's centre plus each
-        of :data:`TOUCHDOWN_OFFSETS`, as the world was at the end of the flight.
+        of :data:`TOUCHDOWN_OFFSETS`, as the world was at the end of the flight, in the drone's frame
+        then.
     k : int
     """
 
@@ -259,7 +261,8 @@ def collect_city(cfg, seed: int, sensor: str, *, region_m: float = 240.0,
         elif event == "frame":
             counts = pipeline.process(item).counts
             cells, n_pc, n_p = counted_views(counts, ledger, item)
-            _add_views(views, item, cells, n_pc, n_p, *_truth(sim, cells, cfg), ledger.rho)
+            truth = sim.view_truth(item, cells)
+            _add_views(views, item, cells, n_pc, n_p, truth.surface, truth.clear, ledger.rho)
             report("frame", {"seed": seed, "level": n + 1, "frame": item.frame_id, "views": int(cells.size)})
         else:  # the level's end
             table = level_table(views, pipeline.close_level().trials, seed, n, labels, sim.grid.size)
@@ -363,11 +366,12 @@ def join_levels(levels: list[dict[str, np.ndarray]], altitudes) -> ViewTable:
 
 def _sites(sim, cfg, seed: int, region, labels: np.ndarray) -> SiteTable:
     """TRUTH of touchdowns at and around every site of landable prior cells inside ``region``, as the
-    world is now (after the last capture)."""
+    world is now (after the last capture), in the drone's frame now (each site where its ground truly
+    lies: the navigation's position bias away from where the grid puts it)."""
     from landsite.labels import BY_NAME
     from landsite.mission.geometry import site_cells
     from landsite.mission.sites import block_all
-    from landsite.world.truth import footprint_truth
+    from landsite.world.truth import region_truth
 
     g = sim.grid
     k = site_cells(cfg.flight.drone_radius, cfg.mission.clearance_margin, g.cell_size)
@@ -377,28 +381,11 @@ def _sites(sim, cfg, seed: int, region, labels: np.ndarray) -> SiteTable:
     landable &= (cx >= x0) & (cx < x1) & (cy >= y0) & (cy < y1)
     i0, j0 = np.nonzero(block_all(landable, k))
     xs, ys = g.cell_centre(i0 + (k - 1) / 2.0, j0 + (k - 1) / 2.0)
-    safe = np.zeros((i0.size, len(TOUCHDOWN_OFFSETS)), dtype=bool)
-    r = cfg.flight.drone_radius
-    for n, (x, y) in enumerate(zip(np.atleast_1d(xs), np.atleast_1d(ys), strict=True)):
-        for m, (dx, dy) in enumerate(TOUCHDOWN_OFFSETS):
-            safe[n, m] = footprint_truth(sim.city, float(x + dx), float(y + dy), r, cfg.truth).safe
+    bias = sim.flight.bias_at(sim.time)
+    px = np.atleast_1d(xs)[:, None] + TOUCHDOWN_OFFSETS[None, :, 0] - bias[0]
+    py = np.atleast_1d(ys)[:, None] + TOUCHDOWN_OFFSETS[None, :, 1] - bias[1]
+    safe = region_truth(sim.city, px, py, cfg.flight.drone_radius, cfg.truth).safe.reshape(px.shape)
     return SiteTable(np.full(i0.size, seed), i0, j0, safe, k)
-
-
-def _truth(sim, cells: np.ndarray, cfg) -> tuple[np.ndarray, np.ndarray]:
-    """TRUTH of ``cells`` (flat ids) as the world is now (just after a capture): whether each cell's
-    own surface is safe (landable, no transient, flat: what a sensor looking at the cell can see)
-    and whether it keeps the clearance from obstacles (which depends on its surroundings)."""
-    from landsite.world.truth import cell_truth
-
-    g = sim.grid
-    if not cells.size:
-        return np.zeros(0, bool), np.zeros(0, bool)
-    i, j = np.divmod(cells, g.cols)
-    i0, j0 = int(i.min()), int(j.min())
-    t = cell_truth(sim.city, g, cfg.truth, (i0, int(i.max()) + 1, j0, int(j.max()) + 1))
-    ii, jj = i - i0, j - j0
-    return (t.landable & t.no_transient & t.flat)[ii, jj], t.clear[ii, jj]
 
 
 def save_city(path, views: ViewTable, sites: SiteTable) -> None:

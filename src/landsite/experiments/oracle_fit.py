@@ -45,7 +45,6 @@ from landsite.experiments.calibration import (
     ViewTable,
     _add_views,
     _pipeline,
-    _truth,
     counted_views,
     fly_levels,
     join_levels,
@@ -105,8 +104,8 @@ def record_city(cfg, seed: int, *, region_m: float = 120.0) -> RecordedCity:
         elif event == "frame":
             cov = sim.truth(item).astype(np.float16)
             cells = counted_views(pipeline.process(item).counts, ledger, item)[0]
-            surface, clear = _truth(sim, cells, cfg)
-            rec.levels[-1].append(RecordedFrame(item, cov, cells, surface, clear))
+            truth = sim.view_truth(item, cells)
+            rec.levels[-1].append(RecordedFrame(item, cov, cells, truth.surface, truth.clear))
         elif event == "end":
             pipeline.close_level()
     return rec

@@ -220,7 +220,9 @@ class Trial:
 def booth_trials(sim, pipelines: dict, booth: BoothCell, altitudes: Sequence[float]) -> list[Trial] | None:
     """Put the camera straight above the booth's cell at each altitude (lowest first), capture, and
     take the trials of the booth's cell and of its control cell with every pipeline (sensor name
-    -> pipeline), from the same frame.
+    -> pipeline), from the same frame. With navigation noise the cells are those of the drone's
+    frame that hold the ground of the cells' centres in that frame
+    (``EmbeddedSimulator.drone_frame_cell``).
 
     Returns None, having captured nothing, when the camera cannot be put at the lowest altitude
     (inside the booth or another object); an altitude above the lowest is then free as well
@@ -230,6 +232,7 @@ def booth_trials(sim, pipelines: dict, booth: BoothCell, altitudes: Sequence[flo
 
     cols = sim.grid.cols
     cells = [("booth", booth.cell)] + ([("control", booth.control)] if booth.control else [])
+    centres = [(kind, sim.grid.cell_centre(i, j)) for kind, (i, j) in cells]
     out = []
     for n, h in enumerate(altitudes):
         try:
@@ -239,10 +242,12 @@ def booth_trials(sim, pipelines: dict, booth: BoothCell, altitudes: Sequence[flo
                 return None
             raise
         frame = sim.capture()
+        seen = [(kind, sim.drone_frame_cell(frame, float(x), float(y))) for kind, (x, y) in centres]
         for sensor, pipeline in pipelines.items():
-            for kind, (i, j) in cells:
-                outcome, n_pc, n_p = cell_trial(pipeline, frame, i * cols + j)
-                out.append(Trial(sensor, kind, sim.seed, (i, j), float(h), outcome, n_pc, n_p))
+            for kind, cell in seen:  # a cell the frame put outside the grid has no view
+                outcome, n_pc, n_p = cell_trial(pipeline, frame, cell) if cell >= 0 else (-1, 0, 0)
+                ij = divmod(cell, cols) if cell >= 0 else (-1, -1)
+                out.append(Trial(sensor, kind, sim.seed, ij, float(h), outcome, n_pc, n_p))
     return out
 
 

@@ -463,8 +463,8 @@ class MissionPlanner:
     def sensed(self, cells, heights) -> int:
         """Raise the obstacle map with sensed surface heights: obstacle = max(prior, sensed).
 
-        A height counts where it tops the map by more than ``spec.sensed_tolerance`` (the
-        navigation's height and attitude errors lift the sensed ground a little everywhere).
+        Heights are above the ground each frame sees (``Frame.ground``); one counts where it tops
+        the map by more than ``spec.sensed_tolerance`` (cars and people the prior DSM leaves out).
 
         Parameters
         ----------

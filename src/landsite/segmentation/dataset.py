@@ -7,9 +7,8 @@ A data set is a directory of compressed ``.npz`` shards and a ``manifest.json``:
 * ``city-<seed>.npz`` (rendered) or ``user-<k>.npz`` (a user's folder): ``rgb`` (N, S, S, 3) uint8,
   ``label`` (N, S, S) uint8 (label ids, :data:`~landsite.segmentation.metrics.IGNORE` = 255 counts
   nowhere), ``altitude`` (N,) float32 m (NaN when unknown), for rendered data ``height`` (N, S, S)
-  float16, each pixel's height above the ground in metres (from the depth image and the pose, see
-  :func:`~landsite.sensing.camera.height_above_ground`) and, with ``soft``, ``coverage``
-  (N, C, S, S) uint8 class coverage fractions x 255;
+  float16, each pixel's exact height above the world's ground in metres (from the depth image and
+  the true pose) and, with ``soft``, ``coverage`` (N, C, S, S) uint8 class coverage fractions x 255;
 * ``manifest.json``: the split of every city (train / val / test, BY CITY SEED, so test cities are
   unseen), the per-split class pixel counts, the configuration that made the data, and per image its
   shard, city seed, body pose, camera-to-world transform, intrinsics and altitude.
@@ -17,8 +16,18 @@ A data set is a directory of compressed ``.npz`` shards and a ``manifest.json``:
 :class:`ShardDataset` serves a split as a map-style data set (``len``, ``[i]``, usable by a torch
 ``DataLoader``) with seeded augmentation (zoom, flips, 90-degree rotations, colour jitter), and as
 deterministic batches indexed by step (:meth:`ShardDataset.batch`), which makes a resumed training run
-see exactly the batches it would have seen. The height channel gets depth-sensor noise in training
-(``segmentation.height_noise``).
+see exactly the batches it would have seen.
+
+**Heights as flown.** The stored heights are exact; the network reads the heights the mission
+computer makes (:func:`flown_heights`): each image's depth (recovered from its exact heights and true
+pose) with a depth sensor's noise (``segmentation.height_noise``), back-projected with a navigation
+pose that is off by a vertical error and an attitude error (:class:`NavigationError`, drawn from
+``flight.gnss_sigma_vertical`` and ``flight.attitude_sigma_deg``), and measured from the ground that
+depth shows (:func:`landsite.sensing.ground.estimate_ground`) -- or, for a share of the training
+images (``segmentation.ground_fallback_share``), from the navigation's ground, as when a frame sees
+none. In training the errors are drawn with the configured standard deviations scaled by a factor
+uniform in [0, ``segmentation.navigation_error_scale``]; the figures of the model card are measured
+at the configured errors (:func:`flown_split`).
 """
 
 from __future__ import annotations
@@ -116,7 +125,11 @@ class ImageSet:
     altitude : (N,) float64, m (NaN when unknown)
     city_seed : (N,) int64 (-1 for user data)
     class_pixels : (C,) int64, true pixel count per class
-    height : (N, S, S) float16 or float32, m above the ground (NaN: unknown), or None (no depth)
+    height : (N, S, S) float16 or float32, m above the ground (NaN: unknown), or None (no depth);
+        rendered data: exact, from the true pose
+    pose : (N, 6) float64 true body pose (x, y, z m, yaw, pitch, roll rad) of each view, or None
+        (then the heights are taken as they are: a user's data, or heights already as flown)
+    intrinsics : (N, 4) float64 (fx, fy, cx, cy) px of each view's crop, or None
     """
 
     rgb: np.ndarray
@@ -125,6 +138,8 @@ class ImageSet:
     city_seed: np.ndarray
     class_pixels: np.ndarray
     height: np.ndarray | None = None
+    pose: np.ndarray | None = None
+    intrinsics: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.rgb)
@@ -136,7 +151,10 @@ def load_split(root: str | Path, split: str, verify: bool = True) -> ImageSet:
         raise InputError(f"split must be one of {SPLITS}, got {split!r}")
     root = Path(root)
     m = read_manifest(root)
-    rgb, label, alt, city, height = [], [], [], [], []
+    rgb, label, alt, city, height, pose, intr = [], [], [], [], [], [], []
+    views = {}
+    for im in m.get("images", []):
+        views.setdefault(im.get("shard"), {})[im.get("index")] = im
     for sh in m["shards"]:
         if sh["split"] != split:
             continue
@@ -163,11 +181,30 @@ def load_split(root: str | Path, split: str, verify: bool = True) -> ImageSet:
         label.append(lab.astype(np.uint8))
         alt.append(a.astype(np.float64))
         city.append(np.full(len(r), sh.get("city_seed", -1), np.int64))
+        if hgt is not None:
+            shard_views = views.get(sh["file"], {})
+            pose.append(_view_array(shard_views, len(r), path, "pose",
+                                    ("x", "y", "z", "yaw", "pitch", "roll")))
+            intr.append(_view_array(shard_views, len(r), path, "intrinsics", ("fx", "fy", "cx", "cy")))
     if not rgb:
         raise FileFormatError(f"data set {str(root)!r} has no {split!r} images")
     lab = np.concatenate(label)
-    return ImageSet(np.concatenate(rgb), lab, np.concatenate(alt), np.concatenate(city),
-                    class_counts(lab), None if height[0] is None else np.concatenate(height))
+    has_height = height[0] is not None
+    views_of = (np.concatenate(height), np.concatenate(pose), np.concatenate(intr)) if has_height else ()
+    return ImageSet(np.concatenate(rgb), lab, np.concatenate(alt), np.concatenate(city), class_counts(lab),
+                    *views_of)
+
+
+def _view_array(views: dict, n: int, path: Path, key: str, names: tuple[str, ...]) -> np.ndarray:
+    """(n, len(names)) float64 of the manifest's per-image ``key`` record of one shard."""
+    try:
+        out = np.array([[float(views[i][key][name]) for name in names] for i in range(n)], np.float64)
+    except (KeyError, TypeError, ValueError):
+        raise FileFormatError(f"the manifest lacks the {key} of an image of shard {str(path)!r}; "
+                              "re-render the data set with `landsite dataset`") from None
+    if not np.all(np.isfinite(out)):
+        raise FileFormatError(f"the manifest holds a non-finite {key} for shard {str(path)!r}")
+    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -184,7 +221,8 @@ def _resize(img: np.ndarray, size: tuple[int, int], box: tuple[float, float, flo
 
 def depth_noise(height: np.ndarray, altitude, fraction: float, normal: np.ndarray) -> np.ndarray:
     """Heights (m) seen by a depth sensor whose error has sd ``fraction`` x the distance from a camera
-    at ``altitude`` m (at least 1 m): ``height + fraction * distance * normal``, float32.
+    at ``altitude`` m (at least 1 m): ``height + fraction * distance * normal``, float32 (images
+    without a pose, whose depth cannot be recovered).
 
     ``normal``: standard normal draws of ``height``'s shape (the caller's random stream); ``altitude``
     a scalar or an array broadcast against ``height``.
@@ -193,15 +231,107 @@ def depth_noise(height: np.ndarray, altitude, fraction: float, normal: np.ndarra
     return height + (fraction * distance * normal).astype(np.float32)
 
 
+@dataclass(frozen=True)
+class NavigationError:
+    """What the navigation gets wrong at one capture: its height (m, positive: it believes itself
+    higher) and its pitch and roll (rad). The horizontal position and yaw move no height."""
+
+    vertical: float = 0.0
+    pitch: float = 0.0
+    roll: float = 0.0
+
+    @classmethod
+    def draw(cls, rng: np.random.Generator, cfg: Config, scale: float = 1.0) -> NavigationError:
+        """Normal errors with the configured standard deviations (``flight.gnss_sigma_vertical``,
+        ``flight.attitude_sigma_deg``) times ``scale``; none when ``flight.navigation_noise`` is off."""
+        fl = cfg.flight
+        v, p, r = rng.standard_normal(3)
+        if not fl.navigation_noise:
+            return cls()
+        att = scale * math.radians(fl.attitude_sigma_deg)
+        return cls(float(scale * fl.gnss_sigma_vertical * v), float(att * p), float(att * r))
+
+
+def _view_camera(pose_row, intr_row, size: tuple[int, int]):
+    from landsite.sensing.camera import BodyPose, Intrinsics
+
+    fx, fy, cx, cy = (float(v) for v in intr_row)
+    return BodyPose(*(float(v) for v in pose_row)), Intrinsics(fx, fy, cx, cy, size[1], size[0])
+
+
+def flown_heights(height: np.ndarray, pose_row, intr_row, error: NavigationError, *, ground: str = "estimate",
+                  noise: float = 0.0, normal: np.ndarray | None = None) -> np.ndarray:
+    """The (S, S) float32 heights (m) the mission computer makes of one view with exact ``height``.
+
+    The view's planar depth is recovered from its exact heights and true body pose ``pose_row``
+    (x, y, z, yaw, pitch, roll) with crop intrinsics ``intr_row`` (fx, fy, cx, cy); ``noise`` x depth
+    x ``normal`` is added (a depth sensor's error); the pixels are back-projected with the
+    navigation's pose (the true one plus ``error``) and measured from the ground: the one the depth
+    shows (``ground="estimate"``, :func:`landsite.sensing.ground.estimate_ground`) or the
+    navigation's (``"navigation"``: the camera's believed altitude above z = 0). NaN stays NaN.
+    """
+    from landsite.sensing.camera import BodyPose, camera_to_world, pixel_rays
+    from landsite.sensing.ground import GroundPlane, estimate_ground
+
+    if ground not in ("estimate", "navigation"):
+        raise InputError(f"ground must be 'estimate' or 'navigation', got {ground!r}")
+    h = np.asarray(height, dtype=np.float64)
+    pose, k = _view_camera(pose_row, intr_row, h.shape)
+    t_true = camera_to_world(pose)
+    dz = pixel_rays(k) @ t_true[2, :3]  # world z per unit of planar depth (negative: looking down)
+    depth = (h - t_true[2, 3]) / dz
+    if noise > 0:
+        if normal is None or np.shape(normal) != h.shape:
+            raise InputError(f"depth noise needs standard normal draws of shape {h.shape}")
+        depth = depth + noise * depth * normal
+    depth = np.where(depth > 0, depth, np.nan).astype(np.float32)
+    nav = BodyPose(pose.x, pose.y, pose.z + error.vertical, pose.yaw, pose.pitch + error.pitch,
+                   pose.roll + error.roll)
+    t_nav = camera_to_world(nav)
+    altitude = float(t_nav[2, 3])  # the navigation's height above the world's ground, z = 0
+    plane = (estimate_ground(depth, t_nav, k, altitude) if ground == "estimate"
+             else GroundPlane.navigation(t_nav, altitude))
+    return plane.heights(depth, t_nav, k)
+
+
+def flown_split(images: ImageSet, cfg: Config, *, seed: int = 0, scale: float = 1.0,
+                attitude_scale: float = 1.0, vertical: float | None = None, ground: str = "estimate",
+                noise: float = 0.0) -> ImageSet:
+    """``images`` with their exact heights replaced by heights as flown (:func:`flown_heights`), each
+    view with its own seeded :class:`NavigationError` (the configured errors times ``scale``, its
+    attitude part also times ``attitude_scale``; a vertical error of exactly ``vertical`` m when
+    given), ``noise`` as in :func:`flown_heights`.
+
+    Images without a pose (a user's data; a split already flown) are returned as they are. The
+    result has no pose (its heights are no longer exact). Other arrays are shared, not copied.
+    """
+    import dataclasses
+
+    if images.height is None or images.pose is None:
+        return images
+    out = np.empty(images.height.shape, np.float32)
+    for i in range(len(images)):
+        rng = np.random.default_rng([seed, i, 0xF10])
+        err = NavigationError.draw(rng, cfg, scale)
+        err = dataclasses.replace(err, pitch=attitude_scale * err.pitch, roll=attitude_scale * err.roll,
+                                  vertical=err.vertical if vertical is None else float(vertical))
+        normal = rng.standard_normal(images.height.shape[1:]) if noise > 0 else None
+        out[i] = flown_heights(images.height[i], images.pose[i], images.intrinsics[i], err, ground=ground,
+                               noise=noise, normal=normal)
+    return dataclasses.replace(images, height=out, pose=None, intrinsics=None)
+
+
 def augment(rgb: np.ndarray, label: np.ndarray, rng: np.random.Generator, cfg: Config,
             height: np.ndarray | None = None, altitude: float = float("nan")) -> tuple:
     """Seeded augmentation of one (S, S, 3) uint8 image, its (S, S) labels and optional (S, S) heights.
 
     Zoom by a log-uniform factor in [scale_min, scale_max] (zooming out pads with ignored pixels),
     horizontal / vertical flips, a rotation by a multiple of 90 degrees, and brightness, contrast and
-    saturation jitter. Heights (m) move with the pixels and get Gaussian noise of ``height_noise`` x
-    the distance from the camera at ``altitude`` m (none when the altitude is unknown). Returns
-    ``(rgb, label, height)``: new arrays of the same shapes (height float32, or None).
+    saturation jitter. Heights (m) move with the pixels; with a finite ``altitude`` (m) they also get
+    Gaussian noise of ``height_noise`` x the distance from the camera (:func:`depth_noise`: heights
+    whose view has no pose; :meth:`ShardDataset.sample` flies the others, noise included, and passes
+    no altitude). Returns ``(rgb, label, height)``: new arrays of the same shapes (height float32, or
+    None).
     """
     sc = cfg.segmentation
     h, w = label.shape
@@ -301,7 +431,15 @@ class ShardDataset:
         if not self.augmentation:
             return rgb, label, None if height is None else height.astype(np.float32)
         rng = np.random.default_rng([self.seed, int(stream), int(index), 0xA06])
-        return augment(rgb, label, rng, self.cfg, height, float(ims.altitude[index]))
+        if height is None or ims.pose is None:
+            return augment(rgb, label, rng, self.cfg, height, float(ims.altitude[index]))
+        sc = self.cfg.segmentation  # fly the view: depth noise, a navigation error, a ground
+        err = NavigationError.draw(rng, self.cfg, float(rng.uniform(0.0, sc.navigation_error_scale)))
+        ground = "navigation" if rng.random() < sc.ground_fallback_share else "estimate"
+        normal = rng.standard_normal(height.shape) if sc.height_noise > 0 else None
+        flown = flown_heights(height, ims.pose[index], ims.intrinsics[index], err, ground=ground,
+                              noise=sc.height_noise, normal=normal)
+        return augment(rgb, label, rng, self.cfg, flown)
 
     def __getitem__(self, index: int) -> tuple:
         if not -len(self) <= index < len(self):

@@ -7,7 +7,8 @@
 * the same per altitude band (the band table);
 * landable-vs-unlandable pixel accuracy below ``landable_below`` m, where a pixel is called landable
   when P(landable) = sum of P over the labels flagged :data:`landsite.labels.LANDABLE` exceeds 0.5;
-* street-furniture recall below ``furniture_below`` m (argmax);
+* street-furniture and person recall below ``furniture_below`` m (argmax): the small hazards the
+  descent exists for;
 * expected calibration error (equal-width bins) of the top-label confidence, of P(landable), and
   class-wise (mean over classes present), plus the mean negative log-likelihood.
 
@@ -52,6 +53,7 @@ QUALITY_TARGETS: dict[str, tuple[str, float]] = {
 }
 
 _FURNITURE = label_id("street_furniture")
+_PERSON = label_id("person")
 _NAMES = [lab.name for lab in LABELS]
 
 
@@ -127,6 +129,7 @@ class SegmentationScores:
         self.headline_images = 0
         self.land_hit = self.land_n = 0
         self.furn_hit = self.furn_n = 0
+        self.person_hit = self.person_n = 0
         self.top = np.zeros((3, b))            # count, sum confidence, sum correct
         self.land = np.zeros((3, b))           # count, sum P(landable), sum truly landable
         self.cls = np.zeros((3, c, b))         # per class: count, sum P[c], sum [label == c]
@@ -179,6 +182,9 @@ class SegmentationScores:
             is_f = y == _FURNITURE
             self.furn_hit += int(np.count_nonzero(pred[is_f] == _FURNITURE))
             self.furn_n += int(np.count_nonzero(is_f))
+            is_p = y == _PERSON
+            self.person_hit += int(np.count_nonzero(pred[is_p] == _PERSON))
+            self.person_n += int(np.count_nonzero(is_p))
         if not in_headline:
             return
         self.headline_images += 1
@@ -238,6 +244,8 @@ class SegmentationScores:
             "furniture_below_m": self.furniture_below,
             "furniture_recall": self.furn_hit / self.furn_n if self.furn_n else None,
             "furniture_pixels": self.furn_n,
+            "person_recall": self.person_hit / self.person_n if self.person_n else None,
+            "person_pixels": self.person_n,
             "ece_bins": self.ece_bins,
             "ece": _ece(*self.top),
             "ece_landable": _ece(*self.land),

@@ -48,7 +48,7 @@ from landsite.segmentation.bisenet import (
     save_weights,
     torch_threads,
 )
-from landsite.segmentation.dataset import ImageSet, ShardDataset, depth_noise, load_split, read_manifest
+from landsite.segmentation.dataset import ImageSet, ShardDataset, flown_split, load_split, read_manifest
 from landsite.segmentation.metrics import (
     IGNORE,
     QUALITY_TARGETS,
@@ -61,9 +61,12 @@ F = torch.nn.functional
 
 CHECKPOINT_FORMAT = 1
 #: The ``segmentation`` keys a checkpoint must agree on to be resumed (what shapes the training).
-TRAINING_KEYS = ("width", "detail", "height", "height_noise", "batch_size", "learning_rate", "weight_decay",
-                 "schedule", "warmup_steps", "aux_weight", "class_weighting", "class_weight_power",
-                 "class_weight_max", "ohem", "ohem_threshold", "scale_min", "scale_max", "jitter")
+TRAINING_KEYS = ("width", "detail", "height", "height_noise", "navigation_error_scale",
+                 "ground_fallback_share", "batch_size", "learning_rate", "weight_decay", "schedule",
+                 "warmup_steps", "aux_weight", "class_weighting", "class_weight_power", "class_weight_max",
+                 "ohem", "ohem_threshold", "scale_min", "scale_max", "jitter")
+#: The ``flight`` keys that shape the training's heights (the navigation errors they are flown with).
+NAVIGATION_KEYS = ("navigation_noise", "gnss_sigma_vertical", "attitude_sigma_deg")
 
 
 # --------------------------------------------------------------------------------------------
@@ -202,34 +205,53 @@ def _heights_for(spec: BiSeNetSpec, images: ImageSet, what: str = "these images"
 
 #: The headline figures of the model card (and of its robustness and check-set tables).
 HEADLINE = tuple(QUALITY_TARGETS)
-#: Depth degradations of the model card's robustness table: name -> noise on the height channel
-#: (standard deviation as a fraction of the camera's distance to the surface), or None: no depth at all.
-DEPTH_DEGRADATIONS = {"height noise 2% of range": 0.02, "no depth (heights unknown)": None}
+#: The small-hazard figures the model card adds to its robustness table.
+SMALL_HAZARDS = ("furniture_recall", "person_recall")
+#: The figures the model card compares with those of the weights a fine-tuning started from.
+COMPARED = ("miou", "landable_accuracy", "furniture_recall", "person_recall")
+#: Seed of the navigation errors the test and validation images are flown with.
+FLOWN_SEED = 0x5EE
 
 
-def degrade_heights(images: ImageSet, noise: float | None, seed: int = 0) -> ImageSet:
-    """``images`` with Gaussian noise of sd ``noise`` x (altitude - height) on the heights, or with
-    ``noise`` None every height unknown (NaN); seeded. Other arrays are shared, not copied."""
-    if images.height is None:
-        raise InputError("these images have no heights to degrade")
-    h = images.height.astype(np.float32)
-    if noise is None:
-        return dataclasses.replace(images, height=np.full_like(h, np.nan))
-    if not noise >= 0:
-        raise InputError(f"height noise must be >= 0, got {noise!r}")
-    rng = np.random.default_rng([seed, 0xDE97])
-    altitude = images.altitude.astype(np.float32)[:, None, None]
-    noisy = depth_noise(h, altitude, noise, rng.standard_normal(h.shape, np.float32))
-    return dataclasses.replace(images, height=noisy)
+def flown(images: ImageSet, cfg: Config) -> ImageSet:
+    """``images`` with heights as flown at the configured navigation error (the model card's figures)."""
+    return flown_split(images, cfg, seed=FLOWN_SEED)
+
+
+def height_variants(cfg: Config) -> dict:
+    """The rows of the model card's robustness table: name -> function(images) -> images.
+
+    The exact heights (true pose, true ground); a vertical navigation bias of +-0.5, +-1 and +-2 m
+    and a doubled attitude error, each with the ground from the frame's depth (as flown) and with
+    the navigation's ground (as when a frame sees none); depth noise of 2% of the range; no depth.
+    """
+    import dataclasses as dc
+
+    rows = {"exact heights (true pose and ground)": lambda ims: ims}
+    for ground, where in (("estimate", "ground from the depth"), ("navigation", "navigation's ground")):
+        for b in (0.5, -0.5, 1.0, -1.0, 2.0, -2.0):
+            rows[f"altitude bias {b:+g} m, {where}"] = (
+                lambda ims, b=b, g=ground: flown_split(ims, cfg, seed=FLOWN_SEED, vertical=b, ground=g))
+        rows[f"attitude error doubled, {where}"] = (
+            lambda ims, g=ground: flown_split(ims, cfg, seed=FLOWN_SEED, attitude_scale=2.0, ground=g))
+    rows["depth noise 2% of range, ground from the depth"] = (
+        lambda ims: flown_split(ims, cfg, seed=FLOWN_SEED, noise=0.02))
+    rows["no depth (heights unknown)"] = (
+        lambda ims: dc.replace(ims, height=np.full(ims.height.shape, np.nan, np.float32), pose=None,
+                               intrinsics=None))
+    return rows
 
 
 def depth_robustness(segmenter: BiSeNetSegmenter, images: ImageSet, cfg: Config | None = None) -> dict:
-    """Headline figures of a height-reading segmenter on ``images`` under each of
-    :data:`DEPTH_DEGRADATIONS`: {name: {figure: value}}."""
+    """Headline and small-hazard figures of a height-reading segmenter on ``images`` (exact heights,
+    with their poses) under each of :func:`height_variants`: {name: {figure: value}}."""
+    cfg = load_config() if cfg is None else cfg
+    if images.height is None or images.pose is None:
+        raise InputError("the robustness table needs images with exact heights and their poses")
     out = {}
-    for name, noise in DEPTH_DEGRADATIONS.items():
-        r = evaluate(segmenter, degrade_heights(images, noise), cfg)
-        out[name] = {k: r[k] for k in HEADLINE}
+    for name, make in height_variants(cfg).items():
+        r = evaluate(segmenter, make(images), cfg)
+        out[name] = {k: r[k] for k in HEADLINE + SMALL_HAZARDS}
     return out
 
 
@@ -427,6 +449,7 @@ def _train(data, out, cfg: Config, *, steps, epochs, width, seed, resume, checkp
     if not spec.height:  # an RGB-only network: do not augment heights it never reads
         images = {part: dataclasses.replace(ims, height=None) for part, ims in images.items()}
     train_set = ShardDataset(images=images["train"], cfg=cfg, augmentation=True, seed=seed)
+    val = flown(images["val"], cfg)
     if epochs is not None:
         if not epochs > 0:
             raise InputError(f"epochs must be > 0, got {epochs!r}")
@@ -453,6 +476,7 @@ def _train(data, out, cfg: Config, *, steps, epochs, width, seed, resume, checkp
     opt = torch.optim.AdamW(param_groups(model, sc.weight_decay), lr=sc.learning_rate)
     settings = {"seed": seed, "steps": total, "data": data_id,
                 "segmentation": {k: getattr(sc, k) for k in TRAINING_KEYS},
+                "navigation": {k: getattr(cfg.flight, k) for k in NAVIGATION_KEYS},
                 "init": None if start_from is None else start_from["sha256"]}
     if checkpoint is None and out is not None and root is not None:
         checkpoint = root / "checkpoints" / f"{Path(out).stem}.ckpt"
@@ -500,7 +524,7 @@ def _train(data, out, cfg: Config, *, steps, epochs, width, seed, resume, checkp
             record = {"step": done, "loss": value, "lr": lr}
             evaluate_now = done % sc.eval_every == 0 or done == total
             if evaluate_now:
-                record["val_miou"] = fast_miou(model, images["val"], dev, sc.eval_images)
+                record["val_miou"] = fast_miou(model, val, dev, sc.eval_images)
                 model.train()
             history.append(record)
             last = next((h["val_miou"] for h in reversed(history) if "val_miou" in h), None)
@@ -522,9 +546,9 @@ def _train(data, out, cfg: Config, *, steps, epochs, width, seed, resume, checkp
         return TrainResult(None, {}, model, done, seconds, history)
 
     model.eval()
-    temperature = fit_temperature(model, images["val"], dev, seed=seed)
+    temperature = fit_temperature(model, val, dev, seed=seed)
     segmenter = BiSeNetSegmenter.from_model(model, device=dev, batch_frames=8)
-    test_scores = evaluate(segmenter, images["test"], cfg)
+    test_scores = evaluate(segmenter, flown(images["test"], cfg), cfg)
     if log:
         log(f"temperature {temperature:.3f}; test: " + ", ".join(
             f"{k} {test_scores[k]:.4f}" for k in HEADLINE if test_scores[k] is not None))
@@ -533,7 +557,8 @@ def _train(data, out, cfg: Config, *, steps, epochs, width, seed, resume, checkp
         "training": {"steps": total, "seed": seed, "batch_size": sc.batch_size, "seconds": seconds,
                      "images_per_second": total * sc.batch_size / max(seconds, 1e-9), "device": str(dev),
                      "threads": n_threads, "data": str(root) if root else None, "data_sha256": data_id,
-                     "segmentation": settings["segmentation"], "class_weights": weights.tolist(),
+                     "segmentation": settings["segmentation"], "navigation": settings["navigation"],
+                     "class_weights": weights.tolist(),
                      "final_val_miou": next((h["val_miou"] for h in reversed(history) if "val_miou" in h),
                                             None),
                      "init": start_from},
@@ -541,8 +566,14 @@ def _train(data, out, cfg: Config, *, steps, epochs, width, seed, resume, checkp
         "val_city_seeds": _split_seeds(root, "val") if root else [],
         "dataset_config": read_manifest(root).get("config") if root else None,
     }
-    if spec.height:
+    if spec.height and images["test"].pose is not None:
         info["robustness"] = depth_robustness(segmenter, images["test"], cfg)
+        if start_from is not None:  # the same figures of the weights the run started from
+            base = BiSeNetSegmenter.from_model(load_weights(init)[0].eval(), device=dev, batch_frames=8)
+            info["init_scores"] = {"as flown": {k: v for k, v in evaluate(base, flown(images["test"], cfg),
+                                                                          cfg).items() if k in COMPARED},
+                                   **{name: {k: fig[k] for k in COMPARED} for name, fig in
+                                      depth_robustness(base, images["test"], cfg).items()}}
     if info["test_city_seeds"] and check is not None:
         info["check"] = check(segmenter, info)
     model.set_mode("prob")
@@ -630,9 +661,7 @@ def model_card(sidecar: dict) -> str:
     lines = ["# BiSeNet segmenter — model card", "",
              f"* Architecture: BiSeNet (Yu et al. 2018), width {arch.get('width')}, "
              + (f"1/4-resolution detail head of {arch['detail']} channels, " if arch.get("detail") else "")
-             + ("a fourth input channel of height above the ground (from depth and pose; trained with "
-                f"noise of sd {t.get('segmentation', {}).get('height_noise', 0) * 100:g}% of the range), "
-                if arch.get("height") else "")
+             + (_height_channel(t) if arch.get("height") else "")
              + f"{sidecar.get('parameters')} parameters, {sidecar.get('bytes', 0) / 2**20:.2f} MiB; "
              f"softmax temperature {sidecar.get('temperature', float('nan')):.3f} (fitted on validation).",
              f"* Weights: `{sidecar.get('file')}`, SHA-256 `{sidecar.get('sha256')}`.",
@@ -645,12 +674,29 @@ def model_card(sidecar: dict) -> str:
     lines.append(format_scores(sidecar["metrics"]))
     robust = sidecar.get("robustness")
     if robust:
+        cols = HEADLINE + SMALL_HAZARDS
         lines += ["## Depth robustness", "",
-                  "The simulator's depth is exact. The same test images with degraded heights (seeded):", "",
-                  "| heights | " + " | ".join(HEADLINE) + " |", "|---" * (len(HEADLINE) + 1) + "|",
-                  "| as rendered | " + " | ".join(_fmt(sidecar["metrics"].get(k)) for k in HEADLINE) + " |"]
-        lines += [f"| {name} | " + " | ".join(_fmt(fig.get(k)) for k in HEADLINE) + " |"
+                  "The simulator's depth is exact. The figures above are measured with heights as flown: "
+                  "each test image's depth back-projected with the configured navigation error (vertical "
+                  "and attitude, seeded) and measured from the ground the depth shows "
+                  "(landsite.sensing.ground). The same images with other heights (seeded); "
+                  "\"navigation's ground\" is what a frame that sees no ground falls back to, and "
+                  "person recall is below 40 m like street furniture's:", "",
+                  "| heights | " + " | ".join(cols) + " |", "|---" * (len(cols) + 1) + "|",
+                  "| as flown | " + " | ".join(_fmt(sidecar["metrics"].get(k)) for k in cols) + " |"]
+        lines += [f"| {name} | " + " | ".join(_fmt(fig.get(k)) for k in cols) + " |"
                   for name, fig in robust.items()]
+    before = sidecar.get("init_scores")
+    if before and robust:
+        after = {"as flown": sidecar["metrics"], **robust}
+        lines += ["", "## Against the weights it was fine-tuned from", "",
+                  f"The same test images and heights, scored with `{t.get('init', {}).get('file')}` "
+                  "(before) and these weights (after):", "",
+                  "| heights | " + " | ".join(f"{k} before / after" for k in COMPARED) + " |",
+                  "|---" * (len(COMPARED) + 1) + "|"]
+        lines += [f"| {name} | " + " | ".join(f"{_fmt(before[name].get(k))} / {_fmt(after[name].get(k))}"
+                                              for k in COMPARED) + " |"
+                  for name in before if name in after]
     check = sidecar.get("check")
     if check:
         m = check["metrics"]
@@ -663,6 +709,20 @@ def model_card(sidecar: dict) -> str:
                   "| figure | check set |", "|---|---|"]
         lines += [f"| {k} | {m[k]:.4f} |" for k in HEADLINE if m.get(k) is not None]
     return "\n".join(lines) + "\n"
+
+
+def _height_channel(training: dict) -> str:
+    """The model card's words for the height channel and how it was trained."""
+    seg, nav = training.get("segmentation", {}), training.get("navigation")
+    words = ("a fourth input channel of height above the ground (from the frame's depth and pose, the "
+             "ground estimated from the depth; trained with depth noise of sd "
+             f"{seg.get('height_noise', 0) * 100:g}% of the range")
+    if nav and "navigation_error_scale" in seg:
+        words += (f", navigation errors of up to {seg['navigation_error_scale']:g} x the configured "
+                  f"(vertical {nav.get('gnss_sigma_vertical'):g} m, attitude "
+                  f"{nav.get('attitude_sigma_deg'):g} deg) and the navigation's ground for "
+                  f"{seg.get('ground_fallback_share', 0) * 100:g}% of the images")
+    return words + "), "
 
 
 def _fmt(v) -> str:

@@ -231,24 +231,6 @@ def back_project_image(depth: np.ndarray, t_wc: np.ndarray, k: Intrinsics) -> np
     return pc @ t_wc[:3, :3].T + t_wc[:3, 3]
 
 
-def height_above_ground(depth: np.ndarray, t_wc: np.ndarray, k: Intrinsics, altitude: float) -> np.ndarray:
-    """Height (m) of each pixel's surface point above the ground under the camera, (H, W) float32.
-
-    The ground is ``altitude`` m below the camera centre (the navigation altitude), so the height of
-    a pixel is its back-projected world z minus ``t_wc[2, 3] - altitude``: ``altitude`` plus depth
-    times the world-z component of the pixel's unit-depth ray (only that row of the rotation is
-    needed). NaN where depth is NaN.
-    """
-    d = np.asarray(depth)
-    if d.shape != (k.height, k.width):
-        raise InputError(f"depth has shape {d.shape}, expected {(k.height, k.width)}")
-    r = np.asarray(t_wc, dtype=np.float64)[2, :3]
-    u = (np.arange(k.width) - k.cx) / k.fx
-    v = (np.arange(k.height) - k.cy) / k.fy
-    dz = (r[0] * u[None, :] + r[1] * v[:, None] + r[2]).astype(np.float32)
-    return d.astype(np.float32) * dz + np.float32(altitude)
-
-
 @dataclass(frozen=True, eq=False)
 class Frame:
     """One RGB-D capture. No truth: labels and class coverage come only from ``simulator.truth``.
@@ -260,7 +242,8 @@ class Frame:
     t_world_camera : (4, 4) float64 camera-to-world transform of this exact capture
     intrinsics : :class:`Intrinsics`
     timestamp : float, seconds since the mission start
-    altitude : float, metres above the ground (z of the camera centre, from navigation)
+    altitude : float, metres above the ground (z of the camera centre, from navigation; the sensing
+        takes the ground from the frame's own depth instead, :meth:`ground`)
     pose : :class:`BodyPose` (navigation estimate; metadata)
     mount : :class:`Mount` (metadata)
     frame_id : int, index of the capture within its mission
@@ -304,10 +287,21 @@ class Frame:
         """(H, W) in pixels."""
         return (self.intrinsics.height, self.intrinsics.width)
 
+    def ground(self):
+        """The ground this frame sees (:class:`landsite.sensing.ground.GroundPlane`), estimated from
+        its own depth once (:func:`landsite.sensing.ground.estimate_ground`) and kept."""
+        cached = self.__dict__.get("_ground")
+        if cached is None:
+            from landsite.sensing.ground import estimate_ground  # it builds on this module
+
+            cached = estimate_ground(self.depth, self.t_world_camera, self.intrinsics, self.altitude)
+            object.__setattr__(self, "_ground", cached)
+        return cached
+
     def height(self) -> np.ndarray:
-        """(H, W) float32 height (m) of each pixel's surface above the ground (see
-        :func:`height_above_ground`); NaN where nothing was hit."""
-        return height_above_ground(self.depth, self.t_world_camera, self.intrinsics, self.altitude)
+        """(H, W) float32 height (m) of each pixel's surface above the ground the frame sees
+        (:meth:`ground`); NaN where nothing was hit."""
+        return self.ground().heights(self.depth, self.t_world_camera, self.intrinsics)
 
     def metadata(self) -> dict:
         """Pose, transform and intrinsics as plain JSON-able data (frame.json)."""

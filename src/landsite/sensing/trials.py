@@ -7,9 +7,10 @@ back-projected with its planar depth and the frame's camera-to-world transform
 (``landsite.grid.Grid.world_to_flat``); pixels with no valid depth or outside the area are dropped.
 Per touched cell, N_pc counts its pixels and N_p those with p > ``threshold``; a view of a cell
 succeeds when N_p / N_pc > rho (:func:`trial_outcome`, the one statement of that rule). The same pass
-gives each cell its sensed surface height (m): the ``min_points``-th highest back-projected point in
-it (1: the highest; more: a few stray points, such as rays grazing a corner exactly, cannot raise
-it), which the planner uses to raise its obstacle map where the prior DSM is stale. For its height,
+gives each cell its sensed surface height (m above the ground the frame sees, ``Frame.ground``: never
+the navigation altitude): the ``min_points``-th highest back-projected point in it (1: the highest;
+more: a few stray points, such as rays grazing a corner exactly, cannot raise it), which the planner
+uses to raise its obstacle map where the prior DSM is stale. For its height,
 a point counts in the cell of the point :data:`SURFACE_STEP` beyond it along its ray, inside the
 surface it hit: in a 2.5-D city walls stand on cell edges, and a point on a wall belongs to the
 wall's cell, not to the street in front of it. A point within :data:`CORNER_TOLERANCE` of a cell
@@ -67,9 +68,9 @@ class CellCounts:
     frame_id : int
         The frame the counts come from.
     surface_z : (n,) float32
-        The cell's sensed surface height in this frame (m, world z): the ``min_points``-th highest
-        back-projected point whose surface lies in it (see :data:`SURFACE_STEP`); NaN where fewer
-        points do (or heights were not computed).
+        The cell's sensed surface height in this frame (m above the frame's ground, ``Frame.ground``):
+        the ``min_points``-th highest back-projected point whose surface lies in it (see
+        :data:`SURFACE_STEP`); NaN where fewer points do (or heights were not computed).
     n_surface : (n,) int32
         The points whose surface lies in each cell.
     """
@@ -186,12 +187,13 @@ def pixel_cells(frame: Frame, grid: Grid) -> np.ndarray:
 
 
 def pixel_heights(frame: Frame, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
-    """Height z (m) of every pixel's back-projected point and the cell its surface lies in.
+    """Height (m) of every pixel's back-projected point above the frame's ground, and the cell its
+    surface lies in.
 
     Returns ``(cells, z)``, both (H, W): int64 flat ids of the cell under the point
     :data:`SURFACE_STEP` beyond the hit along the ray (-1 where dropped, or within
-    :data:`CORNER_TOLERANCE` of a cell corner), and float64 world z of the hit itself (NaN where the
-    depth is NaN).
+    :data:`CORNER_TOLERANCE` of a cell corner), and float64 height of the hit itself above
+    ``frame.ground()`` (NaN where the depth is NaN).
     """
     with np.errstate(invalid="ignore"):
         hit = back_project_image(frame.depth, frame.t_world_camera, frame.intrinsics)
@@ -202,7 +204,7 @@ def pixel_heights(frame: Frame, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
         corner = ((np.abs(gx - np.round(gx)) * s < CORNER_TOLERANCE)
                   & (np.abs(gy - np.round(gy)) * s < CORNER_TOLERANCE))
         cells = grid.world_to_flat(beyond[..., 0], beyond[..., 1])
-        return np.where(corner, -1, cells), hit[..., 2]
+        return np.where(corner, -1, cells), hit[..., 2] - frame.ground().at(hit[..., 0], hit[..., 1])
 
 
 def expected_pixels(frame: Frame, cell_size: float) -> float:
@@ -287,8 +289,9 @@ def count_cells(frame: Frame, p: np.ndarray, grid: Grid, *, weights: np.ndarray 
     depth = np.ascontiguousarray(frame.depth)
     k = frame.intrinsics
     t = frame.t_world_camera
+    row, offset = frame.ground().height_row(t)
     n_pc, n_p, top, n_z, bbox, n_bad = _count_kernel(
-        p, depth, w, np.ascontiguousarray(t[:3, :3]), np.ascontiguousarray(t[:3, 3]),
+        p, depth, w, np.ascontiguousarray(t[:3, :3]), np.ascontiguousarray(t[:3, 3]), row, offset,
         k.fx, k.fy, k.cx, k.cy, float(grid.x0), float(grid.y0), float(grid.cell_size),
         grid.rows, grid.cols, threshold, tolerance, SURFACE_STEP, CORNER_TOLERANCE, int(min_points))
     if n_bad:
@@ -307,13 +310,15 @@ def _check_weights(weights) -> np.ndarray:
 
 
 @numba.njit(cache=True, nogil=True)
-def _count_kernel(p, depth, w, r, t, fx, fy, cx, cy, x0, y0, s, rows, cols, threshold,
+def _count_kernel(p, depth, w, r, t, hrow, hoff, fx, fy, cx, cy, x0, y0, s, rows, cols, threshold,
                   tolerance, step, corner_tol, rank):  # pragma: no cover - compiled
     """One pass over the rows: validate P and compute fitness, back-project, count into dense arrays.
 
     The arithmetic is that of ``back_project_image`` and ``Grid.world_to_flat`` (same operations in
-    the same order, float64). Returns dense (rows * cols,) int32 N_pc and N_p, the ``rank`` highest
-    point z per cell ((rank, rows * cols) float64, descending, -inf where fewer) and the int32 count
+    the same order, float64); a point's height above the ground is ``hrow . (x_c, y_c, d) + hoff``
+    (``GroundPlane.height_row``). Returns dense (rows * cols,) int32 N_pc and N_p, the ``rank``
+    highest point heights per cell ((rank, rows * cols) float64, descending, -inf where fewer) and
+    the int32 count
     of points per cell (each point in the cell ``step`` m of depth beyond it, none within
     ``corner_tol`` of a cell corner: ``pixel_heights``), the
     touched bounding box (i0, i1, j0, j1) (inclusive; empty when i0 > i1), and the number of invalid
@@ -358,7 +363,7 @@ def _count_kernel(p, depth, w, r, t, fx, fy, cx, cy, x0, y0, s, rows, cols, thre
             yc = yr * d
             xw = r[0, 0] * xc + r[0, 1] * yc + r[0, 2] * d + t[0]
             yw = r[1, 0] * xc + r[1, 1] * yc + r[1, 2] * d + t[1]
-            zw[u] = r[2, 0] * xc + r[2, 1] * yc + r[2, 2] * d + t[2]
+            zw[u] = hrow[0] * xc + hrow[1] * yc + hrow[2] * d + hoff
             d2 = d + step  # just beyond the hit, inside the surface: the cell its height belongs to
             xc2 = xr[u] * d2
             yc2 = yr * d2

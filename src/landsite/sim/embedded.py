@@ -16,8 +16,12 @@ program. One instance holds one city (``seed``); ``reset(seed)`` starts a missio
   :mod:`landsite.world.truth` on the true footprint of the last touchdown, with the transients where
   they were at touchdown.
 * ``cells_truth(cells, t)`` is TRUTH for the evaluator (and the omniscient strategy) only: the
-  verdict of :func:`landsite.world.truth.cells_safe` on belief-grid cells, with the transients where
-  they were at mission time ``t``.
+  verdict of :func:`landsite.world.truth.cells_safe` on belief-grid cells in the drone's frame at
+  mission time ``t`` (each cell judged where its ground truly lies, the navigation's position bias
+  of that moment away from where the grid puts it), with the transients where they were then.
+* ``view_truth(frame, cells)`` is TRUTH for the calibration only: the cells as ``frame`` saw them,
+  judged where the frame's pixels of them truly saw the ground (through the capture's true pose),
+  with the transients where they were at the capture.
 """
 
 from __future__ import annotations
@@ -36,7 +40,13 @@ from landsite.sim.protocol import FlightReport, TouchdownReport
 from landsite.validate import finite_number, finite_vector
 from landsite.world.city import City
 from landsite.world.flight import FlightModel, Leg, surface_under
-from landsite.world.truth import FootprintTruth, cells_safe, footprint_truth
+from landsite.world.truth import (
+    FootprintTruth,
+    RegionTruth,
+    cells_region_truth,
+    footprint_truth,
+    ground_in_drone_frame,
+)
 
 #: Truth coverages kept for the most recent frames (each is C x H x W float32).
 _TRUTH_CACHE = 2
@@ -267,13 +277,7 @@ class EmbeddedSimulator:
         Computed at the frame's true pose with the transients where they were at that capture.
         Raises :class:`SimulatorError` for a frame this simulator did not capture since its last reset.
         """
-        if not isinstance(frame, Frame):
-            raise InputError(f"truth() needs a Frame, got {type(frame).__name__}")
-        rec = self._records.get(frame.frame_id)
-        if (rec is None or rec.timestamp != frame.timestamp
-                or not np.array_equal(rec.t_nav, frame.t_world_camera)):
-            raise SimulatorError(f"frame {frame.frame_id} was not captured by this simulator since its "
-                                 "last reset")
+        rec = self._record(frame)
         cached = self._truths.get(frame.frame_id)
         if cached is not None:
             self._truths.move_to_end(frame.frame_id)
@@ -286,6 +290,24 @@ class EmbeddedSimulator:
             self._world_at(now)
         self._keep_truth(frame.frame_id, cov)
         return cov.copy()
+
+    def drone_frame_cell(self, frame: Frame, x: float, y: float) -> int:
+        """TRUTH (experiments only): the belief-grid cell (flat id, -1 outside) in which ``frame`` put
+        its pixels of the true ground point (x, y) m (:func:`landsite.world.truth.ground_in_drone_frame`)."""
+        rec = self._record(frame)
+        dx, dy = ground_in_drone_frame(rec.t_true @ np.linalg.inv(rec.t_nav), x, y)
+        return int(self.grid.world_to_flat(dx, dy))
+
+    def _record(self, frame: Frame) -> _Capture:
+        """The private record of a frame this simulator captured since its last reset."""
+        if not isinstance(frame, Frame):
+            raise InputError(f"truth needs a Frame, got {type(frame).__name__}")
+        rec = self._records.get(frame.frame_id)
+        if (rec is None or rec.timestamp != frame.timestamp
+                or not np.array_equal(rec.t_nav, frame.t_world_camera)):
+            raise SimulatorError(f"frame {frame.frame_id} was not captured by this simulator since its "
+                                 "last reset")
+        return rec
 
     def _keep_truth(self, frame_id: int, cov: np.ndarray) -> None:
         self._truths[frame_id] = cov
@@ -353,18 +375,40 @@ class EmbeddedSimulator:
     def cells_truth(self, cells, timestamp: float) -> np.ndarray:
         """TRUTH (evaluator only): (n,) bool, each belief-grid cell (flat ids) truly safe at time ``t``.
 
-        ``timestamp`` is a mission time (s) since the reset, at most the clock now: the transients are
-        put back where they were then. Raises :class:`InputError` for a cell outside the grid or a
-        time outside [0, ``time``].
+        The cells are those of the drone's frame at ``timestamp``: each is judged where its ground
+        truly lies then, the navigation's position bias away from where the grid puts it (where the
+        drone lands when it aims at it). ``timestamp`` is a mission time (s) since the reset, at most
+        the clock now: the transients are put back where they were then. Raises
+        :class:`InputError` for a cell outside the grid or a time outside [0, ``time``].
         """
         t = finite_number("cells_truth timestamp (s)", timestamp)
         if not 0.0 <= t <= self.time + 1e-9:
             raise InputError(f"cells_truth: timestamp {t:g} s is outside the mission so far "
                              f"[0, {self.time:g}] s")
+        to_world = np.eye(4)
+        to_world[:3, 3] = -self.flight.bias_at(min(t, self.time))
         now = self._world_time
         self._world_at(float(t))
         try:
-            return cells_safe(self.city, self.grid, cells, self.cfg.truth)
+            return cells_region_truth(self.city, self.grid, cells, self.cfg.truth, to_world).safe
+        finally:
+            self._world_at(now)
+
+    def view_truth(self, frame: Frame, cells) -> RegionTruth:
+        """TRUTH (calibration only): the tests of belief-grid cells (flat ids) as ``frame`` saw them.
+
+        Each cell is judged where the frame's pixels of it truly saw the ground: its square moved by
+        the capture's true camera-to-world transform times the inverse of the navigation's
+        (:func:`landsite.world.truth.drone_frame_positions`), with the transients where they were at
+        the capture. Raises :class:`SimulatorError` for a frame this simulator did not capture since
+        its last reset.
+        """
+        rec = self._record(frame)
+        now = self._world_time
+        self._world_at(rec.timestamp)
+        try:
+            return cells_region_truth(self.city, self.grid, cells, self.cfg.truth,
+                                      rec.t_true @ np.linalg.inv(rec.t_nav))
         finally:
             self._world_at(now)
 

@@ -41,7 +41,8 @@ from landsite.segmentation.dataset import (
     split_seeds,
 )
 from landsite.segmentation.metrics import quality_failures
-from landsite.sensing.camera import BodyPose, Intrinsics, Mount, camera_to_world, height_above_ground
+from landsite.sensing.camera import BodyPose, Intrinsics, Mount, camera_to_world
+from landsite.sensing.ground import GroundPlane
 from landsite.world.city import generate_city, load_city
 from landsite.world.flight import surface_under
 from landsite.world.render import Renderer, majority_label
@@ -150,14 +151,14 @@ def sample_view(city, rng: np.random.Generator, cfg: Config, size: int, tries: i
 
 def render_views(renderer, views: list[View], rng: np.random.Generator, soft: bool = False) -> dict:
     """Render ``views``: {'rgb' (N, S, S, 3) uint8, 'label' (N, S, S) uint8, 'altitude' (N,) float32,
-    'height' (N, S, S) float16 m above the ground, and with ``soft`` 'coverage' (N, C, S, S) uint8
-    (fraction x 255)}."""
+    'height' (N, S, S) float16 m above the world's ground (exact: the views' poses are true), and with
+    ``soft`` 'coverage' (N, C, S, S) uint8 (fraction x 255)}."""
     rgbs, labels, heights, covs = [], [], [], []
     for v in views:
         rgb, depth, cov = renderer.render_with_coverage(v.t_world_camera, v.intrinsics, rng)
         rgbs.append(np.asarray(rgb, dtype=np.uint8))
         labels.append(majority_label(cov))
-        heights.append(height_above_ground(depth, v.t_world_camera, v.intrinsics, v.altitude))
+        heights.append(GroundPlane.exact().heights(depth, v.t_world_camera, v.intrinsics))
         if soft:
             covs.append(np.round(np.clip(cov, 0.0, 1.0) * 255.0).astype(np.uint8))
     out = {"rgb": np.stack(rgbs), "label": np.stack(labels),
@@ -299,7 +300,7 @@ def render_check_frames(city_seeds: list[int], frames_per_city: int, cfg: Config
     # the sections that make the frames (a sidecar written by an older landsite may hold others)
     drawn = {k: v for k, v in (dataset_config or {}).items() if k in RENDER_SECTIONS}
     base = validate_config(drawn) if dataset_config else replace(cfg, city={"size_m": sc.city_size_m})
-    rgb, lab, alt, city_ids, height = [], [], [], [], []
+    rgb, lab, alt, city_ids, height, poses, intr = [], [], [], [], [], [], []
     for city_seed in city_seeds:
         city = load_city(int(city_seed), base)
         renderer = Renderer(city, base.render)
@@ -316,10 +317,13 @@ def render_check_frames(city_seeds: list[int], frames_per_city: int, cfg: Config
         height.append(arrays["height"])
         alt.append(arrays["altitude"].astype(np.float64))
         city_ids.append(np.full(frames_per_city, city_seed, np.int64))
+        poses.append([[getattr(v.pose, n) for n in ("x", "y", "z", "yaw", "pitch", "roll")] for v in views])
+        intr.append([[v.intrinsics.fx, v.intrinsics.fy, v.intrinsics.cx, v.intrinsics.cy] for v in views])
     label = np.concatenate(lab)
     counts = np.bincount(label.ravel().astype(np.int64), minlength=NUM_CLASSES)[:NUM_CLASSES]
     return ImageSet(np.concatenate(rgb), label, np.concatenate(alt), np.concatenate(city_ids), counts,
-                    np.concatenate(height))
+                    np.concatenate(height), np.concatenate(poses, dtype=np.float64),
+                    np.concatenate(intr, dtype=np.float64))
 
 
 #: The fixed check set of the shipped-weights test: views per test city, number of cities, view seed.
@@ -327,7 +331,8 @@ CHECK_SET = {"cities": 2, "frames_per_city": 24, "seed": 0}
 
 
 def measure_check_set(segmenter, sidecar: dict, cfg: Config | None = None) -> dict:
-    """Score ``segmenter`` on the fixed check set of a sidecar's test cities (:data:`CHECK_SET`).
+    """Score ``segmenter`` on the fixed check set of a sidecar's test cities (:data:`CHECK_SET`), its
+    heights as flown at the configured navigation error.
 
     Returns the record stored in the sidecar under ``"check"``: the set's definition and its figures.
     About 10 s once the two cities are cached.
@@ -336,12 +341,12 @@ def measure_check_set(segmenter, sidecar: dict, cfg: Config | None = None) -> di
     seeds = [int(x) for x in (sidecar.get("test_city_seeds") or [])[:CHECK_SET["cities"]]]
     if not seeds:
         raise FileFormatError("the weights' sidecar lists no test cities to check on")
-    from landsite.segmentation.train import evaluate  # torch: only where a network is scored
+    from landsite.segmentation.train import evaluate, flown  # torch: only where a network is scored
 
     images = render_check_frames(seeds, CHECK_SET["frames_per_city"], cfg, CHECK_SET["seed"],
                                  sidecar.get("dataset_config"))
     return {"city_seeds": seeds, "frames_per_city": CHECK_SET["frames_per_city"], "seed": CHECK_SET["seed"],
-            "metrics": evaluate(segmenter, images, cfg)}
+            "heights": "as flown", "metrics": evaluate(segmenter, flown(images, cfg), cfg)}
 
 
 def check_weights(weights: str | Path | None = None, factor: float = 0.9,

@@ -277,6 +277,8 @@ class FlightModel:
         self.energy = 0.0
         self.crashed = False
         self.landed = False
+        self._bias_times = [0.0]
+        self._biases = [self.nav.bias.copy()]
         self.check_free(self.true_position, "start position")
 
     # -- state ---------------------------------------------------------------------------------
@@ -290,6 +292,19 @@ class FlightModel:
     def done(self) -> bool:
         """The flight is over (landed or crashed)."""
         return self.crashed or self.landed
+
+    def bias_at(self, t: float) -> np.ndarray:
+        """(3,) navigation bias (m, navigation - true) in effect at mission time ``t`` (s): the bias
+        after the last leg that ended at or before ``t``."""
+        t = finite_number("bias time (s)", t)
+        if not 0.0 <= t <= self.time + 1e-9:
+            raise InputError(f"bias time {t:g} s is outside the mission so far [0, {self.time:g}] s")
+        k = int(np.searchsorted(self._bias_times, t + 1e-9, side="right")) - 1
+        return self._biases[k].copy()
+
+    def _log_bias(self) -> None:
+        self._bias_times.append(self.time)
+        self._biases.append(self.nav.bias.copy())
 
     def true_pose(self) -> BodyPose:
         """True body pose: true position, commanded yaw, level."""
@@ -339,6 +354,7 @@ class FlightModel:
         self.time += duration
         self.distance += dist
         self.energy += energy
+        self._log_bias()
         return Leg(duration, dist, energy, p0, p1.copy(), None if hit is None else hit.copy())
 
     def fly_to(self, target, yaw: float | None = None) -> Leg:
@@ -392,4 +408,5 @@ class FlightModel:
         self.distance += dist
         self.energy += energy
         self.landed = True
+        self._log_bias()
         return Leg(duration, dist, energy, p0, touch.copy(), None)

@@ -7,16 +7,26 @@ when
 2. no texel in it is transient (``landsite.labels.TRANSIENT``: vehicle, street furniture, person),
 3. its surface is flat: max - min of the height inside it is at most ``truth.flatness`` (m),
 4. it keeps a horizontal gap of at least ``truth.clearance`` (m) from every *clearance obstacle*: a
-   texel labelled building, tree or construction, or any texel at least ``truth.tall_object_height``
-   (m) tall whatever its label (lamp posts, phone booths, trucks). The gap is the exact distance
-   between the region and the obstacle texel's square, so a clearance of 1 m at 0.25 m texels
-   forbids the four texels next to a wall and allows the fifth.
+   texel labelled building, tree or construction (:data:`CLEARANCE_LABELS`), or any texel at least
+   ``truth.tall_object_height`` (m) tall whatever its label (lamp posts, phone booths, trucks). The
+   gap is the exact distance between the region and the obstacle texel's square, so a clearance of
+   1 m at 0.25 m texels forbids the four texels next to a wall and allows the fifth.
+
+A region is a square of the ground anywhere (:func:`region_truth`, one compiled pass: the one
+statement of the four tests); a texel is in it when its square overlaps the region's interior.
 
 A site (a k x k block of cells) is safe iff every cell of it is (:func:`block_safe`). Truth reads the
 labels' ``landable`` and ``transient`` flags, never their landing weights, so tuning the weights
 cannot make the evaluation agree with itself. Every evaluation imports this module; nothing else
 defines "safe". The city passed in is the city *as it is now*: transients that moved count where
 they are.
+
+**Truth in the drone's frame.** The drone sees, back-projects and lands in its own navigation frame,
+offset from the world by its navigation error. A belief-grid cell is therefore judged where its ground
+truly lies at the moment that matters (:func:`drone_frame_positions`): for a trial, where the pixels
+the frame put in the cell truly saw the ground (through the frame's true pose); for a declared site,
+under the site's true position at declaration and at touchdown. The prior map stays registered to the
+world: its offset from the drone's frame is real, and the measured priors include it.
 """
 
 from __future__ import annotations
@@ -24,8 +34,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
-from scipy import ndimage
 
 from landsite.config import Config, TruthConfig
 from landsite.errors import InputError
@@ -52,76 +62,126 @@ def _section(cfg: TruthConfig | Config) -> TruthConfig:
     raise InputError(f"expected a TruthConfig or Config, got {type(cfg).__name__}")
 
 
-def clearance_obstacles(label: np.ndarray, height: np.ndarray, cfg: TruthConfig | Config) -> np.ndarray:
-    """Texels that need the clearance: building, tree, construction, or at least the tall height.
-
-    Parameters
-    ----------
-    label : (rows, cols) uint8 label ids
-    height : (rows, cols) float heights above ground (m)
-
-    Returns
-    -------
-    (rows, cols) bool
-    """
-    t = _section(cfg)
-    return _CLEARANCE_LUT[label] | (np.asarray(height) >= t.tall_object_height)
-
-
-def within_gap(mask: np.ndarray, gap: float) -> np.ndarray:
-    """(rows, cols) bool: texels whose square lies less than ``gap`` texels from a True texel's square.
-
-    The gap between the squares of texels (i, j) and (i + n, j + m) is
-    ``sqrt(max(|n| - 1, 0)^2 + max(|m| - 1, 0)^2)`` texels. The dilation by that exact structuring
-    element is done row offset by row offset with 1-D maximum filters (O(rows cols gap)).
-
-    >>> within_gap(np.eye(1, 7, 3, dtype=bool), 2.0).astype(int)
-    array([[0, 1, 1, 1, 1, 1, 0]])
-    """
-    m = np.asarray(mask, dtype=bool)
-    out = np.zeros(m.shape, dtype=bool)
-    if gap <= 0 or not m.any():
-        return out
-    src = m.view(np.uint8)
-    rows_done: dict[int, np.ndarray] = {}
-    for dy in range(-math.ceil(gap), math.ceil(gap) + 1):
-        a = max(abs(dy) - 1, 0)
-        if a >= gap:
+@numba.njit(cache=True, nogil=True)
+def _region_kernel(label, height, x0, y0, tex, xs, ys, half, clearance, flatness, tall, landable_lut,
+                   transient_lut, clearance_lut, n_classes):  # pragma: no cover - compiled
+    """The four tests and the majority label of every square region (see :func:`region_truth`)."""
+    rows, cols = label.shape
+    n = xs.size
+    out = np.zeros((4, n), dtype=np.bool_)
+    majority = np.zeros(n, dtype=np.int64)
+    counts = np.zeros(n_classes, dtype=np.int64)
+    eps = _EPS * tex
+    reach = half + clearance + tex
+    limit = clearance * (1.0 - _EPS)
+    for m in range(n):
+        x, y = xs[m], ys[m]
+        # the texels whose squares overlap the region's interior
+        ja = max(math.floor((x - half - x0) / tex), 0)
+        jb = min(math.floor((x + half - x0) / tex) + 1, cols)
+        ia = max(math.floor((y - half - y0) / tex), 0)
+        ib = min(math.floor((y + half - y0) / tex) + 1, rows)
+        counts[:] = 0
+        inner = 0
+        land, transient = True, False
+        lo, hi = math.inf, -math.inf
+        for i in range(ia, ib):
+            if not abs(y0 + (i + 0.5) * tex - y) < 0.5 * tex + half - eps:
+                continue
+            for j in range(ja, jb):
+                if not abs(x0 + (j + 0.5) * tex - x) < 0.5 * tex + half - eps:
+                    continue
+                lab = label[i, j]
+                h = np.float64(height[i, j])
+                inner += 1
+                counts[lab] += 1
+                land = land and landable_lut[lab]
+                transient = transient or transient_lut[lab]
+                lo = min(lo, h)
+                hi = max(hi, h)
+        if not inner:
             continue
-        b = math.floor(gap * math.sqrt(1.0 - (a / gap) ** 2))  # largest b with hypot(a, b) < gap
-        while b > 0 and math.hypot(a, b) >= gap:
-            b -= 1
-        while math.hypot(a, b + 1) < gap:
-            b += 1
-        w = b + 1  # |dx| <= w keeps max(|dx| - 1, 0) <= b
-        row = rows_done.get(w)
-        if row is None:
-            row = ndimage.maximum_filter1d(src, size=2 * w + 1, axis=1, mode="constant").view(bool)
-            rows_done[w] = row
-        if dy > 0:
-            out[dy:] |= row[:-dy]
-        elif dy < 0:
-            out[:dy] |= row[-dy:]
-        else:
-            out |= row
-    return out
+        # the clearance: any obstacle texel whose square lies closer than the clearance
+        j0 = max(math.floor((x - reach - x0) / tex), 0)
+        j1 = min(math.floor((x + reach - x0) / tex) + 1, cols)
+        i0 = max(math.floor((y - reach - y0) / tex), 0)
+        i1 = min(math.floor((y + reach - y0) / tex) + 1, rows)
+        clear = True
+        for i in range(i0, i1):
+            gy = max(abs(y0 + (i + 0.5) * tex - y) - 0.5 * tex - half, 0.0)
+            if not gy < limit:
+                continue
+            for j in range(j0, j1):
+                gx = max(abs(x0 + (j + 0.5) * tex - x) - 0.5 * tex - half, 0.0)
+                if (clearance_lut[label[i, j]] or height[i, j] >= tall) and math.hypot(gy, gx) < limit:
+                    clear = False
+                    break
+            if not clear:
+                break
+        out[0, m] = land
+        out[1, m] = not transient
+        out[2, m] = hi - lo <= flatness + 1e-6
+        out[3, m] = clear
+        majority[m] = np.argmax(counts)
+    return out, majority
 
 
-def texel_clear(city: City, cfg: TruthConfig | Config) -> np.ndarray:
-    """(rows, cols) bool on the texel grid: the texel keeps the clearance from every obstacle.
+@dataclass(frozen=True)
+class RegionTruth:
+    """The truth tests of n square regions of the ground, each (n,) (``majority_label`` int64).
 
-    The gap is the exact distance between texel squares (:func:`within_gap`); a gap of exactly the
-    clearance is clear.
+    ``landable``, ``no_transient``, ``flat`` and ``clear`` are the four tests of the module docstring;
+    ``inside``: the region lies inside the city area; ``majority_label``: the most common true label
+    of its texels (0 where none of its texels lies in the city).
+    """
+
+    landable: np.ndarray
+    no_transient: np.ndarray
+    flat: np.ndarray
+    clear: np.ndarray
+    inside: np.ndarray
+    majority_label: np.ndarray
+
+    @property
+    def surface(self) -> np.ndarray:
+        """(n,) bool: the region's own surface is safe (landable, no transient, flat): what a sensor
+        looking at it can see; the clearance depends on its surroundings."""
+        return self.landable & self.no_transient & self.flat
+
+    @property
+    def safe(self) -> np.ndarray:
+        """(n,) bool: every test passed and the region lies inside the city."""
+        return self.inside & self.surface & self.clear
+
+
+def region_truth(city: City, x, y, half_size: float, cfg: TruthConfig | Config) -> RegionTruth:
+    """Truth of the axis-aligned squares of half-size ``half_size`` (m) centred at (x, y) (m, world).
+
+    A texel belongs to a square when its square overlaps the square's interior; the clearance gap is
+    the exact distance between the square and an obstacle texel's square. A square reaching outside
+    the city area is not ``inside`` (and so not safe); only its texels inside the city are tested.
+    ``x`` and ``y`` are broadcast to (n,) arrays; one compiled pass over the texels around each square.
     """
     t = _section(cfg)
-    obstacles = clearance_obstacles(city.label, city.height, t)
-    return ~within_gap(obstacles, t.clearance * (1.0 - _EPS) / city.texel)
-
-
-def _blocks(layer: np.ndarray, grid: Grid, k: int, r0: int, c0: int) -> np.ndarray:
-    """(rows*k, cols*k) texel window -> (rows, cols, k*k) texels of each cell."""
-    win = layer[r0:r0 + grid.rows * k, c0:c0 + grid.cols * k]
-    return win.reshape(grid.rows, k, grid.cols, k).swapaxes(1, 2).reshape(grid.rows, grid.cols, k * k)
+    xs, ys = (np.ascontiguousarray(v, dtype=np.float64).ravel()
+              for v in np.broadcast_arrays(np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)))
+    bad = ~(np.isfinite(xs) & np.isfinite(ys))
+    if bad.any():
+        m = int(np.argmax(bad))
+        raise InputError(f"region centre ({xs[m]!r}, {ys[m]!r}) m must be finite")
+    if not (isinstance(half_size, int | float | np.floating | np.integer) and math.isfinite(half_size)
+            and half_size > 0):
+        raise InputError(f"region half_size must be a finite number > 0 m, got {half_size!r}")
+    g, tex = city.grid, city.texel
+    tests, majority = _region_kernel(city.label, city.height, float(g.x0), float(g.y0), float(tex), xs, ys,
+                                     float(half_size), float(t.clearance), float(t.flatness),
+                                     np.float32(t.tall_object_height), LANDABLE, TRANSIENT, _CLEARANCE_LUT,
+                                     NUM_CLASSES)
+    x_min, y_min, x_max, y_max = g.bounds
+    eps = _EPS * tex
+    inside = ((xs - half_size >= x_min - eps) & (xs + half_size <= x_max + eps)
+              & (ys - half_size >= y_min - eps) & (ys + half_size <= y_max + eps))
+    return RegionTruth(*tests, inside, majority)
 
 
 @dataclass(frozen=True)
@@ -143,50 +203,78 @@ def cell_truth(city: City, grid: Grid, cfg: TruthConfig | Config,
                window: tuple[int, int, int, int] | None = None) -> CellTruth:
     """Each of the four truth tests for every cell of ``grid`` (see the module docstring).
 
-    ``grid`` must lie inside the city area, its cells a whole number of texels on texel corners.
-    ``window`` = (i0, i1, j0, j1) restricts the tests to the cells i0 <= i < i1, j0 <= j < j1 (the
-    layers then have that shape); only the texels within the clearance of the window are read, and
-    the result equals the same slice of the whole grid's.
+    ``grid`` must lie inside the city area, its cells a whole number of texels on texel corners, so
+    that a cell is exactly its k x k texels (:func:`region_truth` of its square). ``window`` =
+    (i0, i1, j0, j1) restricts the tests to the cells i0 <= i < i1, j0 <= j < j1 (the layers then
+    have that shape); the result equals the same slice of the whole grid's.
     """
-    t = _section(cfg)
-    k, r0, c0 = grid.placement_in(city.grid)
+    grid.placement_in(city.grid)
     i0, i1, j0, j1 = (0, grid.rows, 0, grid.cols) if window is None else (int(v) for v in window)
     if not (0 <= i0 < i1 <= grid.rows and 0 <= j0 < j1 <= grid.cols):
         raise InputError(f"cell window {window!r} is not a non-empty (i0, i1, j0, j1) inside the "
                          f"{grid.rows} x {grid.cols} grid")
-    sub = Grid(grid.x0 + j0 * grid.cell_size, grid.y0 + i0 * grid.cell_size, grid.cell_size,
-               i1 - i0, j1 - j0, grid.crs)
-    r0, c0 = r0 + i0 * k, c0 + j0 * k
-    pad = math.ceil(t.clearance / city.texel) + 1  # obstacles farther than this cannot matter
-    a0, a1 = max(r0 - pad, 0), min(r0 + sub.rows * k + pad, city.grid.rows)
-    b0, b1 = max(c0 - pad, 0), min(c0 + sub.cols * k + pad, city.grid.cols)
-    lab = _blocks(city.label, sub, k, r0, c0)
-    hgt = _blocks(city.height, sub, k, r0, c0)
-    landable = LANDABLE[lab].all(axis=2)
-    no_transient = ~TRANSIENT[lab].any(axis=2)
-    flat = (hgt.max(axis=2).astype(np.float64) - hgt.min(axis=2)) <= t.flatness + 1e-6
-    obstacles = clearance_obstacles(city.label[a0:a1, b0:b1], city.height[a0:a1, b0:b1], t)
-    near = within_gap(obstacles, t.clearance * (1.0 - _EPS) / city.texel)
-    clear = _blocks(~near, sub, k, r0 - a0, c0 - b0).all(axis=2)
-    return CellTruth(landable, no_transient, flat, clear)
+    j, i = np.meshgrid(np.arange(j0, j1), np.arange(i0, i1))
+    r = region_truth(city, *grid.cell_centre(i, j), 0.5 * grid.cell_size, cfg)
+    shape = (i1 - i0, j1 - j0)
+    return CellTruth(*(v.reshape(shape) for v in (r.landable, r.no_transient, r.flat, r.clear)))
 
 
-def cells_safe(city: City, grid: Grid, cells, cfg: TruthConfig | Config) -> np.ndarray:
-    """Truth of some cells of ``grid``: (n,) bool, cell ``cells[m]`` (flat id i * cols + j) is safe.
+def _check_to_world(to_world) -> np.ndarray:
+    m = np.asarray(to_world, dtype=np.float64)
+    if m.shape != (4, 4) or not np.all(np.isfinite(m)) or abs(m[2, 2]) < 0.5:
+        raise InputError(f"the drone-to-world transform must be a finite, nearly level 4 x 4 rigid "
+                         f"transform, got {np.array2string(m, precision=3)}")
+    return m
 
-    Computed over the cells' bounding box only (:func:`cell_truth` with a window), so judging a site
-    costs little on a large city.
+
+def drone_frame_positions(to_world, x, y) -> tuple[np.ndarray, np.ndarray]:
+    """Where on the ground the drone's frame puts the points (x, y) (m, drone's frame): (x, y) in the world.
+
+    ``to_world`` (4 x 4) maps the drone's (navigation) frame to the world at one moment: for the
+    pixels of a frame the true camera-to-world transform times the inverse of the navigation's; for
+    a position at a time, the translation by minus the navigation's position bias then. A point is
+    taken on the vertical through (x, y) where that line meets the true ground (z = 0 in the world),
+    which is where the pixels the frame puts at (x, y) saw the ground.
+    """
+    m = _check_to_world(to_world)
+    x, y = np.broadcast_arrays(np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64))
+    z = -(m[2, 0] * x + m[2, 1] * y + m[2, 3]) / m[2, 2]  # drone-frame z of the true ground there
+    return (m[0, 0] * x + m[0, 1] * y + m[0, 2] * z + m[0, 3],
+            m[1, 0] * x + m[1, 1] * y + m[1, 2] * z + m[1, 3])
+
+
+def ground_in_drone_frame(to_world, x, y) -> tuple[np.ndarray, np.ndarray]:
+    """The inverse of :func:`drone_frame_positions`: where the drone's frame puts the true ground
+    point (x, y, 0) (m, world), as (x, y) in the drone's frame."""
+    m = _check_to_world(to_world)
+    x, y = np.broadcast_arrays(np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64))
+    inv = np.linalg.inv(m)
+    return inv[0, 0] * x + inv[0, 1] * y + inv[0, 3], inv[1, 0] * x + inv[1, 1] * y + inv[1, 3]
+
+
+def cells_region_truth(city: City, grid: Grid, cells, cfg: TruthConfig | Config,
+                       to_world=None) -> RegionTruth:
+    """Truth of some cells of ``grid`` (flat ids i * cols + j), as :class:`RegionTruth` (n,).
+
+    With ``to_world`` (4 x 4, :func:`drone_frame_positions`) ``grid`` is the drone's: each cell is
+    judged where its ground truly lies at that moment (its square moved there), which is where the
+    drone's pixels of it saw the ground and where it lands when it aims at it. Without, the cell is
+    judged where the grid puts it in the world.
     """
     flat = np.asarray(cells, dtype=np.int64).ravel()
-    if flat.size == 0:
-        return np.zeros(0, dtype=bool)
-    if flat.min() < 0 or flat.max() >= grid.size:
+    if flat.size and (flat.min() < 0 or flat.max() >= grid.size):
         bad = int(flat.min()) if flat.min() < 0 else int(flat.max())
         raise InputError(f"cell id {bad} is not a flat index of the {grid.rows} x {grid.cols} grid")
-    i, j = np.divmod(flat, grid.cols)
-    i0, j0 = int(i.min()), int(j.min())
-    safe = cell_truth(city, grid, cfg, (i0, int(i.max()) + 1, j0, int(j.max()) + 1)).safe
-    return safe[i - i0, j - j0]
+    x, y = grid.cell_centre(*np.divmod(flat, grid.cols))
+    if to_world is not None:
+        x, y = drone_frame_positions(to_world, x, y)
+    return region_truth(city, x, y, 0.5 * grid.cell_size, cfg)
+
+
+def cells_safe(city: City, grid: Grid, cells, cfg: TruthConfig | Config, to_world=None) -> np.ndarray:
+    """Truth of some cells of ``grid``: (n,) bool, cell ``cells[m]`` (flat id i * cols + j) is safe
+    (:func:`cells_region_truth`; with ``to_world``, in the drone's frame)."""
+    return cells_region_truth(city, grid, cells, cfg, to_world).safe
 
 
 def cell_safe(city: City, grid: Grid, cfg: TruthConfig | Config) -> np.ndarray:
@@ -269,64 +357,28 @@ def footprint_truth(city: City, x: float, y: float, half_size: float,
         Centre of the footprint (m, world frame).
     half_size : float
         Half the edge of the footprint square (m), > 0; the drone radius gives a square that
-        bounds its disk. A texel belongs to the footprint when its square overlaps the footprint's
-        interior. A footprint reaching outside the city area is not safe (``inside`` False).
+        bounds its disk. The tests are those of :func:`region_truth` for this one square.
     cfg : TruthConfig or Config
     """
-    t = _section(cfg)
     for name, v in (("x", x), ("y", y), ("half_size", half_size)):
         if not isinstance(v, int | float | np.floating | np.integer) or not math.isfinite(v):
             raise InputError(f"footprint {name} must be a finite number, got {v!r}")
     if half_size <= 0:
         raise InputError(f"footprint half_size must be > 0 m, got {half_size!r}")
-    g, tex = city.grid, city.texel
-    reach = half_size + t.clearance + tex
-    j0 = max(math.floor((x - reach - g.x0) / tex), 0)
-    j1 = min(math.floor((x + reach - g.x0) / tex) + 1, g.cols)
-    i0 = max(math.floor((y - reach - g.y0) / tex), 0)
-    i1 = min(math.floor((y + reach - g.y0) / tex) + 1, g.rows)
-    x_min, y_min, x_max, y_max = g.bounds
-    eps = _EPS * tex
-    inside = (x - half_size >= x_min - eps and x + half_size <= x_max + eps
-              and y - half_size >= y_min - eps and y + half_size <= y_max + eps)
-    if j0 >= j1 or i0 >= i1:
-        return FootprintTruth(False, False, False, False, False, 0)
-    lab = city.label[i0:i1, j0:j1]
-    hgt = city.height[i0:i1, j0:j1]
-    cx = g.x0 + (np.arange(j0, j1) + 0.5) * tex
-    cy = g.y0 + (np.arange(i0, i1) + 0.5) * tex
-    # gap between each texel's square and the footprint square, per axis (m)
-    gx = np.maximum(np.abs(cx - x) - 0.5 * tex - half_size, 0.0)
-    gy = np.maximum(np.abs(cy - y) - 0.5 * tex - half_size, 0.0)
-    ox = np.abs(cx - x) < 0.5 * tex + half_size - eps
-    oy = np.abs(cy - y) < 0.5 * tex + half_size - eps
-    inner = oy[:, None] & ox[None, :]
-    if not inner.any():
-        return FootprintTruth(False, False, False, False, inside, 0)
-    lab_in = lab[inner]
-    h_in = hgt[inner].astype(np.float64)
-    gap = np.hypot(gy[:, None], gx[None, :])
-    obst = clearance_obstacles(lab, hgt, t)
-    clear = not np.any(obst & (gap < t.clearance * (1.0 - _EPS)))
-    return FootprintTruth(
-        landable=bool(LANDABLE[lab_in].all()),
-        no_transient=not bool(TRANSIENT[lab_in].any()),
-        flat=bool(h_in.max() - h_in.min() <= t.flatness + 1e-6),
-        clear=bool(clear),
-        inside=bool(inside),
-        majority_label=int(np.bincount(lab_in, minlength=NUM_CLASSES).argmax()),
-    )
+    r = region_truth(city, float(x), float(y), float(half_size), cfg)
+    return FootprintTruth(landable=bool(r.landable[0]), no_transient=bool(r.no_transient[0]),
+                          flat=bool(r.flat[0]), clear=bool(r.clear[0]), inside=bool(r.inside[0]),
+                          majority_label=int(r.majority_label[0]))
 
 
 def footprint_safe(city: City, x, y, half_size: float, cfg: TruthConfig | Config) -> np.ndarray | bool:
     """Is the square touchdown footprint of half-size ``half_size`` (m) centred at (x, y) truly safe?
 
     ``x`` and ``y`` (m) may be arrays (broadcast together); the result then has their shape.
-    See :func:`footprint_truth` for the footprint and the tests.
+    See :func:`region_truth` for the footprint and the tests.
     """
     xs, ys = np.broadcast_arrays(np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64))
-    out = np.array([footprint_truth(city, float(a), float(b), half_size, cfg).safe
-                    for a, b in zip(xs.ravel(), ys.ravel(), strict=True)], dtype=bool)
+    out = region_truth(city, xs, ys, half_size, cfg).safe
     if xs.ndim == 0:
         return bool(out[0])
     return out.reshape(xs.shape)
