@@ -15,7 +15,7 @@ from scipy import stats
 from landsite.belief import posterior
 from landsite.belief.decision import SiteModel
 from landsite.cli import main
-from landsite.config import CALIBRATION_FILE, load_config
+from landsite.config import CALIBRATION_FILE, load_config, replace
 from landsite.errors import ConfigError, InputError
 from landsite.experiments import calibrate as cal
 from landsite.experiments.calibration import (
@@ -193,9 +193,23 @@ def test_the_calibration_set_is_written_whole_and_its_fragment_flies(tmp_path):
     prov = json.loads((tmp_path / "cal" / "calibration.json").read_text(encoding="utf-8"))
     assert prov["cities"] == [50000, 50001] and prov["site_model"]["knots"] == c.knots
     assert load_config(tmp_path / "cal" / "calibration.toml").mission.levels == list(ALTS)
+    # with the configuration the cities were flown with, the report holds the measured trial rates
+    # against its sensor model: the fitted model's own fragment predicts them, a wrong one does not
+    fitted = load_config(tmp_path / "cal" / "calibration.toml")
+    rates = cal.against_configuration(views, fitted)
+    for g in rates.values():
+        for key in ("hit", "false_alarm"):
+            assert np.allclose(g[key], g[f"{key}_configured"], atol=cal.RATE_TOLERANCE)
+    wrong = cal.against_configuration(views, replace(fitted, sensing={
+        "groups": {name: {"hit": 0.99} for name in fitted.sensing.groups}}))
+    assert max(abs(a - b) for a, b in zip(wrong["pooled"]["hit"], wrong["pooled"]["hit_configured"],
+                                          strict=True)) > cal.RATE_TOLERANCE
+    cal.write_calibration(c, views, tmp_path / "cal2", "landsite calibrate --test", configured=fitted)
+    md = (tmp_path / "cal2" / "report.md").read_text(encoding="utf-8")
+    assert "## Measured trial rates against the configured sensor model" in md and "| pooled |" in md
     # and a second write replaces the set as one: no temporary folder is left beside it
     cal.write_calibration(c, views, tmp_path / "cal", "landsite calibrate --test")
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["cal"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cal", "cal2"]
 
 
 def _toml(data: dict) -> str:

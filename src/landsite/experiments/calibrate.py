@@ -433,12 +433,51 @@ def run_calibration(cfg, sensor: str, seeds, out, *, region_m: float = 240.0, co
             weights = read_sidecar(cfg.segmentation.weights or SHIPPED_WEIGHTS)["sha256"]
         cal = fit_calibration(ViewTable.concat(views), SiteTable.concat(sites), cfg, sensor=sensor,
                               grid_shape=grid.shape, weights_sha256=weights)
-        return write_calibration(cal, ViewTable.concat(views), out, command)
+        return write_calibration(cal, ViewTable.concat(views), out, command, configured=cfg)
 
 
-def write_calibration(cal: Calibration, views: ViewTable, out, command: str) -> dict[str, object]:
+#: Largest difference between a measured trial rate and the configured sensor model's that the
+#: calibration report passes (per group and level, and pooled over the site labels).
+RATE_TOLERANCE = 0.06
+
+
+def against_configuration(views: ViewTable, cfg) -> dict:
+    """The trial rates measured in ``views`` (:func:`~landsite.experiments.calibration.trial_rates`,
+    per calibration group and pooled over :data:`SITE_LABELS`) beside the hit and false-alarm rates
+    the configuration ``cfg`` flies with (:func:`config_fit`; pooled: weighted by the measured trials),
+    level by level: {group: {hit, hit_configured, false_alarm, false_alarm_configured, safe, unsafe}}.
+
+    On cities the calibration was not fitted on, this is the check that the configured sensor model
+    predicts the sensor: a configured rate more than :data:`RATE_TOLERANCE` from the measured one is
+    marked in the report.
+    """
+    from landsite.experiments.calibration import trial_rates
+
+    fit = config_fit(cfg)
+    if tuple(fit.altitudes) != tuple(views.altitudes):
+        raise InputError(f"the views' levels {list(views.altitudes)} m are not the configuration's "
+                         f"{list(fit.altitudes)} m")
+    groups = {**GROUPS, "pooled": SITE_LABELS}
+    r = trial_rates(views, groups)
+    by_label = trial_rates(views, {lab: (lab,) for lab in SITE_LABELS})
+    row = {lab: n for n, lab in enumerate(by_label.groups)}
+    out = {}
+    for g, (name, labels) in enumerate(groups.items()):
+        rows = {"hit": r.hit[g], "false_alarm": r.false_alarm[g], "safe": r.safe[g], "unsafe": r.unsafe[g]}
+        for key, n in (("hit", "safe"), ("false_alarm", "unsafe")):  # the model's rate of these trials
+            w = np.array([getattr(by_label, n)[row[lab]] for lab in labels], dtype=np.float64)
+            model = np.array([getattr(fit, key)[fit.group_of(lab)] for lab in labels])  # (labels, L)
+            rows[f"{key}_configured"] = (model * w).sum(0) / np.maximum(w.sum(0), 1.0)
+        out[name] = {k: np.asarray(v).tolist() for k, v in rows.items()}
+    return out
+
+
+def write_calibration(cal: Calibration, views: ViewTable, out, command: str,
+                      configured=None) -> dict[str, object]:
     """Write the fragment, its provenance, the report and its figures into ``out`` (created if need be)
-    as one set: a failure leaves an earlier set there intact."""
+    as one set: a failure leaves an earlier set there intact. With ``configured`` (the configuration
+    the cities were flown with) the provenance and the report also hold the measured trial rates
+    against that configuration's sensor model (:func:`against_configuration`)."""
     import json
     from pathlib import Path
 
@@ -456,6 +495,9 @@ def write_calibration(cal: Calibration, views: ViewTable, out, command: str) -> 
     site = np.isin(cells["label"], [BY_NAME[n].id for n in SITE_LABELS])
     h = _histories(cells, site, views.altitudes)
     prov = cal.provenance(command)
+    if configured is not None:
+        prov["against_configuration"] = {"tolerance": RATE_TOLERANCE,
+                                         "groups": against_configuration(views, configured)}
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     with staged_set(out, CALIBRATION_FILES) as tmp:

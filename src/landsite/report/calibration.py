@@ -117,6 +117,27 @@ def report_markdown(provenance: dict, fragment_name: str) -> str:
     for b, k in zip(s["bins"], s["knots"][-len(s["bins"]):], strict=True):
         lines.append(f"| [{b['lo']:g}, {b['hi']:g}) | {b['mean_u']:.3f} | {b['sites']:.0f} | "
                      f"{b['safe'] / b['sites']:.4f} [{b['lower']:.4f}, {b['upper']:.4f}] | {k[1]:.4f} |")
+    against = p.get("against_configuration")
+    if against:
+        tol = against["tolerance"]
+        lines += ["", "## Measured trial rates against the configured sensor model", "",
+                  f"The share of trials that succeeded on these cities, beside the rates the configuration "
+                  f"they were flown with predicts (pooled: weighted by the trials of each label); a "
+                  f"difference over {tol:g} is marked **.", "",
+                  "| group | altitude (m) | hit measured | hit configured | diff | false alarm measured "
+                  "| false alarm configured | diff | trials safe / unsafe |", "|---" * 9 + "|"]
+
+        def cell(v, ref) -> str:
+            if v is None or v != v:
+                return "- | - "
+            d = v - ref
+            return f"{v:.3f} | {ref:.3f} | " + (f"**{d:+.3f}**" if abs(d) > tol else f"{d:+.3f}")
+
+        for name, g in against["groups"].items():
+            for n, a in enumerate(p["altitudes_m"]):
+                lines.append(f"| {name} | {a:g} | {cell(g['hit'][n], g['hit_configured'][n])} | "
+                             f"{cell(g['false_alarm'][n], g['false_alarm_configured'][n])} | "
+                             f"{g['safe'][n]} / {g['unsafe'][n]} |")
     rec = p.get("recovery") or {}
     if rec:
         covered = sum(r["covered"] for rows in rec.values() for r in rows)

@@ -17,8 +17,8 @@ are a few pixels wide from altitude, under one 1/8 cell. Its last layer starts a
 head grafted onto trained weights starts with their exact output.
 
 With ``BiSeNetSpec.height`` (not in the paper) the network reads a fourth input channel: each pixel's
-height above the ground in metres (:func:`landsite.sensing.camera.height_above_ground`, from the
-RGB-D frame's depth and pose). Roofs and plazas, trees and lawns, parked cars and the road under them
+height above the ground in metres (``Frame.height``: from the RGB-D frame's depth and pose, above
+the ground that depth shows, :mod:`landsite.sensing.ground`). Roofs and plazas, trees and lawns, parked cars and the road under them
 look alike from 100 m; their heights do not. The first convolution of each path takes the extra
 channel; grafted onto RGB-only weights its kernels start at zero (the RGB output, exactly).
 
