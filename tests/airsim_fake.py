@@ -1,11 +1,29 @@
 """A local AirSim for the tests: a real msgpack-RPC socket server that answers the AirSim methods the
-adapter uses, over a hand-built landsite world.
+adapter uses, over a hand-built landsite world, as Cosys-AirSim or as Microsoft AirSim 1.8 does.
 
 The server speaks the wire protocol itself (plain ``socket`` + ``msgpack``: requests
 ``[0, id, method, params]``, responses ``[1, id, error, result]``), so the real ``cosysairsim`` client
-talks to it over TCP; its answers are built from the installed ``cosysairsim`` types
-(``MultirotorState``, ``ImageResponse``, ``Pose`` ...). The world behind it flies with landsite's
-flight model (exact navigation) and renders with landsite's renderer at the true pose.
+talks to it over TCP. It is as strict as the C++ servers (rpclib over msgpack-c), per flavour
+(:data:`SIGNATURES`, read from both servers' ``RpcLibServerBase`` / ``MultirotorRpcLibServer``):
+
+* rpclib refuses a call with another number of arguments than the function binds ("Function 'X'
+  was called with an invalid number of arguments. Expected: N, got: M"), and one it does not know;
+  Microsoft AirSim 1.8 binds a third argument, ``external`` (bool), to ``simGetImages`` and
+  ``simGetCameraInfo``; Cosys-AirSim binds two;
+* msgpack-c converts each argument to its C++ type or throws ``std::bad_cast``: a ``bool`` takes only
+  a msgpack boolean, an ``int`` (and an enum) only an integer, a ``float`` an integer or a float, a
+  ``std::string`` a str or bin; a struct (MSGPACK_DEFINE_MAP) a map with str keys, its known fields
+  converted and the others ignored;
+* each image of a ``simGetImages`` answer is stamped after its own readback
+  (:attr:`FakeAirSim.readback_ns` apart); the bytes of an uncompressed image are R, G, B on
+  Cosys-AirSim and B, G, R on Microsoft AirSim; a segmentation id's colour is Cosys-AirSim's
+  instance colour map (the one its client ships) or Microsoft AirSim's 256-entry palette;
+  ``getServerVersion`` answers 4 (Cosys-AirSim) or 1 (Microsoft); the answers' structs carry exactly
+  the fields each server's adaptors define (Cosys-AirSim's add ``annotation_name``).
+
+Answers are built from the installed ``cosysairsim`` types (``MultirotorState``, ``Pose`` ...) where
+both servers agree. The world behind it flies with landsite's flight model (exact navigation) and
+renders with landsite's renderer at the true pose.
 
 AirSim's conventions are written out here independently of ``landsite.sim.ned``, so that a wrong
 sign or axis there cannot cancel out: NED (north, east, down) from the NED origin, the vehicle's FRD
@@ -20,6 +38,7 @@ import socket
 import socketserver
 import threading
 import time
+from pathlib import Path
 
 import cosysairsim as airsim
 import msgpack
@@ -28,7 +47,7 @@ import numpy as np
 from landsite.config import replace
 from landsite.grid import Grid
 from landsite.labels import label_id
-from landsite.sensing.camera import Intrinsics, Mount, camera_to_world
+from landsite.sensing.camera import BodyPose, Intrinsics, Mount, camera_to_world
 from landsite.world.city import City
 from landsite.world.flight import FlightModel
 from landsite.world.render import Renderer
@@ -40,6 +59,56 @@ ORIGIN = (20.0, 40.0, 0.0)
 NO_HIT = 65504.0
 #: AirSim's clock at reset (ns), so that the adapter must subtract it.
 CLOCK0_NS = 7_000_000_000
+#: Microsoft AirSim 1.8's segmentation palette as landsite ships it (R G B per object id).
+MICROSOFT_PALETTE = Path(__file__).resolve().parents[1] / "src" / "landsite" / "data" / \
+    "airsim_microsoft_palette.txt"
+
+# msgpack-c's conversions of the C++ argument types (see the module docstring)
+B, I, F, S = "bool", "int", "float", "str"
+_REQUEST = {"camera_name": S, "image_type": I, "pixels_as_float": B, "compress": B}
+_YAW_MODE = ("map", {"is_rate": B, "yaw_or_rate": F})
+_COMMON = {"ping": (), "getServerVersion": (), "reset": (), "enableApiControl": (B, S), "armDisarm": (B, S),
+           "simSetSegmentationObjectID": (S, I, B), "simGetCollisionInfo": (S,), "simGetVehiclePose": (S,),
+           "takeoff": (F, S), "land": (F, S), "hover": (S,), "getMultirotorState": (S,),
+           "moveToPosition": (F, F, F, F, F, I, _YAW_MODE, F, F, S)}
+#: The argument types of every method each server binds (those the adapter may call).
+SIGNATURES = {
+    "cosys": {**_COMMON, "simGetCameraInfo": (S, S),
+              "simGetImages": (("array", ("map", {**_REQUEST, "annotation_name": S})), S)},
+    "microsoft": {**_COMMON, "simGetCameraInfo": (S, S, B),
+                  "simGetImages": (("array", ("map", _REQUEST)), S, B)},
+}
+#: ``getServerVersion`` of each server.
+VERSIONS = {"cosys": 4, "microsoft": 1}
+#: The fields of an ImageResponse each server sends.
+_RESPONSE_FIELDS = ("image_data_uint8", "image_data_float", "camera_position", "camera_name",
+                    "camera_orientation", "time_stamp", "message", "pixels_as_float", "compress", "width",
+                    "height", "image_type")
+RESPONSE_FIELDS = {"cosys": (*_RESPONSE_FIELDS, "annotation_name"), "microsoft": _RESPONSE_FIELDS}
+
+
+def converts(value, spec) -> bool:
+    """Whether msgpack-c converts the unpacked ``value`` to the C++ type ``spec`` (see SIGNATURES)."""
+    if spec == B:
+        return isinstance(value, bool)
+    if spec == I:
+        return isinstance(value, int) and not isinstance(value, bool)
+    if spec == F:
+        return isinstance(value, int | float) and not isinstance(value, bool)
+    if spec == S:
+        return isinstance(value, str | bytes)
+    kind, inner = spec
+    if kind == "array":
+        return isinstance(value, list) and all(converts(v, inner) for v in value)
+    return isinstance(value, dict) and all(isinstance(k, str) for k in value) and all(
+        converts(value[k], t) for k, t in inner.items() if k in value)
+
+
+def palette(flavour: str) -> np.ndarray:
+    """(256, 3) uint8 R, G, B of segmentation object ids 0..255 on ``flavour``'s server."""
+    if flavour == "cosys":
+        return airsim.MultirotorClient.simGetSegmentationColorMap()[:256].astype(np.uint8)
+    return np.loadtxt(MICROSOFT_PALETTE, dtype=np.uint8, comments="#")
 
 
 def plaza_world() -> City:
@@ -79,26 +148,36 @@ def vector(p) -> airsim.Vector3r:
 
 
 class FakeAirSim:
-    """The AirSim API methods the adapter calls, over ``city`` (one multirotor, one camera).
+    """The AirSim API methods the adapter calls, over ``city`` (one multirotor, one camera), as the
+    ``flavour`` server ("cosys" or "microsoft") answers them.
 
     ``width`` x ``height`` px and ``fov_deg`` play settings.json's CaptureSettings; ``calls`` counts
-    the methods called. Faults for the tests: ``die_after_images`` (the server stops answering after
-    that many simGetImages), ``slow`` (method -> seconds to wait before answering), ``short_scene``
-    (a Scene image with bytes missing), ``skew_depth`` (the depth image 1 ms later than the scene).
+    the methods called; ``readback_ns`` is the time between the readbacks (and so the timestamps) of
+    the images of one ``simGetImages``. Faults for the tests: ``die_after_images`` (the server stops
+    answering after that many simGetImages), ``slow`` (method -> seconds to wait before answering),
+    ``short_scene`` (a Scene image with bytes missing), ``torn`` (the drone moves 0.2 m between the
+    scene's readback and the next image's), ``refuse`` (commands answered false: not completed).
     """
 
-    def __init__(self, city: City, cfg, *, width: int = 640, height: int = 480, fov_deg: float = 90.0,
-                 camera: str = "bottom_center") -> None:
-        self.city, self.camera = city, camera
+    def __init__(self, city: City, cfg, *, flavour: str = "cosys", width: int = 640, height: int = 480,
+                 fov_deg: float = 90.0, camera: str = "bottom_center") -> None:
+        self.city, self.camera, self.flavour = city, camera, flavour
+        self.signatures = SIGNATURES[flavour]
+        self.colours = palette(flavour)
+        self.readback_ns = 1_000_000
+        self.refuse: set[str] = set()
         self.cfg = replace(cfg, flight={"navigation_noise": False})
         self.k = Intrinsics.from_hfov(width, height, math.radians(fov_deg))
         self.fov_deg = fov_deg
         self.renderer = Renderer(city, self.cfg.render)
+        # the renderer's first frame compiles it: before the server answers (AirSim renders at once)
+        self.renderer.render_with_coverage(camera_to_world(BodyPose(50.0, 50.0, 50.0, 0.0), Mount()),
+                                           Intrinsics.from_hfov(8, 6, 1.0), np.random.default_rng(0))
         self.calls: dict[str, int] = {}
         self.segmentation_ids: dict[str, int] = {}
         self.die_after_images: int | None = None
         self.slow: dict[str, float] = {}
-        self.short_scene = self.skew_depth = False
+        self.short_scene = self.torn = False
         self.lock = threading.Lock()
         self.reset()
 
@@ -121,6 +200,9 @@ class FakeAirSim:
     def ping(self):
         return True
 
+    def getServerVersion(self):
+        return VERSIONS[self.flavour]
+
     def reset(self):
         self.flight = None
         self.collision = None
@@ -131,14 +213,14 @@ class FakeAirSim:
         self.api = bool(enabled)
 
     def armDisarm(self, arm, vehicle):
-        self.armed = bool(arm)
-        return True
+        self.armed = bool(arm) and "armDisarm" not in self.refuse
+        return self.armed
 
     def simSetSegmentationObjectID(self, mesh, object_id, is_regex):
         self.segmentation_ids[mesh] = int(object_id)
         return mesh != "NoSuchMesh.*"
 
-    def simGetCameraInfo(self, camera, vehicle):
+    def simGetCameraInfo(self, camera, vehicle, external=False):
         info = airsim.CameraInfo()
         info.pose, info.fov = airsim.Pose(vector([0, 0, 0]), quaternion(0, -math.pi / 2, 0)), self.fov_deg
         info.proj_mat = airsim.ProjectionMatrix()
@@ -156,6 +238,8 @@ class FakeAirSim:
     def moveToPosition(self, x, y, z, velocity, timeout, drivetrain, yaw_mode, lookahead, adaptive, vehicle):
         target = [ORIGIN[0] + y, ORIGIN[1] + x, ORIGIN[2] - z]
         yaw = None if yaw_mode["is_rate"] else math.pi / 2 - math.radians(yaw_mode["yaw_or_rate"])
+        if "moveToPosition" in self.refuse:
+            return False  # AirSim gave up at the command's timeout
         leg = self.flight.fly_to(target, yaw)
         if leg.collision:
             self.collision = (leg.collision_at.copy(), self.clock_ns())
@@ -194,36 +278,34 @@ class FakeAirSim:
     def simGetVehiclePose(self, vehicle):
         return airsim.Pose(vector(self.position(True)), quaternion(self.psi(), 0.0, 0.0))
 
-    def simGetImages(self, requests, vehicle):
+    def simGetImages(self, requests, vehicle, external=False):
         t_true = camera_to_world(self.flight.true_pose(), Mount())
         rgb, depth, cov = self.renderer.render_with_coverage(t_true, self.k, self.rng)
         x, y, z = self.flight.true_position
+        order = slice(None) if self.flavour == "cosys" else slice(None, None, -1)  # R, G, B or B, G, R
         out = []
-        for req in requests:
-            r = airsim.ImageResponse()
+        for n, req in enumerate(requests):
             if req["camera_name"] != self.camera:
                 raise RuntimeError(f"no camera {req['camera_name']!r}")
             kind = req["image_type"]
+            r = {"image_data_uint8": b"", "image_data_float": [], "camera_name": req["camera_name"],
+                 "message": "", "pixels_as_float": bool(req["pixels_as_float"]), "compress": False,
+                 "width": self.k.width, "height": self.k.height, "image_type": kind, "annotation_name": ""}
             if kind == airsim.ImageType.DepthPlanar:
-                r.image_data_uint8 = b""
-                r.image_data_float = np.nan_to_num(depth, nan=NO_HIT).ravel().tolist()
+                r["image_data_float"] = np.nan_to_num(depth, nan=NO_HIT).ravel().tolist()
             elif kind == airsim.ImageType.Scene:
-                r.image_data_uint8, r.image_data_float = rgb[..., ::-1].tobytes(), []
+                r["image_data_uint8"] = rgb[..., order].tobytes()
                 if self.short_scene:
-                    r.image_data_uint8 = r.image_data_uint8[:-3]
+                    r["image_data_uint8"] = r["image_data_uint8"][:-3]
             elif kind == airsim.ImageType.Segmentation:  # the meshes' ids are their label ids
-                colours = airsim.MultirotorClient.simGetSegmentationColorMap().astype(np.uint8)
-                r.image_data_uint8, r.image_data_float = colours[cov.argmax(axis=0)][..., ::-1].tobytes(), []
+                r["image_data_uint8"] = self.colours[cov.argmax(axis=0)][..., order].tobytes()
             else:
                 raise RuntimeError(f"image type {kind} is not served")
-            r.camera_position = vector(ned([x, y, z]))
-            r.camera_orientation = quaternion(self.psi(), -math.pi / 2, 0.0)
-            r.time_stamp, r.message, r.pixels_as_float = self.clock_ns(), "", bool(req["pixels_as_float"])
-            if self.skew_depth and kind == airsim.ImageType.DepthPlanar:
-                r.time_stamp += 1_000_000
-            r.compress, r.width, r.height, r.image_type = False, self.k.width, self.k.height, kind
-            r.annotation_name = ""
-            out.append(r)
+            moved = 0.2 if self.torn and n > 0 else 0.0
+            r["camera_position"] = vector(ned([x + moved, y, z])).to_msgpack()
+            r["camera_orientation"] = quaternion(self.psi(), -math.pi / 2, 0.0).to_msgpack()
+            r["time_stamp"] = self.clock_ns() + n * self.readback_ns  # stamped after its own readback
+            out.append({k: r[k] for k in RESPONSE_FIELDS[self.flavour]})
         return out
 
 
@@ -252,14 +334,26 @@ class _Handler(socketserver.BaseRequestHandler):
                 time.sleep(api.slow.get(method, 0.0))
                 with api.lock:
                     api.calls[method] = api.calls.get(method, 0) + 1
-                    try:
-                        fn = getattr(api, method, None)
-                        if fn is None:
-                            raise RuntimeError(f"rpc method {method!r} not found")
-                        reply = [1, msgid, None, fn(*params)]
-                    except Exception as exc:  # an AirSim error goes back to the client
-                        reply = [1, msgid, f"{type(exc).__name__}: {exc}", None]
+                    reply = [1, msgid, *dispatch(api, method, params)]
                 self.request.sendall(_pack(reply))
+
+
+def dispatch(api: FakeAirSim, method: str, params: list) -> tuple:
+    """(error, result) of one call, as rpclib's dispatcher answers it (see the module docstring)."""
+    types = api.signatures.get(method)
+    if types is None:
+        return f"rpclib: server could not find function '{method}' with argument count {len(params)}.", None
+    if len(params) != len(types):
+        return (f"rpclib: client error C0002: Function '{method}' was called with an invalid number of "
+                f"arguments. Expected: {len(types)}, got: {len(params)}"), None
+    failed = "std::bad_cast" if not all(converts(v, t) for v, t in zip(params, types, strict=True)) else None
+    try:
+        if failed is None:
+            return None, getattr(api, method)(*params)
+    except Exception as exc:  # an AirSim error goes back to the client
+        failed = str(exc)
+    return (f"rpclib: function '{method}' (called with {len(params)} arg(s)) threw an exception. The "
+            f"exception contained this information: {failed}."), None
 
 
 class Server(socketserver.ThreadingTCPServer):

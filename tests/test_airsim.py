@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
+from airsim_fake import MICROSOFT_PALETTE as FAKE_MICROSOFT_PALETTE
 from airsim_fake import ORIGIN, FakeAirSim, Server, free_port, plaza_world
 from landsite.belief import BeliefGrid
 from landsite.cli import main
@@ -61,6 +62,14 @@ def world(tmp_path_factory):
                   "prior_heights": str(d / "heights.npy"), "origin_x": ORIGIN[0], "origin_y": ORIGIN[1]}
         yield {"dir": d, "city": city, "api": api, "server": server, "airsim": airsim,
                "seg": str(d / "segmentation.toml")}
+
+
+@pytest.fixture(scope="module")
+def microsoft(world):
+    """A Microsoft AirSim 1.8 over the same world (BGR images, its palette, the `external` argument)."""
+    api = FakeAirSim(world["city"], load_config(overrides=BASE), flavour="microsoft")
+    with Server(api) as server:
+        yield {**world, "api": api, "server": server, "airsim": {**world["airsim"], "port": server.port}}
 
 
 def _cfg(world, **airsim):
@@ -131,10 +140,13 @@ def test_check_simulator_catches_truth_that_comes_and_goes():
         check_simulator(Patchy(load_config(overrides=BASE), 0, city=plaza_world()))
 
 
-def test_frames_follow_landsite_conventions(world):
-    # GIVEN the drone flown to the north-east corner (over the 40 m tower), heading east
+@pytest.mark.parametrize("flavour", ["cosys", "microsoft"])
+def test_frames_follow_landsite_conventions(world, microsoft, flavour):
+    # GIVEN the drone flown to the north-east corner (over the 40 m tower), heading east, in either server
+    world = world if flavour == "cosys" else microsoft
     api, city = world["api"], world["city"]
     sim = AirSimSimulator(_cfg(world, segmentation=world["seg"]), 0)
+    assert sim.flavour.name == flavour  # told apart by getServerVersion
     sim.fly_to([70.0, 75.0, 100.0], 0.0)
     frame = sim.capture()
     # THEN the frame's transform is landsite's nadir camera at the true pose, the image is AirSim's
@@ -146,6 +158,9 @@ def test_frames_follow_landsite_conventions(world):
     assert np.array_equal(np.isnan(frame.depth), np.isnan(depth)) and np.isnan(frame.depth).any()
     assert np.allclose(frame.depth, depth, equal_nan=True)
     assert np.abs(frame.rgb.astype(int) - rgb.astype(int)).max() <= 12  # sensor noise only
+    # red and blue where they belong: the other byte order is far off on the coloured roofs
+    swapped = np.abs(frame.rgb[..., ::-1].astype(int) - rgb.astype(int))
+    assert swapped.max() >= 20 and swapped.mean() > 3 * np.abs(frame.rgb.astype(int) - rgb.astype(int)).mean()
     (u, v), _ = project(np.array([70.0, 75.0, 40.0]), frame.t_world_camera, frame.intrinsics)
     assert frame.depth[round(v), round(u)] == pytest.approx(60.0, abs=0.01)  # the tower's roof
     # a pixel of the plaza (south-west) back-projects onto the plaza
@@ -162,6 +177,54 @@ def test_frames_follow_landsite_conventions(world):
     other = EmbeddedSimulator(load_config(overrides=BASE), 0, city=plaza_world()).capture()
     with pytest.raises(SimulatorError, match="not captured by this simulator"):
         sim.truth(other)
+
+
+def test_the_fake_servers_are_as_strict_as_cosys_and_microsofts(world, microsoft):
+    import cosysairsim
+    from msgpackrpc.error import RPCError
+
+    cosys_client = cosysairsim.MultirotorClient(port=world["server"].port, timeout_value=10)
+    ms_client = cosysairsim.MultirotorClient(port=microsoft["server"].port, timeout_value=10)
+    assert cosys_client.getServerVersion() == 4 and ms_client.getServerVersion() == 1
+    # rpclib counts the arguments: Cosys's client calls simGetImages with two, Microsoft binds three
+    request = [cosysairsim.ImageRequest("bottom_center", cosysairsim.ImageType.Scene, False, False)]
+    with pytest.raises(RPCError, match=r"'simGetImages' was called with an invalid number of arguments. "
+                                       r"Expected: 3, got: 2"):
+        ms_client.simGetImages(request)
+    with pytest.raises(RPCError, match="Expected: 2, got: 3"):
+        cosys_client.client.call("simGetCameraInfo", "bottom_center", "", False)
+    # msgpack-c converts each argument to its C++ type: an integer is no bool, a float no int
+    for client in (cosys_client, ms_client):
+        with pytest.raises(RPCError, match=r"'armDisarm' \(called with 2 arg\(s\)\) threw .*std::bad_cast"):
+            client.client.call("armDisarm", 1, "")
+        with pytest.raises(RPCError, match="std::bad_cast"):
+            client.client.call("simSetSegmentationObjectID", "Road.*", 2.0, True)
+        with pytest.raises(RPCError, match="could not find function 'simGetSomething' with argument count 0"):
+            client.client.call("simGetSomething")
+    # each image is stamped after its own readback; the bytes are R, G, B on Cosys, B, G, R on Microsoft
+    two = request * 2
+    a = cosys_client.simGetImages(two)
+    b = [cosysairsim.ImageResponse.from_msgpack(r)
+         for r in ms_client.client.call("simGetImages", two, "", False)]
+    assert a[1].time_stamp - a[0].time_stamp == b[1].time_stamp - b[0].time_stamp == 1_000_000
+    assert "annotation_name" not in vars(b[0]) and "annotation_name" in vars(a[0])
+    ca = np.frombuffer(a[0].image_data_uint8, np.uint8).reshape(480, 640, 3).astype(int)
+    cb = np.frombuffer(b[0].image_data_uint8, np.uint8).reshape(480, 640, 3)[..., ::-1].astype(int)
+    assert np.abs(ca - cb).max() <= 24  # the same scene (sensor noise aside), channels reversed
+    # the palettes: Cosys's instance colour map, Microsoft's seg_rgbs (id 0 black, 1 and 2 from its docs)
+    ms = np.loadtxt(FAKE_MICROSOFT_PALETTE, dtype=np.uint8, comments="#")
+    assert ms.shape == (256, 3) and len({tuple(c) for c in ms.tolist()}) == 256
+    assert ms[:3].tolist() == [[0, 0, 0], [153, 108, 6], [112, 105, 191]] and ms[255].tolist() == [255] * 3
+
+
+def test_the_server_flavour_is_configured_or_found(world, microsoft):
+    assert AirSimSimulator(_cfg(microsoft, server="microsoft"), 0).flavour.rgb is False
+    assert AirSimSimulator(_cfg(world, server="cosys"), 0).flavour.external is False
+    with pytest.raises(ConfigError, match=r"airsim.server is 'microsoft' but AirSim at .* reports server "
+                                          r"version 4, Cosys-AirSim's: set airsim.server = 'cosys'"):
+        AirSimSimulator(_cfg(world, server="microsoft"), 0)
+    with pytest.raises(ConfigError, match="airsim.server"):
+        load_config(overrides={"airsim": {"server": "unreal"}})
 
 
 def test_a_collision_is_reported_and_ends_the_flight(world):
@@ -197,18 +260,35 @@ def test_airsim_errors_name_what_to_fix(world, tmp_path):
         AirSimSimulator(_cfg(world, segmentation=str(tmp_path / "none.toml")), 0)
 
 
-def test_a_timeout_a_malformed_image_and_a_torn_capture_are_reported_never_used(world):
+def test_a_timeout_a_malformed_image_a_torn_capture_and_a_failed_command_are_reported_never_used(world):
     api = FakeAirSim(world["city"], load_config(overrides=BASE))
     with Server(api) as server:
-        sim = AirSimSimulator(_cfg(world, port=server.port, timeout_s=1.0), 0)
+        sim = AirSimSimulator(_cfg(world, port=server.port, rpc_timeout_s=1.0, timeout_s=30.0), 0)
         api.short_scene = True
         with pytest.raises(SimulatorError, match=r"921597 bytes, expected 640 x 480 x 3"):
             sim.capture()
-        api.short_scene, api.skew_depth = False, True
-        with pytest.raises(SimulatorError, match="differ in time .* not one capture"):
+        # the images of one capture stamped within one physics step are one capture; a pose that
+        # changed between them, or stamps further apart, are not
+        api.short_scene, api.torn = False, True
+        with pytest.raises(SimulatorError, match="differ in camera pose .* not one capture"):
             sim.capture()
-        api.skew_depth = False
-        assert sim.capture().frame_id == 0  # nothing of the refused captures was used
+        api.torn, api.readback_ns = False, 3_500_000  # two images (no segmentation here)
+        with pytest.raises(SimulatorError, match=r"3.500 ms apart .* airsim.capture_skew_s = 3 ms"):
+            sim.capture()
+        api.readback_ns = 2_500_000
+        frame = sim.capture()
+        assert frame.frame_id == 0  # nothing of the refused captures was used
+        assert frame.timestamp == pytest.approx(sim.time) and sim.time >= 0.0025  # the last image's stamp
+        # a command AirSim answers false (not completed in time) stops the flight with an error
+        api.refuse.add("moveToPosition")
+        with pytest.raises(SimulatorError, match=r"moveToPosition\(.*\) did not complete .*answered false"):
+            sim.fly_to([22.0, 42.0, 60.0])
+        api.refuse = {"armDisarm"}
+        with pytest.raises(SimulatorError, match="refused to arm"):
+            sim.reset(0)
+        api.refuse.clear()
+        sim.reset(0)
+        # no answer within the RPC timeout (1 s here; a leg may take timeout_s, 30 s)
         api.slow["simGetImages"] = 3.5
         with pytest.raises(ConnectionLostError, match="did not answer simGetImages .*TimeoutError"):
             sim.capture()
@@ -335,6 +415,18 @@ def test_cli_fly_in_airsim_lands_records_and_hands_off(flight):
     frames = [e for e in r.events if "frame" in e]
     assert len(frames) == m["flight"]["frames"] and r.sensor == "oracle" and r.seed == 0
     assert [e["close"] for e in r.events if "close" in e] == [c["level"] for c in m["level_closes"]]
+
+
+def test_a_mission_flies_in_microsoft_airsim_as_in_cosys(microsoft, flight, tmp_path):
+    # GIVEN Microsoft AirSim 1.8 (BGR bytes, its palette, `external`) over the same world
+    conf = _airsim_toml(tmp_path / "c.toml", microsoft, segmentation=microsoft["seg"])
+    # WHEN the same mission flies there, the oracle reading the truth from its segmentation
+    assert main(["fly", "--sim", "airsim", "--config", str(conf), "--sensor", "oracle",
+                 "--out", str(tmp_path / "out")]) == 0
+    # THEN it lands where it landed in Cosys-AirSim, frame for frame
+    m, ref = json.loads((tmp_path / "out" / "mission.json").read_text()), flight["mission"]
+    assert m["outcome"] == "landed" and m["site"] == ref["site"] and m["frames"] == ref["frames"]
+    assert microsoft["api"].calls["simGetImages"] >= len(m["frames"])
 
 
 def test_airsim_going_away_stops_the_mission_and_resume_continues_it(world, flight, tmp_path, capsys):

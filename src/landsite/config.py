@@ -742,8 +742,20 @@ class AirSimConfig(Section):
 
     host: str = param("127.0.0.1", "", "address of the AirSim RPC server")
     port: int = param(41451, "", "TCP port of the AirSim RPC server", ge=1, le=65535)
-    timeout_s: float = param(120.0, "s", "longest wait for one AirSim call (a flight leg included)",
+    server: Literal["auto", "cosys", "microsoft"] = param(
+        "auto", "", "the AirSim server: cosys (Cosys-AirSim: RGB images, its instance colour map), "
+        "microsoft (Microsoft AirSim 1.8: BGR images, its seg_rgbs palette, the `external` argument) "
+        "or auto (told apart by getServerVersion: 1 is Microsoft's, 2 and above Cosys-AirSim's)")
+    timeout_s: float = param(120.0, "s", "longest a flight command (takeoff, one leg, land) may take: "
+                             "AirSim gets it as the command's timeout and answers false after it",
                              gt=0, le=86400)
+    rpc_timeout_s: float = param(10.0, "s", "longest wait for AirSim's answer to a call (beyond a "
+                                 "flight command's timeout_s): past it AirSim has gone away",
+                                 gt=0, le=86400)
+    capture_skew_s: float = param(0.003, "s", "largest time between the images of one capture (AirSim "
+                                  "stamps each image after its own readback): one step of AirSim's "
+                                  "3 ms physics loop; their camera poses must still be identical",
+                                  ge=0, le=1)
     vehicle: str = param("", "", "name of the multirotor in settings.json (empty: the only one)")
     camera: str = param("bottom_center", "", "name of the downward camera in settings.json")
     prior_labels: str | None = param(None, "", "the operator's label raster of the area (GeoTIFF, or "

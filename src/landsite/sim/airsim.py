@@ -15,17 +15,26 @@ the embedded city does.
   AirSim's own clock and state estimate, the path length is the straight leg flown, the energy the
   flight section's power model over that leg (AirSim reports none), and a collision is AirSim's
   collision report.
-* ``capture`` hovers (``hoverAsync``), then asks for one uncompressed Scene image (BGR bytes) and one
-  float DepthPlanar image of ``airsim.camera`` in one call, which must share one timestamp and pose;
-  depths at or beyond ``airsim.max_depth`` are no hit (NaN). The Frame's transform is the camera pose
-  AirSim reports with the images; its body pose is the state estimate.
+* ``capture`` hovers (``hoverAsync``), then asks for one uncompressed Scene image and one float
+  DepthPlanar image of ``airsim.camera`` in one call. AirSim stamps each image after its own
+  readback, so their timestamps may differ by up to ``airsim.capture_skew_s`` (one physics step), but
+  their camera poses must be identical; depths at or beyond ``airsim.max_depth`` are no hit (NaN).
+  The Frame's transform is the camera pose AirSim reports with the images; its body pose is the
+  state estimate.
+* Two servers speak this API, and differ where it matters (:class:`ServerFlavour`): Cosys-AirSim
+  writes an uncompressed image's bytes as R, G, B and colours segmentation ids with its instance
+  colour map; Microsoft AirSim 1.8 writes B, G, R, colours them with its own 256-entry palette, and
+  binds a third argument, ``external``, to ``simGetImages`` and ``simGetCameraInfo``. ``airsim.server``
+  names the server, or (``auto``) ``getServerVersion`` tells them apart.
 * Truth exists only with ``airsim.segmentation``: a ``[labels]`` table of mesh names (``reset`` then
   sets the meshes' segmentation ids to label ids) or an ``[ids]`` table of the world's own ids; each
   capture then also asks for the Segmentation image, whose colours ``truth(frame)`` turns back into
   labels. Without it ``truth`` returns None.
-* No answer within ``airsim.timeout_s``, or a lost connection, raises
-  :class:`~landsite.errors.ConnectionLostError` (the mission stops with its state saved); AirSim
-  refusing a call raises :class:`~landsite.errors.SimulatorError`.
+* A flight command (takeoff, a leg, hover, land) may take ``airsim.timeout_s``: AirSim gets it as the
+  command's timeout and answers false when the command did not complete, which is a
+  :class:`~landsite.errors.SimulatorError`, as is AirSim refusing a call. No answer within
+  ``airsim.rpc_timeout_s`` (beyond a command's own timeout), or a lost connection, raises
+  :class:`~landsite.errors.ConnectionLostError` (the mission stops with its state saved).
   ``touchdown_truth`` and ``cells_truth`` always return None: AirSim cannot judge a footprint.
 
 The image size and field of view are landsite's ``camera`` section; AirSim's settings.json must
@@ -65,6 +74,46 @@ msgpackrpc = require("msgpackrpc", "airsim")
 SCENE, DEPTH_PLANAR, SEGMENTATION = (airsim.ImageType.Scene, airsim.ImageType.DepthPlanar,
                                      airsim.ImageType.Segmentation)
 _NS = 1e-9  # AirSim timestamps are nanoseconds
+#: Microsoft AirSim 1.8's segmentation palette (R G B of object ids 0..255), shipped with landsite.
+MICROSOFT_PALETTE = Path(__file__).resolve().parents[1] / "data" / "airsim_microsoft_palette.txt"
+
+
+@dataclass(frozen=True)
+class ServerFlavour:
+    """What differs between the AirSim servers landsite talks to.
+
+    Attributes
+    ----------
+    name : str, ``airsim.server``'s value ("cosys", "microsoft")
+    title : str, the server's name in messages
+    rgb : bool, an uncompressed 8-bit image's bytes are R, G, B (else B, G, R)
+    external : bool, ``simGetImages`` and ``simGetCameraInfo`` take a third argument, ``external``
+        (False: the vehicle's own camera)
+    """
+
+    name: str
+    title: str
+    rgb: bool
+    external: bool
+
+    def palette(self) -> np.ndarray:
+        """(256, 3) uint8: the R, G, B colour of each segmentation object id 0..255."""
+        if self.name == "cosys":  # Cosys-AirSim's instance colour map, shipped with its client
+            return np.asarray(airsim.MultirotorClient.simGetSegmentationColorMap()[:256], dtype=np.uint8)
+        return np.loadtxt(MICROSOFT_PALETTE, dtype=np.uint8, comments="#").reshape(256, 3)
+
+
+#: The servers by ``airsim.server`` name.
+FLAVOURS = {"cosys": ServerFlavour("cosys", "Cosys-AirSim", rgb=True, external=False),
+            "microsoft": ServerFlavour("microsoft", "Microsoft AirSim", rgb=False, external=True)}
+
+
+def flavour_of_version(version) -> ServerFlavour | None:
+    """The server flavour that answers ``getServerVersion`` with ``version`` (Microsoft AirSim: 1,
+    Cosys-AirSim: 2 and above), or None for an answer that is neither."""
+    if isinstance(version, bool) or not isinstance(version, int):
+        return None
+    return FLAVOURS["microsoft"] if version == 1 else FLAVOURS["cosys"] if version >= 2 else None
 
 
 def load_prior(cfg: Config) -> PriorMap:
@@ -183,6 +232,7 @@ class AirSimSimulator:
     intrinsics : Intrinsics, of the ``camera`` section (checked against AirSim's field of view)
     ned : NedFrame, AirSim's NED origin in landsite's world
     address : str, ``host:port`` of the server
+    flavour : ServerFlavour, the server's (``airsim.server``, or found from its version)
     """
 
     def __init__(self, cfg: Config, seed: int = 0) -> None:
@@ -199,27 +249,48 @@ class AirSimSimulator:
         self._mapping = None if ac.segmentation is None else load_segmentation_mapping(ac.segmentation)
         cam = cfg.camera
         self.intrinsics = Intrinsics.from_hfov(cam.width, cam.height, math.radians(cam.hfov_deg))
-        self._client = airsim.MultirotorClient(ac.host, ac.port, timeout_value=ac.timeout_s)
+        # calls answer within rpc_timeout_s; a flight command's answer comes when it has flown
+        self._client = airsim.MultirotorClient(ac.host, ac.port, timeout_value=ac.rpc_timeout_s)
+        self._commands = airsim.MultirotorClient(ac.host, ac.port,
+                                                 timeout_value=ac.timeout_s + ac.rpc_timeout_s)
         if not self._call("ping", self._client.ping):
             raise SimulatorError(f"AirSim at {self.address} did not answer ping")
-        fov = float(self._call("simGetCameraInfo", self._client.simGetCameraInfo, ac.camera,
-                               ac.vehicle).fov)
+        self.flavour = self._flavour(self._call("getServerVersion", self._client.getServerVersion))
+        info = airsim.CameraInfo.from_msgpack(self._rpc("simGetCameraInfo", ac.camera, ac.vehicle))
+        fov = float(info.fov)
         if abs(fov - cam.hfov_deg) > 0.01:
             raise SimulatorError(f"AirSim camera {ac.camera!r} has a {fov:g} deg field of view, "
                                  f"camera.hfov_deg is {cam.hfov_deg:g} deg: set FOV_Degrees in "
                                  "settings.json (CameraDefaults.CaptureSettings) or camera.hfov_deg")
         if self._mapping is not None:  # segmentation colour (24-bit code) of each object id, sorted
-            cmap = np.asarray(airsim.MultirotorClient.simGetSegmentationColorMap())[:256]
-            codes = (cmap[:, 0].astype(np.int64) << 16) | (cmap[:, 1] << 8) | cmap[:, 2]
-            self._id_of = np.argsort(codes)
+            codes = _colour_codes(self.flavour.palette())
+            self._id_of = np.argsort(codes, kind="stable")
             self._codes = codes[self._id_of]
         self.reset(seed)
+
+    def _flavour(self, version) -> ServerFlavour:
+        """The server flavour: ``airsim.server``, checked against the server's ``version``, or found
+        from it (``auto``). Raises :class:`ConfigError` when they disagree or cannot tell."""
+        name = self.cfg.airsim.server
+        found = flavour_of_version(version)
+        if name == "auto":
+            if found is None:
+                raise ConfigError(f"AirSim at {self.address} answers getServerVersion with {version!r}, "
+                                  "neither Cosys-AirSim's nor Microsoft AirSim's: set airsim.server to "
+                                  "'cosys' or 'microsoft'")
+            return found
+        if found is not None and found.name != name:
+            raise ConfigError(f"airsim.server is {name!r} but AirSim at {self.address} reports server "
+                              f"version {version!r}, {found.title}'s: set airsim.server = "
+                              f"{found.name!r} (or 'auto')")
+        return FLAVOURS[name]
 
     # -- plumbing ------------------------------------------------------------------------------
 
     def _call(self, what: str, fn, *args):
         """``fn(*args)`` (a client call). AirSim refusing the call is a :class:`SimulatorError`; no
-        answer within ``airsim.timeout_s``, a refused or lost connection a :class:`ConnectionLostError`."""
+        answer in time (``airsim.rpc_timeout_s``, after a flight command's ``airsim.timeout_s``), a
+        refused or lost connection a :class:`ConnectionLostError`."""
         try:
             return fn(*args)
         except (msgpackrpc.error.TimeoutError, msgpackrpc.error.TransportError, OSError) as exc:
@@ -228,9 +299,18 @@ class AirSimSimulator:
         except msgpackrpc.error.RPCError as exc:
             raise SimulatorError(f"AirSim at {self.address}: {what} failed: {exc}") from None
 
-    def _wait(self, what: str, fn, *args):
-        """Start an asynchronous AirSim command and wait for it to finish."""
-        return self._call(what, lambda: fn(*args).get())
+    def _rpc(self, method: str, camera_or_requests, vehicle: str):
+        """A call of ``simGetImages`` / ``simGetCameraInfo`` with the arguments this server binds
+        (Microsoft's third, ``external``: False, the vehicle's own camera); its raw answer."""
+        extra = (False,) if self.flavour.external else ()
+        return self._call(method, self._client.client.call, method, camera_or_requests, vehicle, *extra)
+
+    def _command(self, what: str, fn, *args) -> None:
+        """Run a flight command of the commands' client (``fn(*args)`` returns its future) and wait for
+        it to finish; AirSim answering false (not completed within its timeout) is an error."""
+        if not self._call(what, lambda: fn(*args).get()):
+            raise SimulatorError(f"AirSim at {self.address}: {what} did not complete (it answered false; "
+                                 f"airsim.timeout_s is {self.cfg.airsim.timeout_s:g} s)")
 
     def _state(self):
         """AirSim's multirotor state, and the navigation position (ENU, m) of its state estimate."""
@@ -259,8 +339,9 @@ class AirSimSimulator:
         mode = (airsim.YawMode(True, 0.0) if yaw is None
                 else airsim.YawMode(False, math.degrees(yaw_to_ned(yaw))))
         n, e, down = (float(v) for v in self.ned.to_ned(target_enu))
-        self._wait("moveToPosition", self._client.moveToPositionAsync, n, e, down, speed, ac.timeout_s,
-                   airsim.DrivetrainType.MaxDegreeOfFreedom, mode, -1, 1, ac.vehicle)
+        self._command(f"moveToPosition({n:.2f}, {e:.2f}, {down:.2f})", self._commands.moveToPositionAsync,
+                      n, e, down, speed, ac.timeout_s, airsim.DrivetrainType.MaxDegreeOfFreedom, mode, -1, 1,
+                      ac.vehicle)
 
     def _new_collision(self):
         """AirSim's collision report if the drone hit something since the last check, else None."""
@@ -302,7 +383,8 @@ class AirSimSimulator:
         c, ac, fc = self._client, self.cfg.airsim, self.cfg.flight
         self._call("reset", c.reset)
         self._call("enableApiControl", c.enableApiControl, True, ac.vehicle)
-        self._call("armDisarm", c.armDisarm, True, ac.vehicle)
+        if not self._call("armDisarm", c.armDisarm, True, ac.vehicle):
+            raise SimulatorError(f"AirSim at {self.address} refused to arm the vehicle")
         if self._mapping is not None and self._mapping.patterns:
             self._call("simSetSegmentationObjectID", c.simSetSegmentationObjectID, ".*", label_id("void"),
                        True)
@@ -311,7 +393,7 @@ class AirSimSimulator:
                                   lid, True):
                     raise SimulatorError(f"airsim.segmentation: no mesh of the AirSim world matches "
                                          f"{pattern!r}")
-        self._wait("takeoff", c.takeoffAsync, ac.timeout_s, ac.vehicle)
+        self._command("takeoff", self._commands.takeoffAsync, ac.timeout_s, ac.vehicle)
         self._landed = self._crashed = False
         _, self._position = self._state()
         origin = np.asarray(self.ned.origin)
@@ -366,7 +448,7 @@ class AirSimSimulator:
         (images of different times or poses) or a collision while hovering."""
         self._require_flying()
         ac, k = self.cfg.airsim, self.intrinsics
-        self._wait("hover", self._client.hoverAsync, ac.vehicle)
+        self._command("hover", self._commands.hoverAsync, ac.vehicle)
         hit = self._new_collision()
         if hit is not None:
             self._crashed = True
@@ -375,7 +457,8 @@ class AirSimSimulator:
                     airsim.ImageRequest(ac.camera, DEPTH_PLANAR, True, False)]
         if self._mapping is not None:
             requests.append(airsim.ImageRequest(ac.camera, SEGMENTATION, False, False))
-        responses = self._call("simGetImages", self._client.simGetImages, requests, ac.vehicle)
+        responses = [airsim.ImageResponse.from_msgpack(r) for r in self._rpc("simGetImages", requests,
+                                                                            ac.vehicle)]
         if len(responses) != len(requests):
             raise SimulatorError(f"AirSim answered {len(responses)} images to {len(requests)} requests")
         for r in responses:
@@ -384,12 +467,21 @@ class AirSimSimulator:
                                      f"the camera section {k.width} x {k.height}: set Width and Height in "
                                      "settings.json (CameraDefaults.CaptureSettings) or camera.width/height")
         scene, depth_r = responses[0], responses[1]
+        stamps = [int(r.time_stamp) for r in responses]
         for r in responses[1:]:
-            same_pose = np.allclose(_vector(r.camera_position), _vector(scene.camera_position), atol=1e-6)
-            if int(r.time_stamp) != int(scene.time_stamp) or not same_pose:
-                raise SimulatorError(f"AirSim's images of one capture differ in time ({int(r.time_stamp)} "
-                                     f"ns, {int(scene.time_stamp)} ns) or camera position: not one capture")
-        rgb = _bgr_image(scene, k)[..., ::-1].copy()
+            same_pose = (np.allclose(_vector(r.camera_position), _vector(scene.camera_position), atol=1e-6)
+                         and np.allclose(_quaternion(r.camera_orientation),
+                                         _quaternion(scene.camera_orientation), atol=1e-6))
+            if not same_pose:
+                raise SimulatorError(f"AirSim's images of one capture differ in camera pose (position "
+                                     f"{_vector(r.camera_position).tolist()} against "
+                                     f"{_vector(scene.camera_position).tolist()}): not one capture")
+        skew = (max(stamps) - min(stamps)) * _NS
+        if skew > ac.capture_skew_s:
+            raise SimulatorError(f"AirSim's images of one capture are {skew * 1e3:.3f} ms apart (timestamps "
+                                 f"{stamps} ns), more than airsim.capture_skew_s = "
+                                 f"{ac.capture_skew_s * 1e3:g} ms: not one capture")
+        rgb = self._rgb_image(scene)
         depth = np.asarray(depth_r.image_data_float, dtype=np.float32)
         if depth.size != k.width * k.height:
             raise SimulatorError(f"AirSim depth image has {depth.size} values, expected {k.width * k.height}")
@@ -399,7 +491,7 @@ class AirSimSimulator:
         st, self._position = self._state()
         kin = st.kinematics_estimated
         pose = self.ned.body_pose(_vector(kin.position), _quaternion(kin.orientation))
-        self._time = max(self._time, self._clock(scene.time_stamp), self._clock(st.timestamp))
+        self._time = max(self._time, self._clock(max(stamps)), self._clock(st.timestamp))
         frame = Frame(rgb=rgb, depth=depth, t_world_camera=t_wc, intrinsics=k, timestamp=self._time,
                       altitude=float(t_wc[2, 3]), pose=pose, frame_id=self._next_id)
         if self._mapping is not None:
@@ -410,19 +502,29 @@ class AirSimSimulator:
 
     def _labels(self, response, depth: np.ndarray) -> np.ndarray:
         """(H, W) uint8 label ids of a Segmentation image (void where nothing was hit)."""
-        bgr = _bgr_image(response, self.intrinsics).astype(np.int64)
-        code = (bgr[..., 2] << 16) | (bgr[..., 1] << 8) | bgr[..., 0]
+        rgb = self._rgb_image(response)
+        code = _colour_codes(rgb)
         pos = np.clip(np.searchsorted(self._codes, code), 0, self._codes.size - 1)
         lab = np.where(self._codes[pos] == code, self._mapping.label_of_id[self._id_of[pos]], -1)
         hit = np.isfinite(depth)
         if np.any(hit & (lab < 0)):
             r, c = (int(v) for v in np.argwhere(hit & (lab < 0))[0])
-            raise SimulatorError(f"segmentation colour (r, g, b) = {tuple(int(v) for v in bgr[r, c, ::-1])} "
+            raise SimulatorError(f"segmentation colour (r, g, b) = {tuple(int(v) for v in rgb[r, c])} "
                                  f"at row {r}, column {c} is no label's: every mesh must match "
                                  "airsim.segmentation")
         labels = np.where(lab >= 0, lab, label_id("void")).astype(np.uint8)
         labels[~hit] = label_id("void")
         return labels
+
+    def _rgb_image(self, response) -> np.ndarray:
+        """An uncompressed 8-bit image response -> (H, W, 3) uint8 R, G, B (this server's byte order)."""
+        data = np.frombuffer(bytes(response.image_data_uint8), dtype=np.uint8)
+        k = self.intrinsics
+        if data.size != k.width * k.height * 3:
+            raise SimulatorError(f"AirSim image of type {response.image_type} has {data.size} bytes, "
+                                 f"expected {k.width} x {k.height} x 3 (uncompressed)")
+        image = data.reshape(k.height, k.width, 3)
+        return image.copy() if self.flavour.rgb else image[..., ::-1].copy()
 
     def truth(self, frame: Frame) -> np.ndarray | None:
         """TRUTH: (C, H, W) float32 one-hot class coverage of ``frame`` from AirSim's segmentation, or
@@ -455,7 +557,7 @@ class AirSimSimulator:
                                    math.hypot(cx - xy[0], cy - xy[1]), t1 - t0, d1 - d0, e1 - e0, t1, True)
         ac = self.cfg.airsim
         z0, t_before = float(self._position[2]), self._time
-        self._wait("land", self._client.landAsync, ac.timeout_s, ac.vehicle)
+        self._command("land", self._commands.landAsync, ac.timeout_s, ac.vehicle)
         st, self._position = self._state()
         self._time = max(self._time, self._clock(st.timestamp))
         self._landed = True
@@ -489,10 +591,7 @@ def _quaternion(q) -> tuple[float, float, float, float]:
     return float(q.w_val), float(q.x_val), float(q.y_val), float(q.z_val)
 
 
-def _bgr_image(response, k: Intrinsics) -> np.ndarray:
-    """An uncompressed 8-bit AirSim image response -> (H, W, 3) uint8 in AirSim's BGR order."""
-    data = np.frombuffer(bytes(response.image_data_uint8), dtype=np.uint8)
-    if data.size != k.width * k.height * 3:
-        raise SimulatorError(f"AirSim image of type {response.image_type} has {data.size} bytes, expected "
-                             f"{k.width} x {k.height} x 3 (uncompressed)")
-    return data.reshape(k.height, k.width, 3)
+def _colour_codes(rgb: np.ndarray) -> np.ndarray:
+    """(..., 3) R, G, B -> (...) int64 24-bit colour codes (R << 16 | G << 8 | B)."""
+    c = np.asarray(rgb).astype(np.int64)
+    return (c[..., 0] << 16) | (c[..., 1] << 8) | c[..., 2]
