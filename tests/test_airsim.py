@@ -1,5 +1,5 @@
 """The AirSim adapter (landsite.sim.airsim) against a local msgpack-RPC AirSim, the NED conventions
-(landsite.sim.ned), recordings and their replay (landsite.sim.recording), the MAVLink hand-off
+(landsite.sim.ned), recordings and their replay (landsite.sim.recording), flying through an autopilot
 (landsite.sim.mavlink), and `landsite fly --sim airsim` / `landsite replay`.
 
 The AirSim is ``tests/airsim_fake.py``: a real socket server over a hand-built 100 m world, talked
@@ -11,9 +11,6 @@ from __future__ import annotations
 
 import json
 import math
-import socket
-import threading
-import time
 
 import numpy as np
 import pytest
@@ -21,9 +18,10 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from airsim_fake import MICROSOFT_PALETTE as FAKE_MICROSOFT_PALETTE
 from airsim_fake import ORIGIN, FakeAirSim, Server, free_port, plaza_world
+from autopilot_sim import SimAutopilot
 from landsite.belief import BeliefGrid
 from landsite.cli import main
-from landsite.config import load_config, replace
+from landsite.config import load_config
 from landsite.errors import ConfigError, ConnectionLostError, FileFormatError, InputError, SimulatorError
 from landsite.labels import NUM_CLASSES, label_id
 from landsite.mission.run import Mission
@@ -31,7 +29,6 @@ from landsite.sensing.camera import BodyPose, Mount, camera_to_world, project
 from landsite.sim import Simulator, check_simulator
 from landsite.sim.airsim import AirSimSimulator
 from landsite.sim.embedded import EmbeddedSimulator
-from landsite.sim.mavlink import POSITION_AND_YAW, MavlinkHandoff
 from landsite.sim.ned import NedFrame, quaternion_from_euler_ned, quaternion_matrix, yaw_from_ned, yaw_to_ned
 from landsite.sim.protocol import check_truth
 from landsite.sim.recording import EVENTS, Recorder, Recording, replay
@@ -325,37 +322,7 @@ def test_airsim_settings_for_the_nadir_camera(tmp_path, capsys):
     assert "looking down" in capsys.readouterr().out
 
 
-# ---- `landsite fly --sim airsim`, the MAVLink hand-off and recordings --------------------------------
-
-
-class Autopilot:
-    """A MAVLink peer on 127.0.0.1 (a free UDP port) that reads while the mission flies, so that no
-    datagram is dropped from a full socket buffer; :meth:`stop` returns the parsed messages."""
-
-    def __init__(self) -> None:
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", 0))
-        self.sock.settimeout(0.1)
-        self.port = self.sock.getsockname()[1]
-        self.data: list[bytes] = []
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._read, daemon=True)
-        self._thread.start()
-
-    def _read(self) -> None:
-        while not self._stop.is_set():
-            try:
-                self.data.append(self.sock.recv(65536))
-            except TimeoutError:
-                continue
-
-    def stop(self) -> list:
-        time.sleep(0.2)  # the last datagrams in flight
-        self._stop.set()
-        self._thread.join()
-        self.sock.close()
-        parser = mavlink2.MAVLink(None)
-        return [m for d in self.data for m in parser.parse_buffer(d) or []]
+# ---- `landsite fly --sim airsim`, the autopilot and recordings --------------------------------------
 
 
 def _airsim_toml(path, world, **airsim):
@@ -369,16 +336,18 @@ def _airsim_toml(path, world, **airsim):
 
 @pytest.fixture(scope="module")
 def flight(world, tmp_path_factory):
-    """`landsite record` in AirSim (with truth for the oracle), streaming to a MAVLink peer."""
+    """`landsite record` in AirSim (with truth for the oracle), flown through a simulated PX4."""
     d = tmp_path_factory.mktemp("flight")
     conf = _airsim_toml(d / "airsim.toml", world, segmentation=world["seg"])
-    autopilot = Autopilot()
+    autopilot = SimAutopilot("px4", (0.0, 0.0, -100.0))  # over AirSim's origin, where the drone climbs
     argv = ["record", str(d / "rec"), "--sim", "airsim", "--airsim-host", "127.0.0.1",
             "--airsim-port", str(world["server"].port), "--config", str(conf), "--sensor", "oracle",
             "--out", str(d / "out"), "--mavlink", f"udpout:127.0.0.1:{autopilot.port}"]
-    assert main(argv) == 0
-    msgs = autopilot.stop()
-    return {"dir": d, "mission": json.loads((d / "out" / "mission.json").read_text()), "msgs": msgs}
+    try:
+        assert main(argv) == 0
+    finally:
+        autopilot.close()
+    return {"dir": d, "mission": json.loads((d / "out" / "mission.json").read_text()), "autopilot": autopilot}
 
 
 def test_cli_fly_in_airsim_lands_records_and_hands_off(flight):
@@ -388,28 +357,17 @@ def test_cli_fly_in_airsim_lands_records_and_hands_off(flight):
     x0, x1, y0, y1 = PLAZA
     assert x0 <= m["site"]["x"] <= x1 and y0 <= m["site"]["y"] <= y1
     assert (out / "report.html").exists() and (out / "descent.gif").exists()
-    # AND the autopilot got the waypoints flown as setpoints in its local NED frame, at the stream's rate
-    msgs = flight["msgs"]
-    setpoints = [x for x in msgs if x.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
-    flown = m["trajectory"][1:-1]
-    waypoints = {tuple(np.round([y - ORIGIN[1], x - ORIGIN[0], -z], 3)) for _, x, y, z in flown}
-    assert len(setpoints) >= 5
-    assert {(round(x.x, 3), round(x.y, 3), round(x.z, 3)) for x in setpoints} <= waypoints
-    last = setpoints[-1]
-    assert last.coordinate_frame == mavlink2.MAV_FRAME_LOCAL_NED and last.type_mask == POSITION_AND_YAW
-    x, y, z = m["trajectory"][-2][1:]
-    assert (last.x, last.y, last.z) == pytest.approx((y - ORIGIN[1], x - ORIGIN[0], -z), abs=1e-3)
-    assert last.yaw == pytest.approx(0.0, abs=1e-6)  # heading north
-    gaps = np.diff([x.time_boot_ms for x in setpoints])
-    assert np.median(gaps) == pytest.approx(100.0, rel=0.3)  # mavlink.rate_hz = 10
-    # AND the landing target: the site centre, with the declared probability beside it
-    target = [x for x in msgs if x.get_type() == "LANDING_TARGET"][-1]
-    assert target.position_valid == 1 and target.frame == mavlink2.MAV_FRAME_LOCAL_NED
-    assert (target.x, target.y) == pytest.approx((m["site"]["y"] - ORIGIN[1], m["site"]["x"] - ORIGIN[0]),
-                                                 abs=1e-3)
-    p = [x for x in msgs if x.get_type() == "NAMED_VALUE_FLOAT"][-1]
-    assert p.name == "LS_SITE_P" and p.value == pytest.approx(m["site"]["score"], abs=1e-6)
-    assert any(x.get_type() == "HEARTBEAT" for x in msgs)
+    # AND it flew through the autopilot: every setpoint a leg flown (in its local NED frame, heading
+    # north), streamed at >= 2 Hz, and the precision landing onto the declared site
+    ap = flight["autopilot"]
+    flown = {(round(y - ORIGIN[1], 3), round(x - ORIGIN[0], 3), round(-z, 3), 0.0)
+             for _, x, y, z in m["trajectory"][:-1]}
+    assert len(ap.setpoints) >= 5 and ap.setpoints <= flown and not ap.refused
+    assert np.diff(ap.setpoint_times).max() < 0.5
+    assert ap.landed == mavlink2.MAV_LANDED_STATE_ON_GROUND and ap.targets["lost"] == 0
+    assert ap.position[:2] == pytest.approx((m["site"]["y"] - ORIGIN[1], m["site"]["x"] - ORIGIN[0]), abs=0.3)
+    assert ap.targets["accepted"] > 5 and ap.targets["refused"] == 0
+    assert ap.named["LS_SITE_P"] == pytest.approx(m["site"]["score"], abs=1e-6)
     # AND the recording holds every frame and the level closes
     r = Recording.load(flight["dir"] / "rec")
     frames = [e for e in r.events if "frame" in e]
@@ -619,43 +577,3 @@ def test_cli_replays_a_hand_written_recording_with_bisenet(tmp_path, capsys):
     assert main(["replay", str(rec), "--out", str(tmp_path / "o2")]) == 2
     assert "missing or malformed entry 'grid'" in capsys.readouterr().err
     assert not (tmp_path / "o2").exists()
-
-
-# ---- the MAVLink hand-off alone ----------------------------------------------------------------------
-
-
-def test_mavlink_handoff_converts_to_the_autopilots_frame_streams_at_its_rate_and_refuses_bad_use():
-    cfg = replace(load_config(overrides=BASE), mavlink={"origin_x": 10.0, "origin_y": 20.0, "origin_z": 0.0,
-                                                        "rate_hz": 20.0})
-    autopilot = Autopilot()
-    h = MavlinkHandoff(cfg, f"udpout:127.0.0.1:{autopilot.port}")
-    with pytest.raises(InputError, match="before the simulator was ready"):
-        h("waypoint", {"t": 0.0, "target": [0.0, 0.0, 50.0], "position": [0.0, 0.0, 50.0], "yaw": 0.0})
-    sim = EmbeddedSimulator(cfg, 0, city=plaza_world())
-    h("ready", {"sim": sim})
-    with pytest.raises(InputError, match="no waypoint was flown"):
-        h("landing", {"x": 22.0, "y": 42.0, "score": 0.9})
-    at = [30.0, 45.0, 40.0]
-    h("waypoint", {"t": 1.5, "target": at, "position": at, "yaw": math.pi / 2})
-    time.sleep(0.6)
-    h("landing", {"x": 22.0, "y": 41.0, "score": 0.93})
-    time.sleep(0.6)
-    h.close()
-    msgs = autopilot.stop()
-    by_type = {m.get_type(): m for m in msgs}
-    sp = by_type["SET_POSITION_TARGET_LOCAL_NED"]
-    assert (sp.x, sp.y, sp.z, sp.yaw) == pytest.approx((25.0, 20.0, -40.0, 0.0), abs=1e-6)
-    lt = by_type["LANDING_TARGET"]
-    assert (lt.x, lt.y, lt.z) == pytest.approx((21.0, 12.0, 0.0))
-    # seen from (30, 45, 40) heading north: the target is 8 m west (image left) and 4 m south (image down)
-    assert lt.angle_x == pytest.approx(math.atan(-8.0 / 40.0), abs=1e-6)
-    assert lt.angle_y == pytest.approx(math.atan(4.0 / 40.0), abs=1e-6)
-    assert lt.distance == pytest.approx(math.sqrt(8**2 + 4**2 + 40**2), abs=1e-4)
-    assert by_type["NAMED_VALUE_FLOAT"].value == pytest.approx(0.93)
-    # the stream's rate: 20 Hz setpoints for 1.2 s, landing targets for the last 0.6 s, 1 Hz heartbeats
-    times = [m.time_boot_ms for m in msgs if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
-    assert np.median(np.diff(times)) == pytest.approx(50.0, rel=0.3)
-    assert 12 <= h.sent["SET_POSITION_TARGET_LOCAL_NED"] <= 30 and 6 <= h.sent["LANDING_TARGET"] <= 16
-    assert h.sent["LANDING_TARGET"] == h.sent["NAMED_VALUE_FLOAT"] and 1 <= h.sent["HEARTBEAT"] <= 3
-    with pytest.raises(InputError, match="needs a connection"):
-        MavlinkHandoff(cfg)

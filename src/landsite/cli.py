@@ -448,8 +448,8 @@ def _fly_arguments(p, strategies) -> None:
     p.add_argument("--airsim-host", metavar="HOST", help="AirSim RPC server address (airsim.host)")
     p.add_argument("--airsim-port", type=int, metavar="PORT", help="AirSim RPC port (airsim.port)")
     p.add_argument("--mavlink", metavar="CONNECTION",
-                   help="stream the waypoints and the landing target to an autopilot, e.g. "
-                        "udpout:127.0.0.1:14540 (mavlink.connection)")
+                   help="fly through the autopilot (PX4, ArduPilot) at this MAVLink connection, e.g. "
+                        "udpout:127.0.0.1:14540 (mavlink.connection); --sim plays the camera")
 
 
 def _add_fly(sub) -> None:
@@ -475,8 +475,8 @@ def _add_fly(sub) -> None:
                     "with --overwrite. --strategy flies one of the evaluation's other strategies "
                     "instead. --sim airsim flies in a running AirSim "
                     "(the [airsim] section: prior rasters, origin, camera); --record DIR writes what "
-                    "the sensing pipeline saw for `landsite replay`; --mavlink streams the setpoints "
-                    "and the landing target to an autopilot (docs/airsim.md).",
+                    "the sensing pipeline saw for `landsite replay`; --mavlink flies the mission through "
+                    "an autopilot, the simulator playing its camera (docs/airsim.md).",
     )
     fly.add_argument("--record", type=Path, metavar="DIR",
                      help="write a recording of the flight (frames, level closes) into this new directory")
@@ -552,7 +552,8 @@ def _add_fly(sub) -> None:
                           + (f" --strategy {args.strategy}" if args.strategy != "ours" else "")
                           + (f" --sim {args.sim}" if args.sim != "embedded" else "")
                           + (f" --airsim-host {args.airsim_host}" if args.airsim_host else "")
-                          + (f" --airsim-port {args.airsim_port}" if args.airsim_port else ""))
+                          + (f" --airsim-port {args.airsim_port}" if args.airsim_port else "")
+                          + (f" --mavlink {args.mavlink}" if args.mavlink else ""))
             raise
         site, td, fl = record["site"], record["touchdown"], record["flight"]
         score = ("" if site is None or site.get("score") is None else

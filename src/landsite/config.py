@@ -775,11 +775,13 @@ class AirSimConfig(Section):
 
 
 class MavlinkConfig(Section):
-    """The MAVLink hand-off (landsite.sim.mavlink, ``landsite fly --mavlink``): setpoints and the
-    landing target streamed to an autopilot."""
+    """Flying through an autopilot (landsite.sim.mavlink and landsite.sim.autopilot, ``landsite fly
+    --mavlink``): setpoints, progress, the landing target and the landing over MAVLink."""
 
-    connection: str | None = param(None, "", "pymavlink connection, e.g. udpout:127.0.0.1:14540 "
-                                   "(unset: no hand-off)")
+    connection: str | None = param(None, "", "pymavlink connection to the autopilot, e.g. "
+                                   "udpout:127.0.0.1:14540 (unset: the simulator flies the drone itself)")
+    autopilot: Literal["auto", "px4", "ardupilot"] = param(
+        "auto", "", "the autopilot: px4, ardupilot (Copter), or auto (from its HEARTBEAT)")
     source_system: int = param(1, "", "MAVLink system id of landsite (the companion computer)",
                                ge=1, le=255)
     source_component: int = param(191, "", "MAVLink component id of landsite (191: onboard "
@@ -787,7 +789,17 @@ class MavlinkConfig(Section):
     target_system: int = param(1, "", "MAVLink system id of the autopilot", ge=1, le=255)
     target_component: int = param(1, "", "MAVLink component id of the autopilot", ge=0, le=255)
     rate_hz: float = param(10.0, "Hz", "rate of the setpoint and landing-target stream (PX4's offboard "
-                           "mode needs at least 2 Hz); heartbeats go at 1 Hz", gt=0, le=100)
+                           "mode and ArduPilot's GUIDED need at least 2 Hz); heartbeats go at 1 Hz",
+                           ge=2, le=100)
+    connect_timeout_s: float = param(10.0, "s", "longest wait for the autopilot to announce itself "
+                                     "(HEARTBEAT, LOCAL_POSITION_NED) and to acknowledge a mode", gt=0,
+                                     le=600)
+    link_timeout_s: float = param(5.0, "s", "the link is lost when nothing comes from the autopilot this "
+                                  "long (shorter silences are waited out)", gt=0, le=600)
+    leg_timeout_s: float = param(300.0, "s", "longest the autopilot may take for one leg or the "
+                                 "landing", gt=0, le=86400)
+    acceptance_m: float = param(0.5, "m", "a leg is flown when the autopilot's local position is "
+                                "this close to its end", gt=0, le=10)
     origin_x: float | None = param(None, "m", "landsite x of the autopilot's local NED origin (unset: "
                                    "airsim.origin_x, else the area centre)")
     origin_y: float | None = param(None, "m", "landsite y of the autopilot's local NED origin (unset: "

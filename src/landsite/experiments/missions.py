@@ -78,16 +78,30 @@ def make_segmenter(sensor: str, sim, cfg, seed: int):
 
 def make_simulator(simulator: str, cfg, seed: int, *, truth_at_capture: bool = False):
     """The simulator called ``simulator`` (:data:`SIMULATORS`), reset with ``seed``: the embedded city
-    of ``seed`` (``truth_at_capture`` for the oracle), or the AirSim of ``cfg.airsim``."""
+    of ``seed`` (``truth_at_capture`` for the oracle), or the AirSim of ``cfg.airsim``; with
+    ``mavlink.connection`` set, flown through that autopilot
+    (:class:`landsite.sim.autopilot.AutopilotSimulator`, the named simulator its world)."""
     if simulator == "embedded":
         from landsite.sim.embedded import EmbeddedSimulator
 
-        return EmbeddedSimulator(cfg, seed, truth_at_capture=truth_at_capture)
-    if simulator == "airsim":
+        world = EmbeddedSimulator(cfg, seed, truth_at_capture=truth_at_capture)
+    elif simulator == "airsim":
         from landsite.sim.airsim import AirSimSimulator
 
-        return AirSimSimulator(cfg, seed)
-    raise InputError(f"unknown simulator {simulator!r}: use one of {', '.join(SIMULATORS)}")
+        world = AirSimSimulator(cfg, seed)
+    else:
+        raise InputError(f"unknown simulator {simulator!r}: use one of {', '.join(SIMULATORS)}")
+    if cfg.mavlink.connection is None:
+        return world
+    from landsite.sim.autopilot import AutopilotSimulator
+
+    sim = AutopilotSimulator(cfg, world)
+    try:
+        sim.reset(seed)
+    except BaseException:
+        sim.close()
+        raise
+    return sim
 
 
 def _check_simulator_choice(simulator: str, cfg, sensor: str) -> None:
@@ -157,8 +171,9 @@ def fly_mission(cfg, seed: int, *, sensor: str | None = None, belief: str | None
         Write a recording of the flight into this new directory (:class:`landsite.sim.recording.Recorder`;
         ``landsite replay`` rebuilds its belief maps). Descent strategies only.
     mavlink : str, optional
-        Stream the waypoints and the landing target to an autopilot over this pymavlink connection
-        (:class:`landsite.sim.mavlink.MavlinkHandoff`; default ``mavlink.connection``, none if unset).
+        Fly through the autopilot at this pymavlink connection (``mavlink.connection``):
+        :class:`landsite.sim.autopilot.AutopilotSimulator`, ``simulator`` playing its camera and
+        truth; the mission's declaration starts the landing target.
 
     Returns
     -------
@@ -167,7 +182,7 @@ def fly_mission(cfg, seed: int, *, sensor: str | None = None, belief: str | None
         and ``wall_s``, the seconds it took to build, fly and judge; with ``out`` also
         ``outputs``, the files written (name -> path; not in ``mission.json`` itself).
     """
-    from landsite.config import Config
+    from landsite.config import Config, replace
     from landsite.experiments.strategies import get_strategy
     from landsite.files import output_dir
 
@@ -191,7 +206,9 @@ def fly_mission(cfg, seed: int, *, sensor: str | None = None, belief: str | None
                          "has none")
     if recording is not None and resume:
         raise InputError("--record starts a recording with the flight: it cannot continue a resumed one")
-    run = _Run(strat, cfg, seed, sensor, simulator, recording, mavlink, progress, t0)
+    if mavlink is not None:
+        cfg = replace(cfg, mavlink={"connection": mavlink})
+    run = _Run(strat, cfg, seed, sensor, simulator, recording, progress, t0)
     if out is None:
         if resume:
             raise InputError("--resume needs the output directory of the saved mission")
@@ -231,13 +248,31 @@ def _prepare_out(out: Path, strat, resume: bool, overwrite: bool) -> Path | None
     return state_dir
 
 
+class _AutopilotRelay:
+    """Hands the mission's progress to a simulator flown through an autopilot (its declaration starts
+    the landing target), and closes that link when the mission is over."""
+
+    def __init__(self) -> None:
+        self.sim = None
+
+    def __call__(self, event: str, info: dict) -> None:
+        if event == "ready":  # make_simulator flies through the autopilot: an AutopilotSimulator
+            self.sim = info["sim"]
+        elif self.sim is not None:
+            self.sim.listen(event, info)
+
+    def close(self) -> None:
+        if self.sim is not None:
+            self.sim.close()
+
+
 class _Run:
     """One mission of a strategy, flown, judged and (with an output directory) written."""
 
-    def __init__(self, strat, cfg, seed: int, sensor: str, simulator: str, recording, mavlink, progress,
+    def __init__(self, strat, cfg, seed: int, sensor: str, simulator: str, recording, progress,
                  t0: float) -> None:
         self.strat, self.cfg, self.seed, self.sensor, self.simulator = strat, cfg, seed, sensor, simulator
-        self.recording, self.mavlink, self.progress, self.t0 = recording, mavlink, progress, t0
+        self.recording, self.progress, self.t0 = recording, progress, t0
 
     def fly(self, out: Path | None, state_dir: Path | None, resume: bool) -> dict:
         from landsite.experiments.evaluate import judge
@@ -247,22 +282,19 @@ class _Run:
         report = self.progress or (lambda event, info: None)
         report("start", {"seed": self.seed, "strategy": strat.name, "sensor": self.sensor,
                          "uses_network": strat.uses_network, **strat.describe(cfg)})
-        recorder = handoff = None
+        recorder = None
         if self.recording is not None:
             from landsite.sim.recording import Recorder
 
             recorder = Recorder(self.recording, cfg, seed=self.seed, sensor=self.sensor)
-        if self.mavlink is not None or cfg.mavlink.connection is not None:
-            from landsite.sim.mavlink import MavlinkHandoff
-
-            handoff = MavlinkHandoff(cfg, self.mavlink)
+        autopilot = _AutopilotRelay() if cfg.mavlink.connection is not None else None
         report("build", {})
         try:
             flight = strat.fly(cfg, self.seed, sensor=self.sensor, simulator=self.simulator,
-                               state_dir=state_dir, progress=fan_out(self.progress, recorder, handoff),
+                               state_dir=state_dir, progress=fan_out(self.progress, recorder, autopilot),
                                resume=resume)
         finally:
-            for listener in (recorder, handoff):
+            for listener in (recorder, autopilot):
                 if listener is not None:
                     listener.close()
         record = {**judge(flight.sim, flight.record), "strategy": strat.name, "simulator": self.simulator,

@@ -97,11 +97,12 @@ class Mission:
         Where the mission state is saved after every frame (None: not saved).
     progress : callable(event, info), optional
         Called with ("batch", ...), ("frame", ...), ("decision", ...), ("end", ...) as the mission goes,
-        and for the recorders and hand-offs (:mod:`landsite.sim.recording`, :mod:`landsite.sim.mavlink`):
-        ("waypoint", {t, position, target, yaw}) after every leg flown, ("capture", {frame, sensed,
-        level}) with every Frame (``sensed``: it went to the pipeline, at ``level``, 1-based or None),
-        ("level_closed", {level, trials}) when the pipeline closed a batch's level, ("landing", {x, y,
-        score}) before the touchdown.
+        and for the recorders and the autopilot (:mod:`landsite.sim.recording`,
+        :mod:`landsite.sim.autopilot`): ("waypoint", {t, position, target, yaw}) after every leg flown,
+        ("capture", {frame, sensed, level}) with every Frame (``sensed``: it went to the pipeline, at
+        ``level``, 1-based or None), ("level_closed", {level, trials}) when the pipeline closed a
+        batch's level, ("landing", {x, y, score}) when the site is declared, before the drone flies
+        over it and lands.
     keep_thumbnails : bool
         Keep a small copy of every captured image for the descent GIF.
     """
@@ -303,12 +304,12 @@ class Mission:
         planned = (math.hypot(x - pos[0], y - pos[1]) / s.speed_h
                    + max(pos[2] - s.levels[-1], 0.0) / s.speed_v + s.levels[-1] / s.speed_v)
         self.landing = {"planned_s": planned, "time_start_s": t_start}
+        self.progress("landing", {"x": float(x), "y": float(y), "score": p.site.score})  # declared
         if not self._fly(np.array([x, y, max(s.levels[-1], float(pos[2]))])):
             return
         t, d, e = self._odometry()
         if not p.descent_fits(t, e, d, float(sim.position[2])):
             return
-        self.progress("landing", {"x": float(x), "y": float(y), "score": p.site.score})
         t0 = time.perf_counter()
         rep = sim.land((x, y))
         self.timings["flight"] += time.perf_counter() - t0

@@ -2,8 +2,8 @@
 
 ``protocol`` defines :class:`Simulator`, the report types and :func:`check_simulator`; ``embedded``
 is the procedural city, ``airsim`` a running AirSim (its NED conventions converted by ``ned``).
-``recording`` writes and replays what a flight saw; ``mavlink`` hands a mission's waypoints and
-landing target to an autopilot. Adapters are imported from their own modules
+``recording`` writes and replays what a flight saw; ``mavlink`` is the link to an autopilot (PX4,
+ArduPilot) and ``autopilot`` a simulator flown through it. Adapters are imported from their own modules
 (``landsite.sim.embedded``), so that importing this package loads no renderer and no optional client.
 """
 
