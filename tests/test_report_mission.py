@@ -1,4 +1,5 @@
-"""The descent GIF of landsite.report.mission: frames, timing, colour fidelity, captions, palette."""
+"""The mission report (landsite.report.mission): the descent GIF (frames, timing, colours, captions,
+palette) and the page (quantities for people, reasons as columns, the maps zoomed on the flown region)."""
 
 from __future__ import annotations
 
@@ -122,3 +123,83 @@ def test_palette_indices_are_nearest_up_to_the_table_cells():
     assert index[0] == 0 and index[1] == 1  # exact colours keep their entry
     with pytest.raises(InputError, match="palette"):
         palette_indices(pixels, np.zeros((300, 3), np.uint8))
+
+
+# ---- the report page ---------------------------------------------------------------------------------
+
+
+def _record() -> dict:
+    """A mission record over a 1 km area that flew a few hundred metres of it."""
+    return {
+        "outcome": "landed", "site_safe": True, "sensor": "oracle", "belief": "gbd", "seed": 3,
+        "site": {"x": 523.0, "y": 611.0, "i0": 304, "j0": 260, "k": 3, "score": 0.991234,
+                 "union_bound": -0.80651},
+        "touchdown": {"true": [523.4, 611.2, 0.0], "commanded": [523.0, 611.0], "error_m": 0.447,
+                      "distance_to_destination_m": 116.8, "site_safe": True},
+        "destination": [500.0, 500.0],
+        "flight": {"time_s": 754.0, "path_length_m": 1204.0, "energy_j": 13730.0, "frames": 2},
+        "batches": [{"batch": 1, "kind": "survey", "level": 2, "altitude_m": 100.0, "frames": 1,
+                     "required": 2254, "trials": 6294, "budget_cut": 0, "estimated_time_s": 1.73,
+                     "cells": {"kept": 931, "below_tau": 1321}},
+                    {"batch": 2, "kind": "confirm", "level": 6, "altitude_m": 25.0, "frames": 1,
+                     "required": None, "trials": 438, "budget_cut": None, "estimated_time_s": 5.48,
+                     "cells": {"kept": 9, "budget_cut": 4}}],
+        "phases": [{"phase": "survey level 2 (100 m)", "batch": 1, "planned_s": 1.73, "flown_s": 1.73,
+                    "to_first_capture_s": 1.73}],
+        "compute_s": {"render": 1.2345, "total": 2.5},
+        "decisions": {"transitions": [{"time_s": 1.73, "from": "survey", "event": "level done",
+                                       "to": "descend", "why": "931 cells feasible"}],
+                      "sites": [{"batch": 2, "i0": 304, "j0": 260, "k": 3, "x": 523.0, "y": 611.0,
+                                 "score": 0.991234, "union_bound": -0.80651, "min_exceedance": 0.9,
+                                 "declared": True, "why": "declared"}]},
+        "reachability": {"kappa": 0.5, "risk": 0.01, "levels": 6, "k": 3, "labels": []},
+        "frames": [{"x": 500.0, "y": 500.0, "altitude": 100.0, "level": 2, "purpose": "level"},
+                   {"x": 523.0, "y": 611.0, "altitude": 25.0, "level": 6, "purpose": "confirm"}],
+        "trajectory": [[0.0, 500.0, 500.0, 100.0], [60.0, 523.0, 611.0, 25.0]],
+        "level_closes": [{"batch": 1, "level": 2, "altitude_m": 100.0, "trials": 6294}],
+    }
+
+
+def test_the_report_writes_quantities_for_people_and_reasons_as_columns():
+    import re
+
+    from landsite.report.mission import render_html
+
+    page = render_html(_record(), {})
+    for shown in ("13.7 kJ", "12 min 34 s", "1.2 km", "0.9912", "-0.8065", "0.447 m", "117 m",
+                  "(523, 611) m", "(304, 260, 3)", "1.23 s", "SAFE"):
+        assert f">{shown}<" in page, shown
+    assert not re.search(r"\de[+-]\d", page) and "{" not in page.split("<body>")[1]  # no exponents, no JSON
+    # one column per reason a batch counted cells for, in the order of the reasons, 0 where none
+    heads = re.findall(r'<th title="[^"]*">(cells [a-z ]+)</th>', page)
+    assert heads == ["cells kept", "cells below tau", "cells budget cut"]
+    rows = re.findall(r"<tr><td>(\d)</td><td>(survey|confirm)</td>(.*?)</tr>", page)
+    cells = [re.findall(r"<td>([^<]*)</td>", r[2])[-3:] for r in rows]
+    assert cells == [["931", "1321", "0"], ["9", "0", "4"]]
+
+
+def test_the_maps_zoom_on_the_flown_region_with_the_whole_area_as_an_inset():
+    from landsite.grid import Grid
+    from landsite.report.mission import flown_region, zoom_with_inset
+    from landsite.report.plots import new_figure
+
+    grid = Grid(0.0, 0.0, 2.0, 500, 500)
+    x0, x1, y0, y1 = flown_region(_record(), grid, footprint=1.0)
+    # the path (500, 500) -> (523, 611), widened by what the 100 m capture saw, square, inside the area
+    assert x1 - x0 == pytest.approx(y1 - y0) == pytest.approx(111.2 + 200.0)  # y to the touchdown
+    assert x0 <= 400.0 and x1 >= 623.0 and y0 <= 400.0 and y1 >= 711.0
+    assert (x0, y0) >= (0.0, 0.0) and (x1, y1) <= (1000.0, 1000.0)
+    ax = new_figure().add_subplot()
+    zoom_with_inset(ax, (x0, x1, y0, y1), grid, np.zeros(grid.shape))
+    assert ax.get_xlim() == (x0, x1) and len(ax.child_axes) == 1
+    # a mission that flew the whole area is drawn whole, with no inset
+    wide = {**_record(), "trajectory": [[0.0, 20.0, 20.0, 100.0], [9.0, 980.0, 980.0, 100.0]]}
+    region = flown_region(wide, grid)
+    assert region == (0.0, 1000.0, 0.0, 1000.0)
+    ax = new_figure().add_subplot()
+    zoom_with_inset(ax, region, grid, np.zeros(grid.shape))
+    assert not ax.child_axes
+    # near the edge the region shifts inside the area
+    edge = {**_record(), "trajectory": [[0.0, 5.0, 5.0, 100.0]], "site": None, "touchdown": None,
+            "frames": [{"x": 5.0, "y": 5.0, "altitude": 100.0, "level": 2}], "destination": None}
+    assert flown_region(edge, grid) == (0.0, 200.0, 0.0, 200.0)

@@ -1,8 +1,10 @@
 """The mission report: a self-contained HTML page and an animated GIF of the descent.
 
 :func:`mission_figures` draws the figures of one mission (city preview, prior map, exceedance after
-each level, trajectory, the chosen site with a zoomed truth view) from the mission record and arrays;
-:func:`write_report` inlines them as base64 PNG into ``report.html`` with the numbers;
+each level and the trajectory, both zoomed on the flown region with the whole area as an inset, the
+chosen site with a zoomed truth view) from the mission record and arrays; :func:`write_report`
+inlines them as base64 PNG into ``report.html`` with the numbers, written for people (13.7 kJ, one
+column per reason a cell was kept or dropped);
 :func:`write_descent_gif` strings the captured images into ``descent.gif`` (one palette for all
 frames, mapped with a NumPy lookup table). Truth (the city) is used here for display only, after the
 mission ended.
@@ -13,7 +15,7 @@ from __future__ import annotations
 import base64
 import html
 import io
-import json
+import math
 import os
 from pathlib import Path
 
@@ -28,7 +30,9 @@ from matplotlib.patches import Patch, Rectangle  # noqa: E402
 from landsite.files import write_bytes_atomic, write_json_atomic, write_text_atomic  # noqa: E402
 from landsite.grid import Grid  # noqa: E402
 from landsite.labels import BY_ID, COLOURS  # noqa: E402
+from landsite.mission.states import REASON_TEXT, Reason  # noqa: E402
 from landsite.report.plots import X_LABEL, Y_LABEL, grid_extent, new_figure, plot_label_map  # noqa: E402
+from landsite.report.quantities import MISSING, number, probability, quantity  # noqa: E402
 
 #: Colours of the levels in the trajectory plot (cycled).
 LEVEL_COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2")
@@ -61,7 +65,51 @@ def _site_patch(site: dict, cell: float, x0: float, y0: float, **kw) -> Rectangl
                      fill=False, **kw)
 
 
-def mission_figures(record: dict, arrays: dict, grid: Grid, city=None) -> dict[str, bytes]:
+def flown_region(record: dict, grid: Grid, footprint: float = 1.0) -> tuple[float, float, float, float]:
+    """(x_min, x_max, y_min, y_max) m of the region a mission flew: its path, captures, destination,
+    site and touchdown, widened by the ground the highest capture saw (its altitude x ``footprint``,
+    the tangent of half the camera's field of view), made square and kept inside the grid."""
+    pts = [p[1:3] for p in record.get("trajectory") or []]
+    pts += [(f["x"], f["y"]) for f in record.get("frames", [])]
+    site, td = record.get("site"), record.get("touchdown")
+    pts += [record["destination"]] if record.get("destination") else []
+    pts += [(site["x"], site["y"])] if site else []
+    pts += [td["true"][:2]] if td else []
+    x_min, y_min, x_max, y_max = grid.bounds
+    if not pts:
+        return x_min, x_max, y_min, y_max
+    xy = np.asarray(pts, dtype=np.float64)
+    seen = max((f.get("altitude", 0.0) for f in record.get("frames", [])), default=0.0) * footprint
+    pad = max(seen, 20.0)
+    half = (xy.max(axis=0) - xy.min(axis=0)).max() / 2 + pad
+    half = min(half, max(x_max - x_min, y_max - y_min) / 2)
+    cx, cy = (xy.max(axis=0) + xy.min(axis=0)) / 2
+    cx = min(max(cx, x_min + half), x_max - half) if 2 * half <= x_max - x_min else (x_min + x_max) / 2
+    cy = min(max(cy, y_min + half), y_max - half) if 2 * half <= y_max - y_min else (y_min + y_max) / 2
+    return cx - half, cx + half, cy - half, cy + half
+
+
+def zoom_with_inset(ax, region, grid: Grid, whole, **imshow) -> None:
+    """Zoom ``ax`` on ``region`` (x_min, x_max, y_min, y_max) m; when it is smaller than the area,
+    draw ``whole`` (a layer of ``grid``, with ``imshow`` keywords) as an inset in the upper right, the
+    region outlined on it."""
+    ax.set_xlim(region[0], region[1])
+    ax.set_ylim(region[2], region[3])
+    x_min, y_min, x_max, y_max = grid.bounds
+    if region[1] - region[0] >= 0.8 * (x_max - x_min) and region[3] - region[2] >= 0.8 * (y_max - y_min):
+        return
+    inset = ax.inset_axes((0.69, 0.69, 0.3, 0.3))
+    step = max(1, max(grid.shape) // 200)
+    inset.imshow(whole[::step, ::step], origin="lower", extent=grid_extent(grid), interpolation="nearest",
+                 **imshow)
+    inset.add_patch(Rectangle((region[0], region[2]), region[1] - region[0], region[3] - region[2],
+                              fill=False, ec="k", lw=1.2))
+    inset.set_xticks([])
+    inset.set_yticks([])
+
+
+def mission_figures(record: dict, arrays: dict, grid: Grid, city=None,
+                    footprint: float = 1.0) -> dict[str, bytes]:
     """PNG bytes of every figure of the report, by name.
 
     Parameters
@@ -75,8 +123,12 @@ def mission_figures(record: dict, arrays: dict, grid: Grid, city=None) -> dict[s
         The belief grid.
     city : City, optional
         The true world, for the preview and the zoomed truth view (display only).
+    footprint : float
+        Tangent of half the camera's field of view (1 at 90 deg): how far around the captures the
+        zoomed maps reach (:func:`flown_region`).
     """
     out: dict[str, bytes] = {}
+    region = flown_region(record, grid, footprint)
     dest = record.get("destination")
     site = record.get("site")
     td = record.get("touchdown")
@@ -116,8 +168,9 @@ def mission_figures(record: dict, arrays: dict, grid: Grid, city=None) -> dict[s
             ax.set_title(f"batch {meta.get('batch', '?')}, level {meta.get('level', '?')} "
                          f"({meta.get('altitude_m', 0):g} m): {meta.get('trials', 0)} trials",
                          fontsize="small")
-            ax.set_xticks([])
-            ax.set_yticks([])
+            ax.tick_params(labelsize="x-small")
+            ax.set_aspect("equal")
+            zoom_with_inset(ax, region, grid, maps[m], cmap="RdYlGn", vmin=0, vmax=1)
         fig.colorbar(im, ax=fig.axes, label=f"Pr(K > {kappa:g})", shrink=0.8)
         out["exceedance"] = _png(fig)
     # trajectory over the prior map
@@ -146,9 +199,8 @@ def mission_figures(record: dict, arrays: dict, grid: Grid, city=None) -> dict[s
     if td:
         ax.plot(td["true"][0], td["true"][1], marker="v", ms=9, color=_verdict_colour(td), mec="k",
                 zorder=6, label="touchdown (true)")
-    ax.set_xlim(grid.bounds[0], grid.bounds[2])
-    ax.set_ylim(grid.bounds[1], grid.bounds[3])
     ax.set_aspect("equal")
+    zoom_with_inset(ax, region, grid, COLOURS[np.asarray(arrays["prior_label"])])
     ax.set_xlabel(X_LABEL)
     ax.set_ylabel(Y_LABEL)
     ax.set_title(f"Trajectory and captures: {record.get('outcome')}")
@@ -192,23 +244,41 @@ def mission_figures(record: dict, arrays: dict, grid: Grid, city=None) -> dict[s
     return out
 
 
+def _fmt(v) -> str:
+    """A table cell for people: numbers without exponents, (x, y) pairs, yes / no, — for nothing."""
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return MISSING
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, int | float):
+        return number(v, 4)
+    if isinstance(v, list | tuple):
+        return "(" + ", ".join(_fmt(x) for x in v) + ")"
+    return str(v)
+
+
 def _table(rows: list[tuple[str, object]]) -> str:
     return "<table>" + "".join(f"<tr><th>{html.escape(str(k))}</th><td>{html.escape(_fmt(v))}</td></tr>"
                                for k, v in rows) + "</table>"
 
 
-def _fmt(v) -> str:
-    if isinstance(v, float):
-        return f"{v:.4g}"
-    if isinstance(v, list | dict):
-        return json.dumps(v)
-    return str(v)
-
-
-def _grid_table(header: list[str], rows: list[list]) -> str:
-    head = "".join(f"<th>{html.escape(h)}</th>" for h in header)
+def _grid_table(header: list, rows: list[list]) -> str:
+    """An HTML table; a header is its text, or (text, tooltip)."""
+    head = "".join(f'<th title="{html.escape(h[1])}">{html.escape(h[0])}</th>' if isinstance(h, tuple)
+                   else f"<th>{html.escape(h)}</th>" for h in header)
     body = "".join("<tr>" + "".join(f"<td>{html.escape(_fmt(c))}</td>" for c in r) + "</tr>" for r in rows)
     return f"<table><tr>{head}</tr>{body}</table>"
+
+
+def _point(x, y) -> str:
+    """A point (x, y) m for people."""
+    return f"({number(x, 4)}, {number(y, 4)}) m"
+
+
+def _reason_columns(batches: list[dict]) -> list[Reason]:
+    """The reasons any batch counted cells for (its ``cells``), in the order of :class:`Reason`."""
+    present = {name for b in batches for name in (b.get("cells") or {})}
+    return [r for r in Reason if r.name.lower() in present]
 
 
 def figure_html(figures: dict[str, bytes], name: str, caption: str) -> str:
@@ -228,48 +298,62 @@ def render_html(record: dict, figures: dict[str, bytes]) -> str:
     fl, cs = record.get("flight", {}), record.get("compute_s", {})
     site = record.get("site") or {}
     td = record.get("touchdown") or {}
+    verdict = {True: "SAFE", False: "UNSAFE", None: "not judged"}
     summary = _table([
-        ("outcome", record.get("outcome")), ("site safe (truth at touchdown)", record.get("site_safe")),
+        ("outcome", record.get("outcome")),
+        ("truth at the touchdown", verdict.get(record.get("site_safe"), record.get("site_safe"))),
         ("sensor", record.get("sensor")), ("belief", record.get("belief")), ("seed", record.get("seed")),
-        ("declared probability of a safe touchdown", site.get("score")),
-        ("union bound over the site's cells", site.get("union_bound")),
-        ("site centre (m)", [site.get("x"), site.get("y")] if site else None),
-        ("touchdown error (m)", td.get("error_m")), ("distance to destination (m)",
-                                                     td.get("distance_to_destination_m")),
-        ("flight time (s)", fl.get("time_s")), ("path length (m)", fl.get("path_length_m")),
-        ("energy (J)", fl.get("energy_j")), ("frames", fl.get("frames")),
+        ("declared probability of a safe touchdown", probability(site.get("score")) if site else None),
+        ("union bound over the site's cells", probability(site.get("union_bound")) if site else None),
+        ("site centre", _point(site["x"], site["y"]) if site else None),
+        ("touchdown error", quantity(td.get("error_m"), "m") if td else None),
+        ("distance to the destination",
+         quantity(td.get("distance_to_destination_m"), "m") if td else None),
+        ("flight time", quantity(fl.get("time_s"), "s")),
+        ("path length", quantity(fl.get("path_length_m"), "m")),
+        ("energy", quantity(fl.get("energy_j"), "J")), ("frames", fl.get("frames")),
         ("error", record.get("error")),
     ])
-    lv_rows = [[r.get("batch"), r.get("kind"), r.get("level"), r.get("altitude_m"), r.get("frames"),
-                r.get("required"), r.get("trials"), r.get("budget_cut"), r.get("estimated_time_s"),
-                r.get("cells")] for r in record.get("batches", [])]
-    levels = _grid_table(["batch", "kind", "level", "altitude (m)", "frames", "cells to cover", "trials",
-                          "budget cut", "planned time (s)", "cells (by reason)"], lv_rows)
-    phases = _grid_table(["phase", "planned (s)", "flown (s)", "to the first capture (s)"],
-                         [[p.get("phase"), p.get("planned_s"), p.get("flown_s"), p.get("to_first_capture_s")]
+    batches = record.get("batches", [])
+    reasons = _reason_columns(batches)
+    lv_rows = [[r.get("batch"), r.get("kind"), r.get("level"), quantity(r.get("altitude_m"), "m"),
+                r.get("frames"), r.get("required"), r.get("trials"), r.get("budget_cut"),
+                quantity(r.get("estimated_time_s"), "s"),
+                *[(r.get("cells") or {}).get(c.name.lower(), 0) for c in reasons]] for r in batches]
+    levels = _grid_table(["batch", "kind", "level", "altitude", "frames", "cells to cover", "trials",
+                          "budget cut", "planned time",
+                          *[(f"cells {c.name.lower().replace('_', ' ')}", REASON_TEXT[c]) for c in reasons]],
+                         lv_rows)
+    phases = _grid_table(["phase", "planned", "flown", "to the first capture"],
+                         [[p.get("phase"), quantity(p.get("planned_s"), "s"),
+                           quantity(p.get("flown_s"), "s"), quantity(p.get("to_first_capture_s"), "s")]
                           for p in record.get("phases", [])])
-    compute = _grid_table(list(cs), [[cs[k] for k in cs]])
-    trans = _grid_table(["time (s)", "from", "event", "to", "why"],
-                        [[t.get("time_s"), t.get("from"), t.get("event"), t.get("to"), t.get("why")]
-                         for t in record.get("decisions", {}).get("transitions", [])])
-    sites = _grid_table(["batch", "block (i0, j0, k)", "centre (m)", "probability", "union bound", "min Pr",
+    compute = _grid_table(list(cs), [[quantity(cs[k], "s") for k in cs]])
+    trans = _grid_table(["time", "from", "event", "to", "why"],
+                        [[quantity(t.get("time_s"), "s"), t.get("from"), t.get("event"), t.get("to"),
+                          t.get("why")] for t in record.get("decisions", {}).get("transitions", [])])
+    sites = _grid_table(["batch", "block (i0, j0, k)", "centre", "probability", "union bound", "min Pr",
                          "declared", "why"],
-                        [[s.get("batch"), [s.get("i0"), s.get("j0"), s.get("k")], [s.get("x"), s.get("y")],
-                          s.get("score"), s.get("union_bound"), s.get("min_exceedance"), s.get("declared"),
-                          s.get("why")] for s in record.get("decisions", {}).get("sites", [])])
+                        [[s.get("batch"), [s.get("i0"), s.get("j0"), s.get("k")],
+                          _point(s.get("x"), s.get("y")),
+                          probability(s.get("score")), probability(s.get("union_bound")),
+                          probability(s.get("min_exceedance")), s.get("declared"), s.get("why")]
+                         for s in record.get("decisions", {}).get("sites", [])])
     reach = record.get("reachability", {})
     reach_t = _grid_table(["label", "Pr prior", "Pr best", "site prior", "site best"],
-                          [[r["label"], r["prior_exceedance"], r["best_exceedance"],
-                            r["prior_site_probability"], r["best_site_probability"]]
+                          [[r["label"], *(probability(r[k]) for k in ("prior_exceedance", "best_exceedance",
+                                                                      "prior_site_probability",
+                                                                      "best_site_probability"))]
                            for r in reach.get("labels", []) if not r.get("transient")])
     style = ("body{font-family:system-ui,sans-serif;margin:2em;max-width:1100px}"
              "table{border-collapse:collapse;margin:0.5em 0 1.5em}td,th{border:1px solid #ccc;"
              "padding:3px 8px;font-size:13px;text-align:left;vertical-align:top}"
              "figure{margin:1em 0}img{max-width:100%}figcaption{color:#555;font-size:13px}")
     outcome = html.escape(str(record.get("outcome")))
-    cap_exc = ("Pr(K > kappa) of every cell after the last batch of each level (up to nine): the candidates "
-               "shrink as the drone descends.")
-    cap_traj = "The flight over the prior map: capture points by level, the declared site and the touchdown."
+    cap_exc = ("Pr(K > kappa) of every cell after the last batch of each level (up to nine), zoomed on the "
+               "flown region (the whole area in the inset): the candidates shrink as the drone descends.")
+    cap_traj = ("The flight over the prior map, zoomed on the flown region (the whole area in the inset): "
+                "capture points by level, the declared site and the touchdown.")
     reach_h = (f"kappa {reach.get('kappa')}, {reach.get('levels')} levels, k = {reach.get('k')}, declared at "
                f">= {1 - reach.get('risk', 0):g}")
     return f"""<!DOCTYPE html>
@@ -292,16 +376,18 @@ def render_html(record: dict, figures: dict[str, bytes]) -> str:
 {sites}
 <h3>Site reachability ({reach_h})</h3>
 {reach_t}
-<h2>Compute time per stage (s)</h2>
+<h2>Compute time per stage</h2>
 {compute}
 </body></html>
 """
 
 
-def write_report(path: str | os.PathLike, record: dict, arrays: dict, grid: Grid, city=None) -> Path:
-    """Write the self-contained ``report.html`` of a mission atomically; returns the path."""
+def write_report(path: str | os.PathLike, record: dict, arrays: dict, grid: Grid, city=None,
+                 footprint: float = 1.0) -> Path:
+    """Write the self-contained ``report.html`` of a mission atomically (``footprint``: see
+    :func:`mission_figures`); returns the path."""
     path = Path(path)
-    write_text_atomic(path, render_html(record, mission_figures(record, arrays, grid, city)))
+    write_text_atomic(path, render_html(record, mission_figures(record, arrays, grid, city, footprint)))
     return path
 
 
@@ -421,6 +507,11 @@ def write_descent_gif(path: str | os.PathLike, thumbs: list[np.ndarray], caption
     return Path(path)
 
 
+def camera_footprint(cfg) -> float:
+    """Tangent of half the camera's horizontal field of view (``camera.hfov_deg``)."""
+    return math.tan(math.radians(cfg.camera.hfov_deg) / 2)
+
+
 def write_outputs(out: str | os.PathLike, mission, record: dict | None = None, city=None) -> dict[str, Path]:
     """Write ``mission.json``, ``report.html`` and ``descent.gif`` of a finished mission into ``out``.
 
@@ -433,7 +524,8 @@ def write_outputs(out: str | os.PathLike, mission, record: dict | None = None, c
     record = dict(mission.record() if record is None else record)
     record["drone_radius"] = mission.cfg.flight.drone_radius
     paths = {"mission": write_json_atomic(out / "mission.json", record), "report": out / "report.html"}
-    write_report(paths["report"], record, mission.report_arrays(), mission.grid, city)
+    write_report(paths["report"], record, mission.report_arrays(), mission.grid, city,
+                 footprint=camera_footprint(mission.cfg))
     if mission.thumbs:
         caps = []
         for f in record["frames"]:

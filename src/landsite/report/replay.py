@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from landsite.files import atomic_path, output_dir, staged_set, write_json_atomic, write_text_atomic
-from landsite.report.mission import figure_html, mission_figures
+from landsite.report.mission import camera_footprint, figure_html, mission_figures
 from landsite.sim.recording import summary
 
 
@@ -29,7 +29,7 @@ def replay_figures(result, recording) -> dict[str, bytes]:
               "level_closes": [{"batch": n + 1, "level": c["level"], "altitude_m": c["altitude_m"],
                                 "trials": c["trials"]} for n, c in enumerate(result.closes)]}
     arrays = {"prior_label": recording.prior.label, "level_maps": result.level_maps}
-    return mission_figures(record, arrays, recording.prior.grid)
+    return mission_figures(record, arrays, recording.prior.grid, footprint=camera_footprint(recording.cfg))
 
 
 def write_replay_report(path: str | os.PathLike, result, recording) -> Path:
