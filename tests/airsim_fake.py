@@ -44,15 +44,21 @@ import cosysairsim as airsim
 import msgpack
 import numpy as np
 
-from landsite.config import replace
+from landsite.config import load_config, replace
+from landsite.experiments.missions import fan_out
 from landsite.grid import Grid
-from landsite.labels import label_id
+from landsite.labels import NUM_CLASSES, label_id
+from landsite.mission.run import Mission
 from landsite.sensing.camera import BodyPose, Intrinsics, Mount, camera_to_world
+from landsite.sim.embedded import EmbeddedSimulator
+from landsite.sim.recording import Recorder
 from landsite.world.city import City
 from landsite.world.flight import FlightModel
 from landsite.world.render import Renderer
 
 TEX = 0.25
+#: The plaza mission's configuration (exact navigation, the destination on the plaza's corner).
+BASE = {"flight": {"navigation_noise": False}, "mission": {"destination_x": 22.0, "destination_y": 42.0}}
 #: Where the NED origin (the vehicle's start) lies in landsite's world (m).
 ORIGIN = (20.0, 40.0, 0.0)
 #: Depth AirSim reports where nothing was hit (beyond any airsim.max_depth of the tests).
@@ -128,6 +134,34 @@ def plaza_world() -> City:
     b = box(40, 50, 5, 25)
     label[b], height[b], albedo[b] = label_id("building"), 12.0, (140, 120, 110)
     return City(Grid(0.0, 0.0, TEX, n, n), height, label, albedo)
+
+
+class ColourSegmenter:
+    """A deterministic sensor of :func:`plaza_world` from the frame alone: tall -> building, bright ->
+    plaza, else road."""
+
+    def segment(self, frame):
+        h = np.nan_to_num(frame.height(), nan=0.0)
+        bright = frame.rgb.mean(axis=2) > 140
+        lab = np.where(h > 2.0, label_id("building"), np.where(bright, label_id("plaza"), label_id("road")))
+        p = np.full((NUM_CLASSES, *lab.shape), 0.01 / (NUM_CLASSES - 1), np.float32)
+        np.put_along_axis(p, lab[None], 0.99, axis=0)
+        return p
+
+
+def fly_plaza(path, *listeners):
+    """Fly the plaza mission in the embedded simulator with :class:`ColourSegmenter`, recorded into
+    ``path`` (a new recording), each of ``listeners`` hearing its progress too; (mission, record)."""
+    cfg = load_config(overrides=BASE)
+    sim = EmbeddedSimulator(cfg, 0, city=plaza_world())
+    recorder = Recorder(path, cfg, seed=0, sensor="colour")
+    progress = fan_out(recorder, *listeners)
+    progress("ready", {"sim": sim})
+    mission = Mission(cfg, sim, ColourSegmenter(), seed=0, sensor="colour", progress=progress)
+    record = mission.run()
+    for listener in (recorder, *listeners):
+        listener.close()
+    return mission, record
 
 
 def ned(p) -> list[float]:

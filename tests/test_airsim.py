@@ -16,15 +16,14 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
+from airsim_fake import BASE, ORIGIN, ColourSegmenter, FakeAirSim, Server, fly_plaza, free_port, plaza_world
 from airsim_fake import MICROSOFT_PALETTE as FAKE_MICROSOFT_PALETTE
-from airsim_fake import ORIGIN, FakeAirSim, Server, free_port, plaza_world
 from autopilot_sim import SimAutopilot
 from landsite.belief import BeliefGrid
 from landsite.cli import main
 from landsite.config import load_config
 from landsite.errors import ConfigError, ConnectionLostError, FileFormatError, InputError, SimulatorError
 from landsite.labels import NUM_CLASSES, label_id
-from landsite.mission.run import Mission
 from landsite.sensing.camera import BodyPose, Mount, camera_to_world, project
 from landsite.sim import Simulator, check_simulator
 from landsite.sim.airsim import AirSimSimulator
@@ -35,8 +34,6 @@ from landsite.sim.recording import EVENTS, Recorder, Recording, replay
 from landsite.world.prior_map import operator_prior_map
 from worlds import CLEAN_ORACLE
 
-BASE = {"flight": {"navigation_noise": False},
-        "mission": {"destination_x": 22.0, "destination_y": 42.0}}
 PLAZA = (10.0, 34.0, 30.0, 54.0)  # x0, x1, y0, y1 of the plaza (airsim_fake.plaza_world)
 #: One sensor model for every level (the shipped rates are one per default level): for the
 #: configurations below that fly other levels.
@@ -342,7 +339,8 @@ def flight(world, tmp_path_factory):
     autopilot = SimAutopilot("px4", (0.0, 0.0, -100.0))  # over AirSim's origin, where the drone climbs
     argv = ["record", str(d / "rec"), "--sim", "airsim", "--airsim-host", "127.0.0.1",
             "--airsim-port", str(world["server"].port), "--config", str(conf), "--sensor", "oracle",
-            "--out", str(d / "out"), "--mavlink", f"udpout:127.0.0.1:{autopilot.port}"]
+            "--out", str(d / "out"), "--mavlink", f"udpout:127.0.0.1:{autopilot.port}",
+            "--mcap", str(d / "mission.mcap")]
     try:
         assert main(argv) == 0
     finally:
@@ -368,6 +366,16 @@ def test_cli_fly_in_airsim_lands_records_and_hands_off(flight):
     assert ap.position[:2] == pytest.approx((m["site"]["y"] - ORIGIN[1], m["site"]["x"] - ORIGIN[0]), abs=0.3)
     assert ap.targets["accepted"] > 5 and ap.targets["refused"] == 0
     assert ap.named["LS_SITE_P"] == pytest.approx(m["site"]["score"], abs=1e-6)
+    # AND the MCAP of the mission holds its frames and maps
+    from mcap.reader import make_reader
+
+    with open(flight["dir"] / "mission.mcap", "rb") as fh:
+        counts = make_reader(fh).get_summary().statistics.channel_message_counts
+        topics = {c.id: c.topic for c in make_reader(fh).get_summary().channels.values()}
+    by_topic = {topics[i]: n for i, n in counts.items()}
+    assert by_topic["/landsite/camera/image"] == m["flight"]["frames"]
+    maps = sum(n for t, n in by_topic.items() if t.startswith("/landsite/exceedance/"))
+    assert maps == len(m["level_closes"])
     # AND the recording holds every frame and the level closes
     r = Recording.load(flight["dir"] / "rec")
     frames = [e for e in r.events if "frame" in e]
@@ -427,33 +435,10 @@ def test_cli_fly_in_airsim_refuses_what_it_cannot_do(world, tmp_path, capsys):
 # ---- replay ------------------------------------------------------------------------------------------
 
 
-class ColourSegmenter:
-    """A deterministic sensor from the frame alone: tall -> building, bright -> plaza, else road."""
-
-    def segment(self, frame):
-        h = np.nan_to_num(frame.height(), nan=0.0)
-        bright = frame.rgb.mean(axis=2) > 140
-        lab = np.where(h > 2.0, label_id("building"), np.where(bright, label_id("plaza"), label_id("road")))
-        p = np.full((NUM_CLASSES, *lab.shape), 0.01 / (NUM_CLASSES - 1), np.float32)
-        np.put_along_axis(p, lab[None], 0.99, axis=0)
-        return p
-
-
-def _live_with_recording(path):
-    cfg = load_config(overrides=BASE)
-    sim = EmbeddedSimulator(cfg, 0, city=plaza_world())
-    recorder = Recorder(path, cfg, seed=0, sensor="colour")
-    recorder("ready", {"sim": sim})
-    mission = Mission(cfg, sim, ColourSegmenter(), seed=0, sensor="colour", progress=recorder)
-    record = mission.run()
-    recorder.close()
-    return mission, record
-
-
 @pytest.fixture(scope="module")
 def live(tmp_path_factory):
     path = tmp_path_factory.mktemp("live") / "rec"
-    mission, record = _live_with_recording(path)
+    mission, record = fly_plaza(path)
     return path, mission, record
 
 

@@ -450,6 +450,10 @@ def _fly_arguments(p, strategies) -> None:
     p.add_argument("--mavlink", metavar="CONNECTION",
                    help="fly through the autopilot (PX4, ArduPilot) at this MAVLink connection, e.g. "
                         "udpout:127.0.0.1:14540 (mavlink.connection); --sim plays the camera")
+    p.add_argument("--mcap", type=Path, metavar="FILE",
+                   help="also write the mission as MCAP with Foxglove's schemas (images, belief and "
+                        "exceedance grids per level, the path and the site, the decisions; "
+                        "landsite[foxglove])")
 
 
 def _add_fly(sub) -> None:
@@ -541,7 +545,7 @@ def _add_fly(sub) -> None:
                                  strategy=args.strategy, out=args.out, progress=progress,
                                  resume=args.resume, overwrite=args.overwrite, simulator=args.sim,
                                  recording=args.record,
-                                 mavlink=args.mavlink)
+                                 mavlink=args.mavlink, mcap=args.mcap)
         except (KeyboardInterrupt, ConnectionLostError) as exc:
             why = "interrupted" if isinstance(exc, KeyboardInterrupt) else "the simulator went away"
             console.print(f"[red]{why}[/]: the mission state is saved in {args.out / 'state'}; "
@@ -723,12 +727,19 @@ def _add_replay(sub) -> None:
         "replay",
         help="rebuild a recorded flight's belief maps, with no simulator",
         description="Feed the frames and level closes of a recording (`landsite fly --record`, or one "
-                    "written by hand from a real flight: docs/airsim.md) through the sensing pipeline "
+                    "written by hand from a real flight: docs/airsim.md), or of a ROS 2 bag (--bag), "
+                    "through the sensing pipeline "
                     "with BiSeNet, and write the belief grid (belief.npz), Pr(K > kappa) after each "
                     "level close (level_maps.npz), replay.json and report.html into --out. With the "
                     "live flight's segmenter the maps are the live mission's, bit for bit.",
     )
-    p.add_argument("recording", type=Path, metavar="RECORDING", help="the recording's directory")
+    p.add_argument("recording", type=Path, metavar="RECORDING", nargs="?",
+                   help="the recording's directory (or --bag)")
+    p.add_argument("--bag", type=Path, metavar="FILE",
+                   help="replay a ROS 2 bag instead (its folder or storage file; the [bag] section names "
+                        "its topics; needs --prior; landsite[ros])")
+    p.add_argument("--mcap", type=Path, metavar="FILE",
+                   help="also write the replay as MCAP with Foxglove's schemas (landsite[foxglove])")
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")
     p.add_argument("--config", type=Path, metavar="FILE",
                    help="TOML file overlaid on the defaults, instead of the recording's configuration")
@@ -746,22 +757,44 @@ def _add_replay(sub) -> None:
 
         if args.dsm is not None and args.prior is None:
             raise InputError("--dsm needs --prior (the label raster it belongs to)")
-        rec = Recording.load(args.recording, None if args.config is None else load_config(args.config),
-                             None if args.prior is None else (args.prior, args.dsm))
+        if (args.recording is None) == (args.bag is None):
+            raise InputError("give a RECORDING directory or --bag FILE (one of them)")
+        if args.bag is not None:
+            from landsite.sim.rosbag import load_bag
+
+            if args.prior is None:
+                raise InputError("--bag needs --prior LABELS (a bag holds no prior map)")
+            rec = load_bag(args.bag, load_config(args.config), (args.prior, args.dsm))
+        else:
+            rec = Recording.load(args.recording, None if args.config is None else load_config(args.config),
+                                 None if args.prior is None else (args.prior, args.dsm))
+        log = None
+        if args.mcap is not None:
+            from landsite.experiments.missions import check_mcap_path
+            from landsite.report.mcap_log import McapLog
+
+            check_mcap_path(args.mcap)
+            log = McapLog(args.mcap, rec.cfg.mission.kappa)
         segmenter = make_segmenter("bisenet", None, rec.cfg, rec.seed or 0)
 
         def tick(done: int, total: int) -> None:
             if done == total or done % 25 == 0:
                 print(f"  {done}/{total} events", file=sys.stderr, flush=True)
 
-        result = replay(rec, segmenter, progress=tick)
+        try:
+            if log is not None:
+                log.start(rec.prior.grid, rec.prior, rec.intrinsics)
+            result = replay(rec, segmenter, progress=tick, events=log)
+        finally:
+            if log is not None:
+                log.close()
         paths = write_replay(result, rec, args.out)
         print(f"replayed {result.frames} frames ({result.sensed} sensed) and {len(result.closes)} level "
-              f"closes of {args.recording}")
+              f"closes of {args.bag or args.recording}")
         for c in result.closes:
             print(f"  level {c['level']} ({c['altitude_m']:g} m): {c['frames']} frames, {c['trials']} "
                   f"trials, {c['successes']} successes")
-        print("wrote " + ", ".join(str(v) for v in paths.values()))
+        print("wrote " + ", ".join(str(v) for v in [*paths.values(), *([args.mcap] if log else [])]))
         return 0
 
     p.set_defaults(func=run)

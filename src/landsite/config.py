@@ -808,6 +808,27 @@ class MavlinkConfig(Section):
                             le=1000)
 
 
+class BagConfig(Section):
+    """ROS 2 bags replayed through the sensing pipeline (landsite.sim.rosbag, ``landsite replay --bag``):
+    which topics and frames hold what."""
+
+    image_topic: str = param("/camera/image", "", "sensor_msgs/Image of the nadir camera (rgb8 or bgr8)")
+    depth_topic: str = param("/camera/depth", "", "sensor_msgs/Image of its planar depth, registered to the "
+                             "image (32FC1 in m, 16UC1 in mm; 0, NaN or inf: no hit)")
+    camera_info_topic: str = param("/camera/camera_info", "", "sensor_msgs/CameraInfo of the image (K)")
+    world_frame: str = param("map", "", "TF frame of the world: ENU metres in the prior map's grid")
+    camera_frame: str = param("camera_optical", "", "TF frame of the camera, optical axes (x right, y down, "
+                              "z along the view), found from world_frame through any chain of /tf and "
+                              "/tf_static")
+    pose_topic: str = param("", "", "geometry_msgs/PoseStamped or nav_msgs/Odometry of the body (FLU) in the "
+                            "world frame: the frames' body pose, and their camera (nadir mount) where TF "
+                            "has none (empty: the body pose from the camera's TF)")
+    close_topic: str = param("/landsite/level_close", "", "std_msgs/UInt8 (1-based level): the mission "
+                             "closed that level (without any, a level closes when the frames move to "
+                             "another)")
+    max_skew_s: float = param(0.02, "s", "largest time between an image and its depth or pose", ge=0, le=10)
+
+
 # --------------------------------------------------------------------------------------------
 # The root
 # --------------------------------------------------------------------------------------------
@@ -830,6 +851,7 @@ class Config(Section):
     render: RenderConfig = RenderConfig()
     airsim: AirSimConfig = AirSimConfig()
     mavlink: MavlinkConfig = MavlinkConfig()
+    bag: BagConfig = BagConfig()
 
     @model_validator(mode="after")
     def _check_mission(self) -> Config:

@@ -131,7 +131,8 @@ def fly_mission(cfg, seed: int, *, sensor: str | None = None, belief: str | None
                 strategy: str = "ours", out: str | Path | None = None,
                 progress: Callable[[str, dict], None] | None = None, resume: bool = False,
                 overwrite: bool = False, simulator: str = "embedded",
-                recording: str | Path | None = None, mavlink: str | None = None) -> dict:
+                recording: str | Path | None = None, mavlink: str | None = None,
+                mcap: str | Path | None = None) -> dict:
     """Fly one mission of ``strategy`` in ``simulator`` (the embedded city of ``seed`` by default);
     return the judged record.
 
@@ -174,6 +175,9 @@ def fly_mission(cfg, seed: int, *, sensor: str | None = None, belief: str | None
         Fly through the autopilot at this pymavlink connection (``mavlink.connection``):
         :class:`landsite.sim.autopilot.AutopilotSimulator`, ``simulator`` playing its camera and
         truth; the mission's declaration starts the landing target.
+    mcap : path, optional
+        Write the mission as MCAP with Foxglove's schemas into this file when it ends
+        (:class:`landsite.report.mcap_log.McapLog`). Descent strategies only.
 
     Returns
     -------
@@ -206,9 +210,11 @@ def fly_mission(cfg, seed: int, *, sensor: str | None = None, belief: str | None
                          "has none")
     if recording is not None and resume:
         raise InputError("--record starts a recording with the flight: it cannot continue a resumed one")
+    if mcap is not None:
+        check_mcap_path(mcap, strat, resume)
     if mavlink is not None:
         cfg = replace(cfg, mavlink={"connection": mavlink})
-    run = _Run(strat, cfg, seed, sensor, simulator, recording, progress, t0)
+    run = _Run(strat, cfg, seed, sensor, simulator, recording, mcap, progress, t0)
     if out is None:
         if resume:
             raise InputError("--resume needs the output directory of the saved mission")
@@ -216,6 +222,17 @@ def fly_mission(cfg, seed: int, *, sensor: str | None = None, belief: str | None
     with output_dir(out) as out:
         state_dir = _prepare_out(out, strat, resume, overwrite)
         return run.fly(out, state_dir, resume)
+
+
+def check_mcap_path(path, strat=None, resume: bool = False) -> None:
+    """Raise :class:`InputError` before flying when ``--mcap`` cannot be written: a folder there, a
+    strategy with no sensing pipeline, a resumed mission (whose start is not flown again)."""
+    if Path(path).is_dir():
+        raise InputError(f"--mcap {str(path)!r} is a directory, not a file to write")
+    if strat is not None and not strat.resumable:
+        raise InputError(f"--mcap writes what a descent saw and decided; strategy {strat.name!r} has none")
+    if resume:
+        raise InputError("--mcap writes a whole mission: it cannot continue a resumed one")
 
 
 def _prepare_out(out: Path, strat, resume: bool, overwrite: bool) -> Path | None:
@@ -269,10 +286,10 @@ class _AutopilotRelay:
 class _Run:
     """One mission of a strategy, flown, judged and (with an output directory) written."""
 
-    def __init__(self, strat, cfg, seed: int, sensor: str, simulator: str, recording, progress,
+    def __init__(self, strat, cfg, seed: int, sensor: str, simulator: str, recording, mcap, progress,
                  t0: float) -> None:
         self.strat, self.cfg, self.seed, self.sensor, self.simulator = strat, cfg, seed, sensor, simulator
-        self.recording, self.progress, self.t0 = recording, progress, t0
+        self.recording, self.mcap, self.progress, self.t0 = recording, mcap, progress, t0
 
     def fly(self, out: Path | None, state_dir: Path | None, resume: bool) -> dict:
         from landsite.experiments.evaluate import judge
@@ -288,13 +305,18 @@ class _Run:
 
             recorder = Recorder(self.recording, cfg, seed=self.seed, sensor=self.sensor)
         autopilot = _AutopilotRelay() if cfg.mavlink.connection is not None else None
+        log = None
+        if self.mcap is not None:
+            from landsite.report.mcap_log import McapLog
+
+            log = McapLog(self.mcap, cfg.mission.kappa)
         report("build", {})
         try:
             flight = strat.fly(cfg, self.seed, sensor=self.sensor, simulator=self.simulator,
-                               state_dir=state_dir, progress=fan_out(self.progress, recorder, autopilot),
+                               state_dir=state_dir, progress=fan_out(self.progress, recorder, autopilot, log),
                                resume=resume)
         finally:
-            for listener in (recorder, autopilot):
+            for listener in (recorder, autopilot, log):
                 if listener is not None:
                     listener.close()
         record = {**judge(flight.sim, flight.record), "strategy": strat.name, "simulator": self.simulator,
@@ -305,4 +327,6 @@ class _Run:
             record["outputs"] = {name: str(out / path.name) for name, path in written.items()}
         if recorder is not None:
             record.setdefault("outputs", {})["recording"] = str(recorder.path)
+        if log is not None:
+            record.setdefault("outputs", {})["mcap"] = str(log.path)
         return record

@@ -100,9 +100,10 @@ class Mission:
         and for the recorders and the autopilot (:mod:`landsite.sim.recording`,
         :mod:`landsite.sim.autopilot`): ("waypoint", {t, position, target, yaw}) after every leg flown,
         ("capture", {frame, sensed, level}) with every Frame (``sensed``: it went to the pipeline, at
-        ``level``, 1-based or None), ("level_closed", {level, trials}) when the pipeline closed a
-        batch's level, ("landing", {x, y, score}) when the site is declared, before the drone flies
-        over it and lands.
+        ``level``, 1-based or None), ("level_closed", {level, trials, t, exceedance, belief}) when the
+        pipeline closed a batch's level (0-based; its Pr(K > kappa) map, the belief grid), ("landing",
+        {x, y, score, t, size_m}) when the site (size_m across) is declared, before the drone flies over
+        it and lands.
     keep_thumbnails : bool
         Keep a small copy of every captured image for the descent GIF.
     """
@@ -154,6 +155,7 @@ class Mission:
         self.error: str | None = None
         self.thumbs: list[np.ndarray] = []
         self.touchdown_report = None                 # the simulator's TouchdownReport (no verdict)
+        self._told = 0                               # planner transitions handed to progress
 
     @property
     def ledger(self) -> LevelLedger:
@@ -176,6 +178,7 @@ class Mission:
             self.trajectory.append([float(self.sim.time), *pos.tolist()])
             p.start(pos)
             self.timings["plan"] += time.perf_counter() - t0
+            self._tell_decisions()
             self._announce()
             self._save(full=True)
         while not p.done:
@@ -193,8 +196,16 @@ class Mission:
                 break
             self._capture(cap)
             self._save(full=False)
+        self._tell_decisions()
         self.progress("end", {"outcome": p.state.value})
         return self.record()
+
+    def _tell_decisions(self) -> None:
+        """Hand the planner's transitions not yet told to ``progress`` ("decision", its log entry)."""
+        log = self.planner.log
+        for entry in log[self._told:]:
+            self.progress("decision", dict(entry))
+        self._told = len(log)
 
     def _fly(self, target: np.ndarray) -> bool:
         """Fly to ``target`` along the planner's transit; False if the mission ended on the way."""
@@ -273,11 +284,12 @@ class Mission:
     def _end_of_batch(self) -> None:
         """The batch's captures are flown: the pipeline closes its level, the planner decides."""
         p = self.planner
-        before = p.state
         t0 = time.perf_counter()
         closed = self.pipeline.close_level(p.level)
         self.timings["belief"] += time.perf_counter() - t0
-        self.progress("level_closed", {"level": closed.level, "trials": len(closed.trials)})
+        self.progress("level_closed", {"level": closed.level, "trials": len(closed.trials),
+                                       "t": float(self.sim.time), "exceedance": closed.exceedance,
+                                       "belief": self.belief})
         trials = closed.trials
         self.level_maps.append(closed.exceedance.astype(np.float32))
         self.level_map_info.append({"batch": len(p.records), "level": closed.level + 1,
@@ -286,8 +298,7 @@ class Mission:
         t0 = time.perf_counter()
         p.batch_closed(closed, np.asarray(self.sim.position, dtype=np.float64))
         self.timings["plan"] += time.perf_counter() - t0
-        last = p.log[-1]
-        self.progress("decision", {"from": before.value, **last})
+        self._tell_decisions()
         if p.batch is not None and p.state in LEVEL_STATES:
             self._announce()
 
@@ -304,7 +315,8 @@ class Mission:
         planned = (math.hypot(x - pos[0], y - pos[1]) / s.speed_h
                    + max(pos[2] - s.levels[-1], 0.0) / s.speed_v + s.levels[-1] / s.speed_v)
         self.landing = {"planned_s": planned, "time_start_s": t_start}
-        self.progress("landing", {"x": float(x), "y": float(y), "score": p.site.score})  # declared
+        self.progress("landing", {"x": float(x), "y": float(y), "score": p.site.score,  # declared
+                                  "t": float(sim.time), "size_m": s.k * self.grid.cell_size})
         if not self._fly(np.array([x, y, max(s.levels[-1], float(pos[2]))])):
             return
         t, d, e = self._odometry()
@@ -481,6 +493,7 @@ class Mission:
                                                     prior_label=self.prior_label, ledger=ledger,
                                                     levels=self.levels)
         self.planner = planner
+        self._told = len(planner.log)  # told before the interruption
         self.level_maps = list(level_maps)
         self.commands = state["commands"]
         self.trajectory = state["trajectory"]

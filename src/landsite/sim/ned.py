@@ -1,4 +1,5 @@
-"""NED frames (AirSim, MAVLink) and landsite's conventions: the one place they are converted.
+"""NED frames (AirSim, MAVLink) and landsite's conventions: the one place they are converted (and
+the quaternion <-> rotation matrix conversions every adapter uses, ROS 2 bags and MCAP included).
 
 AirSim and MAVLink autopilots share one set of conventions, all different from landsite's
 (``docs/conventions.md``, section "NED frames"):
@@ -68,6 +69,38 @@ def quaternion_matrix(q) -> np.ndarray:
     ])
 
 
+def matrix_quaternion(r) -> tuple[float, float, float, float]:
+    """3 x 3 rotation matrix -> (w, x, y, z) unit quaternion with w >= 0 (the inverse of
+    :func:`quaternion_matrix`; Shepperd's method, from the largest of the four squares)."""
+    m = np.asarray(r, dtype=np.float64)
+    if m.shape != (3, 3) or not np.all(np.isfinite(m)):
+        raise InputError(f"a rotation matrix must be 3 x 3 finite numbers, got shape {m.shape}")
+    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    squares = [1 + tr, 1 + 2 * m[0, 0] - tr, 1 + 2 * m[1, 1] - tr, 1 + 2 * m[2, 2] - tr]
+    k = int(np.argmax(squares))
+    s = 2.0 * math.sqrt(max(squares[k], 0.0))
+    if k == 0:
+        q = (s / 4, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s)
+    elif k == 1:
+        q = ((m[2, 1] - m[1, 2]) / s, s / 4, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s)
+    elif k == 2:
+        q = ((m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, s / 4, (m[1, 2] + m[2, 1]) / s)
+    else:
+        q = ((m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, s / 4)
+    sign = -1.0 if q[0] < 0 else 1.0
+    return tuple(float(sign * v) for v in q)
+
+
+def pose_from_rotation(position, r_wb) -> BodyPose:
+    """landsite's :class:`BodyPose` of a body at ENU ``position`` (3,) m whose FLU axes are the columns
+    of ``r_wb`` (3 x 3, in the ENU world): yaw, pitch, roll Z-Y-X."""
+    p = finite_vector("body position", position, 3)
+    r = np.asarray(r_wb, dtype=np.float64)
+    pitch = math.asin(max(-1.0, min(1.0, -r[2, 0])))
+    return BodyPose(float(p[0]), float(p[1]), float(p[2]), yaw=math.atan2(r[1, 0], r[0, 0]), pitch=pitch,
+                    roll=math.atan2(r[2, 1], r[2, 2]))
+
+
 def quaternion_from_euler_ned(yaw: float, pitch: float, roll: float) -> tuple[float, float, float, float]:
     """(w, x, y, z) of R = Rz(yaw) Ry(pitch) Rx(roll) in NED (rad; yaw clockwise from north seen from
     above, pitch nose up, roll right side down): how AirSim and MAVLink state attitudes."""
@@ -122,7 +155,4 @@ class NedFrame:
         """A vehicle's pose (NED position (m), FRD attitude quaternion (w, x, y, z)) -> landsite's
         :class:`BodyPose` (ENU position, FLU attitude as yaw, pitch, roll Z-Y-X)."""
         p = self.to_enu(finite_vector("vehicle position (NED)", position_ned, 3))
-        r = M @ quaternion_matrix(q) @ F
-        pitch = math.asin(max(-1.0, min(1.0, -r[2, 0])))
-        return BodyPose(float(p[0]), float(p[1]), float(p[2]), yaw=math.atan2(r[1, 0], r[0, 0]),
-                        pitch=pitch, roll=math.atan2(r[2, 1], r[2, 2]))
+        return pose_from_rotation(p, M @ quaternion_matrix(q) @ F)

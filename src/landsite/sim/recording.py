@@ -141,6 +141,7 @@ class Recording:
     events : list of dict, in flight order (frames and level closes)
     seed : int or None
     sensor : str or None
+    closes_recorded : bool, its level closes are events (else a replay infers them: ROS 2 bags)
     """
 
     path: Path
@@ -150,6 +151,7 @@ class Recording:
     events: list[dict]
     seed: int | None = None
     sensor: str | None = None
+    closes_recorded: bool = True
 
     @classmethod
     def load(cls, path: str | os.PathLike, cfg: Config | None = None, prior=None) -> Recording:
@@ -212,9 +214,13 @@ class Recording:
             events.append(ev)
         return cls(path, cfg, prior_map, intrinsics, events, man.get("seed"), man.get("sensor"))
 
+    def where(self, event: dict) -> str:
+        """Where ``event`` lies, for messages: the events file and its line."""
+        return f"{str(self.path / EVENTS)!r} line {event.get('_line')}"
+
     def frame(self, event: dict) -> Frame:
         """The Frame of a frame event (its images read from disk)."""
-        where = f"{str(self.path / EVENTS)!r} line {event.get('_line')} (frame {event.get('frame')!r})"
+        where = f"{self.where(event)} (frame {event.get('frame')!r})"
         try:
             k = _intrinsics(event["intrinsics"]) if "intrinsics" in event else self.intrinsics
             pose = BodyPose(**event["pose"])
@@ -294,14 +300,17 @@ class Replay:
     timings: dict[str, float] = field(default_factory=dict)
 
 
-def replay(recording: Recording, segmenter, progress=None) -> Replay:
+def replay(recording: Recording, segmenter, progress=None, events=None) -> Replay:
     """Feed a recording's sensed frames and level closes through a fresh sensing pipeline.
 
     The pipeline is built as :class:`~landsite.mission.run.Mission` builds its own: the prior map's
     Beta priors (``prior.table``), the configuration's levels and sensor model. ``progress(done,
-    total)`` is called after each event. Raises :class:`FileFormatError` when a frame's recorded
-    level is not the one its altitude gives under the configuration, or a close names a level that
-    is not open.
+    total)`` is called after each event; ``events(event, info)``, a mission progress listener
+    (:class:`landsite.report.mcap_log.McapLog`), gets the mission's ``"capture"``, ``"level_closed"``
+    and ``"end"`` events. A frame of another level than the open one closes it (as in a flight); a
+    recording without recorded closes (``closes_recorded`` false: a ROS 2 bag) also closes its last
+    level at the end. Raises :class:`FileFormatError` when a frame's recorded level is not the one
+    its altitude gives under the configuration, or a close names a level that is not open.
     """
     if not isinstance(recording, Recording):
         raise InputError(f"replay needs a Recording, got {type(recording).__name__}")
@@ -311,12 +320,31 @@ def replay(recording: Recording, segmenter, progress=None) -> Replay:
                                            prior.grid, cfg, prior_label=prior.label)
     maps, closes = [], []
     frames = sensed = since_close = 0
+    last_t = 0.0
+    tell = events or (lambda event, info: None)
+
+    def closed_at(closed) -> None:
+        nonlocal since_close
+        trials = closed.trials
+        maps.append(closed.exceedance.astype(np.float32))
+        closes.append({"level": closed.level + 1, "altitude_m": trials.altitude, "trials": len(trials),
+                       "successes": int(trials.outcomes.sum()), "frames": since_close})
+        tell("level_closed", {"level": closed.level, "trials": len(trials), "t": last_t,
+                              "exceedance": closed.exceedance, "belief": pipeline.belief})
+        since_close = 0
+
     for n, ev in enumerate(recording.events, start=1):
-        where = f"{str(recording.path / EVENTS)!r} line {ev['_line']}"
+        where = recording.where(ev)
         if "frame" in ev:
             frames += 1
             if ev.get("sensed", True):
-                upd = pipeline.process(recording.frame(ev))
+                frame = recording.frame(ev)
+                upd = pipeline.process(frame)
+                if upd.closed is not None:  # the frame belongs to another level: the open one closed
+                    closed_at(upd.closed)
+                last_t = max(last_t, frame.timestamp)
+                tell("capture", {"frame": frame, "sensed": upd.level is not None,
+                                 "level": None if upd.level is None else upd.level + 1})
                 level = None if upd.level is None else upd.level + 1
                 if "level" in ev and ev["level"] != level:
                     raise FileFormatError(f"{where}: frame {ev['frame']} was recorded at level {ev['level']} "
@@ -331,14 +359,12 @@ def replay(recording: Recording, segmenter, progress=None) -> Replay:
                 raise FileFormatError(f"{where}: closes level {lv!r}, but "
                                       + ("no level is open" if open_level is None
                                          else f"level {open_level + 1} is open"))
-            closed = pipeline.close_level()
-            trials = closed.trials
-            maps.append(closed.exceedance.astype(np.float32))
-            closes.append({"level": lv, "altitude_m": trials.altitude, "trials": len(trials),
-                           "successes": int(trials.outcomes.sum()), "frames": since_close})
-            since_close = 0
+            closed_at(pipeline.close_level())
         if progress is not None:
             progress(n, len(recording.events))
+    if not recording.closes_recorded and pipeline.ledger.open_level is not None:
+        closed_at(pipeline.close_level())
+    tell("end", {})
     level_maps = np.stack(maps) if maps else np.zeros((0, *prior.grid.shape), np.float32)
     return Replay(pipeline.belief, level_maps, closes, frames, sensed, dict(pipeline.timings))
 
