@@ -147,18 +147,17 @@ def test_a_link_lost_for_longer_than_link_timeout_stops_the_mission():
 
 def test_the_autopilot_must_be_the_one_configured_and_must_answer():
     ap = SimAutopilot("ardupilot")
-    cfg = _cfg(connection=f"udpout:127.0.0.1:{ap.port}", autopilot="px4")
-    sim = AutopilotSimulator(cfg, EmbeddedSimulator(cfg, 0, city=plaza_world()))
+    cases = [(_cfg(connection=f"udpout:127.0.0.1:{ap.port}", autopilot="px4"),
+              "mavlink.autopilot is 'px4' but the autopilot .* ArduPilot"),
+             (_cfg(connection="udpout:127.0.0.1:9", connect_timeout_s=0.5),
+              "did not finish announcing itself")]
     try:
-        with pytest.raises(SimulatorError, match="mavlink.autopilot is 'px4' but the autopilot .* ArduPilot"):
-            sim.reset(0)
+        for cfg, message in cases:
+            sim = AutopilotSimulator(cfg, EmbeddedSimulator(cfg, 0, city=plaza_world()))
+            try:
+                with pytest.raises(SimulatorError, match=message):
+                    sim.reset(0)
+            finally:
+                sim.close()
     finally:
-        sim.close()
         ap.close()
-    cfg = _cfg(connection="udpout:127.0.0.1:9", connect_timeout_s=0.5, link_timeout_s=5.0)
-    sim = AutopilotSimulator(cfg, EmbeddedSimulator(cfg, 0, city=plaza_world()))
-    try:
-        with pytest.raises(SimulatorError, match="did not finish announcing itself"):
-            sim.reset(0)
-    finally:
-        sim.close()
