@@ -97,7 +97,7 @@ class McapLog:
         self._stack = contextlib.ExitStack()
         self._context = foxglove.Context()
         self._writer = None
-        self._grids: dict[str, object] = {}
+        self._channels: dict[str, object] = {}
         self._path: list[tuple[float, float, float]] = []
         self._site = None
         self._t = 0.0
@@ -105,9 +105,9 @@ class McapLog:
         self.counts: dict[str, int] = {}
 
     def _channel(self, kind, topic: str):
-        if topic not in self._grids:
-            self._grids[topic] = kind(topic, context=self._context)
-        return self._grids[topic]
+        if topic not in self._channels:
+            self._channels[topic] = kind(topic, context=self._context)
+        return self._channels[topic]
 
     def _log(self, kind, topic: str, msg, t: float) -> None:
         self._channel(kind, topic).log(msg, log_time=_ns(t))

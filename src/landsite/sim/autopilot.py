@@ -98,7 +98,7 @@ class AutopilotSimulator:
             here = self.link.start()
             self.link.take_control(here, self._yaw)
             self._started = True
-        if self.link.landed_state == 1:  # MAV_LANDED_STATE_ON_GROUND
+        if self.link.on_ground:
             raise SimulatorError("the autopilot reports the drone on the ground: a mission through the "
                                  "autopilot starts in the air (take off first)")
         self._go(np.asarray(self.world.position, dtype=np.float64))

@@ -327,9 +327,9 @@ class Autopilot:
         return np.array([p.x, p.y, p.z], dtype=np.float64)
 
     @property
-    def landed_state(self) -> int | None:
-        """The autopilot's latest MAV_LANDED_STATE (EXTENDED_SYS_STATE), None before one came."""
-        return self._landed
+    def on_ground(self) -> bool:
+        """Whether the autopilot's latest EXTENDED_SYS_STATE says the drone is on the ground."""
+        return self._landed == mavlink2.MAV_LANDED_STATE_ON_GROUND
 
     def _set_mode(self, mode: tuple[int, float, float], what: str) -> None:
         """MAV_CMD_DO_SET_MODE into ``mode``; wait for the acknowledgement and the HEARTBEAT showing it."""
@@ -418,8 +418,7 @@ class Autopilot:
         self._set_mode(self.dialect.land, "the precision landing")
         with self._lock:  # the autopilot lands on its own now: no more setpoints
             self._setpoint = None
-        self._wait("landing", lambda: True if self._landed == mavlink2.MAV_LANDED_STATE_ON_GROUND else None,
-                   timeout_s)
+        self._wait("landing", lambda: True if self.on_ground else None, timeout_s)
         with self._lock:
             self._target = None
         return self.position()

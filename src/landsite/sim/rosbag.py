@@ -124,7 +124,7 @@ class BagRecording(Recording):
         conns = [c for c in reader.connections if c.topic == topic]
         for conn, _, raw in reader.messages(connections=conns, start=bag_ns, stop=bag_ns + 1):
             return reader.deserialize(raw, conn.msgtype)
-        raise FileFormatError(f"{self.where({})}: no {topic} message at {bag_ns} ns")
+        raise FileFormatError(f"bag {str(self.bag)!r} has no {topic} message at {bag_ns} ns any more")
 
     def frame(self, event: dict) -> Frame:
         """The Frame of a frame event (its image and depth read from the bag)."""
