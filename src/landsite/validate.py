@@ -14,16 +14,44 @@ import numpy as np
 from landsite.errors import GeometryError, InputError
 
 
-def shown(value) -> str:
+def shown(value, limit: int = 100) -> str:
     """``repr`` of a value for a message, NumPy scalars and arrays as plain Python (``nan``, not
-    ``np.float64(nan)``).
+    ``np.float64(nan)``), cut to ``limit`` characters (a message stays one short line).
 
     >>> shown(np.float64("nan")), shown(np.array([1.5, 2.0])), shown("a")
     ('nan', '[1.5, 2.0]', "'a'")
+    >>> shown("x" * 200, limit=12)
+    "'xxxxxxxx..."
     """
+    if isinstance(value, np.ndarray) and value.size > limit:
+        value = value.ravel()[:limit]  # never turn a large array into a list to print a few of it
     if isinstance(value, np.generic | np.ndarray):
         value = value.tolist()
-    return repr(value)
+    if isinstance(value, list | tuple | dict | set) and len(value) > limit:
+        value = type(value)(list(value)[:limit]) if not isinstance(value, dict) else dict(
+            list(value.items())[:limit])
+    return clipped(repr(value), limit)
+
+
+def clipped(text: str, limit: int = 120) -> str:
+    """``text`` on one line (newlines as spaces), cut to ``limit`` characters with '...'.
+
+    >>> clipped("line one\\nline two", 12)
+    'line one ...'
+    """
+    text = " ".join(str(text).splitlines())
+    return text if len(text) <= limit else text[:max(limit - 3, 0)] + "..."
+
+
+def first_of(problems: list[str], limit: int = 3) -> str:
+    """The first ``limit`` of ``problems`` joined by '; ', and how many more there are.
+
+    >>> first_of(["a", "b", "c", "d", "e"], 2)
+    'a; b; and 3 more'
+    """
+    head = "; ".join(problems[:limit])
+    more = len(problems) - limit
+    return head + (f"; and {more} more" if more > 0 else "")
 
 
 def finite_number(name: str, value) -> float:
