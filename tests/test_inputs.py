@@ -67,13 +67,12 @@ def test_only_regular_files_are_opened_and_a_fifo_never_blocks(tmp_path):
     fifo = tmp_path / "fifo"
     os.mkfifo(fifo)
     t0 = time.monotonic()
-    with pytest.raises(FileFormatError, match="is a FIFO, not a regular file"):
-        with open_regular(fifo, "frame", 100):
-            pass
+    with pytest.raises(FileFormatError, match="is a FIFO, not a regular"), open_regular(fifo, "frame", 100):
+        pass
     assert time.monotonic() - t0 < 1.0
-    with pytest.raises(FileFormatError, match="is a device, not a regular file"):
-        with open_regular("/dev/zero", "state file", 100):
-            pass
+    with pytest.raises(FileFormatError, match="is a device, not a regular file"), \
+            open_regular("/dev/zero", "state file", 100):
+        pass
     with pytest.raises(FileFormatError, match="is a directory, not a file"):
         read_text(tmp_path, "configuration file")
     with pytest.raises(FileFormatError, match="does not exist"):

@@ -179,9 +179,9 @@ def _npy_header(fh, what: str) -> tuple[np.dtype, tuple[int, ...], int]:
     try:
         version = fmt.read_magic(fh)
         if version == (1, 0):
-            shape, fortran, dtype = fmt.read_array_header_1_0(fh, max_header_size=NPY_HEADER_LIMIT)
+            shape, _, dtype = fmt.read_array_header_1_0(fh, max_header_size=NPY_HEADER_LIMIT)
         elif version == (2, 0):
-            shape, fortran, dtype = fmt.read_array_header_2_0(fh, max_header_size=NPY_HEADER_LIMIT)
+            shape, _, dtype = fmt.read_array_header_2_0(fh, max_header_size=NPY_HEADER_LIMIT)
         else:
             raise ValueError(f"unsupported .npy format version {version}")
     except (ValueError, OSError, EOFError, SyntaxError, TypeError) as exc:
