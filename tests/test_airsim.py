@@ -449,7 +449,7 @@ def test_a_tampered_recording_is_refused(live, tmp_path):
     with pytest.raises(FileFormatError, match=f"line 1: closes level {level}, but no level is open"):
         replay(Recording.load(path), ColourSegmenter())
     (path / EVENTS).write_text(lines[0][:40] + "\n")
-    with pytest.raises(FileFormatError, match="line 1 is not JSON"):
+    with pytest.raises(FileFormatError, match="line 1 is not valid JSON"):
         Recording.load(path)
     with pytest.raises(FileFormatError, match="holds no recording"):
         Recording.load(tmp_path)
@@ -458,8 +458,8 @@ def test_a_tampered_recording_is_refused(live, tmp_path):
 
 
 @pytest.mark.parametrize("damage, message", [
-    ("missing", "frame 0.*image .*000000.png.* cannot be read"),
-    ("depth_size", "frame 0.*Frame.depth must be float32 of shape"),
+    ("missing", "frame 0.*rgb image .*000000.png.* does not exist"),
+    ("depth_size", r"frame 0.*depth .*000000.npy.* declares the shape \(479, 640\), expected \(480, 640\)"),
     ("nan_pose", "frame 0.*BodyPose.x must be finite"),
 ])
 def test_a_broken_frame_is_a_clear_error_naming_it_and_nothing_is_written(live, tmp_path, damage, message):
@@ -525,7 +525,7 @@ def test_cli_replays_a_hand_written_recording_with_bisenet(tmp_path, capsys):
     assert main(["replay", str(tmp_path), "--out", str(tmp_path / "o2")]) == 2
     assert "holds no recording" in capsys.readouterr().err
     assert main(["replay", str(rec), "--out", str(tmp_path / "o2")]) == 2
-    assert "missing or malformed entry 'grid'" in capsys.readouterr().err
+    assert "missing entry 'grid' (or give the prior map to the replay" in capsys.readouterr().err
     assert not (tmp_path / "o2").exists()
 
 

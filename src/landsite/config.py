@@ -38,7 +38,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from landsite.errors import ConfigError, InputError
 from landsite.labels import BY_NAME
 from landsite.levels import levels_of
-from landsite.validate import check_sensor, focal_from_hfov
+from landsite.validate import MAX_IMAGE_PX, check_sensor, focal_from_hfov
 
 #: The shipped calibration of the shipped BiSeNet (``landsite calibrate``, provenance in the JSON file
 #: beside it): the defaults of the levels, the sensor model, the site model and the priors below are
@@ -70,8 +70,8 @@ class Section(BaseModel):
 class CameraConfig(Section):
     """The downward RGB-D camera (pinhole, square pixels, centred principal point)."""
 
-    width: int = param(640, "px", "image width", ge=16, le=8192)
-    height: int = param(480, "px", "image height", ge=16, le=8192)
+    width: int = param(640, "px", "image width", ge=16, le=MAX_IMAGE_PX)
+    height: int = param(480, "px", "image height", ge=16, le=MAX_IMAGE_PX)
     hfov_deg: float = param(90.0, "deg", "horizontal field of view of the camera", gt=0, lt=180)
 
 

@@ -19,7 +19,9 @@ Every such file is untrusted. Reading one through this module guarantees:
   can parse, ``NaN`` and ``Infinity`` refused, a key given twice refused.
 
 Every refusal is a :class:`~landsite.errors.FileFormatError` (exit 2) whose one-line message names the
-file and what is wrong. The limits are arguments: each reader states how large its inputs may be.
+file and what is wrong: ``what`` says what the file is, ``name`` (optional) how to show it (its name
+inside its folder, shorter than its whole path). The limits are arguments: each reader states how
+large its inputs may be.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ import json
 import math
 import os
 import stat
+import tokenize
 import warnings
 import zipfile
 from collections.abc import Iterator, Mapping, Sequence
@@ -52,32 +55,39 @@ def _name(path) -> str:
     return shown(str(path), 120)
 
 
+def _label(what: str, path, name: str | None) -> str:
+    """'depth '/a/b.npy'' for messages: ``what`` and the file, shown as ``name`` when given (its name
+    inside its folder, shorter than the whole path)."""
+    return f"{what} {_name(path) if name is None else shown(name, 80)}"
+
+
 def inside(root: str | os.PathLike, name, what: str) -> Path:
     """The file called ``name`` in the folder ``root``, resolved; :class:`FileFormatError` unless
     ``name`` is a non-empty relative path string that stays inside ``root`` (no absolute path, no
     ``..``, no symlink leading out of it). ``what`` names the entry in messages ("frame 3's rgb").
     """
     if not isinstance(name, str) or not name or "\x00" in name:
-        raise FileFormatError(f"{what} must be a file name relative to {_name(root)}, got {shown(name)}")
+        raise FileFormatError(f"{what} must be a file name relative to its folder, got {shown(name, 60)}")
     rel = PurePosixPath(name)
     if rel.is_absolute():
-        raise FileFormatError(f"{what} {shown(name)} is an absolute path: files of {_name(root)} are "
-                              "named relative to it")
+        raise FileFormatError(f"{what} {shown(name)} is an absolute path: the files of an input folder "
+                              "are named relative to it")
     if ".." in rel.parts:
-        raise FileFormatError(f"{what} {shown(name)} climbs out of {_name(root)} ('..')")
+        raise FileFormatError(f"{what} {shown(name)} climbs out of its folder ('..')")
     base = Path(root).resolve()
     try:
         target = (base / Path(*rel.parts)).resolve()
     except (OSError, RuntimeError) as exc:  # a symlink loop
-        raise FileFormatError(f"{what} {shown(name)} cannot be resolved in {_name(root)}: {exc}") from None
+        raise FileFormatError(f"{what} {shown(name)} cannot be resolved: {clipped(str(exc), 60)}") from None
     if not target.is_relative_to(base):
-        raise FileFormatError(f"{what} {shown(name)} leads out of {_name(root)} (a symlink to "
-                              f"{_name(target)}): files of an input folder stay inside it")
+        raise FileFormatError(f"{what} {shown(name)} leads out of its folder (a symlink to "
+                              f"{_name(target)}): the files of an input folder stay inside it")
     return target
 
 
 @contextlib.contextmanager
-def open_regular(path: str | os.PathLike, what: str, limit: int) -> Iterator[io.BufferedReader]:
+def open_regular(path: str | os.PathLike, what: str, limit: int,
+                 name: str | None = None) -> Iterator[io.BufferedReader]:
     """Open ``path`` for binary reading if it is a regular file of at most ``limit`` bytes.
 
     Raises :class:`FileFormatError` naming ``what`` and the path for a missing file, a directory, a
@@ -88,23 +98,23 @@ def open_regular(path: str | os.PathLike, what: str, limit: int) -> Iterator[io.
     try:
         fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0))
     except FileNotFoundError:
-        raise FileFormatError(f"{what} {_name(path)} does not exist") from None
+        raise FileFormatError(f"{_label(what, path, name)} does not exist") from None
     except IsADirectoryError:
-        raise FileFormatError(f"{what} {_name(path)} is a directory, not a file") from None
+        raise FileFormatError(f"{_label(what, path, name)} is a directory, not a file") from None
     except OSError as exc:
-        raise FileFormatError(f"{what} {_name(path)} cannot be opened: {exc.strerror or exc}") from None
+        raise FileFormatError(f"{_label(what, path, name)} cannot be opened: {exc.strerror or exc}") from None
     try:
         st = os.fstat(fd)
         if stat.S_ISDIR(st.st_mode):
-            raise FileFormatError(f"{what} {_name(path)} is a directory, not a file")
+            raise FileFormatError(f"{_label(what, path, name)} is a directory, not a file")
         if not stat.S_ISREG(st.st_mode):
             kind = ("a FIFO" if stat.S_ISFIFO(st.st_mode)
                     else "a device" if stat.S_ISCHR(st.st_mode) or stat.S_ISBLK(st.st_mode)
                     else "a socket" if stat.S_ISSOCK(st.st_mode) else "not a regular file")
-            raise FileFormatError(f"{what} {_name(path)} is {kind}, not a regular file")
+            raise FileFormatError(f"{_label(what, path, name)} is {kind}, not a regular file")
         if st.st_size > limit:
-            raise FileFormatError(f"{what} {_name(path)} is {st.st_size} bytes, more than the {limit} a "
-                                  f"{what} may have")
+            raise FileFormatError(f"{_label(what, path, name)} is {st.st_size} bytes, more than the {limit} "
+                                  f"a {what} may have")
         if hasattr(os, "O_NONBLOCK"):
             os.set_blocking(fd, True)
         fh = os.fdopen(fd, "rb")
@@ -115,22 +125,22 @@ def open_regular(path: str | os.PathLike, what: str, limit: int) -> Iterator[io.
         yield fh
 
 
-def read_bytes(path: str | os.PathLike, what: str, limit: int) -> bytes:
+def read_bytes(path: str | os.PathLike, what: str, limit: int, name: str | None = None) -> bytes:
     """The content of the regular file ``path`` (at most ``limit`` bytes; :func:`open_regular`)."""
-    with open_regular(path, what, limit) as fh:
+    with open_regular(path, what, limit, name) as fh:
         data = fh.read(limit + 1)
     if len(data) > limit:  # it grew while it was read
-        raise FileFormatError(f"{what} {_name(path)} is more than the {limit} bytes a {what} may have")
+        raise FileFormatError(f"{_label(what, path, name)} is more than the {limit} bytes a {what} may have")
     return data
 
 
-def read_text(path: str | os.PathLike, what: str, limit: int = TEXT_LIMIT) -> str:
+def read_text(path: str | os.PathLike, what: str, limit: int = TEXT_LIMIT, name: str | None = None) -> str:
     """The UTF-8 text of the regular file ``path`` (at most ``limit`` bytes)."""
-    data = read_bytes(path, what, limit)
+    data = read_bytes(path, what, limit, name)
     try:
         return data.decode("utf-8")
     except UnicodeDecodeError as exc:
-        raise FileFormatError(f"{what} {_name(path)} is not UTF-8 text (byte {exc.start}: "
+        raise FileFormatError(f"{_label(what, path, name)} is not UTF-8 text (byte {exc.start}: "
                               f"{exc.reason})") from None
 
 
@@ -184,7 +194,9 @@ def _npy_header(fh, what: str) -> tuple[np.dtype, tuple[int, ...], int]:
             shape, _, dtype = fmt.read_array_header_2_0(fh, max_header_size=NPY_HEADER_LIMIT)
         else:
             raise ValueError(f"unsupported .npy format version {version}")
-    except (ValueError, OSError, EOFError, SyntaxError, TypeError) as exc:
+    except (ValueError, OSError, EOFError, SyntaxError, TypeError, tokenize.TokenError,
+            RecursionError) as exc:
+        # numpy parses the header as a Python literal: a damaged one raises any of the parser's errors
         raise FileFormatError(f"{what} is not a .npy array: {clipped(str(exc))}") from None
     if dtype.hasobject:
         raise FileFormatError(f"{what} holds Python objects ({dtype}): landsite never loads pickled data")
@@ -205,7 +217,7 @@ def _check_declared(what: str, dtype: np.dtype, shape: tuple, shapes, dtypes) ->
 
 
 def load_npy(path: str | os.PathLike, what: str, limit: int, *, shape: tuple | Sequence[tuple] | None = None,
-             kinds: str | None = None) -> np.ndarray:
+             kinds: str | None = None, name: str | None = None) -> np.ndarray:
     """The array of the ``.npy`` file ``path``, its header checked before its data is read.
 
     ``shape``: the shape expected (-1 for any length along an axis), or a list of allowed shapes;
@@ -214,8 +226,8 @@ def load_npy(path: str | os.PathLike, what: str, limit: int, *, shape: tuple | S
     ``.npz`` archive, a pickle), another shape or kind, or a header that declares more (or fewer)
     bytes than the file holds.
     """
-    label = f"{what} {_name(path)}"
-    with open_regular(path, what, limit) as fh:
+    label = _label(what, path, name)
+    with open_regular(path, what, limit, name) as fh:
         size = os.fstat(fh.fileno()).st_size
         dtype, declared, nbytes = _npy_header(fh, label)
         _check_declared(label, dtype, declared, shape, kinds)
@@ -230,7 +242,8 @@ def load_npy(path: str | os.PathLike, what: str, limit: int, *, shape: tuple | S
 
 
 def load_npz(path: str | os.PathLike, what: str, limit: int,
-             shapes: Mapping[str, tuple | Sequence[tuple]] | None = None) -> dict[str, np.ndarray]:
+             shapes: Mapping[str, tuple | Sequence[tuple]] | None = None,
+             name: str | None = None) -> dict[str, np.ndarray]:
     """The arrays of the ``.npz`` archive ``path`` by name, every member's header checked first.
 
     ``limit`` bounds the archive on disk and the sum of its members' expanded sizes (bytes), so a
@@ -240,8 +253,8 @@ def load_npz(path: str | os.PathLike, what: str, limit: int,
     member that is not a ``.npy`` array, a name given twice, a declared size the member does not
     hold, an archive over its limit, or a damaged member (its CRC).
     """
-    label = f"{what} {_name(path)}"
-    with open_regular(path, what, limit) as fh:
+    label = _label(what, path, name)
+    with open_regular(path, what, limit, name) as fh:
         try:
             with zipfile.ZipFile(fh) as zf:
                 infos = zf.infolist()
@@ -275,15 +288,16 @@ def load_npz(path: str | os.PathLike, what: str, limit: int,
                                   f"{clipped(f'{type(exc).__name__}: {exc}')}") from None
 
 
-def open_image(path: str | os.PathLike, what: str, limit: int, size: tuple[int, int]) -> np.ndarray:
+def open_image(path: str | os.PathLike, what: str, limit: int, size: tuple[int, int],
+               name: str | None = None) -> np.ndarray:
     """The image file ``path`` (any format Pillow reads) as (height, width, 3) uint8 RGB, if it is
     ``size`` = (width, height) px: the size is read from its header and checked before the image is
     decoded. Raises :class:`FileFormatError` for another size, a damaged or truncated image, and
     Pillow's decompression-bomb limit."""
     from PIL import Image
 
-    label = f"{what} {_name(path)}"
-    with open_regular(path, what, limit) as fh:
+    label = _label(what, path, name)
+    with open_regular(path, what, limit, name) as fh:
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("error", Image.DecompressionBombWarning)
@@ -296,7 +310,7 @@ def open_image(path: str | os.PathLike, what: str, limit: int, size: tuple[int, 
             raise
         except (Image.DecompressionBombError, Image.DecompressionBombWarning) as exc:
             raise FileFormatError(f"{label} declares too many pixels to decode: "
-                                  f"{clipped(str(exc))}") from None
+                                  f"{clipped(str(exc), 60)}") from None
         except (OSError, ValueError, SyntaxError, EOFError, MemoryError, IndexError, TypeError) as exc:
             # Pillow raises SyntaxError for a broken PNG chunk, OSError for a truncated image
             raise FileFormatError(f"{label} cannot be read as an image: "

@@ -32,6 +32,7 @@ from landsite.belief.beta import exceedance
 from landsite.errors import FileFormatError, InputError, require
 from landsite.files import atomic_path
 from landsite.grid import Grid, to_north_up
+from landsite.inputs import MiB, load_npy, open_regular
 from landsite.labels import LABELS, check_label_array, label_id
 
 #: Suffixes read as GeoTIFF by :func:`read_raster`.
@@ -178,7 +179,7 @@ def check_heights(heights, shape: tuple[int, int] | None = None) -> np.ndarray:
 
 
 def read_raster(path: str | os.PathLike, *, cell_size: float = 2.0, x0: float = 0.0, y0: float = 0.0,
-                crs: str | None = None) -> tuple[np.ndarray, Grid]:
+                crs: str | None = None, shape: tuple[int, int] | None = None) -> tuple[np.ndarray, Grid]:
     """Read a single-band raster as a grid-ordered array and its :class:`~landsite.grid.Grid`.
 
     Parameters
@@ -190,6 +191,9 @@ def read_raster(path: str | os.PathLike, *, cell_size: float = 2.0, x0: float = 
     cell_size, x0, y0, crs
         Georeferencing of a ``.npy`` array: cell edge (m), south-west corner (m) and CRS. Ignored for
         GeoTIFF.
+    shape : (rows, cols), optional
+        The shape the raster must have, checked from its header before its cells are read; without
+        it a raster may have at most :data:`MAX_RASTER_CELLS` cells.
 
     Returns
     -------
@@ -206,30 +210,47 @@ def read_raster(path: str | os.PathLike, *, cell_size: float = 2.0, x0: float = 
         has non-square cells, or is missing.
     """
     path = Path(path)
-    if not path.is_file():
+    if not path.exists():
         raise InputError(f"raster file {str(path)!r} does not exist")
     suffix = path.suffix.lower()
     if suffix == ".npy":
-        try:
-            arr = np.load(path, allow_pickle=False)
-        except (ValueError, OSError, EOFError) as exc:
-            raise FileFormatError(f"{str(path)!r} is not a readable .npy array: {exc}") from None
-        if arr.ndim != 2:
-            raise FileFormatError(f"{str(path)!r} holds an array of shape {arr.shape}, expected (rows, cols)")
+        arr = load_npy(path, "raster", _raster_limit(shape), kinds="biuf",
+                       shape=(-1, -1) if shape is None else tuple(shape))
+        if arr.size > MAX_RASTER_CELLS:
+            raise FileFormatError(f"raster {str(path)!r} has {arr.size} cells, more than {MAX_RASTER_CELLS}")
         return arr, Grid(x0, y0, cell_size, arr.shape[0], arr.shape[1], crs)
     if suffix in GEOTIFF_SUFFIXES:
-        return _read_geotiff(path)
+        return _read_geotiff(path, shape)
     raise InputError(f"raster {str(path)!r}: unknown suffix {path.suffix!r}; use .tif, .tiff or .npy")
 
 
-def _read_geotiff(path: Path) -> tuple[np.ndarray, Grid]:
+#: The most cells a raster may have when its shape is not known beforehand (8192 x 8192: 16 km at 2 m).
+MAX_RASTER_CELLS = 8192 * 8192
+
+
+def _raster_limit(shape: tuple[int, int] | None) -> int:
+    """Largest raster file (bytes) of ``shape`` (or of :data:`MAX_RASTER_CELLS`): 8-byte cells, a
+    header, and room for a GeoTIFF's tags and tiling."""
+    cells = MAX_RASTER_CELLS if shape is None else int(shape[0]) * int(shape[1])
+    return 8 * cells + 16 * MiB
+
+
+def _read_geotiff(path: Path, shape: tuple[int, int] | None = None) -> tuple[np.ndarray, Grid]:
     rasterio = require("rasterio", "geo")
     Affine = require("rasterio.transform", "geo").Affine
 
+    with open_regular(path, "GeoTIFF", _raster_limit(shape)):
+        pass  # a regular file of a plausible size: only then does GDAL open it
     try:
         with rasterio.open(path) as src:
             if src.count != 1:
                 raise FileFormatError(f"GeoTIFF {str(path)!r} has {src.count} bands, expected 1")
+            if shape is not None and (src.height, src.width) != tuple(shape):
+                raise FileFormatError(f"GeoTIFF {str(path)!r} is {src.height} x {src.width} cells, expected "
+                                      f"{shape[0]} x {shape[1]}")
+            if src.height * src.width > MAX_RASTER_CELLS:
+                raise FileFormatError(f"GeoTIFF {str(path)!r} is {src.height} x {src.width} cells, more "
+                                      f"than {MAX_RASTER_CELLS}")
             t = src.transform
             arr = src.read(1)
             nodata = src.nodata

@@ -73,6 +73,30 @@ def finite_number(name: str, value) -> float:
     return f
 
 
+#: Largest edge of an image landsite reads or renders (px): the [camera] section's bound, and a
+#: recording's.
+MAX_IMAGE_PX = 8192
+#: Largest seed (city, mission, calibration, training): seeds are unsigned 32-bit integers, so that
+#: every one (and every seed of a range of them) fits each fixed-width column and RNG it reaches.
+MAX_SEED = 2**32 - 1
+
+
+def whole_number(name: str, value, lo: int, hi: int) -> int:
+    """``value`` as an int in [lo, hi], or :class:`InputError` naming ``name``, the value and the range
+    (a bool, a float or a string is not a whole number).
+
+    >>> whole_number("--workers", 3, 0, 64)
+    3
+    >>> whole_number("--seed-start", 2**70, 0, MAX_SEED)
+    Traceback (most recent call last):
+    ...
+    landsite.errors.InputError: --seed-start must be an integer in [0, 4294967295], got 1180591620717411303424
+    """
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or not lo <= value <= hi:
+        raise InputError(f"{name} must be an integer in [{lo}, {hi}], got {shown(value, 60)}")
+    return int(value)
+
+
 _AXES = {2: "(x, y)", 3: "(x, y, z)"}
 
 

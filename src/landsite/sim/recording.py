@@ -31,7 +31,9 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -43,9 +45,11 @@ from landsite.config import Config, validate_config
 from landsite.errors import ConfigError, FileFormatError, InputError, LandsiteError
 from landsite.files import atomic_path, output_dir, write_json_atomic
 from landsite.grid import Grid
-from landsite.prior import prior_layers, prior_table
+from landsite.inputs import MiB, inside, load_npy, open_image, parse_json, read_text
+from landsite.prior import MAX_RASTER_CELLS, prior_layers, prior_table
 from landsite.sensing.camera import BodyPose, Frame, Intrinsics, Mount, camera_to_world
 from landsite.sensing.pipeline import STAGES, SensingPipeline
+from landsite.validate import MAX_IMAGE_PX, MAX_SEED, shown
 from landsite.world.prior_map import PriorMap, read_prior_map
 
 #: Identifies a recording's manifest, and its layout version.
@@ -128,6 +132,24 @@ class Recorder:
         self._lock.close()
 
 
+#: Largest recording.json and events.jsonl (bytes).
+MANIFEST_LIMIT, EVENTS_LIMIT = 16 * MiB, 512 * MiB
+#: Largest |coordinate| (m) of a pose, a mount offset or a camera transform's translation: 1000 km.
+MAX_COORDINATE_M = 1e6
+#: Largest frame id.
+MAX_FRAME_ID = 2**31 - 1
+#: The keys of a frame event: required, then optional.
+FRAME_KEYS = ({"frame", "rgb", "depth", "timestamp", "pose"},
+              {"altitude", "level", "sensed", "mount", "t_world_camera", "intrinsics"})
+#: The keys of the manifest: required, then optional.
+MANIFEST_KEYS = ({"format", "version", "intrinsics"}, {"seed", "sensor", "config", "grid", "prior"})
+
+
+class RecordingCut(UserWarning):
+    """The last line of a recording's events was cut short (the flight was interrupted while it was
+    written): the replay goes up to the last whole event."""
+
+
 @dataclass
 class Recording:
     """A recording read from disk (:meth:`load`): its configuration, prior map and events.
@@ -138,7 +160,7 @@ class Recording:
     cfg : Config, the recorded configuration (or the one given to :meth:`load`)
     prior : PriorMap
     intrinsics : Intrinsics, the header's
-    events : list of dict, in flight order (frames and level closes)
+    events : list of dict, in flight order (frames and level closes), each checked (:func:`check_event`)
     seed : int or None
     sensor : str or None
     """
@@ -157,64 +179,54 @@ class Recording:
         ``prior`` = (labels, heights or None) raster files its prior map and grid (GeoTIFF, or ``.npy``
         in grid order from 0, 0; the header's ``grid`` and ``prior`` may then be absent).
 
-        Raises :class:`FileFormatError` naming the file and the bad entry for a missing, malformed
-        or inconsistent manifest, event line or prior raster.
+        Every entry is checked for its type and range (docs/airsim.md), every file it names must lie
+        inside ``path``, and a frame id may appear once. A last line cut short (an interrupted
+        flight) is left out with a :class:`RecordingCut` notice. Raises :class:`FileFormatError`
+        naming the file and the first bad entry for a missing, malformed or inconsistent manifest,
+        event line or prior raster, or a recording without events.
         """
         path = Path(path)
         man_path = path / MANIFEST
-        try:
-            man = json.loads(man_path.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise FileFormatError(f"{str(path)!r} holds no recording ({MANIFEST} is missing)") from None
-        except (OSError, ValueError) as exc:
-            raise FileFormatError(f"{str(man_path)!r} is not valid JSON: {exc}") from None
-        if not isinstance(man, dict) or man.get("format") != FORMAT or man.get("version") != VERSION:
+        if not man_path.exists():
+            raise FileFormatError(f"{shown(str(path))} holds no recording ({MANIFEST} is missing)")
+        what = shown(str(man_path))
+        man = parse_json(read_text(man_path, "recording manifest", MANIFEST_LIMIT), what)
+        if not isinstance(man, dict) or man.get("format") != FORMAT or type(man.get("version")) is not int \
+                or man["version"] != VERSION:
             got = (man.get("format"), man.get("version")) if isinstance(man, dict) else man
-            raise FileFormatError(f"{str(man_path)!r} is not a {FORMAT} version {VERSION} manifest (got "
-                                  f"{got!r})")
-        what = str(man_path)
+            raise FileFormatError(f"{what} is not a {FORMAT} version {VERSION} manifest (got {shown(got)})")
+        check = _Checker(what)
+        check.keys("the manifest", man, *MANIFEST_KEYS)
+        seed = check.optional(man, "seed", lambda k, v: check.integer(k, v, 0, MAX_SEED))
+        sensor = check.optional(man, "sensor", check.string)
         if cfg is None:
+            if not isinstance(man.get("config", {}), dict):
+                check.fail("config", man["config"], "a table of the configuration")
             try:
                 cfg = validate_config(man.get("config") or {})
             except ConfigError as exc:
                 raise FileFormatError(f"{what}: its configuration is invalid: {exc}") from None
-        try:
-            intrinsics = _intrinsics(man["intrinsics"])
-            if prior is None:
-                g = man["grid"]
-                grid = Grid(float(g["x0"]), float(g["y0"]), float(g["cell_size"]), int(g["rows"]),
-                            int(g["cols"]), g.get("crs"))
-                prior_map = _load_prior(path, man["prior"], grid)
-            else:
-                labels, heights = prior
-                prior_map = read_prior_map(labels, heights, cell_size=cfg.grid.cell_size)
-        except (KeyError, TypeError, ValueError) as exc:
-            raise FileFormatError(f"{what}: missing or malformed entry {exc}") from None
-        except LandsiteError as exc:
-            raise FileFormatError(f"{what}: {exc}") from None
-        ev_path = path / EVENTS
-        try:
-            lines = ev_path.read_text(encoding="utf-8").splitlines()
-        except OSError as exc:
-            raise FileFormatError(f"{str(ev_path)!r} cannot be read: {exc}") from None
-        events = []
-        for n, line in enumerate(lines, start=1):
-            if not line.strip():
-                continue
+        intrinsics = check.intrinsics("intrinsics", man["intrinsics"])
+        if prior is None:
+            for key in ("grid", "prior"):
+                if key not in man:
+                    raise FileFormatError(f"{what}: missing entry {key!r} (or give the prior map to the "
+                                          "replay: --prior LABELS [--dsm DSM])")
+            grid = check.grid("grid", man["grid"])
+            prior_map = _load_prior(path, check.prior("prior", man["prior"]), grid, what)
+        else:
+            labels, heights = prior
             try:
-                ev = json.loads(line)
-            except ValueError as exc:
-                raise FileFormatError(f"{str(ev_path)!r} line {n} is not JSON: {exc}") from None
-            if not isinstance(ev, dict) or ("frame" in ev) == ("close" in ev):
-                raise FileFormatError(f"{str(ev_path)!r} line {n} is neither a frame nor a close event: "
-                                      f"{line[:80]!r}")
-            ev["_line"] = n
-            events.append(ev)
-        return cls(path, cfg, prior_map, intrinsics, events, man.get("seed"), man.get("sensor"))
+                prior_map = read_prior_map(labels, heights, cell_size=cfg.grid.cell_size)
+            except InputError as exc:
+                raise FileFormatError(str(exc)) from None
+        events = read_events(path)
+        return cls(path, cfg, prior_map, intrinsics, events, seed, sensor)
 
     def frame(self, event: dict) -> Frame:
-        """The Frame of a frame event (its images read from disk)."""
-        where = f"{str(self.path / EVENTS)!r} line {event.get('_line')} (frame {event.get('frame')!r})"
+        """The Frame of a frame event (checked by :meth:`load`), its images read from disk: each of the
+        size of its intrinsics, checked before it is read."""
+        where = f"{shown(str(self.path / EVENTS))} line {event['_line']} (frame {event['frame']})"
         try:
             k = _intrinsics(event["intrinsics"]) if "intrinsics" in event else self.intrinsics
             pose = BodyPose(**event["pose"])
@@ -222,19 +234,168 @@ class Recording:
                 if "mount" in event else Mount()
             t_wc = (np.asarray(event["t_world_camera"], dtype=np.float64) if "t_world_camera" in event
                     else camera_to_world(pose, mount))
-            rgb = _read_rgb(self.path / event["rgb"])
-            depth = _read_depth(self.path / event["depth"])
-            fid = event["frame"]
-            if isinstance(fid, bool) or not isinstance(fid, int) or fid < 0:
-                raise InputError(f"frame id must be an integer >= 0, got {fid!r}")
+            rgb = _read_rgb(inside(self.path, event["rgb"], "rgb"), k, event["rgb"])
+            depth = _read_depth(inside(self.path, event["depth"], "depth"), k, event["depth"])
             return Frame(rgb=rgb, depth=depth, t_world_camera=t_wc, intrinsics=k,
                          timestamp=float(event["timestamp"]),
                          altitude=float(event.get("altitude", t_wc[2, 3])), pose=pose, mount=mount,
-                         frame_id=fid)
-        except (KeyError, TypeError, ValueError) as exc:
-            raise FileFormatError(f"{where}: missing or malformed entry {exc}") from None
+                         frame_id=event["frame"])
         except LandsiteError as exc:
             raise FileFormatError(f"{where}: {exc}") from None
+
+
+def read_events(path: str | os.PathLike) -> list[dict]:
+    """The checked events of the recording in ``path`` (:func:`check_event`), each with its line
+    number as ``_line``; a last line cut short is left out with a :class:`RecordingCut` notice.
+
+    Raises :class:`FileFormatError` naming the line for a line that is not a JSON object, an event
+    of the wrong form, a frame id given twice, or a file without a single event.
+    """
+    ev_path = Path(path) / EVENTS
+    name = shown(str(ev_path))
+    text = read_text(ev_path, "event file", EVENTS_LIMIT)
+    lines = text.splitlines()
+    events, seen = [], {}
+    for n, line in enumerate(lines, start=1):
+        if not line.strip():
+            continue
+        try:
+            ev = parse_json(line, f"{name} line {n}")
+        except FileFormatError:
+            if n == len(lines) and not text.endswith(("\n", "\r")):
+                warnings.warn(RecordingCut(f"{name} line {n}, the last, is cut short (the recording was "
+                                           f"interrupted): replayed up to line {n - 1}"), stacklevel=2)
+                break
+            raise
+        ev = check_event(ev, f"{name} line {n}")
+        if "frame" in ev:
+            if ev["frame"] in seen:
+                raise FileFormatError(f"{name} line {n}: frame {ev['frame']} is given twice (first on line "
+                                      f"{seen[ev['frame']]}): each frame id is recorded once")
+            seen[ev["frame"]] = n
+        events.append({**ev, "_line": n})
+    if not events:
+        raise FileFormatError(f"{name} holds no events: nothing to replay")
+    return events
+
+
+def check_event(ev, where: str) -> dict:
+    """One event of a recording, checked for its form (docs/airsim.md): a frame, or the close of a
+    level. Raises :class:`FileFormatError` naming ``where`` and the first bad entry."""
+    check = _Checker(where)
+    if not isinstance(ev, dict) or ("frame" in ev) == ("close" in ev):
+        raise FileFormatError(f"{where} is neither a frame nor a close event: {shown(ev, 80)}")
+    if "close" in ev:
+        check.keys("a close event", ev, {"close"}, set())
+        check.integer("close", ev["close"], 1, 2**31 - 1)
+        return ev
+    check.keys("a frame event", ev, *FRAME_KEYS)
+    check.integer("frame", ev["frame"], 0, MAX_FRAME_ID)
+    for key in ("rgb", "depth"):
+        check.string(key, ev[key])
+    check.number("timestamp", ev["timestamp"])
+    if "altitude" in ev:
+        check.number("altitude", ev["altitude"], MAX_COORDINATE_M)
+    check.optional(ev, "level", lambda k, v: check.integer(k, v, 1, 2**31 - 1))
+    if "sensed" in ev and type(ev["sensed"]) is not bool:
+        check.fail("sensed", ev["sensed"], "true or false (without quotes)")
+    check.table("pose", ev["pose"], {"x", "y", "z"}, {"yaw", "pitch", "roll"},
+                lambda k, v: check.number(f"pose.{k}", v, MAX_COORDINATE_M if k in ("x", "y", "z") else None))
+    if "mount" in ev:
+        check.table("mount", ev["mount"], set(), {"yaw", "pitch", "roll", "offset"},
+                    lambda k, v: check.numbers("mount.offset", v, (3,), MAX_COORDINATE_M) if k == "offset"
+                    else check.number(f"mount.{k}", v))
+    if "t_world_camera" in ev:
+        check.numbers("t_world_camera", ev["t_world_camera"], (4, 4), MAX_COORDINATE_M)
+    if "intrinsics" in ev:
+        check.intrinsics("intrinsics", ev["intrinsics"])
+    return ev
+
+
+class _Checker:
+    """Strict checks of a recording's JSON values; each failure is a :class:`FileFormatError` naming
+    ``where``, the key and the value."""
+
+    def __init__(self, where: str) -> None:
+        self.where = where
+
+    def fail(self, key: str, value, must: str):
+        raise FileFormatError(f"{self.where}: {key!r} must be {must}, got {shown(value, 60)}")
+
+    def keys(self, what: str, obj: dict, required: set, optional: set) -> None:
+        missing = sorted(required - set(obj))
+        if missing:
+            raise FileFormatError(f"{self.where}: {what} needs {missing[0]!r}"
+                                  + (f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""))
+        unknown = sorted(set(obj) - required - optional)
+        if unknown:
+            raise FileFormatError(f"{self.where}: unknown key {shown(unknown[0], 40)} in {what}"
+                                  + (f" (and {len(unknown) - 1} more)" if len(unknown) > 1 else "")
+                                  + f"; known: {', '.join(sorted(required | optional))}")
+
+    def optional(self, obj: dict, key: str, check):
+        return None if obj.get(key) is None else check(key, obj[key])
+
+    def string(self, key: str, value) -> str:
+        if not isinstance(value, str):
+            self.fail(key, value, "a string")
+        return value
+
+    def number(self, key: str, value, bound: float | None = None) -> float:
+        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value) or (
+                bound is not None and not abs(value) <= bound):
+            self.fail(key, value, "a finite number" + (f" of magnitude <= {bound:g}" if bound else ""))
+        return float(value)
+
+    def integer(self, key: str, value, lo: int, hi: int) -> int:
+        if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
+            self.fail(key, value, f"an integer in [{lo}, {hi}]")
+        return value
+
+    def numbers(self, key: str, value, shape: tuple[int, ...], bound: float) -> None:
+        rows = [value] if len(shape) == 1 else value
+        if not isinstance(value, list) or len(value) != shape[0] or not all(
+                isinstance(r, list) and len(r) == shape[-1] for r in rows):
+            self.fail(key, value, "a list of 3 numbers" if shape == (3,) else "a 4 x 4 list of numbers")
+        for r in rows:
+            for v in r:
+                self.number(key, v, bound)
+
+    def table(self, key: str, value, required: set, optional: set, check) -> None:
+        if not isinstance(value, dict):
+            self.fail(key, value, "an object")
+        self.keys(f"{key!r}", value, required, optional)
+        for k, v in value.items():
+            check(k, v)
+
+    def intrinsics(self, key: str, value) -> Intrinsics:
+        self.table(key, value, {"fx", "fy", "cx", "cy", "width", "height"}, set(),
+                   lambda k, v: self.integer(f"{key}.{k}", v, 1, MAX_IMAGE_PX) if k in ("width", "height")
+                   else self.number(f"{key}.{k}", v, MAX_IMAGE_PX * 1e3))
+        try:
+            return _intrinsics(value)
+        except LandsiteError as exc:
+            raise FileFormatError(f"{self.where}: {exc}") from None
+
+    def grid(self, key: str, value) -> Grid:
+        self.table(key, value, {"x0", "y0", "cell_size", "rows", "cols"}, {"crs"},
+                   lambda k, v: (self.integer(f"{key}.{k}", v, 1, 2**31 - 1) if k in ("rows", "cols")
+                                 else None if k == "crs" and v is None
+                                 else self.string(f"{key}.{k}", v) if k == "crs"
+                                 else self.number(f"{key}.{k}", v, MAX_COORDINATE_M)))
+        if value["rows"] * value["cols"] > MAX_RASTER_CELLS:
+            raise FileFormatError(f"{self.where}: {key!r} has {value['rows'] * value['cols']} cells, more "
+                                  f"than the {MAX_RASTER_CELLS} of a prior raster")
+        try:
+            return Grid(float(value["x0"]), float(value["y0"]), float(value["cell_size"]), value["rows"],
+                        value["cols"], value.get("crs"))
+        except LandsiteError as exc:
+            raise FileFormatError(f"{self.where}: {exc}") from None
+
+    def prior(self, key: str, value) -> dict:
+        self.table(key, value, {"labels"}, {"heights"},
+                   lambda k, v: None if k == "heights" and v is None else self.string(f"{key}.{k}", v))
+        return value
 
 
 def _intrinsics(d: dict) -> Intrinsics:
@@ -242,34 +403,44 @@ def _intrinsics(d: dict) -> Intrinsics:
                       int(d["height"]))
 
 
-def _load_prior(root: Path, files: dict, grid: Grid) -> PriorMap:
-    """The recording's prior map (``.npy`` in grid order, or GeoTIFF), which must lie on ``grid``."""
+def _load_prior(root: Path, files: dict, grid: Grid, what: str) -> PriorMap:
+    """The recording's prior map (``.npy`` in grid order, or GeoTIFF, files inside ``root``), which
+    must lie on ``grid``."""
     heights = files.get("heights")
-    prior = read_prior_map(root / files["labels"], None if heights is None else root / heights,
-                           cell_size=grid.cell_size, x0=grid.x0, y0=grid.y0, crs=grid.crs)
+    try:
+        labels = inside(root, files["labels"], f"{what}: prior labels")
+        prior = read_prior_map(labels, None if heights is None else inside(root, heights,
+                                                                           f"{what}: prior heights"),
+                               cell_size=grid.cell_size, x0=grid.x0, y0=grid.y0, crs=grid.crs,
+                               shape=grid.shape)
+    except InputError as exc:
+        raise FileFormatError(f"{what}: {exc}") from None
     if prior.grid != grid:
         raise FileFormatError(f"prior labels {files['labels']!r} lie on {prior.grid}, the manifest's grid is "
                               f"{grid}")
     return prior
 
 
-def _read_rgb(path: Path) -> np.ndarray:
-    try:
-        if path.suffix.lower() == ".npy":
-            return np.load(path, allow_pickle=False)
-        with Image.open(path) as im:
-            return np.asarray(im.convert("RGB"))
-    except (OSError, ValueError) as exc:
-        raise FileFormatError(f"image {str(path)!r} cannot be read: {exc}") from None
+def _read_rgb(path: Path, k: Intrinsics, name: str) -> np.ndarray:
+    """A frame's RGB image (``name`` in the recording): ``.npy`` (height, width, 3) uint8, or an image
+    file of width x height px."""
+    raw = k.width * k.height * 3
+    if path.suffix.lower() == ".npy":
+        return load_npy(path, "rgb image", raw + 16 * 1024, shape=(k.height, k.width, 3), kinds="u",
+                        name=name)
+    return open_image(path, "rgb image", 2 * raw + MiB, (k.width, k.height), name=name)
 
 
-def _read_depth(path: Path) -> np.ndarray:
-    try:
-        d = np.load(path, allow_pickle=False)
-    except (OSError, ValueError, EOFError) as exc:
-        raise FileFormatError(f"depth {str(path)!r} is not a readable .npy array: {exc}") from None
-    if d.dtype.kind != "f":
-        raise FileFormatError(f"depth {str(path)!r} must hold float metres (NaN: no hit), got {d.dtype}")
+def _read_depth(path: Path, k: Intrinsics, name: str) -> np.ndarray:
+    """A frame's planar depth (``name`` in the recording): ``.npy`` (height, width) float metres, NaN
+    where nothing was hit; infinite or non-positive depths are refused."""
+    d = load_npy(path, "depth", 8 * k.width * k.height + 16 * 1024, shape=(k.height, k.width), kinds="f",
+                 name=name)
+    bad = ~np.isnan(d) & ~(np.isfinite(d) & (d > 0))
+    if bad.any():
+        r, c = (int(v) for v in np.argwhere(bad)[0])
+        raise FileFormatError(f"depth {shown(name)} holds {float(d[r, c])!r} m at row {r}, column {c}: "
+                              "depth is > 0 and finite where something was hit, NaN where nothing was")
     return d.astype(np.float32, copy=False)
 
 

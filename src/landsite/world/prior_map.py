@@ -241,23 +241,24 @@ def stale_statistics(city, prior: PriorMap) -> StaleStatistics:
 
 
 def read_prior_map(labels, heights=None, *, cell_size: float, x0: float = 0.0, y0: float = 0.0,
-                   crs: str | None = None) -> PriorMap:
+                   crs: str | None = None, shape: tuple[int, int] | None = None) -> PriorMap:
     """An operator's prior map read from a label raster and an optional DSM (surface heights, m).
 
     Both are GeoTIFF (georeferenced) or ``.npy`` in grid order with the given ``cell_size`` (m),
-    south-west corner (``x0``, ``y0``) and ``crs`` (:func:`landsite.prior.read_raster`). Without
-    ``heights`` the map is 0 m high. Raises :class:`InputError` for cells that are not
-    ``cell_size``, a DSM on another grid, unknown label ids or bad heights, and the errors of
-    ``read_raster``.
+    south-west corner (``x0``, ``y0``) and ``crs`` (:func:`landsite.prior.read_raster`), of
+    ``shape`` (rows, cols) when given (checked before the cells are read). Without ``heights`` the
+    map is 0 m high. Raises :class:`InputError` for cells that are not ``cell_size``, a DSM on
+    another grid, unknown label ids or bad heights, and the errors of ``read_raster``.
     """
-    raw, grid = read_raster(labels, cell_size=cell_size, x0=x0, y0=y0, crs=crs)
+    raw, grid = read_raster(labels, cell_size=cell_size, x0=x0, y0=y0, crs=crs, shape=shape)
     if not math.isclose(grid.cell_size, cell_size, rel_tol=1e-9):
         raise InputError(f"label raster {str(labels)!r} has {grid.cell_size:g} m cells, expected "
                          f"{cell_size:g} m")
     label = check_label_array(raw, f"label raster {str(labels)!r}")
     if heights is None:
         return PriorMap(grid, label, np.zeros(grid.shape, np.float32))
-    h, hgrid = read_raster(heights, cell_size=cell_size, x0=grid.x0, y0=grid.y0, crs=grid.crs)
+    h, hgrid = read_raster(heights, cell_size=cell_size, x0=grid.x0, y0=grid.y0, crs=grid.crs,
+                           shape=grid.shape)
     if hgrid != grid:
         raise InputError(f"height raster {str(heights)!r} lies on {hgrid}, the label raster on {grid}")
     return PriorMap(grid, label, check_heights(h, grid.shape).astype(np.float32))
