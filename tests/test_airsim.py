@@ -460,7 +460,7 @@ def test_a_tampered_recording_is_refused(live, tmp_path):
 @pytest.mark.parametrize("damage, message", [
     ("missing", "frame 0.*rgb image .*000000.png.* does not exist"),
     ("depth_size", r"frame 0.*depth .*000000.npy.* declares the shape \(479, 640\), expected \(480, 640\)"),
-    ("nan_pose", "frame 0.*BodyPose.x must be finite"),
+    ("nan_pose", "line 1 is not valid JSON: NaN is not a JSON number"),
 ])
 def test_a_broken_frame_is_a_clear_error_naming_it_and_nothing_is_written(live, tmp_path, damage, message):
     import shutil

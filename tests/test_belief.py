@@ -543,5 +543,5 @@ def test_load_rejects_truncated_garbage_pickled_and_missing_files(tmp_path, used
     for bad in (truncated, garbage, pickled):
         with pytest.raises(FileFormatError, match=bad.name):
             BeliefGrid.load(bad)
-    with pytest.raises(FileFormatError, match="no such"):
+    with pytest.raises(FileFormatError, match="does not exist"):
         BeliefGrid.load(tmp_path / "absent.npz")

@@ -311,7 +311,7 @@ def test_load_rejects_bad_files(tmp_path):
     with pytest.raises(FileFormatError, match="does not exist"):
         LevelLedger.load(tmp_path / "missing.npz")
     (tmp_path / "junk.npz").write_bytes(b"not a zip")
-    with pytest.raises(FileFormatError, match="not a valid"):
+    with pytest.raises(FileFormatError, match="is not a readable .npz archive"):
         LevelLedger.load(tmp_path / "junk.npz")
     arrays = ledger.to_arrays()
     for key, value, why in [("trial_outcomes", ~arrays["trial_outcomes"], "disagree"),

@@ -1,19 +1,35 @@
 """The saved state of a mission (landsite.mission.state): generations written whole, every file
-checked on reading, no temporaries left behind."""
+checked on reading, no temporaries left behind; and a saved mission checked for meaning on resume
+(ranges, shapes, agreement between its files), so that a forged state is refused whatever its digest,
+with a fuzz test of the readers."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
+import shutil
 import subprocess
 import sys
+import tempfile
+import time
+from pathlib import Path
+from unittest import mock
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
-from landsite.errors import FileFormatError
+from landsite.config import load_config
+from landsite.errors import FileFormatError, LandsiteError
 from landsite.files import atomic_path
+from landsite.mission.run import Mission
 from landsite.mission.state import STATE_FILE, StateStore, saved_mission
+from landsite.segmentation.oracle import OracleSegmenter
+from landsite.sim.embedded import EmbeddedSimulator
+from opened import outside, watching
+from worlds import CLEAN_ORACLE, two_plaza_world
 
 MISSION = {"seed": 3, "sensor": "oracle", "config_digest": "abc", "finished": False, "planner": {},
            "commands": [["fly", 1.0, 2.0, 3.0, 0.0], ["capture"]], "trajectory": [[0.0, 1.0, 2.0, 3.0]],
@@ -103,7 +119,7 @@ def test_a_damaged_array_file_is_refused_naming_it(tmp_path, damage):
     else:
         target.unlink()
         target.mkdir()
-        message = "a.npz' is unreadable"
+        message = "a.npz' is a directory, not a file"
     with pytest.raises(FileFormatError, match=message):
         StateStore(store.directory).load()
 
@@ -138,3 +154,217 @@ def test_temporaries_of_a_killed_writer_are_removed_on_load_and_when_the_mission
     store.save({**MISSION, "finished": True}, {"a": writer(5.0)}, [])
     assert not left[0].exists()
     assert sorted(p.name for p in store.directory.iterdir()) == ["gen-1", "gen-3", STATE_FILE, "thumbs"]
+
+
+# ---- a saved mission is checked for meaning, not only for integrity ---------------------------------
+
+CFG = {"oracle": CLEAN_ORACLE, "flight": {"navigation_noise": False},
+       "mission": {"destination_x": 36.0, "destination_y": 48.0}}
+
+
+def _mission(state_dir: Path, progress=None) -> Mission:
+    cfg = load_config(overrides=CFG)
+    sim = EmbeddedSimulator(cfg, 0, city=two_plaza_world())
+    return Mission(cfg, sim, OracleSegmenter(sim, cfg, seed=0), seed=0, sensor="oracle", state_dir=state_dir,
+                   progress=progress)
+
+
+@pytest.fixture(scope="module")
+def cut(tmp_path_factory) -> Path:
+    """The state of a mission interrupted two frames after its first level close (so that it holds
+    trials, a level map and a planner that has decided once)."""
+    state_dir = tmp_path_factory.mktemp("cut") / "state"
+    closes, frames = [], []
+
+    def interrupt(event, info):
+        closes.extend([1] if event == "level_closed" else [])
+        frames.extend([1] if event == "frame" and closes else [])
+        if len(frames) == 2:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        _mission(state_dir, interrupt).run()
+    return state_dir
+
+
+def _copy(cut: Path, tmp: Path) -> Path:
+    shutil.copytree(cut, tmp / "state")
+    return tmp / "state"
+
+
+def forge(state_dir: Path, edit_state=None, arrays: dict | None = None) -> None:
+    """Edit a saved state as a forger would: change state.json (``edit_state(state)``) and the arrays
+    of its files (``arrays``: name -> {array: value}), then recompute every SHA-256 and the digest as
+    the module docstring of landsite.mission.state describes them."""
+    path = state_dir / STATE_FILE
+    state = json.loads(path.read_text())
+    for name, changes in (arrays or {}).items():
+        target = state_dir / state["files"][name]["path"]
+        with np.load(target) as z:
+            data = {k: z[k] for k in z.files}
+        data.update(changes)
+        with open(target, "wb") as fh:
+            np.savez(fh, **data)
+        state["files"][name]["sha256"] = hashlib.sha256(target.read_bytes()).hexdigest()
+    if edit_state is not None:
+        edit_state(state)
+    body = {k: v for k, v in state.items() if k != "digest"}
+    state["digest"] = hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
+    path.write_text(json.dumps(state))
+
+
+def _planner(state_dir: Path) -> dict:
+    state = json.loads((state_dir / STATE_FILE).read_text())
+    with np.load(state_dir / state["files"]["planner"]["path"]) as z:
+        return {k: z[k] for k in z.files}
+
+
+def test_the_cut_mission_resumes(cut, tmp_path):
+    m = _mission(_copy(cut, tmp_path))
+    m.resume()
+    assert m.level_maps and m.ledger.records and m.frames
+
+
+def _prior_belief(state_dir: Path):
+    """Replace the saved belief grid by the prior one (a valid file, without the mission's trials);
+    return the edit of state.json that records its SHA-256."""
+    from landsite.belief import BeliefGrid
+
+    path = state_dir / json.loads((state_dir / STATE_FILE).read_text())["files"]["belief"]["path"]
+    saved = BeliefGrid.load(path)
+    BeliefGrid(saved.alpha0, saved.beta0, n_max=saved.n_max).save(path)
+    return lambda s: s["files"]["belief"].update(sha256=hashlib.sha256(path.read_bytes()).hexdigest())
+
+
+def _set(key, value):
+    def edit(state):
+        state[key] = value
+    return edit
+
+
+@pytest.mark.parametrize(("forgery", "message"), [
+    (lambda d: {"arrays": {"planner": {"depth": np.full_like(_planner(d)["depth"], 100)}}},
+     "'depth' holds level 100, the spec has levels 0..5"),
+    (lambda d: {"arrays": {"planner": {"exceedance": np.full_like(_planner(d)["exceedance"], np.nan)}}},
+     "'exceedance' holds nan, not a probability"),
+    (lambda d: {"arrays": {"planner": {"exceedance": np.clip(_planner(d)["exceedance"] + 0.01, 0, 1)}}},
+     "the planner's Pr\\(K > kappa\\) is not the belief grid's"),
+    (lambda d: {"arrays": {"planner": {"level_maps": _planner(d)["level_maps"][:0]}}},
+     "one per level close"),
+    (lambda d: {"edit_state": _prior_belief(d)}, "the belief grid's trials are not the ledger's"),
+    (lambda d: {"edit_state": lambda s: s.update(frames=s["frames"][:-1])}, "has 3 thumbnails of 2 frames"),
+    (lambda d: {"edit_state": lambda s: s.update(thumbs=s["thumbs"][:-1])}, "3 frames but 2 thumbnails"),
+    (lambda d: {"edit_state": _set("commands", [["teleport", 1.0]])}, "'commands' must be a list of"),
+    (lambda d: {"edit_state": _set("seed", 2**70)}, r"'seed' must be an integer in \[0, 4294967295\]"),
+    (lambda d: {"edit_state": _set("timings", {"render": -5.0})}, "'timings' must be an object of numbers"),
+])
+def test_a_forged_state_is_refused_whatever_its_digest(cut, tmp_path, forgery, message):
+    d = _copy(cut, tmp_path)
+    forge(d, **forgery(d))
+    with pytest.raises(FileFormatError, match=message) as err:
+        _mission(d).resume()
+    assert len(str(err.value)) < 300
+
+
+def test_a_file_named_outside_the_state_or_not_a_file_is_refused_at_once(cut, tmp_path):
+    secret = tmp_path / "secret.npz"
+    secret.write_bytes(b"outside")
+    for path, message in (("../secret.npz", "the file of 'planner' must be gen-<g>/planner.npz"),
+                          (str(secret), "must be gen-<g>/planner.npz"),
+                          ("gen-1/../../secret.npz", "must be gen-<g>/planner.npz"),
+                          ("gen-99/planner.npz", "must be gen-<g>/planner.npz of a saved generation"),
+                          ("gen-1/planner.npz", r"leads out of its folder \(a symlink to"),
+                          ("gen-2/planner.npz", r"leads out of its folder \(a symlink to '/dev/zero'\)"),
+                          ("gen-3/planner.npz", "is a FIFO, not a regular file")):
+        d = tmp_path / "s"
+        shutil.rmtree(d, ignore_errors=True)
+        shutil.copytree(cut, d)
+        generation = json.loads((d / STATE_FILE).read_text())["generation"]
+        for g, target in ((1, None), (2, "/dev/zero"), (3, "fifo")):
+            folder = d / f"gen-{g}"
+            shutil.rmtree(folder, ignore_errors=True)
+            if g == 1:
+                folder.symlink_to(tmp_path)
+                (tmp_path / "planner.npz").write_bytes(b"x")
+            else:
+                folder.mkdir()
+                if target == "fifo":
+                    os.mkfifo(folder / "planner.npz")
+                else:
+                    (folder / "planner.npz").symlink_to(target)
+        forge(d, lambda s, p=path, g=generation: (s["files"]["planner"].update(path=p),
+                                                 s.update(generation=max(g, 3))))
+        t0 = time.monotonic()
+        with watching() as opened, pytest.raises(FileFormatError, match=message):
+            _mission(d).resume()
+        assert time.monotonic() - t0 < 5.0, path
+        assert str(secret) not in opened and "/dev/zero" not in opened and outside(opened, d) == [], path
+
+
+JSON = st.recursive(st.none() | st.booleans() | st.integers(-2**70, 2**70)
+                    | st.floats(allow_nan=False, allow_infinity=False) | st.text(max_size=8),
+                    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=5), inner,
+                                                                                max_size=4),
+                    max_leaves=10)
+EXAMPLES = int(os.environ.get("FUZZ_EXAMPLES", "40"))
+
+
+@settings(max_examples=EXAMPLES, deadline=5000, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_fuzz_a_damaged_or_forged_state_never_gives_a_traceback_a_hang_or_a_read_outside(cut, data):
+    with tempfile.TemporaryDirectory(prefix="s", dir="/tmp") as tmp:
+        d = _copy(cut, Path(tmp))
+        files = sorted(str(p.relative_to(d)) for p in d.rglob("*") if p.is_file())
+        kind = data.draw(st.sampled_from(["truncate", "flip", "value", "array", "path"]), label="kind")
+        redigest = data.draw(st.booleans(), label="digest recomputed")
+        if kind in ("truncate", "flip"):
+            target = d / data.draw(st.sampled_from(files), label="file")
+            raw = bytearray(target.read_bytes())
+            at = data.draw(st.integers(0, max(len(raw) - 1, 0)), label="at")
+            if kind == "truncate":
+                del raw[at:]
+            elif raw:
+                raw[at] ^= 1 << data.draw(st.integers(0, 7), label="bit")
+            target.write_bytes(bytes(raw))
+            if redigest and target.suffix == ".npz" and kind == "flip":
+                name = target.stem
+                forge(d, lambda s, n=name, t=target: s["files"][n].update(
+                    sha256=hashlib.sha256(t.read_bytes()).hexdigest()) if n in s["files"] else None)
+        elif kind == "array":
+            name = data.draw(st.sampled_from(["belief", "ledger", "planner", "obstacles"]), label="file")
+            state = json.loads((d / STATE_FILE).read_text())
+            with np.load(d / state["files"][name]["path"]) as z:
+                key = data.draw(st.sampled_from(sorted(z.files)), label="array")
+                old = z[key]
+            shape = tuple(data.draw(st.lists(st.integers(0, 6), max_size=3), label="shape"))
+            value = data.draw(st.sampled_from(["same shape", "new shape"]), label="how")
+            fills = [-1, 0, 1, 7, 100] + ([np.nan, np.inf, 1e300] if old.dtype.kind == "f" else [])
+            new = (np.full_like(old, data.draw(st.sampled_from(fills), label="fill"))
+                   if value == "same shape" and old.dtype.kind in "fiub" else np.zeros(shape, old.dtype))
+            forge(d, arrays={name: {key: new}})
+        else:
+            state = json.loads((d / STATE_FILE).read_text())
+            if kind == "path":
+                name = data.draw(st.sampled_from(sorted(state["files"])), label="file")
+                value = data.draw(st.sampled_from(["../x.npz", "/dev/zero", "gen-0/x.npz", "", ".",
+                                                   f"gen-1/{name}.npz", "thumbs/thumb-0.npy"])
+                                  | st.text(max_size=20), label="path")
+                edit = lambda s, n=name, v=value: s["files"][n].update(path=v)  # noqa: E731
+            else:
+                key = data.draw(st.sampled_from(sorted(state)), label="key")
+                value = data.draw(JSON, label="value")
+                edit = lambda s, k=key, v=value: s.update({k: v})  # noqa: E731
+            if redigest:
+                forge(d, edit)
+            else:
+                edit(state)
+                (d / STATE_FILE).write_text(json.dumps(state))
+        t0 = time.monotonic()
+        with watching() as opened, mock.patch.object(Mission, "_replay"):  # the readers, not the replay
+            try:
+                _mission(d).resume()
+            except LandsiteError as exc:
+                message = str(exc)
+                assert "\n" not in message and len(message) < 300, message
+        assert time.monotonic() - t0 < 5.0
+        assert outside(opened, d) == []

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import math
 import os
-import zipfile
 from collections import OrderedDict
 
 import numba
@@ -35,6 +34,7 @@ from landsite.belief.beta import betainc, check_kappa, log_beta_front
 from landsite.belief.mixture import BetaMixture, check_outcomes
 from landsite.errors import FileFormatError, InputError
 from landsite.files import atomic_path
+from landsite.inputs import MiB, load_npz
 from landsite.validate import check_sensor
 
 _KIND = "landsite.BeliefGrid"
@@ -513,16 +513,12 @@ _DTYPES = {"kind": None, "version": np.dtype(np.int64), "alpha0": np.dtype(np.fl
            "successes": np.dtype(np.int32), "history": np.dtype(np.int8)}
 
 
+#: Largest belief grid file read (bytes): 512 MiB, a 2500 x 2500 grid of 6 levels.
+FILE_LIMIT = 512 * MiB
+
+
 def _read_npz(path) -> dict[str, np.ndarray]:
-    try:
-        with np.load(path, allow_pickle=False) as npz:
-            return {key: npz[key] for key in npz.files}
-    except FileNotFoundError as exc:
-        raise FileFormatError(f"{path}: no such belief grid file") from exc
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as exc:
-        raise FileFormatError(
-            f"{path}: not a readable belief grid .npz ({type(exc).__name__}: {exc})"
-        ) from exc
+    return load_npz(path, "belief grid file", FILE_LIMIT)
 
 
 def _check_layout(path, arrays: dict[str, np.ndarray]) -> None:

@@ -990,8 +990,58 @@ class MissionPlanner:
                                  int(b["cursor"]), None if b["site"] is None else Site(**b["site"]),
                                  np.asarray(arrays["batch_required"], dtype=np.int64),
                                  left if left["budget_cut"].shape == g.shape else {})
+            _check_restored(p)
         except (KeyError, TypeError, ValueError) as exc:
             if isinstance(exc, InputError):
                 raise
             raise InputError(f"saved planner state is incomplete or corrupt: {exc!r}") from None
         return p
+
+
+def _check_restored(p: MissionPlanner) -> None:
+    """Raise :class:`InputError` unless a restored planner's values mean something for its spec:
+    levels within the spec's, probabilities in [0, 1], times and distances finite and >= 0, sites
+    and captures inside the grid, reasons of :class:`Reason` (a saved state whose digest was
+    recomputed after an edit is refused here)."""
+    s, g = p.spec, p.spec.grid
+    n = len(s.levels)
+
+    def bad(what: str) -> None:
+        raise InputError(f"saved planner state: {what}")
+
+    for name, arr in (("depth", p.depth), ("skipped", p.skipped)):
+        if arr.size and not (int(arr.min()) >= -1 and int(arr.max()) < n):
+            bad(f"{name!r} holds level {int(arr.max() if arr.max() >= n else arr.min())}, the spec has "
+                f"levels 0..{n - 1} (-1: none)")
+    for name, arr in (("exceedance", p.exc), ("outlook_success", p.outlook.success),
+                      ("outlook_best", p.outlook.best)):
+        if not np.all((arr >= 0.0) & (arr <= 1.0)):  # NaN fails too
+            bad(f"{name!r} holds {float(arr[~((arr >= 0.0) & (arr <= 1.0))][0])!r}, not a probability")
+    if not 0 <= p.survey < n or p.ring < 0:
+        bad(f"survey level {p.survey} or ring {p.ring} outside the spec's {n} levels")
+    for name, v in (("radius", p.radius), ("time_s", p.time_s), ("energy_j", p.energy_j),
+                    ("distance_m", p.distance_m)):
+        if not (math.isfinite(v) and v >= 0):
+            bad(f"{name!r} is {v!r}, not a finite number >= 0")
+    codes = {int(r) for r in Reason}
+    for _, reason in p.reasons:
+        if reason.size and not set(np.unique(reason).tolist()) <= codes:
+            bad("a reason code is not one of landsite.mission.states.Reason")
+    sites = [p.site] + ([p.batch.site] if p.batch is not None else [])
+    for site in sites:
+        if site is None:
+            continue
+        if (site.k != s.k or not (0 <= site.i0 < p.rejected.shape[0] and 0 <= site.j0 < p.rejected.shape[1])
+                or not all(math.isfinite(v) for v in (site.x, site.y, site.union_bound))
+                or not all(0.0 <= v <= 1.0 for v in (site.score, site.min_exceedance))):
+            bad(f"site {site.as_dict()} does not lie on the grid or its probabilities are not in [0, 1]")
+    if p.batch is not None:
+        b = p.batch
+        if not (0 <= b.level < n and 0 <= b.cursor <= len(b.captures)) or b.kind not in (
+                "survey", "descend", "confirm"):
+            bad(f"batch (level {b.level}, kind {b.kind!r}, cursor {b.cursor}) does not fit the spec")
+        for c in b.captures:
+            if not (all(math.isfinite(v) for v in (c.x, c.y, c.z)) and 0 <= c.level < n and c.z > 0):
+                bad(f"capture {c.as_dict()} is not a point above the ground at a level of the spec")
+        if b.required.size and (b.required.min() < 0 or b.required.max() >= g.size):
+            bad("a required cell of the batch lies outside the grid")

@@ -30,7 +30,6 @@ import hashlib
 import json
 import math
 import time
-import zipfile
 from collections.abc import Callable
 from pathlib import Path
 
@@ -39,15 +38,17 @@ import numpy as np
 from landsite.belief import BeliefGrid, posterior
 from landsite.errors import FileFormatError, InputError, SimulatorError
 from landsite.files import atomic_path
+from landsite.inputs import load_npy, load_npz
 from landsite.levels import Level, levels_of
 from landsite.mission.geometry import CAPTURE_YAW
 from landsite.mission.planner import MissionPlanner, PlannerSpec, survey_level
 from landsite.mission.reachability import check_reachability
-from landsite.mission.state import StateStore
+from landsite.mission.state import ARRAY_LIMIT, StateStore
 from landsite.mission.states import LEVEL_STATES, State
 from landsite.prior import prior_layers, prior_table
 from landsite.sensing.ledger import LevelLedger
 from landsite.sensing.pipeline import FrameUpdate, SensingPipeline
+from landsite.validate import clipped, shown
 
 #: Compute stages timed for mission.json, in order.
 STAGES = ("render", "segment", "trials", "belief", "plan", "flight", "io")
@@ -463,19 +464,23 @@ class Mission:
             belief = BeliefGrid.load(paths["belief"])
             ledger = LevelLedger.load(paths["ledger"], grid=self.grid,
                                       altitudes=[lv.altitude for lv in self.levels])
-            with np.load(paths["planner"], allow_pickle=False) as z:
-                arrays = {k: z[k] for k in z.files}
-            with np.load(paths["obstacles"], allow_pickle=False) as z:
-                raised = (z["cells"], z["heights"])
-            thumbs = [np.load(t, allow_pickle=False) for t in thumb_paths]
+            arrays = load_npz(paths["planner"], "mission state file", ARRAY_LIMIT)
+            z = load_npz(paths["obstacles"], "mission state file", ARRAY_LIMIT,
+                         shapes={"cells": (-1,), "heights": (-1,)})
+            raised = (z["cells"], z["heights"])
+            h, w = self.cfg.camera.height, self.cfg.camera.width
+            thumbs = [load_npy(t, "thumbnail", 3 * h * w + 16 * 1024, shape=(-1, -1, 3), kinds="u")
+                      for t in thumb_paths]
             level_maps = arrays.pop("level_maps")
             planner = MissionPlanner.from_state_dict(self.spec, state["planner"], arrays)
             planner.sensed(*raised)
-        except (KeyError, TypeError, OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
-            # InputError and FileFormatError are ValueErrors: the files passed their digests, so this
-            # is a state another version of landsite wrote
-            raise FileFormatError(f"mission state in {str(d)!r} cannot be read back "
-                                  f"({type(exc).__name__}: {exc}); fly again with --overwrite") from None
+            self._check_saved(state, belief, ledger, planner, level_maps, thumbs)
+        except (KeyError, TypeError, ValueError) as exc:
+            # InputError and FileFormatError are ValueErrors; the files passed their digests, so this
+            # is a state another version of landsite wrote, or one edited with its digests recomputed
+            raise FileFormatError(f"mission state in {shown(str(d))} cannot be resumed "
+                                  f"({type(exc).__name__}: {clipped(str(exc), 160)}); fly again with "
+                                  "--overwrite") from None
         self.pipeline = SensingPipeline.from_config(self.segmenter, belief, self.grid, self.cfg,
                                                     prior_label=self.prior_label, ledger=ledger,
                                                     levels=self.levels)
@@ -490,6 +495,39 @@ class Mission:
         self.timings = {k: float(state["timings"].get(k, 0.0)) for k in STAGES}
         self.thumbs = thumbs
         self._replay(state)
+
+    def _check_saved(self, state: dict, belief: BeliefGrid, ledger: LevelLedger, planner: MissionPlanner,
+                     level_maps: np.ndarray, thumbs: list[np.ndarray]) -> None:
+        """Raise :class:`InputError` unless the saved files agree with each other and with this mission:
+        the belief's grid and trials are the ledger's, the planner's exceedance is the belief's (and
+        the last level map's), one level map per level close, one thumbnail per frame, a capture
+        command for every frame. Each file passed its own checks; this is what a state edited with
+        its digests recomputed, or put together from two missions, fails."""
+        g = self.grid
+        if belief.shape != g.shape or belief.n_max != len(self.levels):
+            raise InputError(f"the belief grid is {belief.shape} with {belief.n_max} levels, the mission's "
+                             f"{g.shape} with {len(self.levels)}")
+        counts = np.zeros(g.size, np.int64)
+        wins = np.zeros(g.size, np.int64)
+        for r in ledger.records:
+            np.add.at(counts, r.cells, 1)
+            np.add.at(wins, r.cells, r.outcomes.astype(np.int64))
+        if not (np.array_equal(belief.trial_counts().reshape(-1), counts)
+                and np.array_equal(belief.success_counts().reshape(-1), wins)):
+            raise InputError("the belief grid's trials are not the ledger's")
+        exceedance = np.nan_to_num(belief.exceedance(self.cfg.mission.kappa), nan=0.0)
+        if not np.allclose(planner.exc, exceedance, rtol=0.0, atol=1e-12):
+            raise InputError("the planner's Pr(K > kappa) is not the belief grid's")
+        n = len(state["level_map_info"])
+        if level_maps.shape != (n, *g.shape) or level_maps.dtype != np.float32:
+            raise InputError(f"the level maps are {level_maps.dtype} {level_maps.shape}, expected float32 "
+                             f"{(n, *g.shape)} (one per level close)")
+        if n and not np.array_equal(np.nan_to_num(level_maps[-1], nan=0.0), planner.exc.astype(np.float32)):
+            raise InputError("the last level map is not the planner's Pr(K > kappa)")
+        frames = len(state["frames"])
+        captures = sum(c[0] == "capture" for c in state["commands"])
+        if (self.keep_thumbnails and len(thumbs) != frames) or captures < frames:
+            raise InputError(f"{frames} frames but {len(thumbs)} thumbnails and {captures} capture commands")
 
     def _replay(self, state: dict) -> None:
         """Bring the simulator to the saved state by replaying the command log from the seed."""

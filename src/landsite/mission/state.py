@@ -26,6 +26,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
+import math
 import os
 import shutil
 import tempfile
@@ -36,6 +37,8 @@ import numpy as np
 
 from landsite.errors import FileFormatError
 from landsite.files import TMP_MARK, atomic_path, file_sha256, remove_stale_temporaries, write_text_atomic
+from landsite.inputs import MiB, inside, open_regular, parse_json, read_text
+from landsite.validate import MAX_SEED, shown
 
 #: Version of the saved mission-state layout.
 STATE_VERSION = 3
@@ -65,16 +68,23 @@ def _optional(check: Callable[[object], bool]) -> Callable[[object], bool]:
 
 
 _point = _is(*_NUM)
+#: The simulator's commands in the saved log and how many numbers each takes.
+COMMANDS = {"fly": 4, "capture": 0, "land": 2}
+#: Largest |coordinate| (m) of a saved command: 1000 km.
+MAX_COORDINATE_M = 1e6
+#: Largest state.json (bytes), and array file or thumbnail of a saved state.
+STATE_LIMIT, ARRAY_LIMIT = 256 * MiB, 512 * MiB
 _command = _list_of(lambda x: isinstance(x, str | int | float) and not isinstance(x, bool))
 #: The mission's fields in state.json, each with the check of its JSON type.
 MISSION_FIELDS: dict[str, tuple[str, Callable[[object], bool]]] = {
-    "seed": ("an integer", _is(int)),
+    "seed": (f"an integer in [0, {MAX_SEED}]", lambda v: _is(int)(v) and 0 <= v <= MAX_SEED),
     "sensor": ("a string", _is(str)),
     "config_digest": ("a string", _is(str)),
     "finished": ("true or false", _is(bool)),
     "planner": ("an object", _is(dict)),
-    "commands": ("a list of commands (lists of a name and numbers)",
-                 _list_of(lambda c: _command(c) and len(c) >= 1 and isinstance(c[0], str))),
+    "commands": ("a list of commands: ['fly', x, y, z, yaw], ['capture'] or ['land', x, y]",
+                 _list_of(lambda c: _command(c) and len(c) >= 1 and COMMANDS.get(c[0]) == len(c) - 1
+                          and all(isinstance(v, int | float) and abs(v) <= MAX_COORDINATE_M for v in c[1:]))),
     "trajectory": ("a list of [t, x, y, z] points",
                    _list_of(lambda p: isinstance(p, list) and len(p) == 4 and all(_point(v) for v in p))),
     "frames": ("a list of objects", _list_of(_is(dict))),
@@ -82,19 +92,42 @@ MISSION_FIELDS: dict[str, tuple[str, Callable[[object], bool]]] = {
     "landing": ("an object or null", _optional(_is(dict))),
     "touchdown": ("an object or null", _optional(_is(dict))),
     "error": ("a string or null", _optional(_is(str))),
-    "timings": ("an object of numbers", _dict_of(_is(*_NUM))),
-    "odometry": ("a list of 3 numbers or nulls",
-                 lambda v: isinstance(v, list) and len(v) == 3 and all(_optional(_point)(x) for x in v)),
+    "timings": ("an object of numbers >= 0 (s)", _dict_of(lambda v: _is(*_NUM)(v) and v >= 0)),
+    "odometry": ("a list of 3 numbers >= 0 or nulls (time s, distance m, energy J)",
+                 lambda v: isinstance(v, list) and len(v) == 3
+                 and all(_optional(lambda x: _point(x) and x >= 0)(x) for x in v)),
 }
 _ENVELOPE: dict[str, tuple[str, Callable[[object], bool]]] = {
     "version": ("an integer", _is(int)),
-    "generation": ("an integer", _is(int)),
+    "generation": ("an integer >= 1", lambda v: _is(int)(v) and v >= 1),
     "files": ("an object of {path, sha256}",
               _dict_of(lambda f: isinstance(f, dict) and set(f) == {"path", "sha256"}
                        and all(isinstance(x, str) for x in f.values()))),
     "thumbs": ("a list of SHA-256 strings", _list_of(_is(str))),
     "digest": ("a string", _is(str)),
 }
+
+
+#: Deepest nesting of lists and objects in state.json (the layout itself needs a handful).
+MAX_DEPTH = 64
+
+
+def _odd_value(state) -> str | None:
+    """What is wrong with the values of state.json as a whole, or None: nesting deeper than
+    :data:`MAX_DEPTH` (every later step walks it), or an infinite number (JSON has no NaN, but 1e400
+    reads as infinity)."""
+    stack = [(state, "", 0)]
+    while stack:
+        value, where, depth = stack.pop()
+        if isinstance(value, float) and not math.isfinite(value):
+            return f"{where or 'a value'} is not a finite number"
+        if isinstance(value, dict | list):
+            if depth >= MAX_DEPTH:
+                return f"{where} is nested more than {MAX_DEPTH} deep"
+            items = value.items() if isinstance(value, dict) else enumerate(value)
+            stack.extend((item, f"{where}[{shown(key, 30)}]" if where else shown(key, 30), depth + 1)
+                         for key, item in items)
+    return None
 
 
 def _digest(state: dict) -> str:
@@ -175,20 +208,20 @@ class StateStore:
         state.json, one of another layout, or a missing or changed array file or thumbnail.
         """
         d, path = self.directory, self.path
-        where = f"mission state {str(path)!r}"
+        where = f"mission state {shown(str(path))}"
+        if not path.exists():
+            raise FileFormatError(f"no saved mission to resume in {shown(str(d))} ({STATE_FILE} is missing)")
         try:
-            state = json.loads(path.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise FileFormatError(f"no saved mission to resume in {str(d)!r} ({STATE_FILE} is "
-                                  "missing)") from None
-        except IsADirectoryError:
-            raise FileFormatError(f"{where} is a directory, not a file") from None
-        except (OSError, ValueError) as exc:
+            state = parse_json(read_text(path, "mission state", STATE_LIMIT), where)
+        except FileFormatError as exc:
             raise FileFormatError(f"{where} is unreadable: {exc}") from None
         if not isinstance(state, dict):
             raise FileFormatError(f"{where} holds {type(state).__name__}, not an object")
-        if state.get("version") != STATE_VERSION:
-            raise FileFormatError(f"{where} has layout version {state.get('version')!r}, not "
+        odd = _odd_value(state)
+        if odd is not None:
+            raise FileFormatError(f"{where}: {odd}")
+        if state.get("version") != STATE_VERSION or type(state.get("version")) is not int:
+            raise FileFormatError(f"{where} has layout version {shown(state.get('version'), 40)}, not "
                                   f"{STATE_VERSION}: it was saved by another landsite version; fly "
                                   "again with --overwrite")
         for key, (what, check) in {**_ENVELOPE, **MISSION_FIELDS}.items():
@@ -196,32 +229,54 @@ class StateStore:
                 raise FileFormatError(f"{where} has no {key!r}")
             if not check(state[key]):
                 raise FileFormatError(f"{where}: {key!r} must be {what}, got "
-                                      f"{json.dumps(state[key])[:80]}")
+                                      f"{shown(json.dumps(state[key]), 80)}")
         extra = sorted(set(state) - set(_ENVELOPE) - set(MISSION_FIELDS) - {"version"})
         if extra:
-            raise FileFormatError(f"{where} has unknown keys {extra}")
+            raise FileFormatError(f"{where} has unknown keys {shown(extra, 80)}")
         if state["digest"] != _digest(state):
             raise FileFormatError(f"{where} was changed after it was saved (its digest does not match "
                                   "its content): it cannot be resumed; fly again with --overwrite")
-        paths = {name: self._checked(d / f["path"], f["sha256"]) for name, f in state["files"].items()}
-        thumbs = [self._checked(d / THUMBS / f"thumb-{n}.npy", sha)
+        if len(state["thumbs"]) > len(state["frames"]):
+            raise FileFormatError(f"{where} has {len(state['thumbs'])} thumbnails of {len(state['frames'])} "
+                                  "frames")
+        paths = {name: self._checked(self._array_path(name, f["path"], state["generation"]), f["sha256"])
+                 for name, f in state["files"].items()}
+        thumbs = [self._checked(inside(d, f"{THUMBS}/thumb-{n}.npy", "thumbnail"), sha)
                   for n, sha in enumerate(state["thumbs"])]
         self.generation, self._files, self._thumbs = state["generation"], state["files"], state["thumbs"]
         self.tidy()
         return {k: state[k] for k in MISSION_FIELDS}, paths, thumbs
 
+    def _array_path(self, name: str, path: str, generation: int) -> Path:
+        """The array file ``name`` of state.json, which must be ``gen-<g>/<name>.npz`` for a generation
+        g <= ``generation``, inside the state directory."""
+        folder, _, file = path.partition("/")
+        g = folder.removeprefix("gen-")
+        if not (name.isidentifier() and file == f"{name}.npz" and g.isdigit() and g == str(int(g))
+                and 1 <= int(g) <= generation):
+            raise FileFormatError(f"mission state {shown(str(self.path))}: the file of {shown(name, 40)} "
+                                  f"must be gen-<g>/{shown(name, 40)[1:-1]}.npz of a saved generation, "
+                                  f"got {shown(path, 60)}")
+        return inside(self.directory, path, f"mission state file of {name!r}")
+
     def _checked(self, path: Path, sha256: str) -> Path:
-        """``path`` if it holds the content of ``sha256``, else :class:`FileFormatError`."""
+        """``path`` if it is a regular file holding the content of ``sha256``, else
+        :class:`FileFormatError`."""
+        if not path.exists():
+            raise FileFormatError(f"mission state file {shown(str(path))} is missing: the saved mission is "
+                                  "incomplete; fly again with --overwrite")
         try:
-            actual = file_sha256(path)
-        except FileNotFoundError:
-            raise FileFormatError(f"mission state file {str(path)!r} is missing: the saved mission is "
-                                  "incomplete; fly again with --overwrite") from None
+            with open_regular(path, "mission state file", ARRAY_LIMIT) as fh:
+                h = hashlib.sha256()
+                for chunk in iter(lambda: fh.read(1 << 20), b""):
+                    h.update(chunk)
+        except FileFormatError as exc:
+            raise FileFormatError(f"{exc}; fly again with --overwrite") from None
         except OSError as exc:
-            raise FileFormatError(f"mission state file {str(path)!r} is unreadable: "
+            raise FileFormatError(f"mission state file {shown(str(path))} is unreadable: "
                                   f"{exc.strerror or exc}") from None
-        if actual != sha256:
-            raise FileFormatError(f"mission state file {str(path)!r} is corrupt (its SHA-256 is not the "
+        if h.hexdigest() != sha256:
+            raise FileFormatError(f"mission state file {shown(str(path))} is corrupt (its SHA-256 is not the "
                                   "one saved: truncated or changed); fly again with --overwrite")
         return path
 
@@ -253,8 +308,8 @@ def saved_mission(directory: str | os.PathLike) -> dict | None:
     if not path.exists():
         return None
     try:
-        state = json.loads(path.read_text(encoding="utf-8"))
-        return {"finished": state["finished"] is True, "seed": state["seed"], "sensor": state["sensor"],
-                "frames": len(state["frames"])}
-    except (OSError, ValueError, KeyError, TypeError):
+        state = parse_json(read_text(path, "mission state", STATE_LIMIT), str(path))
+        return {"finished": state["finished"] is True, "seed": int(state["seed"]),
+                "sensor": str(state["sensor"]), "frames": len(state["frames"])}
+    except (FileFormatError, KeyError, TypeError, ValueError):  # ValueError: int() of a non-number
         return {"finished": False, "seed": None, "sensor": None, "frames": None}

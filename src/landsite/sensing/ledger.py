@@ -30,6 +30,7 @@ import numpy as np
 from landsite.errors import FileFormatError, InputError
 from landsite.files import atomic_path
 from landsite.grid import Grid
+from landsite.inputs import MiB, load_npz
 from landsite.levels import levels_of
 from landsite.sensing.camera import Frame
 from landsite.sensing.trials import CellCounts, expected_pixels, trial_outcome
@@ -405,13 +406,7 @@ class LevelLedger:
         for another grid or other levels.
         """
         path = Path(path)
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                arrays = {k: z[k] for k in z.files}
-        except FileNotFoundError:
-            raise FileFormatError(f"ledger file {str(path)!r} does not exist") from None
-        except (OSError, ValueError, EOFError) as exc:
-            raise FileFormatError(f"ledger file {str(path)!r} is not a valid .npz: {exc}") from None
+        arrays = load_npz(path, "ledger file", FILE_LIMIT)
         led = cls.from_arrays(arrays, what=f"ledger file {str(path)!r}")
         if grid is not None and led.grid != grid:
             raise FileFormatError(f"ledger file {str(path)!r} was saved for {led.grid}, not {grid}")
@@ -419,6 +414,10 @@ class LevelLedger:
             raise FileFormatError(f"ledger file {str(path)!r} was saved for levels {led.altitudes} m, "
                                   f"not {tuple(float(h) for h in altitudes)} m")
         return led
+
+
+#: Largest ledger file read (bytes).
+FILE_LIMIT = 512 * MiB
 
 
 class _Reader:
