@@ -27,6 +27,14 @@ def _plan(seeds=(1, 2), strategies="ours") -> Plan:
     return Plan.make(strategies, len(seeds), seeds[0], "oracle", load_config(overrides=TINY))
 
 
+def run(argv: list[str]) -> int:
+    """``landsite`` with ``argv``: its exit status (argparse's own refusals exit at once)."""
+    try:
+        return main(argv)
+    except SystemExit as exc:
+        return exc.code
+
+
 def _semantic(rows: list[dict]) -> list[dict]:
     """Rows without the columns that time this machine."""
     return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows]
@@ -122,7 +130,7 @@ def test_bad_requests_are_clear_errors_and_overwrite_nothing(reference, tmp_path
     before = (out / "results.parquet").read_bytes()
     with pytest.raises(InputError, match="unknown strategy 'sideways'"):
         _plan(strategies="ours,sideways")
-    with pytest.raises(InputError, match="--runs must be an integer >= 1, got 0"):
+    with pytest.raises(InputError, match=r"--runs must be an integer in \[1, 1000000\], got 0"):
         Plan.make("ours", 0, 1, "oracle", load_config())
     # another evaluation's folder (another configuration) is refused before anything flies
     other = Plan.make("ours", 2, 1, "oracle", load_config(overrides={"city": {"size_m": 120.0}}))
@@ -134,17 +142,60 @@ def test_bad_requests_are_clear_errors_and_overwrite_nothing(reference, tmp_path
     # a folder that holds something else is not an evaluation folder
     (tmp_path / "mine").mkdir()
     (tmp_path / "mine" / "notes.txt").write_text("keep me")
-    with pytest.raises(InputError, match="not empty and holds no evaluation"):
+    with pytest.raises(InputError, match="holds files `landsite evaluate` does not write \\('notes.txt'\\)"):
         evaluate(_plan(), tmp_path / "mine", workers=0)
     assert (tmp_path / "mine" / "notes.txt").read_text() == "keep me"
     # a scheduler that does not answer
     with pytest.raises(SchedulerError, match="does not answer"):
         evaluate(_plan(), tmp_path / "nowhere", scheduler="tcp://127.0.0.1:9", connect_timeout_s=1.0)
     # the CLI says the same in one line, exit 2
-    code = main(["evaluate", "--strategies", "ours", "--runs", "0", "--seed-start", "1", "--sensor",
-                 "oracle", "--out", str(tmp_path / "cli")])
-    assert code == 2 and "--runs must be an integer >= 1" in capsys.readouterr().err
+    code = run(["evaluate", "--strategies", "ours", "--runs", "0", "--seed-start", "1", "--sensor",
+                "oracle", "--out", str(tmp_path / "cli")])
+    assert code == 2 and "argument --runs: the value must be an integer in [1, 1000000], got 0" in \
+        capsys.readouterr().err
     assert not (tmp_path / "cli").exists()
+    # seeds, workers: a fixed-width type or a resource is bounded before anything starts
+    for bad, message in ((["--seed-start", str(2**70)], "argument --seed-start: the value must be an "
+                                                         "integer in [0, 4294967295]"),
+                         (["--seed-start", "4294967295", "--runs", "2"],
+                          "--seed-start must be an integer in [0, 4294967294]"),
+                         (["--workers", "100000"], "--workers must be an integer in [0, ")):
+        args = {"--strategies": "ours", "--runs": "1", "--seed-start": "1", "--sensor": "oracle",
+                "--out": str(tmp_path / "cli"), **dict(zip(bad[::2], bad[1::2], strict=True))}
+        assert run(["evaluate", *[v for kv in args.items() for v in kv]]) == 2
+        err = capsys.readouterr().err
+        assert message in err and len(err.strip()) < 300 and err.count("\n") == 1, err
+    assert not (tmp_path / "cli").exists()
+
+
+def test_the_summary_is_replaced_as_one_set_and_other_commands_keep_out(reference, tmp_path, capsys,
+                                                                         monkeypatch):
+    import errno
+    import shutil
+
+    import landsite.files as files
+
+    out = tmp_path / "ev"
+    shutil.copytree(reference[0], out)
+    before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+    # WHEN the disk fills up while the summary of a resume is written THEN the previous set is whole
+    real, calls = files.os.fsync, []
+
+    def fills_up(fd):
+        calls.append(fd)
+        if len(calls) > 2:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        real(fd)
+
+    monkeypatch.setattr(files.os, "fsync", fills_up)
+    with pytest.raises(OSError, match="No space left"):
+        evaluate(_plan(), out, workers=0, resume=True)
+    monkeypatch.undo()
+    assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
+    # AND a fly into the evaluation's folder is refused before it flies, naming the owner
+    assert main(["fly", "--sensor", "oracle", "--out", str(out)]) == 2
+    assert "holds the outputs of `landsite evaluate`, not of `landsite fly`" in capsys.readouterr().err
+    assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
 
 
 def test_cli_evaluate_resumes_and_reports(tmp_path, capsys):

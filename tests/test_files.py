@@ -1,4 +1,7 @@
-"""Atomic output: a failed write never replaces a good file."""
+"""Atomic output: a failed write never replaces a good file; one writer per output folder, which
+belongs to the command that marked it; sets replaced whole; the cache trimmed."""
+
+import os
 
 import pytest
 
@@ -64,7 +67,8 @@ def _holding(path, seconds: float = 30.0):
     import time
 
     code = ("import sys, time\nfrom landsite.files import output_dir\n"
-            f"with output_dir({str(path)!r}):\n    print('held', flush=True)\n    time.sleep({seconds})\n")
+            f"with output_dir({str(path)!r}, command='fly'):\n"
+            f"    print('held', flush=True)\n    time.sleep({seconds})\n")
     proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
     t0 = time.monotonic()
     assert proc.stdout.readline().strip() == "held" and time.monotonic() - t0 < 60
@@ -75,12 +79,12 @@ def test_a_second_writer_is_refused_naming_the_holder(tmp_path):
     import socket
 
     from landsite.errors import BusyError
-    from landsite.files import OUTPUT_LOCK, output_dir
+    from landsite.files import OUTPUT_LOCK, OUTPUT_MARK, output_dir
 
     out = tmp_path / "out"
     holder = _holding(out)
     try:
-        with pytest.raises(BusyError) as exc, output_dir(out):
+        with pytest.raises(BusyError) as exc, output_dir(out, command="fly"):
             pass
         msg = str(exc.value)
         assert f"--out '{out}' is being written by another landsite run (pid {holder.pid} on " \
@@ -91,9 +95,9 @@ def test_a_second_writer_is_refused_naming_the_holder(tmp_path):
         holder.kill()
         holder.wait()
     # once the holder is gone (killed: the kernel drops its lock), the folder is free again
-    with output_dir(out) as d:
+    with output_dir(out, command="fly") as d:
         assert (d / OUTPUT_LOCK).exists()
-    assert list(out.iterdir()) == []  # the lock file goes with its holder
+    assert list(out.iterdir()) == [out / OUTPUT_MARK]  # the lock file goes with its holder
 
 
 @pytest.mark.parametrize("given", ["", "."])
@@ -101,10 +105,10 @@ def test_an_empty_or_current_directory_out_is_refused(tmp_path, monkeypatch, giv
     from landsite.files import output_dir
 
     monkeypatch.chdir(tmp_path)
-    with pytest.raises(InputError, match="is the current directory: name a directory of its own"), \
-            output_dir(given):
+    with pytest.raises(InputError, match="is (the current directory|empty): name a directory of its own"), \
+            output_dir(given, command="fly"):
         pass
-    with pytest.raises(InputError, match="is the current directory"), output_dir(tmp_path):
+    with pytest.raises(InputError, match="is the current directory"), output_dir(tmp_path, command="fly"):
         pass
     assert list(tmp_path.iterdir()) == []
 
@@ -113,23 +117,90 @@ def test_a_file_in_the_way_and_a_failure_leave_nothing_behind(tmp_path):
     from landsite.files import output_dir
 
     (tmp_path / "file").write_text("x")
-    with pytest.raises(InputError, match="is a file, not a directory"), output_dir(tmp_path / "file"):
+    with pytest.raises(InputError, match="is a file, not a directory"), \
+            output_dir(tmp_path / "file", command="fly"):
         pass
     with pytest.raises(InputError, match="cannot be created or written to"), \
-            output_dir(tmp_path / "file" / "sub"):
+            output_dir(tmp_path / "file" / "sub", command="fly"):
         pass
     # a command that fails before writing anything leaves no folder it created, however deep
-    with pytest.raises(RuntimeError), output_dir(tmp_path / "a" / "b"):
+    with pytest.raises(RuntimeError), output_dir(tmp_path / "a" / "b", command="fly"):
         raise RuntimeError("failed")
     assert not (tmp_path / "a").exists()
     # but a folder that was there, or got something in it, stays
     (tmp_path / "kept").mkdir()
-    with pytest.raises(RuntimeError), output_dir(tmp_path / "kept"):
+    with pytest.raises(RuntimeError), output_dir(tmp_path / "kept", command="fly"):
         raise RuntimeError("failed")
-    with pytest.raises(RuntimeError), output_dir(tmp_path / "new") as d:
+    with pytest.raises(RuntimeError), output_dir(tmp_path / "new", command="fly") as d:
         (d / "state").mkdir()
         raise RuntimeError("interrupted")
     assert (tmp_path / "kept").is_dir() and (tmp_path / "new" / "state").is_dir()
+
+
+def test_an_output_folder_belongs_to_the_command_that_marked_it(tmp_path):
+    from landsite.files import OUTPUT_MARK, output_dir, output_owner
+
+    out = tmp_path / "out"
+    with output_dir(out, command="fly") as d:
+        (d / "mission.json").write_text("{}")
+    assert output_owner(out) == "fly" and (out / OUTPUT_MARK).is_file()
+    with output_dir(out, command="fly"):  # its own command comes back
+        pass
+    # WHEN another command is pointed at it THEN it is refused and nothing changes, unless told
+    with pytest.raises(InputError, match=r"holds the outputs of `landsite fly`, not of `landsite replay`: "
+                                         "choose another --out, or give --overwrite"), \
+            output_dir(out, command="replay"):
+        pass
+    assert output_owner(out) == "fly"
+    with output_dir(out, command="replay", overwrite=True):
+        pass
+    assert output_owner(out) == "replay" and (out / "mission.json").exists()
+    # an unmarked folder: its command's own files are fine, anything else is refused unless told
+    legacy = tmp_path / "legacy"
+    legacy.mkdir()
+    (legacy / "report.html").write_text("old")
+    with output_dir(legacy, command="replay", owns=("report.html", "*.npz")):
+        pass
+    assert output_owner(legacy) == "replay"
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "notes.txt").write_text("keep me")
+    with pytest.raises(InputError, match="holds files `landsite fly` does not write \\('notes.txt'\\)"), \
+            output_dir(tmp_path / "mine", command="fly", owns=("mission.json",)):
+        pass
+    assert os.listdir(tmp_path / "mine") == ["notes.txt"]
+    # a folder that fails before anything is written leaves neither itself nor its mark behind
+    with pytest.raises(RuntimeError), output_dir(tmp_path / "new", command="fly"):
+        raise RuntimeError("failed")
+    assert not (tmp_path / "new").exists()
+
+
+def test_an_output_folder_is_never_an_input_of_its_command(tmp_path):
+    from landsite.files import output_dir
+
+    rec = tmp_path / "rec"
+    (rec / "frames").mkdir(parents=True)
+    for out in (rec, rec / "frames", tmp_path):
+        with pytest.raises(InputError, match="would write into an input of this command"), \
+                output_dir(out, command="replay", overwrite=True, inputs=[rec, None]):
+            pass
+    with output_dir(tmp_path / "elsewhere", command="replay", inputs=[rec]):
+        pass
+
+
+def test_taking_an_output_folder_removes_what_killed_writers_left(tmp_path):
+    import subprocess
+    import sys
+
+    from landsite.files import output_dir
+
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
+                          text=True, check=True).stdout.strip()
+    out = tmp_path / "out"
+    (out / f".set.tmp-{dead}.abc").mkdir(parents=True)
+    (out / f".set.tmp-{dead}.abc" / "report.html").write_text("half")
+    (out / f".mission.tmp-{dead}.json").write_text("half")
+    with output_dir(out, command="fly"):
+        assert sorted(p.name for p in out.iterdir() if not p.name.startswith(".landsite")) == []
 
 
 # ---- sets of files ---------------------------------------------------------------------------

@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from landsite.cli import main
-from landsite.files import OUTPUT_LOCK
+from landsite.files import OUTPUT_LOCK, OUTPUT_MARK
 
 FLY = ["fly", "--seed", "2", "--sensor", "oracle"]
 
@@ -344,6 +344,7 @@ def test_a_weights_sidecar_that_is_a_directory_is_refused_before_flying(tmp_path
     ["city", "--seed", "5"],
     ["capture", "--seed", "5", "--x", "10", "--y", "10", "--altitude", "40"],
     ["prior", "--labels", str(Path(__file__).parents[1] / "src/landsite/data/example_labels.npy")],
+    ["replay", "no-such-recording"],  # the folder is taken before the recording is read
 ])
 def test_every_output_folder_has_one_writer(tmp_path, capsys, monkeypatch, command):
     import landsite.world.city as city_mod
@@ -351,13 +352,14 @@ def test_every_output_folder_has_one_writer(tmp_path, capsys, monkeypatch, comma
     monkeypatch.setattr(city_mod, "generate_city", lambda *a, **k: pytest.fail("work began"))
     out = tmp_path / "out"
     code = ("import time\nfrom landsite.files import output_dir\n"
-            f"with output_dir({str(out)!r}):\n    print('held', flush=True)\n    time.sleep(60)\n")
+            f"with output_dir({str(out)!r}, command='fly'):\n"
+            "    print('held', flush=True)\n    time.sleep(60)\n")
     holder = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
     try:
         assert holder.stdout.readline().strip() == "held"
         assert main([*command, "--out", str(out)]) == 1
         assert f"--out '{out}' is being written by another landsite run (pid {holder.pid}" in one_line(capsys)
-        assert list(out.iterdir()) == [out / OUTPUT_LOCK]  # the holder's lock, nothing of this run
+        assert sorted(out.iterdir()) == [out / OUTPUT_MARK, out / OUTPUT_LOCK]  # the holder's, none of ours
     finally:
         holder.kill()
         holder.wait()

@@ -300,9 +300,10 @@ def test_cli_lists_the_experiments(capsys):
     (["experiment", "single-altitude", "--area", "0", "--sensor", "oracle", "--out", "{out}"],
      "--area must be a length > 0 m"),
     (["experiment", "altitude-trials", "--altitudes", "10,x", "--out", "{out}"], "comma-separated numbers"),
-    (["experiment", "altitude-trials", "--booths", "0", "--out", "{out}"], "--booths must be"),
+    (["experiment", "altitude-trials", "--booths", "0", "--out", "{out}"],
+     "argument --booths: the value must be an integer in [1, 10000], got 0"),
     (["experiment", "robustness", "--strategies", "ours", "--runs", "0", "--seed-start", "0",
-      "--sensor", "oracle", "--out", "{out}"], "--runs must be an integer >= 1"),
+      "--sensor", "oracle", "--out", "{out}"], "argument --runs: the value must be an integer in [1, "),
 ])
 def test_cli_bad_input_is_a_clear_error_and_writes_nothing(tmp_path, capsys, argv, message):
     out = tmp_path / "out"

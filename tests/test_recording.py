@@ -259,17 +259,52 @@ def test_a_cut_last_line_is_replayed_up_to_the_last_whole_frame_with_a_notice(pr
         Recording.load(rec)
     # from the command line: the notice, then the replay of what is whole
     (rec / EVENTS).write_text(cut)
+    assert _replay_cli([str(rec), "--out", str(tmp_path / "out")]) == 0
+    err = capsys.readouterr()
+    assert "landsite replay: notice: " in err.err and "is cut short" in err.err
+    assert "replayed 3 frames (2 sensed) and 1 level closes" in err.out
+
+
+def _replay_cli(argv: list[str]) -> int:
+    """``landsite replay ...`` with the plaza segmenter instead of BiSeNet."""
     from landsite.experiments import missions
 
     mp = pytest.MonkeyPatch()
     mp.setattr(missions, "make_segmenter", lambda *a, **k: PlazaSegmenter())
     try:
-        assert main(["replay", str(rec), "--out", str(tmp_path / "out")]) == 0
+        return main(["replay", *argv])
     finally:
         mp.undo()
-    err = capsys.readouterr()
-    assert "landsite replay: notice: " in err.err and "is cut short" in err.err
-    assert "replayed 3 frames (2 sensed) and 1 level closes" in err.out
+
+
+def test_replay_writes_only_into_a_folder_of_its_own(pristine, tmp_path, capsys):
+    from landsite.files import output_dir, output_owner
+
+    rec = copy_of(pristine, tmp_path)
+    before = {p: p.read_bytes() for p in rec.rglob("*") if p.is_file()}
+    # a replay into the recording, or inside it, is refused: it would write into its own input
+    for out in (rec, rec / "frames"):
+        assert _replay_cli([str(rec), "--out", str(out), "--overwrite"]) == 2
+        assert "would write into an input of this command" in capsys.readouterr().err
+    assert {p: p.read_bytes() for p in rec.rglob("*") if p.is_file()} == before
+    # a mission's folder is refused (its report.html would be replaced) unless --overwrite says so
+    fly = tmp_path / "fly"
+    with output_dir(fly, command="fly") as d:
+        (d / "mission.json").write_text("{}")
+        (d / "report.html").write_text("the mission's report")
+    assert _replay_cli([str(rec), "--out", str(fly)]) == 2
+    err = capsys.readouterr().err
+    assert "holds the outputs of `landsite fly`, not of `landsite replay`" in err and len(err) < 300
+    assert (fly / "report.html").read_text() == "the mission's report"
+    # a folder of its own: written, marked, and again the next time
+    out = tmp_path / "out"
+    assert _replay_cli([str(rec), "--out", str(out)]) == 0 and output_owner(out) == "replay"
+    assert _replay_cli([str(rec), "--out", str(out)]) == 0
+    # and a fly into the replay's folder is refused before anything flies
+    assert main(["fly", "--sensor", "oracle", "--out", str(out)]) == 2
+    assert "holds the outputs of `landsite replay`, not of `landsite fly`" in capsys.readouterr().err
+    assert sorted(p.name for p in out.iterdir()) == [".landsite-out.json", "belief.npz", "level_maps.npz",
+                                                     "replay.json", "report.html"]
 
 
 # ---- the documented example, run as written --------------------------------------------------------

@@ -20,7 +20,62 @@ import traceback
 import warnings
 from pathlib import Path
 
-from landsite.errors import EXIT_ENVIRONMENT, LandsiteError
+from landsite.errors import EXIT_BAD_INPUT, EXIT_ENVIRONMENT, LandsiteError
+from landsite.validate import MAX_IMAGE_PX, MAX_SEED, clipped, whole_number
+
+#: The longest message a failing command prints (its one line, prefix included).
+MESSAGE_LIMIT = 300
+
+
+class _Parser(argparse.ArgumentParser):
+    """The argument parser of every (sub)command: a bad argument is one line, ``landsite fly: error:
+    argument --seed: ... (landsite fly --help lists the arguments)``, and exit status 2."""
+
+    def error(self, message: str):
+        tail = f" ({self.prog} --help lists the arguments)"
+        room = MESSAGE_LIMIT - len(self.prog) - len(tail) - len(": error: ")
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {clipped(message, room)}{tail}\n")
+
+
+def _path(text: str) -> Path:
+    """An argument that names a file or folder: not empty, no NUL character."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("the path is empty: name a file or folder")
+    if "\x00" in text:
+        raise argparse.ArgumentTypeError("the path holds a NUL character")
+    return Path(text)
+
+
+def _int_in(lo: int, hi: int):
+    """An integer argument in [lo, hi] (seeds, counts, sizes: the fixed-width types and the resources
+    they reach are bounded before anything runs)."""
+    def integer(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{clipped(repr(text), 40)} is not an integer") from None
+        try:
+            return whole_number("the value", value, lo, hi)
+        except LandsiteError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+
+    return integer
+
+
+#: A seed argument: an unsigned 32-bit integer (:data:`landsite.validate.MAX_SEED`).
+_seed = _int_in(0, MAX_SEED)
+
+
+def _out_arguments(p, help: str, *, default: Path | None = None) -> None:
+    """``--out DIR`` and ``--overwrite``, the output folder of a command (landsite.files.output_dir)."""
+    if default is None:
+        p.add_argument("--out", type=_path, required=True, metavar="DIR", help=help)
+    else:
+        p.add_argument("--out", type=_path, default=default, metavar="DIR", help=help)
+    p.add_argument("--overwrite", action="store_true",
+                   help="write into an --out that another landsite command wrote, or that holds other "
+                        "files (the files this command writes are replaced; the rest stay); without it "
+                        "such a folder is refused")
 
 
 def _add_config(sub) -> None:
@@ -30,7 +85,7 @@ def _add_config(sub) -> None:
         description="Validate a TOML configuration overlaid on the defaults and print the result "
                     "with the unit, allowed range and description of every parameter.",
     )
-    p.add_argument("--config", type=Path, help="TOML file overlaid on the defaults")
+    p.add_argument("--config", type=_path, help="TOML file overlaid on the defaults")
     p.add_argument("--show", action="store_true",
                    help="print the effective configuration as commented TOML")
 
@@ -75,15 +130,15 @@ def _add_prior(sub) -> None:
                     "(georeferenced) or .npy (grid order, row 0 south, cells of grid.cell_size m, "
                     "origin 0, 0).",
     )
-    p.add_argument("--labels", type=Path, required=True, metavar="FILE",
+    p.add_argument("--labels", type=_path, required=True, metavar="FILE",
                    help="label-id raster (.tif/.tiff or .npy), ids of landsite.labels")
-    p.add_argument("--heights", type=Path, metavar="FILE",
+    p.add_argument("--heights", type=_path, metavar="FILE",
                    help="surface-height raster (m above ground) on the same grid")
-    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")
+    _out_arguments(p, "output directory")
     p.add_argument("--kappa", type=float, metavar="K",
                    help="fitness threshold in (0, 1) of the Pr(K > kappa) map (default: mission.kappa "
                         "of the configuration, 0.5 as in the paper's fig. 9)")
-    p.add_argument("--config", type=Path, metavar="FILE",
+    p.add_argument("--config", type=_path, metavar="FILE",
                    help="TOML file overlaid on the defaults ([prior.table] overrides the priors)")
 
     def run(args) -> int:
@@ -100,7 +155,8 @@ def _add_prior(sub) -> None:
         kappa = float(check_kappa(cfg.mission.kappa if args.kappa is None else args.kappa))
         table = prior_table(cfg.prior.table)
 
-        with output_dir(args.out) as out:  # checked before any work
+        with output_dir(args.out, command="prior", owns=PRIOR_FILES, overwrite=args.overwrite,
+                        inputs=[args.labels, args.heights]) as out:  # checked before any work
             labels, grid = read_raster(args.labels, cell_size=cfg.grid.cell_size)
             heights = None
             if args.heights is not None:
@@ -158,6 +214,10 @@ def _add_prior(sub) -> None:
     p.set_defaults(func=run)
 
 
+#: What a data set folder holds (landsite.segmentation.dataset): its manifest and shards.
+DATASET_FILES = ("manifest.json", "*.npz")
+
+
 def _add_dataset(sub) -> None:
     p = sub.add_parser(
         "dataset",
@@ -168,17 +228,18 @@ def _add_dataset(sub) -> None:
                     "--from-folder, convert a folder of images/ and labels/ with a --mapping file "
                     "instead.",
     )
-    p.add_argument("--out", type=Path, required=True, help="output directory")
-    p.add_argument("--cities", type=int, help="number of cities (>= 3)")
-    p.add_argument("--frames", type=int, help="views per city")
-    p.add_argument("--size", type=int, help="image edge in pixels (default segmentation.image_size_px)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the views, noise and split")
-    p.add_argument("--first-seed", type=int, help="seed of the first city (default "
+    _out_arguments(p, "output directory")
+    p.add_argument("--cities", type=_int_in(3, 100_000), help="number of cities (>= 3)")
+    p.add_argument("--frames", type=_int_in(1, 1_000_000), help="views per city")
+    p.add_argument("--size", type=_int_in(16, MAX_IMAGE_PX),
+                   help="image edge in pixels (default segmentation.image_size_px)")
+    p.add_argument("--seed", type=_seed, default=0, help="seed of the views, noise and split")
+    p.add_argument("--first-seed", type=_seed, help="seed of the first city (default "
                    "segmentation.first_city_seed)")
     p.add_argument("--soft", action="store_true", help="also store the class coverage fractions")
-    p.add_argument("--from-folder", type=Path, help="a folder with images/ and labels/ to convert")
-    p.add_argument("--mapping", type=Path, help="label-mapping file (JSON or TOML) for --from-folder")
-    p.add_argument("--config", type=Path, help="TOML file overlaid on the defaults")
+    p.add_argument("--from-folder", type=_path, help="a folder with images/ and labels/ to convert")
+    p.add_argument("--mapping", type=_path, help="label-mapping file (JSON or TOML) for --from-folder")
+    p.add_argument("--config", type=_path, help="TOML file overlaid on the defaults")
 
     def run(args) -> int:
         from landsite.config import load_config
@@ -191,7 +252,8 @@ def _add_dataset(sub) -> None:
         if args.from_folder is not None:
             if args.mapping is None:
                 raise InputError("--from-folder needs --mapping")
-            with output_dir(args.out) as out:
+            with output_dir(args.out, command="dataset", owns=DATASET_FILES, overwrite=args.overwrite,
+                            inputs=[args.from_folder, args.mapping]) as out:
                 m = dataset.write_user_dataset(args.from_folder, args.mapping, out, cfg, size=args.size,
                                                seed=args.seed)
         else:
@@ -199,7 +261,8 @@ def _add_dataset(sub) -> None:
                 raise InputError("give --cities and --frames (or --from-folder and --mapping)")
             from rich.progress import Progress
 
-            with output_dir(args.out) as out, Progress(disable=not sys.stderr.isatty()) as bar:
+            with output_dir(args.out, command="dataset", owns=DATASET_FILES, overwrite=args.overwrite) \
+                    as out, Progress(disable=not sys.stderr.isatty()) as bar:
                 task = bar.add_task("rendering", total=args.cities)
 
                 def tick(done: int, total: int, what: str) -> None:
@@ -227,32 +290,35 @@ def _add_train_segmenter(sub) -> None:
                     "validation cities, score it on the test cities, and write the weights with a "
                     "JSON sidecar (architecture, SHA-256, the model card's figures).",
     )
-    p.add_argument("--data", type=Path, required=True, help="data set directory")
-    p.add_argument("--out", type=Path, required=True, help="weights file to write (.pt; sidecar .json)")
+    p.add_argument("--data", type=_path, required=True, help="data set directory")
+    p.add_argument("--out", type=_path, required=True, help="weights file to write (.pt; sidecar .json)")
     length = p.add_mutually_exclusive_group()
-    length.add_argument("--steps", type=int, help="training steps (default segmentation.steps)")
+    length.add_argument("--steps", type=_int_in(1, 10**9), help="training steps (default segmentation.steps)")
     length.add_argument("--epochs", type=float, help="passes over the training split instead of steps")
     p.add_argument("--width", type=float, help="channel multiplier (default segmentation.width)")
-    p.add_argument("--detail", type=int, help="channels of the 1/4-resolution detail head, 0 for none "
+    p.add_argument("--detail", type=_int_in(0, 4096),
+                   help="channels of the 1/4-resolution detail head, 0 for none "
                    "(default segmentation.detail)")
     p.add_argument("--height", action=argparse.BooleanOptionalAction, default=None,
                    help="read each pixel's height above the ground (from depth and pose) as a fourth "
                    "input channel; --no-height for RGB only, e.g. a user's folder without depth "
                    "(default segmentation.height)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the weights, batches and augmentation")
+    p.add_argument("--seed", type=_seed, default=0, help="seed of the weights, batches and augmentation")
     p.add_argument("--resume", action="store_true", help="continue from the checkpoint if there is one")
-    p.add_argument("--init", type=Path, help="fine-tune: start from this weights file (same width; "
+    p.add_argument("--init", type=_path, help="fine-tune: start from this weights file (same width; "
                    "a detail head or the height channel may be added) instead of seeded weights")
     p.add_argument("--lr", type=float, help="peak learning rate (default segmentation.learning_rate)")
-    p.add_argument("--checkpoint", type=Path, help="checkpoint file (default "
+    p.add_argument("--checkpoint", type=_path, help="checkpoint file (default "
                    "DATA/checkpoints/<out stem>.ckpt)")
     p.add_argument("--device", help="torch device, e.g. cpu or cuda (default: the GPU if present)")
-    p.add_argument("--threads", type=int, help="torch CPU threads (default segmentation.threads)")
-    p.add_argument("--card", type=Path, help="also write the model card (Markdown) here")
-    p.add_argument("--stop-at", type=int, help="stop after this step with a checkpoint (continue "
+    p.add_argument("--threads", type=_int_in(0, 4096),
+                   help="torch CPU threads (default segmentation.threads)")
+    p.add_argument("--card", type=_path, help="also write the model card (Markdown) here")
+    p.add_argument("--stop-at", type=_int_in(0, 10**9),
+                   help="stop after this step with a checkpoint (continue "
                    "later with --resume)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar or progress lines")
-    p.add_argument("--config", type=Path, help="TOML file overlaid on the defaults")
+    p.add_argument("--config", type=_path, help="TOML file overlaid on the defaults")
 
     def run(args) -> int:
         from landsite.config import load_config, replace
@@ -289,9 +355,9 @@ def _add_city(sub) -> None:
                     "resolution (prior_labels.tif, prior_heights.tif) and preview.png, a colour "
                     "label map with a legend.",
     )
-    p.add_argument("--seed", type=int, required=True, help="city seed (same seed, same city)")
-    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")
-    p.add_argument("--config", type=Path, metavar="FILE",
+    p.add_argument("--seed", type=_seed, required=True, help="city seed (same seed, same city)")
+    _out_arguments(p, "output directory")
+    p.add_argument("--config", type=_path, metavar="FILE",
                    help="TOML file overlaid on the defaults ([city] sets the size, texel, ...)")
 
     def run(args) -> int:
@@ -306,7 +372,7 @@ def _add_city(sub) -> None:
         from landsite.world.prior_map import operator_prior_map, stale_statistics
 
         cfg = load_config(args.config)
-        with output_dir(args.out) as out:
+        with output_dir(args.out, command="city", owns=CITY_FILES, overwrite=args.overwrite) as out:
             city = load_city(args.seed, cfg)
             prior = operator_prior_map(city, cfg)
             with staged_set(out, CITY_FILES) as stage:
@@ -350,15 +416,15 @@ def _add_capture(sub) -> None:
                     "transform, intrinsics as fx, fy, cx, cy, width, height). The camera is placed "
                     "exactly; with --navigation-noise the frame's pose is the navigation's belief.",
     )
-    p.add_argument("--seed", type=int, required=True, help="city seed")
+    p.add_argument("--seed", type=_seed, required=True, help="city seed")
     p.add_argument("--x", type=float, required=True, help="camera x, east (m, world frame)")
     p.add_argument("--y", type=float, required=True, help="camera y, north (m, world frame)")
     p.add_argument("--altitude", type=float, required=True,
                    help="camera height above the ground z = 0 (m, > 0)")
     p.add_argument("--yaw", type=float, default=0.0,
                    help="heading (deg): 0 puts the top of the image east, counter-clockwise")
-    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")
-    p.add_argument("--config", type=Path, metavar="FILE", help="TOML file overlaid on the defaults")
+    _out_arguments(p, "output directory")
+    p.add_argument("--config", type=_path, metavar="FILE", help="TOML file overlaid on the defaults")
     p.add_argument("--navigation-noise", action="store_true",
                    help="apply the [flight] navigation error to the frame's pose (default: exact)")
 
@@ -386,7 +452,7 @@ def _add_capture(sub) -> None:
         # the city's area is known before the city is built: a position outside it is refused at once
         check_envelope([args.x, args.y, args.altitude], city_grid(cfg).bounds, cfg.flight,
                        "camera position (--x, --y, --altitude)")
-        with output_dir(args.out) as out:
+        with output_dir(args.out, command="capture", owns=CAPTURE_FILES, overwrite=args.overwrite) as out:
             sim = EmbeddedSimulator(cfg, args.seed)
             sim.place([args.x, args.y, args.altitude], math.radians(args.yaw))
             frame = sim.capture()
@@ -425,8 +491,8 @@ def _add_capture(sub) -> None:
 
 def _fly_arguments(p, strategies) -> None:
     """The arguments of `landsite fly` (and `landsite record`)."""
-    p.add_argument("--seed", type=int, default=0, help="city and mission seed (default 0)")
-    p.add_argument("--config", type=Path, metavar="FILE", help="TOML file overlaid on the defaults")
+    p.add_argument("--seed", type=_seed, default=0, help="city and mission seed (default 0)")
+    p.add_argument("--config", type=_path, metavar="FILE", help="TOML file overlaid on the defaults")
     p.add_argument("--sensor", choices=("bisenet", "oracle"), default=None,
                    help="segmenter: bisenet (the shipped weights) or oracle (truth degraded like a "
                         "net); default: bisenet when its shipped weights exist, else oracle")
@@ -436,17 +502,19 @@ def _fly_arguments(p, strategies) -> None:
     p.add_argument("--strategy", choices=tuple(strategies), default="ours",
                    help="flight computer: " + "; ".join(f"{s.name}: {s.summary}"
                                                         for s in strategies.values()))
-    p.add_argument("--out", type=Path, default=Path("out/fly"), metavar="DIR",
+    p.add_argument("--out", type=_path, default=Path("out/fly"), metavar="DIR",
                    help="output directory (default out/fly)")
     p.add_argument("--resume", action="store_true",
                    help="continue the mission saved in --out/state (same seed, sensor, belief, config)")
     p.add_argument("--overwrite", action="store_true",
-                   help="start afresh even where --out holds an unfinished mission (which is lost); "
-                        "without it such a folder is refused")
+                   help="start afresh even where --out holds an unfinished mission (which is lost), or "
+                        "write into an --out that another landsite command wrote; without it such a "
+                        "folder is refused")
     p.add_argument("--sim", choices=("embedded", "airsim"), default="embedded",
                    help="where to fly: the embedded procedural city (default) or a running AirSim")
     p.add_argument("--airsim-host", metavar="HOST", help="AirSim RPC server address (airsim.host)")
-    p.add_argument("--airsim-port", type=int, metavar="PORT", help="AirSim RPC port (airsim.port)")
+    p.add_argument("--airsim-port", type=_int_in(1, 65535), metavar="PORT",
+                   help="AirSim RPC port (airsim.port)")
     p.add_argument("--mavlink", metavar="CONNECTION",
                    help="stream the waypoints and the landing target to an autopilot, e.g. "
                         "udpout:127.0.0.1:14540 (mavlink.connection)")
@@ -478,7 +546,7 @@ def _add_fly(sub) -> None:
                     "the sensing pipeline saw for `landsite replay`; --mavlink streams the setpoints "
                     "and the landing target to an autopilot (docs/airsim.md).",
     )
-    fly.add_argument("--record", type=Path, metavar="DIR",
+    fly.add_argument("--record", type=_path, metavar="DIR",
                      help="write a recording of the flight (frames, level closes) into this new directory")
     record = sub.add_parser(
         "record",
@@ -488,7 +556,7 @@ def _add_fly(sub) -> None:
                     "intrinsics, timestamp, altitude, level) and level closes into DIR, the folder "
                     "format of docs/airsim.md that `landsite replay` reads.",
     )
-    record.add_argument("record", type=Path, metavar="DIR", help="the new recording's directory")
+    record.add_argument("record", type=_path, metavar="DIR", help="the new recording's directory")
     for p in (fly, record):
         _fly_arguments(p, STRATEGIES)
 
@@ -592,7 +660,7 @@ def _add_evaluate(sub) -> None:
                                                             for s in STRATEGIES.values()),
     )
     _add_plan_arguments(p, "missions per strategy (seeds)")
-    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="evaluation directory")
+    _out_arguments(p, "evaluation directory")
     p.add_argument("--resume", action="store_true", help="continue the evaluation in --out")
 
     def run(args) -> int:
@@ -626,7 +694,7 @@ def _add_evaluate(sub) -> None:
                   file=sys.stderr, flush=True)
 
         result = evaluate(plan, args.out, workers=args.workers, scheduler=args.scheduler,
-                          resume=args.resume, progress=progress)
+                          resume=args.resume, progress=progress, overwrite=args.overwrite)
         for s in summarise(result.rows):
             print(f"{s.strategy:<12} {s.missions:>5} missions: landed safe {s.rate('landed_safe'):.1%}, "
                   f"unsafe {s.rate('landed_unsafe'):.1%} (95% upper {s.unsafe_upper95:.2%}), no site "
@@ -648,14 +716,14 @@ def _add_plan_arguments(p, runs_help: str) -> None:
 
     p.add_argument("--strategies", required=True, metavar="LIST",
                    help=f"comma-separated strategies ({', '.join(STRATEGIES)})")
-    p.add_argument("--runs", type=int, required=True, metavar="N", help=runs_help)
-    p.add_argument("--seed-start", type=int, required=True, metavar="S", help="first seed")
+    p.add_argument("--runs", type=_int_in(1, 1_000_000), required=True, metavar="N", help=runs_help)
+    p.add_argument("--seed-start", type=_seed, required=True, metavar="S", help="first seed")
     p.add_argument("--sensor", choices=("oracle", "bisenet"), required=True,
                    help="segmenter of the strategies that use one")
     p.add_argument("--city-size", type=float, metavar="M", help="city edge (m): city.size_m")
-    p.add_argument("--config", type=Path, metavar="FILE", help="TOML file overlaid on the defaults")
+    p.add_argument("--config", type=_path, metavar="FILE", help="TOML file overlaid on the defaults")
     where = p.add_mutually_exclusive_group()
-    where.add_argument("--workers", type=int, default=2, metavar="K",
+    where.add_argument("--workers", type=_int_in(0, 1 << 20), default=2, metavar="K",
                        help="processes of the local Dask cluster (default 2; 0: no Dask, in this process)")
     where.add_argument("--scheduler", metavar="ADDRESS",
                        help="a running Dask scheduler, e.g. tcp://10.0.0.5:8786 (its workers need landsite)")
@@ -678,13 +746,14 @@ def _add_calibrate(sub) -> None:
                     "interrupted run goes on where it stopped when started again.",
     )
     p.add_argument("--sensor", choices=("bisenet", "oracle"), required=True, help="the segmenter measured")
-    p.add_argument("--cities", type=int, required=True, metavar="N", help="calibration cities (>= 2)")
-    p.add_argument("--seed-start", type=int, default=50000, metavar="S",
+    p.add_argument("--cities", type=_int_in(2, 50_000), required=True, metavar="N",
+                   help="calibration cities (>= 2)")
+    p.add_argument("--seed-start", type=_seed, default=50000, metavar="S",
                    help="first calibration seed (default 50000)")
     p.add_argument("--region", type=float, default=240.0, metavar="M",
                    help="edge of the square region flown in each city (m, default 240)")
-    p.add_argument("--config", type=Path, metavar="FILE", help="TOML file overlaid on the defaults")
-    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="calibration directory")
+    p.add_argument("--config", type=_path, metavar="FILE", help="TOML file overlaid on the defaults")
+    _out_arguments(p, "calibration directory")
 
     def run(args) -> int:
         from landsite.config import load_config
@@ -710,7 +779,8 @@ def _add_calibrate(sub) -> None:
                    f"{args.seed_start} --region {args.region:g}"
                    + (f" --config {args.config}" if args.config else "") + " --out DIR")
         files = run_calibration(cfg, args.sensor, range(args.seed_start, args.seed_start + args.cities),
-                                args.out, region_m=args.region, command=command, progress=progress)
+                                args.out, region_m=args.region, command=command, progress=progress,
+                                overwrite=args.overwrite)
         print(f"wrote {', '.join(str(f) for f in files.values())}")
         return 0
 
@@ -727,34 +797,37 @@ def _add_replay(sub) -> None:
                     "level close (level_maps.npz), replay.json and report.html into --out. With the "
                     "live flight's segmenter the maps are the live mission's, bit for bit.",
     )
-    p.add_argument("recording", type=Path, metavar="RECORDING", help="the recording's directory")
-    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")
-    p.add_argument("--config", type=Path, metavar="FILE",
+    p.add_argument("recording", type=_path, metavar="RECORDING", help="the recording's directory")
+    _out_arguments(p, "output directory (taken before the replay starts; not inside the recording)")
+    p.add_argument("--config", type=_path, metavar="FILE",
                    help="TOML file overlaid on the defaults, instead of the recording's configuration")
-    p.add_argument("--prior", type=Path, metavar="LABELS",
+    p.add_argument("--prior", type=_path, metavar="LABELS",
                    help="the operator's label raster (GeoTIFF, or .npy in grid order) instead of the "
                         "recording's prior map")
-    p.add_argument("--dsm", type=Path, metavar="DSM", help="surface heights (m) on the --prior grid")
+    p.add_argument("--dsm", type=_path, metavar="DSM", help="surface heights (m) on the --prior grid")
 
     def run(args) -> int:
         from landsite.config import load_config
         from landsite.errors import InputError
-        from landsite.experiments.missions import make_segmenter
-        from landsite.report.replay import write_replay
+        from landsite.experiments import missions
+        from landsite.files import output_dir
+        from landsite.report.replay import REPLAY_FILES, write_replay
         from landsite.sim.recording import Recording, replay
 
         if args.dsm is not None and args.prior is None:
             raise InputError("--dsm needs --prior (the label raster it belongs to)")
-        rec = Recording.load(args.recording, None if args.config is None else load_config(args.config),
-                             None if args.prior is None else (args.prior, args.dsm))
-        segmenter = make_segmenter("bisenet", None, rec.cfg, rec.seed or 0)
+        cfg = None if args.config is None else load_config(args.config)
+        with output_dir(args.out, command="replay", owns=tuple(REPLAY_FILES.values()),
+                        overwrite=args.overwrite, inputs=[args.recording, args.prior, args.dsm]) as out:
+            rec = Recording.load(args.recording, cfg, None if args.prior is None else (args.prior, args.dsm))
+            segmenter = missions.make_segmenter("bisenet", None, rec.cfg, rec.seed or 0)
 
-        def tick(done: int, total: int) -> None:
-            if done == total or done % 25 == 0:
-                print(f"  {done}/{total} events", file=sys.stderr, flush=True)
+            def tick(done: int, total: int) -> None:
+                if done == total or done % 25 == 0:
+                    print(f"  {done}/{total} events", file=sys.stderr, flush=True)
 
-        result = replay(rec, segmenter, progress=tick)
-        paths = write_replay(result, rec, args.out)
+            result = replay(rec, segmenter, progress=tick)
+            paths = write_replay(result, rec, out)
         print(f"replayed {result.frames} frames ({result.sensed} sensed) and {len(result.closes)} level "
               f"closes of {args.recording}")
         for c in result.closes:
@@ -777,8 +850,8 @@ def _add_airsim(sub) -> None:
     )
     what = p.add_subparsers(dest="what", metavar="WHAT", required=True)
     s = what.add_parser("settings", help="write settings.json for the nadir camera")
-    s.add_argument("--out", type=Path, required=True, metavar="FILE", help="settings.json to write")
-    s.add_argument("--config", type=Path, metavar="FILE", help="TOML file overlaid on the defaults")
+    s.add_argument("--out", type=_path, required=True, metavar="FILE", help="settings.json to write")
+    s.add_argument("--config", type=_path, metavar="FILE", help="TOML file overlaid on the defaults")
 
     def run(args) -> int:
         from landsite.config import load_config
@@ -860,12 +933,12 @@ def _add_experiment(sub) -> None:
                     "control cells' too, every raw trial: sensor, kind, seed, cell, altitude, "
                     "outcome, N_pc, N_p) and altitude_trials.png.",
     )
-    a.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")
+    _out_arguments(a, "output directory")
     a.add_argument("--sensor", choices=("bisenet", "oracle", "both"), default="both",
                    help="segmenter(s) of the same frames (default both)")
-    a.add_argument("--booths", type=int, default=DEFAULT_BOOTHS, metavar="N",
+    a.add_argument("--booths", type=_int_in(1, 10_000), default=DEFAULT_BOOTHS, metavar="N",
                    help=f"booth cells to observe (default {DEFAULT_BOOTHS}, as in the paper)")
-    a.add_argument("--seed-start", type=int, default=DEFAULT_SEED_START, metavar="S",
+    a.add_argument("--seed-start", type=_seed, default=DEFAULT_SEED_START, metavar="S",
                    help=f"first city seed (default {DEFAULT_SEED_START}: apart from the small seeds of "
                         "missions and the training cities of the segmenter)")
     a.add_argument("--altitudes", default=alts, metavar="LIST",
@@ -874,7 +947,7 @@ def _add_experiment(sub) -> None:
     a.add_argument("--navigation-noise", action="store_true",
                    help="apply the [flight] navigation error to the frames' poses (default: exact, so "
                         "that the trial is of the chosen cell)")
-    a.add_argument("--config", type=Path, metavar="FILE", help="TOML file overlaid on the defaults")
+    a.add_argument("--config", type=_path, metavar="FILE", help="TOML file overlaid on the defaults")
     a.set_defaults(func=_run_altitude_trials)
 
     s = names.add_parser(
@@ -887,10 +960,10 @@ def _add_experiment(sub) -> None:
                     "single_altitude.json (cells updated, successes, mean exceedance before and "
                     "after per prior label, truly safe cells among the successes and failures).",
     )
-    s.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")
+    _out_arguments(s, "output directory")
     s.add_argument("--altitude", type=float, default=100.0, metavar="H",
                    help="altitude of the level (m, in (0, 1000]; default 100)")
-    s.add_argument("--seed", type=int, default=DEFAULT_SEED_START,
+    s.add_argument("--seed", type=_seed, default=DEFAULT_SEED_START,
                    help=f"city and sensor-noise seed (default {DEFAULT_SEED_START})")
     s.add_argument("--sensor", choices=("bisenet", "oracle"), default=None,
                    help="segmenter (default: bisenet when its shipped weights exist, else oracle)")
@@ -902,7 +975,7 @@ def _add_experiment(sub) -> None:
     s.add_argument("--city-size", type=float, metavar="M", help="city edge (m): city.size_m")
     s.add_argument("--navigation-noise", action="store_true",
                    help="apply the [flight] navigation error to the frames' poses (default: exact)")
-    s.add_argument("--config", type=Path, metavar="FILE", help="TOML file overlaid on the defaults")
+    s.add_argument("--config", type=_path, metavar="FILE", help="TOML file overlaid on the defaults")
     s.set_defaults(func=_run_single_altitude)
 
     r = names.add_parser(
@@ -917,7 +990,7 @@ def _add_experiment(sub) -> None:
     )
     r.add_argument("--variants", metavar="LIST", help="comma-separated variants (default: all)")
     _add_plan_arguments(r, "missions per strategy and variant")
-    r.add_argument("--out", type=Path, required=True, metavar="DIR", help="robustness directory")
+    _out_arguments(r, "robustness directory")
     r.add_argument("--resume", action="store_true", help="continue the robustness run in --out")
     r.set_defaults(func=_run_robustness)
 
@@ -953,7 +1026,8 @@ def _run_altitude_trials(args) -> int:
     sensors = ["bisenet", "oracle"] if args.sensor == "both" else [args.sensor]
     for s in sensors:
         check_sensor_available(s, cfg)
-    with output_dir(args.out) as out:
+    with output_dir(args.out, command="experiment altitude-trials", owns=paper.ALTITUDE_TRIALS_FILES,
+                    overwrite=args.overwrite) as out:
         started = time.perf_counter()
         print(f"landsite experiment altitude-trials: {args.booths} booth cells from seed "
               f"{args.seed_start}, {len(altitudes)} altitudes {altitudes[0]:g}..{altitudes[-1]:g} m, "
@@ -995,7 +1069,8 @@ def _run_single_altitude(args) -> int:
     cfg = _experiment_config(args, args.navigation_noise)
     sensor = args.sensor or default_sensor(cfg)
     check_sensor_available(sensor, cfg)
-    with output_dir(args.out) as out:
+    with output_dir(args.out, command="experiment single-altitude", owns=paper.SINGLE_ALTITUDE_FILES,
+                    overwrite=args.overwrite) as out:
         print(f"landsite experiment single-altitude: seed {args.seed}, {args.altitude:g} m over "
               f"{args.area:g} m x {args.area:g} m, sensor {sensor}, belief {args.belief}; building the "
               "city ...",
@@ -1051,7 +1126,7 @@ def _run_robustness(args) -> int:
     doc = robustness(cfg, args.out, strategies=args.strategies, runs=args.runs,
                      seed_start=args.seed_start, sensor=args.sensor, variants=args.variants,
                      workers=args.workers, scheduler=args.scheduler, resume=args.resume,
-                     progress=progress)
+                     progress=progress, overwrite=args.overwrite)
     for v in doc["variants"]:
         if v["refused"]:
             print(f"{v['name']:<17} refused: {v['refused']}")
@@ -1070,7 +1145,7 @@ COMMANDS = [_add_config, _add_prior, _add_dataset, _add_train_segmenter, _add_ci
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every subcommand."""
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="landsite",
         description="Find a safe landing site for a drone in a dense city "
                     "(multi-resolution probabilistic descent).",
@@ -1108,9 +1183,13 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    def say(kind: str, message) -> None:
+        """One line on stderr, at most :data:`MESSAGE_LIMIT` characters."""
+        prefix = f"landsite {args.command}: {kind}: "
+        print(prefix + clipped(str(message), MESSAGE_LIMIT - len(prefix)), file=sys.stderr)
+
     def notice(message, category, filename, lineno, file=None, line=None) -> None:
-        kind = "notice" if issubclass(category, UserWarning) else "warning"
-        print(f"landsite {args.command}: {kind}: {message}", file=sys.stderr)
+        say("notice" if issubclass(category, UserWarning) else "warning", message)
 
     try:
         with warnings.catch_warnings():
@@ -1119,12 +1198,12 @@ def main(argv: list[str] | None = None) -> int:
     except LandsiteError as exc:
         if args.debug:
             traceback.print_exc()
-        print(f"landsite {args.command}: error: {exc}", file=sys.stderr)
+        say("error", exc)
         return exc.exit_code
     except OSError as exc:
         if args.debug:
             traceback.print_exc()
-        print(f"landsite {args.command}: error: {os_error_text(exc)}", file=sys.stderr)
+        say("error", os_error_text(exc))
         return EXIT_ENVIRONMENT
     except KeyboardInterrupt:
         print(f"landsite {args.command}: interrupted", file=sys.stderr)

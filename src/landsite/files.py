@@ -6,9 +6,11 @@
   temporary folder beside them and moved into place only once every one of them is complete, so a
   failure leaves the previous set intact.
 * :func:`output_dir`: an output folder with one writer: an advisory lock (:func:`hold_lock`) that a
-  second writer finds held, with the holder's pid, host, command and start time; an empty or
-  current-directory path is refused, and a folder the command created is removed again when the
-  command fails before writing anything into it.
+  second writer finds held, with the holder's pid, host, command and start time; a mark naming the
+  command that owns it, so that no command writes over another's outputs (or into its own inputs)
+  unless told to; an empty or current-directory path is refused, the temporaries of killed writers
+  are removed, and a folder the command created is removed again when the command fails before
+  writing anything into it.
 * :func:`cache_lock`, :func:`trim_cache`: one builder per cache entry, and a cache that keeps itself
   under its size limit.
 """
@@ -244,22 +246,40 @@ def _holder_text(holder: dict) -> str:
     return ", ".join(parts)
 
 
+#: Name of the file that marks an output folder with the command that writes it (:func:`output_dir`).
+OUTPUT_MARK = ".landsite-out.json"
+
+
 @contextlib.contextmanager
-def output_dir(path: str | os.PathLike, what: str = "--out") -> Iterator[Path]:
-    """The output folder ``path``, created if needed, with this process as its one writer.
+def output_dir(path: str | os.PathLike, what: str = "--out", *, command: str, owns: Sequence[str] = (),
+               overwrite: bool = False, inputs: Sequence[str | os.PathLike | None] = ()) -> Iterator[Path]:
+    """The output folder ``path`` of the landsite ``command`` ("fly", "replay" ...), created if needed,
+    with this process as its one writer.
+
+    The folder is marked (:data:`OUTPUT_MARK`) with the command that writes it: a folder another
+    command marked, or an unmarked one holding anything but the command's own outputs (``owns``:
+    names or glob patterns), is refused unless ``overwrite`` (the mark then changes hands). A folder
+    that is one of ``inputs`` or lies inside one of them (the recording a replay reads), or holds one
+    of them, is always refused. Temporaries that killed writers left in it are removed.
 
     Raises :class:`~landsite.errors.InputError` for an empty path or the current directory, a file
-    in the way, or a folder that cannot be written to; :class:`~landsite.errors.BusyError` naming the
-    holder (pid, host, command, start time) when another process writes into it. The lock
-    (:data:`OUTPUT_LOCK` inside the folder) is held until the block ends; folders this call created
-    are removed again when the block fails and left them empty. ``what`` names the path in messages.
+    in the way, a folder that cannot be written to, another command's folder or an input;
+    :class:`~landsite.errors.BusyError` naming the holder (pid, host, command, start time) when
+    another process writes into it. The lock (:data:`OUTPUT_LOCK` inside the folder) is held until
+    the block ends; folders this call created are removed again when the block fails and left them
+    empty (but for the mark). ``what`` names the path in messages.
     """
+    raw = str(path)
     path = Path(path)
-    if str(path).strip() in ("", ".") or path.resolve() == Path.cwd().resolve():
-        raise InputError(f"{what} {str(path)!r} is the current directory: name a directory of its own "
+    if not raw.strip():
+        raise InputError(f"{what} {raw!r} is empty: name a directory of its own for the outputs (e.g. "
+                         "out/fly)")
+    if raw.strip() == "." or path.resolve() == Path.cwd().resolve():
+        raise InputError(f"{what} {raw!r} is the current directory: name a directory of its own "
                          "for the outputs (e.g. out/fly)")
     if path.exists() and not path.is_dir():
-        raise InputError(f"{what} {str(path)!r} is a file, not a directory: choose another {what}")
+        raise InputError(f"{what} {raw!r} is a file, not a directory: choose another {what}")
+    _check_inputs(path, what, [Path(p) for p in inputs if p is not None])
     created = [p for p in (path, *path.parents) if not p.exists()]
     try:
         path.mkdir(parents=True, exist_ok=True)
@@ -267,7 +287,7 @@ def output_dir(path: str | os.PathLike, what: str = "--out") -> Iterator[Path]:
             pass
     except OSError as exc:
         _remove_empty(created)
-        raise InputError(f"{what} {str(path)!r} cannot be created or written to: "
+        raise InputError(f"{what} {raw!r} cannot be created or written to: "
                          f"{exc.strerror or exc}") from None
     holder = {"pid": os.getpid(), "host": socket.gethostname(),
               "command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]) if sys.argv else "",
@@ -276,15 +296,64 @@ def output_dir(path: str | os.PathLike, what: str = "--out") -> Iterator[Path]:
         try:
             lock.enter_context(hold_lock(path / OUTPUT_LOCK, wait=False, holder=holder))
         except BusyError as exc:
-            raise BusyError(f"{what} {str(path)!r} is being written by another landsite run "
+            raise BusyError(f"{what} {raw!r} is being written by another landsite run "
                             f"({_holder_text(exc.holder)}): wait for it to end, or choose another "
                             f"{what}", exc.holder) from None
         try:
+            remove_stale_temporaries(path)
+            _claim(path, what, command, owns, overwrite)
             yield path
         except BaseException:
             lock.close()  # the lock file goes first, then the folders left empty
+            if created:
+                with contextlib.suppress(OSError):
+                    if os.listdir(path) == [OUTPUT_MARK]:
+                        (path / OUTPUT_MARK).unlink()
             _remove_empty(created)
             raise
+
+
+def output_owner(path: str | os.PathLike) -> str | None:
+    """The command whose mark (:data:`OUTPUT_MARK`) the folder ``path`` carries, or None (no mark, or
+    one that cannot be read)."""
+    try:
+        with open(Path(path) / OUTPUT_MARK, encoding="utf-8") as fh:
+            mark = json.loads(fh.read(4096))
+    except (OSError, ValueError):
+        return None
+    command = mark.get("command") if isinstance(mark, dict) else None
+    return command if isinstance(command, str) else None
+
+
+def _claim(path: Path, what: str, command: str, owns: Sequence[str], overwrite: bool) -> None:
+    """Mark ``path`` as ``command``'s output folder, or refuse it (:func:`output_dir`)."""
+    import fnmatch
+
+    owner = output_owner(path)
+    if owner != command and not overwrite:
+        if owner is not None:
+            raise InputError(f"{what} {str(path)!r} holds the outputs of `landsite {owner}`, not of "
+                             f"`landsite {command}`: choose another {what}, or give --overwrite to "
+                             "replace them")
+        foreign = sorted(n for n in os.listdir(path) if n not in (OUTPUT_LOCK, OUTPUT_MARK)
+                         and not any(fnmatch.fnmatch(n, pattern) for pattern in owns))
+        if foreign:
+            more = f" and {len(foreign) - 1} more" if len(foreign) > 1 else ""
+            raise InputError(f"{what} {str(path)!r} holds files `landsite {command}` does not write "
+                             f"({foreign[0][:60]!r}{more}): choose an empty or new {what}, or give "
+                             "--overwrite to write there")
+    if owner != command:
+        write_json_atomic(path / OUTPUT_MARK, {"command": command})
+
+
+def _check_inputs(out: Path, what: str, inputs: list[Path]) -> None:
+    """Refuse an output folder that is, lies inside or holds one of ``inputs``."""
+    real = out.resolve()
+    for p in inputs:
+        where = p.resolve()
+        if real == where or real.is_relative_to(where) or where.is_relative_to(real):
+            raise InputError(f"{what} {str(out)!r} would write into an input of this command ({str(p)!r}): "
+                             f"choose a {what} apart from what it reads")
 
 
 def _remove_empty(created: list[Path]) -> None:

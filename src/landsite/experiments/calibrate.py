@@ -373,10 +373,11 @@ CALIBRATION_FILES = ("calibration.toml", "calibration.json", "report.md", "succe
 
 
 def run_calibration(cfg, sensor: str, seeds, out, *, region_m: float = 240.0, command: str = "",
-                    progress=None) -> dict[str, object]:
+                    progress=None, overwrite: bool = False) -> dict[str, object]:
     """Collect the calibration cities ``seeds`` (each kept in ``out/cities/<seed>.npz``, so that an
     interrupted run goes on where it stopped), fit them and write :data:`CALIBRATION_FILES` into ``out``
-    as one set. Returns {name: path}.
+    as one set. Returns {name: path}. ``out`` is refused when another command wrote it, unless
+    ``overwrite`` (:func:`landsite.files.output_dir`).
 
     The cities already in ``out/cities`` must have been collected with the same sensor, levels and
     region (``out/cities/plan.json``); otherwise :class:`InputError` names the difference.
@@ -386,6 +387,7 @@ def run_calibration(cfg, sensor: str, seeds, out, *, region_m: float = 240.0, co
 
     from landsite.experiments.calibration import SEED_START, collect_city, load_city, save_city
     from landsite.files import atomic_path, output_dir
+    from landsite.inputs import parse_json, read_text
     from landsite.world.city import city_grid
 
     seeds = [int(s) for s in seeds]
@@ -397,14 +399,15 @@ def run_calibration(cfg, sensor: str, seeds, out, *, region_m: float = 240.0, co
         raise InputError(f"--cities must be at least 2 (the site model is cross-fitted), got {len(seeds)}")
     report = progress or (lambda event, info: None)
     out = Path(out)
-    with output_dir(out):
+    with output_dir(out, command="calibrate", owns=("cities", *CALIBRATION_FILES), overwrite=overwrite):
         cities = out / "cities"
         cities.mkdir(exist_ok=True)
         plan = {"sensor": sensor, "altitudes_m": [lv for lv in cfg.mission.flown_levels()],
                 "region_m": float(region_m), "city_size_m": cfg.city.size_m}
         plan_path = cities / "plan.json"
         if plan_path.exists():
-            old = json.loads(plan_path.read_text(encoding="utf-8"))
+            old = parse_json(read_text(plan_path, "calibration plan"), str(plan_path))
+            old = old if isinstance(old, dict) else {}
             for key, mine in plan.items():
                 if old.get(key) != mine:
                     raise InputError(f"the cities in {str(cities)!r} were collected with {key} "

@@ -23,6 +23,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from landsite.errors import InputError, require
+from landsite.validate import MAX_SEED, whole_number
 
 #: Sensors a mission can fly with.
 SENSORS = ("bisenet", "oracle")
@@ -148,8 +149,9 @@ def fly_mission(cfg, seed: int, *, sensor: str | None = None, belief: str | None
         configuration): the saved commands are flown again from ``reset(seed)``, which needs a
         deterministic simulator (AirSim: a steppable clock, no wind or noise).
     overwrite : bool
-        Start afresh even where ``out/state`` holds an unfinished mission (without it, that is
-        refused: the saved mission would be lost).
+        Start afresh even where ``out/state`` holds an unfinished mission, or write into an ``out``
+        another command wrote (without it, both are refused: the saved mission, or the other
+        command's outputs, would be lost).
     simulator : {"embedded", "airsim"}
         Where to fly: the embedded city of ``seed``, or the AirSim of the ``airsim`` section
         (:class:`landsite.sim.airsim.AirSimSimulator`; its verdicts are None unless it has truth).
@@ -174,8 +176,7 @@ def fly_mission(cfg, seed: int, *, sensor: str | None = None, belief: str | None
     t0 = time.perf_counter()
     if not isinstance(cfg, Config):
         raise InputError(f"cfg must be a landsite Config, got {type(cfg).__name__}")
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise InputError(f"seed must be an integer >= 0, got {seed!r}")
+    whole_number("seed", seed, 0, MAX_SEED)
     if resume and overwrite:
         raise InputError("--resume continues the saved mission and --overwrite replaces it: give one")
     strat = get_strategy(strategy)
@@ -196,7 +197,12 @@ def fly_mission(cfg, seed: int, *, sensor: str | None = None, belief: str | None
         if resume:
             raise InputError("--resume needs the output directory of the saved mission")
         return run.fly(None, None, False)
-    with output_dir(out) as out:
+    if recording is not None:
+        a, b = Path(out).resolve(), Path(recording).resolve()
+        if a == b or a.is_relative_to(b) or b.is_relative_to(a):
+            raise InputError(f"--record {str(recording)!r} and --out {str(out)!r} must be two folders, "
+                             "neither inside the other")
+    with output_dir(out, command="fly", owns=(*strat.outputs, "state"), overwrite=overwrite) as out:
         state_dir = _prepare_out(out, strat, resume, overwrite)
         return run.fly(out, state_dir, resume)
 

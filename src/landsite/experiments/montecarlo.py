@@ -23,14 +23,17 @@ flight time is every other mission's ``omniscient_time_s``.
 
 from __future__ import annotations
 
-import json
+import math
+import os
 import time
 import traceback
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from landsite.errors import InputError, SchedulerError
+from landsite.errors import FileFormatError, InputError, SchedulerError
+from landsite.inputs import parse_json, read_text
+from landsite.validate import MAX_SEED, shown, whole_number
 
 #: Columns of ``results.parquet``: name -> (Arrow type name, description).
 COLUMNS: dict[str, tuple[str, str]] = {
@@ -64,8 +67,10 @@ COLUMNS: dict[str, tuple[str, str]] = {
 TIMING_COLUMNS = ("compute_s", "wall_s")
 #: The strategy flown beside every evaluation: the floor of the flight times.
 FLOOR = "omniscient"
-#: Layout version of ``evaluation.json``.
-PLAN_VERSION = 1
+#: Layout version of ``evaluation.json``, and its name.
+PLAN_VERSION, EVALUATION_PLAN = 1, "evaluation.json"
+#: Most missions per strategy of one plan.
+MAX_RUNS = 1_000_000
 
 
 @dataclass(frozen=True)
@@ -102,10 +107,8 @@ class Plan:
             get_strategy(n)
         if len(set(names)) != len(names):
             raise InputError(f"--strategies names a strategy twice: {strategies!r}")
-        if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
-            raise InputError(f"--runs must be an integer >= 1, got {runs!r}")
-        if isinstance(seed_start, bool) or not isinstance(seed_start, int) or seed_start < 0:
-            raise InputError(f"--seed-start must be an integer >= 0, got {seed_start!r}")
+        whole_number("--runs", runs, 1, MAX_RUNS)
+        whole_number("--seed-start", seed_start, 0, MAX_SEED - runs + 1)  # every seed of the plan a seed
         if sensor not in SENSORS:
             raise InputError(f"--sensor must be one of {', '.join(SENSORS)}, got {sensor!r}")
         if FLOOR not in names:
@@ -199,43 +202,62 @@ def _row_path(out: Path, strategy: str, seed: int) -> Path:
 
 
 def read_rows(out: str | Path) -> dict[tuple[str, int], dict]:
-    """The rows saved in an evaluation folder, by (strategy, seed)."""
-    from landsite.errors import FileFormatError
-
+    """The rows saved in an evaluation folder, by (strategy, seed); :class:`FileFormatError` names a
+    row that is not a regular file of JSON, of a column of the wrong type, or of another mission."""
     out = Path(out)
     rows = {}
     for path in sorted((out / "missions").glob("*/*.json")):
+        again = "delete it and --resume to fly that mission again"
         try:
-            row = json.loads(path.read_text(encoding="utf-8"))
-            key = (str(row["strategy"]), int(row["seed"]))
-        except (OSError, ValueError, KeyError, TypeError) as exc:
-            raise FileFormatError(f"mission row {str(path)!r} is unreadable ({exc}); delete it and "
-                                  "--resume to fly that mission again") from None
-        if key != (path.parent.name, int(path.stem)):
-            raise FileFormatError(f"mission row {str(path)!r} holds {key}, not its own mission")
+            row = parse_json(read_text(path, "mission row", ROW_LIMIT), f"mission row {shown(str(path))}")
+        except FileFormatError as exc:
+            raise FileFormatError(f"{exc}; {again}") from None
+        bad = _bad_column(row)
+        if bad is not None:
+            raise FileFormatError(f"mission row {shown(str(path))}: {bad}; {again}")
+        key = (row["strategy"], row["seed"])
+        if not path.stem.isdigit() or key != (path.parent.name, int(path.stem)):
+            raise FileFormatError(f"mission row {shown(str(path))} holds {key}, not its own mission; {again}")
         rows[key] = _complete(row)
     return rows
 
 
+#: Largest mission row file (bytes).
+ROW_LIMIT = 1 << 20
+#: The JSON values each Arrow type of :data:`COLUMNS` takes (besides null).
+_KINDS = {"string": (str,), "int64": (int,), "double": (int, float), "bool": (bool,)}
+
+
+def _bad_column(row) -> str | None:
+    """What is wrong with a saved row (not an object, a column of the wrong type, an integer that
+    does not fit int64, no strategy or seed), or None."""
+    if not isinstance(row, dict):
+        return f"it holds {type(row).__name__}, not an object"
+    for name, (kind, _) in COLUMNS.items():
+        v = row.get(name)
+        if v is None:
+            if name in ("strategy", "seed", "outcome"):
+                return f"{name!r} is missing"
+            continue
+        if not isinstance(v, _KINDS[kind]) or (isinstance(v, bool) and kind != "bool") or (
+                kind == "int64" and not -2**63 <= v < 2**63) or (kind == "double" and not math.isfinite(v)):
+            return f"{name!r} = {shown(v, 40)} is not of its column's type ({kind})"
+    return None
+
+
 def _check_folder(out: Path, plan: Plan, resume: bool) -> dict | None:
     """The saved plan of ``out`` (None for a fresh folder); refuses another evaluation's folder."""
-    from landsite.errors import FileFormatError
-    from landsite.files import OUTPUT_LOCK
-
-    saved_path = out / "evaluation.json"
+    saved_path = out / EVALUATION_PLAN
     if not saved_path.exists():
-        extra = [p.name for p in out.iterdir() if p.name != OUTPUT_LOCK] if out.is_dir() else []
-        if extra:
-            shown = ", ".join(sorted(extra)[:5]) + (" ..." if len(extra) > 5 else "")
-            raise InputError(f"--out {str(out)!r} is not empty and holds no evaluation ({shown}): "
-                             "choose an empty or new directory")
         if resume:
             raise InputError(f"--resume: {str(out)!r} holds no evaluation to continue")
         return None
-    try:
-        saved = json.loads(saved_path.read_text(encoding="utf-8"))
-    except (OSError, ValueError) as exc:
-        raise FileFormatError(f"{str(saved_path)!r} is unreadable: {exc}") from None
+    saved = parse_json(read_text(saved_path, "evaluation plan"), shown(str(saved_path)))
+    if not isinstance(saved, dict) or not all(
+            isinstance(saved.get(k), list) and all(isinstance(v, t) and not isinstance(v, bool)
+                                                   for v in saved[k])
+            for k, t in (("strategies", str), ("seeds", int))):
+        raise FileFormatError(f"{shown(str(saved_path))} is not an evaluation plan (strategies and seeds)")
     mine = plan.identity()
     for key, value in mine.items():
         if saved.get(key) != value:
@@ -270,7 +292,7 @@ class Outcome:
 
 def evaluate(plan: Plan, out: str | Path, *, workers: int = 2, scheduler: str | None = None,
              resume: bool = False, progress: Callable[[int, int, dict | None], None] | None = None,
-             connect_timeout_s: float = 10.0) -> Outcome:
+             connect_timeout_s: float = 10.0, overwrite: bool = False) -> Outcome:
     """Fly the missions of ``plan`` not yet in ``out``, then write ``results.parquet`` and the summary.
 
     Parameters
@@ -281,7 +303,8 @@ def evaluate(plan: Plan, out: str | Path, *, workers: int = 2, scheduler: str | 
         (:func:`landsite.files.output_dir`); a folder of another evaluation, or one that is not
         empty and holds none, is refused before anything flies.
     workers : int
-        0: fly in this process (no Dask); K >= 1: a Dask ``LocalCluster`` of K processes.
+        0: fly in this process (no Dask); K >= 1: a Dask ``LocalCluster`` of K processes, at most
+        :func:`max_workers` (each mission runs on one core: more processes than cores only wait).
     scheduler : str, optional
         Address of a running Dask scheduler to use instead (its workers need landsite installed).
     resume : bool
@@ -292,18 +315,26 @@ def evaluate(plan: Plan, out: str | Path, *, workers: int = 2, scheduler: str | 
         Called once before the first mission (row None) and after every mission.
     connect_timeout_s : float
         How long to wait for ``scheduler`` to answer (s).
+    overwrite : bool
+        Write into an ``out`` another command wrote (:func:`landsite.files.output_dir`).
+
+    ``results.parquet``, ``summary.md`` and the plots are replaced as one set when every mission
+    has flown (:func:`landsite.files.staged_set`): a failure leaves the previous set whole.
     """
-    from landsite.experiments.summary import write_summary
+    from landsite.experiments.summary import EVALUATION_FILES, write_summary
     from landsite.files import output_dir, write_json_atomic
 
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 0:
-        raise InputError(f"--workers must be an integer >= 0 (0: in this process), got {workers!r}")
-    with output_dir(out) as out:  # one evaluation writes into a folder at a time
+    limit = max_workers()
+    if isinstance(workers, bool) or not isinstance(workers, int) or not 0 <= workers <= limit:
+        raise InputError(f"--workers must be an integer in [0, {limit}] (0: in this process; at most the "
+                         f"{limit} CPU cores here, one mission a core), got {workers!r}")
+    with output_dir(out, command="evaluate", owns=(EVALUATION_PLAN, "missions", *EVALUATION_FILES),
+                    overwrite=overwrite) as out:  # one evaluation writes into a folder at a time
         saved = _check_folder(out, plan, resume)
         if saved is not None:  # a resume may grow the plan: keep the union
             plan = Plan(tuple(dict.fromkeys([*saved["strategies"], *plan.strategies])),
                         tuple(sorted(set(saved["seeds"]) | set(plan.seeds))), plan.sensor, plan.config)
-        write_json_atomic(out / "evaluation.json", plan.as_dict())
+        write_json_atomic(out / EVALUATION_PLAN, plan.as_dict())
         rows = {k: r for k, r in read_rows(out).items() if r["outcome"] != "error"}
         todo = [m for m in plan.missions() if m not in rows]
         total = len(plan.missions())
@@ -327,6 +358,11 @@ def evaluate(plan: Plan, out: str | Path, *, workers: int = 2, scheduler: str | 
         ordered = [with_floor(rows[m], rows) for m in sorted(plan.missions(), key=_order(plan))]
         files = write_summary(out, ordered, plan)
     return Outcome(ordered, len(todo), files)
+
+
+def max_workers() -> int:
+    """The most local Dask workers an evaluation starts: the CPU cores of this machine."""
+    return max(os.cpu_count() or 1, 1)
 
 
 def _order(plan: Plan):

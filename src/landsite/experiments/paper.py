@@ -541,6 +541,11 @@ def observed_window(outcomes: np.ndarray, margin: int = 5) -> tuple[slice, slice
 # --------------------------------------------------------------------------------------------
 
 
+#: The files of ``landsite experiment altitude-trials`` and ``single-altitude``.
+ALTITUDE_TRIALS_FILES = ("altitude_trials.json", "altitude_trials.png")
+SINGLE_ALTITUDE_FILES = ("single_altitude.json", "single_altitude.png")
+
+
 def write_altitude_trials(doc: dict, out: str | Path) -> dict[str, Path]:
     """Write ``altitude_trials.json`` (the document of :func:`altitude_trials`) and
     ``altitude_trials.png`` (figure 14, every sensor on one plot) into ``out``, atomically."""
@@ -551,8 +556,8 @@ def write_altitude_trials(doc: dict, out: str | Path) -> dict[str, Path]:
     out = Path(out)
     fig = plot_altitude_trials(doc["altitudes"], doc["success_frequency"], doc["views"],
                                doc["control_success_frequency"])
-    return {"json": write_json_atomic(out / "altitude_trials.json", doc),
-            "png": save_figure(fig, out / "altitude_trials.png")}
+    json_name, png_name = ALTITUDE_TRIALS_FILES
+    return {"json": write_json_atomic(out / json_name, doc), "png": save_figure(fig, out / png_name)}
 
 
 def write_single_altitude(result: SingleAltitude, out: str | Path) -> dict[str, Path]:
@@ -572,5 +577,5 @@ def write_single_altitude(result: SingleAltitude, out: str | Path) -> dict[str, 
     s = result.stats
     fig = plot_single_altitude(result.prior[rows, cols], result.posterior[rows, cols],
                                result.outcomes[rows, cols], window, s["kappa"], s["altitude"])
-    return {"json": write_json_atomic(out / "single_altitude.json", s),
-            "png": save_figure(fig, out / "single_altitude.png")}
+    json_name, png_name = SINGLE_ALTITUDE_FILES
+    return {"json": write_json_atomic(out / json_name, s), "png": save_figure(fig, out / png_name)}

@@ -34,6 +34,8 @@ from pathlib import Path
 
 from landsite.errors import InputError
 
+#: The files of a robustness folder besides its variants' evaluations, replaced as one set.
+ROBUSTNESS_FILES = ("robustness.json", "robustness.md")
 #: The variants, in the order the table shows them: name -> one line.
 VARIANTS: dict[str, str] = {
     "baseline": "the configuration as given",
@@ -125,7 +127,7 @@ def summary_rows(summaries, agreement: float | None) -> list[dict]:
 
 def robustness(cfg, out: str | Path, *, strategies, runs: int, seed_start: int, sensor: str,
                variants=None, workers: int = 2, scheduler: str | None = None, resume: bool = False,
-               progress: Callable[[str, dict], None] | None = None) -> dict:
+               progress: Callable[[str, dict], None] | None = None, overwrite: bool = False) -> dict:
     """Evaluate ``strategies`` on ``runs`` seeds from ``seed_start`` under every variant; write the table.
 
     Parameters
@@ -145,6 +147,9 @@ def robustness(cfg, out: str | Path, *, strategies, runs: int, seed_start: int, 
         ``("variant", {name, index, total, same_as, refused})`` before each variant, ``("mission", {variant,
         done, total, row})`` as :func:`evaluate` reports, ``("agreement", {variant, seed})`` per city
         measured.
+    overwrite : bool
+        Write into an ``out`` that another command wrote, or that is not empty
+        (:func:`landsite.files.output_dir`).
 
     Returns
     -------
@@ -153,7 +158,7 @@ def robustness(cfg, out: str | Path, *, strategies, runs: int, seed_start: int, 
     """
     from landsite.experiments.montecarlo import evaluate
     from landsite.experiments.summary import summarise
-    from landsite.files import output_dir, write_json_atomic, write_text_atomic
+    from landsite.files import output_dir, staged_set, write_json_atomic, write_text_atomic
 
     names = check_variants(variants)
     out = Path(out)
@@ -162,10 +167,11 @@ def robustness(cfg, out: str | Path, *, strategies, runs: int, seed_start: int, 
     plans, notes, refused = plan_variants(cfg, names, strategies, runs, seed_start, sensor)
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {str(out)!r} is not a directory")
-    if not resume and out.is_dir() and any(out.iterdir()):
+    if not resume and not overwrite and out.is_dir() and any(out.iterdir()):
         raise InputError(f"--out {str(out)!r} is not empty: continue it with --resume, or choose an "
                          "empty or new directory")
-    with output_dir(out) as out:  # one writer of the robustness folder
+    with output_dir(out, command="experiment robustness", owns=(*ROBUSTNESS_FILES, *VARIANTS),
+                    overwrite=overwrite) as out:  # one writer of the robustness folder
         report = progress or (lambda event, info: None)
         first: dict[str, str] = {}
         done: dict[str, dict] = {}
@@ -200,8 +206,9 @@ def robustness(cfg, out: str | Path, *, strategies, runs: int, seed_start: int, 
         doc = {"experiment": "robustness", "strategies": list(any_plan.strategies),
                "runs": len(any_plan.seeds), "seed_start": any_plan.seeds[0], "sensor": sensor,
                "city_size_m": cfg.city.size_m, "variants": entries}
-        write_json_atomic(out / "robustness.json", doc)
-        write_text_atomic(out / "robustness.md", robustness_markdown(doc))
+        with staged_set(out, ROBUSTNESS_FILES) as stage:
+            write_json_atomic(stage / "robustness.json", doc)
+            write_text_atomic(stage / "robustness.md", robustness_markdown(doc))
         return doc
 
 

@@ -283,18 +283,25 @@ def read_parquet(path: str | Path) -> list[dict]:
     return pq.read_table(path).to_pylist()
 
 
-def write_summary(out: str | Path, rows: list[dict], plan) -> dict[str, Path]:
-    """Write ``results.parquet``, ``summary.md`` and the three plots into ``out``; return the paths."""
-    from landsite.files import write_text_atomic
+#: The files of an evaluation's summary, by name: replaced as one set (:func:`write_summary`).
+SUMMARY_FILES = {"results": "results.parquet", "summary": "summary.md", "time_to_land": "time_to_land.png",
+                 "reliability": "reliability.png", "outcomes": "outcomes.png"}
+EVALUATION_FILES = tuple(SUMMARY_FILES.values())
 
-    out = Path(out)
-    files = {"results": write_parquet(out / "results.parquet", rows)}
-    write_text_atomic(out / "summary.md", summary_markdown(rows, plan))
-    files["summary"] = out / "summary.md"
+
+def write_summary(out: str | Path, rows: list[dict], plan) -> dict[str, Path]:
+    """Write ``results.parquet``, ``summary.md`` and the three plots into ``out`` as one set (each
+    complete before any replaces the previous one: :func:`landsite.files.staged_set`); return the
+    paths."""
+    from landsite.files import staged_set, write_text_atomic
     from landsite.report.evaluation import plot_outcomes, plot_reliability, plot_time_to_land
     from landsite.report.plots import save_figure
 
-    files["time_to_land"] = save_figure(plot_time_to_land(rows), out / "time_to_land.png")
-    files["reliability"] = save_figure(plot_reliability(reliability(rows)), out / "reliability.png")
-    files["outcomes"] = save_figure(plot_outcomes(summarise(rows)), out / "outcomes.png")
-    return files
+    out, names = Path(out), SUMMARY_FILES
+    with staged_set(out, EVALUATION_FILES) as stage:
+        write_parquet(stage / names["results"], rows)
+        write_text_atomic(stage / names["summary"], summary_markdown(rows, plan))
+        save_figure(plot_time_to_land(rows), stage / names["time_to_land"])
+        save_figure(plot_reliability(reliability(rows)), stage / names["reliability"])
+        save_figure(plot_outcomes(summarise(rows)), stage / names["outcomes"])
+    return {key: out / name for key, name in names.items()}

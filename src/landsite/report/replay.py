@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from landsite.files import atomic_path, output_dir, staged_set, write_json_atomic, write_text_atomic
+from landsite.files import atomic_path, staged_set, write_json_atomic, write_text_atomic
 from landsite.report.mission import figure_html, mission_figures
 from landsite.sim.recording import summary
 
@@ -62,18 +62,25 @@ img{{max-width:100%}}figcaption{{color:#555;font-size:13px}}</style></head><body
     return Path(path)
 
 
+#: The files of a replay, by name.
+REPLAY_FILES = {"belief": "belief.npz", "level_maps": "level_maps.npz", "summary": "replay.json",
+                "report": "report.html"}
+
+
 def write_replay(result, recording, out: str | os.PathLike) -> dict[str, Path]:
-    """Write a replay's belief maps into ``out``: ``belief.npz`` (the belief grid), ``level_maps.npz``
-    (``exceedance`` (n, rows, cols) after each close, with its ``levels``), ``replay.json`` (the
-    numbers) and ``report.html`` (:func:`write_replay_report`). Returns name -> path."""
-    names = {"belief": "belief.npz", "level_maps": "level_maps.npz", "summary": "replay.json",
-             "report": "report.html"}
-    with output_dir(out) as out:
-        with staged_set(out, tuple(names.values())) as stage:
-            result.belief.save(stage / names["belief"])
-            with atomic_path(stage / names["level_maps"]) as tmp, open(tmp, "wb") as fh:
-                np.savez(fh, exceedance=result.level_maps,
-                         levels=np.array([c["level"] for c in result.closes], dtype=np.int64))
-            write_json_atomic(stage / names["summary"], summary(result, recording))
-            write_replay_report(stage / names["report"], result, recording)
-        return {k: out / v for k, v in names.items()}
+    """Write a replay's belief maps into the folder ``out`` (created if needed; ``landsite replay``
+    holds it, :func:`landsite.files.output_dir`), as one set replaced whole: ``belief.npz`` (the
+    belief grid), ``level_maps.npz`` (``exceedance`` (n, rows, cols) after each close, with its
+    ``levels``), ``replay.json`` (the numbers) and ``report.html`` (:func:`write_replay_report`).
+    Returns name -> path."""
+    names = REPLAY_FILES
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    with staged_set(out, tuple(names.values())) as stage:
+        result.belief.save(stage / names["belief"])
+        with atomic_path(stage / names["level_maps"]) as tmp, open(tmp, "wb") as fh:
+            np.savez(fh, exceedance=result.level_maps,
+                     levels=np.array([c["level"] for c in result.closes], dtype=np.int64))
+        write_json_atomic(stage / names["summary"], summary(result, recording))
+        write_replay_report(stage / names["report"], result, recording)
+    return {k: out / v for k, v in names.items()}

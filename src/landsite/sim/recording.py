@@ -55,6 +55,8 @@ from landsite.world.prior_map import PriorMap, read_prior_map
 #: Identifies a recording's manifest, and its layout version.
 FORMAT, VERSION = "landsite-recording", 1
 MANIFEST, EVENTS = "recording.json", "events.jsonl"
+#: The prior map of a recording the Recorder writes: labels, heights (``.npy``, grid order).
+PRIOR_FILES = ("prior_labels.npy", "prior_heights.npy")
 
 
 def _grid_dict(g: Grid) -> dict:
@@ -88,11 +90,11 @@ class Recorder:
             self._append({"close": int(info["level"]) + 1})
 
     def _start(self, sim) -> None:
-        d = self._lock.enter_context(output_dir(self.path, "--record"))
+        d = self._lock.enter_context(output_dir(self.path, "--record", command="record",
+                                                owns=(MANIFEST, EVENTS, "frames", *PRIOR_FILES)))
         (d / "frames").mkdir(exist_ok=True)
         prior = sim.prior_map()
-        for name, arr in (("prior_labels.npy", np.asarray(prior.label)),
-                          ("prior_heights.npy", np.asarray(prior.height))):
+        for name, arr in zip(PRIOR_FILES, (np.asarray(prior.label), np.asarray(prior.height)), strict=True):
             with atomic_path(d / name) as tmp, open(tmp, "wb") as fh:
                 np.save(fh, arr, allow_pickle=False)
         with atomic_path(d / EVENTS) as tmp:
@@ -100,7 +102,7 @@ class Recorder:
         write_json_atomic(d / MANIFEST, {
             "format": FORMAT, "version": VERSION, "seed": self.seed, "sensor": self.sensor,
             "config": self.cfg.model_dump(mode="json"), "grid": _grid_dict(prior.grid),
-            "prior": {"labels": "prior_labels.npy", "heights": "prior_heights.npy"},
+            "prior": dict(zip(("labels", "heights"), PRIOR_FILES, strict=True)),
             "intrinsics": sim.intrinsics.as_dict()})
         self._events = open(d / EVENTS, "a", encoding="utf-8")  # noqa: SIM115 - open for the flight
 
