@@ -522,7 +522,8 @@ def test_cli_replays_a_hand_written_recording_with_bisenet(tmp_path, capsys):
     assert [c["frames"] for c in summary["closes"]] == [1, 2] and summary["closes"][0]["trials"] > 0
     assert (tmp_path / "out" / "report.html").exists()
     # a directory without a recording, or a recording without a prior map, is a clear error
-    assert main(["replay", str(tmp_path), "--out", str(tmp_path / "o2")]) == 2
+    (tmp_path / "empty").mkdir()
+    assert main(["replay", str(tmp_path / "empty"), "--out", str(tmp_path / "o2")]) == 2
     assert "holds no recording" in capsys.readouterr().err
     assert main(["replay", str(rec), "--out", str(tmp_path / "o2")]) == 2
     assert "missing entry 'grid' (or give the prior map to the replay" in capsys.readouterr().err

@@ -493,8 +493,30 @@ def test_weights_file_errors(trained, tmp_path):
     side = json.loads(sidecar_path(other).read_text())
     side["arch"]["width"] = 0.25
     sidecar_path(other).write_text(json.dumps(side))
-    with pytest.raises(FileFormatError, match="does not fit its architecture"):
+    with pytest.raises(FileFormatError, match=r"does not fit its architecture: \d+ of another shape "
+                                              r"\(the first '.*': \(\d+, .*\) in the file, \(\d+, .*\) in "
+                                              r"the net\)"):
         load_weights(other)
+    # a pickle of Python objects with a matching checksum: never unpickled, and torch's advice to
+    # load it with weights_only=False is not passed on
+    import io
+
+    pickled = tmp_path / "pickled.pt"
+    buf = io.BytesIO()
+    torch.save({"conv.weight": torch.zeros(2), "note": object.__new__(BiSeNetSpec)}, buf)
+    pickled.write_bytes(buf.getvalue())
+    side = json.loads(sidecar_path(out).read_text())
+    side["sha256"] = hashlib.sha256(buf.getvalue()).hexdigest()
+    sidecar_path(pickled).write_text(json.dumps(side))
+    with pytest.raises(FileFormatError, match="holds pickled Python objects, not only tensors") as err:
+        load_weights(pickled)
+    assert "weights_only" not in str(err.value) and len(str(err.value)) < 300
+    # a device in place of the weights file
+    dev = tmp_path / "dev.pt"
+    dev.symlink_to("/dev/zero")
+    sidecar_path(dev).write_text(sidecar_path(out).read_text())
+    with pytest.raises(FileFormatError, match="is a device, not a regular file"):
+        load_weights(dev)
     # no sidecar, no file, bad sidecar
     lonely = tmp_path / "lonely.pt"
     lonely.write_bytes(out.read_bytes())
@@ -808,9 +830,10 @@ def test_command_line_dataset_and_training(tmp_path, capsys):
     assert out.exists() and sidecar_path(out).exists() and (tmp_path / "data" / "checkpoints").is_dir()
     assert read_sidecar(out)["arch"]["detail"] == 16 and read_sidecar(out)["arch"]["height"] is False
     assert "model card" in (tmp_path / "card.md").read_text()
-    assert main(["train-segmenter", "--data", str(tmp_path / "data"), "--out", str(out),
-                 "--detail", "-1"]) == 2
-    assert "detail" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:  # argparse's refusal, with the configuration's range
+        main(["train-segmenter", "--data", str(tmp_path / "data"), "--out", str(out), "--detail", "-1"])
+    assert exc.value.code == 2
+    assert "argument --detail: the value must be an integer in [0, 1024], got -1" in capsys.readouterr().err
     assert main(["train-segmenter", "--data", str(tmp_path / "nowhere"), "--out", str(out)]) == 2
 
 

@@ -401,14 +401,14 @@ def test_corrupt_cache_is_regenerated_and_bad_files_are_clear_errors(tmp_path):
     path = city_mod.cache_path(7, cfg, tmp_path)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_bytes(b"not a zip file")
-    with pytest.warns(CacheRebuilt, match="is built again: .* is unreadable"):
+    with pytest.warns(CacheRebuilt, match="is built again: .* is not a readable .npz archive"):
         c = load_city(7, cfg, cache_dir=tmp_path)
     assert np.array_equal(c.label, city_of(7).label)
     assert read_city(path).seed == 7
     with pytest.raises(FileFormatError, match="does not exist"):
         read_city(tmp_path / "missing.npz")
     (tmp_path / "junk.npz").write_bytes(b"junk")
-    with pytest.raises(FileFormatError, match="unreadable"):
+    with pytest.raises(FileFormatError, match="is not a readable .npz archive"):
         read_city(tmp_path / "junk.npz")
     with pytest.raises(FileFormatError, match="another city"):
         read_city(path, key="something else")

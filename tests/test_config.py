@@ -124,5 +124,47 @@ def test_a_config_file_that_is_not_utf8_toml_is_refused(tmp_path, content, messa
 
 
 def test_a_config_path_that_is_a_directory_is_refused(tmp_path):
-    with pytest.raises(ConfigError, match="is a directory, not a TOML file"):
+    with pytest.raises(ConfigError, match="is a directory, not a file"):
         load_config(tmp_path)
+
+
+# ---- bounded: a configuration too large, too deep, or naming what is not a file ------------------
+
+
+def test_a_huge_or_deep_configuration_is_one_short_line(tmp_path, capsys):
+    from landsite.cli import main
+
+    deep = tmp_path / "deep.toml"
+    deep.write_text("a = " + "[" * 100_000 + "]" * 100_000 + "\n")
+    many = tmp_path / "many.toml"
+    many.write_text("[camera]\n" + "".join(f"k{n} = {n}\n" for n in range(500)))
+    big = tmp_path / "big.toml"
+    big.write_text("[camera]\n" + "".join(f"k{n} = {n}\n" for n in range(200_000)))  # 2.5 MB
+    for conf, message in ((deep, "is nested too deeply to be read"),
+                          (many, "unknown key 'camera.k0' in section [camera]; unknown key 'camera.k1'"),
+                          (big, "bytes, more than the 1048576 a configuration file may have")):
+        assert main(["config", "--config", str(conf)]) == 2
+        err = capsys.readouterr().err
+        assert message in err and err.count("\n") == 1 and len(err) < 300, err
+    assert "; and 497 more" in (main(["config", "--config", str(many)]), capsys.readouterr().err)[1]
+    with pytest.raises(ConfigError, match="more than 10000 entries"):
+        load_config(overrides={"camera": {f"k{n}": n for n in range(20_000)}})
+    with pytest.raises(ConfigError, match="nested more than 16 deep"):
+        nested: dict = {}
+        cur = nested
+        for _ in range(50):
+            cur["a"] = {}
+            cur = cur["a"]
+        load_config(overrides={"prior": {"table": nested}})
+
+
+def test_config_refuses_a_named_file_that_is_not_a_regular_file(tmp_path, capsys):
+    from landsite.cli import main
+
+    for value, message in (("/dev/zero", "is a device, FIFO or socket, not a regular file"),
+                           (str(tmp_path), "is a directory, not a regular file"),
+                           (str(tmp_path / "none.pt"), "cannot be read: No such file or directory")):
+        conf = tmp_path / "w.toml"
+        conf.write_text(f'[segmentation]\nweights = "{value}"\n')
+        assert main(["config", "--config", str(conf)]) == 2
+        assert f"segmentation.weights = '{value}' {message}" in capsys.readouterr().err

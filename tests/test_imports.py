@@ -39,7 +39,7 @@ def loaded_after(statement: str, blocked: tuple[str, ...] = ()) -> tuple[int, se
 def test_config_imports_no_domain_module():
     # GIVEN the configuration schema WHEN its imports are read THEN only the bottom of the package
     assert landsite_imports(SRC / "config.py") <= {"landsite.errors", "landsite.labels", "landsite.validate",
-                                                   "landsite.levels"}
+                                                   "landsite.levels", "landsite.inputs"}
     rc, loaded, err = loaded_after("import landsite.config")
     assert rc == 0, err
     domain = sorted(m for m in loaded if m.startswith(("landsite.belief", "landsite.sensing",
@@ -128,8 +128,8 @@ def test_the_layer_check_can_fail(tmp_path):
 
 
 def test_segmentation_imports_only_torch_and_the_core():
-    core = {"landsite.errors", "landsite.config", "landsite.files", "landsite.labels", "landsite.validate",
-            "landsite.sensing.camera"}
+    core = {"landsite.errors", "landsite.config", "landsite.files", "landsite.inputs", "landsite.labels",
+            "landsite.validate", "landsite.sensing.camera"}
     for path in sorted((SRC / "segmentation").glob("*.py")):
         others = {m for m in landsite_imports(path) if not m.startswith("landsite.segmentation")}
         assert others <= core, f"{path.name} imports {sorted(others - core)}"

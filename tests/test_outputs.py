@@ -16,16 +16,17 @@ from pathlib import Path
 import pytest
 
 from landsite.cli import main
+from landsite.errors import FileFormatError
 from landsite.files import OUTPUT_LOCK, OUTPUT_MARK
 
 FLY = ["fly", "--seed", "2", "--sensor", "oracle"]
 
 
 def one_line(capsys) -> str:
-    """The stderr of the last command: exactly one line, no traceback."""
+    """The stderr of the last command: exactly one line, under 300 characters, no traceback."""
     err = capsys.readouterr().err
     lines = [ln for ln in err.splitlines() if ": error: " in ln or "Traceback" in ln]
-    assert len(lines) == 1 and "Traceback" not in err, err
+    assert len(lines) == 1 and "Traceback" not in err and len(lines[0]) < 300, err
     return lines[0]
 
 
@@ -102,14 +103,22 @@ def test_two_concurrent_flies_into_one_out_one_runs_the_other_refuses(small, tmp
     assert rec["seed"] == 2
     state = json.loads((out / "state" / "state.json").read_text())
     assert state["seed"] == 2 and state["finished"] is True
-    assert sorted(p.name for p in out.iterdir()) == ["descent.gif", "mission.json", "report.html", "state"]
+    assert sorted(p.name for p in out.iterdir()) == [OUTPUT_MARK, "descent.gif", "mission.json",
+                                                     "report.html", "state"]
 
 
-@pytest.mark.parametrize("given", ["", "."])
-def test_an_empty_or_current_directory_out_is_refused(tmp_path, monkeypatch, capsys, given):
+@pytest.mark.parametrize(("given", "message"), [
+    ("", "argument --out: the path is empty: name a file or folder"),
+    (".", "--out '.' is the current directory: name a directory of its own"),
+])
+def test_an_empty_or_current_directory_out_is_refused(tmp_path, monkeypatch, capsys, given, message):
     monkeypatch.chdir(tmp_path)
-    assert main([*FLY, "--out", given]) == 2
-    assert "is the current directory: name a directory of its own" in one_line(capsys)
+    try:
+        code = main([*FLY, "--out", given])
+    except SystemExit as exc:  # argparse's own refusal: one line too
+        code = exc.code
+    assert code == 2
+    assert message in one_line(capsys)
     assert list(tmp_path.iterdir()) == []
 
 
@@ -174,7 +183,7 @@ def test_an_output_name_taken_by_a_directory_is_refused_before_flying(small, tmp
     (out / "report.html").mkdir(parents=True)
     assert main([*FLY, "--config", str(small), "--out", str(out)]) == 2
     assert "report.html' is a directory, not a file" in one_line(capsys)
-    assert sorted(p.name for p in out.iterdir()) == ["report.html"]  # nothing flew
+    assert sorted(p.name for p in out.iterdir()) == [OUTPUT_MARK, "report.html"]  # nothing flew
 
 
 @pytest.mark.slow
@@ -229,7 +238,7 @@ def test_a_capture_is_a_set_replaced_whole_or_kept(small, small_city, tmp_path, 
                "--out", str(out)]
     assert main([*capture, "--x", "100"]) == 0
     before = listing(out)
-    assert sorted(before) == ["depth.npy", "frame.json", "labels.npy", "labels.png", "rgb.png"]
+    assert sorted(before) == [OUTPUT_MARK, "depth.npy", "frame.json", "labels.npy", "labels.png", "rgb.png"]
     # WHEN the disk fills up while the next capture is written THEN the previous one is whole
     real, calls = files.os.fsync, []
 
@@ -254,7 +263,7 @@ def test_a_capture_is_a_set_replaced_whole_or_kept(small, small_city, tmp_path, 
     (b"[city]\nsize_m = \"300\"\n", "city.size_m = '300' is a string; it must be a number (m)"),
     (b"[flight]\nnavigation_noise = \"yes\"\n",
      "flight.navigation_noise = 'yes' is a string; it must be true"),
-    (None, "is a directory, not a TOML file"),
+    (None, "is a directory, not a file"),
 ])
 def test_a_bad_config_file_is_one_line_and_exit_2(tmp_path, capsys, content, message):
     conf = tmp_path / "c.toml"
@@ -304,23 +313,40 @@ def test_a_cache_entry_that_is_a_directory(small, tmp_path, capsys, monkeypatch)
 def test_cache_show_and_prune(tmp_path, capsys, monkeypatch):
     import subprocess as sp
 
-    from landsite.world.cache import current_versions
+    import numpy as np
 
-    monkeypatch.setenv("LANDSITE_CACHE", str(tmp_path))
+    from landsite.world.cache import current_versions
+    from landsite.world.city import read_city
+
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    monkeypatch.setenv("LANDSITE_CACHE", str(cache))
     version = current_versions()["city"]
-    (tmp_path / f"city-{version}-1-abc.npz").write_bytes(b"x" * 2048)
-    (tmp_path / "city-000000000000-1-abc.npz").write_bytes(b"x" * 1024)
-    (tmp_path / "render-0123456789ab-k.npz").write_bytes(b"x" * 1024)
+    good = cache / f"city-{version}-1-abc.npz"
+    np.savez(good, x=np.zeros(256))
+    (cache / "city-000000000000-1-abc.npz").write_bytes(good.read_bytes())
+    (cache / "render-0123456789ab-k.npz").write_bytes(good.read_bytes())
+    (cache / f"city-{version}-2-cut.npz").write_bytes(good.read_bytes()[:-30])  # a truncated city
+    secret = tmp_path / "passwd"
+    secret.write_text("root:x:0:0")
+    (cache / f"city-{version}-3-link.npz").symlink_to(secret)  # never followed
     dead = sp.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True,
                   check=True).stdout.strip()
-    (tmp_path / f".city-x.tmp-{dead}.npz").write_bytes(b"half")
-    (tmp_path / "notes.txt").write_text("mine")
+    (cache / f".city-x.tmp-{dead}.npz").write_bytes(b"half")
+    (cache / "notes.txt").write_text("mine")
     assert main(["cache", "--show"]) == 0
     out = capsys.readouterr().out
-    assert "3 files" in out and "2 of an old code version" in out and "1 temporary files" in out
+    assert "5 files" in out and "2 of an old code version" in out and "2 unusable" in out, out
+    assert f"city-{version}-2-cut.npz: damaged (not a whole archive)" in out
+    assert f"city-{version}-3-link.npz: a symlink (never followed)" in out
+    assert "1 temporary files" in out and "1 other files, not landsite's (left alone): notes.txt" in out
+    # a reader never follows the symlink out of the cache: the city is built again instead
+    with pytest.raises(FileFormatError, match=r"leads out of its folder \(a symlink to"):
+        read_city(cache / f"city-{version}-3-link.npz")
     assert main(["cache", "--prune"]) == 0
-    assert "removed 3 files" in capsys.readouterr().out
-    assert sorted(p.name for p in tmp_path.iterdir()) == [f"city-{version}-1-abc.npz", "notes.txt"]
+    assert "removed 5 files" in capsys.readouterr().out
+    assert sorted(p.name for p in cache.iterdir()) == [good.name, "notes.txt"]
+    assert secret.read_text() == "root:x:0:0"  # the link went, never what it pointed at
     with pytest.raises(SystemExit):
         main(["cache"])  # one of --show, --prune is required
 

@@ -267,7 +267,7 @@ def test_layer_cache_is_read_back_only_for_the_same_city_and_lighting(tower_city
     assert np.array_equal(Renderer(city, cfg, cache_dir=tmp_path).lit, Renderer(city, cfg).lit)
     # a corrupt file is recomputed and replaced, and so is an empty directory in its place
     files[0].write_bytes(b"not a zip")
-    with pytest.warns(CacheRebuilt, match="unreadable"):
+    with pytest.warns(CacheRebuilt, match="is not a readable .npz archive"):
         again = Renderer(tower_city, cfg, cache_dir=tmp_path)
     files[0].unlink()
     files[0].mkdir()

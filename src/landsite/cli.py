@@ -21,7 +21,7 @@ import warnings
 from pathlib import Path
 
 from landsite.errors import EXIT_BAD_INPUT, EXIT_ENVIRONMENT, LandsiteError
-from landsite.validate import MAX_IMAGE_PX, MAX_SEED, clipped, whole_number
+from landsite.validate import MAX_SEED, clipped, whole_number
 
 #: The longest message a failing command prints (its one line, prefix included).
 MESSAGE_LIMIT = 300
@@ -62,6 +62,17 @@ def _int_in(lo: int, hi: int):
     return integer
 
 
+def _config_int(section: str, key: str):
+    """An integer argument that sets (or stands for) the parameter ``section.key``: the range is the
+    configuration's (:func:`landsite.config.param_range`), read when the argument is parsed."""
+    def integer(text: str) -> int:
+        from landsite.config import param_range
+
+        return _int_in(*param_range(section, key))(text)
+
+    return integer
+
+
 #: A seed argument: an unsigned 32-bit integer (:data:`landsite.validate.MAX_SEED`).
 _seed = _int_in(0, MAX_SEED)
 
@@ -82,20 +93,22 @@ def _add_config(sub) -> None:
     p = sub.add_parser(
         "config",
         help="print or check the effective configuration",
-        description="Validate a TOML configuration overlaid on the defaults and print the result "
-                    "with the unit, allowed range and description of every parameter.",
+        description="Validate a TOML configuration overlaid on the defaults (the files it names "
+                    "must be regular files) and print the result with the unit, allowed range and "
+                    "description of every parameter.",
     )
     p.add_argument("--config", type=_path, help="TOML file overlaid on the defaults")
     p.add_argument("--show", action="store_true",
                    help="print the effective configuration as commented TOML")
 
     def run(args) -> int:
-        from landsite.config import format_config, load_config
+        from landsite.config import check_named_files, format_config, load_config
         from landsite.errors import ConfigError
         from landsite.mission.reachability import reachability
         from landsite.prior import prior_table
 
         cfg = load_config(args.config)
+        check_named_files(cfg)
         reach = reachability(cfg, prior_table(cfg.prior.table))
         if args.show:
             sys.stdout.write(format_config(cfg))
@@ -231,7 +244,7 @@ def _add_dataset(sub) -> None:
     _out_arguments(p, "output directory")
     p.add_argument("--cities", type=_int_in(3, 100_000), help="number of cities (>= 3)")
     p.add_argument("--frames", type=_int_in(1, 1_000_000), help="views per city")
-    p.add_argument("--size", type=_int_in(16, MAX_IMAGE_PX),
+    p.add_argument("--size", type=_config_int("segmentation", "image_size_px"),
                    help="image edge in pixels (default segmentation.image_size_px)")
     p.add_argument("--seed", type=_seed, default=0, help="seed of the views, noise and split")
     p.add_argument("--first-seed", type=_seed, help="seed of the first city (default "
@@ -296,7 +309,7 @@ def _add_train_segmenter(sub) -> None:
     length.add_argument("--steps", type=_int_in(1, 10**9), help="training steps (default segmentation.steps)")
     length.add_argument("--epochs", type=float, help="passes over the training split instead of steps")
     p.add_argument("--width", type=float, help="channel multiplier (default segmentation.width)")
-    p.add_argument("--detail", type=_int_in(0, 4096),
+    p.add_argument("--detail", type=_config_int("segmentation", "detail"),
                    help="channels of the 1/4-resolution detail head, 0 for none "
                    "(default segmentation.detail)")
     p.add_argument("--height", action=argparse.BooleanOptionalAction, default=None,
@@ -311,7 +324,7 @@ def _add_train_segmenter(sub) -> None:
     p.add_argument("--checkpoint", type=_path, help="checkpoint file (default "
                    "DATA/checkpoints/<out stem>.ckpt)")
     p.add_argument("--device", help="torch device, e.g. cpu or cuda (default: the GPU if present)")
-    p.add_argument("--threads", type=_int_in(0, 4096),
+    p.add_argument("--threads", type=_config_int("segmentation", "threads"),
                    help="torch CPU threads (default segmentation.threads)")
     p.add_argument("--card", type=_path, help="also write the model card (Markdown) here")
     p.add_argument("--stop-at", type=_int_in(0, 10**9),
@@ -513,7 +526,7 @@ def _fly_arguments(p, strategies) -> None:
     p.add_argument("--sim", choices=("embedded", "airsim"), default="embedded",
                    help="where to fly: the embedded procedural city (default) or a running AirSim")
     p.add_argument("--airsim-host", metavar="HOST", help="AirSim RPC server address (airsim.host)")
-    p.add_argument("--airsim-port", type=_int_in(1, 65535), metavar="PORT",
+    p.add_argument("--airsim-port", type=_config_int("airsim", "port"), metavar="PORT",
                    help="AirSim RPC port (airsim.port)")
     p.add_argument("--mavlink", metavar="CONNECTION",
                    help="stream the waypoints and the landing target to an autopilot, e.g. "

@@ -35,10 +35,11 @@ from typing import Any, Literal
 import annotated_types as at
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from landsite.errors import ConfigError, InputError
+from landsite.errors import ConfigError, FileFormatError, InputError
+from landsite.inputs import parse_toml, read_text
 from landsite.labels import BY_NAME
 from landsite.levels import levels_of
-from landsite.validate import MAX_IMAGE_PX, check_sensor, focal_from_hfov
+from landsite.validate import MAX_IMAGE_PX, check_sensor, clipped, first_of, focal_from_hfov, shown
 
 #: The shipped calibration of the shipped BiSeNet (``landsite calibrate``, provenance in the JSON file
 #: beside it): the defaults of the levels, the sensor model, the site model and the priors below are
@@ -842,6 +843,29 @@ def _range_text(info) -> str:
     return "any"
 
 
+def param_range(section: str, key: str) -> tuple[int, int]:
+    """The allowed range [lo, hi] of the whole-number parameter ``section.key`` (for the command-line
+    arguments that set it: the range is declared once, here).
+
+    >>> param_range("airsim", "port")
+    (1, 65535)
+    """
+    info = Config.model_fields[section].annotation.model_fields[key]
+    lo = hi = None
+    for m in info.metadata:
+        if isinstance(m, at.Ge):
+            lo = int(m.ge)
+        elif isinstance(m, at.Gt):
+            lo = int(m.gt) + 1
+        elif isinstance(m, at.Le):
+            hi = int(m.le)
+        elif isinstance(m, at.Lt):
+            hi = int(m.lt) - 1
+    if lo is None or hi is None:
+        raise InputError(f"{section}.{key} has no whole-number range")
+    return lo, hi
+
+
 def _is_tagged_union(ann) -> bool:
     """True for a union of several non-None types, whose errors pydantic locates per member."""
     return (typing.get_origin(ann) in (typing.Union, types.UnionType)
@@ -899,18 +923,20 @@ def _config_error(exc: ValidationError) -> ConfigError:
                 lines.append(key)  # placeholder, filled below in the order the errors came
         elif err["type"] == "extra_forbidden":
             parent = key.rsplit(".", 1)[0] if "." in key else ""
-            lines.append(f"unknown key {key!r}" + (f" in section [{parent}]" if parent else ""))
+            lines.append(f"unknown key {shown(key, 60)}" + (f" in section [{clipped(parent, 40)}]"
+                                                             if parent else ""))
         elif err["type"] in ("greater_than", "greater_than_equal", "less_than",
                              "less_than_equal") and info is not None:
             unit = (info.json_schema_extra or {}).get("unit", "")
-            lines.append(f"{key} = {value!r} is out of range: allowed {_range_text(info)}"
+            lines.append(f"{key} = {shown(value, 60)} is out of range: allowed {_range_text(info)}"
                          f"{' ' + unit if unit else ''} ({info.description})")
         elif err["type"] == "value_error" and "error" in err.get("ctx", {}):
             msg = str(err["ctx"]["error"])  # a validator's own message, without pydantic's prefix
-            lines.append(msg if not key or msg.startswith(key) else f"{key} = {value!r}: {msg}")
+            msg = clipped(msg, 160)
+            lines.append(msg if not key or msg.startswith(key) else f"{key} = {shown(value, 60)}: {msg}")
         else:
-            where = f"{key} = {value!r}: " if key else ""
-            lines.append(f"{where}{err['msg']}")
+            where = f"{clipped(key, 60)} = {shown(value, 60)}: " if key else ""
+            lines.append(f"{where}{clipped(err['msg'], 120)}")
     for key, (value, info, expected) in wrong_type.items():
         unit = (info.json_schema_extra or {}).get("unit", "") if info is not None else ""
         hint = ""
@@ -918,9 +944,9 @@ def _config_error(exc: ValidationError) -> ConfigError:
             hint = ": write true or false, without quotes"
         elif isinstance(value, str) and ("a number" in expected or "a whole number" in expected):
             hint = ": write the number without quotes"
-        lines[lines.index(key)] = (f"{key} = {value!r} is {_toml_kind(value)}; it must be "
+        lines[lines.index(key)] = (f"{key} = {shown(value, 60)} is {_toml_kind(value)}; it must be "
                                    f"{' or '.join(expected)}{f' ({unit})' if unit else ''}{hint}")
-    return ConfigError("; ".join(lines))
+    return ConfigError(first_of(lines, 3))
 
 
 def _merge(base: dict, over: dict) -> dict:
@@ -933,36 +959,83 @@ def _merge(base: dict, over: dict) -> dict:
     return out
 
 
+#: Largest configuration file (bytes): the whole schema, commented, is about 30 kB.
+CONFIG_LIMIT = 1 << 20
+#: Most entries (keys and list items, all sections together) and deepest nesting of a configuration:
+#: the schema has a few hundred entries, four deep.
+MAX_ENTRIES, MAX_DEPTH = 10_000, 16
+
+
 def load_config(path: str | Path | None = None, overrides: dict | None = None) -> Config:
-    """Defaults, overlaid by the TOML file at ``path`` (if any), then by ``overrides`` (if any)."""
+    """Defaults, overlaid by the TOML file at ``path`` (if any; a regular UTF-8 file of at most
+    :data:`CONFIG_LIMIT` bytes), then by ``overrides`` (if any)."""
     data: dict = {}
     if path is not None:
         path = Path(path)
-        where = f"configuration file {str(path)!r}"
         try:
-            data = tomllib.loads(path.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise ConfigError(f"{where} does not exist") from None
-        except IsADirectoryError:
-            raise ConfigError(f"{where} is a directory, not a TOML file") from None
-        except UnicodeDecodeError as exc:
-            raise ConfigError(f"{where} is not UTF-8 text (byte {exc.start}: {exc.reason}); a TOML "
-                              "configuration is a UTF-8 text file (not binary, not UTF-16)") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"{where} is not valid TOML: {exc}") from None
+            data = parse_toml(read_text(path, "configuration file", CONFIG_LIMIT),
+                              f"configuration file {shown(str(path))}")
+        except FileFormatError as exc:
+            raise ConfigError(str(exc)) from None
     if overrides:
         data = _merge(data, overrides)
     return validate_config(data)
 
 
 def validate_config(data: dict) -> Config:
-    """A plain nested dict -> :class:`Config`, or :class:`ConfigError` saying what is wrong."""
+    """A plain nested dict -> :class:`Config`, or :class:`ConfigError` saying what is wrong (the
+    first problems and how many more: one line of bounded length)."""
+    _check_size(data)
     try:
         return Config.model_validate(data)
     except ValidationError as exc:
         raise _config_error(exc) from None
     except ValueError as exc:  # cross-field checks raise plain ValueError
-        raise ConfigError(str(exc)) from None
+        raise ConfigError(clipped(str(exc), 240)) from None
+
+
+def _check_size(data) -> None:
+    """Refuse a configuration of more than :data:`MAX_ENTRIES` entries or nested deeper than
+    :data:`MAX_DEPTH` before the schema walks it."""
+    entries, stack = 0, [(data, "", 0)]
+    while stack:
+        value, where, depth = stack.pop()
+        if not isinstance(value, dict | list | tuple):
+            continue
+        if depth >= MAX_DEPTH:
+            raise ConfigError(f"the configuration is nested more than {MAX_DEPTH} deep at {shown(where, 60)}")
+        entries += len(value)
+        if entries > MAX_ENTRIES:
+            raise ConfigError(f"the configuration has more than {MAX_ENTRIES} entries (keys and list items); "
+                              f"the schema has a few hundred (landsite config --show lists them)")
+        items = value.items() if isinstance(value, dict) else enumerate(value)
+        stack.extend((v, f"{where}.{k}" if where else str(k), depth + 1) for k, v in items)
+
+
+#: The parameters that name a file, by section and key.
+FILE_PARAMETERS = (("segmentation", "weights"), ("airsim", "prior_labels"), ("airsim", "prior_heights"),
+                   ("airsim", "segmentation"))
+
+
+def check_named_files(cfg: Config) -> None:
+    """Raise :class:`ConfigError` naming the first parameter of :data:`FILE_PARAMETERS` that is set to
+    something other than an existing regular file (a missing path, a directory, a device such as
+    ``/dev/zero``, a FIFO)."""
+    import os
+    import stat
+
+    for section, key in FILE_PARAMETERS:
+        value = getattr(getattr(cfg, section), key)
+        if value is None:
+            continue
+        try:
+            mode = os.stat(value).st_mode
+        except (OSError, ValueError) as exc:
+            raise ConfigError(f"{section}.{key} = {shown(value, 80)} cannot be read: "
+                              f"{getattr(exc, 'strerror', None) or exc}") from None
+        if not stat.S_ISREG(mode):
+            what = "a directory" if stat.S_ISDIR(mode) else "a device, FIFO or socket"
+            raise ConfigError(f"{section}.{key} = {shown(value, 80)} is {what}, not a regular file")
 
 
 def replace(cfg: Config, **sections: dict) -> Config:

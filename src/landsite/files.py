@@ -239,8 +239,9 @@ def _holder_text(holder: dict) -> str:
     if not holder:
         return "a process that is just starting"
     parts = [f"pid {holder.get('pid', '?')} on {holder.get('host', '?')}"]
-    if holder.get("command"):
-        parts.append(f"`{holder['command']}`")
+    command = str(holder.get("command") or "")
+    if command:  # its start says which command it is; a message stays one short line
+        parts.append(f"`{command if len(command) <= 70 else command[:67] + '...'}`")
     if holder.get("started"):
         parts.append(f"since {holder['started']}")
     return ", ".join(parts)
@@ -414,8 +415,9 @@ def check_set_names(out: str | os.PathLike, names: Sequence[str]) -> None:
 @dataclass(frozen=True)
 class CacheEntry:
     """One cache file: ``path``, ``kind`` and ``version`` (from its name ``<kind>-<version>-...``),
-    ``size`` (bytes), ``used`` (its mtime, s since the epoch: :func:`mark_used`) and ``current``
-    (its version is the one this code writes)."""
+    ``size`` (bytes), ``used`` (its mtime, s since the epoch: :func:`mark_used`), ``current``
+    (its version is the one this code writes) and ``problem`` (why it is no usable cache file: a
+    symlink, never followed; not a regular file; not a whole archive, e.g. truncated; else None)."""
 
     path: Path
     kind: str
@@ -423,32 +425,49 @@ class CacheEntry:
     size: int
     used: float
     current: bool
+    problem: str | None = None
 
 
 def cache_entries(directory: str | os.PathLike, current: dict[str, str] | None = None) -> list[CacheEntry]:
-    """The cache files (:data:`CACHE_PATTERNS`) in ``directory``; ``current`` maps each kind to the
-    version this code writes (None: every file counts as current). Files that vanish meanwhile
-    (another process trimming) are skipped."""
+    """The entries named like cache files (:data:`CACHE_PATTERNS`) in ``directory``, each checked
+    without following a symlink (see :class:`CacheEntry`); ``current`` maps each kind to the version
+    this code writes (None: every file counts as current). Files that vanish meanwhile (another
+    process trimming) are skipped."""
+    import stat
+    import zipfile
+
     out = []
     for pattern in CACHE_PATTERNS:
         for f in Path(directory).glob(pattern):
             try:
-                st = f.stat()
+                st = f.lstat()
+                problem = ("a symlink (never followed)" if stat.S_ISLNK(st.st_mode)
+                           else "not a regular file" if not stat.S_ISREG(st.st_mode)
+                           else None if zipfile.is_zipfile(f) else "damaged (not a whole archive)")
             except OSError:
-                continue
-            if not f.is_file():
                 continue
             kind, _, rest = f.stem.partition("-")
             version = rest.split("-", 1)[0]
             out.append(CacheEntry(f, kind, version, st.st_size, st.st_mtime,
-                                  current is None or current.get(kind) == version))
+                                  current is None or current.get(kind) == version, problem))
     return out
+
+
+def cache_others(directory: str | os.PathLike) -> list[Path]:
+    """What else ``directory`` holds besides cache files, their locks and temporaries: files
+    landsite did not write there, which it leaves alone."""
+    names = {e.path.name for e in cache_entries(directory)}
+    stale = {p.name for p in stale_temporaries(directory)}
+    return sorted(p for p in Path(directory).iterdir()
+                  if p.name not in names and p.name not in stale and TMP_MARK not in p.name
+                  and not (p.name.endswith(".lock") and p.name[:-5] in names))
 
 
 def trim_cache(directory: str | os.PathLike, max_bytes: int | None = None, *,
                keep: str | os.PathLike | None = None, current: dict[str, str] | None = None) -> list[Path]:
-    """Delete cache files in ``directory`` until they total <= ``max_bytes``: first those of an old
-    code version (not in ``current``, see :func:`cache_entries`), then the least recently used.
+    """Delete cache files in ``directory`` until they total <= ``max_bytes``: first those with a
+    problem (damaged, a symlink), then those of an old code version (not in ``current``, see
+    :func:`cache_entries`), then the least recently used.
 
     ``keep`` (just written or read) never is deleted. ``max_bytes`` defaults to
     :func:`cache_limit_bytes`. Returns the deleted paths.
@@ -458,11 +477,23 @@ def trim_cache(directory: str | os.PathLike, max_bytes: int | None = None, *,
     entries = cache_entries(directory, current)
     total = sum(e.size for e in entries)
     removed = []
-    for e in sorted((e for e in entries if e.path != keep), key=lambda e: (e.current, e.used)):
+    for e in sorted((e for e in entries if e.path != keep),
+                    key=lambda e: (e.problem is None, e.current, e.used)):
         if total <= limit:
             break
-        with contextlib.suppress(FileNotFoundError):
-            e.path.unlink()
-            removed.append(e.path)
+        remove_entry(e, removed)
         total -= e.size
     return removed
+
+
+def remove_entry(e: CacheEntry, removed: list[Path]) -> None:
+    """Delete cache entry ``e`` (a symlink itself, never what it points at; a directory only when
+    empty) and note it in ``removed``."""
+    with contextlib.suppress(FileNotFoundError):
+        if e.path.is_dir() and not e.path.is_symlink():
+            with contextlib.suppress(OSError):
+                e.path.rmdir()
+                removed.append(e.path)
+            return
+        e.path.unlink()
+        removed.append(e.path)

@@ -21,7 +21,7 @@ def shown(value, limit: int = 100) -> str:
     >>> shown(np.float64("nan")), shown(np.array([1.5, 2.0])), shown("a")
     ('nan', '[1.5, 2.0]', "'a'")
     >>> shown("x" * 200, limit=12)
-    "'xxxxxxxx..."
+    "'xxxx ... x'"
     """
     if isinstance(value, np.ndarray) and value.size > limit:
         value = value.ravel()[:limit]  # never turn a large array into a list to print a few of it
@@ -34,13 +34,17 @@ def shown(value, limit: int = 100) -> str:
 
 
 def clipped(text: str, limit: int = 120) -> str:
-    """``text`` on one line (newlines as spaces), cut to ``limit`` characters with '...'.
+    """``text`` on one line (newlines as spaces), at most ``limit`` characters: a longer one keeps
+    its start and its end (where a message says what to do) around ' ... '.
 
-    >>> clipped("line one\\nline two", 12)
-    'line one ...'
+    >>> clipped("line one\\nline two", 14)
+    'line o ... two'
     """
     text = " ".join(str(text).splitlines())
-    return text if len(text) <= limit else text[:max(limit - 3, 0)] + "..."
+    if len(text) <= limit:
+        return text
+    tail = max((limit - 5) // 3, 0)
+    return text[:max(limit - 5 - tail, 0)] + " ... " + text[len(text) - tail:] if tail else text[:limit]
 
 
 def first_of(problems: list[str], limit: int = 3) -> str:

@@ -44,6 +44,8 @@ import contextlib
 import hashlib
 import io
 import json
+import pickle
+import zipfile
 from collections.abc import Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -53,7 +55,9 @@ import numpy as np
 from landsite.config import SegmentationConfig
 from landsite.errors import FileFormatError, InputError, require
 from landsite.files import write_bytes_atomic, write_text_atomic
+from landsite.inputs import parse_json, read_bytes, read_text
 from landsite.labels import NUM_CLASSES
+from landsite.validate import clipped
 
 torch = require("torch", "segmentation")
 nn = torch.nn
@@ -539,17 +543,14 @@ def save_weights(model: BiSeNet, path: str | Path, info: dict | None = None) -> 
 def read_sidecar(weights: str | Path) -> dict:
     """The sidecar of ``weights``; raises :class:`FileFormatError` if missing or malformed."""
     side = sidecar_path(weights)
-    try:
-        info = json.loads(side.read_text(encoding="utf-8"))
-    except FileNotFoundError:
+    if not side.exists():
         raise FileFormatError(f"weights sidecar {str(side)!r} does not exist (it holds the checksum "
-                              "and architecture; train-segmenter writes it next to the weights)") from None
-    except IsADirectoryError:
+                              "and architecture; train-segmenter writes it next to the weights)")
+    if side.is_dir():
         raise FileFormatError(f"weights sidecar {str(side)!r} is a directory, not the JSON file of the "
                               "weights' checksum and architecture: remove it and give the weights' own "
-                              "sidecar") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise FileFormatError(f"weights sidecar {str(side)!r} is not valid JSON: {exc}") from None
+                              "sidecar")
+    info = parse_json(read_text(side, "weights sidecar", 1 << 20), f"weights sidecar {str(side)!r}")
     if not isinstance(info, dict) or info.get("format") != SIDECAR_FORMAT or \
             not isinstance(info.get("sha256"), str) or not isinstance(info.get("arch"), dict):
         raise FileFormatError(f"weights sidecar {str(side)!r} lacks format {SIDECAR_FORMAT}, sha256 or arch")
@@ -563,12 +564,12 @@ def load_weights(path: str | Path) -> tuple[BiSeNet, dict]:
     tampered or mismatched file raises :class:`FileFormatError` saying which.
     """
     path = Path(path)
-    if not path.is_file():
+    if not path.exists():
         hint = (" (no weights are shipped yet: produce them with `landsite train-segmenter`, see "
                 "docs/segmentation.md)") if path == SHIPPED_WEIGHTS else ""
         raise FileFormatError(f"weights file {str(path)!r} does not exist{hint}")
     info = read_sidecar(path)
-    data = path.read_bytes()
+    data = read_bytes(path, "weights file", MAX_WEIGHTS_BYTES)
     digest = hashlib.sha256(data).hexdigest()
     if digest != info["sha256"]:
         raise FileFormatError(f"weights file {str(path)!r} has SHA-256 {digest[:16]}..., but its sidecar "
@@ -579,17 +580,48 @@ def load_weights(path: str | Path) -> tuple[BiSeNet, dict]:
         raise FileFormatError(f"weights sidecar of {str(path)!r} has a bad architecture: {exc}") from None
     try:
         state = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError:  # torch's advice (weights_only=False) would run the file's code
+        if not zipfile.is_zipfile(io.BytesIO(data)):  # not torch's archive at all
+            raise FileFormatError(f"weights file {str(path)!r} is not a readable state dict (not a torch "
+                                  "archive)") from None
+        raise FileFormatError(f"weights file {str(path)!r} holds pickled Python objects, not only tensors: "
+                              "landsite never loads such a file (it could run code); save a plain state "
+                              "dict") from None
     except Exception as exc:  # torch raises many kinds on a bad archive
-        raise FileFormatError(f"weights file {str(path)!r} is not a readable state dict: {exc}") from None
+        raise FileFormatError(f"weights file {str(path)!r} is not a readable state dict "
+                              f"({type(exc).__name__}: {clipped(str(exc), 80)})") from None
     if not isinstance(state, dict):
         raise FileFormatError(f"weights file {str(path)!r} holds a {type(state).__name__}, not a state dict")
     model = BiSeNet(spec, aux_mode="prob")
+    misfit = _misfit(state, model.state_dict())
+    if misfit:
+        raise FileFormatError(f"weights file {str(path)!r} does not fit its architecture: {misfit}")
     try:
         model.load_state_dict(state, strict=True)
     except RuntimeError as exc:
         raise FileFormatError(f"weights file {str(path)!r} does not fit its architecture: "
-                              f"{str(exc).splitlines()[0]}") from None
+                              f"{clipped(str(exc), 80)}") from None
     return model.eval(), info
+
+
+def _misfit(state: dict, mine: dict) -> str:
+    """How a loaded state dict differs from the net's (tensors missing, unexpected, or of another
+    shape: how many of each and the first), or '' when it fits."""
+    missing = [k for k in mine if k not in state]
+    unexpected = [k for k in state if k not in mine]
+    wrong = [k for k in mine if k in state and (not isinstance(state[k], torch.Tensor)
+                                                or tuple(state[k].shape) != tuple(mine[k].shape))]
+    parts = []
+    if missing:
+        parts.append(f"{len(missing)} tensors missing (the first {clipped(missing[0], 50)!r})")
+    if unexpected:
+        parts.append(f"{len(unexpected)} unexpected (the first {clipped(str(unexpected[0]), 50)!r})")
+    if wrong:
+        k = wrong[0]
+        got = tuple(state[k].shape) if isinstance(state[k], torch.Tensor) else type(state[k]).__name__
+        parts.append(f"{len(wrong)} of another shape (the first {clipped(k, 50)!r}: {got} in the file, "
+                     f"{tuple(mine[k].shape)} in the net)")
+    return "; ".join(parts)
 
 
 # --------------------------------------------------------------------------------------------

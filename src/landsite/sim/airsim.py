@@ -35,21 +35,22 @@ agree (``CameraDefaults.CaptureSettings`` Width, Height, FOV_Degrees), which the
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from landsite.config import Config
+from landsite.config import CONFIG_LIMIT, Config
 from landsite.errors import (
     ConfigError,
     ConnectionLostError,
+    FileFormatError,
     GeometryError,
     InputError,
     SimulatorError,
     require,
 )
+from landsite.inputs import parse_toml, read_text
 from landsite.labels import NUM_CLASSES, label_id
 from landsite.sensing.camera import Frame, Intrinsics
 from landsite.sim.ned import NedFrame, yaw_to_ned
@@ -127,11 +128,10 @@ def load_segmentation_mapping(path: str | Path) -> SegmentationMapping:
     """
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ConfigError(f"airsim.segmentation file {str(path)!r} does not exist") from None
-    except (OSError, tomllib.TOMLDecodeError) as exc:
-        raise ConfigError(f"airsim.segmentation file {str(path)!r} is not valid TOML: {exc}") from None
+        data = parse_toml(read_text(path, "airsim.segmentation file", CONFIG_LIMIT),
+                          f"airsim.segmentation file {str(path)!r}")
+    except FileFormatError as exc:
+        raise ConfigError(str(exc)) from None
     tables = {k: data[k] for k in ("labels", "ids") if k in data}
     if len(tables) != 1 or not isinstance(next(iter(tables.values())), dict) or not any(tables.values()):
         raise ConfigError(f"airsim.segmentation file {str(path)!r} needs one [labels] table of "

@@ -30,10 +30,13 @@ from landsite.files import (
     CacheEntry,
     cache_entries,
     cache_limit_bytes,
+    cache_others,
+    remove_entry,
     remove_stale_temporaries,
     stale_temporaries,
     trim_cache,
 )
+from landsite.inputs import MiB, inside, load_npz
 
 #: The source files (relative to ``landsite/world``) whose content each kind of cache file depends on.
 SOURCES: dict[str, tuple[str, ...]] = {
@@ -113,6 +116,20 @@ def check_digest(arrays: Mapping[str, np.ndarray], path: str | os.PathLike) -> N
                               "changed or damaged after it was written)")
 
 
+#: Largest cache file read when its reader knows no tighter bound (bytes).
+ENTRY_LIMIT = 1024 * MiB
+
+
+def read_entry(path: str | os.PathLike, limit: int = ENTRY_LIMIT,
+               shapes: Mapping[str, tuple] | None = None) -> dict[str, np.ndarray]:
+    """The arrays of the cache file ``path``: a regular file inside its folder (a symlink that leads
+    out of it is refused, never followed), of at most ``limit`` bytes, each array's declared size
+    checked before it is read (:func:`landsite.inputs.load_npz`). Raises
+    :class:`~landsite.errors.FileFormatError`: the callers build the entry again."""
+    path = Path(path)
+    return load_npz(inside(path.parent, path.name, "cache file"), "cache file", limit, shapes, name=path.name)
+
+
 def notice_rebuilt(path: str | os.PathLike, why: str) -> None:
     """Say (a :class:`CacheRebuilt` warning) that the cache file ``path`` is built again, and why."""
     warnings.warn(CacheRebuilt(f"cache file {str(path)!r} is built again: {why}"), stacklevel=3)
@@ -139,17 +156,17 @@ def trim(keep: str | os.PathLike) -> list[Path]:
 
 
 def prune(directory: str | os.PathLike | None = None) -> list[Path]:
-    """Remove every cache file of an old code version and the temporaries of killed writers, then
-    trim to the limit; return what was removed."""
+    """Remove every cache file of an old code version, every unusable entry (damaged, a symlink:
+    the link itself) and the temporaries of killed writers, then trim to the limit; return what was
+    removed."""
     d = cache_dir(directory)
     if not d.is_dir():
         return []
     limit = cache_limit_bytes()
     removed = remove_stale_temporaries(d)
     for e in cache_entries(d, current_versions()):
-        if not e.current:
-            e.path.unlink(missing_ok=True)
-            removed.append(e.path)
+        if not e.current or e.problem is not None:
+            remove_entry(e, removed)
     return removed + trim_cache(d, limit, current=current_versions())
 
 
@@ -161,15 +178,24 @@ def describe(directory: str | os.PathLike | None = None) -> str:
     entries: list[CacheEntry] = cache_entries(d, current_versions()) if d.is_dir() else []
     total = sum(e.size for e in entries)
     old = [e for e in entries if not e.current]
+    bad = [e for e in entries if e.problem is not None]
     lines = [f"cache {d}: {len(entries)} files, {total / 2**20:.1f} MiB of {limit / 2**30:g} GiB "
              f"($LANDSITE_CACHE_MAX_GB); {len(old)} of an old code version "
-             f"({sum(e.size for e in old) / 2**20:.1f} MiB)"]
-    for e in sorted(entries, key=lambda e: (e.kind, not e.current, -e.used)):
+             f"({sum(e.size for e in old) / 2**20:.1f} MiB), {len(bad)} unusable"]
+    for e in sorted(entries, key=lambda e: (e.kind, e.problem is not None, not e.current, -e.used)):
         used = time.strftime("%Y-%m-%d %H:%M", time.localtime(e.used))
-        lines.append(f"  {e.kind:<7}{'current' if e.current else 'old':<8}{e.size / 2**20:9.1f} MiB  "
-                     f"used {used}  {e.path.name}")
+        state = "unusable" if e.problem else "current" if e.current else "old"
+        lines.append(f"  {e.kind:<7}{state:<9}{e.size / 2**20:9.1f} MiB  used {used}  {e.path.name}"
+                     + (f": {e.problem}" if e.problem else ""))
     stale = stale_temporaries(d) if d.is_dir() else []
     if stale:
         lines.append(f"  {len(stale)} temporary files of killed writers (landsite cache --prune removes "
                      "them)")
+    if bad:
+        lines.append(f"  {len(bad)} unusable entries: landsite cache --prune removes them (a symlink "
+                     "itself, never what it points at)")
+    others = cache_others(d) if d.is_dir() else []
+    if others:
+        lines.append(f"  {len(others)} other files, not landsite's (left alone): "
+                     + ", ".join(p.name for p in others[:5]) + (" ..." if len(others) > 5 else ""))
     return "\n".join(lines) + "\n"

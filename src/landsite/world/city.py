@@ -32,12 +32,14 @@ from landsite.files import atomic_path, cache_limit_bytes, cache_lock, mark_used
 from landsite.grid import Grid
 from landsite.labels import TRANSIENT, check_label_array
 from landsite.world.cache import (
+    ENTRY_LIMIT,
     check_digest,
     clear_entry,
     code_version,
     content_digest,
     entry_path,
     notice_rebuilt,
+    read_entry,
     trim,
 )
 
@@ -339,18 +341,18 @@ def save_city(city: City, path: str | os.PathLike, key: str = "") -> None:
             movers.stamp(city, t)
 
 
-def read_city(path: str | os.PathLike, key: str | None = None) -> City:
+def read_city(path: str | os.PathLike, key: str | None = None, limit: int = ENTRY_LIMIT) -> City:
     """Read a city written by :func:`save_city`; with ``key``, check it matches the stored one.
 
-    Raises :class:`FileFormatError` if the file is missing, corrupt, does not match its content
-    digest, or does not match ``key``.
+    Raises :class:`FileFormatError` if the file is missing, not a regular file inside its folder,
+    larger than ``limit`` bytes, corrupt, does not match its content digest, or does not match
+    ``key``.
     """
     from landsite.world.transients import FIELDS, Transients
 
     path = Path(path)
     try:
-        with np.load(path, allow_pickle=False) as z:
-            a = {name: z[name] for name in z.files}
+        a = read_entry(path, limit)
         need = {"height", "label", "albedo", "grid", "crs", "seed", "objects", "changes", "key"}
         if not need <= set(a):
             raise FileFormatError(f"{str(path)!r} is not a landsite city file (missing "
@@ -377,6 +379,12 @@ def read_city(path: str | os.PathLike, key: str | None = None) -> City:
     return city
 
 
+def city_file_limit(cfg) -> int:
+    """Largest city file of ``cfg`` read from the cache (bytes): 32 bytes a texel (a city file holds
+    about 9) and room for its objects."""
+    return 32 * city_grid(cfg).size + 64 * 2**20
+
+
 def load_city(seed: int, cfg=None, cache_dir: str | os.PathLike | None = None) -> City:
     """The city of ``seed`` under ``cfg``, from the cache if there, else generated and cached.
 
@@ -396,9 +404,9 @@ def load_city(seed: int, cfg=None, cache_dir: str | os.PathLike | None = None) -
     key = f"{int(seed)}/{config_hash(cfg)}/{code_version('city')}"
     with cache_lock(path):  # one builder per entry; the others wait and read what it wrote
         clear_entry(path)
-        if path.exists():
+        if path.exists() or path.is_symlink():
             try:
-                city = read_city(path, key)
+                city = read_city(path, key, city_file_limit(cfg))
             except FileFormatError as exc:
                 notice_rebuilt(path, str(exc))
             else:

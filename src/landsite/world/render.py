@@ -66,6 +66,7 @@ from landsite.world.cache import (
     content_digest,
     entry_path,
     notice_rebuilt,
+    read_entry,
     trim,
 )
 from landsite.world.city import City
@@ -656,11 +657,12 @@ class Renderer:
     def _read_layers(self, path: Path, key: str) -> bool:
         """Fill the layers from a cache file of ``key``; False if absent, or unusable (then with a
         :class:`~landsite.world.cache.CacheRebuilt` notice)."""
-        if not path.exists():
+        if not path.exists() and not path.is_symlink():
             return False
         try:
-            with np.load(path, allow_pickle=False) as z:
-                arrays = {name: z[name] for name in z.files}
+            mine = {name: getattr(self, name) for name in _CACHED_LAYERS}
+            arrays = read_entry(path, sum(a.nbytes for a in mine.values()) + 16 * 2**20,
+                                {name: a.shape for name, a in mine.items()})
             if str(arrays["key"]) != key:
                 raise FileFormatError(f"cache file {str(path)!r} holds the layers of another city")
             check_digest(arrays, path)
