@@ -16,9 +16,22 @@ temporaries a killed writer left behind (:func:`landsite.files.remove_stale_temp
 resume and when the mission ends.
 
 :meth:`StateStore.load` refuses (:class:`~landsite.errors.FileFormatError`, naming the file) a
-state.json that was edited (its digest), is not of the layout (its types), or points at a file that
-is missing or changed (its SHA-256): a resumed mission either continues exactly the saved one or
-does not start.
+state.json that was edited (its digest), is not of the layout (its types and ranges), or points at a
+file that is missing or changed (its SHA-256), or at anything but ``gen-<g>/<name>.npz`` and
+``thumbs/thumb-<n>.npy`` as regular files inside the state directory (never an absolute path, a
+``..`` or a symlink leading out of it, never a device or a FIFO): a resumed mission either continues
+exactly the saved one or does not start.
+
+What the digests protect against, and what not: they are plain SHA-256, which anyone can recompute.
+They catch what happens to a state by accident (a truncated or half-written file, a disk error, an
+edit by hand that forgot them, files of two missions mixed). They do not authenticate it: a state
+edited on purpose, with its digests recomputed, passes them. What stops such a state is that
+:meth:`landsite.mission.run.Mission.resume` checks its meaning as well (every value in its range,
+every array of its shape, the files agreeing with each other and with the mission: the belief's
+trials are the ledger's, the planner's Pr(K > kappa) is the belief's, the replayed simulator arrives
+where the saved one was). A forged state that is consistent in all of these (a whole other mission's
+evidence, say) is indistinguishable from a genuine one: keep the output folder where only you can
+write.
 """
 
 from __future__ import annotations
