@@ -13,6 +13,7 @@ import signal
 import pytest
 from scipy import stats
 
+from damage import disk_fills_up
 from landsite.cli import main
 from landsite.config import load_config
 from landsite.errors import InputError, SchedulerError
@@ -170,24 +171,13 @@ def test_bad_requests_are_clear_errors_and_overwrite_nothing(reference, tmp_path
 
 def test_the_summary_is_replaced_as_one_set_and_other_commands_keep_out(reference, tmp_path, capsys,
                                                                          monkeypatch):
-    import errno
     import shutil
-
-    import landsite.files as files
 
     out = tmp_path / "ev"
     shutil.copytree(reference[0], out)
     before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
     # WHEN the disk fills up while the summary of a resume is written THEN the previous set is whole
-    real, calls = files.os.fsync, []
-
-    def fills_up(fd):
-        calls.append(fd)
-        if len(calls) > 2:
-            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
-        real(fd)
-
-    monkeypatch.setattr(files.os, "fsync", fills_up)
+    disk_fills_up(monkeypatch, after=2)
     with pytest.raises(OSError, match="No space left"):
         evaluate(_plan(), out, workers=0, resume=True)
     monkeypatch.undo()

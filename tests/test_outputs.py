@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pytest
 
+from damage import disk_fills_up
 from landsite.cli import main
 from landsite.errors import FileFormatError
 from landsite.files import OUTPUT_LOCK, OUTPUT_MARK
@@ -231,8 +232,6 @@ def test_capture_outside_the_flight_envelope_is_refused_before_the_city_is_built
 
 
 def test_a_capture_is_a_set_replaced_whole_or_kept(small, small_city, tmp_path, capsys, monkeypatch):
-    import landsite.files as files
-
     out = tmp_path / "c"
     capture = ["capture", "--seed", "5", "--config", str(small), "--y", "90", "--altitude", "40",
                "--out", str(out)]
@@ -240,15 +239,7 @@ def test_a_capture_is_a_set_replaced_whole_or_kept(small, small_city, tmp_path, 
     before = listing(out)
     assert sorted(before) == [OUTPUT_MARK, "depth.npy", "frame.json", "labels.npy", "labels.png", "rgb.png"]
     # WHEN the disk fills up while the next capture is written THEN the previous one is whole
-    real, calls = files.os.fsync, []
-
-    def fills_up(fd):
-        calls.append(fd)
-        if len(calls) > 2:
-            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
-        real(fd)
-
-    monkeypatch.setattr(files.os, "fsync", fills_up)
+    disk_fills_up(monkeypatch, after=2)
     assert main([*capture, "--x", "80"]) == 1
     assert "no space left on the device while writing" in one_line(capsys)
     assert listing(out) == before

@@ -20,6 +20,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from damage import JSON, cut_or_flip
 from landsite.cli import main
 from landsite.config import load_config
 from landsite.errors import FileFormatError, LandsiteError
@@ -342,26 +343,12 @@ def test_the_documented_hand_written_recording_runs_as_written_and_replays(tmp_p
 #: Names that try to leave the recording or block its reader (resolved in the copy being read).
 HOSTILE = ["../secret", "frames/../../secret", "/dev/zero", "frames/fifo", "frames/out", "frames/zero",
            "frames", ".", "", "frames/000000.png\x00x", "//etc/passwd", "frames/./000001.npy"]
-JSON = st.recursive(st.none() | st.booleans() | st.integers(-2**70, 2**70)
-                    | st.floats(allow_nan=False, allow_infinity=False) | st.text(max_size=8),
-                    lambda inner: st.lists(inner, max_size=5) | st.dictionaries(st.text(max_size=6), inner,
-                                                                                max_size=5),
-                    max_leaves=12)
-
-
 def _damage(data, rec: Path) -> None:
     """One random damage to the recording in ``rec``, drawn from ``data``."""
     files = sorted(str(p.relative_to(rec)) for p in rec.rglob("*") if p.is_file() and not p.is_symlink())
     kind = data.draw(st.sampled_from(["truncate", "flip", "path", "shape", "value"]), label="kind")
     if kind in ("truncate", "flip"):
-        target = rec / data.draw(st.sampled_from(files), label="file")
-        raw = bytearray(target.read_bytes())
-        at = data.draw(st.integers(0, max(len(raw) - 1, 0)), label="at")
-        if kind == "truncate":
-            del raw[at:]
-        elif raw:
-            raw[at] ^= 1 << data.draw(st.integers(0, 7), label="bit")
-        target.write_bytes(bytes(raw))
+        cut_or_flip(data, rec / data.draw(st.sampled_from(files), label="file"), kind)
         return
     if kind == "shape":
         shape = tuple(data.draw(st.lists(st.integers(0, 70), max_size=3), label="shape"))

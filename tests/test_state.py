@@ -21,6 +21,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from damage import JSON, cut_or_flip
 from landsite.config import load_config
 from landsite.errors import FileFormatError, LandsiteError
 from landsite.files import atomic_path
@@ -301,11 +302,6 @@ def test_a_file_named_outside_the_state_or_not_a_file_is_refused_at_once(cut, tm
         assert str(secret) not in opened and "/dev/zero" not in opened and outside(opened, d) == [], path
 
 
-JSON = st.recursive(st.none() | st.booleans() | st.integers(-2**70, 2**70)
-                    | st.floats(allow_nan=False, allow_infinity=False) | st.text(max_size=8),
-                    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=5), inner,
-                                                                                max_size=4),
-                    max_leaves=10)
 EXAMPLES = int(os.environ.get("FUZZ_EXAMPLES", "40"))
 
 
@@ -319,13 +315,7 @@ def test_fuzz_a_damaged_or_forged_state_never_gives_a_traceback_a_hang_or_a_read
         redigest = data.draw(st.booleans(), label="digest recomputed")
         if kind in ("truncate", "flip"):
             target = d / data.draw(st.sampled_from(files), label="file")
-            raw = bytearray(target.read_bytes())
-            at = data.draw(st.integers(0, max(len(raw) - 1, 0)), label="at")
-            if kind == "truncate":
-                del raw[at:]
-            elif raw:
-                raw[at] ^= 1 << data.draw(st.integers(0, 7), label="bit")
-            target.write_bytes(bytes(raw))
+            cut_or_flip(data, target, kind)
             if redigest and target.suffix == ".npz" and kind == "flip":
                 name = target.stem
                 forge(d, lambda s, n=name, t=target: s["files"][n].update(
