@@ -85,7 +85,7 @@ def test_mission_code_cannot_reach_truth():
 
 #: The layers of landsite, lowest first: a package may import its own modules and those of lower
 #: layers only (docs: labels/grid -> belief, sensing, world -> mission -> sim -> experiments -> cli/report).
-LAYERS = [("errors",), ("validate", "files", "labels", "grid"), ("levels", "inputs"), ("config",),
+LAYERS = [("errors",), ("validate", "labels", "grid"), ("levels", "inputs"), ("config", "files"),
           ("belief",), ("sensing", "prior"), ("world", "segmentation"), ("mission",), ("sim",),
           ("experiments",), ("report",), ("cli",)]
 RANK = {name: rank for rank, names in enumerate(LAYERS) for name in names}

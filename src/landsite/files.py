@@ -30,7 +30,9 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from landsite.errors import BusyError, InputError
+from landsite.errors import BusyError, FileFormatError, InputError
+from landsite.inputs import parse_json, read_text
+from landsite.validate import clipped, shown
 
 
 @contextlib.contextmanager
@@ -239,9 +241,8 @@ def _holder_text(holder: dict) -> str:
     if not holder:
         return "a process that is just starting"
     parts = [f"pid {holder.get('pid', '?')} on {holder.get('host', '?')}"]
-    command = str(holder.get("command") or "")
-    if command:  # its start says which command it is; a message stays one short line
-        parts.append(f"`{command if len(command) <= 70 else command[:67] + '...'}`")
+    if holder.get("command"):  # its start and end say which command it is; a message stays short
+        parts.append(f"`{clipped(holder['command'], 70)}`")
     if holder.get("started"):
         parts.append(f"since {holder['started']}")
     return ", ".join(parts)
@@ -317,10 +318,10 @@ def output_dir(path: str | os.PathLike, what: str = "--out", *, command: str, ow
 def output_owner(path: str | os.PathLike) -> str | None:
     """The command whose mark (:data:`OUTPUT_MARK`) the folder ``path`` carries, or None (no mark, or
     one that cannot be read)."""
+    mark_path = Path(path) / OUTPUT_MARK
     try:
-        with open(Path(path) / OUTPUT_MARK, encoding="utf-8") as fh:
-            mark = json.loads(fh.read(4096))
-    except (OSError, ValueError):
+        mark = parse_json(read_text(mark_path, "output mark", 4096), str(mark_path))
+    except FileFormatError:  # missing, not a regular file, not JSON: no mark
         return None
     command = mark.get("command") if isinstance(mark, dict) else None
     return command if isinstance(command, str) else None
@@ -341,7 +342,7 @@ def _claim(path: Path, what: str, command: str, owns: Sequence[str], overwrite: 
         if foreign:
             more = f" and {len(foreign) - 1} more" if len(foreign) > 1 else ""
             raise InputError(f"{what} {str(path)!r} holds files `landsite {command}` does not write "
-                             f"({foreign[0][:60]!r}{more}): choose an empty or new {what}, or give "
+                             f"({shown(foreign[0], 60)}{more}): choose an empty or new {what}, or give "
                              "--overwrite to write there")
     if owner != command:
         write_json_atomic(path / OUTPUT_MARK, {"command": command})
