@@ -202,7 +202,7 @@ class Recording:
         seed = check.optional(man, "seed", lambda k, v: check.integer(k, v, 0, MAX_SEED))
         sensor = check.optional(man, "sensor", check.string)
         if cfg is None:
-            if not isinstance(man.get("config", {}), dict):
+            if man.get("config") is not None and not isinstance(man["config"], dict):
                 check.fail("config", man["config"], "a table of the configuration")
             try:
                 cfg = validate_config(man.get("config") or {})
