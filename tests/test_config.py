@@ -167,4 +167,5 @@ def test_config_refuses_a_named_file_that_is_not_a_regular_file(tmp_path, capsys
         conf = tmp_path / "w.toml"
         conf.write_text(f'[segmentation]\nweights = "{value}"\n')
         assert main(["config", "--config", str(conf)]) == 2
-        assert f"segmentation.weights = '{value}' {message}" in capsys.readouterr().err
+        err = capsys.readouterr().err
+        assert "error: segmentation.weights = '" in err and message in err and len(err) < 300, err

@@ -225,7 +225,7 @@ def test_the_shipped_sensor_model_has_one_rate_per_default_level():
     assert "sensing.theta has 6 entries but the mission has 2 levels" in msg
     assert f"sensing.theta = [{', '.join(f'{v:g}' for v in SensingConfig().theta)}]" in msg
     assert "mission.levels = [40, 10]" in msg
-    assert "calibrated one per level for the default mission.levels" in msg and "landsite calibrate" in msg
+    assert "calibrated per default level" in msg and "landsite calibrate" in msg and len(msg) < 280
 
 
 @pytest.mark.parametrize(("overrides", "message"), [

@@ -152,7 +152,7 @@ def test_a_fresh_fly_into_an_unfinished_mission_refuses_unless_told(interrupted,
     ("remove ledger", "ledger.npz' is missing"),
     ("edit trajectory", "was changed after it was saved"),
     ("wrong type", "'frames' must be a list of objects"),
-    ("not json", "is unreadable"),
+    ("not json", "is not valid JSON"),
 ])
 def test_a_damaged_state_is_refused_on_resume_and_nothing_is_changed(flown, small, tmp_path, capsys,
                                                                      damage, message):

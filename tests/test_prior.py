@@ -20,6 +20,7 @@ from landsite.belief.beta import exceedance
 from landsite.cli import main
 from landsite.config import load_config
 from landsite.errors import ConfigError, FileFormatError, InputError
+from landsite.files import OUTPUT_MARK
 from landsite.grid import Grid
 from landsite.labels import COLOURS, LABELS, NUM_CLASSES, label_id
 from landsite.prior import (
@@ -329,7 +330,7 @@ def test_cli_prior_on_the_example_raster(tmp_path, capsys):
     assert rc == 0
     names = ["alpha.tif", "beta.tif", "exceedance.tif", "obstacles.tif",
              "alpha_beta.png", "exceedance.png", "prior_curves.png", "labels.png"]
-    assert sorted(p.name for p in out.iterdir()) == sorted(names)
+    assert sorted(p.name for p in out.iterdir()) == sorted([OUTPUT_MARK, *names])
     labels = np.load(DATA / "example_labels.npy")
     grid = Grid(0.0, 0.0, 2.0, *labels.shape)
     layers = {}

@@ -12,6 +12,7 @@ from PIL import Image
 from landsite.cli import main
 from landsite.config import load_config, replace
 from landsite.errors import ConfigError, GeometryError, InputError, SimulatorError
+from landsite.files import OUTPUT_MARK
 from landsite.grid import Grid
 from landsite.labels import NUM_CLASSES, label_id
 from landsite.sensing.camera import camera_to_world
@@ -282,7 +283,7 @@ def test_cli_city_and_capture(tmp_path, monkeypatch, small_city, capsys):
     out = tmp_path / "city"
     assert main(["city", "--seed", "5", "--out", str(out), "--config", str(conf)]) == 0
     assert sorted(p.name for p in out.iterdir()) == [
-        "dsm.tif", "labels.tif", "preview.png", "prior_heights.tif", "prior_labels.tif"]
+        OUTPUT_MARK, "dsm.tif", "labels.tif", "preview.png", "prior_heights.tif", "prior_labels.tif"]
     dsm, g = read_raster(out / "dsm.tif")
     assert g.shape == (800, 800) and g.cell_size == 0.25
     np.testing.assert_array_equal(dsm, small_city.height)
@@ -297,7 +298,7 @@ def test_cli_city_and_capture(tmp_path, monkeypatch, small_city, capsys):
             "--out", str(cap), "--config", str(conf)]
     assert main(args) == 0
     assert sorted(p.name for p in cap.iterdir()) == [
-        "depth.npy", "frame.json", "labels.npy", "labels.png", "rgb.png"]
+        OUTPUT_MARK, "depth.npy", "frame.json", "labels.npy", "labels.png", "rgb.png"]
     meta = json.loads((cap / "frame.json").read_text())
     k = meta["intrinsics"]
     assert (k["width"], k["height"], k["cx"], k["cy"]) == (640, 480, 319.5, 239.5)

@@ -128,7 +128,7 @@ def test_a_damaged_array_file_is_refused_naming_it(tmp_path, damage):
 def test_state_json_that_is_not_json_or_missing_is_refused(tmp_path):
     store = saved(tmp_path)
     store.path.write_bytes(b"\xff\xfe{")
-    with pytest.raises(FileFormatError, match="is unreadable"):
+    with pytest.raises(FileFormatError, match="is not UTF-8 text"):
         StateStore(store.directory).load()
     with pytest.raises(FileFormatError, match="no saved mission"):
         StateStore(tmp_path / "elsewhere").load()

@@ -23,7 +23,7 @@ from pathlib import Path
 from landsite.errors import EXIT_BAD_INPUT, EXIT_ENVIRONMENT, LandsiteError
 from landsite.validate import MAX_SEED, clipped, whole_number
 
-#: The longest message a failing command prints (its one line, prefix included).
+#: A failing command's one line (prefix included) is shorter than this many characters.
 MESSAGE_LIMIT = 300
 
 
@@ -33,7 +33,7 @@ class _Parser(argparse.ArgumentParser):
 
     def error(self, message: str):
         tail = f" ({self.prog} --help lists the arguments)"
-        room = MESSAGE_LIMIT - len(self.prog) - len(tail) - len(": error: ")
+        room = MESSAGE_LIMIT - 1 - len(self.prog) - len(tail) - len(": error: ")
         self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {clipped(message, room)}{tail}\n")
 
 
@@ -1197,9 +1197,9 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     def say(kind: str, message) -> None:
-        """One line on stderr, at most :data:`MESSAGE_LIMIT` characters."""
+        """One line on stderr, shorter than :data:`MESSAGE_LIMIT` characters."""
         prefix = f"landsite {args.command}: {kind}: "
-        print(prefix + clipped(str(message), MESSAGE_LIMIT - len(prefix)), file=sys.stderr)
+        print(prefix + clipped(str(message), MESSAGE_LIMIT - 1 - len(prefix)), file=sys.stderr)
 
     def notice(message, category, filename, lineno, file=None, line=None) -> None:
         say("notice" if issubclass(category, UserWarning) else "warning", message)

@@ -932,7 +932,7 @@ def _config_error(exc: ValidationError) -> ConfigError:
                          f"{' ' + unit if unit else ''} ({info.description})")
         elif err["type"] == "value_error" and "error" in err.get("ctx", {}):
             msg = str(err["ctx"]["error"])  # a validator's own message, without pydantic's prefix
-            msg = clipped(msg, 160)
+            msg = clipped(msg, 400)  # a validator's own message, only an absurd value makes it long
             lines.append(msg if not key or msg.startswith(key) else f"{key} = {shown(value, 60)}: {msg}")
         else:
             where = f"{clipped(key, 60)} = {shown(value, 60)}: " if key else ""
@@ -991,7 +991,7 @@ def validate_config(data: dict) -> Config:
     except ValidationError as exc:
         raise _config_error(exc) from None
     except ValueError as exc:  # cross-field checks raise plain ValueError
-        raise ConfigError(clipped(str(exc), 240)) from None
+        raise ConfigError(clipped(str(exc), 400)) from None
 
 
 def _check_size(data) -> None:

@@ -99,10 +99,8 @@ class Level:
 
 
 #: Why a sensor-model list may have the wrong length: the shipped rates are per default level.
-_CALIBRATED_HINT = ("the shipped sensing rates (sensing.theta, hit and false_alarm, and those of "
-                    "sensing.groups, from landsite/data/calibration/bisenet.toml) are calibrated one per "
-                    "level for the default mission.levels: with other levels, set them for those levels "
-                    "(a single number serves every level) or measure them with `landsite calibrate`")
+_CALIBRATED_HINT = ("the shipped rates are calibrated per default level: give yours (or one for all) or "
+                    "run `landsite calibrate`")
 
 
 def _per_level(name: str, value, altitudes: Sequence[float], hint: str = "") -> list[float]:
@@ -111,9 +109,9 @@ def _per_level(name: str, value, altitudes: Sequence[float], hint: str = "") -> 
     if len(values) == 1:
         values = values * n
     if len(values) != n:
-        raise InputError(f"{name} has {len(values)} entries but the mission has {n} levels: give one per "
-                         f"level or a single number ({name} = {_plain(values)}, mission.levels = "
-                         f"{_plain(altitudes)})" + (f"; {hint}" if hint else ""))
+        raise InputError(f"{name} has {len(values)} entries but the mission has {n} levels ({name} = "
+                         f"{_plain(values)}, mission.levels = {_plain(altitudes)})"
+                         + (f"; {hint}" if hint else ": give one per level or a single number"))
     return [finite_number(name, v) for v in values]
 
 

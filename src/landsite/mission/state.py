@@ -224,10 +224,7 @@ class StateStore:
         where = f"mission state {shown(str(path))}"
         if not path.exists():
             raise FileFormatError(f"no saved mission to resume in {shown(str(d))} ({STATE_FILE} is missing)")
-        try:
-            state = parse_json(read_text(path, "mission state", STATE_LIMIT), where)
-        except FileFormatError as exc:
-            raise FileFormatError(f"{where} is unreadable: {exc}") from None
+        state = parse_json(read_text(path, "mission state", STATE_LIMIT), where)
         if not isinstance(state, dict):
             raise FileFormatError(f"{where} holds {type(state).__name__}, not an object")
         odd = _odd_value(state)
