@@ -14,16 +14,48 @@ import numpy as np
 from landsite.errors import GeometryError, InputError
 
 
-def shown(value) -> str:
+def shown(value, limit: int = 100) -> str:
     """``repr`` of a value for a message, NumPy scalars and arrays as plain Python (``nan``, not
-    ``np.float64(nan)``).
+    ``np.float64(nan)``), cut to ``limit`` characters (a message stays one short line).
 
     >>> shown(np.float64("nan")), shown(np.array([1.5, 2.0])), shown("a")
     ('nan', '[1.5, 2.0]', "'a'")
+    >>> shown("x" * 200, limit=12)
+    "'xxxx ... x'"
     """
+    if isinstance(value, np.ndarray) and value.size > limit:
+        value = value.ravel()[:limit]  # never turn a large array into a list to print a few of it
     if isinstance(value, np.generic | np.ndarray):
         value = value.tolist()
-    return repr(value)
+    if isinstance(value, list | tuple | dict | set) and len(value) > limit:
+        value = type(value)(list(value)[:limit]) if not isinstance(value, dict) else dict(
+            list(value.items())[:limit])
+    return clipped(repr(value), limit)
+
+
+def clipped(text: str, limit: int = 120) -> str:
+    """``text`` on one line (newlines as spaces), at most ``limit`` characters: a longer one keeps
+    its start and its end (where a message says what to do) around ' ... '.
+
+    >>> clipped("line one\\nline two", 14)
+    'line o ... two'
+    """
+    text = " ".join(str(text).splitlines())
+    if len(text) <= limit:
+        return text
+    tail = max((limit - 5) // 3, 0)
+    return text[:max(limit - 5 - tail, 0)] + " ... " + text[len(text) - tail:] if tail else text[:limit]
+
+
+def first_of(problems: list[str], limit: int = 3) -> str:
+    """The first ``limit`` of ``problems`` joined by '; ', and how many more there are.
+
+    >>> first_of(["a", "b", "c", "d", "e"], 2)
+    'a; b; and 3 more'
+    """
+    head = "; ".join(problems[:limit])
+    more = len(problems) - limit
+    return head + (f"; and {more} more" if more > 0 else "")
 
 
 def finite_number(name: str, value) -> float:
@@ -43,6 +75,30 @@ def finite_number(name: str, value) -> float:
     if not math.isfinite(f):
         raise InputError(f"{name} must be finite, got {shown(value)}")
     return f
+
+
+#: Largest edge of an image landsite reads or renders (px): the [camera] section's bound, and a
+#: recording's.
+MAX_IMAGE_PX = 8192
+#: Largest seed (city, mission, calibration, training): seeds are unsigned 32-bit integers, so that
+#: every one (and every seed of a range of them) fits each fixed-width column and RNG it reaches.
+MAX_SEED = 2**32 - 1
+
+
+def whole_number(name: str, value, lo: int, hi: int) -> int:
+    """``value`` as an int in [lo, hi], or :class:`InputError` naming ``name``, the value and the range
+    (a bool, a float or a string is not a whole number).
+
+    >>> whole_number("--workers", 3, 0, 64)
+    3
+    >>> whole_number("--seed-start", 2**70, 0, MAX_SEED)
+    Traceback (most recent call last):
+    ...
+    landsite.errors.InputError: --seed-start must be an integer in [0, 4294967295], got 1180591620717411303424
+    """
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or not lo <= value <= hi:
+        raise InputError(f"{name} must be an integer in [{lo}, {hi}], got {shown(value, 60)}")
+    return int(value)
 
 
 _AXES = {2: "(x, y)", 3: "(x, y, z)"}
