@@ -391,6 +391,33 @@ def test_a_stale_crane_is_sensed_and_flown_over(monkeypatch):
     assert blind["outcome"] == "collision"
 
 
+@pytest.mark.parametrize("world", ["jib", "city"])
+def test_the_planner_flies_what_its_whole_area_computation_flies(monkeypatch, world):
+    """The planner's sums come from compiled summed-area tables, its blocks from shifted minima, and
+    its obstacle maps are refreshed where a frame raised them: the same missions, to the bit, as the
+    plain whole-area statements of each (a sensed jib; a generated city with the noisy oracle)."""
+    from numpy.lib.stride_tricks import sliding_window_view
+
+    from landsite.mission import planner, sites
+
+    cfg = _cfg(NO_NOISE) if world == "jib" else load_config(overrides=SMALL)
+
+    def flown() -> dict:
+        sim = EmbeddedSimulator(cfg, 4, city=jib_world() if world == "jib" else None)
+        return _strip(fly(cfg, 4, sim=sim)[0])
+
+    fast = flown()
+    assert world != "jib" or sum(f["obstacles_raised"] for f in fast["frames"]) > 0
+    for module in (sites, planner):
+        monkeypatch.setattr(module, "window_sum", sites.window_sum_reference)
+    monkeypatch.setattr(planner, "block_min", lambda a, k: sliding_window_view(a, (k, k)).min(axis=(2, 3)))
+    monkeypatch.setattr(planner, "block_all", lambda m, k: sites.window_sum_reference(
+        np.asarray(m, np.int64), k) == k * k)
+    monkeypatch.setattr(planner, "refresh_box",
+                        lambda out, source, fn, reach, box: np.copyto(out, fn(source)))
+    assert flown() == fast
+
+
 def test_a_world_with_exactly_one_safe_site_finds_it_in_the_closed_loop():
     # the one safe site is sidewalk: at the calibrated defaults its best site (a success per cell at
     # each of the five levels a 100 m start flies) reaches 0.974 < 0.99 (the reachability table), so

@@ -627,3 +627,55 @@ def test_box_and_window_sums_match_brute_force(rows, cols, hr, hc, seed):
     win = window_sum(m.astype(np.int64), k)
     assert np.array_equal(win, [[m[i:i + k, j:j + k].sum() for j in range(cols - k + 1)]
                                 for i in range(rows - k + 1)])
+
+
+@settings(max_examples=40, deadline=None)
+@given(rows=st.integers(1, 30), cols=st.integers(1, 30), k=st.integers(1, 6), seed=st.integers(0, 10_000))
+def test_compiled_window_sums_are_the_summed_area_tables_to_the_bit(rows, cols, k, seed):
+    from numpy.lib.stride_tricks import sliding_window_view
+
+    from landsite.mission.sites import block_all, block_min, window_sum, window_sum_reference
+
+    rng = np.random.default_rng(seed)
+    kr, kc = min(k, rows), min(k + seed % 3, cols)
+    # GIVEN reals over six orders of magnitude (and a few NaN): THEN the very numbers of the reference
+    a = rng.random((rows, cols)) * 10.0 ** rng.uniform(-3, 3, (rows, cols))
+    a[rng.random((rows, cols)) < 0.03] = np.nan
+    got, want = window_sum(a, kr, kc), window_sum_reference(a, kr, kc)
+    assert got.dtype == want.dtype and np.array_equal(got, want, equal_nan=True)
+    ints = rng.integers(-1, 6, (rows, cols)).astype(np.int8)
+    assert np.array_equal(window_sum(ints, kr, kc), window_sum_reference(ints.astype(np.int64), kr, kc))
+    # blocks: the smallest value, and all True, of every kb x kb block
+    kb = min(k, rows, cols)
+    assert np.array_equal(block_min(ints, kb), sliding_window_view(ints, (kb, kb)).min(axis=(2, 3)))
+    mask = rng.random((rows, cols)) < 0.9
+    assert np.array_equal(block_all(mask, kb), sliding_window_view(mask, (kb, kb)).all(axis=(2, 3)))
+    assert block_all(mask, max(rows, cols) + 1).size == 0
+    with pytest.raises(InputError, match="holds no"):
+        window_sum(a, rows + 1)
+
+
+@settings(max_examples=40, deadline=None)
+@given(rows=st.integers(1, 40), cols=st.integers(1, 40), seed=st.integers(0, 10_000))
+def test_obstacle_maps_refreshed_in_a_box_are_the_whole_area_maps(rows, cols, seed):
+    from landsite.mission.geometry import clearance_height, clearance_reach, occluders, refresh_box
+
+    rng = np.random.default_rng(seed)
+    h = np.where(rng.random((rows, cols)) < 0.3, rng.uniform(0, 40, (rows, cols)), 0.0)
+    occ, clear = occluders(h), clearance_height(h, 2.7, 2.0)
+    # GIVEN a box of the map raised (at the area's edge or inside it)
+    i0, j0 = int(rng.integers(0, rows)), int(rng.integers(0, cols))
+    i1, j1 = int(rng.integers(i0 + 1, rows + 1)), int(rng.integers(j0 + 1, cols + 1))
+    h[i0:i1, j0:j1] = np.maximum(h[i0:i1, j0:j1], rng.uniform(0, 60, (i1 - i0, j1 - j0)))
+    # WHEN only the box is refreshed THEN both maps are those of the whole area, to the bit
+    refresh_box(occ, h, occluders, 2, (i0, i1, j0, j1))
+    box = (i0, i1, j0, j1)
+    refresh_box(clear, h, lambda x: clearance_height(x, 2.7, 2.0), clearance_reach(2.7, 2.0), box)
+    assert np.array_equal(occ, occluders(h)) and np.array_equal(clear, clearance_height(h, 2.7, 2.0))
+    # and a reach too short for the filter is not enough (the checker can fail)
+    if rows > 6 and cols > 6:
+        g = np.zeros((rows, cols))
+        stale = clearance_height(g, 2.7, 2.0)
+        g[3, 3] = 10.0
+        refresh_box(stale, g, lambda x: clearance_height(x, 2.7, 2.0), 0, (3, 4, 3, 4))
+        assert not np.array_equal(stale, clearance_height(g, 2.7, 2.0))

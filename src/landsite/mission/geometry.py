@@ -83,13 +83,39 @@ def clearance_height(obstacle_height: np.ndarray, radius_m: float, cell_size: fl
                                   footprint=disc(radius_m, cell_size), mode="constant", cval=0.0)
 
 
+def clearance_reach(radius_m: float, cell_size: float) -> int:
+    """How many cells away an obstacle still counts in :func:`clearance_height` (its disc's half-size)."""
+    return disc(radius_m, cell_size).shape[0] // 2
+
+
 def safe_viewpoints(obstacle_height: np.ndarray, altitude: float, radius_m: float, margin: float,
                     cell_size: float) -> np.ndarray:
     """(rows, cols) bool: cell centres above which the drone can hover at ``altitude`` m.
 
     Safe where every prior obstacle within ``radius_m`` is at least ``margin`` m below the drone.
     """
-    return clearance_height(obstacle_height, radius_m, cell_size) <= altitude - margin
+    return clear_above(clearance_height(obstacle_height, radius_m, cell_size), altitude, margin)
+
+
+def clear_above(clearance: np.ndarray, altitude: float, margin: float) -> np.ndarray:
+    """(rows, cols) bool: :func:`safe_viewpoints` from the cells' :func:`clearance_height` (m)."""
+    return clearance <= altitude - margin
+
+
+def refresh_box(out: np.ndarray, source: np.ndarray, fn, reach: int, box: tuple[int, int, int, int]) -> None:
+    """Bring ``out`` = ``fn(source)`` up to date, in place, after ``source`` changed inside ``box``.
+
+    ``fn`` maps a (rows, cols) array to one of its shape, each cell's value depending only on the
+    cells of ``source`` within ``reach`` cells of it (rows and columns) and on the area's edge as
+    such (:func:`clearance_height`, :func:`occluders`). The cells within ``reach`` of ``box``
+    (i0, i1, j0, j1: rows i0:i1, columns j0:j1) are recomputed from the window ``reach`` wider
+    again, clipped at the area's edge, so that every value is the one ``fn`` gives the whole area.
+    """
+    rows, cols = source.shape
+    i0, i1, j0, j1 = box
+    a0, a1, b0, b1 = max(i0 - reach, 0), min(i1 + reach, rows), max(j0 - reach, 0), min(j1 + reach, cols)
+    w0, w1, v0, v1 = max(a0 - reach, 0), min(a1 + reach, rows), max(b0 - reach, 0), min(b1 + reach, cols)
+    out[a0:a1, b0:b1] = fn(source[w0:w1, v0:v1])[a0 - w0:a1 - w0, b0 - v0:b1 - v0]
 
 
 def line_of_sight(p, i: np.ndarray, j: np.ndarray, obstacle_height: np.ndarray, grid: Grid) -> np.ndarray:
@@ -168,11 +194,16 @@ def _los_kernel(p, ti, tj, h, x0, y0, s, out):  # pragma: no cover - compiled
         out[k] = seen
 
 
-def occluders(obstacle_height: np.ndarray, width_cells: int = 2) -> np.ndarray:
+#: Width (cells) of what :func:`occluders` keeps: narrower obstacles hide little.
+OCCLUDER_WIDTH = 2
+
+
+def occluders(obstacle_height: np.ndarray, width_cells: int = OCCLUDER_WIDTH) -> np.ndarray:
     """Heights (m) that hide the ground from the camera: the prior DSM without thin spikes.
 
     A grey opening over ``width_cells`` x ``width_cells`` cells keeps buildings and tree crowns and
-    drops what is narrower (a lamp post or phone booth tops its cell's DSM but hides little).
+    drops what is narrower (a lamp post or phone booth tops its cell's DSM but hides little); a
+    cell's value depends on the heights within ``width_cells`` of it (:func:`refresh_box`).
     """
     h = np.asarray(obstacle_height, dtype=np.float64)
     return ndimage.grey_opening(h, size=(width_cells, width_cells), mode="nearest") if width_cells > 1 else h

@@ -61,16 +61,20 @@ from landsite.grid import Grid
 from landsite.mission.coverage import SURVEY_MIN_GAIN, VIEW_EDGE, plan_coverage
 from landsite.mission.geometry import (
     CAPTURE_YAW,
+    OCCLUDER_WIDTH,
+    clear_above,
+    clearance_height,
+    clearance_reach,
     core_half_cells,
     destination,
     disc,
     footprint_size,
     occluders,
-    safe_viewpoints,
+    refresh_box,
     site_cells,
     transit,
 )
-from landsite.mission.sites import block_all, union_bounds, window_sum
+from landsite.mission.sites import block_all, block_min, union_bounds, window_sum
 from landsite.mission.states import (
     END_STATES,
     LEVEL_STATES,
@@ -370,8 +374,9 @@ class MissionPlanner:
         self._dist = np.hypot(cx - spec.destination[0], cy - spec.destination[1])
         #: The obstacle map (m): the prior DSM, raised where the drone sensed a taller surface.
         self.obstacle_height = spec.obstacle_height.copy()
+        # what the coverage plans read of it, kept up to date where a frame raised it (sensed)
         self._occluders = occluders(self.obstacle_height)
-        self._occluders_stale = False
+        self._clearance = clearance_height(self.obstacle_height, spec.clearance_radius, g.cell_size)
 
     # ---- the state machine --------------------------------------------------------------
 
@@ -495,8 +500,19 @@ class MissionPlanner:
             return 0
         before = flat[cells[up]].copy()
         np.maximum.at(flat, cells[up], z[up])
-        self._occluders_stale = True
+        self._refresh_obstacles(cells[up])
         return int(np.count_nonzero(flat[cells[up]] > before))
+
+    def _refresh_obstacles(self, cells: np.ndarray) -> None:
+        """Bring the occluders and the clearance heights up to date around the raised ``cells`` (flat):
+        the values the whole obstacle map would give, recomputed over the cells' bounding box only."""
+        s, g = self.spec, self.spec.grid
+        i, j = np.divmod(cells, g.cols)
+        box = (int(i.min()), int(i.max()) + 1, int(j.min()), int(j.max()) + 1)
+        refresh_box(self._occluders, self.obstacle_height, occluders, OCCLUDER_WIDTH, box)
+        refresh_box(self._clearance, self.obstacle_height,
+                    lambda h: clearance_height(h, s.clearance_radius, g.cell_size),
+                    clearance_reach(s.clearance_radius, g.cell_size), box)
 
     def raised_obstacles(self) -> tuple[np.ndarray, np.ndarray]:
         """(cells, heights): flat ids and heights (m) where the obstacle map is above the prior DSM."""
@@ -557,14 +573,6 @@ class MissionPlanner:
     def _region(self) -> np.ndarray:
         return self._dist <= self.radius
 
-    def _block_min_depth(self, depth: np.ndarray) -> np.ndarray:
-        """(rows - k + 1, cols - k + 1): the smallest depth in each k x k block."""
-        k, n_levels = self.spec.k, len(self.spec.levels)
-        out = np.full(self.rejected.shape, n_levels - 1, dtype=np.int8)
-        for d in range(n_levels - 2, -2, -1):  # from deep to shallow: the last that holds wins
-            out[window_sum((depth <= d).astype(np.int64), k) > 0] = d
-        return out
-
     def _windows(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Per k x k block, under the evidence so far: the union bound, log P_pass, and the union bound
         if every trial still to come succeeded (cached until the next batch closes)."""
@@ -585,7 +593,7 @@ class MissionPlanner:
         alive = (self.exc >= s.tau_feasible) & self._region() & surveyable
         blocks = block_all(alive, k) & ~self.rejected
         i0, j0 = np.nonzero(blocks)
-        site_depth = self._block_min_depth(depth)[i0, j0].astype(np.int64)
+        site_depth = block_min(depth, k)[i0, j0].astype(np.int64)
         nxt = np.maximum(site_depth + 1, self.survey)
         union_now, log_pass, union_if = self._windows()
         hopeless = s.site_model.probability(union_if[i0, j0]) < 1.0 - s.risk
@@ -703,17 +711,13 @@ class MissionPlanner:
         required = np.zeros(g.shape, dtype=bool)
         required.reshape(-1)[order] = True
         h = s.levels[n]
-        if self._occluders_stale:
-            self._occluders = occluders(self.obstacle_height)
-            self._occluders_stale = False
         remaining = max(s.time_budget_s - self.time_s, 0.0)
         best = int(ranked[0])  # the level's budget starts once the drone is over its best candidate
         reach = (math.hypot(c.x[best] - position[0], c.y[best] - position[1]) / s.speed_h
                  + abs(position[2] - h) / s.speed_v)
         budget = min(s.level_budget_s[n] + reach, remaining)
         cov = plan_coverage(order, required, g, core_half_cells(h, s.intrinsics, g.cell_size, s.overlap),
-                            safe_viewpoints(self.obstacle_height, h, s.clearance_radius, s.transit_margin,
-                                            g.cell_size),
+                            clear_above(self._clearance, h, s.transit_margin),
                             position, h, budget, s.speed_h, s.speed_v, s.dwell_s, self._occluders,
                             core_half_cells(h, s.intrinsics, g.cell_size, VIEW_EDGE),
                             self._min_gain(n, h, int(required.sum())))
