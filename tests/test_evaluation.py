@@ -17,7 +17,15 @@ from damage import disk_fills_up
 from landsite.cli import main
 from landsite.config import load_config
 from landsite.errors import InputError, SchedulerError
-from landsite.experiments.montecarlo import COLUMNS, TIMING_COLUMNS, Plan, evaluate, read_rows
+from landsite.experiments.montecarlo import (
+    COLUMNS,
+    TIMING_COLUMNS,
+    Plan,
+    evaluate,
+    max_workers,
+    read_rows,
+    threads_per_worker,
+)
 from landsite.experiments.stats import clopper_pearson, clopper_pearson_upper
 from landsite.experiments.summary import read_parquet, reliability, summarise
 
@@ -41,11 +49,19 @@ def _semantic(rows: list[dict]) -> list[dict]:
     return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows]
 
 
+def _same_missions(rows: list[dict], other: list[dict], digests: bool = True) -> bool:
+    """The same missions, timings aside (and the configuration's digest, unless ``digests``)."""
+    drop = (*TIMING_COLUMNS, *(() if digests else ("config_digest",)))
+    return ([{k: v for k, v in r.items() if k not in drop} for r in rows]
+            == [{k: v for k, v in r.items() if k not in drop} for r in other])
+
+
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory):
-    """The plan flown in this process, no Dask: the rows every other way must reproduce."""
+    """The plan flown in this process, no Dask, one thread a mission (as two workers on two cores
+    fly it): the rows every other way must reproduce."""
     out = tmp_path_factory.mktemp("reference")
-    result = evaluate(_plan(), out, workers=0)
+    result = evaluate(_plan(), out, workers=0, threads=1)
     return out, result
 
 
@@ -74,9 +90,26 @@ def test_every_mission_once_with_the_floor_and_the_files(reference):
 
 def test_a_dask_cluster_gives_the_same_rows(reference, tmp_path):
     _, ref = reference
+    # GIVEN two workers on this machine's cores: THEN each has its share of them, and says so
     result = evaluate(_plan(), tmp_path / "cluster", workers=2)
-    assert result.flown == 4
-    assert _semantic(result.rows) == _semantic(ref.rows)
+    assert result.flown == 4 and result.threads == threads_per_worker(2) == max(1, max_workers() // 2)
+    assert _same_missions(result.rows, ref.rows, digests=result.threads == 1)
+    assert (f"flown (this run) by 2 workers x {result.threads} thread"
+            in (tmp_path / "cluster" / "summary.md").read_text())
+
+
+def test_more_threads_a_mission_fly_the_same_missions(reference, tmp_path):
+    _, ref = reference
+    # GIVEN one process with every core, or --threads 2: the missions are the same, their
+    # configuration's digest says at how many threads they flew
+    assert threads_per_worker(0) == max_workers() and threads_per_worker(2, 3) == 3
+    result = evaluate(_plan(), tmp_path / "two", workers=0, threads=2)
+    assert result.threads == 2
+    digests = {r["config_digest"] for r in result.rows} - {r["config_digest"] for r in ref.rows}
+    assert len(digests) == 1  # ours and the floor fly one configuration, at 2 threads
+    assert _same_missions(result.rows, ref.rows, digests=False)
+    with pytest.raises(InputError, match=r"--threads must be an integer in \[1, 256\].*got 0"):
+        evaluate(_plan(), tmp_path / "none", workers=0, threads=0)
 
 
 def test_a_killed_worker_loses_no_mission_and_counts_none_twice(reference, tmp_path):
@@ -116,9 +149,9 @@ def test_resume_after_an_interruption_gives_the_same_results(reference, tmp_path
             raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        evaluate(_plan(), out, workers=0, progress=stop_after_two)
+        evaluate(_plan(), out, workers=0, threads=1, progress=stop_after_two)
     assert len(read_rows(out)) == 2 and not (out / "results.parquet").exists()
-    result = evaluate(_plan(), out, workers=0, resume=True)
+    result = evaluate(_plan(), out, workers=0, threads=1, resume=True)
     assert result.flown == 2
     assert _semantic(read_parquet(out / "results.parquet")) == _semantic(ref.rows)
     # a resume may grow the evaluation: one more seed flies only the new missions
@@ -160,7 +193,8 @@ def test_bad_requests_are_clear_errors_and_overwrite_nothing(reference, tmp_path
                                                          "integer in [0, 4294967295]"),
                          (["--seed-start", "4294967295", "--runs", "2"],
                           "--seed-start must be an integer in [0, 4294967294]"),
-                         (["--workers", "100000"], "--workers must be an integer in [0, ")):
+                         (["--workers", "100000"], "--workers must be an integer in [0, "),
+                         (["--threads", "0"], "argument --threads: the value must be an integer in [1, ")):
         args = {"--strategies": "ours", "--runs": "1", "--seed-start": "1", "--sensor": "oracle",
                 "--out": str(tmp_path / "cli"), **dict(zip(bad[::2], bad[1::2], strict=True))}
         assert run(["evaluate", *[v for kv in args.items() for v in kv]]) == 2
@@ -196,6 +230,8 @@ def test_cli_evaluate_resumes_and_reports(tmp_path, capsys):
     assert main(args) == 0
     cap = capsys.readouterr()
     assert "2/2 omniscient seed 6" in cap.err and "ETA" in cap.err and "omniscient" in cap.out
+    threads = max_workers()  # one process: every core (torch and numba), and it says so
+    assert f"this process, {threads} thread" in cap.err and f"on {threads} cores" in cap.err
     plan = json.loads((tmp_path / "ev" / "evaluation.json").read_text())
     assert plan["seeds"] == [5, 6] and plan["strategies"] == ["omniscient"]
     assert main(args) == 2 and "--resume" in capsys.readouterr().err

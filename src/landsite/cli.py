@@ -683,13 +683,14 @@ def _add_evaluate(sub) -> None:
 
     def run(args) -> int:
         from landsite.config import load_config, replace
-        from landsite.experiments.montecarlo import Plan, evaluate
+        from landsite.experiments.montecarlo import Plan, evaluate, placement, threads_per_worker
         from landsite.experiments.summary import outcome_class, summarise
 
         cfg = load_config(args.config)
         if args.city_size is not None:
             cfg = replace(cfg, city={"size_m": args.city_size})
         plan = Plan.make(args.strategies, args.runs, args.seed_start, args.sensor, cfg)
+        threads = threads_per_worker(args.workers, args.threads, args.scheduler is not None)
         started = time.perf_counter()
         first = {}
 
@@ -698,8 +699,7 @@ def _add_evaluate(sub) -> None:
                 first["done"] = done
                 print(f"landsite evaluate: {total} missions ({', '.join(plan.strategies)} x "
                       f"{len(plan.seeds)} seeds, sensor {plan.sensor}), {done} already flown; "
-                      + (f"scheduler {args.scheduler}" if args.scheduler else
-                         f"{args.workers} workers" if args.workers else "in this process"),
+                      + placement(args.workers, threads, args.scheduler),
                       file=sys.stderr, flush=True)
                 return
             now = done - first["done"]
@@ -711,7 +711,7 @@ def _add_evaluate(sub) -> None:
                   + f" (ETA {_hms(eta)})",
                   file=sys.stderr, flush=True)
 
-        result = evaluate(plan, args.out, workers=args.workers, scheduler=args.scheduler,
+        result = evaluate(plan, args.out, workers=args.workers, scheduler=args.scheduler, threads=threads,
                           resume=args.resume, progress=progress, overwrite=args.overwrite)
         for s in summarise(result.rows):
             print(f"{s.strategy:<12} {s.missions:>5} missions: landed safe {s.rate('landed_safe'):.1%}, "
@@ -745,6 +745,9 @@ def _add_plan_arguments(p, runs_help: str) -> None:
                        help="processes of the local Dask cluster (default 2; 0: no Dask, in this process)")
     where.add_argument("--scheduler", metavar="ADDRESS",
                        help="a running Dask scheduler, e.g. tcp://10.0.0.5:8786 (its workers need landsite)")
+    p.add_argument("--threads", type=_int_in(1, 256), metavar="T",
+                   help="threads of each worker's missions in torch, numba and BLAS (default: the cores "
+                        "shared out among the workers, workers x threads = cores; 1 on a --scheduler)")
 
 
 def _add_calibrate(sub) -> None:
@@ -1175,7 +1178,7 @@ def _run_robustness(args) -> int:
     doc = robustness(cfg, args.out, strategies=args.strategies, runs=args.runs,
                      seed_start=args.seed_start, sensor=args.sensor, variants=args.variants,
                      workers=args.workers, scheduler=args.scheduler, resume=args.resume,
-                     progress=progress, overwrite=args.overwrite)
+                     progress=progress, overwrite=args.overwrite, threads=args.threads)
     for v in doc["variants"]:
         if v["refused"]:
             print(f"{v['name']:<17} refused: {v['refused']}")

@@ -13,12 +13,19 @@ writes into its output directory
 * ``results.parquet`` -- every row, ordered by strategy then seed, with :data:`COLUMNS`;
 * ``summary.md`` and the plots (:mod:`landsite.experiments.summary`).
 
-Every mission runs on one core (``segmentation.threads`` and ``render.threads`` are set to 1), so a
-row does not depend on how many missions run beside it: the same seeds give the same rows on one
-worker, two, or a cluster (timing columns aside, :data:`TIMING_COLUMNS`). A worker that dies has its
-missions re-run by the scheduler; since rows are keyed by (strategy, seed) and written once, none is
-lost or counted twice. The ``omniscient`` floor is always flown beside the strategies asked for: its
-flight time is every other mission's ``omniscient_time_s``.
+The cores are shared out, never fought over: each worker's missions run on ``threads`` threads
+(:func:`threads_per_worker`: the cores divided among the workers, so workers x threads = cores, or
+what ``--threads`` says) in torch, in numba and in BLAS. A local worker is started with that many
+(``OMP_NUM_THREADS``, ``MKL_NUM_THREADS``, ``OPENBLAS_NUM_THREADS``, ``NUMBA_NUM_THREADS``), and
+every mission flies ``segmentation.threads`` and ``render.threads`` at it. The plan's configuration
+says one core a mission (``segmentation.threads`` and ``render.threads`` 1), the placement of two
+workers on two cores: a row does not depend on how many missions run beside it, and the same seeds
+give the same rows on one worker, two, or a cluster (timing columns aside, :data:`TIMING_COLUMNS`).
+A mission flown at more threads carries them in its ``config_digest`` (torch may sum in another
+order on more threads). A worker that dies has its missions re-run by the scheduler; since rows
+are keyed by (strategy, seed) and written once, none is lost or counted twice. The ``omniscient``
+floor is always flown beside the strategies asked for: its flight time is every other mission's
+``omniscient_time_s``.
 """
 
 from __future__ import annotations
@@ -138,18 +145,21 @@ class Plan:
                 **self.identity(), "config": self.config}
 
 
-def mission_row(strategy: str, seed: int, sensor: str, config: dict) -> dict:
+def mission_row(strategy: str, seed: int, sensor: str, config: dict, threads: int = 1) -> dict:
     """Fly one mission and return its row (:data:`COLUMNS`): the pure function each worker runs.
 
-    An exception inside the mission becomes a row with outcome ``error`` and the exception in
-    ``error``, so one broken mission does not stop the evaluation.
+    ``threads``: torch's and the ray cast's threads (``segmentation.threads``, ``render.threads``)
+    for this mission. An exception inside the mission becomes a row with outcome ``error`` and the
+    exception in ``error``, so one broken mission does not stop the evaluation.
     """
-    from landsite.config import validate_config
+    from landsite.config import replace, validate_config
     from landsite.experiments.missions import fly_mission
 
     t0 = time.perf_counter()
     try:
         cfg = validate_config(config)
+        if (cfg.segmentation.threads, cfg.render.threads) != (threads, threads):
+            cfg = replace(cfg, segmentation={"threads": threads}, render={"threads": threads})
         record = fly_mission(cfg, seed, sensor=sensor, strategy=strategy)
     except Exception as exc:  # a row, not a crash: the evaluation goes on
         last = traceback.extract_tb(exc.__traceback__)[-1]
@@ -278,11 +288,12 @@ def _check_folder(out: Path, plan: Plan, resume: bool) -> dict | None:
 @dataclass
 class Outcome:
     """What :func:`evaluate` did: every row of the plan (with ``omniscient_time_s``), how many
-    missions it flew now, and the files it wrote."""
+    missions it flew now, the files it wrote, and the threads each mission had."""
 
     rows: list[dict]
     flown: int
     files: dict[str, Path]
+    threads: int = 1
 
     @property
     def errors(self) -> list[dict]:
@@ -292,7 +303,7 @@ class Outcome:
 
 def evaluate(plan: Plan, out: str | Path, *, workers: int = 2, scheduler: str | None = None,
              resume: bool = False, progress: Callable[[int, int, dict | None], None] | None = None,
-             connect_timeout_s: float = 10.0, overwrite: bool = False) -> Outcome:
+             connect_timeout_s: float = 10.0, overwrite: bool = False, threads: int | None = None) -> Outcome:
     """Fly the missions of ``plan`` not yet in ``out``, then write ``results.parquet`` and the summary.
 
     Parameters
@@ -304,7 +315,7 @@ def evaluate(plan: Plan, out: str | Path, *, workers: int = 2, scheduler: str | 
         empty and holds none, is refused before anything flies.
     workers : int
         0: fly in this process (no Dask); K >= 1: a Dask ``LocalCluster`` of K processes, at most
-        :func:`max_workers` (each mission runs on one core: more processes than cores only wait).
+        :func:`max_workers` (more processes than cores only wait).
     scheduler : str, optional
         Address of a running Dask scheduler to use instead (its workers need landsite installed).
     resume : bool
@@ -317,6 +328,8 @@ def evaluate(plan: Plan, out: str | Path, *, workers: int = 2, scheduler: str | 
         How long to wait for ``scheduler`` to answer (s).
     overwrite : bool
         Write into an ``out`` another command wrote (:func:`landsite.files.output_dir`).
+    threads : int, optional
+        Threads of each worker's missions (torch, numba, BLAS); default :func:`threads_per_worker`.
 
     ``results.parquet``, ``summary.md`` and the plots are replaced as one set when every mission
     has flown (:func:`landsite.files.staged_set`): a failure leaves the previous set whole.
@@ -328,6 +341,7 @@ def evaluate(plan: Plan, out: str | Path, *, workers: int = 2, scheduler: str | 
     if isinstance(workers, bool) or not isinstance(workers, int) or not 0 <= workers <= limit:
         raise InputError(f"--workers must be an integer in [0, {limit}] (0: in this process; at most the "
                          f"{limit} CPU cores here, one mission a core), got {workers!r}")
+    threads = threads_per_worker(workers, threads, scheduler is not None)
     with output_dir(out, command="evaluate", owns=(EVALUATION_PLAN, "missions", *EVALUATION_FILES),
                     overwrite=overwrite) as out:  # one evaluation writes into a folder at a time
         saved = _check_folder(out, plan, resume)
@@ -352,17 +366,56 @@ def evaluate(plan: Plan, out: str | Path, *, workers: int = 2, scheduler: str | 
         if todo:
             if workers == 0 and scheduler is None:
                 for strategy, seed in todo:
-                    take(mission_row(strategy, seed, plan.sensor, plan.config))
+                    take(mission_row(strategy, seed, plan.sensor, plan.config, threads))
             else:
-                _run_dask(todo, plan, take, workers, scheduler, connect_timeout_s)
+                _run_dask(todo, plan, take, workers, scheduler, connect_timeout_s, threads)
         ordered = [with_floor(rows[m], rows) for m in sorted(plan.missions(), key=_order(plan))]
-        files = write_summary(out, ordered, plan)
-    return Outcome(ordered, len(todo), files)
+        files = write_summary(out, ordered, plan, placement(workers, threads, scheduler))
+    return Outcome(ordered, len(todo), files, threads)
 
 
 def max_workers() -> int:
     """The most local Dask workers an evaluation starts: the CPU cores of this machine."""
     return max(os.cpu_count() or 1, 1)
+
+
+#: Most threads a mission may be given (the bound of ``render.threads``).
+MAX_THREADS = 256
+
+
+def threads_per_worker(workers: int, threads: int | None = None, remote: bool = False) -> int:
+    """Threads of each worker's missions: ``threads`` when given (1 .. :data:`MAX_THREADS`), else the
+    cores of this machine shared out among ``workers`` (0: this process alone, every core), at least
+    one; on a ``remote`` scheduler's workers, whose cores are not these, one.
+
+    >>> threads_per_worker(2, remote=True), threads_per_worker(1, 3)
+    (1, 3)
+    """
+    if threads is not None:
+        if isinstance(threads, bool) or not isinstance(threads, int) or not 1 <= threads <= MAX_THREADS:
+            raise InputError(f"--threads must be an integer in [1, {MAX_THREADS}] (threads of each "
+                             f"worker's missions), got {threads!r}")
+        return threads
+    if remote:
+        return 1
+    return max(1, max_workers() // max(workers, 1))
+
+
+def placement(workers: int, threads: int, scheduler: str | None = None) -> str:
+    """Where the missions flew, in words: workers x threads and the cores (``summary.md``, the CLI)."""
+    per = f"{threads} thread{'s' * (threads > 1)} each (torch, numba, BLAS)"
+    if scheduler is not None:
+        return f"the workers of scheduler {scheduler}, {per}"
+    if workers == 0:
+        return (f"this process, {threads} thread{'s' * (threads > 1)} (torch and numba; BLAS as the "
+                f"process has it), on {max_workers()} cores")
+    return f"{workers} worker{'s' * (workers > 1)} x {per}, on {max_workers()} cores"
+
+
+def worker_environment(threads: int) -> dict[str, int]:
+    """The environment a local worker starts with so that its libraries use ``threads`` threads."""
+    return {name: threads for name in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS",
+                                       "NUMBA_NUM_THREADS")}
 
 
 def _order(plan: Plan):
@@ -377,19 +430,24 @@ def with_floor(row: dict, rows: dict[tuple[str, int], dict]) -> dict:
     return {**row, "omniscient_time_s": t}
 
 
-def _run_dask(todo, plan: Plan, take, workers: int, scheduler: str | None, timeout: float) -> None:
+def _run_dask(todo, plan: Plan, take, workers: int, scheduler: str | None, timeout: float,
+              threads: int) -> None:
     """Fly ``todo`` on Dask, handing each row to ``take`` as it arrives (in this process)."""
     import logging
 
     from landsite.errors import require
 
     require("distributed", "experiments")
+    import dask
     from distributed import Client, LocalCluster, as_completed
 
     cluster = None
     if scheduler is None:
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               dashboard_address=":0", silence_logs=logging.ERROR)
+        # set before a worker process starts: the libraries read them when they load
+        environ = {**dask.config.get("distributed.nanny.pre-spawn-environ"), **worker_environment(threads)}
+        with dask.config.set({"distributed.nanny.pre-spawn-environ": environ}):
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                   dashboard_address=":0", silence_logs=logging.ERROR)
         client = Client(cluster)
     else:
         try:
@@ -398,7 +456,7 @@ def _run_dask(todo, plan: Plan, take, workers: int, scheduler: str | None, timeo
             raise SchedulerError(f"--scheduler {scheduler!r} does not answer ({type(exc).__name__}: {exc}); "
                                  "start one with `dask scheduler`, or leave --scheduler out") from None
     try:
-        futures = {client.submit(mission_row, s, seed, plan.sensor, plan.config, pure=False,
+        futures = {client.submit(mission_row, s, seed, plan.sensor, plan.config, threads, pure=False,
                                  key=f"landsite-mission-{s}-{seed}-{time.time_ns()}"): (s, seed)
                    for s, seed in todo}
         try:

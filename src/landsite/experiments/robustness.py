@@ -127,7 +127,8 @@ def summary_rows(summaries, agreement: float | None) -> list[dict]:
 
 def robustness(cfg, out: str | Path, *, strategies, runs: int, seed_start: int, sensor: str,
                variants=None, workers: int = 2, scheduler: str | None = None, resume: bool = False,
-               progress: Callable[[str, dict], None] | None = None, overwrite: bool = False) -> dict:
+               progress: Callable[[str, dict], None] | None = None, overwrite: bool = False,
+               threads: int | None = None) -> dict:
     """Evaluate ``strategies`` on ``runs`` seeds from ``seed_start`` under every variant; write the table.
 
     Parameters
@@ -140,7 +141,7 @@ def robustness(cfg, out: str | Path, *, strategies, runs: int, seed_start: int, 
         As for :meth:`landsite.experiments.montecarlo.Plan.make` (the omniscient floor is added).
     variants : str or sequence of str, optional
         Names of :data:`VARIANTS` (default: all).
-    workers, scheduler : see :func:`~landsite.experiments.montecarlo.evaluate`.
+    workers, scheduler, threads : see :func:`~landsite.experiments.montecarlo.evaluate`.
     resume : bool
         Continue: variants already in ``out`` are resumed, the others started.
     progress : callable(event, info), optional
@@ -191,7 +192,7 @@ def robustness(cfg, out: str | Path, *, strategies, runs: int, seed_start: int, 
                                "same_as": None if same == name else same, "refused": None})
             if same == name:
                 folder = out / name
-                outcome = evaluate(plan, folder, workers=workers, scheduler=scheduler,
+                outcome = evaluate(plan, folder, workers=workers, scheduler=scheduler, threads=threads,
                                    resume=resume and (folder / "evaluation.json").exists(),
                                    progress=lambda d, t, row, name=name: report(
                                        "mission", {"variant": name, "done": d, "total": t, "row": row}))

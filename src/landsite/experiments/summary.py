@@ -180,8 +180,10 @@ def _pct(k: int, n: int) -> str:
     return "-" if not n else f"{k / n:.1%} ({k})"
 
 
-def summary_markdown(rows: list[dict], plan) -> str:
-    """``summary.md``: what was flown, and the tables of :func:`summarise` and :func:`reliability`."""
+def summary_markdown(rows: list[dict], plan, placement: str | None = None) -> str:
+    """``summary.md``: what was flown (and where: ``placement``, the words of
+    :func:`landsite.experiments.montecarlo.placement`), and the tables of :func:`summarise` and
+    :func:`reliability`."""
     sums = summarise(rows)
     cfg = plan.config
     seeds = plan.seeds
@@ -191,6 +193,7 @@ def summary_markdown(rows: list[dict], plan) -> str:
         f"strategy); sensor {plan.sensor} (strategies without a network: depth or truth)",
         f"- city {cfg['city']['size_m']:g} m x {cfg['city']['size_m']:g} m; configuration digest "
         f"{plan.identity()['config_digest']}",
+        *([f"- flown (this run) by {placement}"] if placement else []),
         "- rates over all missions; times, paths and distances over the landed ones; the bound is the "
         "one-sided 95% Clopper-Pearson upper bound", "",
         "## Outcomes", "",
@@ -289,10 +292,10 @@ SUMMARY_FILES = {"results": "results.parquet", "summary": "summary.md", "time_to
 EVALUATION_FILES = tuple(SUMMARY_FILES.values())
 
 
-def write_summary(out: str | Path, rows: list[dict], plan) -> dict[str, Path]:
-    """Write ``results.parquet``, ``summary.md`` and the three plots into ``out`` as one set (each
-    complete before any replaces the previous one: :func:`landsite.files.staged_set`); return the
-    paths."""
+def write_summary(out: str | Path, rows: list[dict], plan, placement: str | None = None) -> dict[str, Path]:
+    """Write ``results.parquet``, ``summary.md`` (:func:`summary_markdown`) and the three plots into
+    ``out`` as one set (each complete before any replaces the previous one:
+    :func:`landsite.files.staged_set`); return the paths."""
     from landsite.files import staged_set, write_text_atomic
     from landsite.report.evaluation import plot_outcomes, plot_reliability, plot_time_to_land
     from landsite.report.plots import save_figure
@@ -300,7 +303,7 @@ def write_summary(out: str | Path, rows: list[dict], plan) -> dict[str, Path]:
     out, names = Path(out), SUMMARY_FILES
     with staged_set(out, EVALUATION_FILES) as stage:
         write_parquet(stage / names["results"], rows)
-        write_text_atomic(stage / names["summary"], summary_markdown(rows, plan))
+        write_text_atomic(stage / names["summary"], summary_markdown(rows, plan, placement))
         save_figure(plot_time_to_land(rows), stage / names["time_to_land"])
         save_figure(plot_reliability(reliability(rows)), stage / names["reliability"])
         save_figure(plot_outcomes(summarise(rows)), stage / names["outcomes"])
