@@ -374,9 +374,10 @@ class MissionPlanner:
         self._dist = np.hypot(cx - spec.destination[0], cy - spec.destination[1])
         #: The obstacle map (m): the prior DSM, raised where the drone sensed a taller surface.
         self.obstacle_height = spec.obstacle_height.copy()
-        # what the coverage plans read of it, kept up to date where a frame raised it (sensed)
+        # what the coverage plans read of it, brought up to date where frames raised it (sensed)
         self._occluders = occluders(self.obstacle_height)
         self._clearance = clearance_height(self.obstacle_height, spec.clearance_radius, g.cell_size)
+        self._raised_box: tuple[int, int, int, int] | None = None  # rows, cols raised since then
 
     # ---- the state machine --------------------------------------------------------------
 
@@ -500,15 +501,22 @@ class MissionPlanner:
             return 0
         before = flat[cells[up]].copy()
         np.maximum.at(flat, cells[up], z[up])
-        self._refresh_obstacles(cells[up])
+        i, j = np.divmod(cells[up], g.cols)
+        box = (int(i.min()), int(i.max()) + 1, int(j.min()), int(j.max()) + 1)
+        if self._raised_box is not None:
+            r0, r1, c0, c1 = self._raised_box
+            box = (min(box[0], r0), max(box[1], r1), min(box[2], c0), max(box[3], c1))
+        self._raised_box = box
         return int(np.count_nonzero(flat[cells[up]] > before))
 
-    def _refresh_obstacles(self, cells: np.ndarray) -> None:
-        """Bring the occluders and the clearance heights up to date around the raised ``cells`` (flat):
-        the values the whole obstacle map would give, recomputed over the cells' bounding box only."""
+    def _refresh_obstacles(self) -> None:
+        """Bring the occluders and the clearance heights up to date where frames raised the obstacle
+        map since the last time: the values the whole map would give, recomputed over the bounding
+        box of the raised cells only (the next coverage plan reads them)."""
+        if self._raised_box is None:
+            return
         s, g = self.spec, self.spec.grid
-        i, j = np.divmod(cells, g.cols)
-        box = (int(i.min()), int(i.max()) + 1, int(j.min()), int(j.max()) + 1)
+        box, self._raised_box = self._raised_box, None
         refresh_box(self._occluders, self.obstacle_height, occluders, OCCLUDER_WIDTH, box)
         refresh_box(self._clearance, self.obstacle_height,
                     lambda h: clearance_height(h, s.clearance_radius, g.cell_size),
@@ -716,6 +724,7 @@ class MissionPlanner:
         reach = (math.hypot(c.x[best] - position[0], c.y[best] - position[1]) / s.speed_h
                  + abs(position[2] - h) / s.speed_v)
         budget = min(s.level_budget_s[n] + reach, remaining)
+        self._refresh_obstacles()
         cov = plan_coverage(order, required, g, core_half_cells(h, s.intrinsics, g.cell_size, s.overlap),
                             clear_above(self._clearance, h, s.transit_margin),
                             position, h, budget, s.speed_h, s.speed_v, s.dwell_s, self._occluders,
