@@ -13,7 +13,10 @@ so every run reads them warm. Measured in one run:
   parquet file, the summary and the plots;
 * the **overhead** per mission of the 1-worker run over the plain loop, and the **scaling
   efficiency** of 2 workers: (rate at 2 workers) / (2 x rate at 1 worker). On a 2-core machine the
-  second worker competes with the scheduler and the plots for the same cores.
+  second worker competes with the scheduler and the plots for the same cores;
+* the flight computer's **compute per frame** (the rows' ``compute_s`` over their frames) of each
+  run against the plain loop's: what sharing the cores costs each mission (the workers get
+  :func:`~landsite.experiments.montecarlo.threads_per_worker` threads each; the loop one).
 
 Run: ``python -m benchmarks evaluate``.
 """
@@ -64,6 +67,8 @@ def _measure(results: Results, tmp: Path) -> None:
         raise RuntimeError(f"a benchmark mission failed: {bad[0]['error']}")
     results.add(f"evaluate: plain loop, {n} missions", loop,
                 note=f"{n / loop * 3600:.0f} missions/h, {loop / n:.2f} s per mission")
+    per_frame = _compute_per_frame(rows)
+    results.add("evaluate: plain loop, compute per frame", per_frame)
     rates = {}
     for workers in (1, 2):
         t0 = time.perf_counter()
@@ -75,11 +80,20 @@ def _measure(results: Results, tmp: Path) -> None:
         results.add(f"evaluate: {workers} worker{'s' * (workers > 1)}, {n} missions", wall,
                     baseline="plain loop", baseline_seconds=loop,
                     note=f"{rates[workers]:.0f} missions/h")
+        results.add(f"evaluate: {workers} worker{'s' * (workers > 1)} x {outcome.threads} thread"
+                    f"{'s' * (outcome.threads > 1)}, compute per frame", _compute_per_frame(outcome.rows),
+                    baseline="plain loop", baseline_seconds=per_frame)
     one = next(r for r in results.rows if r.name.startswith("evaluate: 1 worker"))
     results.add("evaluate: Dask overhead per mission (1 worker - loop)", (one.seconds - loop) / n,
                 baseline="loop per mission", baseline_seconds=loop / n)
     print(f"evaluate: scaling efficiency at 2 workers {rates[2] / (2 * rates[1]):.2f} "
           f"({os.cpu_count()} cores)")
+
+
+def _compute_per_frame(rows: list[dict]) -> float:
+    """Seconds of the flight computer per frame over the rows that took frames."""
+    flown = [r for r in rows if r["frames"]]
+    return sum(r["compute_s"] for r in flown) / sum(r["frames"] for r in flown)
 
 
 if __name__ == "__main__":
