@@ -1,5 +1,5 @@
 """The AirSim adapter (landsite.sim.airsim) against a local msgpack-RPC AirSim, the NED conventions
-(landsite.sim.ned), recordings and their replay (landsite.sim.recording), the MAVLink hand-off
+(landsite.sim.ned), recordings and their replay (landsite.sim.recording), flying through an autopilot
 (landsite.sim.mavlink), and `landsite fly --sim airsim` / `landsite replay`.
 
 The AirSim is ``tests/airsim_fake.py``: a real socket server over a hand-built 100 m world, talked
@@ -11,34 +11,29 @@ from __future__ import annotations
 
 import json
 import math
-import socket
-import threading
-import time
 
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from airsim_fake import ORIGIN, FakeAirSim, Server, free_port, plaza_world
+from airsim_fake import BASE, ORIGIN, ColourSegmenter, FakeAirSim, Server, fly_plaza, free_port, plaza_world
+from airsim_fake import MICROSOFT_PALETTE as FAKE_MICROSOFT_PALETTE
+from autopilot_sim import SimAutopilot
 from landsite.belief import BeliefGrid
 from landsite.cli import main
-from landsite.config import load_config, replace
+from landsite.config import load_config
 from landsite.errors import ConfigError, ConnectionLostError, FileFormatError, InputError, SimulatorError
 from landsite.labels import NUM_CLASSES, label_id
-from landsite.mission.run import Mission
 from landsite.sensing.camera import BodyPose, Mount, camera_to_world, project
 from landsite.sim import Simulator, check_simulator
 from landsite.sim.airsim import AirSimSimulator
 from landsite.sim.embedded import EmbeddedSimulator
-from landsite.sim.mavlink import POSITION_AND_YAW, MavlinkHandoff
 from landsite.sim.ned import NedFrame, quaternion_from_euler_ned, quaternion_matrix, yaw_from_ned, yaw_to_ned
 from landsite.sim.protocol import check_truth
 from landsite.sim.recording import EVENTS, Recorder, Recording, replay
 from landsite.world.prior_map import operator_prior_map
 from worlds import CLEAN_ORACLE
 
-BASE = {"flight": {"navigation_noise": False},
-        "mission": {"destination_x": 22.0, "destination_y": 42.0}}
 PLAZA = (10.0, 34.0, 30.0, 54.0)  # x0, x1, y0, y1 of the plaza (airsim_fake.plaza_world)
 #: One sensor model for every level (the shipped rates are one per default level): for the
 #: configurations below that fly other levels.
@@ -61,6 +56,14 @@ def world(tmp_path_factory):
                   "prior_heights": str(d / "heights.npy"), "origin_x": ORIGIN[0], "origin_y": ORIGIN[1]}
         yield {"dir": d, "city": city, "api": api, "server": server, "airsim": airsim,
                "seg": str(d / "segmentation.toml")}
+
+
+@pytest.fixture(scope="module")
+def microsoft(world):
+    """A Microsoft AirSim 1.8 over the same world (BGR images, its palette, the `external` argument)."""
+    api = FakeAirSim(world["city"], load_config(overrides=BASE), flavour="microsoft")
+    with Server(api) as server:
+        yield {**world, "api": api, "server": server, "airsim": {**world["airsim"], "port": server.port}}
 
 
 def _cfg(world, **airsim):
@@ -131,10 +134,13 @@ def test_check_simulator_catches_truth_that_comes_and_goes():
         check_simulator(Patchy(load_config(overrides=BASE), 0, city=plaza_world()))
 
 
-def test_frames_follow_landsite_conventions(world):
-    # GIVEN the drone flown to the north-east corner (over the 40 m tower), heading east
+@pytest.mark.parametrize("flavour", ["cosys", "microsoft"])
+def test_frames_follow_landsite_conventions(world, microsoft, flavour):
+    # GIVEN the drone flown to the north-east corner (over the 40 m tower), heading east, in either server
+    world = world if flavour == "cosys" else microsoft
     api, city = world["api"], world["city"]
     sim = AirSimSimulator(_cfg(world, segmentation=world["seg"]), 0)
+    assert sim.flavour.name == flavour  # told apart by getServerVersion
     sim.fly_to([70.0, 75.0, 100.0], 0.0)
     frame = sim.capture()
     # THEN the frame's transform is landsite's nadir camera at the true pose, the image is AirSim's
@@ -146,6 +152,9 @@ def test_frames_follow_landsite_conventions(world):
     assert np.array_equal(np.isnan(frame.depth), np.isnan(depth)) and np.isnan(frame.depth).any()
     assert np.allclose(frame.depth, depth, equal_nan=True)
     assert np.abs(frame.rgb.astype(int) - rgb.astype(int)).max() <= 12  # sensor noise only
+    # red and blue where they belong: the other byte order is far off on the coloured roofs
+    swapped = np.abs(frame.rgb[..., ::-1].astype(int) - rgb.astype(int))
+    assert swapped.max() >= 20 and swapped.mean() > 3 * np.abs(frame.rgb.astype(int) - rgb.astype(int)).mean()
     (u, v), _ = project(np.array([70.0, 75.0, 40.0]), frame.t_world_camera, frame.intrinsics)
     assert frame.depth[round(v), round(u)] == pytest.approx(60.0, abs=0.01)  # the tower's roof
     # a pixel of the plaza (south-west) back-projects onto the plaza
@@ -162,6 +171,54 @@ def test_frames_follow_landsite_conventions(world):
     other = EmbeddedSimulator(load_config(overrides=BASE), 0, city=plaza_world()).capture()
     with pytest.raises(SimulatorError, match="not captured by this simulator"):
         sim.truth(other)
+
+
+def test_the_fake_servers_are_as_strict_as_cosys_and_microsofts(world, microsoft):
+    import cosysairsim
+    from msgpackrpc.error import RPCError
+
+    cosys_client = cosysairsim.MultirotorClient(port=world["server"].port, timeout_value=10)
+    ms_client = cosysairsim.MultirotorClient(port=microsoft["server"].port, timeout_value=10)
+    assert cosys_client.getServerVersion() == 4 and ms_client.getServerVersion() == 1
+    # rpclib counts the arguments: Cosys's client calls simGetImages with two, Microsoft binds three
+    request = [cosysairsim.ImageRequest("bottom_center", cosysairsim.ImageType.Scene, False, False)]
+    with pytest.raises(RPCError, match=r"'simGetImages' was called with an invalid number of arguments. "
+                                       r"Expected: 3, got: 2"):
+        ms_client.simGetImages(request)
+    with pytest.raises(RPCError, match="Expected: 2, got: 3"):
+        cosys_client.client.call("simGetCameraInfo", "bottom_center", "", False)
+    # msgpack-c converts each argument to its C++ type: an integer is no bool, a float no int
+    for client in (cosys_client, ms_client):
+        with pytest.raises(RPCError, match=r"'armDisarm' \(called with 2 arg\(s\)\) threw .*std::bad_cast"):
+            client.client.call("armDisarm", 1, "")
+        with pytest.raises(RPCError, match="std::bad_cast"):
+            client.client.call("simSetSegmentationObjectID", "Road.*", 2.0, True)
+        with pytest.raises(RPCError, match="could not find function 'simGetSomething' with argument count 0"):
+            client.client.call("simGetSomething")
+    # each image is stamped after its own readback; the bytes are R, G, B on Cosys, B, G, R on Microsoft
+    two = request * 2
+    a = cosys_client.simGetImages(two)
+    b = [cosysairsim.ImageResponse.from_msgpack(r)
+         for r in ms_client.client.call("simGetImages", two, "", False)]
+    assert a[1].time_stamp - a[0].time_stamp == b[1].time_stamp - b[0].time_stamp == 1_000_000
+    assert "annotation_name" not in vars(b[0]) and "annotation_name" in vars(a[0])
+    ca = np.frombuffer(a[0].image_data_uint8, np.uint8).reshape(480, 640, 3).astype(int)
+    cb = np.frombuffer(b[0].image_data_uint8, np.uint8).reshape(480, 640, 3)[..., ::-1].astype(int)
+    assert np.abs(ca - cb).max() <= 24  # the same scene (sensor noise aside), channels reversed
+    # the palettes: Cosys's instance colour map, Microsoft's seg_rgbs (id 0 black, 1 and 2 from its docs)
+    ms = np.loadtxt(FAKE_MICROSOFT_PALETTE, dtype=np.uint8, comments="#")
+    assert ms.shape == (256, 3) and len({tuple(c) for c in ms.tolist()}) == 256
+    assert ms[:3].tolist() == [[0, 0, 0], [153, 108, 6], [112, 105, 191]] and ms[255].tolist() == [255] * 3
+
+
+def test_the_server_flavour_is_configured_or_found(world, microsoft):
+    assert AirSimSimulator(_cfg(microsoft, server="microsoft"), 0).flavour.rgb is False
+    assert AirSimSimulator(_cfg(world, server="cosys"), 0).flavour.external is False
+    with pytest.raises(ConfigError, match=r"airsim.server is 'microsoft' but AirSim at .* reports server "
+                                          r"version 4, Cosys-AirSim's: set airsim.server = 'cosys'"):
+        AirSimSimulator(_cfg(world, server="microsoft"), 0)
+    with pytest.raises(ConfigError, match="airsim.server"):
+        load_config(overrides={"airsim": {"server": "unreal"}})
 
 
 def test_a_collision_is_reported_and_ends_the_flight(world):
@@ -197,18 +254,35 @@ def test_airsim_errors_name_what_to_fix(world, tmp_path):
         AirSimSimulator(_cfg(world, segmentation=str(tmp_path / "none.toml")), 0)
 
 
-def test_a_timeout_a_malformed_image_and_a_torn_capture_are_reported_never_used(world):
+def test_a_timeout_a_malformed_image_a_torn_capture_and_a_failed_command_are_reported_never_used(world):
     api = FakeAirSim(world["city"], load_config(overrides=BASE))
     with Server(api) as server:
-        sim = AirSimSimulator(_cfg(world, port=server.port, timeout_s=1.0), 0)
+        sim = AirSimSimulator(_cfg(world, port=server.port, rpc_timeout_s=1.0, timeout_s=30.0), 0)
         api.short_scene = True
         with pytest.raises(SimulatorError, match=r"921597 bytes, expected 640 x 480 x 3"):
             sim.capture()
-        api.short_scene, api.skew_depth = False, True
-        with pytest.raises(SimulatorError, match="differ in time .* not one capture"):
+        # the images of one capture stamped within one physics step are one capture; a pose that
+        # changed between them, or stamps further apart, are not
+        api.short_scene, api.torn = False, True
+        with pytest.raises(SimulatorError, match="differ in camera pose .* not one capture"):
             sim.capture()
-        api.skew_depth = False
-        assert sim.capture().frame_id == 0  # nothing of the refused captures was used
+        api.torn, api.readback_ns = False, 3_500_000  # two images (no segmentation here)
+        with pytest.raises(SimulatorError, match=r"3.500 ms apart .* airsim.capture_skew_s = 3 ms"):
+            sim.capture()
+        api.readback_ns = 2_500_000
+        frame = sim.capture()
+        assert frame.frame_id == 0  # nothing of the refused captures was used
+        assert frame.timestamp == pytest.approx(sim.time) and sim.time >= 0.0025  # the last image's stamp
+        # a command AirSim answers false (not completed in time) stops the flight with an error
+        api.refuse.add("moveToPosition")
+        with pytest.raises(SimulatorError, match=r"moveToPosition\(.*\) did not complete .*answered false"):
+            sim.fly_to([22.0, 42.0, 60.0])
+        api.refuse = {"armDisarm"}
+        with pytest.raises(SimulatorError, match="refused to arm"):
+            sim.reset(0)
+        api.refuse.clear()
+        sim.reset(0)
+        # no answer within the RPC timeout (1 s here; a leg may take timeout_s, 30 s)
         api.slow["simGetImages"] = 3.5
         with pytest.raises(ConnectionLostError, match="did not answer simGetImages .*TimeoutError"):
             sim.capture()
@@ -245,37 +319,7 @@ def test_airsim_settings_for_the_nadir_camera(tmp_path, capsys):
     assert "looking down" in capsys.readouterr().out
 
 
-# ---- `landsite fly --sim airsim`, the MAVLink hand-off and recordings --------------------------------
-
-
-class Autopilot:
-    """A MAVLink peer on 127.0.0.1 (a free UDP port) that reads while the mission flies, so that no
-    datagram is dropped from a full socket buffer; :meth:`stop` returns the parsed messages."""
-
-    def __init__(self) -> None:
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", 0))
-        self.sock.settimeout(0.1)
-        self.port = self.sock.getsockname()[1]
-        self.data: list[bytes] = []
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._read, daemon=True)
-        self._thread.start()
-
-    def _read(self) -> None:
-        while not self._stop.is_set():
-            try:
-                self.data.append(self.sock.recv(65536))
-            except TimeoutError:
-                continue
-
-    def stop(self) -> list:
-        time.sleep(0.2)  # the last datagrams in flight
-        self._stop.set()
-        self._thread.join()
-        self.sock.close()
-        parser = mavlink2.MAVLink(None)
-        return [m for d in self.data for m in parser.parse_buffer(d) or []]
+# ---- `landsite fly --sim airsim`, the autopilot and recordings --------------------------------------
 
 
 def _airsim_toml(path, world, **airsim):
@@ -289,16 +333,19 @@ def _airsim_toml(path, world, **airsim):
 
 @pytest.fixture(scope="module")
 def flight(world, tmp_path_factory):
-    """`landsite record` in AirSim (with truth for the oracle), streaming to a MAVLink peer."""
+    """`landsite record` in AirSim (with truth for the oracle), flown through a simulated PX4."""
     d = tmp_path_factory.mktemp("flight")
     conf = _airsim_toml(d / "airsim.toml", world, segmentation=world["seg"])
-    autopilot = Autopilot()
+    autopilot = SimAutopilot("px4", (0.0, 0.0, -100.0))  # over AirSim's origin, where the drone climbs
     argv = ["record", str(d / "rec"), "--sim", "airsim", "--airsim-host", "127.0.0.1",
             "--airsim-port", str(world["server"].port), "--config", str(conf), "--sensor", "oracle",
-            "--out", str(d / "out"), "--mavlink", f"udpout:127.0.0.1:{autopilot.port}"]
-    assert main(argv) == 0
-    msgs = autopilot.stop()
-    return {"dir": d, "mission": json.loads((d / "out" / "mission.json").read_text()), "msgs": msgs}
+            "--out", str(d / "out"), "--mavlink", f"udpout:127.0.0.1:{autopilot.port}",
+            "--mcap", str(d / "mission.mcap")]
+    try:
+        assert main(argv) == 0
+    finally:
+        autopilot.close()
+    return {"dir": d, "mission": json.loads((d / "out" / "mission.json").read_text()), "autopilot": autopilot}
 
 
 def test_cli_fly_in_airsim_lands_records_and_hands_off(flight):
@@ -308,33 +355,44 @@ def test_cli_fly_in_airsim_lands_records_and_hands_off(flight):
     x0, x1, y0, y1 = PLAZA
     assert x0 <= m["site"]["x"] <= x1 and y0 <= m["site"]["y"] <= y1
     assert (out / "report.html").exists() and (out / "descent.gif").exists()
-    # AND the autopilot got the waypoints flown as setpoints in its local NED frame, at the stream's rate
-    msgs = flight["msgs"]
-    setpoints = [x for x in msgs if x.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
-    flown = m["trajectory"][1:-1]
-    waypoints = {tuple(np.round([y - ORIGIN[1], x - ORIGIN[0], -z], 3)) for _, x, y, z in flown}
-    assert len(setpoints) >= 5
-    assert {(round(x.x, 3), round(x.y, 3), round(x.z, 3)) for x in setpoints} <= waypoints
-    last = setpoints[-1]
-    assert last.coordinate_frame == mavlink2.MAV_FRAME_LOCAL_NED and last.type_mask == POSITION_AND_YAW
-    x, y, z = m["trajectory"][-2][1:]
-    assert (last.x, last.y, last.z) == pytest.approx((y - ORIGIN[1], x - ORIGIN[0], -z), abs=1e-3)
-    assert last.yaw == pytest.approx(0.0, abs=1e-6)  # heading north
-    gaps = np.diff([x.time_boot_ms for x in setpoints])
-    assert np.median(gaps) == pytest.approx(100.0, rel=0.3)  # mavlink.rate_hz = 10
-    # AND the landing target: the site centre, with the declared probability beside it
-    target = [x for x in msgs if x.get_type() == "LANDING_TARGET"][-1]
-    assert target.position_valid == 1 and target.frame == mavlink2.MAV_FRAME_LOCAL_NED
-    assert (target.x, target.y) == pytest.approx((m["site"]["y"] - ORIGIN[1], m["site"]["x"] - ORIGIN[0]),
-                                                 abs=1e-3)
-    p = [x for x in msgs if x.get_type() == "NAMED_VALUE_FLOAT"][-1]
-    assert p.name == "LS_SITE_P" and p.value == pytest.approx(m["site"]["score"], abs=1e-6)
-    assert any(x.get_type() == "HEARTBEAT" for x in msgs)
+    # AND it flew through the autopilot: every setpoint a leg flown (in its local NED frame, heading
+    # north), streamed at >= 2 Hz, and the precision landing onto the declared site
+    ap = flight["autopilot"]
+    flown = {(round(y - ORIGIN[1], 3), round(x - ORIGIN[0], 3), round(-z, 3), 0.0)
+             for _, x, y, z in m["trajectory"][:-1]}
+    assert len(ap.setpoints) >= 5 and ap.setpoints <= flown and not ap.refused
+    assert np.diff(ap.setpoint_times).max() < 0.5
+    assert ap.landed == mavlink2.MAV_LANDED_STATE_ON_GROUND and ap.targets["lost"] == 0
+    assert ap.position[:2] == pytest.approx((m["site"]["y"] - ORIGIN[1], m["site"]["x"] - ORIGIN[0]), abs=0.3)
+    assert ap.targets["accepted"] > 5 and ap.targets["refused"] == 0
+    assert ap.named["LS_SITE_P"] == pytest.approx(m["site"]["score"], abs=1e-6)
+    # AND the MCAP of the mission holds its frames and maps
+    from mcap.reader import make_reader
+
+    with open(flight["dir"] / "mission.mcap", "rb") as fh:
+        counts = make_reader(fh).get_summary().statistics.channel_message_counts
+        topics = {c.id: c.topic for c in make_reader(fh).get_summary().channels.values()}
+    by_topic = {topics[i]: n for i, n in counts.items()}
+    assert by_topic["/landsite/camera/image"] == m["flight"]["frames"]
+    maps = sum(n for t, n in by_topic.items() if t.startswith("/landsite/exceedance/"))
+    assert maps == len(m["level_closes"])
     # AND the recording holds every frame and the level closes
     r = Recording.load(flight["dir"] / "rec")
     frames = [e for e in r.events if "frame" in e]
     assert len(frames) == m["flight"]["frames"] and r.sensor == "oracle" and r.seed == 0
     assert [e["close"] for e in r.events if "close" in e] == [c["level"] for c in m["level_closes"]]
+
+
+def test_a_mission_flies_in_microsoft_airsim_as_in_cosys(microsoft, flight, tmp_path):
+    # GIVEN Microsoft AirSim 1.8 (BGR bytes, its palette, `external`) over the same world
+    conf = _airsim_toml(tmp_path / "c.toml", microsoft, segmentation=microsoft["seg"])
+    # WHEN the same mission flies there, the oracle reading the truth from its segmentation
+    assert main(["fly", "--sim", "airsim", "--config", str(conf), "--sensor", "oracle",
+                 "--out", str(tmp_path / "out")]) == 0
+    # THEN it lands where it landed in Cosys-AirSim, frame for frame
+    m, ref = json.loads((tmp_path / "out" / "mission.json").read_text()), flight["mission"]
+    assert m["outcome"] == "landed" and m["site"] == ref["site"] and m["frames"] == ref["frames"]
+    assert microsoft["api"].calls["simGetImages"] >= len(m["frames"])
 
 
 def test_airsim_going_away_stops_the_mission_and_resume_continues_it(world, flight, tmp_path, capsys):
@@ -377,33 +435,10 @@ def test_cli_fly_in_airsim_refuses_what_it_cannot_do(world, tmp_path, capsys):
 # ---- replay ------------------------------------------------------------------------------------------
 
 
-class ColourSegmenter:
-    """A deterministic sensor from the frame alone: tall -> building, bright -> plaza, else road."""
-
-    def segment(self, frame):
-        h = np.nan_to_num(frame.height(), nan=0.0)
-        bright = frame.rgb.mean(axis=2) > 140
-        lab = np.where(h > 2.0, label_id("building"), np.where(bright, label_id("plaza"), label_id("road")))
-        p = np.full((NUM_CLASSES, *lab.shape), 0.01 / (NUM_CLASSES - 1), np.float32)
-        np.put_along_axis(p, lab[None], 0.99, axis=0)
-        return p
-
-
-def _live_with_recording(path):
-    cfg = load_config(overrides=BASE)
-    sim = EmbeddedSimulator(cfg, 0, city=plaza_world())
-    recorder = Recorder(path, cfg, seed=0, sensor="colour")
-    recorder("ready", {"sim": sim})
-    mission = Mission(cfg, sim, ColourSegmenter(), seed=0, sensor="colour", progress=recorder)
-    record = mission.run()
-    recorder.close()
-    return mission, record
-
-
 @pytest.fixture(scope="module")
 def live(tmp_path_factory):
     path = tmp_path_factory.mktemp("live") / "rec"
-    mission, record = _live_with_recording(path)
+    mission, record = fly_plaza(path)
     return path, mission, record
 
 
@@ -449,7 +484,7 @@ def test_a_tampered_recording_is_refused(live, tmp_path):
     with pytest.raises(FileFormatError, match=f"line 1: closes level {level}, but no level is open"):
         replay(Recording.load(path), ColourSegmenter())
     (path / EVENTS).write_text(lines[0][:40] + "\n")
-    with pytest.raises(FileFormatError, match="line 1 is not JSON"):
+    with pytest.raises(FileFormatError, match="line 1 is not valid JSON"):
         Recording.load(path)
     with pytest.raises(FileFormatError, match="holds no recording"):
         Recording.load(tmp_path)
@@ -458,9 +493,9 @@ def test_a_tampered_recording_is_refused(live, tmp_path):
 
 
 @pytest.mark.parametrize("damage, message", [
-    ("missing", "frame 0.*image .*000000.png.* cannot be read"),
-    ("depth_size", "frame 0.*Frame.depth must be float32 of shape"),
-    ("nan_pose", "frame 0.*BodyPose.x must be finite"),
+    ("missing", "frame 0.*rgb image .*000000.png.* does not exist"),
+    ("depth_size", r"frame 0.*depth .*000000.npy.* declares the shape \(479, 640\), expected \(480, 640\)"),
+    ("nan_pose", "line 1 is not valid JSON: NaN is not a JSON number"),
 ])
 def test_a_broken_frame_is_a_clear_error_naming_it_and_nothing_is_written(live, tmp_path, damage, message):
     import shutil
@@ -522,48 +557,9 @@ def test_cli_replays_a_hand_written_recording_with_bisenet(tmp_path, capsys):
     assert [c["frames"] for c in summary["closes"]] == [1, 2] and summary["closes"][0]["trials"] > 0
     assert (tmp_path / "out" / "report.html").exists()
     # a directory without a recording, or a recording without a prior map, is a clear error
-    assert main(["replay", str(tmp_path), "--out", str(tmp_path / "o2")]) == 2
+    (tmp_path / "empty").mkdir()
+    assert main(["replay", str(tmp_path / "empty"), "--out", str(tmp_path / "o2")]) == 2
     assert "holds no recording" in capsys.readouterr().err
     assert main(["replay", str(rec), "--out", str(tmp_path / "o2")]) == 2
-    assert "missing or malformed entry 'grid'" in capsys.readouterr().err
+    assert "missing entry 'grid' (or give the prior map to the replay" in capsys.readouterr().err
     assert not (tmp_path / "o2").exists()
-
-
-# ---- the MAVLink hand-off alone ----------------------------------------------------------------------
-
-
-def test_mavlink_handoff_converts_to_the_autopilots_frame_streams_at_its_rate_and_refuses_bad_use():
-    cfg = replace(load_config(overrides=BASE), mavlink={"origin_x": 10.0, "origin_y": 20.0, "origin_z": 0.0,
-                                                        "rate_hz": 20.0})
-    autopilot = Autopilot()
-    h = MavlinkHandoff(cfg, f"udpout:127.0.0.1:{autopilot.port}")
-    with pytest.raises(InputError, match="before the simulator was ready"):
-        h("waypoint", {"t": 0.0, "target": [0.0, 0.0, 50.0], "position": [0.0, 0.0, 50.0], "yaw": 0.0})
-    sim = EmbeddedSimulator(cfg, 0, city=plaza_world())
-    h("ready", {"sim": sim})
-    with pytest.raises(InputError, match="no waypoint was flown"):
-        h("landing", {"x": 22.0, "y": 42.0, "score": 0.9})
-    at = [30.0, 45.0, 40.0]
-    h("waypoint", {"t": 1.5, "target": at, "position": at, "yaw": math.pi / 2})
-    time.sleep(0.6)
-    h("landing", {"x": 22.0, "y": 41.0, "score": 0.93})
-    time.sleep(0.6)
-    h.close()
-    msgs = autopilot.stop()
-    by_type = {m.get_type(): m for m in msgs}
-    sp = by_type["SET_POSITION_TARGET_LOCAL_NED"]
-    assert (sp.x, sp.y, sp.z, sp.yaw) == pytest.approx((25.0, 20.0, -40.0, 0.0), abs=1e-6)
-    lt = by_type["LANDING_TARGET"]
-    assert (lt.x, lt.y, lt.z) == pytest.approx((21.0, 12.0, 0.0))
-    # seen from (30, 45, 40) heading north: the target is 8 m west (image left) and 4 m south (image down)
-    assert lt.angle_x == pytest.approx(math.atan(-8.0 / 40.0), abs=1e-6)
-    assert lt.angle_y == pytest.approx(math.atan(4.0 / 40.0), abs=1e-6)
-    assert lt.distance == pytest.approx(math.sqrt(8**2 + 4**2 + 40**2), abs=1e-4)
-    assert by_type["NAMED_VALUE_FLOAT"].value == pytest.approx(0.93)
-    # the stream's rate: 20 Hz setpoints for 1.2 s, landing targets for the last 0.6 s, 1 Hz heartbeats
-    times = [m.time_boot_ms for m in msgs if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
-    assert np.median(np.diff(times)) == pytest.approx(50.0, rel=0.3)
-    assert 12 <= h.sent["SET_POSITION_TARGET_LOCAL_NED"] <= 30 and 6 <= h.sent["LANDING_TARGET"] <= 16
-    assert h.sent["LANDING_TARGET"] == h.sent["NAMED_VALUE_FLOAT"] and 1 <= h.sent["HEARTBEAT"] <= 3
-    with pytest.raises(InputError, match="needs a connection"):
-        MavlinkHandoff(cfg)

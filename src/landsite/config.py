@@ -35,10 +35,11 @@ from typing import Any, Literal
 import annotated_types as at
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from landsite.errors import ConfigError, InputError
+from landsite.errors import ConfigError, FileFormatError, InputError
+from landsite.inputs import parse_toml, read_text
 from landsite.labels import BY_NAME
 from landsite.levels import levels_of
-from landsite.validate import check_sensor, focal_from_hfov
+from landsite.validate import MAX_IMAGE_PX, check_sensor, clipped, first_of, focal_from_hfov, shown
 
 #: The shipped calibration of the shipped BiSeNet (``landsite calibrate``, provenance in the JSON file
 #: beside it): the defaults of the levels, the sensor model, the site model and the priors below are
@@ -70,8 +71,8 @@ class Section(BaseModel):
 class CameraConfig(Section):
     """The downward RGB-D camera (pinhole, square pixels, centred principal point)."""
 
-    width: int = param(640, "px", "image width", ge=16, le=8192)
-    height: int = param(480, "px", "image height", ge=16, le=8192)
+    width: int = param(640, "px", "image width", ge=16, le=MAX_IMAGE_PX)
+    height: int = param(480, "px", "image height", ge=16, le=MAX_IMAGE_PX)
     hfov_deg: float = param(90.0, "deg", "horizontal field of view of the camera", gt=0, lt=180)
 
 
@@ -750,8 +751,20 @@ class AirSimConfig(Section):
 
     host: str = param("127.0.0.1", "", "address of the AirSim RPC server")
     port: int = param(41451, "", "TCP port of the AirSim RPC server", ge=1, le=65535)
-    timeout_s: float = param(120.0, "s", "longest wait for one AirSim call (a flight leg included)",
+    server: Literal["auto", "cosys", "microsoft"] = param(
+        "auto", "", "the AirSim server: cosys (Cosys-AirSim: RGB images, its instance colour map), "
+        "microsoft (Microsoft AirSim 1.8: BGR images, its seg_rgbs palette, the `external` argument) "
+        "or auto (told apart by getServerVersion: 1 is Microsoft's, 2 and above Cosys-AirSim's)")
+    timeout_s: float = param(120.0, "s", "longest a flight command (takeoff, one leg, land) may take: "
+                             "AirSim gets it as the command's timeout and answers false after it",
                              gt=0, le=86400)
+    rpc_timeout_s: float = param(10.0, "s", "longest wait for AirSim's answer to a call (beyond a "
+                                 "flight command's timeout_s): past it AirSim has gone away",
+                                 gt=0, le=86400)
+    capture_skew_s: float = param(0.003, "s", "largest time between the images of one capture (AirSim "
+                                  "stamps each image after its own readback): one step of AirSim's "
+                                  "3 ms physics loop; their camera poses must still be identical",
+                                  ge=0, le=1)
     vehicle: str = param("", "", "name of the multirotor in settings.json (empty: the only one)")
     camera: str = param("bottom_center", "", "name of the downward camera in settings.json")
     prior_labels: str | None = param(None, "", "the operator's label raster of the area (GeoTIFF, or "
@@ -771,11 +784,13 @@ class AirSimConfig(Section):
 
 
 class MavlinkConfig(Section):
-    """The MAVLink hand-off (landsite.sim.mavlink, ``landsite fly --mavlink``): setpoints and the
-    landing target streamed to an autopilot."""
+    """Flying through an autopilot (landsite.sim.mavlink and landsite.sim.autopilot, ``landsite fly
+    --mavlink``): setpoints, progress, the landing target and the landing over MAVLink."""
 
-    connection: str | None = param(None, "", "pymavlink connection, e.g. udpout:127.0.0.1:14540 "
-                                   "(unset: no hand-off)")
+    connection: str | None = param(None, "", "pymavlink connection to the autopilot, e.g. "
+                                   "udpout:127.0.0.1:14540 (unset: the simulator flies the drone itself)")
+    autopilot: Literal["auto", "px4", "ardupilot"] = param(
+        "auto", "", "the autopilot: px4, ardupilot (Copter), or auto (from its HEARTBEAT)")
     source_system: int = param(1, "", "MAVLink system id of landsite (the companion computer)",
                                ge=1, le=255)
     source_component: int = param(191, "", "MAVLink component id of landsite (191: onboard "
@@ -783,13 +798,44 @@ class MavlinkConfig(Section):
     target_system: int = param(1, "", "MAVLink system id of the autopilot", ge=1, le=255)
     target_component: int = param(1, "", "MAVLink component id of the autopilot", ge=0, le=255)
     rate_hz: float = param(10.0, "Hz", "rate of the setpoint and landing-target stream (PX4's offboard "
-                           "mode needs at least 2 Hz); heartbeats go at 1 Hz", gt=0, le=100)
+                           "mode and ArduPilot's GUIDED need at least 2 Hz); heartbeats go at 1 Hz",
+                           ge=2, le=100)
+    connect_timeout_s: float = param(10.0, "s", "longest wait for the autopilot to announce itself "
+                                     "(HEARTBEAT, LOCAL_POSITION_NED) and to acknowledge a mode", gt=0,
+                                     le=600)
+    link_timeout_s: float = param(5.0, "s", "the link is lost when nothing comes from the autopilot this "
+                                  "long (shorter silences are waited out)", gt=0, le=600)
+    leg_timeout_s: float = param(300.0, "s", "longest the autopilot may take for one leg or the "
+                                 "landing", gt=0, le=86400)
+    acceptance_m: float = param(0.5, "m", "a leg is flown when the autopilot's local position is "
+                                "this close to its end", gt=0, le=10)
     origin_x: float | None = param(None, "m", "landsite x of the autopilot's local NED origin (unset: "
                                    "airsim.origin_x, else the area centre)")
     origin_y: float | None = param(None, "m", "landsite y of the autopilot's local NED origin (unset: "
                                    "airsim.origin_y, else the area centre)")
     origin_z: float = param(0.0, "m", "landsite z of the autopilot's local NED origin", ge=-1000,
                             le=1000)
+
+
+class BagConfig(Section):
+    """ROS 2 bags replayed through the sensing pipeline (landsite.sim.rosbag, ``landsite replay --bag``):
+    which topics and frames hold what."""
+
+    image_topic: str = param("/camera/image", "", "sensor_msgs/Image of the nadir camera (rgb8 or bgr8)")
+    depth_topic: str = param("/camera/depth", "", "sensor_msgs/Image of its planar depth, registered to the "
+                             "image (32FC1 in m, 16UC1 in mm; 0, NaN or inf: no hit)")
+    camera_info_topic: str = param("/camera/camera_info", "", "sensor_msgs/CameraInfo of the image (K)")
+    world_frame: str = param("map", "", "TF frame of the world: ENU metres in the prior map's grid")
+    camera_frame: str = param("camera_optical", "", "TF frame of the camera, optical axes (x right, y down, "
+                              "z along the view), found from world_frame through any chain of /tf and "
+                              "/tf_static")
+    pose_topic: str = param("", "", "geometry_msgs/PoseStamped or nav_msgs/Odometry of the body (FLU) in the "
+                            "world frame: the frames' body pose, and their camera (nadir mount) where TF "
+                            "has none (empty: the body pose from the camera's TF)")
+    close_topic: str = param("/landsite/level_close", "", "std_msgs/UInt8 (1-based level): the mission "
+                             "closed that level (without any, a level closes when the frames move to "
+                             "another)")
+    max_skew_s: float = param(0.02, "s", "largest time between an image and its depth or pose", ge=0, le=10)
 
 
 # --------------------------------------------------------------------------------------------
@@ -814,6 +860,7 @@ class Config(Section):
     render: RenderConfig = RenderConfig()
     airsim: AirSimConfig = AirSimConfig()
     mavlink: MavlinkConfig = MavlinkConfig()
+    bag: BagConfig = BagConfig()
 
     @model_validator(mode="after")
     def _check_mission(self) -> Config:
@@ -848,6 +895,29 @@ def _range_text(info) -> str:
     if hi is not None:
         return f"{'<' if hi_open else '<='} {hi:g}"
     return "any"
+
+
+def param_range(section: str, key: str) -> tuple[int, int]:
+    """The allowed range [lo, hi] of the whole-number parameter ``section.key`` (for the command-line
+    arguments that set it: the range is declared once, here).
+
+    >>> param_range("airsim", "port")
+    (1, 65535)
+    """
+    info = Config.model_fields[section].annotation.model_fields[key]
+    lo = hi = None
+    for m in info.metadata:
+        if isinstance(m, at.Ge):
+            lo = int(m.ge)
+        elif isinstance(m, at.Gt):
+            lo = int(m.gt) + 1
+        elif isinstance(m, at.Le):
+            hi = int(m.le)
+        elif isinstance(m, at.Lt):
+            hi = int(m.lt) - 1
+    if lo is None or hi is None:
+        raise InputError(f"{section}.{key} has no whole-number range")
+    return lo, hi
 
 
 def _is_tagged_union(ann) -> bool:
@@ -907,18 +977,20 @@ def _config_error(exc: ValidationError) -> ConfigError:
                 lines.append(key)  # placeholder, filled below in the order the errors came
         elif err["type"] == "extra_forbidden":
             parent = key.rsplit(".", 1)[0] if "." in key else ""
-            lines.append(f"unknown key {key!r}" + (f" in section [{parent}]" if parent else ""))
+            lines.append(f"unknown key {shown(key, 60)}" + (f" in section [{clipped(parent, 40)}]"
+                                                             if parent else ""))
         elif err["type"] in ("greater_than", "greater_than_equal", "less_than",
                              "less_than_equal") and info is not None:
             unit = (info.json_schema_extra or {}).get("unit", "")
-            lines.append(f"{key} = {value!r} is out of range: allowed {_range_text(info)}"
+            lines.append(f"{key} = {shown(value, 60)} is out of range: allowed {_range_text(info)}"
                          f"{' ' + unit if unit else ''} ({info.description})")
         elif err["type"] == "value_error" and "error" in err.get("ctx", {}):
             msg = str(err["ctx"]["error"])  # a validator's own message, without pydantic's prefix
-            lines.append(msg if not key or msg.startswith(key) else f"{key} = {value!r}: {msg}")
+            msg = clipped(msg, 400)  # a validator's own message, only an absurd value makes it long
+            lines.append(msg if not key or msg.startswith(key) else f"{key} = {shown(value, 60)}: {msg}")
         else:
-            where = f"{key} = {value!r}: " if key else ""
-            lines.append(f"{where}{err['msg']}")
+            where = f"{clipped(key, 60)} = {shown(value, 60)}: " if key else ""
+            lines.append(f"{where}{clipped(err['msg'], 120)}")
     for key, (value, info, expected) in wrong_type.items():
         unit = (info.json_schema_extra or {}).get("unit", "") if info is not None else ""
         hint = ""
@@ -926,9 +998,9 @@ def _config_error(exc: ValidationError) -> ConfigError:
             hint = ": write true or false, without quotes"
         elif isinstance(value, str) and ("a number" in expected or "a whole number" in expected):
             hint = ": write the number without quotes"
-        lines[lines.index(key)] = (f"{key} = {value!r} is {_toml_kind(value)}; it must be "
+        lines[lines.index(key)] = (f"{key} = {shown(value, 60)} is {_toml_kind(value)}; it must be "
                                    f"{' or '.join(expected)}{f' ({unit})' if unit else ''}{hint}")
-    return ConfigError("; ".join(lines))
+    return ConfigError(first_of(lines, 3))
 
 
 def _merge(base: dict, over: dict) -> dict:
@@ -941,36 +1013,83 @@ def _merge(base: dict, over: dict) -> dict:
     return out
 
 
+#: Largest configuration file (bytes): the whole schema, commented, is about 30 kB.
+CONFIG_LIMIT = 1 << 20
+#: Most entries (keys and list items, all sections together) and deepest nesting of a configuration:
+#: the schema has a few hundred entries, four deep.
+MAX_ENTRIES, MAX_DEPTH = 10_000, 16
+
+
 def load_config(path: str | Path | None = None, overrides: dict | None = None) -> Config:
-    """Defaults, overlaid by the TOML file at ``path`` (if any), then by ``overrides`` (if any)."""
+    """Defaults, overlaid by the TOML file at ``path`` (if any; a regular UTF-8 file of at most
+    :data:`CONFIG_LIMIT` bytes), then by ``overrides`` (if any)."""
     data: dict = {}
     if path is not None:
         path = Path(path)
-        where = f"configuration file {str(path)!r}"
         try:
-            data = tomllib.loads(path.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise ConfigError(f"{where} does not exist") from None
-        except IsADirectoryError:
-            raise ConfigError(f"{where} is a directory, not a TOML file") from None
-        except UnicodeDecodeError as exc:
-            raise ConfigError(f"{where} is not UTF-8 text (byte {exc.start}: {exc.reason}); a TOML "
-                              "configuration is a UTF-8 text file (not binary, not UTF-16)") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"{where} is not valid TOML: {exc}") from None
+            data = parse_toml(read_text(path, "configuration file", CONFIG_LIMIT),
+                              f"configuration file {shown(str(path))}")
+        except FileFormatError as exc:
+            raise ConfigError(str(exc)) from None
     if overrides:
         data = _merge(data, overrides)
     return validate_config(data)
 
 
 def validate_config(data: dict) -> Config:
-    """A plain nested dict -> :class:`Config`, or :class:`ConfigError` saying what is wrong."""
+    """A plain nested dict -> :class:`Config`, or :class:`ConfigError` saying what is wrong (the
+    first problems and how many more: one line of bounded length)."""
+    _check_size(data)
     try:
         return Config.model_validate(data)
     except ValidationError as exc:
         raise _config_error(exc) from None
     except ValueError as exc:  # cross-field checks raise plain ValueError
-        raise ConfigError(str(exc)) from None
+        raise ConfigError(clipped(str(exc), 400)) from None
+
+
+def _check_size(data) -> None:
+    """Refuse a configuration of more than :data:`MAX_ENTRIES` entries or nested deeper than
+    :data:`MAX_DEPTH` before the schema walks it."""
+    entries, stack = 0, [(data, "", 0)]
+    while stack:
+        value, where, depth = stack.pop()
+        if not isinstance(value, dict | list | tuple):
+            continue
+        if depth >= MAX_DEPTH:
+            raise ConfigError(f"the configuration is nested more than {MAX_DEPTH} deep at {shown(where, 60)}")
+        entries += len(value)
+        if entries > MAX_ENTRIES:
+            raise ConfigError(f"the configuration has more than {MAX_ENTRIES} entries (keys and list items); "
+                              f"the schema has a few hundred (landsite config --show lists them)")
+        items = value.items() if isinstance(value, dict) else enumerate(value)
+        stack.extend((v, f"{where}.{k}" if where else str(k), depth + 1) for k, v in items)
+
+
+#: The parameters that name a file, by section and key.
+FILE_PARAMETERS = (("segmentation", "weights"), ("airsim", "prior_labels"), ("airsim", "prior_heights"),
+                   ("airsim", "segmentation"))
+
+
+def check_named_files(cfg: Config) -> None:
+    """Raise :class:`ConfigError` naming the first parameter of :data:`FILE_PARAMETERS` that is set to
+    something other than an existing regular file (a missing path, a directory, a device such as
+    ``/dev/zero``, a FIFO)."""
+    import os
+    import stat
+
+    for section, key in FILE_PARAMETERS:
+        value = getattr(getattr(cfg, section), key)
+        if value is None:
+            continue
+        try:
+            mode = os.stat(value).st_mode
+        except (OSError, ValueError) as exc:
+            raise ConfigError(f"{section}.{key} = {shown(value, 80)} cannot be read: "
+                              f"{getattr(exc, 'strerror', None) or exc}") from None
+        if not stat.S_ISREG(mode):
+            what = "a directory" if stat.S_ISDIR(mode) else "a device, FIFO or socket"
+            raise ConfigError(f"{section}.{key} = {shown(value, 80)} is {what}, not a regular file")
 
 
 def replace(cfg: Config, **sections: dict) -> Config:

@@ -23,6 +23,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from landsite.errors import InputError, require
+from landsite.validate import MAX_SEED, whole_number
 
 #: Sensors a mission can fly with.
 SENSORS = ("bisenet", "oracle")
@@ -78,16 +79,30 @@ def make_segmenter(sensor: str, sim, cfg, seed: int):
 
 def make_simulator(simulator: str, cfg, seed: int, *, truth_at_capture: bool = False):
     """The simulator called ``simulator`` (:data:`SIMULATORS`), reset with ``seed``: the embedded city
-    of ``seed`` (``truth_at_capture`` for the oracle), or the AirSim of ``cfg.airsim``."""
+    of ``seed`` (``truth_at_capture`` for the oracle), or the AirSim of ``cfg.airsim``; with
+    ``mavlink.connection`` set, flown through that autopilot
+    (:class:`landsite.sim.autopilot.AutopilotSimulator`, the named simulator its world)."""
     if simulator == "embedded":
         from landsite.sim.embedded import EmbeddedSimulator
 
-        return EmbeddedSimulator(cfg, seed, truth_at_capture=truth_at_capture)
-    if simulator == "airsim":
+        world = EmbeddedSimulator(cfg, seed, truth_at_capture=truth_at_capture)
+    elif simulator == "airsim":
         from landsite.sim.airsim import AirSimSimulator
 
-        return AirSimSimulator(cfg, seed)
-    raise InputError(f"unknown simulator {simulator!r}: use one of {', '.join(SIMULATORS)}")
+        world = AirSimSimulator(cfg, seed)
+    else:
+        raise InputError(f"unknown simulator {simulator!r}: use one of {', '.join(SIMULATORS)}")
+    if cfg.mavlink.connection is None:
+        return world
+    from landsite.sim.autopilot import AutopilotSimulator
+
+    sim = AutopilotSimulator(cfg, world)
+    try:
+        sim.reset(seed)
+    except BaseException:
+        sim.close()
+        raise
+    return sim
 
 
 def _check_simulator_choice(simulator: str, cfg, sensor: str) -> None:
@@ -117,7 +132,8 @@ def fly_mission(cfg, seed: int, *, sensor: str | None = None, belief: str | None
                 strategy: str = "ours", out: str | Path | None = None,
                 progress: Callable[[str, dict], None] | None = None, resume: bool = False,
                 overwrite: bool = False, simulator: str = "embedded",
-                recording: str | Path | None = None, mavlink: str | None = None) -> dict:
+                recording: str | Path | None = None, mavlink: str | None = None,
+                mcap: str | Path | None = None) -> dict:
     """Fly one mission of ``strategy`` in ``simulator`` (the embedded city of ``seed`` by default);
     return the judged record.
 
@@ -148,8 +164,9 @@ def fly_mission(cfg, seed: int, *, sensor: str | None = None, belief: str | None
         configuration): the saved commands are flown again from ``reset(seed)``, which needs a
         deterministic simulator (AirSim: a steppable clock, no wind or noise).
     overwrite : bool
-        Start afresh even where ``out/state`` holds an unfinished mission (without it, that is
-        refused: the saved mission would be lost).
+        Start afresh even where ``out/state`` holds an unfinished mission, or write into an ``out``
+        another command wrote (without it, both are refused: the saved mission, or the other
+        command's outputs, would be lost).
     simulator : {"embedded", "airsim"}
         Where to fly: the embedded city of ``seed``, or the AirSim of the ``airsim`` section
         (:class:`landsite.sim.airsim.AirSimSimulator`; its verdicts are None unless it has truth).
@@ -157,8 +174,12 @@ def fly_mission(cfg, seed: int, *, sensor: str | None = None, belief: str | None
         Write a recording of the flight into this new directory (:class:`landsite.sim.recording.Recorder`;
         ``landsite replay`` rebuilds its belief maps). Descent strategies only.
     mavlink : str, optional
-        Stream the waypoints and the landing target to an autopilot over this pymavlink connection
-        (:class:`landsite.sim.mavlink.MavlinkHandoff`; default ``mavlink.connection``, none if unset).
+        Fly through the autopilot at this pymavlink connection (``mavlink.connection``):
+        :class:`landsite.sim.autopilot.AutopilotSimulator`, ``simulator`` playing its camera and
+        truth; the mission's declaration starts the landing target.
+    mcap : path, optional
+        Write the mission as MCAP with Foxglove's schemas into this file when it ends
+        (:class:`landsite.report.mcap_log.McapLog`). Descent strategies only.
 
     Returns
     -------
@@ -167,15 +188,14 @@ def fly_mission(cfg, seed: int, *, sensor: str | None = None, belief: str | None
         and ``wall_s``, the seconds it took to build, fly and judge; with ``out`` also
         ``outputs``, the files written (name -> path; not in ``mission.json`` itself).
     """
-    from landsite.config import Config
+    from landsite.config import Config, replace
     from landsite.experiments.strategies import get_strategy
     from landsite.files import output_dir
 
     t0 = time.perf_counter()
     if not isinstance(cfg, Config):
         raise InputError(f"cfg must be a landsite Config, got {type(cfg).__name__}")
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise InputError(f"seed must be an integer >= 0, got {seed!r}")
+    whole_number("seed", seed, 0, MAX_SEED)
     if resume and overwrite:
         raise InputError("--resume continues the saved mission and --overwrite replaces it: give one")
     strat = get_strategy(strategy)
@@ -191,14 +211,34 @@ def fly_mission(cfg, seed: int, *, sensor: str | None = None, belief: str | None
                          "has none")
     if recording is not None and resume:
         raise InputError("--record starts a recording with the flight: it cannot continue a resumed one")
-    run = _Run(strat, cfg, seed, sensor, simulator, recording, mavlink, progress, t0)
+    if mcap is not None:
+        check_mcap_path(mcap, strat, resume)
+    if mavlink is not None:
+        cfg = replace(cfg, mavlink={"connection": mavlink})
+    run = _Run(strat, cfg, seed, sensor, simulator, recording, mcap, progress, t0)
     if out is None:
         if resume:
             raise InputError("--resume needs the output directory of the saved mission")
         return run.fly(None, None, False)
-    with output_dir(out) as out:
+    if recording is not None:
+        a, b = Path(out).resolve(), Path(recording).resolve()
+        if a == b or a.is_relative_to(b) or b.is_relative_to(a):
+            raise InputError(f"--record {str(recording)!r} and --out {str(out)!r} must be two folders, "
+                             "neither inside the other")
+    with output_dir(out, command="fly", owns=(*strat.outputs, "state"), overwrite=overwrite) as out:
         state_dir = _prepare_out(out, strat, resume, overwrite)
         return run.fly(out, state_dir, resume)
+
+
+def check_mcap_path(path, strat=None, resume: bool = False) -> None:
+    """Raise :class:`InputError` before flying when ``--mcap`` cannot be written: a folder there, a
+    strategy with no sensing pipeline, a resumed mission (whose start is not flown again)."""
+    if Path(path).is_dir():
+        raise InputError(f"--mcap {str(path)!r} is a directory, not a file to write")
+    if strat is not None and not strat.resumable:
+        raise InputError(f"--mcap writes what a descent saw and decided; strategy {strat.name!r} has none")
+    if resume:
+        raise InputError("--mcap writes a whole mission: it cannot continue a resumed one")
 
 
 def _prepare_out(out: Path, strat, resume: bool, overwrite: bool) -> Path | None:
@@ -231,13 +271,31 @@ def _prepare_out(out: Path, strat, resume: bool, overwrite: bool) -> Path | None
     return state_dir
 
 
+class _AutopilotRelay:
+    """Hands the mission's progress to a simulator flown through an autopilot (its declaration starts
+    the landing target), and closes that link when the mission is over."""
+
+    def __init__(self) -> None:
+        self.sim = None
+
+    def __call__(self, event: str, info: dict) -> None:
+        if event == "ready":  # make_simulator flies through the autopilot: an AutopilotSimulator
+            self.sim = info["sim"]
+        elif self.sim is not None:
+            self.sim.listen(event, info)
+
+    def close(self) -> None:
+        if self.sim is not None:
+            self.sim.close()
+
+
 class _Run:
     """One mission of a strategy, flown, judged and (with an output directory) written."""
 
-    def __init__(self, strat, cfg, seed: int, sensor: str, simulator: str, recording, mavlink, progress,
+    def __init__(self, strat, cfg, seed: int, sensor: str, simulator: str, recording, mcap, progress,
                  t0: float) -> None:
         self.strat, self.cfg, self.seed, self.sensor, self.simulator = strat, cfg, seed, sensor, simulator
-        self.recording, self.mavlink, self.progress, self.t0 = recording, mavlink, progress, t0
+        self.recording, self.mcap, self.progress, self.t0 = recording, mcap, progress, t0
 
     def fly(self, out: Path | None, state_dir: Path | None, resume: bool) -> dict:
         from landsite.experiments.evaluate import judge
@@ -247,22 +305,24 @@ class _Run:
         report = self.progress or (lambda event, info: None)
         report("start", {"seed": self.seed, "strategy": strat.name, "sensor": self.sensor,
                          "uses_network": strat.uses_network, **strat.describe(cfg)})
-        recorder = handoff = None
+        recorder = None
         if self.recording is not None:
             from landsite.sim.recording import Recorder
 
             recorder = Recorder(self.recording, cfg, seed=self.seed, sensor=self.sensor)
-        if self.mavlink is not None or cfg.mavlink.connection is not None:
-            from landsite.sim.mavlink import MavlinkHandoff
+        autopilot = _AutopilotRelay() if cfg.mavlink.connection is not None else None
+        log = None
+        if self.mcap is not None:
+            from landsite.report.mcap_log import McapLog
 
-            handoff = MavlinkHandoff(cfg, self.mavlink)
+            log = McapLog(self.mcap, cfg.mission.kappa)
         report("build", {})
         try:
             flight = strat.fly(cfg, self.seed, sensor=self.sensor, simulator=self.simulator,
-                               state_dir=state_dir, progress=fan_out(self.progress, recorder, handoff),
+                               state_dir=state_dir, progress=fan_out(self.progress, recorder, autopilot, log),
                                resume=resume)
         finally:
-            for listener in (recorder, handoff):
+            for listener in (recorder, autopilot, log):
                 if listener is not None:
                     listener.close()
         record = {**judge(flight.sim, flight.record), "strategy": strat.name, "simulator": self.simulator,
@@ -273,4 +333,6 @@ class _Run:
             record["outputs"] = {name: str(out / path.name) for name, path in written.items()}
         if recorder is not None:
             record.setdefault("outputs", {})["recording"] = str(recorder.path)
+        if log is not None:
+            record.setdefault("outputs", {})["mcap"] = str(log.path)
         return record

@@ -61,16 +61,20 @@ from landsite.grid import Grid
 from landsite.mission.coverage import SURVEY_MIN_GAIN, VIEW_EDGE, plan_coverage
 from landsite.mission.geometry import (
     CAPTURE_YAW,
+    OCCLUDER_WIDTH,
+    clear_above,
+    clearance_height,
+    clearance_reach,
     core_half_cells,
     destination,
     disc,
     footprint_size,
     occluders,
-    safe_viewpoints,
+    refresh_box,
     site_cells,
     transit,
 )
-from landsite.mission.sites import block_all, union_bounds, window_sum
+from landsite.mission.sites import block_all, block_min, union_bounds, window_sum
 from landsite.mission.states import (
     END_STATES,
     LEVEL_STATES,
@@ -370,8 +374,10 @@ class MissionPlanner:
         self._dist = np.hypot(cx - spec.destination[0], cy - spec.destination[1])
         #: The obstacle map (m): the prior DSM, raised where the drone sensed a taller surface.
         self.obstacle_height = spec.obstacle_height.copy()
+        # what the coverage plans read of it, brought up to date where frames raised it (sensed)
         self._occluders = occluders(self.obstacle_height)
-        self._occluders_stale = False
+        self._clearance = clearance_height(self.obstacle_height, spec.clearance_radius, g.cell_size)
+        self._raised_box: tuple[int, int, int, int] | None = None  # rows, cols raised since then
 
     # ---- the state machine --------------------------------------------------------------
 
@@ -495,8 +501,26 @@ class MissionPlanner:
             return 0
         before = flat[cells[up]].copy()
         np.maximum.at(flat, cells[up], z[up])
-        self._occluders_stale = True
+        i, j = np.divmod(cells[up], g.cols)
+        box = (int(i.min()), int(i.max()) + 1, int(j.min()), int(j.max()) + 1)
+        if self._raised_box is not None:
+            r0, r1, c0, c1 = self._raised_box
+            box = (min(box[0], r0), max(box[1], r1), min(box[2], c0), max(box[3], c1))
+        self._raised_box = box
         return int(np.count_nonzero(flat[cells[up]] > before))
+
+    def _refresh_obstacles(self) -> None:
+        """Bring the occluders and the clearance heights up to date where frames raised the obstacle
+        map since the last time: the values the whole map would give, recomputed over the bounding
+        box of the raised cells only (the next coverage plan reads them)."""
+        if self._raised_box is None:
+            return
+        s, g = self.spec, self.spec.grid
+        box, self._raised_box = self._raised_box, None
+        refresh_box(self._occluders, self.obstacle_height, occluders, OCCLUDER_WIDTH, box)
+        refresh_box(self._clearance, self.obstacle_height,
+                    lambda h: clearance_height(h, s.clearance_radius, g.cell_size),
+                    clearance_reach(s.clearance_radius, g.cell_size), box)
 
     def raised_obstacles(self) -> tuple[np.ndarray, np.ndarray]:
         """(cells, heights): flat ids and heights (m) where the obstacle map is above the prior DSM."""
@@ -557,14 +581,6 @@ class MissionPlanner:
     def _region(self) -> np.ndarray:
         return self._dist <= self.radius
 
-    def _block_min_depth(self, depth: np.ndarray) -> np.ndarray:
-        """(rows - k + 1, cols - k + 1): the smallest depth in each k x k block."""
-        k, n_levels = self.spec.k, len(self.spec.levels)
-        out = np.full(self.rejected.shape, n_levels - 1, dtype=np.int8)
-        for d in range(n_levels - 2, -2, -1):  # from deep to shallow: the last that holds wins
-            out[window_sum((depth <= d).astype(np.int64), k) > 0] = d
-        return out
-
     def _windows(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Per k x k block, under the evidence so far: the union bound, log P_pass, and the union bound
         if every trial still to come succeeded (cached until the next batch closes)."""
@@ -585,7 +601,7 @@ class MissionPlanner:
         alive = (self.exc >= s.tau_feasible) & self._region() & surveyable
         blocks = block_all(alive, k) & ~self.rejected
         i0, j0 = np.nonzero(blocks)
-        site_depth = self._block_min_depth(depth)[i0, j0].astype(np.int64)
+        site_depth = block_min(depth, k)[i0, j0].astype(np.int64)
         nxt = np.maximum(site_depth + 1, self.survey)
         union_now, log_pass, union_if = self._windows()
         hopeless = s.site_model.probability(union_if[i0, j0]) < 1.0 - s.risk
@@ -703,17 +719,14 @@ class MissionPlanner:
         required = np.zeros(g.shape, dtype=bool)
         required.reshape(-1)[order] = True
         h = s.levels[n]
-        if self._occluders_stale:
-            self._occluders = occluders(self.obstacle_height)
-            self._occluders_stale = False
         remaining = max(s.time_budget_s - self.time_s, 0.0)
         best = int(ranked[0])  # the level's budget starts once the drone is over its best candidate
         reach = (math.hypot(c.x[best] - position[0], c.y[best] - position[1]) / s.speed_h
                  + abs(position[2] - h) / s.speed_v)
         budget = min(s.level_budget_s[n] + reach, remaining)
+        self._refresh_obstacles()
         cov = plan_coverage(order, required, g, core_half_cells(h, s.intrinsics, g.cell_size, s.overlap),
-                            safe_viewpoints(self.obstacle_height, h, s.clearance_radius, s.transit_margin,
-                                            g.cell_size),
+                            clear_above(self._clearance, h, s.transit_margin),
                             position, h, budget, s.speed_h, s.speed_v, s.dwell_s, self._occluders,
                             core_half_cells(h, s.intrinsics, g.cell_size, VIEW_EDGE),
                             self._min_gain(n, h, int(required.sum())))
@@ -990,8 +1003,58 @@ class MissionPlanner:
                                  int(b["cursor"]), None if b["site"] is None else Site(**b["site"]),
                                  np.asarray(arrays["batch_required"], dtype=np.int64),
                                  left if left["budget_cut"].shape == g.shape else {})
+            _check_restored(p)
         except (KeyError, TypeError, ValueError) as exc:
             if isinstance(exc, InputError):
                 raise
             raise InputError(f"saved planner state is incomplete or corrupt: {exc!r}") from None
         return p
+
+
+def _check_restored(p: MissionPlanner) -> None:
+    """Raise :class:`InputError` unless a restored planner's values mean something for its spec:
+    levels within the spec's, probabilities in [0, 1], times and distances finite and >= 0, sites
+    and captures inside the grid, reasons of :class:`Reason` (a saved state whose digest was
+    recomputed after an edit is refused here)."""
+    s, g = p.spec, p.spec.grid
+    n = len(s.levels)
+
+    def bad(what: str) -> None:
+        raise InputError(f"saved planner state: {what}")
+
+    for name, arr in (("depth", p.depth), ("skipped", p.skipped)):
+        if arr.size and not (int(arr.min()) >= -1 and int(arr.max()) < n):
+            bad(f"{name!r} holds level {int(arr.max() if arr.max() >= n else arr.min())}, the spec has "
+                f"levels 0..{n - 1} (-1: none)")
+    for name, arr in (("exceedance", p.exc), ("outlook_success", p.outlook.success),
+                      ("outlook_best", p.outlook.best)):
+        if not np.all((arr >= 0.0) & (arr <= 1.0)):  # NaN fails too
+            bad(f"{name!r} holds {float(arr[~((arr >= 0.0) & (arr <= 1.0))][0])!r}, not a probability")
+    if not 0 <= p.survey < n or p.ring < 0:
+        bad(f"survey level {p.survey} or ring {p.ring} outside the spec's {n} levels")
+    for name, v in (("radius", p.radius), ("time_s", p.time_s), ("energy_j", p.energy_j),
+                    ("distance_m", p.distance_m)):
+        if not (math.isfinite(v) and v >= 0):
+            bad(f"{name!r} is {v!r}, not a finite number >= 0")
+    codes = {int(r) for r in Reason}
+    for _, reason in p.reasons:
+        if reason.size and not set(np.unique(reason).tolist()) <= codes:
+            bad("a reason code is not one of landsite.mission.states.Reason")
+    sites = [p.site] + ([p.batch.site] if p.batch is not None else [])
+    for site in sites:
+        if site is None:
+            continue
+        if (site.k != s.k or not (0 <= site.i0 < p.rejected.shape[0] and 0 <= site.j0 < p.rejected.shape[1])
+                or not all(math.isfinite(v) for v in (site.x, site.y, site.union_bound))
+                or not all(0.0 <= v <= 1.0 for v in (site.score, site.min_exceedance))):
+            bad(f"site {site.as_dict()} does not lie on the grid or its probabilities are not in [0, 1]")
+    if p.batch is not None:
+        b = p.batch
+        if not (0 <= b.level < n and 0 <= b.cursor <= len(b.captures)) or b.kind not in (
+                "survey", "descend", "confirm"):
+            bad(f"batch (level {b.level}, kind {b.kind!r}, cursor {b.cursor}) does not fit the spec")
+        for c in b.captures:
+            if not (all(math.isfinite(v) for v in (c.x, c.y, c.z)) and 0 <= c.level < n and c.z > 0):
+                bad(f"capture {c.as_dict()} is not a point above the ground at a level of the spec")
+        if b.required.size and (b.required.min() < 0 or b.required.max() >= g.size):
+            bad("a required cell of the batch lies outside the grid")

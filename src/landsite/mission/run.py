@@ -30,7 +30,6 @@ import hashlib
 import json
 import math
 import time
-import zipfile
 from collections.abc import Callable
 from pathlib import Path
 
@@ -39,15 +38,17 @@ import numpy as np
 from landsite.belief import BeliefGrid, posterior
 from landsite.errors import FileFormatError, InputError, SimulatorError
 from landsite.files import atomic_path
+from landsite.inputs import load_npy, load_npz
 from landsite.levels import Level, levels_of
 from landsite.mission.geometry import CAPTURE_YAW
 from landsite.mission.planner import MissionPlanner, PlannerSpec, survey_level
 from landsite.mission.reachability import check_reachability
-from landsite.mission.state import StateStore
+from landsite.mission.state import ARRAY_LIMIT, StateStore
 from landsite.mission.states import LEVEL_STATES, State
 from landsite.prior import prior_layers, prior_table
 from landsite.sensing.ledger import LevelLedger
 from landsite.sensing.pipeline import FrameUpdate, SensingPipeline
+from landsite.validate import clipped, shown
 
 #: Compute stages timed for mission.json, in order.
 STAGES = ("render", "segment", "trials", "belief", "plan", "flight", "io")
@@ -97,11 +98,13 @@ class Mission:
         Where the mission state is saved after every frame (None: not saved).
     progress : callable(event, info), optional
         Called with ("batch", ...), ("frame", ...), ("decision", ...), ("end", ...) as the mission goes,
-        and for the recorders and hand-offs (:mod:`landsite.sim.recording`, :mod:`landsite.sim.mavlink`):
-        ("waypoint", {t, position, target, yaw}) after every leg flown, ("capture", {frame, sensed,
-        level}) with every Frame (``sensed``: it went to the pipeline, at ``level``, 1-based or None),
-        ("level_closed", {level, trials}) when the pipeline closed a batch's level, ("landing", {x, y,
-        score}) before the touchdown.
+        and for the recorders and the autopilot (:mod:`landsite.sim.recording`,
+        :mod:`landsite.sim.autopilot`): ("waypoint", {t, position, target, yaw}) after every leg flown,
+        ("capture", {frame, sensed, level}) with every Frame (``sensed``: it went to the pipeline, at
+        ``level``, 1-based or None), ("level_closed", {level, trials, t, exceedance, belief}) when the
+        pipeline closed a batch's level (0-based; its Pr(K > kappa) map, the belief grid), ("landing",
+        {x, y, score, t, size_m}) when the site (size_m across) is declared, before the drone flies over
+        it and lands.
     keep_thumbnails : bool
         Keep a small copy of every captured image for the descent GIF.
     """
@@ -153,6 +156,7 @@ class Mission:
         self.error: str | None = None
         self.thumbs: list[np.ndarray] = []
         self.touchdown_report = None                 # the simulator's TouchdownReport (no verdict)
+        self._told = 0                               # planner transitions handed to progress
 
     @property
     def ledger(self) -> LevelLedger:
@@ -175,6 +179,7 @@ class Mission:
             self.trajectory.append([float(self.sim.time), *pos.tolist()])
             p.start(pos)
             self.timings["plan"] += time.perf_counter() - t0
+            self._tell_decisions()
             self._announce()
             self._save(full=True)
         while not p.done:
@@ -192,8 +197,16 @@ class Mission:
                 break
             self._capture(cap)
             self._save(full=False)
+        self._tell_decisions()
         self.progress("end", {"outcome": p.state.value})
         return self.record()
+
+    def _tell_decisions(self) -> None:
+        """Hand the planner's transitions not yet told to ``progress`` ("decision", its log entry)."""
+        log = self.planner.log
+        for entry in log[self._told:]:
+            self.progress("decision", dict(entry))
+        self._told = len(log)
 
     def _fly(self, target: np.ndarray) -> bool:
         """Fly to ``target`` along the planner's transit; False if the mission ended on the way."""
@@ -272,11 +285,12 @@ class Mission:
     def _end_of_batch(self) -> None:
         """The batch's captures are flown: the pipeline closes its level, the planner decides."""
         p = self.planner
-        before = p.state
         t0 = time.perf_counter()
         closed = self.pipeline.close_level(p.level)
         self.timings["belief"] += time.perf_counter() - t0
-        self.progress("level_closed", {"level": closed.level, "trials": len(closed.trials)})
+        self.progress("level_closed", {"level": closed.level, "trials": len(closed.trials),
+                                       "t": float(self.sim.time), "exceedance": closed.exceedance,
+                                       "belief": self.belief})
         trials = closed.trials
         self.level_maps.append(closed.exceedance.astype(np.float32))
         self.level_map_info.append({"batch": len(p.records), "level": closed.level + 1,
@@ -285,8 +299,7 @@ class Mission:
         t0 = time.perf_counter()
         p.batch_closed(closed, np.asarray(self.sim.position, dtype=np.float64))
         self.timings["plan"] += time.perf_counter() - t0
-        last = p.log[-1]
-        self.progress("decision", {"from": before.value, **last})
+        self._tell_decisions()
         if p.batch is not None and p.state in LEVEL_STATES:
             self._announce()
 
@@ -303,12 +316,13 @@ class Mission:
         planned = (math.hypot(x - pos[0], y - pos[1]) / s.speed_h
                    + max(pos[2] - s.levels[-1], 0.0) / s.speed_v + s.levels[-1] / s.speed_v)
         self.landing = {"planned_s": planned, "time_start_s": t_start}
+        self.progress("landing", {"x": float(x), "y": float(y), "score": p.site.score,  # declared
+                                  "t": float(sim.time), "size_m": s.k * self.grid.cell_size})
         if not self._fly(np.array([x, y, max(s.levels[-1], float(pos[2]))])):
             return
         t, d, e = self._odometry()
         if not p.descent_fits(t, e, d, float(sim.position[2])):
             return
-        self.progress("landing", {"x": float(x), "y": float(y), "score": p.site.score})
         t0 = time.perf_counter()
         rep = sim.land((x, y))
         self.timings["flight"] += time.perf_counter() - t0
@@ -463,23 +477,28 @@ class Mission:
             belief = BeliefGrid.load(paths["belief"])
             ledger = LevelLedger.load(paths["ledger"], grid=self.grid,
                                       altitudes=[lv.altitude for lv in self.levels])
-            with np.load(paths["planner"], allow_pickle=False) as z:
-                arrays = {k: z[k] for k in z.files}
-            with np.load(paths["obstacles"], allow_pickle=False) as z:
-                raised = (z["cells"], z["heights"])
-            thumbs = [np.load(t, allow_pickle=False) for t in thumb_paths]
+            arrays = load_npz(paths["planner"], "mission state file", ARRAY_LIMIT)
+            z = load_npz(paths["obstacles"], "mission state file", ARRAY_LIMIT,
+                         shapes={"cells": (-1,), "heights": (-1,)})
+            raised = (z["cells"], z["heights"])
+            h, w = self.cfg.camera.height, self.cfg.camera.width
+            thumbs = [load_npy(t, "thumbnail", 3 * h * w + 16 * 1024, shape=(-1, -1, 3), kinds="u")
+                      for t in thumb_paths]
             level_maps = arrays.pop("level_maps")
             planner = MissionPlanner.from_state_dict(self.spec, state["planner"], arrays)
             planner.sensed(*raised)
-        except (KeyError, TypeError, OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
-            # InputError and FileFormatError are ValueErrors: the files passed their digests, so this
-            # is a state another version of landsite wrote
-            raise FileFormatError(f"mission state in {str(d)!r} cannot be read back "
-                                  f"({type(exc).__name__}: {exc}); fly again with --overwrite") from None
+            self._check_saved(state, belief, ledger, planner, level_maps, thumbs)
+        except (KeyError, TypeError, ValueError) as exc:
+            # InputError and FileFormatError are ValueErrors; the files passed their digests, so this
+            # is a state another version of landsite wrote, or one edited with its digests recomputed
+            raise FileFormatError(f"mission state in {shown(str(d))} cannot be resumed "
+                                  f"({type(exc).__name__}: {clipped(str(exc), 160)}); fly again with "
+                                  "--overwrite") from None
         self.pipeline = SensingPipeline.from_config(self.segmenter, belief, self.grid, self.cfg,
                                                     prior_label=self.prior_label, ledger=ledger,
                                                     levels=self.levels)
         self.planner = planner
+        self._told = len(planner.log)  # told before the interruption
         self.level_maps = list(level_maps)
         self.commands = state["commands"]
         self.trajectory = state["trajectory"]
@@ -490,6 +509,39 @@ class Mission:
         self.timings = {k: float(state["timings"].get(k, 0.0)) for k in STAGES}
         self.thumbs = thumbs
         self._replay(state)
+
+    def _check_saved(self, state: dict, belief: BeliefGrid, ledger: LevelLedger, planner: MissionPlanner,
+                     level_maps: np.ndarray, thumbs: list[np.ndarray]) -> None:
+        """Raise :class:`InputError` unless the saved files agree with each other and with this mission:
+        the belief's grid and trials are the ledger's, the planner's exceedance is the belief's (and
+        the last level map's), one level map per level close, one thumbnail per frame, a capture
+        command for every frame. Each file passed its own checks; this is what a state edited with
+        its digests recomputed, or put together from two missions, fails."""
+        g = self.grid
+        if belief.shape != g.shape or belief.n_max != len(self.levels):
+            raise InputError(f"the belief grid is {belief.shape} with {belief.n_max} levels, the mission's "
+                             f"{g.shape} with {len(self.levels)}")
+        counts = np.zeros(g.size, np.int64)
+        wins = np.zeros(g.size, np.int64)
+        for r in ledger.records:
+            np.add.at(counts, r.cells, 1)
+            np.add.at(wins, r.cells, r.outcomes.astype(np.int64))
+        if not (np.array_equal(belief.trial_counts().reshape(-1), counts)
+                and np.array_equal(belief.success_counts().reshape(-1), wins)):
+            raise InputError("the belief grid's trials are not the ledger's")
+        exceedance = np.nan_to_num(belief.exceedance(self.cfg.mission.kappa), nan=0.0)
+        if not np.allclose(planner.exc, exceedance, rtol=0.0, atol=1e-12):
+            raise InputError("the planner's Pr(K > kappa) is not the belief grid's")
+        n = len(state["level_map_info"])
+        if level_maps.shape != (n, *g.shape) or level_maps.dtype != np.float32:
+            raise InputError(f"the level maps are {level_maps.dtype} {level_maps.shape}, expected float32 "
+                             f"{(n, *g.shape)} (one per level close)")
+        if n and not np.array_equal(np.nan_to_num(level_maps[-1], nan=0.0), planner.exc.astype(np.float32)):
+            raise InputError("the last level map is not the planner's Pr(K > kappa)")
+        frames = len(state["frames"])
+        captures = sum(c[0] == "capture" for c in state["commands"])
+        if (self.keep_thumbnails and len(thumbs) != frames) or captures < frames:
+            raise InputError(f"{frames} frames but {len(thumbs)} thumbnails and {captures} capture commands")
 
     def _replay(self, state: dict) -> None:
         """Bring the simulator to the saved state by replaying the command log from the seed."""
