@@ -55,7 +55,7 @@ def main(results: Results) -> None:
         plain = best_cpu_time(lambda depth=depth, t=t: straightforward(depth, t, k), repeat=7)
         results.add(f"straightforward tile percentiles (NumPy), {h:.0f} m", plain)
         g = estimate_ground(depth, t, k, h + 0.6)
-        est = best_cpu_time(lambda depth=depth, t=t: estimate_ground(depth, t, k, h + 0.6))
+        est = best_cpu_time(lambda depth=depth, t=t, h=h: estimate_ground(depth, t, k, h + 0.6))
         results.add(f"estimate_ground, {h:.0f} m ({g.source}, {g.inliers} of {g.tiles} tiles, "
                     f"ground {g.z:+.3f} m)", est, target=TARGET_S, baseline="straightforward",
                     baseline_seconds=plain)

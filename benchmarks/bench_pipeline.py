@@ -7,7 +7,9 @@ with each stage of the flight computer timed on every frame, as **CPU time of th
 one thread, so that the network's whole cost is on the thread timed. The stages, in the order a
 frame meets them (:data:`STAGES`):
 
-* ``heights`` -- the frame's depth and pose turned into heights above the ground (BiSeNet's height
+* ``ground`` -- the ground the frame sees, estimated from its depth once per frame
+  (:mod:`landsite.sensing.ground`; the heights and the sensed surface heights stand on it);
+* ``heights`` -- the frame's depth and pose turned into heights above that ground (BiSeNet's height
   channel; timed on its own on the same frame, and taken out of ``segment``);
 * ``segment`` -- the segmenter: input tensor, forward pass, softmax (heights taken out);
 * ``counts`` -- back-projection and per-cell pixel counts (the pipeline's ``process`` less the
@@ -26,7 +28,7 @@ forward pass** measured in the same run (the network alone on a prepared input t
 folded, one thread: best CPU time of 5). The target, 150 ms a frame on 2 cores, is compared with
 the 2-core estimate: the segmenter's **wall** time at 2 threads (best of 5 on the mission frames,
 which a loaded machine inflates) in place of its one-thread CPU time, the other stages as measured.
-A new stage (a ground-plane estimate) is one more entry of :data:`STAGES` and one more timer.
+A new stage is one more entry of :data:`STAGES` and one more timer.
 
 Run: ``python -m benchmarks pipeline``.
 """
@@ -44,7 +46,7 @@ from benchmarks.harness import Results, best_time
 SEEDS = (1000, 1001, 1002)
 TARGET_S = 0.150
 #: The flight computer's stages of one frame, in order (see the module docstring).
-STAGES = ("heights", "segment", "counts", "trials", "obstacles", "belief", "plan")
+STAGES = ("ground", "heights", "segment", "counts", "trials", "obstacles", "belief", "plan")
 
 
 def _thread_timed(fn, add, stage: str):
@@ -76,11 +78,13 @@ class _Frames:
         self.entries.append(self.current)
         self.frames.append(frame)
         t0 = time.thread_time()
-        frame.height()
+        frame.ground()  # once per frame: kept on the frame for the heights and the counts
         t1 = time.thread_time()
-        p = self.segmenter.segment(frame)
+        frame.height()
         t2 = time.thread_time()
-        self.current.update(heights=t1 - t0, segment=(t2 - t1) - (t1 - t0))
+        p = self.segmenter.segment(frame)
+        t3 = time.thread_time()
+        self.current.update(ground=t1 - t0, heights=t2 - t1, segment=(t3 - t2) - (t2 - t1))
         return p
 
     def add(self, stage: str, seconds: float) -> None:
@@ -102,8 +106,10 @@ class _Frames:
         out = []
         for e, purpose in zip(self.entries, purposes, strict=True):
             stage = {s: e.get(s, 0.0) for s in STAGES}
-            # process = the timed heights + the segmenter (which computes them again) + counts + trials
-            stage["counts"] = e["process"] - 2 * e["heights"] - e["segment"] - stage["trials"]
+            # process = the timed ground and heights + the segmenter (which computes the heights again)
+            # + counts + trials
+            stage["counts"] = (e["process"] - e["ground"] - 2 * e["heights"] - e["segment"]
+                               - stage["trials"])
             out.append({**stage, "total": sum(stage.values()), "purpose": purpose})
         return out
 

@@ -18,9 +18,10 @@ head grafted onto trained weights starts with their exact output.
 
 With ``BiSeNetSpec.height`` (not in the paper) the network reads a fourth input channel: each pixel's
 height above the ground in metres (``Frame.height``: from the RGB-D frame's depth and pose, above
-the ground that depth shows, :mod:`landsite.sensing.ground`). Roofs and plazas, trees and lawns, parked cars and the road under them
-look alike from 100 m; their heights do not. The first convolution of each path takes the extra
-channel; grafted onto RGB-only weights its kernels start at zero (the RGB output, exactly).
+the ground that depth shows, :mod:`landsite.sensing.ground`). Roofs and plazas, trees and lawns,
+parked cars and the road under them look alike from 100 m; their heights do not. The first
+convolution of each path takes the extra channel; grafted onto RGB-only weights its kernels start at
+zero (the RGB output, exactly).
 
 The output is chosen explicitly by ``aux_mode`` (the model's attribute, or the ``mode`` argument of
 :meth:`BiSeNet.forward`):
