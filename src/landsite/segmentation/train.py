@@ -207,6 +207,10 @@ def _heights_for(spec: BiSeNetSpec, images: ImageSet, what: str = "these images"
 HEADLINE = tuple(QUALITY_TARGETS)
 #: The small-hazard figures the model card adds to its robustness table.
 SMALL_HAZARDS = ("furniture_recall", "person_recall")
+#: The columns of the robustness table: the headline figures, then the small hazards not among them.
+ROBUSTNESS = HEADLINE + tuple(k for k in SMALL_HAZARDS if k not in HEADLINE)
+#: The robustness table's row of exact heights, and the name of its rows with the ground from the depth.
+EXACT_ROW, DEPTH_GROUND = "exact heights (true pose and ground)", "ground from the depth"
 #: The figures the model card compares with those of the weights a fine-tuning started from.
 COMPARED = ("miou", "landable_accuracy", "furniture_recall", "person_recall")
 #: Seed of the navigation errors the test and validation images are flown with.
@@ -227,14 +231,14 @@ def height_variants(cfg: Config) -> dict:
     """
     import dataclasses as dc
 
-    rows = {"exact heights (true pose and ground)": lambda ims: ims}
-    for ground, where in (("estimate", "ground from the depth"), ("navigation", "navigation's ground")):
+    rows = {EXACT_ROW: lambda ims: ims}
+    for ground, where in (("estimate", DEPTH_GROUND), ("navigation", "navigation's ground")):
         for b in (0.5, -0.5, 1.0, -1.0, 2.0, -2.0):
             rows[f"altitude bias {b:+g} m, {where}"] = (
                 lambda ims, b=b, g=ground: flown_split(ims, cfg, seed=FLOWN_SEED, vertical=b, ground=g))
         rows[f"attitude error doubled, {where}"] = (
             lambda ims, g=ground: flown_split(ims, cfg, seed=FLOWN_SEED, attitude_scale=2.0, ground=g))
-    rows["depth noise 2% of range, ground from the depth"] = (
+    rows[f"depth noise 2% of range, {DEPTH_GROUND}"] = (
         lambda ims: flown_split(ims, cfg, seed=FLOWN_SEED, noise=0.02))
     rows["no depth (heights unknown)"] = (
         lambda ims: dc.replace(ims, height=np.full(ims.height.shape, np.nan, np.float32), pose=None,
@@ -251,7 +255,7 @@ def depth_robustness(segmenter: BiSeNetSegmenter, images: ImageSet, cfg: Config 
     out = {}
     for name, make in height_variants(cfg).items():
         r = evaluate(segmenter, make(images), cfg)
-        out[name] = {k: r[k] for k in HEADLINE + SMALL_HAZARDS}
+        out[name] = {k: r[k] for k in ROBUSTNESS}
     return out
 
 
@@ -674,14 +678,21 @@ def model_card(sidecar: dict) -> str:
     lines.append(format_scores(sidecar["metrics"]))
     robust = sidecar.get("robustness")
     if robust:
-        cols = HEADLINE + SMALL_HAZARDS
+        cols = ROBUSTNESS
+        exact = robust.get(EXACT_ROW, {})
+        spread = max((abs(fig[k] - exact[k]) for name, fig in robust.items() if name.endswith(DEPTH_GROUND)
+                      and "noise" not in name for k in cols if fig.get(k) is not None
+                      and exact.get(k) is not None), default=float("nan"))
         lines += ["## Depth robustness", "",
                   "The simulator's depth is exact. The figures above are measured with heights as flown: "
                   "each test image's depth back-projected with the configured navigation error (vertical "
                   "and attitude, seeded) and measured from the ground the depth shows "
                   "(landsite.sensing.ground). The same images with other heights (seeded); "
                   "\"navigation's ground\" is what a frame that sees no ground falls back to, and "
-                  "person recall is below 40 m like street furniture's:", "",
+                  "person recall is below 40 m like street furniture's. A vertical bias moves the points "
+                  "and the ground estimated from them alike, and the estimated plane takes up most of "
+                  f"an attitude error's tilt, so the bias and attitude rows with the ground from the depth "
+                  f"differ from the exact heights by at most {spread:.1e}:", "",
                   "| heights | " + " | ".join(cols) + " |", "|---" * (len(cols) + 1) + "|",
                   "| as flown | " + " | ".join(_fmt(sidecar["metrics"].get(k)) for k in cols) + " |"]
         lines += [f"| {name} | " + " | ".join(_fmt(fig.get(k)) for k in cols) + " |"
