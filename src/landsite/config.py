@@ -296,6 +296,26 @@ def required_clearance_margin(flight: FlightConfig, mission: MissionConfig) -> f
     return 2.0 * math.hypot(flight.gnss_sigma, tilt)
 
 
+def touchdown_sigma(flight: FlightConfig, mission: MissionConfig) -> float:
+    """Standard deviation per axis (m) of the true touchdown around a site's centre in the drone's
+    frame, i.e. on the ground its views saw: the GNSS bias drift over the final descent from the
+    confirm level (``levels[-1] / max_vertical_speed`` s of the Gauss-Markov bias) and the confirm
+    view's ground-projection error from the attitude, h_L tan(attitude sigma). The bias itself does
+    not count: the drone captures, back-projects and lands in the same biased frame. 0 m without
+    navigation noise.
+
+    >>> d = Config()  # gnss_sigma 1 m, tau 300 s, 25 m at 3 m/s, attitude sigma 0.3 deg
+    >>> round(touchdown_sigma(d.flight, d.mission), 4)
+    0.267
+    """
+    if not flight.navigation_noise:
+        return 0.0
+    descent_s = mission.levels[-1] / flight.max_vertical_speed
+    drift = flight.gnss_sigma * math.sqrt(-math.expm1(-2.0 * descent_s / flight.gnss_tau))
+    tilt = mission.levels[-1] * math.tan(math.radians(flight.attitude_sigma_deg))
+    return math.hypot(drift, tilt)
+
+
 def _check_mission_against(cfg: Config) -> None:
     """Cross-section checks of the mission: confirm-level GSD (camera) and site margin (flight)."""
     m, cam, fl = cfg.mission, cfg.camera, cfg.flight
