@@ -296,26 +296,6 @@ def required_clearance_margin(flight: FlightConfig, mission: MissionConfig) -> f
     return 2.0 * math.hypot(flight.gnss_sigma, tilt)
 
 
-def touchdown_sigma(flight: FlightConfig, mission: MissionConfig) -> float:
-    """Standard deviation per axis (m) of the true touchdown around a site's centre in the drone's
-    frame, i.e. on the ground its views saw: the GNSS bias drift over the final descent from the
-    confirm level (``levels[-1] / max_vertical_speed`` s of the Gauss-Markov bias) and the confirm
-    view's ground-projection error from the attitude, h_L tan(attitude sigma). The bias itself does
-    not count: the drone captures, back-projects and lands in the same biased frame. 0 m without
-    navigation noise.
-
-    >>> d = Config()  # gnss_sigma 1 m, tau 300 s, 25 m at 3 m/s, attitude sigma 0.3 deg
-    >>> round(touchdown_sigma(d.flight, d.mission), 4)
-    0.267
-    """
-    if not flight.navigation_noise:
-        return 0.0
-    descent_s = mission.levels[-1] / flight.max_vertical_speed
-    drift = flight.gnss_sigma * math.sqrt(-math.expm1(-2.0 * descent_s / flight.gnss_tau))
-    tilt = mission.levels[-1] * math.tan(math.radians(flight.attitude_sigma_deg))
-    return math.hypot(drift, tilt)
-
-
 def _check_mission_against(cfg: Config) -> None:
     """Cross-section checks of the mission: confirm-level GSD (camera) and site margin (flight)."""
     m, cam, fl = cfg.mission, cfg.camera, cfg.flight
@@ -450,15 +430,15 @@ def _check_oracle_list(name: str, v: list[float], info, lo: float, hi: float,
 #: landsite.experiments.oracle_fit, the persistence by calibration flights (docs/segmentation.md).
 _ORACLE_LEVELS = [25.0, 40.0, 55.0, 80.0, 100.0, 120.0]
 _ORACLE_FIT: dict[str, Any] = {
-    "spread_m": [0.4, 0.4, 0.4, 0.3, 0.4, 0.4],
+    "spread_m": [0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
     "patch_m": 4.0,
     "persistence": [0.2, 0.15, 0.4, 0.75, 0.65, 0.65],
-    "miss_sidewalk": [0.1909, 0.243, 0.2468, 0.2488, 0.1633, 0.1912],
-    "miss_plaza": [0.1102, 0.1475, 0.1234, 0.1985, 0.1153, 0.1036],
-    "miss_grass": [0.0627, 0.0968, 0.0, 0.0008, 0.0353, 0.0148],
-    "false_sidewalk": [0.7034, 0.5324, 0.5941, 0.146, 0.111, 0.1221],
-    "false_plaza": [0.5401, 0.3813, 0.3966, 0.3893, 0.1052, 0.0138],
-    "false_grass": [0.3844, 0.0006, 0.0, 0.0018, 0.1785, 0.244],
+    "miss_sidewalk": [0.068, 0.078, 0.102, 0.125, 0.116, 0.129],
+    "miss_plaza": [0.035, 0.037, 0.043, 0.052, 0.053, 0.029],
+    "miss_grass": [0.016, 0.004, 0.0, 0.0, 0.0, 0.0],
+    "false_sidewalk": [0.361, 0.334, 0.18, 0.085, 0.075, 0.0],
+    "false_plaza": [0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    "false_grass": [0.064, 0.0, 0.085, 0.0, 0.0, 0.014],
 }
 
 
@@ -470,28 +450,32 @@ class OracleConfig(Section):
     of seen hazards and, per landable surface, the share of it missed and the share where the hazards
     touching it are overlooked; between them the values are interpolated linearly in altitude, and
     held beyond the ends. The blur and ``detect_coverage`` reproduce the paper's figure 14 (a phone
-    booth is seen at 20 m and lost at 150 m). ``spread_m``, ``miss_*`` and ``false_*`` (with
-    ``confusion_within`` lowered at height, where grass was read as tree more often than BiSeNet reads
-    it) are fitted (landsite.experiments.oracle_fit) so that the oracle's trial rates per prior-label
-    group and level (calibration.trial_rates: hit on truly safe cells, false alarm on the others) are
-    BiSeNet's, as measured on the 24 calibration cities (data/calibration/bisenet_rates.json): on the
-    12 fitting cities all 36 are within 0.025 of them, on 8 other cities 30 within 0.03 (grass at 80,
-    55 and 25 m and plaza hits at 40 m off by up to 0.084; docs/segmentation.md); between single cities
-    both sensors' rates spread by more than 0.1. ``persistence`` is fitted apart, so that the
-    dependence of a cell's trials across levels (the sensor model's theta) is BiSeNet's as well.
+    booth is seen at 20 m and lost at 150 m). Since BiSeNet reads heights above the ground it sees,
+    its edges are sharp up to 100 m: the blur, the logit noise and the confusion within groups there
+    are a fraction of what they were (a quarter of the noise and the confusion, 0.6 of the blur; at
+    150 and 200 m they are kept), and seen hazards do not grow (``spread_m`` 0: any growth of a pixel
+    cost the grass hits BiSeNet has). ``miss_*`` and ``false_*`` are fitted
+    (landsite.experiments.oracle_fit) so that the oracle's trial rates per prior-label group and
+    level (calibration.trial_rates: hit on truly safe cells, false alarm on the others) are BiSeNet's,
+    as measured on the 24 calibration cities (data/calibration/bisenet_rates.json): on the 12 fitting
+    cities the sidewalk's and plaza's hits match within 0.001; the grass falls short at 120-80 m
+    (by up to 0.077) with no miss at all, and the false alarms at 120 m are above BiSeNet's (sidewalk
+    +0.034, plaza +0.028) with nothing overlooked (docs/segmentation.md); between single cities both
+    sensors' rates spread by more than 0.1. ``persistence`` is fitted apart, so that the dependence
+    of a cell's trials across levels (the sensor model's theta) is BiSeNet's as well.
     """
 
     altitudes: list[float] = param([20.0, 50.0, 100.0, 150.0, 200.0], "m",
                                    "altitudes at which the per-altitude lists are given, increasing")
-    blur_px: list[float] = param([0.8, 0.9, 1.1, 1.4, 1.8], "px",
+    blur_px: list[float] = param([0.48, 0.54, 0.66, 1.4, 1.8], "px",
                                  "sigma of the net's Gaussian blur of class coverage, per altitude")
-    confusion_within: list[float] = param([0.04, 0.03, 0.04, 0.07, 0.1], "",
+    confusion_within: list[float] = param([0.01, 0.0075, 0.01, 0.07, 0.1], "",
                                           "share of a class's mass given to the other classes of "
                                           "its group (paved, vegetation, small objects), per altitude")
     confusion_between: list[float] = param([0.005, 0.01, 0.015, 0.02, 0.04], "",
                                            "share of a class's mass spread over the classes of other "
                                            "groups, per altitude")
-    noise: list[float] = param([0.25, 0.3, 0.35, 0.45, 0.7], "",
+    noise: list[float] = param([0.0625, 0.075, 0.0875, 0.45, 0.7], "",
                                "standard deviation of the smooth logit noise, per altitude")
     noise_scale_px: float = param(8.0, "px", "correlation length of the logit noise (about the net's "
                                   "output stride)", ge=1, le=256)

@@ -13,10 +13,8 @@ configuration fragment with its provenance (``landsite calibrate``; docs/calibra
 * the **site model** g (:class:`landsite.belief.decision.SiteModel`), cross-fitted: the cities are
   split into two folds by seed; the sensor fitted on one fold gives every site of the other its
   union bound U over its cells' posteriors, and the truth of a touchdown near the site's centre
-  (weighted over :data:`~landsite.experiments.calibration.TOUCHDOWN_OFFSETS` by a Gaussian of
-  :func:`~landsite.config.touchdown_sigma` per axis: the sites are judged in the drone's frame, so
-  only the bias drift over the final descent and the confirm view's attitude error spread the
-  touchdown) says how often sites of that U are safe. g is the
+  (weighted over :data:`~landsite.experiments.calibration.TOUCHDOWN_OFFSETS` by the navigation's
+  Gaussian error, ``flight.gnss_sigma`` per axis) says how often sites of that U are safe. g is the
   isotonic (non-decreasing) regression of that frequency on U, over bins of U that hold at least
   :data:`MIN_SITES` sites, each knot at the lower end of its bin's one-sided 95% interval
   (:func:`site_knots`), so that the declared probability does not promise more than the data show.
@@ -34,7 +32,6 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import stats
 
-from landsite.config import touchdown_sigma
 from landsite.errors import InputError
 from landsite.experiments.calibration import GROUPS, SITE_LABELS, TOUCHDOWN_OFFSETS, SiteTable, ViewTable
 from landsite.experiments.sensor_fit import (
@@ -225,13 +222,10 @@ def site_union_bounds(fit: SensorFit, cells: dict[str, np.ndarray], sites: SiteT
 
 def touchdown_weights(sigma_m: float) -> np.ndarray:
     """(25,) weights of :data:`TOUCHDOWN_OFFSETS` under a Gaussian touchdown error of ``sigma_m`` per
-    axis (normalised over the lattice; 0 m: all on the centre)."""
-    if not sigma_m >= 0:
-        raise InputError(f"the touchdown error must be >= 0 m, got {sigma_m!r}")
-    r2 = np.sum(TOUCHDOWN_OFFSETS ** 2, axis=1)
-    if sigma_m == 0:
-        return (r2 == 0).astype(np.float64)
-    w = np.exp(-0.5 * r2 / sigma_m ** 2)
+    axis (normalised over the lattice)."""
+    if not sigma_m > 0:
+        raise InputError(f"the touchdown error must be > 0 m, got {sigma_m!r}")
+    w = np.exp(-0.5 * np.sum(TOUCHDOWN_OFFSETS ** 2, axis=1) / sigma_m ** 2)
     return w / w.sum()
 
 
@@ -331,7 +325,7 @@ def fit_calibration(views: ViewTable, sites: SiteTable, cfg, *, sensor: str, gri
         if (n > 0).sum() >= 2:
             spread[nm] = fit_priors(k[n > 0], n[n > 0])
     # the site model, cross-fitted over two folds of cities
-    sigma = touchdown_sigma(cfg.flight, cfg.mission)
+    sigma = float(cfg.flight.gnss_sigma) if cfg.flight.navigation_noise else 0.5
     wts = touchdown_weights(sigma)
     fold = np.isin(cells["seed"], seeds[::2])
     site_fold = np.isin(sites.seed, seeds[::2])

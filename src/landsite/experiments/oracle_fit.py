@@ -236,9 +236,11 @@ def fit(cities, targets: TrialRates | None = None, base=None, *, iterations: int
     towards the target ratio of false alarm to hit (the miss lowers both alike): hit falls with the
     miss rate, the ratio rises with the false-surface rate. Each step is a secant step on the last two
     measurements (a default slope before that), kept inside the bracket of the values measured on
-    either side of the target. Stops when every rate is within ``tol`` of its target. The two rates of
-    a cell act on both its trial rates, so the steps need not always improve: the result is the best
-    iterate (the smallest largest difference), not the last.
+    either side of the target. Stops when every rate is within ``tol`` of its target, leaving out the
+    rates whose variable sits at its bound with the target beyond it (a hit the oracle falls short of
+    with no miss at all: no step can reach it, and it must not decide which iterate is best). The two
+    rates of a cell act on both its trial rates, so the steps need not always improve: the result is
+    the best iterate (the smallest largest difference of those), not the last.
 
     Returns (the fitted OracleConfig, its measured TrialRates, the largest difference per iteration).
     """
@@ -271,22 +273,25 @@ def fit(cities, targets: TrialRates | None = None, base=None, *, iterations: int
         r = measure(cities, cfg)
         y = np.nan_to_num(np.stack([r.hit, r.false_alarm / np.maximum(r.hit, 1e-3)]))
         diff = np.nan_to_num(np.stack([r.hit - targets.hit, r.false_alarm - targets.false_alarm]))
-        k, g, lv = np.unravel_index(np.argmax(np.abs(diff)), diff.shape)
-        worst = float(np.abs(diff[k, g, lv]))
+        sign = np.array([-1.0, 1.0])[:, None, None]  # hit falls with the miss, the ratio rises
+        grow = sign * (y - want) < 0  # where the variable must grow to reach its target
+        stuck = (grow & (x >= 0.9)) | (~grow & (x <= 0.0))  # at its bound, the target out of reach
+        reach = np.where(stuck, 0.0, np.abs(diff))
+        k, g, lv = np.unravel_index(np.argmax(reach), diff.shape)
+        worst = float(reach[k, g, lv])
         history.append(worst)
         if best is None or worst < best[0]:
             best = (worst, cfg, r)
-        log(f"iteration {it}: largest difference {worst:.4f} ({('hit', 'false alarm')[k]}, "
-            f"{GROUPS_NAMES[g]}, {targets.altitudes[lv]:g} m; miss {x[0, g, lv]:.3f}, false "
-            f"{x[1, g, lv]:.3f}; {time.perf_counter() - t0:.0f} s)")
+        log(f"iteration {it}: largest difference {worst:.4f} where a rate can still move "
+            f"({('hit', 'false alarm')[k]}, {GROUPS_NAMES[g]}, {targets.altitudes[lv]:g} m; miss "
+            f"{x[0, g, lv]:.3f}, false {x[1, g, lv]:.3f}), {float(np.abs(diff).max()):.4f} over all; "
+            f"{time.perf_counter() - t0:.0f} s)")
         log(f"  miss {np.round(x[0], 3).tolist()} false {np.round(x[1], 3).tolist()}")
         log(f"  diff hit {np.round(diff[0], 3).tolist()} false alarm {np.round(diff[1], 3).tolist()}")
         if worst <= tol or it == iterations:
             break
-        sign = np.array([-1.0, 1.0])[:, None, None]  # hit falls with the miss, the ratio rises
-        low = sign * (y - want) < 0  # the variable must grow
-        lo = np.where(low, np.maximum(lo, x), lo)
-        hi = np.where(~low, np.minimum(hi, x), hi)
+        lo = np.where(grow, np.maximum(lo, x), lo)
+        hi = np.where(~grow, np.minimum(hi, x), hi)
         slope = sign * np.stack([2.0 * np.maximum(y[0], 0.05), np.full(shape, 0.4)])
         if prev is not None:
             dx, dy = x - prev[0], y - prev[1]
