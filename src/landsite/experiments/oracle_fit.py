@@ -15,17 +15,16 @@ mission's own sensing path. The recorded coverage is kept in float16 (half the m
 about 1e-3), so a replay's trials may differ from :func:`~landsite.experiments.calibration.collect_city`
 's in a few cells; the fitted values are checked with ``collect_city`` itself on other cities.
 
-Reproduce the shipped defaults (with ``oracle.spread_m`` and ``oracle.confusion_within`` as shipped;
-about 10 minutes to record the 12 fitting cities and a minute per iteration on two cores, then the
-check cities)::
+Reproduce the shipped rates (about 10 minutes to record the 12 fitting cities and half a minute
+per iteration on two cores, then the check cities)::
 
-    python -m landsite.experiments.oracle_fit --fit 50000-50011 --from-zero --check 50016-50019
+    python -m landsite.experiments.oracle_fit --fit 50000-50011 --from-zero --check 50016-50019 --config FILE
 
-Without ``--from-zero`` the fit starts from the configured rates (the shipped ones: it stops at once).
-The rates were fitted without persistence (``oracle.persistence`` 0, the fields drawn anew for every
-frame; ``--config`` with a file holding that reproduces the fit exactly); the persistence is fitted
-apart, to BiSeNet's theta, by calibration flights of the oracle (docs/segmentation.md), and the
-rates held with it.
+with FILE setting ``oracle.persistence`` to 0 at every level (the fields drawn anew for every frame)
+and the hand-set blur, noise, confusion and growth as shipped (docs/segmentation.md lists it).
+Without ``--from-zero`` the fit starts from the configured rates. The persistence is fitted apart,
+to BiSeNet's theta, by calibration flights of the oracle (docs/segmentation.md), and the rates hold
+with it.
 """
 
 from __future__ import annotations

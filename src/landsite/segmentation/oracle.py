@@ -52,16 +52,16 @@ each given per altitude and interpolated linearly in altitude in between (held b
 group (sidewalk, plaza, grass) and level, the hit rate on truly safe cells and the false-alarm rate on
 the others (:func:`landsite.experiments.calibration.trial_rates`) -- are BiSeNet's, as measured on the
 24 calibration cities (``landsite/data/calibration/bisenet_rates.json``). On the 12 fitting cities
-(50000-50011, 120 m regions; 1800-11400 trials on safe cells and 470-5600 on unsafe ones per entry) all
-36 rates are within 0.025 of BiSeNet's (grass at 80 m: false alarm +0.025, the largest; the growth's
-whole-pixel radius leaves no finer setting there). Checked with the calibration flight
-itself on 8 other calibration cities (50016-50023, 240 m regions), 30 of the 36 are within 0.03; off
-by more: plaza hit at 40 m (-0.034), grass at 80 and 55 m (hit +0.084 and +0.054, false alarm -0.037
-and -0.039) and 25 m (false alarm -0.056) (docs/segmentation.md has the tables). It matches rates
-pooled over cities: between single cities BiSeNet's rates spread by more than 0.1, the oracle's too.
-The other steps' parameters
-are not fitted, except ``confusion_within``, lowered at height, where the oracle read grass as tree
-more often than BiSeNet fails it.
+(50000-50011, 120 m regions) the sidewalk's and plaza's hits match within 0.001; what no miss or
+overlooked hazard can reach stays off: the grass hits at 120-80 m (up to 0.077 short with no miss)
+and the false alarms at 120 m (sidewalk +0.034, plaza +0.028 with nothing overlooked). Checked with
+the calibration flight itself on 4 other calibration cities (50016-50019, 240 m regions), 35 of the
+36 are within 0.03 (grass hit at 120 m: -0.051) (docs/segmentation.md). It matches rates pooled over
+cities: between single cities BiSeNet's rates spread by more than 0.1, the oracle's too. The other
+steps' parameters are set by hand so that every target can be reached (the fit only takes hits away
+and adds false alarms): BiSeNet reads heights above the ground it sees and its edges are sharp, so
+at 100 m and below the blur is small, the logit noise and the confusion within groups low, and
+``spread_m`` is 0 (a pixel of growth cost the grass a tenth of its hits).
 How the trials of one cell at several levels depend on each other (the sensor model's theta) is
 set by ``persistence``, fitted apart from the rates by calibration flights of the oracle
 (``landsite calibrate --sensor oracle``): with the shipped values every plaza and pooled theta is
