@@ -129,7 +129,7 @@ def test_the_layer_check_can_fail(tmp_path):
 
 def test_segmentation_imports_only_torch_and_the_core():
     core = {"landsite.errors", "landsite.config", "landsite.files", "landsite.inputs", "landsite.labels",
-            "landsite.validate", "landsite.sensing.camera"}
+            "landsite.validate", "landsite.sensing.camera", "landsite.sensing.ground"}
     for path in sorted((SRC / "segmentation").glob("*.py")):
         others = {m for m in landsite_imports(path) if not m.startswith("landsite.segmentation")}
         assert others <= core, f"{path.name} imports {sorted(others - core)}"

@@ -249,8 +249,10 @@ def test_robustness_writes_one_row_per_variant_and_strategy(tmp_path):
 
 def test_a_variant_the_configuration_refuses_is_reported_not_flown(tmp_path):
     # GIVEN the descent: doubled navigation noise needs a 4.04 m margin, so 5 x 5-cell sites instead of
-    # 3 x 3, whose best probability of a safe touchdown is lower; and a risk between the two
-    base = load_config(overrides={"city": {"size_m": 200.0}})
+    # 3 x 3, whose best probability of a safe touchdown is lower; and a risk between the two (the site
+    # map is the union bound itself here: the shipped one caps both sites at its top knot)
+    base = load_config(overrides={"city": {"size_m": 200.0},
+                                  "mission": {"site_calibration": [[0, 0], [1, 1]]}})
     best = {}
     for name in ("baseline", "nav-noise-x2"):
         vcfg = rb.variant_config(name, base)[0]

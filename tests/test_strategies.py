@@ -42,10 +42,11 @@ def test_single_level_strategies_fly_one_level_with_its_rates_and_a_risk_one_tri
         assert lv.altitude == altitude and lv.budget_s == ref.budget_s
         for label in ("sidewalk", "plaza", "grass"):
             assert lv.rates_of(label) == ref.rates_of(label)
-        # the risk is raised only as far as one trial needs: an all-success site of the weakest
-        # candidate label just meets it
+        # the risk is raised only as far as one trial needs: an all-success site of the weakest label
+        # the planner may choose (its prior Pr(K > kappa) at least tau_feasible) just meets it
         reach = check_reachability(one)
-        worst = min(r.best_site_probability for r in reach.rows if r.label in ("sidewalk", "plaza", "grass"))
+        worst = min(r.best_site_probability for r in reach.rows if r.label in ("sidewalk", "plaza", "grass")
+                    and r.prior_exceedance >= cfg.mission.tau_feasible)
         assert 1 - one.mission.risk <= worst < 1 - one.mission.risk + 0.001
         assert one.mission.risk > cfg.mission.risk
     high = get_strategy("single-high").configure(cfg, None)
