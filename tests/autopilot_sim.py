@@ -330,6 +330,11 @@ class SimAutopilot:
                 tick += 1
             self._stop.wait(dt)
 
+    @property
+    def failsafes(self) -> list[tuple[float, str]]:
+        """The failsafes it took (time s, what), e.g. offboard lost after COM_OF_LOSS_T without a setpoint."""
+        return [(t, why) for t, why in self.log if "failsafe" in why]
+
     def close(self) -> None:
         self._stop.set()
         self._thread.join(timeout=2.0)

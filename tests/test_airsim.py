@@ -356,12 +356,13 @@ def test_cli_fly_in_airsim_lands_records_and_hands_off(flight):
     assert x0 <= m["site"]["x"] <= x1 and y0 <= m["site"]["y"] <= y1
     assert (out / "report.html").exists() and (out / "descent.gif").exists()
     # AND it flew through the autopilot: every setpoint a leg flown (in its local NED frame, heading
-    # north), streamed at >= 2 Hz, and the precision landing onto the declared site
+    # north), streamed at the configured rate and never lost to the autopilot's failsafe, and the
+    # precision landing onto the declared site
     ap = flight["autopilot"]
     flown = {(round(y - ORIGIN[1], 3), round(x - ORIGIN[0], 3), round(-z, 3), 0.0)
              for _, x, y, z in m["trajectory"][:-1]}
     assert len(ap.setpoints) >= 5 and ap.setpoints <= flown and not ap.refused
-    assert np.diff(ap.setpoint_times).max() < 0.5
+    assert np.median(np.diff(ap.setpoint_times)) < 0.15 and not ap.failsafes
     assert ap.landed == mavlink2.MAV_LANDED_STATE_ON_GROUND and ap.targets["lost"] == 0
     assert ap.position[:2] == pytest.approx((m["site"]["y"] - ORIGIN[1], m["site"]["x"] - ORIGIN[0]), abs=0.3)
     assert ap.targets["accepted"] > 5 and ap.targets["refused"] == 0
