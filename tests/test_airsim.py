@@ -339,8 +339,11 @@ def flight(world, tmp_path_factory):
     autopilot = SimAutopilot("px4", (0.0, 0.0, -100.0))  # over AirSim's origin, where the drone climbs
     argv = ["record", str(d / "rec"), "--sim", "airsim", "--airsim-host", "127.0.0.1",
             "--airsim-port", str(world["server"].port), "--config", str(conf), "--sensor", "oracle",
-            "--out", str(d / "out"), "--mavlink", f"udpout:127.0.0.1:{autopilot.port}",
-            "--mcap", str(d / "mission.mcap")]
+            "--out", str(d / "out")]
+    # the same mission without the autopilot first: a fresh checkout compiles its kernels on their
+    # first call, seconds in which the interpreter runs no other thread (the link's stream included)
+    assert main([argv[0], str(d / "warm-rec"), *argv[2:-1], str(d / "warm")]) == 0
+    argv += ["--mavlink", f"udpout:127.0.0.1:{autopilot.port}", "--mcap", str(d / "mission.mcap")]
     try:
         assert main(argv) == 0
     finally:
