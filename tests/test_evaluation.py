@@ -91,7 +91,11 @@ def test_every_mission_once_with_the_floor_and_the_files(reference):
 def test_a_dask_cluster_gives_the_same_rows(reference, tmp_path):
     _, ref = reference
     # GIVEN two workers on this machine's cores: THEN each has its share of them, and says so
+    names = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMBA_NUM_THREADS")
+    before = {n: os.environ.get(n) for n in names}
     result = evaluate(_plan(), tmp_path / "cluster", workers=2)
+    # AND this process's environment is as it was (the workers' thread counts were theirs alone)
+    assert {n: os.environ.get(n) for n in names} == before
     assert result.flown == 4 and result.threads == threads_per_worker(2) == max(1, max_workers() // 2)
     assert _same_missions(result.rows, ref.rows, digests=result.threads == 1)
     assert (f"flown (this run) by 2 workers x {result.threads} thread"

@@ -442,6 +442,9 @@ def _run_dask(todo, plan: Plan, take, workers: int, scheduler: str | None, timeo
     from distributed import Client, LocalCluster, as_completed
 
     cluster = None
+    # the nannies set their pre-spawn environment in this process's own os.environ, where numba would
+    # find a thread count it cannot change once its threads run: put it back when the run ends
+    saved = {name: os.environ.get(name) for name in worker_environment(threads)}
     if scheduler is None:
         # set before a worker process starts: the libraries read them when they load
         environ = {**dask.config.get("distributed.nanny.pre-spawn-environ"), **worker_environment(threads)}
@@ -473,3 +476,8 @@ def _run_dask(todo, plan: Plan, take, workers: int, scheduler: str | None, timeo
         client.close()
         if cluster is not None:
             cluster.close()
+        for name, value in saved.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
