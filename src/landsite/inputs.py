@@ -283,7 +283,7 @@ def load_npz(path: str | os.PathLike, what: str, limit: int,
         except FileFormatError:
             raise
         except (zipfile.BadZipFile, zipfile.LargeZipFile, ValueError, OSError, EOFError, KeyError,
-                NotImplementedError, RuntimeError) as exc:
+                RuntimeError) as exc:  # RuntimeError: also zipfile's unsupported compression methods
             raise FileFormatError(f"{label} is not a readable .npz archive: "
                                   f"{clipped(f'{type(exc).__name__}: {exc}')}") from None
 

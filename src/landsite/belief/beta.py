@@ -73,7 +73,7 @@ def check_kappa(kappa) -> np.ndarray:
 def exceedance(alpha, beta, kappa):
     """Pr(K > kappa) for K ~ Beta(alpha, beta), elementwise with broadcasting.
 
-    Computed as the regularised incomplete beta ``I_{1-kappa}(beta, alpha)`` (DESIGN.md, eq. 6),
+    Computed as the regularised incomplete beta ``I_{1-kappa}(beta, alpha)`` (docs/belief.md, Exceedance),
     which is accurate in the upper tail.
 
     Parameters

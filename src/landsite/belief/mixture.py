@@ -1,4 +1,4 @@
-"""The exact posterior of one cell: a Beta mixture from a prior and a trial history (DESIGN.md, Belief).
+"""The exact posterior of one cell: a Beta mixture from a prior and a trial history (docs/belief.md).
 
 Trial n + 1 (after n trials with S_n successes) succeeds with probability
 

@@ -1,4 +1,4 @@
-"""The evaluator: truth at the true touchdown footprint, and on the declared site (DESIGN.md, Truth).
+"""The evaluator: truth at the true touchdown footprint, and on the declared site (docs/evaluation.md).
 
 Every strategy's flight computer is truth-free (the omniscient floor aside): its record holds the
 outcome, the declared site and the true touchdown point the simulator reported, and the verdicts

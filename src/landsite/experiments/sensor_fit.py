@@ -6,7 +6,7 @@ What is fitted (docs/calibration.md gives the reasoning):
 * **the prior** of a cell of prior label L is Pr(safe) = pi_L. Across cities the share of a label's
   cells that are safe varies (the operator's map is outdated by different amounts); a beta-binomial
   fit over the cities, Beta(a_L, b_L) with mean pi_L, measures that (:func:`fit_priors`);
-* **the sensor**: a cell's trials, one per level in descending altitude, follow the GBD of DESIGN.md
+* **the sensor**: a cell's trials, one per level in descending altitude, follow the GBD of docs/belief.md
   with the level's hit rate d = Pr(success | safe), false-alarm rate f = Pr(success | unsafe) and
   dependence t: given the truth, the (n + 1)-th trial succeeds with probability
   (1 - t) r + t S_n / n, r = d for a safe cell and f for an unsafe one (:func:`fit_sensor`). The

@@ -1,5 +1,4 @@
-"""The descent planner: a best-first, anytime search over candidate sites (DESIGN.md, Decision and
-descent).
+"""The descent planner: a best-first, anytime search over candidate sites (docs/descent.md).
 
 The planner is pure: it sees the grid geometry, its obstacle map (the prior DSM, raised where the
 drone sensed a taller surface), the exceedance Pr(K > kappa) of every cell and the levels each cell

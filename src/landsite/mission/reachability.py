@@ -1,4 +1,4 @@
-"""Can a site be declared, and only with evidence? (DESIGN.md, Decision and descent)
+"""Can a site be declared, and only with evidence? (docs/calibration.md, the decision rule)
 
 A site is declared when its probability of a safe touchdown, g(U) of the union bound U = 1 - sum_i
 (1 - e_i) over its k x k cells, e_i = Pr(K_i > kappa) (:class:`landsite.belief.decision.SiteModel`),

@@ -1,4 +1,4 @@
-"""The simulator interface (DESIGN.md, Interfaces) and its conformance check.
+"""The simulator interface and its conformance check.
 
 Every world landsite flies in — the embedded city, AirSim — is reached only through a
 :class:`Simulator`: ``reset(seed)``, ``fly_to(position, yaw) -> FlightReport``,

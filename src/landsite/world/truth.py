@@ -1,4 +1,4 @@
-"""The one definition of "safe to land" (DESIGN.md, Truth and evaluation).
+"""The one definition of "safe to land" (docs/conventions.md, Truth).
 
 A region of the ground (a grid cell, or the true touchdown footprint of the drone) is **truly safe**
 when
