@@ -60,6 +60,11 @@ class _Capture:
     t_nav: np.ndarray
     timestamp: float
 
+    @property
+    def nav_to_true(self) -> np.ndarray:
+        """(4, 4): where a point the navigation puts at p truly is (T_true inv(T_nav))."""
+        return self.t_true @ np.linalg.inv(self.t_nav)
+
 
 def belief_grid(city: City, cfg: Config) -> Grid:
     """The belief grid over the city area: ``grid.cell_size`` cells from the city's origin.
@@ -295,7 +300,7 @@ class EmbeddedSimulator:
         """TRUTH (experiments only): the belief-grid cell (flat id, -1 outside) in which ``frame`` put
         its pixels of the true ground point (x, y) m (:func:`landsite.world.truth.ground_in_drone_frame`)."""
         rec = self._record(frame)
-        dx, dy = ground_in_drone_frame(rec.t_true @ np.linalg.inv(rec.t_nav), x, y)
+        dx, dy = ground_in_drone_frame(rec.nav_to_true, x, y)
         return int(self.grid.world_to_flat(dx, dy))
 
     def _record(self, frame: Frame) -> _Capture:
@@ -407,8 +412,7 @@ class EmbeddedSimulator:
         now = self._world_time
         self._world_at(rec.timestamp)
         try:
-            return cells_region_truth(self.city, self.grid, cells, self.cfg.truth,
-                                      rec.t_true @ np.linalg.inv(rec.t_nav))
+            return cells_region_truth(self.city, self.grid, cells, self.cfg.truth, rec.nav_to_true)
         finally:
             self._world_at(now)
 
