@@ -86,6 +86,10 @@ def test_every_mission_once_with_the_floor_and_the_files(reference):
     assert all(r["sensor"] == "oracle" for r in rows if r["strategy"] == "ours")
     text = (out / "summary.md").read_text()
     assert "| ours | oracle | 2 |" in text and "Clopper-Pearson" in text
+    # the time waiting for the flight computer: in the flight time, and shown apart
+    assert all(r["waited_s"] > 0 for r in rows if r["strategy"] == "ours" and r["frames"])
+    assert all(r["waited_s"] is None for r in rows if r["strategy"] == "omniscient")
+    assert "| median wait | median time less the wait |" in text
 
 
 def test_a_dask_cluster_gives_the_same_rows(reference, tmp_path):

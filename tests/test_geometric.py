@@ -424,7 +424,12 @@ def test_geometric_is_a_registered_strategy_that_flies_a_generated_city(tmp_path
     for key in ("seed", "weights_sha256", "config_digest", "site", "site_safe", "touchdown", "destination",
                 "error", "decisions", "flight", "compute_s", "trajectory"):
         assert key in rec
-    assert set(rec["flight"]) == {"time_s", "path_length_m", "energy_j", "frames"}
+    assert set(rec["flight"]) == {"time_s", "path_length_m", "energy_j", "frames", "processing_latency_s",
+                                  "computing_s", "waited_s"}
+    # every frame decides the next move: the drone waited the whole latency of each
+    fl = rec["flight"]
+    assert fl["waited_s"] == pytest.approx(fl["computing_s"]) == pytest.approx(
+        fl["frames"] * cfg.flight.processing_latency_s)
     assert (tmp_path / "mission.json").exists() and (tmp_path / "descent.gif").exists()
     row = row_of(rec)  # the evaluation's row of it
     assert row["strategy"] == "geometric" and row["declared_score"] is None and row["frames"] >= 21

@@ -35,7 +35,8 @@ from worlds import CLEAN_ORACLE, two_plaza_world
 MISSION = {"seed": 3, "sensor": "oracle", "config_digest": "abc", "finished": False, "planner": {},
            "commands": [["fly", 1.0, 2.0, 3.0, 0.0], ["capture"]], "trajectory": [[0.0, 1.0, 2.0, 3.0]],
            "frames": [{"frame_id": 0}], "level_map_info": [], "landing": {"planned_s": 12.5},
-           "touchdown": None, "error": None, "timings": {"render": 0.5}, "odometry": [1.0, 2.0, None]}
+           "touchdown": None, "error": None, "timings": {"render": 0.5}, "odometry": [1.0, 2.0, None],
+           "computer": None}
 
 
 def writer(value: float):

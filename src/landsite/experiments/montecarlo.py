@@ -57,6 +57,8 @@ COLUMNS: dict[str, tuple[str, str]] = {
     "declared_score": ("double", "the number declared with the site (null: none declared)"),
     "declared_time_s": ("double", "flight time at which the landed site was declared (s)"),
     "flight_time_s": ("double", "flight time of the mission (s): to touchdown when landed"),
+    "waited_s": ("double", "of the flight time, the seconds the drone hovered waiting for its flight "
+                 "computer (flight.processing_latency_s; null: none charged)"),
     "path_m": ("double", "length of the path flown (m)"),
     "energy_j": ("double", "electrical energy spent (J)"),
     "frames": ("int64", "images captured"),
@@ -181,7 +183,8 @@ def row_of(record: dict) -> dict:
         "site_cells": None if site is None else len(site["cells"]),
         "declared_score": None if site is None else site.get("score"),
         "declared_time_s": None if site is None else site.get("declared_time_s"),
-        "flight_time_s": fl["time_s"], "path_m": fl["path_length_m"], "energy_j": fl["energy_j"],
+        "flight_time_s": fl["time_s"], "waited_s": fl.get("waited_s"), "path_m": fl["path_length_m"],
+        "energy_j": fl["energy_j"],
         "frames": fl["frames"],
         "distance_to_destination_m": None if td is None else td["distance_to_destination_m"],
         "touchdown_error_m": None if td is None else td["error_m"],

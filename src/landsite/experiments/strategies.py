@@ -124,7 +124,8 @@ class Descent(Strategy):
         if progress is not None:
             progress("ready", {"sim": sim})
         mission = Mission(cfg, sim, make_segmenter(sensor, sim, cfg, seed), seed=seed, sensor=sensor,
-                          state_dir=state_dir, progress=progress)
+                          state_dir=state_dir, progress=progress,
+                          computer=computer_of(sim, cfg))
         if resume:
             if progress is not None:
                 progress("resume", {})
@@ -221,7 +222,8 @@ class Geometric(Strategy):
         from landsite.mission.geometric_run import GeometricMission
 
         sim = make_simulator(simulator, cfg, seed)
-        mission = GeometricMission(cfg, sim, seed, progress=progress)
+        mission = GeometricMission(cfg, sim, seed, progress=progress,
+                                   computer=computer_of(sim, cfg))
         record = mission.run()
 
         def write(out: Path, judged: dict) -> dict[str, Path]:
@@ -266,6 +268,19 @@ class Omniscient(Strategy):
             return {"mission": write_json_atomic(Path(out) / "mission.json", judged)}
 
         return Flight(sim, record, write)
+
+
+def computer_of(sim, cfg):
+    """The flight computer's clock (:class:`landsite.mission.latency.ComputerClock`) that the embedded
+    simulator charges (its ``wait``) at ``flight.processing_latency_s`` a frame; None for a latency
+    of 0, or a world whose own clock runs while the computer works (AirSim, an autopilot)."""
+    from landsite.mission.latency import ComputerClock
+    from landsite.sim.embedded import EmbeddedSimulator
+
+    latency = cfg.flight.processing_latency_s
+    if latency <= 0 or not isinstance(sim, EmbeddedSimulator):
+        return None
+    return ComputerClock(float(latency), sim.wait)
 
 
 #: Every strategy, by name, in the order the evaluation reports them.

@@ -55,6 +55,8 @@ class StrategySummary:
     false_accepts: int
     time_median_s: float
     time_p90_s: float
+    unwaited_median_s: float
+    waited_median_s: float
     ratio_median: float
     ratio_p90: float
     path_median_m: float
@@ -104,6 +106,8 @@ def summarise(rows: list[dict]) -> list[StrategySummary]:
             declared=len(declared), false_accepts=len(seeds["false_accept"]),
             time_median_s=_median(r["flight_time_s"] for r in landed),
             time_p90_s=_quantile([r["flight_time_s"] for r in landed], 0.9),
+            unwaited_median_s=_median(r["flight_time_s"] - (r.get("waited_s") or 0.0) for r in landed),
+            waited_median_s=_median(r.get("waited_s") or 0.0 for r in landed),
             ratio_median=_median(ratios), ratio_p90=_quantile(ratios, 0.9),
             path_median_m=_median(r["path_m"] for r in landed),
             distance_median_m=_median(r["distance_to_destination_m"] for r in landed),
@@ -216,12 +220,17 @@ def summary_markdown(rows: list[dict], plan, placement: str | None = None) -> st
         lines.append(f"| {s.strategy} | {s.declared} | {s.false_accepts} | "
                      f"{_f(s.false_accept_rate, '.2%')} ({_f(s.false_accept_upper95, '.2%')}) |")
     lines += ["", "## Cost", "",
-              "Flight time to touchdown, and its ratio to the omniscient floor's on the same seed.", "",
-              "| strategy | median time | p90 time | median ratio | p90 ratio | median path | "
-              "median distance to destination | median frames | compute per frame |",
-              "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+              "Flight time to touchdown, and its ratio to the omniscient floor's on the same seed; the "
+              "time includes the drone's waits for its flight computer (flight.processing_latency_s "
+              f"{cfg['flight']['processing_latency_s']:g} s a frame), shown apart: the median wait, "
+              "and the median time less it.", "",
+              "| strategy | median time | median wait | median time less the wait | p90 time | "
+              "median ratio | p90 ratio | median path | median distance to destination | median frames | "
+              "compute per frame |",
+              "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for s in sums:
         lines.append(f"| {s.strategy} | {_f(s.time_median_s, '.0f', ' s')} | "
+                     f"{_f(s.waited_median_s, '.1f', ' s')} | {_f(s.unwaited_median_s, '.0f', ' s')} | "
                      f"{_f(s.time_p90_s, '.0f', ' s')} | "
                      f"{_f(s.ratio_median, '.1f', 'x')} | {_f(s.ratio_p90, '.1f', 'x')} | "
                      f"{_f(s.path_median_m, '.0f', ' m')} | {_f(s.distance_median_m, '.0f', ' m')} | "

@@ -38,6 +38,7 @@ from landsite.mission.geometric import (
     vote,
 )
 from landsite.mission.geometry import CAPTURE_YAW, corridor_height, destination, transit
+from landsite.mission.latency import ComputerClock, flight_fields
 from landsite.mission.run import config_digest, thumbnail
 from landsite.sensing.camera import back_project_image
 
@@ -63,12 +64,17 @@ class GeometricMission:
         The planner's parameters (PX4's defaults).
     progress : callable(event, info), optional
         ``"frame"``, ``"decision"`` and ``"end"`` events, as the descent's.
+    computer : ComputerClock, optional
+        The flight computer's processing latency (:mod:`landsite.mission.latency`): every frame
+        decides the next move, so the drone hovers after each until it is processed.
     """
 
-    def __init__(self, cfg, sim, seed: int, *, params: SlpParams = PX4_DEFAULTS, progress=None) -> None:
+    def __init__(self, cfg, sim, seed: int, *, params: SlpParams = PX4_DEFAULTS, progress=None,
+                 computer: ComputerClock | None = None) -> None:
         if not isinstance(params, SlpParams):
             raise InputError(f"params must be SlpParams, got {type(params).__name__}")
         self.cfg, self.sim, self.seed, self.params = cfg, sim, int(seed), params
+        self.computer = computer
         self.progress = progress or (lambda event, info: None)
         self.grid = sim.grid
         self.dest = destination(cfg, self.grid)
@@ -129,6 +135,14 @@ class GeometricMission:
             return Event.COLLIDED
         self.timings["render"] += time.perf_counter() - t0
         self.frames += 1
+        if self.computer is not None:  # the next move needs this frame: wait for it
+            self.computer.captured(frame.timestamp)
+            _, rep = self.computer.wait(float(self.sim.time))
+            if rep is not None:
+                self.trajectory.append([float(rep.timestamp), *[float(v) for v in rep.position]])
+                if rep.collision:
+                    self.error = f"collision while waiting for the flight computer at {rep.collision_at}"
+                    return Event.COLLIDED
         t0 = time.perf_counter()
         pts = back_project_image(frame.depth, frame.t_world_camera, frame.intrinsics)
         stats = cell_statistics(pts, self.local)
@@ -293,7 +307,7 @@ class GeometricMission:
                           "cell_size_m": m.cell_size, "grid_cells": m.cells,
                           "loiter_height_m": m.loiter_height, "decision_frames": m.decision_frames},
             "flight": {"time_s": float(t), "path_length_m": float(d), "energy_j": float(e),
-                       "frames": self.frames},
+                       "frames": self.frames, **flight_fields(self.computer)},
             "compute_s": {**{k: round(v, 4) for k, v in self.timings.items()},
                           "total": round(sum(self.timings.values()), 4)},
             "trajectory": self.trajectory,

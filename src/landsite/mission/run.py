@@ -41,6 +41,7 @@ from landsite.files import atomic_path
 from landsite.inputs import load_npy, load_npz
 from landsite.levels import Level, levels_of
 from landsite.mission.geometry import CAPTURE_YAW
+from landsite.mission.latency import ComputerClock, flight_fields
 from landsite.mission.planner import MissionPlanner, PlannerSpec, survey_level
 from landsite.mission.reachability import check_reachability
 from landsite.mission.state import ARRAY_LIMIT, StateStore
@@ -107,13 +108,18 @@ class Mission:
         it and lands.
     keep_thumbnails : bool
         Keep a small copy of every captured image for the descent GIF.
+    computer : ComputerClock, optional
+        The flight computer's processing latency (:mod:`landsite.mission.latency`): the drone hovers
+        at the end of each batch until the batch's frames are processed. None: decisions are free.
     """
 
     def __init__(self, cfg, sim, segmenter, *, seed: int, sensor: str = "oracle",
                  state_dir: str | Path | None = None,
                  progress: Callable[[str, dict], None] | None = None,
-                 keep_thumbnails: bool = True) -> None:
+                 keep_thumbnails: bool = True, computer: ComputerClock | None = None) -> None:
         self.cfg, self.sim, self.segmenter = cfg, sim, segmenter
+        self.computer = computer
+        self.waits: dict[int, float] = {}  # batch -> seconds hovered waiting for the computer
         self.seed, self.sensor = int(seed), str(sensor)
         self.state_dir = None if state_dir is None else Path(state_dir)
         self.store = None if state_dir is None else StateStore(state_dir)
@@ -246,6 +252,8 @@ class Mission:
             return
         self.timings["render"] += time.perf_counter() - t0
         self.commands.append(["capture"])
+        if self.computer is not None:
+            self.computer.captured(frame.timestamp)
         upd = self.pipeline.process(frame)
         if upd.closed is not None:  # the mission closes every batch's level itself
             raise SimulatorError(f"frame {frame.frame_id} at {frame.altitude:.1f} m closed level "
@@ -283,8 +291,11 @@ class Mission:
         return raised
 
     def _end_of_batch(self) -> None:
-        """The batch's captures are flown: the pipeline closes its level, the planner decides."""
+        """The batch's captures are flown: the drone waits for its computer, the pipeline closes the
+        level, the planner decides."""
         p = self.planner
+        if not self._wait_for_computer():
+            return
         t0 = time.perf_counter()
         closed = self.pipeline.close_level(p.level)
         self.timings["belief"] += time.perf_counter() - t0
@@ -302,6 +313,27 @@ class Mission:
         self._tell_decisions()
         if p.batch is not None and p.state in LEVEL_STATES:
             self._announce()
+
+    def _wait_for_computer(self) -> bool:
+        """Hover until the flight computer has processed the batch's frames (the decision needs them);
+        False when the mission ended while waiting (a budget spent, a collision)."""
+        c = self.computer
+        if c is None:
+            return True
+        waited, rep = c.wait(float(self.sim.time))
+        if rep is None:
+            return True
+        p = self.planner
+        self.commands.append(["wait", waited])
+        self.trajectory.append([float(rep.timestamp), *[float(v) for v in rep.position]])
+        batch = len(p.records)
+        self.waits[batch] = self.waits.get(batch, 0.0) + waited
+        if rep.collision:
+            p.collided(rep.collision_at)
+            self.error = f"collision while waiting for the flight computer at {rep.collision_at}"
+            return False
+        t, d, e = self._odometry()
+        return not p.update_totals(t, e, d)
 
     def _announce(self) -> None:
         if self.planner.records:
@@ -350,10 +382,15 @@ class Mission:
             if "time_end_s" not in rec:
                 continue
             first = next((f["t"] for f in self.frames if f["batch"] == rec["batch"]), None)
-            out.append({"phase": f"{rec['kind']} level {rec['level']} ({rec['altitude_m']:g} m)",
-                        "batch": rec["batch"], "planned_s": rec.get("estimated_time_s"),
-                        "flown_s": rec["time_end_s"] - rec["time_start_s"],
-                        "to_first_capture_s": None if first is None else first - rec["time_start_s"]})
+            phase = {"phase": f"{rec['kind']} level {rec['level']} ({rec['altitude_m']:g} m)",
+                     "batch": rec["batch"], "planned_s": rec.get("estimated_time_s"),
+                     "flown_s": rec["time_end_s"] - rec["time_start_s"],
+                     "to_first_capture_s": None if first is None else first - rec["time_start_s"]}
+            if self.computer is not None:  # its frames' processing, and what of it the drone waited
+                frames = sum(1 for f in self.frames if f["batch"] == rec["batch"])
+                phase.update(computing_s=frames * self.computer.latency_s,
+                             waited_s=self.waits.get(rec["batch"], 0.0))
+            out.append(phase)
         if self.landing is not None and "flown_s" in self.landing:
             out.append({"phase": "landing", "planned_s": self.landing["planned_s"],
                         "flown_s": self.landing["flown_s"]})
@@ -387,7 +424,8 @@ class Mission:
             "batches": batches,
             "phases": self.phases(),
             "level_closes": self.level_map_info,
-            "flight": {"time_s": t, "path_length_m": d, "energy_j": e, "frames": len(self.frames)},
+            "flight": {"time_s": t, "path_length_m": d, "energy_j": e, "frames": len(self.frames),
+                       **flight_fields(self.computer)},
             "compute_s": {**{k: round(v, 4) for k, v in self.timings.items()},
                           "total": round(sum(self.timings.values()), 4)},
             "decisions": p.decisions(),
@@ -445,6 +483,8 @@ class Mission:
             "trajectory": self.trajectory, "frames": self.frames,
             "level_map_info": self.level_map_info, "landing": self.landing, "touchdown": self.touchdown,
             "error": self.error, "timings": self.timings, "odometry": list(self._odometry()),
+            "computer": None if self.computer is None else {
+                **self.computer.state(), "waits": [[b, w] for b, w in self.waits.items()]},
         }
         self.store.save(_jsonable(mission), writers, self.thumbs)
         self.timings["io"] += time.perf_counter() - t0
@@ -508,6 +548,17 @@ class Mission:
         self.touchdown, self.error = state["touchdown"], state["error"]
         self.timings = {k: float(state["timings"].get(k, 0.0)) for k in STAGES}
         self.thumbs = thumbs
+        if (state["computer"] is None) != (self.computer is None):
+            raise FileFormatError(f"the saved mission in {shown(str(d))} was flown "
+                                  f"{'without' if state['computer'] is None else 'with'} a processing "
+                                  "latency, this run the other way: resume with the same configuration")
+        if self.computer is not None:
+            try:
+                self.computer.restore(state["computer"])
+                self.waits = {int(b): float(w) for b, w in state["computer"]["waits"]}
+            except (KeyError, TypeError, ValueError) as exc:
+                raise FileFormatError(f"mission state in {shown(str(d))} cannot be resumed: its computer "
+                                      f"clock ({clipped(str(exc), 120)})") from None
         self._replay(state)
 
     def _check_saved(self, state: dict, belief: BeliefGrid, ledger: LevelLedger, planner: MissionPlanner,
@@ -558,6 +609,8 @@ class Mission:
                     continue
             elif cmd[0] == "land":
                 self.touchdown_report = sim.land((cmd[1], cmd[2]))
+            elif cmd[0] == "wait" and self.computer is not None:
+                self.computer.hover(cmd[1])
             else:
                 raise FileFormatError(f"unknown command {cmd[0]!r} in the saved mission's log")
         odo = np.array(self._odometry(), dtype=np.float64)

@@ -82,7 +82,7 @@ def _optional(check: Callable[[object], bool]) -> Callable[[object], bool]:
 
 _point = _is(*_NUM)
 #: The simulator's commands in the saved log and how many numbers each takes.
-COMMANDS = {"fly": 4, "capture": 0, "land": 2}
+COMMANDS = {"fly": 4, "capture": 0, "land": 2, "wait": 1}
 #: Largest |coordinate| (m) of a saved command: 1000 km.
 MAX_COORDINATE_M = 1e6
 #: Largest state.json (bytes), and array file or thumbnail of a saved state.
@@ -95,7 +95,7 @@ MISSION_FIELDS: dict[str, tuple[str, Callable[[object], bool]]] = {
     "config_digest": ("a string", _is(str)),
     "finished": ("true or false", _is(bool)),
     "planner": ("an object", _is(dict)),
-    "commands": ("a list of commands: ['fly', x, y, z, yaw], ['capture'] or ['land', x, y]",
+    "commands": ("a list of commands: ['fly', x, y, z, yaw], ['capture'], ['land', x, y] or ['wait', s]",
                  _list_of(lambda c: _command(c) and len(c) >= 1 and COMMANDS.get(c[0]) == len(c) - 1
                           and all(isinstance(v, int | float) and abs(v) <= MAX_COORDINATE_M for v in c[1:]))),
     "trajectory": ("a list of [t, x, y, z] points",
@@ -105,6 +105,7 @@ MISSION_FIELDS: dict[str, tuple[str, Callable[[object], bool]]] = {
     "landing": ("an object or null", _optional(_is(dict))),
     "touchdown": ("an object or null", _optional(_is(dict))),
     "error": ("a string or null", _optional(_is(str))),
+    "computer": ("an object (the flight computer's clock) or null", _optional(_is(dict))),
     "timings": ("an object of numbers >= 0 (s)", _dict_of(lambda v: _is(*_NUM)(v) and v >= 0)),
     "odometry": ("a list of 3 numbers >= 0 or nulls (time s, distance m, energy J)",
                  lambda v: isinstance(v, list) and len(v) == 3

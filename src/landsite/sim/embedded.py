@@ -4,6 +4,8 @@
 program. One instance holds one city (``seed``); ``reset(seed)`` starts a mission whose randomness
 (navigation error, sensor noise) comes from its own seed, with the transients back at time 0.
 
+* ``wait(seconds)`` hovers in place: the drone waiting for its flight computer, which
+  ``flight.processing_latency_s`` charges before each decision that needs a frame.
 * ``capture()`` hovers ``flight.capture_time`` s, moves the transients to the current time, refreshes
   the renderer where they moved, renders at the TRUE pose, and returns a Frame that carries the
   navigation's (noisy) pose and transform only.
@@ -216,6 +218,16 @@ class EmbeddedSimulator:
         self._require_flying()
         self._world_at(self.flight.time)
         return self._report(self.flight.fly_to(position, yaw))
+
+    def wait(self, seconds: float) -> FlightReport:
+        """Hover in place ``seconds`` s: the drone waiting for its flight computer
+        (:mod:`landsite.mission.latency`, ``flight.processing_latency_s``). The clock, the energy and
+        the navigation error move on; a collision while hovering is reported, as by ``fly_to``."""
+        self._require_flying()
+        seconds = finite_number("wait (s)", seconds)
+        if seconds < 0:
+            raise InputError(f"wait must be >= 0 s, got {seconds!r}")
+        return self._report(self.flight.hover(seconds))
 
     def place(self, position, yaw: float = 0.0) -> None:
         """Put the drone at the TRUE ``position`` (3,) m with ``yaw`` rad, without flying (CLI, figures).
