@@ -169,9 +169,9 @@ class FlightConfig(Section):
                                       "per axis, drawn per capture", ge=0, le=10)
     capture_time: float = param(0.2, "s", "hover time spent on one capture", ge=0, le=60)
     processing_latency_s: float = param(
-        0.18, "s", "the flight computer's time from a capture to the decision it feeds: the embedded "
+        0.12, "s", "the flight computer's time from a capture to the decision it feeds: the embedded "
         "simulator hovers the drone where a decision waits for frames (0: free); default the shipped "
-        "pipeline's median (python -m benchmarks pipeline)", ge=0, le=60)
+        "pipeline's median capture to decision on 2 cores (python -m benchmarks pipeline)", ge=0, le=60)
     start_altitude: float = param(100.0, "m", "altitude of the drone at reset", gt=0, le=1000)
     max_altitude: float = param(500.0, "m", "ceiling of the flight envelope: no position (start, "
                                 "waypoint, capture) may be higher", gt=0, le=10000)
