@@ -1,4 +1,4 @@
-"""Belief math (DESIGN.md, Belief): posterior against quadrature, BeliefGrid against posterior, files.
+"""Belief math (docs/belief.md): posterior against quadrature, BeliefGrid against posterior, files.
 
 GIVEN a prior and a trial history WHEN the posterior is computed THEN it matches a tanh-sinh
 quadrature of prior x likelihood, where the likelihood is built here directly from the trial

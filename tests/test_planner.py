@@ -400,6 +400,15 @@ def test_no_safe_cell_anywhere_ends_no_site_after_every_candidate_was_tried_with
     assert p.time_s < spec.time_budget_s
 
 
+def test_a_batch_end_that_never_plans_raises_instead_of_returning_nothing(monkeypatch):
+    import landsite.mission.planner as planner_module
+
+    spec = make_spec(search_radius=40.0)
+    monkeypatch.setattr(planner_module, "_MAX_DECISIONS", 0)
+    with pytest.raises(RuntimeError, match="the planner took 0 decisions at one batch end without planning"):
+        MissionPlanner(spec).start(np.array([100.0, 100.0, 120.0]))
+
+
 def test_widening_finds_a_site_outside_the_first_region():
     spec = make_spec(search_radius=60.0)  # the site is 101 m from the destination
     d = Driver(spec, one_block_world(at=(85, 85)))

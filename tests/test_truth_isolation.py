@@ -1,4 +1,4 @@
-"""Mission, planner and sensing code cannot reach truth (DESIGN.md: truth reaches only the evaluator
+"""Mission, planner and sensing code cannot reach truth (docs/conventions.md: truth reaches only the evaluator
 and the oracle sensor, through ``simulator.truth(...)``, never through a Frame).
 
 Checked two ways over every module of ``landsite.mission`` and ``landsite.sensing`` as they exist:

@@ -9,8 +9,9 @@ its own configuration format. ``landsite config --show`` prints the effective co
 
 Types are strict: a number must be written as a number and a switch as ``true`` / ``false`` (the
 string ``"300"`` is not 300 m, ``"yes"`` is not true); a whole number is accepted where a real one
-is expected (``size_m = 300``). This module imports no domain module: its value checks are the
-shared ones of :mod:`landsite.validate`.
+is expected (``size_m = 300``). This module imports only the foundations below it (errors, inputs,
+labels, levels, validate): its value checks are the shared ones of :mod:`landsite.validate`, and
+the levels' rules are :mod:`landsite.levels`'.
 
 >>> cfg = load_config(overrides={"camera": {"hfov_deg": 60.0}})
 >>> cfg.camera.hfov_deg

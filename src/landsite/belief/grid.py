@@ -155,7 +155,7 @@ class BeliefGrid:
     alpha0, beta0 : array_like, shape (rows, cols)
         Prior Beta parameters of each cell, finite and > 0 (row i grows northward, see grid.py).
     n_max : int
-        Most trials any cell may receive (levels plus hover re-checks), >= 1.
+        Most trials any cell may receive (one a level it was seen at), >= 1.
 
     Raises
     ------

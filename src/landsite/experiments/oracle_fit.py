@@ -189,22 +189,6 @@ def write_targets(city_files: list[Path], out: Path | str = TARGETS_FILE, *, sou
     return r
 
 
-def paired_rates(views: ViewTable, reference: ViewTable) -> TrialRates:
-    """``reference``'s trial rates on the cells and levels where ``views`` has trials too.
-
-    For comparing two sensors on the same ground: BiSeNet's rates vary between cities by more than
-    0.03 (with what their regions hold), so the oracle is fitted to and checked against BiSeNet on the
-    trials (city, level, cell) both sensors have, not against BiSeNet's rates over other cells.
-    """
-    def keys(t: ViewTable) -> np.ndarray:
-        t = t.trials()
-        return (t["seed"].astype(np.int64) * 8 + t["level"]) * (1 << 40) + t["cell"]
-
-    ref = reference.trials()
-    keep = np.isin(keys(ref), keys(views))
-    return trial_rates(ViewTable({k: v[keep] for k, v in ref.columns.items()}, ref.altitudes))
-
-
 # ------------------------------------------------------------------------------------ the fit
 
 

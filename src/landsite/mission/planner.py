@@ -664,6 +664,9 @@ class MissionPlanner:
                        else self._plan_level(n, c, position))
             if planned is not None:
                 return planned
+        raise RuntimeError(f"the planner took {_MAX_DECISIONS} decisions at one batch end without "
+                           "planning a batch, declaring or giving up: each rejects, skips or widens, so "
+                           "this is a bug")
 
     def _left_out(self, hopeless: int) -> str:
         """The decision log's words for the sites left out as unable to pass."""

@@ -41,7 +41,7 @@ from landsite.sensing.camera import Frame, Intrinsics, Mount, camera_to_world
 from landsite.sim.protocol import FlightReport, TouchdownReport
 from landsite.validate import finite_number, finite_vector
 from landsite.world.city import City
-from landsite.world.flight import FlightModel, Leg, surface_under
+from landsite.world.flight import FlightModel, Leg
 from landsite.world.truth import (
     FootprintTruth,
     RegionTruth,
@@ -427,8 +427,4 @@ class EmbeddedSimulator:
             return cells_region_truth(self.city, self.grid, cells, self.cfg.truth, rec.nav_to_true)
         finally:
             self._world_at(now)
-
-    def height_under(self, x: float, y: float) -> float:
-        """True surface height (m) under the drone's disk at (x, y) m (tests and tools only)."""
-        return float(surface_under(self.city, x, y, self.cfg.flight.drone_radius)[0])
 

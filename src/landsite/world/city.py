@@ -127,13 +127,6 @@ class City:
             raise InputError(f"unknown object kind {kind!r}; known kinds: {', '.join(OBJECT_KIND)}")
         return self.objects[self.objects[:, 0] == OBJECT_KIND[kind], 1:]
 
-    def box_to_world(self, box) -> tuple[float, float, float, float]:
-        """Texel box (r0, r1, c0, c1) -> world rectangle (x_min, y_min, x_max, y_max), m."""
-        r0, r1, c0, c1 = (int(v) for v in box)
-        g = self.grid
-        return (g.x0 + c0 * g.cell_size, g.y0 + r0 * g.cell_size,
-                g.x0 + c1 * g.cell_size, g.y0 + r1 * g.cell_size)
-
 
 # --------------------------------------------------------------------------------------------
 # Generation
