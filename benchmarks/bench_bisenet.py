@@ -33,6 +33,7 @@ def main(results: Results) -> None:
     from landsite.segmentation.dataset import ImageSet, ShardDataset
     from landsite.segmentation.train import SegmentationLoss, param_groups, to_tensors
     from landsite.sensing.camera import BodyPose, Frame, Intrinsics, camera_to_world
+    from landsite.sensing.ground import frame_heights
 
     cfg = load_config()
     sc = cfg.segmentation
@@ -52,7 +53,8 @@ def main(results: Results) -> None:
     frame = Frame(rng.integers(0, 256, (480, 640, 3), dtype=np.uint8), depth, camera_to_world(pose), k,
                   0.0, 60.0, pose)
     model.eval()
-    x = network_input(frame.rgb[None], frame.height()[None] if model.spec.height else None).contiguous()
+    heights = frame_heights(frame)[None] if model.spec.height else None
+    x = network_input(frame.rgb[None], heights).contiguous()
 
     def plain() -> None:
         with torch.inference_mode():

@@ -42,6 +42,7 @@ import numpy as np
 
 from benchmarks.bench_sensing import best_cpu_time
 from benchmarks.harness import Results, best_time
+from landsite.sensing.ground import frame_ground, frame_heights
 
 SEEDS = (1000, 1001, 1002)
 TARGET_S = 0.150
@@ -78,9 +79,9 @@ class _Frames:
         self.entries.append(self.current)
         self.frames.append(frame)
         t0 = time.thread_time()
-        frame.ground()  # once per frame: kept on the frame for the heights and the counts
+        frame_ground(frame)  # once per frame: kept on the frame for the heights and the counts
         t1 = time.thread_time()
-        frame.height()
+        frame_heights(frame)
         t2 = time.thread_time()
         p = self.segmenter.segment(frame)
         t3 = time.thread_time()
@@ -153,7 +154,7 @@ def main(results: Results) -> None:
               f"({', '.join(f'{purposes.count(p)} {p}' for p in ('survey', 'descend', 'confirm'))})")
 
     frame = kept[0]
-    x = network_input(frame.rgb[None], frame.height()[None] if seg.reads_height else None)
+    x = network_input(frame.rgb[None], frame_heights(frame)[None] if seg.reads_height else None)
     x = x.contiguous(memory_format=torch.channels_last)
 
     def forward() -> None:

@@ -50,6 +50,7 @@ from landsite.grid import Grid
 from landsite.labels import NUM_CLASSES, label_id
 from landsite.mission.run import Mission
 from landsite.sensing.camera import BodyPose, Intrinsics, Mount, camera_to_world
+from landsite.sensing.ground import frame_heights
 from landsite.sim.embedded import EmbeddedSimulator
 from landsite.sim.recording import Recorder
 from landsite.world.city import City
@@ -141,7 +142,7 @@ class ColourSegmenter:
     plaza, else road."""
 
     def segment(self, frame):
-        h = np.nan_to_num(frame.height(), nan=0.0)
+        h = np.nan_to_num(frame_heights(frame), nan=0.0)
         bright = frame.rgb.mean(axis=2) > 140
         lab = np.where(h > 2.0, label_id("building"), np.where(bright, label_id("plaza"), label_id("road")))
         p = np.full((NUM_CLASSES, *lab.shape), 0.01 / (NUM_CLASSES - 1), np.float32)

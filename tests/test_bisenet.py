@@ -39,6 +39,7 @@ from landsite.segmentation.train import (  # noqa: E402
     model_card,
     train,
 )
+from landsite.sensing.ground import frame_heights  # noqa: E402
 from landsite.sim import training  # noqa: E402
 from landsite.world.city import City  # noqa: E402
 
@@ -447,7 +448,8 @@ def test_segmenter_any_size_and_batches(trained):
     assert np.allclose(seg.segment(frames[0]), probs[0], atol=1e-6)  # batching changes nothing
     # the heights are read: the same image over flat ground gives other probabilities
     assert np.abs(seg.segment(_frame(frames[0].rgb)) - probs[0]).max() > 1e-4
-    assert np.allclose(seg.predict(frames[0].rgb[None], frames[0].height()[None])[0], probs[0], atol=1e-6)
+    heights = frame_heights(frames[0])[None]
+    assert np.allclose(seg.predict(frames[0].rgb[None], heights)[0], probs[0], atol=1e-6)
     assert seg.temperature == pytest.approx(trained[0].sidecar["temperature"])
     # a bare image has no depth: refused, saying why
     with pytest.raises(InputError, match="bare image.*height"):
@@ -459,7 +461,7 @@ def test_segmenter_any_size_and_batches(trained):
     assert not plain.reads_height
     assert np.allclose(plain.segment(frames[0]), plain.segment(frames[0].rgb), atol=1e-6)
     with pytest.raises(InputError, match="RGB only"):
-        plain.predict(frames[0].rgb[None], frames[0].height()[None])
+        plain.predict(frames[0].rgb[None], frame_heights(frames[0])[None])
 
 
 def test_the_segmenter_takes_its_configuration_and_restores_torchs_threads(trained):

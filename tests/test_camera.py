@@ -17,7 +17,7 @@ from landsite.sensing.camera import (
     euler_zyx,
     project,
 )
-from landsite.sensing.ground import GroundPlane
+from landsite.sensing.ground import GroundPlane, frame_ground, frame_heights
 
 K = Intrinsics.from_hfov(640, 480, math.radians(90.0))
 
@@ -156,9 +156,9 @@ def test_heights_above_a_level_ground_hand_computed():
     # a frame's own heights take the ground from its depth: one flat surface 2.5 m above the
     # navigation's ground is within the estimate's tolerance of it, so it is the ground
     frame = _frame(depth=np.full((480, 640), 7.5, np.float32))
-    assert frame.ground().source == "plane" and frame.ground().z == pytest.approx(2.5)
-    assert frame.height() == pytest.approx(np.zeros((480, 640)), abs=1e-5)
-    assert frame.ground() is frame.ground()  # estimated once
+    assert frame_ground(frame).source == "plane" and frame_ground(frame).z == pytest.approx(2.5)
+    assert frame_heights(frame) == pytest.approx(np.zeros((480, 640)), abs=1e-5)
+    assert frame_ground(frame) is frame_ground(frame)  # estimated once
 
 
 def _frame(**kw):

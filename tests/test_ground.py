@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from landsite.sensing.camera import BodyPose, Frame, Intrinsics, camera_to_world
-from landsite.sensing.ground import TOLERANCE_M, GroundPlane, estimate_ground
+from landsite.sensing.ground import TOLERANCE_M, GroundPlane, estimate_ground, frame_ground, frame_heights
 
 K = Intrinsics.from_hfov(640, 480, math.radians(90.0))
 
@@ -63,12 +63,12 @@ def test_a_wrong_altitude_and_attitude_cancel_out():
     f = frame_at(pose, err, **world)
     exact = true_heights(frame_at(pose, **world))
     # WHEN the ground is estimated from the frame's own depth THEN the heights are the true ones
-    g = f.ground()
+    g = frame_ground(f)
     assert g.source == "plane" and g.inliers >= 100 and g.rms < 1e-3  # float32 depth
     # the navigation's vertical error, found: 0.8 m, less the tilt's cosine under the camera
     tilt = math.radians(math.hypot(0.5, 0.4))
     assert g.z == pytest.approx(0.8 - 55.0 * (1 / math.cos(tilt) - 1), abs=1e-3)
-    np.testing.assert_allclose(f.height(), exact, atol=2e-3)
+    np.testing.assert_allclose(frame_heights(f), exact, atol=2e-3)
     # while the navigation's ground is off by the vertical error plus the tilt across the view
     nav = GroundPlane.navigation(f.t_world_camera, f.altitude).heights(f.depth, f.t_world_camera, K)
     assert np.abs(nav - exact).max() > 1.0 and np.median(nav - exact) == pytest.approx(0.8, abs=0.1)
@@ -79,10 +79,10 @@ def test_tilted_ground_is_fitted_as_a_plane():
     world = {"slope": (0.05, 0.02), "boxes": [(95.0, 105.0, 45.0, 55.0, 14.0)]}
     pose = BodyPose(100.0, 50.0, 40.0 + 0.05 * 100.0 + 0.02 * 50.0)
     f = frame_at(pose, altitude=40.0, **world)
-    g = f.ground()
+    g = frame_ground(f)
     assert g.source == "plane"
     assert g.slope == pytest.approx((0.05, 0.02), abs=1e-5) and g.z == pytest.approx(6.0, abs=1e-3)
-    h = f.height()
+    h = frame_heights(f)
     pts_on_ground = np.isclose(h, 0.0, atol=1e-3)
     assert pts_on_ground.mean() > 0.9  # everything but the roof is ground
     roof = h[~pts_on_ground]
@@ -93,40 +93,41 @@ def test_a_frame_filled_by_one_roof_falls_back_to_the_navigation():
     # GIVEN a view from 30 m whose whole footprint is one 20 m roof
     world = {"boxes": [(-100.0, 100.0, -100.0, 100.0, 20.0)]}
     f = frame_at(BodyPose(0.0, 0.0, 30.0), (0.4, 0.0, 0.0, 0.0), **world)
-    g = f.ground()
+    g = frame_ground(f)
     # THEN the roof, 20 m above the navigation's ground, is not taken for the ground
     assert g.source == "navigation" and g.tiles == 300 and g.z == 0.0
-    assert np.nanmedian(f.height()) == pytest.approx(20.0 + 0.4, abs=1e-3)  # the navigation's error kept
+    # the navigation's error kept
+    assert np.nanmedian(frame_heights(f)) == pytest.approx(20.0 + 0.4, abs=1e-3)
     # but a roof within the tolerance of the navigation's ground is (the kiosk failure mode)
     low = frame_at(BodyPose(0.0, 0.0, 30.0), **{"boxes": [(-100.0, 100.0, -100.0, 100.0, TOLERANCE_M - 0.5)]})
-    assert low.ground().source == "plane" and np.abs(low.height()).max() < 1e-3
+    assert frame_ground(low).source == "plane" and np.abs(frame_heights(low)).max() < 1e-3
 
 
 def test_mostly_roofs_with_a_street_between():
     # GIVEN two roofs covering most of a 25 m view, a 4 m street between them along y
     world = {"boxes": [(-60.0, -2.0, -60.0, 60.0, 15.0), (2.0, 60.0, -60.0, 60.0, 9.0)]}
     f = frame_at(BodyPose(0.0, 0.0, 25.0), (-0.6, 0.0, math.radians(0.3), math.radians(0.3)), **world)
-    g = f.ground()
+    g = frame_ground(f)
     # THEN the street is the ground; its slope across the street is pinned by the few tiles
     assert g.source in ("plane", "level") and g.z == pytest.approx(-0.6, abs=0.05)
     exact = true_heights(frame_at(BodyPose(0.0, 0.0, 25.0), **world))
     street = np.isclose(exact, 0.0, atol=1e-6)
-    assert np.abs(f.height()[street]).max() < 0.1
+    assert np.abs(frame_heights(f)[street]).max() < 0.1
 
 
 def test_water_that_returns_no_depth_and_lost_rays():
     # GIVEN a view from 60 m half over a pond a stereo camera sees nothing of (north: the image's left)
     world = {"nan_boxes": [(-200.0, 200.0, 0.0, 200.0)], "boxes": [(20.0, 30.0, -20.0, -10.0, 6.0)]}
     f = frame_at(BodyPose(0.0, 0.0, 60.0), (0.5, 0.0, math.radians(0.3), 0.0), **world)
-    g = f.ground()
+    g = frame_ground(f)
     assert g.source == "plane" and g.z == pytest.approx(0.5, abs=1e-3)
-    h = f.height()
+    h = frame_heights(f)
     assert np.isnan(h[:, :300]).all() and np.nanmax(np.abs(h[:, 340:][h[:, 340:] < 3.0])) < 2e-3
     # no depth anywhere: the navigation's ground, and every height unknown
     none = Frame(np.zeros((480, 640, 3), np.uint8), np.full((480, 640), np.nan, np.float32),
                  f.t_world_camera, K, 0.0, f.altitude, f.pose)
-    assert none.ground().source == "navigation" and none.ground().tiles == 0
-    assert np.isnan(none.height()).all()
+    assert frame_ground(none).source == "navigation" and frame_ground(none).tiles == 0
+    assert np.isnan(frame_heights(none)).all()
 
 
 def test_a_stray_low_point_does_not_become_the_ground():
@@ -146,7 +147,7 @@ def test_few_ground_tiles_give_a_level_ground():
     world = {"boxes": [(-100.0, 100.0, -100.0, -1.0, 10.0), (-100.0, 100.0, 1.0, 100.0, 10.0),
                        (-100.0, -1.0, -1.0, 1.0, 10.0), (1.0, 100.0, -1.0, 1.0, 10.0)]}
     f = frame_at(BodyPose(0.0, 0.0, 25.0), (0.3, 0.0, 0.0, 0.0), **world)
-    g = f.ground()
+    g = frame_ground(f)
     assert g.source == "level" and 0 < g.inliers < 8 and g.z == pytest.approx(0.3, abs=1e-3)
     assert g.slope == (0.0, 0.0)
 

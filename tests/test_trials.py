@@ -20,6 +20,7 @@ from landsite.sensing.camera import (
     camera_to_world,
     pixel_rays,
 )
+from landsite.sensing.ground import frame_ground
 from landsite.sensing.trials import (
     CellCounts,
     check_probabilities,
@@ -175,7 +176,7 @@ def test_sensed_heights_stand_on_the_ground_the_frame_sees_not_on_the_navigation
     roof = set(hc[200:280, 300:340].ravel().tolist())
     z = dict(zip(counts.cells.tolist(), counts.surface_z.tolist(), strict=True))
     # THEN the ground cells are at 0 and the roof at 30 m, as with exact navigation
-    assert frame.ground().source == "plane" and frame.ground().z == pytest.approx(1.2, abs=0.01)
+    assert frame_ground(frame).source == "plane" and frame_ground(frame).z == pytest.approx(1.2, abs=0.01)
     assert all(z[c] == pytest.approx(30.0, abs=0.05) for c in roof)
     assert np.allclose([v for c, v in z.items() if c not in roof and v == v], 0.0, atol=0.01)
     assert np.nanmax(np.abs(hz[300:, :])) < 0.01  # the NumPy statement agrees

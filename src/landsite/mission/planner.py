@@ -468,8 +468,9 @@ class MissionPlanner:
     def sensed(self, cells, heights) -> int:
         """Raise the obstacle map with sensed surface heights: obstacle = max(prior, sensed).
 
-        Heights are above the ground each frame sees (``Frame.ground``); one counts where it tops
-        the map by more than ``spec.sensed_tolerance`` (cars and people the prior DSM leaves out).
+        Heights are above the ground each frame sees (``sensing.ground.frame_ground``); one counts
+        where it tops the map by more than ``spec.sensed_tolerance`` (cars and people the prior DSM
+        leaves out).
 
         Parameters
         ----------

@@ -17,7 +17,7 @@ are a few pixels wide from altitude, under one 1/8 cell. Its last layer starts a
 head grafted onto trained weights starts with their exact output.
 
 With ``BiSeNetSpec.height`` (not in the paper) the network reads a fourth input channel: each pixel's
-height above the ground in metres (``Frame.height``: from the RGB-D frame's depth and pose, above
+height above the ground in metres (``frame_heights``: from the RGB-D frame's depth and pose, above
 the ground that depth shows, :mod:`landsite.sensing.ground`). Roofs and plazas, trees and lawns,
 parked cars and the road under them look alike from 100 m; their heights do not. The first
 convolution of each path takes the extra channel; grafted onto RGB-only weights its kernels start at
@@ -58,6 +58,8 @@ from landsite.errors import FileFormatError, InputError, require
 from landsite.files import write_bytes_atomic, write_text_atomic
 from landsite.inputs import parse_json, read_bytes, read_text
 from landsite.labels import NUM_CLASSES
+from landsite.sensing.camera import Frame
+from landsite.sensing.ground import frame_heights
 from landsite.validate import clipped
 
 torch = require("torch", "segmentation")
@@ -674,11 +676,11 @@ def _as_rgb(frame, what: str = "frame") -> np.ndarray:
 
 
 def _as_height(frame, what: str = "frame") -> np.ndarray:
-    if not hasattr(frame, "height") or not callable(frame.height):
+    if not isinstance(frame, Frame):
         raise InputError(f"{what} is a bare image, but these weights also read the height above the "
                          "ground: pass a Frame (RGB-D with pose), or use weights trained with "
                          "segmentation.height = false")
-    return frame.height()
+    return frame_heights(frame)
 
 
 class BiSeNetSegmenter:

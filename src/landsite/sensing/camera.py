@@ -243,7 +243,7 @@ class Frame:
     intrinsics : :class:`Intrinsics`
     timestamp : float, seconds since the mission start
     altitude : float, metres above the ground (z of the camera centre, from navigation; the sensing
-        takes the ground from the frame's own depth instead, :meth:`ground`)
+        takes the ground from the frame's own depth instead, :func:`landsite.sensing.ground.frame_ground`)
     pose : :class:`BodyPose` (navigation estimate; metadata)
     mount : :class:`Mount` (metadata)
     frame_id : int, index of the capture within its mission
@@ -286,22 +286,6 @@ class Frame:
     def shape(self) -> tuple[int, int]:
         """(H, W) in pixels."""
         return (self.intrinsics.height, self.intrinsics.width)
-
-    def ground(self):
-        """The ground this frame sees (:class:`landsite.sensing.ground.GroundPlane`), estimated from
-        its own depth once (:func:`landsite.sensing.ground.estimate_ground`) and kept."""
-        cached = self.__dict__.get("_ground")
-        if cached is None:
-            from landsite.sensing.ground import estimate_ground  # it builds on this module
-
-            cached = estimate_ground(self.depth, self.t_world_camera, self.intrinsics, self.altitude)
-            object.__setattr__(self, "_ground", cached)
-        return cached
-
-    def height(self) -> np.ndarray:
-        """(H, W) float32 height (m) of each pixel's surface above the ground the frame sees
-        (:meth:`ground`); NaN where nothing was hit."""
-        return self.ground().heights(self.depth, self.t_world_camera, self.intrinsics)
 
     def metadata(self) -> dict:
         """Pose, transform and intrinsics as plain JSON-able data (frame.json)."""

@@ -55,7 +55,7 @@ import numba
 import numpy as np
 
 from landsite.errors import InputError
-from landsite.sensing.camera import Intrinsics
+from landsite.sensing.camera import Frame, Intrinsics
 
 #: Edge (px) of the square tiles that each give one ground candidate.
 TILE_PX = 32
@@ -217,6 +217,22 @@ def fit_plane(points: np.ndarray, reference: tuple[float, float],
     normal[1, 1] += SLOPE_RIDGE_M ** 2 * len(z)
     sa, sb, c = np.linalg.solve(normal, a.T @ z)
     return float(sa), float(sb), float(c)
+
+
+def frame_ground(frame: Frame) -> GroundPlane:
+    """The ground ``frame`` sees, estimated from its own depth (:func:`estimate_ground`) once and kept
+    with the frame."""
+    cached = frame.__dict__.get("_ground")
+    if cached is None:
+        cached = estimate_ground(frame.depth, frame.t_world_camera, frame.intrinsics, frame.altitude)
+        object.__setattr__(frame, "_ground", cached)  # a Frame is frozen: this is its one cache
+    return cached
+
+
+def frame_heights(frame: Frame) -> np.ndarray:
+    """(H, W) float32 height (m) of each pixel's surface above the ground ``frame`` sees
+    (:func:`frame_ground`); NaN where nothing was hit."""
+    return frame_ground(frame).heights(frame.depth, frame.t_world_camera, frame.intrinsics)
 
 
 def estimate_ground(depth: np.ndarray, t_wc: np.ndarray, k: Intrinsics, altitude: float) -> GroundPlane:

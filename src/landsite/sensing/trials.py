@@ -7,7 +7,7 @@ back-projected with its planar depth and the frame's camera-to-world transform
 (``landsite.grid.Grid.world_to_flat``); pixels with no valid depth or outside the area are dropped.
 Per touched cell, N_pc counts its pixels and N_p those with p > ``threshold``; a view of a cell
 succeeds when N_p / N_pc > rho (:func:`trial_outcome`, the one statement of that rule). The same pass
-gives each cell its sensed surface height (m above the ground the frame sees, ``Frame.ground``: never
+gives each cell its sensed surface height (m above the ground the frame sees, ``ground.frame_ground``: never
 the navigation altitude): the ``min_points``-th highest back-projected point in it (1: the highest;
 more: a few stray points, such as rays grazing a corner exactly, cannot raise it), which the planner
 uses to raise its obstacle map where the prior DSM is stale. For its height,
@@ -46,6 +46,7 @@ from landsite.errors import GeometryError, InputError
 from landsite.grid import Grid
 from landsite.labels import NUM_CLASSES, WEIGHTS
 from landsite.sensing.camera import Frame, back_project_image
+from landsite.sensing.ground import frame_ground
 
 #: Planar depth (m) beyond a hit at which its height is attributed to a cell (inside the surface hit).
 SURFACE_STEP = 0.001
@@ -68,7 +69,7 @@ class CellCounts:
     frame_id : int
         The frame the counts come from.
     surface_z : (n,) float32
-        The cell's sensed surface height in this frame (m above the frame's ground, ``Frame.ground``):
+        The cell's sensed surface height in this frame (m above the frame's ground, ``frame_ground``):
         the ``min_points``-th highest back-projected point whose surface lies in it (see
         :data:`SURFACE_STEP`); NaN where fewer points do (or heights were not computed).
     n_surface : (n,) int32
@@ -193,7 +194,7 @@ def pixel_heights(frame: Frame, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
     Returns ``(cells, z)``, both (H, W): int64 flat ids of the cell under the point
     :data:`SURFACE_STEP` beyond the hit along the ray (-1 where dropped, or within
     :data:`CORNER_TOLERANCE` of a cell corner), and float64 height of the hit itself above
-    ``frame.ground()`` (NaN where the depth is NaN).
+    ``frame_ground(frame)`` (NaN where the depth is NaN).
     """
     with np.errstate(invalid="ignore"):
         hit = back_project_image(frame.depth, frame.t_world_camera, frame.intrinsics)
@@ -204,7 +205,7 @@ def pixel_heights(frame: Frame, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
         corner = ((np.abs(gx - np.round(gx)) * s < CORNER_TOLERANCE)
                   & (np.abs(gy - np.round(gy)) * s < CORNER_TOLERANCE))
         cells = grid.world_to_flat(beyond[..., 0], beyond[..., 1])
-        return np.where(corner, -1, cells), hit[..., 2] - frame.ground().at(hit[..., 0], hit[..., 1])
+        return np.where(corner, -1, cells), hit[..., 2] - frame_ground(frame).at(hit[..., 0], hit[..., 1])
 
 
 def expected_pixels(frame: Frame, cell_size: float) -> float:
@@ -289,7 +290,7 @@ def count_cells(frame: Frame, p: np.ndarray, grid: Grid, *, weights: np.ndarray 
     depth = np.ascontiguousarray(frame.depth)
     k = frame.intrinsics
     t = frame.t_world_camera
-    row, offset = frame.ground().height_row(t)
+    row, offset = frame_ground(frame).height_row(t)
     n_pc, n_p, top, n_z, bbox, n_bad = _count_kernel(
         p, depth, w, np.ascontiguousarray(t[:3, :3]), np.ascontiguousarray(t[:3, 3]), row, offset,
         k.fx, k.fy, k.cx, k.cy, float(grid.x0), float(grid.y0), float(grid.cell_size),
