@@ -28,8 +28,8 @@ TARGETS = {"oracle": 30.0, "bisenet": 300.0}
 
 def _child(out: str, cache: str, sensor: str, queue) -> None:
     os.environ["LANDSITE_CACHE"] = cache
+    from landsite.app import fly_mission
     from landsite.config import load_config
-    from landsite.experiments import fly_mission
 
     queue.put(fly_mission(load_config(), SEED, sensor=sensor, out=out))
 
@@ -61,7 +61,7 @@ def _report(results: Results, name: str, wall: float, rec: dict, sensor: str, ba
 
 
 def main(results: Results) -> None:
-    from landsite.experiments.missions import default_sensor
+    from landsite.app.parts import default_sensor
 
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)

@@ -116,7 +116,7 @@ class _Frames:
 
 
 def _fly(cfg, seed: int, segmenter) -> tuple[_Frames, dict]:
-    from landsite.experiments.missions import make_simulator
+    from landsite.app.parts import make_simulator
     from landsite.mission.run import Mission
 
     sim = make_simulator("embedded", cfg, seed)
@@ -134,8 +134,8 @@ def _median_ms(values) -> float:
 def main(results: Results) -> None:
     import torch
 
+    from landsite.app.parts import default_sensor
     from landsite.config import load_config, replace
-    from landsite.experiments.missions import default_sensor
     from landsite.segmentation.bisenet import BiSeNetSegmenter, network_input
 
     cfg = load_config()

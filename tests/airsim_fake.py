@@ -44,8 +44,8 @@ import cosysairsim as airsim
 import msgpack
 import numpy as np
 
+from landsite.app.fly import fan_out
 from landsite.config import load_config, replace
-from landsite.experiments.missions import fan_out
 from landsite.grid import Grid
 from landsite.labels import NUM_CLASSES, label_id
 from landsite.mission.run import Mission

@@ -15,9 +15,9 @@ from pymavlink.dialects.v20 import common as mav
 
 from airsim_fake import plaza_world
 from autopilot_sim import PX4_HOLD, PX4_OFFBOARD, SimAutopilot
+from landsite.app.parts import make_segmenter
 from landsite.config import load_config
 from landsite.errors import ConnectionLostError, SimulatorError
-from landsite.experiments.missions import make_segmenter
 from landsite.mission.run import Mission
 from landsite.sim.autopilot import AutopilotSimulator
 from landsite.sim.embedded import EmbeddedSimulator

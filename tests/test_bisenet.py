@@ -371,7 +371,7 @@ def test_fine_tuning_starts_from_the_given_weights(trained, tiny_cfg, images, tm
 
 
 def test_configured_weights_are_the_ones_flown(trained):
-    from landsite.experiments.missions import default_sensor, make_segmenter
+    from landsite.app.parts import default_sensor, make_segmenter
 
     _, path = trained
     cfg = load_config(overrides={"segmentation": {"weights": str(path)}})

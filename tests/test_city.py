@@ -418,7 +418,7 @@ def test_corrupt_cache_is_regenerated_and_bad_files_are_clear_errors(tmp_path):
 
 @pytest.mark.slow
 def test_a_tampered_cache_file_is_detected_and_rebuilt_and_the_mission_is_the_same(tmp_path, monkeypatch):
-    from landsite.experiments.missions import fly_mission
+    from landsite.app.fly import fly_mission
 
     monkeypatch.setenv("LANDSITE_CACHE", str(tmp_path))
     cfg = load_config(overrides={"city": {"size_m": 200.0}, "flight": {"navigation_noise": False}})

@@ -18,8 +18,6 @@ from landsite.cli import main
 from landsite.config import load_config
 from landsite.errors import InputError, SchedulerError
 from landsite.experiments.montecarlo import (
-    COLUMNS,
-    TIMING_COLUMNS,
     Plan,
     evaluate,
     max_workers,
@@ -27,7 +25,7 @@ from landsite.experiments.montecarlo import (
     threads_per_worker,
 )
 from landsite.experiments.stats import clopper_pearson, clopper_pearson_upper
-from landsite.experiments.summary import read_parquet, reliability, summarise
+from landsite.experiments.summary import COLUMNS, TIMING_COLUMNS, read_parquet, reliability, summarise
 
 TINY = {"city": {"size_m": 100.0}}
 

@@ -14,12 +14,12 @@ import math
 import numpy as np
 import pytest
 
+from landsite.app.fly import fly_mission
+from landsite.app.strategies import STRATEGIES
+from landsite.app.verdict import judge
 from landsite.config import load_config
 from landsite.errors import InputError
-from landsite.experiments.evaluate import judge
-from landsite.experiments.missions import fly_mission
 from landsite.experiments.montecarlo import row_of
-from landsite.experiments.strategies import STRATEGIES
 from landsite.grid import Grid
 from landsite.labels import label_id
 from landsite.mission.geometric import (

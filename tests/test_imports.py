@@ -84,14 +84,11 @@ def test_mission_code_cannot_reach_truth():
 
 
 #: The layers of landsite, lowest first: a package may import its own modules and those of lower
-#: layers only (docs: labels/grid -> belief, sensing, world -> mission -> sim -> experiments -> cli/report).
+#: layers only (docs/architecture.md), with no exception.
 LAYERS = [("errors",), ("validate", "labels", "grid"), ("levels", "inputs"), ("config", "files"),
           ("belief",), ("sensing", "prior"), ("world", "segmentation"), ("mission",), ("sim",),
-          ("experiments",), ("report",), ("cli",)]
+          ("report",), ("app",), ("experiments",), ("cli",)]
 RANK = {name: rank for rank, names in enumerate(LAYERS) for name in names}
-#: Imports that still reach up a layer: the evaluation writes a mission's report and its summary
-#: plots through landsite.report (to be turned around: the report receiving them from the caller).
-KNOWN_UPWARD = {("experiments", "report")}
 
 
 def _part(module: str) -> str:
@@ -108,7 +105,7 @@ def upward_imports(root: Path = SRC) -> list[tuple[str, str]]:
         mine = _part(module.removesuffix(".__init__"))
         for name in landsite_imports(path):
             theirs = _part(name)
-            if theirs != mine and RANK[theirs] >= RANK[mine] and (mine, theirs) not in KNOWN_UPWARD:
+            if theirs != mine and RANK[theirs] >= RANK[mine]:
                 bad.append((module, name))
     return bad
 
@@ -116,6 +113,66 @@ def upward_imports(root: Path = SRC) -> list[tuple[str, str]]:
 def test_every_package_imports_only_lower_layers():
     assert set(RANK) >= {p.name for p in SRC.iterdir() if p.is_dir() and (p / "__init__.py").exists()}
     assert upward_imports() == []
+
+
+def import_graph(root: Path = SRC) -> dict[str, set[str]]:
+    """Module -> the landsite modules it imports (at module level or in a function), under ``root``."""
+    modules = {}
+    for p in sorted(root.rglob("*.py")):
+        name = "landsite." + ".".join(p.relative_to(root).with_suffix("").parts)
+        modules[name.removesuffix(".__init__")] = p
+    graph = {}
+    for module, path in modules.items():
+        deps = set()
+        for name in landsite_imports(path):
+            while name not in modules and "." in name:  # "landsite.x.y.Name" -> the module "landsite.x.y"
+                name = name.rsplit(".", 1)[0]
+            if name in modules and name != module:
+                deps.add(name)
+        graph[module] = deps
+    return graph
+
+
+def import_cycles(root: Path = SRC) -> list[list[str]]:
+    """The modules under ``root`` that reach themselves through imports, one sorted list per cycle
+    (the strongly connected components of more than one module)."""
+    graph = import_graph(root)
+    order, low, on_stack, stack, cycles = {}, {}, set(), [], []
+
+    def visit(v: str) -> None:  # Tarjan's algorithm
+        order[v] = low[v] = len(order)
+        stack.append(v)
+        on_stack.add(v)
+        for w in sorted(graph[v]):
+            if w not in order:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], order[w])
+        if low[v] == order[v]:
+            component = []
+            while not component or component[-1] != v:
+                component.append(stack.pop())
+                on_stack.discard(component[-1])
+            if len(component) > 1:
+                cycles.append(sorted(component))
+
+    for v in sorted(graph):
+        if v not in order:
+            visit(v)
+    return cycles
+
+
+def test_no_module_reaches_itself_through_imports():
+    assert import_cycles() == []
+
+
+def test_the_cycle_check_can_fail(tmp_path):
+    (tmp_path / "a.py").write_text("from landsite.b import x\n")
+    (tmp_path / "b.py").write_text("def f():\n    from landsite.c import y\n")
+    (tmp_path / "c.py").write_text("import landsite.a\n")
+    (tmp_path / "d.py").write_text("from landsite.a import z\n")
+    assert import_cycles(tmp_path) == [["landsite.a", "landsite.b", "landsite.c"]]
 
 
 def test_the_layer_check_can_fail(tmp_path):
@@ -163,6 +220,6 @@ def test_fly_with_bisenet_without_torch_names_the_extra(tmp_path):
     assert not out.exists()  # refused before anything was built or written
     # and without it the default sensor is the oracle, not an error
     code = ("import sys\nsys.modules['torch'] = None\n"
-            "from landsite.experiments.missions import default_sensor\nprint(default_sensor())\n")
+            "from landsite.app.parts import default_sensor\nprint(default_sensor())\n")
     assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           check=True).stdout.strip() == "oracle"

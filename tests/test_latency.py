@@ -7,10 +7,10 @@ from __future__ import annotations
 
 import pytest
 
+from landsite.app.strategies import computer_of
+from landsite.app.verdict import judge
 from landsite.config import load_config
 from landsite.errors import ConfigError, InputError
-from landsite.experiments.evaluate import judge
-from landsite.experiments.strategies import computer_of
 from landsite.mission.latency import ComputerClock, flight_fields
 from landsite.mission.run import Mission
 from landsite.segmentation.oracle import OracleSegmenter

@@ -13,10 +13,10 @@ import math
 import numpy as np
 import pytest
 
+from landsite.app.verdict import judge
 from landsite.cli import main
 from landsite.config import load_config
 from landsite.errors import ConfigError, FileFormatError
-from landsite.experiments.evaluate import judge
 from landsite.labels import label_id
 from landsite.mission.reachability import check_reachability, reachability
 from landsite.mission.run import Mission
@@ -453,7 +453,7 @@ def test_the_mission_builds_its_evidence_for_the_belief_model():
 
 def test_make_segmenter_passes_the_segmentation_configuration(monkeypatch):
     import landsite.segmentation.bisenet as bisenet
-    from landsite.experiments.missions import make_segmenter
+    from landsite.app.parts import make_segmenter
 
     got = []
 

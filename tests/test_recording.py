@@ -268,10 +268,10 @@ def test_a_cut_last_line_is_replayed_up_to_the_last_whole_frame_with_a_notice(pr
 
 def _replay_cli(argv: list[str]) -> int:
     """``landsite replay ...`` with the plaza segmenter instead of BiSeNet."""
-    from landsite.experiments import missions
+    from landsite.app import parts
 
     mp = pytest.MonkeyPatch()
-    mp.setattr(missions, "make_segmenter", lambda *a, **k: PlazaSegmenter())
+    mp.setattr(parts, "make_segmenter", lambda *a, **k: PlazaSegmenter())
     try:
         return main(["replay", *argv])
     finally:

@@ -285,8 +285,7 @@ def test_a_variant_the_configuration_refuses_is_reported_not_flown(tmp_path):
 
 
 def test_table_rows_from_summaries():
-    from landsite.experiments.montecarlo import COLUMNS
-    from landsite.experiments.summary import summarise
+    from landsite.experiments.summary import COLUMNS, summarise
 
     base = {**dict.fromkeys(COLUMNS), "sensor": "oracle", "belief": "gbd", "site_cells_safe": 9,
             "site_cells": 9, "declared_score": 0.99, "declared_time_s": 100.0, "path_m": 500.0,

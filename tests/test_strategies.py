@@ -13,11 +13,11 @@ import math
 import numpy as np
 import pytest
 
+from landsite.app.omniscient import fly_omniscient
+from landsite.app.strategies import STRATEGIES, get_strategy
+from landsite.app.verdict import judge
 from landsite.config import load_config
 from landsite.errors import InputError
-from landsite.experiments.evaluate import judge
-from landsite.experiments.omniscient import fly_omniscient
-from landsite.experiments.strategies import STRATEGIES, get_strategy
 from landsite.levels import levels_of
 from landsite.mission.geometry import site_cells
 from landsite.mission.reachability import check_reachability

@@ -22,7 +22,7 @@ import landsite
 SRC = Path(landsite.__file__).parent
 GUARDED = ("mission", "sensing")
 TRUTH_MODULES = ("landsite.world.truth", "landsite.world.city", "landsite.world.render",
-                 "landsite.experiments")
+                 "landsite.app", "landsite.experiments")
 #: Attributes that carry truth (verdicts at touchdown, staleness of the prior map): never read here.
 TRUTH_ATTRS = frozenset({"safe", "failed", "surface_label", "majority_label", "stale_share", "n_stale",
                          "n_pavement", "touchdown_truth", "cells_truth"})
@@ -118,7 +118,7 @@ def test_the_checks_can_fail(tmp_path):
     # reading a verdict or the prior's staleness is caught, however it is spelled
     leaky = ("ok = rep.safe\nwhy = rep.failed\ns = sim.prior_map().stale_share\n"
              "v = sim.touchdown_truth(rep)\nn = getattr(prior, 'n_stale')\n"
-             "from landsite.experiments.evaluate import evaluate_touchdown\n")
+             "from landsite.app.verdict import evaluate_touchdown\n")
     tree = ast.parse(leaky)
     assert [a for _, a in _truth_reads(tree)] == ["safe", "failed", "stale_share", "touchdown_truth",
                                                   "n_stale"]

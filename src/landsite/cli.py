@@ -538,7 +538,7 @@ def _fly_arguments(p, strategies) -> None:
 
 
 def _add_fly(sub) -> None:
-    from landsite.experiments.strategies import STRATEGIES
+    from landsite.app.strategies import STRATEGIES
 
     fly = sub.add_parser(
         "fly",
@@ -580,9 +580,9 @@ def _add_fly(sub) -> None:
     def run(args) -> int:
         from rich.console import Console
 
+        from landsite.app.fly import fly_mission
         from landsite.config import load_config, replace
         from landsite.errors import ConnectionLostError
-        from landsite.experiments.missions import fly_mission
 
         cfg = load_config(args.config)
         given = {"host": args.airsim_host, "port": args.airsim_port}
@@ -662,7 +662,7 @@ def _add_fly(sub) -> None:
 
 
 def _add_evaluate(sub) -> None:
-    from landsite.experiments.strategies import STRATEGIES
+    from landsite.app.strategies import STRATEGIES
 
     p = sub.add_parser(
         "evaluate",
@@ -730,7 +730,7 @@ def _add_evaluate(sub) -> None:
 
 def _add_plan_arguments(p, runs_help: str) -> None:
     """The arguments of an evaluation plan and where it runs (``evaluate``, ``experiment robustness``)."""
-    from landsite.experiments.strategies import STRATEGIES
+    from landsite.app.strategies import STRATEGIES
 
     p.add_argument("--strategies", required=True, metavar="LIST",
                    help=f"comma-separated strategies ({', '.join(STRATEGIES)})")
@@ -835,9 +835,9 @@ def _add_replay(sub) -> None:
     p.add_argument("--dsm", type=_path, metavar="DSM", help="surface heights (m) on the --prior grid")
 
     def run(args) -> int:
+        from landsite.app import fly, parts
         from landsite.config import load_config
         from landsite.errors import InputError
-        from landsite.experiments import missions
         from landsite.files import output_dir
         from landsite.report.replay import REPLAY_FILES, write_replay
         from landsite.sim.recording import Recording, replay
@@ -849,7 +849,7 @@ def _add_replay(sub) -> None:
         if args.bag is not None and args.prior is None:
             raise InputError("--bag needs --prior LABELS (a bag holds no prior map)")
         if args.mcap is not None:
-            missions.check_mcap_path(args.mcap)
+            fly.check_mcap_path(args.mcap)
         cfg = None if args.config is None else load_config(args.config)
         prior = None if args.prior is None else (args.prior, args.dsm)
         with output_dir(args.out, command="replay", owns=tuple(REPLAY_FILES.values()),
@@ -866,7 +866,7 @@ def _add_replay(sub) -> None:
                 from landsite.report.mcap_log import McapLog
 
                 log = McapLog(args.mcap, rec.cfg.mission.kappa)
-            segmenter = missions.make_segmenter("bisenet", None, rec.cfg, rec.seed or 0)
+            segmenter = parts.make_segmenter("bisenet", None, rec.cfg, rec.seed or 0)
 
             def tick(done: int, total: int) -> None:
                 if done == total or done % 25 == 0:
@@ -1060,9 +1060,9 @@ def _experiment_config(args, navigation_noise: bool | None = None):
 
 
 def _run_altitude_trials(args) -> int:
+    from landsite.app.parts import check_sensor_available
     from landsite.errors import InputError
     from landsite.experiments import paper
-    from landsite.experiments.missions import check_sensor_available
     from landsite.files import output_dir
 
     try:
@@ -1112,8 +1112,8 @@ def _run_altitude_trials(args) -> int:
 
 
 def _run_single_altitude(args) -> int:
+    from landsite.app.parts import check_sensor_available, default_sensor, make_segmenter
     from landsite.experiments import paper
-    from landsite.experiments.missions import check_sensor_available, default_sensor, make_segmenter
     from landsite.files import output_dir
     from landsite.sim.embedded import EmbeddedSimulator
 

@@ -243,7 +243,7 @@ def collect_city(cfg, seed: int, sensor: str, *, region_m: float = 240.0,
     progress : callable(event, info), optional
         ``("level", {...})`` before each level, ``("frame", {...})`` after each capture.
     """
-    from landsite.experiments.missions import make_segmenter
+    from landsite.app.parts import make_segmenter
     from landsite.sim.embedded import EmbeddedSimulator
 
     report = progress or (lambda event, info: None)

@@ -1,7 +1,7 @@
 """Evaluation at scale: every strategy on the same seeded missions, on Dask (``landsite evaluate``).
 
 Each mission is a pure function of (strategy, seed, sensor, configuration), :func:`mission_row`: it
-flies :func:`landsite.experiments.missions.fly_mission` and flattens the judged record into one row.
+flies :func:`landsite.app.fly.fly_mission` and flattens the judged record into one row.
 :func:`evaluate` runs the missions of a :class:`Plan` in this process (``workers=0``), on a Dask
 ``LocalCluster`` of ``workers`` processes, or on any running Dask scheduler (``scheduler``), and
 writes into its output directory
@@ -39,41 +39,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from landsite.errors import FileFormatError, InputError, SchedulerError
+from landsite.experiments.summary import COLUMNS
 from landsite.inputs import parse_json, read_text
 from landsite.validate import MAX_SEED, shown, whole_number
 
-#: Columns of ``results.parquet``: name -> (Arrow type name, description).
-COLUMNS: dict[str, tuple[str, str]] = {
-    "strategy": ("string", "strategy flown"),
-    "seed": ("int64", "city and mission seed"),
-    "sensor": ("string", "what the flight computer sensed with: bisenet, oracle, depth or truth"),
-    "belief": ("string", "belief model of a descent strategy (gbd, binomial), else null"),
-    "outcome": ("string", "landed, no_site, aborted, collision or error"),
-    "touchdown_safe": ("bool", "the true touchdown footprint was truly safe (null: no touchdown)"),
-    "site_truly_safe": ("bool", "every cell of the declared site was truly safe when declared"),
-    "site_cells_safe": ("int64", "cells of the declared site truly safe when it was declared"),
-    "site_cells_safe_touchdown": ("int64", "cells of the declared site truly safe at touchdown"),
-    "site_cells": ("int64", "cells of the declared site (k x k)"),
-    "declared_score": ("double", "the number declared with the site (null: none declared)"),
-    "declared_time_s": ("double", "flight time at which the landed site was declared (s)"),
-    "flight_time_s": ("double", "flight time of the mission (s): to touchdown when landed"),
-    "waited_s": ("double", "of the flight time, the seconds the drone hovered waiting for its flight "
-                 "computer (flight.processing_latency_s; null: none charged)"),
-    "path_m": ("double", "length of the path flown (m)"),
-    "energy_j": ("double", "electrical energy spent (J)"),
-    "frames": ("int64", "images captured"),
-    "distance_to_destination_m": ("double", "true touchdown point to the destination (m)"),
-    "touchdown_error_m": ("double", "commanded to true touchdown point (m): the navigation error"),
-    "omniscient_time_s": ("double", "flight time of the omniscient floor on the same seed (s)"),
-    "compute_s": ("double", "compute of the flight computer (s), all stages"),
-    "wall_s": ("double", "seconds to build, fly and judge the mission"),
-    "failed": ("string", "truth tests the touchdown failed, comma-separated"),
-    "error": ("string", "what went wrong (a collision, or the exception of an error row)"),
-    "config_digest": ("string", "digest of the configuration flown"),
-    "weights_sha256": ("string", "SHA-256 of the BiSeNet weights flown (null: none)"),
-}
-#: Columns that measure this machine, not the mission: they differ between runs.
-TIMING_COLUMNS = ("compute_s", "wall_s")
 #: The strategy flown beside every evaluation: the floor of the flight times.
 FLOOR = "omniscient"
 #: Layout version of ``evaluation.json``, and its name.
@@ -89,7 +58,7 @@ class Plan:
     Attributes
     ----------
     strategies : tuple of str
-        Strategy names (:data:`~landsite.experiments.strategies.STRATEGIES`); the floor is added.
+        Strategy names (:data:`~landsite.app.strategies.STRATEGIES`); the floor is added.
     seeds : tuple of int
     sensor : str
         "bisenet" or "oracle" (strategies without a network ignore it).
@@ -105,9 +74,9 @@ class Plan:
     @classmethod
     def make(cls, strategies, runs: int, seed_start: int, sensor: str, cfg) -> Plan:
         """Check the request and build the plan; :class:`InputError` names the bad value."""
+        from landsite.app.parts import SENSORS, check_sensor_available
+        from landsite.app.strategies import get_strategy
         from landsite.config import replace
-        from landsite.experiments.missions import SENSORS, check_sensor_available
-        from landsite.experiments.strategies import get_strategy
 
         names = [s.strip() for s in (strategies.split(",") if isinstance(strategies, str) else strategies)]
         if not names or any(not n for n in names):
@@ -154,8 +123,8 @@ def mission_row(strategy: str, seed: int, sensor: str, config: dict, threads: in
     for this mission. An exception inside the mission becomes a row with outcome ``error`` and the
     exception in ``error``, so one broken mission does not stop the evaluation.
     """
+    from landsite.app.fly import fly_mission
     from landsite.config import replace, validate_config
-    from landsite.experiments.missions import fly_mission
 
     t0 = time.perf_counter()
     try:
@@ -172,7 +141,7 @@ def mission_row(strategy: str, seed: int, sensor: str, config: dict, threads: in
 
 
 def row_of(record: dict) -> dict:
-    """The row of a judged mission record (:func:`~landsite.experiments.missions.fly_mission`)."""
+    """The row of a judged mission record (:func:`~landsite.app.fly.fly_mission`)."""
     site, td, fl = record.get("site"), record.get("touchdown"), record["flight"]
     return _complete({
         "strategy": record["strategy"], "seed": int(record["seed"]), "sensor": record["sensor"],

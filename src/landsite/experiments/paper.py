@@ -307,7 +307,7 @@ def altitude_trials(cfg, simulators: Iterable, sensors: Sequence[str], *, booths
         (``control_success_frequency``, ``control_views``), ``booths``, ``trials`` (every raw trial:
         sensor, kind, seed, cell, altitude, outcome, N_pc, N_p) and how the run was made.
     """
-    from landsite.experiments.missions import SENSORS, make_segmenter
+    from landsite.app.parts import SENSORS, make_segmenter
     from landsite.mission.run import config_digest
 
     sensors = list(dict.fromkeys(sensors))

@@ -1,7 +1,7 @@
 """The evaluation's numbers: per-strategy rates with exact intervals, costs against the omniscient
 floor, a reliability table of the declared score, and the files that show them.
 
-:func:`summarise` turns rows (:data:`landsite.experiments.montecarlo.COLUMNS`) into one
+:func:`summarise` turns rows (:data:`COLUMNS`) into one
 :class:`StrategySummary` per strategy; :func:`reliability` bins the declared score against the
 observed truly-safe frequency of the touchdowns; :func:`write_summary` writes ``results.parquet``,
 ``summary.md`` and the plots (``time_to_land.png``, ``reliability.png``, ``outcomes.png``).
@@ -22,6 +22,38 @@ import numpy as np
 
 from landsite.experiments.stats import clopper_pearson, clopper_pearson_upper
 
+#: Columns of ``results.parquet``: name -> (Arrow type name, description).
+COLUMNS: dict[str, tuple[str, str]] = {
+    "strategy": ("string", "strategy flown"),
+    "seed": ("int64", "city and mission seed"),
+    "sensor": ("string", "what the flight computer sensed with: bisenet, oracle, depth or truth"),
+    "belief": ("string", "belief model of a descent strategy (gbd, binomial), else null"),
+    "outcome": ("string", "landed, no_site, aborted, collision or error"),
+    "touchdown_safe": ("bool", "the true touchdown footprint was truly safe (null: no touchdown)"),
+    "site_truly_safe": ("bool", "every cell of the declared site was truly safe when declared"),
+    "site_cells_safe": ("int64", "cells of the declared site truly safe when it was declared"),
+    "site_cells_safe_touchdown": ("int64", "cells of the declared site truly safe at touchdown"),
+    "site_cells": ("int64", "cells of the declared site (k x k)"),
+    "declared_score": ("double", "the number declared with the site (null: none declared)"),
+    "declared_time_s": ("double", "flight time at which the landed site was declared (s)"),
+    "flight_time_s": ("double", "flight time of the mission (s): to touchdown when landed"),
+    "waited_s": ("double", "of the flight time, the seconds the drone hovered waiting for its flight "
+                 "computer (flight.processing_latency_s; null: none charged)"),
+    "path_m": ("double", "length of the path flown (m)"),
+    "energy_j": ("double", "electrical energy spent (J)"),
+    "frames": ("int64", "images captured"),
+    "distance_to_destination_m": ("double", "true touchdown point to the destination (m)"),
+    "touchdown_error_m": ("double", "commanded to true touchdown point (m): the navigation error"),
+    "omniscient_time_s": ("double", "flight time of the omniscient floor on the same seed (s)"),
+    "compute_s": ("double", "compute of the flight computer (s), all stages"),
+    "wall_s": ("double", "seconds to build, fly and judge the mission"),
+    "failed": ("string", "truth tests the touchdown failed, comma-separated"),
+    "error": ("string", "what went wrong (a collision, or the exception of an error row)"),
+    "config_digest": ("string", "digest of the configuration flown"),
+    "weights_sha256": ("string", "SHA-256 of the BiSeNet weights flown (null: none)"),
+}
+#: Columns that measure this machine, not the mission: they differ between runs.
+TIMING_COLUMNS = ("compute_s", "wall_s")
 #: Mission outcomes in the order the tables and plots show them.
 OUTCOMES = ("landed_safe", "landed_unsafe", "no_site", "aborted", "collision", "error")
 
@@ -270,10 +302,9 @@ def summary_markdown(rows: list[dict], plan, placement: str | None = None) -> st
 
 
 def write_parquet(path: str | Path, rows: list[dict]) -> Path:
-    """Write ``rows`` as ``results.parquet`` (:data:`~landsite.experiments.montecarlo.COLUMNS`),
+    """Write ``rows`` as ``results.parquet`` (:data:`COLUMNS`),
     atomically."""
     from landsite.errors import require
-    from landsite.experiments.montecarlo import COLUMNS
     from landsite.files import atomic_path
 
     pa = require("pyarrow", "experiments")

@@ -1,7 +1,7 @@
 """The closed loop of the ``geometric`` baseline over a simulator: :class:`GeometricMission` flies the
 state machine of :mod:`landsite.mission.geometric` (PX4's waypoint generator) and writes its record.
 
-The record follows the schema of every strategy (``landsite.experiments.strategies``): outcome, the
+The record follows the schema of every strategy (``landsite.app.strategies``): outcome, the
 declared site (the belief-grid cells the landing mask overlaps; no score), the touchdown, and in
 ``decisions`` one entry per hover point (where, the ground seen, the loiter altitude, how many cells
 could land after the votes, the patch found as its offset in cells from the drone).

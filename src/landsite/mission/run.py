@@ -5,7 +5,7 @@
 model (GBD or Binomial). Mission code sees what the drone senses — Frames, their segmentation and
 depth, the prior map — and never the truth. Its record keeps the true touchdown point the simulator
 reports, and ``site_safe`` stays None: the verdict (truth at the true touchdown footprint) is the
-evaluator's, :mod:`landsite.experiments.evaluate`, asked by the caller after the mission ended.
+evaluator's, :mod:`landsite.app.verdict`, asked by the caller after the mission ended.
 
 After every frame the highest back-projected point of each cell (its sensed surface height) raises
 the planner's obstacle map, so an obstacle the prior DSM does not know (a crane on a new building
@@ -400,7 +400,7 @@ class Mission:
         """The mission record (mission.json): outcome, site, touchdown, batches, phases, costs, why.
 
         ``site_safe`` is None here: the verdict is the evaluator's
-        (:func:`landsite.experiments.evaluate.judge`), added by the caller. ``trajectory``
+        (:func:`landsite.app.verdict.judge`), added by the caller. ``trajectory``
         holds navigation positions [t, x, y, z] only; the true touchdown point is ``touchdown.true``.
         """
         p = self.planner

@@ -16,7 +16,7 @@ require("matplotlib", "plot")
 
 from landsite.report.plots import figure_axes  # noqa: E402
 
-#: Colours of the outcome classes (landsite.experiments.summary.OUTCOMES).
+#: Colours of the outcome classes (the summaries' ``counts`` keys, landsite.experiments.summary.OUTCOMES).
 OUTCOME_COLOURS = {"landed_safe": "#2ca02c", "landed_unsafe": "#d62728", "no_site": "#7f7f7f",
                    "aborted": "#ff7f0e", "collision": "#000000", "error": "#9467bd"}
 
@@ -77,14 +77,12 @@ def plot_reliability(bins: dict, ax=None):
 
 
 def plot_outcomes(summaries: list, ax=None):
-    """Stacked bars of the outcome shares per strategy
-    (:class:`landsite.experiments.summary.StrategySummary` list)."""
-    from landsite.experiments.summary import OUTCOMES
-
+    """Stacked bars of the outcome shares per strategy (:class:`landsite.experiments.summary.StrategySummary`
+    list: each strategy's ``counts`` of every outcome class, in the order the bars stack them)."""
     fig, ax = figure_axes(ax, (7.0, 0.6 * max(len(summaries), 2) + 1.4))
     names = [s.strategy for s in summaries]
     left = np.zeros(len(summaries))
-    for outcome in OUTCOMES:
+    for outcome in summaries[0].counts if summaries else ():
         share = np.array([s.rate(outcome) for s in summaries])
         if not share.any():
             continue

@@ -516,7 +516,7 @@ def write_outputs(out: str | os.PathLike, mission, record: dict | None = None, c
     """Write ``mission.json``, ``report.html`` and ``descent.gif`` of a finished mission into ``out``.
 
     ``record`` is the record to write (default ``mission.record()``), normally with the evaluator's
-    verdicts already in it (``landsite.experiments.evaluate.judge``): mission.json is written
+    verdicts already in it (``landsite.app.verdict.judge``): mission.json is written
     once, atomically. ``city`` (optional) is the true world, for the preview and the zoomed truth
     view (display only). Returns the paths written, by name.
     """

@@ -6,7 +6,7 @@ Every world landsite flies in — the embedded city, AirSim — is reached only 
 ``touchdown_truth(touchdown)`` and ``cells_truth(cells, timestamp)``. A Frame carries what the
 drone senses and believes (the navigation pose), never truth; a TouchdownReport carries the true
 touchdown point and the flight's bookkeeping, never a verdict. The truth methods are for the
-evaluator (``landsite.experiments``) and the oracle sensor only: ``truth(frame)`` returns the
+evaluator (``landsite.app.verdict``) and the oracle sensor only: ``truth(frame)`` returns the
 per-pixel class coverage of a capture (or None from a world without truth, e.g. AirSim with no
 segmentation), ``touchdown_truth`` the verdict of ``landsite.world.truth``
 on the true touchdown footprint, and ``cells_truth`` that of belief-grid cells at a past time (the

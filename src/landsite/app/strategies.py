@@ -14,7 +14,7 @@ the same seeds (``landsite evaluate --strategies ...``, ``landsite fly --strateg
                voted from a loiter 8 m above the ground, a square spiral when none fits
                (:mod:`landsite.mission.geometric`); no network, no labels
 ``omniscient`` the floor: knows the truth, flies straight to the truly safe site nearest the
-               destination and lands (:mod:`landsite.experiments.omniscient`)
+               destination and lands (:mod:`landsite.app.omniscient`)
 =============  ==================================================================================
 
 A strategy adapts the configuration (:meth:`Strategy.configure`), then flies one mission
@@ -82,7 +82,7 @@ class Strategy(abc.ABC):
     def fly(self, cfg, seed: int, *, sensor: str, simulator: str, state_dir: Path | None, progress,
             resume: bool) -> Flight:
         """Fly one mission from ``reset(seed)`` in ``simulator`` (a name of
-        :data:`landsite.experiments.missions.SIMULATORS`); ``progress`` also gets ``("ready", {"sim":
+        :data:`landsite.app.parts.SIMULATORS`); ``progress`` also gets ``("ready", {"sim":
         sim})`` once the world is built."""
 
 
@@ -116,7 +116,7 @@ class Descent(Strategy):
 
     def fly(self, cfg, seed: int, *, sensor: str, simulator: str, state_dir: Path | None, progress,
             resume: bool) -> Flight:
-        from landsite.experiments.missions import make_segmenter, make_simulator
+        from landsite.app.parts import make_segmenter, make_simulator
         from landsite.mission.run import Mission
         from landsite.sim.embedded import EmbeddedSimulator
 
@@ -218,7 +218,7 @@ class Geometric(Strategy):
 
     def fly(self, cfg, seed: int, *, sensor: str, simulator: str, state_dir: Path | None, progress,
             resume: bool) -> Flight:
-        from landsite.experiments.missions import make_simulator
+        from landsite.app.parts import make_simulator
         from landsite.mission.geometric_run import GeometricMission
 
         sim = make_simulator(simulator, cfg, seed)
@@ -239,7 +239,7 @@ class Geometric(Strategy):
 
 
 class Omniscient(Strategy):
-    """The floor (:func:`landsite.experiments.omniscient.fly_omniscient`)."""
+    """The floor (:func:`landsite.app.omniscient.fly_omniscient`)."""
 
     name = "omniscient"
     summary = "knows the truth: flies straight to the truly safe site nearest the destination"
@@ -251,7 +251,7 @@ class Omniscient(Strategy):
 
     def fly(self, cfg, seed: int, *, sensor: str, simulator: str, state_dir: Path | None, progress,
             resume: bool) -> Flight:
-        from landsite.experiments.omniscient import fly_omniscient
+        from landsite.app.omniscient import fly_omniscient
         from landsite.sim.embedded import EmbeddedSimulator
 
         if simulator != "embedded":

@@ -22,99 +22,9 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from landsite.errors import InputError, require
+from landsite.app.parts import check_sensor_available, check_simulator_choice, default_sensor
+from landsite.errors import InputError
 from landsite.validate import MAX_SEED, whole_number
-
-#: Sensors a mission can fly with.
-SENSORS = ("bisenet", "oracle")
-#: Simulators a mission can fly in: the embedded city, or a running AirSim (``landsite.sim.airsim``).
-SIMULATORS = ("embedded", "airsim")
-
-
-def default_sensor(cfg=None) -> str:
-    """'bisenet' when torch and BiSeNet weights are there (``segmentation.weights`` of ``cfg`` when
-    set, else the shipped ones), else 'oracle'."""
-    try:
-        from landsite.segmentation.bisenet import SHIPPED_WEIGHTS, sidecar_path
-    except ImportError:
-        return "oracle"
-    configured = None if cfg is None else cfg.segmentation.weights
-    if configured is not None:
-        return "bisenet"  # asked for by name: a missing file is an error when it is loaded, not a fallback
-    return "bisenet" if SHIPPED_WEIGHTS.exists() and sidecar_path(SHIPPED_WEIGHTS).exists() else "oracle"
-
-
-def check_sensor_available(sensor: str, cfg) -> None:
-    """Raise before flying when ``sensor`` cannot be built from ``cfg``: :class:`InputError` for an
-    unknown sensor or a missing weights file, :class:`~landsite.errors.FileFormatError` for a bad
-    sidecar, :class:`~landsite.errors.MissingDependencyError` naming the extra to install when
-    BiSeNet's torch is not there."""
-    if sensor not in SENSORS:
-        raise InputError(f"unknown sensor {sensor!r}: use one of {', '.join(SENSORS)}")
-    if sensor != "bisenet":
-        return
-    require("torch", "segmentation")
-    weights = cfg.segmentation.weights
-    if weights is not None:
-        if not Path(weights).is_file():
-            raise InputError(f"segmentation.weights = {weights!r} is not a file (a BiSeNet .pt beside "
-                             "its .json sidecar)")
-        from landsite.segmentation.bisenet import read_sidecar
-
-        read_sidecar(weights)
-
-
-def make_segmenter(sensor: str, sim, cfg, seed: int):
-    """The segmenter called ``sensor`` ("oracle" or "bisenet") for ``sim``."""
-    if sensor == "oracle":
-        from landsite.segmentation.oracle import OracleSegmenter
-
-        return OracleSegmenter(sim, cfg, seed=seed)
-    if sensor == "bisenet":
-        from landsite.segmentation.bisenet import BiSeNetSegmenter
-
-        return BiSeNetSegmenter(cfg.segmentation)
-    raise InputError(f"unknown sensor {sensor!r}: use one of {', '.join(SENSORS)}")
-
-
-def make_simulator(simulator: str, cfg, seed: int, *, truth_at_capture: bool = False):
-    """The simulator called ``simulator`` (:data:`SIMULATORS`), reset with ``seed``: the embedded city
-    of ``seed`` (``truth_at_capture`` for the oracle), or the AirSim of ``cfg.airsim``; with
-    ``mavlink.connection`` set, flown through that autopilot
-    (:class:`landsite.sim.autopilot.AutopilotSimulator`, the named simulator its world)."""
-    if simulator == "embedded":
-        from landsite.sim.embedded import EmbeddedSimulator
-
-        world = EmbeddedSimulator(cfg, seed, truth_at_capture=truth_at_capture)
-    elif simulator == "airsim":
-        from landsite.sim.airsim import AirSimSimulator
-
-        world = AirSimSimulator(cfg, seed)
-    else:
-        raise InputError(f"unknown simulator {simulator!r}: use one of {', '.join(SIMULATORS)}")
-    if cfg.mavlink.connection is None:
-        return world
-    from landsite.sim.autopilot import AutopilotSimulator
-
-    sim = AutopilotSimulator(cfg, world)
-    try:
-        sim.reset(seed)
-    except BaseException:
-        sim.close()
-        raise
-    return sim
-
-
-def _check_simulator_choice(simulator: str, cfg, sensor: str) -> None:
-    """Raise :class:`InputError` before flying when ``simulator`` cannot fly this mission."""
-    if simulator not in SIMULATORS:
-        raise InputError(f"unknown simulator {simulator!r}: use one of {', '.join(SIMULATORS)}")
-    if simulator == "embedded":
-        return
-    if sensor == "oracle" and cfg.airsim.segmentation is None:
-        raise InputError("the oracle sensor degrades the truth, and an AirSim flight has truth only with "
-                         "airsim.segmentation (a mesh-name -> label mapping): set it, or fly --sensor "
-                         "bisenet")
 
 
 def fan_out(*listeners):
@@ -149,7 +59,7 @@ def fly_mission(cfg, seed: int, *, sensor: str | None = None, belief: str | None
     belief : {"gbd", "binomial"}, optional
         Overrides ``mission.belief`` for the descent strategies.
     strategy : str
-        A name of :data:`landsite.experiments.strategies.STRATEGIES`.
+        A name of :data:`landsite.app.strategies.STRATEGIES`.
     out : path, optional
         Output directory, written by this process alone (:func:`landsite.files.output_dir`: a
         second writer is refused, naming this one): ``mission.json`` (and for the descent strategies
@@ -184,12 +94,12 @@ def fly_mission(cfg, seed: int, *, sensor: str | None = None, belief: str | None
     Returns
     -------
     dict
-        The mission record with the evaluator's verdicts (:func:`landsite.experiments.evaluate.judge`)
+        The mission record with the evaluator's verdicts (:func:`landsite.app.verdict.judge`)
         and ``wall_s``, the seconds it took to build, fly and judge; with ``out`` also
         ``outputs``, the files written (name -> path; not in ``mission.json`` itself).
     """
+    from landsite.app.strategies import get_strategy
     from landsite.config import Config, replace
-    from landsite.experiments.strategies import get_strategy
     from landsite.files import output_dir
 
     t0 = time.perf_counter()
@@ -205,7 +115,7 @@ def fly_mission(cfg, seed: int, *, sensor: str | None = None, belief: str | None
         check_sensor_available(sensor, cfg)
     else:
         sensor = strat.sensor
-    _check_simulator_choice(simulator, cfg, sensor)
+    check_simulator_choice(simulator, cfg, sensor)
     if recording is not None and not strat.resumable:
         raise InputError(f"--record writes what a descent's sensing pipeline saw; strategy {strategy!r} "
                          "has none")
@@ -298,7 +208,7 @@ class _Run:
         self.recording, self.mcap, self.progress, self.t0 = recording, mcap, progress, t0
 
     def fly(self, out: Path | None, state_dir: Path | None, resume: bool) -> dict:
-        from landsite.experiments.evaluate import judge
+        from landsite.app.verdict import judge
         from landsite.files import staged_set
 
         strat, cfg = self.strat, self.cfg
