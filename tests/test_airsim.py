@@ -27,9 +27,9 @@ from landsite.labels import NUM_CLASSES, label_id
 from landsite.sensing.camera import BodyPose, Mount, camera_to_world, project
 from landsite.sim import Simulator, check_simulator
 from landsite.sim.airsim import AirSimSimulator
+from landsite.sim.conformance import check_truth
 from landsite.sim.embedded import EmbeddedSimulator
 from landsite.sim.ned import NedFrame, quaternion_from_euler_ned, quaternion_matrix, yaw_from_ned, yaw_to_ned
-from landsite.sim.protocol import check_truth
 from landsite.sim.recording import EVENTS, Recorder, Recording, replay
 from landsite.world.prior_map import operator_prior_map
 from worlds import CLEAN_ORACLE

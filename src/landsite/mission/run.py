@@ -1,7 +1,7 @@
 """The closed loop: fly, capture, segment, ledger, update, plan — until the mission ends.
 
 :class:`Mission` drives a :class:`~landsite.mission.planner.MissionPlanner` over any
-:class:`~landsite.sim.protocol.Simulator` with any segmenter (BiSeNet or the oracle) and either belief
+:class:`~landsite.mission.simulator.Simulator` with any segmenter (BiSeNet or the oracle) and either belief
 model (GBD or Binomial). Mission code sees what the drone senses — Frames, their segmentation and
 depth, the prior map — and never the truth. Its record keeps the true touchdown point the simulator
 reports, and ``site_safe`` stays None: the verdict (truth at the true touchdown footprint) is the
@@ -44,11 +44,12 @@ from landsite.mission.geometry import CAPTURE_YAW
 from landsite.mission.latency import ComputerClock, flight_fields
 from landsite.mission.planner import MissionPlanner, PlannerSpec, survey_level
 from landsite.mission.reachability import check_reachability
+from landsite.mission.simulator import Simulator, TouchdownReport
 from landsite.mission.state import ARRAY_LIMIT, StateStore
 from landsite.mission.states import LEVEL_STATES, State
 from landsite.prior import prior_layers, prior_table
 from landsite.sensing.ledger import LevelLedger
-from landsite.sensing.pipeline import FrameUpdate, SensingPipeline
+from landsite.sensing.pipeline import FrameUpdate, Segmenter, SensingPipeline
 from landsite.validate import clipped, shown
 
 #: Compute stages timed for mission.json, in order.
@@ -113,7 +114,7 @@ class Mission:
         at the end of each batch until the batch's frames are processed. None: decisions are free.
     """
 
-    def __init__(self, cfg, sim, segmenter, *, seed: int, sensor: str = "oracle",
+    def __init__(self, cfg, sim: Simulator, segmenter: Segmenter, *, seed: int, sensor: str = "oracle",
                  state_dir: str | Path | None = None,
                  progress: Callable[[str, dict], None] | None = None,
                  keep_thumbnails: bool = True, computer: ComputerClock | None = None) -> None:
@@ -161,7 +162,7 @@ class Mission:
         self.touchdown: dict | None = None
         self.error: str | None = None
         self.thumbs: list[np.ndarray] = []
-        self.touchdown_report = None                 # the simulator's TouchdownReport (no verdict)
+        self.touchdown_report: TouchdownReport | None = None  # the simulator's (no verdict)
         self._told = 0                               # planner transitions handed to progress
 
     @property

@@ -61,9 +61,9 @@ from landsite.errors import (
 )
 from landsite.inputs import parse_toml, read_text
 from landsite.labels import NUM_CLASSES, label_id
+from landsite.mission.simulator import FlightReport, TouchdownReport
 from landsite.sensing.camera import Frame, Intrinsics
 from landsite.sim.ned import NedFrame, yaw_to_ned
-from landsite.sim.protocol import FlightReport, TouchdownReport
 from landsite.validate import finite_vector
 from landsite.world.flight import power
 from landsite.world.prior_map import PriorMap, read_prior_map

@@ -1,7 +1,7 @@
 """A mission flown through an autopilot: the autopilot flies the drone, a world simulator plays its
 camera and its truth.
 
-:class:`AutopilotSimulator` is a :class:`~landsite.sim.protocol.Simulator` over two parts: an
+:class:`AutopilotSimulator` is a :class:`~landsite.mission.simulator.Simulator` over two parts: an
 :class:`~landsite.sim.mavlink.Autopilot` link (PX4 or ArduPilot over MAVLink) that flies every leg
 and the landing, and a world (the embedded city, AirSim) that flies the same legs so that its
 camera sees what the drone sees there and its truth judges where it lands:
@@ -28,9 +28,9 @@ import numpy as np
 
 from landsite.config import Config
 from landsite.errors import GeometryError, InputError, SimulatorError
+from landsite.mission.simulator import FlightReport, TouchdownReport
 from landsite.sim.mavlink import Autopilot, handoff_origin
 from landsite.sim.ned import NedFrame, yaw_to_ned
-from landsite.sim.protocol import FlightReport, TouchdownReport
 from landsite.validate import finite_vector
 
 

@@ -1,6 +1,6 @@
 """The embedded simulator: the procedural city, its ray-cast camera, transients and the flight model.
 
-:class:`EmbeddedSimulator` implements :class:`~landsite.sim.protocol.Simulator` with no external
+:class:`EmbeddedSimulator` implements :class:`~landsite.mission.simulator.Simulator` with no external
 program. One instance holds one city (``seed``); ``reset(seed)`` starts a mission whose randomness
 (navigation error, sensor noise) comes from its own seed, with the transients back at time 0.
 
@@ -37,8 +37,8 @@ import numpy as np
 from landsite.config import Config, load_config
 from landsite.errors import ConfigError, InputError, SimulatorError
 from landsite.grid import Grid
+from landsite.mission.simulator import FlightReport, TouchdownReport
 from landsite.sensing.camera import Frame, Intrinsics, Mount, camera_to_world
-from landsite.sim.protocol import FlightReport, TouchdownReport
 from landsite.validate import finite_number, finite_vector
 from landsite.world.city import City
 from landsite.world.flight import FlightModel, Leg
