@@ -413,4 +413,4 @@ def test_cli_prior_refuses_heights_on_another_grid(tmp_path, capsys):
     rc = main(["prior", "--labels", str(tmp_path / "l.npy"), "--heights", str(tmp_path / "h.npy"),
                "--out", str(tmp_path / "o")])
     assert rc == 2
-    assert "does not match" in capsys.readouterr().err
+    assert "h.npy' declares the shape (4, 5), expected (4, 4)" in capsys.readouterr().err

@@ -163,7 +163,7 @@ def test_bad_prior_map_settings_are_refused(over, message):
 def test_prior_agreement_needs_the_city_grid():
     city = checker_city()
     pm = operator_prior_map(city, cfg_with())
-    from landsite.world.prior_map import PriorMap
+    from landsite.prior import PriorMap
 
     with pytest.raises(InputError, match="coarsening"):
         prior_agreement(city, PriorMap(Grid(2.0, 0.0, 2.0, 16, 16), pm.label, pm.height))

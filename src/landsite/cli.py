@@ -159,10 +159,9 @@ def _add_prior(sub) -> None:
 
         from landsite.belief.beta import check_kappa, exceedance
         from landsite.config import load_config
-        from landsite.errors import InputError
         from landsite.files import output_dir, staged_set
         from landsite.labels import LABELS
-        from landsite.prior import prior_layers, prior_table, read_raster, write_geotiff
+        from landsite.prior import prior_layers, prior_table, read_prior_map, write_geotiff
 
         cfg = load_config(args.config)
         kappa = float(check_kappa(cfg.mission.kappa if args.kappa is None else args.kappa))
@@ -170,16 +169,9 @@ def _add_prior(sub) -> None:
 
         with output_dir(args.out, command="prior", owns=PRIOR_FILES, overwrite=args.overwrite,
                         inputs=[args.labels, args.heights]) as out:  # checked before any work
-            labels, grid = read_raster(args.labels, cell_size=cfg.grid.cell_size)
-            heights = None
-            if args.heights is not None:
-                heights, hgrid = read_raster(args.heights, cell_size=grid.cell_size, x0=grid.x0,
-                                             y0=grid.y0, crs=grid.crs)
-                if hgrid.shape != grid.shape or hgrid.crs != grid.crs or not np.allclose(
-                        (hgrid.x0, hgrid.y0, hgrid.cell_size), (grid.x0, grid.y0, grid.cell_size),
-                        rtol=0.0, atol=1e-6 * grid.cell_size):
-                    raise InputError(f"height raster grid {hgrid} does not match the label raster grid "
-                                     f"{grid}")
+            prior = read_prior_map(args.labels, args.heights, cell_size=cfg.grid.cell_size)
+            labels, grid = prior.label, prior.grid
+            heights = None if args.heights is None else prior.height
             alpha, beta, obstacles = prior_layers(labels, heights, table)
             p_exceed = exceedance(alpha, beta, kappa)
 

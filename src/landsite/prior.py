@@ -5,6 +5,8 @@ section 4, figs 6-9). Each label gets a prior Beta(alpha, beta) on the cell's fi
 from one table, :func:`default_prior_table`, which a ``[prior.table]`` TOML section can override
 (:class:`landsite.config.PriorConfig`). The prior heights are also the planner's obstacle map.
 
+The operator's map itself is a :class:`PriorMap` (labels and heights on the cell grid), read from
+rasters by :func:`read_prior_map`; ``landsite.world.prior_map`` makes one from a simulated city.
 Raster I/O lives here too: GeoTIFF (rasterio, imported only inside the I/O functions) and ``.npy``.
 Arrays are always in grid order (row 0 at the south edge, ``docs/conventions.md``); GeoTIFFs are
 north-up on disk, so they are flipped on read and on write.
@@ -24,6 +26,7 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -150,6 +153,50 @@ def prior_layers(labels, heights=None, table: Mapping[str, tuple[float, float]] 
     else:
         obstacles = check_heights(heights, ids.shape)
     return alpha, beta, obstacles
+
+
+@dataclass(frozen=True)
+class PriorMap:
+    """An operator's map on the cell grid.
+
+    Attributes
+    ----------
+    grid : Grid
+        The cell grid (same origin and extent as the city).
+    label : (rows, cols) uint8
+        Majority label per cell; never a transient label.
+    height : (rows, cols) float32
+        Tallest static surface in each cell (m), transients and staleness changes excluded.
+    """
+
+    grid: Grid
+    label: np.ndarray
+    height: np.ndarray
+
+
+
+def read_prior_map(labels, heights=None, *, cell_size: float, x0: float = 0.0, y0: float = 0.0,
+                   crs: str | None = None, shape: tuple[int, int] | None = None) -> PriorMap:
+    """An operator's prior map read from a label raster and an optional DSM (surface heights, m).
+
+    Both are GeoTIFF (georeferenced) or ``.npy`` in grid order with the given ``cell_size`` (m),
+    south-west corner (``x0``, ``y0``) and ``crs`` (:func:`landsite.prior.read_raster`), of
+    ``shape`` (rows, cols) when given (checked before the cells are read). Without ``heights`` the
+    map is 0 m high. Raises :class:`InputError` for cells that are not ``cell_size``, a DSM on
+    another grid, unknown label ids or bad heights, and the errors of ``read_raster``.
+    """
+    raw, grid = read_raster(labels, cell_size=cell_size, x0=x0, y0=y0, crs=crs, shape=shape)
+    if not math.isclose(grid.cell_size, cell_size, rel_tol=1e-9):
+        raise InputError(f"label raster {str(labels)!r} has {grid.cell_size:g} m cells, expected "
+                         f"{cell_size:g} m")
+    label = check_label_array(raw, f"label raster {str(labels)!r}")
+    if heights is None:
+        return PriorMap(grid, label, np.zeros(grid.shape, np.float32))
+    h, hgrid = read_raster(heights, cell_size=cell_size, x0=grid.x0, y0=grid.y0, crs=grid.crs,
+                           shape=grid.shape)
+    if hgrid != grid:
+        raise InputError(f"height raster {str(heights)!r} lies on {hgrid}, the label raster on {grid}")
+    return PriorMap(grid, label, check_heights(h, grid.shape).astype(np.float32))
 
 
 def check_heights(heights, shape: tuple[int, int] | None = None) -> np.ndarray:

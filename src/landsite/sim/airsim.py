@@ -62,11 +62,11 @@ from landsite.errors import (
 from landsite.inputs import parse_toml, read_text
 from landsite.labels import NUM_CLASSES, label_id
 from landsite.mission.simulator import FlightReport, TouchdownReport
+from landsite.prior import PriorMap, read_prior_map
 from landsite.sensing.camera import Frame, Intrinsics
 from landsite.sim.ned import NedFrame, yaw_to_ned
 from landsite.validate import finite_vector
 from landsite.world.flight import power
-from landsite.world.prior_map import PriorMap, read_prior_map
 
 airsim = require("cosysairsim", "airsim")
 msgpackrpc = require("msgpackrpc", "airsim")
@@ -119,7 +119,7 @@ def flavour_of_version(version) -> ServerFlavour | None:
 
 def load_prior(cfg: Config) -> PriorMap:
     """The operator's prior map of an AirSim area from ``airsim.prior_labels`` (and ``prior_heights``),
-    on cells of ``grid.cell_size`` (:func:`landsite.world.prior_map.read_prior_map`).
+    on cells of ``grid.cell_size`` (:func:`landsite.prior.read_prior_map`).
 
     Raises :class:`ConfigError` when no label raster is configured or the rasters do not make a prior
     map of ``grid.cell_size`` cells, and the errors of :func:`landsite.prior.read_raster` for

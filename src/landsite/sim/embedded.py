@@ -165,7 +165,7 @@ class EmbeddedSimulator:
         return self._next_id
 
     def prior_map(self):
-        """The operator's prior map (``landsite.world.prior_map.PriorMap``) at the belief grid."""
+        """The operator's prior map (``landsite.prior.PriorMap``) at the belief grid."""
         if self._prior is None:
             from landsite.world.prior_map import operator_prior_map
 

@@ -46,11 +46,10 @@ from landsite.errors import ConfigError, FileFormatError, InputError, LandsiteEr
 from landsite.files import atomic_path, output_dir, write_json_atomic
 from landsite.grid import Grid
 from landsite.inputs import MiB, inside, load_npy, open_image, parse_json, read_text
-from landsite.prior import MAX_RASTER_CELLS, prior_layers, prior_table
+from landsite.prior import MAX_RASTER_CELLS, PriorMap, prior_layers, prior_table, read_prior_map
 from landsite.sensing.camera import BodyPose, Frame, Intrinsics, Mount, camera_to_world
 from landsite.sensing.pipeline import STAGES, SensingPipeline
 from landsite.validate import MAX_IMAGE_PX, MAX_SEED, shown
-from landsite.world.prior_map import PriorMap, read_prior_map
 
 #: Identifies a recording's manifest, and its layout version.
 FORMAT, VERSION = "landsite-recording", 1

@@ -36,10 +36,10 @@ import numpy as np
 
 from landsite.config import Config
 from landsite.errors import FileFormatError, InputError, LandsiteError, require
+from landsite.prior import read_prior_map
 from landsite.sensing.camera import BodyPose, Frame, Intrinsics, Mount, camera_to_world
 from landsite.sim.ned import pose_from_rotation, quaternion_matrix
 from landsite.sim.recording import Recording
-from landsite.world.prior_map import read_prior_map
 
 highlevel = require("rosbags.highlevel", "ros")
 typesys = require("rosbags.typesys", "ros")

@@ -24,16 +24,14 @@ evaluation) measures how far a map has drifted from the city.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 from scipy import ndimage
 
 from landsite.errors import InputError
-from landsite.grid import Grid
-from landsite.labels import NUM_CLASSES, TRANSIENT, check_label_array, label_id
-from landsite.prior import check_heights, read_raster
+from landsite.labels import NUM_CLASSES, TRANSIENT, label_id
+from landsite.prior import PriorMap
 
 SIDEWALK = label_id("sidewalk")
 PLAZA = label_id("plaza")
@@ -41,25 +39,6 @@ PAVEMENT: tuple[int, ...] = (SIDEWALK, PLAZA)
 #: Labels of open ground whose small features a generalised map absorbs (:func:`generalise_labels`).
 OPEN_GROUND: tuple[int, ...] = (SIDEWALK, PLAZA, label_id("grass"), label_id("water"))
 TREE = label_id("tree")
-
-
-@dataclass(frozen=True)
-class PriorMap:
-    """An operator's map on the cell grid.
-
-    Attributes
-    ----------
-    grid : Grid
-        The cell grid (same origin and extent as the city).
-    label : (rows, cols) uint8
-        Majority label per cell; never a transient label.
-    height : (rows, cols) float32
-        Tallest static surface in each cell (m), transients and staleness changes excluded.
-    """
-
-    grid: Grid
-    label: np.ndarray
-    height: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -238,27 +217,3 @@ def stale_statistics(city, prior: PriorMap) -> StaleStatistics:
     stale = change_cells(changes, cells.shape, k) & pave
     n_pave, n_stale = int(pave.sum()), int(stale.sum())
     return StaleStatistics(n_stale / n_pave if n_pave else 0.0, n_pave, n_stale)
-
-
-def read_prior_map(labels, heights=None, *, cell_size: float, x0: float = 0.0, y0: float = 0.0,
-                   crs: str | None = None, shape: tuple[int, int] | None = None) -> PriorMap:
-    """An operator's prior map read from a label raster and an optional DSM (surface heights, m).
-
-    Both are GeoTIFF (georeferenced) or ``.npy`` in grid order with the given ``cell_size`` (m),
-    south-west corner (``x0``, ``y0``) and ``crs`` (:func:`landsite.prior.read_raster`), of
-    ``shape`` (rows, cols) when given (checked before the cells are read). Without ``heights`` the
-    map is 0 m high. Raises :class:`InputError` for cells that are not ``cell_size``, a DSM on
-    another grid, unknown label ids or bad heights, and the errors of ``read_raster``.
-    """
-    raw, grid = read_raster(labels, cell_size=cell_size, x0=x0, y0=y0, crs=crs, shape=shape)
-    if not math.isclose(grid.cell_size, cell_size, rel_tol=1e-9):
-        raise InputError(f"label raster {str(labels)!r} has {grid.cell_size:g} m cells, expected "
-                         f"{cell_size:g} m")
-    label = check_label_array(raw, f"label raster {str(labels)!r}")
-    if heights is None:
-        return PriorMap(grid, label, np.zeros(grid.shape, np.float32))
-    h, hgrid = read_raster(heights, cell_size=cell_size, x0=grid.x0, y0=grid.y0, crs=grid.crs,
-                           shape=grid.shape)
-    if hgrid != grid:
-        raise InputError(f"height raster {str(heights)!r} lies on {hgrid}, the label raster on {grid}")
-    return PriorMap(grid, label, check_heights(h, grid.shape).astype(np.float32))
