@@ -47,6 +47,9 @@ from landsite.validate import MAX_IMAGE_PX, check_sensor, clipped, first_of, foc
 #: its values, read from this one file (docs/calibration.md).
 CALIBRATION_FILE = Path(__file__).resolve().parent / "data" / "calibration" / "bisenet.toml"
 _SHIPPED = tomllib.loads(CALIBRATION_FILE.read_text(encoding="utf-8"))
+#: The oracle's fitted degradation (its rates and persistence): the [oracle] defaults.
+ORACLE_FILE = CALIBRATION_FILE.with_name("oracle.toml")
+_ORACLE_FIT: dict[str, Any] = tomllib.loads(ORACLE_FILE.read_text(encoding="utf-8"))["oracle"]
 
 
 def param(default: Any, unit: str, description: str, *, ge: float | None = None,
@@ -431,22 +434,6 @@ def _check_oracle_list(name: str, v: list[float], info, lo: float, hi: float,
     return v
 
 
-#: The oracle's fitted degradation at the calibration levels: the rates by
-#: landsite.experiments.oracle_fit, the persistence by calibration flights (docs/segmentation.md).
-_ORACLE_LEVELS = [25.0, 40.0, 55.0, 80.0, 100.0, 120.0]
-_ORACLE_FIT: dict[str, Any] = {
-    "spread_m": [0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-    "patch_m": 4.0,
-    "persistence": [0.2, 0.15, 0.4, 0.75, 0.65, 0.65],
-    "miss_sidewalk": [0.068, 0.078, 0.102, 0.125, 0.116, 0.129],
-    "miss_plaza": [0.035, 0.037, 0.043, 0.052, 0.053, 0.029],
-    "miss_grass": [0.016, 0.004, 0.0, 0.0, 0.0, 0.0],
-    "false_sidewalk": [0.361, 0.334, 0.18, 0.085, 0.075, 0.0],
-    "false_plaza": [0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-    "false_grass": [0.064, 0.0, 0.085, 0.0, 0.0, 0.014],
-}
-
-
 class OracleConfig(Section):
     """The oracle segmenter (landsite.segmentation.oracle): how truth is degraded like a real net.
 
@@ -462,7 +449,8 @@ class OracleConfig(Section):
     cost the grass hits BiSeNet has). ``miss_*`` and ``false_*`` are fitted
     (landsite.experiments.oracle_fit) so that the oracle's trial rates per prior-label group and
     level (calibration.trial_rates: hit on truly safe cells, false alarm on the others) are BiSeNet's,
-    as measured on the 24 calibration cities (data/calibration/bisenet_rates.json): on the 12 fitting
+    as measured on the 24 calibration cities (data/calibration/bisenet_rates.json; the fitted
+    values are data/calibration/oracle.toml): on the 12 fitting
     cities the sidewalk's and plaza's hits match within 0.001; the grass falls short at 120-80 m
     (by up to 0.077) with no miss at all, and the false alarms at 120 m are above BiSeNet's (sidewalk
     +0.034, plaza +0.028) with nothing overlooked (docs/segmentation.md); between single cities both
@@ -489,9 +477,9 @@ class OracleConfig(Section):
                                    "below, it fades into the surrounding surface", gt=0, lt=1)
     temperature: float = param(1.0, "", "softmax temperature of the output (> 1: less confident)",
                                gt=0, le=10)
-    rate_altitudes: list[float] = param(_ORACLE_LEVELS, "m", "altitudes at which spread_m and the miss_* "
-                                        "and false_* rates are given, increasing (those they were "
-                                        "fitted at)")
+    rate_altitudes: list[float] = param(_ORACLE_FIT["rate_altitudes"], "m", "altitudes at which spread_m "
+                                        "and the miss_* and false_* rates are given, increasing "
+                                        "(those they were fitted at)")
     spread_m: list[float] = param(_ORACLE_FIT["spread_m"], "m",
                                   "seen hazards (every class but sidewalk, plaza and grass) grow by this "
                                   "much on the ground into the surface around them, per rate altitude")
