@@ -34,7 +34,15 @@ from pathlib import Path
 from typing import Any, Literal
 
 import annotated_types as at
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    PrivateAttr,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from landsite.errors import ConfigError, FileFormatError, InputError
 from landsite.inputs import parse_toml, read_text
@@ -328,9 +336,10 @@ def _check_mission_against(cfg: Config) -> None:
 
 def _check_sensing_against(cfg: Config) -> None:
     """Cross-section checks of the sensor model against the mission's levels (at load, not at start):
-    the levels are built once, by :func:`landsite.levels.levels_of`, which checks every rule."""
+    the levels are built once, by :func:`landsite.levels.levels_of`, which checks every rule, and the
+    configuration keeps them (``levels_of(cfg)`` then returns the same tuple)."""
     try:
-        levels_of(cfg)
+        cfg._levels = levels_of(cfg)
     except InputError as exc:
         raise ValueError(str(exc)) from None
 
@@ -858,6 +867,8 @@ class Config(Section):
     airsim: AirSimConfig = AirSimConfig()
     mavlink: MavlinkConfig = MavlinkConfig()
     bag: BagConfig = BagConfig()
+    #: The levels its missions fly, built when it was validated (:func:`landsite.levels.levels_of`).
+    _levels: tuple = PrivateAttr(default=())
 
     @model_validator(mode="after")
     def _check_mission(self) -> Config:

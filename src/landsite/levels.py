@@ -206,7 +206,11 @@ def levels_of(cfg) -> tuple[Level, ...]:
     """The levels a :class:`~landsite.config.Config`'s missions fly: ``mission.levels`` at or below
     ``mission.ceiling_m``, with their ``level_budget_s`` and the sensor model of ``sensing`` (and its
     groups) for ``mission.belief``. Every rule of :func:`build_levels` is checked over all the
-    configured levels, flown or not."""
+    configured levels, flown or not. A validated Config built them once and keeps them: this
+    returns that tuple."""
+    kept = getattr(cfg, "_levels", ())
+    if kept:
+        return kept
     m, s = cfg.mission, cfg.sensing
     levels = build_levels(m.levels, m.level_budget_s, theta=s.theta, hit=s.hit, false_alarm=s.false_alarm,
                           groups={k: {f: v for f, v in g.model_dump().items() if v is not None}
