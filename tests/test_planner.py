@@ -76,7 +76,7 @@ def make_spec(rows=100, cols=100, obstacles=None, prior=PRIOR, **kw) -> PlannerS
         level_budget_s=(600.0, 400.0, 400.0), kappa=KAPPA, tau_feasible=0.55, risk=0.01, site_model=SITE,
         k=3, time_budget_s=5000.0, energy_budget_j=1e9, destination=(grid.width / 2, grid.height / 2),
         search_radius=None, widen_factor=2.0, distance_cost=0.5, transit_margin=10.0, clearance_radius=2.7,
-        overlap=0.2, speed_h=10.0, speed_v=3.0, dwell_s=0.2,
+        overlap=0.2, speed_h=10.0, speed_v=3.0, dwell_s=0.2, level_tolerance=3.0,
     )
     base.update(kw)
     base.setdefault("prior_outlook", binomial_outlook(a, b, len(base["levels"])))
@@ -468,8 +468,8 @@ def test_a_start_below_the_top_level_surveys_at_the_highest_level_it_reaches_und
     prior = (np.where(one_block_world() == 1, 4.0, PRIOR[0]), PRIOR[1])
     spec = make_spec(levels=tuple(lv.altitude for lv in levels), level_budget_s=(600.0, 400.0, 400.0),
                      prior=prior)
-    assert survey_level(spec.levels, 90.0) == 1 and survey_level(spec.levels, 98.0) == 0
-    assert survey_level(spec.levels, 10.0) == 2
+    assert survey_level(spec.levels, 90.0, 3.0) == 1 and survey_level(spec.levels, 98.0, 3.0) == 0
+    assert survey_level(spec.levels, 10.0, 3.0) == 2
     d = Driver(spec, one_block_world(), start=(100.0, 100.0, 90.0), prior=prior)
     p = d.run(MissionPlanner(spec))
     assert p.state is State.LANDED and p.survey == 1

@@ -175,7 +175,8 @@ class SingleLevel(Descent):
         cfg = super().configure(cfg, belief)
         m, s = cfg.mission, cfg.sensing
         flown = m.flown_levels()
-        n = survey_level(flown, cfg.flight.start_altitude) if self.which == "high" else len(flown) - 1
+        n = (survey_level(flown, cfg.flight.start_altitude, s.level_tolerance) if self.which == "high"
+             else len(flown) - 1)
         k = m.levels.index(flown[n])
 
         def pick(v):

@@ -133,6 +133,8 @@ class PlannerSpec:
         Footprint overlap fraction.
     speed_h, speed_v, dwell_s : float
         Horizontal and vertical speeds (m/s) and time per capture (s), for the time estimates.
+    level_tolerance : float
+        A drone within this of a level (m) surveys from it without climbing (``sensing.level_tolerance``).
     survey_mask : (rows, cols) bool, optional
         Cells worth surveying: those a success at the survey level would make feasible. None: all.
     sensed_tolerance : float
@@ -163,6 +165,7 @@ class PlannerSpec:
     speed_h: float
     speed_v: float
     dwell_s: float
+    level_tolerance: float
     survey_mask: np.ndarray | None = None
     sensed_tolerance: float = 0.0
 
@@ -227,7 +230,8 @@ class PlannerSpec:
             widen_factor=m.widen_factor, distance_cost=m.distance_cost_s_per_m,
             transit_margin=m.transit_margin, clearance_radius=fl.drone_radius + m.clearance_margin,
             overlap=m.footprint_overlap, speed_h=fl.max_horizontal_speed, speed_v=fl.max_vertical_speed,
-            dwell_s=fl.capture_time, survey_mask=survey_mask, sensed_tolerance=cfg.sensing.obstacle_tolerance,
+            dwell_s=fl.capture_time, level_tolerance=cfg.sensing.level_tolerance, survey_mask=survey_mask,
+            sensed_tolerance=cfg.sensing.obstacle_tolerance,
         )
 
     @property
@@ -237,13 +241,14 @@ class PlannerSpec:
 
     def survey_level(self, altitude: float) -> int:
         """The survey level for a drone at ``altitude`` (m) (:func:`survey_level`)."""
-        return survey_level(self.levels, altitude)
+        return survey_level(self.levels, altitude, self.level_tolerance)
 
 
-def survey_level(levels, altitude: float, tolerance: float = 3.0) -> int:
+def survey_level(levels, altitude: float, tolerance: float) -> int:
     """Index of the survey level among ``levels`` (m, decreasing) for a drone at ``altitude`` (m): the
-    highest level it reaches without climbing (within ``tolerance`` m), else the lowest level (the
-    drone is below every level)."""
+    highest level it reaches without climbing (within ``tolerance`` m, ``sensing.level_tolerance``:
+    a frame there still belongs to the level), else the lowest level (the drone is below every
+    level)."""
     for n, h in enumerate(levels):
         if h <= altitude + tolerance:
             return n

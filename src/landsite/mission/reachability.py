@@ -106,7 +106,8 @@ def reachability(cfg, prior_table: Mapping[str, tuple[float, float]]) -> Reachab
 
     m = cfg.mission
     levels = levels_of(cfg)
-    levels = levels[survey_level([lv.altitude for lv in levels], cfg.flight.start_altitude):]
+    levels = levels[survey_level([lv.altitude for lv in levels], cfg.flight.start_altitude,
+                                 cfg.sensing.level_tolerance):]
     n = len(levels)
     k = site_cells(cfg.flight.drone_radius, m.clearance_margin, cfg.grid.cell_size)
     g = SiteModel(m.site_calibration)

@@ -144,7 +144,8 @@ class Mission:
         belief = BeliefGrid(alpha, beta, n_max=len(self.levels))
         self.pipeline = SensingPipeline.from_config(segmenter, belief, self.grid, cfg,
                                                     prior_label=self.prior_label, levels=self.levels)
-        survey = survey_level([lv.altitude for lv in self.levels], float(np.asarray(sim.position)[2]))
+        survey = survey_level([lv.altitude for lv in self.levels], float(np.asarray(sim.position)[2]),
+                              cfg.sensing.level_tolerance)
         self.spec = PlannerSpec.from_config(
             cfg, self.grid, obstacles, belief.exceedance(m.kappa), self.pipeline.outlook(),
             self.levels,
