@@ -34,3 +34,20 @@ def test_console_script_runs():
     out = subprocess.run([sys.executable, "-m", "landsite.cli", "--help"], capture_output=True, text=True,
                          check=True)
     assert "landsite" in out.stdout
+
+
+def test_an_interrupted_fly_says_how_to_continue(tmp_path, monkeypatch, capsys):
+    import landsite.app.fly
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(landsite.app.fly, "fly_mission", interrupted)
+    out = tmp_path / "o"
+    rc = main(["fly", "--seed", "7", "--sensor", "oracle", "--out", str(out),
+               "--record", str(tmp_path / "r")])
+    err = capsys.readouterr().err
+    assert rc == 130
+    # the command that continues it, with what it was flown with, and why the recording is not in it
+    assert f"landsite fly --seed 7 --out {out} --resume --sensor oracle" in " ".join(err.split())
+    assert "--record and --mcap write a whole mission and cannot continue one" in " ".join(err.split())

@@ -630,7 +630,9 @@ def _add_fly(sub) -> None:
                           + (f" --sim {args.sim}" if args.sim != "embedded" else "")
                           + (f" --airsim-host {args.airsim_host}" if args.airsim_host else "")
                           + (f" --airsim-port {args.airsim_port}" if args.airsim_port else "")
-                          + (f" --mavlink {args.mavlink}" if args.mavlink else ""))
+                          + (f" --mavlink {args.mavlink}" if args.mavlink else "")
+                          + ("; --record and --mcap write a whole mission and cannot continue one, so the "
+                             "resumed mission goes without them" if args.record or args.mcap else ""))
             raise
         site, td, fl = record["site"], record["touchdown"], record["flight"]
         score = ("" if site is None or site.get("score") is None else
