@@ -20,6 +20,7 @@ import traceback
 import warnings
 from pathlib import Path
 
+from landsite.app.parts import SENSORS, SIMULATORS
 from landsite.errors import EXIT_BAD_INPUT, EXIT_ENVIRONMENT, LandsiteError
 from landsite.validate import MAX_SEED, clipped, whole_number
 
@@ -498,7 +499,7 @@ def _fly_arguments(p, strategies) -> None:
     """The arguments of `landsite fly` (and `landsite record`)."""
     p.add_argument("--seed", type=_seed, default=0, help="city and mission seed (default 0)")
     p.add_argument("--config", type=_path, metavar="FILE", help="TOML file overlaid on the defaults")
-    p.add_argument("--sensor", choices=("bisenet", "oracle"), default=None,
+    p.add_argument("--sensor", choices=SENSORS, default=None,
                    help="segmenter: bisenet (the shipped weights) or oracle (truth degraded like a "
                         "net); default: bisenet when its shipped weights exist, else oracle")
     p.add_argument("--belief", choices=("gbd", "binomial"), default=None,
@@ -515,7 +516,7 @@ def _fly_arguments(p, strategies) -> None:
                    help="start afresh even where --out holds an unfinished mission (which is lost), or "
                         "write into an --out that another landsite command wrote; without it such a "
                         "folder is refused")
-    p.add_argument("--sim", choices=("embedded", "airsim"), default="embedded",
+    p.add_argument("--sim", choices=SIMULATORS, default="embedded",
                    help="where to fly: the embedded procedural city (default) or a running AirSim")
     p.add_argument("--airsim-host", metavar="HOST", help="AirSim RPC server address (airsim.host)")
     p.add_argument("--airsim-port", type=_config_int("airsim", "port"), metavar="PORT",
@@ -760,7 +761,7 @@ def _add_calibrate(sub) -> None:
                     "recovery), report.md and figures. Each city is kept in --out/cities, so an "
                     "interrupted run goes on where it stopped when started again.",
     )
-    p.add_argument("--sensor", choices=("bisenet", "oracle"), required=True, help="the segmenter measured")
+    p.add_argument("--sensor", choices=SENSORS, required=True, help="the segmenter measured")
     p.add_argument("--cities", type=_int_in(2, 50_000), required=True, metavar="N",
                    help="calibration cities (>= 2)")
     p.add_argument("--seed-start", type=_seed, default=50000, metavar="S",
@@ -980,7 +981,7 @@ def _add_experiment(sub) -> None:
                     "outcome, N_pc, N_p) and altitude_trials.png.",
     )
     _out_arguments(a, "output directory")
-    a.add_argument("--sensor", choices=("bisenet", "oracle", "both"), default="both",
+    a.add_argument("--sensor", choices=(*SENSORS, "both"), default="both",
                    help="segmenter(s) of the same frames (default both)")
     a.add_argument("--booths", type=_int_in(1, 10_000), default=DEFAULT_BOOTHS, metavar="N",
                    help=f"booth cells to observe (default {DEFAULT_BOOTHS}, as in the paper)")
@@ -1011,7 +1012,7 @@ def _add_experiment(sub) -> None:
                    help="altitude of the level (m, in (0, 1000]; default 100)")
     s.add_argument("--seed", type=_seed, default=DEFAULT_SEED_START,
                    help=f"city and sensor-noise seed (default {DEFAULT_SEED_START})")
-    s.add_argument("--sensor", choices=("bisenet", "oracle"), default=None,
+    s.add_argument("--sensor", choices=SENSORS, default=None,
                    help="segmenter (default: bisenet when its shipped weights exist, else oracle)")
     s.add_argument("--area", type=float, default=300.0, metavar="M",
                    help="edge of the square flown over, centred on the area (m, default 300)")
@@ -1069,7 +1070,7 @@ def _run_altitude_trials(args) -> int:
     if args.seed_start < 0:
         raise InputError(f"--seed-start must be an integer >= 0, got {args.seed_start!r}")
     cfg = _experiment_config(args, args.navigation_noise)
-    sensors = ["bisenet", "oracle"] if args.sensor == "both" else [args.sensor]
+    sensors = list(SENSORS) if args.sensor == "both" else [args.sensor]
     for s in sensors:
         check_sensor_available(s, cfg)
     with output_dir(args.out, command="experiment altitude-trials", owns=paper.ALTITUDE_TRIALS_FILES,
