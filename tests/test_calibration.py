@@ -18,7 +18,7 @@ from landsite.cli import main
 from landsite.config import CALIBRATION_FILE, load_config, replace
 from landsite.errors import ConfigError, InputError
 from landsite.experiments import calibrate as cal
-from landsite.experiments.calibration import (
+from landsite.experiments.calibration_data import (
     SITE_LABELS,
     TOUCHDOWN_OFFSETS,
     VIEW_FIELDS,
@@ -280,7 +280,7 @@ def test_too_few_trials_is_an_error_naming_the_level_and_the_counts_and_writes_n
     keep = ~((views["level"] == 2) & ~views["surface"])
     keep[np.flatnonzero((views["level"] == 2) & ~views["surface"])[:5]] = True
     thin = ViewTable({k: v[keep] for k, v in views.columns.items()}, ALTS)
-    import landsite.experiments.calibration as collection
+    import landsite.experiments.calibration_data as collection
 
     def fake_collect(cfg, seed, sensor, region_m, progress=None):
         m = thin["seed"] == seed
@@ -344,7 +344,7 @@ def test_the_shipped_calibration_has_its_provenance():
 @pytest.mark.slow
 def test_the_shipped_calibration_still_describes_the_shipped_bisenet_on_a_check_city():
     # GIVEN a calibration city the fit never saw, flown at every default level with the shipped net
-    from landsite.experiments.calibration import collect_city
+    from landsite.experiments.calibration_data import collect_city
 
     cfg = load_config()
     views, _ = collect_city(cfg, 50999, "bisenet", region_m=60.0)

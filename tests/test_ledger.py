@@ -247,7 +247,7 @@ def test_judge_applies_the_trial_rules_without_recording():
     counts = count_cells(frame, probabilities(frame, hazard=(60.0, 61.0, 60.0, 62.0)), GRID)
     clean = CELL + 2  # x in [64, 66): sidewalk only
     far = 5 * 60 + 5  # outside the footprint
-    out = led.judge(frame, counts, np.array([[CELL, clean, far]]))
+    out = led.view_outcomes(frame, counts, np.array([[CELL, clean, far]]))
     assert out.dtype == np.int8 and out.tolist() == [[0, 1, -1]]
     assert led.open_level is None and not led.tried(1).any()  # nothing recorded
     with pytest.raises(InputError, match="cell id 3600 of frame 0 is outside the grid"):

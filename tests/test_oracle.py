@@ -596,7 +596,7 @@ def test_persistent_misses_stay_on_the_ground_and_keep_their_rate():
 
 
 def test_the_targets_are_bisenet_s_measured_rates_at_the_mission_levels():
-    from landsite.experiments.calibration import GROUPS as RATE_GROUPS
+    from landsite.experiments.calibration_data import GROUPS as RATE_GROUPS
     from landsite.experiments.oracle_fit import TARGETS_FILE, load_targets
 
     t = load_targets()
@@ -610,7 +610,7 @@ def test_the_targets_are_bisenet_s_measured_rates_at_the_mission_levels():
 @pytest.mark.slow
 def test_the_oracle_s_trial_rates_are_bisenet_s_on_a_check_city():
     # GIVEN a calibration city the fit never saw, flown at every default level with the default oracle
-    from landsite.experiments.calibration import collect_city, trial_rates
+    from landsite.experiments.calibration_data import collect_city, trial_rates
     from landsite.experiments.oracle_fit import load_targets
 
     views, _ = collect_city(load_config(), 50999, "oracle", region_m=240.0)
@@ -635,7 +635,7 @@ def test_the_oracle_s_trial_rates_are_bisenet_s_on_a_check_city():
 def _response(miss, false, noise=0.0, seed=0):
     """A synthetic oracle: per (G, L) cell, hit = 0.8 (1 - miss) and false alarm / hit = 0.1 + 0.5
     false, with trial counts of 10^4 (and optional noise on the hit, as between iterations)."""
-    from landsite.experiments.calibration import TrialRates
+    from landsite.experiments.calibration_data import TrialRates
 
     rng = np.random.default_rng(seed)
     hit = np.clip(0.8 * (1 - miss) + noise * rng.standard_normal(miss.shape), 0.0, 1.0)

@@ -158,7 +158,7 @@ def _prepare_out(out: Path, strat, resume: bool, overwrite: bool) -> Path | None
     replaces a finished one, but an unfinished one only with ``overwrite``.
     """
     from landsite.files import check_set_names
-    from landsite.mission.state import saved_mission
+    from landsite.mission.checkpoint import saved_mission
 
     check_set_names(out, strat.outputs)
     state_dir = out / "state" if strat.resumable else None

@@ -2,7 +2,7 @@
 configuration fragment with its provenance (``landsite calibrate``; docs/calibration.md).
 
 :func:`fit_calibration` takes the views and sites of calibration cities
-(:mod:`landsite.experiments.calibration`) and fits, by maximum likelihood
+(:mod:`landsite.experiments.calibration_data`) and fits, by maximum likelihood
 (:mod:`landsite.experiments.sensor_fit`):
 
 * the sensor, per level and per prior-label group (``groups``), and pooled over the groups, with the
@@ -13,7 +13,7 @@ configuration fragment with its provenance (``landsite calibrate``; docs/calibra
 * the **site model** g (:class:`landsite.belief.decision.SiteModel`), cross-fitted: the cities are
   split into two folds by seed; the sensor fitted on one fold gives every site of the other its
   union bound U over its cells' posteriors, and the truth of a touchdown near the site's centre
-  (weighted over :data:`~landsite.experiments.calibration.TOUCHDOWN_OFFSETS` by the navigation's
+  (weighted over :data:`~landsite.experiments.calibration_data.TOUCHDOWN_OFFSETS` by the navigation's
   Gaussian error, ``flight.gnss_sigma`` per axis) says how often sites of that U are safe. g is the
   isotonic (non-decreasing) regression of that frequency on U, over bins of U that hold at least
   :data:`MIN_SITES` sites, each knot at the lower end of its bin's one-sided 95% interval
@@ -33,7 +33,7 @@ import numpy as np
 from scipy import stats
 
 from landsite.errors import InputError
-from landsite.experiments.calibration import GROUPS, SITE_LABELS, TOUCHDOWN_OFFSETS, SiteTable, ViewTable
+from landsite.experiments.calibration_data import GROUPS, SITE_LABELS, TOUCHDOWN_OFFSETS, SiteTable, ViewTable
 from landsite.experiments.sensor_fit import (
     PRIOR_CONCENTRATION,
     Histories,
@@ -385,7 +385,7 @@ def run_calibration(cfg, sensor: str, seeds, out, *, region_m: float = 240.0, co
     import json
     from pathlib import Path
 
-    from landsite.experiments.calibration import SEED_START, collect_city, load_city, save_city
+    from landsite.experiments.calibration_data import SEED_START, collect_city, load_city, save_city
     from landsite.files import atomic_path, output_dir
     from landsite.inputs import parse_json, read_text
     from landsite.world.city import city_grid
@@ -445,7 +445,7 @@ RATE_TOLERANCE = 0.06
 
 
 def against_configuration(views: ViewTable, cfg) -> dict:
-    """The trial rates measured in ``views`` (:func:`~landsite.experiments.calibration.trial_rates`,
+    """The trial rates measured in ``views`` (:func:`~landsite.experiments.calibration_data.trial_rates`,
     per calibration group and pooled over :data:`SITE_LABELS`) beside the hit and false-alarm rates
     the configuration ``cfg`` flies with (:func:`config_fit`; pooled: weighted by the measured trials),
     level by level: {group: {hit, hit_configured, false_alarm, false_alarm_configured, safe, unsafe}}.
@@ -454,7 +454,7 @@ def against_configuration(views: ViewTable, cfg) -> dict:
     predicts the sensor: a configured rate more than :data:`RATE_TOLERANCE` from the measured one is
     marked in the report.
     """
-    from landsite.experiments.calibration import trial_rates
+    from landsite.experiments.calibration_data import trial_rates
 
     fit = config_fit(cfg)
     if tuple(fit.altitudes) != tuple(views.altitudes):

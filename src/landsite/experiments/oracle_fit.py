@@ -1,9 +1,9 @@
 """Fitting the oracle's degradation to BiSeNet's trial rates.
 
 The oracle (:mod:`landsite.segmentation.oracle`) stands in for BiSeNet only as far as its trials
-succeed as often: per prior-label group (:data:`~landsite.experiments.calibration.GROUPS`) and level,
+succeed as often: per prior-label group (:data:`~landsite.experiments.calibration_data.GROUPS`) and level,
 its hit rate on truly safe cells and its false-alarm rate on the others
-(:func:`~landsite.experiments.calibration.trial_rates`) should be BiSeNet's. BiSeNet's rates, measured
+(:func:`~landsite.experiments.calibration_data.trial_rates`) should be BiSeNet's. BiSeNet's rates, measured
 on the calibration cities, are shipped in :data:`TARGETS_FILE` (one source of truth, written by
 :func:`write_targets`); :func:`fit` adjusts the oracle's per-altitude miss and false-surface rates
 (``oracle.miss``, ``oracle.false_surface``) until its rates on a few calibration cities match them.
@@ -12,7 +12,7 @@ Flying a city costs far more than segmenting it, and the flight does not depend 
 city is flown once (:func:`record_city`: every frame with its truth coverage, every counted cell's
 truth at the capture) and then sensed again for every candidate configuration (:func:`replay`), by the
 mission's own sensing path. The recorded coverage is kept in float16 (half the memory; P moves by
-about 1e-3), so a replay's trials may differ from :func:`~landsite.experiments.calibration.collect_city`
+about 1e-3), so a replay's trials may differ from :func:`~landsite.experiments.calibration_data.collect_city`
 's in a few cells; the fitted values are checked with ``collect_city`` itself on other cities.
 
 Reproduce the shipped rates (about 10 minutes to record the 12 fitting cities and half a minute
@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from landsite.errors import InputError
-from landsite.experiments.calibration import (
+from landsite.experiments.calibration_data import (
     GROUPS,
     TrialRates,
     ViewTable,
@@ -88,7 +88,7 @@ class RecordedCity:
 
 
 def record_city(cfg, seed: int, *, region_m: float = 120.0) -> RecordedCity:
-    """Fly one calibration city as :func:`~landsite.experiments.calibration.collect_city` does and keep
+    """Fly one calibration city as :func:`~landsite.experiments.calibration_data.collect_city` does and keep
     every frame, its truth coverage and the truth of its counted cells."""
     from landsite.segmentation.oracle import OracleSegmenter
     from landsite.sim.embedded import EmbeddedSimulator
@@ -172,7 +172,7 @@ def load_targets(path: Path | str = TARGETS_FILE) -> TrialRates:
 def write_targets(city_files: list[Path], out: Path | str = TARGETS_FILE, *, source: str = "") -> TrialRates:
     """Measure BiSeNet's trial rates on saved calibration cities (``calibrate --sensor bisenet``'s
     ``cities/*.npz``) and write them as the oracle's targets."""
-    from landsite.experiments.calibration import load_city
+    from landsite.experiments.calibration_data import load_city
     from landsite.files import atomic_path
 
     files = sorted(Path(p) for p in city_files)
@@ -314,7 +314,7 @@ def _seeds(text: str) -> list[int]:
 def main(argv: list[str] | None = None) -> int:
     """Fit the oracle on some calibration cities and check it on others (see the module docstring)."""
     from landsite.config import load_config
-    from landsite.experiments.calibration import collect_city
+    from landsite.experiments.calibration_data import collect_city
 
     ap = argparse.ArgumentParser(prog="python -m landsite.experiments.oracle_fit",
                                  description=__doc__.split("\n")[0])

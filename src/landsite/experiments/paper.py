@@ -42,7 +42,7 @@ DEFAULT_SEED_START = 20000
 DEFAULT_ALTITUDES: tuple[float, ...] = tuple(float(h) for h in range(10, 201, 10))
 #: Phone-booth cells of figure 14.
 DEFAULT_BOOTHS = 31
-#: Trial outcomes as the JSON documents spell them (1, 0, -1 of ``LevelLedger.judge``).
+#: Trial outcomes as the JSON documents spell them (1, 0, -1 of ``LevelLedger.view_outcomes``).
 OUTCOME_NAMES = {1: "success", 0: "failure", -1: "no_view"}
 
 Progress = Callable[[str, dict], None]
@@ -76,7 +76,7 @@ def sensing_pipeline(segmenter, sim, cfg, levels=None):
     ``levels`` (:class:`~landsite.levels.Level` sequence) replaces the mission's levels
     (:meth:`SensingPipeline.from_config`); the belief holds one trial per level.
     """
-    from landsite.belief.grid import BeliefGrid
+    from landsite.belief.belief_grid import BeliefGrid
     from landsite.levels import levels_of
     from landsite.prior import prior_layers, prior_table
     from landsite.sensing.pipeline import SensingPipeline

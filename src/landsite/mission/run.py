@@ -14,7 +14,7 @@ site) is flown over, not into.
 Interrupt and resume
 --------------------
 With a state directory, the whole mission state is saved after every frame and every decision, as
-one generation of a :class:`~landsite.mission.state.StateStore` (written whole or not at all, every
+one generation of a :class:`~landsite.mission.checkpoint.StateStore` (written whole or not at all, every
 file with its SHA-256): belief grid, level ledger, planner (with its sensed obstacles), the per-level
 exceedance maps, the record so far, and the simulator's command log. The simulator is restored by
 replaying that log from its seed (the embedded simulator is deterministic given its seed and
@@ -40,12 +40,12 @@ from landsite.errors import FileFormatError, InputError, SimulatorError
 from landsite.files import atomic_path
 from landsite.inputs import load_npy, load_npz
 from landsite.levels import Level, levels_of
+from landsite.mission.checkpoint import ARRAY_LIMIT, StateStore
 from landsite.mission.geometry import CAPTURE_YAW
 from landsite.mission.latency import ComputerClock, flight_fields
 from landsite.mission.planner import MissionPlanner, PlannerSpec, survey_level
 from landsite.mission.reachability import check_reachability
 from landsite.mission.simulator import Simulator, TouchdownReport
-from landsite.mission.state import ARRAY_LIMIT, StateStore
 from landsite.mission.states import LEVEL_STATES, State
 from landsite.prior import prior_layers, prior_table
 from landsite.sensing.ledger import LevelLedger

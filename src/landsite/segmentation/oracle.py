@@ -50,7 +50,7 @@ each given per altitude and interpolated linearly in altitude in between (held b
 **Fitted to BiSeNet.** The rates of step 3 are fitted (:mod:`landsite.experiments.oracle_fit`, by
 ``python -m landsite.experiments.oracle_fit``) so that the oracle's trial rates -- per prior-label
 group (sidewalk, plaza, grass) and level, the hit rate on truly safe cells and the false-alarm rate on
-the others (:func:`landsite.experiments.calibration.trial_rates`) -- are BiSeNet's, as measured on the
+the others (:func:`landsite.experiments.calibration_data.trial_rates`) -- are BiSeNet's, as measured on the
 24 calibration cities (``landsite/data/calibration/bisenet_rates.json``). On the 12 fitting cities
 (50000-50011, 120 m regions) the sidewalk's and plaza's hits match within 0.001; what no miss or
 overlooked hazard can reach stays off: the grass hits at 120-80 m (up to 0.077 short with no miss)

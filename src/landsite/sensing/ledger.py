@@ -176,7 +176,7 @@ class LevelLedger:
         """Pixels a view from ``frame`` needs to count: n_min_fraction x (s / GSD)^2."""
         return self.n_min_fraction * expected_pixels(frame, self.grid.cell_size)
 
-    def judge(self, frame: Frame, counts: CellCounts, cells) -> np.ndarray:
+    def view_outcomes(self, frame: Frame, counts: CellCounts, cells) -> np.ndarray:
         """What one frame alone says of ``cells`` (flat ids): 1 success, 0 failure, -1 no view that counts.
 
         The rules of a trial without the level bookkeeping: a view counts when N_pc >= :meth:`n_min`,

@@ -78,11 +78,11 @@ class Outlook:
     ----------
     success : (rows, cols) float64
         The predictive probability that the cell's trial at the confirm level (the last) succeeds
-        (:meth:`landsite.belief.grid.BeliefGrid.success_probability`); 1 where the cell already had
+        (:meth:`landsite.belief.belief_grid.BeliefGrid.success_probability`); 1 where the cell already had
         it (nothing is left to pass).
     best : (rows, cols) float64
         Pr(K > kappa) if every level below the cell's deepest trial gave it a success
-        (:meth:`~landsite.belief.grid.BeliefGrid.exceedance_after`): the most its evidence can still
+        (:meth:`~landsite.belief.belief_grid.BeliefGrid.exceedance_after`): the most its evidence can still
         become, since a success never lowers it; its exceedance as it is after the confirm trial.
     """
 
@@ -239,14 +239,14 @@ class SensingPipeline:
         """What ``frame`` alone says of ``cells`` (flat ids), by the ledger's rules, recording nothing.
 
         Returns the outcomes (int8 of the shape of ``cells``: 1 success, 0 failure, -1 no view that
-        counts; :meth:`LevelLedger.judge`) and the frame's update (its counts; no views, no trials).
+        counts; :meth:`LevelLedger.view_outcomes`) and the frame's update (its counts; no views, no trials).
         """
         if not isinstance(frame, Frame):
             raise InputError(f"expected a landsite Frame, got {type(frame).__name__}")
         times = dict.fromkeys(STAGES, 0.0)
         counts = self._count(frame, times)
         t0 = time.perf_counter()
-        out = self.ledger.judge(frame, counts, cells)
+        out = self.ledger.view_outcomes(frame, counts, cells)
         times["ledger"] += time.perf_counter() - t0
         self._account(times)
         return out, FrameUpdate(int(frame.frame_id), self.ledger.level_of(frame.altitude), counts, None,

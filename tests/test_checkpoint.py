@@ -1,4 +1,4 @@
-"""The saved state of a mission (landsite.mission.state): generations written whole, every file
+"""The saved state of a mission (landsite.mission.checkpoint): generations written whole, every file
 checked on reading, no temporaries left behind; and a saved mission checked for meaning on resume
 (ranges, shapes, agreement between its files), so that a forged state is refused whatever its digest,
 with a fuzz test of the readers."""
@@ -25,8 +25,8 @@ from damage import JSON, cut_or_flip
 from landsite.config import load_config
 from landsite.errors import FileFormatError, LandsiteError
 from landsite.files import atomic_path
+from landsite.mission.checkpoint import STATE_FILE, StateStore, saved_mission
 from landsite.mission.run import Mission
-from landsite.mission.state import STATE_FILE, StateStore, saved_mission
 from landsite.segmentation.oracle import OracleSegmenter
 from landsite.sim.embedded import EmbeddedSimulator
 from opened import outside, watching
@@ -197,7 +197,7 @@ def _copy(cut: Path, tmp: Path) -> Path:
 def forge(state_dir: Path, edit_state=None, arrays: dict | None = None) -> None:
     """Edit a saved state as a forger would: change state.json (``edit_state(state)``) and the arrays
     of its files (``arrays``: name -> {array: value}), then recompute every SHA-256 and the digest as
-    the module docstring of landsite.mission.state describes them."""
+    the module docstring of landsite.mission.checkpoint describes them."""
     path = state_dir / STATE_FILE
     state = json.loads(path.read_text())
     for name, changes in (arrays or {}).items():
