@@ -4,10 +4,11 @@ A :class:`Level` is everything one altitude of the descent is: its altitude h_n 
 budget (s), and its sensor model -- the GBD dependence theta, the hit rate d = Pr(success | safe)
 and the false-alarm rate f = Pr(success | unsafe) of its trials -- for every prior label, since a
 calibration may fit the rates of a group of labels (grass, say) apart from the rest
-(``[sensing.groups.<name>]``). :func:`build_levels` makes them from plain numbers and is the one
-place their rules are checked: strictly decreasing altitudes more than twice the level tolerance
-apart, one value per level (or one for all), 0 <= theta < 1 and 0 <= f < d <= 1 at every level and
-for every group. :func:`levels_of` gives the levels of a :class:`~landsite.config.Config`; the
+(``[sensing.groups.<name>]``). :func:`build_levels` makes them from plain numbers and checks every
+rule of a set of levels: strictly decreasing altitudes more than twice the level tolerance apart,
+one value per level (or one for all), 0 <= theta < 1 and 0 <= f < d <= 1 at every level and for
+every group (the planner's spec and the ledger, which can be built from plain altitudes, check the
+altitudes they are given again). :func:`levels_of` gives the levels of a :class:`~landsite.config.Config`; the
 ledger, the belief updates, the planner and the reachability table all take their levels from it.
 
 >>> lv = build_levels([100.0, 40.0], [60.0], theta=0.3, hit=[0.8, 0.9], false_alarm=0.1)
