@@ -18,7 +18,7 @@ from landsite.experiments import paper
 from landsite.grid import Grid
 from landsite.labels import label_id
 from landsite.levels import Level, Rates
-from landsite.mission.planner import CAPTURE_YAW
+from landsite.mission.geometry import CAPTURE_YAW
 from landsite.prior import default_prior_table
 from landsite.segmentation.oracle import OracleSegmenter
 from landsite.sim.embedded import EmbeddedSimulator

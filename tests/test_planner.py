@@ -38,7 +38,8 @@ from landsite.mission.geometry import (
     site_cells,
     transit,
 )
-from landsite.mission.planner import MissionPlanner, PlannerSpec, survey_level
+from landsite.mission.plan import PlannerSpec, survey_level
+from landsite.mission.planner import MissionPlanner
 from landsite.mission.sites import union_bounds
 from landsite.mission.states import (
     ACTIVE_STATES,

@@ -167,7 +167,7 @@ class SingleLevel(Descent):
 
     def configure(self, cfg, belief: str | None):
         from landsite.config import replace, required_clearance_margin
-        from landsite.mission.planner import survey_level
+        from landsite.mission.plan import survey_level
         from landsite.mission.reachability import reachability
         from landsite.prior import prior_table
         from landsite.validate import focal_from_hfov

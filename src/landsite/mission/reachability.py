@@ -4,7 +4,7 @@ A site is declared when its probability of a safe touchdown, g(U) of the union b
 (1 - e_i) over its k x k cells, e_i = Pr(K_i > kappa) (:class:`landsite.belief.decision.SiteModel`),
 reaches 1 - ``mission.risk``. With one trial per cell per level, a cell's exceedance is at best that
 of a success at every level a mission flies -- from the survey level its start altitude reaches
-(:func:`landsite.mission.planner.survey_level`) down to the confirm level -- so the best site any
+(:func:`landsite.mission.plan.survey_level`) down to the confirm level -- so the best site any
 label can give is k x k such cells. :func:`check_reachability` tabulates, per label, the prior
 exceedance and the best one those successes reach (with the configured belief model and the label's
 sensor rates), and the site probabilities they make; it refuses a risk that no label can meet (the
@@ -102,7 +102,7 @@ def reachability(cfg, prior_table: Mapping[str, tuple[float, float]]) -> Reachab
     from landsite.belief.decision import SiteModel
     from landsite.levels import levels_of
     from landsite.mission.geometry import site_cells
-    from landsite.mission.planner import survey_level
+    from landsite.mission.plan import survey_level
 
     m = cfg.mission
     levels = levels_of(cfg)

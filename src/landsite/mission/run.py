@@ -43,7 +43,8 @@ from landsite.levels import Level, levels_of
 from landsite.mission.checkpoint import ARRAY_LIMIT, StateStore
 from landsite.mission.geometry import CAPTURE_YAW
 from landsite.mission.latency import ComputerClock, flight_fields
-from landsite.mission.planner import MissionPlanner, PlannerSpec, survey_level
+from landsite.mission.plan import PlannerSpec, survey_level
+from landsite.mission.planner import MissionPlanner
 from landsite.mission.reachability import check_reachability
 from landsite.mission.simulator import Simulator, TouchdownReport
 from landsite.mission.states import LEVEL_STATES, State
