@@ -38,8 +38,9 @@ def loaded_after(statement: str, blocked: tuple[str, ...] = ()) -> tuple[int, se
 
 def test_config_imports_no_domain_module():
     # GIVEN the configuration schema WHEN its imports are read THEN only the bottom of the package
-    assert landsite_imports(SRC / "config.py") <= {"landsite.errors", "landsite.labels", "landsite.validate",
-                                                   "landsite.levels", "landsite.inputs"}
+    imported = set().union(*(landsite_imports(p) for p in (SRC / "config").glob("*.py")))
+    assert {m for m in imported if not m.startswith("landsite.config")} <= {
+        "landsite.errors", "landsite.labels", "landsite.validate", "landsite.levels", "landsite.inputs"}
     rc, loaded, err = loaded_after("import landsite.config")
     assert rc == 0, err
     domain = sorted(m for m in loaded if m.startswith(("landsite.belief", "landsite.sensing",
