@@ -21,16 +21,9 @@ def main(results: Results) -> None:
     import torch
 
     from landsite.config import load_config
-    from landsite.segmentation.bisenet import (
-        SHIPPED_WEIGHTS,
-        BiSeNet,
-        BiSeNetSegmenter,
-        BiSeNetSpec,
-        count_parameters,
-        load_weights,
-        network_input,
-    )
+    from landsite.segmentation.bisenet import BiSeNet, BiSeNetSpec, count_parameters, network_input
     from landsite.segmentation.dataset import ImageSet, ShardDataset
+    from landsite.segmentation.segmenter import SHIPPED_WEIGHTS, BiSeNetSegmenter, load_weights
     from landsite.segmentation.train import SegmentationLoss, param_groups, to_tensors
     from landsite.sensing.camera import BodyPose, Frame, Intrinsics, camera_to_world
     from landsite.sensing.ground import frame_heights

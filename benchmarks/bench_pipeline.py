@@ -136,7 +136,8 @@ def main(results: Results) -> None:
 
     from landsite.app.parts import default_sensor
     from landsite.config import load_config, replace
-    from landsite.segmentation.bisenet import BiSeNetSegmenter, network_input
+    from landsite.segmentation.bisenet import network_input
+    from landsite.segmentation.segmenter import BiSeNetSegmenter
 
     cfg = load_config()
     if default_sensor(cfg) != "bisenet":

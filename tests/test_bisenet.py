@@ -20,17 +20,15 @@ from landsite.errors import ConfigError, FileFormatError, InputError  # noqa: E4
 from landsite.grid import Grid  # noqa: E402
 from landsite.labels import LANDABLE, NUM_CLASSES, label_id  # noqa: E402
 from landsite.segmentation import dataset as ds  # noqa: E402
-from landsite.segmentation.bisenet import (  # noqa: E402
-    BiSeNet,
+from landsite.segmentation.bisenet import BiSeNet, BiSeNetSpec, fuse_batchnorm  # noqa: E402
+from landsite.segmentation.metrics import IGNORE, SegmentationScores, quality_failures  # noqa: E402
+from landsite.segmentation.segmenter import (  # noqa: E402
     BiSeNetSegmenter,
-    BiSeNetSpec,
-    fuse_batchnorm,
     load_weights,
     read_sidecar,
     save_weights,
     sidecar_path,
 )
-from landsite.segmentation.metrics import IGNORE, SegmentationScores, quality_failures  # noqa: E402
 from landsite.segmentation.train import (  # noqa: E402
     SegmentationLoss,
     class_weights,
@@ -874,7 +872,7 @@ def test_command_line_dataset_and_training(tmp_path, capsys):
 def test_shipped_weights_reach_the_model_card_floor():
     """The shipped model, on fresh frames of two of its unseen test cities, reaches 0.9 x every
     model-card figure (ECE: at most the card's / 0.9 plus a small-sample slack)."""
-    from landsite.segmentation.bisenet import SHIPPED_WEIGHTS
+    from landsite.segmentation.segmenter import SHIPPED_WEIGHTS
 
     assert SHIPPED_WEIGHTS.exists(), "no shipped weights in the package"
     report = training.check_weights()

@@ -323,7 +323,7 @@ def test_a_bad_fragment_is_refused_at_load(tmp_path, edit, message):
 
 def test_the_shipped_calibration_has_its_provenance():
     prov = json.loads(CALIBRATION_FILE.with_suffix(".json").read_text(encoding="utf-8"))
-    from landsite.segmentation.bisenet import SHIPPED_WEIGHTS, read_sidecar
+    from landsite.segmentation.segmenter import SHIPPED_WEIGHTS, read_sidecar
 
     assert prov["sensor"] == "bisenet" and prov["weights_sha256"] == read_sidecar(SHIPPED_WEIGHTS)["sha256"]
     cfg = load_config()

@@ -23,7 +23,7 @@ def default_sensor(cfg=None) -> str:
     """'bisenet' when torch and BiSeNet weights are there (``segmentation.weights`` of ``cfg`` when
     set, else the shipped ones), else 'oracle'."""
     try:
-        from landsite.segmentation.bisenet import SHIPPED_WEIGHTS, sidecar_path
+        from landsite.segmentation.segmenter import SHIPPED_WEIGHTS, sidecar_path
     except ImportError:
         return "oracle"
     configured = None if cfg is None else cfg.segmentation.weights
@@ -47,7 +47,7 @@ def check_sensor_available(sensor: str, cfg) -> None:
         if not Path(weights).is_file():
             raise InputError(f"segmentation.weights = {weights!r} is not a file (a BiSeNet .pt beside "
                              "its .json sidecar)")
-        from landsite.segmentation.bisenet import read_sidecar
+        from landsite.segmentation.segmenter import read_sidecar
 
         read_sidecar(weights)
 
@@ -59,7 +59,7 @@ def make_segmenter(sensor: str, sim, cfg, seed: int):
 
         return OracleSegmenter(sim, cfg, seed=seed)
     if sensor == "bisenet":
-        from landsite.segmentation.bisenet import BiSeNetSegmenter
+        from landsite.segmentation.segmenter import BiSeNetSegmenter
 
         return BiSeNetSegmenter(cfg.segmentation)
     raise InputError(f"unknown sensor {sensor!r}: use one of {', '.join(SENSORS)}")

@@ -431,7 +431,7 @@ def run_calibration(cfg, sensor: str, seeds, out, *, region_m: float = 240.0, co
         grid = city_grid(cfg).coarsen(cfg.grid.cell_size)[0]  # the belief grid of every city
         weights = None
         if sensor == "bisenet":
-            from landsite.segmentation.bisenet import SHIPPED_WEIGHTS, read_sidecar
+            from landsite.segmentation.segmenter import SHIPPED_WEIGHTS, read_sidecar
 
             weights = read_sidecar(cfg.segmentation.weights or SHIPPED_WEIGHTS)["sha256"]
         cal = fit_calibration(ViewTable.concat(views), SiteTable.concat(sites), cfg, sensor=sensor,

@@ -10,7 +10,7 @@ machine and thread count. It uses the GPU when present, the CPU otherwise.
 After the last step the softmax temperature is fitted on the validation split (minimum NLL) and the
 model is scored on the test split (:class:`~landsite.segmentation.metrics.SegmentationScores`); the
 weights and their sidecar (architecture, SHA-256, temperature, the scores = the model card's figures,
-the training record) are written with :func:`~landsite.segmentation.bisenet.save_weights`.
+the training record) are written with :func:`~landsite.segmentation.segmenter.save_weights`.
 
 The fixed check set a weights file is scored on is rendered on the simulator side
 (:mod:`landsite.sim.training`: :func:`~landsite.sim.training.check_weights`), which hands its
@@ -38,15 +38,9 @@ from landsite.labels import NUM_CLASSES
 from landsite.segmentation.bisenet import (
     INPUT_CONVOLUTIONS,
     BiSeNet,
-    BiSeNetSegmenter,
     BiSeNetSpec,
-    choose_device,
     count_parameters,
-    load_weights,
     network_input,
-    read_sidecar,
-    save_weights,
-    torch_threads,
 )
 from landsite.segmentation.dataset import ImageSet, ShardDataset, flown_split, load_split, read_manifest
 from landsite.segmentation.metrics import (
@@ -54,6 +48,14 @@ from landsite.segmentation.metrics import (
     QUALITY_TARGETS,
     SegmentationScores,
     format_scores,
+)
+from landsite.segmentation.segmenter import (
+    BiSeNetSegmenter,
+    choose_device,
+    load_weights,
+    read_sidecar,
+    save_weights,
+    torch_threads,
 )
 
 torch = require("torch", "segmentation")

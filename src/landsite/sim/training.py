@@ -357,7 +357,7 @@ def check_weights(weights: str | Path | None = None, factor: float = 0.9,
     model card lists for the same check set (floors of ``factor`` x the card; ECE ceilings of the card /
     ``factor`` or the target). Catches a changed inference path, renderer, city generator or weights.
     """
-    from landsite.segmentation.bisenet import BiSeNetSegmenter
+    from landsite.segmentation.segmenter import BiSeNetSegmenter
 
     cfg = load_config() if cfg is None else cfg
     seg = BiSeNetSegmenter(cfg.segmentation.model_copy(
