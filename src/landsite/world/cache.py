@@ -42,7 +42,7 @@ from landsite.inputs import MiB, inside, load_npz
 SOURCES: dict[str, tuple[str, ...]] = {
     "city": ("canvas.py", "materials.py", "streets.py", "blocks.py", "streetscape.py", "sprites.py",
              "staleness.py", "transients.py", "prior_map.py", "city.py", "../labels.py"),
-    "render": ("render.py",),
+    "render": ("render.py", "raycast.py"),
 }
 #: Bump a kind's number when what it builds changes in a way its sources would not show (data files).
 GENERATION = {"city": 1, "render": 1}
