@@ -20,6 +20,7 @@ from landsite.errors import InputError, SchedulerError
 from landsite.experiments.montecarlo import (
     Plan,
     evaluate,
+    local_worker_settings,
     max_workers,
     read_rows,
     threads_per_worker,
@@ -102,6 +103,31 @@ def test_a_dask_cluster_gives_the_same_rows(reference, tmp_path):
     assert _same_missions(result.rows, ref.rows, digests=result.threads == 1)
     assert (f"flown (this run) by 2 workers x {result.threads} thread"
             in (tmp_path / "cluster" / "summary.md").read_text())
+
+
+def _worker_view() -> tuple:
+    import dask
+
+    return (os.environ.get("MALLOC_TRIM_THRESHOLD_"), os.environ.get("NUMBA_NUM_THREADS"),
+            dask.config.get("distributed.worker.profile.enabled"))
+
+
+def test_local_workers_start_without_the_allocator_trim_and_the_profiler():
+    # GIVEN Dask's own defaults: its nannies give a worker MALLOC_TRIM_THRESHOLD_ = 64 KiB (a frame
+    # then cost a mission 1.4x its compute) and a profiler sampling every 10 ms
+    distributed = pytest.importorskip("distributed")
+    import dask
+
+    assert "MALLOC_TRIM_THRESHOLD_" in dask.config.get("distributed.nanny.pre-spawn-environ")
+    # WHEN a local worker starts under landsite's settings THEN it has neither, and its thread count
+    with dask.config.set(local_worker_settings(1)):
+        cluster = distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                                           dashboard_address=None)
+    try:
+        with distributed.Client(cluster) as client:
+            assert list(client.run(_worker_view).values()) == [(None, "1", False)]
+    finally:
+        cluster.close()
 
 
 def test_more_threads_a_mission_fly_the_same_missions(reference, tmp_path):

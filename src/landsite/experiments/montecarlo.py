@@ -390,6 +390,28 @@ def worker_environment(threads: int) -> dict[str, int]:
                                        "NUMBA_NUM_THREADS")}
 
 
+#: What Dask's nanny sets by default and a mission's worker must not have: glibc then gives freed
+#: memory back to the system above 64 KiB, and a mission, which allocates and frees frame-sized
+#: arrays all the time, pays page faults for each (a frame cost 1.4x its compute in one process).
+_UNWANTED_WORKER_ENVIRONMENT = ("MALLOC_TRIM_THRESHOLD_",)
+
+
+def local_worker_settings(threads: int) -> dict:
+    """The Dask configuration a local worker process starts under: the environment of
+    :func:`worker_environment` (without what :data:`_UNWANTED_WORKER_ENVIRONMENT` names), and no
+    statistical profiler (it samples the worker's threads every 10 ms, which a mission of pure-Python
+    planning pays in its compute)."""
+    from landsite.errors import require
+
+    require("distributed", "experiments")  # its defaults join dask's configuration when it loads
+    import dask
+
+    environ = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ").items()
+               if k not in _UNWANTED_WORKER_ENVIRONMENT}
+    return {"distributed.nanny.pre-spawn-environ": {**environ, **worker_environment(threads)},
+            "distributed.worker.profile.enabled": False}
+
+
 def _order(plan: Plan):
     rank = {s: n for n, s in enumerate(plan.strategies)}
     return lambda m: (rank[m[0]], m[1])
@@ -418,9 +440,7 @@ def _run_dask(todo, plan: Plan, take, workers: int, scheduler: str | None, timeo
     # find a thread count it cannot change once its threads run: put it back when the run ends
     saved = {name: os.environ.get(name) for name in worker_environment(threads)}
     if scheduler is None:
-        # set before a worker process starts: the libraries read them when they load
-        environ = {**dask.config.get("distributed.nanny.pre-spawn-environ"), **worker_environment(threads)}
-        with dask.config.set({"distributed.nanny.pre-spawn-environ": environ}):
+        with dask.config.set(local_worker_settings(threads)):  # read when a worker process starts
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                    dashboard_address=":0", silence_logs=logging.ERROR)
         client = Client(cluster)
