@@ -452,7 +452,7 @@ def test_the_mission_builds_its_evidence_for_the_belief_model():
 
 
 def test_make_segmenter_passes_the_segmentation_configuration(monkeypatch):
-    import landsite.segmentation.bisenet as bisenet
+    import landsite.segmentation.segmenter as segmenter
     from landsite.app.parts import make_segmenter
 
     got = []
@@ -461,7 +461,7 @@ def test_make_segmenter_passes_the_segmentation_configuration(monkeypatch):
         def __init__(self, cfg):
             got.append(cfg)
 
-    monkeypatch.setattr(bisenet, "BiSeNetSegmenter", Recorder)
+    monkeypatch.setattr(segmenter, "BiSeNetSegmenter", Recorder)
     cfg = _cfg({"segmentation": {"threads": 3, "batch_frames": 2, "weights": "mine.pt"}})
     make_segmenter("bisenet", None, cfg, 0)
     assert got == [cfg.segmentation]
