@@ -12,7 +12,7 @@ from landsite.config import ConfigError, MissionConfig, SensingConfig, load_conf
 from landsite.errors import FileFormatError, InputError
 from landsite.grid import Grid
 from landsite.labels import NUM_CLASSES, label_id
-from landsite.levels import Rates, levels_of
+from landsite.levels import Rates, build_levels, check_altitudes, levels_of
 from landsite.sensing.camera import BodyPose, Frame, Intrinsics, camera_to_world, pixel_rays
 from landsite.sensing.ledger import LevelLedger
 from landsite.sensing.trials import CellCounts, count_cells
@@ -177,10 +177,24 @@ def test_level_order_errors():
             flat_frame(61.0, 61.0, 64.0, 8), probabilities(flat_frame(61.0, 61.0, 64.0, 8)), GRID))
 
 
+@pytest.mark.parametrize("altitudes", [(40.0, 100.0), (100.0, 100.0), (100.0, -1.0), (), (100.0, 97.0)])
+def test_one_rule_for_level_altitudes_wherever_they_are_given(altitudes):
+    # the ledger and the belief levels check the same rule with the same words as the configuration
+    with pytest.raises(InputError) as rule:
+        check_altitudes(altitudes, tolerance=3.0)
+    with pytest.raises(InputError) as ledger:
+        LevelLedger(GRID, altitudes, tolerance=3.0, n_min_fraction=0.5, rho=0.99)
+    with pytest.raises(InputError) as levels:
+        build_levels(altitudes, [60.0], theta=0.0, hit=0.9, false_alarm=0.1, tolerance=3.0)
+    words = str(rule.value).removeprefix("mission.levels")
+    assert str(levels.value) == str(rule.value)
+    assert str(ledger.value) == "the ledger's levels" + words
+
+
 def test_bad_levels_and_parameters():
     with pytest.raises(InputError, match="strictly decreasing"):
         LevelLedger(GRID, LEVELS[::-1], tolerance=3.0, n_min_fraction=0.5, rho=0.99)
-    with pytest.raises(InputError, match="twice the tolerance"):
+    with pytest.raises(InputError, match="not more than twice sensing.level_tolerance"):
         LevelLedger(GRID, LEVELS, tolerance=20.0, n_min_fraction=0.5, rho=0.99)
     with pytest.raises(InputError, match="n_min_fraction"):
         LevelLedger(GRID, LEVELS, tolerance=3.0, n_min_fraction=0.0, rho=0.99)

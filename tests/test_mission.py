@@ -294,6 +294,8 @@ def test_cli_fly_writes_the_outputs_and_resumes(tmp_path, capsys):
     ("[mission]\nflying_height = 3\n", "unknown key 'mission.flying_height'"),
     ("[mission]\nlevels = [200.0, 100.0, 60.0]\nlevel_budget_s = [300.0]\n", "too high to resolve"),
     ("[mission]\nlevels = [100.0, 200.0, 40.0]\nlevel_budget_s = [300.0]\n", "strictly decreasing"),
+    ("[mission]\nlevels = [100.0, 0.0]\nlevel_budget_s = [300.0]\n", "every altitude must be > 0 m"),
+    ("[mission]\nlevels = []\n", "mission.levels is empty: at least the confirm level is needed"),
     ("[mission]\nrisk = 0.0001\n", "mission.risk = 0.0001 cannot be met"),
     ("[mission]\nclearance_margin = 0.5\n", "below 2 sigma"),
     ("[sensing]\ntheta = [0.1, 0.2]\n", "sensing.theta has 2 entries but the mission has 6 levels"),

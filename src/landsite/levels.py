@@ -5,11 +5,12 @@ budget (s), and its sensor model -- the GBD dependence theta, the hit rate d = P
 and the false-alarm rate f = Pr(success | unsafe) of its trials -- for every prior label, since a
 calibration may fit the rates of a group of labels (grass, say) apart from the rest
 (``[sensing.groups.<name>]``). :func:`build_levels` makes them from plain numbers and checks every
-rule of a set of levels: strictly decreasing altitudes more than twice the level tolerance apart,
-one value per level (or one for all), 0 <= theta < 1 and 0 <= f < d <= 1 at every level and for
-every group (the planner's spec and the ledger, which can be built from plain altitudes, check the
-altitudes they are given again). :func:`levels_of` gives the levels of a :class:`~landsite.config.Config`; the
-ledger, the belief updates, the planner and the reachability table all take their levels from it.
+rule of a set of levels: strictly decreasing altitudes more than twice the level tolerance apart
+(:func:`check_altitudes`, the one check of the altitudes, which the configuration, the planner's spec
+and the ledger call on the altitudes they are given), one value per level (or one for all),
+0 <= theta < 1 and 0 <= f < d <= 1 at every level and for every group. :func:`levels_of` gives the
+levels of a :class:`~landsite.config.Config`; the ledger, the belief updates, the planner and the
+reachability table all take their levels from it.
 
 >>> lv = build_levels([100.0, 40.0], [60.0], theta=0.3, hit=[0.8, 0.9], false_alarm=0.1)
 >>> [(round(l.altitude), l.budget_s, l.rates.hit) for l in lv]
@@ -18,6 +19,7 @@ ledger, the belief updates, the planner and the reachability table all take thei
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
@@ -124,6 +126,38 @@ def _plain(values) -> str:
         return repr(list(values))
 
 
+def check_altitudes(altitudes: Sequence[float], tolerance: float | None = None,
+                    name: str = "mission.levels") -> tuple[float, ...]:
+    """The level altitudes (m) as floats, checked against their rule: at least one (the confirm
+    level), each finite and > 0 m, strictly decreasing, and, given the level ``tolerance`` (m),
+    neighbours more than twice it apart (else a frame could belong to two levels).
+
+    >>> check_altitudes([100, 40.0], tolerance=3.0)
+    (100.0, 40.0)
+    >>> check_altitudes([40.0, 100.0])
+    Traceback (most recent call last):
+    ...
+    landsite.errors.InputError: mission.levels = [40.0, 100.0]: altitudes must be strictly decreasing
+
+    Raises
+    ------
+    InputError
+        Naming ``name`` and the altitudes, or the two levels too close together.
+    """
+    alts = tuple(finite_number(f"{name} altitude", a) for a in altitudes)
+    if not alts:
+        raise InputError(f"{name} is empty: at least the confirm level is needed")
+    if any(a <= 0 for a in alts):
+        raise InputError(f"{name} = {list(alts)!r}: every altitude must be > 0 m")
+    for a, b in itertools.pairwise(alts):
+        if not b < a:
+            raise InputError(f"{name} = {list(alts)!r}: altitudes must be strictly decreasing")
+        if tolerance is not None and a - b <= 2.0 * tolerance:
+            raise InputError(f"{name} {a:g} m and {b:g} m are not more than twice sensing.level_tolerance"
+                             f" = {tolerance:g} m apart: a frame could belong to both")
+    return alts
+
+
 def build_levels(altitudes: Sequence[float], budgets, *, theta, hit, false_alarm,
                  groups: Mapping[str, Mapping] | None = None, belief: str = "gbd",
                  tolerance: float | None = None) -> tuple[Level, ...]:
@@ -152,16 +186,7 @@ def build_levels(altitudes: Sequence[float], budgets, *, theta, hit, false_alarm
     """
     if belief not in BELIEFS:
         raise InputError(f"belief model must be one of {', '.join(BELIEFS)}, got {belief!r}")
-    alts = [finite_number("level altitude", a) for a in altitudes]
-    n = len(alts)
-    if n < 1:
-        raise InputError("the mission needs at least one level")
-    for k in range(n - 1):
-        if not alts[k + 1] < alts[k]:
-            raise InputError(f"mission.levels = {alts!r}: altitudes must be strictly decreasing")
-        if tolerance is not None and alts[k] - alts[k + 1] <= 2.0 * tolerance:
-            raise InputError(f"mission.levels {alts[k]:g} m and {alts[k + 1]:g} m are not more than twice "
-                             f"sensing.level_tolerance = {tolerance:g} m apart: a frame could belong to both")
+    alts = list(check_altitudes(altitudes, tolerance))
     buds = _per_level("mission.level_budget_s", budgets, alts)
     default = _rates("sensing", theta, hit, false_alarm, alts, belief)
     grouped: list[tuple[str, tuple[int, ...], list[Rates]]] = []
@@ -184,7 +209,7 @@ def build_levels(altitudes: Sequence[float], budgets, *, theta, hit, false_alarm
                        g.get("false_alarm", false_alarm), alts, belief)
         grouped.append((name, tuple(sorted(ids)), rates))
     return tuple(Level(alts[k], buds[k], default[k], tuple((nm, ids, r[k]) for nm, ids, r in grouped))
-                 for k in range(n))
+                 for k in range(len(alts)))
 
 
 def _rates(where: str, theta, hit, false_alarm, altitudes: Sequence[float], belief: str) -> list[Rates]:

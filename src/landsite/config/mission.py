@@ -14,6 +14,7 @@ from pydantic import (
 from landsite.config.base import _SHIPPED, Section, param
 from landsite.errors import InputError
 from landsite.labels import BY_NAME
+from landsite.levels import check_altitudes
 from landsite.validate import MAX_IMAGE_PX, check_sensor
 
 
@@ -183,13 +184,7 @@ class MissionConfig(Section):
     @field_validator("levels")
     @classmethod
     def _check_levels(cls, levels: list[float]) -> list[float]:
-        if not levels:
-            raise ValueError("mission.levels is empty: at least the confirm level is needed")
-        if not all(math.isfinite(h) and h > 0 for h in levels):
-            raise ValueError(f"mission.levels = {levels!r}: every altitude must be finite and > 0 m")
-        if any(levels[n + 1] >= levels[n] for n in range(len(levels) - 1)):
-            raise ValueError(f"mission.levels = {levels!r}: altitudes must be strictly decreasing")
-        return levels
+        return list(check_altitudes(levels))
 
     @field_validator("site_calibration")
     @classmethod

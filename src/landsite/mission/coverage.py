@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from landsite.grid import Grid
-from landsite.mission.geometry import line_of_sight, order_path, path_length
+from landsite.mission.geometry import line_of_sight, order_path, path_length, travel_time
 from landsite.mission.sites import box_sum, box_sum_local
 
 
@@ -112,7 +112,8 @@ class _Planning:
     def __init__(self, required, grid: Grid, half, safe, start, altitude: float, speed_h: float,
                  speed_v: float, dwell_s: float, obstacle_height, view_half, min_gain: int) -> None:
         self.req, self.grid, self.clear, self.start = required, grid, safe, start
-        self.altitude, self.speed_h, self.dwell_s = float(altitude), float(speed_h), float(dwell_s)
+        self.altitude, self.dwell_s = float(altitude), float(dwell_s)
+        self.speed_h, self.speed_v = float(speed_h), float(speed_v)
         self.obstacles, self.min_gain = obstacle_height, int(min_gain)
         self.nr, self.nc = half
         self.vr, self.vc = view_half
@@ -124,7 +125,7 @@ class _Planning:
         self.chosen: list[tuple[int, int]] = []
         self.tour = [start[:2].copy()]
         self.length = 0.0
-        self.fixed = abs(float(start[2]) - self.altitude) / speed_v
+        self.climb = abs(float(start[2]) - self.altitude)
         self.counts = box_sum(self.pending, self.nr, self.nc)
 
     def next_required(self, order: np.ndarray):
@@ -216,7 +217,8 @@ class _Planning:
             inc, insert_at = (float(ins[k]), k + 1) if ins[k] < add_end else (add_end, len(t))
         else:
             inc, insert_at = add_end, 1
-        est = self.fixed + (self.length + inc) / self.speed_h + (len(self.chosen) + 1) * self.dwell_s
+        est = (travel_time(self.length + inc, self.climb, self.speed_h, self.speed_v)
+               + (len(self.chosen) + 1) * self.dwell_s)
         if est > budget_s and self.chosen:
             self.budget_cut = self.pending.copy()
             return False
@@ -235,7 +237,7 @@ class _Planning:
                else np.zeros((0, 2)))
         perm = order_path(pts, self.start[:2])
         cells, pts = cells[perm], pts[perm]
-        est = (self.fixed + path_length(pts, self.start[:2]) / self.speed_h + len(pts) * self.dwell_s
-               if len(pts) else 0.0)
+        est = (travel_time(path_length(pts, self.start[:2]), self.climb, self.speed_h, self.speed_v)
+               + len(pts) * self.dwell_s if len(pts) else 0.0)
         return Coverage(cells, pts, self.covered & self.req, self.budget_cut, self.no_view,
                         self.low_gain & self.req, float(est))

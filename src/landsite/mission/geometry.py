@@ -309,6 +309,18 @@ def transit(a, b, obstacle_height: np.ndarray, grid: Grid, radius_m: float, marg
     return out
 
 
+def travel_time(horizontal_m, vertical_m, speed_h: float, speed_v: float):
+    """The planner's estimate of a transit's flight time (s): ``horizontal_m`` m across at ``speed_h``
+    m/s plus ``vertical_m`` m of climb or descent at ``speed_v`` m/s (floats or arrays that broadcast).
+    The one estimate of the descent's time; the simulated flight itself (world.flight) takes the
+    larger of the two and turns.
+
+    >>> travel_time(100.0, 30.0, 10.0, 3.0)
+    20.0
+    """
+    return horizontal_m / speed_h + vertical_m / speed_v
+
+
 def destination(cfg, grid: Grid) -> tuple[float, float]:
     """(x, y) m of the mission's destination: ``mission.destination_x/y``, the area centre by default.
 

@@ -16,7 +16,8 @@ import numpy as np
 from landsite.belief.decision import SiteModel
 from landsite.errors import InputError
 from landsite.grid import Grid
-from landsite.mission.geometry import CAPTURE_YAW, destination, site_cells
+from landsite.levels import check_altitudes
+from landsite.mission.geometry import CAPTURE_YAW, destination, site_cells, travel_time
 from landsite.sensing.camera import Intrinsics
 from landsite.sensing.pipeline import Outlook
 
@@ -115,9 +116,7 @@ class PlannerSpec:
             if sm.shape != g.shape or sm.dtype != bool:
                 raise InputError(f"survey_mask must be bool with the grid's shape {g.shape}, got "
                                  f"{sm.dtype} {sm.shape}")
-        lv = tuple(float(x) for x in self.levels)
-        if not lv or any(lv[n + 1] >= lv[n] for n in range(len(lv) - 1)) or lv[-1] <= 0:
-            raise InputError(f"levels must be strictly decreasing altitudes > 0 m, got {lv}")
+        lv = check_altitudes(self.levels, name="the planner's levels")
         object.__setattr__(self, "levels", lv)
         if len(self.level_budget_s) != len(lv):
             raise InputError(f"level_budget_s needs one value per level ({len(lv)}), got "
@@ -169,6 +168,11 @@ class PlannerSpec:
     def confirm(self) -> int:
         """Index of the confirm level."""
         return len(self.levels) - 1
+
+    def travel_s(self, horizontal_m, vertical_m):
+        """Estimated flight time (s) of ``horizontal_m`` m across and ``vertical_m`` m up or down at
+        the mission's speeds (:func:`~landsite.mission.geometry.travel_time`; arrays broadcast)."""
+        return travel_time(horizontal_m, vertical_m, self.speed_h, self.speed_v)
 
     def survey_level(self, altitude: float) -> int:
         """The survey level for a drone at ``altitude`` (m) (:func:`survey_level`)."""

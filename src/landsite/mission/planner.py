@@ -342,7 +342,7 @@ class MissionPlanner:
             raise InputError(f"descent_fits is only valid in state 'land', not {self.state.value!r}")
         self.time_s, self.energy_j, self.distance_m = float(time_s), float(energy_j), float(distance_m)
         s = self.spec
-        t_down = max(float(altitude), 0.0) / s.speed_v
+        t_down = s.travel_s(0.0, max(float(altitude), 0.0))
         power = self.energy_j / self.time_s if self.time_s > 0 else 0.0
         t_end, e_end = self.time_s + t_down, self.energy_j + power * t_down
         if t_end > s.time_budget_s or e_end > s.energy_budget_j:
@@ -396,8 +396,7 @@ class MissionPlanner:
         cx, cy = np.atleast_1d(cx), np.atleast_1d(cy)
         dist = np.hypot(cx - s.destination[0], cy - s.destination[1])
         h_next = np.asarray(s.levels)[np.minimum(nxt, s.confirm)]
-        t = (np.hypot(cx - position[0], cy - position[1]) / s.speed_h
-             + (np.abs(position[2] - h_next) + h_next) / s.speed_v
+        t = (s.travel_s(np.hypot(cx - position[0], cy - position[1]), np.abs(position[2] - h_next) + h_next)
              + (s.confirm - np.minimum(nxt, s.confirm) + 1) * s.dwell_s)
         p_pass = np.maximum(np.exp(log_pass[i0, j0]), 1e-6)
         prob = s.site_model.probability(union)
@@ -472,8 +471,8 @@ class MissionPlanner:
                               [Capture(site.x, site.y, h, s.confirm, "confirm")],
                               site=site)
         rec["site"] = site.as_dict()
-        rec["estimated_time_s"] = round(math.hypot(site.x - position[0], site.y - position[1]) / s.speed_h
-                                        + abs(float(position[2]) - h) / s.speed_v + s.dwell_s, 3)
+        rec["estimated_time_s"] = round(s.travel_s(math.hypot(site.x - position[0], site.y - position[1]),
+                                                   abs(float(position[2]) - h)) + s.dwell_s, 3)
         ii, jj = site.cells()
         self.batch.required = ii * s.grid.cols + jj
         return self._fire(Event.CONFIRM_NEXT, f"the best site, ({site.x:.1f}, {site.y:.1f}) m "
@@ -508,8 +507,7 @@ class MissionPlanner:
         h = s.levels[n]
         remaining = max(s.time_budget_s - self.time_s, 0.0)
         best = int(ranked[0])  # the level's budget starts once the drone is over its best candidate
-        reach = (math.hypot(c.x[best] - position[0], c.y[best] - position[1]) / s.speed_h
-                 + abs(position[2] - h) / s.speed_v)
+        reach = s.travel_s(math.hypot(c.x[best] - position[0], c.y[best] - position[1]), abs(position[2] - h))
         budget = min(s.level_budget_s[n] + reach, remaining)
         self._refresh_obstacles()
         cov = plan_coverage(order, required, g, core_half_cells(h, s.intrinsics, g.cell_size, s.overlap),

@@ -348,8 +348,9 @@ class Mission:
         x, y = p.landing_target
         t_start = self._odometry()[0]
         pos = np.asarray(sim.position, dtype=np.float64)
-        planned = (math.hypot(x - pos[0], y - pos[1]) / s.speed_h
-                   + max(pos[2] - s.levels[-1], 0.0) / s.speed_v + s.levels[-1] / s.speed_v)
+        # over the site at the confirm level, then the vertical descent
+        planned = (s.travel_s(math.hypot(x - pos[0], y - pos[1]), max(pos[2] - s.levels[-1], 0.0))
+                   + s.travel_s(0.0, s.levels[-1]))
         self.landing = {"planned_s": planned, "time_start_s": t_start}
         self.progress("landing", {"x": float(x), "y": float(y), "score": p.site.score,  # declared
                                   "t": float(sim.time), "size_m": s.k * self.grid.cell_size})

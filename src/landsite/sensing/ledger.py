@@ -18,7 +18,6 @@ exactly where the saved one stopped.
 
 from __future__ import annotations
 
-import itertools
 import math
 import os
 from collections.abc import Sequence
@@ -31,10 +30,9 @@ from landsite.errors import FileFormatError, InputError
 from landsite.files import atomic_path
 from landsite.grid import Grid
 from landsite.inputs import MiB, load_npz
-from landsite.levels import levels_of
+from landsite.levels import check_altitudes, levels_of
 from landsite.sensing.camera import Frame
 from landsite.sensing.trials import CellCounts, expected_pixels, trial_outcome
-from landsite.validate import finite_number
 
 #: Version of the saved ledger layout.
 LEDGER_VERSION = 2
@@ -125,15 +123,7 @@ class LevelLedger:
             raise InputError(f"n_min_fraction must be in (0, 1], got {n_min_fraction!r}")
         if not 0.0 <= rho < 1.0:
             raise InputError(f"rho must be in [0, 1), got {rho!r}")
-        alts = tuple(finite_number("level altitude", a) for a in altitudes)
-        if not alts or any(a <= 0 for a in alts):
-            raise InputError(f"the ledger needs at least one level altitude > 0 m, got {alts!r}")
-        for a, b in itertools.pairwise(alts):
-            if not b < a:
-                raise InputError(f"level altitudes must be strictly decreasing, got {alts!r}")
-            if a - b <= 2.0 * tolerance:
-                raise InputError(f"levels {a:g} m and {b:g} m are not more than twice the tolerance "
-                                 f"({tolerance:g} m) apart: a frame could belong to both")
+        alts = check_altitudes(altitudes, tolerance, name="the ledger's levels")
         self.grid = grid
         self.altitudes = alts
         self.tolerance = tolerance
