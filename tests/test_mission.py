@@ -242,7 +242,7 @@ def test_resume_gives_the_same_record(tmp_path, stop_at, world_ref):
     rec = m.run()
     rec = judge(sim, rec)
     assert _strip(rec) == _strip(ref)
-    assert np.array_equal(m.planner.obstacle_height, world_ref[1].planner.obstacle_height)
+    assert np.array_equal(m.planner.obstacles.height, world_ref[1].planner.obstacles.height)
     assert len(m.thumbs) == len(rec["frames"])
     # a resume with another seed or configuration is refused
     other = _cfg(WORLD_CFG, {"mission": {"risk": 0.02}})
@@ -378,7 +378,7 @@ def test_a_stale_crane_is_sensed_and_flown_over(monkeypatch):
     assert rec["outcome"] == "landed" and rec["site_safe"] is True and rec["error"] is None
     assert sum(f.get("obstacles_raised", 0) for f in rec["frames"]) > 0
     jj = slice(round(JIB[0] / 2), round(JIB[1] / 2))
-    assert m.planner.obstacle_height[10:40, jj].min() >= JIB_H - 1.0
+    assert m.planner.obstacles.height[10:40, jj].min() >= JIB_H - 1.0
     assert m.spec.obstacle_height[10:40, jj].max() == 0.0  # the prior is as it was
     traj = np.array(rec["trajectory"])
     crossings = [(a, b) for a, b in itertools.pairwise(traj)
@@ -386,9 +386,9 @@ def test_a_stale_crane_is_sensed_and_flown_over(monkeypatch):
     assert crossings and all(min(a[3], b[3]) >= JIB_H + cfg.mission.transit_margin - 1.0
                              for a, b in crossings)
     # and without sensed heights the same mission flies into it at the confirm level
-    from landsite.mission.planner import MissionPlanner
+    from landsite.mission.obstacles import ObstacleMap
 
-    monkeypatch.setattr(MissionPlanner, "sensed", lambda self, cells, heights: 0)
+    monkeypatch.setattr(ObstacleMap, "sense", lambda self, cells, heights: 0)
     blind, _ = fly(cfg, 0, sim=EmbeddedSimulator(cfg, 0, city=jib_world()))
     assert blind["outcome"] == "collision"
 
@@ -400,7 +400,7 @@ def test_the_planner_flies_what_its_whole_area_computation_flies(monkeypatch, wo
     plain whole-area statements of each (a sensed jib; a generated city with the noisy oracle)."""
     from numpy.lib.stride_tricks import sliding_window_view
 
-    from landsite.mission import planner, sites
+    from landsite.mission import obstacles, planner, sites
 
     cfg = _cfg(NO_NOISE) if world == "jib" else load_config(overrides=SMALL)
 
@@ -415,7 +415,7 @@ def test_the_planner_flies_what_its_whole_area_computation_flies(monkeypatch, wo
     monkeypatch.setattr(planner, "block_min", lambda a, k: sliding_window_view(a, (k, k)).min(axis=(2, 3)))
     monkeypatch.setattr(planner, "block_all", lambda m, k: sites.window_sum_reference(
         np.asarray(m, np.int64), k) == k * k)
-    monkeypatch.setattr(planner, "refresh_box",
+    monkeypatch.setattr(obstacles, "refresh_box",
                         lambda out, source, fn, reach, box: np.copyto(out, fn(source)))
     assert flown() == fast
 

@@ -575,10 +575,10 @@ def test_sensed_obstacles_raise_the_map_for_transits_and_captures():
     g = spec.grid
     # GIVEN a crane the prior does not know: sensed at 50 m in cell (50, 50) (x, y in [100, 102))
     crane = 50 * g.cols + 50
-    assert p.sensed([crane, crane + 1], [50.0, -0.3]) == 1  # the ground below 0 m changes nothing
-    assert p.sensed([crane], [20.0]) == 0 and p.obstacle_height[50, 50] == 50.0  # max(prior, sensed)
+    assert p.obstacles.sense([crane, crane + 1], [50.0, -0.3]) == 1  # the ground below 0 m changes nothing
+    assert p.obstacles.sense([crane], [20.0]) == 0 and p.obstacles.height[50, 50] == 50.0  # max(prior, sens.)
     assert spec.obstacle_height.max() == 0.0  # the prior stays as it was
-    cells, heights = p.raised_obstacles()
+    cells, heights = p.obstacles.raised()
     assert cells.tolist() == [crane] and heights.tolist() == [50.0]
     # THEN a transit across it climbs over it with the margin
     legs = p.transit((80.0, 101.0, 40.0), (120.0, 101.0, 40.0))
@@ -586,21 +586,21 @@ def test_sensed_obstacles_raise_the_map_for_transits_and_captures():
     # and a planned capture point next to it is skipped, not flown into
     cap = p.next_capture()
     i, j, _ = g.world_to_cell(cap.x, cap.y)
-    assert p.sensed([int(i) * g.cols + int(j)], [cap.z - 5.0]) == 1
+    assert p.obstacles.sense([int(i) * g.cols + int(j)], [cap.z - 5.0]) == 1
     nxt = p.next_capture()
     assert nxt is not cap and p.records[-1]["skipped_unsafe"] == 1
     # a restored planner gets the same map back from raised_obstacles()
     meta, arrays = p.state_dict()
     q = MissionPlanner.from_state_dict(spec, meta, arrays)
-    q.sensed(*p.raised_obstacles())
-    assert np.array_equal(q.obstacle_height, p.obstacle_height) and q.next_capture() == nxt
+    q.obstacles.sense(*p.obstacles.raised())
+    assert np.array_equal(q.obstacles.height, p.obstacles.height) and q.next_capture() == nxt
     with pytest.raises(InputError, match="sensed height nan m of cell 7"):
-        p.sensed([7], [np.nan])
+        p.obstacles.sense([7], [np.nan])
     with pytest.raises(InputError, match="cell index 10000 is not a flat index"):
-        p.sensed([10000], [1.0])
+        p.obstacles.sense([10000], [1.0])
     # with a tolerance, the ground lifted a little by the navigation's errors raises nothing
     r = MissionPlanner(make_spec(sensed_tolerance=3.0))
-    assert r.sensed([7, 8], [2.9, 3.1]) == 1 and r.raised_obstacles()[0].tolist() == [8]
+    assert r.obstacles.sense([7, 8], [2.9, 3.1]) == 1 and r.obstacles.raised()[0].tolist() == [8]
 
 
 def test_the_descent_is_commanded_only_when_the_budgets_cover_it():
@@ -689,3 +689,30 @@ def test_obstacle_maps_refreshed_in_a_box_are_the_whole_area_maps(rows, cols, se
         g[3, 3] = 10.0
         refresh_box(stale, g, lambda x: clearance_height(x, 2.7, 2.0), 0, (3, 4, 3, 4))
         assert not np.array_equal(stale, clearance_height(g, 2.7, 2.0))
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 10_000), frames=st.integers(1, 4))
+def test_the_obstacle_map_reads_as_the_whole_area_after_any_frames(seed, frames):
+    from landsite.mission.geometry import clearance_height, occluders
+    from landsite.mission.obstacles import ObstacleMap
+
+    rng = np.random.default_rng(seed)
+    g = Grid(0.0, 0.0, 2.0, 24, 30)
+    prior = np.where(rng.random(g.shape) < 0.2, rng.uniform(0, 30, g.shape), 0.0)
+    om = ObstacleMap(prior, g, clearance_radius=2.7, tolerance=0.5)
+    # GIVEN frames that sense heights over random cells, read or not in between
+    for _ in range(frames):
+        cells = rng.choice(g.size, int(rng.integers(1, 40)), replace=False)
+        up = om.sense(cells, rng.uniform(-1, 40, cells.size))
+        assert 0 <= up <= cells.size
+        if rng.random() < 0.5:
+            om.clearance()
+    # THEN the map is max(prior, sensed over the tolerance), what it derives is that of the whole map,
+    # the prior is as it was, and a fresh map given what was raised is the same map
+    assert np.all(om.height >= prior) and not np.shares_memory(om.height, prior)
+    assert np.array_equal(om.occluders(), occluders(om.height))
+    assert np.array_equal(om.clearance(), clearance_height(om.height, 2.7, 2.0))
+    again = ObstacleMap(prior, g, clearance_radius=2.7, tolerance=0.5)
+    again.sense(*om.raised())
+    assert np.array_equal(again.height, om.height)

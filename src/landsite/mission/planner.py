@@ -56,18 +56,8 @@ import numpy as np
 
 from landsite.errors import InputError
 from landsite.mission.coverage import SURVEY_MIN_GAIN, VIEW_EDGE, plan_coverage
-from landsite.mission.geometry import (
-    OCCLUDER_WIDTH,
-    clear_above,
-    clearance_height,
-    clearance_reach,
-    core_half_cells,
-    disc,
-    footprint_size,
-    occluders,
-    refresh_box,
-    transit,
-)
+from landsite.mission.geometry import clear_above, core_half_cells, disc, footprint_size, transit
+from landsite.mission.obstacles import ObstacleMap
 from landsite.mission.plan import Capture, PlannerSpec, Site
 from landsite.mission.sites import block_all, block_min, union_bounds, window_sum
 from landsite.mission.states import (
@@ -155,12 +145,8 @@ class MissionPlanner:
         self.distance_m = 0.0
         cx, cy = g.centres()
         self._dist = np.hypot(cx - spec.destination[0], cy - spec.destination[1])
-        #: The obstacle map (m): the prior DSM, raised where the drone sensed a taller surface.
-        self.obstacle_height = spec.obstacle_height.copy()
-        # what the coverage plans read of it, brought up to date where frames raised it (sensed)
-        self._occluders = occluders(self.obstacle_height)
-        self._clearance = clearance_height(self.obstacle_height, spec.clearance_radius, g.cell_size)
-        self._raised_box: tuple[int, int, int, int] | None = None  # rows, cols raised since then
+        #: The obstacle map: the prior DSM, raised where the drone sensed a taller surface.
+        self.obstacles = ObstacleMap(spec.obstacle_height, g, spec.clearance_radius, spec.sensed_tolerance)
 
     # ---- the state machine --------------------------------------------------------------
 
@@ -232,7 +218,7 @@ class MissionPlanner:
         n = mask_all.shape[0] // 2
         i, j = int(i), int(j)
         i0, i1, j0, j1 = max(i - n, 0), min(i + n + 1, g.rows), max(j - n, 0), min(j + n + 1, g.cols)
-        win = self.obstacle_height[i0:i1, j0:j1]
+        win = self.obstacles.height[i0:i1, j0:j1]
         mask = mask_all[i0 - i + n:i1 - i + n, j0 - j + n:j1 - j + n]
         return float(win[mask].max(initial=0.0)) <= z - s.transit_margin
 
@@ -247,70 +233,7 @@ class MissionPlanner:
     def transit(self, a, b) -> list[np.ndarray]:
         """Waypoints from ``a`` to ``b`` (each (3,) m) above the obstacle map (:func:`transit`)."""
         s = self.spec
-        return transit(a, b, self.obstacle_height, s.grid, s.clearance_radius, s.transit_margin)
-
-    def sensed(self, cells, heights) -> int:
-        """Raise the obstacle map with sensed surface heights: obstacle = max(prior, sensed).
-
-        Heights are above the ground each frame sees (``sensing.ground.frame_ground``); one counts
-        where it tops the map by more than ``spec.sensed_tolerance`` (cars and people the prior DSM
-        leaves out).
-
-        Parameters
-        ----------
-        cells : (n,) int
-            Flat cell indices (i * cols + j).
-        heights : (n,) float
-            Sensed surface height of each (m), e.g. the highest back-projected point of a frame.
-
-        Returns
-        -------
-        int
-            The number of cells whose obstacle height went up.
-        """
-        g = self.spec.grid
-        cells = np.asarray(cells, dtype=np.int64).ravel()
-        z = np.asarray(heights, dtype=np.float64).ravel()
-        if cells.shape != z.shape:
-            raise InputError(f"{cells.size} cells but {z.size} sensed heights: one height per cell")
-        bad = (cells < 0) | (cells >= g.size)
-        if bad.any():
-            raise InputError(f"cell index {int(cells[bad][0])} is not a flat index in [0, {g.size})")
-        if not np.all(np.isfinite(z)):
-            raise InputError(f"sensed height {float(z[~np.isfinite(z)][0])!r} m of cell "
-                             f"{int(cells[~np.isfinite(z)][0])} is not finite")
-        flat = self.obstacle_height.reshape(-1)
-        up = z > flat[cells] + self.spec.sensed_tolerance
-        if not up.any():
-            return 0
-        before = flat[cells[up]].copy()
-        np.maximum.at(flat, cells[up], z[up])
-        i, j = np.divmod(cells[up], g.cols)
-        box = (int(i.min()), int(i.max()) + 1, int(j.min()), int(j.max()) + 1)
-        if self._raised_box is not None:
-            r0, r1, c0, c1 = self._raised_box
-            box = (min(box[0], r0), max(box[1], r1), min(box[2], c0), max(box[3], c1))
-        self._raised_box = box
-        return int(np.count_nonzero(flat[cells[up]] > before))
-
-    def _refresh_obstacles(self) -> None:
-        """Bring the occluders and the clearance heights up to date where frames raised the obstacle
-        map since the last time: the values the whole map would give, recomputed over the bounding
-        box of the raised cells only (the next coverage plan reads them)."""
-        if self._raised_box is None:
-            return
-        s, g = self.spec, self.spec.grid
-        box, self._raised_box = self._raised_box, None
-        refresh_box(self._occluders, self.obstacle_height, occluders, OCCLUDER_WIDTH, box)
-        refresh_box(self._clearance, self.obstacle_height,
-                    lambda h: clearance_height(h, s.clearance_radius, g.cell_size),
-                    clearance_reach(s.clearance_radius, g.cell_size), box)
-
-    def raised_obstacles(self) -> tuple[np.ndarray, np.ndarray]:
-        """(cells, heights): flat ids and heights (m) where the obstacle map is above the prior DSM."""
-        flat = self.obstacle_height.reshape(-1)
-        cells = np.flatnonzero(flat > self.spec.obstacle_height.reshape(-1))
-        return cells, flat[cells].copy()
+        return transit(a, b, self.obstacles.height, s.grid, s.clearance_radius, s.transit_margin)
 
     def update_totals(self, time_s: float, energy_j: float, distance_m: float) -> bool:
         """Record the mission's flight time (s), energy (J) and path length (m) so far.
@@ -509,10 +432,9 @@ class MissionPlanner:
         best = int(ranked[0])  # the level's budget starts once the drone is over its best candidate
         reach = s.travel_s(math.hypot(c.x[best] - position[0], c.y[best] - position[1]), abs(position[2] - h))
         budget = min(s.level_budget_s[n] + reach, remaining)
-        self._refresh_obstacles()
         cov = plan_coverage(order, required, g, core_half_cells(h, s.intrinsics, g.cell_size, s.overlap),
-                            clear_above(self._clearance, h, s.transit_margin),
-                            position, h, budget, s.speed_h, s.speed_v, s.dwell_s, self._occluders,
+                            clear_above(self.obstacles.clearance(), h, s.transit_margin),
+                            position, h, budget, s.speed_h, s.speed_v, s.dwell_s, self.obstacles.occluders(),
                             core_half_cells(h, s.intrinsics, g.cell_size, VIEW_EDGE),
                             self._min_gain(n, h, int(required.sum())))
         kind = "survey" if n == self.survey else "descend"

@@ -289,7 +289,7 @@ class Mission:
         if upd.sensed is None:
             return 0
         t0 = time.perf_counter()
-        raised = self.planner.sensed(*upd.sensed)
+        raised = self.planner.obstacles.sense(*upd.sensed)
         self.timings["plan"] += time.perf_counter() - t0
         return raised
 
@@ -472,7 +472,7 @@ class Mission:
         if self.store is None:
             return
         t0 = time.perf_counter()
-        cells, heights = self.planner.raised_obstacles()  # sparse: changes with every frame
+        cells, heights = self.planner.obstacles.raised()  # sparse: changes with every frame
         writers = {"ledger": self.ledger.save,
                    "obstacles": lambda path: _savez(path, cells=cells, heights=heights)}
         meta, arrays = self.planner.state_dict()
@@ -530,7 +530,7 @@ class Mission:
                       for t in thumb_paths]
             level_maps = arrays.pop("level_maps")
             planner = MissionPlanner.from_state_dict(self.spec, state["planner"], arrays)
-            planner.sensed(*raised)
+            planner.obstacles.sense(*raised)
             self._check_saved(state, belief, ledger, planner, level_maps, thumbs)
         except (KeyError, TypeError, ValueError) as exc:
             # InputError and FileFormatError are ValueErrors; the files passed their digests, so this
