@@ -40,6 +40,7 @@ from landsite.mission.geometry import (
 )
 from landsite.mission.plan import PlannerSpec, survey_level
 from landsite.mission.planner import MissionPlanner
+from landsite.mission.planner_state import planner_state, restore_planner
 from landsite.mission.sites import union_bounds
 from landsite.mission.states import (
     ACTIVE_STATES,
@@ -510,7 +511,7 @@ def test_tower_between_capture_points_in_a_mission_is_flown_over():
         assert not (96 - 2.7 <= c.x <= 104 + 2.7) or c.z >= 85
 
 
-def test_state_dict_round_trip_continues_identically():
+def test_saved_planner_state_round_trip_continues_identically():
     spec = make_spec(level_budget_s=(600.0, 2.0, 400.0))
     fit = np.zeros((100, 100), np.int8)
     fit[45:56, 45:56] = 1
@@ -522,17 +523,17 @@ def test_state_dict_round_trip_continues_identically():
     d = Driver(spec, worlds)
     # stop in the middle of a batch at level 2, after a backtrack
     p = d.run(MissionPlanner(spec), stop=lambda q: any(t["event"] == "backtrack" for t in q.log))
-    meta, arrays = p.state_dict()
+    meta, arrays = planner_state(p)
     meta = json.loads(json.dumps(meta))
-    q = MissionPlanner.from_state_dict(spec, meta, arrays)
+    q = restore_planner(spec, meta, arrays)
     q = d.run(q)
     assert q.state is ref.state and q.site.as_dict() == ref.site.as_dict()
     assert q.decisions() == ref.decisions()
     bad = dict(arrays, reason_cells=arrays["reason_cells"][:1])
     with pytest.raises(InputError, match="reasons"):
-        MissionPlanner.from_state_dict(spec, meta, bad)
+        restore_planner(spec, meta, bad)
     with pytest.raises(InputError, match="saved planner array 'depth'"):
-        MissionPlanner.from_state_dict(spec, meta, dict(arrays, depth=arrays["depth"][:3]))
+        restore_planner(spec, meta, dict(arrays, depth=arrays["depth"][:3]))
 
 
 def test_bad_inputs_are_clear_errors():
@@ -590,8 +591,8 @@ def test_sensed_obstacles_raise_the_map_for_transits_and_captures():
     nxt = p.next_capture()
     assert nxt is not cap and p.records[-1]["skipped_unsafe"] == 1
     # a restored planner gets the same map back from raised_obstacles()
-    meta, arrays = p.state_dict()
-    q = MissionPlanner.from_state_dict(spec, meta, arrays)
+    meta, arrays = planner_state(p)
+    q = restore_planner(spec, meta, arrays)
     q.obstacles.sense(*p.obstacles.raised())
     assert np.array_equal(q.obstacles.height, p.obstacles.height) and q.next_capture() == nxt
     with pytest.raises(InputError, match="sensed height nan m of cell 7"):

@@ -69,7 +69,7 @@ from landsite.mission.states import (
     State,
     transition,
 )
-from landsite.sensing.pipeline import LevelClosed, Outlook
+from landsite.sensing.pipeline import LevelClosed
 
 #: Most decisions one batch end may take before a batch is flown (each rejects, skips or widens).
 _MAX_DECISIONS = 100_000
@@ -96,7 +96,7 @@ class _Candidates:
 
 
 @dataclass
-class _Batch:
+class Batch:
     """The batch being flown: its level, kind, captures, and for a confirm batch its site."""
 
     level: int
@@ -133,7 +133,7 @@ class MissionPlanner:
         self.outlook = spec.prior_outlook
         self._window_cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self.rejected = np.zeros((max(g.rows - k + 1, 0), max(g.cols - k + 1, 0)), dtype=bool)
-        self.batch: _Batch | None = None
+        self.batch: Batch | None = None
         self.records: list[dict] = []
         self.reasons: list[tuple[np.ndarray, np.ndarray]] = []  # per batch: (flat cells, codes)
         self.site_log: list[dict] = []
@@ -485,7 +485,7 @@ class MissionPlanner:
     def _new_batch(self, n: int, kind: str, position: np.ndarray, captures: list[Capture],
                    site: Site | None = None) -> dict:
         s = self.spec
-        self.batch = _Batch(n, kind, captures, site=site)
+        self.batch = Batch(n, kind, captures, site=site)
         rec = {"batch": len(self.records) + 1, "level": n + 1, "altitude_m": s.levels[n], "kind": kind,
                "captures": len(captures), "search_radius_m": self.radius, "ring": self.ring,
                "time_start_s": round(self.time_s, 3),
@@ -528,7 +528,7 @@ class MissionPlanner:
             return self._judge(b.site, np.asarray(position, dtype=np.float64))
         return self._decide(np.asarray(position, dtype=np.float64))
 
-    def _record_reasons(self, b: _Batch, got: np.ndarray) -> None:
+    def _record_reasons(self, b: Batch, got: np.ndarray) -> None:
         """Why each cell the batch planned was kept or dropped (sparse: only those cells)."""
         s = self.spec
         req = b.required
@@ -638,130 +638,3 @@ class MissionPlanner:
         """The decision log as plain JSON-able data: transitions, batches, sites."""
         return {"transitions": list(self.log), "batches": [dict(r) for r in self.records],
                 "sites": [dict(x) for x in self.site_log]}
-
-    # ---- resume ------------------------------------------------------------------------
-
-    def state_dict(self) -> tuple[dict, dict[str, np.ndarray]]:
-        """The planner's whole state: JSON-able metadata and arrays (for an atomic save)."""
-        b = self.batch
-        meta = {
-            "state": self.state.value, "started": self.started, "survey": self.survey, "radius": self.radius,
-            "ring": self.ring, "records": self.records, "site_log": self.site_log,
-            "site": None if self.site is None else self.site.as_dict(), "log": self.log,
-            "time_s": self.time_s, "energy_j": self.energy_j, "distance_m": self.distance_m,
-            "batch": None if b is None else {
-                "level": b.level, "kind": b.kind, "cursor": b.cursor,
-                "captures": [c.as_dict() for c in b.captures],
-                "site": None if b.site is None else b.site.as_dict()},
-        }
-        cells = [r[0] for r in self.reasons]
-        arrays = {
-            "depth": self.depth.copy(), "skipped": self.skipped.copy(), "exceedance": self.exc.copy(),
-            "outlook_success": self.outlook.success.copy(),
-            "outlook_best": self.outlook.best.copy(),
-            "rejected": self.rejected.copy(),
-            "reason_batch": np.concatenate([np.full(c.size, n, np.int32) for n, c in enumerate(cells)])
-            if cells else np.zeros(0, np.int32),
-            "reason_cells": np.concatenate(cells) if cells else np.zeros(0, np.int32),
-            "reason_codes": np.concatenate([r[1] for r in self.reasons]) if cells else np.zeros(0, np.int8),
-            "batch_required": np.zeros(0, np.int64) if b is None else b.required.astype(np.int64),
-        }
-        for name in ("budget_cut", "no_viewpoint", "low_gain"):
-            arrays[f"batch_{name}"] = (b.left_out[name] if b is not None and b.left_out
-                                       else np.zeros((0, 0), bool))
-        return meta, arrays
-
-    @classmethod
-    def from_state_dict(cls, spec: PlannerSpec, meta: dict, arrays: dict[str, np.ndarray]) -> MissionPlanner:
-        """Rebuild a planner saved by :meth:`state_dict` (same spec)."""
-        p = cls(spec)
-        g = spec.grid
-        try:
-            p.state = State(meta["state"])
-            p.started = bool(meta["started"])
-            p.survey, p.radius, p.ring = int(meta["survey"]), float(meta["radius"]), int(meta["ring"])
-            p.records, p.site_log, p.log = list(meta["records"]), list(meta["site_log"]), list(meta["log"])
-            p.site = None if meta["site"] is None else Site(**meta["site"])
-            p.time_s, p.energy_j, p.distance_m = (float(meta[k])
-                                                  for k in ("time_s", "energy_j", "distance_m"))
-            for name, dt, shape in (("depth", np.int8, g.shape), ("skipped", np.int8, g.shape),
-                                    ("exceedance", np.float64, g.shape),
-                                    ("outlook_success", np.float64, g.shape),
-                                    ("outlook_best", np.float64, g.shape),
-                                    ("rejected", bool, p.rejected.shape)):
-                a = np.asarray(arrays[name])
-                if a.shape != shape or a.dtype != dt:
-                    raise InputError(f"saved planner array {name!r} has {a.dtype} {a.shape}, expected "
-                                     f"{np.dtype(dt)} {shape}")
-            p.depth, p.skipped = arrays["depth"].copy(), arrays["skipped"].copy()
-            p.exc, p.rejected = arrays["exceedance"].copy(), arrays["rejected"].copy()
-            p.outlook = Outlook(arrays["outlook_success"].copy(), arrays["outlook_best"].copy())
-            rb, rc, rd = (np.asarray(arrays[k]) for k in ("reason_batch", "reason_cells", "reason_codes"))
-            if not (rb.shape == rc.shape == rd.shape) or (rb.size and (rb.max() >= len(p.records) or
-                                                                        rc.min() < 0 or rc.max() >= g.size)):
-                raise InputError("saved planner reasons are inconsistent with its batches and grid")
-            p.reasons = [(rc[rb == n].astype(np.int32), rd[rb == n].astype(np.int8))
-                         for n in range(int(rb.max()) + 1 if rb.size else 0)]
-            b = meta["batch"]
-            if b is not None:
-                left = {name: np.asarray(arrays[f"batch_{name}"], dtype=bool)
-                        for name in ("budget_cut", "no_viewpoint", "low_gain")}
-                p.batch = _Batch(int(b["level"]), str(b["kind"]), [Capture(**c) for c in b["captures"]],
-                                 int(b["cursor"]), None if b["site"] is None else Site(**b["site"]),
-                                 np.asarray(arrays["batch_required"], dtype=np.int64),
-                                 left if left["budget_cut"].shape == g.shape else {})
-            _check_restored(p)
-        except (KeyError, TypeError, ValueError) as exc:
-            if isinstance(exc, InputError):
-                raise
-            raise InputError(f"saved planner state is incomplete or corrupt: {exc!r}") from None
-        return p
-
-
-def _check_restored(p: MissionPlanner) -> None:
-    """Raise :class:`InputError` unless a restored planner's values mean something for its spec:
-    levels within the spec's, probabilities in [0, 1], times and distances finite and >= 0, sites
-    and captures inside the grid, reasons of :class:`Reason` (a saved state whose digest was
-    recomputed after an edit is refused here)."""
-    s, g = p.spec, p.spec.grid
-    n = len(s.levels)
-
-    def bad(what: str) -> None:
-        raise InputError(f"saved planner state: {what}")
-
-    for name, arr in (("depth", p.depth), ("skipped", p.skipped)):
-        if arr.size and not (int(arr.min()) >= -1 and int(arr.max()) < n):
-            bad(f"{name!r} holds level {int(arr.max() if arr.max() >= n else arr.min())}, the spec has "
-                f"levels 0..{n - 1} (-1: none)")
-    for name, arr in (("exceedance", p.exc), ("outlook_success", p.outlook.success),
-                      ("outlook_best", p.outlook.best)):
-        if not np.all((arr >= 0.0) & (arr <= 1.0)):  # NaN fails too
-            bad(f"{name!r} holds {float(arr[~((arr >= 0.0) & (arr <= 1.0))][0])!r}, not a probability")
-    if not 0 <= p.survey < n or p.ring < 0:
-        bad(f"survey level {p.survey} or ring {p.ring} outside the spec's {n} levels")
-    for name, v in (("radius", p.radius), ("time_s", p.time_s), ("energy_j", p.energy_j),
-                    ("distance_m", p.distance_m)):
-        if not (math.isfinite(v) and v >= 0):
-            bad(f"{name!r} is {v!r}, not a finite number >= 0")
-    codes = {int(r) for r in Reason}
-    for _, reason in p.reasons:
-        if reason.size and not set(np.unique(reason).tolist()) <= codes:
-            bad("a reason code is not one of landsite.mission.states.Reason")
-    sites = [p.site] + ([p.batch.site] if p.batch is not None else [])
-    for site in sites:
-        if site is None:
-            continue
-        if (site.k != s.k or not (0 <= site.i0 < p.rejected.shape[0] and 0 <= site.j0 < p.rejected.shape[1])
-                or not all(math.isfinite(v) for v in (site.x, site.y, site.union_bound))
-                or not all(0.0 <= v <= 1.0 for v in (site.score, site.min_exceedance))):
-            bad(f"site {site.as_dict()} does not lie on the grid or its probabilities are not in [0, 1]")
-    if p.batch is not None:
-        b = p.batch
-        if not (0 <= b.level < n and 0 <= b.cursor <= len(b.captures)) or b.kind not in (
-                "survey", "descend", "confirm"):
-            bad(f"batch (level {b.level}, kind {b.kind!r}, cursor {b.cursor}) does not fit the spec")
-        for c in b.captures:
-            if not (all(math.isfinite(v) for v in (c.x, c.y, c.z)) and 0 <= c.level < n and c.z > 0):
-                bad(f"capture {c.as_dict()} is not a point above the ground at a level of the spec")
-        if b.required.size and (b.required.min() < 0 or b.required.max() >= g.size):
-            bad("a required cell of the batch lies outside the grid")

@@ -45,6 +45,7 @@ from landsite.mission.geometry import CAPTURE_YAW
 from landsite.mission.latency import ComputerClock, flight_fields
 from landsite.mission.plan import PlannerSpec, survey_level
 from landsite.mission.planner import MissionPlanner
+from landsite.mission.planner_state import planner_state, restore_planner
 from landsite.mission.reachability import check_reachability
 from landsite.mission.simulator import Simulator, TouchdownReport
 from landsite.mission.states import LEVEL_STATES, State
@@ -475,7 +476,7 @@ class Mission:
         cells, heights = self.planner.obstacles.raised()  # sparse: changes with every frame
         writers = {"ledger": self.ledger.save,
                    "obstacles": lambda path: _savez(path, cells=cells, heights=heights)}
-        meta, arrays = self.planner.state_dict()
+        meta, arrays = planner_state(self.planner)
         if full or self.store.generation == 0:
             level_maps = (np.stack(self.level_maps) if self.level_maps
                           else np.zeros((0, *self.grid.shape), np.float32))
@@ -529,7 +530,7 @@ class Mission:
             thumbs = [load_npy(t, "thumbnail", 3 * h * w + 16 * 1024, shape=(-1, -1, 3), kinds="u")
                       for t in thumb_paths]
             level_maps = arrays.pop("level_maps")
-            planner = MissionPlanner.from_state_dict(self.spec, state["planner"], arrays)
+            planner = restore_planner(self.spec, state["planner"], arrays)
             planner.obstacles.sense(*raised)
             self._check_saved(state, belief, ledger, planner, level_maps, thumbs)
         except (KeyError, TypeError, ValueError) as exc:
