@@ -22,6 +22,7 @@ from landsite.labels import LANDABLE, NUM_CLASSES, label_id  # noqa: E402
 from landsite.segmentation import dataset as ds  # noqa: E402
 from landsite.segmentation.bisenet import BiSeNet, BiSeNetSpec, fuse_batchnorm  # noqa: E402
 from landsite.segmentation.metrics import IGNORE, SegmentationScores, quality_failures  # noqa: E402
+from landsite.segmentation.model_card import lineage, model_card  # noqa: E402
 from landsite.segmentation.segmenter import (  # noqa: E402
     BiSeNetSegmenter,
     load_weights,
@@ -34,7 +35,6 @@ from landsite.segmentation.train import (  # noqa: E402
     class_weights,
     height_variants,
     learning_rate,
-    model_card,
     train,
 )
 from landsite.sensing.ground import frame_heights  # noqa: E402
@@ -180,7 +180,7 @@ def test_detail_head_refines_at_a_quarter_of_the_input_resolution():
 
 def test_detail_head_grafted_onto_trained_weights_keeps_their_output(tmp_path):
     # GIVEN weights without a detail head (non-trivial BatchNorm statistics)
-    from landsite.segmentation.train import _lineage, _start_from
+    from landsite.segmentation.train import _start_from
     source = BiSeNet(TINY, seed=4)
     gen = torch.Generator().manual_seed(1)
     for m in source.modules():
@@ -196,7 +196,7 @@ def test_detail_head_grafted_onto_trained_weights_keeps_their_output(tmp_path):
     with torch.inference_mode():
         assert torch.equal(model.eval()(x, mode="eval"), source(x, mode="eval"))
     assert record["grafted"] == "detail head of 16 channels added"
-    assert _lineage(record)[0].endswith("; detail head of 16 channels added.")
+    assert lineage(record)[0].endswith("; detail head of 16 channels added.")
     # the other way round, or another detail width, is refused naming both architectures
     save_weights(model, tmp_path / "detail.pt")
     with pytest.raises(ConfigError, match="detail"):

@@ -115,7 +115,8 @@ def _add_train_segmenter(sub) -> None:
 
     def run(args) -> int:
         from landsite.config import load_config, replace
-        from landsite.segmentation.train import describe_weights, train
+        from landsite.segmentation.model_card import describe_weights
+        from landsite.segmentation.train import train
         from landsite.sim.training import measure_check_set
 
         cfg = load_config(args.config)
