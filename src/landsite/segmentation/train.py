@@ -436,30 +436,11 @@ def _train(data, out, cfg: Config, *, steps, epochs, width, seed, resume, checkp
     if steps is not None and epochs is not None:
         raise InputError("give steps or epochs, not both")
     root = Path(data) if data is not None else None
-    if images is None:
-        if root is None:
-            raise InputError("train needs a data set directory or images")
-        read_manifest(root)
-        images = {s: load_split(root, s) for s in ("train", "val", "test")}
-        data_id = _manifest_digest(root)
-    else:
-        data_id = hashlib.sha256(b"".join(images[s].rgb[:4].tobytes() for s in images)).hexdigest()
     spec = BiSeNetSpec(width=sc.width, detail=sc.detail, height=sc.height)
-    for part in ("train", "val", "test"):
-        _heights_for(spec, images[part], f"the {part} images")
-    if not spec.height:  # an RGB-only network: do not augment heights it never reads
-        images = {part: dataclasses.replace(ims, height=None) for part, ims in images.items()}
+    images, data_id = _training_images(root, images, spec)
     train_set = ShardDataset(images=images["train"], cfg=cfg, augmentation=True, seed=seed)
     val = flown(images["val"], cfg)
-    if epochs is not None:
-        if not epochs > 0:
-            raise InputError(f"epochs must be > 0, got {epochs!r}")
-        steps = max(1, math.ceil(epochs * len(train_set) / sc.batch_size))
-    total = sc.steps if steps is None else int(steps)
-    if total < 1:
-        raise InputError(f"steps must be >= 1, got {total}")
-    if stop_at is not None and not 1 <= stop_at <= total:
-        raise InputError(f"stop_at must be in [1, {total}], got {stop_at!r}")
+    total = _total_steps(sc, steps, epochs, len(train_set), stop_at)
     dev = choose_device(device)
     n_threads = torch.get_num_threads()
     if dev.type == "cuda":
@@ -467,9 +448,7 @@ def _train(data, out, cfg: Config, *, steps, epochs, width, seed, resume, checkp
         torch.backends.cudnn.deterministic = True
 
     model = BiSeNet(spec, aux_mode="train", seed=seed)
-    start_from = None
-    if init is not None:
-        start_from = _start_from(init, model)
+    start_from = None if init is None else _start_from(init, model)
     model = model.to(dev, memory_format=torch.channels_last)
     weights = class_weights(images["train"].class_pixels, sc.class_weighting, sc.class_weight_power,
                             sc.class_weight_max)
@@ -482,23 +461,117 @@ def _train(data, out, cfg: Config, *, steps, epochs, width, seed, resume, checkp
     if checkpoint is None and out is not None and root is not None:
         checkpoint = root / "checkpoints" / f"{Path(out).stem}.ckpt"
     ckpt = Path(checkpoint) if checkpoint is not None else None
-    start, history, elapsed = 0, [], 0.0
-    if resume:
-        if ckpt is None:
-            raise InputError("resume needs a checkpoint path")
-        if ckpt.exists():
-            start, history, elapsed = _load_checkpoint(ckpt, model, opt, settings)
-            if log:
-                log(f"resumed from {ckpt} at step {start}")
-        elif log:
-            log(f"no checkpoint at {ckpt}; starting afresh")
+    start, history, elapsed = _resumed(ckpt, model, opt, settings, log) if resume else (0, [], 0.0)
     if log:
         origin = "" if start_from is None else f", fine-tuned from {start_from['file']}"
         log(f"BiSeNet width {sc.width:g}: {count_parameters(model)} parameters{origin}; "
             f"{len(images['train'])} training images, {total} steps of {sc.batch_size} on {dev} "
             f"({n_threads} threads)")
 
-    bar = _Progress(total, start, progress, log)
+    done, seconds = _run_steps(model, opt, criterion, train_set, val, dev, sc, total, start, history,
+                               elapsed, settings, ckpt, stop_at, bar=_Progress(total, start, progress, log))
+    if done < total:
+        if log:
+            log(f"stopped at step {done} of {total}; continue with resume")
+        return TrainResult(None, {}, model, done, seconds, history)
+
+    model.eval()
+    temperature = fit_temperature(model, val, dev, seed=seed)
+    segmenter = BiSeNetSegmenter.from_model(model, device=dev, batch_frames=8)
+    test_scores = evaluate(segmenter, flown(images["test"], cfg), cfg)
+    if log:
+        log(f"temperature {temperature:.3f}; test: " + ", ".join(
+            f"{k} {test_scores[k]:.4f}" for k in HEADLINE if test_scores[k] is not None))
+    info = {
+        "metrics": test_scores,
+        "training": {"steps": total, "seed": seed, "batch_size": sc.batch_size, "seconds": seconds,
+                     "images_per_second": total * sc.batch_size / max(seconds, 1e-9), "device": str(dev),
+                     "threads": n_threads, "data": str(root) if root else None, "data_sha256": data_id,
+                     "segmentation": settings["segmentation"], "navigation": settings["navigation"],
+                     "class_weights": weights.tolist(),
+                     "final_val_miou": next((h["val_miou"] for h in reversed(history) if "val_miou" in h),
+                                            None),
+                     "init": start_from},
+        "test_city_seeds": _split_seeds(root, "test") if root else [],
+        "val_city_seeds": _split_seeds(root, "val") if root else [],
+        "dataset_config": read_manifest(root).get("config") if root else None,
+    }
+    if spec.height and images["test"].pose is not None:
+        info["robustness"] = depth_robustness(segmenter, images["test"], cfg)
+        if start_from is not None:  # the same figures of the weights the run started from
+            info["init_scores"] = _init_scores(init, images["test"], cfg, dev)
+    if info["test_city_seeds"] and check is not None:
+        info["check"] = check(segmenter, info)
+    model.set_mode("prob")
+    sidecar = save_weights(model, out, info) if out is not None else {"metrics": test_scores, **info}
+    if card is not None:
+        write_text_atomic(card, model_card(sidecar))
+    return TrainResult(Path(out) if out is not None else None, sidecar, model, total, seconds, history)
+
+
+def _init_scores(init: str | Path, test: ImageSet, cfg: Config, dev) -> dict:
+    """The compared figures of the weights file ``init`` on the test images, as flown and under each
+    of :func:`height_variants` (the model card's before / after table)."""
+    base = BiSeNetSegmenter.from_model(load_weights(init)[0].eval(), device=dev, batch_frames=8)
+    return {"as flown": {k: v for k, v in evaluate(base, flown(test, cfg), cfg).items() if k in COMPARED},
+            **{name: {k: fig[k] for k in COMPARED}
+               for name, fig in depth_robustness(base, test, cfg).items()}}
+
+
+def _training_images(root: Path | None, images: dict[str, ImageSet] | None, spec: BiSeNetSpec
+                     ) -> tuple[dict[str, ImageSet], str]:
+    """The train, val and test images (read from the data set at ``root`` unless given) with their
+    heights checked against ``spec`` (dropped for an RGB-only network), and the data's identity."""
+    if images is None:
+        if root is None:
+            raise InputError("train needs a data set directory or images")
+        read_manifest(root)
+        images = {s: load_split(root, s) for s in ("train", "val", "test")}
+        data_id = _manifest_digest(root)
+    else:
+        data_id = hashlib.sha256(b"".join(images[s].rgb[:4].tobytes() for s in images)).hexdigest()
+    for part in ("train", "val", "test"):
+        _heights_for(spec, images[part], f"the {part} images")
+    if not spec.height:  # an RGB-only network: do not augment heights it never reads
+        images = {part: dataclasses.replace(ims, height=None) for part, ims in images.items()}
+    return images, data_id
+
+
+def _total_steps(sc, steps: int | None, epochs: float | None, n_train: int, stop_at: int | None) -> int:
+    """The run's length in steps: ``steps``, or ``epochs`` passes over ``n_train`` images, or
+    ``segmentation.steps``; ``stop_at`` must lie within it."""
+    if epochs is not None:
+        if not epochs > 0:
+            raise InputError(f"epochs must be > 0, got {epochs!r}")
+        steps = max(1, math.ceil(epochs * n_train / sc.batch_size))
+    total = sc.steps if steps is None else int(steps)
+    if total < 1:
+        raise InputError(f"steps must be >= 1, got {total}")
+    if stop_at is not None and not 1 <= stop_at <= total:
+        raise InputError(f"stop_at must be in [1, {total}], got {stop_at!r}")
+    return total
+
+
+def _resumed(ckpt: Path | None, model: BiSeNet, opt, settings: dict, log) -> tuple[int, list, float]:
+    """(step, history, seconds) of the checkpoint at ``ckpt``, loaded into ``model`` and ``opt``;
+    (0, [], 0.0) when there is none yet."""
+    if ckpt is None:
+        raise InputError("resume needs a checkpoint path")
+    if not ckpt.exists():
+        if log:
+            log(f"no checkpoint at {ckpt}; starting afresh")
+        return 0, [], 0.0
+    start, history, elapsed = _load_checkpoint(ckpt, model, opt, settings)
+    if log:
+        log(f"resumed from {ckpt} at step {start}")
+    return start, history, elapsed
+
+
+def _run_steps(model: BiSeNet, opt, criterion, train_set: ShardDataset, val: ImageSet, dev, sc,
+               total: int, start: int, history: list, elapsed: float, settings: dict, ckpt: Path | None,
+               stop_at: int | None, bar: _Progress) -> tuple[int, float]:
+    """Steps ``start`` .. ``total`` (or ``stop_at``) of the optimisation, appending to ``history``
+    and checkpointing to ``ckpt``; returns the steps done and the run's seconds so far."""
     t0 = time.perf_counter()
     seen = 0
     loss_avg = None
@@ -539,49 +612,7 @@ def _train(data, out, cfg: Config, *, steps, epochs, width, seed, resume, checkp
                 break
     finally:
         bar.close()
-    session = time.perf_counter() - t0
-    seconds = elapsed + session
-    if done < total:
-        if log:
-            log(f"stopped at step {done} of {total}; continue with resume")
-        return TrainResult(None, {}, model, done, seconds, history)
-
-    model.eval()
-    temperature = fit_temperature(model, val, dev, seed=seed)
-    segmenter = BiSeNetSegmenter.from_model(model, device=dev, batch_frames=8)
-    test_scores = evaluate(segmenter, flown(images["test"], cfg), cfg)
-    if log:
-        log(f"temperature {temperature:.3f}; test: " + ", ".join(
-            f"{k} {test_scores[k]:.4f}" for k in HEADLINE if test_scores[k] is not None))
-    info = {
-        "metrics": test_scores,
-        "training": {"steps": total, "seed": seed, "batch_size": sc.batch_size, "seconds": seconds,
-                     "images_per_second": total * sc.batch_size / max(seconds, 1e-9), "device": str(dev),
-                     "threads": n_threads, "data": str(root) if root else None, "data_sha256": data_id,
-                     "segmentation": settings["segmentation"], "navigation": settings["navigation"],
-                     "class_weights": weights.tolist(),
-                     "final_val_miou": next((h["val_miou"] for h in reversed(history) if "val_miou" in h),
-                                            None),
-                     "init": start_from},
-        "test_city_seeds": _split_seeds(root, "test") if root else [],
-        "val_city_seeds": _split_seeds(root, "val") if root else [],
-        "dataset_config": read_manifest(root).get("config") if root else None,
-    }
-    if spec.height and images["test"].pose is not None:
-        info["robustness"] = depth_robustness(segmenter, images["test"], cfg)
-        if start_from is not None:  # the same figures of the weights the run started from
-            base = BiSeNetSegmenter.from_model(load_weights(init)[0].eval(), device=dev, batch_frames=8)
-            info["init_scores"] = {"as flown": {k: v for k, v in evaluate(base, flown(images["test"], cfg),
-                                                                          cfg).items() if k in COMPARED},
-                                   **{name: {k: fig[k] for k in COMPARED} for name, fig in
-                                      depth_robustness(base, images["test"], cfg).items()}}
-    if info["test_city_seeds"] and check is not None:
-        info["check"] = check(segmenter, info)
-    model.set_mode("prob")
-    sidecar = save_weights(model, out, info) if out is not None else {"metrics": test_scores, **info}
-    if card is not None:
-        write_text_atomic(card, model_card(sidecar))
-    return TrainResult(Path(out) if out is not None else None, sidecar, model, total, seconds, history)
+    return done, elapsed + time.perf_counter() - t0
 
 
 def _start_from(init: str | Path, model: BiSeNet) -> dict:
