@@ -87,8 +87,8 @@ def test_a_second_writer_is_refused_naming_the_holder(tmp_path):
         with pytest.raises(BusyError) as exc, output_dir(out, command="fly"):
             pass
         msg = str(exc.value)
-        assert f"--out '{out}' is being written by another landsite run (pid {holder.pid} on " \
-               f"{socket.gethostname()}, `-c" in msg and "since 20" in msg and "choose another --out" in msg
+        assert f"--out '{out}' is being written by `-c" in msg and "choose another --out" in msg
+        assert f"` (pid {holder.pid} on {socket.gethostname()}, since 20" in msg
         assert exc.value.holder["pid"] == holder.pid
         assert out.is_dir()  # the holder's folder is left alone
     finally:

@@ -95,8 +95,9 @@ def test_two_concurrent_flies_into_one_out_one_runs_the_other_refuses(small, tmp
     # WHEN a second fly starts into the same --out THEN it refuses at once, naming the first
     assert main(["fly", "--seed", "3", "--sensor", "oracle", "--config", str(small), "--out", str(out)]) == 1
     line = one_line(capsys)
-    assert f"is being written by another landsite run (pid {first.pid} on " in line
-    assert "fly --seed 2 --sensor oracle" in line and "wait for it to end, or choose another --out" in line
+    # the command first (its paths shortened), so that the one line keeps it whatever the folder
+    assert "is being written by `__main__.py fly --seed 2 --sensor oracle" in line
+    assert f"(pid {first.pid} on " in line and "wait for it to end, or choose another --out" in line
     # THEN the first runs to its end and nothing of it is lost or mixed with the second
     _, err = first.communicate(timeout=600)
     assert first.returncode == 0, err
@@ -375,7 +376,8 @@ def test_every_output_folder_has_one_writer(tmp_path, capsys, monkeypatch, comma
     try:
         assert holder.stdout.readline().strip() == "held"
         assert main([*command, "--out", str(out)]) == 1
-        assert f"--out '{out}' is being written by another landsite run (pid {holder.pid}" in one_line(capsys)
+        line = one_line(capsys)
+        assert f"--out '{out}' is being written by `-c" in line and f"(pid {holder.pid} on " in line
         assert sorted(out.iterdir()) == [out / OUTPUT_MARK, out / OUTPUT_LOCK]  # the holder's, none of ours
     finally:
         holder.kill()

@@ -236,16 +236,28 @@ def cache_lock(path: str | os.PathLike) -> Iterator[None]:
         yield
 
 
+def _short_paths(command: str) -> str:
+    """``command`` with each long path argument as '.../' and its last part, so that a message
+    naming the command shows its subcommand and options whatever folder it ran in.
+
+    >>> _short_paths("landsite fly --seed 2 --out /tmp/a-long-folder/of-the-run/out")
+    'landsite fly --seed 2 --out .../out'
+    """
+    return " ".join(f".../{Path(w).name}" if os.sep in w and len(w) > 24 and Path(w).name else w
+                    for w in command.split(" "))
+
+
 def _holder_text(holder: dict) -> str:
-    """'pid 12 on host h, `landsite fly ...`, since 2025-01-01 10:00:00' from a lock file's holder."""
+    """'`landsite fly ...` (pid 12 on host h, since 2025-01-01 10:00:00)' from a lock file's holder:
+    the command first, so that a message clipped to one line keeps it."""
     if not holder:
         return "a process that is just starting"
-    parts = [f"pid {holder.get('pid', '?')} on {holder.get('host', '?')}"]
-    if holder.get("command"):  # its start and end say which command it is; a message stays short
-        parts.append(f"`{clipped(holder['command'], 70)}`")
-    if holder.get("started"):
-        parts.append(f"since {holder['started']}")
-    return ", ".join(parts)
+    where = f"pid {holder.get('pid', '?')} on {holder.get('host', '?')}" + (
+        f", since {holder['started']}" if holder.get("started") else "")
+    if not holder.get("command"):
+        return f"another landsite run ({where})"
+    # its start and end say which command it is; a message stays short
+    return f"`{clipped(_short_paths(holder['command']), 70)}` ({where})"
 
 
 #: Name of the file that marks an output folder with the command that writes it (:func:`output_dir`).
@@ -298,9 +310,8 @@ def output_dir(path: str | os.PathLike, what: str = "--out", *, command: str, ow
         try:
             lock.enter_context(hold_lock(path / OUTPUT_LOCK, wait=False, holder=holder))
         except BusyError as exc:
-            raise BusyError(f"{what} {raw!r} is being written by another landsite run "
-                            f"({_holder_text(exc.holder)}): wait for it to end, or choose another "
-                            f"{what}", exc.holder) from None
+            raise BusyError(f"{what} {raw!r} is being written by {_holder_text(exc.holder)}: wait for "
+                            f"it to end, or choose another {what}", exc.holder) from None
         try:
             remove_stale_temporaries(path)
             _claim(path, what, command, owns, overwrite)

@@ -129,54 +129,69 @@ def mission_figures(record: dict, arrays: dict, grid: Grid, city=None,
     """
     out: dict[str, bytes] = {}
     region = flown_region(record, grid, footprint)
-    dest = record.get("destination")
-    site = record.get("site")
-    td = record.get("touchdown")
-    kappa = record.get("reachability", {}).get("kappa", 0.5)
     if city is not None:
-        img, pg = _preview(city)
-        fig = new_figure((6.4, 6.0))
-        ax = fig.add_subplot()
-        ax.imshow(img, origin="lower", extent=grid_extent(pg), interpolation="bilinear")
-        if dest:
-            ax.plot(*dest, marker="*", ms=14, color="gold", mec="k", label="destination")
-            ax.legend(loc="upper right", fontsize="small")
-        ax.set_xlabel(X_LABEL)
-        ax.set_ylabel(Y_LABEL)
-        ax.set_title(f"City (seed {record.get('seed')})")
-        out["city"] = _png(fig)
+        out["city"] = _city_figure(record, city)
     out["prior"] = _png(plot_label_map(arrays["prior_label"], grid))
-    maps = np.asarray(arrays["level_maps"])
+    if len(arrays["level_maps"]):
+        out["exceedance"] = _exceedance_figure(record, np.asarray(arrays["level_maps"]), grid, region)
+    out["trajectory"] = _trajectory_figure(record, arrays["prior_label"], grid, region)
+    if record.get("site") and city is not None:
+        out["site"] = _site_figure(record, grid, city)
+    return out
+
+
+def _city_figure(record: dict, city) -> bytes:
+    """The true city's preview with the destination (display only)."""
+    dest = record.get("destination")
+    img, pg = _preview(city)
+    fig = new_figure((6.4, 6.0))
+    ax = fig.add_subplot()
+    ax.imshow(img, origin="lower", extent=grid_extent(pg), interpolation="bilinear")
+    if dest:
+        ax.plot(*dest, marker="*", ms=14, color="gold", mec="k", label="destination")
+        ax.legend(loc="upper right", fontsize="small")
+    ax.set_xlabel(X_LABEL)
+    ax.set_ylabel(Y_LABEL)
+    ax.set_title(f"City (seed {record.get('seed')})")
+    return _png(fig)
+
+
+def _exceedance_figure(record: dict, maps: np.ndarray, grid: Grid, region) -> bytes:
+    """Pr(K > kappa) after the last batch of each level, in the order the levels were left (up to 9)."""
     info = record.get("level_closes", [])
-    if len(maps):
-        # the exceedance after the last batch of each level, in the order the levels were left
-        last = {}
-        for m in range(len(maps)):
-            meta = info[m] if m < len(info) else {}
-            last.pop(meta.get("level"), None)
-            last[meta.get("level")] = m
-        shown = sorted(last.values())[-9:]
-        n = len(shown)
-        cols = min(n, 3)
-        rows = -(-n // cols)
-        fig = new_figure((4.2 * cols, 3.8 * rows))
-        for slot, m in enumerate(shown):
-            ax = fig.add_subplot(rows, cols, slot + 1)
-            im = ax.imshow(maps[m], origin="lower", extent=grid_extent(grid), cmap="RdYlGn", vmin=0,
-                           vmax=1, interpolation="nearest")
-            meta = info[m] if m < len(info) else {}
-            ax.set_title(f"batch {meta.get('batch', '?')}, level {meta.get('level', '?')} "
-                         f"({meta.get('altitude_m', 0):g} m): {meta.get('trials', 0)} trials",
-                         fontsize="small")
-            ax.tick_params(labelsize="x-small")
-            ax.set_aspect("equal")
-            zoom_with_inset(ax, region, grid, maps[m], cmap="RdYlGn", vmin=0, vmax=1)
-        fig.colorbar(im, ax=fig.axes, label=f"Pr(K > {kappa:g})", shrink=0.8)
-        out["exceedance"] = _png(fig)
-    # trajectory over the prior map
+    kappa = record.get("reachability", {}).get("kappa", 0.5)
+    last = {}
+    for m in range(len(maps)):
+        meta = info[m] if m < len(info) else {}
+        last.pop(meta.get("level"), None)
+        last[meta.get("level")] = m
+    shown = sorted(last.values())[-9:]
+    n = len(shown)
+    cols = min(n, 3)
+    rows = -(-n // cols)
+    fig = new_figure((4.2 * cols, 3.8 * rows))
+    for slot, m in enumerate(shown):
+        ax = fig.add_subplot(rows, cols, slot + 1)
+        im = ax.imshow(maps[m], origin="lower", extent=grid_extent(grid), cmap="RdYlGn", vmin=0,
+                       vmax=1, interpolation="nearest")
+        meta = info[m] if m < len(info) else {}
+        ax.set_title(f"batch {meta.get('batch', '?')}, level {meta.get('level', '?')} "
+                     f"({meta.get('altitude_m', 0):g} m): {meta.get('trials', 0)} trials",
+                     fontsize="small")
+        ax.tick_params(labelsize="x-small")
+        ax.set_aspect("equal")
+        zoom_with_inset(ax, region, grid, maps[m], cmap="RdYlGn", vmin=0, vmax=1)
+    fig.colorbar(im, ax=fig.axes, label=f"Pr(K > {kappa:g})", shrink=0.8)
+    return _png(fig)
+
+
+def _trajectory_figure(record: dict, prior_label: np.ndarray, grid: Grid, region) -> bytes:
+    """The path, the captures by level, the confirm captures, the site and the true touchdown over the
+    prior map."""
+    dest, site, td = record.get("destination"), record.get("site"), record.get("touchdown")
     fig = new_figure((7.0, 6.4))
     ax = fig.add_subplot()
-    ax.imshow(COLOURS[np.asarray(arrays["prior_label"])], origin="lower", extent=grid_extent(grid),
+    ax.imshow(COLOURS[np.asarray(prior_label)], origin="lower", extent=grid_extent(grid),
               interpolation="nearest", alpha=0.55)
     traj = np.asarray(record.get("trajectory") or np.zeros((0, 4)), dtype=np.float64).reshape(-1, 4)
     if len(traj):
@@ -200,48 +215,50 @@ def mission_figures(record: dict, arrays: dict, grid: Grid, city=None,
         ax.plot(td["true"][0], td["true"][1], marker="v", ms=9, color=_verdict_colour(td), mec="k",
                 zorder=6, label="touchdown (true)")
     ax.set_aspect("equal")
-    zoom_with_inset(ax, region, grid, COLOURS[np.asarray(arrays["prior_label"])])
+    zoom_with_inset(ax, region, grid, COLOURS[np.asarray(prior_label)])
     ax.set_xlabel(X_LABEL)
     ax.set_ylabel(Y_LABEL)
     ax.set_title(f"Trajectory and captures: {record.get('outcome')}")
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small")
-    out["trajectory"] = _png(fig)
-    # the chosen site, zoomed, with truth
-    if site and city is not None:
-        cx, cy = (td["true"][0], td["true"][1]) if td else (site["x"], site["y"])
-        half = max(15.0, site["k"] * grid.cell_size * 2.5)
-        cg = city.grid
-        t = cg.cell_size
-        j0 = max(int((cx - half - cg.x0) / t), 0)
-        j1 = min(int((cx + half - cg.x0) / t) + 1, cg.cols)
-        i0 = max(int((cy - half - cg.y0) / t), 0)
-        i1 = min(int((cy + half - cg.y0) / t) + 1, cg.rows)
-        ext = (cg.x0 + j0 * t, cg.x0 + j1 * t, cg.y0 + i0 * t, cg.y0 + i1 * t)
-        fig = new_figure((10.0, 4.8))
-        ax1 = fig.add_subplot(1, 2, 1)
-        ax1.imshow(city.albedo[i0:i1, j0:j1], origin="lower", extent=ext, interpolation="nearest")
-        ax1.set_title("true surface (albedo)")
-        ax2 = fig.add_subplot(1, 2, 2)
-        lab = city.label[i0:i1, j0:j1]
-        ax2.imshow(COLOURS[lab], origin="lower", extent=ext, interpolation="nearest")
-        ax2.set_title("true labels")
-        for ax in (ax1, ax2):
-            ax.add_patch(_site_patch(site, grid.cell_size, grid.x0, grid.y0, ec="blue", lw=2))
-            if td:
-                r = record.get("drone_radius", 0.5)
-                ax.add_patch(Rectangle((td["true"][0] - r, td["true"][1] - r), 2 * r, 2 * r, fill=False,
-                                       ec=_verdict_colour(td), lw=2))
-                ax.plot(*td["commanded"], marker="+", ms=12, color="k")
-            ax.set_xlabel(X_LABEL)
-            ax.set_ylabel(Y_LABEL)
-        present = np.unique(lab)
-        ax2.legend(handles=[Patch(facecolor=COLOURS[i] / 255, edgecolor="0.2", label=BY_ID[int(i)].name)
-                            for i in present], loc="upper left", bbox_to_anchor=(1.01, 1), fontsize="small")
-        verdict = ("none" if not td else "not judged" if td.get("site_safe") is None
-                   else "SAFE" if td["site_safe"] else "UNSAFE " + ", ".join(td.get("failed", [])))
-        fig.suptitle(f"Site: blue = declared block, square = true touchdown footprint; truth: {verdict}")
-        out["site"] = _png(fig)
-    return out
+    return _png(fig)
+
+
+def _site_figure(record: dict, grid: Grid, city) -> bytes:
+    """The declared site zoomed over the true surface and labels, with the true touchdown footprint."""
+    site, td = record["site"], record.get("touchdown")
+    cx, cy = (td["true"][0], td["true"][1]) if td else (site["x"], site["y"])
+    half = max(15.0, site["k"] * grid.cell_size * 2.5)
+    cg = city.grid
+    t = cg.cell_size
+    j0 = max(int((cx - half - cg.x0) / t), 0)
+    j1 = min(int((cx + half - cg.x0) / t) + 1, cg.cols)
+    i0 = max(int((cy - half - cg.y0) / t), 0)
+    i1 = min(int((cy + half - cg.y0) / t) + 1, cg.rows)
+    ext = (cg.x0 + j0 * t, cg.x0 + j1 * t, cg.y0 + i0 * t, cg.y0 + i1 * t)
+    fig = new_figure((10.0, 4.8))
+    ax1 = fig.add_subplot(1, 2, 1)
+    ax1.imshow(city.albedo[i0:i1, j0:j1], origin="lower", extent=ext, interpolation="nearest")
+    ax1.set_title("true surface (albedo)")
+    ax2 = fig.add_subplot(1, 2, 2)
+    lab = city.label[i0:i1, j0:j1]
+    ax2.imshow(COLOURS[lab], origin="lower", extent=ext, interpolation="nearest")
+    ax2.set_title("true labels")
+    for ax in (ax1, ax2):
+        ax.add_patch(_site_patch(site, grid.cell_size, grid.x0, grid.y0, ec="blue", lw=2))
+        if td:
+            r = record.get("drone_radius", 0.5)
+            ax.add_patch(Rectangle((td["true"][0] - r, td["true"][1] - r), 2 * r, 2 * r, fill=False,
+                                   ec=_verdict_colour(td), lw=2))
+            ax.plot(*td["commanded"], marker="+", ms=12, color="k")
+        ax.set_xlabel(X_LABEL)
+        ax.set_ylabel(Y_LABEL)
+    present = np.unique(lab)
+    ax2.legend(handles=[Patch(facecolor=COLOURS[i] / 255, edgecolor="0.2", label=BY_ID[int(i)].name)
+                        for i in present], loc="upper left", bbox_to_anchor=(1.01, 1), fontsize="small")
+    verdict = ("none" if not td else "not judged" if td.get("site_safe") is None
+               else "SAFE" if td["site_safe"] else "UNSAFE " + ", ".join(td.get("failed", [])))
+    fig.suptitle(f"Site: blue = declared block, square = true touchdown footprint; truth: {verdict}")
+    return _png(fig)
 
 
 def _fmt(v) -> str:
