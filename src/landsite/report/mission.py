@@ -307,40 +307,21 @@ def figure_html(figures: dict[str, bytes], name: str, caption: str) -> str:
             f"<figcaption>{html.escape(caption)}</figcaption></figure>")
 
 
+#: The report page's style sheet.
+_STYLE = ("body{font-family:system-ui,sans-serif;margin:2em;max-width:1100px}"
+          "table{border-collapse:collapse;margin:0.5em 0 1.5em}td,th{border:1px solid #ccc;"
+          "padding:3px 8px;font-size:13px;text-align:left;vertical-align:top}"
+          "figure{margin:1em 0}img{max-width:100%}figcaption{color:#555;font-size:13px}")
+
+
 def render_html(record: dict, figures: dict[str, bytes]) -> str:
     """The report page: figures inlined as base64 PNG, and the numbers."""
     def img(name: str, caption: str) -> str:
         return figure_html(figures, name, caption)
 
-    fl, cs = record.get("flight", {}), record.get("compute_s", {})
-    site = record.get("site") or {}
-    td = record.get("touchdown") or {}
-    verdict = {True: "SAFE", False: "UNSAFE", None: "not judged"}
-    summary = _table([
-        ("outcome", record.get("outcome")),
-        ("truth at the touchdown", verdict.get(record.get("site_safe"), record.get("site_safe"))),
-        ("sensor", record.get("sensor")), ("belief", record.get("belief")), ("seed", record.get("seed")),
-        ("declared probability of a safe touchdown", probability(site.get("score")) if site else None),
-        ("union bound over the site's cells", probability(site.get("union_bound")) if site else None),
-        ("site centre", _point(site["x"], site["y"]) if site else None),
-        ("touchdown error", quantity(td.get("error_m"), "m") if td else None),
-        ("distance to the destination",
-         quantity(td.get("distance_to_destination_m"), "m") if td else None),
-        ("flight time", quantity(fl.get("time_s"), "s")),
-        ("path length", quantity(fl.get("path_length_m"), "m")),
-        ("energy", quantity(fl.get("energy_j"), "J")), ("frames", fl.get("frames")),
-        ("error", record.get("error")),
-    ])
-    batches = record.get("batches", [])
-    reasons = _reason_columns(batches)
-    lv_rows = [[r.get("batch"), r.get("kind"), r.get("level"), quantity(r.get("altitude_m"), "m"),
-                r.get("frames"), r.get("required"), r.get("trials"), r.get("budget_cut"),
-                quantity(r.get("estimated_time_s"), "s"),
-                *[(r.get("cells") or {}).get(c.name.lower(), 0) for c in reasons]] for r in batches]
-    levels = _grid_table(["batch", "kind", "level", "altitude", "frames", "cells to cover", "trials",
-                          "budget cut", "planned time",
-                          *[(f"cells {c.name.lower().replace('_', ' ')}", REASON_TEXT[c]) for c in reasons]],
-                         lv_rows)
+    cs = record.get("compute_s", {})
+    summary = _summary_table(record)
+    levels = _batches_table(record.get("batches", []))
     phases = _grid_table(["phase", "planned", "flown", "to the first capture"],
                          [[p.get("phase"), quantity(p.get("planned_s"), "s"),
                            quantity(p.get("flown_s"), "s"), quantity(p.get("to_first_capture_s"), "s")]
@@ -349,23 +330,13 @@ def render_html(record: dict, figures: dict[str, bytes]) -> str:
     trans = _grid_table(["time", "from", "event", "to", "why"],
                         [[quantity(t.get("time_s"), "s"), t.get("from"), t.get("event"), t.get("to"),
                           t.get("why")] for t in record.get("decisions", {}).get("transitions", [])])
-    sites = _grid_table(["batch", "block (i0, j0, k)", "centre", "probability", "union bound", "min Pr",
-                         "declared", "why"],
-                        [[s.get("batch"), [s.get("i0"), s.get("j0"), s.get("k")],
-                          _point(s.get("x"), s.get("y")),
-                          probability(s.get("score")), probability(s.get("union_bound")),
-                          probability(s.get("min_exceedance")), s.get("declared"), s.get("why")]
-                         for s in record.get("decisions", {}).get("sites", [])])
+    sites = _sites_table(record.get("decisions", {}).get("sites", []))
     reach = record.get("reachability", {})
     reach_t = _grid_table(["label", "Pr prior", "Pr best", "site prior", "site best"],
                           [[r["label"], *(probability(r[k]) for k in ("prior_exceedance", "best_exceedance",
                                                                       "prior_site_probability",
                                                                       "best_site_probability"))]
                            for r in reach.get("labels", []) if not r.get("transient")])
-    style = ("body{font-family:system-ui,sans-serif;margin:2em;max-width:1100px}"
-             "table{border-collapse:collapse;margin:0.5em 0 1.5em}td,th{border:1px solid #ccc;"
-             "padding:3px 8px;font-size:13px;text-align:left;vertical-align:top}"
-             "figure{margin:1em 0}img{max-width:100%}figcaption{color:#555;font-size:13px}")
     outcome = html.escape(str(record.get("outcome")))
     cap_exc = ("Pr(K > kappa) of every cell after the last batch of each level (up to nine), zoomed on the "
                "flown region (the whole area in the inset): the candidates shrink as the drone descends.")
@@ -375,7 +346,7 @@ def render_html(record: dict, figures: dict[str, bytes]) -> str:
                f">= {1 - reach.get('risk', 0):g}")
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><title>landsite mission: {outcome}</title>
-<style>{style}</style></head><body>
+<style>{_STYLE}</style></head><body>
 <h1>landsite mission — {outcome}</h1>
 {summary}
 {img('city', 'The city (truth, for display): the destination is the star.')}
@@ -397,6 +368,53 @@ def render_html(record: dict, figures: dict[str, bytes]) -> str:
 {compute}
 </body></html>
 """
+
+
+def _summary_table(record: dict) -> str:
+    """The report's headline table: outcome, truth, sensor, the declared site and the flight."""
+    fl = record.get("flight", {})
+    site = record.get("site") or {}
+    td = record.get("touchdown") or {}
+    verdict = {True: "SAFE", False: "UNSAFE", None: "not judged"}
+    return _table([
+        ("outcome", record.get("outcome")),
+        ("truth at the touchdown", verdict.get(record.get("site_safe"), record.get("site_safe"))),
+        ("sensor", record.get("sensor")), ("belief", record.get("belief")), ("seed", record.get("seed")),
+        ("declared probability of a safe touchdown", probability(site.get("score")) if site else None),
+        ("union bound over the site's cells", probability(site.get("union_bound")) if site else None),
+        ("site centre", _point(site["x"], site["y"]) if site else None),
+        ("touchdown error", quantity(td.get("error_m"), "m") if td else None),
+        ("distance to the destination",
+         quantity(td.get("distance_to_destination_m"), "m") if td else None),
+        ("flight time", quantity(fl.get("time_s"), "s")),
+        ("path length", quantity(fl.get("path_length_m"), "m")),
+        ("energy", quantity(fl.get("energy_j"), "J")), ("frames", fl.get("frames")),
+        ("error", record.get("error")),
+    ])
+
+
+def _batches_table(batches: list[dict]) -> str:
+    """One row per batch: kind, level, altitude, frames, cells, trials, budget and the cells' reasons."""
+    reasons = _reason_columns(batches)
+    lv_rows = [[r.get("batch"), r.get("kind"), r.get("level"), quantity(r.get("altitude_m"), "m"),
+                r.get("frames"), r.get("required"), r.get("trials"), r.get("budget_cut"),
+                quantity(r.get("estimated_time_s"), "s"),
+                *[(r.get("cells") or {}).get(c.name.lower(), 0) for c in reasons]] for r in batches]
+    return _grid_table(["batch", "kind", "level", "altitude", "frames", "cells to cover", "trials",
+                        "budget cut", "planned time",
+                        *[(f"cells {c.name.lower().replace('_', ' ')}", REASON_TEXT[c]) for c in reasons]],
+                       lv_rows)
+
+
+def _sites_table(sites: list[dict]) -> str:
+    """One row per site judged at its confirm capture: block, centre, probabilities, verdict and why."""
+    return _grid_table(["batch", "block (i0, j0, k)", "centre", "probability", "union bound", "min Pr",
+                        "declared", "why"],
+                       [[s.get("batch"), [s.get("i0"), s.get("j0"), s.get("k")],
+                         _point(s.get("x"), s.get("y")),
+                         probability(s.get("score")), probability(s.get("union_bound")),
+                         probability(s.get("min_exceedance")), s.get("declared"), s.get("why")]
+                        for s in sites])
 
 
 def write_report(path: str | os.PathLike, record: dict, arrays: dict, grid: Grid, city=None,
