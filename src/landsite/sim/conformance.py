@@ -122,6 +122,39 @@ def _episode(sim, seed: int) -> tuple[str, list[str]]:
     sim.reset(seed)
     if sim.time != 0:
         raise _fail(f"reset() must start the clock at 0 s, got {sim.time}")
+    grid, k, p0, heights = _check_start(sim)
+    done.append("reset, grid, intrinsics, position, prior map")
+
+    f1 = sim.capture()
+    check_frame(f1, k)
+    cov1 = sim.truth(f1)
+    if cov1 is not None:
+        check_truth(cov1, f1)
+    _digest(h, f1.rgb, f1.depth, f1.t_world_camera, [f1.timestamp], *([] if cov1 is None else [cov1]))
+    done.append("capture() frame and truth(frame)")
+
+    p2, rep2 = _check_flights(sim, h, p0, heights)
+    done.append("fly_to() bookkeeping (time, distance, energy, clock, position, odometry)")
+    _check_second_frame(sim, h, k, f1, cov1, rep2)
+    done.append("frame ids and timestamps; truth of an earlier frame is stable")
+
+    _expect(InputError, lambda: sim.fly_to([np.nan, p2[1], p2[2]]), "fly_to with NaN")
+    _expect(InputError, lambda: sim.fly_to([p2[0], p2[1]]), "fly_to with 2 components")
+    _expect(GeometryError, lambda: sim.fly_to([p2[0], p2[1], -1.0]), "fly_to below ground")
+    _expect(InputError, lambda: sim.land([p2[0]]), "land with 1 component")
+    done.append("bad inputs raise InputError / GeometryError")
+
+    td = _check_landing(sim, h, p2)
+    done.append("land() report; no flight after landing")
+    _check_touchdown_truth(sim, h, td)
+    done.append("touchdown_truth() verdict on the touchdown footprint only")
+    _check_cells_truth(sim, h, grid)
+    done.append("cells_truth() of grid cells at a past time")
+    return h.hexdigest(), done
+
+
+def _check_start(sim) -> tuple[Grid, Intrinsics, np.ndarray, np.ndarray]:
+    """The grid, intrinsics, start position (3,) m and prior heights (rows, cols) m after reset()."""
     grid, k = sim.grid, sim.intrinsics
     if not isinstance(grid, Grid):
         raise _fail(f"sim.grid must be a Grid, got {type(grid).__name__}")
@@ -140,17 +173,13 @@ def _episode(sim, seed: int) -> tuple[str, list[str]]:
     heights = np.asarray(getattr(prior, "height", None), dtype=np.float64)
     if heights.shape != grid.shape or not np.all(np.isfinite(heights)):
         raise _fail(f"prior map heights have shape {heights.shape}, expected finite {grid.shape}")
-    done.append("reset, grid, intrinsics, position, prior map")
+    return grid, k, p0, heights
 
-    f1 = sim.capture()
-    check_frame(f1, k)
-    cov1 = sim.truth(f1)
-    if cov1 is not None:
-        check_truth(cov1, f1)
-    _digest(h, f1.rgb, f1.depth, f1.t_world_camera, [f1.timestamp], *([] if cov1 is None else [cov1]))
-    done.append("capture() frame and truth(frame)")
 
-    # climb above the prior's tallest obstacle, then a short horizontal leg that stays in the area
+def _check_flights(sim, h, p0: np.ndarray, heights: np.ndarray) -> tuple[np.ndarray, FlightReport]:
+    """A climb above the prior's tallest obstacle and a short leg in the area, and the odometry after
+    them; returns where the drone is (3,) m and the second leg's report."""
+    x_max = sim.grid.bounds[2]
     z_safe = max(p0[2] + 5.0, float(heights.max(initial=0.0)) + 10.0)
     p1 = np.array([p0[0], p0[1], z_safe])
     t = sim.time
@@ -170,8 +199,11 @@ def _episode(sim, seed: int) -> tuple[str, list[str]]:
     if odo[1] < rep.distance + rep2.distance - 1e-6 or odo[2] < rep.energy + rep2.energy - 1e-6:
         raise _fail(f"odometry {odo!r} is less than the two legs flown since reset (distance "
                     f"{rep.distance + rep2.distance} m, energy {rep.energy + rep2.energy} J)")
-    done.append("fly_to() bookkeeping (time, distance, energy, clock, position, odometry)")
+    return p2, rep2
 
+
+def _check_second_frame(sim, h, k: Intrinsics, f1, cov1, rep2) -> None:
+    """A frame after the flights: a later id and timestamp, and the first frame's truth unchanged."""
     f2 = sim.capture()
     check_frame(f2, k)
     if not f2.frame_id > f1.frame_id:
@@ -187,14 +219,10 @@ def _episode(sim, seed: int) -> tuple[str, list[str]]:
             raise _fail("truth(frame) of an earlier frame changed after the drone moved on")
         _digest(h, cov2)
     _digest(h, f2.rgb, f2.depth, f2.t_world_camera, [f2.timestamp])
-    done.append("frame ids and timestamps; truth of an earlier frame is stable")
 
-    _expect(InputError, lambda: sim.fly_to([np.nan, p2[1], p2[2]]), "fly_to with NaN")
-    _expect(InputError, lambda: sim.fly_to([p2[0], p2[1]]), "fly_to with 2 components")
-    _expect(GeometryError, lambda: sim.fly_to([p2[0], p2[1], -1.0]), "fly_to below ground")
-    _expect(InputError, lambda: sim.land([p2[0]]), "land with 1 component")
-    done.append("bad inputs raise InputError / GeometryError")
 
+def _check_landing(sim, h, p2: np.ndarray) -> TouchdownReport:
+    """land() at ``p2``'s (x, y): its report, and no flight or capture after it."""
     t = sim.time
     td = sim.land(p2[:2])
     if not isinstance(td, TouchdownReport):
@@ -212,8 +240,12 @@ def _episode(sim, seed: int) -> tuple[str, list[str]]:
     _digest(h, [tx, ty, tz, td.error, td.time, td.energy])
     _expect(SimulatorError, lambda: sim.fly_to(p2), "fly_to after landing")
     _expect(SimulatorError, sim.capture, "capture after landing")
-    done.append("land() report; no flight after landing")
+    return td
 
+
+def _check_touchdown_truth(sim, h, td: TouchdownReport) -> None:
+    """touchdown_truth() of the touchdown (where the world has truth): a verdict of the footprint only."""
+    tx, ty, tz = td.touchdown
     verdict = sim.touchdown_truth(td)
     if verdict is not None:
         safe, failed = getattr(verdict, "safe", None), getattr(verdict, "failed", None)
@@ -232,8 +264,10 @@ def _episode(sim, seed: int) -> tuple[str, list[str]]:
         elsewhere = (tx + 7.0, ty, tz)
         _expect(SimulatorError, lambda: sim.touchdown_truth(elsewhere),
                 "touchdown_truth of a point that is not the touchdown")
-    done.append("touchdown_truth() verdict on the touchdown footprint only")
 
+
+def _check_cells_truth(sim, h, grid: Grid) -> None:
+    """cells_truth() of a few grid cells at a past time (where the world has truth)."""
     probe = np.array([0, grid.size // 2, grid.size - 1], dtype=np.int64)
     cells = sim.cells_truth(probe, 0.0)
     if cells is not None:
@@ -246,8 +280,6 @@ def _episode(sim, seed: int) -> tuple[str, list[str]]:
         _expect(InputError, lambda: sim.cells_truth([grid.size], 0.0),
                 "cells_truth of a cell outside the grid")
         _expect(InputError, lambda: sim.cells_truth(probe, sim.time + 1.0), "cells_truth of a future time")
-    done.append("cells_truth() of grid cells at a past time")
-    return h.hexdigest(), done
 
 
 def check_simulator(sim, seed: int = 0) -> list[str]:
