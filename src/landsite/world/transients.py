@@ -244,7 +244,6 @@ def spawn(rng: np.random.Generator, label: np.ndarray, height: np.ndarray, texel
     prior : (rows, cols) uint8, optional
         The operator's label layer; texels where it differs from ``label`` are avoided.
     """
-    rows, cols = label.shape
     cols_ = {name: [] for name in FIELDS}
 
     def add(**kw) -> None:
@@ -252,7 +251,27 @@ def spawn(rng: np.random.Generator, label: np.ndarray, height: np.ndarray, texel
             cols_[name].append(kw[name])
 
     same = None if prior is None else (prior == label)
-    # walkers: random points of sidewalk or plaza, a random direction, the free run through it
+    _place_walkers(rng, label, height, texel, n_people, walk_speed, same, add)
+    _place_drivers(rng, label, height, texel, roads, n_vehicles, drive_speed, add)
+    if not cols_["kind"]:
+        return Transients.empty(texel)
+    ints = ("kind", "axis", "a0", "lat0", "lat1", "length", "width")
+    kw = {}
+    for name in FIELDS:
+        if name in ("colour", "colour2"):
+            kw[name] = np.asarray(cols_[name], np.uint8).reshape(-1, 3)
+        elif name in ints:
+            kw[name] = np.asarray(cols_[name], np.int64)
+        else:
+            kw[name] = np.asarray(cols_[name], np.float64)
+    return Transients(texel, **kw)
+
+
+def _place_walkers(rng: np.random.Generator, label: np.ndarray, height: np.ndarray, texel: float,
+                   n_people: int, walk_speed: float, same: np.ndarray | None, add) -> None:
+    """Walkers at random points of sidewalk or plaza, each in a random direction along the free run
+    through it (texels where ``same`` is False avoided); ``add`` takes each one's fields."""
+    rows, cols = label.shape
     walk = np.isin(label, (SIDEWALK, PLAZA)) & (height == 0)
     if same is not None:
         walk &= same
@@ -284,7 +303,12 @@ def spawn(rng: np.random.Generator, label: np.ndarray, height: np.ndarray, texel
             phase=rng.uniform(0, 2 * span), length=n, width=n, height_m=height_m, colour=clothes,
             colour2=hair)
         placed += 1
-    # drivers: a lane of a street with two lanes out and back (or one, for alleys)
+
+
+def _place_drivers(rng: np.random.Generator, label: np.ndarray, height: np.ndarray, texel: float, roads,
+                   n_vehicles: int, drive_speed: tuple[float, float], add) -> None:
+    """Cars and vans on a lane of a street, out and back on two lanes (one, for alleys), within the
+    street's own extent; ``add`` takes each one's fields."""
     lengths = np.array([r.length for r in roads], dtype=np.float64)
     tries = 0
     placed = 0
@@ -324,15 +348,3 @@ def spawn(rng: np.random.Generator, label: np.ndarray, height: np.ndarray, texel
             lat1=lat1, speed=rng.uniform(*drive_speed) / texel, phase=rng.uniform(0, 2 * span),
             length=length, width=width, height_m=height_m, colour=paint, colour2=glass)
         placed += 1
-    if not cols_["kind"]:
-        return Transients.empty(texel)
-    ints = ("kind", "axis", "a0", "lat0", "lat1", "length", "width")
-    kw = {}
-    for name in FIELDS:
-        if name in ("colour", "colour2"):
-            kw[name] = np.asarray(cols_[name], np.uint8).reshape(-1, 3)
-        elif name in ints:
-            kw[name] = np.asarray(cols_[name], np.int64)
-        else:
-            kw[name] = np.asarray(cols_[name], np.float64)
-    return Transients(texel, **kw)
