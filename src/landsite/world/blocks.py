@@ -91,7 +91,6 @@ def paint_roof_details(cv: Canvas, rng: np.random.Generator, box: Box, mask: np.
     """Parapet, HVAC boxes, stair housing, solar panels, skylights and a water tank on a flat roof."""
     t = cv.texel
     r0, r1, c0, c1 = box
-    hh, ww = _dims(box)
     height = cv.height[r0:r1, c0:c1]
     albedo = cv.albedo[r0:r1, c0:c1]
     material = cv.material[r0:r1, c0:c1]
@@ -101,80 +100,99 @@ def paint_roof_details(cv: Canvas, rng: np.random.Generator, box: Box, mask: np.
     height[rim] = h + rng.uniform(0.5, 1.2)
     albedo[rim] = mat.vary(rng, roof_colour, 0.2) if rng.random() < 0.5 else mat.concrete(rng)
     material[rim] = mat.CONCRETE
-    inner = mask & ~_rim(mask, k + round(0.5 / t))
+    roof = _Roof(rng, t, h, _dims(box), height, albedo, material, mask & ~_rim(mask, k + round(0.5 / t)))
     area_m2 = float(mask.sum()) * t * t
-
-    def place(sh: int, sw: int, tries: int = 8) -> tuple[int, int] | None:
-        if sh >= hh or sw >= ww:
-            return None
-        for _ in range(tries):
-            a = int(rng.integers(0, hh - sh + 1))
-            b = int(rng.integers(0, ww - sw + 1))
-            if inner[a:a + sh, b:b + sw].all() and (height[a:a + sh, b:b + sw] == h).all():
-                return a, b
-        return None
-
-    # solar panel field
     if rng.random() < 0.15 and area_m2 > 200:
-        fh = round(rng.uniform(0.3, 0.6) * hh)
-        fw = round(rng.uniform(0.3, 0.6) * ww)
-        at = place(fh, fw)
-        if at is not None:
-            a, b = at
-            panel = mat.roof(rng, mat.SOLAR)
-            period = round(rng.uniform(1.5, 2.2) / t)
-            rows = (np.arange(fh) % period) < round(1.0 / t)
-            sub = (slice(a, a + fh), slice(b, b + fw))
-            m = np.zeros((fh, fw), bool)
-            m[rows] = True
-            height[sub][m] = h + 0.4
-            albedo[sub][m] = panel
-            material[sub][m] = mat.SOLAR
-    # stair / lift housing
-    if area_m2 > 120:
+        _solar_field(roof)
+    if area_m2 > 120:  # stair / lift housing
         sh, sw = round(rng.uniform(2.5, 4.5) / t), round(rng.uniform(2.5, 4.5) / t)
-        at = place(sh, sw)
+        at = roof.place(sh, sw)
         if at is not None:
-            a, b = at
-            height[a:a + sh, b:b + sw] = h + rng.uniform(2.5, 3.5)
-            albedo[a:a + sh, b:b + sw] = mat.vary(rng, roof_colour, 0.25)
-            material[a:a + sh, b:b + sw] = mat.CONCRETE
-    # HVAC boxes, some with a fan
+            roof.fill(at, sh, sw, h + rng.uniform(2.5, 3.5), mat.vary(rng, roof_colour, 0.25), mat.CONCRETE)
     for _ in range(int(rng.poisson(area_m2 / 250.0))):
-        sh, sw = round(rng.uniform(1.2, 5.0) / t), round(rng.uniform(1.2, 4.0) / t)
-        at = place(sh, sw, tries=4)
-        if at is None:
-            continue
-        a, b = at
-        top = h + rng.uniform(1.0, 2.8)
-        metal = mat.roof(rng, mat.METAL)
-        height[a:a + sh, b:b + sw] = top
-        albedo[a:a + sh, b:b + sw] = metal
-        material[a:a + sh, b:b + sw] = mat.METAL
-        if rng.random() < 0.5 and min(sh, sw) >= 4:
-            fan, _ = disc_mask(min(sh, sw) / 2.0 - 1.0)
-            fa, fb = a + (sh - fan.shape[0]) // 2, b + (sw - fan.shape[1]) // 2
-            sub = albedo[fa:fa + fan.shape[0], fb:fb + fan.shape[1]]
-            sub[fan[: sub.shape[0], : sub.shape[1]]] = mat.grey(rng, 30, 70)
-    # skylights
-    for _ in range(int(rng.poisson(area_m2 / 600.0))):
+        _hvac_box(roof)
+    for _ in range(int(rng.poisson(area_m2 / 600.0))):  # skylights
         sh, sw = round(rng.uniform(1.0, 3.0) / t), round(rng.uniform(1.0, 3.0) / t)
-        at = place(sh, sw, tries=3)
+        at = roof.place(sh, sw, tries=3)
         if at is not None:
-            a, b = at
-            height[a:a + sh, b:b + sw] = h + 0.3
-            albedo[a:a + sh, b:b + sw] = mat.grey(rng, 60, 160, 10)
-            material[a:a + sh, b:b + sw] = mat.GLASS
-    # water tank
-    if rng.random() < 0.05 and area_m2 > 150:
+            roof.fill(at, sh, sw, h + 0.3, mat.grey(rng, 60, 160, 10), mat.GLASS)
+    if rng.random() < 0.05 and area_m2 > 150:  # water tank
         tank, _ = disc_mask(rng.uniform(1.2, 2.2) / t)
-        at = place(*tank.shape)
+        at = roof.place(*tank.shape)
         if at is not None:
             a, b = at
             sub = (slice(a, a + tank.shape[0]), slice(b, b + tank.shape[1]))
             height[sub][tank] = h + rng.uniform(3.0, 5.0)
             albedo[sub][tank] = mat.vary(rng, [110, 85, 60], 0.3)
             material[sub][tank] = mat.WOOD
+
+
+class _Roof:
+    """A flat roof being furnished: its generator, texel (m), height h (m), size (texels), its
+    height, albedo and material windows (views into the canvas) and the inner area (inside the
+    parapet) items go on."""
+
+    def __init__(self, rng: np.random.Generator, texel: float, h: float, dims: tuple[int, int],
+                 height: np.ndarray, albedo: np.ndarray, material: np.ndarray, inner: np.ndarray) -> None:
+        self.rng, self.t, self.h, self.dims = rng, texel, h, dims
+        self.height, self.albedo, self.material, self.inner = height, albedo, material, inner
+
+    def place(self, sh: int, sw: int, tries: int = 8) -> tuple[int, int] | None:
+        """A random free spot (row, col) of ``sh`` x ``sw`` texels on the bare roof, or None."""
+        hh, ww = self.dims
+        if sh >= hh or sw >= ww:
+            return None
+        for _ in range(tries):
+            a = int(self.rng.integers(0, hh - sh + 1))
+            b = int(self.rng.integers(0, ww - sw + 1))
+            if self.inner[a:a + sh, b:b + sw].all() and (self.height[a:a + sh, b:b + sw] == self.h).all():
+                return a, b
+        return None
+
+    def fill(self, at: tuple[int, int], sh: int, sw: int, top: float, colour, material: int) -> None:
+        """A box of ``sh`` x ``sw`` texels at ``at``, ``top`` m high, of one colour and material."""
+        a, b = at
+        self.height[a:a + sh, b:b + sw] = top
+        self.albedo[a:a + sh, b:b + sw] = colour
+        self.material[a:a + sh, b:b + sw] = material
+
+
+def _solar_field(roof: _Roof) -> None:
+    """Rows of solar panels over a random part of the roof."""
+    rng, t = roof.rng, roof.t
+    hh, ww = roof.dims
+    fh = round(rng.uniform(0.3, 0.6) * hh)
+    fw = round(rng.uniform(0.3, 0.6) * ww)
+    at = roof.place(fh, fw)
+    if at is None:
+        return
+    a, b = at
+    panel = mat.roof(rng, mat.SOLAR)
+    period = round(rng.uniform(1.5, 2.2) / t)
+    rows = (np.arange(fh) % period) < round(1.0 / t)
+    sub = (slice(a, a + fh), slice(b, b + fw))
+    m = np.zeros((fh, fw), bool)
+    m[rows] = True
+    roof.height[sub][m] = roof.h + 0.4
+    roof.albedo[sub][m] = panel
+    roof.material[sub][m] = mat.SOLAR
+
+
+def _hvac_box(roof: _Roof) -> None:
+    """A metal HVAC box, half of the larger ones with a fan."""
+    rng, t = roof.rng, roof.t
+    sh, sw = round(rng.uniform(1.2, 5.0) / t), round(rng.uniform(1.2, 4.0) / t)
+    at = roof.place(sh, sw, tries=4)
+    if at is None:
+        return
+    top = roof.h + rng.uniform(1.0, 2.8)
+    roof.fill(at, sh, sw, top, mat.roof(rng, mat.METAL), mat.METAL)
+    if rng.random() < 0.5 and min(sh, sw) >= 4:
+        a, b = at
+        fan, _ = disc_mask(min(sh, sw) / 2.0 - 1.0)
+        fa, fb = a + (sh - fan.shape[0]) // 2, b + (sw - fan.shape[1]) // 2
+        sub = roof.albedo[fa:fa + fan.shape[0], fb:fb + fan.shape[1]]
+        sub[fan[: sub.shape[0], : sub.shape[1]]] = mat.grey(rng, 30, 70)
 
 
 def paint_building(cv: Canvas, rng: np.random.Generator, box: Box, h: float, yard: tuple) -> None:
