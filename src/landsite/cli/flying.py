@@ -96,73 +96,20 @@ def _add_fly(sub) -> None:
         if any(v is not None for v in given.values()):
             cfg = replace(cfg, airsim={k: v for k, v in given.items() if v is not None})
         console = Console(stderr=True, soft_wrap=True)
-
-        def progress(event: str, info: dict) -> None:
-            if event == "start":
-                what = (f"belief {info['belief']}, levels {', '.join(f'{h:g}' for h in info['levels'])} m, "
-                        f"declares at probability >= {1 - info['risk']:g} (best reachable site "
-                        f"{info['best_site_probability']:.4f})"
-                        if "levels" in info else f"strategy {info['strategy']}")
-                console.print(f"[bold]landsite fly[/]: seed {info['seed']}, sensor [bold]{info['sensor']}[/]"
-                              f"{'' if args.sensor or not info['uses_network'] else ' (default)'}, {what}")
-            elif event == "build":
-                console.print("building the city ...")
-            elif event == "resume":
-                console.print("replaying the saved mission ...")
-            elif event == "batch":
-                console.print(f"[cyan]batch {info.get('batch')}: level {info.get('level')}[/] at "
-                              f"{info.get('altitude_m'):g} m ({info.get('kind')}): "
-                              + (f"{info.get('required')} cells of {info.get('candidates')} candidate sites, "
-                                 if info.get("kind") != "confirm" else "")
-                              + f"{info.get('captures')} captures"
-                              + (f", planned {info['estimated_time_s']:.0f} s"
-                                 + (f" of {info['budget_s']:.0f} s" if "budget_s" in info else "")
-                                 if "estimated_time_s" in info else "")
-                              + (f", {info['budget_cut']} cut by the budget" if info.get("budget_cut")
-                                 else ""))
-            elif event == "frame":
-                console.print(f"  frame {info['frame_id']:>3} {info['purpose']:<11} "
-                              f"({info['x']:7.1f}, {info['y']:7.1f}, {info['altitude']:5.1f}) m, t = "
-                              f"{info['t']:6.1f} s", highlight=False)
-            elif event == "decision":
-                console.print(f"  [yellow]{info['from']} -> {info['to']}[/] ({info['event']}): {info['why']}",
-                              highlight=False)
-
         try:
             record = fly_mission(cfg, args.seed, sensor=args.sensor, belief=args.belief,
-                                 strategy=args.strategy, out=args.out, progress=progress,
+                                 strategy=args.strategy, out=args.out, progress=_fly_progress(console, args),
                                  resume=args.resume, overwrite=args.overwrite, simulator=args.sim,
                                  recording=args.record,
                                  mavlink=args.mavlink, mcap=args.mcap)
         except (KeyboardInterrupt, ConnectionLostError) as exc:
             why = "interrupted" if isinstance(exc, KeyboardInterrupt) else "the simulator went away"
             console.print(f"[red]{why}[/]: the mission state is saved in {args.out / 'state'}; "
-                          f"continue with: landsite fly --seed {args.seed} --out {args.out} --resume"
-                          + (f" --config {args.config}" if args.config else "")
-                          + (f" --sensor {args.sensor}" if args.sensor else "")
-                          + (f" --belief {args.belief}" if args.belief else "")
-                          + (f" --strategy {args.strategy}" if args.strategy != "ours" else "")
-                          + (f" --sim {args.sim}" if args.sim != "embedded" else "")
-                          + (f" --airsim-host {args.airsim_host}" if args.airsim_host else "")
-                          + (f" --airsim-port {args.airsim_port}" if args.airsim_port else "")
-                          + (f" --mavlink {args.mavlink}" if args.mavlink else "")
+                          f"continue with: {_resume_command(args)}"
                           + ("; --record and --mcap write a whole mission and cannot continue one, so the "
                              "resumed mission goes without them" if args.record or args.mcap else ""))
             raise
-        site, td, fl = record["site"], record["touchdown"], record["flight"]
-        score = ("" if site is None or site.get("score") is None else
-                 f", declared safe with probability {site['score']:.4f}")
-        verdict = {True: "SAFE", False: "UNSAFE", None: "not judged (no truth)"}
-        console.print(f"[bold]outcome: {record['outcome']}[/]"
-                      + (f", site ({site['x']:.1f}, {site['y']:.1f}) m{score}" if site else "")
-                      + (f", truth at touchdown: {verdict[td['site_safe']]}"
-                         f" (error {td['error_m']:.2f} m)" if td else "")
-                      + (f"; declared site {record['site_cells_safe']}/{len(site['cells'])} cells truly safe"
-                         if record.get("site_cells_safe") is not None else ""))
-        stages = ", ".join(f"{k} {v:.1f}" for k, v in record["compute_s"].items() if k != "total")
-        console.print(f"flight {fl['time_s']:.0f} s, {fl['path_length_m']:.0f} m, "
-                      f"{fl['energy_j'] / 1e3:.1f} kJ, {fl['frames']} frames; compute "
-                      f"{record['compute_s']['total']:.1f} s ({stages}); sensor {record['sensor']}")
+        _print_outcome(console, record)
         console.print("wrote " + ", ".join(record["outputs"].values()))
         return 0
 
@@ -281,3 +228,70 @@ def _add_airsim(sub) -> None:
         return 0
 
     s.set_defaults(func=run)
+
+
+def _fly_progress(console, args):
+    """The progress printer of ``landsite fly``: one line per event of the mission."""
+    def progress(event: str, info: dict) -> None:
+        if event == "start":
+            what = (f"belief {info['belief']}, levels {', '.join(f'{h:g}' for h in info['levels'])} m, "
+                    f"declares at probability >= {1 - info['risk']:g} (best reachable site "
+                    f"{info['best_site_probability']:.4f})"
+                    if "levels" in info else f"strategy {info['strategy']}")
+            console.print(f"[bold]landsite fly[/]: seed {info['seed']}, sensor [bold]{info['sensor']}[/]"
+                          f"{'' if args.sensor or not info['uses_network'] else ' (default)'}, {what}")
+        elif event == "build":
+            console.print("building the city ...")
+        elif event == "resume":
+            console.print("replaying the saved mission ...")
+        elif event == "batch":
+            console.print(f"[cyan]batch {info.get('batch')}: level {info.get('level')}[/] at "
+                          f"{info.get('altitude_m'):g} m ({info.get('kind')}): "
+                          + (f"{info.get('required')} cells of {info.get('candidates')} candidate sites, "
+                             if info.get("kind") != "confirm" else "")
+                          + f"{info.get('captures')} captures"
+                          + (f", planned {info['estimated_time_s']:.0f} s"
+                             + (f" of {info['budget_s']:.0f} s" if "budget_s" in info else "")
+                             if "estimated_time_s" in info else "")
+                          + (f", {info['budget_cut']} cut by the budget" if info.get("budget_cut")
+                             else ""))
+        elif event == "frame":
+            console.print(f"  frame {info['frame_id']:>3} {info['purpose']:<11} "
+                          f"({info['x']:7.1f}, {info['y']:7.1f}, {info['altitude']:5.1f}) m, t = "
+                          f"{info['t']:6.1f} s", highlight=False)
+        elif event == "decision":
+            console.print(f"  [yellow]{info['from']} -> {info['to']}[/] ({info['event']}): {info['why']}",
+                          highlight=False)
+
+    return progress
+
+
+def _resume_command(args) -> str:
+    """The command that continues an interrupted ``landsite fly`` with the same arguments."""
+    return (f"landsite fly --seed {args.seed} --out {args.out} --resume"
+            + (f" --config {args.config}" if args.config else "")
+            + (f" --sensor {args.sensor}" if args.sensor else "")
+            + (f" --belief {args.belief}" if args.belief else "")
+            + (f" --strategy {args.strategy}" if args.strategy != "ours" else "")
+            + (f" --sim {args.sim}" if args.sim != "embedded" else "")
+            + (f" --airsim-host {args.airsim_host}" if args.airsim_host else "")
+            + (f" --airsim-port {args.airsim_port}" if args.airsim_port else "")
+            + (f" --mavlink {args.mavlink}" if args.mavlink else ""))
+
+
+def _print_outcome(console, record: dict) -> None:
+    """The outcome of a flown mission: site, truth at touchdown, flight and compute."""
+    site, td, fl = record["site"], record["touchdown"], record["flight"]
+    score = ("" if site is None or site.get("score") is None else
+             f", declared safe with probability {site['score']:.4f}")
+    verdict = {True: "SAFE", False: "UNSAFE", None: "not judged (no truth)"}
+    console.print(f"[bold]outcome: {record['outcome']}[/]"
+                  + (f", site ({site['x']:.1f}, {site['y']:.1f}) m{score}" if site else "")
+                  + (f", truth at touchdown: {verdict[td['site_safe']]}"
+                     f" (error {td['error_m']:.2f} m)" if td else "")
+                  + (f"; declared site {record['site_cells_safe']}/{len(site['cells'])} cells truly safe"
+                     if record.get("site_cells_safe") is not None else ""))
+    stages = ", ".join(f"{k} {v:.1f}" for k, v in record["compute_s"].items() if k != "total")
+    console.print(f"flight {fl['time_s']:.0f} s, {fl['path_length_m']:.0f} m, "
+                  f"{fl['energy_j'] / 1e3:.1f} kJ, {fl['frames']} frames; compute "
+                  f"{record['compute_s']['total']:.1f} s ({stages}); sensor {record['sensor']}")
