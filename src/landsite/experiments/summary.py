@@ -267,21 +267,34 @@ def summary_markdown(rows: list[dict], plan, placement: str | None = None) -> st
                      f"{_f(s.ratio_median, '.1f', 'x')} | {_f(s.ratio_p90, '.1f', 'x')} | "
                      f"{_f(s.path_median_m, '.0f', ' m')} | {_f(s.distance_median_m, '.0f', ' m')} | "
                      f"{_f(s.frames_median, '.0f')} | {_f(s.compute_per_frame_s, '.2f', ' s')} |")
-    rel = reliability(rows)
-    if rel:
-        lines += ["", "## Reliability of the declared score", "",
-                  "Landed missions in equal-count bins of the declared score, against how often their "
-                  "touchdown was truly safe (95% Clopper-Pearson interval).", "",
-                  "| strategy | declared in | missions | mean declared | observed safe | 95% interval | "
-                  "inside |", "|---|---|---:|---:|---:|---|---|"]
-        for strategy, group in rel.items():
-            for b in group:
-                lo, hi = b.interval
-                lines.append(f"| {strategy} | [{b.lo:.4f}, {b.hi:.4f}) | {b.n} | {b.mean_declared:.4f} | "
-                             f"{b.observed:.4f} | [{lo:.4f}, {hi:.4f}] | {'yes' if b.consistent else 'no'} |")
-    lines += ["", "## Missions to look at", "",
-              "Each replays exactly with `landsite fly --seed N --strategy S` (and the evaluation's "
-              "configuration and sensor).", ""]
+    lines += _reliability_lines(reliability(rows)) + _missions_to_look_at(sums, rows)
+    lines += ["", "![time to land](time_to_land.png)", "![reliability](reliability.png)",
+              "![outcomes](outcomes.png)", ""]
+    return "\n".join(lines)
+
+
+def _reliability_lines(rel: dict) -> list[str]:
+    """summary.md's reliability table (none without landed declarations)."""
+    if not rel:
+        return []
+    lines = ["", "## Reliability of the declared score", "",
+             "Landed missions in equal-count bins of the declared score, against how often their "
+             "touchdown was truly safe (95% Clopper-Pearson interval).", "",
+             "| strategy | declared in | missions | mean declared | observed safe | 95% interval | "
+             "inside |", "|---|---|---:|---:|---:|---|---|"]
+    for strategy, group in rel.items():
+        for b in group:
+            lo, hi = b.interval
+            lines.append(f"| {strategy} | [{b.lo:.4f}, {b.hi:.4f}) | {b.n} | {b.mean_declared:.4f} | "
+                         f"{b.observed:.4f} | [{lo:.4f}, {hi:.4f}] | {'yes' if b.consistent else 'no'} |")
+    return lines
+
+
+def _missions_to_look_at(sums: list, rows: list[dict]) -> list[str]:
+    """summary.md's seeds worth replaying, by strategy and what went wrong, and the errors."""
+    lines = ["", "## Missions to look at", "",
+             "Each replays exactly with `landsite fly --seed N --strategy S` (and the evaluation's "
+             "configuration and sensor).", ""]
     any_listed = False
     for s in sums:
         for what, seeds_ in s.seeds.items():
@@ -296,9 +309,7 @@ def summary_markdown(rows: list[dict], plan, placement: str | None = None) -> st
     if errors:
         lines += ["", "## Errors", ""]
         lines += [f"- {r['strategy']} seed {r['seed']}: {r['error']}" for r in errors[:20]]
-    lines += ["", "![time to land](time_to_land.png)", "![reliability](reliability.png)",
-              "![outcomes](outcomes.png)", ""]
-    return "\n".join(lines)
+    return lines
 
 
 def write_parquet(path: str | Path, rows: list[dict]) -> Path:
