@@ -104,26 +104,7 @@ def apply_staleness(cv: Canvas, rng: np.random.Generator, share: float, k: int) 
         if ground not in PAVEMENT:
             continue
         remaining = target - count
-        u = rng.random()
-        if remaining <= 4:
-            kind, dims = "kiosk", (k - 2, k - 2)
-        elif ground == SIDEWALK:
-            if u < 0.55:
-                kind = "sidewalk_works"
-                dims = (round(rng.uniform(1.5, 3.0) / t), round(rng.uniform(4.0, 20.0) / t))
-            else:
-                kind, dims = "kiosk", (round(rng.uniform(1.5, 3.0) / t), round(rng.uniform(1.5, 3.0) / t))
-        elif u < 0.35:
-            kind = "construction"
-            dims = (round(rng.uniform(6.0, 25.0) / t), round(rng.uniform(6.0, 25.0) / t))
-        elif u < 0.6:
-            kind = "market"
-            dims = (round(rng.uniform(6.5, 16.0) / t), round(rng.uniform(5.0, 15.0) / t))
-        elif u < 0.75:
-            kind = "pavilion"
-            dims = (round(rng.uniform(4.0, 10.0) / t), round(rng.uniform(4.0, 10.0) / t))
-        else:
-            kind, dims = "kiosk", (round(rng.uniform(1.5, 3.0) / t), round(rng.uniform(1.5, 3.0) / t))
+        kind, dims = _pick_change(rng, ground, remaining, k, t)
         h, w = dims
         while h > 2 and w > 2 and (h // k + 2) * (w // k + 2) > remaining + 2:  # do not overshoot much
             h, w = max(2, int(h * 0.8)), max(2, int(w * 0.8))
@@ -135,21 +116,7 @@ def apply_staleness(cv: Canvas, rng: np.random.Generator, share: float, k: int) 
             box = _find_box(cv, rng, (ar, ac), h, w)
             if box is None:
                 continue
-        if kind == "kiosk":
-            s = sprites.kiosk(rng, t, (box[1] - box[0]) * t, (box[3] - box[2]) * t)
-            cv.stamp(s, box[0], box[2], stale=True)
-            boxes = [box]
-        elif kind == "sidewalk_works":
-            _sidewalk_works(cv, rng, box)
-            boxes = [box]
-        elif kind == "construction":
-            paint_construction(cv, rng, box, stale=True)
-            boxes = [box]
-        elif kind == "market":
-            boxes = _market(cv, rng, box)
-        else:
-            _pavilion(cv, rng, box)
-            boxes = [box]
+        boxes = _paint_change(cv, rng, kind, box)
         for b in boxes:
             _record(cv, kind, b)
             r0, r1, c0, c1 = b
@@ -157,3 +124,48 @@ def apply_staleness(cv: Canvas, rng: np.random.Generator, share: float, k: int) 
             new = pave[sub] & ~covered[sub]
             count += int(new.sum())
             covered[sub] |= pave[sub]
+
+
+def _pick_change(rng: np.random.Generator, ground: int, remaining: int, k: int, t: float
+                 ) -> tuple[str, tuple[int, int]]:
+    """The kind of a change on ``ground`` and its size (texels): a kiosk in one cell when at most 4
+    cells are ``remaining``, sidewalk works or a kiosk on sidewalk, else a construction site, a
+    market, a pavilion or a kiosk."""
+    u = rng.random()
+    if remaining <= 4:
+        kind, dims = "kiosk", (k - 2, k - 2)
+    elif ground == SIDEWALK:
+        if u < 0.55:
+            kind = "sidewalk_works"
+            dims = (round(rng.uniform(1.5, 3.0) / t), round(rng.uniform(4.0, 20.0) / t))
+        else:
+            kind, dims = "kiosk", (round(rng.uniform(1.5, 3.0) / t), round(rng.uniform(1.5, 3.0) / t))
+    elif u < 0.35:
+        kind = "construction"
+        dims = (round(rng.uniform(6.0, 25.0) / t), round(rng.uniform(6.0, 25.0) / t))
+    elif u < 0.6:
+        kind = "market"
+        dims = (round(rng.uniform(6.5, 16.0) / t), round(rng.uniform(5.0, 15.0) / t))
+    elif u < 0.75:
+        kind = "pavilion"
+        dims = (round(rng.uniform(4.0, 10.0) / t), round(rng.uniform(4.0, 10.0) / t))
+    else:
+        kind, dims = "kiosk", (round(rng.uniform(1.5, 3.0) / t), round(rng.uniform(1.5, 3.0) / t))
+    return kind, dims
+
+
+def _paint_change(cv: Canvas, rng: np.random.Generator, kind: str, box) -> list:
+    """Paint a change of ``kind`` into ``box`` of the canvas; the boxes it covers."""
+    if kind == "market":
+        return _market(cv, rng, box)
+    if kind == "kiosk":
+        t = cv.texel
+        cv.stamp(sprites.kiosk(rng, t, (box[1] - box[0]) * t, (box[3] - box[2]) * t), box[0], box[2],
+                 stale=True)
+    elif kind == "sidewalk_works":
+        _sidewalk_works(cv, rng, box)
+    elif kind == "construction":
+        paint_construction(cv, rng, box, stale=True)
+    else:
+        _pavilion(cv, rng, box)
+    return [box]
