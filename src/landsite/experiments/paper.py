@@ -492,17 +492,7 @@ def single_altitude(cfg, sim, segmenter, *, altitude: float = 100.0, area_m: flo
     outcomes = bel.last_outcomes()
     cells = trials.cells
     truly_safe = sim.cells_truth(cells, sim.time)
-    labels = sim.prior_map().label.reshape(-1)[cells]
-    by_label = {}
-    for lab in np.unique(labels):
-        sel = labels == lab
-        ok = trials.outcomes[sel]
-        by_label[BY_ID[int(lab)].name] = {
-            "cells": int(sel.sum()), "successes": int(ok.sum()),
-            "truly_safe": int(truly_safe[sel].sum()),
-            "prior_exceedance_mean": float(prior.reshape(-1)[cells[sel]].mean()),
-            "posterior_exceedance_mean": float(posterior.reshape(-1)[cells[sel]].mean()),
-        }
+    by_label = _by_prior_label(sim.prior_map().label.reshape(-1)[cells], trials, truly_safe, prior, posterior)
     r = level.rates
     tau = m.tau_feasible
     stats = {
@@ -528,6 +518,25 @@ def single_altitude(cfg, sim, segmenter, *, altitude: float = 100.0, area_m: flo
         "weights_sha256": segmenter.sha256 if sensor == "bisenet" else None,
     }
     return SingleAltitude(grid, prior, posterior, outcomes, stats)
+
+
+def _by_prior_label(labels: np.ndarray, trials, truly_safe: np.ndarray, prior: np.ndarray,
+                    posterior: np.ndarray) -> dict:
+    """The single-altitude figures per prior label of the tried cells (``labels`` (n,), aligned with
+    ``trials.cells``): cells, successes, truly safe, mean exceedance before and after."""
+    from landsite.labels import BY_ID
+
+    cells = trials.cells
+    out = {}
+    for lab in np.unique(labels):
+        sel = labels == lab
+        out[BY_ID[int(lab)].name] = {
+            "cells": int(sel.sum()), "successes": int(trials.outcomes[sel].sum()),
+            "truly_safe": int(truly_safe[sel].sum()),
+            "prior_exceedance_mean": float(prior.reshape(-1)[cells[sel]].mean()),
+            "posterior_exceedance_mean": float(posterior.reshape(-1)[cells[sel]].mean()),
+        }
+    return out
 
 
 def observed_window(outcomes: np.ndarray, margin: int = 5) -> tuple[slice, slice]:
