@@ -274,6 +274,33 @@ def seeded_simulators(cfg, seed_start: int, *, truth_at_capture: bool) -> Iterat
         seed += 1
 
 
+def _altitude_trials_document(cfg, sensors: list[str], altitudes, chosen: list, trials: list, seeds: list,
+                              left_out: dict, weights: str | None) -> dict:
+    """``altitude_trials.json`` of the booths ``chosen`` ((seed, booth) pairs) and their ``trials``."""
+    from landsite.mission.run import config_digest
+
+    freq = {s: success_frequency(trials, s, altitudes) for s in sensors}
+    control = {s: success_frequency(trials, s, altitudes, "control") for s in sensors}
+    s = cfg.sensing
+    return {
+        "experiment": "altitude-trials", "figure": "paper figure 14",
+        "sensors": sensors, "altitudes": list(altitudes),
+        "success_frequency": {k: v[0] for k, v in freq.items()},
+        "views": {k: v[1] for k, v in freq.items()},
+        "control_success_frequency": {k: v[0] for k, v in control.items()},
+        "control_views": {k: v[1] for k, v in control.items()},
+        "booths": [{"seed": seed, "cell": list(b.cell), "x": b.centre[0], "y": b.centre[1],
+                    "booth_box_texels": list(b.box), "coverage": b.coverage,
+                    "control_cell": None if b.control is None else list(b.control)}
+                   for seed, b in chosen],
+        "trials": [t.as_dict() for t in trials],
+        "seeds": seeds, "left_out": left_out,
+        "navigation_noise": bool(cfg.flight.navigation_noise),
+        "rule": {"pixel_threshold": s.pixel_threshold, "rho": s.rho, "n_min_fraction": s.n_min_fraction},
+        "config_digest": config_digest(cfg), "weights_sha256": weights,
+    }
+
+
 def altitude_trials(cfg, simulators: Iterable, sensors: Sequence[str], *, booths: int = DEFAULT_BOOTHS,
                     altitudes: Sequence[float] = DEFAULT_ALTITUDES, max_cities: int = 50,
                     progress: Progress | None = None) -> dict:
@@ -308,7 +335,6 @@ def altitude_trials(cfg, simulators: Iterable, sensors: Sequence[str], *, booths
         sensor, kind, seed, cell, altitude, outcome, N_pc, N_p) and how the run was made.
     """
     from landsite.app.parts import SENSORS, make_segmenter
-    from landsite.mission.run import config_digest
 
     sensors = list(dict.fromkeys(sensors))
     if not sensors or any(s not in SENSORS for s in sensors):
@@ -317,10 +343,8 @@ def altitude_trials(cfg, simulators: Iterable, sensors: Sequence[str], *, booths
     max_cities = _check_count("max_cities", max_cities)
     altitudes = check_altitudes(altitudes)
     report = progress or (lambda event, info: None)
-    chosen, trials, seeds = [], [], []
+    chosen, trials, seeds, weights, cities = [], [], [], None, iter(simulators)
     left_out = {"no_clean_cell": 0, "camera_blocked": 0}
-    weights = None
-    cities = iter(simulators)
     while len(chosen) < booths:  # the next city is built only when it is needed
         if len(seeds) >= max_cities:
             raise InputError(f"{max_cities} cities gave only {len(chosen)} of the {booths} booth cells "
@@ -356,26 +380,7 @@ def altitude_trials(cfg, simulators: Iterable, sensors: Sequence[str], *, booths
                         "no_clean_cell": no_cell, "camera_blocked": blocked})
     if len(chosen) < booths:
         raise InputError(f"the cities gave only {len(chosen)} of the {booths} booth cells asked for")
-    freq = {s: success_frequency(trials, s, altitudes) for s in sensors}
-    control = {s: success_frequency(trials, s, altitudes, "control") for s in sensors}
-    s = cfg.sensing
-    return {
-        "experiment": "altitude-trials", "figure": "paper figure 14",
-        "sensors": sensors, "altitudes": list(altitudes),
-        "success_frequency": {k: v[0] for k, v in freq.items()},
-        "views": {k: v[1] for k, v in freq.items()},
-        "control_success_frequency": {k: v[0] for k, v in control.items()},
-        "control_views": {k: v[1] for k, v in control.items()},
-        "booths": [{"seed": seed, "cell": list(b.cell), "x": b.centre[0], "y": b.centre[1],
-                    "booth_box_texels": list(b.box), "coverage": b.coverage,
-                    "control_cell": None if b.control is None else list(b.control)}
-                   for seed, b in chosen],
-        "trials": [t.as_dict() for t in trials],
-        "seeds": seeds, "left_out": left_out,
-        "navigation_noise": bool(cfg.flight.navigation_noise),
-        "rule": {"pixel_threshold": s.pixel_threshold, "rho": s.rho, "n_min_fraction": s.n_min_fraction},
-        "config_digest": config_digest(cfg), "weights_sha256": weights,
-    }
+    return _altitude_trials_document(cfg, sensors, altitudes, chosen, trials, seeds, left_out, weights)
 
 
 # --------------------------------------------------------------------------------------------
