@@ -174,6 +174,48 @@ def city_grid(cfg) -> Grid:
     return Grid(0.0, 0.0, cfg.city.texel_m, n, n)
 
 
+def _paint_blocks(cv, rng: np.random.Generator, blocks: list, uses: list[str], cbd: np.ndarray, c) -> None:
+    """Paint each block's interior by its land use (parks, then plazas, take the water first; a
+    building block's heights grow towards the business district centred at ``cbd`` (texels))."""
+    from landsite.world import blocks as bl
+
+    n = cv.height.shape[0]
+    water = [round(c.water_share * n * n)]
+    h_min, h_max = c.building_height_min_m, c.building_height_max_m
+    rank = {"park": 0, "plaza": 1}  # water goes to parks first, then plazas
+    for i in sorted(range(len(blocks)), key=lambda i: rank.get(uses[i], 2)):
+        box = blocks[i].interior
+        if box[1] - box[0] < 4 or box[3] - box[2] < 4:
+            continue
+        centre = np.array([(box[0] + box[1]) / 2, (box[2] + box[3]) / 2])
+        downtown = float(np.exp(-((np.linalg.norm(centre - cbd) / (0.3 * n)) ** 2)))
+        use = uses[i]
+        if use == "park":
+            bl.paint_park(cv, rng, box, c.trees_per_ha, water)
+        elif use == "plaza":
+            bl.paint_plaza(cv, rng, box, water)
+        elif use == "parking":
+            bl.paint_parking(cv, rng, box, c.parked_share)
+        elif use == "construction":
+            bl.paint_construction(cv, rng, box)
+        else:
+            bl.paint_building_block(cv, rng, box, downtown, h_min, h_max, c.parked_share)
+
+
+def _movers(cv, rng: np.random.Generator, roads: list, c):
+    """The city's people and vehicles: Poisson numbers of them for its pavement area and street
+    length, placed on the static city (:func:`landsite.world.transients.spawn`)."""
+    from landsite.world.prior_map import PAVEMENT
+    from landsite.world.transients import spawn
+
+    t = cv.texel
+    pave_m2 = float(np.isin(cv.label, PAVEMENT).sum()) * t * t
+    road_km = sum(r.length for r in roads) * t / 1000.0
+    return spawn(rng, cv.label, cv.height, t, roads, int(rng.poisson(c.people_per_1000m2 * pave_m2 / 1e3)),
+                 int(rng.poisson(c.driving_per_km * road_km)), c.walk_speed_mps,
+                 (c.drive_speed_min_mps, c.drive_speed_max_mps), prior=cv.prior)
+
+
 def generate_city(seed: int, cfg=None) -> City:
     """Generate the city of ``seed`` under ``cfg`` (the defaults if None).
 
@@ -204,14 +246,11 @@ def generate_city(seed: int, cfg=None) -> City:
     landsite.errors.InputError: city seed must be an integer in [0, 2**63), got -1
     """
     from landsite.config import load_config
-    from landsite.world import blocks as bl
     from landsite.world import streets
     from landsite.world.canvas import Canvas
     from landsite.world.materials import apply_texture
-    from landsite.world.prior_map import PAVEMENT
     from landsite.world.staleness import apply_staleness
     from landsite.world.streetscape import furnish, park_along
-    from landsite.world.transients import spawn
 
     seed = _check_seed(seed)
     cfg = load_config() if cfg is None else cfg
@@ -237,27 +276,7 @@ def generate_city(seed: int, cfg=None) -> City:
         streets.paint_sidewalks(cv, rngs["roads"], block)
     uses = _assign_land_use(lay, blocks, c)
     cbd = lay.uniform(0.25, 0.75, 2) * n
-    water = [round(c.water_share * n * n)]
-    rb = rngs["blocks"]
-    h_min, h_max = c.building_height_min_m, c.building_height_max_m
-    rank = {"park": 0, "plaza": 1}  # water goes to parks first, then plazas
-    for i in sorted(range(len(blocks)), key=lambda i: rank.get(uses[i], 2)):
-        box = blocks[i].interior
-        if box[1] - box[0] < 4 or box[3] - box[2] < 4:
-            continue
-        centre = np.array([(box[0] + box[1]) / 2, (box[2] + box[3]) / 2])
-        downtown = float(np.exp(-((np.linalg.norm(centre - cbd) / (0.3 * n)) ** 2)))
-        use = uses[i]
-        if use == "park":
-            bl.paint_park(cv, rb, box, c.trees_per_ha, water)
-        elif use == "plaza":
-            bl.paint_plaza(cv, rb, box, water)
-        elif use == "parking":
-            bl.paint_parking(cv, rb, box, c.parked_share)
-        elif use == "construction":
-            bl.paint_construction(cv, rb, box)
-        else:
-            bl.paint_building_block(cv, rb, box, downtown, h_min, h_max, c.parked_share)
+    _paint_blocks(cv, rngs["blocks"], blocks, uses, cbd, c)
     for road in roads:
         park_along(cv, rngs["vehicles"], road, c.parked_share)
     rf = rngs["furniture"]
@@ -266,12 +285,7 @@ def generate_city(seed: int, cfg=None) -> City:
     apply_staleness(cv, rngs["staleness"], c.stale_share, k_cell)
     apply_texture(cv.albedo, cv.material, rngs["texture"], t)
     del cv.material
-    rm = rngs["movers"]
-    pave_m2 = float(np.isin(cv.label, PAVEMENT).sum()) * t * t
-    road_km = sum(r.length for r in roads) * t / 1000.0
-    movers = spawn(rm, cv.label, cv.height, t, roads, int(rm.poisson(c.people_per_1000m2 * pave_m2 / 1e3)),
-                   int(rm.poisson(c.driving_per_km * road_km)), c.walk_speed_mps,
-                   (c.drive_speed_min_mps, c.drive_speed_max_mps), prior=cv.prior)
+    movers = _movers(cv, rngs["movers"], roads, c)
     city = City(grid, cv.height, cv.label, cv.albedo, seed, prior_label=cv.prior,
                 objects=np.asarray(cv.objects, np.int32).reshape(-1, 5),
                 changes=np.asarray(cv.changes, np.int32).reshape(-1, 5), transients=movers)
