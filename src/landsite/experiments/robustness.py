@@ -157,8 +157,6 @@ def robustness(cfg, out: str | Path, *, strategies, runs: int, seed_start: int, 
     dict
         The ``robustness.json`` document (see :func:`robustness_markdown` for the table).
     """
-    from landsite.experiments.montecarlo import evaluate
-    from landsite.experiments.summary import summarise
     from landsite.files import output_dir, staged_set, write_json_atomic, write_text_atomic
 
     names = check_variants(variants)
@@ -174,35 +172,8 @@ def robustness(cfg, out: str | Path, *, strategies, runs: int, seed_start: int, 
     with output_dir(out, command="experiment robustness", owns=(*ROBUSTNESS_FILES, *VARIANTS),
                     overwrite=overwrite) as out:  # one writer of the robustness folder
         report = progress or (lambda event, info: None)
-        first: dict[str, str] = {}
-        done: dict[str, dict] = {}
-        entries = []
-        for k, name in enumerate(names):
-            if name in refused:
-                report("variant", {"name": name, "index": k + 1, "total": len(names), "same_as": None,
-                                   "refused": refused[name]})
-                entries.append({"name": name, "summary": VARIANTS[name], "notes": notes[name],
-                                "refused": refused[name], "config_digest": None, "same_as": None,
-                                "folder": None, "prior_agreement": None, "strategies": []})
-                continue
-            plan = plans[name]
-            digest = plan.identity()["config_digest"]
-            same = first.setdefault(digest, name)
-            report("variant", {"name": name, "index": k + 1, "total": len(names),
-                               "same_as": None if same == name else same, "refused": None})
-            if same == name:
-                folder = out / name
-                outcome = evaluate(plan, folder, workers=workers, scheduler=scheduler, threads=threads,
-                                   resume=resume and (folder / "evaluation.json").exists(),
-                                   progress=lambda d, t, row, name=name: report(
-                                       "mission", {"variant": name, "done": d, "total": t, "row": row}))
-                agreement = _agreement(plan, name, report)
-                done[name] = {"folder": str(folder), "agreement": agreement,
-                              "rows": summary_rows(summarise(outcome.rows), agreement["mean"])}
-            entries.append({"name": name, "summary": VARIANTS[name], "notes": notes[name], "refused": None,
-                            "config_digest": digest, "same_as": None if same == name else same,
-                            "folder": done[same]["folder"], "prior_agreement": done[same]["agreement"],
-                            "strategies": done[same]["rows"]})
+        entries = _fly_variants(names, plans, notes, refused, out, report, workers=workers,
+                                scheduler=scheduler, threads=threads, resume=resume)
         any_plan = next(iter(plans.values()))
         doc = {"experiment": "robustness", "strategies": list(any_plan.strategies),
                "runs": len(any_plan.seeds), "seed_start": any_plan.seeds[0], "sensor": sensor,
@@ -211,6 +182,46 @@ def robustness(cfg, out: str | Path, *, strategies, runs: int, seed_start: int, 
             write_json_atomic(stage / "robustness.json", doc)
             write_text_atomic(stage / "robustness.md", robustness_markdown(doc))
         return doc
+
+
+
+def _fly_variants(names: list[str], plans: dict, notes: dict, refused: dict, out: Path, report, *,
+                  workers: int, scheduler: str | None, threads: int | None, resume: bool) -> list[dict]:
+    """Evaluate each variant into its folder of ``out`` (a variant of the same configuration as an
+    earlier one shares its folder; a refused one is listed with why); robustness.json's entries."""
+    from landsite.experiments.montecarlo import evaluate
+    from landsite.experiments.summary import summarise
+
+    first: dict[str, str] = {}
+    done: dict[str, dict] = {}
+    entries = []
+    for k, name in enumerate(names):
+        if name in refused:
+            report("variant", {"name": name, "index": k + 1, "total": len(names), "same_as": None,
+                               "refused": refused[name]})
+            entries.append({"name": name, "summary": VARIANTS[name], "notes": notes[name],
+                            "refused": refused[name], "config_digest": None, "same_as": None,
+                            "folder": None, "prior_agreement": None, "strategies": []})
+            continue
+        plan = plans[name]
+        digest = plan.identity()["config_digest"]
+        same = first.setdefault(digest, name)
+        report("variant", {"name": name, "index": k + 1, "total": len(names),
+                           "same_as": None if same == name else same, "refused": None})
+        if same == name:
+            folder = out / name
+            outcome = evaluate(plan, folder, workers=workers, scheduler=scheduler, threads=threads,
+                               resume=resume and (folder / "evaluation.json").exists(),
+                               progress=lambda d, t, row, name=name: report(
+                                   "mission", {"variant": name, "done": d, "total": t, "row": row}))
+            agreement = _agreement(plan, name, report)
+            done[name] = {"folder": str(folder), "agreement": agreement,
+                          "rows": summary_rows(summarise(outcome.rows), agreement["mean"])}
+        entries.append({"name": name, "summary": VARIANTS[name], "notes": notes[name], "refused": None,
+                        "config_digest": digest, "same_as": None if same == name else same,
+                        "folder": done[same]["folder"], "prior_agreement": done[same]["agreement"],
+                        "strategies": done[same]["rows"]})
+    return entries
 
 
 def plan_variants(cfg, names: list[str], strategies, runs: int, seed_start: int, sensor: str):
