@@ -187,6 +187,23 @@ def _dataset_config(cfg: Config) -> Config:
     return replace(cfg, city={"size_m": cfg.segmentation.city_size_m})
 
 
+def _render_shard(path: Path, renderer, city, cfg: Config, city_seed: int, seed: int, frames: int,
+                  size: int, soft: bool, sampling: str, request_id: str) -> dict:
+    """Render ``frames`` views of one city into the shard at ``path`` and its sidecar JSON beside it
+    (request, class pixels, views and the shard's SHA-256), which it returns; ``sampling`` is how the
+    views' altitudes are drawn (:func:`sample_view`)."""
+    view_rng, noise_rng = (np.random.default_rng(s) for s in
+                           np.random.SeedSequence([int(seed), int(city_seed)]).spawn(2))
+    views = [sample_view(city, view_rng, cfg, size, sampling=sampling) for _ in range(frames)]
+    arrays = render_views(renderer, views, noise_rng, soft)
+    meta = {"request_id": request_id, "city_seed": city_seed, "frames": frames,
+            "class_pixels": class_counts(arrays["label"]).tolist(),
+            "views": [v.as_dict() for v in views]}
+    meta["sha256"] = save_shard(path, arrays)
+    write_text_atomic(path.with_suffix(".json"), json.dumps(meta) + "\n")
+    return meta
+
+
 def write_dataset(out: str | Path, cities: int, frames: int, cfg: Config | None = None, *,
                   size: int | None = None, seed: int = 0, first_city_seed: int | None = None,
                   soft: bool = False, progress: Callable[[int, int, str], None] | None = None,
@@ -243,17 +260,9 @@ def write_dataset(out: str | Path, cities: int, frames: int, cfg: Config | None 
         request_id = hashlib.sha256(f"{request_text}/{split[city_seed]}".encode()).hexdigest()[:16]
         if meta is None or meta.get("request_id") != request_id or meta.get("sha256") != file_sha256(path):
             city = make_city(city_seed, city_cfg)
-            renderer = make_renderer(city, city_cfg)
-            view_rng, noise_rng = (np.random.default_rng(s) for s in
-                                   np.random.SeedSequence([int(seed), int(city_seed)]).spawn(2))
             sampling = sc.altitude_sampling if split[city_seed] == "train" else "uniform"
-            views = [sample_view(city, view_rng, city_cfg, size, sampling=sampling) for _ in range(frames)]
-            arrays = render_views(renderer, views, noise_rng, soft)
-            meta = {"request_id": request_id, "city_seed": city_seed, "frames": frames,
-                    "class_pixels": class_counts(arrays["label"]).tolist(),
-                    "views": [v.as_dict() for v in views]}
-            meta["sha256"] = save_shard(path, arrays)
-            write_text_atomic(meta_path, json.dumps(meta) + "\n")
+            meta = _render_shard(path, make_renderer(city, city_cfg), city, city_cfg, city_seed, seed,
+                                 frames, size, soft, sampling, request_id)
         part = split[city_seed]
         counts[part] += np.asarray(meta["class_pixels"], dtype=np.int64)
         shards.append({"file": path.name, "split": part, "city_seed": city_seed, "count": frames,
