@@ -2,7 +2,9 @@
 depth alone.
 
 The cell statistics against hand computations, each classification rule with a success and a
-failure, the waypoint generator's decisions against PX4's own test values, and closed loops over
+failure, PX4-Avoidance's own planner scenarios (a flat centre in rough ground, a flat half, a box on
+flat ground, the binning and the blend) with their expected results, the waypoint generator's
+decisions against PX4's own test values, and closed loops over
 hand-built worlds of rough rubble with flat plazas. Budget: about 30-40 s on two shared cores (the
 closed loops render about 20 frames per hover point).
 """
@@ -193,6 +195,62 @@ def test_neighbourhood_replaces_the_cells_own_verdict_as_px4s_does():
     assert neighbourhood(land, mean)[c, c + 1]
     no_test = SlpParams(smoothing_size=0)
     assert not neighbourhood(land, mean, no_test)[c, c] and neighbourhood(land, mean, no_test)[c, c + 1]
+
+
+# ---- PX4-Avoidance's own planner scenarios (its safe-landing-planner unit tests), restated -------
+# Its grid of 1 m cells 10 m wide around the drone; its negative smoothing size (no neighbourhood
+# test) is our 0; the landing mask, which these tests do not use, is made to fit the small grid.
+
+
+def _px4_case(**kw) -> SlpParams:
+    return SlpParams(grid_size=10.0, cell_size=1.0, alpha=0.0, smoothing_land_cell=4, **kw)
+
+
+def _uniform(rng, n, x, y, z_mean, z_sd):
+    return np.column_stack([rng.uniform(*x, n), rng.uniform(*y, n), rng.normal(z_mean, z_sd, n)])
+
+
+def test_px4_scenario_a_flat_centre_in_rough_ground_is_the_only_landable_area():
+    # GIVEN PX4's "flat center": 3 m x 3 m of flat ground (sd 0.1 m) in the middle of rough ground
+    # (sd 1 m) under a drone at (5, 5) m; 20 points a landable cell, no neighbourhood test
+    rng = np.random.default_rng(10)
+    params = _px4_case(smoothing_size=0, n_points_threshold=20, min_n_land_cells=20)
+    rough = [(1000, (0, 9), (0, 3)), (1000, (0, 9), (6, 9)), (500, (0, 3), (3, 6)), (500, (6, 9), (3, 6))]
+    pts = np.vstack([*(_uniform(rng, n, x, y, 0.0, 1.0) for n, x, y in rough),
+                     _uniform(rng, 500, (3, 6), (3, 6), 0.0, 0.1)])
+    land = classify(cell_statistics(pts, local_grid(5.0, 5.0, params)), params)
+    # THEN exactly cells 3..5 x 3..5 can be landed on, as in PX4's test
+    want = np.zeros((10, 10), bool)
+    want[3:6, 3:6] = True
+    assert np.array_equal(land, want)
+
+
+def test_px4_scenario_a_flat_half_is_landable_and_the_rough_half_is_not():
+    # GIVEN PX4's "flat bottom half": rough ground (mean 2 m, sd 1.5 m) west of x = 4.2 m and flat
+    # ground (sd 0.05 m) east of it, under a drone at (4.2, 3.9) m; 4 points a landable cell
+    rng = np.random.default_rng(10)
+    params = _px4_case(smoothing_size=0, n_points_threshold=4, min_n_land_cells=4)
+    pts = np.vstack([_uniform(rng, 1000, (-0.8, 4.2), (-1.1, 8.9), 2.0, 1.5),
+                     _uniform(rng, 1000, (4.2, 9.2), (-1.1, 8.9), 0.0, 0.05)])
+    land = classify(cell_statistics(pts, local_grid(4.2, 3.9, params)), params)
+    # THEN the five western columns cannot be landed on and the five eastern ones can, every row
+    assert not land[:, :5].any() and land[:, 5:].all()
+
+
+def test_px4_scenario_a_box_on_flat_ground_is_refused_through_its_mean():
+    # GIVEN PX4's "mean" test: flat ground (sd 0.05 m) with a 1.5 m box over the 1 m cell (4, 4),
+    # a neighbourhood of 3 x 3 cells, at most one neighbour of another height
+    rng = np.random.default_rng(10)
+    params = _px4_case(smoothing_size=1, n_points_threshold=1, min_n_land_cells=1,
+                       max_n_mean_diff_cells=1)
+    pts = np.vstack([_uniform(rng, 2000, (0, 10), (0, 10), 0.0, 0.05),
+                     _uniform(rng, 500, (4, 5), (4, 5), 1.5, 0.05)])
+    land = classify(cell_statistics(pts, local_grid(5.0, 5.0, params)), params)
+    # THEN every cell can be landed on but the box's: its mean differs from all eight neighbours,
+    # while each neighbour has the box as its one differing cell
+    want = np.ones((10, 10), bool)
+    want[4, 4] = False
+    assert np.array_equal(land, want)
 
 
 def test_a_step_is_refused_only_through_the_cells_it_cuts():
