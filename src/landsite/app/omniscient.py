@@ -20,7 +20,7 @@ import time
 import numpy as np
 
 from landsite.mission.geometry import CAPTURE_YAW, destination, site_cells, transit
-from landsite.mission.run import config_digest
+from landsite.mission.record import MissionRecord, compute_times, config_digest, flight_totals
 from landsite.world.truth import block_safe
 
 
@@ -45,7 +45,8 @@ def plan_site(safe: np.ndarray, k: int, grid, dest: tuple[float, float]) -> tupl
 
 
 def fly_omniscient(cfg, sim, seed: int) -> dict:
-    """Fly the omniscient floor over ``sim`` (freshly reset); return its record (no verdict yet)."""
+    """Fly the omniscient floor over ``sim`` (freshly reset); return its record's JSON
+    (:class:`~landsite.mission.record.MissionRecord`, no verdict yet)."""
     t_start = time.perf_counter()
     g = sim.grid
     m = cfg.mission
@@ -56,23 +57,17 @@ def fly_omniscient(cfg, sim, seed: int) -> dict:
     t_plan = time.perf_counter() - t_start
     pos = np.asarray(sim.position, dtype=np.float64)
     trajectory = [[float(sim.time), *pos.tolist()]]
-    record = {
-        "outcome": "no_site", "seed": int(seed), "sensor": "truth", "weights_sha256": None,
-        "belief": None, "config_digest": config_digest(cfg), "site": None, "site_safe": None,
-        "touchdown": None, "destination": list(dest), "error": None,
-        "decisions": {"truly_safe_cells": int(safe.sum()),
-                      "truly_safe_sites": int(block_safe(safe, k).sum())},
-    }
+    outcome, site, touchdown, error = "no_site", None, None, None
+    decisions = {"truly_safe_cells": int(safe.sum()), "truly_safe_sites": int(block_safe(safe, k).sum())}
     t_fly = time.perf_counter()
     if site0 is not None:
         i0, j0 = site0
         x, y = (float(v) for v in g.cell_centre(i0 + (k - 1) / 2.0, j0 + (k - 1) / 2.0))
         i, j = np.meshgrid(np.arange(i0, i0 + k), np.arange(j0, j0 + k), indexing="ij")
-        record["site"] = {"i0": i0, "j0": j0, "k": k, "x": x, "y": y, "score": None,
-                          "declared_time_s": float(sim.time),
-                          "cells": [[int(a), int(b)] for a, b in zip(i.ravel(), j.ravel(), strict=True)]}
-        record["decisions"]["why"] = (f"the truly safe {k} x {k} site nearest the destination, "
-                                      f"{math.hypot(x - dest[0], y - dest[1]):.1f} m from it")
+        site = {"i0": i0, "j0": j0, "k": k, "x": x, "y": y, "score": None, "declared_time_s": float(sim.time),
+                "cells": [[int(a), int(b)] for a, b in zip(i.ravel(), j.ravel(), strict=True)]}
+        decisions["why"] = (f"the truly safe {k} x {k} site nearest the destination, "
+                            f"{math.hypot(x - dest[0], y - dest[1]):.1f} m from it")
         heights = sim.prior_map().height
         target = np.array([x, y, pos[2]])
         for wp in transit(pos, target, heights, g, cfg.flight.drone_radius + m.clearance_margin,
@@ -80,21 +75,19 @@ def fly_omniscient(cfg, sim, seed: int) -> dict:
             rep = sim.fly_to(wp, CAPTURE_YAW)
             trajectory.append([float(rep.timestamp), *[float(v) for v in rep.position]])
             if rep.collision:
-                record.update(outcome="collision", error=f"collision at {rep.collision_at}")
+                outcome, error = "collision", f"collision at {rep.collision_at}"
                 break
         else:
             td = sim.land((x, y))
             trajectory.append([float(td.timestamp), *[float(v) for v in sim.position]])
-            record["touchdown"] = td.as_record(dest)
-            record["outcome"] = "collision" if td.collision else "landed"
+            touchdown = td.as_record(dest)
+            outcome = "collision" if td.collision else "landed"
             if td.collision:
-                record["error"] = "collision on the landing approach"
+                error = "collision on the landing approach"
     else:
-        record["decisions"]["why"] = "no truly safe site in the whole area"
-    t, d, e = sim.odometry
-    record["flight"] = {"time_s": float(t), "path_length_m": float(d), "energy_j": float(e), "frames": 0}
+        decisions["why"] = "no truly safe site in the whole area"
     fly_s = time.perf_counter() - t_fly
-    record["compute_s"] = {"plan": round(t_plan, 4), "flight": round(fly_s, 4),
-                           "total": round(t_plan + fly_s, 4)}
-    record["trajectory"] = trajectory
-    return record
+    return MissionRecord(outcome, int(seed), "truth", config_digest(cfg), dest,
+                         flight_totals(sim.odometry, 0), compute_times({"plan": t_plan, "flight": fly_s}),
+                         trajectory, site=site, touchdown=touchdown, error=error,
+                         decisions=decisions).as_json()

@@ -106,7 +106,7 @@ class Plan:
     def identity(self) -> dict:
         """What makes a row of this plan the same as another's: the sensor and the configuration."""
         from landsite.config import validate_config
-        from landsite.mission.run import config_digest
+        from landsite.mission.record import config_digest
 
         return {"sensor": self.sensor, "config_digest": config_digest(validate_config(self.config))}
 

@@ -277,7 +277,7 @@ def seeded_simulators(cfg, seed_start: int, *, truth_at_capture: bool) -> Iterat
 def _altitude_trials_document(cfg, sensors: list[str], altitudes, chosen: list, trials: list, seeds: list,
                               left_out: dict, weights: str | None) -> dict:
     """``altitude_trials.json`` of the booths ``chosen`` ((seed, booth) pairs) and their ``trials``."""
-    from landsite.mission.run import config_digest
+    from landsite.mission.record import config_digest
 
     freq = {s: success_frequency(trials, s, altitudes) for s in sensors}
     control = {s: success_frequency(trials, s, altitudes, "control") for s in sensors}
@@ -461,7 +461,7 @@ def single_altitude(cfg, sim, segmenter, *, altitude: float = 100.0, area_m: flo
     from landsite.labels import BY_ID
     from landsite.levels import Level, Rates, levels_of
     from landsite.mission.geometry import CAPTURE_YAW, footprint_size
-    from landsite.mission.run import config_digest
+    from landsite.mission.record import config_digest
 
     h = check_single_altitude(altitude, area_m, belief)
     m = cfg.mission

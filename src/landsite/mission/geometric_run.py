@@ -38,8 +38,9 @@ from landsite.mission.geometric import (
     vote,
 )
 from landsite.mission.geometry import CAPTURE_YAW, corridor_height, destination, transit
-from landsite.mission.latency import ComputerClock, flight_fields
-from landsite.mission.run import config_digest, thumbnail
+from landsite.mission.latency import ComputerClock
+from landsite.mission.record import MissionRecord, compute_times, config_digest, flight_totals
+from landsite.mission.run import thumbnail
 from landsite.sensing.camera import back_project_image
 
 #: Captures of ALTITUDE_CHANGE at one hover point before the drone gives the point up (not in PX4).
@@ -295,23 +296,16 @@ class GeometricMission:
         return self._record(state)
 
     def _record(self, state: State) -> dict:
-        t, d, e = self.sim.odometry
         m = self.params
-        return {
-            "outcome": state.value, "seed": self.seed, "sensor": "depth", "weights_sha256": None,
-            "belief": None, "config_digest": config_digest(self.cfg), "site": self.site,
-            "site_safe": None, "touchdown": self.touchdown, "destination": list(self.dest),
-            "error": self.error,
-            "decisions": {"hover_points": self.hover_points,
-                          "why": self.declared if state is State.LANDED else self.why or self.error,
-                          "cell_size_m": m.cell_size, "grid_cells": m.cells,
-                          "loiter_height_m": m.loiter_height, "decision_frames": m.decision_frames},
-            "flight": {"time_s": float(t), "path_length_m": float(d), "energy_j": float(e),
-                       "frames": self.frames, **flight_fields(self.computer)},
-            "compute_s": {**{k: round(v, 4) for k, v in self.timings.items()},
-                          "total": round(sum(self.timings.values()), 4)},
-            "trajectory": self.trajectory,
-        }
+        return MissionRecord(
+            state.value, self.seed, "depth", config_digest(self.cfg), self.dest,
+            flight_totals(self.sim.odometry, self.frames, self.computer), compute_times(self.timings),
+            self.trajectory, site=self.site, touchdown=self.touchdown, error=self.error,
+            decisions={"hover_points": self.hover_points,
+                       "why": self.declared if state is State.LANDED else self.why or self.error,
+                       "cell_size_m": m.cell_size, "grid_cells": m.cells,
+                       "loiter_height_m": m.loiter_height, "decision_frames": m.decision_frames},
+        ).as_json()
 
 
 def _xy(p) -> str:

@@ -26,8 +26,6 @@ refused.
 
 from __future__ import annotations
 
-import hashlib
-import json
 import math
 import time
 from collections.abc import Callable
@@ -42,11 +40,12 @@ from landsite.inputs import load_npy, load_npz
 from landsite.levels import Level, levels_of
 from landsite.mission.checkpoint import ARRAY_LIMIT, StateStore
 from landsite.mission.geometry import CAPTURE_YAW
-from landsite.mission.latency import ComputerClock, flight_fields
+from landsite.mission.latency import ComputerClock
 from landsite.mission.plan import PlannerSpec, survey_level
 from landsite.mission.planner import MissionPlanner
 from landsite.mission.planner_state import planner_state, restore_planner
 from landsite.mission.reachability import check_reachability
+from landsite.mission.record import MissionRecord, compute_times, config_digest, flight_totals, plain_json
 from landsite.mission.simulator import Simulator, TouchdownReport
 from landsite.mission.states import LEVEL_STATES, State
 from landsite.prior import prior_layers, prior_table
@@ -58,29 +57,6 @@ from landsite.validate import clipped, shown
 STAGES = ("render", "segment", "trials", "belief", "plan", "flight", "io")
 #: Edge (px) of the longer side of the thumbnails kept for the descent GIF.
 THUMB_PX = 240
-
-
-def _jsonable(x):
-    """numpy scalars and arrays -> plain Python, recursively (for json.dumps)."""
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    if isinstance(x, np.bool_):
-        return bool(x)
-    if isinstance(x, np.integer):
-        return int(x)
-    if isinstance(x, np.floating | float):
-        v = float(x)
-        return v if math.isfinite(v) else None
-    return x
-
-
-def config_digest(cfg) -> str:
-    """SHA-256 (hex, 16 chars) of the effective configuration."""
-    return hashlib.sha256(json.dumps(_jsonable(cfg.model_dump()), sort_keys=True).encode()).hexdigest()[:16]
 
 
 class Mission:
@@ -402,45 +378,25 @@ class Mission:
         return out
 
     def record(self) -> dict:
-        """The mission record (mission.json): outcome, site, touchdown, batches, phases, costs, why.
-
-        ``site_safe`` is None here: the verdict is the evaluator's
-        (:func:`landsite.app.verdict.judge`), added by the caller. ``trajectory``
-        holds navigation positions [t, x, y, z] only; the true touchdown point is ``touchdown.true``.
-        """
+        """The mission record's JSON (:class:`~landsite.mission.record.MissionRecord`), with the
+        descent's own parts: the levels flown, batches, phases, level closes, why, reachability and
+        frames. The verdicts are the evaluator's (:func:`landsite.app.verdict.judge`)."""
         p = self.planner
-        t, d, e = self._odometry()
         batches = [{**r, "frames": sum(1 for f in self.frames if f["batch"] == r["batch"])}
                    for r in p.records]
-        rec = {
-            "outcome": p.state.value,
-            "seed": self.seed,
-            "sensor": self.sensor,
-            "weights_sha256": getattr(self.segmenter, "sha256", None),  # a learned sensor's weights
-            "belief": self.cfg.mission.belief,
-            "config_digest": config_digest(self.cfg),
-            "site": None if p.site is None or p.state not in (State.LANDED, State.LAND, State.COLLISION)
-            else {**p.site.as_dict(), "declared_time_s": p.declared_time_s,
-                  "cells": [[int(i), int(j)] for i, j in zip(*p.site.cells(), strict=True)]},
-            "site_safe": None,
-            "touchdown": self.touchdown,
-            "destination": list(self.spec.destination),
-            "levels_flown": list(self.spec.levels),
-            "batches": batches,
-            "phases": self.phases(),
-            "level_closes": self.level_map_info,
-            "flight": {"time_s": t, "path_length_m": d, "energy_j": e, "frames": len(self.frames),
-                       **flight_fields(self.computer)},
-            "compute_s": {**{k: round(v, 4) for k, v in self.timings.items()},
-                          "total": round(sum(self.timings.values()), 4)},
-            "decisions": p.decisions(),
-            "why": self._why(),
-            "reachability": self.reach.as_dict(),
-            "error": self.error,
-            "frames": self.frames,
-            "trajectory": self.trajectory,
-        }
-        return _jsonable(rec)
+        site = (None if p.site is None or p.state not in (State.LANDED, State.LAND, State.COLLISION)
+                else {**p.site.as_dict(), "declared_time_s": p.declared_time_s,
+                      "cells": [[int(i), int(j)] for i, j in zip(*p.site.cells(), strict=True)]})
+        return MissionRecord(
+            p.state.value, self.seed, self.sensor, config_digest(self.cfg), self.spec.destination,
+            flight_totals(self._odometry(), len(self.frames), self.computer), compute_times(self.timings),
+            self.trajectory, weights_sha256=getattr(self.segmenter, "sha256", None),  # a learned sensor's
+            belief=self.cfg.mission.belief, site=site, touchdown=self.touchdown, error=self.error,
+            decisions=p.decisions(),
+            details={"levels_flown": list(self.spec.levels), "batches": batches, "phases": self.phases(),
+                     "level_closes": self.level_map_info, "why": self._why(),
+                     "reachability": self.reach.as_dict(), "frames": self.frames},
+        ).as_json()
 
     def _why(self) -> dict:
         """The planner's reasons, batch by batch, for the site's centre cell and the destination's."""
@@ -491,7 +447,7 @@ class Mission:
             "computer": None if self.computer is None else {
                 **self.computer.state(), "waits": [[b, w] for b, w in self.waits.items()]},
         }
-        self.store.save(_jsonable(mission), writers, self.thumbs)
+        self.store.save(plain_json(mission), writers, self.thumbs)
         self.timings["io"] += time.perf_counter() - t0
 
     def resume(self) -> None:
