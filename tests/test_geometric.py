@@ -48,7 +48,7 @@ from landsite.mission.geometric import (
     transition,
     vote,
 )
-from landsite.mission.geometric_run import GeometricMission
+from landsite.mission.geometric_run import GeometricMission, land_waypoint
 from landsite.sim.embedded import EmbeddedSimulator
 from landsite.world.city import City
 
@@ -398,11 +398,11 @@ def rubble_world(*plazas, size: float = SIZE) -> City:
     return City(Grid(0.0, 0.0, TEX, n, n), height, label, albedo)
 
 
-def _fly(city: City, params: SlpParams = PX4_DEFAULTS, dest: float = DEST) -> dict:
+def _fly(city: City, params: SlpParams = PX4_DEFAULTS, dest: float = DEST, land_at=None) -> dict:
     cfg = load_config(overrides={"flight": {"navigation_noise": False},
                                  "mission": {"destination_x": dest, "destination_y": dest}})
     sim = EmbeddedSimulator(cfg, 0, city=city)
-    rec = GeometricMission(cfg, sim, 0, params=params).run()
+    rec = GeometricMission(cfg, sim, 0, params=params, land_at=land_at).run()
     assert rec["site_safe"] is None  # the flight computer never knows the truth
     return judge(sim, rec)
 
@@ -423,6 +423,50 @@ def test_lands_on_the_one_flat_patch_beside_the_destination():
     assert abs(points[0]["loiter_altitude_m"] - points[0]["ground_m"] - 8.0) < 0.5
     assert rec["flight"]["frames"] == points[0]["frames"] == 1 + points[0]["altitude_steps"] + 20
     assert rec["site"]["cells"] and rec["site"]["declared_time_s"] <= rec["touchdown"]["time_s"]
+
+
+def test_a_land_waypoint_on_the_plaza_is_flown_to_first_and_landed_on():
+    # GIVEN the plaza 6 m north-east of the destination, and the LAND waypoint put on it
+    plaza = (23.5, 28.75, 23.5, 28.75, 0.0)
+    rec = _fly(rubble_world(plaza), land_at=(DEST + 6.0, DEST + 6.0))
+    # THEN the first loiter is over the waypoint, no spiral is flown, the drone lands on the plaza,
+    # and the distance is still the destination's
+    points = rec["decisions"]["hover_points"]
+    assert rec["decisions"]["land_waypoint"] == [DEST + 6.0, DEST + 6.0]
+    assert len(points) == 1 and (points[0]["x"], points[0]["y"]) == (DEST + 6.0, DEST + 6.0)
+    assert rec["outcome"] == "landed" and _inside(rec, plaza) and rec["site_safe"] is True
+    x, y, _ = rec["touchdown"]["true"]
+    assert rec["touchdown"]["distance_to_destination_m"] == pytest.approx(math.hypot(x - DEST, y - DEST),
+                                                                          abs=0.05)
+    with pytest.raises(InputError, match="LAND waypoint"):
+        _fly(rubble_world(plaza), land_at=(DEST, 1e4))
+
+
+def test_the_land_waypoint_is_the_prior_maps_nearest_plaza_or_grass_site():
+    # GIVEN a prior map of buildings with a grass site far away, a plaza site nearer the destination
+    # and a grass patch too small for a site (2 x 2 cells of 2 m; a site is 3 x 3)
+    cfg = load_config(overrides={"mission": {"destination_x": 50.0, "destination_y": 50.0}})
+    grid = Grid(0.0, 0.0, 2.0, 50, 50)
+    prior = np.full(grid.shape, label_id("building"), np.uint8)
+    prior[5:8, 5:8] = label_id("grass")
+    prior[20:23, 30:33] = label_id("plaza")
+    prior[24:26, 24:26] = label_id("grass")
+    # THEN the waypoint is the plaza site's centre; with no open site, there is none
+    assert land_waypoint(cfg, prior, grid) == (63.0, 43.0)
+    prior[20:23, 30:33] = label_id("sidewalk")
+    assert land_waypoint(cfg, prior, grid) == (13.0, 13.0)
+    prior[:] = label_id("building")
+    assert land_waypoint(cfg, prior, grid) is None
+
+
+def test_geometric_lands_at_the_operators_waypoint_and_geometric_centre_at_the_destination():
+    cfg = load_config(overrides={"city": {"size_m": 200.0}})
+    way, centre = (fly_mission(cfg, 3, strategy=s) for s in ("geometric", "geometric-centre"))
+    sim = EmbeddedSimulator(cfg, 3)
+    want = land_waypoint(cfg, sim.prior_map().label, sim.grid)
+    assert want is not None and tuple(way["decisions"]["land_waypoint"]) == want
+    assert centre["decisions"]["land_waypoint"] == centre["destination"] == way["destination"]
+    assert centre["decisions"]["hover_points"][0]["x"] == centre["destination"][0]
 
 
 def test_spiral_search_finds_a_flat_patch_away_from_the_destination():

@@ -21,27 +21,8 @@ import numpy as np
 
 from landsite.mission.geometry import CAPTURE_YAW, destination, site_cells, transit
 from landsite.mission.record import MissionRecord, compute_times, config_digest, flight_totals
+from landsite.mission.sites import nearest_block
 from landsite.world.truth import block_safe
-
-
-def plan_site(safe: np.ndarray, k: int, grid, dest: tuple[float, float]) -> tuple[int, int] | None:
-    """South-west cell (i0, j0) of the truly safe k x k site whose centre is nearest ``dest`` (m).
-
-    ``safe`` is the (rows, cols) per-cell truth; ties go to the lower (i0, j0). None when no site is
-    safe.
-
-    >>> from landsite.grid import Grid
-    >>> safe = np.zeros((10, 10), bool); safe[0:3, 0:3] = safe[6:9, 6:9] = True
-    >>> plan_site(safe, 3, Grid(0, 0, 2, 10, 10), (14.0, 14.0))
-    (6, 6)
-    """
-    blocks = block_safe(safe, k)
-    i0, j0 = np.nonzero(blocks)
-    if not i0.size:
-        return None
-    cx, cy = grid.cell_centre(i0 + (k - 1) / 2.0, j0 + (k - 1) / 2.0)
-    best = int(np.argmin(np.hypot(cx - dest[0], cy - dest[1])))
-    return int(i0[best]), int(j0[best])
 
 
 def fly_omniscient(cfg, sim, seed: int) -> dict:
@@ -53,7 +34,7 @@ def fly_omniscient(cfg, sim, seed: int) -> dict:
     dest = destination(cfg, g)
     k = site_cells(cfg.flight.drone_radius, m.clearance_margin, g.cell_size)
     safe = sim.cells_truth(np.arange(g.size), sim.time).reshape(g.shape)
-    site0 = plan_site(safe, k, g, dest)
+    site0 = nearest_block(safe, k, g, dest)
     t_plan = time.perf_counter() - t_start
     pos = np.asarray(sim.position, dtype=np.float64)
     trajectory = [[float(sim.time), *pos.tolist()]]

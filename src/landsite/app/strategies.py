@@ -12,7 +12,10 @@ the same seeds (``landsite evaluate --strategies ...``, ``landsite fly --strateg
                altitude, nearest first, and land at the first site that passes
 ``geometric``  PX4-Avoidance's ``safe_landing_planner`` on the depth image alone: flat 0.25 m cells
                voted from a loiter 8 m above the ground, a square spiral when none fits
-               (:mod:`landsite.mission.geometric`); no network, no labels
+               (:mod:`landsite.mission.geometric`); no network, no labels. Its LAND waypoint is
+               where a PX4 operator puts it: the prior map's nearest plaza or grass site to the
+               destination
+``geometric-centre`` the same, its LAND waypoint at the destination itself (the area centre)
 ``omniscient`` the floor: knows the truth, flies straight to the truly safe site nearest the
                destination and lands (:mod:`landsite.app.omniscient`)
 =============  ==================================================================================
@@ -201,14 +204,18 @@ class SingleLevel(Descent):
 
 class Geometric(Strategy):
     """PX4's safe landing planner on depth alone
-    (:class:`landsite.mission.geometric_run.GeometricMission`)."""
+    (:class:`landsite.mission.geometric_run.GeometricMission`), its LAND waypoint where a PX4
+    operator puts it (``waypoint``: the prior map's nearest plaza or grass site to the destination,
+    :func:`~landsite.mission.geometric_run.land_waypoint`) or at the destination itself (``centre``)."""
 
-    name = "geometric"
-    summary = ("PX4-Avoidance's safe_landing_planner on the depth image alone: flat 0.25 m cells, "
-               "no semantics")
     uses_network = False
     sensor = "depth"
     outputs = ("mission.json", "descent.gif")
+
+    def __init__(self, name: str, summary: str, anchor: str) -> None:
+        if anchor not in ("waypoint", "centre"):
+            raise InputError(f"the LAND waypoint is 'waypoint' or 'centre', got {anchor!r}")
+        self.name, self.summary, self.anchor = name, summary, anchor
 
     def describe(self, cfg) -> dict:
         from landsite.mission.geometric import PX4_DEFAULTS
@@ -220,11 +227,12 @@ class Geometric(Strategy):
     def fly(self, cfg, seed: int, *, sensor: str, simulator: str, state_dir: Path | None, progress,
             resume: bool) -> Flight:
         from landsite.app.parts import make_simulator
-        from landsite.mission.geometric_run import GeometricMission
+        from landsite.mission.geometric_run import GeometricMission, land_waypoint
 
         sim = make_simulator(simulator, cfg, seed)
-        mission = GeometricMission(cfg, sim, seed, progress=progress,
-                                   computer=computer_of(sim, cfg))
+        land_at = land_waypoint(cfg, sim.prior_map().label, sim.grid) if self.anchor == "waypoint" else None
+        mission = GeometricMission(cfg, sim, seed, progress=progress, computer=computer_of(sim, cfg),
+                                   land_at=land_at)
         record = mission.run()
 
         def write(out: Path, judged: dict) -> dict[str, Path]:
@@ -293,7 +301,11 @@ STRATEGIES: dict[str, Strategy] = {s.name: s for s in (
                 "survey, no descent", "high"),
     SingleLevel("single-low", "one level, the confirm level: cover around the destination nearest "
                 "first, land at the first site that passes", "low"),
-    Geometric(),
+    Geometric("geometric", "PX4-Avoidance's safe_landing_planner on the depth image alone (flat 0.25 m "
+              "cells, no semantics), its LAND waypoint on the prior map's nearest plaza or grass site",
+              "waypoint"),
+    Geometric("geometric-centre", "the same planner with its LAND waypoint at the destination itself",
+              "centre"),
     Omniscient(),
 )}
 

@@ -16,6 +16,7 @@ import numpy as np
 
 from landsite.errors import InputError, SimulatorError
 from landsite.grid import Grid
+from landsite.labels import label_id
 from landsite.mission.geometric import (
     END_STATES,
     FLYING_STATES,
@@ -37,10 +38,11 @@ from landsite.mission.geometric import (
     transition,
     vote,
 )
-from landsite.mission.geometry import CAPTURE_YAW, corridor_height, destination, transit
+from landsite.mission.geometry import CAPTURE_YAW, corridor_height, destination, site_cells, transit
 from landsite.mission.latency import ComputerClock
 from landsite.mission.record import MissionRecord, compute_times, config_digest, flight_totals
 from landsite.mission.run import thumbnail
+from landsite.mission.sites import nearest_block
 from landsite.sensing.camera import back_project_image
 
 #: Captures of ALTITUDE_CHANGE at one hover point before the drone gives the point up (not in PX4).
@@ -48,6 +50,22 @@ MAX_ALTITUDE_STEPS = 8
 
 #: Thumbnails kept for the GIF: each hover point's first and last frame, up to this many.
 MAX_THUMBS = 120
+
+#: The prior-map labels a PX4 operator puts the LAND waypoint on: open ground the map shows.
+WAYPOINT_LABELS = ("plaza", "grass")
+
+
+def land_waypoint(cfg, prior_label: np.ndarray, grid: Grid) -> tuple[float, float] | None:
+    """Where a PX4 operator puts the LAND waypoint: the centre (x, y) m of the k x k block of
+    prior-map cells (``prior_label`` (rows, cols)) all plaza or grass whose centre is nearest the
+    destination, k the site edge of every strategy; None when the map shows no such block."""
+    k = site_cells(cfg.flight.drone_radius, cfg.mission.clearance_margin, grid.cell_size)
+    open_ground = np.isin(prior_label, [label_id(n) for n in WAYPOINT_LABELS])
+    found = nearest_block(open_ground, k, grid, destination(cfg, grid))
+    if found is None:
+        return None
+    x, y = grid.cell_centre(found[0] + (k - 1) / 2.0, found[1] + (k - 1) / 2.0)
+    return float(x), float(y)
 
 
 class GeometricMission:
@@ -68,10 +86,14 @@ class GeometricMission:
     computer : ComputerClock, optional
         The flight computer's processing latency (:mod:`landsite.mission.latency`): every frame
         decides the next move, so the drone hovers after each until it is processed.
+    land_at : (x, y) m, optional
+        The LAND waypoint, where the first loiter and the spiral are: the destination when None
+        (:func:`land_waypoint` is where a PX4 operator puts it). Distances are still reported from
+        the destination.
     """
 
     def __init__(self, cfg, sim, seed: int, *, params: SlpParams = PX4_DEFAULTS, progress=None,
-                 computer: ComputerClock | None = None) -> None:
+                 computer: ComputerClock | None = None, land_at: tuple[float, float] | None = None) -> None:
         if not isinstance(params, SlpParams):
             raise InputError(f"params must be SlpParams, got {type(params).__name__}")
         self.cfg, self.sim, self.seed, self.params = cfg, sim, int(seed), params
@@ -79,6 +101,13 @@ class GeometricMission:
         self.progress = progress or (lambda event, info: None)
         self.grid = sim.grid
         self.dest = destination(cfg, self.grid)
+        if land_at is not None:
+            x, y = (float(v) for v in land_at)
+            x0, y0, x1, y1 = self.grid.bounds
+            if not (math.isfinite(x) and math.isfinite(y) and x0 <= x <= x1 and y0 <= y <= y1):
+                raise InputError(f"the LAND waypoint {land_at!r} is not a point (x, y) m of the area "
+                                 f"{self.grid.bounds}")
+        self.land_at = self.dest if land_at is None else (x, y)
         self.heights = sim.prior_map().height
         self.mask = landing_mask(params.smoothing_land_cell)
         self.timings = dict.fromkeys(("render", "statistics", "decision", "flight"), 0.0)
@@ -167,7 +196,7 @@ class GeometricMission:
         r = self.cfg.flight.drone_radius + self.cfg.mission.clearance_margin
         margin = self.cfg.mission.transit_margin
         if not self.hover_points:
-            xy, z = self.dest, pos[2]
+            xy, z = self.land_at, pos[2]
         else:
             if self.anchor is None:
                 self.anchor = (float(pos[0]), float(pos[1])), float(pos[2])
@@ -301,7 +330,7 @@ class GeometricMission:
             state.value, self.seed, "depth", config_digest(self.cfg), self.dest,
             flight_totals(self.sim.odometry, self.frames, self.computer), compute_times(self.timings),
             self.trajectory, site=self.site, touchdown=self.touchdown, error=self.error,
-            decisions={"hover_points": self.hover_points,
+            decisions={"land_waypoint": list(self.land_at), "hover_points": self.hover_points,
                        "why": self.declared if state is State.LANDED else self.why or self.error,
                        "cell_size_m": m.cell_size, "grid_cells": m.cells,
                        "loiter_height_m": m.loiter_height, "decision_frames": m.decision_frames},

@@ -46,6 +46,23 @@ def block_all(mask: np.ndarray, k: int) -> np.ndarray:
     return _blocks(np.logical_and, np.asarray(mask, dtype=bool), k, True)
 
 
+def nearest_block(mask: np.ndarray, k: int, grid, point) -> tuple[int, int] | None:
+    """South-west cell (i0, j0) of the all-True k x k block of ``mask`` (rows, cols) whose centre is
+    nearest ``point`` (x, y) m on ``grid``; ties go to the lower (i0, j0). None when there is none.
+
+    >>> from landsite.grid import Grid
+    >>> m = np.zeros((10, 10), bool); m[0:3, 0:3] = m[6:9, 6:9] = True
+    >>> nearest_block(m, 3, Grid(0, 0, 2, 10, 10), (14.0, 14.0))
+    (6, 6)
+    """
+    i0, j0 = np.nonzero(block_all(mask, k))
+    if not i0.size:
+        return None
+    cx, cy = grid.cell_centre(i0 + (k - 1) / 2.0, j0 + (k - 1) / 2.0)
+    best = int(np.argmin(np.hypot(cx - point[0], cy - point[1])))
+    return int(i0[best]), int(j0[best])
+
+
 def block_min(a: np.ndarray, k: int) -> np.ndarray:
     """(rows - k + 1, cols - k + 1): the smallest value of ``a`` in each k x k block (by south-west
     corner); of ``a``'s dtype.
