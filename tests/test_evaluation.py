@@ -120,14 +120,25 @@ def test_local_workers_start_without_the_allocator_trim_and_the_profiler():
 
     assert "MALLOC_TRIM_THRESHOLD_" in dask.config.get("distributed.nanny.pre-spawn-environ")
     # WHEN a local worker starts under landsite's settings THEN it has neither, and its thread count
-    with dask.config.set(local_worker_settings(1)):
-        cluster = distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
-                                           dashboard_address=None)
+    # (the nanny sets the worker's environment in this process's own: it is put back afterwards, or
+    # numba here would later find a thread count it cannot change once its threads run)
+    names = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMBA_NUM_THREADS")
+    saved = {n: os.environ.get(n) for n in names}
     try:
-        with distributed.Client(cluster) as client:
-            assert list(client.run(_worker_view).values()) == [(None, "1", False)]
+        with dask.config.set(local_worker_settings(1)):
+            cluster = distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                                               dashboard_address=None)
+        try:
+            with distributed.Client(cluster) as client:
+                assert list(client.run(_worker_view).values()) == [(None, "1", False)]
+        finally:
+            cluster.close()
     finally:
-        cluster.close()
+        for n, v in saved.items():
+            if v is None:
+                os.environ.pop(n, None)
+            else:
+                os.environ[n] = v
 
 
 def test_more_threads_a_mission_fly_the_same_missions(reference, tmp_path):
