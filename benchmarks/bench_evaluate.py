@@ -133,22 +133,15 @@ def _worker_settings(settings: str):
 def _side_by_side(plan) -> list[dict]:
     """The plan's missions flown by two plain processes at once (one thread each, no Dask): what two
     missions cost each other on this machine's cores, memory and caches alone."""
-    from landsite.experiments.montecarlo import worker_environment
+    from landsite.experiments.montecarlo import kept_environment, worker_environment
 
     missions = plan.missions()
     halves = [missions[0::2], missions[1::2]]
-    saved = {k: os.environ.get(k) for k in worker_environment(1)}
-    os.environ.update({k: str(v) for k, v in worker_environment(1).items()})  # the children read them
-    try:
+    with kept_environment(worker_environment(1)):
+        os.environ.update({k: str(v) for k, v in worker_environment(1).items()})  # the children read them
         ctx = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(max_workers=2, mp_context=ctx) as pool:
             parts = list(pool.map(_fly, halves, [plan.sensor] * 2, [plan.config] * 2))
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
     rows = [r for part in parts for r in part]
     _check(rows)
     return rows

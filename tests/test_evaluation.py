@@ -20,10 +20,12 @@ from landsite.errors import InputError, SchedulerError
 from landsite.experiments.montecarlo import (
     Plan,
     evaluate,
+    kept_environment,
     local_worker_settings,
     max_workers,
     read_rows,
     threads_per_worker,
+    worker_environment,
 )
 from landsite.experiments.stats import clopper_pearson, clopper_pearson_upper
 from landsite.experiments.summary import COLUMNS, TIMING_COLUMNS, read_parquet, reliability, summarise
@@ -122,9 +124,8 @@ def test_local_workers_start_without_the_allocator_trim_and_the_profiler():
     # WHEN a local worker starts under landsite's settings THEN it has neither, and its thread count
     # (the nanny sets the worker's environment in this process's own: it is put back afterwards, or
     # numba here would later find a thread count it cannot change once its threads run)
-    names = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMBA_NUM_THREADS")
-    saved = {n: os.environ.get(n) for n in names}
-    try:
+    before = dict(os.environ)
+    with kept_environment(worker_environment(1)):
         with dask.config.set(local_worker_settings(1)):
             cluster = distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
                                                dashboard_address=None)
@@ -133,12 +134,17 @@ def test_local_workers_start_without_the_allocator_trim_and_the_profiler():
                 assert list(client.run(_worker_view).values()) == [(None, "1", False)]
         finally:
             cluster.close()
-    finally:
-        for n, v in saved.items():
-            if v is None:
-                os.environ.pop(n, None)
-            else:
-                os.environ[n] = v
+    assert dict(os.environ) == before
+
+
+def test_kept_environment_puts_back_what_a_block_set_or_removed(monkeypatch):
+    monkeypatch.setenv("LANDSITE_PROBE_A", "1")
+    monkeypatch.delenv("LANDSITE_PROBE_B", raising=False)
+    with pytest.raises(KeyError), kept_environment(["LANDSITE_PROBE_A", "LANDSITE_PROBE_B"]):
+        os.environ["LANDSITE_PROBE_B"] = "2"
+        del os.environ["LANDSITE_PROBE_A"]
+        raise KeyError("the block fails")
+    assert os.environ["LANDSITE_PROBE_A"] == "1" and "LANDSITE_PROBE_B" not in os.environ
 
 
 def test_more_threads_a_mission_fly_the_same_missions(reference, tmp_path):

@@ -30,11 +30,12 @@ floor is always flown beside the strategies asked for: its flight time is every 
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import time
 import traceback
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -396,6 +397,22 @@ def worker_environment(threads: int) -> dict[str, int]:
 _UNWANTED_WORKER_ENVIRONMENT = ("MALLOC_TRIM_THRESHOLD_",)
 
 
+@contextlib.contextmanager
+def kept_environment(names) -> Iterator[None]:
+    """Put the environment variables ``names`` back as they were when the block ends, however it
+    ends: Dask's nannies set a worker's environment in this process's own ``os.environ``, and numba
+    here would find there a thread count it cannot change once its threads run."""
+    saved = {name: os.environ.get(name) for name in names}
+    try:
+        yield
+    finally:
+        for name, value in saved.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
+
+
 def local_worker_settings(threads: int) -> dict:
     """The Dask configuration a local worker process starts under: the environment of
     :func:`worker_environment` (without what :data:`_UNWANTED_WORKER_ENVIRONMENT` names), and no
@@ -427,6 +444,12 @@ def with_floor(row: dict, rows: dict[tuple[str, int], dict]) -> dict:
 def _run_dask(todo, plan: Plan, take, workers: int, scheduler: str | None, timeout: float,
               threads: int) -> None:
     """Fly ``todo`` on Dask, handing each row to ``take`` as it arrives (in this process)."""
+    with kept_environment(worker_environment(threads)):  # what the nannies set here goes again
+        _fly_on_dask(todo, plan, take, workers, scheduler, timeout, threads)
+
+
+def _fly_on_dask(todo, plan: Plan, take, workers: int, scheduler: str | None, timeout: float,
+                 threads: int) -> None:
     import logging
 
     from landsite.errors import require
@@ -436,9 +459,6 @@ def _run_dask(todo, plan: Plan, take, workers: int, scheduler: str | None, timeo
     from distributed import Client, LocalCluster, as_completed
 
     cluster = None
-    # the nannies set their pre-spawn environment in this process's own os.environ, where numba would
-    # find a thread count it cannot change once its threads run: put it back when the run ends
-    saved = {name: os.environ.get(name) for name in worker_environment(threads)}
     if scheduler is None:
         with dask.config.set(local_worker_settings(threads)):  # read when a worker process starts
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
@@ -468,8 +488,3 @@ def _run_dask(todo, plan: Plan, take, workers: int, scheduler: str | None, timeo
         client.close()
         if cluster is not None:
             cluster.close()
-        for name, value in saved.items():
-            if value is None:
-                os.environ.pop(name, None)
-            else:
-                os.environ[name] = value
