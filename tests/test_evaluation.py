@@ -28,7 +28,14 @@ from landsite.experiments.montecarlo import (
     worker_environment,
 )
 from landsite.experiments.stats import clopper_pearson, clopper_pearson_upper
-from landsite.experiments.summary import COLUMNS, TIMING_COLUMNS, read_parquet, reliability, summarise
+from landsite.experiments.summary import (
+    COLUMNS,
+    TIMING_COLUMNS,
+    read_parquet,
+    reliability,
+    summarise,
+    summary_markdown,
+)
 
 TINY = {"city": {"size_m": 100.0}}
 
@@ -310,6 +317,20 @@ def _row(strategy, seed, outcome, safe=None, truly=None, score=None, t=100.0, fl
             "outcome": outcome, "touchdown_safe": safe, "site_truly_safe": truly, "declared_score": score,
             "flight_time_s": t, "omniscient_time_s": floor, "frames": 10, "compute_s": 1.0, "path_m": 500.0,
             "distance_to_destination_m": 20.0}
+
+
+def test_summary_says_which_truth_tests_the_unsafe_touchdowns_failed():
+    rows = [_row("ours", 1, "landed", True, True, 0.99),
+            {**_row("ours", 2, "landed", False, False, 0.98), "failed": "landable,clear"},
+            {**_row("ours", 3, "landed", False, False, 0.97), "failed": "no_transient"},
+            {**_row("geometric", 1, "landed", False, False), "failed": "flat"},
+            _row("geometric", 2, "collision")]
+    text = summary_markdown(rows, _plan())
+    # THEN one row a strategy with an unsafe touchdown: how many failed each test, in the truth's order
+    assert "| strategy | unsafe touchdowns | inside | landable | no transient | flat | clear |" in text
+    assert "| ours | 2 | 0 | 1 | 1 | 0 | 1 |" in text and "| geometric | 1 | 0 | 0 | 0 | 1 | 0 |" in text
+    # AND without an unsafe touchdown there is no such table
+    assert "Why the unsafe touchdowns" not in summary_markdown(rows[:1], _plan())
 
 
 def test_summary_counts_rates_and_a_lucky_touchdown_as_a_false_accept():

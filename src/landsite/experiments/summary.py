@@ -243,6 +243,7 @@ def summary_markdown(rows: list[dict], plan, placement: str | None = None) -> st
                      f"{_pct(c['landed_unsafe'], n)} | {_f(s.unsafe_upper95, '.2%')} | "
                      f"{_pct(c['no_site'], n)} | {_pct(c['aborted'], n)} | {_pct(c['collision'], n)} | "
                      f"{_pct(c['error'], n)} |")
+    lines += _failure_lines(rows, [s.strategy for s in sums])
     lines += ["", "## Decisions", "",
               "A false accept is a declared site not wholly safe when it was declared, even if the "
               "touchdown itself was lucky.", "",
@@ -271,6 +272,28 @@ def summary_markdown(rows: list[dict], plan, placement: str | None = None) -> st
     lines += ["", "![time to land](time_to_land.png)", "![reliability](reliability.png)",
               "![outcomes](outcomes.png)", ""]
     return "\n".join(lines)
+
+
+def _failure_lines(rows: list[dict], strategies: list[str]) -> list[str]:
+    """summary.md's table of why the unsafe touchdowns were unsafe: how many failed each truth test
+    of the footprint, by strategy (one touchdown may fail several; none without an unsafe one)."""
+    from landsite.world.truth import FOOTPRINT_TESTS
+
+    failed = {s: [(r["failed"] or "").split(",") for r in rows if r["strategy"] == s
+                  and outcome_class(r) == "landed_unsafe"] for s in strategies}
+    if not any(failed.values()):
+        return []
+    lines = ["", "## Why the unsafe touchdowns were unsafe", "",
+             "The truth tests each unsafe touchdown's footprint failed (landable surface, no person or "
+             "vehicle on it, flat, clear of obstacles within the margin, inside the area); one touchdown "
+             "may fail several.", "",
+             "| strategy | unsafe touchdowns | " + " | ".join(t.replace("_", " ") for t in FOOTPRINT_TESTS)
+             + " |", "|---|---:|" + "---:|" * len(FOOTPRINT_TESTS)]
+    for s, tests in failed.items():
+        if tests:
+            lines.append(f"| {s} | {len(tests)} | "
+                         + " | ".join(str(sum(t in f for f in tests)) for t in FOOTPRINT_TESTS) + " |")
+    return lines
 
 
 def _reliability_lines(rel: dict) -> list[str]:

@@ -322,6 +322,10 @@ def block_safe(safe: np.ndarray, k: int) -> np.ndarray:
     return unsafe == 0
 
 
+#: The tests of a touchdown footprint, in the order a verdict names the failed ones.
+FOOTPRINT_TESTS = ("inside", "landable", "no_transient", "flat", "clear")
+
+
 @dataclass(frozen=True)
 class FootprintTruth:
     """Truth of one touchdown footprint: the four tests, the majority label, and ``safe``."""
@@ -341,8 +345,7 @@ class FootprintTruth:
     @property
     def failed(self) -> tuple[str, ...]:
         """Names of the failed tests (empty when safe)."""
-        names = ("inside", "landable", "no_transient", "flat", "clear")
-        return tuple(n for n in names if not getattr(self, n))
+        return tuple(n for n in FOOTPRINT_TESTS if not getattr(self, n))
 
 
 def footprint_truth(city: City, x: float, y: float, half_size: float,
