@@ -93,6 +93,16 @@ class Grid:
         """(x_min, y_min, x_max, y_max) in metres."""
         return (self.x0, self.y0, self.x0 + self.width, self.y0 + self.height)
 
+    def contains(self, x: float, y: float) -> bool:
+        """Whether the point (x, y) m lies in the area, its edges included (NaN does not).
+
+        >>> g = Grid(0.0, 0.0, 2.0, 3, 4)
+        >>> g.contains(8.0, 6.0), g.contains(8.01, 1.0), g.contains(float("nan"), 1.0)
+        (True, False, False)
+        """
+        x_min, y_min, x_max, y_max = self.bounds
+        return bool(x_min <= x <= x_max and y_min <= y <= y_max)
+
     def world_to_cell(self, x, y) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """World coordinates (m) -> (i, j, inside), vectorised.
 

@@ -267,7 +267,7 @@ def _run_altitude_trials(args) -> int:
         altitudes = [float(v) for v in str(args.altitudes).split(",")]
     except ValueError:
         raise InputError(f"--altitudes must be comma-separated numbers (m), got {args.altitudes!r}") from None
-    altitudes = paper.check_altitudes(altitudes)
+    altitudes = paper.check_camera_altitudes(altitudes)
     if isinstance(args.booths, bool) or args.booths < 1:
         raise InputError(f"--booths must be an integer >= 1, got {args.booths!r}")
     if args.seed_start < 0:

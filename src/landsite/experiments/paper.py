@@ -48,7 +48,7 @@ OUTCOME_NAMES = {1: "success", 0: "failure", -1: "no_view"}
 Progress = Callable[[str, dict], None]
 
 
-def check_altitudes(altitudes, what: str = "--altitudes") -> tuple[float, ...]:
+def check_camera_altitudes(altitudes, what: str = "--altitudes") -> tuple[float, ...]:
     """Altitudes (m) as floats: finite, in (0, 1000], strictly increasing; :class:`InputError` otherwise."""
     try:
         values = tuple(float(h) for h in altitudes)
@@ -341,7 +341,7 @@ def altitude_trials(cfg, simulators: Iterable, sensors: Sequence[str], *, booths
         raise InputError(f"sensors must be some of {', '.join(SENSORS)}, got {sensors!r}")
     booths = _check_count("--booths", booths)
     max_cities = _check_count("max_cities", max_cities)
-    altitudes = check_altitudes(altitudes)
+    altitudes = check_camera_altitudes(altitudes)
     report = progress or (lambda event, info: None)
     chosen, trials, seeds, weights, cities = [], [], [], None, iter(simulators)
     left_out = {"no_clean_cell": 0, "camera_blocked": 0}
@@ -438,7 +438,7 @@ class SingleAltitude:
 def check_single_altitude(altitude, area_m, belief: str) -> float:
     """The altitude (m) of :func:`single_altitude` after checking its arguments; :class:`InputError`
     names a bad one."""
-    (h,) = check_altitudes([altitude], "--altitude")
+    (h,) = check_camera_altitudes([altitude], "--altitude")
     if not (isinstance(area_m, int | float) and math.isfinite(area_m) and area_m > 0):
         raise InputError(f"--area must be a length > 0 m, got {area_m!r}")
     if belief not in ("binomial", "gbd"):

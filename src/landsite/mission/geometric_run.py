@@ -103,8 +103,7 @@ class GeometricMission:
         self.dest = destination(cfg, self.grid)
         if land_at is not None:
             x, y = (float(v) for v in land_at)
-            x0, y0, x1, y1 = self.grid.bounds
-            if not (math.isfinite(x) and math.isfinite(y) and x0 <= x <= x1 and y0 <= y <= y1):
+            if not self.grid.contains(x, y):
                 raise InputError(f"the LAND waypoint {land_at!r} is not a point (x, y) m of the area "
                                  f"{self.grid.bounds}")
         self.land_at = self.dest if land_at is None else (x, y)

@@ -329,8 +329,8 @@ def destination(cfg, grid: Grid) -> tuple[float, float]:
     m = cfg.mission
     dest = (grid.x0 + grid.width / 2.0 if m.destination_x is None else float(m.destination_x),
             grid.y0 + grid.height / 2.0 if m.destination_y is None else float(m.destination_y))
-    x_min, y_min, x_max, y_max = grid.bounds
-    if not (x_min <= dest[0] <= x_max and y_min <= dest[1] <= y_max):
+    if not grid.contains(*dest):
+        x_min, y_min, x_max, y_max = grid.bounds
         raise InputError(f"mission destination ({dest[0]:g}, {dest[1]:g}) m is outside the area "
                          f"[{x_min:g}, {x_max:g}] x [{y_min:g}, {y_max:g}] m")
     return dest

@@ -163,8 +163,7 @@ def _check_start(sim) -> tuple[Grid, Intrinsics, np.ndarray, np.ndarray]:
     p0 = np.asarray(sim.position, dtype=np.float64)
     if p0.shape != (3,) or not np.all(np.isfinite(p0)):
         raise _fail(f"sim.position must be 3 finite numbers, got {sim.position!r}")
-    x_min, y_min, x_max, y_max = grid.bounds
-    if not (x_min <= p0[0] <= x_max and y_min <= p0[1] <= y_max):
+    if not grid.contains(p0[0], p0[1]):
         raise _fail(f"start position {p0.tolist()} lies outside the area {grid.bounds}")
 
     prior = sim.prior_map()

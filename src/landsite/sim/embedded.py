@@ -209,7 +209,7 @@ class EmbeddedSimulator:
         x_min, y_min, x_max, y_max = self.city.grid.bounds
         x = 0.5 * (x_min + x_max) if fc.start_x is None else fc.start_x
         y = 0.5 * (y_min + y_max) if fc.start_y is None else fc.start_y
-        if not (x_min <= x <= x_max and y_min <= y <= y_max):
+        if not self.city.grid.contains(x, y):
             raise ConfigError(f"flight start ({x}, {y}) m lies outside the city area {self.city.grid.bounds}")
         self.flight = FlightModel(self.city, fc, np.random.default_rng(nav_ss), [x, y, fc.start_altitude])
         self._next_id = 0
