@@ -98,7 +98,7 @@ class _Frames:
         pipe.process = _thread_timed(pipe.process, self.add, "process")
         ledger.add_view = _thread_timed(ledger.add_view, self.add, "trials")
         pipe.close_level = _thread_timed(pipe.close_level, self.add, "belief")
-        planner.sensed = _thread_timed(planner.sensed, self.add, "obstacles")
+        planner.obstacles.sense = _thread_timed(planner.obstacles.sense, self.add, "obstacles")
         planner.next_capture = _thread_timed(planner.next_capture, self.add, "plan")
         planner.batch_closed = _thread_timed(planner.batch_closed, self.add, "plan")
 

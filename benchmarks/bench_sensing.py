@@ -78,9 +78,11 @@ def main(results: Results) -> None:
         ledgers = iter([LevelLedger(grid, levels, tolerance=3.0, n_min_fraction=0.5, rho=0.99)
                         for _ in range(40)])
 
-        def update(frame=frame, ledgers=ledgers):
+        level = levels.index(h)
+
+        def update(frame=frame, ledgers=ledgers, level=level):
             counts = count_cells(frame, p, grid)
-            next(ledgers).add_view(frame, counts)
+            next(ledgers).add_view(frame, counts, level)
             return counts
 
         n_cells = len(update())
@@ -104,7 +106,7 @@ def main(results: Results) -> None:
                     baseline="copyto", baseline_seconds=base)
 
         ledger = LevelLedger(grid, levels, tolerance=3.0, n_min_fraction=0.5, rho=0.99)
-        ledger.add_view(frame, count_cells(frame, p, grid))
+        ledger.add_view(frame, count_cells(frame, p, grid), level)
         pending = ledger.pending()
 
         beliefs = iter([BeliefGrid(np.full(grid.shape, 2.0), np.full(grid.shape, 2.0), n_max=4)

@@ -227,15 +227,17 @@ def test_the_cut_mission_resumes(cut, tmp_path):
     assert m.level_maps and m.ledger.records and m.frames
 
 
-def _prior_belief(state_dir: Path):
-    """Replace the saved belief grid by the prior one (a valid file, without the mission's trials);
-    return the edit of state.json that records its SHA-256."""
-    from landsite.belief import BeliefGrid
+def _ledger(state_dir: Path) -> dict:
+    state = json.loads((state_dir / STATE_FILE).read_text())
+    with np.load(state_dir / state["files"]["ledger"]["path"]) as z:
+        return {k: z[k] for k in z.files}
 
-    path = state_dir / json.loads((state_dir / STATE_FILE).read_text())["files"]["belief"]["path"]
-    saved = BeliefGrid.load(path)
-    BeliefGrid(saved.alpha0, saved.beta0, n_max=saved.n_max).save(path)
-    return lambda s: s["files"]["belief"].update(sha256=hashlib.sha256(path.read_bytes()).hexdigest())
+
+def _all_succeeded(state_dir: Path) -> dict:
+    """The saved ledger with every trial a success (pixel counts and outcomes agreeing: a file the
+    ledger's own checks pass)."""
+    led = _ledger(state_dir)
+    return {"trial_n_p": led["trial_n_pc"], "trial_outcomes": np.ones_like(led["trial_outcomes"])}
 
 
 def _set(key, value):
@@ -245,15 +247,12 @@ def _set(key, value):
 
 
 @pytest.mark.parametrize(("forgery", "message"), [
-    (lambda d: {"arrays": {"planner": {"depth": np.full_like(_planner(d)["depth"], 100)}}},
-     "'depth' holds level 100, the spec has levels 0..5"),
-    (lambda d: {"arrays": {"planner": {"exceedance": np.full_like(_planner(d)["exceedance"], np.nan)}}},
-     "'exceedance' holds nan, not a probability"),
-    (lambda d: {"arrays": {"planner": {"exceedance": np.clip(_planner(d)["exceedance"] + 0.01, 0, 1)}}},
-     "the planner's Pr\\(K > kappa\\) is not the belief grid's"),
+    (lambda d: {"arrays": {"planner": {"skipped": np.full_like(_planner(d)["skipped"], 100)}}},
+     "'skipped' holds level 100, the spec has levels 0..5"),
     (lambda d: {"arrays": {"planner": {"level_maps": _planner(d)["level_maps"][:0]}}},
      "one per level close"),
-    (lambda d: {"edit_state": _prior_belief(d)}, "the belief grid's trials are not the ledger's"),
+    (lambda d: {"arrays": {"ledger": _all_succeeded(d)}},
+     "the last level map is not the Pr\\(K > kappa\\) of the saved ledger's trials"),
     (lambda d: {"edit_state": lambda s: s.update(frames=s["frames"][:-1])}, "has 3 thumbnails of 2 frames"),
     (lambda d: {"edit_state": lambda s: s.update(thumbs=s["thumbs"][:-1])}, "3 frames but 2 thumbnails"),
     (lambda d: {"edit_state": _set("commands", [["teleport", 1.0]])}, "'commands' must be a list of"),
@@ -322,7 +321,7 @@ def test_fuzz_a_damaged_or_forged_state_never_gives_a_traceback_a_hang_or_a_read
                 forge(d, lambda s, n=name, t=target: s["files"][n].update(
                     sha256=hashlib.sha256(t.read_bytes()).hexdigest()) if n in s["files"] else None)
         elif kind == "array":
-            name = data.draw(st.sampled_from(["belief", "ledger", "planner", "obstacles"]), label="file")
+            name = data.draw(st.sampled_from(["ledger", "planner", "obstacles"]), label="file")
             state = json.loads((d / STATE_FILE).read_text())
             with np.load(d / state["files"][name]["path"]) as z:
                 key = data.draw(st.sampled_from(sorted(z.files)), label="array")

@@ -49,8 +49,9 @@ def probabilities(frame: Frame, hazard=None) -> np.ndarray:
 
 
 def observe(ledger: LevelLedger, frame: Frame, hazard=None):
+    """Offer a frame at the level its altitude gives (these tests fly no planner)."""
     counts = count_cells(frame, probabilities(frame, hazard), GRID)
-    return counts, ledger.add_view(frame, counts)
+    return counts, ledger.add_view(frame, counts, ledger.level_of(frame.altitude))
 
 
 def new_ledger() -> LevelLedger:
@@ -174,7 +175,12 @@ def test_level_order_errors():
         observe(ledger, flat_frame(61.0, 61.0, 32.0, 1))
     with pytest.raises(InputError, match="not of frame"):
         ledger.add_view(flat_frame(61.0, 61.0, 64.0, 9), count_cells(
-            flat_frame(61.0, 61.0, 64.0, 8), probabilities(flat_frame(61.0, 61.0, 64.0, 8)), GRID))
+            flat_frame(61.0, 61.0, 64.0, 8), probabilities(flat_frame(61.0, 61.0, 64.0, 8)), GRID), 0)
+    # a frame said to be of level 0 but flown off its altitude gives no view
+    off = flat_frame(61.0, 61.0, 56.0, 10)
+    assert ledger.view_level(off, 0) is None and ledger.view_level(off, None) is None
+    assert ledger.add_view(off, count_cells(off, probabilities(off), GRID), 0).level is None
+    assert ledger.view_level(flat_frame(61.0, 61.0, 62.0, 11), 0) == 0
 
 
 @pytest.mark.parametrize("altitudes", [(40.0, 100.0), (100.0, 100.0), (100.0, -1.0), (), (100.0, 97.0)])
@@ -265,7 +271,8 @@ def test_judge_applies_the_trial_rules_without_recording():
     assert out.dtype == np.int8 and out.tolist() == [[0, 1, -1]]
     assert led.open_level is None and not led.tried(1).any()  # nothing recorded
     with pytest.raises(InputError, match="cell id 3600 of frame 0 is outside the grid"):
-        led.add_view(frame, CellCounts(np.array([3600]), np.array([9], np.int32), np.array([9], np.int32), 0))
+        led.add_view(frame, CellCounts(np.array([3600]), np.array([9], np.int32), np.array([9], np.int32), 0),
+                     1)
 
 
 # ------------------------------------------------------------------------------- persistence
@@ -358,7 +365,7 @@ def test_trial_is_the_first_view_with_most_pixels_among_those_that_count(views):
         cells = np.array(sorted(per_cell), dtype=np.int64)
         counts = CellCounts(cells, np.array([per_cell[c][0] for c in cells], np.int32),
                             np.array([per_cell[c][1] for c in cells], np.int32), fid)
-        ledger.add_view(frame, counts)
+        ledger.add_view(frame, counts, 1)
         n_min = ledger.n_min(frame)
         for c, (n, p) in per_cell.items():
             if n >= n_min and n > best.get(c, (0, 0, -1))[0]:

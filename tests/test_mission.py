@@ -447,7 +447,8 @@ def test_the_mission_builds_its_evidence_for_the_belief_model():
     # the paper's conjugate update: independent, error-free trials (theta 0, hit 1, false alarm 0)
     rates = [lv.rates for lv in m.levels]
     assert [(r.theta, r.hit, r.false_alarm) for r in rates] == [(0.0, 1.0, 0.0)] * 6
-    assert m.pipeline.ledger is m.ledger and m.pipeline.belief is m.belief and m.pipeline.levels == m.levels
+    assert m.pipeline.evidence is m.evidence and m.planner.evidence is m.evidence
+    assert m.evidence.ledger is m.ledger and m.evidence.belief is m.belief and m.evidence.levels == m.levels
     assert m.ledger.altitudes == tuple(cfg.mission.levels)
     gbd = Mission(_cfg(WORLD_CFG), sim, OracleSegmenter(sim, cfg), seed=0)
     assert [lv.rates.theta for lv in gbd.levels] == list(cfg.sensing.theta)

@@ -109,10 +109,10 @@ def test_phone_booths_are_seen_at_20_m_and_lost_at_150_m():
     rates = [Rates(0.0, 0.9, 0.6), Rates(0.3, 0.95, 0.05)]
     belief = BeliefGrid(np.full(grid.shape, 2.0), np.full(grid.shape, 2.0), n_max=2)
     fid = 0
-    for h in (150.0, 20.0):
+    for n, h in enumerate((150.0, 20.0)):
         for ci, cj in cells:
             frame = world.capture(cj * 2 + 1.0, ci * 2 + 1.0, h, fid)
-            ledger.add_view(frame, count_cells(frame, oracle.segment(frame), grid))
+            ledger.add_view(frame, count_cells(frame, oracle.segment(frame), grid), n)
             fid += 1
         trials = ledger.close_level()
         r = rates[trials.level]

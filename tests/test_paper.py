@@ -127,7 +127,7 @@ def test_the_trial_taken_is_the_one_a_mission_commits():
         # WHEN the experiment takes its trial, and a mission's pipeline with a level at h commits its own
         mine = paper.cell_trial(paper.sensing_pipeline(seg, sim, EXACT), frame, flat)
         mission = paper.sensing_pipeline(seg, sim, EXACT, levels=[Level(h, 100.0, Rates(0.0, 1.0, 0.0))])
-        mission.process(frame)
+        mission.process(frame, 0)
         committed = mission.close_level().trials
         k = int(np.flatnonzero(committed.cells == flat)[0])
         # THEN they are the same trial, from the same counts

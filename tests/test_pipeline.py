@@ -1,4 +1,5 @@
-"""Frame -> segmenter -> counts -> ledger -> belief (landsite.sensing.pipeline)."""
+"""Frame -> segmenter -> counts -> evidence store: ledger and belief (landsite.sensing.pipeline,
+landsite.sensing.evidence)."""
 
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ from landsite.labels import NUM_CLASSES, label_id
 from landsite.levels import levels_of
 from landsite.segmentation.oracle import OracleSegmenter
 from landsite.sensing.camera import BodyPose, Frame, Intrinsics, back_project_image, camera_to_world
+from landsite.sensing.evidence import EvidenceStore
 from landsite.sensing.ledger import LevelLedger
 from landsite.sensing.pipeline import STAGES, FrameUpdate, Segmenter, SensingPipeline
 from worlds import CLEAN_ORACLE
@@ -61,40 +63,53 @@ def config(levels=(40.0, 10.0), belief: str = "gbd", groups=None):
 PRIOR = np.full(GRID.shape, SIDEWALK)  # the prior label of every cell
 
 
+def pipeline(seg, cfg, prior=PRIOR, ledger=None) -> SensingPipeline:
+    """A pipeline into a fresh store: Beta(2, 2) beliefs, the configuration's levels."""
+    belief = BeliefGrid(np.full(GRID.shape, 2.0), np.full(GRID.shape, 2.0), n_max=len(cfg.mission.levels))
+    return SensingPipeline.from_config(seg, EvidenceStore.from_config(GRID, cfg, belief, prior_label=prior,
+                                                                      ledger=ledger), cfg)
+
+
 def make(levels=(40.0, 10.0), segmenter=None, belief_model: str = "gbd"):
-    belief = BeliefGrid(np.full(GRID.shape, 2.0), np.full(GRID.shape, 2.0), n_max=len(levels))
     seg = segmenter or WorldSegmenter()
-    return (SensingPipeline.from_config(seg, belief, GRID, config(levels, belief_model), prior_label=PRIOR),
-            seg, belief)
+    pipe = pipeline(seg, config(levels, belief_model))
+    return pipe, seg, pipe.belief
 
 
 def test_a_descent_gives_one_trial_per_level_and_reports_what_changed():
     pipe, seg, belief = make()
     # level 1 (40 m, GSD 0.5 m): two overlapping frames
-    u1 = pipe.process(nadir(101.0, 101.0, 40.0, 0))
-    u2 = pipe.process(nadir(111.0, 101.0, 40.0, 1))
-    assert isinstance(u1, FrameUpdate) and u1.level == 0 and u1.closed is None
+    u1 = pipe.process(nadir(101.0, 101.0, 40.0, 0), 0)
+    u2 = pipe.process(nadir(111.0, 101.0, 40.0, 1), 0)
+    assert isinstance(u1, FrameUpdate) and u1.level == 0
     assert CELL in u1.views.cells and CELL not in u2.views.cells  # frame 1 sees it no better
     k = np.searchsorted(u1.views.cells, CELL)
     assert u1.views.n_pc[k] == 16 and u1.views.n_p[k] == 8 and not u1.views.outcomes[k]
     assert np.array_equal(u1.counts.cells, np.sort(u1.counts.cells)) and u1.frame_id == 0
     assert set(u1.timings) == set(STAGES) and u1.timings["segment"] > 0
-    # descending through 25 m: no level, not even segmented
+    # descending through 25 m: between levels, not even segmented; nor is a frame said to be of
+    # level 1 that is more than the tolerance (3 m) off its altitude
     calls = seg.calls
-    between = pipe.process(nadir(101.0, 101.0, 25.0, 2))
-    assert between.level is None and between.counts is None and between.views is None
+    for between in (pipe.process(nadir(101.0, 101.0, 25.0, 2), None),
+                    pipe.process(nadir(101.0, 101.0, 36.9, 2), 0)):
+        assert between.level is None and between.counts is None and between.views is None
     assert seg.calls == calls and pipe.ledger.open_level == 0
-    # the first frame of level 2 (10 m) closes level 1 and applies its trials
-    u3 = pipe.process(nadir(101.0, 101.0, 10.0, 3))
-    assert u3.closed is not None and u3.closed.level == 0 and u3.level == 1
+    # a frame of level 2 (10 m) while level 1 is open: the caller closes level 1 first
+    with pytest.raises(InputError, match="level 0 .* is still open: close it first"):
+        pipe.process(nadir(101.0, 101.0, 10.0, 3), 1)
+    first = pipe.close_level()
+    u3 = pipe.process(nadir(101.0, 101.0, 10.0, 3), 1)
+    assert first.level == 0 and u3.level == 1
     assert belief.trial_counts().reshape(-1)[CELL] == 1
-    assert np.array_equal(np.flatnonzero(belief.trial_counts().reshape(-1)), u3.closed.trials.cells)
-    assert set(u3.closed.trials.frame_ids.tolist()) <= {0, 1}
-    # the exceedance handed over is the belief after the trials
-    assert np.array_equal(u3.closed.exceedance, belief.exceedance(config().mission.kappa))
+    assert np.array_equal(np.flatnonzero(belief.trial_counts().reshape(-1)), first.trials.cells)
+    assert set(first.trials.frame_ids.tolist()) <= {0, 1}
+    # the store's exceedance is the belief after the trials
+    after = pipe.evidence.exceedance
+    assert np.array_equal(after, belief.exceedance(config().mission.kappa)) and not after.flags.writeable
     # ... with the level's rates: a success from Beta(2, 2), then the second level's dependent trial
-    assert u3.closed.exceedance.reshape(-1)[CELL + 2] == pytest.approx(
+    assert after.reshape(-1)[CELL + 2] == pytest.approx(
         posterior(2, 2, [1], 0.0, RATES["hit"], RATES["false_alarm"]).exceedance(0.5))
+    assert pipe.evidence.deepest.reshape(-1)[CELL] == 0 and pipe.evidence.deepest[0, 0] == -1
     closed = pipe.close_level()
     trials = closed.trials
     assert closed.level == trials.level == 1 and CELL in trials.cells
@@ -102,8 +117,9 @@ def test_a_descent_gives_one_trial_per_level_and_reports_what_changed():
     assert hist[CELL].tolist() == [0, 0]  # the half-covered cell fails at both levels
     assert hist[CELL + 2].tolist() == [1, 1]  # its clean neighbour succeeds at both
     r = [RATES[k] for k in ("theta", "hit", "false_alarm")]
-    assert closed.exceedance.reshape(-1)[CELL + 2] == pytest.approx(
+    assert pipe.evidence.exceedance.reshape(-1)[CELL + 2] == pytest.approx(
         posterior(2, 2, [1, 1], [0.0, r[0]], r[1], r[2]).exceedance(0.5))
+    assert pipe.evidence.deepest.reshape(-1)[CELL] == 1
     assert pipe.timings["belief"] > 0 and pipe.timings["count"] > 0
 
 
@@ -119,7 +135,7 @@ def test_full_size_frame_with_the_oracle():
     k = Intrinsics.from_hfov(640, 480, math.pi / 2)
     clean = OracleSegmenter(FlatTruth(), OracleConfig(**CLEAN_ORACLE), seed=0)
     pipe, _, belief = make(levels=(100.0, 20.0), segmenter=clean)
-    up = pipe.process(nadir(101.0, 100.0, 20.0, 0, k=k))
+    up = pipe.process(nadir(101.0, 100.0, 20.0, 0, k=k), 1)
     assert up.level == 1 and len(up.counts) == 20 * 15  # 40 x 30 m, cell-aligned, 1024 px per cell
     assert np.all(up.counts.n_pc == 1024)
     trials = pipe.close_level().trials
@@ -134,35 +150,42 @@ def test_bad_segmenter_output_and_bad_wiring():
 
     pipe, _, _ = make(segmenter=Float64())
     with pytest.raises(InputError, match="float32"):
-        pipe.process(nadir(101.0, 101.0, 40.0, 0))
+        pipe.process(nadir(101.0, 101.0, 40.0, 0), 0)
     assert pipe.ledger.open_level is None  # nothing was recorded
     _, seg, belief = make()
     ledger = LevelLedger.from_config(GRID, config())
     levels = levels_of(config())
+    store = EvidenceStore(ledger, belief, levels=levels, prior_label=PRIOR)
     with pytest.raises(InputError, match="segment"):
-        SensingPipeline(object(), ledger, belief, levels=levels, prior_label=PRIOR)
+        SensingPipeline(object(), store)
+    with pytest.raises(InputError, match="evidence must be an EvidenceStore, got LevelLedger"):
+        SensingPipeline(seg, ledger)
     with pytest.raises(InputError, match="LevelLedger"):
-        SensingPipeline(seg, object(), belief, levels=levels, prior_label=PRIOR)
+        EvidenceStore(object(), belief, levels=levels, prior_label=PRIOR)
     small = BeliefGrid(np.full((3, 3), 2.0), np.full((3, 3), 2.0), n_max=2)
     with pytest.raises(InputError, match="shape"):
-        SensingPipeline(seg, ledger, small, levels=levels, prior_label=PRIOR)
+        EvidenceStore(ledger, small, levels=levels, prior_label=PRIOR)
     with pytest.raises(InputError, match="needs the levels' sensor models and the cells' prior labels"):
-        SensingPipeline(seg, ledger, belief)
+        EvidenceStore(ledger, belief)
     with pytest.raises(InputError, match="not the ledger's"):
-        SensingPipeline(seg, ledger, belief, levels=levels[:1], prior_label=PRIOR)
+        EvidenceStore(ledger, belief, levels=levels[:1], prior_label=PRIOR)
     with pytest.raises(InputError, match="Frame"):
-        SensingPipeline(seg, ledger, belief, levels=levels, prior_label=PRIOR).process(np.zeros((4, 4)))
+        SensingPipeline(seg, store).process(np.zeros((4, 4)), 0)
+    with pytest.raises(InputError, match="level must be an index in 0..1, got 2"):
+        SensingPipeline(seg, store).process(nadir(101.0, 101.0, 40.0, 0), 2)
+    with pytest.raises(InputError, match="an evidence store without a belief grid has no exceedance"):
+        EvidenceStore(ledger).exceedance  # noqa: B018 - the property raises
     assert isinstance(seg, Segmenter)
 
 
 def test_pose_outside_the_grid_and_no_valid_depth():
     pipe, _, belief = make()
-    far = pipe.process(nadir(-900.0, -900.0, 40.0, 0))
+    far = pipe.process(nadir(-900.0, -900.0, 40.0, 0), 0)
     assert far.level == 0 and len(far.counts) == 0 and len(far.views.cells) == 0
     f = nadir(101.0, 101.0, 40.0, 1)
     blind = Frame(f.rgb, np.full(f.shape, np.nan, np.float32), f.t_world_camera, K, 1.0, 40.0, f.pose,
                   frame_id=1)
-    assert len(pipe.process(blind).counts) == 0
+    assert len(pipe.process(blind, 0).counts) == 0
     assert len(pipe.close_level().trials) == 0 and belief.trial_counts().sum() == 0
 
 
@@ -170,18 +193,17 @@ def test_from_config_is_the_one_construction_path_and_honours_the_belief_model()
     gbd, _, _ = make()
     binomial, _, belief = make(belief_model="binomial")
     theta = config().sensing.theta
-    assert [lv.rates.theta for lv in gbd.levels] == [theta, theta] and theta > 0
-    assert [(lv.rates.hit, lv.rates.false_alarm) for lv in gbd.levels] == [
-        (RATES["hit"], RATES["false_alarm"])] * 2
-    assert [(lv.rates.theta, lv.rates.hit, lv.rates.false_alarm) for lv in binomial.levels] == [(0, 1, 0)] * 2
+    gl, bl = gbd.evidence.levels, binomial.evidence.levels
+    assert [lv.rates.theta for lv in gl] == [theta, theta] and theta > 0
+    assert [(lv.rates.hit, lv.rates.false_alarm) for lv in gl] == [(RATES["hit"], RATES["false_alarm"])] * 2
+    assert [(lv.rates.theta, lv.rates.hit, lv.rates.false_alarm) for lv in bl] == [(0, 1, 0)] * 2
     assert binomial.ledger.altitudes == (40.0, 10.0)
     # a saved ledger is taken as it is, if it has the configuration's grid and levels
-    again = SensingPipeline.from_config(WorldSegmenter(), belief, GRID, config(belief="binomial"),
-                                        prior_label=PRIOR, ledger=binomial.ledger)
+    again = pipeline(WorldSegmenter(), config(belief="binomial"), ledger=binomial.ledger)
     assert again.ledger is binomial.ledger
     with pytest.raises(InputError, match="not those of the configuration"):
-        SensingPipeline.from_config(WorldSegmenter(), belief, GRID, config(levels=(40.0, 20.0)),
-                                    prior_label=PRIOR, ledger=binomial.ledger)
+        EvidenceStore.from_config(GRID, config(levels=(40.0, 20.0)), belief, prior_label=PRIOR,
+                                  ledger=binomial.ledger)
 
 
 def test_each_cell_gets_the_rates_of_its_prior_label_group():
@@ -189,12 +211,11 @@ def test_each_cell_gets_the_rates_of_its_prior_label_group():
     cfg = config(groups={"lawn": {"labels": ["grass"], "hit": 0.6, "false_alarm": 0.4}})
     prior = PRIOR.copy()
     prior[:, 51:] = label_id("grass")  # the prior map: grass east of x = 102 m
-    belief = BeliefGrid(np.full(GRID.shape, 2.0), np.full(GRID.shape, 2.0), n_max=2)
-    pipe = SensingPipeline.from_config(WorldSegmenter(), belief, GRID, cfg, prior_label=prior)
-    pipe.process(nadir(101.0, 101.0, 40.0, 0))
+    pipe = pipeline(WorldSegmenter(), cfg, prior)
+    pipe.process(nadir(101.0, 101.0, 40.0, 0), 0)
     closed = pipe.close_level()
     # THEN the same success moves a grass cell less than a pavement cell, each by its own rates
-    e = closed.exceedance.reshape(-1)
+    e = pipe.evidence.exceedance.reshape(-1)
     pavement, grass = 50 * 100 + 49, 50 * 100 + 52
     for c in (pavement, grass):
         assert closed.trials.outcomes[np.searchsorted(closed.trials.cells, c)]
@@ -209,7 +230,7 @@ def test_check_judges_cells_with_the_ledger_rules_and_records_nothing():
     frame = nadir(101.0, 101.0, 10.0, 0)  # level 2, GSD 0.125 m: 256 px per cell
     out, upd = pipe.check(frame, np.array([CELL, CELL + 1, 0]))
     assert out.tolist() == [0, 1, -1] and out.dtype == np.int8  # half hazard; clean; not seen
-    assert upd.views is None and upd.closed is None and seg.calls == 1
+    assert upd.views is None and upd.level is None and seg.calls == 1
     assert pipe.ledger.open_level is None and belief.trial_counts().sum() == 0
     # the counts carry the sensed surface height of each cell: the flat ground, z = 0
     z = upd.counts.surface_z
@@ -224,13 +245,13 @@ def test_close_level_of_a_batch_with_no_view_or_another_level_open():
     empty = pipe.close_level(1)
     assert empty.level == empty.trials.level == 1 and empty.trials.altitude == 10.0
     assert len(empty.trials) == 0 and len(empty.trials.outcomes) == 0
-    assert np.array_equal(empty.exceedance, before) and empty.exceedance.shape == GRID.shape
+    assert np.array_equal(pipe.evidence.exceedance, before)
     assert pipe.ledger.open_level is None and pipe.ledger.records == () and belief.trial_counts().sum() == 0
     # a frame between the levels opens none: the batch still closes empty
-    assert pipe.process(nadir(101.0, 101.0, 25.0, 0)).level is None
+    assert pipe.process(nadir(101.0, 101.0, 25.0, 0), None).level is None
     assert pipe.close_level(0).level == 0 and len(pipe.close_level(0).trials) == 0
     # GIVEN level 1 open WHEN a level-2 batch closes THEN an error naming both, and nothing changes
-    pipe.process(nadir(101.0, 101.0, 40.0, 1))
+    pipe.process(nadir(101.0, 101.0, 40.0, 1), 0)
     with pytest.raises(InputError, match=r"level 1 \(40 m\) is open, not level 2 \(10 m\)"):
         pipe.close_level(1)
     assert pipe.ledger.open_level == 0 and belief.trial_counts().sum() == 0
@@ -240,7 +261,7 @@ def test_close_level_of_a_batch_with_no_view_or_another_level_open():
     closed = pipe.close_level(0)
     assert closed.level == 0 and CELL in closed.trials.cells and pipe.ledger.open_level is None
     assert belief.trial_counts().sum() == len(closed.trials) > 0
-    assert not np.array_equal(closed.exceedance, before)
+    assert not np.array_equal(pipe.evidence.exceedance, before)
 
 
 def test_the_outlook_is_each_cells_confirm_success_and_best_case_by_its_own_rates():
@@ -248,36 +269,62 @@ def test_the_outlook_is_each_cells_confirm_success_and_best_case_by_its_own_rate
     cfg = config(groups={"lawn": {"labels": ["grass"], "hit": 0.6, "false_alarm": 0.4}})
     prior = PRIOR.copy()
     prior[:, 51:] = label_id("grass")
-    belief = BeliefGrid(np.full(GRID.shape, 2.0), np.full(GRID.shape, 2.0), n_max=2)
-    pipe = SensingPipeline.from_config(WorldSegmenter(), belief, GRID, cfg, prior_label=prior)
+    pipe = pipeline(WorldSegmenter(), cfg, prior)
     s = cfg.sensing
     rates = {"pavement": (s.theta, s.hit, s.false_alarm), "grass": (s.theta, 0.6, 0.4)}
     # before any trial: the first trial's success f + (d - f) E[K], the best case two successes
-    o = pipe.outlook()
+    o = pipe.evidence.outlook
+    o = type(o)(o.success.copy(), o.best.copy())  # the store's arrays change at the next close
     assert o.success[0, 0] == pytest.approx(s.false_alarm + (s.hit - s.false_alarm) * 0.5)
     assert o.best[0, 60] == pytest.approx(posterior(2, 2, [1, 1], [0, s.theta], 0.6, 0.4).exceedance(0.5))
-    pipe.process(nadir(101.0, 101.0, 40.0, 0))
-    closed = pipe.close_level()
+    pipe.process(nadir(101.0, 101.0, 40.0, 0), 0)
+    pipe.close_level()
+    outlook = pipe.evidence.outlook
     # THEN after level 1 each tried cell's outlook is that of its confirm trial, by its group's rates
     pavement, grass, untried = (50, 49), (50, 52), (0, 0)
     for cell, group in ((pavement, "pavement"), (grass, "grass")):
         t, d, f = rates[group]
         mean = posterior(2, 2, [1], 0, d, f).mean()
-        assert closed.outlook.success[cell] == pytest.approx((1 - t) * (f + (d - f) * mean) + t)
+        assert outlook.success[cell] == pytest.approx((1 - t) * (f + (d - f) * mean) + t)
         want = posterior(2, 2, [1, 1], [0, t], d, f).exceedance(0.5)
-        assert closed.outlook.best[cell] == pytest.approx(want)
-    assert closed.outlook.best[untried] == pytest.approx(o.best[untried])
+        assert outlook.best[cell] == pytest.approx(want)
+    assert outlook.best[untried] == pytest.approx(o.best[untried])
     # the half-covered cell failed: its best case is one success after the failure
-    assert closed.outlook.best.reshape(-1)[CELL] == pytest.approx(
+    assert outlook.best.reshape(-1)[CELL] == pytest.approx(
         posterior(2, 2, [0, 1], [0, s.theta], s.hit, s.false_alarm).exceedance(0.5))
     # after the confirm level its cells have nothing left: success 1, best = the exceedance
-    pipe.process(nadir(101.0, 101.0, 10.0, 1))
-    last = pipe.close_level()
-    done = last.trials.cells
-    assert np.all(last.outlook.success.reshape(-1)[done] == 1.0)
-    assert np.array_equal(last.outlook.best.reshape(-1)[done], last.exceedance.reshape(-1)[done])
-    # and the incremental outlook is the one a fresh pipeline computes over the whole grid
-    fresh = SensingPipeline.from_config(WorldSegmenter(), belief, GRID, cfg, prior_label=prior,
-                                        ledger=pipe.ledger).outlook()
-    assert np.array_equal(fresh.success, last.outlook.success)
-    assert np.array_equal(fresh.best, last.outlook.best)
+    pipe.process(nadir(101.0, 101.0, 10.0, 1), 1)
+    done = pipe.close_level().trials.cells
+    last = pipe.evidence.outlook
+    assert np.all(last.success.reshape(-1)[done] == 1.0)
+    assert np.array_equal(last.best.reshape(-1)[done], pipe.evidence.exceedance.reshape(-1)[done])
+
+
+def test_a_store_restored_from_its_ledger_says_what_the_flown_one_says_to_the_bit(tmp_path):
+    # GIVEN a store that took three closes (two levels, the first opened again), saved as its ledger
+    cfg = config(groups={"lawn": {"labels": ["grass"], "hit": 0.6, "false_alarm": 0.4}})
+    prior = PRIOR.copy()
+    prior[:, 51:] = label_id("grass")
+    pipe = pipeline(WorldSegmenter(), cfg, prior)
+    for fid, (x, level) in enumerate(((101.0, 0), (121.0, 0), (101.0, 1), (141.0, 0))):
+        if pipe.evidence.open_level not in (None, level):
+            pipe.close_level()
+        pipe.process(nadir(x, 101.0, (40.0, 10.0)[level], fid), level)
+    pipe.process(nadir(161.0, 101.0, 40.0, 9), 0)  # a view of the open level, not yet a trial
+    pipe.ledger.save(tmp_path / "ledger.npz")
+    # WHEN a fresh belief is brought up to the saved ledger
+    saved = LevelLedger.load(tmp_path / "ledger.npz")
+    again = pipeline(WorldSegmenter(), cfg, prior, ledger=saved)
+    a, b = pipe.evidence, again.evidence
+    # THEN belief, exceedance, outlook and deepest level are the flown store's, bit for bit
+    assert len(saved.records) == 2 and again.evidence.open_level == 0
+    for x, y in ((a.belief.weights, b.belief.weights), (a.belief.history, b.belief.history),
+                 (a.exceedance, b.exceedance), (a.deepest, b.deepest),
+                 (a.outlook.success, b.outlook.success), (a.outlook.best, b.outlook.best)):
+        assert np.array_equal(x, y)
+    # and both close the open level alike
+    assert np.array_equal(pipe.close_level().trials.cells, again.close_level().trials.cells)
+    assert np.array_equal(a.exceedance, b.exceedance)
+    # a belief that already holds trials is not brought up to a ledger a second time
+    with pytest.raises(InputError, match="needs a belief grid without any"):
+        EvidenceStore.from_config(GRID, cfg, a.belief, prior_label=prior, ledger=saved)

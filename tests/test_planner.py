@@ -51,8 +51,8 @@ from landsite.mission.states import (
     transition,
 )
 from landsite.sensing.camera import Intrinsics
+from landsite.sensing.evidence import LevelClosed, Outlook
 from landsite.sensing.ledger import LevelTrials
-from landsite.sensing.pipeline import LevelClosed, Outlook
 
 K640 = Intrinsics.from_hfov(640, 480, math.radians(90.0))
 PRIOR = (3.0, 2.0)
@@ -68,12 +68,10 @@ def binomial_outlook(a, b, left) -> Outlook:
     return Outlook(np.where(left > 0, a / (a + b), 1.0), stats.beta.sf(KAPPA, a + left, b))
 
 
-def make_spec(rows=100, cols=100, obstacles=None, prior=PRIOR, **kw) -> PlannerSpec:
+def make_spec(rows=100, cols=100, obstacles=None, **kw) -> PlannerSpec:
     grid = Grid(0.0, 0.0, 2.0, rows, cols)
-    a, b = (np.broadcast_to(np.asarray(v, dtype=float), grid.shape) for v in prior)
     base = dict(
         grid=grid, obstacle_height=np.zeros(grid.shape) if obstacles is None else obstacles,
-        prior_exceedance=stats.beta.sf(KAPPA, a, b),
         intrinsics=K640, levels=(120.0, 80.0, 40.0),
         level_budget_s=(600.0, 400.0, 400.0), kappa=KAPPA, tau_feasible=0.55, risk=0.01, site_model=SITE,
         k=3, time_budget_s=5000.0, energy_budget_j=1e9, destination=(grid.width / 2, grid.height / 2),
@@ -81,12 +79,12 @@ def make_spec(rows=100, cols=100, obstacles=None, prior=PRIOR, **kw) -> PlannerS
         overlap=0.2, speed_h=10.0, speed_v=3.0, dwell_s=0.2, level_tolerance=3.0,
     )
     base.update(kw)
-    base.setdefault("prior_outlook", binomial_outlook(a, b, len(base["levels"])))
     return PlannerSpec(**base)
 
 
 class Driver:
-    """Flies a planner through a synthetic world, deterministically.
+    """Flies a planner through a synthetic world, deterministically, and is the evidence it reads
+    (exceedance, outlook and deepest level tried, from its own conjugate Binomial beliefs).
 
     ``fit`` is the outcome of every cell's trial at every level, or a list of one map per level.
     """
@@ -107,14 +105,30 @@ class Driver:
         self.time = 0.0
         self.cx, self.cy = spec.grid.centres()
 
+    @property
     def exceedance(self) -> np.ndarray:
         return stats.beta.sf(KAPPA, self.a0 + self.S, self.b0 + self.N - self.S)
+
+    @property
+    def deepest(self) -> np.ndarray:
+        tried = self.tried[::-1].any(axis=0)
+        return np.where(tried, len(self.tried) - 1 - np.argmax(self.tried[::-1], axis=0), -1).astype(np.int8)
+
+    @property
+    def outlook(self) -> Outlook:
+        a, b = self.a0 + self.S, self.b0 + self.N - self.S
+        return binomial_outlook(a, b, len(self.tried) - 1 - self.deepest.astype(np.int64))
+
+    def planner(self) -> MissionPlanner:
+        """A planner of this driver's spec reading this driver's evidence."""
+        return MissionPlanner(self.spec, self)
 
     def seen(self, cap) -> np.ndarray:
         fw, fh = footprint_size(cap.z, self.spec.intrinsics)
         return (np.abs(self.cx - cap.x) <= fw / 2) & (np.abs(self.cy - cap.y) <= fh / 2)
 
-    def run(self, planner: MissionPlanner, max_steps=10_000, stop=None) -> MissionPlanner:
+    def run(self, planner: MissionPlanner | None = None, max_steps=10_000, stop=None) -> MissionPlanner:
+        planner = self.planner() if planner is None else planner
         if not planner.started:
             planner.start(self.pos)
         for _ in range(max_steps):
@@ -148,11 +162,7 @@ class Driver:
         z = np.zeros(cells.size, np.int64)
         trials = LevelTrials(n, self.spec.levels[n], cells, out.astype(bool), z, z.astype(np.int32),
                              z.astype(np.int32))
-        a, b = self.a0 + self.S, self.b0 + self.N - self.S
-        tried = self.tried[::-1].any(axis=0)
-        deepest = np.where(tried, len(self.tried) - 1 - np.argmax(self.tried[::-1], axis=0), -1)
-        left = len(self.tried) - 1 - deepest
-        return LevelClosed(n, trials, self.exceedance(), binomial_outlook(a, b, left))
+        return LevelClosed(n, trials)
 
     def close(self, planner: MissionPlanner) -> None:
         planner.batch_closed(self.closed(planner.level), self.pos)
@@ -319,7 +329,7 @@ def test_safe_viewpoints_respect_towers():
 def test_exactly_one_safe_site_is_found():
     spec = make_spec()
     d = Driver(spec, one_block_world())
-    p = d.run(MissionPlanner(spec))
+    p = d.run()
     assert p.state is State.LANDED
     assert (p.site.i0, p.site.j0) == (70, 20)
     # the declared number is the site model's map of the union bound of three successes
@@ -346,9 +356,9 @@ def test_a_near_site_wins_over_a_slightly_better_one_far_away_by_the_distance_co
     a = np.full(shape, PRIOR[0])
     a[far[0]:far[0] + 3, far[1]:far[1] + 3] = 4.0
     prior = (a, PRIOR[1])
-    kw = dict(rows=50, cols=250, prior=prior, destination=(40.0, 50.0), search_radius=500.0)
+    kw = dict(rows=50, cols=250, destination=(40.0, 50.0), search_radius=500.0)
     spec = make_spec(**kw)
-    p = Driver(spec, fit, start=(40.0, 50.0, 120.0), prior=prior).run(MissionPlanner(spec))
+    p = Driver(spec, fit, start=(40.0, 50.0, 120.0), prior=prior).run()
     # THEN the near one is chosen (the far one is better: it would be declared too)
     assert p.state is State.LANDED and (p.site.i0, p.site.j0) == near
     assert math.hypot(p.site.x - 40.0, p.site.y - 50.0) < 25.0
@@ -356,7 +366,7 @@ def test_a_near_site_wins_over_a_slightly_better_one_far_away_by_the_distance_co
     # it the far site (better, and under the drone) wins; with it, the one at the destination
     for cost, want in ((0.0, far), (5.0, near)):
         spec = make_spec(distance_cost=cost, **kw)
-        q = Driver(spec, fit, start=(440.0, 50.0, 120.0), prior=prior).run(MissionPlanner(spec))
+        q = Driver(spec, fit, start=(440.0, 50.0, 120.0), prior=prior).run()
         assert q.state is State.LANDED and (q.site.i0, q.site.j0) == want, cost
 
 
@@ -371,7 +381,7 @@ def test_the_planner_backtracks_to_candidates_a_budget_cut_when_the_best_fail_at
     confirm[45:56, 45:56] = 0
     spec = make_spec(levels=(120.0, 60.0, 30.0), level_budget_s=(600.0, 2.0, 400.0))
     d = Driver(spec, [fit, fit, confirm])
-    p = d.run(MissionPlanner(spec))
+    p = d.run()
     # THEN the first batch at 60 m covers A and cuts B; every A site fails its confirm capture; the
     # planner goes back to 60 m for B, then confirms B and lands there
     batches = p.decisions()["batches"]
@@ -385,20 +395,21 @@ def test_the_planner_backtracks_to_candidates_a_budget_cut_when_the_best_fail_at
     assert rejected and all(45 <= x["i0"] <= 53 and 45 <= x["j0"] <= 53 for x in rejected)
     # the declared site lies in the last feasible set, every cell tried at the confirm level
     ii, jj = p.site.cells()
-    assert (p.exc[ii, jj] >= spec.tau_feasible).all() and (p.depth[ii, jj] == spec.confirm).all()
+    e = p.evidence
+    assert (e.exceedance[ii, jj] >= spec.tau_feasible).all() and (e.deepest[ii, jj] == spec.confirm).all()
 
 
 def test_no_safe_cell_anywhere_ends_no_site_after_every_candidate_was_tried_within_the_budget():
     spec = make_spec(search_radius=40.0)
     d = Driver(spec, np.zeros((100, 100), np.int8))
-    p = d.run(MissionPlanner(spec))
+    p = d.run()
     assert p.state is State.NO_SITE
     events = [t["event"] for t in p.log]
     assert events.count("widen") >= 2 and events[-1] == "exhausted"
     assert p.log[events.index("widen")]["search_radius_m"] == 80.0
     assert "no candidate site is left in the whole area" in p.log[-1]["why"]
     # every cell of the area got its survey trial (and failed it) before the planner gave up
-    assert (p.depth >= 0).all() and (p.exc < spec.tau_feasible).all()
+    assert (p.evidence.deepest >= 0).all() and (p.evidence.exceedance < spec.tau_feasible).all()
     assert p.time_s < spec.time_budget_s
 
 
@@ -408,13 +419,13 @@ def test_a_batch_end_that_never_plans_raises_instead_of_returning_nothing(monkey
     spec = make_spec(search_radius=40.0)
     monkeypatch.setattr(planner_module, "_MAX_DECISIONS", 0)
     with pytest.raises(RuntimeError, match="the planner took 0 decisions at one batch end without planning"):
-        MissionPlanner(spec).start(np.array([100.0, 100.0, 120.0]))
+        Driver(spec, one_block_world()).planner().start(np.array([100.0, 100.0, 120.0]))
 
 
 def test_widening_finds_a_site_outside_the_first_region():
     spec = make_spec(search_radius=60.0)  # the site is 101 m from the destination
     d = Driver(spec, one_block_world(at=(85, 85)))
-    p = d.run(MissionPlanner(spec))
+    p = d.run()
     assert p.state is State.LANDED and (p.site.i0, p.site.j0) == (85, 85)
     assert "widen" in [t["event"] for t in p.log]
 
@@ -425,11 +436,11 @@ def test_a_site_below_the_risk_is_never_declared_nor_flown_to():
     # 1 - risk): nothing is flown, and the log says why the search ends
     spec = make_spec(risk=0.009)
     d = Driver(spec, one_block_world())
-    p = d.run(MissionPlanner(spec))
+    p = d.run()
     assert p.state is State.NO_SITE and not p.site_log and not d.captures
     assert p.log[-1]["hopeless"] >= 1 and "even if every trial still to come succeeded" in p.log[-1]["why"]
     # at risk 0.01 the same block is confirmed and declared at U = 0.4375
-    q = Driver(make_spec(), one_block_world()).run(MissionPlanner(make_spec()))
+    q = Driver(make_spec(), one_block_world()).run()
     assert q.state is State.LANDED and q.site.union_bound == pytest.approx(U3)
 
 
@@ -445,16 +456,16 @@ def test_declared_sites_meet_the_risk_lie_in_the_last_feasible_set_and_were_conf
     confirm = fit * (rng.uniform(size=fit.shape) >= flaky)  # transients fail some confirm trials
     spec = make_spec(40, 40, risk=risk, levels=(80.0, 60.0, 40.0), destination=(40.0, 40.0))
     d = Driver(spec, [fit, fit, confirm], start=(40.0, 40.0, 80.0))
-    p = d.run(MissionPlanner(spec))
+    p = d.run()
     assert p.state in (State.LANDED, State.NO_SITE)
     declared = [x for x in p.site_log if x["declared"]]
     assert len(declared) == (p.state is State.LANDED)
     if p.state is State.LANDED:
         ii, jj = p.site.cells()
         assert p.site.score >= 1 - risk
-        assert p.site.score == pytest.approx(SITE.probability(1 - np.sum(1 - d.exceedance()[ii, jj])))
+        assert p.site.score == pytest.approx(SITE.probability(1 - np.sum(1 - d.exceedance[ii, jj])))
         assert d.tried[-1][ii, jj].all()  # every cell has its trial at the confirm level
-        assert (d.exceedance()[ii, jj] >= spec.tau_feasible).all()
+        assert (d.exceedance[ii, jj] >= spec.tau_feasible).all()
 
 
 def test_a_start_below_the_top_level_surveys_at_the_highest_level_it_reaches_under_the_ceiling():
@@ -468,12 +479,11 @@ def test_a_start_below_the_top_level_surveys_at_the_highest_level_it_reaches_und
     assert cfg.mission.hazard_size / gsd >= cfg.mission.hazard_pixels
     # (a block with a stronger prior, Beta(4, 2): two successes reach the risk)
     prior = (np.where(one_block_world() == 1, 4.0, PRIOR[0]), PRIOR[1])
-    spec = make_spec(levels=tuple(lv.altitude for lv in levels), level_budget_s=(600.0, 400.0, 400.0),
-                     prior=prior)
+    spec = make_spec(levels=tuple(lv.altitude for lv in levels), level_budget_s=(600.0, 400.0, 400.0))
     assert survey_level(spec.levels, 90.0, 3.0) == 1 and survey_level(spec.levels, 98.0, 3.0) == 0
     assert survey_level(spec.levels, 10.0, 3.0) == 2
     d = Driver(spec, one_block_world(), start=(100.0, 100.0, 90.0), prior=prior)
-    p = d.run(MissionPlanner(spec))
+    p = d.run()
     assert p.state is State.LANDED and p.survey == 1
     assert max(c.z for c in d.captures) == 60.0 and max(w[2] for _, w in d.legs) <= 90.0
     # a ceiling under the confirm level is refused when the configuration loads
@@ -483,9 +493,9 @@ def test_a_start_below_the_top_level_surveys_at_the_highest_level_it_reaches_und
 
 def test_budget_and_collision_end_the_mission():
     spec = make_spec(time_budget_s=30.0)
-    p = Driver(spec, one_block_world()).run(MissionPlanner(spec))
+    p = Driver(spec, one_block_world()).run()
     assert p.state is State.ABORTED and p.log[-1]["event"] == "budget_spent"
-    p2 = MissionPlanner(make_spec())
+    p2 = Driver(make_spec(), one_block_world()).planner()
     p2.start((100.0, 100.0, 100.0))
     p2.collided((1.0, 2.0, 3.0))
     assert p2.state is State.COLLISION and p2.done and p2.next_capture() is None
@@ -498,7 +508,7 @@ def test_tower_between_capture_points_in_a_mission_is_flown_over():
     fit[50:53, 85:88] = 1
     spec = make_spec(obstacles=obst)
     d = Driver(spec, fit)
-    p = d.run(MissionPlanner(spec))
+    p = d.run()
     assert p.state is State.LANDED
     for a, b in d.legs:
         if np.hypot(*(b[:2] - a[:2])) > 0:
@@ -519,21 +529,21 @@ def test_saved_planner_state_round_trip_continues_identically():
     confirm = fit.copy()
     confirm[45:56, 45:56] = 0
     worlds = [fit, fit, confirm]
-    ref = Driver(spec, worlds).run(MissionPlanner(spec))
+    ref = Driver(spec, worlds).run()
     d = Driver(spec, worlds)
     # stop in the middle of a batch at level 2, after a backtrack
-    p = d.run(MissionPlanner(spec), stop=lambda q: any(t["event"] == "backtrack" for t in q.log))
+    p = d.run(stop=lambda q: any(t["event"] == "backtrack" for t in q.log))
     meta, arrays = planner_state(p)
     meta = json.loads(json.dumps(meta))
-    q = restore_planner(spec, meta, arrays)
+    q = restore_planner(spec, meta, arrays, d)
     q = d.run(q)
     assert q.state is ref.state and q.site.as_dict() == ref.site.as_dict()
     assert q.decisions() == ref.decisions()
     bad = dict(arrays, reason_cells=arrays["reason_cells"][:1])
     with pytest.raises(InputError, match="reasons"):
-        restore_planner(spec, meta, bad)
-    with pytest.raises(InputError, match="saved planner array 'depth'"):
-        restore_planner(spec, meta, dict(arrays, depth=arrays["depth"][:3]))
+        restore_planner(spec, meta, bad, d)
+    with pytest.raises(InputError, match="saved planner array 'skipped'"):
+        restore_planner(spec, meta, dict(arrays, skipped=arrays["skipped"][:3]), d)
 
 
 def test_bad_inputs_are_clear_errors():
@@ -543,17 +553,19 @@ def test_bad_inputs_are_clear_errors():
         make_spec(level_budget_s=(1.0,))
     with pytest.raises(InputError, match="obstacle_height"):
         make_spec(obstacles=np.zeros((3, 3)))
-    with pytest.raises(InputError, match="prior_exceedance"):
-        make_spec(prior_exceedance=np.full((100, 100), np.nan))
     with pytest.raises(InputError, match="risk must be in"):
         make_spec(risk=0.0)
     with pytest.raises(InputError, match="site_model must be a SiteModel"):
         make_spec(site_model=[[0, 0], [1, 1]])
     with pytest.raises(InputError, match="distance_cost"):
         make_spec(distance_cost=-1.0)
-    p = MissionPlanner(make_spec())
-    p.start((100.0, 100.0, 120.0))
     d = Driver(make_spec(), one_block_world())
+    with pytest.raises(InputError, match="the evidence's exceedance must be an array of the grid's shape"):
+        MissionPlanner(make_spec(), object())
+    with pytest.raises(InputError, match=r"the evidence's exceedance must be .* \(100, 100\), got \(3, 3\)"):
+        MissionPlanner(make_spec(), Driver(make_spec(rows=3, cols=3), one_block_world((3, 3), (0, 0))))
+    p = d.planner()
+    p.start((100.0, 100.0, 120.0))
     with pytest.raises(InputError, match="only valid at the end of a batch"):
         p.batch_closed(d.closed(0), (0, 0, 0))
     with pytest.raises(InputError, match="already started"):
@@ -571,7 +583,8 @@ def test_bad_inputs_are_clear_errors():
 
 def test_sensed_obstacles_raise_the_map_for_transits_and_captures():
     spec = make_spec()
-    p = MissionPlanner(spec)
+    d = Driver(spec, one_block_world())
+    p = d.planner()
     p.start((100.0, 100.0, 120.0))
     g = spec.grid
     # GIVEN a crane the prior does not know: sensed at 50 m in cell (50, 50) (x, y in [100, 102))
@@ -592,7 +605,7 @@ def test_sensed_obstacles_raise_the_map_for_transits_and_captures():
     assert nxt is not cap and p.records[-1]["skipped_unsafe"] == 1
     # a restored planner gets the same map back from raised_obstacles()
     meta, arrays = planner_state(p)
-    q = restore_planner(spec, meta, arrays)
+    q = restore_planner(spec, meta, arrays, d)
     q.obstacles.sense(*p.obstacles.raised())
     assert np.array_equal(q.obstacles.height, p.obstacles.height) and q.next_capture() == nxt
     with pytest.raises(InputError, match="sensed height nan m of cell 7"):
@@ -600,7 +613,7 @@ def test_sensed_obstacles_raise_the_map_for_transits_and_captures():
     with pytest.raises(InputError, match="cell index 10000 is not a flat index"):
         p.obstacles.sense([10000], [1.0])
     # with a tolerance, the ground lifted a little by the navigation's errors raises nothing
-    r = MissionPlanner(make_spec(sensed_tolerance=3.0))
+    r = MissionPlanner(make_spec(sensed_tolerance=3.0), d)
     assert r.obstacles.sense([7, 8], [2.9, 3.1]) == 1 and r.obstacles.raised()[0].tolist() == [8]
 
 
@@ -608,12 +621,12 @@ def test_the_descent_is_commanded_only_when_the_budgets_cover_it():
     spec = make_spec()
     fit = one_block_world()
     d = Driver(spec, fit)
-    p = d.run(MissionPlanner(spec), stop=lambda q: q.state is State.LAND)
+    p = d.run(stop=lambda q: q.state is State.LAND)
     t = p.time_s
     assert p.descent_fits(t, 200.0 * t, 0.0, 40.0) and p.state is State.LAND
     # 40 m at 3 m/s is 13.3 s: a budget that ends during the descent aborts before it, in the air
     tight = make_spec(time_budget_s=t + 10.0)
-    q = Driver(tight, fit).run(MissionPlanner(tight), stop=lambda q: q.state is State.LAND)
+    q = Driver(tight, fit).run(stop=lambda q: q.state is State.LAND)
     assert not q.descent_fits(t, 200.0 * t, 0.0, 40.0)
     assert q.state is State.ABORTED and q.log[-1]["descent_s"] == pytest.approx(40.0 / 3.0)
     # once touched down, a spent budget changes nothing: the mission landed

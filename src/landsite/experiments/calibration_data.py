@@ -259,7 +259,7 @@ def collect_city(cfg, seed: int, sensor: str, *, region_m: float = 240.0,
         elif event == "level":
             views = {k: [] for k in VIEW_FIELDS}
         elif event == "frame":
-            counts = pipeline.process(item).counts
+            counts = pipeline.process(item, n).counts
             cells, n_pc, n_p = counted_views(counts, ledger, item)
             truth = sim.view_truth(item, cells)
             _add_views(views, item, cells, n_pc, n_p, truth.surface, truth.clear, ledger.rho)
@@ -272,12 +272,14 @@ def collect_city(cfg, seed: int, sensor: str, *, region_m: float = 240.0,
 
 
 def _pipeline(segmenter, grid, cfg):
-    """The mission's sensing path for ``segmenter``: (SensingPipeline, its LevelLedger)."""
+    """The mission's sensing path for ``segmenter``, into an evidence store that records the trials
+    only: (SensingPipeline, its LevelLedger)."""
+    from landsite.sensing.evidence import EvidenceStore
     from landsite.sensing.ledger import LevelLedger
     from landsite.sensing.pipeline import SensingPipeline
 
     ledger = LevelLedger.from_config(grid, cfg)
-    pipeline = SensingPipeline(segmenter, ledger, None, threshold=cfg.sensing.pixel_threshold,
+    pipeline = SensingPipeline(segmenter, EvidenceStore(ledger), threshold=cfg.sensing.pixel_threshold,
                                tolerance=cfg.sensing.probability_tolerance)
     return pipeline, ledger
 

@@ -97,12 +97,12 @@ def record_city(cfg, seed: int, *, region_m: float = 120.0) -> RecordedCity:
     pipeline, ledger = _pipeline(OracleSegmenter(sim, cfg, seed=seed), sim.grid, cfg)
     labels = np.asarray(sim.prior_map().label, dtype=np.uint8).reshape(-1)
     rec = RecordedCity(int(seed), cfg, sim.grid, labels, tuple(ledger.altitudes))
-    for event, _n, item in fly_levels(sim, cfg, seed, ledger, region_m, lambda e, i: None):
+    for event, n, item in fly_levels(sim, cfg, seed, ledger, region_m, lambda e, i: None):
         if event == "level":
             rec.levels.append([])
         elif event == "frame":
             cov = sim.truth(item).astype(np.float16)
-            cells = counted_views(pipeline.process(item).counts, ledger, item)[0]
+            cells = counted_views(pipeline.process(item, n).counts, ledger, item)[0]
             truth = sim.view_truth(item, cells)
             rec.levels[-1].append(RecordedFrame(item, cov, cells, truth.surface, truth.clear))
         elif event == "end":
@@ -123,7 +123,7 @@ def replay(rec: RecordedCity, oracle_cfg=None, seed: int | None = None) -> ViewT
         views: dict[str, list[np.ndarray]] = {k: [] for k in ("frame", "time_s", "cell", "surface", "clear",
                                                                "n_pc", "n_p", "outcome")}
         for r in frames:
-            cells, n_pc, n_p = counted_views(pipeline.process(r.frame).counts, ledger, r.frame)
+            cells, n_pc, n_p = counted_views(pipeline.process(r.frame, n).counts, ledger, r.frame)
             if not np.array_equal(cells, r.cells):
                 raise InputError(f"city {rec.seed}, frame {r.frame.frame_id}: the counted cells differ "
                                  "from the recording's")

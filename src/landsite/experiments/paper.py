@@ -74,18 +74,20 @@ def sensing_pipeline(segmenter, sim, cfg, levels=None):
     """The mission's sensing pipeline over ``sim``'s belief grid, its beliefs seeded from the prior map.
 
     ``levels`` (:class:`~landsite.levels.Level` sequence) replaces the mission's levels
-    (:meth:`SensingPipeline.from_config`); the belief holds one trial per level.
+    (:meth:`EvidenceStore.from_config`); the belief holds one trial per level.
     """
     from landsite.belief.belief_grid import BeliefGrid
     from landsite.levels import levels_of
     from landsite.prior import prior_layers, prior_table
+    from landsite.sensing.evidence import EvidenceStore
     from landsite.sensing.pipeline import SensingPipeline
 
     prior = sim.prior_map()
     alpha, beta, _ = prior_layers(prior.label, prior.height, prior_table(cfg.prior.table))
-    n = len(levels_of(cfg) if levels is None else levels)
-    return SensingPipeline.from_config(segmenter, BeliefGrid(alpha, beta, n_max=n), sim.grid, cfg,
-                                       prior_label=prior.label, levels=levels)
+    levels = levels_of(cfg) if levels is None else tuple(levels)
+    evidence = EvidenceStore.from_config(sim.grid, cfg, BeliefGrid(alpha, beta, n_max=len(levels)),
+                                         prior_label=prior.label, levels=levels)
+    return SensingPipeline.from_config(segmenter, evidence, cfg)
 
 
 def cell_trial(pipeline, frame, cell: int) -> tuple[int, int, int]:
@@ -485,7 +487,7 @@ def single_altitude(cfg, sim, segmenter, *, altitude: float = 100.0, area_m: flo
         except GeometryError:
             blocked += 1
             continue
-        update = pipeline.process(sim.capture())
+        update = pipeline.process(sim.capture(), 0)
         frames += 1
         between += update.level is None
         report("frame", {"done": n + 1, "total": len(points), "x": float(x), "y": float(y)})

@@ -19,7 +19,6 @@ from landsite.grid import Grid
 from landsite.levels import check_altitudes
 from landsite.mission.geometry import CAPTURE_YAW, destination, site_cells, travel_time
 from landsite.sensing.camera import Intrinsics
-from landsite.sensing.pipeline import Outlook
 
 
 @dataclass(frozen=True)
@@ -31,10 +30,6 @@ class PlannerSpec:
     grid : Grid
     obstacle_height : (rows, cols) float
         Prior DSM heights (m): the planner's obstacle map.
-    prior_exceedance : (rows, cols) float
-        Pr(K > kappa) of every cell before any trial (from the prior map).
-    prior_outlook : Outlook
-        The outlook of every cell before any trial.
     intrinsics : Intrinsics
     levels : tuple of float
         Altitudes h_1 > ... > h_L (m) under the ceiling; the last is the confirm level.
@@ -75,8 +70,6 @@ class PlannerSpec:
 
     grid: Grid
     obstacle_height: np.ndarray
-    prior_exceedance: np.ndarray
-    prior_outlook: Outlook
     intrinsics: Intrinsics
     levels: tuple[float, ...]
     level_budget_s: tuple[float, ...]
@@ -103,14 +96,10 @@ class PlannerSpec:
 
     def __post_init__(self) -> None:
         g = self.grid
-        for name in ("obstacle_height", "prior_exceedance"):
-            a = np.asarray(getattr(self, name), dtype=np.float64)
-            if a.shape != g.shape or not np.all(np.isfinite(a)):
-                raise InputError(f"{name} must be finite with the grid's shape {g.shape}, got {a.shape}")
-            object.__setattr__(self, name, a)
-        o = self.prior_outlook
-        if not isinstance(o, Outlook) or o.success.shape != g.shape or o.best.shape != g.shape:
-            raise InputError(f"prior_outlook must be an Outlook with the grid's shape {g.shape}")
+        a = np.asarray(self.obstacle_height, dtype=np.float64)
+        if a.shape != g.shape or not np.all(np.isfinite(a)):
+            raise InputError(f"obstacle_height must be finite with the grid's shape {g.shape}, got {a.shape}")
+        object.__setattr__(self, "obstacle_height", a)
         if self.survey_mask is not None:
             sm = np.asarray(self.survey_mask)
             if sm.shape != g.shape or sm.dtype != bool:
@@ -141,15 +130,13 @@ class PlannerSpec:
                 raise InputError(f"{name} must be a finite number >= 0, got {v!r}")
 
     @classmethod
-    def from_config(cls, cfg, grid: Grid, obstacle_height: np.ndarray, prior_exceedance: np.ndarray,
-                    prior_outlook: Outlook, levels, survey_mask: np.ndarray | None = None
-                    ) -> PlannerSpec:
+    def from_config(cls, cfg, grid: Grid, obstacle_height: np.ndarray, levels,
+                    survey_mask: np.ndarray | None = None) -> PlannerSpec:
         """The spec of a :class:`~landsite.config.Config` over ``grid``, flying ``levels``
         (:class:`~landsite.levels.Level` objects, already under the ceiling)."""
         m, fl, cam = cfg.mission, cfg.flight, cfg.camera
         return cls(
-            grid=grid, obstacle_height=obstacle_height, prior_exceedance=prior_exceedance,
-            prior_outlook=prior_outlook,
+            grid=grid, obstacle_height=obstacle_height,
             intrinsics=Intrinsics.from_hfov(cam.width, cam.height, math.radians(cam.hfov_deg)),
             levels=tuple(lv.altitude for lv in levels), level_budget_s=tuple(lv.budget_s for lv in levels),
             kappa=m.kappa, tau_feasible=m.tau_feasible, risk=m.risk,

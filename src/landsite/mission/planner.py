@@ -1,9 +1,10 @@
 """The descent planner: a best-first, anytime search over candidate sites (docs/descent.md).
 
 The planner is pure: it sees the grid geometry, its obstacle map (the prior DSM, raised where the
-drone sensed a taller surface), the exceedance Pr(K > kappa) of every cell and the levels each cell
-was tried at, and it answers with batches of capture points, transits and a landing target. It never
-sees a simulator, a frame or the truth.
+drone sensed a taller surface) and, through a read-only view of the evidence store
+(:class:`~landsite.sensing.evidence.EvidenceView`), the exceedance Pr(K > kappa) of every cell, its
+outlook and the deepest level it was tried at; it keeps no copy of them. It answers with batches of
+capture points, transits and a landing target. It never sees a simulator, a frame or the truth.
 
 The search
 ----------
@@ -69,7 +70,7 @@ from landsite.mission.states import (
     State,
     transition,
 )
-from landsite.sensing.pipeline import LevelClosed
+from landsite.sensing.evidence import EvidenceView, LevelClosed
 
 #: Most decisions one batch end may take before a batch is flown (each rejects, skips or widens).
 _MAX_DECISIONS = 100_000
@@ -119,18 +120,22 @@ class MissionPlanner:
     :attr:`state` is the current :class:`State`; :attr:`log` the transitions.
     """
 
-    def __init__(self, spec: PlannerSpec) -> None:
-        self.spec = spec
+    def __init__(self, spec: PlannerSpec, evidence: EvidenceView) -> None:
         g, k = spec.grid, spec.k
+        for name in ("exceedance", "deepest"):
+            a = getattr(evidence, name, None)
+            if not isinstance(a, np.ndarray) or a.shape != g.shape:
+                raise InputError(f"the evidence's {name} must be an array of the grid's shape {g.shape}, "
+                                 f"got {getattr(a, 'shape', type(a).__name__)}")
+        self.spec = spec
+        #: The evidence store's read-only view: exceedance, outlook, deepest level tried.
+        self.evidence = evidence
         self.state = State.SURVEY
         self.started = False
         self.survey = 0
         self.radius = 0.0
         self.ring = 0
-        self.depth = np.full(g.shape, -1, dtype=np.int8)     # deepest level with a trial
-        self.skipped = np.full(g.shape, -1, dtype=np.int8)   # deepest level passed over without one
-        self.exc = spec.prior_exceedance.copy()
-        self.outlook = spec.prior_outlook
+        self.skipped = np.full(g.shape, -1, dtype=np.int8)   # deepest level passed over without a trial
         self._window_cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self.rejected = np.zeros((max(g.rows - k + 1, 0), max(g.cols - k + 1, 0)), dtype=bool)
         self.batch: Batch | None = None
@@ -292,8 +297,8 @@ class MissionPlanner:
         """Per k x k block, under the evidence so far: the union bound, log P_pass, and the union bound
         if every trial still to come succeeded (cached until the next batch closes)."""
         if self._window_cache is None:
-            k, o = self.spec.k, self.outlook
-            self._window_cache = (union_bounds(np.clip(self.exc, 1e-12, 1.0), k),
+            k, o = self.spec.k, self.evidence.outlook
+            self._window_cache = (union_bounds(np.clip(self.evidence.exceedance, 1e-12, 1.0), k),
                                   window_sum(np.log(np.clip(o.success, 1e-12, 1.0)), k),
                                   union_bounds(np.clip(o.best, 1e-12, 1.0), k))
         return self._window_cache
@@ -302,10 +307,11 @@ class MissionPlanner:
         """Every candidate site with its depth, next level, probability and cost."""
         s, g = self.spec, self.spec.grid
         k = s.k
-        depth = np.maximum(self.depth, self.skipped)
-        seen = self.depth >= 0
+        tried = self.evidence.deepest
+        depth = np.maximum(tried, self.skipped)
+        seen = tried >= 0
         surveyable = seen | (True if s.survey_mask is None else s.survey_mask)
-        alive = (self.exc >= s.tau_feasible) & self._region() & surveyable
+        alive = (self.evidence.exceedance >= s.tau_feasible) & self._region() & surveyable
         blocks = block_all(alive, k) & ~self.rejected
         i0, j0 = np.nonzero(blocks)
         site_depth = block_min(depth, k)[i0, j0].astype(np.int64)
@@ -330,7 +336,7 @@ class MissionPlanner:
         k = self.spec.k
         a, b = int(c.i0[m]), int(c.j0[m])
         return Site(a, b, k, float(c.x[m]), float(c.y[m]), float(c.probability[m]), float(c.union[m]),
-                    float(self.exc[a:a + k, b:b + k].min()))
+                    float(self.evidence.exceedance[a:a + k, b:b + k].min()))
 
     # ---- decisions ---------------------------------------------------------------------
 
@@ -415,7 +421,7 @@ class MissionPlanner:
         waiting = np.flatnonzero(c.next_level == n)
         ranked = waiting[np.argsort(c.cost[waiting], kind="stable")]
         # each cell's rank: the best rank of a waiting site holding it that needs the level
-        depth = np.maximum(self.depth, self.skipped)
+        depth = np.maximum(self.evidence.deepest, self.skipped)
         rank = np.full(g.size, np.iinfo(np.int64).max, dtype=np.int64)
         r = np.arange(ranked.size, dtype=np.int64)
         for di in range(k):
@@ -496,8 +502,8 @@ class MissionPlanner:
     # ---- the end of a batch --------------------------------------------------------------
 
     def batch_closed(self, closed: LevelClosed, position) -> Event:
-        """The current batch ended: the sensing pipeline closed its level (``closed``: the trials the
-        level got and the exceedance after them; used as given) with the drone at ``position`` (3,) m."""
+        """The current batch ended: its level was closed (``closed``: the trials it got, already in the
+        evidence the planner reads) with the drone at ``position`` (3,) m."""
         if self.state not in LEVEL_STATES or self.batch is None or self.next_capture() is not None:
             raise InputError(f"batch_closed is only valid at the end of a batch (state {self.state.value!r})")
         g, b = self.spec.grid, self.batch
@@ -505,12 +511,6 @@ class MissionPlanner:
             raise InputError(f"the pipeline closed level {closed.level + 1}, the batch flew level "
                              f"{b.level + 1}")
         cells, outcomes = closed.trials.cells, closed.trials.outcomes
-        flat_depth = self.depth.reshape(-1)
-        flat_depth[cells] = np.maximum(flat_depth[cells], b.level)
-        self.exc = np.nan_to_num(closed.exceedance, nan=0.0)
-        if closed.outlook is None:
-            raise InputError("the closed level carries no confirm outlook (a pipeline without a belief grid)")
-        self.outlook = closed.outlook
         self._window_cache = None
         # cells the batch planned but that got no trial at its level: the level passed them over
         got = np.zeros(g.size, dtype=bool)
@@ -533,7 +533,7 @@ class MissionPlanner:
         s = self.spec
         req = b.required
         codes = np.full(req.size, Reason.KEPT, dtype=np.int8)
-        codes[self.exc.reshape(-1)[req] < s.tau_feasible] = Reason.BELOW_TAU
+        codes[self.evidence.exceedance.reshape(-1)[req] < s.tau_feasible] = Reason.BELOW_TAU
         codes[~got[req]] = Reason.UNOBSERVED
         for name, reason in (("budget_cut", Reason.BUDGET_CUT), ("no_viewpoint", Reason.NO_VIEWPOINT),
                              ("low_gain", Reason.LOW_GAIN)):
@@ -547,12 +547,12 @@ class MissionPlanner:
         """After the confirm capture above ``site``: declare it, or reject it and decide again."""
         s = self.spec
         ii, jj = site.cells()
-        e = np.clip(self.exc[ii, jj], 0.0, 1.0)
+        e = np.clip(self.evidence.exceedance[ii, jj], 0.0, 1.0)
         union = float(union_bounds(e.reshape(site.k, site.k), site.k)[0, 0])
         prob = float(s.site_model.probability(union))
         judged = Site(site.i0, site.j0, site.k, site.x, site.y, prob, union, float(e.min()))
         self.records[-1]["site"] = judged.as_dict()
-        tried = bool(np.all(self.depth[ii, jj] >= s.confirm))
+        tried = bool(np.all(self.evidence.deepest[ii, jj] >= s.confirm))
         feasible = bool(np.all(e >= s.tau_feasible))
         if tried and feasible and prob >= 1.0 - s.risk:
             return self._declare(judged)
@@ -630,8 +630,9 @@ class MissionPlanner:
             never = s.survey_mask is not None and not s.survey_mask[i, j]
             out.append(REASON_TEXT[Reason.OUTSIDE if self._dist[i, j] > self.radius else
                                    Reason.PRIOR_TOO_LOW if never else Reason.NONE])
-        out.append(f"now: Pr(K > {s.kappa:g}) = {self.exc[i, j]:.4f} (tau_feasible {s.tau_feasible:g}), "
-                   f"deepest trial at level {int(self.depth[i, j]) + 1 if self.depth[i, j] >= 0 else 'none'}")
+        e, d = self.evidence.exceedance[i, j], int(self.evidence.deepest[i, j])
+        out.append(f"now: Pr(K > {s.kappa:g}) = {e:.4f} (tau_feasible {s.tau_feasible:g}), "
+                   f"deepest trial at level {d + 1 if d >= 0 else 'none'}")
         return out
 
     def decisions(self) -> dict:

@@ -2,12 +2,13 @@
 
 :func:`planner_state` turns a :class:`~landsite.mission.planner.MissionPlanner` into JSON-able
 metadata (state, survey level, search ring, batch records, site log, transitions, totals, the batch
-being flown) and arrays (the deepest level tried and skipped, exceedance, outlook, rejected sites,
-every batch's reasons, the batch's required and left-out cells); :func:`restore_planner` rebuilds it
-from them for the same spec and refuses any value that means nothing for that spec (a level it does
-not have, a probability outside [0, 1], a site off the grid), so that a saved state edited with its
-digests recomputed is an error rather than a different mission. The obstacle map is saved apart
-(its raised cells, :meth:`~landsite.mission.obstacles.ObstacleMap.raised`).
+being flown) and arrays (the deepest level skipped, rejected sites, every batch's reasons, the
+batch's required and left-out cells); :func:`restore_planner` rebuilds it from them for the same
+spec, over the restored evidence, and refuses any value that means nothing for that spec (a level
+it does not have, a site off the grid), so that a saved state edited with its digests recomputed is
+an error rather than a different mission. What the evidence says (exceedance, outlook, the levels
+tried) is the evidence store's, saved as its ledger; the obstacle map is saved apart (its raised
+cells, :meth:`~landsite.mission.obstacles.ObstacleMap.raised`).
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from landsite.errors import InputError
 from landsite.mission.plan import Capture, PlannerSpec, Site
 from landsite.mission.planner import Batch, MissionPlanner
 from landsite.mission.states import Reason, State
-from landsite.sensing.pipeline import Outlook
+from landsite.sensing.evidence import EvidenceView
 
 
 def planner_state(p: MissionPlanner) -> tuple[dict, dict[str, np.ndarray]]:
@@ -38,10 +39,7 @@ def planner_state(p: MissionPlanner) -> tuple[dict, dict[str, np.ndarray]]:
     }
     cells = [r[0] for r in p.reasons]
     arrays = {
-        "depth": p.depth.copy(), "skipped": p.skipped.copy(), "exceedance": p.exc.copy(),
-        "outlook_success": p.outlook.success.copy(),
-        "outlook_best": p.outlook.best.copy(),
-        "rejected": p.rejected.copy(),
+        "skipped": p.skipped.copy(), "rejected": p.rejected.copy(),
         "reason_batch": np.concatenate([np.full(c.size, n, np.int32) for n, c in enumerate(cells)])
         if cells else np.zeros(0, np.int32),
         "reason_cells": np.concatenate(cells) if cells else np.zeros(0, np.int32),
@@ -54,10 +52,12 @@ def planner_state(p: MissionPlanner) -> tuple[dict, dict[str, np.ndarray]]:
     return meta, arrays
 
 
-def restore_planner(spec: PlannerSpec, meta: dict, arrays: dict[str, np.ndarray]) -> MissionPlanner:
-    """Rebuild a planner saved by :func:`planner_state` (same spec); :class:`InputError` names what
-    in a saved state is missing, of the wrong shape, or means nothing for ``spec``."""
-    p = MissionPlanner(spec)
+def restore_planner(spec: PlannerSpec, meta: dict, arrays: dict[str, np.ndarray],
+                    evidence: EvidenceView) -> MissionPlanner:
+    """Rebuild a planner saved by :func:`planner_state` (same spec) over ``evidence`` (the restored
+    store's view); :class:`InputError` names what in a saved state is missing, of the wrong shape,
+    or means nothing for ``spec``."""
+    p = MissionPlanner(spec, evidence)
     g = spec.grid
     try:
         p.state = State(meta["state"])
@@ -67,18 +67,12 @@ def restore_planner(spec: PlannerSpec, meta: dict, arrays: dict[str, np.ndarray]
         p.site = None if meta["site"] is None else Site(**meta["site"])
         p.time_s, p.energy_j, p.distance_m = (float(meta[k])
                                               for k in ("time_s", "energy_j", "distance_m"))
-        for name, dt, shape in (("depth", np.int8, g.shape), ("skipped", np.int8, g.shape),
-                                ("exceedance", np.float64, g.shape),
-                                ("outlook_success", np.float64, g.shape),
-                                ("outlook_best", np.float64, g.shape),
-                                ("rejected", bool, p.rejected.shape)):
+        for name, dt, shape in (("skipped", np.int8, g.shape), ("rejected", bool, p.rejected.shape)):
             a = np.asarray(arrays[name])
             if a.shape != shape or a.dtype != dt:
                 raise InputError(f"saved planner array {name!r} has {a.dtype} {a.shape}, expected "
                                  f"{np.dtype(dt)} {shape}")
-        p.depth, p.skipped = arrays["depth"].copy(), arrays["skipped"].copy()
-        p.exc, p.rejected = arrays["exceedance"].copy(), arrays["rejected"].copy()
-        p.outlook = Outlook(arrays["outlook_success"].copy(), arrays["outlook_best"].copy())
+        p.skipped, p.rejected = arrays["skipped"].copy(), arrays["rejected"].copy()
         rb, rc, rd = (np.asarray(arrays[k]) for k in ("reason_batch", "reason_cells", "reason_codes"))
         if not (rb.shape == rc.shape == rd.shape) or (rb.size and (rb.max() >= len(p.records) or
                                                                     rc.min() < 0 or rc.max() >= g.size)):
@@ -103,23 +97,19 @@ def restore_planner(spec: PlannerSpec, meta: dict, arrays: dict[str, np.ndarray]
 
 def _check_restored(p: MissionPlanner) -> None:
     """Raise :class:`InputError` unless a restored planner's values mean something for its spec:
-    levels within the spec's, probabilities in [0, 1], times and distances finite and >= 0, sites
-    and captures inside the grid, reasons of :class:`Reason` (a saved state whose digest was
-    recomputed after an edit is refused here)."""
+    levels within the spec's, times and distances finite and >= 0, sites and captures inside the
+    grid, reasons of :class:`Reason` (a saved state whose digest was recomputed after an edit is
+    refused here)."""
     s, g = p.spec, p.spec.grid
     n = len(s.levels)
 
     def bad(what: str) -> None:
         raise InputError(f"saved planner state: {what}")
 
-    for name, arr in (("depth", p.depth), ("skipped", p.skipped)):
-        if arr.size and not (int(arr.min()) >= -1 and int(arr.max()) < n):
-            bad(f"{name!r} holds level {int(arr.max() if arr.max() >= n else arr.min())}, the spec has "
-                f"levels 0..{n - 1} (-1: none)")
-    for name, arr in (("exceedance", p.exc), ("outlook_success", p.outlook.success),
-                      ("outlook_best", p.outlook.best)):
-        if not np.all((arr >= 0.0) & (arr <= 1.0)):  # NaN fails too
-            bad(f"{name!r} holds {float(arr[~((arr >= 0.0) & (arr <= 1.0))][0])!r}, not a probability")
+    arr = p.skipped
+    if arr.size and not (int(arr.min()) >= -1 and int(arr.max()) < n):
+        bad(f"'skipped' holds level {int(arr.max() if arr.max() >= n else arr.min())}, the spec has "
+            f"levels 0..{n - 1} (-1: none)")
     if not 0 <= p.survey < n or p.ring < 0:
         bad(f"survey level {p.survey} or ring {p.ring} outside the spec's {n} levels")
     for name, v in (("radius", p.radius), ("time_s", p.time_s), ("energy_j", p.energy_j),

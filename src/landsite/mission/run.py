@@ -15,7 +15,8 @@ Interrupt and resume
 --------------------
 With a state directory, the whole mission state is saved after every frame and every decision, as
 one generation of a :class:`~landsite.mission.checkpoint.StateStore` (written whole or not at all, every
-file with its SHA-256): belief grid, level ledger, planner (with its sensed obstacles), the per-level
+file with its SHA-256): the level ledger (the evidence store's one record of the trials: the belief
+grid, exceedance and outlook are rebuilt from it), planner (with its sensed obstacles), the per-level
 exceedance maps, the record so far, and the simulator's command log. The simulator is restored by
 replaying that log from its seed (the embedded simulator is deterministic given its seed and
 commands; the replay checks the clock and position against the saved ones), and the segmenters are
@@ -49,6 +50,7 @@ from landsite.mission.record import MissionRecord, compute_times, config_digest,
 from landsite.mission.simulator import Simulator, TouchdownReport
 from landsite.mission.states import LEVEL_STATES, State
 from landsite.prior import prior_layers, prior_table
+from landsite.sensing.evidence import EvidenceStore
 from landsite.sensing.ledger import LevelLedger
 from landsite.sensing.pipeline import FrameUpdate, Segmenter, SensingPipeline
 from landsite.validate import clipped, shown
@@ -117,19 +119,17 @@ class Mission:
         self.prior_label = np.asarray(prior.label)
         alpha, beta, obstacles = prior_layers(prior.label, prior.height, self.table)
         self.obstacles = obstacles
-        # the one construction path of the evidence: the levels, their ledger and the pipeline
+        self._prior_beta = (alpha, beta)
         self.levels = levels_of(cfg)
-        belief = BeliefGrid(alpha, beta, n_max=len(self.levels))
-        self.pipeline = SensingPipeline.from_config(segmenter, belief, self.grid, cfg,
-                                                    prior_label=self.prior_label, levels=self.levels)
+        self.evidence = self._evidence()
+        self.pipeline = SensingPipeline.from_config(segmenter, self.evidence, cfg)
         survey = survey_level([lv.altitude for lv in self.levels], float(np.asarray(sim.position)[2]),
                               cfg.sensing.level_tolerance)
         self.spec = PlannerSpec.from_config(
-            cfg, self.grid, obstacles, belief.exceedance(m.kappa), self.pipeline.outlook(),
-            self.levels,
+            cfg, self.grid, obstacles, self.levels,
             survey_mask=worth_surveying(alpha, beta, self.prior_label, self.levels[survey], m.kappa,
                                         m.tau_feasible))
-        self.planner = MissionPlanner(self.spec)
+        self.planner = MissionPlanner(self.spec, self.evidence)
         self.timings["plan"] += time.perf_counter() - t0
         # the record so far (all JSON-able), and what the report needs
         self.commands: list[list] = []
@@ -144,15 +144,22 @@ class Mission:
         self.touchdown_report: TouchdownReport | None = None  # the simulator's (no verdict)
         self._told = 0                               # planner transitions handed to progress
 
+    def _evidence(self, ledger: LevelLedger | None = None) -> EvidenceStore:
+        """The one construction path of the mission's evidence: the prior's belief grid, the
+        configuration's levels, and their ledger (a saved one: its trials committed in order)."""
+        alpha, beta = self._prior_beta
+        return EvidenceStore.from_config(self.grid, self.cfg, BeliefGrid(alpha, beta, n_max=len(self.levels)),
+                                         prior_label=self.prior_label, ledger=ledger, levels=self.levels)
+
     @property
     def ledger(self) -> LevelLedger:
-        """The level ledger (the pipeline's)."""
-        return self.pipeline.ledger
+        """The level ledger (the evidence store's)."""
+        return self.evidence.ledger
 
     @property
     def belief(self) -> BeliefGrid:
-        """The belief grid (the pipeline's)."""
-        return self.pipeline.belief
+        """The belief grid (the evidence store's)."""
+        return self.evidence.belief
 
     # ---- the loop ----------------------------------------------------------------------
 
@@ -234,10 +241,7 @@ class Mission:
         self.commands.append(["capture"])
         if self.computer is not None:
             self.computer.captured(frame.timestamp)
-        upd = self.pipeline.process(frame)
-        if upd.closed is not None:  # the mission closes every batch's level itself
-            raise SimulatorError(f"frame {frame.frame_id} at {frame.altitude:.1f} m closed level "
-                                 f"{upd.closed.level + 1} while the planner flew level {cap.level + 1}")
+        upd = self.pipeline.process(frame, cap.level)
         self._account(upd)
         entry = {"frame_id": int(frame.frame_id), "t": float(frame.timestamp), "purpose": cap.purpose,
                  "batch": len(p.records), "level": cap.level + 1,
@@ -280,10 +284,10 @@ class Mission:
         closed = self.pipeline.close_level(p.level)
         self.timings["belief"] += time.perf_counter() - t0
         self.progress("level_closed", {"level": closed.level, "trials": len(closed.trials),
-                                       "t": float(self.sim.time), "exceedance": closed.exceedance,
+                                       "t": float(self.sim.time), "exceedance": self.evidence.exceedance,
                                        "belief": self.belief})
         trials = closed.trials
-        self.level_maps.append(closed.exceedance.astype(np.float32))
+        self.level_maps.append(self.evidence.exceedance.astype(np.float32))
         self.level_map_info.append({"batch": len(p.records), "level": closed.level + 1,
                                     "altitude_m": trials.altitude, "trials": len(trials),
                                     "successes": int(np.count_nonzero(trials.outcomes))})
@@ -412,20 +416,20 @@ class Mission:
         return out
 
     def report_arrays(self) -> dict[str, np.ndarray]:
-        """Arrays for the report: prior labels, obstacles, exceedance after each batch, the planner's
-        depth (deepest level tried, -1 none), skipped levels and rejected sites."""
+        """Arrays for the report: prior labels, obstacles, exceedance after each batch, the deepest
+        level each cell was tried at (-1 none), the planner's skipped levels and rejected sites."""
         p = self.planner
         return {"prior_label": self.prior_label, "obstacles": self.obstacles.astype(np.float32),
                 "level_maps": (np.stack(self.level_maps) if self.level_maps
                                else np.zeros((0, *self.grid.shape), np.float32)),
-                "planner_depth": p.depth.copy(), "planner_skipped": p.skipped.copy(),
+                "planner_depth": self.evidence.deepest.copy(), "planner_skipped": p.skipped.copy(),
                 "planner_rejected": p.rejected.copy()}
 
     # ---- saving and resuming -------------------------------------------------------------
 
     def _save(self, full: bool) -> None:
         """Save the mission state as a new generation: ledger and sensed obstacles after every frame,
-        belief and planner (``full``, and the first time) after every decision."""
+        the planner (``full``, and the first time) after every decision."""
         if self.store is None:
             return
         t0 = time.perf_counter()
@@ -436,7 +440,6 @@ class Mission:
         if full or self.store.generation == 0:
             level_maps = (np.stack(self.level_maps) if self.level_maps
                           else np.zeros((0, *self.grid.shape), np.float32))
-            writers["belief"] = self.belief.save
             writers["planner"] = lambda path: _savez(path, level_maps=level_maps, **arrays)
         mission = {
             "seed": self.seed, "sensor": self.sensor, "config_digest": config_digest(self.cfg),
@@ -471,11 +474,10 @@ class Mission:
                 raise FileFormatError(f"the saved mission in {str(d)!r} has {key} {state[key]!r}, "
                                       f"this run has {mine!r}: resume with the same seed, sensor, belief "
                                       "and configuration")
-        missing = sorted({"belief", "ledger", "planner", "obstacles"} - set(paths))
+        missing = sorted({"ledger", "planner", "obstacles"} - set(paths))
         if missing:
             raise FileFormatError(f"mission state in {str(d)!r} has no {', '.join(missing)} file")
         try:
-            belief = BeliefGrid.load(paths["belief"])
             ledger = LevelLedger.load(paths["ledger"], grid=self.grid,
                                       altitudes=[lv.altitude for lv in self.levels])
             arrays = load_npz(paths["planner"], "mission state file", ARRAY_LIMIT)
@@ -486,18 +488,18 @@ class Mission:
             thumbs = [load_npy(t, "thumbnail", 3 * h * w + 16 * 1024, shape=(-1, -1, 3), kinds="u")
                       for t in thumb_paths]
             level_maps = arrays.pop("level_maps")
-            planner = restore_planner(self.spec, state["planner"], arrays)
+            evidence = self._evidence(ledger)
+            planner = restore_planner(self.spec, state["planner"], arrays, evidence)
             planner.obstacles.sense(*raised)
-            self._check_saved(state, belief, ledger, planner, level_maps, thumbs)
+            self._check_saved(state, evidence, level_maps, thumbs)
         except (KeyError, TypeError, ValueError) as exc:
             # InputError and FileFormatError are ValueErrors; the files passed their digests, so this
             # is a state another version of landsite wrote, or one edited with its digests recomputed
             raise FileFormatError(f"mission state in {shown(str(d))} cannot be resumed "
                                   f"({type(exc).__name__}: {clipped(str(exc), 160)}); fly again with "
                                   "--overwrite") from None
-        self.pipeline = SensingPipeline.from_config(self.segmenter, belief, self.grid, self.cfg,
-                                                    prior_label=self.prior_label, ledger=ledger,
-                                                    levels=self.levels)
+        self.evidence = evidence
+        self.pipeline = SensingPipeline.from_config(self.segmenter, evidence, self.cfg)
         self.planner = planner
         self._told = len(planner.log)  # told before the interruption
         self.level_maps = list(level_maps)
@@ -522,34 +524,20 @@ class Mission:
                                       f"clock ({clipped(str(exc), 120)})") from None
         self._replay(state)
 
-    def _check_saved(self, state: dict, belief: BeliefGrid, ledger: LevelLedger, planner: MissionPlanner,
-                     level_maps: np.ndarray, thumbs: list[np.ndarray]) -> None:
+    def _check_saved(self, state: dict, evidence: EvidenceStore, level_maps: np.ndarray,
+                     thumbs: list[np.ndarray]) -> None:
         """Raise :class:`InputError` unless the saved files agree with each other and with this mission:
-        the belief's grid and trials are the ledger's, the planner's exceedance is the belief's (and
-        the last level map's), one level map per level close, one thumbnail per frame, a capture
-        command for every frame. Each file passed its own checks; this is what a state edited with
-        its digests recomputed, or put together from two missions, fails."""
+        one level map per level close, the last the exceedance of the restored evidence, one
+        thumbnail per frame, a capture command for every frame. Each file passed its own checks; this
+        is what a state edited with its digests recomputed, or put together from two missions, fails."""
         g = self.grid
-        if belief.shape != g.shape or belief.n_max != len(self.levels):
-            raise InputError(f"the belief grid is {belief.shape} with {belief.n_max} levels, the mission's "
-                             f"{g.shape} with {len(self.levels)}")
-        counts = np.zeros(g.size, np.int64)
-        wins = np.zeros(g.size, np.int64)
-        for r in ledger.records:
-            np.add.at(counts, r.cells, 1)
-            np.add.at(wins, r.cells, r.outcomes.astype(np.int64))
-        if not (np.array_equal(belief.trial_counts().reshape(-1), counts)
-                and np.array_equal(belief.success_counts().reshape(-1), wins)):
-            raise InputError("the belief grid's trials are not the ledger's")
-        exceedance = np.nan_to_num(belief.exceedance(self.cfg.mission.kappa), nan=0.0)
-        if not np.allclose(planner.exc, exceedance, rtol=0.0, atol=1e-12):
-            raise InputError("the planner's Pr(K > kappa) is not the belief grid's")
         n = len(state["level_map_info"])
         if level_maps.shape != (n, *g.shape) or level_maps.dtype != np.float32:
             raise InputError(f"the level maps are {level_maps.dtype} {level_maps.shape}, expected float32 "
                              f"{(n, *g.shape)} (one per level close)")
-        if n and not np.array_equal(np.nan_to_num(level_maps[-1], nan=0.0), planner.exc.astype(np.float32)):
-            raise InputError("the last level map is not the planner's Pr(K > kappa)")
+        if n and not np.array_equal(np.nan_to_num(level_maps[-1], nan=0.0),
+                                    evidence.exceedance.astype(np.float32)):
+            raise InputError("the last level map is not the Pr(K > kappa) of the saved ledger's trials")
         frames = len(state["frames"])
         captures = sum(c[0] == "capture" for c in state["commands"])
         if (self.keep_thumbnails and len(thumbs) != frames) or captures < frames:

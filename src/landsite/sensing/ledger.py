@@ -1,14 +1,16 @@
 """The level ledger: one Bernoulli trial per cell per level, from the cell's best view at that level.
 
-The mission flies levels h_1 > ... > h_L. A frame belongs to level n when its altitude is within
-``tolerance`` of h_n; frames between levels (descending, transiting) give no trials. While a level is
+The mission flies levels h_1 > ... > h_L. Each frame comes with the level it was flown at (the
+caller's one decision of it); its views count when its altitude is within ``tolerance`` of that
+level's h_n, and frames between levels (descending, transiting) give no trials. While a level is
 open, each cell keeps its **best view**: of the views that count -- N_pc at least ``n_min_fraction``
 x the expected (s / GSD)^2 of their frame -- the one with the most pixels, with its N_p and the frame
 that gave it (the earlier view wins a tie; a later frame can only improve a cell's view, never take
 its trial away). When the level is closed (:meth:`LevelLedger.close_level`), each cell with a best
-view gets exactly one trial, H = 1 iff N_p / N_pc > rho, which the sensing pipeline applies to the
-belief grid with that level's sensor model (:class:`landsite.levels.Level`). A cell that already had
-its trial at a level gets no second one if the level is opened again. The ledger knows the levels by
+view gets exactly one trial, H = 1 iff N_p / N_pc > rho, which the evidence store
+(:mod:`landsite.sensing.evidence`) applies to the belief grid with that level's sensor model
+(:class:`landsite.levels.Level`). A cell that already had its trial at a level gets no second one if
+the level is opened again. The ledger knows the levels by
 their altitudes only; what a level's trials are worth is the level's, not the ledger's.
 
 The ledger keeps the record of every trial (level, cell, outcome, frame id, N_pc, N_p) and is saved
@@ -155,12 +157,21 @@ class LevelLedger:
         return self._open
 
     def level_of(self, altitude: float) -> int | None:
-        """Index of the level a frame at ``altitude`` (m) belongs to, or None between levels."""
+        """Index of the level whose altitude is within ``tolerance`` of ``altitude`` (m), or None: the
+        level of a frame known only by its altitude (a recording that did not store its levels)."""
         a = float(altitude)
         for n, h in enumerate(self.altitudes):
             if abs(a - h) <= self.tolerance:
                 return n
         return None
+
+    def view_level(self, frame: Frame, level: int | None) -> int | None:
+        """The level a frame flown at ``level`` (an index, or None between levels) gives views at:
+        ``level``, or None when the frame's altitude is more than ``tolerance`` from the level's."""
+        if level is None:
+            return None
+        n = self._level_index(level)
+        return n if abs(float(frame.altitude) - self.altitudes[n]) <= self.tolerance else None
 
     def n_min(self, frame: Frame) -> float:
         """Pixels a view from ``frame`` needs to count: n_min_fraction x (s / GSD)^2."""
@@ -218,14 +229,16 @@ class LevelLedger:
 
     # -- updates ------------------------------------------------------------------------------
 
-    def add_view(self, frame: Frame, counts: CellCounts) -> ViewUpdate:
-        """Offer one frame's pixel counts as views of the cells it touched.
+    def add_view(self, frame: Frame, counts: CellCounts, level: int | None) -> ViewUpdate:
+        """Offer one frame's pixel counts as views, at ``level``: the index of the level the caller
+        flew the frame at (its one decision of the frame's level), None for a frame between levels.
 
-        A frame between levels changes nothing (``level`` None). A frame of a level opens it if no
-        level is open; a frame of another level than the open one is an error (close it first).
+        A frame between levels, or one whose altitude is more than ``tolerance`` from its level's,
+        gives no view and changes nothing (``level`` None in the update). A frame of a level opens it
+        if no level is open; a frame of another level than the open one is an error (close it first).
         """
         self._check_counts(frame, counts)
-        n = self.level_of(frame.altitude)
+        n = self.view_level(frame, level)
         if n is None:
             return ViewUpdate(None, int(frame.frame_id), _empty(np.int64), _empty(np.int32),
                               _empty(np.int32), _empty(bool), math.nan)
@@ -261,7 +274,7 @@ class LevelLedger:
             raise InputError(f"cell id {bad} of frame {fid} is outside the grid's 0..{self.grid.size - 1}")
 
     def close_level(self) -> LevelTrials:
-        """Close the open level: one trial per cell whose best view counts (the sensing pipeline
+        """Close the open level: one trial per cell whose best view counts (the evidence store
         applies them to the belief grid). Closing with no level open is an error."""
         if self._open is None:
             raise InputError("no level is open: there is nothing to close")

@@ -48,6 +48,7 @@ from landsite.grid import Grid
 from landsite.inputs import MiB, inside, load_npy, open_image, parse_json, read_text
 from landsite.prior import MAX_RASTER_CELLS, PriorMap, prior_layers, prior_table, read_prior_map
 from landsite.sensing.camera import BodyPose, Frame, Intrinsics, Mount, camera_to_world
+from landsite.sensing.evidence import EvidenceStore
 from landsite.sensing.pipeline import STAGES, SensingPipeline
 from landsite.validate import MAX_IMAGE_PX, MAX_SEED, shown
 
@@ -481,15 +482,17 @@ def replay(recording: Recording, segmenter, progress=None, events=None) -> Repla
     (:class:`landsite.report.mcap_log.McapLog`), gets the mission's ``"capture"``, ``"level_closed"``
     and ``"end"`` events. A frame of another level than the open one closes it (as in a flight); a
     recording without recorded closes (``closes_recorded`` false: a ROS 2 bag) also closes its last
-    level at the end. Raises :class:`FileFormatError` when a frame's recorded level is not the one
-    its altitude gives under the configuration, or a close names a level that is not open.
+    level at the end. Each frame goes in at its recorded level (one without, at the level its
+    altitude gives). Raises :class:`FileFormatError` when a frame's altitude is not its recorded
+    level's under the configuration, or a close names a level that is not open.
     """
     if not isinstance(recording, Recording):
         raise InputError(f"replay needs a Recording, got {type(recording).__name__}")
     cfg, prior = recording.cfg, recording.prior
     alpha, beta, _ = prior_layers(prior.label, prior.height, prior_table(cfg.prior.table))
-    pipeline = SensingPipeline.from_config(segmenter, BeliefGrid(alpha, beta, n_max=len(cfg.mission.levels)),
-                                           prior.grid, cfg, prior_label=prior.label)
+    belief = BeliefGrid(alpha, beta, n_max=len(cfg.mission.levels))
+    evidence = EvidenceStore.from_config(prior.grid, cfg, belief, prior_label=prior.label)
+    pipeline = SensingPipeline.from_config(segmenter, evidence, cfg)
     maps, closes = [], []
     frames = sensed = since_close = 0
     last_t = 0.0
@@ -498,11 +501,11 @@ def replay(recording: Recording, segmenter, progress=None, events=None) -> Repla
     def closed_at(closed) -> None:
         nonlocal since_close
         trials = closed.trials
-        maps.append(closed.exceedance.astype(np.float32))
+        maps.append(pipeline.evidence.exceedance.astype(np.float32))
         closes.append({"level": closed.level + 1, "altitude_m": trials.altitude, "trials": len(trials),
                        "successes": int(trials.outcomes.sum()), "frames": since_close})
         tell("level_closed", {"level": closed.level, "trials": len(trials), "t": last_t,
-                              "exceedance": closed.exceedance, "belief": pipeline.belief})
+                              "exceedance": pipeline.evidence.exceedance, "belief": pipeline.belief})
         since_close = 0
 
     for n, ev in enumerate(recording.events, start=1):
@@ -511,17 +514,22 @@ def replay(recording: Recording, segmenter, progress=None, events=None) -> Repla
             frames += 1
             if ev.get("sensed", True):
                 frame = recording.frame(ev)
-                upd = pipeline.process(frame)
-                if upd.closed is not None:  # the frame belongs to another level: the open one closed
-                    closed_at(upd.closed)
+                # the level the frame was flown at, as recorded; a recording without it (a ROS 2 bag)
+                # is read by its altitude
+                level = (ev["level"] - 1 if ev.get("level") is not None
+                         else pipeline.ledger.level_of(frame.altitude))
+                open_level = pipeline.ledger.open_level
+                if level is not None and open_level is not None and open_level != level:
+                    closed_at(pipeline.close_level())  # a frame of another level closes the open one
+                upd = pipeline.process(frame, level)
+                if ev.get("level") is not None and upd.level is None:
+                    raise FileFormatError(f"{where}: frame {ev['frame']} was recorded at level {ev['level']} "
+                                          f"but its altitude {ev.get('altitude')} m is not that level's "
+                                          f"under the configuration ({cfg.mission.levels} m, tolerance "
+                                          f"{cfg.sensing.level_tolerance:g} m)")
                 last_t = max(last_t, frame.timestamp)
                 tell("capture", {"frame": frame, "sensed": upd.level is not None,
                                  "level": None if upd.level is None else upd.level + 1})
-                level = None if upd.level is None else upd.level + 1
-                if "level" in ev and ev["level"] != level:
-                    raise FileFormatError(f"{where}: frame {ev['frame']} was recorded at level {ev['level']} "
-                                          f"but its altitude {ev.get('altitude')} m is level {level} of the "
-                                          f"configuration ({cfg.mission.levels} m)")
                 sensed += 1
                 since_close += 1
         else:
