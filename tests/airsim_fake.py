@@ -48,6 +48,7 @@ from landsite.app.fly import fan_out
 from landsite.config import load_config, replace
 from landsite.grid import Grid
 from landsite.labels import NUM_CLASSES, label_id
+from landsite.mission.events import Ready
 from landsite.mission.run import Mission
 from landsite.sensing.camera import BodyPose, Intrinsics, Mount, camera_to_world
 from landsite.sensing.ground import frame_heights
@@ -157,7 +158,7 @@ def fly_plaza(path, *listeners):
     sim = EmbeddedSimulator(cfg, 0, city=plaza_world())
     recorder = Recorder(path, cfg, seed=0, sensor="colour")
     progress = fan_out(recorder, *listeners)
-    progress("ready", {"sim": sim})
+    progress(Ready(sim))
     mission = Mission(cfg, sim, ColourSegmenter(), seed=0, sensor="colour", progress=progress)
     record = mission.run()
     for listener in (recorder, *listeners):

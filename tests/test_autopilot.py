@@ -18,6 +18,7 @@ from autopilot_sim import PX4_HOLD, PX4_OFFBOARD, SimAutopilot
 from landsite.app.parts import make_segmenter
 from landsite.config import load_config
 from landsite.errors import ConnectionLostError, SimulatorError
+from landsite.mission.events import Ended, Landing
 from landsite.mission.run import Mission
 from landsite.sim.autopilot import AutopilotSimulator
 from landsite.sim.embedded import EmbeddedSimulator
@@ -48,7 +49,7 @@ def _fly(kind: str, *, sever=None, **mavlink):
         if sever is not None:
             autopilot.sever(*sever)
         mission = Mission(cfg, sim, make_segmenter("oracle", sim, cfg, 0), seed=0, sensor="oracle",
-                          progress=lambda e, i: (events.append((e, i)), sim.listen(e, i)))
+                          progress=lambda e: (events.append(e), sim.listen(e)))
         record = mission.run()
     finally:
         sim.close()
@@ -80,8 +81,8 @@ def test_a_mission_flies_through_the_autopilot_and_lands_on_the_declared_site(ki
     assert not ap.failsafes
     # AND every LANDING_TARGET was taken, from the declaration until the touchdown, never stale
     assert ap.targets["refused"] == 0 and ap.targets["lost"] == 0 and not ap.texts
-    declared = next(n for n, (e, _) in enumerate(events) if e == "landing")
-    assert declared < next(n for n, (e, _) in enumerate(events) if e == "end")
+    declared = next(n for n, e in enumerate(events) if isinstance(e, Landing))
+    assert declared < next(n for n, e in enumerate(events) if isinstance(e, Ended))
     touchdown = next(t for t, why in ap.log if why.startswith("touchdown"))
     times = np.array(ap.targets["times"])
     assert times[-1] >= touchdown - 0.2 and np.median(np.diff(times)) < 0.15

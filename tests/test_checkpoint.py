@@ -26,6 +26,7 @@ from landsite.config import load_config
 from landsite.errors import FileFormatError, LandsiteError
 from landsite.files import atomic_path
 from landsite.mission.checkpoint import STATE_FILE, StateStore, saved_mission
+from landsite.mission.events import FrameDone, LevelDone
 from landsite.mission.run import Mission
 from landsite.segmentation.oracle import OracleSegmenter
 from landsite.sim.embedded import EmbeddedSimulator
@@ -178,9 +179,9 @@ def cut(tmp_path_factory) -> Path:
     state_dir = tmp_path_factory.mktemp("cut") / "state"
     closes, frames = [], []
 
-    def interrupt(event, info):
-        closes.extend([1] if event == "level_closed" else [])
-        frames.extend([1] if event == "frame" and closes else [])
+    def interrupt(event):
+        closes.extend([1] if isinstance(event, LevelDone) else [])
+        frames.extend([1] if isinstance(event, FrameDone) and closes else [])
         if len(frames) == 2:
             raise KeyboardInterrupt
 
@@ -222,7 +223,10 @@ def _planner(state_dir: Path) -> dict:
 
 
 def test_the_cut_mission_resumes(cut, tmp_path):
-    m = _mission(_copy(cut, tmp_path))
+    d = _copy(cut, tmp_path)
+    # the trials are saved once, as the ledger: no belief grid, no copy of what they say
+    assert set(json.loads((d / STATE_FILE).read_text())["files"]) == {"ledger", "planner", "obstacles"}
+    m = _mission(d)
     m.resume()
     assert m.level_maps and m.ledger.records and m.frames
 

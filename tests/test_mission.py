@@ -18,6 +18,7 @@ from landsite.cli import main
 from landsite.config import load_config
 from landsite.errors import ConfigError, FileFormatError
 from landsite.labels import label_id
+from landsite.mission.events import FrameDone
 from landsite.mission.reachability import check_reachability, reachability
 from landsite.mission.run import Mission
 from landsite.prior import prior_table
@@ -228,8 +229,8 @@ def test_resume_gives_the_same_record(tmp_path, stop_at, world_ref):
     cfg = _cfg(WORLD_CFG)
     ref, _ = world_ref
 
-    def interrupt(event, info):
-        if event == "frame" and info["frames"] == stop_at:
+    def interrupt(event):
+        if isinstance(event, FrameDone) and event.frames == stop_at:
             raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):

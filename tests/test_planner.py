@@ -534,6 +534,7 @@ def test_saved_planner_state_round_trip_continues_identically():
     # stop in the middle of a batch at level 2, after a backtrack
     p = d.run(stop=lambda q: any(t["event"] == "backtrack" for t in q.log))
     meta, arrays = planner_state(p)
+    assert set(arrays).isdisjoint({"depth", "exceedance", "outlook_success", "outlook_best"})  # evidence
     meta = json.loads(json.dumps(meta))
     q = restore_planner(spec, meta, arrays, d)
     q = d.run(q)
@@ -572,7 +573,7 @@ def test_bad_inputs_are_clear_errors():
         p.start((0, 0, 0))
     while p.next_capture() is not None:
         p.captured()
-    with pytest.raises(InputError, match="the pipeline closed level 2, the batch flew level 1"):
+    with pytest.raises(InputError, match="level 2 was closed, the batch flew level 1"):
         p.batch_closed(d.closed(1), (0, 0, 0))
     with pytest.raises(InputError, match="outside"):
         p.explain(-1, 0)

@@ -25,6 +25,7 @@ from landsite.cli import main
 from landsite.config import load_config
 from landsite.errors import FileFormatError, LandsiteError
 from landsite.labels import NUM_CLASSES, label_id
+from landsite.mission.events import Captured, LevelDone, Ready
 from landsite.sim.embedded import EmbeddedSimulator
 from landsite.sim.recording import EVENTS, MANIFEST, Recorder, Recording, RecordingCut, replay
 from opened import outside, watching
@@ -52,16 +53,16 @@ def record(path: Path, overrides: dict = SMALL_CAMERA) -> Path:
     cfg = load_config(overrides=overrides)
     sim = EmbeddedSimulator(cfg, 0, city=tower())
     rec = Recorder(path, cfg, seed=0, sensor="plaza")
-    rec("ready", {"sim": sim})
+    rec(Ready(sim))
     shots = [(45.0, 45.0, 120.0, 1), (55.0, 45.0, 120.0, 1), "close 0", (50.0, 50.0, 110.0, None),
              (45.0, 50.0, 100.0, 2), "close 1"]
     for shot in shots:
         if isinstance(shot, str):
-            rec("level_closed", {"level": int(shot.split()[1])})
+            rec(LevelDone(int(shot.split()[1]), 0, 0.0, None, None))
             continue
         x, y, z, level = shot
         sim.place([x, y, z], math.pi / 2)
-        rec("capture", {"frame": sim.capture(), "sensed": level is not None, "level": level})
+        rec(Captured(sim.capture(), level is not None, level))
     rec.close()
     return path
 

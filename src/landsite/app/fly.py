@@ -19,11 +19,11 @@ from __future__ import annotations
 
 import shutil
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 from landsite.app.parts import check_sensor_available, check_simulator_choice, default_sensor
 from landsite.errors import InputError
+from landsite.mission.events import Building, MissionEvent, Progress, Ready, Started, ignore
 from landsite.validate import MAX_SEED, whole_number
 
 
@@ -31,16 +31,16 @@ def fan_out(*listeners):
     """One progress callback that calls each of ``listeners`` (None ones skipped) in turn."""
     active = [f for f in listeners if f is not None]
 
-    def progress(event: str, info: dict) -> None:
+    def progress(event: MissionEvent) -> None:
         for f in active:
-            f(event, info)
+            f(event)
 
     return progress
 
 
 def fly_mission(cfg, seed: int, *, sensor: str | None = None, belief: str | None = None,
                 strategy: str = "ours", out: str | Path | None = None,
-                progress: Callable[[str, dict], None] | None = None, resume: bool = False,
+                progress: Progress | None = None, resume: bool = False,
                 overwrite: bool = False, simulator: str = "embedded",
                 recording: str | Path | None = None, mavlink: str | None = None,
                 mcap: str | Path | None = None) -> dict:
@@ -66,9 +66,10 @@ def fly_mission(cfg, seed: int, *, sensor: str | None = None, belief: str | None
         ``report.html`` and ``descent.gif``), replaced as one set when the mission has ended
         (:func:`landsite.files.staged_set`), and the resumable state in ``out/state``. Checked
         before flying.
-    progress : callable(event, info), optional
-        ``("start", ...)`` with what will fly, ``("build", {})`` before the world is built, then the
-        flight computer's own events (``"level"``, ``"frame"``, ``"decision"``, ``"end"``).
+    progress : callable(event), optional
+        Gets :mod:`landsite.mission.events`' events: Started with what will fly, Building before the
+        world is built, then the flight computer's own (BatchPlanned, FrameDone, Decision, ...,
+        Ended).
     resume : bool
         Continue the mission saved in ``out/state`` (descent strategies; same seed, sensor and
         configuration): the saved commands are flown again from ``reset(seed)``, which needs a
@@ -188,11 +189,11 @@ class _AutopilotRelay:
     def __init__(self) -> None:
         self.sim = None
 
-    def __call__(self, event: str, info: dict) -> None:
-        if event == "ready":  # make_simulator flies through the autopilot: an AutopilotSimulator
-            self.sim = info["sim"]
+    def __call__(self, event: MissionEvent) -> None:
+        if isinstance(event, Ready):  # make_simulator flies through the autopilot: an AutopilotSimulator
+            self.sim = event.sim
         elif self.sim is not None:
-            self.sim.listen(event, info)
+            self.sim.listen(event)
 
     def close(self) -> None:
         if self.sim is not None:
@@ -212,9 +213,8 @@ class _Run:
         from landsite.files import staged_set
 
         strat, cfg = self.strat, self.cfg
-        report = self.progress or (lambda event, info: None)
-        report("start", {"seed": self.seed, "strategy": strat.name, "sensor": self.sensor,
-                         "uses_network": strat.uses_network, **strat.describe(cfg)})
+        report = self.progress or ignore
+        report(Started(self.seed, strat.name, self.sensor, strat.uses_network, strat.describe(cfg)))
         recorder = None
         if self.recording is not None:
             from landsite.sim.recording import Recorder
@@ -226,7 +226,7 @@ class _Run:
             from landsite.report.mcap_log import McapLog
 
             log = McapLog(self.mcap, cfg.mission.kappa)
-        report("build", {})
+        report(Building())
         try:
             flight = strat.fly(cfg, self.seed, sensor=self.sensor, simulator=self.simulator,
                                state_dir=state_dir, progress=fan_out(self.progress, recorder, autopilot, log),

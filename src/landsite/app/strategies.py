@@ -34,6 +34,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from landsite.errors import InputError
+from landsite.mission import events
 
 
 @dataclass
@@ -85,8 +86,8 @@ class Strategy(abc.ABC):
     def fly(self, cfg, seed: int, *, sensor: str, simulator: str, state_dir: Path | None, progress,
             resume: bool) -> Flight:
         """Fly one mission from ``reset(seed)`` in ``simulator`` (a name of
-        :data:`landsite.app.parts.SIMULATORS`); ``progress`` also gets ``("ready", {"sim":
-        sim})`` once the world is built."""
+        :data:`landsite.app.parts.SIMULATORS`); ``progress`` gets the mission's events
+        (:mod:`landsite.mission.events`), among them Ready once the world is built."""
 
 
 class Descent(Strategy):
@@ -125,13 +126,13 @@ class Descent(Strategy):
 
         sim = make_simulator(simulator, cfg, seed, truth_at_capture=sensor == "oracle")
         if progress is not None:
-            progress("ready", {"sim": sim})
+            progress(events.Ready(sim))
         mission = Mission(cfg, sim, make_segmenter(sensor, sim, cfg, seed), seed=seed, sensor=sensor,
                           state_dir=state_dir, progress=progress,
                           computer=computer_of(sim, cfg))
         if resume:
             if progress is not None:
-                progress("resume", {})
+                progress(events.Resuming())
             mission.resume()
         record = mission.run()
 
@@ -269,7 +270,7 @@ class Omniscient(Strategy):
         sim = EmbeddedSimulator(cfg, seed)
         record = fly_omniscient(cfg, sim, seed)
         if progress is not None:
-            progress("end", {"outcome": record["outcome"]})
+            progress(events.Ended(record["outcome"]))
 
         def write(out: Path, judged: dict) -> dict[str, Path]:
             from landsite.files import write_json_atomic

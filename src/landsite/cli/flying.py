@@ -232,35 +232,38 @@ def _add_airsim(sub) -> None:
 
 def _fly_progress(console, args):
     """The progress printer of ``landsite fly``: one line per event of the mission."""
-    def progress(event: str, info: dict) -> None:
-        if event == "start":
-            what = (f"belief {info['belief']}, levels {', '.join(f'{h:g}' for h in info['levels'])} m, "
-                    f"declares at probability >= {1 - info['risk']:g} (best reachable site "
-                    f"{info['best_site_probability']:.4f})"
-                    if "levels" in info else f"strategy {info['strategy']}")
-            console.print(f"[bold]landsite fly[/]: seed {info['seed']}, sensor [bold]{info['sensor']}[/]"
-                          f"{'' if args.sensor or not info['uses_network'] else ' (default)'}, {what}")
-        elif event == "build":
+    from landsite.mission import events
+
+    def progress(event) -> None:
+        if isinstance(event, events.Started):
+            d = event.description
+            what = (f"belief {d['belief']}, levels {', '.join(f'{h:g}' for h in d['levels'])} m, "
+                    f"declares at probability >= {1 - d['risk']:g} (best reachable site "
+                    f"{d['best_site_probability']:.4f})"
+                    if "levels" in d else f"strategy {event.strategy}")
+            console.print(f"[bold]landsite fly[/]: seed {event.seed}, sensor [bold]{event.sensor}[/]"
+                          f"{'' if args.sensor or not event.uses_network else ' (default)'}, {what}")
+        elif isinstance(event, events.Building):
             console.print("building the city ...")
-        elif event == "resume":
+        elif isinstance(event, events.Resuming):
             console.print("replaying the saved mission ...")
-        elif event == "batch":
-            console.print(f"[cyan]batch {info.get('batch')}: level {info.get('level')}[/] at "
-                          f"{info.get('altitude_m'):g} m ({info.get('kind')}): "
-                          + (f"{info.get('required')} cells of {info.get('candidates')} candidate sites, "
-                             if info.get("kind") != "confirm" else "")
-                          + f"{info.get('captures')} captures"
-                          + (f", planned {info['estimated_time_s']:.0f} s"
-                             + (f" of {info['budget_s']:.0f} s" if "budget_s" in info else "")
-                             if "estimated_time_s" in info else "")
-                          + (f", {info['budget_cut']} cut by the budget" if info.get("budget_cut")
-                             else ""))
-        elif event == "frame":
-            console.print(f"  frame {info['frame_id']:>3} {info['purpose']:<11} "
-                          f"({info['x']:7.1f}, {info['y']:7.1f}, {info['altitude']:5.1f}) m, t = "
-                          f"{info['t']:6.1f} s", highlight=False)
-        elif event == "decision":
-            console.print(f"  [yellow]{info['from']} -> {info['to']}[/] ({info['event']}): {info['why']}",
+        elif isinstance(event, events.BatchPlanned):
+            b = event.record
+            console.print(f"[cyan]batch {b.get('batch')}: level {b.get('level')}[/] at "
+                          f"{b.get('altitude_m'):g} m ({b.get('kind')}): "
+                          + (f"{b.get('required')} cells of {b.get('candidates')} candidate sites, "
+                             if b.get("kind") != "confirm" else "")
+                          + f"{b.get('captures')} captures"
+                          + (f", planned {b['estimated_time_s']:.0f} s"
+                             + (f" of {b['budget_s']:.0f} s" if "budget_s" in b else "")
+                             if "estimated_time_s" in b else "")
+                          + (f", {b['budget_cut']} cut by the budget" if b.get("budget_cut") else ""))
+        elif isinstance(event, events.FrameDone):
+            console.print(f"  frame {event.frame_id:>3} {event.purpose:<11} "
+                          f"({event.x:7.1f}, {event.y:7.1f}, {event.altitude:5.1f}) m, t = "
+                          f"{event.t:6.1f} s", highlight=False)
+        elif isinstance(event, events.Decision):
+            console.print(f"  [yellow]{event.source} -> {event.target}[/] ({event.event}): {event.why}",
                           highlight=False)
 
     return progress

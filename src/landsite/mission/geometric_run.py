@@ -17,6 +17,7 @@ import numpy as np
 from landsite.errors import InputError, SimulatorError
 from landsite.grid import Grid
 from landsite.labels import label_id
+from landsite.mission import events
 from landsite.mission.geometric import (
     END_STATES,
     FLYING_STATES,
@@ -81,8 +82,8 @@ class GeometricMission:
         Recorded in the record.
     params : SlpParams
         The planner's parameters (PX4's defaults).
-    progress : callable(event, info), optional
-        ``"frame"``, ``"decision"`` and ``"end"`` events, as the descent's.
+    progress : callable(event), optional
+        :mod:`landsite.mission.events`' FrameDone, Decision and Ended, as the descent's.
     computer : ComputerClock, optional
         The flight computer's processing latency (:mod:`landsite.mission.latency`): every frame
         decides the next move, so the drone hovers after each until it is processed.
@@ -98,7 +99,7 @@ class GeometricMission:
             raise InputError(f"params must be SlpParams, got {type(params).__name__}")
         self.cfg, self.sim, self.seed, self.params = cfg, sim, int(seed), params
         self.computer = computer
-        self.progress = progress or (lambda event, info: None)
+        self.progress = progress or events.ignore
         self.grid = sim.grid
         self.dest = destination(cfg, self.grid)
         if land_at is not None:
@@ -176,9 +177,8 @@ class GeometricMission:
         pts = back_project_image(frame.depth, frame.t_world_camera, frame.intrinsics)
         stats = cell_statistics(pts, self.local)
         self.timings["statistics"] += time.perf_counter() - t0
-        self.progress("frame", {"frame_id": int(frame.frame_id), "purpose": purpose, "x": float(frame.pose.x),
-                                "y": float(frame.pose.y), "altitude": float(frame.altitude),
-                                "t": float(frame.timestamp)})
+        self.progress(events.FrameDone(int(frame.frame_id), purpose, float(frame.pose.x), float(frame.pose.y),
+                                       float(frame.altitude), float(frame.timestamp)))
         point = self.hover_points[-1]
         if len(self.thumbs) < MAX_THUMBS and (point["frames"] == 0 or purpose == "vote-last"):
             self.thumbs.append(thumbnail(frame.rgb))
@@ -317,10 +317,9 @@ class GeometricMission:
             self.why = ""
             event = Event.BUDGET_SPENT if state in FLYING_STATES and self._spent() else handlers[state]()
             new = transition(state, event)
-            self.progress("decision", {"from": state.value, "to": new.value, "event": event.value,
-                                       "why": self.why or self.error or ""})
+            self.progress(events.Decision(state.value, event.value, new.value, self.why or self.error or ""))
             state = new
-        self.progress("end", {"outcome": state.value})
+        self.progress(events.Ended(state.value))
         return self._record(state)
 
     def _record(self, state: State) -> dict:

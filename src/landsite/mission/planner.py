@@ -17,7 +17,7 @@ ring, only when no candidate is left in it.
 A **candidate** is a k x k site of cells that are still feasible (Pr(K > kappa) >= tau_feasible),
 inside the region, not rejected, and not hopeless: a site whose probability would stay below
 1 - ``risk`` even if every trial still to come succeeded
-(:class:`~landsite.sensing.pipeline.Outlook`) is no candidate. Each has a depth (the deepest level
+(:class:`~landsite.sensing.evidence.Outlook`) is no candidate. Each has a depth (the deepest level
 every one of its cells has a trial at) and a next level: the survey level while some cell is
 unsurveyed, then the levels below, one by one, down to the confirm level. Candidates are ranked by
 one explicit cost (docs/descent.md),
@@ -508,7 +508,7 @@ class MissionPlanner:
             raise InputError(f"batch_closed is only valid at the end of a batch (state {self.state.value!r})")
         g, b = self.spec.grid, self.batch
         if closed.level != b.level:
-            raise InputError(f"the pipeline closed level {closed.level + 1}, the batch flew level "
+            raise InputError(f"level {closed.level + 1} was closed, the batch flew level "
                              f"{b.level + 1}")
         cells, outcomes = closed.trials.cells, closed.trials.outcomes
         self._window_cache = None

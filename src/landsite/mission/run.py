@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -40,6 +39,18 @@ from landsite.files import atomic_path
 from landsite.inputs import load_npy, load_npz
 from landsite.levels import Level, levels_of
 from landsite.mission.checkpoint import ARRAY_LIMIT, StateStore
+from landsite.mission.events import (
+    BatchPlanned,
+    Captured,
+    Decision,
+    Ended,
+    FrameDone,
+    Landing,
+    LevelDone,
+    Progress,
+    Waypoint,
+    ignore,
+)
 from landsite.mission.geometry import CAPTURE_YAW
 from landsite.mission.latency import ComputerClock
 from landsite.mission.plan import PlannerSpec, survey_level
@@ -78,15 +89,11 @@ class Mission:
         Name of the segmenter, for the record ("oracle", "bisenet").
     state_dir : path, optional
         Where the mission state is saved after every frame (None: not saved).
-    progress : callable(event, info), optional
-        Called with ("batch", ...), ("frame", ...), ("decision", ...), ("end", ...) as the mission goes,
-        and for the recorders and the autopilot (:mod:`landsite.sim.recording`,
-        :mod:`landsite.sim.autopilot`): ("waypoint", {t, position, target, yaw}) after every leg flown,
-        ("capture", {frame, sensed, level}) with every Frame (``sensed``: it went to the pipeline, at
-        ``level``, 1-based or None), ("level_closed", {level, trials, t, exceedance, belief}) when the
-        pipeline closed a batch's level (0-based; its Pr(K > kappa) map, the belief grid), ("landing",
-        {x, y, score, t, size_m}) when the site (size_m across) is declared, before the drone flies over
-        it and lands.
+    progress : callable(event), optional
+        Called with each :mod:`landsite.mission.events` event as the mission goes: BatchPlanned,
+        Waypoint after every leg flown, Captured with every Frame, FrameDone, LevelDone when a
+        batch's level is closed, Decision for every transition of the planner, Landing when the site
+        is declared (before the drone flies over it and lands), Ended.
     keep_thumbnails : bool
         Keep a small copy of every captured image for the descent GIF.
     computer : ComputerClock, optional
@@ -96,7 +103,7 @@ class Mission:
 
     def __init__(self, cfg, sim: Simulator, segmenter: Segmenter, *, seed: int, sensor: str = "oracle",
                  state_dir: str | Path | None = None,
-                 progress: Callable[[str, dict], None] | None = None,
+                 progress: Progress | None = None,
                  keep_thumbnails: bool = True, computer: ComputerClock | None = None) -> None:
         self.cfg, self.sim, self.segmenter = cfg, sim, segmenter
         self.computer = computer
@@ -104,7 +111,7 @@ class Mission:
         self.seed, self.sensor = int(seed), str(sensor)
         self.state_dir = None if state_dir is None else Path(state_dir)
         self.store = None if state_dir is None else StateStore(state_dir)
-        self.progress = progress or (lambda event, info: None)
+        self.progress = progress or ignore
         self.keep_thumbnails = keep_thumbnails
         self.timings = dict.fromkeys(STAGES, 0.0)
         m = cfg.mission
@@ -191,14 +198,14 @@ class Mission:
             self._capture(cap)
             self._save(full=False)
         self._tell_decisions()
-        self.progress("end", {"outcome": p.state.value})
+        self.progress(Ended(p.state.value))
         return self.record()
 
     def _tell_decisions(self) -> None:
-        """Hand the planner's transitions not yet told to ``progress`` ("decision", its log entry)."""
+        """Hand the planner's transitions not yet told to ``progress`` (a Decision each)."""
         log = self.planner.log
         for entry in log[self._told:]:
-            self.progress("decision", dict(entry))
+            self.progress(Decision.of(entry))
         self._told = len(log)
 
     def _fly(self, target: np.ndarray) -> bool:
@@ -210,9 +217,8 @@ class Mission:
             self.timings["flight"] += time.perf_counter() - t0
             self.commands.append(["fly", *[float(v) for v in wp], CAPTURE_YAW])
             self.trajectory.append([float(rep.timestamp), *[float(v) for v in rep.position]])
-            self.progress("waypoint", {"t": float(rep.timestamp), "yaw": CAPTURE_YAW,
-                                       "position": [float(v) for v in rep.position],
-                                       "target": [float(v) for v in wp]})
+            self.progress(Waypoint(float(rep.timestamp), tuple(float(v) for v in rep.position),
+                                   tuple(float(v) for v in wp), CAPTURE_YAW))
             if rep.collision:
                 p.collided(rep.collision_at)
                 self.error = f"collision at {rep.collision_at}"
@@ -250,14 +256,14 @@ class Mission:
                  "views": 0 if upd.views is None else int(upd.views.cells.size),
                  "obstacles_raised": self._sense_obstacles(upd)}
         self.frames.append(entry)
-        self.progress("capture", {"frame": frame, "sensed": upd.level is not None,
-                                  "level": entry["frame_level"]})
+        self.progress(Captured(frame, upd.level is not None, entry["frame_level"]))
         if self.keep_thumbnails:
             self.thumbs.append(thumbnail(frame.rgb))
         p.captured()
         t, d, e = self._odometry()
         p.update_totals(t, e, d)
-        self.progress("frame", {**entry, "state": p.state.value, "frames": len(self.frames)})
+        self.progress(FrameDone(entry["frame_id"], cap.purpose, entry["x"], entry["y"], entry["altitude"],
+                                entry["t"], p.state.value, len(self.frames)))
 
     def _account(self, upd: FrameUpdate) -> None:
         """Add a frame's pipeline timings to the mission's stages."""
@@ -283,9 +289,8 @@ class Mission:
         t0 = time.perf_counter()
         closed = self.pipeline.close_level(p.level)
         self.timings["belief"] += time.perf_counter() - t0
-        self.progress("level_closed", {"level": closed.level, "trials": len(closed.trials),
-                                       "t": float(self.sim.time), "exceedance": self.evidence.exceedance,
-                                       "belief": self.belief})
+        self.progress(LevelDone(closed.level, len(closed.trials), float(self.sim.time),
+                                self.evidence.exceedance, self.belief))
         trials = closed.trials
         self.level_maps.append(self.evidence.exceedance.astype(np.float32))
         self.level_map_info.append({"batch": len(p.records), "level": closed.level + 1,
@@ -321,7 +326,7 @@ class Mission:
 
     def _announce(self) -> None:
         if self.planner.records:
-            self.progress("batch", dict(self.planner.records[-1]))
+            self.progress(BatchPlanned(dict(self.planner.records[-1])))
 
     def _land(self) -> None:
         """Fly over the site, check the budgets cover the descent, then touch down (always ``landed``)."""
@@ -333,8 +338,8 @@ class Mission:
         planned = (s.travel_s(math.hypot(x - pos[0], y - pos[1]), max(pos[2] - s.levels[-1], 0.0))
                    + s.travel_s(0.0, s.levels[-1]))
         self.landing = {"planned_s": planned, "time_start_s": t_start}
-        self.progress("landing", {"x": float(x), "y": float(y), "score": p.site.score,  # declared
-                                  "t": float(sim.time), "size_m": s.k * self.grid.cell_size})
+        self.progress(Landing(float(x), float(y), p.site.score, float(sim.time),  # declared
+                              s.k * self.grid.cell_size))
         if not self._fly(np.array([x, y, max(s.levels[-1], float(pos[2]))])):
             return
         t, d, e = self._odometry()

@@ -33,6 +33,16 @@ import numpy as np
 
 from landsite.errors import require
 from landsite.files import atomic_path
+from landsite.mission.events import (
+    Captured,
+    Decision,
+    Ended,
+    Landing,
+    LevelDone,
+    MissionEvent,
+    Ready,
+    Waypoint,
+)
 from landsite.sim.ned import matrix_quaternion
 
 foxglove = require("foxglove", "foxglove")
@@ -122,22 +132,22 @@ class McapLog:
         labels = np.asarray(prior.label, np.uint8)
         self._log(fc.GridChannel, "/landsite/prior", grid_message(labels, grid, 0.0, "label"), 0.0)
 
-    def __call__(self, event: str, info: dict) -> None:
-        if event == "ready":
-            sim = info["sim"]
+    def __call__(self, event: MissionEvent) -> None:
+        if isinstance(event, Ready):
+            sim = event.sim
             self.start(sim.grid, sim.prior_map(), sim.intrinsics)
             self._path.append(tuple(float(v) for v in sim.position))  # the path flown starts here
-        elif event == "capture":
-            self.frame(info["frame"])
-        elif event == "waypoint":
-            self.waypoint(info["t"], info["position"])
-        elif event == "level_closed":
-            self.level_closed(info["t"], info["level"] + 1, info["exceedance"], info["belief"].mean())
-        elif event == "decision":
-            self.decision(info)
-        elif event == "landing":
-            self.site(info["t"], info["x"], info["y"], info["score"], info["size_m"])
-        elif event == "end":
+        elif isinstance(event, Captured):
+            self.frame(event.frame)
+        elif isinstance(event, Waypoint):
+            self.waypoint(event.t, event.position)
+        elif isinstance(event, LevelDone):
+            self.level_closed(event.t, event.level + 1, event.exceedance, event.belief.mean())
+        elif isinstance(event, Decision):
+            self.decision(event)
+        elif isinstance(event, Landing):
+            self.site(event.t, event.x, event.y, event.score, event.size_m)
+        elif isinstance(event, Ended):
             self.ended = True
 
     def frame(self, frame) -> None:
@@ -178,14 +188,13 @@ class McapLog:
         self._log(fc.GridChannel, f"/landsite/belief/level_{level}",
                   grid_message(belief, self.grid, t, "mean"), t)
 
-    def decision(self, info: dict) -> None:
-        """A planner decision (its log entry: from, event, to, why, time_s)."""
-        t = float(info.get("time_s", self._t))
+    def decision(self, d: Decision) -> None:
+        """A planner decision: from, event, to, why, at its time (the latest time logged if it has none)."""
+        t = self._t if d.time_s is None else float(d.time_s)
         self._t = max(self._t, t)
         self._log(fc.LogChannel, "/landsite/decisions",
                   fm.Log(timestamp=_stamp(t), level=fm.LogLevel.Info, name="landsite.planner", file="",
-                         line=0,
-                         message=f"{info['from']} -> {info['to']} ({info['event']}): {info['why']}"), t)
+                         line=0, message=f"{d.source} -> {d.target} ({d.event}): {d.why}"), t)
 
     def site(self, t: float, x: float, y: float, score: float | None, size_m: float) -> None:
         """The declared site, a ``size_m`` m square centred at (x, y) m, with its probability."""

@@ -28,6 +28,7 @@ import numpy as np
 
 from landsite.config import Config
 from landsite.errors import GeometryError, InputError, SimulatorError
+from landsite.mission.events import Landing, MissionEvent
 from landsite.mission.simulator import FlightReport, TouchdownReport
 from landsite.sim.mavlink import Autopilot, handoff_origin
 from landsite.sim.ned import NedFrame, yaw_to_ned
@@ -129,10 +130,10 @@ class AutopilotSimulator:
         z = float(np.asarray(self._prior.height)[int(i), int(j)]) if bool(inside) else 0.0
         self.link.declare(self.ned.to_ned(np.array([x, y, z], dtype=np.float64)), score)
 
-    def listen(self, event: str, info: dict) -> None:
-        """A mission progress listener: the declaration (``"landing"``) starts the landing target."""
-        if event == "landing":
-            self.declare(info["x"], info["y"], info["score"])
+    def listen(self, event: MissionEvent) -> None:
+        """A mission progress listener: the declaration (a Landing event) starts the landing target."""
+        if isinstance(event, Landing):
+            self.declare(event.x, event.y, event.score)
 
     def land(self, position) -> TouchdownReport:
         """Fly over ``position`` (x, y) m at the current altitude, land there precisely through the

@@ -20,11 +20,11 @@ flight)::
 A frame with ``sensed`` true went to the sensing pipeline (a level's view); one with ``sensed``
 false (taken off every level's altitude) did not change the beliefs. :class:`Recorder` writes a
 recording while a mission flies (a ``progress`` listener of :class:`~landsite.mission.run.Mission`:
-the "ready", "capture" and "level_closed" events); :func:`replay` feeds the sensed frames and the
-level closes, in order, through a :class:`~landsite.sensing.pipeline.SensingPipeline` built as the
-mission built its own, so that with the same segmenter the belief grid and the exceedance after each
-close are those of the live mission, bit for bit. :func:`landsite.report.replay.write_replay` writes
-them.
+its Ready, Captured and LevelDone events, :mod:`landsite.mission.events`); :func:`replay` feeds the
+sensed frames and the level closes, in order, through a
+:class:`~landsite.sensing.pipeline.SensingPipeline` built as the mission built its own, so that
+with the same segmenter the belief grid and the exceedance after each close are those of the live
+mission, bit for bit. :func:`landsite.report.replay.write_replay` writes them.
 """
 
 from __future__ import annotations
@@ -46,6 +46,7 @@ from landsite.errors import ConfigError, FileFormatError, InputError, LandsiteEr
 from landsite.files import atomic_path, output_dir, write_json_atomic
 from landsite.grid import Grid
 from landsite.inputs import MiB, inside, load_npy, open_image, parse_json, read_text
+from landsite.mission.events import Captured, Ended, LevelDone, MissionEvent, Ready, ignore
 from landsite.prior import MAX_RASTER_CELLS, PriorMap, prior_layers, prior_table, read_prior_map
 from landsite.sensing.camera import BodyPose, Frame, Intrinsics, Mount, camera_to_world
 from landsite.sensing.evidence import EvidenceStore
@@ -65,7 +66,7 @@ def _grid_dict(g: Grid) -> dict:
 
 class Recorder:
     """Writes a recording into ``path`` while a mission flies: call it with the mission's progress
-    events (``recorder(event, info)``; other events are ignored).
+    events (``recorder(event)``: Ready, Captured and LevelDone; other events are ignored).
 
     ``path`` must not already hold a recording (a new flight never replaces a finished one). Each
     frame's files are written atomically before its event line is appended (and flushed to disk),
@@ -81,13 +82,13 @@ class Recorder:
         self._events = None
         self._lock = contextlib.ExitStack()  # the recording's folder has one writer: this recorder
 
-    def __call__(self, event: str, info: dict) -> None:
-        if event == "ready":
-            self._start(info["sim"])
-        elif event == "capture":
-            self._frame(info["frame"], bool(info["sensed"]), info.get("level"))
-        elif event == "level_closed":
-            self._append({"close": int(info["level"]) + 1})
+    def __call__(self, event: MissionEvent) -> None:
+        if isinstance(event, Ready):
+            self._start(event.sim)
+        elif isinstance(event, Captured):
+            self._frame(event.frame, event.sensed, event.level)
+        elif isinstance(event, LevelDone):
+            self._append({"close": event.level + 1})
 
     def _start(self, sim) -> None:
         d = self._lock.enter_context(output_dir(self.path, "--record", command="record",
@@ -478,11 +479,11 @@ def replay(recording: Recording, segmenter, progress=None, events=None) -> Repla
 
     The pipeline is built as :class:`~landsite.mission.run.Mission` builds its own: the prior map's
     Beta priors (``prior.table``), the configuration's levels and sensor model. ``progress(done,
-    total)`` is called after each event; ``events(event, info)``, a mission progress listener
-    (:class:`landsite.report.mcap_log.McapLog`), gets the mission's ``"capture"``, ``"level_closed"``
-    and ``"end"`` events. A frame of another level than the open one closes it (as in a flight); a
-    recording without recorded closes (``closes_recorded`` false: a ROS 2 bag) also closes its last
-    level at the end. Each frame goes in at its recorded level (one without, at the level its
+    total)`` is called after each event; ``events(event)``, a mission progress listener
+    (:class:`landsite.report.mcap_log.McapLog`), gets the mission's Captured, LevelDone and Ended
+    events (:mod:`landsite.mission.events`). A frame of another level than the open one closes it (as
+    in a flight); a recording without recorded closes (``closes_recorded`` false: a ROS 2 bag) also
+    closes its last level at the end. Each frame goes in at its recorded level (one without, at the level its
     altitude gives). Raises :class:`FileFormatError` when a frame's altitude is not its recorded
     level's under the configuration, or a close names a level that is not open.
     """
@@ -496,7 +497,7 @@ def replay(recording: Recording, segmenter, progress=None, events=None) -> Repla
     maps, closes = [], []
     frames = sensed = since_close = 0
     last_t = 0.0
-    tell = events or (lambda event, info: None)
+    tell = events or ignore
 
     def closed_at(closed) -> None:
         nonlocal since_close
@@ -504,8 +505,7 @@ def replay(recording: Recording, segmenter, progress=None, events=None) -> Repla
         maps.append(pipeline.evidence.exceedance.astype(np.float32))
         closes.append({"level": closed.level + 1, "altitude_m": trials.altitude, "trials": len(trials),
                        "successes": int(trials.outcomes.sum()), "frames": since_close})
-        tell("level_closed", {"level": closed.level, "trials": len(trials), "t": last_t,
-                              "exceedance": pipeline.evidence.exceedance, "belief": pipeline.belief})
+        tell(LevelDone(closed.level, len(trials), last_t, pipeline.evidence.exceedance, pipeline.belief))
         since_close = 0
 
     for n, ev in enumerate(recording.events, start=1):
@@ -528,8 +528,7 @@ def replay(recording: Recording, segmenter, progress=None, events=None) -> Repla
                                           f"under the configuration ({cfg.mission.levels} m, tolerance "
                                           f"{cfg.sensing.level_tolerance:g} m)")
                 last_t = max(last_t, frame.timestamp)
-                tell("capture", {"frame": frame, "sensed": upd.level is not None,
-                                 "level": None if upd.level is None else upd.level + 1})
+                tell(Captured(frame, upd.level is not None, None if upd.level is None else upd.level + 1))
                 sensed += 1
                 since_close += 1
         else:
@@ -544,7 +543,7 @@ def replay(recording: Recording, segmenter, progress=None, events=None) -> Repla
             progress(n, len(recording.events))
     if not recording.closes_recorded and pipeline.ledger.open_level is not None:
         closed_at(pipeline.close_level())
-    tell("end", {})
+    tell(Ended(None))
     level_maps = np.stack(maps) if maps else np.zeros((0, *prior.grid.shape), np.float32)
     return Replay(pipeline.belief, level_maps, closes, frames, sensed, dict(pipeline.timings))
 
