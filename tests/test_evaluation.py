@@ -342,7 +342,9 @@ def test_summary_counts_rates_and_a_lucky_touchdown_as_a_false_accept():
                         "error": 0}
     # seed 2 touched down safely on a site that was not wholly safe: a false accept all the same
     assert (s.declared, s.false_accepts) == (3, 2) and s.seeds["false_accept"] == [2, 3]
-    assert s.unsafe_upper95 == pytest.approx(clopper_pearson_upper(1, 5))
+    # the unsafe rate is over the declared sites (3), not the missions (5)
+    assert s.unsafe_rate == pytest.approx(1 / 3)
+    assert s.unsafe_upper95 == pytest.approx(clopper_pearson_upper(1, 3))
     assert s.time_median_s == 100.0 and s.ratio_median == 2.0  # over the landed missions only
     bins = reliability(rows, min_per_bin=1)["ours"]
     assert sum(b.n for b in bins) == 3 and sum(b.safe for b in bins) == 2

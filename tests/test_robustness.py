@@ -303,7 +303,9 @@ def test_table_rows_from_summaries():
            "variants": [{"name": "baseline", "summary": "as given", "notes": [], "same_as": None,
                          "refused": None, "strategies": [r]}]}
     md = rb.robustness_markdown(doc)
-    assert "| baseline | ours | 3 | 33.3% | 33.3% (" in md and "50.0% (1/2) | 250 s | 95.00% |" in md
+    # the unsafe rate is over the 2 declared sites (1 unsafe), not the 3 missions
+    assert r["unsafe_rate"] == 0.5
+    assert "| baseline | ours | 3 | 33.3% | 50.0% (" in md and "50.0% (1/2) | 250 s | 95.00% |" in md
 
 
 def test_cli_robustness_refuses_bad_input_and_writes_nothing(tmp_path, capsys):

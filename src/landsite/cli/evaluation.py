@@ -63,7 +63,8 @@ def _add_evaluate(sub) -> None:
                           resume=args.resume, progress=progress, overwrite=args.overwrite)
         for s in summarise(result.rows):
             print(f"{s.strategy:<12} {s.missions:>5} missions: landed safe {s.rate('landed_safe'):.1%}, "
-                  f"unsafe {s.rate('landed_unsafe'):.1%} (95% upper {s.unsafe_upper95:.2%}), no site "
+                  f"unsafe {s.unsafe_rate:.1%} of {s.declared} declared (95% upper "
+                  f"{s.unsafe_upper95:.2%}), no site "
                   f"{s.rate('no_site'):.1%}; median time {s.time_median_s:.0f} s "
                   f"({s.ratio_median:.1f}x omniscient)")
         print(f"wrote {', '.join(str(p) for p in result.files.values())}")

@@ -116,7 +116,8 @@ def summary_rows(summaries, agreement: float | None) -> list[dict]:
             "strategy": s.strategy, "missions": s.missions, "counts": dict(s.counts),
             "landed_safe": _nan_none(s.rate("landed_safe")),
             "landed_unsafe": _nan_none(s.rate("landed_unsafe")),
-            "unsafe_upper95": _nan_none(s.unsafe_upper95), "no_site": _nan_none(s.rate("no_site")),
+            "unsafe_rate": _nan_none(s.unsafe_rate), "unsafe_upper95": _nan_none(s.unsafe_upper95),
+            "no_site": _nan_none(s.rate("no_site")),
             "declared": s.declared, "false_accepts": s.false_accepts,
             "false_accept_rate": _nan_none(s.false_accept_rate),
             "false_accept_upper95": _nan_none(s.false_accept_upper95),
@@ -279,13 +280,13 @@ def robustness_markdown(doc: dict) -> str:
         "# Robustness of the evaluation", "",
         f"- strategies {', '.join(doc['strategies'])}; {doc['runs']} missions each (seeds {seeds}); "
         f"sensor {doc['sensor']}; city {doc['city_size_m']:g} m x {doc['city_size_m']:g} m",
-        "- rates over all missions of a strategy; the unsafe rate's bound is the one-sided 95% "
-        "Clopper-Pearson upper bound; the false-accept rate is over the sites declared; the median "
-        "time is over the landed missions",
+        "- outcomes as shares of all missions of a strategy; the unsafe-touchdown and false-accept "
+        "rates over the sites declared, the unsafe rate with its one-sided 95% Clopper-Pearson upper "
+        "bound; the median time over the landed missions",
         f"- prior agreement: share of the cells whose prior label is the majority of their true labels "
         f"(transients left out), mean over the cities of the first {AGREEMENT_SEEDS} seeds at most",
         "- each variant's missions are in its folder (summary.md, results.parquet)", "",
-        "| variant | strategy | missions | landed safe | landed unsafe (95% upper) | no site | "
+        "| variant | strategy | missions | landed safe | unsafe per declared site (95% upper) | no site | "
         "false-accept rate | median time | prior agreement | notes |",
         "|---|---|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
@@ -300,7 +301,7 @@ def robustness_markdown(doc: dict) -> str:
             t = "-" if r["time_median_s"] is None else f"{r['time_median_s']:.0f} s"
             lines.append(
                 f"| {v['name']} | {r['strategy']} | {r['missions']} | {_pct(r['landed_safe'])} | "
-                f"{_pct(r['landed_unsafe'])} ({_pct(r['unsafe_upper95'], '.2%')}) | {_pct(r['no_site'])} | "
+                f"{_pct(r['unsafe_rate'])} ({_pct(r['unsafe_upper95'], '.2%')}) | {_pct(r['no_site'])} | "
                 f"{fa} | {t} | {_pct(r['prior_agreement'], '.2%')} | {notes} |")
     lines += ["", "Variants:", ""] + [f"- {v['name']}: {v['summary']}" for v in doc["variants"]] + [""]
     return "\n".join(lines)

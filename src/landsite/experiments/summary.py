@@ -1,14 +1,18 @@
 """The evaluation's numbers: per-strategy rates with exact intervals, costs against the omniscient
-floor, a reliability table of the declared score, and the files that show them.
+floor, the tests of the declared probability, and the files that show them.
 
-:func:`summarise` turns rows (:data:`COLUMNS`) into one
-:class:`StrategySummary` per strategy; :func:`reliability` bins the declared score against the
-observed truly-safe frequency of the touchdowns; :func:`write_summary` writes ``results.parquet``,
-``summary.md`` and the plots (``time_to_land.png``, ``reliability.png``, ``outcomes.png``).
+:func:`summarise` turns rows (:data:`COLUMNS`) into one :class:`StrategySummary` per strategy;
+:func:`honesty` tests each strategy's declared probabilities over all its declarations
+(:func:`~landsite.experiments.stats.declared_risk_test`, :func:`~landsite.experiments.stats.spiegelhalter`);
+:func:`reliability` bins the declared score against the observed truly-safe frequency of the
+touchdowns, for the picture; :func:`write_summary` writes ``results.parquet``, ``summary.md`` and the
+plots (``time_to_land.png``, ``reliability.png``, ``outcomes.png``).
 
-Rates are over all missions of a strategy; times, paths and distances over its landed missions (a
-mission that never touched down has no time to touchdown). The unsafe rate's bound is the one-sided
-95% Clopper-Pearson upper bound (:func:`~landsite.experiments.stats.clopper_pearson_upper`).
+The outcomes are shares of all missions of a strategy; the unsafe-touchdown and false-accept rates
+are over the sites it declared (what a user of its declarations meets), each with its one-sided 95%
+Clopper-Pearson upper bound (:func:`~landsite.experiments.stats.clopper_pearson_upper`); times, paths
+and distances are over its landed missions (a mission that never touched down has no time to
+touchdown).
 """
 
 from __future__ import annotations
@@ -20,7 +24,14 @@ from pathlib import Path
 
 import numpy as np
 
-from landsite.experiments.stats import clopper_pearson, clopper_pearson_upper
+from landsite.experiments.stats import (
+    RiskTest,
+    Spiegelhalter,
+    clopper_pearson,
+    clopper_pearson_upper,
+    declared_risk_test,
+    spiegelhalter,
+)
 
 #: Columns of ``results.parquet``: name -> (Arrow type name, description).
 COLUMNS: dict[str, tuple[str, str]] = {
@@ -102,9 +113,14 @@ class StrategySummary:
         return self.counts[outcome] / self.missions if self.missions else math.nan
 
     @property
+    def unsafe_rate(self) -> float:
+        """Share of the declared sites whose touchdown was unsafe."""
+        return self.counts["landed_unsafe"] / self.declared if self.declared else math.nan
+
+    @property
     def unsafe_upper95(self) -> float:
-        """One-sided 95% upper bound on the unsafe-touchdown rate."""
-        return clopper_pearson_upper(self.counts["landed_unsafe"], self.missions)
+        """One-sided 95% upper bound on the unsafe-touchdown rate over the declared sites."""
+        return clopper_pearson_upper(self.counts["landed_unsafe"], self.declared)
 
     @property
     def false_accept_rate(self) -> float:
@@ -170,11 +186,26 @@ class ReliabilityBin:
         """Two-sided 95% Clopper-Pearson interval of :attr:`observed`."""
         return clopper_pearson(self.safe, self.n)
 
-    @property
-    def consistent(self) -> bool:
-        """The mean declared score lies inside the interval."""
-        lo, hi = self.interval
-        return lo <= self.mean_declared <= hi
+
+def declarations(rows: list[dict], strategy: str) -> tuple[np.ndarray, np.ndarray]:
+    """A strategy's declarations that touched down and were judged: their declared risks
+    (1 - the declared probability) (n,) and whether the touchdown was unsafe (n,) bool."""
+    pts = [(1.0 - float(r["declared_score"]), not r["touchdown_safe"]) for r in rows
+           if r["strategy"] == strategy and r["declared_score"] is not None
+           and r["touchdown_safe"] is not None]
+    return np.array([p for p, _ in pts], dtype=np.float64), np.array([u for _, u in pts], dtype=bool)
+
+
+def honesty(rows: list[dict]) -> dict[str, tuple[RiskTest, Spiegelhalter]]:
+    """Per strategy that declares a probability, the two tests of it over all its declarations
+    (:func:`declarations`): one-sided, that they were no riskier than declared; two-sided, that the
+    declared risks are calibrated (see :mod:`landsite.experiments.stats`)."""
+    out = {}
+    for strategy in dict.fromkeys(r["strategy"] for r in rows):
+        risks, unsafe = declarations(rows, strategy)
+        if risks.size:
+            out[strategy] = (declared_risk_test(risks, unsafe), spiegelhalter(risks, unsafe))
+    return out
 
 
 def reliability(rows: list[dict], bins: int = 8, min_per_bin: int = 10) -> dict[str, list[ReliabilityBin]]:
@@ -230,17 +261,19 @@ def summary_markdown(rows: list[dict], plan, placement: str | None = None) -> st
         f"- city {cfg['city']['size_m']:g} m x {cfg['city']['size_m']:g} m; configuration digest "
         f"{plan.identity()['config_digest']}",
         *([f"- flown (this run) by {placement}"] if placement else []),
-        "- rates over all missions; times, paths and distances over the landed ones; the bound is the "
-        "one-sided 95% Clopper-Pearson upper bound", "",
+        "- outcomes as shares of all missions; the unsafe-touchdown and false-accept rates over the sites "
+        "declared, with their one-sided 95% Clopper-Pearson upper bounds; times, paths and distances "
+        "over the landed missions", "",
         "## Outcomes", "",
-        "| strategy | sensor | missions | landed safe | landed unsafe | unsafe (95% upper) | no site | "
-        "aborted | collision | error |",
+        "| strategy | sensor | missions | landed safe | landed unsafe | unsafe per declared site (95% upper) "
+        "| no site | aborted | collision | error |",
         "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for s in sums:
         c, n = s.counts, s.missions
         lines.append(f"| {s.strategy} | {s.sensor} | {n} | {_pct(c['landed_safe'], n)} | "
-                     f"{_pct(c['landed_unsafe'], n)} | {_f(s.unsafe_upper95, '.2%')} | "
+                     f"{_pct(c['landed_unsafe'], n)} | {_f(s.unsafe_rate, '.2%')} of {s.declared} "
+                     f"({_f(s.unsafe_upper95, '.2%')}) | "
                      f"{_pct(c['no_site'], n)} | {_pct(c['aborted'], n)} | {_pct(c['collision'], n)} | "
                      f"{_pct(c['error'], n)} |")
     lines += _failure_lines(rows, [s.strategy for s in sums])
@@ -268,7 +301,8 @@ def summary_markdown(rows: list[dict], plan, placement: str | None = None) -> st
                      f"{_f(s.ratio_median, '.1f', 'x')} | {_f(s.ratio_p90, '.1f', 'x')} | "
                      f"{_f(s.path_median_m, '.0f', ' m')} | {_f(s.distance_median_m, '.0f', ' m')} | "
                      f"{_f(s.frames_median, '.0f')} | {_f(s.compute_per_frame_s, '.2f', ' s')} |")
-    lines += _reliability_lines(reliability(rows)) + _missions_to_look_at(sums, rows)
+    lines += _honesty_lines(honesty(rows)) + _reliability_lines(reliability(rows))
+    lines += _missions_to_look_at(sums, rows)
     lines += ["", "![time to land](time_to_land.png)", "![reliability](reliability.png)",
               "![outcomes](outcomes.png)", ""]
     return "\n".join(lines)
@@ -296,20 +330,47 @@ def _failure_lines(rows: list[dict], strategies: list[str]) -> list[str]:
     return lines
 
 
+def _honesty_lines(tests: dict) -> list[str]:
+    """summary.md's tests of the declared probability (none without declarations)."""
+    if not tests:
+        return []
+    lines = ["", "## Is the declared probability honest?", "",
+             "Over every declaration that touched down, of a strategy that declares a probability (its "
+             "declared risk is 1 - the declared probability). Riskier than declared: the one-sided exact "
+             "test that the declarations were no riskier than they said (the unsafe touchdowns against "
+             "the Poisson-binomial distribution of the declared risks; it rejects from the critical count "
+             "on). Spiegelhalter: the two-sided calibration statistic Z (negative: the risks were "
+             "overstated, positive: understated; p from 20,000 draws of the declared risks). Power: the "
+             "chance each test rejects at 5%, with this many declarations, were every true risk 2x or 3x "
+             "the declared one.", "",
+             "| strategy | declarations | unsafe | mean declared risk | riskier than declared: p | "
+             "critical count | power at 2x / 3x | Spiegelhalter Z | p | power at 2x / 3x |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for strategy, (t, z) in tests.items():
+        lines.append(f"| {strategy} | {t.declarations} | {t.unsafe} | {t.mean_risk:.4f} | "
+                     f"{t.p_value:.3f}{' (rejected)' if t.rejected else ''} | {t.critical} | "
+                     f"{_f(t.power[2.0], '.2f')} / {_f(t.power[3.0], '.2f')} | {_f(z.z, '.2f')} | "
+                     f"{_f(z.p_value, '.3f')} | {_f(z.power[2.0], '.2f')} / {_f(z.power[3.0], '.2f')} |")
+    return lines
+
+
 def _reliability_lines(rel: dict) -> list[str]:
-    """summary.md's reliability table (none without landed declarations)."""
+    """summary.md's reliability table (none without landed declarations): a description; the tests
+    are :func:`_honesty_lines`'."""
     if not rel:
         return []
     lines = ["", "## Reliability of the declared score", "",
              "Landed missions in equal-count bins of the declared score, against how often their "
-             "touchdown was truly safe (95% Clopper-Pearson interval).", "",
-             "| strategy | declared in | missions | mean declared | observed safe | 95% interval | "
-             "inside |", "|---|---|---:|---:|---:|---|---|"]
+             "touchdown was truly safe (95% Clopper-Pearson interval). A bin of a few dozen landings "
+             "that were all safe is consistent with any declared value near 1: the tests above, over "
+             "all declarations at once, are the ones that can fail.", "",
+             "| strategy | declared in | missions | mean declared | observed safe | 95% interval |",
+             "|---|---|---:|---:|---:|---|"]
     for strategy, group in rel.items():
         for b in group:
             lo, hi = b.interval
             lines.append(f"| {strategy} | [{b.lo:.4f}, {b.hi:.4f}) | {b.n} | {b.mean_declared:.4f} | "
-                         f"{b.observed:.4f} | [{lo:.4f}, {hi:.4f}] | {'yes' if b.consistent else 'no'} |")
+                         f"{b.observed:.4f} | [{lo:.4f}, {hi:.4f}] |")
     return lines
 
 
