@@ -51,15 +51,49 @@ from landsite.config.mission import (
 )
 from landsite.config.schema import Config, required_clearance_margin
 from landsite.config.sensors import OracleConfig, SegmentationConfig
-from landsite.config.worlds import AirSimConfig, BagConfig, CityConfig, MavlinkConfig, RenderConfig
+from landsite.config.worlds import (
+    AirSimConfig,
+    BagConfig,
+    CityConfig,
+    DepthConfig,
+    MavlinkConfig,
+    RenderConfig,
+)
 from landsite.errors import ConfigError
 
 __all__ = [
-    "CALIBRATION_FILE", "CONFIG_LIMIT", "FILE_PARAMETERS", "MAX_DEPTH", "MAX_ENTRIES",
-    "ORACLE_FILE", "AirSimConfig", "BagConfig", "CameraConfig", "CityConfig", "Config",
-    "ConfigError", "FlightConfig", "GridConfig", "MavlinkConfig", "MissionConfig",
-    "OracleConfig", "PriorConfig", "PriorMapConfig", "RenderConfig", "Section",
-    "SegmentationConfig", "SensingConfig", "SensorGroup", "TruthConfig", "check_named_files",
-    "format_config", "load_config", "param", "param_range", "replace",
-    "required_clearance_margin", "validate_config",
+    "CALIBRATION_FILE",
+    "CONFIG_LIMIT",
+    "FILE_PARAMETERS",
+    "MAX_DEPTH",
+    "MAX_ENTRIES",
+    "ORACLE_FILE",
+    "AirSimConfig",
+    "BagConfig",
+    "CameraConfig",
+    "CityConfig",
+    "Config",
+    "ConfigError",
+    "DepthConfig",
+    "FlightConfig",
+    "GridConfig",
+    "MavlinkConfig",
+    "MissionConfig",
+    "OracleConfig",
+    "PriorConfig",
+    "PriorMapConfig",
+    "RenderConfig",
+    "Section",
+    "SegmentationConfig",
+    "SensingConfig",
+    "SensorGroup",
+    "TruthConfig",
+    "check_named_files",
+    "format_config",
+    "load_config",
+    "param",
+    "param_range",
+    "replace",
+    "required_clearance_margin",
+    "validate_config",
 ]

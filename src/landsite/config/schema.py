@@ -21,7 +21,14 @@ from landsite.config.mission import (
     TruthConfig,
 )
 from landsite.config.sensors import OracleConfig, SegmentationConfig
-from landsite.config.worlds import AirSimConfig, BagConfig, CityConfig, MavlinkConfig, RenderConfig
+from landsite.config.worlds import (
+    AirSimConfig,
+    BagConfig,
+    CityConfig,
+    DepthConfig,
+    MavlinkConfig,
+    RenderConfig,
+)
 from landsite.errors import InputError
 from landsite.levels import levels_of
 from landsite.validate import focal_from_hfov
@@ -99,6 +106,7 @@ class Config(Section):
     city: CityConfig = CityConfig()
     segmentation: SegmentationConfig = SegmentationConfig()
     render: RenderConfig = RenderConfig()
+    depth: DepthConfig = DepthConfig()
     airsim: AirSimConfig = AirSimConfig()
     mavlink: MavlinkConfig = MavlinkConfig()
     bag: BagConfig = BagConfig()

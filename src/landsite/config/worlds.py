@@ -106,6 +106,28 @@ class RenderConfig(Section):
     threads: int = param(2, "", "numba threads of the ray cast", ge=1, le=256)
 
 
+class DepthConfig(Section):
+    """The embedded camera's depth sensor (landsite.world.depth_sensor): exact, or as a stereo or
+    RGB-D camera gives it (range error growing with the square of the range, no return from water
+    and from low texture, flying pixels at depth steps, a maximum range)."""
+
+    model: Literal["exact", "stereo"] = param("exact", "", "exact: the ray cast's depth; stereo: the "
+                                              "sensor model of landsite.world.depth_sensor")
+    sigma_at_100m_m: float = param(1.0, "m", "sd of the range error at 100 m; it grows with the square "
+                                   "of the range (0.06 m at 25 m, 1.44 m at 120 m)", ge=0, le=100)
+    max_range_m: float = param(200.0, "m", "no return from farther", gt=0, le=10_000)
+    water_dropout: float = param(1.0, "", "share of the water pixels with no return", ge=0, le=1)
+    texture_threshold: float = param(4.0, "DN", "a pixel whose grey level varies by less than this (sd "
+                                     "over 5 x 5 px; the read noise alone gives about 2.5) has too "
+                                     "little texture to match", ge=0, le=255)
+    low_texture_dropout: float = param(0.5, "", "share of the low-texture pixels with no return",
+                                       ge=0, le=1)
+    edge_jump_m: float = param(1.0, "m", "a depth step to a neighbouring pixel larger than this makes a "
+                               "flying pixel possible", gt=0, le=1000)
+    flying_pixels: float = param(0.5, "", "share of the pixels beside a step whose depth falls between "
+                                 "the two sides", ge=0, le=1)
+
+
 class AirSimConfig(Section):
     """The AirSim / Cosys-AirSim adapter (landsite.sim.airsim, ``landsite fly --sim airsim``)."""
 

@@ -46,6 +46,9 @@ VARIANTS: dict[str, str] = {
     "generalised": "prior map generalised: open-ground features under 3 m wide or 400 m^2 absorbed",
     "nav-noise-x2": "navigation noise doubled (GNSS, vertical, attitude)",
     "pedestrians-x3": "three times the pedestrians",
+    "stereo-depth": "depth as a stereo camera gives it (depth.model stereo: range error 1 m at 100 m "
+                    "growing with the range squared, no return from water nor from half the "
+                    "low-texture pixels, flying pixels at depth steps, 200 m range)",
 }
 #: Misregistration of the ``misregistered`` variant (m, east).
 MISREGISTRATION_M = 2.0
@@ -89,6 +92,10 @@ def variant_config(name: str, cfg):
                                        "generalise_area_m2": GENERALISE_AREA_M2}), notes
     if name == "pedestrians-x3":
         return replace(cfg, city={"people_per_1000m2": 3.0 * cfg.city.people_per_1000m2}), notes
+    if name == "stereo-depth":
+        if cfg.depth.model == "stereo":
+            notes.append("depth.model is already stereo: the variant is the configuration as given")
+        return replace(cfg, depth={"model": "stereo"}), notes
     fl = cfg.flight
     flight = {"gnss_sigma": 2.0 * fl.gnss_sigma, "gnss_sigma_vertical": 2.0 * fl.gnss_sigma_vertical,
               "attitude_sigma_deg": 2.0 * fl.attitude_sigma_deg}

@@ -37,10 +37,12 @@ import numpy as np
 from landsite.config import Config, load_config
 from landsite.errors import ConfigError, InputError, SimulatorError
 from landsite.grid import Grid
+from landsite.labels import label_id
 from landsite.mission.simulator import FlightReport, TouchdownReport
 from landsite.sensing.camera import Frame, Intrinsics, Mount, camera_to_world
 from landsite.validate import finite_number, finite_vector
 from landsite.world.city import City
+from landsite.world.depth_sensor import DepthSensor
 from landsite.world.flight import FlightModel, Leg
 from landsite.world.truth import (
     FootprintTruth,
@@ -50,6 +52,8 @@ from landsite.world.truth import (
     ground_in_drone_frame,
 )
 
+#: The label a depth sensor gets no return from (``depth.water_dropout``).
+WATER = label_id("water")
 #: Truth coverages kept for the most recent frames (each is C x H x W float32).
 _TRUTH_CACHE = 2
 
@@ -202,6 +206,7 @@ class EmbeddedSimulator:
             raise InputError(f"seed must be an integer, got {seed!r}")
         nav_ss, render_ss = np.random.SeedSequence(int(seed)).spawn(2)
         self._render_rng = np.random.default_rng(render_ss)
+        self.depth_sensor = DepthSensor(self.cfg.depth, int(seed))
         if self.transients is not None:
             self._world_time = math.nan  # force the transients back to t = 0
         self._world_at(0.0)
@@ -273,17 +278,21 @@ class EmbeddedSimulator:
         self._world_at(t)
         t_true = camera_to_world(self.flight.true_pose(), self.mount)
         cov = None
-        if self.truth_at_capture:
+        if self.truth_at_capture or not self.depth_sensor.exact:  # the depth sensor reads the water
             rgb, depth, cov = self.renderer.render_with_coverage(t_true, self.intrinsics, self._render_rng)
         else:
             rgb, depth = self.renderer.render(t_true, self.intrinsics, self._render_rng)
+        if not self.depth_sensor.exact:
+            from landsite.world.render import majority_label
+
+            depth = self.depth_sensor.measure(depth, rgb, majority_label(cov) == WATER, self._next_id)
         nav = self.flight.nav_pose()
         t_nav = camera_to_world(nav, self.mount)
         frame = Frame(rgb=rgb, depth=depth, t_world_camera=t_nav, intrinsics=self.intrinsics,
                       timestamp=t, altitude=float(t_nav[2, 3]), pose=nav, mount=self.mount,
                       frame_id=self._next_id)
         self._records[self._next_id] = _Capture(t_true, frame.t_world_camera.copy(), t)
-        if cov is not None:
+        if cov is not None and self.truth_at_capture:
             self._keep_truth(self._next_id, cov)
         self._next_id += 1
         return frame
