@@ -10,10 +10,12 @@ import json
 import os
 import signal
 
+import numpy as np
 import pytest
 from scipy import stats
 
 from damage import disk_fills_up
+from landsite.app.verdict import evaluate_site, with_verdict
 from landsite.cli import main
 from landsite.config import load_config
 from landsite.errors import InputError, SchedulerError
@@ -24,6 +26,7 @@ from landsite.experiments.montecarlo import (
     local_worker_settings,
     max_workers,
     read_rows,
+    row_of,
     threads_per_worker,
     worker_environment,
 )
@@ -31,11 +34,14 @@ from landsite.experiments.stats import clopper_pearson, clopper_pearson_upper
 from landsite.experiments.summary import (
     COLUMNS,
     TIMING_COLUMNS,
+    failures,
     read_parquet,
     reliability,
     summarise,
     summary_markdown,
 )
+from landsite.grid import Grid
+from landsite.report.evaluation import plot_failures
 
 TINY = {"city": {"size_m": 100.0}}
 
@@ -79,7 +85,7 @@ def test_every_mission_once_with_the_floor_and_the_files(reference):
     assert [(r["strategy"], r["seed"]) for r in result.rows] == [("ours", 1), ("ours", 2),
                                                                  ("omniscient", 1), ("omniscient", 2)]
     for name in ("results.parquet", "summary.md", "time_to_land.png", "reliability.png", "outcomes.png",
-                 "evaluation.json"):
+                 "failures.png", "evaluation.json"):
         assert (out / name).is_file(), name
     rows = read_parquet(out / "results.parquet")
     assert list(rows[0]) == list(COLUMNS)
@@ -91,6 +97,7 @@ def test_every_mission_once_with_the_floor_and_the_files(reference):
         if r["outcome"] == "landed":
             assert r["touchdown_safe"] is not None and r["site_cells"] == 9
             assert r["site_truly_safe"] == (r["site_cells_safe"] == 9)
+            assert (r["site_failed"] is None) == r["site_truly_safe"]  # a test failed iff a cell did
     assert all(r["sensor"] == "oracle" for r in rows if r["strategy"] == "ours")
     text = (out / "summary.md").read_text()
     assert "| ours | oracle | 2 |" in text and "Clopper-Pearson" in text
@@ -348,3 +355,46 @@ def test_summary_counts_rates_and_a_lucky_touchdown_as_a_false_accept():
     assert s.time_median_s == 100.0 and s.ratio_median == 2.0  # over the landed missions only
     bins = reliability(rows, min_per_bin=1)["ours"]
     assert sum(b.n for b in bins) == 3 and sum(b.safe for b in bins) == 2
+
+
+def test_summary_says_why_the_declared_sites_were_not_wholly_safe():
+    rows = [_row("ours", 1, "landed", True, True, 0.99),
+            {**_row("ours", 2, "landed", True, False, 0.99), "site_failed": "no_transient"},
+            {**_row("ours", 3, "landed", False, False, 0.99), "site_failed": "landable,clear",
+             "failed": "landable"},
+            {**_row("geometric", 1, "landed", True, False), "site_failed": "flat,clear"}]
+    why = failures(rows)
+    assert why["sites"] == {"ours": {"n": 2, "inside": 0, "landable": 1, "no_transient": 1, "flat": 0,
+                                     "clear": 1},
+                            "geometric": {"n": 1, "inside": 0, "landable": 0, "no_transient": 0, "flat": 1,
+                                          "clear": 1}}
+    assert list(why["touchdowns"]) == ["ours"] and why["touchdowns"]["ours"]["landable"] == 1
+    text = summary_markdown(rows, _plan())
+    assert "## Why the declared sites were not wholly safe" in text
+    assert "| strategy | sites not wholly safe | inside | landable | no transient | flat | clear |" in text
+    assert "| ours | 2 | 0 | 1 | 1 | 0 | 1 |" in text and "| geometric | 1 | 0 | 0 | 0 | 1 | 1 |" in text
+    fig = plot_failures(why)
+    assert [ax.get_title() for ax in fig.axes] == ["Unsafe touchdowns", "Declared sites not wholly safe"]
+    assert "## Why the declared sites" not in summary_markdown(rows[:1], _plan())
+
+
+def test_the_site_verdict_counts_the_cells_failing_each_test():
+    class Judged:
+        grid = Grid(0.0, 0.0, 2.0, 4, 4)
+
+        def cells_truth(self, cells, timestamp, tests=False):
+            n = len(cells)
+            out = {"inside": np.ones(n, bool), "landable": np.array([True, False, True, True]),
+                   "no_transient": np.array([True, True, False, False]), "flat": np.ones(n, bool),
+                   "clear": np.ones(n, bool)}
+            return out if tests else np.logical_and.reduce(list(out.values()))
+
+    rec = {"site": {"cells": [[0, 0], [0, 1], [1, 0], [1, 1]], "declared_time_s": 5.0}, "touchdown": None}
+    v = evaluate_site(Judged(), rec)
+    assert (v.cells, v.safe_at_declaration, v.truly_safe) == (4, 1, False)
+    assert v.failed == {"landable": 1, "no_transient": 2}  # the cell failing both counts in each
+    judged = with_verdict(rec, None, v)
+    assert judged["site_cells_failed"] == {"landable": 1, "no_transient": 2}
+    assert row_of({**judged, "strategy": "ours", "seed": 1, "sensor": "oracle", "outcome": "landed",
+                   "flight": {"time_s": 1.0, "path_length_m": 1.0, "energy_j": 1.0, "frames": 1},
+                   "compute_s": {"total": 0.1}})["site_failed"] == "landable,no_transient"

@@ -13,16 +13,17 @@ Two verdicts, kept apart:
 * **the touchdown** (``site_safe``, and ``failed`` / ``surface_label`` in ``touchdown``): the true
   footprint where the drone came down, judged by :func:`landsite.world.truth.footprint_truth`
   (``touchdown_truth``). A mission is counted unsafe when this is unsafe.
-* **the decision** (``site_cells_safe``, ``site_cells_safe_touchdown``, ``site_truly_safe``): how
-  many of the declared site's k x k cells were truly safe (:func:`landsite.world.truth.cells_safe`,
-  ``cells_truth``) when the site was declared, and when the drone touched down. A declared site
-  that was not wholly safe when it was declared is a false accept of the decision, even when the
-  touchdown itself was lucky.
+* **the decision** (``site_cells_safe``, ``site_cells_safe_touchdown``, ``site_truly_safe``,
+  ``site_cells_failed``): how many of the declared site's k x k cells were truly safe
+  (:func:`landsite.world.truth.cells_safe`, ``cells_truth``) when the site was declared, and when
+  the drone touched down, and how many failed each truth test when it was declared. A declared
+  site that was not wholly safe when it was declared is a false accept of the decision, even when
+  the touchdown itself was lucky.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -65,11 +66,15 @@ class SiteVerdict:
         Of them, truly safe when the site was declared.
     safe_at_touchdown : int or None
         Truly safe when the drone touched down (None: it did not touch down there).
+    failed : dict of str -> int
+        When the site was declared, how many of its cells failed each truth test ("inside",
+        "landable", "no_transient", "flat", "clear"; only the tests some cell failed).
     """
 
     cells: int
     safe_at_declaration: int
     safe_at_touchdown: int | None
+    failed: dict = field(default_factory=dict)
 
     @property
     def truly_safe(self) -> bool:
@@ -124,14 +129,17 @@ def evaluate_site(sim, record: dict) -> SiteVerdict | None:
     if ij.size == 0:
         raise InputError("the record's declared site has no cells")
     flat = ij[:, 0] * sim.grid.cols + ij[:, 1]
-    at_declaration = sim.cells_truth(flat, t_declared)
-    if at_declaration is None:
+    tests = sim.cells_truth(flat, t_declared, tests=True)
+    if tests is None:
         return None
+    at_declaration = np.logical_and.reduce([np.asarray(v, dtype=bool) for v in tests.values()])
+    failed = {name: int(np.count_nonzero(~np.asarray(v, dtype=bool))) for name, v in tests.items()}
     td = record.get("touchdown")
     at_touchdown = None
     if td is not None and not td.get("collision") and td.get("time_s") is not None:
         at_touchdown = int(np.count_nonzero(sim.cells_truth(flat, float(td["time_s"]))))
-    return SiteVerdict(int(flat.size), int(np.count_nonzero(at_declaration)), at_touchdown)
+    return SiteVerdict(int(flat.size), int(np.count_nonzero(at_declaration)), at_touchdown,
+                       {name: n for name, n in failed.items() if n})
 
 
 def with_verdict(record: dict, verdict: TouchdownVerdict | None, site: SiteVerdict | None = None) -> dict:
@@ -154,6 +162,7 @@ def with_verdict(record: dict, verdict: TouchdownVerdict | None, site: SiteVerdi
     out["site_cells_safe"] = None if site is None else site.safe_at_declaration
     out["site_cells_safe_touchdown"] = None if site is None else site.safe_at_touchdown
     out["site_truly_safe"] = None if site is None else site.truly_safe
+    out["site_cells_failed"] = None if site is None else dict(site.failed)
     return out
 
 

@@ -160,6 +160,7 @@ def row_of(record: dict) -> dict:
         "touchdown_error_m": None if td is None else td["error_m"],
         "compute_s": record["compute_s"]["total"], "wall_s": record.get("wall_s"),
         "failed": None if td is None or not td.get("failed") else ",".join(td["failed"]),
+        "site_failed": ",".join(record["site_cells_failed"]) if record.get("site_cells_failed") else None,
         "error": record.get("error"), "config_digest": record.get("config_digest"),
         "weights_sha256": record.get("weights_sha256"),
     })

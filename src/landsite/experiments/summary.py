@@ -6,7 +6,7 @@ floor, the tests of the declared probability, and the files that show them.
 (:func:`~landsite.experiments.stats.declared_risk_test`, :func:`~landsite.experiments.stats.spiegelhalter`);
 :func:`reliability` bins the declared score against the observed truly-safe frequency of the
 touchdowns, for the picture; :func:`write_summary` writes ``results.parquet``, ``summary.md`` and the
-plots (``time_to_land.png``, ``reliability.png``, ``outcomes.png``).
+plots (``time_to_land.png``, ``reliability.png``, ``outcomes.png``, ``failures.png``).
 
 The outcomes are shares of all missions of a strategy; the unsafe-touchdown and false-accept rates
 are over the sites it declared (what a user of its declarations meets), each with its one-sided 95%
@@ -59,6 +59,8 @@ COLUMNS: dict[str, tuple[str, str]] = {
     "compute_s": ("double", "compute of the flight computer (s), all stages"),
     "wall_s": ("double", "seconds to build, fly and judge the mission"),
     "failed": ("string", "truth tests the touchdown failed, comma-separated"),
+    "site_failed": ("string", "truth tests some cell of the declared site failed when it was declared, "
+                    "comma-separated"),
     "error": ("string", "what went wrong (a collision, or the exception of an error row)"),
     "config_digest": ("string", "digest of the configuration flown"),
     "weights_sha256": ("string", "SHA-256 of the BiSeNet weights flown (null: none)"),
@@ -276,7 +278,7 @@ def summary_markdown(rows: list[dict], plan, placement: str | None = None) -> st
                      f"({_f(s.unsafe_upper95, '.2%')}) | "
                      f"{_pct(c['no_site'], n)} | {_pct(c['aborted'], n)} | {_pct(c['collision'], n)} | "
                      f"{_pct(c['error'], n)} |")
-    lines += _failure_lines(rows, [s.strategy for s in sums])
+    lines += _failure_lines(failures(rows))
     lines += ["", "## Decisions", "",
               "A false accept is a declared site not wholly safe when it was declared, even if the "
               "touchdown itself was lucky.", "",
@@ -304,29 +306,52 @@ def summary_markdown(rows: list[dict], plan, placement: str | None = None) -> st
     lines += _honesty_lines(honesty(rows)) + _reliability_lines(reliability(rows))
     lines += _missions_to_look_at(sums, rows)
     lines += ["", "![time to land](time_to_land.png)", "![reliability](reliability.png)",
-              "![outcomes](outcomes.png)", ""]
+              "![outcomes](outcomes.png)", "![why the failures failed](failures.png)", ""]
     return "\n".join(lines)
 
 
-def _failure_lines(rows: list[dict], strategies: list[str]) -> list[str]:
-    """summary.md's table of why the unsafe touchdowns were unsafe: how many failed each truth test
-    of the footprint, by strategy (one touchdown may fail several; none without an unsafe one)."""
+def failures(rows: list[dict]) -> dict[str, dict[str, dict[str, int]]]:
+    """Why, by strategy: ``"touchdowns"``, the unsafe touchdowns and how many failed each truth test
+    of the footprint (column ``failed``); ``"sites"``, the declared sites that were not wholly safe
+    when declared and how many had a cell failing each test (column ``site_failed``). Each entry is
+    {``"n"``: how many, test: how many failed it} (one may fail several tests); strategies without
+    any are left out."""
     from landsite.world.truth import FOOTPRINT_TESTS
 
-    failed = {s: [(r["failed"] or "").split(",") for r in rows if r["strategy"] == s
-                  and outcome_class(r) == "landed_unsafe"] for s in strategies}
-    if not any(failed.values()):
-        return []
-    lines = ["", "## Why the unsafe touchdowns were unsafe", "",
+    out: dict[str, dict[str, dict[str, int]]] = {"touchdowns": {}, "sites": {}}
+    for strategy in dict.fromkeys(r["strategy"] for r in rows):
+        mine = [r for r in rows if r["strategy"] == strategy]
+        for kind, column, chosen in (
+                ("touchdowns", "failed", [r for r in mine if outcome_class(r) == "landed_unsafe"]),
+                ("sites", "site_failed", [r for r in mine if r["site_truly_safe"] is False])):
+            if chosen:
+                tests = [(r.get(column) or "").split(",") for r in chosen]
+                out[kind][strategy] = {"n": len(chosen),
+                                       **{t: sum(t in f for f in tests) for t in FOOTPRINT_TESTS}}
+    return out
+
+
+def _failure_lines(why: dict) -> list[str]:
+    """summary.md's tables of why the unsafe touchdowns were unsafe and why the declared sites were
+    not wholly safe (:func:`failures`; none without either)."""
+    from landsite.world.truth import FOOTPRINT_TESTS
+
+    head = " | ".join(t.replace("_", " ") for t in FOOTPRINT_TESTS)
+    lines = []
+    for kind, title, text, what in (
+            ("touchdowns", "Why the unsafe touchdowns were unsafe",
              "The truth tests each unsafe touchdown's footprint failed (landable surface, no person or "
              "vehicle on it, flat, clear of obstacles within the margin, inside the area); one touchdown "
-             "may fail several.", "",
-             "| strategy | unsafe touchdowns | " + " | ".join(t.replace("_", " ") for t in FOOTPRINT_TESTS)
-             + " |", "|---|---:|" + "---:|" * len(FOOTPRINT_TESTS)]
-    for s, tests in failed.items():
-        if tests:
-            lines.append(f"| {s} | {len(tests)} | "
-                         + " | ".join(str(sum(t in f for f in tests)) for t in FOOTPRINT_TESTS) + " |")
+             "may fail several.", "unsafe touchdowns"),
+            ("sites", "Why the declared sites were not wholly safe",
+             "The false accepts: the truth tests some cell of each such site failed when the site was "
+             "declared (the same tests, judged on the site's own cells in the drone's frame); one site "
+             "may fail several. failures.png shows both tables.", "sites not wholly safe")):
+        if why[kind]:
+            lines += ["", f"## {title}", "", text, "", f"| strategy | {what} | {head} |",
+                      "|---|---:|" + "---:|" * len(FOOTPRINT_TESTS)]
+            lines += [f"| {s} | {c['n']} | " + " | ".join(str(c[t]) for t in FOOTPRINT_TESTS) + " |"
+                      for s, c in why[kind].items()]
     return lines
 
 
@@ -423,16 +448,16 @@ def read_parquet(path: str | Path) -> list[dict]:
 
 #: The files of an evaluation's summary, by name: replaced as one set (:func:`write_summary`).
 SUMMARY_FILES = {"results": "results.parquet", "summary": "summary.md", "time_to_land": "time_to_land.png",
-                 "reliability": "reliability.png", "outcomes": "outcomes.png"}
+                 "reliability": "reliability.png", "outcomes": "outcomes.png", "failures": "failures.png"}
 EVALUATION_FILES = tuple(SUMMARY_FILES.values())
 
 
 def write_summary(out: str | Path, rows: list[dict], plan, placement: str | None = None) -> dict[str, Path]:
-    """Write ``results.parquet``, ``summary.md`` (:func:`summary_markdown`) and the three plots into
+    """Write ``results.parquet``, ``summary.md`` (:func:`summary_markdown`) and the four plots into
     ``out`` as one set (each complete before any replaces the previous one:
     :func:`landsite.files.staged_set`); return the paths."""
     from landsite.files import staged_set, write_text_atomic
-    from landsite.report.evaluation import plot_outcomes, plot_reliability, plot_time_to_land
+    from landsite.report.evaluation import plot_failures, plot_outcomes, plot_reliability, plot_time_to_land
     from landsite.report.plots import save_figure
 
     out, names = Path(out), SUMMARY_FILES
@@ -442,4 +467,5 @@ def write_summary(out: str | Path, rows: list[dict], plan, placement: str | None
         save_figure(plot_time_to_land(rows), stage / names["time_to_land"])
         save_figure(plot_reliability(reliability(rows)), stage / names["reliability"])
         save_figure(plot_outcomes(summarise(rows)), stage / names["outcomes"])
+        save_figure(plot_failures(failures(rows)), stage / names["failures"])
     return {key: out / name for key, name in names.items()}

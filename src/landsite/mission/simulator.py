@@ -10,7 +10,7 @@ evaluator (``landsite.app.verdict``) and the oracle sensor only: ``truth(frame)`
 per-pixel class coverage of a capture (or None from a world without truth, e.g. AirSim with no
 segmentation), ``touchdown_truth`` the verdict of ``landsite.world.truth``
 on the true touchdown footprint, and ``cells_truth`` that of belief-grid cells at a past time (the
-declared site, judged as it was when it was declared).
+declared site, judged as it was when it was declared), or each of its tests.
 
 :func:`landsite.sim.conformance.check_simulator` is the conformance test of an adapter.
 """
@@ -136,10 +136,12 @@ class Simulator(Protocol):
         ``majority_label`` (int), or None when the simulator cannot judge it.
         """
 
-    def cells_truth(self, cells, timestamp: float) -> np.ndarray | None:
+    def cells_truth(self, cells, timestamp: float, tests: bool = False
+                    ) -> np.ndarray | dict[str, np.ndarray] | None:
         """TRUTH (evaluator only): (n,) bool, each belief-grid cell (flat ids ``cells``) truly safe
         at mission time ``timestamp`` s (0 <= timestamp <= ``time``), or None when the simulator
-        cannot judge."""
+        cannot judge; with ``tests``, each truth test's (n,) bool by name (inside, landable,
+        no_transient, flat, clear) instead."""
 
     def prior_map(self) -> Any:
         """The operator's prior map on ``grid``: ``.grid``, ``.label`` and ``.height`` (rows, cols)."""

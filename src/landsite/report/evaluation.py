@@ -1,4 +1,4 @@
-"""Figures of an evaluation (``landsite evaluate``): time to land, reliability, outcomes.
+"""Figures of an evaluation (``landsite evaluate``): time to land, reliability, outcomes, failures.
 
 Each function takes the data (rows of ``results.parquet``, or what
 :mod:`landsite.experiments.summary` computed from them) and an optional axis, and returns the figure.
@@ -14,7 +14,9 @@ from landsite.errors import require
 
 require("matplotlib", "plot")
 
-from landsite.report.plots import figure_axes  # noqa: E402
+from matplotlib import colormaps  # noqa: E402
+
+from landsite.report.plots import figure_axes, new_figure  # noqa: E402
 
 #: Colours of the outcome classes (the summaries' ``counts`` keys, landsite.experiments.summary.OUTCOMES).
 OUTCOME_COLOURS = {"landed_safe": "#2ca02c", "landed_unsafe": "#d62728", "no_site": "#7f7f7f",
@@ -93,4 +95,31 @@ def plot_outcomes(summaries: list, ax=None):
     ax.set_xlabel("share of missions")
     ax.legend(fontsize="small", ncol=3, loc="upper center", bbox_to_anchor=(0.5, -0.25))
     ax.set_title("Outcomes")
+    return fig
+
+
+def plot_failures(why: dict):
+    """Stacked bars, per strategy, of the truth tests failed by its unsafe touchdowns (left) and by the
+    cells of its declared sites that were not wholly safe (right): ``why`` is
+    :func:`landsite.experiments.summary.failures`'s result. One touchdown or site may fail several
+    tests, so a bar may be longer than the count it stands for (given beside it)."""
+    from landsite.world.truth import FOOTPRINT_TESTS
+
+    strategies = list(dict.fromkeys([*why["touchdowns"], *why["sites"]])) or ["(none)"]
+    fig = new_figure((10.0, 0.6 * max(len(strategies), 2) + 1.6))
+    axes = fig.subplots(1, 2, sharey=True)
+    for ax, (kind, title) in zip(axes, (("touchdowns", "Unsafe touchdowns"),
+                                        ("sites", "Declared sites not wholly safe")), strict=True):
+        left = np.zeros(len(strategies))
+        for n, test in enumerate(FOOTPRINT_TESTS):
+            counts = np.array([why[kind].get(s, {}).get(test, 0) for s in strategies], dtype=float)
+            ax.barh(strategies, counts, left=left, color=colormaps["tab10"](n), label=test.replace("_", " "))
+            left += counts
+        for y, s in enumerate(strategies):
+            if s in why[kind]:
+                ax.text(left[y], y, f"  {why[kind][s]['n']}", va="center", fontsize="small")
+        ax.set_title(title)
+        ax.set_xlabel("failed tests (the number: how many)")
+    axes[0].invert_yaxis()
+    axes[0].legend(fontsize="small", ncol=5, loc="upper center", bbox_to_anchor=(1.05, -0.3))
     return fig

@@ -576,7 +576,7 @@ class AirSimSimulator:
         """TRUTH: None -- AirSim cannot judge a touchdown footprint."""
         return None
 
-    def cells_truth(self, cells, timestamp: float) -> None:
+    def cells_truth(self, cells, timestamp: float, tests: bool = False) -> None:
         """TRUTH: None -- AirSim cannot judge belief-grid cells."""
         return None
 

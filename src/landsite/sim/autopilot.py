@@ -156,9 +156,9 @@ class AutopilotSimulator:
         """TRUTH: the world's verdict on the touchdown footprint."""
         return self.world.touchdown_truth(touchdown)
 
-    def cells_truth(self, cells, timestamp: float):
-        """TRUTH: the world's verdict on belief-grid cells at a past time."""
-        return self.world.cells_truth(cells, timestamp)
+    def cells_truth(self, cells, timestamp: float, tests: bool = False):
+        """TRUTH: the world's verdict on belief-grid cells at a past time (each test's with ``tests``)."""
+        return self.world.cells_truth(cells, timestamp, tests)
 
     def close(self) -> None:
         """Close the link (the autopilot keeps flying on its own failsafe from here)."""

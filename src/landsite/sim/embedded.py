@@ -45,6 +45,7 @@ from landsite.world.city import City
 from landsite.world.depth_sensor import DepthSensor
 from landsite.world.flight import FlightModel, Leg
 from landsite.world.truth import (
+    FOOTPRINT_TESTS,
     FootprintTruth,
     RegionTruth,
     cells_region_truth,
@@ -398,8 +399,9 @@ class EmbeddedSimulator:
         finally:
             self._world_at(now)
 
-    def cells_truth(self, cells, timestamp: float) -> np.ndarray:
-        """TRUTH (evaluator only): (n,) bool, each belief-grid cell (flat ids) truly safe at time ``t``.
+    def cells_truth(self, cells, timestamp: float, tests: bool = False) -> np.ndarray | dict[str, np.ndarray]:
+        """TRUTH (evaluator only): (n,) bool, each belief-grid cell (flat ids) truly safe at time ``t``;
+        with ``tests``, each truth test's (n,) bool by name instead (:data:`FOOTPRINT_TESTS`).
 
         The cells are those of the drone's frame at ``timestamp``: each is judged where its ground
         truly lies then, the navigation's position bias away from where the grid puts it (where the
@@ -416,9 +418,10 @@ class EmbeddedSimulator:
         now = self._world_time
         self._world_at(float(t))
         try:
-            return cells_region_truth(self.city, self.grid, cells, self.cfg.truth, to_world).safe
+            truth = cells_region_truth(self.city, self.grid, cells, self.cfg.truth, to_world)
         finally:
             self._world_at(now)
+        return {name: getattr(truth, name) for name in FOOTPRINT_TESTS} if tests else truth.safe
 
     def view_truth(self, frame: Frame, cells) -> RegionTruth:
         """TRUTH (calibration only): the tests of belief-grid cells (flat ids) as ``frame`` saw them.
