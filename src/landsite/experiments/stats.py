@@ -75,7 +75,7 @@ def poisson_binomial_pmf(ps) -> np.ndarray:
     """Pr(K = k), k = 0..n, for K the number of events among independent trials with event
     probabilities ``ps`` (n,) (the Poisson-binomial distribution), exactly by convolution.
 
-    >>> [round(v, 4) for v in poisson_binomial_pmf([0.5, 0.5])]
+    >>> poisson_binomial_pmf([0.5, 0.5]).round(4).tolist()
     [0.25, 0.5, 0.25]
     """
     p = _probabilities(ps)
