@@ -11,13 +11,14 @@ closed loops render about 20 frames per hover point).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 
 from landsite.app.fly import fly_mission
-from landsite.app.strategies import STRATEGIES
+from landsite.app.strategies import STRATEGIES, get_strategy
 from landsite.app.verdict import judge
 from landsite.config import load_config
 from landsite.errors import InputError
@@ -28,6 +29,7 @@ from landsite.mission.geometric import (
     END_STATES,
     PATTERN,
     PX4_DEFAULTS,
+    PX4_SIMULATION,
     TRANSITIONS,
     CellStats,
     Event,
@@ -537,3 +539,19 @@ def test_geometric_is_a_registered_strategy_that_flies_a_generated_city(tmp_path
     assert row["strategy"] == "geometric" and row["declared_score"] is None and row["frames"] >= 21
     with pytest.raises(InputError, match="no belief model"):
         fly_mission(cfg, 3, strategy="geometric", belief="binomial")
+
+
+def test_geometric_sim_flies_pxs_simulation_preset_at_the_same_waypoint():
+    # GIVEN PX4's simulation preset: one point makes a cell, the loiter is 7 m above the ground
+    strat = get_strategy("geometric-sim")
+    assert strat.params == PX4_SIMULATION and strat.anchor == "waypoint"
+    assert (PX4_SIMULATION.n_points_threshold, PX4_SIMULATION.loiter_height) == (1, 7.0)
+    assert dataclasses.replace(PX4_SIMULATION, n_points_threshold=50, loiter_height=8.0) == PX4_DEFAULTS
+    assert strat.describe(None)["loiter_height_m"] == 7.0
+    # THEN it flies to the operator's waypoint and loiters 7 m above the ground it sees there
+    cfg = load_config(overrides={"city": {"size_m": 200.0}})
+    rec = fly_mission(cfg, 3, strategy="geometric-sim")
+    sim = EmbeddedSimulator(cfg, 3)
+    assert tuple(rec["decisions"]["land_waypoint"]) == land_waypoint(cfg, sim.prior_map().label, sim.grid)
+    first = rec["decisions"]["hover_points"][0]
+    assert abs(first["loiter_altitude_m"] - first["ground_m"] - 7.0) <= PX4_SIMULATION.vertical_range_error

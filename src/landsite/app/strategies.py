@@ -207,23 +207,32 @@ class Geometric(Strategy):
     """PX4's safe landing planner on depth alone
     (:class:`landsite.mission.geometric_run.GeometricMission`), its LAND waypoint where a PX4
     operator puts it (``waypoint``: the prior map's nearest plaza or grass site to the destination,
-    :func:`~landsite.mission.geometric_run.land_waypoint`) or at the destination itself (``centre``)."""
+    :func:`~landsite.mission.geometric_run.land_waypoint`) or at the destination itself (``centre``),
+    with PX4's default parameters or another preset (``params``: its simulation preset)."""
 
     uses_network = False
     sensor = "depth"
     outputs = ("mission.json", "descent.gif")
 
-    def __init__(self, name: str, summary: str, anchor: str) -> None:
+    def __init__(self, name: str, summary: str, anchor: str, preset: str = "defaults") -> None:
         if anchor not in ("waypoint", "centre"):
             raise InputError(f"the LAND waypoint is 'waypoint' or 'centre', got {anchor!r}")
-        self.name, self.summary, self.anchor = name, summary, anchor
+        if preset not in ("defaults", "simulation"):
+            raise InputError(f"PX4's parameters are its 'defaults' or its 'simulation' preset, got "
+                             f"{preset!r}")
+        self.name, self.summary, self.anchor, self.preset = name, summary, anchor, preset
+
+    @property
+    def params(self):
+        """The planner's parameters (:class:`landsite.mission.geometric.SlpParams`)."""
+        from landsite.mission.geometric import PX4_DEFAULTS, PX4_SIMULATION
+
+        return PX4_SIMULATION if self.preset == "simulation" else PX4_DEFAULTS
 
     def describe(self, cfg) -> dict:
-        from landsite.mission.geometric import PX4_DEFAULTS
-
-        p = PX4_DEFAULTS
+        p = self.params
         return {"cell_size_m": p.cell_size, "loiter_height_m": p.loiter_height,
-                "decision_frames": p.decision_frames}
+                "n_points_threshold": p.n_points_threshold, "decision_frames": p.decision_frames}
 
     def fly(self, cfg, seed: int, *, sensor: str, simulator: str, state_dir: Path | None, progress,
             resume: bool) -> Flight:
@@ -232,8 +241,8 @@ class Geometric(Strategy):
 
         sim = make_simulator(simulator, cfg, seed)
         land_at = land_waypoint(cfg, sim.prior_map().label, sim.grid) if self.anchor == "waypoint" else None
-        mission = GeometricMission(cfg, sim, seed, progress=progress, computer=computer_of(sim, cfg),
-                                   land_at=land_at)
+        mission = GeometricMission(cfg, sim, seed, params=self.params, progress=progress,
+                                   computer=computer_of(sim, cfg), land_at=land_at)
         record = mission.run()
 
         def write(out: Path, judged: dict) -> dict[str, Path]:
@@ -307,6 +316,9 @@ STRATEGIES: dict[str, Strategy] = {s.name: s for s in (
               "waypoint"),
     Geometric("geometric-centre", "the same planner with its LAND waypoint at the destination itself",
               "centre"),
+    Geometric("geometric-sim", "the same planner at the same LAND waypoint with PX4's simulation "
+              "preset (a cell needs 1 point, not 50; loiter 7 m above the ground, not 8)", "waypoint",
+              "simulation"),
     Omniscient(),
 )}
 

@@ -177,6 +177,9 @@ _RANGES = {"n_points_threshold": (0, 5000), "std_dev_threshold": (0, 1), "smooth
 
 #: PX4-Avoidance's defaults (with our n_points_threshold).
 PX4_DEFAULTS = SlpParams()
+#: PX4-Avoidance's simulation preset: what its Gazebo launch file loads over the defaults
+#: (``n_points_threshold`` 1, for the simulator's dense, exact depth; ``loiter_height`` 7 m).
+PX4_SIMULATION = SlpParams(n_points_threshold=1, loiter_height=7.0)
 
 
 # --------------------------------------------------------------------------------------------
