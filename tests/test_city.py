@@ -127,6 +127,25 @@ def test_phone_booths_lamp_posts_and_their_sizes():
     assert load_config().city.phone_booths_per_km2 >= 40  # the paper's 31 booths fit in 1 km^2
 
 
+def test_benches_bins_and_booths_stand_free_on_the_plazas_only_when_asked():
+    # GIVEN the default city and the same seed asking 5 per 1000 m^2 of plaza
+    plain, furnished = city_of(3, size=300.0), city_of(3, size=300.0, plaza_furniture_per_1000m2=5.0)
+    extra = []
+    for kind in ("phone_booth", "bench", "bin"):
+        before = [tuple(b) for b in plain.object_boxes(kind)]
+        after = [tuple(b) for b in furnished.object_boxes(kind)]
+        # THEN what stood before stands there still (the plazas draw from a stream of their own)
+        assert after[:len(before)] == before
+        extra += [(kind, b) for b in after[len(before):]]
+    plaza_m2 = float((furnished.prior_label == PLAZA).sum()) * furnished.texel ** 2
+    # AND about 5 per 1000 m^2 more stand on the plazas (a few tries may find no room), of every kind
+    assert 0.6 * 5.0 * plaza_m2 / 1e3 <= len(extra) <= 1.3 * 5.0 * plaza_m2 / 1e3
+    assert {kind for kind, _ in extra} == {"phone_booth", "bench", "bin"}
+    for _, (r0, r1, c0, c1) in extra:
+        assert np.all(furnished.prior_label[r0:r1, c0:c1] == PLAZA)
+        assert np.any(furnished.label[r0:r1, c0:c1] == FURNITURE)
+
+
 # --------------------------------------------------------------------------------------------
 # The operator's prior map
 # --------------------------------------------------------------------------------------------

@@ -359,20 +359,24 @@ def test_summary_counts_rates_and_a_lucky_touchdown_as_a_false_accept():
 
 def test_summary_says_why_the_declared_sites_were_not_wholly_safe():
     rows = [_row("ours", 1, "landed", True, True, 0.99),
-            {**_row("ours", 2, "landed", True, False, 0.99), "site_failed": "no_transient"},
+            {**_row("ours", 2, "landed", True, False, 0.99), "site_failed": "no_transient",
+             "site_hazards": "person"},
             {**_row("ours", 3, "landed", False, False, 0.99), "site_failed": "landable,clear",
              "failed": "landable"},
             {**_row("geometric", 1, "landed", True, False), "site_failed": "flat,clear"}]
     why = failures(rows)
+    none = {"vehicle": 0, "street_furniture": 0, "person": 0}
     assert why["sites"] == {"ours": {"n": 2, "inside": 0, "landable": 1, "no_transient": 1, "flat": 0,
-                                     "clear": 1},
+                                     "clear": 1, **none, "person": 1},
                             "geometric": {"n": 1, "inside": 0, "landable": 0, "no_transient": 0, "flat": 1,
-                                          "clear": 1}}
+                                          "clear": 1, **none}}
     assert list(why["touchdowns"]) == ["ours"] and why["touchdowns"]["ours"]["landable"] == 1
     text = summary_markdown(rows, _plan())
     assert "## Why the declared sites were not wholly safe" in text
     assert "| strategy | sites not wholly safe | inside | landable | no transient | flat | clear |" in text
-    assert "| ours | 2 | 0 | 1 | 1 | 0 | 1 |" in text and "| geometric | 1 | 0 | 0 | 0 | 1 | 1 |" in text
+    assert "| ours | 2 | 0 | 1 | 1 | 0 | 1 | 0 | 0 | 1 |" in text  # and a person on one of them
+    assert "| geometric | 1 | 0 | 0 | 0 | 1 | 1 | 0 | 0 | 0 |" in text
+    assert "| on it: vehicle | on it: street furniture | on it: person |" in text
     fig = plot_failures(why)
     assert [ax.get_title() for ax in fig.axes] == ["Unsafe touchdowns", "Declared sites not wholly safe"]
     assert "## Why the declared sites" not in summary_markdown(rows[:1], _plan())
@@ -387,14 +391,18 @@ def test_the_site_verdict_counts_the_cells_failing_each_test():
             out = {"inside": np.ones(n, bool), "landable": np.array([True, False, True, True]),
                    "no_transient": np.array([True, True, False, False]), "flat": np.ones(n, bool),
                    "clear": np.ones(n, bool)}
-            return out if tests else np.logical_and.reduce(list(out.values()))
+            if not tests:
+                return np.logical_and.reduce(list(out.values()))
+            return {**out, "hazards": [(), (), ("street_furniture", "person"), ("person",)]}
 
     rec = {"site": {"cells": [[0, 0], [0, 1], [1, 0], [1, 1]], "declared_time_s": 5.0}, "touchdown": None}
     v = evaluate_site(Judged(), rec)
     assert (v.cells, v.safe_at_declaration, v.truly_safe) == (4, 1, False)
     assert v.failed == {"landable": 1, "no_transient": 2}  # the cell failing both counts in each
+    assert v.hazards == {"street_furniture": 1, "person": 2}
     judged = with_verdict(rec, None, v)
     assert judged["site_cells_failed"] == {"landable": 1, "no_transient": 2}
     assert row_of({**judged, "strategy": "ours", "seed": 1, "sensor": "oracle", "outcome": "landed",
                    "flight": {"time_s": 1.0, "path_length_m": 1.0, "energy_j": 1.0, "frames": 1},
                    "compute_s": {"total": 0.1}})["site_failed"] == "landable,no_transient"
+    assert judged["site_hazards"] == {"street_furniture": 1, "person": 2}

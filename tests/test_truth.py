@@ -16,6 +16,7 @@ from landsite.sensing.camera import rot_z
 from landsite.world.city import City
 from landsite.world.truth import (
     CLEARANCE_LABELS,
+    HAZARDS,
     block_safe,
     cell_safe,
     cell_truth,
@@ -24,6 +25,7 @@ from landsite.world.truth import (
     drone_frame_positions,
     footprint_safe,
     footprint_truth,
+    hazards_in,
     region_truth,
 )
 from worlds import TEX, checkerboard, paint, plaza, tower
@@ -256,3 +258,18 @@ def test_a_window_of_cells_is_judged_as_the_whole_grid_judges_it(cfg):
         cells_safe(c, CELL, [2500], cfg)
     with pytest.raises(InputError, match="cell window"):
         cell_truth(c, CELL, cfg, (5, 5, 0, 3))
+
+
+def test_the_hazards_on_a_region_are_named_from_its_labels(cfg):
+    # GIVEN a plaza with a person (0.5 m) and a bench (1 m) on it, 10 m apart
+    c = plaza()
+    paint(c, (20.0, 20.5, 20.0, 20.5), "person", 1.7)
+    paint(c, (30.0, 31.0, 20.0, 20.5), "street_furniture", 0.5)
+    r = region_truth(c, [21.0, 31.0, 50.0, 25.0], [21.0, 21.0, 50.0, 20.0], 1.0, cfg)
+    # THEN each region names the hazards lying on it (a square over both names both), none elsewhere
+    assert [hazards_in(b) for b in r.labels] == [("person",), ("street_furniture",), (), ()]
+    wide = region_truth(c, 25.0, 20.5, 6.0, cfg)
+    assert hazards_in(wide.labels[0]) == ("street_furniture", "person")  # the label table's order
+    assert HAZARDS == ("vehicle", "street_furniture", "person")
+    assert footprint_truth(c, 20.25, 20.25, 0.5, cfg).hazards == ("person",)
+    assert footprint_truth(c, 50.0, 50.0, 0.5, cfg).hazards == ()

@@ -43,15 +43,19 @@ class TouchdownVerdict:
         the landing approach hit the world).
     surface_label : int or None
         Majority true label under the footprint.
+    hazards : tuple of str
+        The transient hazards on the footprint ("vehicle", "street_furniture", "person").
     """
 
     site_safe: bool | None
     failed: tuple[str, ...] = ()
     surface_label: int | None = None
+    hazards: tuple[str, ...] = ()
 
     def as_dict(self) -> dict:
         """Plain JSON-able fields."""
-        return {"site_safe": self.site_safe, "failed": list(self.failed), "surface_label": self.surface_label}
+        return {"site_safe": self.site_safe, "failed": list(self.failed), "surface_label": self.surface_label,
+                "hazards": list(self.hazards)}
 
 
 @dataclass(frozen=True)
@@ -69,12 +73,16 @@ class SiteVerdict:
     failed : dict of str -> int
         When the site was declared, how many of its cells failed each truth test ("inside",
         "landable", "no_transient", "flat", "clear"; only the tests some cell failed).
+    hazards : dict of str -> int
+        When the site was declared, on how many of its cells each transient hazard lay ("vehicle",
+        "street_furniture", "person"; only those on some cell).
     """
 
     cells: int
     safe_at_declaration: int
     safe_at_touchdown: int | None
     failed: dict = field(default_factory=dict)
+    hazards: dict = field(default_factory=dict)
 
     @property
     def truly_safe(self) -> bool:
@@ -106,7 +114,8 @@ def evaluate_touchdown(sim, record: dict) -> TouchdownVerdict | None:
     truth = sim.touchdown_truth(tuple(float(v) for v in point))
     if truth is None:
         return TouchdownVerdict(None)
-    return TouchdownVerdict(bool(truth.safe), tuple(truth.failed), int(truth.majority_label))
+    return TouchdownVerdict(bool(truth.safe), tuple(truth.failed), int(truth.majority_label),
+                            tuple(truth.hazards))
 
 
 def evaluate_site(sim, record: dict) -> SiteVerdict | None:
@@ -132,14 +141,19 @@ def evaluate_site(sim, record: dict) -> SiteVerdict | None:
     tests = sim.cells_truth(flat, t_declared, tests=True)
     if tests is None:
         return None
-    at_declaration = np.logical_and.reduce([np.asarray(v, dtype=bool) for v in tests.values()])
-    failed = {name: int(np.count_nonzero(~np.asarray(v, dtype=bool))) for name, v in tests.items()}
+    passed = {name: np.asarray(v, dtype=bool) for name, v in tests.items() if name != "hazards"}
+    at_declaration = np.logical_and.reduce(list(passed.values()))
+    failed = {name: int(np.count_nonzero(~v)) for name, v in passed.items()}
+    hazards: dict[str, int] = {}
+    for names in tests["hazards"]:
+        for name in names:
+            hazards[name] = hazards.get(name, 0) + 1
     td = record.get("touchdown")
     at_touchdown = None
     if td is not None and not td.get("collision") and td.get("time_s") is not None:
         at_touchdown = int(np.count_nonzero(sim.cells_truth(flat, float(td["time_s"]))))
     return SiteVerdict(int(flat.size), int(np.count_nonzero(at_declaration)), at_touchdown,
-                       {name: n for name, n in failed.items() if n})
+                       {name: n for name, n in failed.items() if n}, hazards)
 
 
 def with_verdict(record: dict, verdict: TouchdownVerdict | None, site: SiteVerdict | None = None) -> dict:
@@ -155,14 +169,14 @@ def with_verdict(record: dict, verdict: TouchdownVerdict | None, site: SiteVerdi
         if record.get("touchdown") is None:
             raise InputError("a verdict was given for a record without a touchdown")
         out["site_safe"] = verdict.site_safe
-        out["touchdown"] = {**record["touchdown"], "site_safe": verdict.site_safe,
-                            "failed": list(verdict.failed), "surface_label": verdict.surface_label}
+        out["touchdown"] = {**record["touchdown"], **verdict.as_dict()}
     if site is not None and record.get("site") is None:
         raise InputError("a site verdict was given for a record without a declared site")
     out["site_cells_safe"] = None if site is None else site.safe_at_declaration
     out["site_cells_safe_touchdown"] = None if site is None else site.safe_at_touchdown
     out["site_truly_safe"] = None if site is None else site.truly_safe
     out["site_cells_failed"] = None if site is None else dict(site.failed)
+    out["site_hazards"] = None if site is None else dict(site.hazards)
     return out
 
 

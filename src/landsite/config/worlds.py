@@ -41,6 +41,9 @@ class CityConfig(Section):
                                         "sidewalks per square kilometre", ge=0, le=5000)
     furniture_per_100m: float = param(3.0, "1/(100 m)", "benches and bins per 100 m of sidewalk",
                                       ge=0, le=100)
+    plaza_furniture_per_1000m2: float = param(0.0, "1/(1000 m^2)", "benches, bins and phone booths "
+                                              "standing free on the plazas per 1000 m^2 of plaza (0: "
+                                              "none)", ge=0, le=100)
     lamp_spacing_m: float = param(30.0, "m", "spacing of the lamp posts along a sidewalk", ge=5, le=500)
     parked_share: float = param(0.6, "", "occupancy of the parking lanes and parking-lot bays", ge=0,
                                 le=1)

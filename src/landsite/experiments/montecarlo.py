@@ -161,6 +161,8 @@ def row_of(record: dict) -> dict:
         "compute_s": record["compute_s"]["total"], "wall_s": record.get("wall_s"),
         "failed": None if td is None or not td.get("failed") else ",".join(td["failed"]),
         "site_failed": ",".join(record["site_cells_failed"]) if record.get("site_cells_failed") else None,
+        "hazards": None if td is None or not td.get("hazards") else ",".join(td["hazards"]),
+        "site_hazards": ",".join(record["site_hazards"]) if record.get("site_hazards") else None,
         "error": record.get("error"), "config_digest": record.get("config_digest"),
         "weights_sha256": record.get("weights_sha256"),
     })

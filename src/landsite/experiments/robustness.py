@@ -46,6 +46,9 @@ VARIANTS: dict[str, str] = {
     "generalised": "prior map generalised: open-ground features under 3 m wide or 400 m^2 absorbed",
     "nav-noise-x2": "navigation noise doubled (GNSS, vertical, attitude)",
     "pedestrians-x3": "three times the pedestrians",
+    "small-hazards": "the small hazards the descent exists for, more of them: three times the benches, "
+                     "bins, phone booths and pedestrians, and benches, bins and phone booths standing "
+                     "free on the plazas (2 per 1000 m^2)",
     "stereo-depth": "depth as a stereo camera gives it (depth.model stereo: range error 1 m at 100 m "
                     "growing with the range squared, no return from water nor from half the "
                     "low-texture pixels, flying pixels at depth steps, 200 m range)",
@@ -54,6 +57,8 @@ VARIANTS: dict[str, str] = {
 MISREGISTRATION_M = 2.0
 #: Generalisation of the ``generalised`` variant: narrowest (m) and smallest (m^2) feature kept.
 GENERALISE_WIDTH_M, GENERALISE_AREA_M2 = 3.0, 400.0
+#: Benches, bins and phone booths standing free per 1000 m^2 of plaza in the ``small-hazards`` variant.
+SMALL_HAZARDS_PLAZA = 2.0
 #: Cities (the first seeds) on which each variant's prior agreement is measured.
 AGREEMENT_SEEDS = 5
 
@@ -92,6 +97,13 @@ def variant_config(name: str, cfg):
                                        "generalise_area_m2": GENERALISE_AREA_M2}), notes
     if name == "pedestrians-x3":
         return replace(cfg, city={"people_per_1000m2": 3.0 * cfg.city.people_per_1000m2}), notes
+    if name == "small-hazards":
+        c = cfg.city
+        return replace(cfg, city={"furniture_per_100m": 3.0 * c.furniture_per_100m,
+                                  "phone_booths_per_km2": 3.0 * c.phone_booths_per_km2,
+                                  "people_per_1000m2": 3.0 * c.people_per_1000m2,
+                                  "plaza_furniture_per_1000m2": max(c.plaza_furniture_per_1000m2,
+                                                                    SMALL_HAZARDS_PLAZA)}), notes
     if name == "stereo-depth":
         if cfg.depth.model == "stereo":
             notes.append("depth.model is already stereo: the variant is the configuration as given")

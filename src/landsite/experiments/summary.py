@@ -61,6 +61,10 @@ COLUMNS: dict[str, tuple[str, str]] = {
     "failed": ("string", "truth tests the touchdown failed, comma-separated"),
     "site_failed": ("string", "truth tests some cell of the declared site failed when it was declared, "
                     "comma-separated"),
+    "hazards": ("string", "transient hazards on the touchdown footprint (vehicle, street_furniture, "
+                "person), comma-separated"),
+    "site_hazards": ("string", "transient hazards on some cell of the declared site when it was "
+                     "declared, comma-separated"),
     "error": ("string", "what went wrong (a collision, or the exception of an error row)"),
     "config_digest": ("string", "digest of the configuration flown"),
     "weights_sha256": ("string", "SHA-256 of the BiSeNet weights flown (null: none)"),
@@ -311,46 +315,53 @@ def summary_markdown(rows: list[dict], plan, placement: str | None = None) -> st
 
 
 def failures(rows: list[dict]) -> dict[str, dict[str, dict[str, int]]]:
-    """Why, by strategy: ``"touchdowns"``, the unsafe touchdowns and how many failed each truth test
-    of the footprint (column ``failed``); ``"sites"``, the declared sites that were not wholly safe
-    when declared and how many had a cell failing each test (column ``site_failed``). Each entry is
-    {``"n"``: how many, test: how many failed it} (one may fail several tests); strategies without
-    any are left out."""
-    from landsite.world.truth import FOOTPRINT_TESTS
+    """Why, by strategy: ``"touchdowns"``, the unsafe touchdowns, how many failed each truth test of
+    the footprint (column ``failed``) and how many had each transient hazard on it (``hazards``);
+    ``"sites"``, the declared sites that were not wholly safe when declared, how many had a cell
+    failing each test (``site_failed``) and how many a hazard on a cell (``site_hazards``). Each
+    entry is {``"n"``: how many, test or hazard: how many} (one may fail several tests and hold
+    several hazards); strategies without any are left out."""
+    from landsite.world.truth import FOOTPRINT_TESTS, HAZARDS
 
     out: dict[str, dict[str, dict[str, int]]] = {"touchdowns": {}, "sites": {}}
     for strategy in dict.fromkeys(r["strategy"] for r in rows):
         mine = [r for r in rows if r["strategy"] == strategy]
-        for kind, column, chosen in (
-                ("touchdowns", "failed", [r for r in mine if outcome_class(r) == "landed_unsafe"]),
-                ("sites", "site_failed", [r for r in mine if r["site_truly_safe"] is False])):
+        unsafe = [r for r in mine if outcome_class(r) == "landed_unsafe"]
+        not_clear = [r for r in mine if r["site_truly_safe"] is False]
+        for kind, columns, chosen in (("touchdowns", ("failed", "hazards"), unsafe),
+                                      ("sites", ("site_failed", "site_hazards"), not_clear)):
             if chosen:
-                tests = [(r.get(column) or "").split(",") for r in chosen]
+                tests, hazards = ([(r.get(c) or "").split(",") for r in chosen] for c in columns)
                 out[kind][strategy] = {"n": len(chosen),
-                                       **{t: sum(t in f for f in tests) for t in FOOTPRINT_TESTS}}
+                                       **{t: sum(t in f for f in tests) for t in FOOTPRINT_TESTS},
+                                       **{h: sum(h in f for f in hazards) for h in HAZARDS}}
     return out
 
 
 def _failure_lines(why: dict) -> list[str]:
     """summary.md's tables of why the unsafe touchdowns were unsafe and why the declared sites were
     not wholly safe (:func:`failures`; none without either)."""
-    from landsite.world.truth import FOOTPRINT_TESTS
+    from landsite.world.truth import FOOTPRINT_TESTS, HAZARDS
 
-    head = " | ".join(t.replace("_", " ") for t in FOOTPRINT_TESTS)
+    columns = (*FOOTPRINT_TESTS, *HAZARDS)
+    head = " | ".join(t.replace("_", " ") for t in FOOTPRINT_TESTS) + " | " + " | ".join(
+        f"on it: {h.replace('_', ' ')}" for h in HAZARDS)
     lines = []
     for kind, title, text, what in (
             ("touchdowns", "Why the unsafe touchdowns were unsafe",
              "The truth tests each unsafe touchdown's footprint failed (landable surface, no person or "
-             "vehicle on it, flat, clear of obstacles within the margin, inside the area); one touchdown "
-             "may fail several.", "unsafe touchdowns"),
+             "vehicle on it, flat, clear of obstacles within the margin, inside the area), and the "
+             "small hazards on it (the label table's transients); one touchdown may fail several.",
+             "unsafe touchdowns"),
             ("sites", "Why the declared sites were not wholly safe",
              "The false accepts: the truth tests some cell of each such site failed when the site was "
-             "declared (the same tests, judged on the site's own cells in the drone's frame); one site "
-             "may fail several. failures.png shows both tables.", "sites not wholly safe")):
+             "declared (the same tests, judged on the site's own cells in the drone's frame), and the "
+             "small hazards on some cell; one site may fail several. failures.png shows the tests of "
+             "both tables.", "sites not wholly safe")):
         if why[kind]:
             lines += ["", f"## {title}", "", text, "", f"| strategy | {what} | {head} |",
-                      "|---|---:|" + "---:|" * len(FOOTPRINT_TESTS)]
-            lines += [f"| {s} | {c['n']} | " + " | ".join(str(c[t]) for t in FOOTPRINT_TESTS) + " |"
+                      "|---|---:|" + "---:|" * len(columns)]
+            lines += [f"| {s} | {c['n']} | " + " | ".join(str(c[t]) for t in columns) + " |"
                       for s, c in why[kind].items()]
     return lines
 

@@ -141,7 +141,8 @@ class Simulator(Protocol):
         """TRUTH (evaluator only): (n,) bool, each belief-grid cell (flat ids ``cells``) truly safe
         at mission time ``timestamp`` s (0 <= timestamp <= ``time``), or None when the simulator
         cannot judge; with ``tests``, each truth test's (n,) bool by name (inside, landable,
-        no_transient, flat, clear) instead."""
+        no_transient, flat, clear) instead, and ``hazards``: per cell, the names of the transient
+        labels on it (vehicle, street_furniture, person)."""
 
     def prior_map(self) -> Any:
         """The operator's prior map on ``grid``: ``.grid``, ``.label`` and ``.height`` (rows, cols)."""

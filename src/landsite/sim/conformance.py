@@ -19,7 +19,7 @@ from landsite.grid import Grid
 from landsite.labels import NUM_CLASSES
 from landsite.mission.simulator import FlightReport, TouchdownReport
 from landsite.sensing.camera import Frame, Intrinsics
-from landsite.world.truth import FOOTPRINT_TESTS
+from landsite.world.truth import FOOTPRINT_TESTS, HAZARDS
 
 _METHODS = ("reset", "fly_to", "capture", "land", "truth", "touchdown_truth", "cells_truth", "prior_map")
 
@@ -277,10 +277,14 @@ def _check_cells_truth(sim, h, grid: Grid) -> None:
         if not np.array_equal(sim.cells_truth(probe[::-1], 0.0), cells[::-1]):
             raise _fail("cells_truth depends on the order of the cells asked")
         tests = sim.cells_truth(probe, 0.0, tests=True)
-        if not isinstance(tests, dict) or tuple(tests) != FOOTPRINT_TESTS:
-            raise _fail(f"cells_truth(cells, t, tests=True) must give the tests {FOOTPRINT_TESTS} by name, "
-                        f"got {list(tests) if isinstance(tests, dict) else type(tests).__name__}")
-        if not np.array_equal(np.logical_and.reduce([np.asarray(v, bool) for v in tests.values()]), cells):
+        if not isinstance(tests, dict) or tuple(tests) != (*FOOTPRINT_TESTS, "hazards"):
+            got = list(tests) if isinstance(tests, dict) else type(tests).__name__
+            raise _fail(f"cells_truth(cells, t, tests=True) must give the tests {FOOTPRINT_TESTS} and the "
+                        f"hazards by name, got {got}")
+        if len(tests["hazards"]) != probe.size or not all(set(h) <= set(HAZARDS) for h in tests["hazards"]):
+            raise _fail(f"cells_truth's hazards must name some of {HAZARDS} for each cell")
+        if not np.array_equal(np.logical_and.reduce([np.asarray(tests[t], bool) for t in FOOTPRINT_TESTS]),
+                              cells):
             raise _fail("cells_truth's tests do not make up its verdict: a cell is safe when it passes "
                         "them all")
         _digest(h, cells)

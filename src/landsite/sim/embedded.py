@@ -51,6 +51,7 @@ from landsite.world.truth import (
     cells_region_truth,
     footprint_truth,
     ground_in_drone_frame,
+    hazards_in,
 )
 
 #: The label a depth sensor gets no return from (``depth.water_dropout``).
@@ -401,7 +402,8 @@ class EmbeddedSimulator:
 
     def cells_truth(self, cells, timestamp: float, tests: bool = False) -> np.ndarray | dict[str, np.ndarray]:
         """TRUTH (evaluator only): (n,) bool, each belief-grid cell (flat ids) truly safe at time ``t``;
-        with ``tests``, each truth test's (n,) bool by name instead (:data:`FOOTPRINT_TESTS`).
+        with ``tests``, each truth test's (n,) bool by name instead (:data:`FOOTPRINT_TESTS`), and
+        ``hazards``: per cell, the :data:`~landsite.world.truth.HAZARDS` on it.
 
         The cells are those of the drone's frame at ``timestamp``: each is judged where its ground
         truly lies then, the navigation's position bias away from where the grid puts it (where the
@@ -421,7 +423,10 @@ class EmbeddedSimulator:
             truth = cells_region_truth(self.city, self.grid, cells, self.cfg.truth, to_world)
         finally:
             self._world_at(now)
-        return {name: getattr(truth, name) for name in FOOTPRINT_TESTS} if tests else truth.safe
+        if not tests:
+            return truth.safe
+        return {**{name: getattr(truth, name) for name in FOOTPRINT_TESTS},
+                "hazards": [hazards_in(bits) for bits in truth.labels]}
 
     def view_truth(self, frame: Frame, cells) -> RegionTruth:
         """TRUTH (calibration only): the tests of belief-grid cells (flat ids) as ``frame`` saw them.

@@ -132,7 +132,9 @@ class City:
 # Generation
 # --------------------------------------------------------------------------------------------
 
-_STREAMS = ("layout", "roads", "blocks", "vehicles", "furniture", "staleness", "texture", "movers")
+#: The city's random streams, one each (a stream added at the end leaves the others as they were).
+_STREAMS = ("layout", "roads", "blocks", "vehicles", "furniture", "staleness", "texture", "movers",
+            "plaza_furniture")
 
 
 def _check_seed(seed) -> int:
@@ -250,7 +252,7 @@ def generate_city(seed: int, cfg=None) -> City:
     from landsite.world.canvas import Canvas
     from landsite.world.materials import apply_texture
     from landsite.world.staleness import apply_staleness
-    from landsite.world.streetscape import furnish, park_along
+    from landsite.world.streetscape import furnish, furnish_plazas, park_along
 
     seed = _check_seed(seed)
     cfg = load_config() if cfg is None else cfg
@@ -282,6 +284,7 @@ def generate_city(seed: int, cfg=None) -> City:
     rf = rngs["furniture"]
     booths = _stochastic_round(rf, c.phone_booths_per_km2 * (c.size_m / 1000.0) ** 2)
     furnish(cv, rf, blocks, c.lamp_spacing_m, c.furniture_per_100m, booths)
+    furnish_plazas(cv, rngs["plaza_furniture"], c.plaza_furniture_per_1000m2)
     apply_staleness(cv, rngs["staleness"], c.stale_share, k_cell)
     apply_texture(cv.albedo, cv.material, rngs["texture"], t)
     del cv.material

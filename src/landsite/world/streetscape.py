@@ -1,18 +1,25 @@
 """What stands along the streets: parked cars, street trees, lamp posts, benches, bins, phone booths.
 
 Street furniture stands in a band next to the kerb, so that the inner part of each sidewalk stays
-free for pedestrians (see ``landsite.world.transients``). Every object is placed only on free
-ground of the right surface (``Canvas.is_free``) and recorded in ``Canvas.objects``.
+free for pedestrians (see ``landsite.world.transients``); a city may also have benches, bins and
+phone booths standing free on its plazas (:func:`furnish_plazas`, none by default). Every object is
+placed only on free ground of the right surface (``Canvas.is_free``) and recorded in
+``Canvas.objects``.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from landsite.labels import label_id
 from landsite.world import sprites
 from landsite.world.blocks import paint_tree
 from landsite.world.canvas import Canvas, Sprite
 from landsite.world.streets import ROAD, SIDEWALK, Block, Road, crosswalk_zone
+
+PLAZA = label_id("plaza")
+#: What stands free on a plaza, by its kind in ``Canvas.objects``.
+PLAZA_FURNITURE = {"phone_booth": sprites.phone_booth, "bench": sprites.bench, "bin": sprites.bin_}
 
 
 def park_along(cv: Canvas, rng: np.random.Generator, road: Road, occupancy: float) -> None:
@@ -136,4 +143,30 @@ def furnish(cv: Canvas, rng: np.random.Generator, blocks: list[Block], lamp_spac
             side = sides[int(rng.choice(len(sides), p=weights))]
             a = int(rng.integers(side.a0, max(side.a0 + 1, side.a1 - round(2 / t))))
             if _try(cv, side, build[kind](rng, t), a, int(rng.integers(0, 2)), kind, margin=2):
+                break
+
+
+def furnish_plazas(cv: Canvas, rng: np.random.Generator, per_1000m2: float) -> None:
+    """Benches, bins and phone booths (in equal shares) standing free on the plazas, ``per_1000m2``
+    per 1000 m^2 of plaza on average, each on free plaza with a margin around it; nothing (and no
+    draw) when it is 0."""
+    if per_1000m2 <= 0:
+        return
+    t = cv.texel
+    rows, cols = np.nonzero(cv.label == PLAZA)
+    if not rows.size:
+        return
+    kinds = list(PLAZA_FURNITURE)
+    for _ in range(int(rng.poisson(per_1000m2 * rows.size * t * t / 1000.0))):
+        kind = kinds[int(rng.integers(0, len(kinds)))]
+        s = PLAZA_FURNITURE[kind](rng, t)
+        if rng.random() < 0.5:
+            s = s.turned()
+        h, w = s.shape
+        for _ in range(30):
+            k = int(rng.integers(0, rows.size))
+            box = (int(rows[k]), int(rows[k]) + h, int(cols[k]), int(cols[k]) + w)
+            if cv.is_free(box, (PLAZA,), margin=2):
+                cv.stamp(s, box[0], box[2])
+                cv.record(kind, box)
                 break

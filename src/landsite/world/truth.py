@@ -40,7 +40,7 @@ import numpy as np
 from landsite.config import Config, TruthConfig
 from landsite.errors import InputError
 from landsite.grid import Grid
-from landsite.labels import LANDABLE, NUM_CLASSES, TRANSIENT, label_id
+from landsite.labels import BY_NAME, LABELS, LANDABLE, NUM_CLASSES, TRANSIENT, label_id
 from landsite.world.city import City
 
 #: Labels that need the clearance whatever their height.
@@ -65,11 +65,13 @@ def _section(cfg: TruthConfig | Config) -> TruthConfig:
 @numba.njit(cache=True, nogil=True)
 def _region_kernel(label, height, x0, y0, tex, xs, ys, half, clearance, flatness, tall, landable_lut,
                    transient_lut, clearance_lut, n_classes):  # pragma: no cover - compiled
-    """The four tests and the majority label of every square region (see :func:`region_truth`)."""
+    """The four tests, the majority label and the labels present of every square region (see
+    :func:`region_truth`)."""
     rows, cols = label.shape
     n = xs.size
     out = np.zeros((4, n), dtype=np.bool_)
     majority = np.zeros(n, dtype=np.int64)
+    present = np.zeros(n, dtype=np.int64)
     counts = np.zeros(n_classes, dtype=np.int64)
     eps = _EPS * tex
     reach = half + clearance + tex
@@ -95,6 +97,7 @@ def _region_kernel(label, height, x0, y0, tex, xs, ys, half, clearance, flatness
                 h = np.float64(height[i, j])
                 inner += 1
                 counts[lab] += 1
+                present[m] |= np.int64(1) << np.int64(lab)
                 land = land and landable_lut[lab]
                 transient = transient or transient_lut[lab]
                 lo = min(lo, h)
@@ -123,7 +126,7 @@ def _region_kernel(label, height, x0, y0, tex, xs, ys, half, clearance, flatness
         out[2, m] = hi - lo <= flatness + 1e-6
         out[3, m] = clear
         majority[m] = np.argmax(counts)
-    return out, majority
+    return out, majority, present
 
 
 @dataclass(frozen=True)
@@ -132,7 +135,8 @@ class RegionTruth:
 
     ``landable``, ``no_transient``, ``flat`` and ``clear`` are the four tests of the module docstring;
     ``inside``: the region lies inside the city area; ``majority_label``: the most common true label
-    of its texels (0 where none of its texels lies in the city).
+    of its texels (0 where none of its texels lies in the city); ``labels``: which true labels its
+    texels have, bit ``l`` for label ``l`` (:func:`labels_in`).
     """
 
     landable: np.ndarray
@@ -141,6 +145,7 @@ class RegionTruth:
     clear: np.ndarray
     inside: np.ndarray
     majority_label: np.ndarray
+    labels: np.ndarray
 
     @property
     def surface(self) -> np.ndarray:
@@ -173,15 +178,15 @@ def region_truth(city: City, x, y, half_size: float, cfg: TruthConfig | Config) 
             and half_size > 0):
         raise InputError(f"region half_size must be a finite number > 0 m, got {half_size!r}")
     g, tex = city.grid, city.texel
-    tests, majority = _region_kernel(city.label, city.height, float(g.x0), float(g.y0), float(tex), xs, ys,
-                                     float(half_size), float(t.clearance), float(t.flatness),
-                                     np.float32(t.tall_object_height), LANDABLE, TRANSIENT, _CLEARANCE_LUT,
-                                     NUM_CLASSES)
+    tests, majority, present = _region_kernel(
+        city.label, city.height, float(g.x0), float(g.y0), float(tex), xs, ys, float(half_size),
+        float(t.clearance), float(t.flatness), np.float32(t.tall_object_height), LANDABLE, TRANSIENT,
+        _CLEARANCE_LUT, NUM_CLASSES)
     x_min, y_min, x_max, y_max = g.bounds
     eps = _EPS * tex
     inside = ((xs - half_size >= x_min - eps) & (xs + half_size <= x_max + eps)
               & (ys - half_size >= y_min - eps) & (ys + half_size <= y_max + eps))
-    return RegionTruth(*tests, inside, majority)
+    return RegionTruth(*tests, inside, majority, present)
 
 
 @dataclass(frozen=True)
@@ -324,11 +329,21 @@ def block_safe(safe: np.ndarray, k: int) -> np.ndarray:
 
 #: The tests of a touchdown footprint, in the order a verdict names the failed ones.
 FOOTPRINT_TESTS = ("inside", "landable", "no_transient", "flat", "clear")
+#: The hazards a verdict names when they lie on the ground judged: the transient labels (the label
+#: table's), the small and moving things a high view cannot resolve.
+HAZARDS: tuple[str, ...] = tuple(lab.name for lab in LABELS if lab.transient)
+
+
+def hazards_in(labels) -> tuple[str, ...]:
+    """The :data:`HAZARDS` among the labels of a region's bitmask ``labels`` (``RegionTruth.labels``)."""
+    bits = int(labels)
+    return tuple(name for name in HAZARDS if bits >> BY_NAME[name].id & 1)
 
 
 @dataclass(frozen=True)
 class FootprintTruth:
-    """Truth of one touchdown footprint: the four tests, the majority label, and ``safe``."""
+    """Truth of one touchdown footprint: the four tests, the majority label, the :data:`HAZARDS` on
+    it, and ``safe``."""
 
     landable: bool
     no_transient: bool
@@ -336,6 +351,7 @@ class FootprintTruth:
     clear: bool
     inside: bool
     majority_label: int
+    hazards: tuple[str, ...] = ()
 
     @property
     def safe(self) -> bool:
@@ -371,7 +387,7 @@ def footprint_truth(city: City, x: float, y: float, half_size: float,
     r = region_truth(city, float(x), float(y), float(half_size), cfg)
     return FootprintTruth(landable=bool(r.landable[0]), no_transient=bool(r.no_transient[0]),
                           flat=bool(r.flat[0]), clear=bool(r.clear[0]), inside=bool(r.inside[0]),
-                          majority_label=int(r.majority_label[0]))
+                          majority_label=int(r.majority_label[0]), hazards=hazards_in(r.labels[0]))
 
 
 def footprint_safe(city: City, x, y, half_size: float, cfg: TruthConfig | Config) -> np.ndarray | bool:
