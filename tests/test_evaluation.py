@@ -406,3 +406,30 @@ def test_the_site_verdict_counts_the_cells_failing_each_test():
                    "flight": {"time_s": 1.0, "path_length_m": 1.0, "energy_j": 1.0, "frames": 1},
                    "compute_s": {"total": 0.1}})["site_failed"] == "landable,no_transient"
     assert judged["site_hazards"] == {"street_furniture": 1, "person": 2}
+
+
+def test_a_planners_own_patch_is_judged_whole_as_it_was_declared():
+    # GIVEN a site declared as PX4's planner declares it: a 3.25 m patch, not grid cells
+    asked = []
+
+    class Judged:
+        grid = Grid(0.0, 0.0, 2.0, 4, 4)
+
+        def cells_truth(self, cells, timestamp, tests=False):
+            raise AssertionError("a patch is not judged by the grid cells it touches")
+
+        def square_truth(self, x, y, half, timestamp, tests=False):
+            asked.append((x, y, half, timestamp))
+            if not tests:
+                return np.array([True])
+            one, none = np.array([True]), np.array([False])
+            return {"inside": one, "landable": one, "no_transient": none, "flat": one, "clear": one,
+                    "hazards": [("person",)]}
+
+    rec = {"site": {"cells": [[0, 0], [0, 1], [1, 0], [1, 1]], "x": 2.0, "y": 2.5,
+                    "patch_half_m": 1.625, "declared_time_s": 5.0}, "touchdown": {"time_s": 9.0}}
+    v = evaluate_site(Judged(), rec)
+    # THEN the square itself is judged, at the declaration and at the touchdown: one unit
+    assert asked == [(2.0, 2.5, 1.625, 5.0), (2.0, 2.5, 1.625, 9.0)]
+    assert (v.cells, v.safe_at_declaration, v.safe_at_touchdown, v.truly_safe) == (1, 0, 1, False)
+    assert v.failed == {"no_transient": 1} and v.hazards == {"person": 1}

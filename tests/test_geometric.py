@@ -555,3 +555,7 @@ def test_geometric_sim_flies_pxs_simulation_preset_at_the_same_waypoint():
     assert tuple(rec["decisions"]["land_waypoint"]) == land_waypoint(cfg, sim.prior_map().label, sim.grid)
     first = rec["decisions"]["hover_points"][0]
     assert abs(first["loiter_altitude_m"] - first["ground_m"] - 7.0) <= PX4_SIMULATION.vertical_range_error
+    # its site is its own landing mask, 13 cells of 0.25 m, judged whole
+    if rec["site"] is not None:
+        assert rec["site"]["patch_half_m"] == 1.625 and rec["site_cells_safe"] in (0, 1)
+        assert row_of(rec)["site_cells"] == 1

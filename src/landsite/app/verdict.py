@@ -65,7 +65,7 @@ class SiteVerdict:
     Attributes
     ----------
     cells : int
-        Cells of the site (k x k).
+        Cells of the site (k x k), or 1 for a planner's own patch, judged whole.
     safe_at_declaration : int
         Of them, truly safe when the site was declared.
     safe_at_touchdown : int or None
@@ -119,11 +119,14 @@ def evaluate_touchdown(sim, record: dict) -> TouchdownVerdict | None:
 
 
 def evaluate_site(sim, record: dict) -> SiteVerdict | None:
-    """The verdict on the declared site's cells, or None without a declared site (or a simulator
-    that cannot judge cells).
+    """The verdict on the declared site, or None without a declared site (or a simulator that
+    cannot judge).
 
-    The site's ``cells`` ([i, j] of the belief grid) are judged at its ``declared_time_s`` and, if
-    the drone touched down, at the touchdown's ``time_s``.
+    The site is judged as what its planner declared, at its ``declared_time_s`` and, if the drone
+    touched down, at the touchdown's ``time_s``: its ``cells`` ([i, j] of the belief grid: the
+    descent's k x k site), or, for a site with a ``patch_half_m``, the square patch of that
+    half-size centred on its ``x``, ``y`` (PX4's planner declares its own landing mask, not grid
+    cells), judged whole as one unit.
     """
     if not isinstance(record, dict):
         raise InputError(f"record must be a mission record (dict), got {type(record).__name__}")
@@ -138,7 +141,15 @@ def evaluate_site(sim, record: dict) -> SiteVerdict | None:
     if ij.size == 0:
         raise InputError("the record's declared site has no cells")
     flat = ij[:, 0] * sim.grid.cols + ij[:, 1]
-    tests = sim.cells_truth(flat, t_declared, tests=True)
+    if site.get("patch_half_m") is not None:
+        centre, half = (float(site["x"]), float(site["y"])), float(site["patch_half_m"])
+
+        def judged(t: float, tests: bool = False):
+            return sim.square_truth(*centre, half, t, tests=tests)
+    else:
+        def judged(t: float, tests: bool = False):
+            return sim.cells_truth(flat, t, tests=tests)
+    tests = judged(t_declared, tests=True)
     if tests is None:
         return None
     passed = {name: np.asarray(v, dtype=bool) for name, v in tests.items() if name != "hazards"}
@@ -151,8 +162,8 @@ def evaluate_site(sim, record: dict) -> SiteVerdict | None:
     td = record.get("touchdown")
     at_touchdown = None
     if td is not None and not td.get("collision") and td.get("time_s") is not None:
-        at_touchdown = int(np.count_nonzero(sim.cells_truth(flat, float(td["time_s"]))))
-    return SiteVerdict(int(flat.size), int(np.count_nonzero(at_declaration)), at_touchdown,
+        at_touchdown = int(np.count_nonzero(judged(float(td["time_s"]))))
+    return SiteVerdict(int(at_declaration.size), int(np.count_nonzero(at_declaration)), at_touchdown,
                        {name: n for name, n in failed.items() if n}, hazards)
 
 

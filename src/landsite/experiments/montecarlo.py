@@ -150,7 +150,8 @@ def row_of(record: dict) -> dict:
         "touchdown_safe": record.get("site_safe"), "site_truly_safe": record.get("site_truly_safe"),
         "site_cells_safe": record.get("site_cells_safe"),
         "site_cells_safe_touchdown": record.get("site_cells_safe_touchdown"),
-        "site_cells": None if site is None else len(site["cells"]),
+        "site_cells": None if site is None else (1 if site.get("patch_half_m") is not None
+                                                 else len(site["cells"])),
         "declared_score": None if site is None else site.get("score"),
         "declared_time_s": None if site is None else site.get("declared_time_s"),
         "flight_time_s": fl["time_s"], "waited_s": fl.get("waited_s"), "path_m": fl["path_length_m"],

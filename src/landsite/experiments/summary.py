@@ -44,7 +44,8 @@ COLUMNS: dict[str, tuple[str, str]] = {
     "site_truly_safe": ("bool", "every cell of the declared site was truly safe when declared"),
     "site_cells_safe": ("int64", "cells of the declared site truly safe when it was declared"),
     "site_cells_safe_touchdown": ("int64", "cells of the declared site truly safe at touchdown"),
-    "site_cells": ("int64", "cells of the declared site (k x k)"),
+    "site_cells": ("int64", "cells of the declared site judged (k x k; 1 for a planner's own patch, "
+                   "judged whole)"),
     "declared_score": ("double", "the number declared with the site (null: none declared)"),
     "declared_time_s": ("double", "flight time at which the landed site was declared (s)"),
     "flight_time_s": ("double", "flight time of the mission (s): to touchdown when landed"),

@@ -281,7 +281,8 @@ class GeometricMission:
         i = [a for a, _ in cells]
         j = [b for _, b in cells]
         self.site = {"i0": min(i), "j0": min(j), "k": max(max(i) - min(i), max(j) - min(j)) + 1,
-                     "x": x, "y": y, "score": None, "declared_time_s": float(self.sim.time), "cells": cells}
+                     "x": x, "y": y, "score": None, "declared_time_s": float(self.sim.time), "cells": cells,
+                     "patch_half_m": (self.params.smoothing_land_cell + 0.5) * self.params.cell_size}
         self.patch = (x, y)
         off = math.hypot(x - self.dest[0], y - self.dest[1])
         self.declared = self.why = (f"patch at ({r - half:+d}, {c - half:+d}) cells from the drone, "

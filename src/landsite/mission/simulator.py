@@ -10,7 +10,8 @@ evaluator (``landsite.app.verdict``) and the oracle sensor only: ``truth(frame)`
 per-pixel class coverage of a capture (or None from a world without truth, e.g. AirSim with no
 segmentation), ``touchdown_truth`` the verdict of ``landsite.world.truth``
 on the true touchdown footprint, and ``cells_truth`` that of belief-grid cells at a past time (the
-declared site, judged as it was when it was declared), or each of its tests.
+declared site, judged as it was when it was declared), or each of its tests; ``square_truth``
+judges a square of ground the same way (a planner's own landing patch).
 
 :func:`landsite.sim.conformance.check_simulator` is the conformance test of an adapter.
 """
@@ -143,6 +144,13 @@ class Simulator(Protocol):
         cannot judge; with ``tests``, each truth test's (n,) bool by name (inside, landable,
         no_transient, flat, clear) instead, and ``hazards``: per cell, the names of the transient
         labels on it (vehicle, street_furniture, person)."""
+
+    def square_truth(self, x: float, y: float, half_size: float, timestamp: float, tests: bool = False
+                     ) -> np.ndarray | dict[str, np.ndarray] | None:
+        """TRUTH (evaluator only): the square of half-size ``half_size`` m centred at (``x``, ``y``)
+        m of the belief grid's frame (a planner's own landing patch) at mission time ``timestamp``,
+        judged as ``cells_truth`` judges a cell: (1,) bool, or with ``tests`` its tests and hazards;
+        None when the simulator cannot judge."""
 
     def prior_map(self) -> Any:
         """The operator's prior map on ``grid``: ``.grid``, ``.label`` and ``.height`` (rows, cols)."""

@@ -35,7 +35,8 @@ the embedded city does.
   :class:`~landsite.errors.SimulatorError`, as is AirSim refusing a call. No answer within
   ``airsim.rpc_timeout_s`` (beyond a command's own timeout), or a lost connection, raises
   :class:`~landsite.errors.ConnectionLostError` (the mission stops with its state saved).
-  ``touchdown_truth`` and ``cells_truth`` always return None: AirSim cannot judge a footprint.
+  ``touchdown_truth``, ``cells_truth`` and ``square_truth`` always return None: AirSim cannot judge
+  a footprint.
 
 The image size and field of view are landsite's ``camera`` section; AirSim's settings.json must
 agree (``CameraDefaults.CaptureSettings`` Width, Height, FOV_Degrees), which the adapter checks.
@@ -578,6 +579,11 @@ class AirSimSimulator:
 
     def cells_truth(self, cells, timestamp: float, tests: bool = False) -> None:
         """TRUTH: None -- AirSim cannot judge belief-grid cells."""
+        return None
+
+    def square_truth(self, x: float, y: float, half_size: float, timestamp: float,
+                     tests: bool = False) -> None:
+        """TRUTH: None -- AirSim cannot judge a patch of ground."""
         return None
 
 

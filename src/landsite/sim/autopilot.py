@@ -160,6 +160,10 @@ class AutopilotSimulator:
         """TRUTH: the world's verdict on belief-grid cells at a past time (each test's with ``tests``)."""
         return self.world.cells_truth(cells, timestamp, tests)
 
+    def square_truth(self, x: float, y: float, half_size: float, timestamp: float, tests: bool = False):
+        """TRUTH: the world's verdict on a square of ground at a past time (each test's with ``tests``)."""
+        return self.world.square_truth(x, y, half_size, timestamp, tests)
+
     def close(self) -> None:
         """Close the link (the autopilot keeps flying on its own failsafe from here)."""
         self.link.close()

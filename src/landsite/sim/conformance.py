@@ -21,7 +21,8 @@ from landsite.mission.simulator import FlightReport, TouchdownReport
 from landsite.sensing.camera import Frame, Intrinsics
 from landsite.world.truth import FOOTPRINT_TESTS, HAZARDS
 
-_METHODS = ("reset", "fly_to", "capture", "land", "truth", "touchdown_truth", "cells_truth", "prior_map")
+_METHODS = ("reset", "fly_to", "capture", "land", "truth", "touchdown_truth", "cells_truth", "square_truth",
+            "prior_map")
 
 
 def _fail(msg: str) -> SimulatorError:
@@ -287,6 +288,13 @@ def _check_cells_truth(sim, h, grid: Grid) -> None:
                               cells):
             raise _fail("cells_truth's tests do not make up its verdict: a cell is safe when it passes "
                         "them all")
+        # a grid cell's own square is judged as the cell
+        i, j = divmod(int(probe[1]), grid.cols)
+        x, y = grid.cell_centre(i, j)
+        square = sim.square_truth(float(x), float(y), 0.5 * grid.cell_size, 0.0)
+        if square is None or np.asarray(square).shape != (1,) or bool(square[0]) != bool(cells[1]):
+            raise _fail(f"square_truth of cell {probe[1]}'s own square gave {square!r}, cells_truth "
+                        f"{bool(cells[1])}")
         _digest(h, cells)
         _expect(InputError, lambda: sim.cells_truth([grid.size], 0.0),
                 "cells_truth of a cell outside the grid")

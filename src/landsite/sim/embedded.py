@@ -49,9 +49,11 @@ from landsite.world.truth import (
     FootprintTruth,
     RegionTruth,
     cells_region_truth,
+    drone_frame_positions,
     footprint_truth,
     ground_in_drone_frame,
     hazards_in,
+    region_truth,
 )
 
 #: The label a depth sensor gets no return from (``depth.water_dropout``).
@@ -411,22 +413,37 @@ class EmbeddedSimulator:
         the clock now: the transients are put back where they were then. Raises
         :class:`InputError` for a cell outside the grid or a time outside [0, ``time``].
         """
-        t = finite_number("cells_truth timestamp (s)", timestamp)
+        truth = self._judged("cells_truth", timestamp, lambda to_world: cells_region_truth(
+            self.city, self.grid, cells, self.cfg.truth, to_world))
+        return _verdicts(truth, tests)
+
+    def square_truth(self, x: float, y: float, half_size: float, timestamp: float, tests: bool = False):
+        """TRUTH (evaluator only): the square of half-size ``half_size`` m centred at (``x``, ``y``) m
+        of the drone's frame (a planner's own landing patch) at time ``timestamp``, judged as
+        :meth:`cells_truth` judges a cell: (1,) bool, or with ``tests`` each test's (1,) bool and the
+        hazards."""
+        xy = finite_vector("square_truth centre (m)", (x, y), 2)
+        half = finite_number("square_truth half_size (m)", half_size)
+        if not half > 0:
+            raise InputError(f"square_truth: half_size must be > 0 m, got {half!r}")
+        truth = self._judged("square_truth", timestamp, lambda to_world: region_truth(
+            self.city, *drone_frame_positions(to_world, xy[:1], xy[1:]), half, self.cfg.truth))
+        return _verdicts(truth, tests)
+
+    def _judged(self, what: str, timestamp: float, judge) -> RegionTruth:
+        """``judge(to_world)`` with the transients where they were at ``timestamp`` and the drone's
+        frame of that moment (its navigation bias then)."""
+        t = finite_number(f"{what} timestamp (s)", timestamp)
         if not 0.0 <= t <= self.time + 1e-9:
-            raise InputError(f"cells_truth: timestamp {t:g} s is outside the mission so far "
-                             f"[0, {self.time:g}] s")
+            raise InputError(f"{what}: timestamp {t:g} s is outside the mission so far [0, {self.time:g}] s")
         to_world = np.eye(4)
         to_world[:3, 3] = -self.flight.bias_at(min(t, self.time))
         now = self._world_time
         self._world_at(float(t))
         try:
-            truth = cells_region_truth(self.city, self.grid, cells, self.cfg.truth, to_world)
+            return judge(to_world)
         finally:
             self._world_at(now)
-        if not tests:
-            return truth.safe
-        return {**{name: getattr(truth, name) for name in FOOTPRINT_TESTS},
-                "hazards": [hazards_in(bits) for bits in truth.labels]}
 
     def view_truth(self, frame: Frame, cells) -> RegionTruth:
         """TRUTH (calibration only): the tests of belief-grid cells (flat ids) as ``frame`` saw them.
@@ -445,3 +462,10 @@ class EmbeddedSimulator:
         finally:
             self._world_at(now)
 
+
+def _verdicts(truth: RegionTruth, tests: bool):
+    """``truth``'s verdict (n,) bool, or with ``tests`` each test's (n,) bool and the hazards."""
+    if not tests:
+        return truth.safe
+    return {**{name: getattr(truth, name) for name in FOOTPRINT_TESTS},
+            "hazards": [hazards_in(bits) for bits in truth.labels]}
