@@ -23,6 +23,7 @@ Two verdicts, kept apart:
 
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -155,10 +156,7 @@ def evaluate_site(sim, record: dict) -> SiteVerdict | None:
     passed = {name: np.asarray(v, dtype=bool) for name, v in tests.items() if name != "hazards"}
     at_declaration = np.logical_and.reduce(list(passed.values()))
     failed = {name: int(np.count_nonzero(~v)) for name, v in passed.items()}
-    hazards: dict[str, int] = {}
-    for names in tests["hazards"]:
-        for name in names:
-            hazards[name] = hazards.get(name, 0) + 1
+    hazards = dict(Counter(name for names in tests["hazards"] for name in names))
     td = record.get("touchdown")
     at_touchdown = None
     if td is not None and not td.get("collision") and td.get("time_s") is not None:

@@ -87,6 +87,20 @@ def poisson_binomial_pmf(ps) -> np.ndarray:
     return pmf
 
 
+def _declarations(risks, unsafe) -> tuple[np.ndarray, np.ndarray]:
+    """Declared risks (n,) float64 in [0, 1] and their outcomes (n,) bool, checked to pair up."""
+    r = _probabilities(risks)
+    y = np.asarray(unsafe, dtype=bool).ravel()
+    if y.shape != r.shape:
+        raise InputError(f"{r.size} declared risks but {y.size} outcomes: one of each per declaration")
+    return r, y
+
+
+def _tail(ps) -> np.ndarray:
+    """Pr(K >= k), k = 0..n, of the Poisson-binomial of event probabilities ``ps``."""
+    return np.cumsum(poisson_binomial_pmf(ps)[::-1])[::-1]
+
+
 def _probabilities(ps) -> np.ndarray:
     p = np.asarray(ps, dtype=np.float64).ravel()
     bad = ~((p >= 0.0) & (p <= 1.0))  # NaN too
@@ -123,19 +137,16 @@ class RiskTest:
 def declared_risk_test(risks, unsafe, alpha: float = 0.05, multipliers=(2.0, 3.0)) -> RiskTest:
     """:class:`RiskTest` of declarations with declared risks ``risks`` (n,) and outcomes ``unsafe``
     (n,) bool (the touchdown was not truly safe)."""
-    r = _probabilities(risks)
-    y = np.asarray(unsafe, dtype=bool).ravel()
-    if y.shape != r.shape:
-        raise InputError(f"{r.size} declared risks but {y.size} outcomes: one of each per declaration")
+    r, y = _declarations(risks, unsafe)
     if not 0.0 < alpha < 1.0:
         raise InputError(f"alpha must be in (0, 1), got {alpha!r}")
-    sf = np.cumsum(poisson_binomial_pmf(r)[::-1])[::-1]  # Pr(K >= k), k = 0..n
+    sf = _tail(r)
     sf[0] = 1.0
     k = int(y.sum())
     critical = int(np.argmax(sf <= alpha)) if (sf <= alpha).any() else r.size + 1
     power = {}
     for m in multipliers:
-        alt = np.cumsum(poisson_binomial_pmf(np.minimum(r * float(m), 1.0))[::-1])[::-1]
+        alt = _tail(np.minimum(r * float(m), 1.0))
         power[float(m)] = float(alt[critical]) if critical <= r.size else 0.0
     return RiskTest(int(r.size), k, float(r.mean()) if r.size else math.nan, float(min(sf[k], 1.0)),
                     critical, float(alpha), power)
@@ -164,10 +175,7 @@ def spiegelhalter(risks, unsafe, alpha: float = 0.05, multipliers=(2.0, 3.0), dr
                   seed: int = 0) -> Spiegelhalter:
     """:class:`Spiegelhalter` of declarations with declared risks ``risks`` (n,) and outcomes
     ``unsafe`` (n,) bool."""
-    r = _probabilities(risks)
-    y = np.asarray(unsafe, dtype=bool).ravel()
-    if y.shape != r.shape:
-        raise InputError(f"{r.size} declared risks but {y.size} outcomes: one of each per declaration")
+    r, y = _declarations(risks, unsafe)
     w = 1.0 - 2.0 * r
     scale = math.sqrt(float(np.sum(w * w * r * (1.0 - r))))
     if not 0.0 < alpha < 1.0 or draws < 1:
