@@ -39,14 +39,11 @@ class OracleConfig(Section):
     150 and 200 m they are kept), and seen hazards do not grow (``spread_m`` 0: any growth of a pixel
     cost the grass hits BiSeNet has). ``miss_*`` and ``false_*`` are fitted
     (landsite.experiments.oracle_fit) so that the oracle's trial rates per prior-label group and
-    level (calibration.trial_rates: hit on truly safe cells, false alarm on the others) are BiSeNet's,
+    level (calibration_data.trial_rates: hit on truly safe cells, false alarm on the others) are BiSeNet's,
     as measured on the 24 calibration cities (data/calibration/bisenet_rates.json; the fitted
-    values are data/calibration/oracle.toml): on the 12 fitting
-    cities the sidewalk's and plaza's hits match within 0.001; the grass falls short at 120-80 m
-    (by up to 0.077) with no miss at all, and the false alarms at 120 m are above BiSeNet's (sidewalk
-    +0.034, plaza +0.028) with nothing overlooked (docs/segmentation.md); between single cities both
-    sensors' rates spread by more than 0.1. ``persistence`` is fitted apart, so that the dependence
-    of a cell's trials across levels (the sensor model's theta) is BiSeNet's as well.
+    values are data/calibration/oracle.toml; docs/segmentation.md gives how closely they match).
+    ``persistence`` is fitted apart, so that the dependence of a cell's trials across levels (the
+    sensor model's theta) is BiSeNet's as well.
     """
 
     altitudes: list[float] = param([20.0, 50.0, 100.0, 150.0, 200.0], "m",

@@ -51,23 +51,19 @@ each given per altitude and interpolated linearly in altitude in between (held b
 ``python -m landsite.experiments.oracle_fit``) so that the oracle's trial rates -- per prior-label
 group (sidewalk, plaza, grass) and level, the hit rate on truly safe cells and the false-alarm rate on
 the others (:func:`landsite.experiments.calibration_data.trial_rates`) -- are BiSeNet's, as measured on the
-24 calibration cities (``landsite/data/calibration/bisenet_rates.json``). On the 12 fitting cities
-(50000-50011, 120 m regions) the sidewalk's and plaza's hits match within 0.001; what no miss or
-overlooked hazard can reach stays off: the grass hits at 120-80 m (up to 0.077 short with no miss)
-and the false alarms at 120 m (sidewalk +0.034, plaza +0.028 with nothing overlooked). Checked with
-the calibration flight itself on 4 other calibration cities (50016-50019, 240 m regions), 35 of the
-36 are within 0.03 (grass hit at 120 m: -0.051) (docs/segmentation.md). It matches rates pooled over
-cities: between single cities BiSeNet's rates spread by more than 0.1, the oracle's too. The other
+24 calibration cities (``landsite/data/calibration/bisenet_rates.json``). The sidewalk's and
+plaza's hits match; what no miss or overlooked hazard can reach stays off (the grass hits at
+120-80 m, the false alarms at 120 m); docs/segmentation.md gives the figures, on the fitting cities
+and on calibration cities the fit never saw. It matches rates pooled over cities: between single
+cities BiSeNet's rates spread by more than 0.1, the oracle's too. The other
 steps' parameters are set by hand so that every target can be reached (the fit only takes hits away
 and adds false alarms): BiSeNet reads heights above the ground it sees and its edges are sharp, so
 at 100 m and below the blur is small, the logit noise and the confusion within groups low, and
 ``spread_m`` is 0 (a pixel of growth cost the grass a tenth of its hits).
 How the trials of one cell at several levels depend on each other (the sensor model's theta) is
 set by ``persistence``, fitted apart from the rates by calibration flights of the oracle
-(``landsite calibrate --sensor oracle``): with the shipped values every plaza and pooled theta is
-within 0.035 of BiSeNet's (without persistence, the fields all drawn anew for every frame, plaza's
-was 0.19-0.36 against 0.41-0.55; docs/segmentation.md). The rates were fitted without persistence
-and held with it.
+(``landsite calibrate --sensor oracle``; docs/segmentation.md compares its theta with BiSeNet's).
+The rates were fitted without persistence and held with it.
 
 Step 1 is scipy's ``gaussian_filter`` (mode 'nearest', truncate 3) compiled as one separable pass
 over the rows that each class plane's coverage reaches, equal to scipy's to the float32 rounding;
