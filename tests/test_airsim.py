@@ -115,7 +115,7 @@ def test_check_simulator_passes_over_the_rpc_server(world):
     sim = AirSimSimulator(_cfg(world), 0)
     assert isinstance(sim, Simulator)
     done = check_simulator(sim, seed=3)
-    assert done[-1] == "reset(seed) is deterministic" and len(done) == 9
+    assert done[-1] == "reset(seed) is deterministic" and len(done) == 10
     assert sim.touchdown_truth(None) is None and sim.cells_truth([0], 0.0) is None
     sim.reset(0)
     assert sim.truth(sim.capture()) is None  # no segmentation mapping: no truth

@@ -7,6 +7,7 @@ flown in this process, on a Dask LocalCluster, through a killed worker and an in
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 
@@ -15,7 +16,7 @@ import pytest
 from scipy import stats
 
 from damage import disk_fills_up
-from landsite.app.verdict import evaluate_site, with_verdict
+from landsite.app.verdict import evaluate_site, evaluate_touchdown, with_verdict
 from landsite.cli import main
 from landsite.config import load_config
 from landsite.errors import InputError, SchedulerError
@@ -40,8 +41,9 @@ from landsite.experiments.summary import (
     summarise,
     summary_markdown,
 )
+from landsite.experiments.touchdown import spreads
 from landsite.grid import Grid
-from landsite.report.evaluation import plot_failures
+from landsite.report.evaluation import plot_failures, plot_touchdowns
 
 TINY = {"city": {"size_m": 100.0}}
 
@@ -85,7 +87,7 @@ def test_every_mission_once_with_the_floor_and_the_files(reference):
     assert [(r["strategy"], r["seed"]) for r in result.rows] == [("ours", 1), ("ours", 2),
                                                                  ("omniscient", 1), ("omniscient", 2)]
     for name in ("results.parquet", "summary.md", "time_to_land.png", "reliability.png", "outcomes.png",
-                 "failures.png", "evaluation.json"):
+                 "failures.png", "touchdowns.png", "evaluation.json"):
         assert (out / name).is_file(), name
     rows = read_parquet(out / "results.parquet")
     assert list(rows[0]) == list(COLUMNS)
@@ -97,6 +99,7 @@ def test_every_mission_once_with_the_floor_and_the_files(reference):
         if r["outcome"] == "landed":
             assert r["touchdown_safe"] is not None and r["site_cells"] == 9
             assert r["site_truly_safe"] == (r["site_cells_safe"] == 9)
+            assert math.hypot(r["touchdown_offset_x_m"], r["touchdown_offset_y_m"]) < 3.0
             assert (r["site_failed"] is None) == r["site_truly_safe"]  # a test failed iff a cell did
     assert all(r["sensor"] == "oracle" for r in rows if r["strategy"] == "ours")
     text = (out / "summary.md").read_text()
@@ -433,3 +436,53 @@ def test_a_planners_own_patch_is_judged_whole_as_it_was_declared():
     assert asked == [(2.0, 2.5, 1.625, 5.0), (2.0, 2.5, 1.625, 9.0)]
     assert (v.cells, v.safe_at_declaration, v.safe_at_touchdown, v.truly_safe) == (1, 0, 1, False)
     assert v.failed == {"no_transient": 1} and v.hazards == {"person": 1}
+
+
+def test_the_touchdown_offset_is_from_the_ground_the_last_view_saw():
+    # GIVEN a judged touchdown 0.3 m east and 0.4 m south of where the last view put the aim
+    asked = []
+
+    class Judged:
+        def touchdown_truth(self, point):
+            return type("T", (), {"safe": True, "failed": (), "majority_label": 4, "hazards": ()})()
+
+        def seen_ground(self, x, y, t):
+            asked.append((x, y, t))
+            return (x - 1.0, y + 0.5)  # the view's navigation error: 1 m east, 0.5 m south
+
+    td = {"commanded": [10.0, 20.0], "true": [9.3, 20.1, 0.0], "time_s": 40.0, "error_m": 0.71,
+          "distance_to_destination_m": 3.0}
+    rec = {"site": {"cells": [[0, 0]], "declared_time_s": 31.5}, "touchdown": td}
+    v = evaluate_touchdown(Judged(), rec)
+    # THEN the offset is the touchdown less that ground, asked at the declaration
+    assert asked == [(10.0, 20.0, 31.5)]
+    assert v.offset_m == pytest.approx((0.3, -0.4))
+    row = row_of({**with_verdict(rec, v), "strategy": "ours", "seed": 1, "sensor": "oracle",
+                  "outcome": "landed", "flight": {"time_s": 1.0, "path_length_m": 1.0, "energy_j": 1.0,
+                                                  "frames": 1}, "compute_s": {"total": 0.1}})
+    assert (row["touchdown_offset_x_m"], row["touchdown_offset_y_m"]) == pytest.approx((0.3, -0.4))
+    # AND there is none without a declared site, nor from a simulator that cannot tell
+    assert evaluate_touchdown(Judged(), {**rec, "site": None}).offset_m is None
+    Judged.seen_ground = lambda self, x, y, t: None
+    assert evaluate_touchdown(Judged(), rec).offset_m is None
+
+
+def test_summary_says_where_the_touchdowns_fell():
+    rng = np.random.default_rng(0)
+    xy = rng.normal(0.0, [0.2, 0.3], size=(40, 2))
+    rows = [{**_row("ours", s, "landed", True, True, 0.99), "touchdown_offset_x_m": float(x),
+             "touchdown_offset_y_m": float(y)} for s, (x, y) in enumerate(xy)]
+    rows.append(_row("ours", 99, "no_site"))
+    found = spreads(rows)
+    assert [s.strategy for s in found] == ["ours"] and found[0].n == 40
+    np.testing.assert_allclose(found[0].sd_m, xy.std(axis=0, ddof=1))
+    r = np.hypot(xy[:, 0], xy[:, 1])
+    assert found[0].quantile_m(0.9) == pytest.approx(np.quantile(r, 0.9))
+    assert found[0].beyond(0.5) == pytest.approx(np.mean(r > 0.5))
+    text = summary_markdown(rows, _plan())
+    (mx, my), (sx, sy) = xy.mean(axis=0), xy.std(axis=0, ddof=1)
+    assert f"| ours | 40 | {mx:+.2f}, {my:+.2f} | {sx:.2f}, {sy:.2f} |" in text
+    fig = plot_touchdowns(found)
+    assert fig.axes[0].get_title() == "ours (40)"
+    # AND without a measured touchdown there is no such section
+    assert "## Where the touchdowns fell" not in summary_markdown(rows[-1:], _plan())

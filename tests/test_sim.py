@@ -36,9 +36,10 @@ def test_check_simulator_on_a_hand_built_world(cfg):
     sim = EmbeddedSimulator(cfg, 0, city=tower())
     assert isinstance(sim, Simulator)
     done = check_simulator(sim, seed=4)
-    assert done[-1] == "reset(seed) is deterministic" and len(done) == 9
+    assert done[-1] == "reset(seed) is deterministic" and len(done) == 10
     assert "touchdown_truth() verdict on the touchdown footprint only" in done
     assert "cells_truth() of grid cells at a past time" in done
+    assert "seen_ground() of a point at a past time" in done
 
 
 def test_check_simulator_on_a_seeded_city(small_cfg, small_city):
@@ -79,6 +80,13 @@ def test_check_simulator_catches_a_broken_adapter(cfg):
 
     with pytest.raises(SimulatorError, match="not the touchdown"):
         check_simulator(Oracle(cfg, 0, city=tower()))
+
+    class Astray(EmbeddedSimulator):
+        def seen_ground(self, x, y, timestamp):  # answers for another point, 30 m away
+            return super().seen_ground(x + 30.0, y, timestamp)
+
+    with pytest.raises(SimulatorError, match="seen_ground"):
+        check_simulator(Astray(cfg, 0, city=tower()))
 
 
 def test_frames_carry_the_navigation_pose_and_the_image_the_true_one(cfg):
@@ -168,6 +176,38 @@ def test_view_truth_judges_the_ground_the_frame_saw():
     assert abs(ys + rec.t_true[1, 3] - rec.t_nav[1, 3] - y) <= 1.0 + 0.1
     with pytest.raises(SimulatorError, match="was not captured"):
         EmbeddedSimulator(cfg, 3, city=checkerboard(100.0, 2.0)).view_truth(frame, cells)
+
+
+def test_seen_ground_is_where_the_last_view_put_the_ground():
+    from worlds import checkerboard
+
+    # GIVEN a drone whose navigation is off (seed 3), its attitude estimate exact
+    cfg = load_config(overrides={"city": {"size_m": 100.0}, "flight": {"attitude_sigma_deg": 0.0}})
+    sim = EmbeddedSimulator(cfg, 3, city=checkerboard(100.0, 2.0))
+    sim.fly_to([51.0, 49.0, 30.0])
+    # THEN before any view the ground under a point is where the navigation's bias then puts it
+    b = sim.flight.bias_at(1.0)
+    assert sim.seen_ground(40.0, 60.0, 1.0) == pytest.approx((40.0 - b[0], 60.0 - b[1]), abs=1e-9)
+    frame = sim.capture()
+    sim.fly_to([51.0, 49.0, 20.0])
+    sim.wait(30.0)  # the bias drifts on
+    # AND after a view, where that view put it: its bias of the capture, not the bias now
+    bv, now = sim.flight.bias_at(frame.timestamp), sim.flight.bias_at(sim.time)
+    assert np.hypot(*(bv - now)[:2]) > 0.01
+    assert sim.seen_ground(40.0, 60.0, sim.time) == pytest.approx((40.0 - bv[0], 60.0 - bv[1]), abs=1e-6)
+    # AND with an attitude error the view's tilt moves it further, by about altitude x tan(error)
+    tilted = EmbeddedSimulator(load_config(overrides={"city": {"size_m": 100.0}}), 3,
+                               city=checkerboard(100.0, 2.0))
+    tilted.fly_to([51.0, 49.0, 30.0])
+    f = tilted.capture()
+    bt = tilted.flight.bias_at(f.timestamp)
+    moved = np.subtract(tilted.seen_ground(51.0, 49.0, tilted.time), (51.0 - bt[0], 49.0 - bt[1]))
+    tilt = np.hypot(f.pose.pitch, f.pose.roll)
+    assert 0.0 < np.hypot(*moved) <= 30.0 * math.tan(tilt) + 0.01
+    with pytest.raises(InputError, match="outside the mission so far"):
+        sim.seen_ground(40.0, 60.0, sim.time + 1.0)
+    with pytest.raises(InputError, match="seen_ground point"):
+        sim.seen_ground(math.nan, 60.0, 1.0)
 
 
 def test_cells_truth_sees_the_transients_where_they_were_then(small_cfg, small_city):

@@ -25,7 +25,7 @@ TRUTH_MODULES = ("landsite.world.truth", "landsite.world.city", "landsite.world.
                  "landsite.app", "landsite.experiments")
 #: Attributes that carry truth (verdicts at touchdown, staleness of the prior map): never read here.
 TRUTH_ATTRS = frozenset({"safe", "failed", "surface_label", "majority_label", "stale_share", "n_stale",
-                         "n_pavement", "touchdown_truth", "cells_truth"})
+                         "n_pavement", "touchdown_truth", "cells_truth", "square_truth", "seen_ground"})
 
 
 def _modules() -> list[Path]:

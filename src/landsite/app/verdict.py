@@ -46,17 +46,24 @@ class TouchdownVerdict:
         Majority true label under the footprint.
     hazards : tuple of str
         The transient hazards on the footprint ("vehicle", "street_furniture", "person").
+    offset_m : (dx, dy) float or None
+        The true touchdown point minus the true ground the drone aimed at, as its last view before
+        the site was declared saw it (m; the navigation error's drift from that view to the
+        touchdown, the view's attitude error, the landing's control error). None without a declared
+        site or where the simulator cannot tell.
     """
 
     site_safe: bool | None
     failed: tuple[str, ...] = ()
     surface_label: int | None = None
     hazards: tuple[str, ...] = ()
+    offset_m: tuple[float, float] | None = None
 
     def as_dict(self) -> dict:
         """Plain JSON-able fields."""
         return {"site_safe": self.site_safe, "failed": list(self.failed), "surface_label": self.surface_label,
-                "hazards": list(self.hazards)}
+                "hazards": list(self.hazards),
+                "offset_m": None if self.offset_m is None else [round(float(v), 4) for v in self.offset_m]}
 
 
 @dataclass(frozen=True)
@@ -116,7 +123,21 @@ def evaluate_touchdown(sim, record: dict) -> TouchdownVerdict | None:
     if truth is None:
         return TouchdownVerdict(None)
     return TouchdownVerdict(bool(truth.safe), tuple(truth.failed), int(truth.majority_label),
-                            tuple(truth.hazards))
+                            tuple(truth.hazards), touchdown_offset(sim, record))
+
+
+def touchdown_offset(sim, record: dict) -> tuple[float, float] | None:
+    """(dx, dy) m: the record's true touchdown point minus the true ground its commanded landing
+    point lay on as the drone's last view before the site's ``declared_time_s`` saw it
+    (``sim.seen_ground``); None without a declared site or where the simulator cannot tell."""
+    site, td = record.get("site"), record["touchdown"]
+    if site is None or site.get("declared_time_s") is None:
+        return None
+    aim = [float(v) for v in td["commanded"]]
+    seen = sim.seen_ground(aim[0], aim[1], float(site["declared_time_s"]))
+    if seen is None:
+        return None
+    return float(td["true"][0]) - seen[0], float(td["true"][1]) - seen[1]
 
 
 def evaluate_site(sim, record: dict) -> SiteVerdict | None:

@@ -159,6 +159,8 @@ def row_of(record: dict) -> dict:
         "frames": fl["frames"],
         "distance_to_destination_m": None if td is None else td["distance_to_destination_m"],
         "touchdown_error_m": None if td is None else td["error_m"],
+        "touchdown_offset_x_m": None if td is None or td.get("offset_m") is None else td["offset_m"][0],
+        "touchdown_offset_y_m": None if td is None or td.get("offset_m") is None else td["offset_m"][1],
         "compute_s": record["compute_s"]["total"], "wall_s": record.get("wall_s"),
         "failed": None if td is None or not td.get("failed") else ",".join(td["failed"]),
         "site_failed": ",".join(record["site_cells_failed"]) if record.get("site_cells_failed") else None,

@@ -6,7 +6,8 @@ floor, the tests of the declared probability, and the files that show them.
 (:func:`~landsite.experiments.stats.declared_risk_test`, :func:`~landsite.experiments.stats.spiegelhalter`);
 :func:`reliability` bins the declared score against the observed truly-safe frequency of the
 touchdowns, for the picture; :func:`write_summary` writes ``results.parquet``, ``summary.md`` and the
-plots (``time_to_land.png``, ``reliability.png``, ``outcomes.png``, ``failures.png``).
+plots (``time_to_land.png``, ``reliability.png``, ``outcomes.png``, ``failures.png``,
+``touchdowns.png``); :mod:`landsite.experiments.touchdown` measures where the touchdowns fell.
 
 The outcomes are shares of all missions of a strategy; the unsafe-touchdown and false-accept rates
 are over the sites it declared (what a user of its declarations meets), each with its one-sided 95%
@@ -32,6 +33,7 @@ from landsite.experiments.stats import (
     declared_risk_test,
     spiegelhalter,
 )
+from landsite.experiments.touchdown import spread_lines, spreads
 
 #: Columns of ``results.parquet``: name -> (Arrow type name, description).
 COLUMNS: dict[str, tuple[str, str]] = {
@@ -56,6 +58,9 @@ COLUMNS: dict[str, tuple[str, str]] = {
     "frames": ("int64", "images captured"),
     "distance_to_destination_m": ("double", "true touchdown point to the destination (m)"),
     "touchdown_error_m": ("double", "commanded to true touchdown point (m): the navigation error"),
+    "touchdown_offset_x_m": ("double", "true touchdown point minus the true ground aimed at, as the last "
+                             "view before the declaration saw it, x (m; landsite.experiments.touchdown)"),
+    "touchdown_offset_y_m": ("double", "the same, y (m)"),
     "omniscient_time_s": ("double", "flight time of the omniscient floor on the same seed (s)"),
     "compute_s": ("double", "compute of the flight computer (s), all stages"),
     "wall_s": ("double", "seconds to build, fly and judge the mission"),
@@ -309,9 +314,11 @@ def summary_markdown(rows: list[dict], plan, placement: str | None = None) -> st
                      f"{_f(s.path_median_m, '.0f', ' m')} | {_f(s.distance_median_m, '.0f', ' m')} | "
                      f"{_f(s.frames_median, '.0f')} | {_f(s.compute_per_frame_s, '.2f', ' s')} |")
     lines += _honesty_lines(honesty(rows)) + _reliability_lines(reliability(rows))
+    lines += spread_lines(spreads(rows))
     lines += _missions_to_look_at(sums, rows)
     lines += ["", "![time to land](time_to_land.png)", "![reliability](reliability.png)",
-              "![outcomes](outcomes.png)", "![why the failures failed](failures.png)", ""]
+              "![outcomes](outcomes.png)", "![why the failures failed](failures.png)",
+              "![where the touchdowns fell](touchdowns.png)", ""]
     return "\n".join(lines)
 
 
@@ -460,16 +467,23 @@ def read_parquet(path: str | Path) -> list[dict]:
 
 #: The files of an evaluation's summary, by name: replaced as one set (:func:`write_summary`).
 SUMMARY_FILES = {"results": "results.parquet", "summary": "summary.md", "time_to_land": "time_to_land.png",
-                 "reliability": "reliability.png", "outcomes": "outcomes.png", "failures": "failures.png"}
+                 "reliability": "reliability.png", "outcomes": "outcomes.png", "failures": "failures.png",
+                 "touchdowns": "touchdowns.png"}
 EVALUATION_FILES = tuple(SUMMARY_FILES.values())
 
 
 def write_summary(out: str | Path, rows: list[dict], plan, placement: str | None = None) -> dict[str, Path]:
-    """Write ``results.parquet``, ``summary.md`` (:func:`summary_markdown`) and the four plots into
+    """Write ``results.parquet``, ``summary.md`` (:func:`summary_markdown`) and the five plots into
     ``out`` as one set (each complete before any replaces the previous one:
     :func:`landsite.files.staged_set`); return the paths."""
     from landsite.files import staged_set, write_text_atomic
-    from landsite.report.evaluation import plot_failures, plot_outcomes, plot_reliability, plot_time_to_land
+    from landsite.report.evaluation import (
+        plot_failures,
+        plot_outcomes,
+        plot_reliability,
+        plot_time_to_land,
+        plot_touchdowns,
+    )
     from landsite.report.plots import save_figure
 
     out, names = Path(out), SUMMARY_FILES
@@ -480,4 +494,5 @@ def write_summary(out: str | Path, rows: list[dict], plan, placement: str | None
         save_figure(plot_reliability(reliability(rows)), stage / names["reliability"])
         save_figure(plot_outcomes(summarise(rows)), stage / names["outcomes"])
         save_figure(plot_failures(failures(rows)), stage / names["failures"])
+        save_figure(plot_touchdowns(spreads(rows)), stage / names["touchdowns"])
     return {key: out / name for key, name in names.items()}

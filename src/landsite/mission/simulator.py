@@ -152,5 +152,11 @@ class Simulator(Protocol):
         judged as ``cells_truth`` judges a cell: (1,) bool, or with ``tests`` its tests and hazards;
         None when the simulator cannot judge."""
 
+    def seen_ground(self, x: float, y: float, timestamp: float) -> tuple[float, float] | None:
+        """TRUTH (evaluator only): the true ground point (x, y) m that the drone's last view at or
+        before mission time ``timestamp`` s put at (``x``, ``y``) m of the belief grid's frame (its
+        navigation error then, attitude included): where a drone aiming there should come down.
+        None when the simulator cannot tell."""
+
     def prior_map(self) -> Any:
         """The operator's prior map on ``grid``: ``.grid``, ``.label`` and ``.height`` (rows, cols)."""

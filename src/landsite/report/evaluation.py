@@ -1,4 +1,5 @@
-"""Figures of an evaluation (``landsite evaluate``): time to land, reliability, outcomes, failures.
+"""Figures of an evaluation (``landsite evaluate``): time to land, reliability, outcomes, failures,
+where the touchdowns fell.
 
 Each function takes the data (rows of ``results.parquet``, or what
 :mod:`landsite.experiments.summary` computed from them) and an optional axis, and returns the figure.
@@ -122,4 +123,37 @@ def plot_failures(why: dict):
         ax.set_xlabel("failed tests (the number: how many)")
     axes[0].invert_yaxis()
     axes[0].legend(fontsize="small", ncol=5, loc="upper center", bbox_to_anchor=(1.05, -0.3))
+    return fig
+
+
+def plot_touchdowns(found: list):
+    """Where the touchdowns fell against the ground aimed at, one panel per strategy
+    (:func:`landsite.experiments.touchdown.spreads`' result): each touchdown's offset (m), with
+    circles of 0.5, 1 and 2 m."""
+    n = max(len(found), 1)
+    cols = min(n, 3)
+    rows = -(-n // cols)
+    fig = new_figure((3.4 * cols + 0.6, 3.4 * rows + 0.6))
+    axes = fig.subplots(rows, cols, sharex=True, sharey=True, squeeze=False).ravel()
+    for ax in axes[n:]:
+        ax.set_visible(False)
+    reach = max([2.2, *(float(np.abs(s.offsets).max()) * 1.05 for s in found)])
+    t = np.linspace(0.0, 2.0 * math.pi, 181)
+    for ax, s in zip(axes[:n], found or [None], strict=True):
+        for r in (0.5, 1.0, 2.0):
+            ax.plot(r * np.cos(t), r * np.sin(t), color="0.7", lw=0.8)
+        if s is None:
+            ax.text(0.5, 0.5, "no touchdown measured", ha="center", va="center", transform=ax.transAxes)
+        else:
+            ax.scatter(s.offsets[:, 0], s.offsets[:, 1], s=8, alpha=0.6)
+            ax.set_title(f"{s.strategy} ({s.n})", fontsize="medium")
+        ax.set_xlim(-reach, reach)
+        ax.set_ylim(-reach, reach)
+        ax.set_aspect("equal")
+        ax.grid(True, alpha=0.3)
+    for ax in axes[(rows - 1) * cols:n]:
+        ax.set_xlabel("x offset (m)")
+    for ax in axes[:n:cols]:
+        ax.set_ylabel("y offset (m)")
+    fig.suptitle("Where the touchdowns fell against the ground aimed at")
     return fig

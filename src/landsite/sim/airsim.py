@@ -586,6 +586,10 @@ class AirSimSimulator:
         """TRUTH: None -- AirSim cannot judge a patch of ground."""
         return None
 
+    def seen_ground(self, x: float, y: float, timestamp: float) -> None:
+        """TRUTH: None -- AirSim cannot tell where its views truly saw the ground."""
+        return None
+
 
 def _vector(v) -> np.ndarray:
     """An AirSim Vector3r -> (3,) float64 (x, y, z)."""

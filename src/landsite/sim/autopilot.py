@@ -164,6 +164,10 @@ class AutopilotSimulator:
         """TRUTH: the world's verdict on a square of ground at a past time (each test's with ``tests``)."""
         return self.world.square_truth(x, y, half_size, timestamp, tests)
 
+    def seen_ground(self, x: float, y: float, timestamp: float):
+        """TRUTH: where the world's last view before ``timestamp`` saw the ground at (x, y)."""
+        return self.world.seen_ground(x, y, timestamp)
+
     def close(self) -> None:
         """Close the link (the autopilot keeps flying on its own failsafe from here)."""
         self.link.close()

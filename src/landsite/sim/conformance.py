@@ -22,7 +22,7 @@ from landsite.sensing.camera import Frame, Intrinsics
 from landsite.world.truth import FOOTPRINT_TESTS, HAZARDS
 
 _METHODS = ("reset", "fly_to", "capture", "land", "truth", "touchdown_truth", "cells_truth", "square_truth",
-            "prior_map")
+            "seen_ground", "prior_map")
 
 
 def _fail(msg: str) -> SimulatorError:
@@ -152,6 +152,8 @@ def _episode(sim, seed: int) -> tuple[str, list[str]]:
     done.append("touchdown_truth() verdict on the touchdown footprint only")
     _check_cells_truth(sim, h, grid)
     done.append("cells_truth() of grid cells at a past time")
+    _check_seen_ground(sim, h, f1)
+    done.append("seen_ground() of a point at a past time")
     return h.hexdigest(), done
 
 
@@ -265,6 +267,20 @@ def _check_touchdown_truth(sim, h, td: TouchdownReport) -> None:
         elsewhere = (tx + 7.0, ty, tz)
         _expect(SimulatorError, lambda: sim.touchdown_truth(elsewhere),
                 "touchdown_truth of a point that is not the touchdown")
+
+
+def _check_seen_ground(sim, h, frame: Frame) -> None:
+    """seen_ground() of the point under the first frame, at its time (where the world has truth)."""
+    x, y = (float(v) for v in frame.t_world_camera[:2, 3])
+    seen = sim.seen_ground(x, y, frame.timestamp)
+    if seen is None:
+        return
+    if len(seen) != 2 or not all(isinstance(v, float) and math.isfinite(v) for v in seen):
+        raise _fail(f"seen_ground(x, y, t) must return two finite floats (m) or None, got {seen!r}")
+    if math.hypot(seen[0] - x, seen[1] - y) > 10.0:
+        raise _fail(f"seen_ground({x:g}, {y:g}) put the ground under the camera {seen!r} away from it")
+    _digest(h, np.asarray(seen))
+    _expect(InputError, lambda: sim.seen_ground(x, y, sim.time + 1.0), "seen_ground of a future time")
 
 
 def _check_cells_truth(sim, h, grid: Grid) -> None:

@@ -430,6 +430,27 @@ class EmbeddedSimulator:
             self.city, *drone_frame_positions(to_world, xy[:1], xy[1:]), half, self.cfg.truth))
         return _verdicts(truth, tests)
 
+    def seen_ground(self, x: float, y: float, timestamp: float) -> tuple[float, float]:
+        """TRUTH (evaluator only): the true ground point (x, y) m that the drone's last view at or
+        before mission time ``timestamp`` s put at (``x``, ``y``) m of the belief grid's frame: through
+        that capture's true and navigation poses (its position bias and attitude error;
+        :func:`~landsite.world.truth.drone_frame_positions`), or, before any capture, the navigation's
+        position bias then. Where a drone that aimed there after that view should come down.
+        Raises :class:`InputError` for a time outside [0, ``time``]."""
+        xy = finite_vector("seen_ground point (m)", (x, y), 2)
+        t = finite_number("seen_ground timestamp (s)", timestamp)
+        if not 0.0 <= t <= self.time + 1e-9:
+            raise InputError(f"seen_ground: timestamp {t:g} s is outside the mission so far "
+                             f"[0, {self.time:g}] s")
+        seen = [rec for rec in self._records.values() if rec.timestamp <= t + 1e-9]
+        if seen:
+            to_world = max(seen, key=lambda rec: rec.timestamp).nav_to_true
+        else:
+            to_world = np.eye(4)
+            to_world[:3, 3] = -self.flight.bias_at(min(t, self.time))
+        px, py = drone_frame_positions(to_world, xy[0], xy[1])
+        return float(px), float(py)
+
     def _judged(self, what: str, timestamp: float, judge) -> RegionTruth:
         """``judge(to_world)`` with the transients where they were at ``timestamp`` and the drone's
         frame of that moment (its navigation bias then)."""
