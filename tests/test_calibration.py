@@ -308,6 +308,8 @@ def test_too_few_trials_is_an_error_naming_the_level_and_the_counts_and_writes_n
     ({"sensing": {"hit": 0.4, "false_alarm": 0.5}}, "false"),
     ({"mission": {"site_calibration": [[0.0, 0.5], [0.5, 0.4]]}}, "must lie in \\[0, 1\\] and not decrease"),
     ({"mission": {"site_calibration": [[0.5, 0.5], [0.2, 0.9]]}}, "must increase"),
+    ({"mission": {"clear_calibration": [[0.5, 0.5], [0.2, 0.9]]}}, "clear_calibration: U = .* must increase"),
+    ({"mission": {"declare_on": "cells"}}, "declare_on"),
 ])
 def test_a_bad_fragment_is_refused_at_load(tmp_path, edit, message):
     data = tomllib.loads(CALIBRATION_FILE.read_text(encoding="utf-8"))

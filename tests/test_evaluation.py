@@ -325,6 +325,7 @@ def test_clopper_pearson_inverts_the_binomial_tail(k, n):
 def _row(strategy, seed, outcome, safe=None, truly=None, score=None, t=100.0, floor=50.0):
     return {**dict.fromkeys(COLUMNS), "strategy": strategy, "seed": seed, "sensor": "oracle",
             "outcome": outcome, "touchdown_safe": safe, "site_truly_safe": truly, "declared_score": score,
+            "declared_footprint_p": score,
             "flight_time_s": t, "omniscient_time_s": floor, "frames": 10, "compute_s": 1.0, "path_m": 500.0,
             "distance_to_destination_m": 20.0}
 

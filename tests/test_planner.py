@@ -73,7 +73,7 @@ def make_spec(rows=100, cols=100, obstacles=None, **kw) -> PlannerSpec:
     base = dict(
         grid=grid, obstacle_height=np.zeros(grid.shape) if obstacles is None else obstacles,
         intrinsics=K640, levels=(120.0, 80.0, 40.0),
-        level_budget_s=(600.0, 400.0, 400.0), kappa=KAPPA, tau_feasible=0.55, risk=0.01, site_model=SITE,
+        level_budget_s=(600.0, 400.0, 400.0), kappa=KAPPA, tau_feasible=0.55, risk=0.01, footprint_model=SITE,
         k=3, time_budget_s=5000.0, energy_budget_j=1e9, destination=(grid.width / 2, grid.height / 2),
         search_radius=None, widen_factor=2.0, distance_cost=0.5, transit_margin=10.0, clearance_radius=2.7,
         overlap=0.2, speed_h=10.0, speed_v=3.0, dwell_s=0.2, level_tolerance=3.0,
@@ -444,6 +444,25 @@ def test_a_site_below_the_risk_is_never_declared_nor_flown_to():
     assert q.state is State.LANDED and q.site.union_bound == pytest.approx(U3)
 
 
+def test_both_numbers_are_given_and_the_risk_holds_the_one_declared_on():
+    # GIVEN the one fit block (U = 0.4375 after three successes) and a P(site clear) map that
+    # puts it at 0.95: footprint declared at 0.99, the whole site far less sure
+    clear = SiteModel([[-8.0, 0.0], [0.43, 0.95], [1.0, 1.0]])
+    foot = Driver(make_spec(clear_model=clear), one_block_world()).run()
+    # THEN declared on the footprint, the site carries both numbers, each its own map's
+    assert foot.state is State.LANDED and foot.site.score == foot.site.p_footprint
+    assert foot.site.p_footprint == pytest.approx(SITE.probability(U3))
+    assert foot.site.p_clear == pytest.approx(clear.probability(U3)) and foot.site.p_clear < 0.99
+    assert "P(touchdown footprint safe)" in foot.log[-2]["why"]
+    # AND declared on the site the same block is hopeless at risk 0.01: P(site clear) cannot reach it
+    site = Driver(make_spec(clear_model=clear, declare_on="site"), one_block_world()).run()
+    assert site.state is State.NO_SITE and not site.site_log
+    # AND at a risk P(site clear) can meet, it is declared on that number
+    loose = Driver(make_spec(clear_model=clear, declare_on="site", risk=0.06), one_block_world()).run()
+    assert loose.state is State.LANDED and loose.site.score == loose.site.p_clear
+    assert "P(site clear)" in loose.log[-2]["why"]
+
+
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 10_000), risk=st.floats(0.005, 0.2), share=st.floats(0.0, 0.6),
        flaky=st.floats(0.0, 0.3))
@@ -556,8 +575,10 @@ def test_bad_inputs_are_clear_errors():
         make_spec(obstacles=np.zeros((3, 3)))
     with pytest.raises(InputError, match="risk must be in"):
         make_spec(risk=0.0)
-    with pytest.raises(InputError, match="site_model must be a SiteModel"):
-        make_spec(site_model=[[0, 0], [1, 1]])
+    with pytest.raises(InputError, match="footprint_model must be a SiteModel"):
+        make_spec(footprint_model=[[0, 0], [1, 1]])
+    with pytest.raises(InputError, match="declare_on must be one of footprint, site"):
+        make_spec(declare_on="cells")
     with pytest.raises(InputError, match="distance_cost"):
         make_spec(distance_cost=-1.0)
     d = Driver(make_spec(), one_block_world())

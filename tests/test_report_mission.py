@@ -133,7 +133,7 @@ def _record() -> dict:
     return {
         "outcome": "landed", "site_safe": True, "sensor": "oracle", "belief": "gbd", "seed": 3,
         "site": {"x": 523.0, "y": 611.0, "i0": 304, "j0": 260, "k": 3, "score": 0.991234,
-                 "union_bound": -0.80651},
+                 "p_footprint": 0.991234, "p_clear": 0.962, "union_bound": -0.80651},
         "touchdown": {"true": [523.4, 611.2, 0.0], "commanded": [523.0, 611.0], "error_m": 0.447,
                       "distance_to_destination_m": 116.8, "site_safe": True},
         "destination": [500.0, 500.0],
@@ -150,7 +150,8 @@ def _record() -> dict:
         "decisions": {"transitions": [{"time_s": 1.73, "from": "survey", "event": "level done",
                                        "to": "descend", "why": "931 cells feasible"}],
                       "sites": [{"batch": 2, "i0": 304, "j0": 260, "k": 3, "x": 523.0, "y": 611.0,
-                                 "score": 0.991234, "union_bound": -0.80651, "min_exceedance": 0.9,
+                                 "score": 0.991234, "p_footprint": 0.991234, "p_clear": 0.962,
+                                 "union_bound": -0.80651, "min_exceedance": 0.9,
                                  "declared": True, "why": "declared"}]},
         "reachability": {"kappa": 0.5, "risk": 0.01, "levels": 6, "k": 3, "labels": []},
         "frames": [{"x": 500.0, "y": 500.0, "altitude": 100.0, "level": 2, "purpose": "level"},
@@ -166,7 +167,7 @@ def test_the_report_writes_quantities_for_people_and_reasons_as_columns():
     from landsite.report.mission import render_html
 
     page = render_html(_record(), {})
-    for shown in ("13.7 kJ", "12 min 34 s", "1.2 km", "0.9912", "-0.8065", "0.447 m", "117 m",
+    for shown in ("13.7 kJ", "12 min 34 s", "1.2 km", "0.9912", "0.9620", "-0.8065", "0.447 m", "117 m",
                   "(523, 611) m", "(304, 260, 3)", "1.23 s", "SAFE"):
         assert f">{shown}<" in page, shown
     assert not re.search(r"\de[+-]\d", page) and "{" not in page.split("<body>")[1]  # no exponents, no JSON

@@ -87,25 +87,32 @@ def test_spiegelhalter_is_its_formula_with_a_seeded_p_and_finds_understated_risk
     assert empty.declarations == 0 and math.isnan(empty.z)
 
 
-def _row(strategy, seed, safe, score):
+def _row(strategy, seed, safe, score, clear=None, cells_safe=9):
     return {**dict.fromkeys(COLUMNS), "strategy": strategy, "seed": seed, "sensor": "oracle",
             "outcome": "landed", "touchdown_safe": safe, "site_truly_safe": safe, "declared_score": score,
-            "flight_time_s": 100.0, "omniscient_time_s": 50.0, "frames": 10, "compute_s": 1.0,
-            "path_m": 500.0, "distance_to_destination_m": 20.0}
+            "declared_footprint_p": score, "declared_clear_p": clear, "site_cells": 9,
+            "site_cells_safe_touchdown": cells_safe, "flight_time_s": 100.0, "omniscient_time_s": 50.0,
+            "frames": 10, "compute_s": 1.0, "path_m": 500.0, "distance_to_destination_m": 20.0}
 
 
-def test_the_summary_tests_every_strategy_that_declares_a_probability():
-    rows = ([_row("ours", s, True, 0.995) for s in range(40)] + [_row("ours", 40, False, 0.99)]
-            + [_row("geometric", s, True, None) for s in range(5)])
+def test_the_summary_tests_each_declared_probability_against_its_own_event():
+    # GIVEN 41 declarations: one unsafe touchdown; three sites with a cell not safe at the touchdown
+    rows = ([_row("ours", s, True, 0.995, 0.97, 9 if s > 2 else 8) for s in range(40)]
+            + [_row("ours", 40, False, 0.99, 0.95, 8)] + [_row("geometric", s, True, None) for s in range(5)])
     tests = honesty(rows)
-    assert list(tests) == ["ours"]  # geometric declares no probability
-    t, _ = tests["ours"]
+    # THEN each number is tested, the footprint's against the touchdowns, the site's against its cells
+    assert list(tests) == [("ours", "P(touchdown footprint safe)"), ("ours", "P(site clear)")]
+    t, _ = tests["ours", "P(touchdown footprint safe)"]
     assert (t.declarations, t.unsafe) == (41, 1)
     assert t.p_value == pytest.approx(1 - np.prod(1 - np.array([0.005] * 40 + [0.01])))
+    c, _ = tests["ours", "P(site clear)"]
+    assert (c.declarations, c.unsafe) == (41, 4) and c.mean_risk == pytest.approx((40 * 0.03 + 0.05) / 41)
     plan = Plan.make("ours,geometric", 41, 0, "oracle", load_config(overrides={"city": {"size_m": 100.0}}))
     md = summary_markdown(rows, plan)
     assert "## Is the declared probability honest?" in md
-    assert f"| ours | 41 | 1 | {t.mean_risk:.4f} | {t.p_value:.3f} | {t.critical} |" in md
+    assert (f"| ours | P(touchdown footprint safe) | 41 | 1 | {t.mean_risk:.4f} | {t.p_value:.3f} | "
+            f"{t.critical} |") in md
+    assert f"| ours | P(site clear) | 41 | 4 | {c.mean_risk:.4f} |" in md
     # the per-bin verdict is gone (a bin of all-safe landings cannot fail it); the bins describe
     assert "| observed safe | 95% interval |\n" in md and "95% interval | inside |" not in md
     assert "| ours | oracle | 41 | 97.6% (40) | 2.4% (1) | 2.44% of 41 (" in md  # over the declared sites

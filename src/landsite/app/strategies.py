@@ -116,7 +116,8 @@ class Descent(Strategy):
 
         reach = check_reachability(cfg)
         return {"belief": cfg.mission.belief, "levels": list(cfg.mission.flown_levels()),
-                "risk": cfg.mission.risk, "best_site_probability": reach.best.best_site_probability}
+                "risk": cfg.mission.risk, "declared": reach.declared,
+                "best_site_probability": reach.best.best_site_probability}
 
     def fly(self, cfg, seed: int, *, sensor: str, simulator: str, state_dir: Path | None, progress,
             resume: bool) -> Flight:

@@ -238,7 +238,7 @@ def _fly_progress(console, args):
         if isinstance(event, events.Started):
             d = event.description
             what = (f"belief {d['belief']}, levels {', '.join(f'{h:g}' for h in d['levels'])} m, "
-                    f"declares at probability >= {1 - d['risk']:g} (best reachable site "
+                    f"declares when {d['declared']} >= {1 - d['risk']:g} (best reachable site "
                     f"{d['best_site_probability']:.4f})"
                     if "levels" in d else f"strategy {event.strategy}")
             console.print(f"[bold]landsite fly[/]: seed {event.seed}, sensor [bold]{event.sensor}[/]"
@@ -285,8 +285,9 @@ def _resume_command(args) -> str:
 def _print_outcome(console, record: dict) -> None:
     """The outcome of a flown mission: site, truth at touchdown, flight and compute."""
     site, td, fl = record["site"], record["touchdown"], record["flight"]
-    score = ("" if site is None or site.get("score") is None else
-             f", declared safe with probability {site['score']:.4f}")
+    score = ("" if site is None or site.get("p_footprint") is None else
+             f", declared: P(touchdown footprint safe) {site['p_footprint']:.4f}, P(site clear) "
+             f"{site['p_clear']:.4f}")
     verdict = {True: "SAFE", False: "UNSAFE", None: "not judged (no truth)"}
     console.print(f"[bold]outcome: {record['outcome']}[/]"
                   + (f", site ({site['x']:.1f}, {site['y']:.1f}) m{score}" if site else "")

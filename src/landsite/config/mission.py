@@ -145,13 +145,20 @@ class MissionConfig(Section):
     kappa: float = param(0.5, "", "fitness threshold: the belief is about Pr(K > kappa)", gt=0, lt=1)
     tau_feasible: float = param(0.5, "", "a cell stays a candidate while Pr(K > kappa) >= tau_feasible",
                                 gt=0, lt=1)
-    risk: float = param(0.01, "", "the largest accepted chance that a declared site's touchdown is "
-                        "unsafe: a site is declared only when the probability that its touchdown is truly "
-                        "safe reaches 1 - risk (0.01: at most 1 unsafe touchdown in 100 declared)",
-                        gt=0, lt=1)
+    risk: float = param(0.01, "", "the largest accepted chance that a declared site fails what "
+                        "declare_on promises: a site is declared only when that probability reaches "
+                        "1 - risk (0.01: at most 1 failure in 100 declared)", gt=0, lt=1)
+    declare_on: Literal["footprint", "site"] = param(
+        "footprint", "", "what the risk applies to: footprint (P(touchdown footprint safe): the drone's "
+        "footprint where it touches down is truly safe) or site (P(site clear): every cell of the "
+        "k x k site is truly safe when it touches down)")
     site_calibration: list[list[float]] = param(
         _SHIPPED["mission"]["site_calibration"], "", "[U, P] knots of the measured map g from a site's "
-        "union bound U = 1 - sum_i (1 - Pr(K_i > kappa)) over its cells to its probability of a safe "
+        "union bound U = 1 - sum_i (1 - Pr(K_i > kappa)) over its cells to P(touchdown footprint "
+        "safe) (landsite calibrate; [[0, 0], [1, 1]]: U itself, a bound under any dependence)")
+    clear_calibration: list[list[float]] = param(
+        _SHIPPED["mission"].get("clear_calibration", [[0.0, 0.0], [1.0, 1.0]]), "", "[U, P] knots of the "
+        "measured map from a site's union bound U to P(site clear), every cell truly safe at the "
         "touchdown (landsite calibrate; [[0, 0], [1, 1]]: U itself, a bound under any dependence)")
     clearance_margin: float = param(2.2, "m", "margin around the drone's footprint in a site (at least "
                                     "2 sigma of the ground-projection error at the confirm level)",
@@ -186,19 +193,20 @@ class MissionConfig(Section):
     def _check_levels(cls, levels: list[float]) -> list[float]:
         return list(check_altitudes(levels))
 
-    @field_validator("site_calibration")
+    @field_validator("site_calibration", "clear_calibration")
     @classmethod
-    def _check_site_calibration(cls, table: list[list[float]]) -> list[list[float]]:
+    def _check_site_calibration(cls, table: list[list[float]], info) -> list[list[float]]:
+        name = f"mission.{info.field_name}"
         if len(table) < 2 or any(len(row) != 2 for row in table):
-            raise ValueError(f"mission.site_calibration = {table!r}: give at least two [U, P] pairs")
+            raise ValueError(f"{name} = {table!r}: give at least two [U, P] pairs")
         u = [row[0] for row in table]
         pr = [row[1] for row in table]
         if not all(math.isfinite(v) for v in u + pr):
-            raise ValueError(f"mission.site_calibration = {table!r}: every value must be finite")
+            raise ValueError(f"{name} = {table!r}: every value must be finite")
         if any(b <= a for a, b in itertools.pairwise(u)) or u[-1] > 1.0:
-            raise ValueError(f"mission.site_calibration: U = {u!r} must increase and be at most 1")
+            raise ValueError(f"{name}: U = {u!r} must increase and be at most 1")
         if any(b < a for a, b in itertools.pairwise(pr)) or min(pr) < 0.0 or max(pr) > 1.0:
-            raise ValueError(f"mission.site_calibration: P = {pr!r} must lie in [0, 1] and not decrease")
+            raise ValueError(f"{name}: P = {pr!r} must lie in [0, 1] and not decrease")
         return table
 
     def flown_levels(self) -> list[float]:

@@ -153,6 +153,8 @@ def row_of(record: dict) -> dict:
         "site_cells": None if site is None else (1 if site.get("patch_half_m") is not None
                                                  else len(site["cells"])),
         "declared_score": None if site is None else site.get("score"),
+        "declared_footprint_p": None if site is None else site.get("p_footprint"),
+        "declared_clear_p": None if site is None else site.get("p_clear"),
         "declared_time_s": None if site is None else site.get("declared_time_s"),
         "flight_time_s": fl["time_s"], "waited_s": fl.get("waited_s"), "path_m": fl["path_length_m"],
         "energy_j": fl["energy_j"],

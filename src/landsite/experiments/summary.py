@@ -49,6 +49,9 @@ COLUMNS: dict[str, tuple[str, str]] = {
     "site_cells": ("int64", "cells of the declared site judged (k x k; 1 for a planner's own patch, "
                    "judged whole)"),
     "declared_score": ("double", "the number declared with the site (null: none declared)"),
+    "declared_footprint_p": ("double", "P(touchdown footprint safe) of the declared site (null: none)"),
+    "declared_clear_p": ("double", "P(site clear), every cell truly safe at the touchdown, of the "
+                         "declared site (null: none)"),
     "declared_time_s": ("double", "flight time at which the landed site was declared (s)"),
     "flight_time_s": ("double", "flight time of the mission (s): to touchdown when landed"),
     "waited_s": ("double", "of the flight time, the seconds the drone hovered waiting for its flight "
@@ -199,24 +202,37 @@ class ReliabilityBin:
         return clopper_pearson(self.safe, self.n)
 
 
-def declarations(rows: list[dict], strategy: str) -> tuple[np.ndarray, np.ndarray]:
-    """A strategy's declarations that touched down and were judged: their declared risks
-    (1 - the declared probability) (n,) and whether the touchdown was unsafe (n,) bool."""
-    pts = [(1.0 - float(r["declared_score"]), not r["touchdown_safe"]) for r in rows
-           if r["strategy"] == strategy and r["declared_score"] is not None
-           and r["touchdown_safe"] is not None]
+#: The probabilities a descent declares, by name: the row's column and what its failure is.
+NUMBERS = {
+    "P(touchdown footprint safe)": ("declared_footprint_p", lambda r: None if r["touchdown_safe"] is None
+                                    else not r["touchdown_safe"]),
+    "P(site clear)": ("declared_clear_p", lambda r: None if r["site_cells_safe_touchdown"] is None
+                      else r["site_cells_safe_touchdown"] != r["site_cells"]),
+}
+
+
+def declarations(rows: list[dict], strategy: str, number: str = "P(touchdown footprint safe)"
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """A strategy's declarations that touched down and were judged: the declared risks of ``number``
+    (one of :data:`NUMBERS`: 1 - that probability) (n,) and whether what it promised failed (n,) bool
+    (the touchdown footprint unsafe; a cell of the site not truly safe at the touchdown)."""
+    column, failed = NUMBERS[number]
+    pts = [(1.0 - float(r[column]), failed(r)) for r in rows
+           if r["strategy"] == strategy and r.get(column) is not None and failed(r) is not None]
     return np.array([p for p, _ in pts], dtype=np.float64), np.array([u for _, u in pts], dtype=bool)
 
 
-def honesty(rows: list[dict]) -> dict[str, tuple[RiskTest, Spiegelhalter]]:
-    """Per strategy that declares a probability, the two tests of it over all its declarations
-    (:func:`declarations`): one-sided, that they were no riskier than declared; two-sided, that the
-    declared risks are calibrated (see :mod:`landsite.experiments.stats`)."""
+def honesty(rows: list[dict]) -> dict[tuple[str, str], tuple[RiskTest, Spiegelhalter]]:
+    """Per strategy that declares probabilities and per probability of :data:`NUMBERS`, the two
+    tests of it over all its declarations (:func:`declarations`): one-sided, that they were no
+    riskier than declared; two-sided, that the declared risks are calibrated (see
+    :mod:`landsite.experiments.stats`)."""
     out = {}
     for strategy in dict.fromkeys(r["strategy"] for r in rows):
-        risks, unsafe = declarations(rows, strategy)
-        if risks.size:
-            out[strategy] = (declared_risk_test(risks, unsafe), spiegelhalter(risks, unsafe))
+        for number in NUMBERS:
+            risks, failed = declarations(rows, strategy, number)
+            if risks.size:
+                out[strategy, number] = (declared_risk_test(risks, failed), spiegelhalter(risks, failed))
     return out
 
 
@@ -226,9 +242,9 @@ def reliability(rows: list[dict], bins: int = 8, min_per_bin: int = 10) -> dict[
     holds at least ``min_per_bin`` missions (fewer bins when there are few)."""
     out = {}
     for strategy in dict.fromkeys(r["strategy"] for r in rows):
-        pts = sorted((float(r["declared_score"]), bool(r["touchdown_safe"])) for r in rows
+        pts = sorted((float(r["declared_footprint_p"]), bool(r["touchdown_safe"])) for r in rows
                      if r["strategy"] == strategy and r["outcome"] == "landed"
-                     and r["declared_score"] is not None and r["touchdown_safe"] is not None)
+                     and r.get("declared_footprint_p") is not None and r["touchdown_safe"] is not None)
         if not pts:
             continue
         nb = max(1, min(bins, len(pts) // min_per_bin))
@@ -379,19 +395,22 @@ def _honesty_lines(tests: dict) -> list[str]:
     if not tests:
         return []
     lines = ["", "## Is the declared probability honest?", "",
-             "Over every declaration that touched down, of a strategy that declares a probability (its "
-             "declared risk is 1 - the declared probability). Riskier than declared: the one-sided exact "
-             "test that the declarations were no riskier than they said (the unsafe touchdowns against "
-             "the Poisson-binomial distribution of the declared risks; it rejects from the critical count "
-             "on). Spiegelhalter: the two-sided calibration statistic Z (negative: the risks were "
-             "overstated, positive: understated; p from 20,000 draws of the declared risks). Power: the "
+             "Over every declaration that touched down, of a strategy that declares probabilities, each "
+             "of its two numbers held to its own event: P(touchdown footprint safe) fails when the "
+             "touchdown footprint was unsafe, P(site clear) when a cell of the site was not truly safe "
+             "at the touchdown (the declared risk is 1 - the number). Riskier than declared: the "
+             "one-sided exact test that the declarations were no riskier than they said (the failures "
+             "against the Poisson-binomial distribution of the declared risks; it rejects from the "
+             "critical count on). Spiegelhalter: the two-sided calibration statistic Z (negative: the "
+             "risks were overstated, positive: understated; p from 20,000 draws of the declared risks). "
+             "Power: the "
              "chance each test rejects at 5%, with this many declarations, were every true risk 2x or 3x "
              "the declared one.", "",
-             "| strategy | declarations | unsafe | mean declared risk | riskier than declared: p | "
+             "| strategy | number | declarations | failed | mean declared risk | riskier than declared: p | "
              "critical count | power at 2x / 3x | Spiegelhalter Z | p | power at 2x / 3x |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
-    for strategy, (t, z) in tests.items():
-        lines.append(f"| {strategy} | {t.declarations} | {t.unsafe} | {t.mean_risk:.4f} | "
+             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for (strategy, number), (t, z) in tests.items():
+        lines.append(f"| {strategy} | {number} | {t.declarations} | {t.unsafe} | {t.mean_risk:.4f} | "
                      f"{t.p_value:.3f}{' (rejected)' if t.rejected else ''} | {t.critical} | "
                      f"{_f(t.power[2.0], '.2f')} / {_f(t.power[3.0], '.2f')} | {_f(z.z, '.2f')} | "
                      f"{_f(z.p_value, '.3f')} | {_f(z.power[2.0], '.2f')} / {_f(z.power[3.0], '.2f')} |")
@@ -403,9 +422,9 @@ def _reliability_lines(rel: dict) -> list[str]:
     are :func:`_honesty_lines`'."""
     if not rel:
         return []
-    lines = ["", "## Reliability of the declared score", "",
-             "Landed missions in equal-count bins of the declared score, against how often their "
-             "touchdown was truly safe (95% Clopper-Pearson interval). A bin of a few dozen landings "
+    lines = ["", "## Reliability of P(touchdown footprint safe)", "",
+             "Landed missions in equal-count bins of their P(touchdown footprint safe), against how often "
+             "their touchdown was truly safe (95% Clopper-Pearson interval). A bin of a few dozen landings "
              "that were all safe is consistent with any declared value near 1: the tests above, over "
              "all declarations at once, are the ones that can fail.", "",
              "| strategy | declared in | missions | mean declared | observed safe | 95% interval |",

@@ -54,7 +54,7 @@ from landsite.inputs import MiB, inside, open_regular, parse_json, read_text
 from landsite.validate import MAX_SEED, shown
 
 #: Version of the saved mission-state layout.
-STATE_VERSION = 3
+STATE_VERSION = 4
 #: The pointer file of a state directory.
 STATE_FILE = "state.json"
 #: Folder of the thumbnails (immutable, one file per capture).

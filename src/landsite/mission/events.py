@@ -148,12 +148,14 @@ class Decision(MissionEvent):
 
 @dataclass(frozen=True)
 class Landing(MissionEvent):
-    """A site was declared: its centre (m), declared probability, the time (s) and its edge (m)."""
+    """A site was declared: its centre (m), its P(touchdown footprint safe) and P(site clear), the
+    time (s) and its edge (m)."""
 
     name: ClassVar[str] = "landing"
     x: float
     y: float
-    score: float
+    p_footprint: float
+    p_clear: float
     t: float
     size_m: float
 

@@ -37,9 +37,9 @@ class PlannerSpec:
         Flight-time budget of one batch at each level (s).
     kappa, tau_feasible : float
     risk : float
-        A site is declared only when its probability of a safe touchdown is at least 1 - risk.
-    site_model : SiteModel
-        The map from a site's union bound to that probability.
+        A site is declared only when its declared probability (``declare_on``) is at least 1 - risk.
+    footprint_model : SiteModel
+        The map from a site's union bound to P(touchdown footprint safe).
     k : int
         Site edge (cells).
     time_budget_s, energy_budget_j : float
@@ -66,6 +66,11 @@ class PlannerSpec:
         Cells worth surveying: those a success at the survey level would make feasible. None: all.
     sensed_tolerance : float
         A sensed surface height raises the obstacle map only where it tops it by more than this (m).
+    clear_model : SiteModel or None
+        The map from a site's union bound to P(site clear), every cell truly safe at the touchdown
+        (None: U itself, a bound under any dependence).
+    declare_on : {"footprint", "site"}
+        Which of the two numbers is declared, ranked by and held to the risk.
     """
 
     grid: Grid
@@ -76,7 +81,7 @@ class PlannerSpec:
     kappa: float
     tau_feasible: float
     risk: float
-    site_model: SiteModel
+    footprint_model: SiteModel
     k: int
     time_budget_s: float
     energy_budget_j: float
@@ -93,6 +98,8 @@ class PlannerSpec:
     level_tolerance: float
     survey_mask: np.ndarray | None = None
     sensed_tolerance: float = 0.0
+    clear_model: SiteModel | None = None
+    declare_on: str = "footprint"
 
     def __post_init__(self) -> None:
         g = self.grid
@@ -113,8 +120,13 @@ class PlannerSpec:
         for name in ("kappa", "tau_feasible", "risk"):
             if not 0.0 < getattr(self, name) < 1.0:
                 raise InputError(f"{name} must be in (0, 1), got {getattr(self, name)!r}")
-        if not isinstance(self.site_model, SiteModel):
-            raise InputError(f"site_model must be a SiteModel, got {type(self.site_model).__name__}")
+        if self.clear_model is None:
+            object.__setattr__(self, "clear_model", SiteModel([[0.0, 0.0], [1.0, 1.0]]))
+        for name in ("footprint_model", "clear_model"):
+            if not isinstance(getattr(self, name), SiteModel):
+                raise InputError(f"{name} must be a SiteModel, got {type(getattr(self, name)).__name__}")
+        if self.declare_on not in DECLARED:
+            raise InputError(f"declare_on must be one of {', '.join(DECLARED)}, got {self.declare_on!r}")
         if not (isinstance(self.k, int) and self.k >= 1):
             raise InputError(f"site edge k must be a positive integer, got {self.k!r}")
         if self.search_radius is not None and not self.search_radius > 0:
@@ -140,7 +152,7 @@ class PlannerSpec:
             intrinsics=Intrinsics.from_hfov(cam.width, cam.height, math.radians(cam.hfov_deg)),
             levels=tuple(lv.altitude for lv in levels), level_budget_s=tuple(lv.budget_s for lv in levels),
             kappa=m.kappa, tau_feasible=m.tau_feasible, risk=m.risk,
-            site_model=SiteModel(m.site_calibration),
+            footprint_model=SiteModel(m.site_calibration),
             k=site_cells(fl.drone_radius, m.clearance_margin, grid.cell_size),
             time_budget_s=m.time_budget_s, energy_budget_j=m.energy_budget_j,
             destination=destination(cfg, grid), search_radius=m.search_radius,
@@ -148,8 +160,23 @@ class PlannerSpec:
             transit_margin=m.transit_margin, clearance_radius=fl.drone_radius + m.clearance_margin,
             overlap=m.footprint_overlap, speed_h=fl.max_horizontal_speed, speed_v=fl.max_vertical_speed,
             dwell_s=fl.capture_time, level_tolerance=cfg.sensing.level_tolerance, survey_mask=survey_mask,
-            sensed_tolerance=cfg.sensing.obstacle_tolerance,
+            sensed_tolerance=cfg.sensing.obstacle_tolerance, clear_model=SiteModel(m.clear_calibration),
+            declare_on=m.declare_on,
         )
+
+    def probabilities(self, union) -> tuple[np.ndarray, np.ndarray]:
+        """P(touchdown footprint safe) and P(site clear) of sites of union bound ``union``."""
+        return self.footprint_model.probability(union), self.clear_model.probability(union)
+
+    @property
+    def declared_name(self) -> str:
+        """The declared probability by name: P(touchdown footprint safe) or P(site clear)."""
+        return DECLARED_NAMES[self.declare_on]
+
+    def declared(self, union) -> np.ndarray:
+        """The probability :attr:`declare_on` names, of sites of union bound ``union``."""
+        model = self.footprint_model if self.declare_on == "footprint" else self.clear_model
+        return model.probability(union)
 
     @property
     def confirm(self) -> int:
@@ -202,10 +229,16 @@ class Capture:
         return {"x": self.x, "y": self.y, "z": self.z, "level": self.level, "purpose": self.purpose}
 
 
+#: What a descent may declare a site on (``mission.declare_on``), and the probability each names.
+DECLARED_NAMES = {"footprint": "P(touchdown footprint safe)", "site": "P(site clear)"}
+DECLARED = tuple(DECLARED_NAMES)
+
+
 @dataclass
 class Site:
-    """A k x k block of cells: south-west cell (i0, j0), its centre (m), the declared probability of a
-    safe touchdown (``score``), its union bound and its cells' lowest Pr(K > kappa)."""
+    """A k x k block of cells: south-west cell (i0, j0), its centre (m), the declared probability
+    (``score``: the one ``declare_on`` names), its union bound, its cells' lowest Pr(K > kappa), and
+    both probabilities by name: P(touchdown footprint safe) and P(site clear)."""
 
     i0: int
     j0: int
@@ -215,6 +248,8 @@ class Site:
     score: float
     union_bound: float
     min_exceedance: float
+    p_footprint: float
+    p_clear: float
 
     def cells(self) -> tuple[np.ndarray, np.ndarray]:
         """(k * k,) row and column indices of the block."""
@@ -225,4 +260,5 @@ class Site:
     def as_dict(self) -> dict:
         """Plain JSON-able fields."""
         return {"i0": self.i0, "j0": self.j0, "k": self.k, "x": self.x, "y": self.y, "score": self.score,
-                "union_bound": self.union_bound, "min_exceedance": self.min_exceedance}
+                "union_bound": self.union_bound, "min_exceedance": self.min_exceedance,
+                "p_footprint": self.p_footprint, "p_clear": self.p_clear}

@@ -35,15 +35,15 @@ waiting for that level, best first, with overlapping footprints within the level
 (``level_budget_s``); cells the budget cuts stay on the frontier and come back when they are the
 best again (backtracking: the next batch may be at a level above the last). At the confirm level the
 batch is one capture directly above the site, right before touchdown: its trials update the site's
-cells, and the site is declared when its probability of a safe touchdown
-(:class:`landsite.belief.decision.SiteModel`: the calibrated map of the union bound over its cells)
-reaches 1 - ``risk``; otherwise it is rejected and the search goes on. A declared site therefore
-lies in the last feasible set, every cell tried at the confirm level. ``no_site`` comes only when no
-candidate is left in the whole area; ``aborted`` when the time or energy budget is spent.
-
-Transits fly above the tallest obstacle on the segment plus a margin; climbs and descents are
-vertical. The state machine is :data:`landsite.mission.states.TRANSITIONS`; every move is logged
-with the numbers that caused it, every cell a batch considered records why it was kept or dropped
+cells, and the site is declared when its declared probability -- P(touchdown footprint safe) or
+P(site clear), as ``declare_on`` says (:class:`landsite.belief.decision.SiteModel`: the calibrated
+maps of the union bound over its cells) -- reaches 1 - ``risk``; otherwise it is rejected and the
+search goes on. A declared site therefore lies in the last feasible set, every cell tried at the
+confirm level. ``no_site`` comes only when no candidate is left in the whole area; ``aborted`` when
+the time or energy budget is spent. Transits fly above the tallest obstacle on the segment plus a
+margin; climbs and descents are vertical. The state machine is
+:data:`landsite.mission.states.TRANSITIONS`; every move is logged with the numbers that caused it,
+every cell a batch considered records why it was kept or dropped
 (:class:`~landsite.mission.states.Reason`), and :meth:`MissionPlanner.explain` turns that into
 sentences.
 """
@@ -317,7 +317,7 @@ class MissionPlanner:
         site_depth = block_min(depth, k)[i0, j0].astype(np.int64)
         nxt = np.maximum(site_depth + 1, self.survey)
         union_now, log_pass, union_if = self._windows()
-        hopeless = s.site_model.probability(union_if[i0, j0]) < 1.0 - s.risk
+        hopeless = s.declared(union_if[i0, j0]) < 1.0 - s.risk
         keep = ~hopeless
         i0, j0, site_depth, nxt = i0[keep], j0[keep], site_depth[keep], nxt[keep]
         union = union_now[i0, j0]
@@ -328,15 +328,16 @@ class MissionPlanner:
         t = (s.travel_s(np.hypot(cx - position[0], cy - position[1]), np.abs(position[2] - h_next) + h_next)
              + (s.confirm - np.minimum(nxt, s.confirm) + 1) * s.dwell_s)
         p_pass = np.maximum(np.exp(log_pass[i0, j0]), 1e-6)
-        prob = s.site_model.probability(union)
+        prob = s.declared(union)
         return _Candidates(i0, j0, cx, cy, site_depth, nxt, union, prob,
                            t / p_pass + s.distance_cost * dist, dist, int(hopeless.sum()))
 
     def _site(self, c: _Candidates, m: int) -> Site:
         k = self.spec.k
         a, b = int(c.i0[m]), int(c.j0[m])
+        foot, clear = self.spec.probabilities(c.union[m])
         return Site(a, b, k, float(c.x[m]), float(c.y[m]), float(c.probability[m]), float(c.union[m]),
-                    float(self.evidence.exceedance[a:a + k, b:b + k].min()))
+                    float(self.evidence.exceedance[a:a + k, b:b + k].min()), float(foot), float(clear))
 
     # ---- decisions ---------------------------------------------------------------------
 
@@ -369,7 +370,7 @@ class MissionPlanner:
                 for m in np.flatnonzero(done)[:20]:
                     self.site_log.append({"batch": len(self.records), **self._site(c, m).as_dict(),
                                           "declared": False, "why": "every cell tried at the confirm level, "
-                                          f"probability {c.probability[m]:.4f} < {1 - s.risk:g}"})
+                                          f"{s.declared_name} {c.probability[m]:.4f} < {1 - s.risk:g}"})
                 continue
             best = int(np.argmin(c.cost))
             n = int(c.next_level[best])
@@ -406,7 +407,7 @@ class MissionPlanner:
         self.batch.required = ii * s.grid.cols + jj
         return self._fire(Event.CONFIRM_NEXT, f"the best site, ({site.x:.1f}, {site.y:.1f}) m "
                           f"{float(np.hypot(site.x - s.destination[0], site.y - s.destination[1])):.0f} m "
-                          f"from the destination, has probability {site.score:.4f}: confirm it from "
+                          f"from the destination, has {s.declared_name} {site.score:.4f}: confirm it from "
                           f"{h:g} m{self._left_out(hopeless)}", x=site.x, y=site.y, score=site.score,
                           hopeless=hopeless)
 
@@ -549,15 +550,17 @@ class MissionPlanner:
         ii, jj = site.cells()
         e = np.clip(self.evidence.exceedance[ii, jj], 0.0, 1.0)
         union = float(union_bounds(e.reshape(site.k, site.k), site.k)[0, 0])
-        prob = float(s.site_model.probability(union))
-        judged = Site(site.i0, site.j0, site.k, site.x, site.y, prob, union, float(e.min()))
+        prob = float(s.declared(union))
+        foot, clear = s.probabilities(union)
+        judged = Site(site.i0, site.j0, site.k, site.x, site.y, prob, union, float(e.min()), float(foot),
+                      float(clear))
         self.records[-1]["site"] = judged.as_dict()
         tried = bool(np.all(self.evidence.deepest[ii, jj] >= s.confirm))
         feasible = bool(np.all(e >= s.tau_feasible))
         if tried and feasible and prob >= 1.0 - s.risk:
             return self._declare(judged)
         self.rejected[site.i0, site.j0] = True
-        why = (f"probability {prob:.4f} < {1 - s.risk:g}" if tried and feasible else
+        why = (f"{s.declared_name} {prob:.4f} < {1 - s.risk:g}" if tried and feasible else
                "a cell got no trial at the confirm level" if not tried else
                f"a cell fell below tau_feasible (lowest Pr(K > kappa) {e.min():.4f})")
         self.site_log.append({"batch": len(self.records), **judged.as_dict(), "declared": False, "why": why})
@@ -575,10 +578,9 @@ class MissionPlanner:
         self.site_log.append({"batch": len(self.records), **site.as_dict(), "declared": True,
                               "time_s": round(self.time_s, 3),
                               "why": f"every cell tried at the confirm level ({s.levels[s.confirm]:g} m) and "
-                                     f"probability {site.score:.4f} >= {1 - s.risk:g}"})
-        return self._fire(Event.SITE_DECLARED, f"site at ({site.x:.1f}, {site.y:.1f}) m: probability of a "
-                          f"safe touchdown {site.score:.4f} >= {1 - s.risk:g}", score=site.score, x=site.x,
-                          y=site.y)
+                                     f"{s.declared_name} {site.score:.4f} >= {1 - s.risk:g}"})
+        return self._fire(Event.SITE_DECLARED, f"site at ({site.x:.1f}, {site.y:.1f}) m: {s.declared_name} "
+                          f"{site.score:.4f} >= {1 - s.risk:g}", score=site.score, x=site.x, y=site.y)
 
     # ---- landing -------------------------------------------------------------------------
 
@@ -601,7 +603,7 @@ class MissionPlanner:
         site = self.site
         self.site_log[-1]["landed"] = True
         return self._fire(Event.TOUCHED_DOWN, f"touched down at site ({site.x:.1f}, {site.y:.1f}) m, "
-                          f"probability {site.score:.4f}", score=site.score)
+                          f"{self.spec.declared_name} {site.score:.4f}", score=site.score)
 
     # ---- why ---------------------------------------------------------------------------
 
@@ -625,7 +627,7 @@ class MissionPlanner:
             if np.any((ii == i) & (jj == j)):
                 what = REASON_TEXT[Reason.LANDED_ON] if self.state == State.LANDED else "in the declared site"
                 out.append(f"{what}"
-                           f": probability {self.site.score:.4f}")
+                           f": {s.declared_name} {self.site.score:.4f}")
         if not out:
             never = s.survey_mask is not None and not s.survey_mask[i, j]
             out.append(REASON_TEXT[Reason.OUTSIDE if self._dist[i, j] > self.radius else

@@ -1,14 +1,16 @@
 """Can a site be declared, and only with evidence? (docs/calibration.md, the decision rule)
 
-A site is declared when its probability of a safe touchdown, g(U) of the union bound U = 1 - sum_i
-(1 - e_i) over its k x k cells, e_i = Pr(K_i > kappa) (:class:`landsite.belief.decision.SiteModel`),
-reaches 1 - ``mission.risk``. With one trial per cell per level, a cell's exceedance is at best that
-of a success at every level a mission flies -- from the survey level its start altitude reaches
-(:func:`landsite.mission.plan.survey_level`) down to the confirm level -- so the best site any
-label can give is k x k such cells. :func:`check_reachability` tabulates, per label, the prior
-exceedance and the best one those successes reach (with the configured belief model and the label's
-sensor rates), and the site probabilities they make; it refuses a risk that no label can meet (the
-mission could never land) or one that a prior alone already meets (the observations would not matter).
+A site is declared when its declared probability -- P(touchdown footprint safe) or P(site clear), as
+``mission.declare_on`` says: g(U) of the union bound U = 1 - sum_i (1 - e_i) over its k x k cells,
+e_i = Pr(K_i > kappa), for that number's calibrated map
+(:class:`landsite.belief.decision.SiteModel`) -- reaches 1 - ``mission.risk``. With one trial per
+cell per level, a cell's exceedance is at best that of a success at every level a mission flies --
+from the survey level its start altitude reaches (:func:`landsite.mission.plan.survey_level`) down
+to the confirm level -- so the best site any label can give is k x k such cells.
+:func:`check_reachability` tabulates, per label, the prior exceedance and the best one those
+successes reach (with the configured belief model and the label's sensor rates), and the site
+probabilities they make; it refuses a risk that no label can meet (the mission could never land) or
+one that a prior alone already meets (the observations would not matter).
 """
 
 from __future__ import annotations
@@ -22,7 +24,8 @@ from landsite.labels import LABELS
 
 @dataclass(frozen=True)
 class ReachRow:
-    """One label: prior (alpha, beta), prior and best exceedance, and the site probabilities they give."""
+    """One label: prior (alpha, beta), prior and best exceedance, the declared site probabilities they
+    give, and the best of each of the two numbers."""
 
     label: str
     alpha: float
@@ -32,6 +35,8 @@ class ReachRow:
     prior_site_probability: float
     best_site_probability: float
     transient: bool
+    best_footprint_probability: float
+    best_clear_probability: float
 
 
 @dataclass(frozen=True)
@@ -44,6 +49,7 @@ class Reachability:
     k: int
     levels: int
     belief: str
+    declared: str = "P(touchdown footprint safe)"
 
     @property
     def best(self) -> ReachRow:
@@ -63,28 +69,32 @@ class Reachability:
         if b.best_site_probability < need:
             out.append(
                 f"mission.risk = {self.risk:g} cannot be met: the best site, {self.k} x {self.k} {b.label} "
-                f"cells after {self.levels} successes ({self.belief} belief), is safe with probability "
+                f"cells after {self.levels} successes ({self.belief} belief), has {self.declared} "
                 f"{b.best_site_probability:.4f} < {need:g}; raise risk, add levels, or calibrate the "
                 "sensor and site model (landsite calibrate)")
         if p.prior_site_probability >= need:
             out.append(
                 f"mission.risk = {self.risk:g} is met by a prior alone: {self.k} x {self.k} {p.label} "
-                f"cells are safe with probability {p.prior_site_probability:.4f} before any observation; "
+                f"cells have {self.declared} {p.prior_site_probability:.4f} before any observation; "
                 "lower risk")
         return out
 
     def format(self) -> str:
         """The table as aligned text, with the verdict."""
         head = (f"site reachability: kappa {self.kappa:g}, {self.levels} levels, {self.belief} belief, "
-                f"sites of {self.k} x {self.k} cells, declared at probability >= {1 - self.risk:g}")
-        lines = [head, f"  {'label':<17} {'alpha':>6} {'beta':>6} {'Pr prior':>9} {'Pr best':>9} "
-                       f"{'site prior':>11} {'site best':>10}"]
+                f"sites of {self.k} x {self.k} cells, declared when {self.declared} >= {1 - self.risk:g}")
+        legend = ("  P(touchdown footprint safe): the drone's footprint where it touches down is truly safe; "
+                  "P(site clear): every cell of the site is truly safe when it touches down; site prior and "
+                  "site best: the declared one, foot best and clear best: each at best")
+        lines = [head, legend, f"  {'label':<17} {'alpha':>6} {'beta':>6} {'Pr prior':>9} {'Pr best':>9} "
+                               f"{'site prior':>11} {'site best':>10} {'foot best':>10} {'clear best':>10}"]
         for r in self.rows:
             note = "  (transient: never in a prior map)" if r.transient else (
                 "  can be declared" if r.best_site_probability >= 1 - self.risk else "")
             lines.append(f"  {r.label:<17} {r.alpha:>6g} {r.beta:>6g} {r.prior_exceedance:>9.4f} "
                          f"{r.best_exceedance:>9.4f} {r.prior_site_probability:>11.4f} "
-                         f"{r.best_site_probability:>10.4f}{note}")
+                         f"{r.best_site_probability:>10.4f} {r.best_footprint_probability:>10.4f} "
+                         f"{r.best_clear_probability:>10.4f}{note}")
         probs = self.problems()
         lines.append("  verdict: " + ("OK" if not probs else "REFUSED: " + "; ".join(probs)))
         return "\n".join(lines)
@@ -92,7 +102,7 @@ class Reachability:
     def as_dict(self) -> dict:
         """Plain JSON-able data."""
         return {"kappa": self.kappa, "risk": self.risk, "k": self.k, "levels": self.levels,
-                "belief": self.belief, "problems": self.problems(),
+                "belief": self.belief, "declared": self.declared, "problems": self.problems(),
                 "labels": [r.__dict__.copy() for r in self.rows]}
 
 
@@ -102,7 +112,7 @@ def reachability(cfg, prior_table: Mapping[str, tuple[float, float]]) -> Reachab
     from landsite.belief.decision import SiteModel
     from landsite.levels import levels_of
     from landsite.mission.geometry import site_cells
-    from landsite.mission.plan import survey_level
+    from landsite.mission.plan import DECLARED_NAMES, survey_level
 
     m = cfg.mission
     levels = levels_of(cfg)
@@ -110,7 +120,8 @@ def reachability(cfg, prior_table: Mapping[str, tuple[float, float]]) -> Reachab
                                  cfg.sensing.level_tolerance):]
     n = len(levels)
     k = site_cells(cfg.flight.drone_radius, m.clearance_margin, cfg.grid.cell_size)
-    g = SiteModel(m.site_calibration)
+    footprint, clear = SiteModel(m.site_calibration), SiteModel(m.clear_calibration)
+    g = footprint if m.declare_on == "footprint" else clear
     rows = []
     for lab in LABELS:
         if lab.name not in prior_table:
@@ -120,9 +131,11 @@ def reachability(cfg, prior_table: Mapping[str, tuple[float, float]]) -> Reachab
         e0 = float(posterior(a, b, []).exceedance(m.kappa))
         e_best = float(posterior(a, b, [1] * n, [r.theta for r in rates], [r.hit for r in rates],
                                  [r.false_alarm for r in rates]).exceedance(m.kappa))
-        rows.append(ReachRow(lab.name, a, b, e0, e_best, float(g.probability(1.0 - k * k * (1.0 - e0))),
-                             float(g.probability(1.0 - k * k * (1.0 - e_best))), bool(lab.transient)))
-    return Reachability(tuple(rows), m.kappa, m.risk, k, n, m.belief)
+        u0, u_best = 1.0 - k * k * (1.0 - e0), 1.0 - k * k * (1.0 - e_best)
+        rows.append(ReachRow(lab.name, a, b, e0, e_best, float(g.probability(u0)),
+                             float(g.probability(u_best)), bool(lab.transient),
+                             float(footprint.probability(u_best)), float(clear.probability(u_best))))
+    return Reachability(tuple(rows), m.kappa, m.risk, k, n, m.belief, DECLARED_NAMES[m.declare_on])
 
 
 def check_reachability(cfg, prior_table: Mapping[str, tuple[float, float]] | None = None) -> Reachability:

@@ -338,8 +338,8 @@ class Mission:
         planned = (s.travel_s(math.hypot(x - pos[0], y - pos[1]), max(pos[2] - s.levels[-1], 0.0))
                    + s.travel_s(0.0, s.levels[-1]))
         self.landing = {"planned_s": planned, "time_start_s": t_start}
-        self.progress(Landing(float(x), float(y), p.site.score, float(sim.time),  # declared
-                              s.k * self.grid.cell_size))
+        self.progress(Landing(float(x), float(y), p.site.p_footprint, p.site.p_clear,  # declared
+                              float(sim.time), s.k * self.grid.cell_size))
         if not self._fly(np.array([x, y, max(s.levels[-1], float(pos[2]))])):
             return
         t, d, e = self._odometry()

@@ -146,7 +146,7 @@ class McapLog:
         elif isinstance(event, Decision):
             self.decision(event)
         elif isinstance(event, Landing):
-            self.site(event.t, event.x, event.y, event.score, event.size_m)
+            self.site(event.t, event.x, event.y, event.p_footprint, event.size_m, event.p_clear)
         elif isinstance(event, Ended):
             self.ended = True
 
@@ -196,9 +196,11 @@ class McapLog:
                   fm.Log(timestamp=_stamp(t), level=fm.LogLevel.Info, name="landsite.planner", file="",
                          line=0, message=f"{d.source} -> {d.target} ({d.event}): {d.why}"), t)
 
-    def site(self, t: float, x: float, y: float, score: float | None, size_m: float) -> None:
-        """The declared site, a ``size_m`` m square centred at (x, y) m, with its probability."""
-        self._site = (float(x), float(y), float(size_m), score)
+    def site(self, t: float, x: float, y: float, p_footprint: float | None, size_m: float,
+             p_clear: float | None = None) -> None:
+        """The declared site, a ``size_m`` m square centred at (x, y) m, with its P(touchdown footprint
+        safe) and P(site clear) (None: declared without)."""
+        self._site = (float(x), float(y), float(size_m), p_footprint, p_clear)
         self._scene(max(self._t, t))
 
     def _scene(self, t: float) -> None:
@@ -210,8 +212,9 @@ class McapLog:
                                         points=[fm.Point3(x=a, y=b, z=c) for a, b, c in self._path],
                                         color=fm.Color(r=0.1, g=0.3, b=1.0, a=1.0))]))
         if self._site is not None:
-            x, y, size, score = self._site
-            label = "site" if score is None else f"site: safe with probability {score:.4f}"
+            x, y, size, foot, clear = self._site
+            label = "site" + ("" if foot is None else f": P(touchdown footprint safe) {foot:.4f}") + (
+                "" if clear is None else f", P(site clear) {clear:.4f}")
             entities.append(fm.SceneEntity(
                 timestamp=_stamp(t), frame_id=WORLD, id="site",
                 cubes=[fm.CubePrimitive(pose=_pose((x, y, 0.1)), size=fm.Vector3(x=size, y=size, z=0.2),

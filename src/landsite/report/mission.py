@@ -332,10 +332,12 @@ def render_html(record: dict, figures: dict[str, bytes]) -> str:
                           t.get("why")] for t in record.get("decisions", {}).get("transitions", [])])
     sites = _sites_table(record.get("decisions", {}).get("sites", []))
     reach = record.get("reachability", {})
-    reach_t = _grid_table(["label", "Pr prior", "Pr best", "site prior", "site best"],
-                          [[r["label"], *(probability(r[k]) for k in ("prior_exceedance", "best_exceedance",
-                                                                      "prior_site_probability",
-                                                                      "best_site_probability"))]
+    reach_t = _grid_table(["label", "Pr prior", "Pr best", "site prior (declared)", "site best (declared)",
+                           "P(touchdown footprint safe) at best", "P(site clear) at best"],
+                          [[r["label"], *(probability(r.get(k)) for k in (
+                              "prior_exceedance", "best_exceedance", "prior_site_probability",
+                              "best_site_probability", "best_footprint_probability",
+                              "best_clear_probability"))]
                            for r in reach.get("labels", []) if not r.get("transient")])
     outcome = html.escape(str(record.get("outcome")))
     cap_exc = ("Pr(K > kappa) of every cell after the last batch of each level (up to nine), zoomed on the "
@@ -380,7 +382,9 @@ def _summary_table(record: dict) -> str:
         ("outcome", record.get("outcome")),
         ("truth at the touchdown", verdict.get(record.get("site_safe"), record.get("site_safe"))),
         ("sensor", record.get("sensor")), ("belief", record.get("belief")), ("seed", record.get("seed")),
-        ("declared probability of a safe touchdown", probability(site.get("score")) if site else None),
+        ("P(touchdown footprint safe), declared", probability(site.get("p_footprint")) if site else None),
+        ("P(site clear): every cell truly safe at the touchdown, declared",
+         probability(site.get("p_clear")) if site else None),
         ("union bound over the site's cells", probability(site.get("union_bound")) if site else None),
         ("site centre", _point(site["x"], site["y"]) if site else None),
         ("touchdown error", quantity(td.get("error_m"), "m") if td else None),
@@ -408,11 +412,11 @@ def _batches_table(batches: list[dict]) -> str:
 
 def _sites_table(sites: list[dict]) -> str:
     """One row per site judged at its confirm capture: block, centre, probabilities, verdict and why."""
-    return _grid_table(["batch", "block (i0, j0, k)", "centre", "probability", "union bound", "min Pr",
-                        "declared", "why"],
+    return _grid_table(["batch", "block (i0, j0, k)", "centre", "P(touchdown footprint safe)",
+                        "P(site clear)", "union bound", "min Pr", "declared", "why"],
                        [[s.get("batch"), [s.get("i0"), s.get("j0"), s.get("k")],
-                         _point(s.get("x"), s.get("y")),
-                         probability(s.get("score")), probability(s.get("union_bound")),
+                         _point(s.get("x"), s.get("y")), probability(s.get("p_footprint")),
+                         probability(s.get("p_clear")), probability(s.get("union_bound")),
                          probability(s.get("min_exceedance")), s.get("declared"), s.get("why")]
                         for s in sites])
 

@@ -122,18 +122,19 @@ class AutopilotSimulator:
         """The world's capture, the autopilot holding where it flew."""
         return self.world.capture()
 
-    def declare(self, x: float, y: float, score: float | None) -> None:
+    def declare(self, x: float, y: float, probabilities: dict[str, float] | None = None) -> None:
         """Stream the site centre (x, y) m, on the prior map's surface, as the landing target from now
-        until the touchdown, with its declared probability ``score`` (or None)."""
+        until the touchdown, with its probabilities by MAVLink name (``LS_FOOT_P``: P(touchdown
+        footprint safe), ``LS_CLEAR_P``: P(site clear); none for a site declared without)."""
         g = self._prior.grid
         i, j, inside = g.world_to_cell(x, y)
         z = float(np.asarray(self._prior.height)[int(i), int(j)]) if bool(inside) else 0.0
-        self.link.declare(self.ned.to_ned(np.array([x, y, z], dtype=np.float64)), score)
+        self.link.declare(self.ned.to_ned(np.array([x, y, z], dtype=np.float64)), probabilities)
 
     def listen(self, event: MissionEvent) -> None:
         """A mission progress listener: the declaration (a Landing event) starts the landing target."""
         if isinstance(event, Landing):
-            self.declare(event.x, event.y, event.score)
+            self.declare(event.x, event.y, {"LS_FOOT_P": event.p_footprint, "LS_CLEAR_P": event.p_clear})
 
     def land(self, position) -> TouchdownReport:
         """Fly over ``position`` (x, y) m at the current altitude, land there precisely through the

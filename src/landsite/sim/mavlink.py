@@ -17,7 +17,8 @@ is open: a sender that streams, every 1 / ``mavlink.rate_hz`` s,
   its local frame), ArduPilot only ``MAV_FRAME_BODY_FRD`` (the site from the drone: forward, right,
   down, and the distance, which must be > 0); the angles ``angle_x`` (image right), ``angle_y``
   (image down) of the same point through the nadir camera come with both; beside it
-  NAMED_VALUE_FLOAT ``LS_SITE_P``, the declared probability that the site is safe;
+  NAMED_VALUE_FLOATs ``LS_FOOT_P``, the probability that the touchdown footprint is safe, and
+  ``LS_CLEAR_P``, the probability that the whole site is clear (every cell truly safe) at touchdown;
 * a TIMESYNC request once a second;
 
 and a receiver that keeps the autopilot's latest HEARTBEAT (its type and mode), LOCAL_POSITION_NED,
@@ -263,16 +264,16 @@ class Autopilot:
                        mc.target_system, mc.target_component, mavlink2.MAV_FRAME_LOCAL_NED, POSITION_AND_YAW,
                        n, e, d, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, psi, 0.0)
         if target is not None and local is not None and self.dialect is not None:
-            site, score = target
+            site, values = target
             heading = yaw if yaw is not None else (setpoint[3] if setpoint is not None else 0.0)
             frame, ax, ay, dist, x, y, z = self.dialect.landing_target(
                 site, np.array([local.x, local.y, local.z]), heading)
             self._send("LANDING_TARGET", self._mav.landing_target_send, round(now * 1e6), 0, frame, ax, ay,
                        dist, 0.0, 0.0, x, y, z, (1.0, 0.0, 0.0, 0.0),
                        mavlink2.LANDING_TARGET_TYPE_VISION_OTHER, 1)
-            if score is not None:
-                self._send("NAMED_VALUE_FLOAT", self._mav.named_value_float_send, ms, b"LS_SITE_P",
-                           float(score))
+            for name, value in values.items():
+                self._send("NAMED_VALUE_FLOAT", self._mav.named_value_float_send, ms, name.encode(),
+                           float(value))
 
     # -- waiting on the autopilot -------------------------------------------------------------------
 
@@ -393,12 +394,17 @@ class Autopilot:
                 return self.position()
             self._set_mode(self.dialect.control, "offboard control again")
 
-    def declare(self, site_ned, score: float | None) -> None:
+    def declare(self, site_ned, values: dict[str, float] | None = None) -> None:
         """Stream the site centre ``site_ned`` (3,) m as LANDING_TARGET from now until the touchdown,
-        with ``score`` (the declared probability, or None) as LS_SITE_P."""
+        with each of ``values`` (MAVLink name of at most 10 characters -> number: the site's
+        probabilities) as a NAMED_VALUE_FLOAT beside it."""
         self._require_started()
+        values = {} if values is None else {str(k): float(v) for k, v in values.items()}
+        bad = [k for k in values if not (0 < len(k) <= 10 and k.isascii())]
+        if bad:
+            raise InputError(f"NAMED_VALUE_FLOAT names are 1-10 ASCII characters, got {bad[0]!r}")
         with self._lock:
-            self._target = (np.asarray(site_ned, dtype=np.float64), None if score is None else float(score))
+            self._target = (np.asarray(site_ned, dtype=np.float64), values)
             self._targets_before = self.sent.get("LANDING_TARGET", 0)
 
     @property
