@@ -499,17 +499,22 @@ def test_reachability_table_and_a_risk_met_by_a_prior_alone():
                                                    if not r.transient)
     assert reach.best.best_site_probability >= 1 - cfg.mission.risk and not reach.problems()
     assert "verdict: OK" in reach.format()
-    # both numbers at best, each by its own map: the declared one is the footprint's by default
-    clear = SiteModel(cfg.mission.clear_calibration)
-    u_best = 1 - k * k * stats.beta.cdf(0.5, a + n, b)
+    # both numbers at best, each by its own map: the declared one is the footprint's by default, and
+    # P(site clear) is not given until a calibration measured its map
     assert reach.declared == "P(touchdown footprint safe)" and row.best_footprint_probability == \
         row.best_site_probability
-    assert row.best_clear_probability == pytest.approx(float(clear.probability(u_best)), rel=1e-9)
-    on_site = reachability(_cfg({"mission": {"belief": "binomial", "declare_on": "site"}}), table)
+    assert cfg.mission.clear_calibration is None and row.best_clear_probability is None
+    clear = [[0.0, 0.0], [0.9, 0.5], [1.0, 0.999]]
+    u_best = 1 - k * k * stats.beta.cdf(0.5, a + n, b)
+    on_site = reachability(_cfg({"mission": {"belief": "binomial", "declare_on": "site",
+                                             "clear_calibration": clear}}), table)
     site_row = next(r for r in on_site.rows if r.label == "sidewalk")
     assert on_site.declared == "P(site clear)"
-    assert site_row.best_site_probability == row.best_clear_probability
+    assert site_row.best_site_probability == site_row.best_clear_probability == pytest.approx(
+        float(SiteModel(clear).probability(u_best)), rel=1e-9)
     assert "declared when P(site clear) >= 0.99" in on_site.format()
+    with pytest.raises(ConfigError, match="declare_on = 'site' needs mission.clear_calibration"):
+        _cfg({"mission": {"declare_on": "site"}})
     # a prior that alone meets the risk is refused: the observations would not matter
     easy = _cfg({"prior": {"table": {"sidewalk": [40.0, 1.0]}}})
     with pytest.raises(ConfigError, match=r"met by a prior alone: 3 x 3 sidewalk cells have P\(touchdown "

@@ -448,6 +448,8 @@ def test_both_numbers_are_given_and_the_risk_holds_the_one_declared_on():
     # GIVEN the one fit block (U = 0.4375 after three successes) and a P(site clear) map that
     # puts it at 0.95: footprint declared at 0.99, the whole site far less sure
     clear = SiteModel([[-8.0, 0.0], [0.43, 0.95], [1.0, 1.0]])
+    unmeasured = Driver(make_spec(), one_block_world()).run()
+    assert unmeasured.state is State.LANDED and unmeasured.site.p_clear is None  # no map: not given
     foot = Driver(make_spec(clear_model=clear), one_block_world()).run()
     # THEN declared on the footprint, the site carries both numbers, each its own map's
     assert foot.state is State.LANDED and foot.site.score == foot.site.p_footprint
@@ -579,6 +581,8 @@ def test_bad_inputs_are_clear_errors():
         make_spec(footprint_model=[[0, 0], [1, 1]])
     with pytest.raises(InputError, match="declare_on must be one of footprint, site"):
         make_spec(declare_on="cells")
+    with pytest.raises(InputError, match="declare_on 'site' needs a clear_model"):
+        make_spec(declare_on="site")
     with pytest.raises(InputError, match="distance_cost"):
         make_spec(distance_cost=-1.0)
     d = Driver(make_spec(), one_block_world())

@@ -285,9 +285,10 @@ def _resume_command(args) -> str:
 def _print_outcome(console, record: dict) -> None:
     """The outcome of a flown mission: site, truth at touchdown, flight and compute."""
     site, td, fl = record["site"], record["touchdown"], record["flight"]
+    clear = site and site.get("p_clear")
     score = ("" if site is None or site.get("p_footprint") is None else
              f", declared: P(touchdown footprint safe) {site['p_footprint']:.4f}, P(site clear) "
-             f"{site['p_clear']:.4f}")
+             + ("not measured" if clear is None else f"{clear:.4f}"))
     verdict = {True: "SAFE", False: "UNSAFE", None: "not judged (no truth)"}
     console.print(f"[bold]outcome: {record['outcome']}[/]"
                   + (f", site ({site['x']:.1f}, {site['y']:.1f}) m{score}" if site else "")

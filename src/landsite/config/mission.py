@@ -156,10 +156,10 @@ class MissionConfig(Section):
         _SHIPPED["mission"]["site_calibration"], "", "[U, P] knots of the measured map g from a site's "
         "union bound U = 1 - sum_i (1 - Pr(K_i > kappa)) over its cells to P(touchdown footprint "
         "safe) (landsite calibrate; [[0, 0], [1, 1]]: U itself, a bound under any dependence)")
-    clear_calibration: list[list[float]] = param(
-        _SHIPPED["mission"].get("clear_calibration", [[0.0, 0.0], [1.0, 1.0]]), "", "[U, P] knots of the "
-        "measured map from a site's union bound U to P(site clear), every cell truly safe at the "
-        "touchdown (landsite calibrate; [[0, 0], [1, 1]]: U itself, a bound under any dependence)")
+    clear_calibration: list[list[float]] | None = param(
+        _SHIPPED["mission"].get("clear_calibration"), "", "[U, P] knots of the measured map from a site's "
+        "union bound U to P(site clear), every cell truly safe at the touchdown (landsite calibrate; "
+        "unset: not measured, so P(site clear) is not given and declare_on must be footprint)")
     clearance_margin: float = param(2.2, "m", "margin around the drone's footprint in a site (at least "
                                     "2 sigma of the ground-projection error at the confirm level)",
                                     ge=0, le=100)
@@ -195,8 +195,12 @@ class MissionConfig(Section):
 
     @field_validator("site_calibration", "clear_calibration")
     @classmethod
-    def _check_site_calibration(cls, table: list[list[float]], info) -> list[list[float]]:
+    def _check_site_calibration(cls, table: list[list[float]] | None, info) -> list[list[float]] | None:
         name = f"mission.{info.field_name}"
+        if table is None:
+            if info.field_name == "site_calibration":
+                raise ValueError(f"{name} must be given: a list of [U, P] pairs")
+            return table
         if len(table) < 2 or any(len(row) != 2 for row in table):
             raise ValueError(f"{name} = {table!r}: give at least two [U, P] pairs")
         u = [row[0] for row in table]
@@ -212,6 +216,13 @@ class MissionConfig(Section):
     def flown_levels(self) -> list[float]:
         """The levels flown: those at or below ``ceiling_m``."""
         return [h for h in self.levels if h <= self.ceiling_m]
+
+    @model_validator(mode="after")
+    def _check_declared(self) -> MissionConfig:
+        if self.declare_on == "site" and self.clear_calibration is None:
+            raise ValueError("mission.declare_on = 'site' needs mission.clear_calibration, the measured map "
+                             "to P(site clear) (landsite calibrate): none is configured")
+        return self
 
     @model_validator(mode="after")
     def _check_budgets(self) -> MissionConfig:

@@ -148,14 +148,14 @@ class Decision(MissionEvent):
 
 @dataclass(frozen=True)
 class Landing(MissionEvent):
-    """A site was declared: its centre (m), its P(touchdown footprint safe) and P(site clear), the
-    time (s) and its edge (m)."""
+    """A site was declared: its centre (m), its P(touchdown footprint safe) and P(site clear) (None:
+    not measured), the time (s) and its edge (m)."""
 
     name: ClassVar[str] = "landing"
     x: float
     y: float
     p_footprint: float
-    p_clear: float
+    p_clear: float | None
     t: float
     size_m: float
 

@@ -68,7 +68,7 @@ class PlannerSpec:
         A sensed surface height raises the obstacle map only where it tops it by more than this (m).
     clear_model : SiteModel or None
         The map from a site's union bound to P(site clear), every cell truly safe at the touchdown
-        (None: U itself, a bound under any dependence).
+        (None: not measured; P(site clear) is then not given, and ``declare_on`` must be footprint).
     declare_on : {"footprint", "site"}
         Which of the two numbers is declared, ranked by and held to the risk.
     """
@@ -120,13 +120,16 @@ class PlannerSpec:
         for name in ("kappa", "tau_feasible", "risk"):
             if not 0.0 < getattr(self, name) < 1.0:
                 raise InputError(f"{name} must be in (0, 1), got {getattr(self, name)!r}")
-        if self.clear_model is None:
-            object.__setattr__(self, "clear_model", SiteModel([[0.0, 0.0], [1.0, 1.0]]))
-        for name in ("footprint_model", "clear_model"):
-            if not isinstance(getattr(self, name), SiteModel):
-                raise InputError(f"{name} must be a SiteModel, got {type(getattr(self, name)).__name__}")
+        if not isinstance(self.footprint_model, SiteModel):
+            raise InputError(f"footprint_model must be a SiteModel, got "
+                             f"{type(self.footprint_model).__name__}")
+        if self.clear_model is not None and not isinstance(self.clear_model, SiteModel):
+            raise InputError(f"clear_model must be a SiteModel or None, got "
+                             f"{type(self.clear_model).__name__}")
         if self.declare_on not in DECLARED:
             raise InputError(f"declare_on must be one of {', '.join(DECLARED)}, got {self.declare_on!r}")
+        if self.declare_on == "site" and self.clear_model is None:
+            raise InputError("declare_on 'site' needs a clear_model (the measured map to P(site clear))")
         if not (isinstance(self.k, int) and self.k >= 1):
             raise InputError(f"site edge k must be a positive integer, got {self.k!r}")
         if self.search_radius is not None and not self.search_radius > 0:
@@ -160,13 +163,16 @@ class PlannerSpec:
             transit_margin=m.transit_margin, clearance_radius=fl.drone_radius + m.clearance_margin,
             overlap=m.footprint_overlap, speed_h=fl.max_horizontal_speed, speed_v=fl.max_vertical_speed,
             dwell_s=fl.capture_time, level_tolerance=cfg.sensing.level_tolerance, survey_mask=survey_mask,
-            sensed_tolerance=cfg.sensing.obstacle_tolerance, clear_model=SiteModel(m.clear_calibration),
+            sensed_tolerance=cfg.sensing.obstacle_tolerance,
+            clear_model=None if m.clear_calibration is None else SiteModel(m.clear_calibration),
             declare_on=m.declare_on,
         )
 
-    def probabilities(self, union) -> tuple[np.ndarray, np.ndarray]:
-        """P(touchdown footprint safe) and P(site clear) of sites of union bound ``union``."""
-        return self.footprint_model.probability(union), self.clear_model.probability(union)
+    def probabilities(self, union) -> tuple[np.ndarray, np.ndarray | None]:
+        """P(touchdown footprint safe) and P(site clear) of sites of union bound ``union`` (None: the
+        latter not measured)."""
+        clear = None if self.clear_model is None else self.clear_model.probability(union)
+        return self.footprint_model.probability(union), clear
 
     @property
     def declared_name(self) -> str:
@@ -249,7 +255,7 @@ class Site:
     union_bound: float
     min_exceedance: float
     p_footprint: float
-    p_clear: float
+    p_clear: float | None
 
     def cells(self) -> tuple[np.ndarray, np.ndarray]:
         """(k * k,) row and column indices of the block."""

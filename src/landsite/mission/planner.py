@@ -337,7 +337,8 @@ class MissionPlanner:
         a, b = int(c.i0[m]), int(c.j0[m])
         foot, clear = self.spec.probabilities(c.union[m])
         return Site(a, b, k, float(c.x[m]), float(c.y[m]), float(c.probability[m]), float(c.union[m]),
-                    float(self.evidence.exceedance[a:a + k, b:b + k].min()), float(foot), float(clear))
+                    float(self.evidence.exceedance[a:a + k, b:b + k].min()), float(foot),
+                    None if clear is None else float(clear))
 
     # ---- decisions ---------------------------------------------------------------------
 
@@ -553,7 +554,7 @@ class MissionPlanner:
         prob = float(s.declared(union))
         foot, clear = s.probabilities(union)
         judged = Site(site.i0, site.j0, site.k, site.x, site.y, prob, union, float(e.min()), float(foot),
-                      float(clear))
+                      None if clear is None else float(clear))
         self.records[-1]["site"] = judged.as_dict()
         tried = bool(np.all(self.evidence.deepest[ii, jj] >= s.confirm))
         feasible = bool(np.all(e >= s.tau_feasible))

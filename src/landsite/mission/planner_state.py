@@ -127,7 +127,7 @@ def _check_restored(p: MissionPlanner) -> None:
         if (site.k != s.k or not (0 <= site.i0 < p.rejected.shape[0] and 0 <= site.j0 < p.rejected.shape[1])
                 or not all(math.isfinite(v) for v in (site.x, site.y, site.union_bound))
                 or not all(0.0 <= v <= 1.0 for v in (site.score, site.min_exceedance, site.p_footprint,
-                                                     site.p_clear))):
+                                                     0.0 if site.p_clear is None else site.p_clear))):
             bad(f"site {site.as_dict()} does not lie on the grid or its probabilities are not in [0, 1]")
     if p.batch is not None:
         b = p.batch

@@ -36,7 +36,7 @@ class ReachRow:
     best_site_probability: float
     transient: bool
     best_footprint_probability: float
-    best_clear_probability: float
+    best_clear_probability: float | None
 
 
 @dataclass(frozen=True)
@@ -84,17 +84,19 @@ class Reachability:
         head = (f"site reachability: kappa {self.kappa:g}, {self.levels} levels, {self.belief} belief, "
                 f"sites of {self.k} x {self.k} cells, declared when {self.declared} >= {1 - self.risk:g}")
         legend = ("  P(touchdown footprint safe): the drone's footprint where it touches down is truly safe; "
-                  "P(site clear): every cell of the site is truly safe when it touches down; site prior and "
-                  "site best: the declared one, foot best and clear best: each at best")
+                  "P(site clear): every cell of the site is truly safe when it touches down (-: not "
+                  "measured); site prior and site best: the declared one, foot best and clear best: each "
+                  "at best")
         lines = [head, legend, f"  {'label':<17} {'alpha':>6} {'beta':>6} {'Pr prior':>9} {'Pr best':>9} "
                                f"{'site prior':>11} {'site best':>10} {'foot best':>10} {'clear best':>10}"]
         for r in self.rows:
+            clear = "-" if r.best_clear_probability is None else f"{r.best_clear_probability:.4f}"
             note = "  (transient: never in a prior map)" if r.transient else (
                 "  can be declared" if r.best_site_probability >= 1 - self.risk else "")
             lines.append(f"  {r.label:<17} {r.alpha:>6g} {r.beta:>6g} {r.prior_exceedance:>9.4f} "
                          f"{r.best_exceedance:>9.4f} {r.prior_site_probability:>11.4f} "
                          f"{r.best_site_probability:>10.4f} {r.best_footprint_probability:>10.4f} "
-                         f"{r.best_clear_probability:>10.4f}{note}")
+                         f"{clear:>10}{note}")
         probs = self.problems()
         lines.append("  verdict: " + ("OK" if not probs else "REFUSED: " + "; ".join(probs)))
         return "\n".join(lines)
@@ -120,7 +122,8 @@ def reachability(cfg, prior_table: Mapping[str, tuple[float, float]]) -> Reachab
                                  cfg.sensing.level_tolerance):]
     n = len(levels)
     k = site_cells(cfg.flight.drone_radius, m.clearance_margin, cfg.grid.cell_size)
-    footprint, clear = SiteModel(m.site_calibration), SiteModel(m.clear_calibration)
+    footprint = SiteModel(m.site_calibration)
+    clear = None if m.clear_calibration is None else SiteModel(m.clear_calibration)
     g = footprint if m.declare_on == "footprint" else clear
     rows = []
     for lab in LABELS:
@@ -134,7 +137,8 @@ def reachability(cfg, prior_table: Mapping[str, tuple[float, float]]) -> Reachab
         u0, u_best = 1.0 - k * k * (1.0 - e0), 1.0 - k * k * (1.0 - e_best)
         rows.append(ReachRow(lab.name, a, b, e0, e_best, float(g.probability(u0)),
                              float(g.probability(u_best)), bool(lab.transient),
-                             float(footprint.probability(u_best)), float(clear.probability(u_best))))
+                             float(footprint.probability(u_best)),
+                             None if clear is None else float(clear.probability(u_best))))
     return Reachability(tuple(rows), m.kappa, m.risk, k, n, m.belief, DECLARED_NAMES[m.declare_on])
 
 

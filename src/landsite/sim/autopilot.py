@@ -134,7 +134,8 @@ class AutopilotSimulator:
     def listen(self, event: MissionEvent) -> None:
         """A mission progress listener: the declaration (a Landing event) starts the landing target."""
         if isinstance(event, Landing):
-            self.declare(event.x, event.y, {"LS_FOOT_P": event.p_footprint, "LS_CLEAR_P": event.p_clear})
+            values = {"LS_FOOT_P": event.p_footprint, "LS_CLEAR_P": event.p_clear}
+            self.declare(event.x, event.y, {k: v for k, v in values.items() if v is not None})
 
     def land(self, position) -> TouchdownReport:
         """Fly over ``position`` (x, y) m at the current altitude, land there precisely through the

@@ -17,8 +17,9 @@ is open: a sender that streams, every 1 / ``mavlink.rate_hz`` s,
   its local frame), ArduPilot only ``MAV_FRAME_BODY_FRD`` (the site from the drone: forward, right,
   down, and the distance, which must be > 0); the angles ``angle_x`` (image right), ``angle_y``
   (image down) of the same point through the nadir camera come with both; beside it
-  NAMED_VALUE_FLOATs ``LS_FOOT_P``, the probability that the touchdown footprint is safe, and
-  ``LS_CLEAR_P``, the probability that the whole site is clear (every cell truly safe) at touchdown;
+  NAMED_VALUE_FLOATs ``LS_FOOT_P``, the probability that the touchdown footprint is safe, and (when
+  measured) ``LS_CLEAR_P``, the probability that the whole site is clear (every cell truly safe) at
+  touchdown;
 * a TIMESYNC request once a second;
 
 and a receiver that keeps the autopilot's latest HEARTBEAT (its type and mode), LOCAL_POSITION_NED,
