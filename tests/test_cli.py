@@ -23,6 +23,15 @@ def test_every_subcommand_has_help(capsys):
 def test_config_show_and_errors(tmp_path, capsys):
     assert main(["config", "--show"]) == 0
     assert "[camera]" in capsys.readouterr().out
+    # the verdict names the declared number and what the risk bounds, for either choice
+    assert main(["config"]) == 0
+    assert "declared only when its P(touchdown footprint safe) >= 0.99" in capsys.readouterr().out
+    site = tmp_path / "site.toml"
+    site.write_text('[mission]\ndeclare_on = "site"\nrisk = 0.3\n'
+                    'clear_calibration = [[0.0, 0.0], [1.0, 0.9]]\n')
+    assert main(["config", "--config", str(site)]) == 0
+    out = capsys.readouterr().out
+    assert "its P(site clear) >= 0.7" in out and "sites with a cell not truly safe at the touchdown" in out
     bad = tmp_path / "bad.toml"
     bad.write_text("[camera]\nwidth = 1\n")
     assert main(["config", "--config", str(bad)]) == 2

@@ -34,11 +34,12 @@ def _add_config(sub) -> None:
         if reach.problems():
             raise ConfigError("; ".join(reach.problems()))
         if not args.show:
+            what = ("touchdowns unsafe" if cfg.mission.declare_on == "footprint" else
+                    "sites with a cell not truly safe at the touchdown")
             print(f"configuration OK{f' ({args.config})' if args.config else ' (defaults)'}: a site is "
-                  f"declared only when its touchdown is truly safe with probability >= "
-                  f"{1 - cfg.mission.risk:g} (mission.risk {cfg.mission.risk:g}: at most "
-                  f"{cfg.mission.risk * 100:g} in 100 declared touchdowns unsafe); the best reachable "
-                  f"site, {reach.best.label}, reaches {reach.best.best_site_probability:.4f}")
+                  f"declared only when its {reach.declared} >= {1 - cfg.mission.risk:g} (mission.risk "
+                  f"{cfg.mission.risk:g}: at most {cfg.mission.risk * 100:g} in 100 declared {what}); the "
+                  f"best reachable site, {reach.best.label}, reaches {reach.best.best_site_probability:.4f}")
         return 0
 
     p.set_defaults(func=run)
