@@ -370,7 +370,7 @@ def test_cli_fly_in_airsim_lands_records_and_hands_off(flight):
     assert ap.position[:2] == pytest.approx((m["site"]["y"] - ORIGIN[1], m["site"]["x"] - ORIGIN[0]), abs=0.3)
     assert ap.targets["accepted"] > 5 and ap.targets["refused"] == 0
     assert ap.named["LS_FOOT_P"] == pytest.approx(m["site"]["p_footprint"], abs=1e-6)
-    assert m["site"]["p_clear"] is None and "LS_CLEAR_P" not in ap.named  # not measured: not sent
+    assert ap.named["LS_CLEAR_P"] == pytest.approx(m["site"]["p_clear"], abs=1e-6)
     # AND the MCAP of the mission holds its frames and maps
     from mcap.reader import make_reader
 

@@ -87,10 +87,10 @@ def test_a_mission_flies_through_the_autopilot_and_lands_on_the_declared_site(ki
     times = np.array(ap.targets["times"])
     assert times[-1] >= touchdown - 0.2 and np.median(np.diff(times)) < 0.15
     assert sim.link.sent["LANDING_TARGET"] >= ap.targets["accepted"] > 10
-    # beside each target, the site's probabilities by name (P(site clear) not measured: not sent)
-    assert sim.link.sent["NAMED_VALUE_FLOAT"] == sim.link.sent["LANDING_TARGET"]
+    # beside each target, the site's two probabilities by name
+    assert sim.link.sent["NAMED_VALUE_FLOAT"] == 2 * sim.link.sent["LANDING_TARGET"]
     site = next(e for e in events if isinstance(e, Landing))
-    assert site.p_clear is None and ap.named == pytest.approx({"LS_FOOT_P": site.p_footprint}, abs=1e-6)
+    assert ap.named == pytest.approx({"LS_FOOT_P": site.p_footprint, "LS_CLEAR_P": site.p_clear}, abs=1e-6)
 
 
 def test_the_autopilots_refuse_what_their_sources_refuse():

@@ -20,6 +20,7 @@ from landsite.errors import ConfigError, InputError
 from landsite.experiments import calibrate as cal
 from landsite.experiments.calibration_data import (
     SITE_LABELS,
+    SITE_SIZES,
     TOUCHDOWN_OFFSETS,
     VIEW_FIELDS,
     SiteTable,
@@ -34,10 +35,15 @@ from landsite.experiments.sensor_fit import (
     simulate,
     success_given_truth,
 )
+from landsite.experiments.touchdown import TouchdownModel
 from landsite.labels import BY_NAME
 from landsite.levels import levels_of
 
 ALTS = (120.0, 80.0, 40.0)
+#: Synthetic calibration cities enough for the site model's city-cluster bounds to reach 0.99.
+EIGHT = tuple(range(50000, 50008))
+#: Every synthetic touchdown on its site's centre.
+AT_CENTRE = TouchdownModel(offsets=np.zeros((1, 2)))
 
 
 def known_fit(strong: bool = False) -> SensorFit:
@@ -87,12 +93,13 @@ def test_parameter_recovery_finds_known_rates_and_theta_within_their_intervals()
     assert sum(r["covered"] for rows in rec.values() for r in rows) >= 12
 
 
-def _tables(fit: SensorFit, rng, cities=(50000, 50001), side=40, k=3):
+def _tables(fit: SensorFit, rng, cities=(50000, 50001), side=40):
     """Synthetic calibration cities: every cell a site label, safe or not in 4 x 4 patches (as
-    pavement and lawns are), trials by ``fit``, and the sites' touchdown truth."""
+    pavement and lawns are), trials by ``fit``, and the touchdown truth of the sites of every size
+    of SITE_SIZES ({k: SiteTable})."""
     cols = {key: [] for key in ("seed", "level", "frame", "time_s", "cell", "prior_label", "surface",
                                 "clear", "n_pc", "n_p", "outcome", "best")}
-    seeds, i0s, j0s, tds = [], [], [], []
+    sites = {k: ([], [], [], [], []) for k in SITE_SIZES}
     for s in cities:
         names = rng.choice(list(SITE_LABELS), side * side)
         patch = rng.random((side // 4, side // 4)) < np.mean(list(fit.prior_safe.values()))
@@ -120,28 +127,29 @@ def _tables(fit: SensorFit, rng, cities=(50000, 50001), side=40, k=3):
                            ("best", np.ones(m, bool))):
                 cols[key].append(v)
         grid_safe = safe.reshape(side, side)
-        for i in range(side - k + 1):
-            for j in range(side - k + 1):
-                seeds.append(s)
-                i0s.append(i)
-                j0s.append(j)
-                tds.append(np.full(len(TOUCHDOWN_OFFSETS), grid_safe[i:i + k, j:j + k].all()))
+        for k, (seeds, i0s, j0s, tds, clears) in sites.items():
+            for i in range(side - k + 1):
+                for j in range(side - k + 1):
+                    seeds.append(s)
+                    i0s.append(i)
+                    j0s.append(j)
+                    tds.append(np.full(len(TOUCHDOWN_OFFSETS), grid_safe[i:i + k, j:j + k].all()))
+                    clears.append(grid_safe[i:i + k, j:j + k].all())
     views = ViewTable({key: np.concatenate(v).astype(VIEW_FIELDS[key]) for key, v in cols.items()}, ALTS)
-    sites = SiteTable(np.array(seeds), np.array(i0s), np.array(j0s), np.array(tds), k)
-    return views, sites
+    return views, {k: SiteTable(*(np.array(c) for c in cols_k), k) for k, cols_k in sites.items()}
 
 
 def _cfg3():
     """A configuration flying the three levels of the synthetic cities."""
     return load_config(overrides={"mission": {"levels": list(ALTS),
-                                              "site_calibration": [[-8.0, 0.0], [1.0, 1.0]]},
+                                              "site_calibration": {3: [[-8.0, 0.0], [1.0, 1.0]]}},
                                   "sensing": {"theta": 0.3, "hit": 0.9, "false_alarm": 0.1, "groups": {}}})
 
 
 def test_a_fitted_fragment_loads_and_lower_hit_rates_lower_the_beliefs(tmp_path):
     # GIVEN a calibration fitted on synthetic cities of a known sensor
-    views, sites = _tables(known_fit(strong=True), np.random.default_rng(5), side=80)
-    c = cal.fit_calibration(views, sites, _cfg3(), sensor="oracle", grid_shape=(80, 80),
+    views, sites = _tables(known_fit(strong=True), np.random.default_rng(5), cities=EIGHT, side=48)
+    c = cal.fit_calibration(views, sites, _cfg3(), sensor="oracle", grid_shape=(48, 48), touchdown=AT_CENTRE,
                             groups={"pavement": ("sidewalk", "plaza"), "grass": ("grass",)},
                             recovery_seed=None)
     path = tmp_path / "calibration.toml"
@@ -172,14 +180,14 @@ def test_a_fitted_fragment_loads_and_lower_hit_rates_lower_the_beliefs(tmp_path)
     assert 1 - exc(cfg2) > 1.2 * (1 - exc(cfg))  # the doubt left grows by a fifth at least
     # the provenance names its cities and counts
     prov = c.provenance("test")
-    assert prov["cities"] == [50000, 50001] and prov["groups"]["pavement"]["trials_safe_unsafe"][0][0] > 0
+    assert prov["cities"] == list(EIGHT) and prov["groups"]["pavement"]["trials_safe_unsafe"][0][0] > 0
     json.dumps(prov)
 
 
 def test_the_calibration_set_is_written_whole_and_its_fragment_flies(tmp_path):
     # GIVEN a calibration of synthetic cities
     views, sites = _tables(known_fit(strong=True), np.random.default_rng(11), side=60)
-    c = cal.fit_calibration(views, sites, _cfg3(), sensor="oracle", grid_shape=(60, 60),
+    c = cal.fit_calibration(views, sites, _cfg3(), sensor="oracle", grid_shape=(60, 60), touchdown=AT_CENTRE,
                             groups={"pavement": ("sidewalk", "plaza"), "grass": ("grass",)},
                             recovery_seed=None)
     # WHEN written THEN every file of the set is there, the report names its command and tables,
@@ -191,7 +199,17 @@ def test_the_calibration_set_is_written_whole_and_its_fragment_flies(tmp_path):
     assert "landsite calibrate --test" in md
     assert "## Sensor, per group and level" in md and "## Site model" in md
     prov = json.loads((tmp_path / "cal" / "calibration.json").read_text(encoding="utf-8"))
-    assert prov["cities"] == [50000, 50001] and prov["site_model"]["knots"] == c.knots
+    assert prov["cities"] == [50000, 50001]
+    assert {k: v["knots"] for k, v in prov["site_model"]["sizes"].items()} == {
+        str(k): f.knots for k, f in c.sites.items()}
+    # one site model per size, each with its own lowest knot, all in the fragment
+    assert sorted(c.sites) == list(SITE_SIZES) and [c.sites[k].knots[0] for k in SITE_SIZES] == [
+        [1.0 - k * k, 0.0] for k in SITE_SIZES]
+    frag = load_config(tmp_path / "cal" / "calibration.toml").mission
+    for k in SITE_SIZES:
+        footprint, clear = frag.site_maps(k)
+        assert np.allclose(footprint, c.sites[k].knots, rtol=1e-5)
+        assert np.allclose(clear, c.sites[k].clear_knots, rtol=1e-5)
     assert load_config(tmp_path / "cal" / "calibration.toml").mission.levels == list(ALTS)
     # with the configuration the cities were flown with, the report holds the measured trial rates
     # against its sensor model: the fitted model's own fragment predicts them, a wrong one does not
@@ -210,6 +228,92 @@ def test_the_calibration_set_is_written_whole_and_its_fragment_flies(tmp_path):
     # and a second write replaces the set as one: no temporary folder is left beside it
     cal.write_calibration(c, views, tmp_path / "cal", "landsite calibrate --test")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["cal", "cal2"]
+
+
+def test_a_calibration_is_fitted_on_the_levels_a_mission_flies_from_its_start(tmp_path, monkeypatch):
+    # GIVEN cities flown at 120, 80 and 40 m, and missions that start at 100 m (they survey at 80 m)
+    views, sites = _tables(known_fit(strong=True), np.random.default_rng(3), side=40)
+    import landsite.experiments.calibration_data as collection
+
+    asked = []
+
+    def fake_collect(cfg, seed, sensor, region_m, delay_s=0.0, progress=None):
+        asked.append((cfg.mission.flown_levels(), delay_s))
+        m = views["seed"] == seed
+        return (ViewTable({k: v[m] for k, v in views.columns.items()}, ALTS),
+                {k: t.subset(t.seed == seed) for k, t in sites.items()})
+
+    monkeypatch.setattr(collection, "collect_city", fake_collect)
+    cfg = load_config(overrides={"mission": {"levels": list(ALTS), "level_budget_s": [30.0, 40.0, 50.0]},
+                                 "city": {"size_m": 200.0},
+                                 "sensing": {"theta": 0.3, "hit": 0.9, "false_alarm": 0.1, "groups": {}}})
+    files = cal.run_calibration(cfg, "oracle", [50000, 50001], tmp_path / "cal", region_m=20.0,
+                                touchdown=AT_CENTRE)
+    # THEN every level was flown, the sites judged at the descent's delay (40 m at 3 m/s) ...
+    assert asked == [(list(ALTS), pytest.approx(40.0 / 3.0))] * 2
+    # ... and the fit, its fragment and its provenance hold the levels from 80 m down only
+    fitted = load_config(files["calibration.toml"])
+    assert fitted.mission.levels == [80.0, 40.0] and fitted.mission.level_budget_s == [40.0, 50.0]
+    prov = json.loads(files["calibration.json"].read_text(encoding="utf-8"))
+    assert prov["altitudes_m"] == [80.0, 40.0]
+    # one rate for every level is no sensor model to compare the measured rates with
+    assert "against_configuration" not in prov
+    assert json.loads((tmp_path / "cal" / "cities" / "plan.json").read_text())["delay_s"] == pytest.approx(
+        40.0 / 3.0)
+    higher = replace(cfg, flight={"start_altitude": 130.0})
+    assert cal.mission_levels(higher).mission.flown_levels() == list(ALTS)
+    with pytest.raises(InputError, match="touchdown delay"):
+        cal.run_calibration(cfg, "oracle", [50000, 50001], tmp_path / "cal2", region_m=20.0, delay_s=-1.0)
+
+
+def test_a_view_table_from_a_level_down_is_a_table_of_those_levels():
+    t = table([(0, PLAZA, True, True, True), (1, PLAZA, True, False, True), (1, GRASS, False, False, True)],
+              altitudes=(100.0, 40.0))
+    low = t.from_level(1)
+    assert low.altitudes == (40.0,) and low["level"].tolist() == [0, 0] and low["cell"].tolist() == [1, 2]
+    with pytest.raises(InputError, match="not one of the table's 2 levels"):
+        t.from_level(2)
+
+
+def test_a_touchdown_model_puts_its_touchdowns_on_the_lattice_and_drops_none():
+    # GIVEN measured touchdowns: two on lattice points, one between two, one beyond the lattice
+    m = TouchdownModel(offsets=np.array([[0.0, 0.0], [0.25, 0.0], [-0.1, 0.5], [3.0, 0.0]]))
+    w = m.weights()
+    at = {tuple(p): n for n, p in enumerate(TOUCHDOWN_OFFSETS)}
+    # THEN each falls on its nearest point, and the one beyond counts against every site (weight lost)
+    assert w[at[(0.0, 0.0)]] == w[at[(0.25, 0.0)]] == w[at[(0.0, 0.5)]] == 0.25
+    assert w.sum() == pytest.approx(0.75)
+    # AND a Gaussian's weights are its mass around each point: beyond the lattice's 2.625 m, none
+    g = TouchdownModel(sigma_m=1.0).weights()
+    assert g.sum() == pytest.approx((stats.norm.cdf(2.625) - stats.norm.cdf(-2.625)) ** 2, rel=1e-12)
+    assert g[at[(0.0, 0.0)]] == pytest.approx((stats.norm.cdf(0.125) - stats.norm.cdf(-0.125)) ** 2)
+    # AND the model round-trips through a calibration's provenance
+    assert np.array_equal(TouchdownModel.from_dict(m.as_dict()).weights(), w)
+    assert TouchdownModel.from_dict(TouchdownModel(sigma_m=0.3).as_dict()).sigma_m == 0.3
+    for bad in ({}, {"sigma_m": 0.0}, {"offsets": np.zeros((0, 2))}, {"offsets": np.full((2, 2), np.nan)},
+                {"offsets": np.zeros((2, 2)), "sigma_m": 1.0}):
+        with pytest.raises(InputError):
+            TouchdownModel(**bad)
+
+
+def test_the_measured_touchdowns_come_from_an_evaluations_results(tmp_path):
+    from landsite.errors import FileFormatError
+    from landsite.experiments.summary import COLUMNS, write_parquet
+
+    rows = [{**dict.fromkeys(COLUMNS), "strategy": s, "seed": n, "touchdown_offset_x_m": x,
+             "touchdown_offset_y_m": y} for n, (s, x, y) in enumerate(
+        [("ours", 0.1, -0.2), ("ours", None, None), ("omniscient", 1.0, 1.0), ("ours", 0.3, 0.0)])]
+    path = write_parquet(tmp_path / "results.parquet", rows)
+    m = cal.measured_touchdowns(path)
+    # its source is the evaluation that measured them, not a path on the machine that ran it
+    assert m.offsets.tolist() == [[0.1, -0.2], [0.3, 0.0]]
+    assert m.source == "landsite evaluate: ours, sensor None, seeds 0-3"
+    assert "measured on 2 touchdowns" in m.describe()
+    with pytest.raises(InputError, match="no measured touchdown of strategy 'single-high'"):
+        cal.measured_touchdowns(path, "single-high")
+    (tmp_path / "bad.parquet").write_text("not parquet")
+    with pytest.raises(FileFormatError, match="is not an evaluation's results.parquet"):
+        cal.measured_touchdowns(tmp_path / "bad.parquet")
 
 
 def _toml(data: dict) -> str:
@@ -244,17 +348,36 @@ def test_the_site_model_is_monotone_and_never_above_what_its_sites_show():
     assert k[0].tolist() == [-8.0, 0.0] and np.all(np.diff(k[:, 0]) > 0) and np.all(np.diff(k[:, 1]) >= 0)
     for b, (_, q) in zip(bins, knots[1:], strict=True):
         assert b.sites >= cal.MIN_SITES and q <= b.upper
-    # each knot is at most its bin's frequency (after pooling), so g is conservative where data are thin
-    pairs = zip(bins, bins[1:] + bins[-1:], strict=True)
-    assert all(q <= max(b.frequency, bb.frequency) + 1e-9
-               for (b, bb), (_, q) in zip(pairs, knots[1:], strict=True))
+    # each knot is at most its own bin's lower bound, and than every bin's above it
+    lows = [b.lower for b in bins]
+    assert all(q <= min(lows[n:]) + 1e-6 for n, (_, q) in enumerate(knots[1:]))
     with pytest.raises(InputError, match="equal"):
         cal.site_knots(u[:3], safe[:2], 3)
+    with pytest.raises(InputError, match="each site's city"):
+        cal.site_knots(u, safe, 3, cities=np.zeros(3))
+
+
+def test_a_bins_lower_bound_counts_cities_not_overlapping_sites():
+    # GIVEN 20 cities of 600 sites each, all at one U, each city wholly safe or wholly unsafe (its
+    # sites overlap and share its streets): 18 of 20 cities safe
+    cities = np.repeat(np.arange(20), 600)
+    safe = np.repeat((np.arange(20) >= 2).astype(float), 600)
+    u = np.full(cities.size, 0.995)
+    (alone,), _ = cal.site_knots(u, safe, 3)
+    (bins,), knots = cal.site_knots(u, safe, 3, cities=cities)
+    # THEN counted as 12,000 independent sites the bound is near 0.9 (the frequency) ...
+    assert alone.frequency == pytest.approx(0.9) and alone.lower > 0.89
+    # ... and counted by city, the bootstrap's 5% quantile is that of 18 safe cities in 20: far lower
+    draws = np.random.default_rng(0).binomial(20, 0.9, 100000) / 20
+    assert bins.lower == pytest.approx(np.quantile(draws, 0.05), abs=0.03) and bins.lower <= 0.8
+    assert knots[-1][1] == pytest.approx(bins.lower, abs=1e-6)
+    # AND the bootstrap is seeded: the same sites, the same bound
+    assert cal.site_knots(u, safe, 3, cities=cities)[0][0].lower == bins.lower
 
 
 def test_declared_probabilities_reach_the_risk_by_construction_and_one_failure_can_be_outweighed():
     cfg = load_config()
-    g = SiteModel(cfg.mission.site_calibration)
+    g = SiteModel(cfg.mission.site_maps(3)[0])
     need = g.needed(1 - cfg.mission.risk)
     u = np.linspace(-8, 1, 2001)
     assert np.all(g.probability(u[u >= need]) >= 1 - cfg.mission.risk - 1e-12)
@@ -282,14 +405,14 @@ def test_too_few_trials_is_an_error_naming_the_level_and_the_counts_and_writes_n
     thin = ViewTable({k: v[keep] for k, v in views.columns.items()}, ALTS)
     import landsite.experiments.calibration_data as collection
 
-    def fake_collect(cfg, seed, sensor, region_m, progress=None):
+    def fake_collect(cfg, seed, sensor, region_m, delay_s=0.0, progress=None):
         m = thin["seed"] == seed
-        s = sites.seed == seed
         return (ViewTable({k: v[m] for k, v in thin.columns.items()}, ALTS),
-                SiteTable(sites.seed[s], sites.i0[s], sites.j0[s], sites.touchdown_safe[s], sites.k))
+                {k: t.subset(t.seed == seed) for k, t in sites.items()})
 
     monkeypatch.setattr(collection, "collect_city", fake_collect)
     cfg = load_config(overrides={"mission": {"levels": list(ALTS)}, "city": {"size_m": 200.0},
+                                 "flight": {"start_altitude": 120.0},
                                  "sensing": {"theta": 0.3, "hit": 0.9, "false_alarm": 0.1, "groups": {}}})
     out = tmp_path / "cal"
     with pytest.raises(InputError, match=r"at level 3 \(40 m\): \d+ on safe and [0-5] on unsafe cells, "
@@ -306,9 +429,14 @@ def test_too_few_trials_is_an_error_naming_the_level_and_the_counts_and_writes_n
     ({"sensing": {"hit": 1.3}}, "sensing.hit value 1.3 is out of range"),
     ({"sensing": {"false_alarm": -0.1}}, "sensing.false_alarm value -0.1 is out of range"),
     ({"sensing": {"hit": 0.4, "false_alarm": 0.5}}, "false"),
-    ({"mission": {"site_calibration": [[0.0, 0.5], [0.5, 0.4]]}}, "must lie in \\[0, 1\\] and not decrease"),
-    ({"mission": {"site_calibration": [[0.5, 0.5], [0.2, 0.9]]}}, "must increase"),
-    ({"mission": {"clear_calibration": [[0.5, 0.5], [0.2, 0.9]]}}, "clear_calibration: U = .* must increase"),
+    ({"mission": {"site_calibration": {"3": [[0.0, 0.5], [0.5, 0.4]]}}},
+     "site_calibration\\[3\\]: P = .* must lie in \\[0, 1\\] and not decrease"),
+    ({"mission": {"site_calibration": {"3": [[0.5, 0.5], [0.2, 0.9]]}}}, "must increase"),
+    ({"mission": {"clear_calibration": {"5": [[0.5, 0.5], [0.2, 0.9]]}}},
+     "clear_calibration\\[5\\]: U = .* must increase"),
+    ({"mission": {"site_calibration": {"big": [[0.0, 0.0], [1.0, 1.0]]}}},
+     "the key 'big' must be a site edge"),
+    ({"mission": {"site_calibration": {"0": [[0.0, 0.0], [1.0, 1.0]]}}}, "site edge k must be at least 1"),
     ({"mission": {"declare_on": "cells"}}, "declare_on"),
 ])
 def test_a_bad_fragment_is_refused_at_load(tmp_path, edit, message):
@@ -323,6 +451,23 @@ def test_a_bad_fragment_is_refused_at_load(tmp_path, edit, message):
         load_config(path)
 
 
+def test_the_site_maps_are_chosen_by_the_site_size_and_a_size_without_one_is_refused():
+    # GIVEN maps for 3 x 3 sites only
+    cfg = load_config(overrides={"mission": {"site_calibration": {3: [[-8.0, 0.0], [1.0, 1.0]]},
+                                             "clear_calibration": None}})
+    assert cfg.mission.site_maps(3) == ([[-8.0, 0.0], [1.0, 1.0]], None)
+    # WHEN the sites are 5 x 5 THEN the missing map is named, as is a missing clear map to declare on
+    with pytest.raises(ConfigError, match="no map for the configuration's 5 x 5-cell sites \\(it has 3 "
+                                          "x 3\\)"):
+        cfg.mission.site_maps(5)
+    with pytest.raises(ConfigError, match="needs mission.clear_calibration for the configuration's 3 x 3"):
+        load_config(overrides={"mission": {"declare_on": "site", "clear_calibration": {5: [[0.0, 0.0],
+                                                                                          [1.0, 1.0]]}}}
+                    ).mission.site_maps(3)
+    with pytest.raises(ConfigError, match="site_calibration is empty"):
+        load_config(overrides={"mission": {"site_calibration": {}}})
+
+
 def test_the_shipped_calibration_has_its_provenance():
     prov = json.loads(CALIBRATION_FILE.with_suffix(".json").read_text(encoding="utf-8"))
     from landsite.segmentation.segmenter import SHIPPED_WEIGHTS, read_sidecar
@@ -330,8 +475,12 @@ def test_the_shipped_calibration_has_its_provenance():
     assert prov["sensor"] == "bisenet" and prov["weights_sha256"] == read_sidecar(SHIPPED_WEIGHTS)["sha256"]
     cfg = load_config()
     assert prov["altitudes_m"] == cfg.mission.levels
-    knots = np.asarray(cfg.mission.site_calibration)
-    assert np.asarray(prov["site_model"]["knots"]) == pytest.approx(knots, abs=1e-5)
+    for k in SITE_SIZES:  # both maps of every site size, as fitted
+        size = prov["site_model"]["sizes"][str(k)]
+        footprint, clear = cfg.mission.site_maps(k)
+        assert np.asarray(size["knots"]) == pytest.approx(np.asarray(footprint), abs=1e-5)
+        assert np.asarray(size["clear"]["knots"]) == pytest.approx(np.asarray(clear), abs=1e-5)
+    assert prov["site_model"]["touchdown"]["kind"] == "measured"
     for name, g in prov["groups"].items():
         rates = [lv.rates_of(g["labels"][0]) for lv in levels_of(cfg)]
         assert [r.hit for r in rates] == pytest.approx(g["hit"], abs=1e-5), name
@@ -419,3 +568,41 @@ def test_trial_rates_refuse_unknown_or_no_groups():
         trial_rates(table([(0, GRASS, True, True, True)]), {"grass": ("lawn",)})
     with pytest.raises(InputError, match="at least one group"):
         trial_rates(table([(0, GRASS, True, True, True)]), {})
+
+
+def test_a_collected_city_judges_every_site_size_and_keeps_them(tmp_path, small_cfg):
+    from landsite.errors import FileFormatError
+    from landsite.experiments.calibration_data import (
+        CITY_FORMAT,
+        SITE_SIZES,
+        collect_city,
+        load_city,
+        save_city,
+    )
+
+    # GIVEN a small calibration region flown with the oracle, its sites judged 8 s after the last view
+    views, sites = collect_city(small_cfg, 50998, "oracle", region_m=40.0, delay_s=8.0)
+    # THEN every site size has its table: a touchdown lattice and the cells' verdict per site
+    assert sorted(sites) == list(SITE_SIZES)
+    for k, t in sites.items():
+        assert t.k == k and t.touchdown_safe.shape == (len(t), len(TOUCHDOWN_OFFSETS))
+        assert t.clear.shape == (len(t),) and t.clear.dtype == bool
+    three, five = sites[3], sites[5]
+    assert 0 < len(five) < len(three) and three.clear.any()
+    # AND a 5 x 5 site is clear exactly when the nine 3 x 3 sites that tile it are
+    clear3 = {(i, j) for i, j, c in zip(three.i0, three.j0, three.clear, strict=True) if c}
+    for i, j, c in zip(five.i0, five.j0, five.clear, strict=True):
+        assert c == ({(i + a, j + b) for a in range(3) for b in range(3)} <= clear3)
+    assert five.clear.any() and not five.clear.all()
+    # AND the city's file gives back what was collected, with the delay
+    save_city(tmp_path / "c.npz", views, sites, 8.0)
+    v2, s2, delay = load_city(tmp_path / "c.npz")
+    assert delay == 8.0 and sorted(s2) == sorted(sites) and v2.altitudes == views.altitudes
+    for k in sites:
+        for f in SiteTable.FIELDS:
+            np.testing.assert_array_equal(getattr(s2[k], f), getattr(sites[k], f))
+    # AND a file of another layout is refused in words that say what to do
+    np.savez(tmp_path / "old.npz", altitudes=np.array(views.altitudes), **views.columns)
+    with pytest.raises(FileFormatError, match=f"another version of landsite .format 1; this one reads "
+                                              f"{CITY_FORMAT}.; delete it"):
+        load_city(tmp_path / "old.npz")

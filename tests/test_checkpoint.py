@@ -252,7 +252,7 @@ def _set(key, value):
 
 @pytest.mark.parametrize(("forgery", "message"), [
     (lambda d: {"arrays": {"planner": {"skipped": np.full_like(_planner(d)["skipped"], 100)}}},
-     "'skipped' holds level 100, the spec has levels 0..5"),
+     "'skipped' holds level 100, the spec has levels 0..4"),
     (lambda d: {"arrays": {"planner": {"level_maps": _planner(d)["level_maps"][:0]}}},
      "one per level close"),
     (lambda d: {"arrays": {"ledger": _all_succeeded(d)}},

@@ -28,7 +28,7 @@ def test_config_show_and_errors(tmp_path, capsys):
     assert "declared only when its P(touchdown footprint safe) >= 0.99" in capsys.readouterr().out
     site = tmp_path / "site.toml"
     site.write_text('[mission]\ndeclare_on = "site"\nrisk = 0.3\n'
-                    'clear_calibration = [[0.0, 0.0], [1.0, 0.9]]\n')
+                    '[mission.clear_calibration]\n3 = [[0.0, 0.0], [1.0, 0.9]]\n')
     assert main(["config", "--config", str(site)]) == 0
     out = capsys.readouterr().out
     assert "its P(site clear) >= 0.7" in out and "sites with a cell not truly safe at the touchdown" in out

@@ -101,7 +101,7 @@ def test_types_are_strict_no_string_is_coerced(overrides, message):
 
 def test_whole_numbers_are_real_numbers_and_toml_pairs_are_pairs(tmp_path):
     path = tmp_path / "c.toml"
-    path.write_text("[city]\nsize_m = 300\n[mission]\nlevels = [200, 150, 110, 80, 55, 40]\n"
+    path.write_text("[city]\nsize_m = 300\n[mission]\nlevels = [200, 150, 110, 80, 40]\n"
                     "[prior.table]\nsidewalk = [3, 1]\n")
     cfg = load_config(path)
     assert cfg.city.size_m == 300.0 and isinstance(cfg.city.size_m, float)

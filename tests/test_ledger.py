@@ -242,19 +242,19 @@ def test_the_shipped_sensor_model_has_one_rate_per_default_level():
     with pytest.raises(ConfigError) as exc:
         load_config(overrides={"mission": {"levels": [40.0, 10.0]}})
     msg = str(exc.value)
-    assert "sensing.theta has 6 entries but the mission has 2 levels" in msg
+    assert "sensing.theta has 5 entries but the mission has 2 levels" in msg
     assert f"sensing.theta = [{', '.join(f'{v:g}' for v in SensingConfig().theta)}]" in msg
     assert "mission.levels = [40, 10]" in msg
     assert "calibrated per default level" in msg and "landsite calibrate" in msg and len(msg) < 280
 
 
 @pytest.mark.parametrize(("overrides", "message"), [
-    ({"sensing": {"hit": [0.9, 0.95]}}, "sensing.hit has 2 entries but the mission has 6 levels"),
+    ({"sensing": {"hit": [0.9, 0.95]}}, "sensing.hit has 2 entries but the mission has 5 levels"),
     ({"sensing": {"false_alarm": [0.1, 1.0]}}, "sensing.false_alarm value 1.0 is out of range"),
     ({"sensing": {"hit": 0.3, "false_alarm": 0.4}}, "sensing.false_alarm = 0.4 must be below sensing.hit"),
     ({"sensing": {"groups": {"grass": {"labels": ["grass"], "hit": [0.9, 0.95]}}}},
-     "sensing.groups.grass.hit has 2 entries but the mission has 6 levels"),
-    ({"sensing": {"level_tolerance": 20.0}}, "120 m and 100 m are not more than twice sensing.level_tol"),
+     "sensing.groups.grass.hit has 2 entries but the mission has 5 levels"),
+    ({"sensing": {"level_tolerance": 20.0}}, "100 m and 80 m are not more than twice sensing.level_tol"),
 ])
 def test_sensor_model_errors_are_caught_when_the_configuration_loads(overrides, message):
     with pytest.raises(ConfigError, match=message):

@@ -299,7 +299,7 @@ def test_cli_fly_writes_the_outputs_and_resumes(tmp_path, capsys):
     ("[mission]\nlevels = []\n", "mission.levels is empty: at least the confirm level is needed"),
     ("[mission]\nrisk = 0.0001\n", "mission.risk = 0.0001 cannot be met"),
     ("[mission]\nclearance_margin = 0.5\n", "below 2 sigma"),
-    ("[sensing]\ntheta = [0.1, 0.2]\n", "sensing.theta has 2 entries but the mission has 6 levels"),
+    ("[sensing]\ntheta = [0.1, 0.2]\n", "sensing.theta has 2 entries but the mission has 5 levels"),
     ("[sensing]\nhit = 0.3\nfalse_alarm = 0.4\n", "sensing.false_alarm = 0.4 must be below sensing.hit"),
     ("[sensing]\nlevel_tolerance = 20.0\n", "not more than twice sensing.level_tolerance"),
     ("[prior.table]\nsidewalk = [40.0, 1.0]\n", "met by a prior alone"),
@@ -423,11 +423,9 @@ def test_the_planner_flies_what_its_whole_area_computation_flies(monkeypatch, wo
 
 def test_a_world_with_exactly_one_safe_site_finds_it_in_the_closed_loop():
     # the one safe site is sidewalk: at the calibrated defaults its best site (a success per cell at
-    # each of the five levels a 100 m start flies) reaches 0.974 < 0.99 (the reachability table), so
-    # this mission accepts a risk of 0.05
-    cfg = _cfg(NO_NOISE, {"mission": {"risk": 0.05}})
-    assert "sidewalk" not in [r.label for r in check_reachability(_cfg(NO_NOISE)).rows
-                              if r.best_site_probability >= 0.99]
+    # each of the five levels a 100 m start flies) reaches 0.994 >= 0.99 (the reachability table)
+    cfg = _cfg(NO_NOISE)
+    assert "sidewalk" in [r.label for r in check_reachability(cfg).rows if r.best_site_probability >= 0.99]
     city = one_site_world()
     sim = EmbeddedSimulator(cfg, 0, city=city)
     safe_sites = np.argwhere(block_safe(cell_safe(city, sim.grid, cfg), 3))
@@ -447,7 +445,7 @@ def test_the_mission_builds_its_evidence_for_the_belief_model():
     m = Mission(cfg, sim, OracleSegmenter(sim, cfg), seed=0)
     # the paper's conjugate update: independent, error-free trials (theta 0, hit 1, false alarm 0)
     rates = [lv.rates for lv in m.levels]
-    assert [(r.theta, r.hit, r.false_alarm) for r in rates] == [(0.0, 1.0, 0.0)] * 6
+    assert [(r.theta, r.hit, r.false_alarm) for r in rates] == [(0.0, 1.0, 0.0)] * len(cfg.mission.levels)
     assert m.pipeline.evidence is m.evidence and m.planner.evidence is m.evidence
     assert m.evidence.ledger is m.ledger and m.evidence.belief is m.belief and m.evidence.levels == m.levels
     assert m.ledger.altitudes == tuple(cfg.mission.levels)
@@ -481,12 +479,16 @@ def test_reachability_table_and_a_risk_met_by_a_prior_alone():
     cfg = _cfg({"mission": {"belief": "binomial"}})
     table = prior_table(cfg.prior.table)
     reach = reachability(cfg, table)
-    g = SiteModel(cfg.mission.site_calibration)
+    g = SiteModel(cfg.mission.site_maps(3)[0])
     row = next(r for r in reach.rows if r.label == "sidewalk")
     a, b = table["sidewalk"]
-    n, k = len(cfg.mission.levels) - 1, reach.k  # a 100 m start flies the levels from 100 m down
+    n, k = len(cfg.mission.levels), reach.k  # a 100 m start flies every default level, 100 m down
     assert n == reach.levels == 5 and k == 3
-    high = reachability(_cfg({"mission": {"belief": "binomial"}, "flight": {"start_altitude": 120.0}}), table)
+    # with a 120 m level above them, a 100 m start still flies five, a 120 m start six
+    six = {"mission": {"belief": "binomial", "levels": [120.0, 100.0, 80.0, 55.0, 40.0, 25.0]},
+           "sensing": {"theta": 0.3, "hit": 0.9, "false_alarm": 0.05, "groups": {}}}
+    assert reachability(_cfg(six), table).levels == 5
+    high = reachability(_cfg(six, {"flight": {"start_altitude": 120.0}}), table)
     assert high.levels == 6 and next(r for r in high.rows if r.label == "sidewalk").best_exceedance == \
         pytest.approx(stats.beta.sf(0.5, a + 6, b), rel=1e-9)
     assert row.prior_exceedance == pytest.approx(stats.beta.sf(0.5, a, b), rel=1e-9)
@@ -500,21 +502,24 @@ def test_reachability_table_and_a_risk_met_by_a_prior_alone():
     assert reach.best.best_site_probability >= 1 - cfg.mission.risk and not reach.problems()
     assert "verdict: OK" in reach.format()
     # both numbers at best, each by its own map: the declared one is the footprint's by default, and
-    # P(site clear) is not given until a calibration measured its map
+    # P(site clear) is given once a calibration measured its map (the shipped one has), not before
     assert reach.declared == "P(touchdown footprint safe)" and row.best_footprint_probability == \
         row.best_site_probability
-    assert cfg.mission.clear_calibration is None and row.best_clear_probability is None
-    clear = [[0.0, 0.0], [0.9, 0.5], [1.0, 0.999]]
     u_best = 1 - k * k * stats.beta.cdf(0.5, a + n, b)
+    assert row.best_clear_probability == pytest.approx(
+        float(SiteModel(cfg.mission.site_maps(k)[1]).probability(u_best)), rel=1e-9)
+    unmeasured = reachability(_cfg({"mission": {"belief": "binomial", "clear_calibration": None}}), table)
+    assert all(r.best_clear_probability is None for r in unmeasured.rows)
+    clear = [[0.0, 0.0], [0.9, 0.5], [1.0, 0.999]]
     on_site = reachability(_cfg({"mission": {"belief": "binomial", "declare_on": "site",
-                                             "clear_calibration": clear}}), table)
+                                             "clear_calibration": {3: clear}}}), table)
     site_row = next(r for r in on_site.rows if r.label == "sidewalk")
     assert on_site.declared == "P(site clear)"
     assert site_row.best_site_probability == site_row.best_clear_probability == pytest.approx(
         float(SiteModel(clear).probability(u_best)), rel=1e-9)
     assert "declared when P(site clear) >= 0.99" in on_site.format()
     with pytest.raises(ConfigError, match="declare_on = 'site' needs mission.clear_calibration"):
-        _cfg({"mission": {"declare_on": "site"}})
+        _cfg({"mission": {"declare_on": "site", "clear_calibration": None}})
     # a prior that alone meets the risk is refused: the observations would not matter
     easy = _cfg({"prior": {"table": {"sidewalk": [40.0, 1.0]}}})
     with pytest.raises(ConfigError, match=r"met by a prior alone: 3 x 3 sidewalk cells have P\(touchdown "

@@ -597,24 +597,27 @@ def test_persistent_misses_stay_on_the_ground_and_keep_their_rate():
 
 def test_the_targets_are_bisenet_s_measured_rates_at_the_mission_levels():
     from landsite.experiments.calibration_data import GROUPS as RATE_GROUPS
-    from landsite.experiments.oracle_fit import TARGETS_FILE, load_targets
+    from landsite.experiments.oracle_fit import TARGETS_FILE, at_target_levels, load_targets
 
     t = load_targets()
     cfg = load_config()
-    assert t.groups == tuple(RATE_GROUPS) and list(t.altitudes) == cfg.mission.levels
+    # measured at every default level, and at the 120 m above them
+    assert t.groups == tuple(RATE_GROUPS) and list(t.altitudes) == [120.0, *cfg.mission.levels]
     assert sorted(t.altitudes) == OracleConfig().rate_altitudes  # one fitted value per level
+    assert at_target_levels(cfg, t).mission.flown_levels() == list(t.altitudes)
     assert t.safe.min() > 10000 and t.unsafe.min() > 3000  # 24 cities
     assert "bisenet" in TARGETS_FILE.read_text(encoding="utf-8")
 
 
 @pytest.mark.slow
 def test_the_oracle_s_trial_rates_are_bisenet_s_on_a_check_city():
-    # GIVEN a calibration city the fit never saw, flown at every default level with the default oracle
+    # GIVEN a calibration city the fit never saw, flown at the targets' levels with the default oracle
     from landsite.experiments.calibration_data import collect_city, trial_rates
-    from landsite.experiments.oracle_fit import load_targets
+    from landsite.experiments.oracle_fit import at_target_levels, load_targets
 
-    views, _ = collect_city(load_config(), 50999, "oracle", region_m=240.0)
-    r, t = trial_rates(views), load_targets()
+    t = load_targets()
+    views, _ = collect_city(at_target_levels(load_config(), t), 50999, "oracle", region_m=240.0)
+    r = trial_rates(views)
     # THEN per group and level, its hit and false-alarm rates are BiSeNet's within 4 sigma of the two
     # counts, plus 0.08 for the spread between cities: the fit matches the rates pooled over cities,
     # and one city's rates spread around them by more than 0.03 (BiSeNet's too; docs/segmentation.md)

@@ -48,14 +48,14 @@ class PlazaSegmenter:
 
 
 def record(path: Path, overrides: dict = SMALL_CAMERA) -> Path:
-    """A recording written by the Recorder of live flights: two frames at level 1 (120 m), a close,
-    one frame between levels (not sensed), one at level 2 (100 m), a close."""
+    """A recording written by the Recorder of live flights: two frames at level 1 (100 m), a close,
+    one frame between levels (not sensed), one at level 2 (80 m), a close."""
     cfg = load_config(overrides=overrides)
     sim = EmbeddedSimulator(cfg, 0, city=tower())
     rec = Recorder(path, cfg, seed=0, sensor="plaza")
     rec(Ready(sim))
-    shots = [(45.0, 45.0, 120.0, 1), (55.0, 45.0, 120.0, 1), "close 0", (50.0, 50.0, 110.0, None),
-             (45.0, 50.0, 100.0, 2), "close 1"]
+    shots = [(45.0, 45.0, 100.0, 1), (55.0, 45.0, 100.0, 1), "close 0", (50.0, 50.0, 90.0, None),
+             (45.0, 50.0, 80.0, 2), "close 1"]
     for shot in shots:
         if isinstance(shot, str):
             rec(LevelDone(int(shot.split()[1]), 0, 0.0, None, None))
@@ -321,12 +321,12 @@ def docs_example() -> str:
 
 def test_the_documented_hand_written_recording_runs_as_written_and_replays(tmp_path, monkeypatch):
     # GIVEN a prior map and frames of a real flight (here: the embedded camera over a tower world at
-    # the defaults' level 1, 120 m)
+    # the defaults' level 1, 100 m)
     cfg = load_config(overrides={"flight": {"navigation_noise": False}})
     sim = EmbeddedSimulator(cfg, 0, city=tower())
     flight = []
     for t, (x, y) in enumerate([(45.0, 45.0), (55.0, 50.0)]):
-        sim.place([x, y, 120.0], math.pi / 2)
+        sim.place([x, y, 100.0], math.pi / 2)
         f = sim.capture()
         flight.append((f.rgb, f.depth, f.pose.as_dict(), float(t)))
     prior_labels = sim.prior_map().label

@@ -252,7 +252,7 @@ def test_a_variant_the_configuration_refuses_is_reported_not_flown(tmp_path):
     # 3 x 3, whose best probability of a safe touchdown is lower; and a risk between the two (the site
     # map is the union bound itself here: the shipped one caps both sites at its top knot)
     base = load_config(overrides={"city": {"size_m": 200.0},
-                                  "mission": {"site_calibration": [[0, 0], [1, 1]]}})
+                                  "mission": {"site_calibration": {k: [[0, 0], [1, 1]] for k in (3, 5)}}})
     best = {}
     for name in ("baseline", "nav-noise-x2"):
         vcfg = rb.variant_config(name, base)[0]

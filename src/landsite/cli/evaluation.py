@@ -122,14 +122,21 @@ def _add_calibrate(sub) -> None:
                    help="first calibration seed (default 50000)")
     p.add_argument("--region", type=float, default=240.0, metavar="M",
                    help="edge of the square region flown in each city (m, default 240)")
+    p.add_argument("--touchdown", type=_path, metavar="RESULTS",
+                   help="an evaluation's results.parquet whose measured touchdown offsets (strategy "
+                        "ours) the site model integrates (default: those of the shipped calibration)")
+    p.add_argument("--delay", type=float, default=None, metavar="S",
+                   help="seconds from the last view to the touchdown at which the sites are judged "
+                        "(default: the descent from the confirm level at the vertical speed limit)")
     p.add_argument("--config", type=_path, metavar="FILE", help="TOML file overlaid on the defaults")
     _out_arguments(p, "calibration directory")
 
     def run(args) -> int:
         from landsite.config import load_config
-        from landsite.experiments.calibrate import run_calibration
+        from landsite.experiments.calibrate import measured_touchdowns, run_calibration
 
         cfg = load_config(args.config)
+        touchdown = measured_touchdowns(args.touchdown) if args.touchdown else None
         started = time.perf_counter()
 
         def progress(event: str, info: dict) -> None:
@@ -147,10 +154,12 @@ def _add_calibrate(sub) -> None:
 
         command = (f"landsite calibrate --sensor {args.sensor} --cities {args.cities} --seed-start "
                    f"{args.seed_start} --region {args.region:g}"
+                   + (f" --delay {args.delay:g}" if args.delay is not None else "")
+                   + (" --touchdown RESULTS" if args.touchdown else "")
                    + (f" --config {args.config}" if args.config else "") + " --out DIR")
         files = run_calibration(cfg, args.sensor, range(args.seed_start, args.seed_start + args.cities),
-                                args.out, region_m=args.region, command=command, progress=progress,
-                                overwrite=args.overwrite)
+                                args.out, region_m=args.region, delay_s=args.delay, touchdown=touchdown,
+                                command=command, progress=progress, overwrite=args.overwrite)
         print(f"wrote {', '.join(str(f) for f in files.values())}")
         return 0
 
@@ -163,10 +172,11 @@ def _add_experiment(sub) -> None:
 
     p = sub.add_parser(
         "experiment",
-        help="run one of the paper's experiments, or the robustness tables",
+        help="run one of the paper's experiments, the robustness tables or the risk trade-off",
         description="Run an experiment of the paper's section 4 (figure 14: altitude-trials; figures "
-                    "10-11: single-altitude) or the evaluation under degraded prior maps, navigation "
-                    "and crowds (robustness). Each writes JSON and PNG (or Markdown) into --out.",
+                    "10-11: single-altitude), the evaluation under degraded prior maps, navigation "
+                    "and crowds (robustness), or the same missions at several declared risks "
+                    "(tradeoff). Each writes JSON and PNG (or Markdown) into --out.",
     )
     names = p.add_subparsers(dest="experiment", metavar="NAME", required=True)
     alts = ",".join(f"{h:g}" for h in DEFAULT_ALTITUDES)
@@ -244,6 +254,26 @@ def _add_experiment(sub) -> None:
     _out_arguments(r, "robustness directory")
     r.add_argument("--resume", action="store_true", help="continue the robustness run in --out")
     r.set_defaults(func=_run_robustness)
+
+    t = names.add_parser(
+        "tradeoff",
+        help="the same missions at several declared risks, declaring on either number: time against "
+             "what the declarations missed",
+        description="Run the Monte Carlo evaluation (as landsite evaluate) once per point of --risks x "
+                    "--declare-on (mission.risk and mission.declare_on set over the configuration), each "
+                    "into OUT/<declare_on>-<risk>/, and write OUT/tradeoff.md, OUT/tradeoff.json and "
+                    "OUT/tradeoff.png: per point and strategy the declarations, unsafe touchdowns (95% "
+                    "upper bound), sites not clear at the touchdown, false accepts, no site, and the "
+                    "median and p90 time. A point no site can reach is listed as refused, not flown.",
+    )
+    t.add_argument("--risks", required=True, metavar="LIST",
+                   help="comma-separated declared risks in (0, 1), e.g. 0.005,0.01,0.02,0.05")
+    t.add_argument("--declare-on", default="footprint", metavar="LIST",
+                   help="comma-separated declared numbers: footprint, site (default footprint)")
+    _add_plan_arguments(t, "missions per strategy and point")
+    _out_arguments(t, "trade-off directory")
+    t.add_argument("--resume", action="store_true", help="continue the trade-off in --out")
+    t.set_defaults(func=_run_tradeoff)
 
 
 def _experiment_config(args, navigation_noise: bool | None = None):
@@ -348,13 +378,33 @@ def _run_single_altitude(args) -> int:
         return 0
 
 
-def _run_robustness(args) -> int:
-    from landsite.experiments.robustness import robustness
+def _mission_printer(group: str):
+    """The printer of an experiment's ``("mission", info)`` progress events, each evaluation of it a
+    ``group`` (``info[group]``: its variant or its point), with the rate and the group's ETA."""
     from landsite.experiments.summary import outcome_class
 
-    cfg = _experiment_config(args)
     started = time.perf_counter()
     count = {"flown": 0}
+
+    def mission(info: dict) -> None:
+        if info["row"] is None:
+            print(f"  {info['total']} missions, {info['done']} already flown", file=sys.stderr, flush=True)
+            return
+        count["flown"] += 1
+        row = info["row"]
+        rate = (time.perf_counter() - started) / count["flown"]
+        print(f"  {info[group]} {info['done']}/{info['total']} {row['strategy']} seed {row['seed']}: "
+              f"{outcome_class(row).replace('_', ' ')} ({rate:.0f} s a mission so far, {group} ETA "
+              f"{_hms(rate * (info['total'] - info['done']))})", file=sys.stderr, flush=True)
+
+    return mission
+
+
+def _run_robustness(args) -> int:
+    from landsite.experiments.robustness import robustness
+
+    cfg = _experiment_config(args)
+    mission = _mission_printer("variant")
 
     def progress(event: str, info: dict) -> None:
         if event == "variant":
@@ -362,15 +412,8 @@ def _run_robustness(args) -> int:
             why = f" refused, not flown: {info['refused']}" if info["refused"] else ""
             print(f"landsite experiment robustness: variant {info['index']}/{info['total']} "
                   f"{info['name']}{same}{why}", file=sys.stderr, flush=True)
-        elif event == "mission" and info["row"] is None:
-            print(f"  {info['total']} missions, {info['done']} already flown", file=sys.stderr, flush=True)
         elif event == "mission":
-            count["flown"] += 1
-            row = info["row"]
-            rate = (time.perf_counter() - started) / count["flown"]
-            print(f"  {info['variant']} {info['done']}/{info['total']} {row['strategy']} seed {row['seed']}: "
-                  f"{outcome_class(row).replace('_', ' ')} ({rate:.0f} s a mission so far, variant ETA "
-                  f"{_hms(rate * (info['total'] - info['done']))})", file=sys.stderr, flush=True)
+            mission(info)
         elif event == "agreement":
             print(f"  {info['variant']}: prior agreement of city {info['seed']}", file=sys.stderr, flush=True)
 
@@ -386,4 +429,33 @@ def _run_robustness(args) -> int:
                   f"{r['landed_unsafe']:.1%}, no site {r['no_site']:.1%}; prior agreement "
                   f"{r['prior_agreement']:.2%}")
     print(f"wrote {args.out / 'robustness.md'}, {args.out / 'robustness.json'}")
+    return 0
+
+
+def _run_tradeoff(args) -> int:
+    from landsite.experiments.tradeoff import tradeoff
+
+    cfg = _experiment_config(args)
+    mission = _mission_printer("point")
+
+    def progress(event: str, info: dict) -> None:
+        if event == "point":
+            why = f" refused, not flown: {info['refused']}" if info["refused"] else ""
+            print(f"landsite experiment tradeoff: point {info['index']}/{info['total']} {info['name']}{why}",
+                  file=sys.stderr, flush=True)
+        elif event == "mission":
+            mission(info)
+
+    doc = tradeoff(cfg, args.out, strategies=args.strategies, runs=args.runs, seed_start=args.seed_start,
+                   sensor=args.sensor, risks=args.risks, declare_on=args.declare_on, workers=args.workers,
+                   scheduler=args.scheduler, resume=args.resume, progress=progress,
+                   overwrite=args.overwrite, threads=args.threads)
+    for p in doc["points"]:
+        if p["refused"]:
+            print(f"{p['name']:<16} refused: {p['refused']}")
+        for r in p["strategies"]:
+            t = "-" if r["time_median_s"] is None else f"{r['time_median_s']:.0f} s"
+            print(f"{p['name']:<16} {r['strategy']:<11} {r['declared']} declared, {r['unsafe']} unsafe, "
+                  f"{r['not_clear']} not clear at the touchdown; median time {t}")
+    print(f"wrote {', '.join(str(args.out / n) for n in ('tradeoff.md', 'tradeoff.json', 'tradeoff.png'))}")
     return 0

@@ -12,7 +12,7 @@ from pydantic import (
 )
 
 from landsite.config.base import _SHIPPED, Section, param
-from landsite.errors import InputError
+from landsite.errors import ConfigError, InputError
 from landsite.labels import BY_NAME
 from landsite.levels import check_altitudes
 from landsite.validate import MAX_IMAGE_PX, check_sensor
@@ -152,14 +152,16 @@ class MissionConfig(Section):
         "footprint", "", "what the risk applies to: footprint (P(touchdown footprint safe): the drone's "
         "footprint where it touches down is truly safe) or site (P(site clear): every cell of the "
         "k x k site is truly safe when it touches down)")
-    site_calibration: list[list[float]] = param(
-        _SHIPPED["mission"]["site_calibration"], "", "[U, P] knots of the measured map g from a site's "
-        "union bound U = 1 - sum_i (1 - Pr(K_i > kappa)) over its cells to P(touchdown footprint "
-        "safe) (landsite calibrate; [[0, 0], [1, 1]]: U itself, a bound under any dependence)")
-    clear_calibration: list[list[float]] | None = param(
-        _SHIPPED["mission"].get("clear_calibration"), "", "[U, P] knots of the measured map from a site's "
-        "union bound U to P(site clear), every cell truly safe at the touchdown (landsite calibrate; "
-        "unset: not measured, so P(site clear) is not given and declare_on must be footprint)")
+    site_calibration: dict[int, list[list[float]]] = param(
+        _SHIPPED["mission"]["site_calibration"], "", "site edge k (cells) -> [U, P] knots of "
+        "the measured map g from a k x k site's union bound U = 1 - sum_i (1 - Pr(K_i > kappa)) over "
+        "its cells to P(touchdown footprint safe) (landsite calibrate fits k = 3 and 5; a site size "
+        "without a map is refused; {3 = [[-8, 0], [1, 1]]}: U itself, a bound under any dependence)")
+    clear_calibration: dict[int, list[list[float]]] | None = param(
+        _SHIPPED["mission"].get("clear_calibration"), "", "site edge k (cells) -> [U, P] "
+        "knots of the measured map from a k x k site's union bound U to P(site clear), every cell truly "
+        "safe at the touchdown (landsite calibrate; unset, or no map for the site size: not measured, "
+        "so P(site clear) is not given and declare_on must be footprint)")
     clearance_margin: float = param(2.2, "m", "margin around the drone's footprint in a site (at least "
                                     "2 sigma of the ground-projection error at the confirm level)",
                                     ge=0, le=100)
@@ -193,25 +195,71 @@ class MissionConfig(Section):
     def _check_levels(cls, levels: list[float]) -> list[float]:
         return list(check_altitudes(levels))
 
+    @field_validator("site_calibration", "clear_calibration", mode="before")
+    @classmethod
+    def _site_edges(cls, maps, info):
+        """TOML keys are strings: a table's keys, the site edges, as whole numbers."""
+        if not isinstance(maps, dict):
+            return maps
+        out = {}
+        for key, table in maps.items():
+            if isinstance(key, str) and key.strip().isdigit():
+                key = int(key)
+            if isinstance(key, bool) or not isinstance(key, int):
+                raise ValueError(f"mission.{info.field_name}: the key {key!r} must be a site edge k in "
+                                 "cells, a whole number (3 = [[U, P], ...])")
+            out[key] = table
+        return out
+
     @field_validator("site_calibration", "clear_calibration")
     @classmethod
-    def _check_site_calibration(cls, table: list[list[float]] | None, info) -> list[list[float]] | None:
-        name = f"mission.{info.field_name}"
-        if table is None:
+    def _check_site_calibration(cls, maps: dict[int, list[list[float]]] | None, info
+                                ) -> dict[int, list[list[float]]] | None:
+        if maps is None:
             if info.field_name == "site_calibration":
-                raise ValueError(f"{name} must be given: a list of [U, P] pairs")
-            return table
-        if len(table) < 2 or any(len(row) != 2 for row in table):
-            raise ValueError(f"{name} = {table!r}: give at least two [U, P] pairs")
-        u = [row[0] for row in table]
-        pr = [row[1] for row in table]
-        if not all(math.isfinite(v) for v in u + pr):
-            raise ValueError(f"{name} = {table!r}: every value must be finite")
-        if any(b <= a for a, b in itertools.pairwise(u)) or u[-1] > 1.0:
-            raise ValueError(f"{name}: U = {u!r} must increase and be at most 1")
-        if any(b < a for a, b in itertools.pairwise(pr)) or min(pr) < 0.0 or max(pr) > 1.0:
-            raise ValueError(f"{name}: P = {pr!r} must lie in [0, 1] and not decrease")
-        return table
+                raise ValueError(f"mission.{info.field_name} must be given: site edge k -> [U, P] pairs")
+            return maps
+        if not maps:
+            raise ValueError(f"mission.{info.field_name} is empty: give a map for at least one site edge k")
+        for k, table in maps.items():
+            name = f"mission.{info.field_name}[{k}]"
+            if k < 1:
+                raise ValueError(f"{name}: the site edge k must be at least 1 cell, got {k}")
+            if len(table) < 2 or any(len(row) != 2 for row in table):
+                raise ValueError(f"{name} = {table!r}: give at least two [U, P] pairs")
+            u = [row[0] for row in table]
+            pr = [row[1] for row in table]
+            if not all(math.isfinite(v) for v in u + pr):
+                raise ValueError(f"{name} = {table!r}: every value must be finite")
+            if any(b <= a for a, b in itertools.pairwise(u)) or u[-1] > 1.0:
+                raise ValueError(f"{name}: U = {u!r} must increase and be at most 1")
+            if any(b < a for a, b in itertools.pairwise(pr)) or min(pr) < 0.0 or max(pr) > 1.0:
+                raise ValueError(f"{name}: P = {pr!r} must lie in [0, 1] and not decrease")
+        return maps
+
+    def site_maps(self, k: int) -> tuple[list[list[float]], list[list[float]] | None]:
+        """The [U, P] knots of P(touchdown footprint safe) and of P(site clear) (None: not measured)
+        for sites of ``k`` x ``k`` cells.
+
+        Raises
+        ------
+        ConfigError
+            ``site_calibration`` has no map for ``k``, or ``declare_on`` is site and
+            ``clear_calibration`` has none.
+        """
+        def sizes(maps) -> str:
+            return ", ".join(f"{n} x {n}" for n in sorted(maps or ())) or "none"
+
+        if k not in self.site_calibration:
+            raise ConfigError(f"mission.site_calibration has no map for the configuration's {k} x {k}-cell "
+                              f"sites (it has {sizes(self.site_calibration)}): calibrate that size "
+                              "(landsite calibrate) or give its map")
+        clear = None if self.clear_calibration is None else self.clear_calibration.get(k)
+        if self.declare_on == "site" and clear is None:
+            raise ConfigError(f"mission.declare_on = 'site' needs mission.clear_calibration for the "
+                              f"configuration's {k} x {k}-cell sites (it has "
+                              f"{sizes(self.clear_calibration)}): the measured map to P(site clear)")
+        return self.site_calibration[k], clear
 
     def flown_levels(self) -> list[float]:
         """The levels flown: those at or below ``ceiling_m``."""

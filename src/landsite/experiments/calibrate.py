@@ -10,14 +10,19 @@ configuration fragment with its provenance (``landsite calibrate``; docs/calibra
 * the prior Pr(safe) = pi_L of every prior label (the mission's belief grid carries it as the
   two-point Beta prior :func:`~landsite.experiments.sensor_fit.beta_prior`), and, per label, the
   beta-binomial spread of its safe share across cities (how differently outdated the map is);
-* the **site model** g (:class:`landsite.belief.decision.SiteModel`), cross-fitted: the cities are
-  split into two folds by seed; the sensor fitted on one fold gives every site of the other its
-  union bound U over its cells' posteriors, and the truth of a touchdown near the site's centre
-  (weighted over :data:`~landsite.experiments.calibration_data.TOUCHDOWN_OFFSETS` by the navigation's
-  Gaussian error, ``flight.gnss_sigma`` per axis) says how often sites of that U are safe. g is the
-  isotonic (non-decreasing) regression of that frequency on U, over bins of U that hold at least
-  :data:`MIN_SITES` sites, each knot at the lower end of its bin's one-sided 95% interval
-  (:func:`site_knots`), so that the declared probability does not promise more than the data show.
+* the **site models**, one per site size of
+  :data:`~landsite.experiments.calibration_data.SITE_SIZES` (3 x 3 and 5 x 5 cells), cross-fitted:
+  the cities are split into two folds by seed; the sensor fitted on one fold gives every site of the
+  other its union bound U over its cells' posteriors. Two maps of U are measured:
+  g, P(touchdown footprint safe), from the truth of touchdowns around the site's centre on the
+  :data:`~landsite.experiments.calibration_data.TOUCHDOWN_OFFSETS` lattice weighted by the measured
+  touchdown error (:class:`~landsite.experiments.touchdown.TouchdownModel`; beyond the lattice
+  counts unsafe); and P(site clear), every cell of the site truly safe, both judged a touchdown
+  delay after the last view. Over bins of U that hold at least :data:`MIN_SITES` sites, each bin's
+  lower bound is the smaller of its one-sided 95% Clopper-Pearson bound and its city-cluster
+  bootstrap's 5% quantile, and the knot at the bin is the least lower bound of that bin and those
+  above it (:func:`site_knots`): a map never decreases and never promises more than any bin's own
+  data show.
 
 A parameter-recovery run (:func:`recovery`) draws histories from the fitted values and fits them
 again. :meth:`Calibration.fragment` is the TOML that ``landsite fly --config`` accepts;
@@ -33,7 +38,12 @@ import numpy as np
 from scipy import stats
 
 from landsite.errors import InputError
-from landsite.experiments.calibration_data import GROUPS, SITE_LABELS, TOUCHDOWN_OFFSETS, SiteTable, ViewTable
+from landsite.experiments.calibration_data import (
+    GROUPS,
+    SITE_LABELS,
+    SiteTable,
+    ViewTable,
+)
 from landsite.experiments.sensor_fit import (
     PRIOR_CONCENTRATION,
     Histories,
@@ -44,10 +54,13 @@ from landsite.experiments.sensor_fit import (
     likelihood_ratio_test,
     simulate,
 )
+from landsite.experiments.touchdown import TouchdownModel
 from landsite.labels import BY_ID, BY_NAME, LABELS
 
 #: Fewest sites (by weight) a bin of U needs to give a knot of the site model.
 MIN_SITES = 200
+#: City-cluster bootstrap draws behind each bin's lower bound (:func:`site_knots`).
+BOOTSTRAP_RESAMPLES = 400
 #: Edges of the bins of U whose safe frequencies become the site model's knots.
 U_EDGES = (-math.inf, -2.0, -1.0, -0.5, 0.0, 0.25, 0.5, 0.65, 0.75, 0.8, 0.85, 0.9, 0.93, 0.95, 0.97,
            0.98, 0.99, 1.0)
@@ -72,6 +85,23 @@ class SiteBin:
 
 
 @dataclass
+class SiteFit:
+    """The site model of one site size: the bins of U and knots of P(touchdown footprint safe) (g)
+    and of P(site clear), for sites of ``k`` x ``k`` cells."""
+
+    k: int
+    bins: list[SiteBin]
+    knots: list[list[float]]
+    clear_bins: list[SiteBin]
+    clear_knots: list[list[float]]
+
+    def as_dict(self) -> dict:
+        """Plain JSON-able data (the provenance's ``site_model.sizes[k]``)."""
+        return {"k": self.k, "knots": self.knots, "bins": [b.__dict__.copy() for b in self.bins],
+                "clear": {"knots": self.clear_knots, "bins": [b.__dict__.copy() for b in self.clear_bins]}}
+
+
+@dataclass
 class Calibration:
     """A fitted calibration (see the module docstring)."""
 
@@ -85,10 +115,10 @@ class Calibration:
     prior_cells: dict[str, tuple[int, int]]
     prior_safe_ci: dict[str, tuple[float, float]]
     city_spread: dict[str, tuple[float, float]]
-    bins: list[SiteBin]
-    knots: list[list[float]]
-    touchdown_sigma_m: float
+    sites: dict[int, SiteFit]
+    touchdown: TouchdownModel
     left_out_cells: int
+    budgets_s: tuple[float, ...] = ()
     weights_sha256: str | None = None
     recovery: dict = field(default_factory=dict)
 
@@ -100,10 +130,18 @@ class Calibration:
         def arr(v) -> str:
             return "[" + ", ".join(f"{float(x):.6g}" for x in v) + "]"
 
+        def knots(table) -> str:
+            return "[" + ", ".join(f"[{u:.6g}, {q:.6g}]" for u, q in table) + "]"
+
         theta0 = lambda t: [0.0, *list(t[1:])]  # noqa: E731 - the first level has no trial before it
+        budgets = self.budgets_s[:1] if len(set(self.budgets_s)) == 1 else self.budgets_s  # one for all
         lines = [f"# {command}", "# Calibration of the sensor; provenance in the JSON file beside this one.",
                  "", "[mission]", f"levels = {arr(self.altitudes)}",
-                 "site_calibration = [" + ", ".join(f"[{u:.6g}, {q:.6g}]" for u, q in self.knots) + "]",
+                 *([f"level_budget_s = {arr(budgets)}"] if budgets else []),
+                 "", "[mission.site_calibration]",
+                 *(f"{k} = {knots(f.knots)}" for k, f in sorted(self.sites.items())),
+                 "", "[mission.clear_calibration]",
+                 *(f"{k} = {knots(f.clear_knots)}" for k, f in sorted(self.sites.items())),
                  "", "[sensing]", f"theta = {arr(theta0(p.theta['all']))}", f"hit = {arr(p.hit['all'])}",
                  f"false_alarm = {arr(p.false_alarm['all'])}"]
         for name, members in g.groups.items():
@@ -145,8 +183,9 @@ class Calibration:
                             "belief_beta": list(beta_prior(self.prior_safe[nm]))}
                        for nm in self.prior_safe},
             "prior_concentration": PRIOR_CONCENTRATION,
-            "site_model": {"touchdown_sigma_m": self.touchdown_sigma_m, "knots": self.knots,
-                           "bins": [b.__dict__.copy() for b in self.bins]},
+            "site_model": {"touchdown": self.touchdown.as_dict(),
+                           "touchdown_model": self.touchdown.describe(),
+                           "sizes": {str(k): f.as_dict() for k, f in sorted(self.sites.items())}},
             "recovery": self.recovery,
         }
 
@@ -220,32 +259,28 @@ def site_union_bounds(fit: SensorFit, cells: dict[str, np.ndarray], sites: SiteT
     return out
 
 
-def touchdown_weights(sigma_m: float) -> np.ndarray:
-    """(25,) weights of :data:`TOUCHDOWN_OFFSETS` under a Gaussian touchdown error of ``sigma_m`` per
-    axis (normalised over the lattice)."""
-    if not sigma_m > 0:
-        raise InputError(f"the touchdown error must be > 0 m, got {sigma_m!r}")
-    w = np.exp(-0.5 * np.sum(TOUCHDOWN_OFFSETS ** 2, axis=1) / sigma_m ** 2)
-    return w / w.sum()
-
-
-def site_knots(u: np.ndarray, safe: np.ndarray, k: int, edges=U_EDGES, min_sites: float = MIN_SITES
+def site_knots(u: np.ndarray, safe: np.ndarray, k: int, edges=U_EDGES, min_sites: float = MIN_SITES,
+               cities: np.ndarray | None = None, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = 0
                ) -> tuple[list[SiteBin], list[list[float]]]:
     """The site model's bins and knots from sites' union bounds ``u`` and safe weights ``safe`` in [0, 1].
 
     A bin of U with fewer than ``min_sites`` sites merges with the next one up (the last with the one
-    below). The bins' safe frequencies are made non-decreasing in U (pool adjacent violators, by
-    sites), and each knot is the one-sided 95% Clopper-Pearson lower bound of its bin at that
-    frequency, placed at the bin's mean U: the declared probability never promises more than the
-    calibration sites show. Below the lowest bin, g falls linearly to 0 at U = 1 - k^2 (every cell
-    of the k x k site surely unsafe), a bound the calibration sites (all of landable prior cells)
-    cannot measure.
+    below). Each bin's lower bound is the smaller of the one-sided 95% Clopper-Pearson bound of its
+    sites and, with ``cities`` (n,) (each site's city), the 5% quantile of its frequency over
+    ``resamples`` city-cluster bootstrap draws (cities drawn with replacement, ``seed``): the sites of
+    one city overlap and share its streets, so they count as much less than independent trials. Each
+    knot, at its bin's mean U, is the least lower bound of its own bin and every bin above it: g never
+    decreases and never promises more than any bin's own lower bound. Below the lowest bin, g falls
+    linearly to 0 at U = 1 - k^2 (every cell of the k x k site surely unsafe), a bound the
+    calibration sites (all of landable prior cells) cannot measure.
     """
     u = np.asarray(u, dtype=np.float64)
     w = np.asarray(safe, dtype=np.float64)
     if u.shape != w.shape or u.ndim != 1 or not u.size:
         raise InputError(f"site_knots needs equal (n,) union bounds and safe weights, got {u.shape}, "
                          f"{w.shape}")
+    if cities is not None and np.shape(cities) != u.shape:
+        raise InputError(f"site_knots needs each site's city, (n,) = {u.shape}, got {np.shape(cities)}")
     lowest = float(1 - k * k)  # every cell of the site surely unsafe
     idx = np.digitize(u, edges[1:-1])
     counts = np.bincount(idx, minlength=len(edges) - 1)
@@ -259,21 +294,41 @@ def site_knots(u: np.ndarray, safe: np.ndarray, k: int, edges=U_EDGES, min_sites
             groups.append([b])
     if len(groups) > 1 and sum(counts[x] for x in groups[-1]) < min_sites:
         groups[-2].extend(groups.pop())
+    boot = None if cities is None else _bootstrap_lower(idx, w, np.asarray(cities), groups, resamples, seed)
     bins = []
-    for grp in groups:
+    for g, grp in enumerate(groups):
         m = np.isin(idx, grp)
         n, safe_n = float(m.sum()), float(w[m].sum())
         upper = float(stats.beta.ppf(0.95, safe_n + 1, n - safe_n)) if safe_n < n else 1.0
+        lower = _lower(safe_n, n) if boot is None else min(_lower(safe_n, n), boot[g])
         bins.append(SiteBin(float(edges[grp[0]]), float(edges[grp[-1] + 1]), float(u[m].mean()), n, safe_n,
-                            _lower(safe_n, n), upper))
-    freq = _isotonic(np.array([b.frequency for b in bins]), np.array([b.sites for b in bins]))
-    knots, last = [], 0.0
-    for b, f in zip(bins, freq, strict=True):
-        last = max(last, _lower(f * b.sites, b.sites))
-        knots.append([round(b.mean_u, 6), round(last, 6)])
+                            lower, upper))
+    lows = np.minimum.accumulate(np.array([b.lower for b in bins])[::-1])[::-1]
+    knots = [[round(b.mean_u, 6), round(float(q), 6)] for b, q in zip(bins, lows, strict=True)]
     if knots[0][0] > lowest:
         knots.insert(0, [lowest, 0.0])
     return bins, knots
+
+
+def _bootstrap_lower(idx: np.ndarray, w: np.ndarray, cities: np.ndarray, groups: list[list[int]],
+                     resamples: int, seed: int) -> np.ndarray:
+    """Per bin group, the 5% quantile of its safe frequency when the cities are drawn with
+    replacement (a draw that leaves a bin empty is left out of that bin's quantile)."""
+    names, city = np.unique(cities, return_inverse=True)
+    group_of = np.full(int(idx.max()) + 1, -1)
+    for g, grp in enumerate(groups):
+        group_of[grp] = g
+    gi = group_of[idx]
+    shape = (len(names), len(groups))
+    sites = np.zeros(shape)
+    safe = np.zeros(shape)
+    np.add.at(sites, (city, gi), 1.0)
+    np.add.at(safe, (city, gi), w)
+    draws = np.random.default_rng(seed).integers(0, len(names), size=(resamples, len(names)))
+    counts = np.stack([np.bincount(d, minlength=len(names)) for d in draws])  # (resamples, cities)
+    n, s = counts @ sites, counts @ safe
+    freq = np.where(n > 0, s / np.where(n > 0, n, 1.0), np.nan)
+    return np.nanquantile(freq, 0.05, axis=0)
 
 
 def _lower(k: float, n: float) -> float:
@@ -281,23 +336,12 @@ def _lower(k: float, n: float) -> float:
     return float(stats.beta.ppf(0.05, k, n - k + 1)) if k > 0 else 0.0
 
 
-def _isotonic(y: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """Weighted non-decreasing least-squares fit of ``y`` (pool adjacent violators)."""
-    vals, wts, sizes = [], [], []
-    for yi, wi in zip(y, w, strict=True):
-        vals.append(float(yi))
-        wts.append(float(wi))
-        sizes.append(1)
-        while len(vals) > 1 and vals[-2] > vals[-1]:
-            v = (vals[-2] * wts[-2] + vals[-1] * wts[-1]) / (wts[-2] + wts[-1])
-            vals[-2:], wts[-2:], sizes[-2:] = [v], [wts[-2] + wts[-1]], [sizes[-2] + sizes[-1]]
-    return np.repeat(vals, sizes)
-
-
-def fit_calibration(views: ViewTable, sites: SiteTable, cfg, *, sensor: str, grid_shape,
-                    groups: dict[str, tuple[str, ...]] = GROUPS, weights_sha256: str | None = None,
-                    recovery_seed: int | None = 0) -> Calibration:
-    """Fit the calibration of ``views`` and ``sites`` (several cities; see the module docstring).
+def fit_calibration(views: ViewTable, sites: dict[int, SiteTable], cfg, *, sensor: str, grid_shape,
+                    touchdown: TouchdownModel, groups: dict[str, tuple[str, ...]] = GROUPS,
+                    weights_sha256: str | None = None, recovery_seed: int | None = 0) -> Calibration:
+    """Fit the calibration of ``views`` and ``sites`` (several cities; see the module docstring): the
+    sensor and priors, and the site model of every site size of ``sites`` (site edge k -> the sites
+    of k x k cells), the touchdowns around each site falling as ``touchdown`` says.
 
     Raises
     ------
@@ -305,6 +349,8 @@ def fit_calibration(views: ViewTable, sites: SiteTable, cfg, *, sensor: str, gri
         Fewer than two cities (the site model is cross-fitted), or too few trials for a group at a
         level (:func:`~landsite.experiments.sensor_fit.fit_sensor` names the group, level and counts).
     """
+    from landsite.levels import levels_of
+
     cells = cell_histories(views)
     seeds = tuple(int(s) for s in np.unique(cells["seed"]))
     if len(seeds) < 2:
@@ -324,22 +370,25 @@ def fit_calibration(views: ViewTable, sites: SiteTable, cfg, *, sensor: str, gri
         n = np.array([int((sel & (cells["seed"] == s)).sum()) for s in seeds])
         if (n > 0).sum() >= 2:
             spread[nm] = fit_priors(k[n > 0], n[n > 0])
-    # the site model, cross-fitted over two folds of cities
-    sigma = float(cfg.flight.gnss_sigma) if cfg.flight.navigation_noise else 0.5
-    wts = touchdown_weights(sigma)
+    # the site models, cross-fitted over two folds of cities
+    wts = touchdown.weights()
     fold = np.isin(cells["seed"], seeds[::2])
-    site_fold = np.isin(sites.seed, seeds[::2])
-    u = np.empty(len(sites))
+    u = {k: np.empty(len(t)) for k, t in sites.items()}
     for held in (True, False):
         fit = _fit(cells, fold != held, alts, groups, intervals=False)
-        sel = site_fold == held
-        part = SiteTable(sites.seed[sel], sites.i0[sel], sites.j0[sel], sites.touchdown_safe[sel], sites.k)
-        u[sel] = site_union_bounds(fit, cells, part, grid_shape, alts)
-    safe = sites.touchdown_safe.astype(np.float64) @ wts
-    bins, knots = site_knots(u, safe, sites.k)
+        for k, table in sites.items():
+            sel = np.isin(table.seed, seeds[::2]) == held
+            u[k][sel] = site_union_bounds(fit, cells, table.subset(sel), grid_shape, alts)
+    fits = {}
+    for k, table in sites.items():
+        safe = table.touchdown_safe.astype(np.float64) @ wts
+        bins, knots = site_knots(u[k], safe, k, cities=table.seed)
+        clear_bins, clear_knots = site_knots(u[k], table.clear.astype(np.float64), k, cities=table.seed)
+        fits[k] = SiteFit(k, bins, knots, clear_bins, clear_knots)
     cal = Calibration(sensor, seeds, alts, grouped, pooled, lr, dict(grouped.prior_safe),
-                      dict(grouped.prior_cells), dict(grouped.prior_safe_ci), spread, bins, knots, sigma,
-                      int((~cells["steady"]).sum()), weights_sha256)
+                      dict(grouped.prior_cells), dict(grouped.prior_safe_ci), spread, fits, touchdown,
+                      int((~cells["steady"]).sum()), tuple(lv.budget_s for lv in levels_of(cfg)),
+                      weights_sha256)
     if recovery_seed is not None:
         cal.recovery = recovery(grouped, np.random.default_rng(recovery_seed))
     return cal
@@ -367,27 +416,95 @@ def recovery(fitted: SensorFit, rng: np.random.Generator, cells_per_label: int =
     return out
 
 
+def mission_levels(cfg):
+    """``cfg`` with the levels a mission flies from ``flight.start_altitude``: its ceiling lowered to
+    the level it surveys first (:func:`landsite.mission.plan.survey_level`), so that a calibration's
+    histories start where a mission's do (the first level's trial depends on none before it)."""
+    from landsite.config import replace
+    from landsite.levels import levels_of
+    from landsite.mission.plan import survey_level
+
+    alts = [lv.altitude for lv in levels_of(cfg)]
+    first = alts[survey_level(alts, cfg.flight.start_altitude, cfg.sensing.level_tolerance)]
+    return cfg if first >= cfg.mission.ceiling_m else replace(cfg, mission={"ceiling_m": first})
+
+
+def shipped_touchdown() -> TouchdownModel:
+    """The touchdown model the shipped calibration was fitted with (its provenance holds it), so
+    that a calibration of another sensor keeps the measured touchdowns."""
+    import json
+
+    from landsite.config import CALIBRATION_FILE
+
+    site = json.loads(CALIBRATION_FILE.with_suffix(".json").read_text(encoding="utf-8"))["site_model"]
+    return TouchdownModel.from_dict(site["touchdown"])
+
+
+def measured_touchdowns(path, strategy: str = "ours") -> TouchdownModel:
+    """The :class:`TouchdownModel` measured by an evaluation (its ``results.parquet``: the
+    touchdowns of ``strategy``, :func:`landsite.experiments.touchdown.measured`), its source the
+    evaluation's strategy, sensor and seeds (not the file's path)."""
+    from landsite.errors import FileFormatError
+    from landsite.experiments.summary import read_parquet
+    from landsite.experiments.touchdown import measured
+
+    try:
+        rows = read_parquet(path)
+    except (OSError, ValueError) as exc:
+        raise FileFormatError(f"{str(path)!r} is not an evaluation's results.parquet ({exc})") from None
+    if rows and "touchdown_offset_x_m" not in rows[0]:
+        raise FileFormatError(f"{str(path)!r} holds no measured touchdowns (an evaluation from before "
+                              "landsite measured them: fly it again)")
+    mine = [r for r in rows if r["strategy"] == strategy]
+    seeds = sorted(int(r["seed"]) for r in mine)
+    sensors = sorted({str(r["sensor"]) for r in mine})
+    source = (f"landsite evaluate: {strategy}, sensor {', '.join(sensors)}, seeds {seeds[0]}-{seeds[-1]}"
+              if mine else str(path))
+    return measured(rows, strategy, source=source)
+
+
+def touchdown_delay(cfg) -> float:
+    """Seconds from a mission's confirm view to its touchdown (s): the descent from the confirm
+    level at ``flight.max_vertical_speed`` (the evaluation measures the real one: ``flight_time_s``
+    less ``declared_time_s``)."""
+    return float(cfg.mission.levels[-1] / cfg.flight.max_vertical_speed)
+
+
 #: The files of one calibration set, written together (:func:`landsite.files.staged_set`).
 CALIBRATION_FILES = ("calibration.toml", "calibration.json", "report.md", "success_by_level.png",
                      "altitude_curve.png", "site_model.png")
 
 
-def run_calibration(cfg, sensor: str, seeds, out, *, region_m: float = 240.0, command: str = "",
-                    progress=None, overwrite: bool = False) -> dict[str, object]:
+def run_calibration(cfg, sensor: str, seeds, out, *, region_m: float = 240.0, delay_s: float | None = None,
+                    touchdown: TouchdownModel | None = None, command: str = "", progress=None,
+                    overwrite: bool = False) -> dict[str, object]:
     """Collect the calibration cities ``seeds`` (each kept in ``out/cities/<seed>.npz``, so that an
     interrupted run goes on where it stopped), fit them and write :data:`CALIBRATION_FILES` into ``out``
     as one set. Returns {name: path}. ``out`` is refused when another command wrote it, unless
     ``overwrite`` (:func:`landsite.files.output_dir`).
 
-    The cities already in ``out/cities`` must have been collected with the same sensor, levels and
-    region (``out/cities/plan.json``); otherwise :class:`InputError` names the difference.
+    Every level under the ceiling is flown (the oracle's fit reads them all); the calibration is
+    fitted on the trials of the levels a mission flies from ``flight.start_altitude``
+    (:func:`mission_levels`), so that its histories start where a mission's do. The sites are
+    judged ``delay_s`` s after the last view (None: :func:`touchdown_delay`), the touchdowns around
+    each falling as ``touchdown`` says (None: :func:`shipped_touchdown`, the offsets the shipped
+    calibration was fitted with); the measured trial rates are compared with the configuration's
+    sensor model when it has one (rates per level or per group; one rate for every level, as a
+    collection configuration gives, is no model to compare with); the site models of every size of
+    :data:`~landsite.experiments.calibration_data.SITE_SIZES` are fitted. The cities already in
+    ``out/cities`` must have been collected with the same sensor, levels, region and
+    delay (``out/cities/plan.json``); otherwise :class:`InputError` names the difference.
     """
-    import json
     from pathlib import Path
 
-    from landsite.experiments.calibration_data import SEED_START, collect_city, load_city, save_city
-    from landsite.files import atomic_path, output_dir
-    from landsite.inputs import parse_json, read_text
+    from landsite.experiments.calibration_data import (
+        SEED_START,
+        SITE_SIZES,
+        collect_city,
+        load_city,
+        save_city,
+    )
+    from landsite.files import output_dir
     from landsite.world.city import city_grid
 
     seeds = [int(s) for s in seeds]
@@ -402,31 +519,24 @@ def run_calibration(cfg, sensor: str, seeds, out, *, region_m: float = 240.0, co
     with output_dir(out, command="calibrate", owns=("cities", *CALIBRATION_FILES), overwrite=overwrite):
         cities = out / "cities"
         cities.mkdir(exist_ok=True)
-        plan = {"sensor": sensor, "altitudes_m": [lv for lv in cfg.mission.flown_levels()],
-                "region_m": float(region_m), "city_size_m": cfg.city.size_m}
-        plan_path = cities / "plan.json"
-        if plan_path.exists():
-            old = parse_json(read_text(plan_path, "calibration plan"), str(plan_path))
-            old = old if isinstance(old, dict) else {}
-            for key, mine in plan.items():
-                if old.get(key) != mine:
-                    raise InputError(f"the cities in {str(cities)!r} were collected with {key} "
-                                     f"{old.get(key)!r}, this run has {mine!r}: use another --out")
-        else:
-            with atomic_path(plan_path) as tmp:
-                tmp.write_text(json.dumps(plan, indent=1), encoding="utf-8")
-        views, sites = [], []
+        delay_s = touchdown_delay(cfg) if delay_s is None else float(delay_s)
+        if not (math.isfinite(delay_s) and 0.0 <= delay_s <= 600.0):
+            raise InputError(f"the touchdown delay must be in [0, 600] s, got {delay_s!r}")
+        _keep_plan(cities, {"sensor": sensor, "altitudes_m": [lv for lv in cfg.mission.flown_levels()],
+                            "region_m": float(region_m), "city_size_m": cfg.city.size_m, "delay_s": delay_s})
+        views, sites = [], {k: [] for k in SITE_SIZES}
         for n, seed in enumerate(seeds):
             path = cities / f"{seed}.npz"
             if not path.exists():
                 report("city", {"seed": seed, "index": n, "cities": len(seeds), "cached": False})
-                v, s = collect_city(cfg, seed, sensor, region_m=region_m, progress=progress)
-                save_city(path, v, s)
+                v, s = collect_city(cfg, seed, sensor, region_m=region_m, delay_s=delay_s, progress=progress)
+                save_city(path, v, s, delay_s)
             else:
                 report("city", {"seed": seed, "index": n, "cities": len(seeds), "cached": True})
-                v, s = load_city(path)
+                v, s, _ = load_city(path)
             views.append(v)
-            sites.append(s)
+            for k in SITE_SIZES:
+                sites[k].append(s[k])
         report("fit", {"cities": len(seeds)})
         grid = city_grid(cfg).coarsen(cfg.grid.cell_size)[0]  # the belief grid of every city
         weights = None
@@ -434,9 +544,36 @@ def run_calibration(cfg, sensor: str, seeds, out, *, region_m: float = 240.0, co
             from landsite.segmentation.segmenter import SHIPPED_WEIGHTS, read_sidecar
 
             weights = read_sidecar(cfg.segmentation.weights or SHIPPED_WEIGHTS)["sha256"]
-        cal = fit_calibration(ViewTable.concat(views), SiteTable.concat(sites), cfg, sensor=sensor,
-                              grid_shape=grid.shape, weights_sha256=weights)
-        return write_calibration(cal, ViewTable.concat(views), out, command, configured=cfg)
+        fitted = mission_levels(cfg)
+        flown = ViewTable.concat(views).from_level(len(cfg.mission.flown_levels())
+                                                   - len(fitted.mission.flown_levels()))
+        cal = fit_calibration(flown, {k: SiteTable.concat(t) for k, t in sites.items()}, fitted,
+                              sensor=sensor, grid_shape=grid.shape,
+                              touchdown=touchdown or shipped_touchdown(), weights_sha256=weights)
+        modelled = fitted.sensing.groups or any(isinstance(getattr(fitted.sensing, f), list)
+                                                for f in ("theta", "hit", "false_alarm"))
+        return write_calibration(cal, flown, out, command, configured=fitted if modelled else None)
+
+
+def _keep_plan(cities, plan: dict) -> None:
+    """Write ``plan`` (how the cities are collected) as ``cities/plan.json``, or check it against the
+    one there: :class:`InputError` names the first difference (cities of another plan cannot mix)."""
+    import json
+
+    from landsite.files import atomic_path
+    from landsite.inputs import parse_json, read_text
+
+    path = cities / "plan.json"
+    if not path.exists():
+        with atomic_path(path) as tmp:
+            tmp.write_text(json.dumps(plan, indent=1), encoding="utf-8")
+        return
+    old = parse_json(read_text(path, "calibration plan"), str(path))
+    old = old if isinstance(old, dict) else {}
+    for key, mine in plan.items():
+        if old.get(key) != mine:
+            raise InputError(f"the cities in {str(cities)!r} were collected with {key} {old.get(key)!r}, "
+                             f"this run has {mine!r}: use another --out")
 
 
 #: Largest difference between a measured trial rate and the configured sensor model's that the

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from landsite.errors import InputError
+from landsite.validate import finite_number
 
 #: First seed of the calibration cities (missions and evaluations use the seeds below).
 SEED_START = 50000
@@ -37,10 +38,20 @@ VIEW_FIELDS = {"seed": np.int64, "level": np.int16, "frame": np.int32, "time_s":
                "n_pc": np.int32, "n_p": np.int32, "outcome": np.bool_, "best": np.bool_}
 
 
-#: Offsets (m) of the touchdown points judged around each site's centre: a 5 x 5 lattice 1 m apart,
-#: so that a navigation error of any spread can be weighed in afterwards.
-TOUCHDOWN_OFFSETS = np.array([(dx, dy) for dy in (-2.0, -1.0, 0.0, 1.0, 2.0)
-                              for dx in (-2.0, -1.0, 0.0, 1.0, 2.0)])
+#: Reach (m), points per axis and spacing (m) of the lattice of touchdown points judged around each
+#: site's centre.
+TOUCHDOWN_REACH_M, TOUCHDOWN_SIDE = 2.5, 21
+TOUCHDOWN_SPACING_M = 2 * TOUCHDOWN_REACH_M / (TOUCHDOWN_SIDE - 1)
+#: Offsets (m) of the touchdown points judged around each site's centre, x fastest: a 21 x 21 lattice
+#: 0.25 m apart out to 2.5 m, so that any measured touchdown spread can be weighed in afterwards (a
+#: touchdown beyond the lattice counts as unsafe: landsite.experiments.touchdown.TouchdownModel).
+_AXIS = np.linspace(-TOUCHDOWN_REACH_M, TOUCHDOWN_REACH_M, TOUCHDOWN_SIDE)
+TOUCHDOWN_OFFSETS = np.array([(dx, dy) for dy in _AXIS for dx in _AXIS])
+#: Edges (cells) of the square sites judged: every site size the planner can use (3 x 3 with the
+#: default margin, 5 x 5 with the doubled navigation error).
+SITE_SIZES = (3, 5)
+#: Layout version of a city's calibration data (``.npz``).
+CITY_FORMAT = 2
 #: Prior labels of the cells a site may be made of (the planner never considers others).
 SITE_LABELS = ("sidewalk", "plaza", "grass")
 #: Groups of prior labels that share a sensor model: the groups the calibration fits (each site label
@@ -52,36 +63,46 @@ GROUPS: dict[str, tuple[str, ...]] = {name: (name,) for name in SITE_LABELS}
 
 @dataclass(frozen=True)
 class SiteTable:
-    """Every k x k site of landable prior cells in the region, with the truth of a touchdown near it.
+    """Every k x k site of landable prior cells in the region, with the truth when a drone that saw
+    it last at the end of the flight touches down on it.
 
     Attributes
     ----------
     seed, i0, j0 : (n,) int
         The city and the site's south-west cell.
-    touchdown_safe : (n, 25) bool
+    touchdown_safe : (n, P) bool
         :func:`landsite.world.truth.footprint_truth` of a touchdown at the site's centre plus each
-        of :data:`TOUCHDOWN_OFFSETS`, as the world was at the end of the flight, in the drone's frame
-        then.
+        of :data:`TOUCHDOWN_OFFSETS` (P of them).
+    clear : (n,) bool
+        Every one of the site's k x k cells truly safe (:func:`landsite.world.truth.cells_safe`).
     k : int
+
+    Both truths are judged in the drone's frame at the end of the flight (where its last views put
+    the ground) with the world as it is a touchdown delay later (the transients moved on).
     """
 
     seed: np.ndarray
     i0: np.ndarray
     j0: np.ndarray
     touchdown_safe: np.ndarray
+    clear: np.ndarray
     k: int
+
+    FIELDS = ("seed", "i0", "j0", "touchdown_safe", "clear")
 
     def __len__(self) -> int:
         return int(self.seed.size)
+
+    def subset(self, keep: np.ndarray) -> SiteTable:
+        """The sites where ``keep`` (n,) bool holds."""
+        return SiteTable(*(getattr(self, f)[keep] for f in self.FIELDS), self.k)
 
     @classmethod
     def concat(cls, tables: list[SiteTable]) -> SiteTable:
         """One table of several (same k)."""
         if not tables or any(t.k != tables[0].k for t in tables):
             raise InputError("site tables to join must be non-empty and of one site size")
-        return cls(*(np.concatenate([getattr(t, f) for t in tables]) for f in ("seed", "i0", "j0",
-                                                                               "touchdown_safe")),
-                   tables[0].k)
+        return cls(*(np.concatenate([getattr(t, f) for t in tables]) for f in cls.FIELDS), tables[0].k)
 
 
 @dataclass(frozen=True)
@@ -111,6 +132,16 @@ class ViewTable:
         if any(t.altitudes != alts for t in tables):
             raise InputError("view tables of different levels cannot be joined")
         return cls({k: np.concatenate([t.columns[k] for t in tables]) for k in VIEW_FIELDS}, alts)
+
+    def from_level(self, first: int) -> ViewTable:
+        """The views of the levels from index ``first`` down, as a table of those levels alone (a
+        mission that starts below the first levels never flies them)."""
+        if not 0 <= first < len(self.altitudes):
+            raise InputError(f"level {first} is not one of the table's {len(self.altitudes)} levels")
+        keep = self.columns["level"] >= first
+        cols = {k: v[keep] for k, v in self.columns.items()}
+        cols["level"] = (cols["level"] - first).astype(self.columns["level"].dtype)
+        return ViewTable(cols, self.altitudes[first:])
 
     def trials(self) -> ViewTable:
         """The rows that are trials: each cell's best view at each level."""
@@ -225,10 +256,12 @@ def lattice(region: tuple[float, float, float, float], spacing: tuple[float, flo
     return np.vstack(rows)
 
 
-def collect_city(cfg, seed: int, sensor: str, *, region_m: float = 240.0,
-                 progress: Callable[[str, dict], None] | None = None) -> tuple[ViewTable, SiteTable]:
+def collect_city(cfg, seed: int, sensor: str, *, region_m: float = 240.0, delay_s: float = 0.0,
+                 progress: Callable[[str, dict], None] | None = None
+                 ) -> tuple[ViewTable, dict[int, SiteTable]]:
     """Every counted view of one calibration city at every level of ``cfg`` (see the module docstring),
-    and the truth of touchdowns around every site of its region (:class:`SiteTable`).
+    and, for each site size of :data:`SITE_SIZES`, the truth of touchdowns around every site of its
+    region ``delay_s`` s after the flight's last view (:class:`SiteTable`, by k).
 
     Parameters
     ----------
@@ -240,6 +273,9 @@ def collect_city(cfg, seed: int, sensor: str, *, region_m: float = 240.0,
     sensor : {"bisenet", "oracle"}
     region_m : float
         Edge of the square region covered (m), placed by the seed inside the city.
+    delay_s : float
+        Seconds the drone hovers after the last view before the sites are judged: a mission's delay
+        between its confirm view and its touchdown, over which the transients move on.
     progress : callable(event, info), optional
         ``("level", {...})`` before each level, ``("frame", {...})`` after each capture.
     """
@@ -268,7 +304,11 @@ def collect_city(cfg, seed: int, sensor: str, *, region_m: float = 240.0,
             table = level_table(views, pipeline.close_level().trials, seed, n, labels, sim.grid.size)
             if table is not None:
                 levels.append(table)
-    return join_levels(levels, ledger.altitudes), _sites(sim, cfg, seed, region, labels)
+    views = join_levels(levels, ledger.altitudes)
+    seen = sim.flight.bias_at(sim.time)  # the drone's frame of the last views
+    if delay_s:
+        sim.wait(finite_number("touchdown delay (s)", delay_s))
+    return views, {k: _sites(sim, cfg, seed, region, labels, k, seen) for k in SITE_SIZES}
 
 
 def _pipeline(segmenter, grid, cfg):
@@ -366,49 +406,64 @@ def join_levels(levels: list[dict[str, np.ndarray]], altitudes) -> ViewTable:
     return ViewTable(cols, tuple(altitudes))
 
 
-def _sites(sim, cfg, seed: int, region, labels: np.ndarray) -> SiteTable:
-    """TRUTH of touchdowns at and around every site of landable prior cells inside ``region``, as the
-    world is now (after the last capture), in the drone's frame now (each site where its ground truly
-    lies: the navigation's position bias away from where the grid puts it)."""
+def _sites(sim, cfg, seed: int, region, labels: np.ndarray, k: int, seen: np.ndarray) -> SiteTable:
+    """TRUTH of touchdowns at and around every k x k site of landable prior cells inside ``region``,
+    and of the site's cells, as the world is now, in the drone's frame of navigation bias ``seen``
+    (3,) m (each site where its ground truly lies: that bias away from where the grid puts it)."""
     from landsite.labels import BY_NAME
-    from landsite.mission.geometry import site_cells
     from landsite.mission.sites import block_all
-    from landsite.world.truth import region_truth
+    from landsite.world.truth import cells_safe, region_truth
 
     g = sim.grid
-    k = site_cells(cfg.flight.drone_radius, cfg.mission.clearance_margin, g.cell_size)
     landable = np.isin(labels.reshape(g.shape), [BY_NAME[n].id for n in SITE_LABELS])
     x0, x1, y0, y1 = region
     cx, cy = g.centres()
     landable &= (cx >= x0) & (cx < x1) & (cy >= y0) & (cy < y1)
     i0, j0 = np.nonzero(block_all(landable, k))
     xs, ys = g.cell_centre(i0 + (k - 1) / 2.0, j0 + (k - 1) / 2.0)
-    bias = sim.flight.bias_at(sim.time)
-    px = np.atleast_1d(xs)[:, None] + TOUCHDOWN_OFFSETS[None, :, 0] - bias[0]
-    py = np.atleast_1d(ys)[:, None] + TOUCHDOWN_OFFSETS[None, :, 1] - bias[1]
+    px = np.atleast_1d(xs)[:, None] + TOUCHDOWN_OFFSETS[None, :, 0] - seen[0]
+    py = np.atleast_1d(ys)[:, None] + TOUCHDOWN_OFFSETS[None, :, 1] - seen[1]
     safe = region_truth(sim.city, px, py, cfg.flight.drone_radius, cfg.truth).safe.reshape(px.shape)
-    return SiteTable(np.full(i0.size, seed), i0, j0, safe, k)
+    to_world = np.eye(4)
+    to_world[:3, 3] = -np.asarray(seen, dtype=np.float64)
+    cells = np.flatnonzero(landable)
+    cell_safe = np.zeros(g.size, dtype=bool)
+    cell_safe[cells] = cells_safe(sim.city, g, cells, cfg.truth, to_world)
+    clear = np.nonzero(block_all(cell_safe.reshape(g.shape), k))
+    site_clear = np.zeros(g.shape, dtype=bool)
+    site_clear[clear] = True
+    return SiteTable(np.full(i0.size, seed), i0, j0, safe, site_clear[i0, j0], k)
 
 
-def save_city(path, views: ViewTable, sites: SiteTable) -> None:
-    """Write one city's calibration data (``.npz``, no pickle) atomically."""
+def save_city(path, views: ViewTable, sites: dict[int, SiteTable], delay_s: float = 0.0) -> None:
+    """Write one city's calibration data (``.npz``, no pickle) atomically: its views, its site tables
+    by size, and the touchdown delay they were judged at."""
     from landsite.files import atomic_path
 
     with atomic_path(path) as tmp, open(tmp, "wb") as fh:
-        np.savez_compressed(fh, altitudes=np.array(views.altitudes), k=np.array(sites.k),
-                            **views.columns, **{f"site_{f}": getattr(sites, f)
-                                                for f in ("seed", "i0", "j0", "touchdown_safe")})
+        tables = {f"site{k}_{f}": getattr(t, f) for k, t in sites.items() for f in SiteTable.FIELDS}
+        np.savez_compressed(fh, format=np.array(CITY_FORMAT), altitudes=np.array(views.altitudes),
+                            delay_s=np.array(float(delay_s)), sizes=np.array(sorted(sites)), **views.columns,
+                            **tables)
 
 
-def load_city(path) -> tuple[ViewTable, SiteTable]:
-    """Read one city's calibration data written by :func:`save_city`."""
+def load_city(path) -> tuple[ViewTable, dict[int, SiteTable], float]:
+    """Read one city's calibration data written by :func:`save_city`: views, site tables by size, and
+    the touchdown delay (s)."""
     from landsite.errors import FileFormatError
 
+    again = "delete it to collect that city again"
     try:
         with np.load(path, allow_pickle=False) as z:
-            views = ViewTable({k: z[k] for k in VIEW_FIELDS}, tuple(float(a) for a in z["altitudes"]))
-            sites = SiteTable(*(z[f"site_{f}"] for f in ("seed", "i0", "j0", "touchdown_safe")), int(z["k"]))
+            version = int(z["format"]) if "format" in z.files else 1
+            if version == CITY_FORMAT:
+                views = ViewTable({k: z[k] for k in VIEW_FIELDS}, tuple(float(a) for a in z["altitudes"]))
+                sites = {int(k): SiteTable(*(z[f"site{int(k)}_{f}"] for f in SiteTable.FIELDS), int(k))
+                         for k in z["sizes"]}
+                delay = float(z["delay_s"])
     except (OSError, ValueError, KeyError, EOFError) as exc:
-        raise FileFormatError(f"calibration data {str(path)!r} is unreadable ({exc}); delete it to "
-                              "collect that city again") from None
-    return views, sites
+        raise FileFormatError(f"calibration data {str(path)!r} is unreadable ({exc}); {again}") from None
+    if version != CITY_FORMAT:
+        raise FileFormatError(f"calibration data {str(path)!r} was collected by another version of landsite "
+                              f"(format {version}; this one reads {CITY_FORMAT}); {again}")
+    return views, sites, delay

@@ -209,6 +209,20 @@ def _with_rates(cfg, miss: np.ndarray, false: np.ndarray, order: np.ndarray):
     return cfg.model_copy(update=update)
 
 
+def at_target_levels(cfg, targets: TrialRates):
+    """``cfg`` flying the levels BiSeNet's rates were measured at (``targets.altitudes``, 120 m
+    included, above the mission's default levels), with one sensor model for them all (the
+    oracle's trials do not read it), so that the oracle's rates are measured where the targets are."""
+    from landsite.config import validate_config
+
+    alts = [float(a) for a in targets.altitudes]
+    data = cfg.model_dump()
+    data["mission"].update(levels=alts, ceiling_m=max(cfg.mission.ceiling_m, alts[0]),
+                           level_budget_s=cfg.mission.level_budget_s[:1])
+    data["sensing"].update(theta=0.3, hit=0.9, false_alarm=0.05, groups={})  # replaced, not merged
+    return validate_config(data)
+
+
 def fit(cities, targets: TrialRates | None = None, base=None, *, iterations: int = 12, tol: float = 0.004,
         start: tuple[np.ndarray, np.ndarray] | None = None, log=print):
     """Fit the oracle's per-group, per-level miss and false-surface rates to ``targets``.
@@ -328,8 +342,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--config", default=None,
                     help="TOML file over the defaults (e.g. another oracle.persistence)")
     args = ap.parse_args(argv)
-    cfg = load_config(args.config)
     targets = load_targets()
+    cfg = at_target_levels(load_config(args.config), targets)
     print("recording the fitting cities ...", flush=True)
     cities = [record_city(cfg, s, region_m=args.fit_region) for s in _seeds(args.fit)]
     shape = targets.safe.shape

@@ -108,3 +108,88 @@ def spread_lines(found: list[TouchdownSpread]) -> list[str]:
                      + " | ".join(f"{s.quantile_m(q):.2f}" for q in QUANTILES) + " | "
                      + " | ".join(f"{s.beyond(r):.1%}" for r in BEYOND_M) + " |")
     return lines
+
+
+@dataclass(frozen=True)
+class TouchdownModel:
+    """Where a calibration's touchdowns fall around the ground aimed at: the offsets measured on
+    flown missions (:func:`measured`), or a Gaussian of ``sigma_m`` per axis (:func:`gaussian`).
+
+    :meth:`weights` puts it on the calibration's touchdown lattice
+    (:data:`~landsite.experiments.calibration_data.TOUCHDOWN_OFFSETS`): each point's share of the
+    touchdowns, the lattice's square of ``TOUCHDOWN_SPACING_M`` around it; a touchdown beyond the
+    lattice has no point and counts as unsafe (the weights sum to less than 1 by its share).
+    """
+
+    offsets: np.ndarray | None = None
+    sigma_m: float | None = None
+    source: str = ""
+
+    def __post_init__(self) -> None:
+        from landsite.errors import InputError
+
+        if (self.offsets is None) == (self.sigma_m is None):
+            raise InputError("a touchdown model is measured offsets or a Gaussian's sigma, one of the two")
+        if self.offsets is not None:
+            pts = np.asarray(self.offsets, dtype=np.float64)
+            if pts.ndim != 2 or pts.shape[1] != 2 or not pts.shape[0] or not np.isfinite(pts).all():
+                raise InputError(f"measured touchdown offsets must be a non-empty (n, 2) array of finite "
+                                 f"metres, got shape {pts.shape}")
+            object.__setattr__(self, "offsets", pts)
+        elif not (math.isfinite(self.sigma_m) and self.sigma_m > 0):
+            raise InputError(f"the touchdown error must be > 0 m, got {self.sigma_m!r}")
+
+    def weights(self) -> np.ndarray:
+        """(P,) weights of the calibration's touchdown lattice."""
+        from scipy import stats
+
+        from landsite.experiments.calibration_data import (
+            TOUCHDOWN_OFFSETS,
+            TOUCHDOWN_REACH_M,
+            TOUCHDOWN_SIDE,
+            TOUCHDOWN_SPACING_M,
+        )
+
+        side = TOUCHDOWN_SIDE
+        if self.offsets is None:
+            half = 0.5 * TOUCHDOWN_SPACING_M
+            mass = (stats.norm.cdf((TOUCHDOWN_OFFSETS + half) / self.sigma_m)
+                    - stats.norm.cdf((TOUCHDOWN_OFFSETS - half) / self.sigma_m))
+            return mass[:, 0] * mass[:, 1]
+        idx = np.rint((self.offsets + TOUCHDOWN_REACH_M) / TOUCHDOWN_SPACING_M).astype(np.int64)
+        inside = np.all((idx >= 0) & (idx < side), axis=1)
+        flat = idx[inside, 1] * side + idx[inside, 0]  # the lattice runs x fastest
+        return np.bincount(flat, minlength=side * side) / float(self.offsets.shape[0])
+
+    def as_dict(self) -> dict:
+        """Plain JSON-able fields (a calibration's provenance)."""
+        if self.offsets is None:
+            return {"kind": "gaussian", "sigma_m": self.sigma_m, "source": self.source}
+        return {"kind": "measured", "offsets_m": np.round(self.offsets, 4).tolist(), "source": self.source}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> TouchdownModel:
+        """The model of :meth:`as_dict`'s data."""
+        if d.get("kind") == "gaussian":
+            return cls(sigma_m=float(d["sigma_m"]), source=str(d.get("source", "")))
+        return cls(offsets=np.asarray(d["offsets_m"], dtype=np.float64), source=str(d.get("source", "")))
+
+    def describe(self) -> str:
+        """One line: what the model is."""
+        if self.offsets is None:
+            return f"Gaussian, {self.sigma_m:g} m per axis"
+        sd = self.offsets.std(axis=0, ddof=1) if self.offsets.shape[0] > 1 else np.zeros(2)
+        r = np.hypot(self.offsets[:, 0], self.offsets[:, 1])
+        return (f"measured on {self.offsets.shape[0]} touchdowns (sd {sd[0]:.2f} m, {sd[1]:.2f} m; "
+                f"p99 length {np.quantile(r, 0.99):.2f} m)" + (f": {self.source}" if self.source else ""))
+
+
+def measured(rows: list[dict], strategy: str = "ours", source: str = "") -> TouchdownModel:
+    """The :class:`TouchdownModel` of ``strategy``'s measured touchdown offsets in evaluation rows."""
+    from landsite.errors import InputError
+
+    pts = offsets(rows, strategy)
+    if not pts.size:
+        raise InputError(f"the evaluation has no measured touchdown of strategy {strategy!r} (rows with "
+                         "touchdown_offset_x_m: landsite evaluate measures them)")
+    return TouchdownModel(offsets=pts, source=source)

@@ -150,13 +150,14 @@ class PlannerSpec:
         """The spec of a :class:`~landsite.config.Config` over ``grid``, flying ``levels``
         (:class:`~landsite.levels.Level` objects, already under the ceiling)."""
         m, fl, cam = cfg.mission, cfg.flight, cfg.camera
+        k = site_cells(fl.drone_radius, m.clearance_margin, grid.cell_size)
+        footprint, clear = m.site_maps(k)
         return cls(
             grid=grid, obstacle_height=obstacle_height,
             intrinsics=Intrinsics.from_hfov(cam.width, cam.height, math.radians(cam.hfov_deg)),
             levels=tuple(lv.altitude for lv in levels), level_budget_s=tuple(lv.budget_s for lv in levels),
             kappa=m.kappa, tau_feasible=m.tau_feasible, risk=m.risk,
-            footprint_model=SiteModel(m.site_calibration),
-            k=site_cells(fl.drone_radius, m.clearance_margin, grid.cell_size),
+            footprint_model=SiteModel(footprint), k=k,
             time_budget_s=m.time_budget_s, energy_budget_j=m.energy_budget_j,
             destination=destination(cfg, grid), search_radius=m.search_radius,
             widen_factor=m.widen_factor, distance_cost=m.distance_cost_s_per_m,
@@ -164,7 +165,7 @@ class PlannerSpec:
             overlap=m.footprint_overlap, speed_h=fl.max_horizontal_speed, speed_v=fl.max_vertical_speed,
             dwell_s=fl.capture_time, level_tolerance=cfg.sensing.level_tolerance, survey_mask=survey_mask,
             sensed_tolerance=cfg.sensing.obstacle_tolerance,
-            clear_model=None if m.clear_calibration is None else SiteModel(m.clear_calibration),
+            clear_model=None if clear is None else SiteModel(clear),
             declare_on=m.declare_on,
         )
 

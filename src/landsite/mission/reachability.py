@@ -122,8 +122,9 @@ def reachability(cfg, prior_table: Mapping[str, tuple[float, float]]) -> Reachab
                                  cfg.sensing.level_tolerance):]
     n = len(levels)
     k = site_cells(cfg.flight.drone_radius, m.clearance_margin, cfg.grid.cell_size)
-    footprint = SiteModel(m.site_calibration)
-    clear = None if m.clear_calibration is None else SiteModel(m.clear_calibration)
+    footprint_knots, clear_knots = m.site_maps(k)
+    footprint = SiteModel(footprint_knots)
+    clear = None if clear_knots is None else SiteModel(clear_knots)
     g = footprint if m.declare_on == "footprint" else clear
     rows = []
     for lab in LABELS:

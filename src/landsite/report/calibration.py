@@ -13,7 +13,7 @@ from landsite.errors import require
 
 require("matplotlib", "plot")
 
-from landsite.report.plots import figure_axes  # noqa: E402
+from landsite.report.plots import figure_axes, new_figure  # noqa: E402
 
 
 def plot_success_by_level(table: dict[str, np.ndarray], altitudes, ax=None):
@@ -60,23 +60,33 @@ def plot_altitude_curve(provenance: dict, ax=None):
     return fig
 
 
-def plot_site_model(provenance: dict, ax=None):
-    """The site model: observed safe-touchdown frequency of calibration sites per bin of the union
-    bound U (90% intervals), and the knots of g."""
-    fig, ax = figure_axes(ax, (6.4, 4.6))
-    site = provenance["site_model"]
-    b = site["bins"]
-    x = np.array([v["mean_u"] for v in b])
-    y = np.array([v["safe"] / v["sites"] for v in b])
-    ax.errorbar(x, y, yerr=[y - np.array([v["lower"] for v in b]), np.array([v["upper"] for v in b]) - y],
-                fmt="o", ms=4, capsize=3, label="calibration sites (90% interval)")
-    k = np.asarray(site["knots"])
-    ax.plot(k[:, 0], k[:, 1], "-", lw=1.5, label="g(U) (declared probability)")
-    ax.set_xlabel("union bound U over the site's cells")
-    ax.set_ylabel("probability of a safe touchdown")
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize="small", loc="lower right")
-    ax.set_title("Site model")
+def plot_site_model(provenance: dict):
+    """The site models, one panel per site size: observed safe-touchdown and wholly-clear
+    frequencies of calibration sites per bin of the union bound U (90% intervals), and the knots of
+    P(touchdown footprint safe) g and of P(site clear)."""
+    sizes = provenance["site_model"]["sizes"]
+    fig = new_figure((5.2 * len(sizes), 4.6))
+    axes = fig.subplots(1, len(sizes), squeeze=False)[0]
+    for ax, site in zip(axes, sizes.values(), strict=True):
+        b = site["bins"]
+        x = np.array([v["mean_u"] for v in b])
+        y = np.array([v["safe"] / v["sites"] for v in b])
+        ax.errorbar(x, y, yerr=[y - np.array([v["lower"] for v in b]),
+                                np.array([v["upper"] for v in b]) - y],
+                    fmt="o", ms=4, capsize=3, label="calibration sites (90% interval)")
+        k = np.asarray(site["knots"])
+        ax.plot(k[:, 0], k[:, 1], "-", lw=1.5, label="g(U): P(touchdown footprint safe)")
+        c = site["clear"]
+        cx = np.array([v["mean_u"] for v in c["bins"]])
+        cy = np.array([v["safe"] / v["sites"] for v in c["bins"]])
+        ax.plot(cx, cy, "s", ms=3, color="C2", label="calibration sites wholly clear at the touchdown")
+        ck = np.asarray(c["knots"])
+        ax.plot(ck[:, 0], ck[:, 1], "-", lw=1.5, color="C2", label="P(site clear)")
+        ax.set_xlabel(f"union bound U over the site's {site['k']} x {site['k']} cells")
+        ax.set_ylabel("probability")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize="small", loc="upper left")
+        ax.set_title(f"Site model, {site['k']} x {site['k']} sites")
     return fig
 
 
@@ -111,12 +121,17 @@ def report_markdown(provenance: dict, fragment_name: str) -> str:
                      f"{v['safe_total'][0]} / {v['safe_total'][1]} | "
                      + ("-" if cb is None else f"Beta({cb[0]:.1f}, {cb[1]:.1f})") + " |")
     s = p["site_model"]
-    lines += ["", "## Site model", "", f"Touchdown error: Gaussian, {s['touchdown_sigma_m']:g} m per axis.",
-              "",
-              "| U bin | mean U | sites | safe frequency [90%] | knot g |", "|---|---|---|---|---|"]
-    for b, k in zip(s["bins"], s["knots"][-len(s["bins"]):], strict=True):
-        lines.append(f"| [{b['lo']:g}, {b['hi']:g}) | {b['mean_u']:.3f} | {b['sites']:.0f} | "
-                     f"{b['safe'] / b['sites']:.4f} [{b['lower']:.4f}, {b['upper']:.4f}] | {k[1]:.4f} |")
+    lines += ["", "## Site model", "", f"Touchdown error: {s['touchdown_model']}."]
+    for size in s["sizes"].values():
+        parts = (("P(touchdown footprint safe): the footprint where the drone touches down", size),
+                 ("P(site clear): every cell of the site truly safe at the touchdown", size["clear"]))
+        for title, part in parts:
+            lines += ["", f"{title}, {size['k']} x {size['k']} sites:", "",
+                      "| U bin | mean U | sites | frequency [90%] | knot |", "|---|---|---|---|---|"]
+            for b, k in zip(part["bins"], part["knots"][-len(part["bins"]):], strict=True):
+                lines.append(f"| [{b['lo']:g}, {b['hi']:g}) | {b['mean_u']:.3f} | {b['sites']:.0f} | "
+                             f"{b['safe'] / b['sites']:.4f} [{b['lower']:.4f}, {b['upper']:.4f}] | "
+                             f"{k[1]:.4f} |")
     against = p.get("against_configuration")
     if against:
         tol = against["tolerance"]

@@ -245,13 +245,16 @@ class EmbeddedSimulator:
 
     def wait(self, seconds: float) -> FlightReport:
         """Hover in place ``seconds`` s: the drone waiting for its flight computer
-        (:mod:`landsite.mission.latency`, ``flight.processing_latency_s``). The clock, the energy and
-        the navigation error move on; a collision while hovering is reported, as by ``fly_to``."""
+        (:mod:`landsite.mission.latency`, ``flight.processing_latency_s``). The clock, the energy,
+        the navigation error and the world's transients move on; a collision while hovering is
+        reported, as by ``fly_to``."""
         self._require_flying()
         seconds = finite_number("wait (s)", seconds)
         if seconds < 0:
             raise InputError(f"wait must be >= 0 s, got {seconds!r}")
-        return self._report(self.flight.hover(seconds))
+        report = self._report(self.flight.hover(seconds))
+        self._world_at(self.flight.time)
+        return report
 
     def place(self, position, yaw: float = 0.0) -> None:
         """Put the drone at the TRUE ``position`` (3,) m with ``yaw`` rad, without flying (CLI, figures).
