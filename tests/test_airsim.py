@@ -325,7 +325,7 @@ def test_airsim_settings_for_the_nadir_camera(tmp_path, capsys):
 def _airsim_toml(path, world, **airsim):
     a = {**world["airsim"], **airsim}
     path.write_text("[flight]\nnavigation_noise = false\n[mission]\ndestination_x = 22.0\n"
-                    "destination_y = 42.0\n[oracle]\n"
+                    "destination_y = 42.0\ndirect_confirm = false\n[oracle]\n"  # every level: more frames
                     + "".join(f"{k} = {json.dumps(v)}\n" for k, v in CLEAN_ORACLE.items()) + "[airsim]\n"
                     + "".join(f"{k} = {json.dumps(v)}\n" for k, v in a.items()))
     return path

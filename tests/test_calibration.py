@@ -198,6 +198,7 @@ def test_the_calibration_set_is_written_whole_and_its_fragment_flies(tmp_path):
     md = (tmp_path / "cal" / "report.md").read_text(encoding="utf-8")
     assert "landsite calibrate --test" in md
     assert "## Sensor, per group and level" in md and "## Site model" in md
+    assert "scored on their survey and confirm trials alone" in md  # the check of g for direct sites
     prov = json.loads((tmp_path / "cal" / "calibration.json").read_text(encoding="utf-8"))
     assert prov["cities"] == [50000, 50001]
     assert {k: v["knots"] for k, v in prov["site_model"]["sizes"].items()} == {
@@ -475,8 +476,9 @@ def test_the_shipped_calibration_has_its_provenance():
     assert prov["sensor"] == "bisenet" and prov["weights_sha256"] == read_sidecar(SHIPPED_WEIGHTS)["sha256"]
     cfg = load_config()
     assert prov["altitudes_m"] == cfg.mission.levels
-    for k in SITE_SIZES:  # both maps of every site size, as fitted
+    for k in SITE_SIZES:  # both maps of every site size, as fitted, and the check of g for direct sites
         size = prov["site_model"]["sizes"][str(k)]
+        assert sum(b["sites"] for b in size["direct"]["bins"]) == sum(b["sites"] for b in size["bins"])
         footprint, clear = cfg.mission.site_maps(k)
         assert np.asarray(size["knots"]) == pytest.approx(np.asarray(footprint), abs=1e-5)
         assert np.asarray(size["clear"]["knots"]) == pytest.approx(np.asarray(clear), abs=1e-5)

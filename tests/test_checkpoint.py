@@ -161,8 +161,8 @@ def test_temporaries_of_a_killed_writer_are_removed_on_load_and_when_the_mission
 
 # ---- a saved mission is checked for meaning, not only for integrity ---------------------------------
 
-CFG = {"oracle": CLEAN_ORACLE, "flight": {"navigation_noise": False},
-       "mission": {"destination_x": 36.0, "destination_y": 48.0}}
+CFG = {"oracle": CLEAN_ORACLE, "flight": {"navigation_noise": False},  # every level flown: a longer state
+       "mission": {"destination_x": 36.0, "destination_y": 48.0, "direct_confirm": False}}
 
 
 def _mission(state_dir: Path, progress=None) -> Mission:

@@ -163,10 +163,10 @@ def test_tower_between_footprints_is_flown_over_and_a_plaza_is_found(world_ref):
                 and min(a[2], b[2]) < TOWER[3] and max(a[2], b[2]) > TOWER[2]):
             crossed = True
             assert min(a[3], b[3]) >= TOWER_H + cfg.mission.transit_margin - 1e-6
-    # the levels below the survey looked at both plazas, so the tower was crossed at least once
+    # the levels above the confirm level looked at both plazas, so the tower was crossed at least once
     assert crossed
-    below = [f for f in rec["frames"] if f["purpose"] == "descend"]
-    assert any(f["x"] > TOWER[1] for f in below) and any(f["x"] < TOWER[0] for f in below)
+    above = [f for f in rec["frames"] if f["purpose"] != "confirm"]
+    assert any(f["x"] > TOWER[1] for f in above) and any(f["x"] < TOWER[0] for f in above)
     # and the one confirm capture was taken right above the declared site, at the confirm level
     confirm = [f for f in rec["frames"] if f["purpose"] == "confirm"]
     assert len(confirm) == 1
@@ -180,11 +180,11 @@ def test_person_walking_onto_the_site_before_its_confirm_capture_makes_the_plann
     ref, _ = world_ref
     first = ref["site"]
     confirm = next(f for f in ref["frames"] if f["purpose"] == "confirm")
-    last_descend = max(f["t"] for f in ref["frames"] if f["purpose"] == "descend")
+    last_level = max(f["t"] for f in ref["frames"] if f["purpose"] != "confirm")
     # GIVEN a person who steps onto the centre cell of the reference's site after the last level above
     # the confirm level flew, before the confirm capture right above the site
     c, r = round(first["x"] / TEX), round(first["y"] / TEX)
-    walker = WalkOn((r - 2, r + 2, c - 2, c + 2), 0.5 * (last_descend + confirm["t"]))
+    walker = WalkOn((r - 2, r + 2, c - 2, c + 2), 0.5 * (last_level + confirm["t"]))
     rec, m = fly(cfg, 0, sim=world_sim(cfg, walker))
     assert walker.done
     # THEN the confirm capture sees the person: the same site is judged and rejected, not declared
@@ -200,7 +200,8 @@ def test_person_walking_onto_the_site_before_its_confirm_capture_makes_the_plann
     i0, j0 = rec["site"]["i0"], rec["site"]["j0"]
     assert not (i0 <= ci < i0 + 3 and j0 <= cj < j0 + 3)
     why = m.planner.explain(ci, cj)
-    assert any(w.startswith(f"batch {confirm['batch']}, level 6") and "kept" not in w for w in why), why
+    assert any(w.startswith(f"batch {confirm['batch']}, level {len(cfg.mission.levels)}") and "kept" not in w
+               for w in why), why
 
 
 def test_no_landable_cell_gives_no_site():
@@ -218,16 +219,17 @@ def test_no_landable_cell_gives_no_site():
 
 
 def test_budget_abort():
-    cfg = _cfg(WORLD_CFG, {"mission": {"time_budget_s": 60.0}})
+    # the descent level by level (a site straight to its confirm view lands inside the budget)
+    cfg = _cfg(WORLD_CFG, {"mission": {"time_budget_s": 60.0, "direct_confirm": False}})
     rec, _ = fly(cfg, 0, sim=world_sim(cfg))
     assert rec["outcome"] == "aborted" and rec["touchdown"] is None
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("stop_at", [3, 9])
+@pytest.mark.parametrize("stop_at", [2, 3])
 def test_resume_gives_the_same_record(tmp_path, stop_at, world_ref):
     cfg = _cfg(WORLD_CFG)
-    ref, _ = world_ref
+    ref, _ = world_ref  # three frames: the survey's two and the confirm capture
 
     def interrupt(event):
         if isinstance(event, FrameDone) and event.frames == stop_at:
@@ -371,7 +373,7 @@ def test_a_touchdown_always_ends_as_landed(world_ref, when):
 
 @pytest.mark.slow
 def test_a_stale_crane_is_sensed_and_flown_over(monkeypatch):
-    cfg = _cfg(NO_NOISE)
+    cfg = _cfg(NO_NOISE, {"mission": {"direct_confirm": False}})  # every level flown, the jib between
     sim = EmbeddedSimulator(cfg, 0, city=jib_world())
     assert sim.prior_map().height.max() == 0.0  # the operator's map does not know the jib
     rec, m = fly(cfg, 0, sim=sim)

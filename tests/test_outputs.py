@@ -39,7 +39,7 @@ def listing(folder: Path) -> dict[str, bytes]:
 @pytest.fixture(scope="module")
 def small(tmp_path_factory) -> Path:
     conf = tmp_path_factory.mktemp("conf") / "small.toml"
-    conf.write_text("[city]\nsize_m = 200.0\n")
+    conf.write_text("[city]\nsize_m = 200.0\n[mission]\ndirect_confirm = false\n")  # every level: more frames
     return conf
 
 

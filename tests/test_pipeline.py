@@ -272,11 +272,13 @@ def test_the_outlook_is_each_cells_confirm_success_and_best_case_by_its_own_rate
     pipe = pipeline(WorldSegmenter(), cfg, prior)
     s = cfg.sensing
     rates = {"pavement": (s.theta, s.hit, s.false_alarm), "grass": (s.theta, 0.6, 0.4)}
-    # before any trial: the first trial's success f + (d - f) E[K], the best case two successes
+    # before any trial: the first trial's success f + (d - f) E[K], the best case two successes, and
+    # the confirm trial alone one success (the first trial: no theta)
     o = pipe.evidence.outlook
-    o = type(o)(o.success.copy(), o.best.copy())  # the store's arrays change at the next close
+    o = type(o)(o.success.copy(), o.best.copy(), o.confirmed.copy())  # the store's change at a close
     assert o.success[0, 0] == pytest.approx(s.false_alarm + (s.hit - s.false_alarm) * 0.5)
     assert o.best[0, 60] == pytest.approx(posterior(2, 2, [1, 1], [0, s.theta], 0.6, 0.4).exceedance(0.5))
+    assert o.confirmed[0, 60] == pytest.approx(posterior(2, 2, [1], [0], 0.6, 0.4).exceedance(0.5))
     pipe.process(nadir(101.0, 101.0, 40.0, 0), 0)
     pipe.close_level()
     outlook = pipe.evidence.outlook
@@ -288,6 +290,7 @@ def test_the_outlook_is_each_cells_confirm_success_and_best_case_by_its_own_rate
         assert outlook.success[cell] == pytest.approx((1 - t) * (f + (d - f) * mean) + t)
         want = posterior(2, 2, [1, 1], [0, t], d, f).exceedance(0.5)
         assert outlook.best[cell] == pytest.approx(want)
+        assert outlook.confirmed[cell] == pytest.approx(want)  # the confirm level is the one left
     assert outlook.best[untried] == pytest.approx(o.best[untried])
     # the half-covered cell failed: its best case is one success after the failure
     assert outlook.best.reshape(-1)[CELL] == pytest.approx(
@@ -298,6 +301,7 @@ def test_the_outlook_is_each_cells_confirm_success_and_best_case_by_its_own_rate
     last = pipe.evidence.outlook
     assert np.all(last.success.reshape(-1)[done] == 1.0)
     assert np.array_equal(last.best.reshape(-1)[done], pipe.evidence.exceedance.reshape(-1)[done])
+    assert np.array_equal(last.confirmed.reshape(-1)[done], pipe.evidence.exceedance.reshape(-1)[done])
 
 
 def test_a_store_restored_from_its_ledger_says_what_the_flown_one_says_to_the_bit(tmp_path):

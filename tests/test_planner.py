@@ -65,7 +65,8 @@ U3 = 1 - 9 * (1 - stats.beta.sf(KAPPA, PRIOR[0] + 3, PRIOR[1]))
 def binomial_outlook(a, b, left) -> Outlook:
     """The conjugate update's outlook of cells with posterior Beta(a, b) and ``left`` (rows, cols)
     trials still to come (none left: the confirm trial is done)."""
-    return Outlook(np.where(left > 0, a / (a + b), 1.0), stats.beta.sf(KAPPA, a + left, b))
+    return Outlook(np.where(left > 0, a / (a + b), 1.0), stats.beta.sf(KAPPA, a + left, b),
+                   stats.beta.sf(KAPPA, a + (left > 0), b))
 
 
 def make_spec(rows=100, cols=100, obstacles=None, **kw) -> PlannerSpec:
@@ -349,12 +350,13 @@ def test_exactly_one_safe_site_is_found():
 
 def test_a_near_site_wins_over_a_slightly_better_one_far_away_by_the_distance_cost():
     # GIVEN a 500 m x 100 m strip, the destination at x = 40 m, one fit site 21 m from it and a
-    # slightly better one (a stronger prior, Beta(4, 2)) 400 m away; both in the search region
+    # slightly better one (a stronger prior, Beta(3.8, 2), not so strong that its confirm trial alone
+    # would declare it) 400 m away; both in the search region
     shape = (50, 250)
     near, far = (23, 29), (23, 219)
     fit = one_block_world(shape, near) | one_block_world(shape, far)
     a = np.full(shape, PRIOR[0])
-    a[far[0]:far[0] + 3, far[1]:far[1] + 3] = 4.0
+    a[far[0]:far[0] + 3, far[1]:far[1] + 3] = 3.8
     prior = (a, PRIOR[1])
     kw = dict(rows=50, cols=250, destination=(40.0, 50.0), search_radius=500.0)
     spec = make_spec(**kw)
@@ -368,6 +370,56 @@ def test_a_near_site_wins_over_a_slightly_better_one_far_away_by_the_distance_co
         spec = make_spec(distance_cost=cost, **kw)
         q = Driver(spec, fit, start=(440.0, 50.0, 120.0), prior=prior).run()
         assert q.state is State.LANDED and (q.site.i0, q.site.j0) == want, cost
+
+
+def test_a_site_its_confirm_trial_alone_would_declare_is_confirmed_next_the_levels_between_left_out():
+    # GIVEN levels 120, 80 and 40 m and a fit site at the destination with a strong prior, Beta(6, 1):
+    # after its survey success, a success at the confirm level alone would declare it (U = 0.965)
+    shape = (100, 100)
+    site = (48, 48)
+    fit = one_block_world(shape, site)
+    a = np.full(shape, PRIOR[0])
+    a[site[0]:site[0] + 3, site[1]:site[1] + 3] = 6.0
+    b = np.full(shape, PRIOR[1])
+    b[site[0]:site[0] + 3, site[1]:site[1] + 3] = 1.0
+    u = 1 - 9 * (1 - stats.beta.sf(KAPPA, 8.0, 1.0))
+    assert SITE.probability(u) >= 0.99
+    p = Driver(make_spec(), fit, prior=(a, b)).run()
+    # THEN the survey comes first (a site is surveyed before it may skip: its prior alone with a
+    # confirm success would pass too), then the confirm capture above it, with no batch at 80 m, and
+    # the site is declared on its two trials
+    assert p.state is State.LANDED and (p.site.i0, p.site.j0) == site
+    assert [r["kind"] for r in p.records] == ["survey", "confirm"]
+    assert p.site.union_bound == pytest.approx(u, rel=1e-9)
+    # AND a site of the weaker prior, Beta(3, 2), descends level by level as before, and so does
+    # this one when direct_confirm is off
+    q = Driver(make_spec(), fit).run()
+    assert q.state is State.LANDED and [r["kind"] for r in q.records] == ["survey", "descend", "confirm"]
+    slow = Driver(make_spec(direct_confirm=False), fit, prior=(a, b)).run()
+    assert (slow.site.i0, slow.site.j0) == site
+    assert [r["kind"] for r in slow.records] == ["survey", "descend", "confirm"]
+
+
+def test_a_site_whose_centre_cell_fails_its_confirm_trial_is_not_declared_whatever_its_probability():
+    # GIVEN the strong site of the test above, whose centre cell alone fails at the confirm level (a
+    # person stepped onto the touchdown spot), and a second such site 40 m away that passes
+    shape = (100, 100)
+    site, other = (48, 48), (48, 68)
+    fit = one_block_world(shape, site) | one_block_world(shape, other)
+    confirm = fit.copy()
+    confirm[site[0] + 1, site[1] + 1] = 0
+    a, b = np.full(shape, PRIOR[0]), np.full(shape, PRIOR[1])
+    for at in (site, other):
+        a[at[0]:at[0] + 3, at[1]:at[1] + 3], b[at[0]:at[0] + 3, at[1]:at[1] + 3] = 6.0, 1.0
+    # its nine cells would still make it: the centre's failure after two successes leaves U = 0.934
+    u = 1 - 8 * (1 - stats.beta.sf(KAPPA, 8.0, 1.0)) - (1 - stats.beta.sf(KAPPA, 7.0, 2.0))
+    assert SITE.probability(u) >= 0.99
+    p = Driver(make_spec(), [fit, fit, confirm], prior=(a, b)).run()
+    # THEN it is rejected for what its last view saw on the spot, and the other site is declared
+    rejected = [x for x in p.site_log if not x["declared"]]
+    assert [(x["i0"], x["j0"]) for x in rejected] == [site] and "the cell under the touchdown point" in \
+        rejected[0]["why"] and rejected[0]["score"] >= 0.99
+    assert p.state is State.LANDED and (p.site.i0, p.site.j0) == other
 
 
 def test_the_planner_backtracks_to_candidates_a_budget_cut_when_the_best_fail_at_the_confirm_level():

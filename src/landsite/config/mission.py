@@ -185,6 +185,10 @@ class MissionConfig(Section):
                                   "on the segment", ge=0, le=500)
     footprint_overlap: float = param(0.2, "", "overlap of neighbouring image footprints, as a fraction "
                                      "of the footprint", ge=0, lt=0.9)
+    direct_confirm: bool = param(
+        True, "", "a surveyed site whose confirm trial alone would declare it goes to its confirm view "
+        "next, the levels between left out (false: every site descends level by level, as the paper's "
+        "descent does)")
     belief: Literal["gbd", "binomial"] = param(
         "gbd", "", "belief model: gbd (correlated trials across levels with the sensing section's "
         "theta, hit and false-alarm rates) or binomial (the paper's conjugate Beta-Binomial update: "

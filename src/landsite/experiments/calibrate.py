@@ -87,17 +87,21 @@ class SiteBin:
 @dataclass
 class SiteFit:
     """The site model of one site size: the bins of U and knots of P(touchdown footprint safe) (g)
-    and of P(site clear), for sites of ``k`` x ``k`` cells."""
+    and of P(site clear), for sites of ``k`` x ``k`` cells; and the bins of the same sites scored on
+    their survey and confirm trials alone (``direct_bins``: sites the descent takes straight to their
+    confirm view), the check that g holds for them too."""
 
     k: int
     bins: list[SiteBin]
     knots: list[list[float]]
     clear_bins: list[SiteBin]
     clear_knots: list[list[float]]
+    direct_bins: list[SiteBin]
 
     def as_dict(self) -> dict:
         """Plain JSON-able data (the provenance's ``site_model.sizes[k]``)."""
         return {"k": self.k, "knots": self.knots, "bins": [b.__dict__.copy() for b in self.bins],
+                "direct": {"bins": [b.__dict__.copy() for b in self.direct_bins]},
                 "clear": {"knots": self.clear_knots, "bins": [b.__dict__.copy() for b in self.clear_bins]}}
 
 
@@ -370,21 +374,27 @@ def fit_calibration(views: ViewTable, sites: dict[int, SiteTable], cfg, *, senso
         n = np.array([int((sel & (cells["seed"] == s)).sum()) for s in seeds])
         if (n > 0).sum() >= 2:
             spread[nm] = fit_priors(k[n > 0], n[n > 0])
-    # the site models, cross-fitted over two folds of cities
+    # the site models, cross-fitted over two folds of cities; the same sites scored again on their
+    # survey and confirm trials alone (the levels between left out)
     wts = touchdown.weights()
     fold = np.isin(cells["seed"], seeds[::2])
-    u = {k: np.empty(len(t)) for k, t in sites.items()}
+    direct = {**cells, "outcomes": cells["outcomes"].copy()}
+    direct["outcomes"][:, 1:-1] = -1
+    u = {(k, d): np.empty(len(t)) for k, t in sites.items() for d in (False, True)}
     for held in (True, False):
         fit = _fit(cells, fold != held, alts, groups, intervals=False)
         for k, table in sites.items():
             sel = np.isin(table.seed, seeds[::2]) == held
-            u[k][sel] = site_union_bounds(fit, cells, table.subset(sel), grid_shape, alts)
+            for d, histories in ((False, cells), (True, direct)):
+                u[k, d][sel] = site_union_bounds(fit, histories, table.subset(sel), grid_shape, alts)
     fits = {}
     for k, table in sites.items():
         safe = table.touchdown_safe.astype(np.float64) @ wts
-        bins, knots = site_knots(u[k], safe, k, cities=table.seed)
-        clear_bins, clear_knots = site_knots(u[k], table.clear.astype(np.float64), k, cities=table.seed)
-        fits[k] = SiteFit(k, bins, knots, clear_bins, clear_knots)
+        bins, knots = site_knots(u[k, False], safe, k, cities=table.seed)
+        clear_bins, clear_knots = site_knots(u[k, False], table.clear.astype(np.float64), k,
+                                             cities=table.seed)
+        fits[k] = SiteFit(k, bins, knots, clear_bins, clear_knots,
+                          site_knots(u[k, True], safe, k, cities=table.seed)[0])
     cal = Calibration(sensor, seeds, alts, grouped, pooled, lr, dict(grouped.prior_safe),
                       dict(grouped.prior_cells), dict(grouped.prior_safe_ci), spread, fits, touchdown,
                       int((~cells["steady"]).sum()), tuple(lv.budget_s for lv in levels_of(cfg)),

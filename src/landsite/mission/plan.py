@@ -71,6 +71,9 @@ class PlannerSpec:
         (None: not measured; P(site clear) is then not given, and ``declare_on`` must be footprint).
     declare_on : {"footprint", "site"}
         Which of the two numbers is declared, ranked by and held to the risk.
+    direct_confirm : bool
+        A surveyed site whose confirm trial alone would declare it goes to the confirm level next
+        (False: every site descends level by level).
     """
 
     grid: Grid
@@ -100,6 +103,7 @@ class PlannerSpec:
     sensed_tolerance: float = 0.0
     clear_model: SiteModel | None = None
     declare_on: str = "footprint"
+    direct_confirm: bool = True
 
     def __post_init__(self) -> None:
         g = self.grid
@@ -166,7 +170,7 @@ class PlannerSpec:
             dwell_s=fl.capture_time, level_tolerance=cfg.sensing.level_tolerance, survey_mask=survey_mask,
             sensed_tolerance=cfg.sensing.obstacle_tolerance,
             clear_model=None if clear is None else SiteModel(clear),
-            declare_on=m.declare_on,
+            declare_on=m.declare_on, direct_confirm=m.direct_confirm,
         )
 
     def probabilities(self, union) -> tuple[np.ndarray, np.ndarray | None]:
@@ -263,6 +267,14 @@ class Site:
         i, j = np.meshgrid(np.arange(self.i0, self.i0 + self.k), np.arange(self.j0, self.j0 + self.k),
                            indexing="ij")
         return i.ravel(), j.ravel()
+
+    def touchdown_cells(self, cols: int) -> np.ndarray:
+        """Flat indices (grid of ``cols`` columns) of the cells under the touchdown point, the site's
+        centre: its centre cell for an odd edge k, the four around the centre for an even one."""
+        lo, hi = (self.k - 1) // 2, self.k // 2
+        i, j = np.meshgrid(np.arange(self.i0 + lo, self.i0 + hi + 1),
+                           np.arange(self.j0 + lo, self.j0 + hi + 1), indexing="ij")
+        return (i * cols + j).ravel()
 
     def as_dict(self) -> dict:
         """Plain JSON-able fields."""

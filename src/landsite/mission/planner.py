@@ -19,7 +19,10 @@ inside the region, not rejected, and not hopeless: a site whose probability woul
 1 - ``risk`` even if every trial still to come succeeded
 (:class:`~landsite.sensing.evidence.Outlook`) is no candidate. Each has a depth (the deepest level
 every one of its cells has a trial at) and a next level: the survey level while some cell is
-unsurveyed, then the levels below, one by one, down to the confirm level. Candidates are ranked by
+unsurveyed, then the levels below, one by one, down to the confirm level -- except that a surveyed
+site whose confirm trial alone would declare it (its probability, were that trial to come next and
+succeed, reaches 1 - ``risk``: :attr:`~landsite.sensing.evidence.Outlook.confirmed`) goes to the
+confirm level next, the levels between left out (``direct_confirm``). Candidates are ranked by
 one explicit cost (docs/descent.md),
 
     cost = T / P_pass + distance_cost_s_per_m * d,
@@ -293,14 +296,16 @@ class MissionPlanner:
     def _region(self) -> np.ndarray:
         return self._dist <= self.radius
 
-    def _windows(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Per k x k block, under the evidence so far: the union bound, log P_pass, and the union bound
-        if every trial still to come succeeded (cached until the next batch closes)."""
+    def _windows(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Per k x k block, under the evidence so far: the union bound, log P_pass, the union bound if
+        every trial still to come succeeded, and the union bound if the confirm trial alone came next
+        and succeeded (cached until the next batch closes)."""
         if self._window_cache is None:
             k, o = self.spec.k, self.evidence.outlook
             self._window_cache = (union_bounds(np.clip(self.evidence.exceedance, 1e-12, 1.0), k),
                                   window_sum(np.log(np.clip(o.success, 1e-12, 1.0)), k),
-                                  union_bounds(np.clip(o.best, 1e-12, 1.0), k))
+                                  union_bounds(np.clip(o.best, 1e-12, 1.0), k),
+                                  union_bounds(np.clip(o.confirmed, 1e-12, 1.0), k))
         return self._window_cache
 
     def _candidates(self, position: np.ndarray) -> _Candidates:
@@ -316,7 +321,12 @@ class MissionPlanner:
         i0, j0 = np.nonzero(blocks)
         site_depth = block_min(depth, k)[i0, j0].astype(np.int64)
         nxt = np.maximum(site_depth + 1, self.survey)
-        union_now, log_pass, union_if = self._windows()
+        union_now, log_pass, union_if, union_confirmed = self._windows()
+        # a surveyed site whose confirm trial alone would declare it goes to its confirm view next:
+        # the levels between could only add to what that trial decides
+        direct = (s.direct_confirm & (site_depth >= self.survey)
+                  & (s.declared(union_confirmed[i0, j0]) >= 1.0 - s.risk))
+        nxt = np.where(direct, np.maximum(nxt, s.confirm), nxt)
         hopeless = s.declared(union_if[i0, j0]) < 1.0 - s.risk
         keep = ~hopeless
         i0, j0, site_depth, nxt = i0[keep], j0[keep], site_depth[keep], nxt[keep]
@@ -527,7 +537,7 @@ class MissionPlanner:
                    time_end_s=round(self.time_s, 3))
         self._record_reasons(b, got)
         if b.kind == "confirm":
-            return self._judge(b.site, np.asarray(position, dtype=np.float64))
+            return self._judge(b.site, np.asarray(position, dtype=np.float64), cells[outcomes == 0])
         return self._decide(np.asarray(position, dtype=np.float64))
 
     def _record_reasons(self, b: Batch, got: np.ndarray) -> None:
@@ -545,10 +555,12 @@ class MissionPlanner:
         counts = np.bincount(codes, minlength=len(Reason))
         self.records[-1]["cells"] = {Reason(v).name.lower(): int(n) for v, n in enumerate(counts) if n}
 
-    def _judge(self, site: Site, position: np.ndarray) -> Event:
-        """After the confirm capture above ``site``: declare it, or reject it and decide again."""
+    def _judge(self, site: Site, position: np.ndarray, failed: np.ndarray) -> Event:
+        """After the confirm capture above ``site``, whose cells ``failed`` (flat indices) failed their
+        trial: declare it, or reject it and decide again."""
         s = self.spec
         ii, jj = site.cells()
+        spot = site.touchdown_cells(s.grid.cols)
         e = np.clip(self.evidence.exceedance[ii, jj], 0.0, 1.0)
         union = float(union_bounds(e.reshape(site.k, site.k), site.k)[0, 0])
         prob = float(s.declared(union))
@@ -558,12 +570,15 @@ class MissionPlanner:
         self.records[-1]["site"] = judged.as_dict()
         tried = bool(np.all(self.evidence.deepest[ii, jj] >= s.confirm))
         feasible = bool(np.all(e >= s.tau_feasible))
-        if tried and feasible and prob >= 1.0 - s.risk:
+        seen_clear = not np.isin(spot, failed).any()
+        if tried and feasible and seen_clear and prob >= 1.0 - s.risk:
             return self._declare(judged)
         self.rejected[site.i0, site.j0] = True
-        why = (f"{s.declared_name} {prob:.4f} < {1 - s.risk:g}" if tried and feasible else
-               "a cell got no trial at the confirm level" if not tried else
-               f"a cell fell below tau_feasible (lowest Pr(K > kappa) {e.min():.4f})")
+        why = ("a cell got no trial at the confirm level" if not tried else
+               f"a cell fell below tau_feasible (lowest Pr(K > kappa) {e.min():.4f})" if not feasible else
+               "the cell under the touchdown point failed its confirm trial: the last view saw something "
+               "on the spot the drone would land on" if not seen_clear else
+               f"{s.declared_name} {prob:.4f} < {1 - s.risk:g}")
         self.site_log.append({"batch": len(self.records), **judged.as_dict(), "declared": False, "why": why})
         self._rejected_why.append(f"site ({site.x:.1f}, {site.y:.1f}) m rejected after its confirm capture: "
                                   f"{why}")

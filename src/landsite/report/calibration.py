@@ -90,6 +90,36 @@ def plot_site_model(provenance: dict):
     return fig
 
 
+def _site_model_lines(s: dict) -> list[str]:
+    """The report's site model section: per site size, the bins and knots of both maps, and the same
+    sites scored on their survey and confirm trials alone against g."""
+    from landsite.belief.decision import SiteModel
+
+    lines = ["", "## Site model", "", f"Touchdown error: {s['touchdown_model']}."]
+    for size in s["sizes"].values():
+        direct = size.get("direct")
+        parts = (("P(touchdown footprint safe): the footprint where the drone touches down", size),
+                 ("P(site clear): every cell of the site truly safe at the touchdown", size["clear"]))
+        for title, part in parts:
+            lines += ["", f"{title}, {size['k']} x {size['k']} sites:", "",
+                      "| U bin | mean U | sites | frequency [90%] | knot |", "|---|---|---|---|---|"]
+            for b, k in zip(part["bins"], part["knots"][-len(part["bins"]):], strict=True):
+                lines.append(f"| [{b['lo']:g}, {b['hi']:g}) | {b['mean_u']:.3f} | {b['sites']:.0f} | "
+                             f"{b['safe'] / b['sites']:.4f} [{b['lower']:.4f}, {b['upper']:.4f}] | "
+                             f"{k[1]:.4f} |")
+        if direct:
+            g = SiteModel(size["knots"])
+            lines += ["", f"The same {size['k']} x {size['k']} sites scored on their survey and confirm "
+                      "trials alone (a site the descent takes straight to its confirm view), against g at "
+                      "their U:",
+                      "", "| U bin | mean U | sites | safe [90%] | g(mean U) |", "|---|---|---|---|---|"]
+            for b in direct["bins"]:
+                lines.append(f"| [{b['lo']:g}, {b['hi']:g}) | {b['mean_u']:.3f} | {b['sites']:.0f} | "
+                             f"{b['safe'] / b['sites']:.4f} [{b['lower']:.4f}, {b['upper']:.4f}] | "
+                             f"{float(g.probability(b['mean_u'])):.4f} |")
+    return lines
+
+
 def report_markdown(provenance: dict, fragment_name: str) -> str:
     """The calibration report (Markdown): what was fitted, with intervals and counts."""
     p = provenance
@@ -120,18 +150,7 @@ def report_markdown(provenance: dict, fragment_name: str) -> str:
         lines.append(f"| {nm} | {v['pi']:.4f} [{v['pi_ci95'][0]:.4f}, {v['pi_ci95'][1]:.4f}] | "
                      f"{v['safe_total'][0]} / {v['safe_total'][1]} | "
                      + ("-" if cb is None else f"Beta({cb[0]:.1f}, {cb[1]:.1f})") + " |")
-    s = p["site_model"]
-    lines += ["", "## Site model", "", f"Touchdown error: {s['touchdown_model']}."]
-    for size in s["sizes"].values():
-        parts = (("P(touchdown footprint safe): the footprint where the drone touches down", size),
-                 ("P(site clear): every cell of the site truly safe at the touchdown", size["clear"]))
-        for title, part in parts:
-            lines += ["", f"{title}, {size['k']} x {size['k']} sites:", "",
-                      "| U bin | mean U | sites | frequency [90%] | knot |", "|---|---|---|---|---|"]
-            for b, k in zip(part["bins"], part["knots"][-len(part["bins"]):], strict=True):
-                lines.append(f"| [{b['lo']:g}, {b['hi']:g}) | {b['mean_u']:.3f} | {b['sites']:.0f} | "
-                             f"{b['safe'] / b['sites']:.4f} [{b['lower']:.4f}, {b['upper']:.4f}] | "
-                             f"{k[1]:.4f} |")
+    lines += _site_model_lines(p["site_model"])
     against = p.get("against_configuration")
     if against:
         tol = against["tolerance"]

@@ -52,10 +52,14 @@ class Outlook:
         Pr(K > kappa) if every level below the cell's deepest trial gave it a success
         (:meth:`~landsite.belief.belief_grid.BeliefGrid.exceedance_after`): the most its evidence can still
         become, since a success never lowers it; its exceedance as it is after the confirm trial.
+    confirmed : (rows, cols) float64
+        Pr(K > kappa) if the confirm trial came next and succeeded, the levels between left out; its
+        exceedance as it is after the confirm trial.
     """
 
     success: np.ndarray
     best: np.ndarray
+    confirmed: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -132,7 +136,7 @@ class EvidenceStore:
         self.levels, self.prior_label, self.kappa = levels, prior_label, float(kappa)
         size = ledger.grid.size
         self._deepest = np.full(size, -1, dtype=np.int8)
-        self._exceedance = self._success = self._best = None
+        self._exceedance = self._success = self._best = self._confirmed = None
         self._stale = np.arange(size, dtype=np.int64)  # cells whose outlook is out of date
         if belief is not None:
             self._refresh()
@@ -188,7 +192,7 @@ class EvidenceStore:
         """The :class:`Outlook` of every cell under the evidence so far, read-only."""
         self._need_belief("outlook")
         shape = self._ledger.grid.shape
-        return Outlook(_readonly(self._success.reshape(shape)), _readonly(self._best.reshape(shape)))
+        return Outlook(*(_readonly(a.reshape(shape)) for a in (self._success, self._best, self._confirmed)))
 
     @property
     def deepest(self) -> np.ndarray:
@@ -251,7 +255,7 @@ class EvidenceStore:
         self._exceedance = np.nan_to_num(belief.exceedance(self.kappa), nan=0.0)
         if self._success is None:
             size = self._ledger.grid.size
-            self._success, self._best = np.ones(size), np.zeros(size)
+            self._success, self._best, self._confirmed = np.ones(size), np.zeros(size), np.zeros(size)
         n_levels = len(self.levels)
         deepest = self._deepest[cells]
         labels = self.prior_label[cells]
@@ -263,6 +267,7 @@ class EvidenceStore:
                                                                      *(r[open_] for r in rates[-1]))
         self._best[cells] = belief.exceedance_after(
             self.kappa, cells, [(deepest < n, *rates[n]) for n in range(n_levels)])
+        self._confirmed[cells] = belief.exceedance_after(self.kappa, cells, [(open_, *rates[-1])])
         self._stale = np.zeros(0, np.int64)
 
 
