@@ -54,15 +54,16 @@ def point_name(declare_on: str, risk: float) -> str:
     return f"{declare_on}-{risk:g}"
 
 
-def point_rows(rows: list[dict]) -> list[dict]:
-    """Per strategy but the omniscient floor, the trade-off's numbers over its missions ``rows``."""
+def point_rows(rows: list[dict], summaries) -> list[dict]:
+    """Per strategy but the omniscient floor, the trade-off's numbers over its missions ``rows``
+    (``summaries``: :func:`landsite.experiments.summary.summarise` of them)."""
     from landsite.experiments.montecarlo import FLOOR
     from landsite.experiments.stats import clopper_pearson_upper
-    from landsite.experiments.summary import NUMBERS, summarise
+    from landsite.experiments.summary import NUMBERS
 
     not_clear = NUMBERS["P(site clear)"][1]
     out = []
-    for s in summarise(rows):
+    for s in summaries:
         if s.strategy == FLOOR:
             continue
         mine = [r for r in rows if r["strategy"] == s.strategy and r["site_truly_safe"] is not None]
@@ -97,6 +98,7 @@ def tradeoff(cfg, out: str | Path, *, strategies, runs: int, seed_start: int, se
     from landsite.config import replace
     from landsite.errors import ConfigError
     from landsite.experiments.montecarlo import FLOOR, Plan, evaluate
+    from landsite.experiments.summary import summarise
     from landsite.files import output_dir, staged_set, write_json_atomic, write_text_atomic
     from landsite.report.plots import save_figure
 
@@ -135,10 +137,11 @@ def tradeoff(cfg, out: str | Path, *, strategies, runs: int, seed_start: int, se
                                    resume=resume and (folder / "evaluation.json").exists(),
                                    progress=lambda k, t, row, name=name: report(
                                        "mission", {"point": name, "done": k, "total": t, "row": row}))
-                entry.update(folder=name, strategies=point_rows(outcome.rows))
-                times = sorted(row["flight_time_s"] for row in outcome.rows
-                               if row["strategy"] == FLOOR and row["outcome"] == "landed")
-                floor = floor if floor is not None or not times else times[len(times) // 2]
+                sums = summarise(outcome.rows)
+                entry.update(folder=name, strategies=point_rows(outcome.rows, sums))
+                if floor is None:  # the floor flies the same missions at every point
+                    floor = next((x.time_median_s for x in sums if x.strategy == FLOOR
+                                  and not math.isnan(x.time_median_s)), None)
             entries.append(entry)
         plan = next(iter(plans.values()))
         doc = {"experiment": "tradeoff", "strategies": [s for s in plan.strategies if s != FLOOR],

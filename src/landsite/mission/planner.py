@@ -296,16 +296,17 @@ class MissionPlanner:
     def _region(self) -> np.ndarray:
         return self._dist <= self.radius
 
-    def _windows(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def _windows(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
         """Per k x k block, under the evidence so far: the union bound, log P_pass, the union bound if
         every trial still to come succeeded, and the union bound if the confirm trial alone came next
-        and succeeded (cached until the next batch closes)."""
+        and succeeded (None without ``direct_confirm``; cached until the next batch closes)."""
         if self._window_cache is None:
             k, o = self.spec.k, self.evidence.outlook
             self._window_cache = (union_bounds(np.clip(self.evidence.exceedance, 1e-12, 1.0), k),
                                   window_sum(np.log(np.clip(o.success, 1e-12, 1.0)), k),
                                   union_bounds(np.clip(o.best, 1e-12, 1.0), k),
-                                  union_bounds(np.clip(o.confirmed, 1e-12, 1.0), k))
+                                  union_bounds(np.clip(o.confirmed, 1e-12, 1.0), k)
+                                  if self.spec.direct_confirm else None)
         return self._window_cache
 
     def _candidates(self, position: np.ndarray) -> _Candidates:
@@ -324,9 +325,9 @@ class MissionPlanner:
         union_now, log_pass, union_if, union_confirmed = self._windows()
         # a surveyed site whose confirm trial alone would declare it goes to its confirm view next:
         # the levels between could only add to what that trial decides
-        direct = (s.direct_confirm & (site_depth >= self.survey)
-                  & (s.declared(union_confirmed[i0, j0]) >= 1.0 - s.risk))
-        nxt = np.where(direct, np.maximum(nxt, s.confirm), nxt)
+        if s.direct_confirm:
+            direct = (site_depth >= self.survey) & (s.declared(union_confirmed[i0, j0]) >= 1.0 - s.risk)
+            nxt = np.where(direct, np.maximum(nxt, s.confirm), nxt)
         hopeless = s.declared(union_if[i0, j0]) < 1.0 - s.risk
         keep = ~hopeless
         i0, j0, site_depth, nxt = i0[keep], j0[keep], site_depth[keep], nxt[keep]
